@@ -1,0 +1,1 @@
+//! PD + learned feed-forward control and online learning.

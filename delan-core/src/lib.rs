@@ -1,0 +1,1 @@
+//! Deep Lagrangian Networks on candle.
