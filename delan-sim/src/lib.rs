@@ -1,1 +1,45 @@
-//! Rigid-body dynamics from URDF.
+//! Rigid-body dynamics from URDF, built the way Pinocchio is: a constant [`Model`] and a
+//! preallocated [`Data`] workspace, one algorithm per file, no allocation after `Data::new`.
+//!
+//! ```
+//! use delan_sim::{robots, Data, rnea, crba, aba};
+//! let model = robots::load("wam7").unwrap();
+//! let mut data = Data::new(&model);
+//! let q = [0.1; 7];
+//! let qd = [0.2; 7];
+//! let qdd = [0.3; 7];
+//! let tau = rnea(&model, &mut data, &q, &qd, &qdd).clone();
+//! let back = aba(&model, &mut data, &q, &qd, tau.as_slice());
+//! assert!((back[3] - 0.3).abs() < 1e-9);
+//! let m = crba(&model, &mut data, &q);
+//! assert!(m[(0, 0)] > 0.0);
+//! ```
+//!
+//! Equation of motion: `M(q) qdd + c(q, qd) + g(q) = tau` ([`crba`], [`coriolis`],
+//! [`gravity`], their sum [`nonlinear_effects`], inverse dynamics [`rnea`], forward dynamics
+//! [`aba`]). Friction ([`friction`]) is a separate term that the [`Simulator`] adds.
+pub mod algorithms;
+pub mod data;
+pub mod error;
+pub mod friction;
+pub mod model;
+pub mod robots;
+pub mod simulator;
+pub mod spatial;
+pub mod urdf;
+
+pub use algorithms::aba::aba;
+pub use algorithms::crba::crba;
+pub use algorithms::energy::{kinetic_energy, potential_energy, total_energy};
+pub use algorithms::gravity::gravity;
+pub use algorithms::kinematics::{
+    forward_kinematics, forward_kinematics_velocity, frame_placement, update_frame_placements,
+};
+pub use algorithms::rnea::{coriolis, nonlinear_effects, rnea};
+pub use data::Data;
+pub use error::{Error, Result};
+pub use friction::Friction;
+pub use model::{Axis, Frame, Joint, JointKind, Model};
+pub use simulator::{Integrator, Sample, SensorNoise, Simulator, SimulatorConfig};
+pub use spatial::{Force, Inertia, Motion, Se3};
+pub use urdf::{model_from_file, model_from_str, UrdfOptions};

@@ -1,0 +1,483 @@
+//! URDF to [`Model`].
+//!
+//! urdf-rs parses the XML; this module checks what urdf-rs does not (tree structure, masses,
+//! inertia tensors, names), merges links attached by fixed (or locked) joints into their parent
+//! body, and numbers the moving joints depth-first in file order.
+use std::collections::HashMap;
+use std::path::Path;
+
+use nalgebra::SymmetricEigen;
+
+use crate::error::{Error, Result};
+use crate::model::{Axis, Frame, Joint, JointKind, Model};
+use crate::spatial::{Inertia, Mat3, Se3, Vec3};
+
+/// Standard gravity along `-z`, the default of every model.
+pub const DEFAULT_GRAVITY: [f64; 3] = [0.0, 0.0, -9.81];
+
+/// Relative tolerance of the triangle-inequality check on principal moments, loose enough for
+/// URDFs that print inertias to a few digits.
+const TRIANGLE_RTOL: f64 = 1e-9;
+
+/// A joint to be turned into a fixed joint at a given position.
+#[derive(Clone, Debug, PartialEq)]
+struct Lock {
+    name: String,
+    position: f64,
+    required: bool,
+}
+
+/// How to turn a URDF into a [`Model`]: base link, locked joints, gravity.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UrdfOptions {
+    base_link: Option<String>,
+    locks: Vec<Lock>,
+    gravity: Vec3,
+}
+
+impl Default for UrdfOptions {
+    fn default() -> Self {
+        Self {
+            base_link: None,
+            locks: Vec::new(),
+            gravity: Vec3::from(DEFAULT_GRAVITY),
+        }
+    }
+}
+
+impl UrdfOptions {
+    /// Defaults: the unique parentless link as base, nothing locked, gravity `(0, 0, -9.81)`.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Use `link` as the fixed base; only the subtree below it is modelled.
+    pub fn base_link(mut self, link: impl Into<String>) -> Self {
+        self.base_link = Some(link.into());
+        self
+    }
+
+    /// Lock joint `name` at position 0 (it becomes a fixed joint). A joint that is already
+    /// fixed stays as it is; a name that does not exist is an error.
+    pub fn lock(self, name: impl Into<String>) -> Self {
+        self.lock_at(name, 0.0)
+    }
+
+    /// Lock joint `name` at `position` (rad or m).
+    pub fn lock_at(mut self, name: impl Into<String>, position: f64) -> Self {
+        self.locks.push(Lock {
+            name: name.into(),
+            position,
+            required: true,
+        });
+        self
+    }
+
+    /// Lock joint `name` at 0 if the URDF has it; silently nothing otherwise.
+    pub fn lock_if_present(mut self, name: impl Into<String>) -> Self {
+        self.locks.push(Lock {
+            name: name.into(),
+            position: 0.0,
+            required: false,
+        });
+        self
+    }
+
+    /// Gravity acceleration in the base frame.
+    pub fn gravity(mut self, gravity: Vec3) -> Self {
+        self.gravity = gravity;
+        self
+    }
+}
+
+/// Reads a URDF file into a [`Model`].
+pub fn model_from_file(path: impl AsRef<Path>, options: &UrdfOptions) -> Result<Model> {
+    let path = path.as_ref();
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    model_from_str(&text, options)
+}
+
+/// Parses URDF text into a [`Model`].
+pub fn model_from_str(urdf: &str, options: &UrdfOptions) -> Result<Model> {
+    // urdf-rs reads <joint type> through a closed serde enum, so an unknown type surfaces as a
+    // generic XML error; look for one to give it its own error.
+    let robot = urdf_rs::read_from_string(urdf)
+        .map_err(|e| scan_joint_types(urdf).unwrap_or_else(|| Error::Xml(e.to_string())))?;
+    build(&robot, options)
+}
+
+/// The first `<joint ... type="...">` whose type is not a URDF joint type, if any.
+fn scan_joint_types(text: &str) -> Option<Error> {
+    const KNOWN: [&str; 7] = [
+        "revolute",
+        "continuous",
+        "prismatic",
+        "fixed",
+        "floating",
+        "planar",
+        "spherical",
+    ];
+    let mut rest = text;
+    while let Some(pos) = rest.find("<joint") {
+        rest = &rest[pos + 6..];
+        if !rest.starts_with(|c: char| c.is_whitespace()) {
+            continue;
+        }
+        let tag = &rest[..rest.find('>').unwrap_or(rest.len())];
+        if let Some(kind) = attribute(tag, "type") {
+            if !KNOWN.contains(&kind) {
+                return Some(Error::UnknownJointType {
+                    joint: attribute(tag, "name").unwrap_or("?").to_string(),
+                    kind: kind.to_string(),
+                });
+            }
+        }
+    }
+    None
+}
+
+/// The value of `name="..."` (or `'...'`) in the text of an opening tag.
+fn attribute<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
+    let mut rest = tag;
+    while let Some(pos) = rest.find(name) {
+        let before = rest[..pos].chars().last();
+        rest = &rest[pos + name.len()..];
+        if before.is_some_and(|c| !c.is_whitespace()) {
+            continue;
+        }
+        let after = rest.trim_start();
+        let Some(after) = after.strip_prefix('=') else {
+            continue;
+        };
+        let after = after.trim_start();
+        let quote = after.chars().next()?;
+        if quote != '"' && quote != '\'' {
+            return None;
+        }
+        let body = &after[1..];
+        return body.find(quote).map(|end| &body[..end]);
+    }
+    None
+}
+
+fn finite3(element: &str, what: &str, v: &[f64; 3]) -> Result<()> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::InvalidValue {
+            element: element.to_string(),
+            reason: format!("{what} {v:?} is not finite"),
+        })
+    }
+}
+
+fn pose(element: &str, p: &urdf_rs::Pose) -> Result<Se3> {
+    finite3(element, "origin xyz", &p.xyz.0)?;
+    finite3(element, "origin rpy", &p.rpy.0)?;
+    Ok(Se3::from_xyz_rpy(p.xyz.0, p.rpy.0))
+}
+
+/// The link's spatial inertia in its own frame, after checking mass and tensor.
+fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia> {
+    let name = &link.name;
+    let inertial = &link.inertial;
+    let m = inertial.mass.value;
+    if !m.is_finite() {
+        return Err(Error::InvalidValue {
+            element: name.clone(),
+            reason: format!("mass {m} is not finite"),
+        });
+    }
+    if m < 0.0 {
+        return Err(Error::NegativeMass {
+            link: name.clone(),
+            mass: m,
+        });
+    }
+    let t = &inertial.inertia;
+    let i = Mat3::new(
+        t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
+    );
+    if i.iter().any(|x| !x.is_finite()) {
+        return Err(Error::InvalidValue {
+            element: name.clone(),
+            reason: "inertia tensor is not finite".to_string(),
+        });
+    }
+    if m == 0.0 && i == Mat3::zeros() {
+        // A massless link (a frame marker); nothing to check.
+        return Ok(Inertia::zero());
+    }
+    let mut moments: [f64; 3] = SymmetricEigen::new(i).eigenvalues.into();
+    moments.sort_by(f64::total_cmp);
+    if moments[0] <= 0.0 {
+        return Err(Error::InertiaNotPositiveDefinite {
+            link: name.clone(),
+            moments,
+        });
+    }
+    if moments[0] + moments[1] < moments[2] * (1.0 - TRIANGLE_RTOL) {
+        return Err(Error::InertiaTriangleInequality {
+            link: name.clone(),
+            moments,
+        });
+    }
+    let frame = pose(name, &inertial.origin)?;
+    let i_c = frame.rotation * i * frame.rotation.transpose();
+    Ok(Inertia::from_com(m, frame.translation, i_c))
+}
+
+/// A pending visit of the depth-first traversal.
+struct Visit {
+    link: usize,
+    /// The URDF joint that leads here (None for the base link).
+    via: Option<usize>,
+    /// Body the parent link belongs to.
+    parent_body: usize,
+    /// Placement of the parent link's frame in `parent_body`'s frame.
+    parent_placement: Se3,
+}
+
+fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
+    let mut link_index: HashMap<&str, usize> = HashMap::new();
+    for (i, l) in robot.links.iter().enumerate() {
+        if link_index.insert(l.name.as_str(), i).is_some() {
+            return Err(Error::Xml(format!("link `{}` is defined twice", l.name)));
+        }
+    }
+    let mut joint_names: HashMap<&str, usize> = HashMap::new();
+    let nl = robot.links.len();
+    let mut parent_joint: Vec<Option<usize>> = vec![None; nl];
+    let mut parent_link: Vec<Option<usize>> = vec![None; nl];
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); nl];
+    for (ji, j) in robot.joints.iter().enumerate() {
+        if joint_names.insert(j.name.as_str(), ji).is_some() {
+            return Err(Error::Xml(format!("joint `{}` is defined twice", j.name)));
+        }
+        let p = *link_index
+            .get(j.parent.link.as_str())
+            .ok_or_else(|| Error::MissingParent {
+                joint: j.name.clone(),
+                link: j.parent.link.clone(),
+            })?;
+        let c = *link_index
+            .get(j.child.link.as_str())
+            .ok_or_else(|| Error::MissingChild {
+                joint: j.name.clone(),
+                link: j.child.link.clone(),
+            })?;
+        if parent_joint[c].is_some() || p == c {
+            return Err(Error::JointCycle {
+                link: j.child.link.clone(),
+            });
+        }
+        parent_joint[c] = Some(ji);
+        parent_link[c] = Some(p);
+        children[p].push(ji);
+    }
+    // Every link has at most one parent now; a cycle is a parent chain that never ends.
+    for start in 0..nl {
+        let mut l = start;
+        let mut steps = 0;
+        while let Some(p) = parent_link[l] {
+            l = p;
+            steps += 1;
+            if steps > nl {
+                return Err(Error::JointCycle {
+                    link: robot.links[start].name.clone(),
+                });
+            }
+        }
+    }
+    let base = match &options.base_link {
+        Some(name) => *link_index
+            .get(name.as_str())
+            .ok_or_else(|| Error::UnknownBaseLink(name.clone()))?,
+        None => {
+            let roots: Vec<usize> = (0..nl).filter(|&l| parent_link[l].is_none()).collect();
+            match roots.as_slice() {
+                [r] => *r,
+                [] => return Err(Error::NoBaseLink("the URDF has no links".to_string())),
+                many => {
+                    let names: Vec<&str> =
+                        many.iter().map(|&l| robot.links[l].name.as_str()).collect();
+                    return Err(Error::NoBaseLink(format!(
+                        "several links have no parent joint ({}); name one as the base link",
+                        names.join(", ")
+                    )));
+                }
+            }
+        }
+    };
+    let mut locked: HashMap<usize, f64> = HashMap::new();
+    for lock in &options.locks {
+        match joint_names.get(lock.name.as_str()) {
+            Some(&ji) => {
+                if !lock.position.is_finite() {
+                    return Err(Error::InvalidValue {
+                        element: lock.name.clone(),
+                        reason: "lock position is not finite".to_string(),
+                    });
+                }
+                locked.insert(ji, lock.position);
+            }
+            None if lock.required => return Err(Error::UnknownLockedJoint(lock.name.clone())),
+            None => {}
+        }
+    }
+    if !options.gravity.iter().all(|g| g.is_finite()) {
+        return Err(Error::InvalidSetting("gravity is not finite".to_string()));
+    }
+
+    let mut joints: Vec<Joint> = Vec::new();
+    let mut inertias: Vec<Inertia> = vec![Inertia::zero()];
+    let mut frames: Vec<Frame> = Vec::new();
+    let mut stack = vec![Visit {
+        link: base,
+        via: None,
+        parent_body: 0,
+        parent_placement: Se3::identity(),
+    }];
+    while let Some(visit) = stack.pop() {
+        let link = &robot.links[visit.link];
+        let (body, placement) = match visit.via {
+            None => (0, Se3::identity()),
+            Some(ji) => {
+                let uj = &robot.joints[ji];
+                let origin = visit.parent_placement.compose(&pose(&uj.name, &uj.origin)?);
+                let kind = match uj.joint_type {
+                    urdf_rs::JointType::Fixed => None,
+                    urdf_rs::JointType::Revolute => Some(JointKind::Revolute),
+                    urdf_rs::JointType::Continuous => Some(JointKind::Continuous),
+                    urdf_rs::JointType::Prismatic => Some(JointKind::Prismatic),
+                    ref other => {
+                        return Err(Error::UnsupportedJointType {
+                            joint: uj.name.clone(),
+                            kind: format!("{other:?}").to_lowercase(),
+                        })
+                    }
+                };
+                let axis = if kind.is_some() {
+                    let a = Vec3::from(uj.axis.xyz.0);
+                    finite3(&uj.name, "axis", &uj.axis.xyz.0)?;
+                    let norm = a.norm();
+                    if norm == 0.0 {
+                        return Err(Error::InvalidValue {
+                            element: uj.name.clone(),
+                            reason: "joint axis is zero".to_string(),
+                        });
+                    }
+                    Axis::from_unit(a / norm)
+                } else {
+                    Axis::X
+                };
+                match (kind, locked.get(&ji)) {
+                    (None, _) => (visit.parent_body, origin),
+                    (Some(kind), Some(&pos)) => {
+                        let j = make_joint(uj, kind, axis, visit.parent_body, origin)?;
+                        (visit.parent_body, j.transform(pos))
+                    }
+                    (Some(kind), None) => {
+                        let j = make_joint(uj, kind, axis, visit.parent_body, origin)?;
+                        joints.push(j);
+                        inertias.push(Inertia::zero());
+                        (joints.len(), Se3::identity())
+                    }
+                }
+            }
+        };
+        let y = link_inertia(link)?;
+        inertias[body] = inertias[body].add(&placement.act_inertia(&y));
+        frames.push(Frame {
+            name: link.name.clone(),
+            body,
+            placement,
+        });
+        for &ji in children[visit.link].iter().rev() {
+            stack.push(Visit {
+                link: link_index[robot.joints[ji].child.link.as_str()],
+                via: Some(ji),
+                parent_body: body,
+                parent_placement: placement,
+            });
+        }
+    }
+    // A body whose whole subtree is massless has D = S^T I^A S = 0: its acceleration is
+    // undefined, so refuse it here rather than return NaN from ABA later.
+    let mut subtree_mass: Vec<f64> = inertias.iter().map(|y| y.mass).collect();
+    for k in (0..joints.len()).rev() {
+        let p = joints[k].parent;
+        subtree_mass[p] += subtree_mass[k + 1];
+    }
+    for (k, j) in joints.iter().enumerate() {
+        if subtree_mass[k + 1] <= 0.0 {
+            return Err(Error::MasslessLink {
+                link: j.link.clone(),
+                joint: j.name.clone(),
+            });
+        }
+    }
+    Ok(Model {
+        name: robot.name.clone(),
+        base_link: robot.links[base].name.clone(),
+        joints,
+        inertias,
+        frames,
+        gravity: options.gravity,
+    })
+}
+
+fn make_joint(
+    uj: &urdf_rs::Joint,
+    kind: JointKind,
+    axis: Axis,
+    parent: usize,
+    placement: Se3,
+) -> Result<Joint> {
+    let (lower, upper) = match kind {
+        JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
+        _ => (uj.limit.lower, uj.limit.upper),
+    };
+    let (damping, friction) = uj
+        .dynamics
+        .as_ref()
+        .map_or((0.0, 0.0), |d| (d.damping, d.friction));
+    for (what, v) in [("damping", damping), ("friction", friction)] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(Error::InvalidValue {
+                element: uj.name.clone(),
+                reason: format!("{what} {v} must be finite and non-negative"),
+            });
+        }
+    }
+    Ok(Joint {
+        name: uj.name.clone(),
+        link: uj.child.link.clone(),
+        kind,
+        axis,
+        parent,
+        placement,
+        lower,
+        upper,
+        effort: uj.limit.effort,
+        velocity: uj.limit.velocity,
+        damping,
+        friction,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn attribute_parsing() {
+        let tag = r#" name="j1"  type = 'hinge' other="x""#;
+        assert_eq!(attribute(tag, "name"), Some("j1"));
+        assert_eq!(attribute(tag, "type"), Some("hinge"));
+        assert_eq!(attribute(" mytype=\"a\"", "type"), None);
+    }
+}
