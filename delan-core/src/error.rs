@@ -1,0 +1,58 @@
+//! The one error type of delan-core.
+use std::path::PathBuf;
+
+/// Everything delan-core can refuse: bad files, bad data, bad configuration, failed training.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("tensor operation failed: {0}")]
+    Candle(#[from] candle_core::Error),
+
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    #[error("{path}: cannot read as .npz: {reason}")]
+    Npz { path: PathBuf, reason: String },
+
+    #[error("dataset {path}: {reason}")]
+    Dataset { path: PathBuf, reason: String },
+
+    #[error("trajectory '{trajectory}', field '{field}': {reason}")]
+    Trajectory {
+        trajectory: String,
+        field: String,
+        reason: String,
+    },
+
+    #[error("invalid configuration: {0}")]
+    Config(String),
+
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint { path: PathBuf, reason: String },
+
+    #[error("training diverged: non-finite loss at epoch {epoch} (step {step})")]
+    NonFiniteLoss { epoch: usize, step: usize },
+
+    #[error("parameter '{0}' received no gradient; the graph is broken")]
+    MissingGradient(String),
+
+    #[error("input '{name}': expected length {expected}, got {got}")]
+    Length {
+        name: &'static str,
+        expected: usize,
+        got: usize,
+    },
+
+    #[error("input '{name}' contains a non-finite value at index {index}")]
+    NonFinite { name: &'static str, index: usize },
+}
+
+/// Result with the crate's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;
+
+pub(crate) fn config_err<T>(msg: impl Into<String>) -> Result<T> {
+    Err(Error::Config(msg.into()))
+}

@@ -1,0 +1,153 @@
+//! The Lagrangian layer (thesis section 3.3): a perceptron layer that also carries the
+//! Jacobian of its output with respect to q through the forward pass.
+use crate::activation::Activation;
+use crate::error::Result;
+use crate::params::{Initializer, Params};
+use candle_core::{Module, Tensor};
+
+/// A value and its Jacobian with respect to q: `value` is (batch, width) and
+/// `jac[b, k, j] = d value[b, j] / d q[b, k]` is (batch, n_dof, width).
+///
+/// The (batch, n_dof, width) layout makes each layer's Jacobian step one 2-D gemm.
+#[derive(Clone, Debug)]
+pub struct Jet {
+    pub value: Tensor,
+    pub jac: Tensor,
+}
+
+/// How a layer's weights are initialised (the public DeLaN code's scheme).
+#[derive(Clone, Copy, Debug)]
+pub struct LayerInit {
+    /// Xavier-normal gain.
+    pub gain: f64,
+    /// Constant initial bias; `None` for a layer without bias.
+    pub bias: Option<f64>,
+}
+
+/// Xavier gain of hidden layers and of the l_d, l_o heads in the public code: sqrt(2).
+pub const HIDDEN_GAIN: f64 = std::f64::consts::SQRT_2;
+/// Effective Xavier gain of scalar/linear output heads in the public code (0.125: the
+/// configured 0.1 is never read there).
+pub const OUTPUT_GAIN: f64 = 0.125;
+/// Constant bias of hidden layers and heads in the public code.
+pub const HIDDEN_BIAS: f64 = 1e-4;
+/// Constant bias of the diagonal head l_d in the public code.
+pub const DIAG_BIAS: f64 = 1e-3;
+
+/// `a = W h + b + shift`, output `(g(a), diag(g'(a)) W dh/dq)` (thesis eq. 3.11).
+///
+/// `shift` is a constant added before the activation (the public JAX code's
+/// `softplus(l_d + 2)`); it is zero everywhere else.
+#[derive(Clone, Debug)]
+pub struct LagrangianLayer {
+    weight: Tensor,
+    bias: Option<Tensor>,
+    activation: Activation,
+    shift: f64,
+    inputs: usize,
+    outputs: usize,
+}
+
+impl LagrangianLayer {
+    /// Creates `name.weight` (outputs, inputs) and `name.bias` (outputs) in `params`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        params: &mut Params,
+        init: &mut Initializer,
+        name: &str,
+        inputs: usize,
+        outputs: usize,
+        activation: Activation,
+        layer_init: LayerInit,
+        shift: f64,
+    ) -> Result<Self> {
+        let w = init.xavier_normal(outputs, inputs, layer_init.gain);
+        let weight = params.add(&format!("{name}.weight"), w, &[outputs, inputs])?;
+        let bias = layer_init
+            .bias
+            .map(|b| params.add(&format!("{name}.bias"), vec![b; outputs], &[outputs]))
+            .transpose()?;
+        Ok(Self {
+            weight,
+            bias,
+            activation,
+            shift,
+            inputs,
+            outputs,
+        })
+    }
+
+    /// Pre-activation a = h W^T + b + shift for a (batch, inputs) value.
+    fn pre_activation(&self, h: &Tensor) -> Result<Tensor> {
+        let mut a = h.matmul(&self.weight.t()?)?;
+        if let Some(b) = &self.bias {
+            a = a.broadcast_add(b)?;
+        }
+        Ok(if self.shift != 0.0 {
+            a.affine(1.0, self.shift)?
+        } else {
+            a
+        })
+    }
+
+    /// Propagates value and Jacobian: h' = g(a), J' = J W^T * g'(a) (per q direction).
+    pub fn forward_jet(&self, x: &Jet) -> Result<Jet> {
+        let a = self.pre_activation(&x.value)?;
+        let (h, d) = self.activation.eval(&a)?;
+        let (b, n, w_in) = x.jac.dims3()?;
+        let j = x
+            .jac
+            .reshape((b * n, w_in))?
+            .matmul(&self.weight.t()?)?
+            .reshape((b, n, self.outputs))?;
+        let jac = match d {
+            Some(d) => j.broadcast_mul(&d.unsqueeze(1)?)?,
+            None => j,
+        };
+        Ok(Jet { value: h, jac })
+    }
+
+    /// Weight matrix W, (outputs, inputs).
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// Bias b, (outputs), if the layer has one.
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+
+    /// The layer's activation g.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
+    /// The constant added before the activation.
+    pub fn shift(&self) -> f64 {
+        self.shift
+    }
+
+    /// Input width.
+    pub fn inputs(&self) -> usize {
+        self.inputs
+    }
+
+    /// Output width.
+    pub fn outputs(&self) -> usize {
+        self.outputs
+    }
+}
+
+impl Module for LagrangianLayer {
+    /// The plain perceptron path g(W h + b), for networks that need no Jacobian (the FF-NN).
+    fn forward(&self, h: &Tensor) -> candle_core::Result<Tensor> {
+        let a = self
+            .pre_activation(h)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let (g, _) = self
+            .activation
+            .eval(&a)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        Ok(g)
+    }
+}

@@ -1,0 +1,69 @@
+//! Small dense kernels on row-major slices, shared by the candle model's forward dynamics
+//! and the real-time predictor (no allocation).
+
+/// Cholesky factor of a symmetric positive definite `a` (n x n): a = l l^T, l lower
+/// triangular, written into `l`. Errors if `a` is not positive definite.
+pub fn cholesky(a: &[f64], l: &mut [f64], n: usize) -> Result<(), String> {
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= l[i * n + k] * l[j * n + k];
+            }
+            if i == j {
+                if !(s > 0.0) {
+                    return Err(format!(
+                        "mass matrix is not positive definite (pivot {i}: {s})"
+                    ));
+                }
+                l[i * n + i] = s.sqrt();
+            } else {
+                l[i * n + j] = s / l[j * n + j];
+            }
+        }
+        for j in i + 1..n {
+            l[i * n + j] = 0.0;
+        }
+    }
+    Ok(())
+}
+
+/// Solves l l^T x = b in place (`x` holds b on entry): forward then backward substitution.
+pub fn cholesky_solve(l: &[f64], x: &mut [f64], n: usize) {
+    for i in 0..n {
+        let mut s = x[i];
+        for k in 0..i {
+            s -= l[i * n + k] * x[k];
+        }
+        x[i] = s / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = x[i];
+        for k in i + 1..n {
+            s -= l[k * n + i] * x[k];
+        }
+        x[i] = s / l[i * n + i];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solves_spd_system() {
+        let a = [4.0, 2.0, 0.6, 2.0, 5.0, 1.0, 0.6, 1.0, 3.0];
+        let mut l = [0.0; 9];
+        cholesky(&a, &mut l, 3).unwrap();
+        let x_true = [0.3, -1.2, 2.0];
+        let mut x = [0.0; 3];
+        for i in 0..3 {
+            x[i] = (0..3).map(|j| a[i * 3 + j] * x_true[j]).sum();
+        }
+        cholesky_solve(&l, &mut x, 3);
+        for i in 0..3 {
+            assert!((x[i] - x_true[i]).abs() < 1e-14);
+        }
+        assert!(cholesky(&[1.0, 2.0, 2.0, 1.0], &mut [0.0; 4], 2).is_err());
+    }
+}

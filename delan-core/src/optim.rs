@@ -1,0 +1,126 @@
+//! Adam and its variants over named variables (candle-nn has AdamW only, with a non-zero
+//! default decay, and no AMSGrad).
+use crate::error::{config_err, Error, Result};
+use crate::params::Params;
+use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
+use serde::{Deserialize, Serialize};
+use std::str::FromStr;
+
+/// Which update rule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    /// Adam with coupled L2 decay: g <- g + lambda theta (thesis eq. 3.10, torch `Adam`).
+    Adam,
+    /// Adam with coupled L2 decay and AMSGrad's running max of v (the public PyTorch code).
+    Amsgrad,
+    /// Adam with decoupled decay: theta <- theta (1 - lr lambda) (the public JAX code).
+    Adamw,
+}
+
+impl FromStr for OptimizerKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "adam" => Ok(Self::Adam),
+            "amsgrad" => Ok(Self::Amsgrad),
+            "adamw" => Ok(Self::Adamw),
+            other => config_err(format!(
+                "unknown optimizer '{other}' (adam, amsgrad, adamw)"
+            )),
+        }
+    }
+}
+
+struct Slot {
+    name: String,
+    var: Var,
+    m: Tensor,
+    v: Tensor,
+    v_max: Option<Tensor>,
+}
+
+/// Adam state for every parameter, in name order.
+pub struct Optimizer {
+    kind: OptimizerKind,
+    lr: f64,
+    weight_decay: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    t: i32,
+    slots: Vec<Slot>,
+}
+
+impl Optimizer {
+    /// betas (0.9, 0.999), eps 1e-8, as torch and optax.
+    pub fn new(params: &Params, kind: OptimizerKind, lr: f64, weight_decay: f64) -> Result<Self> {
+        if !(lr.is_finite() && lr > 0.0) {
+            return config_err(format!("learning rate must be positive, got {lr}"));
+        }
+        if !(weight_decay.is_finite() && weight_decay >= 0.0) {
+            return config_err(format!("weight decay must be >= 0, got {weight_decay}"));
+        }
+        let slots = params
+            .vars()
+            .map(|(name, var)| {
+                let z = var.as_tensor().zeros_like()?;
+                Ok(Slot {
+                    name: name.to_string(),
+                    var: var.clone(),
+                    m: z.clone(),
+                    v: z.clone(),
+                    v_max: (kind == OptimizerKind::Amsgrad).then(|| z.clone()),
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            kind,
+            lr,
+            weight_decay,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            t: 0,
+            slots,
+        })
+    }
+
+    /// One update from `grads`; every parameter must have a gradient (candle leaves missing
+    /// ones silently absent, which would freeze a layer without a word).
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.t += 1;
+        let bc1 = 1.0 - self.beta1.powi(self.t);
+        let bc2 = 1.0 - self.beta2.powi(self.t);
+        let step_size = self.lr / bc1;
+        for s in &mut self.slots {
+            let theta = s.var.as_tensor();
+            let mut g = grads
+                .get(theta)
+                .ok_or_else(|| Error::MissingGradient(s.name.clone()))?
+                .clone();
+            let coupled = matches!(self.kind, OptimizerKind::Adam | OptimizerKind::Amsgrad);
+            if coupled && self.weight_decay != 0.0 {
+                g = (g + theta.affine(self.weight_decay, 0.0)?)?;
+            }
+            s.m = ((&s.m * self.beta1)? + (&g * (1.0 - self.beta1))?)?;
+            s.v = ((&s.v * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            let v_hat = match &mut s.v_max {
+                Some(vm) => {
+                    *vm = vm.maximum(&s.v)?;
+                    vm.clone()
+                }
+                None => s.v.clone(),
+            };
+            let denom = ((v_hat / bc2)?.sqrt()? + self.eps)?;
+            let mut next = theta.clone();
+            if self.kind == OptimizerKind::Adamw && self.weight_decay != 0.0 {
+                next = (next * (1.0 - self.lr * self.weight_decay))?;
+            }
+            next = (next - ((&s.m / denom)? * step_size)?)?;
+            s.var.set(&next)?;
+        }
+        Ok(())
+    }
+}

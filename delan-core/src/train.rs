@@ -1,0 +1,329 @@
+//! Minibatch training with Adam and L2 weight decay (thesis eq. 3.10), an optional
+//! power-conservation loss and optional early stopping on a validation set.
+use crate::dataset::Samples;
+use crate::error::{config_err, Error, Result};
+use crate::metrics::{evaluate, Metrics};
+use crate::model::{InverseDynamics, Model};
+use crate::optim::{Optimizer, OptimizerKind};
+use candle_core::{DType, Tensor};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::str::FromStr;
+use std::time::Instant;
+
+/// The per-sample torque loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LossKind {
+    /// mean_b sum_j (tau_hat - tau)^2 (the public PyTorch code).
+    Mse,
+    /// mean_b sum_j (tau_hat - tau)^2 / var_train(tau_j) (the public JAX code).
+    Normalized,
+}
+
+impl FromStr for LossKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "mse" => Ok(Self::Mse),
+            "normalized" | "normalised" => Ok(Self::Normalized),
+            other => config_err(format!("unknown loss '{other}' (mse, normalized)")),
+        }
+    }
+}
+
+/// Stop when the validation torque MSE has not improved for `patience` evaluations; the
+/// best weights are restored.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EarlyStopping {
+    /// Evaluate every this many epochs.
+    pub every: usize,
+    /// Evaluations without improvement before stopping.
+    pub patience: usize,
+}
+
+/// Training hyperparameters; defaults are the public PyTorch code's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub weight_decay: f64,
+    pub optimizer: OptimizerKind,
+    pub loss: LossKind,
+    /// Weight of the power loss mean_b (qd^T (tau_hat - tau))^2; 0 disables it.
+    pub power_weight: f64,
+    /// Drop the last partial batch of each epoch (the public code does).
+    pub drop_last: bool,
+    /// Seed of the per-epoch shuffle.
+    pub seed: u64,
+    pub early_stopping: Option<EarlyStopping>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 10_000,
+            batch_size: 512,
+            lr: 5e-4,
+            weight_decay: 1e-5,
+            optimizer: OptimizerKind::Amsgrad,
+            loss: LossKind::Mse,
+            power_weight: 0.0,
+            drop_last: true,
+            seed: 0,
+            early_stopping: None,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Rejects values out of range before any work is done.
+    pub fn validate(&self) -> Result<()> {
+        if self.epochs == 0 {
+            return config_err("epochs must be at least 1");
+        }
+        if self.batch_size == 0 {
+            return config_err("batch size must be at least 1");
+        }
+        if !(self.power_weight.is_finite() && self.power_weight >= 0.0) {
+            return config_err(format!(
+                "power weight must be >= 0, got {}",
+                self.power_weight
+            ));
+        }
+        if let Some(es) = self.early_stopping {
+            if es.every == 0 || es.patience == 0 {
+                return config_err("early stopping needs every >= 1 and patience >= 1");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Progress of one epoch, handed to the caller's callback.
+#[derive(Clone, Debug)]
+pub struct EpochInfo {
+    pub epoch: usize,
+    pub epochs: usize,
+    pub loss: f64,
+    pub validation_mse: Option<f64>,
+}
+
+/// What training did.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainReport {
+    /// Mean training loss of each epoch.
+    pub loss_history: Vec<f64>,
+    /// (epoch, validation torque MSE) at each evaluation.
+    pub validation_history: Vec<(usize, f64)>,
+    pub epochs: usize,
+    pub steps: usize,
+    /// Epoch whose weights the model holds (the best one under early stopping).
+    pub best_epoch: usize,
+    pub train_seconds: f64,
+    /// Training samples times epochs over wall time.
+    pub samples_per_second: f64,
+    /// Per-joint torque variance of the training set (the normalised loss's scale).
+    pub tau_variance: Vec<f64>,
+    pub validation: Option<Metrics>,
+}
+
+/// Host-side minibatch assembly: one reusable buffer per input, no gather op in the graph.
+struct Batcher {
+    n: usize,
+    data: [Vec<f64>; 4],
+    scratch: [Vec<f64>; 4],
+}
+
+impl Batcher {
+    fn new(s: &Samples) -> Self {
+        Self {
+            n: s.n_dof,
+            data: [s.q.clone(), s.qd.clone(), s.qdd.clone(), s.tau.clone()],
+            scratch: Default::default(),
+        }
+    }
+
+    fn batch(&mut self, idx: &[usize], dtype: DType) -> Result<[Tensor; 4]> {
+        let n = self.n;
+        let mut out = Vec::with_capacity(4);
+        for (src, dst) in self.data.iter().zip(self.scratch.iter_mut()) {
+            dst.clear();
+            for &i in idx {
+                dst.extend_from_slice(&src[i * n..(i + 1) * n]);
+            }
+            let t = Tensor::from_slice(dst.as_slice(), (idx.len(), n), &candle_core::Device::Cpu)?;
+            out.push(if dtype == DType::F64 {
+                t
+            } else {
+                t.to_dtype(dtype)?
+            });
+        }
+        Ok(out.try_into().expect("four tensors"))
+    }
+}
+
+/// The training loss of one batch.
+pub fn batch_loss(
+    model: &dyn InverseDynamics,
+    q: &Tensor,
+    qd: &Tensor,
+    qdd: &Tensor,
+    tau: &Tensor,
+    loss: LossKind,
+    inv_var: &Tensor,
+    power_weight: f64,
+) -> Result<Tensor> {
+    let err = (model.inverse(q, qd, qdd)? - tau)?;
+    let sq = err.sqr()?;
+    let sq = match loss {
+        LossKind::Mse => sq,
+        LossKind::Normalized => sq.broadcast_mul(inv_var)?,
+    };
+    let mut l = sq.sum(1)?.mean(0)?;
+    if power_weight > 0.0 {
+        let p = (err * qd)?.sum(1)?.sqr()?.mean(0)?;
+        l = (l + (p * power_weight)?)?;
+    }
+    Ok(l)
+}
+
+/// Trains `model` in place on `train`; `validation` enables early stopping when configured
+/// and is reported at the end. `on_epoch` sees every epoch (for progress bars).
+///
+/// A non-finite loss stops training with [`Error::NonFiniteLoss`] naming the epoch.
+pub fn train(
+    model: &Model,
+    train: &Samples,
+    validation: Option<&Samples>,
+    cfg: &TrainConfig,
+    on_epoch: &mut dyn FnMut(&EpochInfo),
+) -> Result<TrainReport> {
+    cfg.validate()?;
+    if train.n_dof != model.n_dof() {
+        return config_err(format!(
+            "training data has {} joints, the model {}",
+            train.n_dof,
+            model.n_dof()
+        ));
+    }
+    let len = train.len();
+    let batch = cfg.batch_size.min(len);
+    if cfg.early_stopping.is_some() && validation.is_none() {
+        return config_err("early stopping needs a validation set");
+    }
+    let params = model.params();
+    let dtype = params.dtype();
+    let tau_variance = train.tau_variance();
+    if cfg.loss == LossKind::Normalized && tau_variance.iter().any(|v| !(*v > 0.0)) {
+        return config_err("normalised loss: a joint's training torque has zero variance");
+    }
+    let inv_var: Vec<f64> = tau_variance.iter().map(|v| 1.0 / v).collect();
+    let inv_var = Tensor::from_vec(inv_var, (1, train.n_dof), params.device())?.to_dtype(dtype)?;
+    let mut opt = Optimizer::new(params, cfg.optimizer, cfg.lr, cfg.weight_decay)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut batcher = Batcher::new(train);
+    let mut order: Vec<usize> = (0..len).collect();
+
+    let mut report = TrainReport {
+        loss_history: Vec::with_capacity(cfg.epochs),
+        validation_history: Vec::new(),
+        epochs: 0,
+        steps: 0,
+        best_epoch: 0,
+        train_seconds: 0.0,
+        samples_per_second: 0.0,
+        tau_variance,
+        validation: None,
+    };
+    let mut best: Option<(f64, std::collections::BTreeMap<String, Tensor>)> = None;
+    let mut since_best = 0;
+    let start = Instant::now();
+    for epoch in 1..=cfg.epochs {
+        order.shuffle(&mut rng);
+        let mut sum = 0.0;
+        let mut count = 0;
+        for chunk in order.chunks(batch) {
+            if cfg.drop_last && chunk.len() < batch {
+                break;
+            }
+            let [q, qd, qdd, tau] = batcher.batch(chunk, dtype)?;
+            let loss = batch_loss(
+                model.as_dyn(),
+                &q,
+                &qd,
+                &qdd,
+                &tau,
+                cfg.loss,
+                &inv_var,
+                cfg.power_weight,
+            )?;
+            let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+            if !value.is_finite() {
+                return Err(Error::NonFiniteLoss {
+                    epoch,
+                    step: report.steps + 1,
+                });
+            }
+            let grads = loss.backward()?;
+            opt.step(&grads)?;
+            report.steps += 1;
+            sum += value;
+            count += 1;
+        }
+        let epoch_loss = sum / count.max(1) as f64;
+        report.loss_history.push(epoch_loss);
+        report.epochs = epoch;
+        report.best_epoch = epoch;
+        let mut validation_mse = None;
+        if let (Some(es), Some(val)) = (cfg.early_stopping, validation) {
+            if epoch % es.every == 0 || epoch == cfg.epochs {
+                let m = evaluate(model.as_dyn(), val)?.torque_mse;
+                validation_mse = Some(m);
+                report.validation_history.push((epoch, m));
+                if best.as_ref().is_none_or(|(b, _)| m < *b) {
+                    best = Some((m, params.snapshot()?));
+                    since_best = 0;
+                } else {
+                    since_best += 1;
+                }
+            }
+        }
+        on_epoch(&EpochInfo {
+            epoch,
+            epochs: cfg.epochs,
+            loss: epoch_loss,
+            validation_mse,
+        });
+        if cfg
+            .early_stopping
+            .is_some_and(|es| since_best >= es.patience)
+        {
+            break;
+        }
+    }
+    report.train_seconds = start.elapsed().as_secs_f64();
+    report.samples_per_second =
+        (len * report.epochs) as f64 / report.train_seconds.max(f64::MIN_POSITIVE);
+    if let Some((_, weights)) = best {
+        params.load(&weights).map_err(Error::Config)?;
+        report.best_epoch = report
+            .validation_history
+            .iter()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or(report.epochs, |e| e.0);
+    }
+    if !params.all_finite()? {
+        return Err(Error::NonFiniteLoss {
+            epoch: report.epochs,
+            step: report.steps,
+        });
+    }
+    if let Some(val) = validation {
+        report.validation = Some(evaluate(model.as_dyn(), val)?);
+    }
+    Ok(report)
+}
