@@ -26,6 +26,7 @@ pub mod model;
 pub mod robots;
 pub mod simulator;
 pub mod spatial;
+mod trig;
 pub mod urdf;
 
 pub use algorithms::aba::aba;
@@ -39,7 +40,7 @@ pub use algorithms::rnea::{coriolis, nonlinear_effects, rnea};
 pub use data::Data;
 pub use error::{Error, Result};
 pub use friction::Friction;
-pub use model::{Axis, Frame, Joint, JointKind, Model};
+pub use model::{Frame, Joint, JointKind, Model};
 pub use simulator::{Integrator, Sample, SensorNoise, Simulator, SimulatorConfig};
 pub use spatial::{Force, Inertia, Motion, Se3};
 pub use urdf::{model_from_file, model_from_str, UrdfOptions};

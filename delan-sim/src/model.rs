@@ -5,88 +5,13 @@
 //! fixed base (the "universe") as body 0, so a parent always comes before its children and one
 //! forward sweep / one backward sweep over `1..=nv` is a tree traversal. Joint `k` (and the
 //! coordinate `q[k]`) moves body `k + 1`.
-use crate::spatial::{ArticulatedInertia, Force, Inertia, Mat3, Motion, Se3, Vec3};
-
-/// A joint axis in the joint frame. The coordinate axes get their own variants because a
-/// rotation about them costs a third of a general one and the motion subspace is a single
-/// component.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Axis {
-    /// `+x`.
-    X,
-    /// `+y`.
-    Y,
-    /// `+z`.
-    Z,
-    /// Any other unit vector.
-    Other(Vec3),
-}
-
-impl Axis {
-    /// Classifies a unit vector.
-    pub fn from_unit(a: Vec3) -> Axis {
-        if a == Vec3::x() {
-            Axis::X
-        } else if a == Vec3::y() {
-            Axis::Y
-        } else if a == Vec3::z() {
-            Axis::Z
-        } else {
-            Axis::Other(a)
-        }
-    }
-
-    /// The unit vector.
-    #[inline(always)]
-    pub fn vector(&self) -> Vec3 {
-        match self {
-            Axis::X => Vec3::x(),
-            Axis::Y => Vec3::y(),
-            Axis::Z => Vec3::z(),
-            Axis::Other(a) => *a,
-        }
-    }
-
-    /// `a . x`.
-    #[inline(always)]
-    pub fn dot(&self, x: &Vec3) -> f64 {
-        match self {
-            Axis::X => x.x,
-            Axis::Y => x.y,
-            Axis::Z => x.z,
-            Axis::Other(a) => a.dot(x),
-        }
-    }
-
-    /// `R Rot(a, theta)` given `(sin theta, cos theta)`; Rodrigues' formula
-    /// `Rot = c I + s [a]_x + (1 - c) a a^T` for a general axis.
-    #[inline(always)]
-    pub fn rotate(&self, r: &Mat3, s: f64, c: f64) -> Mat3 {
-        let c0 = r.column(0).into_owned();
-        let c1 = r.column(1).into_owned();
-        let c2 = r.column(2).into_owned();
-        match self {
-            Axis::X => Mat3::from_columns(&[c0, c1 * c + c2 * s, c2 * c - c1 * s]),
-            Axis::Y => Mat3::from_columns(&[c0 * c - c2 * s, c1, c0 * s + c2 * c]),
-            Axis::Z => Mat3::from_columns(&[c0 * c + c1 * s, c1 * c - c0 * s, c2]),
-            Axis::Other(a) => {
-                let t = 1.0 - c;
-                let rot = Mat3::new(
-                    c + t * a.x * a.x,
-                    t * a.x * a.y - s * a.z,
-                    t * a.x * a.z + s * a.y,
-                    t * a.x * a.y + s * a.z,
-                    c + t * a.y * a.y,
-                    t * a.y * a.z - s * a.x,
-                    t * a.x * a.z - s * a.y,
-                    t * a.y * a.z + s * a.x,
-                    c + t * a.z * a.z,
-                );
-                r * rot
-            }
-        }
-    }
-}
+//!
+//! Body frames are the URDF child-link frames turned (about their origin, once, when the
+//! model is built) so that the joint axis is the local `+z`. Every revolute joint is then a
+//! rotation about `z` and every prismatic one a translation along `z`: the motion subspace is a
+//! single coordinate, and each algorithm reads or writes one component where a general axis
+//! would cost a 3-vector product. Named [`Frame`]s carry the URDF link frames unchanged.
+use crate::spatial::{ArticulatedInertia, Force, Inertia, Motion, Se3, Vec3};
 
 /// The kind of a 1-dof joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -108,12 +33,14 @@ pub struct Joint {
     pub link: String,
     /// Revolute, continuous or prismatic.
     pub kind: JointKind,
-    /// Unit axis in the joint frame.
-    pub axis: Axis,
+    /// Unit joint axis as the URDF gives it, in the URDF joint frame (the body frame used by
+    /// the algorithms has it as `+z`).
+    pub axis: Vec3,
     /// Body index of the parent (0 is the fixed base).
     pub parent: usize,
-    /// Placement of the joint frame in the parent body frame at `q = 0` (URDF origin, composed
-    /// with any fixed joints merged in between).
+    /// Placement of this joint's body frame in the parent body frame at `q = 0` (URDF origin,
+    /// composed with any fixed joints merged in between and with the turns that put the joint
+    /// axes on `z`).
     pub placement: Se3,
     /// Lower position limit (`-inf` for continuous joints).
     pub lower: f64,
@@ -137,28 +64,31 @@ impl Joint {
     }
 
     /// `parentMchild(q) = placement * X_J(q)`, with `X_J` the rotation about (or translation
-    /// along) the axis by `q`.
+    /// along) the local `z` axis by `q`.
     #[inline(always)]
     pub fn transform(&self, q: f64) -> Se3 {
+        let r = &self.placement.rotation;
+        let c2 = Vec3::new(r[(0, 2)], r[(1, 2)], r[(2, 2)]);
         if self.is_rotational() {
-            let (s, c) = q.sin_cos();
+            let (s, c) = crate::trig::sin_cos(q);
+            let c0 = Vec3::new(r[(0, 0)], r[(1, 0)], r[(2, 0)]);
+            let c1 = Vec3::new(r[(0, 1)], r[(1, 1)], r[(2, 1)]);
             Se3 {
-                rotation: self.axis.rotate(&self.placement.rotation, s, c),
+                rotation: nalgebra::Matrix3::from_columns(&[c0 * c + c1 * s, c1 * c - c0 * s, c2]),
                 translation: self.placement.translation,
             }
         } else {
-            let d = crate::spatial::r_mul(&self.placement.rotation, &self.axis.vector());
             Se3 {
-                rotation: self.placement.rotation,
-                translation: self.placement.translation + d * q,
+                rotation: *r,
+                translation: self.placement.translation + c2 * q,
             }
         }
     }
 
-    /// The joint motion `S qd`: `(0, a qd)` for rotation, `(a qd, 0)` for translation.
+    /// The joint motion `S qd`: `(0, e_z qd)` for rotation, `(e_z qd, 0)` for translation.
     #[inline(always)]
     pub fn motion(&self, qd: f64) -> Motion {
-        let a = self.axis.vector() * qd;
+        let a = Vec3::new(0.0, 0.0, qd);
         if self.is_rotational() {
             Motion {
                 linear: Vec3::zeros(),
@@ -172,46 +102,78 @@ impl Joint {
         }
     }
 
+    /// `v + S qd` (one component changes).
+    #[inline(always)]
+    pub(crate) fn add_motion(&self, v: &Motion, qd: f64) -> Motion {
+        let mut out = *v;
+        if self.is_rotational() {
+            out.angular.z += qd;
+        } else {
+            out.linear.z += qd;
+        }
+        out
+    }
+
     /// `S^T f`: the generalised force of a spatial force on this joint.
     #[inline(always)]
     pub fn project(&self, f: &Force) -> f64 {
         if self.is_rotational() {
-            self.axis.dot(&f.angular)
+            f.angular.z
         } else {
-            self.axis.dot(&f.linear)
+            f.linear.z
         }
     }
 
-    /// `v × (S qd)`.
+    /// `v × (S qd)`: for rotation `(v × e_z, w × e_z) qd`, for translation `(w × e_z qd, 0)`.
     #[inline(always)]
     pub(crate) fn cross(&self, v: &Motion, qd: f64) -> Motion {
-        let a = self.axis.vector();
+        let ez_cross = |x: &Vec3| Vec3::new(x.y * qd, -x.x * qd, 0.0);
         if self.is_rotational() {
-            v.cross_angular(&a, qd)
+            Motion {
+                linear: ez_cross(&v.linear),
+                angular: ez_cross(&v.angular),
+            }
         } else {
-            v.cross_linear(&a, qd)
+            Motion {
+                linear: ez_cross(&v.angular),
+                angular: Vec3::zeros(),
+            }
         }
     }
 
-    /// `Y S` for a rigid-body inertia.
+    /// `Y S` for a rigid-body inertia: `(e_z × h, I_O e_z)` for rotation, `(m e_z, h × e_z)`
+    /// for translation.
     #[inline(always)]
     pub(crate) fn inertia_s(&self, y: &Inertia) -> Force {
-        let a = self.axis.vector();
+        let h = &y.first_moment;
         if self.is_rotational() {
-            y.mul_angular(&a)
+            let i = &y.rotational;
+            Force {
+                linear: Vec3::new(-h.y, h.x, 0.0),
+                angular: Vec3::new(i[(0, 2)], i[(1, 2)], i[(2, 2)]),
+            }
         } else {
-            y.mul_linear(&a)
+            Force {
+                linear: Vec3::new(0.0, 0.0, y.mass),
+                angular: Vec3::new(h.y, -h.x, 0.0),
+            }
         }
     }
 
-    /// `Y S` for an articulated-body inertia.
+    /// `Y S` for an articulated-body inertia: the third column of the angular (rotation) or
+    /// linear (translation) half of `Y`.
     #[inline(always)]
     pub(crate) fn articulated_s(&self, y: &ArticulatedInertia) -> Force {
-        let a = self.axis.vector();
         if self.is_rotational() {
-            y.mul_angular(&a)
+            Force {
+                linear: Vec3::new(y.b[(0, 2)], y.b[(1, 2)], y.b[(2, 2)]),
+                angular: Vec3::new(y.c[(0, 2)], y.c[(1, 2)], y.c[(2, 2)]),
+            }
         } else {
-            y.mul_linear(&a)
+            Force {
+                linear: Vec3::new(y.a[(0, 2)], y.a[(1, 2)], y.a[(2, 2)]),
+                angular: Vec3::new(y.b[(2, 0)], y.b[(2, 1)], y.b[(2, 2)]),
+            }
         }
     }
 }

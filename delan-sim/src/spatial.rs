@@ -40,6 +40,22 @@ fn cross(a: &Vec3, b: &Vec3) -> Vec3 {
     )
 }
 
+/// `A B` for 3x3 matrices, written out (nalgebra's generic product does not fully unroll).
+#[inline(always)]
+pub(crate) fn mat3_mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    let a = a.as_slice();
+    let b = b.as_slice();
+    // Column-major: element (i, j) is at [i + 3 j].
+    let mut out = [0.0; 9];
+    for j in 0..3 {
+        let (b0, b1, b2) = (b[3 * j], b[3 * j + 1], b[3 * j + 2]);
+        for i in 0..3 {
+            out[i + 3 * j] = a[i] * b0 + a[i + 3] * b1 + a[i + 6] * b2;
+        }
+    }
+    Mat3::from_column_slice(&out)
+}
+
 /// `[x]_x`, the matrix with `[x]_x y = x × y`.
 #[inline(always)]
 pub fn skew(x: &Vec3) -> Mat3 {
@@ -49,7 +65,7 @@ pub fn skew(x: &Vec3) -> Mat3 {
 /// `R M R^T` for symmetric `M`, computing only the upper triangle.
 #[inline(always)]
 fn rotate_sym(r: &Mat3, m: &Mat3) -> Mat3 {
-    let rm = r * m;
+    let rm = mat3_mul(r, m);
     let mut out = Mat3::zeros();
     for i in 0..3 {
         for j in i..3 {
@@ -106,7 +122,7 @@ impl Se3 {
     #[inline(always)]
     pub fn compose(&self, other: &Se3) -> Se3 {
         Se3 {
-            rotation: self.rotation * other.rotation,
+            rotation: mat3_mul(&self.rotation, &other.rotation),
             translation: r_mul(&self.rotation, &other.translation) + self.translation,
         }
     }
@@ -164,21 +180,26 @@ impl Se3 {
     /// `I_a = R I R^T - ([R h]_x [p]_x + [p]_x [R h]_x) - m [p]_x^2`.
     #[inline(always)]
     pub fn act_inertia(&self, y: &Inertia) -> Inertia {
-        let rh = r_mul(&self.rotation, &y.first_moment);
+        let r = &self.rotation;
+        let rh = r_mul(r, &y.first_moment);
         let p = &self.translation;
-        let ri = rotate_sym(&self.rotation, &y.rotational);
-        // -([a]x[p]x + [p]x[a]x) - m [p]x^2, using [a]x[b]x = b a^T - (a.b) I.
-        let ap = rh.dot(p);
-        let pp = p.dot(p);
         let m = y.mass;
-        let mut rot = ri;
+        // With u = R h + m/2 p the shift -([Rh]x[p]x + [p]x[Rh]x) - m [p]x^2 is
+        // -(p u^T + u p^T) + 2 (p . u) I; only the upper triangle is computed.
+        let u = rh + p * (0.5 * m);
+        let d = 2.0 * p.dot(&u);
+        let ri = mat3_mul(r, &y.rotational);
+        let mut rot = Mat3::zeros();
         for i in 0..3 {
-            for j in 0..3 {
-                let mut s = -(p[i] * rh[j] + rh[i] * p[j]) - m * p[i] * p[j];
+            for j in i..3 {
+                let mut v =
+                    ri[(i, 0)] * r[(j, 0)] + ri[(i, 1)] * r[(j, 1)] + ri[(i, 2)] * r[(j, 2)]
+                        - (p[i] * u[j] + u[i] * p[j]);
                 if i == j {
-                    s += 2.0 * ap + m * pp;
+                    v += d;
                 }
-                rot[(i, j)] += s;
+                rot[(i, j)] = v;
+                rot[(j, i)] = v;
             }
         }
         Inertia {
@@ -195,7 +216,7 @@ impl Se3 {
     pub fn act_articulated(&self, y: &ArticulatedInertia) -> ArticulatedInertia {
         let r = &self.rotation;
         let a = rotate_sym(r, &y.a);
-        let b = r * y.b * r.transpose();
+        let b = mat3_mul(&mat3_mul(r, &y.b), &r.transpose());
         let c = rotate_sym(r, &y.c);
         let pm = skew(&self.translation);
         let b2 = b - a * pm;
@@ -255,24 +276,6 @@ impl Motion {
         Force {
             linear: cross(&self.angular, &f.linear),
             angular: cross(&self.angular, &f.angular) + cross(&self.linear, &f.linear),
-        }
-    }
-
-    /// `v × (0, a) s`: the cross product with a pure rotation of rate `s` about unit axis `a`.
-    #[inline(always)]
-    pub(crate) fn cross_angular(&self, a: &Vec3, s: f64) -> Motion {
-        Motion {
-            linear: cross(&self.linear, a) * s,
-            angular: cross(&self.angular, a) * s,
-        }
-    }
-
-    /// `v × (a, 0) s`: the cross product with a pure translation of rate `s` along `a`.
-    #[inline(always)]
-    pub(crate) fn cross_linear(&self, a: &Vec3, s: f64) -> Motion {
-        Motion {
-            linear: cross(&self.angular, a) * s,
-            angular: Vec3::zeros(),
         }
     }
 
@@ -409,24 +412,6 @@ impl Inertia {
         }
     }
 
-    /// `Y (0, a)`: the momentum of a unit rotation about axis `a`: `(a × h, I_O a)`.
-    #[inline(always)]
-    pub(crate) fn mul_angular(&self, a: &Vec3) -> Force {
-        Force {
-            linear: cross(a, &self.first_moment),
-            angular: r_mul(&self.rotational, a),
-        }
-    }
-
-    /// `Y (a, 0)`: the momentum of a unit translation along `a`: `(m a, h × a)`.
-    #[inline(always)]
-    pub(crate) fn mul_linear(&self, a: &Vec3) -> Force {
-        Force {
-            linear: a * self.mass,
-            angular: cross(&self.first_moment, a),
-        }
-    }
-
     /// Sum of two inertias expressed in the same frame.
     #[inline(always)]
     pub fn add(&self, o: &Inertia) -> Inertia {
@@ -482,24 +467,6 @@ impl ArticulatedInertia {
         Force {
             linear: r_mul(&self.a, &m.linear) + r_mul(&self.b, &m.angular),
             angular: rt_mul(&self.b, &m.linear) + r_mul(&self.c, &m.angular),
-        }
-    }
-
-    /// `Y (0, a)`.
-    #[inline(always)]
-    pub(crate) fn mul_angular(&self, a: &Vec3) -> Force {
-        Force {
-            linear: r_mul(&self.b, a),
-            angular: r_mul(&self.c, a),
-        }
-    }
-
-    /// `Y (a, 0)`.
-    #[inline(always)]
-    pub(crate) fn mul_linear(&self, a: &Vec3) -> Force {
-        Force {
-            linear: r_mul(&self.a, a),
-            angular: rt_mul(&self.b, a),
         }
     }
 

@@ -6,10 +6,10 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use nalgebra::SymmetricEigen;
+use nalgebra::{Rotation3, SymmetricEigen, Unit};
 
 use crate::error::{Error, Result};
-use crate::model::{Axis, Frame, Joint, JointKind, Model};
+use crate::model::{Frame, Joint, JointKind, Model};
 use crate::spatial::{Inertia, Mat3, Se3, Vec3};
 
 /// Standard gravity along `-z`, the default of every model.
@@ -370,15 +370,18 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
                             reason: "joint axis is zero".to_string(),
                         });
                     }
-                    Axis::from_unit(a / norm)
+                    a / norm
                 } else {
-                    Axis::X
+                    Vec3::x()
                 };
                 match (kind, locked.get(&ji)) {
                     (None, _) => (visit.parent_body, origin),
                     (Some(kind), Some(&pos)) => {
-                        let j = make_joint(uj, kind, axis, visit.parent_body, origin)?;
-                        (visit.parent_body, j.transform(pos))
+                        make_joint(uj, kind, axis, visit.parent_body, origin)?;
+                        (
+                            visit.parent_body,
+                            origin.compose(&axis_motion(kind, &axis, pos)),
+                        )
                     }
                     (Some(kind), None) => {
                         let j = make_joint(uj, kind, axis, visit.parent_body, origin)?;
@@ -420,6 +423,7 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
             });
         }
     }
+    align_axes_with_z(&mut joints, &mut inertias, &mut frames);
     Ok(Model {
         name: robot.name.clone(),
         base_link: robot.links[base].name.clone(),
@@ -430,10 +434,57 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
     })
 }
 
+/// The joint displacement by `q` about / along a unit axis: `(Rot(a, q), 0)` or `(I, a q)`.
+fn axis_motion(kind: JointKind, axis: &Vec3, q: f64) -> Se3 {
+    match kind {
+        JointKind::Prismatic => Se3::new(Mat3::identity(), axis * q),
+        _ => Se3::new(
+            *Rotation3::from_axis_angle(&Unit::new_unchecked(*axis), q).matrix(),
+            Vec3::zeros(),
+        ),
+    }
+}
+
+/// A rotation taking `+z` to the unit vector `a` (the identity when `a` is `+z`).
+fn z_to(a: &Vec3) -> Mat3 {
+    if *a == Vec3::z() {
+        Mat3::identity()
+    } else if *a == -Vec3::z() {
+        Mat3::from_diagonal(&Vec3::new(1.0, -1.0, -1.0))
+    } else {
+        match Rotation3::rotation_between(&Vec3::z(), a) {
+            Some(r) => *r.matrix(),
+            None => Mat3::from_diagonal(&Vec3::new(1.0, -1.0, -1.0)),
+        }
+    }
+}
+
+/// Turns every body frame about its origin so its joint axis becomes `+z`: joint placements
+/// become `R_parent^T placement R_a`, body inertias `R_a^T Y R_a`, and frame placements on the
+/// body `R_a^T placement`. Nothing physical changes; the algorithms then only ever rotate
+/// about (or slide along) `z`.
+fn align_axes_with_z(joints: &mut [Joint], inertias: &mut [Inertia], frames: &mut [Frame]) {
+    let mut turn = vec![Mat3::identity(); joints.len() + 1];
+    for (k, j) in joints.iter().enumerate() {
+        turn[k + 1] = z_to(&j.axis);
+    }
+    for (k, j) in joints.iter_mut().enumerate() {
+        let back = Se3::new(turn[j.parent].transpose(), Vec3::zeros());
+        let to = Se3::new(turn[k + 1], Vec3::zeros());
+        j.placement = back.compose(&j.placement).compose(&to);
+    }
+    for (i, y) in inertias.iter_mut().enumerate() {
+        *y = Se3::new(turn[i].transpose(), Vec3::zeros()).act_inertia(y);
+    }
+    for f in frames.iter_mut() {
+        f.placement = Se3::new(turn[f.body].transpose(), Vec3::zeros()).compose(&f.placement);
+    }
+}
+
 fn make_joint(
     uj: &urdf_rs::Joint,
     kind: JointKind,
-    axis: Axis,
+    axis: Vec3,
     parent: usize,
     placement: Se3,
 ) -> Result<Joint> {

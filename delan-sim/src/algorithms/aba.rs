@@ -36,7 +36,7 @@ pub fn aba<'d>(
         let x = j.transform(q[k]);
         data.li_m_i[i] = x;
         let vp = data.v[j.parent];
-        let v = x.act_inv_motion(&vp).add(&j.motion(qd[k]));
+        let v = j.add_motion(&x.act_inv_motion(&vp), qd[k]);
         data.v[i] = v;
         data.c[i] = j.cross(&v, qd[k]);
         let y = &model.inertias[i];
@@ -76,7 +76,7 @@ pub fn aba<'d>(
         let qdd =
             (data.u_tau[i] - (u.linear.dot(&a.linear) + u.angular.dot(&a.angular))) * data.d_inv[i];
         data.ddq[k] = qdd;
-        data.a[i] = a.add(&j.motion(qdd));
+        data.a[i] = j.add_motion(&a, qdd);
     }
     &data.ddq
 }

@@ -31,7 +31,7 @@ pub fn forward_kinematics_velocity(model: &Model, data: &mut Data, q: &[f64], qd
     for (k, j) in model.joints.iter().enumerate() {
         let i = k + 1;
         let vp = data.v[j.parent];
-        data.v[i] = data.li_m_i[i].act_inv_motion(&vp).add(&j.motion(qd[k]));
+        data.v[i] = j.add_motion(&data.li_m_i[i].act_inv_motion(&vp), qd[k]);
     }
 }
 

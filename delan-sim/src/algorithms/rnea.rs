@@ -46,10 +46,10 @@ fn sweep(
         data.li_m_i[i] = x;
         let vp = data.v[p];
         let ap = data.a[p];
-        let v = x.act_inv_motion(&vp).add(&j.motion(qd[k]));
+        let v = j.add_motion(&x.act_inv_motion(&vp), qd[k]);
         let mut a = x.act_inv_motion(&ap).add(&j.cross(&v, qd[k]));
         if let Some(qdd) = qdd {
-            a = a.add(&j.motion(qdd[k]));
+            a = j.add_motion(&a, qdd[k]);
         }
         let y = &model.inertias[i];
         // f_i = I_i a_i + v_i x* I_i v_i
