@@ -38,8 +38,7 @@ impl Activation {
                 } else {
                     a.affine(beta, 0.0)?
                 };
-                // Stable form: max(x, 0) + log(1 + exp(-|x|)).
-                let sp = (ba.relu()? + (ba.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
+                let sp = crate::ops::softplus(&ba)?;
                 let sp = if beta == 1.0 {
                     sp
                 } else {

@@ -25,20 +25,22 @@ impl Features {
         }
     }
 
-    /// The feature jet for a (batch, n_dof) q; the Jacobian is (batch, n_dof, width).
+    /// The feature jet for a (batch, n_dof) q; the Jacobian is (n_dof, batch, width).
     pub fn jet(&self, q: &Tensor) -> Result<Jet> {
         let (b, n) = q.dims2()?;
-        let eye = Tensor::eye(n, q.dtype(), &Device::Cpu)?.unsqueeze(0)?;
+        // eye[k, 0, j] = delta_kj, broadcast over the batch.
+        let eye = Tensor::eye(n, q.dtype(), &Device::Cpu)?.unsqueeze(1)?;
         Ok(match self {
             Features::Raw => Jet {
                 value: q.clone(),
-                jac: eye.broadcast_as((b, n, n))?.contiguous()?,
+                jac: eye.broadcast_as((n, b, n))?.contiguous()?,
             },
             Features::Trig => {
                 let (c, s) = (q.cos()?, q.sin()?);
                 let value = Tensor::cat(&[&c, &s], 1)?;
-                let dcos = s.neg()?.unsqueeze(2)?.broadcast_mul(&eye)?;
-                let dsin = c.unsqueeze(2)?.broadcast_mul(&eye)?;
+                // d cos q_j / d q_k = -sin q_k delta_kj; q^T is (n, b) so [k, b] = q[b, k].
+                let dcos = s.neg()?.t()?.unsqueeze(2)?.broadcast_mul(&eye)?;
+                let dsin = c.t()?.unsqueeze(2)?.broadcast_mul(&eye)?;
                 Jet {
                     value,
                     jac: Tensor::cat(&[&dcos, &dsin], 2)?,

@@ -6,9 +6,11 @@ use crate::params::{Initializer, Params};
 use candle_core::{Module, Tensor};
 
 /// A value and its Jacobian with respect to q: `value` is (batch, width) and
-/// `jac[b, k, j] = d value[b, j] / d q[b, k]` is (batch, n_dof, width).
+/// `jac[k, b, j] = d value[b, j] / d q[b, k]` is (n_dof, batch, width).
 ///
-/// The (batch, n_dof, width) layout makes each layer's Jacobian step one 2-D gemm.
+/// Direction-major layout: each layer's Jacobian step is one 2-D gemm over n_dof * batch
+/// rows, and g'(a) multiplies each direction's (batch, width) block elementwise, so autograd
+/// never has to reduce over a broadcast middle dimension (candle's slow reduction path).
 #[derive(Clone, Debug)]
 pub struct Jet {
     pub value: Tensor,
@@ -94,16 +96,20 @@ impl LagrangianLayer {
     pub fn forward_jet(&self, x: &Jet) -> Result<Jet> {
         let a = self.pre_activation(&x.value)?;
         let (h, d) = self.activation.eval(&a)?;
-        let (b, n, w_in) = x.jac.dims3()?;
-        let j = x
-            .jac
-            .reshape((b * n, w_in))?
-            .matmul(&self.weight.t()?)?
-            .reshape((b, n, self.outputs))?;
+        let (n, b, w_in) = x.jac.dims3()?;
+        let j = x.jac.reshape((n * b, w_in))?.matmul(&self.weight.t()?)?;
         let jac = match d {
-            Some(d) => j.broadcast_mul(&d.unsqueeze(1)?)?,
+            Some(d) => {
+                let d = if n == 1 {
+                    d
+                } else {
+                    Tensor::cat(&vec![&d; n], 0)?
+                };
+                (j * d)?
+            }
             None => j,
-        };
+        }
+        .reshape((n, b, self.outputs))?;
         Ok(Jet { value: h, jac })
     }
 

@@ -14,6 +14,7 @@ pub mod layer;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
+pub mod ops;
 pub mod optim;
 pub mod params;
 pub mod prior;

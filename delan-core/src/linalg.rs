@@ -11,7 +11,7 @@ pub fn cholesky(a: &[f64], l: &mut [f64], n: usize) -> Result<(), String> {
                 s -= l[i * n + k] * l[j * n + k];
             }
             if i == j {
-                if !(s > 0.0) {
+                if s.is_nan() || s <= 0.0 {
                     return Err(format!(
                         "mass matrix is not positive definite (pivot {i}: {s})"
                     ));

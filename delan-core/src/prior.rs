@@ -183,8 +183,8 @@ fn matvec_t(a: &Tensor, x: &Tensor) -> Result<Tensor> {
     Ok(a.broadcast_mul(&x.unsqueeze(2)?)?.sum(1)?)
 }
 
-/// L and dL/dq from the two head jets: L (b, n, n) and dL (b, n_k, n*n) with
-/// dL[b, k] = flattened dL/dq_k.
+/// L and dL/dq from the two head jets: L (b, n, n) and dL (n_k, b, n*n) with
+/// dL[k, b] = flattened dL/dq_k.
 fn factor(cfg: &MassMatrixConfig, ld: &Jet, lo: &Jet) -> Result<(Tensor, Tensor)> {
     let (b, n) = ld.value.dims2()?;
     let s = scatter_matrix(n, ld.value.dtype())?;
@@ -204,9 +204,9 @@ fn factor(cfg: &MassMatrixConfig, ld: &Jet, lo: &Jet) -> Result<(Tensor, Tensor)
     let width = l_val.dim(1)?;
     let l = l_val.matmul(&s)?.reshape((b, n, n))?;
     let dl = l_jac
-        .reshape((b * n, width))?
+        .reshape((n * b, width))?
         .matmul(&s)?
-        .reshape((b, n, n * n))?;
+        .reshape((n, b, n * n))?;
     Ok((l, dl))
 }
 
@@ -226,14 +226,23 @@ fn inertial_and_coriolis(
         inertial = (inertial + qdd.affine(cfg.eps, 0.0)?)?;
     }
     let u = matvec_t(&l, qd)?; // L^T qd
-    let dldt = matvec_t(&dl, qd)?.reshape((b, n, n))?; // sum_k dL/dq_k qd_k
+                               // dL/dt = sum_k dL/dq_k qd_k, accumulated per direction (n small adds, no reduction
+                               // over a non-trailing axis).
+    let mut dldt = dl.get(0)?.broadcast_mul(&qd.narrow(1, 0, 1)?)?;
+    for k in 1..n {
+        dldt = (dldt + dl.get(k)?.broadcast_mul(&qd.narrow(1, k, 1)?)?)?;
+    }
+    let dldt = dldt.reshape((b, n, n))?;
     let hdot_qd = (matvec(&l, &matvec_t(&dldt, qd)?)? + matvec(&dldt, &u)?)?;
-    // [qd^T dL/dq_k u]_k as one contraction of dL with the outer product qd u^T.
+    // [qd^T dL/dq_k u]_k: contraction of each dL/dq_k with the outer product qd u^T.
     let outer = qd
         .unsqueeze(2)?
         .broadcast_mul(&u.unsqueeze(1)?)?
-        .reshape((b, 1, n * n))?;
-    let quad = dl.broadcast_mul(&outer)?.sum(2)?;
+        .reshape((b, n * n))?;
+    let quad = (0..n)
+        .map(|k| Ok((dl.get(k)? * &outer)?.sum_keepdim(1)?))
+        .collect::<Result<Vec<_>>>()?;
+    let quad = Tensor::cat(&quad, 1)?;
     Ok((inertial, (hdot_qd - quad)?))
 }
 
@@ -330,7 +339,8 @@ impl Prior for EnergyPrior {
         Ok(Forces {
             inertial,
             coriolis,
-            gravity: heads[2].jac.squeeze(2)?,
+            // V's Jacobian is (n, b, 1): g[b, k] = dV/dq_k.
+            gravity: heads[2].jac.squeeze(2)?.t()?.contiguous()?,
             extra: None,
         })
     }

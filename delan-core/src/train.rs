@@ -166,27 +166,33 @@ impl Batcher {
     }
 }
 
-/// The training loss of one batch.
+/// What a batch is scored by.
+#[derive(Clone, Debug)]
+pub struct Objective {
+    pub loss: LossKind,
+    /// 1 / var_train(tau_j), (1, n_dof); used by [`LossKind::Normalized`].
+    pub inv_var: Tensor,
+    /// Weight of the power term; 0 disables it.
+    pub power_weight: f64,
+}
+
+/// The training loss of one batch: mean_b sum_j w_j (tau_hat - tau)_j^2
+/// + power_weight * mean_b (qd^T (tau_hat - tau))^2, with w_j = 1 or 1 / var(tau_j).
 pub fn batch_loss(
     model: &dyn InverseDynamics,
-    q: &Tensor,
-    qd: &Tensor,
-    qdd: &Tensor,
-    tau: &Tensor,
-    loss: LossKind,
-    inv_var: &Tensor,
-    power_weight: f64,
+    [q, qd, qdd, tau]: &[Tensor; 4],
+    objective: &Objective,
 ) -> Result<Tensor> {
     let err = (model.inverse(q, qd, qdd)? - tau)?;
     let sq = err.sqr()?;
-    let sq = match loss {
+    let sq = match objective.loss {
         LossKind::Mse => sq,
-        LossKind::Normalized => sq.broadcast_mul(inv_var)?,
+        LossKind::Normalized => sq.broadcast_mul(&objective.inv_var)?,
     };
     let mut l = sq.sum(1)?.mean(0)?;
-    if power_weight > 0.0 {
+    if objective.power_weight > 0.0 {
         let p = (err * qd)?.sum(1)?.sqr()?.mean(0)?;
-        l = (l + (p * power_weight)?)?;
+        l = (l + (p * objective.power_weight)?)?;
     }
     Ok(l)
 }
@@ -218,11 +224,15 @@ pub fn train(
     let params = model.params();
     let dtype = params.dtype();
     let tau_variance = train.tau_variance();
-    if cfg.loss == LossKind::Normalized && tau_variance.iter().any(|v| !(*v > 0.0)) {
+    if cfg.loss == LossKind::Normalized && tau_variance.iter().any(|v| v.is_nan() || *v <= 0.0) {
         return config_err("normalised loss: a joint's training torque has zero variance");
     }
     let inv_var: Vec<f64> = tau_variance.iter().map(|v| 1.0 / v).collect();
-    let inv_var = Tensor::from_vec(inv_var, (1, train.n_dof), params.device())?.to_dtype(dtype)?;
+    let objective = Objective {
+        loss: cfg.loss,
+        inv_var: Tensor::from_vec(inv_var, (1, train.n_dof), params.device())?.to_dtype(dtype)?,
+        power_weight: cfg.power_weight,
+    };
     let mut opt = Optimizer::new(params, cfg.optimizer, cfg.lr, cfg.weight_decay)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut batcher = Batcher::new(train);
@@ -250,17 +260,8 @@ pub fn train(
             if cfg.drop_last && chunk.len() < batch {
                 break;
             }
-            let [q, qd, qdd, tau] = batcher.batch(chunk, dtype)?;
-            let loss = batch_loss(
-                model.as_dyn(),
-                &q,
-                &qd,
-                &qdd,
-                &tau,
-                cfg.loss,
-                &inv_var,
-                cfg.power_weight,
-            )?;
+            let batch = batcher.batch(chunk, dtype)?;
+            let loss = batch_loss(model.as_dyn(), &batch, &objective)?;
             let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
             if !value.is_finite() {
                 return Err(Error::NonFiniteLoss {

@@ -2,7 +2,7 @@
 //! differences of the network's own outputs and of the loss.
 use candle_core::{DType, Device, Tensor, Var};
 use delan_core::prior::PriorConfig;
-use delan_core::train::{batch_loss, LossKind};
+use delan_core::train::{batch_loss, LossKind, Objective};
 use delan_core::{Activation, Delan, Features, InverseDynamics, MassMatrixConfig, NetworkConfig};
 
 fn net(n_dof: usize, activation: Activation) -> NetworkConfig {
@@ -59,7 +59,7 @@ fn layer_chain_jacobian_matches_central_differences() {
         let q = t(&Q, 3);
         let heads = model.heads(&q).unwrap();
         for (hi, head) in heads.iter().enumerate() {
-            let jac = host(&head.jac); // (b, n, w)
+            let jac = host(&head.jac); // (n, b, w)
             let w = head.value.dim(1).unwrap();
             for k in 0..3 {
                 let mut qp = Q;
@@ -73,7 +73,7 @@ fn layer_chain_jacobian_matches_central_differences() {
                 for b in 0..2 {
                     for j in 0..w {
                         let fd = (vp[b * w + j] - vm[b * w + j]) / (2.0 * h);
-                        let an = jac[(b * 3 + k) * w + j];
+                        let an = jac[(k * 2 + b) * w + j];
                         assert!(
                             (fd - an).abs() < 1e-7 * (1.0 + an.abs()),
                             "head {hi} d/dq{k} out {j}: fd {fd} analytic {an}"
@@ -173,19 +173,13 @@ fn weight_gradients_match_finite_differences_of_the_loss() {
         let (q, qd, qdd) = (t(&Q, n), t(&QD, n), t(&QDD, n));
         let tau = t(&[0.5, -1.0, 2.0, 0.1, 0.3, -0.7], n);
         let inv_var = Tensor::new(&[[1.0, 0.5, 2.0]], &Device::Cpu).unwrap();
-        let loss = || {
-            batch_loss(
-                &model,
-                &q,
-                &qd,
-                &qdd,
-                &tau,
-                LossKind::Normalized,
-                &inv_var,
-                0.3,
-            )
-            .unwrap()
+        let objective = Objective {
+            loss: LossKind::Normalized,
+            inv_var,
+            power_weight: 0.3,
         };
+        let batch = [q.clone(), qd.clone(), qdd.clone(), tau.clone()];
+        let loss = || batch_loss(&model, &batch, &objective).unwrap();
         let grads = loss().backward().unwrap();
         for (name, var) in model.params().vars() {
             let g = host(
