@@ -1,9 +1,191 @@
-//! `delan dynamics`: placeholder, filled in with delan-sim.
+//! `delan dynamics`: rigid-body dynamics of a robot for each case of a JSON file, so any robot
+//! can be checked against another tool (Pinocchio, RBDL, ...) from the shell.
+//!
+//! Input: the layout of the reference files in `delan-sim/tests/data/` — an object with a
+//! `cases` array (or a bare array) of `{q, v, a, tau_in}`. Output per case, with the reference
+//! files' field names: `tau_rnea = RNEA(q, v, a)`, `M = CRBA(q)` (rows), `nle = c(q, v) + g(q)`,
+//! `g = g(q)`, `qdd_aba = ABA(q, v, tau_in)`.
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
 use clap::Args;
+use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, robots, Data, Model, UrdfOptions};
+use serde::{Deserialize, Serialize};
 
-#[derive(Args)]
-pub struct DynamicsArgs {}
+#[derive(Args, Debug)]
+pub struct DynamicsArgs {
+    /// Bundled robot: two-link, two-link-g3, wam7, panda.
+    #[arg(long, conflicts_with = "urdf", required_unless_present = "urdf")]
+    pub robot: Option<String>,
+    /// URDF file to load instead of a bundled robot (gravity (0, 0, -9.81)).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
+    /// Joints to lock at position 0, comma separated.
+    #[arg(long, value_delimiter = ',')]
+    pub lock: Vec<String>,
+    /// Link to use as the fixed base (default: the URDF's root link).
+    #[arg(long)]
+    pub base_link: Option<String>,
+    /// JSON file of cases {q, v, a, tau_in}.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Print JSON on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: DynamicsArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not yet built")
+#[derive(Deserialize)]
+struct Case {
+    q: Vec<f64>,
+    v: Vec<f64>,
+    a: Vec<f64>,
+    tau_in: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum Input {
+    Document { cases: Vec<Case> },
+    Cases(Vec<Case>),
+}
+
+#[derive(Serialize)]
+struct CaseOut {
+    tau_rnea: Vec<f64>,
+    #[serde(rename = "M")]
+    m: Vec<Vec<f64>>,
+    nle: Vec<f64>,
+    g: Vec<f64>,
+    qdd_aba: Vec<f64>,
+}
+
+#[derive(Serialize)]
+struct Output<'a> {
+    robot: &'a str,
+    root_link: &'a str,
+    joint_names: Vec<&'a str>,
+    gravity: [f64; 3],
+    cases: Vec<CaseOut>,
+}
+
+fn load_model(args: &DynamicsArgs) -> Result<Model> {
+    let (text, mut options, source) = match (&args.robot, &args.urdf) {
+        (Some(name), None) => {
+            let (text, options) = robots::urdf(name)?;
+            (text.to_string(), options, format!("robot `{name}`"))
+        }
+        (None, Some(path)) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read URDF file {}", path.display()))?;
+            (text, UrdfOptions::new(), format!("URDF {}", path.display()))
+        }
+        _ => bail!("give exactly one of --robot and --urdf"),
+    };
+    for joint in args.lock.iter().map(|s| s.trim()).filter(|s| !s.is_empty()) {
+        options = options.lock(joint);
+    }
+    if let Some(base) = &args.base_link {
+        options = options.base_link(base.clone());
+    }
+    delan_sim::model_from_str(&text, &options).with_context(|| format!("cannot load {source}"))
+}
+
+fn evaluate(model: &Model, data: &mut Data, index: usize, case: &Case) -> Result<CaseOut> {
+    for (what, x) in [
+        ("q", &case.q),
+        ("v", &case.v),
+        ("a", &case.a),
+        ("tau_in", &case.tau_in),
+    ] {
+        if x.len() != model.nv() {
+            bail!(
+                "case {index}: `{what}` has {} entries, the robot has {} joints",
+                x.len(),
+                model.nv()
+            );
+        }
+        if x.iter().any(|v| !v.is_finite()) {
+            bail!("case {index}: `{what}` is not finite");
+        }
+    }
+    let tau_rnea = rnea(model, data, &case.q, &case.v, &case.a)
+        .as_slice()
+        .to_vec();
+    let nle = nonlinear_effects(model, data, &case.q, &case.v)
+        .as_slice()
+        .to_vec();
+    let g = gravity(model, data, &case.q).as_slice().to_vec();
+    let mm = crba(model, data, &case.q);
+    let m = (0..model.nv())
+        .map(|r| mm.row(r).iter().copied().collect())
+        .collect();
+    let qdd_aba = aba(model, data, &case.q, &case.v, &case.tau_in)
+        .as_slice()
+        .to_vec();
+    Ok(CaseOut {
+        tau_rnea,
+        m,
+        nle,
+        g,
+        qdd_aba,
+    })
+}
+
+fn print_vector(name: &str, x: &[f64]) {
+    let cells: Vec<String> = x.iter().map(|v| format!("{v:>14.6e}")).collect();
+    println!("  {name:<8}{}", cells.join(" "));
+}
+
+pub fn run(args: DynamicsArgs) -> Result<()> {
+    let model = load_model(&args)?;
+    let text = std::fs::read_to_string(&args.input)
+        .with_context(|| format!("cannot read {}", args.input.display()))?;
+    let cases = match serde_json::from_str::<Input>(&text).with_context(|| {
+        format!(
+            "{} is not a JSON list of cases {{q, v, a, tau_in}}",
+            args.input.display()
+        )
+    })? {
+        Input::Document { cases } | Input::Cases(cases) => cases,
+    };
+    let mut data = Data::new(&model);
+    let results = cases
+        .iter()
+        .enumerate()
+        .map(|(i, c)| evaluate(&model, &mut data, i, c))
+        .collect::<Result<Vec<_>>>()?;
+    let g = model.gravity();
+    if args.json {
+        let out = Output {
+            robot: model.name(),
+            root_link: model.base_link(),
+            joint_names: model.joint_names(),
+            gravity: [g.x, g.y, g.z],
+            cases: results,
+        };
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {} joints ({}), base {}, gravity ({}, {}, {}), {} cases",
+        model.name(),
+        model.nv(),
+        model.joint_names().join(", "),
+        model.base_link(),
+        g.x,
+        g.y,
+        g.z,
+        results.len()
+    );
+    for (i, r) in results.iter().enumerate() {
+        println!("case {i}");
+        print_vector("tau_rnea", &r.tau_rnea);
+        print_vector("nle", &r.nle);
+        print_vector("g", &r.g);
+        print_vector("qdd_aba", &r.qdd_aba);
+        for (k, row) in r.m.iter().enumerate() {
+            print_vector(if k == 0 { "M" } else { "" }, row);
+        }
+    }
+    Ok(())
 }
