@@ -27,6 +27,8 @@ enum Command {
     Train(cmd::train::TrainArgs),
     /// Evaluate a checkpoint on a dataset.
     Eval(cmd::train::EvalArgs),
+    /// Time the predictor, the candle model and a training step on this machine (medians).
+    Bench(cmd::bench::BenchArgs),
     /// Rigid-body dynamics of a robot for each case of a JSON file (compare with another tool).
     Dynamics(cmd::dynamics::DynamicsArgs),
 }
@@ -37,6 +39,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => cmd::train::run_train(args),
         Command::Eval(args) => cmd::train::run_eval(args),
+        Command::Bench(args) => cmd::bench::run(args),
         Command::Dynamics(args) => cmd::dynamics::run(args),
     }
 }

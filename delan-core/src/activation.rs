@@ -68,15 +68,14 @@ impl Activation {
                 }
             }
             Activation::Softplus { beta } => {
+                // One exp serves both: e = exp(-|x|), softplus = max(x, 0) + log(1 + e),
+                // sigmoid = 1 / (1 + e) for x >= 0 and e / (1 + e) otherwise.
                 let x = beta * a;
-                let sp = x.max(0.0) + (-x.abs()).exp().ln_1p();
-                let s = if x >= 0.0 {
-                    1.0 / (1.0 + (-x).exp())
-                } else {
-                    let e = x.exp();
-                    e / (1.0 + e)
-                };
-                (sp / beta, s)
+                let e = (-x.abs()).exp();
+                let sp = x.max(0.0) + log1p(e);
+                let r = 1.0 / (1.0 + e);
+                let s = if x >= 0.0 { r } else { e * r };
+                (if beta == 1.0 { sp } else { sp / beta }, s)
             }
             Activation::Tanh => {
                 let t = a.tanh();
@@ -94,6 +93,18 @@ impl Activation {
 
     /// The SoftPlus of the public code (beta = 1).
     pub const SOFTPLUS: Activation = Activation::Softplus { beta: 1.0 };
+}
+
+/// log(1 + e) to about one ulp through `ln`, several times faster than libm's `log1p`:
+/// with u = 1 + e rounded, log(1 + e) = ln(u) - ((u - 1) - e) / u corrects the rounding.
+#[inline(always)]
+pub fn log1p(e: f64) -> f64 {
+    let u = 1.0 + e;
+    if u == 1.0 {
+        e
+    } else {
+        u.ln() - ((u - 1.0) - e) / u
+    }
 }
 
 impl fmt::Display for Activation {

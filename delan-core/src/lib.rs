@@ -9,6 +9,7 @@ pub mod activation;
 pub mod checkpoint;
 pub mod dataset;
 pub mod error;
+pub mod fastmath;
 pub mod features;
 pub mod layer;
 pub mod linalg;
@@ -17,6 +18,7 @@ pub mod model;
 pub mod ops;
 pub mod optim;
 pub mod params;
+pub mod predictor;
 pub mod prior;
 pub mod train;
 

@@ -9,7 +9,7 @@ use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 struct Softplus;
 
 fn softplus_scalar(x: f64) -> f64 {
-    x.max(0.0) + (-x.abs()).exp().ln_1p()
+    x.max(0.0) + crate::activation::log1p((-x.abs()).exp())
 }
 
 impl CustomOp1 for Softplus {

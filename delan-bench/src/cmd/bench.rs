@@ -1,0 +1,151 @@
+//! `delan bench`: what the control loop can afford on this machine, as medians per call.
+use anyhow::Result;
+use candle_core::{DType, Device, Tensor};
+use clap::Args;
+use delan_core::optim::{Optimizer, OptimizerKind};
+use delan_core::predictor::Predictor;
+use delan_core::train::{batch_loss, LossKind, Objective};
+use delan_core::{
+    Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,
+    PriorConfig,
+};
+use serde_json::{json, Map, Value};
+use std::hint::black_box;
+use std::time::Instant;
+
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Fewer repetitions (a smoke run, not a measurement).
+    #[arg(long)]
+    pub quick: bool,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Median over `samples` of the mean time per call of `inner` calls, in microseconds.
+pub fn median_us(samples: usize, inner: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..inner.min(100) {
+        f();
+    }
+    let mut t: Vec<f64> = (0..samples)
+        .map(|_| {
+            let start = Instant::now();
+            for _ in 0..inner {
+                f();
+            }
+            start.elapsed().as_secs_f64() * 1e6 / inner as f64
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+fn delan(n_dof: usize, width: usize, dtype: DType) -> Result<Model> {
+    Ok(Model::new(
+        &ModelConfig::Delan {
+            network: NetworkConfig {
+                n_dof,
+                width,
+                depth: 2,
+                activation: Activation::SOFTPLUS,
+            },
+            features: Features::Raw,
+            prior: PriorConfig::Energy(MassMatrixConfig::default()),
+        },
+        dtype,
+        0,
+    )?)
+}
+
+fn state(n: usize, phase: f64) -> [Vec<f64>; 3] {
+    let v = |k: f64| (0..n).map(|i| (phase + k + i as f64 * 0.7).sin()).collect();
+    [v(0.0), v(1.0), v(2.0)]
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    let (samples, scale) = if args.quick { (5, 10) } else { (31, 1) };
+    let sizes = [("2dof_64x2", 2usize, 64usize), ("7dof_128x2", 7, 128)];
+    let mut pred = Map::new();
+    let mut pred32 = Map::new();
+    let mut pps = Map::new();
+    let mut candle1 = Map::new();
+    let mut step = Map::new();
+    for (key, n, w) in sizes {
+        let m64 = delan(n, w, DType::F64)?;
+        let mut p = Predictor::<f64>::new(&m64)?;
+        let [q, qd, qdd] = state(n, 0.1);
+        let mut tau = vec![0.0; n];
+        let inner = (if n == 2 { 20_000 } else { 2_000 }) / scale;
+        let us = median_us(samples, inner, || {
+            p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut tau)
+                .expect("finite input");
+            black_box(&tau);
+        });
+        pred.insert(key.into(), json!(us));
+        pps.insert(key.into(), json!(1e6 / us));
+
+        let m32 = delan(n, w, DType::F32)?;
+        let mut p32 = Predictor::<f32>::new(&m32)?;
+        let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
+        let (q32, qd32, qdd32) = (f(&q), f(&qd), f(&qdd));
+        let mut tau32 = vec![0.0f32; n];
+        let us32 = median_us(samples, inner, || {
+            p32.inverse(
+                black_box(&q32),
+                black_box(&qd32),
+                black_box(&qdd32),
+                &mut tau32,
+            )
+            .expect("finite input");
+            black_box(&tau32);
+        });
+        pred32.insert(key.into(), json!(us32));
+
+        let t = |v: &[f32]| Tensor::from_slice(v, (1, n), &Device::Cpu);
+        let (tq, tqd, tqdd) = (t(&q32)?, t(&qd32)?, t(&qdd32)?);
+        let us_c = median_us(samples, 200 / scale.min(10), || {
+            black_box(m32.inverse(&tq, &tqd, &tqdd).expect("candle forward"));
+        });
+        candle1.insert(key.into(), json!(us_c));
+
+        let b = 512;
+        let batch: Vec<Tensor> = (0..4)
+            .map(|k| {
+                let v: Vec<f32> = (0..b * n)
+                    .map(|i| ((i * 7 + k * 13) as f32 * 0.37).sin())
+                    .collect();
+                Tensor::from_vec(v, (b, n), &Device::Cpu)
+            })
+            .collect::<candle_core::Result<_>>()?;
+        let batch: [Tensor; 4] = batch.try_into().expect("four tensors");
+        let objective = Objective {
+            loss: LossKind::Mse,
+            inv_var: Tensor::ones((1, n), DType::F32, &Device::Cpu)?,
+            power_weight: 0.0,
+        };
+        let mut opt = Optimizer::new(m32.params(), OptimizerKind::Amsgrad, 1e-5, 1e-5)?;
+        let reps = if n == 2 { 20 } else { 4 };
+        let ms = median_us(samples.min(11), (reps / scale.min(4)).max(1), || {
+            let loss = batch_loss(&m32, &batch, &objective).expect("loss");
+            let grads = loss.backward().expect("backward");
+            opt.step(&grads).expect("step");
+        }) / 1e3;
+        step.insert(key.into(), json!(ms));
+    }
+    let result = json!({
+        "threads": candle_core::utils::get_num_threads(),
+        "predictor_inverse_us": pred,
+        "predictor_inverse_f32_us": pred32,
+        "predictor_predictions_per_second": pps,
+        "candle_batch1_us": candle1,
+        "train_step_b512_ms": step,
+        "simulator_us": Value::Null,
+    });
+    if args.json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    }
+    Ok(())
+}

@@ -1,0 +1,307 @@
+//! The real-time predictor equals the candle model it was compiled from, never allocates
+//! after construction, and refuses bad input.
+use candle_core::{DType, Device, Tensor};
+use delan_core::predictor::{Components, Predictor};
+use delan_core::{
+    Activation, Error, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig,
+    NetworkConfig, PriorConfig,
+};
+use rand::{Rng, SeedableRng};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+/// Counts allocations per thread, so tests running in parallel do not see each other's.
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn configs(n: usize) -> Vec<ModelConfig> {
+    let net = |activation| NetworkConfig {
+        n_dof: n,
+        width: 24,
+        depth: 2,
+        activation,
+    };
+    let mass = MassMatrixConfig {
+        diag_offset: 0.05,
+        diag_shift: 0.5,
+        ..Default::default()
+    };
+    let no_eps = MassMatrixConfig {
+        eps: 0.0,
+        // Large enough that H stays well conditioned with a dead ReLU diagonal: forward
+        // dynamics of an ill-conditioned H differ between any two summation orders.
+        diag_offset: 0.5,
+        diag_activation: Activation::Relu,
+        ..Default::default()
+    };
+    vec![
+        ModelConfig::Delan {
+            network: net(Activation::SOFTPLUS),
+            features: Features::Raw,
+            prior: PriorConfig::Energy(mass),
+        },
+        ModelConfig::Delan {
+            network: net(Activation::Tanh),
+            features: Features::Trig,
+            prior: PriorConfig::Thesis(mass),
+        },
+        ModelConfig::Delan {
+            network: net(Activation::Cos),
+            features: Features::Raw,
+            prior: PriorConfig::Energy(no_eps),
+        },
+        ModelConfig::Delan {
+            network: net(Activation::Softplus { beta: 2.0 }),
+            features: Features::Trig,
+            prior: PriorConfig::Thesis(no_eps),
+        },
+        ModelConfig::Ffnn {
+            network: net(Activation::SOFTPLUS),
+        },
+    ]
+}
+
+fn rel_close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * (1.0 + b.abs())
+}
+
+fn row(v: &[f64], dtype: DType) -> Tensor {
+    Tensor::from_slice(v, (1, v.len()), &Device::Cpu)
+        .unwrap()
+        .to_dtype(dtype)
+        .unwrap()
+}
+
+fn host(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+fn random_state(rng: &mut impl Rng, n: usize) -> [Vec<f64>; 4] {
+    let mut v = || {
+        (0..n)
+            .map(|_| rng.gen_range(-2.0..2.0))
+            .collect::<Vec<f64>>()
+    };
+    [v(), v(), v(), v()]
+}
+
+#[test]
+fn f64_predictor_equals_candle_model() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    for n in [2, 7] {
+        for (ci, cfg) in configs(n).iter().enumerate() {
+            let model = Model::new(cfg, DType::F64, 10 + ci as u64).unwrap();
+            let mut p = Predictor::<f64>::new(&model).unwrap();
+            for _ in 0..10 {
+                let [q, qd, qdd, tau_in] = random_state(&mut rng, n);
+                let (tq, tqd, tqdd) = (
+                    row(&q, DType::F64),
+                    row(&qd, DType::F64),
+                    row(&qdd, DType::F64),
+                );
+                let d = model.decompose(&tq, &tqd, &tqdd).unwrap();
+                let mut tau = vec![0.0; n];
+                p.inverse(&q, &qd, &qdd, &mut tau).unwrap();
+                let mut comp = Components {
+                    inertial: vec![0.0; n],
+                    coriolis: vec![0.0; n],
+                    gravity: vec![0.0; n],
+                };
+                p.decompose(&q, &qd, &qdd, &mut comp).unwrap();
+                for (ours, theirs, what) in [
+                    (&tau, host(&d.torque), "tau"),
+                    (&comp.inertial, host(&d.inertial), "inertial"),
+                    (&comp.coriolis, host(&d.coriolis), "coriolis"),
+                    (&comp.gravity, host(&d.gravity), "gravity"),
+                ] {
+                    for (a, b) in ours.iter().zip(&theirs) {
+                        assert!(rel_close(*a, *b, 1e-10), "{cfg:?} {what}: {a} vs {b}");
+                    }
+                }
+                if let Model::Delan(delan) = &model {
+                    let fwd = host(&delan.forward(&tq, &tqd, &row(&tau_in, DType::F64)).unwrap());
+                    let mut qdd_p = vec![0.0; n];
+                    p.forward(&q, &qd, &tau_in, &mut qdd_p).unwrap();
+                    for (a, b) in qdd_p.iter().zip(&fwd) {
+                        assert!(rel_close(*a, *b, 1e-10), "forward {a} vs {b}");
+                    }
+                    let h = host(&delan.mass_matrix(&tq).unwrap());
+                    let mut hp = vec![0.0; n * n];
+                    p.mass_matrix(&q, &mut hp).unwrap();
+                    for (a, b) in hp.iter().zip(&h) {
+                        assert!(rel_close(*a, *b, 1e-10), "H {a} vs {b}");
+                    }
+                    let t = host(&delan.kinetic_energy(&tq, &tqd).unwrap())[0];
+                    let (tp, vp) = p.energy(&q, &qd).unwrap();
+                    assert!(rel_close(tp, t, 1e-10), "T {tp} vs {t}");
+                    let v = delan.potential_energy(&tq).unwrap().map(|v| host(&v)[0]);
+                    assert_eq!(vp.is_some(), v.is_some());
+                    if let (Some(a), Some(b)) = (vp, v) {
+                        assert!(rel_close(a, b, 1e-10), "V {a} vs {b}");
+                    }
+                } else {
+                    assert!(p.forward(&q, &qd, &tau_in, &mut vec![0.0; n]).is_err());
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn f32_predictor_equals_candle_model() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    for cfg in configs(3) {
+        let model = Model::new(&cfg, DType::F32, 3).unwrap();
+        let mut p = Predictor::<f32>::new(&model).unwrap();
+        for _ in 0..10 {
+            let [q, qd, qdd, _] = random_state(&mut rng, 3);
+            let want = host(
+                &model
+                    .inverse(
+                        &row(&q, DType::F32),
+                        &row(&qd, DType::F32),
+                        &row(&qdd, DType::F32),
+                    )
+                    .unwrap(),
+            );
+            let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
+            let mut tau = vec![0.0f32; 3];
+            p.inverse(&f(&q), &f(&qd), &f(&qdd), &mut tau).unwrap();
+            for (a, b) in tau.iter().zip(&want) {
+                assert!(rel_close(*a as f64, *b, 1e-5), "{cfg:?}: {a} vs {b}");
+            }
+        }
+    }
+}
+
+#[test]
+fn predictions_allocate_nothing_after_construction() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    for cfg in configs(7) {
+        let model = Model::new(&cfg, DType::F64, 4).unwrap();
+        let mut p = Predictor::<f64>::new(&model).unwrap();
+        let mut clone = p.clone();
+        let states: Vec<[Vec<f64>; 4]> = (0..1000).map(|_| random_state(&mut rng, 7)).collect();
+        let mut tau = vec![0.0; 7];
+        let mut qdd = vec![0.0; 7];
+        let mut h = vec![0.0; 49];
+        let mut comp = Components {
+            inertial: vec![0.0; 7],
+            coriolis: vec![0.0; 7],
+            gravity: vec![0.0; 7],
+        };
+        let before = allocations();
+        for [q, qd, a, _] in &states {
+            p.inverse(q, qd, a, &mut tau).unwrap();
+            clone.decompose(q, qd, a, &mut comp).unwrap();
+            if p.is_lagrangian() {
+                p.forward(q, qd, &tau, &mut qdd).unwrap();
+                p.mass_matrix(q, &mut h).unwrap();
+                p.energy(q, qd).unwrap();
+            }
+        }
+        let after = allocations();
+        assert_eq!(after - before, 0, "{cfg:?} allocated");
+    }
+}
+
+#[test]
+fn bad_input_is_an_error_not_garbage() {
+    let model = Model::new(&configs(2)[0], DType::F64, 0).unwrap();
+    let mut p = Predictor::<f64>::new(&model).unwrap();
+    let mut tau = [0.0; 2];
+    let e = p
+        .inverse(&[0.0; 3], &[0.0; 2], &[0.0; 2], &mut tau)
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::Length {
+                name: "q",
+                expected: 2,
+                got: 3
+            }
+        ),
+        "{e}"
+    );
+    let e = p
+        .inverse(&[0.0; 2], &[0.0, f64::NAN], &[0.0; 2], &mut tau)
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::NonFinite {
+                name: "qd",
+                index: 1
+            }
+        ),
+        "{e}"
+    );
+    let e = p
+        .inverse(&[0.0; 2], &[0.0; 2], &[f64::INFINITY, 0.0], &mut tau)
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::NonFinite {
+                name: "qdd",
+                index: 0
+            }
+        ),
+        "{e}"
+    );
+    assert!(p
+        .inverse(&[0.0; 2], &[0.0; 2], &[0.0; 2], &mut [0.0; 1])
+        .is_err());
+    assert!(p
+        .forward(&[0.0; 2], &[0.0; 2], &[f64::NAN, 0.0], &mut [0.0; 2])
+        .is_err());
+    assert!(p.mass_matrix(&[0.0; 2], &mut [0.0; 3]).is_err());
+}
+
+#[test]
+fn predictor_is_send_and_loads_from_a_checkpoint() {
+    fn send<T: Send + Clone>(_: &T) {}
+    let model = Model::new(&configs(2)[1], DType::F32, 8).unwrap();
+    let dir = std::env::temp_dir().join(format!("delan-predictor-ck-{}", std::process::id()));
+    delan_core::checkpoint::save(&dir, &model, Default::default(), serde_json::Value::Null)
+        .unwrap();
+    let mut a = Predictor::<f64>::from_checkpoint(&dir).unwrap();
+    let mut b = Predictor::<f64>::new(&model).unwrap();
+    send(&a);
+    let (mut ta, mut tb) = ([0.0; 2], [0.0; 2]);
+    a.inverse(&[0.3, 0.1], &[1.0, -1.0], &[0.5, 0.2], &mut ta)
+        .unwrap();
+    b.inverse(&[0.3, 0.1], &[1.0, -1.0], &[0.5, 0.2], &mut tb)
+        .unwrap();
+    assert_eq!(ta, tb);
+}
