@@ -51,7 +51,8 @@ pub struct Data {
 }
 
 impl Data {
-    /// A workspace sized for `model`.
+    /// A workspace sized for `model`; use it only with that model (the algorithms index it
+    /// by the model's bodies).
     pub fn new(model: &Model) -> Self {
         let nb = model.nv() + 1;
         let n = model.nv();

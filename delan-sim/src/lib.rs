@@ -18,6 +18,21 @@
 //! Equation of motion: `M(q) qdd + c(q, qd) + g(q) = tau` ([`crba`], [`coriolis`],
 //! [`gravity`], their sum [`nonlinear_effects`], inverse dynamics [`rnea`], forward dynamics
 //! [`aba`]). Friction ([`friction`]) is a separate term that the [`Simulator`] adds.
+//!
+//! Conventions and limits:
+//! - Fixed base at the URDF root link (or the link named in [`UrdfOptions::base_link`]);
+//!   links attached by fixed or locked joints are merged into their parent body.
+//! - Coordinates are numbered depth-first in file order, one per revolute, continuous or
+//!   prismatic joint. A continuous joint is one unwrapped angle (Pinocchio uses
+//!   `(cos, sin)` there, so its `nq` differs).
+//! - Body frames are the URDF child-link frames turned so the joint axis is `+z`; the named
+//!   [`Frame`]s keep the URDF link frames.
+//! - Mimic tags are ignored (each joint is independent); position limits are stored but not
+//!   enforced by the simulator.
+//! - Spatial vectors are `(linear, angular)` as in Pinocchio; SI units, gravity
+//!   `(0, 0, -9.81)` unless set.
+#![warn(missing_docs)]
+
 pub mod algorithms;
 pub mod data;
 pub mod error;
