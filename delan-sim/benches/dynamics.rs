@@ -4,7 +4,9 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, robots, Data};
+use delan_sim::{
+    aba, crba, gravity, nonlinear_effects, rnea, robots, Data, Simulator, SimulatorConfig,
+};
 
 fn bench(c: &mut Criterion) {
     for name in ["wam7", "panda"] {
@@ -45,6 +47,16 @@ fn bench(c: &mut Criterion) {
         });
         g.bench_function("nle", |b| {
             b.iter(|| nonlinear_effects(&model, &mut data, black_box(&q), black_box(&qd))[0])
+        });
+        // One plant step at 1 kHz: four ABA calls and the RK4 bookkeeping.
+        let mut sim = Simulator::new(model.clone(), SimulatorConfig::new(1e-3)).unwrap();
+        sim.set_state(&q, &qd).unwrap();
+        let tau = vec![0.0; n];
+        g.bench_function("simulator_step_rk4", |b| {
+            b.iter(|| {
+                sim.set_state(&q, &qd).unwrap();
+                sim.step(black_box(&tau)).unwrap().qdd[0]
+            })
         });
         g.finish();
     }
