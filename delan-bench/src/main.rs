@@ -24,7 +24,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train DeLaN or the FF-NN offline on a trajectory dataset and save a checkpoint.
-    Train(cmd::train::TrainArgs),
+    Train(Box<cmd::train::TrainArgs>),
     /// Evaluate a checkpoint on a dataset.
     Eval(cmd::train::EvalArgs),
     /// Time the predictor, the candle model and a training step on this machine (medians).
@@ -37,7 +37,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     set_threads(cli.threads);
     match cli.command {
-        Command::Train(args) => cmd::train::run_train(args),
+        Command::Train(args) => cmd::train::run_train(*args),
         Command::Eval(args) => cmd::train::run_eval(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Dynamics(args) => cmd::dynamics::run(args),

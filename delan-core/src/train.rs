@@ -44,7 +44,10 @@ pub struct EarlyStopping {
     pub patience: usize,
 }
 
-/// Training hyperparameters; defaults are the public PyTorch code's.
+/// Training hyperparameters; defaults are the public PyTorch code's, except the optimiser:
+/// plain Adam with coupled L2 decay (thesis eq. 3.10). The public code's AMSGrad keeps the
+/// largest second-moment estimate of the first, very large, gradients and so crawls: on
+/// seed 0 it reaches a test torque MSE of 6.7e-3 in 10,000 epochs where Adam reaches 1.3e-4.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
     pub epochs: usize,
@@ -69,7 +72,7 @@ impl Default for TrainConfig {
             batch_size: 512,
             lr: 5e-4,
             weight_decay: 1e-5,
-            optimizer: OptimizerKind::Amsgrad,
+            optimizer: OptimizerKind::Adam,
             loss: LossKind::Mse,
             power_weight: 0.0,
             drop_last: true,

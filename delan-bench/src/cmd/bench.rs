@@ -63,6 +63,46 @@ fn state(n: usize, phase: f64) -> [Vec<f64>; 3] {
     [v(0.0), v(1.0), v(2.0)]
 }
 
+/// Per-call medians of the rigid-body algorithms on the 7-dof arms.
+fn simulator(samples: usize, scale: usize) -> Result<Value> {
+    use delan_sim::{aba, crba, gravity, rnea, robots, Data};
+    let mut out = Map::new();
+    for name in ["wam7", "panda"] {
+        let model = robots::load(name)?;
+        let mut data = Data::new(&model);
+        let n = model.nv();
+        let [q, qd, qdd] = state(n, 0.3);
+        let inner = 20_000 / scale;
+        let mut t = Map::new();
+        t.insert(
+            "rnea".into(),
+            json!(median_us(samples, inner, || {
+                black_box(rnea(&model, &mut data, black_box(&q), &qd, &qdd)[0]);
+            })),
+        );
+        t.insert(
+            "crba".into(),
+            json!(median_us(samples, inner, || {
+                black_box(crba(&model, &mut data, black_box(&q))[(0, 0)]);
+            })),
+        );
+        t.insert(
+            "aba".into(),
+            json!(median_us(samples, inner, || {
+                black_box(aba(&model, &mut data, black_box(&q), &qd, &qdd)[0]);
+            })),
+        );
+        t.insert(
+            "gravity".into(),
+            json!(median_us(samples, inner, || {
+                black_box(gravity(&model, &mut data, black_box(&q))[0]);
+            })),
+        );
+        out.insert(name.into(), Value::Object(t));
+    }
+    Ok(Value::Object(out))
+}
+
 pub fn run(args: BenchArgs) -> Result<()> {
     let (samples, scale) = if args.quick { (5, 10) } else { (31, 1) };
     let sizes = [("2dof_64x2", 2usize, 64usize), ("7dof_128x2", 7, 128)];
@@ -140,7 +180,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "predictor_predictions_per_second": pps,
         "candle_batch1_us": candle1,
         "train_step_b512_ms": step,
-        "simulator_us": Value::Null,
+        "simulator_us": simulator(samples, scale)?,
     });
     if args.json {
         println!("{}", serde_json::to_string(&result)?);

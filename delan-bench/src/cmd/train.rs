@@ -59,8 +59,8 @@ pub struct TrainArgs {
     /// H = L L^T + eps I.
     #[arg(long, default_value_t = 0.01)]
     pub eps: f64,
-    /// adam, amsgrad or adamw.
-    #[arg(long, default_value = "amsgrad")]
+    /// adam, amsgrad (the public PyTorch code) or adamw (the public JAX code).
+    #[arg(long, default_value = "adam")]
     pub optimizer: String,
     /// mse or normalized (per-joint torque variance).
     #[arg(long, default_value = "mse")]

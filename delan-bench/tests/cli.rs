@@ -1,0 +1,238 @@
+//! The `delan` command line end to end: train, eval, and what bad input gets.
+use candle_core::{Device, Tensor};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
+
+fn delan(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_delan"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("delan-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn json(out: &Output) -> Value {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
+}
+
+fn finite(v: &Value) -> bool {
+    v.as_f64().is_some_and(f64::is_finite)
+}
+
+const SMALL: [&str; 8] = [
+    "--width", "16", "--epochs", "15", "--batch", "256", "--lr", "3e-3",
+];
+
+#[test]
+fn train_then_eval_reports_every_metric() {
+    let dir = tmp("train");
+    let ck = dir.join("ck");
+    let mut args = vec![
+        "train",
+        "--data",
+        DATA,
+        "--out",
+        ck.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend(SMALL);
+    let r = json(&delan(&args));
+    for k in [
+        "torque_mse",
+        "inertial_mse",
+        "coriolis_mse",
+        "gravity_mse",
+        "power_mse",
+    ] {
+        assert!(finite(&r["test"][k]), "test.{k} = {}", r["test"][k]);
+    }
+    assert_eq!(r["epochs"], 15);
+    assert_eq!(r["loss_history"].as_array().unwrap().len(), 15);
+    assert!(finite(&r["train_seconds"]) && r["samples_per_second"].as_f64().unwrap() > 0.0);
+    // Dataset order, not command-line order.
+    assert_eq!(r["split"]["test"], serde_json::json!(["e", "v", "q"]));
+    assert_eq!(r["test"]["samples"], 454);
+    assert!(ck.join("config.json").exists() && ck.join("model.safetensors").exists());
+
+    let e = json(&delan(&[
+        "eval",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--data",
+        DATA,
+        "--test",
+        "e,q,v",
+        "--json",
+    ]));
+    let (a, b) = (
+        r["test"]["torque_mse"].as_f64().unwrap(),
+        e["test"]["torque_mse"].as_f64().unwrap(),
+    );
+    assert!((a - b).abs() <= 1e-12 * a, "train said {a}, eval says {b}");
+}
+
+#[test]
+fn ffnn_and_random_split_and_missing_ground_truth() {
+    let dir = tmp("ffnn");
+    let ck = dir.join("ck");
+    let mut args = vec![
+        "train",
+        "--data",
+        DATA,
+        "--model",
+        "ffnn",
+        "--train-count",
+        "5",
+        "--seed",
+        "3",
+        "--out",
+        ck.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend(SMALL);
+    let r = json(&delan(&args));
+    assert_eq!(r["split"]["train"].as_array().unwrap().len(), 5);
+    assert_eq!(r["split"]["test"].as_array().unwrap().len(), 15);
+    assert!(finite(&r["test"]["coriolis_mse"]));
+
+    // A dataset without m, c, g: decomposition errors are null, torque error is not.
+    let plain = dir.join("plain.npz");
+    let d = 0.01;
+    let rows = 40;
+    let q: Vec<f64> = (0..rows * 2).map(|i| (i as f64 * d).sin()).collect();
+    let t = |v: &Vec<f64>| Tensor::from_slice(v, (rows, 2), &Device::Cpu).unwrap();
+    Tensor::write_npz(
+        &[
+            ("x/q", t(&q)),
+            ("x/qd", t(&q)),
+            ("x/qdd", t(&q)),
+            ("x/tau", t(&q)),
+        ],
+        &plain,
+    )
+    .unwrap();
+    let e = json(&delan(&[
+        "eval",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--data",
+        plain.to_str().unwrap(),
+        "--json",
+    ]));
+    assert!(finite(&e["test"]["torque_mse"]));
+    for k in ["inertial_mse", "coriolis_mse", "gravity_mse"] {
+        assert!(e["test"][k].is_null(), "{k} should be null");
+    }
+}
+
+fn fails_with(out: &Output, needle: &str) {
+    assert!(!out.status.success(), "should fail");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(needle), "stderr lacks '{needle}': {err}");
+}
+
+#[test]
+fn bad_input_exits_non_zero_with_a_clear_message() {
+    let dir = tmp("bad");
+    let ck = dir.join("ck");
+    let cks = ck.to_str().unwrap();
+    fails_with(
+        &delan(&["train", "--data", "/no/such.npz", "--out", cks]),
+        "/no/such.npz",
+    );
+    fails_with(
+        &delan(&["train", "--data", DATA, "--width", "0", "--out", cks]),
+        "width",
+    );
+    fails_with(
+        &delan(&["train", "--data", DATA, "--eps=-1", "--out", cks]),
+        "eps",
+    );
+    fails_with(
+        &delan(&["train", "--data", DATA, "--test", "e,zz", "--out", cks]),
+        "'zz'",
+    );
+    fails_with(
+        &delan(&["train", "--data", DATA, "--prior", "magic", "--out", cks]),
+        "magic",
+    );
+
+    // Torques that overflow f32 once squared: training stops at epoch 1, no checkpoint.
+    let huge = dir.join("huge.npz");
+    let rows = 64;
+    let v: Vec<f64> = (0..rows * 2).map(|i| (i as f64 * 0.1).cos()).collect();
+    let tau: Vec<f64> = v.iter().map(|x| x * 1e25).collect();
+    let t = |v: &Vec<f64>| Tensor::from_slice(v, (rows, 2), &Device::Cpu).unwrap();
+    Tensor::write_npz(
+        &[
+            ("a/q", t(&v)),
+            ("a/qd", t(&v)),
+            ("a/qdd", t(&v)),
+            ("a/tau", t(&tau)),
+            ("b/q", t(&v)),
+            ("b/qd", t(&v)),
+            ("b/qdd", t(&v)),
+            ("b/tau", t(&tau)),
+        ],
+        &huge,
+    )
+    .unwrap();
+    let out = delan(&[
+        "train",
+        "--data",
+        huge.to_str().unwrap(),
+        "--test",
+        "b",
+        "--epochs",
+        "3",
+        "--out",
+        cks,
+    ]);
+    fails_with(&out, "epoch 1");
+    assert!(
+        !Path::new(cks).join("config.json").exists(),
+        "a diverged run wrote a checkpoint"
+    );
+
+    // A 2-dof checkpoint against a 3-dof dataset.
+    let mut args = vec!["train", "--data", DATA, "--out", cks, "--json"];
+    args.extend(SMALL);
+    json(&delan(&args));
+    let three = dir.join("three.npz");
+    let w: Vec<f64> = (0..rows * 3).map(|i| (i as f64 * 0.1).sin()).collect();
+    let t3 = |v: &Vec<f64>| Tensor::from_slice(v, (rows, 3), &Device::Cpu).unwrap();
+    Tensor::write_npz(
+        &[
+            ("a/q", t3(&w)),
+            ("a/qd", t3(&w)),
+            ("a/qdd", t3(&w)),
+            ("a/tau", t3(&w)),
+        ],
+        &three,
+    )
+    .unwrap();
+    fails_with(
+        &delan(&[
+            "eval",
+            "--checkpoint",
+            cks,
+            "--data",
+            three.to_str().unwrap(),
+        ]),
+        "2 joints, expected 3",
+    );
+}
