@@ -28,4 +28,4 @@ pub use error::{Error, Result};
 pub use features::Features;
 pub use model::{Decomposition, Delan, Ffnn, InverseDynamics, Model, ModelConfig, NetworkConfig};
 pub use prior::{EnergyPrior, MassMatrixConfig, Prior, PriorConfig, ThesisPrior};
-pub use train::{train, LossKind, TrainConfig, TrainReport};
+pub use train::{train, LossKind, TrainConfig, TrainReport, Trainer};

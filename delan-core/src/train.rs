@@ -134,26 +134,20 @@ pub struct TrainReport {
     pub validation: Option<Metrics>,
 }
 
-/// Host-side minibatch assembly: one reusable buffer per input, no gather op in the graph.
+/// Host-side minibatch assembly into reusable buffers: no gather op in the graph.
+#[derive(Default)]
 struct Batcher {
-    n: usize,
-    data: [Vec<f64>; 4],
     scratch: [Vec<f64>; 4],
 }
 
 impl Batcher {
-    fn new(s: &Samples) -> Self {
-        Self {
-            n: s.n_dof,
-            data: [s.q.clone(), s.qd.clone(), s.qdd.clone(), s.tau.clone()],
-            scratch: Default::default(),
-        }
-    }
-
-    fn batch(&mut self, idx: &[usize], dtype: DType) -> Result<[Tensor; 4]> {
-        let n = self.n;
+    fn batch(&mut self, s: &Samples, idx: &[usize], dtype: DType) -> Result<[Tensor; 4]> {
+        let n = s.n_dof;
         let mut out = Vec::with_capacity(4);
-        for (src, dst) in self.data.iter().zip(self.scratch.iter_mut()) {
+        for (src, dst) in [&s.q, &s.qd, &s.qdd, &s.tau]
+            .into_iter()
+            .zip(self.scratch.iter_mut())
+        {
             dst.clear();
             for &i in idx {
                 dst.extend_from_slice(&src[i * n..(i + 1) * n]);
@@ -200,6 +194,100 @@ pub fn batch_loss(
     Ok(l)
 }
 
+/// Stateful training, one epoch at a time: the optimiser state and the shuffle stream
+/// persist between epochs, and the sample set may grow in between (online learning).
+pub struct Trainer {
+    cfg: TrainConfig,
+    opt: Optimizer,
+    rng: ChaCha8Rng,
+    batcher: Batcher,
+    order: Vec<usize>,
+    /// Epochs and optimiser steps done so far.
+    pub epochs: usize,
+    pub steps: usize,
+}
+
+impl Trainer {
+    /// A trainer for `model` (whose parameters it will update).
+    pub fn new(model: &Model, cfg: &TrainConfig) -> Result<Self> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            opt: Optimizer::new(model.params(), cfg.optimizer, cfg.lr, cfg.weight_decay)?,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            batcher: Batcher::default(),
+            order: Vec::new(),
+            epochs: 0,
+            steps: 0,
+        })
+    }
+
+    /// The scoring of batches drawn from `samples` (the normalised loss uses their
+    /// per-joint torque variance).
+    pub fn objective(&self, model: &Model, samples: &Samples) -> Result<Objective> {
+        let var = samples.tau_variance();
+        if self.cfg.loss == LossKind::Normalized && var.iter().any(|v| v.is_nan() || *v <= 0.0) {
+            return config_err("normalised loss: a joint's training torque has zero variance");
+        }
+        let inv: Vec<f64> = var.iter().map(|v| 1.0 / v).collect();
+        let params = model.params();
+        Ok(Objective {
+            loss: self.cfg.loss,
+            inv_var: Tensor::from_vec(inv, (1, samples.n_dof), params.device())?
+                .to_dtype(params.dtype())?,
+            power_weight: self.cfg.power_weight,
+        })
+    }
+
+    /// One pass over `samples` in shuffled minibatches; returns the mean batch loss.
+    /// A non-finite loss is [`Error::NonFiniteLoss`] and leaves the step undone.
+    pub fn epoch(
+        &mut self,
+        model: &Model,
+        samples: &Samples,
+        objective: &Objective,
+    ) -> Result<f64> {
+        if samples.n_dof != model.n_dof() {
+            return config_err(format!(
+                "training data has {} joints, the model {}",
+                samples.n_dof,
+                model.n_dof()
+            ));
+        }
+        let len = samples.len();
+        if len == 0 {
+            return config_err("no training samples");
+        }
+        let batch = self.cfg.batch_size.min(len);
+        self.order.clear();
+        self.order.extend(0..len);
+        self.order.shuffle(&mut self.rng);
+        self.epochs += 1;
+        let dtype = model.params().dtype();
+        let (mut sum, mut count) = (0.0, 0);
+        for chunk in self.order.chunks(batch) {
+            if self.cfg.drop_last && chunk.len() < batch {
+                break;
+            }
+            let b = self.batcher.batch(samples, chunk, dtype)?;
+            let loss = batch_loss(model.as_dyn(), &b, objective)?;
+            let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+            if !value.is_finite() {
+                return Err(Error::NonFiniteLoss {
+                    epoch: self.epochs,
+                    step: self.steps + 1,
+                });
+            }
+            let grads = loss.backward()?;
+            self.opt.step(&grads)?;
+            self.steps += 1;
+            sum += value;
+            count += 1;
+        }
+        Ok(sum / count.max(1) as f64)
+    }
+}
+
 /// Trains `model` in place on `train`; `validation` enables early stopping when configured
 /// and is reported at the end. `on_epoch` sees every epoch (for progress bars).
 ///
@@ -212,35 +300,12 @@ pub fn train(
     on_epoch: &mut dyn FnMut(&EpochInfo),
 ) -> Result<TrainReport> {
     cfg.validate()?;
-    if train.n_dof != model.n_dof() {
-        return config_err(format!(
-            "training data has {} joints, the model {}",
-            train.n_dof,
-            model.n_dof()
-        ));
-    }
-    let len = train.len();
-    let batch = cfg.batch_size.min(len);
     if cfg.early_stopping.is_some() && validation.is_none() {
         return config_err("early stopping needs a validation set");
     }
+    let mut trainer = Trainer::new(model, cfg)?;
+    let objective = trainer.objective(model, train)?;
     let params = model.params();
-    let dtype = params.dtype();
-    let tau_variance = train.tau_variance();
-    if cfg.loss == LossKind::Normalized && tau_variance.iter().any(|v| v.is_nan() || *v <= 0.0) {
-        return config_err("normalised loss: a joint's training torque has zero variance");
-    }
-    let inv_var: Vec<f64> = tau_variance.iter().map(|v| 1.0 / v).collect();
-    let objective = Objective {
-        loss: cfg.loss,
-        inv_var: Tensor::from_vec(inv_var, (1, train.n_dof), params.device())?.to_dtype(dtype)?,
-        power_weight: cfg.power_weight,
-    };
-    let mut opt = Optimizer::new(params, cfg.optimizer, cfg.lr, cfg.weight_decay)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut batcher = Batcher::new(train);
-    let mut order: Vec<usize> = (0..len).collect();
-
     let mut report = TrainReport {
         loss_history: Vec::with_capacity(cfg.epochs),
         validation_history: Vec::new(),
@@ -249,36 +314,15 @@ pub fn train(
         best_epoch: 0,
         train_seconds: 0.0,
         samples_per_second: 0.0,
-        tau_variance,
+        tau_variance: train.tau_variance(),
         validation: None,
     };
     let mut best: Option<(f64, std::collections::BTreeMap<String, Tensor>)> = None;
     let mut since_best = 0;
     let start = Instant::now();
     for epoch in 1..=cfg.epochs {
-        order.shuffle(&mut rng);
-        let mut sum = 0.0;
-        let mut count = 0;
-        for chunk in order.chunks(batch) {
-            if cfg.drop_last && chunk.len() < batch {
-                break;
-            }
-            let batch = batcher.batch(chunk, dtype)?;
-            let loss = batch_loss(model.as_dyn(), &batch, &objective)?;
-            let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-            if !value.is_finite() {
-                return Err(Error::NonFiniteLoss {
-                    epoch,
-                    step: report.steps + 1,
-                });
-            }
-            let grads = loss.backward()?;
-            opt.step(&grads)?;
-            report.steps += 1;
-            sum += value;
-            count += 1;
-        }
-        let epoch_loss = sum / count.max(1) as f64;
+        let epoch_loss = trainer.epoch(model, train, &objective)?;
+        report.steps = trainer.steps;
         report.loss_history.push(epoch_loss);
         report.epochs = epoch;
         report.best_epoch = epoch;
@@ -311,7 +355,7 @@ pub fn train(
     }
     report.train_seconds = start.elapsed().as_secs_f64();
     report.samples_per_second =
-        (len * report.epochs) as f64 / report.train_seconds.max(f64::MIN_POSITIVE);
+        (train.len() * report.epochs) as f64 / report.train_seconds.max(f64::MIN_POSITIVE);
     if let Some((_, weights)) = best {
         params.load(&weights).map_err(Error::Config)?;
         report.best_epoch = report
