@@ -63,11 +63,14 @@ impl LagrangianLayer {
         layer_init: LayerInit,
         shift: f64,
     ) -> Result<Self> {
-        let w = init.xavier_normal(outputs, inputs, layer_init.gain);
+        let w = init.weights(outputs, inputs, layer_init.gain);
         let weight = params.add(&format!("{name}.weight"), w, &[outputs, inputs])?;
         let bias = layer_init
             .bias
-            .map(|b| params.add(&format!("{name}.bias"), vec![b; outputs], &[outputs]))
+            .map(|b| {
+                let b = init.bias(b);
+                params.add(&format!("{name}.bias"), vec![b; outputs], &[outputs])
+            })
             .transpose()?;
         Ok(Self {
             weight,

@@ -122,7 +122,11 @@ pub struct Delan {
     network: NetworkConfig,
     features: Features,
     trunk: Vec<LagrangianLayer>,
+    /// The second trunk of heads with `own_trunk`, if any.
+    trunk2: Option<Vec<LagrangianLayer>>,
     heads: Vec<LagrangianLayer>,
+    /// Per head: reads `trunk2`.
+    own_trunk: Vec<bool>,
     prior: Box<dyn Prior>,
     params: Params,
 }
@@ -150,30 +154,51 @@ impl Delan {
         dtype: DType,
         seed: u64,
     ) -> Result<Self> {
+        Self::with_init(network, features, prior, dtype, Initializer::new(seed))
+    }
+
+    /// A DeLaN with any prior whose weights come from `init`.
+    pub fn with_init(
+        network: NetworkConfig,
+        features: Features,
+        prior: Box<dyn Prior>,
+        dtype: DType,
+        mut init: Initializer,
+    ) -> Result<Self> {
         network.validate()?;
         let mut params = Params::new(dtype)?;
-        let mut init = Initializer::new(seed);
         let hidden = LayerInit {
             gain: HIDDEN_GAIN,
             bias: Some(HIDDEN_BIAS),
         };
-        let mut trunk = Vec::with_capacity(network.depth);
-        let mut inputs = features.width(network.n_dof);
-        for i in 0..network.depth {
-            trunk.push(LagrangianLayer::new(
-                &mut params,
-                &mut init,
-                &format!("trunk.{i}"),
-                inputs,
-                network.width,
-                network.activation,
-                hidden,
-                0.0,
-            )?);
-            inputs = network.width;
-        }
+        let specs = prior.heads(network.n_dof);
+        let mut build_trunk = |prefix: &str, params: &mut Params| -> Result<Vec<LagrangianLayer>> {
+            let mut inputs = features.width(network.n_dof);
+            (0..network.depth)
+                .map(|i| {
+                    let l = LagrangianLayer::new(
+                        params,
+                        &mut init,
+                        &format!("{prefix}.{i}"),
+                        inputs,
+                        network.width,
+                        network.activation,
+                        hidden,
+                        0.0,
+                    );
+                    inputs = network.width;
+                    l
+                })
+                .collect()
+        };
+        let trunk = build_trunk("trunk", &mut params)?;
+        let trunk2 = if specs.iter().any(|h| h.own_trunk) {
+            Some(build_trunk("trunk_g", &mut params)?)
+        } else {
+            None
+        };
         let mut heads = Vec::new();
-        for spec in prior.heads(network.n_dof) {
+        for spec in &specs {
             if spec.size == 0 {
                 return config_err(format!("prior head '{}' has no outputs", spec.name));
             }
@@ -192,7 +217,9 @@ impl Delan {
             network,
             features,
             trunk,
+            trunk2,
             heads,
+            own_trunk: specs.iter().map(|h| h.own_trunk).collect(),
             prior,
             params,
         })
@@ -200,11 +227,27 @@ impl Delan {
 
     /// The head jets for a (batch, n_dof) q, in [`Prior::heads`] order.
     pub fn heads(&self, q: &Tensor) -> Result<Vec<Jet>> {
-        let mut x = self.features.jet(q)?;
-        for layer in &self.trunk {
-            x = layer.forward_jet(&x)?;
-        }
-        self.heads.iter().map(|h| h.forward_jet(&x)).collect()
+        let input = self.features.jet(q)?;
+        let run = |layers: &[LagrangianLayer]| -> Result<Jet> {
+            let mut x = input.clone();
+            for layer in layers {
+                x = layer.forward_jet(&x)?;
+            }
+            Ok(x)
+        };
+        let shared = run(&self.trunk)?;
+        let own = self.trunk2.as_deref().map(run).transpose()?;
+        self.heads
+            .iter()
+            .zip(&self.own_trunk)
+            .map(|(h, &o)| {
+                h.forward_jet(if o {
+                    own.as_ref().unwrap_or(&shared)
+                } else {
+                    &shared
+                })
+            })
+            .collect()
     }
 
     /// The prior's torque components.
@@ -291,6 +334,16 @@ impl Delan {
     pub fn head_layers(&self) -> &[LagrangianLayer] {
         &self.heads
     }
+
+    /// The second trunk, read by the heads with [`crate::prior::HeadSpec::own_trunk`].
+    pub fn own_trunk(&self) -> Option<&[LagrangianLayer]> {
+        self.trunk2.as_deref()
+    }
+
+    /// Per head (in order): whether it reads [`Delan::own_trunk`].
+    pub fn head_reads_own_trunk(&self) -> &[bool] {
+        &self.own_trunk
+    }
 }
 
 impl InverseDynamics for Delan {
@@ -331,9 +384,13 @@ pub struct Ffnn {
 impl Ffnn {
     /// A seeded FF-NN, initialised like DeLaN's trunk (output layer with the output gain).
     pub fn new(network: NetworkConfig, dtype: DType, seed: u64) -> Result<Self> {
+        Self::with_init(network, dtype, Initializer::new(seed))
+    }
+
+    /// An FF-NN whose weights come from `init`.
+    pub fn with_init(network: NetworkConfig, dtype: DType, mut init: Initializer) -> Result<Self> {
         network.validate()?;
         let mut params = Params::new(dtype)?;
-        let mut init = Initializer::new(seed);
         let hidden = LayerInit {
             gain: HIDDEN_GAIN,
             bias: Some(HIDDEN_BIAS),
@@ -410,15 +467,26 @@ pub enum Model {
 }
 
 impl Model {
-    /// A seeded model of the configured kind.
+    /// A seeded model of the configured kind (public PyTorch initialisation).
     pub fn new(config: &ModelConfig, dtype: DType, seed: u64) -> Result<Self> {
+        Self::with_init(config, dtype, Initializer::new(seed))
+    }
+
+    /// A model of the configured kind whose weights come from `init`.
+    pub fn with_init(config: &ModelConfig, dtype: DType, init: Initializer) -> Result<Self> {
         Ok(match *config {
             ModelConfig::Delan {
                 network,
                 features,
                 prior,
-            } => Model::Delan(Delan::new(network, features, prior, dtype, seed)?),
-            ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::new(network, dtype, seed)?),
+            } => Model::Delan(Delan::with_init(
+                network,
+                features,
+                prior.build()?,
+                dtype,
+                init,
+            )?),
+            ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(network, dtype, init)?),
         })
     }
 

@@ -15,27 +15,75 @@ pub struct Params {
     device: Device,
 }
 
+/// How initial weights are drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum InitScheme {
+    /// The public PyTorch code: Xavier-normal with per-layer gains, constant biases.
+    #[default]
+    Xavier,
+    /// haiku's default (the public JAX code): truncated normal (+-2 sigma) with
+    /// sigma = 1 / sqrt(fan_in), zero biases; layer gains and biases are ignored.
+    Lecun,
+}
+
+impl std::str::FromStr for InitScheme {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "xavier" => Ok(Self::Xavier),
+            "lecun" => Ok(Self::Lecun),
+            other => Err(Error::Config(format!(
+                "unknown init '{other}' (xavier, lecun)"
+            ))),
+        }
+    }
+}
+
 /// Draws initial weights in creation order from one seeded stream.
 pub struct Initializer {
     rng: ChaCha8Rng,
+    scheme: InitScheme,
 }
 
 impl Initializer {
-    /// A stream seeded with `seed` (ChaCha8: portable and fast).
+    /// Xavier initialisation from a stream seeded with `seed` (ChaCha8: portable, fast).
     pub fn new(seed: u64) -> Self {
+        Self::with_scheme(seed, InitScheme::Xavier)
+    }
+
+    /// A seeded stream with the given scheme.
+    pub fn with_scheme(seed: u64, scheme: InitScheme) -> Self {
         Self {
             rng: ChaCha8Rng::seed_from_u64(seed),
+            scheme,
         }
     }
 
-    /// Xavier-normal (Glorot) weights of shape (fan_out, fan_in):
-    /// w ~ N(0, gain^2 * 2 / (fan_in + fan_out)).
-    pub fn xavier_normal(&mut self, fan_out: usize, fan_in: usize, gain: f64) -> Vec<f64> {
-        let std = gain * (2.0 / (fan_in + fan_out) as f64).sqrt();
-        let normal = Normal::new(0.0, std).expect("finite std");
+    /// Weights of shape (fan_out, fan_in). Xavier: w ~ N(0, gain^2 2 / (fan_in + fan_out));
+    /// LeCun: w ~ N(0, 1 / fan_in) truncated at two standard deviations.
+    pub fn weights(&mut self, fan_out: usize, fan_in: usize, gain: f64) -> Vec<f64> {
+        let std = match self.scheme {
+            InitScheme::Xavier => gain * (2.0 / (fan_in + fan_out) as f64).sqrt(),
+            InitScheme::Lecun => 1.0 / (fan_in as f64).sqrt(),
+        };
+        let normal = Normal::new(0.0, 1.0).expect("unit normal");
         (0..fan_out * fan_in)
-            .map(|_| normal.sample(&mut self.rng))
+            .map(|_| loop {
+                let z: f64 = normal.sample(&mut self.rng);
+                if self.scheme == InitScheme::Xavier || z.abs() <= 2.0 {
+                    break z * std;
+                }
+            })
             .collect()
+    }
+
+    /// The initial value of a bias configured as `b` (zero under LeCun).
+    pub fn bias(&self, b: f64) -> f64 {
+        match self.scheme {
+            InitScheme::Xavier => b,
+            InitScheme::Lecun => 0.0,
+        }
     }
 }
 
@@ -139,5 +187,40 @@ impl Params {
             }
         }
         Ok(true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schemes_draw_the_documented_distributions() {
+        let (fan_out, fan_in) = (200, 50);
+        let mut x = Initializer::new(1);
+        let w = x.weights(fan_out, fan_in, 2.0);
+        let std = |w: &[f64]| (w.iter().map(|v| v * v).sum::<f64>() / w.len() as f64).sqrt();
+        let want = 2.0 * (2.0 / 250.0f64).sqrt();
+        assert!(
+            (std(&w) / want - 1.0).abs() < 0.05,
+            "xavier std {} vs {want}",
+            std(&w)
+        );
+        assert_eq!(x.bias(0.3), 0.3);
+        let mut l = Initializer::with_scheme(1, InitScheme::Lecun);
+        let w = l.weights(fan_out, fan_in, 2.0);
+        let sigma = 1.0 / (fan_in as f64).sqrt();
+        assert!(w.iter().all(|v| v.abs() <= 2.0 * sigma));
+        // A standard normal truncated at +-2 has standard deviation 0.8796.
+        assert!(
+            (std(&w) / (0.8796 * sigma) - 1.0).abs() < 0.05,
+            "lecun std {}",
+            std(&w)
+        );
+        assert_eq!(l.bias(0.3), 0.0);
+        assert_eq!(
+            Initializer::new(9).weights(3, 4, 1.0),
+            Initializer::new(9).weights(3, 4, 1.0)
+        );
     }
 }

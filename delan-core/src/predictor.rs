@@ -339,6 +339,10 @@ enum Net<T> {
     Delan {
         features: Features,
         trunk: Vec<Layer<T>>,
+        /// The gravity head's own trunk, where configured.
+        trunk2: Option<Vec<Layer<T>>>,
+        /// Per head: reads trunk2.
+        own_trunk: [bool; 3],
         /// l_d, l_o, then g or V.
         heads: Box<[Layer<T>; 3]>,
         gravity: Gravity,
@@ -357,6 +361,9 @@ struct Scratch<T> {
     /// Ping-pong layer buffers, (n + 1) x max width.
     a: Vec<T>,
     b: Vec<T>,
+    /// The second trunk's ping-pong buffers (empty without one).
+    a2: Vec<T>,
+    b2: Vec<T>,
     /// Head outputs: value row then n Jacobian rows each.
     ld: Vec<T>,
     lo: Vec<T>,
@@ -436,7 +443,16 @@ impl<T: Real> Predictor<T> {
                     .iter()
                     .map(Layer::from_candle)
                     .collect::<Result<_>>()?;
+                let trunk2: Option<Vec<Layer<T>>> = d
+                    .own_trunk()
+                    .map(|t| t.iter().map(Layer::from_candle).collect::<Result<_>>())
+                    .transpose()?;
                 let hl = d.head_layers();
+                let own = d.head_reads_own_trunk();
+                if hl.len() != 3 || own.len() != 3 {
+                    return Err(Error::Config("expected three prior heads".into()));
+                }
+                let own_trunk = [own[0], own[1], own[2]];
                 if hl.len() != 3 {
                     return Err(Error::Config("expected three prior heads".into()));
                 }
@@ -461,6 +477,8 @@ impl<T: Real> Predictor<T> {
                     Net::Delan {
                         features,
                         trunk,
+                        trunk2,
+                        own_trunk,
                         heads,
                         gravity,
                         mass,
@@ -487,9 +505,18 @@ impl<T: Real> Predictor<T> {
         };
         let m = n * (n + 1) / 2;
         let rows = n + 1;
+        let second = usize::from(matches!(
+            &net,
+            Net::Delan {
+                trunk2: Some(_),
+                ..
+            }
+        ));
         let s = Scratch {
             a: vec![T::ZERO; rows * padded(max_width)],
             b: vec![T::ZERO; rows * padded(max_width)],
+            a2: vec![T::ZERO; rows * padded(max_width) * second],
+            b2: vec![T::ZERO; rows * padded(max_width) * second],
             ld: vec![T::ZERO; rows * padded(n)],
             lo: vec![T::ZERO; rows * padded(m)],
             gv: vec![T::ZERO; rows * padded(n)],
@@ -540,6 +567,8 @@ impl<T: Real> Predictor<T> {
         let Net::Delan {
             features,
             trunk,
+            trunk2,
+            own_trunk,
             heads,
             ..
         } = &self.net
@@ -561,17 +590,45 @@ impl<T: Real> Predictor<T> {
         for k in 0..n * fw {
             s.a[fw + k] = T::from_f64(s.fj[k]);
         }
-        let (mut src, mut dst) = (&mut s.a, &mut s.b);
-        let mut x_stride = fw;
-        let (va, vd) = (&mut s.va, &mut s.vd);
-        for layer in trunk {
-            layer.apply(src, x_stride, rows, dst, self.kernel, va, vd);
-            x_stride = layer.stride;
-            std::mem::swap(&mut src, &mut dst);
+        if trunk2.is_some() {
+            s.a2[..rows * fw].copy_from_slice(&s.a[..rows * fw]);
         }
-        heads[0].apply(src, x_stride, rows, &mut s.ld, self.kernel, va, vd);
-        heads[1].apply(src, x_stride, rows, &mut s.lo, self.kernel, va, vd);
-        heads[2].apply(src, x_stride, rows, &mut s.gv, self.kernel, va, vd);
+        let (va, vd) = (&mut s.va, &mut s.vd);
+        let kernel = self.kernel;
+        // Runs a trunk over ping-pong buffers; returns which buffer holds the output.
+        let run = |layers: &[Layer<T>],
+                   a: &mut Vec<T>,
+                   b: &mut Vec<T>,
+                   va: &mut [f64],
+                   vd: &mut [f64]| {
+            let (mut in_a, mut x_stride) = (true, fw);
+            for layer in layers {
+                if in_a {
+                    layer.apply(a, x_stride, rows, b, kernel, va, vd);
+                } else {
+                    layer.apply(b, x_stride, rows, a, kernel, va, vd);
+                }
+                in_a = !in_a;
+                x_stride = layer.stride;
+            }
+            (in_a, x_stride)
+        };
+        let (in_a, stride) = run(trunk, &mut s.a, &mut s.b, va, vd);
+        let shared: &[T] = if in_a { &s.a } else { &s.b };
+        let own: (&[T], usize) = match trunk2 {
+            Some(t2) => {
+                let (in_a2, st2) = run(t2, &mut s.a2, &mut s.b2, va, vd);
+                (if in_a2 { &s.a2 } else { &s.b2 }, st2)
+            }
+            None => (shared, stride),
+        };
+        let input = |h: usize| if own_trunk[h] { own } else { (shared, stride) };
+        let (x, st) = input(0);
+        heads[0].apply(x, st, rows, &mut s.ld, kernel, va, vd);
+        let (x, st) = input(1);
+        heads[1].apply(x, st, rows, &mut s.lo, kernel, va, vd);
+        let (x, st) = input(2);
+        heads[2].apply(x, st, rows, &mut s.gv, kernel, va, vd);
     }
 
     /// Assembles l (the entries of L, diagonal then strictly lower) into the scratch.

@@ -29,6 +29,8 @@ pub struct HeadSpec {
     /// Constant added before the activation.
     pub shift: f64,
     pub init: LayerInit,
+    /// Read a trunk of its own (same sizes) instead of the shared one.
+    pub own_trunk: bool,
 }
 
 /// Torque components of a rigid-body model, each (batch, n_dof).
@@ -87,6 +89,10 @@ pub struct MassMatrixConfig {
     pub diag_offset: f64,
     /// H = L L^T + eps I.
     pub eps: f64,
+    /// Give the gravity (or potential) head a trunk of its own, as the public JAX code's
+    /// separate potential network, instead of sharing the mass matrix's (figure 3.1).
+    #[serde(default)]
+    pub separate_gravity: bool,
 }
 
 impl Default for MassMatrixConfig {
@@ -98,6 +104,7 @@ impl Default for MassMatrixConfig {
             diag_shift: 0.0,
             diag_offset: 0.0,
             eps: 0.01,
+            separate_gravity: false,
         }
     }
 }
@@ -140,6 +147,7 @@ impl MassMatrixConfig {
                     gain: HIDDEN_GAIN,
                     bias: Some(DIAG_BIAS),
                 },
+                own_trunk: false,
             },
             HeadSpec {
                 name: "l_o",
@@ -150,6 +158,7 @@ impl MassMatrixConfig {
                     gain: HIDDEN_GAIN,
                     bias: Some(HIDDEN_BIAS),
                 },
+                own_trunk: false,
             },
         ]
     }
@@ -280,6 +289,7 @@ impl Prior for ThesisPrior {
                 gain: OUTPUT_GAIN,
                 bias: Some(HIDDEN_BIAS),
             },
+            own_trunk: self.mass.separate_gravity,
         };
         vec![ld, lo, g]
     }
@@ -329,6 +339,7 @@ impl Prior for EnergyPrior {
                 // thesis 3.2): a bias on V would never receive a gradient.
                 bias: None,
             },
+            own_trunk: self.mass.separate_gravity,
         };
         vec![ld, lo, v]
     }

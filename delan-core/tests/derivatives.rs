@@ -28,7 +28,15 @@ fn priors() -> Vec<PriorConfig> {
         diag_shift: 0.3,
         ..Default::default()
     };
-    vec![PriorConfig::Thesis(mass), PriorConfig::Energy(mass)]
+    let separate = MassMatrixConfig {
+        separate_gravity: true,
+        ..mass
+    };
+    vec![
+        PriorConfig::Thesis(mass),
+        PriorConfig::Energy(mass),
+        PriorConfig::Energy(separate),
+    ]
 }
 
 fn models() -> Vec<Delan> {

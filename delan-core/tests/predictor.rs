@@ -70,6 +70,14 @@ fn configs(n: usize) -> Vec<ModelConfig> {
             prior: PriorConfig::Thesis(mass),
         },
         ModelConfig::Delan {
+            network: net(Activation::Tanh),
+            features: Features::Trig,
+            prior: PriorConfig::Energy(MassMatrixConfig {
+                separate_gravity: true,
+                ..mass
+            }),
+        },
+        ModelConfig::Delan {
             network: net(Activation::Cos),
             features: Features::Raw,
             prior: PriorConfig::Energy(no_eps),

@@ -7,6 +7,7 @@ use delan_core::checkpoint::{self, Normalisation};
 use delan_core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan_core::metrics::{evaluate, Metrics};
 use delan_core::optim::OptimizerKind;
+use delan_core::params::{InitScheme, Initializer};
 use delan_core::train::{EarlyStopping, LossKind, TrainConfig};
 use delan_core::{
     Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,
@@ -59,6 +60,10 @@ pub struct TrainArgs {
     /// H = L L^T + eps I.
     #[arg(long, default_value_t = 0.01)]
     pub eps: f64,
+    /// Give the gravity/potential head its own trunk (the public JAX code's separate
+    /// potential network) instead of sharing the mass matrix's.
+    #[arg(long)]
+    pub separate_gravity: bool,
     /// adam, amsgrad (the public PyTorch code) or adamw (the public JAX code).
     #[arg(long, default_value = "adam")]
     pub optimizer: String,
@@ -74,6 +79,9 @@ pub struct TrainArgs {
     /// f32 or f64.
     #[arg(long, default_value = "f32")]
     pub dtype: String,
+    /// Weight initialisation: xavier (the public PyTorch code) or lecun (haiku, the JAX code).
+    #[arg(long, default_value = "xavier")]
+    pub init: String,
     /// Test trajectories by label (default e,q,v).
     #[arg(long, value_delimiter = ',', conflicts_with = "train_count")]
     pub test: Option<Vec<String>>,
@@ -132,6 +140,7 @@ impl TrainArgs {
                     diag_shift: self.diag_shift,
                     diag_offset: self.diag_offset,
                     eps: self.eps,
+                    separate_gravity: self.separate_gravity,
                 };
                 mass.validate()?;
                 ModelConfig::Delan {
@@ -216,7 +225,8 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         .then(|| Samples::from_trajectories(&test_set))
         .transpose()?;
 
-    let model = Model::new(&model_cfg, dtype, args.seed)?;
+    let init: InitScheme = args.init.parse()?;
+    let model = Model::with_init(&model_cfg, dtype, Initializer::with_scheme(args.seed, init))?;
     let bar = ProgressBar::new(train_cfg.epochs as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} epochs  {msg}")
@@ -238,6 +248,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         "model": model_cfg,
         "parameters": model.params().count(),
         "dtype": args.dtype,
+        "init": init,
         "training": train_cfg,
         "split": {
             "train": labels(fit_set),
