@@ -1,1 +1,24 @@
-//! PD + learned feed-forward control and online learning.
+//! PD + learned feed-forward control and online learning (thesis 3.4 and 4.1) on the
+//! simulated robots of delan-sim.
+//!
+//! - [`trajectory`]: cosine and character trajectories on the control grid;
+//! - [`controller`]: tau = Kp (q_d - q) + Kd (qd_d - qd) + tau_ff at 500 Hz, desired state and
+//!   tau_ff refreshed at 200 Hz;
+//! - [`feedforward`]: none, analytical RNE (optionally perturbed), learned predictor;
+//! - [`online`]: the trainer thread publishing model snapshots after every epoch;
+//! - [`metrics`]: the thesis' tracking error, latency statistics;
+//! - [`mcap_log`]: MCAP recordings and reading them back as datasets;
+//! - [`runner`]: [`run_online`], the whole experiment from an [`OnlineConfig`].
+pub mod config;
+pub mod controller;
+pub mod error;
+pub mod feedforward;
+pub mod mcap_log;
+pub mod metrics;
+pub mod online;
+pub mod runner;
+pub mod trajectory;
+
+pub use config::{Clock, Gains, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
+pub use error::{Error, Result};
+pub use runner::{run_online, run_online_with, Hooks, OnlineReport};

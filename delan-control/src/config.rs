@@ -1,0 +1,293 @@
+//! Configuration of an online experiment: robot, gains, rates, trajectories, feed-forward
+//! model, learner and clock. Serde-serialisable so runs are reproducible from JSON.
+use crate::error::{config_err, Result};
+use crate::trajectory::CharacterSpec;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::str::FromStr;
+
+/// PD gains of tau = Kp (q_d - q) + Kd (qd_d - qd) + tau_ff, one entry per joint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Gains {
+    pub kp: Vec<f64>,
+    pub kd: Vec<f64>,
+}
+
+impl Gains {
+    /// The default low gains of a bundled robot. The thesis says "low gain" without numbers:
+    /// for the 2-dof arm these give closed-loop natural frequencies of about 2-4 rad/s (so
+    /// gravity and inertia visibly pull the PD-only arm off the path, as in thesis fig. 4.8);
+    /// the WAM's are the moderate SL-style gains commonly used on that arm.
+    pub fn default_for(robot: &str) -> Result<Self> {
+        Ok(match robot_key(robot).as_str() {
+            "two-link" | "two-link-g3" => Gains {
+                kp: vec![10.0, 5.0],
+                kd: vec![2.0, 1.0],
+            },
+            "wam7" => Gains {
+                kp: vec![200.0, 300.0, 100.0, 100.0, 10.0, 10.0, 2.5],
+                kd: vec![7.0, 15.0, 5.0, 2.5, 0.3, 0.3, 0.05],
+            },
+            "panda" => Gains {
+                kp: vec![100.0, 100.0, 100.0, 100.0, 30.0, 20.0, 10.0],
+                kd: vec![10.0, 10.0, 10.0, 10.0, 3.0, 2.0, 1.0],
+            },
+            other => return config_err(format!("no default gains for robot '{other}'")),
+        })
+    }
+
+    /// Lengths must equal `n` and values be finite and non-negative.
+    pub fn validate(&self, n: usize) -> Result<()> {
+        if self.kp.len() != n || self.kd.len() != n {
+            return config_err(format!(
+                "gains have {} / {} entries, the robot {n} joints",
+                self.kp.len(),
+                self.kd.len()
+            ));
+        }
+        if self
+            .kp
+            .iter()
+            .chain(&self.kd)
+            .any(|g| !(g.is_finite() && *g >= 0.0))
+        {
+            return config_err("gains must be finite and non-negative");
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn robot_key(robot: &str) -> String {
+    robot.trim().to_ascii_lowercase().replace('_', "-")
+}
+
+/// How time passes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// Deterministic: the simulation runs as fast as it can and the trainer runs a fixed
+    /// number of epochs after each executed training trajectory before the next one starts.
+    Lockstep,
+    /// The loop keeps wall-clock pace (500 Hz) and training runs truly asynchronously.
+    Realtime,
+}
+
+impl FromStr for Clock {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "lockstep" => Ok(Self::Lockstep),
+            "realtime" | "real-time" => Ok(Self::Realtime),
+            other => config_err(format!("unknown clock '{other}' (lockstep, realtime)")),
+        }
+    }
+}
+
+/// The feed-forward model tau_ff = f^-1(q_d, qd_d, qdd_d).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// No feed-forward: PD only.
+    Pd,
+    /// Analytical RNE of the simulated robot (parameters perturbed by
+    /// [`OnlineConfig::rne_perturbation`]).
+    Rne,
+    /// DeLaN learned online.
+    Delan,
+    /// The FF-NN baseline learned online.
+    Ffnn,
+}
+
+impl ModelKind {
+    /// True for the models trained online.
+    pub fn is_learned(self) -> bool {
+        matches!(self, Self::Delan | Self::Ffnn)
+    }
+}
+
+impl FromStr for ModelKind {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "pd" | "none" => Ok(Self::Pd),
+            "rne" | "analytic" | "analytical" => Ok(Self::Rne),
+            "delan" => Ok(Self::Delan),
+            "ffnn" | "ff-nn" => Ok(Self::Ffnn),
+            other => config_err(format!("unknown model '{other}' (delan, ffnn, rne, pd)")),
+        }
+    }
+}
+
+/// Which family the trajectory labels name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrajectoryKind {
+    /// Characters of the dataset (labels a, b, ...).
+    Characters,
+    /// Thesis cosines (labels cos_0, cos_1, optionally `cos_0@2` for twice the velocity
+    /// scale).
+    Cosine,
+}
+
+impl FromStr for TrajectoryKind {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "characters" | "character" | "chars" => Ok(Self::Characters),
+            "cosine" | "cosines" | "cos" => Ok(Self::Cosine),
+            other => config_err(format!(
+                "unknown trajectories '{other}' (characters, cosine)"
+            )),
+        }
+    }
+}
+
+/// The online learner's network and optimiser.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LearnerConfig {
+    pub width: usize,
+    pub depth: usize,
+    pub lr: f64,
+    pub weight_decay: f64,
+    pub batch_size: usize,
+    /// Lockstep: epochs trained after each executed training trajectory.
+    pub epochs_per_trajectory: usize,
+    /// f64 training (else f32).
+    pub f64: bool,
+    /// Hand every k-th control step to the trainer (1: all; 500 Hz samples are highly
+    /// redundant, so a stride of a few trains as well for a fraction of the cost).
+    pub sample_stride: usize,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            width: 64,
+            depth: 2,
+            lr: 1e-3,
+            weight_decay: 1e-5,
+            batch_size: 256,
+            epochs_per_trajectory: 20,
+            f64: false,
+            sample_stride: 1,
+        }
+    }
+}
+
+/// An online experiment (thesis 4.1): execute the training trajectories `iterations` times
+/// while learning, then the test (and the training) trajectories with training stopped.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OnlineConfig {
+    /// Bundled robot name (two-link, wam7, ...).
+    pub robot: String,
+    pub trajectories: TrajectoryKind,
+    pub train: Vec<String>,
+    pub test: Vec<String>,
+    pub model: ModelKind,
+    /// Passes over the training trajectories.
+    pub iterations: usize,
+    pub seed: u64,
+    pub clock: Clock,
+    /// Write an MCAP recording here.
+    pub record: Option<PathBuf>,
+    /// Control (torque) rate, Hz.
+    pub control_hz: f64,
+    /// Desired-state and feed-forward refresh rate, Hz; also the feed-forward deadline 1/f.
+    pub feedforward_hz: f64,
+    /// None: [`Gains::default_for`] the robot.
+    pub gains: Option<Gains>,
+    pub learner: LearnerConfig,
+    pub character: CharacterSpec,
+    /// The character dataset (.npz).
+    pub data: PathBuf,
+    /// Cosine velocity scale beta at "1x". The thesis does not state it; with beta = 1 the
+    /// 2-dof arm's second joint would reach 50 rad/s, so 1x is taken as beta = 0.1.
+    pub cosine_beta: f64,
+    /// Cosine trajectory length, s.
+    pub cosine_duration: f64,
+    /// Relative standard deviation of the RNE model's masses and inertias (0: exact).
+    pub rne_perturbation: f64,
+    /// Check the feed-forward deadline also in lockstep (wall-clock dependent, so off by
+    /// default to keep lockstep runs deterministic).
+    pub lockstep_deadline: bool,
+}
+
+impl Default for OnlineConfig {
+    fn default() -> Self {
+        Self {
+            robot: "two-link".into(),
+            trajectories: TrajectoryKind::Characters,
+            train: ["a", "b", "c", "d", "g", "h"].map(String::from).to_vec(),
+            test: delan_core::dataset::DEFAULT_TEST_LABELS
+                .map(String::from)
+                .to_vec(),
+            model: ModelKind::Delan,
+            iterations: 5,
+            seed: 0,
+            clock: Clock::Lockstep,
+            record: None,
+            control_hz: 500.0,
+            feedforward_hz: 200.0,
+            gains: None,
+            learner: LearnerConfig::default(),
+            character: CharacterSpec::default(),
+            data: PathBuf::from("data/character_data.npz"),
+            cosine_beta: 0.1,
+            cosine_duration: 8.0,
+            rne_perturbation: 0.0,
+            lockstep_deadline: false,
+        }
+    }
+}
+
+impl OnlineConfig {
+    /// Default (train, test) labels of a trajectory family: six training
+    /// characters with the public code's test characters e, q, v; for cosines, both at 1x for
+    /// training and at twice the velocity for testing (thesis 4.2.3).
+    pub fn default_labels(kind: TrajectoryKind) -> (Vec<String>, Vec<String>) {
+        let v = |s: &[&str]| s.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        match kind {
+            TrajectoryKind::Characters => (v(&["a", "b", "c", "d", "g", "h"]), v(&["e", "q", "v"])),
+            TrajectoryKind::Cosine => (v(&["cos_0", "cos_1"]), v(&["cos_0@2", "cos_1@2"])),
+        }
+    }
+
+    /// Rejects settings no run can use.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
+            return config_err("control rate must be positive");
+        }
+        if !(self.feedforward_hz.is_finite()
+            && self.feedforward_hz > 0.0
+            && self.feedforward_hz <= self.control_hz)
+        {
+            return config_err("feed-forward rate must be positive and at most the control rate");
+        }
+        if self.train.is_empty() && self.model.is_learned() {
+            return config_err("a learned model needs training trajectories");
+        }
+        if self.train.is_empty() && self.test.is_empty() {
+            return config_err("no trajectories to execute");
+        }
+        if self.model.is_learned() && self.iterations == 0 {
+            return config_err("a learned model needs at least one iteration");
+        }
+        if !(self.rne_perturbation.is_finite() && self.rne_perturbation >= 0.0) {
+            return config_err("RNE perturbation must be finite and non-negative");
+        }
+        if !(self.cosine_beta.is_finite() && self.cosine_beta > 0.0) {
+            return config_err("cosine beta must be positive");
+        }
+        let l = &self.learner;
+        if l.batch_size == 0 || l.width == 0 || l.depth == 0 || l.sample_stride == 0 {
+            return config_err(
+                "learner width, depth, batch size and sample stride must be at least 1",
+            );
+        }
+        if self.clock == Clock::Lockstep && self.model.is_learned() && l.epochs_per_trajectory == 0
+        {
+            return config_err("lockstep learning needs at least one epoch per trajectory");
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,354 @@
+//! The control loop: tau = Kp (q_d - q) + Kd (qd_d - qd) + tau_ff at the control rate
+//! (500 Hz), with the desired state and tau_ff = f^-1(q_d, qd_d, qdd_d) refreshed at the
+//! feed-forward rate (200 Hz) and held in between (thesis 4.1).
+//!
+//! A feed-forward call that overruns its deadline (1 / feed-forward rate), fails, or answers
+//! non-finite torques is discarded: the last tau_ff is reused and the miss counted. Everything
+//! recorded per step is preallocated before the trajectory starts; the loop itself neither
+//! allocates nor blocks (new models arrive through [`TrainerHandle::take_newest`]).
+use crate::config::Gains;
+use crate::error::{Error, Result};
+use crate::feedforward::{FeedForward, Learned};
+use crate::online::TrainerHandle;
+use crate::trajectory::Reference;
+use delan_sim::Simulator;
+use std::time::{Duration, Instant};
+
+/// The feed-forward model in use.
+pub enum Active {
+    /// A model that never changes (none, RNE, or anything injected).
+    Fixed(Box<dyn FeedForward>),
+    /// A learned model, replaced by newer snapshots.
+    Learned(Box<Learned>),
+}
+
+impl Active {
+    /// Version of the model (0 for fixed models and the untrained network).
+    pub fn version(&self) -> u64 {
+        match self {
+            Active::Fixed(_) => 0,
+            Active::Learned(l) => l.version,
+        }
+    }
+
+    fn model(&mut self) -> &mut dyn FeedForward {
+        match self {
+            Active::Fixed(f) => f.as_mut(),
+            Active::Learned(l) => l.as_mut(),
+        }
+    }
+}
+
+/// A model swap inside an executed trajectory.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Swap {
+    /// Control step at which the new model was first used.
+    pub step: usize,
+    pub version: u64,
+    /// Trainer epoch and loss of the snapshot.
+    pub epoch: usize,
+    pub loss: f64,
+}
+
+/// Training or testing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Phase {
+    Train,
+    Test,
+}
+
+impl Phase {
+    /// `train` or `test`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Train => "train",
+            Phase::Test => "test",
+        }
+    }
+}
+
+/// Everything one executed trajectory produced, per control step ((steps, n_dof) row-major).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Execution {
+    /// Position in the run's execution order.
+    pub index: usize,
+    pub label: String,
+    pub phase: Phase,
+    /// Pass over the training set (0-based; test executions carry the last pass + 1).
+    pub iteration: usize,
+    pub n_dof: usize,
+    pub dt: f64,
+    /// Desired state of the reference at each step.
+    pub q_des: Vec<f64>,
+    pub qd_des: Vec<f64>,
+    pub qdd_des: Vec<f64>,
+    /// Measured state at the start of each step, and its acceleration under the torque.
+    pub q: Vec<f64>,
+    pub qd: Vec<f64>,
+    pub qdd: Vec<f64>,
+    /// Applied torque and the feed-forward part of it.
+    pub tau: Vec<f64>,
+    pub tau_ff: Vec<f64>,
+    /// Model version used at each step.
+    pub version: Vec<u64>,
+    pub swaps: Vec<Swap>,
+    /// Feed-forward refreshes whose result was discarded (late, failed or non-finite).
+    pub deadline_misses: usize,
+    /// Feed-forward refreshes.
+    pub feedforward_ticks: usize,
+    /// Control steps that finished after their period ended (realtime only).
+    pub control_overruns: usize,
+    /// Compute time of each control step, ns (realtime: excluding the wait for the tick).
+    pub step_ns: Vec<u32>,
+    /// Duration of each feed-forward call, ns.
+    pub feedforward_ns: Vec<u32>,
+    /// How late each control step started after its tick, ns (realtime only).
+    pub wake_ns: Vec<u32>,
+}
+
+impl Execution {
+    /// Number of control steps.
+    pub fn len(&self) -> usize {
+        self.q.len() / self.n_dof.max(1)
+    }
+
+    /// True without steps.
+    pub fn is_empty(&self) -> bool {
+        self.q.is_empty()
+    }
+
+    /// The thesis' tracking error: sum over reference samples i of the squared joint-position
+    /// error, sum_i sum_j (q_d,ij - q_ij)^2, and the same per joint j.
+    pub fn tracking_error(&self) -> (f64, Vec<f64>) {
+        crate::metrics::tracking_error(&self.q_des, &self.q, self.n_dof)
+    }
+
+    /// The training samples of every `stride`-th step: measured (q, qd, qdd) and the applied
+    /// tau.
+    pub fn samples(&self, stride: usize) -> delan_core::Samples {
+        let n = self.n_dof;
+        let pick = |v: &[f64]| -> Vec<f64> {
+            v.chunks(n)
+                .step_by(stride.max(1))
+                .flatten()
+                .copied()
+                .collect()
+        };
+        delan_core::Samples {
+            n_dof: n,
+            q: pick(&self.q),
+            qd: pick(&self.qd),
+            qdd: pick(&self.qdd),
+            tau: pick(&self.tau),
+            truth: None,
+        }
+    }
+}
+
+/// Whether and how the loop keeps wall-clock pace.
+#[derive(Clone, Copy, Debug)]
+pub struct Timing {
+    /// Wait for each control tick (wall-clock pace).
+    pub realtime: bool,
+    /// Discard feed-forward answers that take longer than this.
+    pub deadline: Option<Duration>,
+}
+
+/// The plant and its PD + feed-forward controller.
+pub struct Controller {
+    sim: Simulator,
+    gains: Gains,
+    n: usize,
+    control_dt: f64,
+    ff_dt: f64,
+    q_hold: Vec<f64>,
+    qd_hold: Vec<f64>,
+    qdd_hold: Vec<f64>,
+    tau_ff: Vec<f64>,
+    ff_new: Vec<f64>,
+    tau: Vec<f64>,
+}
+
+impl Controller {
+    /// A controller for `sim` (whose step is the control period) with the given gains and
+    /// feed-forward rate.
+    pub fn new(sim: Simulator, gains: Gains, feedforward_hz: f64) -> Result<Self> {
+        let n = sim.model().nv();
+        gains.validate(n)?;
+        let control_dt = sim.config().dt;
+        if !(feedforward_hz.is_finite() && feedforward_hz > 0.0) {
+            return Err(Error::Config("feed-forward rate must be positive".into()));
+        }
+        let z = vec![0.0; n];
+        Ok(Self {
+            sim,
+            gains,
+            n,
+            control_dt,
+            ff_dt: 1.0 / feedforward_hz,
+            q_hold: z.clone(),
+            qd_hold: z.clone(),
+            qdd_hold: z.clone(),
+            tau_ff: z.clone(),
+            ff_new: z.clone(),
+            tau: z,
+        })
+    }
+
+    /// The simulated robot.
+    pub fn simulator(&self) -> &Simulator {
+        &self.sim
+    }
+
+    /// Executes `reference` from its initial desired state (the robot is reset there) and
+    /// records every step. `trainer` supplies newer models for a learned feed-forward.
+    pub fn execute(
+        &mut self,
+        reference: &Reference,
+        active: &mut Active,
+        mut trainer: Option<&mut TrainerHandle>,
+        timing: Timing,
+        meta: (usize, Phase, usize),
+    ) -> Result<Execution> {
+        let n = self.n;
+        if reference.n_dof != n {
+            return Err(Error::Trajectory {
+                label: reference.label.clone(),
+                reason: format!("{} joints, the robot has {n}", reference.n_dof),
+            });
+        }
+        if (reference.dt - self.control_dt).abs() > 1e-12 {
+            return Err(Error::Trajectory {
+                label: reference.label.clone(),
+                reason: format!(
+                    "sampled every {} s, the control period is {} s",
+                    reference.dt, self.control_dt
+                ),
+            });
+        }
+        let len = reference.len();
+        let ticks_hint = (len as f64 * self.control_dt / self.ff_dt).ceil() as usize + 2;
+        let mut ex = Execution {
+            index: meta.0,
+            label: reference.label.clone(),
+            phase: meta.1,
+            iteration: meta.2,
+            n_dof: n,
+            dt: self.control_dt,
+            q_des: reference.q.clone(),
+            qd_des: reference.qd.clone(),
+            qdd_des: reference.qdd.clone(),
+            q: Vec::with_capacity(len * n),
+            qd: Vec::with_capacity(len * n),
+            qdd: Vec::with_capacity(len * n),
+            tau: Vec::with_capacity(len * n),
+            tau_ff: Vec::with_capacity(len * n),
+            version: Vec::with_capacity(len),
+            swaps: Vec::with_capacity(64),
+            deadline_misses: 0,
+            feedforward_ticks: 0,
+            control_overruns: 0,
+            step_ns: Vec::with_capacity(if timing.realtime { len } else { 0 }),
+            feedforward_ns: Vec::with_capacity(ticks_hint),
+            wake_ns: Vec::with_capacity(if timing.realtime { len } else { 0 }),
+        };
+        let (q0, qd0, _) = reference.state(0);
+        self.sim.set_state(q0, qd0)?;
+        // Each trajectory starts from the feed-forward of its first desired state; the first
+        // tick computes it, and a miss there falls back to zero torque.
+        self.tau_ff.fill(0.0);
+        let period = Duration::from_secs_f64(self.control_dt);
+        let start = Instant::now();
+        let mut next_tick = 0usize;
+        for j in 0..len {
+            let t = j as f64 * self.control_dt;
+            let tick = start + period * j as u32;
+            if timing.realtime {
+                wait_until(tick);
+            }
+            let step_start = Instant::now();
+            if timing.realtime {
+                ex.wake_ns
+                    .push(ns(step_start.saturating_duration_since(tick)));
+            }
+            if t >= next_tick as f64 * self.ff_dt - 1e-9 {
+                next_tick += 1;
+                ex.feedforward_ticks += 1;
+                if let (Active::Learned(l), Some(tr)) = (&mut *active, trainer.as_deref_mut()) {
+                    if let Some(s) = tr.take_newest() {
+                        l.predictor = Some(s.predictor);
+                        l.version = s.version;
+                        ex.swaps.push(Swap {
+                            step: j,
+                            version: s.version,
+                            epoch: s.epoch,
+                            loss: s.loss,
+                        });
+                    }
+                }
+                let (q, qd, qdd) = reference.state(j);
+                self.q_hold.copy_from_slice(q);
+                self.qd_hold.copy_from_slice(qd);
+                self.qdd_hold.copy_from_slice(qdd);
+                let call = Instant::now();
+                let res = active.model().inverse(
+                    &self.q_hold,
+                    &self.qd_hold,
+                    &self.qdd_hold,
+                    &mut self.ff_new,
+                );
+                let took = call.elapsed();
+                ex.feedforward_ns.push(ns(took));
+                let late = timing.deadline.is_some_and(|d| took > d);
+                if res.is_ok() && !late && self.ff_new.iter().all(|v| v.is_finite()) {
+                    self.tau_ff.copy_from_slice(&self.ff_new);
+                } else {
+                    ex.deadline_misses += 1;
+                }
+            }
+            let (q, qd) = (self.sim.q(), self.sim.qd());
+            for i in 0..n {
+                self.tau[i] = self.gains.kp[i] * (self.q_hold[i] - q[i])
+                    + self.gains.kd[i] * (self.qd_hold[i] - qd[i])
+                    + self.tau_ff[i];
+            }
+            let sample = self.sim.step(&self.tau)?;
+            ex.q.extend_from_slice(&sample.q);
+            ex.qd.extend_from_slice(&sample.qd);
+            ex.qdd.extend_from_slice(&sample.qdd);
+            ex.tau.extend_from_slice(&sample.tau);
+            ex.tau_ff.extend_from_slice(&self.tau_ff);
+            ex.version.push(active.version());
+            if timing.realtime {
+                let done = Instant::now();
+                ex.step_ns.push(ns(done - step_start));
+                if done > start + period * (j as u32 + 1) {
+                    ex.control_overruns += 1;
+                }
+            }
+        }
+        Ok(ex)
+    }
+}
+
+fn ns(d: Duration) -> u32 {
+    d.as_nanos().min(u32::MAX as u128) as u32
+}
+
+/// Sleeps most of the way, then spins: thread sleeps overshoot by tens of microseconds.
+fn wait_until(deadline: Instant) {
+    const SPIN: Duration = Duration::from_micros(150);
+    loop {
+        let now = Instant::now();
+        if now >= deadline {
+            return;
+        }
+        let left = deadline - now;
+        if left > SPIN {
+            std::thread::sleep(left - SPIN);
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}

@@ -1,0 +1,174 @@
+//! Feed-forward models tau_ff = f^-1(q_d, qd_d, qdd_d): none (PD only), the analytical RNE
+//! of the simulated robot (optionally with perturbed masses and inertias, a realistic
+//! "engineered" model), and a learned model through the real-time predictor.
+use crate::error::{Error, Result};
+use delan_core::predictor::Predictor;
+use delan_sim::{robots, Data, Model as SimModel, UrdfOptions};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// An inverse-dynamics model the control loop can call at its feed-forward ticks. Calls must
+/// not allocate or block.
+pub trait FeedForward: Send {
+    /// Writes f^-1(q, qd, qdd) into `tau`.
+    fn inverse(&mut self, q: &[f64], qd: &[f64], qdd: &[f64], tau: &mut [f64]) -> Result<()>;
+}
+
+/// PD only: tau_ff = 0.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Zero;
+
+impl FeedForward for Zero {
+    fn inverse(&mut self, _: &[f64], _: &[f64], _: &[f64], tau: &mut [f64]) -> Result<()> {
+        tau.fill(0.0);
+        Ok(())
+    }
+}
+
+/// The analytical model: tau_ff = RNEA(q, qd, qdd) of a rigid-body model.
+pub struct Rne {
+    model: SimModel,
+    data: Data,
+}
+
+impl Rne {
+    /// RNE of `model` as it is.
+    pub fn new(model: SimModel) -> Self {
+        let data = Data::new(&model);
+        Self { model, data }
+    }
+
+    /// RNE of bundled robot `robot` with every link mass and inertia entry scaled by its own
+    /// factor (1 + sigma N(0, 1)), clamped to [0.2, 5] (an engineered model's parameter
+    /// error); sigma = 0 is the simulated robot itself.
+    pub fn perturbed(robot: &str, sigma: f64, seed: u64) -> Result<Self> {
+        let (text, options): (&str, UrdfOptions) = robots::urdf(robot)?;
+        let text = if sigma > 0.0 {
+            perturb_urdf(text, sigma, seed)?
+        } else {
+            text.to_string()
+        };
+        Ok(Self::new(delan_sim::model_from_str(&text, &options)?))
+    }
+
+    /// The model evaluated.
+    pub fn model(&self) -> &SimModel {
+        &self.model
+    }
+}
+
+impl FeedForward for Rne {
+    fn inverse(&mut self, q: &[f64], qd: &[f64], qdd: &[f64], tau: &mut [f64]) -> Result<()> {
+        let n = self.model.nv();
+        if q.len() != n || qd.len() != n || qdd.len() != n || tau.len() != n {
+            return Err(Error::FeedForward(format!("RNE expects {n} joints")));
+        }
+        let out = delan_sim::rnea(&self.model, &mut self.data, q, qd, qdd);
+        tau.copy_from_slice(out.as_slice());
+        Ok(())
+    }
+}
+
+/// Scales the numbers of `<mass value=..>` and `<inertia i..=..>` attributes of a URDF; each
+/// link's mass and its inertia get one factor so the inertia stays physically consistent.
+fn perturb_urdf(text: &str, sigma: f64, seed: u64) -> Result<String> {
+    let normal = Normal::new(0.0, sigma).map_err(|e| Error::Config(e.to_string()))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = String::with_capacity(text.len());
+    let mut factor = 1.0;
+    for line in text.split_inclusive('\n') {
+        let trimmed = line.trim_start();
+        if trimmed.starts_with("<inertial") {
+            factor = (1.0 + normal.sample(&mut rng)).clamp(0.2, 5.0);
+        }
+        if trimmed.starts_with("<mass") || trimmed.starts_with("<inertia ") {
+            out.push_str(&scale_attributes(line, factor));
+        } else {
+            out.push_str(line);
+        }
+    }
+    Ok(out)
+}
+
+/// Multiplies every numeric `name="number"` attribute value of a line by `factor`.
+fn scale_attributes(line: &str, factor: f64) -> String {
+    let mut out = String::with_capacity(line.len() + 16);
+    let mut rest = line;
+    while let Some(start) = rest.find("=\"") {
+        out.push_str(&rest[..start + 2]);
+        rest = &rest[start + 2..];
+        let end = rest.find('"').unwrap_or(rest.len());
+        let value = &rest[..end];
+        match value.trim().parse::<f64>() {
+            Ok(v) => out.push_str(&format!("{}", v * factor)),
+            Err(_) => out.push_str(value),
+        }
+        rest = &rest[end..];
+    }
+    out.push_str(rest);
+    out
+}
+
+/// A learned model compiled for real time; `version` counts published snapshots. Version 0
+/// has no model yet and answers zero torque: an untrained network's torques are arbitrary
+/// and would throw the arm far off the path, spoiling the first samples (the thesis' loop
+/// depends only on the PD controller at the start).
+#[derive(Clone, Debug, Default)]
+pub struct Learned {
+    pub predictor: Option<Predictor<f64>>,
+    pub version: u64,
+}
+
+impl FeedForward for Learned {
+    fn inverse(&mut self, q: &[f64], qd: &[f64], qdd: &[f64], tau: &mut [f64]) -> Result<()> {
+        match &mut self.predictor {
+            Some(p) => Ok(p.inverse(q, qd, qdd, tau)?),
+            None => {
+                tau.fill(0.0);
+                Ok(())
+            }
+        }
+    }
+}
+
+impl FeedForward for Box<dyn FeedForward> {
+    fn inverse(&mut self, q: &[f64], qd: &[f64], qdd: &[f64], tau: &mut [f64]) -> Result<()> {
+        (**self).inverse(q, qd, qdd, tau)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exact_rne_matches_simulator_model() {
+        let mut ff = Rne::perturbed("two-link", 0.0, 1).unwrap();
+        let model = robots::load("two-link").unwrap();
+        let mut data = Data::new(&model);
+        let (q, qd, qdd) = ([0.3, -0.2], [0.5, 1.0], [-1.0, 2.0]);
+        let mut tau = [0.0; 2];
+        ff.inverse(&q, &qd, &qdd, &mut tau).unwrap();
+        let want = delan_sim::rnea(&model, &mut data, &q, &qd, &qdd);
+        assert!((tau[0] - want[0]).abs() < 1e-12 && (tau[1] - want[1]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn perturbed_rne_differs_but_not_wildly() {
+        let mut exact = Rne::perturbed("two-link", 0.0, 1).unwrap();
+        let mut off = Rne::perturbed("two-link", 0.2, 1).unwrap();
+        let (q, qd, qdd) = ([0.3, -0.2], [0.5, 1.0], [-1.0, 2.0]);
+        let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
+        exact.inverse(&q, &qd, &qdd, &mut a).unwrap();
+        off.inverse(&q, &qd, &qdd, &mut b).unwrap();
+        let rel = ((a[0] - b[0]).abs() + (a[1] - b[1]).abs()) / (a[0].abs() + a[1].abs());
+        assert!(rel > 1e-3 && rel < 2.0, "relative change {rel}");
+    }
+
+    #[test]
+    fn attribute_scaling_keeps_non_numbers() {
+        let s = scale_attributes("<mass value=\"2.0\" name=\"x\"/>", 1.5);
+        assert_eq!(s, "<mass value=\"3\" name=\"x\"/>");
+    }
+}

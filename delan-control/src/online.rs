@@ -1,0 +1,418 @@
+//! The asynchronous online learner (thesis 3.4, fig. 3.3): a trainer thread receives the
+//! samples of each executed trajectory, trains epoch after epoch on all samples so far and
+//! publishes an immutable snapshot (a compiled [`Predictor`]) after each epoch. The control
+//! loop takes the newest snapshot with a non-blocking `try_recv` at its feed-forward ticks.
+//!
+//! A failing epoch (an error, a panic, or a model that answers non-finite torques) publishes
+//! nothing; the loop keeps the last good model.
+use crate::config::{LearnerConfig, ModelKind};
+use crate::error::{Error, Result};
+use candle_core::DType;
+use delan_core::predictor::Predictor;
+use delan_core::train::{Objective, TrainConfig, Trainer};
+use delan_core::{
+    Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,
+    PriorConfig, Samples,
+};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// One training epoch's result.
+pub struct EpochOutput {
+    /// Mean training loss.
+    pub loss: f64,
+    /// The model after the epoch, compiled.
+    pub predictor: Predictor<f64>,
+}
+
+/// What the trainer thread trains. Built inside the thread (candle models need not move).
+pub trait Learner {
+    /// Appends samples to the training set.
+    fn add_samples(&mut self, samples: &Samples) -> Result<()>;
+    /// One epoch over all samples so far.
+    fn epoch(&mut self) -> Result<EpochOutput>;
+}
+
+/// DeLaN (energy prior) or FF-NN trained with delan-core's stateful [`Trainer`].
+pub struct NetworkLearner {
+    model: Model,
+    trainer: Trainer,
+    samples: Option<Samples>,
+    objective: Option<Objective>,
+}
+
+impl NetworkLearner {
+    /// The model configuration an online run of `kind` uses.
+    pub fn model_config(kind: ModelKind, n_dof: usize, cfg: &LearnerConfig) -> Result<ModelConfig> {
+        let network = NetworkConfig {
+            n_dof,
+            width: cfg.width,
+            depth: cfg.depth,
+            activation: Activation::SOFTPLUS,
+        };
+        network.validate()?;
+        Ok(match kind {
+            ModelKind::Delan => ModelConfig::Delan {
+                network,
+                features: Features::Raw,
+                prior: PriorConfig::Energy(MassMatrixConfig::default()),
+            },
+            ModelKind::Ffnn => ModelConfig::Ffnn { network },
+            other => return Err(Error::Config(format!("model '{other:?}' is not learned"))),
+        })
+    }
+
+    /// A freshly initialised learner.
+    pub fn new(kind: ModelKind, n_dof: usize, cfg: &LearnerConfig, seed: u64) -> Result<Self> {
+        let mc = Self::model_config(kind, n_dof, cfg)?;
+        let dtype = if cfg.f64 { DType::F64 } else { DType::F32 };
+        let model = Model::new(&mc, dtype, seed)?;
+        let tc = TrainConfig {
+            epochs: 1,
+            batch_size: cfg.batch_size,
+            lr: cfg.lr,
+            weight_decay: cfg.weight_decay,
+            // Online sets are small at first; dropping the partial batch would skip them.
+            drop_last: false,
+            seed,
+            ..TrainConfig::default()
+        };
+        let trainer = Trainer::new(&model, &tc)?;
+        Ok(Self {
+            model,
+            trainer,
+            samples: None,
+            objective: None,
+        })
+    }
+
+    /// The model as it is now, compiled.
+    pub fn predictor(&self) -> Result<Predictor<f64>> {
+        Ok(Predictor::new(&self.model)?)
+    }
+}
+
+impl Learner for NetworkLearner {
+    fn add_samples(&mut self, samples: &Samples) -> Result<()> {
+        match &mut self.samples {
+            None => self.samples = Some(samples.clone()),
+            Some(s) => {
+                if s.n_dof != samples.n_dof {
+                    return Err(Error::Trainer("samples changed joint count".into()));
+                }
+                s.q.extend_from_slice(&samples.q);
+                s.qd.extend_from_slice(&samples.qd);
+                s.qdd.extend_from_slice(&samples.qdd);
+                s.tau.extend_from_slice(&samples.tau);
+                s.truth = None;
+            }
+        }
+        self.objective = None;
+        Ok(())
+    }
+
+    fn epoch(&mut self) -> Result<EpochOutput> {
+        let samples = self
+            .samples
+            .as_ref()
+            .ok_or_else(|| Error::Trainer("no samples yet".into()))?;
+        if self.objective.is_none() {
+            self.objective = Some(self.trainer.objective(&self.model, samples)?);
+        }
+        let objective = self.objective.as_ref().expect("set above");
+        let loss = self.trainer.epoch(&self.model, samples, objective)?;
+        if !self.model.params().all_finite()? {
+            return Err(Error::Trainer("non-finite weights".into()));
+        }
+        Ok(EpochOutput {
+            loss,
+            predictor: Predictor::new(&self.model)?,
+        })
+    }
+}
+
+impl NetworkLearner {
+    /// The number of joints the learner expects.
+    pub fn n_dof(&self) -> usize {
+        self.model.n_dof()
+    }
+
+    /// Sets every weight to `value` (fault injection: NaN weights must never be published).
+    pub fn fill_weights(&mut self, value: f64) -> Result<()> {
+        let params = self.model.params();
+        let mut filled = std::collections::BTreeMap::new();
+        for (name, t) in params.snapshot()? {
+            let f = candle_core::Tensor::full(value, t.shape(), t.device())
+                .and_then(|x| x.to_dtype(t.dtype()))
+                .map_err(delan_core::Error::from)?;
+            filled.insert(name, f);
+        }
+        params.load(&filled).map_err(Error::Trainer)
+    }
+}
+
+/// An immutable model published by the trainer.
+#[derive(Clone, Debug)]
+pub struct Snapshot {
+    /// 1, 2, ... in publication order.
+    pub version: u64,
+    /// Epochs trained when it was taken.
+    pub epoch: usize,
+    pub loss: f64,
+    /// Training samples it has seen.
+    pub samples: usize,
+    pub predictor: Predictor<f64>,
+}
+
+/// Messages from the trainer thread.
+#[derive(Debug)]
+pub enum Event {
+    Snapshot(Box<Snapshot>),
+    /// Lockstep: the requested epochs are done (successful or not).
+    EpochsDone,
+    /// An epoch failed (error, panic or non-finite model); nothing was published.
+    Failed(String),
+}
+
+enum Command {
+    Samples(Samples),
+    /// Lockstep: train exactly this many epochs, then report [`Event::EpochsDone`].
+    Train(usize),
+    /// Realtime: train continuously whenever there are samples.
+    Continuous,
+    Stop,
+}
+
+/// Handle to the trainer thread.
+pub struct TrainerHandle {
+    commands: Sender<Command>,
+    events: Receiver<Event>,
+    thread: Option<JoinHandle<()>>,
+    /// Failures reported so far.
+    pub failures: Vec<String>,
+    /// Epochs that finished and published.
+    pub published: u64,
+    newest: Option<Box<Snapshot>>,
+    lockstep_done: usize,
+}
+
+impl TrainerHandle {
+    /// Starts the trainer thread; `make` builds the learner inside it. `probe` is a state
+    /// (q, qd, qdd) every snapshot is evaluated at before publication: a model answering
+    /// non-finite torques there is not published.
+    pub fn spawn<F>(make: F, probe: (Vec<f64>, Vec<f64>, Vec<f64>)) -> Result<Self>
+    where
+        F: FnOnce() -> Result<Box<dyn Learner>> + Send + 'static,
+    {
+        let (commands, cmd_rx) = channel::<Command>();
+        let (ev_tx, events) = channel::<Event>();
+        let thread = std::thread::Builder::new()
+            .name("delan-trainer".into())
+            .spawn(move || trainer_main(make, probe, cmd_rx, ev_tx))
+            .map_err(|e| Error::Trainer(format!("cannot start the trainer thread: {e}")))?;
+        Ok(Self {
+            commands,
+            events,
+            thread: Some(thread),
+            failures: Vec::new(),
+            published: 0,
+            newest: None,
+            lockstep_done: 0,
+        })
+    }
+
+    /// Hands the samples of an executed trajectory to the trainer.
+    pub fn send_samples(&mut self, samples: Samples) {
+        // A dead trainer is reported through `failures`; the loop carries on.
+        if self.commands.send(Command::Samples(samples)).is_err() {
+            self.note_dead();
+        }
+    }
+
+    /// Lockstep: trains `epochs` epochs and waits for them (between trajectories, never
+    /// inside the control loop).
+    pub fn train_blocking(&mut self, epochs: usize) {
+        if self.commands.send(Command::Train(epochs)).is_err() {
+            self.note_dead();
+            return;
+        }
+        let target = self.lockstep_done + 1;
+        while self.lockstep_done < target {
+            match self.events.recv() {
+                Ok(ev) => self.absorb(ev),
+                Err(_) => {
+                    self.note_dead();
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Realtime: start training whenever samples are there.
+    pub fn start_continuous(&mut self) {
+        if self.commands.send(Command::Continuous).is_err() {
+            self.note_dead();
+        }
+    }
+
+    fn note_dead(&mut self) {
+        let msg = "trainer thread is gone".to_string();
+        if self.failures.last() != Some(&msg) {
+            self.failures.push(msg);
+        }
+    }
+
+    fn absorb(&mut self, ev: Event) {
+        match ev {
+            Event::Snapshot(s) => {
+                self.published += 1;
+                self.newest = Some(s);
+            }
+            Event::EpochsDone => self.lockstep_done += 1,
+            Event::Failed(why) => self.failures.push(why),
+        }
+    }
+
+    /// The newest snapshot published since the last call, without blocking (older ones are
+    /// dropped).
+    pub fn take_newest(&mut self) -> Option<Box<Snapshot>> {
+        loop {
+            match self.events.try_recv() {
+                Ok(ev) => self.absorb(ev),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => break,
+            }
+        }
+        self.newest.take()
+    }
+
+    /// Stops training (the test phase) and joins the thread.
+    pub fn stop(&mut self) {
+        let _ = self.commands.send(Command::Stop);
+        if let Some(t) = self.thread.take() {
+            if t.join().is_err() {
+                self.failures.push("trainer thread panicked".into());
+            }
+        }
+        while let Ok(ev) = self.events.try_recv() {
+            self.absorb(ev);
+        }
+    }
+}
+
+impl Drop for TrainerHandle {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn trainer_main<F>(
+    make: F,
+    probe: (Vec<f64>, Vec<f64>, Vec<f64>),
+    commands: Receiver<Command>,
+    events: Sender<Event>,
+) where
+    F: FnOnce() -> Result<Box<dyn Learner>>,
+{
+    let mut learner = match catch_unwind(AssertUnwindSafe(make)) {
+        Ok(Ok(l)) => l,
+        Ok(Err(e)) => {
+            let _ = events.send(Event::Failed(format!("cannot build the learner: {e}")));
+            return drain_failing(commands, events);
+        }
+        Err(_) => {
+            let _ = events.send(Event::Failed("building the learner panicked".into()));
+            return drain_failing(commands, events);
+        }
+    };
+    let mut version = 0u64;
+    let mut epochs = 0usize;
+    let mut samples = 0usize;
+    let mut continuous = false;
+    let mut tau = vec![0.0; probe.0.len()];
+    let mut run_epoch = |learner: &mut Box<dyn Learner>, samples: usize, epochs: &mut usize| {
+        *epochs += 1;
+        let out = catch_unwind(AssertUnwindSafe(|| learner.epoch()));
+        let ev = match out {
+            Err(_) => Event::Failed(format!("epoch {epochs} panicked")),
+            Ok(Err(e)) => Event::Failed(format!("epoch {epochs}: {e}")),
+            Ok(Ok(mut o)) => {
+                let ok = o.loss.is_finite()
+                    && o.predictor
+                        .inverse(&probe.0, &probe.1, &probe.2, &mut tau)
+                        .is_ok()
+                    && tau.iter().all(|t| t.is_finite());
+                if ok {
+                    version += 1;
+                    Event::Snapshot(Box::new(Snapshot {
+                        version,
+                        epoch: *epochs,
+                        loss: o.loss,
+                        samples,
+                        predictor: o.predictor,
+                    }))
+                } else {
+                    Event::Failed(format!("epoch {epochs}: non-finite model"))
+                }
+            }
+        };
+        events.send(ev).is_ok()
+    };
+    loop {
+        let cmd = if continuous && samples > 0 {
+            match commands.try_recv() {
+                Ok(c) => Some(c),
+                Err(TryRecvError::Empty) => None,
+                Err(TryRecvError::Disconnected) => return,
+            }
+        } else {
+            match commands.recv() {
+                Ok(c) => Some(c),
+                Err(_) => return,
+            }
+        };
+        match cmd {
+            Some(Command::Samples(s)) => {
+                samples += s.len();
+                if let Err(e) = learner.add_samples(&s) {
+                    let _ = events.send(Event::Failed(format!("adding samples: {e}")));
+                }
+            }
+            Some(Command::Train(k)) => {
+                for _ in 0..k {
+                    if samples == 0 {
+                        break;
+                    }
+                    if !run_epoch(&mut learner, samples, &mut epochs) {
+                        return;
+                    }
+                }
+                if events.send(Event::EpochsDone).is_err() {
+                    return;
+                }
+            }
+            Some(Command::Continuous) => continuous = true,
+            Some(Command::Stop) => return,
+            None => {
+                if !run_epoch(&mut learner, samples, &mut epochs) {
+                    return;
+                }
+                // A learner failing every epoch would otherwise spin a core flat out.
+                std::thread::sleep(Duration::from_micros(100));
+            }
+        }
+    }
+}
+
+/// Without a learner, answer lockstep requests so the loop never waits forever.
+fn drain_failing(commands: Receiver<Command>, events: Sender<Event>) {
+    while let Ok(cmd) = commands.recv() {
+        match cmd {
+            Command::Train(_) if events.send(Event::EpochsDone).is_err() => return,
+            Command::Stop => return,
+            _ => {}
+        }
+    }
+}

@@ -1,0 +1,385 @@
+//! The online experiment (thesis 4.1): a training phase that executes the training
+//! trajectories `iterations` times while the trainer learns from what the robot measured,
+//! then a test phase (training stopped) over the training and the test trajectories.
+use crate::config::{Clock, Gains, ModelKind, OnlineConfig, TrajectoryKind};
+use crate::controller::{Active, Controller, Execution, Phase, Timing};
+use crate::error::{Error, Result};
+use crate::feedforward::{FeedForward, Rne, Zero};
+use crate::mcap_log::Recorder;
+use crate::metrics::{LatencyStats, PhaseReport};
+use crate::online::{Learner, NetworkLearner, TrainerHandle};
+use crate::trajectory::{character, CosineSpec, Reference};
+use delan_core::TrajectoryDataset;
+use delan_sim::{robots, Simulator, SimulatorConfig};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// One executed trajectory in the report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ExecutionSummary {
+    pub index: usize,
+    pub label: String,
+    pub phase: Phase,
+    pub iteration: usize,
+    pub samples: usize,
+    pub tracking_error: f64,
+    pub per_joint: Vec<f64>,
+    pub deadline_misses: usize,
+    pub control_overruns: usize,
+    /// Model versions at the first and the last step.
+    pub first_version: u64,
+    pub last_version: u64,
+    pub swaps: usize,
+}
+
+/// Latency distributions (realtime clock only for the control step).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Latency {
+    /// Compute time of a control step (feed-forward tick included), excluding the wait.
+    pub control_step: LatencyStats,
+    /// Duration of one feed-forward call.
+    pub feedforward: LatencyStats,
+    /// Lateness of the control step's start after its tick (realtime).
+    pub wake: LatencyStats,
+}
+
+/// What an online run measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OnlineReport {
+    pub config: OnlineConfig,
+    /// Test phase, training trajectories (frozen model).
+    pub train: PhaseReport,
+    /// Test phase, test trajectories.
+    pub test: PhaseReport,
+    /// Tracking error of each training-phase pass (mean over the training trajectories).
+    pub train_history: Vec<f64>,
+    pub executions: Vec<ExecutionSummary>,
+    /// Feed-forward refreshes whose answer was discarded and the last tau_ff reused.
+    pub deadline_misses: usize,
+    /// Control steps that overran their period (realtime).
+    pub control_overruns: usize,
+    /// Models swapped into the loop.
+    pub model_swaps: usize,
+    /// Snapshots the trainer published.
+    pub snapshots_published: u64,
+    /// Failed trainer epochs (nothing published for them).
+    pub trainer_failures: Vec<String>,
+    /// Model version used in the test phase.
+    pub test_model_version: u64,
+    pub samples_collected: usize,
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+    /// Simulated seconds per wall second over the whole run (lockstep: training included).
+    pub sim_seconds_per_wall_second: f64,
+    /// The same for the control loop alone (training excluded).
+    pub loop_sim_seconds_per_wall_second: f64,
+    pub latency: Latency,
+}
+
+/// Builds a learner inside the trainer thread.
+pub type LearnerFactory = Box<dyn FnOnce() -> Result<Box<dyn Learner>> + Send>;
+/// Sees each execution as it finishes.
+pub type ExecutionObserver = Box<dyn FnMut(&Execution)>;
+
+/// Ways to replace parts of a run (tests inject failing trainers and slow models).
+#[derive(Default)]
+pub struct Hooks {
+    /// Builds the learner inside the trainer thread instead of the configured network.
+    pub learner: Option<LearnerFactory>,
+    /// The model the loop starts with (a learned run's version 0) instead of the configured one.
+    pub feedforward: Option<Box<dyn FeedForward>>,
+    /// Called with every execution as it finishes.
+    pub on_execution: Option<ExecutionObserver>,
+}
+
+/// Runs an online experiment as configured.
+pub fn run_online(cfg: &OnlineConfig) -> Result<OnlineReport> {
+    run_online_with(cfg, Hooks::default())
+}
+
+/// The desired trajectories of `labels` on the control grid.
+pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference>> {
+    let dt = 1.0 / cfg.control_hz;
+    match cfg.trajectories {
+        TrajectoryKind::Characters => {
+            if labels.is_empty() {
+                return Ok(Vec::new());
+            }
+            let data = TrajectoryDataset::load_npz(&cfg.data)?;
+            labels
+                .iter()
+                .map(|l| {
+                    let t = data.get(l).ok_or_else(|| {
+                        Error::Config(format!(
+                            "no character '{l}' in {} (has {})",
+                            cfg.data.display(),
+                            data.labels().join(",")
+                        ))
+                    })?;
+                    character(t, &cfg.character, dt)
+                })
+                .collect()
+        }
+        TrajectoryKind::Cosine => {
+            let model = robots::load(&cfg.robot)?;
+            labels
+                .iter()
+                .map(|l| {
+                    let (name, scale) = match l.split_once('@') {
+                        Some((n, s)) => (
+                            n,
+                            s.trim_end_matches('x').parse::<f64>().map_err(|_| {
+                                Error::Config(format!("bad velocity scale in '{l}'"))
+                            })?,
+                        ),
+                        None => (l.as_str(), 1.0),
+                    };
+                    let beta = cfg.cosine_beta * scale;
+                    let mut spec = match crate::config::robot_key(&cfg.robot).as_str() {
+                        "two-link" | "two-link-g3" => CosineSpec::two_link(name, beta)?,
+                        "wam7" => CosineSpec::wam(
+                            name,
+                            beta,
+                            &model.lower_limits(),
+                            &model.upper_limits(),
+                        )?,
+                        other => {
+                            return Err(Error::Config(format!(
+                                "no cosine trajectories for robot '{other}' (two-link, wam7)"
+                            )))
+                        }
+                    };
+                    spec.label = l.clone();
+                    spec.reference(cfg.cosine_duration, dt)
+                })
+                .collect()
+        }
+    }
+}
+
+/// Runs an online experiment with parts replaced by `hooks`.
+pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineReport> {
+    cfg.validate()?;
+    let wall = Instant::now();
+    let model = robots::load(&cfg.robot)?;
+    let n = model.nv();
+    let gains = match &cfg.gains {
+        Some(g) => g.clone(),
+        None => Gains::default_for(&cfg.robot)?,
+    };
+    let train_refs = references(cfg, &cfg.train)?;
+    let test_refs = references(cfg, &cfg.test)?;
+    if let Some(r) = train_refs.iter().chain(&test_refs).find(|r| r.n_dof != n) {
+        return Err(Error::Config(format!(
+            "trajectory '{}' has {} joints, robot '{}' has {n}",
+            r.label, r.n_dof, cfg.robot
+        )));
+    }
+    let sim = Simulator::new(model, SimulatorConfig::new(1.0 / cfg.control_hz))?;
+    let mut ctl = Controller::new(sim, gains, cfg.feedforward_hz)?;
+
+    let mut trainer = None;
+    let mut active = match cfg.model {
+        ModelKind::Pd => Active::Fixed(hooks.feedforward.take().unwrap_or(Box::new(Zero))),
+        ModelKind::Rne => Active::Fixed(match hooks.feedforward.take() {
+            Some(f) => f,
+            None => Box::new(Rne::perturbed(&cfg.robot, cfg.rne_perturbation, cfg.seed)?),
+        }),
+        kind @ (ModelKind::Delan | ModelKind::Ffnn) => {
+            let lc = cfg.learner.clone();
+            let seed = cfg.seed;
+            // Fail early on a bad learner configuration, not inside the thread.
+            NetworkLearner::model_config(kind, n, &lc)?;
+            let make = hooks.learner.take().unwrap_or_else(|| {
+                Box::new(move || {
+                    Ok(Box::new(NetworkLearner::new(kind, n, &lc, seed)?) as Box<dyn Learner>)
+                })
+            });
+            let probe = train_refs
+                .first()
+                .map(|r| {
+                    let (q, qd, qdd) = r.state(0);
+                    (q.to_vec(), qd.to_vec(), qdd.to_vec())
+                })
+                .unwrap_or((vec![0.0; n], vec![0.0; n], vec![0.0; n]));
+            trainer = Some(TrainerHandle::spawn(make, probe)?);
+            match hooks.feedforward.take() {
+                Some(f) => Active::Fixed(f),
+                None => Active::Learned(Box::default()),
+            }
+        }
+    };
+
+    let deadline = Duration::from_secs_f64(1.0 / cfg.feedforward_hz);
+    let realtime = cfg.clock == Clock::Realtime;
+    let timing = Timing {
+        realtime,
+        deadline: (realtime || cfg.lockstep_deadline).then_some(deadline),
+    };
+    let mut recorder = match &cfg.record {
+        Some(path) => {
+            let mut meta = BTreeMap::new();
+            meta.insert(
+                "config".to_string(),
+                serde_json::to_string(cfg).map_err(|e| Error::Config(e.to_string()))?,
+            );
+            Some(Recorder::create(path, &meta)?)
+        }
+        None => None,
+    };
+
+    let mut report = OnlineReport {
+        config: cfg.clone(),
+        train: PhaseReport::default(),
+        test: PhaseReport::default(),
+        train_history: Vec::new(),
+        executions: Vec::new(),
+        deadline_misses: 0,
+        control_overruns: 0,
+        model_swaps: 0,
+        snapshots_published: 0,
+        trainer_failures: Vec::new(),
+        test_model_version: 0,
+        samples_collected: 0,
+        sim_seconds: 0.0,
+        wall_seconds: 0.0,
+        sim_seconds_per_wall_second: 0.0,
+        loop_sim_seconds_per_wall_second: 0.0,
+        latency: Latency::default(),
+    };
+    let mut loop_wall = 0.0;
+    let mut step_ns: Vec<u32> = Vec::new();
+    let mut ff_ns: Vec<u32> = Vec::new();
+    let mut wake_ns: Vec<u32> = Vec::new();
+    let mut index = 0usize;
+    let mut execute = |ctl: &mut Controller,
+                       r: &Reference,
+                       active: &mut Active,
+                       trainer: Option<&mut TrainerHandle>,
+                       phase: Phase,
+                       iteration: usize,
+                       report: &mut OnlineReport|
+     -> Result<Execution> {
+        let t0 = Instant::now();
+        let ex = ctl.execute(r, active, trainer, timing, (index, phase, iteration))?;
+        loop_wall += t0.elapsed().as_secs_f64();
+        index += 1;
+        let (err, per_joint) = ex.tracking_error();
+        report.executions.push(ExecutionSummary {
+            index: ex.index,
+            label: ex.label.clone(),
+            phase,
+            iteration,
+            samples: ex.len(),
+            tracking_error: err,
+            per_joint,
+            deadline_misses: ex.deadline_misses,
+            control_overruns: ex.control_overruns,
+            first_version: ex.version.first().copied().unwrap_or(0),
+            last_version: ex.version.last().copied().unwrap_or(0),
+            swaps: ex.swaps.len(),
+        });
+        report.deadline_misses += ex.deadline_misses;
+        report.control_overruns += ex.control_overruns;
+        report.model_swaps += ex.swaps.len();
+        report.sim_seconds += ex.len() as f64 * ex.dt;
+        step_ns.extend_from_slice(&ex.step_ns);
+        ff_ns.extend_from_slice(&ex.feedforward_ns);
+        wake_ns.extend_from_slice(&ex.wake_ns);
+        if let Some(rec) = recorder.as_mut() {
+            rec.write_execution(&ex)?;
+        }
+        if let Some(f) = hooks.on_execution.as_mut() {
+            f(&ex);
+        }
+        Ok(ex)
+    };
+
+    // Training phase. Fixed models learn nothing, so one pass shows their training error.
+    let passes = if cfg.model.is_learned() {
+        cfg.iterations
+    } else {
+        1
+    };
+    let mut started = false;
+    for it in 0..passes {
+        let mut sum = 0.0;
+        for r in &train_refs {
+            let ex = execute(
+                &mut ctl,
+                r,
+                &mut active,
+                trainer.as_mut(),
+                Phase::Train,
+                it,
+                &mut report,
+            )?;
+            sum += ex.tracking_error().0;
+            if let Some(tr) = trainer.as_mut() {
+                let samples = ex.samples(cfg.learner.sample_stride);
+                report.samples_collected += samples.len();
+                tr.send_samples(samples);
+                match cfg.clock {
+                    Clock::Lockstep => tr.train_blocking(cfg.learner.epochs_per_trajectory),
+                    Clock::Realtime if !started => {
+                        tr.start_continuous();
+                        started = true;
+                    }
+                    Clock::Realtime => {}
+                }
+            }
+        }
+        report
+            .train_history
+            .push(sum / train_refs.len().max(1) as f64);
+    }
+
+    // Test phase: training stops; the newest published model is frozen in.
+    if let Some(mut tr) = trainer.take() {
+        tr.stop();
+        if let Some(s) = tr.take_newest() {
+            if let Active::Learned(l) = &mut active {
+                l.predictor = Some(s.predictor);
+                l.version = s.version;
+                report.model_swaps += 1;
+            }
+        }
+        report.snapshots_published = tr.published;
+        report.trainer_failures = std::mem::take(&mut tr.failures);
+    }
+    report.test_model_version = active.version();
+    let last = passes;
+    for (refs, phase_is_test) in [(&train_refs, false), (&test_refs, true)] {
+        for r in refs.iter() {
+            let ex = execute(
+                &mut ctl,
+                r,
+                &mut active,
+                None,
+                Phase::Test,
+                last,
+                &mut report,
+            )?;
+            let (err, per_joint) = ex.tracking_error();
+            let phase = if phase_is_test {
+                &mut report.test
+            } else {
+                &mut report.train
+            };
+            phase.insert(&ex.label, err, per_joint);
+        }
+    }
+    if let Some(rec) = recorder {
+        rec.finish()?;
+    }
+    report.wall_seconds = wall.elapsed().as_secs_f64();
+    report.sim_seconds_per_wall_second = report.sim_seconds / report.wall_seconds.max(1e-12);
+    report.loop_sim_seconds_per_wall_second = report.sim_seconds / loop_wall.max(1e-12);
+    report.latency = Latency {
+        control_step: LatencyStats::from_ns(&step_ns),
+        feedforward: LatencyStats::from_ns(&ff_ns),
+        wake: LatencyStats::from_ns(&wake_ns),
+    };
+    Ok(report)
+}

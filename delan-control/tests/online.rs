@@ -1,0 +1,309 @@
+//! End-to-end behaviour of the online system on the simulated two-link arm.
+use delan_control::controller::Execution;
+use delan_control::feedforward::FeedForward;
+use delan_control::mcap_log::{read_dataset, read_recording};
+use delan_control::online::{EpochOutput, Learner, NetworkLearner};
+use delan_control::{run_online, run_online_with, Hooks, LearnerConfig, ModelKind, OnlineConfig};
+use delan_core::Samples;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+fn data() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/character_data.npz")
+}
+
+fn labels(s: &str) -> Vec<String> {
+    s.split(',').map(String::from).collect()
+}
+
+/// Short characters, a small network, few epochs: fast enough for the test profile.
+fn small(model: ModelKind, train: &str, test: &str) -> OnlineConfig {
+    let mut cfg = OnlineConfig {
+        model,
+        train: labels(train),
+        test: labels(test),
+        iterations: 3,
+        data: data(),
+        learner: LearnerConfig {
+            width: 32,
+            depth: 2,
+            lr: 3e-3,
+            batch_size: 128,
+            epochs_per_trajectory: 15,
+            sample_stride: 5,
+            ..LearnerConfig::default()
+        },
+        ..OnlineConfig::default()
+    };
+    cfg.character.duration = 2.0;
+    cfg
+}
+
+#[test]
+fn pd_only_stays_bounded_and_reports_its_error() {
+    let r = run_online(&small(ModelKind::Pd, "a,b", "e,q")).unwrap();
+    for (label, e) in r.test.per_trajectory.iter().chain(&r.train.per_trajectory) {
+        // 1001 samples of two joints; an unstable arm would leave this far behind.
+        assert!(
+            e.is_finite() && *e > 0.0 && *e < 1001.0 * 2.0,
+            "{label}: {e}"
+        );
+    }
+    assert_eq!(r.test.per_trajectory.len(), 2);
+    assert!(r.test.tracking_error > 0.0);
+    assert_eq!(r.deadline_misses, 0);
+}
+
+#[test]
+fn exact_rne_feedforward_is_100x_better_than_pd() {
+    let pd = run_online(&small(ModelKind::Pd, "a", "e,q,v")).unwrap();
+    let rne = run_online(&small(ModelKind::Rne, "a", "e,q,v")).unwrap();
+    let ratio = pd.test.tracking_error / rne.test.tracking_error;
+    println!(
+        "PD {:.4e}, RNE {:.4e}, ratio {ratio:.0}",
+        pd.test.tracking_error, rne.test.tracking_error
+    );
+    assert!(ratio >= 100.0, "ratio {ratio}");
+}
+
+#[test]
+fn lockstep_delan_beats_pd_10x_on_held_out_characters_and_is_deterministic() {
+    let cfg = small(ModelKind::Delan, "a,b,c,d,h,m", "e,q,v");
+    let pd = run_online(&small(ModelKind::Pd, "a", "e,q,v")).unwrap();
+    let t0 = std::time::Instant::now();
+    let learned = run_online(&cfg).unwrap();
+    println!(
+        "PD {:.4e}, DeLaN {:.4e} ({:?}); history {:?}; {} snapshots; {:.1} sim s / wall s \
+         ({:.1} loop only); {:.1} s",
+        pd.test.tracking_error,
+        learned.test.tracking_error,
+        learned.test.per_trajectory,
+        learned.train_history,
+        learned.snapshots_published,
+        learned.sim_seconds_per_wall_second,
+        learned.loop_sim_seconds_per_wall_second,
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(
+        learned.trainer_failures.is_empty(),
+        "{:?}",
+        learned.trainer_failures
+    );
+    assert_eq!(
+        learned.snapshots_published,
+        (6 * 3 * cfg.learner.epochs_per_trajectory) as u64
+    );
+    let ratio = pd.test.tracking_error / learned.test.tracking_error;
+    assert!(ratio >= 10.0, "DeLaN only {ratio:.1}x better than PD");
+    // Lockstep: the same seed gives the same numbers, bit for bit.
+    let again = run_online(&cfg).unwrap();
+    assert_eq!(learned.test.per_trajectory, again.test.per_trajectory);
+    assert_eq!(learned.train_history, again.train_history);
+    assert_eq!(learned.executions, again.executions);
+}
+
+#[test]
+fn different_seeds_give_different_lockstep_numbers() {
+    let mut cfg = small(ModelKind::Delan, "a", "e");
+    cfg.iterations = 1;
+    cfg.learner.epochs_per_trajectory = 3;
+    let a = run_online(&cfg).unwrap();
+    cfg.seed = 1;
+    let b = run_online(&cfg).unwrap();
+    assert_ne!(a.test.per_trajectory, b.test.per_trajectory);
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("delan-control-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn recorded_run(path: &Path) -> Vec<Execution> {
+    let mut cfg = small(ModelKind::Delan, "a,b", "e");
+    cfg.iterations = 1;
+    cfg.learner.epochs_per_trajectory = 2;
+    cfg.character.duration = 1.0;
+    cfg.record = Some(path.to_path_buf());
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let sink = seen.clone();
+    let hooks = Hooks {
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            sink.lock().unwrap().push(ex.clone())
+        })),
+        ..Hooks::default()
+    };
+    let r = run_online_with(&cfg, hooks).unwrap();
+    assert!(r.model_swaps > 0);
+    let v = seen.lock().unwrap().clone();
+    v
+}
+
+#[test]
+fn mcap_round_trip_returns_every_sample() {
+    let path = tmp("round_trip.mcap");
+    let written = recorded_run(&path);
+    // 2 training executions, then a, b and e in the test phase.
+    assert_eq!(written.len(), 5);
+    let read = read_recording(&path).unwrap();
+    assert_eq!(read.len(), written.len());
+    for (w, r) in written.iter().zip(&read) {
+        assert_eq!(r.index, w.index);
+        assert_eq!(r.label, w.label);
+        assert_eq!(r.q, w.q, "{}", w.label);
+        assert_eq!(r.qd, w.qd);
+        assert_eq!(r.qdd, w.qdd);
+        assert_eq!(r.tau, w.tau);
+        assert_eq!(r.tau_ff, w.tau_ff);
+        assert_eq!(r.tracking_error, w.tracking_error().0);
+    }
+    let ds = read_dataset(&path).unwrap();
+    assert_eq!(ds.trajectories.len(), 5);
+    assert_eq!(ds.trajectories[0].label, "a#0");
+    let total: usize = ds.trajectories.iter().map(|t| t.len()).sum();
+    assert_eq!(total, written.iter().map(|e| e.len()).sum::<usize>());
+}
+
+#[test]
+fn corrupt_or_truncated_mcap_is_an_error() {
+    let path = tmp("corrupt_src.mcap");
+    recorded_run(&path);
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = tmp("truncated.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let e = read_dataset(&cut).unwrap_err().to_string();
+    assert!(e.contains("truncated.mcap"), "{e}");
+    let flipped = tmp("flipped.mcap");
+    let mut b = bytes.clone();
+    for x in &mut b[bytes.len() / 3..bytes.len() / 3 + 64] {
+        *x ^= 0x5a;
+    }
+    std::fs::write(&flipped, &b).unwrap();
+    assert!(read_dataset(&flipped).is_err());
+    let junk = tmp("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file at all").unwrap();
+    assert!(read_dataset(&junk).is_err());
+    assert!(read_dataset(tmp("missing.mcap")).is_err());
+}
+
+/// Epoch 1 succeeds, epoch 2 panics, epoch 3 yields NaN weights, later epochs error.
+struct FailingLearner {
+    inner: NetworkLearner,
+    epochs: usize,
+}
+
+impl Learner for FailingLearner {
+    fn add_samples(&mut self, s: &Samples) -> delan_control::Result<()> {
+        self.inner.add_samples(s)
+    }
+    fn epoch(&mut self) -> delan_control::Result<EpochOutput> {
+        self.epochs += 1;
+        match self.epochs {
+            1 => self.inner.epoch(),
+            2 => panic!("injected trainer panic"),
+            3 => {
+                let mut bad = NetworkLearner::new(
+                    ModelKind::Delan,
+                    2,
+                    &LearnerConfig {
+                        width: 8,
+                        ..LearnerConfig::default()
+                    },
+                    9,
+                )?;
+                bad.fill_weights(f64::NAN)?;
+                Ok(EpochOutput {
+                    loss: 1.0,
+                    predictor: bad.predictor()?,
+                })
+            }
+            _ => Err(delan_control::Error::Trainer("injected failure".into())),
+        }
+    }
+}
+
+#[test]
+fn failing_trainer_publishes_nothing_and_the_loop_keeps_the_last_good_model() {
+    let mut cfg = small(ModelKind::Delan, "a,b", "e");
+    cfg.iterations = 2;
+    cfg.learner.epochs_per_trajectory = 2;
+    cfg.character.duration = 1.0;
+    let lc = cfg.learner.clone();
+    let hooks = Hooks {
+        learner: Some(Box::new(move || {
+            Ok(Box::new(FailingLearner {
+                inner: NetworkLearner::new(ModelKind::Delan, 2, &lc, 0)?,
+                epochs: 0,
+            }) as Box<dyn Learner>)
+        })),
+        ..Hooks::default()
+    };
+    let r = run_online_with(&cfg, hooks).unwrap();
+    assert_eq!(r.snapshots_published, 1);
+    assert_eq!(r.test_model_version, 1);
+    // 4 executed training trajectories x 2 epochs, only the first good.
+    assert_eq!(r.trainer_failures.len(), 7, "{:?}", r.trainer_failures);
+    assert!(r.trainer_failures.iter().any(|f| f.contains("panicked")));
+    assert!(r.trainer_failures.iter().any(|f| f.contains("non-finite")));
+    assert!(r.test.tracking_error.is_finite());
+    assert_eq!(r.executions.len(), 4 + 3);
+}
+
+/// Answers its call count as torque; every fourth call is too slow for the deadline.
+struct Slow {
+    calls: u32,
+}
+
+impl FeedForward for Slow {
+    fn inverse(
+        &mut self,
+        _: &[f64],
+        _: &[f64],
+        _: &[f64],
+        tau: &mut [f64],
+    ) -> delan_control::Result<()> {
+        self.calls += 1;
+        if self.calls.is_multiple_of(4) {
+            std::thread::sleep(std::time::Duration::from_millis(8));
+        }
+        tau.fill(self.calls as f64 * 1e-3);
+        Ok(())
+    }
+}
+
+#[test]
+fn missed_feedforward_deadline_reuses_last_tau_ff_and_is_counted() {
+    let mut cfg = small(ModelKind::Rne, "a", "e");
+    cfg.character.duration = 1.0;
+    cfg.lockstep_deadline = true;
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let sink = seen.clone();
+    let hooks = Hooks {
+        feedforward: Some(Box::new(Slow { calls: 0 })),
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            sink.lock().unwrap().push(ex.clone())
+        })),
+        ..Hooks::default()
+    };
+    let r = run_online_with(&cfg, hooks).unwrap();
+    let exs = seen.lock().unwrap();
+    let ticks: usize = exs.iter().map(|e| e.feedforward_ticks).sum();
+    assert_eq!(r.deadline_misses, ticks / 4);
+    for ex in exs.iter() {
+        // tau_ff changes only at ticks whose call made the deadline.
+        let changes = ex
+            .tau_ff
+            .chunks(2)
+            .zip(ex.tau_ff.chunks(2).skip(1))
+            .filter(|(a, b)| a != b)
+            .count();
+        assert!(ex.deadline_misses > 0);
+        // The first tick starts from zero, so it is a change unless it missed.
+        assert_eq!(
+            changes + 1,
+            ex.feedforward_ticks - ex.deadline_misses,
+            "{}",
+            ex.label
+        );
+    }
+}

@@ -1,0 +1,46 @@
+//! Real-time clock: the loop keeps 500 Hz wall-clock pace while the trainer thread trains.
+//! A test binary of its own so no other test competes for the two cores.
+use delan_control::{run_online, Clock, LearnerConfig, ModelKind, OnlineConfig};
+use std::path::PathBuf;
+
+#[test]
+fn realtime_keeps_pace_while_training() {
+    // One tensor thread for the trainer, one core left for the loop.
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    let mut cfg = OnlineConfig {
+        model: ModelKind::Delan,
+        train: vec!["a".into()],
+        test: vec!["e".into()],
+        data: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/character_data.npz"),
+        learner: LearnerConfig {
+            width: 32,
+            sample_stride: 5,
+            ..LearnerConfig::default()
+        },
+        ..OnlineConfig::default()
+    };
+    cfg.clock = Clock::Realtime;
+    cfg.iterations = 2;
+    cfg.character.duration = 1.0;
+    let r = run_online(&cfg).unwrap();
+    println!(
+        "realtime: {} snapshots, {} swaps, overruns {}, misses {}, step {:?}, ff {:?}",
+        r.snapshots_published,
+        r.model_swaps,
+        r.control_overruns,
+        r.deadline_misses,
+        r.latency.control_step,
+        r.latency.feedforward
+    );
+    println!("wake lateness {:?}", r.latency.wake);
+    assert!(r.sim_seconds_per_wall_second < 1.2, "not paced");
+    assert!(r.latency.control_step.count > 1000);
+    assert!(r.snapshots_published > 0);
+    // Allow a little scheduling noise on a shared machine, but not a lagging loop.
+    let steps = r.latency.control_step.count;
+    assert!(
+        r.control_overruns * 100 <= steps,
+        "{} overruns",
+        r.control_overruns
+    );
+}
