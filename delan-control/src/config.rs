@@ -148,14 +148,19 @@ pub struct LearnerConfig {
     pub width: usize,
     pub depth: usize,
     pub lr: f64,
+    /// Coupled L2 decay. Off by default: delan-core's Adam currently applies it through a
+    /// tracked op on the weights, so its moment estimates grow an ever longer autograd
+    /// chain (memory grows by tens of MB/s under continuous training and the trainer
+    /// thread's stack eventually overflows).
     pub weight_decay: f64,
     pub batch_size: usize,
     /// Lockstep: epochs trained after each executed training trajectory.
     pub epochs_per_trajectory: usize,
     /// f64 training (else f32).
     pub f64: bool,
-    /// Hand every k-th control step to the trainer (1: all; 500 Hz samples are highly
-    /// redundant, so a stride of a few trains as well for a fraction of the cost).
+    /// Hand every k-th control step to the trainer (1: all). 500 Hz samples are highly
+    /// redundant; the default 5 (100 Hz, still four times the dataset's 25 Hz) trains about
+    /// as well for a fifth of the cost.
     pub sample_stride: usize,
 }
 
@@ -165,11 +170,11 @@ impl Default for LearnerConfig {
             width: 64,
             depth: 2,
             lr: 1e-3,
-            weight_decay: 1e-5,
+            weight_decay: 0.0,
             batch_size: 256,
             epochs_per_trajectory: 20,
             f64: false,
-            sample_stride: 1,
+            sample_stride: 5,
         }
     }
 }

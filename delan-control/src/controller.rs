@@ -245,7 +245,8 @@ impl Controller {
             tau: Vec::with_capacity(len * n),
             tau_ff: Vec::with_capacity(len * n),
             version: Vec::with_capacity(len),
-            swaps: Vec::with_capacity(64),
+            // At most one swap per feed-forward tick, so pushing never reallocates.
+            swaps: Vec::with_capacity(ticks_hint),
             deadline_misses: 0,
             feedforward_ticks: 0,
             control_overruns: 0,

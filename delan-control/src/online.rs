@@ -210,6 +210,9 @@ impl TrainerHandle {
         let (ev_tx, events) = channel::<Event>();
         let thread = std::thread::Builder::new()
             .name("delan-trainer".into())
+            // candle's backward pass walks the graph recursively; the 2 MiB default of spawned
+            // threads overflows (the main thread has 8 MiB).
+            .stack_size(64 << 20)
             .spawn(move || trainer_main(make, probe, cmd_rx, ev_tx))
             .map_err(|e| Error::Trainer(format!("cannot start the trainer thread: {e}")))?;
         Ok(Self {

@@ -307,3 +307,92 @@ fn missed_feedforward_deadline_reuses_last_tau_ff_and_is_counted() {
         );
     }
 }
+
+#[test]
+fn characters_are_cropped_rescaled_and_resampled_to_the_control_grid() {
+    let cfg = small(ModelKind::Pd, "a", "e");
+    let refs = delan_control::runner::references(&cfg, &labels("a,z")).unwrap();
+    for r in &refs {
+        assert_eq!(r.dt, 1.0 / 500.0);
+        assert_eq!(r.len(), 1001, "{}", r.label);
+        assert!((r.duration() - 2.0).abs() < 1e-9);
+        // Cropped: the arm is already moving at the start and still moving at the end.
+        let speed = |i: usize| {
+            let (_, qd, _) = r.state(i);
+            qd.iter().map(|v| v * v).sum::<f64>().sqrt()
+        };
+        let peak = (0..r.len()).map(speed).fold(0.0, f64::max);
+        assert!(speed(0) > 0.01 * peak && speed(r.len() - 1) > 0.01 * peak);
+        assert!(r.qdd.iter().all(|v| v.is_finite()));
+    }
+    // Rescaling to half the time doubles the peak velocity.
+    let mut slow = cfg.clone();
+    slow.character.duration = 4.0;
+    let s = delan_control::runner::references(&slow, &labels("a")).unwrap();
+    let peak =
+        |r: &delan_control::trajectory::Reference| r.qd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let ratio = peak(&refs[0]) / peak(&s[0]);
+    assert!((ratio - 2.0).abs() < 0.05, "{ratio}");
+    assert!(delan_control::runner::references(&cfg, &labels("nope")).is_err());
+}
+
+#[test]
+fn cosines_run_on_the_two_link_arm_and_rne_beats_pd() {
+    let mut cfg = small(ModelKind::Pd, "cos_0", "cos_1,cos_1@2");
+    cfg.trajectories = delan_control::TrajectoryKind::Cosine;
+    cfg.cosine_duration = 2.0;
+    let pd = run_online(&cfg).unwrap();
+    cfg.model = ModelKind::Rne;
+    let rne = run_online(&cfg).unwrap();
+    assert_eq!(rne.test.per_trajectory.len(), 2);
+    assert!(rne.test.tracking_error * 100.0 < pd.test.tracking_error);
+    // Twice the velocity is harder for the same controller.
+    assert!(pd.test.per_trajectory["cos_1@2"] > pd.test.per_trajectory["cos_1"]);
+    // A perturbed RNE is worse than the exact one but still far better than PD.
+    cfg.rne_perturbation = 0.2;
+    let off = run_online(&cfg).unwrap();
+    assert!(off.test.tracking_error > rne.test.tracking_error);
+    assert!(off.test.tracking_error < pd.test.tracking_error);
+}
+
+#[test]
+fn wam_cosines_follow_the_thesis_table() {
+    let mut cfg = small(ModelKind::Rne, "cos_0", "cos_1");
+    cfg.robot = "wam7".into();
+    cfg.trajectories = delan_control::TrajectoryKind::Cosine;
+    cfg.cosine_duration = 1.0;
+    let refs = delan_control::runner::references(&cfg, &labels("cos_0")).unwrap();
+    let r = &refs[0];
+    assert_eq!(r.n_dof, 7);
+    let (q0, _, _) = r.state(0);
+    let (q1, _, _) = r.state(r.len() - 1);
+    // The last three joints stay still.
+    for j in 4..7 {
+        assert_eq!(q0[j], q1[j]);
+        assert!(r.qd.iter().skip(j).step_by(7).all(|v| *v == 0.0));
+    }
+    let rep = run_online(&cfg).unwrap();
+    assert!(rep.test.tracking_error.is_finite());
+}
+
+#[test]
+fn bad_configurations_are_errors_not_panics() {
+    let mut cfg = small(ModelKind::Delan, "a", "e");
+    cfg.iterations = 0;
+    assert!(run_online(&cfg).is_err());
+    let mut cfg = small(ModelKind::Pd, "a", "e");
+    cfg.robot = "r2d2".into();
+    assert!(run_online(&cfg).is_err());
+    let mut cfg = small(ModelKind::Pd, "a", "e");
+    cfg.feedforward_hz = 1000.0;
+    assert!(run_online(&cfg).is_err());
+    let mut cfg = small(ModelKind::Pd, "a", "e");
+    cfg.gains = Some(delan_control::Gains {
+        kp: vec![1.0],
+        kd: vec![1.0],
+    });
+    assert!(run_online(&cfg).is_err());
+    let mut cfg = small(ModelKind::Pd, "a", "e");
+    cfg.data = PathBuf::from("/nonexistent.npz");
+    assert!(run_online(&cfg).is_err());
+}

@@ -1,0 +1,168 @@
+//! `delan online`: the thesis' online-learning experiment (sections 3.4 and 4.1) on a
+//! simulated robot: PD + feed-forward control at 500 Hz (feed-forward at 200 Hz) while a
+//! trainer thread learns the inverse dynamics and hot-swaps each new model into the loop.
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use delan_control::{run_online, Clock, ModelKind, OnlineConfig, TrajectoryKind};
+
+#[derive(Args, Debug)]
+pub struct OnlineArgs {
+    /// Bundled robot: two-link or wam7.
+    #[arg(long, default_value = "two-link")]
+    pub robot: String,
+    /// Trajectory family: characters (dataset) or cosine (thesis 4.1).
+    #[arg(long, default_value = "characters")]
+    pub trajectories: String,
+    /// Training trajectories, comma separated (default: a,b,c,d,g,h or cos_0,cos_1).
+    #[arg(long, value_delimiter = ',')]
+    pub train: Option<Vec<String>>,
+    /// Test trajectories (default: e,q,v or cos_0@2,cos_1@2; `@k` scales a cosine's velocity).
+    #[arg(long, value_delimiter = ',')]
+    pub test: Option<Vec<String>>,
+    /// Feed-forward model: delan, ffnn, rne or pd.
+    #[arg(long, default_value = "delan")]
+    pub model: String,
+    /// Passes over the training trajectories.
+    #[arg(long, default_value_t = 5)]
+    pub iterations: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// lockstep (deterministic) or realtime (wall-clock pace, asynchronous training).
+    #[arg(long, default_value = "lockstep")]
+    pub clock: String,
+    /// Record the run to this MCAP file.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Character dataset.
+    #[arg(long, default_value = "data/character_data.npz")]
+    pub data: PathBuf,
+    /// Character duration after rescaling, s.
+    #[arg(long, default_value_t = 3.0)]
+    pub duration: f64,
+    /// Cosine velocity scale beta at 1x.
+    #[arg(long, default_value_t = 0.1)]
+    pub beta: f64,
+    /// Cosine trajectory length, s.
+    #[arg(long, default_value_t = 8.0)]
+    pub cosine_duration: f64,
+    /// Lockstep: epochs per executed training trajectory.
+    #[arg(long, default_value_t = 20)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 64)]
+    pub width: usize,
+    #[arg(long, default_value_t = 2)]
+    pub depth: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// L2 weight decay of the learner (0 by default: see `LearnerConfig::weight_decay`).
+    #[arg(long, default_value_t = 0.0)]
+    pub weight_decay: f64,
+    /// Hand every k-th control step to the trainer (5: 100 Hz samples).
+    #[arg(long, default_value_t = 5)]
+    pub sample_stride: usize,
+    /// Relative error of the RNE model's masses and inertias (0: the simulated robot's).
+    #[arg(long, default_value_t = 0.0)]
+    pub rne_perturbation: f64,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl OnlineArgs {
+    /// The experiment configuration these flags describe.
+    pub fn config(&self) -> Result<OnlineConfig> {
+        let trajectories: TrajectoryKind = self.trajectories.parse()?;
+        let (train, test) = OnlineConfig::default_labels(trajectories);
+        let mut cfg = OnlineConfig {
+            robot: self.robot.clone(),
+            trajectories,
+            train: self.train.clone().unwrap_or(train),
+            test: self.test.clone().unwrap_or(test),
+            model: self.model.parse::<ModelKind>()?,
+            iterations: self.iterations,
+            seed: self.seed,
+            clock: self.clock.parse::<Clock>()?,
+            record: self.record.clone(),
+            data: self.data.clone(),
+            cosine_beta: self.beta,
+            cosine_duration: self.cosine_duration,
+            rne_perturbation: self.rne_perturbation,
+            ..OnlineConfig::default()
+        };
+        cfg.character.duration = self.duration;
+        cfg.learner.epochs_per_trajectory = self.epochs;
+        cfg.learner.width = self.width;
+        cfg.learner.depth = self.depth;
+        cfg.learner.lr = self.lr;
+        cfg.learner.batch_size = self.batch;
+        cfg.learner.weight_decay = self.weight_decay;
+        cfg.learner.sample_stride = self.sample_stride;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+pub fn run(args: OnlineArgs) -> Result<()> {
+    let cfg = args.config()?;
+    let report = run_online(&cfg).context("online run failed")?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    let passes = if cfg.model.is_learned() {
+        cfg.iterations
+    } else {
+        1
+    };
+    println!(
+        "{} on {} ({:?} clock), {passes} pass(es) over {} training trajectories",
+        args.model,
+        cfg.robot,
+        cfg.clock,
+        cfg.train.len()
+    );
+    for (name, phase) in [("train", &report.train), ("test", &report.test)] {
+        for (label, e) in &phase.per_trajectory {
+            println!("  {name:5} {label:10} tracking error {e:.4e}");
+        }
+        println!(
+            "  {name:5} mean       tracking error {:.4e}",
+            phase.tracking_error
+        );
+    }
+    println!(
+        "  model swaps {}, snapshots {}, trainer failures {}, deadline misses {}, \
+         control overruns {}",
+        report.model_swaps,
+        report.snapshots_published,
+        report.trainer_failures.len(),
+        report.deadline_misses,
+        report.control_overruns
+    );
+    println!(
+        "  {:.1} simulated s in {:.1} wall s: {:.1} sim s / wall s ({:.1} for the loop alone)",
+        report.sim_seconds,
+        report.wall_seconds,
+        report.sim_seconds_per_wall_second,
+        report.loop_sim_seconds_per_wall_second
+    );
+    let (s, f) = (&report.latency.control_step, &report.latency.feedforward);
+    if s.count > 0 {
+        println!(
+            "  control step p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+            s.p50_us, s.p99_us, s.max_us
+        );
+    }
+    println!(
+        "  feed-forward p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+        f.p50_us, f.p99_us, f.max_us
+    );
+    if let Some(path) = &cfg.record {
+        println!("  recorded to {}", path.display());
+    }
+    Ok(())
+}
