@@ -95,11 +95,13 @@ impl Optimizer {
         let bc2 = 1.0 - self.beta2.powi(self.t);
         let step_size = self.lr / bc1;
         for s in &mut self.slots {
-            let theta = s.var.as_tensor();
+            // Detached: the update must not become part of any autograd graph, or the
+            // moments would chain every step's graph to the next (unbounded memory).
+            let theta = s.var.as_tensor().detach();
             let mut g = grads
-                .get(theta)
+                .get(s.var.as_tensor())
                 .ok_or_else(|| Error::MissingGradient(s.name.clone()))?
-                .clone();
+                .detach();
             let coupled = matches!(self.kind, OptimizerKind::Adam | OptimizerKind::Amsgrad);
             if coupled && self.weight_decay != 0.0 {
                 g = (g + theta.affine(self.weight_decay, 0.0)?)?;
@@ -122,5 +124,42 @@ impl Optimizer {
             s.var.set(&next)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::DType;
+
+    /// With coupled decay the parameter enters the moments; unless detached, each step's
+    /// moments would hold the previous step's graph alive.
+    #[test]
+    fn optimiser_state_holds_no_autograd_graph() {
+        for kind in [
+            OptimizerKind::Adam,
+            OptimizerKind::Amsgrad,
+            OptimizerKind::Adamw,
+        ] {
+            let mut params = Params::new(DType::F64).unwrap();
+            let w = params.add("w", vec![0.5, -1.0, 2.0], &[3]).unwrap();
+            let mut opt = Optimizer::new(&params, kind, 1e-2, 1e-3).unwrap();
+            for _ in 0..3 {
+                let loss = w.sqr().unwrap().sum_all().unwrap();
+                opt.step(&loss.backward().unwrap()).unwrap();
+            }
+            for s in &opt.slots {
+                assert!(
+                    !s.m.track_op() && !s.v.track_op(),
+                    "{kind:?} moments track ops"
+                );
+                assert!(s.v_max.as_ref().is_none_or(|v| !v.track_op()));
+            }
+            let v: Vec<f64> = w.to_vec1().unwrap();
+            assert!(
+                v[0].abs() < 0.5 && v[2].abs() < 2.0,
+                "{kind:?} did not descend: {v:?}"
+            );
+        }
     }
 }
