@@ -215,6 +215,8 @@ pub struct OnlineConfig {
     /// Check the feed-forward deadline also in lockstep (wall-clock dependent, so off by
     /// default to keep lockstep runs deterministic).
     pub lockstep_deadline: bool,
+    /// Realtime: run the loop thread under SCHED_FIFO where permitted.
+    pub realtime_priority: bool,
 }
 
 impl Default for OnlineConfig {
@@ -241,6 +243,7 @@ impl Default for OnlineConfig {
             cosine_duration: 8.0,
             rne_perturbation: 0.0,
             lockstep_deadline: false,
+            realtime_priority: true,
         }
     }
 }

@@ -16,6 +16,7 @@ pub mod feedforward;
 pub mod mcap_log;
 pub mod metrics;
 pub mod online;
+pub mod rt;
 pub mod runner;
 pub mod trajectory;
 

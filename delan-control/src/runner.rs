@@ -70,6 +70,8 @@ pub struct OnlineReport {
     pub samples_collected: usize,
     pub sim_seconds: f64,
     pub wall_seconds: f64,
+    /// Whether the realtime loop ran under SCHED_FIFO.
+    pub realtime_priority: bool,
     /// Simulated seconds per wall second over the whole run (lockstep: training included).
     pub sim_seconds_per_wall_second: f64,
     /// The same for the control loop alone (training excluded).
@@ -247,7 +249,15 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
         sim_seconds_per_wall_second: 0.0,
         loop_sim_seconds_per_wall_second: 0.0,
         latency: Latency::default(),
+        realtime_priority: false,
     };
+    // After the trainer is spawned, so it keeps normal priority.
+    let fifo = if realtime && cfg.realtime_priority {
+        crate::rt::FifoGuard::try_new(80)
+    } else {
+        None
+    };
+    report.realtime_priority = fifo.is_some();
     let mut loop_wall = 0.0;
     let mut step_ns: Vec<u32> = Vec::new();
     let mut ff_ns: Vec<u32> = Vec::new();
