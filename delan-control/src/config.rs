@@ -148,10 +148,7 @@ pub struct LearnerConfig {
     pub width: usize,
     pub depth: usize,
     pub lr: f64,
-    /// Coupled L2 decay. Off by default: delan-core's Adam currently applies it through a
-    /// tracked op on the weights, so its moment estimates grow an ever longer autograd
-    /// chain (memory grows by tens of MB/s under continuous training and the trainer
-    /// thread's stack eventually overflows).
+    /// Coupled L2 weight decay (thesis eq. 3.10).
     pub weight_decay: f64,
     pub batch_size: usize,
     /// Lockstep: epochs trained after each executed training trajectory.
@@ -170,7 +167,7 @@ impl Default for LearnerConfig {
             width: 64,
             depth: 2,
             lr: 1e-3,
-            weight_decay: 0.0,
+            weight_decay: 1e-5,
             batch_size: 256,
             epochs_per_trajectory: 20,
             f64: false,

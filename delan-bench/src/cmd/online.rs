@@ -58,8 +58,8 @@ pub struct OnlineArgs {
     pub lr: f64,
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
-    /// L2 weight decay of the learner (0 by default: see `LearnerConfig::weight_decay`).
-    #[arg(long, default_value_t = 0.0)]
+    /// L2 weight decay of the learner.
+    #[arg(long, default_value_t = 1e-5)]
     pub weight_decay: f64,
     /// Hand every k-th control step to the trainer (5: 100 Hz samples).
     #[arg(long, default_value_t = 5)]
