@@ -163,18 +163,35 @@ impl<T: Real> Layer<T> {
         vd: &mut [f64],
     ) {
         kernel.affine_rows(x, x_stride, rows, self.inputs, &self.wt, self.stride, y);
+        self.finish(None, rows, y, kernel, va, vd);
+    }
+
+    /// Bias, shift and activation of row 0 and the derivative times rows 1.., from the
+    /// pre-activations in `pre` = (buffer, row stride, first column) or, without it, in
+    /// place in `y` (row stride `self.stride`).
+    #[inline(always)]
+    fn finish(
+        &self,
+        pre: Option<(&[T], usize, usize)>,
+        rows: usize,
+        y: &mut [T],
+        kernel: Kernel,
+        va: &mut [f64],
+        vd: &mut [f64],
+    ) {
         let (st, out) = (self.stride, self.outputs);
+        let at = |y: &[T], r: usize, i: usize| match pre {
+            Some((p, ps, c0)) => p[r * ps + c0 + i],
+            None => y[r * st + i],
+        };
         let (va, vd) = (&mut va[..out], &mut vd[..out]);
-        for (i, a) in va.iter_mut().enumerate() {
-            *a = y[i].to_f64() + self.shift + self.b.as_ref().map_or(0.0, |b| b[i].to_f64());
+        for i in 0..out {
+            va[i] =
+                at(y, 0, i).to_f64() + self.shift + self.b.as_ref().map_or(0.0, |b| b[i].to_f64());
         }
+        let linear = matches!(self.act, Activation::Linear);
         match self.act {
-            Activation::Linear => {
-                for (yi, a) in y.iter_mut().zip(va.iter()) {
-                    *yi = T::from_f64(*a);
-                }
-                return;
-            }
+            Activation::Linear => {}
             Activation::Softplus { beta } => kernel.softplus(beta, va, vd),
             act => {
                 for (a, d) in va.iter_mut().zip(vd.iter_mut()) {
@@ -186,11 +203,51 @@ impl<T: Real> Layer<T> {
             y[i] = T::from_f64(va[i]);
         }
         for r in 1..rows {
-            let row = &mut y[r * st..r * st + out];
-            for (v, d) in row.iter_mut().zip(vd.iter()) {
-                *v = *v * T::from_f64(*d);
+            for i in 0..out {
+                let v = at(y, r, i);
+                y[r * st + i] = if linear { v } else { v * T::from_f64(vd[i]) };
             }
         }
+    }
+}
+
+/// The heads that read the same trunk as one product: their W^T side by side, so one pass
+/// of the kernel serves all of them; each head then finishes its own columns.
+#[derive(Clone, Debug)]
+struct FusedHeads<T> {
+    /// Concatenated W^T, (inputs, stride).
+    wt: Arc<[T]>,
+    inputs: usize,
+    stride: usize,
+    /// (head index, first column) of each fused head.
+    parts: Vec<(usize, usize)>,
+}
+
+impl<T: Real> FusedHeads<T> {
+    fn new(heads: &[Layer<T>], which: &[usize]) -> Option<Self> {
+        let first = heads.get(*which.first()?)?;
+        let inputs = first.inputs;
+        let total: usize = which.iter().map(|&h| heads[h].outputs).sum();
+        let stride = padded(total);
+        let mut wt = vec![T::ZERO; inputs * stride];
+        let mut parts = Vec::new();
+        let mut col = 0;
+        for &h in which {
+            let l = &heads[h];
+            for j in 0..inputs {
+                for i in 0..l.outputs {
+                    wt[j * stride + col + i] = l.wt[j * l.stride + i];
+                }
+            }
+            parts.push((h, col));
+            col += l.outputs;
+        }
+        Some(Self {
+            wt: wt.into(),
+            inputs,
+            stride,
+            parts,
+        })
     }
 }
 
@@ -345,6 +402,8 @@ enum Net<T> {
         own_trunk: [bool; 3],
         /// l_d, l_o, then g or V.
         heads: Box<[Layer<T>; 3]>,
+        /// The heads on the shared trunk, fused into one product.
+        fused: Option<FusedHeads<T>>,
         gravity: Gravity,
         mass: MassMatrixConfig,
         /// (row, column) of each entry of l = [l_d, l_o].
@@ -361,6 +420,8 @@ struct Scratch<T> {
     /// Ping-pong layer buffers, (n + 1) x max width.
     a: Vec<T>,
     b: Vec<T>,
+    /// Pre-activations of the fused heads, (n + 1) x fused stride.
+    hf: Vec<T>,
     /// The second trunk's ping-pong buffers (empty without one).
     a2: Vec<T>,
     b2: Vec<T>,
@@ -453,6 +514,7 @@ impl<T: Real> Predictor<T> {
                     return Err(Error::Config("expected three prior heads".into()));
                 }
                 let own_trunk = [own[0], own[1], own[2]];
+                let shared_heads: Vec<usize> = (0..3).filter(|&h| !own_trunk[h]).collect();
                 if hl.len() != 3 {
                     return Err(Error::Config("expected three prior heads".into()));
                 }
@@ -479,6 +541,7 @@ impl<T: Real> Predictor<T> {
                         trunk,
                         trunk2,
                         own_trunk,
+                        fused: FusedHeads::new(&heads[..], &shared_heads),
                         heads,
                         gravity,
                         mass,
@@ -512,9 +575,14 @@ impl<T: Real> Predictor<T> {
                 ..
             }
         ));
+        let fused_stride = match &net {
+            Net::Delan { fused: Some(f), .. } => f.stride,
+            _ => 0,
+        };
         let s = Scratch {
             a: vec![T::ZERO; rows * padded(max_width)],
             b: vec![T::ZERO; rows * padded(max_width)],
+            hf: vec![T::ZERO; rows * fused_stride],
             a2: vec![T::ZERO; rows * padded(max_width) * second],
             b2: vec![T::ZERO; rows * padded(max_width) * second],
             ld: vec![T::ZERO; rows * padded(n)],
@@ -570,6 +638,7 @@ impl<T: Real> Predictor<T> {
             trunk2,
             own_trunk,
             heads,
+            fused,
             ..
         } = &self.net
         else {
@@ -622,13 +691,24 @@ impl<T: Real> Predictor<T> {
             }
             None => (shared, stride),
         };
+        if let Some(f) = fused {
+            kernel.affine_rows(shared, stride, rows, f.inputs, &f.wt, f.stride, &mut s.hf);
+        }
         let input = |h: usize| if own_trunk[h] { own } else { (shared, stride) };
-        let (x, st) = input(0);
-        heads[0].apply(x, st, rows, &mut s.ld, kernel, va, vd);
-        let (x, st) = input(1);
-        heads[1].apply(x, st, rows, &mut s.lo, kernel, va, vd);
-        let (x, st) = input(2);
-        heads[2].apply(x, st, rows, &mut s.gv, kernel, va, vd);
+        for (h, out) in [&mut s.ld, &mut s.lo, &mut s.gv].into_iter().enumerate() {
+            match fused
+                .as_ref()
+                .and_then(|f| f.parts.iter().find(|p| p.0 == h).map(|p| (f, p.1)))
+            {
+                Some((f, col)) => {
+                    heads[h].finish(Some((&s.hf, f.stride, col)), rows, out, kernel, va, vd)
+                }
+                None => {
+                    let (x, st) = input(h);
+                    heads[h].apply(x, st, rows, out, kernel, va, vd);
+                }
+            }
+        }
     }
 
     /// Assembles l (the entries of L, diagonal then strictly lower) into the scratch.
