@@ -27,7 +27,7 @@ impl Active {
     pub fn version(&self) -> u64 {
         match self {
             Active::Fixed(_) => 0,
-            Active::Learned(l) => l.version,
+            Active::Learned(l) => l.version(),
         }
     }
 
@@ -278,14 +278,15 @@ impl Controller {
                 ex.feedforward_ticks += 1;
                 if let (Active::Learned(l), Some(tr)) = (&mut *active, trainer.as_deref_mut()) {
                     if let Some(s) = tr.take_newest() {
-                        l.predictor = Some(s.predictor);
-                        l.version = s.version;
                         ex.swaps.push(Swap {
                             step: j,
                             version: s.version,
                             epoch: s.epoch,
                             loss: s.loss,
                         });
+                        if let Some(old) = l.snapshot.replace(s) {
+                            tr.retire(old);
+                        }
                     }
                 }
                 let (q, qd, qdd) = reference.state(j);

@@ -2,7 +2,7 @@
 //! of the simulated robot (optionally with perturbed masses and inertias, a realistic
 //! "engineered" model), and a learned model through the real-time predictor.
 use crate::error::{Error, Result};
-use delan_core::predictor::Predictor;
+use crate::online::Snapshot;
 use delan_sim::{robots, Data, Model as SimModel, UrdfOptions};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -110,20 +110,27 @@ fn scale_attributes(line: &str, factor: f64) -> String {
     out
 }
 
-/// A learned model compiled for real time; `version` counts published snapshots. Version 0
-/// has no model yet and answers zero torque: an untrained network's torques are arbitrary
-/// and would throw the arm far off the path, spoiling the first samples (the thesis' loop
-/// depends only on the PD controller at the start).
+/// A learned model compiled for real time: the newest snapshot the loop has taken. Without
+/// one (version 0) it answers zero torque: an untrained network's torques are arbitrary and
+/// would throw the arm far off the path, spoiling the first samples (the thesis' loop
+/// depends only on the PD controller at the start). The snapshot stays boxed so swapping
+/// one in moves a pointer and frees nothing inside the loop.
 #[derive(Clone, Debug, Default)]
 pub struct Learned {
-    pub predictor: Option<Predictor<f64>>,
-    pub version: u64,
+    pub snapshot: Option<Box<Snapshot>>,
+}
+
+impl Learned {
+    /// Published version in use (0: none yet).
+    pub fn version(&self) -> u64 {
+        self.snapshot.as_ref().map_or(0, |s| s.version)
+    }
 }
 
 impl FeedForward for Learned {
     fn inverse(&mut self, q: &[f64], qd: &[f64], qdd: &[f64], tau: &mut [f64]) -> Result<()> {
-        match &mut self.predictor {
-            Some(p) => Ok(p.inverse(q, qd, qdd, tau)?),
+        match &mut self.snapshot {
+            Some(s) => Ok(s.predictor.inverse(q, qd, qdd, tau)?),
             None => {
                 tau.fill(0.0);
                 Ok(())

@@ -8,7 +8,15 @@
 //! - [`online`]: the trainer thread publishing model snapshots after every epoch;
 //! - [`metrics`]: the thesis' tracking error, latency statistics;
 //! - [`mcap_log`]: MCAP recordings and reading them back as datasets;
-//! - [`runner`]: [`run_online`], the whole experiment from an [`OnlineConfig`].
+//! - [`runner`]: [`run_online`], the whole experiment from an [`OnlineConfig`];
+//! - [`rt`]: SCHED_FIFO for the realtime loop where permitted.
+//!
+//! Where the thesis gives no numbers, the choices are: low PD gains per robot
+//! ([`Gains::default_for`]); characters rescaled to 3 s; cosine velocity scale 1x = beta 0.1
+//! over 8 s; the robot is reset to each trajectory's initial desired state; a learned model's
+//! version 0 (before the first snapshot) answers zero torque; every 5th control step is a
+//! training sample. The tracking error is evaluated at every control step (the reference is
+//! resampled to the 500 Hz grid).
 pub mod config;
 pub mod controller;
 pub mod error;

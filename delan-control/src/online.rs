@@ -195,8 +195,16 @@ pub struct TrainerHandle {
     /// Epochs that finished and published.
     pub published: u64,
     newest: Option<Box<Snapshot>>,
+    /// Replaced snapshots, freed between trajectories rather than inside the loop (a free
+    /// can wait on the allocator's lock held by the lower-priority trainer thread).
+    // Boxes on purpose: moving a Box in and out frees nothing.
+    #[allow(clippy::vec_box)]
+    retired: Vec<Box<Snapshot>>,
     lockstep_done: usize,
 }
+
+/// Retired snapshots kept before [`TrainerHandle::free_retired`] (more are freed at once).
+const RETIRED_CAPACITY: usize = 4096;
 
 impl TrainerHandle {
     /// Starts the trainer thread; `make` builds the learner inside it. `probe` is a state
@@ -219,9 +227,10 @@ impl TrainerHandle {
             commands,
             events,
             thread: Some(thread),
-            failures: Vec::new(),
+            failures: Vec::with_capacity(256),
             published: 0,
             newest: None,
+            retired: Vec::with_capacity(RETIRED_CAPACITY),
             lockstep_done: 0,
         })
     }
@@ -271,11 +280,25 @@ impl TrainerHandle {
         match ev {
             Event::Snapshot(s) => {
                 self.published += 1;
-                self.newest = Some(s);
+                if let Some(old) = self.newest.replace(s) {
+                    self.retire(old);
+                }
             }
             Event::EpochsDone => self.lockstep_done += 1,
             Event::Failed(why) => self.failures.push(why),
         }
+    }
+
+    /// Keeps a replaced snapshot until [`Self::free_retired`] (frees it at once when full).
+    pub fn retire(&mut self, snapshot: Box<Snapshot>) {
+        if self.retired.len() < self.retired.capacity() {
+            self.retired.push(snapshot);
+        }
+    }
+
+    /// Frees the retired snapshots (call between trajectories).
+    pub fn free_retired(&mut self) {
+        self.retired.clear();
     }
 
     /// The newest snapshot published since the last call, without blocking (older ones are

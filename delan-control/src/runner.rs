@@ -89,7 +89,8 @@ pub type ExecutionObserver = Box<dyn FnMut(&Execution)>;
 pub struct Hooks {
     /// Builds the learner inside the trainer thread instead of the configured network.
     pub learner: Option<LearnerFactory>,
-    /// The model the loop starts with (a learned run's version 0) instead of the configured one.
+    /// The feed-forward model to use instead of the configured one (a learned run then still
+    /// trains but never swaps).
     pub feedforward: Option<Box<dyn FeedForward>>,
     /// Called with every execution as it finishes.
     pub on_execution: Option<ExecutionObserver>,
@@ -327,6 +328,7 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             )?;
             sum += ex.tracking_error().0;
             if let Some(tr) = trainer.as_mut() {
+                tr.free_retired();
                 let samples = ex.samples(cfg.learner.sample_stride);
                 report.samples_collected += samples.len();
                 tr.send_samples(samples);
@@ -350,11 +352,11 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
         tr.stop();
         if let Some(s) = tr.take_newest() {
             if let Active::Learned(l) = &mut active {
-                l.predictor = Some(s.predictor);
-                l.version = s.version;
+                l.snapshot = Some(s);
                 report.model_swaps += 1;
             }
         }
+        tr.free_retired();
         report.snapshots_published = tr.published;
         report.trainer_failures = std::mem::take(&mut tr.failures);
     }
