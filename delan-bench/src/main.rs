@@ -27,6 +27,8 @@ enum Command {
     Train(Box<cmd::train::TrainArgs>),
     /// Evaluate a checkpoint on a dataset.
     Eval(cmd::train::EvalArgs),
+    /// Online learning in the 500 Hz control loop on a simulated robot.
+    Online(Box<cmd::online::OnlineArgs>),
     /// Time the predictor, the candle model and a training step on this machine (medians).
     Bench(cmd::bench::BenchArgs),
     /// Rigid-body dynamics of a robot for each case of a JSON file (compare with another tool).
@@ -40,6 +42,7 @@ fn main() -> anyhow::Result<()> {
         Command::Train(args) => cmd::train::run_train(*args),
         Command::Eval(args) => cmd::train::run_eval(args),
         Command::Bench(args) => cmd::bench::run(args),
+        Command::Online(args) => cmd::online::run(*args),
         Command::Dynamics(args) => cmd::dynamics::run(args),
     }
 }

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
-    /// Trajectory dataset (.npz with <trajectory>/<field> members).
+    /// Trajectory dataset: .npz with <trajectory>/<field> members, or an .mcap recording.
     #[arg(long)]
     pub data: PathBuf,
     /// Model kind: delan or ffnn.
@@ -183,9 +183,17 @@ pub fn parse_dtype(s: &str) -> Result<DType> {
     }
 }
 
-/// Loads a dataset by extension.
+/// Loads a dataset by extension: `.mcap` recordings of `delan online --record`, else `.npz`.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
-    TrajectoryDataset::load_npz(path).with_context(|| format!("loading {}", path.display()))
+    let loaded = if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    {
+        delan_control::mcap_log::read_dataset(path).map_err(anyhow::Error::from)
+    } else {
+        TrajectoryDataset::load_npz(path).map_err(anyhow::Error::from)
+    };
+    loaded.with_context(|| format!("loading {}", path.display()))
 }
 
 fn labels(ts: &[&Trajectory]) -> Vec<String> {
