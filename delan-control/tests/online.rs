@@ -396,3 +396,39 @@ fn bad_configurations_are_errors_not_panics() {
     cfg.data = PathBuf::from("/nonexistent.npz");
     assert!(run_online(&cfg).is_err());
 }
+
+#[test]
+fn mcap_channels_are_json_with_json_schemas_foxglove_can_plot() {
+    let path = tmp("schemas.mcap");
+    recorded_run(&path);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut topics = std::collections::BTreeMap::new();
+    for msg in mcap::MessageStream::new(&bytes).unwrap() {
+        let msg = msg.unwrap();
+        let ch = &msg.channel;
+        assert_eq!(ch.message_encoding, "json");
+        let schema = ch.schema.as_ref().expect("every channel has a schema");
+        assert_eq!(schema.encoding, "jsonschema");
+        let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&msg.data).unwrap();
+        // Every schema property is present in the message, so plots find their fields.
+        for key in s["properties"].as_object().unwrap().keys() {
+            assert!(v.get(key).is_some(), "{}: no '{key}'", ch.topic);
+        }
+        *topics.entry(ch.topic.clone()).or_insert(0usize) += 1;
+    }
+    let names: Vec<&str> = topics.keys().map(|s| s.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "/desired",
+            "/measured",
+            "/model_swap",
+            "/torque",
+            "/tracking_error",
+            "/trajectory"
+        ]
+    );
+    assert_eq!(topics["/trajectory"], 5);
+    assert_eq!(topics["/measured"], topics["/desired"]);
+}

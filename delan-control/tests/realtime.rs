@@ -36,6 +36,12 @@ fn realtime_keeps_pace_while_training() {
     assert!(r.sim_seconds_per_wall_second < 1.2, "not paced");
     assert!(r.latency.control_step.count > 1000);
     assert!(r.snapshots_published > 0);
+    // Truly asynchronous: models arrive and are swapped in while a trajectory runs.
+    assert!(
+        r.executions.iter().any(|e| e.swaps > 1),
+        "{:?}",
+        r.executions
+    );
     // Allow a little scheduling noise on a shared machine, but not a lagging loop.
     let steps = r.latency.control_step.count;
     assert!(
