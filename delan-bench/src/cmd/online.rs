@@ -67,6 +67,9 @@ pub struct OnlineArgs {
     /// Relative error of the RNE model's masses and inertias (0: the simulated robot's).
     #[arg(long, default_value_t = 0.0)]
     pub rne_perturbation: f64,
+    /// Realtime: do not ask for SCHED_FIFO for the loop thread.
+    #[arg(long)]
+    pub no_realtime_priority: bool,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -100,6 +103,7 @@ impl OnlineArgs {
         cfg.learner.lr = self.lr;
         cfg.learner.batch_size = self.batch;
         cfg.learner.weight_decay = self.weight_decay;
+        cfg.realtime_priority = !self.no_realtime_priority;
         cfg.learner.sample_stride = self.sample_stride;
         cfg.validate()?;
         Ok(cfg)
