@@ -201,10 +201,14 @@ impl TrajectoryDataset {
         self.trajectories.iter().find(|t| t.label == label)
     }
 
-    /// (train, test): the named labels form the test set, the rest the training set.
+    /// (train, test): the named labels form the test set, the rest the training set. A name
+    /// also selects its repetitions `name#k` (recordings label each execution that way).
     pub fn split_by_labels(&self, test: &[&str]) -> Result<(Vec<&Trajectory>, Vec<&Trajectory>)> {
+        let named = |t: &Trajectory, l: &str| {
+            t.label == l || t.label.split_once('#').is_some_and(|(base, _)| base == l)
+        };
         for l in test {
-            if self.get(l).is_none() {
+            if !self.trajectories.iter().any(|t| named(t, l)) {
                 return Err(Error::Config(format!(
                     "test trajectory '{l}' not in the dataset (labels: {})",
                     self.labels().join(",")
@@ -214,7 +218,7 @@ impl TrajectoryDataset {
         let (te, tr): (Vec<&Trajectory>, Vec<&Trajectory>) = self
             .trajectories
             .iter()
-            .partition(|t| test.contains(&t.label.as_str()));
+            .partition(|t| test.iter().any(|l| named(t, l)));
         if tr.is_empty() {
             return Err(Error::Config(
                 "the split leaves no training trajectory".into(),

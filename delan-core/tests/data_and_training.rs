@@ -96,6 +96,15 @@ fn random_split_is_seeded_and_disjoint() {
     assert!(d.split_random(0, 1).is_err());
     assert!(d.split_random(20, 1).is_err());
     assert!(d.split_by_labels(&["e", "nope"]).is_err());
+
+    // Recorded repetitions `a#0`, `a#3` are selected by their base label.
+    let mut rec = d.clone();
+    for (i, t) in rec.trajectories.iter_mut().enumerate() {
+        t.label = format!("{}#{i}", t.label);
+    }
+    let (tr, te) = rec.split_by_labels(&["e", "q"]).unwrap();
+    assert_eq!(labels(&te), ["e#8", "q#19"]);
+    assert_eq!(tr.len(), 18);
 }
 
 fn write_npz(path: &Path, members: &[(&str, Tensor)]) {
