@@ -9,28 +9,39 @@ const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 /// 1.5 * 2^52: adding it rounds to an integer held in the low mantissa bits.
 const SHIFTER: f64 = 6_755_399_441_055_744.0;
 
+/// p * x + c, fused where the caller's code is compiled with FMA (`FMA = true`); a fused
+/// multiply-add without hardware support would be a slow libm call.
+#[inline(always)]
+fn madd<const FMA: bool>(p: f64, x: f64, c: f64) -> f64 {
+    if FMA {
+        p.mul_add(x, c)
+    } else {
+        p * x + c
+    }
+}
+
 /// exp(y) for y <= 0 (clamped below at -708, where exp is ~3e-308).
 #[inline(always)]
-pub fn exp_nonpositive(y: f64) -> f64 {
+pub fn exp_nonpositive<const FMA: bool>(y: f64) -> f64 {
     let y = y.max(-708.0);
-    let t = y * LOG2E + SHIFTER;
+    let t = madd::<FMA>(y, LOG2E, SHIFTER);
     let k = t - SHIFTER;
     let r = (y - k * LN2_HI) - k * LN2_LO;
     // Taylor series of exp(r), |r| <= ln2 / 2: the degree-13 remainder is below 1e-17.
     let mut p = 1.0 / 6_227_020_800.0;
-    p = p * r + 1.0 / 479_001_600.0;
-    p = p * r + 1.0 / 39_916_800.0;
-    p = p * r + 1.0 / 3_628_800.0;
-    p = p * r + 1.0 / 362_880.0;
-    p = p * r + 1.0 / 40_320.0;
-    p = p * r + 1.0 / 5_040.0;
-    p = p * r + 1.0 / 720.0;
-    p = p * r + 1.0 / 120.0;
-    p = p * r + 1.0 / 24.0;
-    p = p * r + 1.0 / 6.0;
-    p = p * r + 0.5;
-    p = p * r + 1.0;
-    p = p * r + 1.0;
+    p = madd::<FMA>(p, r, 1.0 / 479_001_600.0);
+    p = madd::<FMA>(p, r, 1.0 / 39_916_800.0);
+    p = madd::<FMA>(p, r, 1.0 / 3_628_800.0);
+    p = madd::<FMA>(p, r, 1.0 / 362_880.0);
+    p = madd::<FMA>(p, r, 1.0 / 40_320.0);
+    p = madd::<FMA>(p, r, 1.0 / 5_040.0);
+    p = madd::<FMA>(p, r, 1.0 / 720.0);
+    p = madd::<FMA>(p, r, 1.0 / 120.0);
+    p = madd::<FMA>(p, r, 1.0 / 24.0);
+    p = madd::<FMA>(p, r, 1.0 / 6.0);
+    p = madd::<FMA>(p, r, 0.5);
+    p = madd::<FMA>(p, r, 1.0);
+    p = madd::<FMA>(p, r, 1.0);
     let ki = (t.to_bits() as i64).wrapping_sub(SHIFTER.to_bits() as i64);
     p * f64::from_bits(((ki + 1023) as u64) << 52)
 }
@@ -38,42 +49,41 @@ pub fn exp_nonpositive(y: f64) -> f64 {
 /// log(1 + e) for 0 <= e <= 1 by log(1 + e) = 2 atanh(s), s = e / (2 + e) <= 1/3:
 /// the odd series to s^35 leaves a remainder below 2e-18 relative.
 #[inline(always)]
-pub fn log1p_unit(e: f64) -> f64 {
-    let s = e / (2.0 + e);
-    let z = s * s;
-    let mut p = 1.0 / 35.0;
-    p = p * z + 1.0 / 33.0;
-    p = p * z + 1.0 / 31.0;
-    p = p * z + 1.0 / 29.0;
-    p = p * z + 1.0 / 27.0;
-    p = p * z + 1.0 / 25.0;
-    p = p * z + 1.0 / 23.0;
-    p = p * z + 1.0 / 21.0;
-    p = p * z + 1.0 / 19.0;
-    p = p * z + 1.0 / 17.0;
-    p = p * z + 1.0 / 15.0;
-    p = p * z + 1.0 / 13.0;
-    p = p * z + 1.0 / 11.0;
-    p = p * z + 1.0 / 9.0;
-    p = p * z + 1.0 / 7.0;
-    p = p * z + 1.0 / 5.0;
-    p = p * z + 1.0 / 3.0;
-    p = p * z + 1.0;
-    2.0 * s * p
+pub fn log1p_unit<const FMA: bool>(e: f64) -> f64 {
+    log1p_series::<FMA>(e / (2.0 + e))
 }
 
 /// SoftPlus(beta) and its derivative over a slice: on entry `x` holds pre-activations, on
 /// exit softplus(x) = log(1 + exp(beta x)) / beta; `d` receives sigmoid(beta x).
+/// One division serves both quotients: with w = 1 / ((2 + e)(1 + e)), e / (2 + e) =
+/// e (1 + e) w and 1 / (1 + e) = (2 + e) w.
 #[inline(always)]
-pub fn softplus_slice(beta: f64, x: &mut [f64], d: &mut [f64]) {
+pub fn softplus_slice<const FMA: bool>(beta: f64, x: &mut [f64], d: &mut [f64]) {
+    let inv_beta = 1.0 / beta;
     for (xi, di) in x.iter_mut().zip(d.iter_mut()) {
         let bx = beta * *xi;
-        let e = exp_nonpositive(-bx.abs());
-        let sp = bx.max(0.0) + log1p_unit(e);
-        let r = 1.0 / (1.0 + e);
+        let e = exp_nonpositive::<FMA>(-bx.abs());
+        let (u1, u2) = (1.0 + e, 2.0 + e);
+        let w = 1.0 / (u1 * u2);
+        let sp = bx.max(0.0) + log1p_series::<FMA>(e * u1 * w);
+        let r = u2 * w;
         *di = if bx >= 0.0 { r } else { e * r };
-        *xi = sp / beta;
+        *xi = sp * inv_beta;
     }
+}
+
+/// 2 atanh(s) = log((1 + s) / (1 - s)) for 0 <= s <= 1/3 (the series of [`log1p_unit`]).
+#[inline(always)]
+fn log1p_series<const FMA: bool>(s: f64) -> f64 {
+    let z = s * s;
+    let mut p = 1.0 / 35.0;
+    for c in [
+        33.0, 31.0, 29.0, 27.0, 25.0, 23.0, 21.0, 19.0, 17.0, 15.0, 13.0, 11.0, 9.0, 7.0, 5.0, 3.0,
+        1.0,
+    ] {
+        p = madd::<FMA>(p, z, 1.0 / c);
+    }
+    2.0 * s * p
 }
 
 #[cfg(test)]
@@ -87,17 +97,19 @@ mod tests {
         for i in 0..200_000 {
             let y = -(i as f64) * 3.5e-3;
             let want = y.exp();
-            worst_exp = worst_exp.max(((exp_nonpositive(y) - want) / want).abs());
+            worst_exp = worst_exp.max(((exp_nonpositive::<false>(y) - want) / want).abs());
+            worst_exp = worst_exp.max(((exp_nonpositive::<true>(y) - want) / want).abs());
             let e = i as f64 / 200_000.0;
             let want = e.ln_1p();
             if want > 0.0 {
-                worst_log = worst_log.max(((log1p_unit(e) - want) / want).abs());
+                worst_log = worst_log.max(((log1p_unit::<false>(e) - want) / want).abs());
+                worst_log = worst_log.max(((log1p_unit::<true>(e) - want) / want).abs());
             }
         }
         assert!(worst_exp < 1e-15, "exp relative error {worst_exp}");
         assert!(worst_log < 1e-15, "log1p relative error {worst_log}");
-        assert_eq!(exp_nonpositive(0.0), 1.0);
-        assert_eq!(log1p_unit(0.0), 0.0);
+        assert_eq!(exp_nonpositive::<false>(0.0), 1.0);
+        assert_eq!(log1p_unit::<false>(0.0), 0.0);
     }
 
     #[test]
@@ -106,7 +118,7 @@ mod tests {
         for beta in [1.0, 2.5] {
             let mut x = xs.clone();
             let mut d = vec![0.0; x.len()];
-            softplus_slice(beta, &mut x, &mut d);
+            softplus_slice::<false>(beta, &mut x, &mut d);
             for (i, &a) in xs.iter().enumerate() {
                 let bx: f64 = beta * a;
                 let sp = (bx.max(0.0) + (-bx.abs()).exp().ln_1p()) / beta;

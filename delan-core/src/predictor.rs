@@ -248,7 +248,7 @@ impl Kernel {
     #[inline(always)]
     fn softplus(self, beta: f64, x: &mut [f64], d: &mut [f64]) {
         match self {
-            Kernel::Portable => crate::fastmath::softplus_slice(beta, x, d),
+            Kernel::Portable => crate::fastmath::softplus_slice::<false>(beta, x, d),
             // SAFETY: Avx2 is only chosen after the features were detected.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { softplus_avx2(beta, x, d) },
@@ -287,7 +287,7 @@ impl Kernel {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn softplus_avx2(beta: f64, x: &mut [f64], d: &mut [f64]) {
-    crate::fastmath::softplus_slice(beta, x, d)
+    crate::fastmath::softplus_slice::<true>(beta, x, d)
 }
 
 #[cfg(target_arch = "x86_64")]
