@@ -455,14 +455,21 @@ pub struct Predictor<T: Real = f64> {
     s: Scratch<T>,
 }
 
-fn check<T: Real>(name: &'static str, v: &[T], n: usize) -> Result<()> {
-    if v.len() != n {
+/// An output (or input) slice must hold exactly `n` values.
+fn check_len(name: &'static str, len: usize, n: usize) -> Result<()> {
+    if len != n {
         return Err(Error::Length {
             name,
             expected: n,
-            got: v.len(),
+            got: len,
         });
     }
+    Ok(())
+}
+
+/// An input slice must hold exactly `n` finite values.
+fn check<T: Real>(name: &'static str, v: &[T], n: usize) -> Result<()> {
+    check_len(name, v.len(), n)?;
     if let Some(index) = v.iter().position(|x| !x.is_finite()) {
         return Err(Error::NonFinite { name, index });
     }
@@ -828,13 +835,7 @@ impl<T: Real> Predictor<T> {
         check("q", q, n)?;
         check("qd", qd, n)?;
         check("qdd", qdd, n)?;
-        if tau.len() != n {
-            return Err(Error::Length {
-                name: "tau",
-                expected: n,
-                got: tau.len(),
-            });
-        }
+        check_len("tau", tau.len(), n)?;
         if !self.is_lagrangian() {
             self.ffnn(q, qd, qdd, tau);
             return Ok(());
@@ -864,14 +865,8 @@ impl<T: Real> Predictor<T> {
         check("q", q, n)?;
         check("qd", qd, n)?;
         check("qdd", qdd, n)?;
-        for v in [&mut out.inertial, &mut out.coriolis, &mut out.gravity] {
-            if v.len() != n {
-                return Err(Error::Length {
-                    name: "components",
-                    expected: n,
-                    got: v.len(),
-                });
-            }
+        for v in [&out.inertial, &out.coriolis, &out.gravity] {
+            check_len("components", v.len(), n)?;
         }
         if self.is_lagrangian() {
             self.delan_heads(q);
@@ -907,6 +902,18 @@ impl<T: Real> Predictor<T> {
         }
     }
 
+    /// The dense lower-triangular L (n x n row-major, f64) into the `chol` workspace.
+    fn dense_l(&mut self) {
+        let Net::Delan { entries, .. } = &self.net else {
+            unreachable!("delan only")
+        };
+        let n = self.n;
+        self.s.chol.iter_mut().for_each(|v| *v = 0.0);
+        for (e, &(r, c)) in entries.iter().enumerate() {
+            self.s.chol[r * n + c] = self.s.l[e].to_f64();
+        }
+    }
+
     /// H = L L^T + eps I into `h` (n x n row-major, f64 workspace).
     fn fill_mass_matrix(&mut self) {
         let Net::Delan { mass, .. } = &self.net else {
@@ -915,14 +922,8 @@ impl<T: Real> Predictor<T> {
         let n = self.n;
         let eps = mass.eps;
         // Dense L in chol as scratch, then H = L L^T.
-        let l_dense = &mut self.s.chol;
-        l_dense.iter_mut().for_each(|v| *v = 0.0);
-        for i in 0..n {
-            l_dense[i * n + i] = self.s.l[i].to_f64();
-        }
-        for (p, (r, c)) in lower_indices(n).enumerate() {
-            l_dense[r * n + c] = self.s.l[n + p].to_f64();
-        }
+        self.dense_l();
+        let l_dense = &self.s.chol;
         for i in 0..n {
             for j in 0..=i {
                 let mut acc = 0.0;
@@ -943,13 +944,7 @@ impl<T: Real> Predictor<T> {
         self.require_lagrangian()?;
         let n = self.n;
         check("q", q, n)?;
-        if h.len() != n * n {
-            return Err(Error::Length {
-                name: "h",
-                expected: n * n,
-                got: h.len(),
-            });
-        }
+        check_len("h", h.len(), n * n)?;
         self.delan_heads(q);
         self.assemble_l();
         self.fill_mass_matrix();
@@ -967,13 +962,7 @@ impl<T: Real> Predictor<T> {
         check("q", q, n)?;
         check("qd", qd, n)?;
         check("tau", tau, n)?;
-        if qdd.len() != n {
-            return Err(Error::Length {
-                name: "qdd",
-                expected: n,
-                got: qdd.len(),
-            });
-        }
+        check_len("qdd", qdd.len(), n)?;
         self.delan_heads(q);
         self.assemble_l();
         let (mut c, mut g) = (std::mem::take(&mut self.s.c), std::mem::take(&mut self.s.g));
@@ -986,14 +975,7 @@ impl<T: Real> Predictor<T> {
             unreachable!("checked")
         };
         if mass.eps == 0.0 {
-            let l = &mut self.s.chol;
-            l.iter_mut().for_each(|v| *v = 0.0);
-            for i in 0..n {
-                l[i * n + i] = self.s.l[i].to_f64();
-            }
-            for (p, (r, cc)) in lower_indices(n).enumerate() {
-                l[r * n + cc] = self.s.l[n + p].to_f64();
-            }
+            self.dense_l();
         } else {
             self.fill_mass_matrix();
             linalg::cholesky(&self.s.h, &mut self.s.chol, n).map_err(Error::Config)?;
@@ -1013,13 +995,19 @@ impl<T: Real> Predictor<T> {
         check("qd", qd, n)?;
         self.delan_heads(q);
         self.assemble_l();
-        let Net::Delan { mass, gravity, .. } = &self.net else {
+        let Net::Delan {
+            mass,
+            gravity,
+            entries,
+            ..
+        } = &self.net
+        else {
             unreachable!("checked")
         };
         // T = 1/2 (|L^T qd|^2 + eps |qd|^2).
         let u = &mut self.s.rhs;
         u.iter_mut().for_each(|v| *v = 0.0);
-        for (e, (r, c)) in (0..n).map(|i| (i, i)).chain(lower_indices(n)).enumerate() {
+        for (e, &(r, c)) in entries.iter().enumerate() {
             u[c] += self.s.l[e].to_f64() * qd[r].to_f64();
         }
         let t: f64 = 0.5
