@@ -236,3 +236,56 @@ fn bad_input_exits_non_zero_with_a_clear_message() {
         "2 joints, expected 3",
     );
 }
+
+#[test]
+fn online_plant_flags_reach_the_run_and_bad_ones_are_named() {
+    let base = [
+        "online",
+        "--robot",
+        "wam7",
+        "--trajectories",
+        "cosine",
+        "--model",
+        "rne",
+        "--train",
+        "cos_0",
+        "--test",
+        "cos_1",
+        "--cosine-duration",
+        "0.2",
+        "--json",
+    ];
+    let with = |extra: &[&str]| {
+        let mut a = base.to_vec();
+        a.extend_from_slice(extra);
+        delan(&a)
+    };
+    let wam = json(&with(&["--plant", "wam-like"]));
+    let plant = &wam["config"]["plant"];
+    assert_eq!(plant["inertia_perturbation"], 0.1);
+    assert_eq!(plant["friction"]["viscous"].as_array().unwrap().len(), 7);
+    assert!(finite(&wam["test"]["tracking_error"]));
+    let custom = json(&with(&[
+        "--plant-inertia-perturbation",
+        "0.05",
+        "--friction-coulomb",
+        "1,1,1,1,0.1,0.1,0.1",
+        "--noise",
+        "0.001,0.01,0.1",
+    ]));
+    let plant = &custom["config"]["plant"];
+    assert_eq!(plant["inertia_perturbation"], 0.05);
+    assert_eq!(plant["friction"]["viscous"][0], 0.0);
+    assert_eq!(plant["friction"]["coulomb"][0], 1.0);
+    assert_eq!(plant["noise"]["qdd_std"], 0.1);
+    fails_with(
+        &with(&["--friction-viscous", "1,2"]),
+        "plant.friction.viscous has 2 entries",
+    );
+    fails_with(&with(&["--noise", "0.1,0.1"]), "--noise");
+    fails_with(&with(&["--plant", "mars"]), "mars");
+    fails_with(
+        &with(&["--plant-inertia-perturbation=-1"]),
+        "plant.inertia_perturbation",
+    );
+}

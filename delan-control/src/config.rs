@@ -176,6 +176,117 @@ impl Default for LearnerConfig {
     }
 }
 
+/// The simulated robot that is controlled (the "real" plant), as opposed to the models.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PlantConfig {
+    /// Relative standard deviation of the plant's link masses and rotational inertias, seeded by the run seed; 0 = the nominal URDF. The RNE feed-forward keeps using the nominal URDF (plus its own `rne_perturbation`), so with this > 0 the engineered model is imperfect.
+    ///
+    /// Each link's mass and its inertia tensor about the centre of mass get one common factor
+    /// 1 + sigma N(0, 1), clamped to [0.2, 5] (as [`crate::feedforward::Rne::perturbed`]), so
+    /// every perturbed inertia stays positive definite and satisfies the triangle inequality.
+    /// The factors come from the run seed's ChaCha stream [`PLANT_INERTIA_STREAM`], the RNE
+    /// model's from stream 0, so the two perturbations are independent.
+    pub inertia_perturbation: f64,
+    /// Joint friction of the plant (viscous Nm s/rad and Coulomb Nm per joint); None = frictionless.
+    pub friction: Option<FrictionSpec>,
+    /// Sensor noise on measured q, qd, qdd (standard deviations); None = exact sensors.
+    ///
+    /// The noise corrupts what the loop records and the learner trains on (and so the
+    /// tracking error, which is computed from the measured positions); the PD feedback reads
+    /// the simulator's true state.
+    pub noise: Option<NoiseSpec>,
+}
+
+/// Per-joint friction of the plant, `tau_f = viscous qd + coulomb tanh(qd / 0.01 rad/s)`
+/// ([`delan_sim::Friction`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrictionSpec {
+    /// Viscous coefficients, Nm s/rad, one per joint.
+    pub viscous: Vec<f64>,
+    /// Coulomb levels, Nm, one per joint.
+    pub coulomb: Vec<f64>,
+}
+
+/// Standard deviations of zero-mean Gaussian noise on the measured q (rad), qd (rad/s) and
+/// qdd (rad/s^2), seeded by the run seed (ChaCha stream [`PLANT_NOISE_STREAM`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NoiseSpec {
+    pub q_std: f64,
+    pub qd_std: f64,
+    pub qdd_std: f64,
+}
+
+/// ChaCha stream of the run seed that perturbs the plant's inertias (the RNE model uses 0).
+pub const PLANT_INERTIA_STREAM: u64 = 1;
+/// ChaCha stream of the run seed that seeds the sensor noise.
+pub const PLANT_NOISE_STREAM: u64 = 2;
+
+impl PlantConfig {
+    /// A WAM plant that mirrors the thesis' real robot: friction of the magnitude reported for the WAM's cable drives and 10 % inertia perturbation (document the numbers and where they come from / why chosen).
+    ///
+    /// The thesis (4.3.3, fig. 4.7) shows the real WAM's torque residual growing with |qd|,
+    /// i.e. friction of its cable drives that a rigid-body model does not explain, but gives
+    /// no coefficients; Barrett publishes none either. The numbers here are therefore chosen
+    /// by magnitude, not identified: Coulomb friction of about 2.5 % of each joint's peak
+    /// torque in the bundled URDF (effort 60, 60, 45, 30, 10, 10, 10 Nm -> 1.5, 1.5, 1.1,
+    /// 0.75 Nm on the cable-driven shoulder and elbow), 1.5 % on the wrist (0.15 Nm), and
+    /// viscous friction that adds about as much again at 1 rad/s on the large joints
+    /// (1.0, 1.0, 0.6, 0.4 Nm s/rad; wrist 0.05, 0.05, 0.02). At the cosines' velocities this
+    /// is a few percent of the applied torque, large enough to show in the tracking error and
+    /// in the residual over |qd|, small next to gravity. The inertia perturbation of 10 % is a
+    /// typical error of CAD-derived link parameters (the URDF's are Barrett's 2008 inertial
+    /// specifications). Sensors are exact (`noise: None`): the WAM's encoders are
+    /// fine-grained, and noise is a separate knob.
+    pub fn wam_like() -> Self {
+        Self {
+            inertia_perturbation: 0.1,
+            friction: Some(FrictionSpec {
+                viscous: vec![1.0, 1.0, 0.6, 0.4, 0.05, 0.05, 0.02],
+                coulomb: vec![1.5, 1.5, 1.1, 0.75, 0.15, 0.15, 0.15],
+            }),
+            noise: None,
+        }
+    }
+
+    /// Whether this is the nominal, frictionless, exactly measured plant.
+    pub fn is_nominal(&self) -> bool {
+        self.inertia_perturbation == 0.0 && self.friction.is_none() && self.noise.is_none()
+    }
+
+    /// Rejects a plant no run can simulate: non-finite or negative numbers, and friction
+    /// whose lengths differ from the robot's `n` joints. Messages name the field.
+    pub fn validate(&self, n: usize) -> Result<()> {
+        let check = |what: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                config_err(format!("{what} = {v} must be finite and non-negative"))
+            }
+        };
+        check("plant.inertia_perturbation", self.inertia_perturbation)?;
+        if let Some(f) = &self.friction {
+            for (name, v) in [("viscous", &f.viscous), ("coulomb", &f.coulomb)] {
+                if v.len() != n {
+                    return config_err(format!(
+                        "plant.friction.{name} has {} entries, the robot has {n} joints",
+                        v.len()
+                    ));
+                }
+                for (i, x) in v.iter().enumerate() {
+                    check(&format!("plant.friction.{name}[{i}]"), *x)?;
+                }
+            }
+        }
+        if let Some(s) = &self.noise {
+            check("plant.noise.q_std", s.q_std)?;
+            check("plant.noise.qd_std", s.qd_std)?;
+            check("plant.noise.qdd_std", s.qdd_std)?;
+        }
+        Ok(())
+    }
+}
+
 /// An online experiment (thesis 4.1): execute the training trajectories `iterations` times
 /// while learning, then the test (and the training) trajectories with training stopped.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -214,6 +325,10 @@ pub struct OnlineConfig {
     pub lockstep_deadline: bool,
     /// Realtime: run the loop thread under SCHED_FIFO where permitted.
     pub realtime_priority: bool,
+    /// The simulated robot under control (default: the nominal URDF, frictionless, exact
+    /// sensors). Configs written before it existed parse with the default.
+    #[serde(default)]
+    pub plant: PlantConfig,
 }
 
 impl Default for OnlineConfig {
@@ -241,6 +356,7 @@ impl Default for OnlineConfig {
             rne_perturbation: 0.0,
             lockstep_deadline: false,
             realtime_priority: true,
+            plant: PlantConfig::default(),
         }
     }
 }
@@ -293,6 +409,7 @@ impl OnlineConfig {
         {
             return config_err("lockstep learning needs at least one epoch per trajectory");
         }
-        Ok(())
+        let n = delan_sim::robots::load(&self.robot)?.nv();
+        self.plant.validate(n)
     }
 }

@@ -43,13 +43,7 @@ impl Rne {
     /// factor (1 + sigma N(0, 1)), clamped to [0.2, 5] (an engineered model's parameter
     /// error); sigma = 0 is the simulated robot itself.
     pub fn perturbed(robot: &str, sigma: f64, seed: u64) -> Result<Self> {
-        let (text, options): (&str, UrdfOptions) = robots::urdf(robot)?;
-        let text = if sigma > 0.0 {
-            perturb_urdf(text, sigma, seed)?
-        } else {
-            text.to_string()
-        };
-        Ok(Self::new(delan_sim::model_from_str(&text, &options)?))
+        Ok(Self::new(perturbed_model(robot, sigma, seed, 0)?))
     }
 
     /// The model evaluated.
@@ -70,11 +64,33 @@ impl FeedForward for Rne {
     }
 }
 
+/// Bundled robot `robot` with every link's mass and inertia tensor scaled by one factor
+/// (1 + sigma N(0, 1)) clamped to [0.2, 5], drawn from ChaCha stream `stream` of `seed`
+/// (the RNE model uses stream 0, the plant [`crate::config::PLANT_INERTIA_STREAM`]). A
+/// positive factor on the mass and on the inertia about the centre of mass keeps the link
+/// physically valid: the inertia stays positive definite and keeps its triangle inequality.
+/// sigma = 0 is the nominal robot.
+pub fn perturbed_model(robot: &str, sigma: f64, seed: u64, stream: u64) -> Result<SimModel> {
+    if !(sigma.is_finite() && sigma >= 0.0) {
+        return Err(Error::Config(format!(
+            "inertia perturbation {sigma} must be finite and non-negative"
+        )));
+    }
+    let (text, options): (&str, UrdfOptions) = robots::urdf(robot)?;
+    let text = if sigma > 0.0 {
+        perturb_urdf(text, sigma, seed, stream)?
+    } else {
+        text.to_string()
+    };
+    Ok(delan_sim::model_from_str(&text, &options)?)
+}
+
 /// Scales the numbers of `<mass value=..>` and `<inertia i..=..>` attributes of a URDF; each
 /// link's mass and its inertia get one factor so the inertia stays physically consistent.
-fn perturb_urdf(text: &str, sigma: f64, seed: u64) -> Result<String> {
+fn perturb_urdf(text: &str, sigma: f64, seed: u64, stream: u64) -> Result<String> {
     let normal = Normal::new(0.0, sigma).map_err(|e| Error::Config(e.to_string()))?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
     let mut out = String::with_capacity(text.len());
     let mut factor = 1.0;
     for line in text.split_inclusive('\n') {

@@ -28,6 +28,9 @@ pub mod rt;
 pub mod runner;
 pub mod trajectory;
 
-pub use config::{Clock, Gains, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
+pub use config::{
+    Clock, FrictionSpec, Gains, LearnerConfig, ModelKind, NoiseSpec, OnlineConfig, PlantConfig,
+    TrajectoryKind,
+};
 pub use error::{Error, Result};
 pub use runner::{run_online, run_online_with, Hooks, OnlineReport};

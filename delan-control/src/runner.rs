@@ -1,16 +1,20 @@
 //! The online experiment (thesis 4.1): a training phase that executes the training
 //! trajectories `iterations` times while the trainer learns from what the robot measured,
 //! then a test phase (training stopped) over the training and the test trajectories.
-use crate::config::{Clock, Gains, ModelKind, OnlineConfig, TrajectoryKind};
+use crate::config::{
+    Clock, Gains, ModelKind, OnlineConfig, TrajectoryKind, PLANT_INERTIA_STREAM, PLANT_NOISE_STREAM,
+};
 use crate::controller::{Active, Controller, Execution, Phase, Timing};
 use crate::error::{Error, Result};
-use crate::feedforward::{FeedForward, Rne, Zero};
+use crate::feedforward::{perturbed_model, FeedForward, Rne, Zero};
 use crate::mcap_log::Recorder;
 use crate::metrics::{LatencyStats, PhaseReport};
 use crate::online::{Learner, NetworkLearner, TrainerHandle};
 use crate::trajectory::{character, CosineSpec, Reference};
 use delan_core::TrajectoryDataset;
-use delan_sim::{robots, Simulator, SimulatorConfig};
+use delan_sim::{robots, Friction, SensorNoise, Simulator, SimulatorConfig};
+use rand::{RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -161,12 +165,47 @@ pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference
     }
 }
 
+/// The plant's rigid-body model: the bundled robot with its inertias perturbed by
+/// [`crate::config::PlantConfig::inertia_perturbation`] (ChaCha stream
+/// [`PLANT_INERTIA_STREAM`] of the run seed).
+pub fn plant_model(cfg: &OnlineConfig) -> Result<delan_sim::Model> {
+    perturbed_model(
+        &cfg.robot,
+        cfg.plant.inertia_perturbation,
+        cfg.seed,
+        PLANT_INERTIA_STREAM,
+    )
+}
+
+/// The simulator settings of the plant: RK4 at the control period, with the configured
+/// friction and sensor noise (seeded from ChaCha stream [`PLANT_NOISE_STREAM`] of the run
+/// seed).
+pub fn plant_config(cfg: &OnlineConfig, n: usize) -> SimulatorConfig {
+    let mut sc = SimulatorConfig::new(1.0 / cfg.control_hz);
+    if let Some(f) = &cfg.plant.friction {
+        let mut fr = Friction::none(n);
+        fr.viscous.clone_from(&f.viscous);
+        fr.coulomb.clone_from(&f.coulomb);
+        sc = sc.friction(fr);
+    }
+    if let Some(s) = &cfg.plant.noise {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        rng.set_stream(PLANT_NOISE_STREAM);
+        sc = sc.noise(SensorNoise {
+            q_std: s.q_std,
+            qd_std: s.qd_std,
+            qdd_std: s.qdd_std,
+            seed: rng.next_u64(),
+        });
+    }
+    sc
+}
+
 /// Runs an online experiment with parts replaced by `hooks`.
 pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineReport> {
     cfg.validate()?;
     let wall = Instant::now();
-    let model = robots::load(&cfg.robot)?;
-    let n = model.nv();
+    let n = robots::load(&cfg.robot)?.nv();
     let gains = match &cfg.gains {
         Some(g) => g.clone(),
         None => Gains::default_for(&cfg.robot)?,
@@ -179,7 +218,7 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             r.label, r.n_dof, cfg.robot
         )));
     }
-    let sim = Simulator::new(model, SimulatorConfig::new(1.0 / cfg.control_hz))?;
+    let sim = Simulator::new(plant_model(cfg)?, plant_config(cfg, n))?;
     let mut ctl = Controller::new(sim, gains, cfg.feedforward_hz)?;
 
     let mut trainer = None;

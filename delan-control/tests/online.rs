@@ -432,3 +432,223 @@ fn mcap_channels_are_json_with_json_schemas_foxglove_can_plot() {
     assert_eq!(topics["/trajectory"], 5);
     assert_eq!(topics["/measured"], topics["/desired"]);
 }
+
+// ---- The plant (PlantConfig): friction, perturbed inertias, sensor noise ----
+
+use delan_control::{FrictionSpec, NoiseSpec, PlantConfig};
+
+#[test]
+fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction() {
+    let cfg = small(ModelKind::Rne, "a", "e,q");
+    let clean = run_online(&cfg).unwrap();
+    let mut fr = cfg.clone();
+    let (b, mu) = ([0.05, 0.03], [0.05, 0.02]);
+    fr.plant.friction = Some(FrictionSpec {
+        viscous: b.to_vec(),
+        coulomb: mu.to_vec(),
+    });
+    // The training samples are (measured q, qd, qdd, applied tau): the nominal rigid-body
+    // model explains all of tau but the friction, which stays as the residual to learn.
+    let residual = Arc::new(Mutex::new(0.0f64));
+    let r = residual.clone();
+    let hooks = Hooks {
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            let model = delan_sim::robots::load("two-link").unwrap();
+            let mut data = delan_sim::Data::new(&model);
+            let s = ex.samples(1);
+            let mut worst = 0.0f64;
+            for i in 0..s.len() {
+                let row = |v: &[f64]| v[2 * i..2 * i + 2].to_vec();
+                let (q, qd, qdd, tau) = (row(&s.q), row(&s.qd), row(&s.qdd), row(&s.tau));
+                let rigid = delan_sim::rnea(&model, &mut data, &q, &qd, &qdd);
+                for j in 0..2 {
+                    let f = b[j] * qd[j] + mu[j] * (qd[j] / 1e-2).tanh();
+                    worst = worst.max((tau[j] - rigid[j] - f).abs());
+                }
+            }
+            let mut w = r.lock().unwrap();
+            *w = w.max(worst);
+        })),
+        ..Hooks::default()
+    };
+    let rough = run_online_with(&fr, hooks).unwrap();
+    println!(
+        "RNE on frictionless {:.4e}, on friction plant {:.4e}; sample residual {:.2e}",
+        clean.test.tracking_error,
+        rough.test.tracking_error,
+        *residual.lock().unwrap()
+    );
+    assert!(rough.test.tracking_error > 2.0 * clean.test.tracking_error);
+    assert!(*residual.lock().unwrap() < 1e-9);
+    assert_eq!(rough.config.plant, fr.plant);
+}
+
+#[test]
+fn perturbed_plant_differs_from_nominal_and_is_deterministic_by_seed() {
+    let mut cfg = small(ModelKind::Rne, "a", "e");
+    let nominal = run_online(&cfg).unwrap();
+    cfg.plant.inertia_perturbation = 0.1;
+    let a = run_online(&cfg).unwrap();
+    let again = run_online(&cfg).unwrap();
+    assert_eq!(a.executions, again.executions);
+    assert!(
+        a.test.tracking_error > 10.0 * nominal.test.tracking_error,
+        "{} vs {}",
+        a.test.tracking_error,
+        nominal.test.tracking_error
+    );
+    cfg.seed = 1;
+    let other = run_online(&cfg).unwrap();
+    assert_ne!(a.test.per_trajectory, other.test.per_trajectory);
+
+    // Physically valid links, independent of the RNE model's perturbation at the same seed.
+    let mut wam = small(ModelKind::Rne, "cos_0", "cos_1");
+    wam.robot = "wam7".into();
+    wam.plant.inertia_perturbation = 0.3;
+    let plant = delan_control::runner::plant_model(&wam).unwrap();
+    let nominal = delan_sim::robots::load("wam7").unwrap();
+    let rne = delan_control::feedforward::Rne::perturbed("wam7", 0.3, wam.seed).unwrap();
+    let masses = |m: &delan_sim::Model| m.inertias().iter().map(|i| i.mass).collect::<Vec<_>>();
+    assert_ne!(masses(&plant), masses(&nominal));
+    assert_ne!(masses(&plant), masses(rne.model()));
+    for (p, n) in plant.inertias().iter().zip(nominal.inertias()) {
+        if n.mass == 0.0 {
+            assert_eq!(p.mass, 0.0);
+            continue;
+        }
+        let f = p.mass / n.mass;
+        assert!((0.2..=5.0).contains(&f), "mass factor {f}");
+        // The inertia about the centre of mass scales by the same positive factor.
+        let (ip, inn) = (p.inertia_at_com(), n.inertia_at_com());
+        for r in 0..3 {
+            for c in 0..3 {
+                assert!((ip[(r, c)] - f * inn[(r, c)]).abs() <= 1e-9 * (1.0 + inn[(r, c)].abs()));
+            }
+        }
+    }
+}
+
+#[test]
+fn sensor_noise_is_seeded_and_reaches_the_samples() {
+    let mut cfg = small(ModelKind::Rne, "a", "e");
+    cfg.plant.noise = Some(NoiseSpec {
+        q_std: 1e-3,
+        qd_std: 1e-2,
+        qdd_std: 1e-1,
+    });
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let s2 = seen.clone();
+    let hooks = || Hooks::default();
+    let a = run_online_with(
+        &cfg,
+        Hooks {
+            on_execution: Some(Box::new(move |ex: &Execution| {
+                s2.lock().unwrap().push(ex.qdd.clone())
+            })),
+            ..hooks()
+        },
+    )
+    .unwrap();
+    let b = run_online(&cfg).unwrap();
+    assert_eq!(a.executions, b.executions);
+    let clean = run_online(&small(ModelKind::Rne, "a", "e")).unwrap();
+    assert_ne!(a.test.per_trajectory, clean.test.per_trajectory);
+    // Consecutive measured accelerations jump by about the noise, not by the smooth motion.
+    let qdd = &seen.lock().unwrap()[0];
+    let jumps: f64 = qdd.windows(3).map(|w| (w[2] - w[0]).abs()).sum::<f64>() / qdd.len() as f64;
+    assert!(jumps > 0.05, "{jumps}");
+}
+
+#[test]
+fn bad_plant_configurations_are_clear_errors() {
+    let msg = |plant: PlantConfig| -> String {
+        let mut cfg = small(ModelKind::Pd, "a", "e");
+        cfg.plant = plant;
+        assert!(cfg.validate().is_err());
+        run_online(&cfg).unwrap_err().to_string()
+    };
+    let fr = |viscous: Vec<f64>, coulomb: Vec<f64>| PlantConfig {
+        friction: Some(FrictionSpec { viscous, coulomb }),
+        ..PlantConfig::default()
+    };
+    let m = msg(PlantConfig::wam_like());
+    assert!(
+        m.contains("plant.friction.viscous") && m.contains("7"),
+        "{m}"
+    );
+    let m = msg(fr(vec![0.1, 0.1], vec![0.1]));
+    assert!(m.contains("plant.friction.coulomb has 1"), "{m}");
+    let m = msg(fr(vec![0.1, -0.1], vec![0.1, 0.1]));
+    assert!(m.contains("plant.friction.viscous[1]"), "{m}");
+    let m = msg(fr(vec![0.1, 0.1], vec![f64::NAN, 0.1]));
+    assert!(m.contains("plant.friction.coulomb[0]"), "{m}");
+    let m = msg(PlantConfig {
+        inertia_perturbation: -0.1,
+        ..PlantConfig::default()
+    });
+    assert!(m.contains("plant.inertia_perturbation"), "{m}");
+    let m = msg(PlantConfig {
+        inertia_perturbation: f64::INFINITY,
+        ..PlantConfig::default()
+    });
+    assert!(m.contains("plant.inertia_perturbation"), "{m}");
+    let m = msg(PlantConfig {
+        noise: Some(NoiseSpec {
+            q_std: 0.0,
+            qd_std: f64::NAN,
+            qdd_std: 0.0,
+        }),
+        ..PlantConfig::default()
+    });
+    assert!(m.contains("plant.noise.qd_std"), "{m}");
+}
+
+#[test]
+fn configs_without_a_plant_still_parse_and_the_plant_round_trips() {
+    let cfg = OnlineConfig::default();
+    let mut v = serde_json::to_value(&cfg).unwrap();
+    v.as_object_mut().unwrap().remove("plant").unwrap();
+    let old: OnlineConfig = serde_json::from_value(v).unwrap();
+    assert_eq!(old, cfg);
+    assert!(old.plant.is_nominal());
+    // A partial plant fills in the rest with defaults.
+    let mut v = serde_json::to_value(&cfg).unwrap();
+    v["plant"] = serde_json::json!({"inertia_perturbation": 0.1});
+    let p: OnlineConfig = serde_json::from_value(v).unwrap();
+    assert_eq!(p.plant.inertia_perturbation, 0.1);
+    assert!(p.plant.friction.is_none());
+    let mut wam = cfg.clone();
+    wam.plant = PlantConfig::wam_like();
+    let text = serde_json::to_string(&wam).unwrap();
+    assert_eq!(serde_json::from_str::<OnlineConfig>(&text).unwrap(), wam);
+}
+
+#[test]
+fn wam_cosines_run_in_lockstep_with_every_model_on_the_wam_like_plant() {
+    let mut cfg = small(ModelKind::Pd, "cos_0", "cos_1@2");
+    cfg.robot = "wam7".into();
+    cfg.trajectories = delan_control::TrajectoryKind::Cosine;
+    cfg.cosine_duration = 0.4;
+    cfg.iterations = 1;
+    cfg.learner.width = 16;
+    cfg.learner.epochs_per_trajectory = 2;
+    cfg.plant = PlantConfig::wam_like();
+    for model in [
+        ModelKind::Pd,
+        ModelKind::Rne,
+        ModelKind::Delan,
+        ModelKind::Ffnn,
+    ] {
+        cfg.model = model;
+        let r = run_online(&cfg).unwrap();
+        assert!(
+            r.test.tracking_error.is_finite() && r.train.tracking_error.is_finite(),
+            "{model:?}"
+        );
+        assert_eq!(r.test.per_trajectory.len(), 1);
+        if model.is_learned() {
+            assert!(r.trainer_failures.is_empty(), "{:?}", r.trainer_failures);
+            assert_eq!(r.snapshots_published, 2);
+        }
+    }
+}

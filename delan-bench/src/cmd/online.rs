@@ -5,7 +5,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use delan_control::{run_online, Clock, ModelKind, OnlineConfig, TrajectoryKind};
+use delan_control::{
+    run_online, Clock, FrictionSpec, ModelKind, NoiseSpec, OnlineConfig, PlantConfig,
+    TrajectoryKind,
+};
 
 #[derive(Args, Debug)]
 pub struct OnlineArgs {
@@ -67,6 +70,23 @@ pub struct OnlineArgs {
     /// Relative error of the RNE model's masses and inertias (0: the simulated robot's).
     #[arg(long, default_value_t = 0.0)]
     pub rne_perturbation: f64,
+    /// The simulated robot under control: nominal (the URDF, frictionless, exact sensors) or
+    /// wam-like (WAM friction and 10 % inertia perturbation; see PlantConfig::wam_like). The
+    /// flags below override the preset's parts.
+    #[arg(long, default_value = "nominal")]
+    pub plant: String,
+    /// Relative standard deviation of the plant's link masses and inertias (seeded by --seed).
+    #[arg(long)]
+    pub plant_inertia_perturbation: Option<f64>,
+    /// Plant viscous friction per joint, Nm s/rad (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    pub friction_viscous: Option<Vec<f64>>,
+    /// Plant Coulomb friction per joint, Nm (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    pub friction_coulomb: Option<Vec<f64>>,
+    /// Sensor noise standard deviations q,qd,qdd (rad, rad/s, rad/s^2).
+    #[arg(long, value_delimiter = ',')]
+    pub noise: Option<Vec<f64>>,
     /// Realtime: do not ask for SCHED_FIFO for the loop thread.
     #[arg(long)]
     pub no_realtime_priority: bool,
@@ -105,8 +125,49 @@ impl OnlineArgs {
         cfg.learner.weight_decay = self.weight_decay;
         cfg.realtime_priority = !self.no_realtime_priority;
         cfg.learner.sample_stride = self.sample_stride;
+        cfg.plant = self.plant_config()?;
         cfg.validate()?;
         Ok(cfg)
+    }
+}
+
+impl OnlineArgs {
+    /// The plant: the preset, then the individual flags.
+    fn plant_config(&self) -> Result<PlantConfig> {
+        let mut plant = match self.plant.trim().to_ascii_lowercase().as_str() {
+            "nominal" | "none" => PlantConfig::default(),
+            "wam-like" | "wam_like" | "wam" => PlantConfig::wam_like(),
+            other => anyhow::bail!("unknown plant '{other}' (nominal, wam-like)"),
+        };
+        if let Some(x) = self.plant_inertia_perturbation {
+            plant.inertia_perturbation = x;
+        }
+        if self.friction_viscous.is_some() || self.friction_coulomb.is_some() {
+            let n = self
+                .friction_viscous
+                .as_ref()
+                .or(self.friction_coulomb.as_ref())
+                .map_or(0, Vec::len);
+            let base = plant.friction.take().unwrap_or(FrictionSpec {
+                viscous: vec![0.0; n],
+                coulomb: vec![0.0; n],
+            });
+            plant.friction = Some(FrictionSpec {
+                viscous: self.friction_viscous.clone().unwrap_or(base.viscous),
+                coulomb: self.friction_coulomb.clone().unwrap_or(base.coulomb),
+            });
+        }
+        if let Some(v) = &self.noise {
+            let [q_std, qd_std, qdd_std] = v[..] else {
+                anyhow::bail!("--noise takes three numbers q,qd,qdd, got {}", v.len());
+            };
+            plant.noise = Some(NoiseSpec {
+                q_std,
+                qd_std,
+                qdd_std,
+            });
+        }
+        Ok(plant)
     }
 }
 
