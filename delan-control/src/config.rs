@@ -2,6 +2,7 @@
 //! model, learner and clock. Serde-serialisable so runs are reproducible from JSON.
 use crate::error::{config_err, Result};
 use crate::trajectory::CharacterSpec;
+use delan_core::{Features, LossKind, MassMatrixConfig};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::str::FromStr;
@@ -144,6 +145,7 @@ impl FromStr for TrajectoryKind {
 
 /// The online learner's network and optimiser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct LearnerConfig {
     pub width: usize,
     pub depth: usize,
@@ -153,12 +155,23 @@ pub struct LearnerConfig {
     pub batch_size: usize,
     /// Lockstep: epochs trained after each executed training trajectory.
     pub epochs_per_trajectory: usize,
+    /// Lockstep: instead of a fixed number of epochs, about this many gradient steps after
+    /// each executed training trajectory, whatever the number of samples so far. A trainer
+    /// running beside the robot gets a fixed time per trajectory, not a fixed number of
+    /// passes, so this is the closer stand-in for the realtime clock.
+    pub steps_per_trajectory: Option<usize>,
     /// f64 training (else f32).
     pub f64: bool,
     /// Hand every k-th control step to the trainer (1: all). 500 Hz samples are highly
     /// redundant; the default 5 (100 Hz, still four times the dataset's 25 Hz) trains about
     /// as well for a fifth of the cost.
     pub sample_stride: usize,
+    /// Training loss: plain MSE, or MSE normalised by each joint's torque variance.
+    pub loss: LossKind,
+    /// DeLaN's mass-matrix parameterisation (diagonal activation, offsets, eps).
+    pub mass: MassMatrixConfig,
+    /// DeLaN's trunk input.
+    pub features: Features,
 }
 
 impl Default for LearnerConfig {
@@ -170,8 +183,32 @@ impl Default for LearnerConfig {
             weight_decay: 1e-5,
             batch_size: 256,
             epochs_per_trajectory: 20,
+            steps_per_trajectory: None,
             f64: false,
             sample_stride: 5,
+            loss: LossKind::Mse,
+            mass: MassMatrixConfig::default(),
+            features: Features::Raw,
+        }
+    }
+}
+
+impl LearnerConfig {
+    /// The default learner of a bundled robot.
+    pub fn for_robot(robot: &str) -> Self {
+        match robot_key(robot).as_str() {
+            _ => Self::default(),
+        }
+    }
+
+    /// Lockstep epochs after a training trajectory when `samples` have been collected.
+    pub fn lockstep_epochs(&self, samples: usize) -> usize {
+        match self.steps_per_trajectory {
+            Some(steps) => {
+                let per_epoch = samples.div_ceil(self.batch_size.max(1)).max(1);
+                steps.div_ceil(per_epoch).max(1)
+            }
+            None => self.epochs_per_trajectory,
         }
     }
 }
@@ -405,10 +442,16 @@ impl OnlineConfig {
                 "learner width, depth, batch size and sample stride must be at least 1",
             );
         }
-        if self.clock == Clock::Lockstep && self.model.is_learned() && l.epochs_per_trajectory == 0
-        {
-            return config_err("lockstep learning needs at least one epoch per trajectory");
+        let no_training = match l.steps_per_trajectory {
+            Some(steps) => steps == 0,
+            None => l.epochs_per_trajectory == 0,
+        };
+        if self.clock == Clock::Lockstep && self.model.is_learned() && no_training {
+            return config_err(
+                "lockstep learning needs at least one epoch (or step) per trajectory",
+            );
         }
+        l.mass.validate()?;
         let n = delan_sim::robots::load(&self.robot)?.nv();
         self.plant.validate(n)
     }

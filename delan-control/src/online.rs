@@ -11,8 +11,7 @@ use candle_core::DType;
 use delan_core::predictor::Predictor;
 use delan_core::train::{Objective, TrainConfig, Trainer};
 use delan_core::{
-    Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,
-    PriorConfig, Samples,
+    Activation, InverseDynamics, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
 };
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
@@ -56,8 +55,8 @@ impl NetworkLearner {
         Ok(match kind {
             ModelKind::Delan => ModelConfig::Delan {
                 network,
-                features: Features::Raw,
-                prior: PriorConfig::Energy(MassMatrixConfig::default()),
+                features: cfg.features,
+                prior: PriorConfig::Energy(cfg.mass),
             },
             ModelKind::Ffnn => ModelConfig::Ffnn { network },
             other => return Err(Error::Config(format!("model '{other:?}' is not learned"))),
@@ -74,6 +73,7 @@ impl NetworkLearner {
             batch_size: cfg.batch_size,
             lr: cfg.lr,
             weight_decay: cfg.weight_decay,
+            loss: cfg.loss,
             // Online sets are small at first; dropping the partial batch would skip them.
             drop_last: false,
             seed,

@@ -372,7 +372,9 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
                 report.samples_collected += samples.len();
                 tr.send_samples(samples);
                 match cfg.clock {
-                    Clock::Lockstep => tr.train_blocking(cfg.learner.epochs_per_trajectory),
+                    Clock::Lockstep => {
+                        tr.train_blocking(cfg.learner.lockstep_epochs(report.samples_collected))
+                    }
                     Clock::Realtime if !started => {
                         tr.start_continuous();
                         started = true;
