@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod reproduce;
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -33,6 +34,8 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
     /// Rigid-body dynamics of a robot for each case of a JSON file (compare with another tool).
     Dynamics(cmd::dynamics::DynamicsArgs),
+    /// Rerun the thesis' experiments (chapter 4): JSON, figures and REPORT.md.
+    Reproduce(Box<reproduce::ReproduceArgs>),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -44,6 +47,7 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(args) => cmd::bench::run(args),
         Command::Online(args) => cmd::online::run(*args),
         Command::Dynamics(args) => cmd::dynamics::run(args),
+        Command::Reproduce(args) => reproduce::run(*args),
     }
 }
 

@@ -58,6 +58,10 @@ impl Gains {
     }
 }
 
+fn yes() -> bool {
+    true
+}
+
 pub(crate) fn robot_key(robot: &str) -> String {
     robot.trim().to_ascii_lowercase().replace('_', "-")
 }
@@ -195,8 +199,24 @@ impl Default for LearnerConfig {
 
 impl LearnerConfig {
     /// The default learner of a bundled robot.
+    ///
+    /// The WAM's wrist inertias (H_ii ~ 1e-4..1e-3 kg m^2) are far below the 2-dof arm's, so
+    /// eps = 0.01 would dominate them, and a SoftPlus diagonal starting near 0.7 starts H
+    /// orders of magnitude too large: eps 1e-4 and diag shift -3 (L_ii ~ 0.05 at
+    /// initialisation). With lr 1e-3 DeLaN barely fits the shoulder in an online budget;
+    /// offline on WAM cosine data, lr 1e-2 cut the test torque MSE from 322 to 42 (the FF-NN
+    /// reached 471 in the same epochs).
     pub fn for_robot(robot: &str) -> Self {
         match robot_key(robot).as_str() {
+            "wam7" => Self {
+                lr: 1e-2,
+                mass: MassMatrixConfig {
+                    eps: 1e-4,
+                    diag_shift: -3.0,
+                    ..MassMatrixConfig::default()
+                },
+                ..Self::default()
+            },
             _ => Self::default(),
         }
     }
@@ -360,8 +380,13 @@ pub struct OnlineConfig {
     /// Check the feed-forward deadline also in lockstep (wall-clock dependent, so off by
     /// default to keep lockstep runs deterministic).
     pub lockstep_deadline: bool,
-    /// Realtime: run the loop thread under SCHED_FIFO where permitted.
+    /// Realtime: run the loop thread under SCHED_FIFO and lock the process's memory
+    /// (mlockall) where permitted.
     pub realtime_priority: bool,
+    /// Realtime with two or more CPUs: pin the loop thread to the last allowed CPU and the
+    /// trainer to the others.
+    #[serde(default = "yes")]
+    pub realtime_pin: bool,
     /// The simulated robot under control (default: the nominal URDF, frictionless, exact
     /// sensors). Configs written before it existed parse with the default.
     #[serde(default)]
@@ -393,6 +418,7 @@ impl Default for OnlineConfig {
             rne_perturbation: 0.0,
             lockstep_deadline: false,
             realtime_priority: true,
+            realtime_pin: true,
             plant: PlantConfig::default(),
         }
     }

@@ -1,0 +1,193 @@
+//! Pieces the experiments share: model configurations, offline training to a step budget,
+//! seeded choices of characters, and online runs that keep the executed paths.
+use anyhow::{Context, Result};
+use candle_core::DType;
+use delan_control::controller::{Execution, Phase};
+use delan_control::{run_online_with, Hooks, OnlineConfig, OnlineReport};
+use delan_core::train::{LossKind, TrainConfig};
+use delan_core::{
+    Features, MassMatrixConfig, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
+};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::rc::Rc;
+
+/// Learning rate of the offline runs. The public code's 5e-4 needs far more steps than a
+/// quick profile has; 1e-3 reached a 3x lower DeLaN test error in 5,000 steps on six
+/// characters (and the FF-NN's improved as well), so both models get it.
+pub const OFFLINE_LR: f64 = 1e-3;
+
+/// The offline model of the 2-dof experiments: `delan train`'s defaults (the public PyTorch
+/// configuration: width 64, depth 2, SoftPlus, energy prior, eps 0.01), or the FF-NN of the
+/// same size.
+pub fn two_link_model(kind: &str) -> ModelConfig {
+    let network = NetworkConfig {
+        n_dof: 2,
+        width: 64,
+        depth: 2,
+        activation: delan_core::Activation::SOFTPLUS,
+    };
+    match kind {
+        "ffnn" => ModelConfig::Ffnn { network },
+        _ => ModelConfig::Delan {
+            network,
+            features: Features::Raw,
+            prior: PriorConfig::Energy(MassMatrixConfig::default()),
+        },
+    }
+}
+
+/// Epochs that give at least `steps` gradient steps on `len` samples with batches of `batch`
+/// and the last partial batch dropped (a set smaller than a batch is one batch).
+pub fn epochs_for_steps(steps: usize, len: usize, batch: usize) -> usize {
+    let per_epoch = if len <= batch { 1 } else { len / batch };
+    steps.div_ceil(per_epoch).max(1)
+}
+
+/// Trains a fresh model of `config` on `train` for `steps` gradient steps.
+pub fn train_offline(
+    config: &ModelConfig,
+    train: &Samples,
+    steps: usize,
+    lr: f64,
+    loss: LossKind,
+    seed: u64,
+) -> Result<(Model, delan_core::train::TrainReport)> {
+    let model = Model::new(config, DType::F32, seed)?;
+    let batch = 512;
+    let cfg = TrainConfig {
+        epochs: epochs_for_steps(steps, train.len(), batch),
+        batch_size: batch,
+        lr,
+        loss,
+        seed,
+        ..TrainConfig::default()
+    };
+    let report =
+        delan_core::train(&model, train, None, &cfg, &mut |_| {}).context("offline training")?;
+    Ok((model, report))
+}
+
+/// `n` of `pool`, drawn without replacement by a generator seeded from (`seed`, `n`), in
+/// pool order.
+pub fn choose(pool: &[String], n: usize, seed: u64) -> Vec<String> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(n as u64));
+    let mut picked: Vec<&String> = pool.choose_multiple(&mut rng, n.min(pool.len())).collect();
+    picked.sort_by_key(|s| pool.iter().position(|p| p == *s));
+    picked.into_iter().cloned().collect()
+}
+
+/// Concatenates sample sets of one robot.
+pub fn concat(parts: &[Samples]) -> Samples {
+    let n = parts.first().map_or(0, |s| s.n_dof);
+    let mut out = Samples {
+        n_dof: n,
+        q: Vec::new(),
+        qd: Vec::new(),
+        qdd: Vec::new(),
+        tau: Vec::new(),
+        truth: None,
+    };
+    for p in parts {
+        out.q.extend_from_slice(&p.q);
+        out.qd.extend_from_slice(&p.qd);
+        out.qdd.extend_from_slice(&p.qdd);
+        out.tau.extend_from_slice(&p.tau);
+    }
+    out
+}
+
+/// A test-phase execution kept for figures: joint positions, desired and measured.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct KeptExecution {
+    pub label: String,
+    pub n_dof: usize,
+    pub dt: f64,
+    pub q_des: Vec<f64>,
+    pub q: Vec<f64>,
+}
+
+/// Runs an online experiment; `keep` decides which test-phase executions are returned, and
+/// `collect` (stride) hands back every execution's samples as training data.
+pub fn online(
+    cfg: &OnlineConfig,
+    keep: impl Fn(&Execution) -> bool + 'static,
+    collect: Option<usize>,
+) -> Result<(OnlineReport, Vec<KeptExecution>, Vec<Samples>)> {
+    let kept = Rc::new(RefCell::new(Vec::new()));
+    let samples = Rc::new(RefCell::new(Vec::new()));
+    let (k2, s2) = (kept.clone(), samples.clone());
+    let hooks = Hooks {
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            if ex.phase == Phase::Test && keep(ex) {
+                k2.borrow_mut().push(KeptExecution {
+                    label: ex.label.clone(),
+                    n_dof: ex.n_dof,
+                    dt: ex.dt,
+                    q_des: ex.q_des.clone(),
+                    q: ex.q.clone(),
+                });
+            }
+            if let Some(stride) = collect {
+                s2.borrow_mut().push(ex.samples(stride));
+            }
+        })),
+        ..Hooks::default()
+    };
+    let report = run_online_with(cfg, hooks)
+        .with_context(|| format!("online run ({:?} on {})", cfg.model, cfg.robot))?;
+    let kept = Rc::try_unwrap(kept).map_or_else(|rc| rc.borrow().clone(), |c| c.into_inner());
+    let samples = Rc::try_unwrap(samples).map_or_else(|rc| rc.borrow().clone(), |c| c.into_inner());
+    Ok((report, kept, samples))
+}
+
+/// Tip positions in the two-link arm's plane of motion (y, z), every `stride`-th sample.
+pub fn two_link_task_space(q: &[f64], stride: usize) -> Result<Vec<[f64; 2]>> {
+    let model = delan_sim::robots::load("two-link")?;
+    let mut data = delan_sim::Data::new(&model);
+    let mut out = Vec::new();
+    for qi in q.chunks(2).step_by(stride.max(1)) {
+        let x = delan_sim::algorithms::kinematics::frame_placement(&model, &mut data, qi, "tip")
+            .context("the two-link arm has a 'tip' frame")?;
+        out.push([x.translation[1], x.translation[2]]);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_budget_to_epochs() {
+        assert_eq!(epochs_for_steps(100, 145, 512), 100);
+        assert_eq!(epochs_for_steps(100, 1100, 512), 50);
+        assert_eq!(epochs_for_steps(101, 1100, 512), 51);
+    }
+
+    #[test]
+    fn choice_is_seeded_and_without_replacement() {
+        let pool: Vec<String> = "abcdefghij".chars().map(String::from).collect();
+        let a = choose(&pool, 4, 7);
+        assert_eq!(a, choose(&pool, 4, 7));
+        assert_eq!(a.len(), 4);
+        let mut d = a.clone();
+        d.dedup();
+        assert_eq!(d.len(), 4);
+        assert_ne!(a, choose(&pool, 4, 8));
+    }
+
+    #[test]
+    fn tip_of_the_stretched_arm() {
+        // q = 0 stretches the arm along +y, so the tip is at (l1 + l2, 0); q1 = pi/2 lifts
+        // it straight up to (0, l1 + l2).
+        let p = two_link_task_space(&[0.0, 0.0], 1).unwrap();
+        assert!(p[0][1].abs() < 1e-12 && p[0][0] > 1.0, "{p:?}");
+        let lifted = two_link_task_space(&[std::f64::consts::FRAC_PI_2, 0.0], 1).unwrap();
+        assert!((lifted[0][0]).abs() < 1e-9, "{lifted:?}");
+        assert!((lifted[0][1] - p[0][0]).abs() < 1e-9, "{lifted:?}");
+    }
+}

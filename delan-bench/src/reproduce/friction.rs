@@ -1,0 +1,317 @@
+//! `friction-residual` (thesis 4.3.3, fig. 4.7): DeLaN trained offline on data of the WAM
+//! plant with joint friction; its per-sample error binned over |qd| per joint.
+//!
+//! The data are what the robot measured while executing the cosines at several velocity
+//! scales under PD + the nominal RNE feed-forward, as the thesis recorded its real-robot
+//! data. Half the samples train, the other half are evaluated. The same pipeline on the
+//! frictionless (but equally perturbed) plant is the control: if friction is what DeLaN
+//! misses, the error's correlation with |qd| should be much weaker there.
+use super::common::{concat, online, train_offline};
+use super::plot::{self, colors, Panel, Series};
+use super::report::Claim;
+use super::stats::{median, quantile, spearman};
+use super::Ctx;
+use anyhow::Result;
+use delan_control::{Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
+use delan_core::metrics::predict;
+use delan_core::Samples;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The thesis' bin width, rad/s.
+const BIN: f64 = 0.1;
+/// A joint whose 95th percentile of |qd| is below this (rad/s) counts as still.
+const MOVING: f64 = 0.2;
+/// Training samples per second of trajectory (every 5th 500 Hz step).
+const STRIDE: usize = 5;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Bin {
+    /// Bin centre, rad/s.
+    pub qd: f64,
+    pub count: usize,
+    /// Share of the evaluated samples in this bin.
+    pub share: f64,
+    pub median: f64,
+    pub p5: f64,
+    pub p95: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct JointBins {
+    pub joint: usize,
+    /// Whether the joint moves (95th percentile of |qd| above [`MOVING`]); the WAM cosines
+    /// hold the last three joints still, and their bins say nothing.
+    pub moving: bool,
+    /// Spearman's rho between |qd_j| and the per-sample error.
+    pub spearman: f64,
+    pub bins: Vec<Bin>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PlantResult {
+    pub plant: String,
+    pub train_samples: usize,
+    pub test_samples: usize,
+    pub test_mse: f64,
+    pub test_mse_per_joint: Vec<f64>,
+    pub joints: Vec<JointBins>,
+    pub train_seconds: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Friction {
+    pub robot: String,
+    pub scales: Vec<f64>,
+    pub steps: usize,
+    pub friction_plant: PlantConfig,
+    /// The friction plant, then the frictionless control.
+    pub results: Vec<PlantResult>,
+}
+
+/// Samples the plant measured under PD + nominal RNE on cos_0, cos_1 at `scales`.
+fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<Samples> {
+    let test: Vec<String> = ["cos_0", "cos_1"]
+        .iter()
+        .flat_map(|c| {
+            ctx.profile
+                .friction_scales
+                .iter()
+                .map(move |s| format!("{c}@{s}"))
+        })
+        .collect();
+    let cfg = OnlineConfig {
+        robot: "wam7".into(),
+        trajectories: TrajectoryKind::Cosine,
+        train: Vec::new(),
+        test,
+        model: ModelKind::Rne,
+        iterations: 1,
+        seed: 0,
+        clock: Clock::Lockstep,
+        data: ctx.data_path.clone(),
+        plant: plant.clone(),
+        ..OnlineConfig::default()
+    };
+    let (_, _, samples) = online(&cfg, |_| false, Some(STRIDE))?;
+    Ok(concat(&samples))
+}
+
+fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
+    let top = qd.iter().cloned().fold(0.0, f64::max);
+    let k = (top / BIN).floor() as usize + 1;
+    let mut buckets: Vec<Vec<f64>> = vec![Vec::new(); k];
+    for (v, e) in qd.iter().zip(err) {
+        buckets[((v / BIN).floor() as usize).min(k - 1)].push(*e);
+    }
+    let total = err.len().max(1) as f64;
+    buckets
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| !b.is_empty())
+        .map(|(i, b)| Bin {
+            qd: (i as f64 + 0.5) * BIN,
+            count: b.len(),
+            share: b.len() as f64 / total,
+            median: median(b),
+            p5: quantile(b, 0.05),
+            p95: quantile(b, 0.95),
+        })
+        .collect()
+}
+
+fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantResult> {
+    let all = collect(ctx, plant)?;
+    let mut idx: Vec<usize> = (0..all.len()).collect();
+    idx.shuffle(&mut ChaCha8Rng::seed_from_u64(0));
+    let (tr, te) = idx.split_at(all.len() / 2);
+    let (train, test) = (all.select(tr), all.select(te));
+    let learner = delan_control::LearnerConfig::for_robot("wam7");
+    let model_cfg =
+        delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
+    let (model, report) = train_offline(
+        &model_cfg,
+        &train,
+        ctx.profile.friction_steps,
+        learner.lr,
+        learner.loss,
+        0,
+    )?;
+    let pred = predict(&model, &test)?;
+    let n = test.n_dof;
+    // The thesis' per-sample error: the mean over joints of the squared torque error.
+    let err: Vec<f64> = pred
+        .torque
+        .chunks(n)
+        .zip(test.tau.chunks(n))
+        .map(|(p, t)| p.iter().zip(t).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / n as f64)
+        .collect();
+    let m = delan_core::metrics::metrics(&pred, &test);
+    let joints = (0..n)
+        .map(|j| {
+            let qd: Vec<f64> = test.qd.iter().skip(j).step_by(n).map(|v| v.abs()).collect();
+            JointBins {
+                joint: j,
+                moving: quantile(&qd, 0.95) > MOVING,
+                spearman: spearman(&qd, &err),
+                bins: bins(&qd, &err),
+            }
+        })
+        .collect();
+    Ok(PlantResult {
+        plant: name.into(),
+        train_samples: train.len(),
+        test_samples: test.len(),
+        test_mse: m.torque_mse,
+        test_mse_per_joint: m.torque_mse_per_joint,
+        joints,
+        train_seconds: report.train_seconds,
+    })
+}
+
+pub fn run(ctx: &Ctx) -> Result<Friction> {
+    let with = PlantConfig::wam_like();
+    let without = PlantConfig {
+        friction: None,
+        ..with.clone()
+    };
+    let plants = [
+        ("friction", with.clone()),
+        ("frictionless control", without),
+    ];
+    let results = ctx.par_map("DeLaN on WAM plant data", &plants, |(name, plant)| {
+        evaluate_plant(ctx, name, plant)
+    })?;
+    Ok(Friction {
+        robot: "wam7".into(),
+        scales: ctx.profile.friction_scales.clone(),
+        steps: ctx.profile.friction_steps,
+        friction_plant: with,
+        results,
+    })
+}
+
+pub fn plot(f: &Friction, path: &Path) -> Result<()> {
+    let Some(fr) = f.results.first() else {
+        anyhow::bail!("no results to draw");
+    };
+    let control = f.results.get(1);
+    // Bins holding under 0.5 % of the samples are too thin for percentiles.
+    let keep = |b: &&Bin| b.share >= 0.005;
+    let panels: Vec<Panel> = fr
+        .joints
+        .iter()
+        .filter(|j| j.moving)
+        .map(|j| {
+            let b: Vec<&Bin> = j.bins.iter().filter(keep).collect();
+            let mut series = vec![Series::line(
+                format!("friction plant, median (rho {:.2})", j.spearman),
+                colors::FFNN,
+                b.iter().map(|x| (x.qd, x.median)).collect(),
+            )
+            .with_band(b.iter().map(|x| (x.qd, x.p5.max(1e-12), x.p95)).collect())];
+            if let Some(c) = control.and_then(|c| c.joints.get(j.joint)) {
+                let cb: Vec<&Bin> = c.bins.iter().filter(keep).collect();
+                series.push(
+                    Series::line(
+                        format!("frictionless control, median (rho {:.2})", c.spearman),
+                        colors::GREY,
+                        cb.iter().map(|x| (x.qd, x.median)).collect(),
+                    )
+                    .dashed(),
+                );
+            }
+            Panel {
+                title: format!("joint {}", j.joint + 1),
+                x_label: "|qd|, rad/s (bins of 0.1)".into(),
+                y_label: "per-sample torque MSE, (N m)^2".into(),
+                log_y: true,
+                series,
+                ..Panel::default()
+            }
+        })
+        .collect();
+    plot::line_figure(
+        path,
+        "DeLaN's offline error on the WAM friction plant over joint speed; band: 5-95 % (thesis fig. 4.7)",
+        &panels,
+        4,
+        (560, 420),
+    )?;
+    // Sample shares (the thesis' green dashed line) in a companion figure.
+    let shares: Vec<Panel> = fr
+        .joints
+        .iter()
+        .filter(|j| j.moving)
+        .map(|j| Panel {
+            title: format!("joint {}", j.joint + 1),
+            x_label: "|qd|, rad/s".into(),
+            y_label: "samples in bin, %".into(),
+            series: vec![Series::line(
+                "share of samples",
+                colors::PD,
+                j.bins.iter().map(|b| (b.qd, 100.0 * b.share)).collect(),
+            )
+            .dashed()],
+            ..Panel::default()
+        })
+        .collect();
+    let mut s = path.with_extension("").into_os_string();
+    s.push("-samples.png");
+    plot::line_figure(
+        Path::new(&s),
+        "Samples per |qd| bin, friction plant",
+        &shares,
+        4,
+        (560, 360),
+    )
+}
+
+pub fn claims(f: &Friction) -> Vec<Claim> {
+    let rho = |r: Option<&PlantResult>| -> Vec<f64> {
+        r.map(|r| r.joints.iter().map(|j| j.spearman).collect())
+            .unwrap_or_default()
+    };
+    let (fr, ctl) = (rho(f.results.first()), rho(f.results.get(1)));
+    let positive = fr.iter().filter(|r| **r > 0.1).count();
+    let mean = |v: &[f64]| super::stats::mean(v);
+    let list = |v: &[f64]| {
+        v.iter()
+            .map(|r| format!("{r:.2}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    vec![Claim::new(
+        "friction-residual",
+        "On the friction plant DeLaN's error is correlated with |qd|: friction is missing from the Euler-Lagrange prior (4.3.3, fig. 4.7)",
+        format!(
+            "Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > 0.1 on a majority of the moving joints and the mean exceeds the control's)",
+            list(&fr),
+            mean(&fr),
+            list(&ctl),
+            mean(&ctl)
+        ),
+        !fr.is_empty() && positive * 2 > fr.len() && mean(&fr) > mean(&ctl),
+    )]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bins_of_width_0_1() {
+        let qd = [0.05, 0.15, 0.16, 0.31, 0.0];
+        let err = [1.0, 2.0, 4.0, 8.0, 3.0];
+        let b = bins(&qd, &err);
+        // Bins [0, 0.1), [0.1, 0.2), [0.3, 0.4); the empty [0.2, 0.3) is left out.
+        assert_eq!(b.iter().map(|b| b.count).collect::<Vec<_>>(), [2, 2, 1]);
+        assert!((b[0].qd - 0.05).abs() < 1e-12 && (b[2].qd - 0.35).abs() < 1e-12);
+        assert_eq!(b[0].median, 2.0);
+        assert_eq!(b[1].median, 3.0);
+        assert!((b.iter().map(|b| b.share).sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,429 @@
+//! The offline experiments on the character dataset: `offline-validation` (thesis 4.2.1,
+//! fig. 4.2 a-d) and `offline-sample-size` (fig. 4.2 e).
+use super::common::{choose, train_offline, two_link_model, OFFLINE_LR};
+use super::plot::{self, colors, Panel, Series};
+use super::report::Claim;
+use super::stats::{median, quantile};
+use super::Ctx;
+use anyhow::{Context, Result};
+use delan_core::metrics::{evaluate, predict, Metrics};
+use delan_core::train::LossKind;
+use delan_core::{Samples, Trajectory};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The thesis' held-out characters of 4.2.1.
+const VALIDATION_TEST: [&str; 3] = ["a", "d", "e"];
+
+/// Torque components per joint over time: `[joint][sample]`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Components {
+    pub torque: Vec<Vec<f64>>,
+    pub inertial: Vec<Vec<f64>>,
+    pub coriolis: Vec<Vec<f64>>,
+    pub gravity: Vec<Vec<f64>>,
+}
+
+impl Components {
+    fn from_rows(
+        n: usize,
+        torque: &[f64],
+        inertial: &[f64],
+        coriolis: &[f64],
+        gravity: &[f64],
+    ) -> Self {
+        let split = |v: &[f64]| {
+            (0..n)
+                .map(|j| v.iter().skip(j).step_by(n).copied().collect())
+                .collect()
+        };
+        Self {
+            torque: split(torque),
+            inertial: split(inertial),
+            coriolis: split(coriolis),
+            gravity: split(gravity),
+        }
+    }
+
+    fn get(&self, which: usize) -> &Vec<Vec<f64>> {
+        [&self.torque, &self.inertial, &self.coriolis, &self.gravity][which]
+    }
+}
+
+/// One held-out character: the dataset's ground truth and DeLaN's components.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CharacterSeries {
+    pub label: String,
+    /// Time stamps, s.
+    pub t: Vec<f64>,
+    pub truth: Components,
+    pub delan: Components,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Validation {
+    pub train: Vec<String>,
+    pub test: Vec<String>,
+    pub steps: usize,
+    pub lr: f64,
+    pub seed: u64,
+    pub train_metrics: Metrics,
+    pub test_metrics: Metrics,
+    /// Per component (torque, inertial, Coriolis, gravity): test MSE divided by the variance
+    /// of the true component over the test samples (0 is perfect, 1 is as good as a constant).
+    pub normalised_mse: [f64; 4],
+    pub characters: Vec<CharacterSeries>,
+    pub train_seconds: f64,
+}
+
+fn samples_of(trajs: &[&Trajectory]) -> Result<Samples> {
+    Ok(Samples::from_trajectories(trajs)?)
+}
+
+fn variance(v: &[f64]) -> f64 {
+    let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len().max(1) as f64
+}
+
+/// DeLaN trained offline on six random characters, evaluated on a, d and e.
+pub fn validation(ctx: &Ctx) -> Result<Validation> {
+    let seed = 0;
+    let pool: Vec<String> = ctx
+        .data
+        .labels()
+        .into_iter()
+        .filter(|l| !VALIDATION_TEST.contains(l))
+        .map(String::from)
+        .collect();
+    let train_labels = choose(&pool, 6, seed);
+    let get = |l: &str| {
+        ctx.data
+            .get(l)
+            .with_context(|| format!("no character '{l}' in the dataset"))
+    };
+    let train_t: Vec<&Trajectory> = train_labels.iter().map(|l| get(l)).collect::<Result<_>>()?;
+    let test_t: Vec<&Trajectory> = VALIDATION_TEST
+        .iter()
+        .map(|l| get(l))
+        .collect::<Result<_>>()?;
+    let train = samples_of(&train_t)?;
+    let test = samples_of(&test_t)?;
+    // One run, so it can afford the longer training the component plots need.
+    let steps = 4 * ctx.profile.offline_steps;
+    let out = ctx.par_map("training DeLaN", &[()], |_| {
+        train_offline(
+            &two_link_model("delan"),
+            &train,
+            steps,
+            OFFLINE_LR,
+            LossKind::Mse,
+            seed,
+        )
+    })?;
+    let (model, report) = out.into_iter().next().expect("one run");
+    let train_metrics = evaluate(&model, &train)?;
+    let test_metrics = evaluate(&model, &test)?;
+    let n = test.n_dof;
+    let mut characters = Vec::new();
+    let mut normalised = [0.0; 4];
+    let all = predict(&model, &test)?;
+    let (tm, tc, tg) = test
+        .truth
+        .as_ref()
+        .context("the dataset has no ground-truth components")?;
+    for (k, (pred, truth)) in [
+        (&all.torque, &test.tau),
+        (&all.inertial, tm),
+        (&all.coriolis, tc),
+        (&all.gravity, tg),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mse = delan_core::metrics::mse(pred, truth, n);
+        // mse sums over joints (the public code's definition), so the variances are summed.
+        let var = (0..n)
+            .map(|j| variance(&truth.iter().skip(j).step_by(n).copied().collect::<Vec<_>>()))
+            .sum::<f64>();
+        normalised[k] = mse / var;
+    }
+    for t in &test_t {
+        let s = samples_of(&[*t])?;
+        let p = predict(&model, &s)?;
+        let (m, c, g) = s.truth.as_ref().context("ground truth")?;
+        let time =
+            t.t.clone()
+                .unwrap_or_else(|| (0..t.len()).map(|i| i as f64 / 25.0).collect());
+        characters.push(CharacterSeries {
+            label: t.label.clone(),
+            t: time,
+            truth: Components::from_rows(n, &s.tau, m, c, g),
+            delan: Components::from_rows(n, &p.torque, &p.inertial, &p.coriolis, &p.gravity),
+        });
+    }
+    Ok(Validation {
+        train: train_labels,
+        test: VALIDATION_TEST.map(String::from).to_vec(),
+        steps: report.steps,
+        lr: OFFLINE_LR,
+        seed,
+        train_metrics,
+        test_metrics,
+        normalised_mse: normalised,
+        characters,
+        train_seconds: report.train_seconds,
+    })
+}
+
+const COMPONENTS: [(&str, &str); 4] = [
+    ("torque tau", "tau"),
+    ("inertial force H qdd", "H qdd"),
+    ("Coriolis and centripetal c", "c"),
+    ("gravity g", "g"),
+];
+
+pub fn plot_validation(v: &Validation, path: &Path) -> Result<()> {
+    let n = v.characters.first().map_or(0, |c| c.truth.torque.len());
+    let mut panels = Vec::new();
+    for (k, (name, short)) in COMPONENTS.iter().enumerate() {
+        for j in 0..n {
+            let mut truth = Vec::new();
+            let mut learned = Vec::new();
+            let mut marks = Vec::new();
+            let mut offset = 0.0;
+            for c in &v.characters {
+                let t0 = c.t.first().copied().unwrap_or(0.0);
+                marks.push((offset, format!(" '{}'", c.label)));
+                for (i, t) in c.t.iter().enumerate() {
+                    truth.push((offset + t - t0, c.truth.get(k)[j][i]));
+                    learned.push((offset + t - t0, c.delan.get(k)[j][i]));
+                }
+                offset += c.t.last().copied().unwrap_or(0.0) - t0 + 0.2;
+            }
+            panels.push(Panel {
+                title: format!("{name}, joint {}", j + 1),
+                x_label: "time, s (characters a, d, e in sequence)".into(),
+                y_label: format!("{short}, N m"),
+                series: vec![
+                    Series::line("ground truth", colors::TRUTH, truth),
+                    Series::line("DeLaN", colors::DELAN, learned),
+                ],
+                marks,
+                ..Panel::default()
+            });
+        }
+    }
+    plot::line_figure(
+        path,
+        &format!(
+            "Offline DeLaN on six characters ({}), tested on a, d, e (thesis fig. 4.2 a-d)",
+            v.train.join(", ")
+        ),
+        &panels,
+        n.max(1),
+        (760, 330),
+    )
+}
+
+pub fn claims_validation(v: &Validation) -> Vec<Claim> {
+    let nm = v.normalised_mse;
+    let names = ["tau", "H qdd", "c", "g"];
+    let detail = names
+        .iter()
+        .zip(nm)
+        .map(|(n, x)| format!("{n} {x:.3}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    vec![
+        Claim::new(
+            "offline-validation",
+            "DeLaN trained only on the superimposed torque disambiguates H qdd, c and g: all components match the ground truth closely on unseen characters (4.2.1)",
+            format!(
+                "test MSE / variance of the true component: {detail} (held if every one is below 0.1); test torque MSE {:.2e}",
+                v.test_metrics.torque_mse
+            ),
+            nm.iter().all(|x| *x < 0.1),
+        ),
+    ]
+}
+
+/// One offline run of the sample-size experiment.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SizeRun {
+    pub model: String,
+    pub n: usize,
+    pub seed: u64,
+    pub train: Vec<String>,
+    pub test_mse: f64,
+    pub test_mse_per_joint: Vec<f64>,
+    pub train_mse: f64,
+    pub train_seconds: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SampleSize {
+    pub sizes: Vec<usize>,
+    pub seeds: usize,
+    pub steps: usize,
+    pub lr: f64,
+    pub runs: Vec<SizeRun>,
+}
+
+/// DeLaN and the FF-NN trained on n random characters each, tested on the remaining ones.
+pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
+    let p = &ctx.profile;
+    let labels: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
+    let mut jobs = Vec::new();
+    for &n in &p.sample_sizes {
+        anyhow::ensure!(
+            (1..labels.len()).contains(&n),
+            "training set size {n} leaves no test character"
+        );
+        for seed in 0..p.seeds as u64 {
+            for model in ["delan", "ffnn"] {
+                jobs.push((model, n, seed));
+            }
+        }
+    }
+    let steps = p.offline_steps;
+    let runs = ctx.par_map(
+        "DeLaN and FF-NN over training set sizes",
+        &jobs,
+        |&(model, n, seed)| {
+            let train_labels = choose(&labels, n, seed);
+            let (tr, te): (Vec<&Trajectory>, Vec<&Trajectory>) = ctx
+                .data
+                .trajectories
+                .iter()
+                .partition(|t| train_labels.contains(&t.label));
+            let train = samples_of(&tr)?;
+            let test = samples_of(&te)?;
+            let (m, report) = train_offline(
+                &two_link_model(model),
+                &train,
+                steps,
+                OFFLINE_LR,
+                LossKind::Mse,
+                seed,
+            )?;
+            let tm = evaluate(&m, &test)?;
+            Ok(SizeRun {
+                model: model.into(),
+                n,
+                seed,
+                train: train_labels,
+                test_mse: tm.torque_mse,
+                test_mse_per_joint: tm.torque_mse_per_joint.clone(),
+                train_mse: evaluate(&m, &train)?.torque_mse,
+                train_seconds: report.train_seconds,
+            })
+        },
+    )?;
+    Ok(SampleSize {
+        sizes: p.sample_sizes.clone(),
+        seeds: p.seeds,
+        steps,
+        lr: OFFLINE_LR,
+        runs,
+    })
+}
+
+/// Per size: (median, 5th, 95th percentile) of `value` over the runs of `model`.
+fn over_seeds(
+    s: &SampleSize,
+    model: &str,
+    value: impl Fn(&SizeRun) -> f64,
+) -> Vec<(f64, f64, f64, f64)> {
+    s.sizes
+        .iter()
+        .map(|&n| {
+            let v: Vec<f64> = s
+                .runs
+                .iter()
+                .filter(|r| r.model == model && r.n == n)
+                .map(&value)
+                .collect();
+            (n as f64, median(&v), quantile(&v, 0.05), quantile(&v, 0.95))
+        })
+        .collect()
+}
+
+pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
+    let n_dof = s.runs.first().map_or(2, |r| r.test_mse_per_joint.len());
+    let mut panels = Vec::new();
+    for j in 0..=n_dof {
+        let pick = move |r: &SizeRun| {
+            if j < n_dof {
+                r.test_mse_per_joint[j]
+            } else {
+                r.test_mse
+            }
+        };
+        let series = ["delan", "ffnn"]
+            .iter()
+            .map(|m| {
+                let st = over_seeds(s, m, pick);
+                Series::line(
+                    format!(
+                        "{} (median over {} seeds, 5-95 %)",
+                        plot::model_label(m),
+                        s.seeds
+                    ),
+                    colors::model(m),
+                    st.iter().map(|x| (x.0, x.1)).collect(),
+                )
+                .with_markers()
+                .with_band(st.iter().map(|x| (x.0, x.2, x.3)).collect())
+            })
+            .collect();
+        panels.push(Panel {
+            title: if j < n_dof {
+                format!("joint {}", j + 1)
+            } else {
+                "all joints".into()
+            },
+            x_label: "training characters n".into(),
+            y_label: "test torque MSE, (N m)^2".into(),
+            log_y: true,
+            series,
+            ..Panel::default()
+        });
+    }
+    plot::line_figure(
+        path,
+        &format!(
+            "Offline test MSE on the held-out characters over training set size, {} steps each (thesis fig. 4.2 e)",
+            s.steps
+        ),
+        &panels,
+        n_dof + 1,
+        (620, 460),
+    )
+}
+
+pub fn claims_sample_size(s: &SampleSize) -> Vec<Claim> {
+    let d = over_seeds(s, "delan", |r| r.test_mse);
+    let f = over_seeds(s, "ffnn", |r| r.test_mse);
+    let small: Vec<usize> = (0..s.sizes.len()).filter(|&i| s.sizes[i] <= 4).collect();
+    let detail = small
+        .iter()
+        .map(|&i| {
+            format!(
+                "n={}: DeLaN {:.2e} vs FF-NN {:.2e}",
+                s.sizes[i], d[i].1, f[i].1
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ");
+    let all = (0..s.sizes.len()).filter(|&i| d[i].1 < f[i].1).count();
+    vec![Claim::new(
+        "offline-sample-size",
+        "DeLaN's offline test MSE is below the FF-NN's for small training sets, and the gap grows as the set shrinks (fig. 4.2 e)",
+        format!(
+            "median test torque MSE over {} seeds, {detail} (held if DeLaN is lower at every n <= 4); DeLaN lower at {all} of {} sizes overall",
+            s.seeds,
+            s.sizes.len()
+        ),
+        !small.is_empty() && small.iter().all(|&i| d[i].1 < f[i].1),
+    )]
+}
