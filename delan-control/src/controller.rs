@@ -4,8 +4,19 @@
 //!
 //! A feed-forward call that overruns its deadline (1 / feed-forward rate), fails, or answers
 //! non-finite torques is discarded: the last tau_ff is reused and the miss counted. Everything
-//! recorded per step is preallocated before the trajectory starts; the loop itself neither
-//! allocates nor blocks (new models arrive through [`TrainerHandle::take_newest`]).
+//! recorded per step is preallocated, and in realtime also written once (page-faulted in),
+//! before the trajectory starts; the loop itself neither allocates, frees nor blocks (new
+//! models arrive through [`TrainerHandle::take_newest`], one atomic swap).
+//!
+//! Terms (realtime clock), for step j with tick t_j = start + j T (T = 1 / control rate):
+//! - *wake lateness*: how long after t_j the step started (sleep and scheduling latency);
+//! - *control step*: the step's compute time from its start to the torque applied and
+//!   recorded (feed-forward call included on feed-forward ticks);
+//! - *overrun*: a step that finished after t_{j+1}, the start of the next period, i.e. wake
+//!   lateness + compute time > T; the next step then starts late, a late torque update;
+//! - *deadline miss*: a feed-forward refresh whose answer was discarded because the call took
+//!   longer than its deadline 1 / feed-forward rate (5 ms), failed or answered non-finite
+//!   torques; the last tau_ff is held instead.
 use crate::config::Gains;
 use crate::error::{Error, Result};
 use crate::feedforward::{FeedForward, Learned};
@@ -105,6 +116,9 @@ pub struct Execution {
     pub feedforward_ns: Vec<u32>,
     /// How late each control step started after its tick, ns (realtime only).
     pub wake_ns: Vec<u32>,
+    /// What the loop thread's scheduling cost over the trajectory (realtime only; zeros
+    /// where not available).
+    pub usage: crate::rt::ThreadUsage,
 }
 
 impl Execution {
@@ -253,13 +267,37 @@ impl Controller {
             step_ns: Vec::with_capacity(if timing.realtime { len } else { 0 }),
             feedforward_ns: Vec::with_capacity(ticks_hint),
             wake_ns: Vec::with_capacity(if timing.realtime { len } else { 0 }),
+            usage: Default::default(),
         };
+        if timing.realtime {
+            // Fresh allocations are mapped lazily: the first write to each page would fault
+            // inside the loop (in a VM, a fault the host may have to serve too).
+            for v in [
+                &mut ex.q,
+                &mut ex.qd,
+                &mut ex.qdd,
+                &mut ex.tau,
+                &mut ex.tau_ff,
+            ] {
+                prefault(v);
+            }
+            prefault(&mut ex.version);
+            prefault(&mut ex.step_ns);
+            prefault(&mut ex.feedforward_ns);
+            prefault(&mut ex.wake_ns);
+            prefault_stack();
+        }
         let (q0, qd0, _) = reference.state(0);
         self.sim.set_state(q0, qd0)?;
         // Each trajectory starts from the feed-forward of its first desired state; the first
         // tick computes it, and a miss there falls back to zero torque.
         self.tau_ff.fill(0.0);
         let period = Duration::from_secs_f64(self.control_dt);
+        let usage0 = if timing.realtime {
+            crate::rt::ThreadUsage::now()
+        } else {
+            Default::default()
+        };
         let start = Instant::now();
         let mut next_tick = 0usize;
         for j in 0..len {
@@ -330,8 +368,26 @@ impl Controller {
                 }
             }
         }
+        if timing.realtime {
+            ex.usage = crate::rt::ThreadUsage::now().since(&usage0);
+        }
         Ok(ex)
     }
+}
+
+/// Writes every element of `v`'s capacity once (so its pages are mapped), then empties it.
+fn prefault<T: Copy + Default>(v: &mut Vec<T>) {
+    v.resize(v.capacity(), T::default());
+    std::hint::black_box(v.as_mut_slice());
+    v.clear();
+}
+
+/// Touches 256 KiB of stack below the current frame, so the calls of the loop (the
+/// predictor's scratch included) do not fault in new stack pages.
+#[inline(never)]
+fn prefault_stack() {
+    let mut buf = [0u8; 256 << 10];
+    std::hint::black_box(&mut buf);
 }
 
 fn ns(d: Duration) -> u32 {

@@ -9,7 +9,15 @@
 //! - [`metrics`]: the thesis' tracking error, latency statistics;
 //! - [`mcap_log`]: MCAP recordings and reading them back as datasets;
 //! - [`runner`]: [`run_online`], the whole experiment from an [`OnlineConfig`];
-//! - [`rt`]: SCHED_FIFO for the realtime loop where permitted.
+//! - [`rt`]: SCHED_FIFO, mlockall and CPU pinning for the realtime loop where permitted,
+//!   page-fault, preemption and hypervisor-steal counters.
+//!
+//! Realtime terms (see [`controller`]): an *overrun* is a control step that finished after
+//! the start of the next control period (wake lateness + compute > 2 ms at 500 Hz); a
+//! *deadline miss* is a feed-forward refresh whose answer was discarded (the call took longer
+//! than 1 / feed-forward rate = 5 ms, failed, or answered non-finite torques) so the last
+//! tau_ff was held. The realtime loop preallocates and page-faults in everything it records
+//! before each trajectory, and takes new models from a lock-free single-slot mailbox.
 //!
 //! Where the thesis gives no numbers, the choices are: low PD gains per robot
 //! ([`Gains::default_for`]); characters rescaled to 3 s; cosine velocity scale 1x = beta 0.1

@@ -1,7 +1,9 @@
 //! The asynchronous online learner (thesis 3.4, fig. 3.3): a trainer thread receives the
 //! samples of each executed trajectory, trains epoch after epoch on all samples so far and
 //! publishes an immutable snapshot (a compiled [`Predictor`]) after each epoch. The control
-//! loop takes the newest snapshot with a non-blocking `try_recv` at its feed-forward ticks.
+//! loop takes the newest snapshot at its feed-forward ticks from a single-slot mailbox (one
+//! atomic pointer swap: no lock, no allocation, no free in the loop; a snapshot that is
+//! replaced before the loop took it is freed by the trainer thread).
 //!
 //! A failing epoch (an error, a panic, or a model that answers non-finite torques) publishes
 //! nothing; the loop keeps the last good model.
@@ -14,7 +16,9 @@ use delan_core::{
     Activation, InverseDynamics, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
 };
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicPtr, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -166,10 +170,44 @@ pub struct Snapshot {
     pub predictor: Predictor<f64>,
 }
 
-/// Messages from the trainer thread.
+/// The newest published snapshot, handed from the trainer to the loop by pointer swaps.
+/// Unlike a channel (whose receiver frees the sender's message blocks, i.e. calls into the
+/// allocator, possibly waiting on a lock the lower-priority trainer holds), taking from it
+/// never allocates, frees or blocks.
+pub struct Mailbox(AtomicPtr<Snapshot>);
+
+impl Mailbox {
+    fn new() -> Self {
+        Self(AtomicPtr::new(std::ptr::null_mut()))
+    }
+
+    /// Puts `s` in; returns the snapshot it replaces (not taken yet), if any.
+    fn put(&self, s: Box<Snapshot>) -> Option<Box<Snapshot>> {
+        let old = self.0.swap(Box::into_raw(s), Ordering::AcqRel);
+        // SAFETY: every non-null pointer in the slot came from Box::into_raw and is owned by
+        // the slot; the swap moved that ownership to us.
+        (!old.is_null()).then(|| unsafe { Box::from_raw(old) })
+    }
+
+    /// Takes the snapshot out, if there is one.
+    fn take(&self) -> Option<Box<Snapshot>> {
+        let p = self.0.swap(std::ptr::null_mut(), Ordering::AcqRel);
+        // SAFETY: as in `put`.
+        (!p.is_null()).then(|| unsafe { Box::from_raw(p) })
+    }
+}
+
+impl Drop for Mailbox {
+    fn drop(&mut self) {
+        drop(self.take());
+    }
+}
+
+/// Messages from the trainer thread (read between trajectories, never inside the loop).
 #[derive(Debug)]
 pub enum Event {
-    Snapshot(Box<Snapshot>),
+    /// A snapshot went into the mailbox.
+    Published,
     /// Lockstep: the requested epochs are done (successful or not).
     EpochsDone,
     /// An epoch failed (error, panic or non-finite model); nothing was published.
@@ -194,7 +232,7 @@ pub struct TrainerHandle {
     pub failures: Vec<String>,
     /// Epochs that finished and published.
     pub published: u64,
-    newest: Option<Box<Snapshot>>,
+    mailbox: Arc<Mailbox>,
     /// Replaced snapshots, freed between trajectories rather than inside the loop (a free
     /// can wait on the allocator's lock held by the lower-priority trainer thread).
     // Boxes on purpose: moving a Box in and out frees nothing.
@@ -216,12 +254,14 @@ impl TrainerHandle {
     {
         let (commands, cmd_rx) = channel::<Command>();
         let (ev_tx, events) = channel::<Event>();
+        let mailbox = Arc::new(Mailbox::new());
+        let slot = mailbox.clone();
         let thread = std::thread::Builder::new()
             .name("delan-trainer".into())
             // candle's backward pass walks the graph recursively; the 2 MiB default of spawned
             // threads overflows (the main thread has 8 MiB).
             .stack_size(64 << 20)
-            .spawn(move || trainer_main(make, probe, cmd_rx, ev_tx))
+            .spawn(move || trainer_main(make, probe, cmd_rx, ev_tx, &slot))
             .map_err(|e| Error::Trainer(format!("cannot start the trainer thread: {e}")))?;
         Ok(Self {
             commands,
@@ -229,7 +269,7 @@ impl TrainerHandle {
             thread: Some(thread),
             failures: Vec::with_capacity(256),
             published: 0,
-            newest: None,
+            mailbox,
             retired: Vec::with_capacity(RETIRED_CAPACITY),
             lockstep_done: 0,
         })
@@ -278,12 +318,7 @@ impl TrainerHandle {
 
     fn absorb(&mut self, ev: Event) {
         match ev {
-            Event::Snapshot(s) => {
-                self.published += 1;
-                if let Some(old) = self.newest.replace(s) {
-                    self.retire(old);
-                }
-            }
+            Event::Published => self.published += 1,
             Event::EpochsDone => self.lockstep_done += 1,
             Event::Failed(why) => self.failures.push(why),
         }
@@ -301,17 +336,27 @@ impl TrainerHandle {
         self.retired.clear();
     }
 
-    /// The newest snapshot published since the last call, without blocking (older ones are
-    /// dropped).
+    /// The newest snapshot published since the last call, if any (older ones were freed by
+    /// the trainer). Safe inside the loop: one atomic swap, no lock, no allocation.
     pub fn take_newest(&mut self) -> Option<Box<Snapshot>> {
-        loop {
-            match self.events.try_recv() {
-                Ok(ev) => self.absorb(ev),
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => break,
-            }
+        self.mailbox.take()
+    }
+
+    /// Reads the trainer's reports (publication counts, failures) without blocking; call
+    /// between trajectories.
+    pub fn poll(&mut self) {
+        while let Ok(ev) = self.events.try_recv() {
+            self.absorb(ev);
         }
-        self.newest.take()
+    }
+
+    /// The trainer thread (for pinning it to cores).
+    #[cfg(unix)]
+    pub fn pthread(&self) -> Option<libc::pthread_t> {
+        use std::os::unix::thread::JoinHandleExt;
+        self.thread
+            .as_ref()
+            .map(|t| t.as_pthread_t() as libc::pthread_t)
     }
 
     /// Stops training (the test phase) and joins the thread.
@@ -339,6 +384,7 @@ fn trainer_main<F>(
     probe: (Vec<f64>, Vec<f64>, Vec<f64>),
     commands: Receiver<Command>,
     events: Sender<Event>,
+    mailbox: &Mailbox,
 ) where
     F: FnOnce() -> Result<Box<dyn Learner>>,
 {
@@ -372,13 +418,16 @@ fn trainer_main<F>(
                     && tau.iter().all(|t| t.is_finite());
                 if ok {
                     version += 1;
-                    Event::Snapshot(Box::new(Snapshot {
+                    // A snapshot the loop has not taken yet is replaced and freed here, in the
+                    // trainer's thread.
+                    drop(mailbox.put(Box::new(Snapshot {
                         version,
                         epoch: *epochs,
                         loss: o.loss,
                         samples,
                         predictor: o.predictor,
-                    }))
+                    })));
+                    Event::Published
                 } else {
                     Event::Failed(format!("epoch {epochs}: non-finite model"))
                 }

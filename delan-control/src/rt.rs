@@ -1,6 +1,10 @@
 //! Real-time scheduling of the control thread. On a 2-core machine shared with the trainer
 //! (and anything else), the default scheduler sometimes wakes the loop milliseconds late;
 //! SCHED_FIFO makes the loop preempt everything of normal priority when its tick comes.
+//! [`MemoryLock`] (mlockall) keeps the loop's memory resident and faults new mappings in when
+//! they are made, [`Pinning`] gives the loop a CPU of its own (the trainer gets the rest), and
+//! [`ThreadUsage`] and [`steal_seconds`] measure what is left: the loop thread's page faults
+//! and preemptions, and the CPU time the hypervisor took from the VM.
 
 /// The calling thread's previous scheduling, restored on drop.
 pub struct FifoGuard {
@@ -47,5 +51,183 @@ impl Drop for FifoGuard {
         unsafe {
             libc::pthread_setschedparam(libc::pthread_self(), self.previous.0, &self.previous.1);
         }
+    }
+}
+
+/// Scheduling counters of the calling thread (getrusage RUSAGE_THREAD).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ThreadUsage {
+    /// Page faults served without I/O.
+    pub minor_faults: u64,
+    /// Page faults that needed I/O.
+    pub major_faults: u64,
+    /// Times the thread gave up the CPU (sleeps).
+    pub voluntary_switches: u64,
+    /// Times the thread was preempted.
+    pub involuntary_switches: u64,
+}
+
+impl ThreadUsage {
+    /// The counters now (zeros where not available).
+    pub fn now() -> Self {
+        #[cfg(target_os = "linux")]
+        // SAFETY: getrusage writes into the zeroed struct owned by this frame.
+        unsafe {
+            let mut ru: libc::rusage = std::mem::zeroed();
+            if libc::getrusage(libc::RUSAGE_THREAD, &mut ru) == 0 {
+                return Self {
+                    minor_faults: ru.ru_minflt as u64,
+                    major_faults: ru.ru_majflt as u64,
+                    voluntary_switches: ru.ru_nvcsw as u64,
+                    involuntary_switches: ru.ru_nivcsw as u64,
+                };
+            }
+        }
+        Self::default()
+    }
+
+    /// The counts since `earlier`.
+    pub fn since(&self, earlier: &Self) -> Self {
+        Self {
+            minor_faults: self.minor_faults.saturating_sub(earlier.minor_faults),
+            major_faults: self.major_faults.saturating_sub(earlier.major_faults),
+            voluntary_switches: self
+                .voluntary_switches
+                .saturating_sub(earlier.voluntary_switches),
+            involuntary_switches: self
+                .involuntary_switches
+                .saturating_sub(earlier.involuntary_switches),
+        }
+    }
+
+    /// Sum of two counts.
+    pub fn add(&mut self, o: &Self) {
+        self.minor_faults += o.minor_faults;
+        self.major_faults += o.major_faults;
+        self.voluntary_switches += o.voluntary_switches;
+        self.involuntary_switches += o.involuntary_switches;
+    }
+}
+
+/// All of the process's memory locked in RAM (mlockall(MCL_CURRENT | MCL_FUTURE)): present
+/// pages stay, future ones are faulted in when mapped rather than when first touched.
+/// Unlocked (munlockall) on drop.
+pub struct MemoryLock(());
+
+impl MemoryLock {
+    /// `None` where not permitted (no CAP_IPC_LOCK and a small RLIMIT_MEMLOCK) or not Linux.
+    pub fn try_new() -> Option<Self> {
+        #[cfg(target_os = "linux")]
+        // SAFETY: mlockall only changes the process's paging.
+        unsafe {
+            if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0 {
+                return Some(Self(()));
+            }
+        }
+        None
+    }
+}
+
+impl Drop for MemoryLock {
+    fn drop(&mut self) {
+        #[cfg(target_os = "linux")]
+        // SAFETY: as in try_new.
+        unsafe {
+            libc::munlockall();
+        }
+    }
+}
+
+/// CPUs this process may run on (sched_getaffinity), ascending; empty where unknown.
+pub fn allowed_cpus() -> Vec<usize> {
+    #[cfg(target_os = "linux")]
+    // SAFETY: the cpu_set_t is plain data owned by this frame.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
+            return (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect();
+        }
+    }
+    Vec::new()
+}
+
+/// Restricts thread `thread` (the calling one if `None`) to `cpus`; false if refused.
+#[cfg(target_os = "linux")]
+pub fn pin(thread: Option<libc::pthread_t>, cpus: &[usize]) -> bool {
+    // SAFETY: the cpu_set_t is plain data owned by this frame; `thread` is a live thread
+    // (the caller's, or one whose JoinHandle the caller holds).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus {
+            libc::CPU_SET(c, &mut set);
+        }
+        let t = thread.unwrap_or_else(|| libc::pthread_self());
+        libc::pthread_setaffinity_np(t, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// CPU time the hypervisor took from this VM's virtual CPUs so far ("steal" of /proc/stat),
+/// seconds, at the kernel's 10 ms resolution: of CPU `cpu`, or of all CPUs with `None`;
+/// `None` where not available.
+pub fn steal_seconds(cpu: Option<usize>) -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/stat").ok()?;
+    let name = match cpu {
+        Some(c) => format!("cpu{c}"),
+        None => "cpu".to_string(),
+    };
+    let line = text
+        .lines()
+        .find(|l| l.split_whitespace().next() == Some(name.as_str()))?;
+    let ticks: u64 = line.split_whitespace().nth(8)?.parse().ok()?;
+    #[cfg(target_os = "linux")]
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    #[cfg(not(target_os = "linux"))]
+    let hz = 100.0;
+    Some(ticks as f64 / hz)
+}
+
+/// The realtime loop (the calling thread) pinned to one CPU and the trainer to the others;
+/// the loop's previous CPU set is restored on drop.
+pub struct Pinning {
+    /// The loop's CPU.
+    pub loop_cpu: usize,
+    previous: Vec<usize>,
+}
+
+impl Pinning {
+    /// Pins the calling thread to the last allowed CPU and `trainer`'s thread to the rest;
+    /// `None` with fewer than two CPUs, where refused, or not Linux.
+    pub fn loop_and_trainer(trainer: Option<&crate::online::TrainerHandle>) -> Option<Self> {
+        #[cfg(target_os = "linux")]
+        {
+            let cpus = allowed_cpus();
+            let (&loop_cpu, rest) = cpus.split_last()?;
+            if rest.is_empty() || !pin(None, &[loop_cpu]) {
+                return None;
+            }
+            if let Some(t) = trainer.and_then(|t| t.pthread()) {
+                // Best effort: a trainer on every CPU still works, it only competes.
+                pin(Some(t), rest);
+            }
+            Some(Self {
+                loop_cpu,
+                previous: cpus,
+            })
+        }
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = trainer;
+            None
+        }
+    }
+}
+
+impl Drop for Pinning {
+    fn drop(&mut self) {
+        #[cfg(target_os = "linux")]
+        pin(None, &self.previous);
     }
 }

@@ -10,6 +10,7 @@ use crate::feedforward::{perturbed_model, FeedForward, Rne, Zero};
 use crate::mcap_log::Recorder;
 use crate::metrics::{LatencyStats, PhaseReport};
 use crate::online::{Learner, NetworkLearner, TrainerHandle};
+use crate::rt::ThreadUsage;
 use crate::trajectory::{character, CosineSpec, Reference};
 use delan_core::TrajectoryDataset;
 use delan_sim::{robots, Friction, SensorNoise, Simulator, SimulatorConfig};
@@ -35,7 +36,31 @@ pub struct ExecutionSummary {
     pub first_version: u64,
     pub last_version: u64,
     pub swaps: usize,
+    /// Realtime: page faults and context switches of the loop thread during the trajectory.
+    #[serde(default)]
+    pub usage: ThreadUsage,
+    /// CPU time the hypervisor stole during the trajectory (/proc/stat, 10 ms resolution),
+    /// ms: from the loop's CPU when it was pinned, else from all CPUs.
+    #[serde(default)]
+    pub steal_ms: f64,
 }
+
+/// One control step that overran its period (realtime): where, and why (late wake or long
+/// compute).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Overrun {
+    /// Execution index and label, control step.
+    pub execution: usize,
+    pub label: String,
+    pub step: usize,
+    /// Lateness of the step's start after its tick, us.
+    pub wake_us: f64,
+    /// Compute time of the step, us.
+    pub step_us: f64,
+}
+
+/// At most this many overruns are listed in the report (all are counted).
+pub const MAX_LISTED_OVERRUNS: usize = 100;
 
 /// Latency distributions (realtime clock only for the control step).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -76,6 +101,24 @@ pub struct OnlineReport {
     pub wall_seconds: f64,
     /// Whether the realtime loop ran under SCHED_FIFO.
     pub realtime_priority: bool,
+    /// Whether the process's memory was locked (mlockall) during the realtime run.
+    #[serde(default)]
+    pub memory_locked: bool,
+    /// The CPU the realtime loop was pinned to (the trainer got the others).
+    #[serde(default)]
+    pub loop_cpu: Option<usize>,
+    /// Realtime: page faults and context switches of the loop thread inside the loops.
+    #[serde(default)]
+    pub loop_usage: ThreadUsage,
+    /// CPU time the hypervisor stole from the VM over the run (/proc/stat, all CPUs), s.
+    #[serde(default)]
+    pub steal_seconds: f64,
+    /// The same from the loop's CPU alone (when pinned), s.
+    #[serde(default)]
+    pub loop_cpu_steal_seconds: Option<f64>,
+    /// Realtime: the overrunning steps (the first [`MAX_LISTED_OVERRUNS`]).
+    #[serde(default)]
+    pub overruns: Vec<Overrun>,
     /// Simulated seconds per wall second over the whole run (lockstep: training included).
     pub sim_seconds_per_wall_second: f64,
     /// The same for the control loop alone (training excluded).
@@ -290,6 +333,12 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
         loop_sim_seconds_per_wall_second: 0.0,
         latency: Latency::default(),
         realtime_priority: false,
+        memory_locked: false,
+        loop_cpu: None,
+        loop_usage: ThreadUsage::default(),
+        steal_seconds: 0.0,
+        loop_cpu_steal_seconds: None,
+        overruns: Vec::new(),
     };
     // After the trainer is spawned, so it keeps normal priority.
     let fifo = if realtime && cfg.realtime_priority {
@@ -298,6 +347,22 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
         None
     };
     report.realtime_priority = fifo.is_some();
+    let mlock = if realtime && cfg.realtime_priority {
+        crate::rt::MemoryLock::try_new()
+    } else {
+        None
+    };
+    report.memory_locked = mlock.is_some();
+    let pinned = if realtime && cfg.realtime_pin {
+        crate::rt::Pinning::loop_and_trainer(trainer.as_ref())
+    } else {
+        None
+    };
+    report.loop_cpu = pinned.as_ref().map(|p| p.loop_cpu);
+    let loop_cpu = report.loop_cpu;
+    let steal0 = crate::rt::steal_seconds(None);
+    let loop_steal0 = loop_cpu.and_then(|c| crate::rt::steal_seconds(Some(c)));
+    let period_ns = 1e9 / cfg.control_hz;
     let mut loop_wall = 0.0;
     let mut step_ns: Vec<u32> = Vec::new();
     let mut ff_ns: Vec<u32> = Vec::new();
@@ -311,9 +376,26 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
                        iteration: usize,
                        report: &mut OnlineReport|
      -> Result<Execution> {
+        let steal_before = crate::rt::steal_seconds(loop_cpu);
         let t0 = Instant::now();
         let ex = ctl.execute(r, active, trainer, timing, (index, phase, iteration))?;
         loop_wall += t0.elapsed().as_secs_f64();
+        let steal_ms = match (steal_before, crate::rt::steal_seconds(loop_cpu)) {
+            (Some(a), Some(b)) => (b - a) * 1e3,
+            _ => 0.0,
+        };
+        for (j, (w, c)) in ex.wake_ns.iter().zip(&ex.step_ns).enumerate() {
+            if (*w as f64 + *c as f64) > period_ns && report.overruns.len() < MAX_LISTED_OVERRUNS {
+                report.overruns.push(Overrun {
+                    execution: ex.index,
+                    label: ex.label.clone(),
+                    step: j,
+                    wake_us: *w as f64 / 1e3,
+                    step_us: *c as f64 / 1e3,
+                });
+            }
+        }
+        report.loop_usage.add(&ex.usage);
         index += 1;
         let (err, per_joint) = ex.tracking_error();
         report.executions.push(ExecutionSummary {
@@ -329,6 +411,8 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             first_version: ex.version.first().copied().unwrap_or(0),
             last_version: ex.version.last().copied().unwrap_or(0),
             swaps: ex.swaps.len(),
+            usage: ex.usage,
+            steal_ms,
         });
         report.deadline_misses += ex.deadline_misses;
         report.control_overruns += ex.control_overruns;
@@ -368,6 +452,7 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             sum += ex.tracking_error().0;
             if let Some(tr) = trainer.as_mut() {
                 tr.free_retired();
+                tr.poll();
                 let samples = ex.samples(cfg.learner.sample_stride);
                 report.samples_collected += samples.len();
                 tr.send_samples(samples);
@@ -422,6 +507,18 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             };
             phase.insert(&ex.label, err, per_joint);
         }
+    }
+    drop(pinned);
+    drop(mlock);
+    drop(fifo);
+    if let (Some(a), Some(b)) = (steal0, crate::rt::steal_seconds(None)) {
+        report.steal_seconds = b - a;
+    }
+    if let (Some(a), Some(b)) = (
+        loop_steal0,
+        loop_cpu.and_then(|c| crate::rt::steal_seconds(Some(c))),
+    ) {
+        report.loop_cpu_steal_seconds = Some(b - a);
     }
     if let Some(rec) = recorder {
         rec.finish()?;

@@ -33,6 +33,15 @@ fn realtime_keeps_pace_while_training() {
         r.latency.feedforward
     );
     println!("wake lateness {:?}", r.latency.wake);
+    println!(
+        "SCHED_FIFO {}, mlockall {}, loop CPU {:?}, loop thread {:?}, steal {:.2} s, overruns {:?}",
+        r.realtime_priority, r.memory_locked, r.loop_cpu, r.loop_usage, r.steal_seconds, r.overruns
+    );
+    // Nothing the loop touches is mapped for the first time inside it: with memory locked
+    // (where permitted) the loop thread takes no page fault at all.
+    if r.memory_locked {
+        assert_eq!(r.loop_usage.minor_faults + r.loop_usage.major_faults, 0);
+    }
     assert!(r.sim_seconds_per_wall_second < 1.2, "not paced");
     assert!(r.latency.control_step.count > 1000);
     assert!(r.snapshots_published > 0);

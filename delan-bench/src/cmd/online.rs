@@ -87,9 +87,12 @@ pub struct OnlineArgs {
     /// Sensor noise standard deviations q,qd,qdd (rad, rad/s, rad/s^2).
     #[arg(long, value_delimiter = ',')]
     pub noise: Option<Vec<f64>>,
-    /// Realtime: do not ask for SCHED_FIFO for the loop thread.
+    /// Realtime: do not ask for SCHED_FIFO for the loop thread nor lock memory (mlockall).
     #[arg(long)]
     pub no_realtime_priority: bool,
+    /// Realtime: do not pin the loop thread to one CPU and the trainer to the others.
+    #[arg(long)]
+    pub no_pin: bool,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -124,6 +127,7 @@ impl OnlineArgs {
         cfg.learner.batch_size = self.batch;
         cfg.learner.weight_decay = self.weight_decay;
         cfg.realtime_priority = !self.no_realtime_priority;
+        cfg.realtime_pin = !self.no_pin;
         cfg.learner.sample_stride = self.sample_stride;
         cfg.plant = self.plant_config()?;
         cfg.validate()?;
@@ -215,17 +219,38 @@ pub fn run(args: OnlineArgs) -> Result<()> {
         report.sim_seconds_per_wall_second,
         report.loop_sim_seconds_per_wall_second
     );
-    let (s, f) = (&report.latency.control_step, &report.latency.feedforward);
-    if s.count > 0 {
+    let l = &report.latency;
+    let line = |name: &str, s: &delan_control::metrics::LatencyStats| {
+        if s.count > 0 {
+            println!(
+                "  {name:13} p50 {:.1} us, p90 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} ({} samples)",
+                s.p50_us, s.p90_us, s.p99_us, s.p999_us, s.max_us, s.count
+            );
+        }
+    };
+    line("control step", &l.control_step);
+    line("feed-forward", &l.feedforward);
+    line("wake lateness", &l.wake);
+    if cfg.clock == Clock::Realtime {
+        let u = &report.loop_usage;
         println!(
-            "  control step p50 {:.1} us, p99 {:.1} us, max {:.1} us",
-            s.p50_us, s.p99_us, s.max_us
+            "  SCHED_FIFO {}, memory locked {}, loop CPU {:?}; loop thread: {} page faults, {} \
+             preemptions; hypervisor steal {:.2} s (loop CPU {:?} s)",
+            report.realtime_priority,
+            report.memory_locked,
+            report.loop_cpu,
+            u.minor_faults + u.major_faults,
+            u.involuntary_switches,
+            report.steal_seconds,
+            report.loop_cpu_steal_seconds
         );
+        for o in &report.overruns {
+            println!(
+                "  overrun: execution {} ({}) step {}: woke {:.1} us late, computed {:.1} us",
+                o.execution, o.label, o.step, o.wake_us, o.step_us
+            );
+        }
     }
-    println!(
-        "  feed-forward p50 {:.1} us, p99 {:.1} us, max {:.1} us",
-        f.p50_us, f.p99_us, f.max_us
-    );
     if let Some(path) = &cfg.record {
         println!("  recorded to {}", path.display());
     }
