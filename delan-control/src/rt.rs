@@ -65,6 +65,17 @@ pub struct ThreadUsage {
     pub voluntary_switches: u64,
     /// Times the thread was preempted.
     pub involuntary_switches: u64,
+    /// Time the thread was runnable but waited for its CPU (schedstat run_delay), ns: a late
+    /// wake with no run delay happened below the guest's scheduler (a timer or a virtual CPU
+    /// held up in the hypervisor, or interrupt work).
+    #[serde(default)]
+    pub run_delay_ns: u64,
+}
+
+/// run_delay of the calling thread from /proc/thread-self/schedstat, ns.
+fn run_delay_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().nth(1)?.parse().ok()
 }
 
 impl ThreadUsage {
@@ -80,6 +91,7 @@ impl ThreadUsage {
                     major_faults: ru.ru_majflt as u64,
                     voluntary_switches: ru.ru_nvcsw as u64,
                     involuntary_switches: ru.ru_nivcsw as u64,
+                    run_delay_ns: run_delay_ns().unwrap_or(0),
                 };
             }
         }
@@ -97,6 +109,7 @@ impl ThreadUsage {
             involuntary_switches: self
                 .involuntary_switches
                 .saturating_sub(earlier.involuntary_switches),
+            run_delay_ns: self.run_delay_ns.saturating_sub(earlier.run_delay_ns),
         }
     }
 
@@ -106,6 +119,7 @@ impl ThreadUsage {
         self.major_faults += o.major_faults;
         self.voluntary_switches += o.voluntary_switches;
         self.involuntary_switches += o.involuntary_switches;
+        self.run_delay_ns += o.run_delay_ns;
     }
 }
 
