@@ -23,8 +23,6 @@ use std::path::Path;
 
 /// The thesis' bin width, rad/s.
 const BIN: f64 = 0.1;
-/// A joint whose 95th percentile of |qd| is below this (rad/s) counts as still.
-const MOVING: f64 = 0.2;
 /// Training samples per second of trajectory (every 5th 500 Hz step).
 const STRIDE: usize = 5;
 
@@ -43,8 +41,9 @@ pub struct Bin {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct JointBins {
     pub joint: usize,
-    /// Whether the joint moves (95th percentile of |qd| above [`MOVING`]); the WAM cosines
-    /// hold the last three joints still, and their bins say nothing.
+    /// Whether the desired trajectories move the joint; the WAM cosines hold the last three
+    /// joints still, so whatever they do is the controller's doing and says nothing about
+    /// the model class.
     pub moving: bool,
     /// Spearman's rho between |qd_j| and the per-sample error.
     pub spearman: f64,
@@ -72,8 +71,9 @@ pub struct Friction {
     pub results: Vec<PlantResult>,
 }
 
-/// Samples the plant measured under PD + nominal RNE on cos_0, cos_1 at `scales`.
-fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<Samples> {
+/// Samples the plant measured under PD + nominal RNE on cos_0, cos_1 at `scales`, and per
+/// joint whether the desired trajectories move it.
+fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Vec<bool>)> {
     let test: Vec<String> = ["cos_0", "cos_1"]
         .iter()
         .flat_map(|c| {
@@ -96,8 +96,20 @@ fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<Samples> {
         plant: plant.clone(),
         ..OnlineConfig::default()
     };
-    let (_, _, samples) = online(&cfg, |_| false, Some(STRIDE))?;
-    Ok(concat(&samples))
+    let (_, kept, samples) = online(&cfg, |_| true, Some(STRIDE))?;
+    let n = kept.first().map_or(0, |k| k.n_dof);
+    let moving = (0..n)
+        .map(|j| {
+            kept.iter().any(|k| {
+                let q = k.q_des.iter().skip(j).step_by(n);
+                let (lo, hi) = q.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                    (a.min(*v), b.max(*v))
+                });
+                hi - lo > 1e-6
+            })
+        })
+        .collect();
+    Ok((concat(&samples), moving))
 }
 
 fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
@@ -124,7 +136,7 @@ fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
 }
 
 fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantResult> {
-    let all = collect(ctx, plant)?;
+    let (all, moving) = collect(ctx, plant)?;
     let mut idx: Vec<usize> = (0..all.len()).collect();
     idx.shuffle(&mut ChaCha8Rng::seed_from_u64(0));
     let (tr, te) = idx.split_at(all.len() / 2);
@@ -155,7 +167,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
             let qd: Vec<f64> = test.qd.iter().skip(j).step_by(n).map(|v| v.abs()).collect();
             JointBins {
                 joint: j,
-                moving: quantile(&qd, 0.95) > MOVING,
+                moving: moving[j],
                 spearman: spearman(&qd, &err),
                 bins: bins(&qd, &err),
             }

@@ -77,6 +77,9 @@ pub struct Profile {
     pub online_iterations: usize,
     /// Lockstep: gradient steps trained after each executed training trajectory.
     pub online_steps: usize,
+    /// Passes over cos_0 and cos_1 in `cosine-extrapolation` and `wam-cosine`: two 8 s
+    /// trajectories give far fewer samples per pass than the characters.
+    pub cosine_iterations: usize,
     /// Cosine velocity scales tested in `cosine-extrapolation` and `wam-cosine`.
     pub velocity_scales: Vec<f64>,
     /// Velocity scales of the cosines that collect the `friction-residual` data.
@@ -101,7 +104,8 @@ impl Profile {
                 online_sizes: vec![1, 6, 8, 10],
                 online_test: chars("b,e,o,q,v,w"),
                 online_iterations: 3,
-                online_steps: 150,
+                online_steps: 300,
+                cosine_iterations: 8,
                 velocity_scales: vec![1.0, 1.5, 2.0, 2.5, 3.0],
                 friction_scales: vec![1.0, 1.5, 2.0],
                 friction_steps: 1500,
@@ -117,6 +121,7 @@ impl Profile {
                 online_test: chars("b,e,o,q,v,w"),
                 online_iterations: 5,
                 online_steps: 500,
+                cosine_iterations: 15,
                 velocity_scales: vec![1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0],
                 friction_scales: vec![1.0, 1.5, 2.0, 2.5],
                 friction_steps: 10_000,
@@ -133,6 +138,7 @@ impl Profile {
                 online_test: chars("e,q"),
                 online_iterations: 1,
                 online_steps: 5,
+                cosine_iterations: 1,
                 velocity_scales: vec![1.0, 2.0],
                 friction_scales: vec![1.0],
                 friction_steps: 30,

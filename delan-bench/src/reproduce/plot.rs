@@ -664,6 +664,7 @@ pub fn bar_figure(
         .label_style((FONT, 15))
         .axis_desc_style((FONT, 16))
         .disable_x_mesh()
+        .light_line_style(WHITE.mix(0.0))
         .draw()
         .map_err(err)?;
     let ng = groups.len().max(1) as f64;
@@ -678,6 +679,17 @@ pub fn bar_figure(
             .map_err(err)?
             .label(name)
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], color.filled()));
+        // The value above each bar, so a zero is visible as "0".
+        chart
+            .draw_series(values.iter().enumerate().map(|(ci, v)| {
+                let xa = ci as f64 - 0.4 + slot * gi as f64 + 0.3 * slot;
+                Text::new(
+                    tick((v * 10.0).round() / 10.0),
+                    (xa, v.min(y_max) + 0.06 * y_max),
+                    (FONT, 15).into_font(),
+                )
+            }))
+            .map_err(err)?;
     }
     chart
         .configure_series_labels()
