@@ -284,8 +284,14 @@ pub fn plot(f: &Friction, path: &Path) -> Result<()> {
 
 pub fn claims(f: &Friction) -> Vec<Claim> {
     let rho = |r: Option<&PlantResult>| -> Vec<f64> {
-        r.map(|r| r.joints.iter().map(|j| j.spearman).collect())
-            .unwrap_or_default()
+        r.map(|r| {
+            r.joints
+                .iter()
+                .filter(|j| j.moving)
+                .map(|j| j.spearman)
+                .collect()
+        })
+        .unwrap_or_default()
     };
     let (fr, ctl) = (rho(f.results.first()), rho(f.results.get(1)));
     let positive = fr.iter().filter(|r| **r > 0.1).count();
