@@ -57,8 +57,10 @@ pub struct OnlineArgs {
     pub width: usize,
     #[arg(long, default_value_t = 2)]
     pub depth: usize,
-    #[arg(long, default_value_t = 1e-3)]
-    pub lr: f64,
+    /// Learning rate (default: the robot's learner, 1e-3 for the two-link arm, 1e-2 for
+    /// the WAM).
+    #[arg(long)]
+    pub lr: Option<f64>,
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
     /// L2 weight decay of the learner.
@@ -117,13 +119,16 @@ impl OnlineArgs {
             cosine_beta: self.beta,
             cosine_duration: self.cosine_duration,
             rne_perturbation: self.rne_perturbation,
+            learner: delan_control::LearnerConfig::for_robot(&self.robot),
             ..OnlineConfig::default()
         };
         cfg.character.duration = self.duration;
         cfg.learner.epochs_per_trajectory = self.epochs;
         cfg.learner.width = self.width;
         cfg.learner.depth = self.depth;
-        cfg.learner.lr = self.lr;
+        if let Some(lr) = self.lr {
+            cfg.learner.lr = lr;
+        }
         cfg.learner.batch_size = self.batch;
         cfg.learner.weight_decay = self.weight_decay;
         cfg.realtime_priority = !self.no_realtime_priority;
