@@ -248,7 +248,7 @@ pub fn plot(f: &Friction, path: &Path) -> Result<()> {
         .collect();
     plot::line_figure(
         path,
-        "DeLaN's offline error on the WAM friction plant over joint speed; band: 5-95 % (thesis fig. 4.7)",
+        "DeLaN's offline error on the WAM friction plant over joint speed, 5-95 % band (fig. 4.7)",
         &panels,
         4,
         (560, 420),

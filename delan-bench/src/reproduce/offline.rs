@@ -392,7 +392,7 @@ pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
     plot::line_figure(
         path,
         &format!(
-            "Offline test MSE on the held-out characters over training set size, {} steps each (thesis fig. 4.2 e)",
+            "Offline test MSE on the held-out characters, {} steps per run (thesis fig. 4.2 e)",
             s.steps
         ),
         &panels,

@@ -241,7 +241,7 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
     plot::line_figure(
         &with_suffix(&stem, "-mean.png"),
         &format!(
-            "Mean online tracking error over the test characters, median and 5-95 % over {} runs (thesis fig. 4.4 a)",
+            "Mean tracking error over the test characters, median and 5-95 % of {} runs (fig. 4.4 a)",
             c.seeds
         ),
         &[Panel {
@@ -499,7 +499,7 @@ pub fn plot_cosine(c: &Cosine, path: &Path) -> Result<()> {
         .collect();
     let (robot, fig) = if c.robot == "wam7" {
         (
-            "simulated WAM with friction and perturbed inertias; RNE uses the nominal URDF",
+            "WAM plant (friction, perturbed inertias; RNE nominal)",
             "4.5 c-d",
         )
     } else {
@@ -508,7 +508,7 @@ pub fn plot_cosine(c: &Cosine, path: &Path) -> Result<()> {
     plot::line_figure(
         path,
         &format!(
-            "Cosines on the {robot}: median and 5-95 % over {} runs, grey = extrapolation (thesis fig. {fig})",
+            "Cosines, {robot}: median, 5-95 % of {} runs; grey: extrapolation (fig. {fig})",
             c.seeds
         ),
         &panels,
