@@ -306,11 +306,17 @@ pub fn claims(f: &Friction) -> Vec<Claim> {
         "friction-residual",
         "On the friction plant DeLaN's error is correlated with |qd|: friction is missing from the Euler-Lagrange prior (4.3.3, fig. 4.7)",
         format!(
-            "Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > 0.1 on a majority of the moving joints and the mean exceeds the control's)",
+            "Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > 0.1 on a majority of the moving joints and the mean exceeds the control's). The still joints, whose motion is only the controller's chatter, were excluded after the first run; over all joints the friction plant's rho are {}",
             list(&fr),
             mean(&fr),
             list(&ctl),
-            mean(&ctl)
+            mean(&ctl),
+            list(
+                &f.results
+                    .first()
+                    .map(|r| r.joints.iter().map(|j| j.spearman).collect::<Vec<_>>())
+                    .unwrap_or_default()
+            )
         ),
         !fr.is_empty() && positive * 2 > fr.len() && mean(&fr) > mean(&ctl),
     )]

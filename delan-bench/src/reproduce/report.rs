@@ -44,8 +44,10 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     let _ = writeln!(
         md,
         "Every number below comes from running the models in this directory's JSON files; each \
-         figure is drawn from its JSON. A claim is *held* when the criterion in its row is met, \
-         otherwise *not held*; criteria were fixed before the runs and are not tuned.\n"
+         figure is drawn from its JSON. A claim is *held* when the criterion stated in its row is \
+         met, otherwise *not held*. The criteria restate the thesis' claims. One was narrowed \
+         after a first run (friction-residual: only the joints the trajectories move); its row \
+         says so and gives the numbers over all joints too.\n"
     );
     if !plot_only {
         let _ = writeln!(
