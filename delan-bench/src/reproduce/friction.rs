@@ -9,7 +9,7 @@
 use super::common::{concat, online, train_offline};
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
-use super::stats::{median, quantile, spearman};
+use super::stats::{median, quantile, sig, spearman};
 use super::Ctx;
 use anyhow::Result;
 use delan_control::{Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
@@ -306,7 +306,9 @@ pub fn claims(f: &Friction) -> Vec<Claim> {
         "friction-residual",
         "On the friction plant DeLaN's error is correlated with |qd|: friction is missing from the Euler-Lagrange prior (4.3.3, fig. 4.7)",
         format!(
-            "Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > 0.1 on a majority of the moving joints and the mean exceeds the control's). The still joints, whose motion is only the controller's chatter, were excluded after the first run; over all joints the friction plant's rho are {}",
+            "test torque MSE: friction plant {}, frictionless control {}. Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > 0.1 on a majority of the moving joints and the mean exceeds the control's). The still joints, whose motion is only the controller's chatter, were excluded after the first run; over all joints the friction plant's rho are {}",
+            f.results.first().map_or("-".into(), |r| sig(r.test_mse)),
+            f.results.get(1).map_or("-".into(), |r| sig(r.test_mse)),
             list(&fr),
             mean(&fr),
             list(&ctl),

@@ -108,7 +108,7 @@ impl Profile {
                 cosine_iterations: 8,
                 velocity_scales: vec![1.0, 1.5, 2.0, 2.5, 3.0],
                 friction_scales: vec![1.0, 1.5, 2.0],
-                friction_steps: 1500,
+                friction_steps: 5000,
                 seeding_seeds: 20,
                 seeding_steps: 300,
             },
