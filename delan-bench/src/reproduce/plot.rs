@@ -185,6 +185,40 @@ fn headroom((lo, hi): (f64, f64), log: bool) -> (f64, f64) {
     }
 }
 
+/// A `cols`-column grid of `items` under a figure title, each drawn by `draw`.
+fn grid_figure<T>(
+    path: &Path,
+    title: &str,
+    items: &[T],
+    cols: usize,
+    panel_size: (u32, u32),
+    draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &T) -> Result<()>,
+) -> Result<()> {
+    register_font();
+    let cols = cols.max(1);
+    let rows = items.len().div_ceil(cols);
+    let size = (panel_size.0 * cols as u32, panel_size.1 * rows as u32 + 50);
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let body = root.titled(title, (FONT, 22)).map_err(err)?;
+    let areas = body.split_evenly((rows, cols));
+    for (item, area) in items.iter().zip(areas.iter()) {
+        draw(area, item)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The category name at an integer x of a categorical axis, blank between categories.
+fn category_label(categories: &[String], v: f64) -> String {
+    let i = v.round();
+    if (v - i).abs() < 1e-6 && i >= 0.0 {
+        categories.get(i as usize).cloned().unwrap_or_default()
+    } else {
+        String::new()
+    }
+}
+
 /// Draws `panels` in a grid of `cols` columns under a figure title.
 pub fn line_figure(
     path: &Path,
@@ -193,19 +227,7 @@ pub fn line_figure(
     cols: usize,
     panel_size: (u32, u32),
 ) -> Result<()> {
-    register_font();
-    let cols = cols.max(1);
-    let rows = panels.len().div_ceil(cols);
-    let size = (panel_size.0 * cols as u32, panel_size.1 * rows as u32 + 50);
-    let root = BitMapBackend::new(path, size).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let body = root.titled(title, (FONT, 22)).map_err(err)?;
-    let areas = body.split_evenly((rows, cols));
-    for (panel, area) in panels.iter().zip(areas.iter()) {
-        draw_line_panel(area, panel)?;
-    }
-    root.present().map_err(err)?;
-    Ok(())
+    grid_figure(path, title, panels, cols, panel_size, draw_line_panel)
 }
 
 fn draw_line_panel(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<()> {
@@ -419,99 +441,85 @@ pub fn box_figure(
     cols: usize,
     panel_size: (u32, u32),
 ) -> Result<()> {
-    register_font();
-    let cols = cols.max(1);
-    let rows = panels.len().div_ceil(cols);
-    let size = (panel_size.0 * cols as u32, panel_size.1 * rows as u32 + 50);
-    let root = BitMapBackend::new(path, size).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let body = root.titled(title, (FONT, 22)).map_err(err)?;
-    let areas = body.split_evenly((rows, cols));
-    for (p, area) in panels.iter().zip(areas.iter()) {
-        let all = p
-            .groups
-            .iter()
-            .flat_map(|g| g.values.iter().flatten().copied());
-        let (y0, y1) = headroom(y_range(all, true), true);
-        let k = p.categories.len().max(1);
-        let mut chart = ChartBuilder::on(area)
-            .caption(&p.title, (FONT, 19))
-            .margin(12)
-            .x_label_area_size(48)
-            .y_label_area_size(78)
-            .build_cartesian_2d(-0.5..(k as f64 - 0.5), (y0..y1).log_scale())
-            .map_err(err)?;
-        let cats = p.categories.clone();
-        chart
-            .configure_mesh()
-            .x_desc(&p.x_label)
-            .y_desc(&p.y_label)
-            .x_labels(2 * k + 1)
-            .x_label_formatter(&|v: &f64| {
-                let i = v.round();
-                if (v - i).abs() < 1e-6 && i >= 0.0 {
-                    cats.get(i as usize).cloned().unwrap_or_default()
-                } else {
-                    String::new()
-                }
-            })
-            .y_label_formatter(&|v| tick(*v))
-            .label_style((FONT, 15))
-            .axis_desc_style((FONT, 16))
-            .disable_x_mesh()
-            .light_line_style(WHITE.mix(0.0))
-            .bold_line_style(BLACK.mix(0.08))
-            .draw()
-            .map_err(err)?;
-        let ng = p.groups.len().max(1) as f64;
-        let slot = 0.8 / ng;
-        for (gi, g) in p.groups.iter().enumerate() {
-            let color = g.color;
-            let mut first = true;
-            for (ci, vals) in g.values.iter().enumerate() {
-                let Some(b) = BoxStats::of(vals) else {
-                    continue;
-                };
-                let clamp = |y: f64| y.clamp(y0, y1);
-                let xc = ci as f64 - 0.4 + slot * (gi as f64 + 0.5);
-                let (xa, xb) = (xc - 0.38 * slot, xc + 0.38 * slot);
-                let anno = chart
-                    .draw_series(std::iter::once(Rectangle::new(
-                        [(xa, clamp(b.q1)), (xb, clamp(b.q3))],
-                        color.mix(0.35).filled(),
-                    )))
-                    .map_err(err)?;
-                if first {
-                    anno.label(&g.name).legend(move |(x, y)| {
-                        Rectangle::new([(x, y - 5), (x + 18, y + 5)], color.filled())
-                    });
-                    first = false;
-                }
-                let stroke = color.stroke_width(2);
-                chart
-                    .draw_series([
-                        PathElement::new(
-                            vec![(xa, clamp(b.median)), (xb, clamp(b.median))],
-                            BLACK.stroke_width(2),
-                        ),
-                        PathElement::new(vec![(xc, clamp(b.p5)), (xc, clamp(b.q1))], stroke),
-                        PathElement::new(vec![(xc, clamp(b.q3)), (xc, clamp(b.p95))], stroke),
-                        PathElement::new(vec![(xa, clamp(b.q1)), (xb, clamp(b.q1))], stroke),
-                        PathElement::new(vec![(xa, clamp(b.q3)), (xb, clamp(b.q3))], stroke),
-                    ])
-                    .map_err(err)?;
+    grid_figure(path, title, panels, cols, panel_size, draw_box_panel)
+}
+
+fn draw_box_panel(area: &DrawingArea<BitMapBackend, Shift>, p: &BoxPanel) -> Result<()> {
+    let all = p
+        .groups
+        .iter()
+        .flat_map(|g| g.values.iter().flatten().copied());
+    let (y0, y1) = headroom(y_range(all, true), true);
+    let k = p.categories.len().max(1);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, (FONT, 19))
+        .margin(12)
+        .x_label_area_size(48)
+        .y_label_area_size(78)
+        .build_cartesian_2d(-0.5..(k as f64 - 0.5), (y0..y1).log_scale())
+        .map_err(err)?;
+    let cats = p.categories.clone();
+    chart
+        .configure_mesh()
+        .x_desc(&p.x_label)
+        .y_desc(&p.y_label)
+        .x_labels(2 * k + 1)
+        .x_label_formatter(&|v: &f64| category_label(&cats, *v))
+        .y_label_formatter(&|v| tick(*v))
+        .label_style((FONT, 15))
+        .axis_desc_style((FONT, 16))
+        .disable_x_mesh()
+        .light_line_style(WHITE.mix(0.0))
+        .bold_line_style(BLACK.mix(0.08))
+        .draw()
+        .map_err(err)?;
+    let ng = p.groups.len().max(1) as f64;
+    let slot = 0.8 / ng;
+    for (gi, g) in p.groups.iter().enumerate() {
+        let color = g.color;
+        let mut first = true;
+        for (ci, vals) in g.values.iter().enumerate() {
+            let Some(b) = BoxStats::of(vals) else {
+                continue;
+            };
+            let clamp = |y: f64| y.clamp(y0, y1);
+            let xc = ci as f64 - 0.4 + slot * (gi as f64 + 0.5);
+            let (xa, xb) = (xc - 0.38 * slot, xc + 0.38 * slot);
+            let anno = chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(xa, clamp(b.q1)), (xb, clamp(b.q3))],
+                    color.mix(0.35).filled(),
+                )))
+                .map_err(err)?;
+            if first {
+                anno.label(&g.name).legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 18, y + 5)], color.filled())
+                });
+                first = false;
             }
+            let stroke = color.stroke_width(2);
+            chart
+                .draw_series([
+                    PathElement::new(
+                        vec![(xa, clamp(b.median)), (xb, clamp(b.median))],
+                        BLACK.stroke_width(2),
+                    ),
+                    PathElement::new(vec![(xc, clamp(b.p5)), (xc, clamp(b.q1))], stroke),
+                    PathElement::new(vec![(xc, clamp(b.q3)), (xc, clamp(b.p95))], stroke),
+                    PathElement::new(vec![(xa, clamp(b.q1)), (xb, clamp(b.q1))], stroke),
+                    PathElement::new(vec![(xa, clamp(b.q3)), (xb, clamp(b.q3))], stroke),
+                ])
+                .map_err(err)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .label_font((FONT, 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .draw()
-            .map_err(err)?;
     }
-    root.present().map_err(err)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()
+        .map_err(err)?;
     Ok(())
 }
 
@@ -652,14 +660,7 @@ pub fn bar_figure(
         .configure_mesh()
         .y_desc(y_label)
         .x_labels(2 * k + 1)
-        .x_label_formatter(&|v: &f64| {
-            let i = v.round();
-            if (v - i).abs() < 1e-6 && i >= 0.0 {
-                cats.get(i as usize).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&|v: &f64| category_label(&cats, *v))
         .y_label_formatter(&|v| tick(*v))
         .label_style((FONT, 15))
         .axis_desc_style((FONT, 16))
