@@ -449,7 +449,9 @@ fn draw_box_panel(area: &DrawingArea<BitMapBackend, Shift>, p: &BoxPanel) -> Res
         .groups
         .iter()
         .flat_map(|g| g.values.iter().flatten().copied());
-    let (y0, y1) = headroom(y_range(all, true), true);
+    // The four-row legend needs about two decades above the data.
+    let (y0, y1) = y_range(all, true);
+    let y1 = y1 * 100.0;
     let k = p.categories.len().max(1);
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, (FONT, 19))
