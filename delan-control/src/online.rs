@@ -102,16 +102,9 @@ impl Learner for NetworkLearner {
     fn add_samples(&mut self, samples: &Samples) -> Result<()> {
         match &mut self.samples {
             None => self.samples = Some(samples.clone()),
-            Some(s) => {
-                if s.n_dof != samples.n_dof {
-                    return Err(Error::Trainer("samples changed joint count".into()));
-                }
-                s.q.extend_from_slice(&samples.q);
-                s.qd.extend_from_slice(&samples.qd);
-                s.qdd.extend_from_slice(&samples.qdd);
-                s.tau.extend_from_slice(&samples.tau);
-                s.truth = None;
-            }
+            Some(s) => s
+                .append(samples)
+                .map_err(|e| Error::Trainer(format!("samples changed joint count: {e}")))?,
         }
         self.objective = None;
         Ok(())

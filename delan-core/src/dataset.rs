@@ -351,6 +351,19 @@ fn trajectory_from_fields(label: &str, fields: &BTreeMap<String, Tensor>) -> Res
     Ok(traj)
 }
 
+/// Per-column population variance of a (len, n) row-major array:
+/// var_j = 1/len sum_i (x_ij - mean_j)^2.
+pub fn column_variance(x: &[f64], n: usize) -> Vec<f64> {
+    let len = (x.len() / n.max(1)) as f64;
+    (0..n)
+        .map(|j| {
+            let col = x.iter().skip(j).step_by(n);
+            let mean = col.clone().sum::<f64>() / len;
+            col.map(|v| (v - mean).powi(2)).sum::<f64>() / len
+        })
+        .collect()
+}
+
 /// Samples of several trajectories, concatenated: (len, n_dof) row-major arrays.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Samples {
@@ -411,16 +424,33 @@ impl Samples {
         self.q.is_empty()
     }
 
+    /// Appends `other`'s samples. The ground truth survives only where both sides have it.
+    pub fn append(&mut self, other: &Samples) -> Result<()> {
+        if other.n_dof != self.n_dof {
+            return Err(Error::Config(format!(
+                "samples have {} joints, expected {}",
+                other.n_dof, self.n_dof
+            )));
+        }
+        self.q.extend_from_slice(&other.q);
+        self.qd.extend_from_slice(&other.qd);
+        self.qdd.extend_from_slice(&other.qdd);
+        self.tau.extend_from_slice(&other.tau);
+        self.truth = match (self.truth.take(), &other.truth) {
+            (Some((mut m, mut c, mut g)), Some((om, oc, og))) => {
+                m.extend_from_slice(om);
+                c.extend_from_slice(oc);
+                g.extend_from_slice(og);
+                Some((m, c, g))
+            }
+            _ => None,
+        };
+        Ok(())
+    }
+
     /// Per-joint variance of tau (population variance, as numpy's default).
     pub fn tau_variance(&self) -> Vec<f64> {
-        let (n, len) = (self.n_dof, self.len() as f64);
-        (0..n)
-            .map(|j| {
-                let col = self.tau.iter().skip(j).step_by(n);
-                let mean = col.clone().sum::<f64>() / len;
-                col.map(|v| (v - mean).powi(2)).sum::<f64>() / len
-            })
-            .collect()
+        column_variance(&self.tau, self.n_dof)
     }
 
     /// The samples at `idx`, in that order.

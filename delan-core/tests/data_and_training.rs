@@ -107,6 +107,38 @@ fn random_split_is_seeded_and_disjoint() {
     assert_eq!(tr.len(), 18);
 }
 
+#[test]
+fn appended_samples_equal_the_samples_of_both_trajectories() {
+    let data = dataset();
+    let (a, b) = (data.get("a").unwrap(), data.get("b").unwrap());
+    let mut s = Samples::from_trajectories(&[a]).unwrap();
+    s.append(&Samples::from_trajectories(&[b]).unwrap())
+        .unwrap();
+    assert_eq!(s, Samples::from_trajectories(&[a, b]).unwrap());
+    // Truth survives only where both sides have it.
+    let mut no_truth = Samples::from_trajectories(&[a]).unwrap();
+    no_truth.truth = None;
+    s.append(&no_truth).unwrap();
+    assert!(s.truth.is_none());
+    let other = Samples {
+        n_dof: 3,
+        q: vec![0.0; 3],
+        qd: vec![0.0; 3],
+        qdd: vec![0.0; 3],
+        tau: vec![0.0; 3],
+        truth: None,
+    };
+    let e = s.append(&other).unwrap_err().to_string();
+    assert!(e.contains("3 joints, expected 2"), "{e}");
+}
+
+#[test]
+fn column_variance_is_the_population_variance_per_column() {
+    // Columns [1, 3] and [2, 6]: variances 1 and 4.
+    let v = delan_core::dataset::column_variance(&[1.0, 2.0, 3.0, 6.0], 2);
+    assert_eq!(v, vec![1.0, 4.0]);
+}
+
 fn write_npz(path: &Path, members: &[(&str, Tensor)]) {
     Tensor::write_npz(members, path).unwrap();
 }

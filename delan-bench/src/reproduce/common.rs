@@ -80,24 +80,17 @@ pub fn choose(pool: &[String], n: usize, seed: u64) -> Vec<String> {
     picked.into_iter().cloned().collect()
 }
 
-/// Concatenates sample sets of one robot.
-pub fn concat(parts: &[Samples]) -> Samples {
-    let n = parts.first().map_or(0, |s| s.n_dof);
-    let mut out = Samples {
-        n_dof: n,
-        q: Vec::new(),
-        qd: Vec::new(),
-        qdd: Vec::new(),
-        tau: Vec::new(),
-        truth: None,
+/// Concatenates sample sets of one robot; an empty list is an error.
+pub fn concat(parts: &[Samples]) -> Result<Samples> {
+    let mut parts = parts.iter();
+    let Some(first) = parts.next() else {
+        anyhow::bail!("no samples were collected");
     };
+    let mut out = first.clone();
     for p in parts {
-        out.q.extend_from_slice(&p.q);
-        out.qd.extend_from_slice(&p.qd);
-        out.qdd.extend_from_slice(&p.qdd);
-        out.tau.extend_from_slice(&p.tau);
+        out.append(p)?;
     }
-    out
+    Ok(out)
 }
 
 /// A test-phase execution kept for figures: joint positions, desired and measured.
@@ -139,18 +132,22 @@ pub fn online(
     };
     let report = run_online_with(cfg, hooks)
         .with_context(|| format!("online run ({:?} on {})", cfg.model, cfg.robot))?;
-    let kept = Rc::try_unwrap(kept).map_or_else(|rc| rc.borrow().clone(), |c| c.into_inner());
-    let samples = Rc::try_unwrap(samples).map_or_else(|rc| rc.borrow().clone(), |c| c.into_inner());
+    let kept = std::mem::take(&mut *kept.borrow_mut());
+    let samples = std::mem::take(&mut *samples.borrow_mut());
     Ok((report, kept, samples))
 }
 
-/// Tip positions in the two-link arm's plane of motion (y, z), every `stride`-th sample.
-pub fn two_link_task_space(q: &[f64], stride: usize) -> Result<Vec<[f64; 2]>> {
-    let model = delan_sim::robots::load("two-link")?;
-    let mut data = delan_sim::Data::new(&model);
+/// Tip positions of the two-link arm `model` in its plane of motion (y, z), every
+/// `stride`-th sample.
+pub fn two_link_task_space(
+    model: &delan_sim::Model,
+    q: &[f64],
+    stride: usize,
+) -> Result<Vec<[f64; 2]>> {
+    let mut data = delan_sim::Data::new(model);
     let mut out = Vec::new();
     for qi in q.chunks(2).step_by(stride.max(1)) {
-        let x = delan_sim::algorithms::kinematics::frame_placement(&model, &mut data, qi, "tip")
+        let x = delan_sim::algorithms::kinematics::frame_placement(model, &mut data, qi, "tip")
             .context("the two-link arm has a 'tip' frame")?;
         out.push([x.translation[1], x.translation[2]]);
     }
@@ -184,9 +181,10 @@ mod tests {
     fn tip_of_the_stretched_arm() {
         // q = 0 stretches the arm along +y, so the tip is at (l1 + l2, 0); q1 = pi/2 lifts
         // it straight up to (0, l1 + l2).
-        let p = two_link_task_space(&[0.0, 0.0], 1).unwrap();
+        let arm = delan_sim::robots::load("two-link").unwrap();
+        let p = two_link_task_space(&arm, &[0.0, 0.0], 1).unwrap();
         assert!(p[0][1].abs() < 1e-12 && p[0][0] > 1.0, "{p:?}");
-        let lifted = two_link_task_space(&[std::f64::consts::FRAC_PI_2, 0.0], 1).unwrap();
+        let lifted = two_link_task_space(&arm, &[std::f64::consts::FRAC_PI_2, 0.0], 1).unwrap();
         assert!((lifted[0][0]).abs() < 1e-9, "{lifted:?}");
         assert!((lifted[0][1] - p[0][0]).abs() < 1e-9, "{lifted:?}");
     }

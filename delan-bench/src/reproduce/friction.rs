@@ -109,7 +109,7 @@ fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Vec<bool>)> {
             })
         })
         .collect();
-    Ok((concat(&samples), moving))
+    Ok((concat(&samples)?, moving))
 }
 
 fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {

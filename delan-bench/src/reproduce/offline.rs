@@ -3,9 +3,10 @@
 use super::common::{choose, train_offline, two_link_model, OFFLINE_LR};
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
-use super::stats::{median, quantile};
+use super::stats::band_point;
 use super::Ctx;
 use anyhow::{Context, Result};
+use delan_core::dataset::column_variance;
 use delan_core::metrics::{evaluate, predict, Metrics};
 use delan_core::train::LossKind;
 use delan_core::{Samples, Trajectory};
@@ -80,11 +81,6 @@ fn samples_of(trajs: &[&Trajectory]) -> Result<Samples> {
     Ok(Samples::from_trajectories(trajs)?)
 }
 
-fn variance(v: &[f64]) -> f64 {
-    let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
-    v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len().max(1) as f64
-}
-
 /// DeLaN trained offline on six random characters, evaluated on a, d and e.
 pub fn validation(ctx: &Ctx) -> Result<Validation> {
     let seed = 0;
@@ -142,9 +138,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
     {
         let mse = delan_core::metrics::mse(pred, truth, n);
         // mse sums over joints (the public code's definition), so the variances are summed.
-        let var = (0..n)
-            .map(|j| variance(&truth.iter().skip(j).step_by(n).copied().collect::<Vec<_>>()))
-            .sum::<f64>();
+        let var = column_variance(truth, n).iter().sum::<f64>();
         normalised[k] = mse / var;
     }
     for t in &test_t {
@@ -343,7 +337,7 @@ fn over_seeds(
                 .filter(|r| r.model == model && r.n == n)
                 .map(&value)
                 .collect();
-            (n as f64, median(&v), quantile(&v, 0.05), quantile(&v, 0.95))
+            band_point(n as f64, &v)
         })
         .collect()
 }

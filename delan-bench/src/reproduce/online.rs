@@ -7,7 +7,7 @@
 use super::common::{online, two_link_task_space, KeptExecution};
 use super::plot::{self, colors, BoxGroup, BoxPanel, Panel, PathPanel, Series};
 use super::report::Claim;
-use super::stats::{mean, median, quantile, sig};
+use super::stats::{band_point, mean, median, sig};
 use super::{common::choose, Ctx, Profile};
 use anyhow::Result;
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
@@ -71,14 +71,15 @@ pub struct Characters {
 }
 
 fn paths_of(model: &str, n: usize, kept: &[KeptExecution]) -> Result<Vec<TaskPath>> {
+    let arm = delan_sim::robots::load("two-link")?;
     kept.iter()
         .map(|k| {
             Ok(TaskPath {
                 model: model.into(),
                 n,
                 label: k.label.clone(),
-                desired: two_link_task_space(&k.q_des, PATH_STRIDE)?,
-                executed: two_link_task_space(&k.q, PATH_STRIDE)?,
+                desired: two_link_task_space(&arm, &k.q_des, PATH_STRIDE)?,
+                executed: two_link_task_space(&arm, &k.q, PATH_STRIDE)?,
             })
         })
         .collect()
@@ -221,7 +222,7 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
                 .iter()
                 .map(|&n| {
                     let v: Vec<f64> = runs_of(c, m, n).map(|r| r.test_mean).collect();
-                    (n as f64, median(&v), quantile(&v, 0.05), quantile(&v, 0.95))
+                    band_point(n as f64, &v)
                 })
                 .collect();
             let mut s = Series::line(
@@ -463,7 +464,7 @@ fn curve(c: &Cosine, model: &str, cos: Option<&str>) -> Vec<(f64, f64, f64, f64)
                     }
                 })
                 .collect();
-            (s, median(&v), quantile(&v, 0.05), quantile(&v, 0.95))
+            band_point(s, &v)
         })
         .collect()
 }

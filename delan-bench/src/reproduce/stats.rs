@@ -21,6 +21,17 @@ pub fn median(values: &[f64]) -> f64 {
     quantile(values, 0.5)
 }
 
+/// (x, median, 5th percentile, 95th percentile) of `values`: one point of a curve with a
+/// 5-95 % band over runs.
+pub fn band_point(x: f64, values: &[f64]) -> (f64, f64, f64, f64) {
+    (
+        x,
+        median(values),
+        quantile(values, 0.05),
+        quantile(values, 0.95),
+    )
+}
+
 pub fn mean(values: &[f64]) -> f64 {
     if values.is_empty() {
         return f64::NAN;
