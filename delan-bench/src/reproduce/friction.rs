@@ -26,6 +26,7 @@ const BIN: f64 = 0.1;
 /// Training samples per second of trajectory (every 5th 500 Hz step).
 const STRIDE: usize = 5;
 
+/// One |qd| bin: its centre, sample count and share, and the error's median and 5-95 %.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Bin {
     /// Bin centre, rad/s.
@@ -38,6 +39,7 @@ pub struct Bin {
     pub p95: f64,
 }
 
+/// The error binned over one joint's |qd|, with the rank correlation of the two.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct JointBins {
     pub joint: usize,
@@ -50,6 +52,7 @@ pub struct JointBins {
     pub bins: Vec<Bin>,
 }
 
+/// DeLaN trained offline on one plant's samples: test MSE and per-joint bins.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PlantResult {
     pub plant: String,
@@ -61,6 +64,7 @@ pub struct PlantResult {
     pub train_seconds: f64,
 }
 
+/// The `friction-residual` experiment: the friction plant and its frictionless control.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Friction {
     pub robot: String,
@@ -184,6 +188,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
     })
 }
 
+/// Collects both plants' data, trains DeLaN on half of each, bins the other half.
 pub fn run(ctx: &Ctx) -> Result<Friction> {
     let with = PlantConfig::wam_like();
     let without = PlantConfig {
@@ -206,6 +211,7 @@ pub fn run(ctx: &Ctx) -> Result<Friction> {
     })
 }
 
+/// Fig. 4.7: median and 5-95 % error per |qd| bin per moving joint, plus sample shares.
 pub fn plot(f: &Friction, path: &Path) -> Result<()> {
     let Some(fr) = f.results.first() else {
         anyhow::bail!("no results to draw");
@@ -282,6 +288,7 @@ pub fn plot(f: &Friction, path: &Path) -> Result<()> {
     )
 }
 
+/// The error-versus-|qd| claim, against the frictionless control.
 pub fn claims(f: &Friction) -> Vec<Claim> {
     let rho = |r: Option<&PlantResult>| -> Vec<f64> {
         r.map(|r| {

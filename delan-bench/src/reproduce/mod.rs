@@ -18,13 +18,16 @@ mod common;
 mod friction;
 mod offline;
 mod online;
+/// Figures drawn with plotters.
 pub mod plot;
 mod report;
 mod seeding;
+/// Quantiles and rank correlation.
 pub mod stats;
 
 pub use report::Claim;
 
+/// Flags of `delan reproduce`.
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
     /// quick (minutes on 2 cores), full (the thesis' settings), or test (seconds, for CI).
@@ -281,6 +284,7 @@ where
     Ok(())
 }
 
+/// Runs the selected experiments, then writes REPORT.md from every result in `--out`.
 pub fn run(args: ReproduceArgs) -> Result<()> {
     if args.list {
         for (name, what) in EXPERIMENTS {

@@ -61,6 +61,7 @@ pub struct CharacterSeries {
     pub delan: Components,
 }
 
+/// The `offline-validation` experiment: metrics and the component time series.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Validation {
     pub train: Vec<String>,
@@ -176,6 +177,7 @@ const COMPONENTS: [(&str, &str); 4] = [
     ("gravity g", "g"),
 ];
 
+/// Fig. 4.2 a-d: true and learned tau, H qdd, c and g over the test characters.
 pub fn plot_validation(v: &Validation, path: &Path) -> Result<()> {
     let n = v.characters.first().map_or(0, |c| c.truth.torque.len());
     let mut panels = Vec::new();
@@ -219,6 +221,7 @@ pub fn plot_validation(v: &Validation, path: &Path) -> Result<()> {
     )
 }
 
+/// The disambiguation claim: each component's MSE / variance below 0.1.
 pub fn claims_validation(v: &Validation) -> Vec<Claim> {
     let nm = v.normalised_mse;
     let names = ["tau", "H qdd", "c", "g"];
@@ -254,6 +257,7 @@ pub struct SizeRun {
     pub train_seconds: f64,
 }
 
+/// The `offline-sample-size` experiment: every (model, n, seed) run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SampleSize {
     pub sizes: Vec<usize>,
@@ -342,6 +346,7 @@ fn over_seeds(
         .collect()
 }
 
+/// Fig. 4.2 e: test MSE per joint over n, median and 5-95 % over seeds.
 pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
     let n_dof = s.runs.first().map_or(2, |r| r.test_mse_per_joint.len());
     let mut panels = Vec::new();
@@ -395,6 +400,7 @@ pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
     )
 }
 
+/// DeLaN below the FF-NN at every n <= 4 (medians over seeds).
 pub fn claims_sample_size(s: &SampleSize) -> Vec<Claim> {
     let d = over_seeds(s, "delan", |r| r.test_mse);
     let f = over_seeds(s, "ffnn", |r| r.test_mse);

@@ -57,6 +57,7 @@ pub struct TaskPath {
     pub executed: Vec<[f64; 2]>,
 }
 
+/// The `online-characters` experiment: every run and seed 0's task-space paths.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Characters {
     pub sizes: Vec<usize>,
@@ -85,6 +86,7 @@ fn paths_of(model: &str, n: usize, kept: &[KeptExecution]) -> Result<Vec<TaskPat
         .collect()
 }
 
+/// PD and RNE once, DeLaN and the FF-NN per training-set size and seed.
 pub fn characters(ctx: &Ctx) -> Result<Characters> {
     let p = &ctx.profile;
     let all: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
@@ -305,6 +307,7 @@ fn median_test(c: &Characters, model: &str, n: usize) -> f64 {
     )
 }
 
+/// DeLaN below the FF-NN at every n, and PD at least 10x worse than both.
 pub fn claims_characters(c: &Characters) -> Vec<Claim> {
     let pd = median_test(c, "pd", 0);
     let rne = median_test(c, "rne", 0);
@@ -362,6 +365,7 @@ pub struct CosineRun {
     pub wall_seconds: f64,
 }
 
+/// A cosine experiment (2-dof or WAM): every run's error per trajectory and scale.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Cosine {
     pub robot: String,
@@ -435,10 +439,12 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
     })
 }
 
+/// `cosine-extrapolation` on the nominal 2-dof arm.
 pub fn cosine_two_link(ctx: &Ctx) -> Result<Cosine> {
     cosine(ctx, "two-link", PlantConfig::default())
 }
 
+/// `wam-cosine` on [`PlantConfig::wam_like`].
 pub fn cosine_wam(ctx: &Ctx) -> Result<Cosine> {
     cosine(ctx, "wam7", PlantConfig::wam_like())
 }
@@ -469,6 +475,7 @@ fn curve(c: &Cosine, model: &str, cos: Option<&str>) -> Vec<(f64, f64, f64, f64)
         .collect()
 }
 
+/// Fig. 4.5: tracking error over velocity scale per cosine and model.
 pub fn plot_cosine(c: &Cosine, path: &Path) -> Result<()> {
     let panels: Vec<Panel> = COSINES
         .iter()
@@ -526,6 +533,7 @@ fn growth(c: &Cosine, model: &str) -> (f64, f64, f64) {
     (first, last, last / first)
 }
 
+/// DeLaN's error grows less than the FF-NN's from 1x to the largest scale.
 pub fn claims_cosine_two_link(c: &Cosine) -> Vec<Claim> {
     let (d1, d3, dg) = growth(c, "delan");
     let (f1, f3, fg) = growth(c, "ffnn");
@@ -545,6 +553,7 @@ pub fn claims_cosine_two_link(c: &Cosine) -> Vec<Claim> {
     )]
 }
 
+/// The FF-NN best at 1x; DeLaN below the FF-NN at every scale >= 2.
 pub fn claims_cosine_wam(c: &Cosine) -> Vec<Claim> {
     let at = |m: &str| curve(c, m, None);
     let (d, f, r) = (at("delan"), at("ffnn"), at("rne"));

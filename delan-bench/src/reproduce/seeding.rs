@@ -22,6 +22,7 @@ use std::path::Path;
 const DEAD: f64 = 1e-6;
 const ACTIVATIONS: [&str; 2] = ["relu", "softplus"];
 
+/// One seed of one diagonal activation: dead joints before and after training.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SeedRun {
     pub activation: String,
@@ -36,6 +37,7 @@ pub struct SeedRun {
     pub test_mse: f64,
 }
 
+/// The `seeding` experiment: every (activation, seed) run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Seeding {
     pub train: Vec<String>,
@@ -80,6 +82,7 @@ fn dead(max: &[f64]) -> Vec<usize> {
     (0..max.len()).filter(|&j| max[j] < DEAD).collect()
 }
 
+/// Trains DeLaN with a ReLU and a SoftPlus diagonal for every seed.
 pub fn run(ctx: &Ctx) -> Result<Seeding> {
     let p = &ctx.profile;
     let seeds = p.seeding_seeds.max(20);
@@ -160,6 +163,7 @@ fn shares(s: &Seeding, act: &str) -> (f64, f64, usize) {
     )
 }
 
+/// Shares of seeds with a dead diagonal entry, at initialisation and after training.
 pub fn plot(s: &Seeding, path: &Path) -> Result<()> {
     let cats = vec![
         "dead at initialisation".to_string(),
@@ -194,6 +198,7 @@ pub fn plot(s: &Seeding, path: &Path) -> Result<()> {
     )
 }
 
+/// ReLU dies for some seed after training, SoftPlus for none.
 pub fn claims(s: &Seeding) -> Vec<Claim> {
     let (ri, ra, n) = shares(s, "relu");
     let (si, sa, _) = shares(s, "softplus");

@@ -17,6 +17,7 @@ pub fn quantile(values: &[f64], p: f64) -> f64 {
     }
 }
 
+/// The 0.5-quantile.
 pub fn median(values: &[f64]) -> f64 {
     quantile(values, 0.5)
 }
@@ -32,6 +33,7 @@ pub fn band_point(x: f64, values: &[f64]) -> (f64, f64, f64, f64) {
     )
 }
 
+/// The arithmetic mean (NaN for an empty slice).
 pub fn mean(values: &[f64]) -> f64 {
     if values.is_empty() {
         return f64::NAN;
