@@ -19,7 +19,7 @@ fn model(n_dof: usize, width: usize, dtype: DType) -> Model {
             activation: Activation::SOFTPLUS,
         },
         features: Features::Raw,
-        prior: PriorConfig::Energy(MassMatrixConfig::default()),
+        prior: PriorConfig::energy(MassMatrixConfig::default()),
     };
     Model::new(&cfg, dtype, 0).unwrap()
 }

@@ -9,7 +9,7 @@ use std::str::FromStr;
 
 /// A pointwise non-linearity g and its derivative g'.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "lowercase")]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum Activation {
     /// g(a) = max(a, 0), g'(a) = 1 for a >= 0 else 0 (thesis section 3.3).
     Relu,
@@ -56,6 +56,39 @@ impl Activation {
         })
     }
 
+    /// g(a), g'(a) and g''(a) elementwise, for networks whose Hessian with respect to the
+    /// inputs rides along the forward pass ([`crate::layer::Jet2`]). `None` derivatives
+    /// mean "identically one" (g') and "identically zero" (g'').
+    pub fn eval2(&self, a: &Tensor) -> Result<(Tensor, Option<Tensor>, Option<Tensor>)> {
+        let (g, d) = self.eval(a)?;
+        let dd = match *self {
+            // ReLU's second derivative is zero almost everywhere (a Dirac at 0).
+            Activation::Relu | Activation::Linear => None,
+            // g'' = beta s (1 - s), s = sigmoid(beta a) = g'.
+            Activation::Softplus { beta } => {
+                let s = d.as_ref().expect("softplus has g'");
+                Some(((s * (1.0 - s)?)? * beta)?)
+            }
+            // g'' = -2 t (1 - t^2) = -2 g g'.
+            Activation::Tanh => Some((&g * d.as_ref().expect("tanh has g'"))?.affine(-2.0, 0.0)?),
+            Activation::Cos => Some(g.neg()?),
+        };
+        Ok((g, d, dd))
+    }
+
+    /// g(a), g'(a) and g''(a) for one scalar (see [`Activation::eval2`]).
+    #[inline]
+    pub fn eval2_scalar(&self, a: f64) -> (f64, f64, f64) {
+        let (g, d) = self.eval_scalar(a);
+        let dd = match *self {
+            Activation::Relu | Activation::Linear => 0.0,
+            Activation::Softplus { beta } => beta * d * (1.0 - d),
+            Activation::Tanh => -2.0 * g * d,
+            Activation::Cos => -g,
+        };
+        (g, d, dd)
+    }
+
     /// g(a) and g'(a) for one scalar, the real-time predictor's path.
     #[inline]
     pub fn eval_scalar(&self, a: f64) -> (f64, f64) {
@@ -83,6 +116,16 @@ impl Activation {
             }
             Activation::Cos => (a.cos(), -a.sin()),
             Activation::Linear => (a, 1.0),
+        }
+    }
+
+    /// Rejects parameters no activation can have (a SoftPlus beta that is not positive).
+    pub fn validate(&self) -> Result<()> {
+        match *self {
+            Activation::Softplus { beta } if !(beta.is_finite() && beta > 0.0) => {
+                config_err(format!("softplus beta must be positive, got {beta}"))
+            }
+            _ => Ok(()),
         }
     }
 
@@ -177,6 +220,27 @@ mod tests {
                 let fd = (act.eval_scalar(a + h).0 - act.eval_scalar(a - h).0) / (2.0 * h);
                 let (_, d) = act.eval_scalar(a);
                 assert!((fd - d).abs() < 1e-7, "{act} at {a}: fd {fd} vs {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn second_derivatives_match_central_differences_and_the_tensor_path() {
+        let xs = [-3.0, -0.7, 0.3, 1.9, 12.0, -15.0];
+        let t = Tensor::new(&xs, &Device::Cpu).unwrap();
+        for act in ALL {
+            let (_, _, dd) = act.eval2(&t).unwrap();
+            let dd = dd.map(|d| d.to_vec1::<f64>().unwrap());
+            for (i, &a) in xs.iter().enumerate() {
+                let h = 1e-5;
+                let fd = (act.eval_scalar(a + h).1 - act.eval_scalar(a - h).1) / (2.0 * h);
+                let (_, _, s) = act.eval2_scalar(a);
+                assert!((fd - s).abs() < 1e-8, "{act} at {a}: fd {fd} vs {s}");
+                let tv = dd.as_ref().map_or(0.0, |d| d[i]);
+                assert!(
+                    (tv - s).abs() < 1e-14,
+                    "{act} tensor g'' at {a}: {tv} vs {s}"
+                );
             }
         }
     }

@@ -1,9 +1,21 @@
-//! Checkpoints: a directory with `config.json` (structure, dtype, normalisation) and
-//! `model.safetensors` (weights). Loading rebuilds the exact model.
+//! Checkpoints: a directory with `config.json` (structure, dtype, normalisation, content
+//! hashes) and `model.safetensors` (weights). Loading rebuilds the exact model, through a
+//! prior [`Registry`] for the prior's name.
+//!
+//! Format version 2 (this one) stores the prior as a registry name with its settings and
+//! SHA-256 hashes of the weights file and of the configuration; version 1 checkpoints (the
+//! closed `thesis`/`energy` prior enum, no hashes) keep loading. Loading checks everything
+//! before it returns: the format and version, every field with the rules training uses
+//! (unknown keys are errors), the hashes, and every tensor's name, dtype, shape and
+//! finiteness.
 use crate::error::{Error, Result};
-use crate::model::{InverseDynamics, Model, ModelConfig};
-use candle_core::DType;
+use crate::features::Features;
+use crate::model::{InverseDynamics, Model, ModelConfig, NetworkConfig};
+use crate::params::Initializer;
+use crate::prior::{MassMatrixConfig, PriorConfig, Registry};
+use candle_core::{DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -12,17 +24,34 @@ pub const CONFIG_FILE: &str = "config.json";
 /// File name of the weights inside a checkpoint directory.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
 const FORMAT: &str = "delan-checkpoint";
-const VERSION: u32 = 1;
+/// The format version this code writes.
+pub const VERSION: u32 = 2;
+/// Largest configuration file read (a hostile file must not exhaust memory).
+const MAX_CONFIG_BYTES: u64 = 16 << 20;
+/// Slack over the weights' payload allowed for the safetensors header.
+const MAX_HEADER_BYTES: u64 = 1 << 20;
 
 /// Training-data scale stored with a model.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Normalisation {
     /// Per-joint variance of the training torques.
     pub tau_variance: Vec<f64>,
 }
 
+/// SHA-256 digests (lower-case hex) that let a load detect a damaged or edited checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Integrity {
+    /// Of the bytes of `model.safetensors`.
+    pub weights_sha256: String,
+    /// Of this configuration serialised without its `integrity` field.
+    pub config_sha256: String,
+}
+
 /// `config.json` of a checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CheckpointConfig {
     pub format: String,
     pub version: u32,
@@ -33,6 +62,9 @@ pub struct CheckpointConfig {
     /// Free-form provenance (training settings, dataset), kept as written.
     #[serde(default)]
     pub meta: serde_json::Value,
+    /// Present from version 2 on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub integrity: Option<Integrity>,
 }
 
 fn dtype_name(d: DType) -> &'static str {
@@ -50,41 +82,132 @@ fn ck_err(path: &Path, reason: impl Into<String>) -> Error {
     }
 }
 
-/// Writes `model` to `dir` (created if missing).
+fn io_err(path: &Path, source: std::io::Error) -> Error {
+    Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// The hash a configuration's `config_sha256` must equal: SHA-256 of its compact JSON
+/// without the `integrity` field.
+fn config_digest(cfg: &CheckpointConfig) -> String {
+    let bare = CheckpointConfig {
+        integrity: None,
+        ..cfg.clone()
+    };
+    sha256_hex(
+        serde_json::to_string(&bare)
+            .expect("config serialises")
+            .as_bytes(),
+    )
+}
+
+/// The weights of `model` as safetensors bytes (tensors in name order, the model's dtype).
+fn encode_weights(model: &Model) -> Result<Vec<u8>> {
+    let params = model.params();
+    let mut data: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (name, var) in params.vars() {
+        let t = var.as_tensor().flatten_all()?;
+        let bytes: Vec<u8> = match params.dtype() {
+            DType::F64 => t
+                .to_vec1::<f64>()?
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
+            _ => t
+                .to_vec1::<f32>()?
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
+        };
+        data.push((name.to_string(), var.dims().to_vec(), bytes));
+    }
+    let dtype = match params.dtype() {
+        DType::F64 => safetensors::Dtype::F64,
+        _ => safetensors::Dtype::F32,
+    };
+    let views = data
+        .iter()
+        .map(|(name, shape, bytes)| {
+            safetensors::tensor::TensorView::new(dtype, shape.clone(), bytes)
+                .map(|v| (name.clone(), v))
+        })
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| Error::Config(format!("encoding weights: {e}")))?;
+    safetensors::serialize(views, None).map_err(|e| Error::Config(format!("encoding weights: {e}")))
+}
+
+/// The files of a checkpoint of `model`, in memory: (file name, bytes), config last.
+pub fn encode(
+    model: &Model,
+    normalisation: Normalisation,
+    meta: serde_json::Value,
+) -> Result<Vec<(&'static str, Vec<u8>)>> {
+    let weights = encode_weights(model)?;
+    let mut cfg = CheckpointConfig {
+        format: FORMAT.into(),
+        version: VERSION,
+        model: model.config(),
+        dtype: dtype_name(model.params().dtype()).into(),
+        normalisation,
+        meta,
+        integrity: None,
+    };
+    let config_sha256 = config_digest(&cfg);
+    cfg.integrity = Some(Integrity {
+        weights_sha256: sha256_hex(&weights),
+        config_sha256,
+    });
+    let json = serde_json::to_string_pretty(&cfg).expect("config serialises");
+    Ok(vec![
+        (WEIGHTS_FILE, weights),
+        (CONFIG_FILE, json.into_bytes()),
+    ])
+}
+
+/// Writes `model` to `dir` (created if missing); see [`save_with`].
 pub fn save(
     dir: impl AsRef<Path>,
     model: &Model,
     normalisation: Normalisation,
     meta: serde_json::Value,
 ) -> Result<PathBuf> {
+    save_with(dir, model, normalisation, meta, &[])
+}
+
+/// Writes `model` and `extra` files (e.g. a training report) to `dir`.
+pub fn save_with(
+    dir: impl AsRef<Path>,
+    model: &Model,
+    normalisation: Normalisation,
+    meta: serde_json::Value,
+    extra: &[(&str, Vec<u8>)],
+) -> Result<PathBuf> {
     let dir = dir.as_ref();
-    let config = model
-        .config()
-        .ok_or_else(|| ck_err(dir, "only built-in priors can be checkpointed"))?;
-    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let cfg = CheckpointConfig {
-        format: FORMAT.into(),
-        version: VERSION,
-        model: config,
-        dtype: dtype_name(model.params().dtype()).into(),
-        normalisation,
-        meta,
-    };
-    let json = serde_json::to_string_pretty(&cfg).expect("config serialises");
-    let cfg_path = dir.join(CONFIG_FILE);
-    std::fs::write(&cfg_path, json).map_err(|source| Error::Io {
-        path: cfg_path,
-        source,
-    })?;
-    let weights: std::collections::HashMap<String, candle_core::Tensor> =
-        model.params().snapshot()?.into_iter().collect();
-    let w_path = dir.join(WEIGHTS_FILE);
-    candle_core::safetensors::save(&weights, &w_path)
-        .map_err(|e| ck_err(&w_path, e.to_string()))?;
+    let mut files: Vec<(&str, Vec<u8>)> = encode(model, normalisation, meta)?;
+    files.extend(extra.iter().map(|(n, b)| (*n, b.clone())));
+    write_dir(dir, &files)?;
     Ok(dir.to_path_buf())
+}
+
+/// Writes the files of a checkpoint directory.
+fn write_dir(dir: &Path, files: &[(&str, Vec<u8>)]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    for (name, bytes) in files {
+        let path = dir.join(name);
+        let tmp = dir.join(format!(".{name}.tmp"));
+        std::fs::write(&tmp, bytes).map_err(|e| io_err(&tmp, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
+    }
+    Ok(())
 }
 
 /// A loaded checkpoint.
@@ -94,45 +217,188 @@ pub struct Checkpoint {
     pub config: CheckpointConfig,
 }
 
-/// Reads the configuration alone.
-pub fn read_config(dir: impl AsRef<Path>) -> Result<CheckpointConfig> {
-    let path = dir.as_ref().join(CONFIG_FILE);
-    let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
-        path: path.clone(),
-        source,
-    })?;
-    let cfg: CheckpointConfig =
-        serde_json::from_str(&text).map_err(|e| ck_err(&path, format!("invalid config: {e}")))?;
-    if cfg.format != FORMAT || cfg.version != VERSION {
+/// Version 1 of the model configuration: the prior as a closed enum.
+#[derive(Deserialize)]
+#[serde(tag = "model", rename_all = "lowercase", deny_unknown_fields)]
+enum ModelConfigV1 {
+    Delan {
+        network: NetworkConfig,
+        features: Features,
+        prior: PriorConfigV1,
+    },
+    Ffnn {
+        network: NetworkConfig,
+    },
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "kind", content = "mass_matrix", rename_all = "lowercase")]
+enum PriorConfigV1 {
+    Thesis(MassMatrixConfig),
+    Energy(MassMatrixConfig),
+}
+
+impl From<ModelConfigV1> for ModelConfig {
+    fn from(v: ModelConfigV1) -> Self {
+        match v {
+            ModelConfigV1::Delan {
+                network,
+                features,
+                prior,
+            } => ModelConfig::Delan {
+                network,
+                features,
+                prior: match prior {
+                    PriorConfigV1::Thesis(m) => PriorConfig::thesis(m),
+                    PriorConfigV1::Energy(m) => PriorConfig::energy(m),
+                },
+            },
+            ModelConfigV1::Ffnn { network } => ModelConfig::Ffnn { network },
+        }
+    }
+}
+
+/// Reads a file of at most `max` bytes.
+fn read_bounded(path: &Path, max: u64) -> Result<Vec<u8>> {
+    let meta = std::fs::metadata(path).map_err(|e| io_err(path, e))?;
+    if !meta.is_file() {
+        return Err(ck_err(path, "not a regular file"));
+    }
+    if meta.len() > max {
         return Err(ck_err(
-            &path,
+            path,
             format!(
-                "format '{}' version {} (expected '{FORMAT}' version {VERSION})",
-                cfg.format, cfg.version
+                "{} bytes, more than the {max} this checkpoint can hold",
+                meta.len()
             ),
         ));
     }
+    std::fs::read(path).map_err(|e| io_err(path, e))
+}
+
+/// Reads and checks the configuration alone (format, version, unknown keys, its hash).
+pub fn read_config(dir: impl AsRef<Path>) -> Result<CheckpointConfig> {
+    let path = dir.as_ref().join(CONFIG_FILE);
+    let bytes = read_bounded(&path, MAX_CONFIG_BYTES)?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| ck_err(&path, format!("not UTF-8: {e}")))?;
+    let raw: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| ck_err(&path, format!("invalid JSON: {e}")))?;
+    let format = raw.get("format").and_then(|v| v.as_str()).unwrap_or("");
+    let version = raw.get("version").and_then(|v| v.as_u64());
+    if format != FORMAT {
+        return Err(ck_err(
+            &path,
+            format!("format '{format}' is not '{FORMAT}'"),
+        ));
+    }
+    let cfg = match version {
+        Some(1) => {
+            let mut raw = raw;
+            let model = raw
+                .as_object_mut()
+                .and_then(|o| o.remove("model"))
+                .ok_or_else(|| ck_err(&path, "missing field `model`"))?;
+            let model: ModelConfigV1 = serde_json::from_value(model)
+                .map_err(|e| ck_err(&path, format!("invalid model: {e}")))?;
+            raw["model"] = serde_json::to_value(ModelConfig::from(model)).expect("serialises");
+            let cfg: CheckpointConfig = serde_json::from_value(raw)
+                .map_err(|e| ck_err(&path, format!("invalid config: {e}")))?;
+            if cfg.integrity.is_some() {
+                return Err(ck_err(&path, "version 1 has no `integrity` field"));
+            }
+            cfg
+        }
+        Some(2) => {
+            let cfg: CheckpointConfig = serde_json::from_value(raw)
+                .map_err(|e| ck_err(&path, format!("invalid config: {e}")))?;
+            let Some(integrity) = &cfg.integrity else {
+                return Err(ck_err(&path, "missing field `integrity`"));
+            };
+            if integrity.config_sha256 != config_digest(&cfg) {
+                return Err(ck_err(
+                    &path,
+                    "the configuration does not match its recorded SHA-256 (edited or damaged after it was written)",
+                ));
+            }
+            cfg
+        }
+        Some(v) => {
+            return Err(ck_err(
+                &path,
+                format!("format version {v} is not supported (this build reads versions 1 and 2)"),
+            ))
+        }
+        None => return Err(ck_err(&path, "missing or non-integer `version`")),
+    };
+    validate_config(&cfg).map_err(|e| ck_err(&path, e.to_string()))?;
     Ok(cfg)
 }
 
-/// Loads a checkpoint and rebuilds its model with the stored weights.
+/// The rules `train` applies, applied to a loaded configuration.
+fn validate_config(cfg: &CheckpointConfig) -> Result<()> {
+    let network = cfg.model.network();
+    network.validate()?;
+    network.activation.validate()?;
+    if !matches!(cfg.dtype.as_str(), "f32" | "f64") {
+        return Err(Error::Config(format!(
+            "unsupported dtype '{}' (f32, f64)",
+            cfg.dtype
+        )));
+    }
+    let var = &cfg.normalisation.tau_variance;
+    if !var.is_empty() && var.len() != network.n_dof {
+        return Err(Error::Config(format!(
+            "normalisation.tau_variance has {} entries, the model {} joints",
+            var.len(),
+            network.n_dof
+        )));
+    }
+    if let Some((i, v)) = var
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+    {
+        return Err(Error::Config(format!(
+            "normalisation.tau_variance[{i}] = {v} must be finite and non-negative"
+        )));
+    }
+    Ok(())
+}
+
+/// Loads a checkpoint whose prior is built in.
 pub fn load(dir: impl AsRef<Path>) -> Result<Checkpoint> {
+    load_with(dir, &Registry::builtin())
+}
+
+/// Loads a checkpoint, resolving its prior through `registry`, and rebuilds its model with
+/// the stored weights after checking them.
+pub fn load_with(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoint> {
     let dir = dir.as_ref();
     let config = read_config(dir)?;
-    let dtype = match config.dtype.as_str() {
-        "f32" => DType::F32,
-        "f64" => DType::F64,
-        other => return Err(ck_err(dir, format!("unsupported dtype '{other}'"))),
+    let dtype = if config.dtype == "f64" {
+        DType::F64
+    } else {
+        DType::F32
     };
-    let model = Model::new(&config.model, dtype, 0)
-        .map_err(|e| ck_err(&dir.join(CONFIG_FILE), e.to_string()))?;
+    let cfg_path = dir.join(CONFIG_FILE);
+    let model = Model::build(&config.model, registry, dtype, Initializer::new(0))
+        .map_err(|e| ck_err(&cfg_path, e.to_string()))?;
     let w_path = dir.join(WEIGHTS_FILE);
     if !w_path.exists() {
         return Err(ck_err(&w_path, "missing weights file"));
     }
-    let tensors = candle_core::safetensors::load(&w_path, &candle_core::Device::Cpu)
-        .map_err(|e| ck_err(&w_path, e.to_string()))?;
-    let tensors: BTreeMap<_, _> = tensors.into_iter().collect();
+    let elem = if dtype == DType::F64 { 8 } else { 4 };
+    let payload = (model.params().count() * elem) as u64;
+    let bytes = read_bounded(&w_path, payload + MAX_HEADER_BYTES)?;
+    if let Some(integrity) = &config.integrity {
+        if sha256_hex(&bytes) != integrity.weights_sha256 {
+            return Err(ck_err(
+                &w_path,
+                "the weights do not match the SHA-256 recorded in config.json (damaged, or from another checkpoint)",
+            ));
+        }
+    }
+    let tensors = decode_weights(&bytes, dtype).map_err(|r| ck_err(&w_path, r))?;
     model
         .params()
         .load(&tensors)
@@ -140,15 +406,56 @@ pub fn load(dir: impl AsRef<Path>) -> Result<Checkpoint> {
     Ok(Checkpoint { model, config })
 }
 
-/// Loads a checkpoint that must have `n_dof` joints and, if given, the named prior
-/// (`thesis`, `energy`; `ffnn` for the baseline).
+/// Tensors of a safetensors file that must all be of `dtype` and finite.
+fn decode_weights(
+    bytes: &[u8],
+    dtype: DType,
+) -> std::result::Result<BTreeMap<String, Tensor>, String> {
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    let mut out = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        let shape = view.shape().to_vec();
+        let data = view.data();
+        let values: Vec<f64> = match (view.dtype(), dtype) {
+            (safetensors::Dtype::F64, DType::F64) => data
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+                .collect(),
+            (safetensors::Dtype::F32, DType::F32) => data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")) as f64)
+                .collect(),
+            (got, _) => {
+                return Err(format!(
+                    "tensor '{name}' is {got:?}, the configuration says {}",
+                    dtype_name(dtype)
+                ))
+            }
+        };
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "tensor '{name}' holds a non-finite value {} at index {i}",
+                values[i]
+            ));
+        }
+        let t = Tensor::from_vec(values, shape.as_slice(), &Device::Cpu)
+            .and_then(|t| t.to_dtype(dtype))
+            .map_err(|e| format!("tensor '{name}': {e}"))?;
+        out.insert(name, t);
+    }
+    Ok(out)
+}
+
+/// Loads a checkpoint that must have `n_dof` joints and, if given, the named prior (or
+/// `ffnn` for the baseline), resolving its prior through `registry`.
 pub fn load_expecting(
     dir: impl AsRef<Path>,
+    registry: &Registry,
     n_dof: usize,
     kind: Option<&str>,
 ) -> Result<Checkpoint> {
     let dir = dir.as_ref();
-    let ck = load(dir)?;
+    let ck = load_with(dir, registry)?;
     let got = ck.config.model.network().n_dof;
     if got != n_dof {
         return Err(ck_err(

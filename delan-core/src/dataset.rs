@@ -416,7 +416,35 @@ impl Samples {
 
     /// Number of samples.
     pub fn len(&self) -> usize {
-        self.q.len() / self.n_dof
+        self.q.len() / self.n_dof.max(1)
+    }
+
+    /// Checks that every array holds `len` rows of `n_dof` values (samples built by hand
+    /// can disagree), naming the field.
+    pub fn validate(&self) -> Result<()> {
+        if self.n_dof == 0 {
+            return Err(Error::Config("samples have 0 joints".into()));
+        }
+        let len = self.q.len() / self.n_dof;
+        let mut fields: Vec<(&str, usize)> = vec![
+            ("q", self.q.len()),
+            ("qd", self.qd.len()),
+            ("qdd", self.qdd.len()),
+            ("tau", self.tau.len()),
+        ];
+        if let Some((m, c, g)) = &self.truth {
+            fields.extend([("m", m.len()), ("c", c.len()), ("g", g.len())]);
+        }
+        for (name, got) in fields {
+            if got != len * self.n_dof {
+                return Err(Error::Config(format!(
+                    "samples: '{name}' has {got} values, expected {len} x {} = {}",
+                    self.n_dof,
+                    len * self.n_dof
+                )));
+            }
+        }
+        Ok(())
     }
 
     /// True without samples.

@@ -30,6 +30,22 @@ pub enum Error {
     #[error("invalid configuration: {0}")]
     Config(String),
 
+    #[error("unknown prior '{name}' (registered: {known})")]
+    UnknownPrior { name: String, known: String },
+
+    #[error("prior '{prior}' settings: {reason}")]
+    PriorConfig { prior: String, reason: String },
+
+    #[error("{what}: {reason}")]
+    Numerical { what: String, reason: String },
+
+    #[error("a trainable variable of shape {shape:?} ({dtype}) reaches the loss but is not in the model's parameter store, so the optimiser would never update it; create it through the prior's ParamStore (Prior::register){hint}")]
+    StrayParameter {
+        shape: Vec<usize>,
+        dtype: String,
+        hint: String,
+    },
+
     #[error("checkpoint {path}: {reason}")]
     Checkpoint { path: PathBuf, reason: String },
 

@@ -17,6 +17,23 @@ pub struct Jet {
     pub jac: Tensor,
 }
 
+/// A value with its Jacobian and part of its Hessian with respect to the inputs, for
+/// networks whose second derivatives enter the model (the black-box Lagrangian's
+/// d2L/dqd2 and d2L/dqd dq).
+///
+/// `value` is (batch, width); `jac[k, b, j] = d value[b, j] / d x_k` is (m, batch, width)
+/// over m input directions; `hess[r, k, b, j] = d2 value[b, j] / d x_{r0 + r} d x_k` is
+/// (p, m, batch, width): the Hessian rows of the p directions r0..r0 + p (a contiguous
+/// range, e.g. the qd half of x = (q, qd)).
+#[derive(Clone, Debug)]
+pub struct Jet2 {
+    pub value: Tensor,
+    pub jac: Tensor,
+    pub hess: Tensor,
+    /// First direction whose Hessian rows are carried.
+    pub row0: usize,
+}
+
 /// How a layer's weights are initialised (the public DeLaN code's scheme).
 #[derive(Clone, Copy, Debug)]
 pub struct LayerInit {
@@ -116,6 +133,46 @@ impl LagrangianLayer {
         Ok(Jet { value: h, jac })
     }
 
+    /// Propagates value, Jacobian and Hessian rows (chain rule to second order):
+    /// h' = g(a), dh'/dx_k = g'(a) da/dx_k,
+    /// d2h'/dx_r dx_k = g''(a) (da/dx_r)(da/dx_k) + g'(a) d2a/dx_r dx_k, with a = W h + b.
+    pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
+        let a = self.pre_activation(&x.value)?;
+        let (g, d, dd) = self.activation.eval2(&a)?;
+        let (m, b, w_in) = x.jac.dims3()?;
+        let (p, _, _, _) = x.hess.dims4()?;
+        let wt = self.weight.t()?;
+        let ja = x
+            .jac
+            .reshape((m * b, w_in))?
+            .matmul(&wt)?
+            .reshape((m, b, self.outputs))?;
+        let ha =
+            x.hess
+                .reshape((p * m * b, w_in))?
+                .matmul(&wt)?
+                .reshape((p, m, b, self.outputs))?;
+        let (jac, hess) = match d {
+            None => (ja, ha),
+            Some(d) => {
+                let jac = ja.broadcast_mul(&d.unsqueeze(0)?)?;
+                let mut hess = ha.broadcast_mul(&d.unsqueeze(0)?.unsqueeze(0)?)?;
+                if let Some(dd) = dd {
+                    let rows = ja.narrow(0, x.row0, p)?.unsqueeze(1)?; // (p, 1, b, w)
+                    let outer = rows.broadcast_mul(&ja.unsqueeze(0)?)?; // (p, m, b, w)
+                    hess = (hess + outer.broadcast_mul(&dd.unsqueeze(0)?.unsqueeze(0)?)?)?;
+                }
+                (jac, hess)
+            }
+        };
+        Ok(Jet2 {
+            value: g,
+            jac,
+            hess,
+            row0: x.row0,
+        })
+    }
+
     /// Weight matrix W, (outputs, inputs).
     pub fn weight(&self) -> &Tensor {
         &self.weight
@@ -158,5 +215,79 @@ impl Module for LagrangianLayer {
             .eval(&a)
             .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         Ok(g)
+    }
+}
+
+/// A multilayer perceptron of [`LagrangianLayer`]s: `depth` hidden layers of `width` units
+/// and an output layer, y = W_o g(... g(W_1 x + b_1) ...) + b_o.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    layers: Vec<LagrangianLayer>,
+}
+
+impl Mlp {
+    /// Creates `prefix.<i>` hidden layers and `prefix.out`, drawing weights from `init`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        params: &mut Params,
+        init: &mut Initializer,
+        prefix: &str,
+        inputs: usize,
+        width: usize,
+        depth: usize,
+        activation: Activation,
+        hidden: LayerInit,
+        output: LayerInit,
+        outputs: usize,
+    ) -> Result<Self> {
+        let mut layers = Vec::with_capacity(depth + 1);
+        let mut fan_in = inputs;
+        for i in 0..depth {
+            layers.push(LagrangianLayer::new(
+                params,
+                init,
+                &format!("{prefix}.{i}"),
+                fan_in,
+                width,
+                activation,
+                hidden,
+                0.0,
+            )?);
+            fan_in = width;
+        }
+        layers.push(LagrangianLayer::new(
+            params,
+            init,
+            &format!("{prefix}.out"),
+            fan_in,
+            outputs,
+            Activation::Linear,
+            output,
+            0.0,
+        )?);
+        Ok(Self { layers })
+    }
+
+    /// Layers, input first, the linear output layer last.
+    pub fn layers(&self) -> &[LagrangianLayer] {
+        &self.layers
+    }
+
+    /// y for a (batch, inputs) x.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for layer in &self.layers {
+            h = layer.forward(&h)?;
+        }
+        Ok(h)
+    }
+
+    /// y with its Jacobian and Hessian rows with respect to the inputs.
+    pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
+        let mut h = x.clone();
+        for layer in &self.layers {
+            h = layer.forward_jet2(&h)?;
+        }
+        Ok(h)
     }
 }

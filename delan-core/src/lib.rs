@@ -1,10 +1,85 @@
 //! Deep Lagrangian Networks (DeLaN) on candle.
 //!
-//! A DeLaN learns inverse dynamics tau = H(q) qdd + c(q, qd) + g(q) with the Euler-Lagrange
-//! structure built in: H = L L^T + eps I from a network's Cholesky-like factor L(q), the
-//! Coriolis term from dL/dq, which [`layer::LagrangianLayer`]s carry through the forward
-//! pass. Priors ([`prior::Prior`]) decide how head outputs become torques; the FF-NN
-//! baseline ([`model::Ffnn`]) answers the same interface ([`model::InverseDynamics`]).
+//! A DeLaN learns inverse dynamics tau = H(q) qdd + c(q, qd) + g(q) + tau_nc with the
+//! Euler-Lagrange structure built in: H = L L^T + eps I from a network's Cholesky-like factor
+//! L(q), the Coriolis term from dL/dq, which [`layer::LagrangianLayer`]s carry through the
+//! forward pass (and, for priors that need them, second derivatives: [`layer::Jet2`]).
+//! Priors ([`prior::Prior`]) decide how the networks' outputs become torques, and are found
+//! by name in a [`prior::Registry`]; the FF-NN baseline ([`model::Ffnn`]) answers the same
+//! interface ([`model::InverseDynamics`]).
+//!
+//! A prior of your own is one type and one registry entry. Here: the energy prior plus a
+//! learned viscous damping tau_nc = d * qd per joint, its coefficients registered in the
+//! model's parameter store so the optimiser sees them (the full version, with a compiled
+//! real-time path, checkpoints and an online pass, is `examples/custom_prior.rs`):
+//!
+//! ```
+//! use candle_core::{DType, Tensor};
+//! use delan_core::prior::{
+//!     to_config, EnergyPrior, Forces, HeadSpec, ParamStore, Prior, PriorEntry, PriorInput,
+//!     Registry,
+//! };
+//! use delan_core::{Activation, Features, MassMatrixConfig, Model, ModelConfig, NetworkConfig};
+//!
+//! #[derive(Debug)]
+//! struct Viscous { base: EnergyPrior, d: Option<Tensor> }
+//!
+//! impl Prior for Viscous {
+//!     fn name(&self) -> &str { "viscous" }
+//!     fn config(&self) -> serde_json::Value { to_config(&self.base.mass) }
+//!     fn heads(&self, n: usize) -> Vec<HeadSpec> { self.base.heads(n) }
+//!     fn register(&mut self, store: &mut ParamStore<'_>) -> delan_core::Result<()> {
+//!         let n = store.n_dof();
+//!         self.d = Some(store.add("d", vec![0.1; n], &[n])?);
+//!         Ok(())
+//!     }
+//!     fn non_conservative(&self) -> Vec<&'static str> { vec!["damping"] }
+//!     fn forces(&self, x: &PriorInput<'_>) -> delan_core::Result<Forces> {
+//!         let mut f = self.base.forces(x)?;
+//!         let d = self.d.as_ref().expect("registered").unsqueeze(0)?;
+//!         f.non_conservative.push(("damping", x.qd.broadcast_mul(&d)?));
+//!         Ok(f)
+//!     }
+//!     fn mass_matrix(&self, x: &PriorInput<'_>) -> delan_core::Result<Tensor> {
+//!         self.base.mass_matrix(x)
+//!     }
+//! }
+//!
+//! let mut registry = Registry::builtin();
+//! registry.register(PriorEntry {
+//!     name: "viscous",
+//!     about: "energy prior plus learned viscous damping",
+//!     default_config: || to_config(&MassMatrixConfig::default()),
+//!     build: |v, _| {
+//!         let mass = delan_core::prior::parse_config("viscous", v)?;
+//!         Ok(Box::new(Viscous { base: EnergyPrior { mass }, d: None }))
+//!     },
+//! })?;
+//! let config = ModelConfig::Delan {
+//!     network: NetworkConfig { n_dof: 2, width: 16, depth: 2, activation: Activation::SOFTPLUS },
+//!     features: Features::Raw,
+//!     prior: registry.resolve("viscous", None)?,
+//! };
+//! let model = Model::build(&config, &registry, DType::F64, delan_core::params::Initializer::new(0))?;
+//! // Samples of tau = 2 qdd + 0.5 qd: a mass and a damping to learn.
+//! let (q, qd, qdd): (Vec<f64>, Vec<f64>, Vec<f64>) = (0..400)
+//!     .map(|i| ((i as f64 * 0.1).sin(), (i as f64 * 0.37).cos(), (i as f64 * 0.23).sin()))
+//!     .fold((vec![], vec![], vec![]), |mut a, (x, y, z)| {
+//!         a.0.extend([x, -x]); a.1.extend([y, -y]); a.2.extend([z, -z]); a
+//!     });
+//! let tau = (0..800).map(|i| 2.0 * qdd[i] + 0.5 * qd[i]).collect();
+//! let samples = delan_core::Samples { n_dof: 2, q, qd, qdd, tau, truth: None };
+//! let cfg = delan_core::TrainConfig { epochs: 30, batch_size: 100, lr: 1e-2, ..Default::default() };
+//! let before = delan_core::metrics::evaluate(&model, &samples)?.torque_mse;
+//! delan_core::train(&model, &samples, None, &cfg, &mut |_| {})?;
+//! let after = delan_core::metrics::evaluate(&model, &samples)?;
+//! assert!(after.torque_mse < before / 4.0);
+//! assert!(after.non_conservative.is_some()); // reported apart from H qdd + c + g
+//! // Without a compiled scalar path the predictor evaluates the candle code (not real-time).
+//! let p = delan_core::predictor::Predictor::<f64>::new(&model)?;
+//! assert!(!p.is_realtime());
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 pub mod activation;
 pub mod checkpoint;
 pub mod dataset;
@@ -27,5 +102,8 @@ pub use dataset::{Samples, Trajectory, TrajectoryDataset};
 pub use error::{Error, Result};
 pub use features::Features;
 pub use model::{Decomposition, Delan, Ffnn, InverseDynamics, Model, ModelConfig, NetworkConfig};
-pub use prior::{EnergyPrior, MassMatrixConfig, Prior, PriorConfig, ThesisPrior};
+pub use prior::{
+    BlackboxPrior, EnergyPrior, FrictionPrior, MassMatrixConfig, Prior, PriorConfig, Registry,
+    ResidualPrior, ThesisPrior,
+};
 pub use train::{train, LossKind, TrainConfig, TrainReport, Trainer};

@@ -1,10 +1,11 @@
 //! Evaluation metrics, each as the public DeLaN code defines them: the squared error summed
 //! over joints, averaged over samples.
 use crate::dataset::Samples;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::model::InverseDynamics;
 use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// Errors of a model on a set of samples. Decomposition errors are `None` without ground truth.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -22,6 +23,25 @@ pub struct Metrics {
     pub gravity_mse: Option<f64>,
     /// mean_s (qd^T tau_hat - qd^T tau)^2: the error of the predicted power dE/dt.
     pub power_mse: f64,
+    /// The non-conservative term, for a model that has one (absent, not zero, otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub non_conservative: Option<NonConservativeMetrics>,
+    /// min over samples of the smallest eigenvalue of the mass matrix, for a model whose
+    /// mass matrix is not positive definite by construction (a black-box Lagrangian).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_matrix_min_eigenvalue: Option<f64>,
+}
+
+/// The size and error of a model's non-conservative term tau_nc.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NonConservativeMetrics {
+    /// mean_s sum_j tau_nc_hat^2.
+    pub mean_square: f64,
+    /// mean_s sum_j (tau_nc_hat - (tau - m - c - g))^2, where the data has the rigid-body
+    /// ground truth m, c, g (the truth of tau_nc is what the rigid-body terms leave).
+    pub mse: Option<f64>,
+    /// Per named part (friction, offset, residual): mean_s sum_j part^2.
+    pub parts: BTreeMap<String, f64>,
 }
 
 /// Predictions of a model for samples, (len, n_dof) row-major, f64.
@@ -31,6 +51,11 @@ pub struct Predictions {
     pub inertial: Vec<f64>,
     pub coriolis: Vec<f64>,
     pub gravity: Vec<f64>,
+    /// The non-conservative parts by name; empty for a conservative model.
+    pub non_conservative: Vec<(&'static str, Vec<f64>)>,
+    /// The smallest eigenvalue of each sample's mass matrix, where it is not positive
+    /// definite by construction.
+    pub mass_matrix_eigenvalues: Option<Vec<f64>>,
 }
 
 /// Runs the model's decomposition over `samples` in chunks, in the model's dtype.
@@ -42,6 +67,8 @@ pub fn predict(model: &dyn InverseDynamics, samples: &Samples) -> Result<Predict
         inertial: Vec::with_capacity(samples.q.len()),
         coriolis: Vec::with_capacity(samples.q.len()),
         gravity: Vec::with_capacity(samples.q.len()),
+        non_conservative: Vec::new(),
+        mass_matrix_eigenvalues: None,
     };
     const CHUNK: usize = 2048;
     let len = samples.len();
@@ -65,9 +92,35 @@ pub fn predict(model: &dyn InverseDynamics, samples: &Samples) -> Result<Predict
         out.inertial.extend(host(&d.inertial)?);
         out.coriolis.extend(host(&d.coriolis)?);
         out.gravity.extend(host(&d.gravity)?);
+        if a == 0 {
+            out.non_conservative = d
+                .non_conservative
+                .iter()
+                .map(|(name, _)| (*name, Vec::with_capacity(samples.q.len())))
+                .collect();
+        }
+        for ((_, acc), (_, t)) in out.non_conservative.iter_mut().zip(&d.non_conservative) {
+            acc.extend(host(t)?);
+        }
+        let qt = tensor(&samples.q, a, b)?;
+        let qdt = tensor(&samples.qd, a, b)?;
+        if let Some(h) = model.unconstrained_mass_matrix(&qt, &qdt)? {
+            let h = host(&h)?;
+            let eig = out.mass_matrix_eigenvalues.get_or_insert_with(Vec::new);
+            for m in h.chunks_exact(n * n) {
+                eig.push(min_eigenvalue(m, n));
+            }
+        }
         a = b;
     }
     Ok(out)
+}
+
+/// The smallest eigenvalue of the symmetric part of an n x n row-major matrix.
+pub fn min_eigenvalue(m: &[f64], n: usize) -> f64 {
+    let a = nalgebra::DMatrix::from_row_slice(n, n, m);
+    let sym = (&a + a.transpose()) * 0.5;
+    sym.symmetric_eigenvalues().min()
 }
 
 /// mean over samples of the squared error summed over joints.
@@ -104,6 +157,29 @@ pub fn metrics(pred: &Predictions, samples: &Samples) -> Metrics {
         .sum::<f64>()
         / len as f64;
     let truth = samples.truth.as_ref();
+    let non_conservative = (!pred.non_conservative.is_empty()).then(|| {
+        let mut total = vec![0.0; pred.torque.len()];
+        for (_, p) in &pred.non_conservative {
+            for (t, v) in total.iter_mut().zip(p) {
+                *t += v;
+            }
+        }
+        let zero = vec![0.0; total.len()];
+        NonConservativeMetrics {
+            mean_square: mse(&total, &zero, n),
+            mse: truth.map(|(m, c, g)| {
+                let rest: Vec<f64> = (0..total.len())
+                    .map(|i| samples.tau[i] - m[i] - c[i] - g[i])
+                    .collect();
+                mse(&total, &rest, n)
+            }),
+            parts: pred
+                .non_conservative
+                .iter()
+                .map(|(name, p)| (name.to_string(), mse(p, &zero, n)))
+                .collect(),
+        }
+    });
     Metrics {
         samples: len,
         torque_mse: mse(&pred.torque, &samples.tau, n),
@@ -112,10 +188,58 @@ pub fn metrics(pred: &Predictions, samples: &Samples) -> Metrics {
         coriolis_mse: truth.map(|(_, c, _)| mse(&pred.coriolis, c, n)),
         gravity_mse: truth.map(|(_, _, g)| mse(&pred.gravity, g, n)),
         power_mse,
+        non_conservative,
+        mass_matrix_min_eigenvalue: pred
+            .mass_matrix_eigenvalues
+            .as_ref()
+            .map(|e| e.iter().copied().fold(f64::INFINITY, f64::min)),
     }
 }
 
-/// [`predict`] then [`metrics`].
+impl Metrics {
+    /// The first metric that is not finite (a diverged model, or data so large that the
+    /// squared errors overflow), by name.
+    pub fn first_non_finite(&self) -> Option<(&'static str, f64)> {
+        let mut all: Vec<(&'static str, f64)> = vec![
+            ("torque_mse", self.torque_mse),
+            ("power_mse", self.power_mse),
+        ];
+        all.extend(
+            self.torque_mse_per_joint
+                .iter()
+                .map(|v| ("torque_mse_per_joint", *v)),
+        );
+        for (name, v) in [
+            ("inertial_mse", self.inertial_mse),
+            ("coriolis_mse", self.coriolis_mse),
+            ("gravity_mse", self.gravity_mse),
+        ] {
+            if let Some(v) = v {
+                all.push((name, v));
+            }
+        }
+        if let Some(nc) = &self.non_conservative {
+            all.push(("non_conservative.mean_square", nc.mean_square));
+            if let Some(v) = nc.mse {
+                all.push(("non_conservative.mse", v));
+            }
+        }
+        all.into_iter().find(|(_, v)| !v.is_finite())
+    }
+}
+
+/// [`predict`] then [`metrics`]; a metric that is not finite is an error naming it (never a
+/// `null` in a report).
 pub fn evaluate(model: &dyn InverseDynamics, samples: &Samples) -> Result<Metrics> {
-    Ok(metrics(&predict(model, samples)?, samples))
+    samples.validate()?;
+    let m = metrics(&predict(model, samples)?, samples);
+    if let Some((name, v)) = m.first_non_finite() {
+        return Err(Error::Numerical {
+            what: format!("evaluating {} samples", m.samples),
+            reason: format!(
+                "{name} = {v} is not finite (the model diverged, or the data overflow its squares)"
+            ),
+        });
+    }
+    Ok(m)
 }

@@ -3,14 +3,21 @@
 use crate::activation::Activation;
 use crate::error::{config_err, Error, Result};
 use crate::features::Features;
-use crate::layer::{Jet, LagrangianLayer, LayerInit, HIDDEN_BIAS, HIDDEN_GAIN, OUTPUT_GAIN};
+use crate::layer::{
+    Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, HIDDEN_GAIN, OUTPUT_GAIN,
+};
 use crate::params::{Initializer, Params};
-use crate::prior::{Forces, Prior, PriorConfig};
-use candle_core::{DType, Module, Tensor};
+use crate::prior::ParamStore;
+use crate::prior::{
+    Forces, NetworkInput, NetworkOutput, NetworkSpec, ParamStage, Prior, PriorConfig, PriorInput,
+    Registry,
+};
+use candle_core::{DType, Device, Module, Tensor};
 use serde::{Deserialize, Serialize};
 
 /// Sizes shared by both model kinds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NetworkConfig {
     pub n_dof: usize,
     /// Units per hidden layer.
@@ -38,8 +45,8 @@ impl NetworkConfig {
 }
 
 /// Everything needed to rebuild a model's structure (weights aside).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "model", rename_all = "lowercase")]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "lowercase", deny_unknown_fields)]
 pub enum ModelConfig {
     Delan {
         network: NetworkConfig,
@@ -68,21 +75,25 @@ impl ModelConfig {
     }
 
     /// The prior's name for DeLaN, `None` for the FF-NN.
-    pub fn prior_name(&self) -> Option<&'static str> {
+    pub fn prior_name(&self) -> Option<&str> {
         match self {
-            ModelConfig::Delan { prior, .. } => Some(prior.name()),
+            ModelConfig::Delan { prior, .. } => Some(prior.name.as_str()),
             ModelConfig::Ffnn { .. } => None,
         }
     }
 }
 
-/// The torque decomposition tau = inertial + coriolis + gravity, each (batch, n_dof).
+/// The torque decomposition tau = inertial + coriolis + gravity + tau_nc, each
+/// (batch, n_dof).
 #[derive(Clone, Debug)]
 pub struct Decomposition {
     pub torque: Tensor,
     pub inertial: Tensor,
     pub coriolis: Tensor,
     pub gravity: Tensor,
+    /// The named parts of the non-conservative term (friction, offset, residual); empty for
+    /// a conservative model.
+    pub non_conservative: Vec<(&'static str, Tensor)>,
 }
 
 /// The interface every model answers, so experiments swap models by name.
@@ -107,32 +118,52 @@ pub trait InverseDynamics {
             inertial,
             coriolis,
             gravity,
+            non_conservative: Vec::new(),
         })
     }
 
     /// The trainable parameters.
     fn params(&self) -> &Params;
+
+    /// The mass matrix at (q, qd), (batch, n_dof, n_dof), for a model whose mass matrix is
+    /// *not* positive definite by construction (the evaluation reports its smallest
+    /// eigenvalue); `None` otherwise.
+    fn unconstrained_mass_matrix(&self, _q: &Tensor, _qd: &Tensor) -> Result<Option<Tensor>> {
+        Ok(None)
+    }
+
+    /// Parameter groups that start training late (staged training).
+    fn stages(&self) -> Vec<ParamStage> {
+        Vec::new()
+    }
 }
 
 /// Deep Lagrangian Network: a trunk of Lagrangian layers on features of q, one Lagrangian
-/// head per [`Prior::heads`] entry, and the prior turning head jets into torques:
-/// tau = H(q) qdd + c(q, qd) + g(q) (thesis eq. 3.7).
+/// head per [`Prior::heads`] entry, the prior's own networks ([`Prior::networks`]) and
+/// parameters, and the prior turning all of them into torques:
+/// tau = H(q) qdd + c(q, qd) + g(q) + tau_nc (thesis eq. 3.7, plus the non-conservative
+/// term of priors that have one).
 #[derive(Debug)]
 pub struct Delan {
     network: NetworkConfig,
     features: Features,
+    /// Empty for a prior without heads.
     trunk: Vec<LagrangianLayer>,
     /// The second trunk of heads with `own_trunk`, if any.
     trunk2: Option<Vec<LagrangianLayer>>,
     heads: Vec<LagrangianLayer>,
     /// Per head: reads `trunk2`.
     own_trunk: Vec<bool>,
+    /// The prior's networks with their (resolved) specs.
+    networks: Vec<(NetworkSpec, Mlp)>,
     prior: Box<dyn Prior>,
+    /// The registry the prior was built from (rebuilds an independent copy).
+    registry: Option<Registry>,
     params: Params,
 }
 
 impl Delan {
-    /// A seeded DeLaN with a built-in prior.
+    /// A seeded DeLaN with a prior from the built-in registry.
     pub fn new(
         network: NetworkConfig,
         features: Features,
@@ -140,10 +171,33 @@ impl Delan {
         dtype: DType,
         seed: u64,
     ) -> Result<Self> {
-        Self::with_prior(network, features, prior.build()?, dtype, seed)
+        Self::build(
+            network,
+            features,
+            &prior,
+            &Registry::builtin(),
+            dtype,
+            Initializer::new(seed),
+        )
     }
 
-    /// A seeded DeLaN with any prior, built-in or not.
+    /// A DeLaN whose prior is resolved through `registry` and whose weights come from
+    /// `init`.
+    pub fn build(
+        network: NetworkConfig,
+        features: Features,
+        prior: &PriorConfig,
+        registry: &Registry,
+        dtype: DType,
+        init: Initializer,
+    ) -> Result<Self> {
+        let p = registry.build(prior)?;
+        let mut d = Self::with_init(network, features, p, dtype, init)?;
+        d.registry = Some(registry.clone());
+        Ok(d)
+    }
+
+    /// A seeded DeLaN with any prior object, registered or not.
     ///
     /// Initialisation as the public code: Xavier-normal weights (gain sqrt(2) in the trunk,
     /// the head's own gain in each head), constant biases.
@@ -157,28 +211,41 @@ impl Delan {
         Self::with_init(network, features, prior, dtype, Initializer::new(seed))
     }
 
-    /// A DeLaN with any prior whose weights come from `init`.
+    /// A DeLaN with any prior object whose weights come from `init`. Parameters are created
+    /// in a fixed order (trunk, own trunk, heads, networks, the prior's own), so a seed
+    /// gives the same numbers on every run.
     pub fn with_init(
         network: NetworkConfig,
         features: Features,
-        prior: Box<dyn Prior>,
+        mut prior: Box<dyn Prior>,
         dtype: DType,
         mut init: Initializer,
     ) -> Result<Self> {
         network.validate()?;
+        let n = network.n_dof;
         let mut params = Params::new(dtype)?;
         let hidden = LayerInit {
             gain: HIDDEN_GAIN,
             bias: Some(HIDDEN_BIAS),
         };
-        let specs = prior.heads(network.n_dof);
-        let mut build_trunk = |prefix: &str, params: &mut Params| -> Result<Vec<LagrangianLayer>> {
-            let mut inputs = features.width(network.n_dof);
+        let specs = prior.heads(n);
+        let nets = prior.networks(n);
+        if specs.is_empty() && nets.is_empty() {
+            return config_err(format!(
+                "prior '{}' declares neither heads nor networks",
+                prior.name()
+            ));
+        }
+        let build_trunk = |prefix: &str,
+                           params: &mut Params,
+                           init: &mut Initializer|
+         -> Result<Vec<LagrangianLayer>> {
+            let mut inputs = features.width(n);
             (0..network.depth)
                 .map(|i| {
                     let l = LagrangianLayer::new(
                         params,
-                        &mut init,
+                        init,
                         &format!("{prefix}.{i}"),
                         inputs,
                         network.width,
@@ -191,9 +258,15 @@ impl Delan {
                 })
                 .collect()
         };
-        let trunk = build_trunk("trunk", &mut params)?;
+        // A prior without heads (a black-box Lagrangian) gets no trunk: its weights would
+        // never receive a gradient.
+        let trunk = if specs.is_empty() {
+            Vec::new()
+        } else {
+            build_trunk("trunk", &mut params, &mut init)?
+        };
         let trunk2 = if specs.iter().any(|h| h.own_trunk) {
-            Some(build_trunk("trunk_g", &mut params)?)
+            Some(build_trunk("trunk_g", &mut params, &mut init)?)
         } else {
             None
         };
@@ -213,6 +286,37 @@ impl Delan {
                 spec.shift,
             )?);
         }
+        let mut networks = Vec::with_capacity(nets.len());
+        for mut spec in nets {
+            if spec.outputs == 0 {
+                return config_err(format!("prior network '{}' has no outputs", spec.name));
+            }
+            if spec.second_order && spec.input != NetworkInput::QQd {
+                return config_err(format!(
+                    "prior network '{}': second derivatives are carried for inputs (q, qd) only",
+                    spec.name
+                ));
+            }
+            // Resolve the model's defaults once, so the predictor and checkpoints agree.
+            spec.features = Some(spec.features.unwrap_or(features));
+            spec.width = Some(spec.width.unwrap_or(network.width));
+            spec.depth = Some(spec.depth.unwrap_or(network.depth));
+            spec.activation = Some(spec.activation.unwrap_or(network.activation));
+            let mlp = Mlp::new(
+                &mut params,
+                &mut init,
+                &format!("net.{}", spec.name),
+                network_input_width(&spec, n),
+                spec.width.expect("resolved"),
+                spec.depth.expect("resolved"),
+                spec.activation.expect("resolved"),
+                hidden,
+                spec.output_init,
+                spec.outputs,
+            )?;
+            networks.push((spec, mlp));
+        }
+        prior.register(&mut ParamStore::new(&mut params, &mut init, n))?;
         Ok(Self {
             network,
             features,
@@ -220,13 +324,18 @@ impl Delan {
             trunk2,
             heads,
             own_trunk: specs.iter().map(|h| h.own_trunk).collect(),
+            networks,
             prior,
+            registry: None,
             params,
         })
     }
 
     /// The head jets for a (batch, n_dof) q, in [`Prior::heads`] order.
     pub fn heads(&self, q: &Tensor) -> Result<Vec<Jet>> {
+        if self.heads.is_empty() {
+            return Ok(Vec::new());
+        }
         let input = self.features.jet(q)?;
         let run = |layers: &[LagrangianLayer]| -> Result<Jet> {
             let mut x = input.clone();
@@ -250,61 +359,124 @@ impl Delan {
             .collect()
     }
 
-    /// The prior's torque components.
-    pub fn forces(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Forces> {
-        let heads = self.heads(q)?;
-        self.prior.forces(&heads, qd, qdd)
+    /// The prior's network outputs at (q, qd, qdd), in [`Prior::networks`] order.
+    pub fn network_outputs(
+        &self,
+        q: &Tensor,
+        qd: &Tensor,
+        qdd: &Tensor,
+    ) -> Result<Vec<NetworkOutput>> {
+        self.networks
+            .iter()
+            .map(|(spec, mlp)| {
+                let features = spec.features.expect("resolved at construction");
+                if spec.second_order {
+                    Ok(NetworkOutput::Jet2(
+                        mlp.forward_jet2(&input_jet2(features, q, qd)?)?,
+                    ))
+                } else {
+                    let fq = features.jet(q)?.value;
+                    let x = match spec.input {
+                        NetworkInput::QQd => Tensor::cat(&[&fq, qd], 1)?,
+                        NetworkInput::QQdQdd => Tensor::cat(&[&fq, qd, qdd], 1)?,
+                    };
+                    Ok(NetworkOutput::Value(mlp.forward(&x)?))
+                }
+            })
+            .collect()
     }
 
-    /// H(q), (batch, n_dof, n_dof), symmetric positive definite by construction.
+    /// Runs `f` on the prior's input at (q, qd, qdd).
+    fn with_input<R>(
+        &self,
+        q: &Tensor,
+        qd: &Tensor,
+        qdd: &Tensor,
+        f: impl FnOnce(&PriorInput<'_>) -> Result<R>,
+    ) -> Result<R> {
+        let heads = self.heads(q)?;
+        let networks = self.network_outputs(q, qd, qdd)?;
+        f(&PriorInput {
+            q,
+            qd,
+            qdd,
+            heads: &heads,
+            networks: &networks,
+        })
+    }
+
+    /// The prior's torque components.
+    pub fn forces(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Forces> {
+        self.with_input(q, qd, qdd, |x| self.prior.forces(x))
+    }
+
+    /// H(q), (batch, n_dof, n_dof), symmetric positive definite by construction for the
+    /// mass-matrix priors (for a black-box Lagrangian d2L/dqd2 at qd = 0; see
+    /// [`Delan::mass_matrix_at`]).
     pub fn mass_matrix(&self, q: &Tensor) -> Result<Tensor> {
-        self.prior.mass_matrix(&self.heads(q)?)
+        let zero = q.zeros_like()?;
+        self.mass_matrix_at(q, &zero)
+    }
+
+    /// The prior's mass matrix at (q, qd), (batch, n_dof, n_dof).
+    pub fn mass_matrix_at(&self, q: &Tensor, qd: &Tensor) -> Result<Tensor> {
+        let zero = q.zeros_like()?;
+        self.with_input(q, qd, &zero, |x| self.prior.mass_matrix(x))
     }
 
     /// Kinetic energy T = 1/2 qd^T H qd, (batch,).
     pub fn kinetic_energy(&self, q: &Tensor, qd: &Tensor) -> Result<Tensor> {
-        let h = self.mass_matrix(q)?;
+        let h = self.mass_matrix_at(q, qd)?;
         let hqd = h.broadcast_mul(&qd.unsqueeze(1)?)?.sum(2)?;
         Ok((hqd * qd)?.sum(1)?.affine(0.5, 0.0)?)
     }
 
     /// Potential energy V(q), (batch,), where the prior has one.
     pub fn potential_energy(&self, q: &Tensor) -> Result<Option<Tensor>> {
-        let heads = self.heads(q)?;
-        Ok(self
-            .prior
-            .potential_energy(&heads)?
-            .map(|v| v.squeeze(1))
-            .transpose()?)
+        let zero = q.zeros_like()?;
+        let v = self.with_input(q, &zero, &zero, |x| self.prior.potential_energy(x))?;
+        Ok(v.map(|v| v.squeeze(1)).transpose()?)
     }
 
-    /// Power dE/dt = qd^T (H qdd + c + g) = dT/dt + dV/dt, (batch,). For a Lagrangian model
-    /// this equals qd^T tau of the rigid-body terms, since qd^T (dH/dt - 2C) qd = 0.
+    /// Power of the rigid-body terms qd^T (H qdd + c + g) = dT/dt + dV/dt, (batch,). For a
+    /// Lagrangian model this is the energy rate, since qd^T (dH/dt - 2C) qd = 0; the
+    /// non-conservative term's power qd^T tau_nc is not part of it.
     pub fn power(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor> {
         let f = self.forces(q, qd, qdd)?;
-        let rigid = ((&f.inertial + &f.coriolis)? + &f.gravity)?;
-        Ok((rigid * qd)?.sum(1)?)
+        Ok((f.conservative()? * qd)?.sum(1)?)
     }
 
-    /// Forward dynamics qdd = H^-1 (tau - c - g - extra), by a Cholesky factorisation of H
-    /// and two triangular solves per sample (no inverse). With eps = 0 the factor is the
-    /// network's own L; with eps > 0, H = L L^T + eps I is factored afresh.
+    /// Forward dynamics qdd = (H + lambda I)^-1 (tau - c - g - tau_nc), by a Cholesky
+    /// factorisation and two triangular solves per sample (no inverse); lambda is the
+    /// prior's forward regularisation (0 for the mass-matrix priors). An error for a prior
+    /// whose torque is not affine in qdd (a residual nu(q, qd, qdd)).
     pub fn forward(&self, q: &Tensor, qd: &Tensor, tau: &Tensor) -> Result<Tensor> {
-        let heads = self.heads(q)?;
-        let zero = qd.zeros_like()?;
-        let f = self.prior.forces(&heads, qd, &zero)?;
-        let mut rhs = ((tau - &f.coriolis)? - &f.gravity)?;
-        if let Some(e) = &f.extra {
-            rhs = (rhs - e)?;
+        let props = self.prior.properties();
+        if !props.affine_in_qdd {
+            return config_err(format!(
+                "prior '{}' is not affine in qdd: forward dynamics would be an implicit equation",
+                self.prior.name()
+            ));
         }
-        let h = self.prior.mass_matrix(&heads)?;
+        let zero = qd.zeros_like()?;
+        let (f, h) = self.with_input(q, qd, &zero, |x| {
+            Ok((self.prior.forces(x)?, self.prior.mass_matrix(x)?))
+        })?;
+        let rhs = (tau - f.total()?)?;
         let (b, n) = rhs.dims2()?;
         let h: Vec<f64> = h.flatten_all()?.to_dtype(DType::F64)?.to_vec1()?;
         let mut x: Vec<f64> = rhs.flatten_all()?.to_dtype(DType::F64)?.to_vec1()?;
+        let mut a = vec![0.0; n * n];
         let mut l = vec![0.0; n * n];
         for s in 0..b {
-            crate::linalg::cholesky(&h[s * n * n..(s + 1) * n * n], &mut l, n)
-                .map_err(Error::Config)?;
+            a.copy_from_slice(&h[s * n * n..(s + 1) * n * n]);
+            for i in 0..n {
+                a[i * n + i] += props.forward_regularisation;
+            }
+            crate::linalg::cholesky(&a, &mut l, n).map_err(|reason| Error::Numerical {
+                what: format!("forward dynamics, sample {s}"),
+                reason,
+            })?;
             crate::linalg::cholesky_solve(&l, &mut x[s * n..(s + 1) * n], n);
         }
         Ok(Tensor::from_vec(x, (b, n), q.device())?.to_dtype(q.dtype())?)
@@ -325,7 +497,17 @@ impl Delan {
         self.prior.as_ref()
     }
 
-    /// Trunk layers, input first.
+    /// The prior's registry name and settings (what checkpoints store).
+    pub fn prior_config(&self) -> PriorConfig {
+        PriorConfig::new(self.prior.name(), self.prior.config())
+    }
+
+    /// The registry the prior was built from, if it was.
+    pub fn registry(&self) -> Option<&Registry> {
+        self.registry.as_ref()
+    }
+
+    /// Trunk layers, input first (empty for a prior without heads).
     pub fn trunk(&self) -> &[LagrangianLayer] {
         &self.trunk
     }
@@ -344,6 +526,43 @@ impl Delan {
     pub fn head_reads_own_trunk(&self) -> &[bool] {
         &self.own_trunk
     }
+
+    /// The prior's networks with their specs (defaults resolved), in order.
+    pub fn networks(&self) -> &[(NetworkSpec, Mlp)] {
+        &self.networks
+    }
+}
+
+/// Width of a network's input [features(q), qd(, qdd)].
+pub fn network_input_width(spec: &NetworkSpec, n: usize) -> usize {
+    let fw = spec.features.unwrap_or_default().width(n);
+    match spec.input {
+        NetworkInput::QQd => fw + n,
+        NetworkInput::QQdQdd => fw + 2 * n,
+    }
+}
+
+/// The input jet of a second-order network over x = [features(q), qd] with directions
+/// (q_1..q_n, qd_1..qd_n): dx/dq_k = [df/dq_k, 0], dx/dqd_k = [0, e_k], and no second
+/// derivatives along qd (qd enters linearly and the features do not depend on it).
+fn input_jet2(features: Features, q: &Tensor, qd: &Tensor) -> Result<Jet2> {
+    let (b, n) = q.dims2()?;
+    let f = features.jet(q)?; // value (b, fw), jac (n, b, fw)
+    let fw = f.value.dim(1)?;
+    let (dtype, dev) = (q.dtype(), &Device::Cpu);
+    let value = Tensor::cat(&[&f.value, qd], 1)?;
+    let jq = Tensor::cat(&[&f.jac, &Tensor::zeros((n, b, n), dtype, dev)?], 2)?;
+    let eye = Tensor::eye(n, dtype, dev)?
+        .unsqueeze(1)?
+        .broadcast_as((n, b, n))?
+        .contiguous()?;
+    let jqd = Tensor::cat(&[&Tensor::zeros((n, b, fw), dtype, dev)?, &eye], 2)?;
+    Ok(Jet2 {
+        value,
+        jac: Tensor::cat(&[&jq, &jqd], 0)?,
+        hess: Tensor::zeros((n, 2 * n, b, fw + n), dtype, dev)?,
+        row0: n,
+    })
 }
 
 impl InverseDynamics for Delan {
@@ -355,20 +574,48 @@ impl InverseDynamics for Delan {
         self.forces(q, qd, qdd)?.total()
     }
 
-    /// The structural decomposition; equal to the public code's three-evaluation definition,
-    /// since c(q, 0) = 0 and H 0 = 0, at a third of the cost.
+    /// The structural decomposition; for a conservative prior equal to the public code's
+    /// three-evaluation definition, since c(q, 0) = 0 and H 0 = 0, at a third of the cost.
+    /// For a prior without a physical decomposition (black-box Lagrangian): the
+    /// three-evaluation definition.
     fn decompose(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Decomposition> {
+        if !self.prior.properties().structural_decomposition {
+            let zero = qd.zeros_like()?;
+            let gravity = self.inverse(q, &zero, &zero)?;
+            let coriolis = (self.inverse(q, qd, &zero)? - &gravity)?;
+            let inertial = (self.inverse(q, &zero, qdd)? - &gravity)?;
+            let f = self.forces(q, qd, qdd)?;
+            return Ok(Decomposition {
+                torque: f.total()?,
+                inertial,
+                coriolis,
+                gravity,
+                non_conservative: f.non_conservative,
+            });
+        }
         let f = self.forces(q, qd, qdd)?;
         Ok(Decomposition {
             torque: f.total()?,
             inertial: f.inertial,
             coriolis: f.coriolis,
             gravity: f.gravity,
+            non_conservative: f.non_conservative,
         })
     }
 
     fn params(&self) -> &Params {
         &self.params
+    }
+
+    fn unconstrained_mass_matrix(&self, q: &Tensor, qd: &Tensor) -> Result<Option<Tensor>> {
+        if self.prior.properties().mass_matrix_pd {
+            return Ok(None);
+        }
+        Ok(Some(self.mass_matrix_at(q, qd)?))
+    }
+
+    fn stages(&self) -> Vec<ParamStage> {
+        self.prior.stages()
     }
 }
 
@@ -467,40 +714,74 @@ pub enum Model {
 }
 
 impl Model {
-    /// A seeded model of the configured kind (public PyTorch initialisation).
+    /// A seeded model of the configured kind (public PyTorch initialisation), its prior
+    /// from the built-in registry.
     pub fn new(config: &ModelConfig, dtype: DType, seed: u64) -> Result<Self> {
-        Self::with_init(config, dtype, Initializer::new(seed))
+        Self::build(config, &Registry::builtin(), dtype, Initializer::new(seed))
     }
 
-    /// A model of the configured kind whose weights come from `init`.
+    /// A model of the configured kind whose weights come from `init`, its prior from the
+    /// built-in registry.
     pub fn with_init(config: &ModelConfig, dtype: DType, init: Initializer) -> Result<Self> {
-        Ok(match *config {
+        Self::build(config, &Registry::builtin(), dtype, init)
+    }
+
+    /// A model of the configured kind, its prior resolved through `registry`, its weights
+    /// from `init`.
+    pub fn build(
+        config: &ModelConfig,
+        registry: &Registry,
+        dtype: DType,
+        init: Initializer,
+    ) -> Result<Self> {
+        Ok(match config {
             ModelConfig::Delan {
                 network,
                 features,
                 prior,
-            } => Model::Delan(Delan::with_init(
-                network,
-                features,
-                prior.build()?,
-                dtype,
-                init,
+            } => Model::Delan(Delan::build(
+                *network, *features, prior, registry, dtype, init,
             )?),
-            ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(network, dtype, init)?),
+            ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(*network, dtype, init)?),
         })
     }
 
-    /// The configuration that rebuilds this model's structure; `None` for a DeLaN with a
-    /// prior that is not built in.
-    pub fn config(&self) -> Option<ModelConfig> {
-        Some(match self {
+    /// The configuration that rebuilds this model's structure.
+    pub fn config(&self) -> ModelConfig {
+        match self {
             Model::Delan(d) => ModelConfig::Delan {
                 network: d.network,
                 features: d.features,
-                prior: d.prior.config()?,
+                prior: d.prior_config(),
             },
             Model::Ffnn(f) => ModelConfig::Ffnn { network: f.network },
-        })
+        }
+    }
+
+    /// An independent copy with the current weights (a snapshot that later training of
+    /// `self` does not change). A DeLaN whose prior was not built through a registry cannot
+    /// be copied.
+    pub fn deep_copy(&self) -> Result<Model> {
+        let registry = match self {
+            Model::Delan(d) => d.registry.clone().ok_or_else(|| {
+                Error::Config(format!(
+                    "prior '{}' was not built through a registry, so the model cannot be copied; \
+                     build it with Model::build or Delan::build",
+                    d.prior.name()
+                ))
+            })?,
+            Model::Ffnn(_) => Registry::empty(),
+        };
+        let copy = Model::build(
+            &self.config(),
+            &registry,
+            self.params().dtype(),
+            Initializer::new(0),
+        )?;
+        copy.params()
+            .load(&self.params().snapshot()?)
+            .map_err(Error::Config)?;
+        Ok(copy)
     }
 
     /// The model as the common interface.
@@ -532,5 +813,11 @@ impl InverseDynamics for Model {
     }
     fn params(&self) -> &Params {
         self.as_dyn().params()
+    }
+    fn unconstrained_mass_matrix(&self, q: &Tensor, qd: &Tensor) -> Result<Option<Tensor>> {
+        self.as_dyn().unconstrained_mass_matrix(q, qd)
+    }
+    fn stages(&self) -> Vec<ParamStage> {
+        self.as_dyn().stages()
     }
 }

@@ -1,7 +1,8 @@
 //! Adam and its variants over named variables (candle-nn has AdamW only, with a non-zero
 //! default decay, and no AMSGrad).
 use crate::error::{config_err, Error, Result};
-use crate::params::Params;
+use crate::params::{ParamOptions, Params};
+use crate::prior::{ParamStage, Stage};
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 use serde::{Deserialize, Serialize};
@@ -39,6 +40,12 @@ struct Slot {
     m: Tensor,
     v: Tensor,
     v_max: Option<Tensor>,
+    options: ParamOptions,
+    /// Frozen until this stage (staged training).
+    from: Option<Stage>,
+    /// Updates applied to this parameter (its own bias-correction clock, so a parameter
+    /// that joins late starts with unbiased moments).
+    t: i32,
 }
 
 /// Adam state for every parameter, in name order.
@@ -49,13 +56,24 @@ pub struct Optimizer {
     beta1: f64,
     beta2: f64,
     eps: f64,
-    t: i32,
     slots: Vec<Slot>,
 }
 
 impl Optimizer {
     /// betas (0.9, 0.999), eps 1e-8, as torch and optax.
     pub fn new(params: &Params, kind: OptimizerKind, lr: f64, weight_decay: f64) -> Result<Self> {
+        Self::with_stages(params, kind, lr, weight_decay, &[])
+    }
+
+    /// An optimiser that leaves the parameters of each stage's prefix untouched until the
+    /// stage is reached ([`Optimizer::step_at`]).
+    pub fn with_stages(
+        params: &Params,
+        kind: OptimizerKind,
+        lr: f64,
+        weight_decay: f64,
+        stages: &[ParamStage],
+    ) -> Result<Self> {
         if !(lr.is_finite() && lr > 0.0) {
             return config_err(format!("learning rate must be positive, got {lr}"));
         }
@@ -72,9 +90,23 @@ impl Optimizer {
                     m: z.clone(),
                     v: z.clone(),
                     v_max: (kind == OptimizerKind::Amsgrad).then(|| z.clone()),
+                    options: params.options(name),
+                    from: stages
+                        .iter()
+                        .find(|s| name.starts_with(&s.prefix))
+                        .map(|s| s.from),
+                    t: 0,
                 })
             })
-            .collect::<Result<_>>()?;
+            .collect::<Result<Vec<Slot>>>()?;
+        for st in stages {
+            if !slots.iter().any(|s| s.name.starts_with(&st.prefix)) {
+                return config_err(format!(
+                    "training stage for '{}*' matches no parameter",
+                    st.prefix
+                ));
+            }
+        }
         Ok(Self {
             kind,
             lr,
@@ -82,19 +114,42 @@ impl Optimizer {
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-8,
-            t: 0,
             slots,
         })
     }
 
-    /// One update from `grads`; every parameter must have a gradient (candle leaves missing
-    /// ones silently absent, which would freeze a layer without a word).
+    /// One update of every parameter from `grads` (stages ignored).
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
-        self.t += 1;
-        let bc1 = 1.0 - self.beta1.powi(self.t);
-        let bc2 = 1.0 - self.beta2.powi(self.t);
-        let step_size = self.lr / bc1;
+        self.step_at(grads, usize::MAX, usize::MAX)
+    }
+
+    /// Whether the parameter `name` trains after `epochs` epochs and `steps` steps.
+    pub fn is_active(&self, name: &str, epochs: usize, steps: usize) -> bool {
+        self.slots
+            .iter()
+            .find(|s| s.name == name)
+            .is_some_and(|s| s.from.is_none_or(|f| f.reached(epochs, steps)))
+    }
+
+    /// One update from `grads` after `epochs` finished epochs and `steps` steps: the
+    /// parameters of a stage not yet reached are left as they are. Every updated parameter
+    /// must have a gradient (candle leaves missing ones silently absent, which would freeze
+    /// a layer without a word).
+    pub fn step_at(&mut self, grads: &GradStore, epochs: usize, steps: usize) -> Result<()> {
         for s in &mut self.slots {
+            if s.from.is_some_and(|f| !f.reached(epochs, steps)) {
+                continue;
+            }
+            s.t += 1;
+            let bc1 = 1.0 - self.beta1.powi(s.t);
+            let bc2 = 1.0 - self.beta2.powi(s.t);
+            let lr = self.lr * s.options.lr_scale;
+            let step_size = lr / bc1;
+            let decay = if s.options.decay {
+                self.weight_decay
+            } else {
+                0.0
+            };
             // Detached: the update must not become part of any autograd graph, or the
             // moments would chain every step's graph to the next (unbounded memory).
             let theta = s.var.as_tensor().detach();
@@ -103,8 +158,8 @@ impl Optimizer {
                 .ok_or_else(|| Error::MissingGradient(s.name.clone()))?
                 .detach();
             let coupled = matches!(self.kind, OptimizerKind::Adam | OptimizerKind::Amsgrad);
-            if coupled && self.weight_decay != 0.0 {
-                g = (g + theta.affine(self.weight_decay, 0.0)?)?;
+            if coupled && decay != 0.0 {
+                g = (g + theta.affine(decay, 0.0)?)?;
             }
             s.m = ((&s.m * self.beta1)? + (&g * (1.0 - self.beta1))?)?;
             s.v = ((&s.v * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
@@ -117,8 +172,8 @@ impl Optimizer {
             };
             let denom = ((v_hat / bc2)?.sqrt()? + self.eps)?;
             let mut next = theta.clone();
-            if self.kind == OptimizerKind::Adamw && self.weight_decay != 0.0 {
-                next = (next * (1.0 - self.lr * self.weight_decay))?;
+            if self.kind == OptimizerKind::Adamw && decay != 0.0 {
+                next = (next * (1.0 - lr * decay))?;
             }
             next = (next - ((&s.m / denom)? * step_size)?)?;
             s.var.set(&next)?;

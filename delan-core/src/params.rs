@@ -11,8 +11,27 @@ use std::collections::BTreeMap;
 #[derive(Clone, Debug)]
 pub struct Params {
     vars: BTreeMap<String, Var>,
+    options: BTreeMap<String, ParamOptions>,
     dtype: DType,
     device: Device,
+}
+
+/// How the optimiser treats one parameter.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ParamOptions {
+    /// Apply weight decay (off for physical coefficients such as friction).
+    pub decay: bool,
+    /// Multiplier of the learning rate.
+    pub lr_scale: f64,
+}
+
+impl Default for ParamOptions {
+    fn default() -> Self {
+        Self {
+            decay: true,
+            lr_scale: 1.0,
+        }
+    }
 }
 
 /// How initial weights are drawn.
@@ -61,8 +80,13 @@ impl Initializer {
     }
 
     /// Weights of shape (fan_out, fan_in). Xavier: w ~ N(0, gain^2 2 / (fan_in + fan_out));
-    /// LeCun: w ~ N(0, 1 / fan_in) truncated at two standard deviations.
+    /// LeCun: w ~ N(0, 1 / fan_in) truncated at two standard deviations; gain 0: all zero
+    /// (under either scheme, drawing nothing).
     pub fn weights(&mut self, fan_out: usize, fan_in: usize, gain: f64) -> Vec<f64> {
+        if gain == 0.0 {
+            // A zero layer under every scheme: a residual that starts as exactly nothing.
+            return vec![0.0; fan_out * fan_in];
+        }
         let std = match self.scheme {
             InitScheme::Xavier => gain * (2.0 / (fan_in + fan_out) as f64).sqrt(),
             InitScheme::Lecun => 1.0 / (fan_in as f64).sqrt(),
@@ -97,6 +121,7 @@ impl Params {
         }
         Ok(Self {
             vars: BTreeMap::new(),
+            options: BTreeMap::new(),
             dtype,
             device: Device::Cpu,
         })
@@ -104,14 +129,37 @@ impl Params {
 
     /// Adds a variable from f64 values; returns the tensor that shares its storage.
     pub fn add(&mut self, name: &str, values: Vec<f64>, shape: &[usize]) -> Result<Tensor> {
+        self.add_with(name, values, shape, ParamOptions::default())
+    }
+
+    /// [`Params::add`] with optimiser options.
+    pub fn add_with(
+        &mut self,
+        name: &str,
+        values: Vec<f64>,
+        shape: &[usize],
+        options: ParamOptions,
+    ) -> Result<Tensor> {
         if self.vars.contains_key(name) {
             return Err(Error::Config(format!("duplicate parameter name '{name}'")));
+        }
+        if !(options.lr_scale.is_finite() && options.lr_scale > 0.0) {
+            return Err(Error::Config(format!(
+                "parameter '{name}': learning-rate scale must be positive, got {}",
+                options.lr_scale
+            )));
         }
         let t = Tensor::from_vec(values, shape, &self.device)?.to_dtype(self.dtype)?;
         let var = Var::from_tensor(&t)?;
         let tensor = var.as_tensor().clone();
         self.vars.insert(name.to_string(), var);
+        self.options.insert(name.to_string(), options);
         Ok(tensor)
+    }
+
+    /// The optimiser options of parameter `name` (defaults for an unknown name).
+    pub fn options(&self, name: &str) -> ParamOptions {
+        self.options.get(name).copied().unwrap_or_default()
     }
 
     /// The variables in name order.

@@ -3,13 +3,19 @@
 //!
 //! Every layer evaluates its value and its Jacobian rows together as one small product
 //! `Y = X W^T` with X = [h; dh/dq_1; ...; dh/dq_n] ((n + 1) rows), then
-//! `h' = g(Y_0 + b)` and `dh'/dq_k = g'(Y_0 + b) * Y_k` (thesis eq. 3.11). The prior's terms
-//! use only the lower-triangular entries of L and dL/dq_k:
+//! `h' = g(Y_0 + b)` and `dh'/dq_k = g'(Y_0 + b) * Y_k` (thesis eq. 3.11). A prior's
+//! second-order network carries its Hessian rows the same way (rows
+//! d2h/dqd_r dx_k = g''(a) da_r da_k + g'(a) d2a_rk). The prior turns the head and network
+//! outputs into torques through its compiled path ([`crate::prior::ScalarPrior`]); the
+//! mass-matrix priors use only the lower-triangular entries of L and dL/dq_k:
 //!
 //! ```text
 //! u = L^T qd,  dL/dt = sum_k qd_k dL/dq_k,  c = L (dL/dt^T qd) + dL/dt u - [qd^T dL/dq_k u]_k
-//! H qdd = L (L^T qdd) + eps qdd,  qdd = H^-1 (tau - c - g) by two triangular solves
+//! H qdd = L (L^T qdd) + eps qdd,  qdd = H^-1 (tau - c - g - tau_nc) by two triangular solves
 //! ```
+//!
+//! A prior without a compiled path is evaluated through its candle code at batch 1 instead:
+//! exact, but allocating, so such a predictor reports [`Predictor::is_realtime`] false.
 // Index loops over several equally long arrays read more plainly than zipped iterators here.
 #![allow(clippy::needless_range_loop)]
 
@@ -19,9 +25,11 @@ use crate::error::{Error, Result};
 use crate::features::Features;
 use crate::layer::LagrangianLayer;
 use crate::linalg;
-use crate::model::{Model, ModelConfig};
-use crate::prior::{lower_indices, MassMatrixConfig, PriorConfig};
-use candle_core::DType;
+use crate::model::{InverseDynamics, Model};
+use crate::prior::{
+    HeadView, NetView, NetworkInput, Properties, Registry, ScalarForces, ScalarInput, ScalarPrior,
+};
+use candle_core::{DType, Tensor};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -47,11 +55,16 @@ pub trait Real:
     fn is_finite(self) -> bool;
     /// self * a + b; a single instruction only where FMA is enabled (the AVX2 kernel).
     fn mul_add(self, a: Self, b: Self) -> Self;
+    /// The slice as f64, where `Self` is f64 (no copy on the f64 path).
+    fn as_f64(s: &[Self]) -> Option<&[f64]>;
+    /// The mutable slice as f64, where `Self` is f64.
+    fn as_f64_mut(s: &mut [Self]) -> Option<&mut [f64]>;
 }
 
-/// `Real` for a primitive float; the conversions are `as` casts.
+/// `Real` for a primitive float; the conversions are `as` casts. `$f64` is the slice `$s`
+/// as f64 (the identity for f64, `None` otherwise).
 macro_rules! impl_real {
-    ($t:ty) => {
+    ($t:ty, $s:ident => $f64:expr) => {
         impl Real for $t {
             const ZERO: Self = 0.0;
             #[inline(always)]
@@ -74,12 +87,20 @@ macro_rules! impl_real {
             fn mul_add(self, a: Self, b: Self) -> Self {
                 <$t>::mul_add(self, a, b)
             }
+            #[inline(always)]
+            fn as_f64($s: &[Self]) -> Option<&[f64]> {
+                $f64
+            }
+            #[inline(always)]
+            fn as_f64_mut($s: &mut [Self]) -> Option<&mut [f64]> {
+                $f64
+            }
         }
     };
 }
 
-impl_real!(f64);
-impl_real!(f32);
+impl_real!(f64, s => Some(s));
+impl_real!(f32, _s => None);
 
 /// Output columns are padded to a multiple of this, so the kernel has no column tail.
 const LANES: usize = 8;
@@ -367,35 +388,49 @@ fn affine_rows<T: Real, const FMA: bool>(
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Gravity {
-    /// g is the value of head 2 (thesis prior).
-    Head,
-    /// g = dV/dq from the Jacobian of the scalar head 2 (energy prior).
-    Potential,
+/// Most heads and networks a compiled prior can have (the views live on the stack).
+const MAX_HEADS: usize = 8;
+const MAX_NETWORKS: usize = 4;
+
+/// One of the prior's networks, compiled.
+#[derive(Clone, Debug)]
+struct NetC<T> {
+    input: NetworkInput,
+    features: Features,
+    layers: Vec<Layer<T>>,
+    /// Carries the Jacobian over x = (q, qd) and the Hessian rows of the qd directions.
+    second_order: bool,
+    /// Rows of its buffers: 1 (plain) or 1 + 2n + 2n^2 (second order).
+    rows: usize,
+    /// Largest padded layer width.
+    width: usize,
+}
+
+/// A DeLaN compiled: trunk, heads, the prior's networks and its compiled terms.
+#[derive(Clone, Debug)]
+struct DelanNet<T> {
+    features: Features,
+    trunk: Vec<Layer<T>>,
+    /// The heads' own trunk, where configured.
+    trunk2: Option<Vec<Layer<T>>>,
+    /// Per head: reads trunk2.
+    own_trunk: Vec<bool>,
+    heads: Vec<Layer<T>>,
+    /// The heads on the shared trunk, fused into one product.
+    fused: Option<FusedHeads<T>>,
+    networks: Vec<NetC<T>>,
+    prior: Box<dyn ScalarPrior>,
+    props: Properties,
 }
 
 #[derive(Clone, Debug)]
 enum Net<T> {
-    Delan {
-        features: Features,
-        trunk: Vec<Layer<T>>,
-        /// The gravity head's own trunk, where configured.
-        trunk2: Option<Vec<Layer<T>>>,
-        /// Per head: reads trunk2.
-        own_trunk: [bool; 3],
-        /// l_d, l_o, then g or V.
-        heads: Box<[Layer<T>; 3]>,
-        /// The heads on the shared trunk, fused into one product.
-        fused: Option<FusedHeads<T>>,
-        gravity: Gravity,
-        mass: MassMatrixConfig,
-        /// (row, column) of each entry of l = [l_d, l_o].
-        entries: Arc<[(usize, usize)]>,
-    },
+    Delan(Box<DelanNet<T>>),
     Ffnn {
         layers: Vec<Layer<T>>,
     },
+    /// A prior without a compiled path: its candle code at batch 1 (allocating).
+    Fallback(Arc<Model>),
 }
 
 /// Preallocated workspace.
@@ -409,49 +444,65 @@ struct Scratch<T> {
     /// The second trunk's ping-pong buffers (empty without one).
     a2: Vec<T>,
     b2: Vec<T>,
-    /// Head outputs: value row then n Jacobian rows each.
-    ld: Vec<T>,
-    lo: Vec<T>,
-    gv: Vec<T>,
-    /// L entries (l vector), dL/dt entries, z_e = qd_r u_c, vectors of n.
-    l: Vec<T>,
-    dldt: Vec<T>,
-    z: Vec<T>,
-    u: Vec<T>,
-    v: Vec<T>,
-    w: Vec<T>,
+    /// Head outputs: value row then n Jacobian rows each, row stride padded(size).
+    heads: Vec<Vec<T>>,
+    /// The head outputs in f64 (only for T = f32).
+    heads64: Vec<Vec<f64>>,
+    /// Network ping-pong buffers (rows x width) and outputs in f64.
+    na: Vec<T>,
+    nb: Vec<T>,
+    /// First-layer pre-activations of the Jacobian rows of a second-order network.
+    nja: Vec<f64>,
+    nets64: Vec<Vec<f64>>,
+    /// The state in f64.
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    qdd: Vec<f64>,
+    zero: Vec<f64>,
+    /// The prior's outputs.
+    forces: ScalarForces,
     /// n x n matrices in f64 for the factorisation.
     h: Vec<f64>,
     chol: Vec<f64>,
     rhs: Vec<f64>,
-    zero: Vec<T>,
     /// Feature evaluation in f64: q, features, their Jacobian.
     fq: Vec<f64>,
     fx: Vec<f64>,
     fj: Vec<f64>,
-    /// Coriolis and gravity of one sample.
-    c: Vec<T>,
-    g: Vec<T>,
-    /// Activation workspace: pre-activations in, values out; derivatives.
+    /// Activation workspace: pre-activations in, values out; first and second derivatives.
     va: Vec<f64>,
     vd: Vec<f64>,
+    vdd: Vec<f64>,
+    /// Zeros, and the outputs of the three-evaluation decomposition.
+    zero_t: Vec<T>,
+    t1: Vec<T>,
+    t2: Vec<T>,
+    t3: Vec<T>,
 }
 
-/// Torque components of one sample, written by [`Predictor::decompose`].
+/// Torque components of one sample, written by [`Predictor::decompose`]; make one of the
+/// right sizes with [`Predictor::components`].
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Components<T> {
     pub inertial: Vec<T>,
     pub coriolis: Vec<T>,
     pub gravity: Vec<T>,
+    /// tau_nc, the sum of the non-conservative parts (empty for a conservative model).
+    pub non_conservative: Vec<T>,
+    /// The parts of tau_nc in [`Predictor::non_conservative_parts`] order.
+    pub parts: Vec<Vec<T>>,
 }
 
 /// A trained model as flat weights plus a workspace: `Send`, cheap to clone (weights are
-/// shared, the workspace is copied), allocation-free after construction.
+/// shared, the workspace is copied), allocation-free after construction when
+/// [`Predictor::is_realtime`].
 #[derive(Clone, Debug)]
 pub struct Predictor<T: Real = f64> {
     n: usize,
     net: Net<T>,
     kernel: Kernel,
+    /// Names of the non-conservative parts.
+    parts: Vec<&'static str>,
     s: Scratch<T>,
 }
 
@@ -476,138 +527,204 @@ fn check<T: Real>(name: &'static str, v: &[T], n: usize) -> Result<()> {
     Ok(())
 }
 
+fn layers<T: Real>(ls: &[LagrangianLayer]) -> Result<Vec<Layer<T>>> {
+    ls.iter().map(Layer::from_candle).collect()
+}
+
+/// Copies `src` (T) into `dst` (f64).
+#[inline(always)]
+fn widen<T: Real>(src: &[T], dst: &mut [f64]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = s.to_f64();
+    }
+}
+
 impl<T: Real> Predictor<T> {
-    /// Compiles a candle model (DeLaN with a built-in prior, or the FF-NN).
+    /// Compiles a candle model: DeLaN with any prior (its compiled path, or the fallback
+    /// through candle for a prior without one) or the FF-NN.
     pub fn new(model: &Model) -> Result<Self> {
-        let config = model.config().ok_or_else(|| {
-            Error::Config("the predictor supports the built-in priors only".into())
-        })?;
-        let n = config.network().n_dof;
-        let (net, max_width) = match (model, config) {
-            (
-                Model::Delan(d),
-                ModelConfig::Delan {
-                    features, prior, ..
-                },
-            ) => {
-                let trunk: Vec<Layer<T>> = d
-                    .trunk()
-                    .iter()
-                    .map(Layer::from_candle)
-                    .collect::<Result<_>>()?;
-                let trunk2: Option<Vec<Layer<T>>> = d
-                    .own_trunk()
-                    .map(|t| t.iter().map(Layer::from_candle).collect::<Result<_>>())
-                    .transpose()?;
-                let hl = d.head_layers();
-                let own = d.head_reads_own_trunk();
-                if hl.len() != 3 || own.len() != 3 {
-                    return Err(Error::Config("expected three prior heads".into()));
+        let n = model.n_dof();
+        let (net, max_width, parts) = match model {
+            Model::Delan(d) => {
+                let prior = d.prior();
+                let parts = prior.non_conservative();
+                match prior.compile(n)? {
+                    None => {
+                        let copy = Arc::new(model.deep_copy()?);
+                        (Net::Fallback(copy), 0, parts)
+                    }
+                    Some(compiled) => {
+                        let trunk: Vec<Layer<T>> = layers(d.trunk())?;
+                        let trunk2 = d.own_trunk().map(layers).transpose()?;
+                        let heads: Vec<Layer<T>> = layers(d.head_layers())?;
+                        let own_trunk = d.head_reads_own_trunk().to_vec();
+                        let networks = d
+                            .networks()
+                            .iter()
+                            .map(|(spec, mlp)| {
+                                let ls: Vec<Layer<T>> = layers(mlp.layers())?;
+                                let rows = if spec.second_order {
+                                    1 + 2 * n + 2 * n * n
+                                } else {
+                                    1
+                                };
+                                let features = spec.features.unwrap_or_default();
+                                let inputs = crate::model::network_input_width(spec, n);
+                                let width = ls
+                                    .iter()
+                                    .map(|l| l.stride)
+                                    .chain([padded(inputs)])
+                                    .max()
+                                    .unwrap_or(0);
+                                Ok(NetC {
+                                    input: spec.input,
+                                    features,
+                                    layers: ls,
+                                    second_order: spec.second_order,
+                                    rows,
+                                    width,
+                                })
+                            })
+                            .collect::<Result<Vec<_>>>()?;
+                        if heads.len() > MAX_HEADS || networks.len() > MAX_NETWORKS {
+                            return Err(Error::Config(format!(
+                                "prior '{}': the predictor compiles at most {MAX_HEADS} heads and {MAX_NETWORKS} networks",
+                                prior.name()
+                            )));
+                        }
+                        let shared: Vec<usize> =
+                            (0..heads.len()).filter(|&h| !own_trunk[h]).collect();
+                        let width = trunk
+                            .iter()
+                            .map(|l| l.outputs)
+                            .chain([d.features().width(n)])
+                            .max()
+                            .unwrap_or(0);
+                        (
+                            Net::Delan(Box::new(DelanNet {
+                                features: d.features(),
+                                fused: FusedHeads::new(&heads, &shared),
+                                trunk,
+                                trunk2,
+                                own_trunk,
+                                heads,
+                                networks,
+                                prior: compiled,
+                                props: prior.properties(),
+                            })),
+                            width,
+                            parts,
+                        )
+                    }
                 }
-                let own_trunk = [own[0], own[1], own[2]];
-                let shared_heads: Vec<usize> = (0..3).filter(|&h| !own_trunk[h]).collect();
-                if hl.len() != 3 {
-                    return Err(Error::Config("expected three prior heads".into()));
-                }
-                let heads = Box::new([
-                    Layer::from_candle(&hl[0])?,
-                    Layer::from_candle(&hl[1])?,
-                    Layer::from_candle(&hl[2])?,
-                ]);
-                let (gravity, mass) = match prior {
-                    PriorConfig::Thesis(m) => (Gravity::Head, m),
-                    PriorConfig::Energy(m) => (Gravity::Potential, m),
-                };
-                let entries: Arc<[(usize, usize)]> =
-                    (0..n).map(|i| (i, i)).chain(lower_indices(n)).collect();
-                let width = trunk
-                    .iter()
-                    .map(|l| l.outputs)
-                    .chain([features.width(n)])
-                    .max()
-                    .unwrap_or(0);
-                (
-                    Net::Delan {
-                        features,
-                        trunk,
-                        trunk2,
-                        own_trunk,
-                        fused: FusedHeads::new(&heads[..], &shared_heads),
-                        heads,
-                        gravity,
-                        mass,
-                        entries,
-                    },
-                    width,
-                )
             }
-            (Model::Ffnn(f), ModelConfig::Ffnn { .. }) => {
-                let layers: Vec<Layer<T>> = f
-                    .layers()
-                    .iter()
-                    .map(Layer::from_candle)
-                    .collect::<Result<_>>()?;
+            Model::Ffnn(f) => {
+                let layers: Vec<Layer<T>> = layers(f.layers())?;
                 let width = layers
                     .iter()
                     .map(|l| l.outputs)
                     .chain([3 * n])
                     .max()
                     .unwrap_or(0);
-                (Net::Ffnn { layers }, width)
+                (Net::Ffnn { layers }, width, Vec::new())
             }
-            _ => return Err(Error::Config("model and configuration disagree".into())),
         };
-        let m = n * (n + 1) / 2;
         let rows = n + 1;
-        let second = usize::from(matches!(
-            &net,
-            Net::Delan {
-                trunk2: Some(_),
-                ..
-            }
-        ));
-        let fused_stride = match &net {
-            Net::Delan { fused: Some(f), .. } => f.stride,
-            _ => 0,
-        };
-        let s = Scratch {
+        let mut s = Scratch {
             a: vec![T::ZERO; rows * padded(max_width)],
             b: vec![T::ZERO; rows * padded(max_width)],
-            hf: vec![T::ZERO; rows * fused_stride],
-            a2: vec![T::ZERO; rows * padded(max_width) * second],
-            b2: vec![T::ZERO; rows * padded(max_width) * second],
-            ld: vec![T::ZERO; rows * padded(n)],
-            lo: vec![T::ZERO; rows * padded(m)],
-            gv: vec![T::ZERO; rows * padded(n)],
-            l: vec![T::ZERO; m],
-            dldt: vec![T::ZERO; m],
-            z: vec![T::ZERO; m],
-            u: vec![T::ZERO; n],
-            v: vec![T::ZERO; n],
-            w: vec![T::ZERO; n],
+            hf: Vec::new(),
+            a2: Vec::new(),
+            b2: Vec::new(),
+            heads: Vec::new(),
+            heads64: Vec::new(),
+            na: Vec::new(),
+            nb: Vec::new(),
+            nja: Vec::new(),
+            nets64: Vec::new(),
+            q: vec![0.0; n],
+            qd: vec![0.0; n],
+            qdd: vec![0.0; n],
+            zero: vec![0.0; n],
+            forces: ScalarForces::new(n, parts.len()),
             h: vec![0.0; n * n],
             chol: vec![0.0; n * n],
             rhs: vec![0.0; n],
-            zero: vec![T::ZERO; n],
             fq: vec![0.0; n],
             fx: vec![0.0; 2 * n],
             fj: vec![0.0; 2 * n * n],
-            c: vec![T::ZERO; n],
-            g: vec![T::ZERO; n],
-            va: vec![0.0; max_width.max(m).max(n)],
-            vd: vec![0.0; max_width.max(m).max(n)],
+            va: Vec::new(),
+            vd: Vec::new(),
+            vdd: Vec::new(),
+            zero_t: vec![T::ZERO; n],
+            t1: vec![T::ZERO; n],
+            t2: vec![T::ZERO; n],
+            t3: vec![T::ZERO; n],
         };
-        Ok(Self {
+        let mut act_width = max_width.max(n);
+        if let Net::Delan(d) = &net {
+            if let Some(f) = &d.fused {
+                s.hf = vec![T::ZERO; rows * f.stride];
+            }
+            if d.trunk2.is_some() {
+                s.a2 = vec![T::ZERO; rows * padded(max_width)];
+                s.b2 = vec![T::ZERO; rows * padded(max_width)];
+            }
+            let is_f64 = T::as_f64(&s.a).is_some();
+            for h in &d.heads {
+                s.heads.push(vec![T::ZERO; rows * h.stride]);
+                if !is_f64 {
+                    s.heads64.push(vec![0.0; rows * h.stride]);
+                }
+                act_width = act_width.max(h.outputs);
+            }
+            let net_buf = d
+                .networks
+                .iter()
+                .map(|c| c.rows * c.width)
+                .max()
+                .unwrap_or(0);
+            s.na = vec![T::ZERO; net_buf];
+            s.nb = vec![T::ZERO; net_buf];
+            for c in &d.networks {
+                let out = c.layers.last().map_or(0, |l| l.stride);
+                s.nets64.push(vec![0.0; c.rows * out]);
+                for l in &c.layers {
+                    act_width = act_width.max(l.outputs);
+                }
+                if c.second_order {
+                    s.nja.resize(s.nja.len().max(2 * n * c.width), 0.0);
+                }
+            }
+        }
+        s.va = vec![0.0; act_width];
+        s.vd = vec![0.0; act_width];
+        s.vdd = vec![0.0; act_width];
+        let mut p = Self {
             n,
             net,
             kernel: Kernel::detect(),
+            parts,
             s,
-        })
+        };
+        // One evaluation at construction, so no buffer is first touched inside a control
+        // loop (and a compiled path that fails at once fails here).
+        if p.is_realtime() {
+            let z = vec![T::ZERO; n];
+            let mut tau = vec![T::ZERO; n];
+            p.inverse(&z, &z, &z, &mut tau)?;
+        }
+        Ok(p)
     }
 
-    /// Loads a checkpoint directory and compiles it.
+    /// Loads a checkpoint directory (built-in priors) and compiles it.
     pub fn from_checkpoint(dir: impl AsRef<Path>) -> Result<Self> {
         Self::new(&checkpoint::load(dir)?.model)
+    }
+
+    /// Loads a checkpoint directory, its prior resolved through `registry`, and compiles it.
+    pub fn from_checkpoint_with(dir: impl AsRef<Path>, registry: &Registry) -> Result<Self> {
+        Self::new(&checkpoint::load_with(dir, registry)?.model)
     }
 
     /// Degrees of freedom.
@@ -617,44 +734,57 @@ impl<T: Real> Predictor<T> {
 
     /// True for DeLaN (forward dynamics, mass matrix and energy available).
     pub fn is_lagrangian(&self) -> bool {
-        matches!(self.net, Net::Delan { .. })
+        !matches!(self.net, Net::Ffnn { .. })
     }
 
-    /// Runs features and trunk and heads for q; leaves head outputs in the scratch.
-    #[inline]
-    fn delan_heads(&mut self, q: &[T]) {
-        let Net::Delan {
-            features,
-            trunk,
-            trunk2,
-            own_trunk,
-            heads,
-            fused,
-            ..
-        } = &self.net
-        else {
-            unreachable!("delan only")
-        };
+    /// False when the prior has no compiled path and answers through candle (exact but
+    /// allocating): such a predictor must not run inside a real-time loop.
+    pub fn is_realtime(&self) -> bool {
+        !matches!(self.net, Net::Fallback(_))
+    }
+
+    /// Names of the non-conservative parts of [`Components::parts`] (empty for a
+    /// conservative model).
+    pub fn non_conservative_parts(&self) -> &[&'static str] {
+        &self.parts
+    }
+
+    /// Components buffers of the right sizes for [`Predictor::decompose`].
+    pub fn components(&self) -> Components<T> {
         let n = self.n;
-        let rows = n + 1;
-        let s = &mut self.s;
-        // Row 0: features; rows 1..: their Jacobian rows, one per q direction.
-        let fw = features.width(n);
-        for k in 0..n {
-            s.fq[k] = q[k].to_f64();
+        let k = self.parts.len();
+        Components {
+            inertial: vec![T::ZERO; n],
+            coriolis: vec![T::ZERO; n],
+            gravity: vec![T::ZERO; n],
+            non_conservative: vec![T::ZERO; if k > 0 { n } else { 0 }],
+            parts: vec![vec![T::ZERO; n]; k],
         }
-        features.eval_scalar(&s.fq, &mut s.fx[..fw], &mut s.fj[..n * fw]);
+    }
+
+    /// Runs features, trunk and heads for q; leaves head outputs in the scratch.
+    #[inline]
+    fn run_heads(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, q: &[f64]) {
+        if d.heads.is_empty() {
+            return;
+        }
+        let n = q.len();
+        let rows = n + 1;
+        // Row 0: features; rows 1..: their Jacobian rows, one per q direction.
+        let fw = d.features.width(n);
+        s.fq.copy_from_slice(q);
+        d.features
+            .eval_scalar(&s.fq, &mut s.fx[..fw], &mut s.fj[..n * fw]);
         for j in 0..fw {
             s.a[j] = T::from_f64(s.fx[j]);
         }
         for k in 0..n * fw {
             s.a[fw + k] = T::from_f64(s.fj[k]);
         }
-        if trunk2.is_some() {
+        if d.trunk2.is_some() {
             s.a2[..rows * fw].copy_from_slice(&s.a[..rows * fw]);
         }
         let (va, vd) = (&mut s.va, &mut s.vd);
-        let kernel = self.kernel;
         // Runs a trunk over ping-pong buffers; returns which buffer holds the output.
         let run = |layers: &[Layer<T>],
                    a: &mut Vec<T>,
@@ -673,140 +803,160 @@ impl<T: Real> Predictor<T> {
             }
             (in_a, x_stride)
         };
-        let (in_a, stride) = run(trunk, &mut s.a, &mut s.b, va, vd);
+        let (in_a, stride) = run(&d.trunk, &mut s.a, &mut s.b, va, vd);
         let shared: &[T] = if in_a { &s.a } else { &s.b };
-        let own: (&[T], usize) = match trunk2 {
+        let own: (&[T], usize) = match &d.trunk2 {
             Some(t2) => {
                 let (in_a2, st2) = run(t2, &mut s.a2, &mut s.b2, va, vd);
                 (if in_a2 { &s.a2 } else { &s.b2 }, st2)
             }
             None => (shared, stride),
         };
-        if let Some(f) = fused {
+        if let Some(f) = &d.fused {
             kernel.affine_rows(shared, stride, rows, f.inputs, &f.wt, f.stride, &mut s.hf);
         }
-        let input = |h: usize| if own_trunk[h] { own } else { (shared, stride) };
-        for (h, out) in [&mut s.ld, &mut s.lo, &mut s.gv].into_iter().enumerate() {
-            match fused
+        for (h, out) in s.heads.iter_mut().enumerate() {
+            match d
+                .fused
                 .as_ref()
                 .and_then(|f| f.parts.iter().find(|p| p.0 == h).map(|p| (f, p.1)))
             {
                 Some((f, col)) => {
-                    heads[h].finish(Some((&s.hf, f.stride, col)), rows, out, kernel, va, vd)
+                    d.heads[h].finish(Some((&s.hf, f.stride, col)), rows, out, kernel, va, vd)
                 }
                 None => {
-                    let (x, st) = input(h);
-                    heads[h].apply(x, st, rows, out, kernel, va, vd);
+                    let (x, st) = if d.own_trunk[h] {
+                        own
+                    } else {
+                        (shared, stride)
+                    };
+                    d.heads[h].apply(x, st, rows, out, kernel, va, vd);
                 }
             }
         }
-    }
-
-    /// Assembles l (the entries of L, diagonal then strictly lower) into the scratch.
-    #[inline]
-    fn assemble_l(&mut self) {
-        let Net::Delan { mass, .. } = &self.net else {
-            unreachable!("delan only")
-        };
-        let n = self.n;
-        let off = T::from_f64(mass.diag_offset);
-        for i in 0..n {
-            self.s.l[i] = self.s.ld[i] + off;
+        for (src, dst) in s.heads.iter().zip(s.heads64.iter_mut()) {
+            widen(src, dst);
         }
-        let m = n * (n - 1) / 2;
-        self.s.l[n..n + m].copy_from_slice(&self.s.lo[..m]);
     }
 
-    /// d l_e / d q_k.
+    /// Runs the prior's networks at (q, qd, qdd); leaves their outputs in `nets64`.
+    fn run_networks(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, qdd_zero: bool) {
+        let n = s.q.len();
+        for (c, out64) in d.networks.iter().zip(s.nets64.iter_mut()) {
+            let fw = c.features.width(n);
+            c.features
+                .eval_scalar(&s.q, &mut s.fx[..fw], &mut s.fj[..n * fw]);
+            let qdd: &[f64] = if qdd_zero { &s.zero } else { &s.qdd };
+            let na = &mut s.na;
+            // Row 0: [features(q), qd(, qdd)].
+            let w = c.width;
+            for j in 0..fw {
+                na[j] = T::from_f64(s.fx[j]);
+            }
+            for k in 0..n {
+                na[fw + k] = T::from_f64(s.qd[k]);
+            }
+            let mut inputs = fw + n;
+            if c.input == NetworkInput::QQdQdd {
+                for k in 0..n {
+                    na[fw + n + k] = T::from_f64(qdd[k]);
+                }
+                inputs += n;
+            }
+            let out_stride = c.layers.last().map_or(0, |l| l.stride);
+            if !c.second_order {
+                let (mut src, mut dst) = (&mut s.na, &mut s.nb);
+                let mut x_stride = inputs;
+                for layer in &c.layers {
+                    layer.apply(src, x_stride, 1, dst, kernel, &mut s.va, &mut s.vd);
+                    x_stride = layer.stride;
+                    std::mem::swap(&mut src, &mut dst);
+                }
+                widen(&src[..out_stride], &mut out64[..out_stride]);
+                continue;
+            }
+            // Jacobian rows 1..=2n over x = (q, qd): [df/dq_k, 0] and [0, e_k]; the
+            // Hessian rows (qd_r, x_k) start at zero (qd enters linearly).
+            let m = 2 * n;
+            for k in 0..m {
+                let row = &mut na[(1 + k) * w..(1 + k) * w + inputs];
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = if k < n {
+                        if j < fw {
+                            T::from_f64(s.fj[k * fw + j])
+                        } else {
+                            T::ZERO
+                        }
+                    } else if j == fw + (k - n) {
+                        T::from_f64(1.0)
+                    } else {
+                        T::ZERO
+                    };
+                }
+            }
+            let (mut src, mut dst) = (&mut s.na, &mut s.nb);
+            let mut x_stride = w;
+            let mut first = true;
+            for layer in &c.layers {
+                // The first layer's input Hessian is zero: only rows 0..=m need the product.
+                let rows = if first { 1 + m } else { c.rows };
+                layer.apply2(
+                    src,
+                    x_stride,
+                    rows,
+                    first,
+                    n,
+                    dst,
+                    kernel,
+                    (&mut s.va, &mut s.vd, &mut s.vdd),
+                    &mut s.nja,
+                );
+                x_stride = layer.stride;
+                first = false;
+                std::mem::swap(&mut src, &mut dst);
+            }
+            // Output rows: value, 2n Jacobian rows, 2n^2 Hessian rows, each out_stride wide.
+            widen(
+                &src[..c.rows * out_stride],
+                &mut out64[..c.rows * out_stride],
+            );
+        }
+    }
+
+    /// Widens the state into the f64 scratch.
     #[inline(always)]
-    fn dl(&self, k: usize, e: usize) -> T {
-        let n = self.n;
-        if e < n {
-            self.s.ld[(k + 1) * padded(n) + e]
-        } else {
-            let m = n * (n - 1) / 2;
-            self.s.lo[(k + 1) * padded(m) + e - n]
+    fn load_state(s: &mut Scratch<T>, q: &[T], qd: Option<&[T]>, qdd: Option<&[T]>) {
+        widen(q, &mut s.q);
+        match qd {
+            Some(v) => widen(v, &mut s.qd),
+            None => s.qd.iter_mut().for_each(|x| *x = 0.0),
+        }
+        match qdd {
+            Some(v) => widen(v, &mut s.qdd),
+            None => s.qdd.iter_mut().for_each(|x| *x = 0.0),
         }
     }
 
-    /// Writes inertial (if qdd given), Coriolis and gravity torques. Needs delan_heads and
-    /// assemble_l first.
+    /// Heads and networks at the loaded state, then the prior's forces (with the inertial
+    /// term when `with_qdd`).
     #[inline]
-    fn delan_terms(
-        &mut self,
-        qd: &[T],
-        qdd: Option<&[T]>,
-        inertial: &mut [T],
-        coriolis: &mut [T],
-        gravity: &mut [T],
-    ) {
-        let Net::Delan {
-            gravity: gkind,
-            mass,
-            entries,
-            ..
-        } = &self.net
-        else {
+    fn delan_forces(&mut self, with_qdd: bool) {
+        let Net::Delan(d) = &mut self.net else {
             unreachable!("delan only")
         };
-        let n = self.n;
-        let me = n * (n + 1) / 2;
-        // u = L^T qd.
-        for c in 0..n {
-            self.s.u[c] = T::ZERO;
-        }
-        for (e, &(r, c)) in entries.iter().enumerate() {
-            self.s.u[c] += self.s.l[e] * qd[r];
-        }
-        // dL/dt entries and z_e = qd_r u_c.
-        for (e, &(r, c)) in entries.iter().enumerate() {
-            let mut acc = T::ZERO;
-            for (k, qdk) in qd.iter().enumerate() {
-                acc += self.dl(k, e) * *qdk;
-            }
-            self.s.dldt[e] = acc;
-            self.s.z[e] = qd[r] * self.s.u[c];
-        }
-        // v = dL/dt^T qd, then c = L v + dL/dt u - quad.
-        for c in 0..n {
-            self.s.v[c] = T::ZERO;
-            coriolis[c] = T::ZERO;
-        }
-        for (e, &(r, c)) in entries.iter().enumerate() {
-            self.s.v[c] += self.s.dldt[e] * qd[r];
-        }
-        for (e, &(r, c)) in entries.iter().enumerate() {
-            coriolis[r] += self.s.l[e] * self.s.v[c] + self.s.dldt[e] * self.s.u[c];
-        }
-        for (k, ck) in coriolis.iter_mut().enumerate() {
-            let mut quad = T::ZERO;
-            for e in 0..me {
-                quad += self.dl(k, e) * self.s.z[e];
-            }
-            *ck -= quad;
-        }
-        // H qdd = L (L^T qdd) + eps qdd.
-        if let Some(qdd) = qdd {
-            for c in 0..n {
-                self.s.w[c] = T::ZERO;
-                inertial[c] = T::from_f64(mass.eps) * qdd[c];
-            }
-            for (e, &(r, c)) in entries.iter().enumerate() {
-                self.s.w[c] += self.s.l[e] * qdd[r];
-            }
-            for (e, &(r, c)) in entries.iter().enumerate() {
-                inertial[r] += self.s.l[e] * self.s.w[c];
-            }
-        }
-        match gkind {
-            Gravity::Head => gravity.copy_from_slice(&self.s.gv[..n]),
-            Gravity::Potential => {
-                // V has one output: its Jacobian row k sits at row k + 1 of a LANES stride.
-                for (k, g) in gravity.iter_mut().enumerate() {
-                    *g = self.s.gv[(k + 1) * LANES];
-                }
-            }
-        }
+        let s = &mut self.s;
+        let q64 = std::mem::take(&mut s.q);
+        Self::run_heads(d, s, self.kernel, &q64);
+        s.q = q64;
+        Self::run_networks(d, s, self.kernel, !with_qdd);
+        let s = &mut self.s;
+        with_views(d, s, |prior, x, forces| {
+            let x = ScalarInput {
+                qdd: if with_qdd { x.qdd } else { None },
+                ..x
+            };
+            prior.forces(&x, forces)
+        });
     }
 
     fn ffnn(&mut self, q: &[T], qd: &[T], qdd: &[T], tau: &mut [T]) {
@@ -829,6 +979,20 @@ impl<T: Real> Predictor<T> {
         tau.copy_from_slice(&src[..n]);
     }
 
+    /// The candle model at batch 1 (the fallback path).
+    fn candle_row(v: &[T], dtype: DType) -> Result<Tensor> {
+        let x: Vec<f64> = v.iter().map(|x| x.to_f64()).collect();
+        Ok(Tensor::from_vec(x, (1, v.len()), &candle_core::Device::Cpu)?.to_dtype(dtype)?)
+    }
+
+    fn candle_host(t: &Tensor, out: &mut [T]) -> Result<()> {
+        let v: Vec<f64> = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
+        for (o, x) in out.iter_mut().zip(v) {
+            *o = T::from_f64(x);
+        }
+        Ok(())
+    }
+
     /// Inverse dynamics tau = f^-1(q, qd, qdd). Errors on wrong lengths or non-finite input.
     pub fn inverse(&mut self, q: &[T], qd: &[T], qdd: &[T], tau: &mut [T]) -> Result<()> {
         let n = self.n;
@@ -836,24 +1000,52 @@ impl<T: Real> Predictor<T> {
         check("qd", qd, n)?;
         check("qdd", qdd, n)?;
         check_len("tau", tau.len(), n)?;
-        if !self.is_lagrangian() {
-            self.ffnn(q, qd, qdd, tau);
-            return Ok(());
+        match &self.net {
+            Net::Ffnn { .. } => {
+                self.ffnn(q, qd, qdd, tau);
+                return Ok(());
+            }
+            Net::Fallback(m) => {
+                let dt = m.params().dtype();
+                let t = m.inverse(
+                    &Self::candle_row(q, dt)?,
+                    &Self::candle_row(qd, dt)?,
+                    &Self::candle_row(qdd, dt)?,
+                )?;
+                return Self::candle_host(&t, tau);
+            }
+            Net::Delan(_) => {}
         }
-        self.delan_heads(q);
-        self.assemble_l();
-        // Inertial torque lands in tau; c and g in the workspace (taken, not reallocated).
-        let (mut c, mut g) = (std::mem::take(&mut self.s.c), std::mem::take(&mut self.s.g));
-        self.delan_terms(qd, Some(qdd), tau, &mut c, &mut g);
-        for i in 0..n {
-            tau[i] = tau[i] + c[i] + g[i];
+        Self::load_state(&mut self.s, q, Some(qd), Some(qdd));
+        self.delan_forces(true);
+        let f = &self.s.forces;
+        match T::as_f64_mut(tau) {
+            Some(t) => {
+                for i in 0..n {
+                    t[i] = f.inertial[i] + f.coriolis[i] + f.gravity[i];
+                }
+                for p in &f.parts {
+                    for i in 0..n {
+                        t[i] += p[i];
+                    }
+                }
+            }
+            None => {
+                for i in 0..n {
+                    let mut v = f.inertial[i] + f.coriolis[i] + f.gravity[i];
+                    for p in &f.parts {
+                        v += p[i];
+                    }
+                    tau[i] = T::from_f64(v);
+                }
+            }
         }
-        (self.s.c, self.s.g) = (c, g);
         Ok(())
     }
 
-    /// The decomposition H qdd, c, g (for the FF-NN by the public code's three
-    /// evaluations: g = f(q,0,0), c = f(q,qd,0) - g, H qdd = f(q,0,qdd) - g).
+    /// The decomposition H qdd, c, g and tau_nc with its parts (for the FF-NN, and for a
+    /// prior without a structural decomposition, by the public code's three evaluations:
+    /// g = f(q,0,0), c = f(q,qd,0) - g, H qdd = f(q,0,qdd) - g).
     pub fn decompose(
         &mut self,
         q: &[T],
@@ -868,28 +1060,111 @@ impl<T: Real> Predictor<T> {
         for v in [&out.inertial, &out.coriolis, &out.gravity] {
             check_len("components", v.len(), n)?;
         }
-        if self.is_lagrangian() {
-            self.delan_heads(q);
-            self.assemble_l();
-            self.delan_terms(
-                qd,
-                Some(qdd),
-                &mut out.inertial,
-                &mut out.coriolis,
-                &mut out.gravity,
-            );
-        } else {
-            let zero = std::mem::take(&mut self.s.zero);
-            self.ffnn(q, &zero, &zero, &mut out.gravity);
-            self.ffnn(q, qd, &zero, &mut out.coriolis);
-            self.ffnn(q, &zero, qdd, &mut out.inertial);
-            for i in 0..n {
-                out.coriolis[i] -= out.gravity[i];
-                out.inertial[i] -= out.gravity[i];
-            }
-            self.s.zero = zero;
+        let k = self.parts.len();
+        check_len("components.parts", out.parts.len(), k)?;
+        check_len(
+            "components.non_conservative",
+            out.non_conservative.len(),
+            if k > 0 { n } else { 0 },
+        )?;
+        for p in &out.parts {
+            check_len("components.parts", p.len(), n)?;
         }
+        let structural = match &self.net {
+            Net::Delan(d) => d.props.structural_decomposition,
+            Net::Fallback(m) => m
+                .as_delan()
+                .is_none_or(|d| d.prior().properties().structural_decomposition),
+            Net::Ffnn { .. } => false,
+        };
+        if let Net::Fallback(m) = &self.net {
+            let dt = m.params().dtype();
+            let d = m.decompose(
+                &Self::candle_row(q, dt)?,
+                &Self::candle_row(qd, dt)?,
+                &Self::candle_row(qdd, dt)?,
+            )?;
+            Self::candle_host(&d.inertial, &mut out.inertial)?;
+            Self::candle_host(&d.coriolis, &mut out.coriolis)?;
+            Self::candle_host(&d.gravity, &mut out.gravity)?;
+            out.non_conservative.iter_mut().for_each(|v| *v = T::ZERO);
+            for (j, (_, t)) in d.non_conservative.iter().enumerate() {
+                Self::candle_host(t, &mut out.parts[j])?;
+                for i in 0..n {
+                    out.non_conservative[i] += out.parts[j][i];
+                }
+            }
+            return Ok(());
+        }
+        if !structural {
+            let (mut g, mut c, mut m) = (
+                std::mem::take(&mut self.s.t1),
+                std::mem::take(&mut self.s.t2),
+                std::mem::take(&mut self.s.t3),
+            );
+            let r = self.three_evaluations(q, qd, qdd, &mut g, &mut c, &mut m);
+            if r.is_ok() {
+                out.gravity.copy_from_slice(&g);
+                for i in 0..n {
+                    out.coriolis[i] = c[i] - g[i];
+                    out.inertial[i] = m[i] - g[i];
+                }
+            }
+            (self.s.t1, self.s.t2, self.s.t3) = (g, c, m);
+            r?;
+            if let Net::Delan(_) = &self.net {
+                Self::load_state(&mut self.s, q, Some(qd), Some(qdd));
+                self.delan_forces(true);
+                self.write_parts(out);
+            }
+            return Ok(());
+        }
+        Self::load_state(&mut self.s, q, Some(qd), Some(qdd));
+        self.delan_forces(true);
+        let f = &self.s.forces;
+        for i in 0..n {
+            out.inertial[i] = T::from_f64(f.inertial[i]);
+            out.coriolis[i] = T::from_f64(f.coriolis[i]);
+            out.gravity[i] = T::from_f64(f.gravity[i]);
+        }
+        self.write_parts(out);
         Ok(())
+    }
+
+    /// The non-conservative parts of the last forces into `out`.
+    fn write_parts(&self, out: &mut Components<T>) {
+        let f = &self.s.forces;
+        let n = self.n;
+        if f.parts.is_empty() {
+            return;
+        }
+        for i in 0..n {
+            let mut total = 0.0;
+            for (j, p) in f.parts.iter().enumerate() {
+                out.parts[j][i] = T::from_f64(p[i]);
+                total += p[i];
+            }
+            out.non_conservative[i] = T::from_f64(total);
+        }
+    }
+
+    /// f(q,0,0), f(q,qd,0), f(q,0,qdd) into g, c, m (no allocation).
+    fn three_evaluations(
+        &mut self,
+        q: &[T],
+        qd: &[T],
+        qdd: &[T],
+        g: &mut [T],
+        c: &mut [T],
+        m: &mut [T],
+    ) -> Result<()> {
+        let z = std::mem::take(&mut self.s.zero_t);
+        let r = self
+            .inverse(q, &z, &z, g)
+            .and_then(|_| self.inverse(q, qd, &z, c))
+            .and_then(|_| self.inverse(q, &z, qdd, m));
+        self.s.zero_t = z;
+        r
     }
 
     fn require_lagrangian(&self) -> Result<()> {
@@ -902,51 +1177,18 @@ impl<T: Real> Predictor<T> {
         }
     }
 
-    /// The dense lower-triangular L (n x n row-major, f64) into the `chol` workspace.
-    fn dense_l(&mut self) {
-        let Net::Delan { entries, .. } = &self.net else {
-            unreachable!("delan only")
-        };
-        let n = self.n;
-        self.s.chol.iter_mut().for_each(|v| *v = 0.0);
-        for (e, &(r, c)) in entries.iter().enumerate() {
-            self.s.chol[r * n + c] = self.s.l[e].to_f64();
-        }
-    }
-
-    /// H = L L^T + eps I into `h` (n x n row-major, f64 workspace).
-    fn fill_mass_matrix(&mut self) {
-        let Net::Delan { mass, .. } = &self.net else {
-            unreachable!("delan only")
-        };
-        let n = self.n;
-        let eps = mass.eps;
-        // Dense L in chol as scratch, then H = L L^T.
-        self.dense_l();
-        let l_dense = &self.s.chol;
-        for i in 0..n {
-            for j in 0..=i {
-                let mut acc = 0.0;
-                for k in 0..=j {
-                    acc += l_dense[i * n + k] * l_dense[j * n + k];
-                }
-                if i == j {
-                    acc += eps;
-                }
-                self.s.h[i * n + j] = acc;
-                self.s.h[j * n + i] = acc;
-            }
-        }
-    }
-
-    /// The mass matrix H(q) into `h` (n x n, row-major).
+    /// The mass matrix H at (q, qd = 0) into `h` (n x n, row-major).
     pub fn mass_matrix(&mut self, q: &[T], h: &mut [T]) -> Result<()> {
         self.require_lagrangian()?;
         let n = self.n;
         check("q", q, n)?;
         check_len("h", h.len(), n * n)?;
-        self.delan_heads(q);
-        self.assemble_l();
+        if let Net::Fallback(m) = &self.net {
+            let d = m.as_delan().expect("fallback is a DeLaN");
+            let hh = d.mass_matrix(&Self::candle_row(q, m.params().dtype())?)?;
+            return Self::candle_host(&hh, h);
+        }
+        Self::load_state(&mut self.s, q, None, None);
         self.fill_mass_matrix();
         for (d, s) in h.iter_mut().zip(&self.s.h) {
             *d = T::from_f64(*s);
@@ -954,8 +1196,23 @@ impl<T: Real> Predictor<T> {
         Ok(())
     }
 
-    /// Forward dynamics qdd = H^-1 (tau - c - g): two triangular solves with the Cholesky
-    /// factor of H (the network's own L when eps = 0, else H is factored).
+    /// H at the loaded state into `s.h` (heads and networks evaluated here).
+    fn fill_mass_matrix(&mut self) {
+        let Net::Delan(d) = &mut self.net else {
+            unreachable!("delan only")
+        };
+        let s = &mut self.s;
+        let q64 = std::mem::take(&mut s.q);
+        Self::run_heads(d, s, self.kernel, &q64);
+        s.q = q64;
+        Self::run_networks(d, s, self.kernel, true);
+        let mut h = std::mem::take(&mut s.h);
+        with_views(d, s, |prior, x, _| prior.mass_matrix(&x, &mut h));
+        s.h = h;
+    }
+
+    /// Forward dynamics qdd = (H + lambda I)^-1 (tau - c - g - tau_nc): two triangular
+    /// solves with the Cholesky factor of H (the network's own L when the prior has it).
     pub fn forward(&mut self, q: &[T], qd: &[T], tau: &[T], qdd: &mut [T]) -> Result<()> {
         self.require_lagrangian()?;
         let n = self.n;
@@ -963,57 +1220,233 @@ impl<T: Real> Predictor<T> {
         check("qd", qd, n)?;
         check("tau", tau, n)?;
         check_len("qdd", qdd.len(), n)?;
-        self.delan_heads(q);
-        self.assemble_l();
-        let (mut c, mut g) = (std::mem::take(&mut self.s.c), std::mem::take(&mut self.s.g));
-        self.delan_terms(qd, None, qdd, &mut c, &mut g);
-        for i in 0..n {
-            self.s.rhs[i] = (tau[i] - c[i] - g[i]).to_f64();
+        if let Net::Fallback(m) = &self.net {
+            let d = m.as_delan().expect("fallback is a DeLaN");
+            let dt = m.params().dtype();
+            let out = d.forward(
+                &Self::candle_row(q, dt)?,
+                &Self::candle_row(qd, dt)?,
+                &Self::candle_row(tau, dt)?,
+            )?;
+            return Self::candle_host(&out, qdd);
         }
-        (self.s.c, self.s.g) = (c, g);
-        let Net::Delan { mass, .. } = &self.net else {
+        let props = match &self.net {
+            Net::Delan(d) => d.props,
+            _ => unreachable!("checked"),
+        };
+        if !props.affine_in_qdd {
+            return Err(Error::Config(
+                "the prior is not affine in qdd: forward dynamics would be an implicit equation"
+                    .into(),
+            ));
+        }
+        Self::load_state(&mut self.s, q, Some(qd), None);
+        self.delan_forces(false);
+        let f = &self.s.forces;
+        for i in 0..n {
+            let mut r = tau[i].to_f64() - f.coriolis[i] - f.gravity[i];
+            for p in &f.parts {
+                r -= p[i];
+            }
+            self.s.rhs[i] = r;
+        }
+        let Net::Delan(d) = &mut self.net else {
             unreachable!("checked")
         };
-        if mass.eps == 0.0 {
-            self.dense_l();
+        let s = &mut self.s;
+        let mut chol = std::mem::take(&mut s.chol);
+        let mut h = std::mem::take(&mut s.h);
+        let have_factor = props.forward_regularisation == 0.0
+            && with_views(d, s, |prior, x, _| prior.mass_factor(&x, &mut chol));
+        let result = if have_factor {
+            Ok(())
         } else {
-            self.fill_mass_matrix();
-            linalg::cholesky(&self.s.h, &mut self.s.chol, n).map_err(Error::Config)?;
+            with_views(d, s, |prior, x, _| prior.mass_matrix(&x, &mut h));
+            for i in 0..n {
+                h[i * n + i] += props.forward_regularisation;
+            }
+            linalg::cholesky(&h, &mut chol, n).map_err(|reason| Error::Numerical {
+                what: "forward dynamics".into(),
+                reason,
+            })
+        };
+        if result.is_ok() {
+            linalg::cholesky_solve(&chol, &mut s.rhs, n);
         }
-        linalg::cholesky_solve(&self.s.chol, &mut self.s.rhs, n);
+        (s.chol, s.h) = (chol, h);
+        result?;
         for i in 0..n {
             qdd[i] = T::from_f64(self.s.rhs[i]);
         }
         Ok(())
     }
 
-    /// Kinetic energy T = 1/2 qd^T H qd and, for the energy prior, the potential V(q).
+    /// Kinetic energy T = 1/2 qd^T H qd and, where the prior has one, the potential V(q).
     pub fn energy(&mut self, q: &[T], qd: &[T]) -> Result<(T, Option<T>)> {
         self.require_lagrangian()?;
         let n = self.n;
         check("q", q, n)?;
         check("qd", qd, n)?;
-        self.delan_heads(q);
-        self.assemble_l();
-        let Net::Delan {
-            mass,
-            gravity,
-            entries,
-            ..
-        } = &self.net
-        else {
+        if let Net::Fallback(m) = &self.net {
+            let d = m.as_delan().expect("fallback is a DeLaN");
+            let dt = m.params().dtype();
+            let (qt, qdt) = (Self::candle_row(q, dt)?, Self::candle_row(qd, dt)?);
+            let t: Vec<f64> = d
+                .kinetic_energy(&qt, &qdt)?
+                .to_dtype(DType::F64)?
+                .to_vec1()?;
+            let v = d
+                .potential_energy(&qt)?
+                .map(|v| -> Result<f64> { Ok(v.to_dtype(DType::F64)?.to_vec1::<f64>()?[0]) })
+                .transpose()?;
+            return Ok((T::from_f64(t[0]), v.map(T::from_f64)));
+        }
+        Self::load_state(&mut self.s, q, Some(qd), None);
+        self.fill_mass_matrix();
+        let s = &self.s;
+        let mut t = 0.0;
+        for i in 0..n {
+            let mut hq = 0.0;
+            for j in 0..n {
+                hq += s.h[i * n + j] * s.qd[j];
+            }
+            t += s.qd[i] * hq;
+        }
+        let Net::Delan(d) = &mut self.net else {
             unreachable!("checked")
         };
-        // T = 1/2 (|L^T qd|^2 + eps |qd|^2).
-        let u = &mut self.s.rhs;
-        u.iter_mut().for_each(|v| *v = 0.0);
-        for (e, &(r, c)) in entries.iter().enumerate() {
-            u[c] += self.s.l[e].to_f64() * qd[r].to_f64();
+        let v = with_views(d, &mut self.s, |prior, x, _| prior.potential_energy(&x));
+        Ok((T::from_f64(0.5 * t), v.map(T::from_f64)))
+    }
+}
+
+/// Calls `f` with the compiled prior, the views of the head and network outputs at the
+/// loaded state, and the forces buffer (views live on the stack: no allocation).
+#[inline(always)]
+fn with_views<T: Real, R>(
+    d: &mut DelanNet<T>,
+    s: &mut Scratch<T>,
+    f: impl FnOnce(&mut dyn ScalarPrior, ScalarInput<'_>, &mut ScalarForces) -> R,
+) -> R {
+    let n = s.q.len();
+    let empty = HeadView {
+        data: &[],
+        stride: 0,
+        size: 0,
+    };
+    let mut heads = [empty; MAX_HEADS];
+    let k = d.heads.len();
+    for h in 0..k {
+        let data: &[f64] = match T::as_f64(&s.heads[h]) {
+            Some(v) => v,
+            None => &s.heads64[h],
+        };
+        heads[h] = HeadView {
+            data,
+            stride: d.heads[h].stride,
+            size: d.heads[h].outputs,
+        };
+    }
+    let no_net = NetView {
+        value: &[],
+        jac: &[],
+        hess: &[],
+        stride: 0,
+    };
+    let mut nets = [no_net; MAX_NETWORKS];
+    for (j, c) in d.networks.iter().enumerate() {
+        let st = c.layers.last().map_or(0, |l| l.stride);
+        let buf = &s.nets64[j];
+        nets[j] = if c.second_order {
+            let m = 2 * n;
+            NetView {
+                value: &buf[..st],
+                jac: &buf[st..(1 + m) * st],
+                hess: &buf[(1 + m) * st..],
+                stride: st,
+            }
+        } else {
+            NetView {
+                value: &buf[..st],
+                jac: &[],
+                hess: &[],
+                stride: st,
+            }
+        };
+    }
+    let x = ScalarInput {
+        q: &s.q,
+        qd: &s.qd,
+        qdd: Some(&s.qdd),
+        heads: &heads[..k],
+        networks: &nets[..d.networks.len()],
+    };
+    f(d.prior.as_mut(), x, &mut s.forces)
+}
+
+impl<T: Real> Layer<T> {
+    /// The second-order step of one layer of a network over x = (q, qd) with m = 2n
+    /// directions and p = n Hessian row blocks: rows of X are [h; dh/dx_k (m);
+    /// d2h/dqd_r dx_k (p * m)], each `w` wide. With a = W h + b:
+    /// h' = g(a), dh'/dx_k = g'(a) da_k, d2h'/dqd_r dx_k = g''(a) da_{n+r} da_k + g'(a) d2a_rk.
+    /// `rows` = 1 + m when the input Hessian is zero (`zero_hessian`, the first layer). Y
+    /// has row stride `self.stride`.
+    #[allow(clippy::too_many_arguments)]
+    fn apply2(
+        &self,
+        x: &[T],
+        x_stride: usize,
+        rows: usize,
+        zero_hessian: bool,
+        n: usize,
+        y: &mut [T],
+        kernel: Kernel,
+        (va, vd, vdd): (&mut Vec<f64>, &mut Vec<f64>, &mut Vec<f64>),
+        ja: &mut [f64],
+    ) {
+        let m = 2 * n;
+        let out = self.outputs;
+        let w = self.stride;
+        // Y = X W^T, row stride w; the Hessian rows of a zero input Hessian are not computed.
+        kernel.affine_rows(x, x_stride, rows, self.inputs, &self.wt, w, y);
+        for i in 0..out {
+            va[i] = y[i].to_f64() + self.shift + self.b.as_ref().map_or(0.0, |b| b[i].to_f64());
         }
-        let t: f64 = 0.5
-            * (u.iter().map(|v| v * v).sum::<f64>()
-                + mass.eps * qd.iter().map(|v| v.to_f64().powi(2)).sum::<f64>());
-        let v = (*gravity == Gravity::Potential).then(|| self.s.gv[0]);
-        Ok((T::from_f64(t), v))
+        for i in 0..out {
+            let (g, d, dd) = self.act.eval2_scalar(va[i]);
+            va[i] = g;
+            vd[i] = d;
+            vdd[i] = dd;
+        }
+        // Keep the pre-activation Jacobian rows: the Hessian update needs them unscaled.
+        for k in 0..m {
+            for i in 0..out {
+                ja[k * w + i] = y[(1 + k) * w + i].to_f64();
+            }
+        }
+        let base = 1 + m;
+        for r in 0..n {
+            for k in 0..m {
+                let row = base + r * m + k;
+                for i in 0..out {
+                    let da_r = ja[(n + r) * w + i];
+                    let da_k = ja[k * w + i];
+                    let prev = if zero_hessian {
+                        0.0
+                    } else {
+                        y[row * w + i].to_f64()
+                    };
+                    y[row * w + i] = T::from_f64(vdd[i] * da_r * da_k + vd[i] * prev);
+                }
+            }
+        }
+        for k in 0..m {
+            for i in 0..out {
+                y[(1 + k) * w + i] = T::from_f64(vd[i] * ja[k * w + i]);
+            }
+        }
+        for i in 0..out {
+            y[i] = T::from_f64(va[i]);
+        }
     }
 }

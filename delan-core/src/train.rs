@@ -213,7 +213,13 @@ impl Trainer {
         cfg.validate()?;
         Ok(Self {
             cfg: cfg.clone(),
-            opt: Optimizer::new(model.params(), cfg.optimizer, cfg.lr, cfg.weight_decay)?,
+            opt: Optimizer::with_stages(
+                model.params(),
+                cfg.optimizer,
+                cfg.lr,
+                cfg.weight_decay,
+                &model.stages(),
+            )?,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             batcher: Batcher::default(),
             order: Vec::new(),
@@ -278,14 +284,44 @@ impl Trainer {
                     step: self.steps + 1,
                 });
             }
+            if self.steps == 0 {
+                check_parameters(model, &loss)?;
+            }
             let grads = loss.backward()?;
-            self.opt.step(&grads)?;
+            self.opt.step_at(&grads, self.epochs - 1, self.steps)?;
             self.steps += 1;
             sum += value;
             count += 1;
         }
         Ok(sum / count.max(1) as f64)
     }
+}
+
+/// Refuses a loss that depends on a trainable variable the optimiser does not know: a prior
+/// that created a `Var` of its own instead of registering it through its `ParamStore` would
+/// otherwise never be updated, silently.
+pub fn check_parameters(model: &Model, loss: &Tensor) -> Result<()> {
+    let known: std::collections::HashSet<_> = model
+        .params()
+        .vars()
+        .map(|(_, v)| v.as_tensor().id())
+        .collect();
+    if let Some(stray) = loss
+        .sorted_nodes()
+        .into_iter()
+        .find(|t| t.is_variable() && !known.contains(&t.id()))
+    {
+        let hint = match model.as_delan() {
+            Some(d) => format!(" (prior '{}')", d.prior().name()),
+            None => String::new(),
+        };
+        return Err(Error::StrayParameter {
+            shape: stray.dims().to_vec(),
+            dtype: format!("{:?}", stray.dtype()).to_lowercase(),
+            hint,
+        });
+    }
+    Ok(())
 }
 
 /// Trains `model` in place on `train`; `validation` enables early stopping when configured
@@ -300,6 +336,10 @@ pub fn train(
     on_epoch: &mut dyn FnMut(&EpochInfo),
 ) -> Result<TrainReport> {
     cfg.validate()?;
+    train.validate()?;
+    if let Some(v) = validation {
+        v.validate()?;
+    }
     if cfg.early_stopping.is_some() && validation.is_none() {
         return config_err("early stopping needs a validation set");
     }

@@ -37,12 +37,12 @@ fn configs() -> Vec<ModelConfig> {
         ModelConfig::Delan {
             network: small(2),
             features: Features::Raw,
-            prior: PriorConfig::Energy(mass),
+            prior: PriorConfig::energy(mass),
         },
         ModelConfig::Delan {
             network: small(2),
             features: Features::Trig,
-            prior: PriorConfig::Thesis(MassMatrixConfig {
+            prior: PriorConfig::thesis(MassMatrixConfig {
                 diag_offset: 0.1,
                 diag_shift: 2.0,
                 ..mass
@@ -258,15 +258,18 @@ fn checkpoint_mismatch_and_corruption_are_errors() {
         serde_json::Value::Null,
     )
     .unwrap();
-    let e = checkpoint::load_expecting(&dir, 7, None)
+    let e = checkpoint::load_expecting(&dir, &delan_core::Registry::builtin(), 7, None)
         .unwrap_err()
         .to_string();
     assert!(e.contains("2 joints, expected 7"), "{e}");
-    let e = checkpoint::load_expecting(&dir, 2, Some("thesis"))
+    let e = checkpoint::load_expecting(&dir, &delan_core::Registry::builtin(), 2, Some("thesis"))
         .unwrap_err()
         .to_string();
     assert!(e.contains("'energy', expected 'thesis'"), "{e}");
-    assert!(checkpoint::load_expecting(&dir, 2, Some("energy")).is_ok());
+    assert!(
+        checkpoint::load_expecting(&dir, &delan_core::Registry::builtin(), 2, Some("energy"))
+            .is_ok()
+    );
 
     // Weights of another structure.
     let other = Model::new(&ModelConfig::Ffnn { network: small(2) }, DType::F32, 1).unwrap();
@@ -283,9 +286,11 @@ fn checkpoint_mismatch_and_corruption_are_errors() {
         dir.join(checkpoint::WEIGHTS_FILE),
     )
     .unwrap();
+    // The weights hash in config.json catches the swap before any tensor is read.
     let e = checkpoint::load(&dir).unwrap_err();
     assert!(
-        matches!(e, Error::Checkpoint { .. }) && e.to_string().contains("missing tensor"),
+        matches!(e, Error::Checkpoint { .. })
+            && (e.to_string().contains("SHA-256") || e.to_string().contains("bytes, more than")),
         "{e}"
     );
 
@@ -293,7 +298,7 @@ fn checkpoint_mismatch_and_corruption_are_errors() {
     assert!(checkpoint::load(&dir)
         .unwrap_err()
         .to_string()
-        .contains("invalid config"));
+        .contains("invalid JSON"));
     std::fs::remove_file(dir2.join(checkpoint::WEIGHTS_FILE)).unwrap();
     assert!(checkpoint::load(&dir2)
         .unwrap_err()
@@ -380,7 +385,7 @@ fn out_of_range_configuration_is_rejected() {
     let cfg = ModelConfig::Delan {
         network: small(2),
         features: Features::Raw,
-        prior: PriorConfig::Energy(bad_mass),
+        prior: PriorConfig::energy(bad_mass),
     };
     assert!(matches!(
         Model::new(&cfg, DType::F32, 0),
@@ -393,7 +398,7 @@ fn out_of_range_configuration_is_rejected() {
     let cfg = ModelConfig::Delan {
         network: small(2),
         features: Features::Raw,
-        prior: PriorConfig::Thesis(lin),
+        prior: PriorConfig::thesis(lin),
     };
     assert!(Model::new(&cfg, DType::F32, 0)
         .unwrap_err()

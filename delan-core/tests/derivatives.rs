@@ -33,9 +33,9 @@ fn priors() -> Vec<PriorConfig> {
         ..mass
     };
     vec![
-        PriorConfig::Thesis(mass),
-        PriorConfig::Energy(mass),
-        PriorConfig::Energy(separate),
+        PriorConfig::thesis(mass),
+        PriorConfig::energy(mass),
+        PriorConfig::energy(separate),
     ]
 }
 
@@ -48,7 +48,14 @@ fn models() -> Vec<Delan> {
         for prior in priors() {
             for features in [Features::Raw, Features::Trig] {
                 out.push(
-                    Delan::new(net(3, act), features, prior, DType::F64, 7 + i as u64).unwrap(),
+                    Delan::new(
+                        net(3, act),
+                        features,
+                        prior.clone(),
+                        DType::F64,
+                        7 + i as u64,
+                    )
+                    .unwrap(),
                 );
             }
         }
@@ -142,7 +149,7 @@ fn coriolis_matches_finite_differences_of_mass_matrix() {
 #[test]
 fn energy_prior_gravity_is_gradient_of_potential_and_power_is_energy_rate() {
     let n = 3;
-    let prior = PriorConfig::Energy(MassMatrixConfig::default());
+    let prior = PriorConfig::energy(MassMatrixConfig::default());
     let model = Delan::new(
         net(n, Activation::SOFTPLUS),
         Features::Raw,
@@ -279,7 +286,7 @@ mod spd {
                 eps: 1e-3,
                 ..Default::default()
             };
-            let model = Delan::new(net(4, Activation::Tanh), Features::Raw, PriorConfig::Energy(mass), DType::F64, seed).unwrap();
+            let model = Delan::new(net(4, Activation::Tanh), Features::Raw, PriorConfig::energy(mass), DType::F64, seed).unwrap();
             let h = host(&model.mass_matrix(&t(&q, 4)).unwrap());
             for i in 0..4 {
                 for j in 0..4 {

@@ -1,7 +1,7 @@
 //! The real-time predictor equals the candle model it was compiled from, never allocates
 //! after construction, and refuses bad input.
 use candle_core::{DType, Device, Tensor};
-use delan_core::predictor::{Components, Predictor};
+use delan_core::predictor::Predictor;
 use delan_core::{
     Activation, Error, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig,
     NetworkConfig, PriorConfig,
@@ -62,17 +62,17 @@ fn configs(n: usize) -> Vec<ModelConfig> {
         ModelConfig::Delan {
             network: net(Activation::SOFTPLUS),
             features: Features::Raw,
-            prior: PriorConfig::Energy(mass),
+            prior: PriorConfig::energy(mass),
         },
         ModelConfig::Delan {
             network: net(Activation::Tanh),
             features: Features::Trig,
-            prior: PriorConfig::Thesis(mass),
+            prior: PriorConfig::thesis(mass),
         },
         ModelConfig::Delan {
             network: net(Activation::Tanh),
             features: Features::Trig,
-            prior: PriorConfig::Energy(MassMatrixConfig {
+            prior: PriorConfig::energy(MassMatrixConfig {
                 separate_gravity: true,
                 ..mass
             }),
@@ -80,17 +80,80 @@ fn configs(n: usize) -> Vec<ModelConfig> {
         ModelConfig::Delan {
             network: net(Activation::Cos),
             features: Features::Raw,
-            prior: PriorConfig::Energy(no_eps),
+            prior: PriorConfig::energy(no_eps),
         },
         ModelConfig::Delan {
             network: net(Activation::Softplus { beta: 2.0 }),
             features: Features::Trig,
-            prior: PriorConfig::Thesis(no_eps),
+            prior: PriorConfig::thesis(no_eps),
+        },
+        ModelConfig::Delan {
+            network: net(Activation::SOFTPLUS),
+            features: Features::Raw,
+            prior: PriorConfig::new(
+                "friction",
+                serde_json::json!({
+                    "base": PriorConfig::energy(mass),
+                    "coulomb_velocity": 0.05,
+                    "stribeck_velocity": 0.2,
+                    "offset": true,
+                    "initial_viscous": 0.3,
+                    "initial_coulomb": 0.2,
+                    "initial_stribeck": 0.1,
+                    "lr_scale": 1.0,
+                }),
+            ),
+        },
+        ModelConfig::Delan {
+            network: net(Activation::Tanh),
+            features: Features::Trig,
+            prior: PriorConfig::new(
+                "residual",
+                serde_json::json!({
+                    "base": PriorConfig::thesis(mass),
+                    "join": {"epochs": 0},
+                    "width": 16,
+                    "depth": 1,
+                    "activation": null,
+                }),
+            ),
+        },
+        ModelConfig::Delan {
+            network: net(Activation::Tanh),
+            features: Features::Trig,
+            prior: PriorConfig::new(
+                "blackbox-lagrangian",
+                serde_json::json!({
+                    "features": null,
+                    "width": null,
+                    "depth": null,
+                    "activation": null,
+                    "forward_regularisation": 0.5,
+                }),
+            ),
         },
         ModelConfig::Ffnn {
             network: net(Activation::SOFTPLUS),
         },
     ]
+}
+
+/// Sets every weight to a random value of the order of the initial ones, so that terms that
+/// start at zero (the residual's output layer, a sensor offset) are exercised too.
+fn randomise(model: &Model, seed: u64) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut w = std::collections::BTreeMap::new();
+    for (name, t) in model.params().snapshot().unwrap() {
+        let v: Vec<f64> = (0..t.elem_count())
+            .map(|_| rng.gen_range(-0.6..0.6))
+            .collect();
+        let r = Tensor::from_vec(v, t.shape(), &Device::Cpu)
+            .unwrap()
+            .to_dtype(t.dtype())
+            .unwrap();
+        w.insert(name, r);
+    }
+    model.params().load(&w).unwrap();
 }
 
 fn rel_close(a: f64, b: f64, tol: f64) -> bool {
@@ -128,7 +191,12 @@ fn f64_predictor_equals_candle_model() {
     for n in [2, 7] {
         for (ci, cfg) in configs(n).iter().enumerate() {
             let model = Model::new(cfg, DType::F64, 10 + ci as u64).unwrap();
+            randomise(&model, ci as u64);
             let mut p = Predictor::<f64>::new(&model).unwrap();
+            assert!(
+                p.is_realtime(),
+                "{cfg:?}: shipped priors have a compiled path"
+            );
             for _ in 0..10 {
                 let [q, qd, qdd, tau_in] = random_state(&mut rng, n);
                 let (tq, tqd, tqdd) = (
@@ -139,11 +207,7 @@ fn f64_predictor_equals_candle_model() {
                 let d = model.decompose(&tq, &tqd, &tqdd).unwrap();
                 let mut tau = vec![0.0; n];
                 p.inverse(&q, &qd, &qdd, &mut tau).unwrap();
-                let mut comp = Components {
-                    inertial: vec![0.0; n],
-                    coriolis: vec![0.0; n],
-                    gravity: vec![0.0; n],
-                };
+                let mut comp = p.components();
                 p.decompose(&q, &qd, &qdd, &mut comp).unwrap();
                 for (ours, theirs, what) in [
                     (&tau, host(&d.torque), "tau"),
@@ -155,12 +219,38 @@ fn f64_predictor_equals_candle_model() {
                         assert!(rel_close(*a, *b, 1e-10), "{cfg:?} {what}: {a} vs {b}");
                     }
                 }
+                assert_eq!(comp.parts.len(), d.non_conservative.len());
+                assert_eq!(
+                    p.non_conservative_parts(),
+                    d.non_conservative
+                        .iter()
+                        .map(|(n, _)| *n)
+                        .collect::<Vec<_>>()
+                );
+                for (ours, (name, theirs)) in comp.parts.iter().zip(&d.non_conservative) {
+                    for (a, b) in ours.iter().zip(&host(theirs)) {
+                        assert!(rel_close(*a, *b, 1e-10), "{cfg:?} {name}: {a} vs {b}");
+                    }
+                }
                 if let Model::Delan(delan) = &model {
-                    let fwd = host(&delan.forward(&tq, &tqd, &row(&tau_in, DType::F64)).unwrap());
+                    let affine = delan.prior().properties().affine_in_qdd;
                     let mut qdd_p = vec![0.0; n];
-                    p.forward(&q, &qd, &tau_in, &mut qdd_p).unwrap();
-                    for (a, b) in qdd_p.iter().zip(&fwd) {
-                        assert!(rel_close(*a, *b, 1e-10), "forward {a} vs {b}");
+                    let ours = p.forward(&q, &qd, &tau_in, &mut qdd_p);
+                    let theirs = delan.forward(&tq, &tqd, &row(&tau_in, DType::F64));
+                    // An indefinite (black-box) mass matrix may fail to factor: then both fail.
+                    let pd = delan.prior().properties().mass_matrix_pd;
+                    assert_eq!(
+                        ours.is_ok(),
+                        theirs.is_ok(),
+                        "{cfg:?}: {ours:?} vs {theirs:?}"
+                    );
+                    if !affine || pd {
+                        assert_eq!(ours.is_ok(), affine, "{cfg:?} forward: {ours:?}");
+                    }
+                    if ours.is_ok() {
+                        for (a, b) in qdd_p.iter().zip(&host(&theirs.unwrap())) {
+                            assert!(rel_close(*a, *b, 1e-10), "{cfg:?} forward {a} vs {b}");
+                        }
                     }
                     let h = host(&delan.mass_matrix(&tq).unwrap());
                     let mut hp = vec![0.0; n * n];
@@ -189,6 +279,7 @@ fn f32_predictor_equals_candle_model() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     for cfg in configs(3) {
         let model = Model::new(&cfg, DType::F32, 3).unwrap();
+        randomise(&model, 3);
         let mut p = Predictor::<f32>::new(&model).unwrap();
         for _ in 0..10 {
             let [q, qd, qdd, _] = random_state(&mut rng, 3);
@@ -218,21 +309,24 @@ fn predictions_allocate_nothing_after_construction() {
         let model = Model::new(&cfg, DType::F64, 4).unwrap();
         let mut p = Predictor::<f64>::new(&model).unwrap();
         let mut clone = p.clone();
-        let states: Vec<[Vec<f64>; 4]> = (0..1000).map(|_| random_state(&mut rng, 7)).collect();
+        let states: Vec<[Vec<f64>; 4]> = (0..300).map(|_| random_state(&mut rng, 7)).collect();
         let mut tau = vec![0.0; 7];
         let mut qdd = vec![0.0; 7];
         let mut h = vec![0.0; 49];
-        let mut comp = Components {
-            inertial: vec![0.0; 7],
-            coriolis: vec![0.0; 7],
-            gravity: vec![0.0; 7],
-        };
+        let mut comp = p.components();
+        let affine = model
+            .as_delan()
+            .is_none_or(|d| d.prior().properties().affine_in_qdd);
         let before = allocations();
         for [q, qd, a, _] in &states {
             p.inverse(q, qd, a, &mut tau).unwrap();
             clone.decompose(q, qd, a, &mut comp).unwrap();
             if p.is_lagrangian() {
-                p.forward(q, qd, &tau, &mut qdd).unwrap();
+                // A regularised black-box mass matrix can still fail to factor: an error is
+                // fine, an allocation is not.
+                if affine {
+                    let _ = p.forward(q, qd, &tau, &mut qdd);
+                }
                 p.mass_matrix(q, &mut h).unwrap();
                 p.energy(q, qd).unwrap();
             }

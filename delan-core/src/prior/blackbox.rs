@@ -1,0 +1,209 @@
+//! The black-box Lagrangian of the public JAX DeLaN code: one network L(q, qd) -> scalar
+//! with no structure imposed, and the torque from the Euler-Lagrange equation,
+//!
+//! ```text
+//! tau = d/dt (dL/dqd) - dL/dq = (d2L/dqd2) qdd + (d2L/dqd dq) qd - dL/dq
+//! ```
+//!
+//! The second derivatives of the network with respect to its inputs ride along the forward
+//! pass ([`crate::layer::Jet2`]); candle's autograd differentiates them with respect to the
+//! weights, as it does the Jacobians of the structured priors. There is no finite
+//! difference anywhere.
+//!
+//! The "mass matrix" M = d2L/dqd2 is not guaranteed positive definite (the evaluation reports
+//! its smallest eigenvalue) and the terms M qdd, (d2L/dqd dq) qd and -dL/dq are not the
+//! physical inertial, Coriolis and gravity torques (-dL/dq holds dT/dq too), so the model's
+//! decomposition is the public code's three-evaluation definition. Forward dynamics
+//! regularises M as the public code does: qdd = (M + lambda I)^-1 (tau - C qd + dL/dq).
+use crate::activation::Activation;
+use crate::error::{Error, Result};
+use crate::features::Features;
+use crate::layer::{LayerInit, OUTPUT_GAIN};
+use crate::prior::scalar::{NetView, ScalarForces, ScalarInput, ScalarPrior};
+use crate::prior::{
+    parse_config, to_config, Forces, NetworkInput, NetworkSpec, Prior, PriorEntry, PriorInput,
+    Properties,
+};
+use candle_core::Tensor;
+use serde::{Deserialize, Serialize};
+
+/// Settings of the black-box Lagrangian.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BlackboxConfig {
+    /// Transform of q in the input [features(q), qd]; `null`: the model's features.
+    pub features: Option<Features>,
+    /// Hidden sizes and activation of L; `null`: the model's.
+    pub width: Option<usize>,
+    pub depth: Option<usize>,
+    pub activation: Option<Activation>,
+    /// lambda of the forward model's (d2L/dqd2 + lambda I)^-1 (the public code: 1e-4).
+    pub forward_regularisation: f64,
+}
+
+impl Default for BlackboxConfig {
+    fn default() -> Self {
+        Self {
+            features: None,
+            width: None,
+            depth: None,
+            activation: None,
+            forward_regularisation: 1e-4,
+        }
+    }
+}
+
+/// The registry entry of [`BlackboxPrior`].
+pub const ENTRY: PriorEntry = PriorEntry {
+    name: "blackbox-lagrangian",
+    about: "the public JAX code's black-box Lagrangian: one network L(q, qd), tau by the Euler-Lagrange equation from its input Hessian",
+    default_config: || to_config(&BlackboxConfig::default()),
+    build: |v, _| {
+        let cfg: BlackboxConfig = parse_config("blackbox-lagrangian", v)?;
+        if let Some(a) = cfg.activation {
+            a.validate()?;
+        }
+        if !(cfg.forward_regularisation.is_finite() && cfg.forward_regularisation >= 0.0) {
+            return Err(Error::PriorConfig {
+                prior: "blackbox-lagrangian".into(),
+                reason: format!(
+                    "forward_regularisation must be finite and >= 0, got {}",
+                    cfg.forward_regularisation
+                ),
+            });
+        }
+        if cfg.width == Some(0) || cfg.depth == Some(0) {
+            return Err(Error::PriorConfig {
+                prior: "blackbox-lagrangian".into(),
+                reason: "width and depth must be at least 1".into(),
+            });
+        }
+        Ok(Box::new(BlackboxPrior { cfg }))
+    },
+};
+
+/// The black-box Lagrangian prior.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlackboxPrior {
+    pub cfg: BlackboxConfig,
+}
+
+/// (dL/dq (b, n), d2L/dqd2 (b, n, n), d2L/dqd dq (b, n, n)) from the network's jet, where
+/// matrix entry [b, i, j] is d2L / dqd_i dqd_j and d2L / dqd_i dq_j.
+fn derivatives(x: &PriorInput<'_>) -> Result<(Tensor, Tensor, Tensor)> {
+    let j = x.networks[0].jet2()?;
+    let (_, n) = x.q.dims2()?;
+    // jac (2n, b, 1): rows 0..n are d/dq.
+    let dl_dq = j.jac.narrow(0, 0, n)?.squeeze(2)?.t()?.contiguous()?;
+    // hess (n, 2n, b, 1): [i, k, b] = d2L / dqd_i dx_k.
+    let h = j.hess.squeeze(3)?.permute((2, 0, 1))?; // (b, n, 2n)
+    let m = h.narrow(2, n, n)?.contiguous()?;
+    let c = h.narrow(2, 0, n)?.contiguous()?;
+    Ok((dl_dq, m, c))
+}
+
+impl Prior for BlackboxPrior {
+    fn name(&self) -> &str {
+        "blackbox-lagrangian"
+    }
+
+    fn config(&self) -> serde_json::Value {
+        to_config(&self.cfg)
+    }
+
+    fn networks(&self, _n: usize) -> Vec<NetworkSpec> {
+        vec![NetworkSpec {
+            name: "lagrangian",
+            input: NetworkInput::QQd,
+            features: self.cfg.features,
+            outputs: 1,
+            width: self.cfg.width,
+            depth: self.cfg.depth,
+            activation: self.cfg.activation,
+            output_init: LayerInit {
+                gain: OUTPUT_GAIN,
+                // A constant added to L changes no torque, so its bias would never receive a
+                // gradient (as the energy prior's potential head).
+                bias: None,
+            },
+            second_order: true,
+        }]
+    }
+
+    fn properties(&self) -> Properties {
+        Properties {
+            mass_matrix_pd: false,
+            structural_decomposition: false,
+            forward_regularisation: self.cfg.forward_regularisation,
+            ..Properties::default()
+        }
+    }
+
+    fn forces(&self, x: &PriorInput<'_>) -> Result<Forces> {
+        let (dl_dq, m, c) = derivatives(x)?;
+        Ok(Forces {
+            inertial: crate::prior::mass::matvec(&m, x.qdd)?,
+            coriolis: crate::prior::mass::matvec(&c, x.qd)?,
+            gravity: dl_dq.neg()?,
+            non_conservative: Vec::new(),
+        })
+    }
+
+    fn mass_matrix(&self, x: &PriorInput<'_>) -> Result<Tensor> {
+        Ok(derivatives(x)?.1)
+    }
+
+    fn compile(&self, n_dof: usize) -> Result<Option<Box<dyn ScalarPrior>>> {
+        Ok(Some(Box::new(CompiledBlackbox { n: n_dof })))
+    }
+}
+
+/// The compiled Euler-Lagrange terms from the scalar network jet.
+#[derive(Clone, Debug)]
+struct CompiledBlackbox {
+    n: usize,
+}
+
+impl CompiledBlackbox {
+    /// d2L / dqd_i dx_k from the view (2n directions x = (q, qd)).
+    #[inline(always)]
+    fn h(&self, v: &NetView<'_>, i: usize, k: usize) -> f64 {
+        v.hess[(i * 2 * self.n + k) * v.stride]
+    }
+}
+
+impl ScalarPrior for CompiledBlackbox {
+    fn boxed_clone(&self) -> Box<dyn ScalarPrior> {
+        Box::new(self.clone())
+    }
+
+    fn forces(&mut self, x: &ScalarInput<'_>, out: &mut ScalarForces) {
+        let v = &x.networks[0];
+        let n = self.n;
+        for i in 0..n {
+            let mut c = 0.0;
+            for (j, v_j) in x.qd.iter().enumerate() {
+                c += self.h(v, i, j) * v_j;
+            }
+            out.coriolis[i] = c;
+            out.gravity[i] = -v.jac[i * v.stride];
+            if let Some(qdd) = x.qdd {
+                let mut m = 0.0;
+                for (j, a) in qdd.iter().enumerate() {
+                    m += self.h(v, i, n + j) * a;
+                }
+                out.inertial[i] = m;
+            }
+        }
+    }
+
+    fn mass_matrix(&mut self, x: &ScalarInput<'_>, h: &mut [f64]) {
+        let v = &x.networks[0];
+        let n = self.n;
+        for i in 0..n {
+            for j in 0..n {
+                h[i * n + j] = self.h(v, i, n + j);
+            }
+        }
+    }
+}

@@ -1,0 +1,155 @@
+//! Priors by name: the registry that the command line, checkpoints, the online learner and
+//! the experiments resolve prior names through. Built-in and user priors register the same
+//! way, with a [`PriorEntry`].
+use crate::error::{Error, Result};
+use crate::prior::{Prior, PriorConfig};
+use std::collections::BTreeMap;
+use std::fmt;
+
+/// A prior's registration: its name, a one-line description, its default settings and the
+/// function that builds it from settings (given the registry, so that a prior can wrap
+/// another registered prior).
+#[derive(Clone, Copy)]
+pub struct PriorEntry {
+    pub name: &'static str,
+    pub about: &'static str,
+    pub default_config: fn() -> serde_json::Value,
+    /// Builds the prior from complete settings; an unknown or missing field is an error
+    /// naming it ([`crate::prior::parse_config`]).
+    pub build: fn(&serde_json::Value, &Registry) -> Result<Box<dyn Prior>>,
+}
+
+impl fmt::Debug for PriorEntry {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("PriorEntry")
+            .field("name", &self.name)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The priors known by name.
+#[derive(Clone, Debug, Default)]
+pub struct Registry {
+    priors: BTreeMap<&'static str, PriorEntry>,
+}
+
+impl Registry {
+    /// No priors at all.
+    pub fn empty() -> Self {
+        Self::default()
+    }
+
+    /// The priors delan ships: `thesis`, `energy`, `friction`, `residual`,
+    /// `blackbox-lagrangian`.
+    pub fn builtin() -> Self {
+        let mut r = Self::empty();
+        for e in [
+            super::thesis::ENTRY,
+            super::energy::ENTRY,
+            super::friction::ENTRY,
+            super::residual::ENTRY,
+            super::blackbox::ENTRY,
+        ] {
+            r.register(e).expect("built-in names are distinct");
+        }
+        r
+    }
+
+    /// Adds a prior; a name already taken is an error.
+    pub fn register(&mut self, entry: PriorEntry) -> Result<()> {
+        if entry.name.trim().is_empty() || entry.name.contains(char::is_whitespace) {
+            return Err(Error::Config(format!(
+                "prior name '{}' must be non-empty and without spaces",
+                entry.name
+            )));
+        }
+        if self.priors.contains_key(entry.name) {
+            return Err(Error::Config(format!(
+                "a prior named '{}' is already registered",
+                entry.name
+            )));
+        }
+        self.priors.insert(entry.name, entry);
+        Ok(())
+    }
+
+    /// The registered names, sorted.
+    pub fn names(&self) -> Vec<&'static str> {
+        self.priors.keys().copied().collect()
+    }
+
+    /// The registrations, sorted by name.
+    pub fn entries(&self) -> impl Iterator<Item = &PriorEntry> {
+        self.priors.values()
+    }
+
+    /// A prior's registration; an unknown name is an error that lists the known ones.
+    pub fn entry(&self, name: &str) -> Result<&PriorEntry> {
+        self.priors.get(name).ok_or_else(|| Error::UnknownPrior {
+            name: name.to_string(),
+            known: self.names().join(", "),
+        })
+    }
+
+    /// Builds the prior a [`PriorConfig`] names.
+    pub fn build(&self, cfg: &PriorConfig) -> Result<Box<dyn Prior>> {
+        let entry = self.entry(&cfg.name)?;
+        let prior = (entry.build)(&cfg.config, self)?;
+        if prior.name() != entry.name {
+            return Err(Error::Config(format!(
+                "the prior registered as '{}' calls itself '{}'",
+                entry.name,
+                prior.name()
+            )));
+        }
+        Ok(prior)
+    }
+
+    /// The settings of prior `name`: its defaults with `overrides` (a JSON object, merged
+    /// recursively) on top, checked by building the prior. Unknown fields in `overrides`
+    /// are errors naming them.
+    pub fn resolve(
+        &self,
+        name: &str,
+        overrides: Option<&serde_json::Value>,
+    ) -> Result<PriorConfig> {
+        let entry = self.entry(name)?;
+        let mut config = (entry.default_config)();
+        if let Some(o) = overrides {
+            if !o.is_object() {
+                return Err(Error::PriorConfig {
+                    prior: name.to_string(),
+                    reason: format!("settings must be a JSON object, got {o}"),
+                });
+            }
+            merge(&mut config, o);
+        }
+        let cfg = PriorConfig::new(name, config);
+        self.build(&cfg)?;
+        Ok(cfg)
+    }
+}
+
+/// Recursively overwrites `base` with `over`: objects merge key by key, anything else
+/// replaces. Keys `base` lacks are added (and then rejected by the prior's strict parser).
+/// A nested prior (an object with a `name`) that names a different prior replaces the old
+/// one whole: the old prior's settings mean nothing to the new one.
+pub fn merge(base: &mut serde_json::Value, over: &serde_json::Value) {
+    let renamed = |b: &serde_json::Map<String, serde_json::Value>,
+                   o: &serde_json::Map<String, serde_json::Value>| {
+        matches!((b.get("name"), o.get("name")), (Some(x), Some(y)) if x != y)
+    };
+    match (base, over) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(o)) if !renamed(b, o) => {
+            for (k, v) in o {
+                match b.get_mut(k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o.clone(),
+    }
+}
