@@ -2,7 +2,7 @@
 //! model, learner and clock. Serde-serialisable so runs are reproducible from JSON.
 use crate::error::{config_err, Result};
 use crate::trajectory::CharacterSpec;
-use delan_core::{Features, LossKind, MassMatrixConfig};
+use delan_core::{Features, LossKind, MassMatrixConfig, PriorConfig};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::str::FromStr;
@@ -172,8 +172,9 @@ pub struct LearnerConfig {
     pub sample_stride: usize,
     /// Training loss: plain MSE, or MSE normalised by each joint's torque variance.
     pub loss: LossKind,
-    /// DeLaN's mass-matrix parameterisation (diagonal activation, offsets, eps).
-    pub mass: MassMatrixConfig,
+    /// DeLaN's prior: a registry name and its settings (the mass-matrix parametrisation
+    /// among them).
+    pub prior: PriorConfig,
     /// DeLaN's trunk input.
     pub features: Features,
 }
@@ -191,7 +192,7 @@ impl Default for LearnerConfig {
             f64: false,
             sample_stride: 5,
             loss: LossKind::Mse,
-            mass: MassMatrixConfig::default(),
+            prior: PriorConfig::energy(MassMatrixConfig::default()),
             features: Features::Raw,
         }
     }
@@ -210,14 +211,27 @@ impl LearnerConfig {
         match robot_key(robot).as_str() {
             "wam7" => Self {
                 lr: 1e-2,
-                mass: MassMatrixConfig {
-                    eps: 1e-4,
-                    diag_shift: -3.0,
-                    ..MassMatrixConfig::default()
-                },
+                prior: PriorConfig::energy(Self::wam_mass()),
                 ..Self::default()
             },
             _ => Self::default(),
+        }
+    }
+
+    /// The WAM's mass-matrix parametrisation (see [`LearnerConfig::for_robot`]).
+    pub fn wam_mass() -> MassMatrixConfig {
+        MassMatrixConfig {
+            eps: 1e-4,
+            diag_shift: -3.0,
+            ..MassMatrixConfig::default()
+        }
+    }
+
+    /// The robot's mass-matrix parametrisation, where it differs from the default.
+    pub fn mass_for_robot(robot: &str) -> MassMatrixConfig {
+        match robot_key(robot).as_str() {
+            "wam7" => Self::wam_mass(),
+            _ => MassMatrixConfig::default(),
         }
     }
 
@@ -391,6 +405,10 @@ pub struct OnlineConfig {
     /// sensors). Configs written before it existed parse with the default.
     #[serde(default)]
     pub plant: PlantConfig,
+    /// Realtime: run a learned model whose predictor allocates (a prior without a compiled
+    /// path) anyway; its feed-forward calls may then miss their deadline.
+    #[serde(default)]
+    pub allow_allocating_feedforward: bool,
 }
 
 impl Default for OnlineConfig {
@@ -420,6 +438,7 @@ impl Default for OnlineConfig {
             realtime_priority: true,
             realtime_pin: true,
             plant: PlantConfig::default(),
+            allow_allocating_feedforward: false,
         }
     }
 }
@@ -477,7 +496,9 @@ impl OnlineConfig {
                 "lockstep learning needs at least one epoch (or step) per trajectory",
             );
         }
-        l.mass.validate()?;
+        if let Some(m) = l.prior.mass() {
+            m.validate()?;
+        }
         let n = delan_sim::robots::load(&self.robot)?.nv();
         self.plant.validate(n)
     }

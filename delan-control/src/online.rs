@@ -10,10 +10,11 @@
 use crate::config::{LearnerConfig, ModelKind};
 use crate::error::{Error, Result};
 use candle_core::DType;
+use delan_core::params::Initializer;
 use delan_core::predictor::Predictor;
 use delan_core::train::{Objective, TrainConfig, Trainer};
 use delan_core::{
-    Activation, InverseDynamics, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
+    Activation, InverseDynamics, Model, ModelConfig, NetworkConfig, Registry, Samples,
 };
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicPtr, Ordering};
@@ -38,7 +39,7 @@ pub trait Learner {
     fn epoch(&mut self) -> Result<EpochOutput>;
 }
 
-/// DeLaN (energy prior) or FF-NN trained with delan-core's stateful [`Trainer`].
+/// DeLaN (any registered prior) or FF-NN trained with delan-core's stateful [`Trainer`].
 pub struct NetworkLearner {
     model: Model,
     trainer: Trainer,
@@ -60,18 +61,24 @@ impl NetworkLearner {
             ModelKind::Delan => ModelConfig::Delan {
                 network,
                 features: cfg.features,
-                prior: PriorConfig::Energy(cfg.mass),
+                prior: cfg.prior.clone(),
             },
             ModelKind::Ffnn => ModelConfig::Ffnn { network },
             other => return Err(Error::Config(format!("model '{other:?}' is not learned"))),
         })
     }
 
-    /// A freshly initialised learner.
-    pub fn new(kind: ModelKind, n_dof: usize, cfg: &LearnerConfig, seed: u64) -> Result<Self> {
+    /// A freshly initialised learner, its prior resolved through `registry`.
+    pub fn new(
+        kind: ModelKind,
+        n_dof: usize,
+        cfg: &LearnerConfig,
+        seed: u64,
+        registry: &Registry,
+    ) -> Result<Self> {
         let mc = Self::model_config(kind, n_dof, cfg)?;
         let dtype = if cfg.f64 { DType::F64 } else { DType::F32 };
-        let model = Model::new(&mc, dtype, seed)?;
+        let model = Model::build(&mc, registry, dtype, Initializer::new(seed))?;
         let tc = TrainConfig {
             epochs: 1,
             batch_size: cfg.batch_size,
@@ -95,6 +102,11 @@ impl NetworkLearner {
     /// The model as it is now, compiled.
     pub fn predictor(&self) -> Result<Predictor<f64>> {
         Ok(Predictor::new(&self.model)?)
+    }
+
+    /// The model being trained.
+    pub fn model(&self) -> &Model {
+        &self.model
     }
 }
 

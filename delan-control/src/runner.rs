@@ -141,6 +141,8 @@ pub struct Hooks {
     pub feedforward: Option<Box<dyn FeedForward>>,
     /// Called with every execution as it finishes.
     pub on_execution: Option<ExecutionObserver>,
+    /// The priors the learner's prior is resolved through (default: the built-in ones).
+    pub registry: Option<delan_core::Registry>,
 }
 
 /// Runs an online experiment as configured.
@@ -274,11 +276,31 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
         kind @ (ModelKind::Delan | ModelKind::Ffnn) => {
             let lc = cfg.learner.clone();
             let seed = cfg.seed;
-            // Fail early on a bad learner configuration, not inside the thread.
-            NetworkLearner::model_config(kind, n, &lc)?;
+            let registry = hooks
+                .registry
+                .take()
+                .unwrap_or_else(delan_core::Registry::builtin);
+            // Fail early on a bad learner configuration, not inside the thread; and refuse a
+            // prior whose predictor would allocate inside a realtime loop.
+            let probe_learner = NetworkLearner::new(kind, n, &lc, seed, &registry)?;
+            if cfg.clock == Clock::Realtime
+                && !cfg.allow_allocating_feedforward
+                && !probe_learner.predictor()?.is_realtime()
+            {
+                return Err(Error::Config(format!(
+                    "prior '{}' has no compiled real-time path: its predictor evaluates candle \
+                     code and allocates, which the realtime loop refuses (allow it with \
+                     allow_allocating_feedforward / --allow-allocating-feedforward)",
+                    lc.prior.name
+                )));
+            }
+            drop(probe_learner);
             let make = hooks.learner.take().unwrap_or_else(|| {
                 Box::new(move || {
-                    Ok(Box::new(NetworkLearner::new(kind, n, &lc, seed)?) as Box<dyn Learner>)
+                    Ok(
+                        Box::new(NetworkLearner::new(kind, n, &lc, seed, &registry)?)
+                            as Box<dyn Learner>,
+                    )
                 })
             });
             let probe = train_refs

@@ -210,6 +210,7 @@ impl Learner for FailingLearner {
                         ..LearnerConfig::default()
                     },
                     9,
+                    &delan_core::Registry::builtin(),
                 )?;
                 bad.fill_weights(f64::NAN)?;
                 Ok(EpochOutput {
@@ -232,7 +233,13 @@ fn failing_trainer_publishes_nothing_and_the_loop_keeps_the_last_good_model() {
     let hooks = Hooks {
         learner: Some(Box::new(move || {
             Ok(Box::new(FailingLearner {
-                inner: NetworkLearner::new(ModelKind::Delan, 2, &lc, 0)?,
+                inner: NetworkLearner::new(
+                    ModelKind::Delan,
+                    2,
+                    &lc,
+                    0,
+                    &delan_core::Registry::builtin(),
+                )?,
                 epochs: 0,
             }) as Box<dyn Learner>)
         })),
