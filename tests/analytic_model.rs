@@ -62,6 +62,7 @@ impl InverseDynamics for Rigid {
             inertial: tensor(m, n),
             coriolis: tensor(c, n),
             gravity: tensor(g, n),
+            non_conservative: Vec::new(),
         })
     }
     fn params(&self) -> &Params {

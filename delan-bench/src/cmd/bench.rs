@@ -51,7 +51,7 @@ fn delan(n_dof: usize, width: usize, dtype: DType) -> Result<Model> {
                 activation: Activation::SOFTPLUS,
             },
             features: Features::Raw,
-            prior: PriorConfig::Energy(MassMatrixConfig::default()),
+            prior: PriorConfig::energy(MassMatrixConfig::default()),
         },
         dtype,
         0,

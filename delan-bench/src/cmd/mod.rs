@@ -2,4 +2,5 @@
 pub mod bench;
 pub mod dynamics;
 pub mod online;
+pub mod priors;
 pub mod train;

@@ -6,8 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use delan_control::{
-    run_online, Clock, FrictionSpec, ModelKind, NoiseSpec, OnlineConfig, PlantConfig,
-    TrajectoryKind,
+    Clock, FrictionSpec, ModelKind, NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
 };
 
 #[derive(Args, Debug)]
@@ -27,6 +26,16 @@ pub struct OnlineArgs {
     /// Feed-forward model: delan, ffnn, rne or pd.
     #[arg(long, default_value = "delan")]
     pub model: String,
+    /// DeLaN prior (the registered names are listed in `delan online --help`).
+    #[arg(long, default_value = "energy")]
+    pub prior: String,
+    /// The prior's own settings as a JSON object (or @FILE), merged over its defaults and the
+    /// robot's mass-matrix settings.
+    #[arg(long)]
+    pub prior_config: Option<String>,
+    /// Realtime: run a prior without a compiled path (its predictor allocates) anyway.
+    #[arg(long)]
+    pub allow_allocating_feedforward: bool,
     /// Passes over the training trajectories.
     #[arg(long, default_value_t = 5)]
     pub iterations: usize,
@@ -50,25 +59,31 @@ pub struct OnlineArgs {
     /// Cosine trajectory length, s.
     #[arg(long, default_value_t = 8.0)]
     pub cosine_duration: f64,
-    /// Lockstep: epochs per executed training trajectory.
-    #[arg(long, default_value_t = 20)]
-    pub epochs: usize,
-    #[arg(long, default_value_t = 64)]
-    pub width: usize,
-    #[arg(long, default_value_t = 2)]
-    pub depth: usize,
-    /// Learning rate (default: the robot's learner, 1e-3 for the two-link arm, 1e-2 for
-    /// the WAM).
+    /// Lockstep: epochs per executed training trajectory [robot's learner: 20].
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Lockstep: about this many gradient steps per executed training trajectory instead of
+    /// a number of epochs.
+    #[arg(long)]
+    pub steps_per_trajectory: Option<usize>,
+    /// Hidden units per layer [robot's learner: 64].
+    #[arg(long)]
+    pub width: Option<usize>,
+    /// Hidden layers [robot's learner: 2].
+    #[arg(long)]
+    pub depth: Option<usize>,
+    /// Learning rate [robot's learner: 1e-3 for the two-link arm, 1e-2 for the WAM].
     #[arg(long)]
     pub lr: Option<f64>,
-    #[arg(long, default_value_t = 256)]
-    pub batch: usize,
-    /// L2 weight decay of the learner.
-    #[arg(long, default_value_t = 1e-5)]
-    pub weight_decay: f64,
-    /// Hand every k-th control step to the trainer (5: 100 Hz samples).
-    #[arg(long, default_value_t = 5)]
-    pub sample_stride: usize,
+    /// Minibatch size [robot's learner: 256].
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// L2 weight decay of the learner [robot's learner: 1e-5].
+    #[arg(long)]
+    pub weight_decay: Option<f64>,
+    /// Hand every k-th control step to the trainer [robot's learner: 5, i.e. 100 Hz].
+    #[arg(long)]
+    pub sample_stride: Option<usize>,
     /// Relative error of the RNE model's masses and inertias (0: the simulated robot's).
     #[arg(long, default_value_t = 0.0)]
     pub rne_perturbation: f64,
@@ -101,8 +116,8 @@ pub struct OnlineArgs {
 }
 
 impl OnlineArgs {
-    /// The experiment configuration these flags describe.
-    pub fn config(&self) -> Result<OnlineConfig> {
+    /// The experiment configuration these flags describe, the prior from `registry`.
+    pub fn config(&self, registry: &delan_core::Registry) -> Result<OnlineConfig> {
         let trajectories: TrajectoryKind = self.trajectories.parse()?;
         let (train, test) = OnlineConfig::default_labels(trajectories);
         let mut cfg = OnlineConfig {
@@ -123,17 +138,41 @@ impl OnlineArgs {
             ..OnlineConfig::default()
         };
         cfg.character.duration = self.duration;
-        cfg.learner.epochs_per_trajectory = self.epochs;
-        cfg.learner.width = self.width;
-        cfg.learner.depth = self.depth;
-        if let Some(lr) = self.lr {
-            cfg.learner.lr = lr;
+        // Only the flags given override the robot's learner.
+        let l = &mut cfg.learner;
+        if let Some(v) = self.epochs {
+            l.epochs_per_trajectory = v;
         }
-        cfg.learner.batch_size = self.batch;
-        cfg.learner.weight_decay = self.weight_decay;
+        if self.steps_per_trajectory.is_some() {
+            l.steps_per_trajectory = self.steps_per_trajectory;
+        }
+        if let Some(v) = self.width {
+            l.width = v;
+        }
+        if let Some(v) = self.depth {
+            l.depth = v;
+        }
+        if let Some(v) = self.lr {
+            l.lr = v;
+        }
+        if let Some(v) = self.batch {
+            l.batch_size = v;
+        }
+        if let Some(v) = self.weight_decay {
+            l.weight_decay = v;
+        }
+        if let Some(v) = self.sample_stride {
+            l.sample_stride = v;
+        }
+        l.prior = robot_prior(
+            registry,
+            &self.robot,
+            &self.prior,
+            self.prior_config.as_deref(),
+        )?;
         cfg.realtime_priority = !self.no_realtime_priority;
         cfg.realtime_pin = !self.no_pin;
-        cfg.learner.sample_stride = self.sample_stride;
+        cfg.allow_allocating_feedforward = self.allow_allocating_feedforward;
         cfg.plant = self.plant_config()?;
         cfg.validate()?;
         Ok(cfg)
@@ -180,9 +219,36 @@ impl OnlineArgs {
     }
 }
 
-pub fn run(args: OnlineArgs) -> Result<()> {
-    let cfg = args.config()?;
-    let report = run_online(&cfg).context("online run failed")?;
+/// The prior `name` with the robot's mass-matrix settings (the WAM's small wrist inertias
+/// need their own) under `--prior-config`.
+fn robot_prior(
+    registry: &delan_core::Registry,
+    robot: &str,
+    name: &str,
+    prior_config: Option<&str>,
+) -> Result<delan_core::PriorConfig> {
+    let defaults = registry.resolve(name, None)?.config;
+    let mass = serde_json::to_value(delan_control::LearnerConfig::mass_for_robot(robot))?;
+    let mut robot_settings = serde_json::json!({});
+    if defaults.get("mass").is_some() {
+        robot_settings["mass"] = mass;
+    } else if defaults.pointer("/base/config/mass").is_some() {
+        robot_settings["base"] = serde_json::json!({ "config": { "mass": mass } });
+    }
+    let user = super::train::parse_prior_config(prior_config)?;
+    if let Some(u) = &user {
+        delan_core::prior::registry::merge(&mut robot_settings, u);
+    }
+    Ok(registry.resolve(name, Some(&robot_settings))?)
+}
+
+pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
+    let cfg = args.config(registry)?;
+    let hooks = delan_control::Hooks {
+        registry: Some(registry.clone()),
+        ..Default::default()
+    };
+    let report = delan_control::run_online_with(&cfg, hooks).context("online run failed")?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());

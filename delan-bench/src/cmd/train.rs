@@ -10,8 +10,8 @@ use delan_core::optim::OptimizerKind;
 use delan_core::params::{InitScheme, Initializer};
 use delan_core::train::{EarlyStopping, LossKind, TrainConfig};
 use delan_core::{
-    Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,
-    PriorConfig, Trajectory,
+    Activation, Features, InverseDynamics, Model, ModelConfig, NetworkConfig, PriorConfig,
+    Registry, Trajectory,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -25,9 +25,13 @@ pub struct TrainArgs {
     /// Model kind: delan or ffnn.
     #[arg(long, default_value = "delan")]
     pub model: String,
-    /// DeLaN prior: thesis or energy.
+    /// DeLaN prior (the registered names are listed in `delan train --help`).
     #[arg(long, default_value = "energy")]
     pub prior: String,
+    /// The prior's own settings as a JSON object (or @FILE), merged over its defaults
+    /// (`delan priors` shows them); unknown fields are errors.
+    #[arg(long)]
+    pub prior_config: Option<String>,
     #[arg(long, default_value_t = 64)]
     pub width: usize,
     #[arg(long, default_value_t = 2)]
@@ -48,22 +52,8 @@ pub struct TrainArgs {
     /// Trunk input: raw q or trig [cos q, sin q].
     #[arg(long, default_value = "raw")]
     pub features: String,
-    /// Activation of the diagonal of L: softplus or relu.
-    #[arg(long, default_value = "softplus")]
-    pub diag_activation: String,
-    /// Constant added to l_d before the diagonal activation.
-    #[arg(long, default_value_t = 0.0)]
-    pub diag_shift: f64,
-    /// Constant added to the diagonal of L after the activation.
-    #[arg(long, default_value_t = 0.0)]
-    pub diag_offset: f64,
-    /// H = L L^T + eps I.
-    #[arg(long, default_value_t = 0.01)]
-    pub eps: f64,
-    /// Give the gravity/potential head its own trunk (the public JAX code's separate
-    /// potential network) instead of sharing the mass matrix's.
-    #[arg(long)]
-    pub separate_gravity: bool,
+    #[command(flatten)]
+    pub mass: MassFlags,
     /// adam, amsgrad (the public PyTorch code) or adamw (the public JAX code).
     #[arg(long, default_value = "adam")]
     pub optimizer: String,
@@ -105,6 +95,109 @@ pub struct TrainArgs {
     pub json: bool,
 }
 
+/// The mass-matrix settings of priors that have one (`mass`, or their base prior's); each
+/// flag overrides the prior's default only when given.
+#[derive(Args, Debug, Default)]
+pub struct MassFlags {
+    /// Activation of the diagonal of L: softplus or relu [prior default: softplus].
+    #[arg(long)]
+    pub diag_activation: Option<String>,
+    /// Constant added to l_d before the diagonal activation [prior default: 0].
+    #[arg(long)]
+    pub diag_shift: Option<f64>,
+    /// Constant added to the diagonal of L after the activation [prior default: 0].
+    #[arg(long)]
+    pub diag_offset: Option<f64>,
+    /// H = L L^T + eps I [prior default: 0.01].
+    #[arg(long)]
+    pub eps: Option<f64>,
+    /// Give the gravity/potential head its own trunk (the public JAX code's separate
+    /// potential network) instead of sharing the mass matrix's.
+    #[arg(long)]
+    pub separate_gravity: bool,
+}
+
+impl MassFlags {
+    /// The given flags as a JSON object of mass-matrix fields (empty when none is given).
+    fn overrides(&self) -> Result<serde_json::Map<String, serde_json::Value>> {
+        let mut m = serde_json::Map::new();
+        if let Some(a) = &self.diag_activation {
+            m.insert(
+                "diag_activation".into(),
+                serde_json::to_value(parse::<Activation>(a)?)?,
+            );
+        }
+        for (k, v) in [
+            ("diag_shift", self.diag_shift),
+            ("diag_offset", self.diag_offset),
+            ("eps", self.eps),
+        ] {
+            if let Some(v) = v {
+                m.insert(k.into(), json!(v));
+            }
+        }
+        if self.separate_gravity {
+            m.insert("separate_gravity".into(), json!(true));
+        }
+        Ok(m)
+    }
+}
+
+/// Reads `--prior-config`: inline JSON or `@FILE`.
+pub fn parse_prior_config(arg: Option<&str>) -> Result<Option<serde_json::Value>> {
+    let Some(arg) = arg else { return Ok(None) };
+    let text = match arg.strip_prefix('@') {
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("reading --prior-config file {path}"))?,
+        None => arg.to_string(),
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| "--prior-config is not valid JSON")?;
+    if !v.is_object() {
+        bail!("--prior-config must be a JSON object, got {v}");
+    }
+    Ok(Some(v))
+}
+
+/// The prior `name` from the registry with `--prior-config` and the mass-matrix flags over
+/// its defaults (the flags land where the prior keeps its mass-matrix settings: `mass`, or
+/// its base prior's `base.config.mass`; a prior without one refuses them).
+pub fn resolve_prior(
+    registry: &Registry,
+    name: &str,
+    prior_config: Option<&str>,
+    mass: &MassFlags,
+) -> Result<PriorConfig> {
+    let mut overrides = parse_prior_config(prior_config)?.unwrap_or_else(|| json!({}));
+    let flags = mass.overrides()?;
+    if !flags.is_empty() {
+        let defaults = registry.resolve(name, None)?.config;
+        let path: &[&str] = if defaults.get("mass").is_some() {
+            &["mass"]
+        } else if defaults.pointer("/base/config/mass").is_some() {
+            &["base", "config", "mass"]
+        } else {
+            bail!(
+                "prior '{name}' has no mass-matrix settings: --{} does not apply to it",
+                flags.keys().next().expect("non-empty").replace('_', "-")
+            );
+        };
+        let mut slot = &mut overrides;
+        for key in path {
+            slot = slot
+                .as_object_mut()
+                .context("--prior-config: a mass-matrix path is not an object")?
+                .entry(key.to_string())
+                .or_insert_with(|| json!({}));
+        }
+        let obj = slot
+            .as_object_mut()
+            .context("--prior-config: the mass-matrix settings are not an object")?;
+        obj.extend(flags);
+    }
+    Ok(registry.resolve(name, Some(&overrides))?)
+}
+
 #[derive(Args, Debug)]
 pub struct EvalArgs {
     /// Checkpoint directory written by `delan train`.
@@ -125,7 +218,7 @@ fn parse<T: std::str::FromStr<Err = delan_core::Error>>(s: &str) -> Result<T> {
 }
 
 impl TrainArgs {
-    fn model_config(&self, n_dof: usize) -> Result<ModelConfig> {
+    fn model_config(&self, n_dof: usize, registry: &Registry) -> Result<ModelConfig> {
         let network = NetworkConfig {
             n_dof,
             width: self.width,
@@ -134,21 +227,16 @@ impl TrainArgs {
         };
         network.validate()?;
         Ok(match self.model.as_str() {
-            "delan" => {
-                let mass = MassMatrixConfig {
-                    diag_activation: parse::<Activation>(&self.diag_activation)?,
-                    diag_shift: self.diag_shift,
-                    diag_offset: self.diag_offset,
-                    eps: self.eps,
-                    separate_gravity: self.separate_gravity,
-                };
-                mass.validate()?;
-                ModelConfig::Delan {
-                    network,
-                    features: parse::<Features>(&self.features)?,
-                    prior: PriorConfig::from_name(&self.prior, mass)?,
-                }
-            }
+            "delan" => ModelConfig::Delan {
+                network,
+                features: parse::<Features>(&self.features)?,
+                prior: resolve_prior(
+                    registry,
+                    &self.prior,
+                    self.prior_config.as_deref(),
+                    &self.mass,
+                )?,
+            },
             "ffnn" => ModelConfig::Ffnn { network },
             other => bail!("unknown model '{other}' (delan, ffnn)"),
         })
@@ -204,9 +292,9 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
     serde_json::to_value(m).expect("metrics serialise")
 }
 
-pub fn run_train(args: TrainArgs) -> Result<()> {
+pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
     let data = load_dataset(&args.data)?;
-    let model_cfg = args.model_config(data.n_dof)?;
+    let model_cfg = args.model_config(data.n_dof, registry)?;
     let train_cfg = args.train_config()?;
     let dtype = parse_dtype(&args.dtype)?;
     let (train_set, test_set) = match (&args.test, args.train_count) {
@@ -234,7 +322,12 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         .transpose()?;
 
     let init: InitScheme = args.init.parse()?;
-    let model = Model::with_init(&model_cfg, dtype, Initializer::with_scheme(args.seed, init))?;
+    let model = Model::build(
+        &model_cfg,
+        registry,
+        dtype,
+        Initializer::with_scheme(args.seed, init),
+    )?;
     let bar = ProgressBar::new(train_cfg.epochs as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} epochs  {msg}")
@@ -274,25 +367,33 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         "threads": candle_core::utils::get_num_threads(),
         "loss_history": report.loss_history,
         "validation_history": report.validation_history,
+        "prior_parameters": prior_report(&model)?,
         "checkpoint": args.out,
     });
-    checkpoint::save(
+    // The training report is part of the checkpoint directory, written with it.
+    checkpoint::save_with(
         &args.out,
         &model,
         Normalisation {
             tau_variance: report.tau_variance.clone(),
         },
         json!({ "data": args.data, "training": train_cfg, "split": result["split"] }),
+        &[("result.json", serde_json::to_vec_pretty(&result)?)],
     )?;
-    let result_path = args.out.join("result.json");
-    std::fs::write(&result_path, serde_json::to_string_pretty(&result)?)
-        .with_context(|| format!("writing {}", result_path.display()))?;
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
     } else {
         print_summary(&result);
     }
     Ok(())
+}
+
+/// The prior's learned physical parameters (friction coefficients, ...), `null` if none.
+fn prior_report(model: &Model) -> Result<serde_json::Value> {
+    Ok(match model.as_delan() {
+        Some(d) => d.prior().report()?,
+        None => serde_json::Value::Null,
+    })
 }
 
 fn print_summary(r: &serde_json::Value) {
@@ -303,6 +404,12 @@ fn print_summary(r: &serde_json::Value) {
         r["train_seconds"].as_f64().unwrap_or(0.0),
         r["samples_per_second"].as_f64().unwrap_or(0.0)
     );
+    print_metrics(r);
+    println!("checkpoint: {}", r["checkpoint"]);
+}
+
+/// One line per evaluated set: the torque error and its decomposition.
+fn print_metrics(r: &serde_json::Value) {
     for set in ["train", "validation", "test"] {
         if let Some(m) = r.get(set).filter(|m| !m.is_null()) {
             println!(
@@ -313,28 +420,48 @@ fn print_summary(r: &serde_json::Value) {
                 fmt_opt(&m["gravity_mse"]),
                 m["power_mse"].as_f64().unwrap_or(f64::NAN),
             );
+            if let Some(nc) = m.get("non_conservative") {
+                println!(
+                    "{:>10}  non-conservative: mean square {}  mse {}  parts {}",
+                    "",
+                    fmt_opt(&nc["mean_square"]),
+                    fmt_opt(&nc["mse"]),
+                    nc["parts"]
+                );
+            }
+            if let Some(e) = m.get("mass_matrix_min_eigenvalue") {
+                println!("{:>10}  smallest mass-matrix eigenvalue {}", "", fmt_opt(e));
+            }
         }
     }
-    println!("checkpoint: {}", r["checkpoint"]);
+    if !r["prior_parameters"].is_null() {
+        println!("prior parameters: {}", r["prior_parameters"]);
+    }
 }
 
 fn fmt_opt(v: &serde_json::Value) -> String {
     v.as_f64().map_or("n/a".into(), |x| format!("{x:.3e}"))
 }
 
-pub fn run_eval(args: EvalArgs) -> Result<()> {
+pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
     let data = load_dataset(&args.data)?;
-    let ck = checkpoint::load_expecting(&args.checkpoint, data.n_dof, None)
+    let ck = checkpoint::load_expecting(&args.checkpoint, registry, data.n_dof, None)
         .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let chosen: Vec<&Trajectory> = match &args.test {
         None => data.trajectories.iter().collect(),
-        Some(labels) => labels
-            .iter()
-            .map(|l| {
-                data.get(l)
-                    .with_context(|| format!("trajectory '{l}' not in {}", args.data.display()))
-            })
-            .collect::<Result<_>>()?,
+        Some(labels) => {
+            let mut seen = std::collections::BTreeSet::new();
+            if let Some(dup) = labels.iter().find(|l| !seen.insert(l.as_str())) {
+                bail!("--test names trajectory '{dup}' twice");
+            }
+            labels
+                .iter()
+                .map(|l| {
+                    data.get(l)
+                        .with_context(|| format!("trajectory '{l}' not in {}", args.data.display()))
+                })
+                .collect::<Result<_>>()?
+        }
     };
     let samples = Samples::from_trajectories(&chosen)?;
     let m = evaluate(&ck.model, &samples)?;
@@ -344,11 +471,19 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         "data": args.data,
         "trajectories": labels(&chosen),
         "test": metrics_json(&m),
+        "prior_parameters": prior_report(&ck.model)?,
     });
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
     } else {
-        print_summary(&result);
+        println!(
+            "{} ({}) on {} trajectories of {}",
+            args.checkpoint.display(),
+            ck.config.model.prior_name().unwrap_or("ffnn"),
+            chosen.len(),
+            args.data.display()
+        );
+        print_metrics(&result);
     }
     Ok(())
 }

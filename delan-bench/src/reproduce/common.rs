@@ -35,7 +35,7 @@ pub fn two_link_model(kind: &str) -> ModelConfig {
         _ => ModelConfig::Delan {
             network,
             features: Features::Raw,
-            prior: PriorConfig::Energy(MassMatrixConfig::default()),
+            prior: PriorConfig::energy(MassMatrixConfig::default()),
         },
     }
 }

@@ -55,7 +55,7 @@ fn config(activation: &str) -> Result<ModelConfig> {
             activation: Activation::SOFTPLUS,
         },
         features: Features::Raw,
-        prior: PriorConfig::Energy(MassMatrixConfig {
+        prior: PriorConfig::energy(MassMatrixConfig {
             diag_activation: activation.parse()?,
             ..MassMatrixConfig::default()
         }),

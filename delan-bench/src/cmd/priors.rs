@@ -1,0 +1,38 @@
+//! `delan priors`: the registered priors, each with its description and default settings
+//! (the JSON `--prior-config` overrides).
+use anyhow::Result;
+use clap::Args;
+use delan_core::Registry;
+
+#[derive(Args, Debug)]
+pub struct PriorsArgs {
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: PriorsArgs, registry: &Registry) -> Result<()> {
+    let all: Vec<serde_json::Value> = registry
+        .entries()
+        .map(|e| {
+            serde_json::json!({
+                "name": e.name,
+                "about": e.about,
+                "default_config": (e.default_config)(),
+            })
+        })
+        .collect();
+    if args.json {
+        println!("{}", serde_json::json!({ "priors": all }));
+        return Ok(());
+    }
+    for p in &all {
+        println!(
+            "{}: {}",
+            p["name"].as_str().unwrap_or(""),
+            p["about"].as_str().unwrap_or("")
+        );
+        println!("    defaults: {}", p["default_config"]);
+    }
+    Ok(())
+}

@@ -1,0 +1,82 @@
+//! The `delan` command line as a library: [`main_with`] runs it with a prior [`Registry`],
+//! so a crate of your own builds its own `delan` binary with its priors registered:
+//!
+//! ```no_run
+//! fn main() -> anyhow::Result<()> {
+//!     let registry = delan_core::Registry::builtin();
+//!     // registry.register(my_prior::ENTRY)?;
+//!     delan_bench::main_with(registry)
+//! }
+//! ```
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use delan_core::Registry;
+
+pub mod cmd;
+pub mod reproduce;
+
+#[derive(Parser)]
+#[command(
+    name = "delan",
+    version,
+    about = "Deep Lagrangian Networks: train, evaluate, simulate, benchmark"
+)]
+struct Cli {
+    /// Worker threads for tensor kernels (1 is fastest on a shared 2-core machine).
+    #[arg(long, global = true, default_value_t = 1)]
+    threads: usize,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train DeLaN or the FF-NN offline on a trajectory dataset and save a checkpoint.
+    Train(Box<cmd::train::TrainArgs>),
+    /// Evaluate a checkpoint on a dataset.
+    Eval(cmd::train::EvalArgs),
+    /// Online learning in the 500 Hz control loop on a simulated robot.
+    Online(Box<cmd::online::OnlineArgs>),
+    /// List the registered priors with their default settings.
+    Priors(cmd::priors::PriorsArgs),
+    /// Time the predictor, the candle model and a training step on this machine (medians).
+    Bench(cmd::bench::BenchArgs),
+    /// Rigid-body dynamics of a robot for each case of a JSON file (compare with another tool).
+    Dynamics(cmd::dynamics::DynamicsArgs),
+    /// Rerun the thesis' experiments (chapter 4): JSON, figures and REPORT.md.
+    Reproduce(Box<reproduce::ReproduceArgs>),
+}
+
+/// The `--prior` help text, naming the registered priors.
+fn prior_help(registry: &Registry) -> String {
+    format!(
+        "DeLaN prior: {} (`delan priors` shows each one's settings; --prior-config sets them)",
+        registry.names().join(", ")
+    )
+}
+
+/// Runs the command line (arguments from the environment) with the priors of `registry`.
+pub fn main_with(registry: Registry) -> anyhow::Result<()> {
+    let help = prior_help(&registry);
+    let command = Cli::command()
+        .mut_subcommand("train", |c| c.mut_arg("prior", |a| a.help(help.clone())))
+        .mut_subcommand("online", |c| c.mut_arg("prior", |a| a.help(help.clone())));
+    let cli = Cli::from_arg_matches(&command.get_matches()).unwrap_or_else(|e| e.exit());
+    set_threads(cli.threads);
+    match cli.command {
+        Command::Train(args) => cmd::train::run_train(*args, &registry),
+        Command::Eval(args) => cmd::train::run_eval(args, &registry),
+        Command::Priors(args) => cmd::priors::run(args, &registry),
+        Command::Bench(args) => cmd::bench::run(args),
+        Command::Online(args) => cmd::online::run(*args, &registry),
+        Command::Dynamics(args) => cmd::dynamics::run(args),
+        Command::Reproduce(args) => reproduce::run(*args),
+    }
+}
+
+/// candle and gemm read their thread count from the environment when first used, so it is
+/// set here before any tensor exists; an explicit RAYON_NUM_THREADS wins.
+fn set_threads(n: usize) {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", n.max(1).to_string());
+    }
+}
