@@ -66,7 +66,7 @@ pub fn main_with(registry: Registry) -> anyhow::Result<()> {
         Command::Train(args) => cmd::train::run_train(*args, &registry),
         Command::Eval(args) => cmd::train::run_eval(args, &registry),
         Command::Priors(args) => cmd::priors::run(args, &registry),
-        Command::Bench(args) => cmd::bench::run(args),
+        Command::Bench(args) => cmd::bench::run(args, &registry),
         Command::Online(args) => cmd::online::run(*args, &registry),
         Command::Dynamics(args) => cmd::dynamics::run(args),
         Command::Reproduce(args) => reproduce::run(*args),

@@ -168,7 +168,7 @@ fn bad_input_exits_non_zero_with_a_clear_message() {
     );
     fails_with(
         &delan(&["train", "--data", DATA, "--prior", "magic", "--out", cks]),
-        "magic",
+        "unknown prior 'magic' (registered: blackbox-lagrangian, energy, friction, residual, thesis)",
     );
 
     // Torques that overflow f32 once squared: training stops at epoch 1, no checkpoint.
@@ -287,5 +287,121 @@ fn online_plant_flags_reach_the_run_and_bad_ones_are_named() {
     fails_with(
         &with(&["--plant-inertia-perturbation=-1"]),
         "plant.inertia_perturbation",
+    );
+}
+
+#[test]
+fn priors_are_named_on_the_command_line_and_their_settings_checked() {
+    let listed = json(&delan(&["priors", "--json"]));
+    let names: Vec<&str> = listed["priors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "blackbox-lagrangian",
+            "energy",
+            "friction",
+            "residual",
+            "thesis"
+        ]
+    );
+    let help = delan(&["train", "--help"]);
+    let help = String::from_utf8_lossy(&help.stdout);
+    assert!(
+        help.contains("blackbox-lagrangian, energy, friction, residual, thesis"),
+        "{help}"
+    );
+
+    let dir = tmp("priors");
+    let ck = dir.join("ck");
+    let cks = ck.to_str().unwrap();
+    let train = |extra: &[&str]| {
+        let mut a = vec!["train", "--data", DATA, "--out", cks];
+        a.extend_from_slice(extra);
+        delan(&a)
+    };
+    fails_with(
+        &train(&[
+            "--prior",
+            "friction",
+            "--prior-config",
+            r#"{"stribek_velocity": 0.1}"#,
+        ]),
+        "unknown field `stribek_velocity`",
+    );
+    fails_with(
+        &train(&[
+            "--prior",
+            "friction",
+            "--prior-config",
+            r#"{"coulomb_velocity": 0}"#,
+        ]),
+        "coulomb_velocity must be finite and positive",
+    );
+    fails_with(
+        &train(&["--prior", "friction", "--prior-config", "[1, 2]"]),
+        "must be a JSON object",
+    );
+    fails_with(
+        &train(&["--prior", "blackbox-lagrangian", "--eps", "0.1"]),
+        "has no mass-matrix settings: --eps",
+    );
+    fails_with(
+        &train(&["--prior", "energy", "--prior-config", "@/no/such.json"]),
+        "/no/such.json",
+    );
+
+    // A friction run reports its non-conservative term and its learned coefficients, and a
+    // mass-matrix flag reaches the base prior.
+    let mut args = vec![
+        "--prior",
+        "friction",
+        "--prior-config",
+        r#"{"offset": true}"#,
+        "--eps",
+        "0.02",
+        "--json",
+    ];
+    args.extend(SMALL);
+    let r = json(&train(&args));
+    assert_eq!(
+        r["model"]["prior"]["config"]["base"]["config"]["mass"]["eps"],
+        0.02
+    );
+    let nc = &r["test"]["non_conservative"];
+    assert!(finite(&nc["mean_square"]) && finite(&nc["mse"]), "{nc}");
+    assert!(
+        finite(&nc["parts"]["friction"]) && finite(&nc["parts"]["offset"]),
+        "{nc}"
+    );
+    assert_eq!(
+        r["prior_parameters"]["viscous"].as_array().unwrap().len(),
+        2
+    );
+    let e = json(&delan(&[
+        "eval",
+        "--checkpoint",
+        cks,
+        "--data",
+        DATA,
+        "--json",
+    ]));
+    assert!(
+        finite(&e["test"]["non_conservative"]["parts"]["friction"]),
+        "{e}"
+    );
+    assert_eq!(e["prior_parameters"], r["prior_parameters"]);
+    // A conservative prior has no such entry at all (absent, not zero).
+    let mut args = vec!["--prior", "energy", "--json"];
+    args.extend(SMALL);
+    let r = json(&train(&args));
+    assert!(r["test"].get("non_conservative").is_none());
+    fails_with(
+        &delan(&["eval", "--checkpoint", cks, "--data", DATA, "--test", "e,e"]),
+        "'e' twice",
     );
 }

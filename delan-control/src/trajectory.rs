@@ -92,16 +92,26 @@ pub struct CosineSpec {
     pub beta: f64,
 }
 
-/// The thesis' 2-dof cosine frequency table.
-pub const TWO_LINK_COSINES: [(&str, [f64; 2]); 2] = [("cos_0", [2.0, 5.0]), ("cos_1", [3.0, 7.0])];
-/// The thesis' WAM cosine frequency table (first four joints; the last three stay still).
-pub const WAM_COSINES: [(&str, [f64; 4]); 2] = [
+/// The thesis' 2-dof cosine frequency table (cos_0, cos_1), and two validation cosines of
+/// our own (cos_2, cos_3: other frequencies on the same joints) for choosing learner
+/// settings without touching the test trajectories.
+pub const TWO_LINK_COSINES: [(&str, [f64; 2]); 4] = [
+    ("cos_0", [2.0, 5.0]),
+    ("cos_1", [3.0, 7.0]),
+    ("cos_2", [5.0, 2.0]),
+    ("cos_3", [4.0, 6.0]),
+];
+/// The thesis' WAM cosine frequency table (first four joints; the last three stay still),
+/// and two validation cosines of our own (cos_2, cos_3).
+pub const WAM_COSINES: [(&str, [f64; 4]); 4] = [
     ("cos_0", [7.0, 5.0, 3.0, 2.0]),
     ("cos_1", [7.0, 3.0, 5.0, 2.0]),
+    ("cos_2", [5.0, 7.0, 2.0, 3.0]),
+    ("cos_3", [3.0, 5.0, 7.0, 2.0]),
 ];
 
 impl CosineSpec {
-    /// The 2-dof trajectory `name` (cos_0 or cos_1): A = (0.3 pi, 0.5 pi), q0 = (-0.3, -0.1).
+    /// The 2-dof trajectory `name` (cos_0 .. cos_3): A = (0.3 pi, 0.5 pi), q0 = (-0.3, -0.1).
     pub fn two_link(name: &str, beta: f64) -> Result<Self> {
         let (label, omega) = TWO_LINK_COSINES
             .iter()
@@ -178,7 +188,9 @@ impl CosineSpec {
 }
 
 fn unknown_cosine(name: &str) -> Error {
-    Error::Config(format!("unknown cosine trajectory '{name}' (cos_0, cos_1)"))
+    Error::Config(format!(
+        "unknown cosine trajectory '{name}' (cos_0, cos_1; validation: cos_2, cos_3)"
+    ))
 }
 
 fn check_grid(label: &str, duration: f64, dt: f64) -> Result<()> {
@@ -376,6 +388,7 @@ mod tests {
     #[test]
     fn unknown_cosine_is_an_error() {
         assert!(CosineSpec::two_link("cos_9", 1.0).is_err());
+        assert!(CosineSpec::two_link("cos_3", 1.0).is_ok());
         assert!(CosineSpec::wam("cos_0", 1.0, &[0.0; 2], &[1.0; 2]).is_err());
     }
 }

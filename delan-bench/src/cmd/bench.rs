@@ -3,11 +3,12 @@ use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
 use clap::Args;
 use delan_core::optim::{Optimizer, OptimizerKind};
+use delan_core::params::Initializer;
 use delan_core::predictor::Predictor;
 use delan_core::train::{batch_loss, LossKind, Objective};
 use delan_core::{
     Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,
-    PriorConfig,
+    PriorConfig, Registry,
 };
 use serde_json::{json, Map, Value};
 use std::hint::black_box;
@@ -103,7 +104,63 @@ fn simulator(samples: usize, scale: usize) -> Result<Value> {
     Ok(Value::Object(out))
 }
 
-pub fn run(args: BenchArgs) -> Result<()> {
+/// Per-call medians of the f64 predictor's `inverse` for every registered prior (and the
+/// FF-NN) at each size, with the prior's default settings; `null` for a prior whose
+/// predictor is not real-time (it evaluates candle code and is timed apart).
+fn priors(
+    registry: &Registry,
+    samples: usize,
+    scale: usize,
+    sizes: &[(&str, usize, usize)],
+) -> Result<Value> {
+    let mut out = Map::new();
+    for &(key, n, w) in sizes {
+        let network = NetworkConfig {
+            n_dof: n,
+            width: w,
+            depth: 2,
+            activation: Activation::SOFTPLUS,
+        };
+        let mut row = Map::new();
+        let mut configs: Vec<(String, ModelConfig)> = registry
+            .names()
+            .into_iter()
+            .map(|name| -> Result<_> {
+                Ok((
+                    name.to_string(),
+                    ModelConfig::Delan {
+                        network,
+                        features: Features::Raw,
+                        prior: registry.resolve(name, None)?,
+                    },
+                ))
+            })
+            .collect::<Result<_>>()?;
+        configs.push(("ffnn".into(), ModelConfig::Ffnn { network }));
+        for (name, cfg) in configs {
+            let m = Model::build(&cfg, registry, DType::F64, Initializer::new(0))?;
+            let mut p = Predictor::<f64>::new(&m)?;
+            let [q, qd, qdd] = state(n, 0.1);
+            let mut tau = vec![0.0; n];
+            let inner = (if n == 2 { 10_000 } else { 1_000 }) / scale;
+            let inner = if p.is_realtime() {
+                inner
+            } else {
+                (inner / 50).max(1)
+            };
+            let us = median_us(samples, inner, || {
+                p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut tau)
+                    .expect("finite input");
+                black_box(&tau);
+            });
+            row.insert(name, json!({ "us": us, "realtime": p.is_realtime() }));
+        }
+        out.insert(key.into(), Value::Object(row));
+    }
+    Ok(Value::Object(out))
+}
+
+pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
     let (samples, scale) = if args.quick { (5, 10) } else { (31, 1) };
     let sizes = [("2dof_64x2", 2usize, 64usize), ("7dof_128x2", 7, 128)];
     let mut pred = Map::new();
@@ -180,6 +237,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "predictor_predictions_per_second": pps,
         "candle_batch1_us": candle1,
         "train_step_b512_ms": step,
+        "predictor_inverse_by_prior": priors(registry, samples, scale, &sizes)?,
         "simulator_us": simulator(samples, scale)?,
     });
     if args.json {
