@@ -48,6 +48,12 @@ pub enum Error {
 
     #[error("input '{name}' contains a non-finite value at index {index}")]
     NonFinite { name: &'static str, index: usize },
+
+    #[error("{path} is being written by {holder}")]
+    Locked { path: PathBuf, holder: String },
+
+    #[error("output {path}: {reason}")]
+    Target { path: PathBuf, reason: String },
 }
 
 /// Result with the crate's [`Error`].
