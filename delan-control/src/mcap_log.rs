@@ -13,11 +13,11 @@
 //! Log times are simulated time in ns, continuing across trajectories.
 use crate::controller::Execution;
 use crate::error::{Error, Result};
+use delan_core::artifact::{ArtifactLock, AtomicFile};
 use delan_core::{Trajectory, TrajectoryDataset};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
+use std::fmt;
 use std::path::{Path, PathBuf};
 
 fn vec_schema(title: &str, fields: &[&str], extra: &str) -> String {
@@ -86,10 +86,16 @@ struct SummaryMsg {
     deadline_misses: usize,
 }
 
-/// Writes executed trajectories to an MCAP file.
+/// Writes executed trajectories to an MCAP file, atomically: the recording streams into a
+/// temporary file beside the target (`.<stem>.tmp-<pid>-<n>.mcap`), which
+/// [`Recorder::finish`] fsyncs and renames over the target; the target is locked
+/// ([`ArtifactLock`]) from [`Recorder::create`] to the end. A run that fails drops the
+/// temporary file; a run that is killed leaves it, and [`read_recording`] recovers its
+/// complete chunks.
 pub struct Recorder {
     path: PathBuf,
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: mcap::Writer<AtomicFile>,
+    _lock: ArtifactLock,
     ch: [u16; 6],
     seq: u32,
     /// Simulated time at which the next execution starts, s.
@@ -113,18 +119,18 @@ fn mcap_err(path: &Path, e: impl std::fmt::Display) -> Error {
 }
 
 impl Recorder {
-    /// Creates (truncates) `path`; `metadata` (e.g. the run's configuration as JSON) is
-    /// stored as an MCAP metadata record named `delan`.
+    /// Starts a recording that will replace `path` when finished; `metadata` (e.g. the run's
+    /// configuration as JSON) is stored as an MCAP metadata record named `delan`. Whether an
+    /// existing `path` may be replaced is the caller's decision
+    /// ([`delan_core::artifact::check_output_target`]).
     pub fn create(path: impl AsRef<Path>, metadata: &BTreeMap<String, String>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
-        let file = File::create(&path).map_err(|source| Error::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let lock = ArtifactLock::acquire(&path)?;
+        let file = AtomicFile::create(&path)?;
         let mut writer = mcap::WriteOptions::new()
             .profile("")
             .library("delan-control")
-            .create(BufWriter::new(file))
+            .create(file)
             .map_err(|e| mcap_err(&path, e))?;
         let state = vec_schema("JointState", &["q", "qd", "qdd"], "");
         let torque = vec_schema(
@@ -176,6 +182,7 @@ impl Recorder {
         Ok(Self {
             path,
             writer,
+            _lock: lock,
             ch,
             seq: 0,
             clock: 0.0,
@@ -295,9 +302,10 @@ impl Recorder {
         Ok(())
     }
 
-    /// Writes the summary section and closes the file.
+    /// Writes the summary section, then puts the recording in place (fsync, rename).
     pub fn finish(mut self) -> Result<()> {
         self.writer.finish().map_err(|e| mcap_err(&self.path, e))?;
+        self.writer.into_inner().commit()?;
         Ok(())
     }
 }
@@ -320,28 +328,366 @@ pub struct RecordedTrajectory {
     pub tracking_error: f64,
 }
 
+/// Largest uncompressed chunk the reader accepts, bytes (the recorder writes 1 MiB chunks);
+/// a larger size in a chunk header is damage, and believing it would allocate that much.
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// What [`read_recording`] could use of a recording that was cut short (no data end, no
+/// footer: the writer died): the complete records before the cut.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Recovery {
+    /// Size of the file, bytes.
+    pub file_bytes: u64,
+    /// Bytes up to the end of the last complete record: what was read.
+    pub kept_bytes: u64,
+    /// Complete chunks read.
+    pub chunks: usize,
+    /// Messages in them (and outside chunks).
+    pub messages: usize,
+    /// Executed trajectories recovered whole.
+    pub trajectories: usize,
+    /// Execution indices of trajectories that were cut (some steps or the summary missing),
+    /// left out.
+    pub dropped: Vec<usize>,
+}
+
+impl fmt::Display for Recovery {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "the recording was cut short (no footer): recovered {} complete chunks with {} \
+             messages, {} of {} bytes; {} complete executed trajectories",
+            self.chunks, self.messages, self.kept_bytes, self.file_bytes, self.trajectories
+        )?;
+        if !self.dropped.is_empty() {
+            let ids: Vec<String> = self.dropped.iter().map(|i| i.to_string()).collect();
+            write!(f, ", incomplete ones left out: {}", ids.join(", "))?;
+        }
+        Ok(())
+    }
+}
+
+/// The executed trajectories of a recording and, if it was cut short, what was recovered.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recording {
+    pub trajectories: Vec<RecordedTrajectory>,
+    /// None for a complete recording.
+    pub recovery: Option<Recovery>,
+}
+
+/// How a scan of the file's records ended.
+enum ScanEnd {
+    /// Data end record (its data-section CRC checked) and footer (summary CRC checked).
+    Complete,
+    /// The file ends before the data end record; `kept` bytes were complete records.
+    Truncated { kept: usize },
+}
+
+/// Counts of what the scan read.
+#[derive(Default)]
+struct ScanCounts {
+    chunks: usize,
+    messages: usize,
+}
+
+fn u64_le(b: &[u8]) -> u64 {
+    u64::from_le_bytes(b[..8].try_into().expect("8 bytes"))
+}
+
+/// The records of a chunk, decompressed and checked against the chunk's size and CRC.
+///
+/// Decompression is streamed and stops one byte past the size the header states (at most
+/// [`MAX_CHUNK_BYTES`]), so memory follows the real output, never a number read from the
+/// file; the zstd window is capped at 16 MiB (the recorder's chunks are 1 MiB).
+fn chunk_contents(
+    header: &mcap::records::ChunkHeader,
+    data: &[u8],
+) -> std::result::Result<Vec<u8>, String> {
+    use std::io::Read;
+    let want = header.uncompressed_size;
+    let mut out = Vec::new();
+    let read = match header.compression.as_str() {
+        "" => {
+            out.extend_from_slice(&data[..data.len().min(want as usize + 1)]);
+            Ok(out.len())
+        }
+        "zstd" => zstd::stream::read::Decoder::with_buffer(data)
+            .and_then(|mut d| {
+                d.window_log_max(24)?;
+                Ok(d)
+            })
+            .and_then(|d| d.take(want + 1).read_to_end(&mut out)),
+        "lz4" => lz4::Decoder::new(data).and_then(|d| d.take(want + 1).read_to_end(&mut out)),
+        other => {
+            return Err(format!(
+                "compression '{other}' is not supported (zstd, lz4)"
+            ))
+        }
+    };
+    read.map_err(|e| format!("cannot decompress ({}): {e}", header.compression))?;
+    if out.len() as u64 != want {
+        return Err(format!(
+            "decompresses to {}{} bytes, its header says {want}",
+            out.len().min(want as usize),
+            if out.len() as u64 > want { "+" } else { "" }
+        ));
+    }
+    if header.uncompressed_crc != 0 {
+        let calculated = crc32fast::hash(&out);
+        if calculated != header.uncompressed_crc {
+            return Err(format!(
+                "CRC mismatch (stored {:08x}, computed {calculated:08x}): the chunk is damaged",
+                header.uncompressed_crc
+            ));
+        }
+    } else {
+        return Err("has no CRC, so its data cannot be verified".into());
+    }
+    Ok(out)
+}
+
+/// Reads the records of an MCAP file in `buf` one by one, at known offsets, handing every
+/// message to `on_message(topic, data)`. Checks what the mcap crate's streaming readers
+/// leave unchecked: each chunk's CRC (an error names the chunk and its offset), the
+/// data-section and summary CRCs, a sane uncompressed chunk size. A record that runs past
+/// the end of the file, or a file that ends before its data end record, is a truncation,
+/// not an error: the scan returns what came before it.
+fn scan(
+    buf: &[u8],
+    bad: &dyn Fn(String) -> Error,
+    counts: &mut ScanCounts,
+    on_message: &mut dyn FnMut(&str, &[u8]) -> Result<()>,
+) -> Result<ScanEnd> {
+    use mcap::records::{op, Record};
+    if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
+        return Err(bad("not an MCAP file (no MCAP magic at the start)".into()));
+    }
+    let mut channels: BTreeMap<u16, String> = BTreeMap::new();
+    let mut message = |channels: &BTreeMap<u16, String>,
+                       header: &mcap::records::MessageHeader,
+                       data: &[u8],
+                       counts: &mut ScanCounts|
+     -> Result<()> {
+        let topic = channels.get(&header.channel_id).ok_or_else(|| {
+            bad(format!(
+                "message {} on channel {}, which no channel record defines",
+                header.sequence, header.channel_id
+            ))
+        })?;
+        counts.messages += 1;
+        on_message(topic, data)
+    };
+    let mut pos = mcap::MAGIC.len();
+    let mut data_end: Option<usize> = None;
+    loop {
+        let rest = buf.len() - pos;
+        if rest < 9 {
+            return match data_end {
+                // Everything of the data section is there and verified; only the summary
+                // or footer is cut, which holds nothing this reader needs.
+                Some(_) => Ok(ScanEnd::Complete),
+                None => Ok(ScanEnd::Truncated { kept: pos }),
+            };
+        }
+        let opcode = buf[pos];
+        let len = u64_le(&buf[pos + 1..]);
+        if len > (rest - 9) as u64 {
+            return match data_end {
+                Some(_) => Ok(ScanEnd::Complete),
+                None => Ok(ScanEnd::Truncated { kept: pos }),
+            };
+        }
+        let end = pos + 9 + len as usize;
+        let body = &buf[pos + 9..end];
+        let at = |what: &str, e: &dyn fmt::Display| bad(format!("{what} at byte {pos}: {e}"));
+        match opcode {
+            op::FOOTER => {
+                if body.len() < 20 {
+                    return Err(at("footer", &"too short"));
+                }
+                let saved = u32::from_le_bytes(body[16..20].try_into().expect("4 bytes"));
+                if let (Some(start), true) = (data_end, saved != 0) {
+                    let calculated = crc32fast::hash(&buf[start..pos + 9 + 16]);
+                    if calculated != saved {
+                        return Err(at(
+                            "summary section",
+                            &format!(
+                                "CRC mismatch (stored {saved:08x}, computed {calculated:08x}): \
+                                 the file is damaged between bytes {start} and {end}"
+                            ),
+                        ));
+                    }
+                }
+                if &buf[end..] != mcap::MAGIC {
+                    return Err(at("footer", &"not followed by the MCAP end magic"));
+                }
+                return match data_end {
+                    Some(_) => Ok(ScanEnd::Complete),
+                    None => Err(at("footer", &"comes before any data end record")),
+                };
+            }
+            _ if data_end.is_some() => {}
+            op::DATA_END => {
+                if body.len() < 4 {
+                    return Err(at("data end record", &"too short"));
+                }
+                let saved = u32::from_le_bytes(body[..4].try_into().expect("4 bytes"));
+                let calculated = crc32fast::hash(&buf[..pos]);
+                if saved != 0 && calculated != saved {
+                    return Err(at(
+                        "data end record",
+                        &format!(
+                            "data section CRC mismatch (stored {saved:08x}, computed \
+                             {calculated:08x}): the file is damaged before byte {pos}"
+                        ),
+                    ));
+                }
+                data_end = Some(end);
+            }
+            op::CHUNK => {
+                let record = mcap::parse_record(opcode, body).map_err(|e| at("chunk", &e))?;
+                let Record::Chunk { header, data } = record else {
+                    return Err(at("chunk", &"unreadable header"));
+                };
+                let index = counts.chunks;
+                let chunk_err = |e: &dyn fmt::Display| {
+                    bad(format!("chunk {index} at byte {pos} ({len} bytes): {e}"))
+                };
+                if header.uncompressed_size > MAX_CHUNK_BYTES {
+                    return Err(chunk_err(&format!(
+                        "claims {} bytes uncompressed, more than the limit {MAX_CHUNK_BYTES}",
+                        header.uncompressed_size
+                    )));
+                }
+                let records = chunk_contents(&header, &data).map_err(|e| chunk_err(&e))?;
+                let mut at_rec = 0;
+                while at_rec < records.len() {
+                    let rest = records.len() - at_rec;
+                    if rest < 9 {
+                        return Err(chunk_err(&"ends inside a record header"));
+                    }
+                    let op_in = records[at_rec];
+                    let len_in = u64_le(&records[at_rec + 1..]);
+                    if len_in > (rest - 9) as u64 {
+                        return Err(chunk_err(&format!(
+                            "record at chunk byte {at_rec} claims {len_in} bytes, {} remain",
+                            rest - 9
+                        )));
+                    }
+                    let body_in = &records[at_rec + 9..at_rec + 9 + len_in as usize];
+                    at_rec += 9 + len_in as usize;
+                    if op_in != op::CHANNEL && op_in != op::MESSAGE {
+                        continue;
+                    }
+                    match mcap::parse_record(op_in, body_in).map_err(|e| chunk_err(&e))? {
+                        Record::Channel(c) => {
+                            channels.insert(c.id, c.topic);
+                        }
+                        Record::Message { header, data } => {
+                            message(&channels, &header, &data, counts)?;
+                        }
+                        _ => {}
+                    }
+                }
+                counts.chunks += 1;
+            }
+            op::CHANNEL | op::MESSAGE => {
+                match mcap::parse_record(opcode, body).map_err(|e| at("record", &e))? {
+                    Record::Channel(c) => {
+                        channels.insert(c.id, c.topic);
+                    }
+                    Record::Message { header, data } => {
+                        message(&channels, &header, &data, counts)?;
+                    }
+                    _ => {}
+                }
+            }
+            // Header, schemas, metadata, message indexes, attachments: not needed to rebuild
+            // the trajectories (and covered by the data-section CRC when the file is complete).
+            _ => {}
+        }
+        pos = end;
+    }
+}
+
+/// One executed trajectory's messages as read, by step.
 #[derive(Default)]
 struct Partial {
-    measured: Vec<Option<StateMsg>>,
-    torque: Vec<Option<TorqueMsg>>,
+    measured: BTreeMap<usize, StateMsg>,
+    torque: BTreeMap<usize, TorqueMsg>,
     summary: Option<SummaryMsg>,
 }
 
-fn place<T>(v: &mut Vec<Option<T>>, step: usize, x: T) -> bool {
-    if step >= 10_000_000 {
-        return false;
+impl Partial {
+    /// The trajectory if it is complete: a summary and, for every announced step, one
+    /// measured and one torque message with `n_dof` joints each. Otherwise why not.
+    fn assemble(self, index: usize) -> std::result::Result<RecordedTrajectory, String> {
+        let s = self
+            .summary
+            .ok_or_else(|| format!("trajectory {index} has no summary (cut short?)"))?;
+        let n = s.n_dof;
+        if self.measured.len() != s.samples || self.torque.len() != s.samples {
+            return Err(format!(
+                "trajectory {index} ('{}'): {} samples announced, {} measured / {} torque \
+                 messages found",
+                s.label,
+                s.samples,
+                self.measured.len(),
+                self.torque.len()
+            ));
+        }
+        if n == 0 {
+            return Err(format!("trajectory {index} ('{}'): 0 joints", s.label));
+        }
+        if !(s.dt.is_finite() && s.dt > 0.0) {
+            return Err(format!(
+                "trajectory {index} ('{}'): step {} s",
+                s.label, s.dt
+            ));
+        }
+        let mut r = RecordedTrajectory {
+            index,
+            label: s.label,
+            phase: s.phase,
+            iteration: s.iteration,
+            n_dof: n,
+            dt: s.dt,
+            q: Vec::new(),
+            qd: Vec::new(),
+            qdd: Vec::new(),
+            tau: Vec::new(),
+            tau_ff: Vec::new(),
+            tracking_error: s.tracking_error,
+        };
+        for (k, ((sm, m), (st, t))) in self.measured.into_iter().zip(self.torque).enumerate() {
+            if sm != k || st != k {
+                return Err(format!("trajectory {index}: step {k} is missing"));
+            }
+            let lens = [m.q.len(), m.qd.len(), m.qdd.len(), t.applied.len()];
+            if lens.iter().any(|l| *l != n) || t.feedforward.len() != n {
+                return Err(format!(
+                    "trajectory {index}: step {k} does not have {n} joints"
+                ));
+            }
+            r.q.extend(m.q);
+            r.qd.extend(m.qd);
+            r.qdd.extend(m.qdd);
+            r.tau.extend(t.applied);
+            r.tau_ff.extend(t.feedforward);
+        }
+        Ok(r)
     }
-    if v.len() <= step {
-        v.resize_with(step + 1, || None);
-    }
-    let fresh = v[step].is_none();
-    v[step] = Some(x);
-    fresh
 }
 
-/// Reads every executed trajectory of a recording, in execution order. A file that is not an
-/// MCAP, is truncated (no footer), fails a CRC, or misses samples of a trajectory is an error.
-pub fn read_recording(path: impl AsRef<Path>) -> Result<Vec<RecordedTrajectory>> {
+/// Reads every executed trajectory of a recording, in execution order.
+///
+/// Errors: a file that is not an MCAP, a chunk whose CRC does not match its data (the error
+/// names the chunk and its byte offset), a data-section or summary CRC mismatch, a bad
+/// message, a trajectory with missing samples in a complete recording. A recording that was
+/// cut short (the writer died: no data end record, no footer) is read up to its last
+/// complete record; trajectories cut in the middle are left out and
+/// [`Recording::recovery`] says how much was recovered.
+pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
     let path = path.as_ref();
     let buf = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
@@ -351,106 +697,89 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Vec<RecordedTrajectory>>
         path: path.to_path_buf(),
         reason,
     };
-    mcap::read::footer(&buf).map_err(|e| {
-        bad(format!(
-            "not a complete MCAP file ({e}); was the recording cut short?"
-        ))
-    })?;
     let mut parts: BTreeMap<usize, Partial> = BTreeMap::new();
-    let stream = mcap::MessageStream::new(&buf).map_err(|e| bad(e.to_string()))?;
-    for msg in stream {
-        let msg = msg.map_err(|e| bad(format!("corrupt record: {e}")))?;
-        let topic = msg.channel.topic.as_str();
+    let mut counts = ScanCounts::default();
+    let mut on_message = |topic: &str, data: &[u8]| -> Result<()> {
         let parse_err = |e: serde_json::Error| bad(format!("{topic}: bad message: {e}"));
+        let twice = |traj: usize, step: usize| bad(format!("trajectory {traj}: step {step} twice"));
         match topic {
             "/measured" => {
-                let m: StateMsg = serde_json::from_slice(&msg.data).map_err(parse_err)?;
-                let p = parts.entry(m.traj).or_default();
+                let m: StateMsg = serde_json::from_slice(data).map_err(parse_err)?;
                 let (traj, step) = (m.traj, m.step);
-                if !place(&mut p.measured, step, m) {
-                    return Err(bad(format!(
-                        "trajectory {traj}: step {step} twice or absurd"
-                    )));
+                if parts
+                    .entry(traj)
+                    .or_default()
+                    .measured
+                    .insert(step, m)
+                    .is_some()
+                {
+                    return Err(twice(traj, step));
                 }
             }
             "/torque" => {
-                let m: TorqueMsg = serde_json::from_slice(&msg.data).map_err(parse_err)?;
-                let p = parts.entry(m.traj).or_default();
+                let m: TorqueMsg = serde_json::from_slice(data).map_err(parse_err)?;
                 let (traj, step) = (m.traj, m.step);
-                if !place(&mut p.torque, step, m) {
-                    return Err(bad(format!(
-                        "trajectory {traj}: step {step} twice or absurd"
-                    )));
+                if parts
+                    .entry(traj)
+                    .or_default()
+                    .torque
+                    .insert(step, m)
+                    .is_some()
+                {
+                    return Err(twice(traj, step));
                 }
             }
             "/trajectory" => {
-                let m: SummaryMsg = serde_json::from_slice(&msg.data).map_err(parse_err)?;
+                let m: SummaryMsg = serde_json::from_slice(data).map_err(parse_err)?;
                 let traj = m.traj;
                 parts.entry(traj).or_default().summary = Some(m);
             }
             _ => {}
         }
-    }
-    let mut out = Vec::with_capacity(parts.len());
+        Ok(())
+    };
+    let scan_end = scan(&buf, &bad, &mut counts, &mut on_message)?;
+    let mut trajectories = Vec::with_capacity(parts.len());
+    let mut dropped = Vec::new();
     for (index, p) in parts {
-        let s = p
-            .summary
-            .ok_or_else(|| bad(format!("trajectory {index} has no summary (cut short?)")))?;
-        let n = s.n_dof;
-        if p.measured.len() != s.samples || p.torque.len() != s.samples {
-            return Err(bad(format!(
-                "trajectory {index} ('{}'): {} samples announced, {} measured / {} torque \
-                 messages found",
-                s.label,
-                s.samples,
-                p.measured.len(),
-                p.torque.len()
-            )));
+        match (p.assemble(index), &scan_end) {
+            (Ok(r), _) => trajectories.push(r),
+            (Err(_), ScanEnd::Truncated { .. }) => dropped.push(index),
+            (Err(reason), ScanEnd::Complete) => return Err(bad(reason)),
         }
-        let mut r = RecordedTrajectory {
-            index,
-            label: s.label,
-            phase: s.phase,
-            iteration: s.iteration,
-            n_dof: n,
-            dt: s.dt,
-            q: Vec::with_capacity(s.samples * n),
-            qd: Vec::with_capacity(s.samples * n),
-            qdd: Vec::with_capacity(s.samples * n),
-            tau: Vec::with_capacity(s.samples * n),
-            tau_ff: Vec::with_capacity(s.samples * n),
-            tracking_error: s.tracking_error,
+    }
+    let recovery = match scan_end {
+        ScanEnd::Complete => None,
+        ScanEnd::Truncated { kept } => Some(Recovery {
+            file_bytes: buf.len() as u64,
+            kept_bytes: kept as u64,
+            chunks: counts.chunks,
+            messages: counts.messages,
+            trajectories: trajectories.len(),
+            dropped,
+        }),
+    };
+    if trajectories.is_empty() {
+        let why = match &recovery {
+            Some(r) => format!("{r}: nothing usable"),
+            None => "the recording holds no executed trajectory".into(),
         };
-        for (step, (m, t)) in p.measured.into_iter().zip(p.torque).enumerate() {
-            let (Some(m), Some(t)) = (m, t) else {
-                return Err(bad(format!("trajectory {index}: step {step} is missing")));
-            };
-            let lens = [m.q.len(), m.qd.len(), m.qdd.len(), t.applied.len()];
-            if lens.iter().any(|l| *l != n) || t.feedforward.len() != n {
-                return Err(bad(format!(
-                    "trajectory {index}: step {step} does not have {n} joints"
-                )));
-            }
-            r.q.extend(m.q);
-            r.qd.extend(m.qd);
-            r.qdd.extend(m.qdd);
-            r.tau.extend(t.applied);
-            r.tau_ff.extend(t.feedforward);
-        }
-        out.push(r);
+        return Err(bad(why));
     }
-    if out.is_empty() {
-        return Err(bad("the recording holds no executed trajectory".into()));
-    }
-    Ok(out)
+    Ok(Recording {
+        trajectories,
+        recovery,
+    })
 }
 
 /// A recording as a training dataset: one trajectory per executed trajectory, labelled
 /// `<label>#<execution index>` (labels repeat across iterations), with measured q, qd, qdd,
-/// the applied tau and time stamps.
-pub fn read_dataset(path: impl AsRef<Path>) -> Result<TrajectoryDataset> {
-    let recs = read_recording(path)?;
-    let trajectories = recs
+/// the applied tau and time stamps; and, for a recording cut short, what was recovered (the
+/// caller should warn with it).
+pub fn read_dataset(path: impl AsRef<Path>) -> Result<(TrajectoryDataset, Option<Recovery>)> {
+    let rec = read_recording(path)?;
+    let trajectories = rec
+        .trajectories
         .into_iter()
         .map(|r| Trajectory {
             label: format!("{}#{}", r.label, r.index),
@@ -467,5 +796,5 @@ pub fn read_dataset(path: impl AsRef<Path>) -> Result<TrajectoryDataset> {
             truth: None,
         })
         .collect();
-    Ok(TrajectoryDataset::new(trajectories)?)
+    Ok((TrajectoryDataset::new(trajectories)?, rec.recovery))
 }

@@ -145,7 +145,9 @@ fn mcap_round_trip_returns_every_sample() {
     let written = recorded_run(&path);
     // 2 training executions, then a, b and e in the test phase.
     assert_eq!(written.len(), 5);
-    let read = read_recording(&path).unwrap();
+    let rec = read_recording(&path).unwrap();
+    assert_eq!(rec.recovery, None);
+    let read = rec.trajectories;
     assert_eq!(read.len(), written.len());
     for (w, r) in written.iter().zip(&read) {
         assert_eq!(r.index, w.index);
@@ -157,7 +159,8 @@ fn mcap_round_trip_returns_every_sample() {
         assert_eq!(r.tau_ff, w.tau_ff);
         assert_eq!(r.tracking_error, w.tracking_error().0);
     }
-    let ds = read_dataset(&path).unwrap();
+    let (ds, recovery) = read_dataset(&path).unwrap();
+    assert_eq!(recovery, None);
     assert_eq!(ds.trajectories.len(), 5);
     assert_eq!(ds.trajectories[0].label, "a#0");
     let total: usize = ds.trajectories.iter().map(|t| t.len()).sum();
@@ -171,8 +174,12 @@ fn corrupt_or_truncated_mcap_is_an_error() {
     let bytes = std::fs::read(&path).unwrap();
     let cut = tmp("truncated.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
-    let e = read_dataset(&cut).unwrap_err().to_string();
-    assert!(e.contains("truncated.mcap"), "{e}");
+    // Cut short: the complete chunks are recovered (and say so), or, if none holds a whole
+    // trajectory, an error naming the file.
+    match read_dataset(&cut) {
+        Ok((_, recovery)) => assert!(recovery.is_some()),
+        Err(e) => assert!(e.to_string().contains("truncated.mcap"), "{e}"),
+    }
     let flipped = tmp("flipped.mcap");
     let mut b = bytes.clone();
     for x in &mut b[bytes.len() / 3..bytes.len() / 3 + 64] {

@@ -495,9 +495,21 @@ pub struct AtomicFile {
 }
 
 impl AtomicFile {
-    /// Creates the temporary file `<parent>/.<name>.tmp-<pid>-<n>` for `target`.
+    /// Creates the temporary file `<parent>/.<stem>.tmp-<pid>-<n>.<extension>` for `target`
+    /// (the extension kept, so a leftover of a killed writer is still recognised as what it
+    /// is, e.g. a partial `.mcap` to recover).
     pub fn create(target: &Path) -> Result<Self> {
-        let temp = sibling(target, &unique_suffix("tmp"))?;
+        let temp = match (target.file_stem(), target.extension()) {
+            (Some(stem), Some(ext)) => {
+                let mut n = OsString::from(".");
+                n.push(stem);
+                n.push(unique_suffix("tmp"));
+                n.push(".");
+                n.push(ext);
+                parent_of(target).join(n)
+            }
+            _ => sibling(target, &unique_suffix("tmp"))?,
+        };
         let file = OpenOptions::new()
             .write(true)
             .read(true)

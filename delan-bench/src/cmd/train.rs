@@ -189,7 +189,14 @@ pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
     {
-        delan_control::mcap_log::read_dataset(path).map_err(anyhow::Error::from)
+        delan_control::mcap_log::read_dataset(path)
+            .map(|(data, recovery)| {
+                if let Some(r) = recovery {
+                    eprintln!("warning: {}: {r}", path.display());
+                }
+                data
+            })
+            .map_err(anyhow::Error::from)
     } else {
         TrajectoryDataset::load_npz(path).map_err(anyhow::Error::from)
     };
