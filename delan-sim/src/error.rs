@@ -17,6 +17,22 @@ pub enum Error {
     /// The text is not well-formed XML or does not have the shape of a URDF.
     #[error("URDF XML error: {0}")]
     Xml(String),
+    /// Elements are nested deeper than the parser may recurse.
+    #[error("URDF XML nests elements {found} deep, more than the limit of {limit}")]
+    XmlTooDeep {
+        /// The deepest nesting allowed.
+        limit: usize,
+        /// The deepest nesting found.
+        found: usize,
+    },
+    /// A moving joint follows another through `<mimic>`; coupled joints are not modelled.
+    #[error("joint `{joint}` mimics joint `{mimicked}`; mimic (coupled) joints are not supported: lock one of them")]
+    MimicJoint {
+        /// The joint with the `<mimic>` tag.
+        joint: String,
+        /// The joint it follows.
+        mimicked: String,
+    },
     /// A joint has a `type` that URDF does not define.
     #[error("joint `{joint}` has unknown type `{kind}`")]
     UnknownJointType {

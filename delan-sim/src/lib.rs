@@ -27,13 +27,17 @@
 //!   `(cos, sin)` there, so its `nq` differs).
 //! - Body frames are the URDF child-link frames turned so the joint axis is `+z`; the named
 //!   [`Frame`]s keep the URDF link frames.
-//! - Mimic tags are ignored (each joint is independent); position limits are stored but not
-//!   enforced by the simulator.
+//! - A moving joint with a `<mimic>` tag is refused ([`Error::MimicJoint`]): coupled joints
+//!   are not modelled (lock it, or the joint it follows, to load the rest). Position limits
+//!   are stored but not enforced by the simulator.
+//! - XML nested deeper than [`urdf::MAX_XML_DEPTH`] is refused before the URDF parser (which
+//!   recurses) sees it.
 //! - Spatial vectors are `(linear, angular)` as in Pinocchio; SI units, gravity
 //!   `(0, 0, -9.81)` unless set.
 #![warn(missing_docs)]
 
 pub mod algorithms;
+pub mod cases;
 pub mod data;
 pub mod error;
 pub mod friction;

@@ -100,8 +100,50 @@ pub fn model_from_file(path: impl AsRef<Path>, options: &UrdfOptions) -> Result<
     model_from_str(&text, options)
 }
 
+/// Deepest element nesting accepted. URDFs nest about six deep (robot, link, visual,
+/// geometry, mesh); urdf-rs's XML readers recurse once per level, and 30,000 levels overflow
+/// the stack.
+pub const MAX_XML_DEPTH: usize = 100;
+
+/// Checks `text` with a non-recursive, linear-time XML reader (quick-xml) before urdf-rs
+/// sees it: nesting deeper than [`MAX_XML_DEPTH`] is [`Error::XmlTooDeep`] with the depth
+/// found, malformed XML is [`Error::Xml`] with the byte offset.
+fn check_xml(text: &str) -> Result<()> {
+    use quick_xml::events::Event;
+    let mut reader = quick_xml::Reader::from_str(text);
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    loop {
+        match reader.read_event() {
+            Ok(Event::Start(_)) => {
+                depth += 1;
+                deepest = deepest.max(depth);
+            }
+            Ok(Event::Empty(_)) => deepest = deepest.max(depth + 1),
+            Ok(Event::End(_)) => depth = depth.saturating_sub(1),
+            Ok(Event::Eof) => break,
+            Ok(_) => {}
+            // Too deep already says enough (an unclosed document ends in an error).
+            Err(_) if deepest > MAX_XML_DEPTH => break,
+            Err(e) => {
+                return Err(Error::Xml(format!(
+                    "at byte {}: {e}",
+                    reader.error_position()
+                )))
+            }
+        }
+    }
+    if deepest > MAX_XML_DEPTH {
+        return Err(Error::XmlTooDeep {
+            limit: MAX_XML_DEPTH,
+            found: deepest,
+        });
+    }
+    Ok(())
+}
+
 /// Parses URDF text into a [`Model`].
 pub fn model_from_str(urdf: &str, options: &UrdfOptions) -> Result<Model> {
+    check_xml(urdf)?;
     // urdf-rs reads <joint type> through a closed serde enum, so an unknown type surfaces as a
     // generic XML error; look for one to give it its own error.
     let robot = urdf_rs::read_from_string(urdf)
@@ -382,6 +424,12 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
                             visit.parent_body,
                             origin.compose(&axis_motion(kind, &axis, pos)),
                         )
+                    }
+                    (Some(_), None) if uj.mimic.is_some() => {
+                        return Err(Error::MimicJoint {
+                            joint: uj.name.clone(),
+                            mimicked: uj.mimic.as_ref().map_or(String::new(), |m| m.joint.clone()),
+                        })
                     }
                     (Some(kind), None) => {
                         let j = make_joint(uj, kind, axis, visit.parent_body, origin)?;
