@@ -436,16 +436,30 @@ impl OnlineConfig {
         }
     }
 
-    /// Rejects settings no run can use.
+    /// Rejects settings no run can use, before anything runs, with the rules `delan train`
+    /// applies to the same quantities (learning rate finite and positive, weight decay finite
+    /// and not negative, network width 1..=4096 and depth 1..=32, the mass-matrix rules), and:
+    /// at least one iteration; no label twice, none both a training and a test trajectory;
+    /// cosine names cos_0 / cos_1 with a velocity scale `@k` in [`COSINE_SCALE_RANGE`] and
+    /// beta in (0, [`MAX_COSINE_BETA`]]; durations finite and at least two control steps;
+    /// gains and plant matching the robot; a recording that does not overwrite the
+    /// character dataset; and a run whose memory ([`OnlineConfig::memory_estimate`]) fits in
+    /// [`MAX_RUN_MEMORY_BYTES`]. Messages name the field and the value.
     pub fn validate(&self) -> Result<()> {
         if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
-            return config_err("control rate must be positive");
+            return config_err(format!(
+                "control rate must be positive, got {}",
+                self.control_hz
+            ));
         }
         if !(self.feedforward_hz.is_finite()
             && self.feedforward_hz > 0.0
             && self.feedforward_hz <= self.control_hz)
         {
-            return config_err("feed-forward rate must be positive and at most the control rate");
+            return config_err(format!(
+                "feed-forward rate must be positive and at most the control rate {}, got {}",
+                self.control_hz, self.feedforward_hz
+            ));
         }
         if self.train.is_empty() && self.model.is_learned() {
             return config_err("a learned model needs training trajectories");
@@ -453,20 +467,27 @@ impl OnlineConfig {
         if self.train.is_empty() && self.test.is_empty() {
             return config_err("no trajectories to execute");
         }
-        if self.model.is_learned() && self.iterations == 0 {
-            return config_err("a learned model needs at least one iteration");
+        if self.iterations == 0 {
+            return config_err("iterations must be at least 1, got 0");
         }
+        self.validate_labels()?;
         if !(self.rne_perturbation.is_finite() && self.rne_perturbation >= 0.0) {
-            return config_err("RNE perturbation must be finite and non-negative");
-        }
-        if !(self.cosine_beta.is_finite() && self.cosine_beta > 0.0) {
-            return config_err("cosine beta must be positive");
+            return config_err(format!(
+                "RNE perturbation must be finite and non-negative, got {}",
+                self.rne_perturbation
+            ));
         }
         let l = &self.learner;
         if l.batch_size == 0 || l.width == 0 || l.depth == 0 || l.sample_stride == 0 {
             return config_err(
                 "learner width, depth, batch size and sample stride must be at least 1",
             );
+        }
+        if !(l.lr.is_finite() && l.lr > 0.0) {
+            return config_err(format!("learning rate must be positive, got {}", l.lr));
+        }
+        if !(l.weight_decay.is_finite() && l.weight_decay >= 0.0) {
+            return config_err(format!("weight decay must be >= 0, got {}", l.weight_decay));
         }
         let no_training = match l.steps_per_trajectory {
             Some(steps) => steps == 0,
@@ -479,6 +500,234 @@ impl OnlineConfig {
         }
         l.mass.validate()?;
         let n = delan_sim::robots::load(&self.robot)?.nv();
-        self.plant.validate(n)
+        if self.model.is_learned() {
+            crate::online::NetworkLearner::model_config(self.model, n, l)?;
+        }
+        if let Some(g) = &self.gains {
+            g.validate(n)?;
+        }
+        self.plant.validate(n)?;
+        let c = &self.character;
+        if !(c.still_fraction.is_finite() && (0.0..1.0).contains(&c.still_fraction)) {
+            return config_err(format!(
+                "character still fraction must be in [0, 1), got {}",
+                c.still_fraction
+            ));
+        }
+        self.validate_record()?;
+        let m = self.memory_estimate(n)?;
+        if m.total() > MAX_RUN_MEMORY_BYTES as f64 {
+            return config_err(m.refusal(self));
+        }
+        Ok(())
+    }
+
+    /// Labels: no duplicates, no overlap of training and test sets, cosines well formed.
+    fn validate_labels(&self) -> Result<()> {
+        for (set, labels) in [("training", &self.train), ("test", &self.test)] {
+            let mut seen = std::collections::BTreeSet::new();
+            for l in labels.iter() {
+                if l.trim().is_empty() {
+                    return config_err(format!("an empty {set} trajectory label"));
+                }
+                if !seen.insert(l.as_str()) {
+                    return config_err(format!("{set} trajectory '{l}' is listed twice"));
+                }
+            }
+        }
+        if let Some(l) = self.test.iter().find(|l| self.train.contains(l)) {
+            return config_err(format!(
+                "trajectory '{l}' is both a training and a test trajectory: the test \
+                 error would be measured on training data"
+            ));
+        }
+        if self.trajectories == TrajectoryKind::Cosine {
+            if !(self.cosine_beta.is_finite()
+                && self.cosine_beta > 0.0
+                && self.cosine_beta <= MAX_COSINE_BETA)
+            {
+                return config_err(format!(
+                    "cosine beta must be in (0, {MAX_COSINE_BETA}], got {}",
+                    self.cosine_beta
+                ));
+            }
+            for l in self.train.iter().chain(&self.test) {
+                cosine_label(l)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A recording must not replace the dataset the run reads, nor a directory.
+    fn validate_record(&self) -> Result<()> {
+        let Some(rec) = &self.record else {
+            return Ok(());
+        };
+        if rec.is_dir() {
+            return config_err(format!(
+                "recording {} is a directory, a file is expected",
+                rec.display()
+            ));
+        }
+        if self.trajectories == TrajectoryKind::Characters {
+            let same = match (rec.canonicalize(), self.data.canonicalize()) {
+                (Ok(a), Ok(b)) => a == b,
+                _ => rec == &self.data,
+            };
+            if same {
+                return config_err(format!(
+                    "recording {} would overwrite the character dataset the run reads",
+                    rec.display()
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Control steps of one executed trajectory (the reference grid: duration / dt + 1).
+    fn steps_per_trajectory(&self) -> Result<f64> {
+        let (what, d) = match self.trajectories {
+            TrajectoryKind::Characters => ("character duration", self.character.duration),
+            TrajectoryKind::Cosine => ("cosine duration", self.cosine_duration),
+        };
+        let dt = 1.0 / self.control_hz;
+        if !(d.is_finite() && d >= 2.0 * dt) {
+            return config_err(format!(
+                "{what} must be finite and at least two control steps ({} s), got {d}",
+                2.0 * dt
+            ));
+        }
+        Ok((d / dt).round() + 1.0)
+    }
+
+    /// What a run of this configuration holds in memory at its peak, from the sizes alone
+    /// (nothing is loaded or run); `n` is the robot's joint count. Everything that grows with
+    /// the run's length is here: the references of every trajectory (3n f64 per step), the
+    /// execution being run (8n f64, a model version and three latency samples per step),
+    /// every training sample the trainer keeps (4n f64 and a shuffle index per sample,
+    /// doubled for vector growth), the latency records of all steps (12 bytes per step)
+    /// and one summary per execution. Recordings stream to disk per execution.
+    pub fn memory_estimate(&self, n: usize) -> Result<MemoryEstimate> {
+        let steps = self.steps_per_trajectory()?;
+        let n = n as f64;
+        let trajectories = (self.train.len() + self.test.len()) as f64;
+        let passes = if self.model.is_learned() {
+            self.iterations as f64
+        } else {
+            1.0
+        };
+        let executions = passes * self.train.len() as f64 + trajectories;
+        let training_steps = if self.model.is_learned() {
+            passes * self.train.len() as f64 * steps
+        } else {
+            0.0
+        };
+        let samples = (training_steps / self.learner.sample_stride.max(1) as f64).ceil();
+        Ok(MemoryEstimate {
+            steps_per_trajectory: steps,
+            references: trajectories * steps * 24.0 * n,
+            execution: steps * (64.0 * n + 20.0),
+            training_samples: samples * 2.0 * (32.0 * n + 8.0),
+            latency: executions * steps * 12.0,
+            summaries: executions * 512.0,
+        })
+    }
+}
+
+/// The largest memory an online run may plan to hold, bytes: 2 GiB, a twelfth of the
+/// project's 24 GiB machines (the default two-link experiment, nine trajectories and five
+/// passes, fits trajectories of about 37 minutes each).
+pub const MAX_RUN_MEMORY_BYTES: u64 = 2 << 30;
+/// Velocity scales `@k` a cosine label may carry (the thesis goes to 3x).
+pub const COSINE_SCALE_RANGE: (f64, f64) = (0.01, 10.0);
+/// The largest cosine beta: at beta 1 the 2-dof arm's second joint already reaches 50 rad/s.
+pub const MAX_COSINE_BETA: f64 = 1.0;
+
+/// A cosine label `cos_k` or `cos_k@scale` (`@2x` also) as (name, velocity scale), with the
+/// scale finite and in [`COSINE_SCALE_RANGE`].
+pub fn cosine_label(label: &str) -> Result<(&str, f64)> {
+    let (name, scale) = match label.split_once('@') {
+        Some((n, s)) => (
+            n,
+            s.trim_end_matches('x')
+                .parse::<f64>()
+                .map_err(|_| crate::Error::Config(format!("bad velocity scale in '{label}'")))?,
+        ),
+        None => (label, 1.0),
+    };
+    if !crate::trajectory::TWO_LINK_COSINES
+        .iter()
+        .any(|(l, _)| *l == name)
+    {
+        return config_err(format!(
+            "unknown cosine trajectory '{name}' in '{label}' (cos_0, cos_1)"
+        ));
+    }
+    let (lo, hi) = COSINE_SCALE_RANGE;
+    if !(scale.is_finite() && (lo..=hi).contains(&scale)) {
+        return config_err(format!(
+            "velocity scale {scale} in '{label}' is outside [{lo}, {hi}]"
+        ));
+    }
+    Ok((name, scale))
+}
+
+/// The peak memory of a run by what holds it, bytes ([`OnlineConfig::memory_estimate`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MemoryEstimate {
+    /// Control steps of one executed trajectory.
+    pub steps_per_trajectory: f64,
+    /// The desired trajectories, all held for the whole run.
+    pub references: f64,
+    /// The execution being run.
+    pub execution: f64,
+    /// Every training sample the trainer keeps.
+    pub training_samples: f64,
+    /// Per-step latency records of every execution.
+    pub latency: f64,
+    /// One summary per execution in the report.
+    pub summaries: f64,
+}
+
+impl MemoryEstimate {
+    /// The sum, bytes.
+    pub fn total(&self) -> f64 {
+        self.references + self.execution + self.training_samples + self.latency + self.summaries
+    }
+
+    /// The error for a run that does not fit: the estimate by part, the limit, and the
+    /// longest trajectory duration this configuration could hold.
+    fn refusal(&self, cfg: &OnlineConfig) -> String {
+        let gib = |b: f64| b / (1u64 << 30) as f64;
+        // Everything but the summaries is proportional to the steps per trajectory.
+        let per_step = (self.total() - self.summaries) / self.steps_per_trajectory;
+        let limit = MAX_RUN_MEMORY_BYTES as f64;
+        let max_steps = ((limit - self.summaries) / per_step).floor() - 1.0;
+        let what = match cfg.trajectories {
+            TrajectoryKind::Characters => "character duration",
+            TrajectoryKind::Cosine => "cosine duration",
+        };
+        let hint = if max_steps >= 2.0 {
+            format!(
+                "this configuration holds trajectories of at most {:.0} s ({what})",
+                max_steps / cfg.control_hz
+            )
+        } else {
+            "fewer iterations or trajectories are needed whatever the duration".to_string()
+        };
+        format!(
+            "the run would hold {:.2} GiB in memory ({:.0} control steps per trajectory: \
+             references {:.2} GiB, one execution {:.2} GiB, training samples {:.2} GiB, \
+             latency records {:.2} GiB, summaries {:.2} GiB), more than the limit of {:.0} \
+             GiB; {hint}",
+            gib(self.total()),
+            self.steps_per_trajectory,
+            gib(self.references),
+            gib(self.execution),
+            gib(self.training_samples),
+            gib(self.latency),
+            gib(self.summaries),
+            gib(limit),
+        )
     }
 }

@@ -176,15 +176,7 @@ pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference
             labels
                 .iter()
                 .map(|l| {
-                    let (name, scale) = match l.split_once('@') {
-                        Some((n, s)) => (
-                            n,
-                            s.trim_end_matches('x').parse::<f64>().map_err(|_| {
-                                Error::Config(format!("bad velocity scale in '{l}'"))
-                            })?,
-                        ),
-                        None => (l.as_str(), 1.0),
-                    };
+                    let (name, scale) = crate::config::cosine_label(l)?;
                     let beta = cfg.cosine_beta * scale;
                     let mut spec = match crate::config::robot_key(&cfg.robot).as_str() {
                         "two-link" | "two-link-g3" => CosineSpec::two_link(name, beta)?,
