@@ -15,8 +15,9 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
     about = "Deep Lagrangian Networks: train, evaluate, simulate, benchmark"
 )]
 struct Cli {
-    /// Worker threads for tensor kernels (1 is fastest on a shared 2-core machine).
-    #[arg(long, global = true, default_value_t = 1)]
+    /// Worker threads for tensor kernels (1 is fastest on a shared 2-core machine); at most
+    /// 4x the logical CPUs.
+    #[arg(long, global = true, default_value_t = 1, value_parser = parse_threads)]
     threads: usize,
     #[command(subcommand)]
     command: Command,
@@ -49,6 +50,22 @@ fn main() -> anyhow::Result<()> {
         Command::Dynamics(args) => cmd::dynamics::run(args),
         Command::Reproduce(args) => reproduce::run(*args),
     }
+}
+
+/// A --threads value: 1 to 4x the logical CPUs (more only oversubscribes the cores: 300
+/// threads on 2 CPUs made a 20-epoch run take minutes).
+fn parse_threads(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a whole number"))?;
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if n == 0 || n > 4 * cpus {
+        return Err(format!(
+            "must be 1 to {} (4x the {cpus} logical CPUs), got {n}",
+            4 * cpus
+        ));
+    }
+    Ok(n)
 }
 
 /// candle and gemm read their thread count from the environment when first used, so it is

@@ -688,6 +688,16 @@ pub fn check_output_target(path: &Path, force: bool, kind: TargetKind<'_>) -> Re
     }
 }
 
+/// The pre-flight check of an input file: it must exist and be a file. A symlink loop, a
+/// file in the middle of the path or a directory is named as such.
+pub fn check_input_file(path: &Path) -> Result<()> {
+    match fs::metadata(path) {
+        Ok(m) if m.is_dir() => Err(target_err(path, "is a directory, a file is expected")),
+        Ok(_) => Ok(()),
+        Err(e) => Err(describe_path_error(path, e)),
+    }
+}
+
 /// An error reaching `path` in words: a symlink loop or a file in the middle of the path
 /// is named as such (the OS's "no such file" or "not a directory" would mislead).
 pub fn describe_path_error(path: &Path, e: io::Error) -> Error {
@@ -922,5 +932,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(m.contains("symbolic link loop"), "{m}");
+        let m = check_input_file(&a).unwrap_err().to_string();
+        assert!(m.contains("symbolic link loop"), "{m}");
+        assert!(check_input_file(&d)
+            .unwrap_err()
+            .to_string()
+            .contains("is a directory"));
+        let e = check_input_file(&d.join("none")).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }), "{e}");
     }
 }

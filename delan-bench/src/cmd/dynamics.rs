@@ -9,8 +9,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use delan_sim::cases::{parse_cases, Case};
 use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, robots, Data, Model, UrdfOptions};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 #[derive(Args, Debug)]
 pub struct DynamicsArgs {
@@ -32,21 +33,6 @@ pub struct DynamicsArgs {
     /// Print JSON on stdout instead of a table.
     #[arg(long)]
     pub json: bool,
-}
-
-#[derive(Deserialize)]
-struct Case {
-    q: Vec<f64>,
-    v: Vec<f64>,
-    a: Vec<f64>,
-    tau_in: Vec<f64>,
-}
-
-#[derive(Deserialize)]
-#[serde(untagged)]
-enum Input {
-    Document { cases: Vec<Case> },
-    Cases(Vec<Case>),
 }
 
 #[derive(Serialize)]
@@ -75,6 +61,7 @@ fn load_model(args: &DynamicsArgs) -> Result<Model> {
             (text.to_string(), options, format!("robot `{name}`"))
         }
         (None, Some(path)) => {
+            delan_core::artifact::check_input_file(path)?;
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read URDF file {}", path.display()))?;
             (text, UrdfOptions::new(), format!("URDF {}", path.display()))
@@ -138,16 +125,10 @@ fn print_vector(name: &str, x: &[f64]) {
 
 pub fn run(args: DynamicsArgs) -> Result<()> {
     let model = load_model(&args)?;
+    delan_core::artifact::check_input_file(&args.input)?;
     let text = std::fs::read_to_string(&args.input)
         .with_context(|| format!("cannot read {}", args.input.display()))?;
-    let cases = match serde_json::from_str::<Input>(&text).with_context(|| {
-        format!(
-            "{} is not a JSON list of cases {{q, v, a, tau_in}}",
-            args.input.display()
-        )
-    })? {
-        Input::Document { cases } | Input::Cases(cases) => cases,
-    };
+    let cases = parse_cases(&text).with_context(|| format!("{}", args.input.display()))?;
     let mut data = Data::new(&model);
     let results = cases
         .iter()

@@ -35,9 +35,13 @@ pub struct OnlineArgs {
     /// lockstep (deterministic) or realtime (wall-clock pace, asynchronous training).
     #[arg(long, default_value = "lockstep")]
     pub clock: String,
-    /// Record the run to this MCAP file.
+    /// Record the run to this MCAP file (written to a temporary file beside it and renamed
+    /// into place when the run has finished).
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Replace an existing --record file.
+    #[arg(long)]
+    pub force: bool,
     /// Character dataset.
     #[arg(long, default_value = "data/character_data.npz")]
     pub data: PathBuf,
@@ -182,6 +186,16 @@ impl OnlineArgs {
 
 pub fn run(args: OnlineArgs) -> Result<()> {
     let cfg = args.config()?;
+    if cfg.trajectories == TrajectoryKind::Characters {
+        delan_core::artifact::check_input_file(&cfg.data)?;
+    }
+    if let Some(path) = &cfg.record {
+        delan_core::artifact::check_output_target(
+            path,
+            args.force,
+            delan_core::artifact::TargetKind::File,
+        )?;
+    }
     let report = run_online(&cfg).context("online run failed")?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

@@ -185,6 +185,7 @@ pub fn parse_dtype(s: &str) -> Result<DType> {
 
 /// Loads a dataset by extension: `.mcap` recordings of `delan online --record`, else `.npz`.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
+    delan_core::artifact::check_input_file(path)?;
     let loaded = if path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))

@@ -43,7 +43,7 @@ pub struct ReproduceArgs {
     /// Output directory for the JSON, figures and REPORT.md.
     #[arg(long, default_value = "results")]
     pub out: PathBuf,
-    /// The character dataset.
+    /// The character dataset (not read with --plot-only).
     #[arg(long, default_value = "data/character_data.npz")]
     pub data: PathBuf,
     /// Independent runs executed in parallel (default: the machine's cores). Each run is
@@ -315,10 +315,32 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
             v
         }
     };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let data = TrajectoryDataset::load_npz(&args.data)
-        .with_context(|| format!("loading {}", args.data.display()))?;
+    let data = if args.plot_only {
+        // Redrawing reads the results in --out only: no dataset, and nothing to draw is an
+        // error, not "0 of 0 claims held".
+        let found: Vec<&str> = selected
+            .iter()
+            .copied()
+            .filter(|n| args.out.join(format!("{n}.json")).is_file())
+            .collect();
+        if found.is_empty() {
+            bail!(
+                "--plot-only: {} holds no experiment results ({}.json); run without \
+                 --plot-only first",
+                args.out.display(),
+                selected.join(".json, ")
+            );
+        }
+        TrajectoryDataset {
+            n_dof: 0,
+            trajectories: Vec::new(),
+        }
+    } else {
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        TrajectoryDataset::load_npz(&args.data)
+            .with_context(|| format!("loading {}", args.data.display()))?
+    };
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))

@@ -1,0 +1,221 @@
+//! The CLI defects of issue 11 (items 6-11): refused before any work, with a message that
+//! names the option, file, case or field, and nothing written.
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
+
+fn delan(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_delan"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("delan-rel-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Fails (not 0, not a signal) and says every `want`.
+fn refused(out: &Output, want: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.code().is_some_and(|c| c != 0),
+        "exit {:?}: {err}",
+        out.status
+    );
+    for w in want {
+        assert!(err.contains(w), "'{w}' not in: {err}");
+    }
+}
+
+fn online(extra: &[&str]) -> Output {
+    let mut args = vec!["online", "--data", DATA];
+    args.extend(extra);
+    delan(&args)
+}
+
+#[test]
+fn online_options_are_validated_before_anything_runs() {
+    let cases: [(&[&str], &[&str]); 9] = [
+        (&["--lr", "nan"], &["learning rate", "NaN"]),
+        (&["--lr=-1"], &["learning rate", "-1"]),
+        (&["--weight-decay=-1"], &["weight decay", "-1"]),
+        (&["--iterations", "0"], &["iterations must be at least 1"]),
+        (&["--model", "pd", "--iterations", "0"], &["iterations"]),
+        (&["--test", "a,b,c,d,g,h"], &["'a'", "training and a test"]),
+        (
+            &["--trajectories", "cosine", "--test", "cos_0@1e9"],
+            &["velocity scale", "cos_0@1e9", "[0.01, 10]"],
+        ),
+        (&["--duration", "1e9"], &["limit of 2 GiB", "at most"]),
+        (&["--width", "0"], &["at least 1"]),
+    ];
+    for (args, want) in cases {
+        let t = std::time::Instant::now();
+        let out = online(args);
+        refused(&out, want);
+        // Refused up front, not after a run (a run takes seconds at least).
+        assert!(
+            t.elapsed().as_secs_f64() < 5.0,
+            "{args:?} took {:?}",
+            t.elapsed()
+        );
+    }
+}
+
+#[test]
+fn online_record_refuses_existing_files_and_the_dataset() {
+    let d = tmp("record");
+    let rec = d.join("run.mcap");
+    std::fs::write(&rec, "precious").unwrap();
+    let short = [
+        "--model",
+        "pd",
+        "--train",
+        "a",
+        "--test",
+        "e",
+        "--duration",
+        "0.5",
+        "--record",
+    ];
+    let mut args: Vec<&str> = short.to_vec();
+    args.push(rec.to_str().unwrap());
+    refused(&online(&args), &["already exists", "--force"]);
+    assert_eq!(std::fs::read_to_string(&rec).unwrap(), "precious");
+    // The dataset itself is never overwritten, --force or not.
+    let mut args: Vec<&str> = short.to_vec();
+    args.extend([DATA, "--force"]);
+    refused(&online(&args), &["would overwrite the character dataset"]);
+    // With --force the old file is replaced by a complete recording, and nothing else is
+    // left in the directory.
+    let mut args: Vec<&str> = short.to_vec();
+    args.extend([rec.to_str().unwrap(), "--force"]);
+    let out = online(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = delan_control::mcap_log::read_recording(&rec).unwrap();
+    assert_eq!(r.recovery, None);
+    assert_eq!(r.trajectories.len(), 3);
+    let names: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["run.mcap"]);
+}
+
+#[test]
+fn threads_are_bounded_by_the_cpus() {
+    let cpus = std::thread::available_parallelism().unwrap().get();
+    let too_many = (4 * cpus + 1).to_string();
+    for n in ["100000", too_many.as_str(), "0"] {
+        let out = delan(&["--threads", n, "reproduce", "--list"]);
+        refused(&out, &["--threads", &format!("4x the {cpus} logical CPUs")]);
+    }
+    let ok = (4 * cpus).to_string();
+    assert!(delan(&["--threads", &ok, "reproduce", "--list"])
+        .status
+        .success());
+}
+
+#[test]
+fn dynamics_errors_name_the_case_and_the_field() {
+    let d = tmp("dynamics");
+    let input = d.join("cases.json");
+    std::fs::write(
+        &input,
+        r#"{"cases": [{"q":[0,0],"v":[0,0],"a":[0,0],"tau_in":[0,0]},
+                      {"q":[0,0],"v":[0,0],"a":[0,"x"],"tau_in":[0,0]}]}"#,
+    )
+    .unwrap();
+    let i = input.to_str().unwrap();
+    refused(
+        &delan(&["dynamics", "--robot", "two-link", "--input", i]),
+        &[
+            "cases.json",
+            "case 1: `a`[1] is a string, expected a number",
+        ],
+    );
+    std::fs::write(&input, r#"[{"q":[0,0],"v":[0,0],"a":[0,0]}]"#).unwrap();
+    refused(
+        &delan(&["dynamics", "--robot", "two-link", "--input", i]),
+        &["case 0: missing field `tau_in`"],
+    );
+    std::fs::write(&input, r#"[{"q":[0],"v":[0,0],"a":[0,0],"tau_in":[0,0]}]"#).unwrap();
+    refused(
+        &delan(&["dynamics", "--robot", "two-link", "--input", i]),
+        &["case 0: `q` has 1 entries"],
+    );
+    // A URDF nested 30,000 deep: an error, not a stack overflow.
+    std::fs::write(&input, "[]").unwrap();
+    let urdf = d.join("deep.urdf");
+    std::fs::write(
+        &urdf,
+        format!(
+            "<robot name='r'>{}{}</robot>",
+            "<x>".repeat(30_000),
+            "</x>".repeat(30_000)
+        ),
+    )
+    .unwrap();
+    refused(
+        &delan(&["dynamics", "--urdf", urdf.to_str().unwrap(), "--input", i]),
+        &["30001 deep", "limit of 100"],
+    );
+}
+
+#[cfg(unix)]
+#[test]
+fn a_symlink_loop_is_reported_as_such() {
+    let d = tmp("loop");
+    let a = d.join("a.npz");
+    std::os::unix::fs::symlink(d.join("b.npz"), &a).unwrap();
+    std::os::unix::fs::symlink(&a, d.join("b.npz")).unwrap();
+    let out_dir = d.join("ck");
+    refused(
+        &delan(&[
+            "train",
+            "--data",
+            a.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]),
+        &["a.npz", "symbolic link loop"],
+    );
+    refused(
+        &delan(&[
+            "dynamics",
+            "--robot",
+            "two-link",
+            "--input",
+            a.to_str().unwrap(),
+        ]),
+        &["symbolic link loop"],
+    );
+}
+
+#[test]
+fn plot_only_on_an_empty_directory_is_an_error_and_needs_no_data() {
+    let d = tmp("plot");
+    let missing = Path::new("/nonexistent/data.npz");
+    let out = delan(&[
+        "reproduce",
+        "--plot-only",
+        "--out",
+        d.to_str().unwrap(),
+        "--data",
+        missing.to_str().unwrap(),
+    ]);
+    refused(&out, &["--plot-only", "holds no experiment results"]);
+    assert!(
+        std::fs::read_dir(&d).unwrap().next().is_none(),
+        "wrote into {d:?}"
+    );
+}
