@@ -219,3 +219,49 @@ fn plot_only_on_an_empty_directory_is_an_error_and_needs_no_data() {
         "wrote into {d:?}"
     );
 }
+
+#[test]
+fn training_on_a_recording_cut_short_warns_how_much_was_recovered() {
+    let d = tmp("cut");
+    let rec = d.join("run.mcap");
+    let out = online(&[
+        "--model",
+        "pd",
+        "--train",
+        "a",
+        "--test",
+        "e,q",
+        "--duration",
+        "20",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&rec).unwrap();
+    let cut = d.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let ck = d.join("ck");
+    let out = delan(&[
+        "train",
+        "--data",
+        cut.to_str().unwrap(),
+        "--test",
+        "a#0",
+        "--epochs",
+        "1",
+        "--width",
+        "8",
+        "--out",
+        ck.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning") && err.contains("cut short") && err.contains("complete chunks"),
+        "{err}"
+    );
+}

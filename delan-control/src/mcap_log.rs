@@ -394,19 +394,121 @@ fn u64_le(b: &[u8]) -> u64 {
     u64::from_le_bytes(b[..8].try_into().expect("8 bytes"))
 }
 
+/// A bounds-checked little-endian reader over one record's body. The records are parsed
+/// here, not by `mcap::parse_record`: that one reserves a string's length as read from the
+/// file before checking it against the record (4 GiB from one damaged length field).
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize) -> std::result::Result<&'a [u8], String> {
+        if n > self.0.len() {
+            return Err(format!(
+                "a field of {n} bytes runs past the record ({} left)",
+                self.0.len()
+            ));
+        }
+        let (head, rest) = self.0.split_at(n);
+        self.0 = rest;
+        Ok(head)
+    }
+
+    fn u16(&mut self) -> std::result::Result<u16, String> {
+        Ok(u16::from_le_bytes(
+            self.take(2)?.try_into().expect("2 bytes"),
+        ))
+    }
+
+    fn u32(&mut self) -> std::result::Result<u32, String> {
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
+    }
+
+    fn u64(&mut self) -> std::result::Result<u64, String> {
+        Ok(u64_le(self.take(8)?))
+    }
+
+    fn string(&mut self) -> std::result::Result<&'a str, String> {
+        let n = self.u32()? as usize;
+        std::str::from_utf8(self.take(n)?).map_err(|e| format!("a string is not UTF-8: {e}"))
+    }
+}
+
+/// The parts of a chunk record this reader uses.
+struct ChunkHead<'a> {
+    uncompressed_size: u64,
+    uncompressed_crc: u32,
+    compression: &'a str,
+    /// The compressed records.
+    data: &'a [u8],
+}
+
+fn chunk_head(body: &[u8]) -> std::result::Result<ChunkHead<'_>, String> {
+    let mut f = Fields(body);
+    let _start_time = f.u64()?;
+    let _end_time = f.u64()?;
+    let uncompressed_size = f.u64()?;
+    let uncompressed_crc = f.u32()?;
+    let compression = f.string()?;
+    let compressed_size = f.u64()?;
+    let data = f.take(usize::try_from(compressed_size).unwrap_or(usize::MAX))?;
+    Ok(ChunkHead {
+        uncompressed_size,
+        uncompressed_crc,
+        compression,
+        data,
+    })
+}
+
+/// A channel or message record, the two this reader needs.
+enum Item<'a> {
+    Channel {
+        id: u16,
+        topic: &'a str,
+    },
+    Message {
+        channel: u16,
+        sequence: u32,
+        data: &'a [u8],
+    },
+}
+
+fn item(opcode: u8, body: &[u8]) -> std::result::Result<Option<Item<'_>>, String> {
+    use mcap::records::op;
+    let mut f = Fields(body);
+    Ok(match opcode {
+        op::CHANNEL => {
+            let id = f.u16()?;
+            let _schema = f.u16()?;
+            let topic = f.string()?;
+            Some(Item::Channel { id, topic })
+        }
+        op::MESSAGE => {
+            let channel = f.u16()?;
+            let sequence = f.u32()?;
+            let _log_time = f.u64()?;
+            let _publish_time = f.u64()?;
+            Some(Item::Message {
+                channel,
+                sequence,
+                data: f.0,
+            })
+        }
+        _ => None,
+    })
+}
+
 /// The records of a chunk, decompressed and checked against the chunk's size and CRC.
 ///
 /// Decompression is streamed and stops one byte past the size the header states (at most
 /// [`MAX_CHUNK_BYTES`]), so memory follows the real output, never a number read from the
 /// file; the zstd window is capped at 16 MiB (the recorder's chunks are 1 MiB).
-fn chunk_contents(
-    header: &mcap::records::ChunkHeader,
-    data: &[u8],
-) -> std::result::Result<Vec<u8>, String> {
+fn chunk_contents(header: &ChunkHead<'_>) -> std::result::Result<Vec<u8>, String> {
     use std::io::Read;
+    let data = header.data;
     let want = header.uncompressed_size;
     let mut out = Vec::new();
-    let read = match header.compression.as_str() {
+    let read = match header.compression {
         "" => {
             out.extend_from_slice(&data[..data.len().min(want as usize + 1)]);
             Ok(out.len())
@@ -458,24 +560,37 @@ fn scan(
     counts: &mut ScanCounts,
     on_message: &mut dyn FnMut(&str, &[u8]) -> Result<()>,
 ) -> Result<ScanEnd> {
-    use mcap::records::{op, Record};
+    use mcap::records::op;
     if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
         return Err(bad("not an MCAP file (no MCAP magic at the start)".into()));
     }
     let mut channels: BTreeMap<u16, String> = BTreeMap::new();
-    let mut message = |channels: &BTreeMap<u16, String>,
-                       header: &mcap::records::MessageHeader,
-                       data: &[u8],
-                       counts: &mut ScanCounts|
+    // Channel and message records, at the top level or inside a chunk.
+    let mut handle = |channels: &mut BTreeMap<u16, String>,
+                      item: Option<Item<'_>>,
+                      counts: &mut ScanCounts|
      -> Result<()> {
-        let topic = channels.get(&header.channel_id).ok_or_else(|| {
-            bad(format!(
-                "message {} on channel {}, which no channel record defines",
-                header.sequence, header.channel_id
-            ))
-        })?;
-        counts.messages += 1;
-        on_message(topic, data)
+        match item {
+            Some(Item::Channel { id, topic }) => {
+                channels.insert(id, topic.to_string());
+            }
+            Some(Item::Message {
+                channel,
+                sequence,
+                data,
+            }) => {
+                let topic = channels.get(&channel).ok_or_else(|| {
+                    bad(format!(
+                        "message {sequence} on channel {channel}, which no channel record \
+                         defines"
+                    ))
+                })?;
+                counts.messages += 1;
+                on_message(topic, data)?;
+            }
+            None => {}
+        }
+        Ok(())
     };
     let mut pos = mcap::MAGIC.len();
     let mut data_end: Option<usize> = None;
@@ -545,21 +660,18 @@ fn scan(
                 data_end = Some(end);
             }
             op::CHUNK => {
-                let record = mcap::parse_record(opcode, body).map_err(|e| at("chunk", &e))?;
-                let Record::Chunk { header, data } = record else {
-                    return Err(at("chunk", &"unreadable header"));
-                };
                 let index = counts.chunks;
                 let chunk_err = |e: &dyn fmt::Display| {
                     bad(format!("chunk {index} at byte {pos} ({len} bytes): {e}"))
                 };
-                if header.uncompressed_size > MAX_CHUNK_BYTES {
+                let head = chunk_head(body).map_err(|e| chunk_err(&e))?;
+                if head.uncompressed_size > MAX_CHUNK_BYTES {
                     return Err(chunk_err(&format!(
                         "claims {} bytes uncompressed, more than the limit {MAX_CHUNK_BYTES}",
-                        header.uncompressed_size
+                        head.uncompressed_size
                     )));
                 }
-                let records = chunk_contents(&header, &data).map_err(|e| chunk_err(&e))?;
+                let records = chunk_contents(&head).map_err(|e| chunk_err(&e))?;
                 let mut at_rec = 0;
                 while at_rec < records.len() {
                     let rest = records.len() - at_rec;
@@ -575,32 +687,16 @@ fn scan(
                         )));
                     }
                     let body_in = &records[at_rec + 9..at_rec + 9 + len_in as usize];
+                    let parsed = item(op_in, body_in)
+                        .map_err(|e| chunk_err(&format!("record at chunk byte {at_rec}: {e}")))?;
+                    handle(&mut channels, parsed, counts)?;
                     at_rec += 9 + len_in as usize;
-                    if op_in != op::CHANNEL && op_in != op::MESSAGE {
-                        continue;
-                    }
-                    match mcap::parse_record(op_in, body_in).map_err(|e| chunk_err(&e))? {
-                        Record::Channel(c) => {
-                            channels.insert(c.id, c.topic);
-                        }
-                        Record::Message { header, data } => {
-                            message(&channels, &header, &data, counts)?;
-                        }
-                        _ => {}
-                    }
                 }
                 counts.chunks += 1;
             }
             op::CHANNEL | op::MESSAGE => {
-                match mcap::parse_record(opcode, body).map_err(|e| at("record", &e))? {
-                    Record::Channel(c) => {
-                        channels.insert(c.id, c.topic);
-                    }
-                    Record::Message { header, data } => {
-                        message(&channels, &header, &data, counts)?;
-                    }
-                    _ => {}
-                }
+                let parsed = item(opcode, body).map_err(|e| at("record", &e))?;
+                handle(&mut channels, parsed, counts)?;
             }
             // Header, schemas, metadata, message indexes, attachments: not needed to rebuild
             // the trajectories (and covered by the data-section CRC when the file is complete).
@@ -693,6 +789,11 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
         path: path.to_path_buf(),
         source,
     })?;
+    parse_recording(&buf, path)
+}
+
+/// [`read_recording`] of bytes already in memory; `path` only names them in errors.
+pub fn parse_recording(buf: &[u8], path: &Path) -> Result<Recording> {
     let bad = |reason: String| Error::Mcap {
         path: path.to_path_buf(),
         reason,
@@ -738,7 +839,7 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
         }
         Ok(())
     };
-    let scan_end = scan(&buf, &bad, &mut counts, &mut on_message)?;
+    let scan_end = scan(buf, &bad, &mut counts, &mut on_message)?;
     let mut trajectories = Vec::with_capacity(parts.len());
     let mut dropped = Vec::new();
     for (index, p) in parts {

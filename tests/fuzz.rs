@@ -1,0 +1,431 @@
+//! Fuzzing as bounded property tests (issue 11 item 12): random and mutated bytes into the
+//! URDF loader, the MCAP reader and the `delan dynamics` case parser. Every case must end in
+//! an error or a valid result: no panic, no abort, no stack overflow, and a bounded peak of
+//! live heap memory.
+//!
+//! The bound is enforced by this test binary's global allocator: it counts the live heap
+//! bytes of each thread, records their peak, and refuses (returns null, which aborts the
+//! binary with "memory allocation of N bytes failed") any allocation that would take the
+//! thread above [`HARD_CAP`] while a fuzz case runs. After each case the peak is checked
+//! against the target's stated bound, `PER_BYTE * input length + BASE`.
+//!
+//! Case counts per target are the `CASES_*` constants (PROPTEST_CASES overrides them). The
+//! seed is fixed so CI runs the same cases every time; `FUZZ_SEED=<u64>` explores others
+//! (e.g. a long local run: `FUZZ_SEED=$RANDOM PROPTEST_CASES=100000 cargo test --test
+//! fuzz`).
+use proptest::prelude::*;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::Path;
+
+// ---- the counting allocator ----
+
+struct Counting;
+
+thread_local! {
+    static LIVE: Cell<usize> = const { Cell::new(0) };
+    static PEAK: Cell<usize> = const { Cell::new(0) };
+    static CAP: Cell<usize> = const { Cell::new(usize::MAX) };
+}
+
+/// No single fuzz case may hold more than this at once (the process aborts if it tries).
+const HARD_CAP: usize = 512 << 20;
+
+fn grow(by: usize) -> bool {
+    LIVE.try_with(|live| {
+        let now = live.get().saturating_add(by);
+        if now > CAP.try_with(Cell::get).unwrap_or(usize::MAX) {
+            return false;
+        }
+        live.set(now);
+        let _ = PEAK.try_with(|p| p.set(p.get().max(now)));
+        true
+    })
+    .unwrap_or(true)
+}
+
+fn shrink(by: usize) {
+    let _ = LIVE.try_with(|live| live.set(live.get().saturating_sub(by)));
+}
+
+// SAFETY: every call is forwarded to the system allocator unchanged; the bookkeeping only
+// touches const-initialised thread-locals without destructors, which never allocate.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if !grow(layout.size()) {
+            return std::ptr::null_mut();
+        }
+        let p = System.alloc(layout);
+        if p.is_null() {
+            shrink(layout.size());
+        }
+        p
+    }
+
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        if !grow(layout.size()) {
+            return std::ptr::null_mut();
+        }
+        let p = System.alloc_zeroed(layout);
+        if p.is_null() {
+            shrink(layout.size());
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout);
+        shrink(layout.size());
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let old = layout.size();
+        if new_size > old && !grow(new_size - old) {
+            return std::ptr::null_mut();
+        }
+        let p = System.realloc(ptr, layout, new_size);
+        if p.is_null() {
+            if new_size > old {
+                shrink(new_size - old);
+            }
+        } else if new_size < old {
+            shrink(old - new_size);
+        }
+        p
+    }
+}
+
+#[global_allocator]
+static ALLOC: Counting = Counting;
+
+/// Runs `f` with the hard cap in force and returns its result and the peak of live heap
+/// bytes it added on this thread.
+fn measured<T>(f: impl FnOnce() -> T) -> (T, usize) {
+    let base = LIVE.with(Cell::get);
+    PEAK.with(|p| p.set(base));
+    CAP.with(|c| c.set(base.saturating_add(HARD_CAP)));
+    let out = f();
+    CAP.with(|c| c.set(usize::MAX));
+    let peak = PEAK.with(Cell::get) - base;
+    (out, peak)
+}
+
+fn config(cases: u32) -> ProptestConfig {
+    fn env<T: std::str::FromStr>(k: &str) -> Option<T> {
+        std::env::var(k).ok().and_then(|s| s.parse().ok())
+    }
+    ProptestConfig {
+        cases: env("PROPTEST_CASES").unwrap_or(cases),
+        failure_persistence: None,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(env("FUZZ_SEED").unwrap_or(11)),
+        ..ProptestConfig::default()
+    }
+}
+
+/// The accounting sees allocations, frees and growth, and the cap refuses what exceeds it.
+#[test]
+fn the_counting_allocator_counts_and_caps() {
+    let (_, peak) = measured(|| {
+        let mut v: Vec<u8> = Vec::with_capacity(1 << 20);
+        v.resize(3 << 20, 1);
+        drop(v);
+        Vec::<u8>::with_capacity(1 << 10)
+    });
+    assert!((3 << 20..4 << 20).contains(&peak), "{peak}");
+    let (p, _) = measured(|| {
+        // Through the allocator object itself: a request via std::alloc::alloc whose result
+        // is only tested for null may be optimised away.
+        let layout = Layout::from_size_align(HARD_CAP + 1, 8).unwrap();
+        // SAFETY: a plain allocation request, freed below if it succeeded.
+        let p = unsafe { ALLOC.alloc(layout) };
+        if !p.is_null() {
+            // SAFETY: allocated just above with this layout.
+            unsafe { ALLOC.dealloc(p, layout) };
+        }
+        p.is_null()
+    });
+    assert!(p, "an allocation above the cap was granted");
+}
+
+// ---- mutations ----
+
+/// One edit of a byte string.
+#[derive(Clone, Debug)]
+enum Edit {
+    Flip(usize, u8),
+    Set(usize, u8),
+    Insert(usize, Vec<u8>),
+    Delete(usize, usize),
+    Truncate(usize),
+    /// Copies a range elsewhere (duplicates tags, records, nesting).
+    Splice(usize, usize, usize),
+    /// Writes a little-endian u64 (MCAP lengths) at a position.
+    U64(usize, u64),
+}
+
+fn edit() -> impl Strategy<Value = Edit> {
+    let at = any::<usize>();
+    prop_oneof![
+        (at, 0u8..8).prop_map(|(i, b)| Edit::Flip(i, b)),
+        (at, any::<u8>()).prop_map(|(i, v)| Edit::Set(i, v)),
+        (at, prop::collection::vec(any::<u8>(), 1..16)).prop_map(|(i, v)| Edit::Insert(i, v)),
+        (at, 1usize..64).prop_map(|(i, n)| Edit::Delete(i, n)),
+        at.prop_map(Edit::Truncate),
+        (at, at, 1usize..512).prop_map(|(a, b, n)| Edit::Splice(a, b, n)),
+        (
+            at,
+            prop_oneof![
+                Just(u64::MAX),
+                Just(1u64 << 40),
+                Just(1u64 << 31),
+                any::<u64>(),
+                0u64..64
+            ]
+        )
+            .prop_map(|(i, v)| Edit::U64(i, v)),
+    ]
+}
+
+fn apply(mut b: Vec<u8>, edits: &[Edit]) -> Vec<u8> {
+    for e in edits {
+        if b.is_empty() {
+            break;
+        }
+        let n = b.len();
+        match *e {
+            Edit::Flip(i, bit) => b[i % n] ^= 1 << bit,
+            Edit::Set(i, v) => b[i % n] = v,
+            Edit::Insert(i, ref v) => {
+                let i = i % (n + 1);
+                b.splice(i..i, v.iter().copied());
+            }
+            Edit::Delete(i, k) => {
+                let i = i % n;
+                b.drain(i..(i + k).min(n));
+            }
+            Edit::Truncate(i) => b.truncate(i % n),
+            Edit::Splice(from, to, k) => {
+                let from = from % n;
+                let piece: Vec<u8> = b[from..(from + k).min(n)].to_vec();
+                let to = to % (n + 1);
+                b.splice(to..to, piece);
+            }
+            Edit::U64(i, v) => {
+                if n >= 8 {
+                    let i = i % (n - 7);
+                    b[i..i + 8].copy_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+    }
+    b
+}
+
+// ---- targets ----
+
+/// Peak heap of a URDF load: at most 400 bytes per input byte + 8 MiB (quick-xml's pass,
+/// RustyXML's tree and its re-serialisation, serde-xml-rs; the bundled panda, 15 KB, peaks
+/// near 1.3 MB).
+const URDF_PER_BYTE: usize = 400;
+const URDF_BASE: usize = 8 << 20;
+const CASES_URDF: u32 = 2000;
+
+fn urdf_case(bytes: &[u8]) -> Result<(), TestCaseError> {
+    let text = String::from_utf8_lossy(bytes);
+    let (res, peak) = measured(|| {
+        delan_sim::model_from_str(&text, &delan_sim::UrdfOptions::new()).map(|m| m.nv())
+    });
+    let bound = URDF_PER_BYTE * bytes.len() + URDF_BASE;
+    prop_assert!(peak <= bound, "peak {peak} B > {bound} B ({res:?})");
+    if let Ok(nv) = res {
+        prop_assert!(nv <= 64);
+    }
+    Ok(())
+}
+
+fn bundled_urdf() -> impl Strategy<Value = Vec<u8>> {
+    prop::sample::select(vec![
+        delan_sim::robots::TWO_LINK_URDF,
+        delan_sim::robots::WAM7_URDF,
+        delan_sim::robots::PANDA_URDF,
+    ])
+    .prop_map(|s| s.as_bytes().to_vec())
+}
+
+proptest! {
+    #![proptest_config(config(CASES_URDF))]
+    #[test]
+    fn urdf_mutated(base in bundled_urdf(), edits in prop::collection::vec(edit(), 1..6)) {
+        urdf_case(&apply(base, &edits))?;
+    }
+
+    #[test]
+    fn urdf_random(bytes in prop::collection::vec(any::<u8>(), 0..2048)) {
+        urdf_case(&bytes)?;
+    }
+
+    #[test]
+    fn urdf_random_tags(parts in prop::collection::vec(prop::sample::select(vec![
+        "<robot name='r'>", "</robot>", "<link name='a'>", "<link name='b'>", "</link>",
+        "<joint name='j' type='revolute'>", "<joint name='k' type='mimic'>", "</joint>",
+        "<parent link='a'/>", "<child link='b'/>", "<mimic joint='j'/>", "<x>", "</x>",
+        "<inertial><mass value='1'/><inertia ixx='1' iyy='1' izz='1' ixy='0' ixz='0' iyz='0'/></inertial>",
+        "<axis xyz='0 0 1'/>", "<origin xyz='1e308 0 0'/>", "<!--", "-->", "<![CDATA[", "]]>", "&amp;", "&x;",
+    ]), 0..400)) {
+        urdf_case(parts.concat().as_bytes())?;
+    }
+}
+
+/// Peak heap of reading a recording held in memory: at most 64 bytes per input byte +
+/// 64 MiB (a chunk is decompressed whole, at most MAX_CHUNK_BYTES but in practice the
+/// recorder's 1 MiB, plus zstd's window of at most 16 MiB, plus the parsed messages).
+const MCAP_PER_BYTE: usize = 64;
+const MCAP_BASE: usize = 64 << 20;
+const CASES_MCAP: u32 = 2000;
+
+fn mcap_case(bytes: &[u8]) -> Result<(), TestCaseError> {
+    let (res, peak) = measured(|| {
+        delan_control::mcap_log::parse_recording(bytes, Path::new("fuzz.mcap")).map(|r| {
+            // A valid result is consistent: every trajectory's arrays have n_dof columns.
+            r.trajectories
+                .iter()
+                .all(|t| t.n_dof > 0 && t.q.len() % t.n_dof == 0 && t.q.len() == t.tau.len())
+        })
+    });
+    let bound = MCAP_PER_BYTE * bytes.len() + MCAP_BASE;
+    prop_assert!(
+        peak <= bound,
+        "peak {peak} B > {bound} B ({:?})",
+        res.as_ref().err()
+    );
+    if let Ok(consistent) = res {
+        prop_assert!(consistent);
+    }
+    Ok(())
+}
+
+/// A small complete recording: two executions of 400 steps of a 2-joint arm.
+fn recording() -> Vec<u8> {
+    use std::sync::OnceLock;
+    static R: OnceLock<Vec<u8>> = OnceLock::new();
+    R.get_or_init(|| {
+        use delan_control::controller::{Execution, Phase};
+        let dir = std::env::temp_dir().join(format!("delan-fuzz-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("corpus.mcap");
+        let mut rec =
+            delan_control::mcap_log::Recorder::create(&path, &Default::default()).unwrap();
+        for index in 0..2 {
+            let len = 400;
+            let v = |c: f64| (0..2 * len).map(|i| (i as f64 * 0.01 + c).sin()).collect();
+            rec.write_execution(&Execution {
+                index,
+                label: format!("t{index}"),
+                phase: Phase::Train,
+                iteration: 0,
+                n_dof: 2,
+                dt: 0.002,
+                q_des: v(0.0),
+                qd_des: v(0.1),
+                qdd_des: v(0.2),
+                q: v(0.3),
+                qd: v(0.4),
+                qdd: v(0.5),
+                tau: v(0.6),
+                tau_ff: v(0.7),
+                version: vec![0; len],
+                swaps: Vec::new(),
+                deadline_misses: 0,
+                feedforward_ticks: 0,
+                control_overruns: 0,
+                step_ns: Vec::new(),
+                feedforward_ns: Vec::new(),
+                wake_ns: Vec::new(),
+                usage: Default::default(),
+            })
+            .unwrap();
+        }
+        rec.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        bytes
+    })
+    .clone()
+}
+
+#[test]
+fn the_mcap_corpus_reads_back() {
+    let (r, peak) = measured(|| {
+        delan_control::mcap_log::parse_recording(&recording(), Path::new("c.mcap")).unwrap()
+    });
+    assert_eq!(r.trajectories.len(), 2);
+    assert!(peak < MCAP_BASE, "{peak}");
+}
+
+proptest! {
+    #![proptest_config(config(CASES_MCAP))]
+    #[test]
+    fn mcap_mutated(edits in prop::collection::vec(edit(), 1..5)) {
+        mcap_case(&apply(recording(), &edits))?;
+    }
+
+    #[test]
+    fn mcap_random(tail in prop::collection::vec(any::<u8>(), 0..4096)) {
+        // With the magic, so the reader gets past the first check.
+        let mut b = b"\x89MCAP0\r\n".to_vec();
+        b.extend(tail);
+        mcap_case(&b)?;
+    }
+}
+
+/// Peak heap of parsing a case file: at most 64 bytes per input byte + 1 MiB
+/// (serde_json's Value tree, then the cases).
+const CASES_PER_BYTE: usize = 64;
+const CASES_BASE: usize = 1 << 20;
+const CASES_JSON: u32 = 2000;
+
+fn cases_case(bytes: &[u8]) -> Result<(), TestCaseError> {
+    let text = String::from_utf8_lossy(bytes);
+    let (res, peak) = measured(|| delan_sim::cases::parse_cases(&text));
+    let bound = CASES_PER_BYTE * bytes.len() + CASES_BASE;
+    prop_assert!(peak <= bound, "peak {peak} B > {bound} B");
+    if let Ok(cases) = res {
+        for c in cases {
+            prop_assert!(c
+                .q
+                .iter()
+                .chain(&c.v)
+                .chain(&c.a)
+                .chain(&c.tau_in)
+                .all(|x| x.is_finite()));
+        }
+    }
+    Ok(())
+}
+
+const CASES_DOC: &str = r#"{"robot": "wam7", "cases": [
+ {"q": [0.1, -0.2, 0.3, 1.0, 0, 0, 0], "v": [1, 2, 3, 4, 5, 6, 7], "a": [0, 0, 0, 0, 0, 0, 0],
+  "tau_in": [1e-3, 2, -3, 4, 5, 6, 7], "tau_rnea": [1, 2, 3, 4, 5, 6, 7]},
+ {"q": [0, 0, 0, 0, 0, 0, 0], "v": [0, 0, 0, 0, 0, 0, 0], "a": [1, 1, 1, 1, 1, 1, 1],
+  "tau_in": [0, 0, 0, 0, 0, 0, 0]}]}"#;
+
+proptest! {
+    #![proptest_config(config(CASES_JSON))]
+    #[test]
+    fn cases_mutated(edits in prop::collection::vec(edit(), 1..6)) {
+        cases_case(&apply(CASES_DOC.as_bytes().to_vec(), &edits))?;
+    }
+
+    #[test]
+    fn cases_random(bytes in prop::collection::vec(any::<u8>(), 0..1024)) {
+        cases_case(&bytes)?;
+    }
+
+    #[test]
+    fn cases_random_tokens(parts in prop::collection::vec(prop::sample::select(vec![
+        "{", "}", "[", "]", ",", ":", "\"cases\"", "\"q\"", "\"v\"", "\"a\"", "\"tau_in\"",
+        "1", "-2.5e3", "1e400", "null", "true", "\"x\"",
+    ]), 0..600)) {
+        cases_case(parts.concat().as_bytes())?;
+    }
+}
