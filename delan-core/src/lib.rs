@@ -81,6 +81,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 pub mod activation;
+pub mod artifact;
 pub mod checkpoint;
 pub mod dataset;
 pub mod error;

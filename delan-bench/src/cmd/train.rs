@@ -273,11 +273,19 @@ pub fn parse_dtype(s: &str) -> Result<DType> {
 
 /// Loads a dataset by extension: `.mcap` recordings of `delan online --record`, else `.npz`.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
+    delan_core::artifact::check_input_file(path)?;
     let loaded = if path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
     {
-        delan_control::mcap_log::read_dataset(path).map_err(anyhow::Error::from)
+        delan_control::mcap_log::read_dataset(path)
+            .map(|(data, recovery)| {
+                if let Some(r) = recovery {
+                    eprintln!("warning: {}: {r}", path.display());
+                }
+                data
+            })
+            .map_err(anyhow::Error::from)
     } else {
         TrajectoryDataset::load_npz(path).map_err(anyhow::Error::from)
     };
