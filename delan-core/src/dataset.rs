@@ -1,13 +1,62 @@
 //! Trajectory datasets: per trajectory q, qd, qdd, tau and optional ground truth, read from
 //! `.npz` files whose members are `<trajectory>/<field>.npy` (the character dataset's
-//! layout), split by label or at random, flattened into [`Samples`] for training.
+//! layout, as numpy's `np.savez` and `np.savez_compressed` write it) or from CSV logs, split
+//! by label, at random or in time (contiguous tails), flattened into [`Samples`] for
+//! training. [`load`] is the one entry point that dispatches by format.
+pub mod csv;
+pub mod estimate;
+pub mod npz;
+
 use crate::error::{Error, Result};
-use candle_core::{DType, Tensor};
+use estimate::{EstimateOptions, EstimateReport, RawTrajectory};
+use npz::NpyArray;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// Largest magnitude a dataset value may have. Metrics square differences and the power
+/// qd^T tau; above 1e60 the square of a power, (n * 1e60 * 1e60)^2, could overflow f64
+/// (1.8e308) for realistic sizes, and no robot measures anything near it.
+pub const MAX_ABS: f64 = 1e60;
+
+/// Checks that `data` holds `len * per` values, all finite and within [`MAX_ABS`], naming
+/// the trajectory, field and sample of the first that is not.
+pub(crate) fn check_field(
+    label: &str,
+    field: &str,
+    data: &[f64],
+    per: usize,
+    len: usize,
+) -> Result<()> {
+    let bad = |reason: String| Error::Trajectory {
+        trajectory: label.to_string(),
+        field: field.to_string(),
+        reason,
+    };
+    if data.len() != len * per {
+        return Err(bad(format!(
+            "{} samples, but q has {len}",
+            data.len() as f64 / per.max(1) as f64
+        )));
+    }
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(bad(format!(
+            "non-finite value {} at sample {}",
+            data[i],
+            i / per
+        )));
+    }
+    if let Some(i) = data.iter().position(|v| v.abs() > MAX_ABS) {
+        return Err(bad(format!(
+            "value {:e} at sample {} exceeds {MAX_ABS:e} in magnitude (its square would overflow the metrics)",
+            data[i],
+            i / per
+        )));
+    }
+    Ok(())
+}
 
 /// Ground-truth torque components of a simulated trajectory, each (len, n_dof) row-major.
 #[derive(Clone, Debug, PartialEq)]
@@ -47,7 +96,29 @@ impl Trajectory {
         self.q.is_empty()
     }
 
-    /// Checks shapes and finiteness, naming the trajectory and field on failure.
+    /// Samples `range` of the trajectory, labelled `label[a:b]`.
+    pub fn slice(&self, range: std::ops::Range<usize>) -> Trajectory {
+        let n = self.n_dof;
+        let rows = |v: &[f64], per: usize| v[range.start * per..range.end * per].to_vec();
+        Trajectory {
+            label: format!("{}[{}:{}]", self.label, range.start, range.end),
+            n_dof: n,
+            t: self.t.as_ref().map(|t| rows(t, 1)),
+            q: rows(&self.q, n),
+            qd: rows(&self.qd, n),
+            qdd: rows(&self.qdd, n),
+            tau: rows(&self.tau, n),
+            truth: self.truth.as_ref().map(|gt| GroundTruth {
+                m: rows(&gt.m, n),
+                c: rows(&gt.c, n),
+                g: rows(&gt.g, n),
+                h: gt.h.as_ref().map(|h| rows(h, n * n)),
+            }),
+        }
+    }
+
+    /// Checks shapes, finiteness and magnitude ([`MAX_ABS`]), naming the trajectory, field
+    /// and sample on failure.
     pub fn validate(&self) -> Result<()> {
         let n = self.n_dof;
         let len = self.len();
@@ -77,21 +148,7 @@ impl Trajectory {
             }
         }
         for (name, data, per) in fields {
-            if data.len() != len * per {
-                return Err(bad(
-                    name,
-                    format!(
-                        "{} samples, but q has {len}",
-                        data.len() as f64 / per as f64
-                    ),
-                ));
-            }
-            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-                return Err(bad(
-                    name,
-                    format!("non-finite value {} at sample {}", data[i], i / per),
-                ));
-            }
+            check_field(&self.label, name, data, per, len)?;
         }
         Ok(())
     }
@@ -139,24 +196,25 @@ impl TrajectoryDataset {
         })
     }
 
-    /// Reads an `.npz` with members `<label>/<field>.npy`: required q, qd, qdd, tau (N, n);
-    /// optional t (N), ground truth m, c, g (N, n) (all three or none) and H (N, n, n).
-    /// Trajectories keep the order of the archive.
+    /// Reads an `.npz` with members `<label>/<field>.npy`: required q, tau (N, n); qd, qdd
+    /// (N, n), estimated when missing (see [`estimate::complete`], default options); optional
+    /// t (N), ground truth m, c, g (N, n) (all three or none) and H (N, n, n). Trajectories
+    /// keep the order of the archive.
     pub fn load_npz(path: impl AsRef<Path>) -> Result<Self> {
+        Ok(Self::load_npz_with(path, &EstimateOptions::default())?.0)
+    }
+
+    /// [`Self::load_npz`] with the estimation options for missing qd/qdd, and a report for
+    /// each trajectory that needed an estimate.
+    pub fn load_npz_with(
+        path: impl AsRef<Path>,
+        opts: &EstimateOptions,
+    ) -> Result<(Self, Vec<EstimateReport>)> {
         let path = path.as_ref();
-        if !path.exists() {
-            return Err(Error::Io {
-                path: path.to_path_buf(),
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
-            });
-        }
-        let members = Tensor::read_npz(path).map_err(|e| Error::Npz {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+        let members = npz::read_npz(path)?;
         let mut order: Vec<String> = Vec::new();
-        let mut by_label: BTreeMap<String, BTreeMap<String, Tensor>> = BTreeMap::new();
-        for (name, tensor) in members {
+        let mut by_label: BTreeMap<String, BTreeMap<String, NpyArray>> = BTreeMap::new();
+        for (name, array) in members {
             let Some((label, field)) = name.rsplit_once('/') else {
                 return Err(Error::Dataset {
                     path: path.to_path_buf(),
@@ -169,7 +227,7 @@ impl TrajectoryDataset {
             by_label
                 .entry(label.to_string())
                 .or_default()
-                .insert(field.to_string(), tensor);
+                .insert(field.to_string(), array);
         }
         if order.is_empty() {
             return Err(Error::Dataset {
@@ -178,17 +236,80 @@ impl TrajectoryDataset {
             });
         }
         let mut trajectories = Vec::with_capacity(order.len());
+        let mut reports = Vec::new();
         for label in order {
-            let fields = &by_label[&label];
-            trajectories.push(trajectory_from_fields(&label, fields)?);
+            let mut fields = by_label.remove(&label).expect("label was collected");
+            let raw = raw_from_fields(&label, &mut fields)?;
+            match raw {
+                RawTrajectory {
+                    label,
+                    n_dof,
+                    t,
+                    q,
+                    qd: Some(qd),
+                    qdd: Some(qdd),
+                    tau,
+                    truth,
+                } => {
+                    let traj = Trajectory {
+                        label,
+                        n_dof,
+                        t,
+                        q,
+                        qd,
+                        qdd,
+                        tau,
+                        truth,
+                    };
+                    traj.validate()?;
+                    trajectories.push(traj);
+                }
+                raw => {
+                    let (traj, report) = estimate::complete(raw, opts)?;
+                    trajectories.push(traj);
+                    reports.push(report);
+                }
+            }
         }
-        Self::new(trajectories).map_err(|e| match e {
+        let data = Self::new(trajectories).map_err(|e| match e {
             Error::Config(reason) => Error::Dataset {
                 path: path.to_path_buf(),
                 reason,
             },
             other => other,
-        })
+        })?;
+        Ok((data, reports))
+    }
+
+    /// Writes the dataset as an `.npz` that [`Self::load_npz`] and numpy's `np.load` read:
+    /// `<label>/{q,qd,qdd,tau}` (N, n), t (N) and the ground truth where present; deflated
+    /// (as `np.savez_compressed`) or stored (as `np.savez`).
+    pub fn save_npz(&self, path: impl AsRef<Path>, compress: bool) -> Result<()> {
+        let n = self.n_dof;
+        let mut members: Vec<(String, Vec<usize>, &[f64])> = Vec::new();
+        for tr in &self.trajectories {
+            let len = tr.len();
+            let name = |field: &str| format!("{}/{field}", tr.label);
+            if let Some(t) = &tr.t {
+                members.push((name("t"), vec![len], t));
+            }
+            let mut fields: Vec<(&str, &[f64])> = vec![
+                ("q", &tr.q),
+                ("qd", &tr.qd),
+                ("qdd", &tr.qdd),
+                ("tau", &tr.tau),
+            ];
+            if let Some(gt) = &tr.truth {
+                fields.extend([("m", &gt.m[..]), ("c", &gt.c[..]), ("g", &gt.g[..])]);
+            }
+            for (field, v) in fields {
+                members.push((name(field), vec![len, n], v));
+            }
+            if let Some(h) = tr.truth.as_ref().and_then(|gt| gt.h.as_ref()) {
+                members.push((name("H"), vec![len, n, n], h));
+            }
+        }
+        npz::write_npz(path, &members, compress)
     }
 
     /// Labels in dataset order.
@@ -251,84 +372,242 @@ impl TrajectoryDataset {
     }
 }
 
-fn trajectory_from_fields(label: &str, fields: &BTreeMap<String, Tensor>) -> Result<Trajectory> {
+/// The file formats [`load`] reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// numpy `.npz`, `<label>/<field>` members.
+    Npz,
+    /// One CSV log per trajectory (needs [`LoadOptions::csv`]).
+    Csv,
+}
+
+impl Format {
+    /// The format a file name's extension says (`.npz`, `.csv`/`.txt`/`.tsv`), if any.
+    pub fn from_path(path: &Path) -> Option<Format> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "npz" => Some(Format::Npz),
+            "csv" | "tsv" | "txt" => Some(Format::Csv),
+            _ => None,
+        }
+    }
+}
+
+/// How [`load`] reads a dataset.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LoadOptions {
+    /// The format; `None`: from the first file's extension.
+    pub format: Option<Format>,
+    /// Column map, header and delimiter of CSV logs.
+    pub csv: Option<csv::CsvOptions>,
+    /// Rate and Savitzky-Golay settings for what a log lacks.
+    pub estimate: EstimateOptions,
+}
+
+/// A loaded dataset and what was estimated for it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Loaded {
+    pub dataset: TrajectoryDataset,
+    /// One report per trajectory that needed an estimate (every CSV log gets one).
+    pub reports: Vec<EstimateReport>,
+}
+
+/// Loads a dataset from one `.npz` or from CSV logs (one trajectory per file, labelled by
+/// the file stem), the single entry point below the CLI. MCAP recordings are read by
+/// `delan_control::mcap_log::read_dataset`.
+pub fn load(paths: &[PathBuf], opts: &LoadOptions) -> Result<Loaded> {
+    let Some(first) = paths.first() else {
+        return Err(Error::Config("no dataset file given".into()));
+    };
+    let format = match opts.format.or_else(|| Format::from_path(first)) {
+        Some(f) => f,
+        None if first
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap")) =>
+        {
+            return Err(Error::Dataset {
+                path: first.clone(),
+                reason: "MCAP recordings are read by delan-control (delan train reads them)".into(),
+            })
+        }
+        None => {
+            return Err(Error::Dataset {
+                path: first.clone(),
+                reason: "unknown format (extension .npz or .csv)".into(),
+            })
+        }
+    };
+    match format {
+        Format::Npz => {
+            if paths.len() != 1 {
+                return Err(Error::Config(format!(
+                    "an .npz dataset is one file, got {}",
+                    paths.len()
+                )));
+            }
+            let (dataset, reports) = TrajectoryDataset::load_npz_with(first, &opts.estimate)?;
+            Ok(Loaded { dataset, reports })
+        }
+        Format::Csv => {
+            let Some(csv_opts) = &opts.csv else {
+                return Err(Error::Dataset {
+                    path: first.clone(),
+                    reason: "a CSV log needs a column map (delan import --columns q=..,tau=..)"
+                        .into(),
+                });
+            };
+            let (dataset, reports) = import_csv(paths, csv_opts, &opts.estimate)?;
+            Ok(Loaded { dataset, reports })
+        }
+    }
+}
+
+/// CSV logs as a dataset, one trajectory per file labelled by its file stem, with missing
+/// qd/qdd estimated ([`estimate::complete`]) and a report per file. Two files with the
+/// same stem are an error naming both.
+pub fn import_csv(
+    paths: &[PathBuf],
+    csv_opts: &csv::CsvOptions,
+    opts: &EstimateOptions,
+) -> Result<(TrajectoryDataset, Vec<EstimateReport>)> {
+    let mut seen: BTreeMap<String, &PathBuf> = BTreeMap::new();
+    let mut trajectories = Vec::with_capacity(paths.len());
+    let mut reports = Vec::with_capacity(paths.len());
+    for path in paths {
+        let label = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .filter(|s| !s.is_empty())
+            .ok_or_else(|| Error::Dataset {
+                path: path.clone(),
+                reason: "no file name to label the trajectory with".into(),
+            })?;
+        if let Some(other) = seen.insert(label.clone(), path) {
+            return Err(Error::Dataset {
+                path: path.clone(),
+                reason: format!(
+                    "label '{label}' is also the stem of {}; rename one",
+                    other.display()
+                ),
+            });
+        }
+        let raw = csv::read_csv(path, &label, csv_opts)?;
+        let (traj, report) = estimate::complete(raw, opts).map_err(|e| match e {
+            Error::Config(reason) => Error::Dataset {
+                path: path.clone(),
+                reason,
+            },
+            other => other,
+        })?;
+        trajectories.push(traj);
+        reports.push(report);
+    }
+    Ok((TrajectoryDataset::new(trajectories)?, reports))
+}
+
+/// Train, validation and test trajectories of a time-contiguous split.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimeSplit {
+    pub train: Vec<Trajectory>,
+    pub validation: Vec<Trajectory>,
+    pub test: Vec<Trajectory>,
+}
+
+/// Splits every trajectory in time: the last `test_tail` of its samples for testing, the
+/// `val_tail` before them for validation, the rest for training (fractions of each
+/// trajectory's length, rounded to whole samples; 0 leaves a set empty). Never a random
+/// split of samples, which would put neighbours of every test sample into training.
+/// Pieces are labelled `label[a:b]` by their sample range. qd/qdd estimated before the
+/// split used windows that may reach a few samples across a cut; the targets (tau) do not.
+pub fn time_split(trajs: &[&Trajectory], val_tail: f64, test_tail: f64) -> Result<TimeSplit> {
+    let frac_ok = |f: f64| f.is_finite() && (0.0..1.0).contains(&f);
+    if !frac_ok(val_tail) || !frac_ok(test_tail) || val_tail + test_tail >= 1.0 {
+        return Err(Error::Config(format!(
+            "tail fractions must be in [0, 1) and leave training samples (validation {val_tail}, test {test_tail})"
+        )));
+    }
+    let mut out = TimeSplit {
+        train: Vec::new(),
+        validation: Vec::new(),
+        test: Vec::new(),
+    };
+    for tr in trajs {
+        let len = tr.len();
+        let n_test = (test_tail * len as f64).round() as usize;
+        let n_val = (val_tail * len as f64).round() as usize;
+        let short = |what: &str| Error::Trajectory {
+            trajectory: tr.label.clone(),
+            field: "q".into(),
+            reason: format!(
+                "{len} samples are too few for a {what} tail of {} (validation) + {} (test)",
+                val_tail, test_tail
+            ),
+        };
+        if (test_tail > 0.0 && n_test == 0) || (val_tail > 0.0 && n_val == 0) {
+            return Err(short("non-empty"));
+        }
+        if n_test + n_val >= len {
+            return Err(short("training part and a"));
+        }
+        let cut_val = len - n_test - n_val;
+        let cut_test = len - n_test;
+        out.train.push(tr.slice(0..cut_val));
+        if n_val > 0 {
+            out.validation.push(tr.slice(cut_val..cut_test));
+        }
+        if n_test > 0 {
+            out.test.push(tr.slice(cut_test..len));
+        }
+    }
+    Ok(out)
+}
+
+/// The fields of one trajectory's members, shapes checked against q's (N, n); members of
+/// other names are ignored, as they always were.
+fn raw_from_fields(label: &str, fields: &mut BTreeMap<String, NpyArray>) -> Result<RawTrajectory> {
     let err = |field: &str, reason: String| Error::Trajectory {
         trajectory: label.to_string(),
         field: field.to_string(),
         reason,
     };
-    let get = |field: &str, required: bool| -> Result<Option<(Vec<usize>, Vec<f64>)>> {
-        let Some(t) = fields.get(field) else {
-            return if required {
-                Err(err(field, "missing".into()))
-            } else {
-                Ok(None)
-            };
-        };
-        let dims = t.dims().to_vec();
-        let v: Vec<f64> = t
-            .to_dtype(DType::F64)
-            .and_then(|t| t.flatten_all())
-            .and_then(|t| t.to_vec1())
-            .map_err(|e| err(field, format!("not a numeric array: {e}")))?;
-        Ok(Some((dims, v)))
+    let Some(q) = fields.remove("q") else {
+        return Err(err("q", "missing".into()));
     };
-    let (qdims, q) = get("q", true)?.expect("required");
-    let n_dof = match qdims.as_slice() {
-        [_, n] if *n > 0 => *n,
+    let (len, n_dof) = match q.shape.as_slice() {
+        [len, n] if *n > 0 => (*len, *n),
         other => return Err(err("q", format!("shape {other:?}, expected (N, n_dof)"))),
     };
-    let len = qdims[0];
-    let matrix = |field: &str, required: bool| -> Result<Option<Vec<f64>>> {
-        match get(field, required)? {
-            None => Ok(None),
-            Some((dims, v)) => {
-                if dims.len() != 2 || dims[1] != n_dof {
-                    return Err(err(
-                        field,
-                        format!("shape {dims:?}, expected ({len}, {n_dof})"),
-                    ));
-                }
-                if dims[0] != len {
-                    return Err(err(field, format!("{} samples, but q has {len}", dims[0])));
-                }
-                Ok(Some(v))
-            }
-        }
-    };
-    let qd = matrix("qd", true)?.expect("required");
-    let qdd = matrix("qdd", true)?.expect("required");
-    let tau = matrix("tau", true)?.expect("required");
-    let t = match get("t", false)? {
+    // Time is (N,) as numpy saves a vector; (N, 1) is accepted too.
+    let t = match fields.remove("t") {
         None => None,
-        Some((dims, v)) => {
-            if dims.iter().product::<usize>() != len || dims.len() > 2 {
-                return Err(err("t", format!("shape {dims:?}, expected ({len},)")));
-            }
-            Some(v)
+        Some(a) if a.shape == [len] || a.shape == [len, 1] => Some(a.data),
+        Some(a) => return Err(err("t", format!("shape {:?}, expected ({len},)", a.shape))),
+    };
+    let mut take = |field: &str, shape: &[usize]| -> Result<Option<Vec<f64>>> {
+        match fields.remove(field) {
+            None => Ok(None),
+            Some(a) if a.shape == shape => Ok(Some(a.data)),
+            Some(a) if a.shape.len() == shape.len() && a.shape[1..] == shape[1..] => Err(err(
+                field,
+                format!("{} samples, but q has {len}", a.shape[0]),
+            )),
+            Some(a) => Err(err(
+                field,
+                format!("shape {:?}, expected {shape:?}", a.shape),
+            )),
         }
     };
+    let tau = take("tau", &[len, n_dof])?.ok_or_else(|| err("tau", "missing".into()))?;
+    let qd = take("qd", &[len, n_dof])?;
+    let qdd = take("qdd", &[len, n_dof])?;
     let (m, c, g) = (
-        matrix("m", false)?,
-        matrix("c", false)?,
-        matrix("g", false)?,
+        take("m", &[len, n_dof])?,
+        take("c", &[len, n_dof])?,
+        take("g", &[len, n_dof])?,
     );
+    let h = take("H", &[len, n_dof, n_dof])?;
     let truth = match (m, c, g) {
-        (Some(m), Some(c), Some(g)) => {
-            let h = match get("H", false)? {
-                None => None,
-                Some((dims, v)) => {
-                    if dims != [len, n_dof, n_dof] {
-                        return Err(err(
-                            "H",
-                            format!("shape {dims:?}, expected ({len}, {n_dof}, {n_dof})"),
-                        ));
-                    }
-                    Some(v)
-                }
-            };
-            Some(GroundTruth { m, c, g, h })
-        }
+        (Some(m), Some(c), Some(g)) => Some(GroundTruth { m, c, g, h }),
         (None, None, None) => None,
         _ => {
             return Err(err(
@@ -337,18 +616,16 @@ fn trajectory_from_fields(label: &str, fields: &BTreeMap<String, Tensor>) -> Res
             ))
         }
     };
-    let traj = Trajectory {
+    Ok(RawTrajectory {
         label: label.to_string(),
         n_dof,
         t,
-        q,
+        q: q.data,
         qd,
         qdd,
         tau,
         truth,
-    };
-    traj.validate()?;
-    Ok(traj)
+    })
 }
 
 /// Per-column population variance of a (len, n) row-major array:

@@ -1,0 +1,612 @@
+//! What a real log lacks, estimated: the sample rate, the velocities and the accelerations.
+//!
+//! Derivatives come from a Savitzky-Golay filter: at each sample, a polynomial of degree
+//! `order` fitted by least squares to the `window` samples around it, differentiated
+//! analytically. It was chosen over a zero-phase low-pass + central difference because it is
+//! one linear, zero-phase operation whose bias is known (exact for polynomials up to
+//! `order`, so it keeps the peaks of accelerations a low-pass flattens), it needs no padding
+//! at the ends of a trajectory (the first and last half-windows are the derivatives of the
+//! edge polynomials, not of reflected data), and its one knob, the window, is a time span.
+//! The acceleration comes from the first derivative of logged velocities when they exist
+//! (one differentiation amplifies noise far less than two), else from the second derivative
+//! of positions.
+use crate::dataset::{check_field, GroundTruth, Trajectory};
+use crate::error::{Error, Result};
+use nalgebra::DMatrix;
+use serde::Serialize;
+
+/// Time span of the default window: at 100-1000 Hz it gives 5-51 samples, wide enough to
+/// average sensor noise, short enough to follow motions of a few hertz (see the estimation
+/// table in the README for the error it gives).
+pub const DEFAULT_WINDOW_SECONDS: f64 = 0.05;
+/// Default polynomial degree; odd, because for a symmetric window the derivative of the
+/// degree-2k fit equals that of the degree-(2k+1) fit, so the odd degree is free.
+pub const DEFAULT_ORDER: usize = 3;
+/// Below this R^2 of logged qd against the smoothed dq/dt, import warns.
+pub const QD_CONSISTENCY_WARNING: f64 = 0.9;
+/// Samples spanned by each difference when the rate is inferred: wider spans make noise in
+/// qd a smaller fraction of its integral (the least-squares slope is biased by about
+/// var(noise) / (span * var(qd))).
+const RATE_SPAN: usize = 10;
+
+/// A Savitzky-Golay differentiator: degree-`order` least-squares polynomials over `window`
+/// samples (odd), evaluated as fixed weights.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SavitzkyGolay {
+    pub window: usize,
+    pub order: usize,
+}
+
+impl SavitzkyGolay {
+    /// Checks the window (odd, greater than `order + 1`, so the fit smooths) and the order
+    /// (1..=8).
+    pub fn new(window: usize, order: usize) -> Result<Self> {
+        if !(1..=8).contains(&order) {
+            return Err(Error::Config(format!(
+                "Savitzky-Golay order {order} must be in 1..=8"
+            )));
+        }
+        if window.is_multiple_of(2) || window < order + 2 {
+            return Err(Error::Config(format!(
+                "Savitzky-Golay window {window} must be odd and at least order + 2 = {}",
+                order + 2
+            )));
+        }
+        Ok(Self { window, order })
+    }
+
+    /// The default filter at `rate_hz`: [`DEFAULT_ORDER`], the odd window nearest to
+    /// [`DEFAULT_WINDOW_SECONDS`] * rate, at least order + 2 (rounded up to odd).
+    pub fn for_rate(rate_hz: f64, window: Option<usize>, order: usize) -> Result<Self> {
+        let w = match window {
+            Some(w) => w,
+            None => {
+                let min = (order + 2) | 1;
+                let raw = (DEFAULT_WINDOW_SECONDS * rate_hz).round();
+                let raw = if raw.is_finite() {
+                    raw.min(1e6) as usize
+                } else {
+                    min
+                };
+                (raw | 1).max(min)
+            }
+        };
+        Self::new(w, order)
+    }
+
+    /// Weights w such that sum_i w_i x_i is the `deriv`-th derivative, in units of samples,
+    /// at window position `at` of the least-squares polynomial through x_0..x_{window-1}:
+    /// w = D(at) (A^T A)^-1 A^T with A_ij = s_i^j, s scaled to [-1, 1] for conditioning.
+    pub fn weights(&self, at: usize, deriv: usize) -> Vec<f64> {
+        let w = self.window;
+        let half = (w - 1) as f64 / 2.0;
+        let s = |i: usize| (i as f64 - half) / half;
+        let a = DMatrix::from_fn(w, self.order + 1, |i, j| s(i).powi(j as i32));
+        let pinv = a
+            .pseudo_inverse(1e-12)
+            .expect("SVD of a Vandermonde matrix with distinct nodes");
+        let u = s(at);
+        (0..w)
+            .map(|i| {
+                (deriv..=self.order)
+                    .map(|j| {
+                        let falling: f64 = (j - deriv + 1..=j).map(|k| k as f64).product();
+                        falling * u.powi((j - deriv) as i32) * pinv[(j, i)]
+                    })
+                    .sum::<f64>()
+                    / half.powi(deriv as i32)
+            })
+            .collect()
+    }
+
+    /// The `deriv`-th time derivative of each column of the (len, n) row-major array `x`
+    /// sampled every `dt` seconds. Interior samples use the centred window; the first and
+    /// last half-windows use the edge window's polynomial at their own positions.
+    pub fn derivative(&self, x: &[f64], n: usize, dt: f64, deriv: usize) -> Result<Vec<f64>> {
+        let len = x.len() / n.max(1);
+        if deriv > self.order {
+            return Err(Error::Config(format!(
+                "derivative {deriv} of a degree-{} fit is zero",
+                self.order
+            )));
+        }
+        if len < self.window {
+            return Err(Error::Config(format!(
+                "{len} samples are fewer than the Savitzky-Golay window of {}",
+                self.window
+            )));
+        }
+        let w = self.window;
+        let half = w / 2;
+        let scale = dt.powi(-(deriv as i32));
+        let centre = self.weights(half, deriv);
+        let mut out = vec![0.0; x.len()];
+        let apply = |out: &mut [f64], weights: &[f64], start: usize, row: usize| {
+            for j in 0..n {
+                let v: f64 = weights
+                    .iter()
+                    .enumerate()
+                    .map(|(k, wk)| wk * x[(start + k) * n + j])
+                    .sum();
+                out[row * n + j] = v * scale;
+            }
+        };
+        for row in half..len - half {
+            apply(&mut out, &centre, row - half, row);
+        }
+        for at in 0..half {
+            apply(&mut out, &self.weights(at, deriv), 0, at);
+            let end = w - 1 - at;
+            apply(&mut out, &self.weights(end, deriv), len - w, len - 1 - at);
+        }
+        Ok(out)
+    }
+}
+
+/// How the sample rate of a log is found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RateSpec {
+    /// From the time stamps if logged, else inferred from q and qd.
+    Auto,
+    /// Given, in Hz.
+    Hz(f64),
+}
+
+impl std::str::FromStr for RateSpec {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        if s == "auto" {
+            return Ok(RateSpec::Auto);
+        }
+        match s.parse::<f64>() {
+            Ok(hz) if hz.is_finite() && hz > 0.0 => Ok(RateSpec::Hz(hz)),
+            _ => Err(Error::Config(format!(
+                "rate '{s}' must be 'auto' or a positive number of Hz"
+            ))),
+        }
+    }
+}
+
+/// Settings of the estimation: rate, and the Savitzky-Golay window (`None`: from the rate)
+/// and order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EstimateOptions {
+    pub rate: RateSpec,
+    pub window: Option<usize>,
+    pub order: usize,
+}
+
+impl Default for EstimateOptions {
+    fn default() -> Self {
+        Self {
+            rate: RateSpec::Auto,
+            window: None,
+            order: DEFAULT_ORDER,
+        }
+    }
+}
+
+/// A trajectory as logged: velocities, accelerations and time stamps may be missing.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawTrajectory {
+    pub label: String,
+    pub n_dof: usize,
+    pub t: Option<Vec<f64>>,
+    pub q: Vec<f64>,
+    pub qd: Option<Vec<f64>>,
+    pub qdd: Option<Vec<f64>>,
+    pub tau: Vec<f64>,
+    pub truth: Option<GroundTruth>,
+}
+
+/// Where a field of an imported trajectory came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// In the log.
+    Logged,
+    /// Savitzky-Golay first derivative of the logged velocities.
+    SavgolOfQd,
+    /// Savitzky-Golay derivative (first or second) of the logged positions.
+    SavgolOfQ,
+    /// The time stamps' mean step.
+    TimeColumn,
+    /// Given by the user.
+    Given,
+    /// Least squares of dq against the integral of qd.
+    InferredFromQd,
+}
+
+/// What import found and estimated for one trajectory.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EstimateReport {
+    pub label: String,
+    pub samples: usize,
+    pub n_dof: usize,
+    /// None when nothing needed the rate and it could not be found.
+    pub rate_hz: Option<f64>,
+    pub rate_source: Option<Source>,
+    /// R^2 of the rate fit (inferred rates only).
+    pub rate_fit_r2: Option<f64>,
+    /// max_i |dt_i - mean dt| / mean dt of logged time stamps.
+    pub dt_jitter: Option<f64>,
+    pub qd_source: Source,
+    pub qdd_source: Source,
+    /// R^2 of the logged qd against the smoothed dq/dt, pooled over joints.
+    pub qd_consistency: Option<f64>,
+    /// The same per joint (None for a joint that does not move).
+    pub qd_consistency_per_joint: Option<Vec<Option<f64>>>,
+    /// The Savitzky-Golay filter used, where one was.
+    pub savgol_window: Option<usize>,
+    pub savgol_order: Option<usize>,
+    pub warnings: Vec<String>,
+}
+
+/// Rate and jitter of time stamps: rate = (len - 1) / (t_last - t_first); the stamps must
+/// increase, and no step may differ from the mean by more than half of it (a gap or a
+/// repeated stamp breaks the uniform sampling every estimator here assumes).
+pub fn rate_from_time(t: &[f64]) -> std::result::Result<(f64, f64), String> {
+    if t.len() < 2 {
+        return Err("fewer than two time stamps".into());
+    }
+    let mean = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+    if !(mean > 0.0 && mean.is_finite()) {
+        return Err(format!(
+            "time does not increase ({} to {})",
+            t[0],
+            t[t.len() - 1]
+        ));
+    }
+    let mut jitter: f64 = 0.0;
+    for (i, w) in t.windows(2).enumerate() {
+        let dt = w[1] - w[0];
+        let dev = (dt - mean).abs() / mean;
+        if dev > 0.5 {
+            return Err(format!(
+                "the step from sample {i} to {} is {dt} s, the mean step {mean} s: a gap, a repeated or \
+                 a decreasing stamp (resample or split the log there)",
+                i + 1
+            ));
+        }
+        jitter = jitter.max(dev);
+    }
+    Ok((1.0 / mean, jitter))
+}
+
+/// The rate that makes logged qd consistent with q: with D_i = q_{i+k} - q_i and S_i the
+/// trapezoid sum of qd over the same k steps, dt = sum D S / sum S^2 over samples and
+/// joints. Returns (rate, R^2 of the fit).
+pub fn infer_rate(q: &[f64], qd: &[f64], n: usize) -> std::result::Result<(f64, f64), String> {
+    let len = q.len() / n.max(1);
+    if len < 3 {
+        return Err("fewer than three samples".into());
+    }
+    let k = RATE_SPAN.min(len - 1);
+    let (mut sds, mut sss) = (0.0, 0.0);
+    let mut pairs = Vec::with_capacity((len - k) * n);
+    for i in 0..len - k {
+        for j in 0..n {
+            let d = q[(i + k) * n + j] - q[i * n + j];
+            let s: f64 = (0..=k)
+                .map(|m| {
+                    let w = if m == 0 || m == k { 0.5 } else { 1.0 };
+                    w * qd[(i + m) * n + j]
+                })
+                .sum();
+            sds += d * s;
+            sss += s * s;
+            pairs.push((d, s));
+        }
+    }
+    if sss == 0.0 {
+        return Err("qd is zero throughout".into());
+    }
+    let dt = sds / sss;
+    let mean_d = pairs.iter().map(|p| p.0).sum::<f64>() / pairs.len() as f64;
+    let ss_res: f64 = pairs.iter().map(|(d, s)| (d - dt * s).powi(2)).sum();
+    let ss_tot: f64 = pairs.iter().map(|(d, _)| (d - mean_d).powi(2)).sum();
+    let r2 = if ss_tot > 0.0 {
+        1.0 - ss_res / ss_tot
+    } else {
+        f64::NAN
+    };
+    if dt.is_nan() || dt <= 0.0 || r2.is_nan() || r2 < 0.5 {
+        return Err(format!(
+            "qd does not follow the motion of q (fitted step {dt:.3e} s, R^2 {r2:.3}): a unit, sign or \
+             lag problem in qd"
+        ));
+    }
+    Ok((1.0 / dt, r2))
+}
+
+/// R^2 of logged `qd` against `qd_hat` (the smoothed dq/dt): 1 - SS_res / SS_tot, with
+/// SS_tot about each joint's mean; pooled over joints, and per joint (None where SS_tot = 0).
+pub fn qd_consistency(qd: &[f64], qd_hat: &[f64], n: usize) -> (f64, Vec<Option<f64>>) {
+    let len = qd.len() / n.max(1);
+    let (mut res_all, mut tot_all) = (0.0, 0.0);
+    let per = (0..n)
+        .map(|j| {
+            let col = |v: &[f64], i: usize| v[i * n + j];
+            let mean = (0..len).map(|i| col(qd, i)).sum::<f64>() / len as f64;
+            let res: f64 = (0..len)
+                .map(|i| (col(qd, i) - col(qd_hat, i)).powi(2))
+                .sum();
+            let tot: f64 = (0..len).map(|i| (col(qd, i) - mean).powi(2)).sum();
+            res_all += res;
+            tot_all += tot;
+            (tot > 0.0).then(|| 1.0 - res / tot)
+        })
+        .collect();
+    let all = if tot_all > 0.0 {
+        1.0 - res_all / tot_all
+    } else {
+        f64::NAN
+    };
+    (all, per)
+}
+
+/// A trajectory with every field, from a log that may lack t, qd and qdd: the rate from the
+/// stamps, the options or q and qd (in that order), then qd and qdd by Savitzky-Golay where
+/// missing, and qd's consistency with q where both are logged. Logged fields are kept as
+/// they are (never smoothed).
+pub fn complete(
+    raw: RawTrajectory,
+    opts: &EstimateOptions,
+) -> Result<(Trajectory, EstimateReport)> {
+    let n = raw.n_dof;
+    let label = raw.label.clone();
+    let err = |field: &str, reason: String| Error::Trajectory {
+        trajectory: label.clone(),
+        field: field.to_string(),
+        reason,
+    };
+    if n == 0 {
+        return Err(err("q", "no joints".into()));
+    }
+    let len = raw.q.len() / n;
+    if len == 0 {
+        return Err(err("q", "no samples".into()));
+    }
+    check_field(&label, "q", &raw.q, n, len)?;
+    check_field(&label, "tau", &raw.tau, n, len)?;
+    for (name, v) in [("qd", &raw.qd), ("qdd", &raw.qdd), ("t", &raw.t)] {
+        if let Some(v) = v {
+            check_field(&label, name, v, if name == "t" { 1 } else { n }, len)?;
+        }
+    }
+    let mut warnings = Vec::new();
+    let mut dt_jitter = None;
+    let mut rate_fit_r2 = None;
+    let mut rate_problem = None;
+    let rate: Option<(f64, Source)> = match (opts.rate, &raw.t) {
+        (RateSpec::Hz(hz), t) => {
+            if let Some(t) = t {
+                if let Ok((from_t, _)) = rate_from_time(t) {
+                    if ((from_t - hz) / hz).abs() > 0.01 {
+                        warnings.push(format!(
+                            "the time stamps say {from_t:.4} Hz, --rate says {hz} Hz; using {hz} Hz"
+                        ));
+                    }
+                }
+            }
+            Some((hz, Source::Given))
+        }
+        (RateSpec::Auto, Some(t)) => {
+            let (hz, jitter) = rate_from_time(t).map_err(|e| err("t", e))?;
+            if jitter > 0.05 {
+                warnings.push(format!(
+                    "time steps vary by up to {:.0} % of the mean; the estimators assume a uniform rate",
+                    jitter * 100.0
+                ));
+            }
+            dt_jitter = Some(jitter);
+            Some((hz, Source::TimeColumn))
+        }
+        (RateSpec::Auto, None) => match &raw.qd {
+            Some(qd) => match infer_rate(&raw.q, qd, n) {
+                Ok((hz, r2)) => {
+                    rate_fit_r2 = Some(r2);
+                    Some((hz, Source::InferredFromQd))
+                }
+                Err(e) => {
+                    rate_problem = Some(e);
+                    None
+                }
+            },
+            None => {
+                rate_problem = Some("no time stamps and no logged qd to infer it from".into());
+                None
+            }
+        },
+    };
+    let needs_estimate = raw.qd.is_none() || raw.qdd.is_none();
+    let (rate_hz, rate_source) = match rate {
+        Some((hz, s)) => (Some(hz), Some(s)),
+        None if needs_estimate => {
+            return Err(err(
+                if raw.qdd.is_none() { "qdd" } else { "qd" },
+                format!(
+                    "missing, and estimating it needs the sample rate: {}; give it with --rate HZ",
+                    rate_problem.unwrap_or_default()
+                ),
+            ))
+        }
+        None => (None, None),
+    };
+    let sg = rate_hz
+        .map(|hz| SavitzkyGolay::for_rate(hz, opts.window, opts.order))
+        .transpose()?;
+    let too_short = |e: Error| match e {
+        Error::Config(reason) => err("q", reason),
+        other => other,
+    };
+    let mut qd_hat = None;
+    let mut consistency = None;
+    if let (Some(sg), Some(hz)) = (&sg, rate_hz) {
+        if raw.q.len() / n >= sg.window {
+            let est = sg.derivative(&raw.q, n, 1.0 / hz, 1)?;
+            if let Some(qd) = &raw.qd {
+                let (all, per) = qd_consistency(qd, &est, n);
+                if all < QD_CONSISTENCY_WARNING {
+                    warnings.push(format!(
+                        "qd agrees poorly with the smoothed dq/dt (R^2 {all:.3} < {QD_CONSISTENCY_WARNING}): \
+                         check qd's units, sign and lag"
+                    ));
+                }
+                consistency = Some((all, per));
+            }
+            qd_hat = Some(est);
+        }
+    }
+    let (qd, qd_source) = match raw.qd {
+        Some(qd) => (qd, Source::Logged),
+        None => {
+            let sg = sg.as_ref().expect("rate known when estimating");
+            let est = match qd_hat {
+                Some(v) => v,
+                None => sg
+                    .derivative(&raw.q, n, 1.0 / rate_hz.unwrap(), 1)
+                    .map_err(too_short)?,
+            };
+            (est, Source::SavgolOfQ)
+        }
+    };
+    let (qdd, qdd_source) = match raw.qdd {
+        Some(qdd) => (qdd, Source::Logged),
+        None => {
+            let sg = sg.as_ref().expect("rate known when estimating");
+            let dt = 1.0 / rate_hz.unwrap();
+            if qd_source == Source::Logged {
+                (
+                    sg.derivative(&qd, n, dt, 1).map_err(too_short)?,
+                    Source::SavgolOfQd,
+                )
+            } else {
+                if sg.order < 2 {
+                    return Err(Error::Config(
+                        "estimating qdd from q needs a Savitzky-Golay order of at least 2".into(),
+                    ));
+                }
+                (
+                    sg.derivative(&raw.q, n, dt, 2).map_err(too_short)?,
+                    Source::SavgolOfQ,
+                )
+            }
+        }
+    };
+    let used_sg = qd_source != Source::Logged || qdd_source != Source::Logged;
+    let report = EstimateReport {
+        label: raw.label.clone(),
+        samples: len,
+        n_dof: n,
+        rate_hz,
+        rate_source,
+        rate_fit_r2,
+        dt_jitter,
+        qd_source,
+        qdd_source,
+        qd_consistency: consistency.as_ref().map(|c| c.0),
+        qd_consistency_per_joint: consistency.map(|c| c.1),
+        savgol_window: sg.as_ref().filter(|_| used_sg).map(|s| s.window),
+        savgol_order: sg.as_ref().filter(|_| used_sg).map(|s| s.order),
+        warnings,
+    };
+    let traj = Trajectory {
+        label: raw.label,
+        n_dof: n,
+        t: raw.t,
+        q: raw.q,
+        qd,
+        qdd,
+        tau: raw.tau,
+        truth: raw.truth,
+    };
+    traj.validate()?;
+    Ok((traj, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: &[f64], b: &[f64], tol: f64) {
+        assert_eq!(a.len(), b.len());
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= tol, "{i}: {x} vs {y}");
+        }
+    }
+
+    #[test]
+    fn weights_equal_the_closed_form_tables() {
+        // The classic tables (Savitzky & Golay 1964): 5-point quadratic first derivative
+        // (-2 -1 0 1 2)/10, second derivative (2 -1 -2 -1 2)/7, 7-point cubic first
+        // derivative (22 -67 -58 0 58 67 -22)/252, 5-point quadratic smoothing
+        // (-3 12 17 12 -3)/35.
+        let q5 = SavitzkyGolay::new(5, 2).unwrap();
+        close(&q5.weights(2, 1), &[-0.2, -0.1, 0.0, 0.1, 0.2], 1e-14);
+        let d2: Vec<f64> = [2.0, -1.0, -2.0, -1.0, 2.0]
+            .iter()
+            .map(|v| v / 7.0)
+            .collect();
+        close(&q5.weights(2, 2), &d2, 1e-14);
+        let s: Vec<f64> = [-3.0, 12.0, 17.0, 12.0, -3.0]
+            .iter()
+            .map(|v| v / 35.0)
+            .collect();
+        close(&q5.weights(2, 0), &s, 1e-14);
+        let c7 = SavitzkyGolay::new(7, 3).unwrap();
+        let d: Vec<f64> = [22.0, -67.0, -58.0, 0.0, 58.0, 67.0, -22.0]
+            .iter()
+            .map(|v| v / 252.0)
+            .collect();
+        close(&c7.weights(3, 1), &d, 1e-14);
+    }
+
+    #[test]
+    fn derivatives_of_a_cubic_are_exact_to_the_edges() {
+        // x(t) = 1 + 2t - 3t^2 + 0.5t^3 in column 0, -x in column 1, dt = 0.01.
+        let dt = 0.01;
+        let len = 40;
+        let x: Vec<f64> = (0..len)
+            .flat_map(|i| {
+                let t = i as f64 * dt;
+                let v = 1.0 + 2.0 * t - 3.0 * t * t + 0.5 * t * t * t;
+                [v, -v]
+            })
+            .collect();
+        let sg = SavitzkyGolay::new(9, 3).unwrap();
+        let d1 = sg.derivative(&x, 2, dt, 1).unwrap();
+        let d2 = sg.derivative(&x, 2, dt, 2).unwrap();
+        for i in 0..len {
+            let t = i as f64 * dt;
+            let (v1, v2) = (2.0 - 6.0 * t + 1.5 * t * t, -6.0 + 3.0 * t);
+            assert!((d1[2 * i] - v1).abs() < 1e-9 && (d1[2 * i + 1] + v1).abs() < 1e-9);
+            assert!((d2[2 * i] - v2).abs() < 1e-7, "{i}: {} vs {v2}", d2[2 * i]);
+        }
+        assert!(sg.derivative(&x[..16], 2, dt, 1).is_err());
+        assert!(SavitzkyGolay::new(8, 3).is_err() && SavitzkyGolay::new(3, 3).is_err());
+        assert_eq!(SavitzkyGolay::for_rate(250.0, None, 3).unwrap().window, 13);
+        assert_eq!(SavitzkyGolay::for_rate(1000.0, None, 3).unwrap().window, 51);
+        assert_eq!(SavitzkyGolay::for_rate(20.0, None, 3).unwrap().window, 5);
+    }
+
+    #[test]
+    fn rate_from_stamps_and_from_velocities() {
+        let t: Vec<f64> = (0..100).map(|i| i as f64 / 250.0).collect();
+        let (hz, jitter) = rate_from_time(&t).unwrap();
+        assert!((hz - 250.0).abs() < 1e-9 && jitter < 1e-9);
+        let mut gap = t.clone();
+        gap.remove(50);
+        let e = rate_from_time(&gap).unwrap_err();
+        assert!(e.contains("sample 49 to 50"), "{e}");
+        // q = sin(w t), qd = w cos(w t) at 500 Hz: the rate is found from them alone.
+        let (w, dt) = (3.0, 1.0 / 500.0);
+        let q: Vec<f64> = (0..400).map(|i| (w * i as f64 * dt).sin()).collect();
+        let qd: Vec<f64> = (0..400).map(|i| w * (w * i as f64 * dt).cos()).collect();
+        let (hz, r2) = infer_rate(&q, &qd, 1).unwrap();
+        assert!((hz - 500.0).abs() < 0.01, "{hz}");
+        assert!(r2 > 0.999_999);
+        let flipped: Vec<f64> = qd.iter().map(|v| -v).collect();
+        assert!(infer_rate(&q, &flipped, 1).unwrap_err().contains("sign"));
+    }
+}
