@@ -519,25 +519,32 @@ pub fn read_npz_from<R: Read + Seek>(reader: R, path: &Path) -> Result<Vec<(Stri
     let mut zip =
         zip::ZipArchive::new(reader).map_err(|e| err(format!("not a zip archive: {e}")))?;
     if zip.has_duplicate_names() {
+        // zip keeps one entry per name; the local headers, read in order, show which repeats.
+        let mut reader = zip.into_inner();
         let mut seen = BTreeSet::new();
-        let dup = zip
-            .file_names_raw()
-            .map(|n| String::from_utf8_lossy(n).into_owned())
-            .find(|n| !seen.insert(n.clone()));
-        // zip keeps one entry per name, so the repeated name is not always recoverable from it.
+        let mut dup = None;
+        if reader.seek(std::io::SeekFrom::Start(0)).is_ok() {
+            while let Ok(Some(f)) = zip::read::read_zipfile_from_stream(&mut reader) {
+                let name = String::from_utf8_lossy(f.name_raw()).into_owned();
+                if !seen.insert(name.clone()) {
+                    dup = Some(name);
+                    break;
+                }
+            }
+        }
         return Err(err(match dup {
             Some(n) => format!("member '{n}' appears more than once"),
-            None => format!(
-                "the archive holds {} entries under fewer distinct names: a member appears more than once",
-                zip.len()
-            ),
+            None => "a member name appears more than once".into(),
         }));
     }
     let mut out: Vec<(String, NpyArray)> = Vec::with_capacity(zip.len());
     let mut keys = BTreeSet::new();
     for i in 0..zip.len() {
+        // Local and central headers must agree (name, sizes, CRC): a damaged directory
+        // entry must not rename or resize a member unnoticed.
+        let opts = zip::read::ZipReadOptions::new().enforce_header_consistency(true);
         let mut member = zip
-            .by_index(i)
+            .by_index_with_options(i, opts)
             .map_err(|e| err(format!("member {i}: {e}")))?;
         let name = member
             .name()
