@@ -28,6 +28,8 @@ enum Command {
     Train(Box<cmd::train::TrainArgs>),
     /// Evaluate a checkpoint on a dataset.
     Eval(cmd::train::EvalArgs),
+    /// Turn CSV logs of a robot into a dataset: rate found, missing qd/qdd estimated.
+    Import(Box<cmd::import::ImportArgs>),
     /// Online learning in the 500 Hz control loop on a simulated robot.
     Online(Box<cmd::online::OnlineArgs>),
     /// Time the predictor, the candle model and a training step on this machine (medians).
@@ -44,6 +46,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => cmd::train::run_train(*args),
         Command::Eval(args) => cmd::train::run_eval(args),
+        Command::Import(args) => cmd::import::run(*args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Online(args) => cmd::online::run(*args),
         Command::Dynamics(args) => cmd::dynamics::run(args),

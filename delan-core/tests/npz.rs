@@ -1,5 +1,6 @@
 //! The npz reader on archives numpy itself wrote (tests/data/npz, made by make_fixtures.py):
 //! every layout numpy stores floats in, and every hostile archive of the real-data issue.
+use delan_core::dataset::estimate::{EstimateOptions, QddFrom};
 use delan_core::dataset::npz::{read_npz, write_npz};
 use delan_core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan_core::train::{train, TrainConfig};
@@ -101,13 +102,25 @@ fn compressed_data_trains_bit_identically_to_stored_data() {
 
 #[test]
 fn a_dataset_without_qdd_gets_it_estimated() {
+    // A 5-sample window: the fixture moves 0.1 rad per sample.
+    let with = |qdd_from| EstimateOptions {
+        qdd_from,
+        window: Some(5),
+        ..Default::default()
+    };
     let (d, reports) =
-        TrajectoryDataset::load_npz_with(fixture("numpy_no_qdd.npz"), &Default::default()).unwrap();
+        TrajectoryDataset::load_npz_with(fixture("numpy_no_qdd.npz"), &with(QddFrom::Q)).unwrap();
+    let (d_qd, reports_qd) =
+        TrajectoryDataset::load_npz_with(fixture("numpy_no_qdd.npz"), &with(QddFrom::Qd)).unwrap();
     let tr = &d.trajectories[0];
-    assert_eq!(reports.len(), 1);
+    assert_eq!((reports.len(), d.trajectories.len()), (1, 1));
     let r = &reports[0];
     assert_eq!(r.rate_hz, Some(100.0));
-    assert_eq!(serde_json::to_value(r.qdd_source).unwrap(), "savgol_of_qd");
+    assert_eq!(serde_json::to_value(r.qdd_source).unwrap(), "savgol_of_q");
+    assert_eq!(
+        serde_json::to_value(reports_qd[0].qdd_source).unwrap(),
+        "savgol_of_qd"
+    );
     // q is big-endian float32 in Fortran order.
     for i in 0..24 {
         for j in 0..2 {
@@ -124,15 +137,21 @@ fn a_dataset_without_qdd_gets_it_estimated() {
         "{:?}",
         r.warnings
     );
-    // qdd = -sin(0.1 i + j) per 0.01 s: d/dt of qd = cos(10 t + j) is -10 sin(...).
+    // q = sin(10 t + j): qdd = -100 sin(...); the logged qd = cos(10 t + j) differentiates
+    // to -10 sin(...). Within 1 % of the amplitude inside, 3 % in the two edge samples of
+    // each end, where the cubic is evaluated off-centre.
     for i in 0..24 {
         for j in 0..2 {
-            let a = 0.1 * i as f64 + j as f64;
-            let want = -10.0 * a.sin();
+            let s = (0.1 * i as f64 + j as f64).sin();
+            let (from_q, from_qd) = (tr.qdd[i * 2 + j], d_qd.trajectories[0].qdd[i * 2 + j]);
+            let tol = if (2..22).contains(&i) { 0.01 } else { 0.03 };
             assert!(
-                (tr.qdd[i * 2 + j] - want).abs() < 1e-2,
-                "{i} {j}: {}",
-                tr.qdd[i * 2 + j]
+                (from_q + 100.0 * s).abs() < 100.0 * tol,
+                "{i} {j}: {from_q}"
+            );
+            assert!(
+                (from_qd + 10.0 * s).abs() < 10.0 * tol,
+                "{i} {j}: {from_qd}"
             );
         }
     }

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 pub mod bench;
 pub mod dynamics;
+pub mod import;
 pub mod online;
 pub mod train;

@@ -4,7 +4,7 @@ use anyhow::{bail, Context, Result};
 use candle_core::DType;
 use clap::Args;
 use delan_core::checkpoint::{self, Normalisation};
-use delan_core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
+use delan_core::dataset::{self, LoadOptions, Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan_core::metrics::{evaluate, Metrics};
 use delan_core::optim::OptimizerKind;
 use delan_core::params::{InitScheme, Initializer};
@@ -83,14 +83,24 @@ pub struct TrainArgs {
     #[arg(long, default_value = "xavier")]
     pub init: String,
     /// Test trajectories by label (default e,q,v).
-    #[arg(long, value_delimiter = ',', conflicts_with = "train_count")]
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["train_count", "test_file", "test_tail"])]
     pub test: Option<Vec<String>>,
+    /// Instead of --test: test labels from a file, one per line (labels may hold commas).
+    #[arg(long, conflicts_with_all = ["train_count", "test_tail"])]
+    pub test_file: Option<PathBuf>,
+    /// Instead of --test: the last fraction F of every trajectory is the test set.
+    #[arg(long, conflicts_with = "train_count")]
+    pub test_tail: Option<f64>,
     /// Instead of --test: this many random training trajectories (seeded by --seed).
     #[arg(long)]
     pub train_count: Option<usize>,
     /// Hold out this many training trajectories for validation and early stopping.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, conflicts_with = "val_tail")]
     pub val_count: usize,
+    /// Instead of --val-count: the fraction F of every trajectory before its test tail (or
+    /// its end) validates and stops early.
+    #[arg(long)]
+    pub val_tail: Option<f64>,
     /// Early stopping: validation evaluations without improvement before stopping.
     #[arg(long, default_value_t = 10)]
     pub patience: usize,
@@ -114,8 +124,11 @@ pub struct EvalArgs {
     #[arg(long)]
     pub data: PathBuf,
     /// Evaluate only these trajectories.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', conflicts_with = "test_file")]
     pub test: Option<Vec<String>>,
+    /// Evaluate only the trajectories listed in this file, one label per line.
+    #[arg(long)]
+    pub test_file: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }
@@ -165,10 +178,12 @@ impl TrainArgs {
             power_weight: self.power_weight,
             drop_last: !self.keep_last_batch,
             seed: self.seed,
-            early_stopping: (self.val_count > 0).then_some(EarlyStopping {
-                every: self.eval_every,
-                patience: self.patience,
-            }),
+            early_stopping: (self.val_count > 0 || self.val_tail.is_some()).then_some(
+                EarlyStopping {
+                    every: self.eval_every,
+                    patience: self.patience,
+                },
+            ),
         };
         cfg.validate()?;
         Ok(cfg)
@@ -183,7 +198,8 @@ pub fn parse_dtype(s: &str) -> Result<DType> {
     }
 }
 
-/// Loads a dataset by extension: `.mcap` recordings of `delan online --record`, else `.npz`.
+/// Loads a dataset by extension: `.mcap` recordings of `delan online --record` (read by
+/// delan-control), everything else through delan-core's one entry point.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
     let loaded = if path
         .extension()
@@ -191,9 +207,52 @@ pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
     {
         delan_control::mcap_log::read_dataset(path).map_err(anyhow::Error::from)
     } else {
-        TrajectoryDataset::load_npz(path).map_err(anyhow::Error::from)
+        dataset::load(&[path.to_path_buf()], &LoadOptions::default())
+            .map(|l| {
+                for r in &l.reports {
+                    for w in &r.warnings {
+                        eprintln!("warning: trajectory '{}': {w}", r.label);
+                    }
+                }
+                l.dataset
+            })
+            .map_err(anyhow::Error::from)
     };
     loaded.with_context(|| format!("loading {}", path.display()))
+}
+
+/// Labels listed in a file, one per line; blank lines and `#` comments skipped.
+fn label_file(path: &Path) -> Result<Vec<String>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let labels: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(str::to_string)
+        .collect();
+    if labels.is_empty() {
+        bail!("{} lists no labels", path.display());
+    }
+    Ok(labels)
+}
+
+/// Every metric finite, or an error naming the set and metric (a finite input can still
+/// overflow a model's prediction).
+fn ensure_finite(set: &str, m: &Metrics) -> Result<()> {
+    let named = [
+        ("torque_mse", Some(m.torque_mse)),
+        ("power_mse", Some(m.power_mse)),
+        ("inertial_mse", m.inertial_mse),
+        ("coriolis_mse", m.coriolis_mse),
+        ("gravity_mse", m.gravity_mse),
+    ];
+    for (name, v) in named {
+        if let Some(v) = v.filter(|v| !v.is_finite()) {
+            bail!("the {set} {name} is {v}: a prediction or target overflows; no result written");
+        }
+    }
+    Ok(())
 }
 
 fn labels(ts: &[&Trajectory]) -> Vec<String> {
@@ -209,22 +268,47 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     let model_cfg = args.model_config(data.n_dof)?;
     let train_cfg = args.train_config()?;
     let dtype = parse_dtype(&args.dtype)?;
-    let (train_set, test_set) = match (&args.test, args.train_count) {
-        (_, Some(n)) => data.split_random(n, args.seed)?,
-        (Some(test), None) => {
-            let t: Vec<&str> = test.iter().map(String::as_str).collect();
-            data.split_by_labels(&t)?
+    // Time-contiguous splits slice trajectories, so their pieces are owned here.
+    let all: Vec<&Trajectory> = data.trajectories.iter().collect();
+    let tails = args
+        .test_tail
+        .map(|f| dataset::time_split(&all, args.val_tail.unwrap_or(0.0), f))
+        .transpose()?;
+    let (train_set, test_set): (Vec<&Trajectory>, Vec<&Trajectory>) = match &tails {
+        Some(s) => (s.train.iter().collect(), s.test.iter().collect()),
+        None => {
+            let test_file = args.test_file.as_deref().map(label_file).transpose()?;
+            match (args.test.as_ref().or(test_file.as_ref()), args.train_count) {
+                (_, Some(n)) => data.split_random(n, args.seed)?,
+                (Some(test), None) => {
+                    let t: Vec<&str> = test.iter().map(String::as_str).collect();
+                    data.split_by_labels(&t)?
+                }
+                (None, None) => data.split_by_labels(&DEFAULT_TEST_LABELS)?,
+            }
         }
-        (None, None) => data.split_by_labels(&DEFAULT_TEST_LABELS)?,
     };
-    if args.val_count >= train_set.len() {
-        bail!(
-            "--val-count {} leaves no training trajectory ({} available)",
-            args.val_count,
-            train_set.len()
-        );
-    }
-    let (val_set, fit_set) = train_set.split_at(args.val_count);
+    let val_tails = match (&tails, args.val_tail) {
+        (None, Some(f)) => Some(dataset::time_split(&train_set, f, 0.0)?),
+        _ => None,
+    };
+    let (val_set, fit_set): (Vec<&Trajectory>, Vec<&Trajectory>) = match (&tails, &val_tails) {
+        // With --test-tail the validation tails were cut with the test tails.
+        (Some(s), _) => (s.validation.iter().collect(), train_set.clone()),
+        (None, Some(s)) => (s.validation.iter().collect(), s.train.iter().collect()),
+        (None, None) => {
+            if args.val_count >= train_set.len() {
+                bail!(
+                    "--val-count {} leaves no training trajectory ({} available)",
+                    args.val_count,
+                    train_set.len()
+                );
+            }
+            let (v, f) = train_set.split_at(args.val_count);
+            (v.to_vec(), f.to_vec())
+        }
+    };
+    let (val_set, fit_set) = (&val_set[..], &fit_set[..]);
     let fit = Samples::from_trajectories(fit_set)?;
     let val = (!val_set.is_empty())
         .then(|| Samples::from_trajectories(val_set))
@@ -252,6 +336,13 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
 
     let train_metrics = evaluate(&model, &fit)?;
     let test_metrics = test.as_ref().map(|t| evaluate(&model, t)).transpose()?;
+    ensure_finite("training", &train_metrics)?;
+    if let Some(m) = &report.validation {
+        ensure_finite("validation", m)?;
+    }
+    if let Some(m) = &test_metrics {
+        ensure_finite("test", m)?;
+    }
     let result = json!({
         "model": model_cfg,
         "parameters": model.params().count(),
@@ -326,7 +417,8 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     let data = load_dataset(&args.data)?;
     let ck = checkpoint::load_expecting(&args.checkpoint, data.n_dof, None)
         .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
-    let chosen: Vec<&Trajectory> = match &args.test {
+    let test_file = args.test_file.as_deref().map(label_file).transpose()?;
+    let chosen: Vec<&Trajectory> = match args.test.as_ref().or(test_file.as_ref()) {
         None => data.trajectories.iter().collect(),
         Some(labels) => labels
             .iter()
@@ -338,6 +430,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     };
     let samples = Samples::from_trajectories(&chosen)?;
     let m = evaluate(&ck.model, &samples)?;
+    ensure_finite("evaluation", &m)?;
     let result = json!({
         "model": ck.config.model,
         "checkpoint": args.checkpoint,

@@ -7,18 +7,22 @@
 //! `order`, so it keeps the peaks of accelerations a low-pass flattens), it needs no padding
 //! at the ends of a trajectory (the first and last half-windows are the derivatives of the
 //! edge polynomials, not of reflected data), and its one knob, the window, is a time span.
-//! The acceleration comes from the first derivative of logged velocities when they exist
-//! (one differentiation amplifies noise far less than two), else from the second derivative
-//! of positions.
+//! The acceleration comes by default from the second derivative of the positions, the raw
+//! measurement: logged velocities are often themselves filtered differences of q, lagged
+//! by the robot's filter, and on simulated logs the second derivative of q was as accurate
+//! or more in 14 of 18 rate/noise/robot cases (the README's table). [`QddFrom::Qd`] takes
+//! the first derivative of logged velocities instead, better where they come from a clean
+//! sensor.
 use crate::dataset::{check_field, GroundTruth, Trajectory};
 use crate::error::{Error, Result};
 use nalgebra::DMatrix;
 use serde::Serialize;
 
-/// Time span of the default window: at 100-1000 Hz it gives 5-51 samples, wide enough to
-/// average sensor noise, short enough to follow motions of a few hertz (see the estimation
-/// table in the README for the error it gives).
-pub const DEFAULT_WINDOW_SECONDS: f64 = 0.05;
+/// Time span of the default window: 11-101 samples at 100-1000 Hz. A cubic fit over 0.1 s
+/// passes motions up to about 25 Hz at 1 kHz (robot motions are a few Hz) and averages
+/// sensor noise over enough samples; chosen on simulated logs of other seeds than the
+/// tests' (the README's estimation table gives the errors).
+pub const DEFAULT_WINDOW_SECONDS: f64 = 0.1;
 /// Default polynomial degree; odd, because for a symmetric window the derivative of the
 /// degree-2k fit equals that of the degree-(2k+1) fit, so the odd degree is free.
 pub const DEFAULT_ORDER: usize = 3;
@@ -167,13 +171,35 @@ impl std::str::FromStr for RateSpec {
     }
 }
 
-/// Settings of the estimation: rate, and the Savitzky-Golay window (`None`: from the rate)
-/// and order.
+/// What a missing qdd is differentiated from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum QddFrom {
+    /// Second derivative of q.
+    #[default]
+    Q,
+    /// First derivative of the logged qd (of q's estimate when qd is missing too).
+    Qd,
+}
+
+impl std::str::FromStr for QddFrom {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "q" => Ok(QddFrom::Q),
+            "qd" => Ok(QddFrom::Qd),
+            other => Err(Error::Config(format!("qdd source '{other}' (q, qd)"))),
+        }
+    }
+}
+
+/// Settings of the estimation: rate, the Savitzky-Golay window (`None`: from the rate) and
+/// order, and what qdd is differentiated from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EstimateOptions {
     pub rate: RateSpec,
     pub window: Option<usize>,
     pub order: usize,
+    pub qdd_from: QddFrom,
 }
 
 impl Default for EstimateOptions {
@@ -182,6 +208,7 @@ impl Default for EstimateOptions {
             rate: RateSpec::Auto,
             window: None,
             order: DEFAULT_ORDER,
+            qdd_from: QddFrom::Q,
         }
     }
 }
@@ -476,7 +503,7 @@ pub fn complete(
         None => {
             let sg = sg.as_ref().expect("rate known when estimating");
             let dt = 1.0 / rate_hz.unwrap();
-            if qd_source == Source::Logged {
+            if opts.qdd_from == QddFrom::Qd && qd_source == Source::Logged {
                 (
                     sg.derivative(&qd, n, dt, 1).map_err(too_short)?,
                     Source::SavgolOfQd,
@@ -585,8 +612,12 @@ mod tests {
         }
         assert!(sg.derivative(&x[..16], 2, dt, 1).is_err());
         assert!(SavitzkyGolay::new(8, 3).is_err() && SavitzkyGolay::new(3, 3).is_err());
-        assert_eq!(SavitzkyGolay::for_rate(250.0, None, 3).unwrap().window, 13);
-        assert_eq!(SavitzkyGolay::for_rate(1000.0, None, 3).unwrap().window, 51);
+        assert_eq!(SavitzkyGolay::for_rate(250.0, None, 3).unwrap().window, 25);
+        assert_eq!(
+            SavitzkyGolay::for_rate(1000.0, None, 3).unwrap().window,
+            101
+        );
+        assert_eq!(SavitzkyGolay::for_rate(100.0, None, 3).unwrap().window, 11);
         assert_eq!(SavitzkyGolay::for_rate(20.0, None, 3).unwrap().window, 5);
     }
 

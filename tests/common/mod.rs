@@ -1,0 +1,3 @@
+//! Helpers shared by the workspace-level tests.
+#![allow(dead_code)]
+pub mod simlog;
