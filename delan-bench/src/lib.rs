@@ -35,6 +35,8 @@ enum Command {
     Train(Box<cmd::train::TrainArgs>),
     /// Evaluate a checkpoint on a dataset.
     Eval(cmd::train::EvalArgs),
+    /// Turn CSV logs of a robot into a dataset: rate found, missing qd/qdd estimated.
+    Import(Box<cmd::import::ImportArgs>),
     /// Online learning in the 500 Hz control loop on a simulated robot.
     Online(Box<cmd::online::OnlineArgs>),
     /// List the registered priors with their default settings.
@@ -66,6 +68,7 @@ pub fn main_with(registry: Registry) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => cmd::train::run_train(*args, &registry),
         Command::Eval(args) => cmd::train::run_eval(args, &registry),
+        Command::Import(args) => cmd::import::run(*args),
         Command::Priors(args) => cmd::priors::run(args, &registry),
         Command::Bench(args) => cmd::bench::run(args, &registry),
         Command::Online(args) => cmd::online::run(*args, &registry),

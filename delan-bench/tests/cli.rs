@@ -395,8 +395,13 @@ fn priors_are_named_on_the_command_line_and_their_settings_checked() {
         "{e}"
     );
     assert_eq!(e["prior_parameters"], r["prior_parameters"]);
+    // An existing checkpoint is refused before any work, and replaced with --force.
+    fails_with(
+        &train(&["--prior", "energy", "--epochs", "100000"]),
+        "already exists; pass --force to replace it",
+    );
     // A conservative prior has no such entry at all (absent, not zero).
-    let mut args = vec!["--prior", "energy", "--json"];
+    let mut args = vec!["--prior", "energy", "--force", "--json"];
     args.extend(SMALL);
     let r = json(&train(&args));
     assert!(r["test"].get("non_conservative").is_none());

@@ -83,10 +83,7 @@ fn ck_err(path: &Path, reason: impl Into<String>) -> Error {
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> Error {
-    Error::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    crate::artifact::describe_path_error(path, source)
 }
 
 fn sha256_hex(bytes: &[u8]) -> String {
@@ -183,7 +180,9 @@ pub fn save(
     save_with(dir, model, normalisation, meta, &[])
 }
 
-/// Writes `model` and `extra` files (e.g. a training report) to `dir`.
+/// Writes `model` and `extra` files (e.g. a training report) to `dir`, atomically: the
+/// directory is replaced as a whole (see [`crate::artifact`]). Callers that must not
+/// overwrite a checkpoint check first with [`crate::artifact::check_output_target`].
 pub fn save_with(
     dir: impl AsRef<Path>,
     model: &Model,
@@ -198,17 +197,19 @@ pub fn save_with(
     Ok(dir.to_path_buf())
 }
 
-/// Writes the files of a checkpoint directory.
+/// Writes the files of a checkpoint directory all at once: into a staged directory beside
+/// `dir`, fsynced, then swapped into place in one rename ([`crate::artifact::StagedDir`]),
+/// so a crash or a full disk leaves either the old checkpoint or the new one, never a mix.
 fn write_dir(dir: &Path, files: &[(&str, Vec<u8>)]) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    let staged = crate::artifact::StagedDir::new(dir)?;
     for (name, bytes) in files {
-        let path = dir.join(name);
-        let tmp = dir.join(format!(".{name}.tmp"));
-        std::fs::write(&tmp, bytes).map_err(|e| io_err(&tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
+        staged.write_file(name, bytes)?;
     }
-    Ok(())
+    staged.commit()
 }
+
+/// The files a checkpoint directory may hold (what `--force` may replace).
+pub const FILES: [&str; 3] = [CONFIG_FILE, WEIGHTS_FILE, "result.json"];
 
 /// A loaded checkpoint.
 #[derive(Debug)]

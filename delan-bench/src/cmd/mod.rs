@@ -1,6 +1,7 @@
 //! One module per subcommand.
 pub mod bench;
 pub mod dynamics;
+pub mod import;
 pub mod online;
 pub mod priors;
 pub mod train;

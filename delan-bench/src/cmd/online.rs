@@ -79,6 +79,10 @@ pub struct OnlineArgs {
     /// Learning rate [robot's learner: 1e-3 for the two-link arm, 1e-2 for the WAM].
     #[arg(long)]
     pub lr: Option<f64>,
+    /// Training loss: mse or normalized (each joint's squared error over its torque variance,
+    /// the public JAX code's loss) [robot's learner: mse].
+    #[arg(long)]
+    pub loss: Option<String>,
     /// Minibatch size [robot's learner: 256].
     #[arg(long)]
     pub batch: Option<usize>,
@@ -161,6 +165,9 @@ impl OnlineArgs {
         }
         if let Some(v) = self.batch {
             l.batch_size = v;
+        }
+        if let Some(v) = &self.loss {
+            l.loss = v.parse()?;
         }
         if let Some(v) = self.weight_decay {
             l.weight_decay = v;
