@@ -136,6 +136,16 @@ pub trait InverseDynamics {
     fn stages(&self) -> Vec<ParamStage> {
         Vec::new()
     }
+
+    /// tau with the penalty the model adds to its training loss, if any.
+    fn inverse_for_training(
+        &self,
+        q: &Tensor,
+        qd: &Tensor,
+        qdd: &Tensor,
+    ) -> Result<(Tensor, Option<crate::prior::Penalty>)> {
+        Ok((self.inverse(q, qd, qdd)?, None))
+    }
 }
 
 /// Deep Lagrangian Network: a trunk of Lagrangian layers on features of q, one Lagrangian
@@ -617,6 +627,16 @@ impl InverseDynamics for Delan {
     fn stages(&self) -> Vec<ParamStage> {
         self.prior.stages()
     }
+
+    fn inverse_for_training(
+        &self,
+        q: &Tensor,
+        qd: &Tensor,
+        qdd: &Tensor,
+    ) -> Result<(Tensor, Option<crate::prior::Penalty>)> {
+        let f = self.forces(q, qd, qdd)?;
+        Ok((f.total()?, self.prior.penalty(&f)?))
+    }
 }
 
 /// The feed-forward baseline: an MLP from (q, qd, qdd) to tau with the same width, depth
@@ -819,5 +839,13 @@ impl InverseDynamics for Model {
     }
     fn stages(&self) -> Vec<ParamStage> {
         self.as_dyn().stages()
+    }
+    fn inverse_for_training(
+        &self,
+        q: &Tensor,
+        qd: &Tensor,
+        qdd: &Tensor,
+    ) -> Result<(Tensor, Option<crate::prior::Penalty>)> {
+        self.as_dyn().inverse_for_training(q, qd, qdd)
     }
 }

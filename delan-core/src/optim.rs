@@ -41,11 +41,20 @@ struct Slot {
     v: Tensor,
     v_max: Option<Tensor>,
     options: ParamOptions,
-    /// Frozen until this stage (staged training).
+    /// Trains from this stage on, and until the other one (staged training).
     from: Option<Stage>,
+    until: Option<Stage>,
     /// Updates applied to this parameter (its own bias-correction clock, so a parameter
     /// that joins late starts with unbiased moments).
     t: i32,
+}
+
+impl Slot {
+    /// Inside its training window after `epochs` epochs and `steps` steps.
+    fn active(&self, epochs: usize, steps: usize) -> bool {
+        self.from.is_none_or(|f| f.reached(epochs, steps))
+            && self.until.is_none_or(|u| !u.reached(epochs, steps))
+    }
 }
 
 /// Adam state for every parameter, in name order.
@@ -80,6 +89,7 @@ impl Optimizer {
         if !(weight_decay.is_finite() && weight_decay >= 0.0) {
             return config_err(format!("weight decay must be >= 0, got {weight_decay}"));
         }
+        let stage = |name: &str| stages.iter().find(|s| name.starts_with(&s.prefix));
         let slots = params
             .vars()
             .map(|(name, var)| {
@@ -91,10 +101,8 @@ impl Optimizer {
                     v: z.clone(),
                     v_max: (kind == OptimizerKind::Amsgrad).then(|| z.clone()),
                     options: params.options(name),
-                    from: stages
-                        .iter()
-                        .find(|s| name.starts_with(&s.prefix))
-                        .map(|s| s.from),
+                    from: stage(name).map(|s| s.from),
+                    until: stage(name).and_then(|s| s.until),
                     t: 0,
                 })
             })
@@ -128,7 +136,7 @@ impl Optimizer {
         self.slots
             .iter()
             .find(|s| s.name == name)
-            .is_some_and(|s| s.from.is_none_or(|f| f.reached(epochs, steps)))
+            .is_some_and(|s| s.active(epochs, steps))
     }
 
     /// One update from `grads` after `epochs` finished epochs and `steps` steps: the
@@ -137,7 +145,7 @@ impl Optimizer {
     /// a layer without a word).
     pub fn step_at(&mut self, grads: &GradStore, epochs: usize, steps: usize) -> Result<()> {
         for s in &mut self.slots {
-            if s.from.is_some_and(|f| !f.reached(epochs, steps)) {
+            if !s.active(epochs, steps) {
                 continue;
             }
             s.t += 1;

@@ -174,19 +174,29 @@ pub struct Objective {
 }
 
 /// The training loss of one batch: mean_b sum_j w_j (tau_hat - tau)_j^2
-/// + power_weight * mean_b (qd^T (tau_hat - tau))^2, with w_j = 1 or 1 / var(tau_j).
+/// + power_weight * mean_b (qd^T (tau_hat - tau))^2 (+ the prior's penalty
+/// lambda mean_b sum_j w_j x_j^2), with w_j = 1 or 1 / var(tau_j).
 pub fn batch_loss(
     model: &dyn InverseDynamics,
     [q, qd, qdd, tau]: &[Tensor; 4],
     objective: &Objective,
 ) -> Result<Tensor> {
-    let err = (model.inverse(q, qd, qdd)? - tau)?;
-    let sq = err.sqr()?;
-    let sq = match objective.loss {
-        LossKind::Mse => sq,
-        LossKind::Normalized => sq.broadcast_mul(&objective.inv_var)?,
+    let (tau_hat, penalty) = model.inverse_for_training(q, qd, qdd)?;
+    let err = (tau_hat - tau)?;
+    let weighted = |x: &Tensor| -> Result<Tensor> {
+        let sq = x.sqr()?;
+        let sq = match objective.loss {
+            LossKind::Mse => sq,
+            LossKind::Normalized => sq.broadcast_mul(&objective.inv_var)?,
+        };
+        Ok(sq.sum(1)?.mean(0)?)
     };
-    let mut l = sq.sum(1)?.mean(0)?;
+    let mut l = weighted(&err)?;
+    if let Some(p) = penalty {
+        if p.weight != 0.0 {
+            l = (l + (weighted(&p.x)? * p.weight)?)?;
+        }
+    }
     if objective.power_weight > 0.0 {
         let p = (err * qd)?.sum(1)?.sqr()?.mean(0)?;
         l = (l + (p * objective.power_weight)?)?;

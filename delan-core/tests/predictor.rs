@@ -112,6 +112,8 @@ fn configs(n: usize) -> Vec<ModelConfig> {
                 serde_json::json!({
                     "base": PriorConfig::thesis(mass),
                     "join": {"epochs": 0},
+                    "freeze_base": false,
+                    "penalty": 0.0,
                     "width": 16,
                     "depth": 1,
                     "activation": null,

@@ -79,6 +79,8 @@ fn residual(join: serde_json::Value) -> PriorConfig {
         json!({
             "base": PriorConfig::thesis(mass()),
             "join": join,
+            "freeze_base": false,
+            "penalty": 0.0,
             "width": 10,
             "depth": 2,
             "activation": null,
@@ -648,4 +650,59 @@ fn a_registered_prior_without_a_compiled_path_falls_back_to_candle() {
     let e = checkpoint::load(&dir).unwrap_err().to_string();
     assert!(e.contains("unknown prior 'damped'"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_frozen_base_stops_at_the_join_and_the_penalty_keeps_the_residual_small() {
+    let data = samples(4, 256);
+    let cfg = |freeze: bool, penalty: f64| ModelConfig::Delan {
+        network: net(N, Activation::SOFTPLUS),
+        features: Features::Raw,
+        prior: PriorConfig::new(
+            "residual",
+            json!({
+                "base": PriorConfig::energy(mass()),
+                "join": {"epochs": 2},
+                "freeze_base": freeze,
+                "penalty": penalty,
+                "width": 10,
+                "depth": 1,
+                "activation": null,
+            }),
+        ),
+    };
+    let base_weights = |m: &Model| -> Vec<Vec<f64>> {
+        m.params()
+            .vars()
+            .filter(|(n, _)| !n.starts_with("net.residual."))
+            .map(|(_, v)| host(v.as_tensor()))
+            .collect()
+    };
+    let frozen = Model::new(&cfg(true, 0.0), DType::F64, 6).unwrap();
+    delan_core::train(&frozen, &data, None, &quick(2), &mut |_| {}).unwrap();
+    let at_join = base_weights(&frozen);
+    // Training on from the same point: with the base frozen only nu moves.
+    let frozen2 = Model::new(&cfg(true, 0.0), DType::F64, 6).unwrap();
+    delan_core::train(&frozen2, &data, None, &quick(5), &mut |_| {}).unwrap();
+    assert_eq!(
+        base_weights(&frozen2),
+        at_join,
+        "the base moved after the join"
+    );
+    let free = Model::new(&cfg(false, 0.0), DType::F64, 6).unwrap();
+    delan_core::train(&free, &data, None, &quick(5), &mut |_| {}).unwrap();
+    assert_ne!(base_weights(&free), at_join);
+    // A penalty shrinks nu against the same run without one.
+    let size = |m: &Model| -> f64 {
+        let d = m.decompose(&t(&Q, N), &t(&QD, N), &t(&QDD, N)).unwrap();
+        host(&d.non_conservative[0].1).iter().map(|v| v * v).sum()
+    };
+    let penalised = Model::new(&cfg(false, 10.0), DType::F64, 6).unwrap();
+    delan_core::train(&penalised, &data, None, &quick(5), &mut |_| {}).unwrap();
+    assert!(
+        size(&penalised) < 0.5 * size(&free),
+        "{} vs {}",
+        size(&penalised),
+        size(&free)
+    );
 }

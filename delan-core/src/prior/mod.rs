@@ -215,12 +215,25 @@ impl Stage {
     }
 }
 
-/// Staged training: the parameters whose names start with `prefix` are frozen (no update,
-/// no decay, no optimiser moments) until `from` is reached.
+/// Staged training: the parameters whose names start with `prefix` train from `from` on
+/// and, if `until` is given, stop (are frozen again) once `until` is reached; outside that
+/// window they get no update, no decay and no optimiser moments. A parameter follows the
+/// first stage whose prefix matches it (list the specific prefixes first; "" matches all).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ParamStage {
     pub prefix: String,
     pub from: Stage,
+    pub until: Option<Stage>,
+}
+
+/// A term a prior adds to the training loss: `weight` * mean_b sum_j w_j x_j^2 with the
+/// loss's per-joint weights w (1, or 1 / var(tau_j) for the normalised loss), so the weight
+/// is relative to the torque error whatever the units.
+#[derive(Clone, Debug)]
+pub struct Penalty {
+    pub weight: f64,
+    /// (batch, n_dof).
+    pub x: Tensor,
 }
 
 /// The model's parameter store as a prior sees it while registering its own parameters:
@@ -354,6 +367,11 @@ pub trait Prior: Send + Sync + Debug {
     /// Staged training of parameter groups (default: everything trains from the start).
     fn stages(&self) -> Vec<ParamStage> {
         Vec::new()
+    }
+
+    /// A penalty added to the training loss, from the forces of the batch (default: none).
+    fn penalty(&self, _forces: &Forces) -> Result<Option<Penalty>> {
+        Ok(None)
     }
 
     /// Names of the non-conservative parts [`Forces::non_conservative`] holds, in order;

@@ -16,7 +16,7 @@ use crate::layer::LayerInit;
 use crate::prior::scalar::{ScalarForces, ScalarInput, ScalarPrior};
 use crate::prior::{
     parse_config, to_config, Forces, HeadSpec, NetworkInput, NetworkSpec, ParamStage, ParamStore,
-    Prior, PriorConfig, PriorEntry, PriorInput, Properties, Stage,
+    Penalty, Prior, PriorConfig, PriorEntry, PriorInput, Properties, Stage,
 };
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
@@ -29,6 +29,12 @@ pub struct ResidualConfig {
     pub base: PriorConfig,
     /// When nu starts training; before, it is exactly zero.
     pub join: Stage,
+    /// Freeze the base prior's parameters from `join` on, so nu fits exactly what the
+    /// trained prior leaves (sequential training).
+    pub freeze_base: bool,
+    /// lambda of the penalty lambda mean_b sum_j w_j nu_j^2 (relative to the loss, with the
+    /// loss's per-joint weights w): nu stays small unless the prior cannot explain the torque.
+    pub penalty: f64,
     /// Hidden sizes and activation of nu; `null`: the model's.
     pub width: Option<usize>,
     pub depth: Option<usize>,
@@ -43,6 +49,8 @@ impl Default for ResidualConfig {
         Self {
             base: PriorConfig::energy(Default::default()),
             join: Stage::Steps(2000),
+            freeze_base: false,
+            penalty: 0.0,
             width: None,
             depth: None,
             activation: None,
@@ -59,6 +67,12 @@ pub const ENTRY: PriorEntry = PriorEntry {
         let cfg: ResidualConfig = parse_config("residual", v)?;
         if let Some(a) = cfg.activation {
             a.validate()?;
+        }
+        if !(cfg.penalty.is_finite() && cfg.penalty >= 0.0) {
+            return Err(Error::PriorConfig {
+                prior: "residual".into(),
+                reason: format!("penalty must be finite and >= 0, got {}", cfg.penalty),
+            });
         }
         if cfg.width == Some(0) || cfg.depth == Some(0) {
             return Err(Error::PriorConfig {
@@ -143,12 +157,37 @@ impl Prior for ResidualPrior {
     }
 
     fn stages(&self) -> Vec<ParamStage> {
-        let mut s = self.base.stages();
-        s.push(ParamStage {
+        // The residual's own stage first: a parameter follows the first matching prefix.
+        let mut s = vec![ParamStage {
             prefix: "net.residual.".into(),
             from: self.cfg.join,
-        });
+            until: None,
+        }];
+        s.extend(self.base.stages());
+        if self.cfg.freeze_base {
+            s.push(ParamStage {
+                prefix: String::new(),
+                from: Stage::Steps(0),
+                until: Some(self.cfg.join),
+            });
+        }
         s
+    }
+
+    fn penalty(&self, forces: &Forces) -> Result<Option<Penalty>> {
+        if self.cfg.penalty == 0.0 {
+            return Ok(None);
+        }
+        let nu = forces
+            .non_conservative
+            .iter()
+            .find(|(n, _)| *n == "residual")
+            .map(|(_, t)| t.clone())
+            .ok_or_else(|| Error::Config("residual forces lack their residual".into()))?;
+        Ok(Some(Penalty {
+            weight: self.cfg.penalty,
+            x: nu,
+        }))
     }
 
     fn non_conservative(&self) -> Vec<&'static str> {
