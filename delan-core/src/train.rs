@@ -173,9 +173,9 @@ pub struct Objective {
     pub power_weight: f64,
 }
 
-/// The training loss of one batch: mean_b sum_j w_j (tau_hat - tau)_j^2
-/// + power_weight * mean_b (qd^T (tau_hat - tau))^2 (+ the prior's penalty
-/// lambda mean_b sum_j w_j x_j^2), with w_j = 1 or 1 / var(tau_j).
+/// The training loss of one batch, with w_j = 1 or 1 / var(tau_j):
+/// mean_b sum_j w_j (tau_hat - tau)_j^2 + power_weight mean_b (qd^T (tau_hat - tau))^2
+/// plus the prior's penalty lambda mean_b sum_j w_j x_j^2, where it has one.
 pub fn batch_loss(
     model: &dyn InverseDynamics,
     [q, qd, qdd, tau]: &[Tensor; 4],
