@@ -48,6 +48,14 @@ pub enum Error {
 
     #[error("input '{name}' contains a non-finite value at index {index}")]
     NonFinite { name: &'static str, index: usize },
+
+    /// A baseline learner could not be fitted (a kernel matrix that is not positive
+    /// definite, a solver that failed); `learner` names it.
+    #[error("{learner}: {reason}")]
+    Fit {
+        learner: &'static str,
+        reason: String,
+    },
 }
 
 /// Result with the crate's [`Error`].

@@ -6,6 +6,7 @@
 //! pass. Priors ([`prior::Prior`]) decide how head outputs become torques; the FF-NN
 //! baseline ([`model::Ffnn`]) answers the same interface ([`model::InverseDynamics`]).
 pub mod activation;
+pub mod baselines;
 pub mod checkpoint;
 pub mod dataset;
 pub mod error;
