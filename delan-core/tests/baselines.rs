@@ -2,7 +2,8 @@
 //! differences, their own serialisation and bad input.
 use delan_core::baselines::gpr::{log_marginal_likelihood, optimize_hyperparameters, GprKind};
 use delan_core::baselines::{
-    mse, Gpr, GprConfig, Hyper, InducingSelection, OnlineGpr, Regressor, SparseConfig, Standardizer,
+    mse, Gpr, GprConfig, Hyper, InducingSelection, OnlineGpr, OnlineSvr, Regressor, SparseConfig,
+    Standardizer, Svr, SvrConfig, SvrParams,
 };
 use delan_core::Error;
 use nalgebra::{DMatrix, DVector};
@@ -506,4 +507,239 @@ fn online_gp_keeps_a_bounded_window_and_refits_on_it() {
         assert!((a[0] - b[0]).abs() < 1e-9, "{} vs {}", a[0], b[0]);
     }
     assert!(OnlineGpr::new(d, 1, 1, GprConfig::default()).is_err());
+}
+
+// ---------------------------------------------------------------- SVR
+
+#[test]
+fn svr_keeps_its_samples_in_the_epsilon_tube() {
+    let rows = 80;
+    let x: Vec<f64> = (0..rows)
+        .map(|i| -3.0 + 6.0 * i as f64 / (rows - 1) as f64)
+        .collect();
+    let y: Vec<f64> = x.iter().map(|v| v.sin()).collect();
+    let eps = 0.1;
+    let p = SvrParams {
+        c: 1000.0,
+        epsilon: eps,
+        gamma: 1.0,
+    };
+    let cfg = SvrConfig {
+        tolerance: 1e-6,
+        ..Default::default()
+    };
+    let svr = Svr::fit(&x, 1, &y, 1, &[p], &cfg).unwrap();
+    let scale = svr.y_std.scale[0];
+    let joint = &svr.joints[0];
+    let pred = svr.predict_batch(&x).unwrap();
+    let tol = 1e-4 * scale;
+    let sv: Vec<f64> = joint
+        .support
+        .iter()
+        .map(|s| svr.x_std.mean[0] + s * svr.x_std.scale[0])
+        .collect();
+    let mut inside = 0;
+    for (i, (xi, (pi, yi))) in x.iter().zip(pred.iter().zip(&y)).enumerate() {
+        let r = (pi - yi).abs();
+        // C is large and sin is smooth: every sample ends within the tube.
+        assert!(
+            r <= eps * scale + tol,
+            "sample {i}: |residual| {r} > {}",
+            eps * scale
+        );
+        let is_sv = sv.iter().any(|s| (s - xi).abs() < 1e-12);
+        if r < eps * scale - tol {
+            inside += 1;
+            // Strictly inside the tube: no weight (KKT).
+            assert!(!is_sv, "sample {i} inside the tube is a support vector");
+        } else if is_sv {
+            // A support vector sits on the tube's boundary.
+            assert!((r - eps * scale).abs() <= tol, "support vector {i} at {r}");
+        }
+    }
+    assert!(inside > rows / 2, "only {inside} samples strictly inside");
+    let coefs = &joint.coef;
+    assert!(coefs.iter().all(|c| c.abs() <= 1000.0 + 1e-9));
+    // A ten times narrower tube holds the samples too, with more support vectors.
+    let narrow = Svr::fit(&x, 1, &y, 1, &[SvrParams { epsilon: 0.01, ..p }], &cfg).unwrap();
+    let worst = narrow
+        .predict_batch(&x)
+        .unwrap()
+        .iter()
+        .zip(&y)
+        .map(|(p, y)| (p - y).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst <= 0.01 * scale + tol,
+        "narrow tube: worst residual {worst}"
+    );
+    assert!(
+        narrow.joints[0].coef.len() > joint.coef.len(),
+        "{} vs {}",
+        narrow.joints[0].coef.len(),
+        joint.coef.len()
+    );
+}
+
+#[test]
+fn svr_search_picks_the_best_validation_candidate() {
+    let d = 2;
+    let x = uniform(150, d, -2.0, 2.0, 19);
+    let y = map_rows(&x, d, f2);
+    let xv = uniform(60, d, -2.0, 2.0, 20);
+    let yv = map_rows(&xv, d, f2);
+    let cfg = SvrConfig {
+        c_grid: vec![1.0, 30.0],
+        epsilon_grid: vec![0.02, 0.2],
+        gamma_grid: vec![0.1, 1.0],
+        refit_on_validation: false,
+        ..Default::default()
+    };
+    let best = Svr::fit_search(&x, &y, &xv, &yv, d, 1, &cfg).unwrap();
+    let chosen = best.joints[0].params;
+    let mut scores = Vec::new();
+    for &gamma in &cfg.gamma_grid {
+        for &c in &cfg.c_grid {
+            for &epsilon in &cfg.epsilon_grid {
+                let p = SvrParams { c, epsilon, gamma };
+                let m = Svr::fit(&x, d, &y, 1, &[p], &cfg).unwrap();
+                scores.push((mse(&m.predict_batch(&xv).unwrap(), &yv), p));
+            }
+        }
+    }
+    let min = scores.iter().map(|s| s.0).fold(f64::INFINITY, f64::min);
+    let own = mse(&best.predict_batch(&xv).unwrap(), &yv);
+    assert!(
+        (own - min).abs() < 1e-12 * (1.0 + min),
+        "chosen {chosen:?}: {own} vs best {min}"
+    );
+    let scale2 = best.y_std.scale[0].powi(2);
+    assert!((best.joints[0].validation_mse.unwrap() * scale2 - own).abs() < 1e-12);
+    // Refitting on both splits keeps the chosen hyperparameters.
+    let refit = Svr::fit_search(
+        &x,
+        &y,
+        &xv,
+        &yv,
+        d,
+        1,
+        &SvrConfig {
+            refit_on_validation: true,
+            ..cfg
+        },
+    )
+    .unwrap();
+    assert_eq!(refit.joints[0].params, chosen);
+}
+
+#[test]
+fn svr_round_trips_and_refuses_bad_input() {
+    let d = 2;
+    let x = uniform(60, d, -2.0, 2.0, 21);
+    let y: Vec<f64> = map_rows(&x, d, f2)
+        .into_iter()
+        .flat_map(|v| [v, -v])
+        .collect();
+    let p = SvrParams {
+        c: 10.0,
+        epsilon: 0.05,
+        gamma: 0.5,
+    };
+    let svr = Svr::fit(&x, d, &y, 2, &[p], &SvrConfig::default()).unwrap();
+    let back: Svr = serde_json::from_str(&serde_json::to_string(&svr).unwrap()).unwrap();
+    assert_eq!(svr, back);
+    let xt = uniform(20, d, -3.0, 3.0, 22);
+    assert_eq!(
+        svr.predict_batch(&xt).unwrap(),
+        back.predict_batch(&xt).unwrap()
+    );
+
+    let cases: Vec<(SvrConfig, &str)> = vec![
+        (
+            SvrConfig {
+                c_grid: vec![],
+                ..Default::default()
+            },
+            "svr.c_grid",
+        ),
+        (
+            SvrConfig {
+                c_grid: vec![1.0, -1.0],
+                ..Default::default()
+            },
+            "svr.c_grid[1]",
+        ),
+        (
+            SvrConfig {
+                epsilon_grid: vec![-0.1],
+                ..Default::default()
+            },
+            "svr.epsilon_grid[0]",
+        ),
+        (
+            SvrConfig {
+                gamma_grid: vec![0.0],
+                ..Default::default()
+            },
+            "svr.gamma_grid[0]",
+        ),
+        (
+            SvrConfig {
+                tolerance: 0.0,
+                ..Default::default()
+            },
+            "svr.tolerance",
+        ),
+        (
+            SvrConfig {
+                max_train: 1,
+                ..Default::default()
+            },
+            "svr.max_train",
+        ),
+    ];
+    for (cfg, field) in cases {
+        let msg = config_message(Svr::fit(&x, d, &y, 2, &[p], &cfg).unwrap_err());
+        assert!(msg.contains(field), "{field}: {msg}");
+    }
+    let msg = config_message(
+        Svr::fit(
+            &x,
+            d,
+            &y,
+            2,
+            &[SvrParams { gamma: -1.0, ..p }],
+            &SvrConfig::default(),
+        )
+        .unwrap_err(),
+    );
+    assert!(msg.contains("gamma"), "{msg}");
+    let msg =
+        config_message(Svr::fit(&x, d, &y, 2, &[p, p, p], &SvrConfig::default()).unwrap_err());
+    assert!(msg.contains("3 hyperparameter sets for 2 joints"), "{msg}");
+    assert!(matches!(
+        Svr::fit_search(&x, &y, &x[..5], &y[..4], d, 2, &SvrConfig::default()),
+        Err(Error::Length { name: "x_val", .. })
+    ));
+}
+
+#[test]
+fn online_svr_refits_on_its_window() {
+    let d = 2;
+    let x = uniform(100, d, -2.0, 2.0, 23);
+    let y = map_rows(&x, d, f2);
+    let p = SvrParams {
+        c: 10.0,
+        epsilon: 0.05,
+        gamma: 0.5,
+    };
+    let mut online = OnlineSvr::new(d, 1, 40, &[p], 1e-3).unwrap();
+    for (xr, yr) in x.chunks_exact(d).zip(y.chunks_exact(1)) {
+        online.push(xr, yr).unwrap();
+    }
+    assert_eq!(online.window().len(), 40);
+    let m = online.refit().unwrap();
+    let err = mse(&m.predict_batch(&x[120..]).unwrap(), &y[60..]);
+    assert!(err < 0.01, "fit on its own window: {err}");
+    assert!(OnlineSvr::new(d, 1, 40, &[SvrParams { c: 0.0, ..p }], 1e-3).is_err());
 }
