@@ -2,8 +2,8 @@
 //! differences, their own serialisation and bad input.
 use delan_core::baselines::gpr::{log_marginal_likelihood, optimize_hyperparameters, GprKind};
 use delan_core::baselines::{
-    mse, Gpr, GprConfig, Hyper, InducingSelection, OnlineGpr, OnlineSvr, Regressor, SparseConfig,
-    Standardizer, Svr, SvrConfig, SvrParams,
+    mse, Gpr, GprConfig, Hyper, InducingSelection, Lwpr, LwprConfig, OnlineGpr, OnlineSvr,
+    Regressor, SparseConfig, Standardizer, Svr, SvrConfig, SvrParams,
 };
 use delan_core::Error;
 use nalgebra::{DMatrix, DVector};
@@ -742,4 +742,260 @@ fn online_svr_refits_on_its_window() {
     let err = mse(&m.predict_batch(&x[120..]).unwrap(), &y[60..]);
     assert!(err < 0.01, "fit on its own window: {err}");
     assert!(OnlineSvr::new(d, 1, 40, &[SvrParams { c: 0.0, ..p }], 1e-3).is_err());
+}
+
+// ---------------------------------------------------------------- LWPR
+
+#[test]
+fn lwpr_reproduces_a_linear_function_in_one_dimension_exactly() {
+    // One wide field (D tiny); with d = 1 a single PLS projection is ordinary weighted
+    // least squares, so a line is fitted to rounding error.
+    let cfg = LwprConfig {
+        init_d: 1e-8,
+        update_d: false,
+        passes: 1,
+        ..Default::default()
+    };
+    let x = uniform(200, 1, -3.0, 3.0, 24);
+    let y: Vec<f64> = x.iter().map(|v| 1.7 * v - 0.4).collect();
+    let model = Lwpr::fit(&x, 1, &y, 1, &cfg).unwrap();
+    assert_eq!(model.field_counts(), vec![1]);
+    for v in [-2.5, 0.0, 1.0, 2.9] {
+        let mut out = [0.0];
+        model.predict(&[v], &mut out).unwrap();
+        assert!((out[0] - (1.7 * v - 0.4)).abs() < 1e-12, "{v}: {}", out[0]);
+    }
+}
+
+#[test]
+fn lwpr_converges_on_a_linear_function_in_three_dimensions() {
+    // With d > 1 incremental PLS mixes statistics gathered along directions u that are
+    // still turning, so a line is approached at the statistical rate, not in one step.
+    let d = 3;
+    let cfg = LwprConfig {
+        init_d: 1e-8,
+        update_d: false,
+        init_projections: 3,
+        passes: 1,
+        ..Default::default()
+    };
+    let a = [0.8, -1.2, 0.5];
+    let lin = |r: &[f64]| a[0] * r[0] + a[1] * r[1] + a[2] * r[2] + 0.3;
+    let xt = uniform(100, d, -1.0, 1.0, 26);
+    let yt = map_rows(&xt, d, lin);
+    let err = |samples: usize| {
+        let x = uniform(samples, d, -1.0, 1.0, 25);
+        let model = Lwpr::fit(&x, d, &map_rows(&x, d, lin), 1, &cfg).unwrap();
+        assert_eq!(model.field_counts(), vec![1]);
+        mse(&model.predict_batch(&xt).unwrap(), &yt)
+    };
+    let (e2k, e100k) = (err(2_000), err(100_000));
+    // The function's variance is 0.78.
+    assert!(e100k < 1e-5, "test MSE after 100k samples {e100k}");
+    assert!(e100k < e2k / 50.0, "{e2k} -> {e100k}");
+}
+
+fn smooth_2d(cfg: &LwprConfig, samples: usize) -> (f64, Lwpr) {
+    let x = uniform(samples, 2, -2.0, 2.0, 27);
+    let y = map_rows(&x, 2, f2);
+    let model = Lwpr::fit(&x, 2, &y, 1, cfg).unwrap();
+    let xt = uniform(400, 2, -1.8, 1.8, 28);
+    (
+        mse(&model.predict_batch(&xt).unwrap(), &map_rows(&xt, 2, f2)),
+        model,
+    )
+}
+
+#[test]
+fn lwpr_converges_on_a_smooth_2d_function() {
+    let cfg = LwprConfig {
+        init_d: 16.0,
+        passes: 1,
+        ..Default::default()
+    };
+    let (e_small, m_small) = smooth_2d(&cfg, 1_000);
+    let (e_big, m_big) = smooth_2d(&cfg, 20_000);
+    // The function's variance is ~0.45: LWPR ends within 0.05 % of it, improves with data
+    // and stops adding fields once the input space is covered.
+    assert!(e_big < 2e-4, "test MSE after 20k samples {e_big}");
+    assert!(e_big < e_small, "{e_small} -> {e_big}");
+    let (k_small, k_big) = (m_small.field_counts()[0], m_big.field_counts()[0]);
+    assert!(k_big < k_small * 2, "fields {k_small} -> {k_big}");
+}
+
+#[test]
+fn lwpr_distance_metric_adaptation_narrows_too_wide_fields() {
+    let wide = LwprConfig {
+        init_d: 4.0,
+        passes: 1,
+        ..Default::default()
+    };
+    let (e_adapt, m_adapt) = smooth_2d(&wide, 50_000);
+    let (e_fixed, m_fixed) = smooth_2d(
+        &LwprConfig {
+            update_d: false,
+            ..wide.clone()
+        },
+        50_000,
+    );
+    assert!(
+        e_adapt < e_fixed / 3.0,
+        "adapted {e_adapt} vs fixed {e_fixed}"
+    );
+    let mean_trace = |m: &Lwpr| {
+        let f = &m.joints[0].fields;
+        f.iter().map(|f| f.dist[0] + f.dist[3]).sum::<f64>() / f.len() as f64
+    };
+    assert_eq!(mean_trace(&m_fixed), 8.0);
+    assert!(
+        mean_trace(&m_adapt) > 8.0,
+        "trace of D {}",
+        mean_trace(&m_adapt)
+    );
+}
+
+#[test]
+fn lwpr_round_trips_and_keeps_learning_identically() {
+    let d = 2;
+    let x = uniform(600, d, -2.0, 2.0, 29);
+    let y: Vec<f64> = map_rows(&x, d, f2)
+        .into_iter()
+        .flat_map(|v| [v, 3.0 * v])
+        .collect();
+    let cfg = LwprConfig {
+        init_d: 4.0,
+        passes: 1,
+        ..Default::default()
+    };
+    let mut a = Lwpr::fit(&x[..800], d, &y[..800], 2, &cfg).unwrap();
+    let mut b: Lwpr = serde_json::from_str(&serde_json::to_string(&a).unwrap()).unwrap();
+    assert_eq!(a, b);
+    let xt = uniform(50, d, -2.0, 2.0, 30);
+    assert_eq!(a.predict_batch(&xt).unwrap(), b.predict_batch(&xt).unwrap());
+    for (xr, yr) in x[800..].chunks_exact(d).zip(y[800..].chunks_exact(2)) {
+        a.update(xr, yr).unwrap();
+        b.update(xr, yr).unwrap();
+    }
+    assert_eq!(a, b);
+    assert_eq!(a.predict_batch(&xt).unwrap(), b.predict_batch(&xt).unwrap());
+    // Corrupted field state is refused on load.
+    let mut v: serde_json::Value = serde_json::to_value(&a).unwrap();
+    v["joints"][0]["fields"][0]["beta"]
+        .as_array_mut()
+        .unwrap()
+        .push(1.0.into());
+    let err = serde_json::from_value::<Lwpr>(v).unwrap_err().to_string();
+    assert!(err.contains("fields[0].beta"), "{err}");
+}
+
+#[test]
+fn lwpr_refuses_bad_configuration_and_input() {
+    let x = uniform(10, 2, -1.0, 1.0, 31);
+    let y = map_rows(&x, 2, f2);
+    let cases: Vec<(LwprConfig, &str)> = vec![
+        (
+            LwprConfig {
+                init_d: 0.0,
+                ..Default::default()
+            },
+            "lwpr.init_d",
+        ),
+        (
+            LwprConfig {
+                w_gen: 1.0,
+                ..Default::default()
+            },
+            "lwpr.w_gen",
+        ),
+        (
+            LwprConfig {
+                init_lambda: 1.5,
+                ..Default::default()
+            },
+            "lwpr.init_lambda",
+        ),
+        (
+            LwprConfig {
+                final_lambda: 0.0,
+                ..Default::default()
+            },
+            "lwpr.final_lambda",
+        ),
+        (
+            LwprConfig {
+                tau_lambda: -0.1,
+                ..Default::default()
+            },
+            "lwpr.tau_lambda",
+        ),
+        (
+            LwprConfig {
+                add_threshold: 0.0,
+                ..Default::default()
+            },
+            "lwpr.add_threshold",
+        ),
+        (
+            LwprConfig {
+                init_projections: 0,
+                ..Default::default()
+            },
+            "lwpr.init_projections",
+        ),
+        (
+            LwprConfig {
+                init_alpha: f64::NAN,
+                ..Default::default()
+            },
+            "lwpr.init_alpha",
+        ),
+        (
+            LwprConfig {
+                penalty: -1.0,
+                ..Default::default()
+            },
+            "lwpr.penalty",
+        ),
+        (
+            LwprConfig {
+                max_fields: 0,
+                ..Default::default()
+            },
+            "lwpr.max_fields",
+        ),
+        (
+            LwprConfig {
+                passes: 0,
+                ..Default::default()
+            },
+            "lwpr.passes",
+        ),
+    ];
+    for (cfg, field) in cases {
+        let msg = config_message(Lwpr::fit(&x, 2, &y, 1, &cfg).unwrap_err());
+        assert!(msg.contains(field), "{field}: {msg}");
+    }
+    let mut m = Lwpr::fit(&x, 2, &y, 1, &LwprConfig::default()).unwrap();
+    assert!(matches!(
+        m.update(&[0.0], &[0.0]),
+        Err(Error::Length { name: "x", .. })
+    ));
+    assert!(matches!(
+        m.update(&[0.0, 0.0], &[f64::NAN]),
+        Err(Error::NonFinite {
+            name: "y",
+            index: 0
+        })
+    ));
+    let msg = config_message(
+        Lwpr::new(
+            2,
+            1,
+            LwprConfig::default(),
+            Standardizer::identity(3),
+            Standardizer::identity(1),
+        )
+        .unwrap_err(),
+    );
+    assert!(msg.contains("lwpr.x_std"), "{msg}");
 }

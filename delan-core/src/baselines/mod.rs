@@ -11,9 +11,11 @@
 //! [`gpr::GprWorkspace`] made once). Everything prediction needs is `serde`-serialisable,
 //! and predictions after a JSON round trip are bit-equal to the originals.
 pub mod gpr;
+pub mod lwpr;
 pub mod svr;
 
 pub use gpr::{Gpr, GprConfig, GprWorkspace, Hyper, InducingSelection, OnlineGpr, SparseConfig};
+pub use lwpr::{Lwpr, LwprConfig};
 pub use svr::{OnlineSvr, Svr, SvrConfig, SvrParams};
 
 use crate::dataset::Samples;
