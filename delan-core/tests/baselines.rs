@@ -89,10 +89,10 @@ fn log_likelihood_gradient_matches_finite_differences() {
         tp[k] += h;
         let mut tm = theta.clone();
         tm[k] -= h;
-        let lp = log_marginal_likelihood(&x, d, &y, &Hyper::from_log(&tp), 1e-6)
+        let lp = log_marginal_likelihood(&x, d, &y, &Hyper::from_log(&tp).unwrap(), 1e-6)
             .unwrap()
             .0;
-        let lm = log_marginal_likelihood(&x, d, &y, &Hyper::from_log(&tm), 1e-6)
+        let lm = log_marginal_likelihood(&x, d, &y, &Hyper::from_log(&tm).unwrap(), 1e-6)
             .unwrap()
             .0;
         let fd = (lp - lm) / (2.0 * h);

@@ -21,6 +21,7 @@
 //!   (memory O(M^2 + 1024 M)), O(M d) mean and O(M^2) variance per prediction.
 //!
 //! [`OnlineGpr`] keeps a sliding window of the last W samples and refits the exact GP on it.
+use super::dense;
 use super::{
     at_least, check_finite, check_len, check_rows, check_training, positive, within, Regressor,
     SampleWindow, Standardizer, MAX_INPUT_DIM,
@@ -69,14 +70,21 @@ impl Hyper {
         t
     }
 
-    /// The inverse of [`Hyper::to_log`].
-    pub fn from_log(theta: &[f64]) -> Self {
+    /// The inverse of [`Hyper::to_log`]; `theta` must hold d + 2 >= 3 entries.
+    pub fn from_log(theta: &[f64]) -> Result<Self> {
+        if theta.len() < 3 {
+            return Err(Error::Length {
+                name: "theta",
+                expected: 3,
+                got: theta.len(),
+            });
+        }
         let d = theta.len() - 2;
-        Self {
+        Ok(Self {
             lengthscales: theta[..d].iter().map(|t| t.exp()).collect(),
             signal_std: theta[d].exp(),
             noise_std: theta[d + 1].exp(),
-        }
+        })
     }
 
     /// k(a, b) = sf^2 exp(-1/2 sum_k (a_k - b_k)^2 / l_k^2).
@@ -381,12 +389,12 @@ impl Gpr {
             for i in 0..rows {
                 k[(i, i)] += diag;
             }
-            let chol = nalgebra::Cholesky::new(k).ok_or_else(|| not_pd("K", j, &hyper))?;
-            let alpha = chol.solve(&yj);
+            let l = dense::cholesky(k).ok_or_else(|| not_pd("K", j, &hyper))?;
+            let alpha = cholesky_solve(&l, yj);
             joints.push(GpJoint {
                 hyper,
                 alpha: alpha.as_slice().to_vec(),
-                chol: pack_lower(&chol.l()),
+                chol: pack_lower(&l),
                 chol_a: None,
                 log_likelihood: ll,
             });
@@ -427,9 +435,7 @@ impl Gpr {
             for a in 0..m {
                 kmm[(a, a)] += jitter;
             }
-            let lm = nalgebra::Cholesky::new(kmm)
-                .ok_or_else(|| not_pd("K_mm", j, &hyper))?
-                .l();
+            let lm = dense::cholesky(kmm).ok_or_else(|| not_pd("K_mm", j, &hyper))?;
             let mut amat = DMatrix::<f64>::identity(m, m);
             let mut b = DVector::<f64>::zeros(m);
             for start in (0..rows).step_by(FITC_CHUNK) {
@@ -454,21 +460,20 @@ impl Gpr {
                 }
                 amat.gemm(1.0, &v, &v.transpose(), 1.0);
             }
-            let la = nalgebra::Cholesky::new(amat).ok_or_else(|| Error::Fit {
+            let la = dense::cholesky(amat).ok_or_else(|| Error::Fit {
                 learner: LEARNER,
                 reason: format!(
                     "joint {j}: FITC matrix I + V Lambda^-1 V^T is not positive definite"
                 ),
             })?;
-            let u = la.solve(&b);
-            let alpha = lm
-                .tr_solve_lower_triangular(&u)
-                .ok_or_else(|| not_pd("K_mm", j, &hyper))?;
+            // alpha = L_m^-T A^-1 b.
+            let mut alpha = cholesky_solve(&la, b);
+            lm.tr_solve_lower_triangular_mut(&mut alpha);
             joints.push(GpJoint {
                 hyper,
                 alpha: alpha.as_slice().to_vec(),
                 chol: pack_lower(&lm),
-                chol_a: Some(pack_lower(&la.l())),
+                chol_a: Some(pack_lower(&la)),
                 log_likelihood: ll,
             });
         }
@@ -547,9 +552,10 @@ impl Gpr {
         Ok(())
     }
 
-    /// Noise variance sn^2 of joint `j` in output units.
-    pub fn noise_variance(&self, j: usize) -> f64 {
-        (self.joints[j].hyper.noise_std * self.y_std.scale[j]).powi(2)
+    /// Noise variance sn^2 of joint `j` in output units (None past the last joint).
+    pub fn noise_variance(&self, j: usize) -> Option<f64> {
+        let gp = self.joints.get(j)?;
+        Some((gp.hyper.noise_std * self.y_std.scale[j]).powi(2))
     }
 
     /// Refuses an inconsistent model (wrong lengths, non-positive factors), e.g. from a
@@ -660,6 +666,13 @@ fn kernel_matrix(xs: &[f64], d: usize, h: &Hyper) -> DMatrix<f64> {
     k
 }
 
+/// x = (L L^T)^-1 b for a lower factor L with a positive diagonal.
+fn cholesky_solve(l: &DMatrix<f64>, mut b: DVector<f64>) -> DVector<f64> {
+    l.solve_lower_triangular_mut(&mut b);
+    l.tr_solve_lower_triangular_mut(&mut b);
+    b
+}
+
 /// Lower triangle of a square matrix, packed by rows: row i holds l_i0 .. l_ii.
 fn pack_lower(l: &DMatrix<f64>) -> Vec<f64> {
     let m = l.nrows();
@@ -727,14 +740,13 @@ pub fn log_marginal_likelihood(
     for i in 0..rows {
         k[(i, i)] += sn2 + jitter;
     }
-    let chol = nalgebra::Cholesky::new(k).ok_or_else(|| not_pd("K", 0, hyper))?;
+    let l = dense::cholesky(k).ok_or_else(|| not_pd("K", 0, hyper))?;
     let yv = DVector::from_column_slice(y);
-    let a = chol.solve(&yv);
-    let l = chol.l_dirty();
+    let a = cholesky_solve(&l, yv.clone());
     let logdet_half: f64 = (0..rows).map(|i| l[(i, i)].ln()).sum();
     let ll =
         -0.5 * yv.dot(&a) - logdet_half - 0.5 * rows as f64 * (2.0 * std::f64::consts::PI).ln();
-    let kinv = chol.inverse();
+    let kinv = dense::inverse_from_cholesky(&l);
     let il2: Vec<f64> = hyper.lengthscales.iter().map(|l| 1.0 / (l * l)).collect();
     let mut grad = vec![0.0; d + 2];
     let mut tr_w = 0.0;
@@ -826,7 +838,7 @@ impl Nlml<'_> {
             self.x,
             self.d,
             self.y,
-            &Hyper::from_log(&theta),
+            &Hyper::from_log(&theta).map_err(|e| argmin::core::Error::msg(e.to_string()))?,
             self.jitter,
         )
         .map_err(|e| argmin::core::Error::msg(e.to_string()))?;
@@ -913,7 +925,7 @@ pub fn optimize_hyperparameters(
                 .into(),
         });
     };
-    Ok((Hyper::from_log(&phi_to_theta(&phi)), -cost * rows as f64))
+    Ok((Hyper::from_log(&phi_to_theta(&phi))?, -cost * rows as f64))
 }
 
 fn fit_hyperparameters(

@@ -10,6 +10,7 @@
 //! One-sample prediction never allocates for any of the three (GP variance needs a
 //! [`gpr::GprWorkspace`] made once). Everything prediction needs is `serde`-serialisable,
 //! and predictions after a JSON round trip are bit-equal to the originals.
+mod dense;
 pub mod gpr;
 pub mod lwpr;
 pub mod svr;
