@@ -5,7 +5,7 @@
 //! the training set, never on the test set.
 //!
 //! ```text
-//! cargo run --release -p delan-bench --example baselines -- [char|wam|wam-gpr|wam-svr|wam-lwpr|online|ref|all]
+//! cargo run --release -p delan-bench --example baselines -- [char|char-gpr|char-svr|char-lwpr|wam|wam-gpr|wam-svr|wam-lwpr|online|ref|all]
 //! ```
 //!
 //! Prints a table and one JSON object per result on lines starting with `json `. Times are
@@ -230,6 +230,46 @@ fn run_lwpr(s: &Split, base: &LwprConfig, init_ds: &[f64]) -> Result<()> {
     Ok(())
 }
 
+/// LWPR learning one pass over the first `samples` training samples in stream order, as
+/// online: the update rate it sustains and its test error.
+fn lwpr_stream(s: &Split, samples: usize, init_d: f64) -> Result<()> {
+    let (d, n) = (3 * s.n, s.n);
+    let cfg = LwprConfig {
+        init_d,
+        passes: 1,
+        ..Default::default()
+    };
+    let (x, y) = (&s.train.0[..samples * d], &s.train.1[..samples * n]);
+    let mut m = Lwpr::new(
+        d,
+        n,
+        cfg,
+        delan_core::baselines::Standardizer::fit(x, d),
+        delan_core::baselines::Standardizer::fit(y, n),
+    )?;
+    let t = cpu_s();
+    for (xr, yr) in x.chunks_exact(d).zip(y.chunks_exact(n)) {
+        m.update(xr, yr)?;
+    }
+    let fit_s = cpu_s() - t;
+    let (mse, us) = evaluate(&m, &s.test.0, &s.test.1);
+    report(&Row {
+        dataset: s.name,
+        learner: format!("lwpr stream (1 pass, init_d {init_d})"),
+        train_samples: samples,
+        test_samples: s.test.1.len() / n,
+        fit_s,
+        predict_us_per_sample: us,
+        test_torque_mse: mse,
+        note: format!(
+            "{:.0} updates/s, fields {:?}",
+            samples as f64 / fit_s,
+            m.field_counts()
+        ),
+    });
+    Ok(())
+}
+
 fn character_split() -> Result<Split> {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
     let ds = TrajectoryDataset::load_npz(path).context("character data")?;
@@ -338,14 +378,18 @@ fn online_costs(s: &Split, windows: &[usize]) -> Result<()> {
 fn main() -> Result<()> {
     let what = std::env::args().nth(1).unwrap_or_else(|| "all".into());
     let all = what == "all";
-    if all || what == "char" || what == "online" || what == "ref" {
+    if all || what.starts_with("char") || what == "online" || what == "ref" {
         let s = character_split()?;
         if all || what == "char" || what == "ref" {
             run_mean(&s);
         }
-        if all || what == "char" {
+        if all || what == "char" || what == "char-gpr" {
             run_gpr(&s, &GprConfig::default(), "gpr exact (hyper subset 800)")?;
+        }
+        if all || what == "char" || what == "char-svr" {
             run_svr(&s, &SvrConfig::default())?;
+        }
+        if all || what == "char" || what == "char-lwpr" {
             run_lwpr(
                 &s,
                 &LwprConfig {
@@ -399,6 +443,9 @@ fn main() -> Result<()> {
                 },
                 &[0.5, 2.0],
             )?;
+        }
+        if what == "wam-lwpr-quick" {
+            lwpr_stream(&s, 10_000, 0.5)?;
         }
         if all || what == "online" {
             online_costs(&s, &[500, 1000])?;

@@ -77,9 +77,9 @@ pub struct SvrConfig {
 impl Default for SvrConfig {
     fn default() -> Self {
         Self {
-            c_grid: vec![10.0, 100.0, 1000.0],
-            epsilon_grid: vec![0.002, 0.01, 0.05],
-            gamma_grid: vec![0.02, 0.05, 0.2],
+            c_grid: vec![1.0, 10.0, 100.0],
+            epsilon_grid: vec![0.01, 0.05],
+            gamma_grid: vec![0.05, 0.2, 0.8],
             max_train: 3000,
             tolerance: 1e-3,
             refit_on_validation: true,
