@@ -70,6 +70,14 @@ pub enum Error {
 
     #[error("output {path}: {reason}")]
     Target { path: PathBuf, reason: String },
+
+    /// A baseline learner could not be fitted (a kernel matrix that is not positive
+    /// definite, a solver that failed); `learner` names it.
+    #[error("{learner}: {reason}")]
+    Fit {
+        learner: &'static str,
+        reason: String,
+    },
 }
 
 /// Result with the crate's [`Error`].

@@ -82,6 +82,7 @@
 //! ```
 pub mod activation;
 pub mod artifact;
+pub mod baselines;
 pub mod checkpoint;
 pub mod dataset;
 pub mod error;
