@@ -3,7 +3,7 @@
 //!
 //! ```no_run
 //! fn main() -> anyhow::Result<()> {
-//!     let registry = delan_core::Registry::builtin();
+//!     let registry = delan_control::registry();
 //!     // registry.register(my_prior::ENTRY)?;
 //!     delan_bench::main_with(registry)
 //! }
@@ -57,21 +57,53 @@ fn prior_help(registry: &Registry) -> String {
     )
 }
 
-/// Runs the command line (arguments from the environment) with the priors of `registry`.
+/// The `--model` help text, naming the registered model kinds.
+fn model_help(registry: &Registry) -> String {
+    format!(
+        "Model: delan, ffnn, or a registered kind: {} (its settings: the --<kind>-* flags, or --model-config)",
+        registry.model_names().join(", ")
+    )
+}
+
+/// Runs the command line (arguments from the environment) with the priors and model kinds of
+/// `registry`.
 pub fn main_with(registry: Registry) -> anyhow::Result<()> {
     let help = prior_help(&registry);
+    let model_help = model_help(&registry);
+    let flags = cmd::model_flags::flags(&registry);
     let command = Cli::command()
-        .mut_subcommand("train", |c| c.mut_arg("prior", |a| a.help(help.clone())))
-        .mut_subcommand("online", |c| c.mut_arg("prior", |a| a.help(help.clone())));
-    let cli = Cli::from_arg_matches(&command.get_matches()).unwrap_or_else(|e| e.exit());
+        .mut_subcommand("train", |c| {
+            let c = c
+                .mut_arg("prior", |a| a.help(help.clone()))
+                .mut_arg("model", |a| a.help(model_help.clone()));
+            cmd::model_flags::add(c, &flags)
+        })
+        .mut_subcommand("online", |c| {
+            let c = c
+                .mut_arg("prior", |a| a.help(help.clone()))
+                .mut_arg("model", |a| a.help(model_help.clone()));
+            cmd::model_flags::add(c, &flags)
+        });
+    let matches = command.get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let given = match matches.subcommand() {
+        Some(("train" | "online", m)) => cmd::model_flags::given(m, &flags)?,
+        _ => Default::default(),
+    };
     set_threads(cli.threads);
     match cli.command {
-        Command::Train(args) => cmd::train::run_train(*args, &registry),
+        Command::Train(mut args) => {
+            args.baseline_flags = given;
+            cmd::train::run_train(*args, &registry)
+        }
+        Command::Online(mut args) => {
+            args.baseline_flags = given;
+            cmd::online::run(*args, &registry)
+        }
         Command::Eval(args) => cmd::train::run_eval(args, &registry),
         Command::Import(args) => cmd::import::run(*args),
         Command::Priors(args) => cmd::priors::run(args, &registry),
         Command::Bench(args) => cmd::bench::run(args, &registry),
-        Command::Online(args) => cmd::online::run(*args, &registry),
         Command::Dynamics(args) => cmd::dynamics::run(args),
         Command::Reproduce(args) => reproduce::run(*args),
     }

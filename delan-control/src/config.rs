@@ -88,9 +88,10 @@ impl FromStr for Clock {
     }
 }
 
-/// The feed-forward model tau_ff = f^-1(q_d, qd_d, qdd_d).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+/// The feed-forward model tau_ff = f^-1(q_d, qd_d, qdd_d). Written as its name in
+/// configurations and reports (`pd`, `rne`, `delan`, `ffnn`, or a registered baseline kind).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(into = "String", try_from = "String")]
 pub enum ModelKind {
     /// No feed-forward: PD only.
     Pd,
@@ -101,24 +102,62 @@ pub enum ModelKind {
     Delan,
     /// The FF-NN baseline learned online.
     Ffnn,
+    /// A registered model kind (`gpr`, `svr`, `lwpr`, `rne-residual`, ...) in its online
+    /// form; the name is checked against the registry when the run starts.
+    Baseline(String),
 }
 
 impl ModelKind {
     /// True for the models trained online.
-    pub fn is_learned(self) -> bool {
-        matches!(self, Self::Delan | Self::Ffnn)
+    pub fn is_learned(&self) -> bool {
+        matches!(self, Self::Delan | Self::Ffnn | Self::Baseline(_))
+    }
+
+    /// The name it is written as.
+    pub fn name(&self) -> &str {
+        match self {
+            Self::Pd => "pd",
+            Self::Rne => "rne",
+            Self::Delan => "delan",
+            Self::Ffnn => "ffnn",
+            Self::Baseline(k) => k,
+        }
+    }
+}
+
+impl std::fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl From<ModelKind> for String {
+    fn from(k: ModelKind) -> String {
+        k.name().to_string()
+    }
+}
+
+impl TryFrom<String> for ModelKind {
+    type Error = crate::Error;
+    fn try_from(s: String) -> Result<Self> {
+        s.parse()
     }
 }
 
 impl FromStr for ModelKind {
     type Err = crate::Error;
     fn from_str(s: &str) -> Result<Self> {
-        match s.trim().to_ascii_lowercase().as_str() {
+        let key = s.trim().to_ascii_lowercase();
+        match key.as_str() {
             "pd" | "none" => Ok(Self::Pd),
             "rne" | "analytic" | "analytical" => Ok(Self::Rne),
             "delan" => Ok(Self::Delan),
             "ffnn" | "ff-nn" => Ok(Self::Ffnn),
-            other => config_err(format!("unknown model '{other}' (delan, ffnn, rne, pd)")),
+            "" => config_err("empty model name (delan, ffnn, rne, pd, or a registered kind)"),
+            k if k.contains(char::is_whitespace) => {
+                config_err(format!("model name '{k}' contains spaces"))
+            }
+            _ => Ok(Self::Baseline(key)),
         }
     }
 }
@@ -177,6 +216,9 @@ pub struct LearnerConfig {
     pub prior: PriorConfig,
     /// DeLaN's trunk input.
     pub features: Features,
+    /// A baseline kind's settings, merged over the kind's defaults (`null`: the defaults).
+    #[serde(default)]
+    pub baseline: serde_json::Value,
 }
 
 impl Default for LearnerConfig {
@@ -194,6 +236,7 @@ impl Default for LearnerConfig {
             loss: LossKind::Mse,
             prior: PriorConfig::energy(MassMatrixConfig::default()),
             features: Features::Raw,
+            baseline: serde_json::Value::Null,
         }
     }
 }
@@ -521,8 +564,8 @@ impl OnlineConfig {
             m.validate()?;
         }
         let n = delan_sim::robots::load(&self.robot)?.nv();
-        if self.model.is_learned() {
-            crate::online::NetworkLearner::model_config(self.model, n, l)?;
+        if matches!(self.model, ModelKind::Delan | ModelKind::Ffnn) {
+            crate::online::NetworkLearner::model_config(self.model.clone(), n, l)?;
         }
         if let Some(g) = &self.gains {
             g.validate(n)?;

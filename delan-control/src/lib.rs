@@ -32,6 +32,7 @@ pub mod feedforward;
 pub mod mcap_log;
 pub mod metrics;
 pub mod online;
+pub mod rne_residual;
 pub mod rt;
 pub mod runner;
 pub mod trajectory;
@@ -42,3 +43,11 @@ pub use config::{
 };
 pub use error::{Error, Result};
 pub use runner::{run_online, run_online_with, Hooks, OnlineReport};
+
+/// The shipped priors and model kinds: delan-core's ([`delan_core::Registry::builtin`]) and
+/// the kinds that need a rigid-body model (`rne-residual`).
+pub fn registry() -> delan_core::Registry {
+    let mut r = delan_core::Registry::builtin();
+    rne_residual::register(&mut r).expect("shipped names are distinct");
+    r
+}

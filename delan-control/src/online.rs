@@ -37,6 +37,75 @@ pub trait Learner {
     fn add_samples(&mut self, samples: &Samples) -> Result<()>;
     /// One epoch over all samples so far.
     fn epoch(&mut self) -> Result<EpochOutput>;
+    /// False when another epoch would give the same model as the last one (a baseline
+    /// that has seen no new samples): the trainer then waits instead of republishing.
+    fn has_news(&self) -> bool {
+        true
+    }
+}
+
+/// A registered baseline kind in its online form ([`delan_core::kinds::OnlineBaseline`]):
+/// each executed trajectory's samples go in; an "epoch" refits on what the form holds (a
+/// sliding window for GPR and SVR, every sample for LWPR's incremental update) and
+/// publishes the fitted model. Its loss is the torque MSE on the newest trajectory's
+/// samples, predicted by the refitted model.
+pub struct BaselineLearner {
+    kind: String,
+    form: Box<dyn delan_core::kinds::OnlineBaseline>,
+    newest: Option<Samples>,
+    fresh: bool,
+}
+
+impl BaselineLearner {
+    /// The online form of kind `kind` with `settings` (merged over its defaults) for
+    /// `n_dof` joints, resolved through `registry`.
+    pub fn new(
+        kind: &str,
+        settings: &serde_json::Value,
+        n_dof: usize,
+        seed: u64,
+        registry: &Registry,
+    ) -> Result<Self> {
+        let overrides = (!settings.is_null()).then_some(settings);
+        let config = registry.resolve_model(kind, overrides)?;
+        let entry = registry.model_entry(kind)?;
+        Ok(Self {
+            kind: kind.to_string(),
+            form: (entry.online)(&config, n_dof, seed)?,
+            newest: None,
+            fresh: false,
+        })
+    }
+}
+
+impl Learner for BaselineLearner {
+    fn add_samples(&mut self, samples: &Samples) -> Result<()> {
+        self.form.add(samples)?;
+        self.newest = Some(samples.clone());
+        self.fresh = true;
+        Ok(())
+    }
+
+    fn epoch(&mut self) -> Result<EpochOutput> {
+        let newest = self
+            .newest
+            .as_ref()
+            .ok_or_else(|| Error::Trainer("no samples yet".into()))?;
+        let fitted = self.form.snapshot()?;
+        let model = Model::Baseline(delan_core::model::BaselineModel::new(fitted)?);
+        let loss = delan_core::metrics::evaluate(&model, newest)
+            .map_err(|e| Error::Trainer(format!("{}: {e}", self.kind)))?
+            .torque_mse;
+        self.fresh = false;
+        Ok(EpochOutput {
+            loss,
+            predictor: Predictor::new(&model)?,
+        })
+    }
+
+    fn has_news(&self) -> bool {
+        self.fresh
+    }
 }
 
 /// DeLaN (any registered prior) or FF-NN trained with delan-core's stateful [`Trainer`].
@@ -461,8 +530,8 @@ fn trainer_main<F>(
                 }
             }
             Some(Command::Train(k)) => {
-                for _ in 0..k {
-                    if samples == 0 {
+                for i in 0..k {
+                    if samples == 0 || (i > 0 && !learner.has_news()) {
                         break;
                     }
                     if !run_epoch(&mut learner, samples, &mut epochs) {
@@ -475,6 +544,11 @@ fn trainer_main<F>(
             }
             Some(Command::Continuous) => continuous = true,
             Some(Command::Stop) => return,
+            None if !learner.has_news() => {
+                // Nothing new to learn from (a baseline between trajectories): wait for
+                // samples rather than republishing the same model.
+                std::thread::sleep(Duration::from_millis(1));
+            }
             None => {
                 if !run_epoch(&mut learner, samples, &mut epochs) {
                     return;

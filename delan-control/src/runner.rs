@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::feedforward::{perturbed_model, FeedForward, Rne, Zero};
 use crate::mcap_log::Recorder;
 use crate::metrics::{LatencyStats, PhaseReport};
-use crate::online::{Learner, NetworkLearner, TrainerHandle};
+use crate::online::{BaselineLearner, Learner, NetworkLearner, TrainerHandle};
 use crate::rt::ThreadUsage;
 use crate::trajectory::{character, CosineSpec, Reference};
 use delan_core::TrajectoryDataset;
@@ -259,42 +259,61 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
     let mut ctl = Controller::new(sim, gains, cfg.feedforward_hz)?;
 
     let mut trainer = None;
-    let mut active = match cfg.model {
+    let mut active = match &cfg.model {
         ModelKind::Pd => Active::Fixed(hooks.feedforward.take().unwrap_or(Box::new(Zero))),
         ModelKind::Rne => Active::Fixed(match hooks.feedforward.take() {
             Some(f) => f,
             None => Box::new(Rne::perturbed(&cfg.robot, cfg.rne_perturbation, cfg.seed)?),
         }),
-        kind @ (ModelKind::Delan | ModelKind::Ffnn) => {
+        kind @ (ModelKind::Delan | ModelKind::Ffnn | ModelKind::Baseline(_)) => {
+            let kind = kind.clone();
             let lc = cfg.learner.clone();
             let seed = cfg.seed;
-            let registry = hooks
-                .registry
-                .take()
-                .unwrap_or_else(delan_core::Registry::builtin);
-            // Fail early on a bad learner configuration, not inside the thread; and refuse a
-            // prior whose predictor would allocate inside a realtime loop.
-            let probe_learner = NetworkLearner::new(kind, n, &lc, seed, &registry)?;
-            if cfg.clock == Clock::Realtime
-                && !cfg.allow_allocating_feedforward
-                && !probe_learner.predictor()?.is_realtime()
-            {
-                return Err(Error::Config(format!(
-                    "prior '{}' has no compiled real-time path: its predictor evaluates candle \
-                     code and allocates, which the realtime loop refuses (allow it with \
-                     allow_allocating_feedforward / --allow-allocating-feedforward)",
-                    lc.prior.name
-                )));
-            }
-            drop(probe_learner);
-            let make = hooks.learner.take().unwrap_or_else(|| {
-                Box::new(move || {
-                    Ok(
-                        Box::new(NetworkLearner::new(kind, n, &lc, seed, &registry)?)
-                            as Box<dyn Learner>,
-                    )
+            let registry = hooks.registry.take().unwrap_or_else(crate::registry);
+            // Fail early on a bad learner configuration (an unknown kind, a setting out of
+            // range), not inside the thread; and refuse a prior whose predictor would
+            // allocate inside a realtime loop.
+            let probe_registry = registry.clone();
+            let make_learner = move || -> Result<Box<dyn Learner>> {
+                Ok(match &kind {
+                    ModelKind::Baseline(name) => Box::new(BaselineLearner::new(
+                        name,
+                        &lc.baseline,
+                        n,
+                        seed,
+                        &registry,
+                    )?),
+                    k => Box::new(NetworkLearner::new(k.clone(), n, &lc, seed, &registry)?),
                 })
-            });
+            };
+            let registry = probe_registry;
+            if let ModelKind::Baseline(name) = &cfg.model {
+                drop(BaselineLearner::new(
+                    name,
+                    &cfg.learner.baseline,
+                    n,
+                    seed,
+                    &registry,
+                )?);
+            } else {
+                let probe_learner =
+                    NetworkLearner::new(cfg.model.clone(), n, &cfg.learner, seed, &registry)?;
+                if cfg.clock == Clock::Realtime
+                    && !cfg.allow_allocating_feedforward
+                    && !probe_learner.predictor()?.is_realtime()
+                {
+                    return Err(Error::Config(format!(
+                        "prior '{}' has no compiled real-time path: its predictor evaluates candle \
+                         code and allocates, which the realtime loop refuses (allow it with \
+                         allow_allocating_feedforward / --allow-allocating-feedforward)",
+                        cfg.learner.prior.name
+                    )));
+                }
+            }
+            let make = hooks
+                .learner
+                .take()
+                .unwrap_or_else(|| Box::new(make_learner));
             let probe = train_refs
                 .first()
                 .map(|r| {

@@ -653,7 +653,7 @@ fn wam_cosines_run_in_lockstep_with_every_model_on_the_wam_like_plant() {
         ModelKind::Delan,
         ModelKind::Ffnn,
     ] {
-        cfg.model = model;
+        cfg.model = model.clone();
         let r = run_online(&cfg).unwrap();
         assert!(
             r.test.tracking_error.is_finite() && r.train.tracking_error.is_finite(),

@@ -1,6 +1,7 @@
 //! Checkpoints: a directory with `config.json` (structure, dtype, normalisation, content
-//! hashes) and `model.safetensors` (weights). Loading rebuilds the exact model, through a
-//! prior [`Registry`] for the prior's name.
+//! hashes) and `model.safetensors` (weights) — or, for a baseline kind (GPR, SVR, LWPR,
+//! ...), `model.state` (what the kind's prediction needs, in the kind's own encoding).
+//! Loading rebuilds the exact model, through a [`Registry`] for the prior's or kind's name.
 //!
 //! Format version 2 (this one) stores the prior as a registry name with its settings and
 //! SHA-256 hashes of the weights file and of the configuration; version 1 checkpoints (the
@@ -23,6 +24,11 @@ use std::path::{Path, PathBuf};
 pub const CONFIG_FILE: &str = "config.json";
 /// File name of the weights inside a checkpoint directory.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// File name of a baseline kind's fitted state inside a checkpoint directory.
+pub const STATE_FILE: &str = "model.state";
+/// Largest baseline state read (a GP's active set and Cholesky factors are large; a
+/// hostile size field must still not exhaust memory).
+const MAX_STATE_BYTES: u64 = 4 << 30;
 const FORMAT: &str = "delan-checkpoint";
 /// The format version this code writes.
 pub const VERSION: u32 = 2;
@@ -43,7 +49,7 @@ pub struct Normalisation {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Integrity {
-    /// Of the bytes of `model.safetensors`.
+    /// Of the bytes of `model.safetensors` (of `model.state` for a baseline kind).
     pub weights_sha256: String,
     /// Of this configuration serialised without its `integrity` field.
     pub config_sha256: String,
@@ -148,7 +154,10 @@ pub fn encode(
     normalisation: Normalisation,
     meta: serde_json::Value,
 ) -> Result<Vec<(&'static str, Vec<u8>)>> {
-    let weights = encode_weights(model)?;
+    let (file, weights) = match model {
+        Model::Baseline(b) => (STATE_FILE, b.state()?),
+        _ => (WEIGHTS_FILE, encode_weights(model)?),
+    };
     let mut cfg = CheckpointConfig {
         format: FORMAT.into(),
         version: VERSION,
@@ -164,10 +173,7 @@ pub fn encode(
         config_sha256,
     });
     let json = serde_json::to_string_pretty(&cfg).expect("config serialises");
-    Ok(vec![
-        (WEIGHTS_FILE, weights),
-        (CONFIG_FILE, json.into_bytes()),
-    ])
+    Ok(vec![(file, weights), (CONFIG_FILE, json.into_bytes())])
 }
 
 /// Writes `model` to `dir` (created if missing); see [`save_with`].
@@ -209,7 +215,7 @@ fn write_dir(dir: &Path, files: &[(&str, Vec<u8>)]) -> Result<()> {
 }
 
 /// The files a checkpoint directory may hold (what `--force` may replace).
-pub const FILES: [&str; 3] = [CONFIG_FILE, WEIGHTS_FILE, "result.json"];
+pub const FILES: [&str; 4] = [CONFIG_FILE, WEIGHTS_FILE, STATE_FILE, "result.json"];
 
 /// A loaded checkpoint.
 #[derive(Debug)]
@@ -337,9 +343,16 @@ pub fn read_config(dir: impl AsRef<Path>) -> Result<CheckpointConfig> {
 
 /// The rules `train` applies, applied to a loaded configuration.
 fn validate_config(cfg: &CheckpointConfig) -> Result<()> {
-    let network = cfg.model.network();
-    network.validate()?;
-    network.activation.validate()?;
+    if let Some(network) = cfg.model.network() {
+        network.validate()?;
+        network.activation.validate()?;
+    }
+    let n_dof = cfg.model.n_dof();
+    if !(1..=64).contains(&n_dof) {
+        return Err(Error::Config(format!(
+            "n_dof must be in 1..=64, got {n_dof}"
+        )));
+    }
     if !matches!(cfg.dtype.as_str(), "f32" | "f64") {
         return Err(Error::Config(format!(
             "unsupported dtype '{}' (f32, f64)",
@@ -347,11 +360,11 @@ fn validate_config(cfg: &CheckpointConfig) -> Result<()> {
         )));
     }
     let var = &cfg.normalisation.tau_variance;
-    if !var.is_empty() && var.len() != network.n_dof {
+    if !var.is_empty() && var.len() != n_dof {
         return Err(Error::Config(format!(
             "normalisation.tau_variance has {} entries, the model {} joints",
             var.len(),
-            network.n_dof
+            n_dof
         )));
     }
     if let Some((i, v)) = var
@@ -382,6 +395,36 @@ pub fn load_with(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoin
         DType::F32
     };
     let cfg_path = dir.join(CONFIG_FILE);
+    if let ModelConfig::Baseline {
+        kind,
+        n_dof,
+        config: settings,
+    } = &config.model
+    {
+        let entry = registry
+            .model_entry(kind)
+            .map_err(|e| ck_err(&cfg_path, e.to_string()))?;
+        (entry.validate)(settings).map_err(|e| ck_err(&cfg_path, e.to_string()))?;
+        let s_path = dir.join(STATE_FILE);
+        if !s_path.exists() {
+            return Err(ck_err(&s_path, "missing model state file"));
+        }
+        let bytes = read_bounded(&s_path, MAX_STATE_BYTES)?;
+        if let Some(integrity) = &config.integrity {
+            if sha256_hex(&bytes) != integrity.weights_sha256 {
+                return Err(ck_err(
+                    &s_path,
+                    "the model state does not match the SHA-256 recorded in config.json (damaged, or from another checkpoint)",
+                ));
+            }
+        }
+        let fitted =
+            (entry.load)(settings, *n_dof, &bytes).map_err(|e| ck_err(&s_path, e.to_string()))?;
+        let model = Model::Baseline(
+            crate::model::BaselineModel::new(fitted).map_err(|e| ck_err(&s_path, e.to_string()))?,
+        );
+        return Ok(Checkpoint { model, config });
+    }
     let model = Model::build(&config.model, registry, dtype, Initializer::new(0))
         .map_err(|e| ck_err(&cfg_path, e.to_string()))?;
     let w_path = dir.join(WEIGHTS_FILE);
@@ -448,7 +491,7 @@ fn decode_weights(
 }
 
 /// Loads a checkpoint that must have `n_dof` joints and, if given, the named prior (or
-/// `ffnn` for the baseline), resolving its prior through `registry`.
+/// `ffnn`, or a baseline kind's name), resolving its prior through `registry`.
 pub fn load_expecting(
     dir: impl AsRef<Path>,
     registry: &Registry,
@@ -457,7 +500,7 @@ pub fn load_expecting(
 ) -> Result<Checkpoint> {
     let dir = dir.as_ref();
     let ck = load_with(dir, registry)?;
-    let got = ck.config.model.network().n_dof;
+    let got = ck.config.model.n_dof();
     if got != n_dof {
         return Err(ck_err(
             dir,
@@ -465,7 +508,7 @@ pub fn load_expecting(
         ));
     }
     if let Some(kind) = kind {
-        let have = ck.config.model.prior_name().unwrap_or("ffnn");
+        let have = ck.config.model.label();
         if have != kind {
             return Err(ck_err(dir, format!("model is '{have}', expected '{kind}'")));
         }

@@ -33,6 +33,12 @@ pub enum Error {
     #[error("unknown prior '{name}' (registered: {known})")]
     UnknownPrior { name: String, known: String },
 
+    #[error("unknown model kind '{name}' (known: {known})")]
+    UnknownModel { name: String, known: String },
+
+    #[error("model kind '{kind}' has no {what}: it predicts the torque only")]
+    NoDecomposition { kind: String, what: &'static str },
+
     #[error("prior '{prior}' settings: {reason}")]
     PriorConfig { prior: String, reason: String },
 

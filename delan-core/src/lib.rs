@@ -88,6 +88,7 @@ pub mod dataset;
 pub mod error;
 pub mod fastmath;
 pub mod features;
+pub mod kinds;
 pub mod layer;
 pub mod linalg;
 pub mod metrics;

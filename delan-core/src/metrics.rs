@@ -48,6 +48,9 @@ pub struct NonConservativeMetrics {
 #[derive(Clone, Debug)]
 pub struct Predictions {
     pub torque: Vec<f64>,
+    /// False for a model without a decomposition: `inertial`, `coriolis` and `gravity` are
+    /// then empty and their errors absent.
+    pub decomposed: bool,
     pub inertial: Vec<f64>,
     pub coriolis: Vec<f64>,
     pub gravity: Vec<f64>,
@@ -64,6 +67,7 @@ pub fn predict(model: &dyn InverseDynamics, samples: &Samples) -> Result<Predict
     let dtype = model.params().dtype();
     let mut out = Predictions {
         torque: Vec::with_capacity(samples.q.len()),
+        decomposed: model.has_decomposition(),
         inertial: Vec::with_capacity(samples.q.len()),
         coriolis: Vec::with_capacity(samples.q.len()),
         gravity: Vec::with_capacity(samples.q.len()),
@@ -83,6 +87,16 @@ pub fn predict(model: &dyn InverseDynamics, samples: &Samples) -> Result<Predict
     let mut a = 0;
     while a < len {
         let b = (a + CHUNK).min(len);
+        if !out.decomposed {
+            let t = model.inverse(
+                &tensor(&samples.q, a, b)?,
+                &tensor(&samples.qd, a, b)?,
+                &tensor(&samples.qdd, a, b)?,
+            )?;
+            out.torque.extend(host(&t)?);
+            a = b;
+            continue;
+        }
         let d = model.decompose(
             &tensor(&samples.q, a, b)?,
             &tensor(&samples.qd, a, b)?,
@@ -156,7 +170,7 @@ pub fn metrics(pred: &Predictions, samples: &Samples) -> Metrics {
         })
         .sum::<f64>()
         / len as f64;
-    let truth = samples.truth.as_ref();
+    let truth = samples.truth.as_ref().filter(|_| pred.decomposed);
     let non_conservative = (!pred.non_conservative.is_empty()).then(|| {
         let mut total = vec![0.0; pred.torque.len()];
         for (_, p) in &pred.non_conservative {

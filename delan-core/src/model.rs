@@ -56,30 +56,52 @@ pub enum ModelConfig {
     Ffnn {
         network: NetworkConfig,
     },
+    /// A registered model kind that is not a candle network ([`crate::kinds`]): its name,
+    /// joints and settings; what it learned is in the checkpoint's state file.
+    Baseline {
+        kind: String,
+        n_dof: usize,
+        config: serde_json::Value,
+    },
 }
 
 impl ModelConfig {
-    /// The shared sizes.
-    pub fn network(&self) -> &NetworkConfig {
+    /// The network sizes of DeLaN and the FF-NN; `None` for a baseline kind.
+    pub fn network(&self) -> Option<&NetworkConfig> {
         match self {
-            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => network,
+            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => Some(network),
+            ModelConfig::Baseline { .. } => None,
         }
     }
 
-    /// `delan` or `ffnn`.
-    pub fn kind(&self) -> &'static str {
+    /// Degrees of freedom.
+    pub fn n_dof(&self) -> usize {
+        match self {
+            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => network.n_dof,
+            ModelConfig::Baseline { n_dof, .. } => *n_dof,
+        }
+    }
+
+    /// `delan`, `ffnn`, or the baseline's kind (`gpr`, ...).
+    pub fn kind(&self) -> &str {
         match self {
             ModelConfig::Delan { .. } => "delan",
             ModelConfig::Ffnn { .. } => "ffnn",
+            ModelConfig::Baseline { kind, .. } => kind,
         }
     }
 
-    /// The prior's name for DeLaN, `None` for the FF-NN.
+    /// The prior's name for DeLaN, `None` for the other kinds.
     pub fn prior_name(&self) -> Option<&str> {
         match self {
             ModelConfig::Delan { prior, .. } => Some(prior.name.as_str()),
-            ModelConfig::Ffnn { .. } => None,
+            _ => None,
         }
+    }
+
+    /// What a model is called in reports: the prior's name for DeLaN, else its kind.
+    pub fn label(&self) -> &str {
+        self.prior_name().unwrap_or_else(|| self.kind())
     }
 }
 
@@ -130,6 +152,13 @@ pub trait InverseDynamics {
     /// eigenvalue); `None` otherwise.
     fn unconstrained_mass_matrix(&self, _q: &Tensor, _qd: &Tensor) -> Result<Option<Tensor>> {
         Ok(None)
+    }
+
+    /// False for a model that predicts the torque only (the baseline kinds): evaluations
+    /// then report no inertial / Coriolis / gravity errors (absent, not zero), and
+    /// [`InverseDynamics::decompose`] is an error.
+    fn has_decomposition(&self) -> bool {
+        true
     }
 
     /// Parameter groups that start training late (staged training).
@@ -726,11 +755,115 @@ impl InverseDynamics for Ffnn {
     }
 }
 
-/// Either model, built from a [`ModelConfig`].
+/// A fitted model of a registered kind ([`crate::kinds::Baseline`]) behind the common
+/// interface: tau row by row through the kind's one-sample prediction, no decomposition,
+/// no trainable candle parameters (it was fitted, not trained by gradient).
+#[derive(Debug)]
+pub struct BaselineModel {
+    inner: std::sync::Mutex<Box<dyn crate::kinds::Baseline>>,
+    kind: String,
+    n_dof: usize,
+    params: Params,
+}
+
+impl BaselineModel {
+    /// Wraps a fitted model.
+    pub fn new(model: Box<dyn crate::kinds::Baseline>) -> Result<Self> {
+        Ok(Self {
+            kind: model.kind().to_string(),
+            n_dof: model.n_dof(),
+            inner: std::sync::Mutex::new(model),
+            params: Params::new(DType::F64)?,
+        })
+    }
+
+    /// The kind's name.
+    pub fn kind(&self) -> &str {
+        &self.kind
+    }
+
+    /// A copy of the fitted model.
+    pub fn fitted(&self) -> Box<dyn crate::kinds::Baseline> {
+        self.lock().boxed_clone()
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Box<dyn crate::kinds::Baseline>> {
+        // A panic inside a prediction leaves no partial state worth refusing.
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The kind's settings as fitted.
+    pub fn config(&self) -> serde_json::Value {
+        self.lock().config()
+    }
+
+    /// Everything prediction needs, as bytes.
+    pub fn state(&self) -> Result<Vec<u8>> {
+        self.lock().state()
+    }
+
+    /// Facts about the fitted model (support vectors, receptive fields, ...).
+    pub fn report(&self) -> serde_json::Value {
+        self.lock().report()
+    }
+}
+
+impl InverseDynamics for BaselineModel {
+    fn n_dof(&self) -> usize {
+        self.n_dof
+    }
+
+    /// tau_s = f(q_s, qd_s, qdd_s) for every row s, in the inputs' dtype.
+    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor> {
+        let n = self.n_dof;
+        let host = |t: &Tensor| -> Result<Vec<f64>> {
+            Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
+        };
+        let (vq, vqd, vqdd) = (host(q)?, host(qd)?, host(qdd)?);
+        let rows = vq.len() / n.max(1);
+        if vq.len() != rows * n || vqd.len() != vq.len() || vqdd.len() != vq.len() {
+            return Err(Error::Length {
+                name: "q, qd, qdd",
+                expected: rows * n,
+                got: vqd.len().min(vqdd.len()),
+            });
+        }
+        let mut out = vec![0.0; rows * n];
+        let mut x = vec![0.0; 3 * n];
+        let mut m = self.lock();
+        for s in 0..rows {
+            let r = s * n..(s + 1) * n;
+            x[..n].copy_from_slice(&vq[r.clone()]);
+            x[n..2 * n].copy_from_slice(&vqd[r.clone()]);
+            x[2 * n..].copy_from_slice(&vqdd[r.clone()]);
+            m.predict(&x, &mut out[r]);
+        }
+        Ok(Tensor::from_vec(out, (rows, n), q.device())?.to_dtype(q.dtype())?)
+    }
+
+    fn decompose(&self, _q: &Tensor, _qd: &Tensor, _qdd: &Tensor) -> Result<Decomposition> {
+        Err(Error::NoDecomposition {
+            kind: self.kind.clone(),
+            what: "torque decomposition (inertial, Coriolis, gravity)",
+        })
+    }
+
+    fn has_decomposition(&self) -> bool {
+        false
+    }
+
+    fn params(&self) -> &Params {
+        &self.params
+    }
+}
+
+/// Any model, built from a [`ModelConfig`] (a baseline kind is fitted instead, see
+/// [`crate::kinds`]).
 #[derive(Debug)]
 pub enum Model {
     Delan(Delan),
     Ffnn(Ffnn),
+    Baseline(BaselineModel),
 }
 
 impl Model {
@@ -763,6 +896,13 @@ impl Model {
                 *network, *features, prior, registry, dtype, init,
             )?),
             ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(*network, dtype, init)?),
+            ModelConfig::Baseline { kind, .. } => {
+                registry.model_entry(kind)?;
+                return Err(Error::Config(format!(
+                    "model kind '{kind}' is fitted to data, not built with initial weights: \
+                     use delan_core::kinds::fit (or load its checkpoint)"
+                )));
+            }
         })
     }
 
@@ -775,6 +915,11 @@ impl Model {
                 prior: d.prior_config(),
             },
             Model::Ffnn(f) => ModelConfig::Ffnn { network: f.network },
+            Model::Baseline(b) => ModelConfig::Baseline {
+                kind: b.kind.clone(),
+                n_dof: b.n_dof,
+                config: b.config(),
+            },
         }
     }
 
@@ -782,6 +927,9 @@ impl Model {
     /// `self` does not change). A DeLaN whose prior was not built through a registry cannot
     /// be copied.
     pub fn deep_copy(&self) -> Result<Model> {
+        if let Model::Baseline(b) = self {
+            return Ok(Model::Baseline(BaselineModel::new(b.fitted())?));
+        }
         let registry = match self {
             Model::Delan(d) => d.registry.clone().ok_or_else(|| {
                 Error::Config(format!(
@@ -790,7 +938,7 @@ impl Model {
                     d.prior.name()
                 ))
             })?,
-            Model::Ffnn(_) => Registry::empty(),
+            Model::Ffnn(_) | Model::Baseline(_) => Registry::empty(),
         };
         let copy = Model::build(
             &self.config(),
@@ -809,6 +957,7 @@ impl Model {
         match self {
             Model::Delan(d) => d,
             Model::Ffnn(f) => f,
+            Model::Baseline(b) => b,
         }
     }
 
@@ -816,7 +965,15 @@ impl Model {
     pub fn as_delan(&self) -> Option<&Delan> {
         match self {
             Model::Delan(d) => Some(d),
-            Model::Ffnn(_) => None,
+            _ => None,
+        }
+    }
+
+    /// The baseline inside, if it is one.
+    pub fn as_baseline(&self) -> Option<&BaselineModel> {
+        match self {
+            Model::Baseline(b) => Some(b),
+            _ => None,
         }
     }
 }
@@ -836,6 +993,9 @@ impl InverseDynamics for Model {
     }
     fn unconstrained_mass_matrix(&self, q: &Tensor, qd: &Tensor) -> Result<Option<Tensor>> {
         self.as_dyn().unconstrained_mass_matrix(q, qd)
+    }
+    fn has_decomposition(&self) -> bool {
+        self.as_dyn().has_decomposition()
     }
     fn stages(&self) -> Vec<ParamStage> {
         self.as_dyn().stages()

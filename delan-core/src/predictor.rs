@@ -431,6 +431,12 @@ enum Net<T> {
     },
     /// A prior without a compiled path: its candle code at batch 1 (allocating).
     Fallback(Arc<Model>),
+    /// A fitted baseline kind; `x` holds [q, qd, qdd], `y` the torque in f64.
+    Baseline {
+        model: Box<dyn crate::kinds::Baseline>,
+        x: Vec<f64>,
+        y: Vec<f64>,
+    },
 }
 
 /// Preallocated workspace.
@@ -628,6 +634,15 @@ impl<T: Real> Predictor<T> {
                     .unwrap_or(0);
                 (Net::Ffnn { layers }, width, Vec::new())
             }
+            Model::Baseline(b) => (
+                Net::Baseline {
+                    model: b.fitted(),
+                    x: vec![0.0; 3 * n],
+                    y: vec![0.0; n],
+                },
+                n,
+                Vec::new(),
+            ),
         };
         let rows = n + 1;
         let mut s = Scratch {
@@ -734,13 +749,25 @@ impl<T: Real> Predictor<T> {
 
     /// True for DeLaN (forward dynamics, mass matrix and energy available).
     pub fn is_lagrangian(&self) -> bool {
-        !matches!(self.net, Net::Ffnn { .. })
+        matches!(self.net, Net::Delan(_) | Net::Fallback(_))
     }
 
     /// False when the prior has no compiled path and answers through candle (exact but
     /// allocating): such a predictor must not run inside a real-time loop.
     pub fn is_realtime(&self) -> bool {
-        !matches!(self.net, Net::Fallback(_))
+        match &self.net {
+            Net::Fallback(_) => false,
+            Net::Baseline { model, .. } => model.realtime(),
+            _ => true,
+        }
+    }
+
+    /// The model kind's name for a baseline, `None` for DeLaN and the FF-NN.
+    pub fn baseline_kind(&self) -> Option<&str> {
+        match &self.net {
+            Net::Baseline { model, .. } => Some(model.kind()),
+            _ => None,
+        }
     }
 
     /// Names of the non-conservative parts of [`Components::parts`] (empty for a
@@ -1014,7 +1041,17 @@ impl<T: Real> Predictor<T> {
                 )?;
                 return Self::candle_host(&t, tau);
             }
-            Net::Delan(_) => {}
+            Net::Baseline { .. } | Net::Delan(_) => {}
+        }
+        if let Net::Baseline { model, x, y } = &mut self.net {
+            widen(q, &mut x[..n]);
+            widen(qd, &mut x[n..2 * n]);
+            widen(qdd, &mut x[2 * n..]);
+            model.predict(x, y);
+            for (t, v) in tau.iter_mut().zip(y.iter()) {
+                *t = T::from_f64(*v);
+            }
+            return Ok(());
         }
         Self::load_state(&mut self.s, q, Some(qd), Some(qdd));
         self.delan_forces(true);
@@ -1070,12 +1107,18 @@ impl<T: Real> Predictor<T> {
         for p in &out.parts {
             check_len("components.parts", p.len(), n)?;
         }
+        if let Net::Baseline { model, .. } = &self.net {
+            return Err(Error::NoDecomposition {
+                kind: model.kind().to_string(),
+                what: "torque decomposition (inertial, Coriolis, gravity)",
+            });
+        }
         let structural = match &self.net {
             Net::Delan(d) => d.props.structural_decomposition,
             Net::Fallback(m) => m
                 .as_delan()
                 .is_none_or(|d| d.prior().properties().structural_decomposition),
-            Net::Ffnn { .. } => false,
+            Net::Ffnn { .. } | Net::Baseline { .. } => false,
         };
         if let Net::Fallback(m) = &self.net {
             let dt = m.params().dtype();
@@ -1168,12 +1211,15 @@ impl<T: Real> Predictor<T> {
     }
 
     fn require_lagrangian(&self) -> Result<()> {
-        if self.is_lagrangian() {
-            Ok(())
-        } else {
-            Err(Error::Config(
+        match &self.net {
+            Net::Delan(_) | Net::Fallback(_) => Ok(()),
+            Net::Baseline { model, .. } => Err(Error::NoDecomposition {
+                kind: model.kind().to_string(),
+                what: "mass matrix, forward model or energy",
+            }),
+            Net::Ffnn { .. } => Err(Error::Config(
                 "the FF-NN has no mass matrix or forward model".into(),
-            ))
+            )),
         }
     }
 

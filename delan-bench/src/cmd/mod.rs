@@ -2,6 +2,7 @@
 pub mod bench;
 pub mod dynamics;
 pub mod import;
+pub mod model_flags;
 pub mod online;
 pub mod priors;
 pub mod train;

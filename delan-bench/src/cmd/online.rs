@@ -23,9 +23,16 @@ pub struct OnlineArgs {
     /// Test trajectories (default: e,q,v or cos_0@2,cos_1@2; `@k` scales a cosine's velocity).
     #[arg(long, value_delimiter = ',')]
     pub test: Option<Vec<String>>,
-    /// Feed-forward model: delan, ffnn, rne or pd.
+    /// Feed-forward model: delan, ffnn, rne, pd, or a registered kind (gpr, svr, lwpr, ...).
     #[arg(long, default_value = "delan")]
     pub model: String,
+    /// A baseline kind's settings as a JSON object (or @FILE), merged over its defaults;
+    /// the --<kind>-* flags go on top.
+    #[arg(long)]
+    pub model_config: Option<String>,
+    /// The --<kind>-* flags given (filled in by the command line, not a flag itself).
+    #[arg(skip)]
+    pub baseline_flags: crate::cmd::model_flags::Overrides,
     /// DeLaN prior (the registered names are listed in `delan online --help`).
     #[arg(long, default_value = "energy")]
     pub prior: String,
@@ -181,6 +188,24 @@ impl OnlineArgs {
             &self.prior,
             self.prior_config.as_deref(),
         )?;
+        match &cfg.model {
+            ModelKind::Baseline(kind) => {
+                let kind = registry.model_entry(kind)?.name;
+                let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
+                l.baseline = crate::cmd::model_flags::resolve(
+                    registry,
+                    kind,
+                    mc.as_ref(),
+                    &self.baseline_flags,
+                )?;
+            }
+            other if self.model_config.is_some() || !self.baseline_flags.is_empty() => {
+                anyhow::bail!(
+                    "--model-config and the --<kind>-* flags set a baseline kind's settings, not --model {other}'s"
+                );
+            }
+            _ => {}
+        }
         cfg.realtime_priority = !self.no_realtime_priority;
         cfg.realtime_pin = !self.no_pin;
         cfg.allow_allocating_feedforward = self.allow_allocating_feedforward;

@@ -1,5 +1,6 @@
-//! `delan priors`: the registered priors, each with its description and default settings
-//! (the JSON `--prior-config` overrides).
+//! `delan priors`: the registered priors and model kinds, each with its description and
+//! default settings (what `--prior-config`, `--model-config` and the `--<kind>-*` flags
+//! override).
 use anyhow::Result;
 use clap::Args;
 use delan_core::Registry;
@@ -22,11 +23,30 @@ pub fn run(args: PriorsArgs, registry: &Registry) -> Result<()> {
             })
         })
         .collect();
+    let models: Vec<serde_json::Value> = registry
+        .model_entries()
+        .map(|e| {
+            serde_json::json!({
+                "name": e.name,
+                "about": e.about,
+                "default_config": (e.default_config)(),
+            })
+        })
+        .collect();
     if args.json {
-        println!("{}", serde_json::json!({ "priors": all }));
+        println!("{}", serde_json::json!({ "priors": all, "models": models }));
         return Ok(());
     }
     for p in &all {
+        println!(
+            "{}: {}",
+            p["name"].as_str().unwrap_or(""),
+            p["about"].as_str().unwrap_or("")
+        );
+        println!("    defaults: {}", p["default_config"]);
+    }
+    println!("\nmodel kinds (--model NAME):");
+    for p in &models {
         println!(
             "{}: {}",
             p["name"].as_str().unwrap_or(""),

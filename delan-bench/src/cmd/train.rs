@@ -22,9 +22,17 @@ pub struct TrainArgs {
     /// Trajectory dataset: .npz with <trajectory>/<field> members, or an .mcap recording.
     #[arg(long)]
     pub data: PathBuf,
-    /// Model kind: delan or ffnn.
+    /// Model kind: delan, ffnn, or a registered baseline kind (gpr, svr, lwpr, ...; their
+    /// settings are the --<kind>-* flags below, or --model-config).
     #[arg(long, default_value = "delan")]
     pub model: String,
+    /// A baseline kind's settings as a JSON object (or @FILE), merged over its defaults
+    /// (`delan priors` lists them); the --<kind>-* flags go on top.
+    #[arg(long)]
+    pub model_config: Option<String>,
+    /// The --<kind>-* flags given (filled in by the command line, not a flag itself).
+    #[arg(skip)]
+    pub baseline_flags: crate::cmd::model_flags::Overrides,
     /// DeLaN prior (the registered names are listed in `delan train --help`).
     #[arg(long, default_value = "energy")]
     pub prior: String,
@@ -159,16 +167,22 @@ impl MassFlags {
 
 /// Reads `--prior-config`: inline JSON or `@FILE`.
 pub fn parse_prior_config(arg: Option<&str>) -> Result<Option<serde_json::Value>> {
+    parse_json_object("--prior-config", arg)
+}
+
+/// Reads a settings flag: inline JSON or `@FILE`, which must hold a JSON object.
+pub fn parse_json_object(flag: &str, arg: Option<&str>) -> Result<Option<serde_json::Value>> {
     let Some(arg) = arg else { return Ok(None) };
     let text = match arg.strip_prefix('@') {
-        Some(path) => std::fs::read_to_string(path)
-            .with_context(|| format!("reading --prior-config file {path}"))?,
+        Some(path) => {
+            std::fs::read_to_string(path).with_context(|| format!("reading {flag} file {path}"))?
+        }
         None => arg.to_string(),
     };
     let v: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| "--prior-config is not valid JSON")?;
+        serde_json::from_str(&text).with_context(|| format!("{flag} is not valid JSON"))?;
     if !v.is_object() {
-        bail!("--prior-config must be a JSON object, got {v}");
+        bail!("{flag} must be a JSON object, got {v}");
     }
     Ok(Some(v))
 }
@@ -236,6 +250,27 @@ fn parse<T: std::str::FromStr<Err = delan_core::Error>>(s: &str) -> Result<T> {
 
 impl TrainArgs {
     fn model_config(&self, n_dof: usize, registry: &Registry) -> Result<ModelConfig> {
+        if !matches!(self.model.as_str(), "delan" | "ffnn") {
+            let kind = registry.model_entry(&self.model)?.name;
+            let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
+            return Ok(ModelConfig::Baseline {
+                kind: kind.to_string(),
+                n_dof,
+                config: crate::cmd::model_flags::resolve(
+                    registry,
+                    kind,
+                    mc.as_ref(),
+                    &self.baseline_flags,
+                )?,
+            });
+        }
+        if self.model_config.is_some() || !self.baseline_flags.is_empty() {
+            bail!(
+                "--model-config and the --<kind>-* flags set a baseline kind's settings; \
+                 --model {} takes --prior-config and the network flags",
+                self.model
+            );
+        }
         let network = NetworkConfig {
             n_dof,
             width: self.width,
@@ -255,7 +290,7 @@ impl TrainArgs {
                 )?,
             },
             "ffnn" => ModelConfig::Ffnn { network },
-            other => bail!("unknown model '{other}' (delan, ffnn)"),
+            other => unreachable!("baseline kind '{other}' handled above"),
         })
     }
 
@@ -426,26 +461,62 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         .transpose()?;
 
     let init: InitScheme = args.init.parse()?;
-    let model = Model::build(
-        &model_cfg,
-        registry,
-        dtype,
-        Initializer::with_scheme(args.seed, init),
-    )?;
-    let bar = ProgressBar::new(train_cfg.epochs as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} epochs  {msg}")
-            .expect("template")
-            .progress_chars("=> "),
-    );
-    let report = delan_core::train(&model, &fit, val.as_ref(), &train_cfg, &mut |e| {
-        bar.set_position(e.epoch as u64);
-        if e.epoch % 10 == 0 || e.epoch == e.epochs {
-            bar.set_message(format!("loss {:.3e}", e.loss));
+    let (model, report) = match &model_cfg {
+        ModelConfig::Baseline { kind, config, .. } => {
+            let start = std::time::Instant::now();
+            let model = delan_core::kinds::fit(
+                registry,
+                kind,
+                config,
+                &delan_core::kinds::FitInput {
+                    train: &fit,
+                    validation: val.as_ref(),
+                    seed: args.seed,
+                },
+            )
+            .with_context(|| format!("fitting {kind} failed; no checkpoint written"))?;
+            let seconds = start.elapsed().as_secs_f64();
+            let validation = val.as_ref().map(|v| evaluate(&model, v)).transpose()?;
+            let report = delan_core::TrainReport {
+                epochs: 0,
+                best_epoch: 0,
+                steps: 0,
+                train_seconds: seconds,
+                samples_per_second: fit.len() as f64 / seconds.max(1e-12),
+                loss_history: Vec::new(),
+                validation_history: Vec::new(),
+                validation,
+                tau_variance: fit.tau_variance(),
+            };
+            (model, report)
         }
-    })
-    .with_context(|| "training failed; no checkpoint written")?;
-    bar.finish_and_clear();
+        _ => {
+            let model = Model::build(
+                &model_cfg,
+                registry,
+                dtype,
+                Initializer::with_scheme(args.seed, init),
+            )?;
+            let bar = ProgressBar::new(train_cfg.epochs as u64);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:40}] {pos}/{len} epochs  {msg}",
+                )
+                .expect("template")
+                .progress_chars("=> "),
+            );
+            let report = delan_core::train(&model, &fit, val.as_ref(), &train_cfg, &mut |e| {
+                bar.set_position(e.epoch as u64);
+                if e.epoch % 10 == 0 || e.epoch == e.epochs {
+                    bar.set_message(format!("loss {:.3e}", e.loss));
+                }
+            })
+            .with_context(|| "training failed; no checkpoint written")?;
+            bar.finish_and_clear();
+            (model, report)
+        }
+    };
+    let is_baseline = model.as_baseline().is_some();
 
     let train_metrics = evaluate(&model, &fit)?;
     let test_metrics = test.as_ref().map(|t| evaluate(&model, t)).transpose()?;
@@ -456,12 +527,13 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
     if let Some(m) = &test_metrics {
         ensure_finite("test", m)?;
     }
+    let predict_us = predict_micros(&model, test.as_ref().unwrap_or(&fit));
     let result = json!({
         "model": model_cfg,
         "parameters": model.params().count(),
         "dtype": args.dtype,
         "init": init,
-        "training": train_cfg,
+        "training": (!is_baseline).then_some(&train_cfg),
         "split": {
             "train": labels(fit_set),
             "validation": labels(val_set),
@@ -470,15 +542,17 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         "train": metrics_json(&train_metrics),
         "validation": report.validation.as_ref().map(metrics_json),
         "test": test_metrics.as_ref().map(metrics_json),
-        "epochs": report.epochs,
-        "best_epoch": report.best_epoch,
-        "steps": report.steps,
+        "epochs": (!is_baseline).then_some(report.epochs),
+        "best_epoch": (!is_baseline).then_some(report.best_epoch),
+        "steps": (!is_baseline).then_some(report.steps),
         "train_seconds": report.train_seconds,
+        "predict_us_per_sample": predict_us,
         "samples_per_second": report.samples_per_second,
         "threads": candle_core::utils::get_num_threads(),
         "loss_history": report.loss_history,
         "validation_history": report.validation_history,
         "prior_parameters": prior_report(&model)?,
+        "fitted": model.as_baseline().map(|b| b.report()),
         "checkpoint": args.out,
     });
     // The training report is part of the checkpoint directory, written with it.
@@ -488,7 +562,7 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         Normalisation {
             tau_variance: report.tau_variance.clone(),
         },
-        json!({ "data": args.data, "training": train_cfg, "split": result["split"] }),
+        json!({ "data": args.data, "training": result["training"], "split": result["split"] }),
         &[("result.json", serde_json::to_vec_pretty(&result)?)],
     )?;
     if args.json {
@@ -497,6 +571,29 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         print_summary(&result);
     }
     Ok(())
+}
+
+/// Microseconds per single-sample prediction through the real-time predictor (f64), the
+/// median over up to 2,000 samples; `None` if the model has no predictor.
+fn predict_micros(model: &Model, samples: &Samples) -> Option<f64> {
+    let mut p = delan_core::predictor::Predictor::<f64>::new(model).ok()?;
+    let n = samples.n_dof;
+    let mut tau = vec![0.0; n];
+    let mut times = Vec::new();
+    for s in 0..samples.len().min(2000) {
+        let r = s * n..(s + 1) * n;
+        let start = std::time::Instant::now();
+        p.inverse(
+            &samples.q[r.clone()],
+            &samples.qd[r.clone()],
+            &samples.qdd[r],
+            &mut tau,
+        )
+        .ok()?;
+        times.push(start.elapsed().as_secs_f64() * 1e6);
+    }
+    times.sort_by(f64::total_cmp);
+    times.get(times.len() / 2).copied()
 }
 
 /// The prior's learned physical parameters (friction coefficients, ...), `null` if none.
@@ -508,13 +605,20 @@ fn prior_report(model: &Model) -> Result<serde_json::Value> {
 }
 
 fn print_summary(r: &serde_json::Value) {
-    println!(
-        "trained {} for {} epochs in {:.1} s ({:.0} samples/s)",
-        r["model"]["model"],
-        r["epochs"],
-        r["train_seconds"].as_f64().unwrap_or(0.0),
-        r["samples_per_second"].as_f64().unwrap_or(0.0)
-    );
+    match r["model"]["kind"].as_str() {
+        Some(kind) => println!(
+            "fitted {kind} in {:.1} s; prediction {:.1} us per sample",
+            r["train_seconds"].as_f64().unwrap_or(0.0),
+            r["predict_us_per_sample"].as_f64().unwrap_or(f64::NAN)
+        ),
+        None => println!(
+            "trained {} for {} epochs in {:.1} s ({:.0} samples/s)",
+            r["model"]["model"],
+            r["epochs"],
+            r["train_seconds"].as_f64().unwrap_or(0.0),
+            r["samples_per_second"].as_f64().unwrap_or(0.0)
+        ),
+    }
     print_metrics(r);
     println!("checkpoint: {}", r["checkpoint"]);
 }
@@ -585,6 +689,7 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
         "trajectories": labels(&chosen),
         "test": metrics_json(&m),
         "prior_parameters": prior_report(&ck.model)?,
+        "fitted": ck.model.as_baseline().map(|b| b.report()),
     });
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
@@ -592,7 +697,7 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
         println!(
             "{} ({}) on {} trajectories of {}",
             args.checkpoint.display(),
-            ck.config.model.prior_name().unwrap_or("ffnn"),
+            ck.config.model.label(),
             chosen.len(),
             args.data.display()
         );

@@ -1,7 +1,9 @@
 //! Priors by name: the registry that the command line, checkpoints, the online learner and
 //! the experiments resolve prior names through. Built-in and user priors register the same
-//! way, with a [`PriorEntry`].
+//! way, with a [`PriorEntry`]. Model kinds that are not candle networks (GPR, SVR, LWPR,
+//! ...) are found here too, by name, with a [`crate::kinds::ModelEntry`].
 use crate::error::{Error, Result};
+use crate::kinds::ModelEntry;
 use crate::prior::{Prior, PriorConfig};
 use std::collections::BTreeMap;
 use std::fmt;
@@ -27,11 +29,15 @@ impl fmt::Debug for PriorEntry {
     }
 }
 
-/// The priors known by name.
+/// The priors and the model kinds known by name.
 #[derive(Clone, Debug, Default)]
 pub struct Registry {
     priors: BTreeMap<&'static str, PriorEntry>,
+    models: BTreeMap<&'static str, ModelEntry>,
 }
+
+/// Names no model kind may take: the candle models and the control loop's fixed models.
+pub const RESERVED_MODEL_NAMES: [&str; 4] = ["delan", "ffnn", "pd", "rne"];
 
 impl Registry {
     /// No priors at all.
@@ -39,8 +45,8 @@ impl Registry {
         Self::default()
     }
 
-    /// The priors delan ships: `thesis`, `energy`, `friction`, `residual`,
-    /// `blackbox-lagrangian`.
+    /// The priors delan ships (`thesis`, `energy`, `friction`, `residual`,
+    /// `blackbox-lagrangian`) and its model kinds `gpr`, `svr`, `lwpr`.
     pub fn builtin() -> Self {
         let mut r = Self::empty();
         for e in [
@@ -52,7 +58,72 @@ impl Registry {
         ] {
             r.register(e).expect("built-in names are distinct");
         }
+        for m in [crate::kinds::GPR, crate::kinds::SVR, crate::kinds::LWPR] {
+            r.register_model(m).expect("built-in names are distinct");
+        }
         r
+    }
+
+    /// Adds a model kind; a name already taken (or reserved) is an error.
+    pub fn register_model(&mut self, entry: ModelEntry) -> Result<()> {
+        if entry.name.trim().is_empty() || entry.name.contains(char::is_whitespace) {
+            return Err(Error::Config(format!(
+                "model kind name '{}' must be non-empty and without spaces",
+                entry.name
+            )));
+        }
+        if RESERVED_MODEL_NAMES.contains(&entry.name) || self.models.contains_key(entry.name) {
+            return Err(Error::Config(format!(
+                "a model kind named '{}' is already registered",
+                entry.name
+            )));
+        }
+        self.models.insert(entry.name, entry);
+        Ok(())
+    }
+
+    /// The registered model kinds' names, sorted.
+    pub fn model_names(&self) -> Vec<&'static str> {
+        self.models.keys().copied().collect()
+    }
+
+    /// The model kind registrations, sorted by name.
+    pub fn model_entries(&self) -> impl Iterator<Item = &ModelEntry> {
+        self.models.values()
+    }
+
+    /// A model kind's registration; an unknown name is an error that lists the known ones.
+    pub fn model_entry(&self, name: &str) -> Result<&ModelEntry> {
+        self.models.get(name).ok_or_else(|| Error::UnknownModel {
+            name: name.to_string(),
+            known: RESERVED_MODEL_NAMES[..2]
+                .iter()
+                .copied()
+                .chain(self.model_names())
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+    }
+
+    /// The settings of model kind `name`: its defaults with `overrides` merged over them,
+    /// checked by the kind's own rules (an unknown field is an error naming it).
+    pub fn resolve_model(
+        &self,
+        name: &str,
+        overrides: Option<&serde_json::Value>,
+    ) -> Result<serde_json::Value> {
+        let entry = self.model_entry(name)?;
+        let mut config = (entry.default_config)();
+        if let Some(o) = overrides {
+            if !o.is_object() {
+                return Err(Error::Config(format!(
+                    "{name} settings must be a JSON object, got {o}"
+                )));
+            }
+            merge(&mut config, o);
+        }
+        (entry.validate)(&config)?;
+        Ok(config)
     }
 
     /// Adds a prior; a name already taken is an error.

@@ -1,0 +1,285 @@
+//! Model kinds (GPR, SVR, LWPR) through the common model interface: fitted on character
+//! data, evaluated without a decomposition (absent, not zero), saved and reloaded with
+//! bit-equal predictions, compiled into an allocation-free predictor; online forms; and the
+//! errors bad settings, bad checkpoints and decomposition requests get.
+use candle_core::{DType, Device, Tensor};
+use delan_core::checkpoint::{self, Normalisation};
+use delan_core::kinds::{self, FitInput};
+use delan_core::metrics::{evaluate, predict};
+use delan_core::predictor::Predictor;
+use delan_core::{Error, InverseDynamics, Registry, Samples, TrajectoryDataset};
+use serde_json::json;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::PathBuf;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("delan-kinds-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Every third sample of characters a-d (train), of g (validation) and e (test).
+fn data() -> (Samples, Samples, Samples) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
+    let ds = TrajectoryDataset::load_npz(path).unwrap();
+    let take = |labels: &[&str]| {
+        let t: Vec<_> = labels.iter().map(|l| ds.get(l).unwrap()).collect();
+        let s = Samples::from_trajectories(&t).unwrap();
+        let idx: Vec<usize> = (0..s.len()).step_by(3).collect();
+        s.select(&idx)
+    };
+    (take(&["a", "b", "c", "d"]), take(&["g"]), take(&["e"]))
+}
+
+/// Small, fast settings of each shipped kind.
+fn small(kind: &str) -> serde_json::Value {
+    let o = match kind {
+        "gpr" => json!({"fit": {"hyper_subset": 150, "max_iters": 15}}),
+        "svr" => {
+            json!({"fit": {"c_grid": [10.0], "epsilon_grid": [0.01], "gamma_grid": [0.2, 0.8]}})
+        }
+        "lwpr" => json!({"fit": {"passes": 3}}),
+        other => panic!("{other}"),
+    };
+    Registry::builtin().resolve_model(kind, Some(&o)).unwrap()
+}
+
+fn total_variance(s: &Samples) -> f64 {
+    s.tau_variance().iter().sum()
+}
+
+#[test]
+fn every_kind_fits_saves_reloads_and_predicts_in_real_time() {
+    let registry = Registry::builtin();
+    let (train, val, test) = data();
+    assert!(
+        test.truth.is_some(),
+        "the character data has the decomposition"
+    );
+    for kind in ["gpr", "svr", "lwpr"] {
+        let settings = small(kind);
+        let input = FitInput {
+            train: &train,
+            validation: Some(&val),
+            seed: 3,
+        };
+        let model = kinds::fit(&registry, kind, &settings, &input).unwrap();
+        assert!(!model.has_decomposition());
+        let m = evaluate(&model, &test).unwrap();
+        // It learned: far below predicting the mean torque.
+        assert!(
+            m.torque_mse < 0.2 * total_variance(&test),
+            "{kind}: test MSE {} vs variance {}",
+            m.torque_mse,
+            total_variance(&test)
+        );
+        // No decomposition: absent, not zero, although the data has the ground truth.
+        assert_eq!(m.inertial_mse, None, "{kind}");
+        assert_eq!(m.coriolis_mse, None, "{kind}");
+        assert_eq!(m.gravity_mse, None, "{kind}");
+        assert!(m.non_conservative.is_none());
+        let q = Tensor::from_slice(&test.q[..2], (1, 2), &Device::Cpu).unwrap();
+        match model.decompose(&q, &q, &q) {
+            Err(Error::NoDecomposition { kind: k, .. }) => assert_eq!(k, kind),
+            other => panic!("{kind}: decomposition gave {other:?}"),
+        }
+
+        // Round trip: bit-equal predictions from the reloaded checkpoint.
+        let dir = tmp(kind);
+        checkpoint::save(&dir, &model, Normalisation::default(), json!({})).unwrap();
+        assert!(dir.join(checkpoint::STATE_FILE).exists());
+        assert!(!dir.join(checkpoint::WEIGHTS_FILE).exists());
+        let ck = checkpoint::load_with(&dir, &registry).unwrap();
+        assert_eq!(ck.config.model.kind(), kind);
+        assert_eq!(ck.config.model, model.config());
+        let a = predict(&model, &test).unwrap().torque;
+        let b = predict(&ck.model, &test).unwrap().torque;
+        assert_eq!(a, b, "{kind}: reloaded predictions differ");
+
+        // The real-time predictor: the same numbers, no allocation, no decomposition.
+        let mut p = Predictor::<f64>::new(&ck.model).unwrap();
+        assert!(p.is_realtime() && !p.is_lagrangian());
+        assert_eq!(p.baseline_kind(), Some(kind));
+        let mut tau = [0.0; 2];
+        let before = allocations();
+        for s in 0..test.len() {
+            let r = 2 * s..2 * s + 2;
+            p.inverse(
+                &test.q[r.clone()],
+                &test.qd[r.clone()],
+                &test.qdd[r],
+                &mut tau,
+            )
+            .unwrap();
+            assert_eq!(&tau[..], &a[2 * s..2 * s + 2], "{kind}: sample {s}");
+        }
+        assert_eq!(allocations() - before, 0, "{kind}: the predictor allocated");
+        let mut c = p.components();
+        assert!(matches!(
+            p.decompose(&test.q[..2], &test.qd[..2], &test.qdd[..2], &mut c),
+            Err(Error::NoDecomposition { .. })
+        ));
+        assert!(matches!(
+            p.mass_matrix(&test.q[..2], &mut [0.0; 4]),
+            Err(Error::NoDecomposition { .. })
+        ));
+        // f32 inputs through the f64 model.
+        let q32 = Tensor::from_slice(&test.q[..4], (2, 2), &Device::Cpu)
+            .unwrap()
+            .to_dtype(DType::F32)
+            .unwrap();
+        assert_eq!(model.inverse(&q32, &q32, &q32).unwrap().dtype(), DType::F32);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn gpr_variance_is_exposed_and_grows_away_from_the_data() {
+    let registry = Registry::builtin();
+    let (train, _, test) = data();
+    let input = FitInput {
+        train: &train,
+        validation: None,
+        seed: 0,
+    };
+    let model = kinds::fit(&registry, "gpr", &small("gpr"), &input).unwrap();
+    let mut fitted = model.as_baseline().unwrap().fitted();
+    let x: Vec<f64> = [&test.q[..2], &test.qd[..2], &test.qdd[..2]].concat();
+    let (mut near, mut far) = ([0.0; 2], [0.0; 2]);
+    assert!(fitted.variance(&x, &mut near));
+    let x_far: Vec<f64> = x.iter().map(|v| v + 50.0).collect();
+    assert!(fitted.variance(&x_far, &mut far));
+    for j in 0..2 {
+        assert!(
+            near[j] > 0.0 && far[j] > 10.0 * near[j],
+            "joint {j}: {near:?} {far:?}"
+        );
+    }
+    // SVR has no variance.
+    let svr = kinds::fit(&registry, "svr", &small("svr"), &input).unwrap();
+    assert!(!svr.as_baseline().unwrap().fitted().variance(&x, &mut near));
+}
+
+#[test]
+fn online_forms_learn_from_executed_trajectories() {
+    let registry = Registry::builtin();
+    let (train, _, test) = data();
+    let half = train.len() / 2;
+    let first = train.select(&(0..half).collect::<Vec<_>>());
+    let second = train.select(&(half..train.len()).collect::<Vec<_>>());
+    let mut overrides = json!({"online_window": 400});
+    for kind in ["gpr", "svr", "lwpr"] {
+        if kind == "lwpr" {
+            overrides = json!({});
+        }
+        let mut settings = small(kind);
+        delan_core::prior::registry::merge(&mut settings, &overrides);
+        let entry = registry.model_entry(kind).unwrap();
+        let mut form = (entry.online)(&settings, 2, 1).unwrap();
+        assert!(
+            form.snapshot().is_err(),
+            "{kind}: a model before any sample"
+        );
+        form.add(&first).unwrap();
+        form.add(&second).unwrap();
+        let fitted = form.snapshot().unwrap();
+        let model =
+            delan_core::Model::Baseline(delan_core::model::BaselineModel::new(fitted).unwrap());
+        let m = evaluate(&model, &test).unwrap();
+        assert!(
+            m.torque_mse < 0.3 * total_variance(&test),
+            "{kind} online: test MSE {} vs variance {}",
+            m.torque_mse,
+            total_variance(&test)
+        );
+    }
+}
+
+#[test]
+fn bad_settings_kinds_and_checkpoints_are_named() {
+    let registry = Registry::builtin();
+    let msg = |r: Result<serde_json::Value, Error>| r.unwrap_err().to_string();
+    let e = msg(registry.resolve_model("gpr", Some(&json!({"fit": {"max_iters": 0}}))));
+    assert!(e.contains("max_iters"), "{e}");
+    let e = msg(registry.resolve_model("svr", Some(&json!({"fit": {"c_grid": [-1.0]}}))));
+    assert!(e.contains("c_grid"), "{e}");
+    let e = msg(registry.resolve_model("lwpr", Some(&json!({"bogus": 1}))));
+    assert!(e.contains("bogus"), "{e}");
+    let e = msg(registry.resolve_model("svr", Some(&json!({"online_window": 1}))));
+    assert!(e.contains("online_window"), "{e}");
+    match registry.model_entry("gp") {
+        Err(Error::UnknownModel { name, known }) => {
+            assert_eq!(name, "gp");
+            assert!(known.contains("gpr") && known.contains("lwpr"), "{known}");
+        }
+        other => panic!("{other:?}"),
+    }
+    let mut r = Registry::builtin();
+    assert!(r.register_model(kinds::GPR).is_err(), "a taken name");
+
+    // A checkpoint: of another kind than expected, of an unregistered kind, damaged.
+    let (train, _, _) = data();
+    let input = FitInput {
+        train: &train,
+        validation: None,
+        seed: 0,
+    };
+    let model = kinds::fit(&registry, "lwpr", &small("lwpr"), &input).unwrap();
+    let dir = tmp("bad");
+    checkpoint::save(&dir, &model, Normalisation::default(), json!({})).unwrap();
+    let e = checkpoint::load_expecting(&dir, &registry, 2, Some("gpr"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("'lwpr'") && e.contains("'gpr'"), "{e}");
+    let e = checkpoint::load_expecting(&dir, &registry, 7, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("2 joints"), "{e}");
+    let e = checkpoint::load_with(&dir, &Registry::empty())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown model kind 'lwpr'"), "{e}");
+    let state = dir.join(checkpoint::STATE_FILE);
+    let mut bytes = std::fs::read(&state).unwrap();
+    let k = bytes.len() / 2;
+    bytes[k] ^= 0x10;
+    std::fs::write(&state, &bytes).unwrap();
+    let e = checkpoint::load_with(&dir, &registry)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("SHA-256") && e.contains("model.state"), "{e}");
+    std::fs::remove_file(&state).unwrap();
+    let e = checkpoint::load_with(&dir, &registry)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("missing model state"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
