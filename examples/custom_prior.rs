@@ -239,16 +239,31 @@ fn main() -> anyhow::Result<()> {
         },
     )?;
     std::fs::remove_dir_all(&dir)?;
+    let (reload_diff, predictor_diff) = (max_diff(&want, &again), max_diff(&want, &fast));
     println!(
         "{}",
         serde_json::json!({
             "prior": "rayleigh",
             "test_torque_mse": metrics.torque_mse,
             "test_damping_mean_square": metrics.non_conservative.map(|n| n.mean_square),
-            "reloaded_max_abs_diff": max_diff(&want, &again),
-            "predictor_max_abs_diff": max_diff(&want, &fast),
+            "reloaded_max_abs_diff": reload_diff,
+            "predictor_max_abs_diff": predictor_diff,
             "online_tracking_error": report.test.tracking_error,
         })
     );
+    // CI runs this example: a mismatch must fail it, not just print.
+    // "Learned": well below the torque's own mean square (what predicting zero scores).
+    let zero_mse = test.tau.iter().map(|t| t * t).sum::<f64>() / test.len() as f64;
+    if reload_diff != 0.0
+        || predictor_diff > 1e-10
+        || !report.test.tracking_error.is_finite()
+        || !(metrics.torque_mse < 0.05 * zero_mse)
+    {
+        anyhow::bail!(
+            "custom prior: reload {reload_diff}, predictor {predictor_diff}, tracking {}, test MSE {} (zero predictor {zero_mse})",
+            report.test.tracking_error,
+            metrics.torque_mse
+        );
+    }
     Ok(())
 }
