@@ -382,14 +382,32 @@ pub fn load_with(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoin
         DType::F32
     };
     let cfg_path = dir.join(CONFIG_FILE);
-    let model = Model::build(&config.model, registry, dtype, Initializer::new(0))
-        .map_err(|e| ck_err(&cfg_path, e.to_string()))?;
     let w_path = dir.join(WEIGHTS_FILE);
     if !w_path.exists() {
         return Err(ck_err(&w_path, "missing weights file"));
     }
-    let elem = if dtype == DType::F64 { 8 } else { 4 };
-    let payload = (model.params().count() * elem) as u64;
+    let elem: u64 = if dtype == DType::F64 { 8 } else { 4 };
+    // Building allocates the whole model, so a small config.json claiming a huge network
+    // must be refused by the size of the weights it would need, before anything is built.
+    let least = min_weights(&config.model, registry)
+        .map_err(|e| ck_err(&cfg_path, e.to_string()))?
+        .saturating_mul(elem);
+    let have = std::fs::metadata(&w_path)
+        .map_err(|e| io_err(&w_path, e))?
+        .len();
+    if have < least {
+        let net = config.model.network();
+        return Err(ck_err(
+            &w_path,
+            format!(
+                "{have} bytes cannot hold the weights of the configured network (width {}, depth {}), at least {least} bytes",
+                net.width, net.depth
+            ),
+        ));
+    }
+    let model = Model::build(&config.model, registry, dtype, Initializer::new(0))
+        .map_err(|e| ck_err(&cfg_path, e.to_string()))?;
+    let payload = (model.params().count() as u64).saturating_mul(elem);
     let bytes = read_bounded(&w_path, payload + MAX_HEADER_BYTES)?;
     if let Some(integrity) = &config.integrity {
         if sha256_hex(&bytes) != integrity.weights_sha256 {
@@ -405,6 +423,48 @@ pub fn load_with(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoin
         .load(&tensors)
         .map_err(|e| ck_err(&w_path, e))?;
     Ok(Checkpoint { model, config })
+}
+
+/// A lower bound of the number of weights of `cfg`'s model, from its structure alone
+/// (nothing allocated): the weight matrices of its MLPs, in x w + (depth - 1) w^2 each, for
+/// the trunk (and the own trunk) where the prior has heads and for each prior network.
+fn min_weights(cfg: &ModelConfig, registry: &Registry) -> Result<u64> {
+    let net = cfg.network();
+    let n = net.n_dof;
+    let mlp = |inputs: usize, w: usize, d: usize| {
+        let (i, w, d) = (inputs as u64, w as u64, d as u64);
+        i.saturating_mul(w)
+            .saturating_add(d.saturating_sub(1).saturating_mul(w).saturating_mul(w))
+    };
+    Ok(match cfg {
+        ModelConfig::Ffnn { network } => mlp(3 * n, network.width, network.depth),
+        ModelConfig::Delan {
+            network,
+            features,
+            prior,
+        } => {
+            let p = registry.build(prior)?;
+            let heads = p.heads(n);
+            let trunk = mlp(features.width(n), network.width, network.depth);
+            let mut total = 0u64;
+            if !heads.is_empty() {
+                total = trunk;
+                if heads.iter().any(|h| h.own_trunk) {
+                    total = total.saturating_add(trunk);
+                }
+            }
+            for mut spec in p.networks(n) {
+                spec.features = Some(spec.features.unwrap_or(*features));
+                let inputs = crate::model::network_input_width(&spec, n);
+                total = total.saturating_add(mlp(
+                    inputs,
+                    spec.width.unwrap_or(network.width),
+                    spec.depth.unwrap_or(network.depth),
+                ));
+            }
+            total
+        }
+    })
 }
 
 /// Tensors of a safetensors file that must all be of `dtype` and finite.
@@ -471,4 +531,41 @@ pub fn load_expecting(
         }
     }
     Ok(ck)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Activation, InverseDynamics};
+
+    /// The size check before building may refuse only what cannot load: the bound is at
+    /// most the real number of parameters of every built-in prior's model and the FF-NN.
+    #[test]
+    fn min_weights_never_exceeds_the_parameter_count() {
+        let registry = Registry::builtin();
+        for (width, depth) in [(1, 1), (3, 2), (8, 3)] {
+            let network = NetworkConfig {
+                n_dof: 3,
+                width,
+                depth,
+                activation: Activation::SOFTPLUS,
+            };
+            let mut configs = vec![ModelConfig::Ffnn { network }];
+            for name in registry.names() {
+                for features in [Features::Raw, Features::Trig] {
+                    configs.push(ModelConfig::Delan {
+                        network,
+                        features,
+                        prior: registry.resolve(name, None).unwrap(),
+                    });
+                }
+            }
+            for cfg in &configs {
+                let m = Model::build(cfg, &registry, DType::F32, Initializer::new(0)).unwrap();
+                let least = min_weights(cfg, &registry).unwrap();
+                let count = m.params().count() as u64;
+                assert!(least <= count && least > 0, "{cfg:?}: {least} > {count}");
+            }
+        }
+    }
 }
