@@ -265,3 +265,81 @@ fn training_on_a_recording_cut_short_warns_how_much_was_recovered() {
         "{err}"
     );
 }
+
+/// Item 2: a second training into a locked `--out` is refused naming the holder, and the
+/// directory is left alone.
+#[test]
+fn a_locked_out_directory_is_refused_naming_the_holder() {
+    let d = tmp("locked");
+    let out = d.join("ck");
+    let lock = delan_core::artifact::ArtifactLock::acquire(&out).unwrap();
+    let args = [
+        "train", "--data", DATA, "--width", "4", "--depth", "1", "--epochs", "1", "--out",
+    ];
+    let mut a = args.to_vec();
+    a.push(out.to_str().unwrap());
+    let me = std::process::id().to_string();
+    refused(&delan(&a), &["locked", &me]);
+    assert!(!out.exists());
+    drop(lock);
+    let ok = delan(&a);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    assert!(out.join("config.json").is_file());
+}
+
+/// Item 3: `--out` is checked before any work: a file in its place fails at once (100,000
+/// epochs would take minutes), and the file is untouched.
+#[test]
+fn out_is_checked_before_training() {
+    let d = tmp("out-file");
+    let out = d.join("ck");
+    std::fs::write(&out, b"not a directory").unwrap();
+    let t = std::time::Instant::now();
+    refused(
+        &delan(&[
+            "train",
+            "--data",
+            DATA,
+            "--epochs",
+            "100000",
+            "--out",
+            out.to_str().unwrap(),
+        ]),
+        &[out.to_str().unwrap()],
+    );
+    assert!(t.elapsed().as_secs() < 60, "{:?}", t.elapsed());
+    assert_eq!(std::fs::read(&out).unwrap(), b"not a directory");
+}
+
+/// Item 11: eval's text output describes the checkpoint it evaluated, not a training that
+/// did not happen.
+#[test]
+fn eval_text_output_reports_no_phantom_training() {
+    let d = tmp("eval-text");
+    let ck = d.join("ck");
+    let t = delan(&[
+        "train",
+        "--data",
+        DATA,
+        "--width",
+        "4",
+        "--depth",
+        "1",
+        "--epochs",
+        "2",
+        "--out",
+        ck.to_str().unwrap(),
+    ]);
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    let e = delan(&["eval", "--checkpoint", ck.to_str().unwrap(), "--data", DATA]);
+    let text = String::from_utf8_lossy(&e.stdout);
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    assert!(
+        !text.contains("null") && !text.contains("0 samples/s") && text.contains("torque"),
+        "{text}"
+    );
+}
