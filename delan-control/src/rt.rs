@@ -245,3 +245,187 @@ impl Drop for Pinning {
         pin(None, &self.previous);
     }
 }
+
+/// CLOCK_MONOTONIC now, s (the clock `Instant` reads on Linux): a time base shared by
+/// processes, so a loop's overruns and a [`WakeProbe`] in another process can be lined up.
+pub fn monotonic_seconds() -> f64 {
+    #[cfg(target_os = "linux")]
+    // SAFETY: clock_gettime writes into the timespec owned by this frame.
+    unsafe {
+        let mut ts: libc::timespec = std::mem::zeroed();
+        if libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) == 0 {
+            return ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9;
+        }
+    }
+    0.0
+}
+
+/// What a [`WakeProbe`] measured.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ProbeReport {
+    /// How late each wake came after its tick, ns.
+    pub lateness_ns: Vec<u32>,
+    /// Of each wake, the time the probe spent runnable but waiting for its CPU since the
+    /// previous wake (schedstat run_delay), ns: lateness without run delay happened below
+    /// the guest's scheduler (the virtual CPU not running, or interrupts held off).
+    #[serde(default)]
+    pub run_delay_ns: Vec<u32>,
+    /// CLOCK_MONOTONIC of the first tick, s.
+    pub start_s: f64,
+    /// The probe's period, ns (tick k is at start_s + k period).
+    pub period_ns: u64,
+    /// Whether the probe ran under SCHED_FIFO, and on which CPU it was pinned.
+    pub fifo: bool,
+    pub cpu: Option<usize>,
+}
+
+impl ProbeReport {
+    /// The wakes later than `threshold_ns`: (CLOCK_MONOTONIC of the tick in s, lateness ns,
+    /// run delay ns).
+    pub fn late(&self, threshold_ns: u32) -> Vec<(f64, u32, u32)> {
+        self.lateness_ns
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| **l > threshold_ns)
+            .map(|(k, l)| {
+                (
+                    self.start_s + k as f64 * self.period_ns as f64 * 1e-9,
+                    *l,
+                    self.run_delay_ns.get(k).copied().unwrap_or(0),
+                )
+            })
+            .collect()
+    }
+}
+
+/// A plain thread that does nothing but sleep to absolute ticks (clock_nanosleep,
+/// TIMER_ABSTIME) and record how late each wake came: the wake latency this machine gives any
+/// sleeping thread, measured beside the control loop to tell the loop's own delays (compute,
+/// locks, faults) from the scheduler's and the hypervisor's.
+pub struct WakeProbe {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    handle: std::thread::JoinHandle<ProbeReport>,
+}
+
+impl WakeProbe {
+    /// Starts the probe with `period`, for at most `max_ticks` ticks (preallocated and
+    /// page-faulted before the first one), pinned to `cpu` and under SCHED_FIFO at
+    /// `fifo_priority` where given and permitted.
+    pub fn spawn(
+        period: std::time::Duration,
+        max_ticks: usize,
+        cpu: Option<usize>,
+        fifo_priority: Option<i32>,
+    ) -> std::io::Result<Self> {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("wake-probe".into())
+            .spawn(move || {
+                #[cfg(target_os = "linux")]
+                let cpu = cpu.filter(|c| pin(None, &[*c]));
+                #[cfg(not(target_os = "linux"))]
+                let cpu: Option<usize> = None;
+                let fifo = fifo_priority.and_then(FifoGuard::try_new);
+                let fifo_ok = fifo.is_some();
+                let mut lateness: Vec<u32> = vec![1; max_ticks];
+                lateness.clear();
+                let mut delays: Vec<u32> = vec![1; max_ticks];
+                delays.clear();
+                let mut delay0 = run_delay_ns().unwrap_or(0);
+                let period_ns = period.as_nanos().max(1) as u64;
+                let start = std::time::Instant::now() + period;
+                let start_s = monotonic_seconds() + period.as_secs_f64();
+                let mut k = 0u32;
+                while lateness.len() < max_ticks && !flag.load(Ordering::Relaxed) {
+                    k += 1;
+                    let tick = start + period * (k - 1);
+                    sleep_until(tick);
+                    let late = std::time::Instant::now().saturating_duration_since(tick);
+                    lateness.push(late.as_nanos().min(u32::MAX as u128) as u32);
+                    let delay = run_delay_ns().unwrap_or(delay0);
+                    delays.push(delay.saturating_sub(delay0).min(u32::MAX as u64) as u32);
+                    delay0 = delay;
+                }
+                drop(fifo);
+                ProbeReport {
+                    lateness_ns: lateness,
+                    run_delay_ns: delays,
+                    start_s,
+                    period_ns,
+                    fifo: fifo_ok,
+                    cpu,
+                }
+            })?;
+        Ok(Self { stop, handle })
+    }
+
+    /// Stops the probe and returns what it measured.
+    pub fn finish(self) -> ProbeReport {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.handle.join().unwrap_or_default()
+    }
+}
+
+/// Sleeps until `deadline` on CLOCK_MONOTONIC with an absolute timeout (no drift, no spin).
+fn sleep_until(deadline: std::time::Instant) {
+    #[cfg(target_os = "linux")]
+    {
+        let now = std::time::Instant::now();
+        let Some(left) = deadline.checked_duration_since(now) else {
+            return;
+        };
+        let t = monotonic_seconds() + left.as_secs_f64();
+        let ts = libc::timespec {
+            tv_sec: t.floor() as libc::time_t,
+            tv_nsec: ((t - t.floor()) * 1e9) as libc::c_long,
+        };
+        // SAFETY: ts is a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        unsafe {
+            while libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            ) == libc::EINTR
+            {}
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        if let Some(left) = deadline.checked_duration_since(std::time::Instant::now()) {
+            std::thread::sleep(left);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn the_probe_wakes_once_per_period_and_lines_up_with_the_monotonic_clock() {
+        let t0 = monotonic_seconds();
+        let p = WakeProbe::spawn(Duration::from_millis(2), 50, None, None).unwrap();
+        std::thread::sleep(Duration::from_millis(150));
+        let r = p.finish();
+        // 50 ticks of 2 ms fit in 150 ms: the tick cap ends the probe, not the stop.
+        assert_eq!(r.lateness_ns.len(), 50);
+        assert_eq!(r.run_delay_ns.len(), 50);
+        assert_eq!(r.period_ns, 2_000_000);
+        assert!(
+            r.start_s > t0 && r.start_s < t0 + 0.05,
+            "{} {t0}",
+            r.start_s
+        );
+        // Every wake is at or after its tick (lateness is measured, never negative) and a
+        // sleeping thread on an idle CPU wakes well within its period most of the time.
+        let mut v = r.lateness_ns.clone();
+        v.sort_unstable();
+        assert!(v[25] < 2_000_000, "{v:?}");
+        let late = r.late(0);
+        assert!(late.windows(2).all(|w| w[1].0 > w[0].0));
+    }
+}

@@ -57,6 +57,10 @@ pub struct Overrun {
     pub wake_us: f64,
     /// Compute time of the step, us.
     pub step_us: f64,
+    /// CLOCK_MONOTONIC of the step's tick, s (to line it up with a
+    /// [`crate::rt::WakeProbe`] or other measurements; accurate to tens of microseconds).
+    #[serde(default)]
+    pub tick_s: f64,
 }
 
 /// At most this many overruns are listed in the report (all are counted).
@@ -393,7 +397,16 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
         let steal_before = crate::rt::steal_seconds(loop_cpu);
         let t0 = Instant::now();
         let ex = ctl.execute(r, active, trainer, timing, (index, phase, iteration))?;
+        let end_s = crate::rt::monotonic_seconds();
         loop_wall += t0.elapsed().as_secs_f64();
+        // The loop's start, from its end: the last step finished wake + compute after the
+        // last tick, (len - 1) periods after the first.
+        let start_s = match (ex.wake_ns.last(), ex.step_ns.last()) {
+            (Some(w), Some(c)) => {
+                end_s - ((ex.wake_ns.len() - 1) as f64 * period_ns + *w as f64 + *c as f64) * 1e-9
+            }
+            _ => end_s,
+        };
         let steal_ms = match (steal_before, crate::rt::steal_seconds(loop_cpu)) {
             (Some(a), Some(b)) => (b - a) * 1e3,
             _ => 0.0,
@@ -406,6 +419,7 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
                     step: j,
                     wake_us: *w as f64 / 1e3,
                     step_us: *c as f64 / 1e3,
+                    tick_s: start_s + j as f64 * period_ns * 1e-9,
                 });
             }
         }
