@@ -257,7 +257,8 @@ fn main() -> anyhow::Result<()> {
     if reload_diff != 0.0
         || predictor_diff > 1e-10
         || !report.test.tracking_error.is_finite()
-        || !(metrics.torque_mse < 0.05 * zero_mse)
+        || !metrics.torque_mse.is_finite()
+        || metrics.torque_mse >= 0.05 * zero_mse
     {
         anyhow::bail!(
             "custom prior: reload {reload_diff}, predictor {predictor_diff}, tracking {}, test MSE {} (zero predictor {zero_mse})",

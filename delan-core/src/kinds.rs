@@ -475,7 +475,6 @@ pub struct LwprSettings {
     pub fit: LwprConfig,
 }
 
-
 /// Locally weighted projection regression (Vijayakumar et al. 2005): receptive fields with
 /// incremental PLS, O(1) per update in the samples seen; its online form updates sample by
 /// sample.
