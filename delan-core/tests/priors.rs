@@ -706,3 +706,31 @@ fn a_frozen_base_stops_at_the_join_and_the_penalty_keeps_the_residual_small() {
         size(&free)
     );
 }
+
+/// `--prior-config '{"join": {"epochs": 5000}}'` over the residual's default
+/// `{"join": {"steps": 2000}}` switches the stage's variant (it failed as "expected map
+/// with a single key" when the two were merged key by key); an unknown top-level key is
+/// still named.
+#[test]
+fn prior_settings_switch_an_enum_variant_and_name_unknown_keys() {
+    let r = Registry::builtin();
+    let cfg = r
+        .resolve(
+            "residual",
+            Some(&json!({"join": {"epochs": 5000}, "freeze_base": true})),
+        )
+        .unwrap();
+    assert_eq!(cfg.config["join"], json!({"epochs": 5000}));
+    assert_eq!(cfg.config["freeze_base"], json!(true));
+    let e = r
+        .resolve("energy", Some(&json!({"bogus": 1})))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("bogus"), "{e}");
+    // A nested object of several keys still merges key by key.
+    let cfg = r
+        .resolve("energy", Some(&json!({"mass": {"eps": 0.5}})))
+        .unwrap();
+    assert_eq!(cfg.config["mass"]["eps"], json!(0.5));
+    assert!(cfg.config["mass"].get("diag_shift").is_some());
+}

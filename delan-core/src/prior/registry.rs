@@ -204,17 +204,27 @@ impl Registry {
 /// Recursively overwrites `base` with `over`: objects merge key by key, anything else
 /// replaces. Keys `base` lacks are added (and then rejected by the prior's strict parser).
 /// A nested prior (an object with a `name`) that names a different prior replaces the old
-/// one whole: the old prior's settings mean nothing to the new one.
+/// one whole: the old prior's settings mean nothing to the new one. Likewise a one-key
+/// object over a one-key object with another key is an enum variant switch (serde's
+/// externally tagged enums, e.g. `{"steps": 2000}` -> `{"epochs": 500}`) and replaces it.
 pub fn merge(base: &mut serde_json::Value, over: &serde_json::Value) {
-    let renamed = |b: &serde_json::Map<String, serde_json::Value>,
-                   o: &serde_json::Map<String, serde_json::Value>| {
-        matches!((b.get("name"), o.get("name")), (Some(x), Some(y)) if x != y)
+    merge_at(base, over, 0);
+}
+
+/// [`merge`] at nesting `depth`. The variant switch applies below the top level only: a
+/// prior's own settings may have a single field (`{"mass": ...}`), and an unknown key over
+/// them must stay an unknown key (named by the strict parser), not replace them.
+fn merge_at(base: &mut serde_json::Value, over: &serde_json::Value, depth: usize) {
+    let replaces = |b: &serde_json::Map<String, serde_json::Value>,
+                    o: &serde_json::Map<String, serde_json::Value>| {
+        let variant_switch = depth > 0 && b.len() == 1 && o.len() == 1 && b.keys().ne(o.keys());
+        variant_switch || matches!((b.get("name"), o.get("name")), (Some(x), Some(y)) if x != y)
     };
     match (base, over) {
-        (serde_json::Value::Object(b), serde_json::Value::Object(o)) if !renamed(b, o) => {
+        (serde_json::Value::Object(b), serde_json::Value::Object(o)) if !replaces(b, o) => {
             for (k, v) in o {
                 match b.get_mut(k) {
-                    Some(slot) => merge(slot, v),
+                    Some(slot) => merge_at(slot, v, depth + 1),
                     None => {
                         b.insert(k.clone(), v.clone());
                     }
