@@ -11,7 +11,8 @@
 use crate::feedforward::{FeedForward, Rne};
 use delan_core::baselines::{self, Gpr, GprWorkspace, Regressor};
 use delan_core::kinds::{
-    decode_state, encode_state, Baseline, FitInput, ModelEntry, OnlineBaseline,
+    decode_state, encode_state, push_rows, Baseline, FitInput, ModelEntry, OnlineBaseline,
+    RefitCache,
 };
 use delan_core::{Error, Registry, Result, Samples};
 use serde::{Deserialize, Serialize};
@@ -182,31 +183,26 @@ struct OnlineRneResidual {
     settings: RneResidualConfig,
     rne: Rne,
     inner: delan_core::baselines::OnlineGpr,
-    dirty: bool,
-    last: Option<Box<dyn Baseline>>,
+    cache: RefitCache,
 }
 
 impl OnlineBaseline for OnlineRneResidual {
     fn add(&mut self, s: &Samples) -> Result<()> {
         let (x, y) = residual_rows(&mut self.rne, s)?;
-        let n = s.n_dof;
-        for (xi, yi) in x.chunks_exact(3 * n).zip(y.chunks_exact(n)) {
-            self.inner.push(xi, yi)?;
-        }
-        self.dirty = true;
+        push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
+        self.cache.invalidate();
         Ok(())
     }
     fn snapshot(&mut self) -> Result<Box<dyn Baseline>> {
-        if self.dirty || self.last.is_none() {
-            let gp = self.inner.refit()?.clone();
-            self.last = Some(Box::new(RneResidual::new(
-                self.config.clone(),
-                self.settings.clone(),
+        let (inner, config, settings) = (&mut self.inner, &self.config, &self.settings);
+        self.cache.get(|| {
+            let gp = inner.refit()?.clone();
+            Ok(Box::new(RneResidual::new(
+                config.clone(),
+                settings.clone(),
                 gp,
-            )?));
-            self.dirty = false;
-        }
-        Ok(self.last.as_ref().expect("fitted").boxed_clone())
+            )?))
+        })
     }
 }
 
@@ -261,8 +257,7 @@ pub const RNE_RESIDUAL: ModelEntry = ModelEntry {
             )?,
             settings,
             rne,
-            dirty: false,
-            last: None,
+            cache: RefitCache::default(),
         }))
     },
 };

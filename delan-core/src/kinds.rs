@@ -97,6 +97,48 @@ impl Debug for ModelEntry {
     }
 }
 
+/// The last fitted snapshot of an online form, refit only when samples came in since: a
+/// lockstep run asks for a snapshot after every epoch, and a batch learner's refit (GP,
+/// SVR) is the expensive part.
+#[derive(Default)]
+pub struct RefitCache {
+    stale: bool,
+    last: Option<Box<dyn Baseline>>,
+}
+
+impl RefitCache {
+    /// Marks the snapshot out of date (new samples arrived).
+    pub fn invalidate(&mut self) {
+        self.stale = true;
+    }
+
+    /// A copy of the snapshot, calling `refit` first if there is none or it is out of date.
+    pub fn get(
+        &mut self,
+        refit: impl FnOnce() -> Result<Box<dyn Baseline>>,
+    ) -> Result<Box<dyn Baseline>> {
+        let fitted = match self.last.take() {
+            Some(last) if !self.stale => last,
+            _ => refit()?,
+        };
+        self.stale = false;
+        Ok(self.last.insert(fitted).boxed_clone())
+    }
+}
+
+/// Calls `push` with each row x (3n) and target y (n) of row-major inputs and targets.
+pub fn push_rows(
+    x: &[f64],
+    y: &[f64],
+    n: usize,
+    mut push: impl FnMut(&[f64], &[f64]) -> Result<()>,
+) -> Result<()> {
+    for (xi, yi) in x.chunks_exact(3 * n).zip(y.chunks_exact(n)) {
+        push(xi, yi)?;
+    }
+    Ok(())
+}
+
 /// Rows x = [q, qd, qdd] of a sample set.
 pub fn rows(s: &Samples) -> Vec<f64> {
     baselines::inverse_dynamics_rows(s).0
@@ -280,8 +322,7 @@ pub const GPR: ModelEntry = ModelEntry {
         Ok(Box::new(OnlineGprForm {
             config: v.clone(),
             inner: OnlineGpr::new(3 * n, n, cfg.online_window, fit)?,
-            dirty: false,
-            last: None,
+            cache: RefitCache::default(),
         }))
     },
 };
@@ -303,27 +344,22 @@ impl GprSettings {
 struct OnlineGprForm {
     config: serde_json::Value,
     inner: OnlineGpr,
-    dirty: bool,
-    last: Option<Box<dyn Baseline>>,
+    cache: RefitCache,
 }
 
 impl OnlineBaseline for OnlineGprForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
         let (x, y) = baselines::inverse_dynamics_rows(s);
-        let n = s.n_dof;
-        for (xi, yi) in x.chunks_exact(3 * n).zip(y.chunks_exact(n)) {
-            self.inner.push(xi, yi)?;
-        }
-        self.dirty = true;
+        push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
+        self.cache.invalidate();
         Ok(())
     }
     fn snapshot(&mut self) -> Result<Box<dyn Baseline>> {
-        if self.dirty || self.last.is_none() {
-            let g = self.inner.refit()?.clone();
-            self.last = Some(Box::new(FittedGpr::new(self.config.clone(), g)));
-            self.dirty = false;
-        }
-        Ok(self.last.as_ref().expect("fitted").boxed_clone())
+        let (inner, config) = (&mut self.inner, &self.config);
+        self.cache.get(|| {
+            let g = inner.refit()?.clone();
+            Ok(Box::new(FittedGpr::new(config.clone(), g)))
+        })
     }
 }
 
@@ -416,8 +452,7 @@ pub const SVR: ModelEntry = ModelEntry {
         Ok(Box::new(OnlineSvrForm {
             config: v.clone(),
             inner: OnlineSvr::new(3 * n, n, cfg.online_window, &[cfg.online], fit.tolerance)?,
-            dirty: false,
-            last: None,
+            cache: RefitCache::default(),
         }))
     },
 };
@@ -439,32 +474,27 @@ fn tail_split(s: &Samples, fraction: f64) -> Result<(Samples, Samples)> {
 struct OnlineSvrForm {
     config: serde_json::Value,
     inner: OnlineSvr,
-    dirty: bool,
-    last: Option<Box<dyn Baseline>>,
+    cache: RefitCache,
 }
 
 impl OnlineBaseline for OnlineSvrForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
         let (x, y) = baselines::inverse_dynamics_rows(s);
-        let n = s.n_dof;
-        for (xi, yi) in x.chunks_exact(3 * n).zip(y.chunks_exact(n)) {
-            self.inner.push(xi, yi)?;
-        }
-        self.dirty = true;
+        push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
+        self.cache.invalidate();
         Ok(())
     }
     fn snapshot(&mut self) -> Result<Box<dyn Baseline>> {
-        if self.dirty || self.last.is_none() {
-            let m = self.inner.refit()?.clone();
-            self.last = Some(Box::new(Fitted {
+        let (inner, config) = (&mut self.inner, &self.config);
+        self.cache.get(|| {
+            let m = inner.refit()?.clone();
+            Ok(Box::new(Fitted {
                 kind: "svr",
-                config: self.config.clone(),
+                config: config.clone(),
                 model: m,
                 describe: describe_svr,
-            }));
-            self.dirty = false;
-        }
-        Ok(self.last.as_ref().expect("fitted").boxed_clone())
+            }))
+        })
     }
 }
 
@@ -543,10 +573,7 @@ impl OnlineBaseline for OnlineLwprForm {
                 Standardizer::fit(&y, n),
             )?),
         };
-        for (xi, yi) in x.chunks_exact(3 * n).zip(y.chunks_exact(n)) {
-            model.update(xi, yi)?;
-        }
-        Ok(())
+        push_rows(&x, &y, n, |xi, yi| model.update(xi, yi))
     }
     fn snapshot(&mut self) -> Result<Box<dyn Baseline>> {
         let model = self
