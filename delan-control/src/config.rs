@@ -62,6 +62,9 @@ fn yes() -> bool {
     true
 }
 
+/// The WAM joints its cosine trajectories move (thesis 4.1: the last three stay still).
+pub const WAM_COSINE_JOINTS: [usize; 4] = [0, 1, 2, 3];
+
 pub(crate) fn robot_key(robot: &str) -> String {
     robot.trim().to_ascii_lowercase().replace('_', "-")
 }
@@ -219,6 +222,16 @@ pub struct LearnerConfig {
     /// A baseline kind's settings, merged over the kind's defaults (`null`: the defaults).
     #[serde(default)]
     pub baseline: serde_json::Value,
+    /// The joints the learner models, 0-based and increasing (`None`: all). The model sees
+    /// and predicts only these joints' q, qd, qdd and tau; the others get no feed-forward
+    /// and are held by the PD controller alone. With the other joints held still (the
+    /// thesis' WAM cosines keep the wrist still, sec. 4.1), the moving joints form a smaller
+    /// rigid-body system with the still links as payload, so the Lagrangian prior holds for
+    /// them; asking one model to produce the still joints' ~1e-3 Nm holding torques as
+    /// q-derivatives of energies the shoulder dominates is what made DeLaN's wrist drift.
+    /// A run refuses a trajectory that moves a joint outside this set.
+    #[serde(default)]
+    pub joints: Option<Vec<usize>>,
 }
 
 impl Default for LearnerConfig {
@@ -237,6 +250,7 @@ impl Default for LearnerConfig {
             prior: PriorConfig::energy(MassMatrixConfig::default()),
             features: Features::Raw,
             baseline: serde_json::Value::Null,
+            joints: None,
         }
     }
 }
@@ -250,15 +264,49 @@ impl LearnerConfig {
     /// initialisation). With lr 1e-3 DeLaN barely fits the shoulder in an online budget;
     /// offline on WAM cosine data, lr 1e-2 cut the test torque MSE from 322 to 42 (the FF-NN
     /// reached 471 in the same epochs).
+    ///
+    /// The WAM learner models joints 0-3, the ones its cosine trajectories move: the thesis
+    /// holds the last three joints still (sec. 4.1), and a model of all seven joints let
+    /// DeLaN's wrist torques drift (see [`LearnerConfig::joints`]).
     pub fn for_robot(robot: &str) -> Self {
         match robot_key(robot).as_str() {
             "wam7" => Self {
                 lr: 1e-2,
                 prior: PriorConfig::energy(Self::wam_mass()),
+                joints: Some(WAM_COSINE_JOINTS.to_vec()),
                 ..Self::default()
             },
             _ => Self::default(),
         }
+    }
+
+    /// The joints the learner models on a robot with `n` joints: [`LearnerConfig::joints`],
+    /// or all of them.
+    pub fn learned_joints(&self, n: usize) -> Vec<usize> {
+        self.joints.clone().unwrap_or_else(|| (0..n).collect())
+    }
+
+    /// Checks [`LearnerConfig::joints`] against a robot with `n` joints: not empty, each
+    /// index below `n`, strictly increasing.
+    pub fn validate_joints(&self, n: usize) -> Result<()> {
+        let Some(j) = &self.joints else {
+            return Ok(());
+        };
+        if j.is_empty() {
+            return config_err("learner.joints is empty: the learner must model a joint");
+        }
+        if let Some(&bad) = j.iter().find(|&&i| i >= n) {
+            return config_err(format!(
+                "learner.joints names joint {bad}, the robot has joints 0..{n}"
+            ));
+        }
+        if let Some(w) = j.windows(2).find(|w| w[0] >= w[1]) {
+            return config_err(format!(
+                "learner.joints must be strictly increasing, got {} before {}",
+                w[0], w[1]
+            ));
+        }
+        Ok(())
     }
 
     /// The WAM's mass-matrix parametrisation (see [`LearnerConfig::for_robot`]).
@@ -564,8 +612,10 @@ impl OnlineConfig {
             m.validate()?;
         }
         let n = delan_sim::robots::load(&self.robot)?.nv();
+        l.validate_joints(n)?;
         if matches!(self.model, ModelKind::Delan | ModelKind::Ffnn) {
-            crate::online::NetworkLearner::model_config(self.model.clone(), n, l)?;
+            let m = l.learned_joints(n).len();
+            crate::online::NetworkLearner::model_config(self.model.clone(), m, l)?;
         }
         if let Some(g) = &self.gains {
             g.validate(n)?;

@@ -104,7 +104,8 @@ pub struct Execution {
     /// Model version used at each step.
     pub version: Vec<u64>,
     pub swaps: Vec<Swap>,
-    /// Feed-forward refreshes whose result was discarded (late, failed or non-finite).
+    /// Feed-forward refreshes whose result was discarded (late, failed, non-finite, or
+    /// beyond [`FEEDFORWARD_LIMIT_FACTOR`] times a joint's effort limit).
     pub deadline_misses: usize,
     /// Feed-forward refreshes.
     pub feedforward_ticks: usize,
@@ -182,7 +183,17 @@ pub struct Controller {
     tau_ff: Vec<f64>,
     ff_new: Vec<f64>,
     tau: Vec<f64>,
+    /// Per joint: a feed-forward answer beyond this magnitude is discarded.
+    ff_limit: Vec<f64>,
 }
+
+/// A feed-forward torque beyond this many times the joint's URDF effort limit is taken for
+/// a broken model and discarded (the previous answer stays), as a non-finite one is: a
+/// learner early in training can answer finite torques large enough to make the simulated
+/// state overflow, which ended the whole run. No sane model of the robot asks for ten
+/// times its motors' limits, so runs that worked before are unchanged. Joints without an
+/// effort limit (URDF effort 0) have no bound.
+pub const FEEDFORWARD_LIMIT_FACTOR: f64 = 10.0;
 
 impl Controller {
     /// A controller for `sim` (whose step is the control period) with the given gains and
@@ -195,6 +206,15 @@ impl Controller {
             return Err(Error::Config("feed-forward rate must be positive".into()));
         }
         let z = vec![0.0; n];
+        let ff_limit = sim
+            .model()
+            .joints()
+            .iter()
+            .map(|j| match j.effort {
+                e if e > 0.0 => FEEDFORWARD_LIMIT_FACTOR * e,
+                _ => f64::INFINITY,
+            })
+            .collect();
         Ok(Self {
             sim,
             gains,
@@ -207,6 +227,7 @@ impl Controller {
             tau_ff: z.clone(),
             ff_new: z.clone(),
             tau: z,
+            ff_limit,
         })
     }
 
@@ -341,7 +362,12 @@ impl Controller {
                 let took = call.elapsed();
                 ex.feedforward_ns.push(ns(took));
                 let late = timing.deadline.is_some_and(|d| took > d);
-                if res.is_ok() && !late && self.ff_new.iter().all(|v| v.is_finite()) {
+                let sane = self
+                    .ff_new
+                    .iter()
+                    .zip(&self.ff_limit)
+                    .all(|(v, lim)| v.is_finite() && v.abs() <= *lim);
+                if res.is_ok() && !late && sane {
                     self.tau_ff.copy_from_slice(&self.ff_new);
                 } else {
                     ex.deadline_misses += 1;

@@ -134,6 +134,61 @@ fn scale_attributes(line: &str, factor: f64) -> String {
 #[derive(Clone, Debug, Default)]
 pub struct Learned {
     pub snapshot: Option<Box<Snapshot>>,
+    /// A model of some joints only (see [`crate::LearnerConfig::joints`]); `None`: all.
+    pub select: Option<JointSelect>,
+}
+
+/// The joints a model of part of the robot sees, with buffers for their state so that the
+/// gather and scatter around the model allocate nothing in the loop.
+#[derive(Clone, Debug)]
+pub struct JointSelect {
+    joints: Vec<usize>,
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    qdd: Vec<f64>,
+    tau: Vec<f64>,
+}
+
+impl JointSelect {
+    /// A selection of `joints` (0-based, as [`crate::LearnerConfig::joints`]).
+    pub fn new(joints: Vec<usize>) -> Self {
+        let m = joints.len();
+        Self {
+            joints,
+            q: vec![0.0; m],
+            qd: vec![0.0; m],
+            qdd: vec![0.0; m],
+            tau: vec![0.0; m],
+        }
+    }
+
+    /// The selected joints.
+    pub fn joints(&self) -> &[usize] {
+        &self.joints
+    }
+
+    /// Runs `model` on the selected joints of (q, qd, qdd); writes its torques to those
+    /// joints of `tau` and zero to the others.
+    fn call(
+        &mut self,
+        q: &[f64],
+        qd: &[f64],
+        qdd: &[f64],
+        tau: &mut [f64],
+        model: impl FnOnce(&[f64], &[f64], &[f64], &mut [f64]) -> Result<()>,
+    ) -> Result<()> {
+        for (k, &j) in self.joints.iter().enumerate() {
+            self.q[k] = q[j];
+            self.qd[k] = qd[j];
+            self.qdd[k] = qdd[j];
+        }
+        model(&self.q, &self.qd, &self.qdd, &mut self.tau)?;
+        tau.fill(0.0);
+        for (k, &j) in self.joints.iter().enumerate() {
+            tau[j] = self.tau[k];
+        }
+        Ok(())
+    }
 }
 
 impl Learned {
@@ -145,9 +200,12 @@ impl Learned {
 
 impl FeedForward for Learned {
     fn inverse(&mut self, q: &[f64], qd: &[f64], qdd: &[f64], tau: &mut [f64]) -> Result<()> {
-        match &mut self.snapshot {
-            Some(s) => Ok(s.predictor.inverse(q, qd, qdd, tau)?),
-            None => {
+        match (&mut self.snapshot, &mut self.select) {
+            (Some(s), None) => Ok(s.predictor.inverse(q, qd, qdd, tau)?),
+            (Some(s), Some(sel)) => sel.call(q, qd, qdd, tau, |q, qd, qdd, t| {
+                Ok(s.predictor.inverse(q, qd, qdd, t)?)
+            }),
+            (None, _) => {
                 tau.fill(0.0);
                 Ok(())
             }

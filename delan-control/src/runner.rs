@@ -6,7 +6,7 @@ use crate::config::{
 };
 use crate::controller::{Active, Controller, Execution, Phase, Timing};
 use crate::error::{Error, Result};
-use crate::feedforward::{perturbed_model, FeedForward, Rne, Zero};
+use crate::feedforward::{perturbed_model, FeedForward, JointSelect, Learned, Rne, Zero};
 use crate::mcap_log::Recorder;
 use crate::metrics::{LatencyStats, PhaseReport};
 use crate::online::{BaselineLearner, Learner, NetworkLearner, TrainerHandle};
@@ -242,6 +242,33 @@ pub fn plant_config(cfg: &OnlineConfig, n: usize) -> SimulatorConfig {
     sc
 }
 
+/// Refuses references that move a joint outside the learner's `joints`: its feed-forward
+/// would be zero while it moves, which is not what the run asked for. "Moves": its desired
+/// position spans more than 1e-9 rad.
+fn check_still_joints<'a>(
+    refs: impl Iterator<Item = &'a Reference>,
+    joints: &[usize],
+) -> Result<()> {
+    for r in refs {
+        for j in (0..r.n_dof).filter(|j| !joints.contains(j)) {
+            let (lo, hi) = (0..r.len()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), i| {
+                let q = r.state(i).0[j];
+                (lo.min(q), hi.max(q))
+            });
+            if hi - lo > 1e-9 {
+                return Err(Error::Config(format!(
+                    "trajectory '{}' moves joint {j} ({:.3} rad), which the learner does not \
+                     model (learner joints {joints:?}); add it or learn all joints \
+                     (--learned-joints all)",
+                    r.label,
+                    hi - lo
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Runs an online experiment with parts replaced by `hooks`.
 pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineReport> {
     cfg.validate()?;
@@ -259,6 +286,13 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             r.label, r.n_dof, cfg.robot
         )));
     }
+    // The learner models `joints` (all by default); the others must stay still.
+    let joints = cfg.learner.learned_joints(n);
+    let partial = joints.len() < n;
+    if partial && cfg.model.is_learned() {
+        check_still_joints(train_refs.iter().chain(&test_refs), &joints)?;
+    }
+    let m = joints.len();
     let sim = Simulator::new(plant_model(cfg)?, plant_config(cfg, n))?;
     let mut ctl = Controller::new(sim, gains, cfg.feedforward_hz)?;
 
@@ -283,11 +317,11 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
                     ModelKind::Baseline(name) => Box::new(BaselineLearner::new(
                         name,
                         &lc.baseline,
-                        n,
+                        m,
                         seed,
                         &registry,
                     )?),
-                    k => Box::new(NetworkLearner::new(k.clone(), n, &lc, seed, &registry)?),
+                    k => Box::new(NetworkLearner::new(k.clone(), m, &lc, seed, &registry)?),
                 })
             };
             let registry = probe_registry;
@@ -295,13 +329,13 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
                 drop(BaselineLearner::new(
                     name,
                     &cfg.learner.baseline,
-                    n,
+                    m,
                     seed,
                     &registry,
                 )?);
             } else {
                 let probe_learner =
-                    NetworkLearner::new(cfg.model.clone(), n, &cfg.learner, seed, &registry)?;
+                    NetworkLearner::new(cfg.model.clone(), m, &cfg.learner, seed, &registry)?;
                 if cfg.clock == Clock::Realtime
                     && !cfg.allow_allocating_feedforward
                     && !probe_learner.predictor()?.is_realtime()
@@ -322,13 +356,17 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
                 .first()
                 .map(|r| {
                     let (q, qd, qdd) = r.state(0);
-                    (q.to_vec(), qd.to_vec(), qdd.to_vec())
+                    let pick = |v: &[f64]| joints.iter().map(|&j| v[j]).collect::<Vec<_>>();
+                    (pick(q), pick(qd), pick(qdd))
                 })
-                .unwrap_or((vec![0.0; n], vec![0.0; n], vec![0.0; n]));
+                .unwrap_or((vec![0.0; m], vec![0.0; m], vec![0.0; m]));
             trainer = Some(TrainerHandle::spawn(make, probe)?);
             match hooks.feedforward.take() {
                 Some(f) => Active::Fixed(f),
-                None => Active::Learned(Box::default()),
+                None => Active::Learned(Box::new(Learned {
+                    snapshot: None,
+                    select: partial.then(|| JointSelect::new(joints.clone())),
+                })),
             }
         }
     };
@@ -500,7 +538,10 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             if let Some(tr) = trainer.as_mut() {
                 tr.free_retired();
                 tr.poll();
-                let samples = ex.samples(cfg.learner.sample_stride);
+                let mut samples = ex.samples(cfg.learner.sample_stride);
+                if partial {
+                    samples = samples.select_joints(&joints)?;
+                }
                 report.samples_collected += samples.len();
                 tr.send_samples(samples);
                 match cfg.clock {

@@ -666,3 +666,144 @@ fn wam_cosines_run_in_lockstep_with_every_model_on_the_wam_like_plant() {
         }
     }
 }
+
+/// Answers a torque a thousand times the WAM's largest effort limit.
+struct Huge;
+
+impl FeedForward for Huge {
+    fn inverse(
+        &mut self,
+        _: &[f64],
+        _: &[f64],
+        _: &[f64],
+        tau: &mut [f64],
+    ) -> delan_control::Result<()> {
+        tau.fill(6e4);
+        Ok(())
+    }
+}
+
+fn short_wam(model: ModelKind) -> OnlineConfig {
+    let mut cfg = small(model, "cos_0", "cos_1@2");
+    cfg.robot = "wam7".into();
+    cfg.trajectories = delan_control::TrajectoryKind::Cosine;
+    cfg.cosine_duration = 0.4;
+    cfg.iterations = 1;
+    cfg.learner = LearnerConfig {
+        width: 16,
+        epochs_per_trajectory: 2,
+        ..LearnerConfig::for_robot("wam7")
+    };
+    cfg
+}
+
+#[test]
+fn a_finite_but_absurd_feedforward_is_discarded_and_the_run_goes_on_as_pd() {
+    // 6e4 Nm would make the simulated state overflow; beyond 10x the effort limits it is
+    // discarded like a non-finite answer, so the arm runs on PD alone.
+    let cfg = short_wam(ModelKind::Pd);
+    let pd = run_online(&cfg).unwrap();
+    let ticks = Arc::new(Mutex::new(0));
+    let sink = ticks.clone();
+    let hooks = Hooks {
+        feedforward: Some(Box::new(Huge)),
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            *sink.lock().unwrap() += ex.feedforward_ticks
+        })),
+        ..Hooks::default()
+    };
+    let r = run_online_with(&cfg, hooks).unwrap();
+    let ticks = *ticks.lock().unwrap();
+    assert!(ticks > 0);
+    assert_eq!(r.deadline_misses, ticks);
+    assert_eq!(r.test.tracking_error, pd.test.tracking_error);
+    assert_eq!(r.train.tracking_error, pd.train.tracking_error);
+}
+
+#[test]
+fn a_learner_of_some_joints_feeds_forward_only_those_and_trains_on_their_columns() {
+    let mut cfg = short_wam(ModelKind::Ffnn);
+    assert_eq!(cfg.learner.joints, Some(vec![0, 1, 2, 3]));
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let sink = seen.clone();
+    let dofs = Arc::new(Mutex::new(Vec::new()));
+    let dof_sink = dofs.clone();
+    let lc = cfg.learner.clone();
+    let hooks = Hooks {
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            sink.lock().unwrap().push(ex.clone())
+        })),
+        learner: Some(Box::new(move || {
+            Ok(Box::new(Recording {
+                inner: NetworkLearner::new(
+                    ModelKind::Ffnn,
+                    4,
+                    &lc,
+                    0,
+                    &delan_core::Registry::builtin(),
+                )?,
+                seen: dof_sink,
+            }) as Box<dyn Learner>)
+        })),
+        ..Hooks::default()
+    };
+    let r = run_online_with(&cfg, hooks).unwrap();
+    assert!(r.test_model_version > 0);
+    let exs = seen.lock().unwrap();
+    let tested = exs.iter().find(|e| e.label == "cos_1@2").unwrap();
+    let mut moved = 0;
+    for row in tested.tau_ff.chunks(7) {
+        assert_eq!(&row[4..], &[0.0; 3], "the wrist gets no feed-forward");
+        moved += row[..4].iter().filter(|v| **v != 0.0).count();
+    }
+    assert!(moved > 0, "the learned joints get the model's torques");
+    // The trainer got 4-column samples equal to joints 0-3 of the executed steps.
+    let got = dofs.lock().unwrap();
+    let train = exs.iter().find(|e| e.label == "cos_0").unwrap();
+    let full = train.samples(cfg.learner.sample_stride);
+    let (n_dof, tau) = &got[0];
+    assert_eq!(*n_dof, 4);
+    let want: Vec<f64> = full.tau.chunks(7).flat_map(|r| r[..4].to_vec()).collect();
+    assert_eq!(tau, &want);
+
+    // A learner that leaves out a joint the trajectory moves is refused, naming it.
+    cfg.learner.joints = Some(vec![0, 1, 2]);
+    let e = run_online(&cfg).unwrap_err().to_string();
+    assert!(e.contains("moves joint 3") && e.contains("cos_0"), "{e}");
+    // Bad selections are configuration errors naming the rule.
+    for (joints, msg) in [
+        (vec![], "is empty"),
+        (vec![0, 7], "names joint 7"),
+        (vec![1, 0], "strictly increasing"),
+    ] {
+        cfg.learner.joints = Some(joints);
+        let e = run_online(&cfg).unwrap_err().to_string();
+        assert!(e.contains(msg), "{e}");
+    }
+    // All joints of the WAM: the wrist then gets the model's torques too.
+    cfg.learner.joints = None;
+    let r = run_online(&cfg).unwrap();
+    assert!(r.test.tracking_error.is_finite());
+}
+
+/// Joint count and torques of each batch of samples a learner was given.
+type SeenSamples = Arc<Mutex<Vec<(usize, Vec<f64>)>>>;
+
+/// Records the joint count and torques of the samples it is given.
+struct Recording {
+    inner: NetworkLearner,
+    seen: SeenSamples,
+}
+
+impl Learner for Recording {
+    fn add_samples(&mut self, samples: &Samples) -> delan_control::Result<()> {
+        self.seen
+            .lock()
+            .unwrap()
+            .push((samples.n_dof, samples.tau.clone()));
+        self.inner.add_samples(samples)
+    }
+    fn epoch(&mut self) -> delan_control::Result<EpochOutput> {
+        self.inner.epoch()
+    }
+}

@@ -696,6 +696,36 @@ impl Samples {
         self.q.len() / self.n_dof.max(1)
     }
 
+    /// The samples of some joints only (0-based `joints`, each below `n_dof`): their columns
+    /// of q, qd, qdd, tau and of the ground-truth torque parts (inertial, Coriolis, gravity).
+    /// Where the other joints are still (qd = qdd = 0 there), the selected rows of
+    /// tau = H qdd + c + g are the smaller system's own: H_ss qdd_s + c_s + g_s.
+    pub fn select_joints(&self, joints: &[usize]) -> Result<Samples> {
+        let n = self.n_dof;
+        if joints.is_empty() || joints.iter().any(|&j| j >= n) {
+            return Err(Error::Config(format!(
+                "joint selection {joints:?} is empty or outside the samples' joints 0..{n}"
+            )));
+        }
+        let cols = |v: &[f64]| -> Vec<f64> {
+            v.chunks(n)
+                .flat_map(|row| joints.iter().map(move |&j| row[j]))
+                .collect()
+        };
+        let truth = self
+            .truth
+            .as_ref()
+            .map(|(m, c, g)| (cols(m), cols(c), cols(g)));
+        Ok(Samples {
+            n_dof: joints.len(),
+            q: cols(&self.q),
+            qd: cols(&self.qd),
+            qdd: cols(&self.qdd),
+            tau: cols(&self.tau),
+            truth,
+        })
+    }
+
     /// Checks that every array holds `len` rows of `n_dof` values (samples built by hand
     /// can disagree), naming the field.
     pub fn validate(&self) -> Result<()> {

@@ -82,6 +82,27 @@ fn shipped_character_dataset_loads_with_ground_truth() {
 }
 
 #[test]
+fn selecting_joints_keeps_their_columns_and_truth() {
+    let d = dataset();
+    let all = Samples::from_trajectories(&[d.get("e").unwrap()]).unwrap();
+    let one = all.select_joints(&[1]).unwrap();
+    assert_eq!((one.n_dof, one.len()), (1, all.len()));
+    let col = |v: &[f64]| v.chunks(2).map(|r| r[1]).collect::<Vec<_>>();
+    assert_eq!(one.q, col(&all.q));
+    assert_eq!(one.qdd, col(&all.qdd));
+    assert_eq!(one.tau, col(&all.tau));
+    let (m, c, g) = one.truth.as_ref().unwrap();
+    for i in 0..one.len() {
+        assert!((one.tau[i] - (m[i] + c[i] + g[i])).abs() < 1e-12);
+    }
+    assert_eq!(all.select_joints(&[0, 1]).unwrap().tau, all.tau);
+    for bad in [&[][..], &[2]] {
+        let e = all.select_joints(bad).unwrap_err().to_string();
+        assert!(e.contains("outside the samples' joints 0..2"), "{e}");
+    }
+}
+
+#[test]
 fn random_split_is_seeded_and_disjoint() {
     let d = dataset();
     let (a, ta) = d.split_random(6, 11).unwrap();

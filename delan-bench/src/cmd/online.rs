@@ -99,6 +99,11 @@ pub struct OnlineArgs {
     /// Hand every k-th control step to the trainer [robot's learner: 5, i.e. 100 Hz].
     #[arg(long)]
     pub sample_stride: Option<usize>,
+    /// The joints the learner models, 0-based and comma separated, or `all`; the others get
+    /// PD only and must stay still [robot's learner: 0,1,2,3 on the WAM, whose cosines hold
+    /// the wrist still; all elsewhere].
+    #[arg(long)]
+    pub learned_joints: Option<String>,
     /// Relative error of the RNE model's masses and inertias (0: the simulated robot's).
     #[arg(long, default_value_t = 0.0)]
     pub rne_perturbation: f64,
@@ -181,6 +186,9 @@ impl OnlineArgs {
         }
         if let Some(v) = self.sample_stride {
             l.sample_stride = v;
+        }
+        if let Some(v) = &self.learned_joints {
+            l.joints = parse_joints(v)?;
         }
         l.prior = robot_prior(
             registry,
@@ -372,4 +380,22 @@ pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
         println!("  recorded to {}", path.display());
     }
     Ok(())
+}
+
+/// `--learned-joints`: `all`, or 0-based joint indices separated by commas.
+fn parse_joints(s: &str) -> Result<Option<Vec<usize>>> {
+    if s.trim().eq_ignore_ascii_case("all") {
+        return Ok(None);
+    }
+    s.split(',')
+        .map(|x| {
+            x.trim().parse::<usize>().map_err(|_| {
+                anyhow::anyhow!(
+                    "--learned-joints: '{x}' is not a joint index (0-based indices separated \
+                     by commas, or all)"
+                )
+            })
+        })
+        .collect::<Result<Vec<_>>>()
+        .map(Some)
 }
