@@ -1,7 +1,9 @@
-//! Across the crates: the simulator's exact dynamics of the two-link arm, wrapped as a
-//! delan-core model, scores zero error on the character dataset under delan-core's metrics,
-//! and the real-time path agrees. This pins the metric definitions (decomposition, power)
-//! to physics rather than to themselves.
+//! Across the crates: the simulator's exact dynamics of the two-link arm (CRBA, Coriolis and
+//! gravity of delan-sim), wrapped as a delan-core model, score zero error on the character
+//! dataset under delan-core's metrics (torque, each part of the decomposition, power), and a
+//! zero-torque model does not. This pins the metric definitions to physics rather than to
+//! themselves. (The real-time predictor's agreement with candle is checked in
+//! delan-core/tests/predictor.rs; it compiles DeLaN models, not this wrapper.)
 use candle_core::{DType, Device, Tensor};
 use delan::core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan::core::metrics::evaluate;

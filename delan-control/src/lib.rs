@@ -15,8 +15,9 @@
 //! Realtime terms (see [`controller`]): an *overrun* is a control step that finished after
 //! the start of the next control period (wake lateness + compute > 2 ms at 500 Hz); a
 //! *deadline miss* is a feed-forward refresh whose answer was discarded (the call took longer
-//! than 1 / feed-forward rate = 5 ms, failed, or answered non-finite torques) so the last
-//! tau_ff was held. The realtime loop preallocates and page-faults in everything it records
+//! than 1 / feed-forward rate = 5 ms, failed, answered non-finite torques, or torques beyond
+//! [`controller::FEEDFORWARD_LIMIT_FACTOR`] times a joint's effort limit) so the last tau_ff
+//! was held. The realtime loop preallocates and page-faults in everything it records
 //! before each trajectory, and takes new models from a lock-free single-slot mailbox.
 //!
 //! Where the thesis gives no numbers, the choices are: low PD gains per robot
@@ -25,6 +26,30 @@
 //! version 0 (before the first snapshot) answers zero torque; every 5th control step is a
 //! training sample. The tracking error is evaluated at every control step (the reference is
 //! resampled to the 500 Hz grid).
+//!
+//! One lockstep online run: the two-link arm learns a DeLaN feed-forward on the cosine cos_0
+//! at 1x, then follows it at twice the speed with training stopped:
+//!
+//! ```
+//! use delan_control::{run_online, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
+//!
+//! let cfg = OnlineConfig {
+//!     trajectories: TrajectoryKind::Cosine,
+//!     train: vec!["cos_0".into()],
+//!     test: vec!["cos_0@2".into()],
+//!     model: ModelKind::Delan,
+//!     iterations: 2,
+//!     cosine_duration: 1.0,
+//!     learner: LearnerConfig { width: 16, epochs_per_trajectory: 5, ..LearnerConfig::default() },
+//!     ..OnlineConfig::default()
+//! };
+//! let report = run_online(&cfg)?;
+//! // One tracking error per training pass, then the frozen model on the test trajectory.
+//! assert_eq!(report.train_history.len(), 2);
+//! assert!(report.test.tracking_error.is_finite());
+//! assert!(report.test_model_version > 0);
+//! # Ok::<(), delan_control::Error>(())
+//! ```
 pub mod config;
 pub mod controller;
 pub mod error;
