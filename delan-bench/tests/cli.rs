@@ -1,32 +1,14 @@
 //! The `delan` command line end to end: train, eval, and what bad input gets.
+mod common;
+use common::{delan, json, DATA};
+
 use candle_core::{Device, Tensor};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
-
-fn delan(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_delan"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
+use std::process::Output;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("delan-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn json(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
+    common::scratch("cli", name)
 }
 
 fn finite(v: &Value) -> bool {

@@ -1,36 +1,19 @@
 //! `delan import` and the real-data paths of `delan train`/`eval` end to end: CSV logs made
 //! by delan-sim imported and trained on beside the true accelerations, and every hostile
 //! dataset of the real-data issue refused with an error naming it, no checkpoint written.
+mod common;
+use common::{delan, json};
+
 #[allow(dead_code)]
 #[path = "../../tests/common/simlog.rs"]
 mod simlog;
 
-use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn delan(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_delan"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
+use std::process::Output;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("delan-import-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn json(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
+    common::scratch("import", name)
 }
 
 fn fails_with(out: &Output, needle: &str) -> String {

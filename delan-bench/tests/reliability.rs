@@ -1,22 +1,13 @@
 //! The CLI defects of issue 11 (items 6-11): refused before any work, with a message that
 //! names the option, file, case or field, and nothing written.
+mod common;
+use common::{delan, DATA};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
-
-fn delan(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_delan"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
+use std::process::Output;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("delan-rel-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::scratch("rel", name)
 }
 
 /// Fails (not 0, not a signal) and says every `want`.
