@@ -160,7 +160,83 @@ fn every_experiment_runs_on_the_test_profile() {
     assert_eq!(oc["runs"].as_array().unwrap().len(), 2 + 2 * 2);
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     assert!(report.contains("claims held"));
+    // The report names the profile file and the SHA-256 of its text, lists the set-up
+    // choices and reproduces the change log.
+    let text = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/profiles/test.toml")).unwrap();
+    let hex = sha256_hex(&text);
+    assert!(
+        report.contains(&format!("delan-bench/profiles/test.toml, SHA-256 `{hex}`")),
+        "{report}"
+    );
+    assert!(report.contains("## Set-up") && report.contains("joints [0, 1, 2, 3]"));
+    assert!(report.contains("## Changes to the reproduction after seeing a result"));
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// SHA-256 in hex, by the `sha256sum` tool (independent of the crate the binary uses).
+fn sha256_hex(bytes: &[u8]) -> String {
+    use std::io::Write as _;
+    let mut child = Command::new("sha256sum")
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("sha256sum runs");
+    child.stdin.take().unwrap().write_all(bytes).unwrap();
+    let out = child.wait_with_output().unwrap();
+    String::from_utf8(out.stdout).unwrap()[..64].to_string()
+}
+
+#[test]
+fn a_profile_file_of_your_own_is_checked_field_by_field() {
+    let dir = out_dir("profile");
+    std::fs::create_dir_all(&dir).unwrap();
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/profiles/test.toml"))
+            .unwrap();
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let fail = |p: &Path| {
+        let o = delan()
+            .args(["reproduce", "--only", "seeding", "--profile"])
+            .arg(p)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let unknown = write("unknown.toml", &format!("{shipped}\nsteps_per_pass = 3\n"));
+    let e = fail(&unknown);
+    assert!(
+        e.contains("unknown field `steps_per_pass`") && e.contains("unknown.toml"),
+        "{e}"
+    );
+    let zero = write(
+        "zero.toml",
+        &shipped.replace("online_steps = 5", "online_steps = 0"),
+    );
+    assert!(fail(&zero).contains("online_steps must be at least 1"));
+    let missing = write("missing.toml", &shipped.replace("seeds = 1\n", ""));
+    assert!(fail(&missing).contains("missing field `seeds`"));
+    // A valid file of one's own runs, and the report names it.
+    let mine = write("mine.toml", &shipped);
+    let o = delan()
+        .args(["reproduce", "--only", "seeding", "--jobs", "1", "--profile"])
+        .arg(&mine)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .arg("--data")
+        .arg(data())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = std::fs::read_to_string(dir.join("out/REPORT.md")).unwrap();
+    assert!(report.contains("mine.toml"), "{report}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -170,7 +246,7 @@ fn bad_arguments_are_clear_errors() {
         assert!(!o.status.success(), "{args:?} succeeded");
         String::from_utf8_lossy(&o.stderr).to_string()
     };
-    assert!(run(&["--profile", "huge"]).contains("unknown profile 'huge'"));
+    assert!(run(&["--profile", "huge"]).contains("unknown profile 'huge' (quick, full, test"));
     let e = run(&[
         "--only",
         "offline-validation,nope",

@@ -30,7 +30,8 @@ pub use report::Claim;
 /// Flags of `delan reproduce`.
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
-    /// quick (minutes on 2 cores), full (the thesis' settings), or test (seconds, for CI).
+    /// quick (minutes on 2 cores), full (the thesis' settings), test (seconds, for CI): the
+    /// files delan-bench/profiles/<name>.toml; or a profile file of your own (FILE.toml).
     #[arg(long, default_value = "quick")]
     pub profile: String,
     /// Run only these experiments (comma separated; see --list).
@@ -58,9 +59,11 @@ pub struct ReproduceArgs {
     pub list: bool,
 }
 
-/// How much of each experiment to run. `quick` keeps every experiment but with fewer runs
-/// and shorter training; `full` follows the thesis where it states its settings.
+/// How much of each experiment to run, read from a profile file ([`PROFILES`]). `quick`
+/// keeps every experiment but with fewer runs and shorter training; `full` follows the
+/// thesis where it states its settings; `test` exercises the code paths in seconds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Profile {
     pub name: String,
     /// Runs (seeds) per configuration of the sample-size and online experiments.
@@ -95,67 +98,119 @@ pub struct Profile {
     pub seeding_steps: usize,
 }
 
+/// The shipped profiles, `delan-bench/profiles/<name>.toml`: every budget and seed count
+/// as data, versioned with the code, fixed before the runs they judge.
+pub const PROFILES: [(&str, &str); 3] = [
+    ("quick", include_str!("../../profiles/quick.toml")),
+    ("full", include_str!("../../profiles/full.toml")),
+    ("test", include_str!("../../profiles/test.toml")),
+];
+
+/// Changes made after seeing a result (`delan-bench/profiles/CHANGELOG.md`), copied into
+/// REPORT.md.
+pub const CHANGELOG: &str = include_str!("../../profiles/CHANGELOG.md");
+
+/// A profile with where it came from and the SHA-256 of its text, so a report names exactly
+/// the settings it ran with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadedProfile {
+    pub profile: Profile,
+    /// `delan-bench/profiles/<name>.toml` (shipped) or the path given.
+    pub origin: String,
+    /// SHA-256 of the file's bytes, hex.
+    pub sha256: String,
+}
+
 impl Profile {
+    /// A shipped profile by name (`quick`, `full`, `test`), or a profile file of your own
+    /// (any argument ending in `.toml`).
     pub fn named(name: &str) -> Result<Self> {
-        let chars = |s: &str| s.split(',').map(String::from).collect::<Vec<_>>();
-        Ok(match name {
-            "quick" => Self {
-                name: name.into(),
-                seeds: 2,
-                offline_steps: 2000,
-                sample_sizes: vec![1, 2, 4, 8, 12],
-                online_sizes: vec![1, 6, 8, 10],
-                online_test: chars("b,e,o,q,v,w"),
-                online_iterations: 3,
-                online_steps: 300,
-                cosine_iterations: 8,
-                velocity_scales: vec![1.0, 1.5, 2.0, 2.5, 3.0],
-                friction_scales: vec![1.0, 1.5, 2.0],
-                friction_steps: 5000,
-                seeding_seeds: 20,
-                seeding_steps: 300,
-            },
-            "full" => Self {
-                name: name.into(),
-                seeds: 5,
-                offline_steps: 20_000,
-                sample_sizes: (1..=12).collect(),
-                online_sizes: vec![1, 6, 8, 10],
-                online_test: chars("b,e,o,q,v,w"),
-                online_iterations: 5,
-                online_steps: 500,
-                cosine_iterations: 15,
-                velocity_scales: vec![1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0],
-                friction_scales: vec![1.0, 1.5, 2.0, 2.5],
-                friction_steps: 10_000,
-                seeding_seeds: 50,
-                seeding_steps: 2000,
-            },
-            // Seconds: exercises every code path for CI, numbers are not meaningful.
-            "test" => Self {
-                name: name.into(),
-                seeds: 1,
-                offline_steps: 30,
-                sample_sizes: vec![1, 3],
-                online_sizes: vec![1, 2],
-                online_test: chars("e,q"),
-                online_iterations: 1,
-                online_steps: 5,
-                cosine_iterations: 1,
-                velocity_scales: vec![1.0, 2.0],
-                friction_scales: vec![1.0],
-                friction_steps: 30,
-                seeding_seeds: 20,
-                seeding_steps: 5,
-            },
-            other => bail!("unknown profile '{other}' (quick, full, test)"),
+        Ok(Self::load(name)?.profile)
+    }
+
+    /// As [`Profile::named`], with the origin and hash of the text.
+    pub fn load(name: &str) -> Result<LoadedProfile> {
+        let (origin, text) = if name.ends_with(".toml") {
+            let text =
+                std::fs::read_to_string(name).with_context(|| format!("reading profile {name}"))?;
+            (name.to_string(), text)
+        } else {
+            match PROFILES.iter().find(|(n, _)| *n == name) {
+                Some((n, text)) => (format!("delan-bench/profiles/{n}.toml"), text.to_string()),
+                None => {
+                    bail!("unknown profile '{name}' (quick, full, test, or a file ending in .toml)")
+                }
+            }
+        };
+        let profile: Profile =
+            toml::from_str(&text).with_context(|| format!("profile {origin}"))?;
+        profile
+            .validate()
+            .with_context(|| format!("profile {origin}"))?;
+        use sha2::Digest as _;
+        let sha256 = sha2::Sha256::digest(text.as_bytes())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        Ok(LoadedProfile {
+            profile,
+            origin,
+            sha256,
         })
+    }
+
+    /// Rejects budgets no experiment can run with, naming the field.
+    fn validate(&self) -> Result<()> {
+        for (field, v) in [
+            ("seeds", self.seeds),
+            ("offline_steps", self.offline_steps),
+            ("online_iterations", self.online_iterations),
+            ("online_steps", self.online_steps),
+            ("cosine_iterations", self.cosine_iterations),
+            ("friction_steps", self.friction_steps),
+            ("seeding_steps", self.seeding_steps),
+        ] {
+            if v == 0 {
+                bail!("{field} must be at least 1");
+            }
+        }
+        if self.seeding_seeds < 20 {
+            bail!(
+                "seeding_seeds must be at least 20, got {}",
+                self.seeding_seeds
+            );
+        }
+        for (field, v) in [
+            ("sample_sizes", &self.sample_sizes),
+            ("online_sizes", &self.online_sizes),
+        ] {
+            if v.is_empty() || v.contains(&0) {
+                bail!("{field} must list training set sizes of at least 1 character");
+            }
+        }
+        for (field, v) in [
+            ("velocity_scales", &self.velocity_scales),
+            ("friction_scales", &self.friction_scales),
+        ] {
+            if v.is_empty() || v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+                bail!("{field} must list positive, finite velocity scales");
+            }
+        }
+        if self.online_test.is_empty() {
+            bail!("online_test must name at least one test character");
+        }
+        Ok(())
     }
 }
 
 /// What every experiment needs.
 pub struct Ctx {
     pub profile: Profile,
+    /// Where the profile came from and the SHA-256 of its text ([`LoadedProfile`]).
+    pub profile_origin: String,
+    pub profile_sha256: String,
+    /// `--seeds` replaced the profile's seed count.
+    pub seeds_overridden: bool,
     pub data_path: PathBuf,
     pub data: TrajectoryDataset,
     pub out: PathBuf,
@@ -264,6 +319,7 @@ where
             &ctx.out.join(format!("{name}.run.json")),
             &report::RunInfo {
                 profile: ctx.profile.name.clone(),
+                profile_sha256: ctx.profile_sha256.clone(),
                 wall_seconds: t0.elapsed().as_secs_f64(),
                 jobs: ctx.jobs,
                 seeds: ctx.profile.seeds,
@@ -292,13 +348,18 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let mut profile = Profile::named(&args.profile)?;
+    let LoadedProfile {
+        mut profile,
+        origin: profile_origin,
+        sha256: profile_sha256,
+    } = Profile::load(&args.profile)?;
     if let Some(s) = args.seeds {
         if s == 0 {
             bail!("--seeds must be at least 1");
         }
         profile.seeds = s;
     }
+    let seeds_overridden = args.seeds.is_some();
     let selected: Vec<&str> = match &args.only {
         None => EXPERIMENTS.iter().map(|(n, _)| *n).collect(),
         Some(list) => {
@@ -352,6 +413,9 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         .build()?;
     let ctx = Ctx {
         profile,
+        profile_origin,
+        profile_sha256,
+        seeds_overridden,
         data_path: args.data.clone(),
         data,
         out: args.out.clone(),

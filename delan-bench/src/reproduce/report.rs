@@ -31,6 +31,9 @@ impl Claim {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunInfo {
     pub profile: String,
+    /// SHA-256 of the profile file's text (absent in results written before it existed).
+    #[serde(default)]
+    pub profile_sha256: String,
     pub wall_seconds: f64,
     pub jobs: usize,
     pub seeds: usize,
@@ -52,8 +55,17 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     if !plot_only {
         let _ = writeln!(
             md,
-            "Last invocation: profile `{}`, {} parallel jobs, {:.0} s.\n",
-            ctx.profile.name, ctx.jobs, total_seconds
+            "Last invocation: profile `{}` ({}, SHA-256 `{}`{}), {} parallel jobs, {:.0} s.\n",
+            ctx.profile.name,
+            ctx.profile_origin,
+            ctx.profile_sha256,
+            if ctx.seeds_overridden {
+                format!("; seeds overridden to {} by --seeds", ctx.profile.seeds)
+            } else {
+                String::new()
+            },
+            ctx.jobs,
+            total_seconds
         );
     }
     let mut rows = String::new();
@@ -75,9 +87,13 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
                 .and_then(|s| serde_json::from_str(&s).ok());
         let _ = writeln!(sections, "## {name}\n\n{what}.\n");
         if let Some(i) = &info {
+            let hash = match i.profile_sha256.get(..12) {
+                Some(h) => format!(" (SHA-256 {h}…)"),
+                None => String::new(),
+            };
             let _ = writeln!(
                 sections,
-                "Profile `{}`, {} seeds per configuration, {:.0} s on {} parallel jobs.\n",
+                "Profile `{}`{hash}, {} seeds per configuration, {:.0} s on {} parallel jobs.\n",
                 i.profile, i.seeds, i.wall_seconds, i.jobs
             );
         }
@@ -105,8 +121,53 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     let _ = writeln!(md, "|---|---|---|---|");
     md.push_str(&rows);
     md.push('\n');
+    md.push_str(&set_up());
     md.push_str(&sections);
+    // The change log's own title becomes a section of the report.
+    md.push_str(&super::CHANGELOG.replacen("# ", "## ", 1));
     let path = ctx.out.join("REPORT.md");
     std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
     Ok(path)
+}
+
+/// The "Set-up" section: the choices the thesis does not state, read from the code that
+/// runs the experiments (so it cannot go stale).
+fn set_up() -> String {
+    use delan_control::{Gains, LearnerConfig, OnlineConfig};
+    let mut md = String::from(
+        "## Set-up: choices the thesis does not state\n\n\
+         Read from the code that ran (delan-control's defaults); the profile file holds the \
+         budgets.\n\n",
+    );
+    let o = OnlineConfig::default();
+    let _ = writeln!(
+        md,
+        "- Control at {} Hz, desired state and feed-forward refreshed at {} Hz; cosine 1x = \
+         beta {} over {} s; characters rescaled to {} s.",
+        o.control_hz, o.feedforward_hz, o.cosine_beta, o.cosine_duration, o.character.duration
+    );
+    for robot in ["two-link", "wam7"] {
+        if let Ok(g) = Gains::default_for(robot) {
+            let _ = writeln!(md, "- PD gains, {robot}: kp {:?}, kd {:?}.", g.kp, g.kd);
+        }
+        let l = LearnerConfig::for_robot(robot);
+        let _ = writeln!(
+            md,
+            "- Online learner, {robot}: width {}, depth {}, lr {}, {:?} loss, batch {}, \
+             every {}th control step a sample, joints {}, prior `{}` {}.",
+            l.width,
+            l.depth,
+            l.lr,
+            l.loss,
+            l.batch_size,
+            l.sample_stride,
+            l.joints
+                .as_ref()
+                .map_or("all".to_string(), |j| format!("{j:?}")),
+            l.prior.name,
+            l.prior.config
+        );
+    }
+    md.push('\n');
+    md
 }
