@@ -307,8 +307,51 @@ fn median_test(c: &Characters, model: &str, n: usize) -> f64 {
     )
 }
 
-/// DeLaN below the FF-NN at every n, and PD at least 10x worse than both.
+/// The online claims' precondition: a learner that did not learn is a failed set-up, not
+/// a verdict. Every learned model's median error on its own training trajectories must be
+/// below PD-only's; otherwise the reason, naming each model that is not.
+fn learners_learned(pd: f64, learned: &[(String, f64)]) -> Option<String> {
+    let bad: Vec<String> = learned
+        .iter()
+        // A NaN error (no run) counts as not learned.
+        .filter(|(_, e)| e.partial_cmp(&pd) != Some(std::cmp::Ordering::Less))
+        .map(|(m, e)| format!("{m} {} >= PD-only {}", sig(*e), sig(pd)))
+        .collect();
+    (!bad.is_empty()).then(|| {
+        format!(
+            "on their own training trajectories (median): {}",
+            bad.join(", ")
+        )
+    })
+}
+
+fn median_train(c: &Characters, model: &str, n: usize) -> f64 {
+    median(
+        &runs_of(c, model, n)
+            .map(|r| r.train_mean)
+            .collect::<Vec<_>>(),
+    )
+}
+
+/// DeLaN below the FF-NN at every n, and PD at least 10x worse than both; no verdict if a
+/// learned model does not beat PD-only on its training characters.
 pub fn claims_characters(c: &Characters) -> Vec<Claim> {
+    let pd_train = median_train(c, "pd", 0);
+    let learned: Vec<(String, f64)> = c
+        .sizes
+        .iter()
+        .flat_map(|&n| {
+            [("DeLaN", "delan"), ("FF-NN", "ffnn")]
+                .map(|(name, m)| (format!("{name} (n={n})"), median_train(c, m, n)))
+        })
+        .collect();
+    Claim::gated(
+        claims_characters_ungated(c),
+        learners_learned(pd_train, &learned),
+    )
+}
+
+fn claims_characters_ungated(c: &Characters) -> Vec<Claim> {
     let pd = median_test(c, "pd", 0);
     let rne = median_test(c, "rne", 0);
     let per_n: Vec<(usize, f64, f64)> = c
@@ -533,8 +576,43 @@ fn growth(c: &Cosine, model: &str) -> (f64, f64, f64) {
     (first, last, last / first)
 }
 
+/// The precondition of the cosine claims: DeLaN and the FF-NN beat PD-only on their own
+/// training trajectories, cos_0 and cos_1 at 1x executed after training (the median over
+/// runs of their mean; the last training pass where 1x is not among the tested scales).
+fn cosine_learners_learned(c: &Cosine) -> Option<String> {
+    let train_error = |m: &str| {
+        let v: Vec<f64> = c
+            .runs
+            .iter()
+            .filter(|r| r.model == m)
+            .filter_map(|r| {
+                let e: Vec<f64> = COSINES
+                    .iter()
+                    .filter_map(|k| r.errors.get(&label(k, 1.0)).copied())
+                    .collect();
+                if e.len() == COSINES.len() {
+                    Some(mean(&e))
+                } else {
+                    r.train_history.last().copied()
+                }
+            })
+            .collect();
+        median(&v)
+    };
+    let learned =
+        [("DeLaN", "delan"), ("FF-NN", "ffnn")].map(|(n, m)| (n.to_string(), train_error(m)));
+    learners_learned(train_error("pd"), &learned)
+}
+
 /// DeLaN's error grows less than the FF-NN's from 1x to the largest scale.
 pub fn claims_cosine_two_link(c: &Cosine) -> Vec<Claim> {
+    Claim::gated(
+        claims_cosine_two_link_ungated(c),
+        cosine_learners_learned(c),
+    )
+}
+
+fn claims_cosine_two_link_ungated(c: &Cosine) -> Vec<Claim> {
     let (d1, d3, dg) = growth(c, "delan");
     let (f1, f3, fg) = growth(c, "ffnn");
     let top = c.scales.last().copied().unwrap_or(1.0);
@@ -555,6 +633,10 @@ pub fn claims_cosine_two_link(c: &Cosine) -> Vec<Claim> {
 
 /// The FF-NN best at 1x; DeLaN below the FF-NN at every scale >= 2.
 pub fn claims_cosine_wam(c: &Cosine) -> Vec<Claim> {
+    Claim::gated(claims_cosine_wam_ungated(c), cosine_learners_learned(c))
+}
+
+fn claims_cosine_wam_ungated(c: &Cosine) -> Vec<Claim> {
     let at = |m: &str| curve(c, m, None);
     let (d, f, r) = (at("delan"), at("ffnn"), at("rne"));
     let train_best = f[0].1 < d[0].1 && f[0].1 < r[0].1;
@@ -593,4 +675,113 @@ pub fn claims_cosine_wam(c: &Cosine) -> Vec<Claim> {
             !high.is_empty() && high.iter().all(|&i| d[i].1 < f[i].1),
         ),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A cosine experiment whose runs have these mean errors per model at every scale
+    /// (scale 1: 1x, growing linearly).
+    fn cosine(errors: &[(&str, f64)]) -> Cosine {
+        let scales = vec![1.0, 2.0];
+        let runs = errors
+            .iter()
+            .flat_map(|&(model, e)| {
+                let scales = scales.clone();
+                (0..3).map(move |seed| CosineRun {
+                    model: model.into(),
+                    seed,
+                    errors: COSINES
+                        .iter()
+                        .flat_map(|k| scales.iter().map(move |&s| (label(k, s), e * s)))
+                        .collect(),
+                    train_history: vec![e],
+                    wall_seconds: 0.0,
+                })
+            })
+            .collect();
+        Cosine {
+            robot: "wam7".into(),
+            plant: PlantConfig::default(),
+            scales,
+            seeds: 3,
+            iterations: 1,
+            steps_per_trajectory: 1,
+            beta: 0.1,
+            duration: 1.0,
+            runs,
+        }
+    }
+
+    #[test]
+    fn a_learner_that_does_not_beat_pd_on_its_training_trajectories_is_a_failed_set_up() {
+        // Both learners beat PD-only on their training cosines: the claims get verdicts
+        // (the FF-NN is lowest at 1x, so the first one holds).
+        let ok = cosine(&[
+            ("pd", 100.0),
+            ("rne", 50.0),
+            ("delan", 20.0),
+            ("ffnn", 10.0),
+        ]);
+        let claims = claims_cosine_wam(&ok);
+        assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
+        assert!(claims[0].held, "{}", claims[0].measured);
+        // DeLaN worse than PD-only on its own training cosines: no verdict, the numbers said.
+        let bad = cosine(&[
+            ("pd", 100.0),
+            ("rne", 50.0),
+            ("delan", 150.0),
+            ("ffnn", 10.0),
+        ]);
+        for c in claims_cosine_wam(&bad)
+            .into_iter()
+            .chain(claims_cosine_two_link(&bad))
+        {
+            assert!(!c.held);
+            let why = c.set_up_failed.expect("set-up failed");
+            assert!(
+                why.contains("DeLaN 150") && why.contains("PD-only 100"),
+                "{why}"
+            );
+            assert!(!why.contains("FF-NN"), "{why}");
+        }
+    }
+
+    #[test]
+    fn the_character_claims_are_gated_on_the_training_characters() {
+        let run = |model: &str, n: usize, seed: u64, train: f64| CharacterRun {
+            model: model.into(),
+            n,
+            seed,
+            train: vec![],
+            test: BTreeMap::new(),
+            test_mean: train * 2.0,
+            train_mean: train,
+            wall_seconds: 0.0,
+        };
+        let mut c = Characters {
+            sizes: vec![1],
+            seeds: 1,
+            test: vec![],
+            iterations: 1,
+            steps_per_trajectory: 1,
+            character_duration: 1.0,
+            runs: vec![
+                run("pd", 0, 0, 100.0),
+                run("rne", 0, 0, 1.0),
+                run("delan", 1, 0, 2.0),
+                run("ffnn", 1, 0, 3.0),
+            ],
+            paths: vec![],
+        };
+        let claims = claims_characters(&c);
+        assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
+        assert!(claims.iter().all(|c| c.held), "{claims:?}");
+        c.runs[3].train_mean = 100.0; // the FF-NN ties PD-only: it did not learn
+        for cl in claims_characters(&c) {
+            assert!(!cl.held);
+            assert!(cl.set_up_failed.unwrap().contains("FF-NN (n=1) 100"));
+        }
+    }
 }

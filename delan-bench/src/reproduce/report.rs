@@ -14,6 +14,10 @@ pub struct Claim {
     /// What was measured, with the criterion used.
     pub measured: String,
     pub held: bool,
+    /// The experiment's precondition failed (e.g. a learner that did not learn), so the row
+    /// is no verdict on the thesis: why, with the numbers. `held` is then false.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub set_up_failed: Option<String>,
 }
 
 impl Claim {
@@ -23,6 +27,23 @@ impl Claim {
             claim: claim.into(),
             measured,
             held,
+            set_up_failed: None,
+        }
+    }
+
+    /// The claims of an experiment whose precondition may have failed: with `failure`
+    /// (Some(reason)), every one reads "set-up failed" instead of held or not held.
+    pub fn gated(claims: Vec<Claim>, failure: Option<String>) -> Vec<Claim> {
+        match failure {
+            None => claims,
+            Some(why) => claims
+                .into_iter()
+                .map(|c| Claim {
+                    held: false,
+                    set_up_failed: Some(why.clone()),
+                    ..c
+                })
+                .collect(),
         }
     }
 }
@@ -70,7 +91,7 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     }
     let mut rows = String::new();
     let mut sections = String::new();
-    let (mut held, mut total) = (0, 0);
+    let (mut held, mut total, mut failed) = (0, 0, 0);
     for (name, what) in EXPERIMENTS {
         let claims_path = ctx.out.join(format!("{name}.claims.json"));
         if !claims_path.exists() {
@@ -104,16 +125,34 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
         for c in &claims {
             total += 1;
             held += usize::from(c.held);
+            failed += usize::from(c.set_up_failed.is_some());
+            let (measured, verdict) = match &c.set_up_failed {
+                Some(why) => (
+                    format!("{}; set-up failed: {why}", c.measured),
+                    "set-up failed",
+                ),
+                None => (c.measured.clone(), if c.held { "held" } else { "not held" }),
+            };
             let _ = writeln!(
                 rows,
-                "| {name} | {} | {} | **{}** |",
+                "| {name} | {} | {} | **{verdict}** |",
                 c.claim.replace('|', "\\|"),
-                c.measured.replace('|', "\\|"),
-                if c.held { "held" } else { "not held" }
+                measured.replace('|', "\\|"),
             );
         }
     }
-    let _ = writeln!(md, "**{held} of {total} claims held.**\n");
+    let _ = writeln!(
+        md,
+        "**{held} of {total} claims held**{}.\n",
+        if failed > 0 {
+            format!(
+                "; {failed} of the others are no verdict: their set-up failed (a learned model \
+                 did not beat PD-only on its own training trajectories)"
+            )
+        } else {
+            String::new()
+        }
+    );
     let _ = writeln!(
         md,
         "| experiment | thesis claim | measured here | verdict |"
