@@ -3,7 +3,9 @@
 //!
 //! The data are what the robot measured while executing the cosines at several velocity
 //! scales under PD + the nominal RNE feed-forward, as the thesis recorded its real-robot
-//! data. Half the samples train, the other half are evaluated. The same pipeline on the
+//! data. Whole trajectories split the data: cos_0 at every scale trains, cos_1 at every
+//! scale is evaluated (a random split over the samples of a 100 Hz time series would put
+//! neighbouring, nearly identical samples on both sides). The same pipeline on the
 //! frictionless (but equally perturbed) plant is the control: if friction is what DeLaN
 //! misses, the error's correlation with |qd| should be much weaker there.
 use super::common::{concat, online, train_offline};
@@ -15,9 +17,6 @@ use anyhow::Result;
 use delan_control::{Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
 use delan_core::metrics::predict;
 use delan_core::Samples;
-use rand::seq::SliceRandom;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -75,9 +74,9 @@ pub struct Friction {
     pub results: Vec<PlantResult>,
 }
 
-/// Samples the plant measured under PD + nominal RNE on cos_0, cos_1 at `scales`, and per
-/// joint whether the desired trajectories move it.
-fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Vec<bool>)> {
+/// Samples the plant measured under PD + nominal RNE on cos_0 (training) and cos_1 (test) at
+/// the profile's scales, and per joint whether the desired trajectories move it.
+fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Samples, Vec<bool>)> {
     let test: Vec<String> = ["cos_0", "cos_1"]
         .iter()
         .flat_map(|c| {
@@ -113,7 +112,16 @@ fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Vec<bool>)> {
             })
         })
         .collect();
-    Ok((concat(&samples)?, moving))
+    // The hook sees the executions in the order of `test`: cos_0 at each scale, then cos_1.
+    if samples.len() != kept.len() || kept.iter().any(|k| !k.label.starts_with("cos_")) {
+        anyhow::bail!("friction-residual: executions and their samples do not pair up");
+    }
+    let (train, test): (Vec<_>, Vec<_>) = kept
+        .iter()
+        .zip(samples)
+        .partition(|(k, _)| k.label.starts_with("cos_0"));
+    let strip = |v: Vec<(&_, Samples)>| v.into_iter().map(|(_, s)| s).collect::<Vec<_>>();
+    Ok((concat(&strip(train))?, concat(&strip(test))?, moving))
 }
 
 fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
@@ -140,11 +148,7 @@ fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
 }
 
 fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantResult> {
-    let (all, moving) = collect(ctx, plant)?;
-    let mut idx: Vec<usize> = (0..all.len()).collect();
-    idx.shuffle(&mut ChaCha8Rng::seed_from_u64(0));
-    let (tr, te) = idx.split_at(all.len() / 2);
-    let (train, test) = (all.select(tr), all.select(te));
+    let (train, test, moving) = collect(ctx, plant)?;
     let learner = delan_control::LearnerConfig::for_robot("wam7");
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
@@ -188,7 +192,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
     })
 }
 
-/// Collects both plants' data, trains DeLaN on half of each, bins the other half.
+/// Collects both plants' data, trains DeLaN on cos_0 of each, bins the errors on cos_1.
 pub fn run(ctx: &Ctx) -> Result<Friction> {
     let with = PlantConfig::wam_like();
     let without = PlantConfig {
