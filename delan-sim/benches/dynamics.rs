@@ -5,12 +5,13 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use delan_sim::{
-    aba, crba, gravity, nonlinear_effects, rnea, robots, Data, Simulator, SimulatorConfig,
+    aba, crba, gravity, model_from_str, nonlinear_effects, rnea, robots, Data, Simulator,
+    SimulatorConfig, UrdfOptions,
 };
 
 fn bench(c: &mut Criterion) {
-    for name in ["wam7", "panda"] {
-        let model = robots::load(name).unwrap();
+    for (name, urdf) in [("wam7", robots::WAM7_URDF), ("panda", robots::PANDA_URDF)] {
+        let model = model_from_str(urdf, &UrdfOptions::new()).unwrap();
         let mut data = Data::new(&model);
         let n = model.nv();
         let q: Vec<f64> = (0..n).map(|i| 0.3 + 0.1 * i as f64).collect();

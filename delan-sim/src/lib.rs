@@ -2,8 +2,8 @@
 //! preallocated [`Data`] workspace, one algorithm per file, no allocation after `Data::new`.
 //!
 //! ```
-//! use delan_sim::{robots, Data, rnea, crba, aba};
-//! let model = robots::load("wam7").unwrap();
+//! use delan_sim::{model_from_str, robots, Data, rnea, crba, aba, UrdfOptions};
+//! let model = model_from_str(robots::WAM7_URDF, &UrdfOptions::new()).unwrap();
 //! let mut data = Data::new(&model);
 //! let q = [0.1; 7];
 //! let qd = [0.2; 7];
@@ -59,7 +59,7 @@ pub use algorithms::rnea::{coriolis, nonlinear_effects, rnea};
 pub use data::Data;
 pub use error::{Error, Result};
 pub use friction::Friction;
-pub use model::{Frame, Joint, JointKind, Model};
+pub use model::{Frame, Joint, JointKind, LinkInertial, Model};
 pub use simulator::{Integrator, Sample, SensorNoise, Simulator, SimulatorConfig};
 pub use spatial::{Force, Inertia, Motion, Se3};
 pub use urdf::{model_from_file, model_from_str, UrdfOptions};

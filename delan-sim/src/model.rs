@@ -11,7 +11,13 @@
 //! rotation about `z` and every prismatic one a translation along `z`: the motion subspace is a
 //! single coordinate, and each algorithm reads or writes one component where a general axis
 //! would cost a 3-vector product. Named [`Frame`]s carry the URDF link frames unchanged.
-use crate::spatial::{ArticulatedInertia, Force, Inertia, Motion, Se3, Vec3};
+//!
+//! The URDF links' inertial parameters are kept as the file gives them ([`LinkInertial`]), so
+//! they can be changed after loading ([`Model::set_link_inertial`],
+//! [`Model::scale_link_inertias`]): the body inertias are then derived again by the same code,
+//! in the same order, as when the model was built.
+use crate::error::Result;
+use crate::spatial::{ArticulatedInertia, Force, Inertia, Mat3, Motion, Se3, Vec3};
 
 /// The kind of a 1-dof joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -190,7 +196,38 @@ pub struct Frame {
     pub placement: Se3,
 }
 
-/// A robot: kinematic tree, body inertias, named frames and gravity. Constant once built.
+/// The inertial parameters of one URDF link as its `<inertial>` element states them: mass,
+/// the rotational inertia about the centre of mass in the inertial frame, and that frame's
+/// placement in the link frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkInertial {
+    /// URDF link name.
+    pub link: String,
+    /// Whether the URDF gives the link an `<inertial>` element (without one it is massless).
+    pub declared: bool,
+    /// Mass, kg.
+    pub mass: f64,
+    /// Rotational inertia about the centre of mass, kg m^2: `[ixx, ixy, ixz, iyy, iyz, izz]`.
+    pub inertia: [f64; 6],
+    /// `<origin xyz>` of the inertial frame in the link frame, m.
+    pub origin_xyz: [f64; 3],
+    /// `<origin rpy>` of the inertial frame in the link frame, rad.
+    pub origin_rpy: [f64; 3],
+}
+
+/// Where a URDF link's inertia goes: the body it is merged into, and its frame's placement in
+/// that body's frame before the joint axes are turned onto `z`.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Attachment {
+    /// Index into [`Model::link_inertials`].
+    pub(crate) link: usize,
+    pub(crate) body: usize,
+    pub(crate) placement: Se3,
+}
+
+/// A robot: kinematic tree, body inertias, named frames and gravity. The algorithms never
+/// change it; its link inertias can be changed through [`Model::set_link_inertial`] and
+/// [`Model::scale_link_inertias`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Model {
     pub(crate) name: String,
@@ -201,6 +238,12 @@ pub struct Model {
     pub(crate) inertias: Vec<Inertia>,
     pub(crate) frames: Vec<Frame>,
     pub(crate) gravity: Vec3,
+    /// Every URDF link's inertial parameters, in file order.
+    pub(crate) links: Vec<LinkInertial>,
+    /// The links of the tree in traversal order (the order their inertias are summed in).
+    pub(crate) attachments: Vec<Attachment>,
+    /// Per body, the turn of its frame that puts the joint axis on `z`.
+    pub(crate) turns: Vec<Mat3>,
 }
 
 impl Model {
@@ -275,6 +318,63 @@ impl Model {
     /// Upper position limits in coordinate order.
     pub fn upper_limits(&self) -> Vec<f64> {
         self.joints.iter().map(|j| j.upper).collect()
+    }
+
+    /// The URDF links' inertial parameters in file order (also links outside the modelled
+    /// tree, which carry no body).
+    pub fn link_inertials(&self) -> &[LinkInertial] {
+        &self.links
+    }
+
+    /// Replaces the inertial parameters of link `inertial.link` and derives the body
+    /// inertias again. The same checks as at loading apply (finite, non-negative mass,
+    /// positive definite tensor satisfying the triangle inequality, no moving body left
+    /// without mass); on an error the model is unchanged.
+    pub fn set_link_inertial(&mut self, inertial: LinkInertial) -> Result<()> {
+        let Some(i) = self.links.iter().position(|l| l.link == inertial.link) else {
+            return Err(crate::Error::InvalidValue {
+                element: inertial.link.clone(),
+                reason: format!("robot `{}` has no link of that name", self.name),
+            });
+        };
+        let mut links = self.links.clone();
+        links[i] = inertial;
+        self.replace_links(links)
+    }
+
+    /// Multiplies each link's mass and rotational inertia (about its centre of mass) by
+    /// `factor(link)`, called once per URDF link in file order, and derives the body inertias
+    /// again: `m <- f m`, `I_C <- f I_C`, centre of mass unchanged. One positive factor on
+    /// both keeps a physical link physical (the tensor stays positive definite and keeps its
+    /// triangle inequality). A factor that breaks a check (negative, not finite, zero on the
+    /// only mass of a moving body) is an error and leaves the model unchanged.
+    pub fn scale_link_inertias(
+        &mut self,
+        mut factor: impl FnMut(&LinkInertial) -> f64,
+    ) -> Result<()> {
+        let mut links = self.links.clone();
+        for l in &mut links {
+            let f = factor(l);
+            if !f.is_finite() {
+                return Err(crate::Error::InvalidValue {
+                    element: l.link.clone(),
+                    reason: format!("inertia scale factor {f} is not finite"),
+                });
+            }
+            l.mass *= f;
+            for v in &mut l.inertia {
+                *v *= f;
+            }
+        }
+        self.replace_links(links)
+    }
+
+    fn replace_links(&mut self, links: Vec<LinkInertial>) -> Result<()> {
+        let inertias =
+            crate::urdf::body_inertias(&links, &self.attachments, &self.joints, &self.turns)?;
+        self.links = links;
+        self.inertias = inertias;
+        Ok(())
     }
 
     /// `Ok` when `x` has length `nv`, else a [`crate::Error::DimensionMismatch`] naming `what`.

@@ -3,13 +3,13 @@
 //! urdf-rs parses the XML; this module checks what urdf-rs does not (tree structure, masses,
 //! inertia tensors, names), merges links attached by fixed (or locked) joints into their parent
 //! body, and numbers the moving joints depth-first in file order.
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 use nalgebra::{Rotation3, SymmetricEigen, Unit};
 
 use crate::error::{Error, Result};
-use crate::model::{Frame, Joint, JointKind, Model};
+use crate::model::{Attachment, Frame, Joint, JointKind, LinkInertial, Model};
 use crate::spatial::{Inertia, Mat3, Se3, Vec3};
 
 /// Standard gravity along `-z`, the default of every model.
@@ -107,19 +107,56 @@ pub const MAX_XML_DEPTH: usize = 100;
 
 /// Checks `text` with a non-recursive, linear-time XML reader (quick-xml) before urdf-rs
 /// sees it: nesting deeper than [`MAX_XML_DEPTH`] is [`Error::XmlTooDeep`] with the depth
-/// found, malformed XML is [`Error::Xml`] with the byte offset.
-fn check_xml(text: &str) -> Result<()> {
-    use quick_xml::events::Event;
+/// found, malformed XML is [`Error::Xml`] with the byte offset. Returns the names of the
+/// links that have an `<inertial>` element (urdf-rs gives the others a zero default, so the
+/// parsed robot no longer tells them apart).
+fn check_xml(text: &str) -> Result<HashSet<String>> {
+    use quick_xml::events::{BytesStart, Event};
     let mut reader = quick_xml::Reader::from_str(text);
     let (mut depth, mut deepest) = (0usize, 0usize);
+    let mut declared = HashSet::new();
+    // The `<link>` element being read (its name) and its depth: an `<inertial>` directly
+    // inside it declares its inertia.
+    let mut open_link: Option<(String, usize)> = None;
+    let link_name = |e: &BytesStart<'_>| {
+        e.try_get_attribute("name")
+            .ok()
+            .flatten()
+            .map(|a| String::from_utf8_lossy(&a.value).into_owned())
+    };
     loop {
         match reader.read_event() {
-            Ok(Event::Start(_)) => {
+            Ok(Event::Start(e)) => {
                 depth += 1;
                 deepest = deepest.max(depth);
+                match e.local_name().as_ref() {
+                    b"link" if depth == 2 => open_link = link_name(&e).map(|n| (n, depth)),
+                    b"inertial" => {
+                        if let Some((name, d)) = &open_link {
+                            if *d + 1 == depth {
+                                declared.insert(name.clone());
+                            }
+                        }
+                    }
+                    _ => {}
+                }
             }
-            Ok(Event::Empty(_)) => deepest = deepest.max(depth + 1),
-            Ok(Event::End(_)) => depth = depth.saturating_sub(1),
+            Ok(Event::Empty(e)) => {
+                deepest = deepest.max(depth + 1);
+                if e.local_name().as_ref() == b"inertial" {
+                    if let Some((name, d)) = &open_link {
+                        if *d == depth {
+                            declared.insert(name.clone());
+                        }
+                    }
+                }
+            }
+            Ok(Event::End(_)) => {
+                if open_link.as_ref().is_some_and(|(_, d)| *d == depth) {
+                    open_link = None;
+                }
+                depth = depth.saturating_sub(1);
+            }
             Ok(Event::Eof) => break,
             Ok(_) => {}
             // Too deep already says enough (an unclosed document ends in an error).
@@ -138,17 +175,17 @@ fn check_xml(text: &str) -> Result<()> {
             found: deepest,
         });
     }
-    Ok(())
+    Ok(declared)
 }
 
 /// Parses URDF text into a [`Model`].
 pub fn model_from_str(urdf: &str, options: &UrdfOptions) -> Result<Model> {
-    check_xml(urdf)?;
+    let declared = check_xml(urdf)?;
     // urdf-rs reads <joint type> through a closed serde enum, so an unknown type surfaces as a
     // generic XML error; look for one to give it its own error.
     let robot = urdf_rs::read_from_string(urdf)
         .map_err(|e| scan_joint_types(urdf).unwrap_or_else(|| Error::Xml(e.to_string())))?;
-    build(&robot, options)
+    build(&robot, &declared, options)
 }
 
 /// The first `<joint ... type="...">` whose type is not a URDF joint type, if any.
@@ -222,11 +259,24 @@ fn pose(element: &str, p: &urdf_rs::Pose) -> Result<Se3> {
     Ok(Se3::from_xyz_rpy(p.xyz.0, p.rpy.0))
 }
 
+/// A URDF link's inertial parameters as the file gives them.
+fn link_inertial(link: &urdf_rs::Link, declared: &HashSet<String>) -> LinkInertial {
+    let i = &link.inertial;
+    let t = &i.inertia;
+    LinkInertial {
+        link: link.name.clone(),
+        declared: declared.contains(&link.name),
+        mass: i.mass.value,
+        inertia: [t.ixx, t.ixy, t.ixz, t.iyy, t.iyz, t.izz],
+        origin_xyz: i.origin.xyz.0,
+        origin_rpy: i.origin.rpy.0,
+    }
+}
+
 /// The link's spatial inertia in its own frame, after checking mass and tensor.
-fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia> {
-    let name = &link.name;
-    let inertial = &link.inertial;
-    let m = inertial.mass.value;
+fn link_inertia(inertial: &LinkInertial) -> Result<Inertia> {
+    let name = &inertial.link;
+    let m = inertial.mass;
     if !m.is_finite() {
         return Err(Error::InvalidValue {
             element: name.clone(),
@@ -239,10 +289,8 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia> {
             mass: m,
         });
     }
-    let t = &inertial.inertia;
-    let i = Mat3::new(
-        t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
-    );
+    let [ixx, ixy, ixz, iyy, iyz, izz] = inertial.inertia;
+    let i = Mat3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz);
     if i.iter().any(|x| !x.is_finite()) {
         return Err(Error::InvalidValue {
             element: name.clone(),
@@ -267,7 +315,9 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia> {
             moments,
         });
     }
-    let frame = pose(name, &inertial.origin)?;
+    finite3(name, "origin xyz", &inertial.origin_xyz)?;
+    finite3(name, "origin rpy", &inertial.origin_rpy)?;
+    let frame = Se3::from_xyz_rpy(inertial.origin_xyz, inertial.origin_rpy);
     let i_c = frame.rotation * i * frame.rotation.transpose();
     Ok(Inertia::from_com(m, frame.translation, i_c))
 }
@@ -283,7 +333,16 @@ struct Visit {
     parent_placement: Se3,
 }
 
-fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
+fn build(
+    robot: &urdf_rs::Robot,
+    declared: &HashSet<String>,
+    options: &UrdfOptions,
+) -> Result<Model> {
+    let links: Vec<LinkInertial> = robot
+        .links
+        .iter()
+        .map(|l| link_inertial(l, declared))
+        .collect();
     let mut link_index: HashMap<&str, usize> = HashMap::new();
     for (i, l) in robot.links.iter().enumerate() {
         if link_index.insert(l.name.as_str(), i).is_some() {
@@ -375,7 +434,7 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
     }
 
     let mut joints: Vec<Joint> = Vec::new();
-    let mut inertias: Vec<Inertia> = vec![Inertia::zero()];
+    let mut attachments: Vec<Attachment> = Vec::new();
     let mut frames: Vec<Frame> = Vec::new();
     let mut stack = vec![Visit {
         link: base,
@@ -434,14 +493,19 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
                     (Some(kind), None) => {
                         let j = make_joint(uj, kind, axis, visit.parent_body, origin)?;
                         joints.push(j);
-                        inertias.push(Inertia::zero());
                         (joints.len(), Se3::identity())
                     }
                 }
             }
         };
-        let y = link_inertia(link)?;
-        inertias[body] = inertias[body].add(&placement.act_inertia(&y));
+        // Checked here so a bad link is reported where the traversal meets it; summed into
+        // the bodies afterwards by `body_inertias`, the code that also re-derives them.
+        link_inertia(&links[visit.link])?;
+        attachments.push(Attachment {
+            link: visit.link,
+            body,
+            placement,
+        });
         frames.push(Frame {
             name: link.name.clone(),
             body,
@@ -456,8 +520,38 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
             });
         }
     }
-    // A body whose whole subtree is massless has D = S^T I^A S = 0: its acceleration is
-    // undefined, so refuse it here rather than return NaN from ABA later.
+    let turns = align_axes_with_z(&mut joints, &mut frames);
+    let inertias = body_inertias(&links, &attachments, &joints, &turns)?;
+    Ok(Model {
+        name: robot.name.clone(),
+        base_link: robot.links[base].name.clone(),
+        joints,
+        inertias,
+        frames,
+        gravity: options.gravity,
+        links,
+        attachments,
+        turns,
+    })
+}
+
+/// Body inertias in the (axis-aligned) body frames: each link's inertia placed in its body,
+/// summed in traversal order, then turned with its body. Loading and
+/// [`Model::set_link_inertial`] / [`Model::scale_link_inertias`] both derive them here.
+///
+/// A body whose whole subtree is massless has `D = S^T I^A S = 0`: its acceleration is
+/// undefined, so it is refused ([`Error::MasslessLink`]) rather than left to give NaN in ABA.
+pub(crate) fn body_inertias(
+    links: &[LinkInertial],
+    attachments: &[Attachment],
+    joints: &[Joint],
+    turns: &[Mat3],
+) -> Result<Vec<Inertia>> {
+    let mut inertias = vec![Inertia::zero(); joints.len() + 1];
+    for a in attachments {
+        let y = link_inertia(&links[a.link])?;
+        inertias[a.body] = inertias[a.body].add(&a.placement.act_inertia(&y));
+    }
     let mut subtree_mass: Vec<f64> = inertias.iter().map(|y| y.mass).collect();
     for k in (0..joints.len()).rev() {
         let p = joints[k].parent;
@@ -471,15 +565,10 @@ fn build(robot: &urdf_rs::Robot, options: &UrdfOptions) -> Result<Model> {
             });
         }
     }
-    align_axes_with_z(&mut joints, &mut inertias, &mut frames);
-    Ok(Model {
-        name: robot.name.clone(),
-        base_link: robot.links[base].name.clone(),
-        joints,
-        inertias,
-        frames,
-        gravity: options.gravity,
-    })
+    for (y, turn) in inertias.iter_mut().zip(turns) {
+        *y = Se3::new(turn.transpose(), Vec3::zeros()).act_inertia(y);
+    }
+    Ok(inertias)
 }
 
 /// The joint displacement by `q` about / along a unit axis: `(Rot(a, q), 0)` or `(I, a q)`.
@@ -508,10 +597,11 @@ fn z_to(a: &Vec3) -> Mat3 {
 }
 
 /// Turns every body frame about its origin so its joint axis becomes `+z`: joint placements
-/// become `R_parent^T placement R_a`, body inertias `R_a^T Y R_a`, and frame placements on the
-/// body `R_a^T placement`. Nothing physical changes; the algorithms then only ever rotate
-/// about (or slide along) `z`.
-fn align_axes_with_z(joints: &mut [Joint], inertias: &mut [Inertia], frames: &mut [Frame]) {
+/// become `R_parent^T placement R_a` and frame placements on the body `R_a^T placement`;
+/// returns the turns `R_a` per body, which [`body_inertias`] applies to the inertias
+/// (`R_a^T Y R_a`). Nothing physical changes; the algorithms then only ever rotate about (or
+/// slide along) `z`.
+fn align_axes_with_z(joints: &mut [Joint], frames: &mut [Frame]) -> Vec<Mat3> {
     let mut turn = vec![Mat3::identity(); joints.len() + 1];
     for (k, j) in joints.iter().enumerate() {
         turn[k + 1] = z_to(&j.axis);
@@ -521,12 +611,10 @@ fn align_axes_with_z(joints: &mut [Joint], inertias: &mut [Inertia], frames: &mu
         let to = Se3::new(turn[k + 1], Vec3::zeros());
         j.placement = back.compose(&j.placement).compose(&to);
     }
-    for (i, y) in inertias.iter_mut().enumerate() {
-        *y = Se3::new(turn[i].transpose(), Vec3::zeros()).act_inertia(y);
-    }
     for f in frames.iter_mut() {
         f.placement = Se3::new(turn[f.body].transpose(), Vec3::zeros()).compose(&f.placement);
     }
+    turn
 }
 
 fn make_joint(

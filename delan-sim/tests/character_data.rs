@@ -4,9 +4,10 @@
 //!
 //! The npz is an uncompressed zip of `.npy` members; a minimal reader of stored zip entries
 //! and little-endian f64 C-order arrays lives below so the test needs no extra crates.
+mod common;
 use std::collections::HashMap;
 
-use delan_sim::{coriolis, crba, gravity, rnea, robots, Data};
+use delan_sim::{coriolis, crba, gravity, rnea, Data};
 
 fn u16le(b: &[u8], at: usize) -> usize {
     u16::from_le_bytes([b[at], b[at + 1]]) as usize
@@ -96,7 +97,7 @@ fn two_link_reproduces_every_sample() {
         .collect();
     assert_eq!(labels.len(), 20);
 
-    let model = robots::load("two-link").unwrap();
+    let model = common::bundled("two-link").unwrap();
     let mut data = Data::new(&model);
     let zero = [0.0; 2];
     let mut samples = 0;

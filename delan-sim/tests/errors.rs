@@ -194,15 +194,9 @@ fn unknown_locked_joint() {
     );
 }
 
-#[test]
-fn unknown_robot() {
-    let err = robots::load("r2d2").unwrap_err();
-    assert!(matches!(err, Error::UnknownRobot { .. }), "{err:?}");
-}
-
 fn two_link_sim(integrator: Integrator) -> Simulator {
     Simulator::new(
-        robots::load("two-link").unwrap(),
+        common::bundled("two-link").unwrap(),
         SimulatorConfig::new(1e-3).integrator(integrator),
     )
     .unwrap()
@@ -238,7 +232,7 @@ fn non_finite_simulator_input_is_an_error() {
 
 #[test]
 fn bad_simulator_settings() {
-    let model = robots::load("two-link").unwrap();
+    let model = common::bundled("two-link").unwrap();
     for dt in [0.0, -1e-3, f64::NAN] {
         let err = Simulator::new(model.clone(), SimulatorConfig::new(dt))
             .err()

@@ -1,7 +1,8 @@
 //! Agreement with Pinocchio 4.1: every case of the reference vectors in `tests/data/`
 //! (computed by Pinocchio from the same URDFs) is reproduced to 1e-9 relative, 1e-10 absolute
 //! for entries near zero.
-use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, robots, Data, Model};
+mod common;
+use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, Data, Model};
 use serde_json::Value;
 
 fn vec_of(v: &Value) -> Vec<f64> {
@@ -77,17 +78,20 @@ fn agree(model: &Model, file: &str) {
 
 #[test]
 fn wam7_matches_pinocchio() {
-    agree(&robots::load("wam7").unwrap(), "reference_wam7.json");
+    agree(&common::bundled("wam7").unwrap(), "reference_wam7.json");
 }
 
 #[test]
 fn panda_matches_pinocchio() {
-    agree(&robots::load("panda").unwrap(), "reference_panda_arm.json");
+    agree(
+        &common::bundled("panda").unwrap(),
+        "reference_panda_arm.json",
+    );
 }
 
 #[test]
 fn urdf_file_loads_like_bundled_robot() {
     let path = format!("{}/robots/wam7.urdf", env!("CARGO_MANIFEST_DIR"));
     let from_file = delan_sim::model_from_file(&path, &delan_sim::UrdfOptions::new()).unwrap();
-    assert_eq!(from_file, robots::load("wam7").unwrap());
+    assert_eq!(from_file, common::bundled("wam7").unwrap());
 }

@@ -195,7 +195,7 @@ fn passive_arm_conserves_energy_under_rk4() {
     // The 2-dof arms from random states: 10 s at 1 kHz, T + V kept to 1e-6 of |T0| + |V0|
     // (measured: 1e-11 to 1e-9).
     for name in ["two-link", "two-link-g3"] {
-        let model = delan_sim::robots::load(name).unwrap();
+        let model = common::bundled(name).unwrap();
         let data = std::cell::RefCell::new(Data::new(&model));
         let mut runner = TestRunner::new(Config {
             cases: 3,
@@ -219,7 +219,7 @@ fn passive_seven_dof_arms_drift_little_under_rk4() {
     // to 1e-4 of |T0| + |V0| depending on the start (halving dt cuts it by about 10-30x). From
     // these fixed starts it is 2.7e-6 (wam7) and 3.5e-7 (panda); the bound catches regressions.
     for name in ["wam7", "panda"] {
-        let model = delan_sim::robots::load(name).unwrap();
+        let model = common::bundled(name).unwrap();
         let mut data = Data::new(&model);
         let n = model.nv();
         let q: Vec<f64> = (0..n).map(|i| ((i as f64) * 1.3).sin()).collect();

@@ -10,7 +10,7 @@ use delan_sim::{
 fn two_link_tip_follows_the_planar_arm_formula() {
     // Links of 3.27 m along +y, rotating about +x: tip = l (cos q1 + cos(q1+q2)) y
     // + l (sin q1 + sin(q1+q2)) z.
-    let model = robots::load("two-link").unwrap();
+    let model = common::bundled("two-link").unwrap();
     let mut data = Data::new(&model);
     let l = 3.27;
     for q in [[0.0, 0.0], [0.4, -1.1], [2.0, 0.7], [-3.0, 3.0]] {
@@ -28,7 +28,7 @@ fn two_link_tip_follows_the_planar_arm_formula() {
 
 #[test]
 fn every_link_is_a_frame() {
-    let model = robots::load("panda").unwrap();
+    let model = common::bundled("panda").unwrap();
     for name in [
         "panda_link0",
         "panda_link7",
@@ -49,7 +49,7 @@ fn every_link_is_a_frame() {
 fn locking_a_joint_removes_its_row_and_column() {
     // Lock wam_j3 at 0.7: the reduced model's M and g are the full model's with row/column 3
     // removed, evaluated at q3 = 0.7.
-    let full = robots::load("wam7").unwrap();
+    let full = common::bundled("wam7").unwrap();
     let locked = model_from_str(
         robots::WAM7_URDF,
         &UrdfOptions::new().lock_at("wam_j3", 0.7),
@@ -78,12 +78,12 @@ fn locking_a_joint_removes_its_row_and_column() {
         &UrdfOptions::new().lock("panda_finger_joint1"),
     )
     .unwrap();
-    assert_eq!(again, robots::load("panda").unwrap());
+    assert_eq!(again, common::bundled("panda").unwrap());
 }
 
 #[test]
 fn base_link_choice_and_gravity() {
-    let from_world = robots::load("two-link").unwrap();
+    let from_world = common::bundled("two-link").unwrap();
     let from_base = model_from_str(
         robots::TWO_LINK_URDF,
         &UrdfOptions::new().base_link("base_link"),
@@ -106,7 +106,7 @@ fn base_link_choice_and_gravity() {
     .unwrap();
     assert_eq!(sub.joint_names(), ["joint2"]);
 
-    let g3 = robots::load("two-link-g3").unwrap();
+    let g3 = common::bundled("two-link-g3").unwrap();
     assert_eq!(g3.gravity(), nalgebra::Vector3::new(0.0, 0.0, -3.0));
     // Gravity torque is linear in gravity.
     let mut d = Data::new(&g3);
@@ -139,7 +139,7 @@ fn urdf_dynamics_tags_become_friction() {
 
 #[test]
 fn friction_makes_the_plant_lose_energy_and_shows_in_measured_qdd() {
-    let model = robots::load("two-link").unwrap();
+    let model = common::bundled("two-link").unwrap();
     let friction = Friction {
         viscous: vec![0.05, 0.02],
         coulomb: vec![0.01, 0.01],
@@ -175,7 +175,7 @@ fn friction_makes_the_plant_lose_energy_and_shows_in_measured_qdd() {
 }
 
 fn final_state(integrator: Integrator, dt: f64, t: f64) -> Vec<f64> {
-    let model = robots::load("two-link-g3").unwrap();
+    let model = common::bundled("two-link-g3").unwrap();
     let mut sim = Simulator::new(model, SimulatorConfig::new(dt).integrator(integrator)).unwrap();
     sim.set_state(&[0.3, 0.5], &[0.0, -0.5]).unwrap();
     let steps = (t / dt).round() as usize;
@@ -220,7 +220,7 @@ fn integrators_converge_at_their_order() {
 
 #[test]
 fn samples_are_the_state_at_the_start_of_the_step() {
-    let model = robots::load("wam7").unwrap();
+    let model = common::bundled("wam7").unwrap();
     let mut data = Data::new(&model);
     let mut sim = Simulator::new(model.clone(), SimulatorConfig::new(2e-3)).unwrap();
     let q0 = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7];
@@ -239,7 +239,7 @@ fn samples_are_the_state_at_the_start_of_the_step() {
 }
 
 fn noisy_run(seed: u64) -> (Vec<f64>, Vec<f64>) {
-    let model = robots::load("two-link").unwrap();
+    let model = common::bundled("two-link").unwrap();
     let noise = SensorNoise {
         q_std: 1e-3,
         qd_std: 2e-2,

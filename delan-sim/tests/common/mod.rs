@@ -1,6 +1,7 @@
 //! Shared test fixtures.
 #![allow(dead_code)]
-use delan_sim::{robots, Model, UrdfOptions};
+use delan_sim::spatial::Vec3;
+use delan_sim::{model_from_str, robots, Model, UrdfOptions};
 
 /// A branched 5-dof tree that exercises what the bundled serial arms do not: two branches off
 /// one body, a prismatic joint, a continuous joint, a general (non-coordinate) axis, a fixed
@@ -92,12 +93,33 @@ pub fn branched() -> Model {
     delan_sim::model_from_str(BRANCHED_URDF, &UrdfOptions::new()).unwrap()
 }
 
+/// The bundled URDFs by the names of the robots built on them (delan_control::robots), with
+/// the same loading options.
+pub const BUNDLED: [&str; 4] = ["two-link", "two-link-g3", "wam7", "panda"];
+
+/// A bundled URDF as a model, by robot name (see [`BUNDLED`]).
+pub fn bundled(name: &str) -> delan_sim::Result<Model> {
+    let (text, options) = match name {
+        "two-link" => (robots::TWO_LINK_URDF, UrdfOptions::new()),
+        "two-link-g3" => (
+            robots::TWO_LINK_G3_URDF,
+            UrdfOptions::new().gravity(Vec3::new(0.0, 0.0, -3.0)),
+        ),
+        "wam7" => (robots::WAM7_URDF, UrdfOptions::new()),
+        "panda" => (robots::PANDA_URDF, UrdfOptions::new()),
+        other => {
+            return Err(delan_sim::Error::InvalidSetting(format!(
+                "no bundled URDF for '{other}'"
+            )))
+        }
+    };
+    model_from_str(text, &options)
+}
+
 /// Every robot the identities are checked on: the four bundled ones and the branched tree.
 pub fn all_models() -> Vec<(&'static str, Model)> {
-    let mut v: Vec<(&'static str, Model)> = robots::NAMES
-        .iter()
-        .map(|&n| (n, robots::load(n).unwrap()))
-        .collect();
+    let mut v: Vec<(&'static str, Model)> =
+        BUNDLED.iter().map(|&n| (n, bundled(n).unwrap())).collect();
     v.push(("branched", branched()));
     v
 }
