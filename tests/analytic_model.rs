@@ -7,7 +7,7 @@ use delan::core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan::core::metrics::evaluate;
 use delan::core::params::Params;
 use delan::core::{Decomposition, InverseDynamics};
-use delan::sim::{coriolis, crba, gravity, robots, Data, Model};
+use delan::sim::{coriolis, crba, gravity, Data, Model};
 use std::cell::RefCell;
 
 struct Rigid {
@@ -72,7 +72,10 @@ impl InverseDynamics for Rigid {
 
 #[test]
 fn exact_dynamics_score_zero_on_the_character_dataset() {
-    let model = robots::load("two-link").unwrap();
+    let model = delan::control::robots::get("two-link")
+        .unwrap()
+        .model()
+        .unwrap();
     let data = RefCell::new(Data::new(&model));
     let rigid = Rigid {
         model,

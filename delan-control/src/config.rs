@@ -4,6 +4,7 @@ use crate::error::{config_err, Result};
 use crate::trajectory::CharacterSpec;
 use delan_core::{Features, LossKind, MassMatrixConfig, PriorConfig};
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::path::PathBuf;
 use std::str::FromStr;
 
@@ -15,28 +16,6 @@ pub struct Gains {
 }
 
 impl Gains {
-    /// The default low gains of a bundled robot. The thesis says "low gain" without numbers:
-    /// for the 2-dof arm these give closed-loop natural frequencies of about 2-4 rad/s (so
-    /// gravity and inertia visibly pull the PD-only arm off the path, as in thesis fig. 4.8);
-    /// the WAM's are the moderate SL-style gains commonly used on that arm.
-    pub fn default_for(robot: &str) -> Result<Self> {
-        Ok(match robot_key(robot).as_str() {
-            "two-link" | "two-link-g3" => Gains {
-                kp: vec![10.0, 5.0],
-                kd: vec![2.0, 1.0],
-            },
-            "wam7" => Gains {
-                kp: vec![200.0, 300.0, 100.0, 100.0, 10.0, 10.0, 2.5],
-                kd: vec![7.0, 15.0, 5.0, 2.5, 0.3, 0.3, 0.05],
-            },
-            "panda" => Gains {
-                kp: vec![100.0, 100.0, 100.0, 100.0, 30.0, 20.0, 10.0],
-                kd: vec![10.0, 10.0, 10.0, 10.0, 3.0, 2.0, 1.0],
-            },
-            other => return config_err(format!("no default gains for robot '{other}'")),
-        })
-    }
-
     /// Lengths must equal `n` and values be finite and non-negative.
     pub fn validate(&self, n: usize) -> Result<()> {
         if self.kp.len() != n || self.kd.len() != n {
@@ -60,13 +39,6 @@ impl Gains {
 
 fn yes() -> bool {
     true
-}
-
-/// The WAM joints its cosine trajectories move (thesis 4.1: the last three stay still).
-pub const WAM_COSINE_JOINTS: [usize; 4] = [0, 1, 2, 3];
-
-pub(crate) fn robot_key(robot: &str) -> String {
-    robot.trim().to_ascii_lowercase().replace('_', "-")
 }
 
 /// How time passes.
@@ -256,30 +228,6 @@ impl Default for LearnerConfig {
 }
 
 impl LearnerConfig {
-    /// The default learner of a bundled robot.
-    ///
-    /// The WAM's wrist inertias (H_ii ~ 1e-4..1e-3 kg m^2) are far below the 2-dof arm's, so
-    /// eps = 0.01 would dominate them, and a SoftPlus diagonal starting near 0.7 starts H
-    /// orders of magnitude too large: eps 1e-4 and diag shift -3 (L_ii ~ 0.05 at
-    /// initialisation). With lr 1e-3 DeLaN barely fits the shoulder in an online budget;
-    /// offline on WAM cosine data, lr 1e-2 cut the test torque MSE from 322 to 42 (the FF-NN
-    /// reached 471 in the same epochs).
-    ///
-    /// The WAM learner models joints 0-3, the ones its cosine trajectories move: the thesis
-    /// holds the last three joints still (sec. 4.1), and a model of all seven joints let
-    /// DeLaN's wrist torques drift (see [`LearnerConfig::joints`]).
-    pub fn for_robot(robot: &str) -> Self {
-        match robot_key(robot).as_str() {
-            "wam7" => Self {
-                lr: 1e-2,
-                prior: PriorConfig::energy(Self::wam_mass()),
-                joints: Some(WAM_COSINE_JOINTS.to_vec()),
-                ..Self::default()
-            },
-            _ => Self::default(),
-        }
-    }
-
     /// The joints the learner models on a robot with `n` joints: [`LearnerConfig::joints`],
     /// or all of them.
     pub fn learned_joints(&self, n: usize) -> Vec<usize> {
@@ -307,23 +255,6 @@ impl LearnerConfig {
             ));
         }
         Ok(())
-    }
-
-    /// The WAM's mass-matrix parametrisation (see [`LearnerConfig::for_robot`]).
-    pub fn wam_mass() -> MassMatrixConfig {
-        MassMatrixConfig {
-            eps: 1e-4,
-            diag_shift: -3.0,
-            ..MassMatrixConfig::default()
-        }
-    }
-
-    /// The robot's mass-matrix parametrisation, where it differs from the default.
-    pub fn mass_for_robot(robot: &str) -> MassMatrixConfig {
-        match robot_key(robot).as_str() {
-            "wam7" => Self::wam_mass(),
-            _ => MassMatrixConfig::default(),
-        }
     }
 
     /// Lockstep epochs after a training trajectory when `samples` have been collected.
@@ -385,32 +316,6 @@ pub const PLANT_INERTIA_STREAM: u64 = 1;
 pub const PLANT_NOISE_STREAM: u64 = 2;
 
 impl PlantConfig {
-    /// A WAM plant that mirrors the thesis' real robot: friction of the magnitude reported for the WAM's cable drives and 10 % inertia perturbation (document the numbers and where they come from / why chosen).
-    ///
-    /// The thesis (4.3.3, fig. 4.7) shows the real WAM's torque residual growing with |qd|,
-    /// i.e. friction of its cable drives that a rigid-body model does not explain, but gives
-    /// no coefficients; Barrett publishes none either. The numbers here are therefore chosen
-    /// by magnitude, not identified: Coulomb friction of about 2.5 % of each joint's peak
-    /// torque in the bundled URDF (effort 60, 60, 45, 30, 10, 10, 10 Nm -> 1.5, 1.5, 1.1,
-    /// 0.75 Nm on the cable-driven shoulder and elbow), 1.5 % on the wrist (0.15 Nm), and
-    /// viscous friction that adds about as much again at 1 rad/s on the large joints
-    /// (1.0, 1.0, 0.6, 0.4 Nm s/rad; wrist 0.05, 0.05, 0.02). At the cosines' velocities this
-    /// is a few percent of the applied torque, large enough to show in the tracking error and
-    /// in the residual over |qd|, small next to gravity. The inertia perturbation of 10 % is a
-    /// typical error of CAD-derived link parameters (the URDF's are Barrett's 2008 inertial
-    /// specifications). Sensors are exact (`noise: None`): the WAM's encoders are
-    /// fine-grained, and noise is a separate knob.
-    pub fn wam_like() -> Self {
-        Self {
-            inertia_perturbation: 0.1,
-            friction: Some(FrictionSpec {
-                viscous: vec![1.0, 1.0, 0.6, 0.4, 0.05, 0.05, 0.02],
-                coulomb: vec![1.5, 1.5, 1.1, 0.75, 0.15, 0.15, 0.15],
-            }),
-            noise: None,
-        }
-    }
-
     /// Whether this is the nominal, frictionless, exactly measured plant.
     pub fn is_nominal(&self) -> bool {
         self.inertia_perturbation == 0.0 && self.friction.is_none() && self.noise.is_none()
@@ -453,7 +358,8 @@ impl PlantConfig {
 /// while learning, then the test (and the training) trajectories with training stopped.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OnlineConfig {
-    /// Bundled robot name (two-link, wam7, ...).
+    /// Robot name: a bundled robot ([`crate::robots::names_help`]), or the name of the robot
+    /// of [`OnlineConfig::robot_file`].
     pub robot: String,
     pub trajectories: TrajectoryKind,
     pub train: Vec<String>,
@@ -469,7 +375,7 @@ pub struct OnlineConfig {
     pub control_hz: f64,
     /// Desired-state and feed-forward refresh rate, Hz; also the feed-forward deadline 1/f.
     pub feedforward_hz: f64,
-    /// None: [`Gains::default_for`] the robot.
+    /// None: the robot's ([`crate::robots::Robot::gains`]).
     pub gains: Option<Gains>,
     pub learner: LearnerConfig,
     pub character: CharacterSpec,
@@ -500,6 +406,9 @@ pub struct OnlineConfig {
     /// path) anyway; its feed-forward calls may then miss their deadline.
     #[serde(default)]
     pub allow_allocating_feedforward: bool,
+    /// A robot of your own (a URDF and an optional profile) instead of the bundled `robot`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_file: Option<crate::robots::RobotFile>,
 }
 
 impl Default for OnlineConfig {
@@ -530,11 +439,18 @@ impl Default for OnlineConfig {
             realtime_pin: true,
             plant: PlantConfig::default(),
             allow_allocating_feedforward: false,
+            robot_file: None,
         }
     }
 }
 
 impl OnlineConfig {
+    /// The robot of the run: [`OnlineConfig::robot_file`]'s, else the bundled `robot`
+    /// ([`crate::robots::resolve`]).
+    pub fn resolve_robot(&self) -> Result<Cow<'static, crate::robots::Robot>> {
+        crate::robots::resolve(&self.robot, self.robot_file.as_ref())
+    }
+
     /// Default (train, test) labels of a trajectory family: six training
     /// characters with the public code's test characters e, q, v; for cosines, both at 1x for
     /// training and at twice the velocity for testing (thesis 4.2.3).
@@ -550,7 +466,7 @@ impl OnlineConfig {
     /// applies to the same quantities (learning rate finite and positive, weight decay finite
     /// and not negative, network width 1..=4096 and depth 1..=32, the mass-matrix rules), and:
     /// at least one iteration; no label twice, none both a training and a test trajectory;
-    /// cosine names cos_0 / cos_1 with a velocity scale `@k` in [`COSINE_SCALE_RANGE`] and
+    /// cosine names the robot has, with a velocity scale `@k` in [`COSINE_SCALE_RANGE`] and
     /// beta in (0, [`MAX_COSINE_BETA`]]; durations finite and at least two control steps;
     /// gains and plant matching the robot; a recording that does not overwrite the
     /// character dataset; and a run whose memory ([`OnlineConfig::memory_estimate`]) fits in
@@ -611,7 +527,21 @@ impl OnlineConfig {
         if let Some(m) = l.prior.mass() {
             m.validate()?;
         }
-        let n = delan_sim::robots::load(&self.robot)?.nv();
+        let robot = self.resolve_robot()?;
+        let n = robot.model()?.nv();
+        if self.trajectories == TrajectoryKind::Cosine {
+            let names = robot.cosines()?.names();
+            for l in self.train.iter().chain(&self.test) {
+                let (name, _) = cosine_label(l)?;
+                if !names.contains(&name) {
+                    return config_err(format!(
+                        "unknown cosine trajectory '{name}' in '{l}' (robot '{}' has {})",
+                        robot.name,
+                        names.join(", ")
+                    ));
+                }
+            }
+        }
         l.validate_joints(n)?;
         if matches!(self.model, ModelKind::Delan | ModelKind::Ffnn) {
             let m = l.learned_joints(n).len();
@@ -757,8 +687,9 @@ pub const COSINE_SCALE_RANGE: (f64, f64) = (0.01, 10.0);
 /// The largest cosine beta: at beta 1 the 2-dof arm's second joint already reaches 50 rad/s.
 pub const MAX_COSINE_BETA: f64 = 1.0;
 
-/// A cosine label `cos_k` or `cos_k@scale` (`@2x` also) as (name, velocity scale), with the
-/// scale finite and in [`COSINE_SCALE_RANGE`].
+/// A cosine label `name` or `name@scale` (`@2x` also) as (name, velocity scale), with the
+/// scale finite and in [`COSINE_SCALE_RANGE`]. Whether the robot has a cosine of that name is
+/// [`OnlineConfig::validate`]'s check (each robot names its own).
 pub fn cosine_label(label: &str) -> Result<(&str, f64)> {
     let (name, scale) = match label.split_once('@') {
         Some((n, s)) => (
@@ -769,14 +700,6 @@ pub fn cosine_label(label: &str) -> Result<(&str, f64)> {
         ),
         None => (label, 1.0),
     };
-    if !crate::trajectory::TWO_LINK_COSINES
-        .iter()
-        .any(|(l, _)| *l == name)
-    {
-        return config_err(format!(
-            "unknown cosine trajectory '{name}' in '{label}' (cos_0, cos_1)"
-        ));
-    }
     let (lo, hi) = COSINE_SCALE_RANGE;
     if !(scale.is_finite() && (lo..=hi).contains(&scale)) {
         return config_err(format!(

@@ -3,7 +3,8 @@
 //! "engineered" model), and a learned model through the real-time predictor.
 use crate::error::{Error, Result};
 use crate::online::Snapshot;
-use delan_sim::{robots, Data, Model as SimModel, UrdfOptions};
+use crate::robots::Robot;
+use delan_sim::{Data, Model as SimModel};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -43,7 +44,12 @@ impl Rne {
     /// factor (1 + sigma N(0, 1)), clamped to [0.2, 5] (an engineered model's parameter
     /// error); sigma = 0 is the simulated robot itself.
     pub fn perturbed(robot: &str, sigma: f64, seed: u64) -> Result<Self> {
-        Ok(Self::new(perturbed_model(robot, sigma, seed, 0)?))
+        Ok(Self::new(perturbed_model(
+            crate::robots::get(robot)?,
+            sigma,
+            seed,
+            0,
+        )?))
     }
 
     /// The model evaluated.
@@ -64,25 +70,23 @@ impl FeedForward for Rne {
     }
 }
 
-/// Bundled robot `robot` with every link's mass and inertia tensor scaled by one factor
+/// The model of `robot` with every link's mass and inertia tensor scaled by one factor
 /// (1 + sigma N(0, 1)) clamped to [0.2, 5], drawn from ChaCha stream `stream` of `seed`
 /// (the RNE model uses stream 0, the plant [`crate::config::PLANT_INERTIA_STREAM`]). A
 /// positive factor on the mass and on the inertia about the centre of mass keeps the link
 /// physically valid: the inertia stays positive definite and keeps its triangle inequality.
 /// sigma = 0 is the nominal robot.
-pub fn perturbed_model(robot: &str, sigma: f64, seed: u64, stream: u64) -> Result<SimModel> {
+pub fn perturbed_model(robot: &Robot, sigma: f64, seed: u64, stream: u64) -> Result<SimModel> {
     if !(sigma.is_finite() && sigma >= 0.0) {
         return Err(Error::Config(format!(
             "inertia perturbation {sigma} must be finite and non-negative"
         )));
     }
-    let (text, options): (&str, UrdfOptions) = robots::urdf(robot)?;
-    let text = if sigma > 0.0 {
-        perturb_urdf(text, sigma, seed, stream)?
-    } else {
-        text.to_string()
-    };
-    Ok(delan_sim::model_from_str(&text, &options)?)
+    if sigma == 0.0 {
+        return robot.model();
+    }
+    let text = perturb_urdf(&robot.urdf.text, sigma, seed, stream)?;
+    Ok(delan_sim::model_from_str(&text, &robot.urdf.options)?)
 }
 
 /// Scales the numbers of `<mass value=..>` and `<inertia i..=..>` attributes of a URDF; each
@@ -226,7 +230,7 @@ mod tests {
     #[test]
     fn exact_rne_matches_simulator_model() {
         let mut ff = Rne::perturbed("two-link", 0.0, 1).unwrap();
-        let model = robots::load("two-link").unwrap();
+        let model = crate::robots::get("two-link").unwrap().model().unwrap();
         let mut data = Data::new(&model);
         let (q, qd, qdd) = ([0.3, -0.2], [0.5, 1.0], [-1.0, 2.0]);
         let mut tau = [0.0; 2];

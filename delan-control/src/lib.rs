@@ -8,6 +8,8 @@
 //! - [`online`]: the trainer thread publishing model snapshots after every epoch;
 //! - [`metrics`]: the thesis' tracking error, latency statistics;
 //! - [`mcap_log`]: MCAP recordings and reading them back as datasets;
+//! - [`robots`]: the robots as a type ([`robots::Robot`]): URDF, gains, learner, cosines and
+//!   plant presets of each bundled robot, one file each, and robots of your own;
 //! - [`runner`]: [`run_online`], the whole experiment from an [`OnlineConfig`];
 //! - [`rt`]: SCHED_FIFO, mlockall and CPU pinning for the realtime loop where permitted,
 //!   page-fault, preemption and hypervisor-steal counters.
@@ -20,7 +22,7 @@
 //! before each trajectory, and takes new models from a lock-free single-slot mailbox.
 //!
 //! Where the thesis gives no numbers, the choices are: low PD gains per robot
-//! ([`Gains::default_for`]); characters rescaled to 3 s; cosine velocity scale 1x = beta 0.1
+//! ([`robots::Robot::gains`]); characters rescaled to 3 s; cosine velocity scale 1x = beta 0.1
 //! over 8 s; the robot is reset to each trajectory's initial desired state; a learned model's
 //! version 0 (before the first snapshot) answers zero torque; every 5th control step is a
 //! training sample. The tracking error is evaluated at every control step (the reference is
@@ -33,6 +35,7 @@ pub mod mcap_log;
 pub mod metrics;
 pub mod online;
 pub mod rne_residual;
+pub mod robots;
 pub mod rt;
 pub mod runner;
 pub mod trajectory;

@@ -2,7 +2,7 @@
 //! trajectories `iterations` times while the trainer learns from what the robot measured,
 //! then a test phase (training stopped) over the training and the test trajectories.
 use crate::config::{
-    Clock, Gains, ModelKind, OnlineConfig, TrajectoryKind, PLANT_INERTIA_STREAM, PLANT_NOISE_STREAM,
+    Clock, ModelKind, OnlineConfig, TrajectoryKind, PLANT_INERTIA_STREAM, PLANT_NOISE_STREAM,
 };
 use crate::controller::{Active, Controller, Execution, Phase, Timing};
 use crate::error::{Error, Result};
@@ -11,9 +11,9 @@ use crate::mcap_log::Recorder;
 use crate::metrics::{LatencyStats, PhaseReport};
 use crate::online::{BaselineLearner, Learner, NetworkLearner, TrainerHandle};
 use crate::rt::ThreadUsage;
-use crate::trajectory::{character, CosineSpec, Reference};
+use crate::trajectory::{character, Reference};
 use delan_core::TrajectoryDataset;
-use delan_sim::{robots, Friction, SensorNoise, Simulator, SimulatorConfig};
+use delan_sim::{Friction, SensorNoise, Simulator, SimulatorConfig};
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -178,26 +178,13 @@ pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference
                 .collect()
         }
         TrajectoryKind::Cosine => {
-            let model = robots::load(&cfg.robot)?;
+            let robot = cfg.resolve_robot()?;
+            let model = robot.model()?;
             labels
                 .iter()
                 .map(|l| {
                     let (name, scale) = crate::config::cosine_label(l)?;
-                    let beta = cfg.cosine_beta * scale;
-                    let mut spec = match crate::config::robot_key(&cfg.robot).as_str() {
-                        "two-link" | "two-link-g3" => CosineSpec::two_link(name, beta)?,
-                        "wam7" => CosineSpec::wam(
-                            name,
-                            beta,
-                            &model.lower_limits(),
-                            &model.upper_limits(),
-                        )?,
-                        other => {
-                            return Err(Error::Config(format!(
-                                "no cosine trajectories for robot '{other}' (two-link, wam7)"
-                            )))
-                        }
-                    };
+                    let mut spec = robot.cosine(name, cfg.cosine_beta * scale, &model)?;
                     spec.label = l.clone();
                     spec.reference(cfg.cosine_duration, dt)
                 })
@@ -206,12 +193,12 @@ pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference
     }
 }
 
-/// The plant's rigid-body model: the bundled robot with its inertias perturbed by
+/// The plant's rigid-body model: the robot with its inertias perturbed by
 /// [`crate::config::PlantConfig::inertia_perturbation`] (ChaCha stream
 /// [`PLANT_INERTIA_STREAM`] of the run seed).
 pub fn plant_model(cfg: &OnlineConfig) -> Result<delan_sim::Model> {
     perturbed_model(
-        &cfg.robot,
+        &*cfg.resolve_robot()?,
         cfg.plant.inertia_perturbation,
         cfg.seed,
         PLANT_INERTIA_STREAM,
@@ -273,10 +260,11 @@ fn check_still_joints<'a>(
 pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineReport> {
     cfg.validate()?;
     let wall = Instant::now();
-    let n = robots::load(&cfg.robot)?.nv();
+    let robot = cfg.resolve_robot()?;
+    let n = robot.model()?.nv();
     let gains = match &cfg.gains {
         Some(g) => g.clone(),
-        None => Gains::default_for(&cfg.robot)?,
+        None => robot.gains()?,
     };
     let train_refs = references(cfg, &cfg.train)?;
     let test_refs = references(cfg, &cfg.test)?;
@@ -301,7 +289,12 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
         ModelKind::Pd => Active::Fixed(hooks.feedforward.take().unwrap_or(Box::new(Zero))),
         ModelKind::Rne => Active::Fixed(match hooks.feedforward.take() {
             Some(f) => f,
-            None => Box::new(Rne::perturbed(&cfg.robot, cfg.rne_perturbation, cfg.seed)?),
+            None => Box::new(Rne::new(perturbed_model(
+                &robot,
+                cfg.rne_perturbation,
+                cfg.seed,
+                0,
+            )?)),
         }),
         kind @ (ModelKind::Delan | ModelKind::Ffnn | ModelKind::Baseline(_)) => {
             let kind = kind.clone();

@@ -92,71 +92,9 @@ pub struct CosineSpec {
     pub beta: f64,
 }
 
-/// The thesis' 2-dof cosine frequency table (cos_0, cos_1), and two validation cosines of
-/// our own (cos_2, cos_3: other frequencies on the same joints) for choosing learner
-/// settings without touching the test trajectories.
-pub const TWO_LINK_COSINES: [(&str, [f64; 2]); 4] = [
-    ("cos_0", [2.0, 5.0]),
-    ("cos_1", [3.0, 7.0]),
-    ("cos_2", [5.0, 2.0]),
-    ("cos_3", [4.0, 6.0]),
-];
-/// The thesis' WAM cosine frequency table (first four joints; the last three stay still),
-/// and two validation cosines of our own (cos_2, cos_3).
-pub const WAM_COSINES: [(&str, [f64; 4]); 4] = [
-    ("cos_0", [7.0, 5.0, 3.0, 2.0]),
-    ("cos_1", [7.0, 3.0, 5.0, 2.0]),
-    ("cos_2", [5.0, 7.0, 2.0, 3.0]),
-    ("cos_3", [3.0, 5.0, 7.0, 2.0]),
-];
-
+/// The cosines' frequency tables, centres and amplitudes are the robots'
+/// ([`crate::robots::CosineFamily`]).
 impl CosineSpec {
-    /// The 2-dof trajectory `name` (cos_0 .. cos_3): A = (0.3 pi, 0.5 pi), q0 = (-0.3, -0.1).
-    pub fn two_link(name: &str, beta: f64) -> Result<Self> {
-        let (label, omega) = TWO_LINK_COSINES
-            .iter()
-            .find(|(l, _)| *l == name)
-            .ok_or_else(|| unknown_cosine(name))?;
-        Ok(Self {
-            label: label.to_string(),
-            q0: vec![-0.3, -0.1],
-            amplitude: vec![0.3 * PI, 0.5 * PI],
-            omega: omega.to_vec(),
-            beta,
-        })
-    }
-
-    /// The WAM trajectory `name` for joint limits `lower`, `upper`: A = (upper - lower) / 6,
-    /// q0 = (upper + lower) / 2.
-    pub fn wam(name: &str, beta: f64, lower: &[f64], upper: &[f64]) -> Result<Self> {
-        let (label, omega) = WAM_COSINES
-            .iter()
-            .find(|(l, _)| *l == name)
-            .ok_or_else(|| unknown_cosine(name))?;
-        if lower.len() != upper.len() || lower.len() < omega.len() {
-            return Err(Error::Config(format!(
-                "WAM cosine needs at least {} joint limits, got {}",
-                omega.len(),
-                lower.len().min(upper.len())
-            )));
-        }
-        Ok(Self {
-            label: label.to_string(),
-            q0: lower
-                .iter()
-                .zip(upper)
-                .map(|(l, u)| 0.5 * (l + u))
-                .collect(),
-            amplitude: lower
-                .iter()
-                .zip(upper)
-                .map(|(l, u)| (u - l) / 6.0)
-                .collect(),
-            omega: omega.to_vec(),
-            beta,
-        })
-    }
-
     /// Analytic (q, qd, qdd) at time t (for checks): with phi = 2 pi w beta t + sin(pi t / 2),
     /// qd = -A sin(phi) phi', qdd = -A (cos(phi) phi'^2 + sin(phi) phi'').
     pub fn analytic(&self, t: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -185,12 +123,6 @@ impl CosineSpec {
         }
         Ok(Reference::from_positions(self.label.clone(), n, dt, q))
     }
-}
-
-fn unknown_cosine(name: &str) -> Error {
-    Error::Config(format!(
-        "unknown cosine trajectory '{name}' (cos_0, cos_1; validation: cos_2, cos_3)"
-    ))
 }
 
 fn check_grid(label: &str, duration: f64, dt: f64) -> Result<()> {
@@ -355,7 +287,9 @@ mod tests {
 
     #[test]
     fn numerical_cosine_matches_analytic() {
-        let spec = CosineSpec::two_link("cos_1", 0.1).unwrap();
+        let spec = crate::robots::two_link::cosines()
+            .spec("cos_1", 0.1, &[], &[])
+            .unwrap();
         let dt = 0.002;
         let r = spec.reference(2.0, dt).unwrap();
         assert_eq!(r.len(), 1001);
@@ -387,8 +321,15 @@ mod tests {
 
     #[test]
     fn unknown_cosine_is_an_error() {
-        assert!(CosineSpec::two_link("cos_9", 1.0).is_err());
-        assert!(CosineSpec::two_link("cos_3", 1.0).is_ok());
-        assert!(CosineSpec::wam("cos_0", 1.0, &[0.0; 2], &[1.0; 2]).is_err());
+        let two = crate::robots::two_link::cosines();
+        let e = two.spec("cos_9", 1.0, &[], &[]).unwrap_err().to_string();
+        assert!(e.contains("cos_9") && e.contains("cos_3"), "{e}");
+        assert!(two.spec("cos_3", 1.0, &[], &[]).is_ok());
+        let wam = crate::robots::wam7::cosines();
+        let e = wam
+            .spec("cos_0", 1.0, &[0.0; 2], &[1.0; 2])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("4 joint limits, got 2"), "{e}");
     }
 }

@@ -467,7 +467,10 @@ fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction()
     let r = residual.clone();
     let hooks = Hooks {
         on_execution: Some(Box::new(move |ex: &Execution| {
-            let model = delan_sim::robots::load("two-link").unwrap();
+            let model = delan_control::robots::get("two-link")
+                .unwrap()
+                .model()
+                .unwrap();
             let mut data = delan_sim::Data::new(&model);
             let s = ex.samples(1);
             let mut worst = 0.0f64;
@@ -520,7 +523,7 @@ fn perturbed_plant_differs_from_nominal_and_is_deterministic_by_seed() {
     wam.robot = "wam7".into();
     wam.plant.inertia_perturbation = 0.3;
     let plant = delan_control::runner::plant_model(&wam).unwrap();
-    let nominal = delan_sim::robots::load("wam7").unwrap();
+    let nominal = delan_control::robots::get("wam7").unwrap().model().unwrap();
     let rne = delan_control::feedforward::Rne::perturbed("wam7", 0.3, wam.seed).unwrap();
     let masses = |m: &delan_sim::Model| m.inertias().iter().map(|i| i.mass).collect::<Vec<_>>();
     assert_ne!(masses(&plant), masses(&nominal));
@@ -585,7 +588,7 @@ fn bad_plant_configurations_are_clear_errors() {
         friction: Some(FrictionSpec { viscous, coulomb }),
         ..PlantConfig::default()
     };
-    let m = msg(PlantConfig::wam_like());
+    let m = msg(delan_control::robots::wam7::wam_like());
     assert!(
         m.contains("plant.friction.viscous") && m.contains("7"),
         "{m}"
@@ -632,7 +635,7 @@ fn configs_without_a_plant_still_parse_and_the_plant_round_trips() {
     assert_eq!(p.plant.inertia_perturbation, 0.1);
     assert!(p.plant.friction.is_none());
     let mut wam = cfg.clone();
-    wam.plant = PlantConfig::wam_like();
+    wam.plant = delan_control::robots::wam7::wam_like();
     let text = serde_json::to_string(&wam).unwrap();
     assert_eq!(serde_json::from_str::<OnlineConfig>(&text).unwrap(), wam);
 }
@@ -646,7 +649,7 @@ fn wam_cosines_run_in_lockstep_with_every_model_on_the_wam_like_plant() {
     cfg.iterations = 1;
     cfg.learner.width = 16;
     cfg.learner.epochs_per_trajectory = 2;
-    cfg.plant = PlantConfig::wam_like();
+    cfg.plant = delan_control::robots::wam7::wam_like();
     for model in [
         ModelKind::Pd,
         ModelKind::Rne,
@@ -692,7 +695,7 @@ fn short_wam(model: ModelKind) -> OnlineConfig {
     cfg.learner = LearnerConfig {
         width: 16,
         epochs_per_trajectory: 2,
-        ..LearnerConfig::for_robot("wam7")
+        ..delan_control::robots::wam7::learner()
     };
     cfg
 }

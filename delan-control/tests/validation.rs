@@ -99,6 +99,10 @@ fn cosine_scales_and_beta_have_stated_ranges() {
     }
     refused(&cos(&["cos_1"], &["cos_0@fast"]), &["bad velocity scale"]);
     refused(&cos(&["cos_9"], &["cos_0"]), &["unknown cosine", "cos_9"]);
+    // Cosines are the robot's: the panda has none.
+    let mut panda = cos(&["cos_0"], &["cos_1"]);
+    panda.robot = "panda".into();
+    refused(&panda, &["'panda' has no cosine"]);
     cos(&["cos_0", "cos_1"], &["cos_0@3", "cos_1@2.5x", "cos_0@10"])
         .validate()
         .unwrap();

@@ -127,14 +127,6 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
-    /// No bundled robot has this name.
-    #[error("unknown robot `{name}` (known: {known})")]
-    UnknownRobot {
-        /// The name asked for.
-        name: String,
-        /// The names that exist, comma separated.
-        known: String,
-    },
     /// A vector has the wrong length for the model.
     #[error("{what} has length {got}, the model needs {expected}")]
     DimensionMismatch {

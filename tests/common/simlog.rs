@@ -2,7 +2,7 @@
 //! computed-torque control (RNEA plus PD) at 4 kHz, integrated by RK4, logged at the log's
 //! rate with Gaussian sensor noise on q and qd, as a real arm's controller runs faster than
 //! its logger. The true accelerations are kept for comparison.
-use delan_sim::{rnea, robots, Data, SensorNoise, Simulator, SimulatorConfig};
+use delan_sim::{rnea, Data, SensorNoise, Simulator, SimulatorConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -34,7 +34,10 @@ pub struct SimLog {
 
 /// Simulates `spec`: per joint three sines of 0.2-1.2 Hz, amplitudes summing to 0.6 rad.
 pub fn simulate(spec: &LogSpec) -> SimLog {
-    let model = robots::load(spec.robot).unwrap();
+    let model = delan_control::robots::get(spec.robot)
+        .unwrap()
+        .model()
+        .unwrap();
     let n = model.nv();
     let mut data = Data::new(&model);
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
@@ -72,7 +75,14 @@ pub fn simulate(spec: &LogSpec) -> SimLog {
         seed: spec.seed ^ 0x5eed,
     };
     let cfg = SimulatorConfig::new(dt).noise(noise);
-    let mut sim = Simulator::new(robots::load(spec.robot).unwrap(), cfg).unwrap();
+    let mut sim = Simulator::new(
+        delan_control::robots::get(spec.robot)
+            .unwrap()
+            .model()
+            .unwrap(),
+        cfg,
+    )
+    .unwrap();
     let (q0, qd0, _) = reference(0.0);
     sim.set_state(&q0, &qd0).unwrap();
     let steps = (spec.seconds * spec.rate_hz).round() as usize * substeps;

@@ -66,10 +66,10 @@ fn state(n: usize, phase: f64) -> [Vec<f64>; 3] {
 
 /// Per-call medians of the rigid-body algorithms on the 7-dof arms.
 fn simulator(samples: usize, scale: usize) -> Result<Value> {
-    use delan_sim::{aba, crba, gravity, rnea, robots, Data};
+    use delan_sim::{aba, crba, gravity, rnea, Data};
     let mut out = Map::new();
     for name in ["wam7", "panda"] {
-        let model = robots::load(name)?;
+        let model = delan_control::robots::get(name)?.model()?;
         let mut data = Data::new(&model);
         let n = model.nv();
         let [q, qd, qdd] = state(n, 0.3);

@@ -10,13 +10,18 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use delan_sim::cases::{parse_cases, Case};
-use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, robots, Data, Model, UrdfOptions};
+use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, Data, Model, UrdfOptions};
 use serde::Serialize;
 
 #[derive(Args, Debug)]
 pub struct DynamicsArgs {
-    /// Bundled robot: two-link, two-link-g3, wam7, panda.
-    #[arg(long, conflicts_with = "urdf", required_unless_present = "urdf")]
+    /// Bundled robot (the registry's names, delan_control::robots).
+    #[arg(
+        long,
+        conflicts_with = "urdf",
+        required_unless_present = "urdf",
+        help = format!("Bundled robot: {}", delan_control::robots::names_help())
+    )]
     pub robot: Option<String>,
     /// URDF file to load instead of a bundled robot (gravity (0, 0, -9.81)).
     #[arg(long)]
@@ -57,8 +62,12 @@ struct Output<'a> {
 fn load_model(args: &DynamicsArgs) -> Result<Model> {
     let (text, mut options, source) = match (&args.robot, &args.urdf) {
         (Some(name), None) => {
-            let (text, options) = robots::urdf(name)?;
-            (text.to_string(), options, format!("robot `{name}`"))
+            let robot = delan_control::robots::get(name)?;
+            (
+                robot.urdf.text.to_string(),
+                robot.urdf.options.clone(),
+                format!("robot `{name}`"),
+            )
         }
         (None, Some(path)) => {
             delan_core::artifact::check_input_file(path)?;

@@ -11,8 +11,8 @@ use delan_control::{
 
 #[derive(Args, Debug)]
 pub struct OnlineArgs {
-    /// Bundled robot: two-link or wam7.
-    #[arg(long, default_value = "two-link")]
+    /// Bundled robot (the registry's names, delan_control::robots).
+    #[arg(long, default_value = "two-link", help = robot_help())]
     pub robot: String,
     /// Trajectory family: characters (dataset) or cosine (thesis 4.1).
     #[arg(long, default_value = "characters")]
@@ -108,7 +108,7 @@ pub struct OnlineArgs {
     #[arg(long, default_value_t = 0.0)]
     pub rne_perturbation: f64,
     /// The simulated robot under control: nominal (the URDF, frictionless, exact sensors) or
-    /// wam-like (WAM friction and 10 % inertia perturbation; see PlantConfig::wam_like). The
+    /// wam-like (WAM friction and 10 % inertia perturbation; see robots::wam7::wam_like). The
     /// flags below override the preset's parts.
     #[arg(long, default_value = "nominal")]
     pub plant: String,
@@ -154,9 +154,10 @@ impl OnlineArgs {
             cosine_beta: self.beta,
             cosine_duration: self.cosine_duration,
             rne_perturbation: self.rne_perturbation,
-            learner: delan_control::LearnerConfig::for_robot(&self.robot),
             ..OnlineConfig::default()
         };
+        let robot = cfg.resolve_robot()?;
+        cfg.learner = robot.learner.clone();
         cfg.character.duration = self.duration;
         // Only the flags given override the robot's learner.
         let l = &mut cfg.learner;
@@ -190,12 +191,8 @@ impl OnlineArgs {
         if let Some(v) = &self.learned_joints {
             l.joints = parse_joints(v)?;
         }
-        l.prior = robot_prior(
-            registry,
-            &self.robot,
-            &self.prior,
-            self.prior_config.as_deref(),
-        )?;
+        let user = super::train::parse_prior_config(self.prior_config.as_deref())?;
+        l.prior = robot.prior(registry, &self.prior, user.as_ref())?;
         match &cfg.model {
             ModelKind::Baseline(kind) => {
                 let kind = registry.model_entry(kind)?.name;
@@ -217,7 +214,7 @@ impl OnlineArgs {
         cfg.realtime_priority = !self.no_realtime_priority;
         cfg.realtime_pin = !self.no_pin;
         cfg.allow_allocating_feedforward = self.allow_allocating_feedforward;
-        cfg.plant = self.plant_config()?;
+        cfg.plant = self.plant_config(&robot)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -225,12 +222,8 @@ impl OnlineArgs {
 
 impl OnlineArgs {
     /// The plant: the preset, then the individual flags.
-    fn plant_config(&self) -> Result<PlantConfig> {
-        let mut plant = match self.plant.trim().to_ascii_lowercase().as_str() {
-            "nominal" | "none" => PlantConfig::default(),
-            "wam-like" | "wam_like" | "wam" => PlantConfig::wam_like(),
-            other => anyhow::bail!("unknown plant '{other}' (nominal, wam-like)"),
-        };
+    fn plant_config(&self, robot: &delan_control::robots::Robot) -> Result<PlantConfig> {
+        let mut plant = robot.plant(&self.plant)?;
         if let Some(x) = self.plant_inertia_perturbation {
             plant.inertia_perturbation = x;
         }
@@ -263,27 +256,9 @@ impl OnlineArgs {
     }
 }
 
-/// The prior `name` with the robot's mass-matrix settings (the WAM's small wrist inertias
-/// need their own) under `--prior-config`.
-fn robot_prior(
-    registry: &delan_core::Registry,
-    robot: &str,
-    name: &str,
-    prior_config: Option<&str>,
-) -> Result<delan_core::PriorConfig> {
-    let defaults = registry.resolve(name, None)?.config;
-    let mass = serde_json::to_value(delan_control::LearnerConfig::mass_for_robot(robot))?;
-    let mut robot_settings = serde_json::json!({});
-    if defaults.get("mass").is_some() {
-        robot_settings["mass"] = mass;
-    } else if defaults.pointer("/base/config/mass").is_some() {
-        robot_settings["base"] = serde_json::json!({ "config": { "mass": mass } });
-    }
-    let user = super::train::parse_prior_config(prior_config)?;
-    if let Some(u) = &user {
-        delan_core::prior::registry::merge(&mut robot_settings, u);
-    }
-    Ok(registry.resolve(name, Some(&robot_settings))?)
+/// `--robot`'s help: the registry's names.
+fn robot_help() -> String {
+    format!("Bundled robot: {}", delan_control::robots::names_help())
 }
 
 pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {

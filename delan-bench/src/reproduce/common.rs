@@ -181,7 +181,10 @@ mod tests {
     fn tip_of_the_stretched_arm() {
         // q = 0 stretches the arm along +y, so the tip is at (l1 + l2, 0); q1 = pi/2 lifts
         // it straight up to (0, l1 + l2).
-        let arm = delan_sim::robots::load("two-link").unwrap();
+        let arm = delan_control::robots::get("two-link")
+            .unwrap()
+            .model()
+            .unwrap();
         let p = two_link_task_space(&arm, &[0.0, 0.0], 1).unwrap();
         assert!(p[0][1].abs() < 1e-12 && p[0][0] > 1.0, "{p:?}");
         let lifted = two_link_task_space(&arm, &[std::f64::consts::FRAC_PI_2, 0.0], 1).unwrap();

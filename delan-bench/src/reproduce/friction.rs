@@ -145,7 +145,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
     idx.shuffle(&mut ChaCha8Rng::seed_from_u64(0));
     let (tr, te) = idx.split_at(all.len() / 2);
     let (train, test) = (all.select(tr), all.select(te));
-    let learner = delan_control::LearnerConfig::for_robot("wam7");
+    let learner = delan_control::robots::get("wam7")?.learner.clone();
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
     let (model, report) = train_offline(
@@ -190,7 +190,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
 
 /// Collects both plants' data, trains DeLaN on half of each, bins the other half.
 pub fn run(ctx: &Ctx) -> Result<Friction> {
-    let with = PlantConfig::wam_like();
+    let with = delan_control::robots::get("wam7")?.plant("wam-like")?;
     let without = PlantConfig {
         friction: None,
         ..with.clone()

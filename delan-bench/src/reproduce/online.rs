@@ -27,7 +27,10 @@ fn kind(model: &str) -> ModelKind {
 fn learner(p: &Profile, robot: &str) -> LearnerConfig {
     LearnerConfig {
         steps_per_trajectory: Some(p.online_steps),
-        ..LearnerConfig::for_robot(robot)
+        ..delan_control::robots::get(robot)
+            .expect("the experiments' robots are bundled")
+            .learner
+            .clone()
     }
 }
 
@@ -72,7 +75,7 @@ pub struct Characters {
 }
 
 fn paths_of(model: &str, n: usize, kept: &[KeptExecution]) -> Result<Vec<TaskPath>> {
-    let arm = delan_sim::robots::load("two-link")?;
+    let arm = delan_control::robots::get("two-link")?.model()?;
     kept.iter()
         .map(|k| {
             Ok(TaskPath {
@@ -444,9 +447,10 @@ pub fn cosine_two_link(ctx: &Ctx) -> Result<Cosine> {
     cosine(ctx, "two-link", PlantConfig::default())
 }
 
-/// `wam-cosine` on [`PlantConfig::wam_like`].
+/// `wam-cosine` on the WAM's `wam-like` plant ([`delan_control::robots::wam7::wam_like`]).
 pub fn cosine_wam(ctx: &Ctx) -> Result<Cosine> {
-    cosine(ctx, "wam7", PlantConfig::wam_like())
+    let plant = delan_control::robots::get("wam7")?.plant("wam-like")?;
+    cosine(ctx, "wam7", plant)
 }
 
 /// Per scale: (median, p5, p95) over runs of `model` of the error on `cos` (or the mean of
