@@ -71,63 +71,41 @@ impl FeedForward for Rne {
 }
 
 /// The model of `robot` with every link's mass and inertia tensor scaled by one factor
-/// (1 + sigma N(0, 1)) clamped to [0.2, 5], drawn from ChaCha stream `stream` of `seed`
-/// (the RNE model uses stream 0, the plant [`crate::config::PLANT_INERTIA_STREAM`]). A
-/// positive factor on the mass and on the inertia about the centre of mass keeps the link
-/// physically valid: the inertia stays positive definite and keeps its triangle inequality.
-/// sigma = 0 is the nominal robot.
+/// (1 + sigma N(0, 1)) clamped to [0.2, 5] ([`perturb_inertias`]); sigma = 0 is the nominal
+/// robot.
 pub fn perturbed_model(robot: &Robot, sigma: f64, seed: u64, stream: u64) -> Result<SimModel> {
+    let mut model = robot.model()?;
+    perturb_inertias(&mut model, sigma, seed, stream)?;
+    Ok(model)
+}
+
+/// Scales every link's mass and its inertia tensor about the centre of mass by one factor
+/// `f = clamp(1 + sigma N(0, 1), 0.2, 5)` ([`delan_sim::Model::scale_link_inertias`]), the
+/// factors drawn from ChaCha stream `stream` of `seed` (the RNE model uses stream 0, the
+/// plant [`crate::config::PLANT_INERTIA_STREAM`]), one per link that declares an
+/// `<inertial>`, in URDF file order. A positive factor on the mass and on the inertia about
+/// the centre of mass keeps the link physically valid: the inertia stays positive definite
+/// and keeps its triangle inequality. sigma = 0 changes nothing.
+pub fn perturb_inertias(model: &mut SimModel, sigma: f64, seed: u64, stream: u64) -> Result<()> {
     if !(sigma.is_finite() && sigma >= 0.0) {
         return Err(Error::Config(format!(
             "inertia perturbation {sigma} must be finite and non-negative"
         )));
     }
     if sigma == 0.0 {
-        return robot.model();
+        return Ok(());
     }
-    let text = perturb_urdf(&robot.urdf.text, sigma, seed, stream)?;
-    Ok(delan_sim::model_from_str(&text, &robot.urdf.options)?)
-}
-
-/// Scales the numbers of `<mass value=..>` and `<inertia i..=..>` attributes of a URDF; each
-/// link's mass and its inertia get one factor so the inertia stays physically consistent.
-fn perturb_urdf(text: &str, sigma: f64, seed: u64, stream: u64) -> Result<String> {
     let normal = Normal::new(0.0, sigma).map_err(|e| Error::Config(e.to_string()))?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(stream);
-    let mut out = String::with_capacity(text.len());
-    let mut factor = 1.0;
-    for line in text.split_inclusive('\n') {
-        let trimmed = line.trim_start();
-        if trimmed.starts_with("<inertial") {
-            factor = (1.0 + normal.sample(&mut rng)).clamp(0.2, 5.0);
-        }
-        if trimmed.starts_with("<mass") || trimmed.starts_with("<inertia ") {
-            out.push_str(&scale_attributes(line, factor));
+    model.scale_link_inertias(|link| {
+        if link.declared {
+            (1.0 + normal.sample(&mut rng)).clamp(0.2, 5.0)
         } else {
-            out.push_str(line);
+            1.0
         }
-    }
-    Ok(out)
-}
-
-/// Multiplies every numeric `name="number"` attribute value of a line by `factor`.
-fn scale_attributes(line: &str, factor: f64) -> String {
-    let mut out = String::with_capacity(line.len() + 16);
-    let mut rest = line;
-    while let Some(start) = rest.find("=\"") {
-        out.push_str(&rest[..start + 2]);
-        rest = &rest[start + 2..];
-        let end = rest.find('"').unwrap_or(rest.len());
-        let value = &rest[..end];
-        match value.trim().parse::<f64>() {
-            Ok(v) => out.push_str(&format!("{}", v * factor)),
-            Err(_) => out.push_str(value),
-        }
-        rest = &rest[end..];
-    }
-    out.push_str(rest);
-    out
+    })?;
+    Ok(())
 }
 
 /// A learned model compiled for real time: the newest snapshot the loop has taken. Without
@@ -249,6 +227,85 @@ mod tests {
         off.inverse(&q, &qd, &qdd, &mut b).unwrap();
         let rel = ((a[0] - b[0]).abs() + (a[1] - b[1]).abs()) / (a[0].abs() + a[1].abs());
         assert!(rel > 1e-3 && rel < 2.0, "relative change {rel}");
+    }
+
+    /// The perturbation as it was before `Model::scale_link_inertias`: the URDF's text
+    /// rewritten line by line (one factor per `<inertial` line, applied to the `<mass` and
+    /// `<inertia` lines after it), kept here to show the new one gives the same numbers.
+    fn text_perturbed_urdf(text: &str, sigma: f64, seed: u64, stream: u64) -> String {
+        let normal = Normal::new(0.0, sigma).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(stream);
+        let mut out = String::with_capacity(text.len());
+        let mut factor = 1.0;
+        for line in text.split_inclusive('\n') {
+            let trimmed = line.trim_start();
+            if trimmed.starts_with("<inertial") {
+                factor = (1.0 + normal.sample(&mut rng)).clamp(0.2, 5.0);
+            }
+            if trimmed.starts_with("<mass") || trimmed.starts_with("<inertia ") {
+                out.push_str(&scale_attributes(line, factor));
+            } else {
+                out.push_str(line);
+            }
+        }
+        out
+    }
+
+    /// Every numeric `name="number"` attribute value of a line times `factor`.
+    fn scale_attributes(line: &str, factor: f64) -> String {
+        let mut out = String::with_capacity(line.len() + 16);
+        let mut rest = line;
+        while let Some(start) = rest.find("=\"") {
+            out.push_str(&rest[..start + 2]);
+            rest = &rest[start + 2..];
+            let end = rest.find('"').unwrap_or(rest.len());
+            let value = &rest[..end];
+            match value.trim().parse::<f64>() {
+                Ok(v) => out.push_str(&format!("{}", v * factor)),
+                Err(_) => out.push_str(value),
+            }
+            rest = &rest[end..];
+        }
+        out.push_str(rest);
+        out
+    }
+
+    #[test]
+    fn scaled_link_inertias_equal_the_rewritten_urdf_to_the_bit() {
+        // Streams 0 and 1 are the RNE model's and the plant's; sigma 10 reaches both clamps.
+        let mut ratios = Vec::new();
+        for robot in crate::robots::builtin().iter() {
+            let nominal = robot.model().unwrap();
+            for (sigma, seed, stream) in [(0.1, 0, 1), (0.1, 0, 0), (0.3, 7, 0), (10.0, 3, 1)] {
+                let new = perturbed_model(robot, sigma, seed, stream).unwrap();
+                let text = text_perturbed_urdf(&robot.urdf.text, sigma, seed, stream);
+                let old = delan_sim::model_from_str(&text, &robot.urdf.options).unwrap();
+                let at = format!("{} sigma {sigma} seed {seed} stream {stream}", robot.name);
+                assert_eq!(new, old, "{at}");
+                assert_ne!(new, nominal, "{at}");
+                let declared = nominal.link_inertials().iter().zip(new.link_inertials());
+                ratios.extend(
+                    declared
+                        .filter(|(a, _)| a.declared)
+                        .map(|(a, b)| b.mass / a.mass),
+                );
+            }
+            assert_eq!(perturbed_model(robot, 0.0, 5, 1).unwrap(), nominal);
+        }
+        assert!(ratios.iter().any(|r| (r - 5.0).abs() < 1e-12), "{ratios:?}");
+        assert!(ratios.iter().any(|r| (r - 0.2).abs() < 1e-12), "{ratios:?}");
+    }
+
+    #[test]
+    fn a_bad_sigma_is_refused() {
+        let mut m = crate::robots::get("two-link").unwrap().model().unwrap();
+        for sigma in [-0.1, f64::NAN, f64::INFINITY] {
+            let e = perturb_inertias(&mut m, sigma, 0, 0)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("inertia perturbation"), "{e}");
+        }
     }
 
     #[test]
