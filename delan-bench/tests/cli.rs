@@ -291,6 +291,113 @@ fn online_plant_flags_reach_the_run_and_bad_ones_are_named() {
 }
 
 #[test]
+fn a_robot_of_your_own_runs_like_the_bundled_one_and_help_lists_the_registry() {
+    for cmd in ["online", "dynamics"] {
+        let help = String::from_utf8_lossy(&delan(&[cmd, "--help"]).stdout).to_string();
+        assert!(
+            help.contains("two-link, two-link-g3, wam7, panda"),
+            "{cmd}: {help}"
+        );
+    }
+    // The 1 m two-link arm as a URDF file and a profile stating what the registry's
+    // two-link-g3 has (gravity 3, its gains and cosines): the same run, to the bit.
+    let dir = tmp("own-robot");
+    let urdf = dir.join("arm.urdf");
+    std::fs::copy(
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../delan-sim/robots/two_link_arm_g3.urdf"
+        ),
+        &urdf,
+    )
+    .unwrap();
+    let pi = std::f64::consts::PI;
+    let profile = dir.join("arm.json");
+    let write_profile = |gains: &str| {
+        let text = format!(
+            r#"{{"name": "my-arm", "gravity": [0, 0, -3], "gains": {gains},
+                "cosines": {{"centre": {{"fixed": {{"q0": [-0.3, -0.1],
+                    "amplitude": [{}, {}]}}}},
+                    "frequencies": [["cos_0", [2, 5]], ["cos_1", [3, 7]]]}}}}"#,
+            0.3 * pi,
+            0.5 * pi
+        );
+        std::fs::write(&profile, text).unwrap();
+    };
+    write_profile(r#"{"kp": [10, 5], "kd": [2, 1]}"#);
+    let (u, p) = (urdf.to_str().unwrap(), profile.to_str().unwrap());
+    let run = |robot: &[&str]| {
+        let mut a = vec![
+            "online",
+            "--trajectories",
+            "cosine",
+            "--model",
+            "rne",
+            "--rne-perturbation",
+            "0.2",
+            "--train",
+            "cos_0",
+            "--test",
+            "cos_1",
+            "--cosine-duration",
+            "0.4",
+            "--json",
+        ];
+        a.extend_from_slice(robot);
+        delan(&a)
+    };
+    let mine = json(&run(&["--urdf", u, "--robot-profile", p]));
+    let bundled = json(&run(&["--robot", "two-link-g3"]));
+    assert_eq!(mine["config"]["robot"], "my-arm");
+    assert_eq!(mine["config"]["robot_file"]["urdf"], u);
+    assert!(finite(&mine["test"]["tracking_error"]));
+    for phase in ["train", "test"] {
+        assert_eq!(
+            mine[phase]["per_trajectory"],
+            bundled[phase]["per_trajectory"]
+        );
+    }
+    // `delan dynamics` takes the profile's loading options (gravity 3 here).
+    let cases = dir.join("cases.json");
+    std::fs::write(
+        &cases,
+        r#"{"cases": [{"q": [0.3, -0.4], "v": [0.1, 0.2], "a": [0, 1], "tau_in": [1, 0]}]}"#,
+    )
+    .unwrap();
+    let c = cases.to_str().unwrap();
+    let dynamics = |robot: &[&str]| {
+        let mut a = vec!["dynamics", "--input", c, "--json"];
+        a.extend_from_slice(robot);
+        json(&delan(&a))
+    };
+    let mine = dynamics(&["--urdf", u, "--robot-profile", p]);
+    assert_eq!(mine["gravity"][2], -3.0);
+    assert_eq!(
+        mine["cases"],
+        dynamics(&["--robot", "two-link-g3"])["cases"]
+    );
+    assert_ne!(mine["cases"], dynamics(&["--urdf", u])["cases"]);
+    // Without a profile: the URDF's name, and no cosines (nor gains).
+    fails_with(
+        &run(&["--urdf", u]),
+        "robot 'two_link_arm' has no cosine trajectories",
+    );
+    fails_with(&run(&["--robot-profile", p]), "--urdf");
+    fails_with(&run(&["--robot", "wam7", "--urdf", u]), "--urdf");
+    fails_with(&run(&["--robot", "r2d2"]), "unknown robot 'r2d2'");
+    write_profile(r#"{"kp": [10, 5, 1], "kd": [2, 1, 1]}"#);
+    fails_with(
+        &run(&["--urdf", u, "--robot-profile", p]),
+        "3 / 3 entries, the robot 2 joints",
+    );
+    write_profile(r#"{"kp": [10, 5]}"#);
+    fails_with(
+        &run(&["--urdf", u, "--robot-profile", p]),
+        "missing field `kd`",
+    );
+}
+
+#[test]
 fn priors_are_named_on_the_command_line_and_their_settings_checked() {
     let listed = json(&delan(&["priors", "--json"]));
     let names: Vec<&str> = listed["priors"]

@@ -23,9 +23,14 @@ pub struct DynamicsArgs {
         help = format!("Bundled robot: {}", delan_control::robots::names_help())
     )]
     pub robot: Option<String>,
-    /// URDF file to load instead of a bundled robot (gravity (0, 0, -9.81)).
+    /// URDF file to load instead of a bundled robot (gravity (0, 0, -9.81) unless its
+    /// --robot-profile says otherwise).
     #[arg(long)]
     pub urdf: Option<PathBuf>,
+    /// The --urdf robot's JSON profile; only its loading options (gravity, base_link, lock)
+    /// matter here.
+    #[arg(long, requires = "urdf")]
+    pub robot_profile: Option<PathBuf>,
     /// Joints to lock at position 0, comma separated.
     #[arg(long, value_delimiter = ',')]
     pub lock: Vec<String>,
@@ -73,7 +78,11 @@ fn load_model(args: &DynamicsArgs) -> Result<Model> {
             delan_core::artifact::check_input_file(path)?;
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read URDF file {}", path.display()))?;
-            (text, UrdfOptions::new(), format!("URDF {}", path.display()))
+            let options = match &args.robot_profile {
+                Some(p) => delan_control::robots::RobotProfile::read(p)?.urdf_options()?,
+                None => UrdfOptions::new(),
+            };
+            (text, options, format!("URDF {}", path.display()))
         }
         _ => bail!("give exactly one of --robot and --urdf"),
     };

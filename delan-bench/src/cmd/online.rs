@@ -12,8 +12,16 @@ use delan_control::{
 #[derive(Args, Debug)]
 pub struct OnlineArgs {
     /// Bundled robot (the registry's names, delan_control::robots).
-    #[arg(long, default_value = "two-link", help = robot_help())]
+    #[arg(long, default_value = "two-link", conflicts_with = "urdf", help = robot_help())]
     pub robot: String,
+    /// A robot of your own: its URDF (with --robot-profile for its gains, learner, cosines
+    /// and plant presets).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
+    /// The JSON profile of the --urdf robot: name, gravity, base_link, lock, gains, learner,
+    /// cosines, plants (each optional; delan_control::robots::RobotProfile).
+    #[arg(long, requires = "urdf")]
+    pub robot_profile: Option<PathBuf>,
     /// Trajectory family: characters (dataset) or cosine (thesis 4.1).
     #[arg(long, default_value = "characters")]
     pub trajectories: String,
@@ -108,8 +116,8 @@ pub struct OnlineArgs {
     #[arg(long, default_value_t = 0.0)]
     pub rne_perturbation: f64,
     /// The simulated robot under control: nominal (the URDF, frictionless, exact sensors) or
-    /// wam-like (WAM friction and 10 % inertia perturbation; see robots::wam7::wam_like). The
-    /// flags below override the preset's parts.
+    /// one of the robot's plant presets (the WAM's wam-like: WAM friction and 10 % inertia
+    /// perturbation, see robots::wam7::wam_like). The flags below override the preset's parts.
     #[arg(long, default_value = "nominal")]
     pub plant: String,
     /// Relative standard deviation of the plant's link masses and inertias (seeded by --seed).
@@ -156,7 +164,15 @@ impl OnlineArgs {
             rne_perturbation: self.rne_perturbation,
             ..OnlineConfig::default()
         };
+        cfg.robot_file = self
+            .urdf
+            .as_ref()
+            .map(|urdf| delan_control::robots::RobotFile {
+                urdf: urdf.clone(),
+                profile: self.robot_profile.clone(),
+            });
         let robot = cfg.resolve_robot()?;
+        cfg.robot.clone_from(&robot.name);
         cfg.learner = robot.learner.clone();
         cfg.character.duration = self.duration;
         // Only the flags given override the robot's learner.
@@ -258,7 +274,10 @@ impl OnlineArgs {
 
 /// `--robot`'s help: the registry's names.
 fn robot_help() -> String {
-    format!("Bundled robot: {}", delan_control::robots::names_help())
+    format!(
+        "Bundled robot: {} (a robot of your own: --urdf)",
+        delan_control::robots::names_help()
+    )
 }
 
 pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {

@@ -287,16 +287,23 @@ impl Robot {
     /// A robot of your own: the URDF at `urdf` with the settings of an optional JSON
     /// `profile` ([`RobotProfile`]; without one: no gains, cosines or presets, the default
     /// learner). The name is the profile's, else the URDF's `<robot name>`.
-    pub fn from_urdf_file(urdf: &Path, profile: Option<&Path>) -> Result<Robot> {
+    pub fn from_urdf_file(urdf: &Path, profile_file: Option<&Path>) -> Result<Robot> {
         let text = std::fs::read_to_string(urdf).map_err(|source| Error::Io {
             path: urdf.to_path_buf(),
             source,
         })?;
-        let profile = match profile {
+        let profile = match profile_file {
             Some(p) => RobotProfile::read(p)?,
             None => RobotProfile::default(),
         };
         let options = profile.urdf_options()?;
+        let mut learner = profile.learner.clone().unwrap_or_default();
+        // The profile's prior settings go over the prior's defaults and are checked strictly
+        // here: `PriorConfig::mass` would read a partial `mass` object as none at all.
+        let where_ = profile_path(profile_file);
+        learner.prior = crate::registry()
+            .resolve(&learner.prior.name, Some(&learner.prior.config))
+            .map_err(|e| Error::Config(format!("robot profile {where_}: learner.prior: {e}")))?;
         let model = delan_sim::model_from_str(&text, &options)
             .map_err(|e| Error::Config(format!("{}: {e}", urdf.display())))?;
         let name = profile
@@ -316,7 +323,7 @@ impl Robot {
                 origin: urdf.display().to_string(),
             },
             gains: profile.gains,
-            learner: profile.learner.unwrap_or_default(),
+            learner,
             cosines: profile.cosines,
             plants: profile.plants,
         };
@@ -528,6 +535,11 @@ pub fn names_help() -> String {
     builtin().names().join(", ")
 }
 
+/// A profile's path for messages (`(none)` without one).
+fn profile_path(p: Option<&Path>) -> String {
+    p.map_or_else(|| "(none)".to_string(), |p| p.display().to_string())
+}
+
 /// Lower case, trimmed, `_` as `-`.
 fn key(name: &str) -> String {
     name.trim().to_ascii_lowercase().replace('_', "-")
@@ -626,7 +638,8 @@ mod tests {
             &profile,
             r#"{"name": "my-arm", "gravity": [0, 0, -3],
                 "gains": {"kp": [1, 2], "kd": [0.1, 0.2]},
-                "learner": {"lr": 0.004},
+                "learner": {"lr": 0.004,
+                            "prior": {"name": "energy", "config": {"mass": {"eps": 0.002}}}},
                 "cosines": {"centre": {"fixed": {"q0": [0, 0], "amplitude": [0.5, 0.5]}},
                             "frequencies": [["cos_0", [2, 5]], ["cos_1", [3, 7]]]}}"#,
         )
@@ -640,6 +653,13 @@ mod tests {
         assert_eq!(r.gains().unwrap().kp, [1.0, 2.0]);
         assert_eq!(r.learner.lr, 0.004);
         assert_eq!(r.learner.width, LearnerConfig::default().width);
+        // A partial mass-matrix setting is merged over the prior's defaults.
+        let mass = r.mass();
+        assert_eq!(mass.eps, 0.002);
+        assert_eq!(
+            mass.diag_shift,
+            delan_core::MassMatrixConfig::default().diag_shift
+        );
         // Gravity from the profile: the same model as the bundled two-link-g3.
         assert_eq!(
             r.model().unwrap(),
@@ -668,6 +688,10 @@ mod tests {
         );
         bad(r#"{"gains": {"kp": [1, 2]}}"#, &["arm.json", "kd"]);
         bad(r#"{"gian": {}}"#, &["arm.json", "gian"]);
+        bad(
+            r#"{"learner": {"prior": {"name": "energy", "config": {"mas": {}}}}}"#,
+            &["arm.json", "learner.prior", "mas"],
+        );
         bad(r#"{"lock": ["elbow"]}"#, &["arm.urdf", "elbow"]);
         bad(
             r#"{"plants": {"rough": {"friction": {"viscous": [1], "coulomb": [1]}}}}"#,
