@@ -10,17 +10,27 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use delan_sim::cases::{parse_cases, Case};
-use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, robots, Data, Model, UrdfOptions};
+use delan_sim::{aba, crba, gravity, nonlinear_effects, rnea, Data, Model, UrdfOptions};
 use serde::Serialize;
 
 #[derive(Args, Debug)]
 pub struct DynamicsArgs {
-    /// Bundled robot: two-link, two-link-g3, wam7, panda.
-    #[arg(long, conflicts_with = "urdf", required_unless_present = "urdf")]
+    /// Bundled robot (the registry's names, delan_control::robots).
+    #[arg(
+        long,
+        conflicts_with = "urdf",
+        required_unless_present = "urdf",
+        help = format!("Bundled robot: {}", delan_control::robots::names_help())
+    )]
     pub robot: Option<String>,
-    /// URDF file to load instead of a bundled robot (gravity (0, 0, -9.81)).
+    /// URDF file to load instead of a bundled robot (gravity (0, 0, -9.81) unless its
+    /// --robot-profile says otherwise).
     #[arg(long)]
     pub urdf: Option<PathBuf>,
+    /// The --urdf robot's JSON profile; only its loading options (gravity, base_link, lock)
+    /// matter here.
+    #[arg(long, requires = "urdf")]
+    pub robot_profile: Option<PathBuf>,
     /// Joints to lock at position 0, comma separated.
     #[arg(long, value_delimiter = ',')]
     pub lock: Vec<String>,
@@ -57,14 +67,22 @@ struct Output<'a> {
 fn load_model(args: &DynamicsArgs) -> Result<Model> {
     let (text, mut options, source) = match (&args.robot, &args.urdf) {
         (Some(name), None) => {
-            let (text, options) = robots::urdf(name)?;
-            (text.to_string(), options, format!("robot `{name}`"))
+            let robot = delan_control::robots::get(name)?;
+            (
+                robot.urdf.text.to_string(),
+                robot.urdf.options.clone(),
+                format!("robot `{name}`"),
+            )
         }
         (None, Some(path)) => {
             delan_core::artifact::check_input_file(path)?;
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read URDF file {}", path.display()))?;
-            (text, UrdfOptions::new(), format!("URDF {}", path.display()))
+            let options = match &args.robot_profile {
+                Some(p) => delan_control::robots::RobotProfile::read(p)?.urdf_options()?,
+                None => UrdfOptions::new(),
+            };
+            (text, options, format!("URDF {}", path.display()))
         }
         _ => bail!("give exactly one of --robot and --urdf"),
     };

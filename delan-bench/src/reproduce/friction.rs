@@ -149,7 +149,7 @@ fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
 
 fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantResult> {
     let (train, test, moving) = collect(ctx, plant)?;
-    let learner = delan_control::LearnerConfig::for_robot("wam7");
+    let learner = delan_control::robots::get("wam7")?.learner.clone();
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
     let (model, report) = train_offline(
@@ -194,7 +194,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
 
 /// Collects both plants' data, trains DeLaN on cos_0 of each, bins the errors on cos_1.
 pub fn run(ctx: &Ctx) -> Result<Friction> {
-    let with = PlantConfig::wam_like();
+    let with = delan_control::robots::get("wam7")?.plant("wam-like")?;
     let without = PlantConfig {
         friction: None,
         ..with.clone()

@@ -172,7 +172,7 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
 /// The "Set-up" section: the choices the thesis does not state, read from the code that
 /// runs the experiments (so it cannot go stale).
 fn set_up() -> String {
-    use delan_control::{Gains, LearnerConfig, OnlineConfig};
+    use delan_control::OnlineConfig;
     let mut md = String::from(
         "## Set-up: choices the thesis does not state\n\n\
          Read from the code that ran (delan-control's defaults); the profile file holds the \
@@ -186,10 +186,13 @@ fn set_up() -> String {
         o.control_hz, o.feedforward_hz, o.cosine_beta, o.cosine_duration, o.character.duration
     );
     for robot in ["two-link", "wam7"] {
-        if let Ok(g) = Gains::default_for(robot) {
+        let Ok(r) = delan_control::robots::get(robot) else {
+            continue;
+        };
+        if let Ok(g) = r.gains() {
             let _ = writeln!(md, "- PD gains, {robot}: kp {:?}, kd {:?}.", g.kp, g.kd);
         }
-        let l = LearnerConfig::for_robot(robot);
+        let l = &r.learner;
         let _ = writeln!(
             md,
             "- Online learner, {robot}: width {}, depth {}, lr {}, {:?} loss, batch {}, \
