@@ -160,6 +160,116 @@ fn priors(
     Ok(Value::Object(out))
 }
 
+/// A deterministic batch of `b` samples of `n` joints: [q, qd, qdd, tau].
+fn train_batch(b: usize, n: usize) -> Result<[Tensor; 4]> {
+    let batch: Vec<Tensor> = (0..4)
+        .map(|k| {
+            let v: Vec<f32> = (0..b * n)
+                .map(|i| ((i * 7 + k * 13) as f32 * 0.37).sin())
+                .collect();
+            Tensor::from_vec(v, (b, n), &Device::Cpu)
+        })
+        .collect::<candle_core::Result<_>>()?;
+    Ok(batch.try_into().expect("four tensors"))
+}
+
+/// Median milliseconds of one training step (loss, backward, AMSGrad update) at batch 512
+/// in f32.
+fn train_step_ms(model: &Model, samples: usize, scale: usize) -> Result<f64> {
+    let n = model.n_dof();
+    let batch = train_batch(512, n)?;
+    let objective = Objective {
+        loss: LossKind::Mse,
+        inv_var: Tensor::ones((1, n), DType::F32, &Device::Cpu)?,
+        power_weight: 0.0,
+    };
+    let mut opt = Optimizer::new(model.params(), OptimizerKind::Amsgrad, 1e-5, 1e-5)?;
+    let reps = if n == 2 { 20 } else { 4 };
+    Ok(
+        median_us(samples.min(11), (reps / scale.min(4)).max(1), || {
+            let loss = batch_loss(model, &batch, &objective).expect("loss");
+            let grads = loss.backward().expect("backward");
+            opt.step(&grads).expect("step");
+        }) / 1e3,
+    )
+}
+
+/// Multiply-adds of one forward pass at batch `b` (the backward pass costs about twice
+/// that for either model): DeLaN's trunk and heads carry n + 1 rows per sample (value and
+/// Jacobian, thesis eq. 3.11), the FF-NN one.
+fn forward_macs(model: &Model, b: usize) -> usize {
+    let layer = |l: &delan_core::layer::LagrangianLayer| l.inputs() * l.outputs();
+    match model {
+        Model::Delan(d) => {
+            let n = d.n_dof();
+            let trunk: usize = d.trunk().iter().map(layer).sum::<usize>()
+                + d.own_trunk().map_or(0, |t| t.iter().map(layer).sum());
+            let heads: usize = d.head_layers().iter().map(layer).sum();
+            b * (n + 1) * (trunk + heads)
+        }
+        Model::Ffnn(f) => b * f.layers().iter().map(layer).sum::<usize>(),
+    }
+}
+
+/// Wall seconds of `epochs` epochs of the public JAX code's configuration (trig features,
+/// tanh, softplus(l_d + 2) + 0.1, eps 0, LeCun init, separate potential network, AdamW
+/// 1e-4, normalised loss, batch 512, last partial batch dropped) on 2,459 samples of a
+/// 2-dof arm, the size of the character data's training split (timing does not depend on
+/// the values).
+fn train_seconds_jax(registry: &Registry, epochs: usize) -> Result<f64> {
+    use delan_core::params::InitScheme;
+    let cfg = ModelConfig::Delan {
+        network: NetworkConfig {
+            n_dof: 2,
+            width: 64,
+            depth: 2,
+            activation: Activation::Tanh,
+        },
+        features: Features::Trig,
+        prior: PriorConfig::energy(MassMatrixConfig {
+            diag_activation: Activation::SOFTPLUS,
+            diag_shift: 2.0,
+            diag_offset: 0.1,
+            eps: 0.0,
+            separate_gravity: true,
+        }),
+    };
+    let model = Model::build(
+        &cfg,
+        registry,
+        DType::F32,
+        Initializer::with_scheme(0, InitScheme::Lecun),
+    )?;
+    let len = 2459;
+    let v = |k: usize| -> Vec<f64> {
+        (0..2 * len)
+            .map(|i| ((i * 7 + k * 13) as f64 * 0.37).sin())
+            .collect()
+    };
+    let samples = delan_core::Samples {
+        n_dof: 2,
+        q: v(0),
+        qd: v(1),
+        qdd: v(2),
+        tau: v(3),
+        truth: None,
+    };
+    let train_cfg = delan_core::TrainConfig {
+        epochs,
+        batch_size: 512,
+        lr: 1e-4,
+        weight_decay: 1e-5,
+        optimizer: OptimizerKind::Adamw,
+        loss: LossKind::Normalized,
+        power_weight: 0.0,
+        drop_last: true,
+        seed: 0,
+        early_stopping: None,
+    };
+    let report = delan_core::train(&model, &samples, None, &train_cfg, &mut |_| {})?;
+    Ok(report.train_seconds)
+}
+
 pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
     let (samples, scale) = if args.quick { (5, 10) } else { (31, 1) };
     let sizes = [("2dof_64x2", 2usize, 64usize), ("7dof_128x2", 7, 128)];
@@ -206,30 +316,33 @@ pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
         });
         candle1.insert(key.into(), json!(us_c));
 
-        let b = 512;
-        let batch: Vec<Tensor> = (0..4)
-            .map(|k| {
-                let v: Vec<f32> = (0..b * n)
-                    .map(|i| ((i * 7 + k * 13) as f32 * 0.37).sin())
-                    .collect();
-                Tensor::from_vec(v, (b, n), &Device::Cpu)
-            })
-            .collect::<candle_core::Result<_>>()?;
-        let batch: [Tensor; 4] = batch.try_into().expect("four tensors");
-        let objective = Objective {
-            loss: LossKind::Mse,
-            inv_var: Tensor::ones((1, n), DType::F32, &Device::Cpu)?,
-            power_weight: 0.0,
-        };
-        let mut opt = Optimizer::new(m32.params(), OptimizerKind::Amsgrad, 1e-5, 1e-5)?;
-        let reps = if n == 2 { 20 } else { 4 };
-        let ms = median_us(samples.min(11), (reps / scale.min(4)).max(1), || {
-            let loss = batch_loss(&m32, &batch, &objective).expect("loss");
-            let grads = loss.backward().expect("backward");
-            opt.step(&grads).expect("step");
-        }) / 1e3;
-        step.insert(key.into(), json!(ms));
+        step.insert(key.into(), json!(train_step_ms(&m32, samples, scale)?));
     }
+    // DeLaN's step beside the FF-NN's of the same sizes, with their forward multiply-adds.
+    let mut macs = Map::new();
+    let seven = NetworkConfig {
+        n_dof: 7,
+        width: 64,
+        depth: 2,
+        activation: Activation::SOFTPLUS,
+    };
+    let d7 = delan(7, 64, DType::F32)?;
+    let f7 = Model::new(&ModelConfig::Ffnn { network: seven }, DType::F32, 0)?;
+    let (ms_d, ms_f) = (
+        train_step_ms(&d7, samples, scale)?,
+        train_step_ms(&f7, samples, scale)?,
+    );
+    step.insert("7dof_64x2".into(), json!(ms_d));
+    step.insert("7dof_64x2_ffnn".into(), json!(ms_f));
+    step.insert("7dof_64x2_delan_over_ffnn".into(), json!(ms_d / ms_f));
+    let (mac_d, mac_f) = (forward_macs(&d7, 512), forward_macs(&f7, 512));
+    macs.insert("7dof_64x2".into(), json!(mac_d));
+    macs.insert("7dof_64x2_ffnn".into(), json!(mac_f));
+    macs.insert(
+        "7dof_64x2_delan_over_ffnn".into(),
+        json!(mac_d as f64 / mac_f as f64),
+    );
+    let jax_epochs = if args.quick { 50 } else { 500 };
     let result = json!({
         "threads": candle_core::utils::get_num_threads(),
         "predictor_inverse_us": pred,
@@ -237,6 +350,9 @@ pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
         "predictor_predictions_per_second": pps,
         "candle_batch1_us": candle1,
         "train_step_b512_ms": step,
+        "train_step_b512_forward_macs": macs,
+        "train_seconds_jax_config": train_seconds_jax(registry, jax_epochs)?,
+        "train_seconds_jax_config_epochs": jax_epochs,
         "predictor_inverse_by_prior": priors(registry, samples, scale, &sizes)?,
         "simulator_us": simulator(samples, scale)?,
     });
