@@ -129,7 +129,7 @@ fn stepper(case: &Case) -> impl FnMut() {
         Initializer::with_scheme(0, case.init),
     )
     .unwrap();
-    let n = case.config.network().n_dof;
+    let n = case.config.network().expect("a network model").n_dof;
     let batch = batch(512, n);
     let objective = Objective {
         loss: case.loss,

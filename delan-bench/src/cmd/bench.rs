@@ -208,6 +208,8 @@ fn forward_macs(model: &Model, b: usize) -> usize {
             b * (n + 1) * (trunk + heads)
         }
         Model::Ffnn(f) => b * f.layers().iter().map(layer).sum::<usize>(),
+        // Not a network: the bench times only the two networks above.
+        Model::Baseline(_) => 0,
     }
 }
 
