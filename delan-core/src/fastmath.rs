@@ -72,6 +72,36 @@ pub fn softplus_slice<const FMA: bool>(beta: f64, x: &mut [f64], d: &mut [f64]) 
     }
 }
 
+/// tanh(x) and its derivative 1 - tanh(x)^2, branch-free: tanh|x| = (1 - t) / (1 + t) with
+/// t = exp(-2|x|), and x - x^3/3 + 2x^5/15 below |x| = 1e-4, where 1 - t would cancel.
+/// Relative error about 1e-16 / |x| for 1e-4 <= |x| < 1 (1 - t cancels), so below 1e-12:
+/// meant for f32 (resolution 6e-8); tested against libm.
+#[inline(always)]
+pub fn tanh_and_derivative<const FMA: bool>(x: f64) -> (f64, f64) {
+    let ax = x.abs();
+    let t = exp_nonpositive::<FMA>(-2.0 * ax);
+    let big = (1.0 - t) / (1.0 + t);
+    let z = ax * ax;
+    let small = ax * (1.0 - z * (1.0 / 3.0 - z * (2.0 / 15.0)));
+    let th = if ax < 1e-4 { small } else { big };
+    let th = th.copysign(x);
+    (th, 1.0 - th * th)
+}
+
+/// SoftPlus log(1 + exp(beta x)) / beta and its derivative sigmoid(beta x) for one x,
+/// branch-free (the per-element formula of [`softplus_slice`]).
+#[inline(always)]
+pub fn softplus_and_sigmoid<const FMA: bool>(beta: f64, x: f64) -> (f64, f64) {
+    let bx = beta * x;
+    let e = exp_nonpositive::<FMA>(-bx.abs());
+    let (u1, u2) = (1.0 + e, 2.0 + e);
+    let w = 1.0 / (u1 * u2);
+    let sp = bx.max(0.0) + log1p_series::<FMA>(e * u1 * w);
+    let r = u2 * w;
+    let s = if bx >= 0.0 { r } else { e * r };
+    (if beta == 1.0 { sp } else { sp / beta }, s)
+}
+
 /// 2 atanh(s) = log((1 + s) / (1 - s)) for 0 <= s <= 1/3 (the series of [`log1p_unit`]).
 #[inline(always)]
 fn log1p_series<const FMA: bool>(s: f64) -> f64 {
@@ -110,6 +140,39 @@ mod tests {
         assert!(worst_log < 1e-15, "log1p relative error {worst_log}");
         assert_eq!(exp_nonpositive::<false>(0.0), 1.0);
         assert_eq!(log1p_unit::<false>(0.0), 0.0);
+    }
+
+    #[test]
+    fn tanh_and_softplus_match_libm() {
+        let mut worst: f64 = 0.0;
+        for i in -200_000..200_000 {
+            // Dense near zero (the switch at 1e-4) and out to +-40.
+            let x = (i as f64 * 1e-5).powi(3) * 5.0;
+            let (t, d) = tanh_and_derivative::<false>(x);
+            let want = x.tanh();
+            if want != 0.0 {
+                worst = worst.max(((t - want) / want).abs());
+            }
+            assert!((d - (1.0 - want * want)).abs() < 1e-15, "tanh' at {x}");
+            for beta in [1.0, 2.5] {
+                let (sp, s) = softplus_and_sigmoid::<false>(beta, x);
+                let bx: f64 = beta * x;
+                let sp_want = (bx.max(0.0) + (-bx.abs()).exp().ln_1p()) / beta;
+                let s_want = 1.0 / (1.0 + (-bx).exp());
+                assert!(
+                    (sp - sp_want).abs() <= 2e-15 * sp_want.max(1e-300),
+                    "softplus at {x}: {sp} vs {sp_want}"
+                );
+                assert!(
+                    (s - s_want).abs() <= 2e-15 * s_want.max(1e-300),
+                    "sigmoid at {x}: {s} vs {s_want}"
+                );
+            }
+        }
+        // 1 - t loses log10(1 / 2|x|) digits above the series switch: < 1e-11 relative.
+        assert!(worst < 1e-11, "tanh relative error {worst}");
+        assert_eq!(tanh_and_derivative::<false>(0.0), (0.0, 1.0));
+        assert_eq!(tanh_and_derivative::<false>(-30.0).0, -1.0);
     }
 
     #[test]

@@ -17,6 +17,23 @@ pub struct Jet {
     pub jac: Tensor,
 }
 
+impl Jet {
+    /// [value; jac] stacked along the direction axis, (1 + n, batch, width): the layout of
+    /// [`LagrangianLayer::forward_stacked`].
+    pub fn stacked(&self) -> Result<Tensor> {
+        Ok(Tensor::cat(&[&self.value.unsqueeze(0)?, &self.jac], 0)?)
+    }
+
+    /// The jet of a stacked (1 + n, batch, width) tensor (views, no copy).
+    pub fn from_stacked(s: &Tensor) -> Result<Jet> {
+        let m = s.dim(0)?;
+        Ok(Jet {
+            value: s.get(0)?,
+            jac: s.narrow(0, 1, m - 1)?,
+        })
+    }
+}
+
 /// A value with its Jacobian and part of its Hessian with respect to the inputs, for
 /// networks whose second derivatives enter the model (the black-box Lagrangian's
 /// d2L/dqd2 and d2L/dqd dq).
@@ -114,23 +131,21 @@ impl LagrangianLayer {
 
     /// Propagates value and Jacobian: h' = g(a), J' = J W^T * g'(a) (per q direction).
     pub fn forward_jet(&self, x: &Jet) -> Result<Jet> {
-        let a = self.pre_activation(&x.value)?;
-        let (h, d) = self.activation.eval(&a)?;
-        let (n, b, w_in) = x.jac.dims3()?;
-        let j = x.jac.reshape((n * b, w_in))?.matmul(&self.weight.t()?)?;
-        let jac = match d {
-            Some(d) => {
-                let d = if n == 1 {
-                    d
-                } else {
-                    Tensor::cat(&vec![&d; n], 0)?
-                };
-                (j * d)?
-            }
-            None => j,
-        }
-        .reshape((n, b, self.outputs))?;
-        Ok(Jet { value: h, jac })
+        Jet::from_stacked(&self.forward_stacked(&x.stacked()?)?)
+    }
+
+    /// [`LagrangianLayer::forward_jet`] on a stacked jet ([`Jet::stacked`]),
+    /// (1 + n, batch, inputs) -> (1 + n, batch, outputs): one gemm over all (1 + n) batch
+    /// rows, [h; J] W^T, and the activation, as one autograd node
+    /// ([`crate::ops::lagrangian_layer`]).
+    pub fn forward_stacked(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(crate::ops::lagrangian_layer(
+            x,
+            &self.weight,
+            self.bias.as_ref(),
+            self.activation,
+            self.shift,
+        )?)
     }
 
     /// Propagates value, Jacobian and Hessian rows (chain rule to second order):

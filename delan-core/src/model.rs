@@ -375,11 +375,13 @@ impl Delan {
         if self.heads.is_empty() {
             return Ok(Vec::new());
         }
-        let input = self.features.jet(q)?;
-        let run = |layers: &[LagrangianLayer]| -> Result<Jet> {
+        // Stacked jets ([value; jac], Jet::stacked) through the trunks: one gemm and one
+        // fused activation per layer.
+        let input = self.features.jet(q)?.stacked()?;
+        let run = |layers: &[LagrangianLayer]| -> Result<Tensor> {
             let mut x = input.clone();
             for layer in layers {
-                x = layer.forward_jet(&x)?;
+                x = layer.forward_stacked(&x)?;
             }
             Ok(x)
         };
@@ -389,11 +391,11 @@ impl Delan {
             .iter()
             .zip(&self.own_trunk)
             .map(|(h, &o)| {
-                h.forward_jet(if o {
+                Jet::from_stacked(&h.forward_stacked(if o {
                     own.as_ref().unwrap_or(&shared)
                 } else {
                     &shared
-                })
+                })?)
             })
             .collect()
     }

@@ -136,9 +136,10 @@ fn first_edition_version_1_checkpoints_load_and_give_its_numbers() {
         assert!(ck.config.integrity.is_none());
         let m = delan_core::metrics::evaluate(ck.model.as_dyn(), &test).unwrap();
         assert_eq!(m.samples, 454);
-        // The release `delan eval` reproduces these to the last digit; this test binary's
-        // optimisation level may sum the mean in another order, so allow a few ulps.
-        let close = |a: f64, b: f64| (a - b).abs() <= 1e-13 * b.abs();
+        // The checkpoints are f32: the fused layer kernels (one gemm over value and
+        // Jacobian rows, the activation in f64 from a polynomial exp, issue 13) round
+        // differently from the first edition's candle ops, at f32 resolution (6e-8).
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs();
         assert!(
             close(m.torque_mse, mse),
             "{name}: {} vs {mse}",
