@@ -15,7 +15,8 @@ use crate::activation::Activation;
 use crate::error::{config_err, Result};
 use crate::layer::{Jet, LayerInit, DIAG_BIAS, HIDDEN_BIAS, HIDDEN_GAIN};
 use crate::prior::HeadSpec;
-use candle_core::{DType, Device, Tensor};
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp3, DType, Device, Layout, Shape, Storage, Tensor};
 use serde::{Deserialize, Serialize};
 
 /// The parametrisation of H through its factor L.
@@ -224,7 +225,9 @@ pub fn gravity_from_potential(v: &Jet) -> Result<Tensor> {
     Ok(v.jac.squeeze(2)?.t()?.contiguous()?)
 }
 
-/// (H qdd, c) from the l_d, l_o head jets: [`factor`] then [`inertial`] and [`coriolis`].
+/// (H qdd, c) from the l_d, l_o head jets: [`factor`] then [`inertial`] and [`coriolis`],
+/// as one fused op with its own backward ([`FusedForces`]) on the CPU when qd and qdd are
+/// data (not differentiated).
 pub fn inertial_and_coriolis(
     cfg: &MassMatrixConfig,
     ld: &Jet,
@@ -232,6 +235,414 @@ pub fn inertial_and_coriolis(
     qd: &Tensor,
     qdd: &Tensor,
 ) -> Result<(Tensor, Tensor)> {
+    let (_, n) = ld.value.dims2()?;
+    let fusable = ld.value.device().is_cpu()
+        && matches!(ld.value.dtype(), DType::F32 | DType::F64)
+        && !qd.track_op()
+        && !qdd.track_op()
+        && n > 1;
+    if fusable {
+        let q2 = Tensor::cat(&[qd, qdd], 1)?.to_dtype(ld.value.dtype())?;
+        let out = ld.stacked()?.apply_op3(
+            &lo.stacked()?,
+            &q2,
+            FusedForces {
+                n,
+                offset: cfg.diag_offset,
+                eps: cfg.eps,
+            },
+        )?;
+        return Ok((out.get(0)?, out.get(1)?));
+    }
     let f = factor(cfg, ld, lo)?;
     Ok((inertial(cfg, &f.l, qdd)?, coriolis(&f, qd)?))
+}
+
+/// H qdd and c of [`inertial`] and [`coriolis`] from the stacked head jets
+/// ([`Jet::stacked`]: l_d (1 + n, b, n), l_o (1 + n, b, n(n-1)/2)) and [qd, qdd] (b, 2n),
+/// per sample in f64, out (2, b, n) = [H qdd; c]. Composed from candle ops the same is some
+/// forty broadcast multiplies, sums and copies over (b, n, n) and (n, b, n n) tensors, each
+/// an autograd node; the backward here is the reverse of the per-sample formulas:
+///
+/// ```text
+/// forward:  u = L^T qd, y = L^T qdd, Ld = sum_k dL_k qd_k, w = Ld^T qd, z_k = qd^T dL_k u
+///           H qdd = L y + eps qdd,   c = L w + Ld u - z
+/// backward (a = dJ/d(H qdd), e = dJ/dc):
+///   dL  += a y^T + qdd (L^T a)^T + e w^T + qd gu^T,   gu = Ld^T e - sum_k e_k dL_k^T qd
+///   dLd  = qd (L^T e)^T + e u^T,   d(dL_k) = qd_k dLd - e_k qd u^T
+/// ```
+///
+/// (lower triangles only: L's upper entries are constant zeros).
+struct FusedForces {
+    n: usize,
+    offset: f64,
+    eps: f64,
+}
+
+/// Per-sample scratch of [`FusedForces`]: L, dL_k (n of n x n) and vectors.
+struct ForceScratch {
+    l: Vec<f64>,
+    dl: Vec<f64>,
+    ldot: Vec<f64>,
+    u: Vec<f64>,
+    y: Vec<f64>,
+    w: Vec<f64>,
+    z: Vec<f64>,
+}
+
+impl FusedForces {
+    fn scratch(&self) -> ForceScratch {
+        let n = self.n;
+        ForceScratch {
+            l: vec![0.0; n * n],
+            dl: vec![0.0; n * n * n],
+            ldot: vec![0.0; n * n],
+            u: vec![0.0; n],
+            y: vec![0.0; n],
+            w: vec![0.0; n],
+            z: vec![0.0; n],
+        }
+    }
+
+    /// Fills L, dL_k, u, y, Ld, w, z of sample `s` of a batch of `b`.
+    fn load<T: Copy + Into<f64>>(
+        &self,
+        sd: &[T],
+        so: &[T],
+        q2: &[T],
+        b: usize,
+        s: usize,
+        x: &mut ForceScratch,
+    ) {
+        let n = self.n;
+        let m = n * (n - 1) / 2;
+        let qd = |i: usize| -> f64 { q2[s * 2 * n + i].into() };
+        let qdd = |i: usize| -> f64 { q2[s * 2 * n + n + i].into() };
+        for i in 0..n {
+            x.l[i * n + i] = sd[s * n + i].into() + self.offset;
+        }
+        for (p, (r, c)) in lower_indices(n).enumerate() {
+            x.l[r * n + c] = so[s * m + p].into();
+        }
+        for k in 0..n {
+            let dk = &mut x.dl[k * n * n..(k + 1) * n * n];
+            for i in 0..n {
+                dk[i * n + i] = sd[((1 + k) * b + s) * n + i].into();
+            }
+            for (p, (r, c)) in lower_indices(n).enumerate() {
+                dk[r * n + c] = so[((1 + k) * b + s) * m + p].into();
+            }
+        }
+        x.ldot.iter_mut().for_each(|v| *v = 0.0);
+        for k in 0..n {
+            let qk = qd(k);
+            for (o, &d) in x.ldot.iter_mut().zip(&x.dl[k * n * n..(k + 1) * n * n]) {
+                *o += qk * d;
+            }
+        }
+        for j in 0..n {
+            let (mut u, mut y, mut w) = (0.0, 0.0, 0.0);
+            for i in j..n {
+                u += x.l[i * n + j] * qd(i);
+                y += x.l[i * n + j] * qdd(i);
+                w += x.ldot[i * n + j] * qd(i);
+            }
+            x.u[j] = u;
+            x.y[j] = y;
+            x.w[j] = w;
+        }
+        for k in 0..n {
+            let dk = &x.dl[k * n * n..(k + 1) * n * n];
+            let mut z = 0.0;
+            for i in 0..n {
+                let mut row = 0.0;
+                for j in 0..=i {
+                    row += dk[i * n + j] * x.u[j];
+                }
+                z += qd(i) * row;
+            }
+            x.z[k] = z;
+        }
+    }
+
+    fn forward<T: Copy + Into<f64>>(&self, sd: &[T], so: &[T], q2: &[T], b: usize) -> Vec<f64> {
+        let n = self.n;
+        let mut out = vec![0.0f64; 2 * b * n];
+        let mut x = self.scratch();
+        for s in 0..b {
+            self.load(sd, so, q2, b, s, &mut x);
+            for i in 0..n {
+                let (mut ly, mut lw, mut ldu) = (0.0, 0.0, 0.0);
+                for j in 0..=i {
+                    ly += x.l[i * n + j] * x.y[j];
+                    lw += x.l[i * n + j] * x.w[j];
+                    ldu += x.ldot[i * n + j] * x.u[j];
+                }
+                let qdd_i: f64 = q2[s * 2 * n + n + i].into();
+                out[s * n + i] = ly + self.eps * qdd_i;
+                out[(b + s) * n + i] = lw + ldu - x.z[i];
+            }
+        }
+        out
+    }
+
+    /// Gradients of the stacked l_d and l_o jets from the output gradient `g` (2, b, n).
+    fn backward<T: Copy + Into<f64>>(
+        &self,
+        sd: &[T],
+        so: &[T],
+        q2: &[T],
+        g: &[T],
+        b: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let n = self.n;
+        let m = n * (n - 1) / 2;
+        let mut gd = vec![0.0f64; (1 + n) * b * n];
+        let mut go = vec![0.0f64; (1 + n) * b * m];
+        let mut x = self.scratch();
+        let mut gl = vec![0.0f64; n * n];
+        let mut gldot = vec![0.0f64; n * n];
+        let (mut lta, mut lte, mut gu) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for s in 0..b {
+            self.load(sd, so, q2, b, s, &mut x);
+            let qd = |i: usize| -> f64 { q2[s * 2 * n + i].into() };
+            let qdd = |i: usize| -> f64 { q2[s * 2 * n + n + i].into() };
+            let a = |i: usize| -> f64 { g[s * n + i].into() };
+            let e = |i: usize| -> f64 { g[(b + s) * n + i].into() };
+            for j in 0..n {
+                let (mut ta, mut te, mut gj) = (0.0, 0.0, 0.0);
+                for i in j..n {
+                    ta += x.l[i * n + j] * a(i);
+                    te += x.l[i * n + j] * e(i);
+                    gj += x.ldot[i * n + j] * e(i);
+                }
+                lta[j] = ta;
+                lte[j] = te;
+                gu[j] = gj;
+            }
+            // gu -= sum_k e_k dL_k^T qd
+            for k in 0..n {
+                let ek = e(k);
+                let dk = &x.dl[k * n * n..(k + 1) * n * n];
+                for j in 0..n {
+                    let mut t = 0.0;
+                    for i in j..n {
+                        t += dk[i * n + j] * qd(i);
+                    }
+                    gu[j] -= ek * t;
+                }
+            }
+            for i in 0..n {
+                for j in 0..=i {
+                    gl[i * n + j] = a(i) * x.y[j] + qdd(i) * lta[j] + e(i) * x.w[j] + qd(i) * gu[j];
+                    gldot[i * n + j] = qd(i) * lte[j] + e(i) * x.u[j];
+                }
+            }
+            for i in 0..n {
+                gd[s * n + i] = gl[i * n + i];
+            }
+            for (p, (r, c)) in lower_indices(n).enumerate() {
+                go[s * m + p] = gl[r * n + c];
+            }
+            for k in 0..n {
+                let (qk, ek) = (qd(k), e(k));
+                let gdk = |i: usize, j: usize| qk * gldot[i * n + j] - ek * qd(i) * x.u[j];
+                for i in 0..n {
+                    gd[((1 + k) * b + s) * n + i] = gdk(i, i);
+                }
+                for (p, (r, c)) in lower_indices(n).enumerate() {
+                    go[((1 + k) * b + s) * m + p] = gdk(r, c);
+                }
+            }
+        }
+        (gd, go)
+    }
+
+    /// The three inputs as contiguous slices of one float type, with the batch size.
+    fn check(&self, l1: &Layout, l2: &Layout, l3: &Layout) -> candle_core::Result<usize> {
+        let n = self.n;
+        let (k1, b, w1) = l1.shape().dims3()?;
+        let (k2, b2, w2) = l2.shape().dims3()?;
+        let (b3, w3) = l3.shape().dims2()?;
+        if k1 != 1 + n
+            || k2 != 1 + n
+            || w1 != n
+            || w2 != n * (n - 1) / 2
+            || b2 != b
+            || b3 != b
+            || w3 != 2 * n
+        {
+            candle_core::bail!(
+                "fused forces: l_d {:?}, l_o {:?}, [qd, qdd] {:?} for {n} dof",
+                l1.shape(),
+                l2.shape(),
+                l3.shape()
+            );
+        }
+        Ok(b)
+    }
+}
+
+/// A contiguous slice of a CPU storage as `T`.
+fn cpu_slice<'a, T: candle_core::WithDType>(
+    s: &'a CpuStorage,
+    l: &Layout,
+) -> candle_core::Result<&'a [T]> {
+    let (a, b) = l
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg("fused forces: non-contiguous input".into()))?;
+    Ok(&s.as_slice::<T>()?[a..b])
+}
+
+impl CustomOp3 for FusedForces {
+    fn name(&self) -> &'static str {
+        "fused-forces"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let b = self.check(l1, l2, l3)?;
+        let out = match s1 {
+            CpuStorage::F32(_) => {
+                let o = self.forward(
+                    cpu_slice::<f32>(s1, l1)?,
+                    cpu_slice(s2, l2)?,
+                    cpu_slice(s3, l3)?,
+                    b,
+                );
+                CpuStorage::F32(o.into_iter().map(|v| v as f32).collect())
+            }
+            CpuStorage::F64(_) => CpuStorage::F64(self.forward(
+                cpu_slice::<f64>(s1, l1)?,
+                cpu_slice(s2, l2)?,
+                cpu_slice(s3, l3)?,
+                b,
+            )),
+            other => candle_core::bail!("fused forces: dtype {:?}", other.dtype()),
+        };
+        Ok((out, Shape::from((2, b, self.n))))
+    }
+
+    fn bwd(
+        &self,
+        sd: &Tensor,
+        so: &Tensor,
+        q2: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (sd, so, q2, grad) = (
+            sd.contiguous()?,
+            so.contiguous()?,
+            q2.contiguous()?,
+            grad.contiguous()?,
+        );
+        let b = self.check(sd.layout(), so.layout(), q2.layout())?;
+        let (s1, l1) = sd.storage_and_layout();
+        let (s2, l2) = so.storage_and_layout();
+        let (s3, l3) = q2.storage_and_layout();
+        let (s4, l4) = grad.storage_and_layout();
+        let (Storage::Cpu(s1), Storage::Cpu(s2), Storage::Cpu(s3), Storage::Cpu(s4)) =
+            (&*s1, &*s2, &*s3, &*s4)
+        else {
+            candle_core::bail!("fused forces: cpu tensors only");
+        };
+        let (gd, go) = match s1 {
+            CpuStorage::F32(_) => self.backward(
+                cpu_slice::<f32>(s1, l1)?,
+                cpu_slice(s2, l2)?,
+                cpu_slice(s3, l3)?,
+                cpu_slice(s4, l4)?,
+                b,
+            ),
+            CpuStorage::F64(_) => self.backward(
+                cpu_slice::<f64>(s1, l1)?,
+                cpu_slice(s2, l2)?,
+                cpu_slice(s3, l3)?,
+                cpu_slice(s4, l4)?,
+                b,
+            ),
+            other => candle_core::bail!("fused forces: dtype {:?}", other.dtype()),
+        };
+        let dt = sd.dtype();
+        let dev = sd.device();
+        let gd = Tensor::from_vec(gd, sd.shape(), dev)?.to_dtype(dt)?;
+        let go = Tensor::from_vec(go, so.shape(), dev)?.to_dtype(dt)?;
+        // qd and qdd are data here (checked before the op is used).
+        Ok((Some(gd), Some(go), None))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Var;
+
+    /// The fused H qdd and c and their gradients with respect to the head jets equal the
+    /// composed candle ops of [`factor`], [`inertial`] and [`coriolis`] to round-off.
+    #[test]
+    fn fused_forces_match_composed_ops_and_their_gradients() {
+        let (n, b) = (4, 3);
+        let m = n * (n - 1) / 2;
+        let data = |len: usize, k: f64| -> Vec<f64> {
+            (0..len)
+                .map(|i| ((i as f64 * 0.61 + k) * 1.9).sin())
+                .collect()
+        };
+        let var = |v: Vec<f64>, shape: (usize, usize, usize)| {
+            Var::from_tensor(&Tensor::from_vec(v, shape, &Device::Cpu).unwrap()).unwrap()
+        };
+        let sd = var(data((1 + n) * b * n, 0.2), (1 + n, b, n));
+        let so = var(data((1 + n) * b * m, 0.7), (1 + n, b, m));
+        let qd = Tensor::from_vec(data(b * n, 1.1), (b, n), &Device::Cpu).unwrap();
+        let qdd = Tensor::from_vec(data(b * n, 1.6), (b, n), &Device::Cpu).unwrap();
+        let wts = Tensor::from_vec(data(2 * b * n, 2.4), (2, b, n), &Device::Cpu).unwrap();
+        let cfg = MassMatrixConfig {
+            diag_offset: 0.3,
+            eps: 0.05,
+            ..Default::default()
+        };
+        let ld = Jet::from_stacked(&sd).unwrap();
+        let lo = Jet::from_stacked(&so).unwrap();
+        let run = |fused: bool| -> Vec<Vec<f64>> {
+            let (h, c) = if fused {
+                inertial_and_coriolis(&cfg, &ld, &lo, &qd, &qdd).unwrap()
+            } else {
+                let f = factor(&cfg, &ld, &lo).unwrap();
+                (
+                    inertial(&cfg, &f.l, &qdd).unwrap(),
+                    coriolis(&f, &qd).unwrap(),
+                )
+            };
+            let out = Tensor::stack(&[&h, &c], 0).unwrap();
+            let g = (&out * &wts)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let host = |t: &Tensor| -> Vec<f64> { t.flatten_all().unwrap().to_vec1().unwrap() };
+            vec![
+                host(&out),
+                host(g.get(&sd).unwrap()),
+                host(g.get(&so).unwrap()),
+            ]
+        };
+        let (f, c) = (run(true), run(false));
+        for (what, (a, b)) in ["forces", "d l_d", "d l_o"].iter().zip(f.iter().zip(&c)) {
+            for (p, q) in a.iter().zip(b) {
+                assert!(
+                    (p - q).abs() <= 1e-13 * (1.0 + q.abs()),
+                    "{what}: fused {p} composed {q}"
+                );
+            }
+        }
+    }
 }
