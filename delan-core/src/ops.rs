@@ -2,6 +2,7 @@
 use crate::activation::Activation;
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+use std::mem::MaybeUninit;
 
 /// softplus(x) = log(1 + exp(x)) in one pass, with backward grad * sigmoid(x).
 ///
@@ -107,8 +108,8 @@ fn fwd_rows<T: Real>(
     f: impl Fn(f64) -> (f64, f64, f64),
     z0: &[T],
     c: &[f64],
-    out0: &mut [T],
-    d: &mut [f64],
+    out0: &mut [MaybeUninit<T>],
+    d: &mut [MaybeUninit<f64>],
 ) {
     let w = c.len();
     for ((zr, or), dr) in z0
@@ -118,8 +119,8 @@ fn fwd_rows<T: Real>(
     {
         for j in 0..w {
             let (g, dg, _) = f(zr[j].to64() + c[j]);
-            or[j] = T::of64(g);
-            dr[j] = dg;
+            or[j].write(T::of64(g));
+            dr[j].write(dg);
         }
     }
 }
@@ -133,8 +134,8 @@ fn bwd_rows<T: Real>(
     c: &[f64],
     g0: &[T],
     acc: &[f64],
-    dz0: &mut [T],
-    d: &mut [f64],
+    dz0: &mut [MaybeUninit<T>],
+    d: &mut [MaybeUninit<f64>],
     db: &mut [f64],
 ) {
     let w = c.len();
@@ -146,9 +147,9 @@ fn bwd_rows<T: Real>(
         let o = r * w;
         for j in 0..w {
             let (_, dg, ddg) = f(z0[o + j].to64() + c[j]);
-            dr[j] = dg;
+            dr[j].write(dg);
             let v = g0[o + j].to64() * dg + ddg * acc[o + j];
-            dzr[j] = T::of64(v);
+            dzr[j].write(T::of64(v));
             db[j] += v;
         }
     }
@@ -168,8 +169,8 @@ unsafe fn fwd_rows_avx2<T: Real>(
     act: Activation,
     z0: &[T],
     c: &[f64],
-    out0: &mut [T],
-    d: &mut [f64],
+    out0: &mut [MaybeUninit<T>],
+    d: &mut [MaybeUninit<f64>],
 ) {
     with_activation!(act, T::FAST, true, |f| fwd_rows(f, z0, c, out0, d))
 }
@@ -183,8 +184,8 @@ unsafe fn bwd_rows_avx2<T: Real>(
     c: &[f64],
     g0: &[T],
     acc: &[f64],
-    dz0: &mut [T],
-    d: &mut [f64],
+    dz0: &mut [MaybeUninit<T>],
+    d: &mut [MaybeUninit<f64>],
     db: &mut [f64],
 ) {
     with_activation!(act, T::FAST, true, |f| bwd_rows(
@@ -193,7 +194,13 @@ unsafe fn bwd_rows_avx2<T: Real>(
 }
 
 /// [`fwd_rows`] of `act`, with AVX2 and FMA where the CPU has them.
-fn fwd_rows_dispatch<T: Real>(act: Activation, z0: &[T], c: &[f64], out0: &mut [T], d: &mut [f64]) {
+fn fwd_rows_dispatch<T: Real>(
+    act: Activation,
+    z0: &[T],
+    c: &[f64],
+    out0: &mut [MaybeUninit<T>],
+    d: &mut [MaybeUninit<f64>],
+) {
     #[cfg(target_arch = "x86_64")]
     if avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA (checked above).
@@ -210,8 +217,8 @@ fn bwd_rows_dispatch<T: Real>(
     c: &[f64],
     g0: &[T],
     acc: &[f64],
-    dz0: &mut [T],
-    d: &mut [f64],
+    dz0: &mut [MaybeUninit<T>],
+    d: &mut [MaybeUninit<f64>],
     db: &mut [f64],
 ) {
     #[cfg(target_arch = "x86_64")]
@@ -275,25 +282,39 @@ impl JetActivation {
     /// Block 0 gets g(a) and keeps g'(a), which multiplies the other blocks.
     fn forward<T: Real>(&self, z: &[T], bias: Option<&[T]>, width: usize, rows: usize) -> Vec<T> {
         let c = self.column_constants(bias, width);
-        let mut out = vec![T::default(); z.len()];
-        let (out0, rest) = out.split_at_mut(rows);
+        let len = z.len();
+        let mut out = Vec::with_capacity(len);
+        let (out0, rest) = out.spare_capacity_mut()[..len].split_at_mut(rows);
         let (z0, zr) = z.split_at(rows);
         if self.activation == Activation::Linear {
             for (o, zrow) in out0.chunks_exact_mut(width).zip(z0.chunks_exact(width)) {
                 for j in 0..width {
-                    o[j] = T::of64(zrow[j].to64() + c[j]);
+                    o[j].write(T::of64(zrow[j].to64() + c[j]));
                 }
             }
-            rest.copy_from_slice(zr);
-            return out;
-        }
-        let mut d = vec![0.0f64; rows];
-        fwd_rows_dispatch(self.activation, z0, &c, out0, &mut d);
-        for (o, zk) in rest.chunks_exact_mut(rows).zip(zr.chunks_exact(rows)) {
-            for i in 0..rows {
-                o[i] = T::of64(d[i] * zk[i].to64());
+            for (o, &zi) in rest.iter_mut().zip(zr) {
+                o.write(zi);
+            }
+        } else {
+            let mut d = Vec::with_capacity(rows);
+            fwd_rows_dispatch(
+                self.activation,
+                z0,
+                &c,
+                out0,
+                &mut d.spare_capacity_mut()[..rows],
+            );
+            // SAFETY: fwd_rows wrote all `rows` elements (rows is a multiple of width).
+            unsafe { d.set_len(rows) };
+            for (o, zk) in rest.chunks_exact_mut(rows).zip(zr.chunks_exact(rows)) {
+                for i in 0..rows {
+                    o[i].write(T::of64(d[i] * zk[i].to64()));
+                }
             }
         }
+        // SAFETY: block 0 (rows elements) and the len - rows elements after it were
+        // written above (len is a multiple of rows).
+        unsafe { out.set_len(len) };
         out
     }
 
@@ -319,21 +340,43 @@ impl JetActivation {
         let (z0, zr) = z.split_at(rows);
         let (g0, gr) = g.split_at(rows);
         // acc = sum_k G[k] z[k] over the derivative blocks.
-        let mut acc = vec![0.0f64; rows];
-        for (gk, zk) in gr.chunks_exact(rows).zip(zr.chunks_exact(rows)) {
+        let mut blocks = gr.chunks_exact(rows).zip(zr.chunks_exact(rows));
+        let mut acc: Vec<f64> = match blocks.next() {
+            Some((gk, zk)) => gk
+                .iter()
+                .zip(zk)
+                .map(|(a, b)| a.to64() * b.to64())
+                .collect(),
+            None => vec![0.0; rows],
+        };
+        for (gk, zk) in blocks {
             for i in 0..rows {
                 acc[i] += gk[i].to64() * zk[i].to64();
             }
         }
-        let mut dz = vec![T::default(); z.len()];
-        let (dz0, dzr) = dz.split_at_mut(rows);
-        let mut d = vec![0.0f64; rows];
-        bwd_rows_dispatch(self.activation, z0, &c, g0, &acc, dz0, &mut d, &mut db);
+        let len = z.len();
+        let mut dz = Vec::with_capacity(len);
+        let (dz0, dzr) = dz.spare_capacity_mut()[..len].split_at_mut(rows);
+        let mut d = Vec::with_capacity(rows);
+        bwd_rows_dispatch(
+            self.activation,
+            z0,
+            &c,
+            g0,
+            &acc,
+            dz0,
+            &mut d.spare_capacity_mut()[..rows],
+            &mut db,
+        );
+        // SAFETY: bwd_rows wrote all `rows` elements (rows is a multiple of width).
+        unsafe { d.set_len(rows) };
         for (o, gk) in dzr.chunks_exact_mut(rows).zip(gr.chunks_exact(rows)) {
             for i in 0..rows {
-                o[i] = T::of64(d[i] * gk[i].to64());
+                o[i].write(T::of64(d[i] * gk[i].to64()));
             }
         }
+        // SAFETY: block 0 by bwd_rows, the other len - rows elements by the loop above.
+        unsafe { dz.set_len(len) };
         (dz, db.into_iter().map(T::of64).collect())
     }
 
@@ -489,12 +532,10 @@ pub fn jet_activation(
     }
 }
 
-/// dst (m x n, row-major) = lhs (m x k) rhs (k x n), each operand given with its element
-/// strides (row, column), so transposes cost nothing: the gemm candle's matmul calls, without
-/// candle's autograd node around it.
-#[allow(clippy::too_many_arguments)]
-fn matmul_into<T: Real>(
-    dst: &mut [T],
+/// lhs (m x k) rhs (k x n) as a new row-major m x n matrix, each operand given with its
+/// element strides (row, column), so transposes cost nothing: the gemm candle's matmul
+/// calls, without candle's autograd node around it or the zeroing of the destination.
+fn matmul_new<T: Real>(
     m: usize,
     n: usize,
     k: usize,
@@ -502,9 +543,8 @@ fn matmul_into<T: Real>(
     (lrs, lcs): (usize, usize),
     rhs: &[T],
     (rrs, rcs): (usize, usize),
-) {
+) -> Vec<T> {
     assert!(m > 0 && n > 0 && k > 0, "empty matmul {m}x{k} by {k}x{n}");
-    assert!(dst.len() >= m * n, "matmul destination too short");
     assert!(
         (m - 1) * lrs + (k - 1) * lcs < lhs.len(),
         "matmul lhs too short"
@@ -519,8 +559,11 @@ fn matmul_into<T: Real>(
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: the asserts above keep every element gemm reads (lhs, rhs) or writes (dst, m x n
-    // contiguous rows) inside the slices; read_dst is false, so dst's old values are unused.
+    let mut dst: Vec<T> = Vec::with_capacity(m * n);
+    // SAFETY: the asserts above keep every element gemm reads (lhs, rhs) inside the
+    // slices, and it writes the m x n contiguous rows of dst's capacity; read_dst is false,
+    // so gemm never reads dst (its uninitialised values are not used), and it writes every
+    // element, so dst holds m * n initialised values afterwards.
     unsafe {
         gemm::gemm(
             m,
@@ -542,8 +585,10 @@ fn matmul_into<T: Real>(
             false,
             false,
             parallelism,
-        )
+        );
+        dst.set_len(m * n);
     }
+    dst
 }
 
 /// A whole Lagrangian layer over a stacked jet as one autograd node:
@@ -584,8 +629,7 @@ impl LayerOp {
         (m, b, i, o): (usize, usize, usize, usize),
     ) -> (Vec<T>, Vec<T>) {
         let rows = m * b;
-        let mut z = vec![T::default(); rows * o];
-        matmul_into(&mut z, rows, o, i, x, (i, 1), w, (1, i));
+        let z = matmul_new(rows, o, i, x, (i, 1), w, (1, i));
         let out = self.act.forward(&z, bias, o, b * o);
         (z, out)
     }
@@ -602,10 +646,8 @@ impl LayerOp {
     ) -> (Vec<T>, Vec<T>, Vec<T>) {
         let rows = m * b;
         let (dz, db) = self.act.backward(z, bias, g, o, b * o);
-        let mut dx = vec![T::default(); rows * i];
-        matmul_into(&mut dx, rows, i, o, &dz, (o, 1), w, (i, 1));
-        let mut dw = vec![T::default(); o * i];
-        matmul_into(&mut dw, o, i, rows, &dz, (1, o), x, (i, 1));
+        let dx = matmul_new(rows, i, o, &dz, (o, 1), w, (i, 1));
+        let dw = matmul_new(o, i, rows, &dz, (1, o), x, (i, 1));
         (dx, dw, db)
     }
 

@@ -248,6 +248,7 @@ pub fn inertial_and_coriolis(
             &q2,
             FusedForces {
                 n,
+                pairs: lower_indices(n).collect(),
                 offset: cfg.diag_offset,
                 eps: cfg.eps,
             },
@@ -275,6 +276,8 @@ pub fn inertial_and_coriolis(
 /// (lower triangles only: L's upper entries are constant zeros).
 struct FusedForces {
     n: usize,
+    /// The strictly-lower entries of L in l_o's order ([`lower_indices`]).
+    pairs: Vec<(usize, usize)>,
     offset: f64,
     eps: f64,
 }
@@ -321,7 +324,7 @@ impl FusedForces {
         for i in 0..n {
             x.l[i * n + i] = sd[s * n + i].into() + self.offset;
         }
-        for (p, (r, c)) in lower_indices(n).enumerate() {
+        for (p, &(r, c)) in self.pairs.iter().enumerate() {
             x.l[r * n + c] = so[s * m + p].into();
         }
         for k in 0..n {
@@ -329,7 +332,7 @@ impl FusedForces {
             for i in 0..n {
                 dk[i * n + i] = sd[((1 + k) * b + s) * n + i].into();
             }
-            for (p, (r, c)) in lower_indices(n).enumerate() {
+            for (p, &(r, c)) in self.pairs.iter().enumerate() {
                 dk[r * n + c] = so[((1 + k) * b + s) * m + p].into();
             }
         }
@@ -441,7 +444,7 @@ impl FusedForces {
             for i in 0..n {
                 gd[s * n + i] = gl[i * n + i];
             }
-            for (p, (r, c)) in lower_indices(n).enumerate() {
+            for (p, &(r, c)) in self.pairs.iter().enumerate() {
                 go[s * m + p] = gl[r * n + c];
             }
             for k in 0..n {
@@ -450,7 +453,7 @@ impl FusedForces {
                 for i in 0..n {
                     gd[((1 + k) * b + s) * n + i] = gdk(i, i);
                 }
-                for (p, (r, c)) in lower_indices(n).enumerate() {
+                for (p, &(r, c)) in self.pairs.iter().enumerate() {
                     go[((1 + k) * b + s) * m + p] = gdk(r, c);
                 }
             }
@@ -573,8 +576,19 @@ impl CustomOp3 for FusedForces {
         };
         let dt = sd.dtype();
         let dev = sd.device();
-        let gd = Tensor::from_vec(gd, sd.shape(), dev)?.to_dtype(dt)?;
-        let go = Tensor::from_vec(go, so.shape(), dev)?.to_dtype(dt)?;
+        let tensor = |v: Vec<f64>, shape: &Shape| -> candle_core::Result<Tensor> {
+            if dt == DType::F32 {
+                Tensor::from_vec(
+                    v.into_iter().map(|x| x as f32).collect::<Vec<_>>(),
+                    shape,
+                    dev,
+                )
+            } else {
+                Tensor::from_vec(v, shape, dev)
+            }
+        };
+        let gd = tensor(gd, sd.shape())?;
+        let go = tensor(go, so.shape())?;
         // qd and qdd are data here (checked before the op is used).
         Ok((Some(gd), Some(go), None))
     }
