@@ -60,13 +60,12 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
 /// out[0] = g(a),  out[k] = g'(a) z[k]   (k = 1..m),   a = z[0] + bias + shift
 /// ```
 ///
-/// in one pass, with the backward
-/// dz[0] = G[0] g'(a) + g''(a) sum_k G[k] z[k], dz[k] = G[k] g'(a), dbias = sum_batch dz[0].
+/// in one pass, keeping g'(a) and g''(a) for the backward
+/// dz[0] = G[0] g'(a) + g''(a) sum_k G[k] z[k], dz[k] = G[k] g'(a), dbias = sum_batch dz[0],
+/// which then evaluates no activation.
 ///
-/// Composed from candle ops this is a broadcast add, the activation and its derivative,
-/// m copies of g'(a) and a multiply, each with its autograd node; here it is one node.
 /// In f32 the SoftPlus and tanh come from the branch-free polynomial exp of
-/// [`crate::fastmath`] (evaluated in f64, relative error below 1e-14 before rounding to
+/// [`crate::fastmath`] (evaluated in f64, relative error below 1e-11 before rounding to
 /// f32); f64 uses the same libm formulas as [`Activation::eval_scalar`].
 struct JetActivation {
     activation: Activation,
@@ -101,8 +100,8 @@ macro_rules! with_activation {
     };
 }
 
-/// Forward of block 0 (see [`JetActivation`]): `out0` = g(a), `d` = g'(a) with
-/// a = z0 + c (c: bias + shift per column).
+/// Forward of block 0 (see [`JetActivation`]): `out0` = g(a), `d` = g'(a), `dd` = g''(a)
+/// with a = z0 + c (c: bias + shift per column).
 #[inline(always)]
 fn fwd_rows<T: Real>(
     f: impl Fn(f64) -> (f64, f64, f64),
@@ -110,47 +109,20 @@ fn fwd_rows<T: Real>(
     c: &[f64],
     out0: &mut [MaybeUninit<T>],
     d: &mut [MaybeUninit<f64>],
+    dd: &mut [MaybeUninit<f64>],
 ) {
     let w = c.len();
-    for ((zr, or), dr) in z0
+    for (((zr, or), dr), ddr) in z0
         .chunks_exact(w)
         .zip(out0.chunks_exact_mut(w))
         .zip(d.chunks_exact_mut(w))
+        .zip(dd.chunks_exact_mut(w))
     {
         for j in 0..w {
-            let (g, dg, _) = f(zr[j].to64() + c[j]);
+            let (g, dg, ddg) = f(zr[j].to64() + c[j]);
             or[j].write(T::of64(g));
             dr[j].write(dg);
-        }
-    }
-}
-
-/// Backward of block 0: `dz0` = G0 g'(a) + g''(a) acc, `d` = g'(a), `db` += dz0 per column.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn bwd_rows<T: Real>(
-    f: impl Fn(f64) -> (f64, f64, f64),
-    z0: &[T],
-    c: &[f64],
-    g0: &[T],
-    acc: &[f64],
-    dz0: &mut [MaybeUninit<T>],
-    d: &mut [MaybeUninit<f64>],
-    db: &mut [f64],
-) {
-    let w = c.len();
-    for (r, (dzr, dr)) in dz0
-        .chunks_exact_mut(w)
-        .zip(d.chunks_exact_mut(w))
-        .enumerate()
-    {
-        let o = r * w;
-        for j in 0..w {
-            let (_, dg, ddg) = f(z0[o + j].to64() + c[j]);
-            dr[j].write(dg);
-            let v = g0[o + j].to64() * dg + ddg * acc[o + j];
-            dzr[j].write(T::of64(v));
-            db[j] += v;
+            ddr[j].write(ddg);
         }
     }
 }
@@ -171,26 +143,9 @@ unsafe fn fwd_rows_avx2<T: Real>(
     c: &[f64],
     out0: &mut [MaybeUninit<T>],
     d: &mut [MaybeUninit<f64>],
+    dd: &mut [MaybeUninit<f64>],
 ) {
-    with_activation!(act, T::FAST, true, |f| fwd_rows(f, z0, c, out0, d))
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn bwd_rows_avx2<T: Real>(
-    act: Activation,
-    z0: &[T],
-    c: &[f64],
-    g0: &[T],
-    acc: &[f64],
-    dz0: &mut [MaybeUninit<T>],
-    d: &mut [MaybeUninit<f64>],
-    db: &mut [f64],
-) {
-    with_activation!(act, T::FAST, true, |f| bwd_rows(
-        f, z0, c, g0, acc, dz0, d, db
-    ))
+    with_activation!(act, T::FAST, true, |f| fwd_rows(f, z0, c, out0, d, dd))
 }
 
 /// [`fwd_rows`] of `act`, with AVX2 and FMA where the CPU has them.
@@ -200,35 +155,14 @@ fn fwd_rows_dispatch<T: Real>(
     c: &[f64],
     out0: &mut [MaybeUninit<T>],
     d: &mut [MaybeUninit<f64>],
+    dd: &mut [MaybeUninit<f64>],
 ) {
     #[cfg(target_arch = "x86_64")]
     if avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA (checked above).
-        return unsafe { fwd_rows_avx2(act, z0, c, out0, d) };
+        return unsafe { fwd_rows_avx2(act, z0, c, out0, d, dd) };
     }
-    with_activation!(act, T::FAST, false, |f| fwd_rows(f, z0, c, out0, d))
-}
-
-/// [`bwd_rows`] of `act`, with AVX2 and FMA where the CPU has them.
-#[allow(clippy::too_many_arguments)]
-fn bwd_rows_dispatch<T: Real>(
-    act: Activation,
-    z0: &[T],
-    c: &[f64],
-    g0: &[T],
-    acc: &[f64],
-    dz0: &mut [MaybeUninit<T>],
-    d: &mut [MaybeUninit<f64>],
-    db: &mut [f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2_fma() {
-        // SAFETY: the CPU has AVX2 and FMA (checked above).
-        return unsafe { bwd_rows_avx2(act, z0, c, g0, acc, dz0, d, db) };
-    }
-    with_activation!(act, T::FAST, false, |f| bwd_rows(
-        f, z0, c, g0, acc, dz0, d, db
-    ))
+    with_activation!(act, T::FAST, false, |f| fwd_rows(f, z0, c, out0, d, dd))
 }
 
 /// A float type the fused kernels read and write, computing in f64.
@@ -279,13 +213,21 @@ impl JetActivation {
         }
     }
 
-    /// Block 0 gets g(a) and keeps g'(a), which multiplies the other blocks.
-    fn forward<T: Real>(&self, z: &[T], bias: Option<&[T]>, width: usize, rows: usize) -> Vec<T> {
+    /// (out, g'(a), g''(a)): block 0 gets g(a), g'(a) multiplies the other blocks; the
+    /// derivatives are empty for the linear activation.
+    fn forward<T: Real>(
+        &self,
+        z: &[T],
+        bias: Option<&[T]>,
+        width: usize,
+        rows: usize,
+    ) -> (Vec<T>, Vec<f64>, Vec<f64>) {
         let c = self.column_constants(bias, width);
         let len = z.len();
         let mut out = Vec::with_capacity(len);
         let (out0, rest) = out.spare_capacity_mut()[..len].split_at_mut(rows);
         let (z0, zr) = z.split_at(rows);
+        let (mut d, mut dd) = (Vec::new(), Vec::new());
         if self.activation == Activation::Linear {
             for (o, zrow) in out0.chunks_exact_mut(width).zip(z0.chunks_exact(width)) {
                 for j in 0..width {
@@ -296,16 +238,22 @@ impl JetActivation {
                 o.write(zi);
             }
         } else {
-            let mut d = Vec::with_capacity(rows);
+            d.reserve_exact(rows);
+            dd.reserve_exact(rows);
             fwd_rows_dispatch(
                 self.activation,
                 z0,
                 &c,
                 out0,
                 &mut d.spare_capacity_mut()[..rows],
+                &mut dd.spare_capacity_mut()[..rows],
             );
-            // SAFETY: fwd_rows wrote all `rows` elements (rows is a multiple of width).
-            unsafe { d.set_len(rows) };
+            // SAFETY: fwd_rows wrote all `rows` elements of both (rows is a multiple of
+            // width).
+            unsafe {
+                d.set_len(rows);
+                dd.set_len(rows);
+            }
             for (o, zk) in rest.chunks_exact_mut(rows).zip(zr.chunks_exact(rows)) {
                 for i in 0..rows {
                     o[i].write(T::of64(d[i] * zk[i].to64()));
@@ -315,14 +263,15 @@ impl JetActivation {
         // SAFETY: block 0 (rows elements) and the len - rows elements after it were
         // written above (len is a multiple of rows).
         unsafe { out.set_len(len) };
-        out
+        (out, d, dd)
     }
 
-    /// (dz, dbias) from the output gradient `g` (see the type's doc).
+    /// (dz, dbias) from the output gradient `g` and the forward's g'(a), g''(a) (see the
+    /// type's doc).
     fn backward<T: Real>(
         &self,
         z: &[T],
-        bias: Option<&[T]>,
+        (d, dd): (&[f64], &[f64]),
         g: &[T],
         width: usize,
         rows: usize,
@@ -336,9 +285,7 @@ impl JetActivation {
             }
             return (g.to_vec(), db.into_iter().map(T::of64).collect());
         }
-        let c = self.column_constants(bias, width);
-        let (z0, zr) = z.split_at(rows);
-        let (g0, gr) = g.split_at(rows);
+        let (zr, g0, gr) = (&z[rows..], &g[..rows], &g[rows..]);
         // acc = sum_k G[k] z[k] over the derivative blocks.
         let mut blocks = gr.chunks_exact(rows).zip(zr.chunks_exact(rows));
         let mut acc: Vec<f64> = match blocks.next() {
@@ -357,178 +304,22 @@ impl JetActivation {
         let len = z.len();
         let mut dz = Vec::with_capacity(len);
         let (dz0, dzr) = dz.spare_capacity_mut()[..len].split_at_mut(rows);
-        let mut d = Vec::with_capacity(rows);
-        bwd_rows_dispatch(
-            self.activation,
-            z0,
-            &c,
-            g0,
-            &acc,
-            dz0,
-            &mut d.spare_capacity_mut()[..rows],
-            &mut db,
-        );
-        // SAFETY: bwd_rows wrote all `rows` elements (rows is a multiple of width).
-        unsafe { d.set_len(rows) };
+        for (r, dzrow) in dz0.chunks_exact_mut(width).enumerate() {
+            let o = r * width;
+            for j in 0..width {
+                let v = g0[o + j].to64() * d[o + j] + dd[o + j] * acc[o + j];
+                dzrow[j].write(T::of64(v));
+                db[j] += v;
+            }
+        }
         for (o, gk) in dzr.chunks_exact_mut(rows).zip(gr.chunks_exact(rows)) {
             for i in 0..rows {
                 o[i].write(T::of64(d[i] * gk[i].to64()));
             }
         }
-        // SAFETY: block 0 by bwd_rows, the other len - rows elements by the loop above.
+        // SAFETY: block 0 by the row loop, the other len - rows elements by the loop above.
         unsafe { dz.set_len(len) };
         (dz, db.into_iter().map(T::of64).collect())
-    }
-
-    fn fwd_storage(
-        &self,
-        z: &CpuStorage,
-        lz: &Layout,
-        bias: Option<(&CpuStorage, &Layout)>,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (_, b, w) = lz.shape().dims3()?;
-        let rows = b * w;
-        let out = match z {
-            CpuStorage::F32(_) => {
-                let bs = bias
-                    .map(|(s, l)| slice::<f32>(s, l, "jet-activation"))
-                    .transpose()?;
-                CpuStorage::F32(self.forward(slice(z, lz, "jet-activation")?, bs, w, rows))
-            }
-            CpuStorage::F64(_) => {
-                let bs = bias
-                    .map(|(s, l)| slice::<f64>(s, l, "jet-activation"))
-                    .transpose()?;
-                CpuStorage::F64(self.forward(slice(z, lz, "jet-activation")?, bs, w, rows))
-            }
-            other => {
-                return Err(candle_core::Error::UnsupportedDTypeForOp(
-                    other.dtype(),
-                    "jet-activation",
-                ))
-            }
-        };
-        Ok((out, lz.shape().clone()))
-    }
-
-    fn bwd_tensors(
-        &self,
-        z: &Tensor,
-        bias: Option<&Tensor>,
-        grad: &Tensor,
-    ) -> Result<(Tensor, Tensor)> {
-        let (_, b, w) = z.dims3()?;
-        let rows = b * w;
-        let z = z.contiguous()?;
-        let grad = grad.contiguous()?;
-        let bias = bias.map(|t| t.contiguous()).transpose()?;
-        let (zs, zl) = z.storage_and_layout();
-        let (gs, gl) = grad.storage_and_layout();
-        let bsl = bias.as_ref().map(|t| t.storage_and_layout());
-        let (zs, gs) = match (&*zs, &*gs) {
-            (candle_core::Storage::Cpu(a), candle_core::Storage::Cpu(b)) => (a, b),
-            _ => candle_core::bail!("jet-activation: cpu tensors only"),
-        };
-        let bsl = match &bsl {
-            Some((s, l)) => match &**s {
-                candle_core::Storage::Cpu(s) => Some((s, *l)),
-                _ => candle_core::bail!("jet-activation: cpu tensors only"),
-            },
-            None => None,
-        };
-        let dev = z.device();
-        macro_rules! run {
-            ($t:ty) => {{
-                let bs = bsl
-                    .map(|(s, l)| slice::<$t>(s, l, "jet-activation"))
-                    .transpose()?;
-                let (dz, db) = self.backward::<$t>(
-                    slice(zs, zl, "jet-activation")?,
-                    bs,
-                    slice(gs, gl, "jet-activation")?,
-                    w,
-                    rows,
-                );
-                (
-                    Tensor::from_vec(dz, z.shape(), dev)?,
-                    Tensor::from_vec(db, w, dev)?,
-                )
-            }};
-        }
-        Ok(match zs {
-            CpuStorage::F32(_) => run!(f32),
-            CpuStorage::F64(_) => run!(f64),
-            other => {
-                return Err(candle_core::Error::UnsupportedDTypeForOp(
-                    other.dtype(),
-                    "jet-activation",
-                ))
-            }
-        })
-    }
-}
-
-impl CustomOp1 for JetActivation {
-    fn name(&self) -> &'static str {
-        "jet-activation"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        self.fwd_storage(s, l, None)
-    }
-
-    fn bwd(&self, z: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(self.bwd_tensors(z, None, grad)?.0))
-    }
-}
-
-impl CustomOp2 for JetActivation {
-    fn name(&self) -> &'static str {
-        "jet-activation"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        if l2.shape().dims() != [l1.shape().dims3()?.2] {
-            candle_core::bail!(
-                "jet-activation: bias {:?} for pre-activations {:?}",
-                l2.shape(),
-                l1.shape()
-            );
-        }
-        self.fwd_storage(s1, l1, Some((s2, l2)))
-    }
-
-    fn bwd(
-        &self,
-        z: &Tensor,
-        bias: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (dz, db) = self.bwd_tensors(z, Some(bias), grad)?;
-        Ok((Some(dz), Some(db)))
-    }
-}
-
-/// A Lagrangian layer's activation over a stacked jet of pre-activations `z`
-/// (1 + m, batch, width): [g(a); g'(a) z[1..]] with a = z[0] + bias + shift, differentiable
-/// in `z` and `bias` (see [`JetActivation`]). CPU only.
-pub fn jet_activation(
-    z: &Tensor,
-    bias: Option<&Tensor>,
-    activation: Activation,
-    shift: f64,
-) -> Result<Tensor> {
-    let op = JetActivation { activation, shift };
-    match bias {
-        Some(b) => z.apply_op2(b, op),
-        None => z.apply_op1(op),
     }
 }
 
@@ -598,11 +389,18 @@ fn matmul_new<T: Real>(
 ///
 /// Composed from candle ops the same layer is a reshape, a transpose, a matmul, a reshape
 /// and the activation, and candle's backward allocates a zeroed gradient and adds into it
-/// for each of them; here the only such gradient is the input's. The pre-activations z are
-/// kept (as candle's graph would keep them) for the backward.
+/// for each of them; here the only such gradient is the input's. The pre-activations z
+/// (as candle's graph would keep them) and g'(a), g''(a) are kept for the backward.
 struct LayerOp {
     act: JetActivation,
-    z: std::sync::Mutex<Option<CpuStorage>>,
+    saved: std::sync::Mutex<Option<Saved>>,
+}
+
+/// What [`LayerOp`]'s forward keeps for its backward.
+struct Saved {
+    z: CpuStorage,
+    d: Vec<f64>,
+    dd: Vec<f64>,
 }
 
 impl LayerOp {
@@ -627,11 +425,11 @@ impl LayerOp {
         w: &[T],
         bias: Option<&[T]>,
         (m, b, i, o): (usize, usize, usize, usize),
-    ) -> (Vec<T>, Vec<T>) {
+    ) -> (Vec<T>, Vec<T>, Vec<f64>, Vec<f64>) {
         let rows = m * b;
         let z = matmul_new(rows, o, i, x, (i, 1), w, (1, i));
-        let out = self.act.forward(&z, bias, o, b * o);
-        (z, out)
+        let (out, d, dd) = self.act.forward(&z, bias, o, b * o);
+        (z, out, d, dd)
     }
 
     #[allow(clippy::type_complexity)]
@@ -639,13 +437,13 @@ impl LayerOp {
         &self,
         x: &[T],
         w: &[T],
-        bias: Option<&[T]>,
         z: &[T],
+        derivs: (&[f64], &[f64]),
         g: &[T],
         (m, b, i, o): (usize, usize, usize, usize),
     ) -> (Vec<T>, Vec<T>, Vec<T>) {
         let rows = m * b;
-        let (dz, db) = self.act.backward(z, bias, g, o, b * o);
+        let (dz, db) = self.act.backward(z, derivs, g, o, b * o);
         let dx = matmul_new(rows, i, o, &dz, (o, 1), w, (i, 1));
         let dw = matmul_new(o, i, rows, &dz, (1, o), x, (i, 1));
         (dx, dw, db)
@@ -662,12 +460,12 @@ impl LayerOp {
         macro_rules! run {
             ($t:ty, $v:ident) => {{
                 let bs = bias.map(|(s, l)| slice::<$t>(s, l, name)).transpose()?;
-                let (z, out) =
+                let (z, out, d, dd) =
                     self.fwd_typed::<$t>(slice(x.0, x.1, name)?, slice(w.0, w.1, name)?, bs, dims);
-                (CpuStorage::$v(z), CpuStorage::$v(out))
+                (CpuStorage::$v(z), CpuStorage::$v(out), d, dd)
             }};
         }
-        let (z, out) = match x.0 {
+        let (z, out, d, dd) = match x.0 {
             CpuStorage::F32(_) => run!(f32, F32),
             CpuStorage::F64(_) => run!(f64, F64),
             other => {
@@ -678,9 +476,10 @@ impl LayerOp {
             }
         };
         *self
-            .z
+            .saved
             .lock()
-            .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))? = Some(z);
+            .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))? =
+            Some(Saved { z, d, dd });
         Ok((out, Shape::from((dims.0, dims.1, dims.3))))
     }
 
@@ -688,51 +487,43 @@ impl LayerOp {
         &self,
         x: &Tensor,
         w: &Tensor,
-        bias: Option<&Tensor>,
+        has_bias: bool,
         grad: &Tensor,
     ) -> Result<(Tensor, Tensor, Option<Tensor>)> {
         let name = "lagrangian-layer";
         let grad = grad.contiguous()?;
         let guard = self
-            .z
+            .saved
             .lock()
             .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))?;
-        let z = guard
+        let saved = guard
             .as_ref()
             .ok_or_else(|| candle_core::Error::Msg(format!("{name}: backward before forward")))?;
         let (xs, xl) = x.storage_and_layout();
         let (ws, wl) = w.storage_and_layout();
         let (gs, gl) = grad.storage_and_layout();
-        let bsl = bias.map(|t| t.storage_and_layout());
         use candle_core::Storage::Cpu;
         let (Cpu(xs), Cpu(ws), Cpu(gs)) = (&*xs, &*ws, &*gs) else {
             candle_core::bail!("{name}: cpu tensors only");
         };
-        let bs = match &bsl {
-            Some((s, l)) => match &**s {
-                Cpu(s) => Some((s, *l)),
-                _ => candle_core::bail!("{name}: cpu tensors only"),
-            },
-            None => None,
-        };
-        let dims = Self::dims(xl, wl, bs.map(|b| b.1))?;
+        let dims = Self::dims(xl, wl, None)?;
         let dev = x.device();
         let zl = Layout::contiguous(Shape::from((dims.0, dims.1, dims.3)));
         macro_rules! run {
             ($t:ty) => {{
-                let bsl = bs.map(|(s, l)| slice::<$t>(s, l, name)).transpose()?;
                 let (dx, dw, db) = self.bwd_typed::<$t>(
                     slice(xs, xl, name)?,
                     slice(ws, wl, name)?,
-                    bsl,
-                    slice(z, &zl, name)?,
+                    slice(&saved.z, &zl, name)?,
+                    (&saved.d, &saved.dd),
                     slice(gs, gl, name)?,
                     dims,
                 );
                 (
                     Tensor::from_vec(dx, x.shape(), dev)?,
                     Tensor::from_vec(dw, w.shape(), dev)?,
-                    bias.map(|b| Tensor::from_vec(db, b.shape(), dev))
+                    has_bias
+                        .then(|| Tensor::from_vec(db, dims.3, dev))
                         .transpose()?,
                 )
             }};
@@ -772,7 +563,7 @@ impl CustomOp2 for LayerOp {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, _) = self.bwd_tensors(x, w, None, grad)?;
+        let (dx, dw, _) = self.bwd_tensors(x, w, false, grad)?;
         Ok((Some(dx), Some(dw)))
     }
 }
@@ -798,11 +589,11 @@ impl CustomOp3 for LayerOp {
         &self,
         x: &Tensor,
         w: &Tensor,
-        bias: &Tensor,
+        _bias: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, db) = self.bwd_tensors(x, w, Some(bias), grad)?;
+        let (dx, dw, db) = self.bwd_tensors(x, w, true, grad)?;
         Ok((Some(dx), Some(dw), db))
     }
 }
@@ -820,7 +611,7 @@ pub fn lagrangian_layer(
     let x = x.contiguous()?;
     let op = LayerOp {
         act: JetActivation { activation, shift },
-        z: std::sync::Mutex::new(None),
+        saved: std::sync::Mutex::new(None),
     };
     match bias {
         Some(b) => x.apply_op3(weight, b, op),
