@@ -214,8 +214,69 @@ impl JetActivation {
     }
 
     /// (out, g'(a), g''(a)): block 0 gets g(a), g'(a) multiplies the other blocks; the
-    /// derivatives are empty for the linear activation.
+    /// derivatives are empty for the linear activation. With AVX2 and FMA where the CPU
+    /// has them (the f32 <-> f64 conversions and multiplies vectorise 4 wide).
     fn forward<T: Real>(
+        &self,
+        z: &[T],
+        bias: Option<&[T]>,
+        width: usize,
+        rows: usize,
+    ) -> (Vec<T>, Vec<f64>, Vec<f64>) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            return unsafe { self.forward_avx2(z, bias, width, rows) };
+        }
+        self.forward_impl(z, bias, width, rows)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn forward_avx2<T: Real>(
+        &self,
+        z: &[T],
+        bias: Option<&[T]>,
+        width: usize,
+        rows: usize,
+    ) -> (Vec<T>, Vec<f64>, Vec<f64>) {
+        self.forward_impl(z, bias, width, rows)
+    }
+
+    /// (dz, dbias), see [`JetActivation::backward_impl`]; with AVX2 and FMA where the CPU
+    /// has them.
+    fn backward<T: Real>(
+        &self,
+        z: &[T],
+        derivs: (&[f64], &[f64]),
+        g: &[T],
+        width: usize,
+        rows: usize,
+    ) -> (Vec<T>, Vec<T>) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            return unsafe { self.backward_avx2(z, derivs, g, width, rows) };
+        }
+        self.backward_impl(z, derivs, g, width, rows)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn backward_avx2<T: Real>(
+        &self,
+        z: &[T],
+        derivs: (&[f64], &[f64]),
+        g: &[T],
+        width: usize,
+        rows: usize,
+    ) -> (Vec<T>, Vec<T>) {
+        self.backward_impl(z, derivs, g, width, rows)
+    }
+
+    /// The body of [`JetActivation::forward`].
+    #[inline(always)]
+    fn forward_impl<T: Real>(
         &self,
         z: &[T],
         bias: Option<&[T]>,
@@ -268,7 +329,8 @@ impl JetActivation {
 
     /// (dz, dbias) from the output gradient `g` and the forward's g'(a), g''(a) (see the
     /// type's doc).
-    fn backward<T: Real>(
+    #[inline(always)]
+    fn backward_impl<T: Real>(
         &self,
         z: &[T],
         (d, dd): (&[f64], &[f64]),
