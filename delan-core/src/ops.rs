@@ -495,6 +495,7 @@ impl LayerOp {
     }
 
     #[allow(clippy::type_complexity)]
+    #[allow(clippy::too_many_arguments)]
     fn bwd_typed<T: Real>(
         &self,
         x: &[T],
@@ -503,10 +504,11 @@ impl LayerOp {
         derivs: (&[f64], &[f64]),
         g: &[T],
         (m, b, i, o): (usize, usize, usize, usize),
-    ) -> (Vec<T>, Vec<T>, Vec<T>) {
+        need_dx: bool,
+    ) -> (Option<Vec<T>>, Vec<T>, Vec<T>) {
         let rows = m * b;
         let (dz, db) = self.act.backward(z, derivs, g, o, b * o);
-        let dx = matmul_new(rows, i, o, &dz, (o, 1), w, (i, 1));
+        let dx = need_dx.then(|| matmul_new(rows, i, o, &dz, (o, 1), w, (i, 1)));
         let dw = matmul_new(o, i, rows, &dz, (1, o), x, (i, 1));
         (dx, dw, db)
     }
@@ -551,7 +553,7 @@ impl LayerOp {
         w: &Tensor,
         has_bias: bool,
         grad: &Tensor,
-    ) -> Result<(Tensor, Tensor, Option<Tensor>)> {
+    ) -> Result<(Option<Tensor>, Tensor, Option<Tensor>)> {
         let name = "lagrangian-layer";
         let grad = grad.contiguous()?;
         let guard = self
@@ -580,9 +582,13 @@ impl LayerOp {
                     (&saved.d, &saved.dd),
                     slice(gs, gl, name)?,
                     dims,
+                    // The first layer's input (features of q) needs no gradient: skip its
+                    // gemm and candle's accumulation of it.
+                    x.track_op(),
                 );
                 (
-                    Tensor::from_vec(dx, x.shape(), dev)?,
+                    dx.map(|dx| Tensor::from_vec(dx, x.shape(), dev))
+                        .transpose()?,
                     Tensor::from_vec(dw, w.shape(), dev)?,
                     has_bias
                         .then(|| Tensor::from_vec(db, dims.3, dev))
@@ -626,7 +632,7 @@ impl CustomOp2 for LayerOp {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (dx, dw, _) = self.bwd_tensors(x, w, false, grad)?;
-        Ok((Some(dx), Some(dw)))
+        Ok((dx, Some(dw)))
     }
 }
 
@@ -656,7 +662,7 @@ impl CustomOp3 for LayerOp {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (dx, dw, db) = self.bwd_tensors(x, w, true, grad)?;
-        Ok((Some(dx), Some(dw), db))
+        Ok((dx, Some(dw), db))
     }
 }
 
