@@ -99,7 +99,16 @@ fn lockstep_delan_beats_pd_10x_on_held_out_characters_and_is_deterministic() {
     let again = run_online(&cfg).unwrap();
     assert_eq!(learned.test.per_trajectory, again.test.per_trajectory);
     assert_eq!(learned.train_history, again.train_history);
-    assert_eq!(learned.executions, again.executions);
+    // Everything but the wall-clock measurements (hypervisor steal, thread usage).
+    let results = |r: &delan_control::OnlineReport| {
+        let mut e = r.executions.clone();
+        for x in &mut e {
+            x.steal_ms = 0.0;
+            x.usage = Default::default();
+        }
+        e
+    };
+    assert_eq!(results(&learned), results(&again));
 }
 
 #[test]
