@@ -313,7 +313,7 @@ fn median_test(c: &Characters, model: &str, n: usize) -> f64 {
 /// The online claims' precondition: a learner that did not learn is a failed set-up, not
 /// a verdict. Every learned model's median error on its own training trajectories must be
 /// below PD-only's; otherwise the reason, naming each model that is not.
-fn learners_learned(pd: f64, learned: &[(String, f64)]) -> Option<String> {
+fn learners_learned(pd: f64, learned: &[(String, f64)], reference: &str) -> Option<String> {
     let bad: Vec<String> = learned
         .iter()
         // A NaN error (no run) counts as not learned.
@@ -322,7 +322,7 @@ fn learners_learned(pd: f64, learned: &[(String, f64)]) -> Option<String> {
         .collect();
     (!bad.is_empty()).then(|| {
         format!(
-            "on their own training trajectories (median): {}",
+            "on their own training trajectories (median; PD-only {reference}): {}",
             bad.join(", ")
         )
     })
@@ -339,7 +339,9 @@ fn median_train(c: &Characters, model: &str, n: usize) -> f64 {
 /// DeLaN below the FF-NN at every n, and PD at least 10x worse than both; no verdict if a
 /// learned model does not beat PD-only on its training characters.
 pub fn claims_characters(c: &Characters) -> Vec<Claim> {
-    let pd_train = median_train(c, "pd", 0);
+    // PD-only learns nothing and executes no training characters, so its reference is its
+    // error on the test characters, which come from the same dataset.
+    let pd_train = median_test(c, "pd", 0);
     let learned: Vec<(String, f64)> = c
         .sizes
         .iter()
@@ -350,7 +352,7 @@ pub fn claims_characters(c: &Characters) -> Vec<Claim> {
         .collect();
     Claim::gated(
         claims_characters_ungated(c),
-        learners_learned(pd_train, &learned),
+        learners_learned(pd_train, &learned, "on the test characters"),
     )
 }
 
@@ -605,7 +607,7 @@ fn cosine_learners_learned(c: &Cosine) -> Option<String> {
     };
     let learned =
         [("DeLaN", "delan"), ("FF-NN", "ffnn")].map(|(n, m)| (n.to_string(), train_error(m)));
-    learners_learned(train_error("pd"), &learned)
+    learners_learned(train_error("pd"), &learned, "on the same trajectories")
 }
 
 /// DeLaN's error grows less than the FF-NN's from 1x to the largest scale.
@@ -782,10 +784,13 @@ mod tests {
         let claims = claims_characters(&c);
         assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
         assert!(claims.iter().all(|c| c.held), "{claims:?}");
-        c.runs[3].train_mean = 100.0; // the FF-NN ties PD-only: it did not learn
+        // PD-only's reference is its test error (200): PD executes no training characters.
+        c.runs[3].train_mean = 200.0; // the FF-NN ties PD-only: it did not learn
         for cl in claims_characters(&c) {
             assert!(!cl.held);
-            assert!(cl.set_up_failed.unwrap().contains("FF-NN (n=1) 100"));
+            let why = cl.set_up_failed.unwrap();
+            assert!(why.contains("FF-NN (n=1) 200 >= PD-only 200"), "{why}");
+            assert!(!why.contains("DeLaN"), "{why}");
         }
     }
 }
