@@ -8,6 +8,17 @@
 //!     delan_bench::main_with(registry)
 //! }
 //! ```
+//!
+//! `delan reproduce` reads its budgets from profile files; the one CI runs, with the hash
+//! REPORT.md prints:
+//!
+//! ```
+//! let p = delan_bench::reproduce::Profile::load("test")?;
+//! assert_eq!(p.origin, "delan-bench/profiles/test.toml");
+//! assert_eq!((p.profile.seeds, p.profile.seeding_seeds), (1, 20));
+//! assert_eq!(p.sha256.len(), 64);
+//! # Ok::<(), anyhow::Error>(())
+//! ```
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use delan_core::Registry;
 
