@@ -213,6 +213,26 @@ where
     }
 }
 
+/// A fitted SVR with its settings, as a [`Baseline`].
+fn fitted_svr(config: serde_json::Value, model: Svr) -> Box<dyn Baseline> {
+    Box::new(Fitted {
+        kind: "svr",
+        config,
+        model,
+        describe: describe_svr,
+    })
+}
+
+/// A fitted LWPR with its settings, as a [`Baseline`].
+fn fitted_lwpr(config: serde_json::Value, model: Lwpr) -> Box<dyn Baseline> {
+    Box::new(Fitted {
+        kind: "lwpr",
+        config,
+        model,
+        describe: describe_lwpr,
+    })
+}
+
 fn describe_svr(m: &Svr) -> serde_json::Value {
     serde_json::json!({ "support_vectors": m.support_counts() })
 }
@@ -426,23 +446,13 @@ pub const SVR: ModelEntry = ModelEntry {
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
         let model = Svr::fit_search(&x, &y, &xv, &yv, 3 * n, n, &fit)?;
-        Ok(Box::new(Fitted {
-            kind: "svr",
-            config: v.clone(),
-            model,
-            describe: describe_svr,
-        }))
+        Ok(fitted_svr(v.clone(), model))
     },
     load: |v, n, bytes| {
         let model: Svr = decode_state("svr", bytes)?;
         model.check()?;
         check_dims("svr", &model, n)?;
-        Ok(Box::new(Fitted {
-            kind: "svr",
-            config: v.clone(),
-            model,
-            describe: describe_svr,
-        }))
+        Ok(fitted_svr(v.clone(), model))
     },
     online: |v, n, seed| {
         let cfg: SvrSettings = settings("svr", v)?;
@@ -488,12 +498,7 @@ impl OnlineBaseline for OnlineSvrForm {
         let (inner, config) = (&mut self.inner, &self.config);
         self.cache.get(|| {
             let m = inner.refit()?.clone();
-            Ok(Box::new(Fitted {
-                kind: "svr",
-                config: config.clone(),
-                model: m,
-                describe: describe_svr,
-            }))
+            Ok(fitted_svr(config.clone(), m))
         })
     }
 }
@@ -521,23 +526,13 @@ pub const LWPR: ModelEntry = ModelEntry {
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
         let model = Lwpr::fit(&x, 3 * n, &y, n, &fit)?;
-        Ok(Box::new(Fitted {
-            kind: "lwpr",
-            config: v.clone(),
-            model,
-            describe: describe_lwpr,
-        }))
+        Ok(fitted_lwpr(v.clone(), model))
     },
     load: |v, n, bytes| {
         let model: Lwpr = decode_state("lwpr", bytes)?;
         model.check()?;
         check_dims("lwpr", &model, n)?;
-        Ok(Box::new(Fitted {
-            kind: "lwpr",
-            config: v.clone(),
-            model,
-            describe: describe_lwpr,
-        }))
+        Ok(fitted_lwpr(v.clone(), model))
     },
     online: |v, _n, seed| {
         let cfg: LwprSettings = settings("lwpr", v)?;
@@ -580,12 +575,7 @@ impl OnlineBaseline for OnlineLwprForm {
             .model
             .clone()
             .ok_or_else(|| Error::Config("lwpr: no samples yet".into()))?;
-        Ok(Box::new(Fitted {
-            kind: "lwpr",
-            config: self.config.clone(),
-            model,
-            describe: describe_lwpr,
-        }))
+        Ok(fitted_lwpr(self.config.clone(), model))
     }
 }
 

@@ -486,15 +486,12 @@ impl FusedForces {
     }
 }
 
-/// A contiguous slice of a CPU storage as `T`.
+/// A contiguous slice of a CPU storage as `T`, or an error naming the fused-forces op.
 fn cpu_slice<'a, T: candle_core::WithDType>(
     s: &'a CpuStorage,
     l: &Layout,
 ) -> candle_core::Result<&'a [T]> {
-    let (a, b) = l
-        .contiguous_offsets()
-        .ok_or_else(|| candle_core::Error::Msg("fused forces: non-contiguous input".into()))?;
-    Ok(&s.as_slice::<T>()?[a..b])
+    crate::ops::slice(s, l, "fused forces")
 }
 
 impl CustomOp3 for FusedForces {

@@ -66,12 +66,7 @@ impl Registry {
 
     /// Adds a model kind; a name already taken (or reserved) is an error.
     pub fn register_model(&mut self, entry: ModelEntry) -> Result<()> {
-        if entry.name.trim().is_empty() || entry.name.contains(char::is_whitespace) {
-            return Err(Error::Config(format!(
-                "model kind name '{}' must be non-empty and without spaces",
-                entry.name
-            )));
-        }
+        check_name("model kind", entry.name)?;
         if RESERVED_MODEL_NAMES.contains(&entry.name) || self.models.contains_key(entry.name) {
             return Err(Error::Config(format!(
                 "a model kind named '{}' is already registered",
@@ -128,12 +123,7 @@ impl Registry {
 
     /// Adds a prior; a name already taken is an error.
     pub fn register(&mut self, entry: PriorEntry) -> Result<()> {
-        if entry.name.trim().is_empty() || entry.name.contains(char::is_whitespace) {
-            return Err(Error::Config(format!(
-                "prior name '{}' must be non-empty and without spaces",
-                entry.name
-            )));
-        }
+        check_name("prior", entry.name)?;
         if self.priors.contains_key(entry.name) {
             return Err(Error::Config(format!(
                 "a prior named '{}' is already registered",
@@ -199,6 +189,16 @@ impl Registry {
         self.build(&cfg)?;
         Ok(cfg)
     }
+}
+
+/// A registration name is non-empty and has no whitespace (it is typed on command lines).
+fn check_name(what: &str, name: &str) -> Result<()> {
+    if name.trim().is_empty() || name.contains(char::is_whitespace) {
+        return Err(Error::Config(format!(
+            "{what} name '{name}' must be non-empty and without spaces"
+        )));
+    }
+    Ok(())
 }
 
 /// Recursively overwrites `base` with `over`: objects merge key by key, anything else
