@@ -13,25 +13,15 @@ pub struct PriorsArgs {
 }
 
 pub fn run(args: PriorsArgs, registry: &Registry) -> Result<()> {
+    // Priors and model kinds are listed alike: name, one line, default settings.
+    let listing = |name: &str, about: &str, defaults: serde_json::Value| serde_json::json!({ "name": name, "about": about, "default_config": defaults });
     let all: Vec<serde_json::Value> = registry
         .entries()
-        .map(|e| {
-            serde_json::json!({
-                "name": e.name,
-                "about": e.about,
-                "default_config": (e.default_config)(),
-            })
-        })
+        .map(|e| listing(e.name, e.about, (e.default_config)()))
         .collect();
     let models: Vec<serde_json::Value> = registry
         .model_entries()
-        .map(|e| {
-            serde_json::json!({
-                "name": e.name,
-                "about": e.about,
-                "default_config": (e.default_config)(),
-            })
-        })
+        .map(|e| listing(e.name, e.about, (e.default_config)()))
         .collect();
     if args.json {
         println!("{}", serde_json::json!({ "priors": all, "models": models }));

@@ -302,12 +302,13 @@ fn with_suffix(stem: &Path, suffix: &str) -> std::path::PathBuf {
     s.into()
 }
 
+/// The median over runs of `model` at training-set size `n` of one field of the run.
+fn median_of(c: &Characters, model: &str, n: usize, field: fn(&CharacterRun) -> f64) -> f64 {
+    median(&runs_of(c, model, n).map(field).collect::<Vec<_>>())
+}
+
 fn median_test(c: &Characters, model: &str, n: usize) -> f64 {
-    median(
-        &runs_of(c, model, n)
-            .map(|r| r.test_mean)
-            .collect::<Vec<_>>(),
-    )
+    median_of(c, model, n, |r| r.test_mean)
 }
 
 /// The online claims' precondition: a learner that did not learn is a failed set-up, not
@@ -328,14 +329,6 @@ fn learners_learned(pd: f64, learned: &[(String, f64)], reference: &str) -> Opti
     })
 }
 
-fn median_train(c: &Characters, model: &str, n: usize) -> f64 {
-    median(
-        &runs_of(c, model, n)
-            .map(|r| r.train_mean)
-            .collect::<Vec<_>>(),
-    )
-}
-
 /// DeLaN below the FF-NN at every n, and PD at least 10x worse than both; no verdict if a
 /// learned model does not beat PD-only on its training characters.
 pub fn claims_characters(c: &Characters) -> Vec<Claim> {
@@ -346,8 +339,12 @@ pub fn claims_characters(c: &Characters) -> Vec<Claim> {
         .sizes
         .iter()
         .flat_map(|&n| {
-            [("DeLaN", "delan"), ("FF-NN", "ffnn")]
-                .map(|(name, m)| (format!("{name} (n={n})"), median_train(c, m, n)))
+            [("DeLaN", "delan"), ("FF-NN", "ffnn")].map(|(name, m)| {
+                (
+                    format!("{name} (n={n})"),
+                    median_of(c, m, n, |r| r.train_mean),
+                )
+            })
         })
         .collect();
     Claim::gated(
@@ -586,24 +583,18 @@ fn growth(c: &Cosine, model: &str) -> (f64, f64, f64) {
 /// training trajectories, cos_0 and cos_1 at 1x executed after training (the median over
 /// runs of their mean; the last training pass where 1x is not among the tested scales).
 fn cosine_learners_learned(c: &Cosine) -> Option<String> {
-    let train_error = |m: &str| {
-        let v: Vec<f64> = c
-            .runs
-            .iter()
-            .filter(|r| r.model == m)
-            .filter_map(|r| {
-                let e: Vec<f64> = COSINES
-                    .iter()
-                    .filter_map(|k| r.errors.get(&label(k, 1.0)).copied())
-                    .collect();
-                if e.len() == COSINES.len() {
-                    Some(mean(&e))
-                } else {
-                    r.train_history.last().copied()
-                }
-            })
-            .collect();
-        median(&v)
+    // The 1x cosines are the training trajectories, executed again after training; their
+    // median over runs is fig. 4.5's curve at 1x.
+    let at_1x = c.scales.iter().position(|&s| s == 1.0);
+    let train_error = |m: &str| match at_1x {
+        Some(i) => curve(c, m, None)[i].1,
+        None => median(
+            &c.runs
+                .iter()
+                .filter(|r| r.model == m)
+                .filter_map(|r| r.train_history.last().copied())
+                .collect::<Vec<_>>(),
+        ),
     };
     let learned =
         [("DeLaN", "delan"), ("FF-NN", "ffnn")].map(|(n, m)| (n.to_string(), train_error(m)));
