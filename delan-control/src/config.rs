@@ -63,6 +63,15 @@ impl FromStr for Clock {
     }
 }
 
+impl std::fmt::Display for Clock {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Lockstep => "lockstep",
+            Self::Realtime => "realtime",
+        })
+    }
+}
+
 /// The feed-forward model tau_ff = f^-1(q_d, qd_d, qdd_d). Written as its name in
 /// configurations and reports (`pd`, `rne`, `delan`, `ffnn`, or a registered baseline kind).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -161,6 +170,15 @@ impl FromStr for TrajectoryKind {
     }
 }
 
+impl std::fmt::Display for TrajectoryKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Characters => "characters",
+            Self::Cosine => "cosine",
+        })
+    }
+}
+
 /// The online learner's network and optimiser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -228,6 +246,22 @@ impl Default for LearnerConfig {
 }
 
 impl LearnerConfig {
+    /// The trainer's settings of one online epoch: this learner's batch size, rate, decay
+    /// and loss, seeded by `seed`; the partial last batch is kept (online sets are small at
+    /// first, and dropping it would skip them).
+    pub fn train_config(&self, seed: u64) -> delan_core::train::TrainConfig {
+        delan_core::train::TrainConfig {
+            epochs: 1,
+            batch_size: self.batch_size,
+            lr: self.lr,
+            weight_decay: self.weight_decay,
+            loss: self.loss,
+            drop_last: false,
+            seed,
+            ..delan_core::train::TrainConfig::default()
+        }
+    }
+
     /// The joints the learner models on a robot with `n` joints: [`LearnerConfig::joints`],
     /// or all of them.
     pub fn learned_joints(&self, n: usize) -> Vec<usize> {
@@ -472,21 +506,7 @@ impl OnlineConfig {
     /// character dataset; and a run whose memory ([`OnlineConfig::memory_estimate`]) fits in
     /// [`MAX_RUN_MEMORY_BYTES`]. Messages name the field and the value.
     pub fn validate(&self) -> Result<()> {
-        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
-            return config_err(format!(
-                "control rate must be positive, got {}",
-                self.control_hz
-            ));
-        }
-        if !(self.feedforward_hz.is_finite()
-            && self.feedforward_hz > 0.0
-            && self.feedforward_hz <= self.control_hz)
-        {
-            return config_err(format!(
-                "feed-forward rate must be positive and at most the control rate {}, got {}",
-                self.control_hz, self.feedforward_hz
-            ));
-        }
+        self.validate_rates()?;
         if self.train.is_empty() && self.model.is_learned() {
             return config_err("a learned model needs training trajectories");
         }
@@ -503,6 +523,57 @@ impl OnlineConfig {
                 self.rne_perturbation
             ));
         }
+        self.validate_learner()?;
+        let robot = self.resolve_robot()?;
+        let n = robot.model()?.nv();
+        self.validate_cosines(&robot)?;
+        let l = &self.learner;
+        l.validate_joints(n)?;
+        if matches!(self.model, ModelKind::Delan | ModelKind::Ffnn) {
+            let m = l.learned_joints(n).len();
+            crate::online::NetworkLearner::model_config(self.model.clone(), m, l)?;
+        }
+        if let Some(g) = &self.gains {
+            g.validate(n)?;
+        }
+        self.plant.validate(n)?;
+        let c = &self.character;
+        if !(c.still_fraction.is_finite() && (0.0..1.0).contains(&c.still_fraction)) {
+            return config_err(format!(
+                "character still fraction must be in [0, 1), got {}",
+                c.still_fraction
+            ));
+        }
+        self.validate_record()?;
+        let m = self.memory_estimate(n)?;
+        if m.total() > MAX_RUN_MEMORY_BYTES as f64 {
+            return config_err(m.refusal(self));
+        }
+        Ok(())
+    }
+
+    /// Control and feed-forward rates: positive, the feed-forward at most the control rate.
+    fn validate_rates(&self) -> Result<()> {
+        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
+            return config_err(format!(
+                "control rate must be positive, got {}",
+                self.control_hz
+            ));
+        }
+        if !(self.feedforward_hz.is_finite()
+            && self.feedforward_hz > 0.0
+            && self.feedforward_hz <= self.control_hz)
+        {
+            return config_err(format!(
+                "feed-forward rate must be positive and at most the control rate {}, got {}",
+                self.control_hz, self.feedforward_hz
+            ));
+        }
+        Ok(())
+    }
+
+    /// The learner's sizes, rates and training budget, and its prior's mass matrix.
+    fn validate_learner(&self) -> Result<()> {
         let l = &self.learner;
         if l.batch_size == 0 || l.width == 0 || l.depth == 0 || l.sample_stride == 0 {
             return config_err(
@@ -527,8 +598,11 @@ impl OnlineConfig {
         if let Some(m) = l.prior.mass() {
             m.validate()?;
         }
-        let robot = self.resolve_robot()?;
-        let n = robot.model()?.nv();
+        Ok(())
+    }
+
+    /// Cosine labels name cosines the robot has.
+    fn validate_cosines(&self, robot: &crate::robots::Robot) -> Result<()> {
         if self.trajectories == TrajectoryKind::Cosine {
             let names = robot.cosines()?.names();
             for l in self.train.iter().chain(&self.test) {
@@ -541,27 +615,6 @@ impl OnlineConfig {
                     ));
                 }
             }
-        }
-        l.validate_joints(n)?;
-        if matches!(self.model, ModelKind::Delan | ModelKind::Ffnn) {
-            let m = l.learned_joints(n).len();
-            crate::online::NetworkLearner::model_config(self.model.clone(), m, l)?;
-        }
-        if let Some(g) = &self.gains {
-            g.validate(n)?;
-        }
-        self.plant.validate(n)?;
-        let c = &self.character;
-        if !(c.still_fraction.is_finite() && (0.0..1.0).contains(&c.still_fraction)) {
-            return config_err(format!(
-                "character still fraction must be in [0, 1), got {}",
-                c.still_fraction
-            ));
-        }
-        self.validate_record()?;
-        let m = self.memory_estimate(n)?;
-        if m.total() > MAX_RUN_MEMORY_BYTES as f64 {
-            return config_err(m.refusal(self));
         }
         Ok(())
     }

@@ -21,8 +21,8 @@ use crate::config::Gains;
 use crate::error::{Error, Result};
 use crate::feedforward::{FeedForward, Learned};
 use crate::online::TrainerHandle;
+use crate::plant::Plant;
 use crate::trajectory::Reference;
-use delan_sim::Simulator;
 use std::time::{Duration, Instant};
 
 /// The feed-forward model in use.
@@ -170,9 +170,19 @@ pub struct Timing {
     pub deadline: Option<Duration>,
 }
 
+/// Where an execution sits in a run: its position, phase and training pass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ExecutionMeta {
+    /// Position in the run's execution order.
+    pub index: usize,
+    pub phase: Phase,
+    /// Pass over the training set (test executions carry the last pass + 1).
+    pub iteration: usize,
+}
+
 /// The plant and its PD + feed-forward controller.
 pub struct Controller {
-    sim: Simulator,
+    plant: Box<dyn Plant>,
     gains: Gains,
     n: usize,
     control_dt: f64,
@@ -196,27 +206,26 @@ pub struct Controller {
 pub const FEEDFORWARD_LIMIT_FACTOR: f64 = 10.0;
 
 impl Controller {
-    /// A controller for `sim` (whose step is the control period) with the given gains and
-    /// feed-forward rate.
-    pub fn new(sim: Simulator, gains: Gains, feedforward_hz: f64) -> Result<Self> {
-        let n = sim.model().nv();
+    /// A controller for `plant` (stepped once per control period, [`Plant::dt`]) with the
+    /// given gains and feed-forward rate.
+    pub fn new(plant: impl Plant + 'static, gains: Gains, feedforward_hz: f64) -> Result<Self> {
+        let n = plant.n_dof();
         gains.validate(n)?;
-        let control_dt = sim.config().dt;
+        let control_dt = plant.dt();
         if !(feedforward_hz.is_finite() && feedforward_hz > 0.0) {
             return Err(Error::Config("feed-forward rate must be positive".into()));
         }
         let z = vec![0.0; n];
-        let ff_limit = sim
-            .model()
-            .joints()
+        let ff_limit = plant
+            .effort_limits()
             .iter()
-            .map(|j| match j.effort {
+            .map(|&e| match e {
                 e if e > 0.0 => FEEDFORWARD_LIMIT_FACTOR * e,
                 _ => f64::INFINITY,
             })
             .collect();
         Ok(Self {
-            sim,
+            plant: Box::new(plant),
             gains,
             n,
             control_dt,
@@ -231,9 +240,15 @@ impl Controller {
         })
     }
 
-    /// The simulated robot.
-    pub fn simulator(&self) -> &Simulator {
-        &self.sim
+    /// The robot driven.
+    pub fn plant(&self) -> &dyn Plant {
+        self.plant.as_ref()
+    }
+
+    /// The robot driven, to change it between trajectories (a payload:
+    /// [`Plant::set_link_inertial`]).
+    pub fn plant_mut(&mut self) -> &mut dyn Plant {
+        self.plant.as_mut()
     }
 
     /// Executes `reference` from its initial desired state (the robot is reset there) and
@@ -244,31 +259,88 @@ impl Controller {
         active: &mut Active,
         mut trainer: Option<&mut TrainerHandle>,
         timing: Timing,
-        meta: (usize, Phase, usize),
+        meta: ExecutionMeta,
     ) -> Result<Execution> {
-        let n = self.n;
-        if reference.n_dof != n {
-            return Err(Error::Trajectory {
-                label: reference.label.clone(),
-                reason: format!("{} joints, the robot has {n}", reference.n_dof),
-            });
+        self.check_reference(reference)?;
+        let mut ex = self.preallocate(reference, meta, timing.realtime);
+        let (q0, qd0, _) = reference.state(0);
+        self.plant.reset(q0, qd0)?;
+        // Each trajectory starts from the feed-forward of its first desired state; the first
+        // tick computes it, and a miss there falls back to zero torque.
+        self.tau_ff.fill(0.0);
+        let period = Duration::from_secs_f64(self.control_dt);
+        let usage0 = if timing.realtime {
+            crate::rt::ThreadUsage::now()
+        } else {
+            Default::default()
+        };
+        let start = Instant::now();
+        let mut next_tick = 0usize;
+        for j in 0..reference.len() {
+            let tick = start + period * j as u32;
+            if timing.realtime {
+                wait_until(tick);
+            }
+            let step_start = Instant::now();
+            if timing.realtime {
+                ex.wake_ns
+                    .push(ns(step_start.saturating_duration_since(tick)));
+            }
+            if j as f64 * self.control_dt >= next_tick as f64 * self.ff_dt - 1e-9 {
+                next_tick += 1;
+                self.refresh_feedforward(
+                    j,
+                    reference,
+                    active,
+                    trainer.as_deref_mut(),
+                    timing,
+                    &mut ex,
+                );
+            }
+            self.control_step(&mut ex, active.version())?;
+            if timing.realtime {
+                let done = Instant::now();
+                ex.step_ns.push(ns(done - step_start));
+                if done > start + period * (j as u32 + 1) {
+                    ex.control_overruns += 1;
+                }
+            }
         }
-        if (reference.dt - self.control_dt).abs() > 1e-12 {
-            return Err(Error::Trajectory {
-                label: reference.label.clone(),
-                reason: format!(
-                    "sampled every {} s, the control period is {} s",
-                    reference.dt, self.control_dt
-                ),
-            });
+        if timing.realtime {
+            ex.usage = crate::rt::ThreadUsage::now().since(&usage0);
         }
-        let len = reference.len();
+        Ok(ex)
+    }
+
+    /// Refuses a reference of another robot or sampled off the control grid.
+    fn check_reference(&self, reference: &Reference) -> Result<()> {
+        let reason = if reference.n_dof != self.n {
+            format!("{} joints, the robot has {}", reference.n_dof, self.n)
+        } else if (reference.dt - self.control_dt).abs() > 1e-12 {
+            format!(
+                "sampled every {} s, the control period is {} s",
+                reference.dt, self.control_dt
+            )
+        } else {
+            return Ok(());
+        };
+        Err(Error::Trajectory {
+            label: reference.label.clone(),
+            reason,
+        })
+    }
+
+    /// An empty [`Execution`] with room for every step of `reference`, so recording never
+    /// reallocates; in realtime its pages (and 256 KiB of stack) are touched once so the
+    /// loop does not fault them in.
+    fn preallocate(&self, reference: &Reference, meta: ExecutionMeta, realtime: bool) -> Execution {
+        let (n, len) = (self.n, reference.len());
         let ticks_hint = (len as f64 * self.control_dt / self.ff_dt).ceil() as usize + 2;
         let mut ex = Execution {
-            index: meta.0,
+            index: meta.index,
             label: reference.label.clone(),
-            phase: meta.1,
-            iteration: meta.2,
+            phase: meta.phase,
+            iteration: meta.iteration,
             n_dof: n,
             dt: self.control_dt,
             q_des: reference.q.clone(),
@@ -285,12 +357,12 @@ impl Controller {
             deadline_misses: 0,
             feedforward_ticks: 0,
             control_overruns: 0,
-            step_ns: Vec::with_capacity(if timing.realtime { len } else { 0 }),
+            step_ns: Vec::with_capacity(if realtime { len } else { 0 }),
             feedforward_ns: Vec::with_capacity(ticks_hint),
-            wake_ns: Vec::with_capacity(if timing.realtime { len } else { 0 }),
+            wake_ns: Vec::with_capacity(if realtime { len } else { 0 }),
             usage: Default::default(),
         };
-        if timing.realtime {
+        if realtime {
             // Fresh allocations are mapped lazily: the first write to each page would fault
             // inside the loop (in a VM, a fault the host may have to serve too).
             for v in [
@@ -308,96 +380,78 @@ impl Controller {
             prefault(&mut ex.wake_ns);
             prefault_stack();
         }
-        let (q0, qd0, _) = reference.state(0);
-        self.sim.set_state(q0, qd0)?;
-        // Each trajectory starts from the feed-forward of its first desired state; the first
-        // tick computes it, and a miss there falls back to zero torque.
-        self.tau_ff.fill(0.0);
-        let period = Duration::from_secs_f64(self.control_dt);
-        let usage0 = if timing.realtime {
-            crate::rt::ThreadUsage::now()
+        ex
+    }
+
+    /// A feed-forward tick at control step `j`: take the newest model the trainer published,
+    /// hold the desired state of step `j`, and ask the model for tau_ff; a late, failed,
+    /// non-finite or absurd answer is discarded (a deadline miss) and the last tau_ff kept.
+    fn refresh_feedforward(
+        &mut self,
+        j: usize,
+        reference: &Reference,
+        active: &mut Active,
+        trainer: Option<&mut TrainerHandle>,
+        timing: Timing,
+        ex: &mut Execution,
+    ) {
+        ex.feedforward_ticks += 1;
+        if let (Active::Learned(l), Some(tr)) = (&mut *active, trainer) {
+            if let Some(s) = tr.take_newest() {
+                ex.swaps.push(Swap {
+                    step: j,
+                    version: s.version,
+                    epoch: s.epoch,
+                    loss: s.loss,
+                });
+                if let Some(old) = l.snapshot.replace(s) {
+                    tr.retire(old);
+                }
+            }
+        }
+        let (q, qd, qdd) = reference.state(j);
+        self.q_hold.copy_from_slice(q);
+        self.qd_hold.copy_from_slice(qd);
+        self.qdd_hold.copy_from_slice(qdd);
+        let call = Instant::now();
+        let res = active.model().inverse(
+            &self.q_hold,
+            &self.qd_hold,
+            &self.qdd_hold,
+            &mut self.ff_new,
+        );
+        let took = call.elapsed();
+        ex.feedforward_ns.push(ns(took));
+        let late = timing.deadline.is_some_and(|d| took > d);
+        let sane = self
+            .ff_new
+            .iter()
+            .zip(&self.ff_limit)
+            .all(|(v, lim)| v.is_finite() && v.abs() <= *lim);
+        if res.is_ok() && !late && sane {
+            self.tau_ff.copy_from_slice(&self.ff_new);
         } else {
-            Default::default()
-        };
-        let start = Instant::now();
-        let mut next_tick = 0usize;
-        for j in 0..len {
-            let t = j as f64 * self.control_dt;
-            let tick = start + period * j as u32;
-            if timing.realtime {
-                wait_until(tick);
-            }
-            let step_start = Instant::now();
-            if timing.realtime {
-                ex.wake_ns
-                    .push(ns(step_start.saturating_duration_since(tick)));
-            }
-            if t >= next_tick as f64 * self.ff_dt - 1e-9 {
-                next_tick += 1;
-                ex.feedforward_ticks += 1;
-                if let (Active::Learned(l), Some(tr)) = (&mut *active, trainer.as_deref_mut()) {
-                    if let Some(s) = tr.take_newest() {
-                        ex.swaps.push(Swap {
-                            step: j,
-                            version: s.version,
-                            epoch: s.epoch,
-                            loss: s.loss,
-                        });
-                        if let Some(old) = l.snapshot.replace(s) {
-                            tr.retire(old);
-                        }
-                    }
-                }
-                let (q, qd, qdd) = reference.state(j);
-                self.q_hold.copy_from_slice(q);
-                self.qd_hold.copy_from_slice(qd);
-                self.qdd_hold.copy_from_slice(qdd);
-                let call = Instant::now();
-                let res = active.model().inverse(
-                    &self.q_hold,
-                    &self.qd_hold,
-                    &self.qdd_hold,
-                    &mut self.ff_new,
-                );
-                let took = call.elapsed();
-                ex.feedforward_ns.push(ns(took));
-                let late = timing.deadline.is_some_and(|d| took > d);
-                let sane = self
-                    .ff_new
-                    .iter()
-                    .zip(&self.ff_limit)
-                    .all(|(v, lim)| v.is_finite() && v.abs() <= *lim);
-                if res.is_ok() && !late && sane {
-                    self.tau_ff.copy_from_slice(&self.ff_new);
-                } else {
-                    ex.deadline_misses += 1;
-                }
-            }
-            let (q, qd) = (self.sim.q(), self.sim.qd());
-            for i in 0..n {
-                self.tau[i] = self.gains.kp[i] * (self.q_hold[i] - q[i])
-                    + self.gains.kd[i] * (self.qd_hold[i] - qd[i])
-                    + self.tau_ff[i];
-            }
-            let sample = self.sim.step(&self.tau)?;
-            ex.q.extend_from_slice(&sample.q);
-            ex.qd.extend_from_slice(&sample.qd);
-            ex.qdd.extend_from_slice(&sample.qdd);
-            ex.tau.extend_from_slice(&sample.tau);
-            ex.tau_ff.extend_from_slice(&self.tau_ff);
-            ex.version.push(active.version());
-            if timing.realtime {
-                let done = Instant::now();
-                ex.step_ns.push(ns(done - step_start));
-                if done > start + period * (j as u32 + 1) {
-                    ex.control_overruns += 1;
-                }
-            }
+            ex.deadline_misses += 1;
         }
-        if timing.realtime {
-            ex.usage = crate::rt::ThreadUsage::now().since(&usage0);
+    }
+
+    /// One control period: tau = Kp (q_d - q) + Kd (qd_d - qd) + tau_ff on the plant's
+    /// feedback, applied for one period; the measurement and `version` are recorded.
+    fn control_step(&mut self, ex: &mut Execution, version: u64) -> Result<()> {
+        let (q, qd) = self.plant.feedback();
+        for i in 0..self.n {
+            self.tau[i] = self.gains.kp[i] * (self.q_hold[i] - q[i])
+                + self.gains.kd[i] * (self.qd_hold[i] - qd[i])
+                + self.tau_ff[i];
         }
-        Ok(ex)
+        let sample = self.plant.step(&self.tau)?;
+        ex.q.extend_from_slice(&sample.q);
+        ex.qd.extend_from_slice(&sample.qd);
+        ex.qdd.extend_from_slice(&sample.qdd);
+        ex.tau.extend_from_slice(&sample.tau);
+        ex.tau_ff.extend_from_slice(&self.tau_ff);
+        ex.version.push(version);
+        Ok(())
     }
 }
 

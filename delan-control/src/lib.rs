@@ -59,6 +59,7 @@ pub mod feedforward;
 pub mod mcap_log;
 pub mod metrics;
 pub mod online;
+pub mod plant;
 pub mod rne_residual;
 pub mod robots;
 pub mod rt;

@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use candle_core::DType;
 use delan_core::params::Initializer;
 use delan_core::predictor::Predictor;
-use delan_core::train::{Objective, TrainConfig, Trainer};
+use delan_core::train::{Objective, Trainer};
 use delan_core::{
     Activation, InverseDynamics, Model, ModelConfig, NetworkConfig, Registry, Samples,
 };
@@ -148,18 +148,7 @@ impl NetworkLearner {
         let mc = Self::model_config(kind, n_dof, cfg)?;
         let dtype = if cfg.f64 { DType::F64 } else { DType::F32 };
         let model = Model::build(&mc, registry, dtype, Initializer::new(seed))?;
-        let tc = TrainConfig {
-            epochs: 1,
-            batch_size: cfg.batch_size,
-            lr: cfg.lr,
-            weight_decay: cfg.weight_decay,
-            loss: cfg.loss,
-            // Online sets are small at first; dropping the partial batch would skip them.
-            drop_last: false,
-            seed,
-            ..TrainConfig::default()
-        };
-        let trainer = Trainer::new(&model, &tc)?;
+        let trainer = Trainer::new(&model, &cfg.train_config(seed))?;
         Ok(Self {
             model,
             trainer,
@@ -453,6 +442,8 @@ impl Drop for TrainerHandle {
     }
 }
 
+/// The trainer thread's body: build the learner, then serve the loop's commands (samples,
+/// lockstep epochs, continuous training, stop) until told to stop or disconnected.
 fn trainer_main<F>(
     make: F,
     probe: (Vec<f64>, Vec<f64>, Vec<f64>),
@@ -462,7 +453,7 @@ fn trainer_main<F>(
 ) where
     F: FnOnce() -> Result<Box<dyn Learner>>,
 {
-    let mut learner = match catch_unwind(AssertUnwindSafe(make)) {
+    let learner = match catch_unwind(AssertUnwindSafe(make)) {
         Ok(Ok(l)) => l,
         Ok(Err(e)) => {
             let _ = events.send(Event::Failed(format!("cannot build the learner: {e}")));
@@ -473,44 +464,19 @@ fn trainer_main<F>(
             return drain_failing(commands, events);
         }
     };
-    let mut version = 0u64;
-    let mut epochs = 0usize;
-    let mut samples = 0usize;
-    let mut continuous = false;
-    let mut tau = vec![0.0; probe.0.len()];
-    let mut run_epoch = |learner: &mut Box<dyn Learner>, samples: usize, epochs: &mut usize| {
-        *epochs += 1;
-        let out = catch_unwind(AssertUnwindSafe(|| learner.epoch()));
-        let ev = match out {
-            Err(_) => Event::Failed(format!("epoch {epochs} panicked")),
-            Ok(Err(e)) => Event::Failed(format!("epoch {epochs}: {e}")),
-            Ok(Ok(mut o)) => {
-                let ok = o.loss.is_finite()
-                    && o.predictor
-                        .inverse(&probe.0, &probe.1, &probe.2, &mut tau)
-                        .is_ok()
-                    && tau.iter().all(|t| t.is_finite());
-                if ok {
-                    version += 1;
-                    // A snapshot the loop has not taken yet is replaced and freed here, in the
-                    // trainer's thread.
-                    drop(mailbox.put(Box::new(Snapshot {
-                        version,
-                        epoch: *epochs,
-                        loss: o.loss,
-                        samples,
-                        predictor: o.predictor,
-                    })));
-                    Event::Published
-                } else {
-                    Event::Failed(format!("epoch {epochs}: non-finite model"))
-                }
-            }
-        };
-        events.send(ev).is_ok()
+    let mut t = TrainerThread {
+        tau: vec![0.0; probe.0.len()],
+        learner,
+        probe,
+        events,
+        mailbox,
+        version: 0,
+        epochs: 0,
+        samples: 0,
     };
+    let mut continuous = false;
     loop {
-        let cmd = if continuous && samples > 0 {
+        let cmd = if continuous && t.samples > 0 {
             match commands.try_recv() {
                 Ok(c) => Some(c),
                 Err(TryRecvError::Empty) => None,
@@ -522,41 +488,106 @@ fn trainer_main<F>(
                 Err(_) => return,
             }
         };
-        match cmd {
-            Some(Command::Samples(s)) => {
-                samples += s.len();
-                if let Err(e) = learner.add_samples(&s) {
-                    let _ = events.send(Event::Failed(format!("adding samples: {e}")));
-                }
+        let go_on = match cmd {
+            Some(Command::Samples(s)) => t.add_samples(&s),
+            Some(Command::Train(k)) => t.train(k),
+            Some(Command::Continuous) => {
+                continuous = true;
+                true
             }
-            Some(Command::Train(k)) => {
-                for i in 0..k {
-                    if samples == 0 || (i > 0 && !learner.has_news()) {
-                        break;
-                    }
-                    if !run_epoch(&mut learner, samples, &mut epochs) {
-                        return;
-                    }
-                }
-                if events.send(Event::EpochsDone).is_err() {
-                    return;
-                }
-            }
-            Some(Command::Continuous) => continuous = true,
-            Some(Command::Stop) => return,
-            None if !learner.has_news() => {
+            Some(Command::Stop) => false,
+            None if !t.learner.has_news() => {
                 // Nothing new to learn from (a baseline between trajectories): wait for
                 // samples rather than republishing the same model.
                 std::thread::sleep(Duration::from_millis(1));
+                true
             }
             None => {
-                if !run_epoch(&mut learner, samples, &mut epochs) {
-                    return;
-                }
+                let ok = t.epoch();
                 // A learner failing every epoch would otherwise spin a core flat out.
                 std::thread::sleep(Duration::from_micros(100));
+                ok
+            }
+        };
+        if !go_on {
+            return;
+        }
+    }
+}
+
+/// The trainer thread's state: the learner, the probe a new model must answer finitely
+/// before it is published, and the counts of versions, epochs and samples.
+struct TrainerThread<'a> {
+    learner: Box<dyn Learner>,
+    probe: (Vec<f64>, Vec<f64>, Vec<f64>),
+    tau: Vec<f64>,
+    events: Sender<Event>,
+    mailbox: &'a Mailbox,
+    version: u64,
+    epochs: usize,
+    samples: usize,
+}
+
+impl TrainerThread<'_> {
+    /// Hands samples to the learner; a refusal is reported, not fatal. False once the loop
+    /// is gone.
+    fn add_samples(&mut self, s: &Samples) -> bool {
+        self.samples += s.len();
+        match self.learner.add_samples(s) {
+            Ok(()) => true,
+            Err(e) => self
+                .events
+                .send(Event::Failed(format!("adding samples: {e}")))
+                .is_ok(),
+        }
+    }
+
+    /// Lockstep: up to `k` epochs (fewer when the learner has nothing new after the first),
+    /// then tells the loop they are done. False once the loop is gone.
+    fn train(&mut self, k: usize) -> bool {
+        for i in 0..k {
+            if self.samples == 0 || (i > 0 && !self.learner.has_news()) {
+                break;
+            }
+            if !self.epoch() {
+                return false;
             }
         }
+        self.events.send(Event::EpochsDone).is_ok()
+    }
+
+    /// One epoch; its model is published when its loss is finite and it answers the probe
+    /// with finite torques, else the epoch is reported failed. False once the loop is gone.
+    fn epoch(&mut self) -> bool {
+        self.epochs += 1;
+        let epochs = self.epochs;
+        let out = catch_unwind(AssertUnwindSafe(|| self.learner.epoch()));
+        let ev = match out {
+            Err(_) => Event::Failed(format!("epoch {epochs} panicked")),
+            Ok(Err(e)) => Event::Failed(format!("epoch {epochs}: {e}")),
+            Ok(Ok(mut o)) => {
+                let (q, qd, qdd) = &self.probe;
+                let ok = o.loss.is_finite()
+                    && o.predictor.inverse(q, qd, qdd, &mut self.tau).is_ok()
+                    && self.tau.iter().all(|t| t.is_finite());
+                if ok {
+                    self.version += 1;
+                    // A snapshot the loop has not taken yet is replaced and freed here, in the
+                    // trainer's thread.
+                    drop(self.mailbox.put(Box::new(Snapshot {
+                        version: self.version,
+                        epoch: epochs,
+                        loss: o.loss,
+                        samples: self.samples,
+                        predictor: o.predictor,
+                    })));
+                    Event::Published
+                } else {
+                    Event::Failed(format!("epoch {epochs}: non-finite model"))
+                }
+            }
+        };
+        self.events.send(ev).is_ok()
     }
 }
 

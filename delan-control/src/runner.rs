@@ -4,12 +4,13 @@
 use crate::config::{
     Clock, ModelKind, OnlineConfig, TrajectoryKind, PLANT_INERTIA_STREAM, PLANT_NOISE_STREAM,
 };
-use crate::controller::{Active, Controller, Execution, Phase, Timing};
+use crate::controller::{Active, Controller, Execution, ExecutionMeta, Phase, Timing};
 use crate::error::{Error, Result};
 use crate::feedforward::{perturbed_model, FeedForward, JointSelect, Learned, Rne, Zero};
 use crate::mcap_log::Recorder;
 use crate::metrics::{LatencyStats, PhaseReport};
 use crate::online::{BaselineLearner, Learner, NetworkLearner, TrainerHandle};
+use crate::plant::Plant;
 use crate::rt::ThreadUsage;
 use crate::trajectory::{character, Reference};
 use delan_core::TrajectoryDataset;
@@ -77,7 +78,8 @@ pub struct Latency {
     pub wake: LatencyStats,
 }
 
-/// What an online run measured.
+/// What an online run measured: tracking results, with the realtime diagnostics apart
+/// ([`RealtimeDiagnostics`], flattened into the same JSON object).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OnlineReport {
     pub config: OnlineConfig,
@@ -88,10 +90,6 @@ pub struct OnlineReport {
     /// Tracking error of each training-phase pass (mean over the training trajectories).
     pub train_history: Vec<f64>,
     pub executions: Vec<ExecutionSummary>,
-    /// Feed-forward refreshes whose answer was discarded and the last tau_ff reused.
-    pub deadline_misses: usize,
-    /// Control steps that overran their period (realtime).
-    pub control_overruns: usize,
     /// Models swapped into the loop.
     pub model_swaps: usize,
     /// Snapshots the trainer published.
@@ -103,6 +101,19 @@ pub struct OnlineReport {
     pub samples_collected: usize,
     pub sim_seconds: f64,
     pub wall_seconds: f64,
+    /// How the loop kept time: misses, overruns, latencies, scheduling.
+    #[serde(flatten)]
+    pub realtime: RealtimeDiagnostics,
+}
+
+/// How the control loop kept its deadlines and what the machine did to it; the tracking
+/// results do not depend on these in lockstep.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RealtimeDiagnostics {
+    /// Feed-forward refreshes whose answer was discarded and the last tau_ff reused.
+    pub deadline_misses: usize,
+    /// Control steps that overran their period (realtime).
+    pub control_overruns: usize,
     /// Whether the realtime loop ran under SCHED_FIFO.
     pub realtime_priority: bool,
     /// Whether the process's memory was locked (mlockall) during the realtime run.
@@ -134,6 +145,8 @@ pub struct OnlineReport {
 pub type LearnerFactory = Box<dyn FnOnce() -> Result<Box<dyn Learner>> + Send>;
 /// Sees each execution as it finishes.
 pub type ExecutionObserver = Box<dyn FnMut(&Execution)>;
+/// Sees the plant before each pass ([`Hooks::before_pass`]).
+pub type PassHook = Box<dyn FnMut(usize, &mut dyn Plant) -> Result<()>>;
 
 /// Ways to replace parts of a run (tests inject failing trainers and slow models).
 #[derive(Default)]
@@ -145,6 +158,9 @@ pub struct Hooks {
     pub feedforward: Option<Box<dyn FeedForward>>,
     /// Called with every execution as it finishes.
     pub on_execution: Option<ExecutionObserver>,
+    /// Called before each training pass (0-based) and once before the test phase (with the
+    /// number of passes), with the plant: to change it mid-run (a payload picked up).
+    pub before_pass: Option<PassHook>,
     /// The priors the learner's prior is resolved through (default: the built-in ones).
     pub registry: Option<delan_core::Registry>,
 }
@@ -256,199 +272,342 @@ fn check_still_joints<'a>(
     Ok(())
 }
 
-/// Runs an online experiment with parts replaced by `hooks`.
+/// Runs an online experiment with parts replaced by `hooks`: set up the plant, its
+/// controller and the feed-forward, then the training phase (the learner trains on what
+/// each pass measured), then the test phase with the newest model frozen in.
 pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineReport> {
     cfg.validate()?;
     let wall = Instant::now();
-    let robot = cfg.resolve_robot()?;
-    let n = robot.model()?.nv();
-    let gains = match &cfg.gains {
-        Some(g) => g.clone(),
-        None => robot.gains()?,
+    let setup = Setup::new(cfg)?;
+    let sim = Simulator::new(plant_model(cfg)?, plant_config(cfg, setup.n))?;
+    let mut ctl = Controller::new(sim, setup.gains.clone(), cfg.feedforward_hz)?;
+    let (mut active, mut trainer) = feedforward(cfg, &setup, &mut hooks)?;
+    let mut log = RunLog::new(cfg, hooks.on_execution.take())?;
+    // After the trainer is spawned, so it keeps normal priority.
+    let session = RealtimeSession::enter(cfg, trainer.as_ref());
+    log.loop_cpu = session.loop_cpu();
+    let mut before_pass = hooks.before_pass.take();
+    let mut run = Run {
+        cfg,
+        setup: &setup,
+        ctl: &mut ctl,
+        active: &mut active,
+        log: &mut log,
+        before_pass: &mut before_pass,
     };
-    let train_refs = references(cfg, &cfg.train)?;
-    let test_refs = references(cfg, &cfg.test)?;
-    if let Some(r) = train_refs.iter().chain(&test_refs).find(|r| r.n_dof != n) {
-        return Err(Error::Config(format!(
-            "trajectory '{}' has {} joints, robot '{}' has {n}",
-            r.label, r.n_dof, cfg.robot
-        )));
+    let passes = run.train_phase(trainer.as_mut())?;
+    if let Some(tr) = trainer.take() {
+        run.freeze(tr);
     }
-    // The learner models `joints` (all by default); the others must stay still.
-    let joints = cfg.learner.learned_joints(n);
-    let partial = joints.len() < n;
-    if partial && cfg.model.is_learned() {
-        check_still_joints(train_refs.iter().chain(&test_refs), &joints)?;
-    }
-    let m = joints.len();
-    let sim = Simulator::new(plant_model(cfg)?, plant_config(cfg, n))?;
-    let mut ctl = Controller::new(sim, gains, cfg.feedforward_hz)?;
+    run.test_phase(passes)?;
+    session.leave(&mut log.report.realtime);
+    log.finish(wall)
+}
 
-    let mut trainer = None;
-    let mut active = match &cfg.model {
-        ModelKind::Pd => Active::Fixed(hooks.feedforward.take().unwrap_or(Box::new(Zero))),
-        ModelKind::Rne => Active::Fixed(match hooks.feedforward.take() {
-            Some(f) => f,
-            None => Box::new(Rne::new(perturbed_model(
-                &robot,
+/// What a run needs before it starts: the robot's size and gains, the references, and the
+/// joints the learner models.
+struct Setup {
+    n: usize,
+    gains: crate::config::Gains,
+    train_refs: Vec<Reference>,
+    test_refs: Vec<Reference>,
+    /// The joints the learner models (all by default); the others must stay still.
+    joints: Vec<usize>,
+}
+
+impl Setup {
+    fn new(cfg: &OnlineConfig) -> Result<Self> {
+        let robot = cfg.resolve_robot()?;
+        let n = robot.model()?.nv();
+        let gains = match &cfg.gains {
+            Some(g) => g.clone(),
+            None => robot.gains()?,
+        };
+        let train_refs = references(cfg, &cfg.train)?;
+        let test_refs = references(cfg, &cfg.test)?;
+        if let Some(r) = train_refs.iter().chain(&test_refs).find(|r| r.n_dof != n) {
+            return Err(Error::Config(format!(
+                "trajectory '{}' has {} joints, robot '{}' has {n}",
+                r.label, r.n_dof, cfg.robot
+            )));
+        }
+        let joints = cfg.learner.learned_joints(n);
+        if joints.len() < n && cfg.model.is_learned() {
+            check_still_joints(train_refs.iter().chain(&test_refs), &joints)?;
+        }
+        Ok(Self {
+            n,
+            gains,
+            train_refs,
+            test_refs,
+            joints,
+        })
+    }
+
+    /// Whether the learner models fewer joints than the robot has.
+    fn partial(&self) -> bool {
+        self.joints.len() < self.n
+    }
+
+    /// The learner's coordinates of the first training state (zeros without one): the
+    /// trainer evaluates it once to check a new model before publishing it.
+    fn probe(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let m = self.joints.len();
+        self.train_refs
+            .first()
+            .map(|r| {
+                let (q, qd, qdd) = r.state(0);
+                let pick = |v: &[f64]| self.joints.iter().map(|&j| v[j]).collect::<Vec<_>>();
+                (pick(q), pick(qd), pick(qdd))
+            })
+            .unwrap_or((vec![0.0; m], vec![0.0; m], vec![0.0; m]))
+    }
+}
+
+/// The feed-forward of the configured model, and for a learned one the trainer thread that
+/// publishes its snapshots.
+fn feedforward(
+    cfg: &OnlineConfig,
+    setup: &Setup,
+    hooks: &mut Hooks,
+) -> Result<(Active, Option<TrainerHandle>)> {
+    let fixed = |f: Box<dyn FeedForward>| Ok((Active::Fixed(f), None));
+    match &cfg.model {
+        ModelKind::Pd => fixed(hooks.feedforward.take().unwrap_or(Box::new(Zero))),
+        ModelKind::Rne => match hooks.feedforward.take() {
+            Some(f) => fixed(f),
+            None => fixed(Box::new(Rne::new(perturbed_model(
+                &*cfg.resolve_robot()?,
                 cfg.rne_perturbation,
                 cfg.seed,
                 0,
-            )?)),
-        }),
-        kind @ (ModelKind::Delan | ModelKind::Ffnn | ModelKind::Baseline(_)) => {
-            let kind = kind.clone();
-            let lc = cfg.learner.clone();
-            let seed = cfg.seed;
+            )?))),
+        },
+        ModelKind::Delan | ModelKind::Ffnn | ModelKind::Baseline(_) => {
             let registry = hooks.registry.take().unwrap_or_else(crate::registry);
             // Fail early on a bad learner configuration (an unknown kind, a setting out of
-            // range), not inside the thread; and refuse a prior whose predictor would
-            // allocate inside a realtime loop.
-            let probe_registry = registry.clone();
-            let make_learner = move || -> Result<Box<dyn Learner>> {
-                Ok(match &kind {
-                    ModelKind::Baseline(name) => Box::new(BaselineLearner::new(
-                        name,
-                        &lc.baseline,
-                        m,
-                        seed,
-                        &registry,
-                    )?),
-                    k => Box::new(NetworkLearner::new(k.clone(), m, &lc, seed, &registry)?),
-                })
+            // range), not inside the thread.
+            probe_learner(cfg, setup.joints.len(), &registry)?;
+            let make = match hooks.learner.take() {
+                Some(make) => make,
+                None => learner_factory(cfg, setup.joints.len(), registry),
             };
-            let registry = probe_registry;
-            if let ModelKind::Baseline(name) = &cfg.model {
-                drop(BaselineLearner::new(
-                    name,
-                    &cfg.learner.baseline,
-                    m,
-                    seed,
-                    &registry,
-                )?);
-            } else {
-                let probe_learner =
-                    NetworkLearner::new(cfg.model.clone(), m, &cfg.learner, seed, &registry)?;
-                if cfg.clock == Clock::Realtime
-                    && !cfg.allow_allocating_feedforward
-                    && !probe_learner.predictor()?.is_realtime()
-                {
-                    return Err(Error::Config(format!(
-                        "prior '{}' has no compiled real-time path: its predictor evaluates candle \
-                         code and allocates, which the realtime loop refuses (allow it with \
-                         allow_allocating_feedforward / --allow-allocating-feedforward)",
-                        cfg.learner.prior.name
-                    )));
-                }
-            }
-            let make = hooks
-                .learner
-                .take()
-                .unwrap_or_else(|| Box::new(make_learner));
-            let probe = train_refs
-                .first()
-                .map(|r| {
-                    let (q, qd, qdd) = r.state(0);
-                    let pick = |v: &[f64]| joints.iter().map(|&j| v[j]).collect::<Vec<_>>();
-                    (pick(q), pick(qd), pick(qdd))
-                })
-                .unwrap_or((vec![0.0; m], vec![0.0; m], vec![0.0; m]));
-            trainer = Some(TrainerHandle::spawn(make, probe)?);
-            match hooks.feedforward.take() {
+            let trainer = TrainerHandle::spawn(make, setup.probe())?;
+            let active = match hooks.feedforward.take() {
                 Some(f) => Active::Fixed(f),
                 None => Active::Learned(Box::new(Learned {
                     snapshot: None,
-                    select: partial.then(|| JointSelect::new(joints.clone())),
+                    select: setup
+                        .partial()
+                        .then(|| JointSelect::new(setup.joints.clone())),
                 })),
+            };
+            Ok((active, Some(trainer)))
+        }
+    }
+}
+
+/// Builds the configured learner for `m` joints; it runs inside the trainer thread.
+fn learner_factory(cfg: &OnlineConfig, m: usize, registry: delan_core::Registry) -> LearnerFactory {
+    let (kind, lc, seed) = (cfg.model.clone(), cfg.learner.clone(), cfg.seed);
+    Box::new(move || -> Result<Box<dyn Learner>> {
+        Ok(match &kind {
+            ModelKind::Baseline(name) => Box::new(BaselineLearner::new(
+                name,
+                &lc.baseline,
+                m,
+                seed,
+                &registry,
+            )?),
+            k => Box::new(NetworkLearner::new(k.clone(), m, &lc, seed, &registry)?),
+        })
+    })
+}
+
+/// Builds the configured learner once on this thread to surface configuration errors, and
+/// refuses a prior whose predictor would allocate inside a realtime loop.
+fn probe_learner(cfg: &OnlineConfig, m: usize, registry: &delan_core::Registry) -> Result<()> {
+    if let ModelKind::Baseline(name) = &cfg.model {
+        drop(BaselineLearner::new(
+            name,
+            &cfg.learner.baseline,
+            m,
+            cfg.seed,
+            registry,
+        )?);
+        return Ok(());
+    }
+    let probe = NetworkLearner::new(cfg.model.clone(), m, &cfg.learner, cfg.seed, registry)?;
+    if cfg.clock == Clock::Realtime
+        && !cfg.allow_allocating_feedforward
+        && !probe.predictor()?.is_realtime()
+    {
+        return Err(Error::Config(format!(
+            "prior '{}' has no compiled real-time path: its predictor evaluates candle \
+             code and allocates, which the realtime loop refuses (allow it with \
+             allow_allocating_feedforward / --allow-allocating-feedforward)",
+            cfg.learner.prior.name
+        )));
+    }
+    Ok(())
+}
+
+/// The realtime privileges a run holds while its loops run (SCHED_FIFO, locked memory, CPU
+/// pinning, each where permitted) and the hypervisor-steal counters at its start.
+struct RealtimeSession {
+    fifo: Option<crate::rt::FifoGuard>,
+    mlock: Option<crate::rt::MemoryLock>,
+    pinned: Option<crate::rt::Pinning>,
+    steal0: Option<f64>,
+    loop_steal0: Option<f64>,
+}
+
+impl RealtimeSession {
+    fn enter(cfg: &OnlineConfig, trainer: Option<&TrainerHandle>) -> Self {
+        let privileged = cfg.clock == Clock::Realtime && cfg.realtime_priority;
+        let fifo = privileged
+            .then(|| crate::rt::FifoGuard::try_new(80))
+            .flatten();
+        let mlock = privileged.then(crate::rt::MemoryLock::try_new).flatten();
+        let pinned = (cfg.clock == Clock::Realtime && cfg.realtime_pin)
+            .then(|| crate::rt::Pinning::loop_and_trainer(trainer))
+            .flatten();
+        let loop_cpu = pinned.as_ref().map(|p| p.loop_cpu);
+        Self {
+            fifo,
+            mlock,
+            pinned,
+            steal0: crate::rt::steal_seconds(None),
+            loop_steal0: loop_cpu.and_then(|c| crate::rt::steal_seconds(Some(c))),
+        }
+    }
+
+    fn loop_cpu(&self) -> Option<usize> {
+        self.pinned.as_ref().map(|p| p.loop_cpu)
+    }
+
+    /// Gives the privileges back and writes what the session had and what was stolen.
+    fn leave(self, d: &mut RealtimeDiagnostics) {
+        d.realtime_priority = self.fifo.is_some();
+        d.memory_locked = self.mlock.is_some();
+        let loop_cpu = self.loop_cpu();
+        d.loop_cpu = loop_cpu;
+        drop(self.pinned);
+        drop(self.mlock);
+        drop(self.fifo);
+        if let (Some(a), Some(b)) = (self.steal0, crate::rt::steal_seconds(None)) {
+            d.steal_seconds = b - a;
+        }
+        if let (Some(a), Some(b)) = (
+            self.loop_steal0,
+            loop_cpu.and_then(|c| crate::rt::steal_seconds(Some(c))),
+        ) {
+            d.loop_cpu_steal_seconds = Some(b - a);
+        }
+    }
+}
+
+/// The report as it fills, the latency samples of every step, and the recording.
+struct RunLog {
+    report: OnlineReport,
+    timing: Timing,
+    loop_cpu: Option<usize>,
+    period_ns: f64,
+    /// Wall time inside the control loops, s.
+    loop_wall: f64,
+    step_ns: Vec<u32>,
+    ff_ns: Vec<u32>,
+    wake_ns: Vec<u32>,
+    recorder: Option<Recorder>,
+    observer: Option<ExecutionObserver>,
+}
+
+impl RunLog {
+    fn new(cfg: &OnlineConfig, observer: Option<ExecutionObserver>) -> Result<Self> {
+        let realtime = cfg.clock == Clock::Realtime;
+        let deadline = Duration::from_secs_f64(1.0 / cfg.feedforward_hz);
+        let recorder = match &cfg.record {
+            Some(path) => {
+                let mut meta = BTreeMap::new();
+                meta.insert(
+                    "config".to_string(),
+                    serde_json::to_string(cfg).map_err(|e| Error::Config(e.to_string()))?,
+                );
+                Some(Recorder::create(path, &meta)?)
             }
-        }
-    };
+            None => None,
+        };
+        Ok(Self {
+            report: OnlineReport {
+                config: cfg.clone(),
+                train: PhaseReport::default(),
+                test: PhaseReport::default(),
+                train_history: Vec::new(),
+                executions: Vec::new(),
+                model_swaps: 0,
+                snapshots_published: 0,
+                trainer_failures: Vec::new(),
+                test_model_version: 0,
+                samples_collected: 0,
+                sim_seconds: 0.0,
+                wall_seconds: 0.0,
+                realtime: RealtimeDiagnostics::default(),
+            },
+            timing: Timing {
+                realtime,
+                deadline: (realtime || cfg.lockstep_deadline).then_some(deadline),
+            },
+            loop_cpu: None,
+            period_ns: 1e9 / cfg.control_hz,
+            loop_wall: 0.0,
+            step_ns: Vec::new(),
+            ff_ns: Vec::new(),
+            wake_ns: Vec::new(),
+            recorder,
+            observer,
+        })
+    }
 
-    let deadline = Duration::from_secs_f64(1.0 / cfg.feedforward_hz);
-    let realtime = cfg.clock == Clock::Realtime;
-    let timing = Timing {
-        realtime,
-        deadline: (realtime || cfg.lockstep_deadline).then_some(deadline),
-    };
-    let mut recorder = match &cfg.record {
-        Some(path) => {
-            let mut meta = BTreeMap::new();
-            meta.insert(
-                "config".to_string(),
-                serde_json::to_string(cfg).map_err(|e| Error::Config(e.to_string()))?,
-            );
-            Some(Recorder::create(path, &meta)?)
-        }
-        None => None,
-    };
-
-    let mut report = OnlineReport {
-        config: cfg.clone(),
-        train: PhaseReport::default(),
-        test: PhaseReport::default(),
-        train_history: Vec::new(),
-        executions: Vec::new(),
-        deadline_misses: 0,
-        control_overruns: 0,
-        model_swaps: 0,
-        snapshots_published: 0,
-        trainer_failures: Vec::new(),
-        test_model_version: 0,
-        samples_collected: 0,
-        sim_seconds: 0.0,
-        wall_seconds: 0.0,
-        sim_seconds_per_wall_second: 0.0,
-        loop_sim_seconds_per_wall_second: 0.0,
-        latency: Latency::default(),
-        realtime_priority: false,
-        memory_locked: false,
-        loop_cpu: None,
-        loop_usage: ThreadUsage::default(),
-        steal_seconds: 0.0,
-        loop_cpu_steal_seconds: None,
-        overruns: Vec::new(),
-    };
-    // After the trainer is spawned, so it keeps normal priority.
-    let fifo = if realtime && cfg.realtime_priority {
-        crate::rt::FifoGuard::try_new(80)
-    } else {
-        None
-    };
-    report.realtime_priority = fifo.is_some();
-    let mlock = if realtime && cfg.realtime_priority {
-        crate::rt::MemoryLock::try_new()
-    } else {
-        None
-    };
-    report.memory_locked = mlock.is_some();
-    let pinned = if realtime && cfg.realtime_pin {
-        crate::rt::Pinning::loop_and_trainer(trainer.as_ref())
-    } else {
-        None
-    };
-    report.loop_cpu = pinned.as_ref().map(|p| p.loop_cpu);
-    let loop_cpu = report.loop_cpu;
-    let steal0 = crate::rt::steal_seconds(None);
-    let loop_steal0 = loop_cpu.and_then(|c| crate::rt::steal_seconds(Some(c)));
-    let period_ns = 1e9 / cfg.control_hz;
-    let mut loop_wall = 0.0;
-    let mut step_ns: Vec<u32> = Vec::new();
-    let mut ff_ns: Vec<u32> = Vec::new();
-    let mut wake_ns: Vec<u32> = Vec::new();
-    let mut index = 0usize;
-    let mut execute = |ctl: &mut Controller,
-                       r: &Reference,
-                       active: &mut Active,
-                       trainer: Option<&mut TrainerHandle>,
-                       phase: Phase,
-                       iteration: usize,
-                       report: &mut OnlineReport|
-     -> Result<Execution> {
-        let steal_before = crate::rt::steal_seconds(loop_cpu);
+    /// Executes `r` on `ctl` and books it: summary, counters, latencies, overruns, the
+    /// recording and the observer.
+    fn execute(
+        &mut self,
+        ctl: &mut Controller,
+        r: &Reference,
+        active: &mut Active,
+        trainer: Option<&mut TrainerHandle>,
+        phase: Phase,
+        iteration: usize,
+    ) -> Result<Execution> {
+        let steal_before = crate::rt::steal_seconds(self.loop_cpu);
+        let meta = ExecutionMeta {
+            index: self.report.executions.len(),
+            phase,
+            iteration,
+        };
         let t0 = Instant::now();
-        let ex = ctl.execute(r, active, trainer, timing, (index, phase, iteration))?;
+        let ex = ctl.execute(r, active, trainer, self.timing, meta)?;
         let end_s = crate::rt::monotonic_seconds();
-        loop_wall += t0.elapsed().as_secs_f64();
+        self.loop_wall += t0.elapsed().as_secs_f64();
+        let steal_ms = match (steal_before, crate::rt::steal_seconds(self.loop_cpu)) {
+            (Some(a), Some(b)) => (b - a) * 1e3,
+            _ => 0.0,
+        };
+        self.note_overruns(&ex, end_s);
+        self.summarise(&ex, steal_ms);
+        if let Some(rec) = self.recorder.as_mut() {
+            rec.write_execution(&ex)?;
+        }
+        if let Some(f) = self.observer.as_mut() {
+            f(&ex);
+        }
+        Ok(ex)
+    }
+
+    /// Lists the steps of `ex` that overran their period (the first
+    /// [`MAX_LISTED_OVERRUNS`] of the run), with their ticks on CLOCK_MONOTONIC.
+    fn note_overruns(&mut self, ex: &Execution, end_s: f64) {
+        let period_ns = self.period_ns;
         // The loop's start, from its end: the last step finished wake + compute after the
         // last tick, (len - 1) periods after the first.
         let start_s = match (ex.wake_ns.last(), ex.step_ns.last()) {
@@ -457,13 +616,10 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             }
             _ => end_s,
         };
-        let steal_ms = match (steal_before, crate::rt::steal_seconds(loop_cpu)) {
-            (Some(a), Some(b)) => (b - a) * 1e3,
-            _ => 0.0,
-        };
+        let overruns = &mut self.report.realtime.overruns;
         for (j, (w, c)) in ex.wake_ns.iter().zip(&ex.step_ns).enumerate() {
-            if (*w as f64 + *c as f64) > period_ns && report.overruns.len() < MAX_LISTED_OVERRUNS {
-                report.overruns.push(Overrun {
+            if (*w as f64 + *c as f64) > period_ns && overruns.len() < MAX_LISTED_OVERRUNS {
+                overruns.push(Overrun {
                     execution: ex.index,
                     label: ex.label.clone(),
                     step: j,
@@ -473,14 +629,17 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
                 });
             }
         }
-        report.loop_usage.add(&ex.usage);
-        index += 1;
+    }
+
+    /// Adds `ex` to the report's executions, counters and latency samples.
+    fn summarise(&mut self, ex: &Execution, steal_ms: f64) {
         let (err, per_joint) = ex.tracking_error();
+        let report = &mut self.report;
         report.executions.push(ExecutionSummary {
             index: ex.index,
             label: ex.label.clone(),
-            phase,
-            iteration,
+            phase: ex.phase,
+            iteration: ex.iteration,
             samples: ex.len(),
             tracking_error: err,
             per_joint,
@@ -492,125 +651,153 @@ pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineRep
             usage: ex.usage,
             steal_ms,
         });
-        report.deadline_misses += ex.deadline_misses;
-        report.control_overruns += ex.control_overruns;
+        report.realtime.loop_usage.add(&ex.usage);
+        report.realtime.deadline_misses += ex.deadline_misses;
+        report.realtime.control_overruns += ex.control_overruns;
         report.model_swaps += ex.swaps.len();
         report.sim_seconds += ex.len() as f64 * ex.dt;
-        step_ns.extend_from_slice(&ex.step_ns);
-        ff_ns.extend_from_slice(&ex.feedforward_ns);
-        wake_ns.extend_from_slice(&ex.wake_ns);
-        if let Some(rec) = recorder.as_mut() {
-            rec.write_execution(&ex)?;
-        }
-        if let Some(f) = hooks.on_execution.as_mut() {
-            f(&ex);
-        }
-        Ok(ex)
-    };
-
-    // Training phase. Fixed models learn nothing, so one pass shows their training error.
-    let passes = if cfg.model.is_learned() {
-        cfg.iterations
-    } else {
-        1
-    };
-    let mut started = false;
-    for it in 0..passes {
-        let mut sum = 0.0;
-        for r in &train_refs {
-            let ex = execute(
-                &mut ctl,
-                r,
-                &mut active,
-                trainer.as_mut(),
-                Phase::Train,
-                it,
-                &mut report,
-            )?;
-            sum += ex.tracking_error().0;
-            if let Some(tr) = trainer.as_mut() {
-                tr.free_retired();
-                tr.poll();
-                let mut samples = ex.samples(cfg.learner.sample_stride);
-                if partial {
-                    samples = samples.select_joints(&joints)?;
-                }
-                report.samples_collected += samples.len();
-                tr.send_samples(samples);
-                match cfg.clock {
-                    Clock::Lockstep => {
-                        tr.train_blocking(cfg.learner.lockstep_epochs(report.samples_collected))
-                    }
-                    Clock::Realtime if !started => {
-                        tr.start_continuous();
-                        started = true;
-                    }
-                    Clock::Realtime => {}
-                }
-            }
-        }
-        report
-            .train_history
-            .push(sum / train_refs.len().max(1) as f64);
+        self.step_ns.extend_from_slice(&ex.step_ns);
+        self.ff_ns.extend_from_slice(&ex.feedforward_ns);
+        self.wake_ns.extend_from_slice(&ex.wake_ns);
     }
 
-    // Test phase: training stops; the newest published model is frozen in.
-    if let Some(mut tr) = trainer.take() {
+    /// Closes the recording and fills in the run's rates and latency distributions.
+    fn finish(mut self, wall: Instant) -> Result<OnlineReport> {
+        if let Some(rec) = self.recorder.take() {
+            rec.finish()?;
+        }
+        let r = &mut self.report;
+        r.wall_seconds = wall.elapsed().as_secs_f64();
+        r.realtime.sim_seconds_per_wall_second = r.sim_seconds / r.wall_seconds.max(1e-12);
+        r.realtime.loop_sim_seconds_per_wall_second = r.sim_seconds / self.loop_wall.max(1e-12);
+        r.realtime.latency = Latency {
+            control_step: LatencyStats::from_ns(&self.step_ns),
+            feedforward: LatencyStats::from_ns(&self.ff_ns),
+            wake: LatencyStats::from_ns(&self.wake_ns),
+        };
+        Ok(self.report)
+    }
+}
+
+/// A run in progress: the two phases over the controller, the feed-forward and the log.
+struct Run<'a> {
+    cfg: &'a OnlineConfig,
+    setup: &'a Setup,
+    ctl: &'a mut Controller,
+    active: &'a mut Active,
+    log: &'a mut RunLog,
+    before_pass: &'a mut Option<PassHook>,
+}
+
+impl Run<'_> {
+    fn call_before_pass(&mut self, pass: usize) -> Result<()> {
+        match self.before_pass.as_mut() {
+            Some(f) => f(pass, self.ctl.plant_mut()),
+            None => Ok(()),
+        }
+    }
+
+    /// The training phase: `iterations` passes over the training trajectories (one for a
+    /// fixed model, which learns nothing), each execution's samples handed to the trainer.
+    /// Returns the number of passes.
+    fn train_phase(&mut self, mut trainer: Option<&mut TrainerHandle>) -> Result<usize> {
+        let passes = if self.cfg.model.is_learned() {
+            self.cfg.iterations
+        } else {
+            1
+        };
+        let mut started = false;
+        for it in 0..passes {
+            self.call_before_pass(it)?;
+            let mut sum = 0.0;
+            for r in &self.setup.train_refs {
+                let ex = self.log.execute(
+                    self.ctl,
+                    r,
+                    self.active,
+                    trainer.as_deref_mut(),
+                    Phase::Train,
+                    it,
+                )?;
+                sum += ex.tracking_error().0;
+                if let Some(tr) = trainer.as_deref_mut() {
+                    self.hand_off(tr, &ex, &mut started)?;
+                }
+            }
+            let mean = sum / self.setup.train_refs.len().max(1) as f64;
+            self.log.report.train_history.push(mean);
+        }
+        Ok(passes)
+    }
+
+    /// Gives the trainer the samples of `ex` (the learner's joints of every
+    /// `sample_stride`-th step), then trains: lockstep, the configured epochs now; realtime,
+    /// continuous training from the first hand-off on.
+    fn hand_off(
+        &mut self,
+        tr: &mut TrainerHandle,
+        ex: &Execution,
+        started: &mut bool,
+    ) -> Result<()> {
+        tr.free_retired();
+        tr.poll();
+        let mut samples = ex.samples(self.cfg.learner.sample_stride);
+        if self.setup.partial() {
+            samples = samples.select_joints(&self.setup.joints)?;
+        }
+        self.log.report.samples_collected += samples.len();
+        tr.send_samples(samples);
+        match self.cfg.clock {
+            Clock::Lockstep => tr.train_blocking(
+                self.cfg
+                    .learner
+                    .lockstep_epochs(self.log.report.samples_collected),
+            ),
+            Clock::Realtime if !*started => {
+                tr.start_continuous();
+                *started = true;
+            }
+            Clock::Realtime => {}
+        }
+        Ok(())
+    }
+
+    /// Stops training and freezes the newest published model in.
+    fn freeze(&mut self, mut tr: TrainerHandle) {
         tr.stop();
         if let Some(s) = tr.take_newest() {
-            if let Active::Learned(l) = &mut active {
+            if let Active::Learned(l) = &mut *self.active {
                 l.snapshot = Some(s);
-                report.model_swaps += 1;
+                self.log.report.model_swaps += 1;
             }
         }
         tr.free_retired();
-        report.snapshots_published = tr.published;
-        report.trainer_failures = std::mem::take(&mut tr.failures);
+        self.log.report.snapshots_published = tr.published;
+        self.log.report.trainer_failures = std::mem::take(&mut tr.failures);
     }
-    report.test_model_version = active.version();
-    let last = passes;
-    for (refs, phase_is_test) in [(&train_refs, false), (&test_refs, true)] {
-        for r in refs.iter() {
-            let ex = execute(
-                &mut ctl,
-                r,
-                &mut active,
-                None,
-                Phase::Test,
-                last,
-                &mut report,
-            )?;
-            let (err, per_joint) = ex.tracking_error();
-            let phase = if phase_is_test {
-                &mut report.test
-            } else {
-                &mut report.train
-            };
-            phase.insert(&ex.label, err, per_joint);
+
+    /// The test phase: the training and then the test trajectories with the frozen model.
+    fn test_phase(&mut self, passes: usize) -> Result<()> {
+        self.log.report.test_model_version = self.active.version();
+        self.call_before_pass(passes)?;
+        for (refs, phase_is_test) in [
+            (&self.setup.train_refs, false),
+            (&self.setup.test_refs, true),
+        ] {
+            for r in refs.iter() {
+                let ex = self
+                    .log
+                    .execute(self.ctl, r, self.active, None, Phase::Test, passes)?;
+                let (err, per_joint) = ex.tracking_error();
+                let report = &mut self.log.report;
+                let phase = if phase_is_test {
+                    &mut report.test
+                } else {
+                    &mut report.train
+                };
+                phase.insert(&ex.label, err, per_joint);
+            }
         }
+        Ok(())
     }
-    drop(pinned);
-    drop(mlock);
-    drop(fifo);
-    if let (Some(a), Some(b)) = (steal0, crate::rt::steal_seconds(None)) {
-        report.steal_seconds = b - a;
-    }
-    if let (Some(a), Some(b)) = (
-        loop_steal0,
-        loop_cpu.and_then(|c| crate::rt::steal_seconds(Some(c))),
-    ) {
-        report.loop_cpu_steal_seconds = Some(b - a);
-    }
-    if let Some(rec) = recorder {
-        rec.finish()?;
-    }
-    report.wall_seconds = wall.elapsed().as_secs_f64();
-    report.sim_seconds_per_wall_second = report.sim_seconds / report.wall_seconds.max(1e-12);
-    report.loop_sim_seconds_per_wall_second = report.sim_seconds / loop_wall.max(1e-12);
-    report.latency = Latency {
-        control_step: LatencyStats::from_ns(&step_ns),
-        feedforward: LatencyStats::from_ns(&ff_ns),
-        wake: LatencyStats::from_ns(&wake_ns),
-    };
-    Ok(report)
 }

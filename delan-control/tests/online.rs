@@ -16,6 +16,17 @@ fn labels(s: &str) -> Vec<String> {
     s.split(',').map(String::from).collect()
 }
 
+/// The executed trajectories without their wall-clock measurements (hypervisor steal,
+/// thread usage), which differ between identical lockstep runs.
+fn results(r: &delan_control::OnlineReport) -> Vec<delan_control::runner::ExecutionSummary> {
+    let mut e = r.executions.clone();
+    for x in &mut e {
+        x.steal_ms = 0.0;
+        x.usage = Default::default();
+    }
+    e
+}
+
 /// Short characters, a small network, few epochs: fast enough for the test profile.
 fn small(model: ModelKind, train: &str, test: &str) -> OnlineConfig {
     let mut cfg = OnlineConfig {
@@ -51,7 +62,7 @@ fn pd_only_stays_bounded_and_reports_its_error() {
     }
     assert_eq!(r.test.per_trajectory.len(), 2);
     assert!(r.test.tracking_error > 0.0);
-    assert_eq!(r.deadline_misses, 0);
+    assert_eq!(r.realtime.deadline_misses, 0);
 }
 
 #[test]
@@ -80,8 +91,8 @@ fn lockstep_delan_beats_pd_10x_on_held_out_characters_and_is_deterministic() {
         learned.test.per_trajectory,
         learned.train_history,
         learned.snapshots_published,
-        learned.sim_seconds_per_wall_second,
-        learned.loop_sim_seconds_per_wall_second,
+        learned.realtime.sim_seconds_per_wall_second,
+        learned.realtime.loop_sim_seconds_per_wall_second,
         t0.elapsed().as_secs_f64()
     );
     assert!(
@@ -99,15 +110,6 @@ fn lockstep_delan_beats_pd_10x_on_held_out_characters_and_is_deterministic() {
     let again = run_online(&cfg).unwrap();
     assert_eq!(learned.test.per_trajectory, again.test.per_trajectory);
     assert_eq!(learned.train_history, again.train_history);
-    // Everything but the wall-clock measurements (hypervisor steal, thread usage).
-    let results = |r: &delan_control::OnlineReport| {
-        let mut e = r.executions.clone();
-        for x in &mut e {
-            x.steal_ms = 0.0;
-            x.usage = Default::default();
-        }
-        e
-    };
     assert_eq!(results(&learned), results(&again));
 }
 
@@ -311,7 +313,7 @@ fn missed_feedforward_deadline_reuses_last_tau_ff_and_is_counted() {
     let r = run_online_with(&cfg, hooks).unwrap();
     let exs = seen.lock().unwrap();
     let ticks: usize = exs.iter().map(|e| e.feedforward_ticks).sum();
-    assert_eq!(r.deadline_misses, ticks / 4);
+    assert_eq!(r.realtime.deadline_misses, ticks / 4);
     for ex in exs.iter() {
         // tau_ff changes only at ticks whose call made the deadline.
         let changes = ex
@@ -516,7 +518,7 @@ fn perturbed_plant_differs_from_nominal_and_is_deterministic_by_seed() {
     cfg.plant.inertia_perturbation = 0.1;
     let a = run_online(&cfg).unwrap();
     let again = run_online(&cfg).unwrap();
-    assert_eq!(a.executions, again.executions);
+    assert_eq!(results(&a), results(&again));
     assert!(
         a.test.tracking_error > 10.0 * nominal.test.tracking_error,
         "{} vs {}",
@@ -576,7 +578,7 @@ fn sensor_noise_is_seeded_and_reaches_the_samples() {
     )
     .unwrap();
     let b = run_online(&cfg).unwrap();
-    assert_eq!(a.executions, b.executions);
+    assert_eq!(results(&a), results(&b));
     let clean = run_online(&small(ModelKind::Rne, "a", "e")).unwrap();
     assert_ne!(a.test.per_trajectory, clean.test.per_trajectory);
     // Consecutive measured accelerations jump by about the noise, not by the smooth motion.
@@ -727,7 +729,7 @@ fn a_finite_but_absurd_feedforward_is_discarded_and_the_run_goes_on_as_pd() {
     let r = run_online_with(&cfg, hooks).unwrap();
     let ticks = *ticks.lock().unwrap();
     assert!(ticks > 0);
-    assert_eq!(r.deadline_misses, ticks);
+    assert_eq!(r.realtime.deadline_misses, ticks);
     assert_eq!(r.test.tracking_error, pd.test.tracking_error);
     assert_eq!(r.train.tracking_error, pd.train.tracking_error);
 }

@@ -27,23 +27,31 @@ fn realtime_keeps_pace_while_training() {
         "realtime: {} snapshots, {} swaps, overruns {}, misses {}, step {:?}, ff {:?}",
         r.snapshots_published,
         r.model_swaps,
-        r.control_overruns,
-        r.deadline_misses,
-        r.latency.control_step,
-        r.latency.feedforward
+        r.realtime.control_overruns,
+        r.realtime.deadline_misses,
+        r.realtime.latency.control_step,
+        r.realtime.latency.feedforward
     );
-    println!("wake lateness {:?}", r.latency.wake);
+    println!("wake lateness {:?}", r.realtime.latency.wake);
     println!(
         "SCHED_FIFO {}, mlockall {}, loop CPU {:?}, loop thread {:?}, steal {:.2} s, overruns {:?}",
-        r.realtime_priority, r.memory_locked, r.loop_cpu, r.loop_usage, r.steal_seconds, r.overruns
+        r.realtime.realtime_priority,
+        r.realtime.memory_locked,
+        r.realtime.loop_cpu,
+        r.realtime.loop_usage,
+        r.realtime.steal_seconds,
+        r.realtime.overruns
     );
     // Nothing the loop touches is mapped for the first time inside it: with memory locked
     // (where permitted) the loop thread takes no page fault at all.
-    if r.memory_locked {
-        assert_eq!(r.loop_usage.minor_faults + r.loop_usage.major_faults, 0);
+    if r.realtime.memory_locked {
+        assert_eq!(
+            r.realtime.loop_usage.minor_faults + r.realtime.loop_usage.major_faults,
+            0
+        );
     }
-    assert!(r.sim_seconds_per_wall_second < 1.2, "not paced");
-    assert!(r.latency.control_step.count > 1000);
+    assert!(r.realtime.sim_seconds_per_wall_second < 1.2, "not paced");
+    assert!(r.realtime.latency.control_step.count > 1000);
     assert!(r.snapshots_published > 0);
     // Truly asynchronous: models arrive and are swapped in while a trajectory runs.
     assert!(
@@ -52,10 +60,10 @@ fn realtime_keeps_pace_while_training() {
         r.executions
     );
     // Allow a little scheduling noise on a shared machine, but not a lagging loop.
-    let steps = r.latency.control_step.count;
+    let steps = r.realtime.latency.control_step.count;
     assert!(
-        r.control_overruns * 100 <= steps,
+        r.realtime.control_overruns * 100 <= steps,
         "{} overruns",
-        r.control_overruns
+        r.realtime.control_overruns
     );
 }

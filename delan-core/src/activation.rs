@@ -1,7 +1,7 @@
 //! Activations with analytic derivatives: the Lagrangian layer needs g(a) and g'(a) in the
 //! same forward pass. Adding an activation is one variant here plus its two formulas in
 //! [`Activation::eval`] and [`Activation::eval_scalar`].
-use crate::error::{config_err, Error, Result};
+use crate::error::{invalid, Error, Result};
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -123,7 +123,7 @@ impl Activation {
     pub fn validate(&self) -> Result<()> {
         match *self {
             Activation::Softplus { beta } if !(beta.is_finite() && beta > 0.0) => {
-                config_err(format!("softplus beta must be positive, got {beta}"))
+                invalid("softplus beta", beta, "must be positive and finite")
             }
             _ => Ok(()),
         }
@@ -177,11 +177,13 @@ impl FromStr for Activation {
             ("relu", None) => Activation::Relu,
             ("softplus", None) => Activation::SOFTPLUS,
             ("softplus", Some(b)) => {
-                let beta: f64 = b
-                    .parse()
-                    .map_err(|_| Error::Config(format!("softplus beta '{b}' is not a number")))?;
+                let beta: f64 = b.parse().map_err(|_| Error::Invalid {
+                    field: "softplus beta".into(),
+                    value: b.to_string(),
+                    reason: "not a number".into(),
+                })?;
                 if !(beta.is_finite() && beta > 0.0) {
-                    return config_err(format!("softplus beta must be positive, got {beta}"));
+                    return invalid("softplus beta", beta, "must be positive and finite");
                 }
                 Activation::Softplus { beta }
             }
@@ -189,9 +191,11 @@ impl FromStr for Activation {
             ("cos", None) => Activation::Cos,
             ("linear", None) => Activation::Linear,
             _ => {
-                return config_err(format!(
-                    "unknown activation '{s}' (relu, softplus, softplus:BETA, tanh, cos, linear)"
-                ))
+                return Err(Error::UnknownName {
+                    what: "activation",
+                    name: s.to_string(),
+                    known: "relu, softplus, softplus:BETA, tanh, cos, linear".into(),
+                })
             }
         };
         Ok(act)

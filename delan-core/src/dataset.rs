@@ -6,6 +6,7 @@
 pub mod csv;
 pub mod estimate;
 pub mod npz;
+pub mod recording;
 
 use crate::error::{Error, Result};
 use estimate::{EstimateOptions, EstimateReport, RawTrajectory};
@@ -379,6 +380,9 @@ pub enum Format {
     Npz,
     /// One CSV log per trajectory (needs [`LoadOptions::csv`]).
     Csv,
+    /// An MCAP recording of `delan online --record` ([`recording`]), one trajectory per
+    /// executed trajectory.
+    Mcap,
 }
 
 impl Format {
@@ -388,6 +392,7 @@ impl Format {
         match ext.as_str() {
             "npz" => Some(Format::Npz),
             "csv" | "tsv" | "txt" => Some(Format::Csv),
+            "mcap" => Some(Format::Mcap),
             _ => None,
         }
     }
@@ -410,43 +415,49 @@ pub struct Loaded {
     pub dataset: TrajectoryDataset,
     /// One report per trajectory that needed an estimate (every CSV log gets one).
     pub reports: Vec<EstimateReport>,
+    /// For a recording cut short (its writer died), what was recovered; the caller should
+    /// warn with it.
+    pub recovery: Option<recording::Recovery>,
 }
 
-/// Loads a dataset from one `.npz` or from CSV logs (one trajectory per file, labelled by
-/// the file stem), the single entry point below the CLI. MCAP recordings are read by
-/// `delan_control::mcap_log::read_dataset`.
+/// Loads a dataset from one `.npz`, one `.mcap` recording of an online run, or CSV logs (one
+/// trajectory per file, labelled by the file stem): the single entry point below the CLI,
+/// the control crate and the Python package.
 pub fn load(paths: &[PathBuf], opts: &LoadOptions) -> Result<Loaded> {
     let Some(first) = paths.first() else {
         return Err(Error::Config("no dataset file given".into()));
     };
     let format = match opts.format.or_else(|| Format::from_path(first)) {
         Some(f) => f,
-        None if first
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("mcap")) =>
-        {
-            return Err(Error::Dataset {
-                path: first.clone(),
-                reason: "MCAP recordings are read by delan-control (delan train reads them)".into(),
-            })
-        }
         None => {
             return Err(Error::Dataset {
                 path: first.clone(),
-                reason: "unknown format (extension .npz or .csv)".into(),
+                reason: "unknown format (extension .npz, .csv or .mcap)".into(),
             })
         }
     };
+    if format != Format::Csv && paths.len() != 1 {
+        return Err(Error::Config(format!(
+            "an .npz or .mcap dataset is one file, got {}",
+            paths.len()
+        )));
+    }
     match format {
         Format::Npz => {
-            if paths.len() != 1 {
-                return Err(Error::Config(format!(
-                    "an .npz dataset is one file, got {}",
-                    paths.len()
-                )));
-            }
             let (dataset, reports) = TrajectoryDataset::load_npz_with(first, &opts.estimate)?;
-            Ok(Loaded { dataset, reports })
+            Ok(Loaded {
+                dataset,
+                reports,
+                recovery: None,
+            })
+        }
+        Format::Mcap => {
+            let (dataset, recovery) = recording::read_dataset(first)?;
+            Ok(Loaded {
+                dataset,
+                reports: Vec::new(),
+                recovery,
+            })
         }
         Format::Csv => {
             let Some(csv_opts) = &opts.csv else {
@@ -457,7 +468,11 @@ pub fn load(paths: &[PathBuf], opts: &LoadOptions) -> Result<Loaded> {
                 });
             };
             let (dataset, reports) = import_csv(paths, csv_opts, &opts.estimate)?;
-            Ok(Loaded { dataset, reports })
+            Ok(Loaded {
+                dataset,
+                reports,
+                recovery: None,
+            })
         }
     }
 }
@@ -730,7 +745,10 @@ impl Samples {
     /// can disagree), naming the field.
     pub fn validate(&self) -> Result<()> {
         if self.n_dof == 0 {
-            return Err(Error::Config("samples have 0 joints".into()));
+            return Err(Error::Shape {
+                what: "samples".into(),
+                reason: "0 joints".into(),
+            });
         }
         let len = self.q.len() / self.n_dof;
         let mut fields: Vec<(&str, usize)> = vec![
@@ -744,11 +762,14 @@ impl Samples {
         }
         for (name, got) in fields {
             if got != len * self.n_dof {
-                return Err(Error::Config(format!(
-                    "samples: '{name}' has {got} values, expected {len} x {} = {}",
-                    self.n_dof,
-                    len * self.n_dof
-                )));
+                return Err(Error::Shape {
+                    what: format!("samples: '{name}'"),
+                    reason: format!(
+                        "{got} values, expected {len} x {} = {}",
+                        self.n_dof,
+                        len * self.n_dof
+                    ),
+                });
             }
         }
         Ok(())

@@ -17,6 +17,9 @@ pub enum Error {
     #[error("{path}: cannot read as .npz: {reason}")]
     Npz { path: PathBuf, reason: String },
 
+    #[error("recording {path}: {reason}")]
+    Recording { path: PathBuf, reason: String },
+
     #[error("dataset {path}: {reason}")]
     Dataset { path: PathBuf, reason: String },
 
@@ -27,8 +30,35 @@ pub enum Error {
         reason: String,
     },
 
+    /// A configuration that does not fit together (a combination of settings, a missing
+    /// part); a single setting out of range is [`Error::Invalid`].
     #[error("invalid configuration: {0}")]
     Config(String),
+
+    /// One setting or argument outside what it may be, naming it and the value given.
+    #[error("{field} = {value}: {reason}")]
+    Invalid {
+        field: String,
+        value: String,
+        reason: String,
+    },
+
+    /// A name that is none of the known choices (an optimiser, a loss, an activation).
+    #[error("unknown {what} '{name}' ({known})")]
+    UnknownName {
+        what: &'static str,
+        name: String,
+        known: String,
+    },
+
+    /// Arrays whose lengths or shapes do not fit together.
+    #[error("{what}: {reason}")]
+    Shape { what: String, reason: String },
+
+    /// An API called out of order: a model used before it was fitted, a prior's parameters
+    /// read before they were registered.
+    #[error("{0}")]
+    Usage(String),
 
     #[error("unknown prior '{name}' (registered: {known})")]
     UnknownPrior { name: String, known: String },
@@ -91,4 +121,17 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 pub(crate) fn config_err<T>(msg: impl Into<String>) -> Result<T> {
     Err(Error::Config(msg.into()))
+}
+
+/// `Err(Error::Invalid)` for setting `field` given `value`.
+pub(crate) fn invalid<T>(
+    field: impl Into<String>,
+    value: impl std::fmt::Display,
+    reason: impl Into<String>,
+) -> Result<T> {
+    Err(Error::Invalid {
+        field: field.into(),
+        value: value.to_string(),
+        reason: reason.into(),
+    })
 }

@@ -1,5 +1,5 @@
 //! Input features of the Lagrangian trunk and their Jacobians with respect to q.
-use crate::error::{config_err, Error, Result};
+use crate::error::{Error, Result};
 use crate::layer::Jet;
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -81,7 +81,21 @@ impl FromStr for Features {
         match s.trim().to_ascii_lowercase().as_str() {
             "raw" => Ok(Features::Raw),
             "trig" => Ok(Features::Trig),
-            other => config_err(format!("unknown features '{other}' (raw, trig)")),
+            other => Err(Error::UnknownName {
+                what: "features",
+                name: other.to_string(),
+                known: "raw, trig".into(),
+            }),
         }
+    }
+}
+
+impl std::fmt::Display for Features {
+    /// The name it is parsed from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Raw => "raw",
+            Self::Trig => "trig",
+        })
     }
 }

@@ -574,7 +574,7 @@ impl OnlineBaseline for OnlineLwprForm {
         let model = self
             .model
             .clone()
-            .ok_or_else(|| Error::Config("lwpr: no samples yet".into()))?;
+            .ok_or_else(|| Error::Usage("lwpr: no samples yet".into()))?;
         Ok(fitted_lwpr(self.config.clone(), model))
     }
 }

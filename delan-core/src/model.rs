@@ -1,7 +1,7 @@
 //! The models: DeLaN (trunk of Lagrangian layers + prior heads) and the FF-NN baseline, both
 //! answering [`InverseDynamics`].
 use crate::activation::Activation;
-use crate::error::{config_err, Error, Result};
+use crate::error::{config_err, invalid, Error, Result};
 use crate::features::Features;
 use crate::layer::{
     Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, HIDDEN_GAIN, OUTPUT_GAIN,
@@ -29,16 +29,27 @@ pub struct NetworkConfig {
 }
 
 impl NetworkConfig {
+    /// The public code's network: two hidden layers of 64 SoftPlus units, for `n_dof`
+    /// joints.
+    pub fn defaults(n_dof: usize) -> Self {
+        Self {
+            n_dof,
+            width: 64,
+            depth: 2,
+            activation: Activation::SOFTPLUS,
+        }
+    }
+
     /// Rejects sizes no network can have.
     pub fn validate(&self) -> Result<()> {
         if !(2..=64).contains(&self.n_dof) {
-            return config_err(format!("n_dof must be in 2..=64, got {}", self.n_dof));
+            return invalid("n_dof", self.n_dof, "must be in 2..=64");
         }
         if !(1..=4096).contains(&self.width) {
-            return config_err(format!("width must be in 1..=4096, got {}", self.width));
+            return invalid("width", self.width, "must be in 1..=4096");
         }
         if !(1..=32).contains(&self.depth) {
-            return config_err(format!("depth must be in 1..=32, got {}", self.depth));
+            return invalid("depth", self.depth, "must be in 1..=32");
         }
         Ok(())
     }
@@ -900,7 +911,7 @@ impl Model {
             ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(*network, dtype, init)?),
             ModelConfig::Baseline { kind, .. } => {
                 registry.model_entry(kind)?;
-                return Err(Error::Config(format!(
+                return Err(Error::Usage(format!(
                     "model kind '{kind}' is fitted to data, not built with initial weights: \
                      use delan_core::kinds::fit (or load its checkpoint)"
                 )));
@@ -934,7 +945,7 @@ impl Model {
         }
         let registry = match self {
             Model::Delan(d) => d.registry.clone().ok_or_else(|| {
-                Error::Config(format!(
+                Error::Usage(format!(
                     "prior '{}' was not built through a registry, so the model cannot be copied; \
                      build it with Model::build or Delan::build",
                     d.prior.name()

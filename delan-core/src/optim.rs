@@ -1,6 +1,6 @@
 //! Adam and its variants over named variables (candle-nn has AdamW only, with a non-zero
 //! default decay, and no AMSGrad).
-use crate::error::{config_err, Error, Result};
+use crate::error::{config_err, invalid, Error, Result};
 use crate::params::{ParamOptions, Params};
 use crate::prior::{ParamStage, Stage};
 use candle_core::backend::BackendStorage;
@@ -29,10 +29,23 @@ impl FromStr for OptimizerKind {
             "adam" => Ok(Self::Adam),
             "amsgrad" => Ok(Self::Amsgrad),
             "adamw" => Ok(Self::Adamw),
-            other => config_err(format!(
-                "unknown optimizer '{other}' (adam, amsgrad, adamw)"
-            )),
+            other => Err(Error::UnknownName {
+                what: "optimizer",
+                name: other.to_string(),
+                known: "adam, amsgrad, adamw".into(),
+            }),
         }
+    }
+}
+
+impl std::fmt::Display for OptimizerKind {
+    /// The name it is parsed from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Adam => "adam",
+            Self::Amsgrad => "amsgrad",
+            Self::Adamw => "adamw",
+        })
     }
 }
 
@@ -92,10 +105,10 @@ impl Optimizer {
         stages: &[ParamStage],
     ) -> Result<Self> {
         if !(lr.is_finite() && lr > 0.0) {
-            return config_err(format!("learning rate must be positive, got {lr}"));
+            return invalid("lr", lr, "the learning rate must be positive and finite");
         }
         if !(weight_decay.is_finite() && weight_decay >= 0.0) {
-            return config_err(format!("weight decay must be >= 0, got {weight_decay}"));
+            return invalid("weight_decay", weight_decay, "must be >= 0 and finite");
         }
         let stage = |name: &str| stages.iter().find(|s| name.starts_with(&s.prefix));
         let mut offset = 0;

@@ -46,15 +46,27 @@ pub enum InitScheme {
     Lecun,
 }
 
+impl std::fmt::Display for InitScheme {
+    /// The name it is parsed from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Xavier => "xavier",
+            Self::Lecun => "lecun",
+        })
+    }
+}
+
 impl std::str::FromStr for InitScheme {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         match s.trim().to_ascii_lowercase().as_str() {
             "xavier" => Ok(Self::Xavier),
             "lecun" => Ok(Self::Lecun),
-            other => Err(Error::Config(format!(
-                "unknown init '{other}' (xavier, lecun)"
-            ))),
+            other => Err(Error::UnknownName {
+                what: "init",
+                name: other.to_string(),
+                known: "xavier, lecun".into(),
+            }),
         }
     }
 }
@@ -115,9 +127,11 @@ impl Params {
     /// An empty set of parameters in `dtype` on the CPU.
     pub fn new(dtype: DType) -> Result<Self> {
         if !matches!(dtype, DType::F32 | DType::F64) {
-            return Err(Error::Config(format!(
-                "dtype {dtype:?} unsupported: use f32 or f64"
-            )));
+            return Err(Error::Invalid {
+                field: "dtype".into(),
+                value: format!("{dtype:?}"),
+                reason: "unsupported: use f32 or f64".into(),
+            });
         }
         Ok(Self {
             vars: BTreeMap::new(),

@@ -23,9 +23,12 @@ fn map_rows(x: &[f64], d: usize, f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
     x.chunks_exact(d).map(f).collect()
 }
 
+/// The message of a configuration error: a combination (`Config`) or one setting out of
+/// range (`Invalid`, which names the field and the value); anything else fails the test.
 fn config_message(e: Error) -> String {
     match e {
         Error::Config(m) => m,
+        e @ Error::Invalid { .. } => e.to_string(),
         other => panic!("expected a configuration error, got {other:?}"),
     }
 }

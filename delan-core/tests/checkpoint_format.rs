@@ -320,12 +320,12 @@ fn edited_configs_are_refused_with_the_rules_of_train() {
         (
             "softplus beta -1",
             |c| c["model"]["network"]["activation"]["beta"] = json!(-1.0),
-            "softplus beta must be positive, got -1",
+            "softplus beta = -1: must be positive",
         ),
         (
             "width 0",
             |c| c["model"]["network"]["width"] = json!(0),
-            "width must be in 1..=4096, got 0",
+            "width = 0: must be in 1..=4096",
         ),
         (
             "dtype",

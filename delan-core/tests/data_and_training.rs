@@ -395,10 +395,11 @@ fn out_of_range_configuration_is_rejected() {
         width: 0,
         ..small(2)
     };
-    assert!(matches!(
-        Model::new(&ModelConfig::Ffnn { network: bad_net }, DType::F32, 0),
-        Err(Error::Config(_))
-    ));
+    // One setting out of range: the error names it and the value given.
+    match Model::new(&ModelConfig::Ffnn { network: bad_net }, DType::F32, 0) {
+        Err(Error::Invalid { field, value, .. }) => assert_eq!((&*field, &*value), ("width", "0")),
+        other => panic!("expected Error::Invalid for width 0, got {other:?}"),
+    }
     let bad_mass = MassMatrixConfig {
         eps: -1.0,
         ..Default::default()
@@ -445,9 +446,13 @@ fn out_of_range_configuration_is_rejected() {
             ..quick(1)
         },
     ] {
+        let field = match train(&m, &s, None, &tc, &mut |_| {}) {
+            Err(Error::Invalid { field, .. }) => field,
+            other => panic!("{tc:?}: expected Error::Invalid, got {other:?}"),
+        };
         assert!(
-            matches!(train(&m, &s, None, &tc, &mut |_| {}), Err(Error::Config(_))),
-            "{tc:?}"
+            ["lr", "epochs", "batch_size", "weight_decay"].contains(&&*field),
+            "{field}"
         );
     }
     let _ = LossKind::Mse;

@@ -208,6 +208,13 @@ impl Simulator {
         &self.model
     }
 
+    /// Replaces one URDF link's inertial parameters in the simulated model (a payload picked
+    /// up or dropped), from the next [`Simulator::step`] on; state and time are kept. The
+    /// checks of [`Model::set_link_inertial`] apply, and on an error nothing changes.
+    pub fn set_link_inertial(&mut self, inertial: crate::LinkInertial) -> Result<()> {
+        self.model.set_link_inertial(inertial)
+    }
+
     /// The settings.
     pub fn config(&self) -> &SimulatorConfig {
         &self.config

@@ -23,8 +23,8 @@ pub struct OnlineArgs {
     #[arg(long, requires = "urdf")]
     pub robot_profile: Option<PathBuf>,
     /// Trajectory family: characters (dataset) or cosine (thesis 4.1).
-    #[arg(long, default_value = "characters")]
-    pub trajectories: String,
+    #[arg(long, default_value_t = defaults().trajectories)]
+    pub trajectories: TrajectoryKind,
     /// Training trajectories, comma separated (default: a,b,c,d,g,h or cos_0,cos_1).
     #[arg(long, value_delimiter = ',')]
     pub train: Option<Vec<String>>,
@@ -32,8 +32,8 @@ pub struct OnlineArgs {
     #[arg(long, value_delimiter = ',')]
     pub test: Option<Vec<String>>,
     /// Feed-forward model: delan, ffnn, rne, pd, or a registered kind (gpr, svr, lwpr, ...).
-    #[arg(long, default_value = "delan")]
-    pub model: String,
+    #[arg(long, default_value_t = defaults().model)]
+    pub model: ModelKind,
     /// A baseline kind's settings as a JSON object (or @FILE), merged over its defaults;
     /// the --<kind>-* flags go on top.
     #[arg(long)]
@@ -52,13 +52,13 @@ pub struct OnlineArgs {
     #[arg(long)]
     pub allow_allocating_feedforward: bool,
     /// Passes over the training trajectories.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = defaults().iterations)]
     pub iterations: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = defaults().seed)]
     pub seed: u64,
     /// lockstep (deterministic) or realtime (wall-clock pace, asynchronous training).
-    #[arg(long, default_value = "lockstep")]
-    pub clock: String,
+    #[arg(long, default_value_t = defaults().clock)]
+    pub clock: Clock,
     /// Record the run to this MCAP file (written to a temporary file beside it and renamed
     /// into place when the run has finished).
     #[arg(long)]
@@ -67,16 +67,16 @@ pub struct OnlineArgs {
     #[arg(long)]
     pub force: bool,
     /// Character dataset.
-    #[arg(long, default_value = "data/character_data.npz")]
+    #[arg(long, default_value_os_t = defaults().data)]
     pub data: PathBuf,
     /// Character duration after rescaling, s.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = defaults().character.duration)]
     pub duration: f64,
     /// Cosine velocity scale beta at 1x.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = defaults().cosine_beta)]
     pub beta: f64,
     /// Cosine trajectory length, s.
-    #[arg(long, default_value_t = 8.0)]
+    #[arg(long, default_value_t = defaults().cosine_duration)]
     pub cosine_duration: f64,
     /// Lockstep: epochs per executed training trajectory [robot's learner: 20].
     #[arg(long)]
@@ -113,7 +113,7 @@ pub struct OnlineArgs {
     #[arg(long)]
     pub learned_joints: Option<String>,
     /// Relative error of the RNE model's masses and inertias (0: the simulated robot's).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = defaults().rne_perturbation)]
     pub rne_perturbation: f64,
     /// The simulated robot under control: nominal (the URDF, frictionless, exact sensors) or
     /// one of the robot's plant presets (the WAM's wam-like: WAM friction and 10 % inertia
@@ -146,17 +146,17 @@ pub struct OnlineArgs {
 impl OnlineArgs {
     /// The experiment configuration these flags describe, the prior from `registry`.
     pub fn config(&self, registry: &delan_core::Registry) -> Result<OnlineConfig> {
-        let trajectories: TrajectoryKind = self.trajectories.parse()?;
+        let trajectories = self.trajectories;
         let (train, test) = OnlineConfig::default_labels(trajectories);
         let mut cfg = OnlineConfig {
             robot: self.robot.clone(),
             trajectories,
             train: self.train.clone().unwrap_or(train),
             test: self.test.clone().unwrap_or(test),
-            model: self.model.parse::<ModelKind>()?,
+            model: self.model.clone(),
             iterations: self.iterations,
             seed: self.seed,
-            clock: self.clock.parse::<Clock>()?,
+            clock: self.clock,
             record: self.record.clone(),
             data: self.data.clone(),
             cosine_beta: self.beta,
@@ -272,6 +272,12 @@ impl OnlineArgs {
     }
 }
 
+/// The run's defaults, stated once: [`OnlineConfig`]'s `Default` (the flags' defaults and
+/// `--help` read them from here).
+fn defaults() -> OnlineConfig {
+    OnlineConfig::default()
+}
+
 /// `--robot`'s help: the registry's names.
 fn robot_help() -> String {
     format!(
@@ -280,7 +286,12 @@ fn robot_help() -> String {
     )
 }
 
-pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
+/// The online run `args` describe, without printing: its configuration and its report
+/// (`delan online --json` prints the report).
+pub fn run_report(
+    args: &OnlineArgs,
+    registry: &delan_core::Registry,
+) -> Result<(OnlineConfig, delan_control::OnlineReport)> {
     let cfg = args.config(registry)?;
     if cfg.trajectories == TrajectoryKind::Characters {
         delan_core::artifact::check_input_file(&cfg.data)?;
@@ -297,6 +308,11 @@ pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
         ..Default::default()
     };
     let report = delan_control::run_online_with(&cfg, hooks).context("online run failed")?;
+    Ok((cfg, report))
+}
+
+pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
+    let (cfg, report) = run_report(&args, registry)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
@@ -328,17 +344,17 @@ pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
         report.model_swaps,
         report.snapshots_published,
         report.trainer_failures.len(),
-        report.deadline_misses,
-        report.control_overruns
+        report.realtime.deadline_misses,
+        report.realtime.control_overruns
     );
     println!(
         "  {:.1} simulated s in {:.1} wall s: {:.1} sim s / wall s ({:.1} for the loop alone)",
         report.sim_seconds,
         report.wall_seconds,
-        report.sim_seconds_per_wall_second,
-        report.loop_sim_seconds_per_wall_second
+        report.realtime.sim_seconds_per_wall_second,
+        report.realtime.loop_sim_seconds_per_wall_second
     );
-    let l = &report.latency;
+    let l = &report.realtime.latency;
     let line = |name: &str, s: &delan_control::metrics::LatencyStats| {
         if s.count > 0 {
             println!(
@@ -351,19 +367,19 @@ pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
     line("feed-forward", &l.feedforward);
     line("wake lateness", &l.wake);
     if cfg.clock == Clock::Realtime {
-        let u = &report.loop_usage;
+        let u = &report.realtime.loop_usage;
         println!(
             "  SCHED_FIFO {}, memory locked {}, loop CPU {:?}; loop thread: {} page faults, {} \
              preemptions; hypervisor steal {:.2} s (loop CPU {:?} s)",
-            report.realtime_priority,
-            report.memory_locked,
-            report.loop_cpu,
+            report.realtime.realtime_priority,
+            report.realtime.memory_locked,
+            report.realtime.loop_cpu,
             u.minor_faults + u.major_faults,
             u.involuntary_switches,
-            report.steal_seconds,
-            report.loop_cpu_steal_seconds
+            report.realtime.steal_seconds,
+            report.realtime.loop_cpu_steal_seconds
         );
-        for o in &report.overruns {
+        for o in &report.realtime.overruns {
             println!(
                 "  overrun: execution {} ({}) step {}: woke {:.1} us late, computed {:.1} us",
                 o.execution, o.label, o.step, o.wake_us, o.step_us
@@ -392,4 +408,49 @@ fn parse_joints(s: &str) -> Result<Option<Vec<usize>>> {
         })
         .collect::<Result<Vec<_>>>()
         .map(Some)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{CommandFactory, Parser};
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: OnlineArgs,
+    }
+
+    #[test]
+    fn no_flags_give_the_config_structs_defaults() {
+        let registry = delan_control::registry();
+        let cfg = Cli::parse_from(["online"]).args.config(&registry).unwrap();
+        // The bundled robot's learner, prior and nominal plant, everything else
+        // OnlineConfig's Default.
+        let mut want = OnlineConfig::default();
+        let robot = want.resolve_robot().unwrap();
+        want.learner = robot.learner.clone();
+        want.learner.prior = robot.prior(&registry, "energy", None).unwrap();
+        want.plant = robot.plant("nominal").unwrap();
+        assert_eq!(cfg, want);
+    }
+
+    #[test]
+    fn help_shows_the_defaults_of_the_struct_and_refuses_unknown_choices() {
+        let help = Cli::command().render_help().to_string();
+        let d = OnlineConfig::default();
+        for shown in [
+            format!("[default: {}]", d.iterations),
+            format!("[default: {}]", d.cosine_duration),
+            format!("[default: {}]", d.clock),
+            format!("[default: {}]", d.trajectories),
+        ] {
+            assert!(help.contains(&shown), "{shown} missing from:\n{help}");
+        }
+        let e = Cli::try_parse_from(["online", "--clock", "sometimes"])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("unknown clock 'sometimes'"), "{e}");
+    }
 }

@@ -40,36 +40,38 @@ pub struct TrainArgs {
     /// (`delan priors` shows them); unknown fields are errors.
     #[arg(long)]
     pub prior_config: Option<String>,
-    #[arg(long, default_value_t = 64)]
+    /// Units per hidden layer.
+    #[arg(long, default_value_t = net().width)]
     pub width: usize,
-    #[arg(long, default_value_t = 2)]
+    /// Hidden layers.
+    #[arg(long, default_value_t = net().depth)]
     pub depth: usize,
     /// Hidden activation: relu, softplus[:beta], tanh, cos, linear.
-    #[arg(long, default_value = "softplus")]
-    pub activation: String,
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = net().activation)]
+    pub activation: Activation,
+    #[arg(long, default_value_t = training().epochs)]
     pub epochs: usize,
-    #[arg(long, default_value_t = 512)]
+    #[arg(long, default_value_t = training().batch_size)]
     pub batch: usize,
-    #[arg(long, default_value_t = 5e-4)]
+    #[arg(long, default_value_t = training().lr)]
     pub lr: f64,
-    #[arg(long, default_value_t = 1e-5)]
+    #[arg(long, default_value_t = training().weight_decay)]
     pub weight_decay: f64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = training().seed)]
     pub seed: u64,
     /// Trunk input: raw q or trig [cos q, sin q].
-    #[arg(long, default_value = "raw")]
-    pub features: String,
+    #[arg(long, default_value_t = Features::default())]
+    pub features: Features,
     #[command(flatten)]
     pub mass: MassFlags,
     /// adam, amsgrad (the public PyTorch code) or adamw (the public JAX code).
-    #[arg(long, default_value = "adam")]
-    pub optimizer: String,
+    #[arg(long, default_value_t = training().optimizer)]
+    pub optimizer: OptimizerKind,
     /// mse or normalized (per-joint torque variance).
-    #[arg(long, default_value = "mse")]
-    pub loss: String,
+    #[arg(long, default_value_t = training().loss)]
+    pub loss: LossKind,
     /// Weight of the power-conservation loss (0: off).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = training().power_weight)]
     pub power_weight: f64,
     /// Use the last partial batch of each epoch too (the public code drops it).
     #[arg(long)]
@@ -78,8 +80,8 @@ pub struct TrainArgs {
     #[arg(long, default_value = "f32")]
     pub dtype: String,
     /// Weight initialisation: xavier (the public PyTorch code) or lecun (haiku, the JAX code).
-    #[arg(long, default_value = "xavier")]
-    pub init: String,
+    #[arg(long, default_value_t = InitScheme::default())]
+    pub init: InitScheme,
     /// Test trajectories by label (default e,q,v).
     #[arg(long, value_delimiter = ',', conflicts_with_all = ["train_count", "test_file", "test_tail"])]
     pub test: Option<Vec<String>>,
@@ -100,10 +102,10 @@ pub struct TrainArgs {
     #[arg(long)]
     pub val_tail: Option<f64>,
     /// Early stopping: validation evaluations without improvement before stopping.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = EarlyStopping::DEFAULT.patience)]
     pub patience: usize,
     /// Early stopping: evaluate every this many epochs.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = EarlyStopping::DEFAULT.every)]
     pub eval_every: usize,
     /// Checkpoint directory (config.json, model.safetensors, result.json), locked while the
     /// run lasts and written at the end in one atomic swap.
@@ -115,6 +117,16 @@ pub struct TrainArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The network defaults, stated once in delan-core ([`NetworkConfig::defaults`]).
+fn net() -> NetworkConfig {
+    NetworkConfig::defaults(2)
+}
+
+/// The training defaults, stated once in delan-core ([`TrainConfig`]'s `Default`).
+fn training() -> TrainConfig {
+    TrainConfig::default()
 }
 
 /// The mass-matrix settings of priors that have one (`mass`, or their base prior's); each
@@ -275,13 +287,13 @@ impl TrainArgs {
             n_dof,
             width: self.width,
             depth: self.depth,
-            activation: parse(&self.activation)?,
+            activation: self.activation,
         };
         network.validate()?;
         Ok(match self.model.as_str() {
             "delan" => ModelConfig::Delan {
                 network,
-                features: parse::<Features>(&self.features)?,
+                features: self.features,
                 prior: resolve_prior(
                     registry,
                     &self.prior,
@@ -300,8 +312,8 @@ impl TrainArgs {
             batch_size: self.batch,
             lr: self.lr,
             weight_decay: self.weight_decay,
-            optimizer: parse::<OptimizerKind>(&self.optimizer)?,
-            loss: parse::<LossKind>(&self.loss)?,
+            optimizer: self.optimizer,
+            loss: self.loss,
             power_weight: self.power_weight,
             drop_last: !self.keep_last_batch,
             seed: self.seed,
@@ -325,35 +337,21 @@ pub fn parse_dtype(s: &str) -> Result<DType> {
     }
 }
 
-/// Loads a dataset by extension: `.mcap` recordings of `delan online --record` (read by
-/// delan-control), everything else through delan-core's one entry point.
+/// Loads a dataset through delan-core's one entry point (`.npz`, `.csv`, `.mcap` by
+/// extension), printing its warnings: estimated derivatives, a recording cut short.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
     delan_core::artifact::check_input_file(path)?;
-    let loaded = if path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
-    {
-        delan_control::mcap_log::read_dataset(path)
-            .map(|(data, recovery)| {
-                if let Some(r) = recovery {
-                    eprintln!("warning: {}: {r}", path.display());
-                }
-                data
-            })
-            .map_err(anyhow::Error::from)
-    } else {
-        dataset::load(&[path.to_path_buf()], &LoadOptions::default())
-            .map(|l| {
-                for r in &l.reports {
-                    for w in &r.warnings {
-                        eprintln!("warning: trajectory '{}': {w}", r.label);
-                    }
-                }
-                l.dataset
-            })
-            .map_err(anyhow::Error::from)
-    };
-    loaded.with_context(|| format!("loading {}", path.display()))
+    let loaded = dataset::load(&[path.to_path_buf()], &LoadOptions::default())
+        .with_context(|| format!("loading {}", path.display()))?;
+    for r in &loaded.reports {
+        for w in &r.warnings {
+            eprintln!("warning: trajectory '{}': {w}", r.label);
+        }
+    }
+    if let Some(r) = &loaded.recovery {
+        eprintln!("warning: {}: {r}", path.display());
+    }
+    Ok(loaded.dataset)
 }
 
 /// Labels listed in a file, one per line; blank lines and `#` comments skipped.
@@ -408,6 +406,66 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         delan_core::artifact::TargetKind::Dir(&checkpoint::FILES),
     )?;
     let data = load_dataset(&args.data)?;
+    let bar = ProgressBar::new(args.epochs as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} epochs  {msg}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    let trained = train_on(&args, &data, registry, DefaultTest::Labels, &mut |e| {
+        bar.set_position(e.epoch as u64);
+        if e.epoch % 10 == 0 || e.epoch == e.epochs {
+            bar.set_message(format!("loss {:.3e}", e.loss));
+        }
+        true
+    })?;
+    bar.finish_and_clear();
+    // The training report is part of the checkpoint directory, written with it.
+    checkpoint::save_with(
+        &args.out,
+        &trained.model,
+        trained.normalisation,
+        trained.meta,
+        &[("result.json", serde_json::to_vec_pretty(&trained.result)?)],
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string(&trained.result)?);
+    } else {
+        print_summary(&trained.result);
+    }
+    Ok(())
+}
+
+/// A model trained as `delan train` trains it, before anything is written.
+pub struct Trained {
+    pub model: Model,
+    /// `delan train --json`'s object (its `checkpoint`: `--out`).
+    pub result: serde_json::Value,
+    /// What the checkpoint stores beside the weights: the training set's torque scale...
+    pub normalisation: Normalisation,
+    /// ...and the run's data, training settings and split (config.json's `meta`).
+    pub meta: serde_json::Value,
+}
+
+/// The test set when none of --test, --test-file, --test-tail, --train-count is given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DefaultTest {
+    /// The thesis' test characters (`DEFAULT_TEST_LABELS`): the command line.
+    Labels,
+    /// No test set: every trajectory trains (or validates); a caller that split already.
+    Nothing,
+}
+
+/// `delan train` on a loaded dataset without writing anything: the split, the model, the
+/// training (`on_epoch` returning false stops it after that epoch, see
+/// [`delan_core::train::train_until`]) and the result object.
+pub fn train_on(
+    args: &TrainArgs,
+    data: &TrajectoryDataset,
+    registry: &Registry,
+    default_test: DefaultTest,
+    on_epoch: &mut dyn FnMut(&delan_core::train::EpochInfo) -> bool,
+) -> Result<Trained> {
     let model_cfg = args.model_config(data.n_dof, registry)?;
     let train_cfg = args.train_config()?;
     let dtype = parse_dtype(&args.dtype)?;
@@ -427,7 +485,10 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
                     let t: Vec<&str> = test.iter().map(String::as_str).collect();
                     data.split_by_labels(&t)?
                 }
-                (None, None) => data.split_by_labels(&DEFAULT_TEST_LABELS)?,
+                (None, None) => match default_test {
+                    DefaultTest::Labels => data.split_by_labels(&DEFAULT_TEST_LABELS)?,
+                    DefaultTest::Nothing => (all.clone(), Vec::new()),
+                },
             }
         }
     };
@@ -460,7 +521,7 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         .then(|| Samples::from_trajectories(&test_set))
         .transpose()?;
 
-    let init: InitScheme = args.init.parse()?;
+    let init = args.init;
     let (model, report) = match &model_cfg {
         ModelConfig::Baseline { kind, config, .. } => {
             let start = std::time::Instant::now();
@@ -497,22 +558,9 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
                 dtype,
                 Initializer::with_scheme(args.seed, init),
             )?;
-            let bar = ProgressBar::new(train_cfg.epochs as u64);
-            bar.set_style(
-                ProgressStyle::with_template(
-                    "{elapsed_precise} [{bar:40}] {pos}/{len} epochs  {msg}",
-                )
-                .expect("template")
-                .progress_chars("=> "),
-            );
-            let report = delan_core::train(&model, &fit, val.as_ref(), &train_cfg, &mut |e| {
-                bar.set_position(e.epoch as u64);
-                if e.epoch % 10 == 0 || e.epoch == e.epochs {
-                    bar.set_message(format!("loss {:.3e}", e.loss));
-                }
-            })
-            .with_context(|| "training failed; no checkpoint written")?;
-            bar.finish_and_clear();
+            let report =
+                delan_core::train::train_until(&model, &fit, val.as_ref(), &train_cfg, on_epoch)
+                    .with_context(|| "training failed; no checkpoint written")?;
             (model, report)
         }
     };
@@ -555,22 +603,16 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         "fitted": model.as_baseline().map(|b| b.report()),
         "checkpoint": args.out,
     });
-    // The training report is part of the checkpoint directory, written with it.
-    checkpoint::save_with(
-        &args.out,
-        &model,
-        Normalisation {
-            tau_variance: report.tau_variance.clone(),
+    let meta =
+        json!({ "data": args.data, "training": result["training"], "split": result["split"] });
+    Ok(Trained {
+        model,
+        result,
+        normalisation: Normalisation {
+            tau_variance: report.tau_variance,
         },
-        json!({ "data": args.data, "training": result["training"], "split": result["split"] }),
-        &[("result.json", serde_json::to_vec_pretty(&result)?)],
-    )?;
-    if args.json {
-        println!("{}", serde_json::to_string(&result)?);
-    } else {
-        print_summary(&result);
-    }
-    Ok(())
+        meta,
+    })
 }
 
 /// Microseconds per single-sample prediction through the real-time predictor (f64), the
@@ -704,4 +746,78 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
         print_metrics(&result);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{CommandFactory, Parser};
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: TrainArgs,
+    }
+
+    fn parse(extra: &[&str]) -> Result<TrainArgs, clap::Error> {
+        let base = ["train", "--data", "d.npz", "--out", "ck"];
+        Cli::try_parse_from(base.iter().chain(extra)).map(|c| c.args)
+    }
+
+    #[test]
+    fn no_flags_give_the_core_structs_defaults() {
+        let args = parse(&[]).unwrap();
+        assert_eq!(args.train_config().unwrap(), TrainConfig::default());
+        let registry = delan_core::Registry::builtin();
+        match args.model_config(3, &registry).unwrap() {
+            ModelConfig::Delan {
+                network,
+                features,
+                prior,
+            } => {
+                assert_eq!(network, NetworkConfig::defaults(3));
+                assert_eq!(features, Features::default());
+                assert_eq!(prior, registry.resolve("energy", None).unwrap());
+            }
+            other => panic!("the default model is DeLaN, got {other:?}"),
+        }
+        assert_eq!(args.init, InitScheme::default());
+        let early = TrainArgs {
+            val_count: 1,
+            ..args
+        };
+        assert_eq!(
+            early.train_config().unwrap().early_stopping,
+            Some(EarlyStopping::DEFAULT)
+        );
+    }
+
+    #[test]
+    fn closed_choices_are_typed_and_help_shows_the_struct_defaults() {
+        let a = parse(&[
+            "--optimizer",
+            "adamw",
+            "--loss",
+            "normalized",
+            "--features",
+            "trig",
+        ])
+        .unwrap();
+        assert_eq!(
+            (a.optimizer, a.loss, a.features),
+            (OptimizerKind::Adamw, LossKind::Normalized, Features::Trig)
+        );
+        let e = parse(&["--optimizer", "sgd"]).err().unwrap().to_string();
+        assert!(e.contains("unknown optimizer 'sgd'"), "{e}");
+        let help = Cli::command().render_help().to_string();
+        let d = TrainConfig::default();
+        for shown in [
+            format!("[default: {}]", d.epochs),
+            format!("[default: {}]", d.lr),
+            format!("[default: {}]", d.optimizer),
+            format!("[default: {}]", NetworkConfig::defaults(2).activation),
+        ] {
+            assert!(help.contains(&shown), "{shown} missing from:\n{help}");
+        }
+    }
 }

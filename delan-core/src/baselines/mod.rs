@@ -214,7 +214,10 @@ pub(crate) fn check_finite(name: &'static str, v: &[f64]) -> Result<()> {
 /// Number of rows of a row-major array with `cols` columns; refuses ragged or empty input.
 pub(crate) fn check_rows(name: &'static str, v: &[f64], cols: usize) -> Result<usize> {
     if cols == 0 {
-        return Err(Error::Config(format!("'{name}': zero columns")));
+        return Err(Error::Shape {
+            what: name.into(),
+            reason: "zero columns".into(),
+        });
     }
     let rows = v.len() / cols;
     if rows * cols != v.len() {
@@ -239,7 +242,10 @@ pub(crate) fn check_training(x: &[f64], d: usize, y: &[f64], n: usize) -> Result
     }
     let rows = check_rows("x", x, d)?;
     if rows == 0 {
-        return Err(Error::Config("no training samples".into()));
+        return Err(Error::Shape {
+            what: "x".into(),
+            reason: "no training samples".into(),
+        });
     }
     check_len("y", y.len(), rows * n)?;
     check_finite("x", x)?;
@@ -252,9 +258,7 @@ pub(crate) fn positive(field: &str, v: f64) -> Result<()> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(Error::Config(format!(
-            "{field} must be finite and > 0, got {v}"
-        )))
+        crate::error::invalid(field, v, "must be finite and > 0")
     }
 }
 
@@ -263,9 +267,7 @@ pub(crate) fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(Error::Config(format!(
-            "{field} must be in [{lo}, {hi}], got {v}"
-        )))
+        crate::error::invalid(field, v, format!("must be in [{lo}, {hi}]"))
     }
 }
 
@@ -274,7 +276,7 @@ pub(crate) fn at_least(field: &str, v: usize, min: usize) -> Result<()> {
     if v >= min {
         Ok(())
     } else {
-        Err(Error::Config(format!("{field} must be >= {min}, got {v}")))
+        crate::error::invalid(field, v, format!("must be >= {min}"))
     }
 }
 

@@ -343,6 +343,10 @@ impl Svr {
                 index,
             },
             Error::Config(m) => Error::Config(format!("validation split: {m}")),
+            Error::Shape { what, reason } => Error::Shape {
+                what: format!("validation split: {what}"),
+                reason,
+            },
             other => other,
         })?;
         let (xt, yt) = subsample(x, d, y, n, cfg.max_train, cfg.seed);

@@ -169,7 +169,7 @@ impl FrictionPrior {
 
     fn raw(&self) -> Result<&Raw> {
         self.params.as_ref().ok_or_else(|| {
-            Error::Config("friction prior used before its parameters were registered".into())
+            Error::Usage("friction prior used before its parameters were registered".into())
         })
     }
 

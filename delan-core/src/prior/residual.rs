@@ -110,7 +110,7 @@ pub struct ResidualPrior {
 impl ResidualPrior {
     fn split(&self) -> Result<(usize, usize)> {
         self.split.ok_or_else(|| {
-            Error::Config("residual prior used before its parameters were registered".into())
+            Error::Usage("residual prior used before its parameters were registered".into())
         })
     }
 }
@@ -183,7 +183,7 @@ impl Prior for ResidualPrior {
             .iter()
             .find(|(n, _)| *n == "residual")
             .map(|(_, t)| t.clone())
-            .ok_or_else(|| Error::Config("residual forces lack their residual".into()))?;
+            .ok_or_else(|| Error::Usage("residual forces lack their residual".into()))?;
         Ok(Some(Penalty {
             weight: self.cfg.penalty,
             x: nu,
