@@ -1,5 +1,6 @@
 //! Single-sample latency of the real-time predictor against the candle model at batch 1.
-//! Issue targets: 2-dof 64x2 inverse <= 3 us, 7-dof 128x2 <= 20 us; the public PyTorch
+//! Targets (issue 13): 2-dof 64x2 inverse <= 2 us, 7-dof 128x2 <= 10 us in f64 (issue 11 had
+//! set 3 / 20 us); the public PyTorch
 //! DeLaN needs 480-560 us per single-sample prediction on this machine class.
 use candle_core::{DType, Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};

@@ -262,6 +262,10 @@ enum Kernel {
     Portable,
     #[cfg(target_arch = "x86_64")]
     Avx2,
+    /// AVX-512F (f64 products in 8-wide registers, 32 of them); only where the compiler
+    /// has the AVX-512 intrinsics ([`avx512::available`]).
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
 }
 
 impl Kernel {
@@ -273,13 +277,21 @@ impl Kernel {
             // SAFETY: Avx2 is only chosen after the features were detected.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { softplus_avx2(beta, x, d) },
+            // SAFETY: Avx512 is only chosen after avx512::available().
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => unsafe { avx512::softplus(beta, x, d) },
         }
     }
 
     fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            return Kernel::Avx2;
+        {
+            if avx512::available() {
+                return Kernel::Avx512;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Kernel::Avx2;
+            }
         }
         Kernel::Portable
     }
@@ -300,8 +312,238 @@ impl Kernel {
             Kernel::Portable => affine_rows::<T, false>(x, x_stride, rows, inp, wt, stride, y),
             // SAFETY: Avx2 is only chosen after is_x86_feature_detected!("avx2").
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { affine_rows_avx2(x, x_stride, rows, inp, wt, stride, y) },
+            Kernel::Avx2 => match (T::as_f64(x), T::as_f64(wt), T::as_f64_mut(y)) {
+                // SAFETY: Avx2 is only chosen after the features were detected.
+                (Some(x), Some(wt), Some(y)) => unsafe {
+                    avx2::affine_rows(x, x_stride, rows, inp, wt, stride, y)
+                },
+                // SAFETY: as above.
+                _ => unsafe { affine_rows_avx2(x, x_stride, rows, inp, wt, stride, y) },
+            },
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => match (T::as_f64(x), T::as_f64(wt), T::as_f64_mut(y)) {
+                // SAFETY: Avx512 is only chosen after avx512::available().
+                (Some(x), Some(wt), Some(y)) => unsafe {
+                    avx512::affine_rows(x, x_stride, rows, inp, wt, stride, y)
+                },
+                // f32 keeps the AVX2 kernel (AVX-512 implies AVX2 and FMA).
+                _ => unsafe { affine_rows_avx2(x, x_stride, rows, inp, wt, stride, y) },
+            },
         }
+    }
+}
+
+/// Register-tiled Y = X W^T for f64 over one SIMD width: `$lanes` f64 per register of type
+/// `$v`. An R x ($lanes C) tile of Y stays in registers over the whole input dimension:
+/// acc[r][c] += x[r0 + r][j] * wt[j][col + $lanes c ..]; each lane's sum runs over j in
+/// order, as the portable kernel's (the same values up to FMA rounding). Raw pointers, so
+/// the inner loop has no bounds checks; the caller asserts the bounds once.
+#[cfg(target_arch = "x86_64")]
+macro_rules! register_tiles {
+    ($v:ty, $lanes:literal, $zero:ident, $load:ident, $set1:ident,
+     $fmadd:ident, $store:ident) => {
+        #[inline(always)]
+        unsafe fn tile<const R: usize, const C: usize>(
+            x: *const f64,
+            x_stride: usize,
+            inp: usize,
+            wt: *const f64,
+            stride: usize,
+            y: *mut f64,
+        ) {
+            let mut acc: [[$v; C]; R] = [[$zero(); C]; R];
+            for j in 0..inp {
+                let mut w: [$v; C] = [$zero(); C];
+                for (c, wc) in w.iter_mut().enumerate() {
+                    *wc = $load(wt.add(j * stride + $lanes * c));
+                }
+                for (r, ar) in acc.iter_mut().enumerate() {
+                    let xv = $set1(*x.add(r * x_stride + j));
+                    for c in 0..C {
+                        ar[c] = $fmadd(xv, w[c], ar[c]);
+                    }
+                }
+            }
+            for (r, ar) in acc.iter().enumerate() {
+                for (c, a) in ar.iter().enumerate() {
+                    $store(y.add(r * stride + $lanes * c), *a);
+                }
+            }
+        }
+
+        /// One group of R rows: column blocks of $lanes C, then single registers.
+        #[inline(always)]
+        unsafe fn row_group<const R: usize, const C: usize>(
+            x: *const f64,
+            x_stride: usize,
+            inp: usize,
+            wt: *const f64,
+            stride: usize,
+            y: *mut f64,
+        ) {
+            let mut col = 0;
+            while col + $lanes * C <= stride {
+                tile::<R, C>(x, x_stride, inp, wt.add(col), stride, y.add(col));
+                col += $lanes * C;
+            }
+            while col < stride {
+                tile::<R, 1>(x, x_stride, inp, wt.add(col), stride, y.add(col));
+                col += $lanes;
+            }
+        }
+
+        /// Checks that every read and write of the tiles stays inside the slices.
+        #[inline(always)]
+        fn check_bounds(
+            x: &[f64],
+            x_stride: usize,
+            rows: usize,
+            inp: usize,
+            wt: &[f64],
+            stride: usize,
+            y: &[f64],
+        ) {
+            assert!(stride % $lanes == 0);
+            assert!(rows == 0 || (rows - 1) * x_stride + inp <= x.len());
+            assert!(inp * stride <= wt.len() && rows * stride <= y.len());
+        }
+    };
+}
+
+/// The AVX2/FMA f64 kernel (16 registers): groups of up to 4 rows by 12 columns, 12
+/// accumulators, so each weight load serves 4 rows and each broadcast of x three products.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+    register_tiles!(
+        __m256d,
+        4,
+        _mm256_setzero_pd,
+        _mm256_loadu_pd,
+        _mm256_set1_pd,
+        _mm256_fmadd_pd,
+        _mm256_storeu_pd
+    );
+
+    /// Y = X W^T (see [`super::affine_rows`]).
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn affine_rows(
+        x: &[f64],
+        x_stride: usize,
+        rows: usize,
+        inp: usize,
+        wt: &[f64],
+        stride: usize,
+        y: &mut [f64],
+    ) {
+        check_bounds(x, x_stride, rows, inp, wt, stride, y);
+        let (xp, wp, yp) = (x.as_ptr(), wt.as_ptr(), y.as_mut_ptr());
+        let mut r = 0;
+        while r < rows {
+            let (x0, y0) = (xp.add(r * x_stride), yp.add(r * stride));
+            let g = (rows - r).min(4);
+            match g {
+                4 => row_group::<4, 3>(x0, x_stride, inp, wp, stride, y0),
+                3 => row_group::<3, 3>(x0, x_stride, inp, wp, stride, y0),
+                2 => row_group::<2, 3>(x0, x_stride, inp, wp, stride, y0),
+                _ => row_group::<1, 3>(x0, x_stride, inp, wp, stride, y0),
+            }
+            r += g;
+        }
+    }
+}
+
+/// The AVX-512F kernels (32 registers). Their intrinsics and target feature are stable
+/// from Rust 1.89; an older compiler (the workspace's MSRV is 1.85) builds the stub below,
+/// which reports the kernel unavailable, so the AVX2 kernel runs.
+#[cfg(target_arch = "x86_64")]
+#[rustversion::since(1.89)]
+mod avx512 {
+    use std::arch::x86_64::*;
+    register_tiles!(
+        __m512d,
+        8,
+        _mm512_setzero_pd,
+        _mm512_loadu_pd,
+        _mm512_set1_pd,
+        _mm512_fmadd_pd,
+        _mm512_storeu_pd
+    );
+
+    /// The CPU has AVX-512F (and AVX2 and FMA, which the f32 path and the shared
+    /// SoftPlus loop use).
+    pub fn available() -> bool {
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+    }
+
+    /// SoftPlus and its derivative over a slice, 8 lanes wide.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    pub unsafe fn softplus(beta: f64, x: &mut [f64], d: &mut [f64]) {
+        crate::fastmath::softplus_slice::<true>(beta, x, d)
+    }
+
+    /// Y = X W^T (see [`super::affine_rows`]) in groups of up to 8 rows: 8 rows by 16
+    /// columns are 16 accumulators, so each weight load serves 8 rows and each broadcast
+    /// of x two products; groups of up to 4 rows take 32 columns at a time.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    pub unsafe fn affine_rows(
+        x: &[f64],
+        x_stride: usize,
+        rows: usize,
+        inp: usize,
+        wt: &[f64],
+        stride: usize,
+        y: &mut [f64],
+    ) {
+        check_bounds(x, x_stride, rows, inp, wt, stride, y);
+        let (xp, wp, yp) = (x.as_ptr(), wt.as_ptr(), y.as_mut_ptr());
+        let mut r = 0;
+        while r < rows {
+            let (x0, y0) = (xp.add(r * x_stride), yp.add(r * stride));
+            let g = (rows - r).min(8);
+            match g {
+                8 => row_group::<8, 2>(x0, x_stride, inp, wp, stride, y0),
+                7 => row_group::<7, 2>(x0, x_stride, inp, wp, stride, y0),
+                6 => row_group::<6, 2>(x0, x_stride, inp, wp, stride, y0),
+                5 => row_group::<5, 2>(x0, x_stride, inp, wp, stride, y0),
+                4 => row_group::<4, 4>(x0, x_stride, inp, wp, stride, y0),
+                3 => row_group::<3, 4>(x0, x_stride, inp, wp, stride, y0),
+                2 => row_group::<2, 4>(x0, x_stride, inp, wp, stride, y0),
+                _ => row_group::<1, 4>(x0, x_stride, inp, wp, stride, y0),
+            }
+            r += g;
+        }
+    }
+}
+
+/// The stub of [`avx512`] for compilers before Rust 1.89.
+#[cfg(target_arch = "x86_64")]
+#[rustversion::before(1.89)]
+mod avx512 {
+    /// Never: this compiler has no AVX-512 intrinsics.
+    pub fn available() -> bool {
+        false
+    }
+
+    /// Unreachable ([`available`] is false).
+    pub unsafe fn softplus(_: f64, _: &mut [f64], _: &mut [f64]) {
+        unreachable!("no AVX-512 kernel in this build")
+    }
+
+    /// Unreachable ([`available`] is false).
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn affine_rows(
+        _: &[f64],
+        _: usize,
+        _: usize,
+        _: usize,
+        _: &[f64],
+        _: usize,
+        _: &mut [f64],
+    ) {
+        unreachable!("no AVX-512 kernel in this build")
     }
 }
 
@@ -311,6 +553,7 @@ unsafe fn softplus_avx2(beta: f64, x: &mut [f64], d: &mut [f64]) {
     crate::fastmath::softplus_slice::<true>(beta, x, d)
 }
 
+/// The generic kernel compiled for AVX2 and FMA (the f32 path).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
@@ -1493,6 +1736,52 @@ impl<T: Real> Layer<T> {
         }
         for i in 0..out {
             y[i] = T::from_f64(va[i]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every kernel this CPU runs (portable, AVX2, AVX-512) gives the naive X W^T to
+    /// round-off, for row counts across the tile groups and column counts across the
+    /// block tails.
+    #[test]
+    fn kernels_equal_the_naive_product() {
+        let mut kernels = vec![Kernel::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                kernels.push(Kernel::Avx2);
+            }
+            if avx512::available() {
+                kernels.push(Kernel::Avx512);
+            }
+        }
+        let val = |i: usize, k: f64| ((i as f64 * 0.37 + k) * 1.7).sin();
+        for rows in [1, 2, 3, 4, 5, 7, 8, 9, 13, 17] {
+            for (inp, stride) in [(3, 8), (7, 24), (10, 40), (13, 64), (6, 136)] {
+                let x_stride = inp + 2;
+                let x: Vec<f64> = (0..rows * x_stride).map(|i| val(i, 0.1)).collect();
+                let wt: Vec<f64> = (0..inp * stride).map(|i| val(i, 0.9)).collect();
+                for &k in &kernels {
+                    let mut y = vec![f64::NAN; rows * stride];
+                    k.affine_rows(&x, x_stride, rows, inp, &wt, stride, &mut y);
+                    for r in 0..rows {
+                        for c in 0..stride {
+                            let want: f64 = (0..inp)
+                                .map(|j| x[r * x_stride + j] * wt[j * stride + c])
+                                .sum();
+                            let got = y[r * stride + c];
+                            assert!(
+                                (got - want).abs() <= 1e-14 * (1.0 + want.abs()),
+                                "{k:?} rows {rows} inp {inp} stride {stride} ({r}, {c}): {got} vs {want}"
+                            );
+                        }
+                    }
+                }
+            }
         }
     }
 }

@@ -22,6 +22,35 @@ pub struct BenchArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Only these sections, comma-separated: predictor (the f64/f32 predictor and candle at
+    /// batch 1), train-step, jax, priors, simulator. All by default.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
+    /// Instead of the benchmark, `N_DOF WIDTH CALLS`: that many f64 predictor `inverse`
+    /// calls on the benchmark's DeLaN, for instruction counts under
+    /// `valgrind --tool=callgrind` (repeatable where wall clocks are not).
+    #[arg(long, num_args = 3, hide = true)]
+    pub predictor_calls: Vec<usize>,
+}
+
+const SECTIONS: [&str; 5] = ["predictor", "train-step", "jax", "priors", "simulator"];
+
+/// `calls` f64 predictor `inverse` calls of an n-dof, width-w DeLaN (see
+/// [`BenchArgs::predictor_calls`]); prints the mean of tau[0] so the work is not elided.
+fn predictor_calls(n: usize, w: usize, calls: usize) -> Result<()> {
+    let mut p = Predictor::<f64>::new(&delan(n, w, DType::F64)?)?;
+    let [q, qd, qdd] = state(n, 0.1);
+    let mut tau = vec![0.0; n];
+    let mut sum = 0.0;
+    for _ in 0..calls {
+        p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut tau)?;
+        sum += tau[0];
+    }
+    println!(
+        "{n}-dof {w}x2: {calls} inverse calls, mean tau[0] = {:.17e}",
+        sum / calls.max(1) as f64
+    );
+    Ok(())
 }
 
 /// Median over `samples` of the mean time per call of `inner` calls, in microseconds.
@@ -273,91 +302,125 @@ fn train_seconds_jax(registry: &Registry, epochs: usize) -> Result<f64> {
 }
 
 pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
+    if let [n, w, calls] = args.predictor_calls[..] {
+        return predictor_calls(n, w, calls);
+    }
+    if let Some(bad) = args.only.iter().find(|s| !SECTIONS.contains(&s.as_str())) {
+        anyhow::bail!(
+            "--only: unknown section '{bad}' (sections: {})",
+            SECTIONS.join(", ")
+        );
+    }
+    let want = |s: &str| args.only.is_empty() || args.only.iter().any(|o| o == s);
     let (samples, scale) = if args.quick { (5, 10) } else { (31, 1) };
     let sizes = [("2dof_64x2", 2usize, 64usize), ("7dof_128x2", 7, 128)];
-    let mut pred = Map::new();
-    let mut pred32 = Map::new();
-    let mut pps = Map::new();
-    let mut candle1 = Map::new();
-    let mut step = Map::new();
-    for (key, n, w) in sizes {
-        let m64 = delan(n, w, DType::F64)?;
-        let mut p = Predictor::<f64>::new(&m64)?;
-        let [q, qd, qdd] = state(n, 0.1);
-        let mut tau = vec![0.0; n];
-        let inner = (if n == 2 { 20_000 } else { 2_000 }) / scale;
-        let us = median_us(samples, inner, || {
-            p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut tau)
+    let mut result = Map::new();
+    result.insert(
+        "threads".into(),
+        json!(candle_core::utils::get_num_threads()),
+    );
+    if want("predictor") {
+        let mut pred = Map::new();
+        let mut pred32 = Map::new();
+        let mut pps = Map::new();
+        let mut candle1 = Map::new();
+        for (key, n, w) in sizes {
+            let m64 = delan(n, w, DType::F64)?;
+            let mut p = Predictor::<f64>::new(&m64)?;
+            let [q, qd, qdd] = state(n, 0.1);
+            let mut tau = vec![0.0; n];
+            let inner = (if n == 2 { 20_000 } else { 2_000 }) / scale;
+            let us = median_us(samples, inner, || {
+                p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut tau)
+                    .expect("finite input");
+                black_box(&tau);
+            });
+            pred.insert(key.into(), json!(us));
+            pps.insert(key.into(), json!(1e6 / us));
+
+            let m32 = delan(n, w, DType::F32)?;
+            let mut p32 = Predictor::<f32>::new(&m32)?;
+            let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
+            let (q32, qd32, qdd32) = (f(&q), f(&qd), f(&qdd));
+            let mut tau32 = vec![0.0f32; n];
+            let us32 = median_us(samples, inner, || {
+                p32.inverse(
+                    black_box(&q32),
+                    black_box(&qd32),
+                    black_box(&qdd32),
+                    &mut tau32,
+                )
                 .expect("finite input");
-            black_box(&tau);
-        });
-        pred.insert(key.into(), json!(us));
-        pps.insert(key.into(), json!(1e6 / us));
+                black_box(&tau32);
+            });
+            pred32.insert(key.into(), json!(us32));
 
-        let m32 = delan(n, w, DType::F32)?;
-        let mut p32 = Predictor::<f32>::new(&m32)?;
-        let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
-        let (q32, qd32, qdd32) = (f(&q), f(&qd), f(&qdd));
-        let mut tau32 = vec![0.0f32; n];
-        let us32 = median_us(samples, inner, || {
-            p32.inverse(
-                black_box(&q32),
-                black_box(&qd32),
-                black_box(&qdd32),
-                &mut tau32,
-            )
-            .expect("finite input");
-            black_box(&tau32);
-        });
-        pred32.insert(key.into(), json!(us32));
-
-        let t = |v: &[f32]| Tensor::from_slice(v, (1, n), &Device::Cpu);
-        let (tq, tqd, tqdd) = (t(&q32)?, t(&qd32)?, t(&qdd32)?);
-        let us_c = median_us(samples, 200 / scale.min(10), || {
-            black_box(m32.inverse(&tq, &tqd, &tqdd).expect("candle forward"));
-        });
-        candle1.insert(key.into(), json!(us_c));
-
-        step.insert(key.into(), json!(train_step_ms(&m32, samples, scale)?));
+            let t = |v: &[f32]| Tensor::from_slice(v, (1, n), &Device::Cpu);
+            let (tq, tqd, tqdd) = (t(&q32)?, t(&qd32)?, t(&qdd32)?);
+            let us_c = median_us(samples, 200 / scale.min(10), || {
+                black_box(m32.inverse(&tq, &tqd, &tqdd).expect("candle forward"));
+            });
+            candle1.insert(key.into(), json!(us_c));
+        }
+        result.insert("predictor_inverse_us".into(), Value::Object(pred));
+        result.insert("predictor_inverse_f32_us".into(), Value::Object(pred32));
+        result.insert(
+            "predictor_predictions_per_second".into(),
+            Value::Object(pps),
+        );
+        result.insert("candle_batch1_us".into(), Value::Object(candle1));
     }
-    // DeLaN's step beside the FF-NN's of the same sizes, with their forward multiply-adds.
-    let mut macs = Map::new();
-    let seven = NetworkConfig {
-        n_dof: 7,
-        width: 64,
-        depth: 2,
-        activation: Activation::SOFTPLUS,
-    };
-    let d7 = delan(7, 64, DType::F32)?;
-    let f7 = Model::new(&ModelConfig::Ffnn { network: seven }, DType::F32, 0)?;
-    let (ms_d, ms_f) = (
-        train_step_ms(&d7, samples, scale)?,
-        train_step_ms(&f7, samples, scale)?,
-    );
-    step.insert("7dof_64x2".into(), json!(ms_d));
-    step.insert("7dof_64x2_ffnn".into(), json!(ms_f));
-    step.insert("7dof_64x2_delan_over_ffnn".into(), json!(ms_d / ms_f));
-    let (mac_d, mac_f) = (forward_macs(&d7, 512), forward_macs(&f7, 512));
-    macs.insert("7dof_64x2".into(), json!(mac_d));
-    macs.insert("7dof_64x2_ffnn".into(), json!(mac_f));
-    macs.insert(
-        "7dof_64x2_delan_over_ffnn".into(),
-        json!(mac_d as f64 / mac_f as f64),
-    );
-    let jax_epochs = if args.quick { 50 } else { 500 };
-    let result = json!({
-        "threads": candle_core::utils::get_num_threads(),
-        "predictor_inverse_us": pred,
-        "predictor_inverse_f32_us": pred32,
-        "predictor_predictions_per_second": pps,
-        "candle_batch1_us": candle1,
-        "train_step_b512_ms": step,
-        "train_step_b512_forward_macs": macs,
-        "train_seconds_jax_config": train_seconds_jax(registry, jax_epochs)?,
-        "train_seconds_jax_config_epochs": jax_epochs,
-        "predictor_inverse_by_prior": priors(registry, samples, scale, &sizes)?,
-        "simulator_us": simulator(samples, scale)?,
-    });
+    if want("train-step") {
+        let mut step = Map::new();
+        for (key, n, w) in sizes {
+            let m32 = delan(n, w, DType::F32)?;
+            step.insert(key.into(), json!(train_step_ms(&m32, samples, scale)?));
+        }
+        // DeLaN's step beside the FF-NN's of the same sizes, with their forward multiply-adds.
+        let mut macs = Map::new();
+        let seven = NetworkConfig {
+            n_dof: 7,
+            width: 64,
+            depth: 2,
+            activation: Activation::SOFTPLUS,
+        };
+        let d7 = delan(7, 64, DType::F32)?;
+        let f7 = Model::new(&ModelConfig::Ffnn { network: seven }, DType::F32, 0)?;
+        let (ms_d, ms_f) = (
+            train_step_ms(&d7, samples, scale)?,
+            train_step_ms(&f7, samples, scale)?,
+        );
+        step.insert("7dof_64x2".into(), json!(ms_d));
+        step.insert("7dof_64x2_ffnn".into(), json!(ms_f));
+        step.insert("7dof_64x2_delan_over_ffnn".into(), json!(ms_d / ms_f));
+        let (mac_d, mac_f) = (forward_macs(&d7, 512), forward_macs(&f7, 512));
+        macs.insert("7dof_64x2".into(), json!(mac_d));
+        macs.insert("7dof_64x2_ffnn".into(), json!(mac_f));
+        macs.insert(
+            "7dof_64x2_delan_over_ffnn".into(),
+            json!(mac_d as f64 / mac_f as f64),
+        );
+        result.insert("train_step_b512_ms".into(), Value::Object(step));
+        result.insert("train_step_b512_forward_macs".into(), Value::Object(macs));
+    }
+    if want("jax") {
+        let jax_epochs = if args.quick { 50 } else { 500 };
+        result.insert(
+            "train_seconds_jax_config".into(),
+            json!(train_seconds_jax(registry, jax_epochs)?),
+        );
+        result.insert("train_seconds_jax_config_epochs".into(), json!(jax_epochs));
+    }
+    if want("priors") {
+        result.insert(
+            "predictor_inverse_by_prior".into(),
+            priors(registry, samples, scale, &sizes)?,
+        );
+    }
+    if want("simulator") {
+        result.insert("simulator_us".into(), simulator(samples, scale)?);
+    }
+    let result = Value::Object(result);
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
     } else {
