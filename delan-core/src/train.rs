@@ -1,7 +1,7 @@
 //! Minibatch training with Adam and L2 weight decay (thesis eq. 3.10), an optional
 //! power-conservation loss and optional early stopping on a validation set.
 use crate::dataset::Samples;
-use crate::error::{config_err, Error, Result};
+use crate::error::{config_err, invalid, Error, Result};
 use crate::metrics::{evaluate, Metrics};
 use crate::model::{InverseDynamics, Model};
 use crate::optim::{Optimizer, OptimizerKind};
@@ -23,13 +23,27 @@ pub enum LossKind {
     Normalized,
 }
 
+impl std::fmt::Display for LossKind {
+    /// The name it is parsed from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Mse => "mse",
+            Self::Normalized => "normalized",
+        })
+    }
+}
+
 impl FromStr for LossKind {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         match s.trim().to_ascii_lowercase().as_str() {
             "mse" => Ok(Self::Mse),
             "normalized" | "normalised" => Ok(Self::Normalized),
-            other => config_err(format!("unknown loss '{other}' (mse, normalized)")),
+            other => Err(Error::UnknownName {
+                what: "loss",
+                name: other.to_string(),
+                known: "mse, normalized".into(),
+            }),
         }
     }
 }
@@ -42,6 +56,14 @@ pub struct EarlyStopping {
     pub every: usize,
     /// Evaluations without improvement before stopping.
     pub patience: usize,
+}
+
+impl EarlyStopping {
+    /// Evaluate every 50 epochs, stop after 10 evaluations without improvement.
+    pub const DEFAULT: EarlyStopping = EarlyStopping {
+        every: 50,
+        patience: 10,
+    };
 }
 
 /// Training hyperparameters; defaults are the public PyTorch code's, except the optimiser:
@@ -86,16 +108,13 @@ impl TrainConfig {
     /// Rejects values out of range before any work is done.
     pub fn validate(&self) -> Result<()> {
         if self.epochs == 0 {
-            return config_err("epochs must be at least 1");
+            return invalid("epochs", self.epochs, "must be at least 1");
         }
         if self.batch_size == 0 {
-            return config_err("batch size must be at least 1");
+            return invalid("batch_size", self.batch_size, "must be at least 1");
         }
         if !(self.power_weight.is_finite() && self.power_weight >= 0.0) {
-            return config_err(format!(
-                "power weight must be >= 0, got {}",
-                self.power_weight
-            ));
+            return invalid("power_weight", self.power_weight, "must be >= 0 and finite");
         }
         if let Some(es) = self.early_stopping {
             if es.every == 0 || es.patience == 0 {
@@ -243,7 +262,10 @@ impl Trainer {
     pub fn objective(&self, model: &Model, samples: &Samples) -> Result<Objective> {
         let var = samples.tau_variance();
         if self.cfg.loss == LossKind::Normalized && var.iter().any(|v| v.is_nan() || *v <= 0.0) {
-            return config_err("normalised loss: a joint's training torque has zero variance");
+            return Err(Error::Numerical {
+                what: "normalised loss".into(),
+                reason: format!("a joint's training torque has zero variance ({var:?})"),
+            });
         }
         let inv: Vec<f64> = var.iter().map(|v| 1.0 / v).collect();
         let params = model.params();
@@ -264,11 +286,10 @@ impl Trainer {
         objective: &Objective,
     ) -> Result<f64> {
         if samples.n_dof != model.n_dof() {
-            return config_err(format!(
-                "training data has {} joints, the model {}",
-                samples.n_dof,
-                model.n_dof()
-            ));
+            return Err(Error::Shape {
+                what: "training data".into(),
+                reason: format!("{} joints, the model {}", samples.n_dof, model.n_dof()),
+            });
         }
         let len = samples.len();
         if len == 0 {
@@ -345,6 +366,22 @@ pub fn train(
     cfg: &TrainConfig,
     on_epoch: &mut dyn FnMut(&EpochInfo),
 ) -> Result<TrainReport> {
+    train_until(model, train, validation, cfg, &mut |e| {
+        on_epoch(e);
+        true
+    })
+}
+
+/// [`train`] whose `on_epoch` may stop it: returning false ends training after that epoch,
+/// as early stopping would (the best validated weights are restored where there are some),
+/// so a caller (a sweep's scheduler, Ctrl-C) stops a run and still gets its model.
+pub fn train_until(
+    model: &Model,
+    train: &Samples,
+    validation: Option<&Samples>,
+    cfg: &TrainConfig,
+    on_epoch: &mut dyn FnMut(&EpochInfo) -> bool,
+) -> Result<TrainReport> {
     cfg.validate()?;
     train.validate()?;
     if let Some(v) = validation {
@@ -390,15 +427,16 @@ pub fn train(
                 }
             }
         }
-        on_epoch(&EpochInfo {
+        let go_on = on_epoch(&EpochInfo {
             epoch,
             epochs: cfg.epochs,
             loss: epoch_loss,
             validation_mse,
         });
-        if cfg
-            .early_stopping
-            .is_some_and(|es| since_best >= es.patience)
+        if !go_on
+            || cfg
+                .early_stopping
+                .is_some_and(|es| since_best >= es.patience)
         {
             break;
         }

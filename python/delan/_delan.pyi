@@ -1,0 +1,161 @@
+"""Type stubs of the extension module delan._delan (re-exported by ``delan``)."""
+from os import PathLike
+from typing import Any, Callable, Mapping, Optional, Sequence, Union
+
+import numpy as np
+import numpy.typing as npt
+
+ArrayLike = npt.ArrayLike
+Array = npt.NDArray[np.float64]
+StrPath = Union[str, PathLike[str]]
+
+class Dataset:
+    """Trajectories of q, qd, qdd, tau, each (len, n_dof); the attributes concatenate them."""
+
+    @staticmethod
+    def from_npz(path: StrPath) -> Dataset:
+        """An .npz of <label>/<field>.npy members (or an .mcap recording), as `delan train --data`."""
+    @staticmethod
+    def from_csv(
+        paths: Union[StrPath, Sequence[StrPath]],
+        columns: str,
+        header: bool = False,
+        delimiter: str = "auto",
+        rate: str = "auto",
+        sg_window: Optional[int] = None,
+        sg_order: int = ...,
+        qdd_from: str = "q",
+    ) -> Dataset:
+        """CSV logs as `delan import` reads them (columns: "q=A:B,tau=C:D[,qd=..][,qdd=..][,t=COL]")."""
+    @staticmethod
+    def from_arrays(
+        q: Union[ArrayLike, Sequence[ArrayLike]],
+        qd: Union[ArrayLike, Sequence[ArrayLike]],
+        tau: Union[ArrayLike, Sequence[ArrayLike]],
+        qdd: Optional[Union[ArrayLike, Sequence[ArrayLike]]] = None,
+        labels: Optional[Sequence[str]] = None,
+        rate_hz: Optional[float] = None,
+    ) -> Dataset:
+        """(len, n) arrays, or lists of them (one per trajectory); a missing qdd is estimated as `delan import` does."""
+    def split(
+        self, test: Optional[Sequence[str]] = None, test_tail: Optional[float] = None
+    ) -> tuple[Dataset, Dataset]:
+        """(train, test): by trajectory labels, or the last fraction of every trajectory."""
+    def save_npz(self, path: StrPath, compress: bool = False) -> None:
+        """Writes the dataset as an .npz."""
+    @property
+    def labels(self) -> list[str]: ...
+    @property
+    def n_dof(self) -> int: ...
+    @property
+    def q(self) -> Array:
+        """Joint positions, (N, n_dof)."""
+    @property
+    def qd(self) -> Array:
+        """Joint velocities, (N, n_dof)."""
+    @property
+    def qdd(self) -> Array:
+        """Joint accelerations, (N, n_dof)."""
+    @property
+    def tau(self) -> Array:
+        """Joint torques, (N, n_dof)."""
+    def __len__(self) -> int: ...
+
+class Model:
+    """A DeLaN, FF-NN or fitted baseline; the CLI's checkpoint format both ways."""
+
+    def inverse(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Array:
+        """tau = f^-1(q, qd, qdd): (N, n) in, (N, n) out (or one (n,) sample)."""
+    def decompose(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> dict[str, Array]:
+        """torque, inertial, coriolis, gravity and, with a non-conservative prior, non_conservative and its named parts."""
+    def forward(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike) -> Array:
+        """qdd = H(q)^-1 (tau - c - g - tau_nc) (a DeLaN)."""
+    def mass_matrix(self, q: ArrayLike) -> Array:
+        """H(q), (N, n, n) (a DeLaN)."""
+    def energy(self, q: ArrayLike, qd: ArrayLike) -> dict[str, Array]:
+        """kinetic T = 1/2 qd^T H qd; potential V(q) and total T + V where the prior has a potential."""
+    def evaluate(self, dataset: Dataset) -> dict[str, Any]:
+        """The metrics dict of `delan eval --json`'s `test`."""
+    def save(self, path: StrPath, force: bool = False) -> None:
+        """Writes a checkpoint directory as `delan train --out` does."""
+    def predictor(self) -> Predictor:
+        """The allocation-free real-time predictor (f64, one sample per call)."""
+    @property
+    def n_dof(self) -> int: ...
+    @property
+    def kind(self) -> str:
+        """delan, ffnn or the baseline kind."""
+    @property
+    def dtype(self) -> str:
+        """f32 or f64."""
+    @property
+    def config(self) -> dict[str, Any]:
+        """The model configuration (config.json's `model`)."""
+    @property
+    def result(self) -> Optional[dict[str, Any]]:
+        """`delan train --json`'s object (None when loaded without result.json)."""
+
+class Predictor:
+    """The real-time predictor of a model: one sample as (n,) float64 arrays."""
+
+    def inverse(
+        self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, out: Optional[Array] = None
+    ) -> Array:
+        """tau for one sample, into `out` when given."""
+    @property
+    def n_dof(self) -> int: ...
+
+class Robot:
+    """Rigid-body dynamics of a bundled robot or a URDF: M(q) qdd + c(q, qd) + g(q) = tau."""
+
+    @staticmethod
+    def by_name(name: str) -> Robot:
+        """two-link, two-link-g3, wam7, panda."""
+    @staticmethod
+    def from_urdf(
+        path: StrPath, base_link: Optional[str] = None, lock: Sequence[str] = ()
+    ) -> Robot: ...
+    def rnea(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Array:
+        """Inverse dynamics tau (RNEA)."""
+    def crba(self, q: ArrayLike) -> Array:
+        """Mass matrix M(q) (CRBA), (n, n) per sample."""
+    def aba(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike) -> Array:
+        """Forward dynamics qdd (ABA)."""
+    def gravity(self, q: ArrayLike) -> Array:
+        """g(q)."""
+    def nle(self, q: ArrayLike, qd: ArrayLike) -> Array:
+        """c(q, qd) + g(q)."""
+    @property
+    def n_dof(self) -> int: ...
+    @property
+    def joint_names(self) -> list[str]: ...
+    @property
+    def base_link(self) -> str: ...
+    @property
+    def gravity_vector(self) -> list[float]: ...
+
+def train(
+    dataset: Dataset,
+    callback: Optional[Callable[[int, dict[str, Any]], Optional[bool]]] = None,
+    callback_every: int = 1,
+    **options: Any,
+) -> Model:
+    """Trains as `delan train` with its flags as keyword arguments (x_y= for --x-y)."""
+
+def online(**options: Any) -> dict[str, Any]:
+    """Runs `delan online` with its flags as keyword arguments; the `--json` report."""
+
+def load(path: StrPath) -> Model:
+    """Loads a checkpoint directory of `delan train` or Model.save."""
+
+def priors() -> list[str]:
+    """The registered priors."""
+
+def model_kinds() -> list[str]:
+    """delan, ffnn and the registered baseline kinds."""
+
+def train_options() -> list[str]:
+    """The keyword arguments delan.train takes."""
+
+def online_options() -> list[str]:
+    """The keyword arguments delan.online takes."""

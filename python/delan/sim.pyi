@@ -1,0 +1,3 @@
+from ._delan import Robot as Robot
+
+__all__ = ["Robot"]

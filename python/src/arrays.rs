@@ -1,0 +1,110 @@
+//! numpy arrays in and out: any array-like of numbers becomes a C-contiguous float64 array
+//! (no copy when it is one already), checked for its shape and finite values; results are
+//! new float64 arrays.
+use crate::errors::value_error;
+use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+
+/// `obj` as a C-contiguous float64 array (a copy only when it is not one).
+pub fn f64_array<'py>(
+    py: Python<'py>,
+    obj: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
+        if a.is_c_contiguous() {
+            return Ok(a.clone());
+        }
+    }
+    let a = py
+        .import("numpy")?
+        .call_method1("ascontiguousarray", (obj, "float64"))?;
+    Ok(a.cast_into::<PyArrayDyn<f64>>()?)
+}
+
+/// Rows of `n` values: a (N, n) array, or one sample as an (n,) array (`single`).
+pub struct Rows {
+    pub data: Vec<f64>,
+    pub rows: usize,
+    pub single: bool,
+}
+
+/// Whether every value is finite, or a `ValueError` naming the input and the first index.
+pub fn check_finite(name: &str, v: &[f64]) -> PyResult<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(value_error(format!(
+            "input '{name}' contains a non-finite value at index {i}"
+        ))),
+    }
+}
+
+/// `obj` as rows of `n` finite values; `ValueError` naming `name` on another shape.
+pub fn rows(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Rows> {
+    let a = f64_array(py, obj)?;
+    let shape = a.shape().to_vec();
+    let (rows, single) = match shape.as_slice() {
+        [m] if *m == n => (1, true),
+        [r, m] if *m == n => (*r, false),
+        _ => {
+            return Err(value_error(format!(
+                "'{name}' must have shape (N, {n}) or ({n},), got {shape:?}"
+            )))
+        }
+    };
+    let data = a
+        .readonly()
+        .as_slice()
+        .map_err(|e| value_error(e.to_string()))?
+        .to_vec();
+    check_finite(name, &data)?;
+    Ok(Rows { data, rows, single })
+}
+
+/// The same number of rows in every input, or a `ValueError` naming them.
+pub fn same_rows(inputs: &[(&str, &Rows)]) -> PyResult<()> {
+    let (first, r0) = inputs[0];
+    for (name, r) in &inputs[1..] {
+        if r.rows != r0.rows || r.single != r0.single {
+            return Err(value_error(format!(
+                "'{name}' has {} rows, '{first}' has {}",
+                r.rows, r0.rows
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// A float64 array of `shape` holding `data` (row-major).
+pub fn array<'py>(py: Python<'py>, data: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+    let a = PyArray1::from_vec(py, data);
+    if shape.len() == 1 {
+        return Ok(a.into_any());
+    }
+    Ok(a.reshape(shape)?.into_any())
+}
+
+/// Per-sample results of `cols` values each, shaped like the input: (N, cols), or (cols,) for
+/// one sample given as a 1-D array.
+pub fn like_rows<'py>(
+    py: Python<'py>,
+    data: Vec<f64>,
+    like: &Rows,
+    cols: &[usize],
+) -> PyResult<Bound<'py, PyAny>> {
+    let mut shape = Vec::with_capacity(cols.len() + 1);
+    if !like.single {
+        shape.push(like.rows);
+    }
+    shape.extend_from_slice(cols);
+    if shape.is_empty() {
+        return Ok(pyo3::types::PyFloat::new(py, data[0]).into_any());
+    }
+    array(py, data, &shape)
+}
+
+/// The `ValueError` for item `i` of `name` that is not a (len, n) array.
+pub fn value_error_shape(name: &str, i: usize, shape: &[usize]) -> PyErr {
+    crate::errors::value_error(format!(
+        "'{name}' (trajectory {i}) must be a (len, n_dof) array, got shape {shape:?}"
+    ))
+}

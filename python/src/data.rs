@@ -1,0 +1,316 @@
+//! `delan.Dataset`: trajectories of (q, qd, qdd, tau), read by the CLI's loaders.
+use crate::arrays::{self, check_finite, value_error_shape};
+use crate::errors::{value_error, OrPy};
+use delan_core::dataset::csv::{ColumnMap, CsvOptions, Delimiter};
+use delan_core::dataset::estimate::{
+    self, EstimateOptions, RateSpec, RawTrajectory, DEFAULT_ORDER,
+};
+use delan_core::dataset::{self as ds, Samples, TrajectoryDataset};
+use delan_core::Trajectory;
+use numpy::{PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyList;
+use std::path::PathBuf;
+
+/// Trajectories of joint positions q, velocities qd, accelerations qdd and torques tau,
+/// each (len, n_dof); the attributes `q`, `qd`, `qdd`, `tau` concatenate them, (N, n_dof).
+#[pyclass(module = "delan", frozen)]
+pub struct Dataset {
+    pub inner: TrajectoryDataset,
+    /// Where it came from (a path, or `<arrays>`), recorded in a checkpoint's `meta.data`.
+    pub source: String,
+}
+
+impl Dataset {
+    /// The samples of every trajectory, in order.
+    pub fn samples(&self) -> PyResult<Samples> {
+        let all: Vec<&Trajectory> = self.inner.trajectories.iter().collect();
+        Samples::from_trajectories(&all).py()
+    }
+
+    fn field<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&Trajectory) -> &[f64],
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.inner.n_dof;
+        let data: Vec<f64> = self
+            .inner
+            .trajectories
+            .iter()
+            .flat_map(|t| f(t).iter().copied())
+            .collect();
+        let rows = data.len() / n;
+        arrays::array(py, data, &[rows, n])
+    }
+
+    fn of(&self, trajectories: Vec<Trajectory>, what: &str) -> PyResult<Dataset> {
+        Ok(Dataset {
+            inner: TrajectoryDataset::new(trajectories).py()?,
+            source: format!("{}[{what}]", self.source),
+        })
+    }
+}
+
+/// One array argument as a list of (len, n) blocks: a 2-D array is one trajectory, a list or
+/// tuple of 2-D arrays several.
+fn blocks(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+) -> PyResult<Vec<(Vec<f64>, usize, usize)>> {
+    let items: Vec<Bound<'_, PyAny>> =
+        if obj.is_instance_of::<PyList>() || obj.is_instance_of::<pyo3::types::PyTuple>() {
+            obj.try_iter()?.collect::<PyResult<_>>()?
+        } else {
+            vec![obj.clone()]
+        };
+    items
+        .iter()
+        .enumerate()
+        .map(|(i, it)| {
+            let a = arrays::f64_array(py, it)?;
+            let shape = a.shape().to_vec();
+            let &[len, n] = shape.as_slice() else {
+                return Err(value_error_shape(name, i, &shape));
+            };
+            let data = a
+                .readonly()
+                .as_slice()
+                .map_err(|e| value_error(e.to_string()))?
+                .to_vec();
+            check_finite(name, &data)?;
+            Ok((data, len, n))
+        })
+        .collect()
+}
+
+#[pymethods]
+impl Dataset {
+    /// Reads a dataset as `delan train --data` does: an `.npz` of `<label>/<field>.npy`
+    /// members (q, tau required; qd, qdd estimated when missing) or an `.mcap` recording of
+    /// `delan online --record`.
+    #[staticmethod]
+    fn from_npz(path: PathBuf) -> PyResult<Dataset> {
+        let inner = delan_bench::cmd::train::load_dataset(&path).py()?;
+        Ok(Dataset {
+            inner,
+            source: path.display().to_string(),
+        })
+    }
+
+    /// Reads CSV logs as `delan import` does, one trajectory per file labelled by its stem:
+    /// `columns` maps fields to zero-based half-open column ranges
+    /// (`q=A:B,tau=C:D[,qd=..][,qdd=..][,t=COL]`), missing qd and qdd are estimated by
+    /// Savitzky-Golay filters at the rate found (`rate="auto"`) or given in Hz.
+    #[staticmethod]
+    #[pyo3(signature = (paths, columns, header=false, delimiter="auto", rate="auto", sg_window=None, sg_order=DEFAULT_ORDER, qdd_from="q"))]
+    #[allow(clippy::too_many_arguments)]
+    fn from_csv(
+        paths: &Bound<'_, PyAny>,
+        columns: &str,
+        header: bool,
+        delimiter: &str,
+        rate: &str,
+        sg_window: Option<usize>,
+        sg_order: usize,
+        qdd_from: &str,
+    ) -> PyResult<Dataset> {
+        let paths: Vec<PathBuf> = match paths.extract::<PathBuf>() {
+            Ok(p) => vec![p],
+            Err(_) => paths.extract()?,
+        };
+        let csv = CsvOptions {
+            columns: columns.parse::<ColumnMap>().py()?,
+            header,
+            delimiter: delimiter.parse::<Delimiter>().py()?,
+        };
+        let estimate = EstimateOptions {
+            rate: rate.parse::<RateSpec>().py()?,
+            window: sg_window,
+            order: sg_order,
+            qdd_from: qdd_from.parse::<estimate::QddFrom>().py()?,
+        };
+        let (inner, reports) = ds::import_csv(&paths, &csv, &estimate).py()?;
+        for r in &reports {
+            for w in &r.warnings {
+                eprintln!("warning: trajectory '{}': {w}", r.label);
+            }
+        }
+        let source = paths
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(",");
+        Ok(Dataset { inner, source })
+    }
+
+    /// A dataset from arrays: each of q, qd, tau (and qdd) is one (len, n) array or a list
+    /// of them (one per trajectory, labelled by `labels`, default "0", "1", ...). A missing
+    /// qdd is estimated as `delan import` does: a Savitzky-Golay derivative of q at `rate_hz`
+    /// (inferred from q and qd when None).
+    #[staticmethod]
+    #[pyo3(signature = (q, qd, tau, qdd=None, labels=None, rate_hz=None))]
+    fn from_arrays(
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        qd: &Bound<'_, PyAny>,
+        tau: &Bound<'_, PyAny>,
+        qdd: Option<&Bound<'_, PyAny>>,
+        labels: Option<Vec<String>>,
+        rate_hz: Option<f64>,
+    ) -> PyResult<Dataset> {
+        let q = blocks(py, q, "q")?;
+        let qd = blocks(py, qd, "qd")?;
+        let tau = blocks(py, tau, "tau")?;
+        let qdd = qdd.map(|a| blocks(py, a, "qdd")).transpose()?;
+        let k = q.len();
+        let labels = labels.unwrap_or_else(|| (0..k).map(|i| i.to_string()).collect());
+        for (name, len) in [
+            ("qd", qd.len()),
+            ("tau", tau.len()),
+            ("labels", labels.len()),
+        ]
+        .into_iter()
+        .chain(qdd.as_ref().map(|v| ("qdd", v.len())))
+        {
+            if len != k {
+                return Err(value_error(format!(
+                    "'{name}' has {len} trajectories, 'q' has {k}"
+                )));
+            }
+        }
+        let rate = match rate_hz {
+            None => RateSpec::Auto,
+            Some(h) => format!("{h}").parse::<RateSpec>().py()?,
+        };
+        let opts = EstimateOptions {
+            rate,
+            ..Default::default()
+        };
+        let mut trajectories = Vec::with_capacity(k);
+        for i in 0..k {
+            let (n, len) = (q[i].2, q[i].1);
+            let check = |name: &str, b: &(Vec<f64>, usize, usize)| {
+                if (b.1, b.2) != (len, n) {
+                    return Err(value_error(format!(
+                        "trajectory '{}': '{name}' has shape ({}, {}), 'q' has ({len}, {n})",
+                        labels[i], b.1, b.2
+                    )));
+                }
+                Ok(())
+            };
+            check("qd", &qd[i])?;
+            check("tau", &tau[i])?;
+            if let Some(a) = &qdd {
+                check("qdd", &a[i])?;
+            }
+            let raw = RawTrajectory {
+                label: labels[i].clone(),
+                n_dof: n,
+                t: None,
+                q: q[i].0.clone(),
+                qd: Some(qd[i].0.clone()),
+                qdd: qdd.as_ref().map(|a| a[i].0.clone()),
+                tau: tau[i].0.clone(),
+                truth: None,
+            };
+            let (t, report) = estimate::complete(raw, &opts).py()?;
+            for w in &report.warnings {
+                eprintln!("warning: trajectory '{}': {w}", report.label);
+            }
+            trajectories.push(t);
+        }
+        Ok(Dataset {
+            inner: TrajectoryDataset::new(trajectories).py()?,
+            source: "<arrays>".into(),
+        })
+    }
+
+    /// (train, test): the trajectories labelled `test` against the rest (`delan train
+    /// --test`), or the last fraction `test_tail` of every trajectory (`--test-tail`).
+    #[pyo3(signature = (test=None, test_tail=None))]
+    fn split(
+        &self,
+        test: Option<Vec<String>>,
+        test_tail: Option<f64>,
+    ) -> PyResult<(Dataset, Dataset)> {
+        match (test, test_tail) {
+            (Some(labels), None) => {
+                let l: Vec<&str> = labels.iter().map(String::as_str).collect();
+                let (train, test) = self.inner.split_by_labels(&l).py()?;
+                let own = |v: Vec<&Trajectory>| v.into_iter().cloned().collect::<Vec<_>>();
+                Ok((self.of(own(train), "train")?, self.of(own(test), "test")?))
+            }
+            (None, Some(f)) => {
+                let all: Vec<&Trajectory> = self.inner.trajectories.iter().collect();
+                let s = ds::time_split(&all, 0.0, f).py()?;
+                Ok((self.of(s.train, "train")?, self.of(s.test, "test")?))
+            }
+            _ => Err(value_error(
+                "split takes exactly one of test=[labels] and test_tail=fraction",
+            )),
+        }
+    }
+
+    /// The trajectory labels, in order.
+    #[getter]
+    fn labels(&self) -> Vec<String> {
+        self.inner
+            .trajectories
+            .iter()
+            .map(|t| t.label.clone())
+            .collect()
+    }
+
+    /// Degrees of freedom.
+    #[getter]
+    fn n_dof(&self) -> usize {
+        self.inner.n_dof
+    }
+
+    /// Joint positions, (N, n_dof).
+    #[getter]
+    fn q<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, |t| &t.q)
+    }
+
+    /// Joint velocities, (N, n_dof).
+    #[getter]
+    fn qd<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, |t| &t.qd)
+    }
+
+    /// Joint accelerations, (N, n_dof).
+    #[getter]
+    fn qdd<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, |t| &t.qdd)
+    }
+
+    /// Joint torques, (N, n_dof).
+    #[getter]
+    fn tau<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, |t| &t.tau)
+    }
+
+    /// Writes the dataset as an `.npz` (`compress`: deflated, as np.savez_compressed).
+    #[pyo3(signature = (path, compress=false))]
+    fn save_npz(&self, path: PathBuf, compress: bool) -> PyResult<()> {
+        self.inner.save_npz(&path, compress).py()
+    }
+
+    /// Number of samples.
+    fn __len__(&self) -> usize {
+        self.inner.trajectories.iter().map(|t| t.len()).sum()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Dataset({} trajectories, {} samples, {} joints, from {})",
+            self.inner.trajectories.len(),
+            self.__len__(),
+            self.inner.n_dof,
+            self.source
+        )
+    }
+}

@@ -1,0 +1,66 @@
+//! `delan._delan`: the Python extension of the `delan` package (PyO3, numpy arrays in and
+//! out). It exposes what the `delan` command line does, through the same code: datasets
+//! (`.npz`, `.mcap`, CSV logs, arrays), training whose keyword arguments are parsed by the
+//! CLI's own `train` flags, the CLI's checkpoints both ways, the models' batch and
+//! real-time predictions, the rigid-body simulator and the online-learning run.
+//!
+//! Priors are written in Rust (a prior defined in Python is out of scope); see
+//! `examples/custom_prior.rs` for one registered from a crate of your own.
+use pyo3::prelude::*;
+
+mod arrays;
+mod data;
+mod errors;
+mod model;
+mod sim;
+mod train;
+
+/// The registry the shipped `delan` binary uses: every built-in prior and model kind.
+pub(crate) fn registry() -> &'static delan_core::Registry {
+    static REGISTRY: std::sync::OnceLock<delan_core::Registry> = std::sync::OnceLock::new();
+    REGISTRY.get_or_init(delan_control::registry)
+}
+
+/// A serde value as the Python object `json.loads` makes of it (dicts, lists, floats,
+/// ints, str, None): floats pass through their shortest decimal form, so they arrive exact.
+pub(crate) fn to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
+    let text = serde_json::to_string(v).map_err(|e| errors::value_error(e.to_string()))?;
+    py.import("json")?.call_method1("loads", (text,))
+}
+
+/// The extension module.
+#[pymodule]
+fn _delan(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // The CLI's default of one kernel thread (`--threads 1`, fastest on a shared machine and
+    // what makes Python and CLI runs equal), unless the environment says otherwise: candle
+    // reads it when the first tensor is made, so it is set before any.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    m.add_class::<data::Dataset>()?;
+    m.add_class::<model::Model>()?;
+    m.add_class::<model::Predictor>()?;
+    m.add_class::<sim::Robot>()?;
+    m.add_function(wrap_pyfunction!(train::train, m)?)?;
+    m.add_function(wrap_pyfunction!(train::online, m)?)?;
+    m.add_function(wrap_pyfunction!(train::train_options, m)?)?;
+    m.add_function(wrap_pyfunction!(train::online_options, m)?)?;
+    m.add_function(wrap_pyfunction!(model::load, m)?)?;
+    m.add_function(wrap_pyfunction!(priors, m)?)?;
+    m.add_function(wrap_pyfunction!(model_kinds, m)?)?;
+    Ok(())
+}
+
+/// The registered prior names (what `prior=` takes).
+#[pyfunction]
+fn priors() -> Vec<String> {
+    registry().names().iter().map(|s| s.to_string()).collect()
+}
+
+/// The model kinds `model=` takes: delan, ffnn and the registered baseline kinds.
+#[pyfunction]
+fn model_kinds() -> Vec<String> {
+    let mut out = vec!["delan".to_string(), "ffnn".to_string()];
+    out.extend(registry().model_names().iter().map(|s| s.to_string()));
+    out
+}

@@ -1,0 +1,434 @@
+//! `delan.Model` (a trained or loaded model, the CLI's checkpoint format both ways) and
+//! `delan.Predictor` (its allocation-free real-time predictor for single samples).
+use crate::arrays::{self, like_rows, rows, same_rows, Rows};
+use crate::data::Dataset;
+use crate::errors::{value_error, OrPy};
+use candle_core::Tensor;
+use delan_core::checkpoint::{self, Normalisation};
+use delan_core::{InverseDynamics, Model as CoreModel};
+use numpy::{PyArray1, PyArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::path::PathBuf;
+
+/// Rows per candle call: the chunk `delan eval` predicts in, so batch results are the CLI's
+/// to the last bit.
+const CHUNK: usize = 2048;
+
+/// A DeLaN, FF-NN or fitted baseline with what its checkpoint stores besides the weights.
+#[pyclass(module = "delan", frozen)]
+pub struct Model {
+    pub inner: CoreModel,
+    pub normalisation: Normalisation,
+    pub meta: serde_json::Value,
+    /// `delan train --json`'s object for a model trained here or loaded with a result.json.
+    pub result: Option<serde_json::Value>,
+}
+
+impl Model {
+    fn n(&self) -> usize {
+        self.inner.n_dof()
+    }
+
+    /// `f` on every chunk of the inputs (rows of n values), its outputs concatenated per
+    /// output; the GIL is released meanwhile.
+    fn chunked(
+        &self,
+        py: Python<'_>,
+        inputs: &[&Rows],
+        f: &(dyn Fn(&[Tensor]) -> delan_core::Result<Vec<Tensor>> + Sync),
+    ) -> PyResult<Vec<Vec<f64>>> {
+        let n = self.n();
+        let dtype = self.inner.params().dtype();
+        let device = self.inner.params().device().clone();
+        let rows = inputs[0].rows;
+        py.detach(|| -> delan_core::Result<Vec<Vec<f64>>> {
+            let mut out: Vec<Vec<f64>> = Vec::new();
+            let mut a = 0;
+            while a < rows {
+                let b = (a + CHUNK).min(rows);
+                let ts = inputs
+                    .iter()
+                    .map(|r| {
+                        Tensor::from_slice(&r.data[a * n..b * n], (b - a, n), &device)?
+                            .to_dtype(dtype)
+                    })
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                let outs = f(&ts)?;
+                out.resize_with(outs.len(), Vec::new);
+                for (o, t) in out.iter_mut().zip(outs) {
+                    let v: Vec<f64> = t
+                        .to_dtype(candle_core::DType::F64)?
+                        .flatten_all()?
+                        .to_vec1()?;
+                    o.extend(v);
+                }
+                a = b;
+            }
+            Ok(out)
+        })
+        .py()
+    }
+
+    fn delan(&self, what: &str) -> PyResult<&delan_core::Delan> {
+        self.inner.as_delan().ok_or_else(|| {
+            value_error(format!(
+                "model '{}' has no {what}: only a DeLaN has one",
+                self.inner.config().label()
+            ))
+        })
+    }
+
+    /// The inputs as rows of n_dof values with equal row counts.
+    fn inputs(&self, py: Python<'_>, named: &[(&str, &Bound<'_, PyAny>)]) -> PyResult<Vec<Rows>> {
+        let n = self.n();
+        let rs = named
+            .iter()
+            .map(|(name, a)| rows(py, a, name, n))
+            .collect::<PyResult<Vec<_>>>()?;
+        let pairs: Vec<(&str, &Rows)> = named.iter().map(|(n, _)| *n).zip(rs.iter()).collect();
+        same_rows(&pairs)?;
+        Ok(rs)
+    }
+}
+
+#[pymethods]
+impl Model {
+    /// Inverse dynamics tau = f^-1(q, qd, qdd): (N, n_dof) arrays in, (N, n_dof) out (or one
+    /// sample as (n_dof,) arrays).
+    fn inverse<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        qdd: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let r = self.inputs(py, &[("q", q), ("qd", qd), ("qdd", qdd)])?;
+        let m = &self.inner;
+        let mut out = self.chunked(py, &[&r[0], &r[1], &r[2]], &|t| {
+            Ok(vec![m.inverse(&t[0], &t[1], &t[2])?])
+        })?;
+        like_rows(py, out.remove(0), &r[0], &[self.n()])
+    }
+
+    /// The torque's decomposition tau = H(q) qdd + c(q, qd) + g(q) + tau_nc: a dict of
+    /// (N, n_dof) arrays `torque`, `inertial`, `coriolis`, `gravity`, and where the prior has
+    /// a non-conservative term, `non_conservative` (their sum) and each named part
+    /// (`friction`, ...).
+    fn decompose<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        qdd: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let r = self.inputs(py, &[("q", q), ("qd", qd), ("qdd", qdd)])?;
+        let m = &self.inner;
+        // The part names come from the prior's decomposition (the same in every chunk).
+        let names = std::sync::Mutex::new(Vec::<&'static str>::new());
+        let out = self.chunked(py, &[&r[0], &r[1], &r[2]], &|t| {
+            let d = m.decompose(&t[0], &t[1], &t[2])?;
+            let mut v = vec![d.torque, d.inertial, d.coriolis, d.gravity];
+            let mut ns = names.lock().expect("not poisoned");
+            ns.clear();
+            for (name, part) in d.non_conservative {
+                ns.push(name);
+                v.push(part);
+            }
+            Ok(v)
+        })?;
+        let names = names.into_inner().expect("not poisoned");
+        let dict = PyDict::new(py);
+        let n = self.n();
+        let mut it = out.into_iter();
+        for key in ["torque", "inertial", "coriolis", "gravity"] {
+            dict.set_item(
+                key,
+                like_rows(py, it.next().expect("four parts"), &r[0], &[n])?,
+            )?;
+        }
+        let parts: Vec<Vec<f64>> = it.collect();
+        if !parts.is_empty() {
+            let mut sum = vec![0.0; parts[0].len()];
+            for p in &parts {
+                for (s, x) in sum.iter_mut().zip(p) {
+                    *s += x;
+                }
+            }
+            dict.set_item("non_conservative", like_rows(py, sum, &r[0], &[n])?)?;
+            for (name, p) in names.iter().zip(parts) {
+                dict.set_item(*name, like_rows(py, p, &r[0], &[n])?)?;
+            }
+        }
+        Ok(dict)
+    }
+
+    /// Forward dynamics qdd = H(q)^-1 (tau - c(q, qd) - g(q) - tau_nc) (a DeLaN whose torque
+    /// is affine in qdd).
+    fn forward<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        tau: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = self.delan("forward dynamics")?;
+        let r = self.inputs(py, &[("q", q), ("qd", qd), ("tau", tau)])?;
+        let mut out = self.chunked(py, &[&r[0], &r[1], &r[2]], &|t| {
+            Ok(vec![d.forward(&t[0], &t[1], &t[2])?])
+        })?;
+        like_rows(py, out.remove(0), &r[0], &[self.n()])
+    }
+
+    /// The mass matrix H(q), (N, n_dof, n_dof) (a DeLaN).
+    fn mass_matrix<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = self.delan("mass matrix")?;
+        let r = self.inputs(py, &[("q", q)])?;
+        let n = self.n();
+        let mut out = self.chunked(py, &[&r[0]], &|t| Ok(vec![d.mass_matrix(&t[0])?]))?;
+        like_rows(py, out.remove(0), &r[0], &[n, n])
+    }
+
+    /// Energies of a DeLaN: `kinetic` T = 1/2 qd^T H(q) qd, and where the prior has a
+    /// potential, `potential` V(q) and `total` T + V; each (N,).
+    fn energy<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let d = self.delan("energy")?;
+        let r = self.inputs(py, &[("q", q), ("qd", qd)])?;
+        let out = self.chunked(py, &[&r[0], &r[1]], &|t| {
+            let mut v = vec![d.kinetic_energy(&t[0], &t[1])?];
+            v.extend(d.potential_energy(&t[0])?);
+            Ok(v)
+        })?;
+        let dict = PyDict::new(py);
+        let mut it = out.into_iter();
+        let kinetic = it.next().unwrap_or_default();
+        if let Some(potential) = it.next() {
+            let total: Vec<f64> = kinetic.iter().zip(&potential).map(|(a, b)| a + b).collect();
+            dict.set_item("potential", like_rows(py, potential, &r[0], &[])?)?;
+            dict.set_item("total", like_rows(py, total, &r[0], &[])?)?;
+        }
+        dict.set_item("kinetic", like_rows(py, kinetic, &r[0], &[])?)?;
+        Ok(dict)
+    }
+
+    /// The metrics of every trajectory of `dataset`: the dict of `delan eval --json`'s
+    /// `test` (torque_mse, power_mse, the decomposition's errors where there is ground truth).
+    fn evaluate<'py>(&self, py: Python<'py>, dataset: &Dataset) -> PyResult<Bound<'py, PyAny>> {
+        let samples = dataset.samples()?;
+        let model = &self.inner;
+        let m = py
+            .detach(|| delan_core::metrics::evaluate(model, &samples))
+            .py()?;
+        crate::to_py(
+            py,
+            &serde_json::to_value(&m).map_err(|e| value_error(e.to_string()))?,
+        )
+    }
+
+    /// Writes the model as `delan train --out` does (config.json, the weights, result.json
+    /// when it was trained or loaded with one); an existing checkpoint is replaced only with
+    /// `force`, and the directory is locked while written.
+    #[pyo3(signature = (path, force=false))]
+    fn save(&self, path: PathBuf, force: bool) -> PyResult<()> {
+        let _lock = delan_core::artifact::ArtifactLock::acquire(&path).py()?;
+        delan_core::artifact::check_output_target(
+            &path,
+            force,
+            delan_core::artifact::TargetKind::Dir(&checkpoint::FILES),
+        )
+        .py()?;
+        let mut extra = Vec::new();
+        if let Some(r) = &self.result {
+            let mut r = r.clone();
+            r["checkpoint"] = serde_json::json!(path);
+            extra.push((
+                "result.json",
+                serde_json::to_vec_pretty(&r).map_err(|e| value_error(e.to_string()))?,
+            ));
+        }
+        checkpoint::save_with(
+            &path,
+            &self.inner,
+            self.normalisation.clone(),
+            self.meta.clone(),
+            &extra,
+        )
+        .py()?;
+        Ok(())
+    }
+
+    /// The real-time predictor of this model (f64, allocation-free per call): single
+    /// samples as 1-D arrays.
+    fn predictor(&self) -> PyResult<Predictor> {
+        Ok(Predictor {
+            inner: delan_core::predictor::Predictor::<f64>::new(&self.inner).py()?,
+            tau: vec![0.0; self.n()],
+            input: vec![0.0; 3 * self.n()],
+        })
+    }
+
+    /// Degrees of freedom.
+    #[getter]
+    fn n_dof(&self) -> usize {
+        self.n()
+    }
+
+    /// `delan`, `ffnn` or the baseline kind.
+    #[getter]
+    fn kind(&self) -> String {
+        self.inner.config().kind().to_string()
+    }
+
+    /// `f32` or `f64`.
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if self.inner.params().dtype() == candle_core::DType::F64 {
+            "f64"
+        } else {
+            "f32"
+        }
+    }
+
+    /// The model configuration as stored in config.json (`model`).
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        crate::to_py(
+            py,
+            &serde_json::to_value(self.inner.config()).map_err(|e| value_error(e.to_string()))?,
+        )
+    }
+
+    /// `delan train --json`'s object for this model (None when loaded without result.json).
+    #[getter]
+    fn result<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        self.result
+            .as_ref()
+            .map(|r| crate::to_py(py, r))
+            .transpose()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Model({}, {} joints, {})",
+            self.inner.config().label(),
+            self.n(),
+            self.dtype()
+        )
+    }
+}
+
+/// Loads a checkpoint directory written by `delan train` (or `Model.save`).
+#[pyfunction]
+pub fn load(path: PathBuf) -> PyResult<Model> {
+    let ck = checkpoint::load_with(&path, crate::registry()).py()?;
+    let result_file = path.join("result.json");
+    let result = match std::fs::read(&result_file) {
+        Ok(bytes) => Some(
+            serde_json::from_slice(&bytes)
+                .map_err(|e| value_error(format!("{}: {e}", result_file.display())))?,
+        ),
+        Err(_) => None,
+    };
+    Ok(Model {
+        inner: ck.model,
+        normalisation: ck.config.normalisation,
+        meta: ck.config.meta,
+        result,
+    })
+}
+
+/// The real-time predictor: inverse dynamics of one sample, f64, no allocation in Rust.
+#[pyclass(module = "delan")]
+pub struct Predictor {
+    inner: delan_core::predictor::Predictor<f64>,
+    tau: Vec<f64>,
+    /// q, qd and qdd of the call, copied in.
+    input: Vec<f64>,
+}
+
+/// Copies the float64 values of `obj` into `buf`, refusing another length with the core's
+/// message. No numpy borrow is registered: registering and releasing one per array cost
+/// about as much as a 2-dof prediction. That is sound here because the GIL is held for the
+/// whole call and no Rust reference into the array outlives the copy, so nothing can write
+/// the array while it is read.
+fn copy_values(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    buf: &mut [f64],
+) -> PyResult<()> {
+    let a = slice_of(py, obj)?;
+    // SAFETY: see above; `f64_array` returned a C-contiguous float64 array.
+    let s = unsafe { a.as_slice() }.map_err(|e| value_error(e.to_string()))?;
+    if s.len() != buf.len() {
+        return Err(value_error(format!(
+            "input '{name}': expected length {}, got {}",
+            buf.len(),
+            s.len()
+        )));
+    }
+    buf.copy_from_slice(s);
+    Ok(())
+}
+
+/// A 1-D float64 array's values (fast path: a contiguous float64 array, no copy).
+fn slice_of<'py>(
+    py: Python<'py>,
+    obj: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, numpy::PyArrayDyn<f64>>> {
+    arrays::f64_array(py, obj)
+}
+
+#[pymethods]
+impl Predictor {
+    /// tau = f^-1(q, qd, qdd) for one sample of (n_dof,) arrays; into `out` (an (n_dof,)
+    /// float64 array) when given, else a new array. ValueError on wrong lengths or
+    /// non-finite values.
+    #[pyo3(signature = (q, qd, qdd, out=None))]
+    fn inverse<'py>(
+        &mut self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        qdd: &Bound<'py, PyAny>,
+        out: Option<Bound<'py, PyArray1<f64>>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.tau.len();
+        let (q_in, rest) = self.input.split_at_mut(n);
+        let (qd_in, qdd_in) = rest.split_at_mut(n);
+        copy_values(py, q, "q", q_in)?;
+        copy_values(py, qd, "qd", qd_in)?;
+        copy_values(py, qdd, "qdd", qdd_in)?;
+        match out {
+            Some(o) => {
+                // SAFETY: as in `copy_values`: the GIL is held and the inputs were copied
+                // out, so writing `out` cannot race or alias a read (a non-contiguous `out`
+                // is refused by as_slice_mut).
+                let t = unsafe { o.as_slice_mut() }.map_err(|e| value_error(e.to_string()))?;
+                self.inner.inverse(q_in, qd_in, qdd_in, t).py()?;
+                Ok(o.into_any())
+            }
+            None => {
+                self.inner
+                    .inverse(q_in, qd_in, qdd_in, &mut self.tau)
+                    .py()?;
+                Ok(PyArray1::from_slice(py, &self.tau).into_any())
+            }
+        }
+    }
+
+    /// Degrees of freedom.
+    #[getter]
+    fn n_dof(&self) -> usize {
+        self.inner.n_dof()
+    }
+}

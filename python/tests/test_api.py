@@ -1,0 +1,185 @@
+"""The Python API against independent references: closed forms, the model's own identities,
+round trips, the callback and interruption contracts."""
+import _thread
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import delan
+from conftest import DATA
+
+
+@pytest.fixture(scope="module")
+def data():
+    return delan.Dataset.from_npz(DATA)
+
+
+@pytest.fixture(scope="module")
+def model(data):
+    train, _ = data.split(test=["e", "q", "v"])
+    return delan.train(train, epochs=3, width=16, dtype="f64", seed=0, prior="energy")
+
+
+def test_dataset_attributes_and_splits(data):
+    assert data.n_dof == 2 and len(data.labels) == 20
+    n = len(data)
+    for f in ("q", "qd", "qdd", "tau"):
+        assert getattr(data, f).shape == (n, 2)
+    train, test = data.split(test=["e", "q", "v"])
+    assert sorted(test.labels) == ["e", "q", "v"] and len(train) + len(test) == n
+    head, tail = data.split(test_tail=0.2)
+    assert len(head) + len(tail) == n
+    # Every trajectory's last fifth, in time order: the tail starts where its head ends.
+    np.testing.assert_array_equal(np.vstack([head.q, tail.q]).shape, data.q.shape)
+    assert tail.labels[0].startswith(data.labels[0] + "[")
+    with pytest.raises(ValueError):
+        data.split()
+
+
+def test_from_arrays_estimates_qdd_like_import():
+    # q = sin(w t): qd, qdd known in closed form; the Savitzky-Golay estimate (0.1 s window)
+    # of qdd matches -w^2 sin(w t) away from the ends, to 0.1 % of its amplitude (4).
+    rate = 500.0
+    t = np.arange(1000) / rate
+    w = np.array([1.0, 2.0])
+    q = np.sin(np.outer(t, w))
+    qd = np.cos(np.outer(t, w)) * w
+    qdd = -np.sin(np.outer(t, w)) * w**2
+    ds = delan.Dataset.from_arrays(q, qd, tau=q.copy(), rate_hz=rate)
+    err = np.max(np.abs(ds.qdd[50:-50] - qdd[50:-50]))
+    assert err < 4e-3, err
+    # Given qdd is kept as it is; several trajectories with labels.
+    two = delan.Dataset.from_arrays([q, q[:500]], [qd, qd[:500]], [q, q[:500]], qdd=[qdd, qdd[:500]], labels=["x", "y"])
+    assert two.labels == ["x", "y"] and len(two) == 1500
+    np.testing.assert_array_equal(two.qdd[:1000], qdd)
+
+
+def test_from_csv_reads_like_from_arrays(tmp_path):
+    t = np.arange(300) / 100.0
+    q = np.stack([np.sin(t), np.cos(2 * t)], axis=1)
+    qd = np.stack([np.cos(t), -2 * np.sin(2 * t)], axis=1)
+    tau = 3 * q
+    np.savetxt(tmp_path / "run1.csv", np.hstack([t[:, None], q, qd, tau]), delimiter=",")
+    ds = delan.Dataset.from_csv(str(tmp_path / "run1.csv"), "t=0,q=1:3,qd=3:5,tau=5:7")
+    assert ds.labels == ["run1"]
+    same = delan.Dataset.from_arrays(q, qd, tau, rate_hz=100.0)
+    np.testing.assert_allclose(ds.q, q, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ds.qdd, same.qdd, rtol=1e-9, atol=1e-9)
+
+
+def test_dataset_npz_round_trip(tmp_path, data):
+    data.save_npz(tmp_path / "d.npz")
+    back = delan.Dataset.from_npz(tmp_path / "d.npz")
+    assert back.labels == data.labels
+    for f in ("q", "qd", "qdd", "tau"):
+        np.testing.assert_array_equal(getattr(back, f), getattr(data, f))
+
+
+def test_decompose_mass_matrix_energy_forward(model, data):
+    q, qd, qdd = data.q[:50], data.qd[:50], data.qdd[:50]
+    d = model.decompose(q, qd, qdd)
+    np.testing.assert_allclose(d["inertial"] + d["coriolis"] + d["gravity"], d["torque"], atol=1e-12)
+    np.testing.assert_allclose(d["torque"], model.inverse(q, qd, qdd), atol=1e-12)
+    H = model.mass_matrix(q)
+    assert H.shape == (50, 2, 2)
+    np.testing.assert_allclose(H, np.transpose(H, (0, 2, 1)), atol=1e-14)
+    assert np.all(np.linalg.eigvalsh(H) > 0)
+    # H qdd is the inertial term; T = 1/2 qd^T H qd.
+    np.testing.assert_allclose(np.einsum("bij,bj->bi", H, qdd), d["inertial"], atol=1e-10)
+    e = model.energy(q, qd)
+    np.testing.assert_allclose(e["kinetic"], 0.5 * np.einsum("bi,bij,bj->b", qd, H, qd), rtol=1e-10)
+    np.testing.assert_allclose(e["total"], e["kinetic"] + e["potential"], rtol=1e-12)
+    # forward inverts inverse.
+    np.testing.assert_allclose(model.forward(q, qd, d["torque"]), qdd, atol=1e-8)
+
+
+def test_non_conservative_parts_are_named(data):
+    train, _ = data.split(test=["e", "q", "v"])
+    m = delan.train(train, epochs=1, width=8, dtype="f64", prior="friction")
+    d = m.decompose(data.q[:5], data.qd[:5], data.qdd[:5])
+    assert "non_conservative" in d
+    parts = [k for k in d if k not in ("torque", "inertial", "coriolis", "gravity", "non_conservative")]
+    assert parts, d.keys()
+    np.testing.assert_allclose(sum(d[k] for k in parts), d["non_conservative"], atol=1e-12)
+    total = d["inertial"] + d["coriolis"] + d["gravity"] + d["non_conservative"]
+    np.testing.assert_allclose(total, d["torque"], atol=1e-12)
+
+
+def test_predictor_writes_into_out(model, data):
+    p = model.predictor()
+    out = np.zeros(2)
+    r = p.inverse(data.q[0], data.qd[0], data.qdd[0], out=out)
+    assert r is out
+    np.testing.assert_allclose(out, model.inverse(data.q[0], data.qd[0], data.qdd[0]), atol=1e-12)
+
+
+def test_callback_reports_and_stops(data):
+    seen = []
+
+    def cb(epoch, m):
+        seen.append((epoch, m["loss"], m["validation_mse"]))
+        return epoch < 4
+
+    m = delan.train(data, epochs=50, width=8, val_count=3, eval_every=2, callback=cb, callback_every=2)
+    assert [e for e, _, _ in seen] == [2, 4]
+    assert m.result["epochs"] == 4
+    assert all(v is not None for _, _, v in seen)
+    assert [l for _, l, _ in seen] == [m.result["loss_history"][1], m.result["loss_history"][3]]
+
+
+def test_callback_error_propagates(data):
+    def cb(epoch, m):
+        raise RuntimeError("from the callback")
+
+    with pytest.raises(RuntimeError, match="from the callback"):
+        delan.train(data, epochs=5, width=8, callback=cb)
+
+
+def test_ctrl_c_interrupts_training(data):
+    timer = threading.Timer(0.5, _thread.interrupt_main)
+    timer.start()
+    start = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        delan.train(data, epochs=1_000_000, width=8)
+    assert time.monotonic() - start < 10
+
+
+def test_gil_is_released_while_training(data):
+    done = threading.Event()
+    ticks = [0]
+
+    def count():
+        while not done.is_set():
+            ticks[0] += 1
+
+    t = threading.Thread(target=count)
+    t.start()
+    start = time.monotonic()
+    delan.train(data, epochs=20, width=32)
+    elapsed = time.monotonic() - start
+    done.set()
+    t.join()
+    # The counting thread ran during training, far more than the GIL's 5 ms switch
+    # interval would allow it with training holding the GIL.
+    assert elapsed > 0.2 and ticks[0] > 1000, (elapsed, ticks[0])
+
+
+def test_options_are_the_cli_flags():
+    opts = delan.train_options()
+    for name in ("model", "prior", "width", "epochs", "seed", "val_tail", "prior_config", "gpr_max_exact"):
+        assert name in opts, name
+    assert "data" not in opts and "out" not in opts
+    assert "robot" in delan.online_options()
+    assert "energy" in delan.priors() and "gpr" in delan.model_kinds()
+
+
+def test_baseline_and_prior_config_kwargs(data):
+    train, test = data.split(test=["e", "q", "v"])
+    m = delan.train(train, model="ffnn", epochs=2, width=8)
+    assert m.kind == "ffnn"
+    with pytest.raises(ValueError, match="mass matrix"):
+        m.mass_matrix(test.q)
+    d = delan.train(train, epochs=1, width=8, prior_config={"mass": {"eps": 0.5}}, keep_last_batch=True)
+    assert d.config["prior"]["config"]["mass"]["eps"] == 0.5

@@ -1,0 +1,121 @@
+"""Every error type: OSError for files, ValueError for values and shapes, with the CLI's
+messages."""
+import json
+
+import numpy as np
+import pytest
+
+import delan
+from conftest import DATA, ROOT, run_cli
+
+
+def cli_error(*args):
+    p = run_cli(*args, check=False)
+    assert p.returncode != 0
+    return p.stderr
+
+
+def test_missing_dataset_is_file_not_found(tmp_path):
+    missing = tmp_path / "nope.npz"
+    with pytest.raises(FileNotFoundError) as e:
+        delan.Dataset.from_npz(missing)
+    assert str(missing) in str(e.value)
+
+
+def test_corrupt_dataset_is_oserror(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip archive")
+    with pytest.raises(OSError) as e:
+        delan.Dataset.from_npz(bad)
+    assert str(bad) in str(e.value)
+
+
+def test_checkpoint_errors_are_oserror(tmp_path, cli_checkpoint):
+    with pytest.raises(FileNotFoundError):
+        delan.load(tmp_path / "none")
+    ck, _ = cli_checkpoint
+    edited = tmp_path / "edited"
+    edited.mkdir()
+    for f in ck.iterdir():
+        (edited / f.name).write_bytes(f.read_bytes())
+    cfg = json.loads((edited / "config.json").read_text())
+    cfg["model"]["network"]["width"] += 1
+    (edited / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(OSError) as e:
+        delan.load(edited)
+    # The CLI refuses it with the same words.
+    msg = str(e.value)
+    assert "checkpoint" in msg
+    stderr = cli_error("eval", "--checkpoint", edited, "--data", DATA)
+    assert msg.split(": ", 1)[1][:40] in stderr
+
+
+def test_saving_over_a_checkpoint_needs_force(tmp_path, cli_checkpoint):
+    ck, _ = cli_checkpoint
+    m = delan.load(ck)
+    m.save(tmp_path / "a")
+    with pytest.raises(OSError, match="force"):
+        m.save(tmp_path / "a")
+    m.save(tmp_path / "a", force=True)
+
+
+def test_unknown_prior_has_the_cli_message(tmp_path):
+    ds = delan.Dataset.from_npz(DATA)
+    with pytest.raises(ValueError) as e:
+        delan.train(ds, prior="nope", epochs=1)
+    stderr = cli_error("train", "--data", DATA, "--out", tmp_path / "never", "--prior", "nope", "--epochs", "1")
+    assert "unknown prior 'nope'" in str(e.value)
+    assert "unknown prior 'nope'" in stderr
+
+
+def test_unknown_options_are_named():
+    ds = delan.Dataset.from_npz(DATA)
+    with pytest.raises(ValueError, match="unknown option.*widht.*epoch_count"):
+        delan.train(ds, widht=3, epoch_count=2)
+    with pytest.raises(ValueError, match="Model.save"):
+        delan.train(ds, out="x")
+    with pytest.raises(ValueError, match="unknown option.*robt"):
+        delan.online(robt="wam7")
+    # A value clap refuses (a flag's type) is a ValueError with clap's message.
+    with pytest.raises(ValueError, match="width"):
+        delan.train(ds, width="wide")
+    with pytest.raises(ValueError, match="switch"):
+        delan.train(ds, keep_last_batch="yes")
+
+
+def test_bad_shapes_and_values(cli_checkpoint):
+    ck, _ = cli_checkpoint
+    m = delan.load(ck)
+    with pytest.raises(ValueError, match=r"'q' must have shape \(N, 2\)"):
+        m.inverse(np.zeros((4, 3)), np.zeros((4, 2)), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="'qd' has 3 rows"):
+        m.inverse(np.zeros((4, 2)), np.zeros((3, 2)), np.zeros((4, 2)))
+    q = np.zeros((4, 2))
+    q[2, 1] = np.nan
+    with pytest.raises(ValueError, match="non-finite value at index 5"):
+        m.inverse(q, np.zeros((4, 2)), np.zeros((4, 2)))
+    p = m.predictor()
+    with pytest.raises(ValueError, match="length"):
+        p.inverse(np.zeros(3), np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError, match="non-finite"):
+        p.inverse(np.array([np.inf, 0.0]), np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError):
+        delan.Dataset.from_arrays(np.zeros((10, 2)), np.zeros((9, 2)), np.zeros((10, 2)))
+    with pytest.raises(ValueError):
+        delan.Dataset.from_arrays(np.zeros(10), np.zeros(10), np.zeros(10))
+    with pytest.raises(ValueError, match="exactly one"):
+        delan.Dataset.from_npz(DATA).split(test=["e"], test_tail=0.1)
+
+
+def test_sim_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown robot 'nope'"):
+        delan.sim.Robot.by_name("nope")
+    with pytest.raises(OSError):
+        delan.sim.Robot.from_urdf(tmp_path / "none.urdf")
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'/><joint name='j' type='weird'><parent link='a'/><child link='b'/></joint><link name='b'/></robot>")
+    with pytest.raises(ValueError, match="weird"):
+        delan.sim.Robot.from_urdf(bad)
+    r = delan.sim.Robot.by_name("two-link")
+    with pytest.raises(ValueError, match="shape"):
+        r.rnea(np.zeros(3), np.zeros(3), np.zeros(3))
