@@ -22,8 +22,18 @@ fn out_dir(name: &str) -> PathBuf {
     d
 }
 
-/// Fields that are legitimately absent (`None`) in some experiments.
-const OPTIONAL: [&str; 2] = ["friction", "noise"];
+/// Fields that are legitimately absent (`None`) in some experiments: plant parts, prior and
+/// baseline settings left at "none", a run that never stopped early.
+const OPTIONAL: [&str; 8] = [
+    "activation",
+    "friction",
+    "noise",
+    "stribeck_velocity",
+    "sparse",
+    "width",
+    "depth",
+    "stopped_after",
+];
 
 /// Every number in the JSON is finite (serde_json writes NaN and infinities as null, so a
 /// null where a number belongs is caught too).
@@ -133,6 +143,12 @@ fn every_experiment_runs_on_the_test_profile() {
         "wam-cosine",
         "friction-residual",
         "seeding",
+        "friction-prior",
+        "noise",
+        "task-space",
+        "baselines",
+        "long-term",
+        "payload",
     ] {
         let v = read(&out, &format!("{name}.json"));
         assert_finite(&v, name);
@@ -156,8 +172,46 @@ fn every_experiment_runs_on_the_test_profile() {
         "20 seeds x 2 activations"
     );
     let oc = read(&out, "online-characters.json");
-    // Learned models per size and seed, PD and RNE once.
-    assert_eq!(oc["runs"].as_array().unwrap().len(), 2 + 2 * 2);
+    // Learned models (thesis DeLaN, DeLaN with the energy prior, FF-NN) per size and seed,
+    // PD and RNE once.
+    assert_eq!(oc["runs"].as_array().unwrap().len(), 2 + 3 * 2);
+    assert_eq!(
+        oc["models"],
+        serde_json::json!(["pd", "rne", "delan", "delan-energy", "ffnn"])
+    );
+    // The new experiments' shapes on the test profile (1 seed).
+    let runs = |file: &str, key: &str| read(&out, file)[key].as_array().unwrap().clone();
+    // friction-prior: PD, RNE, the FF-NN and the energy/friction/residual DeLaNs.
+    let fp = read(&out, "friction-prior.json");
+    assert_eq!(fp["plants"][0]["runs"].as_array().unwrap().len(), 6);
+    assert_eq!(fp["priors"][1]["name"], "friction");
+    // noise: 4 levels x (PD, RNE, FF-NN, DeLaN); the floor is 0 exactly at level 0.
+    let noise = runs("noise.json", "runs");
+    assert_eq!(noise.len(), 16);
+    for r in &noise {
+        let floor = r["floor"]["cos_2"].as_f64().unwrap();
+        assert_eq!(floor == 0.0, r["level"] == 0, "{r}");
+    }
+    // task-space: the two halves of the two-link arm as robot files of their own.
+    assert_eq!(runs("task-space.json", "runs").len(), 4);
+    assert!(out
+        .join("task-space-robots/two-link-mirrored.json")
+        .is_file());
+    // baselines: DeLaN, the FF-NN, GPR, SVR, LWPR offline; PD and RNE too online.
+    assert_eq!(runs("baselines.json", "offline").len(), 5);
+    assert_eq!(runs("baselines.json", "online_characters").len(), 7);
+    // long-term: 2 learners x with/without early stopping; a score per pass at most.
+    let lt = runs("long-term.json", "runs");
+    assert_eq!(lt.len(), 4);
+    assert!(lt
+        .iter()
+        .all(|r| r["scores"].as_array().unwrap().len() <= 2));
+    // payload: PD and RNE, 2 buffer sizes x 2 learners; every run has before + after passes.
+    let pl = runs("payload.json", "runs");
+    assert_eq!(pl.len(), 6);
+    assert!(pl
+        .iter()
+        .all(|r| r["passes"].as_array().unwrap().len() == 2));
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     assert!(report.contains("claims held"));
     // The report names the profile file and the SHA-256 of its text, lists the set-up
@@ -220,6 +274,22 @@ fn a_profile_file_of_your_own_is_checked_field_by_field() {
         &shipped.replace("online_steps = 5", "online_steps = 0"),
     );
     assert!(fail(&zero).contains("online_steps must be at least 1"));
+    let levels = write(
+        "levels.toml",
+        &shipped.replace(
+            "q_std = [0.0, 0.001, 0.003, 0.01]",
+            "q_std = [0.0, 0.001, 0.003]",
+        ),
+    );
+    assert!(fail(&levels).contains("noise.q_std, qd_std and qdd_std must list the same number"));
+    let override_ = write(
+        "override.toml",
+        &shipped.replace(
+            "svr = { online_window = 300 }",
+            "svr = { online_window = 1 }",
+        ),
+    );
+    assert!(fail(&override_).contains("baselines.overrides.svr"));
     let missing = write("missing.toml", &shipped.replace("seeds = 1\n", ""));
     assert!(fail(&missing).contains("missing field `seeds`"));
     // A valid file of one's own runs, and the report names it.
@@ -260,4 +330,126 @@ fn bad_arguments_are_clear_errors() {
     assert!(run(&["--seeds", "0"]).contains("--seeds must be at least 1"));
     let e = run(&["--data", "/nonexistent.npz", "--out", "/tmp/delan-never"]);
     assert!(e.contains("/nonexistent.npz"), "{e}");
+}
+
+/// The experiments' JSON with the timing fields removed (they differ between any two runs).
+fn without_timing(v: &Value) -> Value {
+    match v {
+        Value::Object(o) => Value::Object(
+            o.iter()
+                .filter(|(k, _)| !(k.ends_with("_seconds") || k.as_str() == "samples_per_second"))
+                .map(|(k, x)| (k.clone(), without_timing(x)))
+                .collect(),
+        ),
+        Value::Array(a) => Value::Array(a.iter().map(without_timing).collect()),
+        x => x.clone(),
+    }
+}
+
+#[test]
+fn three_shards_merged_equal_the_unsharded_run_bit_for_bit() {
+    let run = |extra: &[&str], out: &Path| {
+        let o = delan()
+            .args(["reproduce", "--profile", "test", "--jobs", "2"])
+            .args(extra)
+            .arg("--out")
+            .arg(out)
+            .arg("--data")
+            .arg(data())
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        )
+    };
+    let whole = out_dir("whole");
+    let (ok, e) = run(&[], &whole);
+    assert!(ok, "{e}");
+    let shards: Vec<PathBuf> = (1..=3).map(|i| out_dir(&format!("shard{i}"))).collect();
+    for (i, s) in shards.iter().enumerate() {
+        let (ok, e) = run(&["--shard", &format!("{}/3", i + 1)], s);
+        assert!(ok, "{e}");
+        // A shard writes no report: its claims would judge a third of the runs.
+        assert!(!s.join("REPORT.md").exists());
+    }
+    // Every run computed by exactly one shard, and each shard did a share of the work.
+    let mut stored = std::collections::BTreeSet::new();
+    for s in &shards {
+        let m = read(s, "shard.json");
+        let computed: u64 = m["experiments"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|v| v[0].as_u64().unwrap())
+            .sum();
+        assert!(computed > 5, "{m}");
+        let mut here = 0;
+        for e in std::fs::read_dir(s.join("runs")).unwrap() {
+            let e = e.unwrap();
+            for f in std::fs::read_dir(e.path()).unwrap() {
+                let key = (e.file_name(), f.unwrap().file_name());
+                assert!(stored.insert(key.clone()), "{key:?} stored twice");
+                here += 1;
+            }
+        }
+        assert_eq!(here, computed);
+    }
+    let args: Vec<String> = ["--merge"]
+        .into_iter()
+        .map(String::from)
+        .chain(shards.iter().map(|s| s.display().to_string()))
+        .collect();
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let merged = out_dir("merged");
+    let (ok, e) = run(&args, &merged);
+    assert!(ok, "{e}");
+    let names: Vec<String> = std::fs::read_dir(&whole)
+        .unwrap()
+        .filter_map(|e| {
+            let n = e.unwrap().file_name().to_string_lossy().to_string();
+            n.strip_suffix(".claims.json").map(String::from)
+        })
+        .collect();
+    assert!(names.len() >= 7, "{names:?}");
+    for name in &names {
+        for file in [format!("{name}.json"), format!("{name}.claims.json")] {
+            // Compared as text: serde_json writes each float's shortest round-trip form, so
+            // equal text is equal bits.
+            let (a, b) = (read(&whole, &file), read(&merged, &file));
+            assert_eq!(
+                without_timing(&a).to_string(),
+                without_timing(&b).to_string(),
+                "{file} differs between the unsharded and the merged run"
+            );
+        }
+        assert!(is_png(&merged.join(format!("{name}.png"))), "{name}.png");
+        assert_eq!(read(&merged, &format!("{name}.run.json"))["shards"], 3);
+    }
+    let report = std::fs::read_to_string(merged.join("REPORT.md")).unwrap();
+    assert!(report.contains("a --merge of 3 shards' runs"), "{report}");
+    let held = |r: &str| {
+        r.lines()
+            .find(|l| l.contains("claims held"))
+            .map(String::from)
+    };
+    assert_eq!(
+        held(&report),
+        held(&std::fs::read_to_string(whole.join("REPORT.md")).unwrap())
+    );
+    // Two of the three shards: the merge names the missing one and writes nothing.
+    let partial = out_dir("partial");
+    let (ok, e) = run(&args[..3], &partial);
+    assert!(!ok && e.contains("shard 3/3 is missing"), "{e}");
+    // Shards of another profile (here, another seed count) are refused.
+    let (ok, e) = run(&[&args[..], &["--seeds", "2"]].concat(), &partial);
+    assert!(!ok && e.contains("not this merge's"), "{e}");
+    assert!(!partial.join("REPORT.md").exists());
+    // A bad shard is a clear error.
+    let (ok, e) = run(&["--shard", "4/3"], &partial);
+    assert!(!ok && e.contains("'4/3' is not a shard i/n"), "{e}");
+    for d in shards.iter().chain([&whole, &merged]) {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+    let _ = std::fs::remove_dir_all(&partial);
 }

@@ -6,7 +6,7 @@ use delan_control::controller::{Execution, Phase};
 use delan_control::{run_online_with, Hooks, OnlineConfig, OnlineReport};
 use delan_core::train::{LossKind, TrainConfig};
 use delan_core::{
-    Features, MassMatrixConfig, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
+    Activation, Features, MassMatrixConfig, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
 };
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -20,24 +20,62 @@ use std::rc::Rc;
 /// characters (and the FF-NN's improved as well), so both models get it.
 pub const OFFLINE_LR: f64 = 1e-3;
 
-/// The offline model of the 2-dof experiments: `delan train`'s defaults (the public PyTorch
-/// configuration: width 64, depth 2, SoftPlus, energy prior, eps 0.01), or the FF-NN of the
-/// same size.
-pub fn two_link_model(kind: &str) -> ModelConfig {
-    let network = NetworkConfig {
+/// The primary DeLaN row: the thesis' architecture, which the claims judge.
+pub const PRIMARY: &str = "delan";
+
+/// The prior of an additional DeLaN row `delan-<prior>` (None for every other model).
+pub fn extra_prior(model: &str) -> Option<&str> {
+    model.strip_prefix("delan-")
+}
+
+/// The DeLaN rows of an experiment: the thesis' architecture, then `delan-<prior>` for each
+/// of the profile's `extra_priors`.
+pub fn delan_rows(extra_priors: &[String]) -> Vec<String> {
+    std::iter::once(PRIMARY.to_string())
+        .chain(extra_priors.iter().map(|p| format!("delan-{p}")))
+        .collect()
+}
+
+/// A registered prior with its default settings.
+pub fn prior_config(name: &str) -> Result<PriorConfig> {
+    let registry = delan_core::Registry::builtin();
+    let entry = registry
+        .entry(name)
+        .with_context(|| format!("prior '{name}' (see `delan priors`)"))?;
+    Ok(PriorConfig::new(name, (entry.default_config)()))
+}
+
+/// The offline models of the 2-dof experiments, width 64 and depth 2 (the public code's;
+/// the thesis states none): `delan` is the thesis' DeLaN (its prior with the linear g head,
+/// ReLU hidden layers as sec. 4.1 states for both networks, a SoftPlus diagonal as sec. 4.4
+/// recommends, eps 0.01); `ffnn` the FF-NN of the same size with ReLU; `delan-<prior>` a
+/// registered prior with its defaults and the public PyTorch code's SoftPlus hidden layers
+/// (`delan-energy` is `delan train`'s default).
+pub fn two_link_model(kind: &str) -> Result<ModelConfig> {
+    let network = |activation| NetworkConfig {
         n_dof: 2,
         width: 64,
         depth: 2,
-        activation: delan_core::Activation::SOFTPLUS,
+        activation,
     };
-    match kind {
-        "ffnn" => ModelConfig::Ffnn { network },
-        _ => ModelConfig::Delan {
-            network,
-            features: Features::Raw,
-            prior: PriorConfig::energy(MassMatrixConfig::default()),
+    Ok(match kind {
+        "ffnn" => ModelConfig::Ffnn {
+            network: network(Activation::Relu),
         },
-    }
+        PRIMARY => ModelConfig::Delan {
+            network: network(Activation::Relu),
+            features: Features::Raw,
+            prior: PriorConfig::thesis(MassMatrixConfig::default()),
+        },
+        other => match extra_prior(other) {
+            Some(p) => ModelConfig::Delan {
+                network: network(Activation::SOFTPLUS),
+                features: Features::Raw,
+                prior: prior_config(p)?,
+            },
+            None => anyhow::bail!("unknown model row '{other}' (ffnn, delan, delan-<prior>)"),
+        },
+    })
 }
 
 /// Epochs that give at least `steps` gradient steps on `len` samples with batches of `batch`
@@ -157,6 +195,39 @@ pub fn two_link_task_space(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_thesis_architecture_is_the_primary_row() {
+        let ModelConfig::Delan { network, prior, .. } = two_link_model("delan").unwrap() else {
+            panic!("a DeLaN")
+        };
+        assert_eq!(prior.name, "thesis");
+        assert_eq!(network.activation, Activation::Relu);
+        assert_eq!(
+            prior.mass().unwrap().diag_activation,
+            Activation::SOFTPLUS,
+            "SoftPlus diagonal (thesis 4.4)"
+        );
+        let ModelConfig::Delan { network, prior, .. } = two_link_model("delan-energy").unwrap()
+        else {
+            panic!("a DeLaN")
+        };
+        assert_eq!(
+            (prior.name.as_str(), network.activation),
+            ("energy", Activation::SOFTPLUS)
+        );
+        assert!(matches!(
+            two_link_model("ffnn").unwrap(),
+            ModelConfig::Ffnn { network } if network.activation == Activation::Relu
+        ));
+        let e = format!("{:#}", two_link_model("delan-nope").unwrap_err());
+        assert!(e.contains("prior 'nope'"), "{e}");
+        assert!(two_link_model("gpr").is_err());
+        assert_eq!(
+            delan_rows(&["energy".into(), "friction".into()]),
+            ["delan", "delan-energy", "delan-friction"]
+        );
+    }
 
     #[test]
     fn step_budget_to_epochs() {

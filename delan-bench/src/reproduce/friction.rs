@@ -12,7 +12,7 @@ use super::common::{concat, online, train_offline};
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::{median, quantile, sig, spearman};
-use super::Ctx;
+use super::{Criteria, Ctx};
 use anyhow::Result;
 use delan_control::{Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
 use delan_core::metrics::predict;
@@ -149,7 +149,8 @@ fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
 
 fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantResult> {
     let (train, test, moving) = collect(ctx, plant)?;
-    let learner = delan_control::robots::get("wam7")?.learner.clone();
+    // The primary row's learner: the thesis prior on the WAM's default settings.
+    let learner = super::online::learner(&ctx.profile, "wam7", super::common::PRIMARY)?;
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
     let (model, report) = train_offline(
@@ -292,8 +293,10 @@ pub fn plot(f: &Friction, path: &Path) -> Result<()> {
     )
 }
 
-/// The error-versus-|qd| claim, against the frictionless control.
-pub fn claims(f: &Friction) -> Vec<Claim> {
+/// The error-versus-|qd| claim, against the frictionless control: rho above
+/// `friction_rho_min` on a majority of the moving joints.
+pub fn claims(f: &Friction, cr: &Criteria) -> Vec<Claim> {
+    let rho_min = cr.friction_rho_min;
     let rho = |r: Option<&PlantResult>| -> Vec<f64> {
         r.map(|r| {
             r.joints
@@ -305,7 +308,7 @@ pub fn claims(f: &Friction) -> Vec<Claim> {
         .unwrap_or_default()
     };
     let (fr, ctl) = (rho(f.results.first()), rho(f.results.get(1)));
-    let positive = fr.iter().filter(|r| **r > 0.1).count();
+    let positive = fr.iter().filter(|r| **r > rho_min).count();
     let mean = |v: &[f64]| super::stats::mean(v);
     let list = |v: &[f64]| {
         v.iter()
@@ -317,7 +320,7 @@ pub fn claims(f: &Friction) -> Vec<Claim> {
         "friction-residual",
         "On the friction plant DeLaN's error is correlated with |qd|: friction is missing from the Euler-Lagrange prior (4.3.3, fig. 4.7)",
         format!(
-            "test torque MSE: friction plant {}, frictionless control {}. Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > 0.1 on a majority of the moving joints and the mean exceeds the control's). The still joints, whose motion is only the controller's chatter, were excluded after the first run; over all joints the friction plant's rho are {}",
+            "test torque MSE: friction plant {}, frictionless control {}. Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > {rho_min} on a majority of the moving joints and the mean exceeds the control's). The still joints, whose motion is only the controller's chatter, were excluded after the first run; over all joints the friction plant's rho are {}",
             f.results.first().map_or("-".into(), |r| sig(r.test_mse)),
             f.results.get(1).map_or("-".into(), |r| sig(r.test_mse)),
             list(&fr),

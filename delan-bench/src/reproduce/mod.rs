@@ -11,19 +11,30 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Debug;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
+mod baselines;
 mod common;
 mod friction;
+mod friction_prior;
+mod long_term;
+mod noise;
 mod offline;
 mod online;
+mod payload;
 /// Figures drawn with plotters.
 pub mod plot;
 mod report;
 mod seeding;
+/// `--shard i/n` and `--merge DIR...`: the runs split over machines.
+pub mod shard;
 /// Quantiles and rank correlation.
 pub mod stats;
+mod task_space;
 
 pub use report::Claim;
 
@@ -57,6 +68,15 @@ pub struct ReproduceArgs {
     /// List the experiments and exit.
     #[arg(long)]
     pub list: bool,
+    /// Run only the i-th of n disjoint slices of the runs (1 <= i <= n) and store each
+    /// run's result under --out/runs/; experiments that need other slices' runs stop there.
+    /// One line per machine, then --merge (README: a Slurm job array).
+    #[arg(long, value_name = "I/N", conflicts_with_all = ["merge", "plot_only"])]
+    pub shard: Option<shard::ShardSpec>,
+    /// Combine the runs that `--shard i/n` stored in these directories (all n of them)
+    /// and write the JSON, figures and REPORT.md to --out; computes no run.
+    #[arg(long, value_name = "DIR", num_args = 1.., conflicts_with = "plot_only")]
+    pub merge: Option<Vec<PathBuf>>,
 }
 
 /// How much of each experiment to run, read from a profile file ([`PROFILES`]). `quick`
@@ -96,6 +116,58 @@ pub struct Profile {
     pub seeding_seeds: usize,
     /// Gradient steps of each `seeding` run.
     pub seeding_steps: usize,
+    /// DeLaN rows beside the thesis' architecture (the primary row `delan`, which the
+    /// claims judge): priors by registry name, each run as `delan-<prior>` with the public
+    /// code's SoftPlus hidden layers (`energy`: the first edition's DeLaN).
+    pub extra_priors: Vec<String>,
+    /// Every threshold and factor the claims are judged by (the profile's `[criteria]`
+    /// table).
+    pub criteria: Criteria,
+    /// `friction-prior`: plants, priors, passes, scales and its claims' criteria.
+    pub friction_prior: friction_prior::Settings,
+    /// `noise`: passes and the noise levels.
+    pub noise: noise::Settings,
+    /// `task-space`: robots, passes and its claim's criterion.
+    pub task_space: task_space::Settings,
+    /// `baselines`: model kinds, training characters, passes and scales.
+    pub baselines: baselines::Settings,
+    /// `long-term`: passes, the factor, the budget and early stopping.
+    pub long_term: long_term::Settings,
+    /// `payload`: robots, masses, passes before and after, buffer sizes and the recovery
+    /// criterion.
+    pub payload: payload::Settings,
+}
+
+/// The criteria of the claims: each threshold or factor a claim function compares with,
+/// fixed in the profile before the runs it judges (REPORT.md lists them).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Criteria {
+    /// offline-validation: each component's test MSE / variance of the true component must
+    /// be below this ("all components match the ground truth closely").
+    pub validation_normalised_mse_max: f64,
+    /// offline-sample-size: DeLaN's median test MSE must be below the FF-NN's at every
+    /// training set size up to this many characters ("small training sets").
+    pub sample_size_small_max: usize,
+    /// offline-sample-size: the FF-NN / DeLaN ratio of median test MSEs at the smallest
+    /// size divided by the ratio at the largest must reach this ("the difference increases
+    /// when the training set is reduced").
+    pub sample_size_gap_growth_min: f64,
+    /// online-characters: PD-only's median error over the worse learned model's, at every
+    /// n, must reach this ("one to two orders of magnitude").
+    pub pd_factor_min: f64,
+    /// cosine-extrapolation: DeLaN's median error at every scale above 1x must be at most
+    /// this times RNE's ("comparable to the analytical solution", 4.2.3).
+    pub rne_comparable_factor: f64,
+    /// wam-cosine: DeLaN must beat the FF-NN at every velocity scale from this one up
+    /// ("higher velocity scales").
+    pub wam_high_scale_min: f64,
+    /// friction-residual: Spearman's rho(|qd_j|, error) a moving joint must exceed to
+    /// count as correlated.
+    pub friction_rho_min: f64,
+    /// seeding: a diagonal unit is dead when its activation stays below this over every
+    /// training sample ("stuck at the offset").
+    pub seeding_dead_below: f64,
 }
 
 /// The shipped profiles, `delan-bench/profiles/<name>.toml`: every budget and seed count
@@ -199,6 +271,71 @@ impl Profile {
         if self.online_test.is_empty() {
             bail!("online_test must name at least one test character");
         }
+        for (i, name) in self.extra_priors.iter().enumerate() {
+            if name == "thesis" {
+                bail!(
+                    "extra_priors[{i}] = \"thesis\": the thesis prior is the primary row already"
+                );
+            }
+            common::prior_config(name).with_context(|| format!("extra_priors[{i}]"))?;
+        }
+        self.friction_prior.validate()?;
+        self.noise.validate()?;
+        self.task_space.validate()?;
+        self.baselines.validate()?;
+        self.long_term.validate()?;
+        self.payload.validate()?;
+        self.criteria.validate()
+    }
+}
+
+impl Criteria {
+    /// Rejects criteria no result could meet or every result would, naming the field.
+    fn validate(&self) -> Result<()> {
+        let c = self;
+        for (field, v, ok) in [
+            (
+                "validation_normalised_mse_max",
+                c.validation_normalised_mse_max,
+                c.validation_normalised_mse_max > 0.0,
+            ),
+            (
+                "sample_size_gap_growth_min",
+                c.sample_size_gap_growth_min,
+                c.sample_size_gap_growth_min > 0.0,
+            ),
+            ("pd_factor_min", c.pd_factor_min, c.pd_factor_min >= 1.0),
+            (
+                "rne_comparable_factor",
+                c.rne_comparable_factor,
+                c.rne_comparable_factor >= 1.0,
+            ),
+            (
+                "wam_high_scale_min",
+                c.wam_high_scale_min,
+                c.wam_high_scale_min > 1.0,
+            ),
+            (
+                "friction_rho_min",
+                c.friction_rho_min,
+                (-1.0..1.0).contains(&c.friction_rho_min),
+            ),
+            (
+                "seeding_dead_below",
+                c.seeding_dead_below,
+                c.seeding_dead_below > 0.0,
+            ),
+        ] {
+            if !(v.is_finite() && ok) {
+                bail!(
+                    "criteria.{field} = {v} is out of range (see the field's comment in \
+                     delan-bench/profiles/quick.toml)"
+                );
+            }
+        }
+        if c.sample_size_small_max == 0 {
+            bail!("criteria.sample_size_small_max must be at least 1");
+        }
         Ok(())
     }
 }
@@ -216,42 +353,53 @@ pub struct Ctx {
     pub out: PathBuf,
     pool: rayon::ThreadPool,
     pub jobs: usize,
+    /// Where the runs of `par_map` come from: computed, a shard's slice, or merged.
+    runs: shard::Runs,
+    /// Per experiment run so far: runs computed and taken from a store.
+    tallies: Mutex<BTreeMap<String, shard::Tally>>,
+    /// The number of shards a `--merge` combines (1 otherwise).
+    pub shards: usize,
 }
 
 impl Ctx {
     /// Runs `f` over `items` on the worker pool with a progress bar; results keep the
-    /// order of `items`, and the first error wins.
+    /// order of `items`, and the first error wins. Every run of an experiment goes through
+    /// here, so this is where `--shard` computes only its slice (storing each result) and
+    /// `--merge` takes the results from the shards ([`shard`]); `Debug` names an item in
+    /// its stored file.
     pub fn par_map<T, R, F>(&self, what: &str, items: &[T], f: F) -> Result<Vec<R>>
     where
-        T: Sync,
-        R: Send,
+        T: Sync + Debug,
+        R: Send + Serialize + DeserializeOwned,
         F: Fn(&T) -> Result<R> + Sync,
     {
-        let bar = ProgressBar::new(items.len() as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
-                .expect("template")
-                .progress_chars("=> "),
-        );
-        bar.set_message(what.to_string());
-        bar.tick();
-        let out = self.pool.install(|| {
-            items
-                .par_iter()
-                .map(|it| {
-                    let r = f(it);
-                    bar.inc(1);
-                    r
-                })
-                .collect::<Result<Vec<R>>>()
-        });
-        bar.finish_and_clear();
-        out
+        self.runs.map(items, |todo: &[&T]| {
+            let bar = ProgressBar::new(todo.len() as u64);
+            bar.set_style(
+                ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
+                    .expect("template")
+                    .progress_chars("=> "),
+            );
+            bar.set_message(what.to_string());
+            bar.tick();
+            let out = self.pool.install(|| {
+                todo.par_iter()
+                    .map(|it| {
+                        let t0 = Instant::now();
+                        let r = f(*it);
+                        bar.inc(1);
+                        r.map(|r| (r, t0.elapsed().as_secs_f64()))
+                    })
+                    .collect::<Result<Vec<_>>>()
+            });
+            bar.finish_and_clear();
+            out
+        })
     }
 }
 
 /// The experiments in the order they run.
-pub const EXPERIMENTS: [(&str, &str); 7] = [
+pub const EXPERIMENTS: [(&str, &str); 13] = [
     (
         "offline-validation",
         "4.2.1, fig. 4.2 a-d: DeLaN trained offline on six characters, its torque components on a, d, e",
@@ -279,6 +427,30 @@ pub const EXPERIMENTS: [(&str, &str); 7] = [
     (
         "seeding",
         "4.4: share of seeds whose ReLU diagonal of L dies, versus SoftPlus",
+    ),
+    (
+        "friction-prior",
+        "5.3: WAM cosines with the friction and residual priors beside energy/thesis, FF-NN, RNE, PD",
+    ),
+    (
+        "noise",
+        "5.5: 2-dof cosines with Gaussian noise on the measured q, qd, qdd at several levels",
+    ),
+    (
+        "task-space",
+        "5.5: trained with the first joint in one half of its swing, tested on the mirrored half (2-dof, WAM)",
+    ),
+    (
+        "baselines",
+        "5.4: GPR, SVR, LWPR offline and online on characters and online on the 2-dof cosines",
+    ),
+    (
+        "long-term",
+        "5.5: 10x the passes on the 2-dof cosines, test error over time, with and without early stopping",
+    ),
+    (
+        "payload",
+        "5.5: a mass added to the end effector after k passes (2-dof, WAM): recovery per model and buffer size",
     ),
 ];
 
@@ -313,7 +485,26 @@ where
     if !plot_only {
         let t0 = Instant::now();
         eprintln!("== {name}");
-        let result = run(ctx).with_context(|| format!("experiment {name}"))?;
+        ctx.runs.begin(name);
+        let result = run(ctx);
+        let (incomplete, tally) = ctx.runs.end();
+        ctx.tallies
+            .lock()
+            .expect("tallies")
+            .insert(name.to_string(), tally);
+        let result = match (result, incomplete) {
+            (Ok(r), _) => r,
+            (Err(_), Some(why)) => {
+                eprintln!(
+                    "   {name}: computed {} runs, found {} stored, in {:.0} s; stopped: {why}",
+                    tally.computed,
+                    tally.loaded,
+                    t0.elapsed().as_secs_f64()
+                );
+                return Ok(());
+            }
+            (Err(e), None) => return Err(e.context(format!("experiment {name}"))),
+        };
         write_json(&json, &result)?;
         write_json(
             &ctx.out.join(format!("{name}.run.json")),
@@ -323,6 +514,11 @@ where
                 wall_seconds: t0.elapsed().as_secs_f64(),
                 jobs: ctx.jobs,
                 seeds: ctx.profile.seeds,
+                shards: match &ctx.runs.mode {
+                    shard::Mode::Merge(_) => ctx.shards,
+                    _ => 1,
+                },
+                item_seconds: tally.item_seconds,
             },
         )?;
         eprintln!(
@@ -411,7 +607,25 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         // Online runs train on a thread of their own; candle's backward pass recurses deeply.
         .stack_size(64 << 20)
         .build()?;
+    let identity = shard::Identity {
+        profile_sha256: profile_sha256.clone(),
+        seeds: profile.seeds,
+    };
+    let (mode, shards) = match (&args.shard, &args.merge) {
+        (Some(spec), _) => (shard::Mode::Shard(*spec), 1),
+        (None, Some(dirs)) => {
+            let manifests = shard::check_manifests(dirs, &identity)?;
+            (
+                shard::Mode::Merge(shard::Runs::gather(dirs)?),
+                manifests[0].count,
+            )
+        }
+        (None, None) => (shard::Mode::Whole, 1),
+    };
     let ctx = Ctx {
+        runs: shard::Runs::new(mode, &args.out, identity),
+        tallies: Mutex::new(BTreeMap::new()),
+        shards,
         profile,
         profile_origin,
         profile_sha256,
@@ -432,7 +646,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 po,
                 offline::validation,
                 offline::plot_validation,
-                offline::claims_validation,
+                |r| offline::claims_validation(r, &ctx.profile.criteria),
             )?,
             "offline-sample-size" => stage(
                 &ctx,
@@ -440,7 +654,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 po,
                 offline::sample_size,
                 offline::plot_sample_size,
-                offline::claims_sample_size,
+                |r| offline::claims_sample_size(r, &ctx.profile.criteria),
             )?,
             "online-characters" => stage(
                 &ctx,
@@ -448,7 +662,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 po,
                 online::characters,
                 online::plot_characters,
-                online::claims_characters,
+                |r| online::claims_characters(r, &ctx.profile.criteria),
             )?,
             "cosine-extrapolation" => stage(
                 &ctx,
@@ -456,7 +670,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 po,
                 online::cosine_two_link,
                 online::plot_cosine,
-                online::claims_cosine_two_link,
+                |r| online::claims_cosine_two_link(r, &ctx.profile.criteria),
             )?,
             "wam-cosine" => stage(
                 &ctx,
@@ -464,19 +678,76 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 po,
                 online::cosine_wam,
                 online::plot_cosine,
-                online::claims_cosine_wam,
+                |r| online::claims_cosine_wam(r, &ctx.profile.criteria),
             )?,
-            "friction-residual" => stage(
+            "friction-residual" => stage(&ctx, name, po, friction::run, friction::plot, |r| {
+                friction::claims(r, &ctx.profile.criteria)
+            })?,
+            "seeding" => stage(&ctx, name, po, seeding::run, seeding::plot, seeding::claims)?,
+            "friction-prior" => stage(
                 &ctx,
                 name,
                 po,
-                friction::run,
-                friction::plot,
-                friction::claims,
+                friction_prior::run,
+                friction_prior::plot,
+                friction_prior::claims,
             )?,
-            "seeding" => stage(&ctx, name, po, seeding::run, seeding::plot, seeding::claims)?,
+            "noise" => stage(&ctx, name, po, noise::run, noise::plot, noise::claims)?,
+            "task-space" => stage(
+                &ctx,
+                name,
+                po,
+                task_space::run,
+                task_space::plot,
+                task_space::claims,
+            )?,
+            "baselines" => stage(
+                &ctx,
+                name,
+                po,
+                baselines::run,
+                baselines::plot,
+                baselines::claims,
+            )?,
+            "long-term" => stage(
+                &ctx,
+                name,
+                po,
+                long_term::run,
+                long_term::plot,
+                long_term::claims,
+            )?,
+            "payload" => stage(&ctx, name, po, payload::run, payload::plot, payload::claims)?,
             _ => unreachable!("names come from EXPERIMENTS"),
         }
+    }
+    if let Some(spec) = args.shard {
+        let path = args.out.join("shard.json");
+        let tallies = ctx.tallies.lock().expect("tallies");
+        write_json(
+            &path,
+            &shard::Manifest {
+                index: spec.index,
+                count: spec.count,
+                profile: ctx.profile.name.clone(),
+                profile_sha256: ctx.profile_sha256.clone(),
+                seeds: ctx.profile.seeds,
+                wall_seconds: t0.elapsed().as_secs_f64(),
+                experiments: tallies
+                    .iter()
+                    .map(|(k, t)| (k.clone(), (t.computed, t.loaded)))
+                    .collect(),
+            },
+        )?;
+        eprintln!(
+            "shard {}/{} done in {:.0} s; its runs are in {}; combine all {} with --merge",
+            spec.index,
+            spec.count,
+            t0.elapsed().as_secs_f64(),
+            args.out.join("runs").display(),
+            spec.count
+        );
+        return Ok(());
     }
     let report = report::write(&ctx, t0.elapsed().as_secs_f64(), args.plot_only)?;
     eprintln!(

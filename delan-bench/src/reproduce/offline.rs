@@ -1,10 +1,10 @@
 //! The offline experiments on the character dataset: `offline-validation` (thesis 4.2.1,
 //! fig. 4.2 a-d) and `offline-sample-size` (fig. 4.2 e).
-use super::common::{choose, train_offline, two_link_model, OFFLINE_LR};
+use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR, PRIMARY};
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::band_point;
-use super::Ctx;
+use super::{Criteria, Ctx};
 use anyhow::{Context, Result};
 use delan_core::dataset::column_variance;
 use delan_core::metrics::{evaluate, predict, Metrics};
@@ -105,69 +105,71 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
         .collect::<Result<_>>()?;
     let train = samples_of(&train_t)?;
     let test = samples_of(&test_t)?;
-    // One run, so it can afford the longer training the component plots need.
+    // One run, so it can afford the longer training the component plots need. Everything
+    // the run yields is computed inside it, so a shard can store it.
     let steps = 4 * ctx.profile.offline_steps;
     let out = ctx.par_map("training DeLaN", &[()], |_| {
-        train_offline(
-            &two_link_model("delan"),
+        let (model, report) = train_offline(
+            &two_link_model(PRIMARY)?,
             &train,
             steps,
             OFFLINE_LR,
             LossKind::Mse,
             seed,
-        )
+        )?;
+        let train_metrics = evaluate(&model, &train)?;
+        let test_metrics = evaluate(&model, &test)?;
+        let n = test.n_dof;
+        let mut characters = Vec::new();
+        let mut normalised = [0.0; 4];
+        let all = predict(&model, &test)?;
+        let (tm, tc, tg) = test
+            .truth
+            .as_ref()
+            .context("the dataset has no ground-truth components")?;
+        for (k, (pred, truth)) in [
+            (&all.torque, &test.tau),
+            (&all.inertial, tm),
+            (&all.coriolis, tc),
+            (&all.gravity, tg),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mse = delan_core::metrics::mse(pred, truth, n);
+            // mse sums over joints (the public code's definition), so the variances are
+            // summed.
+            let var = column_variance(truth, n).iter().sum::<f64>();
+            normalised[k] = mse / var;
+        }
+        for t in &test_t {
+            let s = samples_of(&[*t])?;
+            let p = predict(&model, &s)?;
+            let (m, c, g) = s.truth.as_ref().context("ground truth")?;
+            let time =
+                t.t.clone()
+                    .unwrap_or_else(|| (0..t.len()).map(|i| i as f64 / 25.0).collect());
+            characters.push(CharacterSeries {
+                label: t.label.clone(),
+                t: time,
+                truth: Components::from_rows(n, &s.tau, m, c, g),
+                delan: Components::from_rows(n, &p.torque, &p.inertial, &p.coriolis, &p.gravity),
+            });
+        }
+        Ok(Validation {
+            train: train_labels.clone(),
+            test: VALIDATION_TEST.map(String::from).to_vec(),
+            steps: report.steps,
+            lr: OFFLINE_LR,
+            seed,
+            train_metrics,
+            test_metrics,
+            normalised_mse: normalised,
+            characters,
+            train_seconds: report.train_seconds,
+        })
     })?;
-    let (model, report) = out.into_iter().next().expect("one run");
-    let train_metrics = evaluate(&model, &train)?;
-    let test_metrics = evaluate(&model, &test)?;
-    let n = test.n_dof;
-    let mut characters = Vec::new();
-    let mut normalised = [0.0; 4];
-    let all = predict(&model, &test)?;
-    let (tm, tc, tg) = test
-        .truth
-        .as_ref()
-        .context("the dataset has no ground-truth components")?;
-    for (k, (pred, truth)) in [
-        (&all.torque, &test.tau),
-        (&all.inertial, tm),
-        (&all.coriolis, tc),
-        (&all.gravity, tg),
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        let mse = delan_core::metrics::mse(pred, truth, n);
-        // mse sums over joints (the public code's definition), so the variances are summed.
-        let var = column_variance(truth, n).iter().sum::<f64>();
-        normalised[k] = mse / var;
-    }
-    for t in &test_t {
-        let s = samples_of(&[*t])?;
-        let p = predict(&model, &s)?;
-        let (m, c, g) = s.truth.as_ref().context("ground truth")?;
-        let time =
-            t.t.clone()
-                .unwrap_or_else(|| (0..t.len()).map(|i| i as f64 / 25.0).collect());
-        characters.push(CharacterSeries {
-            label: t.label.clone(),
-            t: time,
-            truth: Components::from_rows(n, &s.tau, m, c, g),
-            delan: Components::from_rows(n, &p.torque, &p.inertial, &p.coriolis, &p.gravity),
-        });
-    }
-    Ok(Validation {
-        train: train_labels,
-        test: VALIDATION_TEST.map(String::from).to_vec(),
-        steps: report.steps,
-        lr: OFFLINE_LR,
-        seed,
-        train_metrics,
-        test_metrics,
-        normalised_mse: normalised,
-        characters,
-        train_seconds: report.train_seconds,
-    })
+    Ok(out.into_iter().next().expect("one run"))
 }
 
 const COMPONENTS: [(&str, &str); 4] = [
@@ -221,8 +223,10 @@ pub fn plot_validation(v: &Validation, path: &Path) -> Result<()> {
     )
 }
 
-/// The disambiguation claim: each component's MSE / variance below 0.1.
-pub fn claims_validation(v: &Validation) -> Vec<Claim> {
+/// The disambiguation claim: each component's MSE / variance below
+/// `validation_normalised_mse_max`.
+pub fn claims_validation(v: &Validation, cr: &Criteria) -> Vec<Claim> {
+    let max = cr.validation_normalised_mse_max;
     let nm = v.normalised_mse;
     let names = ["tau", "H qdd", "c", "g"];
     let detail = names
@@ -236,10 +240,10 @@ pub fn claims_validation(v: &Validation) -> Vec<Claim> {
             "offline-validation",
             "DeLaN trained only on the superimposed torque disambiguates H qdd, c and g: all components match the ground truth closely on unseen characters (4.2.1)",
             format!(
-                "test MSE / variance of the true component: {detail} (held if every one is below 0.1); test torque MSE {:.2e}",
+                "test MSE / variance of the true component: {detail} (held if every one is below {max}); test torque MSE {:.2e}",
                 v.test_metrics.torque_mse
             ),
-            nm.iter().all(|x| *x < 0.1),
+            nm.iter().all(|x| *x < max),
         ),
     ]
 }
@@ -260,6 +264,9 @@ pub struct SizeRun {
 /// The `offline-sample-size` experiment: every (model, n, seed) run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SampleSize {
+    /// The rows: `delan` (the thesis' architecture), `delan-<prior>` rows, `ffnn`.
+    #[serde(default = "first_edition_models")]
+    pub models: Vec<String>,
     pub sizes: Vec<usize>,
     pub seeds: usize,
     pub steps: usize,
@@ -267,9 +274,17 @@ pub struct SampleSize {
     pub runs: Vec<SizeRun>,
 }
 
+fn first_edition_models() -> Vec<String> {
+    vec!["delan".into(), "ffnn".into()]
+}
+
 /// DeLaN and the FF-NN trained on n random characters each, tested on the remaining ones.
 pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
     let p = &ctx.profile;
+    let models: Vec<String> = delan_rows(&p.extra_priors)
+        .into_iter()
+        .chain(["ffnn".to_string()])
+        .collect();
     let labels: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
     let mut jobs = Vec::new();
     for &n in &p.sample_sizes {
@@ -278,8 +293,8 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
             "training set size {n} leaves no test character"
         );
         for seed in 0..p.seeds as u64 {
-            for model in ["delan", "ffnn"] {
-                jobs.push((model, n, seed));
+            for model in &models {
+                jobs.push((model.as_str(), n, seed));
             }
         }
     }
@@ -297,7 +312,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
             let train = samples_of(&tr)?;
             let test = samples_of(&te)?;
             let (m, report) = train_offline(
-                &two_link_model(model),
+                &two_link_model(model)?,
                 &train,
                 steps,
                 OFFLINE_LR,
@@ -318,6 +333,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
         },
     )?;
     Ok(SampleSize {
+        models: models.clone(),
         sizes: p.sample_sizes.clone(),
         seeds: p.seeds,
         steps,
@@ -358,7 +374,8 @@ pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
                 r.test_mse
             }
         };
-        let series = ["delan", "ffnn"]
+        let series = s
+            .models
             .iter()
             .map(|m| {
                 let st = over_seeds(s, m, pick);
@@ -400,11 +417,16 @@ pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
     )
 }
 
-/// DeLaN below the FF-NN at every n <= 4 (medians over seeds).
-pub fn claims_sample_size(s: &SampleSize) -> Vec<Claim> {
+/// Both halves of fig. 4.2 e: DeLaN below the FF-NN at every n <= `sample_size_small_max`,
+/// and the gap (FF-NN / DeLaN, medians over seeds) larger at the smallest size than at the
+/// largest by more than `sample_size_gap_growth_min`.
+pub fn claims_sample_size(s: &SampleSize, cr: &Criteria) -> Vec<Claim> {
     let d = over_seeds(s, "delan", |r| r.test_mse);
     let f = over_seeds(s, "ffnn", |r| r.test_mse);
-    let small: Vec<usize> = (0..s.sizes.len()).filter(|&i| s.sizes[i] <= 4).collect();
+    let small_max = cr.sample_size_small_max;
+    let small: Vec<usize> = (0..s.sizes.len())
+        .filter(|&i| s.sizes[i] <= small_max)
+        .collect();
     let detail = small
         .iter()
         .map(|&i| {
@@ -416,14 +438,172 @@ pub fn claims_sample_size(s: &SampleSize) -> Vec<Claim> {
         .collect::<Vec<_>>()
         .join("; ");
     let all = (0..s.sizes.len()).filter(|&i| d[i].1 < f[i].1).count();
-    vec![Claim::new(
-        "offline-sample-size",
-        "DeLaN's offline test MSE is below the FF-NN's for small training sets, and the gap grows as the set shrinks (fig. 4.2 e)",
-        format!(
-            "median test torque MSE over {} seeds, {detail} (held if DeLaN is lower at every n <= 4); DeLaN lower at {all} of {} sizes overall",
-            s.seeds,
-            s.sizes.len()
+    // The gap as a ratio: MSEs span decades over n, so a difference would grow with the
+    // errors themselves whatever the models did.
+    let ratio = |i: usize| f[i].1 / d[i].1;
+    let by_size = |pick: fn(usize, usize) -> bool| {
+        (0..s.sizes.len()).reduce(|a, b| if pick(s.sizes[b], s.sizes[a]) { b } else { a })
+    };
+    let (lo, hi) = (by_size(|a, b| a < b), by_size(|a, b| a > b));
+    let min_growth = cr.sample_size_gap_growth_min;
+    let gap = match (lo, hi) {
+        (Some(lo), Some(hi)) if s.sizes[lo] < s.sizes[hi] => {
+            let growth = ratio(lo) / ratio(hi);
+            (
+                format!(
+                    "FF-NN / DeLaN median test MSE: {:.2}x at n={}, {:.2}x at n={}; per size {} (held if DeLaN is ahead at the smallest size, a ratio above 1, and the first ratio over the second exceeds {min_growth}: {growth:.2})",
+                    ratio(lo),
+                    s.sizes[lo],
+                    ratio(hi),
+                    s.sizes[hi],
+                    (0..s.sizes.len())
+                        .map(|i| format!("n={}: {:.2}x", s.sizes[i], ratio(i)))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+                // A gap that grows in the FF-NN's favour is not the thesis' gap.
+                ratio(lo) > 1.0 && growth > min_growth,
+            )
+        }
+        _ => (
+            "one training set size: no gap to compare (held if it grows from the largest to the smallest size)".into(),
+            false,
         ),
-        !small.is_empty() && small.iter().all(|&i| d[i].1 < f[i].1),
-    )]
+    };
+    vec![
+        Claim::new(
+            "offline-sample-size",
+            "DeLaN's offline test MSE is below the FF-NN's for small training sets (fig. 4.2 e)",
+            format!(
+                "median test torque MSE over {} seeds, {detail} (held if DeLaN is lower at every n <= {small_max}); DeLaN lower at {all} of {} sizes overall",
+                s.seeds,
+                s.sizes.len()
+            ),
+            !small.is_empty() && small.iter().all(|&i| d[i].1 < f[i].1),
+        ),
+        Claim::new(
+            "offline-sample-size",
+            "The gap between DeLaN and the FF-NN grows as the training set shrinks (4.2.1: \"the difference in performance increases when the training set is reduced\")",
+            gap.0,
+            gap.1,
+        ),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn criteria() -> Criteria {
+        super::super::Profile::named("quick").unwrap().criteria
+    }
+
+    /// A sample-size result whose runs have these test MSEs (DeLaN, FF-NN) per size, the
+    /// same for each of 3 seeds.
+    fn sizes(points: &[(usize, f64, f64)]) -> SampleSize {
+        let runs = points
+            .iter()
+            .flat_map(|&(n, d, f)| {
+                (0..3).flat_map(move |seed| {
+                    [("delan", d), ("ffnn", f)].map(|(model, e)| SizeRun {
+                        model: model.into(),
+                        n,
+                        seed,
+                        train: vec![],
+                        // Seeds spread around the median, which is `e`.
+                        test_mse: e * [0.5, 1.0, 4.0][seed as usize],
+                        test_mse_per_joint: vec![e, e],
+                        train_mse: e,
+                        train_seconds: 0.0,
+                    })
+                })
+            })
+            .collect();
+        SampleSize {
+            models: first_edition_models(),
+            sizes: points.iter().map(|p| p.0).collect(),
+            seeds: 3,
+            steps: 1,
+            lr: 1e-3,
+            runs,
+        }
+    }
+
+    #[test]
+    fn both_halves_of_fig_4_2_e() {
+        let c = criteria();
+        // DeLaN lower everywhere, the ratio 10x at n=1 shrinking to 2x at n=12: both hold.
+        let good = claims_sample_size(&sizes(&[(1, 1.0, 10.0), (4, 0.5, 2.0), (12, 0.1, 0.2)]), &c);
+        assert!(good.iter().all(|c| c.held), "{good:?}");
+        assert!(
+            good[1].measured.contains("10.00x at n=1, 2.00x at n=12"),
+            "{}",
+            good[1].measured
+        );
+        // DeLaN lower, but the gap widens with more data: only the first half holds.
+        let widening =
+            claims_sample_size(&sizes(&[(1, 1.0, 2.0), (4, 0.5, 2.0), (12, 0.1, 1.0)]), &c);
+        assert!(widening[0].held && !widening[1].held, "{widening:?}");
+        // The FF-NN lower at n=4 (a small size): the first half fails, whatever the gap.
+        let lost = claims_sample_size(&sizes(&[(1, 1.0, 10.0), (4, 0.5, 0.4), (12, 0.1, 0.2)]), &c);
+        assert!(!lost[0].held && lost[1].held, "{lost:?}");
+        // One size: no gap to judge.
+        // DeLaN behind everywhere, the FF-NN's lead shrinking with less data: the ratio
+        // grows, but not in DeLaN's favour.
+        let behind = claims_sample_size(&sizes(&[(1, 1.0, 0.9), (12, 0.1, 0.05)]), &c);
+        assert!(!behind[0].held && !behind[1].held, "{behind:?}");
+        let one = claims_sample_size(&sizes(&[(2, 1.0, 10.0)]), &c);
+        assert!(one[0].held && !one[1].held);
+        // The criterion is read from the profile: a growth of 5x is not more than 5.
+        let strict = Criteria {
+            sample_size_gap_growth_min: 5.0,
+            ..c.clone()
+        };
+        let g = claims_sample_size(&sizes(&[(1, 1.0, 10.0), (12, 0.1, 0.2)]), &strict);
+        assert!(
+            !g[1].held && g[1].measured.contains("exceeds 5"),
+            "{}",
+            g[1].measured
+        );
+        let loose = Criteria {
+            sample_size_small_max: 0,
+            ..c
+        };
+        assert!(!claims_sample_size(&sizes(&[(1, 1.0, 10.0)]), &loose)[0].held);
+    }
+
+    #[test]
+    fn the_validation_threshold_comes_from_the_profile() {
+        let metrics = || -> Metrics {
+            serde_json::from_value(serde_json::json!({
+                "samples": 1, "torque_mse": 0.0, "torque_mse_per_joint": [0.0], "power_mse": 0.0
+            }))
+            .unwrap()
+        };
+        let v = |nm: [f64; 4]| Validation {
+            train: vec![],
+            test: vec![],
+            steps: 1,
+            lr: 1e-3,
+            seed: 0,
+            train_metrics: metrics(),
+            test_metrics: metrics(),
+            normalised_mse: nm,
+            characters: vec![],
+            train_seconds: 0.0,
+        };
+        let c = criteria();
+        assert!(claims_validation(&v([0.01, 0.02, 0.05, 0.09]), &c)[0].held);
+        assert!(!claims_validation(&v([0.01, 0.02, 0.11, 0.09]), &c)[0].held);
+        let loose = Criteria {
+            validation_normalised_mse_max: 0.2,
+            ..c
+        };
+        let cl = claims_validation(&v([0.01, 0.02, 0.11, 0.09]), &loose);
+        assert!(
+            cl[0].held && cl[0].measured.contains("below 0.2"),
+            "{}",
+            cl[0].measured
+        );
+    }
 }

@@ -4,34 +4,64 @@
 //! All runs use the lockstep clock, so every number is reproducible from its seed; the
 //! learner trains a fixed number of gradient steps after each executed training trajectory,
 //! the lockstep stand-in for a trainer that runs while the robot moves.
-use super::common::{online, two_link_task_space, KeptExecution};
+use super::common::{
+    delan_rows, extra_prior, online, prior_config, two_link_task_space, KeptExecution, PRIMARY,
+};
 use super::plot::{self, colors, BoxGroup, BoxPanel, Panel, PathPanel, Series};
 use super::report::Claim;
 use super::stats::{band_point, mean, median, sig};
-use super::{common::choose, Ctx, Profile};
+use super::{common::choose, Criteria, Ctx, Profile};
 use anyhow::Result;
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// The rows of results written before the additional DeLaN rows existed.
 const MODELS: [&str; 4] = ["pd", "rne", "ffnn", "delan"];
+
+fn first_edition_models() -> Vec<String> {
+    MODELS.map(String::from).to_vec()
+}
+
+/// The learned rows of an experiment: the DeLaN rows, then the FF-NN.
+fn learned_rows(p: &Profile) -> Vec<String> {
+    delan_rows(&p.extra_priors)
+        .into_iter()
+        .chain(["ffnn".to_string()])
+        .collect()
+}
 /// Path samples kept per figure trajectory: every 10th control step (50 Hz).
 const PATH_STRIDE: usize = 10;
 
 fn kind(model: &str) -> ModelKind {
-    model.parse().expect("model names are fixed")
+    match extra_prior(model) {
+        Some(_) => ModelKind::Delan,
+        None => model.parse().expect("model names are fixed"),
+    }
 }
 
-/// The online learner of the experiments: the crate's defaults with the profile's budget.
-fn learner(p: &Profile, robot: &str) -> LearnerConfig {
-    LearnerConfig {
+/// The online learner of `model` in the experiments: the robot's default learner with the
+/// profile's budget and the row's prior: the thesis prior (g head) with the robot's
+/// mass-matrix settings for `delan`, the named prior for `delan-<prior>` (the robot's own
+/// settings where it is the robot's default prior). The hidden layers are delan-control's
+/// SoftPlus: `LearnerConfig` has no activation setting.
+pub(crate) fn learner(p: &Profile, robot: &str, model: &str) -> Result<LearnerConfig> {
+    let base = delan_control::robots::get(robot)?.learner.clone();
+    let prior = if model == PRIMARY {
+        delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())
+    } else {
+        match extra_prior(model) {
+            Some(name) if name == base.prior.name => base.prior.clone(),
+            Some(name) => prior_config(name)?,
+            None => base.prior.clone(),
+        }
+    };
+    Ok(LearnerConfig {
         steps_per_trajectory: Some(p.online_steps),
-        ..delan_control::robots::get(robot)
-            .expect("the experiments' robots are bundled")
-            .learner
-            .clone()
-    }
+        prior,
+        ..base
+    })
 }
 
 /// One run of `online-characters`.
@@ -63,6 +93,9 @@ pub struct TaskPath {
 /// The `online-characters` experiment: every run and seed 0's task-space paths.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Characters {
+    /// The rows: PD, RNE, the FF-NN, `delan` (the thesis' architecture), `delan-<prior>`.
+    #[serde(default = "first_edition_models")]
+    pub models: Vec<String>,
     pub sizes: Vec<usize>,
     pub seeds: usize,
     pub test: Vec<String>,
@@ -105,6 +138,7 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
         .cloned()
         .collect();
     // (model, n, seed): the fixed models once, the learned ones per size and seed.
+    let learned = learned_rows(p);
     let mut jobs: Vec<(&str, usize, u64)> = vec![("pd", 0, 0), ("rne", 0, 0)];
     for &n in &p.online_sizes {
         anyhow::ensure!(
@@ -113,8 +147,8 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
             pool.len()
         );
         for seed in 0..p.seeds as u64 {
-            for m in ["delan", "ffnn"] {
-                jobs.push((m, n, seed));
+            for m in &learned {
+                jobs.push((m.as_str(), n, seed));
             }
         }
     }
@@ -135,7 +169,7 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
             seed,
             clock: Clock::Lockstep,
             data: ctx.data_path.clone(),
-            learner: learner(p, "two-link"),
+            learner: learner(p, "two-link", model)?,
             ..base.clone()
         };
         let (report, kept, _) = online(&cfg, move |_| seed == 0, None)?;
@@ -156,6 +190,11 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
     })?;
     let (runs, paths): (Vec<_>, Vec<_>) = out.into_iter().unzip();
     Ok(Characters {
+        models: ["pd", "rne"]
+            .map(String::from)
+            .into_iter()
+            .chain(learned.iter().cloned())
+            .collect(),
         sizes: p.online_sizes.clone(),
         seeds: p.seeds,
         test: p.online_test.clone(),
@@ -189,7 +228,8 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
             y_label: "tracking error, rad^2".into(),
             x_label: "test character".into(),
             categories: c.test.clone(),
-            groups: MODELS
+            groups: c
+                .models
                 .iter()
                 .map(|m| BoxGroup {
                     name: plot::model_label(m).into(),
@@ -219,7 +259,8 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
     )?;
 
     let stem = path.with_extension("");
-    let series = MODELS
+    let series = c
+        .models
         .iter()
         .map(|m| {
             let pts: Vec<(f64, f64, f64, f64)> = c
@@ -282,7 +323,7 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
     };
     row("RNE".into(), "rne", 0);
     row("PD only".into(), "pd", 0);
-    for m in ["ffnn", "delan"] {
+    for m in c.models.iter().filter(|m| kind(m).is_learned()) {
         for &n in &c.sizes {
             row(format!("{}, n = {n}", plot::model_label(m)), m, n);
         }
@@ -314,7 +355,11 @@ fn median_test(c: &Characters, model: &str, n: usize) -> f64 {
 /// The online claims' precondition: a learner that did not learn is a failed set-up, not
 /// a verdict. Every learned model's median error on its own training trajectories must be
 /// below PD-only's; otherwise the reason, naming each model that is not.
-fn learners_learned(pd: f64, learned: &[(String, f64)], reference: &str) -> Option<String> {
+pub(crate) fn learners_learned(
+    pd: f64,
+    learned: &[(String, f64)],
+    reference: &str,
+) -> Option<String> {
     let bad: Vec<String> = learned
         .iter()
         // A NaN error (no run) counts as not learned.
@@ -329,9 +374,10 @@ fn learners_learned(pd: f64, learned: &[(String, f64)], reference: &str) -> Opti
     })
 }
 
-/// DeLaN below the FF-NN at every n, and PD at least 10x worse than both; no verdict if a
-/// learned model does not beat PD-only on its training characters.
-pub fn claims_characters(c: &Characters) -> Vec<Claim> {
+/// DeLaN below the FF-NN at every n on the mean and on every test character, and PD at
+/// least `pd_factor_min` times worse than both; no verdict if a learned model does not beat
+/// PD-only on its training characters.
+pub fn claims_characters(c: &Characters, cr: &Criteria) -> Vec<Claim> {
     // PD-only learns nothing and executes no training characters, so its reference is its
     // error on the test characters, which come from the same dataset.
     let pd_train = median_test(c, "pd", 0);
@@ -348,12 +394,32 @@ pub fn claims_characters(c: &Characters) -> Vec<Claim> {
         })
         .collect();
     Claim::gated(
-        claims_characters_ungated(c),
+        claims_characters_ungated(c, cr),
         learners_learned(pd_train, &learned, "on the test characters"),
     )
 }
 
-fn claims_characters_ungated(c: &Characters) -> Vec<Claim> {
+/// Per (n, test character): the medians over runs of DeLaN's and the FF-NN's error on it.
+fn per_character(c: &Characters) -> Vec<(usize, String, f64, f64)> {
+    let on = |m: &str, n: usize, l: &str| {
+        median(
+            &runs_of(c, m, n)
+                .filter_map(|r| r.test.get(l).copied())
+                .collect::<Vec<_>>(),
+        )
+    };
+    c.sizes
+        .iter()
+        .flat_map(|&n| {
+            c.test
+                .iter()
+                .map(move |l| (n, l.clone(), on("delan", n, l), on("ffnn", n, l)))
+        })
+        .collect()
+}
+
+fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
+    let pd_factor = cr.pd_factor_min;
     let pd = median_test(c, "pd", 0);
     let rne = median_test(c, "rne", 0);
     let per_n: Vec<(usize, f64, f64)> = c
@@ -369,6 +435,18 @@ fn claims_characters_ungated(c: &Characters) -> Vec<Claim> {
     };
     let worst_learned: Vec<(usize, f64)> =
         per_n.iter().map(|(n, d, f)| (*n, pd / d.max(*f))).collect();
+    let chars = per_character(c);
+    // NaN (a character no run has) is a loss, not a win.
+    let lost: Vec<&(usize, String, f64, f64)> = chars
+        .iter()
+        .filter(|(_, _, d, f)| d.partial_cmp(f) != Some(std::cmp::Ordering::Less))
+        .collect();
+    let shown = lost
+        .iter()
+        .take(8)
+        .map(|(n, l, d, f)| format!("n={n} '{l}': DeLaN {} vs FF-NN {}", sig(*d), sig(*f)))
+        .collect::<Vec<_>>()
+        .join("; ");
     vec![
         Claim::new(
             "online-characters",
@@ -382,9 +460,25 @@ fn claims_characters_ungated(c: &Characters) -> Vec<Claim> {
         ),
         Claim::new(
             "online-characters",
+            "DeLaN outperforms the FF-NN on every test character, for every training set size (4.2.2, fig. 4.3)",
+            format!(
+                "median over {} runs per character: DeLaN lower on {} of {} (n, character) pairs{} (held if on every one)",
+                c.seeds,
+                chars.len() - lost.len(),
+                chars.len(),
+                if lost.is_empty() {
+                    String::new()
+                } else {
+                    format!("; not on {shown}{}", if lost.len() > 8 { "; ..." } else { "" })
+                }
+            ),
+            !chars.is_empty() && lost.is_empty(),
+        ),
+        Claim::new(
+            "online-characters",
             "PD-only control is at least 10x worse than the learned models (fig. 4.3: one to two orders of magnitude)",
             format!(
-                "PD {}, RNE {}; PD / worse learned model: {} (held if >= 10 at every n)",
+                "PD {}, RNE {}; PD / worse learned model: {} (held if >= {pd_factor} at every n)",
                 sig(pd),
                 sig(rne),
                 worst_learned
@@ -393,7 +487,7 @@ fn claims_characters_ungated(c: &Characters) -> Vec<Claim> {
                     .collect::<Vec<_>>()
                     .join(", ")
             ),
-            worst_learned.iter().all(|(_, r)| *r >= 10.0),
+            worst_learned.iter().all(|(_, r)| *r >= pd_factor),
         ),
     ]
 }
@@ -414,6 +508,9 @@ pub struct CosineRun {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Cosine {
     pub robot: String,
+    /// The rows: PD, RNE, the FF-NN, `delan` (the thesis' architecture), `delan-<prior>`.
+    #[serde(default = "first_edition_models")]
+    pub models: Vec<String>,
     pub plant: PlantConfig,
     pub scales: Vec<f64>,
     pub seeds: usize,
@@ -425,9 +522,20 @@ pub struct Cosine {
     pub runs: Vec<CosineRun>,
 }
 
-const COSINES: [&str; 2] = ["cos_0", "cos_1"];
+pub(crate) const COSINES: [&str; 2] = ["cos_0", "cos_1"];
 
-fn label(cos: &str, scale: f64) -> String {
+/// The models of `runs` in the order they first appear (a [`Cosine`]'s `models`).
+pub(crate) fn models_of(runs: &[CosineRun]) -> Vec<String> {
+    let mut models: Vec<String> = Vec::new();
+    for r in runs {
+        if !models.contains(&r.model) {
+            models.push(r.model.clone());
+        }
+    }
+    models
+}
+
+pub(crate) fn label(cos: &str, scale: f64) -> String {
     format!("{cos}@{scale}")
 }
 
@@ -437,10 +545,12 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
         .iter()
         .flat_map(|c| p.velocity_scales.iter().map(move |s| label(c, *s)))
         .collect();
+    let learned = learned_rows(p);
     let mut jobs: Vec<(&str, u64)> = vec![("pd", 0), ("rne", 0)];
     for seed in 0..p.seeds as u64 {
-        jobs.push(("delan", seed));
-        jobs.push(("ffnn", seed));
+        for m in &learned {
+            jobs.push((m.as_str(), seed));
+        }
     }
     let base = OnlineConfig::default();
     let runs = ctx.par_map(
@@ -457,7 +567,7 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
                 seed,
                 clock: Clock::Lockstep,
                 data: ctx.data_path.clone(),
-                learner: learner(p, robot),
+                learner: learner(p, robot, model)?,
                 plant: plant.clone(),
                 ..base.clone()
             };
@@ -473,6 +583,11 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
     )?;
     Ok(Cosine {
         robot: robot.into(),
+        models: ["pd", "rne"]
+            .map(String::from)
+            .into_iter()
+            .chain(learned.iter().cloned())
+            .collect(),
         plant,
         scales: p.velocity_scales.clone(),
         seeds: p.seeds,
@@ -497,7 +612,7 @@ pub fn cosine_wam(ctx: &Ctx) -> Result<Cosine> {
 
 /// Per scale: (median, p5, p95) over runs of `model` of the error on `cos` (or the mean of
 /// both cosines when `cos` is None).
-fn curve(c: &Cosine, model: &str, cos: Option<&str>) -> Vec<(f64, f64, f64, f64)> {
+pub(crate) fn curve(c: &Cosine, model: &str, cos: Option<&str>) -> Vec<(f64, f64, f64, f64)> {
     c.scales
         .iter()
         .map(|&s| {
@@ -531,7 +646,8 @@ pub fn plot_cosine(c: &Cosine, path: &Path) -> Result<()> {
             y_label: "tracking error, rad^2".into(),
             log_y: true,
             shade: vec![(1.0 + 1e-9, c.scales.iter().cloned().fold(1.0, f64::max))],
-            series: MODELS
+            series: c
+                .models
                 .iter()
                 .map(|m| {
                     let pts = curve(c, m, Some(k));
@@ -601,15 +717,41 @@ fn cosine_learners_learned(c: &Cosine) -> Option<String> {
     learners_learned(train_error("pd"), &learned, "on the same trajectories")
 }
 
-/// DeLaN's error grows less than the FF-NN's from 1x to the largest scale.
-pub fn claims_cosine_two_link(c: &Cosine) -> Vec<Claim> {
+/// DeLaN's error grows less than the FF-NN's from 1x to the largest scale, and stays within
+/// `rne_comparable_factor` of RNE's above 1x.
+pub fn claims_cosine_two_link(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
     Claim::gated(
-        claims_cosine_two_link_ungated(c),
+        claims_cosine_two_link_ungated(c, cr),
         cosine_learners_learned(c),
     )
 }
 
-fn claims_cosine_two_link_ungated(c: &Cosine) -> Vec<Claim> {
+fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
+    let factor = cr.rne_comparable_factor;
+    let (d, r) = (curve(c, "delan", None), curve(c, "rne", None));
+    let high: Vec<usize> = (0..c.scales.len()).filter(|&i| c.scales[i] > 1.0).collect();
+    let ratios = high
+        .iter()
+        .map(|&i| {
+            format!(
+                "{}x: DeLaN {} / RNE {} = {:.1}",
+                c.scales[i],
+                sig(d[i].1),
+                sig(r[i].1),
+                d[i].1 / r[i].1
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ");
+    let comparable = Claim::new(
+        "cosine-extrapolation",
+        "For higher velocities DeLaN's tracking error is comparable to the analytical model's (4.2.3)",
+        format!(
+            "median over {} runs, mean of cos_0 and cos_1: {ratios} (held if DeLaN is at most {factor}x RNE at every scale above 1x)",
+            c.seeds
+        ),
+        !high.is_empty() && high.iter().all(|&i| d[i].1 <= factor * r[i].1),
+    );
     let (d1, d3, dg) = growth(c, "delan");
     let (f1, f3, fg) = growth(c, "ffnn");
     let top = c.scales.last().copied().unwrap_or(1.0);
@@ -625,20 +767,21 @@ fn claims_cosine_two_link_ungated(c: &Cosine) -> Vec<Claim> {
             sig(f3)
         ),
         dg < fg,
-    )]
+    ), comparable]
 }
 
-/// The FF-NN best at 1x; DeLaN below the FF-NN at every scale >= 2.
-pub fn claims_cosine_wam(c: &Cosine) -> Vec<Claim> {
-    Claim::gated(claims_cosine_wam_ungated(c), cosine_learners_learned(c))
+/// The FF-NN best at 1x; DeLaN below the FF-NN at every scale >= `wam_high_scale_min`.
+pub fn claims_cosine_wam(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
+    Claim::gated(claims_cosine_wam_ungated(c, cr), cosine_learners_learned(c))
 }
 
-fn claims_cosine_wam_ungated(c: &Cosine) -> Vec<Claim> {
+fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
+    let from = cr.wam_high_scale_min;
     let at = |m: &str| curve(c, m, None);
     let (d, f, r) = (at("delan"), at("ffnn"), at("rne"));
     let train_best = f[0].1 < d[0].1 && f[0].1 < r[0].1;
     let high: Vec<usize> = (0..c.scales.len())
-        .filter(|&i| c.scales[i] >= 2.0)
+        .filter(|&i| c.scales[i] >= from)
         .collect();
     let detail = high
         .iter()
@@ -668,7 +811,7 @@ fn claims_cosine_wam_ungated(c: &Cosine) -> Vec<Claim> {
         Claim::new(
             "wam-cosine",
             "On the WAM plant DeLaN is better than the FF-NN at higher velocity scales (4.3.1, fig. 4.5 c-d)",
-            format!("{detail} (held if DeLaN is lower at every scale >= 2)"),
+            format!("{detail} (held if DeLaN is lower at every scale >= {from})"),
             !high.is_empty() && high.iter().all(|&i| d[i].1 < f[i].1),
         ),
     ]
@@ -677,6 +820,10 @@ fn claims_cosine_wam_ungated(c: &Cosine) -> Vec<Claim> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn crit() -> Criteria {
+        Profile::named("quick").unwrap().criteria
+    }
 
     /// A cosine experiment whose runs have these mean errors per model at every scale
     /// (scale 1: 1x, growing linearly).
@@ -700,6 +847,7 @@ mod tests {
             .collect();
         Cosine {
             robot: "wam7".into(),
+            models: first_edition_models(),
             plant: PlantConfig::default(),
             scales,
             seeds: 3,
@@ -721,7 +869,7 @@ mod tests {
             ("delan", 20.0),
             ("ffnn", 10.0),
         ]);
-        let claims = claims_cosine_wam(&ok);
+        let claims = claims_cosine_wam(&ok, &crit());
         assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
         assert!(claims[0].held, "{}", claims[0].measured);
         // DeLaN worse than PD-only on its own training cosines: no verdict, the numbers said.
@@ -731,9 +879,9 @@ mod tests {
             ("delan", 150.0),
             ("ffnn", 10.0),
         ]);
-        for c in claims_cosine_wam(&bad)
+        for c in claims_cosine_wam(&bad, &crit())
             .into_iter()
-            .chain(claims_cosine_two_link(&bad))
+            .chain(claims_cosine_two_link(&bad, &crit()))
         {
             assert!(!c.held);
             let why = c.set_up_failed.expect("set-up failed");
@@ -752,15 +900,16 @@ mod tests {
             n,
             seed,
             train: vec![],
-            test: BTreeMap::new(),
+            test: BTreeMap::from([("a".to_string(), train * 2.0)]),
             test_mean: train * 2.0,
             train_mean: train,
             wall_seconds: 0.0,
         };
         let mut c = Characters {
+            models: first_edition_models(),
             sizes: vec![1],
             seeds: 1,
-            test: vec![],
+            test: vec!["a".into()],
             iterations: 1,
             steps_per_trajectory: 1,
             character_duration: 1.0,
@@ -772,16 +921,157 @@ mod tests {
             ],
             paths: vec![],
         };
-        let claims = claims_characters(&c);
+        let claims = claims_characters(&c, &crit());
         assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
         assert!(claims.iter().all(|c| c.held), "{claims:?}");
         // PD-only's reference is its test error (200): PD executes no training characters.
         c.runs[3].train_mean = 200.0; // the FF-NN ties PD-only: it did not learn
-        for cl in claims_characters(&c) {
+        for cl in claims_characters(&c, &crit()) {
             assert!(!cl.held);
             let why = cl.set_up_failed.unwrap();
             assert!(why.contains("FF-NN (n=1) 200 >= PD-only 200"), "{why}");
             assert!(!why.contains("DeLaN"), "{why}");
         }
+    }
+
+    /// Character runs: PD 100 and RNE 0.1 on every character; DeLaN and the FF-NN with
+    /// these errors per test character (3 seeds around the median), at n = 1 and 6.
+    fn characters(delan: &[f64], ffnn: &[f64]) -> Characters {
+        let test: Vec<String> = (0..delan.len()).map(|i| format!("c{i}")).collect();
+        let run = |model: &str, n: usize, seed: u64, e: &[f64]| {
+            let spread = [0.5, 1.0, 3.0][seed as usize];
+            let per: BTreeMap<String, f64> = test
+                .iter()
+                .zip(e)
+                .map(|(l, x)| (l.clone(), x * spread))
+                .collect();
+            CharacterRun {
+                model: model.into(),
+                n,
+                seed,
+                train: vec![],
+                test_mean: mean(&per.values().copied().collect::<Vec<_>>()),
+                test: per,
+                train_mean: 1.0,
+                wall_seconds: 0.0,
+            }
+        };
+        let mut runs = vec![
+            run("pd", 0, 1, &vec![100.0; delan.len()]),
+            run("rne", 0, 1, &vec![0.1; delan.len()]),
+        ];
+        for n in [1, 6] {
+            for seed in 0..3 {
+                runs.push(run("delan", n, seed, delan));
+                runs.push(run("ffnn", n, seed, ffnn));
+            }
+        }
+        Characters {
+            models: first_edition_models(),
+            sizes: vec![1, 6],
+            seeds: 3,
+            test,
+            iterations: 1,
+            steps_per_trajectory: 1,
+            character_duration: 1.0,
+            runs,
+            paths: vec![],
+        }
+    }
+
+    #[test]
+    fn every_character_means_every_character() {
+        // DeLaN lower on each of three characters: all three claims hold.
+        let ok = claims_characters(&characters(&[1.0, 2.0, 3.0], &[2.0, 3.0, 4.0]), &crit());
+        assert_eq!(ok.len(), 3);
+        assert!(ok.iter().all(|c| c.held), "{ok:?}");
+        assert!(
+            ok[1].measured.contains("lower on 6 of 6"),
+            "{}",
+            ok[1].measured
+        );
+        // Lower on the mean but not on c1: the mean claim holds, the per-character one
+        // does not, and names the character at both sizes.
+        let one = claims_characters(&characters(&[1.0, 3.5, 1.0], &[3.0, 3.0, 3.0]), &crit());
+        assert!(one[0].held, "{}", one[0].measured);
+        assert!(!one[1].held);
+        assert!(
+            one[1]
+                .measured
+                .contains("n=1 'c1': DeLaN 3.50 vs FF-NN 3.00")
+                && one[1].measured.contains("n=6 'c1'")
+                && one[1].measured.contains("lower on 4 of 6"),
+            "{}",
+            one[1].measured
+        );
+        // A tie is not "outperforms".
+        let tie = claims_characters(&characters(&[1.0, 3.0, 1.0], &[3.0, 3.0, 3.0]), &crit());
+        assert!(!tie[1].held);
+        // PD 100 vs the worse learned model's mean 3: 33x passes 10x, fails a 50x criterion.
+        assert!(one[2].held);
+        let strict = Criteria {
+            pd_factor_min: 50.0,
+            ..crit()
+        };
+        let s = claims_characters(&characters(&[1.0, 3.5, 1.0], &[3.0, 3.0, 3.0]), &strict);
+        assert!(
+            !s[2].held && s[2].measured.contains(">= 50"),
+            "{}",
+            s[2].measured
+        );
+    }
+
+    #[test]
+    fn comparable_to_the_analytical_model_within_the_stated_factor() {
+        // `cosine` makes errors e * scale: DeLaN 20 -> 40 at 2x against RNE 5 -> 10: 4x.
+        let c = cosine(&[("pd", 100.0), ("rne", 5.0), ("delan", 20.0), ("ffnn", 10.0)]);
+        let claims = claims_cosine_two_link(&c, &crit());
+        assert_eq!(claims.len(), 2);
+        assert!(claims[1].held, "{}", claims[1].measured);
+        assert!(
+            claims[1]
+                .measured
+                .contains("2x: DeLaN 40.0 / RNE 10.0 = 4.0"),
+            "{}",
+            claims[1].measured
+        );
+        let tight = Criteria {
+            rne_comparable_factor: 3.0,
+            ..crit()
+        };
+        let claims = claims_cosine_two_link(&c, &tight);
+        assert!(!claims[1].held && claims[1].measured.contains("at most 3x"));
+        // Growth: both grow 2x from 1x to 2x, so DeLaN's is not smaller.
+        assert!(!claims[0].held);
+    }
+
+    #[test]
+    fn the_wam_scales_come_from_the_profile() {
+        // DeLaN 20 s vs FF-NN 10 s at every scale s: never lower, from 2x or from 3x.
+        let c = cosine(&[
+            ("pd", 100.0),
+            ("rne", 50.0),
+            ("delan", 20.0),
+            ("ffnn", 10.0),
+        ]);
+        assert!(!claims_cosine_wam(&c, &crit())[1].held);
+        // No scale at or above 3x: nothing to hold the claim with.
+        let from3 = Criteria {
+            wam_high_scale_min: 3.0,
+            ..crit()
+        };
+        let cl = claims_cosine_wam(&c, &from3);
+        assert!(
+            !cl[1].held && cl[1].measured.contains(">= 3"),
+            "{}",
+            cl[1].measured
+        );
+        let better = cosine(&[
+            ("pd", 100.0),
+            ("rne", 50.0),
+            ("delan", 10.0),
+            ("ffnn", 20.0),
+        ]);
+        assert!(claims_cosine_wam(&better, &crit())[1].held);
     }
 }

@@ -58,6 +58,17 @@ pub struct RunInfo {
     pub wall_seconds: f64,
     pub jobs: usize,
     pub seeds: usize,
+    /// Shards whose runs a `--merge` combined (1: one invocation ran everything).
+    #[serde(default = "one")]
+    pub shards: usize,
+    /// Sum of the wall times of the experiment's runs, s (its compute; across shards when
+    /// merged).
+    #[serde(default)]
+    pub item_seconds: f64,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Writes REPORT.md from every experiment whose claims are in the output directory, so
@@ -76,7 +87,7 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     if !plot_only {
         let _ = writeln!(
             md,
-            "Last invocation: profile `{}` ({}, SHA-256 `{}`{}), {} parallel jobs, {:.0} s.\n",
+            "Last invocation: profile `{}` ({}, SHA-256 `{}`{}), {} parallel jobs, {:.0} s{}.\n",
             ctx.profile.name,
             ctx.profile_origin,
             ctx.profile_sha256,
@@ -86,7 +97,12 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
                 String::new()
             },
             ctx.jobs,
-            total_seconds
+            total_seconds,
+            if ctx.shards > 1 {
+                format!(" (a --merge of {} shards' runs)", ctx.shards)
+            } else {
+                String::new()
+            }
         );
     }
     let mut rows = String::new();
@@ -112,10 +128,18 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
                 Some(h) => format!(" (SHA-256 {h}…)"),
                 None => String::new(),
             };
+            let how = if i.shards > 1 {
+                format!(
+                    "merged from {} shards whose runs took {:.0} s in sum",
+                    i.shards, i.item_seconds
+                )
+            } else {
+                format!("{:.0} s on {} parallel jobs", i.wall_seconds, i.jobs)
+            };
             let _ = writeln!(
                 sections,
-                "Profile `{}`{hash}, {} seeds per configuration, {:.0} s on {} parallel jobs.\n",
-                i.profile, i.seeds, i.wall_seconds, i.jobs
+                "Profile `{}`{hash}, {} seeds per configuration, {how}.\n",
+                i.profile, i.seeds
             );
         }
         let _ = writeln!(
@@ -160,7 +184,8 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     let _ = writeln!(md, "|---|---|---|---|");
     md.push_str(&rows);
     md.push('\n');
-    md.push_str(&set_up());
+    md.push_str(&criteria(ctx));
+    md.push_str(&set_up(ctx));
     md.push_str(&sections);
     // The change log's own title becomes a section of the report.
     md.push_str(&super::CHANGELOG.replacen("# ", "## ", 1));
@@ -169,14 +194,49 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     Ok(path)
 }
 
+/// The "Claim criteria" section: every threshold and factor the verdicts above compared
+/// with, as the profile states them.
+fn criteria(ctx: &Ctx) -> String {
+    let text = toml::to_string(&ctx.profile.criteria)
+        .unwrap_or_else(|e| format!("# the criteria could not be written: {e}\n"));
+    format!(
+        "## Claim criteria\n\nThe `[criteria]` table of profile `{}` ({}, SHA-256 `{}`), fixed \
+         before the runs it judges; each claim function reads its thresholds from here (see the \
+         comments in delan-bench/profiles/quick.toml):\n\n```toml\n{text}```\n\n",
+        ctx.profile.name,
+        ctx.profile_origin,
+        ctx.profile_sha256.get(..12).unwrap_or_default()
+    )
+}
+
 /// The "Set-up" section: the choices the thesis does not state, read from the code that
 /// runs the experiments (so it cannot go stale).
-fn set_up() -> String {
+fn set_up(ctx: &Ctx) -> String {
     use delan_control::OnlineConfig;
     let mut md = String::from(
         "## Set-up: choices the thesis does not state\n\n\
          Read from the code that ran (delan-control's defaults); the profile file holds the \
          budgets.\n\n",
+    );
+    let extra = &ctx.profile.extra_priors;
+    let _ = writeln!(
+        md,
+        "- Rows: `delan` is the thesis' DeLaN, which every claim judges: its prior (H = L L^T + \
+         eps I from heads l_d, l_o, and a linear gravity head g(q)), a SoftPlus diagonal (as its \
+         sec. 4.4 recommends), width 64 and depth 2 (the public code's; the thesis states none). \
+         Offline (2-dof) its hidden layers and the FF-NN's are ReLU (sec. 4.1); online they are \
+         SoftPlus, which delan-control's learner fixes. Additional rows, labelled \
+         `delan-<prior>`, never in a claim: {} (the prior's defaults, SoftPlus hidden layers; \
+         `delan-energy` is the first edition's DeLaN).",
+        if extra.is_empty() {
+            "none".to_string()
+        } else {
+            extra
+                .iter()
+                .map(|p| format!("`delan-{p}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
     );
     let o = OnlineConfig::default();
     let _ = writeln!(
@@ -192,7 +252,9 @@ fn set_up() -> String {
         if let Ok(g) = r.gains() {
             let _ = writeln!(md, "- PD gains, {robot}: kp {:?}, kd {:?}.", g.kp, g.kd);
         }
-        let l = &r.learner;
+        let Ok(l) = super::online::learner(&ctx.profile, robot, super::common::PRIMARY) else {
+            continue;
+        };
         let _ = writeln!(
             md,
             "- Online learner, {robot}: width {}, depth {}, lr {}, {:?} loss, batch {}, \

@@ -3,7 +3,7 @@
 //! L_ii = act(l_d,i(q)) + offset. With ReLU, a diagonal unit whose pre-activation is
 //! negative on every training sample outputs exactly 0, passes no gradient, and H's row and
 //! column i are then only eps: the joint's inertia is lost. A unit counts as dead when
-//! act(l_d,i) stays below 1e-6 over all training samples (the thesis' "stuck at the offset").
+//! act(l_d,i) stays below the profile's `seeding_dead_below` over all training samples (the thesis' "stuck at the offset").
 use super::common::{choose, epochs_for_steps, OFFLINE_LR};
 use super::plot::{self, colors};
 use super::report::Claim;
@@ -19,7 +19,6 @@ use delan_core::{
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-const DEAD: f64 = 1e-6;
 const ACTIVATIONS: [&str; 2] = ["relu", "softplus"];
 
 /// One seed of one diagonal activation: dead joints before and after training.
@@ -43,19 +42,28 @@ pub struct Seeding {
     pub train: Vec<String>,
     pub test: Vec<String>,
     pub steps: usize,
+    /// The activation below which a unit counted as dead (the profile's criterion).
+    #[serde(default = "first_edition_dead")]
+    pub dead_below: f64,
     pub runs: Vec<SeedRun>,
 }
 
+/// The threshold of results written before it was a profile field.
+fn first_edition_dead() -> f64 {
+    1e-6
+}
+
+/// The thesis' DeLaN (its prior, ReLU hidden layers) with the diagonal `activation`.
 fn config(activation: &str) -> Result<ModelConfig> {
     Ok(ModelConfig::Delan {
         network: NetworkConfig {
             n_dof: 2,
             width: 64,
             depth: 2,
-            activation: Activation::SOFTPLUS,
+            activation: Activation::Relu,
         },
         features: Features::Raw,
-        prior: PriorConfig::energy(MassMatrixConfig {
+        prior: PriorConfig::thesis(MassMatrixConfig {
             diag_activation: activation.parse()?,
             ..MassMatrixConfig::default()
         }),
@@ -78,8 +86,8 @@ fn max_diag(model: &Model, s: &Samples) -> Result<Vec<f64>> {
     Ok(ld.to_vec1()?)
 }
 
-fn dead(max: &[f64]) -> Vec<usize> {
-    (0..max.len()).filter(|&j| max[j] < DEAD).collect()
+fn dead(max: &[f64], below: f64) -> Vec<usize> {
+    (0..max.len()).filter(|&j| max[j] < below).collect()
 }
 
 /// Trains DeLaN with a ReLU and a SoftPlus diagonal for every seed.
@@ -115,6 +123,7 @@ pub fn run(ctx: &Ctx) -> Result<Seeding> {
         .flat_map(|a| (0..seeds as u64).map(move |s| (*a, s)))
         .collect();
     let steps = p.seeding_steps;
+    let below = p.criteria.seeding_dead_below;
     let runs = ctx.par_map(
         "ReLU and SoftPlus diagonals over seeds",
         &jobs,
@@ -136,8 +145,8 @@ pub fn run(ctx: &Ctx) -> Result<Seeding> {
             Ok(SeedRun {
                 activation: act.into(),
                 seed,
-                dead_at_init: dead(&init),
-                dead_after: dead(&after),
+                dead_at_init: dead(&init, below),
+                dead_after: dead(&after, below),
                 max_diag_after: after,
                 train_mse: evaluate(&model, &train)?.torque_mse,
                 test_mse: evaluate(&model, &test)?.torque_mse,
@@ -148,6 +157,7 @@ pub fn run(ctx: &Ctx) -> Result<Seeding> {
         train: train_labels,
         test: test_labels,
         steps,
+        dead_below: below,
         runs,
     })
 }
@@ -215,13 +225,14 @@ pub fn claims(s: &Seeding) -> Vec<Claim> {
         "seeding",
         "With a ReLU diagonal, some seeds leave a diagonal entry of L dead (stuck at the offset, no gradient); a SoftPlus diagonal does not (4.4)",
         format!(
-            "{n} seeds: ReLU dead at init {:.0} %, after training {:.0} %; SoftPlus {:.0} % / {:.0} %. Median test torque MSE of ReLU seeds dead after training {:.2e}, alive {:.2e} (held if ReLU dies for some seed after training and SoftPlus never)",
+            "{n} seeds: ReLU dead at init {:.0} %, after training {:.0} %; SoftPlus {:.0} % / {:.0} %. Median test torque MSE of ReLU seeds dead after training {:.2e}, alive {:.2e} (dead: activation below {:e} on every training sample; held if ReLU dies for some seed after training and SoftPlus never)",
             100.0 * ri,
             100.0 * ra,
             100.0 * si,
             100.0 * sa,
             med("relu", true),
-            med("relu", false)
+            med("relu", false),
+            s.dead_below
         ),
         ra > 0.0 && sa == 0.0,
     )]

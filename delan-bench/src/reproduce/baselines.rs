@@ -1,0 +1,661 @@
+//! `baselines` (thesis 5.4): Gaussian process regression, SVR and LWPR (the registered model
+//! kinds `gpr`, `svr`, `lwpr`, with their default settings, which `delan priors` lists)
+//! beside DeLaN, the FF-NN, RNE and PD, on the character and cosine experiments:
+//!
+//! - offline on the characters: trained on `characters` characters drawn per seed from the
+//!   non-test pool, one more drawn character validates (SVR's grid search looks at it and at
+//!   nothing else), tested on the profile's test characters (torque MSE);
+//! - online on the characters (as `online-characters` at one training-set size);
+//! - online on the 2-dof cosines, trained at 1x, tested up to the largest scale (as
+//!   `cosine-extrapolation`).
+//!
+//! The thesis expects GPR to "extrapolate worse than DeLaN" (a statistical model is
+//! uncertain in unseen regions of the input space) and asks whether DeLaN outperforms
+//! these online learners.
+use super::common::{choose, online, train_offline, two_link_model, OFFLINE_LR};
+use super::friction_prior::{check_scales, cosine_runs, scaled_cosines, CosineJob};
+use super::online::{curve, learner, learners_learned, Cosine, CosineRun};
+use super::plot::{self, colors, Panel, Series};
+use super::report::Claim;
+use super::stats::{band_point, median, sig};
+use super::Ctx;
+use anyhow::{bail, Context, Result};
+use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
+use delan_core::kinds::FitInput;
+use delan_core::metrics::evaluate;
+use delan_core::train::LossKind;
+use delan_core::{Samples, Trajectory};
+use plotters::style::RGBColor;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The profile's `[baselines]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    /// Model kinds compared (registered names).
+    pub kinds: Vec<String>,
+    /// Training characters of the offline and online character runs.
+    pub characters: usize,
+    /// Passes over the training characters online.
+    pub character_iterations: usize,
+    /// Passes over cos_0 and cos_1.
+    pub cosine_iterations: usize,
+    /// Velocity scales of the cosine runs (starting at 1).
+    pub scales: Vec<f64>,
+    /// Per kind, settings merged over its registry defaults (for the budget of GPR's
+    /// marginal-likelihood search, whose default takes tens of seconds per fit); the JSON
+    /// records every kind's settings as run.
+    pub overrides: BTreeMap<String, serde_json::Value>,
+}
+
+impl Settings {
+    /// Rejects settings the experiment cannot run with, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        if self.kinds.is_empty() {
+            bail!("baselines.kinds must name at least one model kind");
+        }
+        let registry = delan_control::registry();
+        for k in &self.kinds {
+            registry
+                .model_entry(k)
+                .with_context(|| format!("baselines.kinds: '{k}'"))?;
+        }
+        for (k, v) in &self.overrides {
+            if !self.kinds.contains(k) {
+                bail!("baselines.overrides.{k}: '{k}' is not among baselines.kinds");
+            }
+            let full = registry
+                .resolve_model(k, Some(v))
+                .with_context(|| format!("baselines.overrides.{k}"))?;
+            let entry = registry.model_entry(k)?;
+            (entry.validate)(&full).with_context(|| format!("baselines.overrides.{k}"))?;
+        }
+        if self.characters == 0 || self.character_iterations == 0 || self.cosine_iterations == 0 {
+            bail!("baselines.characters, character_iterations and cosine_iterations must be at least 1");
+        }
+        check_scales("baselines.scales", &self.scales)
+    }
+}
+
+/// One offline fit: torque MSE on the test characters.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct OfflineRun {
+    pub model: String,
+    pub seed: u64,
+    pub train: Vec<String>,
+    pub validation: String,
+    pub train_mse: f64,
+    pub test_mse: f64,
+    pub fit_seconds: f64,
+}
+
+/// One online run on the characters.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CharacterRun {
+    pub model: String,
+    pub seed: u64,
+    pub train: Vec<String>,
+    pub test: BTreeMap<String, f64>,
+    pub test_mean: f64,
+    pub train_mean: f64,
+    pub wall_seconds: f64,
+}
+
+/// The `baselines` experiment.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Baselines {
+    pub settings: Settings,
+    pub seeds: usize,
+    pub test_characters: Vec<String>,
+    /// Each kind's settings as run (its registry defaults).
+    pub kind_settings: BTreeMap<String, serde_json::Value>,
+    pub offline: Vec<OfflineRun>,
+    pub online_characters: Vec<CharacterRun>,
+    /// The 2-dof cosine runs (the `cosine-extrapolation` format).
+    pub cosine: Cosine,
+}
+
+fn samples(ctx: &Ctx, labels: &[String]) -> Result<Samples> {
+    let t: Vec<&Trajectory> = labels
+        .iter()
+        .map(|l| {
+            ctx.data
+                .get(l)
+                .with_context(|| format!("no character '{l}' in the dataset"))
+        })
+        .collect::<Result<_>>()?;
+    Ok(Samples::from_trajectories(&t)?)
+}
+
+fn learned_models(s: &Settings) -> Vec<String> {
+    let mut v = vec!["delan".to_string(), "ffnn".to_string()];
+    v.extend(s.kinds.iter().cloned());
+    v
+}
+
+/// Every model offline on characters, online on characters and online on the cosines.
+pub fn run(ctx: &Ctx) -> Result<Baselines> {
+    let p = &ctx.profile;
+    let s = p.baselines.clone();
+    s.validate()?;
+    let registry = delan_control::registry();
+    let kind_settings: BTreeMap<String, serde_json::Value> = s
+        .kinds
+        .iter()
+        .map(|k| Ok((k.clone(), registry.resolve_model(k, s.overrides.get(k))?)))
+        .collect::<Result<_>>()?;
+    let all: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
+    let pool: Vec<String> = all
+        .iter()
+        .filter(|l| !p.online_test.contains(l))
+        .cloned()
+        .collect();
+    if s.characters + 1 > pool.len() {
+        bail!(
+            "baselines.characters = {}: only {} characters are not test characters (one more validates)",
+            s.characters,
+            pool.len()
+        );
+    }
+    let test = samples(ctx, &p.online_test)?;
+    let models = learned_models(&s);
+    let seeds: Vec<u64> = (0..p.seeds as u64).collect();
+
+    // Offline: n + 1 drawn characters, the last of the draw validates.
+    let offline_jobs: Vec<(String, u64)> = seeds
+        .iter()
+        .flat_map(|&seed| models.iter().map(move |m| (m.clone(), seed)))
+        .collect();
+    let offline = ctx.par_map(
+        "offline fits on characters",
+        &offline_jobs,
+        |(model, seed)| {
+            let drawn = choose(&pool, s.characters + 1, *seed);
+            let (train_l, val_l) = drawn.split_at(s.characters);
+            let train = samples(ctx, train_l)?;
+            let val = samples(ctx, val_l)?;
+            let t0 = std::time::Instant::now();
+            let fitted = match model.as_str() {
+                "delan" | "ffnn" => {
+                    train_offline(
+                        &two_link_model(model)?,
+                        &train,
+                        p.offline_steps,
+                        OFFLINE_LR,
+                        LossKind::Mse,
+                        *seed,
+                    )?
+                    .0
+                }
+                kind => delan_core::kinds::fit(
+                    &registry,
+                    kind,
+                    &kind_settings[kind],
+                    &FitInput {
+                        train: &train,
+                        validation: Some(&val),
+                        seed: *seed,
+                    },
+                )?,
+            };
+            let fit_seconds = t0.elapsed().as_secs_f64();
+            Ok(OfflineRun {
+                model: model.clone(),
+                seed: *seed,
+                train: train_l.to_vec(),
+                validation: val_l[0].clone(),
+                train_mse: evaluate(&fitted, &train)?.torque_mse,
+                test_mse: evaluate(&fitted, &test)?.torque_mse,
+                fit_seconds,
+            })
+        },
+    )?;
+
+    // Online on the characters: the fixed models once, the learned ones per seed.
+    let mut char_jobs: Vec<(String, u64)> = vec![("pd".into(), 0), ("rne".into(), 0)];
+    char_jobs.extend(offline_jobs.iter().cloned());
+    let base = learner(p, "two-link", super::common::PRIMARY)?;
+    // A baseline kind runs with the settings recorded in `kind_settings`.
+    let learner_of = |model: &str| LearnerConfig {
+        baseline: kind_settings
+            .get(model)
+            .cloned()
+            .unwrap_or(serde_json::Value::Null),
+        ..base.clone()
+    };
+    let online_characters =
+        ctx.par_map("online runs on characters", &char_jobs, |(model, seed)| {
+            let kind: ModelKind = model.parse()?;
+            let train = if kind.is_learned() {
+                choose(&pool, s.characters, *seed)
+            } else {
+                Vec::new()
+            };
+            let cfg = OnlineConfig {
+                robot: "two-link".into(),
+                trajectories: TrajectoryKind::Characters,
+                train: train.clone(),
+                test: p.online_test.clone(),
+                model: kind,
+                iterations: s.character_iterations,
+                seed: *seed,
+                clock: Clock::Lockstep,
+                data: ctx.data_path.clone(),
+                learner: learner_of(model),
+                ..OnlineConfig::default()
+            };
+            let (report, _, _) = online(&cfg, |_| false, None)?;
+            Ok(CharacterRun {
+                model: model.clone(),
+                seed: *seed,
+                train,
+                test_mean: report.test.tracking_error,
+                test: report.test.per_trajectory.clone(),
+                train_mean: report.train.tracking_error,
+                wall_seconds: report.wall_seconds,
+            })
+        })?;
+
+    // Online on the cosines.
+    let cos_jobs: Vec<CosineJob> = char_jobs
+        .iter()
+        .map(|(model, seed)| CosineJob {
+            key: model.clone(),
+            model: model.parse().expect("registered names parse"),
+            learner: learner_of(model),
+            plant: Default::default(),
+            seed: *seed,
+        })
+        .collect();
+    let runs: Vec<CosineRun> = cosine_runs(
+        ctx,
+        "online runs on 2-dof cosines",
+        "two-link",
+        s.cosine_iterations,
+        &scaled_cosines(&s.scales),
+        &cos_jobs,
+    )?
+    .into_iter()
+    .map(|(r, _)| r)
+    .collect();
+    let defaults = OnlineConfig::default();
+    Ok(Baselines {
+        seeds: p.seeds,
+        test_characters: p.online_test.clone(),
+        kind_settings,
+        offline,
+        online_characters,
+        cosine: Cosine {
+            robot: "two-link".into(),
+            models: super::online::models_of(&runs),
+            plant: Default::default(),
+            scales: s.scales.clone(),
+            seeds: p.seeds,
+            iterations: s.cosine_iterations,
+            steps_per_trajectory: p.online_steps,
+            beta: defaults.cosine_beta,
+            duration: defaults.cosine_duration,
+            runs,
+        },
+        settings: s,
+    })
+}
+
+fn color(model: &str) -> RGBColor {
+    match model {
+        "gpr" => colors::ORANGE,
+        "svr" => RGBColor(140, 86, 75),
+        "lwpr" => RGBColor(227, 119, 194),
+        m => colors::model(m),
+    }
+}
+
+fn label(model: &str) -> String {
+    match model {
+        "gpr" => "GPR".into(),
+        "svr" => "SVR".into(),
+        "lwpr" => "LWPR".into(),
+        m => plot::model_label(m).into(),
+    }
+}
+
+fn med_offline(b: &Baselines, model: &str) -> f64 {
+    median(
+        &b.offline
+            .iter()
+            .filter(|r| r.model == model)
+            .map(|r| r.test_mse)
+            .collect::<Vec<_>>(),
+    )
+}
+
+fn chars_of(b: &Baselines, model: &str, field: fn(&CharacterRun) -> f64) -> Vec<f64> {
+    b.online_characters
+        .iter()
+        .filter(|r| r.model == model)
+        .map(field)
+        .collect()
+}
+
+/// Three panels: offline test MSE per model, online character error per model (x: the
+/// model's index), online cosine error over the velocity scale.
+pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
+    let learned = learned_models(&b.settings);
+    let mut all = vec!["pd".to_string(), "rne".to_string()];
+    all.extend(learned.iter().cloned());
+    let per_model = |values: &dyn Fn(&str) -> Vec<f64>, models: &[String]| -> Vec<Series> {
+        models
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                let p = band_point(i as f64, &values(m));
+                Series::line(label(m), color(m), vec![(p.0, p.1)])
+                    .with_markers()
+                    .with_band(vec![(p.0 - 0.2, p.2, p.3), (p.0 + 0.2, p.2, p.3)])
+            })
+            .collect()
+    };
+    let offline = per_model(
+        &|m: &str| {
+            b.offline
+                .iter()
+                .filter(|r| r.model == m)
+                .map(|r| r.test_mse)
+                .collect()
+        },
+        &learned,
+    );
+    let chars = per_model(&|m: &str| chars_of(b, m, |r| r.test_mean), &all);
+    let cos = all
+        .iter()
+        .map(|m| {
+            let pts = curve(&b.cosine, m, None);
+            let s = Series::line(label(m), color(m), pts.iter().map(|x| (x.0, x.1)).collect())
+                .with_markers();
+            if m == "pd" || m == "rne" {
+                s.dashed()
+            } else {
+                s.with_band(pts.iter().map(|x| (x.0, x.2, x.3)).collect())
+            }
+        })
+        .collect();
+    let names = |v: &[String]| {
+        v.iter()
+            .enumerate()
+            .map(|(i, m)| format!("{i} {}", label(m)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    plot::line_figure(
+        path,
+        &format!(
+            "Baselines (5.4): median and 5-95 % of {} runs; test characters {}",
+            b.seeds,
+            b.test_characters.join(", ")
+        ),
+        &[
+            Panel {
+                title: format!(
+                    "offline, {} training characters ({})",
+                    b.settings.characters,
+                    names(&learned)
+                ),
+                x_label: "model".into(),
+                y_label: "test torque MSE, (N m)^2".into(),
+                log_y: true,
+                series: offline,
+                ..Panel::default()
+            },
+            Panel {
+                title: format!("online on characters ({})", names(&all)),
+                x_label: "model".into(),
+                y_label: "test tracking error, rad^2".into(),
+                log_y: true,
+                series: chars,
+                ..Panel::default()
+            },
+            Panel {
+                title: "online on 2-dof cosines (mean of cos_0, cos_1)".into(),
+                x_label: "velocity scale (trained at 1x)".into(),
+                y_label: "tracking error, rad^2".into(),
+                log_y: true,
+                shade: vec![(
+                    1.0 + 1e-9,
+                    b.cosine.scales.iter().cloned().fold(1.0, f64::max),
+                )],
+                series: cos,
+                ..Panel::default()
+            },
+        ],
+        3,
+        (700, 540),
+    )
+}
+
+/// GPR extrapolates worse than DeLaN (growth over the cosine scales); DeLaN below every
+/// baseline at the largest scale; DeLaN online on characters below every baseline. The
+/// cosine claims are gated on the cosine learners beating PD-only at 1x, the character
+/// claim on the character learners beating PD-only's test error on their training
+/// characters.
+pub fn claims(b: &Baselines) -> Vec<Claim> {
+    let s = &b.settings;
+    let c = &b.cosine;
+    let at = |m: &str, i: usize| curve(c, m, None).get(i).map_or(f64::NAN, |x| x.1);
+    let top = c.scales.len().saturating_sub(1);
+    let top_scale = c.scales.last().copied().unwrap_or(1.0);
+    let learned = learned_models(s);
+    let cos_gate = learners_learned(
+        at("pd", 0),
+        &learned
+            .iter()
+            .map(|m| (label(m), at(m, 0)))
+            .collect::<Vec<_>>(),
+        "on the same trajectories",
+    );
+    let growth = |m: &str| at(m, top) / at(m, 0);
+    let mut cos_claims = Vec::new();
+    if s.kinds.iter().any(|k| k == "gpr") {
+        cos_claims.push(Claim::new(
+            "baselines",
+            "GPR extrapolates worse than DeLaN: its error grows more with the velocity scale (5.4)",
+            format!(
+                "median over {} runs, mean of cos_0 and cos_1, 1x -> {top_scale}x: GPR {} -> {} ({:.1}x), DeLaN {} -> {} ({:.1}x) (held if GPR's growth is larger)",
+                c.seeds,
+                sig(at("gpr", 0)),
+                sig(at("gpr", top)),
+                growth("gpr"),
+                sig(at("delan", 0)),
+                sig(at("delan", top)),
+                growth("delan")
+            ),
+            growth("gpr") > growth("delan"),
+        ));
+    }
+    let detail = s
+        .kinds
+        .iter()
+        .map(|k| format!("{} {}", label(k), sig(at(k, top))))
+        .collect::<Vec<_>>()
+        .join(", ");
+    cos_claims.push(Claim::new(
+        "baselines",
+        "DeLaN extrapolates better than every baseline: lowest error of the learned models at the largest velocity scale (5.4)",
+        format!(
+            "median at {top_scale}x: DeLaN {}, FF-NN {}, {detail} (held if DeLaN is below every baseline)",
+            sig(at("delan", top)),
+            sig(at("ffnn", top)),
+        ),
+        s.kinds.iter().all(|k| at("delan", top) < at(k, top)),
+    ));
+    let mut out = Claim::gated(cos_claims, cos_gate);
+
+    let chars_med = |m: &str, f: fn(&CharacterRun) -> f64| median(&chars_of(b, m, f));
+    let char_gate = learners_learned(
+        chars_med("pd", |r| r.test_mean),
+        &learned
+            .iter()
+            .map(|m| (label(m), chars_med(m, |r| r.train_mean)))
+            .collect::<Vec<_>>(),
+        "on the test characters",
+    );
+    let d = chars_med("delan", |r| r.test_mean);
+    let detail = s
+        .kinds
+        .iter()
+        .map(|k| format!("{} {}", label(k), sig(chars_med(k, |r| r.test_mean))))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let offline_detail = learned
+        .iter()
+        .map(|m| format!("{} {}", label(m), sig(med_offline(b, m))))
+        .collect::<Vec<_>>()
+        .join(", ");
+    out.extend(Claim::gated(
+        vec![Claim::new(
+            "baselines",
+            "DeLaN learned online outperforms the online baselines on the characters (5.4: 'whether it outperforms current online learning approaches')",
+            format!(
+                "median over {} runs of the mean over the test characters, {} training characters: DeLaN {}, FF-NN {}, {detail}; offline test torque MSE for reference: {offline_detail} (held if DeLaN is below every baseline)",
+                b.seeds,
+                s.characters,
+                sig(d),
+                sig(chars_med("ffnn", |r| r.test_mean)),
+            ),
+            s.kinds.iter().all(|k| d < chars_med(k, |r| r.test_mean)),
+        )],
+        char_gate,
+    ));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::online::{label as cos_label, COSINES};
+    use super::*;
+
+    /// Cosine errors (1x, 3x) and character (train, test) errors per model, three seeds.
+    fn result(cos: &[(&str, f64, f64)], chars: &[(&str, f64, f64)]) -> Baselines {
+        let settings = Settings {
+            kinds: vec!["gpr".into(), "svr".into(), "lwpr".into()],
+            characters: 6,
+            character_iterations: 1,
+            cosine_iterations: 1,
+            scales: vec![1.0, 3.0],
+            overrides: BTreeMap::new(),
+        };
+        let runs: Vec<_> = cos
+            .iter()
+            .flat_map(|&(m, e1, e3)| {
+                (0..3).map(move |seed| CosineRun {
+                    model: m.into(),
+                    seed,
+                    errors: COSINES
+                        .iter()
+                        .flat_map(|k| [(cos_label(k, 1.0), e1), (cos_label(k, 3.0), e3)])
+                        .collect(),
+                    train_history: vec![],
+                    wall_seconds: 0.0,
+                })
+            })
+            .collect();
+        let online_characters = chars
+            .iter()
+            .flat_map(|&(m, train, test)| {
+                (0..3).map(move |seed| CharacterRun {
+                    model: m.into(),
+                    seed,
+                    train: vec![],
+                    test: BTreeMap::new(),
+                    test_mean: test,
+                    train_mean: train,
+                    wall_seconds: 0.0,
+                })
+            })
+            .collect();
+        Baselines {
+            seeds: 3,
+            test_characters: vec![],
+            kind_settings: BTreeMap::new(),
+            offline: vec![],
+            online_characters,
+            cosine: Cosine {
+                robot: "two-link".into(),
+                models: super::super::online::models_of(&runs),
+                plant: Default::default(),
+                scales: settings.scales.clone(),
+                seeds: 3,
+                iterations: 1,
+                steps_per_trajectory: 1,
+                beta: 0.1,
+                duration: 1.0,
+                runs,
+            },
+            settings,
+        }
+    }
+
+    const COS_OK: [(&str, f64, f64); 7] = [
+        ("pd", 100.0, 1000.0),
+        ("rne", 1.0, 2.0),
+        ("delan", 2.0, 6.0),
+        ("ffnn", 1.5, 30.0),
+        ("gpr", 1.0, 40.0),
+        ("svr", 3.0, 20.0),
+        ("lwpr", 4.0, 50.0),
+    ];
+    const CHARS_OK: [(&str, f64, f64); 7] = [
+        ("pd", 0.0, 100.0),
+        ("rne", 0.0, 1.0),
+        ("delan", 1.0, 2.0),
+        ("ffnn", 1.0, 3.0),
+        ("gpr", 2.0, 5.0),
+        ("svr", 2.0, 6.0),
+        ("lwpr", 3.0, 9.0),
+    ];
+
+    #[test]
+    fn delan_ahead_of_every_baseline_holds() {
+        let c = claims(&result(&COS_OK, &CHARS_OK));
+        assert_eq!(c.len(), 3);
+        assert!(
+            c.iter().all(|c| c.held && c.set_up_failed.is_none()),
+            "{c:?}"
+        );
+        assert!(
+            c[0].measured.contains("GPR 1.00 -> 40.0 (40.0x)"),
+            "{}",
+            c[0].measured
+        );
+    }
+
+    #[test]
+    fn a_baseline_ahead_of_delan_is_not_held() {
+        let mut cos = COS_OK;
+        cos[4] = ("gpr", 1.0, 2.5); // GPR grows 2.5x < DeLaN's 3x, and is below DeLaN at 3x
+        let mut chars = CHARS_OK;
+        chars[6] = ("lwpr", 1.0, 1.5); // LWPR beats DeLaN online
+        let c = claims(&result(&cos, &chars));
+        assert!(
+            c.iter().all(|c| !c.held && c.set_up_failed.is_none()),
+            "{c:?}"
+        );
+    }
+
+    #[test]
+    fn a_baseline_that_did_not_learn_fails_the_set_up() {
+        let mut cos = COS_OK;
+        cos[5] = ("svr", 120.0, 200.0);
+        let mut chars = CHARS_OK;
+        chars[4] = ("gpr", 100.0, 5.0);
+        let c = claims(&result(&cos, &chars));
+        for cl in &c[..2] {
+            let why = cl.set_up_failed.as_ref().expect("set-up failed");
+            assert!(why.contains("SVR 120 >= PD-only 100"), "{why}");
+        }
+        let why = c[2].set_up_failed.as_ref().expect("set-up failed");
+        assert!(why.contains("GPR 100 >= PD-only 100"), "{why}");
+        assert!(c.iter().all(|c| !c.held));
+    }
+}

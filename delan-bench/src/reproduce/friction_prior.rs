@@ -1,0 +1,534 @@
+//! `friction-prior` (thesis 5.3 after 4.3.1 and 4.3.3): the WAM cosine experiment with the
+//! priors that model what the rigid-body prior cannot, beside the energy and thesis priors,
+//! the FF-NN, the RNE model and PD only.
+//!
+//! The thesis found DeLaN's error on the WAM growing with |qd| (friction is not in the
+//! Euler-Lagrange prior) and the FF-NN tracking the training cosines best, and expected
+//! that a prior with friction (or a FF-NN residual beside the prior, sec. 5.3) "closes most
+//! of the gap to the FF-NN while keeping its extrapolation". Each model learns online on
+//! cos_0 and cos_1 at 1x and is tested up to the largest velocity scale, on each plant of
+//! the profile: `wam-like` (the robot's preset: cable-drive friction and 10 % perturbed
+//! inertias) and `friction-only` (the same friction, nominal inertias, so the nominal RNE
+//! model misses only the friction).
+use super::common::online;
+use super::online::{curve, label, learner, learners_learned, Cosine, CosineRun, COSINES};
+use super::plot::{self, colors, Panel, Series};
+use super::report::Claim;
+use super::stats::sig;
+use super::Ctx;
+use anyhow::{bail, Result};
+use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
+use delan_core::PriorConfig;
+use plotters::style::RGBColor;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The profile's `[friction_prior]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    /// WAM plants: `wam-like` (the robot's preset), `friction-only` (its friction on the
+    /// nominal inertias) or `nominal`.
+    pub plants: Vec<String>,
+    /// DeLaN priors, one row each (registry names, with the WAM's mass-matrix settings);
+    /// must include `energy`, the base the `friction` and `residual` priors wrap.
+    pub priors: Vec<String>,
+    /// Passes over cos_0 and cos_1.
+    pub iterations: usize,
+    /// Velocity scales tested (1 must be among them: the training trajectories).
+    pub scales: Vec<f64>,
+    /// "Closes most of the gap to the FF-NN": at 1x a non-conservative prior's error is at
+    /// most e_ffnn + (1 - closure) max(e_energy - e_ffnn, 0).
+    pub closure: f64,
+    /// "Keeping its extrapolation": at the largest scale its error is below the FF-NN's and
+    /// at most this factor times the energy prior's.
+    pub extrapolation_factor: f64,
+}
+
+impl Settings {
+    /// Rejects settings the experiment cannot run or judge with, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        if self.plants.is_empty() {
+            bail!("friction_prior.plants must name at least one plant");
+        }
+        for p in &self.plants {
+            if !["wam-like", "friction-only", "nominal"].contains(&p.as_str()) {
+                bail!(
+                    "friction_prior.plants: unknown plant '{p}' (wam-like, friction-only, nominal)"
+                );
+            }
+        }
+        if !self.priors.iter().any(|p| p == "energy") {
+            bail!(
+                "friction_prior.priors must include 'energy' (the base of friction and residual)"
+            );
+        }
+        if self.iterations == 0 {
+            bail!("friction_prior.iterations must be at least 1");
+        }
+        check_scales("friction_prior.scales", &self.scales)?;
+        if !(self.closure > 0.0 && self.closure <= 1.0) {
+            bail!(
+                "friction_prior.closure must be in (0, 1], got {}",
+                self.closure
+            );
+        }
+        if !(self.extrapolation_factor.is_finite() && self.extrapolation_factor >= 1.0) {
+            bail!(
+                "friction_prior.extrapolation_factor must be >= 1, got {}",
+                self.extrapolation_factor
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Positive, finite, increasing velocity scales that include 1 (the training cosines).
+pub(crate) fn check_scales(field: &str, scales: &[f64]) -> Result<()> {
+    if scales.is_empty() || scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        bail!("{field} must list positive, finite velocity scales");
+    }
+    if scales.first() != Some(&1.0) || scales.windows(2).any(|w| w[0] >= w[1]) {
+        bail!("{field} must start at 1 (the training cosines) and increase, got {scales:?}");
+    }
+    Ok(())
+}
+
+/// One online cosine run to do: its key in the results, model, learner, plant and seed.
+#[derive(Clone, Debug)]
+pub(crate) struct CosineJob {
+    pub key: String,
+    pub model: ModelKind,
+    pub learner: LearnerConfig,
+    pub plant: PlantConfig,
+    pub seed: u64,
+}
+
+/// cos_0 and cos_1 at each of `scales` (`cos_k@s`).
+pub(crate) fn scaled_cosines(scales: &[f64]) -> Vec<String> {
+    COSINES
+        .iter()
+        .flat_map(|c| scales.iter().map(move |s| label(c, *s)))
+        .collect()
+}
+
+/// Runs `jobs` on `robot`'s cosines: trained on cos_0 and cos_1 at 1x for `iterations`
+/// passes, then tested on `test`. The results keep the order of `jobs`, each with its
+/// online report.
+pub(crate) fn cosine_runs(
+    ctx: &Ctx,
+    what: &str,
+    robot: &str,
+    iterations: usize,
+    test: &[String],
+    jobs: &[CosineJob],
+) -> Result<Vec<(CosineRun, delan_control::OnlineReport)>> {
+    ctx.par_map(what, jobs, |j| {
+        let cfg = OnlineConfig {
+            robot: robot.into(),
+            trajectories: TrajectoryKind::Cosine,
+            train: COSINES.map(String::from).to_vec(),
+            test: test.to_vec(),
+            model: j.model.clone(),
+            iterations,
+            seed: j.seed,
+            clock: Clock::Lockstep,
+            data: ctx.data_path.clone(),
+            learner: j.learner.clone(),
+            plant: j.plant.clone(),
+            ..OnlineConfig::default()
+        };
+        let (report, _, _) = online(&cfg, |_| false, None)?;
+        Ok((
+            CosineRun {
+                model: j.key.clone(),
+                seed: j.seed,
+                errors: report.test.per_trajectory.clone(),
+                train_history: report.train_history.clone(),
+                wall_seconds: report.wall_seconds,
+            },
+            report,
+        ))
+    })
+}
+
+/// The `friction-prior` experiment: one cosine experiment per plant.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FrictionPrior {
+    pub settings: Settings,
+    /// Each DeLaN row's prior as resolved (the key of its runs is `delan-<name>`).
+    pub priors: Vec<PriorConfig>,
+    /// Names of the plants, in the order of `plants`.
+    pub plant_names: Vec<String>,
+    /// Per plant: every run's error per trajectory and scale (the `wam-cosine` format).
+    pub plants: Vec<Cosine>,
+}
+
+fn plant_of(name: &str) -> Result<PlantConfig> {
+    let wam = delan_control::robots::get("wam7")?;
+    Ok(match name {
+        "wam-like" => wam.plant("wam-like")?,
+        "friction-only" => PlantConfig {
+            inertia_perturbation: 0.0,
+            ..wam.plant("wam-like")?
+        },
+        "nominal" => PlantConfig::default(),
+        other => bail!("unknown plant '{other}'"),
+    })
+}
+
+fn delan_key(prior: &str) -> String {
+    format!("delan-{prior}")
+}
+
+/// PD and RNE once, the FF-NN and DeLaN with every prior per seed, on every plant.
+pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
+    let s = ctx.profile.friction_prior.clone();
+    s.validate()?;
+    let wam = delan_control::robots::get("wam7")?;
+    let registry = delan_control::registry();
+    let priors: Vec<PriorConfig> = s
+        .priors
+        .iter()
+        .map(|name| Ok(wam.prior(&registry, name, None)?))
+        .collect::<Result<_>>()?;
+    let base = learner(&ctx.profile, "wam7", super::common::PRIMARY)?;
+    let mut jobs = Vec::new();
+    for name in &s.plants {
+        let plant = plant_of(name)?;
+        let job = |key: String, model: ModelKind, lc: LearnerConfig, seed: u64| CosineJob {
+            key,
+            model,
+            learner: lc,
+            plant: plant.clone(),
+            seed,
+        };
+        jobs.push(job("pd".into(), ModelKind::Pd, base.clone(), 0));
+        jobs.push(job("rne".into(), ModelKind::Rne, base.clone(), 0));
+        for seed in 0..ctx.profile.seeds as u64 {
+            jobs.push(job("ffnn".into(), ModelKind::Ffnn, base.clone(), seed));
+            for (name, prior) in s.priors.iter().zip(&priors) {
+                let lc = LearnerConfig {
+                    prior: prior.clone(),
+                    ..base.clone()
+                };
+                jobs.push(job(delan_key(name), ModelKind::Delan, lc, seed));
+            }
+        }
+    }
+    let mut runs = cosine_runs(
+        ctx,
+        "online runs, WAM priors",
+        "wam7",
+        s.iterations,
+        &scaled_cosines(&s.scales),
+        &jobs,
+    )?
+    .into_iter()
+    .map(|(run, _)| run);
+    let per_plant = jobs.len() / s.plants.len();
+    let defaults = OnlineConfig::default();
+    let plants = s
+        .plants
+        .iter()
+        .map(|name| {
+            let runs: Vec<_> = runs.by_ref().take(per_plant).collect();
+            Ok(Cosine {
+                robot: "wam7".into(),
+                models: super::online::models_of(&runs),
+                plant: plant_of(name)?,
+                scales: s.scales.clone(),
+                seeds: ctx.profile.seeds,
+                iterations: s.iterations,
+                steps_per_trajectory: ctx.profile.online_steps,
+                beta: defaults.cosine_beta,
+                duration: defaults.cosine_duration,
+                runs,
+            })
+        })
+        .collect::<Result<_>>()?;
+    Ok(FrictionPrior {
+        plant_names: s.plants.clone(),
+        settings: s,
+        priors,
+        plants,
+    })
+}
+
+/// The models of the figure and claims in drawing order: key, label, colour, learned.
+fn models(s: &Settings) -> Vec<(String, String, RGBColor, bool)> {
+    let mut v = vec![
+        ("pd".to_string(), "PD only".to_string(), colors::PD, false),
+        ("rne".into(), "RNE (nominal)".into(), colors::RNE, false),
+        ("ffnn".into(), "FF-NN".into(), colors::FFNN, true),
+    ];
+    for p in &s.priors {
+        v.push((
+            delan_key(p),
+            format!("DeLaN, {p} prior"),
+            prior_color(p),
+            true,
+        ));
+    }
+    v
+}
+
+fn prior_color(prior: &str) -> RGBColor {
+    match prior {
+        "thesis" => colors::DELAN,
+        "energy" => colors::ORANGE,
+        "friction" => RGBColor(140, 86, 75),
+        "residual" => RGBColor(227, 119, 194),
+        _ => colors::GREY,
+    }
+}
+
+/// Tracking error over the velocity scale, one panel per plant (mean of cos_0 and cos_1,
+/// median and 5-95 % over seeds).
+pub fn plot(f: &FrictionPrior, path: &Path) -> Result<()> {
+    let panels: Vec<Panel> = f
+        .plants
+        .iter()
+        .zip(&f.plant_names)
+        .map(|(c, name)| Panel {
+            title: format!("plant {name}"),
+            x_label: "velocity scale (trained at 1x)".into(),
+            y_label: "tracking error, rad^2 (mean of cos_0, cos_1)".into(),
+            log_y: true,
+            shade: vec![(1.0 + 1e-9, c.scales.iter().cloned().fold(1.0, f64::max))],
+            series: models(&f.settings)
+                .into_iter()
+                .map(|(key, name, color, learned)| {
+                    let pts = curve(c, &key, None);
+                    let s = Series::line(name, color, pts.iter().map(|x| (x.0, x.1)).collect())
+                        .with_markers();
+                    if learned {
+                        s.with_band(pts.iter().map(|x| (x.0, x.2, x.3)).collect())
+                    } else {
+                        s.dashed()
+                    }
+                })
+                .collect(),
+            ..Panel::default()
+        })
+        .collect();
+    plot::line_figure(
+        path,
+        &format!(
+            "WAM cosines with friction-aware priors: median, 5-95 % of {} runs; grey: extrapolation",
+            f.plants.first().map_or(0, |c| c.seeds)
+        ),
+        &panels,
+        2,
+        (820, 560),
+    )
+}
+
+/// Per plant and non-conservative prior (every prior but `energy` and `thesis`): closes
+/// most of the gap to the FF-NN at 1x, and keeps DeLaN's extrapolation at the largest
+/// scale; gated on every learner beating PD-only on its training cosines.
+pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
+    let s = &f.settings;
+    let mut out = Vec::new();
+    for (c, plant) in f.plants.iter().zip(&f.plant_names) {
+        let at = |key: &str, i: usize| curve(c, key, None).get(i).map_or(f64::NAN, |x| x.1);
+        let top = c.scales.len().saturating_sub(1);
+        let top_scale = c.scales.last().copied().unwrap_or(1.0);
+        let learned: Vec<(String, f64)> = models(s)
+            .into_iter()
+            .filter(|m| m.3)
+            .map(|(key, name, _, _)| (name, at(&key, 0)))
+            .collect();
+        let gate = learners_learned(at("pd", 0), &learned, "on the same trajectories");
+        let (ff1, en1) = (at("ffnn", 0), at("delan-energy", 0));
+        let (ff_top, en_top) = (at("ffnn", top), at("delan-energy", top));
+        let mut claims = Vec::new();
+        for p in s.priors.iter().filter(|p| *p != "energy" && *p != "thesis") {
+            let key = delan_key(p);
+            let (e1, e_top) = (at(&key, 0), at(&key, top));
+            let target = ff1 + (1.0 - s.closure) * (en1 - ff1).max(0.0);
+            let closed = if en1 > ff1 {
+                format!("{:.0} %", 100.0 * (en1 - e1) / (en1 - ff1))
+            } else {
+                "- (the energy prior is not behind the FF-NN)".into()
+            };
+            claims.push(Claim::new(
+                "friction-prior",
+                &format!(
+                    "Plant {plant}: DeLaN with the {p} prior closes most of the energy prior's gap to the FF-NN on the training cosines (5.3)"
+                ),
+                format!(
+                    "median over {} runs at 1x, mean of cos_0 and cos_1: {p} {}, energy {}, FF-NN {}; gap closed {closed} (held if {p} <= FF-NN + {} x max(energy - FF-NN, 0) = {})",
+                    c.seeds,
+                    sig(e1),
+                    sig(en1),
+                    sig(ff1),
+                    1.0 - s.closure,
+                    sig(target)
+                ),
+                e1 <= target,
+            ));
+            claims.push(Claim::new(
+                "friction-prior",
+                &format!(
+                    "Plant {plant}: DeLaN with the {p} prior keeps DeLaN's extrapolation: better than the FF-NN at the largest velocity scale (5.3, 4.3.1)"
+                ),
+                format!(
+                    "median at {top_scale}x: {p} {}, FF-NN {}, energy {} (held if {p} < FF-NN and <= {} x energy)",
+                    sig(e_top),
+                    sig(ff_top),
+                    sig(en_top),
+                    s.extrapolation_factor
+                ),
+                e_top < ff_top && e_top <= s.extrapolation_factor * en_top,
+            ));
+        }
+        out.extend(Claim::gated(claims, gate));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeMap;
+
+    fn settings() -> Settings {
+        Settings {
+            plants: vec!["wam-like".into()],
+            priors: vec!["energy".into(), "friction".into()],
+            iterations: 1,
+            scales: vec![1.0, 3.0],
+            closure: 0.5,
+            extrapolation_factor: 2.0,
+        }
+    }
+
+    /// One plant whose models have these errors at (1x, 3x), on both cosines, every seed.
+    fn result(errors: &[(&str, f64, f64)]) -> FrictionPrior {
+        let s = settings();
+        let runs: Vec<_> = errors
+            .iter()
+            .flat_map(|&(model, e1, e3)| {
+                (0..3).map(move |seed| CosineRun {
+                    model: model.into(),
+                    seed,
+                    errors: COSINES
+                        .iter()
+                        .flat_map(|k| [(label(k, 1.0), e1), (label(k, 3.0), e3)])
+                        .collect::<BTreeMap<_, _>>(),
+                    train_history: vec![e1],
+                    wall_seconds: 0.0,
+                })
+            })
+            .collect();
+        FrictionPrior {
+            priors: vec![],
+            plant_names: s.plants.clone(),
+            plants: vec![Cosine {
+                robot: "wam7".into(),
+                models: super::super::online::models_of(&runs),
+                plant: PlantConfig::default(),
+                scales: s.scales.clone(),
+                seeds: 3,
+                iterations: 1,
+                steps_per_trajectory: 1,
+                beta: 0.1,
+                duration: 1.0,
+                runs,
+            }],
+            settings: s,
+        }
+    }
+
+    #[test]
+    fn a_friction_prior_that_closes_the_gap_and_extrapolates_holds() {
+        // Gap energy 20 - FF-NN 10; friction 14 closed 60 % (target 15); at 3x 50 < 100.
+        let f = result(&[
+            ("pd", 100.0, 1000.0),
+            ("rne", 30.0, 60.0),
+            ("ffnn", 10.0, 100.0),
+            ("delan-energy", 20.0, 40.0),
+            ("delan-friction", 14.0, 50.0),
+        ]);
+        let c = claims(&f);
+        assert_eq!(c.len(), 2);
+        assert!(
+            c.iter().all(|c| c.held && c.set_up_failed.is_none()),
+            "{c:?}"
+        );
+        assert!(
+            c[0].measured.contains("gap closed 60 %"),
+            "{}",
+            c[0].measured
+        );
+    }
+
+    #[test]
+    fn a_friction_prior_that_closes_too_little_or_loses_extrapolation_is_not_held() {
+        // 16 closes only 40 % of the gap; at 3x 90 is below the FF-NN but over 2x energy.
+        let f = result(&[
+            ("pd", 100.0, 1000.0),
+            ("rne", 30.0, 60.0),
+            ("ffnn", 10.0, 100.0),
+            ("delan-energy", 20.0, 40.0),
+            ("delan-friction", 16.0, 90.0),
+        ]);
+        let c = claims(&f);
+        assert!(
+            c.iter().all(|c| !c.held && c.set_up_failed.is_none()),
+            "{c:?}"
+        );
+        // Worse than the FF-NN at 3x is not held either.
+        let f = result(&[
+            ("pd", 100.0, 1000.0),
+            ("rne", 30.0, 60.0),
+            ("ffnn", 10.0, 100.0),
+            ("delan-energy", 20.0, 60.0),
+            ("delan-friction", 12.0, 110.0),
+        ]);
+        let c = claims(&f);
+        assert!(c[0].held && !c[1].held, "{c:?}");
+    }
+
+    #[test]
+    fn a_learner_that_did_not_beat_pd_fails_the_set_up() {
+        let f = result(&[
+            ("pd", 100.0, 1000.0),
+            ("rne", 30.0, 60.0),
+            ("ffnn", 10.0, 100.0),
+            ("delan-energy", 20.0, 40.0),
+            ("delan-friction", 120.0, 50.0),
+        ]);
+        for c in claims(&f) {
+            assert!(!c.held);
+            let why = c.set_up_failed.expect("set-up failed");
+            assert!(why.contains("friction prior 120 >= PD-only 100"), "{why}");
+        }
+    }
+
+    #[test]
+    fn settings_are_checked() {
+        assert!(settings().validate().is_ok());
+        for bad in [
+            Settings {
+                priors: vec!["friction".into()],
+                ..settings()
+            },
+            Settings {
+                scales: vec![2.0, 3.0],
+                ..settings()
+            },
+            Settings {
+                closure: 0.0,
+                ..settings()
+            },
+            Settings {
+                plants: vec!["moon".into()],
+                ..settings()
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+}
