@@ -2,7 +2,9 @@
 //! model, learner and clock. Serde-serialisable so runs are reproducible from JSON.
 use crate::error::{config_err, Result};
 use crate::trajectory::CharacterSpec;
-use delan_core::{Features, LossKind, MassMatrixConfig, PriorConfig};
+use delan_core::optim::OptimizerKind;
+use delan_core::train::TrainConfig;
+use delan_core::{Activation, Features, LossKind, MassMatrixConfig, NetworkConfig, PriorConfig};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 use std::path::PathBuf;
@@ -179,16 +181,104 @@ impl std::fmt::Display for TrajectoryKind {
     }
 }
 
-/// The online learner's network and optimiser.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// The online learner's network: its sizes, hidden activation and (DeLaN's) trunk input. The
+/// number of joints is not here: it is the robot's, or [`LearnerConfig::joints`]'.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
-pub struct LearnerConfig {
+pub struct LearnerNetwork {
+    /// Units per hidden layer.
     pub width: usize,
+    /// Number of hidden layers.
     pub depth: usize,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// DeLaN's trunk input.
+    pub features: Features,
+}
+
+impl Default for LearnerNetwork {
+    /// Two hidden layers of 64 SoftPlus units on raw q ([`NetworkConfig::defaults`]).
+    fn default() -> Self {
+        let d = NetworkConfig::defaults(2);
+        Self {
+            width: d.width,
+            depth: d.depth,
+            activation: d.activation,
+            features: Features::Raw,
+        }
+    }
+}
+
+impl LearnerNetwork {
+    /// The network of an `n_dof`-joint model of these sizes, checked.
+    pub fn network_config(&self, n_dof: usize) -> delan_core::Result<NetworkConfig> {
+        let network = NetworkConfig {
+            n_dof,
+            width: self.width,
+            depth: self.depth,
+            activation: self.activation,
+        };
+        network.validate()?;
+        Ok(network)
+    }
+}
+
+/// The online learner's optimisation: each online epoch is one pass of the trainer with
+/// these settings ([`LearnerTraining::train_config`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LearnerTraining {
     pub lr: f64,
     /// Coupled L2 weight decay (thesis eq. 3.10).
     pub weight_decay: f64,
     pub batch_size: usize,
+    /// Training loss: plain MSE, or MSE normalised by each joint's torque variance.
+    pub loss: LossKind,
+    pub optimizer: OptimizerKind,
+}
+
+impl Default for LearnerTraining {
+    /// A larger rate and smaller batches than offline training ([`TrainConfig::default`]):
+    /// the online set starts with one trajectory and each trajectory gets a few epochs.
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            weight_decay: TrainConfig::default().weight_decay,
+            batch_size: 256,
+            loss: LossKind::Mse,
+            optimizer: TrainConfig::default().optimizer,
+        }
+    }
+}
+
+impl LearnerTraining {
+    /// The trainer's settings of one online epoch, seeded by `seed`; the partial last batch
+    /// is kept (online sets are small at first, and dropping it would skip them).
+    pub fn train_config(&self, seed: u64) -> TrainConfig {
+        TrainConfig {
+            epochs: 1,
+            batch_size: self.batch_size,
+            lr: self.lr,
+            weight_decay: self.weight_decay,
+            optimizer: self.optimizer,
+            loss: self.loss,
+            drop_last: false,
+            seed,
+            ..TrainConfig::default()
+        }
+    }
+}
+
+/// The online learner: its network, its optimisation, DeLaN's prior, and how the online
+/// loop feeds it. The network and training parts are flattened, so a learner reads and
+/// writes as one flat table (`width`, `lr`, ... beside `prior`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LearnerConfig {
+    #[serde(flatten)]
+    pub network: LearnerNetwork,
+    #[serde(flatten)]
+    pub training: LearnerTraining,
     /// Lockstep: epochs trained after each executed training trajectory.
     pub epochs_per_trajectory: usize,
     /// Lockstep: instead of a fixed number of epochs, about this many gradient steps after
@@ -202,15 +292,10 @@ pub struct LearnerConfig {
     /// redundant; the default 5 (100 Hz, still four times the dataset's 25 Hz) trains about
     /// as well for a fifth of the cost.
     pub sample_stride: usize,
-    /// Training loss: plain MSE, or MSE normalised by each joint's torque variance.
-    pub loss: LossKind,
     /// DeLaN's prior: a registry name and its settings (the mass-matrix parametrisation
     /// among them).
     pub prior: PriorConfig,
-    /// DeLaN's trunk input.
-    pub features: Features,
     /// A baseline kind's settings, merged over the kind's defaults (`null`: the defaults).
-    #[serde(default)]
     pub baseline: serde_json::Value,
     /// The joints the learner models, 0-based and increasing (`None`: all). The model sees
     /// and predicts only these joints' q, qd, qdd and tau; the others get no feed-forward
@@ -220,25 +305,19 @@ pub struct LearnerConfig {
     /// them; asking one model to produce the still joints' ~1e-3 Nm holding torques as
     /// q-derivatives of energies the shoulder dominates is what made DeLaN's wrist drift.
     /// A run refuses a trajectory that moves a joint outside this set.
-    #[serde(default)]
     pub joints: Option<Vec<usize>>,
 }
 
 impl Default for LearnerConfig {
     fn default() -> Self {
         Self {
-            width: 64,
-            depth: 2,
-            lr: 1e-3,
-            weight_decay: 1e-5,
-            batch_size: 256,
+            network: LearnerNetwork::default(),
+            training: LearnerTraining::default(),
             epochs_per_trajectory: 20,
             steps_per_trajectory: None,
             f64: false,
             sample_stride: 5,
-            loss: LossKind::Mse,
             prior: PriorConfig::energy(MassMatrixConfig::default()),
-            features: Features::Raw,
             baseline: serde_json::Value::Null,
             joints: None,
         }
@@ -246,20 +325,9 @@ impl Default for LearnerConfig {
 }
 
 impl LearnerConfig {
-    /// The trainer's settings of one online epoch: this learner's batch size, rate, decay
-    /// and loss, seeded by `seed`; the partial last batch is kept (online sets are small at
-    /// first, and dropping it would skip them).
-    pub fn train_config(&self, seed: u64) -> delan_core::train::TrainConfig {
-        delan_core::train::TrainConfig {
-            epochs: 1,
-            batch_size: self.batch_size,
-            lr: self.lr,
-            weight_decay: self.weight_decay,
-            loss: self.loss,
-            drop_last: false,
-            seed,
-            ..delan_core::train::TrainConfig::default()
-        }
+    /// The trainer's settings of one online epoch ([`LearnerTraining::train_config`]).
+    pub fn train_config(&self, seed: u64) -> TrainConfig {
+        self.training.train_config(seed)
     }
 
     /// The joints the learner models on a robot with `n` joints: [`LearnerConfig::joints`],
@@ -295,7 +363,7 @@ impl LearnerConfig {
     pub fn lockstep_epochs(&self, samples: usize) -> usize {
         match self.steps_per_trajectory {
             Some(steps) => {
-                let per_epoch = samples.div_ceil(self.batch_size.max(1)).max(1);
+                let per_epoch = samples.div_ceil(self.training.batch_size.max(1)).max(1);
                 steps.div_ceil(per_epoch).max(1)
             }
             None => self.epochs_per_trajectory,
@@ -575,16 +643,26 @@ impl OnlineConfig {
     /// The learner's sizes, rates and training budget, and its prior's mass matrix.
     fn validate_learner(&self) -> Result<()> {
         let l = &self.learner;
-        if l.batch_size == 0 || l.width == 0 || l.depth == 0 || l.sample_stride == 0 {
+        if l.training.batch_size == 0
+            || l.network.width == 0
+            || l.network.depth == 0
+            || l.sample_stride == 0
+        {
             return config_err(
                 "learner width, depth, batch size and sample stride must be at least 1",
             );
         }
-        if !(l.lr.is_finite() && l.lr > 0.0) {
-            return config_err(format!("learning rate must be positive, got {}", l.lr));
+        if !(l.training.lr.is_finite() && l.training.lr > 0.0) {
+            return config_err(format!(
+                "learning rate must be positive, got {}",
+                l.training.lr
+            ));
         }
-        if !(l.weight_decay.is_finite() && l.weight_decay >= 0.0) {
-            return config_err(format!("weight decay must be >= 0, got {}", l.weight_decay));
+        if !(l.training.weight_decay.is_finite() && l.training.weight_decay >= 0.0) {
+            return config_err(format!(
+                "weight decay must be >= 0, got {}",
+                l.training.weight_decay
+            ));
         }
         let no_training = match l.steps_per_trajectory {
             Some(steps) => steps == 0,

@@ -33,7 +33,8 @@
 //! at 1x, then follows it at twice the speed with training stopped:
 //!
 //! ```
-//! use delan_control::{run_online, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
+//! use delan_control::{run_online, LearnerConfig, LearnerNetwork, ModelKind, OnlineConfig};
+//! use delan_control::TrajectoryKind;
 //!
 //! let cfg = OnlineConfig {
 //!     trajectories: TrajectoryKind::Cosine,
@@ -42,7 +43,11 @@
 //!     model: ModelKind::Delan,
 //!     iterations: 2,
 //!     cosine_duration: 1.0,
-//!     learner: LearnerConfig { width: 16, epochs_per_trajectory: 5, ..LearnerConfig::default() },
+//!     learner: LearnerConfig {
+//!         network: LearnerNetwork { width: 16, ..LearnerNetwork::default() },
+//!         epochs_per_trajectory: 5,
+//!         ..LearnerConfig::default()
+//!     },
 //!     ..OnlineConfig::default()
 //! };
 //! let report = run_online(&cfg)?;
@@ -67,8 +72,8 @@ pub mod runner;
 pub mod trajectory;
 
 pub use config::{
-    Clock, FrictionSpec, Gains, LearnerConfig, ModelKind, NoiseSpec, OnlineConfig, PlantConfig,
-    TrajectoryKind,
+    Clock, FrictionSpec, Gains, LearnerConfig, LearnerNetwork, LearnerTraining, ModelKind,
+    NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
 };
 pub use error::{Error, Result};
 pub use runner::{run_online, run_online_with, Hooks, OnlineReport};

@@ -13,9 +13,7 @@ use candle_core::DType;
 use delan_core::params::Initializer;
 use delan_core::predictor::Predictor;
 use delan_core::train::{Objective, Trainer};
-use delan_core::{
-    Activation, InverseDynamics, Model, ModelConfig, NetworkConfig, Registry, Samples,
-};
+use delan_core::{InverseDynamics, Model, ModelConfig, Registry, Samples};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicPtr, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
@@ -119,17 +117,11 @@ pub struct NetworkLearner {
 impl NetworkLearner {
     /// The model configuration an online run of `kind` uses.
     pub fn model_config(kind: ModelKind, n_dof: usize, cfg: &LearnerConfig) -> Result<ModelConfig> {
-        let network = NetworkConfig {
-            n_dof,
-            width: cfg.width,
-            depth: cfg.depth,
-            activation: Activation::SOFTPLUS,
-        };
-        network.validate()?;
+        let network = cfg.network.network_config(n_dof)?;
         Ok(match kind {
             ModelKind::Delan => ModelConfig::Delan {
                 network,
-                features: cfg.features,
+                features: cfg.network.features,
                 prior: cfg.prior.clone(),
             },
             ModelKind::Ffnn => ModelConfig::Ffnn { network },

@@ -3,7 +3,10 @@ use delan_control::controller::Execution;
 use delan_control::feedforward::FeedForward;
 use delan_control::mcap_log::{read_dataset, read_recording};
 use delan_control::online::{EpochOutput, Learner, NetworkLearner};
-use delan_control::{run_online, run_online_with, Hooks, LearnerConfig, ModelKind, OnlineConfig};
+use delan_control::{
+    run_online, run_online_with, Hooks, LearnerConfig, LearnerNetwork, LearnerTraining, ModelKind,
+    OnlineConfig,
+};
 use delan_core::Samples;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -36,10 +39,16 @@ fn small(model: ModelKind, train: &str, test: &str) -> OnlineConfig {
         iterations: 3,
         data: data(),
         learner: LearnerConfig {
-            width: 32,
-            depth: 2,
-            lr: 3e-3,
-            batch_size: 128,
+            network: LearnerNetwork {
+                width: 32,
+                depth: 2,
+                ..LearnerNetwork::default()
+            },
+            training: LearnerTraining {
+                lr: 3e-3,
+                batch_size: 128,
+                ..LearnerTraining::default()
+            },
             epochs_per_trajectory: 15,
             sample_stride: 5,
             ..LearnerConfig::default()
@@ -224,7 +233,10 @@ impl Learner for FailingLearner {
                     ModelKind::Delan,
                     2,
                     &LearnerConfig {
-                        width: 8,
+                        network: LearnerNetwork {
+                            width: 8,
+                            ..LearnerNetwork::default()
+                        },
                         ..LearnerConfig::default()
                     },
                     9,
@@ -658,7 +670,7 @@ fn wam_cosines_run_in_lockstep_with_every_model_on_the_wam_like_plant() {
     cfg.trajectories = delan_control::TrajectoryKind::Cosine;
     cfg.cosine_duration = 0.4;
     cfg.iterations = 1;
-    cfg.learner.width = 16;
+    cfg.learner.network.width = 16;
     cfg.learner.epochs_per_trajectory = 2;
     cfg.plant = delan_control::robots::wam7::wam_like();
     for model in [
@@ -704,7 +716,10 @@ fn short_wam(model: ModelKind) -> OnlineConfig {
     cfg.cosine_duration = 0.4;
     cfg.iterations = 1;
     cfg.learner = LearnerConfig {
-        width: 16,
+        network: LearnerNetwork {
+            width: 16,
+            ..LearnerNetwork::default()
+        },
         epochs_per_trajectory: 2,
         ..delan_control::robots::wam7::learner()
     };

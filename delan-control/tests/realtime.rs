@@ -1,6 +1,6 @@
 //! Real-time clock: the loop keeps 500 Hz wall-clock pace while the trainer thread trains.
 //! A test binary of its own so no other test competes for the two cores.
-use delan_control::{run_online, Clock, LearnerConfig, ModelKind, OnlineConfig};
+use delan_control::{run_online, Clock, LearnerConfig, LearnerNetwork, ModelKind, OnlineConfig};
 use std::path::PathBuf;
 
 #[test]
@@ -13,7 +13,10 @@ fn realtime_keeps_pace_while_training() {
         test: vec!["e".into()],
         data: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/character_data.npz"),
         learner: LearnerConfig {
-            width: 32,
+            network: LearnerNetwork {
+                width: 32,
+                ..LearnerNetwork::default()
+            },
             sample_stride: 5,
             ..LearnerConfig::default()
         },

@@ -39,19 +39,19 @@ fn the_defaults_pass() {
 fn learner_numbers_follow_the_rules_of_train() {
     for lr in [f64::NAN, -1.0, 0.0, f64::INFINITY] {
         let mut c = base();
-        c.learner.lr = lr;
+        c.learner.training.lr = lr;
         refused(&c, &["learning rate", &lr.to_string()]);
     }
     for wd in [-1.0, f64::NAN] {
         let mut c = base();
-        c.learner.weight_decay = wd;
+        c.learner.training.weight_decay = wd;
         refused(&c, &["weight decay", &wd.to_string()]);
     }
     let mut c = base();
-    c.learner.width = 5000;
+    c.learner.network.width = 5000;
     refused(&c, &["width", "5000"]);
     let mut c = base();
-    c.learner.depth = 40;
+    c.learner.network.depth = 40;
     refused(&c, &["depth", "40"]);
     let mut c = base();
     c.learner.prior = delan_core::PriorConfig::energy(delan_core::MassMatrixConfig {
@@ -62,7 +62,7 @@ fn learner_numbers_follow_the_rules_of_train() {
     // The rules bind learned models only where they matter: PD has no learner.
     let mut c = base();
     c.model = ModelKind::Pd;
-    c.learner.width = 5000;
+    c.learner.network.width = 5000;
     c.validate().unwrap();
 }
 

@@ -8,6 +8,8 @@ use clap::Args;
 use delan_control::{
     Clock, FrictionSpec, ModelKind, NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
 };
+use delan_core::optim::OptimizerKind;
+use delan_core::{Activation, LossKind};
 
 #[derive(Args, Debug)]
 pub struct OnlineArgs {
@@ -97,7 +99,14 @@ pub struct OnlineArgs {
     /// Training loss: mse or normalized (each joint's squared error over its torque variance,
     /// the public JAX code's loss) [robot's learner: mse].
     #[arg(long)]
-    pub loss: Option<String>,
+    pub loss: Option<LossKind>,
+    /// Hidden activation: relu, softplus[:beta], tanh, cos, linear [robot's learner:
+    /// softplus].
+    #[arg(long)]
+    pub activation: Option<Activation>,
+    /// adam, amsgrad or adamw [robot's learner: adam].
+    #[arg(long)]
+    pub optimizer: Option<OptimizerKind>,
     /// Minibatch size [robot's learner: 256].
     #[arg(long)]
     pub batch: Option<usize>,
@@ -184,22 +193,28 @@ impl OnlineArgs {
             l.steps_per_trajectory = self.steps_per_trajectory;
         }
         if let Some(v) = self.width {
-            l.width = v;
+            l.network.width = v;
         }
         if let Some(v) = self.depth {
-            l.depth = v;
+            l.network.depth = v;
         }
         if let Some(v) = self.lr {
-            l.lr = v;
+            l.training.lr = v;
         }
         if let Some(v) = self.batch {
-            l.batch_size = v;
+            l.training.batch_size = v;
         }
-        if let Some(v) = &self.loss {
-            l.loss = v.parse()?;
+        if let Some(v) = self.loss {
+            l.training.loss = v;
+        }
+        if let Some(v) = self.activation {
+            l.network.activation = v;
+        }
+        if let Some(v) = self.optimizer {
+            l.training.optimizer = v;
         }
         if let Some(v) = self.weight_decay {
-            l.weight_decay = v;
+            l.training.weight_decay = v;
         }
         if let Some(v) = self.sample_stride {
             l.sample_stride = v;

@@ -157,8 +157,8 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
         &model_cfg,
         &train,
         ctx.profile.friction_steps,
-        learner.lr,
-        learner.loss,
+        learner.training.lr,
+        learner.training.loss,
         0,
     )?;
     let pred = predict(&model, &test)?;

@@ -599,7 +599,7 @@ mod tests {
     fn bundled_settings_are_the_ones_the_experiments_used() {
         // The numbers the runs before the registry used (config.rs, runner.rs).
         let wam = get("wam7").unwrap();
-        assert_eq!(wam.learner.lr, 1e-2);
+        assert_eq!(wam.learner.training.lr, 1e-2);
         assert_eq!(wam.learner.joints, Some(vec![0, 1, 2, 3]));
         let m = wam.mass();
         assert_eq!((m.eps, m.diag_shift), (1e-4, -3.0));
@@ -651,8 +651,11 @@ mod tests {
         let r = resolve("ignored", Some(&file)).unwrap();
         assert_eq!(r.name, "my-arm");
         assert_eq!(r.gains().unwrap().kp, [1.0, 2.0]);
-        assert_eq!(r.learner.lr, 0.004);
-        assert_eq!(r.learner.width, LearnerConfig::default().width);
+        assert_eq!(r.learner.training.lr, 0.004);
+        assert_eq!(
+            r.learner.network.width,
+            LearnerConfig::default().network.width
+        );
         // A partial mass-matrix setting is merged over the prior's defaults.
         let mass = r.mass();
         assert_eq!(mass.eps, 0.002);

@@ -1,6 +1,6 @@
 //! The 7-dof Barrett WAM (with wrist, no hand), Barrett's 2008 inertial specifications.
 use super::{CosineCentre, CosineFamily, Robot, UrdfSource};
-use crate::config::{FrictionSpec, Gains, LearnerConfig, PlantConfig};
+use crate::config::{FrictionSpec, Gains, LearnerConfig, LearnerTraining, PlantConfig};
 use delan_core::{MassMatrixConfig, PriorConfig};
 use delan_sim::UrdfOptions;
 use std::collections::BTreeMap;
@@ -45,7 +45,10 @@ pub fn mass() -> MassMatrixConfig {
 /// (see [`LearnerConfig::joints`]).
 pub fn learner() -> LearnerConfig {
     LearnerConfig {
-        lr: 1e-2,
+        training: LearnerTraining {
+            lr: 1e-2,
+            ..LearnerTraining::default()
+        },
         prior: PriorConfig::energy(mass()),
         joints: Some(COSINE_JOINTS.to_vec()),
         ..LearnerConfig::default()
