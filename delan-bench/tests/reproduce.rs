@@ -453,3 +453,68 @@ fn three_shards_merged_equal_the_unsharded_run_bit_for_bit() {
     }
     let _ = std::fs::remove_dir_all(&partial);
 }
+
+/// `--tune` on the test profile: every (row, rate) of the grid is scored on the validation
+/// cosines, the chosen rate of each row is its lowest median, and the table printed for the
+/// profile parses as TOML; an unknown robot is refused by name.
+#[test]
+fn tune_scores_every_rate_on_the_validation_cosines_and_prints_the_profile_table() {
+    let out = out_dir("tune");
+    let o = delan()
+        .args([
+            "reproduce",
+            "--profile",
+            "test",
+            "--jobs",
+            "1",
+            "--tune",
+            "two-link",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t = read(&out, "tune-two-link.json");
+    assert_eq!(t["validation"], serde_json::json!(["cos_2", "cos_3"]));
+    assert_eq!(t["train"], serde_json::json!(["cos_0", "cos_1"]));
+    let scores = t["scores"].as_object().unwrap();
+    assert!(
+        scores.contains_key("delan") && scores.contains_key("ffnn"),
+        "{t}"
+    );
+    for (row, list) in scores {
+        let list = list.as_array().unwrap();
+        assert_eq!(
+            list.len(),
+            2,
+            "{row}: one score per rate of test.toml's grid"
+        );
+        let best = list
+            .iter()
+            .min_by(|a, b| {
+                let m = |v: &Value| v["median"].as_f64().unwrap_or(f64::INFINITY);
+                m(a).total_cmp(&m(b))
+            })
+            .unwrap();
+        assert_eq!(t["chosen"][row], best["lr"], "{row}");
+    }
+    let table = String::from_utf8(o.stdout).unwrap();
+    let parsed: toml::Value = toml::from_str(&table).unwrap_or_else(|e| panic!("{e}: {table}"));
+    assert_eq!(
+        parsed["tuned"]["two-link"]["delan"].as_float(),
+        t["chosen"]["delan"].as_f64()
+    );
+    let bad = delan()
+        .args(["reproduce", "--profile", "test", "--tune", "moon", "--out"])
+        .arg(out_dir("tune-moon"))
+        .arg("--data")
+        .arg(data())
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("robot 'moon'"), "{err}");
+}

@@ -35,6 +35,7 @@ pub mod shard;
 /// Quantiles and rank correlation.
 pub mod stats;
 mod task_space;
+mod tune;
 
 pub use report::Claim;
 
@@ -77,6 +78,11 @@ pub struct ReproduceArgs {
     /// and write the JSON, figures and REPORT.md to --out; computes no run.
     #[arg(long, value_name = "DIR", num_args = 1.., conflicts_with = "plot_only")]
     pub merge: Option<Vec<PathBuf>>,
+    /// Instead of the experiments: choose each learned row's online learning rate on the
+    /// robot's validation cosines (cos_2, cos_3; the profile's [tune] grid), write
+    /// --out/tune-ROBOT.json and print the [tuned.ROBOT] table for the profile.
+    #[arg(long, value_name = "ROBOT", conflicts_with_all = ["merge", "shard", "plot_only", "only"])]
+    pub tune: Option<String>,
 }
 
 /// How much of each experiment to run, read from a profile file ([`PROFILES`]). `quick`
@@ -136,6 +142,13 @@ pub struct Profile {
     /// `payload`: robots, masses, passes before and after, buffer sizes and the recovery
     /// criterion.
     pub payload: payload::Settings,
+    /// The grid of `--tune` (the `[tune]` table).
+    #[serde(default)]
+    pub tune: tune::Settings,
+    /// Online learning rates chosen by `--tune` on validation cosines: robot -> row ->
+    /// rate (the `[tuned.<robot>]` tables). A row without one runs at its robot's rate.
+    #[serde(default)]
+    pub tuned: BTreeMap<String, BTreeMap<String, f64>>,
 }
 
 /// The criteria of the claims: each threshold or factor a claim function compares with,
@@ -285,6 +298,12 @@ impl Profile {
         self.baselines.validate()?;
         self.long_term.validate()?;
         self.payload.validate()?;
+        self.tune.validate()?;
+        for (robot, rows) in &self.tuned {
+            if let Some((row, lr)) = rows.iter().find(|(_, l)| !(l.is_finite() && **l > 0.0)) {
+                bail!("tuned.{robot}.{row} must be a positive learning rate, got {lr}");
+            }
+        }
         self.criteria.validate()
     }
 }
@@ -398,60 +417,83 @@ impl Ctx {
     }
 }
 
-/// The experiments in the order they run.
-pub const EXPERIMENTS: [(&str, &str); 13] = [
-    (
-        "offline-validation",
-        "4.2.1, fig. 4.2 a-d: DeLaN trained offline on six characters, its torque components on a, d, e",
-    ),
-    (
-        "offline-sample-size",
-        "fig. 4.2 e: offline test MSE of DeLaN and the FF-NN over training set sizes",
-    ),
-    (
-        "online-characters",
-        "4.2.2, figs. 4.3, 4.4 a, 4.8: online learning on characters; PD, RNE, FF-NN, DeLaN",
-    ),
-    (
-        "cosine-extrapolation",
-        "4.2.3, fig. 4.5 a-b: trained online at velocity scale 1, tested up to 3 (2-dof)",
-    ),
-    (
-        "wam-cosine",
-        "4.3.1, fig. 4.5 c-d: the same on a WAM plant with friction and perturbed inertias",
-    ),
-    (
-        "friction-residual",
-        "4.3.3, fig. 4.7: DeLaN's offline error on the friction plant binned over |qd|",
-    ),
-    (
-        "seeding",
-        "4.4: share of seeds whose ReLU diagonal of L dies, versus SoftPlus",
-    ),
-    (
-        "friction-prior",
-        "5.3: WAM cosines with the friction and residual priors beside energy/thesis, FF-NN, RNE, PD",
-    ),
-    (
-        "noise",
-        "5.5: 2-dof cosines with Gaussian noise on the measured q, qd, qdd at several levels",
-    ),
-    (
-        "task-space",
-        "5.5: trained with the first joint in one half of its swing, tested on the mirrored half (2-dof, WAM)",
-    ),
-    (
-        "baselines",
-        "5.4: GPR, SVR, LWPR offline and online on characters and online on the 2-dof cosines",
-    ),
-    (
-        "long-term",
-        "5.5: 10x the passes on the 2-dof cosines, test error over time, with and without early stopping",
-    ),
-    (
-        "payload",
-        "5.5: a mass added to the end effector after k passes (2-dof, WAM): recovery per model and buffer size",
-    ),
+/// One experiment of `delan reproduce`: its name, the thesis section and figure it
+/// reproduces, and its stage (run, write the JSON, draw, judge the claims; [`stage`]).
+/// Adding an experiment is its file (run, plot, claims) and one entry in [`EXPERIMENTS`].
+pub struct Experiment {
+    pub name: &'static str,
+    pub what: &'static str,
+    /// `stage(ctx, name, plot_only, ...)` with the experiment's own functions.
+    stage: fn(&Ctx, &str, bool) -> Result<()>,
+}
+
+/// The experiments, in the order they run and appear in REPORT.md.
+pub const EXPERIMENTS: [Experiment; 13] = [
+    Experiment {
+        name: "offline-validation",
+        what: "4.2.1, fig. 4.2 a-d: DeLaN trained offline on six characters, its torque components on a, d, e",
+        stage: |c, n, po| stage(c, n, po, offline::validation, offline::plot_validation, |r| offline::claims_validation(r, &c.profile.criteria)),
+    },
+    Experiment {
+        name: "offline-sample-size",
+        what: "fig. 4.2 e: offline test MSE of DeLaN and the FF-NN over training set sizes",
+        stage: |c, n, po| stage(c, n, po, offline::sample_size, offline::plot_sample_size, |r| offline::claims_sample_size(r, &c.profile.criteria)),
+    },
+    Experiment {
+        name: "online-characters",
+        what: "4.2.2, figs. 4.3, 4.4 a, 4.8: online learning on characters; PD, RNE, FF-NN, DeLaN",
+        stage: |c, n, po| stage(c, n, po, online::characters, online::plot_characters, |r| online::claims_characters(r, &c.profile.criteria)),
+    },
+    Experiment {
+        name: "cosine-extrapolation",
+        what: "4.2.3, fig. 4.5 a-b: trained online at velocity scale 1, tested up to 3 (2-dof)",
+        stage: |c, n, po| stage(c, n, po, online::cosine_two_link, online::plot_cosine, |r| online::claims_cosine_two_link(r, &c.profile.criteria)),
+    },
+    Experiment {
+        name: "wam-cosine",
+        what: "4.3.1, fig. 4.5 c-d: the same on a WAM plant with friction and perturbed inertias",
+        stage: |c, n, po| stage(c, n, po, online::cosine_wam, online::plot_cosine, |r| online::claims_cosine_wam(r, &c.profile.criteria)),
+    },
+    Experiment {
+        name: "friction-residual",
+        what: "4.3.3, fig. 4.7: DeLaN's offline error on the friction plant binned over |qd|",
+        stage: |c, n, po| stage(c, n, po, friction::run, friction::plot, |r| friction::claims(r, &c.profile.criteria)),
+    },
+    Experiment {
+        name: "seeding",
+        what: "4.4: share of seeds whose ReLU diagonal of L dies, versus SoftPlus",
+        stage: |c, n, po| stage(c, n, po, seeding::run, seeding::plot, seeding::claims),
+    },
+    Experiment {
+        name: "friction-prior",
+        what: "5.3: WAM cosines with the friction and residual priors beside energy/thesis, FF-NN, RNE, PD",
+        stage: |c, n, po| stage(c, n, po, friction_prior::run, friction_prior::plot, friction_prior::claims),
+    },
+    Experiment {
+        name: "noise",
+        what: "5.5: 2-dof cosines with Gaussian noise on the measured q, qd, qdd at several levels",
+        stage: |c, n, po| stage(c, n, po, noise::run, noise::plot, noise::claims),
+    },
+    Experiment {
+        name: "task-space",
+        what: "5.5: trained with the first joint in one half of its swing, tested on the mirrored half (2-dof, WAM)",
+        stage: |c, n, po| stage(c, n, po, task_space::run, task_space::plot, task_space::claims),
+    },
+    Experiment {
+        name: "baselines",
+        what: "5.4: GPR, SVR, LWPR offline and online on characters and online on the 2-dof cosines",
+        stage: |c, n, po| stage(c, n, po, baselines::run, baselines::plot, baselines::claims),
+    },
+    Experiment {
+        name: "long-term",
+        what: "5.5: 10x the passes on the 2-dof cosines, test error over time, with and without early stopping",
+        stage: |c, n, po| stage(c, n, po, long_term::run, long_term::plot, long_term::claims),
+    },
+    Experiment {
+        name: "payload",
+        what: "5.5: a mass added to the end effector after k passes (2-dof, WAM): recovery per model and buffer size",
+        stage: |c, n, po| stage(c, n, po, payload::run, payload::plot, payload::claims),
+    },
 ];
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
@@ -539,11 +581,56 @@ where
 /// Runs the selected experiments, then writes REPORT.md from every result in `--out`.
 pub fn run(args: ReproduceArgs) -> Result<()> {
     if args.list {
-        for (name, what) in EXPERIMENTS {
-            println!("{name:<22} {what}");
+        for e in &EXPERIMENTS {
+            println!("{:<22} {}", e.name, e.what);
         }
         return Ok(());
     }
+    let selected = select(args.only.as_deref())?;
+    let ctx = context(&args, &selected)?;
+    if let Some(robot) = &args.tune {
+        let t0 = Instant::now();
+        let tuned = tune::run(&ctx, robot)?;
+        eprintln!("tuned in {:.0} s", t0.elapsed().as_secs_f64());
+        print!("{}", tune::toml_table(&tuned));
+        return Ok(());
+    }
+    let t0 = Instant::now();
+    for e in &selected {
+        (e.stage)(&ctx, e.name, args.plot_only)?;
+    }
+    if let Some(spec) = args.shard {
+        return write_manifest(&ctx, spec, t0);
+    }
+    let report = report::write(&ctx, t0.elapsed().as_secs_f64(), args.plot_only)?;
+    eprintln!(
+        "done in {:.0} s; report: {}",
+        t0.elapsed().as_secs_f64(),
+        report.display()
+    );
+    Ok(())
+}
+
+/// The experiments `--only` names (all without it), refusing an unknown name.
+fn select(only: Option<&[String]>) -> Result<Vec<&'static Experiment>> {
+    let Some(list) = only else {
+        return Ok(EXPERIMENTS.iter().collect());
+    };
+    list.iter()
+        .map(|name| {
+            EXPERIMENTS.iter().find(|e| e.name == name).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "unknown experiment '{name}' (one of: {})",
+                    EXPERIMENTS.map(|e| e.name).join(", ")
+                )
+            })
+        })
+        .collect()
+}
+
+/// The run's context: the profile (with --seeds), the dataset, the thread pool and the
+/// shard or merge mode.
+fn context(args: &ReproduceArgs, selected: &[&Experiment]) -> Result<Ctx> {
     let LoadedProfile {
         mut profile,
         origin: profile_origin,
@@ -555,49 +642,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         }
         profile.seeds = s;
     }
-    let seeds_overridden = args.seeds.is_some();
-    let selected: Vec<&str> = match &args.only {
-        None => EXPERIMENTS.iter().map(|(n, _)| *n).collect(),
-        Some(list) => {
-            let mut v = Vec::new();
-            for name in list {
-                let Some((n, _)) = EXPERIMENTS.iter().find(|(n, _)| n == name) else {
-                    bail!(
-                        "unknown experiment '{name}' (one of: {})",
-                        EXPERIMENTS.map(|(n, _)| n).join(", ")
-                    );
-                };
-                v.push(*n);
-            }
-            v
-        }
-    };
-    let data = if args.plot_only {
-        // Redrawing reads the results in --out only: no dataset, and nothing to draw is an
-        // error, not "0 of 0 claims held".
-        let found: Vec<&str> = selected
-            .iter()
-            .copied()
-            .filter(|n| args.out.join(format!("{n}.json")).is_file())
-            .collect();
-        if found.is_empty() {
-            bail!(
-                "--plot-only: {} holds no experiment results ({}.json); run without \
-                 --plot-only first",
-                args.out.display(),
-                selected.join(".json, ")
-            );
-        }
-        TrajectoryDataset {
-            n_dof: 0,
-            trajectories: Vec::new(),
-        }
-    } else {
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("creating {}", args.out.display()))?;
-        TrajectoryDataset::load_npz(&args.data)
-            .with_context(|| format!("loading {}", args.data.display()))?
-    };
+    let data = load_data(args, selected)?;
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -622,138 +667,76 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         }
         (None, None) => (shard::Mode::Whole, 1),
     };
-    let ctx = Ctx {
+    Ok(Ctx {
         runs: shard::Runs::new(mode, &args.out, identity),
         tallies: Mutex::new(BTreeMap::new()),
         shards,
         profile,
         profile_origin,
         profile_sha256,
-        seeds_overridden,
+        seeds_overridden: args.seeds.is_some(),
         data_path: args.data.clone(),
         data,
         out: args.out.clone(),
         pool,
         jobs,
-    };
-    let t0 = Instant::now();
-    for name in &selected {
-        let po = args.plot_only;
-        match *name {
-            "offline-validation" => stage(
-                &ctx,
-                name,
-                po,
-                offline::validation,
-                offline::plot_validation,
-                |r| offline::claims_validation(r, &ctx.profile.criteria),
-            )?,
-            "offline-sample-size" => stage(
-                &ctx,
-                name,
-                po,
-                offline::sample_size,
-                offline::plot_sample_size,
-                |r| offline::claims_sample_size(r, &ctx.profile.criteria),
-            )?,
-            "online-characters" => stage(
-                &ctx,
-                name,
-                po,
-                online::characters,
-                online::plot_characters,
-                |r| online::claims_characters(r, &ctx.profile.criteria),
-            )?,
-            "cosine-extrapolation" => stage(
-                &ctx,
-                name,
-                po,
-                online::cosine_two_link,
-                online::plot_cosine,
-                |r| online::claims_cosine_two_link(r, &ctx.profile.criteria),
-            )?,
-            "wam-cosine" => stage(
-                &ctx,
-                name,
-                po,
-                online::cosine_wam,
-                online::plot_cosine,
-                |r| online::claims_cosine_wam(r, &ctx.profile.criteria),
-            )?,
-            "friction-residual" => stage(&ctx, name, po, friction::run, friction::plot, |r| {
-                friction::claims(r, &ctx.profile.criteria)
-            })?,
-            "seeding" => stage(&ctx, name, po, seeding::run, seeding::plot, seeding::claims)?,
-            "friction-prior" => stage(
-                &ctx,
-                name,
-                po,
-                friction_prior::run,
-                friction_prior::plot,
-                friction_prior::claims,
-            )?,
-            "noise" => stage(&ctx, name, po, noise::run, noise::plot, noise::claims)?,
-            "task-space" => stage(
-                &ctx,
-                name,
-                po,
-                task_space::run,
-                task_space::plot,
-                task_space::claims,
-            )?,
-            "baselines" => stage(
-                &ctx,
-                name,
-                po,
-                baselines::run,
-                baselines::plot,
-                baselines::claims,
-            )?,
-            "long-term" => stage(
-                &ctx,
-                name,
-                po,
-                long_term::run,
-                long_term::plot,
-                long_term::claims,
-            )?,
-            "payload" => stage(&ctx, name, po, payload::run, payload::plot, payload::claims)?,
-            _ => unreachable!("names come from EXPERIMENTS"),
-        }
+    })
+}
+
+/// The character dataset, or with --plot-only none (redrawing reads the results in --out
+/// only, and nothing to draw is an error, not "0 of 0 claims held").
+fn load_data(args: &ReproduceArgs, selected: &[&Experiment]) -> Result<TrajectoryDataset> {
+    if !args.plot_only {
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        return TrajectoryDataset::load_npz(&args.data)
+            .with_context(|| format!("loading {}", args.data.display()));
     }
-    if let Some(spec) = args.shard {
-        let path = args.out.join("shard.json");
-        let tallies = ctx.tallies.lock().expect("tallies");
-        write_json(
-            &path,
-            &shard::Manifest {
-                index: spec.index,
-                count: spec.count,
-                profile: ctx.profile.name.clone(),
-                profile_sha256: ctx.profile_sha256.clone(),
-                seeds: ctx.profile.seeds,
-                wall_seconds: t0.elapsed().as_secs_f64(),
-                experiments: tallies
-                    .iter()
-                    .map(|(k, t)| (k.clone(), (t.computed, t.loaded)))
-                    .collect(),
-            },
-        )?;
-        eprintln!(
-            "shard {}/{} done in {:.0} s; its runs are in {}; combine all {} with --merge",
-            spec.index,
-            spec.count,
-            t0.elapsed().as_secs_f64(),
-            args.out.join("runs").display(),
-            spec.count
+    let names: Vec<&str> = selected.iter().map(|e| e.name).collect();
+    if !names
+        .iter()
+        .any(|n| args.out.join(format!("{n}.json")).is_file())
+    {
+        bail!(
+            "--plot-only: {} holds no experiment results ({}.json); run without \
+             --plot-only first",
+            args.out.display(),
+            names.join(".json, ")
         );
-        return Ok(());
     }
-    let report = report::write(&ctx, t0.elapsed().as_secs_f64(), args.plot_only)?;
+    Ok(TrajectoryDataset {
+        n_dof: 0,
+        trajectories: Vec::new(),
+    })
+}
+
+/// A shard's manifest (`shard.json`): which slice it ran, of which profile, and what each
+/// experiment computed and found stored.
+fn write_manifest(ctx: &Ctx, spec: shard::ShardSpec, t0: Instant) -> Result<()> {
+    let path = ctx.out.join("shard.json");
+    let tallies = ctx.tallies.lock().expect("tallies");
+    write_json(
+        &path,
+        &shard::Manifest {
+            index: spec.index,
+            count: spec.count,
+            profile: ctx.profile.name.clone(),
+            profile_sha256: ctx.profile_sha256.clone(),
+            seeds: ctx.profile.seeds,
+            wall_seconds: t0.elapsed().as_secs_f64(),
+            experiments: tallies
+                .iter()
+                .map(|(k, t)| (k.clone(), (t.computed, t.loaded)))
+                .collect(),
+        },
+    )?;
     eprintln!(
-        "done in {:.0} s; report: {}",
+        "shard {}/{} done in {:.0} s; its runs are in {}; combine all {} with --merge",
+        spec.index,
+        spec.count,
         t0.elapsed().as_secs_f64(),
-        report.display()
+        ctx.out.join("runs").display(),
+        spec.count
     );
     Ok(())
 }

@@ -25,7 +25,7 @@ fn first_edition_models() -> Vec<String> {
 }
 
 /// The learned rows of an experiment: the DeLaN rows, then the FF-NN.
-fn learned_rows(p: &Profile) -> Vec<String> {
+pub(crate) fn learned_rows(p: &Profile) -> Vec<String> {
     delan_rows(&p.extra_priors)
         .into_iter()
         .chain(["ffnn".to_string()])
@@ -34,7 +34,7 @@ fn learned_rows(p: &Profile) -> Vec<String> {
 /// Path samples kept per figure trajectory: every 10th control step (50 Hz).
 const PATH_STRIDE: usize = 10;
 
-fn kind(model: &str) -> ModelKind {
+pub(crate) fn kind(model: &str) -> ModelKind {
     match extra_prior(model) {
         Some(_) => ModelKind::Delan,
         None => model.parse().expect("model names are fixed"),
@@ -44,9 +44,20 @@ fn kind(model: &str) -> ModelKind {
 /// The online learner of `model` in the experiments: the robot's default learner with the
 /// profile's budget and the row's prior: the thesis prior (g head) with the robot's
 /// mass-matrix settings for `delan`, the named prior for `delan-<prior>` (the robot's own
-/// settings where it is the robot's default prior). The hidden layers are delan-control's
-/// SoftPlus: `LearnerConfig` has no activation setting.
+/// settings where it is the robot's default prior). The hidden layers are the robot's
+/// learner's (SoftPlus). The learning rate is the profile's `[tuned.<robot>]` entry for
+/// the row where it has one (chosen on validation cosines, [`super::tune`]), else the
+/// robot's.
 pub(crate) fn learner(p: &Profile, robot: &str, model: &str) -> Result<LearnerConfig> {
+    let mut l = learner_untuned(p, robot, model)?;
+    if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(model)) {
+        l.training.lr = *lr;
+    }
+    Ok(l)
+}
+
+/// [`learner`] with the robot's learning rate, whatever the profile's `[tuned]` table says.
+pub(crate) fn learner_untuned(p: &Profile, robot: &str, model: &str) -> Result<LearnerConfig> {
     let base = delan_control::robots::get(robot)?.learner.clone();
     let prior = if model == PRIMARY {
         delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())

@@ -1,5 +1,5 @@
 //! REPORT.md: the thesis' claims next to what this run measured.
-use super::{Ctx, EXPERIMENTS};
+use super::{Ctx, Experiment, EXPERIMENTS};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -108,7 +108,7 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     let mut rows = String::new();
     let mut sections = String::new();
     let (mut held, mut total, mut failed) = (0, 0, 0);
-    for (name, what) in EXPERIMENTS {
+    for &Experiment { name, what, .. } in &EXPERIMENTS {
         let claims_path = ctx.out.join(format!("{name}.claims.json"));
         if !claims_path.exists() {
             continue;
@@ -257,13 +257,14 @@ fn set_up(ctx: &Ctx) -> String {
         };
         let _ = writeln!(
             md,
-            "- Online learner, {robot}: width {}, depth {}, lr {}, {:?} loss, batch {}, \
-             every {}th control step a sample, joints {}, prior `{}` {}.",
-            l.width,
-            l.depth,
-            l.lr,
-            l.loss,
-            l.batch_size,
+            "- Online learner, {robot}: width {}, depth {}, {} hidden layers, lr {}, {:?} loss, \
+             batch {}, every {}th control step a sample, joints {}, prior `{}` {}.",
+            l.network.width,
+            l.network.depth,
+            l.network.activation,
+            l.training.lr,
+            l.training.loss,
+            l.training.batch_size,
             l.sample_stride,
             l.joints
                 .as_ref()
@@ -272,6 +273,29 @@ fn set_up(ctx: &Ctx) -> String {
             l.prior.config
         );
     }
+    let tuned: Vec<String> = ctx
+        .profile
+        .tuned
+        .iter()
+        .map(|(robot, rows)| {
+            let r: Vec<String> = rows.iter().map(|(row, lr)| format!("{row} {lr}")).collect();
+            format!("{robot}: {}", r.join(", "))
+        })
+        .collect();
+    let _ = writeln!(
+        md,
+        "- Online learning rates: {}.",
+        if tuned.is_empty() {
+            "the robots' defaults, not chosen on validation data".to_string()
+        } else {
+            format!(
+                "chosen by `--tune` on the validation cosines cos_2, cos_3 (held out of \
+                 training and test; delan-bench/profiles/tuned/) for {}; other rows the \
+                 robots' defaults",
+                tuned.join("; ")
+            )
+        }
+    );
     md.push('\n');
     md
 }

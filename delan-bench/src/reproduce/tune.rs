@@ -1,0 +1,307 @@
+//! `delan reproduce --tune ROBOT`: the online learning rate of each learned row (the DeLaN
+//! rows and the FF-NN), chosen on validation trajectories that neither training nor any
+//! test uses. On both robots the online experiments train on cos_0 and cos_1 and test on
+//! the same cosines at higher speeds; the robots' cos_2 and cos_3 (other frequencies on the
+//! same joints, [`delan_control::robots`]) are the validation set.
+//!
+//! Each (row, rate, seed) is one lockstep online run with the profile's cosine budget
+//! (`cosine_iterations` passes, `online_steps` per trajectory) on the plant of the robot's
+//! cosine experiment (the nominal 2-dof arm; the WAM's `wam-like`). Its score is the mean
+//! thesis tracking error over the validation cosines at 1x; a rate's score is the median
+//! over seeds, and the lowest wins. The result is written to `--out` as
+//! `tune-<robot>.json` (every score) and printed as the profile's `[tuned.<robot>]` table;
+//! a profile that cites it (the JSON committed beside it in `delan-bench/profiles/tuned/`)
+//! runs each row at its chosen rate in every experiment on that robot.
+use super::common::online;
+use super::online::{kind, label, learned_rows, learner_untuned, COSINES};
+use super::stats::{mean, median};
+use super::Ctx;
+use anyhow::{bail, Result};
+use delan_control::{Clock, OnlineConfig, PlantConfig, TrajectoryKind};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The validation cosines: held out of training (cos_0, cos_1) and of every test.
+pub const VALIDATION: [&str; 2] = ["cos_2", "cos_3"];
+
+/// The profile's `[tune]` table: the grid and the runs per rate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    /// Learning rates tried for every learned row.
+    pub lrs: Vec<f64>,
+    /// Seeds per (row, rate).
+    pub seeds: usize,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            lrs: vec![1e-3, 3e-3, 1e-2, 3e-2],
+            seeds: 2,
+        }
+    }
+}
+
+impl Settings {
+    pub fn validate(&self) -> Result<()> {
+        if self.lrs.is_empty() || self.lrs.iter().any(|l| !(l.is_finite() && *l > 0.0)) {
+            bail!("tune.lrs must be positive learning rates, at least one");
+        }
+        if self.seeds == 0 {
+            bail!("tune.seeds must be at least 1");
+        }
+        Ok(())
+    }
+}
+
+/// What `--tune` found: every score, and the rate chosen per row.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Tuned {
+    pub robot: String,
+    pub profile: String,
+    pub train: Vec<String>,
+    pub validation: Vec<String>,
+    pub iterations: usize,
+    pub steps_per_trajectory: usize,
+    pub seeds: usize,
+    /// row -> one entry per rate of the grid.
+    pub scores: BTreeMap<String, Vec<Score>>,
+    /// row -> the rate with the lowest median validation error.
+    pub chosen: BTreeMap<String, f64>,
+}
+
+/// One rate of one row: the validation error of each seed and their median.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Score {
+    pub lr: f64,
+    pub per_seed: Vec<f64>,
+    pub median: f64,
+}
+
+/// The plant of `robot`'s cosine experiment (`cosine-extrapolation`, `wam-cosine`).
+fn plant(robot: &str) -> Result<PlantConfig> {
+    Ok(match robot {
+        "two-link" => PlantConfig::default(),
+        "wam7" => delan_control::robots::get("wam7")?.plant("wam-like")?,
+        other => bail!("--tune: robot '{other}' has no cosine experiment (two-link, wam7)"),
+    })
+}
+
+/// The rate of each row with the lowest median score (the first on a tie).
+pub fn choose(scores: &BTreeMap<String, Vec<Score>>) -> BTreeMap<String, f64> {
+    scores
+        .iter()
+        .filter_map(|(row, s)| {
+            s.iter()
+                .filter(|s| s.median.is_finite())
+                .min_by(|a, b| a.median.total_cmp(&b.median))
+                .map(|best| (row.clone(), best.lr))
+        })
+        .collect()
+}
+
+/// Runs the grid on `robot` and writes `tune-<robot>.json` to the output directory.
+pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
+    let p = &ctx.profile;
+    let s = &p.tune;
+    let plant = plant(robot)?;
+    let rows = learned_rows(p);
+    let mut jobs = Vec::new();
+    for row in &rows {
+        for &lr in &s.lrs {
+            for seed in 0..s.seeds as u64 {
+                jobs.push((row.clone(), lr, seed));
+            }
+        }
+    }
+    ctx.runs.begin(&format!("tune-{robot}"));
+    let errors = ctx.par_map(
+        &format!("tuning the online rates on {robot}"),
+        &jobs,
+        |(row, lr, seed)| {
+            let mut learner = learner_untuned(p, robot, row)?;
+            learner.training.lr = *lr;
+            let cfg = OnlineConfig {
+                robot: robot.into(),
+                trajectories: TrajectoryKind::Cosine,
+                train: COSINES.map(String::from).to_vec(),
+                test: VALIDATION.iter().map(|c| label(c, 1.0)).collect(),
+                model: kind(row),
+                iterations: p.cosine_iterations,
+                seed: *seed,
+                clock: Clock::Lockstep,
+                data: ctx.data_path.clone(),
+                learner,
+                plant: plant.clone(),
+                ..OnlineConfig::default()
+            };
+            let (report, _, _) = online(&cfg, |_| false, None)?;
+            let e: Vec<f64> = report.test.per_trajectory.values().copied().collect();
+            // A diverged run scores infinity rather than failing the whole grid.
+            Ok(
+                if e.len() == VALIDATION.len() && e.iter().all(|v| v.is_finite()) {
+                    mean(&e)
+                } else {
+                    f64::INFINITY
+                },
+            )
+        },
+    );
+    ctx.runs.end();
+    let errors = errors?;
+    let mut scores: BTreeMap<String, Vec<Score>> = BTreeMap::new();
+    for ((row, lr, _), e) in jobs.iter().zip(&errors) {
+        let list = scores.entry(row.clone()).or_default();
+        match list.iter_mut().find(|s| s.lr == *lr) {
+            Some(s) => s.per_seed.push(*e),
+            None => list.push(Score {
+                lr: *lr,
+                per_seed: vec![*e],
+                median: f64::NAN,
+            }),
+        }
+    }
+    for s in scores.values_mut().flatten() {
+        s.median = median(&s.per_seed);
+    }
+    let tuned = Tuned {
+        robot: robot.into(),
+        profile: p.name.clone(),
+        train: COSINES.map(String::from).to_vec(),
+        validation: VALIDATION.map(String::from).to_vec(),
+        iterations: p.cosine_iterations,
+        steps_per_trajectory: p.online_steps,
+        seeds: s.seeds,
+        chosen: choose(&scores),
+        scores,
+    };
+    let path = ctx.out.join(format!("tune-{robot}.json"));
+    super::write_json(&path, &tuned)?;
+    eprintln!("wrote {}", path.display());
+    Ok(tuned)
+}
+
+/// The profile table that makes the experiments use `t`'s rates.
+pub fn toml_table(t: &Tuned) -> String {
+    let mut s = format!(
+        "# chosen by `delan reproduce --profile {} --tune {}` on {} (see tuned/{}-{}.json)\n[tuned.{}]\n",
+        t.profile,
+        t.robot,
+        t.validation.join(", "),
+        t.profile,
+        t.robot,
+        t.robot
+    );
+    for (row, lr) in &t.chosen {
+        s.push_str(&format!("{row} = {lr:e}\n"));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn score(lr: f64, median: f64) -> Score {
+        Score {
+            lr,
+            per_seed: vec![median],
+            median,
+        }
+    }
+
+    #[test]
+    fn the_lowest_median_wins_and_a_diverged_rate_never_does() {
+        let scores = BTreeMap::from([
+            (
+                "delan".to_string(),
+                vec![score(1e-3, 50.0), score(1e-2, 20.0), score(3e-2, 30.0)],
+            ),
+            (
+                "ffnn".to_string(),
+                vec![
+                    score(1e-3, f64::INFINITY),
+                    score(1e-2, f64::NAN),
+                    score(3e-2, 9.0),
+                ],
+            ),
+            ("broken".to_string(), vec![score(1e-3, f64::NAN)]),
+        ]);
+        let c = choose(&scores);
+        assert_eq!(c.get("delan"), Some(&1e-2));
+        assert_eq!(c.get("ffnn"), Some(&3e-2));
+        assert_eq!(c.get("broken"), None);
+    }
+
+    #[test]
+    fn a_tuned_rate_replaces_the_robots_for_its_robot_and_row_only() {
+        let mut p = super::super::Profile::named("test").unwrap();
+        p.tuned
+            .insert("wam7".into(), BTreeMap::from([("delan".into(), 4e-3)]));
+        let lr = |robot: &str, row: &str| {
+            super::super::online::learner(&p, robot, row)
+                .unwrap()
+                .training
+                .lr
+        };
+        let default = |robot: &str| {
+            delan_control::robots::get(robot)
+                .unwrap()
+                .learner
+                .training
+                .lr
+        };
+        assert_eq!(lr("wam7", "delan"), 4e-3);
+        assert_eq!(lr("wam7", "ffnn"), default("wam7"));
+        assert_eq!(lr("two-link", "delan"), default("two-link"));
+    }
+
+    #[test]
+    fn settings_are_checked() {
+        assert!(Settings::default().validate().is_ok());
+        for bad in [
+            Settings {
+                lrs: vec![],
+                ..Settings::default()
+            },
+            Settings {
+                lrs: vec![1e-3, -1.0],
+                ..Settings::default()
+            },
+            Settings {
+                seeds: 0,
+                ..Settings::default()
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn the_table_names_its_source_and_every_row() {
+        let t = Tuned {
+            robot: "wam7".into(),
+            profile: "quick".into(),
+            train: vec!["cos_0".into(), "cos_1".into()],
+            validation: VALIDATION.map(String::from).to_vec(),
+            iterations: 1,
+            steps_per_trajectory: 1,
+            seeds: 1,
+            scores: BTreeMap::new(),
+            chosen: BTreeMap::from([("delan".into(), 3e-3), ("ffnn".into(), 1e-2)]),
+        };
+        let text = toml_table(&t);
+        assert!(
+            text.contains("[tuned.wam7]\ndelan = 3e-3\nffnn = 1e-2\n"),
+            "{text}"
+        );
+        assert!(text.contains("tuned/quick-wam7.json"), "{text}");
+        #[derive(Deserialize)]
+        struct P {
+            tuned: BTreeMap<String, BTreeMap<String, f64>>,
+        }
+        let p: P = toml::from_str(&text).unwrap();
+        assert_eq!(p.tuned["wam7"]["delan"], 3e-3);
+    }
+}
