@@ -375,7 +375,10 @@ impl LearnerConfig {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PlantConfig {
-    /// Relative standard deviation of the plant's link masses and rotational inertias, seeded by the run seed; 0 = the nominal URDF. The RNE feed-forward keeps using the nominal URDF (plus its own `rne_perturbation`), so with this > 0 the engineered model is imperfect.
+    /// Relative standard deviation of the plant's link masses and rotational inertias,
+    /// seeded by the run seed; 0 = the nominal URDF. The RNE feed-forward keeps using the
+    /// nominal URDF (plus its own `rne_perturbation`), so with this > 0 the engineered model
+    /// is imperfect.
     ///
     /// Each link's mass and its inertia tensor about the centre of mass get one common factor
     /// 1 + sigma N(0, 1), clamped to [0.2, 5] (as [`crate::feedforward::Rne::perturbed`]), so

@@ -271,10 +271,21 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
     s.validate()?;
     let test = test_samples(ctx)?;
     let pd = pd_train(ctx)?;
-    let lc = LearnerConfig {
-        steps_per_trajectory: Some(s.steps_per_trajectory),
-        ..delan_control::robots::get("two-link")?.learner.clone()
-    };
+    // The primary row's learners (the thesis prior, ReLU; the profile's tuned rates), with
+    // this experiment's budget per trajectory.
+    let learners = ["delan", "ffnn"]
+        .into_iter()
+        .map(|m| {
+            let l = super::online::learner(&ctx.profile, "two-link", m)?;
+            Ok((
+                m,
+                LearnerConfig {
+                    steps_per_trajectory: Some(s.steps_per_trajectory),
+                    ..l
+                },
+            ))
+        })
+        .collect::<Result<BTreeMap<&str, LearnerConfig>>>()?;
     let mut jobs = Vec::new();
     for seed in 0..ctx.profile.seeds as u64 {
         for model in ["delan", "ffnn"] {
@@ -286,6 +297,7 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
     let runs = ctx.par_map("long online runs", &jobs, |&(model, es, seed)| {
         let kind: ModelKind = model.parse()?;
         let log = Arc::new(Mutex::new(Vec::new()));
+        let lc = learners[model].clone();
         let (l, t, lc2, k) = (log.clone(), test.clone(), lc.clone(), kind.clone());
         let patience = es.then_some(s.patience);
         let hooks = Hooks {
@@ -305,7 +317,7 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
             seed,
             clock: Clock::Lockstep,
             data: ctx.data_path.clone(),
-            learner: lc.clone(),
+            learner: lc,
             ..OnlineConfig::default()
         };
         let report = delan_control::run_online_with(&cfg, hooks)

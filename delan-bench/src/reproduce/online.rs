@@ -13,6 +13,7 @@ use super::stats::{band_point, mean, median, sig};
 use super::{common::choose, Criteria, Ctx, Profile};
 use anyhow::Result;
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
+use delan_core::Activation;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -44,10 +45,10 @@ pub(crate) fn kind(model: &str) -> ModelKind {
 /// The online learner of `model` in the experiments: the robot's default learner with the
 /// profile's budget and the row's prior: the thesis prior (g head) with the robot's
 /// mass-matrix settings for `delan`, the named prior for `delan-<prior>` (the robot's own
-/// settings where it is the robot's default prior). The hidden layers are the robot's
-/// learner's (SoftPlus). The learning rate is the profile's `[tuned.<robot>]` entry for
-/// the row where it has one (chosen on validation cosines, [`super::tune`]), else the
-/// robot's.
+/// settings where it is the robot's default prior). The hidden layers are ReLU for `delan`
+/// and `ffnn` (sec. 4.1), the robot learner's SoftPlus for the additional rows. The
+/// learning rate is the profile's `[tuned.<robot>]` entry for the row where it has one
+/// (chosen on validation cosines, [`super::tune`]), else the robot's.
 pub(crate) fn learner(p: &Profile, robot: &str, model: &str) -> Result<LearnerConfig> {
     let mut l = learner_untuned(p, robot, model)?;
     if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(model)) {
@@ -68,8 +69,16 @@ pub(crate) fn learner_untuned(p: &Profile, robot: &str, model: &str) -> Result<L
             None => base.prior.clone(),
         }
     };
+    // The thesis' networks (sec. 4.1) have ReLU hidden layers, DeLaN's and the FF-NN's, as
+    // offline ([`super::common::two_link_model`]); the additional DeLaN rows keep the robot
+    // learner's SoftPlus, the public code's.
+    let mut network = base.network;
+    if model == PRIMARY || model == "ffnn" {
+        network.activation = Activation::Relu;
+    }
     Ok(LearnerConfig {
         steps_per_trajectory: Some(p.online_steps),
+        network,
         prior,
         ..base
     })

@@ -40,9 +40,11 @@ pub fn mass() -> MassMatrixConfig {
 /// The WAM's learner: the energy prior with [`mass`], lr 1e-2, joints [`COSINE_JOINTS`].
 /// With lr 1e-3 DeLaN barely fits the shoulder in an online budget; offline on WAM cosine
 /// data, lr 1e-2 cut the test torque MSE from 322 to 42 (the FF-NN reached 471 in the same
-/// epochs). The learner models joints 0-3, the ones the cosines move: the thesis holds the
-/// last three still (sec. 4.1), and a model of all seven let DeLaN's wrist torques drift
-/// (see [`LearnerConfig::joints`]).
+/// epochs); that choice was made on test data, so `delan reproduce` runs each row at a
+/// rate chosen on the validation cosines cos_2, cos_3 instead (`--tune`, the profiles'
+/// `[tuned.wam7]`). The learner models joints 0-3, the ones the cosines move: the thesis
+/// holds the last three still (sec. 4.1), and a model of all seven let DeLaN's wrist
+/// torques drift (see [`LearnerConfig::joints`]).
 pub fn learner() -> LearnerConfig {
     LearnerConfig {
         training: LearnerTraining {
