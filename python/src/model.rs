@@ -357,9 +357,11 @@ pub struct Predictor {
 
 /// Copies the float64 values of `obj` into `buf`, refusing another length with the core's
 /// message. No numpy borrow is registered: registering and releasing one per array cost
-/// about as much as a 2-dof prediction. That is sound here because the GIL is held for the
-/// whole call and no Rust reference into the array outlives the copy, so nothing can write
-/// the array while it is read.
+/// about as much as a 2-dof prediction. The GIL is held for the whole call and no Rust
+/// reference into the array outlives the copy, so no Python code and no Rust borrow can
+/// write the array while it is read. What neither this nor a registered borrow excludes is
+/// native code that writes the array with the GIL released (a numpy ufunc on another
+/// thread with `out=` this array): numpy's borrow tracking does not see it either.
 fn copy_values(
     py: Python<'_>,
     obj: &Bound<'_, PyAny>,
