@@ -534,6 +534,7 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
 mod tests {
     use super::super::online::{label as cos_label, COSINES};
     use super::*;
+    use crate::reproduce::report::{assert_measured, assert_verdicts};
 
     /// Cosine errors (1x, 3x) and character (train, test) errors per model, three seeds.
     fn result(cos: &[(&str, f64, f64)], chars: &[(&str, f64, f64)]) -> Baselines {
@@ -619,15 +620,8 @@ mod tests {
     fn delan_ahead_of_every_baseline_holds() {
         let c = claims(&result(&COS_OK, &CHARS_OK));
         assert_eq!(c.len(), 3);
-        assert!(
-            c.iter().all(|c| c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
-        assert!(
-            c[0].measured.contains("GPR 1.00 -> 40.0 (40.0x)"),
-            "{}",
-            c[0].measured
-        );
+        assert_verdicts(&c, true);
+        assert_measured(&c[0], "GPR 1.00 -> 40.0 (40.0x)");
     }
 
     #[test]
@@ -637,10 +631,7 @@ mod tests {
         let mut chars = CHARS_OK;
         chars[6] = ("lwpr", 1.0, 1.5); // LWPR beats DeLaN online
         let c = claims(&result(&cos, &chars));
-        assert!(
-            c.iter().all(|c| !c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
+        assert_verdicts(&c, false);
     }
 
     #[test]

@@ -391,6 +391,7 @@ pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reproduce::report::{assert_measured, assert_verdicts};
     use std::collections::BTreeMap;
 
     fn settings() -> Settings {
@@ -453,15 +454,8 @@ mod tests {
         ]);
         let c = claims(&f);
         assert_eq!(c.len(), 2);
-        assert!(
-            c.iter().all(|c| c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
-        assert!(
-            c[0].measured.contains("gap closed 60 %"),
-            "{}",
-            c[0].measured
-        );
+        assert_verdicts(&c, true);
+        assert_measured(&c[0], "gap closed 60 %");
     }
 
     #[test]
@@ -475,10 +469,7 @@ mod tests {
             ("delan-friction", 16.0, 90.0),
         ]);
         let c = claims(&f);
-        assert!(
-            c.iter().all(|c| !c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
+        assert_verdicts(&c, false);
         // Worse than the FF-NN at 3x is not held either.
         let f = result(&[
             ("pd", 100.0, 1000.0),

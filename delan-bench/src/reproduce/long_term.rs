@@ -518,6 +518,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reproduce::report::{assert_measured, assert_verdicts};
 
     fn run(model: &str, es: bool, test_mse: &[f64], train: [f64; 2], final_test: f64) -> LongRun {
         LongRun {
@@ -565,15 +566,8 @@ mod tests {
             run("ffnn", true, &[4.0, 1.0, 1.0], [10.0, 1.0], 6.0),
         ]);
         let c = claims(&l);
-        assert!(
-            c.iter().all(|c| c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
-        assert!(
-            c[0].measured.contains("DeLaN 1.10, FF-NN 3.00"),
-            "{}",
-            c[0].measured
-        );
+        assert_verdicts(&c, true);
+        assert_measured(&c[0], "DeLaN 1.10, FF-NN 3.00");
     }
 
     #[test]
@@ -586,10 +580,7 @@ mod tests {
         ]);
         let c = claims(&l);
         // DeLaN 4.0 > FF-NN 1.5; DeLaN's early stopping 6 > 1.1 x 5.
-        assert!(
-            c.iter().all(|c| !c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
+        assert_verdicts(&c, false);
     }
 
     #[test]

@@ -333,6 +333,7 @@ pub fn claims(n: &Noise) -> Vec<Claim> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reproduce::report::assert_measured;
 
     fn settings() -> Settings {
         Settings {
@@ -383,11 +384,7 @@ mod tests {
         ]);
         let c = claims(&ok);
         assert!(c[0].held && c[0].set_up_failed.is_none(), "{c:?}");
-        assert!(
-            c[0].measured.contains("level 3: DeLaN 2.00x, FF-NN 3.00x"),
-            "{}",
-            c[0].measured
-        );
+        assert_measured(&c[0], "level 3: DeLaN 2.00x, FF-NN 3.00x");
         // DeLaN worse at one level (level 2: 2.5x against 2.0x) is not held.
         let bad = noise(&[
             ("pd", PD),

@@ -619,6 +619,7 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reproduce::report::{assert_measured, assert_verdicts};
 
     #[test]
     fn recovery_counts_payload_passes() {
@@ -677,15 +678,8 @@ mod tests {
         ]);
         let c = claims(&p);
         assert_eq!(c.len(), 3);
-        assert!(
-            c.iter().all(|c| c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
-        assert!(
-            c[0].measured.contains("buffer 10: DeLaN 2, FF-NN 3"),
-            "{}",
-            c[0].measured
-        );
+        assert_verdicts(&c, true);
+        assert_measured(&c[0], "buffer 10: DeLaN 2, FF-NN 3");
     }
 
     #[test]

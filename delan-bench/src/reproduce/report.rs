@@ -299,3 +299,20 @@ fn set_up(ctx: &Ctx) -> String {
     md.push('\n');
     md
 }
+
+/// Test check: every claim got a verdict (no "set-up failed") and the verdict is `held`.
+#[cfg(test)]
+pub(crate) fn assert_verdicts(claims: &[Claim], held: bool) {
+    assert!(
+        claims
+            .iter()
+            .all(|c| c.held == held && c.set_up_failed.is_none()),
+        "{claims:?}"
+    );
+}
+
+/// Test check: the claim's `measured` text contains `part`.
+#[cfg(test)]
+pub(crate) fn assert_measured(claim: &Claim, part: &str) {
+    assert!(claim.measured.contains(part), "{}", claim.measured);
+}

@@ -450,6 +450,7 @@ pub fn claims(t: &TaskSpace) -> Vec<Claim> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reproduce::report::assert_verdicts;
 
     fn result(errors: &[(&str, f64, f64)]) -> TaskSpace {
         let runs = errors
@@ -496,10 +497,7 @@ mod tests {
         ]);
         let c = claims(&t);
         assert_eq!(c.len(), 2);
-        assert!(
-            c.iter().all(|c| c.held && c.set_up_failed.is_none()),
-            "{c:?}"
-        );
+        assert_verdicts(&c, true);
     }
 
     #[test]
