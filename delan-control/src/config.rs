@@ -228,12 +228,15 @@ impl LearnerNetwork {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct LearnerTraining {
+    /// Step size of the optimiser.
     pub lr: f64,
     /// Coupled L2 weight decay (thesis eq. 3.10).
     pub weight_decay: f64,
+    /// Samples per minibatch.
     pub batch_size: usize,
     /// Training loss: plain MSE, or MSE normalised by each joint's torque variance.
     pub loss: LossKind,
+    /// Adam (thesis eq. 3.10, coupled L2 decay), AMSGrad or AdamW.
     pub optimizer: OptimizerKind,
 }
 

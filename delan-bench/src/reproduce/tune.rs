@@ -44,6 +44,7 @@ impl Default for Settings {
 }
 
 impl Settings {
+    /// Rejects an empty grid, a rate that is not positive and finite, and zero seeds.
     pub fn validate(&self) -> Result<()> {
         if self.lrs.is_empty() || self.lrs.iter().any(|l| !(l.is_finite() && *l > 0.0)) {
             bail!("tune.lrs must be positive learning rates, at least one");
