@@ -2,6 +2,7 @@
 //! Jacobian of its output with respect to q through the forward pass.
 use crate::activation::Activation;
 use crate::error::Result;
+use crate::ops::HessianRows;
 use crate::params::{Initializer, Params};
 use candle_core::{Module, Tensor};
 
@@ -49,6 +50,44 @@ pub struct Jet2 {
     pub hess: Tensor,
     /// First direction whose Hessian rows are carried.
     pub row0: usize,
+}
+
+impl Jet2 {
+    /// The block structure of the stacked form.
+    pub fn hessian_rows(&self) -> Result<HessianRows> {
+        let (p, m, _, _) = self.hess.dims4()?;
+        Ok(HessianRows {
+            directions: m,
+            rows: p,
+            first: self.row0,
+        })
+    }
+
+    /// [value; jac; hess] stacked along the block axis, (1 + m + p m, batch, width): the
+    /// layout of [`LagrangianLayer::forward_stacked2`].
+    pub fn stacked(&self) -> Result<Tensor> {
+        let (p, m, b, w) = self.hess.dims4()?;
+        Ok(Tensor::cat(
+            &[
+                &self.value.unsqueeze(0)?,
+                &self.jac,
+                &self.hess.reshape((p * m, b, w))?,
+            ],
+            0,
+        )?)
+    }
+
+    /// The jet of a stacked tensor of `h`'s block structure (views, no copy).
+    pub fn from_stacked(s: &Tensor, h: HessianRows) -> Result<Jet2> {
+        let (_, b, w) = s.dims3()?;
+        let m = h.directions;
+        Ok(Jet2 {
+            value: s.get(0)?,
+            jac: s.narrow(0, 1, m)?,
+            hess: s.narrow(0, 1 + m, h.rows * m)?.reshape((h.rows, m, b, w))?,
+            row0: h.first,
+        })
+    }
 }
 
 /// How a layer's weights are initialised (the public DeLaN code's scheme).
@@ -150,8 +189,35 @@ impl LagrangianLayer {
 
     /// Propagates value, Jacobian and Hessian rows (chain rule to second order):
     /// h' = g(a), dh'/dx_k = g'(a) da/dx_k,
-    /// d2h'/dx_r dx_k = g''(a) (da/dx_r)(da/dx_k) + g'(a) d2a/dx_r dx_k, with a = W h + b.
+    /// d2h'/dx_r dx_k = g''(a) (da/dx_r)(da/dx_k) + g'(a) d2a/dx_r dx_k, with a = W h + b;
+    /// one fused op on the CPU ([`LagrangianLayer::forward_stacked2`]), candle ops
+    /// elsewhere ([`LagrangianLayer::forward_jet2_composed`]).
     pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
+        if !x.value.device().is_cpu() {
+            return self.forward_jet2_composed(x);
+        }
+        let h = x.hessian_rows()?;
+        Jet2::from_stacked(&self.forward_stacked2(&x.stacked()?, h)?, h)
+    }
+
+    /// [`LagrangianLayer::forward_jet2`] on a stacked second-order jet ([`Jet2::stacked`])
+    /// as one autograd node: one gemm over all (1 + m + p m) batch rows and the
+    /// second-order activation ([`crate::ops::lagrangian_layer2`]).
+    pub fn forward_stacked2(&self, x: &Tensor, h: HessianRows) -> Result<Tensor> {
+        Ok(crate::ops::lagrangian_layer2(
+            x,
+            &self.weight,
+            self.bias.as_ref(),
+            self.activation,
+            self.shift,
+            h,
+        )?)
+    }
+
+    /// [`LagrangianLayer::forward_jet2`] composed of candle ops (a gemm per block kind and
+    /// broadcast products): the path on devices without the fused CPU kernel, and its
+    /// reference in the tests.
+    pub fn forward_jet2_composed(&self, x: &Jet2) -> Result<Jet2> {
         let a = self.pre_activation(&x.value)?;
         let (g, d, dd) = self.activation.eval2(&a)?;
         let (m, b, w_in) = x.jac.dims3()?;
@@ -297,12 +363,156 @@ impl Mlp {
         Ok(h)
     }
 
-    /// y with its Jacobian and Hessian rows with respect to the inputs.
+    /// y with its Jacobian and Hessian rows with respect to the inputs; on the CPU stacked
+    /// once and run through the fused second-order layers.
     pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
-        let mut h = x.clone();
-        for layer in &self.layers {
-            h = layer.forward_jet2(&h)?;
+        if !x.value.device().is_cpu() {
+            let mut h = x.clone();
+            for layer in &self.layers {
+                h = layer.forward_jet2_composed(&h)?;
+            }
+            return Ok(h);
         }
-        Ok(h)
+        let rows = x.hessian_rows()?;
+        let mut s = x.stacked()?;
+        for layer in &self.layers {
+            s = layer.forward_stacked2(&s, rows)?;
+        }
+        Jet2::from_stacked(&s, rows)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+
+    fn data(shape: &[usize], k: f64, dtype: DType) -> Tensor {
+        let len = shape.iter().product();
+        let v: Vec<f64> = (0..len)
+            .map(|i| ((i as f64 * 0.61 + k) * 1.7).sin() * 1.3)
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu)
+            .unwrap()
+            .to_dtype(dtype)
+            .unwrap()
+    }
+
+    /// The fused second-order layer equals the composed candle ops: its value, Jacobian and
+    /// Hessian rows, and the gradients of a weighted sum of all three with respect to the
+    /// input jet, the weight and the bias (the g''' terms), on a jet whose Hessian rows are
+    /// not zero and start past direction 0 (f64 to round-off, f32 to its resolution).
+    #[test]
+    fn fused_second_order_layer_matches_composed_ops_and_their_gradients() {
+        let (m, p, first, b, i, o) = (5, 3, 2, 4, 3, 6);
+        for act in [
+            Activation::Tanh,
+            Activation::SOFTPLUS,
+            Activation::Softplus { beta: 2.5 },
+            Activation::Cos,
+            Activation::Relu,
+            Activation::Linear,
+        ] {
+            for dtype in [DType::F64, DType::F32] {
+                let mut params = Params::new(dtype).unwrap();
+                let mut init = Initializer::new(3);
+                let layer_init = LayerInit {
+                    gain: 1.3,
+                    bias: Some(0.2),
+                };
+                let layer =
+                    LagrangianLayer::new(&mut params, &mut init, "l", i, o, act, layer_init, 0.3)
+                        .unwrap();
+                let xs = [
+                    candle_core::Var::from_tensor(&data(&[b, i], 0.1, dtype)).unwrap(),
+                    candle_core::Var::from_tensor(&data(&[m, b, i], 0.4, dtype)).unwrap(),
+                    candle_core::Var::from_tensor(&data(&[p, m, b, i], 0.7, dtype)).unwrap(),
+                ];
+                let jet = Jet2 {
+                    value: xs[0].as_tensor().clone(),
+                    jac: xs[1].as_tensor().clone(),
+                    hess: xs[2].as_tensor().clone(),
+                    row0: first,
+                };
+                let ws = [
+                    data(&[b, o], 2.0, dtype),
+                    data(&[m, b, o], 2.5, dtype),
+                    data(&[p, m, b, o], 3.0, dtype),
+                ];
+                let run = |fused: bool| -> Vec<Vec<f64>> {
+                    let y = if fused {
+                        layer.forward_jet2(&jet).unwrap()
+                    } else {
+                        layer.forward_jet2_composed(&jet).unwrap()
+                    };
+                    let outs = [&y.value, &y.jac, &y.hess];
+                    let loss = outs
+                        .iter()
+                        .zip(&ws)
+                        .map(|(t, w)| (*t * w).unwrap().sum_all().unwrap())
+                        .reduce(|a, c| (a + c).unwrap())
+                        .unwrap();
+                    let g = loss.backward().unwrap();
+                    let host = |t: &Tensor| -> Vec<f64> {
+                        t.flatten_all()
+                            .unwrap()
+                            .to_dtype(DType::F64)
+                            .unwrap()
+                            .to_vec1()
+                            .unwrap()
+                    };
+                    let mut v: Vec<Vec<f64>> = outs.iter().map(|t| host(t)).collect();
+                    v.extend(xs.iter().map(|x| host(g.get(x).unwrap())));
+                    v.push(host(g.get(layer.weight()).unwrap()));
+                    v.push(host(g.get(layer.bias().unwrap()).unwrap()));
+                    v
+                };
+                let (f, c) = (run(true), run(false));
+                let tol = if dtype == DType::F64 { 1e-12 } else { 2e-5 };
+                let names = [
+                    "value", "jac", "hess", "dvalue", "djac", "dhess", "dW", "dbias",
+                ];
+                for (what, (a, e)) in names.iter().zip(f.iter().zip(&c)) {
+                    assert_eq!(a.len(), e.len());
+                    for (x, y) in a.iter().zip(e) {
+                        assert!(
+                            (x - y).abs() <= tol * (1.0 + y.abs()),
+                            "{act} {dtype:?} {what}: fused {x} composed {y}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A jet whose block count does not match its Hessian rows is refused, not misread.
+    #[test]
+    fn a_stacked_jet_of_the_wrong_block_count_is_refused() {
+        let mut params = Params::new(DType::F64).unwrap();
+        let mut init = Initializer::new(0);
+        let init_l = LayerInit {
+            gain: 1.0,
+            bias: None,
+        };
+        let layer = LagrangianLayer::new(
+            &mut params,
+            &mut init,
+            "l",
+            3,
+            4,
+            Activation::Tanh,
+            init_l,
+            0.0,
+        )
+        .unwrap();
+        let h = HessianRows {
+            directions: 2,
+            rows: 2,
+            first: 0,
+        };
+        // 1 + 2 + 4 = 7 blocks expected; 6 given.
+        let x = data(&[6, 5, 3], 0.0, DType::F64);
+        let err = layer.forward_stacked2(&x, h).unwrap_err().to_string();
+        assert!(err.contains("not a jet of"), "{err}");
     }
 }

@@ -389,6 +389,144 @@ impl JetActivation {
     }
 }
 
+/// The block structure of a second-order stacked jet, (1 + m + p m, batch, width): the
+/// value, its m first derivatives d/dx_k, and p m Hessian rows, block 1 + m + r m + k
+/// holding d2 / dx_{first + r} dx_k (the rows of a contiguous range of directions, e.g. the
+/// qd half of x = (q, qd) for the black-box Lagrangian).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HessianRows {
+    /// m: input directions.
+    pub directions: usize,
+    /// p: Hessian rows carried.
+    pub rows: usize,
+    /// The direction of the first carried row.
+    pub first: usize,
+}
+
+impl HessianRows {
+    /// 1 + m + p m.
+    pub fn blocks(&self) -> usize {
+        1 + self.directions + self.rows * self.directions
+    }
+}
+
+/// g'''(a) from g(a), g'(a) and g''(a), in closed form per activation (SoftPlus:
+/// beta^2 s (1 - s)(1 - 2 s) = g'' beta (1 - 2 g'); tanh: g' (6 g^2 - 2); cos: -g').
+#[inline(always)]
+fn third_derivative(act: Activation, g: f64, d: f64, dd: f64) -> f64 {
+    match act {
+        Activation::Softplus { beta } => dd * beta * (1.0 - 2.0 * d),
+        Activation::Tanh => d * (6.0 * g * g - 2.0),
+        Activation::Cos => -d,
+        Activation::Relu | Activation::Linear => 0.0,
+    }
+}
+
+impl JetActivation {
+    /// The second-order forward ([`lagrangian_layer2`]): the first-order forward (block 0
+    /// g(a), every other block g'(a) z) plus g''(a) z[first + r] z[k] on the Hessian blocks;
+    /// returns (out, [g', g'', g''']), the derivatives empty for the linear activation.
+    fn forward2<T: Real>(
+        &self,
+        z: &[T],
+        bias: Option<&[T]>,
+        width: usize,
+        rows: usize,
+        h: HessianRows,
+    ) -> (Vec<T>, [Vec<f64>; 3]) {
+        let (mut out, d, dd) = self.forward(z, bias, width, rows);
+        if d.is_empty() {
+            return (out, [d, dd, Vec::new()]);
+        }
+        let zb = |j: usize| &z[j * rows..(j + 1) * rows];
+        for r in 0..h.rows {
+            let zr = zb(1 + h.first + r);
+            for k in 0..h.directions {
+                let zk = zb(1 + k);
+                let j = 1 + h.directions + r * h.directions + k;
+                let o = &mut out[j * rows..(j + 1) * rows];
+                for i in 0..rows {
+                    o[i] = T::of64(o[i].to64() + zr[i].to64() * zk[i].to64() * dd[i]);
+                }
+            }
+        }
+        let ddd = (0..rows)
+            .map(|i| third_derivative(self.activation, out[i].to64(), d[i], dd[i]))
+            .collect();
+        (out, [d, dd, ddd])
+    }
+
+    /// (dz, dbias) of [`JetActivation::forward2`] from the output gradient `g` (blocks G
+    /// as z's):
+    ///
+    /// ```text
+    /// dz[0]    = G[0] g' + g'' sum_{j >= 1} G[j] z[j] + g''' sum_r s_r z[first + r],
+    ///            s_r = sum_k G[r, k] z[k]
+    /// dz[k]    = G[k] g' + g'' (sum_r G[r, k] z[first + r] + [k = first + r] s_r)
+    /// dz[r, k] = G[r, k] g'
+    /// ```
+    fn backward2<T: Real>(
+        &self,
+        z: &[T],
+        [d, dd, ddd]: [&[f64]; 3],
+        g: &[T],
+        width: usize,
+        rows: usize,
+        h: HessianRows,
+    ) -> (Vec<T>, Vec<T>) {
+        if d.is_empty() {
+            return self.backward(z, (d, dd), g, width, rows);
+        }
+        let (m, blocks) = (h.directions, h.blocks());
+        let zb = |j: usize| &z[j * rows..(j + 1) * rows];
+        let gb = |j: usize| &g[j * rows..(j + 1) * rows];
+        let (mut acc1, mut acc2) = (vec![0.0f64; rows], vec![0.0f64; rows]);
+        // jacc[k]: the g'' factor of dz[k].
+        let mut jacc = vec![0.0f64; m * rows];
+        let mut s = vec![0.0f64; rows];
+        for j in 1..blocks {
+            let (gj, zj) = (gb(j), zb(j));
+            for i in 0..rows {
+                acc1[i] += gj[i].to64() * zj[i].to64();
+            }
+        }
+        for r in 0..h.rows {
+            let zr = zb(1 + h.first + r);
+            s.fill(0.0);
+            for k in 0..m {
+                let (gj, zk) = (gb(1 + m + r * m + k), zb(1 + k));
+                let ja = &mut jacc[k * rows..(k + 1) * rows];
+                for i in 0..rows {
+                    s[i] += gj[i].to64() * zk[i].to64();
+                    ja[i] += gj[i].to64() * zr[i].to64();
+                }
+            }
+            let ja = &mut jacc[(h.first + r) * rows..(h.first + r + 1) * rows];
+            for i in 0..rows {
+                acc2[i] += s[i] * zr[i].to64();
+                ja[i] += s[i];
+            }
+        }
+        let mut db = vec![0.0f64; width];
+        let mut dz = Vec::with_capacity(z.len());
+        let g0 = gb(0);
+        for i in 0..rows {
+            let v = g0[i].to64() * d[i] + dd[i] * acc1[i] + ddd[i] * acc2[i];
+            db[i % width] += v;
+            dz.push(T::of64(v));
+        }
+        for k in 0..m {
+            let (gk, ja) = (gb(1 + k), &jacc[k * rows..(k + 1) * rows]);
+            dz.extend((0..rows).map(|i| T::of64(gk[i].to64() * d[i] + dd[i] * ja[i])));
+        }
+        for j in 1 + m..blocks {
+            let gj = gb(j);
+            dz.extend((0..rows).map(|i| T::of64(gj[i].to64() * d[i])));
+        }
+        (dz, db.into_iter().map(T::of64).collect())
+    }
+}
+
 /// lhs (m x k) rhs (k x n) as a new row-major m x n matrix, each operand given with its
 /// element strides (row, column), so transposes cost nothing: the gemm candle's matmul
 /// calls, without candle's autograd node around it or the zeroing of the destination.
@@ -459,6 +597,8 @@ fn matmul_new<T: Real>(
 /// (as candle's graph would keep them) and g'(a), g''(a) are kept for the backward.
 struct LayerOp {
     act: JetActivation,
+    /// `Some` for a second-order jet ([`HessianRows`]).
+    hessian: Option<HessianRows>,
     saved: std::sync::Mutex<Option<Saved>>,
 }
 
@@ -467,13 +607,28 @@ struct Saved {
     z: CpuStorage,
     d: Vec<f64>,
     dd: Vec<f64>,
+    /// g'''(a), for a second-order jet only.
+    ddd: Vec<f64>,
 }
 
 impl LayerOp {
     /// (1 + m, batch, inputs, outputs) of x (1 + m, batch, inputs) and W (outputs, inputs).
-    fn dims(x: &Layout, w: &Layout, bias: Option<&Layout>) -> Result<(usize, usize, usize, usize)> {
+    fn dims(
+        &self,
+        x: &Layout,
+        w: &Layout,
+        bias: Option<&Layout>,
+    ) -> Result<(usize, usize, usize, usize)> {
         let (m, b, i) = x.shape().dims3()?;
         let (o, wi) = w.shape().dims2()?;
+        if let Some(h) = self.hessian {
+            if h.blocks() != m || h.first + h.rows > h.directions {
+                candle_core::bail!(
+                    "lagrangian-layer: input {:?} is not a jet of {h:?}",
+                    x.shape()
+                );
+            }
+        }
         if wi != i || bias.is_some_and(|l| l.shape().dims() != [o]) {
             candle_core::bail!(
                 "lagrangian-layer: input {:?}, weight {:?}, bias {:?}",
@@ -491,11 +646,17 @@ impl LayerOp {
         w: &[T],
         bias: Option<&[T]>,
         (m, b, i, o): (usize, usize, usize, usize),
-    ) -> (Vec<T>, Vec<T>, Vec<f64>, Vec<f64>) {
+    ) -> (Vec<T>, Vec<T>, [Vec<f64>; 3]) {
         let rows = m * b;
         let z = matmul_new(rows, o, i, x, (i, 1), w, (1, i));
-        let (out, d, dd) = self.act.forward(&z, bias, o, b * o);
-        (z, out, d, dd)
+        let (out, derivs) = match self.hessian {
+            None => {
+                let (out, d, dd) = self.act.forward(&z, bias, o, b * o);
+                (out, [d, dd, Vec::new()])
+            }
+            Some(h) => self.act.forward2(&z, bias, o, b * o, h),
+        };
+        (z, out, derivs)
     }
 
     #[allow(clippy::type_complexity)]
@@ -505,13 +666,16 @@ impl LayerOp {
         x: &[T],
         w: &[T],
         z: &[T],
-        derivs: (&[f64], &[f64]),
+        derivs: [&[f64]; 3],
         g: &[T],
         (m, b, i, o): (usize, usize, usize, usize),
         need_dx: bool,
     ) -> (Option<Vec<T>>, Vec<T>, Vec<T>) {
         let rows = m * b;
-        let (dz, db) = self.act.backward(z, derivs, g, o, b * o);
+        let (dz, db) = match self.hessian {
+            None => self.act.backward(z, (derivs[0], derivs[1]), g, o, b * o),
+            Some(h) => self.act.backward2(z, derivs, g, o, b * o, h),
+        };
         let dx = need_dx.then(|| matmul_new(rows, i, o, &dz, (o, 1), w, (i, 1)));
         let dw = matmul_new(o, i, rows, &dz, (1, o), x, (i, 1));
         (dx, dw, db)
@@ -523,17 +687,17 @@ impl LayerOp {
         w: (&CpuStorage, &Layout),
         bias: Option<(&CpuStorage, &Layout)>,
     ) -> Result<(CpuStorage, Shape)> {
-        let dims = Self::dims(x.1, w.1, bias.map(|b| b.1))?;
+        let dims = self.dims(x.1, w.1, bias.map(|b| b.1))?;
         let name = "lagrangian-layer";
         macro_rules! run {
             ($t:ty, $v:ident) => {{
                 let bs = bias.map(|(s, l)| slice::<$t>(s, l, name)).transpose()?;
-                let (z, out, d, dd) =
+                let (z, out, derivs) =
                     self.fwd_typed::<$t>(slice(x.0, x.1, name)?, slice(w.0, w.1, name)?, bs, dims);
-                (CpuStorage::$v(z), CpuStorage::$v(out), d, dd)
+                (CpuStorage::$v(z), CpuStorage::$v(out), derivs)
             }};
         }
-        let (z, out, d, dd) = match x.0 {
+        let (z, out, [d, dd, ddd]) = match x.0 {
             CpuStorage::F32(_) => run!(f32, F32),
             CpuStorage::F64(_) => run!(f64, F64),
             other => {
@@ -547,7 +711,7 @@ impl LayerOp {
             .saved
             .lock()
             .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))? =
-            Some(Saved { z, d, dd });
+            Some(Saved { z, d, dd, ddd });
         Ok((out, Shape::from((dims.0, dims.1, dims.3))))
     }
 
@@ -574,7 +738,7 @@ impl LayerOp {
         let (Cpu(xs), Cpu(ws), Cpu(gs)) = (&*xs, &*ws, &*gs) else {
             candle_core::bail!("{name}: cpu tensors only");
         };
-        let dims = Self::dims(xl, wl, None)?;
+        let dims = self.dims(xl, wl, None)?;
         let dev = x.device();
         let zl = Layout::contiguous(Shape::from((dims.0, dims.1, dims.3)));
         macro_rules! run {
@@ -583,7 +747,7 @@ impl LayerOp {
                     slice(xs, xl, name)?,
                     slice(ws, wl, name)?,
                     slice(&saved.z, &zl, name)?,
-                    (&saved.d, &saved.dd),
+                    [&saved.d, &saved.dd, &saved.ddd],
                     slice(gs, gl, name)?,
                     dims,
                     // The first layer's input (features of q) needs no gradient: skip its
@@ -680,9 +844,40 @@ pub fn lagrangian_layer(
     activation: Activation,
     shift: f64,
 ) -> Result<Tensor> {
+    layer_op(x, weight, bias, activation, shift, None)
+}
+
+/// A Lagrangian layer on a second-order stacked jet `x` (1 + m + p m, batch, inputs)
+/// ([`HessianRows`]) as one differentiable op: with z = x W^T and a = z[0] + bias + shift,
+///
+/// ```text
+/// out[0] = g(a),  out[k] = g'(a) z[k],  out[r, k] = g'(a) z[r, k] + g''(a) z[first + r] z[k]
+/// ```
+///
+/// (the chain rule to second order); the backward needs g'''(a) as well. CPU, f32 or f64.
+pub fn lagrangian_layer2(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+    activation: Activation,
+    shift: f64,
+    hessian: HessianRows,
+) -> Result<Tensor> {
+    layer_op(x, weight, bias, activation, shift, Some(hessian))
+}
+
+fn layer_op(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+    activation: Activation,
+    shift: f64,
+    hessian: Option<HessianRows>,
+) -> Result<Tensor> {
     let x = x.contiguous()?;
     let op = LayerOp {
         act: JetActivation { activation, shift },
+        hessian,
         saved: std::sync::Mutex::new(None),
     };
     match bias {
