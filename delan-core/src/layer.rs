@@ -40,9 +40,10 @@ impl Jet {
 /// d2L/dqd2 and d2L/dqd dq).
 ///
 /// `value` is (batch, width); `jac[k, b, j] = d value[b, j] / d x_k` is (m, batch, width)
-/// over m input directions; `hess[r, k, b, j] = d2 value[b, j] / d x_{r0 + r} d x_k` is
-/// (p, m, batch, width): the Hessian rows of the p directions r0..r0 + p (a contiguous
-/// range, e.g. the qd half of x = (q, qd)).
+/// over m input directions; `hess[r, c, b, j] = d2 value[b, j] / d x_{row0 + r} d x_{col0 + c}`
+/// is (p, c, batch, width): the Hessian rows of the p directions row0..row0 + p (a contiguous
+/// range, e.g. the qd half of x = (q, qd)) in the c columns col0..col0 + c (all m, or a few
+/// directions carried for their Hessian-vector products).
 #[derive(Clone, Debug)]
 pub struct Jet2 {
     pub value: Tensor,
@@ -50,28 +51,32 @@ pub struct Jet2 {
     pub hess: Tensor,
     /// First direction whose Hessian rows are carried.
     pub row0: usize,
+    /// First direction whose Hessian column is carried.
+    pub col0: usize,
 }
 
 impl Jet2 {
     /// The block structure of the stacked form.
     pub fn hessian_rows(&self) -> Result<HessianRows> {
-        let (p, m, _, _) = self.hess.dims4()?;
+        let (p, c, _, _) = self.hess.dims4()?;
         Ok(HessianRows {
-            directions: m,
+            directions: self.jac.dim(0)?,
             rows: p,
             first: self.row0,
+            cols: c,
+            col_first: self.col0,
         })
     }
 
     /// [value; jac; hess] stacked along the block axis, (1 + m + p m, batch, width): the
     /// layout of [`LagrangianLayer::forward_stacked2`].
     pub fn stacked(&self) -> Result<Tensor> {
-        let (p, m, b, w) = self.hess.dims4()?;
+        let (p, c, b, w) = self.hess.dims4()?;
         Ok(Tensor::cat(
             &[
                 &self.value.unsqueeze(0)?,
                 &self.jac,
-                &self.hess.reshape((p * m, b, w))?,
+                &self.hess.reshape((p * c, b, w))?,
             ],
             0,
         )?)
@@ -84,8 +89,11 @@ impl Jet2 {
         Ok(Jet2 {
             value: s.get(0)?,
             jac: s.narrow(0, 1, m)?,
-            hess: s.narrow(0, 1 + m, h.rows * m)?.reshape((h.rows, m, b, w))?,
+            hess: s
+                .narrow(0, 1 + m, h.rows * h.cols)?
+                .reshape((h.rows, h.cols, b, w))?,
             row0: h.first,
+            col0: h.col_first,
         })
     }
 }
@@ -221,18 +229,18 @@ impl LagrangianLayer {
         let a = self.pre_activation(&x.value)?;
         let (g, d, dd) = self.activation.eval2(&a)?;
         let (m, b, w_in) = x.jac.dims3()?;
-        let (p, _, _, _) = x.hess.dims4()?;
+        let (p, cols, _, _) = x.hess.dims4()?;
         let wt = self.weight.t()?;
         let ja = x
             .jac
             .reshape((m * b, w_in))?
             .matmul(&wt)?
             .reshape((m, b, self.outputs))?;
-        let ha =
-            x.hess
-                .reshape((p * m * b, w_in))?
-                .matmul(&wt)?
-                .reshape((p, m, b, self.outputs))?;
+        let ha = x
+            .hess
+            .reshape((p * cols * b, w_in))?
+            .matmul(&wt)?
+            .reshape((p, cols, b, self.outputs))?;
         let (jac, hess) = match d {
             None => (ja, ha),
             Some(d) => {
@@ -240,7 +248,8 @@ impl LagrangianLayer {
                 let mut hess = ha.broadcast_mul(&d.unsqueeze(0)?.unsqueeze(0)?)?;
                 if let Some(dd) = dd {
                     let rows = ja.narrow(0, x.row0, p)?.unsqueeze(1)?; // (p, 1, b, w)
-                    let outer = rows.broadcast_mul(&ja.unsqueeze(0)?)?; // (p, m, b, w)
+                    let cols = ja.narrow(0, x.col0, cols)?.unsqueeze(0)?; // (1, c, b, w)
+                    let outer = rows.broadcast_mul(&cols)?; // (p, c, b, w)
                     hess = (hess + outer.broadcast_mul(&dd.unsqueeze(0)?.unsqueeze(0)?)?)?;
                 }
                 (jac, hess)
@@ -251,6 +260,7 @@ impl LagrangianLayer {
             jac,
             hess,
             row0: x.row0,
+            col0: x.col0,
         })
     }
 
@@ -405,80 +415,92 @@ mod tests {
     #[test]
     fn fused_second_order_layer_matches_composed_ops_and_their_gradients() {
         let (m, p, first, b, i, o) = (5, 3, 2, 4, 3, 6);
-        for act in [
-            Activation::Tanh,
-            Activation::SOFTPLUS,
-            Activation::Softplus { beta: 2.5 },
-            Activation::Cos,
-            Activation::Relu,
-            Activation::Linear,
-        ] {
-            for dtype in [DType::F64, DType::F32] {
-                let mut params = Params::new(dtype).unwrap();
-                let mut init = Initializer::new(3);
-                let layer_init = LayerInit {
-                    gain: 1.3,
-                    bias: Some(0.2),
-                };
-                let layer =
-                    LagrangianLayer::new(&mut params, &mut init, "l", i, o, act, layer_init, 0.3)
-                        .unwrap();
-                let xs = [
-                    candle_core::Var::from_tensor(&data(&[b, i], 0.1, dtype)).unwrap(),
-                    candle_core::Var::from_tensor(&data(&[m, b, i], 0.4, dtype)).unwrap(),
-                    candle_core::Var::from_tensor(&data(&[p, m, b, i], 0.7, dtype)).unwrap(),
-                ];
-                let jet = Jet2 {
-                    value: xs[0].as_tensor().clone(),
-                    jac: xs[1].as_tensor().clone(),
-                    hess: xs[2].as_tensor().clone(),
-                    row0: first,
-                };
-                let ws = [
-                    data(&[b, o], 2.0, dtype),
-                    data(&[m, b, o], 2.5, dtype),
-                    data(&[p, m, b, o], 3.0, dtype),
-                ];
-                let run = |fused: bool| -> Vec<Vec<f64>> {
-                    let y = if fused {
-                        layer.forward_jet2(&jet).unwrap()
-                    } else {
-                        layer.forward_jet2_composed(&jet).unwrap()
+        // All m columns, and two columns from direction 3 on (the Hessian-vector form).
+        for (cols, col0) in [(m, 0), (2, 3)] {
+            for act in [
+                Activation::Tanh,
+                Activation::SOFTPLUS,
+                Activation::Softplus { beta: 2.5 },
+                Activation::Cos,
+                Activation::Relu,
+                Activation::Linear,
+            ] {
+                for dtype in [DType::F64, DType::F32] {
+                    let mut params = Params::new(dtype).unwrap();
+                    let mut init = Initializer::new(3);
+                    let layer_init = LayerInit {
+                        gain: 1.3,
+                        bias: Some(0.2),
                     };
-                    let outs = [&y.value, &y.jac, &y.hess];
-                    let loss = outs
-                        .iter()
-                        .zip(&ws)
-                        .map(|(t, w)| (*t * w).unwrap().sum_all().unwrap())
-                        .reduce(|a, c| (a + c).unwrap())
-                        .unwrap();
-                    let g = loss.backward().unwrap();
-                    let host = |t: &Tensor| -> Vec<f64> {
-                        t.flatten_all()
-                            .unwrap()
-                            .to_dtype(DType::F64)
-                            .unwrap()
-                            .to_vec1()
-                            .unwrap()
+                    let layer = LagrangianLayer::new(
+                        &mut params,
+                        &mut init,
+                        "l",
+                        i,
+                        o,
+                        act,
+                        layer_init,
+                        0.3,
+                    )
+                    .unwrap();
+                    let xs = [
+                        candle_core::Var::from_tensor(&data(&[b, i], 0.1, dtype)).unwrap(),
+                        candle_core::Var::from_tensor(&data(&[m, b, i], 0.4, dtype)).unwrap(),
+                        candle_core::Var::from_tensor(&data(&[p, cols, b, i], 0.7, dtype)).unwrap(),
+                    ];
+                    let jet = Jet2 {
+                        value: xs[0].as_tensor().clone(),
+                        jac: xs[1].as_tensor().clone(),
+                        hess: xs[2].as_tensor().clone(),
+                        row0: first,
+                        col0,
                     };
-                    let mut v: Vec<Vec<f64>> = outs.iter().map(|t| host(t)).collect();
-                    v.extend(xs.iter().map(|x| host(g.get(x).unwrap())));
-                    v.push(host(g.get(layer.weight()).unwrap()));
-                    v.push(host(g.get(layer.bias().unwrap()).unwrap()));
-                    v
-                };
-                let (f, c) = (run(true), run(false));
-                let tol = if dtype == DType::F64 { 1e-12 } else { 2e-5 };
-                let names = [
-                    "value", "jac", "hess", "dvalue", "djac", "dhess", "dW", "dbias",
-                ];
-                for (what, (a, e)) in names.iter().zip(f.iter().zip(&c)) {
-                    assert_eq!(a.len(), e.len());
-                    for (x, y) in a.iter().zip(e) {
-                        assert!(
-                            (x - y).abs() <= tol * (1.0 + y.abs()),
-                            "{act} {dtype:?} {what}: fused {x} composed {y}"
-                        );
+                    let ws = [
+                        data(&[b, o], 2.0, dtype),
+                        data(&[m, b, o], 2.5, dtype),
+                        data(&[p, cols, b, o], 3.0, dtype),
+                    ];
+                    let run = |fused: bool| -> Vec<Vec<f64>> {
+                        let y = if fused {
+                            layer.forward_jet2(&jet).unwrap()
+                        } else {
+                            layer.forward_jet2_composed(&jet).unwrap()
+                        };
+                        let outs = [&y.value, &y.jac, &y.hess];
+                        let loss = outs
+                            .iter()
+                            .zip(&ws)
+                            .map(|(t, w)| (*t * w).unwrap().sum_all().unwrap())
+                            .reduce(|a, c| (a + c).unwrap())
+                            .unwrap();
+                        let g = loss.backward().unwrap();
+                        let host = |t: &Tensor| -> Vec<f64> {
+                            t.flatten_all()
+                                .unwrap()
+                                .to_dtype(DType::F64)
+                                .unwrap()
+                                .to_vec1()
+                                .unwrap()
+                        };
+                        let mut v: Vec<Vec<f64>> = outs.iter().map(|t| host(t)).collect();
+                        v.extend(xs.iter().map(|x| host(g.get(x).unwrap())));
+                        v.push(host(g.get(layer.weight()).unwrap()));
+                        v.push(host(g.get(layer.bias().unwrap()).unwrap()));
+                        v
+                    };
+                    let (f, c) = (run(true), run(false));
+                    let tol = if dtype == DType::F64 { 1e-12 } else { 2e-5 };
+                    let names = [
+                        "value", "jac", "hess", "dvalue", "djac", "dhess", "dW", "dbias",
+                    ];
+                    for (what, (a, e)) in names.iter().zip(f.iter().zip(&c)) {
+                        assert_eq!(a.len(), e.len());
+                        for (x, y) in a.iter().zip(e) {
+                            assert!(
+                                (x - y).abs() <= tol * (1.0 + y.abs()),
+                                "{act} {dtype:?} {cols} cols {what}: fused {x} composed {y}"
+                            );
+                        }
                     }
                 }
             }
@@ -509,6 +531,8 @@ mod tests {
             directions: 2,
             rows: 2,
             first: 0,
+            cols: 2,
+            col_first: 0,
         };
         // 1 + 2 + 4 = 7 blocks expected; 6 given.
         let x = data(&[6, 5, 3], 0.0, DType::F64);

@@ -12,7 +12,7 @@ use crate::prior::{
     Forces, NetworkInput, NetworkOutput, NetworkSpec, ParamStage, Prior, PriorConfig, PriorInput,
     Registry,
 };
-use candle_core::{DType, Device, Module, Tensor};
+use candle_core::{DType, Module, Tensor};
 use serde::{Deserialize, Serialize};
 
 /// Sizes shared by both model kinds.
@@ -341,6 +341,12 @@ impl Delan {
             if spec.outputs == 0 {
                 return config_err(format!("prior network '{}' has no outputs", spec.name));
             }
+            if spec.forces_hvp && !spec.second_order {
+                return config_err(format!(
+                    "prior network '{}': forces_hvp needs second_order",
+                    spec.name
+                ));
+            }
             if spec.second_order && spec.input != NetworkInput::QQd {
                 return config_err(format!(
                     "prior network '{}': second derivatives are carried for inputs (q, qd) only",
@@ -411,20 +417,34 @@ impl Delan {
             .collect()
     }
 
-    /// The prior's network outputs at (q, qd, qdd), in [`Prior::networks`] order.
+    /// The prior's network outputs at (q, qd, qdd), in [`Prior::networks`] order, second-order
+    /// networks with all Hessian columns.
     pub fn network_outputs(
         &self,
         q: &Tensor,
         qd: &Tensor,
         qdd: &Tensor,
     ) -> Result<Vec<NetworkOutput>> {
+        self.outputs(q, qd, qdd, false)
+    }
+
+    /// [`Delan::network_outputs`]; with `for_forces`, the networks that ask for it
+    /// ([`NetworkSpec::forces_hvp`]) carry only the Euler-Lagrange Hessian-vector products.
+    fn outputs(
+        &self,
+        q: &Tensor,
+        qd: &Tensor,
+        qdd: &Tensor,
+        for_forces: bool,
+    ) -> Result<Vec<NetworkOutput>> {
         self.networks
             .iter()
             .map(|(spec, mlp)| {
                 let features = spec.features.expect("resolved at construction");
                 if spec.second_order {
+                    let hvp = (for_forces && spec.forces_hvp).then_some(qdd);
                     Ok(NetworkOutput::Jet2(
-                        mlp.forward_jet2(&input_jet2(features, q, qd)?)?,
+                        mlp.forward_jet2(&input_jet2(features, q, qd, hvp)?)?,
                     ))
                 } else {
                     let fq = features.jet(q)?.value;
@@ -438,16 +458,15 @@ impl Delan {
             .collect()
     }
 
-    /// Runs `f` on the prior's input at (q, qd, qdd).
+    /// Runs `f` on the prior's input at (q, qd, qdd); `for_forces`: see [`Delan::outputs`].
     fn with_input<R>(
         &self,
-        q: &Tensor,
-        qd: &Tensor,
-        qdd: &Tensor,
+        (q, qd, qdd): (&Tensor, &Tensor, &Tensor),
+        for_forces: bool,
         f: impl FnOnce(&PriorInput<'_>) -> Result<R>,
     ) -> Result<R> {
         let heads = self.heads(q)?;
-        let networks = self.network_outputs(q, qd, qdd)?;
+        let networks = self.outputs(q, qd, qdd, for_forces)?;
         f(&PriorInput {
             q,
             qd,
@@ -459,7 +478,7 @@ impl Delan {
 
     /// The prior's torque components.
     pub fn forces(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Forces> {
-        self.with_input(q, qd, qdd, |x| self.prior.forces(x))
+        self.with_input((q, qd, qdd), true, |x| self.prior.forces(x))
     }
 
     /// H(q), (batch, n_dof, n_dof), symmetric positive definite by construction for the
@@ -473,7 +492,7 @@ impl Delan {
     /// The prior's mass matrix at (q, qd), (batch, n_dof, n_dof).
     pub fn mass_matrix_at(&self, q: &Tensor, qd: &Tensor) -> Result<Tensor> {
         let zero = q.zeros_like()?;
-        self.with_input(q, qd, &zero, |x| self.prior.mass_matrix(x))
+        self.with_input((q, qd, &zero), false, |x| self.prior.mass_matrix(x))
     }
 
     /// Kinetic energy T = 1/2 qd^T H qd, (batch,).
@@ -486,7 +505,7 @@ impl Delan {
     /// Potential energy V(q), (batch,), where the prior has one.
     pub fn potential_energy(&self, q: &Tensor) -> Result<Option<Tensor>> {
         let zero = q.zeros_like()?;
-        let v = self.with_input(q, &zero, &zero, |x| self.prior.potential_energy(x))?;
+        let v = self.with_input((q, &zero, &zero), false, |x| self.prior.potential_energy(x))?;
         Ok(v.map(|v| v.squeeze(1)).transpose()?)
     }
 
@@ -511,7 +530,7 @@ impl Delan {
             ));
         }
         let zero = qd.zeros_like()?;
-        let (f, h) = self.with_input(q, qd, &zero, |x| {
+        let (f, h) = self.with_input((q, qd, &zero), false, |x| {
             Ok((self.prior.forces(x)?, self.prior.mass_matrix(x)?))
         })?;
         let rhs = (tau - f.total()?)?;
@@ -596,12 +615,18 @@ pub fn network_input_width(spec: &NetworkSpec, n: usize) -> usize {
 
 /// The input jet of a second-order network over x = [features(q), qd] with directions
 /// (q_1..q_n, qd_1..qd_n): dx/dq_k = [df/dq_k, 0], dx/dqd_k = [0, e_k], and no second
-/// derivatives along qd (qd enters linearly and the features do not depend on it).
-fn input_jet2(features: Features, q: &Tensor, qd: &Tensor) -> Result<Jet2> {
+/// derivatives along qd (qd enters linearly and the features do not depend on it), so the
+/// Hessian rows of the qd directions start at zero.
+///
+/// With `hvp = Some(qdd)` two directions follow, v1 = (0, qdd) and v2 = (qd, 0) per
+/// sample (dx/dv1 = [0, qdd], dx/dv2 = [sum_k qd_k df/dq_k, 0]), and only their two
+/// Hessian columns are carried ([`crate::prior::NetworkSpec::forces_hvp`]); otherwise all
+/// 2n.
+fn input_jet2(features: Features, q: &Tensor, qd: &Tensor, hvp: Option<&Tensor>) -> Result<Jet2> {
     let (b, n) = q.dims2()?;
     let f = features.jet(q)?; // value (b, fw), jac (n, b, fw)
     let fw = f.value.dim(1)?;
-    let (dtype, dev) = (q.dtype(), &Device::Cpu);
+    let (dtype, dev) = (q.dtype(), q.device());
     let value = Tensor::cat(&[&f.value, qd], 1)?;
     let jq = Tensor::cat(&[&f.jac, &Tensor::zeros((n, b, n), dtype, dev)?], 2)?;
     let eye = Tensor::eye(n, dtype, dev)?
@@ -609,11 +634,25 @@ fn input_jet2(features: Features, q: &Tensor, qd: &Tensor) -> Result<Jet2> {
         .broadcast_as((n, b, n))?
         .contiguous()?;
     let jqd = Tensor::cat(&[&Tensor::zeros((n, b, fw), dtype, dev)?, &eye], 2)?;
+    let Some(qdd) = hvp else {
+        return Ok(Jet2 {
+            value,
+            jac: Tensor::cat(&[&jq, &jqd], 0)?,
+            hess: Tensor::zeros((n, 2 * n, b, fw + n), dtype, dev)?,
+            row0: n,
+            col0: 0,
+        });
+    };
+    let v1 = Tensor::cat(&[&Tensor::zeros((b, fw), dtype, dev)?, qdd], 1)?;
+    // sum_k qd[b, k] df/dq_k[b, :]: the features' Jacobian (n, b, fw) weighted per sample.
+    let df_qd = f.jac.broadcast_mul(&qd.t()?.unsqueeze(2)?)?.sum(0)?;
+    let v2 = Tensor::cat(&[&df_qd, &Tensor::zeros((b, n), dtype, dev)?], 1)?;
     Ok(Jet2 {
         value,
-        jac: Tensor::cat(&[&jq, &jqd], 0)?,
-        hess: Tensor::zeros((n, 2 * n, b, fw + n), dtype, dev)?,
+        jac: Tensor::cat(&[&jq, &jqd, &v1.unsqueeze(0)?, &v2.unsqueeze(0)?], 0)?,
+        hess: Tensor::zeros((n, 2, b, fw + n), dtype, dev)?,
         row0: n,
+        col0: 2 * n,
     })
 }
 

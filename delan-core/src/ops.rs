@@ -389,10 +389,12 @@ impl JetActivation {
     }
 }
 
-/// The block structure of a second-order stacked jet, (1 + m + p m, batch, width): the
-/// value, its m first derivatives d/dx_k, and p m Hessian rows, block 1 + m + r m + k
-/// holding d2 / dx_{first + r} dx_k (the rows of a contiguous range of directions, e.g. the
-/// qd half of x = (q, qd) for the black-box Lagrangian).
+/// The block structure of a second-order stacked jet, (1 + m + p c, batch, width): the
+/// value, its m first derivatives d/dx_k, and p c Hessian entries, block 1 + m + r c + j
+/// holding d2 / dx_{first + r} dx_{col_first + j}: the rows of a contiguous range of
+/// directions (the qd half of x = (q, qd) for the black-box Lagrangian) and either all
+/// columns or a few directions of interest (Hessian-vector products along directions
+/// carried as extra first-order blocks).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct HessianRows {
     /// m: input directions.
@@ -401,12 +403,21 @@ pub struct HessianRows {
     pub rows: usize,
     /// The direction of the first carried row.
     pub first: usize,
+    /// c: Hessian columns carried.
+    pub cols: usize,
+    /// The direction of the first carried column.
+    pub col_first: usize,
 }
 
 impl HessianRows {
-    /// 1 + m + p m.
+    /// 1 + m + p c.
     pub fn blocks(&self) -> usize {
-        1 + self.directions + self.rows * self.directions
+        1 + self.directions + self.rows * self.cols
+    }
+
+    /// True when the rows and columns lie inside the directions.
+    pub fn is_valid(&self) -> bool {
+        self.first + self.rows <= self.directions && self.col_first + self.cols <= self.directions
     }
 }
 
@@ -424,7 +435,8 @@ fn third_derivative(act: Activation, g: f64, d: f64, dd: f64) -> f64 {
 
 impl JetActivation {
     /// The second-order forward ([`lagrangian_layer2`]): the first-order forward (block 0
-    /// g(a), every other block g'(a) z) plus g''(a) z[first + r] z[k] on the Hessian blocks;
+    /// g(a), every other block g'(a) z) plus g''(a) z[first + r] z[col_first + j] on the
+    /// Hessian blocks;
     /// returns (out, [g', g'', g''']), the derivatives empty for the linear activation.
     fn forward2<T: Real>(
         &self,
@@ -441,9 +453,9 @@ impl JetActivation {
         let zb = |j: usize| &z[j * rows..(j + 1) * rows];
         for r in 0..h.rows {
             let zr = zb(1 + h.first + r);
-            for k in 0..h.directions {
-                let zk = zb(1 + k);
-                let j = 1 + h.directions + r * h.directions + k;
+            for c in 0..h.cols {
+                let zk = zb(1 + h.col_first + c);
+                let j = 1 + h.directions + r * h.cols + c;
                 let o = &mut out[j * rows..(j + 1) * rows];
                 for i in 0..rows {
                     o[i] = T::of64(o[i].to64() + zr[i].to64() * zk[i].to64() * dd[i]);
@@ -460,10 +472,10 @@ impl JetActivation {
     /// as z's):
     ///
     /// ```text
-    /// dz[0]    = G[0] g' + g'' sum_{j >= 1} G[j] z[j] + g''' sum_r s_r z[first + r],
-    ///            s_r = sum_k G[r, k] z[k]
-    /// dz[k]    = G[k] g' + g'' (sum_r G[r, k] z[first + r] + [k = first + r] s_r)
-    /// dz[r, k] = G[r, k] g'
+    /// dz[0]    = G[0] g' + g'' sum_{blocks b >= 1} G[b] z[b] + g''' sum_r s_r z[first + r],
+    ///            s_r = sum_j G[r, j] z[col_first + j]
+    /// dz[k]    = G[k] g' + g'' (sum_r G[r, k - col_first] z[first + r] + [k = first + r] s_r)
+    /// dz[r, j] = G[r, j] g'
     /// ```
     fn backward2<T: Real>(
         &self,
@@ -493,8 +505,9 @@ impl JetActivation {
         for r in 0..h.rows {
             let zr = zb(1 + h.first + r);
             s.fill(0.0);
-            for k in 0..m {
-                let (gj, zk) = (gb(1 + m + r * m + k), zb(1 + k));
+            for c in 0..h.cols {
+                let k = h.col_first + c;
+                let (gj, zk) = (gb(1 + m + r * h.cols + c), zb(1 + k));
                 let ja = &mut jacc[k * rows..(k + 1) * rows];
                 for i in 0..rows {
                     s[i] += gj[i].to64() * zk[i].to64();
@@ -622,7 +635,7 @@ impl LayerOp {
         let (m, b, i) = x.shape().dims3()?;
         let (o, wi) = w.shape().dims2()?;
         if let Some(h) = self.hessian {
-            if h.blocks() != m || h.first + h.rows > h.directions {
+            if h.blocks() != m || !h.is_valid() {
                 candle_core::bail!(
                     "lagrangian-layer: input {:?} is not a jet of {h:?}",
                     x.shape()
@@ -851,7 +864,8 @@ pub fn lagrangian_layer(
 /// ([`HessianRows`]) as one differentiable op: with z = x W^T and a = z[0] + bias + shift,
 ///
 /// ```text
-/// out[0] = g(a),  out[k] = g'(a) z[k],  out[r, k] = g'(a) z[r, k] + g''(a) z[first + r] z[k]
+/// out[0] = g(a),  out[k] = g'(a) z[k],
+/// out[r, j] = g'(a) z[r, j] + g''(a) z[first + r] z[col_first + j]
 /// ```
 ///
 /// (the chain rule to second order); the backward needs g'''(a) as well. CPU, f32 or f64.

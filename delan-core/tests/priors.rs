@@ -256,6 +256,50 @@ fn blackbox_torque_is_the_euler_lagrange_equation_of_its_network() {
     }
 }
 
+/// The black-box forces from the two Hessian-vector products (the training path) equal
+/// those from the full input Hessian times qdd and qd, term by term, in f64; both
+/// features, a batch of several samples.
+#[test]
+fn blackbox_hessian_vector_forces_equal_the_full_hessian_forces() {
+    for (act, features) in [
+        (Activation::Tanh, Features::Trig),
+        (Activation::SOFTPLUS, Features::Raw),
+    ] {
+        let d = model(blackbox(), act, features, 7);
+        let b = 3;
+        let wave = |k: f64| -> Tensor {
+            let v: Vec<f64> = (0..b * N).map(|i| ((i as f64 + k) * 0.9).sin()).collect();
+            t(&v, N)
+        };
+        let (q, qd, qdd) = (wave(0.3), wave(1.1), wave(2.7));
+        let hvp = d.forces(&q, &qd, &qdd).unwrap();
+        let heads = d.heads(&q).unwrap();
+        let networks = d.network_outputs(&q, &qd, &qdd).unwrap();
+        let x = PriorInput {
+            q: &q,
+            qd: &qd,
+            qdd: &qdd,
+            heads: &heads,
+            networks: &networks,
+        };
+        let full = d.prior().forces(&x).unwrap();
+        for (what, a, e) in [
+            ("inertial", &hvp.inertial, &full.inertial),
+            ("coriolis", &hvp.coriolis, &full.coriolis),
+            ("gravity", &hvp.gravity, &full.gravity),
+        ] {
+            let (a, e) = (host(a), host(e));
+            assert_eq!(a.len(), b * N);
+            for (x, y) in a.iter().zip(&e) {
+                assert!(
+                    (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                    "{act} {features:?} {what}: hvp {x} full {y}"
+                );
+            }
+        }
+    }
+}
+
 /// The loss's gradient with respect to every weight, the priors' own parameters included,
 /// against central differences of the loss (the power term included).
 #[test]

@@ -127,6 +127,7 @@ impl Prior for BlackboxPrior {
                 bias: None,
             },
             second_order: true,
+            forces_hvp: true,
         }]
     }
 
@@ -140,10 +141,27 @@ impl Prior for BlackboxPrior {
     }
 
     fn forces(&self, x: &PriorInput<'_>) -> Result<Forces> {
-        let (dl_dq, m, c) = derivatives(x)?;
+        let j = x.networks[0].jet2()?;
+        let (_, n) = x.q.dims2()?;
+        if j.col0 != 2 * n {
+            // All Hessian columns (a caller of the full jet): the matrices times qdd, qd.
+            let (dl_dq, m, c) = derivatives(x)?;
+            return Ok(Forces {
+                inertial: crate::prior::mass::matvec(&m, x.qdd)?,
+                coriolis: crate::prior::mass::matvec(&c, x.qd)?,
+                gravity: dl_dq.neg()?,
+                non_conservative: Vec::new(),
+            });
+        }
+        // The Hessian-vector products ([`NetworkSpec::forces_hvp`]): hess (n, 2, b, 1),
+        // column 0 along (0, qdd) = d2L/dqd2 qdd, column 1 along (qd, 0) = d2L/dqd dq qd.
+        let dl_dq = j.jac.narrow(0, 0, n)?.squeeze(2)?.t()?.contiguous()?;
+        let h = j.hess.squeeze(3)?; // (n, 2, b)
+        let column =
+            |c: usize| -> Result<Tensor> { Ok(h.narrow(1, c, 1)?.squeeze(1)?.t()?.contiguous()?) };
         Ok(Forces {
-            inertial: crate::prior::mass::matvec(&m, x.qdd)?,
-            coriolis: crate::prior::mass::matvec(&c, x.qd)?,
+            inertial: column(0)?,
+            coriolis: column(1)?,
             gravity: dl_dq.neg()?,
             non_conservative: Vec::new(),
         })

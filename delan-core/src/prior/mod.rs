@@ -96,6 +96,13 @@ pub struct NetworkSpec {
     /// Carry the Jacobian with respect to (q, qd) and the Hessian rows of the qd directions
     /// through the forward pass ([`Jet2`]); needs [`NetworkInput::QQd`].
     pub second_order: bool,
+    /// With `second_order`: in [`Prior::forces`] carry, instead of all 2n Hessian columns,
+    /// only the two along the directions (0, qdd) and (qd, 0): the Hessian-vector products
+    /// of the Euler-Lagrange equation, `hess[i, 0] = (d2y/dqd dqd qdd)_i` and
+    /// `hess[i, 1] = (d2y/dqd dq qd)_i` (directions 2n and 2n + 1 of the jet, after q and
+    /// qd). For n dof that is 3 + 4n blocks through every layer instead of 1 + 2n + 2n^2.
+    /// The other model calls (mass matrix, forward dynamics) still get all columns.
+    pub forces_hvp: bool,
 }
 
 /// A network's output as the prior receives it.

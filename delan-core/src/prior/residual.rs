@@ -146,6 +146,7 @@ impl Prior for ResidualPrior {
                 bias: Some(0.0),
             },
             second_order: false,
+            forces_hvp: false,
         });
         nets
     }
