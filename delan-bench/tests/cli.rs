@@ -152,6 +152,17 @@ fn bad_input_exits_non_zero_with_a_clear_message() {
         &delan(&["train", "--data", DATA, "--prior", "magic", "--out", cks]),
         "unknown prior 'magic' (registered: blackbox-lagrangian, energy, friction, residual, thesis)",
     );
+    fails_with(
+        &delan(&["train", "--data", DATA, "--device", "gpu", "--out", cks]),
+        "unknown device 'gpu'",
+    );
+    // The default build has no GPU backend: the device is refused before any training,
+    // naming the feature to build with, and no checkpoint is written.
+    fails_with(
+        &delan(&["train", "--data", DATA, "--device", "cuda:1", "--out", cks]),
+        "built without the 'cuda' feature",
+    );
+    assert!(!Path::new(cks).join("config.json").exists());
 
     // Torques that overflow f32 once squared: training stops at epoch 1, no checkpoint.
     let huge = dir.join("huge.npz");

@@ -1,7 +1,7 @@
 //! Input features of the Lagrangian trunk and their Jacobians with respect to q.
 use crate::error::{Error, Result};
 use crate::layer::Jet;
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;
 
@@ -29,7 +29,7 @@ impl Features {
     pub fn jet(&self, q: &Tensor) -> Result<Jet> {
         let (b, n) = q.dims2()?;
         // eye[k, 0, j] = delta_kj, broadcast over the batch.
-        let eye = Tensor::eye(n, q.dtype(), &Device::Cpu)?.unsqueeze(1)?;
+        let eye = Tensor::eye(n, q.dtype(), q.device())?.unsqueeze(1)?;
         Ok(match self {
             Features::Raw => Jet {
                 value: q.clone(),

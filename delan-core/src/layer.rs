@@ -201,7 +201,7 @@ impl LagrangianLayer {
     /// one fused op on the CPU ([`LagrangianLayer::forward_stacked2`]), candle ops
     /// elsewhere ([`LagrangianLayer::forward_jet2_composed`]).
     pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
-        if !x.value.device().is_cpu() {
+        if !crate::ops::fused_on(&x.value) {
             return self.forward_jet2_composed(x);
         }
         let h = x.hessian_rows()?;
@@ -376,7 +376,7 @@ impl Mlp {
     /// y with its Jacobian and Hessian rows with respect to the inputs; on the CPU stacked
     /// once and run through the fused second-order layers.
     pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
-        if !x.value.device().is_cpu() {
+        if !crate::ops::fused_on(&x.value) {
             let mut h = x.clone();
             for layer in &self.layers {
                 h = layer.forward_jet2_composed(&h)?;

@@ -273,7 +273,7 @@ impl Delan {
     ) -> Result<Self> {
         network.validate()?;
         let n = network.n_dof;
-        let mut params = Params::new(dtype)?;
+        let mut params = Params::new_on(dtype, init.device())?;
         let hidden = LayerInit {
             gain: HIDDEN_GAIN,
             bias: Some(HIDDEN_BIAS),
@@ -738,7 +738,7 @@ impl Ffnn {
     /// An FF-NN whose weights come from `init`.
     pub fn with_init(network: NetworkConfig, dtype: DType, mut init: Initializer) -> Result<Self> {
         network.validate()?;
-        let mut params = Params::new(dtype)?;
+        let mut params = Params::new_on(dtype, init.device())?;
         let hidden = LayerInit {
             gain: HIDDEN_GAIN,
             bias: Some(HIDDEN_BIAS),

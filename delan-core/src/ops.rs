@@ -48,9 +48,39 @@ impl CustomOp1 for Softplus {
     }
 }
 
-/// softplus(x) = log(1 + exp(x)), differentiable.
+/// softplus(x) = log(1 + exp(x)), differentiable: one fused op on the CPU, candle ops
+/// max(x, 0) + log(1 + exp(-|x|)) elsewhere ([`composed_ops`]).
 pub fn softplus(x: &Tensor) -> Result<Tensor> {
-    x.apply_op1(Softplus)
+    if fused_on(x) {
+        x.apply_op1(Softplus)
+    } else {
+        x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
+    }
+}
+
+thread_local! {
+    /// Set inside [`composed_ops`].
+    static COMPOSED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with the candle-op compositions that devices without the fused CPU kernels
+/// (CUDA, Metal: [`crate::device`]) run, here on any device and on this thread: the path a
+/// GPU takes, computed on the CPU, to test it against the fused kernels.
+pub fn composed_ops<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            COMPOSED.with(|c| c.set(self.0));
+        }
+    }
+    let _restore = Restore(COMPOSED.with(|c| c.replace(true)));
+    f()
+}
+
+/// Whether an op on `t` runs the fused CPU kernel: `t` is on the CPU, outside
+/// [`composed_ops`].
+pub(crate) fn fused_on(t: &Tensor) -> bool {
+    t.device().is_cpu() && !COMPOSED.with(|c| c.get())
 }
 
 /// The elementwise half of a Lagrangian layer over a stacked jet (thesis eq. 3.11):
@@ -857,7 +887,43 @@ pub fn lagrangian_layer(
     activation: Activation,
     shift: f64,
 ) -> Result<Tensor> {
+    if !fused_on(x) {
+        return layer_composed(x, weight, bias, activation, shift);
+    }
     layer_op(x, weight, bias, activation, shift, None)
+}
+
+/// [`lagrangian_layer`] composed of candle ops, for devices without the fused kernel:
+/// z = x W^T over all (1 + m) batch rows, a = z[0] + bias + shift, [g(a); g'(a) z[1..]].
+fn layer_composed(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+    activation: Activation,
+    shift: f64,
+) -> Result<Tensor> {
+    let (m, b, i) = x.dims3()?;
+    let o = weight.dim(0)?;
+    let z = x
+        .reshape((m * b, i))?
+        .matmul(&weight.t()?)?
+        .reshape((m, b, o))?;
+    let mut a = z.get(0)?;
+    if let Some(bias) = bias {
+        a = a.broadcast_add(bias)?;
+    }
+    if shift != 0.0 {
+        a = a.affine(1.0, shift)?;
+    }
+    let (g, d) = activation
+        .eval(&a)
+        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    let jac = z.narrow(0, 1, m - 1)?;
+    let jac = match d {
+        Some(d) => jac.broadcast_mul(&d.unsqueeze(0)?)?,
+        None => jac,
+    };
+    Tensor::cat(&[&g.unsqueeze(0)?, &jac], 0)
 }
 
 /// A Lagrangian layer on a second-order stacked jet `x` (1 + m + p m, batch, inputs)
@@ -905,37 +971,6 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device, Var};
 
-    /// The layer of candle ops the fused op replaces: z = x W^T, a = z[0] + b + shift,
-    /// [g(a); g'(a) z[1..]].
-    fn composed(x: &Tensor, w: &Tensor, b: &Tensor, act: Activation, shift: f64) -> Tensor {
-        let (m, bt, i) = x.dims3().unwrap();
-        let o = w.dim(0).unwrap();
-        let z = x
-            .reshape((m * bt, i))
-            .unwrap()
-            .matmul(&w.t().unwrap())
-            .unwrap()
-            .reshape((m, bt, o))
-            .unwrap();
-        let a = z
-            .get(0)
-            .unwrap()
-            .broadcast_add(b)
-            .unwrap()
-            .affine(1.0, shift)
-            .unwrap();
-        let (g, d) = act.eval(&a).unwrap();
-        let jac = match d {
-            Some(d) => z
-                .narrow(0, 1, m - 1)
-                .unwrap()
-                .broadcast_mul(&d.unsqueeze(0).unwrap())
-                .unwrap(),
-            None => z.narrow(0, 1, m - 1).unwrap(),
-        };
-        Tensor::cat(&[&g.unsqueeze(0).unwrap(), &jac], 0).unwrap()
-    }
-
     fn data(len: usize, k: f64) -> Vec<f64> {
         (0..len)
             .map(|i| ((i as f64 * 0.77 + k) * 1.3).sin() * 1.7)
@@ -976,7 +1011,8 @@ mod tests {
                     let y = if fused {
                         lagrangian_layer(&x, &w, Some(&bias), act, 0.3).unwrap()
                     } else {
-                        composed(&x, &w, &bias, act, 0.3)
+                        // The candle ops of other devices ([`layer_composed`]).
+                        composed_ops(|| lagrangian_layer(&x, &w, Some(&bias), act, 0.3).unwrap())
                     };
                     let loss = (&y * &weights).unwrap().sum_all().unwrap();
                     let g = loss.backward().unwrap();

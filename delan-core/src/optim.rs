@@ -5,7 +5,7 @@ use crate::params::{ParamOptions, Params};
 use crate::prior::{ParamStage, Stage};
 use candle_core::backend::BackendStorage;
 use candle_core::backprop::GradStore;
-use candle_core::{CpuStorage, InplaceOp2, Layout, Var};
+use candle_core::{CpuStorage, Device, InplaceOp2, Layout, Var};
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
 use std::str::FromStr;
@@ -221,7 +221,16 @@ impl Optimizer {
             } else {
                 grad.contiguous()?
             };
-            s.var.as_tensor().inplace_op2(&grad, &update)?;
+            let theta = s.var.as_tensor();
+            if theta.device().is_cpu() {
+                theta.inplace_op2(&grad, &update)?;
+            } else {
+                // No device kernel for the update (crate::device): on a host copy, then
+                // back, one round trip per parameter and step.
+                let host = theta.to_device(&Device::Cpu)?;
+                host.inplace_op2(&grad.to_device(&Device::Cpu)?, &update)?;
+                s.var.set(&host.to_device(theta.device())?)?;
+            }
         }
         Ok(())
     }

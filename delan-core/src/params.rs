@@ -71,10 +71,12 @@ impl std::str::FromStr for InitScheme {
     }
 }
 
-/// Draws initial weights in creation order from one seeded stream.
+/// Draws initial weights in creation order from one seeded stream, for parameters created
+/// on one device (the CPU unless [`Initializer::on`] says otherwise).
 pub struct Initializer {
     rng: ChaCha8Rng,
     scheme: InitScheme,
+    device: Device,
 }
 
 impl Initializer {
@@ -88,7 +90,20 @@ impl Initializer {
         Self {
             rng: ChaCha8Rng::seed_from_u64(seed),
             scheme,
+            device: Device::Cpu,
         }
+    }
+
+    /// The same stream for parameters created on `device` ([`crate::device`]); the values
+    /// drawn do not depend on it.
+    pub fn on(mut self, device: Device) -> Self {
+        self.device = device;
+        self
+    }
+
+    /// The device the models built with this initializer create their parameters on.
+    pub fn device(&self) -> &Device {
+        &self.device
     }
 
     /// Weights of shape (fan_out, fan_in). Xavier: w ~ N(0, gain^2 2 / (fan_in + fan_out));
@@ -126,6 +141,11 @@ impl Initializer {
 impl Params {
     /// An empty set of parameters in `dtype` on the CPU.
     pub fn new(dtype: DType) -> Result<Self> {
+        Self::new_on(dtype, &Device::Cpu)
+    }
+
+    /// An empty set of parameters in `dtype` on `device`.
+    pub fn new_on(dtype: DType, device: &Device) -> Result<Self> {
         if !matches!(dtype, DType::F32 | DType::F64) {
             return Err(Error::Invalid {
                 field: "dtype".into(),
@@ -137,7 +157,7 @@ impl Params {
             vars: BTreeMap::new(),
             options: BTreeMap::new(),
             dtype,
-            device: Device::Cpu,
+            device: device.clone(),
         })
     }
 

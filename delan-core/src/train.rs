@@ -160,7 +160,12 @@ struct Batcher {
 }
 
 impl Batcher {
-    fn batch(&mut self, s: &Samples, idx: &[usize], dtype: DType) -> Result<[Tensor; 4]> {
+    fn batch(
+        &mut self,
+        s: &Samples,
+        idx: &[usize],
+        (dtype, device): (DType, &candle_core::Device),
+    ) -> Result<[Tensor; 4]> {
         let n = s.n_dof;
         let mut out = Vec::with_capacity(4);
         for (src, dst) in [&s.q, &s.qd, &s.qdd, &s.tau]
@@ -171,7 +176,7 @@ impl Batcher {
             for &i in idx {
                 dst.extend_from_slice(&src[i * n..(i + 1) * n]);
             }
-            let t = Tensor::from_slice(dst.as_slice(), (idx.len(), n), &candle_core::Device::Cpu)?;
+            let t = Tensor::from_slice(dst.as_slice(), (idx.len(), n), device)?;
             out.push(if dtype == DType::F64 {
                 t
             } else {
@@ -300,13 +305,13 @@ impl Trainer {
         self.order.extend(0..len);
         self.order.shuffle(&mut self.rng);
         self.epochs += 1;
-        let dtype = model.params().dtype();
+        let (dtype, device) = (model.params().dtype(), model.params().device().clone());
         let (mut sum, mut count) = (0.0, 0);
         for chunk in self.order.chunks(batch) {
             if self.cfg.drop_last && chunk.len() < batch {
                 break;
             }
-            let b = self.batcher.batch(samples, chunk, dtype)?;
+            let b = self.batcher.batch(samples, chunk, (dtype, &device))?;
             let loss = batch_loss(model.as_dyn(), &b, objective)?;
             let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
             if !value.is_finite() {

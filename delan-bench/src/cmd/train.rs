@@ -5,6 +5,7 @@ use candle_core::DType;
 use clap::Args;
 use delan_core::checkpoint::{self, Normalisation};
 use delan_core::dataset::{self, LoadOptions, Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
+use delan_core::device::DeviceSpec;
 use delan_core::metrics::{evaluate, Metrics};
 use delan_core::optim::OptimizerKind;
 use delan_core::params::{InitScheme, Initializer};
@@ -79,6 +80,11 @@ pub struct TrainArgs {
     /// f32 or f64.
     #[arg(long, default_value = "f32")]
     pub dtype: String,
+    /// Where DeLaN or the FF-NN trains: cpu, or cuda[:N] / metal[:N] in a build with the
+    /// `cuda` / `metal` feature (the fused kernels are CPU code; other devices run candle
+    /// ops). Baselines fit on the CPU.
+    #[arg(long, default_value_t = DeviceSpec::Cpu)]
+    pub device: DeviceSpec,
     /// Weight initialisation: xavier (the public PyTorch code) or lecun (haiku, the JAX code).
     #[arg(long, default_value_t = InitScheme::default())]
     pub init: InitScheme,
@@ -522,6 +528,14 @@ pub fn train_on(
         .transpose()?;
 
     let init = args.init;
+    // Opened before training, so a device this build lacks fails at once, naming the feature.
+    let device = args.device.device()?;
+    if matches!(model_cfg, ModelConfig::Baseline { .. }) && !device.is_cpu() {
+        anyhow::bail!(
+            "--device {}: baselines fit on the CPU; --device applies to delan and ffnn",
+            args.device
+        );
+    }
     let (model, report) = match &model_cfg {
         ModelConfig::Baseline { kind, config, .. } => {
             let start = std::time::Instant::now();
@@ -556,7 +570,7 @@ pub fn train_on(
                 &model_cfg,
                 registry,
                 dtype,
-                Initializer::with_scheme(args.seed, init),
+                Initializer::with_scheme(args.seed, init).on(device),
             )?;
             let report =
                 delan_core::train::train_until(&model, &fit, val.as_ref(), &train_cfg, on_epoch)
@@ -597,6 +611,7 @@ pub fn train_on(
         "predict_us_per_sample": predict_us,
         "samples_per_second": report.samples_per_second,
         "threads": candle_core::utils::get_num_threads(),
+        "device": args.device.to_string(),
         "loss_history": report.loss_history,
         "validation_history": report.validation_history,
         "prior_parameters": prior_report(&model)?,

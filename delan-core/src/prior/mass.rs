@@ -115,7 +115,7 @@ pub fn lower_indices(n: usize) -> impl Iterator<Item = (usize, usize)> {
 }
 
 /// The 0/1 matrix S with L_flat = [l_d, l_o] S, (n + n(n-1)/2, n*n).
-fn scatter_matrix(n: usize, dtype: DType) -> Result<Tensor> {
+fn scatter_matrix(n: usize, dtype: DType, device: &Device) -> Result<Tensor> {
     let m = n * (n - 1) / 2;
     let mut s = vec![0.0f64; (n + m) * n * n];
     for i in 0..n {
@@ -124,7 +124,7 @@ fn scatter_matrix(n: usize, dtype: DType) -> Result<Tensor> {
     for (p, (r, c)) in lower_indices(n).enumerate() {
         s[(n + p) * n * n + r * n + c] = 1.0;
     }
-    Ok(Tensor::from_vec(s, (n + m, n * n), &Device::Cpu)?.to_dtype(dtype)?)
+    Ok(Tensor::from_vec(s, (n + m, n * n), device)?.to_dtype(dtype)?)
 }
 
 /// Batched matrix-vector product for small matrices: A x, (b, n, n) x (b, n) -> (b, n).
@@ -149,7 +149,7 @@ pub struct Factor {
 /// shift of l_d are already in its head).
 pub fn factor(cfg: &MassMatrixConfig, ld: &Jet, lo: &Jet) -> Result<Factor> {
     let (b, n) = ld.value.dims2()?;
-    let s = scatter_matrix(n, ld.value.dtype())?;
+    let s = scatter_matrix(n, ld.value.dtype(), ld.value.device())?;
     let ld_val = if cfg.diag_offset != 0.0 {
         ld.value.affine(1.0, cfg.diag_offset)?
     } else {
@@ -212,7 +212,7 @@ pub fn mass_matrix(cfg: &MassMatrixConfig, l: &Tensor) -> Result<Tensor> {
     let (_, n, _) = l.dims3()?;
     let h = l.matmul(&l.t()?.contiguous()?)?;
     Ok(if cfg.eps != 0.0 {
-        let eye = Tensor::eye(n, h.dtype(), &Device::Cpu)?.affine(cfg.eps, 0.0)?;
+        let eye = Tensor::eye(n, h.dtype(), h.device())?.affine(cfg.eps, 0.0)?;
         h.broadcast_add(&eye.unsqueeze(0)?)?
     } else {
         h
@@ -227,7 +227,7 @@ pub fn gravity_from_potential(v: &Jet) -> Result<Tensor> {
 
 /// (H qdd, c) from the l_d, l_o head jets: [`factor`] then [`inertial`] and [`coriolis`],
 /// as one fused op with its own backward ([`FusedForces`]) on the CPU when qd and qdd are
-/// data (not differentiated).
+/// data (not differentiated); candle ops elsewhere ([`crate::ops::composed_ops`]).
 pub fn inertial_and_coriolis(
     cfg: &MassMatrixConfig,
     ld: &Jet,
@@ -236,7 +236,7 @@ pub fn inertial_and_coriolis(
     qdd: &Tensor,
 ) -> Result<(Tensor, Tensor)> {
     let (_, n) = ld.value.dims2()?;
-    let fusable = ld.value.device().is_cpu()
+    let fusable = crate::ops::fused_on(&ld.value)
         && matches!(ld.value.dtype(), DType::F32 | DType::F64)
         && !qd.track_op()
         && !qdd.track_op()
