@@ -510,3 +510,45 @@ fn priors_are_named_on_the_command_line_and_their_settings_checked() {
         "'e' twice",
     );
 }
+
+/// `delan bench --only train-step --json` reports the training-step figures the speed issue
+/// tracks, each a positive time, with the ratios computed from them; an unknown section is
+/// refused naming the sections.
+#[test]
+fn bench_reports_the_training_step_figures() {
+    let v = json(&delan(&[
+        "bench",
+        "--quick",
+        "--only",
+        "train-step",
+        "--json",
+    ]));
+    let step = &v["train_step_b512_ms"];
+    for key in [
+        "2dof_64x2",
+        "7dof_64x2",
+        "7dof_64x2_ffnn",
+        "7dof_64x2_blackbox",
+    ] {
+        assert!(
+            step[key].as_f64().is_some_and(|t| t > 0.0 && t.is_finite()),
+            "{key}: {step}"
+        );
+    }
+    let ratio = |a: &str, b: &str| step[a].as_f64().unwrap() / step[b].as_f64().unwrap();
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-12 * y;
+    assert!(close(
+        step["7dof_64x2_blackbox_over_delan"].as_f64().unwrap(),
+        ratio("7dof_64x2_blackbox", "7dof_64x2")
+    ));
+    assert!(close(
+        step["7dof_64x2_delan_over_ffnn"].as_f64().unwrap(),
+        ratio("7dof_64x2", "7dof_64x2_ffnn")
+    ));
+    // Only the asked-for section.
+    assert!(v.get("predictor_inverse_us").is_none(), "{v}");
+    fails_with(
+        &delan(&["bench", "--only", "warp-drive"]),
+        "unknown section 'warp-drive'",
+    );
+}

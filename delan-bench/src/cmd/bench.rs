@@ -393,6 +393,21 @@ pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
         step.insert("7dof_64x2".into(), json!(ms_d));
         step.insert("7dof_64x2_ffnn".into(), json!(ms_f));
         step.insert("7dof_64x2_delan_over_ffnn".into(), json!(ms_d / ms_f));
+        // The black-box Lagrangian of the same sizes: its second-order jets (Hessian-vector
+        // products through every layer) beside the energy prior's first-order ones.
+        let b7 = Model::build(
+            &ModelConfig::Delan {
+                network: seven,
+                features: Features::Raw,
+                prior: registry.resolve("blackbox-lagrangian", None)?,
+            },
+            registry,
+            DType::F32,
+            Initializer::new(0),
+        )?;
+        let ms_b = train_step_ms(&b7, samples, scale)?;
+        step.insert("7dof_64x2_blackbox".into(), json!(ms_b));
+        step.insert("7dof_64x2_blackbox_over_delan".into(), json!(ms_b / ms_d));
         let (mac_d, mac_f) = (forward_macs(&d7, 512), forward_macs(&f7, 512));
         macs.insert("7dof_64x2".into(), json!(mac_d));
         macs.insert("7dof_64x2_ffnn".into(), json!(mac_f));
