@@ -395,6 +395,7 @@ impl Mlp {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::tests::host;
     use candle_core::{DType, Device};
 
     fn data(shape: &[usize], k: f64, dtype: DType) -> Tensor {
@@ -474,14 +475,6 @@ mod tests {
                             .reduce(|a, c| (a + c).unwrap())
                             .unwrap();
                         let g = loss.backward().unwrap();
-                        let host = |t: &Tensor| -> Vec<f64> {
-                            t.flatten_all()
-                                .unwrap()
-                                .to_dtype(DType::F64)
-                                .unwrap()
-                                .to_vec1()
-                                .unwrap()
-                        };
                         let mut v: Vec<Vec<f64>> = outs.iter().map(|t| host(t)).collect();
                         v.extend(xs.iter().map(|x| host(g.get(x).unwrap())));
                         v.push(host(g.get(layer.weight()).unwrap()));

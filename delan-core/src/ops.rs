@@ -967,9 +967,19 @@ fn layer_op(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use candle_core::{DType, Device, Var};
+
+    /// Any tensor's values as f64, flattened.
+    pub(crate) fn host(t: &Tensor) -> Vec<f64> {
+        t.flatten_all()
+            .unwrap()
+            .to_dtype(DType::F64)
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    }
 
     fn data(len: usize, k: f64) -> Vec<f64> {
         (0..len)
@@ -1016,14 +1026,6 @@ mod tests {
                     };
                     let loss = (&y * &weights).unwrap().sum_all().unwrap();
                     let g = loss.backward().unwrap();
-                    let host = |t: &Tensor| -> Vec<f64> {
-                        t.flatten_all()
-                            .unwrap()
-                            .to_dtype(DType::F64)
-                            .unwrap()
-                            .to_vec1()
-                            .unwrap()
-                    };
                     [
                         host(&y),
                         host(g.get(&x).unwrap()),

@@ -4,6 +4,8 @@
 //! cover is the device itself: no GPU has run this (the README says so).
 use candle_core::DType;
 use delan_core::dataset::Samples;
+#[path = "common/samples.rs"]
+mod samples;
 use delan_core::ops::composed_ops;
 use delan_core::params::Initializer;
 use delan_core::{
@@ -19,18 +21,7 @@ fn samples(len: usize) -> Samples {
             .map(|i| ((i as f64 * 0.37 + k) * 1.9).sin() * s)
             .collect()
     };
-    let (q, qd, qdd) = (v(0.1, 2.0), v(0.7, 2.0), v(1.3, 3.0));
-    let tau = (0..len * N)
-        .map(|i| 2.0 * q[i].sin() + 0.5 * qdd[i] + 0.3 * qd[i] + 0.2 * (qd[i] / 0.05).tanh())
-        .collect();
-    Samples {
-        n_dof: N,
-        q,
-        qd,
-        qdd,
-        tau,
-        truth: None,
-    }
+    samples::friction_like(N, v(0.1, 2.0), v(0.7, 2.0), v(1.3, 3.0))
 }
 
 /// (loss history, every weight) after a few epochs.

@@ -19,6 +19,8 @@ use delan_core::{
     NetworkConfig, PriorConfig,
 };
 use proptest::prelude::*;
+#[path = "common/samples.rs"]
+mod samples;
 use rand::{Rng, SeedableRng};
 use serde_json::json;
 
@@ -372,18 +374,7 @@ fn samples(seed: u64, len: usize) -> Samples {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut v = |s: f64| -> Vec<f64> { (0..len * N).map(|_| rng.gen_range(-s..s)).collect() };
     let (q, qd, qdd) = (v(2.0), v(2.0), v(3.0));
-    // A smooth torque with a friction-like part, so every prior has something to fit.
-    let tau = (0..len * N)
-        .map(|i| 2.0 * q[i].sin() + 0.5 * qdd[i] + 0.3 * qd[i] + 0.2 * (qd[i] / 0.05).tanh())
-        .collect();
-    Samples {
-        n_dof: N,
-        q,
-        qd,
-        qdd,
-        tau,
-        truth: None,
-    }
+    samples::friction_like(N, q, qd, qdd)
 }
 
 fn quick(epochs: usize) -> TrainConfig {
