@@ -39,13 +39,7 @@ fn net(n_dof: usize, width: usize, activation: Activation) -> NetworkConfig {
 }
 
 fn cases() -> Vec<Case> {
-    let jax_mass = MassMatrixConfig {
-        diag_activation: Activation::SOFTPLUS,
-        diag_shift: 2.0,
-        diag_offset: 0.1,
-        eps: 0.0,
-        separate_gravity: true,
-    };
+    let jax_mass = MassMatrixConfig::PUBLIC_JAX;
     let delan = |n, w, act, features, prior| ModelConfig::Delan {
         network: net(n, w, act),
         features,

@@ -67,20 +67,13 @@ fn the_gpu_path_trains_as_the_fused_cpu_kernels_do() {
             )
         })
         .collect();
-    // The public JAX code's configuration: a shifted diagonal, its own gravity trunk.
-    let jax_mass = MassMatrixConfig {
-        diag_activation: Activation::SOFTPLUS,
-        diag_shift: 2.0,
-        diag_offset: 0.1,
-        eps: 0.0,
-        separate_gravity: true,
-    };
     configs.push((
         "energy, tanh, trig, jax mass".into(),
         ModelConfig::Delan {
             network: network(Activation::Tanh),
             features: Features::Trig,
-            prior: PriorConfig::energy(jax_mass),
+            // A shifted diagonal and a gravity trunk of its own.
+            prior: PriorConfig::energy(MassMatrixConfig::PUBLIC_JAX),
         },
     ));
     configs.push((

@@ -257,13 +257,7 @@ fn train_seconds_jax(registry: &Registry, epochs: usize) -> Result<f64> {
             activation: Activation::Tanh,
         },
         features: Features::Trig,
-        prior: PriorConfig::energy(MassMatrixConfig {
-            diag_activation: Activation::SOFTPLUS,
-            diag_shift: 2.0,
-            diag_offset: 0.1,
-            eps: 0.0,
-            separate_gravity: true,
-        }),
+        prior: PriorConfig::energy(MassMatrixConfig::PUBLIC_JAX),
     };
     let model = Model::build(
         &cfg,

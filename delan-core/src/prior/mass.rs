@@ -52,6 +52,16 @@ impl Default for MassMatrixConfig {
 }
 
 impl MassMatrixConfig {
+    /// The public JAX code's factor: L_ii = softplus(l_d + 2) + 0.1, H = L L^T (eps 0),
+    /// and a potential network of its own.
+    pub const PUBLIC_JAX: MassMatrixConfig = MassMatrixConfig {
+        diag_activation: Activation::SOFTPLUS,
+        diag_shift: 2.0,
+        diag_offset: 0.1,
+        eps: 0.0,
+        separate_gravity: true,
+    };
+
     /// Checks that H is guaranteed positive definite.
     pub fn validate(&self) -> Result<()> {
         if !self.diag_activation.is_non_negative() {
