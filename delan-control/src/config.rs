@@ -212,14 +212,7 @@ impl Default for LearnerNetwork {
 impl LearnerNetwork {
     /// The network of an `n_dof`-joint model of these sizes, checked.
     pub fn network_config(&self, n_dof: usize) -> delan_core::Result<NetworkConfig> {
-        let network = NetworkConfig {
-            n_dof,
-            width: self.width,
-            depth: self.depth,
-            activation: self.activation,
-        };
-        network.validate()?;
-        Ok(network)
+        NetworkConfig::new(n_dof, self.width, self.depth, self.activation)
     }
 }
 

@@ -40,6 +40,19 @@ impl NetworkConfig {
         }
     }
 
+    /// `depth` hidden layers of `width` units with `activation` for `n_dof` joints, checked
+    /// ([`NetworkConfig::validate`]).
+    pub fn new(n_dof: usize, width: usize, depth: usize, activation: Activation) -> Result<Self> {
+        let network = Self {
+            n_dof,
+            width,
+            depth,
+            activation,
+        };
+        network.validate()?;
+        Ok(network)
+    }
+
     /// Rejects sizes no network can have.
     pub fn validate(&self) -> Result<()> {
         if !(2..=64).contains(&self.n_dof) {

@@ -289,13 +289,7 @@ impl TrainArgs {
                 self.model
             );
         }
-        let network = NetworkConfig {
-            n_dof,
-            width: self.width,
-            depth: self.depth,
-            activation: self.activation,
-        };
-        network.validate()?;
+        let network = NetworkConfig::new(n_dof, self.width, self.depth, self.activation)?;
         Ok(match self.model.as_str() {
             "delan" => ModelConfig::Delan {
                 network,

@@ -619,15 +619,25 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
     })
 }
 
-/// `cosine-extrapolation` on the nominal 2-dof arm.
-pub fn cosine_two_link(ctx: &Ctx) -> Result<Cosine> {
-    cosine(ctx, "two-link", PlantConfig::default())
+/// The plant of a robot's cosine experiment: the nominal 2-dof arm
+/// (`cosine-extrapolation`), the WAM's `wam-like` preset (`wam-cosine`,
+/// [`delan_control::robots::wam7::wam_like`]); `--tune` scores on the same.
+pub(crate) fn cosine_plant(robot: &str) -> Result<PlantConfig> {
+    Ok(match robot {
+        "two-link" => PlantConfig::default(),
+        "wam7" => delan_control::robots::get("wam7")?.plant("wam-like")?,
+        other => anyhow::bail!("robot '{other}' has no cosine experiment (two-link, wam7)"),
+    })
 }
 
-/// `wam-cosine` on the WAM's `wam-like` plant ([`delan_control::robots::wam7::wam_like`]).
+/// `cosine-extrapolation` on the nominal 2-dof arm.
+pub fn cosine_two_link(ctx: &Ctx) -> Result<Cosine> {
+    cosine(ctx, "two-link", cosine_plant("two-link")?)
+}
+
+/// `wam-cosine` on the WAM's `wam-like` plant.
 pub fn cosine_wam(ctx: &Ctx) -> Result<Cosine> {
-    let plant = delan_control::robots::get("wam7")?.plant("wam-like")?;
-    cosine(ctx, "wam7", plant)
+    cosine(ctx, "wam7", cosine_plant("wam7")?)
 }
 
 /// Per scale: (median, p5, p95) over runs of `model` of the error on `cos` (or the mean of

@@ -17,7 +17,7 @@ use super::online::{kind, label, learned_rows, learner_untuned, COSINES};
 use super::stats::{mean, median};
 use super::Ctx;
 use anyhow::{bail, Result};
-use delan_control::{Clock, OnlineConfig, PlantConfig, TrajectoryKind};
+use delan_control::{Clock, OnlineConfig, TrajectoryKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -80,15 +80,6 @@ pub struct Score {
     pub median: f64,
 }
 
-/// The plant of `robot`'s cosine experiment (`cosine-extrapolation`, `wam-cosine`).
-fn plant(robot: &str) -> Result<PlantConfig> {
-    Ok(match robot {
-        "two-link" => PlantConfig::default(),
-        "wam7" => delan_control::robots::get("wam7")?.plant("wam-like")?,
-        other => bail!("--tune: robot '{other}' has no cosine experiment (two-link, wam7)"),
-    })
-}
-
 /// The rate of each row with the lowest median score (the first on a tie).
 pub fn choose(scores: &BTreeMap<String, Vec<Score>>) -> BTreeMap<String, f64> {
     scores
@@ -106,7 +97,7 @@ pub fn choose(scores: &BTreeMap<String, Vec<Score>>) -> BTreeMap<String, f64> {
 pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
     let p = &ctx.profile;
     let s = &p.tune;
-    let plant = plant(robot)?;
+    let plant = super::online::cosine_plant(robot).map_err(|e| anyhow::anyhow!("--tune: {e}"))?;
     let rows = learned_rows(p);
     let mut jobs = Vec::new();
     for row in &rows {
