@@ -135,8 +135,19 @@ fn learned_models(s: &Settings) -> Vec<String> {
     v
 }
 
-/// Every model offline on characters, online on characters and online on the cosines.
-pub fn run(ctx: &Ctx) -> Result<Baselines> {
+/// What the experiment's three parts share: the settings, the model kinds' resolved
+/// settings, the characters runs may train on, the test characters' samples, and the
+/// (model, seed) of every learned run.
+struct Setup {
+    s: Settings,
+    registry: delan_core::Registry,
+    kind_settings: BTreeMap<String, serde_json::Value>,
+    pool: Vec<String>,
+    test: Samples,
+    learned: Vec<(String, u64)>,
+}
+
+fn setup(ctx: &Ctx) -> Result<Setup> {
     let p = &ctx.profile;
     let s = p.baselines.clone();
     s.validate()?;
@@ -159,112 +170,133 @@ pub fn run(ctx: &Ctx) -> Result<Baselines> {
             pool.len()
         );
     }
-    let test = samples(ctx, &p.online_test)?;
     let models = learned_models(&s);
-    let seeds: Vec<u64> = (0..p.seeds as u64).collect();
-
-    // Offline: n + 1 drawn characters, the last of the draw validates.
-    let offline_jobs: Vec<(String, u64)> = seeds
-        .iter()
-        .flat_map(|&seed| models.iter().map(move |m| (m.clone(), seed)))
+    let learned = (0..p.seeds as u64)
+        .flat_map(|seed| models.iter().map(move |m| (m.clone(), seed)))
         .collect();
-    let offline = ctx.par_map(
-        "offline fits on characters",
-        &offline_jobs,
-        |(model, seed)| {
-            let drawn = choose(&pool, s.characters + 1, *seed);
-            let (train_l, val_l) = drawn.split_at(s.characters);
-            let train = samples(ctx, train_l)?;
-            let val = samples(ctx, val_l)?;
-            let t0 = std::time::Instant::now();
-            let fitted = match model.as_str() {
-                "delan" | "ffnn" => {
-                    train_offline(
-                        &two_link_model(model)?,
-                        &train,
-                        p.offline_steps,
-                        OFFLINE_LR,
-                        LossKind::Mse,
-                        *seed,
-                    )?
-                    .0
-                }
-                kind => delan_core::kinds::fit(
-                    &registry,
-                    kind,
-                    &kind_settings[kind],
-                    &FitInput {
-                        train: &train,
-                        validation: Some(&val),
-                        seed: *seed,
-                    },
-                )?,
-            };
-            let fit_seconds = t0.elapsed().as_secs_f64();
-            Ok(OfflineRun {
-                model: model.clone(),
-                seed: *seed,
-                train: train_l.to_vec(),
-                validation: val_l[0].clone(),
-                train_mse: evaluate(&fitted, &train)?.torque_mse,
-                test_mse: evaluate(&fitted, &test)?.torque_mse,
-                fit_seconds,
-            })
-        },
-    )?;
+    Ok(Setup {
+        test: samples(ctx, &p.online_test)?,
+        s,
+        registry,
+        kind_settings,
+        pool,
+        learned,
+    })
+}
 
-    // Online on the characters: the fixed models once, the learned ones per seed.
-    let mut char_jobs: Vec<(String, u64)> = vec![("pd".into(), 0), ("rne".into(), 0)];
-    char_jobs.extend(offline_jobs.iter().cloned());
-    let base = learner(p, "two-link", super::common::PRIMARY)?;
-    // A baseline kind runs with the settings recorded in `kind_settings`.
-    let learner_of = |model: &str| LearnerConfig {
-        baseline: kind_settings
+/// Offline: n + 1 drawn characters, the last of the draw validates.
+fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
+    let p = &ctx.profile;
+    ctx.par_map("offline fits on characters", &u.learned, |(model, seed)| {
+        let drawn = choose(&u.pool, u.s.characters + 1, *seed);
+        let (train_l, val_l) = drawn.split_at(u.s.characters);
+        let train = samples(ctx, train_l)?;
+        let val = samples(ctx, val_l)?;
+        let t0 = std::time::Instant::now();
+        let fitted = match model.as_str() {
+            "delan" | "ffnn" => {
+                train_offline(
+                    &two_link_model(model)?,
+                    &train,
+                    p.offline_steps,
+                    OFFLINE_LR,
+                    LossKind::Mse,
+                    *seed,
+                )?
+                .0
+            }
+            kind => delan_core::kinds::fit(
+                &u.registry,
+                kind,
+                &u.kind_settings[kind],
+                &FitInput {
+                    train: &train,
+                    validation: Some(&val),
+                    seed: *seed,
+                },
+            )?,
+        };
+        let fit_seconds = t0.elapsed().as_secs_f64();
+        Ok(OfflineRun {
+            model: model.clone(),
+            seed: *seed,
+            train: train_l.to_vec(),
+            validation: val_l[0].clone(),
+            train_mse: evaluate(&fitted, &train)?.torque_mse,
+            test_mse: evaluate(&fitted, &u.test)?.torque_mse,
+            fit_seconds,
+        })
+    })
+}
+
+/// The online learner of `model`: the primary row's, a baseline kind with the settings
+/// recorded in `kind_settings`.
+fn learner_of(u: &Setup, base: &LearnerConfig, model: &str) -> LearnerConfig {
+    LearnerConfig {
+        baseline: u
+            .kind_settings
             .get(model)
             .cloned()
             .unwrap_or(serde_json::Value::Null),
         ..base.clone()
-    };
-    let online_characters =
-        ctx.par_map("online runs on characters", &char_jobs, |(model, seed)| {
-            let kind: ModelKind = model.parse()?;
-            let train = if kind.is_learned() {
-                choose(&pool, s.characters, *seed)
-            } else {
-                Vec::new()
-            };
-            let cfg = OnlineConfig {
-                robot: "two-link".into(),
-                trajectories: TrajectoryKind::Characters,
-                train: train.clone(),
-                test: p.online_test.clone(),
-                model: kind,
-                iterations: s.character_iterations,
-                seed: *seed,
-                clock: Clock::Lockstep,
-                data: ctx.data_path.clone(),
-                learner: learner_of(model),
-                ..OnlineConfig::default()
-            };
-            let (report, _, _) = online(&cfg, |_| false, None)?;
-            Ok(CharacterRun {
-                model: model.clone(),
-                seed: *seed,
-                train,
-                test_mean: report.test.tracking_error,
-                test: report.test.per_trajectory.clone(),
-                train_mean: report.train.tracking_error,
-                wall_seconds: report.wall_seconds,
-            })
-        })?;
+    }
+}
 
-    // Online on the cosines.
-    let cos_jobs: Vec<CosineJob> = char_jobs
+/// Online on the characters: the fixed models once, the learned ones per seed.
+fn online_on_characters(
+    ctx: &Ctx,
+    u: &Setup,
+    jobs: &[(String, u64)],
+    base: &LearnerConfig,
+) -> Result<Vec<CharacterRun>> {
+    let p = &ctx.profile;
+    ctx.par_map("online runs on characters", jobs, |(model, seed)| {
+        let kind: ModelKind = model.parse()?;
+        let train = if kind.is_learned() {
+            choose(&u.pool, u.s.characters, *seed)
+        } else {
+            Vec::new()
+        };
+        let cfg = OnlineConfig {
+            robot: "two-link".into(),
+            trajectories: TrajectoryKind::Characters,
+            train: train.clone(),
+            test: p.online_test.clone(),
+            model: kind,
+            iterations: u.s.character_iterations,
+            seed: *seed,
+            clock: Clock::Lockstep,
+            data: ctx.data_path.clone(),
+            learner: learner_of(u, base, model),
+            ..OnlineConfig::default()
+        };
+        let (report, _, _) = online(&cfg, |_| false, None)?;
+        Ok(CharacterRun {
+            model: model.clone(),
+            seed: *seed,
+            train,
+            test_mean: report.test.tracking_error,
+            test: report.test.per_trajectory.clone(),
+            train_mean: report.train.tracking_error,
+            wall_seconds: report.wall_seconds,
+        })
+    })
+}
+
+/// Online on the 2-dof cosines, at the experiment's scales.
+fn online_on_cosines(
+    ctx: &Ctx,
+    u: &Setup,
+    jobs: &[(String, u64)],
+    base: &LearnerConfig,
+) -> Result<Cosine> {
+    let p = &ctx.profile;
+    let cos_jobs: Vec<CosineJob> = jobs
         .iter()
         .map(|(model, seed)| CosineJob {
             key: model.clone(),
             model: model.parse().expect("registered names parse"),
-            learner: learner_of(model),
+            learner: learner_of(u, base, model),
             plant: Default::default(),
             seed: *seed,
         })
@@ -273,33 +305,47 @@ pub fn run(ctx: &Ctx) -> Result<Baselines> {
         ctx,
         "online runs on 2-dof cosines",
         "two-link",
-        s.cosine_iterations,
-        &scaled_cosines(&s.scales),
+        u.s.cosine_iterations,
+        &scaled_cosines(&u.s.scales),
         &cos_jobs,
     )?
     .into_iter()
     .map(|(r, _)| r)
     .collect();
     let defaults = OnlineConfig::default();
+    Ok(Cosine {
+        robot: "two-link".into(),
+        models: super::online::models_of(&runs),
+        plant: Default::default(),
+        scales: u.s.scales.clone(),
+        seeds: p.seeds,
+        iterations: u.s.cosine_iterations,
+        steps_per_trajectory: p.online_steps,
+        beta: defaults.cosine_beta,
+        duration: defaults.cosine_duration,
+        runs,
+    })
+}
+
+/// Every model offline on characters, online on characters and online on the cosines (in
+/// this order: the shards number the runs by it).
+pub fn run(ctx: &Ctx) -> Result<Baselines> {
+    let p = &ctx.profile;
+    let u = setup(ctx)?;
+    let offline = offline_fits(ctx, &u)?;
+    let mut jobs: Vec<(String, u64)> = vec![("pd".into(), 0), ("rne".into(), 0)];
+    jobs.extend(u.learned.iter().cloned());
+    let base = learner(p, "two-link", super::common::PRIMARY)?;
+    let online_characters = online_on_characters(ctx, &u, &jobs, &base)?;
+    let cosine = online_on_cosines(ctx, &u, &jobs, &base)?;
     Ok(Baselines {
         seeds: p.seeds,
         test_characters: p.online_test.clone(),
-        kind_settings,
+        kind_settings: u.kind_settings,
         offline,
         online_characters,
-        cosine: Cosine {
-            robot: "two-link".into(),
-            models: super::online::models_of(&runs),
-            plant: Default::default(),
-            scales: s.scales.clone(),
-            seeds: p.seeds,
-            iterations: s.cosine_iterations,
-            steps_per_trajectory: p.online_steps,
-            beta: defaults.cosine_beta,
-            duration: defaults.cosine_duration,
-            runs,
-        },
-        settings: s,
+        cosine,
+        settings: u.s,
     })
 }
 
