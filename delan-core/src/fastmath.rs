@@ -20,21 +20,28 @@ fn madd<const FMA: bool>(p: f64, x: f64, c: f64) -> f64 {
     }
 }
 
-/// exp(y) for y <= 0 (clamped below at -708, where exp is ~3e-308).
+/// exp(y) for y <= 0 (clamped below at -708, where exp is ~3e-308). `SINGLE`: for results
+/// rounded to f32, the series is cut where its remainder falls below 1e-8 relative (f32's
+/// resolution is 6e-8), at half the multiply-adds.
 #[inline(always)]
-pub fn exp_nonpositive<const FMA: bool>(y: f64) -> f64 {
+pub fn exp_nonpositive<const FMA: bool, const SINGLE: bool>(y: f64) -> f64 {
     let y = y.max(-708.0);
     let t = madd::<FMA>(y, LOG2E, SHIFTER);
     let k = t - SHIFTER;
     let r = (y - k * LN2_HI) - k * LN2_LO;
-    // Taylor series of exp(r), |r| <= ln2 / 2: the degree-13 remainder is below 1e-17.
-    let mut p = 1.0 / 6_227_020_800.0;
-    p = madd::<FMA>(p, r, 1.0 / 479_001_600.0);
-    p = madd::<FMA>(p, r, 1.0 / 39_916_800.0);
-    p = madd::<FMA>(p, r, 1.0 / 3_628_800.0);
-    p = madd::<FMA>(p, r, 1.0 / 362_880.0);
-    p = madd::<FMA>(p, r, 1.0 / 40_320.0);
-    p = madd::<FMA>(p, r, 1.0 / 5_040.0);
+    // Taylor series of exp(r), |r| <= ln2 / 2: the degree-13 remainder is below 1e-17, the
+    // degree-7 one (SINGLE) r^8 / 8! below 5.3e-9.
+    let mut p = if SINGLE {
+        1.0 / 5_040.0
+    } else {
+        let mut p = 1.0 / 6_227_020_800.0;
+        p = madd::<FMA>(p, r, 1.0 / 479_001_600.0);
+        p = madd::<FMA>(p, r, 1.0 / 39_916_800.0);
+        p = madd::<FMA>(p, r, 1.0 / 3_628_800.0);
+        p = madd::<FMA>(p, r, 1.0 / 362_880.0);
+        p = madd::<FMA>(p, r, 1.0 / 40_320.0);
+        madd::<FMA>(p, r, 1.0 / 5_040.0)
+    };
     p = madd::<FMA>(p, r, 1.0 / 720.0);
     p = madd::<FMA>(p, r, 1.0 / 120.0);
     p = madd::<FMA>(p, r, 1.0 / 24.0);
@@ -50,7 +57,7 @@ pub fn exp_nonpositive<const FMA: bool>(y: f64) -> f64 {
 /// the odd series to s^35 leaves a remainder below 2e-18 relative.
 #[inline(always)]
 pub fn log1p_unit<const FMA: bool>(e: f64) -> f64 {
-    log1p_series::<FMA>(e / (2.0 + e))
+    log1p_series::<FMA, false>(e / (2.0 + e))
 }
 
 /// SoftPlus(beta) and its derivative over a slice: on entry `x` holds pre-activations, on
@@ -62,10 +69,10 @@ pub fn softplus_slice<const FMA: bool>(beta: f64, x: &mut [f64], d: &mut [f64]) 
     let inv_beta = 1.0 / beta;
     for (xi, di) in x.iter_mut().zip(d.iter_mut()) {
         let bx = beta * *xi;
-        let e = exp_nonpositive::<FMA>(-bx.abs());
+        let e = exp_nonpositive::<FMA, false>(-bx.abs());
         let (u1, u2) = (1.0 + e, 2.0 + e);
         let w = 1.0 / (u1 * u2);
-        let sp = bx.max(0.0) + log1p_series::<FMA>(e * u1 * w);
+        let sp = bx.max(0.0) + log1p_series::<FMA, false>(e * u1 * w);
         let r = u2 * w;
         *di = if bx >= 0.0 { r } else { e * r };
         *xi = sp * inv_beta;
@@ -77,9 +84,9 @@ pub fn softplus_slice<const FMA: bool>(beta: f64, x: &mut [f64], d: &mut [f64]) 
 /// Relative error about 1e-16 / |x| for 1e-4 <= |x| < 1 (1 - t cancels), so below 1e-12:
 /// meant for f32 (resolution 6e-8); tested against libm.
 #[inline(always)]
-pub fn tanh_and_derivative<const FMA: bool>(x: f64) -> (f64, f64) {
+pub fn tanh_and_derivative<const FMA: bool, const SINGLE: bool>(x: f64) -> (f64, f64) {
     let ax = x.abs();
-    let t = exp_nonpositive::<FMA>(-2.0 * ax);
+    let t = exp_nonpositive::<FMA, SINGLE>(-2.0 * ax);
     let big = (1.0 - t) / (1.0 + t);
     let z = ax * ax;
     let small = ax * (1.0 - z * (1.0 / 3.0 - z * (2.0 / 15.0)));
@@ -91,26 +98,35 @@ pub fn tanh_and_derivative<const FMA: bool>(x: f64) -> (f64, f64) {
 /// SoftPlus log(1 + exp(beta x)) / beta and its derivative sigmoid(beta x) for one x,
 /// branch-free (the per-element formula of [`softplus_slice`]).
 #[inline(always)]
-pub fn softplus_and_sigmoid<const FMA: bool>(beta: f64, x: f64) -> (f64, f64) {
+pub fn softplus_and_sigmoid<const FMA: bool, const SINGLE: bool>(beta: f64, x: f64) -> (f64, f64) {
     let bx = beta * x;
-    let e = exp_nonpositive::<FMA>(-bx.abs());
+    let e = exp_nonpositive::<FMA, SINGLE>(-bx.abs());
     let (u1, u2) = (1.0 + e, 2.0 + e);
     let w = 1.0 / (u1 * u2);
-    let sp = bx.max(0.0) + log1p_series::<FMA>(e * u1 * w);
+    let sp = bx.max(0.0) + log1p_series::<FMA, SINGLE>(e * u1 * w);
     let r = u2 * w;
     let s = if bx >= 0.0 { r } else { e * r };
     (if beta == 1.0 { sp } else { sp / beta }, s)
 }
 
-/// 2 atanh(s) = log((1 + s) / (1 - s)) for 0 <= s <= 1/3 (the series of [`log1p_unit`]).
+/// 2 atanh(s) = log((1 + s) / (1 - s)) for 0 <= s <= 1/3 (the series of [`log1p_unit`]);
+/// `SINGLE` stops at s^15, whose remainder is below 1.4e-9 relative (see
+/// [`exp_nonpositive`]).
 #[inline(always)]
-fn log1p_series<const FMA: bool>(s: f64) -> f64 {
+fn log1p_series<const FMA: bool, const SINGLE: bool>(s: f64) -> f64 {
     let z = s * s;
-    let mut p = 1.0 / 35.0;
-    for c in [
-        33.0, 31.0, 29.0, 27.0, 25.0, 23.0, 21.0, 19.0, 17.0, 15.0, 13.0, 11.0, 9.0, 7.0, 5.0, 3.0,
-        1.0,
-    ] {
+    let (mut p, rest): (f64, &[f64]) = if SINGLE {
+        (1.0 / 15.0, &[13.0, 11.0, 9.0, 7.0, 5.0, 3.0, 1.0])
+    } else {
+        (
+            1.0 / 35.0,
+            &[
+                33.0, 31.0, 29.0, 27.0, 25.0, 23.0, 21.0, 19.0, 17.0, 15.0, 13.0, 11.0, 9.0, 7.0,
+                5.0, 3.0, 1.0,
+            ],
+        )
+    };
+    for &c in rest {
         p = madd::<FMA>(p, z, 1.0 / c);
     }
     2.0 * s * p
@@ -127,8 +143,8 @@ mod tests {
         for i in 0..200_000 {
             let y = -(i as f64) * 3.5e-3;
             let want = y.exp();
-            worst_exp = worst_exp.max(((exp_nonpositive::<false>(y) - want) / want).abs());
-            worst_exp = worst_exp.max(((exp_nonpositive::<true>(y) - want) / want).abs());
+            worst_exp = worst_exp.max(((exp_nonpositive::<false, false>(y) - want) / want).abs());
+            worst_exp = worst_exp.max(((exp_nonpositive::<true, false>(y) - want) / want).abs());
             let e = i as f64 / 200_000.0;
             let want = e.ln_1p();
             if want > 0.0 {
@@ -138,7 +154,7 @@ mod tests {
         }
         assert!(worst_exp < 1e-15, "exp relative error {worst_exp}");
         assert!(worst_log < 1e-15, "log1p relative error {worst_log}");
-        assert_eq!(exp_nonpositive::<false>(0.0), 1.0);
+        assert_eq!(exp_nonpositive::<false, false>(0.0), 1.0);
         assert_eq!(log1p_unit::<false>(0.0), 0.0);
     }
 
@@ -148,14 +164,14 @@ mod tests {
         for i in -200_000..200_000 {
             // Dense near zero (the switch at 1e-4) and out to +-40.
             let x = (i as f64 * 1e-5).powi(3) * 5.0;
-            let (t, d) = tanh_and_derivative::<false>(x);
+            let (t, d) = tanh_and_derivative::<false, false>(x);
             let want = x.tanh();
             if want != 0.0 {
                 worst = worst.max(((t - want) / want).abs());
             }
             assert!((d - (1.0 - want * want)).abs() < 1e-15, "tanh' at {x}");
             for beta in [1.0, 2.5] {
-                let (sp, s) = softplus_and_sigmoid::<false>(beta, x);
+                let (sp, s) = softplus_and_sigmoid::<false, false>(beta, x);
                 let bx: f64 = beta * x;
                 let sp_want = (bx.max(0.0) + (-bx.abs()).exp().ln_1p()) / beta;
                 let s_want = 1.0 / (1.0 + (-bx).exp());
@@ -171,8 +187,50 @@ mod tests {
         }
         // 1 - t loses log10(1 / 2|x|) digits above the series switch: < 1e-11 relative.
         assert!(worst < 1e-11, "tanh relative error {worst}");
-        assert_eq!(tanh_and_derivative::<false>(0.0), (0.0, 1.0));
-        assert_eq!(tanh_and_derivative::<false>(-30.0).0, -1.0);
+        assert_eq!(tanh_and_derivative::<false, false>(0.0), (0.0, 1.0));
+        assert_eq!(tanh_and_derivative::<false, false>(-30.0).0, -1.0);
+    }
+
+    /// The single-precision series (the f32 training kernels') against libm: relative
+    /// errors below 3e-8, under f32's resolution of 6e-8, over the same grid.
+    #[test]
+    fn single_precision_series_are_below_f32_resolution() {
+        let (mut tanh_worst, mut sp_worst, mut s_worst): (f64, f64, f64) = (0.0, 0.0, 0.0);
+        for i in -200_000..200_000 {
+            let x = (i as f64 * 1e-5).powi(3) * 5.0;
+            for fma in [false, true] {
+                let (t, d) = if fma {
+                    tanh_and_derivative::<true, true>(x)
+                } else {
+                    tanh_and_derivative::<false, true>(x)
+                };
+                let want = x.tanh();
+                if want != 0.0 {
+                    tanh_worst = tanh_worst.max(((t - want) / want).abs());
+                }
+                assert!((d - (1.0 - want * want)).abs() < 3e-8, "tanh' at {x}");
+                for beta in [1.0, 2.5] {
+                    let (sp, s) = if fma {
+                        softplus_and_sigmoid::<true, true>(beta, x)
+                    } else {
+                        softplus_and_sigmoid::<false, true>(beta, x)
+                    };
+                    let bx: f64 = beta * x;
+                    let sp_want = (bx.max(0.0) + (-bx.abs()).exp().ln_1p()) / beta;
+                    let s_want = 1.0 / (1.0 + (-bx).exp());
+                    sp_worst = sp_worst.max((sp - sp_want).abs() / sp_want.max(1e-300));
+                    s_worst = s_worst.max((s - s_want).abs() / s_want.max(1e-300));
+                }
+            }
+        }
+        assert!(tanh_worst < 3e-8, "tanh relative error {tanh_worst}");
+        assert!(sp_worst < 3e-8, "softplus relative error {sp_worst}");
+        assert!(s_worst < 3e-8, "sigmoid relative error {s_worst}");
+        // The cut is real: the single series are not the double ones.
+        assert_ne!(
+            exp_nonpositive::<false, true>(-0.3),
+            exp_nonpositive::<false, false>(-0.3)
+        );
     }
 
     #[test]

@@ -94,9 +94,10 @@ pub(crate) fn fused_on(t: &Tensor) -> bool {
 /// dz[0] = G[0] g'(a) + g''(a) sum_k G[k] z[k], dz[k] = G[k] g'(a), dbias = sum_batch dz[0],
 /// which then evaluates no activation.
 ///
-/// In f32 the SoftPlus and tanh come from the branch-free polynomial exp of
-/// [`crate::fastmath`] (evaluated in f64, relative error below 1e-11 before rounding to
-/// f32); f64 uses the same libm formulas as [`Activation::eval_scalar`].
+/// In f32 the SoftPlus and tanh come from the branch-free polynomial series of
+/// [`crate::fastmath`], cut for single precision (evaluated in f64, relative error below
+/// 3e-8 before rounding to f32, whose resolution is 6e-8); f64 uses the same libm formulas
+/// as [`Activation::eval_scalar`].
 struct JetActivation {
     activation: Activation,
     shift: f64,
@@ -110,14 +111,14 @@ macro_rules! with_activation {
         match ($act, $fast) {
             (Activation::Tanh, true) => {
                 let $f = |a: f64| {
-                    let (t, d) = crate::fastmath::tanh_and_derivative::<$fma>(a);
+                    let (t, d) = crate::fastmath::tanh_and_derivative::<$fma, true>(a);
                     (t, d, -2.0 * t * d)
                 };
                 $body
             }
             (Activation::Softplus { beta }, true) => {
                 let $f = move |a: f64| {
-                    let (sp, s) = crate::fastmath::softplus_and_sigmoid::<$fma>(beta, a);
+                    let (sp, s) = crate::fastmath::softplus_and_sigmoid::<$fma, true>(beta, a);
                     (sp, s, beta * s * (1.0 - s))
                 };
                 $body
@@ -979,6 +980,58 @@ pub(crate) mod tests {
             .unwrap()
             .to_vec1()
             .unwrap()
+    }
+
+    /// The strided gemm call for every shape kind the layers use (small inner or outer
+    /// dimensions: a 2-dof network's first layer and heads), with either operand
+    /// transposed, against the plain triple loop.
+    #[test]
+    fn matmul_matches_the_triple_loop_for_every_shape_and_layout() {
+        let shapes = [
+            (1536, 64, 2),
+            (1536, 2, 64),
+            (2, 64, 1536),
+            (64, 4, 1536),
+            (3, 3, 3),
+            (1, 7, 1),
+            (40, 33, 17),
+        ];
+        for (m, n, k) in shapes {
+            for (lt, rt) in [(false, false), (true, false), (false, true), (true, true)] {
+                let a = data(m * k, 0.3);
+                let b = data(k * n, 0.8);
+                // Element (i, p) of lhs at i * lrs + p * lcs, stored row- or column-major.
+                let ls = if lt { (1, m) } else { (k, 1) };
+                let rs = if rt { (1, k) } else { (n, 1) };
+                let want: Vec<f64> = (0..m * n)
+                    .map(|t| {
+                        let (i, j) = (t / n, t % n);
+                        (0..k)
+                            .map(|p| a[i * ls.0 + p * ls.1] * b[p * rs.0 + j * rs.1])
+                            .sum()
+                    })
+                    .collect();
+                let got = matmul_new(m, n, k, &a, ls, &b, rs);
+                for (x, y) in got.iter().zip(&want) {
+                    assert!(
+                        (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                        "{m}x{n}x{k} {lt} {rt}: {x} vs {y}"
+                    );
+                }
+                let (a32, b32): (Vec<f32>, Vec<f32>) = (
+                    a.iter().map(|&v| v as f32).collect(),
+                    b.iter().map(|&v| v as f32).collect(),
+                );
+                let got = matmul_new(m, n, k, &a32, ls, &b32, rs);
+                for (x, y) in got.iter().zip(&want) {
+                    let x = f64::from(*x);
+                    assert!(
+                        (x - y).abs() <= 1e-5 * (k as f64).sqrt() * (1.0 + y.abs()),
+                        "f32 {m}x{n}x{k} {lt} {rt}: {x} vs {y}"
+                    );
+                }
+            }
+        }
     }
 
     fn data(len: usize, k: f64) -> Vec<f64> {
