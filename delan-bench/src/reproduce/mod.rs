@@ -392,28 +392,32 @@ impl Ctx {
         R: Send + Serialize + DeserializeOwned,
         F: Fn(&T) -> Result<R> + Sync,
     {
-        self.runs.map(items, |todo: &[&T]| {
-            let bar = ProgressBar::new(todo.len() as u64);
-            bar.set_style(
-                ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
-                    .expect("template")
-                    .progress_chars("=> "),
-            );
-            bar.set_message(what.to_string());
-            bar.tick();
-            let out = self.pool.install(|| {
-                todo.par_iter()
-                    .map(|it| {
-                        let t0 = Instant::now();
-                        let r = f(*it);
-                        bar.inc(1);
-                        r.map(|r| (r, t0.elapsed().as_secs_f64()))
-                    })
-                    .collect::<Result<Vec<_>>>()
-            });
-            bar.finish_and_clear();
-            out
-        })
+        self.runs
+            .map(items, |todo: &[&T], done: shard::Done<'_, R>| {
+                let bar = ProgressBar::new(todo.len() as u64);
+                bar.set_style(
+                    ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
+                        .expect("template")
+                        .progress_chars("=> "),
+                );
+                bar.set_message(what.to_string());
+                bar.tick();
+                let out = self.pool.install(|| {
+                    todo.par_iter()
+                        .enumerate()
+                        .map(|(j, it)| {
+                            let t0 = Instant::now();
+                            let r = f(*it)?;
+                            let seconds = t0.elapsed().as_secs_f64();
+                            done(j, &r, seconds)?;
+                            bar.inc(1);
+                            Ok((r, seconds))
+                        })
+                        .collect::<Result<Vec<_>>>()
+                });
+                bar.finish_and_clear();
+                out
+            })
     }
 }
 

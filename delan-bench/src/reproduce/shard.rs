@@ -92,6 +92,10 @@ struct Header {
     seconds: f64,
 }
 
+/// Called by a computation with (position in its items, result, seconds) as each one
+/// finishes ([`Runs::map`]).
+pub type Done<'a, R> = &'a (dyn Fn(usize, &R, f64) -> Result<()> + Sync);
+
 /// What identifies the runs an item belongs to.
 #[derive(Clone, Debug)]
 pub struct Identity {
@@ -228,14 +232,17 @@ impl Runs {
         Ok(found)
     }
 
-    /// The items of the running experiment's next call: computed by `f`, or taken from the
-    /// store, as the mode says (see the module's doc).
+    /// The items of the running experiment's next call: computed by `compute`, or taken
+    /// from the store, as the mode says (see the module's doc). `compute` gets the items to
+    /// compute and a [`Done`] to call with each result as it finishes: a shard stores it
+    /// there, so a run stopped mid-call keeps what it finished and its rerun resumes.
     pub fn map<T, R, F>(&self, items: &[T], compute: F) -> Result<Vec<R>>
     where
         T: Sync + Debug,
         R: Send + Serialize + DeserializeOwned,
-        F: Fn(&[&T]) -> Result<Vec<(R, f64)>>,
+        F: Fn(&[&T], Done<'_, R>) -> Result<Vec<(R, f64)>>,
     {
+        let nothing = |_: usize, _: &R, _: f64| -> Result<()> { Ok(()) };
         let (experiment, call, offset) = {
             let mut c = self.cursor.lock().expect("cursor");
             let at = (c.experiment.clone(), c.call, c.offset);
@@ -248,7 +255,7 @@ impl Runs {
         match &self.mode {
             Mode::Whole => {
                 let all: Vec<&T> = items.iter().collect();
-                let out = compute(&all)?;
+                let out = compute(&all, &nothing)?;
                 let mut c = self.cursor.lock().expect("cursor");
                 c.computed += out.len();
                 c.item_seconds += out.iter().map(|(_, s)| s).sum::<f64>();
@@ -281,7 +288,7 @@ impl Runs {
                 // by the same code, so the merge still equals the unsharded run.
                 if !missing.is_empty() && call > 0 {
                     let todo: Vec<&T> = missing.iter().map(|(_, _, i)| &items[*i]).collect();
-                    let computed = compute(&todo)?;
+                    let computed = compute(&todo, &nothing)?;
                     let mut c = self.cursor.lock().expect("cursor");
                     c.computed += computed.len();
                     for ((_, _, i), (r, s)) in missing.iter().zip(computed) {
@@ -331,14 +338,17 @@ impl Runs {
                     }
                 }
                 let mine: Vec<&T> = todo.iter().map(|&i| &items[i]).collect();
+                // Each result is stored as it finishes (the j-th of `mine` is item todo[j]).
+                let store = |j: usize, r: &R, s: f64| {
+                    self.store(&experiment, call, todo[j], &items[todo[j]], r, s)
+                };
                 let computed = if mine.is_empty() {
                     Vec::new()
                 } else {
-                    compute(&mine)?
+                    compute(&mine, &store)?
                 };
-                for (&i, (r, s)) in todo.iter().zip(computed) {
-                    self.store(&experiment, call, i, &items[i], &r, s)?;
-                    slots[i] = Some((r, s));
+                for (&i, rs) in todo.iter().zip(computed) {
+                    slots[i] = Some(rs);
                 }
                 let have = slots.iter().filter(|s| s.is_some()).count();
                 let mut c = self.cursor.lock().expect("cursor");
@@ -536,14 +546,62 @@ mod tests {
     }
 
     /// Items squared, with the items each computation saw.
-    fn square(seen: &Mutex<Vec<u64>>) -> impl Fn(&[&u64]) -> Result<Vec<(f64, f64)>> + '_ {
-        move |xs: &[&u64]| {
+    #[allow(clippy::type_complexity)]
+    fn square(
+        seen: &Mutex<Vec<u64>>,
+    ) -> impl Fn(&[&u64], Done<'_, f64>) -> Result<Vec<(f64, f64)>> + '_ {
+        move |xs: &[&u64], done: Done<'_, f64>| {
             seen.lock().unwrap().extend(xs.iter().copied());
-            Ok(xs
-                .iter()
-                .map(|&&x| ((x as f64).sqrt() / 3.0, 0.5))
-                .collect())
+            xs.iter()
+                .enumerate()
+                .map(|(j, &&x)| {
+                    let r = (x as f64).sqrt() / 3.0;
+                    done(j, &r, 0.5)?;
+                    Ok((r, 0.5))
+                })
+                .collect()
         }
+    }
+
+    /// A shard stopped in the middle of a call (here: its computation fails after two
+    /// results) keeps the results it finished; its rerun computes only the others, and
+    /// the whole gives what an uninterrupted shard gives.
+    #[test]
+    fn a_shard_stopped_mid_call_keeps_what_it_finished() {
+        let items: Vec<u64> = (0..9).collect();
+        let spec = ShardSpec { index: 1, count: 1 };
+        let dir = tmp("mid");
+        let runs = Runs::new(Mode::Shard(spec), &dir, id());
+        runs.begin("exp");
+        let e = runs
+            .map(&items, |xs: &[&u64], done: Done<'_, f64>| {
+                for (j, &&x) in xs.iter().enumerate().take(2) {
+                    done(j, &(x as f64 * 2.0), 0.25)?;
+                }
+                anyhow::bail!("preempted")
+            })
+            .unwrap_err();
+        assert!(e.to_string().contains("preempted"), "{e}");
+        let _ = runs.end();
+        runs.begin("exp");
+        let seen: Mutex<Vec<u64>> = Mutex::new(vec![]);
+        let got = runs
+            .map(&items, |xs: &[&u64], done: Done<'_, f64>| {
+                seen.lock().unwrap().extend(xs.iter().copied());
+                xs.iter()
+                    .enumerate()
+                    .map(|(j, &&x)| {
+                        done(j, &(x as f64 * 2.0), 0.25)?;
+                        Ok((x as f64 * 2.0, 0.25))
+                    })
+                    .collect()
+            })
+            .unwrap();
+        assert_eq!(*seen.lock().unwrap(), (2..9).collect::<Vec<u64>>());
+        assert_eq!(
+            got,
+            items.iter().map(|&x| x as f64 * 2.0).collect::<Vec<_>>()
+        );
     }
 
     #[test]
@@ -583,9 +641,12 @@ mod tests {
         let merged = Runs::new(Mode::Merge(Runs::gather(&dirs).unwrap()), &tmp("m"), id());
         merged.begin("exp");
         let got: Vec<f64> = merged
-            .map(&items, |_: &[&u64]| -> Result<Vec<(f64, f64)>> {
-                panic!("a merge computes nothing")
-            })
+            .map(
+                &items,
+                |_: &[&u64], _: Done<'_, f64>| -> Result<Vec<(f64, f64)>> {
+                    panic!("a merge computes nothing")
+                },
+            )
             .unwrap();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&got), bits(&want));
@@ -595,9 +656,10 @@ mod tests {
         let merged = Runs::new(Mode::Merge(partial), &tmp("m"), id());
         merged.begin("exp");
         let e = merged
-            .map(&items, |_: &[&u64]| -> Result<Vec<(f64, f64)>> {
-                unreachable!()
-            })
+            .map(
+                &items,
+                |_: &[&u64], _: Done<'_, f64>| -> Result<Vec<(f64, f64)>> { unreachable!() },
+            )
             .unwrap_err()
             .to_string();
         assert!(e.contains("runs of exp are in none of the shards"), "{e}");
@@ -612,9 +674,10 @@ mod tests {
         );
         other.begin("exp");
         let e = other
-            .map(&items, |_: &[&u64]| -> Result<Vec<(f64, f64)>> {
-                unreachable!()
-            })
+            .map(
+                &items,
+                |_: &[&u64], _: Done<'_, f64>| -> Result<Vec<(f64, f64)>> { unreachable!() },
+            )
             .unwrap_err()
             .to_string();
         assert!(
@@ -626,9 +689,10 @@ mod tests {
         merged.begin("exp");
         let shifted: Vec<u64> = (1..11).collect();
         let e = merged
-            .map(&shifted, |_: &[&u64]| -> Result<Vec<(f64, f64)>> {
-                unreachable!()
-            })
+            .map(
+                &shifted,
+                |_: &[&u64], _: Done<'_, f64>| -> Result<Vec<(f64, f64)>> { unreachable!() },
+            )
             .unwrap_err()
             .to_string();
         assert!(
