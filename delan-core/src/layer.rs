@@ -68,7 +68,7 @@ impl Jet2 {
         })
     }
 
-    /// [value; jac; hess] stacked along the block axis, (1 + m + p m, batch, width): the
+    /// [value; jac; hess] stacked along the block axis, (1 + m + p c, batch, width): the
     /// layout of [`LagrangianLayer::forward_stacked2`].
     pub fn stacked(&self) -> Result<Tensor> {
         let (p, c, b, w) = self.hess.dims4()?;
@@ -201,17 +201,21 @@ impl LagrangianLayer {
     /// one fused op on the CPU ([`LagrangianLayer::forward_stacked2`]), candle ops
     /// elsewhere ([`LagrangianLayer::forward_jet2_composed`]).
     pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
-        if !crate::ops::fused_on(&x.value) {
-            return self.forward_jet2_composed(x);
-        }
         let h = x.hessian_rows()?;
         Jet2::from_stacked(&self.forward_stacked2(&x.stacked()?, h)?, h)
     }
 
-    /// [`LagrangianLayer::forward_jet2`] on a stacked second-order jet ([`Jet2::stacked`])
-    /// as one autograd node: one gemm over all (1 + m + p m) batch rows and the
-    /// second-order activation ([`crate::ops::lagrangian_layer2`]).
+    /// [`LagrangianLayer::forward_jet2`] on a stacked second-order jet ([`Jet2::stacked`]):
+    /// on the CPU one autograd node, one gemm over all (1 + m + p c) batch rows and the
+    /// second-order activation ([`crate::ops::lagrangian_layer2`]); elsewhere (or inside
+    /// [`crate::ops::composed_ops`]) [`LagrangianLayer::forward_jet2_composed`] on the
+    /// unstacked jet.
     pub fn forward_stacked2(&self, x: &Tensor, h: HessianRows) -> Result<Tensor> {
+        if !crate::ops::fused_on(x) {
+            return self
+                .forward_jet2_composed(&Jet2::from_stacked(x, h)?)?
+                .stacked();
+        }
         Ok(crate::ops::lagrangian_layer2(
             x,
             &self.weight,
@@ -373,16 +377,9 @@ impl Mlp {
         Ok(h)
     }
 
-    /// y with its Jacobian and Hessian rows with respect to the inputs; on the CPU stacked
-    /// once and run through the fused second-order layers.
+    /// y with its Jacobian and Hessian rows with respect to the inputs: stacked once and
+    /// run through the second-order layers ([`LagrangianLayer::forward_stacked2`]).
     pub fn forward_jet2(&self, x: &Jet2) -> Result<Jet2> {
-        if !crate::ops::fused_on(&x.value) {
-            let mut h = x.clone();
-            for layer in &self.layers {
-                h = layer.forward_jet2_composed(&h)?;
-            }
-            return Ok(h);
-        }
         let rows = x.hessian_rows()?;
         let mut s = x.stacked()?;
         for layer in &self.layers {

@@ -927,7 +927,7 @@ fn layer_composed(
     Tensor::cat(&[&g.unsqueeze(0)?, &jac], 0)
 }
 
-/// A Lagrangian layer on a second-order stacked jet `x` (1 + m + p m, batch, inputs)
+/// A Lagrangian layer on a second-order stacked jet `x` (1 + m + p c, batch, inputs)
 /// ([`HessianRows`]) as one differentiable op: with z = x W^T and a = z[0] + bias + shift,
 ///
 /// ```text
