@@ -88,13 +88,17 @@ pub struct BlackboxPrior {
     pub cfg: BlackboxConfig,
 }
 
+/// dL/dq, (b, n): the jet's first n directions are q (jac (m, b, 1)).
+fn dl_dq(j: &crate::layer::Jet2, n: usize) -> Result<Tensor> {
+    Ok(j.jac.narrow(0, 0, n)?.squeeze(2)?.t()?.contiguous()?)
+}
+
 /// (dL/dq (b, n), d2L/dqd2 (b, n, n), d2L/dqd dq (b, n, n)) from the network's jet, where
 /// matrix entry [b, i, j] is d2L / dqd_i dqd_j and d2L / dqd_i dq_j.
 fn derivatives(x: &PriorInput<'_>) -> Result<(Tensor, Tensor, Tensor)> {
     let j = x.networks[0].jet2()?;
     let (_, n) = x.q.dims2()?;
-    // jac (2n, b, 1): rows 0..n are d/dq.
-    let dl_dq = j.jac.narrow(0, 0, n)?.squeeze(2)?.t()?.contiguous()?;
+    let dl_dq = dl_dq(j, n)?;
     // hess (n, 2n, b, 1): [i, k, b] = d2L / dqd_i dx_k.
     let h = j.hess.squeeze(3)?.permute((2, 0, 1))?; // (b, n, 2n)
     let m = h.narrow(2, n, n)?.contiguous()?;
@@ -155,14 +159,13 @@ impl Prior for BlackboxPrior {
         }
         // The Hessian-vector products ([`NetworkSpec::forces_hvp`]): hess (n, 2, b, 1),
         // column 0 along (0, qdd) = d2L/dqd2 qdd, column 1 along (qd, 0) = d2L/dqd dq qd.
-        let dl_dq = j.jac.narrow(0, 0, n)?.squeeze(2)?.t()?.contiguous()?;
         let h = j.hess.squeeze(3)?; // (n, 2, b)
         let column =
             |c: usize| -> Result<Tensor> { Ok(h.narrow(1, c, 1)?.squeeze(1)?.t()?.contiguous()?) };
         Ok(Forces {
             inertial: column(0)?,
             coriolis: column(1)?,
-            gravity: dl_dq.neg()?,
+            gravity: dl_dq(j, n)?.neg()?,
             non_conservative: Vec::new(),
         })
     }
