@@ -115,18 +115,14 @@ pub fn softplus_and_sigmoid<const FMA: bool, const SINGLE: bool>(beta: f64, x: f
 #[inline(always)]
 fn log1p_series<const FMA: bool, const SINGLE: bool>(s: f64) -> f64 {
     let z = s * s;
-    let (mut p, rest): (f64, &[f64]) = if SINGLE {
-        (1.0 / 15.0, &[13.0, 11.0, 9.0, 7.0, 5.0, 3.0, 1.0])
-    } else {
-        (
-            1.0 / 35.0,
-            &[
-                33.0, 31.0, 29.0, 27.0, 25.0, 23.0, 21.0, 19.0, 17.0, 15.0, 13.0, 11.0, 9.0, 7.0,
-                5.0, 3.0, 1.0,
-            ],
-        )
-    };
-    for &c in rest {
+    // The odd denominators 35, 33, .., 1; SINGLE starts at 15.
+    const ODD: [f64; 18] = [
+        35.0, 33.0, 31.0, 29.0, 27.0, 25.0, 23.0, 21.0, 19.0, 17.0, 15.0, 13.0, 11.0, 9.0, 7.0,
+        5.0, 3.0, 1.0,
+    ];
+    let start = if SINGLE { 10 } else { 0 };
+    let mut p = 1.0 / ODD[start];
+    for &c in &ODD[start + 1..] {
         p = madd::<FMA>(p, z, 1.0 / c);
     }
     2.0 * s * p
