@@ -71,7 +71,18 @@ pub fn median_us(samples: usize, inner: usize, mut f: impl FnMut()) -> f64 {
     t[t.len() / 2]
 }
 
+/// The benched DeLaN of the energy prior: two SoftPlus layers of `width`, raw q.
 fn delan(n_dof: usize, width: usize, dtype: DType) -> Result<Model> {
+    delan_with(
+        n_dof,
+        width,
+        dtype,
+        PriorConfig::energy(MassMatrixConfig::default()),
+    )
+}
+
+/// [`delan`] with another (built-in) prior.
+fn delan_with(n_dof: usize, width: usize, dtype: DType, prior: PriorConfig) -> Result<Model> {
     Ok(Model::new(
         &ModelConfig::Delan {
             network: NetworkConfig {
@@ -81,7 +92,7 @@ fn delan(n_dof: usize, width: usize, dtype: DType) -> Result<Model> {
                 activation: Activation::SOFTPLUS,
             },
             features: Features::Raw,
-            prior: PriorConfig::energy(MassMatrixConfig::default()),
+            prior,
         },
         dtype,
         0,
@@ -389,15 +400,11 @@ pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
         step.insert("7dof_64x2_delan_over_ffnn".into(), json!(ms_d / ms_f));
         // The black-box Lagrangian of the same sizes: its second-order jets (Hessian-vector
         // products through every layer) beside the energy prior's first-order ones.
-        let b7 = Model::build(
-            &ModelConfig::Delan {
-                network: seven,
-                features: Features::Raw,
-                prior: registry.resolve("blackbox-lagrangian", None)?,
-            },
-            registry,
+        let b7 = delan_with(
+            7,
+            64,
             DType::F32,
-            Initializer::new(0),
+            registry.resolve("blackbox-lagrangian", None)?,
         )?;
         let ms_b = train_step_ms(&b7, samples, scale)?;
         step.insert("7dof_64x2_blackbox".into(), json!(ms_b));
