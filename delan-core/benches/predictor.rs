@@ -57,6 +57,25 @@ fn bench(c: &mut Criterion) {
         g.bench_function("candle_batch1_f32", |b| {
             b.iter(|| m32.inverse(black_box(&tq), &tqd, &tqdd).unwrap())
         });
+        // A checkpoint trained before 6ac12bc (which flushes decayed weights in the optimiser)
+        // can hold subnormal weights; here every 4th entry of every weight matrix is one.
+        // The predictor flushes them when it is built, so this should match
+        // predictor_inverse_f64; without that, every multiply by one takes a microcode assist.
+        let sub = model(n, w, DType::F64);
+        for (name, var) in sub.params().vars() {
+            if name.ends_with(".weight") {
+                let mut v: Vec<f64> = var.flatten_all().unwrap().to_vec1().unwrap();
+                for x in v.iter_mut().step_by(4) {
+                    *x = f64::MIN_POSITIVE.copysign(*x) / 16.0;
+                }
+                let t = Tensor::from_vec(v, var.shape(), &Device::Cpu).unwrap();
+                var.set(&t).unwrap();
+            }
+        }
+        let mut ps = Predictor::<f64>::new(&sub).unwrap();
+        g.bench_function("predictor_inverse_f64_subnormal_weights", |b| {
+            b.iter(|| ps.inverse(black_box(&q), &qd, &qdd, &mut tau).unwrap())
+        });
         g.finish();
     }
 }

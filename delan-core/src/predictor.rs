@@ -53,6 +53,8 @@ pub trait Real:
     fn to_f64(self) -> f64;
     fn sqrt(self) -> Self;
     fn is_finite(self) -> bool;
+    /// True for a nonzero value below the type's smallest normal (f64 2.2e-308, f32 1.2e-38).
+    fn is_subnormal(self) -> bool;
     /// self * a + b; a single instruction only where FMA is enabled (the AVX2 kernel).
     fn mul_add(self, a: Self, b: Self) -> Self;
     /// The slice as f64, where `Self` is f64 (no copy on the f64 path).
@@ -82,6 +84,10 @@ macro_rules! impl_real {
             #[inline(always)]
             fn is_finite(self) -> bool {
                 <$t>::is_finite(self)
+            }
+            #[inline(always)]
+            fn is_subnormal(self) -> bool {
+                <$t>::is_subnormal(self)
             }
             #[inline(always)]
             fn mul_add(self, a: Self, b: Self) -> Self {
@@ -123,6 +129,20 @@ struct Layer<T> {
     stride: usize,
 }
 
+/// `v` in `T`, or zero where that is subnormal. A subnormal weight costs a microcode assist
+/// in every multiply it enters (an order of magnitude on a gemm, see `optim`); training
+/// flushes them since 6ac12bc, but a checkpoint trained before, or an f64 weight below
+/// f32's smallest normal run in f32, still carries them. Zero is their limit: their
+/// products round away in the sums they enter.
+fn weight_in<T: Real>(v: f64) -> T {
+    let x = T::from_f64(v);
+    if x.is_subnormal() {
+        T::ZERO
+    } else {
+        x
+    }
+}
+
 impl<T: Real> Layer<T> {
     fn from_candle(l: &LagrangianLayer) -> Result<Self> {
         let host = |t: &candle_core::Tensor| -> Result<Vec<f64>> {
@@ -134,12 +154,12 @@ impl<T: Real> Layer<T> {
         let mut wt = vec![T::ZERO; inputs * stride];
         for i in 0..outputs {
             for j in 0..inputs {
-                wt[j * stride + i] = T::from_f64(w[i * inputs + j]);
+                wt[j * stride + i] = weight_in(w[i * inputs + j]);
             }
         }
         let b = l
             .bias()
-            .map(|b| Ok::<_, Error>(host(b)?.into_iter().map(T::from_f64).collect()))
+            .map(|b| Ok::<_, Error>(host(b)?.into_iter().map(weight_in).collect()))
             .transpose()?;
         Ok(Self {
             wt: wt.into(),
@@ -1743,6 +1763,75 @@ impl<T: Real> Layer<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layer::LayerInit;
+    use crate::params::{Initializer, Params};
+
+    /// A layer whose weights and bias hold subnormals (of f64, and of f32 only) reaches the
+    /// predictor with exactly those set to zero in each precision, every other entry kept.
+    #[test]
+    fn subnormal_weights_are_flushed_to_zero_in_the_predictor_precision() {
+        let (inputs, outputs) = (3, 4);
+        let mut params = Params::new(DType::F64).unwrap();
+        let mut init = Initializer::new(7);
+        let layer = LagrangianLayer::new(
+            &mut params,
+            &mut init,
+            "l",
+            inputs,
+            outputs,
+            Activation::Relu,
+            LayerInit {
+                gain: 1.0,
+                bias: Some(0.0),
+            },
+            0.0,
+        )
+        .unwrap();
+        let f64_sub = f64::MIN_POSITIVE / 4.0; // subnormal in f64 (and zero in f32)
+        let f32_sub = f32::MIN_POSITIVE as f64 / 4.0; // normal in f64, subnormal in f32
+        let mut w: Vec<f64> = (0..inputs * outputs).map(|i| 0.1 + i as f64).collect();
+        w[1] = f64_sub;
+        w[5] = -f32_sub;
+        w[7] = 1e-30; // normal in both
+        let b = vec![f32_sub, 0.5, -f64_sub, 2.0];
+        let dev = candle_core::Device::Cpu;
+        let set = |name: &str, v: &[f64], shape: &[usize]| {
+            let t = Tensor::from_vec(v.to_vec(), shape, &dev).unwrap();
+            params.get(name).unwrap().set(&t).unwrap();
+        };
+        set("l.weight", &w, &[outputs, inputs]);
+        set("l.bias", &b, &[outputs]);
+
+        fn check<T: Real>(l: &Layer<T>, w: &[f64], b: &[f64], want: impl Fn(f64) -> f64) {
+            for i in 0..l.outputs {
+                for j in 0..l.inputs {
+                    let got = l.wt[j * l.stride + i].to_f64();
+                    assert_eq!(got, want(w[i * l.inputs + j]), "w[{i}, {j}]");
+                    assert!(!l.wt[j * l.stride + i].is_subnormal());
+                }
+            }
+            let lb = l.b.as_ref().unwrap();
+            for (k, &v) in b.iter().enumerate() {
+                assert_eq!(lb[k].to_f64(), want(v), "b[{k}]");
+            }
+        }
+        let l64 = Layer::<f64>::from_candle(&layer).unwrap();
+        check(&l64, &w, &b, |v| if v.is_subnormal() { 0.0 } else { v });
+        let l32 = Layer::<f32>::from_candle(&layer).unwrap();
+        check(&l32, &w, &b, |v| {
+            let x = v as f32;
+            if x.is_subnormal() {
+                0.0
+            } else {
+                x as f64
+            }
+        });
+        // The cases above are what they claim to be.
+        assert!(f64_sub.is_subnormal() && (f32_sub as f32).is_subnormal());
+        assert_eq!(l64.wt[0], 0.1);
+        assert_eq!(l64.wt[5 % inputs * l64.stride + 5 / inputs], -f32_sub);
+        assert_eq!(l32.wt[5 % inputs * l32.stride + 5 / inputs], 0.0);
+    }
 
     /// Every kernel this CPU runs (portable, AVX2, AVX-512) gives the naive X W^T to
     /// round-off, for row counts across the tile groups and column counts across the
