@@ -279,7 +279,7 @@ impl AdamRule {
 
 /// `x`, or 0 where |x| is below the smallest normal f64 (2.2e-308).
 #[inline(always)]
-fn flush_subnormal(x: f64) -> f64 {
+pub(crate) fn flush_subnormal(x: f64) -> f64 {
     if x.abs() < f64::MIN_POSITIVE {
         0.0
     } else {
@@ -291,7 +291,7 @@ fn flush_subnormal(x: f64) -> f64 {
 /// subnormal slows every gemm it enters by an order of magnitude ([`AdamRule::apply`]), and
 /// its product with any activation rounds away in the sums it enters anyway.
 #[inline(always)]
-fn to_f32_flushed(x: f64) -> f32 {
+pub(crate) fn to_f32_flushed(x: f64) -> f32 {
     let y = x as f32;
     if y.abs() < f32::MIN_POSITIVE {
         0.0

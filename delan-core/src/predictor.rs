@@ -53,8 +53,9 @@ pub trait Real:
     fn to_f64(self) -> f64;
     fn sqrt(self) -> Self;
     fn is_finite(self) -> bool;
-    /// True for a nonzero value below the type's smallest normal (f64 2.2e-308, f32 1.2e-38).
-    fn is_subnormal(self) -> bool;
+    /// `v` in this type, or 0 where |v| is below its smallest normal (f64 2.2e-308, f32
+    /// 1.2e-38): the optimiser's flush (`optim`), which the predictor applies to weights.
+    fn from_f64_flushed(v: f64) -> Self;
     /// self * a + b; a single instruction only where FMA is enabled (the AVX2 kernel).
     fn mul_add(self, a: Self, b: Self) -> Self;
     /// The slice as f64, where `Self` is f64 (no copy on the f64 path).
@@ -64,9 +65,9 @@ pub trait Real:
 }
 
 /// `Real` for a primitive float; the conversions are `as` casts. `$f64` is the slice `$s`
-/// as f64 (the identity for f64, `None` otherwise).
+/// as f64 (the identity for f64, `None` otherwise); `$flushed` the optimiser's flush into `$t`.
 macro_rules! impl_real {
-    ($t:ty, $s:ident => $f64:expr) => {
+    ($t:ty, $flushed:path, $s:ident => $f64:expr) => {
         impl Real for $t {
             const ZERO: Self = 0.0;
             #[inline(always)]
@@ -86,8 +87,8 @@ macro_rules! impl_real {
                 <$t>::is_finite(self)
             }
             #[inline(always)]
-            fn is_subnormal(self) -> bool {
-                <$t>::is_subnormal(self)
+            fn from_f64_flushed(v: f64) -> Self {
+                $flushed(v)
             }
             #[inline(always)]
             fn mul_add(self, a: Self, b: Self) -> Self {
@@ -105,8 +106,8 @@ macro_rules! impl_real {
     };
 }
 
-impl_real!(f64, s => Some(s));
-impl_real!(f32, _s => None);
+impl_real!(f64, crate::optim::flush_subnormal, s => Some(s));
+impl_real!(f32, crate::optim::to_f32_flushed, _s => None);
 
 /// Output columns are padded to a multiple of this, so the kernel has no column tail.
 const LANES: usize = 8;
@@ -129,20 +130,6 @@ struct Layer<T> {
     stride: usize,
 }
 
-/// `v` in `T`, or zero where that is subnormal. A subnormal weight costs a microcode assist
-/// in every multiply it enters (an order of magnitude on a gemm, see `optim`); training
-/// flushes them since 6ac12bc, but a checkpoint trained before, or an f64 weight below
-/// f32's smallest normal run in f32, still carries them. Zero is their limit: their
-/// products round away in the sums they enter.
-fn weight_in<T: Real>(v: f64) -> T {
-    let x = T::from_f64(v);
-    if x.is_subnormal() {
-        T::ZERO
-    } else {
-        x
-    }
-}
-
 impl<T: Real> Layer<T> {
     fn from_candle(l: &LagrangianLayer) -> Result<Self> {
         let host = |t: &candle_core::Tensor| -> Result<Vec<f64>> {
@@ -151,15 +138,20 @@ impl<T: Real> Layer<T> {
         let (inputs, outputs) = (l.inputs(), l.outputs());
         let stride = padded(outputs);
         let w = host(l.weight())?;
+        // Subnormal weights go to zero (`Real::from_f64_flushed`): one costs a microcode
+        // assist in every multiply it enters (an order of magnitude on a gemm, see `optim`).
+        // Training flushes them since 6ac12bc, but a checkpoint trained before, or an f64
+        // weight below f32's smallest normal run in f32, still carries them; zero is their
+        // limit, their products round away in the sums they enter.
         let mut wt = vec![T::ZERO; inputs * stride];
         for i in 0..outputs {
             for j in 0..inputs {
-                wt[j * stride + i] = weight_in(w[i * inputs + j]);
+                wt[j * stride + i] = T::from_f64_flushed(w[i * inputs + j]);
             }
         }
         let b = l
             .bias()
-            .map(|b| Ok::<_, Error>(host(b)?.into_iter().map(weight_in).collect()))
+            .map(|b| Ok::<_, Error>(host(b)?.into_iter().map(T::from_f64_flushed).collect()))
             .transpose()?;
         Ok(Self {
             wt: wt.into(),
@@ -1802,12 +1794,22 @@ mod tests {
         set("l.weight", &w, &[outputs, inputs]);
         set("l.bias", &b, &[outputs]);
 
-        fn check<T: Real>(l: &Layer<T>, w: &[f64], b: &[f64], want: impl Fn(f64) -> f64) {
+        /// `min_normal`: the smallest normal of `T`, as f64.
+        fn check<T: Real>(
+            l: &Layer<T>,
+            w: &[f64],
+            b: &[f64],
+            min_normal: f64,
+            want: impl Fn(f64) -> f64,
+        ) {
             for i in 0..l.outputs {
                 for j in 0..l.inputs {
                     let got = l.wt[j * l.stride + i].to_f64();
                     assert_eq!(got, want(w[i * l.inputs + j]), "w[{i}, {j}]");
-                    assert!(!l.wt[j * l.stride + i].is_subnormal());
+                    assert!(
+                        got == 0.0 || got.abs() >= min_normal,
+                        "w[{i}, {j}] subnormal"
+                    );
                 }
             }
             let lb = l.b.as_ref().unwrap();
@@ -1816,9 +1818,15 @@ mod tests {
             }
         }
         let l64 = Layer::<f64>::from_candle(&layer).unwrap();
-        check(&l64, &w, &b, |v| if v.is_subnormal() { 0.0 } else { v });
+        check(&l64, &w, &b, f64::MIN_POSITIVE, |v| {
+            if v.is_subnormal() {
+                0.0
+            } else {
+                v
+            }
+        });
         let l32 = Layer::<f32>::from_candle(&layer).unwrap();
-        check(&l32, &w, &b, |v| {
+        check(&l32, &w, &b, f32::MIN_POSITIVE as f64, |v| {
             let x = v as f32;
             if x.is_subnormal() {
                 0.0
