@@ -15,7 +15,7 @@
 //! runs one lockstep online pass with it on the simulated 2-dof arm, then prints one JSON
 //! line: `cargo run --release --example custom_prior`.
 use candle_core::{DType, Tensor};
-use delan::control::{Hooks, OnlineConfig};
+use delan::control::{Catalog, OnlineConfig};
 use delan::core::activation::Activation;
 use delan::core::checkpoint;
 use delan::core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
@@ -27,7 +27,7 @@ use delan::core::prior::mass::{self, MassMatrixConfig};
 use delan::core::prior::scalar::ScalarMass;
 use delan::core::prior::{
     parse_config, to_config, EnergyPrior, Forces, HeadSpec, Prior, PriorConfig, PriorEntry,
-    PriorInput, Registry, ScalarForces, ScalarInput, ScalarPrior,
+    PriorInput, ScalarForces, ScalarInput, ScalarPrior,
 };
 use delan::core::train::TrainConfig;
 use delan::core::{Features, InverseDynamics, Model, ModelConfig, NetworkConfig};
@@ -155,8 +155,10 @@ impl ScalarPrior for CompiledRayleigh {
 }
 
 fn main() -> anyhow::Result<()> {
-    let mut registry = Registry::builtin();
-    registry.register(ENTRY)?;
+    // The shipped catalog plus this prior: every step below resolves names through it.
+    let mut catalog = Catalog::builtin();
+    catalog.register_prior(ENTRY)?;
+    let registry = &catalog.registry;
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let data = TrajectoryDataset::load_npz(root.join("data/character_data.npz"))?;
     let (train, test) = data.split_by_labels(&DEFAULT_TEST_LABELS)?;
@@ -177,7 +179,7 @@ fn main() -> anyhow::Result<()> {
         features: Features::Raw,
         prior: prior.clone(),
     };
-    let model = Model::build(&config, &registry, DType::F64, Initializer::new(0))?;
+    let model = Model::build(&config, registry, DType::F64, Initializer::new(0))?;
     let budget = TrainConfig {
         epochs: 800,
         lr: 3e-3,
@@ -190,7 +192,7 @@ fn main() -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("delan-custom-prior-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     checkpoint::save(&dir, &model, Default::default(), serde_json::Value::Null)?;
-    let reloaded = checkpoint::load_with(&dir, &registry)?.model;
+    let reloaded = checkpoint::load(&dir, registry)?.model;
     let rows =
         |s: &Samples, v: &[f64]| Tensor::from_slice(v, (s.len(), 2), &candle_core::Device::Cpu);
     let (q, qd, qdd) = (
@@ -231,13 +233,7 @@ fn main() -> anyhow::Result<()> {
     };
     online.learner.prior = PriorConfig::new("rayleigh", prior.config);
     online.learner.epochs_per_trajectory = 10;
-    let report = delan::control::run_online_with(
-        &online,
-        Hooks {
-            registry: Some(registry.clone()),
-            ..Hooks::default()
-        },
-    )?;
+    let report = delan::control::run_online(&online, &catalog)?;
     std::fs::remove_dir_all(&dir)?;
     let (reload_diff, predictor_diff) = (max_diff(&want, &again), max_diff(&want, &fast));
     println!(

@@ -11,7 +11,8 @@
 //!
 //! ```
 //! // The exact inverse dynamics of the bundled two-link arm at rest: gravity alone.
-//! let model = delan::control::robots::get("two-link")?.model()?;
+//! let catalog = delan::control::Catalog::builtin();
+//! let model = catalog.robot("two-link")?.model()?;
 //! let mut data = delan::sim::Data::new(&model);
 //! let tau = delan::sim::rnea(&model, &mut data, &[0.3, 0.2], &[0.0; 2], &[0.0; 2]).clone();
 //! let g = delan::sim::gravity(&model, &mut data, &[0.3, 0.2]);

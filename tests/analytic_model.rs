@@ -5,6 +5,7 @@
 //! themselves. (The real-time predictor's agreement with candle is checked in
 //! delan-core/tests/predictor.rs; it compiles DeLaN models, not this wrapper.)
 use candle_core::{DType, Device, Tensor};
+use delan::control::Catalog;
 use delan::core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan::core::metrics::evaluate;
 use delan::core::params::Params;
@@ -74,7 +75,8 @@ impl InverseDynamics for Rigid {
 
 #[test]
 fn exact_dynamics_score_zero_on_the_character_dataset() {
-    let model = delan::control::robots::get("two-link")
+    let model = Catalog::builtin()
+        .robot("two-link")
         .unwrap()
         .model()
         .unwrap();

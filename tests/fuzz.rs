@@ -544,7 +544,7 @@ proptest! {
 
 // ---- checkpoints: config.json (with its integrity hashes) + model.safetensors ----
 
-/// Peak heap of `checkpoint::load_with` (prior through the built-in registry): at most 256
+/// Peak heap of `checkpoint::load` (prior through the core registry): at most 256
 /// bytes per input byte + 8 MiB. The model is rebuilt before its weights are read, so the
 /// bound holds only because a configuration whose network the weights file cannot hold is
 /// refused before anything is built.
@@ -592,7 +592,13 @@ fn checkpoints() -> &'static [Ck] {
             features: Features::Raw,
             prior: PriorConfig::energy(Default::default()),
         };
-        let model = Model::new(&cfg, candle_core::DType::F32, 1).unwrap();
+        let model = Model::new(
+            &cfg,
+            &delan_core::Registry::core(),
+            candle_core::DType::F32,
+            1,
+        )
+        .unwrap();
         let tc = TrainConfig {
             epochs: 3,
             batch_size: 16,
@@ -653,9 +659,9 @@ fn ck_case(ck: &Ck) -> Result<(), TestCaseError> {
     let dir = scratch_dir("ck");
     std::fs::write(dir.join(checkpoint::CONFIG_FILE), &ck.config).unwrap();
     std::fs::write(dir.join(checkpoint::WEIGHTS_FILE), &ck.weights).unwrap();
-    let registry = delan_core::Registry::builtin();
+    let registry = delan_core::Registry::core();
     let (res, peak) = measured(|| {
-        checkpoint::load_with(&dir, &registry).map(|c| {
+        checkpoint::load(&dir, &registry).map(|c| {
             // A valid result: the model is the configured one, with finite weights no
             // larger than the file.
             use delan_core::InverseDynamics;
@@ -817,7 +823,8 @@ fn the_checkpoint_corpus_loads() {
         let dir = scratch_dir("ck-load");
         std::fs::write(dir.join("config.json"), &ck.config).unwrap();
         std::fs::write(dir.join("model.safetensors"), &ck.weights).unwrap();
-        let (r, peak) = measured(|| delan_core::checkpoint::load(&dir));
+        let (r, peak) =
+            measured(|| delan_core::checkpoint::load(&dir, &delan_core::Registry::core()));
         let _ = std::fs::remove_dir_all(&dir);
         assert!(r.is_ok(), "{i}: {:?}", r.err());
         assert!(peak < CK_BASE, "{i}: {peak}");
@@ -898,7 +905,9 @@ fn a_config_larger_than_its_weights_is_refused_before_building() {
     let dir = scratch_dir("ck-large");
     std::fs::write(dir.join("config.json"), &ck.config).unwrap();
     std::fs::write(dir.join("model.safetensors"), &ck.weights).unwrap();
-    let e = delan_core::checkpoint::load(&dir).unwrap_err().to_string();
+    let e = delan_core::checkpoint::load(&dir, &delan_core::Registry::core())
+        .unwrap_err()
+        .to_string();
     let _ = std::fs::remove_dir_all(&dir);
     assert!(
         e.contains("cannot hold the weights of the configured network (width 4096, depth 32)"),

@@ -5,6 +5,7 @@
 //! control loop, tracks the trajectories it was trained on better than PD alone.
 use candle_core::{DType, Device, Tensor};
 use delan::control::feedforward::FeedForward;
+use delan::control::Catalog;
 use delan::control::{run_online_with, Hooks, ModelKind, OnlineConfig, TrajectoryKind};
 use delan::core::dataset::{load, LoadOptions, Samples};
 use delan::core::params::Initializer;
@@ -53,7 +54,7 @@ fn recorded_pd_run_trains_a_delan_whose_predictor_beats_pd_in_the_loop() {
     let recording = dir.join("pd.mcap");
     let mut cfg = pd_run();
     cfg.record = Some(recording.clone());
-    let pd = run_online_with(&cfg, Hooks::default()).unwrap();
+    let pd = run_online_with(&cfg, &Catalog::builtin(), Hooks::default()).unwrap();
 
     // Executions 0, 1: the training pass; 2, 3: the test phase over the training
     // trajectories (the same motion again under PD); 4: cos_0 at 1.5x. Whole trajectories:
@@ -69,7 +70,7 @@ fn recorded_pd_run_trains_a_delan_whose_predictor_beats_pd_in_the_loop() {
     };
     let (train, test) = (pick(&["cos_0#0", "cos_1#1"]), pick(&["cos_0@1.5#4"]));
 
-    let registry = Registry::builtin();
+    let registry = Registry::core();
     let config = ModelConfig::Delan {
         network: NetworkConfig {
             n_dof: 2,
@@ -99,7 +100,7 @@ fn recorded_pd_run_trains_a_delan_whose_predictor_beats_pd_in_the_loop() {
     // Saved and reloaded, compiled: the predictor answers what candle answers.
     let ck = dir.join("ck");
     checkpoint::save(&ck, &model, Default::default(), serde_json::Value::Null).unwrap();
-    let reloaded = checkpoint::load_with(&ck, &registry).unwrap().model;
+    let reloaded = checkpoint::load(&ck, &registry).unwrap().model;
     let mut predictor = Predictor::<f64>::new(&reloaded).unwrap();
     assert!(predictor.is_realtime());
     let rows = |v: &[f64]| Tensor::from_slice(v, (test.len(), 2), &Device::Cpu).unwrap();
@@ -129,6 +130,7 @@ fn recorded_pd_run_trains_a_delan_whose_predictor_beats_pd_in_the_loop() {
     // In the loop: PD plus the learned feed-forward against PD alone.
     let learned = run_online_with(
         &pd_run(),
+        &Catalog::builtin(),
         Hooks {
             feedforward: Some(Box::new(Compiled(predictor))),
             ..Hooks::default()

@@ -281,7 +281,7 @@ fn character_split() -> Result<Split> {
 /// of random amplitude, frequency and phase around a random posture; tau = RNEA (no
 /// friction, no noise).
 fn wam_split(trajectories: usize, test: usize) -> Result<Split> {
-    let model = delan_control::robots::get("wam7")?.model()?;
+    let model = delan_control::Catalog::builtin().robot("wam7")?.model()?;
     let mut data = delan_sim::Data::new(&model);
     let n = model.nv();
     let mut rng = ChaCha8Rng::seed_from_u64(7);

@@ -1,11 +1,16 @@
-//! The `delan` command line as a library: [`main_with`] runs it with a prior [`Registry`],
-//! so a crate of your own builds its own `delan` binary with its priors registered:
+//! The `delan` command line as a library: [`main_with`] runs it with a [`Catalog`] (priors,
+//! model kinds, robots), so a crate of your own builds its own `delan` binary with its
+//! entries registered. The catalog is built once here and handed by reference to every
+//! command (`train`, `eval`, `online`, `dynamics`, `bench`, `reproduce`), so a prior of your
+//! own can be named in a `reproduce` profile's `extra_priors` and a robot of your own by
+//! `--robot`:
 //!
 //! ```no_run
 //! fn main() -> anyhow::Result<()> {
-//!     let registry = delan_control::registry();
-//!     // registry.register(my_prior::ENTRY)?;
-//!     delan_bench::main_with(registry)
+//!     let mut catalog = delan_control::Catalog::builtin();
+//!     // catalog.register_prior(my_prior::ENTRY)?;
+//!     // catalog.register_robot(my_robot::robot())?;
+//!     delan_bench::main_with(catalog)
 //! }
 //! ```
 //!
@@ -20,6 +25,7 @@
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use delan_control::Catalog;
 use delan_core::Registry;
 
 pub mod cmd;
@@ -76,12 +82,14 @@ fn model_help(registry: &Registry) -> String {
     )
 }
 
-/// Runs the command line (arguments from the environment) with the priors and model kinds of
-/// `registry`.
-pub fn main_with(registry: Registry) -> anyhow::Result<()> {
-    let help = prior_help(&registry);
-    let model_help = model_help(&registry);
-    let flags = cmd::model_flags::flags(&registry);
+/// Runs the command line (arguments from the environment) with the priors, model kinds and
+/// robots of `catalog`.
+pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
+    let registry = &catalog.registry;
+    let help = prior_help(registry);
+    let robot_help = cmd::online::robot_help(&catalog);
+    let model_help = model_help(registry);
+    let flags = cmd::model_flags::flags(registry);
     let command = Cli::command()
         .mut_subcommand("train", |c| {
             let c = c
@@ -92,8 +100,12 @@ pub fn main_with(registry: Registry) -> anyhow::Result<()> {
         .mut_subcommand("online", |c| {
             let c = c
                 .mut_arg("prior", |a| a.help(help.clone()))
-                .mut_arg("model", |a| a.help(model_help.clone()));
+                .mut_arg("model", |a| a.help(model_help.clone()))
+                .mut_arg("robot", |a| a.help(robot_help.clone()));
             cmd::model_flags::add(c, &flags)
+        })
+        .mut_subcommand("dynamics", |c| {
+            c.mut_arg("robot", |a| a.help(robot_help.clone()))
         });
     let matches = command.get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
@@ -105,18 +117,18 @@ pub fn main_with(registry: Registry) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(mut args) => {
             args.baseline_flags = given;
-            cmd::train::run_train(*args, &registry)
+            cmd::train::run_train(*args, registry)
         }
         Command::Online(mut args) => {
             args.baseline_flags = given;
-            cmd::online::run(*args, &registry)
+            cmd::online::run(*args, &catalog)
         }
-        Command::Eval(args) => cmd::train::run_eval(args, &registry),
+        Command::Eval(args) => cmd::train::run_eval(args, registry),
         Command::Import(args) => cmd::import::run(*args),
-        Command::Priors(args) => cmd::priors::run(args, &registry),
-        Command::Bench(args) => cmd::bench::run(args, &registry),
-        Command::Dynamics(args) => cmd::dynamics::run(args),
-        Command::Reproduce(args) => reproduce::run(*args),
+        Command::Priors(args) => cmd::priors::run(args, registry),
+        Command::Bench(args) => cmd::bench::run(args, &catalog),
+        Command::Dynamics(args) => cmd::dynamics::run(args, &catalog),
+        Command::Reproduce(args) => reproduce::run(*args, &catalog),
     }
 }
 
@@ -132,12 +144,14 @@ pub fn train_command(registry: &Registry) -> clap::Command {
 }
 
 /// The `online` subcommand as the command line builds it (see [`train_command`]).
-pub fn online_command(registry: &Registry) -> clap::Command {
+pub fn online_command(catalog: &Catalog) -> clap::Command {
     use clap::Args;
+    let registry = &catalog.registry;
     let c =
         cmd::online::OnlineArgs::augment_args(clap::Command::new("online").no_binary_name(true))
             .mut_arg("prior", |a| a.help(prior_help(registry)))
-            .mut_arg("model", |a| a.help(model_help(registry)));
+            .mut_arg("model", |a| a.help(model_help(registry)))
+            .mut_arg("robot", |a| a.help(cmd::online::robot_help(catalog)));
     cmd::model_flags::add(c, &cmd::model_flags::flags(registry))
 }
 
@@ -156,10 +170,11 @@ pub fn parse_train_args(
 /// `delan online`'s arguments from an argument vector without the program name (see
 /// [`parse_train_args`]).
 pub fn parse_online_args(
-    registry: &Registry,
+    catalog: &Catalog,
     argv: &[String],
 ) -> anyhow::Result<cmd::online::OnlineArgs> {
-    let m = online_command(registry).try_get_matches_from(argv)?;
+    let registry = &catalog.registry;
+    let m = online_command(catalog).try_get_matches_from(argv)?;
     let mut args = cmd::online::OnlineArgs::from_arg_matches(&m)?;
     args.baseline_flags = cmd::model_flags::given(&m, &cmd::model_flags::flags(registry))?;
     Ok(args)

@@ -1,9 +1,9 @@
 //! `delan`: train, evaluate and benchmark Deep Lagrangian Networks, check rigid-body dynamics,
-//! and rerun the thesis experiments; the shipped binary knows the shipped priors and model kinds.
+//! and rerun the thesis experiments; the shipped binary knows the shipped catalog (priors, model kinds, robots).
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> anyhow::Result<()> {
-    delan_bench::main_with(delan_control::registry())
+    delan_bench::main_with(delan_control::Catalog::builtin())
 }

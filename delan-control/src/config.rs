@@ -459,7 +459,7 @@ impl PlantConfig {
 /// while learning, then the test (and the training) trajectories with training stopped.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OnlineConfig {
-    /// Robot name: a bundled robot ([`crate::robots::names_help`]), or the name of the robot
+    /// Robot name: a robot of the run's [`crate::Catalog`], or the name of the robot
     /// of [`OnlineConfig::robot_file`].
     pub robot: String,
     pub trajectories: TrajectoryKind,
@@ -547,9 +547,12 @@ impl Default for OnlineConfig {
 
 impl OnlineConfig {
     /// The robot of the run: [`OnlineConfig::robot_file`]'s, else the bundled `robot`
-    /// ([`crate::robots::resolve`]).
-    pub fn resolve_robot(&self) -> Result<Cow<'static, crate::robots::Robot>> {
-        crate::robots::resolve(&self.robot, self.robot_file.as_ref())
+    /// of `catalog` ([`crate::Catalog::resolve_robot`]).
+    pub fn resolve_robot<'a>(
+        &self,
+        catalog: &'a crate::Catalog,
+    ) -> Result<Cow<'a, crate::robots::Robot>> {
+        catalog.resolve_robot(&self.robot, self.robot_file.as_ref())
     }
 
     /// Default (train, test) labels of a trajectory family: six training
@@ -572,7 +575,7 @@ impl OnlineConfig {
     /// gains and plant matching the robot; a recording that does not overwrite the
     /// character dataset; and a run whose memory ([`OnlineConfig::memory_estimate`]) fits in
     /// [`MAX_RUN_MEMORY_BYTES`]. Messages name the field and the value.
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self, catalog: &crate::Catalog) -> Result<()> {
         self.validate_rates()?;
         if self.train.is_empty() && self.model.is_learned() {
             return config_err("a learned model needs training trajectories");
@@ -591,7 +594,7 @@ impl OnlineConfig {
             ));
         }
         self.validate_learner()?;
-        let robot = self.resolve_robot()?;
+        let robot = self.resolve_robot(catalog)?;
         let n = robot.model()?.nv();
         self.validate_cosines(&robot)?;
         let l = &self.learner;

@@ -40,12 +40,12 @@ impl Rne {
         Self { model, data }
     }
 
-    /// RNE of bundled robot `robot` with every link mass and inertia entry scaled by its own
+    /// RNE of bundled robot `robot` (the `rne-residual` kind's nominal model) with every link mass and inertia entry scaled by its own
     /// factor (1 + sigma N(0, 1)), clamped to [0.2, 5] (an engineered model's parameter
     /// error); sigma = 0 is the simulated robot itself.
     pub fn perturbed(robot: &str, sigma: f64, seed: u64) -> Result<Self> {
         Ok(Self::new(perturbed_model(
-            crate::robots::get(robot)?,
+            crate::robots::bundled().get(robot)?,
             sigma,
             seed,
             0,
@@ -208,7 +208,11 @@ mod tests {
     #[test]
     fn exact_rne_matches_simulator_model() {
         let mut ff = Rne::perturbed("two-link", 0.0, 1).unwrap();
-        let model = crate::robots::get("two-link").unwrap().model().unwrap();
+        let model = crate::robots::bundled()
+            .get("two-link")
+            .unwrap()
+            .model()
+            .unwrap();
         let mut data = Data::new(&model);
         let (q, qd, qdd) = ([0.3, -0.2], [0.5, 1.0], [-1.0, 2.0]);
         let mut tau = [0.0; 2];
@@ -275,7 +279,7 @@ mod tests {
     fn scaled_link_inertias_equal_the_rewritten_urdf_to_the_bit() {
         // Streams 0 and 1 are the RNE model's and the plant's; sigma 10 reaches both clamps.
         let mut ratios = Vec::new();
-        for robot in crate::robots::builtin().iter() {
+        for robot in crate::robots::bundled().iter() {
             let nominal = robot.model().unwrap();
             for (sigma, seed, stream) in [(0.1, 0, 1), (0.1, 0, 0), (0.3, 7, 0), (10.0, 3, 1)] {
                 let new = perturbed_model(robot, sigma, seed, stream).unwrap();
@@ -299,7 +303,11 @@ mod tests {
 
     #[test]
     fn a_bad_sigma_is_refused() {
-        let mut m = crate::robots::get("two-link").unwrap().model().unwrap();
+        let mut m = crate::robots::bundled()
+            .get("two-link")
+            .unwrap()
+            .model()
+            .unwrap();
         for sigma in [-0.1, f64::NAN, f64::INFINITY] {
             let e = perturb_inertias(&mut m, sigma, 0, 0)
                 .unwrap_err()

@@ -8,6 +8,8 @@
 //! - [`online`]: the trainer thread publishing model snapshots after every epoch;
 //! - [`metrics`]: the thesis' tracking error, latency statistics;
 //! - [`mcap_log`]: MCAP recordings and reading them back as datasets;
+//! - [`catalog`]: [`Catalog`], the priors, model kinds and robots by name, built once in
+//!   `main` and handed to everything that resolves a name;
 //! - [`robots`]: the robots as a type ([`robots::Robot`]): URDF, gains, learner, cosines and
 //!   plant presets of each bundled robot, one file each, and robots of your own;
 //! - [`runner`]: [`run_online`], the whole experiment from an [`OnlineConfig`];
@@ -50,13 +52,14 @@
 //!     },
 //!     ..OnlineConfig::default()
 //! };
-//! let report = run_online(&cfg)?;
+//! let report = run_online(&cfg, &delan_control::Catalog::builtin())?;
 //! // One tracking error per training pass, then the frozen model on the test trajectory.
 //! assert_eq!(report.train_history.len(), 2);
 //! assert!(report.test.tracking_error.is_finite());
 //! assert!(report.test_model_version > 0);
 //! # Ok::<(), delan_control::Error>(())
 //! ```
+pub mod catalog;
 pub mod config;
 pub mod controller;
 pub mod error;
@@ -71,17 +74,14 @@ pub mod rt;
 pub mod runner;
 pub mod trajectory;
 
+/// The simulator the robots are built on (their URDF options, models), re-exported so a
+/// crate registering a robot of its own needs no delan-sim dependency of its own.
+pub use delan_sim as sim;
+
+pub use catalog::Catalog;
 pub use config::{
     Clock, FrictionSpec, Gains, LearnerConfig, LearnerNetwork, LearnerTraining, ModelKind,
     NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
 };
 pub use error::{Error, Result};
 pub use runner::{run_online, run_online_with, Hooks, OnlineReport};
-
-/// The shipped priors and model kinds: delan-core's ([`delan_core::Registry::builtin`]) and
-/// the kinds that need a rigid-body model (`rne-residual`).
-pub fn registry() -> delan_core::Registry {
-    let mut r = delan_core::Registry::builtin();
-    rne_residual::register(&mut r).expect("shipped names are distinct");
-    r
-}

@@ -1,6 +1,7 @@
 //! The online experiment (thesis 4.1): a training phase that executes the training
 //! trajectories `iterations` times while the trainer learns from what the robot measured,
 //! then a test phase (training stopped) over the training and the test trajectories.
+use crate::catalog::Catalog;
 use crate::config::{
     Clock, ModelKind, OnlineConfig, TrajectoryKind, PLANT_INERTIA_STREAM, PLANT_NOISE_STREAM,
 };
@@ -161,17 +162,19 @@ pub struct Hooks {
     /// Called before each training pass (0-based) and once before the test phase (with the
     /// number of passes), with the plant: to change it mid-run (a payload picked up).
     pub before_pass: Option<PassHook>,
-    /// The priors the learner's prior is resolved through (default: the built-in ones).
-    pub registry: Option<delan_core::Registry>,
 }
 
 /// Runs an online experiment as configured.
-pub fn run_online(cfg: &OnlineConfig) -> Result<OnlineReport> {
-    run_online_with(cfg, Hooks::default())
+pub fn run_online(cfg: &OnlineConfig, catalog: &Catalog) -> Result<OnlineReport> {
+    run_online_with(cfg, catalog, Hooks::default())
 }
 
 /// The desired trajectories of `labels` on the control grid.
-pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference>> {
+pub fn references(
+    cfg: &OnlineConfig,
+    catalog: &Catalog,
+    labels: &[String],
+) -> Result<Vec<Reference>> {
     let dt = 1.0 / cfg.control_hz;
     match cfg.trajectories {
         TrajectoryKind::Characters => {
@@ -194,7 +197,7 @@ pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference
                 .collect()
         }
         TrajectoryKind::Cosine => {
-            let robot = cfg.resolve_robot()?;
+            let robot = cfg.resolve_robot(catalog)?;
             let model = robot.model()?;
             labels
                 .iter()
@@ -212,9 +215,9 @@ pub fn references(cfg: &OnlineConfig, labels: &[String]) -> Result<Vec<Reference
 /// The plant's rigid-body model: the robot with its inertias perturbed by
 /// [`crate::config::PlantConfig::inertia_perturbation`] (ChaCha stream
 /// [`PLANT_INERTIA_STREAM`] of the run seed).
-pub fn plant_model(cfg: &OnlineConfig) -> Result<delan_sim::Model> {
+pub fn plant_model(cfg: &OnlineConfig, catalog: &Catalog) -> Result<delan_sim::Model> {
     perturbed_model(
-        &*cfg.resolve_robot()?,
+        &*cfg.resolve_robot(catalog)?,
         cfg.plant.inertia_perturbation,
         cfg.seed,
         PLANT_INERTIA_STREAM,
@@ -275,13 +278,17 @@ fn check_still_joints<'a>(
 /// Runs an online experiment with parts replaced by `hooks`: set up the plant, its
 /// controller and the feed-forward, then the training phase (the learner trains on what
 /// each pass measured), then the test phase with the newest model frozen in.
-pub fn run_online_with(cfg: &OnlineConfig, mut hooks: Hooks) -> Result<OnlineReport> {
-    cfg.validate()?;
+pub fn run_online_with(
+    cfg: &OnlineConfig,
+    catalog: &Catalog,
+    mut hooks: Hooks,
+) -> Result<OnlineReport> {
+    cfg.validate(catalog)?;
     let wall = Instant::now();
-    let setup = Setup::new(cfg)?;
-    let sim = Simulator::new(plant_model(cfg)?, plant_config(cfg, setup.n))?;
+    let setup = Setup::new(cfg, catalog)?;
+    let sim = Simulator::new(plant_model(cfg, catalog)?, plant_config(cfg, setup.n))?;
     let mut ctl = Controller::new(sim, setup.gains.clone(), cfg.feedforward_hz)?;
-    let (mut active, mut trainer) = feedforward(cfg, &setup, &mut hooks)?;
+    let (mut active, mut trainer) = feedforward(cfg, catalog, &setup, &mut hooks)?;
     let mut log = RunLog::new(cfg, hooks.on_execution.take())?;
     // After the trainer is spawned, so it keeps normal priority.
     let session = RealtimeSession::enter(cfg, trainer.as_ref());
@@ -316,15 +323,15 @@ struct Setup {
 }
 
 impl Setup {
-    fn new(cfg: &OnlineConfig) -> Result<Self> {
-        let robot = cfg.resolve_robot()?;
+    fn new(cfg: &OnlineConfig, catalog: &Catalog) -> Result<Self> {
+        let robot = cfg.resolve_robot(catalog)?;
         let n = robot.model()?.nv();
         let gains = match &cfg.gains {
             Some(g) => g.clone(),
             None => robot.gains()?,
         };
-        let train_refs = references(cfg, &cfg.train)?;
-        let test_refs = references(cfg, &cfg.test)?;
+        let train_refs = references(cfg, catalog, &cfg.train)?;
+        let test_refs = references(cfg, catalog, &cfg.test)?;
         if let Some(r) = train_refs.iter().chain(&test_refs).find(|r| r.n_dof != n) {
             return Err(Error::Config(format!(
                 "trajectory '{}' has {} joints, robot '{}' has {n}",
@@ -368,6 +375,7 @@ impl Setup {
 /// publishes its snapshots.
 fn feedforward(
     cfg: &OnlineConfig,
+    catalog: &Catalog,
     setup: &Setup,
     hooks: &mut Hooks,
 ) -> Result<(Active, Option<TrainerHandle>)> {
@@ -377,20 +385,20 @@ fn feedforward(
         ModelKind::Rne => match hooks.feedforward.take() {
             Some(f) => fixed(f),
             None => fixed(Box::new(Rne::new(perturbed_model(
-                &*cfg.resolve_robot()?,
+                &*cfg.resolve_robot(catalog)?,
                 cfg.rne_perturbation,
                 cfg.seed,
                 0,
             )?))),
         },
         ModelKind::Delan | ModelKind::Ffnn | ModelKind::Baseline(_) => {
-            let registry = hooks.registry.take().unwrap_or_else(crate::registry);
             // Fail early on a bad learner configuration (an unknown kind, a setting out of
             // range), not inside the thread.
-            probe_learner(cfg, setup.joints.len(), &registry)?;
+            probe_learner(cfg, setup.joints.len(), &catalog.registry)?;
             let make = match hooks.learner.take() {
                 Some(make) => make,
-                None => learner_factory(cfg, setup.joints.len(), registry),
+                // The trainer thread owns its copy of the priors and kinds.
+                None => learner_factory(cfg, setup.joints.len(), catalog.registry.clone()),
             };
             let trainer = TrainerHandle::spawn(make, setup.probe())?;
             let active = match hooks.feedforward.take() {

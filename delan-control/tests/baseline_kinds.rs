@@ -1,7 +1,8 @@
 //! The baseline model kinds in delan-control: `rne-residual` (nominal RNE + GP on its
 //! error) against the plain RNE and the data, and every kind learning online in the
 //! control loop.
-use delan_control::{registry, run_online, ModelKind, OnlineConfig};
+use delan_control::Catalog;
+use delan_control::{run_online, ModelKind, OnlineConfig};
 use delan_core::checkpoint::{self, Normalisation};
 use delan_core::kinds::{self, FitInput};
 use delan_core::metrics::{evaluate, predict};
@@ -21,7 +22,7 @@ fn data() -> (Samples, Samples) {
 
 #[test]
 fn rne_residual_corrects_a_wrong_nominal_model_and_round_trips() {
-    let r = registry();
+    let r = Catalog::builtin().registry;
     let (train, test) = data();
     let input = FitInput {
         train: &train,
@@ -78,7 +79,7 @@ fn rne_residual_corrects_a_wrong_nominal_model_and_round_trips() {
     );
     let dir = std::env::temp_dir().join(format!("delan-rne-residual-{}", std::process::id()));
     checkpoint::save(&dir, &wrong, Normalisation::default(), json!({})).unwrap();
-    let back = checkpoint::load_with(&dir, &r).unwrap();
+    let back = checkpoint::load(&dir, &r).unwrap();
     assert_eq!(
         predict(&wrong, &test).unwrap().torque,
         predict(&back.model, &test).unwrap().torque
@@ -109,7 +110,10 @@ fn every_kind_learns_online_in_the_control_loop() {
         ..OnlineConfig::default()
     };
     cfg.model = ModelKind::Pd;
-    let pd = run_online(&cfg).unwrap().test.tracking_error;
+    let pd = run_online(&cfg, &Catalog::builtin())
+        .unwrap()
+        .test
+        .tracking_error;
     for kind in ["gpr", "svr", "lwpr", "rne-residual"] {
         cfg.model = kind.parse().unwrap();
         cfg.learner.baseline = match kind {
@@ -119,7 +123,7 @@ fn every_kind_learns_online_in_the_control_loop() {
                 "fit": {"hyper_subset": 150, "max_iters": 10}}}),
             _ => json!({}),
         };
-        let r = run_online(&cfg).unwrap();
+        let r = run_online(&cfg, &Catalog::builtin()).unwrap();
         assert!(
             r.trainer_failures.is_empty(),
             "{kind}: {:?}",
@@ -134,6 +138,8 @@ fn every_kind_learns_online_in_the_control_loop() {
     }
     // An unknown kind is refused before anything runs, listing the known ones.
     cfg.model = "gp".parse().unwrap();
-    let e = run_online(&cfg).unwrap_err().to_string();
+    let e = run_online(&cfg, &Catalog::builtin())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("'gp'") && e.contains("gpr"), "{e}");
 }

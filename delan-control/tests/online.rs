@@ -3,6 +3,7 @@ use delan_control::controller::Execution;
 use delan_control::feedforward::FeedForward;
 use delan_control::mcap_log::{read_dataset, read_recording};
 use delan_control::online::{EpochOutput, Learner, NetworkLearner};
+use delan_control::Catalog;
 use delan_control::{
     run_online, run_online_with, Hooks, LearnerConfig, LearnerNetwork, LearnerTraining, ModelKind,
     OnlineConfig,
@@ -61,7 +62,7 @@ fn small(model: ModelKind, train: &str, test: &str) -> OnlineConfig {
 
 #[test]
 fn pd_only_stays_bounded_and_reports_its_error() {
-    let r = run_online(&small(ModelKind::Pd, "a,b", "e,q")).unwrap();
+    let r = run_online(&small(ModelKind::Pd, "a,b", "e,q"), &Catalog::builtin()).unwrap();
     for (label, e) in r.test.per_trajectory.iter().chain(&r.train.per_trajectory) {
         // 1001 samples of two joints; an unstable arm would leave this far behind.
         assert!(
@@ -76,8 +77,8 @@ fn pd_only_stays_bounded_and_reports_its_error() {
 
 #[test]
 fn exact_rne_feedforward_is_100x_better_than_pd() {
-    let pd = run_online(&small(ModelKind::Pd, "a", "e,q,v")).unwrap();
-    let rne = run_online(&small(ModelKind::Rne, "a", "e,q,v")).unwrap();
+    let pd = run_online(&small(ModelKind::Pd, "a", "e,q,v"), &Catalog::builtin()).unwrap();
+    let rne = run_online(&small(ModelKind::Rne, "a", "e,q,v"), &Catalog::builtin()).unwrap();
     let ratio = pd.test.tracking_error / rne.test.tracking_error;
     println!(
         "PD {:.4e}, RNE {:.4e}, ratio {ratio:.0}",
@@ -89,9 +90,9 @@ fn exact_rne_feedforward_is_100x_better_than_pd() {
 #[test]
 fn lockstep_delan_beats_pd_10x_on_held_out_characters_and_is_deterministic() {
     let cfg = small(ModelKind::Delan, "a,b,c,d,h,m", "e,q,v");
-    let pd = run_online(&small(ModelKind::Pd, "a", "e,q,v")).unwrap();
+    let pd = run_online(&small(ModelKind::Pd, "a", "e,q,v"), &Catalog::builtin()).unwrap();
     let t0 = std::time::Instant::now();
-    let learned = run_online(&cfg).unwrap();
+    let learned = run_online(&cfg, &Catalog::builtin()).unwrap();
     println!(
         "PD {:.4e}, DeLaN {:.4e} ({:?}); history {:?}; {} snapshots; {:.1} sim s / wall s \
          ({:.1} loop only); {:.1} s",
@@ -116,7 +117,7 @@ fn lockstep_delan_beats_pd_10x_on_held_out_characters_and_is_deterministic() {
     let ratio = pd.test.tracking_error / learned.test.tracking_error;
     assert!(ratio >= 10.0, "DeLaN only {ratio:.1}x better than PD");
     // Lockstep: the same seed gives the same numbers, bit for bit.
-    let again = run_online(&cfg).unwrap();
+    let again = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert_eq!(learned.test.per_trajectory, again.test.per_trajectory);
     assert_eq!(learned.train_history, again.train_history);
     assert_eq!(results(&learned), results(&again));
@@ -127,9 +128,9 @@ fn different_seeds_give_different_lockstep_numbers() {
     let mut cfg = small(ModelKind::Delan, "a", "e");
     cfg.iterations = 1;
     cfg.learner.epochs_per_trajectory = 3;
-    let a = run_online(&cfg).unwrap();
+    let a = run_online(&cfg, &Catalog::builtin()).unwrap();
     cfg.seed = 1;
-    let b = run_online(&cfg).unwrap();
+    let b = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert_ne!(a.test.per_trajectory, b.test.per_trajectory);
 }
 
@@ -153,7 +154,7 @@ fn recorded_run(path: &Path) -> Vec<Execution> {
         })),
         ..Hooks::default()
     };
-    let r = run_online_with(&cfg, hooks).unwrap();
+    let r = run_online_with(&cfg, &Catalog::builtin(), hooks).unwrap();
     assert!(r.model_swaps > 0);
     let v = seen.lock().unwrap().clone();
     v
@@ -240,7 +241,7 @@ impl Learner for FailingLearner {
                         ..LearnerConfig::default()
                     },
                     9,
-                    &delan_core::Registry::builtin(),
+                    &delan_core::Registry::core(),
                 )?;
                 bad.fill_weights(f64::NAN)?;
                 Ok(EpochOutput {
@@ -268,14 +269,14 @@ fn failing_trainer_publishes_nothing_and_the_loop_keeps_the_last_good_model() {
                     2,
                     &lc,
                     0,
-                    &delan_core::Registry::builtin(),
+                    &delan_core::Registry::core(),
                 )?,
                 epochs: 0,
             }) as Box<dyn Learner>)
         })),
         ..Hooks::default()
     };
-    let r = run_online_with(&cfg, hooks).unwrap();
+    let r = run_online_with(&cfg, &Catalog::builtin(), hooks).unwrap();
     assert_eq!(r.snapshots_published, 1);
     assert_eq!(r.test_model_version, 1);
     // 4 executed training trajectories x 2 epochs, only the first good.
@@ -322,7 +323,7 @@ fn missed_feedforward_deadline_reuses_last_tau_ff_and_is_counted() {
         })),
         ..Hooks::default()
     };
-    let r = run_online_with(&cfg, hooks).unwrap();
+    let r = run_online_with(&cfg, &Catalog::builtin(), hooks).unwrap();
     let exs = seen.lock().unwrap();
     let ticks: usize = exs.iter().map(|e| e.feedforward_ticks).sum();
     assert_eq!(r.realtime.deadline_misses, ticks / 4);
@@ -348,7 +349,8 @@ fn missed_feedforward_deadline_reuses_last_tau_ff_and_is_counted() {
 #[test]
 fn characters_are_cropped_rescaled_and_resampled_to_the_control_grid() {
     let cfg = small(ModelKind::Pd, "a", "e");
-    let refs = delan_control::runner::references(&cfg, &labels("a,z")).unwrap();
+    let refs =
+        delan_control::runner::references(&cfg, &Catalog::builtin(), &labels("a,z")).unwrap();
     for r in &refs {
         assert_eq!(r.dt, 1.0 / 500.0);
         assert_eq!(r.len(), 1001, "{}", r.label);
@@ -365,12 +367,12 @@ fn characters_are_cropped_rescaled_and_resampled_to_the_control_grid() {
     // Rescaling to half the time doubles the peak velocity.
     let mut slow = cfg.clone();
     slow.character.duration = 4.0;
-    let s = delan_control::runner::references(&slow, &labels("a")).unwrap();
+    let s = delan_control::runner::references(&slow, &Catalog::builtin(), &labels("a")).unwrap();
     let peak =
         |r: &delan_control::trajectory::Reference| r.qd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let ratio = peak(&refs[0]) / peak(&s[0]);
     assert!((ratio - 2.0).abs() < 0.05, "{ratio}");
-    assert!(delan_control::runner::references(&cfg, &labels("nope")).is_err());
+    assert!(delan_control::runner::references(&cfg, &Catalog::builtin(), &labels("nope")).is_err());
 }
 
 #[test]
@@ -378,16 +380,16 @@ fn cosines_run_on_the_two_link_arm_and_rne_beats_pd() {
     let mut cfg = small(ModelKind::Pd, "cos_0", "cos_1,cos_1@2");
     cfg.trajectories = delan_control::TrajectoryKind::Cosine;
     cfg.cosine_duration = 2.0;
-    let pd = run_online(&cfg).unwrap();
+    let pd = run_online(&cfg, &Catalog::builtin()).unwrap();
     cfg.model = ModelKind::Rne;
-    let rne = run_online(&cfg).unwrap();
+    let rne = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert_eq!(rne.test.per_trajectory.len(), 2);
     assert!(rne.test.tracking_error * 100.0 < pd.test.tracking_error);
     // Twice the velocity is harder for the same controller.
     assert!(pd.test.per_trajectory["cos_1@2"] > pd.test.per_trajectory["cos_1"]);
     // A perturbed RNE is worse than the exact one but still far better than PD.
     cfg.rne_perturbation = 0.2;
-    let off = run_online(&cfg).unwrap();
+    let off = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert!(off.test.tracking_error > rne.test.tracking_error);
     assert!(off.test.tracking_error < pd.test.tracking_error);
 }
@@ -398,7 +400,8 @@ fn wam_cosines_follow_the_thesis_table() {
     cfg.robot = "wam7".into();
     cfg.trajectories = delan_control::TrajectoryKind::Cosine;
     cfg.cosine_duration = 1.0;
-    let refs = delan_control::runner::references(&cfg, &labels("cos_0")).unwrap();
+    let refs =
+        delan_control::runner::references(&cfg, &Catalog::builtin(), &labels("cos_0")).unwrap();
     let r = &refs[0];
     assert_eq!(r.n_dof, 7);
     let (q0, _, _) = r.state(0);
@@ -408,7 +411,7 @@ fn wam_cosines_follow_the_thesis_table() {
         assert_eq!(q0[j], q1[j]);
         assert!(r.qd.iter().skip(j).step_by(7).all(|v| *v == 0.0));
     }
-    let rep = run_online(&cfg).unwrap();
+    let rep = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert!(rep.test.tracking_error.is_finite());
 }
 
@@ -416,22 +419,22 @@ fn wam_cosines_follow_the_thesis_table() {
 fn bad_configurations_are_errors_not_panics() {
     let mut cfg = small(ModelKind::Delan, "a", "e");
     cfg.iterations = 0;
-    assert!(run_online(&cfg).is_err());
+    assert!(run_online(&cfg, &Catalog::builtin()).is_err());
     let mut cfg = small(ModelKind::Pd, "a", "e");
     cfg.robot = "r2d2".into();
-    assert!(run_online(&cfg).is_err());
+    assert!(run_online(&cfg, &Catalog::builtin()).is_err());
     let mut cfg = small(ModelKind::Pd, "a", "e");
     cfg.feedforward_hz = 1000.0;
-    assert!(run_online(&cfg).is_err());
+    assert!(run_online(&cfg, &Catalog::builtin()).is_err());
     let mut cfg = small(ModelKind::Pd, "a", "e");
     cfg.gains = Some(delan_control::Gains {
         kp: vec![1.0],
         kd: vec![1.0],
     });
-    assert!(run_online(&cfg).is_err());
+    assert!(run_online(&cfg, &Catalog::builtin()).is_err());
     let mut cfg = small(ModelKind::Pd, "a", "e");
     cfg.data = PathBuf::from("/nonexistent.npz");
-    assert!(run_online(&cfg).is_err());
+    assert!(run_online(&cfg, &Catalog::builtin()).is_err());
 }
 
 #[test]
@@ -477,7 +480,7 @@ use delan_control::{FrictionSpec, NoiseSpec, PlantConfig};
 #[test]
 fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction() {
     let cfg = small(ModelKind::Rne, "a", "e,q");
-    let clean = run_online(&cfg).unwrap();
+    let clean = run_online(&cfg, &Catalog::builtin()).unwrap();
     let mut fr = cfg.clone();
     let (b, mu) = ([0.05, 0.03], [0.05, 0.02]);
     fr.plant.friction = Some(FrictionSpec {
@@ -490,7 +493,8 @@ fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction()
     let r = residual.clone();
     let hooks = Hooks {
         on_execution: Some(Box::new(move |ex: &Execution| {
-            let model = delan_control::robots::get("two-link")
+            let model = Catalog::builtin()
+                .robot("two-link")
                 .unwrap()
                 .model()
                 .unwrap();
@@ -511,7 +515,7 @@ fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction()
         })),
         ..Hooks::default()
     };
-    let rough = run_online_with(&fr, hooks).unwrap();
+    let rough = run_online_with(&fr, &Catalog::builtin(), hooks).unwrap();
     println!(
         "RNE on frictionless {:.4e}, on friction plant {:.4e}; sample residual {:.2e}",
         clean.test.tracking_error,
@@ -526,10 +530,10 @@ fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction()
 #[test]
 fn perturbed_plant_differs_from_nominal_and_is_deterministic_by_seed() {
     let mut cfg = small(ModelKind::Rne, "a", "e");
-    let nominal = run_online(&cfg).unwrap();
+    let nominal = run_online(&cfg, &Catalog::builtin()).unwrap();
     cfg.plant.inertia_perturbation = 0.1;
-    let a = run_online(&cfg).unwrap();
-    let again = run_online(&cfg).unwrap();
+    let a = run_online(&cfg, &Catalog::builtin()).unwrap();
+    let again = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert_eq!(results(&a), results(&again));
     assert!(
         a.test.tracking_error > 10.0 * nominal.test.tracking_error,
@@ -538,15 +542,15 @@ fn perturbed_plant_differs_from_nominal_and_is_deterministic_by_seed() {
         nominal.test.tracking_error
     );
     cfg.seed = 1;
-    let other = run_online(&cfg).unwrap();
+    let other = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert_ne!(a.test.per_trajectory, other.test.per_trajectory);
 
     // Physically valid links, independent of the RNE model's perturbation at the same seed.
     let mut wam = small(ModelKind::Rne, "cos_0", "cos_1");
     wam.robot = "wam7".into();
     wam.plant.inertia_perturbation = 0.3;
-    let plant = delan_control::runner::plant_model(&wam).unwrap();
-    let nominal = delan_control::robots::get("wam7").unwrap().model().unwrap();
+    let plant = delan_control::runner::plant_model(&wam, &Catalog::builtin()).unwrap();
+    let nominal = Catalog::builtin().robot("wam7").unwrap().model().unwrap();
     let rne = delan_control::feedforward::Rne::perturbed("wam7", 0.3, wam.seed).unwrap();
     let masses = |m: &delan_sim::Model| m.inertias().iter().map(|i| i.mass).collect::<Vec<_>>();
     assert_ne!(masses(&plant), masses(&nominal));
@@ -581,6 +585,7 @@ fn sensor_noise_is_seeded_and_reaches_the_samples() {
     let hooks = || Hooks::default();
     let a = run_online_with(
         &cfg,
+        &Catalog::builtin(),
         Hooks {
             on_execution: Some(Box::new(move |ex: &Execution| {
                 s2.lock().unwrap().push(ex.qdd.clone())
@@ -589,9 +594,9 @@ fn sensor_noise_is_seeded_and_reaches_the_samples() {
         },
     )
     .unwrap();
-    let b = run_online(&cfg).unwrap();
+    let b = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert_eq!(results(&a), results(&b));
-    let clean = run_online(&small(ModelKind::Rne, "a", "e")).unwrap();
+    let clean = run_online(&small(ModelKind::Rne, "a", "e"), &Catalog::builtin()).unwrap();
     assert_ne!(a.test.per_trajectory, clean.test.per_trajectory);
     // Consecutive measured accelerations jump by about the noise, not by the smooth motion.
     let qdd = &seen.lock().unwrap()[0];
@@ -604,8 +609,10 @@ fn bad_plant_configurations_are_clear_errors() {
     let msg = |plant: PlantConfig| -> String {
         let mut cfg = small(ModelKind::Pd, "a", "e");
         cfg.plant = plant;
-        assert!(cfg.validate().is_err());
-        run_online(&cfg).unwrap_err().to_string()
+        assert!(cfg.validate(&Catalog::builtin()).is_err());
+        run_online(&cfg, &Catalog::builtin())
+            .unwrap_err()
+            .to_string()
     };
     let fr = |viscous: Vec<f64>, coulomb: Vec<f64>| PlantConfig {
         friction: Some(FrictionSpec { viscous, coulomb }),
@@ -680,7 +687,7 @@ fn wam_cosines_run_in_lockstep_with_every_model_on_the_wam_like_plant() {
         ModelKind::Ffnn,
     ] {
         cfg.model = model.clone();
-        let r = run_online(&cfg).unwrap();
+        let r = run_online(&cfg, &Catalog::builtin()).unwrap();
         assert!(
             r.test.tracking_error.is_finite() && r.train.tracking_error.is_finite(),
             "{model:?}"
@@ -731,7 +738,7 @@ fn a_finite_but_absurd_feedforward_is_discarded_and_the_run_goes_on_as_pd() {
     // 6e4 Nm would make the simulated state overflow; beyond 10x the effort limits it is
     // discarded like a non-finite answer, so the arm runs on PD alone.
     let cfg = short_wam(ModelKind::Pd);
-    let pd = run_online(&cfg).unwrap();
+    let pd = run_online(&cfg, &Catalog::builtin()).unwrap();
     let ticks = Arc::new(Mutex::new(0));
     let sink = ticks.clone();
     let hooks = Hooks {
@@ -741,7 +748,7 @@ fn a_finite_but_absurd_feedforward_is_discarded_and_the_run_goes_on_as_pd() {
         })),
         ..Hooks::default()
     };
-    let r = run_online_with(&cfg, hooks).unwrap();
+    let r = run_online_with(&cfg, &Catalog::builtin(), hooks).unwrap();
     let ticks = *ticks.lock().unwrap();
     assert!(ticks > 0);
     assert_eq!(r.realtime.deadline_misses, ticks);
@@ -769,14 +776,14 @@ fn a_learner_of_some_joints_feeds_forward_only_those_and_trains_on_their_columns
                     4,
                     &lc,
                     0,
-                    &delan_core::Registry::builtin(),
+                    &delan_core::Registry::core(),
                 )?,
                 seen: dof_sink,
             }) as Box<dyn Learner>)
         })),
         ..Hooks::default()
     };
-    let r = run_online_with(&cfg, hooks).unwrap();
+    let r = run_online_with(&cfg, &Catalog::builtin(), hooks).unwrap();
     assert!(r.test_model_version > 0);
     let exs = seen.lock().unwrap();
     let tested = exs.iter().find(|e| e.label == "cos_1@2").unwrap();
@@ -797,7 +804,9 @@ fn a_learner_of_some_joints_feeds_forward_only_those_and_trains_on_their_columns
 
     // A learner that leaves out a joint the trajectory moves is refused, naming it.
     cfg.learner.joints = Some(vec![0, 1, 2]);
-    let e = run_online(&cfg).unwrap_err().to_string();
+    let e = run_online(&cfg, &Catalog::builtin())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("moves joint 3") && e.contains("cos_0"), "{e}");
     // Bad selections are configuration errors naming the rule.
     for (joints, msg) in [
@@ -806,12 +815,14 @@ fn a_learner_of_some_joints_feeds_forward_only_those_and_trains_on_their_columns
         (vec![1, 0], "strictly increasing"),
     ] {
         cfg.learner.joints = Some(joints);
-        let e = run_online(&cfg).unwrap_err().to_string();
+        let e = run_online(&cfg, &Catalog::builtin())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(msg), "{e}");
     }
     // All joints of the WAM: the wrist then gets the model's torques too.
     cfg.learner.joints = None;
-    let r = run_online(&cfg).unwrap();
+    let r = run_online(&cfg, &Catalog::builtin()).unwrap();
     assert!(r.test.tracking_error.is_finite());
 }
 

@@ -5,20 +5,26 @@ use delan_control::controller::{Active, Controller, Execution, ExecutionMeta, Ph
 use delan_control::feedforward::Zero;
 use delan_control::plant::{Delayed, Plant};
 use delan_control::trajectory::Reference;
-use delan_control::{robots, run_online_with, Hooks, ModelKind, OnlineConfig, TrajectoryKind};
+use delan_control::Catalog;
+use delan_control::{run_online_with, Hooks, ModelKind, OnlineConfig, TrajectoryKind};
 use delan_sim::{Simulator, SimulatorConfig};
 use std::sync::{Arc, Mutex};
 
 const DT: f64 = 1.0 / 500.0;
 
 fn two_link_sim() -> Simulator {
-    let model = robots::get("two-link").unwrap().model().unwrap();
+    let model = Catalog::builtin()
+        .robot("two-link")
+        .unwrap()
+        .model()
+        .unwrap();
     Simulator::new(model, SimulatorConfig::new(DT)).unwrap()
 }
 
 /// cos_0 at 1x for `seconds` on the 500 Hz grid.
 fn cosine(seconds: f64) -> Reference {
-    let robot = robots::get("two-link").unwrap();
+    let catalog = Catalog::builtin();
+    let robot = catalog.robot("two-link").unwrap();
     let model = robot.model().unwrap();
     robot
         .cosine("cos_0", 0.1, &model)
@@ -29,7 +35,11 @@ fn cosine(seconds: f64) -> Reference {
 
 /// PD alone (zero feed-forward) on `plant` along `r`, in lockstep.
 fn run_pd(plant: impl Plant + 'static, r: &Reference) -> Execution {
-    let gains = robots::get("two-link").unwrap().gains().unwrap();
+    let gains = Catalog::builtin()
+        .robot("two-link")
+        .unwrap()
+        .gains()
+        .unwrap();
     let mut ctl = Controller::new(plant, gains, 200.0).unwrap();
     let timing = Timing {
         realtime: false,
@@ -174,10 +184,11 @@ fn before_pass_sees_every_pass_and_the_test_phase_and_can_load_the_robot() {
         })),
         ..Hooks::default()
     };
-    let loaded = run_online_with(&cfg(ModelKind::Rne), hooks).unwrap();
+    let loaded = run_online_with(&cfg(ModelKind::Rne), &Catalog::builtin(), hooks).unwrap();
     // A fixed model runs one training pass, then the test phase (pass index 1).
     assert_eq!(*passes.lock().unwrap(), vec![0, 1]);
-    let unloaded = run_online_with(&cfg(ModelKind::Rne), Hooks::default()).unwrap();
+    let unloaded =
+        run_online_with(&cfg(ModelKind::Rne), &Catalog::builtin(), Hooks::default()).unwrap();
     // RNE knows nothing of the payload: the training pass is the same, the test worse.
     assert_eq!(loaded.train_history, unloaded.train_history);
     assert!(

@@ -1,5 +1,6 @@
 //! Real-time clock: the loop keeps 500 Hz wall-clock pace while the trainer thread trains.
 //! A test binary of its own so no other test competes for the two cores.
+use delan_control::Catalog;
 use delan_control::{run_online, Clock, LearnerConfig, LearnerNetwork, ModelKind, OnlineConfig};
 use std::path::PathBuf;
 
@@ -25,7 +26,7 @@ fn realtime_keeps_pace_while_training() {
     cfg.clock = Clock::Realtime;
     cfg.iterations = 2;
     cfg.character.duration = 1.0;
-    let r = run_online(&cfg).unwrap();
+    let r = run_online(&cfg, &Catalog::builtin()).unwrap();
     println!(
         "realtime: {} snapshots, {} swaps, overruns {}, misses {}, step {:?}, ff {:?}",
         r.snapshots_published,

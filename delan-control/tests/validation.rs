@@ -2,6 +2,7 @@
 //! naming the field and the value, and the memory bound of long runs.
 use delan_control::config::{cosine_label, MAX_RUN_MEMORY_BYTES};
 use delan_control::runner::references;
+use delan_control::Catalog;
 use delan_control::{Clock, Gains, ModelKind, OnlineConfig, TrajectoryKind};
 use std::path::PathBuf;
 
@@ -20,7 +21,10 @@ fn base() -> OnlineConfig {
 }
 
 fn refused(cfg: &OnlineConfig, want: &[&str]) {
-    let e = cfg.validate().expect_err("must be refused").to_string();
+    let e = cfg
+        .validate(&Catalog::builtin())
+        .expect_err("must be refused")
+        .to_string();
     for w in want {
         assert!(e.contains(w), "'{w}' not in: {e}");
     }
@@ -28,11 +32,11 @@ fn refused(cfg: &OnlineConfig, want: &[&str]) {
 
 #[test]
 fn the_defaults_pass() {
-    base().validate().unwrap();
+    base().validate(&Catalog::builtin()).unwrap();
     let mut c = base();
     c.trajectories = TrajectoryKind::Cosine;
     (c.train, c.test) = OnlineConfig::default_labels(TrajectoryKind::Cosine);
-    c.validate().unwrap();
+    c.validate(&Catalog::builtin()).unwrap();
 }
 
 #[test]
@@ -63,7 +67,7 @@ fn learner_numbers_follow_the_rules_of_train() {
     let mut c = base();
     c.model = ModelKind::Pd;
     c.learner.network.width = 5000;
-    c.validate().unwrap();
+    c.validate(&Catalog::builtin()).unwrap();
 }
 
 #[test]
@@ -104,7 +108,7 @@ fn cosine_scales_and_beta_have_stated_ranges() {
     panda.robot = "panda".into();
     refused(&panda, &["'panda' has no cosine"]);
     cos(&["cos_0", "cos_1"], &["cos_0@3", "cos_1@2.5x", "cos_0@10"])
-        .validate()
+        .validate(&Catalog::builtin())
         .unwrap();
     let mut c = cos(&["cos_0"], &["cos_1"]);
     c.cosine_beta = 5.0;
@@ -169,7 +173,7 @@ fn a_recording_never_replaces_the_dataset_or_a_directory() {
 fn runs_beyond_the_memory_limit_are_refused_with_the_limit_stated() {
     let mut c = base();
     c.character.duration = 1e9;
-    let e = c.validate().unwrap_err().to_string();
+    let e = c.validate(&Catalog::builtin()).unwrap_err().to_string();
     assert!(e.contains("limit of 2 GiB"), "{e}");
     let max: f64 = e
         .split("at most ")
@@ -180,11 +184,11 @@ fn runs_beyond_the_memory_limit_are_refused_with_the_limit_stated() {
     // The documented figure: about 37 minutes for the default experiment.
     assert!((30.0 * 60.0..45.0 * 60.0).contains(&max), "{max} s");
     c.character.duration = max;
-    c.validate().unwrap();
+    c.validate(&Catalog::builtin()).unwrap();
     let m = c.memory_estimate(2).unwrap();
     assert!(m.total() <= MAX_RUN_MEMORY_BYTES as f64);
     c.character.duration = max * 1.01;
-    assert!(c.validate().is_err());
+    assert!(c.validate(&Catalog::builtin()).is_err());
     // Iterations count too: a billion passes over one short trajectory hold a billion
     // execution summaries.
     let mut c = base();
@@ -198,7 +202,7 @@ fn the_reference_estimate_matches_the_references_built() {
     let mut c = base();
     c.character.duration = 1.5;
     let labels: Vec<String> = c.train.iter().chain(&c.test).cloned().collect();
-    let refs = references(&c, &labels).unwrap();
+    let refs = references(&c, &Catalog::builtin(), &labels).unwrap();
     let bytes: usize = refs
         .iter()
         .map(|r| (r.q.len() + r.qd.len() + r.qdd.len()) * 8)

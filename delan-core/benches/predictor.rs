@@ -22,7 +22,7 @@ fn model(n_dof: usize, width: usize, dtype: DType) -> Model {
         features: Features::Raw,
         prior: PriorConfig::energy(MassMatrixConfig::default()),
     };
-    Model::new(&cfg, dtype, 0).unwrap()
+    Model::new(&cfg, &delan_core::Registry::core(), dtype, 0).unwrap()
 }
 
 fn bench(c: &mut Criterion) {

@@ -47,7 +47,7 @@ fn cases() -> Vec<Case> {
     };
     let energy = || PriorConfig::energy(MassMatrixConfig::default());
     let blackbox = || {
-        Registry::builtin()
+        Registry::core()
             .resolve("blackbox-lagrangian", None)
             .expect("registered")
     };
@@ -118,7 +118,7 @@ fn batch(b: usize, n: usize) -> [Tensor; 4] {
 fn stepper(case: &Case) -> impl FnMut() {
     let model = Model::build(
         &case.config,
-        &Registry::builtin(),
+        &Registry::core(),
         DType::F32,
         Initializer::with_scheme(0, case.init),
     )

@@ -379,14 +379,11 @@ fn validate_config(cfg: &CheckpointConfig) -> Result<()> {
     Ok(())
 }
 
-/// Loads a checkpoint whose prior is built in.
-pub fn load(dir: impl AsRef<Path>) -> Result<Checkpoint> {
-    load_with(dir, &Registry::builtin())
-}
-
-/// Loads a checkpoint, resolving its prior through `registry`, and rebuilds its model with
-/// the stored weights after checking them.
-pub fn load_with(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoint> {
+/// Loads a checkpoint, resolving its prior (or model kind) through `registry`, and rebuilds
+/// its model with the stored weights after checking them. There is no default registry: a
+/// checkpoint naming a prior `registry` lacks is an error naming it and listing the known
+/// ones ([`Error::UnknownPrior`]), never a silent fall-back to the built-in priors.
+pub fn load(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoint> {
     let dir = dir.as_ref();
     let config = read_config(dir)?;
     let dtype = if config.dtype == "f64" {
@@ -563,7 +560,7 @@ pub fn load_expecting(
     kind: Option<&str>,
 ) -> Result<Checkpoint> {
     let dir = dir.as_ref();
-    let ck = load_with(dir, registry)?;
+    let ck = load(dir, registry)?;
     let got = ck.config.model.n_dof();
     if got != n_dof {
         return Err(ck_err(
@@ -589,7 +586,7 @@ mod tests {
     /// most the real number of parameters of every built-in prior's model and the FF-NN.
     #[test]
     fn min_weights_never_exceeds_the_parameter_count() {
-        let registry = Registry::builtin();
+        let registry = Registry::core();
         for (width, depth) in [(1, 1), (3, 2), (8, 3)] {
             let network = NetworkConfig {
                 n_dof: 3,

@@ -45,7 +45,7 @@
 //!     }
 //! }
 //!
-//! let mut registry = Registry::builtin();
+//! let mut registry = Registry::core();
 //! registry.register(PriorEntry {
 //!     name: "viscous",
 //!     about: "energy prior plus learned viscous damping",

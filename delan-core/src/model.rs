@@ -226,11 +226,13 @@ pub struct Delan {
 }
 
 impl Delan {
-    /// A seeded DeLaN with a prior from the built-in registry.
+    /// A seeded DeLaN (public PyTorch initialisation) whose prior is resolved through
+    /// `registry`.
     pub fn new(
         network: NetworkConfig,
         features: Features,
         prior: PriorConfig,
+        registry: &Registry,
         dtype: DType,
         seed: u64,
     ) -> Result<Self> {
@@ -238,7 +240,7 @@ impl Delan {
             network,
             features,
             &prior,
-            &Registry::builtin(),
+            registry,
             dtype,
             Initializer::new(seed),
         )
@@ -933,15 +935,10 @@ pub enum Model {
 
 impl Model {
     /// A seeded model of the configured kind (public PyTorch initialisation), its prior
-    /// from the built-in registry.
-    pub fn new(config: &ModelConfig, dtype: DType, seed: u64) -> Result<Self> {
-        Self::build(config, &Registry::builtin(), dtype, Initializer::new(seed))
-    }
-
-    /// A model of the configured kind whose weights come from `init`, its prior from the
-    /// built-in registry.
-    pub fn with_init(config: &ModelConfig, dtype: DType, init: Initializer) -> Result<Self> {
-        Self::build(config, &Registry::builtin(), dtype, init)
+    /// resolved through `registry` (there is no default registry: a prior it lacks is an
+    /// error naming it).
+    pub fn new(config: &ModelConfig, registry: &Registry, dtype: DType, seed: u64) -> Result<Self> {
+        Self::build(config, registry, dtype, Initializer::new(seed))
     }
 
     /// A model of the configured kind, its prior resolved through `registry`, its weights

@@ -987,14 +987,10 @@ impl<T: Real> Predictor<T> {
         Ok(p)
     }
 
-    /// Loads a checkpoint directory (built-in priors) and compiles it.
-    pub fn from_checkpoint(dir: impl AsRef<Path>) -> Result<Self> {
-        Self::new(&checkpoint::load(dir)?.model)
-    }
-
-    /// Loads a checkpoint directory, its prior resolved through `registry`, and compiles it.
-    pub fn from_checkpoint_with(dir: impl AsRef<Path>, registry: &Registry) -> Result<Self> {
-        Self::new(&checkpoint::load_with(dir, registry)?.model)
+    /// Loads a checkpoint directory, its prior resolved through `registry` (no default: see
+    /// [`checkpoint::load`]), and compiles it.
+    pub fn from_checkpoint(dir: impl AsRef<Path>, registry: &Registry) -> Result<Self> {
+        Self::new(&checkpoint::load(dir, registry)?.model)
     }
 
     /// Degrees of freedom.

@@ -83,7 +83,13 @@ fn tiny(n_dof: usize) -> ModelConfig {
 /// A version-2 checkpoint of a fresh tiny model (f32) in a new directory.
 fn saved(name: &str) -> PathBuf {
     let dir = tmp(name);
-    let model = Model::new(&tiny(2), candle_core::DType::F32, 3).unwrap();
+    let model = Model::new(
+        &tiny(2),
+        &delan_core::Registry::core(),
+        candle_core::DType::F32,
+        3,
+    )
+    .unwrap();
     checkpoint::save(
         &dir,
         &model,
@@ -97,7 +103,7 @@ fn saved(name: &str) -> PathBuf {
 }
 
 fn load_err(dir: &Path) -> String {
-    match checkpoint::load(dir) {
+    match checkpoint::load(dir, &delan_core::Registry::core()) {
         Ok(_) => panic!("{} loaded", dir.display()),
         Err(e) => {
             assert!(matches!(e, Error::Checkpoint { .. }), "{e:?}");
@@ -131,7 +137,7 @@ fn first_edition_version_1_checkpoints_load_and_give_its_numbers() {
     let (_, test) = data.split_by_labels(&["e", "q", "v"]).unwrap();
     let test = Samples::from_trajectories(&test).unwrap();
     for (name, mse, per_joint) in expected {
-        let ck = checkpoint::load(fixture(name)).unwrap();
+        let ck = checkpoint::load(fixture(name), &delan_core::Registry::core()).unwrap();
         assert_eq!(ck.config.version, 1);
         assert!(ck.config.integrity.is_none());
         let m = delan_core::metrics::evaluate(ck.model.as_dyn(), &test).unwrap();
@@ -166,9 +172,9 @@ fn checkpoints_are_written_as_version_2_with_hashes() {
     let before = std::fs::read(dir.join(CONFIG_FILE)).unwrap();
     write_config(&dir, cfg.clone(), true);
     assert_eq!(read_json(&dir), cfg);
-    assert!(checkpoint::load(&dir).is_ok());
+    assert!(checkpoint::load(&dir, &delan_core::Registry::core()).is_ok());
     std::fs::write(dir.join(CONFIG_FILE), before).unwrap();
-    assert!(checkpoint::load(&dir).is_ok());
+    assert!(checkpoint::load(&dir, &delan_core::Registry::core()).is_ok());
 }
 
 #[test]
@@ -386,7 +392,10 @@ fn edited_configs_are_refused_with_the_rules_of_train() {
     }
     write_config(&dir, good, false);
     write_config(&v1, good_v1, false);
-    assert!(checkpoint::load(&dir).is_ok() && checkpoint::load(&v1).is_ok());
+    assert!(
+        checkpoint::load(&dir, &delan_core::Registry::core()).is_ok()
+            && checkpoint::load(&v1, &delan_core::Registry::core()).is_ok()
+    );
 }
 
 /// The mass matrix's eps in either version's layout.

@@ -244,7 +244,7 @@ fn checkpoint_round_trip_rebuilds_identical_model() {
     let test_s = Samples::from_trajectories(&te).unwrap();
     for (i, cfg) in configs().iter().enumerate() {
         for dtype in [DType::F32, DType::F64] {
-            let model = Model::new(cfg, dtype, 5).unwrap();
+            let model = Model::new(cfg, &delan_core::Registry::core(), dtype, 5).unwrap();
             train(&model, &train_s, None, &quick(2), &mut |_| {}).unwrap();
             let dir = tmp(&format!("ck-{i}-{dtype:?}"));
             checkpoint::save(
@@ -254,14 +254,14 @@ fn checkpoint_round_trip_rebuilds_identical_model() {
                 serde_json::json!({"t": 1}),
             )
             .unwrap();
-            let ck = checkpoint::load(&dir).unwrap();
+            let ck = checkpoint::load(&dir, &delan_core::Registry::core()).unwrap();
             assert_eq!(ck.config.model, *cfg);
             let a = delan_core::metrics::predict(&model, &test_s).unwrap();
             let b = delan_core::metrics::predict(&ck.model, &test_s).unwrap();
             assert_eq!(a.torque, b.torque, "{cfg:?} {dtype:?}");
             assert_eq!(a.coriolis, b.coriolis);
             // A freshly seeded model of the same structure differs: the weights came from disk.
-            let fresh = Model::new(cfg, dtype, 5).unwrap();
+            let fresh = Model::new(cfg, &delan_core::Registry::core(), dtype, 5).unwrap();
             let c = delan_core::metrics::predict(&fresh, &test_s).unwrap();
             assert_ne!(a.torque, c.torque);
         }
@@ -270,7 +270,7 @@ fn checkpoint_round_trip_rebuilds_identical_model() {
 
 #[test]
 fn checkpoint_mismatch_and_corruption_are_errors() {
-    let model = Model::new(&configs()[0], DType::F32, 1).unwrap();
+    let model = Model::new(&configs()[0], &delan_core::Registry::core(), DType::F32, 1).unwrap();
     let dir = tmp("ck-mismatch");
     checkpoint::save(
         &dir,
@@ -279,21 +279,26 @@ fn checkpoint_mismatch_and_corruption_are_errors() {
         serde_json::Value::Null,
     )
     .unwrap();
-    let e = checkpoint::load_expecting(&dir, &delan_core::Registry::builtin(), 7, None)
+    let e = checkpoint::load_expecting(&dir, &delan_core::Registry::core(), 7, None)
         .unwrap_err()
         .to_string();
     assert!(e.contains("2 joints, expected 7"), "{e}");
-    let e = checkpoint::load_expecting(&dir, &delan_core::Registry::builtin(), 2, Some("thesis"))
+    let e = checkpoint::load_expecting(&dir, &delan_core::Registry::core(), 2, Some("thesis"))
         .unwrap_err()
         .to_string();
     assert!(e.contains("'energy', expected 'thesis'"), "{e}");
     assert!(
-        checkpoint::load_expecting(&dir, &delan_core::Registry::builtin(), 2, Some("energy"))
-            .is_ok()
+        checkpoint::load_expecting(&dir, &delan_core::Registry::core(), 2, Some("energy")).is_ok()
     );
 
     // Weights of another structure.
-    let other = Model::new(&ModelConfig::Ffnn { network: small(2) }, DType::F32, 1).unwrap();
+    let other = Model::new(
+        &ModelConfig::Ffnn { network: small(2) },
+        &delan_core::Registry::core(),
+        DType::F32,
+        1,
+    )
+    .unwrap();
     let dir2 = tmp("ck-other");
     checkpoint::save(
         &dir2,
@@ -308,7 +313,7 @@ fn checkpoint_mismatch_and_corruption_are_errors() {
     )
     .unwrap();
     // The weights hash in config.json catches the swap before any tensor is read.
-    let e = checkpoint::load(&dir).unwrap_err();
+    let e = checkpoint::load(&dir, &delan_core::Registry::core()).unwrap_err();
     assert!(
         matches!(e, Error::Checkpoint { .. })
             && (e.to_string().contains("SHA-256") || e.to_string().contains("bytes, more than")),
@@ -316,12 +321,12 @@ fn checkpoint_mismatch_and_corruption_are_errors() {
     );
 
     std::fs::write(dir.join(checkpoint::CONFIG_FILE), "{ not json").unwrap();
-    assert!(checkpoint::load(&dir)
+    assert!(checkpoint::load(&dir, &delan_core::Registry::core())
         .unwrap_err()
         .to_string()
         .contains("invalid JSON"));
     std::fs::remove_file(dir2.join(checkpoint::WEIGHTS_FILE)).unwrap();
-    assert!(checkpoint::load(&dir2)
+    assert!(checkpoint::load(&dir2, &delan_core::Registry::core())
         .unwrap_err()
         .to_string()
         .contains("missing weights"));
@@ -334,7 +339,7 @@ fn same_seed_gives_identical_losses_and_training_learns() {
     let s = Samples::from_trajectories(&tr).unwrap();
     let cfg = &configs()[0];
     let run = |seed: u64| {
-        let m = Model::new(cfg, DType::F32, seed).unwrap();
+        let m = Model::new(cfg, &delan_core::Registry::core(), DType::F32, seed).unwrap();
         let mut tc = quick(30);
         tc.seed = seed;
         train(&m, &s, None, &tc, &mut |_| {}).unwrap().loss_history
@@ -357,7 +362,7 @@ fn early_stopping_restores_the_best_weights() {
     let (val, fit) = tr.split_at(3);
     let fit = Samples::from_trajectories(fit).unwrap();
     let val = Samples::from_trajectories(val).unwrap();
-    let m = Model::new(&configs()[2], DType::F32, 0).unwrap();
+    let m = Model::new(&configs()[2], &delan_core::Registry::core(), DType::F32, 0).unwrap();
     let mut tc = quick(400);
     tc.lr = 5e-2; // noisy enough that validation error goes up and down
     tc.early_stopping = Some(EarlyStopping {
@@ -384,7 +389,7 @@ fn non_finite_loss_stops_with_the_epoch_named() {
     let (tr, _) = d.split_by_labels(&DEFAULT_TEST_LABELS).unwrap();
     let mut s = Samples::from_trajectories(&tr).unwrap();
     s.tau.iter_mut().for_each(|t| *t *= 1e25); // finite in f64, overflows once squared in f32
-    let m = Model::new(&configs()[0], DType::F32, 0).unwrap();
+    let m = Model::new(&configs()[0], &delan_core::Registry::core(), DType::F32, 0).unwrap();
     let e = train(&m, &s, None, &quick(3), &mut |_| {}).unwrap_err();
     assert!(matches!(e, Error::NonFiniteLoss { epoch: 1, .. }), "{e}");
 }
@@ -396,7 +401,12 @@ fn out_of_range_configuration_is_rejected() {
         ..small(2)
     };
     // One setting out of range: the error names it and the value given.
-    match Model::new(&ModelConfig::Ffnn { network: bad_net }, DType::F32, 0) {
+    match Model::new(
+        &ModelConfig::Ffnn { network: bad_net },
+        &delan_core::Registry::core(),
+        DType::F32,
+        0,
+    ) {
         Err(Error::Invalid { field, value, .. }) => assert_eq!((&*field, &*value), ("width", "0")),
         other => panic!("expected Error::Invalid for width 0, got {other:?}"),
     }
@@ -410,7 +420,7 @@ fn out_of_range_configuration_is_rejected() {
         prior: PriorConfig::energy(bad_mass),
     };
     assert!(matches!(
-        Model::new(&cfg, DType::F32, 0),
+        Model::new(&cfg, &delan_core::Registry::core(), DType::F32, 0),
         Err(Error::Config(_))
     ));
     let lin = MassMatrixConfig {
@@ -422,11 +432,13 @@ fn out_of_range_configuration_is_rejected() {
         features: Features::Raw,
         prior: PriorConfig::thesis(lin),
     };
-    assert!(Model::new(&cfg, DType::F32, 0)
-        .unwrap_err()
-        .to_string()
-        .contains("non-negative"));
-    let m = Model::new(&configs()[0], DType::F32, 0).unwrap();
+    assert!(
+        Model::new(&cfg, &delan_core::Registry::core(), DType::F32, 0)
+            .unwrap_err()
+            .to_string()
+            .contains("non-negative")
+    );
+    let m = Model::new(&configs()[0], &delan_core::Registry::core(), DType::F32, 0).unwrap();
     let s = Samples::from_trajectories(&[dataset().get("a").unwrap()]).unwrap();
     for tc in [
         TrainConfig {

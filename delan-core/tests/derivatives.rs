@@ -52,6 +52,7 @@ fn models() -> Vec<Delan> {
                         net(3, act),
                         features,
                         prior.clone(),
+                        &delan_core::Registry::core(),
                         DType::F64,
                         7 + i as u64,
                     )
@@ -154,6 +155,7 @@ fn energy_prior_gravity_is_gradient_of_potential_and_power_is_energy_rate() {
         net(n, Activation::SOFTPLUS),
         Features::Raw,
         prior,
+        &delan_core::Registry::core(),
         DType::F64,
         3,
     )
@@ -286,7 +288,7 @@ mod spd {
                 eps: 1e-3,
                 ..Default::default()
             };
-            let model = Delan::new(net(4, Activation::Tanh), Features::Raw, PriorConfig::energy(mass), DType::F64, seed).unwrap();
+            let model = Delan::new(net(4, Activation::Tanh), Features::Raw, PriorConfig::energy(mass), &delan_core::Registry::core(), DType::F64, seed).unwrap();
             let h = host(&model.mass_matrix(&t(&q, 4)).unwrap());
             for i in 0..4 {
                 for j in 0..4 {

@@ -46,7 +46,7 @@ fn run(config: &ModelConfig, registry: &Registry) -> (Vec<f64>, Vec<f64>) {
 
 #[test]
 fn the_gpu_path_trains_as_the_fused_cpu_kernels_do() {
-    let registry = Registry::builtin();
+    let registry = delan_core::Registry::core();
     let network = |activation| NetworkConfig {
         n_dof: N,
         width: 12,

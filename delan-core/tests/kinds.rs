@@ -44,7 +44,9 @@ fn small(kind: &str) -> serde_json::Value {
         "lwpr" => json!({"fit": {"passes": 3}}),
         other => panic!("{other}"),
     };
-    Registry::builtin().resolve_model(kind, Some(&o)).unwrap()
+    delan_core::Registry::core()
+        .resolve_model(kind, Some(&o))
+        .unwrap()
 }
 
 fn total_variance(s: &Samples) -> f64 {
@@ -53,7 +55,7 @@ fn total_variance(s: &Samples) -> f64 {
 
 #[test]
 fn every_kind_fits_saves_reloads_and_predicts_in_real_time() {
-    let registry = Registry::builtin();
+    let registry = delan_core::Registry::core();
     let (train, val, test) = data();
     assert!(
         test.truth.is_some(),
@@ -92,7 +94,7 @@ fn every_kind_fits_saves_reloads_and_predicts_in_real_time() {
         checkpoint::save(&dir, &model, Normalisation::default(), json!({})).unwrap();
         assert!(dir.join(checkpoint::STATE_FILE).exists());
         assert!(!dir.join(checkpoint::WEIGHTS_FILE).exists());
-        let ck = checkpoint::load_with(&dir, &registry).unwrap();
+        let ck = checkpoint::load(&dir, &registry).unwrap();
         assert_eq!(ck.config.model.kind(), kind);
         assert_eq!(ck.config.model, model.config());
         let a = predict(&model, &test).unwrap().torque;
@@ -138,7 +140,7 @@ fn every_kind_fits_saves_reloads_and_predicts_in_real_time() {
 
 #[test]
 fn gpr_variance_is_exposed_and_grows_away_from_the_data() {
-    let registry = Registry::builtin();
+    let registry = delan_core::Registry::core();
     let (train, _, test) = data();
     let input = FitInput {
         train: &train,
@@ -165,7 +167,7 @@ fn gpr_variance_is_exposed_and_grows_away_from_the_data() {
 
 #[test]
 fn online_forms_learn_from_executed_trajectories() {
-    let registry = Registry::builtin();
+    let registry = delan_core::Registry::core();
     let (train, _, test) = data();
     let half = train.len() / 2;
     let first = train.select(&(0..half).collect::<Vec<_>>());
@@ -200,7 +202,7 @@ fn online_forms_learn_from_executed_trajectories() {
 
 #[test]
 fn bad_settings_kinds_and_checkpoints_are_named() {
-    let registry = Registry::builtin();
+    let registry = delan_core::Registry::core();
     let msg = |r: Result<serde_json::Value, Error>| r.unwrap_err().to_string();
     let e = msg(registry.resolve_model("gpr", Some(&json!({"fit": {"max_iters": 0}}))));
     assert!(e.contains("max_iters"), "{e}");
@@ -217,7 +219,7 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
         }
         other => panic!("{other:?}"),
     }
-    let mut r = Registry::builtin();
+    let mut r = delan_core::Registry::core();
     assert!(r.register_model(kinds::GPR).is_err(), "a taken name");
 
     // A checkpoint: of another kind than expected, of an unregistered kind, damaged.
@@ -238,7 +240,7 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("2 joints"), "{e}");
-    let e = checkpoint::load_with(&dir, &Registry::empty())
+    let e = checkpoint::load(&dir, &Registry::empty())
         .unwrap_err()
         .to_string();
     assert!(e.contains("unknown model kind 'lwpr'"), "{e}");
@@ -247,14 +249,10 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
     let k = bytes.len() / 2;
     bytes[k] ^= 0x10;
     std::fs::write(&state, &bytes).unwrap();
-    let e = checkpoint::load_with(&dir, &registry)
-        .unwrap_err()
-        .to_string();
+    let e = checkpoint::load(&dir, &registry).unwrap_err().to_string();
     assert!(e.contains("SHA-256") && e.contains("model.state"), "{e}");
     std::fs::remove_file(&state).unwrap();
-    let e = checkpoint::load_with(&dir, &registry)
-        .unwrap_err()
-        .to_string();
+    let e = checkpoint::load(&dir, &registry).unwrap_err().to_string();
     assert!(e.contains("missing model state"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -70,7 +70,13 @@ fn tiny_model() -> ModelConfig {
 fn losses(data: &TrajectoryDataset, test: &[&str]) -> Vec<f64> {
     let (tr, _) = data.split_by_labels(test).unwrap();
     let s = Samples::from_trajectories(&tr).unwrap();
-    let m = Model::new(&tiny_model(), candle_core::DType::F32, 7).unwrap();
+    let m = Model::new(
+        &tiny_model(),
+        &delan_core::Registry::core(),
+        candle_core::DType::F32,
+        7,
+    )
+    .unwrap();
     let cfg = TrainConfig {
         epochs: 3,
         batch_size: 256,

@@ -166,7 +166,13 @@ fn f64_predictor_equals_candle_model() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     for n in [2, 7] {
         for (ci, cfg) in configs(n).iter().enumerate() {
-            let model = Model::new(cfg, DType::F64, 10 + ci as u64).unwrap();
+            let model = Model::new(
+                cfg,
+                &delan_core::Registry::core(),
+                DType::F64,
+                10 + ci as u64,
+            )
+            .unwrap();
             randomise(&model, ci as u64);
             let mut p = Predictor::<f64>::new(&model).unwrap();
             assert!(
@@ -254,7 +260,7 @@ fn f64_predictor_equals_candle_model() {
 fn f32_predictor_equals_candle_model() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     for cfg in configs(3) {
-        let model = Model::new(&cfg, DType::F32, 3).unwrap();
+        let model = Model::new(&cfg, &delan_core::Registry::core(), DType::F32, 3).unwrap();
         randomise(&model, 3);
         let mut p = Predictor::<f32>::new(&model).unwrap();
         for _ in 0..10 {
@@ -282,7 +288,7 @@ fn f32_predictor_equals_candle_model() {
 fn predictions_allocate_nothing_after_construction() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     for cfg in configs(7) {
-        let model = Model::new(&cfg, DType::F64, 4).unwrap();
+        let model = Model::new(&cfg, &delan_core::Registry::core(), DType::F64, 4).unwrap();
         let mut p = Predictor::<f64>::new(&model).unwrap();
         let mut clone = p.clone();
         let states: Vec<[Vec<f64>; 4]> = (0..300).map(|_| random_state(&mut rng, 7)).collect();
@@ -314,7 +320,7 @@ fn predictions_allocate_nothing_after_construction() {
 
 #[test]
 fn bad_input_is_an_error_not_garbage() {
-    let model = Model::new(&configs(2)[0], DType::F64, 0).unwrap();
+    let model = Model::new(&configs(2)[0], &delan_core::Registry::core(), DType::F64, 0).unwrap();
     let mut p = Predictor::<f64>::new(&model).unwrap();
     let mut tau = [0.0; 2];
     let e = p
@@ -369,11 +375,11 @@ fn bad_input_is_an_error_not_garbage() {
 #[test]
 fn predictor_is_send_and_loads_from_a_checkpoint() {
     fn send<T: Send + Clone>(_: &T) {}
-    let model = Model::new(&configs(2)[1], DType::F32, 8).unwrap();
+    let model = Model::new(&configs(2)[1], &delan_core::Registry::core(), DType::F32, 8).unwrap();
     let dir = std::env::temp_dir().join(format!("delan-predictor-ck-{}", std::process::id()));
     delan_core::checkpoint::save(&dir, &model, Default::default(), serde_json::Value::Null)
         .unwrap();
-    let mut a = Predictor::<f64>::from_checkpoint(&dir).unwrap();
+    let mut a = Predictor::<f64>::from_checkpoint(&dir, &delan_core::Registry::core()).unwrap();
     let mut b = Predictor::<f64>::new(&model).unwrap();
     send(&a);
     let (mut ta, mut tb) = ([0.0; 2], [0.0; 2]);

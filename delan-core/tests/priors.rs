@@ -10,9 +10,7 @@ use delan_core::dataset::Samples;
 use delan_core::metrics::evaluate;
 use delan_core::predictor::Predictor;
 use delan_core::prior::friction::FrictionCoefficients;
-use delan_core::prior::{
-    EnergyPrior, Forces, HeadSpec, ParamStore, Prior, PriorEntry, PriorInput, Registry,
-};
+use delan_core::prior::{EnergyPrior, Forces, HeadSpec, ParamStore, Prior, PriorEntry, PriorInput};
 use delan_core::train::{batch_loss, LossKind, Objective, TrainConfig};
 use delan_core::{
     Activation, Delan, Error, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig,
@@ -91,7 +89,7 @@ fn residual(join: serde_json::Value) -> PriorConfig {
 }
 
 fn blackbox() -> PriorConfig {
-    let r = Registry::builtin();
+    let r = delan_core::Registry::core();
     r.resolve("blackbox-lagrangian", None).unwrap()
 }
 
@@ -116,7 +114,15 @@ fn randomise(model: &dyn InverseDynamics, seed: u64) {
 }
 
 fn model(prior: PriorConfig, act: Activation, features: Features, seed: u64) -> Delan {
-    let d = Delan::new(net(N, act), features, prior, DType::F64, seed).unwrap();
+    let d = Delan::new(
+        net(N, act),
+        features,
+        prior,
+        &delan_core::Registry::core(),
+        DType::F64,
+        seed,
+    )
+    .unwrap();
     randomise(&d, seed + 100);
     d
 }
@@ -188,7 +194,7 @@ proptest! {
     /// qd^T tau_f >= 0 for any coefficients and any velocity: friction only dissipates.
     #[test]
     fn friction_is_dissipative(seed in 0u64..100_000, qd in prop::collection::vec(-5.0f64..5.0, N)) {
-        let d = Delan::new(net(N, Activation::Tanh), Features::Raw, friction(true, true), DType::F64, seed).unwrap();
+        let d = Delan::new(net(N, Activation::Tanh), Features::Raw, friction(true, true), &delan_core::Registry::core(), DType::F64, seed).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut w = std::collections::BTreeMap::new();
         for (name, t) in d.params().snapshot().unwrap() {
@@ -396,6 +402,7 @@ fn the_residual_is_zero_and_frozen_until_it_joins() {
                 features: Features::Raw,
                 prior: residual(join.clone()),
             },
+            &delan_core::Registry::core(),
             DType::F64,
             2,
         )
@@ -423,6 +430,7 @@ fn the_residual_is_zero_and_frozen_until_it_joins() {
                 features: Features::Raw,
                 prior: residual(join.clone()),
             },
+            &delan_core::Registry::core(),
             DType::F64,
             2,
         )
@@ -443,7 +451,7 @@ fn the_residual_is_zero_and_frozen_until_it_joins() {
 #[test]
 fn every_shipped_prior_trains_saves_reloads_and_compiles() {
     let data = samples(3, 192);
-    let registry = Registry::builtin();
+    let registry = delan_core::Registry::core();
     for name in registry.names() {
         let prior = registry.resolve(name, None).unwrap();
         let cfg = ModelConfig::Delan {
@@ -451,13 +459,15 @@ fn every_shipped_prior_trains_saves_reloads_and_compiles() {
             features: Features::Trig,
             prior,
         };
-        let m = Model::new(&cfg, DType::F64, 4).unwrap();
+        let m = Model::new(&cfg, &delan_core::Registry::core(), DType::F64, 4).unwrap();
         let report = delan_core::train(&m, &data, None, &quick(4), &mut |_| {}).unwrap();
         assert!(report.loss_history.iter().all(|l| l.is_finite()), "{name}");
         let dir = std::env::temp_dir().join(format!("delan-prior-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         checkpoint::save(&dir, &m, Default::default(), serde_json::Value::Null).unwrap();
-        let back = checkpoint::load(&dir).unwrap().model;
+        let back = checkpoint::load(&dir, &delan_core::Registry::core())
+            .unwrap()
+            .model;
         assert_eq!(back.config(), m.config(), "{name}");
         let (q, qd, qdd) = (t(&Q, N), t(&QD, N), t(&QDD, N));
         assert_eq!(
@@ -497,7 +507,7 @@ fn every_shipped_prior_trains_saves_reloads_and_compiles() {
 
 #[test]
 fn registry_and_settings_errors_name_the_problem() {
-    let r = Registry::builtin();
+    let r = delan_core::Registry::core();
     let e = r.resolve("frictoin", None).unwrap_err().to_string();
     assert!(
         e.contains("unknown prior 'frictoin'") && e.contains("friction"),
@@ -531,7 +541,7 @@ fn registry_and_settings_errors_name_the_problem() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("not conservative"), "{e}");
-    let mut dup = Registry::builtin();
+    let mut dup = delan_core::Registry::core();
     assert!(dup.register(delan_core::prior::energy::ENTRY).is_err());
 }
 
@@ -649,7 +659,7 @@ const DAMPED: PriorEntry = PriorEntry {
 
 #[test]
 fn a_registered_prior_without_a_compiled_path_falls_back_to_candle() {
-    let mut registry = Registry::builtin();
+    let mut registry = delan_core::Registry::core();
     registry.register(DAMPED).unwrap();
     let cfg = ModelConfig::Delan {
         network: net(N, Activation::Tanh),
@@ -681,8 +691,16 @@ fn a_registered_prior_without_a_compiled_path_falls_back_to_candle() {
     let dir = std::env::temp_dir().join(format!("delan-damped-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     checkpoint::save(&dir, &m, Default::default(), serde_json::Value::Null).unwrap();
-    assert!(checkpoint::load_with(&dir, &registry).is_ok());
-    let e = checkpoint::load(&dir).unwrap_err().to_string();
+    assert!(checkpoint::load(&dir, &registry).is_ok());
+    let e = checkpoint::load(&dir, &delan_core::Registry::core())
+        .unwrap_err()
+        .to_string();
+    // No fall-back to the built-in priors: the error names the prior and what is known.
+    assert!(e.contains("unknown prior 'damped'"), "{e}");
+    assert!(e.contains("energy") && e.contains("friction"), "{e}");
+    let e = Predictor::<f64>::from_checkpoint(&dir, &delan_core::Registry::empty())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("unknown prior 'damped'"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -713,18 +731,36 @@ fn a_frozen_base_stops_at_the_join_and_the_penalty_keeps_the_residual_small() {
             .map(|(_, v)| host(v.as_tensor()))
             .collect()
     };
-    let frozen = Model::new(&cfg(true, 0.0), DType::F64, 6).unwrap();
+    let frozen = Model::new(
+        &cfg(true, 0.0),
+        &delan_core::Registry::core(),
+        DType::F64,
+        6,
+    )
+    .unwrap();
     delan_core::train(&frozen, &data, None, &quick(2), &mut |_| {}).unwrap();
     let at_join = base_weights(&frozen);
     // Training on from the same point: with the base frozen only nu moves.
-    let frozen2 = Model::new(&cfg(true, 0.0), DType::F64, 6).unwrap();
+    let frozen2 = Model::new(
+        &cfg(true, 0.0),
+        &delan_core::Registry::core(),
+        DType::F64,
+        6,
+    )
+    .unwrap();
     delan_core::train(&frozen2, &data, None, &quick(5), &mut |_| {}).unwrap();
     assert_eq!(
         base_weights(&frozen2),
         at_join,
         "the base moved after the join"
     );
-    let free = Model::new(&cfg(false, 0.0), DType::F64, 6).unwrap();
+    let free = Model::new(
+        &cfg(false, 0.0),
+        &delan_core::Registry::core(),
+        DType::F64,
+        6,
+    )
+    .unwrap();
     delan_core::train(&free, &data, None, &quick(5), &mut |_| {}).unwrap();
     assert_ne!(base_weights(&free), at_join);
     // A penalty shrinks nu against the same run without one.
@@ -732,7 +768,13 @@ fn a_frozen_base_stops_at_the_join_and_the_penalty_keeps_the_residual_small() {
         let d = m.decompose(&t(&Q, N), &t(&QD, N), &t(&QDD, N)).unwrap();
         host(&d.non_conservative[0].1).iter().map(|v| v * v).sum()
     };
-    let penalised = Model::new(&cfg(false, 10.0), DType::F64, 6).unwrap();
+    let penalised = Model::new(
+        &cfg(false, 10.0),
+        &delan_core::Registry::core(),
+        DType::F64,
+        6,
+    )
+    .unwrap();
     delan_core::train(&penalised, &data, None, &quick(5), &mut |_| {}).unwrap();
     assert!(
         size(&penalised) < 0.5 * size(&free),
@@ -748,7 +790,7 @@ fn a_frozen_base_stops_at_the_join_and_the_penalty_keeps_the_residual_small() {
 /// still named.
 #[test]
 fn prior_settings_switch_an_enum_variant_and_name_unknown_keys() {
-    let r = Registry::builtin();
+    let r = delan_core::Registry::core();
     let cfg = r
         .resolve(
             "residual",

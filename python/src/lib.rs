@@ -15,10 +15,16 @@ mod model;
 mod sim;
 mod train;
 
-/// The registry the shipped `delan` binary uses: every built-in prior and model kind.
+/// The catalog the shipped `delan` binary uses ([`delan_control::Catalog::builtin`]): every
+/// shipped prior, model kind and robot, built once.
+pub(crate) fn catalog() -> &'static delan_control::Catalog {
+    static CATALOG: std::sync::OnceLock<delan_control::Catalog> = std::sync::OnceLock::new();
+    CATALOG.get_or_init(delan_control::Catalog::builtin)
+}
+
+/// The catalog's priors and model kinds.
 pub(crate) fn registry() -> &'static delan_core::Registry {
-    static REGISTRY: std::sync::OnceLock<delan_core::Registry> = std::sync::OnceLock::new();
-    REGISTRY.get_or_init(delan_control::registry)
+    &catalog().registry
 }
 
 /// A serde value as the Python object `json.loads` makes of it (dicts, lists, floats,

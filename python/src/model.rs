@@ -329,7 +329,7 @@ impl Model {
 /// Loads a checkpoint directory written by `delan train` (or `Model.save`).
 #[pyfunction]
 pub fn load(path: PathBuf) -> PyResult<Model> {
-    let ck = checkpoint::load_with(&path, crate::registry()).py()?;
+    let ck = checkpoint::load(&path, crate::registry()).py()?;
     let result_file = path.join("result.json");
     let result = match std::fs::read(&result_file) {
         Ok(bytes) => Some(

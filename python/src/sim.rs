@@ -52,10 +52,13 @@ impl Robot {
 
 #[pymethods]
 impl Robot {
-    /// A bundled robot: two-link, two-link-g3, wam7, panda (as `delan online --robot`).
+    /// A robot of the shipped catalog: two-link, two-link-g3, wam7, panda (as
+    /// `delan online --robot`).
     #[staticmethod]
     fn by_name(name: &str) -> PyResult<Robot> {
-        let robot = delan_control::robots::get(name).map_err(|e| value_error(e.to_string()))?;
+        let robot = crate::catalog()
+            .robot(name)
+            .map_err(|e| value_error(e.to_string()))?;
         Ok(Robot::new(
             robot.model().map_err(|e| value_error(e.to_string()))?,
         ))

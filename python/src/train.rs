@@ -206,16 +206,16 @@ pub fn online<'py>(
     py: Python<'py>,
     options: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let registry = crate::registry();
+    let catalog = crate::catalog();
     let args = argv(
         "delan.online",
-        &delan_bench::online_command(registry),
+        &delan_bench::online_command(catalog),
         options,
         &ONLINE_NOT_OPTIONS,
     )?;
-    let parsed = delan_bench::parse_online_args(registry, &args).map_err(clap_message)?;
+    let parsed = delan_bench::parse_online_args(catalog, &args).map_err(clap_message)?;
     let (_, report) = py
-        .detach(|| delan_bench::cmd::online::run_report(&parsed, registry))
+        .detach(|| delan_bench::cmd::online::run_report(&parsed, catalog))
         .py()?;
     crate::to_py(
         py,
@@ -236,7 +236,7 @@ pub fn train_options() -> Vec<String> {
 #[pyfunction]
 pub fn online_options() -> Vec<String> {
     option_names(
-        &delan_bench::online_command(crate::registry()),
+        &delan_bench::online_command(crate::catalog()),
         &ONLINE_NOT_OPTIONS,
     )
 }

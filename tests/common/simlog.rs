@@ -2,6 +2,7 @@
 //! computed-torque control (RNEA plus PD) at 4 kHz, integrated by RK4, logged at the log's
 //! rate with Gaussian sensor noise on q and qd, as a real arm's controller runs faster than
 //! its logger. The true accelerations are kept for comparison.
+use delan_control::Catalog;
 use delan_sim::{rnea, Data, SensorNoise, Simulator, SimulatorConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -34,7 +35,8 @@ pub struct SimLog {
 
 /// Simulates `spec`: per joint three sines of 0.2-1.2 Hz, amplitudes summing to 0.6 rad.
 pub fn simulate(spec: &LogSpec) -> SimLog {
-    let model = delan_control::robots::get(spec.robot)
+    let model = Catalog::builtin()
+        .robot(spec.robot)
         .unwrap()
         .model()
         .unwrap();
@@ -76,7 +78,8 @@ pub fn simulate(spec: &LogSpec) -> SimLog {
     };
     let cfg = SimulatorConfig::new(dt).noise(noise);
     let mut sim = Simulator::new(
-        delan_control::robots::get(spec.robot)
+        Catalog::builtin()
+            .robot(spec.robot)
             .unwrap()
             .model()
             .unwrap(),

@@ -2,6 +2,7 @@
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
 use clap::Args;
+use delan_control::Catalog;
 use delan_core::optim::{Optimizer, OptimizerKind};
 use delan_core::params::Initializer;
 use delan_core::predictor::Predictor;
@@ -81,7 +82,9 @@ fn delan(n_dof: usize, width: usize, dtype: DType) -> Result<Model> {
     )
 }
 
-/// [`delan`] with another (built-in) prior.
+/// [`delan`] with another of delan-core's priors. The benched models are fixed references
+/// (delan-core's own priors), so they resolve through [`Registry::core`], not a user's
+/// catalog.
 fn delan_with(n_dof: usize, width: usize, dtype: DType, prior: PriorConfig) -> Result<Model> {
     Ok(Model::new(
         &ModelConfig::Delan {
@@ -94,6 +97,7 @@ fn delan_with(n_dof: usize, width: usize, dtype: DType, prior: PriorConfig) -> R
             features: Features::Raw,
             prior,
         },
+        &Registry::core(),
         dtype,
         0,
     )?)
@@ -105,11 +109,11 @@ fn state(n: usize, phase: f64) -> [Vec<f64>; 3] {
 }
 
 /// Per-call medians of the rigid-body algorithms on the 7-dof arms.
-fn simulator(samples: usize, scale: usize) -> Result<Value> {
+fn simulator(catalog: &Catalog, samples: usize, scale: usize) -> Result<Value> {
     use delan_sim::{aba, crba, gravity, rnea, Data};
     let mut out = Map::new();
     for name in ["wam7", "panda"] {
-        let model = delan_control::robots::get(name)?.model()?;
+        let model = catalog.robot(name)?.model()?;
         let mut data = Data::new(&model);
         let n = model.nv();
         let [q, qd, qdd] = state(n, 0.3);
@@ -306,7 +310,8 @@ fn train_seconds_jax(registry: &Registry, epochs: usize) -> Result<f64> {
     Ok(report.train_seconds)
 }
 
-pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
+pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
+    let registry = &catalog.registry;
     if let [n, w, calls] = args.predictor_calls[..] {
         return predictor_calls(n, w, calls);
     }
@@ -390,7 +395,12 @@ pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
             activation: Activation::SOFTPLUS,
         };
         let d7 = delan(7, 64, DType::F32)?;
-        let f7 = Model::new(&ModelConfig::Ffnn { network: seven }, DType::F32, 0)?;
+        let f7 = Model::new(
+            &ModelConfig::Ffnn { network: seven },
+            &Registry::core(),
+            DType::F32,
+            0,
+        )?;
         let (ms_d, ms_f) = (
             train_step_ms(&d7, samples, scale)?,
             train_step_ms(&f7, samples, scale)?,
@@ -434,7 +444,7 @@ pub fn run(args: BenchArgs, registry: &Registry) -> Result<()> {
         );
     }
     if want("simulator") {
-        result.insert("simulator_us".into(), simulator(samples, scale)?);
+        result.insert("simulator_us".into(), simulator(catalog, samples, scale)?);
     }
     let result = Value::Object(result);
     if args.json {

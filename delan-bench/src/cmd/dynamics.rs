@@ -15,13 +15,8 @@ use serde::Serialize;
 
 #[derive(Args, Debug)]
 pub struct DynamicsArgs {
-    /// Bundled robot (the registry's names, delan_control::robots).
-    #[arg(
-        long,
-        conflicts_with = "urdf",
-        required_unless_present = "urdf",
-        help = format!("Bundled robot: {}", delan_control::robots::names_help())
-    )]
+    /// Robot of the catalog (`delan dynamics --help` lists them).
+    #[arg(long, conflicts_with = "urdf", required_unless_present = "urdf")]
     pub robot: Option<String>,
     /// URDF file to load instead of a bundled robot (gravity (0, 0, -9.81) unless its
     /// --robot-profile says otherwise).
@@ -64,10 +59,10 @@ struct Output<'a> {
     cases: Vec<CaseOut>,
 }
 
-fn load_model(args: &DynamicsArgs) -> Result<Model> {
+fn load_model(args: &DynamicsArgs, catalog: &delan_control::Catalog) -> Result<Model> {
     let (text, mut options, source) = match (&args.robot, &args.urdf) {
         (Some(name), None) => {
-            let robot = delan_control::robots::get(name)?;
+            let robot = catalog.robot(name)?;
             (
                 robot.urdf.text.to_string(),
                 robot.urdf.options.clone(),
@@ -141,8 +136,8 @@ fn print_vector(name: &str, x: &[f64]) {
     println!("  {name:<8}{}", cells.join(" "));
 }
 
-pub fn run(args: DynamicsArgs) -> Result<()> {
-    let model = load_model(&args)?;
+pub fn run(args: DynamicsArgs, catalog: &delan_control::Catalog) -> Result<()> {
+    let model = load_model(&args, catalog)?;
     delan_core::artifact::check_input_file(&args.input)?;
     let text = std::fs::read_to_string(&args.input)
         .with_context(|| format!("cannot read {}", args.input.display()))?;

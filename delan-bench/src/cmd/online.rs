@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use delan_control::Catalog;
 use delan_control::{
     Clock, FrictionSpec, ModelKind, NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
 };
@@ -13,8 +14,8 @@ use delan_core::{Activation, LossKind};
 
 #[derive(Args, Debug)]
 pub struct OnlineArgs {
-    /// Bundled robot (the registry's names, delan_control::robots).
-    #[arg(long, default_value = "two-link", conflicts_with = "urdf", help = robot_help())]
+    /// Robot of the catalog (`delan online --help` lists them).
+    #[arg(long, default_value = "two-link", conflicts_with = "urdf")]
     pub robot: String,
     /// A robot of your own: its URDF (with --robot-profile for its gains, learner, cosines
     /// and plant presets).
@@ -153,8 +154,10 @@ pub struct OnlineArgs {
 }
 
 impl OnlineArgs {
-    /// The experiment configuration these flags describe, the prior from `registry`.
-    pub fn config(&self, registry: &delan_core::Registry) -> Result<OnlineConfig> {
+    /// The experiment configuration these flags describe, the robot, prior and model kind
+    /// from `catalog`.
+    pub fn config(&self, catalog: &Catalog) -> Result<OnlineConfig> {
+        let registry = &catalog.registry;
         let trajectories = self.trajectories;
         let (train, test) = OnlineConfig::default_labels(trajectories);
         let mut cfg = OnlineConfig {
@@ -180,7 +183,7 @@ impl OnlineArgs {
                 urdf: urdf.clone(),
                 profile: self.robot_profile.clone(),
             });
-        let robot = cfg.resolve_robot()?;
+        let robot = cfg.resolve_robot(catalog)?;
         cfg.robot.clone_from(&robot.name);
         cfg.learner = robot.learner.clone();
         cfg.character.duration = self.duration;
@@ -246,7 +249,7 @@ impl OnlineArgs {
         cfg.realtime_pin = !self.no_pin;
         cfg.allow_allocating_feedforward = self.allow_allocating_feedforward;
         cfg.plant = self.plant_config(&robot)?;
-        cfg.validate()?;
+        cfg.validate(catalog)?;
         Ok(cfg)
     }
 }
@@ -293,11 +296,11 @@ fn defaults() -> OnlineConfig {
     OnlineConfig::default()
 }
 
-/// `--robot`'s help: the registry's names.
-fn robot_help() -> String {
+/// `--robot`'s help: the catalog's robots.
+pub fn robot_help(catalog: &Catalog) -> String {
     format!(
-        "Bundled robot: {} (a robot of your own: --urdf)",
-        delan_control::robots::names_help()
+        "Robot: {} (a robot of your own: --urdf, or one registered in the catalog)",
+        catalog.robot_names()
     )
 }
 
@@ -305,9 +308,9 @@ fn robot_help() -> String {
 /// (`delan online --json` prints the report).
 pub fn run_report(
     args: &OnlineArgs,
-    registry: &delan_core::Registry,
+    catalog: &Catalog,
 ) -> Result<(OnlineConfig, delan_control::OnlineReport)> {
-    let cfg = args.config(registry)?;
+    let cfg = args.config(catalog)?;
     if cfg.trajectories == TrajectoryKind::Characters {
         delan_core::artifact::check_input_file(&cfg.data)?;
     }
@@ -318,16 +321,12 @@ pub fn run_report(
             delan_core::artifact::TargetKind::File,
         )?;
     }
-    let hooks = delan_control::Hooks {
-        registry: Some(registry.clone()),
-        ..Default::default()
-    };
-    let report = delan_control::run_online_with(&cfg, hooks).context("online run failed")?;
+    let report = delan_control::run_online(&cfg, catalog).context("online run failed")?;
     Ok((cfg, report))
 }
 
-pub fn run(args: OnlineArgs, registry: &delan_core::Registry) -> Result<()> {
-    let (cfg, report) = run_report(&args, registry)?;
+pub fn run(args: OnlineArgs, catalog: &Catalog) -> Result<()> {
+    let (cfg, report) = run_report(&args, catalog)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
@@ -438,14 +437,15 @@ mod tests {
 
     #[test]
     fn no_flags_give_the_config_structs_defaults() {
-        let registry = delan_control::registry();
-        let cfg = Cli::parse_from(["online"]).args.config(&registry).unwrap();
+        let catalog = Catalog::builtin();
+        let registry = &catalog.registry;
+        let cfg = Cli::parse_from(["online"]).args.config(&catalog).unwrap();
         // The bundled robot's learner, prior and nominal plant, everything else
         // OnlineConfig's Default.
         let mut want = OnlineConfig::default();
-        let robot = want.resolve_robot().unwrap();
+        let robot = want.resolve_robot(&catalog).unwrap();
         want.learner = robot.learner.clone();
-        want.learner.prior = robot.prior(&registry, "energy", None).unwrap();
+        want.learner.prior = robot.prior(registry, "energy", None).unwrap();
         want.plant = robot.plant("nominal").unwrap();
         assert_eq!(cfg, want);
     }

@@ -777,7 +777,7 @@ mod tests {
     fn no_flags_give_the_core_structs_defaults() {
         let args = parse(&[]).unwrap();
         assert_eq!(args.train_config().unwrap(), TrainConfig::default());
-        let registry = delan_core::Registry::builtin();
+        let registry = delan_core::Registry::core();
         match args.model_config(3, &registry).unwrap() {
             ModelConfig::Delan {
                 network,

@@ -24,7 +24,7 @@ use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKin
 use delan_core::kinds::FitInput;
 use delan_core::metrics::evaluate;
 use delan_core::train::LossKind;
-use delan_core::{Samples, Trajectory};
+use delan_core::{Registry, Samples, Trajectory};
 use plotters::style::RGBColor;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -56,7 +56,14 @@ impl Settings {
         if self.kinds.is_empty() {
             bail!("baselines.kinds must name at least one model kind");
         }
-        let registry = delan_control::registry();
+        if self.characters == 0 || self.character_iterations == 0 || self.cosine_iterations == 0 {
+            bail!("baselines.characters, character_iterations and cosine_iterations must be at least 1");
+        }
+        check_scales("baselines.scales", &self.scales)
+    }
+
+    /// Rejects kinds the run's catalog lacks and settings their kinds refuse, naming them.
+    pub fn check_names(&self, registry: &Registry) -> Result<()> {
         for k in &self.kinds {
             registry
                 .model_entry(k)
@@ -72,10 +79,7 @@ impl Settings {
             let entry = registry.model_entry(k)?;
             (entry.validate)(&full).with_context(|| format!("baselines.overrides.{k}"))?;
         }
-        if self.characters == 0 || self.character_iterations == 0 || self.cosine_iterations == 0 {
-            bail!("baselines.characters, character_iterations and cosine_iterations must be at least 1");
-        }
-        check_scales("baselines.scales", &self.scales)
+        Ok(())
     }
 }
 
@@ -151,7 +155,8 @@ fn setup(ctx: &Ctx) -> Result<Setup> {
     let p = &ctx.profile;
     let s = p.baselines.clone();
     s.validate()?;
-    let registry = delan_control::registry();
+    let registry = &ctx.catalog.registry;
+    s.check_names(registry)?;
     let kind_settings: BTreeMap<String, serde_json::Value> = s
         .kinds
         .iter()
@@ -177,7 +182,7 @@ fn setup(ctx: &Ctx) -> Result<Setup> {
     Ok(Setup {
         test: samples(ctx, &p.online_test)?,
         s,
-        registry,
+        registry: registry.clone(),
         kind_settings,
         pool,
         learned,
@@ -196,7 +201,8 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
         let fitted = match model.as_str() {
             "delan" | "ffnn" => {
                 train_offline(
-                    &two_link_model(model)?,
+                    &ctx.catalog,
+                    &two_link_model(&ctx.catalog, model)?,
                     &train,
                     p.offline_steps,
                     OFFLINE_LR,
@@ -270,7 +276,7 @@ fn online_on_characters(
             learner: learner_of(u, base, model),
             ..OnlineConfig::default()
         };
-        let (report, _, _) = online(&cfg, |_| false, None)?;
+        let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
         Ok(CharacterRun {
             model: model.clone(),
             seed: *seed,
@@ -335,7 +341,7 @@ pub fn run(ctx: &Ctx) -> Result<Baselines> {
     let offline = offline_fits(ctx, &u)?;
     let mut jobs: Vec<(String, u64)> = vec![("pd".into(), 0), ("rne".into(), 0)];
     jobs.extend(u.learned.iter().cloned());
-    let base = learner(p, "two-link", super::common::PRIMARY)?;
+    let base = learner(&ctx.catalog, p, "two-link", super::common::PRIMARY)?;
     let online_characters = online_on_characters(ctx, &u, &jobs, &base)?;
     let cosine = online_on_cosines(ctx, &u, &jobs, &base)?;
     Ok(Baselines {

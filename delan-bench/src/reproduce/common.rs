@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use candle_core::DType;
 use delan_control::controller::{Execution, Phase};
-use delan_control::{run_online_with, Hooks, OnlineConfig, OnlineReport};
+use delan_control::{run_online_with, Catalog, Hooks, OnlineConfig, OnlineReport};
 use delan_core::train::{LossKind, TrainConfig};
 use delan_core::{
     Activation, Features, MassMatrixConfig, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
@@ -36,10 +36,11 @@ pub fn delan_rows(extra_priors: &[String]) -> Vec<String> {
         .collect()
 }
 
-/// A registered prior with its default settings.
-pub fn prior_config(name: &str) -> Result<PriorConfig> {
-    let registry = delan_core::Registry::builtin();
-    let entry = registry
+/// A prior of the run's catalog with its default settings; a prior the catalog lacks is an
+/// error naming it and listing the catalog's priors.
+pub fn prior_config(catalog: &Catalog, name: &str) -> Result<PriorConfig> {
+    let entry = catalog
+        .registry
         .entry(name)
         .with_context(|| format!("prior '{name}' (see `delan priors`)"))?;
     Ok(PriorConfig::new(name, (entry.default_config)()))
@@ -51,7 +52,7 @@ pub fn prior_config(name: &str) -> Result<PriorConfig> {
 /// recommends, eps 0.01); `ffnn` the FF-NN of the same size with ReLU; `delan-<prior>` a
 /// registered prior with its defaults and the public PyTorch code's SoftPlus hidden layers
 /// (`delan-energy` is `delan train`'s default).
-pub fn two_link_model(kind: &str) -> Result<ModelConfig> {
+pub fn two_link_model(catalog: &Catalog, kind: &str) -> Result<ModelConfig> {
     let network = |activation| NetworkConfig {
         n_dof: 2,
         width: 64,
@@ -71,7 +72,7 @@ pub fn two_link_model(kind: &str) -> Result<ModelConfig> {
             Some(p) => ModelConfig::Delan {
                 network: network(Activation::SOFTPLUS),
                 features: Features::Raw,
-                prior: prior_config(p)?,
+                prior: prior_config(catalog, p)?,
             },
             None => anyhow::bail!("unknown model row '{other}' (ffnn, delan, delan-<prior>)"),
         },
@@ -85,8 +86,10 @@ pub fn epochs_for_steps(steps: usize, len: usize, batch: usize) -> usize {
     steps.div_ceil(per_epoch).max(1)
 }
 
-/// Trains a fresh model of `config` on `train` for `steps` gradient steps.
+/// Trains a fresh model of `config` (its prior from `catalog`) on `train` for `steps`
+/// gradient steps.
 pub fn train_offline(
+    catalog: &Catalog,
     config: &ModelConfig,
     train: &Samples,
     steps: usize,
@@ -94,7 +97,7 @@ pub fn train_offline(
     loss: LossKind,
     seed: u64,
 ) -> Result<(Model, delan_core::train::TrainReport)> {
-    let model = Model::new(config, DType::F32, seed)?;
+    let model = Model::new(config, &catalog.registry, DType::F32, seed)?;
     let batch = 512;
     let cfg = TrainConfig {
         epochs: epochs_for_steps(steps, train.len(), batch),
@@ -141,9 +144,11 @@ pub struct KeptExecution {
     pub q: Vec<f64>,
 }
 
-/// Runs an online experiment; `keep` decides which test-phase executions are returned, and
-/// `collect` (stride) hands back every execution's samples as training data.
+/// Runs an online experiment (its robot and learner from `catalog`); `keep` decides which
+/// test-phase executions are returned, and `collect` (stride) hands back every execution's
+/// samples as training data.
 pub fn online(
+    catalog: &Catalog,
     cfg: &OnlineConfig,
     keep: impl Fn(&Execution) -> bool + 'static,
     collect: Option<usize>,
@@ -168,7 +173,7 @@ pub fn online(
         })),
         ..Hooks::default()
     };
-    let report = run_online_with(cfg, hooks)
+    let report = run_online_with(cfg, catalog, hooks)
         .with_context(|| format!("online run ({:?} on {})", cfg.model, cfg.robot))?;
     let kept = std::mem::take(&mut *kept.borrow_mut());
     let samples = std::mem::take(&mut *samples.borrow_mut());
@@ -198,7 +203,9 @@ mod tests {
 
     #[test]
     fn the_thesis_architecture_is_the_primary_row() {
-        let ModelConfig::Delan { network, prior, .. } = two_link_model("delan").unwrap() else {
+        let ModelConfig::Delan { network, prior, .. } =
+            two_link_model(&Catalog::builtin(), "delan").unwrap()
+        else {
             panic!("a DeLaN")
         };
         assert_eq!(prior.name, "thesis");
@@ -208,7 +215,8 @@ mod tests {
             Activation::SOFTPLUS,
             "SoftPlus diagonal (thesis 4.4)"
         );
-        let ModelConfig::Delan { network, prior, .. } = two_link_model("delan-energy").unwrap()
+        let ModelConfig::Delan { network, prior, .. } =
+            two_link_model(&Catalog::builtin(), "delan-energy").unwrap()
         else {
             panic!("a DeLaN")
         };
@@ -217,12 +225,15 @@ mod tests {
             ("energy", Activation::SOFTPLUS)
         );
         assert!(matches!(
-            two_link_model("ffnn").unwrap(),
+            two_link_model(&Catalog::builtin(), "ffnn").unwrap(),
             ModelConfig::Ffnn { network } if network.activation == Activation::Relu
         ));
-        let e = format!("{:#}", two_link_model("delan-nope").unwrap_err());
+        let e = format!(
+            "{:#}",
+            two_link_model(&Catalog::builtin(), "delan-nope").unwrap_err()
+        );
         assert!(e.contains("prior 'nope'"), "{e}");
-        assert!(two_link_model("gpr").is_err());
+        assert!(two_link_model(&Catalog::builtin(), "gpr").is_err());
         assert_eq!(
             delan_rows(&["energy".into(), "friction".into()]),
             ["delan", "delan-energy", "delan-friction"]
@@ -252,7 +263,8 @@ mod tests {
     fn tip_of_the_stretched_arm() {
         // q = 0 stretches the arm along +y, so the tip is at (l1 + l2, 0); q1 = pi/2 lifts
         // it straight up to (0, l1 + l2).
-        let arm = delan_control::robots::get("two-link")
+        let arm = Catalog::builtin()
+            .robot("two-link")
             .unwrap()
             .model()
             .unwrap();

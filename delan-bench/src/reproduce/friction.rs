@@ -99,7 +99,7 @@ fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Samples, Vec<bool
         plant: plant.clone(),
         ..OnlineConfig::default()
     };
-    let (_, kept, samples) = online(&cfg, |_| true, Some(STRIDE))?;
+    let (_, kept, samples) = online(&ctx.catalog, &cfg, |_| true, Some(STRIDE))?;
     let n = kept.first().map_or(0, |k| k.n_dof);
     let moving = (0..n)
         .map(|j| {
@@ -150,10 +150,12 @@ fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
 fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantResult> {
     let (train, test, moving) = collect(ctx, plant)?;
     // The primary row's learner: the thesis prior on the WAM's default settings.
-    let learner = super::online::learner(&ctx.profile, "wam7", super::common::PRIMARY)?;
+    let learner =
+        super::online::learner(&ctx.catalog, &ctx.profile, "wam7", super::common::PRIMARY)?;
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
     let (model, report) = train_offline(
+        &ctx.catalog,
         &model_cfg,
         &train,
         ctx.profile.friction_steps,
@@ -195,7 +197,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
 
 /// Collects both plants' data, trains DeLaN on cos_0 of each, bins the errors on cos_1.
 pub fn run(ctx: &Ctx) -> Result<Friction> {
-    let with = delan_control::robots::get("wam7")?.plant("wam-like")?;
+    let with = ctx.catalog.robot("wam7")?.plant("wam-like")?;
     let without = PlantConfig {
         friction: None,
         ..with.clone()

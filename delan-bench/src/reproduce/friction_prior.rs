@@ -138,7 +138,7 @@ pub(crate) fn cosine_runs(
             plant: j.plant.clone(),
             ..OnlineConfig::default()
         };
-        let (report, _, _) = online(&cfg, |_| false, None)?;
+        let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
         Ok((
             CosineRun {
                 model: j.key.clone(),
@@ -164,8 +164,8 @@ pub struct FrictionPrior {
     pub plants: Vec<Cosine>,
 }
 
-fn plant_of(name: &str) -> Result<PlantConfig> {
-    let wam = delan_control::robots::get("wam7")?;
+fn plant_of(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
+    let wam = ctx.catalog.robot("wam7")?;
     Ok(match name {
         "wam-like" => wam.plant("wam-like")?,
         "friction-only" => PlantConfig {
@@ -185,17 +185,17 @@ fn delan_key(prior: &str) -> String {
 pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
     let s = ctx.profile.friction_prior.clone();
     s.validate()?;
-    let wam = delan_control::robots::get("wam7")?;
-    let registry = delan_control::registry();
+    let wam = ctx.catalog.robot("wam7")?;
+    let registry = &ctx.catalog.registry;
     let priors: Vec<PriorConfig> = s
         .priors
         .iter()
-        .map(|name| Ok(wam.prior(&registry, name, None)?))
+        .map(|name| Ok(wam.prior(registry, name, None)?))
         .collect::<Result<_>>()?;
-    let base = learner(&ctx.profile, "wam7", super::common::PRIMARY)?;
+    let base = learner(&ctx.catalog, &ctx.profile, "wam7", super::common::PRIMARY)?;
     let mut jobs = Vec::new();
     for name in &s.plants {
-        let plant = plant_of(name)?;
+        let plant = plant_of(ctx, name)?;
         let job = |key: String, model: ModelKind, lc: LearnerConfig, seed: u64| CosineJob {
             key,
             model,
@@ -236,7 +236,7 @@ pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
             Ok(Cosine {
                 robot: "wam7".into(),
                 models: super::online::models_of(&runs),
-                plant: plant_of(name)?,
+                plant: plant_of(ctx, name)?,
                 scales: s.scales.clone(),
                 seeds: ctx.profile.seeds,
                 iterations: s.iterations,

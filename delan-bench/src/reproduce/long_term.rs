@@ -244,7 +244,7 @@ fn pd_train(ctx: &Ctx) -> Result<f64> {
         data: ctx.data_path.clone(),
         ..OnlineConfig::default()
     };
-    let (report, _, _) = online(&cfg, |_| false, None)?;
+    let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
     Ok(report.train.tracking_error)
 }
 
@@ -261,7 +261,7 @@ fn test_samples(ctx: &Ctx) -> Result<Samples> {
         data: ctx.data_path.clone(),
         ..OnlineConfig::default()
     };
-    let (_, _, samples) = online(&cfg, |_| false, Some(STRIDE))?;
+    let (_, _, samples) = online(&ctx.catalog, &cfg, |_| false, Some(STRIDE))?;
     concat(&samples)
 }
 
@@ -276,7 +276,7 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
     let learners = ["delan", "ffnn"]
         .into_iter()
         .map(|m| {
-            let l = super::online::learner(&ctx.profile, "two-link", m)?;
+            let l = super::online::learner(&ctx.catalog, &ctx.profile, "two-link", m)?;
             Ok((
                 m,
                 LearnerConfig {
@@ -300,9 +300,11 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
         let lc = learners[model].clone();
         let (l, t, lc2, k) = (log.clone(), test.clone(), lc.clone(), kind.clone());
         let patience = es.then_some(s.patience);
+        // The trainer thread owns its copy of the priors and kinds.
+        let registry = ctx.catalog.registry.clone();
         let hooks = Hooks {
             learner: Some(Box::new(move || {
-                let inner = NetworkLearner::new(k, 2, &lc2, seed, &delan_control::registry())?;
+                let inner = NetworkLearner::new(k, 2, &lc2, seed, &registry)?;
                 Ok(Box::new(Validated::new(Box::new(inner), t, patience, l)) as Box<dyn Learner>)
             })),
             ..Hooks::default()
@@ -320,7 +322,7 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
             learner: lc,
             ..OnlineConfig::default()
         };
-        let report = delan_control::run_online_with(&cfg, hooks)
+        let report = delan_control::run_online_with(&cfg, &ctx.catalog, hooks)
             .with_context(|| format!("long run of {model}"))?;
         let scores = std::mem::take(&mut *log.lock().expect("not poisoned"));
         let stopped_after = scores.iter().position(|p| p.stopped).map(|i| i.max(1) - 1);

@@ -6,6 +6,7 @@
 //! qualitative statements, each checked as a number and marked held or not held.
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use delan_control::Catalog;
 use delan_core::TrajectoryDataset;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -290,7 +291,6 @@ impl Profile {
                     "extra_priors[{i}] = \"thesis\": the thesis prior is the primary row already"
                 );
             }
-            common::prior_config(name).with_context(|| format!("extra_priors[{i}]"))?;
         }
         self.friction_prior.validate()?;
         self.noise.validate()?;
@@ -361,6 +361,9 @@ impl Criteria {
 
 /// What every experiment needs.
 pub struct Ctx {
+    /// The priors, model kinds and robots `main` was given: every name an experiment
+    /// resolves (a profile's `extra_priors`, a robot) goes through it.
+    pub catalog: Catalog,
     pub profile: Profile,
     /// Where the profile came from and the SHA-256 of its text ([`LoadedProfile`]).
     pub profile_origin: String,
@@ -582,8 +585,9 @@ where
     Ok(())
 }
 
-/// Runs the selected experiments, then writes REPORT.md from every result in `--out`.
-pub fn run(args: ReproduceArgs) -> Result<()> {
+/// Runs the selected experiments, their priors, kinds and robots resolved through
+/// `catalog`, then writes REPORT.md from every result in `--out`.
+pub fn run(args: ReproduceArgs, catalog: &Catalog) -> Result<()> {
     if args.list {
         for e in &EXPERIMENTS {
             println!("{:<22} {}", e.name, e.what);
@@ -591,7 +595,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         return Ok(());
     }
     let selected = select(args.only.as_deref())?;
-    let ctx = context(&args, &selected)?;
+    let ctx = context(&args, &selected, catalog)?;
     if let Some(robot) = &args.tune {
         let t0 = Instant::now();
         let tuned = tune::run(&ctx, robot)?;
@@ -634,12 +638,26 @@ fn select(only: Option<&[String]>) -> Result<Vec<&'static Experiment>> {
 
 /// The run's context: the profile (with --seeds), the dataset, the thread pool and the
 /// shard or merge mode.
-fn context(args: &ReproduceArgs, selected: &[&Experiment]) -> Result<Ctx> {
+fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) -> Result<Ctx> {
     let LoadedProfile {
         mut profile,
         origin: profile_origin,
         sha256: profile_sha256,
     } = Profile::load(&args.profile)?;
+    // The profile's names against the catalog, before any run: a prior of the user's crate
+    // is found here, a misspelt one is refused naming the catalog's priors.
+    for (i, name) in profile.extra_priors.iter().enumerate() {
+        common::prior_config(catalog, name)
+            .with_context(|| format!("{}: extra_priors[{i}]", profile_origin))?;
+    }
+    profile
+        .baselines
+        .check_names(&catalog.registry)
+        .with_context(|| profile_origin.clone())?;
+    profile
+        .task_space
+        .check_names(catalog)
+        .with_context(|| profile_origin.clone())?;
     if let Some(s) = args.seeds {
         if s == 0 {
             bail!("--seeds must be at least 1");
@@ -672,6 +690,7 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment]) -> Result<Ctx> {
         (None, None) => (shard::Mode::Whole, 1),
     };
     Ok(Ctx {
+        catalog: catalog.clone(),
         runs: shard::Runs::new(mode, &args.out, identity),
         tallies: Mutex::new(BTreeMap::new()),
         shards,

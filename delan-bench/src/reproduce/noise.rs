@@ -135,7 +135,12 @@ fn corrected(
 pub fn run(ctx: &Ctx) -> Result<Noise> {
     let s = ctx.profile.noise.clone();
     s.validate()?;
-    let base = learner(&ctx.profile, "two-link", super::common::PRIMARY)?;
+    let base = learner(
+        &ctx.catalog,
+        &ctx.profile,
+        "two-link",
+        super::common::PRIMARY,
+    )?;
     let mut jobs = Vec::new();
     for level in 0..s.q_std.len() {
         let plant = PlantConfig {

@@ -110,7 +110,8 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
     let steps = 4 * ctx.profile.offline_steps;
     let out = ctx.par_map("training DeLaN", &[()], |_| {
         let (model, report) = train_offline(
-            &two_link_model(PRIMARY)?,
+            &ctx.catalog,
+            &two_link_model(&ctx.catalog, PRIMARY)?,
             &train,
             steps,
             OFFLINE_LR,
@@ -312,7 +313,8 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
             let train = samples_of(&tr)?;
             let test = samples_of(&te)?;
             let (m, report) = train_offline(
-                &two_link_model(model)?,
+                &ctx.catalog,
+                &two_link_model(&ctx.catalog, model)?,
                 &train,
                 steps,
                 OFFLINE_LR,

@@ -12,7 +12,9 @@ use super::report::Claim;
 use super::stats::{band_point, mean, median, sig};
 use super::{common::choose, Criteria, Ctx, Profile};
 use anyhow::Result;
-use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
+use delan_control::{
+    Catalog, Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind,
+};
 use delan_core::Activation;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -49,8 +51,13 @@ pub(crate) fn kind(model: &str) -> ModelKind {
 /// and `ffnn` (sec. 4.1), the robot learner's SoftPlus for the additional rows. The
 /// learning rate is the profile's `[tuned.<robot>]` entry for the row where it has one
 /// (chosen on validation cosines, [`super::tune`]), else the robot's.
-pub(crate) fn learner(p: &Profile, robot: &str, model: &str) -> Result<LearnerConfig> {
-    let mut l = learner_untuned(p, robot, model)?;
+pub(crate) fn learner(
+    catalog: &Catalog,
+    p: &Profile,
+    robot: &str,
+    model: &str,
+) -> Result<LearnerConfig> {
+    let mut l = learner_untuned(catalog, p, robot, model)?;
     if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(model)) {
         l.training.lr = *lr;
     }
@@ -58,14 +65,19 @@ pub(crate) fn learner(p: &Profile, robot: &str, model: &str) -> Result<LearnerCo
 }
 
 /// [`learner`] with the robot's learning rate, whatever the profile's `[tuned]` table says.
-pub(crate) fn learner_untuned(p: &Profile, robot: &str, model: &str) -> Result<LearnerConfig> {
-    let base = delan_control::robots::get(robot)?.learner.clone();
+pub(crate) fn learner_untuned(
+    catalog: &Catalog,
+    p: &Profile,
+    robot: &str,
+    model: &str,
+) -> Result<LearnerConfig> {
+    let base = catalog.robot(robot)?.learner.clone();
     let prior = if model == PRIMARY {
         delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())
     } else {
         match extra_prior(model) {
             Some(name) if name == base.prior.name => base.prior.clone(),
-            Some(name) => prior_config(name)?,
+            Some(name) => prior_config(catalog, name)?,
             None => base.prior.clone(),
         }
     };
@@ -127,8 +139,13 @@ pub struct Characters {
     pub paths: Vec<TaskPath>,
 }
 
-fn paths_of(model: &str, n: usize, kept: &[KeptExecution]) -> Result<Vec<TaskPath>> {
-    let arm = delan_control::robots::get("two-link")?.model()?;
+fn paths_of(
+    catalog: &Catalog,
+    model: &str,
+    n: usize,
+    kept: &[KeptExecution],
+) -> Result<Vec<TaskPath>> {
+    let arm = catalog.robot("two-link")?.model()?;
     kept.iter()
         .map(|k| {
             Ok(TaskPath {
@@ -189,11 +206,11 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
             seed,
             clock: Clock::Lockstep,
             data: ctx.data_path.clone(),
-            learner: learner(p, "two-link", model)?,
+            learner: learner(&ctx.catalog, p, "two-link", model)?,
             ..base.clone()
         };
-        let (report, kept, _) = online(&cfg, move |_| seed == 0, None)?;
-        let paths = paths_of(model, n, &kept)?;
+        let (report, kept, _) = online(&ctx.catalog, &cfg, move |_| seed == 0, None)?;
+        let paths = paths_of(&ctx.catalog, model, n, &kept)?;
         Ok((
             CharacterRun {
                 model: model.into(),
@@ -587,11 +604,11 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
                 seed,
                 clock: Clock::Lockstep,
                 data: ctx.data_path.clone(),
-                learner: learner(p, robot, model)?,
+                learner: learner(&ctx.catalog, p, robot, model)?,
                 plant: plant.clone(),
                 ..base.clone()
             };
-            let (report, _, _) = online(&cfg, |_| false, None)?;
+            let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
             Ok(CosineRun {
                 model: model.into(),
                 seed,
@@ -622,22 +639,22 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
 /// The plant of a robot's cosine experiment: the nominal 2-dof arm
 /// (`cosine-extrapolation`), the WAM's `wam-like` preset (`wam-cosine`,
 /// [`delan_control::robots::wam7::wam_like`]); `--tune` scores on the same.
-pub(crate) fn cosine_plant(robot: &str) -> Result<PlantConfig> {
+pub(crate) fn cosine_plant(catalog: &Catalog, robot: &str) -> Result<PlantConfig> {
     Ok(match robot {
         "two-link" => PlantConfig::default(),
-        "wam7" => delan_control::robots::get("wam7")?.plant("wam-like")?,
+        "wam7" => catalog.robot("wam7")?.plant("wam-like")?,
         other => anyhow::bail!("robot '{other}' has no cosine experiment (two-link, wam7)"),
     })
 }
 
 /// `cosine-extrapolation` on the nominal 2-dof arm.
 pub fn cosine_two_link(ctx: &Ctx) -> Result<Cosine> {
-    cosine(ctx, "two-link", cosine_plant("two-link")?)
+    cosine(ctx, "two-link", cosine_plant(&ctx.catalog, "two-link")?)
 }
 
 /// `wam-cosine` on the WAM's `wam-like` plant.
 pub fn cosine_wam(ctx: &Ctx) -> Result<Cosine> {
-    cosine(ctx, "wam7", cosine_plant("wam7")?)
+    cosine(ctx, "wam7", cosine_plant(&ctx.catalog, "wam7")?)
 }
 
 /// Per scale: (median, p5, p95) over runs of `model` of the error on `cos` (or the mean of

@@ -27,7 +27,7 @@ use delan_control::{Clock, Hooks, LearnerConfig, ModelKind, OnlineConfig, Trajec
 use delan_core::params::Initializer;
 use delan_core::predictor::Predictor;
 use delan_core::train::{Objective, Trainer};
-use delan_core::{InverseDynamics as _, Model, Samples};
+use delan_core::{InverseDynamics as _, Model, Registry, Samples};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -153,15 +153,11 @@ impl Buffered {
         cfg: &LearnerConfig,
         seed: u64,
         window: usize,
+        registry: &Registry,
     ) -> delan_control::Result<Self> {
         let mc = NetworkLearner::model_config(kind, n_dof, cfg)?;
         let dtype = if cfg.f64 { DType::F64 } else { DType::F32 };
-        let model = Model::build(
-            &mc,
-            &delan_control::registry(),
-            dtype,
-            Initializer::new(seed),
-        )?;
+        let model = Model::build(&mc, registry, dtype, Initializer::new(seed))?;
         let trainer = Trainer::new(&model, &cfg.train_config(seed))?;
         Ok(Self {
             model,
@@ -271,14 +267,17 @@ fn passes(
     schedule: Schedule,
 ) -> Result<(Vec<f64>, f64)> {
     let Schedule { iterations, at } = schedule;
-    let lc = learner(&ctx.profile, robot, super::common::PRIMARY)?;
-    let n = delan_control::robots::get(robot)?.model()?.nv();
+    let lc = learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)?;
+    let n = ctx.catalog.robot(robot)?.model()?.nv();
     let m = lc.learned_joints(n).len();
     let mut hooks = Hooks::default();
     if kind.is_learned() {
         let (k, lc2) = (kind.clone(), lc.clone());
+        // The trainer thread owns its copy of the priors and kinds.
+        let registry = ctx.catalog.registry.clone();
         hooks.learner = Some(Box::new(move || {
-            Ok(Box::new(Buffered::new(k, m, &lc2, seed, buffer)?) as Box<dyn Learner>)
+            let b = Buffered::new(k, m, &lc2, seed, buffer, &registry)?;
+            Ok(Box::new(b) as Box<dyn Learner>)
         }));
     }
     let link = payload_link(robot)?;
@@ -301,7 +300,7 @@ fn passes(
         learner: lc,
         ..OnlineConfig::default()
     };
-    let report = delan_control::run_online_with(&cfg, hooks)
+    let report = delan_control::run_online_with(&cfg, &ctx.catalog, hooks)
         .with_context(|| format!("{kind} on {robot} with a payload"))?;
     Ok((report.train_history.clone(), report.wall_seconds))
 }
@@ -754,7 +753,7 @@ mod tests {
             }
         };
         let cfg = LearnerConfig::default();
-        let mut l = Buffered::new(ModelKind::Delan, 2, &cfg, 0, 3).unwrap();
+        let mut l = Buffered::new(ModelKind::Delan, 2, &cfg, 0, 3, &Registry::core()).unwrap();
         l.add_samples(&s2(&[0.1, 0.2])).unwrap();
         l.add_samples(&s2(&[0.3, 0.4])).unwrap();
         assert_eq!(l.samples.as_ref().unwrap().q, s2(&[0.2, 0.3, 0.4]).q);

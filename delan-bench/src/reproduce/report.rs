@@ -246,13 +246,15 @@ fn set_up(ctx: &Ctx) -> String {
         o.control_hz, o.feedforward_hz, o.cosine_beta, o.cosine_duration, o.character.duration
     );
     for robot in ["two-link", "wam7"] {
-        let Ok(r) = delan_control::robots::get(robot) else {
+        let Ok(r) = ctx.catalog.robot(robot) else {
             continue;
         };
         if let Ok(g) = r.gains() {
             let _ = writeln!(md, "- PD gains, {robot}: kp {:?}, kd {:?}.", g.kp, g.kd);
         }
-        let Ok(l) = super::online::learner(&ctx.profile, robot, super::common::PRIMARY) else {
+        let Ok(l) =
+            super::online::learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)
+        else {
             continue;
         };
         let _ = writeln!(

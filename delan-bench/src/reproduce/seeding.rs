@@ -128,7 +128,7 @@ pub fn run(ctx: &Ctx) -> Result<Seeding> {
         "ReLU and SoftPlus diagonals over seeds",
         &jobs,
         |&(act, seed)| {
-            let model = Model::new(&config(act)?, DType::F32, seed)?;
+            let model = Model::new(&config(act)?, &ctx.catalog.registry, DType::F32, seed)?;
             let init = max_diag(&model, &train)?;
             let cfg = TrainConfig {
                 epochs: epochs_for_steps(steps, train.len(), 512),

@@ -27,7 +27,9 @@ use anyhow::{bail, Context, Result};
 use delan_control::feedforward::{FeedForward, JointSelect, Learned};
 use delan_control::online::{EpochOutput, Learner, NetworkLearner, Snapshot};
 use delan_control::robots::{CosineCentre, CosineFamily, RobotFile, RobotProfile};
-use delan_control::{Clock, Hooks, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
+use delan_control::{
+    Catalog, Clock, Hooks, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind,
+};
 use delan_core::predictor::Predictor;
 use delan_core::Samples;
 use serde::{Deserialize, Serialize};
@@ -54,13 +56,6 @@ impl Settings {
         if self.robots.is_empty() {
             bail!("task_space.robots must name at least one robot");
         }
-        for r in &self.robots {
-            let robot = delan_control::robots::get(r)
-                .with_context(|| format!("task_space.robots: '{r}'"))?;
-            robot
-                .cosines()
-                .with_context(|| format!("task_space.robots: '{r}'"))?;
-        }
         if self.iterations == 0 {
             bail!("task_space.iterations must be at least 1");
         }
@@ -69,6 +64,19 @@ impl Settings {
                 "task_space.usable_factor must be >= 1, got {}",
                 self.usable_factor
             );
+        }
+        Ok(())
+    }
+
+    /// Rejects robots the run's catalog lacks, or that have no cosines, naming them.
+    pub fn check_names(&self, catalog: &Catalog) -> Result<()> {
+        for r in &self.robots {
+            let robot = catalog
+                .robot(r)
+                .with_context(|| format!("task_space.robots: '{r}'"))?;
+            robot
+                .cosines()
+                .with_context(|| format!("task_space.robots: '{r}'"))?;
         }
         Ok(())
     }
@@ -120,8 +128,8 @@ pub(crate) fn frozen(
 /// The first joint's centre and amplitude in the robot's cosines, and the robot's family
 /// with that joint centred at `q0 + sign A` with amplitude `sign A` (sign +1: the training
 /// half, -1: its mirror image).
-fn half_family(robot: &str, sign: f64) -> Result<(f64, f64, CosineFamily)> {
-    let r = delan_control::robots::get(robot)?;
+fn half_family(catalog: &Catalog, robot: &str, sign: f64) -> Result<(f64, f64, CosineFamily)> {
+    let r = catalog.robot(robot)?;
     let model = r.model()?;
     let spec = r.cosine(TRAIN[0], 1.0, &model)?;
     let (mut q0, mut amp) = (spec.q0.clone(), spec.amplitude.clone());
@@ -137,9 +145,15 @@ fn half_family(robot: &str, sign: f64) -> Result<(f64, f64, CosineFamily)> {
 
 /// Writes the robot file of one half: the bundled URDF and a profile with its gains,
 /// learner and the shifted cosines.
-fn robot_file(dir: &Path, robot: &str, half: &str, sign: f64) -> Result<RobotFile> {
-    let r = delan_control::robots::get(robot)?;
-    let (_, _, family) = half_family(robot, sign)?;
+fn robot_file(
+    catalog: &Catalog,
+    dir: &Path,
+    robot: &str,
+    half: &str,
+    sign: f64,
+) -> Result<RobotFile> {
+    let r = catalog.robot(robot)?;
+    let (_, _, family) = half_family(catalog, robot, sign)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let urdf = dir.join(format!("{robot}.urdf"));
     std::fs::write(&urdf, r.urdf.text.as_bytes())
@@ -227,16 +241,18 @@ fn one(
 ) -> Result<HalfRun> {
     let s = &ctx.profile.task_space;
     let kind: ModelKind = model.parse()?;
-    let lc: LearnerConfig = learner(&ctx.profile, robot, super::common::PRIMARY)?;
+    let lc: LearnerConfig = learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)?;
     let train: Vec<String> = TRAIN.map(String::from).to_vec();
     let last = Arc::new(Mutex::new(None));
     let mut hooks = Hooks::default();
     if kind.is_learned() {
         let (k, l, lc2) = (kind.clone(), last.clone(), lc.clone());
-        let n = delan_control::robots::get(robot)?.model()?.nv();
+        let n = ctx.catalog.robot(robot)?.model()?.nv();
         let m = lc.learned_joints(n).len();
+        // The trainer thread owns its copy of the priors and kinds.
+        let registry = ctx.catalog.registry.clone();
         hooks.learner = Some(Box::new(move || {
-            let inner = NetworkLearner::new(k, m, &lc2, seed, &delan_control::registry())?;
+            let inner = NetworkLearner::new(k, m, &lc2, seed, &registry)?;
             Ok(Box::new(Capturing {
                 inner: Box::new(inner),
                 last: l,
@@ -250,7 +266,7 @@ fn one(
         learner: lc.clone(),
         ..base_config(files.0.clone(), robot, kind.clone(), seed, ctx)
     };
-    let own = delan_control::run_online_with(&cfg, hooks)
+    let own = delan_control::run_online_with(&cfg, &ctx.catalog, hooks)
         .with_context(|| format!("{model} on {robot}'s training half"))?;
     let mut hooks = Hooks::default();
     let fixed = if kind.is_learned() {
@@ -271,7 +287,7 @@ fn one(
         learner: lc,
         ..base_config(files.1.clone(), robot, fixed, seed, ctx)
     };
-    let mirrored = delan_control::run_online_with(&cfg, hooks)
+    let mirrored = delan_control::run_online_with(&cfg, &ctx.catalog, hooks)
         .with_context(|| format!("{model} on {robot}'s mirrored half"))?;
     Ok(HalfRun {
         robot: robot.into(),
@@ -289,6 +305,7 @@ fn one(
 pub fn run(ctx: &Ctx) -> Result<TaskSpace> {
     let s = ctx.profile.task_space.clone();
     s.validate()?;
+    s.check_names(&ctx.catalog)?;
     let dir: PathBuf = ctx.out.join("task-space-robots");
     let mut files = BTreeMap::new();
     let mut splits = Vec::new();
@@ -297,11 +314,11 @@ pub fn run(ctx: &Ctx) -> Result<TaskSpace> {
         files.insert(
             robot.clone(),
             (
-                robot_file(&dir, robot, "train", 1.0)?,
-                robot_file(&dir, robot, "mirrored", -1.0)?,
+                robot_file(&ctx.catalog, &dir, robot, "train", 1.0)?,
+                robot_file(&ctx.catalog, &dir, robot, "mirrored", -1.0)?,
             ),
         );
-        let (q0, a, _) = half_family(robot, 1.0)?;
+        let (q0, a, _) = half_family(&ctx.catalog, robot, 1.0)?;
         splits.push(Split {
             robot: robot.clone(),
             q0,
@@ -549,11 +566,12 @@ mod tests {
     #[test]
     fn the_halves_mirror_the_first_joint_about_the_cosine_centre() {
         // The two-link cosines: q0 = -0.3, A = 0.3 pi on the first joint.
-        let (c, a, train) = half_family("two-link", 1.0).unwrap();
-        let (_, _, mirror) = half_family("two-link", -1.0).unwrap();
+        let (c, a, train) = half_family(&Catalog::builtin(), "two-link", 1.0).unwrap();
+        let (_, _, mirror) = half_family(&Catalog::builtin(), "two-link", -1.0).unwrap();
         assert_eq!(c, -0.3);
         assert!((a - 0.3 * std::f64::consts::PI).abs() < 1e-15);
-        let arm = delan_control::robots::get("two-link")
+        let arm = Catalog::builtin()
+            .robot("two-link")
             .unwrap()
             .model()
             .unwrap();

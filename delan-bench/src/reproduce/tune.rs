@@ -97,7 +97,8 @@ pub fn choose(scores: &BTreeMap<String, Vec<Score>>) -> BTreeMap<String, f64> {
 pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
     let p = &ctx.profile;
     let s = &p.tune;
-    let plant = super::online::cosine_plant(robot).map_err(|e| anyhow::anyhow!("--tune: {e}"))?;
+    let plant = super::online::cosine_plant(&ctx.catalog, robot)
+        .map_err(|e| anyhow::anyhow!("--tune: {e}"))?;
     let rows = learned_rows(p);
     let mut jobs = Vec::new();
     for row in &rows {
@@ -112,7 +113,7 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
         &format!("tuning the online rates on {robot}"),
         &jobs,
         |(row, lr, seed)| {
-            let mut learner = learner_untuned(p, robot, row)?;
+            let mut learner = learner_untuned(&ctx.catalog, p, robot, row)?;
             learner.training.lr = *lr;
             let cfg = OnlineConfig {
                 robot: robot.into(),
@@ -128,7 +129,7 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
                 plant: plant.clone(),
                 ..OnlineConfig::default()
             };
-            let (report, _, _) = online(&cfg, |_| false, None)?;
+            let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
             let e: Vec<f64> = report.test.per_trajectory.values().copied().collect();
             // A diverged run scores infinity rather than failing the whole grid.
             Ok(
@@ -194,6 +195,7 @@ pub fn toml_table(t: &Tuned) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use delan_control::Catalog;
 
     fn score(lr: f64, median: f64) -> Score {
         Score {
@@ -232,18 +234,12 @@ mod tests {
         p.tuned
             .insert("wam7".into(), BTreeMap::from([("delan".into(), 4e-3)]));
         let lr = |robot: &str, row: &str| {
-            super::super::online::learner(&p, robot, row)
+            super::super::online::learner(&Catalog::builtin(), &p, robot, row)
                 .unwrap()
                 .training
                 .lr
         };
-        let default = |robot: &str| {
-            delan_control::robots::get(robot)
-                .unwrap()
-                .learner
-                .training
-                .lr
-        };
+        let default = |robot: &str| Catalog::builtin().robot(robot).unwrap().learner.training.lr;
         assert_eq!(lr("wam7", "delan"), 4e-3);
         assert_eq!(lr("wam7", "ffnn"), default("wam7"));
         assert_eq!(lr("two-link", "delan"), default("two-link"));

@@ -6,10 +6,12 @@
 //! The bundled robots are one file each ([`two_link`], [`two_link_g3`], [`wam7`], [`panda`]);
 //! a robot of your own is a URDF and an optional JSON profile ([`Robot::from_urdf_file`],
 //! `delan online --urdf FILE --robot-profile FILE`), or one more file like those and one
-//! [`RobotRegistry::register`] call.
+//! [`RobotRegistry::register`] call (or [`crate::Catalog::register_robot`] from a crate of
+//! your own).
 //!
 //! ```
-//! let wam = delan_control::robots::get("wam7")?;
+//! let catalog = delan_control::Catalog::builtin();
+//! let wam = catalog.robot("wam7")?;
 //! let model = wam.model()?;
 //! assert_eq!(model.nv(), 7);
 //! assert_eq!(wam.gains()?.kp.len(), 7);
@@ -220,9 +222,9 @@ impl Robot {
     pub fn cosines(&self) -> Result<&CosineFamily> {
         self.cosines.as_ref().ok_or_else(|| {
             Error::Config(format!(
-                "robot '{}' has no cosine trajectories (robots with them: {})",
+                "robot '{}' has no cosine trajectories (bundled robots with them: {})",
                 self.name,
-                builtin()
+                bundled()
                     .iter()
                     .filter(|r| r.cosines.is_some())
                     .map(|r| r.name.as_str())
@@ -286,8 +288,13 @@ impl Robot {
 
     /// A robot of your own: the URDF at `urdf` with the settings of an optional JSON
     /// `profile` ([`RobotProfile`]; without one: no gains, cosines or presets, the default
-    /// learner). The name is the profile's, else the URDF's `<robot name>`.
-    pub fn from_urdf_file(urdf: &Path, profile_file: Option<&Path>) -> Result<Robot> {
+    /// learner), the learner's prior resolved through `registry`. The name is the
+    /// profile's, else the URDF's `<robot name>`.
+    pub fn from_urdf_file(
+        urdf: &Path,
+        profile_file: Option<&Path>,
+        registry: &delan_core::Registry,
+    ) -> Result<Robot> {
         let text = std::fs::read_to_string(urdf).map_err(|source| Error::Io {
             path: urdf.to_path_buf(),
             source,
@@ -301,7 +308,7 @@ impl Robot {
         // The profile's prior settings go over the prior's defaults and are checked strictly
         // here: `PriorConfig::mass` would read a partial `mass` object as none at all.
         let where_ = profile_path(profile_file);
-        learner.prior = crate::registry()
+        learner.prior = registry
             .resolve(&learner.prior.name, Some(&learner.prior.config))
             .map_err(|e| Error::Config(format!("robot profile {where_}: learner.prior: {e}")))?;
         let model = delan_sim::model_from_str(&text, &options)
@@ -494,15 +501,12 @@ impl RobotRegistry {
     }
 }
 
-/// The bundled robots, built once.
-pub fn builtin() -> &'static RobotRegistry {
-    static BUILTIN: OnceLock<RobotRegistry> = OnceLock::new();
-    BUILTIN.get_or_init(RobotRegistry::with_builtin)
-}
-
-/// A bundled robot by name.
-pub fn get(name: &str) -> Result<&'static Robot> {
-    builtin().get(name)
+/// The bundled robots, built once: what the `rne-residual` kind's `robot` setting names
+/// (a model kind's settings are resolved without the catalog). Everything else reads robots
+/// from the [`crate::Catalog`] it is handed.
+pub(crate) fn bundled() -> &'static RobotRegistry {
+    static BUNDLED: OnceLock<RobotRegistry> = OnceLock::new();
+    BUNDLED.get_or_init(RobotRegistry::with_builtin)
 }
 
 /// A robot of your own as a run names it (`--urdf FILE --robot-profile FILE`): the files are
@@ -516,23 +520,6 @@ pub struct RobotFile {
     /// learner.
     #[serde(default)]
     pub profile: Option<PathBuf>,
-}
-
-/// The robot a run means: the robot of `file` if there is one, else the bundled robot
-/// `name`.
-pub fn resolve(name: &str, file: Option<&RobotFile>) -> Result<Cow<'static, Robot>> {
-    match file {
-        Some(f) => Ok(Cow::Owned(Robot::from_urdf_file(
-            &f.urdf,
-            f.profile.as_deref(),
-        )?)),
-        None => Ok(Cow::Borrowed(get(name)?)),
-    }
-}
-
-/// The bundled robots' names, comma separated (for `--help` and messages).
-pub fn names_help() -> String {
-    builtin().names().join(", ")
 }
 
 /// A profile's path for messages (`(none)` without one).
@@ -555,21 +542,21 @@ mod tests {
 
     #[test]
     fn every_bundled_robot_is_consistent() {
-        for r in builtin().iter() {
+        for r in bundled().iter() {
             r.validate().unwrap();
             assert!(r.gains.is_some(), "{}", r.name);
         }
         assert_eq!(
-            builtin().names(),
+            bundled().names(),
             ["two-link", "two-link-g3", "wam7", "panda"]
         );
     }
 
     #[test]
     fn names_ignore_case_and_underscores() {
-        assert_eq!(get("Two_Link").unwrap().name, "two-link");
-        assert_eq!(get("panda-arm").unwrap().name, "panda");
-        let e = get("r2d2").unwrap_err().to_string();
+        assert_eq!(bundled().get("Two_Link").unwrap().name, "two-link");
+        assert_eq!(bundled().get("panda-arm").unwrap().name, "panda");
+        let e = bundled().get("r2d2").unwrap_err().to_string();
         assert!(e.contains("r2d2") && e.contains("wam7"), "{e}");
     }
 
@@ -584,10 +571,11 @@ mod tests {
 
     #[test]
     fn plant_presets_by_name() {
-        let wam = get("wam7").unwrap();
+        let wam = bundled().get("wam7").unwrap();
         assert_eq!(wam.plant("wam_like").unwrap(), wam.plants["wam-like"]);
         assert!(wam.plant("nominal").unwrap().is_nominal());
-        let e = get("two-link")
+        let e = bundled()
+            .get("two-link")
             .unwrap()
             .plant("wam-like")
             .unwrap_err()
@@ -598,16 +586,22 @@ mod tests {
     #[test]
     fn bundled_settings_are_the_ones_the_experiments_used() {
         // The numbers the runs before the registry used (config.rs, runner.rs).
-        let wam = get("wam7").unwrap();
+        let wam = bundled().get("wam7").unwrap();
         assert_eq!(wam.learner.training.lr, 1e-2);
         assert_eq!(wam.learner.joints, Some(vec![0, 1, 2, 3]));
         let m = wam.mass();
         assert_eq!((m.eps, m.diag_shift), (1e-4, -3.0));
-        assert_eq!(get("two-link").unwrap().learner, LearnerConfig::default());
-        assert_eq!(get("panda").unwrap().learner, LearnerConfig::default());
         assert_eq!(
-            get("two-link-g3").unwrap().gains,
-            get("two-link").unwrap().gains
+            bundled().get("two-link").unwrap().learner,
+            LearnerConfig::default()
+        );
+        assert_eq!(
+            bundled().get("panda").unwrap().learner,
+            LearnerConfig::default()
+        );
+        assert_eq!(
+            bundled().get("two-link-g3").unwrap().gains,
+            bundled().get("two-link").unwrap().gains
         );
         let model = wam.model().unwrap();
         let c = wam.cosine("cos_1", 0.1, &model).unwrap();
@@ -615,7 +609,7 @@ mod tests {
         assert_eq!(c.omega, [7.0, 3.0, 5.0, 2.0]);
         assert_eq!(c.q0[6], 0.5 * (lo[6] + hi[6]));
         assert_eq!(c.amplitude[2], (hi[2] - lo[2]) / 6.0);
-        let two = get("two-link").unwrap();
+        let two = bundled().get("two-link").unwrap();
         let c = two.cosine("cos_0", 0.2, &two.model().unwrap()).unwrap();
         assert_eq!(c.q0, [-0.3, -0.1]);
         assert_eq!(
@@ -623,7 +617,12 @@ mod tests {
             [0.3 * std::f64::consts::PI, 0.5 * std::f64::consts::PI]
         );
         assert_eq!((c.omega.as_slice(), c.beta), (&[2.0, 5.0][..], 0.2));
-        let e = get("panda").unwrap().cosines().unwrap_err().to_string();
+        let e = bundled()
+            .get("panda")
+            .unwrap()
+            .cosines()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("panda") && e.contains("wam7"), "{e}");
     }
 
@@ -648,7 +647,10 @@ mod tests {
             urdf: urdf.clone(),
             profile: Some(profile.clone()),
         };
-        let r = resolve("ignored", Some(&file)).unwrap();
+        let r = crate::Catalog::builtin()
+            .resolve_robot("ignored", Some(&file))
+            .unwrap()
+            .into_owned();
         assert_eq!(r.name, "my-arm");
         assert_eq!(r.gains().unwrap().kp, [1.0, 2.0]);
         assert_eq!(r.learner.training.lr, 0.004);
@@ -666,21 +668,22 @@ mod tests {
         // Gravity from the profile: the same model as the bundled two-link-g3.
         assert_eq!(
             r.model().unwrap(),
-            get("two-link-g3").unwrap().model().unwrap()
+            bundled().get("two-link-g3").unwrap().model().unwrap()
         );
         assert_eq!(r.cosines().unwrap().names(), ["cos_0", "cos_1"]);
 
         // Without a profile: the URDF's name, no gains.
-        let bare = Robot::from_urdf_file(&urdf, None).unwrap();
+        let bare = Robot::from_urdf_file(&urdf, None, &crate::Catalog::builtin().registry).unwrap();
         let e = bare.gains().unwrap_err().to_string();
         assert!(e.contains("no default PD gains"), "{e}");
 
         // Errors name what is wrong.
         let bad = |text: &str, want: &[&str]| {
             std::fs::write(&profile, text).unwrap();
-            let e = Robot::from_urdf_file(&urdf, Some(&profile))
-                .unwrap_err()
-                .to_string();
+            let e =
+                Robot::from_urdf_file(&urdf, Some(&profile), &crate::Catalog::builtin().registry)
+                    .unwrap_err()
+                    .to_string();
             for w in want {
                 assert!(e.contains(w), "{w} not in {e}");
             }
@@ -704,9 +707,13 @@ mod tests {
             r#"{"cosines": {"centre": {"limits": {"divisor": 6}}, "frequencies": [["c", [1, 2, 3]]]}}"#,
             &["cosines", "3 joint limits, got 2"],
         );
-        let e = Robot::from_urdf_file(&dir.join("none.urdf"), None)
-            .unwrap_err()
-            .to_string();
+        let e = Robot::from_urdf_file(
+            &dir.join("none.urdf"),
+            None,
+            &crate::Catalog::builtin().registry,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("none.urdf"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

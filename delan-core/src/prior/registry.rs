@@ -45,9 +45,13 @@ impl Registry {
         Self::default()
     }
 
-    /// The priors delan ships (`thesis`, `energy`, `friction`, `residual`,
-    /// `blackbox-lagrangian`) and its model kinds `gpr`, `svr`, `lwpr`.
-    pub fn builtin() -> Self {
+    /// The entries delan-core defines: the priors `thesis`, `energy`, `friction`,
+    /// `residual`, `blackbox-lagrangian` and the model kinds `gpr`, `svr`, `lwpr`.
+    ///
+    /// This is not the shipped catalog: kinds that need a rigid-body model (`rne-residual`)
+    /// and the robots live in delan-control, whose `Catalog::builtin()` adds them to these.
+    /// Every command resolves names through the catalog `main` hands it.
+    pub fn core() -> Self {
         let mut r = Self::empty();
         for e in [
             super::thesis::ENTRY,
