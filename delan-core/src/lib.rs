@@ -80,6 +80,11 @@
 //! assert!(!p.is_realtime());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
+/// The candle crates delan-core is built on, re-exported so a crate of your own (a prior, a
+/// model kind) uses the very versions delan-core does without pinning them itself.
+pub use candle_core as candle;
+pub use candle_nn;
+
 pub mod activation;
 pub mod artifact;
 pub mod baselines;

@@ -15,12 +15,13 @@
 //! this term.
 use crate::error::{Error, Result};
 use crate::params::ParamOptions;
+use crate::prior::positive::{host, inverse_softplus, softplus, softplus_host};
 use crate::prior::scalar::{ScalarForces, ScalarInput, ScalarPrior};
 use crate::prior::{
     parse_config, to_config, Forces, HeadSpec, NetworkSpec, ParamStage, ParamStore, Prior,
     PriorConfig, PriorEntry, PriorInput, Properties,
 };
-use candle_core::{DType, Tensor};
+use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 /// Settings of the friction prior.
@@ -110,16 +111,6 @@ pub const ENTRY: PriorEntry = PriorEntry {
     },
 };
 
-/// softplus^-1(y) = log(exp(y) - 1), the raw value that starts a coefficient at y > 0.
-fn inverse_softplus(y: f64) -> f64 {
-    // exp(y) - 1 = expm1(y), accurate for small y; for large y log(expm1 y) ~ y.
-    if y > 30.0 {
-        y
-    } else {
-        y.exp_m1().ln()
-    }
-}
-
 /// The raw parameters, as registered.
 #[derive(Clone, Debug)]
 struct Raw {
@@ -150,17 +141,6 @@ pub struct FrictionCoefficients {
     pub offset: Option<Vec<f64>>,
 }
 
-fn host(t: &Tensor) -> Result<Vec<f64>> {
-    Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?)
-}
-
-fn softplus_host(t: &Tensor) -> Result<Vec<f64>> {
-    Ok(host(t)?
-        .into_iter()
-        .map(|x| x.max(0.0) + crate::activation::log1p((-x.abs()).exp()))
-        .collect())
-}
-
 impl FrictionPrior {
     /// The settings.
     pub fn settings(&self) -> &FrictionConfig {
@@ -187,7 +167,7 @@ impl FrictionPrior {
     /// tau_f and b for a (batch, n) qd.
     fn friction(&self, qd: &Tensor) -> Result<(Tensor, Option<Tensor>)> {
         let r = self.raw()?;
-        let sp = |t: &Tensor| -> Result<Tensor> { Ok(crate::ops::softplus(&t.unsqueeze(0)?)?) };
+        let sp = |t: &Tensor| softplus(&t.unsqueeze(0)?);
         let sign = qd.affine(1.0 / self.cfg.coulomb_velocity, 0.0)?.tanh()?;
         let mut f =
             (qd.broadcast_mul(&sp(&r.viscous)?)? + sign.broadcast_mul(&sp(&r.coulomb)?)?)?;

@@ -26,10 +26,17 @@
 //! ([`PriorConfig`]); the shipped ones are [`thesis`], [`energy`], [`friction`],
 //! [`residual`] and [`blackbox`]. The shared building blocks of the mass-matrix priors
 //! (L and H from l_d, l_o; H qdd; c from dL/dq; g from V) are in [`mass`].
+//!
+//! **Writing a prior of your own.** The template with learned positive parameters
+//! ([`positive`]: softplus and its inverse, on tensors and on host values), a compiled
+//! real-time path and [`Prior::report`] is [`friction`]; a wrapper over another prior's
+//! heads is `examples/custom_prior.rs` (Rayleigh damping), and a crate of its own with its
+//! own `delan` binary is `examples/my-prior/` (an armature prior, a model kind and a robot).
 pub mod blackbox;
 pub mod energy;
 pub mod friction;
 pub mod mass;
+pub mod positive;
 pub mod registry;
 pub mod residual;
 pub mod scalar;
