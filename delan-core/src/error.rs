@@ -107,6 +107,16 @@ pub enum Error {
     #[error("output {path}: {reason}")]
     Target { path: PathBuf, reason: String },
 
+    /// A prior that fails the conformance kit ([`crate::prior::check()`]): the failed
+    /// checks by name, then the report (every check, with each failure's case, state and
+    /// numbers).
+    #[error("prior '{prior}' fails conformance check(s) {failed}\n{report}")]
+    Conformance {
+        prior: String,
+        failed: String,
+        report: Box<crate::prior::check::CheckReport>,
+    },
+
     /// A baseline learner could not be fitted (a kernel matrix that is not positive
     /// definite, a solver that failed); `learner` names it.
     #[error("{learner}: {reason}")]

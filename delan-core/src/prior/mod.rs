@@ -25,8 +25,11 @@
 //! Priors are found by name in a [`Registry`] with a serialisable configuration
 //! ([`PriorConfig`]); the shipped ones are [`thesis`], [`energy`], [`friction`],
 //! [`residual`] and [`blackbox`]. The shared building blocks of the mass-matrix priors
-//! (L and H from l_d, l_o; H qdd; c from dL/dq; g from V) are in [`mass`].
+//! (L and H from l_d, l_o; H qdd; c from dL/dq; g from V) are in [`mass`]. [`check()`] is
+//! the conformance kit the shipped priors' tests call, and yours can: finite-difference,
+//! save / reload and compiled-path checks in one function ([`check`](mod@check)).
 pub mod blackbox;
+pub mod check;
 pub mod energy;
 pub mod friction;
 pub mod mass;
@@ -45,6 +48,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
 
 pub use blackbox::BlackboxPrior;
+pub use check::{check, Check, CheckOptions, CheckReport};
 pub use energy::EnergyPrior;
 pub use friction::FrictionPrior;
 pub use mass::{lower_indices, MassMatrixConfig};
@@ -344,7 +348,7 @@ impl Default for Properties {
 
 /// A physics prior. Implement this (one file), add a [`PriorEntry`] to a [`Registry`], and
 /// the prior trains, saves, loads, predicts in real time and runs online like the
-/// built-ins.
+/// built-ins. Its test is one call to the conformance kit, [`check()`].
 pub trait Prior: Send + Sync + Debug {
     /// Short name, as in checkpoints and on the command line (the registry entry's name).
     fn name(&self) -> &str;
