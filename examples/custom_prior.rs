@@ -10,10 +10,14 @@
 //! (its diagonal and its strictly-lower entries), built with the same public building blocks
 //! the shipped priors use.
 //!
-//! The example registers the prior, trains it on the character data, saves and reloads the
-//! checkpoint, compiles the real-time predictor (through the prior's own scalar path) and
-//! runs one lockstep online pass with it on the simulated 2-dof arm, then prints one JSON
-//! line: `cargo run --release --example custom_prior`.
+//! The example registers the prior, runs the prior conformance kit on it
+//! (`delan::core::prior::check`: finite differences of the forces and of the weight
+//! gradients, save / reload, the compiled path against candle; its table goes to stderr),
+//! trains it on the character data, saves and reloads the checkpoint, compiles the
+//! real-time predictor (through the prior's own scalar path) and runs one lockstep online
+//! pass with it on the simulated 2-dof arm, then prints one JSON line:
+//! `cargo run --release --example custom_prior`. The workspace test
+//! `tests/custom_prior_conformance.rs` runs the kit on this prior too.
 use candle_core::{DType, Tensor};
 use delan::control::{Hooks, OnlineConfig};
 use delan::core::activation::Activation;
@@ -26,8 +30,8 @@ use delan::core::predictor::Predictor;
 use delan::core::prior::mass::{self, MassMatrixConfig};
 use delan::core::prior::scalar::ScalarMass;
 use delan::core::prior::{
-    parse_config, to_config, EnergyPrior, Forces, HeadSpec, Prior, PriorConfig, PriorEntry,
-    PriorInput, Registry, ScalarForces, ScalarInput, ScalarPrior,
+    check, parse_config, to_config, CheckOptions, EnergyPrior, Forces, HeadSpec, Prior,
+    PriorConfig, PriorEntry, PriorInput, Registry, ScalarForces, ScalarInput, ScalarPrior,
 };
 use delan::core::train::TrainConfig;
 use delan::core::{Features, InverseDynamics, Model, ModelConfig, NetworkConfig};
@@ -56,7 +60,9 @@ struct Rayleigh {
     base: EnergyPrior,
 }
 
-const ENTRY: PriorEntry = PriorEntry {
+/// The registration (`pub(crate)`: the workspace test `tests/custom_prior_conformance.rs`
+/// includes this file as a module).
+pub(crate) const ENTRY: PriorEntry = PriorEntry {
     name: "rayleigh",
     about: "energy prior plus Rayleigh damping D(q) qd with D = L_D L_D^T from two heads",
     default_config: || to_config(&RayleighConfig::default()),
@@ -157,6 +163,9 @@ impl ScalarPrior for CompiledRayleigh {
 fn main() -> anyhow::Result<()> {
     let mut registry = Registry::builtin();
     registry.register(ENTRY)?;
+    // The conformance kit: one call, an error naming the failed check if any.
+    let conformance = check(&ENTRY, &registry, &CheckOptions::default())?;
+    eprintln!("{conformance}");
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let data = TrajectoryDataset::load_npz(root.join("data/character_data.npz"))?;
     let (train, test) = data.split_by_labels(&DEFAULT_TEST_LABELS)?;
