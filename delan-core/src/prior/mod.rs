@@ -25,7 +25,9 @@
 //! Priors are found by name in a [`Registry`] with a serialisable configuration
 //! ([`PriorConfig`]); the shipped ones are [`thesis`], [`energy`], [`friction`],
 //! [`residual`] and [`blackbox`]. The shared building blocks of the mass-matrix priors
-//! (L and H from l_d, l_o; H qdd; c from dL/dq; g from V) are in [`mass`].
+//! (L and H from l_d, l_o; H qdd; c from dL/dq; g from V) are in [`mass`]. [`check()`] is
+//! the conformance kit the shipped priors' tests call, and yours can: finite-difference,
+//! save / reload and compiled-path checks in one function ([`check`](mod@check)).
 //!
 //! **Writing a prior of your own.** The template with learned positive parameters
 //! ([`positive`]: softplus and its inverse, on tensors and on host values), a compiled
@@ -33,6 +35,7 @@
 //! heads is `examples/custom_prior.rs` (Rayleigh damping), and a crate of its own with its
 //! own `delan` binary is `examples/my-prior/` (an armature prior, a model kind and a robot).
 pub mod blackbox;
+pub mod check;
 pub mod energy;
 pub mod friction;
 pub mod mass;
@@ -52,6 +55,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
 
 pub use blackbox::BlackboxPrior;
+pub use check::{check, Check, CheckOptions, CheckReport};
 pub use energy::EnergyPrior;
 pub use friction::FrictionPrior;
 pub use mass::{lower_indices, MassMatrixConfig};
@@ -351,7 +355,7 @@ impl Default for Properties {
 
 /// A physics prior. Implement this (one file), add a [`PriorEntry`] to a [`Registry`], and
 /// the prior trains, saves, loads, predicts in real time and runs online like the
-/// built-ins.
+/// built-ins. Its test is one call to the conformance kit, [`check()`].
 pub trait Prior: Send + Sync + Debug {
     /// Short name, as in checkpoints and on the command line (the registry entry's name).
     fn name(&self) -> &str;
