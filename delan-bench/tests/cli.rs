@@ -552,3 +552,58 @@ fn bench_reports_the_training_step_figures() {
         "unknown section 'warp-drive'",
     );
 }
+
+/// `--learned-joints` trains on those columns only and the checkpoint remembers them: all
+/// joints in order is the run without the flag, bit for bit; the joints swapped give a
+/// model of the swapped system that `eval` applies to the same columns without being told;
+/// bad selections are refused.
+#[test]
+fn train_learned_joints_selects_columns_and_eval_reapplies_them() {
+    let dir = tmp("learned-joints");
+    let run = |name: &str, extra: &[&str]| -> Value {
+        let ck = dir.join(name);
+        let mut args = vec!["train", "--data", DATA, "--out", ck.to_str().unwrap(), "--json"];
+        args.extend(SMALL);
+        args.extend(extra);
+        json(&delan(&args))
+    };
+    let mse = |v: &Value| v["test"]["torque_mse"].as_f64().unwrap();
+    let plain = run("plain", &[]);
+    let both = run("both", &["--learned-joints", "0,1"]);
+    assert_eq!(plain["test"], both["test"]);
+    assert_eq!(both["learned_joints"], serde_json::json!([0, 1]));
+    let swapped = run("swapped", &["--learned-joints", "1,0"]);
+    assert_ne!(mse(&swapped), mse(&plain), "the swapped system is another problem");
+    let ck = dir.join("swapped");
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["eval", "--checkpoint", ck.to_str().unwrap(), "--data", DATA];
+        args.extend(["--test", "e,q,v", "--json"]);
+        args.extend(extra);
+        delan(&args)
+    };
+    let e = json(&eval(&[]));
+    let (a, b) = (mse(&swapped), mse(&e));
+    assert!((a - b).abs() <= 1e-12 * a, "train said {a}, eval says {b}");
+    assert_eq!(e["learned_joints"], serde_json::json!([1, 0]));
+    // Told the unswapped order, eval evaluates the swapped model on the wrong columns...
+    let wrong = json(&eval(&["--learned-joints", "0,1"]));
+    assert!(mse(&wrong) > a, "{} vs {a}", mse(&wrong));
+    // ...and one joint of data for a 2-joint model is refused.
+    let bad = eval(&["--learned-joints", "0"]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("model has 2 joints, expected 1"), "{err}");
+    for (sel, msg) in [
+        ("2", "joint 2 is outside the data's joints 0..2"),
+        ("1,1", "joint 1 is named twice"),
+        ("x", "'x' is not a joint index"),
+    ] {
+        let ck = dir.join("refused");
+        let o = delan(&[
+            "train", "--data", DATA, "--out", ck.to_str().unwrap(), "--learned-joints", sel,
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(msg), "{sel}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -118,6 +118,56 @@ impl Trajectory {
         }
     }
 
+    /// The trajectory of some joints only (0-based `joints`, distinct, each below `n_dof`):
+    /// their columns of q, qd, qdd, tau and of the ground truth, and H's rows and columns
+    /// of them. Where the other joints are still (qd = qdd = 0 there, as the WAM's wrist in
+    /// the thesis' cosines), the selected rows of tau = H qdd + c + g are the smaller
+    /// system's own, H_ss qdd_s + c_s + g_s (see [`Samples::select_joints`]).
+    pub fn select_joints(&self, joints: &[usize]) -> Result<Trajectory> {
+        let n = self.n_dof;
+        let mut seen = vec![false; n];
+        for &j in joints {
+            if j >= n || std::mem::replace(&mut seen[j], true) {
+                return Err(Error::Config(format!(
+                    "joint selection {joints:?} of trajectory '{}': joint {j} is outside 0..{n} or named twice",
+                    self.label
+                )));
+            }
+        }
+        if joints.is_empty() {
+            return Err(Error::Config("joint selection is empty".into()));
+        }
+        let cols = |v: &[f64]| -> Vec<f64> {
+            v.chunks(n)
+                .flat_map(|row| joints.iter().map(move |&j| row[j]))
+                .collect()
+        };
+        let sub = |h: &[f64]| -> Vec<f64> {
+            h.chunks(n * n)
+                .flat_map(|m| {
+                    joints
+                        .iter()
+                        .flat_map(move |&r| joints.iter().map(move |&c| m[r * n + c]))
+                })
+                .collect()
+        };
+        Ok(Trajectory {
+            label: self.label.clone(),
+            n_dof: joints.len(),
+            t: self.t.clone(),
+            q: cols(&self.q),
+            qd: cols(&self.qd),
+            qdd: cols(&self.qdd),
+            tau: cols(&self.tau),
+            truth: self.truth.as_ref().map(|gt| GroundTruth {
+                m: cols(&gt.m),
+                c: cols(&gt.c),
+                g: cols(&gt.g),
+                h: gt.h.as_deref().map(sub),
+            }),
+        })
+    }
+
     /// Checks shapes, finiteness and magnitude ([`MAX_ABS`]), naming the trajectory, field
     /// and sample on failure.
     pub fn validate(&self) -> Result<()> {
@@ -195,6 +245,17 @@ impl TrajectoryDataset {
             n_dof,
             trajectories,
         })
+    }
+
+    /// Every trajectory restricted to `joints` ([`Trajectory::select_joints`]): the data a
+    /// learner of those joints trains on (`delan train --learned-joints`).
+    pub fn select_joints(&self, joints: &[usize]) -> Result<Self> {
+        Self::new(
+            self.trajectories
+                .iter()
+                .map(|t| t.select_joints(joints))
+                .collect::<Result<_>>()?,
+        )
     }
 
     /// Reads an `.npz` with members `<label>/<field>.npy`: required q, tau (N, n); qd, qdd

@@ -223,7 +223,8 @@ impl OnlineArgs {
             l.sample_stride = v;
         }
         if let Some(v) = &self.learned_joints {
-            l.joints = parse_joints(v)?;
+            // The robot's joint count is checked with the rest of the configuration.
+            l.joints = super::train::parse_joints(v, usize::MAX)?;
         }
         let user = super::train::parse_prior_config(self.prior_config.as_deref())?;
         l.prior = robot.prior(registry, &self.prior, user.as_ref())?;
@@ -404,24 +405,6 @@ pub fn run(args: OnlineArgs, catalog: &Catalog) -> Result<()> {
         println!("  recorded to {}", path.display());
     }
     Ok(())
-}
-
-/// `--learned-joints`: `all`, or 0-based joint indices separated by commas.
-fn parse_joints(s: &str) -> Result<Option<Vec<usize>>> {
-    if s.trim().eq_ignore_ascii_case("all") {
-        return Ok(None);
-    }
-    s.split(',')
-        .map(|x| {
-            x.trim().parse::<usize>().map_err(|_| {
-                anyhow::anyhow!(
-                    "--learned-joints: '{x}' is not a joint index (0-based indices separated \
-                     by commas, or all)"
-                )
-            })
-        })
-        .collect::<Result<Vec<_>>>()
-        .map(Some)
 }
 
 #[cfg(test)]

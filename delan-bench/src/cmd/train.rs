@@ -113,6 +113,12 @@ pub struct TrainArgs {
     /// Early stopping: evaluate every this many epochs.
     #[arg(long, default_value_t = EarlyStopping::DEFAULT.every)]
     pub eval_every: usize,
+    /// The joints to model, 0-based and comma separated, or `all` (default): the model is
+    /// trained on those columns of q, qd, qdd and tau only, as `delan online
+    /// --learned-joints` does (a WAM recording whose wrist was held still: 0,1,2,3). The
+    /// checkpoint records them, and `delan eval` applies them again.
+    #[arg(long)]
+    pub learned_joints: Option<String>,
     /// Checkpoint directory (config.json, model.safetensors, result.json), locked while the
     /// run lasts and written at the end in one atomic swap.
     #[arg(long)]
@@ -258,6 +264,10 @@ pub struct EvalArgs {
     /// Evaluate only the trajectories listed in this file, one label per line.
     #[arg(long)]
     pub test_file: Option<PathBuf>,
+    /// The dataset's joints the model was trained on (0-based, comma separated, or `all`);
+    /// default: those the checkpoint records (`delan train --learned-joints`).
+    #[arg(long)]
+    pub learned_joints: Option<String>,
     #[arg(long)]
     pub json: bool,
 }
@@ -466,6 +476,20 @@ pub fn train_on(
     default_test: DefaultTest,
     on_epoch: &mut dyn FnMut(&delan_core::train::EpochInfo) -> bool,
 ) -> Result<Trained> {
+    let joints = args
+        .learned_joints
+        .as_deref()
+        .map(|s| parse_joints(s, data.n_dof))
+        .transpose()?
+        .flatten();
+    let selected;
+    let data = match &joints {
+        Some(j) => {
+            selected = data.select_joints(j).context("--learned-joints")?;
+            &selected
+        }
+        None => data,
+    };
     let model_cfg = args.model_config(data.n_dof, registry)?;
     let train_cfg = args.train_config()?;
     let dtype = parse_dtype(&args.dtype)?;
@@ -584,7 +608,7 @@ pub fn train_on(
         ensure_finite("test", m)?;
     }
     let predict_us = predict_micros(&model, test.as_ref().unwrap_or(&fit));
-    let result = json!({
+    let mut result = json!({
         "model": model_cfg,
         "parameters": model.params().count(),
         "dtype": args.dtype,
@@ -612,8 +636,12 @@ pub fn train_on(
         "fitted": model.as_baseline().map(|b| b.report()),
         "checkpoint": args.out,
     });
-    let meta =
+    let mut meta =
         json!({ "data": args.data, "training": result["training"], "split": result["split"] });
+    if let Some(j) = &joints {
+        meta["learned_joints"] = json!(j);
+        result["learned_joints"] = json!(j);
+    }
     Ok(Trained {
         model,
         result,
@@ -705,12 +733,57 @@ fn print_metrics(r: &serde_json::Value) {
     }
 }
 
+/// `--learned-joints`: `all` (`None`) or distinct 0-based joint indices below `n`,
+/// separated by commas.
+pub fn parse_joints(s: &str, n: usize) -> Result<Option<Vec<usize>>> {
+    if s.trim().eq_ignore_ascii_case("all") {
+        return Ok(None);
+    }
+    let joints = s
+        .split(',')
+        .map(|x| {
+            x.trim().parse::<usize>().map_err(|_| {
+                anyhow::anyhow!(
+                    "--learned-joints: '{x}' is not a joint index (0-based indices separated \
+                     by commas, or all)"
+                )
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mut seen = std::collections::BTreeSet::new();
+    for &j in &joints {
+        if j >= n {
+            bail!("--learned-joints: joint {j} is outside the data's joints 0..{n}");
+        }
+        if !seen.insert(j) {
+            bail!("--learned-joints: joint {j} is named twice");
+        }
+    }
+    Ok(Some(joints))
+}
+
 fn fmt_opt(v: &serde_json::Value) -> String {
     v.as_f64().map_or("n/a".into(), |x| format!("{x:.3e}"))
 }
 
 pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
     let data = load_dataset(&args.data)?;
+    let recorded: Option<Vec<usize>> = match &args.learned_joints {
+        Some(_) => None,
+        None => {
+            let cfg = checkpoint::read_config(&args.checkpoint)
+                .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
+            serde_json::from_value(cfg.meta["learned_joints"].clone()).unwrap_or(None)
+        }
+    };
+    let joints = match &args.learned_joints {
+        Some(s) => parse_joints(s, data.n_dof)?,
+        None => recorded,
+    };
+    let data = match &joints {
+        Some(j) => data.select_joints(j).context("--learned-joints")?,
+        None => data,
+    };
     let ck = checkpoint::load_expecting(&args.checkpoint, registry, data.n_dof, None)
         .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let test_file = args.test_file.as_deref().map(label_file).transpose()?;
@@ -741,6 +814,7 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
         "test": metrics_json(&m),
         "prior_parameters": prior_report(&ck.model)?,
         "fitted": ck.model.as_baseline().map(|b| b.report()),
+        "learned_joints": joints,
     });
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
