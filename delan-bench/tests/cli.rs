@@ -562,7 +562,14 @@ fn train_learned_joints_selects_columns_and_eval_reapplies_them() {
     let dir = tmp("learned-joints");
     let run = |name: &str, extra: &[&str]| -> Value {
         let ck = dir.join(name);
-        let mut args = vec!["train", "--data", DATA, "--out", ck.to_str().unwrap(), "--json"];
+        let mut args = vec![
+            "train",
+            "--data",
+            DATA,
+            "--out",
+            ck.to_str().unwrap(),
+            "--json",
+        ];
         args.extend(SMALL);
         args.extend(extra);
         json(&delan(&args))
@@ -573,7 +580,11 @@ fn train_learned_joints_selects_columns_and_eval_reapplies_them() {
     assert_eq!(plain["test"], both["test"]);
     assert_eq!(both["learned_joints"], serde_json::json!([0, 1]));
     let swapped = run("swapped", &["--learned-joints", "1,0"]);
-    assert_ne!(mse(&swapped), mse(&plain), "the swapped system is another problem");
+    assert_ne!(
+        mse(&swapped),
+        mse(&plain),
+        "the swapped system is another problem"
+    );
     let ck = dir.join("swapped");
     let eval = |extra: &[&str]| {
         let mut args = vec!["eval", "--checkpoint", ck.to_str().unwrap(), "--data", DATA];
@@ -600,7 +611,13 @@ fn train_learned_joints_selects_columns_and_eval_reapplies_them() {
     ] {
         let ck = dir.join("refused");
         let o = delan(&[
-            "train", "--data", DATA, "--out", ck.to_str().unwrap(), "--learned-joints", sel,
+            "train",
+            "--data",
+            DATA,
+            "--out",
+            ck.to_str().unwrap(),
+            "--learned-joints",
+            sel,
         ]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && err.contains(msg), "{sel}: {err}");
