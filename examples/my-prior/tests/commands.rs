@@ -38,6 +38,29 @@ fn json(args: &[&str]) -> Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{args:?}: {e}\n{text}"))
 }
 
+/// `eval` of checkpoint `ck` on the test characters reports the test torque error that
+/// `train` reported, to rounding (as delan's own CLI test asks).
+fn eval_matches(ck: &Path, train: &Value) {
+    let d = data();
+    let eval = json(&[
+        "eval",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--data",
+        d.to_str().unwrap(),
+        "--test",
+        "e,q,v",
+        "--json",
+    ]);
+    let mse = |v: &Value| v.pointer("/test/torque_mse").unwrap().as_f64().unwrap();
+    let (trained, evaluated) = (mse(train), mse(&eval));
+    assert!(trained.is_finite());
+    assert!(
+        (trained - evaluated).abs() <= 1e-12 * trained,
+        "train said {trained}, eval says {evaluated}"
+    );
+}
+
 #[test]
 fn help_and_priors_list_the_crates_entries() {
     let priors = ok(&["priors"]);
@@ -76,24 +99,7 @@ fn the_armature_prior_trains_saves_evaluates_and_reports_its_parameters() {
     let a: Vec<f64> = serde_json::from_value(a.clone()).unwrap();
     assert_eq!(a.len(), 2);
     assert!(a.iter().all(|x| x.is_finite() && *x > 0.0), "{a:?}");
-    let trained = train.pointer("/test/torque_mse").unwrap().as_f64().unwrap();
-    let eval = json(&[
-        "eval",
-        "--checkpoint",
-        ck.to_str().unwrap(),
-        "--data",
-        d.to_str().unwrap(),
-        "--test",
-        "e,q,v",
-        "--json",
-    ]);
-    let evaluated = eval.pointer("/test/torque_mse").unwrap().as_f64().unwrap();
-    // As delan's own CLI test: the reloaded checkpoint answers as trained, to rounding.
-    assert!(trained.is_finite());
-    assert!(
-        (trained - evaluated).abs() <= 1e-12 * trained,
-        "train said {trained}, eval says {evaluated}"
-    );
+    eval_matches(&ck, &train);
     std::fs::remove_dir_all(&ck).unwrap();
 }
 
@@ -113,22 +119,7 @@ fn the_ridge_kind_trains_and_evaluates() {
         ck.to_str().unwrap(),
         "--json",
     ]);
-    let trained = train.pointer("/test/torque_mse").unwrap().as_f64().unwrap();
-    let eval = json(&[
-        "eval",
-        "--checkpoint",
-        ck.to_str().unwrap(),
-        "--data",
-        d.to_str().unwrap(),
-        "--test",
-        "e,q,v",
-        "--json",
-    ]);
-    let evaluated = eval.pointer("/test/torque_mse").unwrap().as_f64().unwrap();
-    assert!(
-        (trained - evaluated).abs() <= 1e-12 * trained,
-        "{trained} vs {evaluated}"
-    );
+    eval_matches(&ck, &train);
     // A wrong setting is refused by the kind's own rules, naming the field.
     let out = delan()
         .args(["train", "--data", d.to_str().unwrap(), "--model", "ridge"])

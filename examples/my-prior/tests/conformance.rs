@@ -15,18 +15,7 @@ fn the_armature_prior_passes_the_conformance_kit() {
     .unwrap_or_else(|e| panic!("{e}"));
     println!("{report}");
     // Nothing skipped: it has a mass matrix, a potential and a compiled path.
-    for c in [
-        Check::MassSymmetric,
-        Check::MassPositiveDefinite,
-        Check::Inertia,
-        Check::Coriolis,
-        Check::Gravity,
-        Check::Decomposition,
-        Check::WeightGradients,
-        Check::SaveReload,
-        Check::CompiledF64,
-        Check::CompiledF32,
-    ] {
+    for c in Check::ALL {
         assert_eq!(report.row(c).outcome, Outcome::Passed, "{c}");
     }
 }
