@@ -6,7 +6,7 @@ use crate::errors::{value_error, OrPy};
 use candle_core::Tensor;
 use delan_core::checkpoint::{self, Normalisation};
 use delan_core::{InverseDynamics, Model as CoreModel};
-use numpy::{PyArray1, PyArrayMethods};
+use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
@@ -42,6 +42,13 @@ impl Model {
         let dtype = self.inner.params().dtype();
         let device = self.inner.params().device().clone();
         let rows = inputs[0].rows;
+        if rows == 0 {
+            // Zero rows in, zero rows out: one evaluation at a single zero state tells how
+            // many outputs `f` gives (a prior's named parts), each then empty.
+            let zero = Tensor::zeros((1, n), dtype, &device).py()?;
+            let outs = f(&vec![zero; inputs.len()]).py()?;
+            return Ok(vec![Vec::new(); outs.len()]);
+        }
         py.detach(|| -> delan_core::Result<Vec<Vec<f64>>> {
             let mut out: Vec<Vec<f64>> = Vec::new();
             let mut a = 0;
@@ -412,6 +419,17 @@ impl Predictor {
         copy_values(py, qdd, "qdd", qdd_in)?;
         match out {
             Some(o) => {
+                // A read-only `out` (a read-only memmap, np.frombuffer of bytes) would be
+                // written through its pointer: a segfault, or a silently changed immutable
+                // object. numpy's WRITEABLE flag says which.
+                // SAFETY: `o` is a live array object while the GIL is held.
+                let flags =
+                    unsafe { (*numpy::npyffi::_PyArray_GET_ITEM_DATA(o.as_array_ptr())).flags };
+                if flags & numpy::npyffi::NPY_ARRAY_WRITEABLE == 0 {
+                    return Err(value_error(
+                        "'out' is read-only: pass a writeable float64 array of shape (n_dof,)",
+                    ));
+                }
                 // SAFETY: as in `copy_values`: the GIL is held and the inputs were copied
                 // out, so writing `out` cannot race or alias a read (a non-contiguous `out`
                 // is refused by as_slice_mut).

@@ -192,3 +192,39 @@ def test_baseline_and_prior_config_kwargs(data):
         m.mass_matrix(test.q)
     d = delan.train(train, epochs=1, width=8, prior_config={"mass": {"eps": 0.5}}, keep_last_batch=True)
     assert d.config["prior"]["config"]["mass"]["eps"] == 0.5
+
+
+def test_zero_rows_give_zero_rows(model, data):
+    # (0, n_dof) inputs are an empty batch, not a crash: every output has zero rows.
+    z = np.zeros((0, 2))
+    assert model.inverse(z, z, z).shape == (0, 2)
+    assert model.forward(z, z, z).shape == (0, 2)
+    assert model.mass_matrix(z).shape == (0, 2, 2)
+    assert all(v.shape == (0,) for v in model.energy(z, z).values())
+    train, _ = data.split(test=["e", "q", "v"])
+    friction = delan.train(train, epochs=1, width=8, dtype="f64", prior="friction")
+    d = friction.decompose(z, z, z)
+    assert "friction" in d and "non_conservative" in d
+    assert all(v.shape == (0, 2) for v in d.values()), {k: v.shape for k, v in d.items()}
+    # A kind without a decomposition says so for zero rows as for any.
+    _, one = data.split(test=["a"])
+    gpr = delan.train(one, model="gpr", model_config={"fit": {"hyper_subset": 50, "max_iters": 5}})
+    assert gpr.inverse(z, z, z).shape == (0, 2)
+    with pytest.raises(ValueError):
+        gpr.decompose(z, z, z)
+
+
+def test_read_only_out_is_refused(model, tmp_path):
+    p = model.predictor()
+    q = np.zeros(2)
+    f = tmp_path / "out.f8"
+    np.zeros(2).tofile(f)
+    ro = np.memmap(f, dtype="f8", mode="r", shape=(2,))
+    with pytest.raises(ValueError, match="read-only"):
+        p.inverse(q, q, q, out=ro)
+    frozen = bytes(16)
+    with pytest.raises(ValueError, match="read-only"):
+        p.inverse(q, q, q, out=np.frombuffer(frozen))
+    assert frozen == bytes(16)
+    # A writeable one still works.
+    assert p.inverse(q, q, q, out=np.zeros(2)).shape == (2,)
