@@ -749,7 +749,7 @@ pub struct Components<T> {
     pub coriolis: Vec<T>,
     pub gravity: Vec<T>,
     /// tau_nc, the sum of the non-conservative parts (empty for a conservative model).
-    pub non_conservative: Vec<T>,
+    pub non_conservative_total: Vec<T>,
     /// The parts of tau_nc in [`Predictor::non_conservative_parts`] order.
     pub parts: Vec<Vec<T>>,
 }
@@ -1035,7 +1035,7 @@ impl<T: Real> Predictor<T> {
             inertial: vec![T::ZERO; n],
             coriolis: vec![T::ZERO; n],
             gravity: vec![T::ZERO; n],
-            non_conservative: vec![T::ZERO; if k > 0 { n } else { 0 }],
+            non_conservative_total: vec![T::ZERO; if k > 0 { n } else { 0 }],
             parts: vec![vec![T::ZERO; n]; k],
         }
     }
@@ -1351,8 +1351,8 @@ impl<T: Real> Predictor<T> {
         let k = self.parts.len();
         check_len("components.parts", out.parts.len(), k)?;
         check_len(
-            "components.non_conservative",
-            out.non_conservative.len(),
+            "components.non_conservative_total",
+            out.non_conservative_total.len(),
             if k > 0 { n } else { 0 },
         )?;
         for p in &out.parts {
@@ -1381,11 +1381,11 @@ impl<T: Real> Predictor<T> {
             Self::candle_host(&d.inertial, &mut out.inertial)?;
             Self::candle_host(&d.coriolis, &mut out.coriolis)?;
             Self::candle_host(&d.gravity, &mut out.gravity)?;
-            out.non_conservative.iter_mut().for_each(|v| *v = T::ZERO);
+            out.non_conservative_total.iter_mut().for_each(|v| *v = T::ZERO);
             for (j, (_, t)) in d.non_conservative.iter().enumerate() {
                 Self::candle_host(t, &mut out.parts[j])?;
                 for i in 0..n {
-                    out.non_conservative[i] += out.parts[j][i];
+                    out.non_conservative_total[i] += out.parts[j][i];
                 }
             }
             return Ok(());
@@ -1438,7 +1438,7 @@ impl<T: Real> Predictor<T> {
                 out.parts[j][i] = T::from_f64(p[i]);
                 total += p[i];
             }
-            out.non_conservative[i] = T::from_f64(total);
+            out.non_conservative_total[i] = T::from_f64(total);
         }
     }
 
