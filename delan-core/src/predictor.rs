@@ -1381,7 +1381,9 @@ impl<T: Real> Predictor<T> {
             Self::candle_host(&d.inertial, &mut out.inertial)?;
             Self::candle_host(&d.coriolis, &mut out.coriolis)?;
             Self::candle_host(&d.gravity, &mut out.gravity)?;
-            out.non_conservative_total.iter_mut().for_each(|v| *v = T::ZERO);
+            out.non_conservative_total
+                .iter_mut()
+                .for_each(|v| *v = T::ZERO);
             for (j, (_, t)) in d.non_conservative.iter().enumerate() {
                 Self::candle_host(t, &mut out.parts[j])?;
                 for i in 0..n {
