@@ -3,11 +3,7 @@
 //! "engineered" model), and a learned model through the real-time predictor.
 use crate::error::{Error, Result};
 use crate::online::Snapshot;
-use crate::robots::Robot;
 use delan_sim::{Data, Model as SimModel};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 /// An inverse-dynamics model the control loop can call at its feed-forward ticks. Calls must
 /// not allocate or block.
@@ -44,12 +40,11 @@ impl Rne {
     /// factor (1 + sigma N(0, 1)), clamped to [0.2, 5] (an engineered model's parameter
     /// error); sigma = 0 is the simulated robot itself.
     pub fn perturbed(robot: &str, sigma: f64, seed: u64) -> Result<Self> {
-        Ok(Self::new(perturbed_model(
-            crate::robots::bundled().get(robot)?,
-            sigma,
-            seed,
-            0,
-        )?))
+        Ok(Self::new(
+            crate::robots::bundled()
+                .get(robot)?
+                .perturbed_model(sigma, seed, 0)?,
+        ))
     }
 
     /// The model evaluated.
@@ -68,44 +63,6 @@ impl FeedForward for Rne {
         tau.copy_from_slice(out.as_slice());
         Ok(())
     }
-}
-
-/// The model of `robot` with every link's mass and inertia tensor scaled by one factor
-/// (1 + sigma N(0, 1)) clamped to [0.2, 5] ([`perturb_inertias`]); sigma = 0 is the nominal
-/// robot.
-pub fn perturbed_model(robot: &Robot, sigma: f64, seed: u64, stream: u64) -> Result<SimModel> {
-    let mut model = robot.model()?;
-    perturb_inertias(&mut model, sigma, seed, stream)?;
-    Ok(model)
-}
-
-/// Scales every link's mass and its inertia tensor about the centre of mass by one factor
-/// `f = clamp(1 + sigma N(0, 1), 0.2, 5)` ([`delan_sim::Model::scale_link_inertias`]), the
-/// factors drawn from ChaCha stream `stream` of `seed` (the RNE model uses stream 0, the
-/// plant [`crate::config::PLANT_INERTIA_STREAM`]), one per link that declares an
-/// `<inertial>`, in URDF file order. A positive factor on the mass and on the inertia about
-/// the centre of mass keeps the link physically valid: the inertia stays positive definite
-/// and keeps its triangle inequality. sigma = 0 changes nothing.
-pub fn perturb_inertias(model: &mut SimModel, sigma: f64, seed: u64, stream: u64) -> Result<()> {
-    if !(sigma.is_finite() && sigma >= 0.0) {
-        return Err(Error::Config(format!(
-            "inertia perturbation {sigma} must be finite and non-negative"
-        )));
-    }
-    if sigma == 0.0 {
-        return Ok(());
-    }
-    let normal = Normal::new(0.0, sigma).map_err(|e| Error::Config(e.to_string()))?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(stream);
-    model.scale_link_inertias(|link| {
-        if link.declared {
-            (1.0 + normal.sample(&mut rng)).clamp(0.2, 5.0)
-        } else {
-            1.0
-        }
-    })?;
-    Ok(())
 }
 
 /// A learned model compiled for real time: the newest snapshot the loop has taken. Without
@@ -204,6 +161,9 @@ impl FeedForward for Box<dyn FeedForward> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
 
     #[test]
     fn exact_rne_matches_simulator_model() {
@@ -282,7 +242,7 @@ mod tests {
         for robot in crate::robots::bundled().iter() {
             let nominal = robot.model().unwrap();
             for (sigma, seed, stream) in [(0.1, 0, 1), (0.1, 0, 0), (0.3, 7, 0), (10.0, 3, 1)] {
-                let new = perturbed_model(robot, sigma, seed, stream).unwrap();
+                let new = robot.perturbed_model(sigma, seed, stream).unwrap();
                 let text = text_perturbed_urdf(&robot.urdf.text, sigma, seed, stream);
                 let old = delan_sim::model_from_str(&text, &robot.urdf.options).unwrap();
                 let at = format!("{} sigma {sigma} seed {seed} stream {stream}", robot.name);
@@ -295,7 +255,7 @@ mod tests {
                         .map(|(a, b)| b.mass / a.mass),
                 );
             }
-            assert_eq!(perturbed_model(robot, 0.0, 5, 1).unwrap(), nominal);
+            assert_eq!(robot.perturbed_model(0.0, 5, 1).unwrap(), nominal);
         }
         assert!(ratios.iter().any(|r| (r - 5.0).abs() < 1e-12), "{ratios:?}");
         assert!(ratios.iter().any(|r| (r - 0.2).abs() < 1e-12), "{ratios:?}");
@@ -309,7 +269,7 @@ mod tests {
             .model()
             .unwrap();
         for sigma in [-0.1, f64::NAN, f64::INFINITY] {
-            let e = perturb_inertias(&mut m, sigma, 0, 0)
+            let e = crate::robots::perturb_inertias(&mut m, sigma, 0, 0)
                 .unwrap_err()
                 .to_string();
             assert!(e.contains("inertia perturbation"), "{e}");

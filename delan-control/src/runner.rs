@@ -7,7 +7,7 @@ use crate::config::{
 };
 use crate::controller::{Active, Controller, Execution, ExecutionMeta, Phase, Timing};
 use crate::error::{Error, Result};
-use crate::feedforward::{perturbed_model, FeedForward, JointSelect, Learned, Rne, Zero};
+use crate::feedforward::{FeedForward, JointSelect, Learned, Rne, Zero};
 use crate::mcap_log::Recorder;
 use crate::metrics::{LatencyStats, PhaseReport};
 use crate::online::{BaselineLearner, Learner, NetworkLearner, TrainerHandle};
@@ -216,8 +216,7 @@ pub fn references(
 /// [`crate::config::PlantConfig::inertia_perturbation`] (ChaCha stream
 /// [`PLANT_INERTIA_STREAM`] of the run seed).
 pub fn plant_model(cfg: &OnlineConfig, catalog: &Catalog) -> Result<delan_sim::Model> {
-    perturbed_model(
-        &*cfg.resolve_robot(catalog)?,
+    cfg.resolve_robot(catalog)?.perturbed_model(
         cfg.plant.inertia_perturbation,
         cfg.seed,
         PLANT_INERTIA_STREAM,
@@ -384,12 +383,10 @@ fn feedforward(
         ModelKind::Pd => fixed(hooks.feedforward.take().unwrap_or(Box::new(Zero))),
         ModelKind::Rne => match hooks.feedforward.take() {
             Some(f) => fixed(f),
-            None => fixed(Box::new(Rne::new(perturbed_model(
-                &*cfg.resolve_robot(catalog)?,
-                cfg.rne_perturbation,
-                cfg.seed,
-                0,
-            )?))),
+            None => fixed(Box::new(Rne::new(
+                cfg.resolve_robot(catalog)?
+                    .perturbed_model(cfg.rne_perturbation, cfg.seed, 0)?,
+            ))),
         },
         ModelKind::Delan | ModelKind::Ffnn | ModelKind::Baseline(_) => {
             // Fail early on a bad learner configuration (an unknown kind, a setting out of

@@ -21,9 +21,13 @@
 //! # Ok::<(), delan_control::Error>(())
 //! ```
 pub mod panda;
+mod perturb;
 pub mod two_link;
 pub mod two_link_g3;
 pub mod wam7;
+
+pub use crate::config::RobotFile;
+pub use perturb::perturb_inertias;
 
 use crate::config::{Gains, LearnerConfig, PlantConfig};
 use crate::error::{config_err, Error, Result};
@@ -33,7 +37,7 @@ use delan_sim::UrdfOptions;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use std::sync::OnceLock;
 
@@ -189,9 +193,11 @@ impl Robot {
     }
 
     /// The rigid-body model with every link's mass and inertia scaled by its own seeded
-    /// factor ([`crate::feedforward::perturbed_model`]); `sigma = 0` is [`Robot::model`].
+    /// factor ([`perturb_inertias`]); `sigma = 0` is [`Robot::model`].
     pub fn perturbed_model(&self, sigma: f64, seed: u64, stream: u64) -> Result<delan_sim::Model> {
-        crate::feedforward::perturbed_model(self, sigma, seed, stream)
+        let mut model = self.model()?;
+        perturb_inertias(&mut model, sigma, seed, stream)?;
+        Ok(model)
     }
 
     /// The cosine trajectory `name` at velocity scale `beta` on `model` (this robot's model,
@@ -507,19 +513,6 @@ impl RobotRegistry {
 pub(crate) fn bundled() -> &'static RobotRegistry {
     static BUNDLED: OnceLock<RobotRegistry> = OnceLock::new();
     BUNDLED.get_or_init(RobotRegistry::with_builtin)
-}
-
-/// A robot of your own as a run names it (`--urdf FILE --robot-profile FILE`): the files are
-/// read again by [`resolve`], so a configuration stays a few paths, not a URDF.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RobotFile {
-    /// The URDF.
-    pub urdf: PathBuf,
-    /// Its profile ([`RobotProfile`]); `None`: no gains, cosines or presets, the default
-    /// learner.
-    #[serde(default)]
-    pub profile: Option<PathBuf>,
 }
 
 /// A profile's path for messages (`(none)` without one).
