@@ -180,5 +180,5 @@ pub fn resolve(
 
 /// Reads `--model-config`: inline JSON or `@FILE`, an object.
 pub fn parse_model_config(arg: Option<&str>) -> Result<Option<Value>> {
-    super::train::parse_json_object("--model-config", arg)
+    super::parse_json_object("--model-config", arg)
 }

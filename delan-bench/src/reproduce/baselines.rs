@@ -12,9 +12,10 @@
 //! The thesis expects GPR to "extrapolate worse than DeLaN" (a statistical model is
 //! uncertain in unseen regions of the input space) and asks whether DeLaN outperforms
 //! these online learners.
+use super::common::learner;
 use super::common::{choose, online, train_offline, two_link_model, OFFLINE_LR};
 use super::friction_prior::{check_scales, cosine_runs, scaled_cosines, CosineJob};
-use super::online::{curve, learner, learners_learned, Cosine, CosineRun};
+use super::online::{curve, learners_learned, Cosine, CosineRun};
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::{band_point, median, sig};

@@ -1,9 +1,10 @@
 //! Pieces the experiments share: model configurations, offline training to a step budget,
 //! seeded choices of characters, and online runs that keep the executed paths.
+use super::Profile;
 use anyhow::{Context, Result};
 use candle_core::DType;
 use delan_control::controller::{Execution, Phase};
-use delan_control::{run_online_with, Catalog, Hooks, OnlineConfig, OnlineReport};
+use delan_control::{run_online_with, Catalog, Hooks, LearnerConfig, OnlineConfig, OnlineReport};
 use delan_core::train::{LossKind, TrainConfig};
 use delan_core::{
     Activation, Features, MassMatrixConfig, Model, ModelConfig, NetworkConfig, PriorConfig, Samples,
@@ -195,6 +196,58 @@ pub fn two_link_task_space(
         out.push([x.translation[1], x.translation[2]]);
     }
     Ok(out)
+}
+
+/// The online learner of `model` in the experiments: the robot's default learner with the
+/// profile's budget and the row's prior: the thesis prior (g head) with the robot's
+/// mass-matrix settings for `delan`, the named prior for `delan-<prior>` (the robot's own
+/// settings where it is the robot's default prior). The hidden layers are ReLU for `delan`
+/// and `ffnn` (sec. 4.1), the robot learner's SoftPlus for the additional rows. The
+/// learning rate is the profile's `[tuned.<robot>]` entry for the row where it has one
+/// (chosen on validation cosines, [`super::tune`]), else the robot's.
+pub(crate) fn learner(
+    catalog: &Catalog,
+    p: &Profile,
+    robot: &str,
+    model: &str,
+) -> Result<LearnerConfig> {
+    let mut l = learner_untuned(catalog, p, robot, model)?;
+    if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(model)) {
+        l.training.lr = *lr;
+    }
+    Ok(l)
+}
+
+/// [`learner`] with the robot's learning rate, whatever the profile's `[tuned]` table says.
+pub(crate) fn learner_untuned(
+    catalog: &Catalog,
+    p: &Profile,
+    robot: &str,
+    model: &str,
+) -> Result<LearnerConfig> {
+    let base = catalog.robot(robot)?.learner.clone();
+    let prior = if model == PRIMARY {
+        delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())
+    } else {
+        match extra_prior(model) {
+            Some(name) if name == base.prior.name => base.prior.clone(),
+            Some(name) => prior_config(catalog, name)?,
+            None => base.prior.clone(),
+        }
+    };
+    // The thesis' networks (sec. 4.1) have ReLU hidden layers, DeLaN's and the FF-NN's, as
+    // offline ([`two_link_model`]); the additional DeLaN rows keep the robot
+    // learner's SoftPlus, the public code's.
+    let mut network = base.network;
+    if model == PRIMARY || model == "ffnn" {
+        network.activation = Activation::Relu;
+    }
+    Ok(LearnerConfig {
+        steps_per_trajectory: Some(p.online_steps),
+        network,
+        prior,
+        ..base
+    })
 }
 
 #[cfg(test)]

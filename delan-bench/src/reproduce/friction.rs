@@ -151,7 +151,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
     let (train, test, moving) = collect(ctx, plant)?;
     // The primary row's learner: the thesis prior on the WAM's default settings.
     let learner =
-        super::online::learner(&ctx.catalog, &ctx.profile, "wam7", super::common::PRIMARY)?;
+        super::common::learner(&ctx.catalog, &ctx.profile, "wam7", super::common::PRIMARY)?;
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
     let (model, report) = train_offline(

@@ -10,8 +10,9 @@
 //! the profile: `wam-like` (the robot's preset: cable-drive friction and 10 % perturbed
 //! inertias) and `friction-only` (the same friction, nominal inertias, so the nominal RNE
 //! model misses only the friction).
+use super::common::learner;
 use super::common::online;
-use super::online::{curve, label, learner, learners_learned, Cosine, CosineRun, COSINES};
+use super::online::{curve, label, learners_learned, Cosine, CosineRun, COSINES};
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::sig;

@@ -276,7 +276,7 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
     let learners = ["delan", "ffnn"]
         .into_iter()
         .map(|m| {
-            let l = super::online::learner(&ctx.catalog, &ctx.profile, "two-link", m)?;
+            let l = super::common::learner(&ctx.catalog, &ctx.profile, "two-link", m)?;
             Ok((
                 m,
                 LearnerConfig {

@@ -10,8 +10,9 @@
 //! subtracted from every error, so a level's error is the tracking the model achieved.
 //! The test trajectories are the robot's held-out cosines cos_2 and cos_3 (other
 //! frequencies on the same joints, never trained on).
+use super::common::learner;
 use super::friction_prior::{cosine_runs, CosineJob};
-use super::online::{learner, learners_learned, COSINES};
+use super::online::{learners_learned, COSINES};
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::{band_point, mean, median, sig};

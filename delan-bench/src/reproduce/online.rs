@@ -4,18 +4,13 @@
 //! All runs use the lockstep clock, so every number is reproducible from its seed; the
 //! learner trains a fixed number of gradient steps after each executed training trajectory,
 //! the lockstep stand-in for a trainer that runs while the robot moves.
-use super::common::{
-    delan_rows, extra_prior, online, prior_config, two_link_task_space, KeptExecution, PRIMARY,
-};
+use super::common::{delan_rows, extra_prior, learner, online, two_link_task_space, KeptExecution};
 use super::plot::{self, colors, BoxGroup, BoxPanel, Panel, PathPanel, Series};
 use super::report::Claim;
 use super::stats::{band_point, mean, median, sig};
 use super::{common::choose, Criteria, Ctx, Profile};
 use anyhow::Result;
-use delan_control::{
-    Catalog, Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind,
-};
-use delan_core::Activation;
+use delan_control::{Catalog, Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -42,58 +37,6 @@ pub(crate) fn kind(model: &str) -> ModelKind {
         Some(_) => ModelKind::Delan,
         None => model.parse().expect("model names are fixed"),
     }
-}
-
-/// The online learner of `model` in the experiments: the robot's default learner with the
-/// profile's budget and the row's prior: the thesis prior (g head) with the robot's
-/// mass-matrix settings for `delan`, the named prior for `delan-<prior>` (the robot's own
-/// settings where it is the robot's default prior). The hidden layers are ReLU for `delan`
-/// and `ffnn` (sec. 4.1), the robot learner's SoftPlus for the additional rows. The
-/// learning rate is the profile's `[tuned.<robot>]` entry for the row where it has one
-/// (chosen on validation cosines, [`super::tune`]), else the robot's.
-pub(crate) fn learner(
-    catalog: &Catalog,
-    p: &Profile,
-    robot: &str,
-    model: &str,
-) -> Result<LearnerConfig> {
-    let mut l = learner_untuned(catalog, p, robot, model)?;
-    if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(model)) {
-        l.training.lr = *lr;
-    }
-    Ok(l)
-}
-
-/// [`learner`] with the robot's learning rate, whatever the profile's `[tuned]` table says.
-pub(crate) fn learner_untuned(
-    catalog: &Catalog,
-    p: &Profile,
-    robot: &str,
-    model: &str,
-) -> Result<LearnerConfig> {
-    let base = catalog.robot(robot)?.learner.clone();
-    let prior = if model == PRIMARY {
-        delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())
-    } else {
-        match extra_prior(model) {
-            Some(name) if name == base.prior.name => base.prior.clone(),
-            Some(name) => prior_config(catalog, name)?,
-            None => base.prior.clone(),
-        }
-    };
-    // The thesis' networks (sec. 4.1) have ReLU hidden layers, DeLaN's and the FF-NN's, as
-    // offline ([`super::common::two_link_model`]); the additional DeLaN rows keep the robot
-    // learner's SoftPlus, the public code's.
-    let mut network = base.network;
-    if model == PRIMARY || model == "ffnn" {
-        network.activation = Activation::Relu;
-    }
-    Ok(LearnerConfig {
-        steps_per_trajectory: Some(p.online_steps),
-        network,
-        prior,
-        ..base
-    })
 }
 
 /// One run of `online-characters`.

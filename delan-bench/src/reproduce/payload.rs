@@ -14,7 +14,7 @@
 //! buffer size (an epoch over a buffer smaller than everything collected draws as many
 //! batches as an epoch over everything would), so the sizes differ in what is remembered,
 //! not in compute.
-use super::online::learner;
+use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::{median, sig};

@@ -253,7 +253,7 @@ fn set_up(ctx: &Ctx) -> String {
             let _ = writeln!(md, "- PD gains, {robot}: kp {:?}, kd {:?}.", g.kp, g.kd);
         }
         let Ok(l) =
-            super::online::learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)
+            super::common::learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)
         else {
             continue;
         };

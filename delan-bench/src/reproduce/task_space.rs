@@ -18,7 +18,7 @@
 //! cosine family) written to `<out>/task-space-robots/`. The learner trained on the first
 //! half is captured after its last epoch and executed as a fixed feed-forward on the
 //! second.
-use super::online::learner;
+use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::{band_point, median, sig};

@@ -12,8 +12,9 @@
 //! `tune-<robot>.json` (every score) and printed as the profile's `[tuned.<robot>]` table;
 //! a profile that cites it (the JSON committed beside it in `delan-bench/profiles/tuned/`)
 //! runs each row at its chosen rate in every experiment on that robot.
+use super::common::learner_untuned;
 use super::common::online;
-use super::online::{kind, label, learned_rows, learner_untuned, COSINES};
+use super::online::{kind, label, learned_rows, COSINES};
 use super::stats::{mean, median};
 use super::Ctx;
 use anyhow::{bail, Result};
@@ -234,7 +235,7 @@ mod tests {
         p.tuned
             .insert("wam7".into(), BTreeMap::from([("delan".into(), 4e-3)]));
         let lr = |robot: &str, row: &str| {
-            super::super::online::learner(&Catalog::builtin(), &p, robot, row)
+            super::super::common::learner(&Catalog::builtin(), &p, robot, row)
                 .unwrap()
                 .training
                 .lr
