@@ -21,6 +21,7 @@ command line's messages. Tensor kernels run on one thread (the CLI's ``--threads
 RAYON_NUM_THREADS is set before ``import delan``.
 """
 from . import _delan
+from ._delan import __version__
 from ._delan import (
     Dataset,
     Model,
@@ -36,6 +37,7 @@ from ._delan import (
 from . import sim
 
 __all__ = [
+    "__version__",
     "Dataset",
     "Model",
     "Predictor",

@@ -1,4 +1,5 @@
 from . import sim as sim
+from ._delan import __version__ as __version__
 from ._delan import (
     Dataset as Dataset,
     Model as Model,

@@ -9,6 +9,8 @@ ArrayLike = npt.ArrayLike
 Array = npt.NDArray[np.float64]
 StrPath = Union[str, PathLike[str]]
 
+__version__: str
+
 class Dataset:
     """Trajectories of q, qd, qdd, tau, each (len, n_dof); the attributes concatenate them."""
 

@@ -5,19 +5,39 @@ use crate::errors::value_error;
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-/// `obj` as a C-contiguous float64 array (a copy only when it is not one).
+/// `obj` as a C-contiguous float64 array (a copy only when it is not one). Complex values
+/// and masked arrays are refused: converting would drop the imaginary part or the mask
+/// without a word (numpy only warns, or not at all).
 pub fn f64_array<'py>(
     py: Python<'py>,
     obj: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
-        if a.is_c_contiguous() {
-            return Ok(a.clone());
+    // The fast path takes exact ndarrays only: a masked array is an ndarray subclass.
+    // SAFETY: `obj` is a live object while the GIL is held.
+    let exact = unsafe { numpy::npyffi::array::PyArray_CheckExact(py, obj.as_ptr()) } != 0;
+    if exact {
+        if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
+            if a.is_c_contiguous() {
+                return Ok(a.clone());
+            }
         }
     }
-    let a = py
-        .import("numpy")?
-        .call_method1("ascontiguousarray", (obj, "float64"))?;
+    let np = py.import("numpy")?;
+    if np
+        .getattr("ma")?
+        .call_method1("isMaskedArray", (obj,))?
+        .is_truthy()?
+    {
+        return Err(value_error(
+            "masked arrays are not accepted: fill them (a.filled(value)) or drop the masked rows",
+        ));
+    }
+    if np.call_method1("iscomplexobj", (obj,))?.is_truthy()? {
+        return Err(value_error(
+            "complex values are not accepted: pass the real part (a.real) if that is meant",
+        ));
+    }
+    let a = np.call_method1("ascontiguousarray", (obj, "float64"))?;
     Ok(a.cast_into::<PyArrayDyn<f64>>()?)
 }
 

@@ -43,6 +43,8 @@ fn _delan(m: &Bound<'_, PyModule>) -> PyResult<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
+    // The crate's version is the package's (pyproject.toml and the workspace say 0.1.0).
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<data::Dataset>()?;
     m.add_class::<model::Model>()?;
     m.add_class::<model::Predictor>()?;

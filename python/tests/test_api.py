@@ -228,3 +228,21 @@ def test_read_only_out_is_refused(model, tmp_path):
     assert frozen == bytes(16)
     # A writeable one still works.
     assert p.inverse(q, q, q, out=np.zeros(2)).shape == (2,)
+
+
+def test_complex_and_masked_inputs_are_refused(model, data):
+    q = data.q[:3]
+    with pytest.raises(ValueError, match="complex"):
+        model.inverse(q + 1j, q, q)
+    masked = np.ma.masked_array(q, mask=np.zeros_like(q, dtype=bool))
+    with pytest.raises(ValueError, match="masked"):
+        model.inverse(masked, q, q)
+    p = model.predictor()
+    with pytest.raises(ValueError, match="complex"):
+        p.inverse(q[0] + 0j, q[0], q[0])
+    # Real float64, float32 and integer arrays still pass.
+    assert model.inverse(q.astype(np.float32), q, q).shape == (3, 2)
+
+
+def test_version():
+    assert delan.__version__ == "0.1.0"
