@@ -95,6 +95,20 @@ impl Model {
             .collect::<PyResult<Vec<_>>>()?;
         let pairs: Vec<(&str, &Rows)> = named.iter().map(|(n, _)| *n).zip(rs.iter()).collect();
         same_rows(&pairs)?;
+        // An f32 model would see values beyond f32's range as infinities and answer
+        // finite-looking nonsense from them.
+        if self.inner.params().dtype() == candle_core::DType::F32 {
+            for (name, r) in &pairs {
+                if let Some(i) = r.data.iter().position(|x| x.abs() > f32::MAX as f64) {
+                    return Err(value_error(format!(
+                        "input '{name}' holds {:e} at index {i}, beyond the f32 model's range \
+                         (|x| <= {:e})",
+                        r.data[i],
+                        f32::MAX
+                    )));
+                }
+            }
+        }
         Ok(rs)
     }
 }

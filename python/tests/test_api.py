@@ -246,3 +246,13 @@ def test_complex_and_masked_inputs_are_refused(model, data):
 
 def test_version():
     assert delan.__version__ == "0.1.0"
+
+
+def test_f32_model_refuses_inputs_beyond_f32_range(data):
+    train, _ = data.split(test=["e", "q", "v"])
+    m = delan.train(train, epochs=1, width=8, dtype="f32")
+    q = data.q[:2].copy()
+    q[1, 0] = 1e39
+    with pytest.raises(ValueError, match="beyond the f32 model's range"):
+        m.inverse(q, q * 0, q * 0)
+    assert np.all(np.isfinite(m.inverse(data.q[:2], data.qd[:2], data.qdd[:2])))
