@@ -115,7 +115,10 @@ class Robot:
         """two-link, two-link-g3, wam7, panda."""
     @staticmethod
     def from_urdf(
-        path: StrPath, base_link: Optional[str] = None, lock: Sequence[str] = ()
+        path: StrPath,
+        base_link: Optional[str] = None,
+        lock: Sequence[str] = (),
+        gravity: Optional[Sequence[float]] = None,
     ) -> Robot: ...
     def rnea(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Array:
         """Inverse dynamics tau (RNEA)."""

@@ -65,11 +65,23 @@ impl Robot {
     }
 
     /// A robot from a URDF file: fixed base at its root link (or `base_link`), `lock`ed
-    /// joints merged into their parents, gravity (0, 0, -9.81).
+    /// joints merged into their parents, gravity `gravity` (x, y, z) in m/s^2 in the base
+    /// frame (default (0, 0, -9.81): a URDF states none).
     #[staticmethod]
-    #[pyo3(signature = (path, base_link=None, lock=Vec::new()))]
-    fn from_urdf(path: PathBuf, base_link: Option<String>, lock: Vec<String>) -> PyResult<Robot> {
+    #[pyo3(signature = (path, base_link=None, lock=Vec::new(), gravity=None))]
+    fn from_urdf(
+        path: PathBuf,
+        base_link: Option<String>,
+        lock: Vec<String>,
+        gravity: Option<[f64; 3]>,
+    ) -> PyResult<Robot> {
         let mut opts = UrdfOptions::new();
+        if let Some(g) = gravity {
+            if !g.iter().all(|x| x.is_finite()) {
+                return Err(value_error(format!("gravity {g:?} is not finite")));
+            }
+            opts = opts.gravity(delan_sim::spatial::Vec3::new(g[0], g[1], g[2]));
+        }
         if let Some(b) = base_link {
             opts = opts.base_link(b);
         }

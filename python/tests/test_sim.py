@@ -52,3 +52,16 @@ def test_aba_inverts_rnea():
     rng = np.random.default_rng(0)
     q, v, a = rng.uniform(-1, 1, (3, 10, robot.n_dof))
     np.testing.assert_allclose(robot.aba(q, v, robot.rnea(q, v, a)), a, atol=1e-9)
+
+
+def test_from_urdf_takes_gravity():
+    # two_link_arm_g3.urdf is the two-link-g3 robot, whose gravity is -3 (a URDF states none).
+    path = ROOT / "delan-sim" / "robots" / "two_link_arm_g3.urdf"
+    bundled = delan.sim.Robot.by_name("two-link-g3")
+    q, zero = np.array([0.3, -0.2]), np.zeros(2)
+    g3 = delan.sim.Robot.from_urdf(path, gravity=(0.0, 0.0, -3.0))
+    np.testing.assert_array_equal(g3.rnea(q, zero, zero), bundled.rnea(q, zero, zero))
+    default = delan.sim.Robot.from_urdf(path)
+    np.testing.assert_allclose(default.rnea(q, zero, zero), bundled.rnea(q, zero, zero) * 9.81 / 3.0, rtol=1e-12)
+    with pytest.raises(ValueError, match="not finite"):
+        delan.sim.Robot.from_urdf(path, gravity=(0.0, 0.0, float("nan")))
