@@ -192,7 +192,13 @@ pub fn parse_csv(text: &str, path: &Path, label: &str, opts: &CsvOptions) -> Res
     let (mut q, mut tau) = (Vec::new(), Vec::new());
     let mut qd = map.qd.as_ref().map(|_| Vec::new());
     let mut qdd = map.qdd.as_ref().map(|_| Vec::new());
-    for (i, raw_line) in text.lines().enumerate() {
+    // Lines end in \n, \r\n or a lone \r (old Mac and some loggers' files; `str::lines`
+    // alone reads such a file as one line).
+    for (i, raw_line) in text
+        .split('\n')
+        .flat_map(|l| l.strip_suffix('\r').unwrap_or(l).split('\r'))
+        .enumerate()
+    {
         let line_no = i + 1;
         let line = raw_line.trim();
         if line.is_empty() || line.starts_with('#') {
@@ -349,6 +355,11 @@ mod tests {
         assert_eq!(r.q, vec![1.0, 2.0, 5.0, 6.0]);
         let tabs = "1\t2\t3\t4\n5\t6\t7\t8\n";
         let r = parse_csv(tabs, p, "a", &opts("q=0:2,tau=2:4", false)).unwrap();
+        assert_eq!(r.tau, vec![3.0, 4.0, 7.0, 8.0]);
+        // CR-only line endings, with a header and a comment, read like LF ones.
+        let cr = "# log\rq0,q1,tau0,tau1\r1,2,3,4\r5,6,7,8\r";
+        let r = parse_csv(cr, p, "a", &opts("q=0:2,tau=2:4", true)).unwrap();
+        assert_eq!(r.q, vec![1.0, 2.0, 5.0, 6.0]);
         assert_eq!(r.tau, vec![3.0, 4.0, 7.0, 8.0]);
     }
 
