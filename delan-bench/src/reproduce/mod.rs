@@ -736,7 +736,7 @@ fn load_data(args: &ReproduceArgs, selected: &[&Experiment]) -> Result<Trajector
 /// A shard's manifest (`shard.json`): which slice it ran, of which profile, and what each
 /// experiment computed and found stored.
 fn write_manifest(ctx: &Ctx, spec: shard::ShardSpec, t0: Instant) -> Result<()> {
-    let path = ctx.out.join("shard.json");
+    let path = ctx.out.join(shard::MANIFEST_FILE);
     let tallies = ctx.tallies.lock().expect("tallies");
     write_json(
         &path,

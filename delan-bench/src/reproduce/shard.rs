@@ -185,6 +185,11 @@ impl Runs {
         let mut found: BTreeMap<String, PathBuf> = BTreeMap::new();
         for d in dirs {
             let runs = d.join("runs");
+            // A shard whose slice held no run of the selected experiments wrote its
+            // manifest (checked before this) but no runs directory: it adds nothing.
+            if !runs.exists() && d.join(MANIFEST_FILE).is_file() {
+                continue;
+            }
             let experiments = std::fs::read_dir(&runs).with_context(|| {
                 format!(
                     "--merge: reading {} (a directory a `--shard i/n` run wrote)",
@@ -460,7 +465,7 @@ pub struct Manifest {
 pub fn check_manifests(dirs: &[PathBuf], identity: &Identity) -> Result<Vec<Manifest>> {
     let mut ms = Vec::new();
     for d in dirs {
-        let p = d.join("shard.json");
+        let p = d.join(MANIFEST_FILE);
         let text = std::fs::read_to_string(&p).with_context(|| {
             format!(
                 "--merge: reading {} (written by `--shard i/n`)",
@@ -505,9 +510,29 @@ pub fn check_manifests(dirs: &[PathBuf], identity: &Identity) -> Result<Vec<Mani
     Ok(ms)
 }
 
+/// The manifest a `--shard i/n` run writes in its `--out`.
+pub const MANIFEST_FILE: &str = "shard.json";
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shard_without_runs_adds_nothing_to_a_merge() {
+        let (a, b) = (tmp("runs-a"), tmp("runs-none"));
+        std::fs::create_dir_all(a.join("runs/seeding")).unwrap();
+        std::fs::write(a.join("runs/seeding/r1.json"), "{}").unwrap();
+        std::fs::create_dir_all(&b).unwrap();
+        // Without a manifest a directory is no shard: reading its runs fails, naming it.
+        let e = format!("{:#}", Runs::gather(&[a.clone(), b.clone()]).unwrap_err());
+        assert!(e.contains("runs-none"), "{e}");
+        std::fs::write(b.join(MANIFEST_FILE), "{}").unwrap();
+        let found = Runs::gather(&[a.clone(), b.clone()]).unwrap();
+        assert_eq!(found.keys().collect::<Vec<_>>(), ["seeding/r1.json"]);
+        for d in [a, b] {
+            std::fs::remove_dir_all(d).unwrap();
+        }
+    }
 
     fn tmp(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("delan-shard-{name}-{}", std::process::id()));
