@@ -624,3 +624,37 @@ fn train_learned_joints_selects_columns_and_eval_reapplies_them() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Finite inputs whose dynamics overflow (q = v = 1e308) are an error naming the case and
+/// the quantity, not a JSON `null` with exit 0.
+#[test]
+fn dynamics_refuses_results_that_overflow() {
+    let dir = tmp("dynamics-overflow");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cases = dir.join("cases.json");
+    std::fs::write(
+        &cases,
+        r#"{"cases": [{"q": [0.1, 0.2], "v": [0, 0], "a": [0, 0], "tau_in": [0, 0]},
+                      {"q": [1e308, 1e308], "v": [1e308, 1e308], "a": [0, 0], "tau_in": [0, 0]}]}"#,
+    )
+    .unwrap();
+    let o = delan(&[
+        "dynamics",
+        "--robot",
+        "two-link",
+        "--input",
+        cases.to_str().unwrap(),
+        "--json",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert!(
+        err.contains("case 1:") && err.contains("is not finite"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -116,12 +116,26 @@ fn evaluate(model: &Model, data: &mut Data, index: usize, case: &Case) -> Result
         .to_vec();
     let g = gravity(model, data, &case.q).as_slice().to_vec();
     let mm = crba(model, data, &case.q);
-    let m = (0..model.nv())
+    let m: Vec<Vec<f64>> = (0..model.nv())
         .map(|r| mm.row(r).iter().copied().collect())
         .collect();
     let qdd_aba = aba(model, data, &case.q, &case.v, &case.tau_in)
         .as_slice()
         .to_vec();
+    // Finite inputs can still overflow (q = v = 1e308): JSON would print such a result as
+    // null and the run would look fine.
+    let rows: Vec<f64> = m.iter().flatten().copied().collect();
+    for (what, x) in [
+        ("tau_rnea", &tau_rnea),
+        ("M", &rows),
+        ("nle", &nle),
+        ("g", &g),
+        ("qdd_aba", &qdd_aba),
+    ] {
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            bail!("case {index}: `{what}` is not finite (entry {i} = {}); the state overflows the dynamics", x[i]);
+        }
+    }
     Ok(CaseOut {
         tau_rnea,
         m,
