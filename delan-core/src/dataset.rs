@@ -638,14 +638,34 @@ pub fn time_split(trajs: &[&Trajectory], val_tail: f64, test_tail: f64) -> Resul
     Ok(out)
 }
 
-/// The fields of one trajectory's members, shapes checked against q's (N, n); members of
-/// other names are ignored, as they always were.
+/// The fields a trajectory's npz members are read from.
+const NPZ_FIELDS: [&str; 9] = ["q", "qd", "qdd", "tau", "t", "m", "c", "g", "H"];
+
+/// The fields of one trajectory's members, shapes checked against q's (N, n). Members of
+/// other names are ignored (the character data also holds p and pdot), except one that
+/// reads as a field once trimmed and lower-cased (`qdd `, `QDD`): a misspelt field would
+/// otherwise be dropped and, for qd or qdd, estimated instead without a word.
 fn raw_from_fields(label: &str, fields: &mut BTreeMap<String, NpyArray>) -> Result<RawTrajectory> {
     let err = |field: &str, reason: String| Error::Trajectory {
         trajectory: label.to_string(),
         field: field.to_string(),
         reason,
     };
+    for name in fields.keys() {
+        let near = NPZ_FIELDS
+            .iter()
+            .find(|f| **f != name.as_str() && f.eq_ignore_ascii_case(name.trim()));
+        if let Some(f) = near {
+            return Err(err(
+                f,
+                format!(
+                    "member '{label}/{name}.npy' reads as '{f}' but is not named so; rename it \
+                     (fields: {})",
+                    NPZ_FIELDS.join(", ")
+                ),
+            ));
+        }
+    }
     let Some(q) = fields.remove("q") else {
         return Err(err("q", "missing".into()));
     };

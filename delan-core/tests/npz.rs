@@ -261,3 +261,42 @@ fn huge_values_are_refused_naming_trajectory_field_and_sample() {
     assert_eq!(m[3].0, "a/tau");
     assert_eq!(m[3].1.data, tau);
 }
+
+/// A member that reads as a field once trimmed or lower-cased (`qdd .npy`, `QD.npy`) is an
+/// error naming it, not dropped with qdd estimated instead; members of other names (the
+/// character data's p and pdot) are still ignored.
+#[test]
+fn a_misspelt_field_member_is_refused_naming_it() {
+    let dir = tmp("misspelt");
+    let ok = vec![0.5; 10];
+    for (name, field) in [("a/qdd ", "qdd"), ("a/QD", "qd"), ("a/h", "H")] {
+        let path = dir.join("misspelt.npz");
+        let members: Vec<(String, Vec<usize>, &[f64])> = vec![
+            ("a/q".into(), vec![5, 2], &ok),
+            ("a/tau".into(), vec![5, 2], &ok),
+            (name.into(), vec![5, 2], &ok),
+        ];
+        write_npz(&path, &members, false).unwrap();
+        let e = TrajectoryDataset::load_npz(&path).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("member '{name}.npy' reads as '{field}'")),
+            "{name}: {e}"
+        );
+    }
+    let path = dir.join("extra.npz");
+    let members: Vec<(String, Vec<usize>, &[f64])> = vec![
+        ("a/q".into(), vec![5, 2], &ok),
+        ("a/qd".into(), vec![5, 2], &ok),
+        ("a/qdd".into(), vec![5, 2], &ok),
+        ("a/tau".into(), vec![5, 2], &ok),
+        ("a/p".into(), vec![5, 2], &ok),
+    ];
+    write_npz(&path, &members, false).unwrap();
+    assert_eq!(
+        TrajectoryDataset::load_npz(&path)
+            .unwrap()
+            .trajectories
+            .len(),
+        1
+    );
+}
