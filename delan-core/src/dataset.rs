@@ -137,11 +137,7 @@ impl Trajectory {
         if joints.is_empty() {
             return Err(Error::Config("joint selection is empty".into()));
         }
-        let cols = |v: &[f64]| -> Vec<f64> {
-            v.chunks(n)
-                .flat_map(|row| joints.iter().map(move |&j| row[j]))
-                .collect()
-        };
+        let cols = |v: &[f64]| joint_columns(v, n, joints);
         let sub = |h: &[f64]| -> Vec<f64> {
             h.chunks(n * n)
                 .flat_map(|m| {
@@ -638,6 +634,14 @@ pub fn time_split(trajs: &[&Trajectory], val_tail: f64, test_tail: f64) -> Resul
     Ok(out)
 }
 
+/// Columns `joints` of the rows of `n` values in `v` (row-major), row by row: what
+/// [`Trajectory::select_joints`] and [`Samples::select_joints`] keep of each field.
+fn joint_columns(v: &[f64], n: usize, joints: &[usize]) -> Vec<f64> {
+    v.chunks(n)
+        .flat_map(|row| joints.iter().map(move |&j| row[j]))
+        .collect()
+}
+
 /// The fields a trajectory's npz members are read from.
 const NPZ_FIELDS: [&str; 9] = ["q", "qd", "qdd", "tau", "t", "m", "c", "g", "H"];
 
@@ -803,11 +807,7 @@ impl Samples {
                 "joint selection {joints:?} is empty or outside the samples' joints 0..{n}"
             )));
         }
-        let cols = |v: &[f64]| -> Vec<f64> {
-            v.chunks(n)
-                .flat_map(|row| joints.iter().map(move |&j| row[j]))
-                .collect()
-        };
+        let cols = |v: &[f64]| joint_columns(v, n, joints);
         let truth = self
             .truth
             .as_ref()
