@@ -751,17 +751,19 @@ fn fmt_opt(v: &serde_json::Value) -> String {
 
 pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
     let data = load_dataset(&args.data)?;
-    let recorded: Option<Vec<usize>> = match &args.learned_joints {
-        Some(_) => None,
+    // The flag, else the joints the checkpoint records (none: every joint).
+    let joints: Option<Vec<usize>> = match &args.learned_joints {
+        Some(s) => parse_joints(s, data.n_dof)?,
         None => {
             let cfg = checkpoint::read_config(&args.checkpoint)
                 .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
-            serde_json::from_value(cfg.meta["learned_joints"].clone()).unwrap_or(None)
+            serde_json::from_value(cfg.meta["learned_joints"].clone()).with_context(|| {
+                format!(
+                    "checkpoint {}: meta.learned_joints is not a list of joint indices",
+                    args.checkpoint.display()
+                )
+            })?
         }
-    };
-    let joints = match &args.learned_joints {
-        Some(s) => parse_joints(s, data.n_dof)?,
-        None => recorded,
     };
     let data = match &joints {
         Some(j) => data.select_joints(j).context("--learned-joints")?,
