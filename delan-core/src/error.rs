@@ -117,6 +117,10 @@ pub enum Error {
         report: Box<crate::prior::check::CheckReport>,
     },
 
+    /// A step of a run failed (`what`: "training", "fitting gpr"): nothing was written.
+    #[error("{what} failed; nothing written: {cause}")]
+    Failed { what: String, cause: Box<Error> },
+
     /// A baseline learner could not be fitted (a kernel matrix that is not positive
     /// definite, a solver that failed); `learner` names it.
     #[error("{learner}: {reason}")]

@@ -105,6 +105,7 @@ pub mod optim;
 pub mod params;
 pub mod predictor;
 pub mod prior;
+pub mod request;
 pub mod train;
 
 pub use activation::Activation;
