@@ -68,6 +68,7 @@ pub mod mcap_log;
 pub mod metrics;
 pub mod online;
 pub mod plant;
+pub mod request;
 pub mod rne_residual;
 pub mod robots;
 pub mod rt;
