@@ -92,13 +92,13 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
     let flags = cmd::model_flags::flags(registry);
     let command = Cli::command()
         .mut_subcommand("train", |c| {
-            let c = c
+            let c = cmd::train::with_option_help(c)
                 .mut_arg("prior", |a| a.help(help.clone()))
                 .mut_arg("model", |a| a.help(model_help.clone()));
             cmd::model_flags::add(c, &flags)
         })
         .mut_subcommand("online", |c| {
-            let c = c
+            let c = cmd::online::with_option_help(c)
                 .mut_arg("prior", |a| a.help(help.clone()))
                 .mut_arg("model", |a| a.help(model_help.clone()))
                 .mut_arg("robot", |a| a.help(robot_help.clone()));
@@ -130,54 +130,6 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
         Command::Dynamics(args) => cmd::dynamics::run(args, &catalog),
         Command::Reproduce(args) => reproduce::run(*args, &catalog),
     }
-}
-
-/// The `train` subcommand as the command line builds it (its flags, the registered kinds'
-/// --<kind>-* flags, the registry's help), for parsing an argument vector made elsewhere
-/// (the Python package turns keyword arguments into one, so both read the same flags).
-pub fn train_command(registry: &Registry) -> clap::Command {
-    use clap::Args;
-    let c = cmd::train::TrainArgs::augment_args(clap::Command::new("train").no_binary_name(true))
-        .mut_arg("prior", |a| a.help(prior_help(registry)))
-        .mut_arg("model", |a| a.help(model_help(registry)));
-    cmd::model_flags::add(c, &cmd::model_flags::flags(registry))
-}
-
-/// The `online` subcommand as the command line builds it (see [`train_command`]).
-pub fn online_command(catalog: &Catalog) -> clap::Command {
-    use clap::Args;
-    let registry = &catalog.registry;
-    let c =
-        cmd::online::OnlineArgs::augment_args(clap::Command::new("online").no_binary_name(true))
-            .mut_arg("prior", |a| a.help(prior_help(registry)))
-            .mut_arg("model", |a| a.help(model_help(registry)))
-            .mut_arg("robot", |a| a.help(cmd::online::robot_help(catalog)));
-    cmd::model_flags::add(c, &cmd::model_flags::flags(registry))
-}
-
-/// `delan train`'s arguments from an argument vector without the program name, read as the
-/// command line reads them (same names, defaults and checks).
-pub fn parse_train_args(
-    registry: &Registry,
-    argv: &[String],
-) -> anyhow::Result<cmd::train::TrainArgs> {
-    let m = train_command(registry).try_get_matches_from(argv)?;
-    let mut args = cmd::train::TrainArgs::from_arg_matches(&m)?;
-    args.baseline_flags = cmd::model_flags::given(&m, &cmd::model_flags::flags(registry))?;
-    Ok(args)
-}
-
-/// `delan online`'s arguments from an argument vector without the program name (see
-/// [`parse_train_args`]).
-pub fn parse_online_args(
-    catalog: &Catalog,
-    argv: &[String],
-) -> anyhow::Result<cmd::online::OnlineArgs> {
-    let registry = &catalog.registry;
-    let m = online_command(catalog).try_get_matches_from(argv)?;
-    let mut args = cmd::online::OnlineArgs::from_arg_matches(&m)?;
-    args.baseline_flags = cmd::model_flags::given(&m, &cmd::model_flags::flags(registry))?;
-    Ok(args)
 }
 
 /// A --threads value: 1 to 4x the logical CPUs (more only oversubscribes the cores: 300

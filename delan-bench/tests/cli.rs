@@ -275,7 +275,10 @@ fn online_plant_flags_reach_the_run_and_bad_ones_are_named() {
         &with(&["--friction-viscous", "1,2"]),
         "plant.friction.viscous has 2 entries",
     );
-    fails_with(&with(&["--noise", "0.1,0.1"]), "--noise");
+    fails_with(
+        &with(&["--noise", "0.1,0.1"]),
+        "noise takes three numbers q, qd, qdd, got 2",
+    );
     fails_with(&with(&["--plant", "mars"]), "mars");
     fails_with(
         &with(&["--plant-inertia-perturbation=-1"]),
@@ -448,7 +451,7 @@ fn priors_are_named_on_the_command_line_and_their_settings_checked() {
     );
     fails_with(
         &train(&["--prior", "blackbox-lagrangian", "--eps", "0.1"]),
-        "has no mass-matrix settings: --eps",
+        "has no mass-matrix settings: eps does not apply",
     );
     fails_with(
         &train(&["--prior", "energy", "--prior-config", "@/no/such.json"]),

@@ -25,3 +25,22 @@ pub fn parse_json_object(flag: &str, arg: Option<&str>) -> Result<Option<serde_j
     }
     Ok(Some(v))
 }
+
+/// `cmd` with the help of every flag that is a request option taken from `docs` (the
+/// request's [`delan_core::request::OptionDoc`]s, which Python's help shows too); a flag
+/// with a help of its own, which says how the command line writes it, keeps it.
+pub fn with_option_help(
+    mut cmd: clap::Command,
+    docs: &[delan_core::request::OptionDoc],
+) -> clap::Command {
+    for o in docs {
+        let has = cmd
+            .get_arguments()
+            .find(|a| a.get_id().as_str() == o.name)
+            .map(|a| a.get_help().is_some());
+        if has == Some(false) {
+            cmd = cmd.mut_arg(o.name, |a| a.help(o.help));
+        }
+    }
+    cmd
+}

@@ -158,24 +158,35 @@ pub fn given(matches: &ArgMatches, flags: &[Flag]) -> Result<Overrides> {
     Ok(out)
 }
 
-/// The settings of kind `kind`: defaults, then `--model-config`, then its own flags; flags
-/// of another kind are an error (they would silently do nothing).
+/// The settings given for model `kind`: `--model-config`, then its own flags over it
+/// (`None`: neither given); flags of another kind are an error (they would silently do
+/// nothing).
+pub fn merged(
+    kind: &str,
+    model_config: Option<Value>,
+    overrides: &Overrides,
+) -> Result<Option<Value>> {
+    if let Some(other) = overrides.keys().find(|k| k.as_str() != kind) {
+        bail!("--{other}-* settings apply to --model {other}, not to --model {kind}");
+    }
+    let Some(o) = overrides.get(kind) else {
+        return Ok(model_config);
+    };
+    let mut merged = model_config.unwrap_or_else(|| serde_json::json!({}));
+    delan_core::prior::registry::merge(&mut merged, o);
+    Ok(Some(merged))
+}
+
+/// The settings of kind `kind`: defaults, then `--model-config`, then its own flags (see
+/// [`merged`]).
 pub fn resolve(
     registry: &Registry,
     kind: &str,
     model_config: Option<&Value>,
     overrides: &Overrides,
 ) -> Result<Value> {
-    if let Some(other) = overrides.keys().find(|k| k.as_str() != kind) {
-        bail!("--{other}-* settings apply to --model {other}, not to --model {kind}");
-    }
-    let mut merged = model_config
-        .cloned()
-        .unwrap_or_else(|| serde_json::json!({}));
-    if let Some(o) = overrides.get(kind) {
-        delan_core::prior::registry::merge(&mut merged, o);
-    }
-    Ok(registry.resolve_model(kind, Some(&merged))?)
+    let merged = merged(kind, model_config.cloned(), overrides)?;
+    Ok(registry.resolve_model(kind, merged.as_ref())?)
 }
 
 /// Reads `--model-config`: inline JSON or `@FILE`, an object.

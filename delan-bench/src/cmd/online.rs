@@ -3,19 +3,17 @@
 //! trainer thread learns the inverse dynamics and hot-swaps each new model into the loop.
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
+use delan_control::request::OnlineRequest;
 use delan_control::Catalog;
-use delan_control::{
-    Clock, FrictionSpec, ModelKind, NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
-};
+use delan_control::{Clock, ModelKind, OnlineConfig, TrajectoryKind};
 use delan_core::optim::OptimizerKind;
 use delan_core::{Activation, LossKind};
 
 #[derive(Args, Debug)]
 pub struct OnlineArgs {
-    /// Robot of the catalog (`delan online --help` lists them).
-    #[arg(long, default_value = "two-link", conflicts_with = "urdf")]
+    #[arg(long, default_value_t = defaults().robot, conflicts_with = "urdf")]
     pub robot: String,
     /// A robot of your own: its URDF (with --robot-profile for its gains, learner, cosines
     /// and plant presets).
@@ -25,7 +23,6 @@ pub struct OnlineArgs {
     /// cosines, plants (each optional; delan_control::robots::RobotProfile).
     #[arg(long, requires = "urdf")]
     pub robot_profile: Option<PathBuf>,
-    /// Trajectory family: characters (dataset) or cosine (thesis 4.1).
     #[arg(long, default_value_t = defaults().trajectories)]
     pub trajectories: TrajectoryKind,
     /// Training trajectories, comma separated (default: a,b,c,d,g,h or cos_0,cos_1).
@@ -34,87 +31,60 @@ pub struct OnlineArgs {
     /// Test trajectories (default: e,q,v or cos_0@2,cos_1@2; `@k` scales a cosine's velocity).
     #[arg(long, value_delimiter = ',')]
     pub test: Option<Vec<String>>,
-    /// Feed-forward model: delan, ffnn, rne, pd, or a registered kind (gpr, svr, lwpr, ...).
     #[arg(long, default_value_t = defaults().model)]
     pub model: ModelKind,
     /// A baseline kind's settings as a JSON object (or @FILE), merged over its defaults;
     /// the --<kind>-* flags go on top.
     #[arg(long)]
     pub model_config: Option<String>,
-    /// The --<kind>-* flags given (filled in by the command line, not a flag itself).
     #[arg(skip)]
     pub baseline_flags: crate::cmd::model_flags::Overrides,
-    /// DeLaN prior (the registered names are listed in `delan online --help`).
-    #[arg(long, default_value = "energy")]
+    #[arg(long, default_value_t = defaults().prior)]
     pub prior: String,
     /// The prior's own settings as a JSON object (or @FILE), merged over its defaults and the
     /// robot's mass-matrix settings.
     #[arg(long)]
     pub prior_config: Option<String>,
-    /// Realtime: run a prior without a compiled path (its predictor allocates) anyway.
     #[arg(long)]
     pub allow_allocating_feedforward: bool,
-    /// Passes over the training trajectories.
     #[arg(long, default_value_t = defaults().iterations)]
     pub iterations: usize,
     #[arg(long, default_value_t = defaults().seed)]
     pub seed: u64,
-    /// lockstep (deterministic) or realtime (wall-clock pace, asynchronous training).
     #[arg(long, default_value_t = defaults().clock)]
     pub clock: Clock,
-    /// Record the run to this MCAP file (written to a temporary file beside it and renamed
-    /// into place when the run has finished).
     #[arg(long)]
     pub record: Option<PathBuf>,
-    /// Replace an existing --record file.
     #[arg(long)]
     pub force: bool,
-    /// Character dataset.
     #[arg(long, default_value_os_t = defaults().data)]
     pub data: PathBuf,
-    /// Character duration after rescaling, s.
-    #[arg(long, default_value_t = defaults().character.duration)]
+    #[arg(long, default_value_t = defaults().duration)]
     pub duration: f64,
-    /// Cosine velocity scale beta at 1x.
-    #[arg(long, default_value_t = defaults().cosine_beta)]
+    #[arg(long, default_value_t = defaults().beta)]
     pub beta: f64,
-    /// Cosine trajectory length, s.
     #[arg(long, default_value_t = defaults().cosine_duration)]
     pub cosine_duration: f64,
-    /// Lockstep: epochs per executed training trajectory [robot's learner: 20].
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Lockstep: about this many gradient steps per executed training trajectory instead of
-    /// a number of epochs.
     #[arg(long)]
     pub steps_per_trajectory: Option<usize>,
-    /// Hidden units per layer [robot's learner: 64].
     #[arg(long)]
     pub width: Option<usize>,
-    /// Hidden layers [robot's learner: 2].
     #[arg(long)]
     pub depth: Option<usize>,
-    /// Learning rate [robot's learner: 1e-3 for the two-link arm, 1e-2 for the WAM].
     #[arg(long)]
     pub lr: Option<f64>,
-    /// Training loss: mse or normalized (each joint's squared error over its torque variance,
-    /// the public JAX code's loss) [robot's learner: mse].
     #[arg(long)]
     pub loss: Option<LossKind>,
-    /// Hidden activation: relu, softplus[:beta], tanh, cos, linear [robot's learner:
-    /// softplus].
     #[arg(long)]
     pub activation: Option<Activation>,
-    /// adam, amsgrad or adamw [robot's learner: adam].
     #[arg(long)]
     pub optimizer: Option<OptimizerKind>,
-    /// Minibatch size [robot's learner: 256].
     #[arg(long)]
     pub batch: Option<usize>,
-    /// L2 weight decay of the learner [robot's learner: 1e-5].
     #[arg(long)]
     pub weight_decay: Option<f64>,
-    /// Hand every k-th control step to the trainer [robot's learner: 5, i.e. 100 Hz].
     #[arg(long)]
     pub sample_stride: Option<usize>,
     /// The joints the learner models, 0-based and comma separated, or `all`; the others get
@@ -122,15 +92,10 @@ pub struct OnlineArgs {
     /// the wrist still; all elsewhere].
     #[arg(long)]
     pub learned_joints: Option<String>,
-    /// Relative error of the RNE model's masses and inertias (0: the simulated robot's).
     #[arg(long, default_value_t = defaults().rne_perturbation)]
     pub rne_perturbation: f64,
-    /// The simulated robot under control: nominal (the URDF, frictionless, exact sensors) or
-    /// one of the robot's plant presets (the WAM's wam-like: WAM friction and 10 % inertia
-    /// perturbation, see robots::wam7::wam_like). The flags below override the preset's parts.
-    #[arg(long, default_value = "nominal")]
+    #[arg(long, default_value_t = defaults().plant)]
     pub plant: String,
-    /// Relative standard deviation of the plant's link masses and inertias (seeded by --seed).
     #[arg(long)]
     pub plant_inertia_perturbation: Option<f64>,
     /// Plant viscous friction per joint, Nm s/rad (comma separated).
@@ -142,10 +107,8 @@ pub struct OnlineArgs {
     /// Sensor noise standard deviations q,qd,qdd (rad, rad/s, rad/s^2).
     #[arg(long, value_delimiter = ',')]
     pub noise: Option<Vec<f64>>,
-    /// Realtime: do not ask for SCHED_FIFO for the loop thread nor lock memory (mlockall).
     #[arg(long)]
     pub no_realtime_priority: bool,
-    /// Realtime: do not pin the loop thread to one CPU and the trainer to the others.
     #[arg(long)]
     pub no_pin: bool,
     /// Print the report as JSON on stdout.
@@ -154,147 +117,84 @@ pub struct OnlineArgs {
 }
 
 impl OnlineArgs {
-    /// The experiment configuration these flags describe, the robot, prior and model kind
-    /// from `catalog`.
-    pub fn config(&self, catalog: &Catalog) -> Result<OnlineConfig> {
-        let registry = &catalog.registry;
-        let trajectories = self.trajectories;
-        let (train, test) = OnlineConfig::default_labels(trajectories);
-        let mut cfg = OnlineConfig {
+    /// The request these flags describe: `--model-config` (or `@FILE`) with the
+    /// --<kind>-* flags over it, `--prior-config` read, `--learned-joints` parsed.
+    pub fn request(&self) -> Result<OnlineRequest> {
+        let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
+        let model_config = match &self.model {
+            ModelKind::Baseline(kind) => {
+                crate::cmd::model_flags::merged(kind, mc, &self.baseline_flags)?
+            }
+            other if mc.is_some() || !self.baseline_flags.is_empty() => anyhow::bail!(
+                "--model-config and the --<kind>-* flags set a baseline kind's settings, not --model {other}'s"
+            ),
+            _ => None,
+        };
+        Ok(OnlineRequest {
             robot: self.robot.clone(),
-            trajectories,
-            train: self.train.clone().unwrap_or(train),
-            test: self.test.clone().unwrap_or(test),
+            urdf: self.urdf.clone(),
+            robot_profile: self.robot_profile.clone(),
+            trajectories: self.trajectories,
+            train: self.train.clone(),
+            test: self.test.clone(),
             model: self.model.clone(),
+            model_config,
+            prior: self.prior.clone(),
+            prior_config: super::train::parse_prior_config(self.prior_config.as_deref())?,
+            allow_allocating_feedforward: self.allow_allocating_feedforward,
             iterations: self.iterations,
             seed: self.seed,
             clock: self.clock,
             record: self.record.clone(),
+            force: self.force,
             data: self.data.clone(),
-            cosine_beta: self.beta,
+            duration: self.duration,
+            beta: self.beta,
             cosine_duration: self.cosine_duration,
+            epochs: self.epochs,
+            steps_per_trajectory: self.steps_per_trajectory,
+            width: self.width,
+            depth: self.depth,
+            lr: self.lr,
+            loss: self.loss,
+            activation: self.activation,
+            optimizer: self.optimizer,
+            batch: self.batch,
+            weight_decay: self.weight_decay,
+            sample_stride: self.sample_stride,
+            learned_joints: self
+                .learned_joints
+                .as_deref()
+                .map(|s| super::train::parse_joints(s, usize::MAX))
+                .transpose()?
+                .flatten(),
             rne_perturbation: self.rne_perturbation,
-            ..OnlineConfig::default()
-        };
-        cfg.robot_file = self
-            .urdf
-            .as_ref()
-            .map(|urdf| delan_control::robots::RobotFile {
-                urdf: urdf.clone(),
-                profile: self.robot_profile.clone(),
-            });
-        let robot = cfg.resolve_robot(catalog)?;
-        cfg.robot.clone_from(&robot.name);
-        cfg.learner = robot.learner.clone();
-        cfg.character.duration = self.duration;
-        // Only the flags given override the robot's learner.
-        let l = &mut cfg.learner;
-        if let Some(v) = self.epochs {
-            l.epochs_per_trajectory = v;
-        }
-        if self.steps_per_trajectory.is_some() {
-            l.steps_per_trajectory = self.steps_per_trajectory;
-        }
-        if let Some(v) = self.width {
-            l.network.width = v;
-        }
-        if let Some(v) = self.depth {
-            l.network.depth = v;
-        }
-        if let Some(v) = self.lr {
-            l.training.lr = v;
-        }
-        if let Some(v) = self.batch {
-            l.training.batch_size = v;
-        }
-        if let Some(v) = self.loss {
-            l.training.loss = v;
-        }
-        if let Some(v) = self.activation {
-            l.network.activation = v;
-        }
-        if let Some(v) = self.optimizer {
-            l.training.optimizer = v;
-        }
-        if let Some(v) = self.weight_decay {
-            l.training.weight_decay = v;
-        }
-        if let Some(v) = self.sample_stride {
-            l.sample_stride = v;
-        }
-        if let Some(v) = &self.learned_joints {
-            // The robot's joint count is checked with the rest of the configuration.
-            l.joints = super::train::parse_joints(v, usize::MAX)?;
-        }
-        let user = super::train::parse_prior_config(self.prior_config.as_deref())?;
-        l.prior = robot.prior(registry, &self.prior, user.as_ref())?;
-        match &cfg.model {
-            ModelKind::Baseline(kind) => {
-                let kind = registry.model_entry(kind)?.name;
-                let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
-                l.baseline = crate::cmd::model_flags::resolve(
-                    registry,
-                    kind,
-                    mc.as_ref(),
-                    &self.baseline_flags,
-                )?;
-            }
-            other if self.model_config.is_some() || !self.baseline_flags.is_empty() => {
-                anyhow::bail!(
-                    "--model-config and the --<kind>-* flags set a baseline kind's settings, not --model {other}'s"
-                );
-            }
-            _ => {}
-        }
-        cfg.realtime_priority = !self.no_realtime_priority;
-        cfg.realtime_pin = !self.no_pin;
-        cfg.allow_allocating_feedforward = self.allow_allocating_feedforward;
-        cfg.plant = self.plant_config(&robot)?;
-        cfg.validate(catalog)?;
-        Ok(cfg)
+            plant: self.plant.clone(),
+            plant_inertia_perturbation: self.plant_inertia_perturbation,
+            friction_viscous: self.friction_viscous.clone(),
+            friction_coulomb: self.friction_coulomb.clone(),
+            noise: self.noise.clone(),
+            no_realtime_priority: self.no_realtime_priority,
+            no_pin: self.no_pin,
+        })
+    }
+
+    /// The experiment configuration these flags describe, the robot, prior and model kind
+    /// from `catalog` ([`OnlineRequest::config`]).
+    pub fn config(&self, catalog: &Catalog) -> Result<OnlineConfig> {
+        Ok(self.request()?.config(catalog)?)
     }
 }
 
-impl OnlineArgs {
-    /// The plant: the preset, then the individual flags.
-    fn plant_config(&self, robot: &delan_control::robots::Robot) -> Result<PlantConfig> {
-        let mut plant = robot.plant(&self.plant)?;
-        if let Some(x) = self.plant_inertia_perturbation {
-            plant.inertia_perturbation = x;
-        }
-        if self.friction_viscous.is_some() || self.friction_coulomb.is_some() {
-            let n = self
-                .friction_viscous
-                .as_ref()
-                .or(self.friction_coulomb.as_ref())
-                .map_or(0, Vec::len);
-            let base = plant.friction.take().unwrap_or(FrictionSpec {
-                viscous: vec![0.0; n],
-                coulomb: vec![0.0; n],
-            });
-            plant.friction = Some(FrictionSpec {
-                viscous: self.friction_viscous.clone().unwrap_or(base.viscous),
-                coulomb: self.friction_coulomb.clone().unwrap_or(base.coulomb),
-            });
-        }
-        if let Some(v) = &self.noise {
-            let [q_std, qd_std, qdd_std] = v[..] else {
-                anyhow::bail!("--noise takes three numbers q,qd,qdd, got {}", v.len());
-            };
-            plant.noise = Some(NoiseSpec {
-                q_std,
-                qd_std,
-                qdd_std,
-            });
-        }
-        Ok(plant)
-    }
+/// `cmd` with the help of every [`OnlineRequest`] option from [`OnlineRequest::OPTIONS`].
+pub fn with_option_help(cmd: clap::Command) -> clap::Command {
+    super::with_option_help(cmd, OnlineRequest::OPTIONS)
 }
 
-/// The run's defaults, stated once: [`OnlineConfig`]'s `Default` (the flags' defaults and
+/// The run's defaults, stated once: [`OnlineRequest`]'s `Default` (the flags' defaults and
 /// `--help` read them from here).
-fn defaults() -> OnlineConfig {
-    OnlineConfig::default()
+fn defaults() -> OnlineRequest {
+    OnlineRequest::default()
 }
 
 /// `--robot`'s help: the catalog's robots.
@@ -311,19 +211,8 @@ pub fn run_report(
     args: &OnlineArgs,
     catalog: &Catalog,
 ) -> Result<(OnlineConfig, delan_control::OnlineReport)> {
-    let cfg = args.config(catalog)?;
-    if cfg.trajectories == TrajectoryKind::Characters {
-        delan_core::artifact::check_input_file(&cfg.data)?;
-    }
-    if let Some(path) = &cfg.record {
-        delan_core::artifact::check_output_target(
-            path,
-            args.force,
-            delan_core::artifact::TargetKind::File,
-        )?;
-    }
-    let report = delan_control::run_online(&cfg, catalog).context("online run failed")?;
-    Ok((cfg, report))
+    // The request's errors name what failed (a setting, a file, the run); no wrapper.
+    Ok(args.request()?.run(catalog)?)
 }
 
 pub fn run(args: OnlineArgs, catalog: &Catalog) -> Result<()> {
@@ -435,7 +324,7 @@ mod tests {
 
     #[test]
     fn help_shows_the_defaults_of_the_struct_and_refuses_unknown_choices() {
-        let help = Cli::command().render_help().to_string();
+        let help = with_option_help(Cli::command()).render_help().to_string();
         let d = OnlineConfig::default();
         for shown in [
             format!("[default: {}]", d.iterations),
