@@ -1,8 +1,9 @@
 """Deep Lagrangian Networks: learned inverse dynamics with the Euler-Lagrange equation built in.
 
 The Python face of the ``delan`` command line, through the same Rust code: numpy arrays in and
-out, the CLI's checkpoints both ways, the CLI's ``train`` and ``online`` flags as keyword
-arguments.
+out, the CLI's checkpoints both ways. ``train`` and ``online`` take the options of the very
+request types the ``delan train`` / ``delan online`` flags build, as keyword arguments with
+their defaults and help (``help(delan.train)``; ``delan.train_options()`` lists them).
 
     import delan
     ds = delan.Dataset.from_npz("data/character_data.npz")
@@ -20,6 +21,10 @@ Errors are ``ValueError`` for values, shapes and settings, ``OSError`` for files
 command line's messages. Tensor kernels run on one thread (the CLI's ``--threads 1``) unless
 RAYON_NUM_THREADS is set before ``import delan``.
 """
+import inspect as _inspect
+import json as _json
+import os as _os
+
 from . import _delan
 from ._delan import __version__
 from ._delan import (
@@ -28,13 +33,62 @@ from ._delan import (
     Predictor,
     load,
     model_kinds,
-    online,
     online_options,
     priors,
-    train,
     train_options,
 )
 from . import sim
+
+
+def _plain(value):
+    """A keyword value json cannot encode as itself: numpy scalars and arrays, paths."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, _os.PathLike):
+        return _os.fspath(value)
+    raise TypeError(f"{value!r} ({type(value).__name__}) is not an option value")
+
+
+def _encode(what, options):
+    try:
+        return _json.dumps(options, default=_plain, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{what}: {e}") from None
+
+
+def _document(fn, native, head, options):
+    """Gives ``fn`` the signature and help of its options (name, default, what it does)."""
+    params = list(head)
+    lines = [native.__doc__ or "", "", "Options (keyword only):"]
+    for name, o in options.items():
+        params.append(_inspect.Parameter(name, _inspect.Parameter.KEYWORD_ONLY, default=o["default"]))
+        lines.append(f"    {name} = {o['default']!r}: {o['help']}")
+    fn.__signature__ = _inspect.Signature(params)
+    fn.__doc__ = "\n".join(lines)
+    return fn
+
+
+def train(dataset, callback=None, callback_every=1, **options):
+    return _delan.train(dataset, callback, callback_every, _encode("delan.train", options))
+
+
+def online(**options):
+    return _delan.online(_encode("delan.online", options))
+
+
+_P = _inspect.Parameter
+_document(
+    train,
+    _delan.train,
+    [
+        _P("dataset", _P.POSITIONAL_OR_KEYWORD),
+        _P("callback", _P.POSITIONAL_OR_KEYWORD, default=None),
+        _P("callback_every", _P.POSITIONAL_OR_KEYWORD, default=1),
+    ],
+    train_options(),
+)
+_document(online, _delan.online, [], online_options())
+del _P
 
 __all__ = [
     "__version__",

@@ -6,9 +6,20 @@ from ._delan import (
     Predictor as Predictor,
     load as load,
     model_kinds as model_kinds,
-    online as online,
     online_options as online_options,
     priors as priors,
-    train as train,
     train_options as train_options,
 )
+
+from typing import Any, Callable, Optional
+
+def train(
+    dataset: Dataset,
+    callback: Optional[Callable[[int, dict[str, Any]], Optional[bool]]] = None,
+    callback_every: int = 1,
+    **options: Any,
+) -> Model:
+    """Trains as `delan train`, its options as keyword arguments (`train_options()`)."""
+
+def online(**options: Any) -> dict[str, Any]:
+    """Runs `delan online`, its options as keyword arguments; the `--json` report."""

@@ -143,12 +143,12 @@ def train(
     dataset: Dataset,
     callback: Optional[Callable[[int, dict[str, Any]], Optional[bool]]] = None,
     callback_every: int = 1,
-    **options: Any,
+    options: str = "{}",
 ) -> Model:
-    """Trains as `delan train` with its flags as keyword arguments (x_y= for --x-y)."""
+    """Trains as `delan train`; `options` is the JSON object of a TrainRequest's options."""
 
-def online(**options: Any) -> dict[str, Any]:
-    """Runs `delan online` with its flags as keyword arguments; the `--json` report."""
+def online(options: str = "{}") -> dict[str, Any]:
+    """Runs `delan online`; `options` is the JSON object of an OnlineRequest's options."""
 
 def load(path: StrPath) -> Model:
     """Loads a checkpoint directory of `delan train` or Model.save."""
@@ -159,8 +159,8 @@ def priors() -> list[str]:
 def model_kinds() -> list[str]:
     """delan, ffnn and the registered baseline kinds."""
 
-def train_options() -> list[str]:
-    """The keyword arguments delan.train takes."""
+def train_options() -> dict[str, dict[str, Any]]:
+    """The keyword arguments delan.train takes: name -> {"default", "help"}."""
 
-def online_options() -> list[str]:
-    """The keyword arguments delan.online takes."""
+def online_options() -> dict[str, dict[str, Any]]:
+    """The keyword arguments delan.online takes: name -> {"default", "help"}."""

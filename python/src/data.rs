@@ -92,7 +92,29 @@ impl Dataset {
     /// `delan online --record`.
     #[staticmethod]
     fn from_npz(path: PathBuf) -> PyResult<Dataset> {
-        let inner = delan_bench::cmd::train::load_dataset(&path).py()?;
+        delan_core::artifact::check_input_file(&path).py()?;
+        let loaded = delan_core::dataset::load(
+            std::slice::from_ref(&path),
+            &delan_core::dataset::LoadOptions::default(),
+        )
+        .py()?;
+        // The CLI's warnings (estimated derivatives, a recording cut short), as Python ones.
+        Python::attach(|py| -> PyResult<()> {
+            let warn = |msg: String| -> PyResult<()> {
+                py.import("warnings")?.call_method1("warn", (msg,))?;
+                Ok(())
+            };
+            for r in &loaded.reports {
+                for w in &r.warnings {
+                    warn(format!("trajectory '{}': {w}", r.label))?;
+                }
+            }
+            if let Some(r) = &loaded.recovery {
+                warn(format!("{}: {r}", path.display()))?;
+            }
+            Ok(())
+        })?;
+        let inner = loaded.dataset;
         Ok(Dataset {
             inner,
             source: path.display().to_string(),

@@ -49,6 +49,11 @@ pub fn from_core(err: delan_core::Error) -> PyErr {
     from_anyhow(anyhow::Error::from(err))
 }
 
+/// The Python exception for a delan-control error.
+pub fn from_control(err: delan_control::Error) -> PyErr {
+    from_anyhow(anyhow::Error::from(err))
+}
+
 /// `?` for anyhow results in PyO3 functions.
 pub trait OrPy<T> {
     /// The value, or the error as a Python exception.

@@ -1,7 +1,8 @@
 //! `delan._delan`: the Python extension of the `delan` package (PyO3, numpy arrays in and
 //! out). It exposes what the `delan` command line does, through the same code: datasets
-//! (`.npz`, `.mcap`, CSV logs, arrays), training whose keyword arguments are parsed by the
-//! CLI's own `train` flags, the CLI's checkpoints both ways, the models' batch and
+//! (`.npz`, `.mcap`, CSV logs, arrays), training and online runs whose keyword arguments are
+//! the options of the requests the CLI's flags build (delan-core's `TrainRequest`,
+//! delan-control's `OnlineRequest`), the CLI's checkpoints both ways, the models' batch and
 //! real-time predictions, the rigid-body simulator and the online-learning run.
 //!
 //! Priors are written in Rust (a prior defined in Python is out of scope); see

@@ -1,6 +1,7 @@
 """The Python API against independent references: closed forms, the model's own identities,
 round trips, the callback and interruption contracts."""
 import _thread
+import inspect
 import signal
 import threading
 import time
@@ -175,13 +176,27 @@ def test_gil_is_released_while_training(data):
     assert elapsed > 0.2 and ticks[0] > 1000, (elapsed, ticks[0])
 
 
-def test_options_are_the_cli_flags():
+def test_options_are_the_requests_with_defaults_and_help():
     opts = delan.train_options()
-    for name in ("model", "prior", "width", "epochs", "seed", "val_tail", "prior_config", "gpr_max_exact"):
+    for name in ("model", "prior", "width", "epochs", "seed", "val_tail", "prior_config", "model_config", "diag_shift"):
         assert name in opts, name
     assert "data" not in opts and "out" not in opts
+    assert opts["epochs"]["default"] == 10_000 and opts["dtype"]["default"] == "f32"
     assert "robot" in delan.online_options()
     assert "energy" in delan.priors() and "gpr" in delan.model_kinds()
+    # help(delan.train) shows every option with its default and help.
+    sig = inspect.signature(delan.train)
+    for name, o in opts.items():
+        assert sig.parameters[name].default == o["default"], name
+        assert f"{name} = {o['default']!r}: {o['help']}" in delan.train.__doc__, name
+    assert inspect.signature(delan.online).parameters["iterations"].default == 5
+
+
+def test_negative_and_numpy_values_reach_the_request(data):
+    # A negative value is a value, not a flag (the argv of the first editions refused it).
+    m = delan.train(data, diag_shift=-1.0, epochs=np.int64(5), width=8, dtype="f64")
+    assert m.config["prior"]["config"]["mass"]["diag_shift"] == -1.0
+    assert m.result["epochs"] == 5
 
 
 def test_baseline_and_prior_config_kwargs(data):

@@ -70,17 +70,23 @@ def test_unknown_prior_has_the_cli_message(tmp_path):
 
 def test_unknown_options_are_named():
     ds = delan.Dataset.from_npz(DATA)
-    with pytest.raises(ValueError, match="unknown option.*widht.*epoch_count"):
+    with pytest.raises(ValueError, match="unknown option.*epoch_count, widht"):
         delan.train(ds, widht=3, epoch_count=2)
     with pytest.raises(ValueError, match="Model.save"):
         delan.train(ds, out="x")
     with pytest.raises(ValueError, match="unknown option.*robt"):
         delan.online(robt="wam7")
-    # A value clap refuses (a flag's type) is a ValueError with clap's message.
-    with pytest.raises(ValueError, match="width"):
+    # A value of the wrong type is a ValueError naming the option and the value.
+    with pytest.raises(ValueError, match="width = \"wide\": invalid type"):
         delan.train(ds, width="wide")
-    with pytest.raises(ValueError, match="switch"):
+    with pytest.raises(ValueError, match="keep_last_batch.*expected a boolean"):
         delan.train(ds, keep_last_batch="yes")
+    with pytest.raises(ValueError, match="epochs = -1"):
+        delan.train(ds, epochs=-1)
+    with pytest.raises(ValueError, match="clock.*sometimes"):
+        delan.online(clock="sometimes")
+    with pytest.raises(ValueError, match="not an option value"):
+        delan.train(ds, width=object())
 
 
 def test_bad_shapes_and_values(cli_checkpoint):
