@@ -195,6 +195,8 @@ pub struct Controller {
     tau: Vec<f64>,
     /// Per joint: a feed-forward answer beyond this magnitude is discarded.
     ff_limit: Vec<f64>,
+    /// Once set, an execution stops at its next control step ([`crate::Hooks::cancel`]).
+    cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// A feed-forward torque beyond this many times the joint's URDF effort limit is taken for
@@ -237,10 +239,17 @@ impl Controller {
             ff_new: z.clone(),
             tau: z,
             ff_limit,
+            cancel: None,
         })
     }
 
     /// The robot driven.
+    /// Stops every execution at its next control step once `flag` is set, with
+    /// [`Error::Cancelled`].
+    pub fn cancel_on(&mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+        self.cancel = Some(flag);
+    }
+
     pub fn plant(&self) -> &dyn Plant {
         self.plant.as_ref()
     }
@@ -277,6 +286,14 @@ impl Controller {
         let start = Instant::now();
         let mut next_tick = 0usize;
         for j in 0..reference.len() {
+            // One relaxed load per step: allocation- and lock-free, as the loop must be.
+            if self
+                .cancel
+                .as_ref()
+                .is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed))
+            {
+                return Err(Error::Cancelled);
+            }
             let tick = start + period * j as u32;
             if timing.realtime {
                 wait_until(tick);

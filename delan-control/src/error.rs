@@ -32,6 +32,10 @@ pub enum Error {
 
     #[error("feed-forward model: {0}")]
     FeedForward(String),
+
+    /// The run was asked to stop ([`crate::Hooks::cancel`]): a Ctrl-C, a caller's timeout.
+    #[error("the online run was interrupted")]
+    Cancelled,
 }
 
 /// Result with the crate's [`Error`].

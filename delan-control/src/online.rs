@@ -15,8 +15,8 @@ use delan_core::predictor::Predictor;
 use delan_core::train::{Objective, Trainer};
 use delan_core::{InverseDynamics, Model, ModelConfig, Registry, Samples};
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicPtr, Ordering};
-use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
+use std::sync::atomic::{AtomicBool, AtomicPtr, Ordering};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -294,6 +294,11 @@ pub struct TrainerHandle {
     #[allow(clippy::vec_box)]
     retired: Vec<Box<Snapshot>>,
     lockstep_done: usize,
+    /// Set to make the trainer thread leave a lockstep batch of epochs after the current
+    /// one (a cancelled run), so that joining it does not wait for the whole batch.
+    stop_now: Arc<AtomicBool>,
+    /// The run's cancel flag ([`crate::Hooks::cancel`]), watched while waiting for epochs.
+    cancel: Option<Arc<AtomicBool>>,
 }
 
 /// Retired snapshots kept before [`TrainerHandle::free_retired`] (more are freed at once).
@@ -311,12 +316,14 @@ impl TrainerHandle {
         let (ev_tx, events) = channel::<Event>();
         let mailbox = Arc::new(Mailbox::new());
         let slot = mailbox.clone();
+        let stop_now = Arc::new(AtomicBool::new(false));
+        let stop = stop_now.clone();
         let thread = std::thread::Builder::new()
             .name("delan-trainer".into())
             // candle's backward pass walks the graph recursively; the 2 MiB default of spawned
             // threads overflows (the main thread has 8 MiB).
             .stack_size(64 << 20)
-            .spawn(move || trainer_main(make, probe, cmd_rx, ev_tx, &slot))
+            .spawn(move || trainer_main(make, probe, cmd_rx, ev_tx, &slot, &stop))
             .map_err(|e| Error::Trainer(format!("cannot start the trainer thread: {e}")))?;
         Ok(Self {
             commands,
@@ -327,7 +334,16 @@ impl TrainerHandle {
             mailbox,
             retired: Vec::with_capacity(RETIRED_CAPACITY),
             lockstep_done: 0,
+            stop_now,
+            cancel: None,
         })
+    }
+
+    /// Watches `flag` while waiting for lockstep epochs: once it is set,
+    /// [`Self::train_blocking`] returns [`Error::Cancelled`] within a few milliseconds and the
+    /// trainer leaves its batch after the epoch it is in.
+    pub fn cancel_on(&mut self, flag: Arc<AtomicBool>) {
+        self.cancel = Some(flag);
     }
 
     /// Hands the samples of an executed trajectory to the trainer.
@@ -340,21 +356,41 @@ impl TrainerHandle {
 
     /// Lockstep: trains `epochs` epochs and waits for them (between trajectories, never
     /// inside the control loop).
-    pub fn train_blocking(&mut self, epochs: usize) {
+    pub fn train_blocking(&mut self, epochs: usize) -> Result<()> {
         if self.commands.send(Command::Train(epochs)).is_err() {
             self.note_dead();
-            return;
+            return Ok(());
         }
         let target = self.lockstep_done + 1;
         while self.lockstep_done < target {
-            match self.events.recv() {
+            // Looked at before every wait, as the trainer's events (one per epoch) can keep
+            // the wait from ever timing out.
+            if self
+                .cancel
+                .as_ref()
+                .is_some_and(|c| c.load(Ordering::Relaxed))
+            {
+                self.stop_now.store(true, Ordering::Relaxed);
+                return Err(Error::Cancelled);
+            }
+            // With a cancel flag, woken every few milliseconds to look at it.
+            let next = match &self.cancel {
+                Some(_) => self.events.recv_timeout(Duration::from_millis(10)),
+                None => self
+                    .events
+                    .recv()
+                    .map_err(|_| RecvTimeoutError::Disconnected),
+            };
+            match next {
                 Ok(ev) => self.absorb(ev),
-                Err(_) => {
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {
                     self.note_dead();
-                    return;
+                    return Ok(());
                 }
             }
         }
+        Ok(())
     }
 
     /// Realtime: start training whenever samples are there.
@@ -442,6 +478,7 @@ fn trainer_main<F>(
     commands: Receiver<Command>,
     events: Sender<Event>,
     mailbox: &Mailbox,
+    stop_now: &AtomicBool,
 ) where
     F: FnOnce() -> Result<Box<dyn Learner>>,
 {
@@ -462,6 +499,7 @@ fn trainer_main<F>(
         probe,
         events,
         mailbox,
+        stop_now,
         version: 0,
         epochs: 0,
         samples: 0,
@@ -515,6 +553,7 @@ struct TrainerThread<'a> {
     tau: Vec<f64>,
     events: Sender<Event>,
     mailbox: &'a Mailbox,
+    stop_now: &'a AtomicBool,
     version: u64,
     epochs: usize,
     samples: usize,
@@ -538,7 +577,10 @@ impl TrainerThread<'_> {
     /// then tells the loop they are done. False once the loop is gone.
     fn train(&mut self, k: usize) -> bool {
         for i in 0..k {
-            if self.samples == 0 || (i > 0 && !self.learner.has_news()) {
+            if self.samples == 0
+                || (i > 0 && !self.learner.has_news())
+                || self.stop_now.load(Ordering::Relaxed)
+            {
                 break;
             }
             if !self.epoch() {

@@ -319,6 +319,15 @@ impl OnlineRequest {
     /// work (the character dataset readable, `record` a file delan may write or, with
     /// `force`, replace), then [`crate::run_online`].
     pub fn run(&self, catalog: &Catalog) -> Result<(OnlineConfig, OnlineReport)> {
+        self.run_with(catalog, crate::Hooks::default())
+    }
+
+    /// [`Self::run`] with `hooks` (a cancel flag for Ctrl-C: [`crate::Hooks::cancel`]).
+    pub fn run_with(
+        &self,
+        catalog: &Catalog,
+        hooks: crate::Hooks,
+    ) -> Result<(OnlineConfig, OnlineReport)> {
         let cfg = self.config(catalog)?;
         if cfg.trajectories == TrajectoryKind::Characters {
             delan_core::artifact::check_input_file(&cfg.data)?;
@@ -330,7 +339,7 @@ impl OnlineRequest {
                 delan_core::artifact::TargetKind::File,
             )?;
         }
-        let report = crate::run_online(&cfg, catalog)?;
+        let report = crate::run_online_with(&cfg, catalog, hooks)?;
         Ok((cfg, report))
     }
 }

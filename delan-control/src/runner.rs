@@ -162,6 +162,10 @@ pub struct Hooks {
     /// Called before each training pass (0-based) and once before the test phase (with the
     /// number of passes), with the plant: to change it mid-run (a payload picked up).
     pub before_pass: Option<PassHook>,
+    /// Once set (from any thread: a Ctrl-C handler, a timeout), the run stops within a
+    /// control step or, waiting for lockstep epochs, within about 10 ms plus the epoch in
+    /// progress, and returns [`crate::Error::Cancelled`]; nothing is recorded.
+    pub cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// Runs an online experiment as configured.
@@ -288,6 +292,12 @@ pub fn run_online_with(
     let sim = Simulator::new(plant_model(cfg, catalog)?, plant_config(cfg, setup.n))?;
     let mut ctl = Controller::new(sim, setup.gains.clone(), cfg.feedforward_hz)?;
     let (mut active, mut trainer) = feedforward(cfg, catalog, &setup, &mut hooks)?;
+    if let Some(flag) = &hooks.cancel {
+        ctl.cancel_on(flag.clone());
+        if let Some(tr) = trainer.as_mut() {
+            tr.cancel_on(flag.clone());
+        }
+    }
     let mut log = RunLog::new(cfg, hooks.on_execution.take())?;
     // After the trainer is spawned, so it keeps normal priority.
     let session = RealtimeSession::enter(cfg, trainer.as_ref());
@@ -757,7 +767,7 @@ impl Run<'_> {
                 self.cfg
                     .learner
                     .lockstep_epochs(self.log.report.samples_collected),
-            ),
+            )?,
             Clock::Realtime if !*started => {
                 tr.start_continuous();
                 *started = true;
