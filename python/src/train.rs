@@ -11,6 +11,10 @@ use delan_control::request::OnlineRequest;
 use delan_core::request::{self, DefaultTest, OptionDoc, TrainRequest};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::TryRecvError;
+use std::sync::Arc;
+use std::time::Duration;
 
 /// Options of the CLI that have no meaning for a call from Python (the dataset is an
 /// argument, the model is returned, the result is a dict), with what to do instead.
@@ -148,9 +152,44 @@ pub fn online<'py>(py: Python<'py>, options: &str) -> PyResult<Bound<'py, PyAny>
     let catalog = crate::catalog();
     let given = self::options("delan.online", options, &ONLINE_NOT_OPTIONS)?;
     let req = OnlineRequest::from_options(&given).map_err(|e| request_error("delan.online", e))?;
-    let (_, report) = py
-        .detach(|| req.run(catalog))
-        .map_err(crate::errors::from_control)?;
+    // The run goes on in a thread of its own while this one, the GIL released between
+    // looks, checks for Ctrl-C every 20 ms: a KeyboardInterrupt sets the run's cancel flag,
+    // which stops it within a control step or an epoch.
+    let flag = Arc::new(AtomicBool::new(false));
+    let cancel = flag.clone();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let worker = std::thread::Builder::new()
+        .name("delan-online".into())
+        .spawn(move || {
+            let hooks = delan_control::Hooks {
+                cancel: Some(cancel),
+                ..Default::default()
+            };
+            let _ = tx.send(req.run_with(catalog, hooks));
+        })
+        .map_err(|e| value_error(format!("delan.online: cannot start the run: {e}")))?;
+    let outcome = loop {
+        py.detach(|| std::thread::sleep(Duration::from_millis(20)));
+        match rx.try_recv() {
+            Ok(out) => break out,
+            Err(TryRecvError::Empty) => {
+                if let Err(interrupt) = py.check_signals() {
+                    flag.store(true, Ordering::Relaxed);
+                    // The run stops soon; wait for it so nothing outlives the call.
+                    let _ = py.detach(|| worker.join());
+                    return Err(interrupt);
+                }
+            }
+            Err(TryRecvError::Disconnected) => {
+                let _ = worker.join();
+                return Err(value_error(
+                    "delan.online: the run's thread ended without a result",
+                ));
+            }
+        }
+    };
+    let _ = py.detach(|| worker.join());
+    let (_, report) = outcome.map_err(crate::errors::from_control)?;
     crate::to_py(
         py,
         &serde_json::to_value(&report).map_err(|e| value_error(e.to_string()))?,

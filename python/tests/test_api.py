@@ -156,6 +156,22 @@ def test_ctrl_c_interrupts_training(data):
     assert time.monotonic() - start < 10
 
 
+def test_ctrl_c_interrupts_online():
+    # 50 passes of online DeLaN learning take minutes; Ctrl-C stops the run (inside the
+    # control loop or between epochs) and raises at once, as in training.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    timer = threading.Timer(0.5, _thread.interrupt_main)
+    timer.start()
+    start = time.monotonic()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            delan.online(robot="two-link", model="delan", iterations=50)
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, previous)
+    assert time.monotonic() - start < 10
+
+
 def test_gil_is_released_while_training(data):
     done = threading.Event()
     ticks = [0]
