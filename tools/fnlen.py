@@ -1,7 +1,10 @@
 #!/usr/bin/env python3
 """Longest functions (lines from `fn` to its closing brace) in the .rs files under a dir,
 with a small Rust lexer (comments, strings, raw strings, chars vs lifetimes) so that braces
-in literals do not count. Usage: fnlen.py DIR [TOP]"""
+in literals do not count. Usage: fnlen.py [--no-tests] DIR [TOP]
+
+--no-tests leaves out test code: files under a tests/ folder or named tests.rs, and
+functions inside a `#[cfg(test)]` module or marked `#[test]`."""
 import os, re, sys
 
 def code_only(src):
@@ -37,27 +40,69 @@ def code_only(src):
     return ''.join(out)
 
 fn_re = re.compile(r'\bfn\s+(\w+)')
-root, top = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 5
-res = []
-for d, _, fs in os.walk(root):
-    for f in fs:
-        if not f.endswith('.rs'): continue
-        p = os.path.join(d, f)
-        code = code_only(open(p, errors='replace').read())
-        for m in fn_re.finditer(code):
-            j = m.end(); depth = 0
-            # the body starts at the first '{' before any ';' (a declaration has none)
-            while j < len(code) and code[j] not in '{;': j += 1
-            if j >= len(code) or code[j] == ';': continue
-            start_line = code.count('\n', 0, m.start()) + 1
-            while j < len(code):
-                if code[j] == '{': depth += 1
-                elif code[j] == '}':
-                    depth -= 1
-                    if depth == 0: break
-                j += 1
-            end_line = code.count('\n', 0, j) + 1
-            res.append((end_line - start_line + 1, os.path.relpath(p, root), start_line, m.group(1)))
-res.sort(reverse=True)
-for n, p, l, name in res[:top]:
-    print(f"{n:5d} {p}:{l} {name}")
+test_mod_re = re.compile(r'#\[cfg\(test\)\]\s*(?:pub(?:\([\w:]+\))?\s+)?mod\s+\w+\s*\{')
+
+
+def is_test_file(path):
+    """A file that only a test build compiles: an integration test or a `tests.rs` module."""
+    parts = path.split(os.sep)
+    return 'tests' in parts[:-1] or parts[-1] == 'tests.rs'
+
+
+def block_end(code, j):
+    """Index of the '}' closing the '{' at code[j]."""
+    depth = 0
+    while j < len(code):
+        if code[j] == '{': depth += 1
+        elif code[j] == '}':
+            depth -= 1
+            if depth == 0: return j
+        j += 1
+    return len(code)
+
+
+def test_spans(code):
+    """(start, end) offsets of the `#[cfg(test)] mod x { ... }` blocks of `code`."""
+    return [(m.start(), block_end(code, m.end() - 1)) for m in test_mod_re.finditer(code)]
+
+
+def functions(code):
+    """(lines, first line, name, start offset, preceding text) of each fn with a body."""
+    out = []
+    for m in fn_re.finditer(code):
+        j = m.end()
+        # the body starts at the first '{' before any ';' (a declaration has none)
+        while j < len(code) and code[j] not in '{;': j += 1
+        if j >= len(code) or code[j] == ';': continue
+        start_line = code.count('\n', 0, m.start()) + 1
+        end_line = code.count('\n', 0, block_end(code, j)) + 1
+        out.append((end_line - start_line + 1, start_line, m.group(1), m.start()))
+    return out
+
+
+def main(argv):
+    no_tests = '--no-tests' in argv
+    args = [a for a in argv if a != '--no-tests']
+    root, top = args[0], int(args[1]) if len(args) > 1 else 5
+    res = []
+    for d, _, fs in os.walk(root):
+        if os.sep + 'target' in d: continue
+        for f in fs:
+            if not f.endswith('.rs'): continue
+            p = os.path.join(d, f)
+            rel = os.path.relpath(p, root)
+            if no_tests and is_test_file(rel): continue
+            code = code_only(open(p, errors='replace').read())
+            spans = test_spans(code) if no_tests else []
+            for n, line, name, at in functions(code):
+                if any(a <= at <= b for a, b in spans): continue
+                if no_tests and re.search(r'#\[test\]\s*(#\[[^\]]*\]\s*)*(pub\s+)?$', code[max(0, at - 200):at]):
+                    continue
+                res.append((n, rel, line, name))
+    res.sort(reverse=True)
+    for n, p, l, name in res[:top]:
+        print(f"{n:5d} {p}:{l} {name}")
+
+
+if __name__ == '__main__':
+    main(sys.argv[1:])
