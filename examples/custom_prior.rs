@@ -20,12 +20,11 @@
 //! `tests/custom_prior_conformance.rs` runs the kit on this prior too.
 use candle_core::{DType, Tensor};
 use delan::control::{Catalog, OnlineConfig};
-use delan::core::activation::Activation;
-use delan::core::checkpoint;
 use delan::core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
-use delan::core::layer::{LayerInit, HIDDEN_BIAS, HIDDEN_GAIN};
-use delan::core::metrics::evaluate;
-use delan::core::params::Initializer;
+use delan::core::io::checkpoint;
+use delan::core::nn::activation::Activation;
+use delan::core::nn::layer::{LayerInit, HIDDEN_BIAS, HIDDEN_GAIN};
+use delan::core::nn::params::Initializer;
 use delan::core::predictor::Predictor;
 use delan::core::prior::mass::{self, MassMatrixConfig};
 use delan::core::prior::scalar::ScalarMass;
@@ -33,6 +32,7 @@ use delan::core::prior::{
     check, parse_config, to_config, CheckOptions, EnergyPrior, Forces, HeadSpec, Prior,
     PriorConfig, PriorEntry, PriorInput, ScalarForces, ScalarInput, ScalarPrior,
 };
+use delan::core::train::metrics::evaluate;
 use delan::core::train::TrainConfig;
 use delan::core::{Features, InverseDynamics, Model, ModelConfig, NetworkConfig};
 use serde::{Deserialize, Serialize};

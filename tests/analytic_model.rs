@@ -7,8 +7,8 @@
 use candle_core::{DType, Device, Tensor};
 use delan::control::Catalog;
 use delan::core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
-use delan::core::metrics::evaluate;
-use delan::core::params::Params;
+use delan::core::nn::params::Params;
+use delan::core::train::metrics::evaluate;
 use delan::core::{Decomposition, InverseDynamics};
 use delan::sim::{coriolis, crba, gravity, Data, Model};
 use std::cell::RefCell;

@@ -574,6 +574,7 @@ fn checkpoints() -> &'static [Ck] {
     use std::sync::OnceLock;
     static C: OnceLock<Vec<Ck>> = OnceLock::new();
     C.get_or_init(|| {
+        use delan_core::io::checkpoint;
         use delan_core::*;
         let npz = std::path::PathBuf::from(concat!(
             env!("CARGO_MANIFEST_DIR"),
@@ -645,7 +646,8 @@ fn reseal(config: &[u8], weights: &[u8]) -> Vec<u8> {
         return config.to_vec();
     }
     v["integrity"]["weights_sha256"] = sha256_hex(weights).into();
-    if let Ok(mut c) = serde_json::from_value::<delan_core::checkpoint::CheckpointConfig>(v.clone())
+    if let Ok(mut c) =
+        serde_json::from_value::<delan_core::io::checkpoint::CheckpointConfig>(v.clone())
     {
         c.integrity = None;
         v["integrity"]["config_sha256"] =
@@ -655,7 +657,7 @@ fn reseal(config: &[u8], weights: &[u8]) -> Vec<u8> {
 }
 
 fn ck_case(ck: &Ck) -> Result<(), TestCaseError> {
-    use delan_core::checkpoint;
+    use delan_core::io::checkpoint;
     let dir = scratch_dir("ck");
     std::fs::write(dir.join(checkpoint::CONFIG_FILE), &ck.config).unwrap();
     std::fs::write(dir.join(checkpoint::WEIGHTS_FILE), &ck.weights).unwrap();
@@ -824,7 +826,7 @@ fn the_checkpoint_corpus_loads() {
         std::fs::write(dir.join("config.json"), &ck.config).unwrap();
         std::fs::write(dir.join("model.safetensors"), &ck.weights).unwrap();
         let (r, peak) =
-            measured(|| delan_core::checkpoint::load(&dir, &delan_core::Registry::core()));
+            measured(|| delan_core::io::checkpoint::load(&dir, &delan_core::Registry::core()));
         let _ = std::fs::remove_dir_all(&dir);
         assert!(r.is_ok(), "{i}: {:?}", r.err());
         assert!(peak < CK_BASE, "{i}: {peak}");
@@ -905,7 +907,7 @@ fn a_config_larger_than_its_weights_is_refused_before_building() {
     let dir = scratch_dir("ck-large");
     std::fs::write(dir.join("config.json"), &ck.config).unwrap();
     std::fs::write(dir.join("model.safetensors"), &ck.weights).unwrap();
-    let e = delan_core::checkpoint::load(&dir, &delan_core::Registry::core())
+    let e = delan_core::io::checkpoint::load(&dir, &delan_core::Registry::core())
         .unwrap_err()
         .to_string();
     let _ = std::fs::remove_dir_all(&dir);

@@ -8,10 +8,11 @@ use delan::control::feedforward::FeedForward;
 use delan::control::Catalog;
 use delan::control::{run_online_with, Hooks, ModelKind, OnlineConfig, TrajectoryKind};
 use delan::core::dataset::{load, LoadOptions, Samples};
-use delan::core::params::Initializer;
+use delan::core::io::checkpoint;
+use delan::core::nn::params::Initializer;
 use delan::core::predictor::Predictor;
 use delan::core::train::TrainConfig;
-use delan::core::{checkpoint, InverseDynamics, Model, ModelConfig, NetworkConfig, Registry};
+use delan::core::{InverseDynamics, Model, ModelConfig, NetworkConfig, Registry};
 
 /// The compiled predictor as the loop's feed-forward.
 struct Compiled(Predictor<f64>);
@@ -88,7 +89,7 @@ fn recorded_pd_run_trains_a_delan_whose_predictor_beats_pd_in_the_loop() {
         ..TrainConfig::default()
     };
     delan::core::train(&model, &train, None, &budget, &mut |_| {}).unwrap();
-    let test_mse = delan::core::metrics::evaluate(&model, &test)
+    let test_mse = delan::core::train::metrics::evaluate(&model, &test)
         .unwrap()
         .torque_mse;
     let zero_mse = test.tau.iter().map(|t| t * t).sum::<f64>() / test.len() as f64;

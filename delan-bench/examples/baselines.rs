@@ -12,7 +12,7 @@
 //! the CPU time of the (single) thread, read from Linux's /proc/thread-self/schedstat, so a
 //! machine shared with other work does not inflate them; wall time where that is missing.
 use anyhow::{Context, Result};
-use delan_core::baselines::{
+use delan_core::learners::{
     inverse_dynamics_rows, torque_mse, Gpr, GprConfig, InducingSelection, Lwpr, LwprConfig,
     OnlineGpr, Regressor, SparseConfig, Svr, SvrConfig,
 };
@@ -244,8 +244,8 @@ fn lwpr_stream(s: &Split, samples: usize, init_d: f64) -> Result<()> {
         d,
         n,
         cfg,
-        delan_core::baselines::Standardizer::fit(x, d),
-        delan_core::baselines::Standardizer::fit(y, n),
+        delan_core::learners::Standardizer::fit(x, d),
+        delan_core::learners::Standardizer::fit(y, n),
     )?;
     let t = cpu_s();
     for (xr, yr) in x.chunks_exact(d).zip(y.chunks_exact(n)) {

@@ -263,7 +263,7 @@ fn training_on_a_recording_cut_short_warns_how_much_was_recovered() {
 fn a_locked_out_directory_is_refused_naming_the_holder() {
     let d = tmp("locked");
     let out = d.join("ck");
-    let lock = delan_core::artifact::ArtifactLock::acquire(&out).unwrap();
+    let lock = delan_core::io::artifact::ArtifactLock::acquire(&out).unwrap();
     let args = [
         "train", "--data", DATA, "--width", "4", "--depth", "1", "--epochs", "1", "--out",
     ];

@@ -20,7 +20,7 @@
 //! ```
 use crate::error::Result;
 use crate::robots::{Robot, RobotFile, RobotRegistry};
-use delan_core::kinds::ModelEntry;
+use delan_core::learners::kinds::ModelEntry;
 use delan_core::prior::PriorEntry;
 use delan_core::Registry;
 use std::borrow::Cow;

@@ -10,7 +10,7 @@
 use crate::config::{LearnerConfig, ModelKind};
 use crate::error::{Error, Result};
 use candle_core::DType;
-use delan_core::params::Initializer;
+use delan_core::nn::params::Initializer;
 use delan_core::predictor::Predictor;
 use delan_core::train::{Objective, Trainer};
 use delan_core::{InverseDynamics, Model, ModelConfig, Registry, Samples};
@@ -42,14 +42,14 @@ pub trait Learner {
     }
 }
 
-/// A registered baseline kind in its online form ([`delan_core::kinds::OnlineBaseline`]):
+/// A registered baseline kind in its online form ([`delan_core::learners::kinds::OnlineBaseline`]):
 /// each executed trajectory's samples go in; an "epoch" refits on what the form holds (a
 /// sliding window for GPR and SVR, every sample for LWPR's incremental update) and
 /// publishes the fitted model. Its loss is the torque MSE on the newest trajectory's
 /// samples, predicted by the refitted model.
 pub struct BaselineLearner {
     kind: String,
-    form: Box<dyn delan_core::kinds::OnlineBaseline>,
+    form: Box<dyn delan_core::learners::kinds::OnlineBaseline>,
     newest: Option<Samples>,
     fresh: bool,
 }
@@ -91,7 +91,7 @@ impl Learner for BaselineLearner {
             .ok_or_else(|| Error::Trainer("no samples yet".into()))?;
         let fitted = self.form.snapshot()?;
         let model = Model::Baseline(delan_core::model::BaselineModel::new(fitted)?);
-        let loss = delan_core::metrics::evaluate(&model, newest)
+        let loss = delan_core::train::metrics::evaluate(&model, newest)
             .map_err(|e| Error::Trainer(format!("{}: {e}", self.kind)))?
             .torque_mse;
         self.fresh = false;

@@ -9,11 +9,11 @@
 //! `delan` binary registers it with [`register`]. The residual is a GP (the settings of the
 //! `gpr` kind); an FF-NN residual is what the `residual` DeLaN prior does within DeLaN.
 use crate::feedforward::{FeedForward, Rne};
-use delan_core::baselines::{self, Gpr, GprWorkspace, Regressor};
-use delan_core::kinds::{
+use delan_core::learners::kinds::{
     decode_state, encode_state, push_rows, Baseline, FitInput, ModelEntry, OnlineBaseline,
     RefitCache,
 };
+use delan_core::learners::{self, Gpr, GprWorkspace, Regressor};
 use delan_core::{Error, Registry, Result, Samples};
 use serde::{Deserialize, Serialize};
 
@@ -29,7 +29,7 @@ pub struct RneResidualConfig {
     /// Seed of the perturbation.
     pub perturbation_seed: u64,
     /// The residual GP (the `gpr` kind's settings).
-    pub residual: delan_core::kinds::GprSettings,
+    pub residual: delan_core::learners::kinds::GprSettings,
 }
 
 impl Default for RneResidualConfig {
@@ -116,7 +116,7 @@ fn residual_rows(rne: &mut Rne, s: &Samples) -> Result<(Vec<f64>, Vec<f64>)> {
             rne.model().nv()
         )));
     }
-    let (x, mut y) = baselines::inverse_dynamics_rows(s);
+    let (x, mut y) = learners::inverse_dynamics_rows(s);
     let mut tau = vec![0.0; n];
     for (row, target) in x.chunks_exact(3 * n).zip(y.chunks_exact_mut(n)) {
         rne.inverse(&row[..n], &row[n..2 * n], &row[2 * n..], &mut tau)
@@ -182,7 +182,7 @@ struct OnlineRneResidual {
     config: serde_json::Value,
     settings: RneResidualConfig,
     rne: Rne,
-    inner: delan_core::baselines::OnlineGpr,
+    inner: delan_core::learners::OnlineGpr,
     cache: RefitCache,
 }
 
@@ -249,7 +249,7 @@ pub const RNE_RESIDUAL: ModelEntry = ModelEntry {
         fit.seed ^= seed;
         Ok(Box::new(OnlineRneResidual {
             config: v.clone(),
-            inner: delan_core::baselines::OnlineGpr::new(
+            inner: delan_core::learners::OnlineGpr::new(
                 3 * n,
                 n,
                 settings.residual.online_window,

@@ -3,9 +3,9 @@
 //! control loop.
 use delan_control::Catalog;
 use delan_control::{run_online, ModelKind, OnlineConfig};
-use delan_core::checkpoint::{self, Normalisation};
-use delan_core::kinds::{self, FitInput};
-use delan_core::metrics::{evaluate, predict};
+use delan_core::io::checkpoint::{self, Normalisation};
+use delan_core::learners::kinds::{self, FitInput};
+use delan_core::train::metrics::{evaluate, predict};
 use delan_core::{Samples, TrajectoryDataset};
 use serde_json::json;
 

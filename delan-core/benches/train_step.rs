@@ -7,8 +7,8 @@
 //! cargo bench -p delan-core --bench train_step -- --profile jax 400 # one config, for perf
 //! ```
 use candle_core::{DType, Device, Tensor};
-use delan_core::optim::{Optimizer, OptimizerKind};
-use delan_core::params::{InitScheme, Initializer};
+use delan_core::nn::params::{InitScheme, Initializer};
+use delan_core::train::optim::{Optimizer, OptimizerKind};
 use delan_core::train::{batch_loss, LossKind, Objective};
 use delan_core::{
     Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,

@@ -2,9 +2,9 @@
 //! built with the `cuda` or `metal` cargo feature (off by default, so the default build
 //! needs no GPU toolkit).
 //!
-//! The fused kernels ([`crate::ops`], the mass-matrix forces, the optimiser update) are CPU
-//! code. On another device a model runs the same mathematics as candle ops (the
-//! compositions the fused kernels are tested against, [`crate::ops::composed_ops`]), and the
+//! The fused kernels (the Lagrangian layer, the mass-matrix forces, the optimiser update) are
+//! CPU code. On another device a model runs the same mathematics as candle ops (the
+//! compositions the fused kernels are tested against, [`composed_ops`]), and the
 //! optimiser updates each parameter on the host and copies it back.
 //!
 //! ```
@@ -15,6 +15,7 @@
 //! // CPU tensors everywhere.
 //! assert!(DeviceSpec::Cpu.device().unwrap().is_cpu());
 //! ```
+pub use crate::cpu::ops::composed_ops;
 use crate::error::{Error, Result};
 use candle_core::Device;
 use std::fmt;

@@ -60,7 +60,7 @@
 //!     features: Features::Raw,
 //!     prior: registry.resolve("viscous", None)?,
 //! };
-//! let model = Model::build(&config, &registry, DType::F64, delan_core::params::Initializer::new(0))?;
+//! let model = Model::build(&config, &registry, DType::F64, delan_core::nn::params::Initializer::new(0))?;
 //! // Samples of tau = 2 qdd + 0.5 qd: a mass and a damping to learn.
 //! let (q, qd, qdd): (Vec<f64>, Vec<f64>, Vec<f64>) = (0..400)
 //!     .map(|i| ((i as f64 * 0.1).sin(), (i as f64 * 0.37).cos(), (i as f64 * 0.23).sin()))
@@ -70,9 +70,9 @@
 //! let tau = (0..800).map(|i| 2.0 * qdd[i] + 0.5 * qd[i]).collect();
 //! let samples = delan_core::Samples { n_dof: 2, q, qd, qdd, tau, truth: None };
 //! let cfg = delan_core::TrainConfig { epochs: 30, batch_size: 100, lr: 1e-2, ..Default::default() };
-//! let before = delan_core::metrics::evaluate(&model, &samples)?.torque_mse;
+//! let before = delan_core::train::metrics::evaluate(&model, &samples)?.torque_mse;
 //! delan_core::train(&model, &samples, None, &cfg, &mut |_| {})?;
-//! let after = delan_core::metrics::evaluate(&model, &samples)?;
+//! let after = delan_core::train::metrics::evaluate(&model, &samples)?;
 //! assert!(after.torque_mse < before / 4.0);
 //! assert!(after.non_conservative.is_some()); // reported apart from H qdd + c + g
 //! // Without a compiled scalar path the predictor evaluates the candle code (not real-time).
@@ -85,33 +85,23 @@
 pub use candle_core as candle;
 pub use candle_nn;
 
-pub mod activation;
-pub mod artifact;
-pub mod baselines;
-pub mod checkpoint;
+pub(crate) mod cpu;
 pub mod dataset;
-pub mod denormals;
 pub mod device;
 pub mod error;
-pub mod fastmath;
-pub mod features;
-pub mod kinds;
-pub mod layer;
-pub mod linalg;
-pub mod metrics;
+pub mod io;
+pub mod learners;
 pub mod model;
-pub mod ops;
-pub mod optim;
-pub mod params;
+pub mod nn;
 pub mod predictor;
 pub mod prior;
 pub mod train;
 
-pub use activation::Activation;
 pub use dataset::{Samples, Trajectory, TrajectoryDataset};
 pub use error::{Error, Result};
-pub use features::Features;
 pub use model::{Decomposition, Delan, Ffnn, InverseDynamics, Model, ModelConfig, NetworkConfig};
+pub use nn::activation::Activation;
+pub use nn::features::Features;
 pub use prior::{
     BlackboxPrior, EnergyPrior, FrictionPrior, MassMatrixConfig, Prior, PriorConfig, Registry,
     ResidualPrior, ThesisPrior,

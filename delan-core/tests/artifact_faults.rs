@@ -4,7 +4,7 @@
 //! checks that the target afterwards is exactly the old artifact or exactly the new one.
 //! A full disk is a real 64 KiB tmpfs in a private mount namespace (`unshare -m`).
 //! Where strace or unshare/mount are missing, the checks print a notice and pass.
-use delan_core::artifact::{recover, AtomicFile, StagedDir};
+use delan_core::io::artifact::{recover, AtomicFile, StagedDir};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};

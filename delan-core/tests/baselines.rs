@@ -1,7 +1,7 @@
 //! The baseline learners (GPR, SVR, LWPR) against closed forms, naive solves, finite
 //! differences, their own serialisation and bad input.
-use delan_core::baselines::gpr::{log_marginal_likelihood, optimize_hyperparameters, GprKind};
-use delan_core::baselines::{
+use delan_core::learners::gpr::{log_marginal_likelihood, optimize_hyperparameters, GprKind};
+use delan_core::learners::{
     mse, Gpr, GprConfig, Hyper, InducingSelection, Lwpr, LwprConfig, OnlineGpr, OnlineSvr,
     Regressor, SparseConfig, Standardizer, Svr, SvrConfig, SvrParams,
 };

@@ -5,8 +5,10 @@
 //! (format version 1: no hashes; energy and thesis priors in f32, the FF-NN in f64, width
 //! 4, depth 1, 3 epochs on the character data), with the test errors the first edition's
 //! `delan eval --test e,q,v` printed for them.
-use delan_core::checkpoint::{self, CheckpointConfig, Normalisation, CONFIG_FILE, WEIGHTS_FILE};
 use delan_core::dataset::{Samples, TrajectoryDataset};
+use delan_core::io::checkpoint::{
+    self, CheckpointConfig, Normalisation, CONFIG_FILE, WEIGHTS_FILE,
+};
 use delan_core::{Activation, Error, Features, Model, ModelConfig, NetworkConfig, PriorConfig};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
@@ -140,7 +142,7 @@ fn first_edition_version_1_checkpoints_load_and_give_its_numbers() {
         let ck = checkpoint::load(fixture(name), &delan_core::Registry::core()).unwrap();
         assert_eq!(ck.config.version, 1);
         assert!(ck.config.integrity.is_none());
-        let m = delan_core::metrics::evaluate(ck.model.as_dyn(), &test).unwrap();
+        let m = delan_core::train::metrics::evaluate(ck.model.as_dyn(), &test).unwrap();
         assert_eq!(m.samples, 454);
         // The checkpoints are f32: the fused layer kernels (one gemm over value and
         // Jacobian rows, the activation in f64 from a polynomial exp, issue 13) round

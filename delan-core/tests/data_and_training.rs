@@ -1,7 +1,7 @@
 //! Datasets, checkpoints and training: real data, round trips, error cases.
 use candle_core::{DType, Device, Tensor};
-use delan_core::checkpoint::{self, Normalisation};
 use delan_core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
+use delan_core::io::checkpoint::{self, Normalisation};
 use delan_core::train::{train, EarlyStopping, LossKind, TrainConfig};
 use delan_core::{
     Activation, Error, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig,
@@ -256,13 +256,13 @@ fn checkpoint_round_trip_rebuilds_identical_model() {
             .unwrap();
             let ck = checkpoint::load(&dir, &delan_core::Registry::core()).unwrap();
             assert_eq!(ck.config.model, *cfg);
-            let a = delan_core::metrics::predict(&model, &test_s).unwrap();
-            let b = delan_core::metrics::predict(&ck.model, &test_s).unwrap();
+            let a = delan_core::train::metrics::predict(&model, &test_s).unwrap();
+            let b = delan_core::train::metrics::predict(&ck.model, &test_s).unwrap();
             assert_eq!(a.torque, b.torque, "{cfg:?} {dtype:?}");
             assert_eq!(a.coriolis, b.coriolis);
             // A freshly seeded model of the same structure differs: the weights came from disk.
             let fresh = Model::new(cfg, &delan_core::Registry::core(), dtype, 5).unwrap();
-            let c = delan_core::metrics::predict(&fresh, &test_s).unwrap();
+            let c = delan_core::train::metrics::predict(&fresh, &test_s).unwrap();
             assert_ne!(a.torque, c.torque);
         }
     }

@@ -1,13 +1,13 @@
 //! The path a GPU takes (`--device cuda|metal`: candle ops instead of the fused CPU kernels,
-//! [`delan_core::ops::composed_ops`]), run on the CPU against the fused kernels: every
+//! [`delan_core::device::composed_ops`]), run on the CPU against the fused kernels: every
 //! shipped prior and the FF-NN train to the same losses and weights, in f64. What it does not
 //! cover is the device itself: no GPU has run this (the README says so).
 use candle_core::DType;
 use delan_core::dataset::Samples;
 #[path = "common/samples.rs"]
 mod samples;
-use delan_core::ops::composed_ops;
-use delan_core::params::Initializer;
+use delan_core::device::composed_ops;
+use delan_core::nn::params::Initializer;
 use delan_core::{
     train, Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig,
     NetworkConfig, PriorConfig, Registry, TrainConfig,

@@ -3,10 +3,10 @@
 //! bit-equal predictions, compiled into an allocation-free predictor; online forms; and the
 //! errors bad settings, bad checkpoints and decomposition requests get.
 use candle_core::{DType, Device, Tensor};
-use delan_core::checkpoint::{self, Normalisation};
-use delan_core::kinds::{self, FitInput};
-use delan_core::metrics::{evaluate, predict};
+use delan_core::io::checkpoint::{self, Normalisation};
+use delan_core::learners::kinds::{self, FitInput};
 use delan_core::predictor::Predictor;
+use delan_core::train::metrics::{evaluate, predict};
 use delan_core::{Error, InverseDynamics, Registry, Samples, TrajectoryDataset};
 use serde_json::json;
 use std::path::PathBuf;

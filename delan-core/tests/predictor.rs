@@ -377,7 +377,7 @@ fn predictor_is_send_and_loads_from_a_checkpoint() {
     fn send<T: Send + Clone>(_: &T) {}
     let model = Model::new(&configs(2)[1], &delan_core::Registry::core(), DType::F32, 8).unwrap();
     let dir = std::env::temp_dir().join(format!("delan-predictor-ck-{}", std::process::id()));
-    delan_core::checkpoint::save(&dir, &model, Default::default(), serde_json::Value::Null)
+    delan_core::io::checkpoint::save(&dir, &model, Default::default(), serde_json::Value::Null)
         .unwrap();
     let mut a = Predictor::<f64>::from_checkpoint(&dir, &delan_core::Registry::core()).unwrap();
     let mut b = Predictor::<f64>::new(&model).unwrap();

@@ -5,12 +5,12 @@
 // Index loops over joints read like the equations they check.
 #![allow(clippy::needless_range_loop)]
 use candle_core::{DType, Device, Tensor, Var};
-use delan_core::checkpoint;
 use delan_core::dataset::Samples;
-use delan_core::metrics::evaluate;
+use delan_core::io::checkpoint;
 use delan_core::predictor::Predictor;
 use delan_core::prior::friction::FrictionCoefficients;
 use delan_core::prior::{EnergyPrior, Forces, HeadSpec, ParamStore, Prior, PriorEntry, PriorInput};
+use delan_core::train::metrics::evaluate;
 use delan_core::train::{batch_loss, LossKind, Objective, TrainConfig};
 use delan_core::{
     Activation, Delan, Error, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig,
@@ -670,7 +670,7 @@ fn a_registered_prior_without_a_compiled_path_falls_back_to_candle() {
         &cfg,
         &registry,
         DType::F64,
-        delan_core::params::Initializer::new(3),
+        delan_core::nn::params::Initializer::new(3),
     )
     .unwrap();
     delan_core::train(&m, &samples(7, 128), None, &quick(2), &mut |_| {}).unwrap();

@@ -4,7 +4,7 @@ use crate::arrays::{self, like_rows, rows, same_rows, Rows};
 use crate::data::Dataset;
 use crate::errors::{value_error, OrPy};
 use candle_core::Tensor;
-use delan_core::checkpoint::{self, Normalisation};
+use delan_core::io::checkpoint::{self, Normalisation};
 use delan_core::{InverseDynamics, Model as CoreModel};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -247,7 +247,7 @@ impl Model {
         let samples = dataset.samples()?;
         let model = &self.inner;
         let m = py
-            .detach(|| delan_core::metrics::evaluate(model, &samples))
+            .detach(|| delan_core::train::metrics::evaluate(model, &samples))
             .py()?;
         crate::to_py(
             py,
@@ -260,11 +260,11 @@ impl Model {
     /// `force`, and the directory is locked while written.
     #[pyo3(signature = (path, force=false))]
     fn save(&self, path: PathBuf, force: bool) -> PyResult<()> {
-        let _lock = delan_core::artifact::ArtifactLock::acquire(&path).py()?;
-        delan_core::artifact::check_output_target(
+        let _lock = delan_core::io::artifact::ArtifactLock::acquire(&path).py()?;
+        delan_core::io::artifact::check_output_target(
             &path,
             force,
-            delan_core::artifact::TargetKind::Dir(&checkpoint::FILES),
+            delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
         )
         .py()?;
         let mut extra = Vec::new();

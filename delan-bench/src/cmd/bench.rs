@@ -3,9 +3,9 @@ use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
 use clap::Args;
 use delan_control::Catalog;
-use delan_core::optim::{Optimizer, OptimizerKind};
-use delan_core::params::Initializer;
+use delan_core::nn::params::Initializer;
 use delan_core::predictor::Predictor;
+use delan_core::train::optim::{Optimizer, OptimizerKind};
 use delan_core::train::{batch_loss, LossKind, Objective};
 use delan_core::{
     Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,
@@ -242,7 +242,7 @@ fn train_step_ms(model: &Model, samples: usize, scale: usize) -> Result<f64> {
 /// that for either model): DeLaN's trunk and heads carry n + 1 rows per sample (value and
 /// Jacobian, thesis eq. 3.11), the FF-NN one.
 fn forward_macs(model: &Model, b: usize) -> usize {
-    let layer = |l: &delan_core::layer::LagrangianLayer| l.inputs() * l.outputs();
+    let layer = |l: &delan_core::nn::layer::LagrangianLayer| l.inputs() * l.outputs();
     match model {
         Model::Delan(d) => {
             let n = d.n_dof();
@@ -263,7 +263,7 @@ fn forward_macs(model: &Model, b: usize) -> usize {
 /// 2-dof arm, the size of the character data's training split (timing does not depend on
 /// the values).
 fn train_seconds_jax(registry: &Registry, epochs: usize) -> Result<f64> {
-    use delan_core::params::InitScheme;
+    use delan_core::nn::params::InitScheme;
     let cfg = ModelConfig::Delan {
         network: NetworkConfig {
             n_dof: 2,

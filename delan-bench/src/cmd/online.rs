@@ -9,7 +9,7 @@ use delan_control::Catalog;
 use delan_control::{
     Clock, FrictionSpec, ModelKind, NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
 };
-use delan_core::optim::OptimizerKind;
+use delan_core::train::optim::OptimizerKind;
 use delan_core::{Activation, LossKind};
 
 #[derive(Args, Debug)]
@@ -313,13 +313,13 @@ pub fn run_report(
 ) -> Result<(OnlineConfig, delan_control::OnlineReport)> {
     let cfg = args.config(catalog)?;
     if cfg.trajectories == TrajectoryKind::Characters {
-        delan_core::artifact::check_input_file(&cfg.data)?;
+        delan_core::io::artifact::check_input_file(&cfg.data)?;
     }
     if let Some(path) = &cfg.record {
-        delan_core::artifact::check_output_target(
+        delan_core::io::artifact::check_output_target(
             path,
             args.force,
-            delan_core::artifact::TargetKind::File,
+            delan_core::io::artifact::TargetKind::File,
         )?;
     }
     let report = delan_control::run_online(&cfg, catalog).context("online run failed")?;

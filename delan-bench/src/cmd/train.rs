@@ -3,12 +3,12 @@
 use anyhow::{bail, Context, Result};
 use candle_core::DType;
 use clap::Args;
-use delan_core::checkpoint::{self, Normalisation};
 use delan_core::dataset::{self, LoadOptions, Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan_core::device::DeviceSpec;
-use delan_core::metrics::{evaluate, Metrics};
-use delan_core::optim::OptimizerKind;
-use delan_core::params::{InitScheme, Initializer};
+use delan_core::io::checkpoint::{self, Normalisation};
+use delan_core::nn::params::{InitScheme, Initializer};
+use delan_core::train::metrics::{evaluate, Metrics};
+use delan_core::train::optim::OptimizerKind;
 use delan_core::train::{EarlyStopping, LossKind, TrainConfig};
 use delan_core::{
     Activation, Features, InverseDynamics, Model, ModelConfig, NetworkConfig, PriorConfig,
@@ -333,7 +333,7 @@ pub fn parse_dtype(s: &str) -> Result<DType> {
 /// Loads a dataset through delan-core's one entry point (`.npz`, `.csv`, `.mcap` by
 /// extension), printing its warnings: estimated derivatives, a recording cut short.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
-    delan_core::artifact::check_input_file(path)?;
+    delan_core::io::artifact::check_input_file(path)?;
     let loaded = dataset::load(&[path.to_path_buf()], &LoadOptions::default())
         .with_context(|| format!("loading {}", path.display()))?;
     for r in &loaded.reports {
@@ -392,11 +392,11 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
 pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
     // The target is checked and locked before any work, and held until the checkpoint is
     // in place: a second run into the same directory fails at once, naming this one.
-    let _lock = delan_core::artifact::ArtifactLock::acquire(&args.out)?;
-    delan_core::artifact::check_output_target(
+    let _lock = delan_core::io::artifact::ArtifactLock::acquire(&args.out)?;
+    delan_core::io::artifact::check_output_target(
         &args.out,
         args.force,
-        delan_core::artifact::TargetKind::Dir(&checkpoint::FILES),
+        delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
     )?;
     let data = load_dataset(&args.data)?;
     let bar = ProgressBar::new(args.epochs as u64);
@@ -540,11 +540,11 @@ pub fn train_on(
     let (model, report) = match &model_cfg {
         ModelConfig::Baseline { kind, config, .. } => {
             let start = std::time::Instant::now();
-            let model = delan_core::kinds::fit(
+            let model = delan_core::learners::kinds::fit(
                 registry,
                 kind,
                 config,
-                &delan_core::kinds::FitInput {
+                &delan_core::learners::kinds::FitInput {
                     train: &fit,
                     validation: val.as_ref(),
                     seed: args.seed,

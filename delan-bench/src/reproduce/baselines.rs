@@ -22,8 +22,8 @@ use super::stats::{band_point, median, sig};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
-use delan_core::kinds::FitInput;
-use delan_core::metrics::evaluate;
+use delan_core::learners::kinds::FitInput;
+use delan_core::train::metrics::evaluate;
 use delan_core::train::LossKind;
 use delan_core::{Registry, Samples, Trajectory};
 use plotters::style::RGBColor;
@@ -212,7 +212,7 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
                 )?
                 .0
             }
-            kind => delan_core::kinds::fit(
+            kind => delan_core::learners::kinds::fit(
                 &u.registry,
                 kind,
                 &u.kind_settings[kind],

@@ -15,7 +15,7 @@ use super::stats::{median, quantile, sig, spearman};
 use super::{Criteria, Ctx};
 use anyhow::Result;
 use delan_control::{Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
-use delan_core::metrics::predict;
+use delan_core::train::metrics::predict;
 use delan_core::Samples;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -172,7 +172,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
         .zip(test.tau.chunks(n))
         .map(|(p, t)| p.iter().zip(t).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / n as f64)
         .collect();
-    let m = delan_core::metrics::metrics(&pred, &test);
+    let m = delan_core::train::metrics::metrics(&pred, &test);
     let joints = (0..n)
         .map(|j| {
             let qd: Vec<f64> = test.qd.iter().skip(j).step_by(n).map(|v| v.abs()).collect();

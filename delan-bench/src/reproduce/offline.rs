@@ -7,7 +7,7 @@ use super::stats::band_point;
 use super::{Criteria, Ctx};
 use anyhow::{Context, Result};
 use delan_core::dataset::column_variance;
-use delan_core::metrics::{evaluate, predict, Metrics};
+use delan_core::train::metrics::{evaluate, predict, Metrics};
 use delan_core::train::LossKind;
 use delan_core::{Samples, Trajectory};
 use serde::{Deserialize, Serialize};
@@ -137,7 +137,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
         .into_iter()
         .enumerate()
         {
-            let mse = delan_core::metrics::mse(pred, truth, n);
+            let mse = delan_core::train::metrics::mse(pred, truth, n);
             // mse sums over joints (the public code's definition), so the variances are
             // summed.
             let var = column_variance(truth, n).iter().sum::<f64>();

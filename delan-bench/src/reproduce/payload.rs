@@ -24,7 +24,7 @@ use candle_core::DType;
 use delan_control::online::{EpochOutput, Learner, NetworkLearner};
 use delan_control::plant::Plant;
 use delan_control::{Clock, Hooks, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
-use delan_core::params::Initializer;
+use delan_core::nn::params::Initializer;
 use delan_core::predictor::Predictor;
 use delan_core::train::{Objective, Trainer};
 use delan_core::{InverseDynamics as _, Model, Registry, Samples};

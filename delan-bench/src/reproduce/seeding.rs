@@ -10,7 +10,7 @@ use super::report::Claim;
 use super::Ctx;
 use anyhow::{Context, Result};
 use candle_core::{DType, Tensor};
-use delan_core::metrics::evaluate;
+use delan_core::train::metrics::evaluate;
 use delan_core::train::{TrainConfig, Trainer};
 use delan_core::{
     Activation, Features, InverseDynamics, MassMatrixConfig, Model, ModelConfig, NetworkConfig,

@@ -4,7 +4,7 @@ mod checks;
 
 use crate::error::{config_err, Result};
 use crate::trajectory::CharacterSpec;
-use delan_core::optim::OptimizerKind;
+use delan_core::train::optim::OptimizerKind;
 use delan_core::train::TrainConfig;
 use delan_core::{Activation, Features, LossKind, MassMatrixConfig, NetworkConfig, PriorConfig};
 use serde::{Deserialize, Serialize};

@@ -4,7 +4,7 @@
 //! *subnormal*; x86 cores compute with one through a microcode assist, dozens to a hundred
 //! times slower than with a normal number. Training produces them: a SoftPlus diagonal of
 //! L pushed towards zero has sigma(l_d) below 1e-38, and a dead unit's weights decay
-//! through that range ([`crate::optim`] sets those to zero). Long DeLaN runs spent most
+//! through that range ([`crate::train::optim`] sets those to zero). Long DeLaN runs spent most
 //! of their time in gemm on them (2-dof, 20,000 steps: 3.5 ms per step instead of 1.3).
 //! [`FlushDenormals`] sets the CPU to read subnormal inputs as zero and to write zero
 //! for a subnormal result (x86's MXCSR FTZ and DAZ bits, Arm's FPCR FZ bit) for the
@@ -17,7 +17,7 @@
 /// does nothing.
 ///
 /// ```
-/// use delan_core::denormals::FlushDenormals;
+/// use delan_core::cpu::denormals::FlushDenormals;
 /// let tiny = std::hint::black_box(1e-20f32);
 /// {
 ///     let _flush = FlushDenormals::new();

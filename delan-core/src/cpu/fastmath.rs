@@ -55,8 +55,10 @@ pub fn exp_nonpositive<const FMA: bool, const SINGLE: bool>(y: f64) -> f64 {
 
 /// log(1 + e) for 0 <= e <= 1 by log(1 + e) = 2 atanh(s), s = e / (2 + e) <= 1/3:
 /// the odd series to s^35 leaves a remainder below 2e-18 relative.
-#[inline(always)]
-pub fn log1p_unit<const FMA: bool>(e: f64) -> f64 {
+// Only the accuracy tests call the series on its own: the kernels form s themselves, sharing
+// one division with the sigmoid.
+#[cfg(test)]
+fn log1p_unit<const FMA: bool>(e: f64) -> f64 {
     log1p_series::<FMA, false>(e / (2.0 + e))
 }
 

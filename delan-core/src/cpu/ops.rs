@@ -1,5 +1,5 @@
 //! Fused tensor ops candle lacks.
-use crate::activation::Activation;
+use crate::nn::activation::Activation;
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use std::mem::MaybeUninit;
@@ -11,7 +11,7 @@ use std::mem::MaybeUninit;
 struct Softplus;
 
 fn softplus_scalar(x: f64) -> f64 {
-    x.max(0.0) + crate::activation::log1p((-x.abs()).exp())
+    x.max(0.0) + crate::nn::activation::log1p((-x.abs()).exp())
 }
 
 impl CustomOp1 for Softplus {
@@ -95,7 +95,7 @@ pub(crate) fn fused_on(t: &Tensor) -> bool {
 /// which then evaluates no activation.
 ///
 /// In f32 the SoftPlus and tanh come from the branch-free polynomial series of
-/// [`crate::fastmath`], cut for single precision (evaluated in f64, relative error below
+/// [`crate::cpu::fastmath`], cut for single precision (evaluated in f64, relative error below
 /// 3e-8 before rounding to f32, whose resolution is 6e-8); f64 uses the same libm formulas
 /// as [`Activation::eval_scalar`].
 struct JetActivation {
@@ -104,21 +104,21 @@ struct JetActivation {
 }
 
 /// Runs `$body` with `$f` bound to the closure a -> (g(a), g'(a), g''(a)) of `$act`: the
-/// polynomial exp ([`crate::fastmath`]) for SoftPlus and tanh when `$fast` (f32), libm
+/// polynomial exp ([`crate::cpu::fastmath`]) for SoftPlus and tanh when `$fast` (f32), libm
 /// otherwise; one match per call, not per element, so the element loops vectorise.
 macro_rules! with_activation {
     ($act:expr, $fast:expr, $fma:literal, |$f:ident| $body:expr) => {
         match ($act, $fast) {
             (Activation::Tanh, true) => {
                 let $f = |a: f64| {
-                    let (t, d) = crate::fastmath::tanh_and_derivative::<$fma, true>(a);
+                    let (t, d) = crate::cpu::fastmath::tanh_and_derivative::<$fma, true>(a);
                     (t, d, -2.0 * t * d)
                 };
                 $body
             }
             (Activation::Softplus { beta }, true) => {
                 let $f = move |a: f64| {
-                    let (sp, s) = crate::fastmath::softplus_and_sigmoid::<$fma, true>(beta, a);
+                    let (sp, s) = crate::cpu::fastmath::softplus_and_sigmoid::<$fma, true>(beta, a);
                     (sp, s, beta * s * (1.0 - s))
                 };
                 $body

@@ -10,9 +10,9 @@
 //! (unknown keys are errors), the hashes, and every tensor's name, dtype, shape and
 //! finiteness.
 use crate::error::{Error, Result};
-use crate::features::Features;
 use crate::model::{InverseDynamics, Model, ModelConfig, NetworkConfig};
-use crate::params::Initializer;
+use crate::nn::features::Features;
+use crate::nn::params::Initializer;
 use crate::prior::{MassMatrixConfig, PriorConfig, Registry};
 use candle_core::{DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -89,7 +89,7 @@ fn ck_err(path: &Path, reason: impl Into<String>) -> Error {
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> Error {
-    crate::artifact::describe_path_error(path, source)
+    crate::io::artifact::describe_path_error(path, source)
 }
 
 fn sha256_hex(bytes: &[u8]) -> String {
@@ -187,8 +187,8 @@ pub fn save(
 }
 
 /// Writes `model` and `extra` files (e.g. a training report) to `dir`, atomically: the
-/// directory is replaced as a whole (see [`crate::artifact`]). Callers that must not
-/// overwrite a checkpoint check first with [`crate::artifact::check_output_target`].
+/// directory is replaced as a whole (see [`crate::io::artifact`]). Callers that must not
+/// overwrite a checkpoint check first with [`crate::io::artifact::check_output_target`].
 pub fn save_with(
     dir: impl AsRef<Path>,
     model: &Model,
@@ -204,10 +204,10 @@ pub fn save_with(
 }
 
 /// Writes the files of a checkpoint directory all at once: into a staged directory beside
-/// `dir`, fsynced, then swapped into place in one rename ([`crate::artifact::StagedDir`]),
+/// `dir`, fsynced, then swapped into place in one rename ([`crate::io::artifact::StagedDir`]),
 /// so a crash or a full disk leaves either the old checkpoint or the new one, never a mix.
 fn write_dir(dir: &Path, files: &[(&str, Vec<u8>)]) -> Result<()> {
-    let staged = crate::artifact::StagedDir::new(dir)?;
+    let staged = crate::io::artifact::StagedDir::new(dir)?;
     for (name, bytes) in files {
         staged.write_file(name, bytes)?;
     }

@@ -9,12 +9,12 @@
 //! works on x = [q, qd, qdd] and must not allocate where [`Baseline::realtime`] says so.
 //!
 //! The shipped kinds `gpr`, `svr` and `lwpr` are here ([`GPR`], [`SVR`], [`LWPR`]), over
-//! [`crate::baselines`]; `rne-residual` needs a rigid-body model and is registered by
+//! [`crate::learners`]; `rne-residual` needs a rigid-body model and is registered by
 //! delan-control.
-use crate::baselines::{self, Gpr, GprConfig, Lwpr, LwprConfig, OnlineGpr, OnlineSvr, Regressor};
-use crate::baselines::{Standardizer, Svr, SvrConfig, SvrParams};
 use crate::dataset::Samples;
 use crate::error::{Error, Result};
+use crate::learners::{self, Gpr, GprConfig, Lwpr, LwprConfig, OnlineGpr, OnlineSvr, Regressor};
+use crate::learners::{Standardizer, Svr, SvrConfig, SvrParams};
 use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
 
@@ -141,7 +141,7 @@ pub fn push_rows(
 
 /// Rows x = [q, qd, qdd] of a sample set.
 pub fn rows(s: &Samples) -> Vec<f64> {
-    baselines::inverse_dynamics_rows(s).0
+    learners::inverse_dynamics_rows(s).0
 }
 
 /// Encodes a state as CBOR (ciborium).
@@ -264,7 +264,7 @@ impl Default for GprSettings {
 struct FittedGpr {
     config: serde_json::Value,
     model: Gpr,
-    ws: baselines::GprWorkspace,
+    ws: learners::GprWorkspace,
     mean: Vec<f64>,
 }
 
@@ -321,7 +321,7 @@ pub const GPR: ModelEntry = ModelEntry {
     fit: |v, input| {
         let cfg: GprSettings = settings("gpr", v)?;
         cfg.validate()?;
-        let (x, y) = baselines::inverse_dynamics_rows(input.train);
+        let (x, y) = learners::inverse_dynamics_rows(input.train);
         let n = input.train.n_dof;
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
@@ -369,7 +369,7 @@ struct OnlineGprForm {
 
 impl OnlineBaseline for OnlineGprForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = baselines::inverse_dynamics_rows(s);
+        let (x, y) = learners::inverse_dynamics_rows(s);
         push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
         self.cache.invalidate();
         Ok(())
@@ -441,8 +441,8 @@ pub const SVR: ModelEntry = ModelEntry {
             Some(val) => (input.train.clone(), val.clone()),
             None => tail_split(input.train, 0.1)?,
         };
-        let (x, y) = baselines::inverse_dynamics_rows(&train);
-        let (xv, yv) = baselines::inverse_dynamics_rows(&val);
+        let (x, y) = learners::inverse_dynamics_rows(&train);
+        let (xv, yv) = learners::inverse_dynamics_rows(&val);
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
         let model = Svr::fit_search(&x, &y, &xv, &yv, 3 * n, n, &fit)?;
@@ -489,7 +489,7 @@ struct OnlineSvrForm {
 
 impl OnlineBaseline for OnlineSvrForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = baselines::inverse_dynamics_rows(s);
+        let (x, y) = learners::inverse_dynamics_rows(s);
         push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
         self.cache.invalidate();
         Ok(())
@@ -521,7 +521,7 @@ pub const LWPR: ModelEntry = ModelEntry {
     fit: |v, input| {
         let cfg: LwprSettings = settings("lwpr", v)?;
         cfg.fit.validate()?;
-        let (x, y) = baselines::inverse_dynamics_rows(input.train);
+        let (x, y) = learners::inverse_dynamics_rows(input.train);
         let n = input.train.n_dof;
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
@@ -556,7 +556,7 @@ struct OnlineLwprForm {
 
 impl OnlineBaseline for OnlineLwprForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = baselines::inverse_dynamics_rows(s);
+        let (x, y) = learners::inverse_dynamics_rows(s);
         let n = s.n_dof;
         let model = match &mut self.model {
             Some(m) => m,

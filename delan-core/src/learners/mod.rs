@@ -12,6 +12,7 @@
 //! and predictions after a JSON round trip are bit-equal to the originals.
 mod dense;
 pub mod gpr;
+pub mod kinds;
 pub mod lwpr;
 pub mod svr;
 
@@ -187,7 +188,7 @@ pub fn mse(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / len
 }
 
-/// Torque MSE as [`crate::metrics::Metrics::torque_mse`] defines it: the squared error
+/// Torque MSE as [`crate::train::metrics::Metrics::torque_mse`] defines it: the squared error
 /// summed over the n joints, averaged over samples: 1/N sum_s sum_j (a_sj - b_sj)^2.
 pub fn torque_mse(a: &[f64], b: &[f64], n: usize) -> f64 {
     mse(a, b) * n as f64

@@ -1,12 +1,12 @@
 //! The models: DeLaN (trunk of Lagrangian layers + prior heads) and the FF-NN baseline, both
 //! answering [`InverseDynamics`].
-use crate::activation::Activation;
 use crate::error::{config_err, invalid, Error, Result};
-use crate::features::Features;
-use crate::layer::{
+use crate::nn::activation::Activation;
+use crate::nn::features::Features;
+use crate::nn::layer::{
     Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, HIDDEN_GAIN, OUTPUT_GAIN,
 };
-use crate::params::{Initializer, Params};
+use crate::nn::params::{Initializer, Params};
 use crate::prior::ParamStore;
 use crate::prior::{
     Forces, NetworkInput, NetworkOutput, NetworkSpec, ParamStage, Prior, PriorConfig, PriorInput,
@@ -80,7 +80,7 @@ pub enum ModelConfig {
     Ffnn {
         network: NetworkConfig,
     },
-    /// A registered model kind that is not a candle network ([`crate::kinds`]): its name,
+    /// A registered model kind that is not a candle network ([`crate::learners::kinds`]): its name,
     /// joints and settings; what it learned is in the checkpoint's state file.
     Baseline {
         kind: String,
@@ -559,11 +559,11 @@ impl Delan {
             for i in 0..n {
                 a[i * n + i] += props.forward_regularisation;
             }
-            crate::linalg::cholesky(&a, &mut l, n).map_err(|reason| Error::Numerical {
+            crate::cpu::linalg::cholesky(&a, &mut l, n).map_err(|reason| Error::Numerical {
                 what: format!("forward dynamics, sample {s}"),
                 reason,
             })?;
-            crate::linalg::cholesky_solve(&l, &mut x[s * n..(s + 1) * n], n);
+            crate::cpu::linalg::cholesky_solve(&l, &mut x[s * n..(s + 1) * n], n);
         }
         Ok(Tensor::from_vec(x, (b, n), q.device())?.to_dtype(q.dtype())?)
     }
@@ -822,12 +822,12 @@ impl InverseDynamics for Ffnn {
     }
 }
 
-/// A fitted model of a registered kind ([`crate::kinds::Baseline`]) behind the common
+/// A fitted model of a registered kind ([`crate::learners::kinds::Baseline`]) behind the common
 /// interface: tau row by row through the kind's one-sample prediction, no decomposition,
 /// no trainable candle parameters (it was fitted, not trained by gradient).
 #[derive(Debug)]
 pub struct BaselineModel {
-    inner: std::sync::Mutex<Box<dyn crate::kinds::Baseline>>,
+    inner: std::sync::Mutex<Box<dyn crate::learners::kinds::Baseline>>,
     kind: String,
     n_dof: usize,
     params: Params,
@@ -835,7 +835,7 @@ pub struct BaselineModel {
 
 impl BaselineModel {
     /// Wraps a fitted model.
-    pub fn new(model: Box<dyn crate::kinds::Baseline>) -> Result<Self> {
+    pub fn new(model: Box<dyn crate::learners::kinds::Baseline>) -> Result<Self> {
         Ok(Self {
             kind: model.kind().to_string(),
             n_dof: model.n_dof(),
@@ -850,11 +850,11 @@ impl BaselineModel {
     }
 
     /// A copy of the fitted model.
-    pub fn fitted(&self) -> Box<dyn crate::kinds::Baseline> {
+    pub fn fitted(&self) -> Box<dyn crate::learners::kinds::Baseline> {
         self.lock().boxed_clone()
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, Box<dyn crate::kinds::Baseline>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Box<dyn crate::learners::kinds::Baseline>> {
         // A panic inside a prediction leaves no partial state worth refusing.
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
@@ -925,7 +925,7 @@ impl InverseDynamics for BaselineModel {
 }
 
 /// Any model, built from a [`ModelConfig`] (a baseline kind is fitted instead, see
-/// [`crate::kinds`]).
+/// [`crate::learners::kinds`]).
 #[derive(Debug)]
 pub enum Model {
     Delan(Delan),
@@ -962,7 +962,7 @@ impl Model {
                 registry.model_entry(kind)?;
                 return Err(Error::Usage(format!(
                     "model kind '{kind}' is fitted to data, not built with initial weights: \
-                     use delan_core::kinds::fit (or load its checkpoint)"
+                     use delan_core::learners::kinds::fit (or load its checkpoint)"
                 )));
             }
         })

@@ -38,7 +38,7 @@ impl Activation {
                 } else {
                     a.affine(beta, 0.0)?
                 };
-                let sp = crate::ops::softplus(&ba)?;
+                let sp = crate::cpu::ops::softplus(&ba)?;
                 let sp = if beta == 1.0 {
                     sp
                 } else {
@@ -57,7 +57,7 @@ impl Activation {
     }
 
     /// g(a), g'(a) and g''(a) elementwise, for networks whose Hessian with respect to the
-    /// inputs rides along the forward pass ([`crate::layer::Jet2`]). `None` derivatives
+    /// inputs rides along the forward pass ([`crate::nn::layer::Jet2`]). `None` derivatives
     /// mean "identically one" (g') and "identically zero" (g'').
     pub fn eval2(&self, a: &Tensor) -> Result<(Tensor, Option<Tensor>, Option<Tensor>)> {
         let (g, d) = self.eval(a)?;

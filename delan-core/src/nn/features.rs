@@ -1,6 +1,6 @@
 //! Input features of the Lagrangian trunk and their Jacobians with respect to q.
 use crate::error::{Error, Result};
-use crate::layer::Jet;
+use crate::nn::layer::Jet;
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;

@@ -19,13 +19,13 @@
 // Index loops over several equally long arrays read more plainly than zipped iterators here.
 #![allow(clippy::needless_range_loop)]
 
-use crate::activation::Activation;
-use crate::checkpoint;
+use crate::cpu::linalg;
 use crate::error::{Error, Result};
-use crate::features::Features;
-use crate::layer::LagrangianLayer;
-use crate::linalg;
+use crate::io::checkpoint;
 use crate::model::{InverseDynamics, Model};
+use crate::nn::activation::Activation;
+use crate::nn::features::Features;
+use crate::nn::layer::LagrangianLayer;
 use crate::prior::{
     HeadView, NetView, NetworkInput, Properties, Registry, ScalarForces, ScalarInput, ScalarPrior,
 };
@@ -106,8 +106,8 @@ macro_rules! impl_real {
     };
 }
 
-impl_real!(f64, crate::optim::flush_subnormal, s => Some(s));
-impl_real!(f32, crate::optim::to_f32_flushed, _s => None);
+impl_real!(f64, crate::train::optim::flush_subnormal, s => Some(s));
+impl_real!(f32, crate::train::optim::to_f32_flushed, _s => None);
 
 /// Output columns are padded to a multiple of this, so the kernel has no column tail.
 const LANES: usize = 8;
@@ -281,11 +281,11 @@ enum Kernel {
 }
 
 impl Kernel {
-    /// SoftPlus and its derivative over a slice (see [`crate::fastmath::softplus_slice`]).
+    /// SoftPlus and its derivative over a slice (see [`crate::cpu::fastmath::softplus_slice`]).
     #[inline(always)]
     fn softplus(self, beta: f64, x: &mut [f64], d: &mut [f64]) {
         match self {
-            Kernel::Portable => crate::fastmath::softplus_slice::<false>(beta, x, d),
+            Kernel::Portable => crate::cpu::fastmath::softplus_slice::<false>(beta, x, d),
             // SAFETY: Avx2 is only chosen after the features were detected.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { softplus_avx2(beta, x, d) },
@@ -493,7 +493,7 @@ mod avx512 {
     /// SoftPlus and its derivative over a slice, 8 lanes wide.
     #[target_feature(enable = "avx512f,avx2,fma")]
     pub unsafe fn softplus(beta: f64, x: &mut [f64], d: &mut [f64]) {
-        crate::fastmath::softplus_slice::<true>(beta, x, d)
+        crate::cpu::fastmath::softplus_slice::<true>(beta, x, d)
     }
 
     /// Y = X W^T (see [`super::affine_rows`]) in groups of up to 8 rows: 8 rows by 16
@@ -562,7 +562,7 @@ mod avx512 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn softplus_avx2(beta: f64, x: &mut [f64], d: &mut [f64]) {
-    crate::fastmath::softplus_slice::<true>(beta, x, d)
+    crate::cpu::fastmath::softplus_slice::<true>(beta, x, d)
 }
 
 /// The generic kernel compiled for AVX2 and FMA (the f32 path).
@@ -688,7 +688,7 @@ enum Net<T> {
     Fallback(Arc<Model>),
     /// A fitted baseline kind; `x` holds [q, qd, qdd], `y` the torque in f64.
     Baseline {
-        model: Box<dyn crate::kinds::Baseline>,
+        model: Box<dyn crate::learners::kinds::Baseline>,
         x: Vec<f64>,
         y: Vec<f64>,
     },
@@ -1753,8 +1753,8 @@ impl<T: Real> Layer<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layer::LayerInit;
-    use crate::params::{Initializer, Params};
+    use crate::nn::layer::LayerInit;
+    use crate::nn::params::{Initializer, Params};
 
     /// A layer whose weights and bias hold subnormals (of f64, and of f32 only) reaches the
     /// predictor with exactly those set to zero in each precision, every other entry kept.

@@ -6,7 +6,7 @@
 //! ```
 //!
 //! The second derivatives of the network with respect to its inputs ride along the forward
-//! pass ([`crate::layer::Jet2`]); candle's autograd differentiates them with respect to the
+//! pass ([`crate::nn::layer::Jet2`]); candle's autograd differentiates them with respect to the
 //! weights, as it does the Jacobians of the structured priors. There is no finite
 //! difference anywhere.
 //!
@@ -15,10 +15,10 @@
 //! physical inertial, Coriolis and gravity torques (-dL/dq holds dT/dq too), so the model's
 //! decomposition is the public code's three-evaluation definition. Forward dynamics
 //! regularises M as the public code does: qdd = (M + lambda I)^-1 (tau - C qd + dL/dq).
-use crate::activation::Activation;
 use crate::error::{Error, Result};
-use crate::features::Features;
-use crate::layer::{LayerInit, OUTPUT_GAIN};
+use crate::nn::activation::Activation;
+use crate::nn::features::Features;
+use crate::nn::layer::{LayerInit, OUTPUT_GAIN};
 use crate::prior::scalar::{NetView, ScalarForces, ScalarInput, ScalarPrior};
 use crate::prior::{
     parse_config, to_config, Forces, NetworkInput, NetworkSpec, Prior, PriorEntry, PriorInput,
@@ -89,7 +89,7 @@ pub struct BlackboxPrior {
 }
 
 /// dL/dq, (b, n): the jet's first n directions are q (jac (m, b, 1)).
-fn dl_dq(j: &crate::layer::Jet2, n: usize) -> Result<Tensor> {
+fn dl_dq(j: &crate::nn::layer::Jet2, n: usize) -> Result<Tensor> {
     Ok(j.jac.narrow(0, 0, n)?.squeeze(2)?.t()?.contiguous()?)
 }
 

@@ -1,9 +1,9 @@
 //! The energy prior of the public DeLaN code: heads l_d, l_o of the mass matrix and a
 //! scalar potential V(q), with g(q) = dV/dq read off V's Jacobian, so that
 //! tau = H qdd + c + dV/dq is exactly the Euler-Lagrange equation of L = 1/2 qd^T H qd - V.
-use crate::activation::Activation;
 use crate::error::Result;
-use crate::layer::{LayerInit, OUTPUT_GAIN};
+use crate::nn::activation::Activation;
+use crate::nn::layer::{LayerInit, OUTPUT_GAIN};
 use crate::prior::mass::{self, MassMatrixConfig};
 use crate::prior::scalar::ScalarPrior;
 use crate::prior::thesis::{CompiledMassPrior, GravityKind};

@@ -14,7 +14,7 @@
 //! The thesis' main limitation (4.3.3, 5.3, 6) is that no rigid-body prior can represent
 //! this term.
 use crate::error::{Error, Result};
-use crate::params::ParamOptions;
+use crate::nn::params::ParamOptions;
 use crate::prior::positive::{host, inverse_softplus, softplus, softplus_host};
 use crate::prior::scalar::{ScalarForces, ScalarInput, ScalarPrior};
 use crate::prior::{

@@ -11,9 +11,9 @@
 //!
 //! ([`factor`], [`inertial`], [`coriolis`], [`mass_matrix`], [`gravity_from_potential`]),
 //! and the two heads l_d, l_o ([`MassMatrixConfig::heads`]).
-use crate::activation::Activation;
 use crate::error::{config_err, Result};
-use crate::layer::{Jet, LayerInit, DIAG_BIAS, HIDDEN_BIAS, HIDDEN_GAIN};
+use crate::nn::activation::Activation;
+use crate::nn::layer::{Jet, LayerInit, DIAG_BIAS, HIDDEN_BIAS, HIDDEN_GAIN};
 use crate::prior::HeadSpec;
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Device, Layout, Shape, Storage, Tensor};
@@ -237,7 +237,7 @@ pub fn gravity_from_potential(v: &Jet) -> Result<Tensor> {
 
 /// (H qdd, c) from the l_d, l_o head jets: [`factor`] then [`inertial`] and [`coriolis`],
 /// as one fused op with its own backward ([`FusedForces`]) on the CPU when qd and qdd are
-/// data (not differentiated); candle ops elsewhere ([`crate::ops::composed_ops`]).
+/// data (not differentiated); candle ops elsewhere ([`crate::device::composed_ops`]).
 pub fn inertial_and_coriolis(
     cfg: &MassMatrixConfig,
     ld: &Jet,
@@ -246,7 +246,7 @@ pub fn inertial_and_coriolis(
     qdd: &Tensor,
 ) -> Result<(Tensor, Tensor)> {
     let (_, n) = ld.value.dims2()?;
-    let fusable = crate::ops::fused_on(&ld.value)
+    let fusable = crate::cpu::ops::fused_on(&ld.value)
         && matches!(ld.value.dtype(), DType::F32 | DType::F64)
         && !qd.track_op()
         && !qdd.track_op()
@@ -501,7 +501,7 @@ fn cpu_slice<'a, T: candle_core::WithDType>(
     s: &'a CpuStorage,
     l: &Layout,
 ) -> candle_core::Result<&'a [T]> {
-    crate::ops::slice(s, l, "fused forces")
+    crate::cpu::ops::slice(s, l, "fused forces")
 }
 
 impl CustomOp3 for FusedForces {

@@ -45,11 +45,11 @@ pub mod residual;
 pub mod scalar;
 pub mod thesis;
 
-use crate::activation::Activation;
 use crate::error::{Error, Result};
-use crate::features::Features;
-use crate::layer::{Jet, Jet2, LayerInit};
-use crate::params::{Initializer, ParamOptions, Params};
+use crate::nn::activation::Activation;
+use crate::nn::features::Features;
+use crate::nn::layer::{Jet, Jet2, LayerInit};
+use crate::nn::params::{Initializer, ParamOptions, Params};
 use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
 use std::fmt::Debug;

@@ -1,9 +1,9 @@
 //! Priors by name: the registry that the command line, checkpoints, the online learner and
 //! the experiments resolve prior names through. Built-in and user priors register the same
 //! way, with a [`PriorEntry`]. Model kinds that are not candle networks (GPR, SVR, LWPR,
-//! ...) are found here too, by name, with a [`crate::kinds::ModelEntry`].
+//! ...) are found here too, by name, with a [`crate::learners::kinds::ModelEntry`].
 use crate::error::{Error, Result};
-use crate::kinds::ModelEntry;
+use crate::learners::kinds::ModelEntry;
 use crate::prior::{Prior, PriorConfig};
 use std::collections::BTreeMap;
 use std::fmt;
@@ -62,7 +62,11 @@ impl Registry {
         ] {
             r.register(e).expect("built-in names are distinct");
         }
-        for m in [crate::kinds::GPR, crate::kinds::SVR, crate::kinds::LWPR] {
+        for m in [
+            crate::learners::kinds::GPR,
+            crate::learners::kinds::SVR,
+            crate::learners::kinds::LWPR,
+        ] {
             r.register_model(m).expect("built-in names are distinct");
         }
         r

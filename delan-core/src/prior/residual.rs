@@ -9,10 +9,10 @@
 //! layer starts at exactly zero and its parameters are frozen until the `join` stage (a
 //! number of epochs offline, of steps online); until then the model is the base prior
 //! alone. The decomposition reports nu as the non-conservative part `residual`.
-use crate::activation::Activation;
 use crate::error::{Error, Result};
-use crate::features::Features;
-use crate::layer::LayerInit;
+use crate::nn::activation::Activation;
+use crate::nn::features::Features;
+use crate::nn::layer::LayerInit;
 use crate::prior::scalar::{ScalarForces, ScalarInput, ScalarPrior};
 use crate::prior::{
     parse_config, to_config, Forces, HeadSpec, NetworkInput, NetworkSpec, ParamStage, ParamStore,

@@ -1,8 +1,8 @@
 //! The thesis prior (figure 3.1): heads l_d, l_o of the mass matrix and a linear gravity
 //! head g(q): tau = H(q) qdd + c(q, qd) + g(q) (thesis eq. 3.7).
-use crate::activation::Activation;
 use crate::error::Result;
-use crate::layer::{LayerInit, HIDDEN_BIAS, OUTPUT_GAIN};
+use crate::nn::activation::Activation;
+use crate::nn::layer::{LayerInit, HIDDEN_BIAS, OUTPUT_GAIN};
 use crate::prior::mass::{self, MassMatrixConfig};
 use crate::prior::scalar::{ScalarForces, ScalarInput, ScalarMass, ScalarPrior};
 use crate::prior::{parse_config, to_config, Forces, HeadSpec, Prior, PriorEntry, PriorInput};

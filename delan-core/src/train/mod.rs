@@ -1,10 +1,13 @@
 //! Minibatch training with Adam and L2 weight decay (thesis eq. 3.10), an optional
 //! power-conservation loss and optional early stopping on a validation set.
+pub mod metrics;
+pub mod optim;
+
 use crate::dataset::Samples;
 use crate::error::{config_err, invalid, Error, Result};
-use crate::metrics::{evaluate, Metrics};
 use crate::model::{InverseDynamics, Model};
-use crate::optim::{Optimizer, OptimizerKind};
+use crate::train::metrics::{evaluate, Metrics};
+use crate::train::optim::{Optimizer, OptimizerKind};
 use candle_core::{DType, Tensor};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -284,15 +287,15 @@ impl Trainer {
 
     /// One pass over `samples` in shuffled minibatches; returns the mean batch loss.
     /// A non-finite loss is [`Error::NonFiniteLoss`] and leaves the step undone. Runs with
-    /// subnormal floats flushed to zero ([`crate::denormals::FlushDenormals`]).
+    /// subnormal floats flushed to zero ([`crate::cpu::denormals::FlushDenormals`]).
     pub fn epoch(
         &mut self,
         model: &Model,
         samples: &Samples,
         objective: &Objective,
     ) -> Result<f64> {
-        // Subnormal floats cost a microcode assist each ([`crate::denormals`]).
-        let _flush = crate::denormals::FlushDenormals::new();
+        // Subnormal floats cost a microcode assist each ([`crate::cpu::denormals`]).
+        let _flush = crate::cpu::denormals::FlushDenormals::new();
         if samples.n_dof != model.n_dof() {
             return Err(Error::Shape {
                 what: "training data".into(),

@@ -1,7 +1,7 @@
 //! Adam and its variants over named variables (candle-nn has AdamW only, with a non-zero
 //! default decay, and no AMSGrad).
 use crate::error::{config_err, invalid, Error, Result};
-use crate::params::{ParamOptions, Params};
+use crate::nn::params::{ParamOptions, Params};
 use crate::prior::{ParamStage, Stage};
 use candle_core::backend::BackendStorage;
 use candle_core::backprop::GradStore;

@@ -12,7 +12,7 @@
 //! and the gradient checks see them. The compiled real-time path reads a once, when the
 //! predictor is built.
 use delan_core::candle::Tensor;
-use delan_core::params::ParamOptions;
+use delan_core::nn::params::ParamOptions;
 use delan_core::prior::positive::{inverse_softplus, softplus, softplus_host};
 use delan_core::prior::{
     parse_config, to_config, EnergyPrior, Forces, HeadSpec, MassMatrixConfig, ParamStore, Prior,

@@ -11,7 +11,7 @@
 //! features (a single pendulum with viscous friction), wrong for the coupled terms of a
 //! multi-link arm. The normal equations only need Phi^T Phi and Phi^T T, so the online form
 //! accumulates them trajectory by trajectory and refits in O(features^3).
-use delan_core::kinds::{
+use delan_core::learners::kinds::{
     decode_state, encode_state, Baseline, FitInput, ModelEntry, OnlineBaseline, RefitCache,
 };
 use delan_core::prior::parse_config;

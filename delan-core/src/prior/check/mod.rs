@@ -57,12 +57,12 @@
 // Index loops over joints and states read like the equations they check.
 #![allow(clippy::needless_range_loop)]
 
-use crate::activation::Activation;
-use crate::checkpoint;
 use crate::error::{Error, Result};
-use crate::features::Features;
+use crate::io::checkpoint;
 use crate::model::{Delan, InverseDynamics, Model, ModelConfig, NetworkConfig};
-use crate::params::Initializer;
+use crate::nn::activation::Activation;
+use crate::nn::features::Features;
+use crate::nn::params::Initializer;
 use crate::predictor::{Predictor, Real};
 use crate::prior::{PriorEntry, Properties, Registry};
 use crate::train::{batch_loss, LossKind, Objective};

@@ -32,7 +32,7 @@ pub(super) fn check_mass(ctx: &Ctx<'_>, acc: &mut Acc) -> Result<()> {
             continue;
         }
         let mut l = vec![0.0; n * n];
-        match crate::linalg::cholesky(m, &mut l, n) {
+        match crate::cpu::linalg::cholesky(m, &mut l, n) {
             Ok(()) => acc.measure(Check::MassPositiveDefinite, eig, || {
                 format!("{}: smallest eigenvalue of H", ctx.at(s))
             }),
