@@ -150,3 +150,26 @@ mod tests {
         assert_eq!(before, after);
     }
 }
+
+/// `x`, or 0 where |x| is below the smallest normal f64 (2.2e-308).
+#[inline(always)]
+pub(crate) fn flush_subnormal(x: f64) -> f64 {
+    if x.abs() < f64::MIN_POSITIVE {
+        0.0
+    } else {
+        x
+    }
+}
+
+/// `x` rounded to f32, or 0 where that is subnormal (|x| below 1.2e-38): a weight stored
+/// subnormal slows every gemm it enters by an order of magnitude (the optimiser's update, [`crate::train::optim`]), and
+/// its product with any activation rounds away in the sums it enters anyway.
+#[inline(always)]
+pub(crate) fn to_f32_flushed(x: f64) -> f32 {
+    let y = x as f32;
+    if y.abs() < f32::MIN_POSITIVE {
+        0.0
+    } else {
+        y
+    }
+}

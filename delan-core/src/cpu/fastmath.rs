@@ -57,6 +57,18 @@ pub fn exp_nonpositive<const FMA: bool, const SINGLE: bool>(y: f64) -> f64 {
 /// the odd series to s^35 leaves a remainder below 2e-18 relative.
 // Only the accuracy tests call the series on its own: the kernels form s themselves, sharing
 // one division with the sigmoid.
+/// log(1 + e) to about one ulp through `ln`, several times faster than libm's `log1p`:
+/// with u = 1 + e rounded, log(1 + e) = ln(u) - ((u - 1) - e) / u corrects the rounding.
+#[inline(always)]
+pub(crate) fn log1p(e: f64) -> f64 {
+    let u = 1.0 + e;
+    if u == 1.0 {
+        e
+    } else {
+        u.ln() - ((u - 1.0) - e) / u
+    }
+}
+
 #[cfg(test)]
 fn log1p_unit<const FMA: bool>(e: f64) -> f64 {
     log1p_series::<FMA, false>(e / (2.0 + e))

@@ -6,3 +6,5 @@ pub(crate) mod denormals;
 pub(crate) mod fastmath;
 pub(crate) mod linalg;
 pub(crate) mod ops;
+pub(crate) mod real;
+pub(crate) mod simd;

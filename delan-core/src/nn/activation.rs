@@ -105,7 +105,7 @@ impl Activation {
                 // sigmoid = 1 / (1 + e) for x >= 0 and e / (1 + e) otherwise.
                 let x = beta * a;
                 let e = (-x.abs()).exp();
-                let sp = x.max(0.0) + log1p(e);
+                let sp = x.max(0.0) + crate::cpu::fastmath::log1p(e);
                 let r = 1.0 / (1.0 + e);
                 let s = if x >= 0.0 { r } else { e * r };
                 (if beta == 1.0 { sp } else { sp / beta }, s)
@@ -136,18 +136,6 @@ impl Activation {
 
     /// The SoftPlus of the public code (beta = 1).
     pub const SOFTPLUS: Activation = Activation::Softplus { beta: 1.0 };
-}
-
-/// log(1 + e) to about one ulp through `ln`, several times faster than libm's `log1p`:
-/// with u = 1 + e rounded, log(1 + e) = ln(u) - ((u - 1) - e) / u corrects the rounding.
-#[inline(always)]
-pub fn log1p(e: f64) -> f64 {
-    let u = 1.0 + e;
-    if u == 1.0 {
-        e
-    } else {
-        u.ln() - ((u - 1.0) - e) / u
-    }
 }
 
 impl fmt::Display for Activation {

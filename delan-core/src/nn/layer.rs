@@ -1,8 +1,8 @@
 //! The Lagrangian layer (thesis section 3.3): a perceptron layer that also carries the
 //! Jacobian of its output with respect to q through the forward pass.
-use crate::cpu::ops::HessianRows;
 use crate::error::Result;
 use crate::nn::activation::Activation;
+use crate::nn::jet::HessianRows;
 use crate::nn::params::{Initializer, Params};
 use candle_core::{Module, Tensor};
 
@@ -184,9 +184,9 @@ impl LagrangianLayer {
     /// [`LagrangianLayer::forward_jet`] on a stacked jet ([`Jet::stacked`]),
     /// (1 + n, batch, inputs) -> (1 + n, batch, outputs): one gemm over all (1 + n) batch
     /// rows, [h; J] W^T, and the activation, as one autograd node
-    /// ([`crate::cpu::ops::lagrangian_layer`]).
+    /// ([`crate::nn::layer_op::lagrangian_layer`]).
     pub fn forward_stacked(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(crate::cpu::ops::lagrangian_layer(
+        Ok(crate::nn::layer_op::lagrangian_layer(
             x,
             &self.weight,
             self.bias.as_ref(),
@@ -207,7 +207,7 @@ impl LagrangianLayer {
 
     /// [`LagrangianLayer::forward_jet2`] on a stacked second-order jet ([`Jet2::stacked`]):
     /// on the CPU one autograd node, one gemm over all (1 + m + p c) batch rows and the
-    /// second-order activation ([`crate::cpu::ops::lagrangian_layer2`]); elsewhere (or inside
+    /// second-order activation ([`crate::nn::layer_op::lagrangian_layer2`]); elsewhere (or inside
     /// [`crate::device::composed_ops`]) [`LagrangianLayer::forward_jet2_composed`] on the
     /// unstacked jet.
     pub fn forward_stacked2(&self, x: &Tensor, h: HessianRows) -> Result<Tensor> {
@@ -216,7 +216,7 @@ impl LagrangianLayer {
                 .forward_jet2_composed(&Jet2::from_stacked(x, h)?)?
                 .stacked();
         }
-        Ok(crate::cpu::ops::lagrangian_layer2(
+        Ok(crate::nn::layer_op::lagrangian_layer2(
             x,
             &self.weight,
             self.bias.as_ref(),
@@ -392,7 +392,7 @@ impl Mlp {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cpu::ops::tests::host;
+    use crate::nn::layer_op::tests::host;
     use candle_core::{DType, Device};
 
     fn data(shape: &[usize], k: f64, dtype: DType) -> Tensor {

@@ -5,5 +5,7 @@
 //! ([`crate::model`]) are built from these.
 pub mod activation;
 pub mod features;
+pub(crate) mod jet;
 pub mod layer;
+pub(crate) mod layer_op;
 pub mod params;

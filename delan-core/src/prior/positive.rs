@@ -27,7 +27,7 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
 /// softplus(x) = max(x, 0) + log1p(exp(-|x|)) on the host: the form that neither overflows
 /// for large x nor loses digits for very negative x.
 pub fn softplus_f64(x: f64) -> f64 {
-    x.max(0.0) + crate::nn::activation::log1p((-x.abs()).exp())
+    x.max(0.0) + crate::cpu::fastmath::log1p((-x.abs()).exp())
 }
 
 /// softplus^-1(y) = log(exp(y) - 1), the raw value that starts a parameter at y > 0.

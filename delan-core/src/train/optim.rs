@@ -1,5 +1,6 @@
 //! Adam and its variants over named variables (candle-nn has AdamW only, with a non-zero
 //! default decay, and no AMSGrad).
+use crate::cpu::denormals::{flush_subnormal, to_f32_flushed};
 use crate::error::{config_err, invalid, Error, Result};
 use crate::nn::params::{ParamOptions, Params};
 use crate::prior::{ParamStage, Stage};
@@ -274,29 +275,6 @@ impl AdamRule {
         *m = flush_subnormal(*m);
         *v = flush_subnormal(*v);
         theta
-    }
-}
-
-/// `x`, or 0 where |x| is below the smallest normal f64 (2.2e-308).
-#[inline(always)]
-pub(crate) fn flush_subnormal(x: f64) -> f64 {
-    if x.abs() < f64::MIN_POSITIVE {
-        0.0
-    } else {
-        x
-    }
-}
-
-/// `x` rounded to f32, or 0 where that is subnormal (|x| below 1.2e-38): a weight stored
-/// subnormal slows every gemm it enters by an order of magnitude ([`AdamRule::apply`]), and
-/// its product with any activation rounds away in the sums it enters anyway.
-#[inline(always)]
-pub(crate) fn to_f32_flushed(x: f64) -> f32 {
-    let y = x as f32;
-    if y.abs() < f32::MIN_POSITIVE {
-        0.0
-    } else {
-        y
     }
 }
 
