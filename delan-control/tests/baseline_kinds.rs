@@ -4,7 +4,8 @@
 use delan_control::Catalog;
 use delan_control::{run_online, ModelKind, OnlineConfig};
 use delan_core::io::checkpoint::{self, Normalisation};
-use delan_core::learners::kinds::{self, FitInput};
+use delan_core::learners::kinds::FitInput;
+use delan_core::model::fit_kind;
 use delan_core::train::metrics::{evaluate, predict};
 use delan_core::{Samples, TrajectoryDataset};
 use serde_json::json;
@@ -40,7 +41,7 @@ fn rne_residual_corrects_a_wrong_nominal_model_and_round_trips() {
                 })),
             )
             .unwrap();
-        kinds::fit(&r, "rne-residual", &settings, &input).unwrap()
+        fit_kind(&r, "rne-residual", &settings, &input).unwrap()
     };
     // The exact URDF: the data are its dynamics, so the residual has nothing to learn.
     let exact = evaluate(&fit(0.0), &test).unwrap();
@@ -88,7 +89,7 @@ fn rne_residual_corrects_a_wrong_nominal_model_and_round_trips() {
     let settings = r
         .resolve_model("rne-residual", Some(&json!({"robot": "wam7"})))
         .unwrap();
-    let e = kinds::fit(&r, "rne-residual", &settings, &input)
+    let e = fit_kind(&r, "rne-residual", &settings, &input)
         .unwrap_err()
         .to_string();
     assert!(e.contains("2 joints") && e.contains('7'), "{e}");

@@ -5,6 +5,7 @@
 use candle_core::{DType, Device, Tensor};
 use delan_core::io::checkpoint::{self, Normalisation};
 use delan_core::learners::kinds::{self, FitInput};
+use delan_core::model::fit_kind;
 use delan_core::predictor::Predictor;
 use delan_core::train::metrics::{evaluate, predict};
 use delan_core::{Error, InverseDynamics, Registry, Samples, TrajectoryDataset};
@@ -68,7 +69,7 @@ fn every_kind_fits_saves_reloads_and_predicts_in_real_time() {
             validation: Some(&val),
             seed: 3,
         };
-        let model = kinds::fit(&registry, kind, &settings, &input).unwrap();
+        let model = fit_kind(&registry, kind, &settings, &input).unwrap();
         assert!(!model.has_decomposition());
         let m = evaluate(&model, &test).unwrap();
         // It learned: far below predicting the mean torque.
@@ -147,7 +148,7 @@ fn gpr_variance_is_exposed_and_grows_away_from_the_data() {
         validation: None,
         seed: 0,
     };
-    let model = kinds::fit(&registry, "gpr", &small("gpr"), &input).unwrap();
+    let model = fit_kind(&registry, "gpr", &small("gpr"), &input).unwrap();
     let mut fitted = model.as_baseline().unwrap().fitted();
     let x: Vec<f64> = [&test.q[..2], &test.qd[..2], &test.qdd[..2]].concat();
     let (mut near, mut far) = ([0.0; 2], [0.0; 2]);
@@ -161,7 +162,7 @@ fn gpr_variance_is_exposed_and_grows_away_from_the_data() {
         );
     }
     // SVR has no variance.
-    let svr = kinds::fit(&registry, "svr", &small("svr"), &input).unwrap();
+    let svr = fit_kind(&registry, "svr", &small("svr"), &input).unwrap();
     assert!(!svr.as_baseline().unwrap().fitted().variance(&x, &mut near));
 }
 
@@ -229,7 +230,7 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
         validation: None,
         seed: 0,
     };
-    let model = kinds::fit(&registry, "lwpr", &small("lwpr"), &input).unwrap();
+    let model = fit_kind(&registry, "lwpr", &small("lwpr"), &input).unwrap();
     let dir = tmp("bad");
     checkpoint::save(&dir, &model, Normalisation::default(), json!({})).unwrap();
     let e = checkpoint::load_expecting(&dir, &registry, 2, Some("gpr"))

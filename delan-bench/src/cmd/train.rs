@@ -540,7 +540,7 @@ pub fn train_on(
     let (model, report) = match &model_cfg {
         ModelConfig::Baseline { kind, config, .. } => {
             let start = std::time::Instant::now();
-            let model = delan_core::learners::kinds::fit(
+            let model = delan_core::model::fit_kind(
                 registry,
                 kind,
                 config,

@@ -212,7 +212,7 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
                 )?
                 .0
             }
-            kind => delan_core::learners::kinds::fit(
+            kind => delan_core::model::fit_kind(
                 &u.registry,
                 kind,
                 &u.kind_settings[kind],

@@ -578,32 +578,3 @@ impl OnlineBaseline for OnlineLwprForm {
         Ok(fitted_lwpr(self.config.clone(), model))
     }
 }
-
-/// Fits model kind `kind` with complete `settings` (see
-/// [`crate::prior::Registry::resolve_model`]) and wraps it as a [`crate::Model`].
-pub fn fit(
-    registry: &crate::prior::Registry,
-    kind: &str,
-    settings: &serde_json::Value,
-    input: &FitInput<'_>,
-) -> Result<crate::Model> {
-    let entry = registry.model_entry(kind)?;
-    (entry.validate)(settings)?;
-    input.train.validate()?;
-    if let Some(v) = input.validation {
-        v.validate()?;
-    }
-    let fitted = (entry.fit)(settings, input)?;
-    if fitted.kind() != entry.name || fitted.n_dof() != input.train.n_dof {
-        return Err(Error::Config(format!(
-            "model kind '{}' returned a '{}' model of {} joints for {} joints of data",
-            entry.name,
-            fitted.kind(),
-            fitted.n_dof(),
-            input.train.n_dof
-        )));
-    }
-    Ok(crate::Model::Baseline(crate::model::BaselineModel::new(
-        fitted,
-    )?))
-}

@@ -1,0 +1,121 @@
+//! The configuration of a model: its network sizes and which model it is (DeLaN with a
+//! prior, the FF-NN, or a registered kind), as stored in checkpoints.
+use crate::error::{invalid, Result};
+use crate::nn::activation::Activation;
+use crate::nn::features::Features;
+use crate::prior::PriorConfig;
+use serde::{Deserialize, Serialize};
+
+/// Sizes shared by both model kinds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkConfig {
+    pub n_dof: usize,
+    /// Units per hidden layer.
+    pub width: usize,
+    /// Number of hidden layers.
+    pub depth: usize,
+    /// Hidden activation.
+    pub activation: Activation,
+}
+
+impl NetworkConfig {
+    /// The public code's network: two hidden layers of 64 SoftPlus units, for `n_dof`
+    /// joints.
+    pub fn defaults(n_dof: usize) -> Self {
+        Self {
+            n_dof,
+            width: 64,
+            depth: 2,
+            activation: Activation::SOFTPLUS,
+        }
+    }
+
+    /// `depth` hidden layers of `width` units with `activation` for `n_dof` joints, checked
+    /// ([`NetworkConfig::validate`]).
+    pub fn new(n_dof: usize, width: usize, depth: usize, activation: Activation) -> Result<Self> {
+        let network = Self {
+            n_dof,
+            width,
+            depth,
+            activation,
+        };
+        network.validate()?;
+        Ok(network)
+    }
+
+    /// Rejects sizes no network can have.
+    pub fn validate(&self) -> Result<()> {
+        if !(2..=64).contains(&self.n_dof) {
+            return invalid("n_dof", self.n_dof, "must be in 2..=64");
+        }
+        if !(1..=4096).contains(&self.width) {
+            return invalid("width", self.width, "must be in 1..=4096");
+        }
+        if !(1..=32).contains(&self.depth) {
+            return invalid("depth", self.depth, "must be in 1..=32");
+        }
+        Ok(())
+    }
+}
+
+/// Everything needed to rebuild a model's structure (weights aside).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "lowercase", deny_unknown_fields)]
+pub enum ModelConfig {
+    Delan {
+        network: NetworkConfig,
+        features: Features,
+        prior: PriorConfig,
+    },
+    Ffnn {
+        network: NetworkConfig,
+    },
+    /// A registered model kind that is not a candle network ([`crate::learners::kinds`]): its name,
+    /// joints and settings; what it learned is in the checkpoint's state file.
+    Baseline {
+        kind: String,
+        n_dof: usize,
+        config: serde_json::Value,
+    },
+}
+
+impl ModelConfig {
+    /// The network sizes of DeLaN and the FF-NN; `None` for a baseline kind.
+    pub fn network(&self) -> Option<&NetworkConfig> {
+        match self {
+            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => Some(network),
+            ModelConfig::Baseline { .. } => None,
+        }
+    }
+
+    /// Degrees of freedom.
+    pub fn n_dof(&self) -> usize {
+        match self {
+            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => network.n_dof,
+            ModelConfig::Baseline { n_dof, .. } => *n_dof,
+        }
+    }
+
+    /// `delan`, `ffnn`, or the baseline's kind (`gpr`, ...).
+    pub fn kind(&self) -> &str {
+        match self {
+            ModelConfig::Delan { .. } => "delan",
+            ModelConfig::Ffnn { .. } => "ffnn",
+            ModelConfig::Baseline { kind, .. } => kind,
+        }
+    }
+
+    /// The prior's name for DeLaN, `None` for the other kinds.
+    pub fn prior_name(&self) -> Option<&str> {
+        match self {
+            ModelConfig::Delan { prior, .. } => Some(prior.name.as_str()),
+            _ => None,
+        }
+    }
+
+    /// What a model is called in reports: the prior's name for DeLaN, else its kind.
+    pub fn label(&self) -> &str {
+        self.prior_name().unwrap_or_else(|| self.kind())
+    }
+}

@@ -1,0 +1,95 @@
+//! The feed-forward baseline the DeLaN is compared with.
+use super::config::NetworkConfig;
+use super::dynamics::InverseDynamics;
+use crate::error::Result;
+use crate::nn::activation::Activation;
+use crate::nn::layer::{LagrangianLayer, LayerInit, HIDDEN_BIAS, HIDDEN_GAIN, OUTPUT_GAIN};
+use crate::nn::params::{Initializer, Params};
+use candle_core::{DType, Module, Tensor};
+
+/// The feed-forward baseline: an MLP from (q, qd, qdd) to tau with the same width, depth
+/// and activation as the DeLaN it is compared with, and a linear output layer.
+#[derive(Debug)]
+pub struct Ffnn {
+    pub(super) network: NetworkConfig,
+    pub(super) layers: Vec<LagrangianLayer>,
+    pub(super) params: Params,
+}
+
+impl Ffnn {
+    /// A seeded FF-NN, initialised like DeLaN's trunk (output layer with the output gain).
+    pub fn new(network: NetworkConfig, dtype: DType, seed: u64) -> Result<Self> {
+        Self::with_init(network, dtype, Initializer::new(seed))
+    }
+
+    /// An FF-NN whose weights come from `init`.
+    pub fn with_init(network: NetworkConfig, dtype: DType, mut init: Initializer) -> Result<Self> {
+        network.validate()?;
+        let mut params = Params::new_on(dtype, init.device())?;
+        let hidden = LayerInit {
+            gain: HIDDEN_GAIN,
+            bias: Some(HIDDEN_BIAS),
+        };
+        let mut layers = Vec::with_capacity(network.depth + 1);
+        let mut inputs = 3 * network.n_dof;
+        for i in 0..network.depth {
+            layers.push(LagrangianLayer::new(
+                &mut params,
+                &mut init,
+                &format!("layer.{i}"),
+                inputs,
+                network.width,
+                network.activation,
+                hidden,
+                0.0,
+            )?);
+            inputs = network.width;
+        }
+        layers.push(LagrangianLayer::new(
+            &mut params,
+            &mut init,
+            "output",
+            inputs,
+            network.n_dof,
+            Activation::Linear,
+            LayerInit {
+                gain: OUTPUT_GAIN,
+                bias: Some(HIDDEN_BIAS),
+            },
+            0.0,
+        )?);
+        Ok(Self {
+            network,
+            layers,
+            params,
+        })
+    }
+
+    /// Network sizes.
+    pub fn network(&self) -> &NetworkConfig {
+        &self.network
+    }
+
+    /// Layers, input first, the linear output layer last.
+    pub fn layers(&self) -> &[LagrangianLayer] {
+        &self.layers
+    }
+}
+
+impl InverseDynamics for Ffnn {
+    fn n_dof(&self) -> usize {
+        self.network.n_dof
+    }
+
+    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor> {
+        let mut h = Tensor::cat(&[q, qd, qdd], 1)?;
+        for layer in &self.layers {
+            h = layer.forward(&h)?;
+        }
+        Ok(h)
+    }
+
+    fn params(&self) -> &Params {
+        &self.params
+    }
+}
