@@ -13,8 +13,10 @@
 //! delan-control.
 use crate::dataset::Samples;
 use crate::error::{Error, Result};
-use crate::learners::{self, Gpr, GprConfig, Lwpr, LwprConfig, OnlineGpr, OnlineSvr, Regressor};
-use crate::learners::{Standardizer, Svr, SvrConfig, SvrParams};
+use crate::learners::gpr::{Gpr, GprConfig, GprWorkspace, OnlineGpr};
+use crate::learners::lwpr::{Lwpr, LwprConfig};
+use crate::learners::regressor::{inverse_dynamics_rows, Regressor, Standardizer};
+use crate::learners::svr::{OnlineSvr, Svr, SvrConfig, SvrParams};
 use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
 
@@ -141,7 +143,7 @@ pub fn push_rows(
 
 /// Rows x = [q, qd, qdd] of a sample set.
 pub fn rows(s: &Samples) -> Vec<f64> {
-    learners::inverse_dynamics_rows(s).0
+    inverse_dynamics_rows(s).0
 }
 
 /// Encodes a state as CBOR (ciborium).
@@ -264,7 +266,7 @@ impl Default for GprSettings {
 struct FittedGpr {
     config: serde_json::Value,
     model: Gpr,
-    ws: learners::GprWorkspace,
+    ws: GprWorkspace,
     mean: Vec<f64>,
 }
 
@@ -321,7 +323,7 @@ pub const GPR: ModelEntry = ModelEntry {
     fit: |v, input| {
         let cfg: GprSettings = settings("gpr", v)?;
         cfg.validate()?;
-        let (x, y) = learners::inverse_dynamics_rows(input.train);
+        let (x, y) = inverse_dynamics_rows(input.train);
         let n = input.train.n_dof;
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
@@ -369,7 +371,7 @@ struct OnlineGprForm {
 
 impl OnlineBaseline for OnlineGprForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = learners::inverse_dynamics_rows(s);
+        let (x, y) = inverse_dynamics_rows(s);
         push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
         self.cache.invalidate();
         Ok(())
@@ -441,8 +443,8 @@ pub const SVR: ModelEntry = ModelEntry {
             Some(val) => (input.train.clone(), val.clone()),
             None => tail_split(input.train, 0.1)?,
         };
-        let (x, y) = learners::inverse_dynamics_rows(&train);
-        let (xv, yv) = learners::inverse_dynamics_rows(&val);
+        let (x, y) = inverse_dynamics_rows(&train);
+        let (xv, yv) = inverse_dynamics_rows(&val);
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
         let model = Svr::fit_search(&x, &y, &xv, &yv, 3 * n, n, &fit)?;
@@ -489,7 +491,7 @@ struct OnlineSvrForm {
 
 impl OnlineBaseline for OnlineSvrForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = learners::inverse_dynamics_rows(s);
+        let (x, y) = inverse_dynamics_rows(s);
         push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
         self.cache.invalidate();
         Ok(())
@@ -521,7 +523,7 @@ pub const LWPR: ModelEntry = ModelEntry {
     fit: |v, input| {
         let cfg: LwprSettings = settings("lwpr", v)?;
         cfg.fit.validate()?;
-        let (x, y) = learners::inverse_dynamics_rows(input.train);
+        let (x, y) = inverse_dynamics_rows(input.train);
         let n = input.train.n_dof;
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
@@ -556,7 +558,7 @@ struct OnlineLwprForm {
 
 impl OnlineBaseline for OnlineLwprForm {
     fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = learners::inverse_dynamics_rows(s);
+        let (x, y) = inverse_dynamics_rows(s);
         let n = s.n_dof;
         let model = match &mut self.model {
             Some(m) => m,

@@ -14,7 +14,7 @@
 //! Hyperparameters (C, epsilon, gamma) come from a grid search on a validation split the
 //! caller gives ([`Svr::fit_search`]; never the test set). [`OnlineSvr`] refits on a
 //! sliding window.
-use super::{
+use super::regressor::{
     at_least, check_finite, check_len, check_rows, check_training, positive, Regressor,
     SampleWindow, Standardizer, MAX_INPUT_DIM,
 };
