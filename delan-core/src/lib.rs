@@ -2,8 +2,8 @@
 //!
 //! A DeLaN learns inverse dynamics tau = H(q) qdd + c(q, qd) + g(q) + tau_nc with the
 //! Euler-Lagrange structure built in: H = L L^T + eps I from a network's Cholesky-like factor
-//! L(q), the Coriolis term from dL/dq, which [`layer::LagrangianLayer`]s carry through the
-//! forward pass (and, for priors that need them, second derivatives: [`layer::Jet2`]).
+//! L(q), the Coriolis term from dL/dq, which [`nn::layer::LagrangianLayer`]s carry through the
+//! forward pass (and, for priors that need them, second derivatives: [`nn::layer::Jet2`]).
 //! Priors ([`prior::Prior`]) decide how the networks' outputs become torques, and are found
 //! by name in a [`prior::Registry`]; the FF-NN baseline ([`model::Ffnn`]) answers the same
 //! interface ([`model::InverseDynamics`]).
@@ -14,12 +14,7 @@
 //! real-time path, checkpoints and an online pass, is `examples/custom_prior.rs`):
 //!
 //! ```
-//! use candle_core::{DType, Tensor};
-//! use delan_core::prior::{
-//!     to_config, EnergyPrior, Forces, HeadSpec, ParamStore, Prior, PriorEntry, PriorInput,
-//!     Registry,
-//! };
-//! use delan_core::{Activation, Features, MassMatrixConfig, Model, ModelConfig, NetworkConfig};
+//! use delan_core::prelude::*;
 //!
 //! #[derive(Debug)]
 //! struct Viscous { base: EnergyPrior, d: Option<Tensor> }
@@ -51,7 +46,7 @@
 //!     about: "energy prior plus learned viscous damping",
 //!     default_config: || to_config(&MassMatrixConfig::default()),
 //!     build: |v, _| {
-//!         let mass = delan_core::prior::parse_config("viscous", v)?;
+//!         let mass = parse_config("viscous", v)?;
 //!         Ok(Box::new(Viscous { base: EnergyPrior { mass }, d: None }))
 //!     },
 //! })?;
@@ -60,7 +55,7 @@
 //!     features: Features::Raw,
 //!     prior: registry.resolve("viscous", None)?,
 //! };
-//! let model = Model::build(&config, &registry, DType::F64, delan_core::nn::params::Initializer::new(0))?;
+//! let model = Model::build(&config, &registry, DType::F64, Initializer::new(0))?;
 //! // Samples of tau = 2 qdd + 0.5 qd: a mass and a damping to learn.
 //! let (q, qd, qdd): (Vec<f64>, Vec<f64>, Vec<f64>) = (0..400)
 //!     .map(|i| ((i as f64 * 0.1).sin(), (i as f64 * 0.37).cos(), (i as f64 * 0.23).sin()))
@@ -68,18 +63,26 @@
 //!         a.0.extend([x, -x]); a.1.extend([y, -y]); a.2.extend([z, -z]); a
 //!     });
 //! let tau = (0..800).map(|i| 2.0 * qdd[i] + 0.5 * qd[i]).collect();
-//! let samples = delan_core::Samples { n_dof: 2, q, qd, qdd, tau, truth: None };
-//! let cfg = delan_core::TrainConfig { epochs: 30, batch_size: 100, lr: 1e-2, ..Default::default() };
-//! let before = delan_core::train::metrics::evaluate(&model, &samples)?.torque_mse;
-//! delan_core::train(&model, &samples, None, &cfg, &mut |_| {})?;
-//! let after = delan_core::train::metrics::evaluate(&model, &samples)?;
+//! let samples = Samples { n_dof: 2, q, qd, qdd, tau, truth: None };
+//! let cfg = TrainConfig { epochs: 30, batch_size: 100, lr: 1e-2, ..Default::default() };
+//! let before = evaluate(&model, &samples)?.torque_mse;
+//! train(&model, &samples, None, &cfg, &mut |_| {})?;
+//! let after = evaluate(&model, &samples)?;
 //! assert!(after.torque_mse < before / 4.0);
 //! assert!(after.non_conservative.is_some()); // reported apart from H qdd + c + g
 //! // Without a compiled scalar path the predictor evaluates the candle code (not real-time).
-//! let p = delan_core::predictor::Predictor::<f64>::new(&model)?;
+//! let p = Predictor::<f64>::new(&model)?;
 //! assert!(!p.is_realtime());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
+//!
+//! The crate by concept, from the ground up: [`nn`] holds the network building blocks
+//! (Lagrangian layers, activations, features, parameters); [`prior`] turns network outputs
+//! into torques; [`learners`] are the model kinds that fit their own way (GPR, SVR, LWPR);
+//! [`model`] builds any of them from a [`ModelConfig`]; [`dataset`] loads and splits data;
+//! [`train`](mod@train) fits a model and measures it; [`io`] writes checkpoints and atomic outputs;
+//! [`predictor`] compiles a trained model for the real-time loop; [`device`] says where
+//! tensors live. [`prelude`] brings what a prior of your own or a training run needs.
 /// The candle crates delan-core is built on, re-exported so a crate of your own (a prior, a
 /// model kind) uses the very versions delan-core does without pinning them itself.
 pub use candle_core as candle;
@@ -94,6 +97,7 @@ pub mod learners;
 pub mod model;
 pub mod nn;
 pub mod predictor;
+pub mod prelude;
 pub mod prior;
 pub mod train;
 

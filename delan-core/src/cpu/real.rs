@@ -18,9 +18,9 @@ pub trait Real:
     + 'static
 {
     const ZERO: Self;
-    /// Whether the fused kernels take the branch-free polynomial SoftPlus and tanh
-    /// ([`crate::cpu::fastmath`]), cut for single precision: f32 only, whose resolution
-    /// hides their error; f64 uses libm.
+    /// Whether the fused kernels take the branch-free polynomial SoftPlus and tanh (the
+    /// crate's own exp and log series), cut for single precision: f32 only, whose
+    /// resolution hides their error; f64 uses libm.
     const FAST: bool;
     fn from_f64(v: f64) -> Self;
     fn to_f64(self) -> f64;

@@ -184,7 +184,7 @@ impl LagrangianLayer {
     /// [`LagrangianLayer::forward_jet`] on a stacked jet ([`Jet::stacked`]),
     /// (1 + n, batch, inputs) -> (1 + n, batch, outputs): one gemm over all (1 + n) batch
     /// rows, [h; J] W^T, and the activation, as one autograd node
-    /// ([`crate::nn::layer_op::lagrangian_layer`]).
+    /// (the fused layer op).
     pub fn forward_stacked(&self, x: &Tensor) -> Result<Tensor> {
         Ok(crate::nn::layer_op::lagrangian_layer(
             x,
@@ -207,7 +207,7 @@ impl LagrangianLayer {
 
     /// [`LagrangianLayer::forward_jet2`] on a stacked second-order jet ([`Jet2::stacked`]):
     /// on the CPU one autograd node, one gemm over all (1 + m + p c) batch rows and the
-    /// second-order activation ([`crate::nn::layer_op::lagrangian_layer2`]); elsewhere (or inside
+    /// second-order activation (the fused layer op); elsewhere (or inside
     /// [`crate::device::composed_ops`]) [`LagrangianLayer::forward_jet2_composed`] on the
     /// unstacked jet.
     pub fn forward_stacked2(&self, x: &Tensor, h: HessianRows) -> Result<Tensor> {

@@ -236,7 +236,7 @@ pub fn gravity_from_potential(v: &Jet) -> Result<Tensor> {
 }
 
 /// (H qdd, c) from the l_d, l_o head jets: [`factor`] then [`inertial`] and [`coriolis`],
-/// as one fused op with its own backward ([`FusedForces`]) on the CPU when qd and qdd are
+/// as one fused op with its own backward (`FusedForces`) on the CPU when qd and qdd are
 /// data (not differentiated); candle ops elsewhere ([`crate::device::composed_ops`]).
 pub fn inertial_and_coriolis(
     cfg: &MassMatrixConfig,

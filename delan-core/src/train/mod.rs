@@ -287,7 +287,8 @@ impl Trainer {
 
     /// One pass over `samples` in shuffled minibatches; returns the mean batch loss.
     /// A non-finite loss is [`Error::NonFiniteLoss`] and leaves the step undone. Runs with
-    /// subnormal floats flushed to zero ([`crate::cpu::denormals::FlushDenormals`]).
+    /// subnormal floats flushed to zero (a guard sets the CPU's flush-to-zero mode for the
+    /// epoch).
     pub fn epoch(
         &mut self,
         model: &Model,

@@ -181,7 +181,7 @@ impl Gradient for &Nlml<'_> {
 }
 
 /// Maximises the log marginal likelihood of standardised data from `init` with L-BFGS in
-/// log space (inside [`log_box`]); returns the best hyperparameters and their log
+/// log space (inside `log_box`); returns the best hyperparameters and their log
 /// likelihood.
 pub fn optimize_hyperparameters(
     x: &[f64],

@@ -1,0 +1,255 @@
+use super::*;
+
+fn crit() -> Criteria {
+    Profile::named("quick").unwrap().criteria
+}
+
+/// A cosine experiment whose runs have these mean errors per model at every scale
+/// (scale 1: 1x, growing linearly).
+fn cosine(errors: &[(&str, f64)]) -> Cosine {
+    let scales = vec![1.0, 2.0];
+    let runs = errors
+        .iter()
+        .flat_map(|&(model, e)| {
+            let scales = scales.clone();
+            (0..3).map(move |seed| CosineRun {
+                model: model.into(),
+                seed,
+                errors: COSINES
+                    .iter()
+                    .flat_map(|k| scales.iter().map(move |&s| (label(k, s), e * s)))
+                    .collect(),
+                train_history: vec![e],
+                wall_seconds: 0.0,
+            })
+        })
+        .collect();
+    Cosine {
+        robot: "wam7".into(),
+        models: first_edition_models(),
+        plant: PlantConfig::default(),
+        scales,
+        seeds: 3,
+        iterations: 1,
+        steps_per_trajectory: 1,
+        beta: 0.1,
+        duration: 1.0,
+        runs,
+    }
+}
+
+#[test]
+fn a_learner_that_does_not_beat_pd_on_its_training_trajectories_is_a_failed_set_up() {
+    // Both learners beat PD-only on their training cosines: the claims get verdicts
+    // (the FF-NN is lowest at 1x, so the first one holds).
+    let ok = cosine(&[
+        ("pd", 100.0),
+        ("rne", 50.0),
+        ("delan", 20.0),
+        ("ffnn", 10.0),
+    ]);
+    let claims = claims_cosine_wam(&ok, &crit());
+    assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
+    assert!(claims[0].held, "{}", claims[0].measured);
+    // DeLaN worse than PD-only on its own training cosines: no verdict, the numbers said.
+    let bad = cosine(&[
+        ("pd", 100.0),
+        ("rne", 50.0),
+        ("delan", 150.0),
+        ("ffnn", 10.0),
+    ]);
+    for c in claims_cosine_wam(&bad, &crit())
+        .into_iter()
+        .chain(claims_cosine_two_link(&bad, &crit()))
+    {
+        assert!(!c.held);
+        let why = c.set_up_failed.expect("set-up failed");
+        assert!(
+            why.contains("DeLaN 150") && why.contains("PD-only 100"),
+            "{why}"
+        );
+        assert!(!why.contains("FF-NN"), "{why}");
+    }
+}
+
+#[test]
+fn the_character_claims_are_gated_on_the_training_characters() {
+    let run = |model: &str, n: usize, seed: u64, train: f64| CharacterRun {
+        model: model.into(),
+        n,
+        seed,
+        train: vec![],
+        test: BTreeMap::from([("a".to_string(), train * 2.0)]),
+        test_mean: train * 2.0,
+        train_mean: train,
+        wall_seconds: 0.0,
+    };
+    let mut c = Characters {
+        models: first_edition_models(),
+        sizes: vec![1],
+        seeds: 1,
+        test: vec!["a".into()],
+        iterations: 1,
+        steps_per_trajectory: 1,
+        character_duration: 1.0,
+        runs: vec![
+            run("pd", 0, 0, 100.0),
+            run("rne", 0, 0, 1.0),
+            run("delan", 1, 0, 2.0),
+            run("ffnn", 1, 0, 3.0),
+        ],
+        paths: vec![],
+    };
+    let claims = claims_characters(&c, &crit());
+    assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
+    assert!(claims.iter().all(|c| c.held), "{claims:?}");
+    // PD-only's reference is its test error (200): PD executes no training characters.
+    c.runs[3].train_mean = 200.0; // the FF-NN ties PD-only: it did not learn
+    for cl in claims_characters(&c, &crit()) {
+        assert!(!cl.held);
+        let why = cl.set_up_failed.unwrap();
+        assert!(why.contains("FF-NN (n=1) 200 >= PD-only 200"), "{why}");
+        assert!(!why.contains("DeLaN"), "{why}");
+    }
+}
+
+/// Character runs: PD 100 and RNE 0.1 on every character; DeLaN and the FF-NN with
+/// these errors per test character (3 seeds around the median), at n = 1 and 6.
+fn characters(delan: &[f64], ffnn: &[f64]) -> Characters {
+    let test: Vec<String> = (0..delan.len()).map(|i| format!("c{i}")).collect();
+    let run = |model: &str, n: usize, seed: u64, e: &[f64]| {
+        let spread = [0.5, 1.0, 3.0][seed as usize];
+        let per: BTreeMap<String, f64> = test
+            .iter()
+            .zip(e)
+            .map(|(l, x)| (l.clone(), x * spread))
+            .collect();
+        CharacterRun {
+            model: model.into(),
+            n,
+            seed,
+            train: vec![],
+            test_mean: mean(&per.values().copied().collect::<Vec<_>>()),
+            test: per,
+            train_mean: 1.0,
+            wall_seconds: 0.0,
+        }
+    };
+    let mut runs = vec![
+        run("pd", 0, 1, &vec![100.0; delan.len()]),
+        run("rne", 0, 1, &vec![0.1; delan.len()]),
+    ];
+    for n in [1, 6] {
+        for seed in 0..3 {
+            runs.push(run("delan", n, seed, delan));
+            runs.push(run("ffnn", n, seed, ffnn));
+        }
+    }
+    Characters {
+        models: first_edition_models(),
+        sizes: vec![1, 6],
+        seeds: 3,
+        test,
+        iterations: 1,
+        steps_per_trajectory: 1,
+        character_duration: 1.0,
+        runs,
+        paths: vec![],
+    }
+}
+
+#[test]
+fn every_character_means_every_character() {
+    // DeLaN lower on each of three characters: all three claims hold.
+    let ok = claims_characters(&characters(&[1.0, 2.0, 3.0], &[2.0, 3.0, 4.0]), &crit());
+    assert_eq!(ok.len(), 3);
+    assert!(ok.iter().all(|c| c.held), "{ok:?}");
+    assert!(
+        ok[1].measured.contains("lower on 6 of 6"),
+        "{}",
+        ok[1].measured
+    );
+    // Lower on the mean but not on c1: the mean claim holds, the per-character one
+    // does not, and names the character at both sizes.
+    let one = claims_characters(&characters(&[1.0, 3.5, 1.0], &[3.0, 3.0, 3.0]), &crit());
+    assert!(one[0].held, "{}", one[0].measured);
+    assert!(!one[1].held);
+    assert!(
+        one[1]
+            .measured
+            .contains("n=1 'c1': DeLaN 3.50 vs FF-NN 3.00")
+            && one[1].measured.contains("n=6 'c1'")
+            && one[1].measured.contains("lower on 4 of 6"),
+        "{}",
+        one[1].measured
+    );
+    // A tie is not "outperforms".
+    let tie = claims_characters(&characters(&[1.0, 3.0, 1.0], &[3.0, 3.0, 3.0]), &crit());
+    assert!(!tie[1].held);
+    // PD 100 vs the worse learned model's mean 3: 33x passes 10x, fails a 50x criterion.
+    assert!(one[2].held);
+    let strict = Criteria {
+        pd_factor_min: 50.0,
+        ..crit()
+    };
+    let s = claims_characters(&characters(&[1.0, 3.5, 1.0], &[3.0, 3.0, 3.0]), &strict);
+    assert!(
+        !s[2].held && s[2].measured.contains(">= 50"),
+        "{}",
+        s[2].measured
+    );
+}
+
+#[test]
+fn comparable_to_the_analytical_model_within_the_stated_factor() {
+    // `cosine` makes errors e * scale: DeLaN 20 -> 40 at 2x against RNE 5 -> 10: 4x.
+    let c = cosine(&[("pd", 100.0), ("rne", 5.0), ("delan", 20.0), ("ffnn", 10.0)]);
+    let claims = claims_cosine_two_link(&c, &crit());
+    assert_eq!(claims.len(), 2);
+    assert!(claims[1].held, "{}", claims[1].measured);
+    assert!(
+        claims[1]
+            .measured
+            .contains("2x: DeLaN 40.0 / RNE 10.0 = 4.0"),
+        "{}",
+        claims[1].measured
+    );
+    let tight = Criteria {
+        rne_comparable_factor: 3.0,
+        ..crit()
+    };
+    let claims = claims_cosine_two_link(&c, &tight);
+    assert!(!claims[1].held && claims[1].measured.contains("at most 3x"));
+    // Growth: both grow 2x from 1x to 2x, so DeLaN's is not smaller.
+    assert!(!claims[0].held);
+}
+
+#[test]
+fn the_wam_scales_come_from_the_profile() {
+    // DeLaN 20 s vs FF-NN 10 s at every scale s: never lower, from 2x or from 3x.
+    let c = cosine(&[
+        ("pd", 100.0),
+        ("rne", 50.0),
+        ("delan", 20.0),
+        ("ffnn", 10.0),
+    ]);
+    assert!(!claims_cosine_wam(&c, &crit())[1].held);
+    // No scale at or above 3x: nothing to hold the claim with.
+    let from3 = Criteria {
+        wam_high_scale_min: 3.0,
+        ..crit()
+    };
+    let cl = claims_cosine_wam(&c, &from3);
+    assert!(
+        !cl[1].held && cl[1].measured.contains(">= 3"),
+        "{}",
+        cl[1].measured
+    );
+    let better = cosine(&[
+        ("pd", 100.0),
+        ("rne", 50.0),
+        ("delan", 10.0),
+        ("ffnn", 20.0),
+    ]);
+    assert!(claims_cosine_wam(&better, &crit())[1].held);
+}
