@@ -7,8 +7,8 @@
 //! `/desired`, `/measured` ([`StateMsg`]), `/torque` ([`TorqueMsg`]), `/tracking_error`
 //! ([`ErrorMsg`]), `/model_swap` ([`SwapMsg`], one per swap), `/trajectory`
 //! ([`SummaryMsg`], one per executed trajectory). Log times are simulated time in ns.
+use crate::dataset::{Trajectory, TrajectoryDataset};
 use crate::error::{Error, Result};
-use crate::{Trajectory, TrajectoryDataset};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;

@@ -580,7 +580,8 @@ pub fn load_expecting(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{Activation, InverseDynamics};
+    use crate::model::InverseDynamics;
+    use crate::nn::activation::Activation;
 
     /// The size check before building may refuse only what cannot load: the bound is at
     /// most the real number of parameters of every built-in prior's model and the FF-NN.

@@ -1,9 +1,7 @@
 //! A fitted model of a registered kind behind the common interface, and the fitting of one
 //! by name.
-use super::build::Model;
 use super::dynamics::{Decomposition, InverseDynamics};
 use crate::error::{Error, Result};
-use crate::learners::kinds::FitInput;
 use crate::nn::params::Params;
 use candle_core::{DType, Tensor};
 
@@ -107,31 +105,4 @@ impl InverseDynamics for BaselineModel {
     fn params(&self) -> &Params {
         &self.params
     }
-}
-
-/// Fits model kind `kind` with complete `settings` (see
-/// [`crate::prior::Registry::resolve_model`]) and wraps it as a [`Model`].
-pub fn fit_kind(
-    registry: &crate::prior::Registry,
-    kind: &str,
-    settings: &serde_json::Value,
-    input: &FitInput<'_>,
-) -> Result<Model> {
-    let entry = registry.model_entry(kind)?;
-    (entry.validate)(settings)?;
-    input.train.validate()?;
-    if let Some(v) = input.validation {
-        v.validate()?;
-    }
-    let fitted = (entry.fit)(settings, input)?;
-    if fitted.kind() != entry.name || fitted.n_dof() != input.train.n_dof {
-        return Err(Error::Config(format!(
-            "model kind '{}' returned a '{}' model of {} joints for {} joints of data",
-            entry.name,
-            fitted.kind(),
-            fitted.n_dof(),
-            input.train.n_dof
-        )));
-    }
-    Ok(Model::Baseline(BaselineModel::new(fitted)?))
 }

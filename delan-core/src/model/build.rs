@@ -5,6 +5,7 @@ use super::delan::Delan;
 use super::dynamics::{Decomposition, InverseDynamics};
 use super::ffnn::Ffnn;
 use crate::error::{Error, Result};
+use crate::learners::kinds::FitInput;
 use crate::nn::params::{Initializer, Params};
 use crate::prior::{ParamStage, Registry};
 use candle_core::{DType, Tensor};
@@ -155,4 +156,31 @@ impl InverseDynamics for Model {
     ) -> Result<(Tensor, Option<crate::prior::Penalty>)> {
         self.as_dyn().inverse_for_training(q, qd, qdd)
     }
+}
+
+/// Fits model kind `kind` with complete `settings` (see
+/// [`crate::prior::Registry::resolve_model`]) and wraps it as a [`Model`].
+pub fn fit_kind(
+    registry: &crate::prior::Registry,
+    kind: &str,
+    settings: &serde_json::Value,
+    input: &FitInput<'_>,
+) -> Result<Model> {
+    let entry = registry.model_entry(kind)?;
+    (entry.validate)(settings)?;
+    input.train.validate()?;
+    if let Some(v) = input.validation {
+        v.validate()?;
+    }
+    let fitted = (entry.fit)(settings, input)?;
+    if fitted.kind() != entry.name || fitted.n_dof() != input.train.n_dof {
+        return Err(Error::Config(format!(
+            "model kind '{}' returned a '{}' model of {} joints for {} joints of data",
+            entry.name,
+            fitted.kind(),
+            fitted.n_dof(),
+            input.train.n_dof
+        )));
+    }
+    Ok(Model::Baseline(BaselineModel::new(fitted)?))
 }

@@ -11,8 +11,8 @@ mod delan;
 mod dynamics;
 mod ffnn;
 
-pub use baseline::{fit_kind, BaselineModel};
-pub use build::Model;
+pub use baseline::BaselineModel;
+pub use build::{fit_kind, Model};
 pub use config::{ModelConfig, NetworkConfig};
 pub(crate) use delan::network_input_width;
 pub use delan::Delan;
