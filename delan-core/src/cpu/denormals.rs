@@ -14,18 +14,8 @@
 
 /// While alive, this thread's floating-point unit treats subnormal inputs and results as
 /// zero; dropping it restores the previous mode. Elsewhere than x86-64 and aarch64 it
-/// does nothing.
-///
-/// ```
-/// use delan_core::cpu::denormals::FlushDenormals;
-/// let tiny = std::hint::black_box(1e-20f32);
-/// {
-///     let _flush = FlushDenormals::new();
-///     # #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
-///     assert_eq!(tiny * tiny, 0.0); // 1e-40 is subnormal in f32
-/// }
-/// assert!(tiny * tiny > 0.0);
-/// ```
+/// does nothing. (Its use, as a test since the module is crate-private:
+/// `the_documented_use_flushes_inside_the_guard_only`.)
 #[must_use = "the mode is restored when the guard is dropped"]
 pub struct FlushDenormals {
     #[cfg_attr(
@@ -116,6 +106,21 @@ fn write_mode(_: u64) {}
 mod tests {
     use super::*;
     use std::hint::black_box;
+
+    /// The guard's documented use (its doc example before the module became crate-private):
+    /// a product that is subnormal in f32 is zero inside the guard, and not after it. Each
+    /// product passes its operands through `black_box`: the compiler assumes one floating-point
+    /// mode and would otherwise compute the product once, inside the guard, for both.
+    #[test]
+    fn the_documented_use_flushes_inside_the_guard_only() {
+        let tiny = black_box(1e-20f32);
+        {
+            let _flush = FlushDenormals::new();
+            #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+            assert_eq!(black_box(tiny) * black_box(tiny), 0.0); // 1e-40 is subnormal in f32
+        }
+        assert!(black_box(tiny) * black_box(tiny) > 0.0);
+    }
 
     /// Inside the guard a subnormal result is zero and a subnormal input reads as zero, in
     /// f32 and f64; nested guards restore in order; after the last the products are
