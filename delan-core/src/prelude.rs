@@ -33,4 +33,6 @@ pub use crate::prior::{
 };
 pub use crate::train::metrics::evaluate;
 pub use crate::train::{train, TrainConfig};
+// Shown as candle's, not copied into these docs.
+#[doc(no_inline)]
 pub use candle_core::{DType, Tensor};
