@@ -22,8 +22,8 @@ use crate::error::{config_err, Result};
 use crate::robots::{Robot, RobotFile};
 use crate::runner::OnlineReport;
 use crate::Catalog;
-use delan_core::optim::OptimizerKind;
 use delan_core::request::{text, OptionDoc};
+use delan_core::train::optim::OptimizerKind;
 use delan_core::{Activation, LossKind};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -330,13 +330,13 @@ impl OnlineRequest {
     ) -> Result<(OnlineConfig, OnlineReport)> {
         let cfg = self.config(catalog)?;
         if cfg.trajectories == TrajectoryKind::Characters {
-            delan_core::artifact::check_input_file(&cfg.data)?;
+            delan_core::io::artifact::check_input_file(&cfg.data)?;
         }
         if let Some(path) = &cfg.record {
-            delan_core::artifact::check_output_target(
+            delan_core::io::artifact::check_output_target(
                 path,
                 self.force,
-                delan_core::artifact::TargetKind::File,
+                delan_core::io::artifact::TargetKind::File,
             )?;
         }
         let report = crate::run_online_with(&cfg, catalog, hooks)?;

@@ -23,13 +23,13 @@
 //! assert_eq!(trained.result["model"]["prior"]["config"]["mass"]["diag_shift"], -1.0);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
-use crate::checkpoint::Normalisation;
 use crate::dataset::{self, Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use crate::device::DeviceSpec;
 use crate::error::{config_err, invalid, Error, Result};
-use crate::metrics::{evaluate, Metrics};
-use crate::optim::OptimizerKind;
-use crate::params::{InitScheme, Initializer};
+use crate::io::checkpoint::Normalisation;
+use crate::nn::params::{InitScheme, Initializer};
+use crate::train::metrics::{evaluate, Metrics};
+use crate::train::optim::OptimizerKind;
 use crate::train::{EarlyStopping, EpochInfo, LossKind, TrainConfig};
 use crate::{
     Activation, Features, InverseDynamics, Model, ModelConfig, NetworkConfig, PriorConfig,
@@ -550,11 +550,11 @@ pub fn train(
     let (model, report) = match &model_cfg {
         ModelConfig::Baseline { kind, config, .. } => {
             let start = std::time::Instant::now();
-            let model = crate::kinds::fit(
+            let model = crate::model::fit_kind(
                 registry,
                 kind,
                 config,
-                &crate::kinds::FitInput {
+                &crate::learners::kinds::FitInput {
                     train: &fit,
                     validation: val.as_ref(),
                     seed: req.seed,

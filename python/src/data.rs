@@ -92,7 +92,7 @@ impl Dataset {
     /// `delan online --record`.
     #[staticmethod]
     fn from_npz(path: PathBuf) -> PyResult<Dataset> {
-        delan_core::artifact::check_input_file(&path).py()?;
+        delan_core::io::artifact::check_input_file(&path).py()?;
         let loaded = delan_core::dataset::load(
             std::slice::from_ref(&path),
             &delan_core::dataset::LoadOptions::default(),

@@ -8,7 +8,7 @@ use clap::Args;
 use delan_control::request::OnlineRequest;
 use delan_control::Catalog;
 use delan_control::{Clock, ModelKind, OnlineConfig, TrajectoryKind};
-use delan_core::optim::OptimizerKind;
+use delan_core::train::optim::OptimizerKind;
 use delan_core::{Activation, LossKind};
 
 #[derive(Args, Debug)]

@@ -2,13 +2,13 @@
 //! of a saved checkpoint.
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use delan_core::checkpoint;
 use delan_core::dataset::{self, LoadOptions, Samples, TrajectoryDataset};
 use delan_core::device::DeviceSpec;
-use delan_core::metrics::{evaluate, Metrics};
-use delan_core::optim::OptimizerKind;
-use delan_core::params::InitScheme;
+use delan_core::io::checkpoint;
+use delan_core::nn::params::InitScheme;
 use delan_core::request::{self, prior_report, DefaultTest, Precision, TrainRequest};
+use delan_core::train::metrics::{evaluate, Metrics};
+use delan_core::train::optim::OptimizerKind;
 use delan_core::train::LossKind;
 use delan_core::{Activation, Features, Registry, Trajectory};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -218,7 +218,7 @@ impl TrainArgs {
 /// Loads a dataset through delan-core's one entry point (`.npz`, `.csv`, `.mcap` by
 /// extension), printing its warnings: estimated derivatives, a recording cut short.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
-    delan_core::artifact::check_input_file(path)?;
+    delan_core::io::artifact::check_input_file(path)?;
     let loaded = dataset::load(&[path.to_path_buf()], &LoadOptions::default())
         .with_context(|| format!("loading {}", path.display()))?;
     for r in &loaded.reports {
@@ -259,11 +259,11 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
 pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
     // The target is checked and locked before any work, and held until the checkpoint is
     // in place: a second run into the same directory fails at once, naming this one.
-    let _lock = delan_core::artifact::ArtifactLock::acquire(&args.out)?;
-    delan_core::artifact::check_output_target(
+    let _lock = delan_core::io::artifact::ArtifactLock::acquire(&args.out)?;
+    delan_core::io::artifact::check_output_target(
         &args.out,
         args.force,
-        delan_core::artifact::TargetKind::Dir(&checkpoint::FILES),
+        delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
     )?;
     let request = args.request()?;
     let data = load_dataset(&args.data)?;

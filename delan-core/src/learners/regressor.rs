@@ -1,24 +1,6 @@
-//! Inverse-dynamics learners beside DeLaN (issue 14): Gaussian process regression (exact,
-//! sparse FITC, and an online sliding window, [`gpr`]), epsilon-SVR with an RBF kernel
-//! ([`svr`]) and locally weighted projection regression ([`lwpr`]).
-//!
-//! They share one numeric interface, [`Regressor`]: inputs are rows of features x (N x d,
-//! row-major f64, typically `[q, qd, qdd]` from [`inverse_dynamics_rows`]), targets rows of
-//! torques y (N x n). Each learns one model per output joint and predicts torque only: none
-//! has the inertial / Coriolis / gravity decomposition that DeLaN gives.
-//!
-//! One-sample prediction never allocates for any of the three (GP variance needs a
-//! [`gpr::GprWorkspace`] made once). Everything prediction needs is `serde`-serialisable,
-//! and predictions after a JSON round trip are bit-equal to the originals.
-mod dense;
-pub mod gpr;
-pub mod lwpr;
-pub mod svr;
-
-pub use gpr::{Gpr, GprConfig, GprWorkspace, Hyper, InducingSelection, OnlineGpr, SparseConfig};
-pub use lwpr::{Lwpr, LwprConfig};
-pub use svr::{OnlineSvr, Svr, SvrConfig, SvrParams};
-
+//! The numeric interface the learners share ([`Regressor`]: rows of x in, rows of y out),
+//! their standardisation, the rows of an inverse-dynamics data set, and the checks of
+//! their inputs and settings.
 use crate::dataset::Samples;
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -144,7 +126,7 @@ impl Standardizer {
             .collect()
     }
 
-    fn check(&self, what: &str, cols: usize) -> Result<()> {
+    pub(super) fn check(&self, what: &str, cols: usize) -> Result<()> {
         if self.mean.len() != cols || self.scale.len() != cols {
             return Err(Error::Config(format!(
                 "{what}: standardiser has {} means and {} scales for {cols} columns",
@@ -187,7 +169,7 @@ pub fn mse(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / len
 }
 
-/// Torque MSE as [`crate::metrics::Metrics::torque_mse`] defines it: the squared error
+/// Torque MSE as [`crate::train::metrics::Metrics::torque_mse`] defines it: the squared error
 /// summed over the n joints, averaged over samples: 1/N sum_s sum_j (a_sj - b_sj)^2.
 pub fn torque_mse(a: &[f64], b: &[f64], n: usize) -> f64 {
     mse(a, b) * n as f64

@@ -1,205 +1,17 @@
-//! The models: DeLaN (trunk of Lagrangian layers + prior heads) and the FF-NN baseline, both
-//! answering [`InverseDynamics`].
-use crate::activation::Activation;
-use crate::error::{config_err, invalid, Error, Result};
-use crate::features::Features;
-use crate::layer::{
-    Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, HIDDEN_GAIN, OUTPUT_GAIN,
-};
-use crate::params::{Initializer, Params};
+//! Deep Lagrangian Network: the trunk of Lagrangian layers, the prior's heads and networks,
+//! and the prior's forces from their outputs.
+use super::config::NetworkConfig;
+use super::dynamics::{Decomposition, InverseDynamics};
+use crate::error::{config_err, Error, Result};
+use crate::nn::features::Features;
+use crate::nn::layer::{Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, HIDDEN_GAIN};
+use crate::nn::params::{Initializer, Params};
 use crate::prior::ParamStore;
 use crate::prior::{
     Forces, NetworkInput, NetworkOutput, NetworkSpec, ParamStage, Prior, PriorConfig, PriorInput,
     Registry,
 };
-use candle_core::{DType, Module, Tensor};
-use serde::{Deserialize, Serialize};
-
-/// Sizes shared by both model kinds.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NetworkConfig {
-    pub n_dof: usize,
-    /// Units per hidden layer.
-    pub width: usize,
-    /// Number of hidden layers.
-    pub depth: usize,
-    /// Hidden activation.
-    pub activation: Activation,
-}
-
-impl NetworkConfig {
-    /// The public code's network: two hidden layers of 64 SoftPlus units, for `n_dof`
-    /// joints.
-    pub fn defaults(n_dof: usize) -> Self {
-        Self {
-            n_dof,
-            width: 64,
-            depth: 2,
-            activation: Activation::SOFTPLUS,
-        }
-    }
-
-    /// `depth` hidden layers of `width` units with `activation` for `n_dof` joints, checked
-    /// ([`NetworkConfig::validate`]).
-    pub fn new(n_dof: usize, width: usize, depth: usize, activation: Activation) -> Result<Self> {
-        let network = Self {
-            n_dof,
-            width,
-            depth,
-            activation,
-        };
-        network.validate()?;
-        Ok(network)
-    }
-
-    /// Rejects sizes no network can have.
-    pub fn validate(&self) -> Result<()> {
-        if !(2..=64).contains(&self.n_dof) {
-            return invalid("n_dof", self.n_dof, "must be in 2..=64");
-        }
-        if !(1..=4096).contains(&self.width) {
-            return invalid("width", self.width, "must be in 1..=4096");
-        }
-        if !(1..=32).contains(&self.depth) {
-            return invalid("depth", self.depth, "must be in 1..=32");
-        }
-        Ok(())
-    }
-}
-
-/// Everything needed to rebuild a model's structure (weights aside).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "model", rename_all = "lowercase", deny_unknown_fields)]
-pub enum ModelConfig {
-    Delan {
-        network: NetworkConfig,
-        features: Features,
-        prior: PriorConfig,
-    },
-    Ffnn {
-        network: NetworkConfig,
-    },
-    /// A registered model kind that is not a candle network ([`crate::kinds`]): its name,
-    /// joints and settings; what it learned is in the checkpoint's state file.
-    Baseline {
-        kind: String,
-        n_dof: usize,
-        config: serde_json::Value,
-    },
-}
-
-impl ModelConfig {
-    /// The network sizes of DeLaN and the FF-NN; `None` for a baseline kind.
-    pub fn network(&self) -> Option<&NetworkConfig> {
-        match self {
-            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => Some(network),
-            ModelConfig::Baseline { .. } => None,
-        }
-    }
-
-    /// Degrees of freedom.
-    pub fn n_dof(&self) -> usize {
-        match self {
-            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => network.n_dof,
-            ModelConfig::Baseline { n_dof, .. } => *n_dof,
-        }
-    }
-
-    /// `delan`, `ffnn`, or the baseline's kind (`gpr`, ...).
-    pub fn kind(&self) -> &str {
-        match self {
-            ModelConfig::Delan { .. } => "delan",
-            ModelConfig::Ffnn { .. } => "ffnn",
-            ModelConfig::Baseline { kind, .. } => kind,
-        }
-    }
-
-    /// The prior's name for DeLaN, `None` for the other kinds.
-    pub fn prior_name(&self) -> Option<&str> {
-        match self {
-            ModelConfig::Delan { prior, .. } => Some(prior.name.as_str()),
-            _ => None,
-        }
-    }
-
-    /// What a model is called in reports: the prior's name for DeLaN, else its kind.
-    pub fn label(&self) -> &str {
-        self.prior_name().unwrap_or_else(|| self.kind())
-    }
-}
-
-/// The torque decomposition tau = inertial + coriolis + gravity + tau_nc, each
-/// (batch, n_dof).
-#[derive(Clone, Debug)]
-pub struct Decomposition {
-    pub torque: Tensor,
-    pub inertial: Tensor,
-    pub coriolis: Tensor,
-    pub gravity: Tensor,
-    /// The named parts of the non-conservative term (friction, offset, residual); empty for
-    /// a conservative model.
-    pub non_conservative: Vec<(&'static str, Tensor)>,
-}
-
-/// The interface every model answers, so experiments swap models by name.
-/// All inputs and outputs are (batch, n_dof) in the model's dtype.
-pub trait InverseDynamics {
-    /// Degrees of freedom.
-    fn n_dof(&self) -> usize;
-
-    /// tau = f^-1(q, qd, qdd).
-    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor>;
-
-    /// The public code's decomposition of any inverse model: g = f(q, 0, 0),
-    /// c = f(q, qd, 0) - g, H qdd = f(q, 0, qdd) - g.
-    fn decompose(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Decomposition> {
-        let zero = qd.zeros_like()?;
-        let gravity = self.inverse(q, &zero, &zero)?;
-        let coriolis = (self.inverse(q, qd, &zero)? - &gravity)?;
-        let inertial = (self.inverse(q, &zero, qdd)? - &gravity)?;
-        let torque = self.inverse(q, qd, qdd)?;
-        Ok(Decomposition {
-            torque,
-            inertial,
-            coriolis,
-            gravity,
-            non_conservative: Vec::new(),
-        })
-    }
-
-    /// The trainable parameters.
-    fn params(&self) -> &Params;
-
-    /// The mass matrix at (q, qd), (batch, n_dof, n_dof), for a model whose mass matrix is
-    /// *not* positive definite by construction (the evaluation reports its smallest
-    /// eigenvalue); `None` otherwise.
-    fn unconstrained_mass_matrix(&self, _q: &Tensor, _qd: &Tensor) -> Result<Option<Tensor>> {
-        Ok(None)
-    }
-
-    /// False for a model that predicts the torque only (the baseline kinds): evaluations
-    /// then report no inertial / Coriolis / gravity errors (absent, not zero), and
-    /// [`InverseDynamics::decompose`] is an error.
-    fn has_decomposition(&self) -> bool {
-        true
-    }
-
-    /// Parameter groups that start training late (staged training).
-    fn stages(&self) -> Vec<ParamStage> {
-        Vec::new()
-    }
-
-    /// tau with the penalty the model adds to its training loss, if any.
-    fn inverse_for_training(
-        &self,
-        q: &Tensor,
-        qd: &Tensor,
-        qdd: &Tensor,
-    ) -> Result<(Tensor, Option<crate::prior::Penalty>)> {
-        Ok((self.inverse(q, qd, qdd)?, None))
-    }
-}
+use candle_core::{DType, Tensor};
 
 /// Deep Lagrangian Network: a trunk of Lagrangian layers on features of q, one Lagrangian
 /// head per [`Prior::heads`] entry, the prior's own networks ([`Prior::networks`]) and
@@ -208,21 +20,21 @@ pub trait InverseDynamics {
 /// term of priors that have one).
 #[derive(Debug)]
 pub struct Delan {
-    network: NetworkConfig,
-    features: Features,
+    pub(super) network: NetworkConfig,
+    pub(super) features: Features,
     /// Empty for a prior without heads.
-    trunk: Vec<LagrangianLayer>,
+    pub(super) trunk: Vec<LagrangianLayer>,
     /// The second trunk of heads with `own_trunk`, if any.
-    trunk2: Option<Vec<LagrangianLayer>>,
-    heads: Vec<LagrangianLayer>,
+    pub(super) trunk2: Option<Vec<LagrangianLayer>>,
+    pub(super) heads: Vec<LagrangianLayer>,
     /// Per head: reads `trunk2`.
-    own_trunk: Vec<bool>,
+    pub(super) own_trunk: Vec<bool>,
     /// The prior's networks with their (resolved) specs.
-    networks: Vec<(NetworkSpec, Mlp)>,
-    prior: Box<dyn Prior>,
+    pub(super) networks: Vec<(NetworkSpec, Mlp)>,
+    pub(super) prior: Box<dyn Prior>,
     /// The registry the prior was built from (rebuilds an independent copy).
-    registry: Option<Registry>,
-    params: Params,
+    pub(super) registry: Option<Registry>,
+    pub(super) params: Params,
 }
 
 impl Delan {
@@ -559,11 +371,11 @@ impl Delan {
             for i in 0..n {
                 a[i * n + i] += props.forward_regularisation;
             }
-            crate::linalg::cholesky(&a, &mut l, n).map_err(|reason| Error::Numerical {
+            crate::cpu::linalg::cholesky(&a, &mut l, n).map_err(|reason| Error::Numerical {
                 what: format!("forward dynamics, sample {s}"),
                 reason,
             })?;
-            crate::linalg::cholesky_solve(&l, &mut x[s * n..(s + 1) * n], n);
+            crate::cpu::linalg::cholesky_solve(&l, &mut x[s * n..(s + 1) * n], n);
         }
         Ok(Tensor::from_vec(x, (b, n), q.device())?.to_dtype(q.dtype())?)
     }
@@ -620,7 +432,7 @@ impl Delan {
 }
 
 /// Width of a network's input [features(q), qd(, qdd)].
-pub fn network_input_width(spec: &NetworkSpec, n: usize) -> usize {
+pub(crate) fn network_input_width(spec: &NetworkSpec, n: usize) -> usize {
     let fw = spec.features.unwrap_or_default().width(n);
     match spec.input {
         NetworkInput::QQd => fw + n,
@@ -732,342 +544,5 @@ impl InverseDynamics for Delan {
     ) -> Result<(Tensor, Option<crate::prior::Penalty>)> {
         let f = self.forces(q, qd, qdd)?;
         Ok((f.total()?, self.prior.penalty(&f)?))
-    }
-}
-
-/// The feed-forward baseline: an MLP from (q, qd, qdd) to tau with the same width, depth
-/// and activation as the DeLaN it is compared with, and a linear output layer.
-#[derive(Debug)]
-pub struct Ffnn {
-    network: NetworkConfig,
-    layers: Vec<LagrangianLayer>,
-    params: Params,
-}
-
-impl Ffnn {
-    /// A seeded FF-NN, initialised like DeLaN's trunk (output layer with the output gain).
-    pub fn new(network: NetworkConfig, dtype: DType, seed: u64) -> Result<Self> {
-        Self::with_init(network, dtype, Initializer::new(seed))
-    }
-
-    /// An FF-NN whose weights come from `init`.
-    pub fn with_init(network: NetworkConfig, dtype: DType, mut init: Initializer) -> Result<Self> {
-        network.validate()?;
-        let mut params = Params::new_on(dtype, init.device())?;
-        let hidden = LayerInit {
-            gain: HIDDEN_GAIN,
-            bias: Some(HIDDEN_BIAS),
-        };
-        let mut layers = Vec::with_capacity(network.depth + 1);
-        let mut inputs = 3 * network.n_dof;
-        for i in 0..network.depth {
-            layers.push(LagrangianLayer::new(
-                &mut params,
-                &mut init,
-                &format!("layer.{i}"),
-                inputs,
-                network.width,
-                network.activation,
-                hidden,
-                0.0,
-            )?);
-            inputs = network.width;
-        }
-        layers.push(LagrangianLayer::new(
-            &mut params,
-            &mut init,
-            "output",
-            inputs,
-            network.n_dof,
-            Activation::Linear,
-            LayerInit {
-                gain: OUTPUT_GAIN,
-                bias: Some(HIDDEN_BIAS),
-            },
-            0.0,
-        )?);
-        Ok(Self {
-            network,
-            layers,
-            params,
-        })
-    }
-
-    /// Network sizes.
-    pub fn network(&self) -> &NetworkConfig {
-        &self.network
-    }
-
-    /// Layers, input first, the linear output layer last.
-    pub fn layers(&self) -> &[LagrangianLayer] {
-        &self.layers
-    }
-}
-
-impl InverseDynamics for Ffnn {
-    fn n_dof(&self) -> usize {
-        self.network.n_dof
-    }
-
-    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor> {
-        let mut h = Tensor::cat(&[q, qd, qdd], 1)?;
-        for layer in &self.layers {
-            h = layer.forward(&h)?;
-        }
-        Ok(h)
-    }
-
-    fn params(&self) -> &Params {
-        &self.params
-    }
-}
-
-/// A fitted model of a registered kind ([`crate::kinds::Baseline`]) behind the common
-/// interface: tau row by row through the kind's one-sample prediction, no decomposition,
-/// no trainable candle parameters (it was fitted, not trained by gradient).
-#[derive(Debug)]
-pub struct BaselineModel {
-    inner: std::sync::Mutex<Box<dyn crate::kinds::Baseline>>,
-    kind: String,
-    n_dof: usize,
-    params: Params,
-}
-
-impl BaselineModel {
-    /// Wraps a fitted model.
-    pub fn new(model: Box<dyn crate::kinds::Baseline>) -> Result<Self> {
-        Ok(Self {
-            kind: model.kind().to_string(),
-            n_dof: model.n_dof(),
-            inner: std::sync::Mutex::new(model),
-            params: Params::new(DType::F64)?,
-        })
-    }
-
-    /// The kind's name.
-    pub fn kind(&self) -> &str {
-        &self.kind
-    }
-
-    /// A copy of the fitted model.
-    pub fn fitted(&self) -> Box<dyn crate::kinds::Baseline> {
-        self.lock().boxed_clone()
-    }
-
-    fn lock(&self) -> std::sync::MutexGuard<'_, Box<dyn crate::kinds::Baseline>> {
-        // A panic inside a prediction leaves no partial state worth refusing.
-        self.inner.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    /// The kind's settings as fitted.
-    pub fn config(&self) -> serde_json::Value {
-        self.lock().config()
-    }
-
-    /// Everything prediction needs, as bytes.
-    pub fn state(&self) -> Result<Vec<u8>> {
-        self.lock().state()
-    }
-
-    /// Facts about the fitted model (support vectors, receptive fields, ...).
-    pub fn report(&self) -> serde_json::Value {
-        self.lock().report()
-    }
-}
-
-impl InverseDynamics for BaselineModel {
-    fn n_dof(&self) -> usize {
-        self.n_dof
-    }
-
-    /// tau_s = f(q_s, qd_s, qdd_s) for every row s, in the inputs' dtype.
-    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor> {
-        let n = self.n_dof;
-        let host = |t: &Tensor| -> Result<Vec<f64>> {
-            Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
-        };
-        let (vq, vqd, vqdd) = (host(q)?, host(qd)?, host(qdd)?);
-        let rows = vq.len() / n.max(1);
-        if vq.len() != rows * n || vqd.len() != vq.len() || vqdd.len() != vq.len() {
-            return Err(Error::Length {
-                name: "q, qd, qdd",
-                expected: rows * n,
-                got: vqd.len().min(vqdd.len()),
-            });
-        }
-        let mut out = vec![0.0; rows * n];
-        let mut x = vec![0.0; 3 * n];
-        let mut m = self.lock();
-        for s in 0..rows {
-            let r = s * n..(s + 1) * n;
-            x[..n].copy_from_slice(&vq[r.clone()]);
-            x[n..2 * n].copy_from_slice(&vqd[r.clone()]);
-            x[2 * n..].copy_from_slice(&vqdd[r.clone()]);
-            m.predict(&x, &mut out[r]);
-        }
-        Ok(Tensor::from_vec(out, (rows, n), q.device())?.to_dtype(q.dtype())?)
-    }
-
-    fn decompose(&self, _q: &Tensor, _qd: &Tensor, _qdd: &Tensor) -> Result<Decomposition> {
-        Err(Error::NoDecomposition {
-            kind: self.kind.clone(),
-            what: "torque decomposition (inertial, Coriolis, gravity)",
-        })
-    }
-
-    fn has_decomposition(&self) -> bool {
-        false
-    }
-
-    fn params(&self) -> &Params {
-        &self.params
-    }
-}
-
-/// Any model, built from a [`ModelConfig`] (a baseline kind is fitted instead, see
-/// [`crate::kinds`]).
-#[derive(Debug)]
-pub enum Model {
-    Delan(Delan),
-    Ffnn(Ffnn),
-    Baseline(BaselineModel),
-}
-
-impl Model {
-    /// A seeded model of the configured kind (public PyTorch initialisation), its prior
-    /// resolved through `registry` (there is no default registry: a prior it lacks is an
-    /// error naming it).
-    pub fn new(config: &ModelConfig, registry: &Registry, dtype: DType, seed: u64) -> Result<Self> {
-        Self::build(config, registry, dtype, Initializer::new(seed))
-    }
-
-    /// A model of the configured kind, its prior resolved through `registry`, its weights
-    /// from `init`.
-    pub fn build(
-        config: &ModelConfig,
-        registry: &Registry,
-        dtype: DType,
-        init: Initializer,
-    ) -> Result<Self> {
-        Ok(match config {
-            ModelConfig::Delan {
-                network,
-                features,
-                prior,
-            } => Model::Delan(Delan::build(
-                *network, *features, prior, registry, dtype, init,
-            )?),
-            ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(*network, dtype, init)?),
-            ModelConfig::Baseline { kind, .. } => {
-                registry.model_entry(kind)?;
-                return Err(Error::Usage(format!(
-                    "model kind '{kind}' is fitted to data, not built with initial weights: \
-                     use delan_core::kinds::fit (or load its checkpoint)"
-                )));
-            }
-        })
-    }
-
-    /// The configuration that rebuilds this model's structure.
-    pub fn config(&self) -> ModelConfig {
-        match self {
-            Model::Delan(d) => ModelConfig::Delan {
-                network: d.network,
-                features: d.features,
-                prior: d.prior_config(),
-            },
-            Model::Ffnn(f) => ModelConfig::Ffnn { network: f.network },
-            Model::Baseline(b) => ModelConfig::Baseline {
-                kind: b.kind.clone(),
-                n_dof: b.n_dof,
-                config: b.config(),
-            },
-        }
-    }
-
-    /// An independent copy with the current weights (a snapshot that later training of
-    /// `self` does not change). A DeLaN whose prior was not built through a registry cannot
-    /// be copied.
-    pub fn deep_copy(&self) -> Result<Model> {
-        if let Model::Baseline(b) = self {
-            return Ok(Model::Baseline(BaselineModel::new(b.fitted())?));
-        }
-        let registry = match self {
-            Model::Delan(d) => d.registry.clone().ok_or_else(|| {
-                Error::Usage(format!(
-                    "prior '{}' was not built through a registry, so the model cannot be copied; \
-                     build it with Model::build or Delan::build",
-                    d.prior.name()
-                ))
-            })?,
-            Model::Ffnn(_) | Model::Baseline(_) => Registry::empty(),
-        };
-        let copy = Model::build(
-            &self.config(),
-            &registry,
-            self.params().dtype(),
-            Initializer::new(0),
-        )?;
-        copy.params()
-            .load(&self.params().snapshot()?)
-            .map_err(Error::Config)?;
-        Ok(copy)
-    }
-
-    /// The model as the common interface.
-    pub fn as_dyn(&self) -> &dyn InverseDynamics {
-        match self {
-            Model::Delan(d) => d,
-            Model::Ffnn(f) => f,
-            Model::Baseline(b) => b,
-        }
-    }
-
-    /// The DeLaN inside, if it is one.
-    pub fn as_delan(&self) -> Option<&Delan> {
-        match self {
-            Model::Delan(d) => Some(d),
-            _ => None,
-        }
-    }
-
-    /// The baseline inside, if it is one.
-    pub fn as_baseline(&self) -> Option<&BaselineModel> {
-        match self {
-            Model::Baseline(b) => Some(b),
-            _ => None,
-        }
-    }
-}
-
-impl InverseDynamics for Model {
-    fn n_dof(&self) -> usize {
-        self.as_dyn().n_dof()
-    }
-    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor> {
-        self.as_dyn().inverse(q, qd, qdd)
-    }
-    fn decompose(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Decomposition> {
-        self.as_dyn().decompose(q, qd, qdd)
-    }
-    fn params(&self) -> &Params {
-        self.as_dyn().params()
-    }
-    fn unconstrained_mass_matrix(&self, q: &Tensor, qd: &Tensor) -> Result<Option<Tensor>> {
-        self.as_dyn().unconstrained_mass_matrix(q, qd)
-    }
-    fn has_decomposition(&self) -> bool {
-        self.as_dyn().has_decomposition()
-    }
-    fn stages(&self) -> Vec<ParamStage> {
-        self.as_dyn().stages()
-    }
-    fn inverse_for_training(
-        &self,
-        q: &Tensor,
-        qd: &Tensor,
-        qdd: &Tensor,
-    ) -> Result<(Tensor, Option<crate::prior::Penalty>)> {
-        self.as_dyn().inverse_for_training(q, qd, qdd)
     }
 }

@@ -4,7 +4,7 @@
 //! *subnormal*; x86 cores compute with one through a microcode assist, dozens to a hundred
 //! times slower than with a normal number. Training produces them: a SoftPlus diagonal of
 //! L pushed towards zero has sigma(l_d) below 1e-38, and a dead unit's weights decay
-//! through that range ([`crate::optim`] sets those to zero). Long DeLaN runs spent most
+//! through that range ([`crate::train::optim`] sets those to zero). Long DeLaN runs spent most
 //! of their time in gemm on them (2-dof, 20,000 steps: 3.5 ms per step instead of 1.3).
 //! [`FlushDenormals`] sets the CPU to read subnormal inputs as zero and to write zero
 //! for a subnormal result (x86's MXCSR FTZ and DAZ bits, Arm's FPCR FZ bit) for the
@@ -14,18 +14,8 @@
 
 /// While alive, this thread's floating-point unit treats subnormal inputs and results as
 /// zero; dropping it restores the previous mode. Elsewhere than x86-64 and aarch64 it
-/// does nothing.
-///
-/// ```
-/// use delan_core::denormals::FlushDenormals;
-/// let tiny = std::hint::black_box(1e-20f32);
-/// {
-///     let _flush = FlushDenormals::new();
-///     # #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
-///     assert_eq!(tiny * tiny, 0.0); // 1e-40 is subnormal in f32
-/// }
-/// assert!(tiny * tiny > 0.0);
-/// ```
+/// does nothing. (Its use, as a test since the module is crate-private:
+/// `the_documented_use_flushes_inside_the_guard_only`.)
 #[must_use = "the mode is restored when the guard is dropped"]
 pub struct FlushDenormals {
     #[cfg_attr(
@@ -117,6 +107,21 @@ mod tests {
     use super::*;
     use std::hint::black_box;
 
+    /// The guard's documented use (its doc example before the module became crate-private):
+    /// a product that is subnormal in f32 is zero inside the guard, and not after it. Each
+    /// product passes its operands through `black_box`: the compiler assumes one floating-point
+    /// mode and would otherwise compute the product once, inside the guard, for both.
+    #[test]
+    fn the_documented_use_flushes_inside_the_guard_only() {
+        let tiny = black_box(1e-20f32);
+        {
+            let _flush = FlushDenormals::new();
+            #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+            assert_eq!(black_box(tiny) * black_box(tiny), 0.0); // 1e-40 is subnormal in f32
+        }
+        assert!(black_box(tiny) * black_box(tiny) > 0.0);
+    }
+
     /// Inside the guard a subnormal result is zero and a subnormal input reads as zero, in
     /// f32 and f64; nested guards restore in order; after the last the products are
     /// subnormal again, exactly as without it.
@@ -148,5 +153,28 @@ mod tests {
             black_box(sub64) * 1.0,
         );
         assert_eq!(before, after);
+    }
+}
+
+/// `x`, or 0 where |x| is below the smallest normal f64 (2.2e-308).
+#[inline(always)]
+pub(crate) fn flush_subnormal(x: f64) -> f64 {
+    if x.abs() < f64::MIN_POSITIVE {
+        0.0
+    } else {
+        x
+    }
+}
+
+/// `x` rounded to f32, or 0 where that is subnormal (|x| below 1.2e-38): a weight stored
+/// subnormal slows every gemm it enters by an order of magnitude (the optimiser's update, [`crate::train::optim`]), and
+/// its product with any activation rounds away in the sums it enters anyway.
+#[inline(always)]
+pub(crate) fn to_f32_flushed(x: f64) -> f32 {
+    let y = x as f32;
+    if y.abs() < f32::MIN_POSITIVE {
+        0.0
+    } else {
+        y
     }
 }
