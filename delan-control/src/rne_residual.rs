@@ -29,7 +29,7 @@ pub struct RneResidualConfig {
     /// Seed of the perturbation.
     pub perturbation_seed: u64,
     /// The residual GP (the `gpr` kind's settings).
-    pub residual: delan_core::learners::kinds::GprSettings,
+    pub residual: delan_core::learners::GprSettings,
 }
 
 impl Default for RneResidualConfig {

@@ -4,7 +4,7 @@
 //! errors bad settings, bad checkpoints and decomposition requests get.
 use candle_core::{DType, Device, Tensor};
 use delan_core::io::checkpoint::{self, Normalisation};
-use delan_core::learners::kinds::{self, FitInput};
+use delan_core::learners::kinds::FitInput;
 use delan_core::model::fit_kind;
 use delan_core::predictor::Predictor;
 use delan_core::train::metrics::{evaluate, predict};
@@ -221,7 +221,10 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
         other => panic!("{other:?}"),
     }
     let mut r = delan_core::Registry::core();
-    assert!(r.register_model(kinds::GPR).is_err(), "a taken name");
+    assert!(
+        r.register_model(delan_core::learners::GPR).is_err(),
+        "a taken name"
+    );
 
     // A checkpoint: of another kind than expected, of an unregistered kind, damaged.
     let (train, _, _) = data();

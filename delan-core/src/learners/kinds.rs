@@ -8,16 +8,14 @@
 //! gravity decomposition, and reports none (absent, not zero). Its one-row prediction
 //! works on x = [q, qd, qdd] and must not allocate where [`Baseline::realtime`] says so.
 //!
-//! The shipped kinds `gpr`, `svr` and `lwpr` are here ([`GPR`], [`SVR`], [`LWPR`]), over
-//! [`crate::learners`]; `rne-residual` needs a rigid-body model and is registered by
-//! delan-control.
+//! This file is the contract (and the helpers a kind's file shares); each shipped kind is one
+//! folder holding its numerics, settings and entry: [`crate::learners::gpr::GPR`],
+//! [`crate::learners::svr::SVR`], [`crate::learners::lwpr::LWPR`]. `rne-residual` needs a
+//! rigid-body model and is registered by delan-control.
 use crate::dataset::Samples;
 use crate::error::{Error, Result};
-use crate::learners::gpr::{Gpr, GprConfig, GprWorkspace, OnlineGpr};
-use crate::learners::lwpr::{Lwpr, LwprConfig};
-use crate::learners::regressor::{inverse_dynamics_rows, Regressor, Standardizer};
-use crate::learners::svr::{OnlineSvr, Svr, SvrConfig, SvrParams};
-use serde::{Deserialize, Serialize};
+use crate::learners::regressor::{inverse_dynamics_rows, Regressor};
+use serde::Serialize;
 use std::fmt::Debug;
 
 /// A fitted model of a [`ModelEntry`] kind.
@@ -163,11 +161,14 @@ pub fn decode_state<T: serde::de::DeserializeOwned>(kind: &str, bytes: &[u8]) ->
 }
 
 /// Reads a kind's settings strictly (see [`crate::prior::parse_config`]).
-fn settings<T: serde::de::DeserializeOwned>(kind: &str, v: &serde_json::Value) -> Result<T> {
+pub(crate) fn settings<T: serde::de::DeserializeOwned>(
+    kind: &str,
+    v: &serde_json::Value,
+) -> Result<T> {
     crate::prior::parse_config(kind, v)
 }
 
-fn check_dims(kind: &str, r: &dyn Regressor, n_dof: usize) -> Result<()> {
+pub(crate) fn check_dims(kind: &str, r: &dyn Regressor, n_dof: usize) -> Result<()> {
     if r.input_dim() != 3 * n_dof || r.output_dim() != n_dof {
         return Err(Error::Config(format!(
             "{kind} model state has inputs {} and outputs {}, the model {} joints",
@@ -181,11 +182,11 @@ fn check_dims(kind: &str, r: &dyn Regressor, n_dof: usize) -> Result<()> {
 
 /// A fitted regressor of one of the shipped kinds with its settings.
 #[derive(Clone, Debug)]
-struct Fitted<R> {
-    kind: &'static str,
-    config: serde_json::Value,
-    model: R,
-    describe: fn(&R) -> serde_json::Value,
+pub(crate) struct Fitted<R> {
+    pub(crate) kind: &'static str,
+    pub(crate) config: serde_json::Value,
+    pub(crate) model: R,
+    pub(crate) describe: fn(&R) -> serde_json::Value,
 }
 
 impl<R> Baseline for Fitted<R>
@@ -212,371 +213,5 @@ where
     }
     fn report(&self) -> serde_json::Value {
         (self.describe)(&self.model)
-    }
-}
-
-/// A fitted SVR with its settings, as a [`Baseline`].
-fn fitted_svr(config: serde_json::Value, model: Svr) -> Box<dyn Baseline> {
-    Box::new(Fitted {
-        kind: "svr",
-        config,
-        model,
-        describe: describe_svr,
-    })
-}
-
-/// A fitted LWPR with its settings, as a [`Baseline`].
-fn fitted_lwpr(config: serde_json::Value, model: Lwpr) -> Box<dyn Baseline> {
-    Box::new(Fitted {
-        kind: "lwpr",
-        config,
-        model,
-        describe: describe_lwpr,
-    })
-}
-
-fn describe_svr(m: &Svr) -> serde_json::Value {
-    serde_json::json!({ "support_vectors": m.support_counts() })
-}
-
-fn describe_lwpr(m: &Lwpr) -> serde_json::Value {
-    serde_json::json!({ "receptive_fields": m.field_counts() })
-}
-
-/// Settings of the `gpr` kind: the fit, and the online form's sliding window.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GprSettings {
-    pub fit: GprConfig,
-    /// Samples the online GP keeps (the newest); each refit costs O(W^3) per joint.
-    pub online_window: usize,
-}
-
-impl Default for GprSettings {
-    fn default() -> Self {
-        Self {
-            fit: GprConfig::default(),
-            online_window: 1000,
-        }
-    }
-}
-
-/// A GP with its workspace for the variance.
-#[derive(Clone, Debug)]
-struct FittedGpr {
-    config: serde_json::Value,
-    model: Gpr,
-    ws: GprWorkspace,
-    mean: Vec<f64>,
-}
-
-impl FittedGpr {
-    fn new(config: serde_json::Value, model: Gpr) -> Self {
-        let ws = model.workspace();
-        let n = model.output_dim();
-        Self {
-            config,
-            model,
-            ws,
-            mean: vec![0.0; n],
-        }
-    }
-}
-
-impl Baseline for FittedGpr {
-    fn kind(&self) -> &str {
-        "gpr"
-    }
-    fn config(&self) -> serde_json::Value {
-        self.config.clone()
-    }
-    fn n_dof(&self) -> usize {
-        self.model.output_dim()
-    }
-    fn predict(&mut self, x: &[f64], out: &mut [f64]) {
-        self.model.predict_unchecked(x, out);
-    }
-    fn variance(&mut self, x: &[f64], out: &mut [f64]) -> bool {
-        self.model
-            .predict_with_variance(x, &mut self.mean, out, &mut self.ws)
-            .is_ok()
-    }
-    fn state(&self) -> Result<Vec<u8>> {
-        encode_state("gpr", &self.model)
-    }
-    fn boxed_clone(&self) -> Box<dyn Baseline> {
-        Box::new(self.clone())
-    }
-    fn report(&self) -> serde_json::Value {
-        serde_json::json!({ "basis_samples": self.model.basis_len() })
-    }
-}
-
-/// Gaussian process regression: one GP per joint, ARD squared-exponential kernel on
-/// (q, qd, qdd), hyperparameters by maximising the log marginal likelihood; exact up to
-/// `fit.max_exact` samples, FITC with inducing points (`fit.sparse`) beyond.
-pub const GPR: ModelEntry = ModelEntry {
-    name: "gpr",
-    about: "Gaussian process regression per joint (ARD squared exponential, marginal likelihood; exact or FITC sparse)",
-    default_config: || crate::prior::to_config(&GprSettings::default()),
-    validate: |v| settings::<GprSettings>("gpr", v)?.validate(),
-    fit: |v, input| {
-        let cfg: GprSettings = settings("gpr", v)?;
-        cfg.validate()?;
-        let (x, y) = inverse_dynamics_rows(input.train);
-        let n = input.train.n_dof;
-        let mut fit = cfg.fit.clone();
-        fit.seed ^= input.seed;
-        let model = Gpr::fit(&x, 3 * n, &y, n, &fit)?;
-        Ok(Box::new(FittedGpr::new(v.clone(), model)))
-    },
-    load: |v, n, bytes| {
-        let model: Gpr = decode_state("gpr", bytes)?;
-        model.check()?;
-        check_dims("gpr", &model, n)?;
-        Ok(Box::new(FittedGpr::new(v.clone(), model)))
-    },
-    online: |v, n, seed| {
-        let cfg: GprSettings = settings("gpr", v)?;
-        cfg.validate()?;
-        let mut fit = cfg.fit.clone();
-        fit.seed ^= seed;
-        Ok(Box::new(OnlineGprForm {
-            config: v.clone(),
-            inner: OnlineGpr::new(3 * n, n, cfg.online_window, fit)?,
-            cache: RefitCache::default(),
-        }))
-    },
-};
-
-impl GprSettings {
-    /// Refuses out-of-range fields, naming them.
-    pub fn validate(&self) -> Result<()> {
-        self.fit.validate()?;
-        if self.online_window < 2 {
-            return Err(Error::Config(format!(
-                "gpr.online_window must be at least 2, got {}",
-                self.online_window
-            )));
-        }
-        Ok(())
-    }
-}
-
-struct OnlineGprForm {
-    config: serde_json::Value,
-    inner: OnlineGpr,
-    cache: RefitCache,
-}
-
-impl OnlineBaseline for OnlineGprForm {
-    fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = inverse_dynamics_rows(s);
-        push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
-        self.cache.invalidate();
-        Ok(())
-    }
-    fn snapshot(&mut self) -> Result<Box<dyn Baseline>> {
-        let (inner, config) = (&mut self.inner, &self.config);
-        self.cache.get(|| {
-            let g = inner.refit()?.clone();
-            Ok(Box::new(FittedGpr::new(config.clone(), g)))
-        })
-    }
-}
-
-/// Settings of the `svr` kind: the fit and its validation search, and the online form's
-/// sliding window (refit after each executed trajectory).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SvrSettings {
-    pub fit: SvrConfig,
-    /// Samples the online SVR keeps (the newest); refit after each executed trajectory.
-    pub online_window: usize,
-    /// (C, epsilon, gamma) of the online refits: a run has no validation set to search on,
-    /// so they are fixed beforehand (the middle of the offline grid by default).
-    pub online: SvrParams,
-}
-
-impl Default for SvrSettings {
-    fn default() -> Self {
-        Self {
-            fit: SvrConfig::default(),
-            online_window: 1500,
-            online: SvrParams {
-                c: 10.0,
-                epsilon: 0.01,
-                gamma: 0.2,
-            },
-        }
-    }
-}
-
-impl SvrSettings {
-    /// Refuses out-of-range fields, naming them.
-    pub fn validate(&self) -> Result<()> {
-        self.fit.validate()?;
-        self.online.validate("svr.online")?;
-        if self.online_window < 2 {
-            return Err(Error::Config(format!(
-                "svr.online_window must be at least 2, got {}",
-                self.online_window
-            )));
-        }
-        Ok(())
-    }
-}
-
-/// Epsilon-SVR with an RBF kernel per joint; (C, epsilon, gamma) chosen by a grid search on
-/// the validation samples (never the test ones). Without validation samples the last tenth
-/// of the training samples (a contiguous tail) validates.
-pub const SVR: ModelEntry = ModelEntry {
-    name: "svr",
-    about: "epsilon-SVR with an RBF kernel per joint, (C, epsilon, gamma) searched on validation samples",
-    default_config: || crate::prior::to_config(&SvrSettings::default()),
-    validate: |v| settings::<SvrSettings>("svr", v)?.validate(),
-    fit: |v, input| {
-        let cfg: SvrSettings = settings("svr", v)?;
-        cfg.validate()?;
-        let n = input.train.n_dof;
-        let (train, val) = match input.validation {
-            Some(val) => (input.train.clone(), val.clone()),
-            None => tail_split(input.train, 0.1)?,
-        };
-        let (x, y) = inverse_dynamics_rows(&train);
-        let (xv, yv) = inverse_dynamics_rows(&val);
-        let mut fit = cfg.fit.clone();
-        fit.seed ^= input.seed;
-        let model = Svr::fit_search(&x, &y, &xv, &yv, 3 * n, n, &fit)?;
-        Ok(fitted_svr(v.clone(), model))
-    },
-    load: |v, n, bytes| {
-        let model: Svr = decode_state("svr", bytes)?;
-        model.check()?;
-        check_dims("svr", &model, n)?;
-        Ok(fitted_svr(v.clone(), model))
-    },
-    online: |v, n, seed| {
-        let cfg: SvrSettings = settings("svr", v)?;
-        cfg.validate()?;
-        let mut fit = cfg.fit.clone();
-        fit.seed ^= seed;
-        Ok(Box::new(OnlineSvrForm {
-            config: v.clone(),
-            inner: OnlineSvr::new(3 * n, n, cfg.online_window, &[cfg.online], fit.tolerance)?,
-            cache: RefitCache::default(),
-        }))
-    },
-};
-
-/// The last `fraction` of the samples (in order) apart: the contiguous tail validates.
-fn tail_split(s: &Samples, fraction: f64) -> Result<(Samples, Samples)> {
-    let len = s.len();
-    let k = ((len as f64) * fraction).round().max(1.0) as usize;
-    if k >= len {
-        return Err(Error::Config(format!(
-            "{len} samples are too few for a validation tail"
-        )));
-    }
-    let head: Vec<usize> = (0..len - k).collect();
-    let tail: Vec<usize> = (len - k..len).collect();
-    Ok((s.select(&head), s.select(&tail)))
-}
-
-struct OnlineSvrForm {
-    config: serde_json::Value,
-    inner: OnlineSvr,
-    cache: RefitCache,
-}
-
-impl OnlineBaseline for OnlineSvrForm {
-    fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = inverse_dynamics_rows(s);
-        push_rows(&x, &y, s.n_dof, |xi, yi| self.inner.push(xi, yi))?;
-        self.cache.invalidate();
-        Ok(())
-    }
-    fn snapshot(&mut self) -> Result<Box<dyn Baseline>> {
-        let (inner, config) = (&mut self.inner, &self.config);
-        self.cache.get(|| {
-            let m = inner.refit()?.clone();
-            Ok(fitted_svr(config.clone(), m))
-        })
-    }
-}
-
-/// Settings of the `lwpr` kind.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LwprSettings {
-    pub fit: LwprConfig,
-}
-
-/// Locally weighted projection regression (Vijayakumar et al. 2005): receptive fields with
-/// incremental PLS, O(1) per update in the samples seen; its online form updates sample by
-/// sample.
-pub const LWPR: ModelEntry = ModelEntry {
-    name: "lwpr",
-    about: "locally weighted projection regression (incremental, receptive fields with local PLS)",
-    default_config: || crate::prior::to_config(&LwprSettings::default()),
-    validate: |v| settings::<LwprSettings>("lwpr", v)?.fit.validate(),
-    fit: |v, input| {
-        let cfg: LwprSettings = settings("lwpr", v)?;
-        cfg.fit.validate()?;
-        let (x, y) = inverse_dynamics_rows(input.train);
-        let n = input.train.n_dof;
-        let mut fit = cfg.fit.clone();
-        fit.seed ^= input.seed;
-        let model = Lwpr::fit(&x, 3 * n, &y, n, &fit)?;
-        Ok(fitted_lwpr(v.clone(), model))
-    },
-    load: |v, n, bytes| {
-        let model: Lwpr = decode_state("lwpr", bytes)?;
-        model.check()?;
-        check_dims("lwpr", &model, n)?;
-        Ok(fitted_lwpr(v.clone(), model))
-    },
-    online: |v, _n, seed| {
-        let cfg: LwprSettings = settings("lwpr", v)?;
-        cfg.fit.validate()?;
-        let mut fit = cfg.fit.clone();
-        fit.seed ^= seed;
-        Ok(Box::new(OnlineLwprForm {
-            config: v.clone(),
-            fit,
-            model: None,
-        }))
-    },
-};
-
-struct OnlineLwprForm {
-    config: serde_json::Value,
-    fit: LwprConfig,
-    /// Created from the first trajectory, whose ranges fix the units of the distance metric.
-    model: Option<Lwpr>,
-}
-
-impl OnlineBaseline for OnlineLwprForm {
-    fn add(&mut self, s: &Samples) -> Result<()> {
-        let (x, y) = inverse_dynamics_rows(s);
-        let n = s.n_dof;
-        let model = match &mut self.model {
-            Some(m) => m,
-            None => self.model.insert(Lwpr::new(
-                3 * n,
-                n,
-                self.fit.clone(),
-                Standardizer::fit(&x, 3 * n),
-                Standardizer::fit(&y, n),
-            )?),
-        };
-        push_rows(&x, &y, n, |xi, yi| model.update(xi, yi))
-    }
-    fn snapshot(&mut self) -> Result<Box<dyn Baseline>> {
-        let model = self
-            .model
-            .clone()
-            .ok_or_else(|| Error::Usage("lwpr: no samples yet".into()))?;
-        Ok(fitted_lwpr(self.config.clone(), model))
     }
 }

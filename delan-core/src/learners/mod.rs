@@ -17,9 +17,12 @@ pub mod lwpr;
 mod regressor;
 pub mod svr;
 
-pub use gpr::{Gpr, GprConfig, GprWorkspace, Hyper, InducingSelection, OnlineGpr, SparseConfig};
-pub use lwpr::{Lwpr, LwprConfig};
+pub use gpr::{
+    Gpr, GprConfig, GprSettings, GprWorkspace, Hyper, InducingSelection, OnlineGpr, SparseConfig,
+    GPR,
+};
+pub use lwpr::{Lwpr, LwprConfig, LwprSettings, LWPR};
 pub use regressor::{
     inverse_dynamics_rows, mse, torque_mse, Regressor, SampleWindow, Standardizer, MAX_INPUT_DIM,
 };
-pub use svr::{OnlineSvr, Svr, SvrConfig, SvrParams};
+pub use svr::{OnlineSvr, Svr, SvrConfig, SvrParams, SvrSettings, SVR};

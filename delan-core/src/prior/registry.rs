@@ -63,9 +63,9 @@ impl Registry {
             r.register(e).expect("built-in names are distinct");
         }
         for m in [
-            crate::learners::kinds::GPR,
-            crate::learners::kinds::SVR,
-            crate::learners::kinds::LWPR,
+            crate::learners::gpr::GPR,
+            crate::learners::svr::SVR,
+            crate::learners::lwpr::LWPR,
         ] {
             r.register_model(m).expect("built-in names are distinct");
         }

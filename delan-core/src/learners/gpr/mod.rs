@@ -26,12 +26,14 @@
 //! ([`GprConfig`]), the hyperparameter search ([`optimize_hyperparameters`]), the fitted
 //! model ([`Gpr`]) and the sliding window ([`OnlineGpr`]).
 mod config;
+mod entry;
 mod fitted;
 mod hyper;
 mod kernel;
 mod online;
 
 pub use config::{GprConfig, InducingSelection, SparseConfig};
+pub use entry::{GprSettings, GPR};
 pub use fitted::{GpJoint, Gpr, GprKind, GprWorkspace};
 pub use hyper::{log_marginal_likelihood, optimize_hyperparameters};
 pub use kernel::Hyper;

@@ -14,11 +14,13 @@
 //! Hyperparameters (C, epsilon, gamma) come from a grid search on a validation split the
 //! caller gives ([`Svr::fit_search`]; never the test set). [`OnlineSvr`] refits on a
 //! sliding window.
+mod entry;
 use super::regressor::{
     at_least, check_finite, check_len, check_rows, check_training, positive, Regressor,
     SampleWindow, Standardizer, MAX_INPUT_DIM,
 };
 use crate::error::{Error, Result};
+pub use entry::{SvrSettings, SVR};
 use linfa::traits::Fit;
 use linfa_svm::Svm;
 use rand::seq::index::sample;

@@ -19,11 +19,13 @@
 //! placed at the sample when no field's activation exceeds `w_gen`. Nothing grows with the
 //! number of samples seen: an update costs O(K d^2 + A (R^2 d + d^3)) for K fields of
 //! which A are activated, R projections; prediction O(K d^2) with no allocation.
+mod entry;
 use super::regressor::{
     at_least, check_finite, check_len, check_training, positive, within, Regressor, Standardizer,
     MAX_INPUT_DIM,
 };
 use crate::error::{Error, Result};
+pub use entry::{LwprSettings, LWPR};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
