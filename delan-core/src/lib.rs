@@ -104,7 +104,9 @@ pub mod train;
 
 pub use dataset::{Samples, Trajectory, TrajectoryDataset};
 pub use error::{Error, Result};
-pub use model::{Decomposition, Delan, Ffnn, InverseDynamics, Model, ModelConfig, NetworkConfig};
+pub use model::{
+    Decomposition, Delan, Ffnn, InverseDynamics, Model, ModelConfig, ModelName, NetworkConfig,
+};
 pub use nn::activation::Activation;
 pub use nn::features::Features;
 pub use prior::{

@@ -32,8 +32,8 @@ use crate::train::metrics::{evaluate, Metrics};
 use crate::train::optim::OptimizerKind;
 use crate::train::{EarlyStopping, EpochInfo, LossKind, TrainConfig};
 use crate::{
-    Activation, Features, InverseDynamics, Model, ModelConfig, NetworkConfig, PriorConfig,
-    Registry, Trajectory,
+    Activation, Features, InverseDynamics, Model, ModelConfig, ModelName, NetworkConfig,
+    PriorConfig, Registry, Trajectory,
 };
 use candle_core::DType;
 use serde::{Deserialize, Serialize};
@@ -91,7 +91,7 @@ impl std::str::FromStr for Precision {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainRequest {
-    pub model: String,
+    pub model: ModelName,
     pub model_config: Option<Value>,
     pub prior: String,
     pub prior_config: Option<Value>,
@@ -136,7 +136,7 @@ impl Default for TrainRequest {
         let net = NetworkConfig::defaults(2);
         let t = TrainConfig::default();
         Self {
-            model: "delan".into(),
+            model: ModelName::Delan,
             model_config: None,
             prior: "energy".into(),
             prior_config: None,
@@ -353,8 +353,11 @@ impl TrainRequest {
     /// The model the request describes for data of `n_dof` joints: a registered kind with
     /// its settings, or DeLaN / the FF-NN with the network (and the prior).
     pub fn model_config(&self, n_dof: usize, registry: &Registry) -> Result<ModelConfig> {
-        if !matches!(self.model.as_str(), "delan" | "ffnn") {
-            let kind = registry.model_entry(&self.model)?.name;
+        let kind = match &self.model {
+            ModelName::Kind(k) => Some(registry.model_entry(k)?.name),
+            ModelName::Delan | ModelName::Ffnn => None,
+        };
+        if let Some(kind) = kind {
             return Ok(ModelConfig::Baseline {
                 kind: kind.to_string(),
                 n_dof,
@@ -369,8 +372,8 @@ impl TrainRequest {
             ));
         }
         let network = NetworkConfig::new(n_dof, self.width, self.depth, self.activation)?;
-        Ok(match self.model.as_str() {
-            "delan" => ModelConfig::Delan {
+        Ok(match self.model {
+            ModelName::Delan => ModelConfig::Delan {
                 network,
                 features: self.features,
                 prior: self.prior_config(registry)?,

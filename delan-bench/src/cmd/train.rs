@@ -10,7 +10,7 @@ use delan_core::request::{self, prior_report, DefaultTest, Precision, TrainReque
 use delan_core::train::metrics::{evaluate, Metrics};
 use delan_core::train::optim::OptimizerKind;
 use delan_core::train::LossKind;
-use delan_core::{Activation, Features, Registry, Trajectory};
+use delan_core::{Activation, Features, ModelName, Registry, Trajectory};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -21,7 +21,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub data: PathBuf,
     #[arg(long, default_value_t = req().model)]
-    pub model: String,
+    pub model: ModelName,
     /// A baseline kind's settings as a JSON object (or @FILE), merged over its defaults
     /// (`delan priors` lists them); the --<kind>-* flags go on top.
     #[arg(long)]
@@ -164,7 +164,8 @@ impl TrainArgs {
     /// read (its range is checked against the data by [`request::train`]).
     pub fn request(&self) -> Result<TrainRequest> {
         let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
-        let model_config = crate::cmd::model_flags::merged(&self.model, mc, &self.baseline_flags)?;
+        let model_config =
+            crate::cmd::model_flags::merged(self.model.as_str(), mc, &self.baseline_flags)?;
         let test = match (&self.test, &self.test_file) {
             (Some(t), _) => Some(t.clone()),
             (None, Some(f)) => Some(label_file(f)?),

@@ -6,7 +6,9 @@ use crate::error::{config_err, Result};
 use crate::trajectory::CharacterSpec;
 use delan_core::train::optim::OptimizerKind;
 use delan_core::train::TrainConfig;
-use delan_core::{Activation, Features, LossKind, MassMatrixConfig, NetworkConfig, PriorConfig};
+use delan_core::{
+    Activation, Features, LossKind, MassMatrixConfig, ModelName, NetworkConfig, PriorConfig,
+};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 use std::path::PathBuf;
@@ -101,6 +103,16 @@ impl ModelKind {
         matches!(self, Self::Delan | Self::Ffnn | Self::Baseline(_))
     }
 
+    /// The trained model's name ([`ModelName`]); `None` for PD and RNE, which are fixed.
+    pub fn learned(&self) -> Option<ModelName> {
+        match self {
+            Self::Pd | Self::Rne => None,
+            Self::Delan => Some(ModelName::Delan),
+            Self::Ffnn => Some(ModelName::Ffnn),
+            Self::Baseline(k) => Some(ModelName::Kind(k.clone())),
+        }
+    }
+
     /// The name it is written as.
     pub fn name(&self) -> &str {
         match self {
@@ -116,6 +128,16 @@ impl ModelKind {
 impl std::fmt::Display for ModelKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+impl From<ModelName> for ModelKind {
+    fn from(m: ModelName) -> Self {
+        match m {
+            ModelName::Delan => Self::Delan,
+            ModelName::Ffnn => Self::Ffnn,
+            ModelName::Kind(k) => Self::Baseline(k),
+        }
     }
 }
 
@@ -139,13 +161,12 @@ impl FromStr for ModelKind {
         match key.as_str() {
             "pd" | "none" => Ok(Self::Pd),
             "rne" | "analytic" | "analytical" => Ok(Self::Rne),
-            "delan" => Ok(Self::Delan),
-            "ffnn" | "ff-nn" => Ok(Self::Ffnn),
             "" => config_err("empty model name (delan, ffnn, rne, pd, or a registered kind)"),
             k if k.contains(char::is_whitespace) => {
                 config_err(format!("model name '{k}' contains spaces"))
             }
-            _ => Ok(Self::Baseline(key)),
+            // The trained models are delan-core's names.
+            _ => Ok(key.parse::<ModelName>()?.into()),
         }
     }
 }

@@ -6,6 +6,73 @@ use crate::nn::features::Features;
 use crate::prior::PriorConfig;
 use serde::{Deserialize, Serialize};
 
+/// What a training run builds, by name: DeLaN, the FF-NN, or a kind registered in the
+/// [`crate::prior::Registry`] (`gpr`, `svr`, `lwpr`, one of your own). Written as its name
+/// (`"delan"`, `"ffnn"`, the kind's); delan-control's `ModelKind` adds the control loop's
+/// fixed models (`pd`, `rne`) to it.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(into = "String", try_from = "String")]
+pub enum ModelName {
+    /// A Deep Lagrangian Network with a prior.
+    Delan,
+    /// The feed-forward network baseline.
+    Ffnn,
+    /// A registered model kind, by its registry name (checked against a registry where it
+    /// is resolved, not here).
+    Kind(String),
+}
+
+impl ModelName {
+    /// The name it is written as.
+    pub fn as_str(&self) -> &str {
+        match self {
+            Self::Delan => "delan",
+            Self::Ffnn => "ffnn",
+            Self::Kind(k) => k,
+        }
+    }
+}
+
+impl std::fmt::Display for ModelName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for ModelName {
+    type Err = crate::Error;
+    /// `delan`, `ffnn` (or `ff-nn`), or a kind's name, case-insensitive; `pd` and `rne` are
+    /// the control loop's fixed models, which nothing trains.
+    fn from_str(s: &str) -> Result<Self> {
+        let key = s.trim().to_ascii_lowercase();
+        match key.as_str() {
+            "delan" => Ok(Self::Delan),
+            "ffnn" | "ff-nn" => Ok(Self::Ffnn),
+            "pd" | "rne" => invalid(
+                "model",
+                &key,
+                "a fixed model of the control loop (`delan online --model`); it is not trained",
+            ),
+            "" => invalid("model", "''", "empty (delan, ffnn, or a registered kind)"),
+            k if k.contains(char::is_whitespace) => invalid("model", k, "contains spaces"),
+            _ => Ok(Self::Kind(key)),
+        }
+    }
+}
+
+impl From<ModelName> for String {
+    fn from(m: ModelName) -> String {
+        m.as_str().to_string()
+    }
+}
+
+impl TryFrom<String> for ModelName {
+    type Error = crate::Error;
+    fn try_from(s: String) -> Result<Self> {
+        s.parse()
+    }
+}
+
 /// Sizes shared by both model kinds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -13,7 +13,7 @@ mod ffnn;
 
 pub use baseline::BaselineModel;
 pub use build::{fit_kind, Model};
-pub use config::{ModelConfig, NetworkConfig};
+pub use config::{ModelConfig, ModelName, NetworkConfig};
 pub(crate) use delan::network_input_width;
 pub use delan::Delan;
 pub use dynamics::{Decomposition, InverseDynamics};
