@@ -350,17 +350,12 @@ mod tests {
 
     #[test]
     fn every_field_has_its_help() {
-        let mut keys: Vec<String> = match serde_json::to_value(OnlineRequest::default()).unwrap() {
-            Value::Object(m) => m.keys().cloned().collect(),
-            other => panic!("{other}"),
-        };
-        let mut documented: Vec<String> = OnlineRequest::OPTIONS
-            .iter()
-            .map(|o| o.name.to_string())
-            .collect();
-        keys.sort();
-        documented.sort();
-        assert_eq!(keys, documented);
+        let (missing, extra) =
+            delan_core::request::undocumented::<OnlineRequest>(OnlineRequest::OPTIONS);
+        assert!(
+            missing.is_empty() && extra.is_empty(),
+            "{missing:?} {extra:?}"
+        );
     }
 
     #[test]

@@ -417,6 +417,27 @@ where
     serde_json::from_value(merged).map_err(|e| Error::Config(e.to_string()))
 }
 
+/// The fields of `T`'s serialised default that `docs` does not document, and the names
+/// `docs` documents that are no field: both empty for a request whose help is complete (its
+/// tests call this).
+pub fn undocumented<T: Serialize + Default>(docs: &[OptionDoc]) -> (Vec<String>, Vec<String>) {
+    let fields: Vec<String> = match serde_json::to_value(T::default()) {
+        Ok(Value::Object(m)) => m.keys().cloned().collect(),
+        _ => Vec::new(),
+    };
+    let missing = fields
+        .iter()
+        .filter(|f| !docs.iter().any(|d| d.name == f.as_str()))
+        .cloned()
+        .collect();
+    let extra = docs
+        .iter()
+        .filter(|d| !fields.iter().any(|f| f == d.name))
+        .map(|d| d.name.to_string())
+        .collect();
+    (missing, extra)
+}
+
 /// `joints` distinct and each below `n` (`usize::MAX`: the count is checked later).
 pub fn check_joints(joints: &[usize], n: usize) -> Result<()> {
     if joints.is_empty() {
@@ -763,19 +784,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_field_has_its_help_in_order() {
-        let keys: Vec<String> = match TrainRequest::default().to_json() {
-            Value::Object(m) => m.keys().cloned().collect(),
-            other => panic!("{other}"),
-        };
-        let mut documented: Vec<String> = TrainRequest::OPTIONS
-            .iter()
-            .map(|o| o.name.to_string())
-            .collect();
-        let mut sorted_keys = keys.clone();
-        sorted_keys.sort();
-        documented.sort();
-        assert_eq!(sorted_keys, documented);
+    fn every_field_has_its_help() {
+        let (missing, extra) = undocumented::<TrainRequest>(TrainRequest::OPTIONS);
+        assert!(
+            missing.is_empty() && extra.is_empty(),
+            "{missing:?} {extra:?}"
+        );
     }
 
     #[test]

@@ -139,37 +139,32 @@ def test_callback_error_propagates(data):
         delan.train(data, epochs=5, width=8, callback=cb)
 
 
-def test_ctrl_c_interrupts_training(data):
+def interrupted(call):
+    """Seconds from the start until `call()` raised KeyboardInterrupt, with a Ctrl-C 0.5 s in."""
     # interrupt_main does nothing while SIGINT is ignored, which it is in a process started
-    # in the background by a non-interactive shell (`.ci/run &`): the test then trained on
-    # through its million epochs. Python's own handler is what a terminal user has.
+    # in the background by a non-interactive shell (`.ci/run &`): the test then ran on to the
+    # end. Python's own handler is what a terminal user has.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.5, _thread.interrupt_main)
     timer.start()
     start = time.monotonic()
     try:
         with pytest.raises(KeyboardInterrupt):
-            delan.train(data, epochs=1_000_000, width=8)
+            call()
     finally:
         timer.cancel()
         signal.signal(signal.SIGINT, previous)
-    assert time.monotonic() - start < 10
+    return time.monotonic() - start
+
+
+def test_ctrl_c_interrupts_training(data):
+    assert interrupted(lambda: delan.train(data, epochs=1_000_000, width=8)) < 10
 
 
 def test_ctrl_c_interrupts_online():
     # 50 passes of online DeLaN learning take minutes; Ctrl-C stops the run (inside the
     # control loop or between epochs) and raises at once, as in training.
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    timer = threading.Timer(0.5, _thread.interrupt_main)
-    timer.start()
-    start = time.monotonic()
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            delan.online(robot="two-link", model="delan", iterations=50)
-    finally:
-        timer.cancel()
-        signal.signal(signal.SIGINT, previous)
-    assert time.monotonic() - start < 10
+    assert interrupted(lambda: delan.online(robot="two-link", model="delan", iterations=50)) < 10
 
 
 def test_gil_is_released_while_training(data):
