@@ -6,7 +6,39 @@
 pub mod csv;
 pub mod estimate;
 pub mod npz;
+#[cfg(feature = "mcap")]
 pub mod recording;
+
+/// Without the `mcap` feature there is no MCAP reader: an `.mcap` dataset is an error that
+/// names the feature, never an empty or partial dataset, and a recovery never happens.
+#[cfg(not(feature = "mcap"))]
+pub mod recording {
+    use crate::error::{Error, Result};
+    use crate::TrajectoryDataset;
+    use std::path::Path;
+
+    /// What an `.mcap` needs in a build without MCAP support.
+    pub const NO_MCAP: &str =
+        "this build has no MCAP support: enable the `mcap` feature of delan-core";
+
+    /// What a recording cut short would recover; no value exists in this build.
+    #[derive(Clone, Debug, PartialEq, Eq)]
+    pub enum Recovery {}
+
+    impl std::fmt::Display for Recovery {
+        fn fmt(&self, _: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            match *self {}
+        }
+    }
+
+    /// Always the error [`NO_MCAP`], naming the file.
+    pub fn read_dataset(path: impl AsRef<Path>) -> Result<(TrajectoryDataset, Option<Recovery>)> {
+        Err(Error::Recording {
+            path: path.as_ref().to_path_buf(),
+            reason: NO_MCAP.into(),
+        })
+    }
+}
 
 use crate::error::{Error, Result};
 use estimate::{EstimateOptions, EstimateReport, RawTrajectory};

@@ -19,7 +19,9 @@ use super::{
     SampleWindow, Standardizer, MAX_INPUT_DIM,
 };
 use crate::error::{Error, Result};
+#[cfg(feature = "svr")]
 use linfa::traits::Fit;
+#[cfg(feature = "svr")]
 use linfa_svm::Svm;
 use rand::seq::index::sample;
 use rand::SeedableRng;
@@ -199,8 +201,19 @@ impl TryFrom<SvrUnchecked> for Svr {
     }
 }
 
+/// Without the `svr` feature there is no solver: a fit is an error that names the feature
+/// (a fitted model still predicts; the shipped catalog does not list the kind).
+#[cfg(not(feature = "svr"))]
+fn fit_joint(_: &[f64], _: usize, _: &[f64], _: SvrParams, _: f64) -> Result<SvrJoint> {
+    Err(Error::Fit {
+        learner: LEARNER,
+        reason: "this build has no SVR solver: enable the `svr` feature of delan-core".into(),
+    })
+}
+
 /// Solves one joint's dual with linfa-svm on standardised rows and copies the support
 /// vectors out (those with |alpha_i - alpha_i*| > 100 eps, linfa's own threshold).
+#[cfg(feature = "svr")]
 fn fit_joint(xs: &[f64], d: usize, ys: &[f64], p: SvrParams, tol: f64) -> Result<SvrJoint> {
     let rows = ys.len();
     let records =
@@ -531,7 +544,7 @@ impl OnlineSvr {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "svr"))]
 mod tests {
     use super::*;
     use linfa::traits::Predict;

@@ -62,9 +62,13 @@ impl Registry {
         ] {
             r.register(e).expect("built-in names are distinct");
         }
-        for m in [crate::kinds::GPR, crate::kinds::SVR, crate::kinds::LWPR] {
+        for m in [crate::kinds::GPR, crate::kinds::LWPR] {
             r.register_model(m).expect("built-in names are distinct");
         }
+        // Its solver is linfa-svm (feature `svr`); without it the kind is left out.
+        #[cfg(feature = "svr")]
+        r.register_model(crate::kinds::SVR)
+            .expect("built-in names are distinct");
         r
     }
 
@@ -93,6 +97,14 @@ impl Registry {
 
     /// A model kind's registration; an unknown name is an error that lists the known ones.
     pub fn model_entry(&self, name: &str) -> Result<&ModelEntry> {
+        // A shipped kind this build left out says which feature brings it back.
+        #[cfg(not(feature = "svr"))]
+        if name == crate::kinds::SVR.name && !self.models.contains_key(name) {
+            return Err(Error::Config(
+                "model kind 'svr' is not in this build: enable the `svr` feature of delan-core"
+                    .into(),
+            ));
+        }
         self.models.get(name).ok_or_else(|| Error::UnknownModel {
             name: name.to_string(),
             known: RESERVED_MODEL_NAMES[..2]
