@@ -64,6 +64,10 @@ pub mod config;
 pub mod controller;
 pub mod error;
 pub mod feedforward;
+#[cfg(feature = "mcap")]
+pub mod mcap_log;
+#[cfg(not(feature = "mcap"))]
+#[path = "mcap_log_off.rs"]
 pub mod mcap_log;
 pub mod metrics;
 pub mod online;

@@ -188,6 +188,8 @@ impl OnlineConfig {
         let Some(rec) = &self.record else {
             return Ok(());
         };
+        #[cfg(not(feature = "mcap"))]
+        crate::mcap_log::available(rec)?;
         if rec.is_dir() {
             return config_err(format!(
                 "recording {} is a directory, a file is expected",
