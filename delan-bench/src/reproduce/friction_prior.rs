@@ -13,6 +13,7 @@
 use super::common::learner;
 use super::common::online;
 use super::online::{curve, label, learners_learned, Cosine, CosineRun, COSINES};
+use super::plot::RGBColor;
 use super::plot::{self, colors, Panel, Series};
 use super::report::Claim;
 use super::stats::sig;
@@ -20,7 +21,6 @@ use super::Ctx;
 use anyhow::{bail, Result};
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
 use delan_core::PriorConfig;
-use plotters::style::RGBColor;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

@@ -1,6 +1,6 @@
 //! `delan reproduce`: the thesis' experiments (chapter 4) end to end on the simulated robots.
 //!
-//! Each experiment runs its models, writes `<out>/<name>.json`, then draws
+//! Each experiment runs its models, writes `<out>/<name>.json`, then draws (feature `figures`)
 //! `<out>/<name>.png` from that JSON (never from the in-memory results, so a figure always
 //! shows what the file says), and contributes claims to `<out>/REPORT.md`: the thesis'
 //! qualitative statements, each checked as a number and marked held or not held.
@@ -602,6 +602,9 @@ pub fn run(args: ReproduceArgs, catalog: &Catalog) -> Result<()> {
         eprintln!("tuned in {:.0} s", t0.elapsed().as_secs_f64());
         print!("{}", tune::toml_table(&tuned));
         return Ok(());
+    }
+    if !plot::DRAWN {
+        eprintln!("note: {}", plot::NOT_DRAWN);
     }
     let t0 = Instant::now();
     for e in &selected {

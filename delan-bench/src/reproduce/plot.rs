@@ -1,20 +1,31 @@
-//! Figures of `delan reproduce`, drawn with plotters from the experiments' JSON.
+//! Figures of `delan reproduce`: what each figure shows (panels, series, colours), built
+//! from the experiments' JSON, and the functions that draw them ([`draw`] with plotters,
+//! feature `figures`).
 //!
 //! Three kinds cover the thesis' figures: line panels (optionally with a percentile band and
-//! a log y axis), grouped box plots over categories, and x-y paths. The font is embedded
-//! (DejaVu Sans) so figures look the same on machines without system fonts.
-use anyhow::{anyhow, Result};
-use plotters::coord::ranged1d::ValueFormatter;
-use plotters::coord::Shift;
-use plotters::prelude::*;
-use std::path::Path;
-use std::sync::Once;
+//! a log y axis), grouped box plots over categories, and x-y paths. Without the `figures`
+//! feature the figure functions draw nothing and REPORT.md says so ([`NOT_DRAWN`]): the
+//! JSON, the claims and the report are the same either way.
 
-const FONT: &str = "sans-serif";
+#[cfg(feature = "figures")]
+mod draw;
+#[cfg(feature = "figures")]
+pub use draw::{bar_figure, box_figure, line_figure, path_figure};
+#[cfg(feature = "figures")]
+pub use plotters::style::RGBColor;
+#[cfg(not(feature = "figures"))]
+pub use undrawn::*;
+
+/// Whether this build draws the figures (feature `figures`).
+pub const DRAWN: bool = cfg!(feature = "figures");
+
+/// What the log and REPORT.md say in place of the figures in a build without them.
+pub const NOT_DRAWN: &str = "figures not drawn: this build of delan has no `figures` feature \
+                             (plotters); the JSON files hold every number";
 
 /// Colours shared by every figure: truth black, DeLaN red, FF-NN blue, RNE purple, PD green.
 pub mod colors {
-    use plotters::style::RGBColor;
+    use super::RGBColor;
     pub const TRUTH: RGBColor = RGBColor(0, 0, 0);
     pub const DELAN: RGBColor = RGBColor(214, 39, 40);
     pub const FFNN: RGBColor = RGBColor(31, 119, 180);
@@ -44,22 +55,6 @@ pub fn model_label(name: &str) -> &str {
         "pd" => "PD only",
         other => other,
     }
-}
-
-fn register_font() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        plotters::style::register_font(
-            FONT,
-            FontStyle::Normal,
-            include_bytes!("../../assets/DejaVuSans.ttf"),
-        )
-        .unwrap_or_else(|_| panic!("the embedded DejaVu Sans font is valid"));
-    });
-}
-
-fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
-    anyhow!("drawing failed: {e}")
 }
 
 /// One curve of a line panel.
@@ -118,302 +113,6 @@ pub struct Panel {
     pub marks: Vec<(f64, String)>,
 }
 
-/// Finite, and positive on a log axis.
-fn usable(v: f64, log: bool) -> bool {
-    v.is_finite() && (!log || v > 0.0)
-}
-
-fn y_range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for v in values.filter(|v| usable(*v, log)) {
-        lo = lo.min(v);
-        hi = hi.max(v);
-    }
-    if !lo.is_finite() {
-        return if log { (1e-3, 1.0) } else { (0.0, 1.0) };
-    }
-    if log {
-        let (a, b) = (lo.log10().floor(), hi.log10().ceil());
-        let b = if b <= a { a + 1.0 } else { b };
-        (10f64.powf(a), 10f64.powf(b))
-    } else {
-        let pad = ((hi - lo) * 0.05).max(1e-9 * hi.abs().max(1.0));
-        (lo - pad, hi + pad)
-    }
-}
-
-fn x_range(panel: &Panel) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for s in &panel.series {
-        for (x, _) in &s.points {
-            lo = lo.min(*x);
-            hi = hi.max(*x);
-        }
-    }
-    if !lo.is_finite() || hi <= lo {
-        return (0.0, 1.0);
-    }
-    (lo, hi)
-}
-
-/// Axis tick text: at most three significant digits, trailing zeros trimmed, and values
-/// within rounding noise of zero shown as 0.
-fn tick(v: f64) -> String {
-    let a = v.abs();
-    if a < 1e-12 {
-        return "0".into();
-    }
-    if !(1e-3..1e5).contains(&a) {
-        let s = format!("{v:.0e}");
-        return s;
-    }
-    let decimals = (2 - a.log10().floor() as i32).clamp(0, 4) as usize;
-    let s = format!("{v:.decimals$}");
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
-    }
-}
-
-/// Room above the data for the legend: a decade on a log axis, a quarter on a linear one.
-fn headroom((lo, hi): (f64, f64), log: bool) -> (f64, f64) {
-    if log {
-        (lo, hi * 10.0)
-    } else {
-        (lo, hi + 0.25 * (hi - lo))
-    }
-}
-
-/// A `cols`-column grid of `items` under a figure title, each drawn by `draw`.
-fn grid_figure<T>(
-    path: &Path,
-    title: &str,
-    items: &[T],
-    cols: usize,
-    panel_size: (u32, u32),
-    draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &T) -> Result<()>,
-) -> Result<()> {
-    register_font();
-    let cols = cols.max(1);
-    let rows = items.len().div_ceil(cols);
-    let size = (panel_size.0 * cols as u32, panel_size.1 * rows as u32 + 50);
-    let root = BitMapBackend::new(path, size).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let body = root.titled(title, (FONT, 22)).map_err(err)?;
-    let areas = body.split_evenly((rows, cols));
-    for (item, area) in items.iter().zip(areas.iter()) {
-        draw(area, item)?;
-    }
-    root.present().map_err(err)?;
-    Ok(())
-}
-
-/// The category name at an integer x of a categorical axis, blank between categories.
-fn category_label(categories: &[String], v: f64) -> String {
-    let i = v.round();
-    if (v - i).abs() < 1e-6 && i >= 0.0 {
-        categories.get(i as usize).cloned().unwrap_or_default()
-    } else {
-        String::new()
-    }
-}
-
-/// Draws `panels` in a grid of `cols` columns under a figure title.
-pub fn line_figure(
-    path: &Path,
-    title: &str,
-    panels: &[Panel],
-    cols: usize,
-    panel_size: (u32, u32),
-) -> Result<()> {
-    grid_figure(path, title, panels, cols, panel_size, draw_line_panel)
-}
-
-fn draw_line_panel(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<()> {
-    let (x0, x1) = x_range(p);
-    let values = p.series.iter().flat_map(|s| {
-        s.points.iter().map(|(_, y)| *y).chain(
-            s.band
-                .iter()
-                .flat_map(|b| b.iter().flat_map(|(_, l, h)| [*l, *h])),
-        )
-    });
-    let (y0, y1) = y_range(values, p.log_y);
-    let (y0, y1) = if p.series.iter().any(|s| !s.name.is_empty()) {
-        headroom((y0, y1), p.log_y)
-    } else {
-        (y0, y1)
-    };
-    let mut builder = ChartBuilder::on(area);
-    builder
-        .caption(&p.title, (FONT, 19))
-        .margin(12)
-        .x_label_area_size(48)
-        .y_label_area_size(78);
-    if p.log_y {
-        let mut chart = builder
-            .build_cartesian_2d(x0..x1, (y0..y1).log_scale())
-            .map_err(err)?;
-        mesh(&mut chart, p)?;
-        series(&mut chart, p, y0)?;
-        legend(&mut chart, p)?;
-    } else {
-        let mut chart = builder.build_cartesian_2d(x0..x1, y0..y1).map_err(err)?;
-        mesh(&mut chart, p)?;
-        series(&mut chart, p, y0)?;
-        legend(&mut chart, p)?;
-    }
-    Ok(())
-}
-
-type Chart<'a, Y> =
-    ChartContext<'a, BitMapBackend<'a>, Cartesian2d<plotters::coord::types::RangedCoordf64, Y>>;
-
-fn mesh<Y>(chart: &mut Chart<'_, Y>, p: &Panel) -> Result<()>
-where
-    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
-{
-    chart
-        .configure_mesh()
-        .x_desc(&p.x_label)
-        .y_desc(&p.y_label)
-        .x_label_formatter(&|v| tick(*v))
-        .y_label_formatter(&|v| tick(*v))
-        .label_style((FONT, 15))
-        .axis_desc_style((FONT, 16))
-        .light_line_style(WHITE.mix(0.0))
-        .bold_line_style(BLACK.mix(0.08))
-        .draw()
-        .map_err(err)?;
-    Ok(())
-}
-
-fn series<Y>(chart: &mut Chart<'_, Y>, p: &Panel, floor: f64) -> Result<()>
-where
-    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
-{
-    let (ylo, yhi) = {
-        let r = chart.y_range();
-        (r.start, r.end)
-    };
-    let log = p.log_y;
-    let clamp = move |y: f64| {
-        if usable(y, log) {
-            y.clamp(ylo, yhi)
-        } else {
-            floor
-        }
-    };
-    for &(a, b) in &p.shade {
-        chart
-            .draw_series(std::iter::once(Rectangle::new(
-                [(a, ylo), (b, yhi)],
-                BLACK.mix(0.07).filled(),
-            )))
-            .map_err(err)?;
-    }
-    for (x, label) in &p.marks {
-        chart
-            .draw_series(std::iter::once(PathElement::new(
-                vec![(*x, ylo), (*x, yhi)],
-                BLACK.mix(0.3),
-            )))
-            .map_err(err)?;
-        chart
-            .draw_series(std::iter::once(Text::new(
-                label.clone(),
-                (*x, yhi),
-                (FONT, 15).into_font().color(&BLACK),
-            )))
-            .map_err(err)?;
-    }
-    for s in &p.series {
-        if let Some(band) = &s.band {
-            let mut poly: Vec<(f64, f64)> = band.iter().map(|(x, l, _)| (*x, clamp(*l))).collect();
-            poly.extend(band.iter().rev().map(|(x, _, h)| (*x, clamp(*h))));
-            chart
-                .draw_series(std::iter::once(Polygon::new(poly, s.color.mix(0.18))))
-                .map_err(err)?;
-        }
-        let pts: Vec<(f64, f64)> = s
-            .points
-            .iter()
-            .filter(|(x, y)| x.is_finite() && usable(*y, log))
-            .map(|(x, y)| (*x, y.clamp(ylo, yhi)))
-            .collect();
-        let style = s.color.stroke_width(s.width);
-        let color = s.color;
-        let anno = if s.dashed {
-            chart
-                .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
-                .map_err(err)?
-        } else {
-            chart
-                .draw_series(LineSeries::new(pts.clone(), style))
-                .map_err(err)?
-        };
-        if !s.name.is_empty() {
-            anno.label(&s.name).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
-            });
-        }
-        if s.markers {
-            chart
-                .draw_series(
-                    pts.iter()
-                        .map(|&(x, y)| Circle::new((x, y), 4, color.filled())),
-                )
-                .map_err(err)?;
-        }
-    }
-    Ok(())
-}
-
-fn legend<Y>(chart: &mut Chart<'_, Y>, p: &Panel) -> Result<()>
-where
-    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
-{
-    if p.series.iter().any(|s| !s.name.is_empty()) {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .label_font((FONT, 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .draw()
-            .map_err(err)?;
-    }
-    Ok(())
-}
-
-/// Five-number summary drawn as a box: whiskers at the 5th/95th percentile.
-#[derive(Clone, Copy, Debug)]
-pub struct BoxStats {
-    pub p5: f64,
-    pub q1: f64,
-    pub median: f64,
-    pub q3: f64,
-    pub p95: f64,
-}
-
-impl BoxStats {
-    pub fn of(values: &[f64]) -> Option<Self> {
-        let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-        if v.is_empty() {
-            return None;
-        }
-        let q = |p| super::stats::quantile(&v, p);
-        Some(Self {
-            p5: q(0.05),
-            q1: q(0.25),
-            median: q(0.5),
-            q3: q(0.75),
-            p95: q(0.95),
-        })
-    }
-}
-
 /// One group of boxes (one model) of a box panel: per category, the values over runs.
 #[derive(Clone, Debug)]
 pub struct BoxGroup {
@@ -433,98 +132,6 @@ pub struct BoxPanel {
     pub groups: Vec<BoxGroup>,
 }
 
-/// Draws box panels (log y) in a grid of `cols` columns.
-pub fn box_figure(
-    path: &Path,
-    title: &str,
-    panels: &[BoxPanel],
-    cols: usize,
-    panel_size: (u32, u32),
-) -> Result<()> {
-    grid_figure(path, title, panels, cols, panel_size, draw_box_panel)
-}
-
-fn draw_box_panel(area: &DrawingArea<BitMapBackend, Shift>, p: &BoxPanel) -> Result<()> {
-    let all = p
-        .groups
-        .iter()
-        .flat_map(|g| g.values.iter().flatten().copied());
-    // The four-row legend needs about two decades above the data.
-    let (y0, y1) = y_range(all, true);
-    let y1 = y1 * 100.0;
-    let k = p.categories.len().max(1);
-    let mut chart = ChartBuilder::on(area)
-        .caption(&p.title, (FONT, 19))
-        .margin(12)
-        .x_label_area_size(48)
-        .y_label_area_size(78)
-        .build_cartesian_2d(-0.5..(k as f64 - 0.5), (y0..y1).log_scale())
-        .map_err(err)?;
-    let cats = p.categories.clone();
-    chart
-        .configure_mesh()
-        .x_desc(&p.x_label)
-        .y_desc(&p.y_label)
-        .x_labels(2 * k + 1)
-        .x_label_formatter(&|v: &f64| category_label(&cats, *v))
-        .y_label_formatter(&|v| tick(*v))
-        .label_style((FONT, 15))
-        .axis_desc_style((FONT, 16))
-        .disable_x_mesh()
-        .light_line_style(WHITE.mix(0.0))
-        .bold_line_style(BLACK.mix(0.08))
-        .draw()
-        .map_err(err)?;
-    let ng = p.groups.len().max(1) as f64;
-    let slot = 0.8 / ng;
-    for (gi, g) in p.groups.iter().enumerate() {
-        let color = g.color;
-        let mut first = true;
-        for (ci, vals) in g.values.iter().enumerate() {
-            let Some(b) = BoxStats::of(vals) else {
-                continue;
-            };
-            let clamp = |y: f64| y.clamp(y0, y1);
-            let xc = ci as f64 - 0.4 + slot * (gi as f64 + 0.5);
-            let (xa, xb) = (xc - 0.38 * slot, xc + 0.38 * slot);
-            let anno = chart
-                .draw_series(std::iter::once(Rectangle::new(
-                    [(xa, clamp(b.q1)), (xb, clamp(b.q3))],
-                    color.mix(0.35).filled(),
-                )))
-                .map_err(err)?;
-            if first {
-                anno.label(&g.name).legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 5), (x + 18, y + 5)], color.filled())
-                });
-                first = false;
-            }
-            let stroke = color.stroke_width(2);
-            chart
-                .draw_series([
-                    PathElement::new(
-                        vec![(xa, clamp(b.median)), (xb, clamp(b.median))],
-                        BLACK.stroke_width(2),
-                    ),
-                    PathElement::new(vec![(xc, clamp(b.p5)), (xc, clamp(b.q1))], stroke),
-                    PathElement::new(vec![(xc, clamp(b.q3)), (xc, clamp(b.p95))], stroke),
-                    PathElement::new(vec![(xa, clamp(b.q1)), (xb, clamp(b.q1))], stroke),
-                    PathElement::new(vec![(xa, clamp(b.q3)), (xb, clamp(b.q3))], stroke),
-                ])
-                .map_err(err)?;
-        }
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.4))
-        .draw()
-        .map_err(err)?;
-    Ok(())
-}
-
 /// One panel of x-y paths (task space), drawn with equal axis scales.
 #[derive(Clone, Debug, Default)]
 pub struct PathPanel {
@@ -533,271 +140,43 @@ pub struct PathPanel {
     pub executed: Vec<(f64, f64)>,
 }
 
-/// A grid of path panels with one row per `rows` entry (row label, panels). All panels
-/// share one square extent so shapes compare across models.
-pub fn path_figure(
-    path: &Path,
-    title: &str,
-    rows: &[(String, Vec<PathPanel>)],
-    axis: (&str, &str),
-    cell: u32,
-) -> Result<()> {
-    register_font();
-    let cols = rows.iter().map(|(_, p)| p.len()).max().unwrap_or(1).max(1);
-    let label_w = 150u32;
-    let size = (
-        (label_w + cell * cols as u32).max(900),
-        cell * rows.len() as u32 + 80,
-    );
-    let root = BitMapBackend::new(path, size).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let body = root.titled(title, (FONT, 22)).map_err(err)?;
-    let (legend_area, body) = body.split_vertically(30);
-    legend_area
-        .draw(&Text::new(
-            format!(
-                "black: desired path, red: executed path; axes {} and {} in m",
-                axis.0, axis.1
-            ),
-            (label_w as i32, 5),
-            (FONT, 16).into_font(),
-        ))
-        .map_err(err)?;
-    let (labels, grid) = body.split_horizontally(label_w);
-    let label_cells = labels.split_evenly((rows.len().max(1), 1));
-    let cells = grid.split_evenly((rows.len().max(1), cols));
-    for (r, (name, panels)) in rows.iter().enumerate() {
-        label_cells[r]
-            .draw(&Text::new(
-                name.clone(),
-                (8, cell as i32 / 2 - 8),
-                (FONT, 16).into_font(),
-            ))
-            .map_err(err)?;
-        for (c, p) in panels.iter().enumerate() {
-            let area = &cells[r * cols + c];
-            let (mut xl, mut xh, mut yl, mut yh) = (
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-            );
-            for &(x, y) in p
-                .desired
-                .iter()
-                .filter(|(x, y)| x.is_finite() && y.is_finite())
-            {
-                xl = xl.min(x);
-                xh = xh.max(x);
-                yl = yl.min(y);
-                yh = yh.max(y);
-            }
-            if !xl.is_finite() {
-                continue;
-            }
-            // Centred on the desired path, wide enough for the executed one up to 3x.
-            let half = ((xh - xl).max(yh - yl) * 0.5 * 1.6).max(1e-3);
-            let (cx, cy) = ((xl + xh) / 2.0, (yl + yh) / 2.0);
-            let mut chart = ChartBuilder::on(area)
-                .caption(&p.title, (FONT, 15))
-                .margin(6)
-                .x_label_area_size(22)
-                .y_label_area_size(40)
-                .build_cartesian_2d((cx - half)..(cx + half), (cy - half)..(cy + half))
-                .map_err(err)?;
-            chart
-                .configure_mesh()
-                .x_labels(3)
-                .y_labels(3)
-                .x_label_formatter(&|v| format!("{v:.1}"))
-                .y_label_formatter(&|v| format!("{v:.1}"))
-                .label_style((FONT, 11))
-                .light_line_style(WHITE.mix(0.0))
-                .bold_line_style(BLACK.mix(0.06))
-                .draw()
-                .map_err(err)?;
-            let inside = |&(x, y): &(f64, f64)| {
-                (x.clamp(cx - half, cx + half), y.clamp(cy - half, cy + half))
-            };
-            chart
-                .draw_series(LineSeries::new(
-                    p.desired.iter().map(inside),
-                    colors::TRUTH.stroke_width(2),
-                ))
-                .map_err(err)?;
-            chart
-                .draw_series(LineSeries::new(
-                    p.executed.iter().map(inside),
-                    colors::DELAN.stroke_width(2),
-                ))
-                .map_err(err)?;
-        }
-    }
-    root.present().map_err(err)?;
-    Ok(())
-}
+/// The figure functions of a build without plotters: they draw nothing (see [`NOT_DRAWN`]).
+#[cfg(not(feature = "figures"))]
+mod undrawn {
+    use super::{BoxPanel, Panel, PathPanel};
+    use anyhow::Result;
+    use std::path::Path;
 
-/// Vertical bars: one panel, categories on x, one bar per group within a category.
-pub fn bar_figure(
-    path: &Path,
-    title: &str,
-    y_label: &str,
-    categories: &[String],
-    groups: &[(String, RGBColor, Vec<f64>)],
-    y_max: f64,
-) -> Result<()> {
-    register_font();
-    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let k = categories.len().max(1);
-    let cats = categories.to_vec();
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 22))
-        .margin(14)
-        .x_label_area_size(50)
-        .y_label_area_size(70)
-        .build_cartesian_2d(-0.5..(k as f64 - 0.5), 0.0..y_max)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .y_desc(y_label)
-        .x_labels(2 * k + 1)
-        .x_label_formatter(&|v: &f64| category_label(&cats, *v))
-        .y_label_formatter(&|v| tick(*v))
-        .label_style((FONT, 15))
-        .axis_desc_style((FONT, 16))
-        .disable_x_mesh()
-        .light_line_style(WHITE.mix(0.0))
-        .draw()
-        .map_err(err)?;
-    let ng = groups.len().max(1) as f64;
-    let slot = 0.8 / ng;
-    for (gi, (name, color, values)) in groups.iter().enumerate() {
-        let color = *color;
-        chart
-            .draw_series(values.iter().enumerate().map(|(ci, v)| {
-                let xa = ci as f64 - 0.4 + slot * gi as f64 + 0.05 * slot;
-                Rectangle::new([(xa, 0.0), (xa + 0.9 * slot, v.min(y_max))], color.filled())
-            }))
-            .map_err(err)?
-            .label(name)
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], color.filled()));
-        // The value above each bar, so a zero is visible as "0".
-        chart
-            .draw_series(values.iter().enumerate().map(|(ci, v)| {
-                let xa = ci as f64 - 0.4 + slot * gi as f64 + 0.3 * slot;
-                Text::new(
-                    tick((v * 10.0).round() / 10.0),
-                    (xa, v.min(y_max) + 0.06 * y_max),
-                    (FONT, 15).into_font(),
-                )
-            }))
-            .map_err(err)?;
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FONT, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.4))
-        .draw()
-        .map_err(err)?;
-    root.present().map_err(err)?;
-    Ok(())
-}
+    /// An sRGB colour, in place of plotters' type of the same name and shape.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct RGBColor(pub u8, pub u8, pub u8);
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ticks_are_short_and_clean() {
-        assert_eq!(tick(-6e-17), "0");
-        assert_eq!(tick(0.8), "0.8");
-        assert_eq!(tick(0.25), "0.25");
-        assert_eq!(tick(2.5), "2.5");
-        assert_eq!(tick(1000.0), "1000");
-        assert_eq!(tick(1e-5), "1e-5");
-        assert_eq!(tick(1e6), "1e6");
+    pub fn line_figure(_: &Path, _: &str, _: &[Panel], _: usize, _: (u32, u32)) -> Result<()> {
+        Ok(())
     }
 
-    fn is_png(path: &Path) -> bool {
-        std::fs::read(path).is_ok_and(|b| b.len() > 1000 && b.starts_with(b"\x89PNG"))
+    pub fn box_figure(_: &Path, _: &str, _: &[BoxPanel], _: usize, _: (u32, u32)) -> Result<()> {
+        Ok(())
     }
 
-    #[test]
-    fn every_figure_kind_renders() {
-        let dir = std::env::temp_dir().join(format!("delan-plot-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let line = dir.join("line.png");
-        let panel = Panel {
-            title: "t".into(),
-            x_label: "x".into(),
-            y_label: "y".into(),
-            log_y: true,
-            series: vec![Series::line(
-                "a",
-                colors::DELAN,
-                vec![(1.0, 1e-3), (2.0, 0.0), (3.0, 1.0)],
-            )
-            .with_band(vec![(1.0, 1e-4, 1e-2), (3.0, 0.5, 2.0)])
-            .with_markers()],
-            shade: vec![(2.0, 3.0)],
-            marks: vec![(1.5, "m".into())],
-        };
-        line_figure(
-            &line,
-            "title",
-            &[
-                panel.clone(),
-                Panel {
-                    log_y: false,
-                    ..panel
-                },
-            ],
-            2,
-            (400, 300),
-        )
-        .unwrap();
-        let boxes = dir.join("box.png");
-        box_figure(
-            &boxes,
-            "boxes",
-            &[BoxPanel {
-                title: "b".into(),
-                y_label: "y".into(),
-                x_label: "x".into(),
-                categories: vec!["a".into(), "b".into()],
-                groups: vec![BoxGroup {
-                    name: "g".into(),
-                    color: colors::FFNN,
-                    values: vec![vec![1.0, 2.0, 3.0], vec![]],
-                }],
-            }],
-            1,
-            (400, 300),
-        )
-        .unwrap();
-        let paths = dir.join("paths.png");
-        let p = PathPanel {
-            title: "'a'".into(),
-            desired: vec![(0.0, 0.0), (1.0, 1.0)],
-            executed: vec![(0.0, 0.1), (f64::NAN, 0.0), (1.0, 0.9)],
-        };
-        path_figure(&paths, "paths", &[("row".into(), vec![p])], ("y", "z"), 150).unwrap();
-        let bars = dir.join("bars.png");
-        bar_figure(
-            &bars,
-            "bars",
-            "%",
-            &["a".into()],
-            &[("g".into(), colors::PD, vec![50.0])],
-            100.0,
-        )
-        .unwrap();
-        for f in [&line, &boxes, &paths, &bars] {
-            assert!(is_png(f), "{} is not a PNG", f.display());
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
+    pub fn path_figure(
+        _: &Path,
+        _: &str,
+        _: &[(String, Vec<PathPanel>)],
+        _: (&str, &str),
+        _: u32,
+    ) -> Result<()> {
+        Ok(())
+    }
+
+    pub fn bar_figure(
+        _: &Path,
+        _: &str,
+        _: &str,
+        _: &[String],
+        _: &[(String, RGBColor, Vec<f64>)],
+        _: f64,
+    ) -> Result<()> {
+        Ok(())
     }
 }

@@ -84,6 +84,14 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
          after a first run (friction-residual: only the joints the trajectories move); its row \
          says so and gives the numbers over all joints too.\n"
     );
+    if !super::plot::DRAWN {
+        let _ = writeln!(
+            md,
+            "**{}.** A build with it draws them from this directory's JSON: `delan reproduce \
+             --plot-only --out DIR`.\n",
+            super::plot::NOT_DRAWN
+        );
+    }
     if !plot_only {
         let _ = writeln!(
             md,
@@ -142,10 +150,17 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
                 i.profile, i.seeds
             );
         }
-        let _ = writeln!(
-            sections,
-            "![{name}]({name}.png)\n\nData: [`{name}.json`]({name}.json)\n"
-        );
+        if super::plot::DRAWN {
+            let _ = writeln!(
+                sections,
+                "![{name}]({name}.png)\n\nData: [`{name}.json`]({name}.json)\n"
+            );
+        } else {
+            let _ = writeln!(
+                sections,
+                "Data: [`{name}.json`]({name}.json) (figure not drawn)\n"
+            );
+        }
         for c in &claims {
             total += 1;
             held += usize::from(c.held);
