@@ -189,16 +189,18 @@ fn the_three_link_robot_runs_online_with_the_armature_prior_and_in_dynamics() {
 
 #[test]
 fn reproduce_takes_the_crates_prior_kind_and_robot_from_a_profile() {
-    // delan's test profile with this crate's entries added.
-    let text = std::fs::read_to_string(root().join("delan-bench/profiles/test.toml")).unwrap();
-    let text = text
+    // delan's test profile with this crate's entries added, and without SVR: the crate is
+    // built without delan's `svr` feature (Cargo.toml), so its catalog has no `svr` kind.
+    let test_profile =
+        std::fs::read_to_string(root().join("delan-bench/profiles/test.toml")).unwrap();
+    let text = test_profile
         .replace(
             "extra_priors = [\"energy\"]",
             "extra_priors = [\"energy\", \"armature\"]",
         )
         .replace(
             "kinds = [\"gpr\", \"svr\", \"lwpr\"]",
-            "kinds = [\"gpr\", \"svr\", \"lwpr\", \"ridge\"]",
+            "kinds = [\"gpr\", \"lwpr\", \"ridge\"]",
         )
         .replace(
             "[task_space]\nrobots = [\"two-link\"]",
@@ -225,6 +227,10 @@ fn reproduce_takes_the_crates_prior_kind_and_robot_from_a_profile() {
     ]);
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     assert!(report.contains("delan-armature"), "{report}");
+    // Built without the `figures` feature: the report says the figures were not drawn, and
+    // none were.
+    assert!(report.contains("figures not drawn"), "{report}");
+    assert!(!out.join("baselines.png").exists());
     let sizes = std::fs::read_to_string(out.join("offline-sample-size.json")).unwrap();
     assert!(sizes.contains("delan-armature"));
     let baselines = std::fs::read_to_string(out.join("baselines.json")).unwrap();
@@ -246,5 +252,75 @@ fn reproduce_takes_the_crates_prior_kind_and_robot_from_a_profile() {
         e.contains("armatur") && e.contains("armature, blackbox-lagrangian"),
         "{e}"
     );
+    // delan's own test profile lists SVR, which this build leaves out: refused before any
+    // run, naming the feature that brings it.
+    let with_svr = dir.join("with-svr.toml");
+    std::fs::write(&with_svr, &test_profile).unwrap();
+    let o = delan()
+        .args([
+            "reproduce",
+            "--profile",
+            with_svr.to_str().unwrap(),
+            "--out",
+        ])
+        .arg(dir.join("svr-out"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("enable the `svr` feature"), "{e}");
+    assert!(!dir.join("svr-out/REPORT.md").exists());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// What the crate's build leaves out (Cargo.toml: no `svr`, no `mcap`) is an error that
+/// names the feature, never a silent substitute.
+#[test]
+fn the_features_this_build_leaves_out_are_named_when_asked_for() {
+    let fails_naming = |args: &[&str], feature: &str| {
+        let out = delan().args(args).output().unwrap();
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(
+            e.contains(&format!("enable the `{feature}` feature")),
+            "{args:?}: {e}"
+        );
+    };
+    let d = data();
+    let ck = tmp("svr");
+    let (d, ck_s) = (d.to_str().unwrap(), ck.to_str().unwrap());
+    fails_naming(
+        &["train", "--data", d, "--model", "svr", "--out", ck_s],
+        "svr",
+    );
+    assert!(!ck.exists());
+    // An .mcap dataset: the loader refuses it without reading it.
+    let rec = tmp("rec.mcap");
+    std::fs::write(&rec, b"not read").unwrap();
+    fails_naming(
+        &["train", "--data", rec.to_str().unwrap(), "--out", ck_s],
+        "mcap",
+    );
+    std::fs::remove_file(&rec).unwrap();
+    // A recording of an online run: refused by the configuration's checks, before the run.
+    let rec = tmp("online.mcap");
+    fails_naming(
+        &[
+            "online",
+            "--robot",
+            "three-link",
+            "--trajectories",
+            "cosine",
+            "--iterations",
+            "1",
+            "--epochs",
+            "1",
+            "--cosine-duration",
+            "1",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+        "mcap",
+    );
+    assert!(!rec.exists());
 }
