@@ -202,11 +202,13 @@ fn reproduce_takes_the_crates_prior_kind_and_robot_from_a_profile() {
             "kinds = [\"gpr\", \"svr\", \"lwpr\"]",
             "kinds = [\"gpr\", \"lwpr\", \"ridge\"]",
         )
+        .replace("svr = { online_window = 300 }\n", "")
         .replace(
             "[task_space]\nrobots = [\"two-link\"]",
             "[task_space]\nrobots = [\"two-link\", \"three-link\"]",
         );
     assert!(text.contains("armature") && text.contains("ridge") && text.contains("three-link"));
+    assert!(!text.contains("svr"), "{text}");
     let dir = tmp("reproduce");
     std::fs::create_dir_all(&dir).unwrap();
     let profile = dir.join("my-test.toml");
