@@ -153,11 +153,11 @@ def online(options: str = "{}") -> dict[str, Any]:
 def load(path: StrPath) -> Model:
     """Loads a checkpoint directory of `delan train` or Model.save."""
 
-def priors() -> list[str]:
-    """The registered priors."""
+def priors() -> dict[str, dict[str, Any]]:
+    """The registered priors: name -> {"about", "settings" (the defaults prior_config= is merged over)}."""
 
-def model_kinds() -> list[str]:
-    """delan, ffnn and the registered baseline kinds."""
+def model_kinds() -> dict[str, dict[str, Any]]:
+    """delan, ffnn and the registered baseline kinds: name -> {"about", "settings"}."""
 
 def train_options() -> dict[str, dict[str, Any]]:
     """The keyword arguments delan.train takes: name -> {"default", "help"}."""

@@ -60,16 +60,43 @@ fn _delan(m: &Bound<'_, PyModule>) -> PyResult<()> {
     Ok(())
 }
 
-/// The registered prior names (what `prior=` takes).
+/// The registered priors (what `prior=` takes): name -> {"about": what it is, "settings":
+/// its default settings, the object `prior_config=` is merged over}.
 #[pyfunction]
-fn priors() -> Vec<String> {
-    registry().names().iter().map(|s| s.to_string()).collect()
+fn priors(py: Python<'_>) -> PyResult<Bound<'_, pyo3::types::PyDict>> {
+    let out = pyo3::types::PyDict::new(py);
+    for e in registry().entries() {
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("about", e.about)?;
+        d.set_item("settings", to_py(py, &(e.default_config)())?)?;
+        out.set_item(e.name, d)?;
+    }
+    Ok(out)
 }
 
-/// The model kinds `model=` takes: delan, ffnn and the registered baseline kinds.
+/// The model kinds `model=` takes: delan, ffnn and the registered baseline kinds, each name
+/// -> {"about", "settings"} (a kind's default settings, what `model_config=` is merged
+/// over; None for delan and ffnn, which take the network options and `prior=`).
 #[pyfunction]
-fn model_kinds() -> Vec<String> {
-    let mut out = vec!["delan".to_string(), "ffnn".to_string()];
-    out.extend(registry().model_names().iter().map(|s| s.to_string()));
-    out
+fn model_kinds(py: Python<'_>) -> PyResult<Bound<'_, pyo3::types::PyDict>> {
+    let out = pyo3::types::PyDict::new(py);
+    for (name, about) in [
+        (
+            "delan",
+            "a Deep Lagrangian Network with a prior (prior=, prior_config=)",
+        ),
+        ("ffnn", "the feed-forward network baseline"),
+    ] {
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("about", about)?;
+        d.set_item("settings", py.None())?;
+        out.set_item(name, d)?;
+    }
+    for e in registry().model_entries() {
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("about", e.about)?;
+        d.set_item("settings", to_py(py, &(e.default_config)())?)?;
+        out.set_item(e.name, d)?;
+    }
+    Ok(out)
 }

@@ -195,6 +195,13 @@ def test_options_are_the_requests_with_defaults_and_help():
     assert opts["epochs"]["default"] == 10_000 and opts["dtype"]["default"] == "f32"
     assert "robot" in delan.online_options()
     assert "energy" in delan.priors() and "gpr" in delan.model_kinds()
+    # Each prior's and kind's default settings, the objects prior_config= / model_config=
+    # are merged over: the friction prior's learned coefficients, GPR's fit.
+    friction = delan.priors()["friction"]
+    assert friction["about"] and friction["settings"]["base"]["name"] == "energy"
+    assert "initial_coulomb" in friction["settings"]
+    assert delan.model_kinds()["gpr"]["settings"]["fit"]["max_exact"] > 0
+    assert delan.model_kinds()["ffnn"]["settings"] is None
     # help(delan.train) shows every option with its default and help.
     sig = inspect.signature(delan.train)
     for name, o in opts.items():
