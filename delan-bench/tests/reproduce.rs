@@ -274,6 +274,25 @@ fn a_profile_file_of_your_own_is_checked_field_by_field() {
         &shipped.replace("online_steps = 5", "online_steps = 0"),
     );
     assert!(fail(&zero).contains("online_steps must be at least 1"));
+    // Hostile counts are refused before any work (they allocated until killed).
+    let huge = write(
+        "huge.toml",
+        &shipped.replace("seeds = 1\n", "seeds = 18446744073709551615\n"),
+    );
+    let e = fail(&huge);
+    assert!(
+        e.contains("seeds = 18446744073709551615: at most 1000"),
+        "{e}"
+    );
+    let long = write(
+        "long.toml",
+        &shipped.replace("online_steps = 5", "online_steps = 1000000000000000"),
+    );
+    let e = fail(&long);
+    assert!(
+        e.contains("online_steps = 1000000000000000: at most 1000000000"),
+        "{e}"
+    );
     let levels = write(
         "levels.toml",
         &shipped.replace(
@@ -327,7 +346,8 @@ fn bad_arguments_are_clear_errors() {
         e.contains("unknown experiment 'nope'") && e.contains("seeding"),
         "{e}"
     );
-    assert!(run(&["--seeds", "0"]).contains("--seeds must be at least 1"));
+    assert!(run(&["--seeds", "0"]).contains("--seeds must be 1 to 1000, got 0"));
+    assert!(run(&["--seeds", "100000"]).contains("--seeds must be 1 to 1000, got 100000"));
     let e = run(&["--data", "/nonexistent.npz", "--out", "/tmp/delan-never"]);
     assert!(e.contains("/nonexistent.npz"), "{e}");
 }

@@ -811,3 +811,30 @@ fn prior_settings_switch_an_enum_variant_and_name_unknown_keys() {
     assert_eq!(cfg.config["mass"]["eps"], json!(0.5));
     assert!(cfg.config["mass"].get("diag_shift").is_some());
 }
+
+#[test]
+fn an_epoch_count_is_a_budget_not_an_allocation() {
+    // `--epochs 18446744073709551615` panicked with a capacity overflow and 1e15 aborted
+    // allocating 8e15 bytes, both before the first epoch: the history was reserved up front.
+    let m = Model::new(
+        &ModelConfig::Delan {
+            network: net(N, Activation::SOFTPLUS),
+            features: Features::Raw,
+            prior: delan_core::Registry::core()
+                .resolve("energy", None)
+                .unwrap(),
+        },
+        &delan_core::Registry::core(),
+        DType::F64,
+        0,
+    )
+    .unwrap();
+    let mut seen = 0;
+    let report =
+        delan_core::train::train_until(&m, &samples(3, 64), None, &quick(usize::MAX), &mut |e| {
+            seen = e.epoch;
+            e.epoch < 2
+        })
+        .unwrap();
+    assert_eq!((seen, report.epochs, report.loss_history.len()), (2, 2, 2));
+}

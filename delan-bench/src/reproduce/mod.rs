@@ -86,6 +86,12 @@ pub struct ReproduceArgs {
     pub tune: Option<String>,
 }
 
+/// The most seeds (runs per configuration) a profile or `--seeds` may ask for: a hundred
+/// times the full profile's, far more than any run this machine finishes.
+pub const MAX_SEEDS: usize = 1000;
+/// The most steps or iterations a profile's budget may ask for.
+pub const MAX_STEPS: usize = 1_000_000_000;
+
 /// How much of each experiment to run, read from a profile file ([`PROFILES`]). `quick`
 /// keeps every experiment but with fewer runs and shorter training; `full` follows the
 /// thesis where it states its settings; `test` exercises the code paths in seconds.
@@ -245,7 +251,8 @@ impl Profile {
         })
     }
 
-    /// Rejects budgets no experiment can run with, naming the field.
+    /// Rejects budgets no experiment can run with (zero, or beyond [`MAX_SEEDS`] /
+    /// [`MAX_STEPS`]), naming the field.
     fn validate(&self) -> Result<()> {
         for (field, v) in [
             ("seeds", self.seeds),
@@ -265,6 +272,22 @@ impl Profile {
                 "seeding_seeds must be at least 20, got {}",
                 self.seeding_seeds
             );
+        }
+        // Upper bounds before any work: a hostile count (seeds = 2^64 - 1, 1e15 steps) would
+        // otherwise allocate per run until the process is killed.
+        for (field, v, max) in [
+            ("seeds", self.seeds, MAX_SEEDS),
+            ("seeding_seeds", self.seeding_seeds, MAX_SEEDS),
+            ("offline_steps", self.offline_steps, MAX_STEPS),
+            ("online_iterations", self.online_iterations, MAX_STEPS),
+            ("online_steps", self.online_steps, MAX_STEPS),
+            ("cosine_iterations", self.cosine_iterations, MAX_STEPS),
+            ("friction_steps", self.friction_steps, MAX_STEPS),
+            ("seeding_steps", self.seeding_steps, MAX_STEPS),
+        ] {
+            if v > max {
+                bail!("{field} = {v}: at most {max}");
+            }
         }
         for (field, v) in [
             ("sample_sizes", &self.sample_sizes),
@@ -662,8 +685,8 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
         .check_names(catalog)
         .with_context(|| profile_origin.clone())?;
     if let Some(s) = args.seeds {
-        if s == 0 {
-            bail!("--seeds must be at least 1");
+        if s == 0 || s > MAX_SEEDS {
+            bail!("--seeds must be 1 to {MAX_SEEDS}, got {s}");
         }
         profile.seeds = s;
     }

@@ -406,7 +406,8 @@ pub fn train_until(
     let objective = trainer.objective(model, train)?;
     let params = model.params();
     let mut report = TrainReport {
-        loss_history: Vec::with_capacity(cfg.epochs),
+        // Capped: an epoch count is the user's (1e15 would ask for 8e15 bytes up front).
+        loss_history: Vec::with_capacity(cfg.epochs.min(1 << 16)),
         validation_history: Vec::new(),
         epochs: 0,
         steps: 0,
