@@ -97,6 +97,8 @@ pub fn train(
     let registry = crate::registry();
     let given = self::options("delan.train", options, &TRAIN_NOT_OPTIONS)?;
     let req = TrainRequest::from_options(&given).map_err(|e| request_error("delan.train", e))?;
+    // request::train checks it again; here its errors carry delan.train's name, as
+    // from_options' do, before the GIL is released.
     req.validate()
         .map_err(|e| request_error("delan.train", e))?;
     let mut stop: Option<PyErr> = None;

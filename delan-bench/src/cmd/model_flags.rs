@@ -177,18 +177,6 @@ pub fn merged(
     Ok(Some(merged))
 }
 
-/// The settings of kind `kind`: defaults, then `--model-config`, then its own flags (see
-/// [`merged`]).
-pub fn resolve(
-    registry: &Registry,
-    kind: &str,
-    model_config: Option<&Value>,
-    overrides: &Overrides,
-) -> Result<Value> {
-    let merged = merged(kind, model_config.cloned(), overrides)?;
-    Ok(registry.resolve_model(kind, merged.as_ref())?)
-}
-
 /// Reads `--model-config`: inline JSON or `@FILE`, an object.
 pub fn parse_model_config(arg: Option<&str>) -> Result<Option<Value>> {
     super::parse_json_object("--model-config", arg)

@@ -121,15 +121,10 @@ impl OnlineArgs {
     /// --<kind>-* flags over it, `--prior-config` read, `--learned-joints` parsed.
     pub fn request(&self) -> Result<OnlineRequest> {
         let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
-        let model_config = match &self.model {
-            ModelKind::Baseline(kind) => {
-                crate::cmd::model_flags::merged(kind, mc, &self.baseline_flags)?
-            }
-            other if mc.is_some() || !self.baseline_flags.is_empty() => anyhow::bail!(
-                "--model-config and the --<kind>-* flags set a baseline kind's settings, not --model {other}'s"
-            ),
-            _ => None,
-        };
+        // As for `delan train`: another kind's flags are refused here, a model_config for a
+        // model that takes none by the request.
+        let model_config =
+            crate::cmd::model_flags::merged(self.model.name(), mc, &self.baseline_flags)?;
         Ok(OnlineRequest {
             robot: self.robot.clone(),
             urdf: self.urdf.clone(),
