@@ -77,9 +77,11 @@ def test_online_equals_cli_online():
     argv = [x for k, v in flags.items() for x in (f"--{k.replace('_', '-')}", v)]
     cli = json.loads(run_cli("online", *argv, "--json").stdout)
     # Wall-clock fields differ between any two runs; so do the counts of feed-forward
-    # refreshes that came late and of control steps that overran, on a loaded machine.
-    # Everything else is deterministic.
-    timed = ("seconds", "wall", "_us", "deadline_misses", "control_overruns")
+    # refreshes that came late and of control steps that overran, on a loaded machine, and
+    # the scheduler's accounting of each execution (time stolen by the hypervisor, context
+    # switches, run-queue delay). Everything else is deterministic.
+    timed = ("seconds", "wall", "_us", "deadline_misses", "control_overruns",
+             "steal_ms", "_switches", "run_delay_ns")
 
     def strip(d):
         if isinstance(d, dict):
