@@ -389,3 +389,141 @@ fn predictor_is_send_and_loads_from_a_checkpoint() {
         .unwrap();
     assert_eq!(ta, tb);
 }
+
+/// Every kernel level this CPU runs (portable, AVX2, AVX-512) answers as the portable one
+/// to 1e-12 in f64 (1e-5 in f32): inverse, decomposition, mass matrix, forward dynamics
+/// and energy, for every shipped prior and the FF-NN at 2 and 7 dof, and at the
+/// benchmark's 7-dof width of 128, whose padded columns fill every kernel's tile groups.
+#[test]
+fn every_kernel_level_answers_as_the_portable_one() {
+    use delan_core::predictor::KernelLevel;
+    let levels = KernelLevel::available();
+    assert_eq!(levels[0], KernelLevel::Portable);
+    assert_eq!(KernelLevel::best(), *levels.last().unwrap());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let wide = ModelConfig::Delan {
+        network: NetworkConfig {
+            n_dof: 7,
+            width: 128,
+            depth: 2,
+            activation: Activation::SOFTPLUS,
+        },
+        features: Features::Raw,
+        // An offset on H's diagonal keeps it well conditioned under random weights: forward
+        // dynamics amplify the kernels' round-off by H's condition number.
+        prior: PriorConfig::energy(MassMatrixConfig {
+            diag_offset: 0.5,
+            ..Default::default()
+        }),
+    };
+    let cases = configs(2).into_iter().chain(configs(7)).chain([wide]);
+    for (ci, cfg) in cases.enumerate() {
+        let n = match &cfg {
+            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => network.n_dof,
+            _ => unreachable!("delan and ffnn configs only"),
+        };
+        let model = Model::new(&cfg, &delan_core::Registry::core(), DType::F64, ci as u64).unwrap();
+        randomise(&model, 20 + ci as u64);
+        let lagrangian = matches!(model, Model::Delan(_));
+        // All of one predictor's answers at one state, at one level.
+        let answers = |p: &mut Predictor<f64>, s: &[Vec<f64>; 4]| -> Vec<f64> {
+            let [q, qd, qdd, tau_in] = s;
+            let mut out = vec![0.0; n];
+            p.inverse(q, qd, qdd, &mut out).unwrap();
+            let mut c = p.components();
+            p.decompose(q, qd, qdd, &mut c).unwrap();
+            out.extend(c.inertial.iter().chain(&c.coriolis).chain(&c.gravity));
+            c.parts.iter().for_each(|v| out.extend(v));
+            if lagrangian {
+                let mut h = vec![0.0; n * n];
+                p.mass_matrix(q, &mut h).unwrap();
+                out.extend(h);
+                let (t, v) = p.energy(q, qd).unwrap();
+                out.push(t);
+                out.extend(v);
+                // Last: the forward dynamics (compared at a looser tolerance below).
+                let mut qdd_p = vec![0.0; n];
+                if p.forward(q, qd, tau_in, &mut qdd_p).is_ok() {
+                    out.extend(qdd_p);
+                }
+            }
+            out
+        };
+        // Forward dynamics solve with H, which multiplies the kernels' round-off by H's
+        // condition number (about 1e3 at width 128 under random weights): 1e-9 there.
+        let forward_from = |len: usize| if lagrangian { len - n } else { len };
+        let mut p = Predictor::<f64>::new(&model).unwrap();
+        for _ in 0..4 {
+            let s = random_state(&mut rng, n);
+            p.set_kernel_level(KernelLevel::Portable).unwrap();
+            let want = answers(&mut p, &s);
+            for &level in &levels[1..] {
+                p.set_kernel_level(level).unwrap();
+                assert_eq!(p.kernel_level(), level);
+                let got = answers(&mut p, &s);
+                assert_eq!(got.len(), want.len(), "{cfg:?} at {level}");
+                let fwd = forward_from(want.len());
+                for (k, (a, b)) in got.iter().zip(&want).enumerate() {
+                    let tol = if k >= fwd { 1e-9 } else { 1e-12 };
+                    assert!(
+                        rel_close(*a, *b, tol),
+                        "{cfg:?} at {level}, answer {k}: {a} vs portable {b}"
+                    );
+                }
+            }
+        }
+        // f32: the same levels (AVX-512 runs the AVX2 kernel there) to f32 round-off.
+        let m32 = Model::new(&cfg, &delan_core::Registry::core(), DType::F32, ci as u64).unwrap();
+        randomise(&m32, 20 + ci as u64);
+        let mut p32 = Predictor::<f32>::new(&m32).unwrap();
+        let [q, qd, qdd, _] = random_state(&mut rng, n);
+        let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
+        let tau = |p: &mut Predictor<f32>, level| {
+            p.set_kernel_level(level).unwrap();
+            let mut t = vec![0.0f32; n];
+            p.inverse(&f(&q), &f(&qd), &f(&qdd), &mut t).unwrap();
+            t
+        };
+        let want = tau(&mut p32, KernelLevel::Portable);
+        for &level in &levels[1..] {
+            for (a, b) in tau(&mut p32, level).iter().zip(&want) {
+                assert!(
+                    rel_close(*a as f64, *b as f64, 1e-5),
+                    "{cfg:?} f32 at {level}: {a} vs {b}"
+                );
+            }
+        }
+    }
+}
+
+/// A level the CPU lacks is refused by name, listing what it has; a level's name that
+/// does not exist is refused, listing the names.
+#[test]
+fn a_kernel_level_the_cpu_lacks_is_an_error() {
+    use delan_core::predictor::KernelLevel;
+    let model = Model::new(&configs(2)[0], &delan_core::Registry::core(), DType::F64, 0).unwrap();
+    let mut p = Predictor::<f64>::new(&model).unwrap();
+    let have = KernelLevel::available();
+    for level in KernelLevel::ALL {
+        let r = p.set_kernel_level(level);
+        if have.contains(&level) {
+            r.unwrap();
+        } else {
+            let e = r.unwrap_err().to_string();
+            assert!(
+                e.contains(level.name()) && e.contains("available: portable"),
+                "{e}"
+            );
+            // The predictor keeps its level.
+            assert_ne!(p.kernel_level(), level);
+        }
+    }
+    for level in KernelLevel::ALL {
+        assert_eq!(level.name().parse::<KernelLevel>().unwrap(), level);
+    }
+    let e = "sse9".parse::<KernelLevel>().unwrap_err().to_string();
+    assert!(
+        e.contains("sse9") && e.contains("portable, avx2, avx512"),
+        "{e}"
+    );
+}

@@ -25,6 +25,131 @@ pub(crate) fn has_avx2_fma() -> bool {
     })
 }
 
+/// The instruction-set level of the real-time predictor's kernels (its matrix products
+/// Y = X W^T and SoftPlus). The predictor takes the highest level the CPU and the build
+/// run ([`KernelLevel::best`]); [`crate::predictor::Predictor::set_kernel_level`] forces a
+/// lower one, so a benchmark can time each level and a test compare them on one machine.
+/// The levels agree to round-off: they sum each output in the same order and differ only
+/// in fused multiply-adds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum KernelLevel {
+    /// Portable Rust for the build's target (baseline x86-64: SSE2, no FMA), the compiler's
+    /// vectorisation of a register-tiled loop.
+    Portable,
+    /// AVX2 and FMA (x86-64-v3): 4-wide f64 registers, 16 of them.
+    Avx2,
+    /// AVX-512F (x86-64-v4): 8-wide f64 registers, 32 of them; f32 keeps the AVX2 kernel.
+    Avx512,
+}
+
+impl KernelLevel {
+    /// Every level, lowest first.
+    pub const ALL: [KernelLevel; 3] = [
+        KernelLevel::Portable,
+        KernelLevel::Avx2,
+        KernelLevel::Avx512,
+    ];
+
+    /// The levels this CPU and this build can run, lowest first (always `Portable`).
+    pub fn available() -> Vec<KernelLevel> {
+        Self::ALL
+            .into_iter()
+            .filter(|l| Kernel::at(*l).is_some())
+            .collect()
+    }
+
+    /// The highest available level: what a predictor runs unless told otherwise.
+    pub fn best() -> KernelLevel {
+        Kernel::detect().level()
+    }
+
+    /// This core's peak rate at this level, in flops per second, measured now: a loop of
+    /// independent register multiply-adds for about `seconds` (FMAs for AVX2 and AVX-512;
+    /// a multiply and an add for the portable level, the compiler's SSE2). A lower bound
+    /// of a kernel's time is its flops over this rate. A level the CPU lacks gives `None`.
+    pub fn peak_flops(self, seconds: f64) -> Option<f64> {
+        let kernel = Kernel::at(self)?;
+        let (m, a) = (
+            std::hint::black_box(0.999_999_9),
+            std::hint::black_box(1e-9),
+        );
+        // (flops per round, one timed run of `iters` rounds)
+        let (per_round, run): (f64, Box<dyn Fn(usize) -> f64>) = match kernel {
+            Kernel::Portable => (
+                2.0 * 24.0,
+                Box::new(move |iters| {
+                    let mut acc = [1.0f64; 24];
+                    for _ in 0..iters {
+                        for v in acc.iter_mut() {
+                            *v = *v * m + a;
+                        }
+                    }
+                    acc.iter().sum()
+                }),
+            ),
+            // SAFETY: `Kernel::at` gave these levels only after detecting their features.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => (
+                2.0 * 12.0 * 4.0,
+                Box::new(move |i| unsafe { avx2::fma_rounds(i, m, a) }),
+            ),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => (
+                2.0 * 12.0 * 8.0,
+                Box::new(move |i| unsafe { avx512::fma_rounds(i, m, a) }),
+            ),
+        };
+        // Grow the run until it takes a tenth of the budget, then keep the best of ten.
+        let mut iters = 1_000usize;
+        loop {
+            let t = std::time::Instant::now();
+            std::hint::black_box(run(iters));
+            if t.elapsed().as_secs_f64() > seconds / 10.0 || iters > 1 << 34 {
+                break;
+            }
+            iters *= 2;
+        }
+        let best = (0..10)
+            .map(|_| {
+                let t = std::time::Instant::now();
+                std::hint::black_box(run(iters));
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min);
+        Some(per_round * iters as f64 / best)
+    }
+
+    /// The level's name as [`std::str::FromStr`] reads it: `portable`, `avx2`, `avx512`.
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelLevel::Portable => "portable",
+            KernelLevel::Avx2 => "avx2",
+            KernelLevel::Avx512 => "avx512",
+        }
+    }
+}
+
+impl std::fmt::Display for KernelLevel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for KernelLevel {
+    type Err = crate::error::Error;
+
+    fn from_str(s: &str) -> crate::error::Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| crate::error::Error::UnknownName {
+                what: "kernel level",
+                name: s.to_string(),
+                known: Self::ALL.map(|l| l.name()).join(", "),
+            })
+    }
+}
+
 /// The matrix kernel, chosen once at construction for the CPU it runs on.
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Kernel {
@@ -38,6 +163,30 @@ pub(crate) enum Kernel {
 }
 
 impl Kernel {
+    /// The kernel of `level`, if this CPU and build run it.
+    pub(crate) fn at(level: KernelLevel) -> Option<Kernel> {
+        match level {
+            KernelLevel::Portable => Some(Kernel::Portable),
+            #[cfg(target_arch = "x86_64")]
+            KernelLevel::Avx2 => has_avx2_fma().then_some(Kernel::Avx2),
+            #[cfg(target_arch = "x86_64")]
+            KernelLevel::Avx512 => avx512::available().then_some(Kernel::Avx512),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => None,
+        }
+    }
+
+    /// This kernel's level.
+    pub(crate) fn level(self) -> KernelLevel {
+        match self {
+            Kernel::Portable => KernelLevel::Portable,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => KernelLevel::Avx2,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => KernelLevel::Avx512,
+        }
+    }
+
     /// SoftPlus and its derivative over a slice (see [`crate::cpu::fastmath::softplus_slice`]).
     #[inline(always)]
     pub(crate) fn softplus(self, beta: f64, x: &mut [f64], d: &mut [f64]) {
@@ -111,7 +260,8 @@ impl Kernel {
 macro_rules! register_tiles {
     ($v:ty, $lanes:literal, $zero:ident, $load:ident, $set1:ident,
      $fmadd:ident, $store:ident, features = $features:literal,
-     rows = $rows:literal, groups = [$($g:literal => $c:literal),*], single = $c1:literal) => {
+     rows = $rows:literal, block = $block:literal,
+     groups = [$($g:literal => $c:literal),*], single = $c1:literal) => {
         #[inline(always)]
         unsafe fn tile<const R: usize, const C: usize>(
             x: *const f64,
@@ -141,9 +291,10 @@ macro_rules! register_tiles {
             }
         }
 
-        /// One group of R rows: column blocks of $lanes C, then single registers.
+        /// One group of R rows over one panel of `$block` registers' columns: tiles of C
+        /// registers (C divides `$block`).
         #[inline(always)]
-        unsafe fn row_group<const R: usize, const C: usize>(
+        unsafe fn panel<const R: usize, const C: usize>(
             x: *const f64,
             x_stride: usize,
             inp: usize,
@@ -151,14 +302,9 @@ macro_rules! register_tiles {
             stride: usize,
             y: *mut f64,
         ) {
-            let mut col = 0;
-            while col + $lanes * C <= stride {
+            for k in 0..$block / C {
+                let col = $lanes * C * k;
                 tile::<R, C>(x, x_stride, inp, wt.add(col), stride, y.add(col));
-                col += $lanes * C;
-            }
-            while col < stride {
-                tile::<R, 1>(x, x_stride, inp, wt.add(col), stride, y.add(col));
-                col += $lanes;
             }
         }
 
@@ -178,8 +324,13 @@ macro_rules! register_tiles {
             assert!(inp * stride <= wt.len() && rows * stride <= y.len());
         }
 
-        /// Y = X W^T (see [`super::affine_rows`]) in groups of up to `$rows` rows, each
-        /// group with the column block of its entry in `groups` (one row: `single`).
+        /// Y = X W^T (see [`super::affine_rows`]) over column panels of `$block` registers,
+        /// each panel through every group of up to `$rows` rows in turn (a group's tiles
+        /// from its entry in `groups`; one row: `single`), then the last columns one
+        /// register at a time. Panels outside, rows inside: a panel of W^T (inp x $block
+        /// $lanes values, 12 KiB at inp = 128) is read from L2 by the first row group and
+        /// from L1 by the others; rows outside streamed all of W^T (128 KiB at width 128,
+        /// four times L1) once per row group, 1.24x slower at 7 dof (issue 33).
         #[target_feature(enable = $features)]
         pub unsafe fn affine_rows(
             x: &[f64],
@@ -192,15 +343,33 @@ macro_rules! register_tiles {
         ) {
             check_bounds(x, x_stride, rows, inp, wt, stride, y);
             let (xp, wp, yp) = (x.as_ptr(), wt.as_ptr(), y.as_mut_ptr());
-            let mut r = 0;
-            while r < rows {
-                let (x0, y0) = (xp.add(r * x_stride), yp.add(r * stride));
-                let g = (rows - r).min($rows);
-                match g {
-                    $($g => row_group::<$g, $c>(x0, x_stride, inp, wp, stride, y0),)*
-                    _ => row_group::<1, $c1>(x0, x_stride, inp, wp, stride, y0),
+            let mut col = 0;
+            while col + $lanes * $block <= stride {
+                let mut r = 0;
+                while r < rows {
+                    let (x0, y0) = (xp.add(r * x_stride), yp.add(r * stride + col));
+                    let w0 = wp.add(col);
+                    let g = (rows - r).min($rows);
+                    match g {
+                        $($g => panel::<$g, $c>(x0, x_stride, inp, w0, stride, y0),)*
+                        _ => panel::<1, $c1>(x0, x_stride, inp, w0, stride, y0),
+                    }
+                    r += g;
                 }
-                r += g;
+                col += $lanes * $block;
+            }
+            while col < stride {
+                let mut r = 0;
+                while r < rows {
+                    let (x0, y0) = (xp.add(r * x_stride), yp.add(r * stride + col));
+                    let g = (rows - r).min($rows);
+                    match g {
+                        $($g => tile::<$g, 1>(x0, x_stride, inp, wp.add(col), stride, y0),)*
+                        _ => tile::<1, 1>(x0, x_stride, inp, wp.add(col), stride, y0),
+                    }
+                    r += g;
+                }
+                col += $lanes;
             }
         }
 
@@ -209,11 +378,35 @@ macro_rules! register_tiles {
         pub unsafe fn softplus(beta: f64, x: &mut [f64], d: &mut [f64]) {
             crate::cpu::fastmath::softplus_slice::<true>(beta, x, d)
         }
+
+        /// `iters` rounds of 12 independent register FMAs (enough in flight to cover the
+        /// latency of two FMA pipes): the flops this level can reach, 24 $lanes per round.
+        #[target_feature(enable = $features)]
+        pub unsafe fn fma_rounds(iters: usize, m: f64, a: f64) -> f64 {
+            let (mv, av) = ($set1(m), $set1(a));
+            let mut acc = [$set1(1.0); 12];
+            for _ in 0..iters {
+                for v in acc.iter_mut() {
+                    *v = $fmadd(*v, mv, av);
+                }
+            }
+            let mut out = [0.0f64; $lanes];
+            let mut sum = 0.0;
+            for v in acc {
+                $store(out.as_mut_ptr(), v);
+                sum += out.iter().sum::<f64>();
+            }
+            sum
+        }
     };
 }
 
-/// The AVX2/FMA f64 kernel (16 registers): groups of up to 4 rows by 12 columns, 12
-/// accumulators, so each weight load serves 4 rows and each broadcast of x three products.
+/// The AVX2/FMA f64 kernel (16 registers), over panels of 24 columns: groups of 4 rows by
+/// 8 columns (8 accumulators, 2 weight registers and a broadcast: 11 registers) and of 3 or
+/// 2 rows by 12 (at most 13). The 4 x 12 tiles it replaced needed all 16 registers with
+/// their weights and broadcast, and at 7 dof (8 rows, width 128) ran 1.24x slower than the
+/// portable 4 x 8 loop before them (issue 33); measured on an AMD EPYC (AVX2), 7 dof 128x2:
+/// 4 x 12 tiles 19.0-20.3 us, 6-row groups 13.4-16.1, these 12.8-14.2, 5e6901c 14.8-16.3.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
@@ -227,8 +420,9 @@ mod avx2 {
         _mm256_storeu_pd,
         features = "avx2,fma",
         rows = 4,
-        groups = [4 => 3, 3 => 3, 2 => 3],
-        single = 3
+        block = 6,
+        groups = [4 => 2, 3 => 3, 2 => 3],
+        single = 6
     );
 }
 
@@ -251,6 +445,7 @@ mod avx512 {
         _mm512_storeu_pd,
         features = "avx512f,avx2,fma",
         rows = 8,
+        block = 4,
         groups = [8 => 2, 7 => 2, 6 => 2, 5 => 2, 4 => 4, 3 => 4, 2 => 4],
         single = 4
     );
@@ -269,6 +464,11 @@ mod avx512 {
     /// Never: this compiler has no AVX-512 intrinsics.
     pub fn available() -> bool {
         false
+    }
+
+    /// Unreachable ([`available`] is false).
+    pub unsafe fn fma_rounds(_: usize, _: f64, _: f64) -> f64 {
+        unreachable!("no AVX-512 kernel in this build")
     }
 
     /// Unreachable ([`available`] is false).

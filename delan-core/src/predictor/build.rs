@@ -3,7 +3,7 @@
 use super::layer::{layers, FusedHeads, Layer};
 use super::net::{DelanNet, Net, NetC, Scratch, MAX_HEADS, MAX_NETWORKS};
 use crate::cpu::real::Real;
-use crate::cpu::simd::{padded, Kernel};
+use crate::cpu::simd::{padded, Kernel, KernelLevel};
 use crate::error::{Error, Result};
 use crate::io::checkpoint;
 use crate::model::{InverseDynamics, Model};
@@ -228,6 +228,58 @@ impl<T: Real> Predictor<T> {
     /// [`checkpoint::load`]), and compiles it.
     pub fn from_checkpoint(dir: impl AsRef<Path>, registry: &Registry) -> Result<Self> {
         Self::new(&checkpoint::load(dir, registry)?.model)
+    }
+
+    /// The instruction-set level its kernels run at: [`KernelLevel::best`] unless set.
+    pub fn kernel_level(&self) -> KernelLevel {
+        self.kernel.level()
+    }
+
+    /// Runs its kernels at `level` from now on (a benchmark of each level, a test of the
+    /// levels against each other); a level this CPU or build lacks is an error naming it
+    /// and the [`KernelLevel::available`] ones. The answers change only by round-off.
+    pub fn set_kernel_level(&mut self, level: KernelLevel) -> Result<()> {
+        self.kernel = Kernel::at(level).ok_or_else(|| {
+            let have: Vec<&str> = KernelLevel::available().iter().map(|l| l.name()).collect();
+            Error::Config(format!(
+                "kernel level {level} is not available on this CPU and build (available: {})",
+                have.join(", ")
+            ))
+        })?;
+        Ok(())
+    }
+
+    /// Floating-point operations of the matrix products in one [`Predictor::inverse`]:
+    /// 2 r i o summed over every product of r rows through an i x o layer (padding not
+    /// counted). With the core's peak rate it bounds the call's time from below; the
+    /// activations, the prior's forces and the solves come on top. `None` for a baseline
+    /// kind or a prior answered through candle.
+    pub fn matrix_flops_per_inverse(&self) -> Option<u64> {
+        let product = |rows: usize, l: &Layer<T>| 2 * (rows * l.inputs * l.outputs) as u64;
+        match &self.net {
+            Net::Ffnn { layers } => Some(layers.iter().map(|l| product(1, l)).sum()),
+            Net::Delan(d) => {
+                let n = self.n;
+                let rows = n + 1;
+                let trunks = d.trunk.iter().chain(d.trunk2.iter().flatten());
+                let mut flops: u64 = trunks.map(|l| product(rows, l)).sum();
+                // A fused head is a block of the fused product: the same flops.
+                flops += d.heads.iter().map(|l| product(rows, l)).sum::<u64>();
+                for c in &d.networks {
+                    for (k, l) in c.layers.iter().enumerate() {
+                        let r = match (c.second_order, k) {
+                            (false, _) => 1,
+                            // The first layer's input Hessian is zero (see run_networks).
+                            (true, 0) => 1 + 2 * n,
+                            (true, _) => c.rows,
+                        };
+                        flops += product(r, l);
+                    }
+                }
+                Some(flops)
+            }
+            Net::Fallback(_) | Net::Baseline { .. } => None,
+        }
     }
 
     /// Degrees of freedom.

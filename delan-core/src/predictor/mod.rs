@@ -26,4 +26,5 @@ mod net;
 mod query;
 
 pub use crate::cpu::real::Real;
+pub use crate::cpu::simd::KernelLevel;
 pub use build::{Components, Predictor};
