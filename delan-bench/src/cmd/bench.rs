@@ -4,7 +4,7 @@ use candle_core::{DType, Device, Tensor};
 use clap::Args;
 use delan_control::Catalog;
 use delan_core::nn::params::Initializer;
-use delan_core::predictor::Predictor;
+use delan_core::predictor::{KernelLevel, Predictor};
 use delan_core::train::optim::{Optimizer, OptimizerKind};
 use delan_core::train::{batch_loss, LossKind, Objective};
 use delan_core::{
@@ -32,6 +32,35 @@ pub struct BenchArgs {
     /// `valgrind --tool=callgrind` (repeatable where wall clocks are not).
     #[arg(long, num_args = 3, hide = true)]
     pub predictor_calls: Vec<usize>,
+    /// The predictor section at these kernel levels, comma-separated: portable, avx2,
+    /// avx512, or `all` (every level this CPU runs). Default: the best level only. Each
+    /// level is timed in the same process, one after the other, beside its limit (the
+    /// matrix flops of a call over the level's measured peak rate).
+    #[arg(long, value_delimiter = ',')]
+    pub kernel: Vec<String>,
+}
+
+/// The kernel levels of `--kernel`; an unknown name or a level this CPU lacks is an error.
+fn kernel_levels(names: &[String]) -> Result<Vec<KernelLevel>> {
+    if names.is_empty() {
+        return Ok(vec![KernelLevel::best()]);
+    }
+    if names.iter().any(|n| n == "all") {
+        return Ok(KernelLevel::available());
+    }
+    let have = KernelLevel::available();
+    names
+        .iter()
+        .map(|n| {
+            let level: KernelLevel = n.parse()?;
+            anyhow::ensure!(
+                have.contains(&level),
+                "--kernel {level}: this CPU and build run {}",
+                have.iter().map(|l| l.name()).collect::<Vec<_>>().join(", ")
+            );
+            Ok(level)
+        })
+        .collect()
 }
 
 const SECTIONS: [&str; 5] = ["predictor", "train-step", "jax", "priors", "simulator"];
@@ -330,54 +359,87 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
         json!(candle_core::utils::get_num_threads()),
     );
     if want("predictor") {
-        let mut pred = Map::new();
-        let mut pred32 = Map::new();
-        let mut pps = Map::new();
+        let levels = kernel_levels(&args.kernel)?;
+        // The top-level keys keep their meaning: the best level measured.
+        let main = *levels.iter().max().expect("at least one level");
+        let mut by_level = Map::new();
+        let mut flops = Map::new();
+        let mut peaks = Map::new();
         let mut candle1 = Map::new();
-        for (key, n, w) in sizes {
-            let m64 = delan(n, w, DType::F64)?;
-            let mut p = Predictor::<f64>::new(&m64)?;
-            let [q, qd, qdd] = state(n, 0.1);
-            let mut tau = vec![0.0; n];
-            let inner = (if n == 2 { 20_000 } else { 2_000 }) / scale;
-            let us = median_us(samples, inner, || {
-                p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut tau)
+        // The core's physical limit: its peak rate of fused multiply-adds, at the best level
+        // (a portable loop's own rate is its compiler's, not the core's).
+        let peak = KernelLevel::best()
+            .peak_flops(0.2)
+            .expect("the best level runs");
+        peaks.insert(KernelLevel::best().name().into(), json!(peak));
+        for &level in &levels {
+            let (mut pred, mut pred32, mut pps, mut limit) =
+                (Map::new(), Map::new(), Map::new(), Map::new());
+            for (key, n, w) in sizes {
+                let m64 = delan(n, w, DType::F64)?;
+                let mut p = Predictor::<f64>::new(&m64)?;
+                p.set_kernel_level(level)?;
+                let f = p.matrix_flops_per_inverse().expect("a compiled DeLaN");
+                flops.insert(key.into(), json!(f));
+                limit.insert(key.into(), json!(f as f64 / peak * 1e6));
+                let [q, qd, qdd] = state(n, 0.1);
+                let mut tau = vec![0.0; n];
+                let inner = (if n == 2 { 20_000 } else { 2_000 }) / scale;
+                let us = median_us(samples, inner, || {
+                    p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut tau)
+                        .expect("finite input");
+                    black_box(&tau);
+                });
+                pred.insert(key.into(), json!(us));
+                pps.insert(key.into(), json!(1e6 / us));
+
+                let m32 = delan(n, w, DType::F32)?;
+                let mut p32 = Predictor::<f32>::new(&m32)?;
+                p32.set_kernel_level(level)?;
+                let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
+                let (q32, qd32, qdd32) = (f(&q), f(&qd), f(&qdd));
+                let mut tau32 = vec![0.0f32; n];
+                let us32 = median_us(samples, inner, || {
+                    p32.inverse(
+                        black_box(&q32),
+                        black_box(&qd32),
+                        black_box(&qdd32),
+                        &mut tau32,
+                    )
                     .expect("finite input");
-                black_box(&tau);
-            });
-            pred.insert(key.into(), json!(us));
-            pps.insert(key.into(), json!(1e6 / us));
+                    black_box(&tau32);
+                });
+                pred32.insert(key.into(), json!(us32));
 
-            let m32 = delan(n, w, DType::F32)?;
-            let mut p32 = Predictor::<f32>::new(&m32)?;
-            let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
-            let (q32, qd32, qdd32) = (f(&q), f(&qd), f(&qdd));
-            let mut tau32 = vec![0.0f32; n];
-            let us32 = median_us(samples, inner, || {
-                p32.inverse(
-                    black_box(&q32),
-                    black_box(&qd32),
-                    black_box(&qdd32),
-                    &mut tau32,
-                )
-                .expect("finite input");
-                black_box(&tau32);
-            });
-            pred32.insert(key.into(), json!(us32));
-
-            let t = |v: &[f32]| Tensor::from_slice(v, (1, n), &Device::Cpu);
-            let (tq, tqd, tqdd) = (t(&q32)?, t(&qd32)?, t(&qdd32)?);
-            let us_c = median_us(samples, 200 / scale.min(10), || {
-                black_box(m32.inverse(&tq, &tqd, &tqdd).expect("candle forward"));
-            });
-            candle1.insert(key.into(), json!(us_c));
+                if level == main {
+                    let t = |v: &[f32]| Tensor::from_slice(v, (1, n), &Device::Cpu);
+                    let (tq, tqd, tqdd) = (t(&q32)?, t(&qd32)?, t(&qdd32)?);
+                    let us_c = median_us(samples, 200 / scale.min(10), || {
+                        black_box(m32.inverse(&tq, &tqd, &tqdd).expect("candle forward"));
+                    });
+                    candle1.insert(key.into(), json!(us_c));
+                }
+            }
+            if level == main {
+                result.insert("predictor_inverse_us".into(), Value::Object(pred.clone()));
+                result.insert(
+                    "predictor_inverse_f32_us".into(),
+                    Value::Object(pred32.clone()),
+                );
+                result.insert(
+                    "predictor_predictions_per_second".into(),
+                    Value::Object(pps),
+                );
+                result.insert("predictor_kernel_level".into(), json!(level.name()));
+            }
+            by_level.insert(
+                level.name().into(),
+                json!({"inverse_us": pred, "inverse_f32_us": pred32, "limit_f64_us": limit}),
+            );
         }
-        result.insert("predictor_inverse_us".into(), Value::Object(pred));
-        result.insert("predictor_inverse_f32_us".into(), Value::Object(pred32));
-        result.insert(
-            "predictor_predictions_per_second".into(),
-            Value::Object(pps),
-        );
+        result.insert("predictor_by_kernel_level".into(), Value::Object(by_level));
+        result.insert("predictor_matrix_flops".into(), Value::Object(flops));
+        result.insert("peak_flops_per_second".into(), Value::Object(peaks));
         result.insert("candle_batch1_us".into(), Value::Object(candle1));
     }
     if want("train-step") {
