@@ -253,6 +253,21 @@ fn finite3(element: &str, what: &str, v: &[f64; 3]) -> Result<()> {
     }
 }
 
+/// The unit vector along a finite joint axis a: (a / m) / |a / m| with m = max_i |a_i|,
+/// so that |a| neither overflows (1e308 components, whose norm is infinite and whose
+/// quotient by it is zero) nor underflows (subnormal components); a zero axis is an error.
+fn unit_axis(joint: &str, a: Vec3) -> Result<Vec3> {
+    let m = a.amax();
+    if m == 0.0 {
+        return Err(Error::InvalidValue {
+            element: joint.to_string(),
+            reason: "joint axis is zero".to_string(),
+        });
+    }
+    let scaled = a / m;
+    Ok(scaled / scaled.norm())
+}
+
 fn pose(element: &str, p: &urdf_rs::Pose) -> Result<Se3> {
     finite3(element, "origin xyz", &p.xyz.0)?;
     finite3(element, "origin rpy", &p.rpy.0)?;
@@ -462,16 +477,8 @@ fn build(
                     }
                 };
                 let axis = if kind.is_some() {
-                    let a = Vec3::from(uj.axis.xyz.0);
                     finite3(&uj.name, "axis", &uj.axis.xyz.0)?;
-                    let norm = a.norm();
-                    if norm == 0.0 {
-                        return Err(Error::InvalidValue {
-                            element: uj.name.clone(),
-                            reason: "joint axis is zero".to_string(),
-                        });
-                    }
-                    a / norm
+                    unit_axis(&uj.name, Vec3::from(uj.axis.xyz.0))?
                 } else {
                     Vec3::x()
                 };
@@ -628,6 +635,14 @@ fn make_joint(
         JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
         _ => (uj.limit.lower, uj.limit.upper),
     };
+    // NaN would read as "no limit" downstream (every comparison with it is false), and an
+    // inverted range gives the limits-centred cosines a negative amplitude.
+    if lower.is_nan() || upper.is_nan() || lower > upper {
+        return Err(Error::InvalidValue {
+            element: uj.name.clone(),
+            reason: format!("joint limits lower {lower} and upper {upper}: need lower <= upper"),
+        });
+    }
     let (damping, friction) = uj
         .dynamics
         .as_ref()

@@ -260,3 +260,42 @@ fn shipped_urdfs_never_panic_when_mangled() {
         }
     }
 }
+
+/// An arm whose joint j1 has this axis and these limits.
+fn one_joint_with(axis: &str, lower: &str, upper: &str) -> String {
+    one_joint("revolute", &inertial(1.0, 0.1, 0.1, 0.1, 0.0))
+        .replace(r#"xyz="0 0 1""#, &format!(r#"xyz="{axis}""#))
+        .replace(r#"lower="-1" upper="1""#, &format!(r#"lower="{lower}" upper="{upper}""#))
+}
+
+/// Defect 15 of issue 32: an axis whose norm overflows (or underflows) keeps its
+/// direction instead of turning into -z; a zero axis is refused.
+#[test]
+fn a_huge_or_tiny_joint_axis_keeps_its_direction() {
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    for axis in ["1e308 1e308 0", "1e-310 1e-310 0", "3 3 0"] {
+        let m = load(&one_joint_with(axis, "-1", "1")).unwrap();
+        let a = m.joints()[0].axis;
+        assert!(
+            (a[0] - s).abs() < 1e-15 && (a[1] - s).abs() < 1e-15 && a[2] == 0.0,
+            "{axis}: {a:?}"
+        );
+    }
+    let e = load(&one_joint_with("0 0 0", "-1", "1")).unwrap_err().to_string();
+    assert!(e.contains("j1") && e.contains("axis is zero"), "{e}");
+}
+
+/// Defect 18 of issue 32: inverted and NaN limits of a revolute joint are refused, naming
+/// the joint and both limits; equal limits (a joint held in one place) load.
+#[test]
+fn inverted_or_nan_joint_limits_are_refused() {
+    for (lower, upper) in [("1", "-1"), ("NaN", "1"), ("-1", "NaN")] {
+        let e = load(&one_joint_with("0 0 1", lower, upper)).unwrap_err().to_string();
+        assert!(
+            e.contains("j1") && e.contains("need lower <= upper"),
+            "{lower}..{upper}: {e}"
+        );
+    }
+    let m = load(&one_joint_with("0 0 1", "0.5", "0.5")).unwrap();
+    assert_eq!((m.lower_limits()[0], m.upper_limits()[0]), (0.5, 0.5));
+}
