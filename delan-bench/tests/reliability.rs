@@ -334,3 +334,37 @@ fn eval_text_output_reports_no_phantom_training() {
         "{text}"
     );
 }
+
+/// Defect 17 of issue 32: a run whose every training attempt fails (a learning rate that
+/// makes every loss non-finite) still prints its report, and then exits non-zero saying
+/// why; the same run at a sane rate exits 0.
+#[test]
+fn online_fails_when_no_training_attempt_succeeded() {
+    let base = [
+        "--iterations",
+        "1",
+        "--train",
+        "a,b",
+        "--test",
+        "c",
+        "--epochs",
+        "2",
+        "--json",
+    ];
+    let mut args = base.to_vec();
+    args.extend(["--lr", "1e30"]);
+    let out = online(&args);
+    refused(
+        &out,
+        &["every training attempt failed", "no model swapped in"],
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("the report");
+    assert_eq!(report["model_swaps"], 0);
+    assert!(!report["trainer_failures"].as_array().unwrap().is_empty());
+    let ok = online(&base);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+}

@@ -265,7 +265,10 @@ fn shipped_urdfs_never_panic_when_mangled() {
 fn one_joint_with(axis: &str, lower: &str, upper: &str) -> String {
     one_joint("revolute", &inertial(1.0, 0.1, 0.1, 0.1, 0.0))
         .replace(r#"xyz="0 0 1""#, &format!(r#"xyz="{axis}""#))
-        .replace(r#"lower="-1" upper="1""#, &format!(r#"lower="{lower}" upper="{upper}""#))
+        .replace(
+            r#"lower="-1" upper="1""#,
+            &format!(r#"lower="{lower}" upper="{upper}""#),
+        )
 }
 
 /// Defect 15 of issue 32: an axis whose norm overflows (or underflows) keeps its
@@ -281,7 +284,9 @@ fn a_huge_or_tiny_joint_axis_keeps_its_direction() {
             "{axis}: {a:?}"
         );
     }
-    let e = load(&one_joint_with("0 0 0", "-1", "1")).unwrap_err().to_string();
+    let e = load(&one_joint_with("0 0 0", "-1", "1"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("j1") && e.contains("axis is zero"), "{e}");
 }
 
@@ -290,7 +295,9 @@ fn a_huge_or_tiny_joint_axis_keeps_its_direction() {
 #[test]
 fn inverted_or_nan_joint_limits_are_refused() {
     for (lower, upper) in [("1", "-1"), ("NaN", "1"), ("-1", "NaN")] {
-        let e = load(&one_joint_with("0 0 1", lower, upper)).unwrap_err().to_string();
+        let e = load(&one_joint_with("0 0 1", lower, upper))
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("j1") && e.contains("need lower <= upper"),
             "{lower}..{upper}: {e}"

@@ -210,11 +210,35 @@ pub fn run_report(
     Ok(args.request()?.run(catalog)?)
 }
 
+/// Whether a finished run did what it was asked, after its report is printed: a learned
+/// model whose every training attempt failed (none was swapped in), or a tracking error
+/// that is not finite (the arm diverged), makes the command fail (issue 32, defect 17),
+/// so a script does not take such a run for a result.
+fn outcome(cfg: &OnlineConfig, report: &delan_control::OnlineReport) -> Result<()> {
+    let failures = &report.trainer_failures;
+    if cfg.model.is_learned() && !failures.is_empty() && report.model_swaps == 0 {
+        anyhow::bail!(
+            "every training attempt failed ({} failures, no model swapped in); the first: {}",
+            failures.len(),
+            failures[0]
+        );
+    }
+    for (name, phase) in [("train", &report.train), ("test", &report.test)] {
+        if !phase.tracking_error.is_finite() {
+            anyhow::bail!(
+                "the {name} tracking error is {} (the arm diverged)",
+                phase.tracking_error
+            );
+        }
+    }
+    Ok(())
+}
+
 pub fn run(args: OnlineArgs, catalog: &Catalog) -> Result<()> {
     let (cfg, report) = run_report(&args, catalog)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
-        return Ok(());
+        return outcome(&cfg, &report);
     }
     let passes = if cfg.model.is_learned() {
         cfg.iterations
@@ -288,7 +312,7 @@ pub fn run(args: OnlineArgs, catalog: &Catalog) -> Result<()> {
     if let Some(path) = &cfg.record {
         println!("  recorded to {}", path.display());
     }
-    Ok(())
+    outcome(&cfg, &report)
 }
 
 #[cfg(test)]
