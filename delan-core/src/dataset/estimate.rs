@@ -408,12 +408,17 @@ pub fn complete(
     let rate: Option<(f64, Source)> = match (opts.rate, &raw.t) {
         (RateSpec::Hz(hz), t) => {
             if let Some(t) = t {
-                if let Ok((from_t, _)) = rate_from_time(t) {
-                    if ((from_t - hz) / hz).abs() > 0.01 {
-                        warnings.push(format!(
-                            "the time stamps say {from_t:.4} Hz, --rate says {hz} Hz; using {hz} Hz"
-                        ));
-                    }
+                match rate_from_time(t) {
+                    Ok((from_t, _)) if ((from_t - hz) / hz).abs() > 0.01 => warnings.push(format!(
+                        "the time stamps say {from_t:.4} Hz, --rate says {hz} Hz; using {hz} Hz"
+                    )),
+                    Ok(_) => {}
+                    // The rate is the user's, but stamps that go back or jump say the log is
+                    // not uniformly sampled, which --rate assumes (issue 32, defect 21).
+                    Err(e) => warnings.push(format!(
+                        "the time stamps are not uniform ({e}); using --rate {hz} Hz as given, \
+                         the t column kept as logged"
+                    )),
                 }
             }
             Some((hz, Source::Given))
@@ -639,5 +644,41 @@ mod tests {
         assert!(r2 > 0.999_999);
         let flipped: Vec<f64> = qd.iter().map(|v| -v).collect();
         assert!(infer_rate(&q, &flipped, 1).unwrap_err().contains("sign"));
+    }
+
+    /// Defect 21 of issue 32: with --rate given, time stamps that go back are warned about
+    /// (naming the step); uniform stamps at that rate give no warning.
+    #[test]
+    fn a_given_rate_warns_of_stamps_that_go_back() {
+        let len = 40;
+        let raw = |t: Vec<f64>| RawTrajectory {
+            label: "x".into(),
+            n_dof: 1,
+            t: Some(t),
+            q: (0..len).map(|i| (i as f64 * 0.01).sin()).collect(),
+            qd: None,
+            qdd: None,
+            tau: vec![0.0; len],
+            truth: None,
+        };
+        let opts = EstimateOptions {
+            rate: RateSpec::Hz(100.0),
+            ..Default::default()
+        };
+        let uniform: Vec<f64> = (0..len).map(|i| i as f64 / 100.0).collect();
+        let (_, report) = complete(raw(uniform.clone()), &opts).unwrap();
+        assert!(report.warnings.is_empty(), "{:?}", report.warnings);
+        let mut back = uniform;
+        back.swap(20, 21);
+        let (traj, report) = complete(raw(back.clone()), &opts).unwrap();
+        assert!(
+            report
+                .warnings
+                .iter()
+                .any(|w| w.contains("not uniform") && w.contains("sample 19 to 20")),
+            "{:?}",
+            report.warnings
+        );
+        assert_eq!(traj.t, Some(back), "the t column is kept as logged");
     }
 }
