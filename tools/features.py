@@ -7,6 +7,8 @@ builds the python crate alone) and `cargo build -p delan-bench` can each compile
 everything on it once more when one small crate below differs in a feature. This lists the
 third-party crates whose feature sets differ between the workspace's test build and the
 given selections (from `cargo tree`: nothing is built) and exits 1 if there are any.
+It sees features only: a proc macro built differently for two selections (cargo test's
+derive_builder against maturin's, issue 33) still makes cargo build twice unseen here.
 
     tools/features.py                      # the python crate against the workspace
     tools/features.py -p delan-bench       # any `cargo tree` package selection
