@@ -425,8 +425,10 @@ fn every_kernel_level_answers_as_the_portable_one() {
         let model = Model::new(&cfg, &delan_core::Registry::core(), DType::F64, ci as u64).unwrap();
         randomise(&model, 20 + ci as u64);
         let lagrangian = matches!(model, Model::Delan(_));
-        // All of one predictor's answers at one state, at one level.
-        let answers = |p: &mut Predictor<f64>, s: &[Vec<f64>; 4]| -> Vec<f64> {
+        // One predictor's answers at one state, at one level: every answer but the
+        // forward dynamics, then the forward dynamics (None where H does not factor).
+        type Answers = (Vec<f64>, Option<Vec<f64>>);
+        let answers = |p: &mut Predictor<f64>, s: &[Vec<f64>; 4]| -> Answers {
             let [q, qd, qdd, tau_in] = s;
             let mut out = vec![0.0; n];
             p.inverse(q, qd, qdd, &mut out).unwrap();
@@ -434,41 +436,43 @@ fn every_kernel_level_answers_as_the_portable_one() {
             p.decompose(q, qd, qdd, &mut c).unwrap();
             out.extend(c.inertial.iter().chain(&c.coriolis).chain(&c.gravity));
             c.parts.iter().for_each(|v| out.extend(v));
-            if lagrangian {
-                let mut h = vec![0.0; n * n];
-                p.mass_matrix(q, &mut h).unwrap();
-                out.extend(h);
-                let (t, v) = p.energy(q, qd).unwrap();
-                out.push(t);
-                out.extend(v);
-                // Last: the forward dynamics (compared at a looser tolerance below).
-                let mut qdd_p = vec![0.0; n];
-                if p.forward(q, qd, tau_in, &mut qdd_p).is_ok() {
-                    out.extend(qdd_p);
-                }
+            if !lagrangian {
+                return (out, None);
             }
-            out
+            let mut h = vec![0.0; n * n];
+            p.mass_matrix(q, &mut h).unwrap();
+            out.extend(h);
+            let (t, v) = p.energy(q, qd).unwrap();
+            out.push(t);
+            out.extend(v);
+            let mut qdd_p = vec![0.0; n];
+            let forward = p.forward(q, qd, tau_in, &mut qdd_p).ok().map(|_| qdd_p);
+            (out, forward)
         };
-        // Forward dynamics solve with H, which multiplies the kernels' round-off by H's
-        // condition number (about 1e3 at width 128 under random weights): 1e-9 there.
-        let forward_from = |len: usize| if lagrangian { len - n } else { len };
+        let close = |got: &[f64], want: &[f64], tol: f64, what: &str| {
+            assert_eq!(got.len(), want.len(), "{what}");
+            for (k, (a, b)) in got.iter().zip(want).enumerate() {
+                assert!(
+                    rel_close(*a, *b, tol),
+                    "{what}, answer {k}: {a} vs portable {b}"
+                );
+            }
+        };
         let mut p = Predictor::<f64>::new(&model).unwrap();
         for _ in 0..4 {
             let s = random_state(&mut rng, n);
             p.set_kernel_level(KernelLevel::Portable).unwrap();
-            let want = answers(&mut p, &s);
+            let (want, want_fwd) = answers(&mut p, &s);
             for &level in &levels[1..] {
                 p.set_kernel_level(level).unwrap();
                 assert_eq!(p.kernel_level(), level);
-                let got = answers(&mut p, &s);
-                assert_eq!(got.len(), want.len(), "{cfg:?} at {level}");
-                let fwd = forward_from(want.len());
-                for (k, (a, b)) in got.iter().zip(&want).enumerate() {
-                    let tol = if k >= fwd { 1e-9 } else { 1e-12 };
-                    assert!(
-                        rel_close(*a, *b, tol),
-                        "{cfg:?} at {level}, answer {k}: {a} vs portable {b}"
-                    );
+                let (got, got_fwd) = answers(&mut p, &s);
+                close(&got, &want, 1e-12, &format!("{cfg:?} at {level}"));
+                // Forward dynamics solve with H, which multiplies the kernels' round-off by
+                // H's condition number (about 1e3 at width 128 under random weights).
+                assert_eq!(got_fwd.is_some(), want_fwd.is_some(), "{cfg:?} at {level}");
+                if let (Some(g), Some(w)) = (&got_fwd, &want_fwd) {
+                    close(g, w, 1e-9, &format!("{cfg:?} forward at {level}"));
                 }
             }
         }
