@@ -64,20 +64,29 @@ impl KernelLevel {
     }
 
     /// This core's peak rate at this level, in flops per second, measured now: a loop of
-    /// independent register multiply-adds for about `seconds` (FMAs for AVX2 and AVX-512;
-    /// a multiply and an add for the portable level, the compiler's SSE2). A lower bound
-    /// of a kernel's time is its flops over this rate. A level the CPU lacks gives `None`.
+    /// independent register multiply-adds for about `seconds`. For AVX2 and AVX-512 these
+    /// are FMAs, the core's physical limit: a kernel's time is at least its flops over this
+    /// rate. The portable level has no FMA and gives its own loop's rate (the compiler's
+    /// SSE2), not a bound. A level the CPU lacks gives `None`.
     pub fn peak_flops(self, seconds: f64) -> Option<f64> {
         let kernel = Kernel::at(self)?;
         let (m, a) = (
             std::hint::black_box(0.999_999_9),
             std::hint::black_box(1e-9),
         );
-        // (flops per round, one timed run of `iters` rounds)
-        let (per_round, run): (f64, Box<dyn Fn(usize) -> f64>) = match kernel {
-            Kernel::Portable => (
-                2.0 * 24.0,
-                Box::new(move |iters| {
+        // Flops of one round (two per lane of each accumulator), and `iters` rounds of the
+        // level's loop.
+        let per_round = 2.0
+            * match kernel {
+                Kernel::Portable => 24.0,
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Avx2 => 12.0 * 4.0,
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Avx512 => 12.0 * 8.0,
+            };
+        let run = |iters: usize| -> f64 {
+            match kernel {
+                Kernel::Portable => {
                     let mut acc = [1.0f64; 24];
                     for _ in 0..iters {
                         for v in acc.iter_mut() {
@@ -85,19 +94,13 @@ impl KernelLevel {
                         }
                     }
                     acc.iter().sum()
-                }),
-            ),
-            // SAFETY: `Kernel::at` gave these levels only after detecting their features.
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => (
-                2.0 * 12.0 * 4.0,
-                Box::new(move |i| unsafe { avx2::fma_rounds(i, m, a) }),
-            ),
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx512 => (
-                2.0 * 12.0 * 8.0,
-                Box::new(move |i| unsafe { avx512::fma_rounds(i, m, a) }),
-            ),
+                }
+                // SAFETY: `Kernel::at` gave these levels only after detecting their features.
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Avx2 => unsafe { avx2::fma_rounds(iters, m, a) },
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Avx512 => unsafe { avx512::fma_rounds(iters, m, a) },
+            }
         };
         // Grow the run until it takes a tenth of the budget, then keep the best of ten.
         let mut iters = 1_000usize;
@@ -327,10 +330,11 @@ macro_rules! register_tiles {
         /// Y = X W^T (see [`super::affine_rows`]) over column panels of `$block` registers,
         /// each panel through every group of up to `$rows` rows in turn (a group's tiles
         /// from its entry in `groups`; one row: `single`), then the last columns one
-        /// register at a time. Panels outside, rows inside: a panel of W^T (inp x $block
+        /// register at a time. Panels outside, rows inside, so a panel of W^T (inp x $block
         /// $lanes values, 12 KiB at inp = 128) is read from L2 by the first row group and
-        /// from L1 by the others; rows outside streamed all of W^T (128 KiB at width 128,
-        /// four times L1) once per row group, 1.24x slower at 7 dof (issue 33).
+        /// from L1 by the others, where rows outside stream all of W^T (128 KiB at width
+        /// 128) once per group. This order alone did not undo issue 33's regression (with
+        /// 4 x 12 tiles it measured 18.8-23 us at 7 dof, as before); the tile sizes did.
         #[target_feature(enable = $features)]
         pub unsafe fn affine_rows(
             x: &[f64],
@@ -405,8 +409,9 @@ macro_rules! register_tiles {
 /// 8 columns (8 accumulators, 2 weight registers and a broadcast: 11 registers) and of 3 or
 /// 2 rows by 12 (at most 13). The 4 x 12 tiles it replaced needed all 16 registers with
 /// their weights and broadcast, and at 7 dof (8 rows, width 128) ran 1.24x slower than the
-/// portable 4 x 8 loop before them (issue 33); measured on an AMD EPYC (AVX2), 7 dof 128x2:
-/// 4 x 12 tiles 19.0-20.3 us, 6-row groups 13.4-16.1, these 12.8-14.2, 5e6901c 14.8-16.3.
+/// generic 4 x 8 loop compiled for AVX2 before them (issue 33). Medians of eight alternating
+/// runs on one core of an AMD EPYC (AVX2), 7 dof 128x2: 4 x 12 tiles 19.9 us, these 15.2,
+/// 5e6901c's loop 17.7 (6-row groups, tried too, were no faster).
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
