@@ -60,16 +60,27 @@ fn _delan(m: &Bound<'_, PyModule>) -> PyResult<()> {
     Ok(())
 }
 
+/// `out[name] = {"about": about, "settings": settings}`: one entry of [`priors`] and
+/// [`model_kinds`].
+fn describe<'py>(
+    out: &Bound<'py, pyo3::types::PyDict>,
+    name: &str,
+    about: &str,
+    settings: Bound<'py, PyAny>,
+) -> PyResult<()> {
+    let d = pyo3::types::PyDict::new(out.py());
+    d.set_item("about", about)?;
+    d.set_item("settings", settings)?;
+    out.set_item(name, d)
+}
+
 /// The registered priors (what `prior=` takes): name -> {"about": what it is, "settings":
 /// its default settings, the object `prior_config=` is merged over}.
 #[pyfunction]
 fn priors(py: Python<'_>) -> PyResult<Bound<'_, pyo3::types::PyDict>> {
     let out = pyo3::types::PyDict::new(py);
     for e in registry().entries() {
-        let d = pyo3::types::PyDict::new(py);
-        d.set_item("about", e.about)?;
-        d.set_item("settings", to_py(py, &(e.default_config)())?)?;
-        out.set_item(e.name, d)?;
+        describe(&out, e.name, e.about, to_py(py, &(e.default_config)())?)?;
     }
     Ok(out)
 }
@@ -87,16 +98,10 @@ fn model_kinds(py: Python<'_>) -> PyResult<Bound<'_, pyo3::types::PyDict>> {
         ),
         ("ffnn", "the feed-forward network baseline"),
     ] {
-        let d = pyo3::types::PyDict::new(py);
-        d.set_item("about", about)?;
-        d.set_item("settings", py.None())?;
-        out.set_item(name, d)?;
+        describe(&out, name, about, py.None().into_bound(py))?;
     }
     for e in registry().model_entries() {
-        let d = pyo3::types::PyDict::new(py);
-        d.set_item("about", e.about)?;
-        d.set_item("settings", to_py(py, &(e.default_config)())?)?;
-        out.set_item(e.name, d)?;
+        describe(&out, e.name, e.about, to_py(py, &(e.default_config)())?)?;
     }
     Ok(out)
 }
