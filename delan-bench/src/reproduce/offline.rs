@@ -2,8 +2,8 @@
 //! fig. 4.2 a-d) and `offline-sample-size` (fig. 4.2 e).
 use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR, PRIMARY};
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::band_point;
+use super::report::{Claim, Test};
+use super::stats::{band_point, median, median_at, paired_bootstrap, Criterion};
 use super::{Criteria, Ctx};
 use anyhow::{Context, Result};
 use delan_core::dataset::column_variance;
@@ -419,12 +419,39 @@ pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
     )
 }
 
-/// Both halves of fig. 4.2 e: DeLaN below the FF-NN at every n <= `sample_size_small_max`,
-/// and the gap (FF-NN / DeLaN, medians over seeds) larger at the smallest size than at the
-/// largest by more than `sample_size_gap_growth_min`.
+/// Test MSE of `model`'s runs at the `i`th size, one value per seed in seed order (NaN for a
+/// seed without a run), so the bootstrap can pair rows by seed.
+fn per_seed(s: &SampleSize, model: &str, i: usize) -> Vec<f64> {
+    (0..s.seeds as u64)
+        .map(|seed| {
+            s.runs
+                .iter()
+                .find(|r| r.model == model && r.n == s.sizes[i] && r.seed == seed)
+                .map_or(f64::NAN, |r| r.test_mse)
+        })
+        .collect()
+}
+
+/// Both halves of fig. 4.2 e, each a statistic with its paired seed interval: FF-NN /
+/// DeLaN median test MSE above 1 at every n <= `sample_size_small_max`; and the gap, that
+/// ratio at the smallest size over the ratio at the largest, above
+/// `sample_size_gap_growth_min` (with the smallest size's ratio above 1).
 pub fn claims_sample_size(s: &SampleSize, cr: &Criteria) -> Vec<Claim> {
-    let d = over_seeds(s, "delan", |r| r.test_mse);
-    let f = over_seeds(s, "ffnn", |r| r.test_mse);
+    let d: Vec<Vec<f64>> = (0..s.sizes.len())
+        .map(|i| per_seed(s, "delan", i))
+        .collect();
+    let f: Vec<Vec<f64>> = (0..s.sizes.len()).map(|i| per_seed(s, "ffnn", i)).collect();
+    // The gap as a ratio: MSEs span decades over n, so a difference would grow with the
+    // errors themselves whatever the models did.
+    let ratio_at = |i: usize, pick: &[usize]| median_at(&f[i], pick) / median_at(&d[i], pick);
+    let ratio = |i: usize| ratio_at(i, &(0..s.seeds).collect::<Vec<_>>());
+    let ratio_test = |i: usize| {
+        Test::new(
+            format!("FF-NN / DeLaN median test MSE at n={}", s.sizes[i]),
+            paired_bootstrap(s.seeds, |pick| ratio_at(i, pick)),
+            Criterion::Above(1.0),
+        )
+    };
     let small_max = cr.sample_size_small_max;
     let small: Vec<usize> = (0..s.sizes.len())
         .filter(|&i| s.sizes[i] <= small_max)
@@ -434,26 +461,35 @@ pub fn claims_sample_size(s: &SampleSize, cr: &Criteria) -> Vec<Claim> {
         .map(|&i| {
             format!(
                 "n={}: DeLaN {:.2e} vs FF-NN {:.2e}",
-                s.sizes[i], d[i].1, f[i].1
+                s.sizes[i],
+                median(&d[i]),
+                median(&f[i])
             )
         })
         .collect::<Vec<_>>()
         .join("; ");
-    let all = (0..s.sizes.len()).filter(|&i| d[i].1 < f[i].1).count();
-    // The gap as a ratio: MSEs span decades over n, so a difference would grow with the
-    // errors themselves whatever the models did.
-    let ratio = |i: usize| f[i].1 / d[i].1;
+    let all = (0..s.sizes.len()).filter(|&i| ratio(i) > 1.0).count();
     let by_size = |pick: fn(usize, usize) -> bool| {
         (0..s.sizes.len()).reduce(|a, b| if pick(s.sizes[b], s.sizes[a]) { b } else { a })
     };
     let (lo, hi) = (by_size(|a, b| a < b), by_size(|a, b| a > b));
     let min_growth = cr.sample_size_gap_growth_min;
+    let gap_claim = "The gap between DeLaN and the FF-NN grows as the training set shrinks (4.2.1: \"the difference in performance increases when the training set is reduced\")";
     let gap = match (lo, hi) {
         (Some(lo), Some(hi)) if s.sizes[lo] < s.sizes[hi] => {
-            let growth = ratio(lo) / ratio(hi);
-            (
+            let growth = Test::new(
                 format!(
-                    "FF-NN / DeLaN median test MSE: {:.2}x at n={}, {:.2}x at n={}; per size {} (held if DeLaN is ahead at the smallest size, a ratio above 1, and the first ratio over the second exceeds {min_growth}: {growth:.2})",
+                    "ratio at n={} over ratio at n={}",
+                    s.sizes[lo], s.sizes[hi]
+                ),
+                paired_bootstrap(s.seeds, |pick| ratio_at(lo, pick) / ratio_at(hi, pick)),
+                Criterion::Above(min_growth),
+            );
+            Claim::judged(
+                "offline-sample-size",
+                gap_claim,
+                format!(
+                    "FF-NN / DeLaN median test MSE: {:.2}x at n={}, {:.2}x at n={}; per size {} (held if DeLaN is ahead at the smallest size, a ratio above 1, and the first ratio over the second exceeds {min_growth})",
                     ratio(lo),
                     s.sizes[lo],
                     ratio(hi),
@@ -464,36 +500,41 @@ pub fn claims_sample_size(s: &SampleSize, cr: &Criteria) -> Vec<Claim> {
                         .join(", ")
                 ),
                 // A gap that grows in the FF-NN's favour is not the thesis' gap.
-                ratio(lo) > 1.0 && growth > min_growth,
+                vec![ratio_test(lo), growth],
             )
         }
-        _ => (
+        _ => Claim::new(
+            "offline-sample-size",
+            gap_claim,
             "one training set size: no gap to compare (held if it grows from the largest to the smallest size)".into(),
             false,
         ),
     };
+    let below = format!(
+        "median test torque MSE over {} seeds, {detail} (held if DeLaN is lower at every n <= {small_max}); DeLaN lower at {all} of {} sizes overall",
+        s.seeds,
+        s.sizes.len()
+    );
+    let below_claim =
+        "DeLaN's offline test MSE is below the FF-NN's for small training sets (fig. 4.2 e)";
     vec![
-        Claim::new(
-            "offline-sample-size",
-            "DeLaN's offline test MSE is below the FF-NN's for small training sets (fig. 4.2 e)",
-            format!(
-                "median test torque MSE over {} seeds, {detail} (held if DeLaN is lower at every n <= {small_max}); DeLaN lower at {all} of {} sizes overall",
-                s.seeds,
-                s.sizes.len()
-            ),
-            !small.is_empty() && small.iter().all(|&i| d[i].1 < f[i].1),
-        ),
-        Claim::new(
-            "offline-sample-size",
-            "The gap between DeLaN and the FF-NN grows as the training set shrinks (4.2.1: \"the difference in performance increases when the training set is reduced\")",
-            gap.0,
-            gap.1,
-        ),
+        if small.is_empty() {
+            Claim::new("offline-sample-size", below_claim, below, false)
+        } else {
+            Claim::judged(
+                "offline-sample-size",
+                below_claim,
+                below,
+                small.iter().map(|&i| ratio_test(i)).collect(),
+            )
+        },
+        gap,
     ]
 }
 
 #[cfg(test)]
 mod tests {
+    use super::super::report::Verdict;
     use super::*;
 
     fn criteria() -> Criteria {
@@ -572,6 +613,33 @@ mod tests {
             ..c
         };
         assert!(!claims_sample_size(&sizes(&[(1, 1.0, 10.0)]), &loose)[0].held);
+    }
+
+    #[test]
+    fn seeds_that_disagree_read_inconclusive() {
+        // At n=1 the FF-NN is 4x worse on two seeds and 4x better on one: the median ratio
+        // is above 1, but a resample of the seeds can put it below, so the seeds cannot
+        // tell; at n=12 every seed agrees (a point interval).
+        let mut s = sizes(&[(1, 1.0, 1.0), (12, 0.1, 0.2)]);
+        for r in s.runs.iter_mut().filter(|r| r.n == 1) {
+            r.test_mse = match (r.model.as_str(), r.seed) {
+                ("delan", _) => 1.0,
+                (_, 0) => 0.25,
+                _ => 4.0,
+            };
+        }
+        let c = claims_sample_size(&s, &criteria());
+        assert_eq!(c[0].verdict(), Verdict::Inconclusive, "{:?}", c[0].tests);
+        assert!(!c[0].held);
+        let t = &c[0].tests[0];
+        assert_eq!(
+            (t.interval.estimate, t.interval.low, t.interval.high),
+            (4.0, 0.25, 4.0)
+        );
+        // n=12 is above the quick profile's small sizes: one test.
+        assert_eq!(c[0].tests.len(), 1);
+        // The gap claim needs the smallest size's ratio above 1: inconclusive as well.
+        assert_eq!(c[1].verdict(), Verdict::Inconclusive, "{:?}", c[1].tests);
     }
 
     #[test]

@@ -1,4 +1,5 @@
 //! REPORT.md: the thesis' claims next to what this run measured.
+use super::stats::{decide, sig, Criterion, Interval};
 use super::{Ctx, Experiment, EXPERIMENTS};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
@@ -13,14 +14,99 @@ pub struct Claim {
     pub claim: String,
     /// What was measured, with the criterion used.
     pub measured: String,
+    /// True when the verdict is [`Verdict::Held`].
     pub held: bool,
-    /// The experiment's precondition failed (e.g. a learner that did not learn), so the row
-    /// is no verdict on the thesis: why, with the numbers. `held` is then false.
+    /// The claim's premise failed (e.g. a learner that did not learn), so the row is no
+    /// verdict on the thesis: why, with the numbers. `held` is then false.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub set_up_failed: Option<String>,
+    /// The statistics the verdict rests on, each with its seed interval and criterion
+    /// (empty for a claim judged on point values, as every claim was before intervals).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tests: Vec<Test>,
+}
+
+/// One statistic of a claim: its paired-bootstrap interval over seeds and what it must do.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Test {
+    /// What the statistic is, e.g. "FF-NN / DeLaN median test MSE at n=1".
+    pub statistic: String,
+    pub interval: Interval,
+    pub criterion: Criterion,
+}
+
+impl Test {
+    /// `statistic` with its interval and criterion.
+    pub fn new(statistic: impl Into<String>, interval: Interval, criterion: Criterion) -> Self {
+        Self {
+            statistic: statistic.into(),
+            interval,
+            criterion,
+        }
+    }
+
+    /// Held when the whole interval meets the criterion, not held when none of it does.
+    pub fn verdict(&self) -> Verdict {
+        match decide(&self.interval, self.criterion) {
+            Some(true) => Verdict::Held,
+            Some(false) => Verdict::NotHeld,
+            None => Verdict::Inconclusive,
+        }
+    }
+
+    /// "stat 1.23 [0.98, 1.61] (95 %, 10 seeds; held if > 1)".
+    pub fn describe(&self) -> String {
+        let iv = &self.interval;
+        format!(
+            "{} {} [{}, {}] ({:.0} %, {} seeds; holds if {})",
+            self.statistic,
+            sig(iv.estimate),
+            sig(iv.low),
+            sig(iv.high),
+            100.0 * iv.level,
+            iv.seeds,
+            self.criterion
+        )
+    }
+}
+
+/// How a claim fared. With intervals: *held* when every test's interval meets its
+/// criterion, *not held* when some test's interval lies wholly beyond, *inconclusive*
+/// otherwise; *cannot be judged* when the claim's premise failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    Held,
+    NotHeld,
+    Inconclusive,
+    CannotBeJudged,
+}
+
+impl Verdict {
+    /// The word REPORT.md prints.
+    pub fn word(self) -> &'static str {
+        match self {
+            Self::Held => "held",
+            Self::NotHeld => "not held",
+            Self::Inconclusive => "inconclusive",
+            Self::CannotBeJudged => "cannot be judged",
+        }
+    }
+
+    /// A conjunction of tests: not held if any is, else inconclusive if any is, else held.
+    fn all(verdicts: impl IntoIterator<Item = Verdict>) -> Verdict {
+        verdicts
+            .into_iter()
+            .fold(Verdict::Held, |acc, v| match (acc, v) {
+                (Self::NotHeld, _) | (_, Self::NotHeld) => Self::NotHeld,
+                (Self::Inconclusive, _) | (_, Self::Inconclusive) => Self::Inconclusive,
+                _ => Self::Held,
+            })
+    }
 }
 
 impl Claim {
+    /// A claim judged on point values: held or not held.
     pub fn new(experiment: &str, claim: &str, measured: String, held: bool) -> Self {
         Self {
             experiment: experiment.into(),
@@ -28,11 +114,33 @@ impl Claim {
             measured,
             held,
             set_up_failed: None,
+            tests: Vec::new(),
         }
     }
 
-    /// The claims of an experiment whose precondition may have failed: with `failure`
-    /// (Some(reason)), every one reads "set-up failed" instead of held or not held.
+    /// A claim judged on intervals: held only if every test holds ([`Verdict::all`]).
+    pub fn judged(experiment: &str, claim: &str, measured: String, tests: Vec<Test>) -> Self {
+        let mut c = Self::new(experiment, claim, measured, false);
+        c.held = Verdict::all(tests.iter().map(Test::verdict)) == Verdict::Held;
+        c.tests = tests;
+        c
+    }
+
+    /// The verdict, from the premise, the tests (if any) or the point judgement.
+    pub fn verdict(&self) -> Verdict {
+        if self.set_up_failed.is_some() {
+            Verdict::CannotBeJudged
+        } else if !self.tests.is_empty() {
+            Verdict::all(self.tests.iter().map(Test::verdict))
+        } else if self.held {
+            Verdict::Held
+        } else {
+            Verdict::NotHeld
+        }
+    }
+
+    /// The claims of an experiment whose premise may have failed: with `failure`
+    /// (Some(reason)), every one reads "cannot be judged" instead of a verdict.
     pub fn gated(claims: Vec<Claim>, failure: Option<String>) -> Vec<Claim> {
         match failure {
             None => claims,
@@ -79,8 +187,14 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     let _ = writeln!(
         md,
         "Every number below comes from running the models in this directory's JSON files; each \
-         figure is drawn from its JSON. A claim is *held* when the criterion stated in its row is \
-         met, otherwise *not held*. The criteria restate the thesis' claims. One was narrowed \
+         figure is drawn from its JSON. A claim judged with intervals gives each statistic \
+         its paired-bootstrap 95 % interval over seeds (seeds resampled together across the \
+         rows compared): *held* when every interval clears its criterion, *not held* when one \
+         lies wholly beyond it, *inconclusive* when one straddles it (the seeds cannot tell); \
+         a claim without intervals is *held* when the criterion stated in its row is met on \
+         the point values, otherwise *not held*. *Cannot be judged* means the claim's premise \
+         failed (said why). With the quick profile's three seeds, intervals are wide and many \
+         claims read inconclusive. The criteria restate the thesis' claims. One was narrowed \
          after a first run (friction-residual: only the joints the trajectories move); its row \
          says so and gives the numbers over all joints too.\n"
     );
@@ -115,7 +229,8 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     }
     let mut rows = String::new();
     let mut sections = String::new();
-    let (mut held, mut total, mut failed) = (0, 0, 0);
+    // Indexed by Verdict as usize: held, not held, inconclusive, cannot be judged.
+    let mut counts = [0usize; 4];
     for &Experiment { name, what, .. } in &EXPERIMENTS {
         let claims_path = ctx.out.join(format!("{name}.claims.json"));
         if !claims_path.exists() {
@@ -162,34 +277,35 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
             );
         }
         for c in &claims {
-            total += 1;
-            held += usize::from(c.held);
-            failed += usize::from(c.set_up_failed.is_some());
-            let (measured, verdict) = match &c.set_up_failed {
-                Some(why) => (
-                    format!("{}; set-up failed: {why}", c.measured),
-                    "set-up failed",
-                ),
-                None => (c.measured.clone(), if c.held { "held" } else { "not held" }),
-            };
+            let verdict = c.verdict();
+            counts[verdict as usize] += 1;
+            let mut measured = c.measured.clone();
+            for t in &c.tests {
+                let _ = write!(measured, "; {}: {}", t.describe(), t.verdict().word());
+            }
+            if let Some(why) = &c.set_up_failed {
+                let _ = write!(measured, "; premise failed: {why}");
+            }
             let _ = writeln!(
                 rows,
-                "| {name} | {} | {} | **{verdict}** |",
+                "| {name} | {} | {} | **{}** |",
                 c.claim.replace('|', "\\|"),
                 measured.replace('|', "\\|"),
+                verdict.word()
             );
         }
     }
+    let total: usize = counts.iter().sum();
+    let [held, not_held, inconclusive, unjudged] = counts;
     let _ = writeln!(
         md,
-        "**{held} of {total} claims held**{}.\n",
-        if failed > 0 {
-            format!(
-                "; {failed} of the others are no verdict: their set-up failed (a learned model \
-                 did not beat PD-only on its own training trajectories)"
-            )
+        "**{held} of {total} claims held**, {not_held} not held, {inconclusive} inconclusive, \
+         {unjudged} cannot be judged{}.\n",
+        if unjudged > 0 {
+            " (their premise failed, e.g. a learned model that did not beat PD-only on its own \
+             training trajectories)"
         } else {
-            String::new()
+            ""
         }
     );
     let _ = writeln!(
@@ -315,6 +431,66 @@ fn set_up(ctx: &Ctx) -> String {
     );
     md.push('\n');
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::stats::{Criterion, Interval, LEVEL, RESAMPLES};
+    use super::*;
+
+    fn test(low: f64, high: f64, criterion: Criterion) -> Test {
+        let interval = Interval {
+            estimate: (low + high) / 2.0,
+            low,
+            high,
+            level: LEVEL,
+            seeds: 3,
+            resamples: RESAMPLES,
+        };
+        Test::new("ratio", interval, criterion)
+    }
+
+    #[test]
+    fn a_straddling_interval_is_inconclusive_and_a_failed_premise_cannot_be_judged() {
+        let judged = |tests| Claim::judged("e", "c", "m".into(), tests);
+        let held = judged(vec![test(1.5, 3.0, Criterion::Above(1.0))]);
+        assert_eq!((held.verdict(), held.held), (Verdict::Held, true));
+        let straddles = judged(vec![
+            test(1.5, 3.0, Criterion::Above(1.0)),
+            test(0.5, 3.0, Criterion::Above(1.0)),
+        ]);
+        assert_eq!(
+            (straddles.verdict(), straddles.held),
+            (Verdict::Inconclusive, false)
+        );
+        // One test wholly beyond its criterion decides, whatever the others say.
+        let beyond = judged(vec![
+            test(0.5, 3.0, Criterion::Above(1.0)),
+            test(0.1, 0.9, Criterion::Above(1.0)),
+        ]);
+        assert_eq!(beyond.verdict(), Verdict::NotHeld);
+        let gated = Claim::gated(vec![held.clone()], Some("PD-only won".into()));
+        assert_eq!(
+            (gated[0].verdict(), gated[0].held),
+            (Verdict::CannotBeJudged, false)
+        );
+        // Point-value claims keep their two verdicts; old JSON (no tests) reads the same.
+        let old: Claim =
+            serde_json::from_str(r#"{"experiment":"e","claim":"c","measured":"m","held":true}"#)
+                .unwrap();
+        assert_eq!(old.verdict(), Verdict::Held);
+        let round: Claim =
+            serde_json::from_str(&serde_json::to_string(&straddles).unwrap()).unwrap();
+        assert_eq!(round.tests, straddles.tests);
+        assert_eq!(round.verdict(), Verdict::Inconclusive);
+        assert!(
+            straddles.tests[1]
+                .describe()
+                .contains("[0.500, 3.00] (95 %, 3 seeds; holds if > 1.00)"),
+            "{}",
+            straddles.tests[1].describe()
+        );
+    }
 }
 
 /// Test check: every claim got a verdict (no "set-up failed") and the verdict is `held`.

@@ -1,4 +1,8 @@
-//! Order statistics and rank correlation for the experiments' summaries.
+//! Order statistics, rank correlation and the paired seed bootstrap for the experiments'
+//! summaries and claims.
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 /// The p-quantile (0..=1) of `values` by linear interpolation between order statistics
 /// (NumPy's default). NaN for an empty slice.
@@ -31,6 +35,16 @@ pub fn band_point(x: f64, values: &[f64]) -> (f64, f64, f64, f64) {
         quantile(values, 0.05),
         quantile(values, 0.95),
     )
+}
+
+/// The median of `values` at the seed indices `pick` (a bootstrap resample).
+pub fn median_at(values: &[f64], pick: &[usize]) -> f64 {
+    median(&pick.iter().map(|&i| values[i]).collect::<Vec<_>>())
+}
+
+/// The mean of `values` at the seed indices `pick`.
+pub fn mean_at(values: &[f64], pick: &[usize]) -> f64 {
+    mean(&pick.iter().map(|&i| values[i]).collect::<Vec<_>>())
 }
 
 /// The arithmetic mean (NaN for an empty slice).
@@ -94,6 +108,118 @@ pub fn sig(x: f64) -> String {
     }
 }
 
+/// Resamples of [`paired_bootstrap`]: enough that the 2.5 % and 97.5 % quantiles move by
+/// well under the width of the interval between runs (50 resamples in each tail).
+pub const RESAMPLES: usize = 2000;
+
+/// Coverage of the claims' intervals.
+pub const LEVEL: f64 = 0.95;
+
+/// A statistic's point value and its percentile bootstrap interval over seeds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Interval {
+    /// The statistic on every seed.
+    pub estimate: f64,
+    /// The (1 - level) / 2 and (1 + level) / 2 quantiles of the statistic over resamples.
+    pub low: f64,
+    pub high: f64,
+    pub level: f64,
+    /// Seeds resampled (each resample draws this many, with replacement).
+    pub seeds: usize,
+    pub resamples: usize,
+}
+
+/// The paired seed bootstrap of `statistic`: draws `seeds` seed indices with replacement
+/// (the same indices for every row the statistic compares, so rows trained on the same
+/// seed stay paired), evaluates `statistic` on them, and takes the percentile interval
+/// [q((1 - level)/2), q((1 + level)/2)] over [`RESAMPLES`] draws. Resamples whose statistic
+/// is undefined (NaN) are dropped while they are fewer than one tail's share; more, and the
+/// interval is (-inf, inf), so an often undefined statistic cannot decide a claim. With one
+/// seed there is nothing to resample: the interval is the point.
+pub fn paired_bootstrap(seeds: usize, statistic: impl Fn(&[usize]) -> f64) -> Interval {
+    let all: Vec<usize> = (0..seeds).collect();
+    let estimate = statistic(&all);
+    if seeds <= 1 {
+        return Interval {
+            estimate,
+            low: estimate,
+            high: estimate,
+            level: LEVEL,
+            seeds,
+            resamples: 0,
+        };
+    }
+    // Fixed: the interval of a result is a property of its runs, not of a draw.
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_b007);
+    let mut pick = vec![0; seeds];
+    let mut values: Vec<f64> = (0..RESAMPLES)
+        .map(|_| {
+            for p in pick.iter_mut() {
+                *p = rng.gen_range(0..seeds);
+            }
+            statistic(&pick)
+        })
+        .collect();
+    let undefined = values.iter().filter(|v| v.is_nan()).count();
+    let tail = (1.0 - LEVEL) / 2.0;
+    let (low, high) = if undefined as f64 > tail * RESAMPLES as f64 {
+        (f64::NEG_INFINITY, f64::INFINITY)
+    } else {
+        values.retain(|v| !v.is_nan());
+        (quantile(&values, tail), quantile(&values, 1.0 - tail))
+    };
+    Interval {
+        estimate,
+        low,
+        high,
+        level: LEVEL,
+        seeds,
+        resamples: RESAMPLES,
+    }
+}
+
+/// What a claim's statistic must do to hold: stay below or above a threshold.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Criterion {
+    /// Holds when the statistic is below the threshold.
+    Below(f64),
+    /// Holds when the statistic is above the threshold.
+    Above(f64),
+}
+
+impl Criterion {
+    /// Whether `x` meets the criterion.
+    pub fn met(self, x: f64) -> bool {
+        match self {
+            Self::Below(t) => x < t,
+            Self::Above(t) => x > t,
+        }
+    }
+}
+
+impl std::fmt::Display for Criterion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Below(t) => write!(f, "< {}", sig(*t)),
+            Self::Above(t) => write!(f, "> {}", sig(*t)),
+        }
+    }
+}
+
+/// Three-way reading of an interval against a criterion: `Some(true)` when the whole
+/// interval meets it, `Some(false)` when no point of it does, `None` when it straddles the
+/// threshold (the seeds cannot tell). An interval starting at the threshold of `Below`
+/// has no point below it: not met.
+pub fn decide(interval: &Interval, criterion: Criterion) -> Option<bool> {
+    // A criterion is a half-line, so the ends decide: both in, all in; both out, all out.
+    match (criterion.met(interval.low), criterion.met(interval.high)) {
+        (true, true) => Some(true),
+        (false, false) => Some(false),
+        _ => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -131,5 +257,67 @@ mod tests {
         // scipy.stats.spearmanr([1, 2, 2, 3], [1, 3, 2, 4]).statistic = 0.9486832980505138
         let r = spearman(&[1.0, 2.0, 2.0, 3.0], &[1.0, 3.0, 2.0, 4.0]);
         assert!((r - 0.9486832980505138).abs() < 1e-12, "{r}");
+    }
+    #[test]
+    fn bootstrap_of_a_constant_is_a_point_and_of_spread_seeds_is_wide() {
+        let same = paired_bootstrap(5, |_| 2.0);
+        assert_eq!((same.low, same.estimate, same.high), (2.0, 2.0, 2.0));
+        // The mean of 0, 1, ..., 9: the estimate is 4.5 and the 95 % interval of a mean of
+        // ten draws from a uniform of variance 8.25 is about 4.5 +- 1.96 * 0.91.
+        let v: Vec<f64> = (0..10).map(f64::from).collect();
+        let iv = paired_bootstrap(10, |pick| {
+            mean(&pick.iter().map(|&i| v[i]).collect::<Vec<_>>())
+        });
+        assert_eq!(iv.estimate, 4.5);
+        assert!(
+            (2.6..3.2).contains(&iv.low) && (5.8..6.4).contains(&iv.high),
+            "{iv:?}"
+        );
+        let one = paired_bootstrap(1, |_| 7.0);
+        assert_eq!((one.low, one.high, one.resamples), (7.0, 7.0, 0));
+    }
+
+    #[test]
+    fn pairing_cancels_what_the_seeds_share() {
+        // Two rows whose seeds differ wildly but whose ratio is 2 on every seed: paired,
+        // the ratio's interval is the point 2; unpaired it would be wide.
+        let a: Vec<f64> = [1.0, 10.0, 100.0, 1000.0].to_vec();
+        let b: Vec<f64> = a.iter().map(|x| 2.0 * x).collect();
+        let iv = paired_bootstrap(4, |pick| {
+            let m = |v: &[f64]| median(&pick.iter().map(|&i| v[i]).collect::<Vec<_>>());
+            m(&b) / m(&a)
+        });
+        assert!(
+            (iv.low - 2.0).abs() < 1e-12 && (iv.high - 2.0).abs() < 1e-12,
+            "{iv:?}"
+        );
+    }
+
+    #[test]
+    fn an_often_undefined_statistic_gets_an_unbounded_interval() {
+        let iv = paired_bootstrap(3, |pick| if pick.contains(&0) { f64::NAN } else { 1.0 });
+        assert_eq!((iv.low, iv.high), (f64::NEG_INFINITY, f64::INFINITY));
+    }
+
+    #[test]
+    fn decide_reads_three_ways() {
+        let iv = |low, high| Interval {
+            estimate: (low + high) / 2.0,
+            low,
+            high,
+            level: LEVEL,
+            seeds: 3,
+            resamples: RESAMPLES,
+        };
+        assert_eq!(decide(&iv(0.5, 0.9), Criterion::Below(1.0)), Some(true));
+        assert_eq!(decide(&iv(1.5, 3.0), Criterion::Below(1.0)), Some(false));
+        assert_eq!(decide(&iv(0.5, 3.0), Criterion::Below(1.0)), None);
+        assert_eq!(decide(&iv(1.0, 3.0), Criterion::Below(1.0)), Some(false));
+        assert_eq!(decide(&iv(1.5, 3.0), Criterion::Above(1.0)), Some(true));
+        assert_eq!(decide(&iv(0.1, 0.9), Criterion::Above(1.0)), Some(false));
+        assert_eq!(
+            decide(&iv(f64::NEG_INFINITY, f64::INFINITY), Criterion::Above(1.0)),
+            None
+        );
     }
 }
