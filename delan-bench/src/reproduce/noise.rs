@@ -14,8 +14,8 @@ use super::common::learner;
 use super::friction_prior::{cosine_runs, CosineJob};
 use super::online::{learners_learned, COSINES};
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::{band_point, mean, median, sig};
+use super::report::{Claim, Test};
+use super::stats::{band_point, mean, median, median_at as med, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Result};
 use delan_control::controller::Phase;
@@ -320,20 +320,50 @@ pub fn claims(n: &Noise) -> Vec<Claim> {
         .map(|(l, d, f)| format!("level {l}: DeLaN {d:.2}x, FF-NN {f:.2}x"))
         .collect::<Vec<_>>()
         .join("; ");
+    // Per level, DeLaN's growth over the FF-NN's: growth is each learner's median test error
+    // at the level over its noise-free one, both over the same resampled seeds.
+    let test = |m: &str, l: usize| per_seed(n, m, l, |r| r.test);
+    let (d, f): (Vec<_>, Vec<_>) = (0..levels(n))
+        .map(|l| (test("delan", l), test("ffnn", l)))
+        .unzip();
+    let growth = |v: &[Vec<f64>], l: usize, pick: &[usize]| med(&v[l], pick) / med(&v[0], pick);
+    let tests = (1..levels(n))
+        .map(|l| {
+            Test::new(
+                format!("DeLaN / FF-NN growth at level {l}"),
+                paired_bootstrap(n.seeds, |pick| growth(&d, l, pick) / growth(&f, l, pick)),
+                Criterion::AtMost(1.0),
+            )
+        })
+        .collect::<Vec<_>>();
+    let claim = "DeLaN handles sensor noise better than the FF-NN: its tracking error grows less with the noise level (5.5)";
+    let measured = format!(
+        "median over {} runs of the held-out cosines' error minus the noise floor, relative to the noise-free level (DeLaN {}, FF-NN {}): {detail} (held if DeLaN's growth is at most the FF-NN's at every noisy level)",
+        n.seeds,
+        sig(median_at(n, "delan", 0, |r| r.test)),
+        sig(median_at(n, "ffnn", 0, |r| r.test)),
+    );
     Claim::gated(
-        vec![Claim::new(
-            "noise",
-            "DeLaN handles sensor noise better than the FF-NN: its tracking error grows less with the noise level (5.5)",
-            format!(
-                "median over {} runs of the held-out cosines' error minus the noise floor, relative to the noise-free level (DeLaN {}, FF-NN {}): {detail} (held if DeLaN's growth is at most the FF-NN's at every noisy level)",
-                n.seeds,
-                sig(median_at(n, "delan", 0, |r| r.test)),
-                sig(median_at(n, "ffnn", 0, |r| r.test)),
-            ),
-            !rows.is_empty() && rows.iter().all(|(_, d, f)| d <= f),
-        )],
+        vec![if tests.is_empty() {
+            Claim::new("noise", claim, measured, false)
+        } else {
+            Claim::judged("noise", claim, measured, tests)
+        }],
         gate,
     )
+}
+
+/// `field` of `model`'s run at `level` per seed, in seed order (NaN for a missing run), so
+/// the bootstrap can pair the rows by seed.
+fn per_seed(n: &Noise, model: &str, level: usize, field: fn(&NoiseRun) -> f64) -> Vec<f64> {
+    (0..n.seeds as u64)
+        .map(|seed| {
+            n.runs
+                .iter()
+                .find(|r| r.model == model && r.level == level && r.seed == seed)
+                .map_or(f64::NAN, field)
+        })
+        .collect()
 }
 
 #[cfg(test)]

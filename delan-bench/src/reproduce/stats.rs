@@ -186,6 +186,8 @@ pub enum Criterion {
     Below(f64),
     /// Holds when the statistic is above the threshold.
     Above(f64),
+    /// Holds when the statistic is at most the threshold (a tie holds).
+    AtMost(f64),
 }
 
 impl Criterion {
@@ -194,6 +196,7 @@ impl Criterion {
         match self {
             Self::Below(t) => x < t,
             Self::Above(t) => x > t,
+            Self::AtMost(t) => x <= t,
         }
     }
 }
@@ -203,6 +206,7 @@ impl std::fmt::Display for Criterion {
         match self {
             Self::Below(t) => write!(f, "< {}", sig(*t)),
             Self::Above(t) => write!(f, "> {}", sig(*t)),
+            Self::AtMost(t) => write!(f, "<= {}", sig(*t)),
         }
     }
 }
