@@ -6,8 +6,8 @@
 //! the lockstep stand-in for a trainer that runs while the robot moves.
 use super::common::{delan_rows, extra_prior, learner, online, two_link_task_space, KeptExecution};
 use super::plot::{self, colors, BoxGroup, BoxPanel, Panel, PathPanel, Series};
-use super::report::Claim;
-use super::stats::{band_point, mean, median, sig};
+use super::report::{Claim, Test};
+use super::stats::{band_point, mean, median, median_at as med, paired_bootstrap, sig, Criterion};
 use super::{common::choose, Criteria, Ctx, Profile};
 use anyhow::Result;
 use delan_control::{Catalog, Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
@@ -427,19 +427,83 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
         .map(|(n, l, d, f)| format!("n={n} '{l}': DeLaN {} vs FF-NN {}", sig(*d), sig(*f)))
         .collect::<Vec<_>>()
         .join("; ");
+    // The same statistics over resampled seeds, DeLaN's and the FF-NN's runs paired by seed.
+    let seeds = c.seeds;
+    let mean_of = |m: &str, n: usize| per_seed(c, m, n, |r| r.test_mean);
+    let (d, f): (Vec<_>, Vec<_>) = c
+        .sizes
+        .iter()
+        .map(|&n| (mean_of("delan", n), mean_of("ffnn", n)))
+        .unzip();
+    let below = c
+        .sizes
+        .iter()
+        .enumerate()
+        .map(|(i, n)| {
+            Test::new(
+                format!("FF-NN / DeLaN median error at n={n}"),
+                paired_bootstrap(seeds, |pick| med(&f[i], pick) / med(&d[i], pick)),
+                Criterion::Above(1.0),
+            )
+        })
+        .collect();
+    let on =
+        |m: &str, n: usize, l: &str| per_seed(c, m, n, |r| r.test.get(l).map_or(f64::NAN, |x| *x));
+    let pairs: Vec<(Vec<f64>, Vec<f64>)> = chars
+        .iter()
+        .map(|(n, l, _, _)| (on("delan", *n, l), on("ffnn", *n, l)))
+        .collect();
+    let every = Test::new(
+        "smallest FF-NN / DeLaN ratio of per-character medians",
+        paired_bootstrap(seeds, |pick| {
+            pairs
+                .iter()
+                .map(|(d, f)| {
+                    // A character no run has is a loss, not a win.
+                    let r = med(f, pick) / med(d, pick);
+                    if r.is_nan() {
+                        0.0
+                    } else {
+                        r
+                    }
+                })
+                .fold(f64::INFINITY, f64::min)
+        }),
+        Criterion::Above(1.0),
+    );
+    let pd_runs = per_seed(c, "pd", 0, |r| r.test_mean);
+    let pd_over = c
+        .sizes
+        .iter()
+        .enumerate()
+        .map(|(i, n)| {
+            Test::new(
+                format!("PD / worse learned median error at n={n}"),
+                paired_bootstrap(seeds, |pick| {
+                    med(&pd_runs, pick) / med(&d[i], pick).max(med(&f[i], pick))
+                }),
+                Criterion::AtLeast(pd_factor),
+            )
+        })
+        .collect();
+    let judged = |claim: &str, measured: String, tests: Vec<Test>| {
+        if tests.is_empty() {
+            Claim::new("online-characters", claim, measured, false)
+        } else {
+            Claim::judged("online-characters", claim, measured, tests)
+        }
+    };
     vec![
-        Claim::new(
-            "online-characters",
+        judged(
             "DeLaN's online test tracking error is below the FF-NN's for n = 1, 6, 8, 10 training characters (4.2.2, figs. 4.3, 4.4 a)",
             format!(
                 "median over {} runs of the mean over test characters: {} (held if DeLaN is lower at every n)",
                 c.seeds,
                 fmt(&per_n)
             ),
-            per_n.iter().all(|(_, d, f)| d < f),
+            below,
         ),
-        Claim::new(
-            "online-characters",
+        judged(
             "DeLaN outperforms the FF-NN on every test character, for every training set size (4.2.2, fig. 4.3)",
             format!(
                 "median over {} runs per character: DeLaN lower on {} of {} (n, character) pairs{} (held if on every one)",
@@ -452,10 +516,9 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
                     format!("; not on {shown}{}", if lost.len() > 8 { "; ..." } else { "" })
                 }
             ),
-            !chars.is_empty() && lost.is_empty(),
+            if chars.is_empty() { Vec::new() } else { vec![every] },
         ),
-        Claim::new(
-            "online-characters",
+        judged(
             "PD-only control is at least 10x worse than the learned models (fig. 4.3: one to two orders of magnitude)",
             format!(
                 "PD {}, RNE {}; PD / worse learned model: {} (held if >= {pd_factor} at every n)",
@@ -467,9 +530,27 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
                     .collect::<Vec<_>>()
                     .join(", ")
             ),
-            worst_learned.iter().all(|(_, r)| *r >= pd_factor),
+            pd_over,
         ),
     ]
+}
+
+/// `field` of `model`'s runs at `n` per seed, in seed order (NaN for a missing run), so the
+/// bootstrap can pair rows by seed; PD and RNE, run once, repeat their one value.
+fn per_seed(
+    c: &Characters,
+    model: &str,
+    n: usize,
+    field: impl Fn(&CharacterRun) -> f64,
+) -> Vec<f64> {
+    let fixed = !kind(model).is_learned();
+    (0..c.seeds as u64)
+        .map(|seed| {
+            runs_of(c, model, n)
+                .find(|r| fixed || r.seed == seed)
+                .map_or(f64::NAN, &field)
+        })
+        .collect()
 }
 
 /// One run of a cosine experiment: tracking error per test trajectory.

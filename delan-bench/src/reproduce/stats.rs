@@ -188,6 +188,8 @@ pub enum Criterion {
     Above(f64),
     /// Holds when the statistic is at most the threshold (a tie holds).
     AtMost(f64),
+    /// Holds when the statistic is at least the threshold (a tie holds).
+    AtLeast(f64),
 }
 
 impl Criterion {
@@ -197,6 +199,7 @@ impl Criterion {
             Self::Below(t) => x < t,
             Self::Above(t) => x > t,
             Self::AtMost(t) => x <= t,
+            Self::AtLeast(t) => x >= t,
         }
     }
 }
@@ -207,6 +210,7 @@ impl std::fmt::Display for Criterion {
             Self::Below(t) => write!(f, "< {}", sig(*t)),
             Self::Above(t) => write!(f, "> {}", sig(*t)),
             Self::AtMost(t) => write!(f, "<= {}", sig(*t)),
+            Self::AtLeast(t) => write!(f, ">= {}", sig(*t)),
         }
     }
 }
