@@ -766,6 +766,36 @@ fn growth(c: &Cosine, model: &str) -> (f64, f64, f64) {
     (first, last, last / first)
 }
 
+/// Per seed (in seed order; NaN for a missing run), `model`'s mean error over cos_0 and
+/// cos_1 at the `i`th scale, so the bootstrap can pair rows by seed; PD and RNE, run once,
+/// repeat their one value.
+fn cosine_per_seed(c: &Cosine, model: &str, i: usize) -> Vec<f64> {
+    let s = c.scales[i];
+    let fixed = !kind(model).is_learned();
+    (0..c.seeds as u64)
+        .map(|seed| {
+            c.runs
+                .iter()
+                .find(|r| r.model == model && (fixed || r.seed == seed))
+                .and_then(|r| {
+                    let e: Vec<f64> = COSINES
+                        .iter()
+                        .filter_map(|k| r.errors.get(&label(k, s)).copied())
+                        .collect();
+                    (e.len() == COSINES.len()).then(|| mean(&e))
+                })
+                .unwrap_or(f64::NAN)
+        })
+        .collect()
+}
+
+/// Per scale, [`cosine_per_seed`] of `model`.
+fn cosine_table(c: &Cosine, model: &str) -> Vec<Vec<f64>> {
+    (0..c.scales.len())
+        .map(|i| cosine_per_seed(c, model, i))
+        .collect()
+}
+
 /// The precondition of the cosine claims: DeLaN and the FF-NN beat PD-only on their own
 /// training trajectories, cos_0 and cos_1 at 1x executed after training (the median over
 /// runs of their mean; the last training pass where 1x is not among the tested scales).
@@ -814,19 +844,45 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         })
         .collect::<Vec<_>>()
         .join("; ");
-    let comparable = Claim::new(
-        "cosine-extrapolation",
-        "For higher velocities DeLaN's tracking error is comparable to the analytical model's (4.2.3)",
-        format!(
-            "median over {} runs, mean of cos_0 and cos_1: {ratios} (held if DeLaN is at most {factor}x RNE at every scale above 1x)",
-            c.seeds
-        ),
-        !high.is_empty() && high.iter().all(|&i| d[i].1 <= factor * r[i].1),
+    let (ds, fs, rs) = (
+        cosine_table(c, "delan"),
+        cosine_table(c, "ffnn"),
+        cosine_table(c, "rne"),
     );
+    let comparable_claim = "For higher velocities DeLaN's tracking error is comparable to the analytical model's (4.2.3)";
+    let comparable_measured = format!(
+        "median over {} runs, mean of cos_0 and cos_1: {ratios} (held if DeLaN is at most {factor}x RNE at every scale above 1x)",
+        c.seeds
+    );
+    let comparable = if high.is_empty() {
+        Claim::new(
+            "cosine-extrapolation",
+            comparable_claim,
+            comparable_measured,
+            false,
+        )
+    } else {
+        Claim::judged(
+            "cosine-extrapolation",
+            comparable_claim,
+            comparable_measured,
+            high.iter()
+                .map(|&i| {
+                    Test::new(
+                        format!("DeLaN / RNE median error at {}x", c.scales[i]),
+                        paired_bootstrap(c.seeds, |pick| med(&ds[i], pick) / med(&rs[i], pick)),
+                        Criterion::AtMost(factor),
+                    )
+                })
+                .collect(),
+        )
+    };
     let (d1, d3, dg) = growth(c, "delan");
     let (f1, f3, fg) = growth(c, "ffnn");
     let top = c.scales.last().copied().unwrap_or(1.0);
-    vec![Claim::new(
+    let last = c.scales.len().saturating_sub(1);
+    let grows = |v: &[Vec<f64>], pick: &[usize]| med(&v[last], pick) / med(&v[0], pick);
+    vec![Claim::judged(
         "cosine-extrapolation",
         "DeLaN's tracking error grows more slowly with the velocity scale than the FF-NN's (4.2.3, fig. 4.5 a-b)",
         format!(
@@ -837,7 +893,11 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
             sig(f1),
             sig(f3)
         ),
-        dg < fg,
+        vec![Test::new(
+            format!("DeLaN's growth over the FF-NN's, 1x to {top}x"),
+            paired_bootstrap(c.seeds, |pick| grows(&ds, pick) / grows(&fs, pick)),
+            Criterion::Below(1.0),
+        )],
     ), comparable]
 }
 
@@ -850,7 +910,6 @@ fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
     let from = cr.wam_high_scale_min;
     let at = |m: &str| curve(c, m, None);
     let (d, f, r) = (at("delan"), at("ffnn"), at("rne"));
-    let train_best = f[0].1 < d[0].1 && f[0].1 < r[0].1;
     let high: Vec<usize> = (0..c.scales.len())
         .filter(|&i| c.scales[i] >= from)
         .collect();
@@ -866,8 +925,22 @@ fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         })
         .collect::<Vec<_>>()
         .join("; ");
+    let (ds, fs, rs) = (
+        cosine_table(c, "delan"),
+        cosine_table(c, "ffnn"),
+        cosine_table(c, "rne"),
+    );
+    let over = |a: &[Vec<f64>], b: &[Vec<f64>], i: usize, what: String| {
+        Test::new(
+            what,
+            paired_bootstrap(c.seeds, |pick| med(&a[i], pick) / med(&b[i], pick)),
+            Criterion::Above(1.0),
+        )
+    };
+    let high_claim = "On the WAM plant DeLaN is better than the FF-NN at higher velocity scales (4.3.1, fig. 4.5 c-d)";
+    let high_measured = format!("{detail} (held if DeLaN is lower at every scale >= {from})");
     vec![
-        Claim::new(
+        Claim::judged(
             "wam-cosine",
             "On the WAM plant the FF-NN tracks the training trajectories best (better than DeLaN and the imperfect RNE model) (4.3.1)",
             format!(
@@ -877,14 +950,23 @@ fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
                 sig(d[0].1),
                 sig(r[0].1)
             ),
-            train_best,
+            vec![
+                over(&ds, &fs, 0, format!("DeLaN / FF-NN median error at {}x", c.scales[0])),
+                over(&rs, &fs, 0, format!("RNE / FF-NN median error at {}x", c.scales[0])),
+            ],
         ),
-        Claim::new(
-            "wam-cosine",
-            "On the WAM plant DeLaN is better than the FF-NN at higher velocity scales (4.3.1, fig. 4.5 c-d)",
-            format!("{detail} (held if DeLaN is lower at every scale >= {from})"),
-            !high.is_empty() && high.iter().all(|&i| d[i].1 < f[i].1),
-        ),
+        if high.is_empty() {
+            Claim::new("wam-cosine", high_claim, high_measured, false)
+        } else {
+            Claim::judged(
+                "wam-cosine",
+                high_claim,
+                high_measured,
+                high.iter()
+                    .map(|&i| over(&fs, &ds, i, format!("FF-NN / DeLaN median error at {}x", c.scales[i])))
+                    .collect(),
+            )
+        },
     ]
 }
 
