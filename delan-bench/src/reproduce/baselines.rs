@@ -15,11 +15,11 @@
 use super::common::learner;
 use super::common::{choose, online, train_offline, two_link_model, OFFLINE_LR};
 use super::friction_prior::{check_scales, cosine_runs, scaled_cosines, CosineJob};
-use super::online::{curve, learners_learned, Cosine, CosineRun};
+use super::online::{cosine_table, curve, learners_learned, Cosine, CosineRun};
 use super::plot::RGBColor;
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::{band_point, median, sig};
+use super::report::{Claim, Test};
+use super::stats::{band_point, median, median_at as med, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
@@ -508,9 +508,21 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
         "on the same trajectories",
     );
     let growth = |m: &str| at(m, top) / at(m, 0);
+    // The same statistics over resampled seeds, every row's runs paired by seed.
+    let table = |m: &str| cosine_table(c, m);
+    let grows = |v: &[Vec<f64>], pick: &[usize]| med(&v[top], pick) / med(&v[0], pick);
+    let at_top = |a: &[Vec<f64>], b: &[Vec<f64>], what: String| {
+        Test::new(
+            what,
+            paired_bootstrap(c.seeds, |pick| med(&a[top], pick) / med(&b[top], pick)),
+            Criterion::Above(1.0),
+        )
+    };
+    let delan = table("delan");
     let mut cos_claims = Vec::new();
     if s.kinds.iter().any(|k| k == "gpr") {
-        cos_claims.push(Claim::new(
+        let gpr = table("gpr");
+        cos_claims.push(Claim::judged(
             "baselines",
             "GPR extrapolates worse than DeLaN: its error grows more with the velocity scale (5.4)",
             format!(
@@ -523,7 +535,11 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
                 sig(at("delan", top)),
                 growth("delan")
             ),
-            growth("gpr") > growth("delan"),
+            vec![Test::new(
+                format!("GPR's growth over DeLaN's, 1x to {top_scale}x"),
+                paired_bootstrap(c.seeds, |pick| grows(&gpr, pick) / grows(&delan, pick)),
+                Criterion::Above(1.0),
+            )],
         ));
     }
     let detail = s
@@ -532,16 +548,31 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
         .map(|k| format!("{} {}", label(k), sig(at(k, top))))
         .collect::<Vec<_>>()
         .join(", ");
-    cos_claims.push(Claim::new(
-        "baselines",
-        "DeLaN extrapolates better than every baseline: lowest error of the learned models at the largest velocity scale (5.4)",
-        format!(
-            "median at {top_scale}x: DeLaN {}, FF-NN {}, {detail} (held if DeLaN is below every baseline)",
-            sig(at("delan", top)),
-            sig(at("ffnn", top)),
-        ),
-        s.kinds.iter().all(|k| at("delan", top) < at(k, top)),
-    ));
+    let best_claim = "DeLaN extrapolates better than every baseline: lowest error of the learned models at the largest velocity scale (5.4)";
+    let best_measured = format!(
+        "median at {top_scale}x: DeLaN {}, FF-NN {}, {detail} (held if DeLaN is below every baseline)",
+        sig(at("delan", top)),
+        sig(at("ffnn", top)),
+    );
+    cos_claims.push(if s.kinds.is_empty() {
+        Claim::new("baselines", best_claim, best_measured, true)
+    } else {
+        Claim::judged(
+            "baselines",
+            best_claim,
+            best_measured,
+            s.kinds
+                .iter()
+                .map(|k| {
+                    at_top(
+                        &table(k),
+                        &delan,
+                        format!("{} / DeLaN median error at {top_scale}x", label(k)),
+                    )
+                })
+                .collect(),
+        )
+    });
     let mut out = Claim::gated(cos_claims, cos_gate);
 
     let chars_med = |m: &str, f: fn(&CharacterRun) -> f64| median(&chars_of(b, m, f));
@@ -565,22 +596,54 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
         .map(|m| format!("{} {}", label(m), sig(med_offline(b, m))))
         .collect::<Vec<_>>()
         .join(", ");
+    let chars_delan = chars_per_seed(b, "delan");
+    let online_claim = "DeLaN learned online outperforms the online baselines on the characters (5.4: 'whether it outperforms current online learning approaches')";
+    let online_measured = format!(
+        "median over {} runs of the mean over the test characters, {} training characters: DeLaN {}, FF-NN {}, {detail}; offline test torque MSE for reference: {offline_detail} (held if DeLaN is below every baseline)",
+        b.seeds,
+        s.characters,
+        sig(d),
+        sig(chars_med("ffnn", |r| r.test_mean)),
+    );
     out.extend(Claim::gated(
-        vec![Claim::new(
-            "baselines",
-            "DeLaN learned online outperforms the online baselines on the characters (5.4: 'whether it outperforms current online learning approaches')",
-            format!(
-                "median over {} runs of the mean over the test characters, {} training characters: DeLaN {}, FF-NN {}, {detail}; offline test torque MSE for reference: {offline_detail} (held if DeLaN is below every baseline)",
-                b.seeds,
-                s.characters,
-                sig(d),
-                sig(chars_med("ffnn", |r| r.test_mean)),
-            ),
-            s.kinds.iter().all(|k| d < chars_med(k, |r| r.test_mean)),
-        )],
+        vec![if s.kinds.is_empty() {
+            Claim::new("baselines", online_claim, online_measured, true)
+        } else {
+            Claim::judged(
+                "baselines",
+                online_claim,
+                online_measured,
+                s.kinds
+                    .iter()
+                    .map(|k| {
+                        let other = chars_per_seed(b, k);
+                        Test::new(
+                            format!("{} / DeLaN median character error", label(k)),
+                            paired_bootstrap(b.seeds, |pick| {
+                                med(&other, pick) / med(&chars_delan, pick)
+                            }),
+                            Criterion::Above(1.0),
+                        )
+                    })
+                    .collect(),
+            )
+        }],
         char_gate,
     ));
     out
+}
+
+/// `model`'s mean test-character error per seed, in seed order (NaN for a missing run), so
+/// the bootstrap can pair rows by seed.
+fn chars_per_seed(b: &Baselines, model: &str) -> Vec<f64> {
+    (0..b.seeds as u64)
+        .map(|seed| {
+            b.online_characters
+                .iter()
+                .find(|r| r.model == model && r.seed == seed)
+                .map_or(f64::NAN, |r| r.test_mean)
+        })
+        .collect()
 }
 
 #[cfg(test)]

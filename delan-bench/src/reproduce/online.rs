@@ -790,7 +790,7 @@ fn cosine_per_seed(c: &Cosine, model: &str, i: usize) -> Vec<f64> {
 }
 
 /// Per scale, [`cosine_per_seed`] of `model`.
-fn cosine_table(c: &Cosine, model: &str) -> Vec<Vec<f64>> {
+pub(crate) fn cosine_table(c: &Cosine, model: &str) -> Vec<Vec<f64>> {
     (0..c.scales.len())
         .map(|i| cosine_per_seed(c, model, i))
         .collect()
