@@ -12,16 +12,17 @@
 //! model misses only the friction).
 use super::common::learner;
 use super::common::online;
-use super::online::{curve, label, learners_learned, Cosine, CosineRun, COSINES};
+use super::online::{cosine_table, curve, label, learners_learned, Cosine, CosineRun, COSINES};
 use super::plot::RGBColor;
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::sig;
+use super::report::{Claim, Test};
+use super::stats::{median_at as med, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Result};
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
 use delan_core::PriorConfig;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The profile's `[friction_prior]` table.
@@ -343,6 +344,13 @@ pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
         let gate = learners_learned(at("pd", 0), &learned, "on the same trajectories");
         let (ff1, en1) = (at("ffnn", 0), at("delan-energy", 0));
         let (ff_top, en_top) = (at("ffnn", top), at("delan-energy", top));
+        // Per-seed tables for the intervals, every row paired by seed.
+        let (ffnn, energy) = (cosine_table(c, "ffnn"), cosine_table(c, "delan-energy"));
+        let t: BTreeMap<String, Vec<Vec<f64>>> = s
+            .priors
+            .iter()
+            .map(|p| (delan_key(p), cosine_table(c, &delan_key(p))))
+            .collect();
         let mut claims = Vec::new();
         for p in s.priors.iter().filter(|p| *p != "energy" && *p != "thesis") {
             let key = delan_key(p);
@@ -353,7 +361,7 @@ pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
             } else {
                 "- (the energy prior is not behind the FF-NN)".into()
             };
-            claims.push(Claim::new(
+            claims.push(Claim::judged(
                 "friction-prior",
                 &format!(
                     "Plant {plant}: DeLaN with the {p} prior closes most of the energy prior's gap to the FF-NN on the training cosines (5.3)"
@@ -367,9 +375,16 @@ pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
                     1.0 - s.closure,
                     sig(target)
                 ),
-                e1 <= target,
+                vec![Test::new(
+                    format!("{p} minus the target {p} <= FF-NN + {} x max(energy - FF-NN, 0), at 1x", 1.0 - s.closure),
+                    paired_bootstrap(c.seeds, |pick| {
+                        let (e, en, ff) = (med(&t[&key][0], pick), med(&energy[0], pick), med(&ffnn[0], pick));
+                        e - (ff + (1.0 - s.closure) * (en - ff).max(0.0))
+                    }),
+                    Criterion::AtMost(0.0),
+                )],
             ));
-            claims.push(Claim::new(
+            claims.push(Claim::judged(
                 "friction-prior",
                 &format!(
                     "Plant {plant}: DeLaN with the {p} prior keeps DeLaN's extrapolation: better than the FF-NN at the largest velocity scale (5.3, 4.3.1)"
@@ -381,7 +396,22 @@ pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
                     sig(en_top),
                     s.extrapolation_factor
                 ),
-                e_top < ff_top && e_top <= s.extrapolation_factor * en_top,
+                vec![
+                    Test::new(
+                        format!("FF-NN / {p} median error at {top_scale}x"),
+                        paired_bootstrap(c.seeds, |pick| {
+                            med(&ffnn[top], pick) / med(&t[&key][top], pick)
+                        }),
+                        Criterion::Above(1.0),
+                    ),
+                    Test::new(
+                        format!("{p} / energy median error at {top_scale}x"),
+                        paired_bootstrap(c.seeds, |pick| {
+                            med(&t[&key][top], pick) / med(&energy[top], pick)
+                        }),
+                        Criterion::AtMost(s.extrapolation_factor),
+                    ),
+                ],
             ));
         }
         out.extend(Claim::gated(claims, gate));
