@@ -14,8 +14,8 @@
 //! passes. Every run uses the same lockstep budget per executed trajectory.
 use super::common::{concat, online};
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::{median, sig};
+use super::report::{Claim, Test};
+use super::stats::{median, median_at as stat, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::online::{EpochOutput, Learner, NetworkLearner};
@@ -487,18 +487,53 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
         })
         .collect();
     let passes = l.settings.passes * l.settings.factor;
+    // Per-seed values for the intervals, the rows paired by seed.
+    let per_seed = |m: &str, es: bool, f: fn(&LongRun) -> f64| -> Vec<f64> {
+        (0..l.seeds as u64)
+            .map(|seed| {
+                runs_of(l, m, es)
+                    .find(|r| r.seed == seed)
+                    .map_or(f64::NAN, f)
+            })
+            .collect()
+    };
+    let (ovd, ovf) = (
+        per_seed("delan", false, overfitting),
+        per_seed("ffnn", false, overfitting),
+    );
+    let es_tests = ["delan", "ffnn"]
+        .iter()
+        .map(|m| {
+            let (w, wo) = (
+                per_seed(m, true, |r| r.test_mean),
+                per_seed(m, false, |r| r.test_mean),
+            );
+            Test::new(
+                format!(
+                    "{} test error with / without early stopping",
+                    plot::model_label(m)
+                ),
+                paired_bootstrap(l.seeds, |pick| stat(&w, pick) / stat(&wo, pick)),
+                Criterion::AtMost(tol),
+            )
+        })
+        .collect();
     Claim::gated(
         vec![
-            Claim::new(
+            Claim::judged(
                 "long-term",
                 "DeLaN is less susceptible to overfitting than the FF-NN in long-term online learning (5.5)",
                 format!(
                     "test torque MSE after {passes} passes / its minimum over the passes, median over {} runs without early stopping: DeLaN {od:.2}, FF-NN {of:.2} (held if DeLaN's is smaller)",
                     l.seeds
                 ),
-                od < of,
+                vec![Test::new(
+                    "DeLaN / FF-NN median last-over-minimum test MSE",
+                    paired_bootstrap(l.seeds, |pick| stat(&ovd, pick) / stat(&ovf, pick)),
+                    Criterion::Below(1.0),
+                )],
             ),
-            Claim::new(
+            Claim::judged(
                 "long-term",
                 "Early stopping on a validation set deals with overfitting: the test tracking error after 10x the passes is no worse with it (5.5)",
                 format!(
@@ -510,7 +545,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
                         .collect::<Vec<_>>()
                         .join(", ")
                 ),
-                es_rows.iter().all(|(_, w, wo)| *w <= tol * *wo),
+                es_tests,
             ),
         ],
         gate,
