@@ -16,8 +16,8 @@
 //! not in compute.
 use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::{median, sig};
+use super::report::{Claim, Test};
+use super::stats::{median, median_at as stat, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use candle_core::DType;
@@ -574,42 +574,97 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
             .iter()
             .map(|&b| (b, median_pass(p, r, "delan", b, last)))
             .collect();
-        let claims = vec![
-            Claim::new(
-                "payload",
-                &format!("{r}: DeLaN adapts to a payload through continuous online learning: its tracking error returns to the pre-payload level (5.5)"),
-                format!(
-                    "median over {} runs of the payload passes until a pass is within {f}x of the last pass before it ({} payload passes): {rec_text} (held if DeLaN recovers at every buffer size)",
-                    p.seeds, s.after
-                ),
-                rec.iter().all(|(_, d, _)| d.is_finite()),
+        // Per-seed values for the intervals, the rows paired by seed; PD and RNE, run
+        // once, repeat their one run.
+        let per_seed = |m: &str, b: usize, f: &dyn Fn(&PayloadRun) -> f64| -> Vec<f64> {
+            (0..p.seeds as u64)
+                .map(|seed| {
+                    runs_of(p, r, m, b)
+                        .find(|run| run.seed == seed || run.buffer == 0)
+                        .map_or(f64::NAN, f)
+                })
+                .collect()
+        };
+        // Passes to recover, never as after + 1 (later than any pass).
+        let never = (s.after + 1) as f64;
+        let passes_to =
+            |run: &PayloadRun| recovery(&run.passes, s.before, f).map_or(never, |k| k as f64);
+        let recs: Vec<Vec<f64>> = s
+            .buffers
+            .iter()
+            .map(|&b| per_seed("delan", b, &passes_to))
+            .collect();
+        let rne_runs = per_seed("rne", 0, &|run| {
+            run.passes.get(last).copied().unwrap_or(f64::NAN)
+        });
+        let recovers = Claim::judged(
+            "payload",
+            &format!("{r}: DeLaN adapts to a payload through continuous online learning: its tracking error returns to the pre-payload level (5.5)"),
+            format!(
+                "median over {} runs of the payload passes until a pass is within {f}x of the last pass before it ({} payload passes): {rec_text} (held if DeLaN recovers at every buffer size)",
+                p.seeds, s.after
             ),
-            Claim::new(
-                "payload",
-                &format!("{r}: a larger training buffer needs more time to adapt (5.5: more samples to replace)"),
-                format!(
-                    "DeLaN's median passes to recover: buffer {} {}, buffer {} {} (held if the larger buffer recovers later; never counts as later than any pass)",
-                    small.0,
-                    passes_label(small.1),
-                    large.0,
-                    passes_label(large.1)
-                ),
-                large.1 > small.1,
+            s.buffers
+                .iter()
+                .zip(&recs)
+                .map(|(b, v)| {
+                    Test::new(
+                        format!("DeLaN's median passes to recover, buffer {b} ({} is never)", s.after + 1),
+                        paired_bootstrap(p.seeds, |pick| stat(v, pick)),
+                        Criterion::AtMost(s.after as f64),
+                    )
+                })
+                .collect(),
+        );
+        let (first, end) = (&recs[0], &recs[recs.len() - 1]);
+        let mut later = Claim::judged(
+            "payload",
+            &format!("{r}: a larger training buffer needs more time to adapt (5.5: more samples to replace)"),
+            format!(
+                "DeLaN's median passes to recover: buffer {} {}, buffer {} {} (held if the larger buffer recovers later; never counts as later than any pass)",
+                small.0,
+                passes_label(small.1),
+                large.0,
+                passes_label(large.1)
             ),
-            Claim::new(
-                "payload",
-                &format!("{r}: the analytical model cannot compensate the changed dynamics, DeLaN can: after the last pass DeLaN is below the RNE model without the payload (5.5)"),
-                format!(
-                    "median error of the last pass: RNE {}, DeLaN {} (held if DeLaN is lower at every buffer size)",
-                    sig(rne_last),
-                    ends.iter()
-                        .map(|(b, e)| format!("buffer {b} {}", sig(*e)))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ),
-                ends.iter().all(|(_, e)| *e < rne_last),
+            vec![Test::new(
+                format!("passes to recover, buffer {} minus buffer {}", large.0, small.0),
+                paired_bootstrap(p.seeds, |pick| stat(end, pick) - stat(first, pick)),
+                Criterion::Above(0.0),
+            )],
+        );
+        if !small.1.is_finite() && !large.1.is_finite() {
+            // Which buffer adapts later is undefined when neither adapts.
+            later.held = false;
+            later.set_up_failed = Some(format!(
+                "no buffer recovered within the {} payload passes, so neither adapts later",
+                s.after
+            ));
+        }
+        let ends_claim = Claim::judged(
+            "payload",
+            &format!("{r}: the analytical model cannot compensate the changed dynamics, DeLaN can: after the last pass DeLaN is below the RNE model without the payload (5.5)"),
+            format!(
+                "median error of the last pass: RNE {}, DeLaN {} (held if DeLaN is lower at every buffer size)",
+                sig(rne_last),
+                ends.iter()
+                    .map(|(b, e)| format!("buffer {b} {}", sig(*e)))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
-        ];
+            s.buffers
+                .iter()
+                .map(|&b| {
+                    let d = per_seed("delan", b, &|run| run.passes.get(last).copied().unwrap_or(f64::NAN));
+                    Test::new(
+                        format!("RNE / DeLaN median last-pass error, buffer {b}"),
+                        paired_bootstrap(p.seeds, |pick| stat(&rne_runs, pick) / stat(&d, pick)),
+                        Criterion::Above(1.0),
+                    )
+                })
+                .collect(),
+        );
+        let claims = vec![recovers, later, ends_claim];
         out.extend(Claim::gated(claims, gate));
     }
     out
@@ -618,7 +673,7 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reproduce::report::{assert_measured, assert_verdicts};
+    use crate::reproduce::report::{assert_measured, assert_verdicts, Verdict};
 
     #[test]
     fn recovery_counts_payload_passes() {
@@ -704,6 +759,20 @@ mod tests {
             ("ffnn", 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
         ]);
         assert!(!claims(&p)[1].held);
+        // No buffer recovers: which adapts later cannot be judged (the audit found
+        // it read "not held"), while "DeLaN adapts" is plainly not held.
+        let p = result(&[
+            ("pd", 0, PD),
+            ("rne", 0, RNE),
+            ("delan", 10, [9.0, 2.0, 8.0, 7.0, 6.0]),
+            ("delan", 100, [9.0, 2.0, 8.0, 7.0, 6.0]),
+            ("ffnn", 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            ("ffnn", 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
+        ]);
+        let c = claims(&p);
+        assert_eq!(c[0].verdict(), Verdict::NotHeld);
+        assert_eq!(c[1].verdict(), Verdict::CannotBeJudged, "{:?}", c[1]);
+        assert!(c[1].set_up_failed.as_ref().unwrap().contains("no buffer recovered"));
     }
 
     #[test]
