@@ -772,7 +772,11 @@ mod tests {
         let c = claims(&p);
         assert_eq!(c[0].verdict(), Verdict::NotHeld);
         assert_eq!(c[1].verdict(), Verdict::CannotBeJudged, "{:?}", c[1]);
-        assert!(c[1].set_up_failed.as_ref().unwrap().contains("no buffer recovered"));
+        assert!(c[1]
+            .set_up_failed
+            .as_ref()
+            .unwrap()
+            .contains("no buffer recovered"));
     }
 
     #[test]

@@ -20,8 +20,8 @@
 //! second.
 use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::{band_point, median, sig};
+use super::report::{Claim, Test};
+use super::stats::{band_point, median, median_at as stat, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::feedforward::{FeedForward, JointSelect, Learned};
@@ -430,8 +430,40 @@ pub fn claims(t: &TaskSpace) -> Vec<Claim> {
         let (d_own, d_mir) = (med(t, r, "delan", false), med(t, r, "delan", true));
         let (f_own, f_mir) = (med(t, r, "ffnn", false), med(t, r, "ffnn", true));
         let (pd_mir, rne_mir) = (med(t, r, "pd", true), med(t, r, "rne", true));
+        // Per-seed values for the intervals, the rows paired by seed; PD and RNE, run
+        // once, repeat their one run.
+        let per_seed = |m: &str, mirrored: bool| -> Vec<f64> {
+            let fixed = !super::online::kind(m).is_learned();
+            (0..t.seeds as u64)
+                .map(|seed| {
+                    t.runs
+                        .iter()
+                        .find(|x| x.robot == r && x.model == m && (fixed || x.seed == seed))
+                        .map_or(f64::NAN, |x| {
+                            if mirrored {
+                                x.mirrored_mean
+                            } else {
+                                x.own_mean
+                            }
+                        })
+                })
+                .collect()
+        };
+        let (dm, fm, dow, pdm) = (
+            per_seed("delan", true),
+            per_seed("ffnn", true),
+            per_seed("delan", false),
+            per_seed("pd", true),
+        );
+        let ratio = |a: &[f64], b: &[f64], what: String, c: Criterion| {
+            Test::new(
+                what,
+                paired_bootstrap(t.seeds, |pick| stat(a, pick) / stat(b, pick)),
+                c,
+            )
+        };
         let claims = vec![
-            Claim::new(
+            Claim::judged(
                 "task-space",
                 &format!("{r}: DeLaN extrapolates to the mirrored half of the workspace better than the FF-NN (5.5)"),
                 format!(
@@ -444,9 +476,9 @@ pub fn claims(t: &TaskSpace) -> Vec<Claim> {
                     sig(rne_mir),
                     sig(pd_mir)
                 ),
-                d_mir < f_mir,
+                vec![ratio(&fm, &dm, "FF-NN / DeLaN median error, mirrored half".into(), Criterion::Above(1.0))],
             ),
-            Claim::new(
+            Claim::judged(
                 "task-space",
                 &format!("{r}: DeLaN maintains usable results in the region it was not trained in (5.5)"),
                 format!(
@@ -456,7 +488,10 @@ pub fn claims(t: &TaskSpace) -> Vec<Claim> {
                     sig(d_own),
                     sig(pd_mir)
                 ),
-                d_mir <= f * d_own && d_mir < pd_mir,
+                vec![
+                    ratio(&dm, &dow, "DeLaN mirrored / own half".into(), Criterion::AtMost(f)),
+                    ratio(&pdm, &dm, "PD / DeLaN median error, mirrored half".into(), Criterion::Above(1.0)),
+                ],
             ),
         ];
         out.extend(Claim::gated(claims, gate));
