@@ -19,7 +19,9 @@ use super::online::{cosine_table, curve, learners_learned, Cosine, CosineRun};
 use super::plot::RGBColor;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{band_point, median, median_at as med, paired_bootstrap, sig, Criterion};
+use super::stats::{
+    band_point, fitted_growth, median, median_at as med, paired_bootstrap, sig, Criterion,
+};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
@@ -510,7 +512,11 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
     let growth = |m: &str| at(m, top) / at(m, 0);
     // The same statistics over resampled seeds, every row's runs paired by seed.
     let table = |m: &str| cosine_table(c, m);
-    let grows = |v: &[Vec<f64>], pick: &[usize]| med(&v[top], pick) / med(&v[0], pick);
+    // The trend over every scale (a log-log line), not the two end points.
+    let grows = |v: &[Vec<f64>], pick: &[usize]| {
+        let y: Vec<f64> = v.iter().map(|at| med(at, pick)).collect();
+        fitted_growth(&c.scales, &y)
+    };
     let at_top = |a: &[Vec<f64>], b: &[Vec<f64>], what: String| {
         Test::new(
             what,
@@ -536,7 +542,7 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
                 growth("delan")
             ),
             vec![Test::new(
-                format!("GPR's growth over DeLaN's, 1x to {top_scale}x"),
+                format!("GPR's fitted growth over DeLaN's, 1x to {top_scale}x"),
                 paired_bootstrap(c.seeds, |pick| grows(&gpr, pick) / grows(&delan, pick)),
                 Criterion::Above(1.0),
             )],

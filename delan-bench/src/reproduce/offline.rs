@@ -3,7 +3,7 @@
 use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR, PRIMARY};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{band_point, median, median_at, paired_bootstrap, Criterion};
+use super::stats::{band_point, fitted_growth, median, median_at, paired_bootstrap, Criterion};
 use super::{Criteria, Ctx};
 use anyhow::{Context, Result};
 use delan_core::dataset::column_variance;
@@ -477,12 +477,20 @@ pub fn claims_sample_size(s: &SampleSize, cr: &Criteria) -> Vec<Claim> {
     let gap_claim = "The gap between DeLaN and the FF-NN grows as the training set shrinks (4.2.1: \"the difference in performance increases when the training set is reduced\")";
     let gap = match (lo, hi) {
         (Some(lo), Some(hi)) if s.sizes[lo] < s.sizes[hi] => {
+            // The trend over every size, not the two end points: the fitted ratio at the
+            // smallest size over the fitted ratio at the largest.
+            let n: Vec<f64> = s.sizes.iter().map(|&n| n as f64).collect();
             let growth = Test::new(
                 format!(
-                    "ratio at n={} over ratio at n={}",
-                    s.sizes[lo], s.sizes[hi]
+                    "fitted ratio at n={} over fitted ratio at n={} (log-log line over {} sizes)",
+                    s.sizes[lo],
+                    s.sizes[hi],
+                    s.sizes.len()
                 ),
-                paired_bootstrap(s.seeds, |pick| ratio_at(lo, pick) / ratio_at(hi, pick)),
+                paired_bootstrap(s.seeds, |pick| {
+                    let r: Vec<f64> = (0..s.sizes.len()).map(|i| ratio_at(i, pick)).collect();
+                    1.0 / fitted_growth(&n, &r)
+                }),
                 Criterion::Above(min_growth),
             );
             Claim::judged(
@@ -597,12 +605,15 @@ mod tests {
         assert!(!behind[0].held && !behind[1].held, "{behind:?}");
         let one = claims_sample_size(&sizes(&[(2, 1.0, 10.0)]), &c);
         assert!(one[0].held && !one[1].held);
-        // The criterion is read from the profile: a growth of 5x is not more than 5.
+        // The criterion is read from the profile: a growth of 4x is not more than 5, though
+        // more than quick's 1 (not an exact tie: the fitted line is exact only to rounding).
         let strict = Criteria {
             sample_size_gap_growth_min: 5.0,
             ..c.clone()
         };
-        let g = claims_sample_size(&sizes(&[(1, 1.0, 10.0), (12, 0.1, 0.2)]), &strict);
+        let four = sizes(&[(1, 1.0, 10.0), (12, 0.1, 0.25)]);
+        assert!(claims_sample_size(&four, &c)[1].held);
+        let g = claims_sample_size(&four, &strict);
         assert!(
             !g[1].held && g[1].measured.contains("exceeds 5"),
             "{}",

@@ -7,7 +7,9 @@
 use super::common::{delan_rows, extra_prior, learner, online, two_link_task_space, KeptExecution};
 use super::plot::{self, colors, BoxGroup, BoxPanel, Panel, PathPanel, Series};
 use super::report::{Claim, Test};
-use super::stats::{band_point, mean, median, median_at as med, paired_bootstrap, sig, Criterion};
+use super::stats::{
+    band_point, fitted_growth, mean, median, median_at as med, paired_bootstrap, sig, Criterion,
+};
 use super::{common::choose, Criteria, Ctx, Profile};
 use anyhow::Result;
 use delan_control::{Catalog, Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
@@ -880,8 +882,11 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
     let (d1, d3, dg) = growth(c, "delan");
     let (f1, f3, fg) = growth(c, "ffnn");
     let top = c.scales.last().copied().unwrap_or(1.0);
-    let last = c.scales.len().saturating_sub(1);
-    let grows = |v: &[Vec<f64>], pick: &[usize]| med(&v[last], pick) / med(&v[0], pick);
+    // The trend over every scale (a log-log line), not the two end points.
+    let grows = |v: &[Vec<f64>], pick: &[usize]| {
+        let y: Vec<f64> = v.iter().map(|at| med(at, pick)).collect();
+        fitted_growth(&c.scales, &y)
+    };
     vec![Claim::judged(
         "cosine-extrapolation",
         "DeLaN's tracking error grows more slowly with the velocity scale than the FF-NN's (4.2.3, fig. 4.5 a-b)",
@@ -894,7 +899,7 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
             sig(f3)
         ),
         vec![Test::new(
-            format!("DeLaN's growth over the FF-NN's, 1x to {top}x"),
+            format!("DeLaN's fitted growth over the FF-NN's, 1x to {top}x"),
             paired_bootstrap(c.seeds, |pick| grows(&ds, pick) / grows(&fs, pick)),
             Criterion::Below(1.0),
         )],

@@ -47,6 +47,28 @@ pub fn mean_at(values: &[f64], pick: &[usize]) -> f64 {
     mean(&pick.iter().map(|&i| values[i]).collect::<Vec<_>>())
 }
 
+/// The trend of `y` over `x` as a factor: the least-squares line of ln y on ln x, read as
+/// y(max x) / y(min x) = exp(slope (ln x_max - ln x_min)). Every point counts, so one
+/// noisy end cannot decide a trend; with two points it is their ratio. NaN when a value is
+/// not positive and finite or the x are fewer than two distinct values.
+pub fn fitted_growth(x: &[f64], y: &[f64]) -> f64 {
+    let ok = |v: &f64| v.is_finite() && *v > 0.0;
+    if x.len() != y.len() || !x.iter().all(ok) || !y.iter().all(ok) {
+        return f64::NAN;
+    }
+    let lx: Vec<f64> = x.iter().map(|v| v.ln()).collect();
+    let ly: Vec<f64> = y.iter().map(|v| v.ln()).collect();
+    let (mx, my) = (mean(&lx), mean(&ly));
+    let sxx: f64 = lx.iter().map(|a| (a - mx) * (a - mx)).sum();
+    if !(sxx > 0.0) {
+        return f64::NAN;
+    }
+    let sxy: f64 = lx.iter().zip(&ly).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let span = lx.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+        - lx.iter().cloned().fold(f64::INFINITY, f64::min);
+    (sxy / sxx * span).exp()
+}
+
 /// The arithmetic mean (NaN for an empty slice).
 pub fn mean(values: &[f64]) -> f64 {
     if values.is_empty() {
@@ -305,6 +327,23 @@ mod tests {
     fn an_often_undefined_statistic_gets_an_unbounded_interval() {
         let iv = paired_bootstrap(3, |pick| if pick.contains(&0) { f64::NAN } else { 1.0 });
         assert_eq!((iv.low, iv.high), (f64::NEG_INFINITY, f64::INFINITY));
+    }
+
+    #[test]
+    fn fitted_growth_is_the_line_through_every_point() {
+        // Two points: their ratio.
+        assert!((fitted_growth(&[1.0, 3.0], &[2.0, 18.0]) - 9.0).abs() < 1e-12);
+        // y = 5 x^2 exactly: the factor from x = 1 to x = 12 is 144, whatever lies between.
+        let x = [1.0, 3.0, 6.0, 12.0];
+        let y: Vec<f64> = x.iter().map(|v| 5.0 * v * v).collect();
+        assert!((fitted_growth(&x, &y) - 144.0).abs() < 1e-9);
+        // One noisy end point moves the fit less than it moves the endpoint ratio.
+        let mut noisy = y.clone();
+        noisy[3] *= 4.0;
+        let g = fitted_growth(&x, &noisy);
+        assert!(g > 144.0 && g < 4.0 * 144.0, "{g}");
+        assert!(fitted_growth(&[1.0, 1.0], &[1.0, 2.0]).is_nan());
+        assert!(fitted_growth(&[1.0, 2.0], &[1.0, -2.0]).is_nan());
     }
 
     #[test]
