@@ -507,10 +507,14 @@ fn tune_scores_every_rate_on_the_validation_cosines_and_prints_the_profile_table
     );
     for (row, list) in scores {
         let list = list.as_array().unwrap();
+        // A two-rate grid puts every choice at an edge, so each row's grid is extended by
+        // a half-decade at least once (and at most twice).
+        let extended = t["extended"][row].as_array().map_or(0, Vec::len);
+        assert!((1..=2).contains(&extended), "{row}: {t}");
         assert_eq!(
             list.len(),
-            2,
-            "{row}: one score per rate of test.toml's grid"
+            2 + extended,
+            "{row}: one score per rate of test.toml's grid and of each extension"
         );
         let best = list
             .iter()

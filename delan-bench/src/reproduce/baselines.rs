@@ -238,26 +238,26 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
     })
 }
 
-/// The online learner of `model`: the primary row's, a baseline kind with the settings
-/// recorded in `kind_settings`.
-fn learner_of(u: &Setup, base: &LearnerConfig, model: &str) -> LearnerConfig {
-    LearnerConfig {
+/// The online learner of `model`: DeLaN's and the FF-NN's their own (each row at its own
+/// tuned rate), a baseline kind the primary row's with the settings recorded in
+/// `kind_settings` (a kind's fit reads those, not the network's rate).
+fn learner_of(ctx: &Ctx, u: &Setup, model: &str) -> Result<LearnerConfig> {
+    let row = match model.parse::<ModelKind>()? {
+        ModelKind::Delan | ModelKind::Ffnn => model,
+        _ => super::common::PRIMARY,
+    };
+    Ok(LearnerConfig {
         baseline: u
             .kind_settings
             .get(model)
             .cloned()
             .unwrap_or(serde_json::Value::Null),
-        ..base.clone()
-    }
+        ..learner(&ctx.catalog, &ctx.profile, "two-link", row)?
+    })
 }
 
 /// Online on the characters: the fixed models once, the learned ones per seed.
-fn online_on_characters(
-    ctx: &Ctx,
-    u: &Setup,
-    jobs: &[(String, u64)],
-    base: &LearnerConfig,
-) -> Result<Vec<CharacterRun>> {
+fn online_on_characters(ctx: &Ctx, u: &Setup, jobs: &[(String, u64)]) -> Result<Vec<CharacterRun>> {
     let p = &ctx.profile;
     ctx.par_map("online runs on characters", jobs, |(model, seed)| {
         let kind: ModelKind = model.parse()?;
@@ -276,7 +276,7 @@ fn online_on_characters(
             seed: *seed,
             clock: Clock::Lockstep,
             data: ctx.data_path.clone(),
-            learner: learner_of(u, base, model),
+            learner: learner_of(ctx, u, model)?,
             ..OnlineConfig::default()
         };
         let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
@@ -293,23 +293,20 @@ fn online_on_characters(
 }
 
 /// Online on the 2-dof cosines, at the experiment's scales.
-fn online_on_cosines(
-    ctx: &Ctx,
-    u: &Setup,
-    jobs: &[(String, u64)],
-    base: &LearnerConfig,
-) -> Result<Cosine> {
+fn online_on_cosines(ctx: &Ctx, u: &Setup, jobs: &[(String, u64)]) -> Result<Cosine> {
     let p = &ctx.profile;
     let cos_jobs: Vec<CosineJob> = jobs
         .iter()
-        .map(|(model, seed)| CosineJob {
-            key: model.clone(),
-            model: model.parse().expect("registered names parse"),
-            learner: learner_of(u, base, model),
-            plant: Default::default(),
-            seed: *seed,
+        .map(|(model, seed)| {
+            Ok(CosineJob {
+                key: model.clone(),
+                model: model.parse()?,
+                learner: learner_of(ctx, u, model)?,
+                plant: Default::default(),
+                seed: *seed,
+            })
         })
-        .collect();
+        .collect::<Result<_>>()?;
     let runs: Vec<CosineRun> = cosine_runs(
         ctx,
         "online runs on 2-dof cosines",
@@ -344,9 +341,8 @@ pub fn run(ctx: &Ctx) -> Result<Baselines> {
     let offline = offline_fits(ctx, &u)?;
     let mut jobs: Vec<(String, u64)> = vec![("pd".into(), 0), ("rne".into(), 0)];
     jobs.extend(u.learned.iter().cloned());
-    let base = learner(&ctx.catalog, p, "two-link", super::common::PRIMARY)?;
-    let online_characters = online_on_characters(ctx, &u, &jobs, &base)?;
-    let cosine = online_on_cosines(ctx, &u, &jobs, &base)?;
+    let online_characters = online_on_characters(ctx, &u, &jobs)?;
+    let cosine = online_on_cosines(ctx, &u, &jobs)?;
     Ok(Baselines {
         seeds: p.seeds,
         test_characters: p.online_test.clone(),

@@ -225,13 +225,16 @@ pub(crate) fn learner_untuned(
     robot: &str,
     model: &str,
 ) -> Result<LearnerConfig> {
-    let base = catalog.robot(robot)?.learner.clone();
+    let r = catalog.robot(robot)?;
+    let base = r.learner.clone();
     let prior = if model == PRIMARY {
         delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())
     } else {
         match extra_prior(model) {
             Some(name) if name == base.prior.name => base.prior.clone(),
-            Some(name) => prior_config(catalog, name)?,
+            // The prior with the robot's mass-matrix settings, as the robot's own learner
+            // and friction-prior's rows resolve it.
+            Some(name) => r.prior(&catalog.registry, name, None)?,
             None => base.prior.clone(),
         }
     };

@@ -194,7 +194,20 @@ pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
         .iter()
         .map(|name| Ok(wam.prior(registry, name, None)?))
         .collect::<Result<_>>()?;
-    let base = learner(&ctx.catalog, &ctx.profile, "wam7", super::common::PRIMARY)?;
+    // Every row at its own learner and rate: the FF-NN's, and each DeLaN row's network and
+    // rate with its prior as resolved for the WAM (PD and RNE learn nothing).
+    let ffnn = learner(&ctx.catalog, &ctx.profile, "wam7", "ffnn")?;
+    let rows: Vec<LearnerConfig> = s
+        .priors
+        .iter()
+        .zip(&priors)
+        .map(|(name, prior)| {
+            Ok(LearnerConfig {
+                prior: prior.clone(),
+                ..learner(&ctx.catalog, &ctx.profile, "wam7", &delan_key(name))?
+            })
+        })
+        .collect::<Result<_>>()?;
     let mut jobs = Vec::new();
     for name in &s.plants {
         let plant = plant_of(ctx, name)?;
@@ -205,16 +218,12 @@ pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
             plant: plant.clone(),
             seed,
         };
-        jobs.push(job("pd".into(), ModelKind::Pd, base.clone(), 0));
-        jobs.push(job("rne".into(), ModelKind::Rne, base.clone(), 0));
+        jobs.push(job("pd".into(), ModelKind::Pd, ffnn.clone(), 0));
+        jobs.push(job("rne".into(), ModelKind::Rne, ffnn.clone(), 0));
         for seed in 0..ctx.profile.seeds as u64 {
-            jobs.push(job("ffnn".into(), ModelKind::Ffnn, base.clone(), seed));
-            for (name, prior) in s.priors.iter().zip(&priors) {
-                let lc = LearnerConfig {
-                    prior: prior.clone(),
-                    ..base.clone()
-                };
-                jobs.push(job(delan_key(name), ModelKind::Delan, lc, seed));
+            jobs.push(job("ffnn".into(), ModelKind::Ffnn, ffnn.clone(), seed));
+            for (name, lc) in s.priors.iter().zip(&rows) {
+                jobs.push(job(delan_key(name), ModelKind::Delan, lc.clone(), seed));
             }
         }
     }

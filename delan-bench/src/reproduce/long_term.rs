@@ -5,7 +5,7 @@
 //! robot's own with other frequencies) is the validation trajectory: its samples never
 //! reach the training set ("split a small amount of samples from the training data for
 //! validation", 5.5). After each pass the learner's current model is scored on the newest
-//! validation samples and on fixed test samples: cos_3 at 1x and cos_0, cos_1 at twice the
+//! validation samples and on fixed test samples: cos_4 at 1x and cos_0, cos_1 at twice the
 //! velocity, as the plant measured them under PD + the exact RNE model (a controller's
 //! choice changes only which states are visited; the torques are the plant's). With early
 //! stopping, training stops once the validation error has not improved for `patience`
@@ -68,9 +68,10 @@ impl Settings {
 }
 
 /// Trained on; the last one validates.
-const TRAIN: [&str; 3] = ["cos_0", "cos_1", "cos_2"];
-const VALIDATION: usize = 2;
-const TEST: [&str; 3] = ["cos_3", "cos_0@2", "cos_1@2"];
+pub(crate) const TRAIN: [&str; 3] = ["cos_0", "cos_1", "cos_2"];
+pub(crate) const VALIDATION: usize = 2;
+/// cos_4, a test cosine, not cos_3 (a tuning cosine, which this set held until 2026-12-24).
+pub(crate) const TEST: [&str; 3] = ["cos_4", "cos_0@2", "cos_1@2"];
 /// Every 5th control step of the test executions (100 Hz), as the learners sample.
 const STRIDE: usize = 5;
 
@@ -408,7 +409,7 @@ pub fn plot(l: &LongTerm, path: &Path) -> Result<()> {
         ),
         &[
             Panel {
-                title: "test torque MSE (cos_3, cos_0@2, cos_1@2)".into(),
+                title: "test torque MSE (cos_4, cos_0@2, cos_1@2)".into(),
                 x_label: "pass".into(),
                 y_label: "(N m)^2".into(),
                 log_y: true,

@@ -8,8 +8,10 @@
 //! tracking error is computed from the measured positions, which adds samples x joints x
 //! sigma_q^2 in expectation (the noise is independent of the true error). That floor is
 //! subtracted from every error, so a level's error is the tracking the model achieved.
-//! The test trajectories are the robot's held-out cosines cos_2 and cos_3 (other
-//! frequencies on the same joints, never trained on).
+//! The test trajectories are the robot's held-out test cosines cos_4 and cos_5 (other
+//! frequencies on the same joints, never trained on, and apart from the tuning cosines
+//! cos_2 and cos_3; until 2026-12-24 the test set was cos_2, cos_3, which `--tune` also
+//! scored rates on).
 use super::common::learner;
 use super::friction_prior::{cosine_runs, CosineJob};
 use super::online::{learners_learned, COSINES};
@@ -38,7 +40,7 @@ pub struct Settings {
 }
 
 /// The held-out test cosines.
-pub const TEST: [&str; 2] = ["cos_2", "cos_3"];
+pub const TEST: [&str; 2] = ["cos_4", "cos_5"];
 
 impl Settings {
     /// Rejects settings the experiment cannot run or judge with, naming the field.
@@ -136,12 +138,11 @@ fn corrected(
 pub fn run(ctx: &Ctx) -> Result<Noise> {
     let s = ctx.profile.noise.clone();
     s.validate()?;
-    let base = learner(
-        &ctx.catalog,
-        &ctx.profile,
-        "two-link",
-        super::common::PRIMARY,
-    )?;
+    // Every row at its own learner and rate (PD and RNE learn nothing; theirs is unused).
+    let learners: BTreeMap<&str, _> = MODELS
+        .iter()
+        .map(|m| Ok((*m, learner(&ctx.catalog, &ctx.profile, "two-link", m)?)))
+        .collect::<Result<_>>()?;
     let mut jobs = Vec::new();
     for level in 0..s.q_std.len() {
         let plant = PlantConfig {
@@ -151,7 +152,7 @@ pub fn run(ctx: &Ctx) -> Result<Noise> {
         let job = |model: &str, seed: u64| CosineJob {
             key: format!("{model}#{level}"),
             model: model.parse().expect("fixed names"),
-            learner: base.clone(),
+            learner: learners[model].clone(),
             plant: plant.clone(),
             seed,
         };
@@ -270,7 +271,7 @@ pub fn plot(n: &Noise, path: &Path) -> Result<()> {
         ),
         &[
             Panel {
-                title: "held-out cos_2, cos_3: tracking error minus the noise floor".into(),
+                title: "held-out cos_4, cos_5: tracking error minus the noise floor".into(),
                 x_label: "noise level".into(),
                 y_label: "tracking error, rad^2".into(),
                 log_y: true,
@@ -446,8 +447,8 @@ mod tests {
 
     #[test]
     fn the_noise_floor_is_samples_times_joints_times_variance() {
-        let measured = BTreeMap::from([("cos_2".to_string(), 10.0), ("cos_3".to_string(), 20.0)]);
-        let floor = BTreeMap::from([("cos_2".to_string(), 4.0), ("cos_3".to_string(), 4.0)]);
+        let measured = BTreeMap::from([("cos_4".to_string(), 10.0), ("cos_5".to_string(), 20.0)]);
+        let floor = BTreeMap::from([("cos_4".to_string(), 4.0), ("cos_5".to_string(), 4.0)]);
         let labels = TEST.map(String::from);
         assert_eq!(corrected(&measured, &floor, &labels), 11.0);
     }

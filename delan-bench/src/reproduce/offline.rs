@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The thesis' held-out characters of 4.2.1.
-const VALIDATION_TEST: [&str; 3] = ["a", "d", "e"];
+pub(crate) const VALIDATION_TEST: [&str; 3] = ["a", "d", "e"];
 
 /// Torque components per joint over time: `[joint][sample]`.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]

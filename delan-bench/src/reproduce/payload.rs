@@ -267,7 +267,8 @@ fn passes(
     schedule: Schedule,
 ) -> Result<(Vec<f64>, f64)> {
     let Schedule { iterations, at } = schedule;
-    let lc = learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)?;
+    // The row's own learner and rate (PD and RNE learn nothing; theirs is unused).
+    let lc = learner(&ctx.catalog, &ctx.profile, robot, kind.name())?;
     let n = ctx.catalog.robot(robot)?.model()?.nv();
     let m = lc.learned_joints(n).len();
     let mut hooks = Hooks::default();

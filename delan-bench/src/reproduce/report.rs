@@ -417,18 +417,118 @@ fn set_up(ctx: &Ctx) -> String {
         .collect();
     let _ = writeln!(
         md,
-        "- Online learning rates: {}.",
+        "- Online learning rates: every learned row runs at its own rate in every experiment \
+         (DeLaN rows and the FF-NN alike; GPR, SVR and LWPR at their kinds' settings, not \
+         tuned here). {}.",
         if tuned.is_empty() {
-            "the robots' defaults, not chosen on validation data".to_string()
+            "No rate was chosen on validation data: the robots' defaults".to_string()
         } else {
             format!(
-                "chosen by `--tune` on the validation cosines cos_2, cos_3 (held out of \
-                 training and test; delan-bench/profiles/tuned/) for {}; other rows the \
-                 robots' defaults",
+                "Chosen by `--tune` on the validation cosines {} (held out of training and \
+                 of every test; delan-bench/profiles/tuned/): {}; a row not listed runs at \
+                 its robot's default",
+                super::tune::VALIDATION.join(", "),
                 tuned.join("; ")
             )
         }
     );
+    let _ = writeln!(
+        md,
+        "- Chosen on test data in the first edition and kept, declared here: the offline \
+         learning rate {} (from a 3x lower DeLaN test error at 5,000 steps), and the 2-dof PD \
+         gains (chosen so that the PD-only arm visibly leaves the path, as in fig. 4.8; they \
+         shape the \"PD-only >= 10x worse\" claim).",
+        super::common::OFFLINE_LR
+    );
+    md.push('\n');
+    md.push_str(&splits(ctx));
+    md
+}
+
+/// The "Data splits" section: per experiment, what trains, what chooses (tuning or early
+/// stopping) and what tests, from the constants the experiments run with.
+fn splits(ctx: &Ctx) -> String {
+    let p = &ctx.profile;
+    let tune = super::tune::VALIDATION.join(", ");
+    let scales = |v: &[f64]| {
+        v.iter()
+            .filter(|s| **s > 1.0)
+            .map(|s| format!("{s}x"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let rows: Vec<[String; 4]> = vec![
+        [
+            "offline-validation".into(),
+            "every character but the test ones".into(),
+            "none (a fixed step budget)".into(),
+            super::offline::VALIDATION_TEST.join(", "),
+        ],
+        [
+            "offline-sample-size, seeding".into(),
+            "n characters drawn per seed".into(),
+            "none (a fixed step budget)".into(),
+            "the remaining characters".into(),
+        ],
+        [
+            "online-characters, baselines (characters)".into(),
+            "n characters drawn per seed from the non-test pool".into(),
+            format!("rates: {tune}; SVR's grid: one more drawn character"),
+            p.online_test.join(", "),
+        ],
+        [
+            "cosine-extrapolation, wam-cosine, baselines (cosines), friction-prior".into(),
+            "cos_0, cos_1 at 1x".into(),
+            format!("rates: {tune}"),
+            format!(
+                "cos_0, cos_1 at {} (baselines {}, friction-prior {})",
+                scales(&p.velocity_scales),
+                scales(&p.baselines.scales),
+                scales(&p.friction_prior.scales)
+            ),
+        ],
+        [
+            "noise".into(),
+            "cos_0, cos_1".into(),
+            format!("rates: {tune}"),
+            super::noise::TEST.join(", "),
+        ],
+        [
+            "long-term".into(),
+            super::long_term::TRAIN[..super::long_term::VALIDATION].join(", "),
+            format!(
+                "rates: {tune}; early stopping: {}",
+                super::long_term::TRAIN[super::long_term::VALIDATION]
+            ),
+            super::long_term::TEST.join(", "),
+        ],
+        [
+            "task-space".into(),
+            "cos_0, cos_1 in one half of the first joint's swing".into(),
+            format!("rates: {tune}"),
+            "their mirror images in the other half".into(),
+        ],
+        [
+            "payload".into(),
+            "cos_0, cos_1 (the payload on from a fixed pass)".into(),
+            format!("rates: {tune}"),
+            "none: the claims read the training passes".into(),
+        ],
+        [
+            "friction-residual".into(),
+            "cos_0 at every scale (measured under PD + RNE)".into(),
+            "none (a fixed step budget)".into(),
+            "cos_1 at every scale".into(),
+        ],
+    ];
+    let mut md = String::from(
+        "## Data splits\n\nWhole trajectories, never random samples. No tuning or early-stopping \
+         trajectory is a test trajectory of any experiment.\n\n| experiment | train | choices \
+         (validation) | test |\n|---|---|---|---|\n",
+    );
+    for r in rows {
+        let _ = writeln!(md, "| {} | {} | {} | {} |", r[0], r[1], r[2], r[3]);
+    }
     md.push('\n');
     md
 }

@@ -241,7 +241,8 @@ fn one(
 ) -> Result<HalfRun> {
     let s = &ctx.profile.task_space;
     let kind: ModelKind = model.parse()?;
-    let lc: LearnerConfig = learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)?;
+    // The row's own learner and rate (PD and RNE learn nothing; theirs is unused).
+    let lc: LearnerConfig = learner(&ctx.catalog, &ctx.profile, robot, model)?;
     let train: Vec<String> = TRAIN.map(String::from).to_vec();
     let last = Arc::new(Mutex::new(None));
     let mut hooks = Hooks::default();

@@ -8,7 +8,8 @@
 //! (`cosine_iterations` passes, `online_steps` per trajectory) on the plant of the robot's
 //! cosine experiment (the nominal 2-dof arm; the WAM's `wam-like`). Its score is the mean
 //! thesis tracking error over the validation cosines at 1x; a rate's score is the median
-//! over seeds, and the lowest wins. The result is written to `--out` as
+//! over seeds, and the lowest wins. A win at the grid's edge extends that row's grid by a
+//! half-decade beyond it, at most [`EXTENSIONS`] times. The result is written to `--out` as
 //! `tune-<robot>.json` (every score) and printed as the profile's `[tuned.<robot>]` table;
 //! a profile that cites it (the JSON committed beside it in `delan-bench/profiles/tuned/`)
 //! runs each row at its chosen rate in every experiment on that robot.
@@ -16,7 +17,7 @@ use super::common::learner_untuned;
 use super::common::online;
 use super::online::{kind, label, learned_rows, COSINES};
 use super::stats::{mean, median};
-use super::Ctx;
+use super::{Ctx, Profile};
 use anyhow::{bail, Result};
 use delan_control::{Clock, OnlineConfig, TrajectoryKind};
 use serde::{Deserialize, Serialize};
@@ -38,8 +39,8 @@ pub struct Settings {
 impl Default for Settings {
     fn default() -> Self {
         Self {
-            lrs: vec![1e-3, 3e-3, 1e-2, 3e-2],
-            seeds: 2,
+            lrs: vec![1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2],
+            seeds: 3,
         }
     }
 }
@@ -71,6 +72,10 @@ pub struct Tuned {
     pub scores: BTreeMap<String, Vec<Score>>,
     /// row -> the rate with the lowest median validation error.
     pub chosen: BTreeMap<String, f64>,
+    /// row -> the rates added beyond the grid's edge, in the order they were tried (a
+    /// choice at the edge extends the grid; see [`EXTENSIONS`]).
+    #[serde(default)]
+    pub extended: BTreeMap<String, Vec<f64>>,
 }
 
 /// One rate of one row: the validation error of each seed and their median.
@@ -100,65 +105,71 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
     let s = &p.tune;
     let plant = super::online::cosine_plant(&ctx.catalog, robot)
         .map_err(|e| anyhow::anyhow!("--tune: {e}"))?;
-    let rows = learned_rows(p);
-    let mut jobs = Vec::new();
-    for row in &rows {
-        for &lr in &s.lrs {
-            for seed in 0..s.seeds as u64 {
-                jobs.push((row.clone(), lr, seed));
+    let rows = rows(p, robot);
+    let grid = |rows: &[String], lrs: &[f64]| -> Vec<(String, f64, u64)> {
+        let mut jobs = Vec::new();
+        for row in rows {
+            for &lr in lrs {
+                for seed in 0..s.seeds as u64 {
+                    jobs.push((row.clone(), lr, seed));
+                }
             }
         }
-    }
+        jobs
+    };
+    let mut jobs = grid(&rows, &s.lrs);
     ctx.runs.begin(&format!("tune-{robot}"));
-    let errors = ctx.par_map(
-        &format!("tuning the online rates on {robot}"),
-        &jobs,
-        |(row, lr, seed)| {
-            let mut learner = learner_untuned(&ctx.catalog, p, robot, row)?;
-            learner.training.lr = *lr;
-            let cfg = OnlineConfig {
-                robot: robot.into(),
-                trajectories: TrajectoryKind::Cosine,
-                train: COSINES.map(String::from).to_vec(),
-                test: VALIDATION.iter().map(|c| label(c, 1.0)).collect(),
-                model: kind(row),
-                iterations: p.cosine_iterations,
-                seed: *seed,
-                clock: Clock::Lockstep,
-                data: ctx.data_path.clone(),
-                learner,
-                plant: plant.clone(),
-                ..OnlineConfig::default()
-            };
-            let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
-            let e: Vec<f64> = report.test.per_trajectory.values().copied().collect();
-            // A diverged run scores infinity rather than failing the whole grid.
-            Ok(
-                if e.len() == VALIDATION.len() && e.iter().all(|v| v.is_finite()) {
-                    mean(&e)
-                } else {
-                    f64::INFINITY
-                },
-            )
-        },
-    );
-    ctx.runs.end();
-    let errors = errors?;
-    let mut scores: BTreeMap<String, Vec<Score>> = BTreeMap::new();
-    for ((row, lr, _), e) in jobs.iter().zip(&errors) {
-        let list = scores.entry(row.clone()).or_default();
-        match list.iter_mut().find(|s| s.lr == *lr) {
-            Some(s) => s.per_seed.push(*e),
-            None => list.push(Score {
-                lr: *lr,
-                per_seed: vec![*e],
-                median: f64::NAN,
-            }),
+    let score = |(row, lr, seed): &(String, f64, u64)| -> Result<f64> {
+        let mut learner = learner_untuned(&ctx.catalog, p, robot, row)?;
+        learner.training.lr = *lr;
+        let cfg = OnlineConfig {
+            robot: robot.into(),
+            trajectories: TrajectoryKind::Cosine,
+            train: COSINES.map(String::from).to_vec(),
+            test: VALIDATION.iter().map(|c| label(c, 1.0)).collect(),
+            model: kind(row),
+            iterations: p.cosine_iterations,
+            seed: *seed,
+            clock: Clock::Lockstep,
+            data: ctx.data_path.clone(),
+            learner,
+            plant: plant.clone(),
+            ..OnlineConfig::default()
+        };
+        let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
+        let e: Vec<f64> = report.test.per_trajectory.values().copied().collect();
+        // A diverged run scores infinity rather than failing the whole grid.
+        Ok(
+            if e.len() == VALIDATION.len() && e.iter().all(|v| v.is_finite()) {
+                mean(&e)
+            } else {
+                f64::INFINITY
+            },
+        )
+    };
+    let what = format!("tuning the online rates on {robot}");
+    let mut errors = ctx.par_map(&what, &jobs, score)?;
+    let mut scores = tabulate(&jobs, &errors);
+    // A choice at the grid's edge says the best rate may lie beyond it: the grid grows by a
+    // half-decade on that side, at most EXTENSIONS times, for that row only.
+    let mut extended: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for _ in 0..EXTENSIONS {
+        let more: Vec<(String, f64, u64)> = choose(&scores)
+            .iter()
+            .filter_map(|(row, lr)| beyond_edge(&scores[row], *lr).map(|next| (row.clone(), next)))
+            .flat_map(|(row, next)| {
+                extended.entry(row.clone()).or_default().push(next);
+                grid(&[row], &[next])
+            })
+            .collect();
+        if more.is_empty() {
+            break;
         }
+        errors.extend(ctx.par_map(&format!("{what}, beyond the grid's edge"), &more, score)?);
+        jobs.extend(more);
+        scores = tabulate(&jobs, &errors);
     }
-    for s in scores.values_mut().flatten() {
-        s.median = median(&s.per_seed);
-    }
+    ctx.runs.end();
     let tuned = Tuned {
         robot: robot.into(),
         profile: p.name.clone(),
@@ -169,11 +180,83 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
         seeds: s.seeds,
         chosen: choose(&scores),
         scores,
+        extended,
     };
     let path = ctx.out.join(format!("tune-{robot}.json"));
     super::write_json(&path, &tuned)?;
     eprintln!("wrote {}", path.display());
     Ok(tuned)
+}
+
+/// Half-decade extensions of the grid allowed per side and row.
+pub const EXTENSIONS: usize = 2;
+
+/// Every learned row an experiment runs on `robot` (PD and RNE learn nothing): the DeLaN
+/// rows and the FF-NN, and on the WAM the friction-prior experiment's DeLaN rows.
+pub fn rows(p: &Profile, robot: &str) -> Vec<String> {
+    let mut rows = learned_rows(p);
+    if robot == "wam7" {
+        for prior in &p.friction_prior.priors {
+            let row = format!("delan-{prior}");
+            if !rows.contains(&row) {
+                rows.push(row);
+            }
+        }
+    }
+    rows
+}
+
+/// The scores of `jobs` (row, rate, seed) from their `errors`, per row and rate in grid
+/// order, each with its median over seeds.
+fn tabulate(jobs: &[(String, f64, u64)], errors: &[f64]) -> BTreeMap<String, Vec<Score>> {
+    let mut scores: BTreeMap<String, Vec<Score>> = BTreeMap::new();
+    for ((row, lr, _), e) in jobs.iter().zip(errors) {
+        let list = scores.entry(row.clone()).or_default();
+        match list.iter_mut().find(|s| s.lr == *lr) {
+            Some(s) => s.per_seed.push(*e),
+            None => list.push(Score {
+                lr: *lr,
+                per_seed: vec![*e],
+                median: f64::NAN,
+            }),
+        }
+    }
+    for list in scores.values_mut() {
+        list.sort_by(|a, b| a.lr.total_cmp(&b.lr));
+        for s in list.iter_mut() {
+            s.median = median(&s.per_seed);
+        }
+    }
+    scores
+}
+
+/// The next half-decade rate beyond the edge of `scores`' rates when `chosen` is the
+/// lowest or highest of them (1e-4 -> 3e-5, 3e-2 -> 1e-1); None for an interior choice.
+pub fn beyond_edge(scores: &[Score], chosen: f64) -> Option<f64> {
+    let lo = scores.iter().map(|s| s.lr).fold(f64::INFINITY, f64::min);
+    let hi = scores
+        .iter()
+        .map(|s| s.lr)
+        .fold(f64::NEG_INFINITY, f64::max);
+    if lo == hi {
+        return None;
+    }
+    let step = |lr: f64, dir: f64| {
+        // Half-decades: 10^(k/2) rounded to one significant digit (1, 3, 10, 30, ...).
+        let k = (2.0 * lr.log10()).round() + dir;
+        // Through the one-digit decimal form, so the rate is the literal a profile would
+        // write (3e-5, not 3.0000000000000004e-5).
+        format!("{:.0e}", 10f64.powf(k / 2.0))
+            .parse::<f64>()
+            .expect("a formatted float parses")
+    };
+    if chosen == lo {
+        Some(step(lo, -1.0))
+    } else if chosen == hi {
+        Some(step(hi, 1.0))
+    } else {
+        None
+    }
 }
 
 /// The profile table that makes the experiments use `t`'s rates.
@@ -188,7 +271,22 @@ pub fn toml_table(t: &Tuned) -> String {
         t.robot
     );
     for (row, lr) in &t.chosen {
-        s.push_str(&format!("{row} = {lr:e}\n"));
+        let note = match t.extended.get(row) {
+            Some(more) => {
+                let edge = t.scores[row].first().map(|s| s.lr) == Some(*lr)
+                    || t.scores[row].last().map(|s| s.lr) == Some(*lr);
+                format!(
+                    "  # the grid was extended to {}{}",
+                    more.iter()
+                        .map(|r| format!("{r:e}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    if edge { "; still at its edge" } else { "" }
+                )
+            }
+            None => String::new(),
+        };
+        s.push_str(&format!("{row} = {lr:e}{note}\n"));
     }
     s
 }
@@ -247,6 +345,36 @@ mod tests {
     }
 
     #[test]
+    fn a_choice_at_the_edge_extends_the_grid_by_a_half_decade() {
+        let grid: Vec<Score> = [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2]
+            .iter()
+            .map(|&lr| score(lr, 1.0))
+            .collect();
+        assert_eq!(beyond_edge(&grid, 1e-4), Some(3e-5));
+        assert_eq!(beyond_edge(&grid, 3e-2), Some(1e-1));
+        assert_eq!(beyond_edge(&grid, 1e-3), None);
+        let mut wider = grid.clone();
+        wider.insert(0, score(3e-5, 1.0));
+        assert_eq!(beyond_edge(&wider, 3e-5), Some(1e-5));
+        assert_eq!(beyond_edge(&[score(1e-3, 1.0)], 1e-3), None);
+    }
+
+    #[test]
+    fn every_learned_row_of_a_robot_is_tuned() {
+        let p = super::super::Profile::named("quick").unwrap();
+        let two = rows(&p, "two-link");
+        assert!(two.contains(&"delan".to_string()) && two.contains(&"ffnn".to_string()));
+        let wam = rows(&p, "wam7");
+        for prior in &p.friction_prior.priors {
+            assert!(wam.contains(&format!("delan-{prior}")), "{wam:?}");
+        }
+        // No row twice.
+        let mut unique = wam.clone();
+        unique.dedup();
+        assert_eq!(unique.len(), wam.len());
+    }
+
+    #[test]
     fn settings_are_checked() {
         assert!(Settings::default().validate().is_ok());
         for bad in [
@@ -279,6 +407,7 @@ mod tests {
             seeds: 1,
             scores: BTreeMap::new(),
             chosen: BTreeMap::from([("delan".into(), 3e-3), ("ffnn".into(), 1e-2)]),
+            extended: BTreeMap::new(),
         };
         let text = toml_table(&t);
         assert!(

@@ -5,14 +5,18 @@ use delan_sim::UrdfOptions;
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
 
-/// The thesis' 2-dof cosine frequency table (cos_0, cos_1), and two validation cosines of
-/// our own (cos_2, cos_3: other frequencies on the same joints) for choosing learner
-/// settings without touching the test trajectories.
-pub const COSINES: [(&str, [f64; 2]); 4] = [
+/// The thesis' 2-dof cosine frequency table (cos_0, cos_1); two validation cosines of our
+/// own (cos_2, cos_3: other frequencies on the same joints) for choosing learner settings;
+/// and two test cosines (cos_4, cos_5) for the experiments that test on held-out cosines
+/// (noise, long-term), so no test trajectory is also a tuning one. All six were fixed
+/// before any run that uses cos_4 and cos_5.
+pub const COSINES: [(&str, [f64; 2]); 6] = [
     ("cos_0", [2.0, 5.0]),
     ("cos_1", [3.0, 7.0]),
     ("cos_2", [5.0, 2.0]),
     ("cos_3", [4.0, 6.0]),
+    ("cos_4", [6.0, 3.0]),
+    ("cos_5", [3.0, 5.0]),
 ];
 
 /// The low PD gains of the 2-dof arms. The thesis says "low gain" without numbers: these
