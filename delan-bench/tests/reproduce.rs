@@ -542,3 +542,64 @@ fn tune_scores_every_rate_on_the_validation_cosines_and_prints_the_profile_table
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("robot 'moon'"), "{err}");
 }
+
+/// `--store DIR`: an unsharded run stores every run's result, its shard.json and the
+/// task-space robot files there, writes its report and JSON to --out with no store in it,
+/// and a second run into the same store takes every run from it (computes none) with the
+/// same claims.
+#[test]
+fn a_store_outside_the_output_keeps_every_run_and_a_rerun_resumes_from_it() {
+    let (out, store) = (out_dir("stored-out"), out_dir("stored-store"));
+    let run = |out: &Path| {
+        let o = delan()
+            .args([
+                "reproduce",
+                "--profile",
+                "test",
+                "--jobs",
+                "1",
+                "--only",
+                "offline-validation,task-space",
+                "--out",
+            ])
+            .arg(out)
+            .arg("--store")
+            .arg(&store)
+            .arg("--data")
+            .arg(data())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    run(&out);
+    assert!(out.join("REPORT.md").is_file() && out.join("task-space.json").is_file());
+    for moved in ["runs", "shard.json", "task-space-robots"] {
+        assert!(!out.join(moved).exists(), "{moved} in --out");
+        assert!(store.join(moved).exists(), "{moved} not in --store");
+    }
+    let m = read(&store, "shard.json");
+    let computed = |m: &Value| -> u64 {
+        m["experiments"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|v| v[0].as_u64().unwrap())
+            .sum()
+    };
+    assert_eq!(
+        (m["index"].as_u64(), m["count"].as_u64()),
+        (Some(1), Some(1))
+    );
+    assert!(computed(&m) > 0, "{m}");
+    let again = out_dir("stored-again");
+    run(&again);
+    let m = read(&store, "shard.json");
+    assert_eq!(computed(&m), 0, "the rerun computed runs: {m}");
+    assert_eq!(
+        read(&out, "task-space.claims.json"),
+        read(&again, "task-space.claims.json")
+    );
+    for d in [out, store, again] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

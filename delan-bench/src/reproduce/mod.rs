@@ -75,6 +75,13 @@ pub struct ReproduceArgs {
     /// One line per machine, then --merge (README: a Slurm job array).
     #[arg(long, value_name = "I/N", conflicts_with_all = ["merge", "plot_only"])]
     pub shard: Option<shard::ShardSpec>,
+    /// Where the run store goes: each run's result as it finishes (DIR/runs/), the
+    /// shard.json that lists them, and the task-space experiment's robot files. With
+    /// --shard the default is --out; without, a run given --store stores its runs there
+    /// (and resumes from them) as the one shard of one, and still writes its report. A store outside the repository keeps a published run's --out to its report,
+    /// JSON and figures; tools/manifest.py lists the store's runs for the repository.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["merge", "plot_only"])]
+    pub store: Option<PathBuf>,
     /// Combine the runs that `--shard i/n` stored in these directories (all n of them)
     /// and write the JSON, figures and REPORT.md to --out; computes no run.
     #[arg(long, value_name = "DIR", num_args = 1.., conflicts_with = "plot_only")]
@@ -396,6 +403,8 @@ pub struct Ctx {
     pub data_path: PathBuf,
     pub data: TrajectoryDataset,
     pub out: PathBuf,
+    /// Where the run store and the task-space robot files go (`--store`, default `out`).
+    pub store: PathBuf,
     pool: rayon::ThreadPool,
     pub jobs: usize,
     /// Where the runs of `par_map` come from: computed, a shard's slice, or merged.
@@ -636,6 +645,10 @@ pub fn run(args: ReproduceArgs, catalog: &Catalog) -> Result<()> {
     if let Some(spec) = args.shard {
         return write_manifest(&ctx, spec, t0);
     }
+    if args.store.is_some() {
+        // An unsharded run with a store is the one shard of one: its manifest too.
+        write_manifest(&ctx, WHOLE, t0)?;
+    }
     let report = report::write(&ctx, t0.elapsed().as_secs_f64(), args.plot_only)?;
     eprintln!(
         "done in {:.0} s; report: {}",
@@ -704,8 +717,12 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
         profile_sha256: profile_sha256.clone(),
         seeds: profile.seeds,
     };
+    let store = args.store.as_deref().unwrap_or(&args.out);
     let (mode, shards) = match (&args.shard, &args.merge) {
         (Some(spec), _) => (shard::Mode::Shard(*spec), 1),
+        // Every run stored as it finishes, as a shard stores its slice (and a rerun into
+        // the same store resumes from it).
+        (None, None) if args.store.is_some() => (shard::Mode::Shard(WHOLE), 1),
         (None, Some(dirs)) => {
             let manifests = shard::check_manifests(dirs, &identity)?;
             (
@@ -717,7 +734,7 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
     };
     Ok(Ctx {
         catalog: catalog.clone(),
-        runs: shard::Runs::new(mode, &args.out, identity),
+        runs: shard::Runs::new(mode, store, identity),
         tallies: Mutex::new(BTreeMap::new()),
         shards,
         profile,
@@ -727,6 +744,7 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
         data_path: args.data.clone(),
         data,
         out: args.out.clone(),
+        store: store.to_path_buf(),
         pool,
         jobs,
     })
@@ -759,10 +777,13 @@ fn load_data(args: &ReproduceArgs, selected: &[&Experiment]) -> Result<Trajector
     })
 }
 
+/// The slice of an unsharded run with `--store`: all of it.
+const WHOLE: shard::ShardSpec = shard::ShardSpec { index: 1, count: 1 };
+
 /// A shard's manifest (`shard.json`): which slice it ran, of which profile, and what each
 /// experiment computed and found stored.
 fn write_manifest(ctx: &Ctx, spec: shard::ShardSpec, t0: Instant) -> Result<()> {
-    let path = ctx.out.join(shard::MANIFEST_FILE);
+    let path = ctx.store.join(shard::MANIFEST_FILE);
     let tallies = ctx.tallies.lock().expect("tallies");
     write_json(
         &path,

@@ -15,7 +15,7 @@
 //! mirror — any error it gains there is the learner's.
 //!
 //! Each half is a robot file of its own (the bundled URDF and a profile with the shifted
-//! cosine family) written to `<out>/task-space-robots/`. The learner trained on the first
+//! cosine family) written to `<store>/task-space-robots/` (`--store`, default `--out`). The learner trained on the first
 //! half is captured after its last epoch and executed as a fixed feed-forward on the
 //! second.
 use super::common::learner;
@@ -307,7 +307,7 @@ pub fn run(ctx: &Ctx) -> Result<TaskSpace> {
     let s = ctx.profile.task_space.clone();
     s.validate()?;
     s.check_names(&ctx.catalog)?;
-    let dir: PathBuf = ctx.out.join("task-space-robots");
+    let dir: PathBuf = ctx.store.join("task-space-robots");
     let mut files = BTreeMap::new();
     let mut splits = Vec::new();
     let mut jobs: Vec<(String, &str, u64)> = Vec::new();

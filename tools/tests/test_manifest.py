@@ -1,0 +1,66 @@
+"""tools/manifest.py against stores built here: complete, a missing seed, a changed file, and
+runs of two profiles."""
+import json
+import os
+import subprocess
+import sys
+
+TOOL = os.path.join(os.path.dirname(__file__), "..", "manifest.py")
+SHA = "ab" * 32
+
+
+def store(root, index, count, runs, sha=SHA):
+    os.makedirs(os.path.join(root, "runs", "payload"))
+    json.dump({"index": index, "count": count, "profile": "test", "profile_sha256": sha,
+               "seeds": 3, "wall_seconds": 1.0, "experiments": {}},
+              open(os.path.join(root, "shard.json"), "w"))
+    for i, item in runs:
+        json.dump({"experiment": "payload", "call": 0, "index": i, "item": item,
+                   "profile_sha256": sha, "seeds": 3, "seconds": 0.1, "result": {}},
+                  open(os.path.join(root, "runs", "payload", f"000-{i:06}.json"), "w"))
+
+
+def run(*args):
+    p = subprocess.run([sys.executable, TOOL, *args], capture_output=True, text=True)
+    return p.returncode, p.stdout
+
+
+# PD once (seed 0), DeLaN on seeds 0..2 in two shards.
+ITEMS = [(0, '("two-link", "pd", 0)')] + [
+    (1 + s, f'("two-link", "delan", {s})') for s in range(3)]
+
+
+def built(tmp_path, first=ITEMS[:2], second=ITEMS[2:], sha=SHA):
+    a, b = str(tmp_path / "shard-1"), str(tmp_path / "shard-2")
+    store(a, 1, 2, first)
+    store(b, 2, 2, second, sha)
+    code, out = run("build", a, b)
+    assert code == 0, out
+    path = tmp_path / "manifest.json"
+    path.write_text(out)
+    return str(path), a, b
+
+
+def test_a_complete_run_checks_and_its_files_match(tmp_path):
+    m, a, b = built(tmp_path)
+    assert len(json.load(open(m))["runs"]) == 4
+    code, out = run("check", m, "--store", a, b)
+    assert code == 0 and "4 runs, 2 shards: complete" in out, out
+
+
+def test_a_missing_seed_and_a_changed_file_are_named(tmp_path):
+    m, a, b = built(tmp_path, second=ITEMS[3:])
+    code, out = run("check", m)
+    assert code == 1, out
+    assert "run indexes missing [2]" in out and "seeds [0, 2]" in out, out
+    m, a, b = built(tmp_path / "x")
+    with open(os.path.join(b, "runs", "payload", "000-000003.json"), "a") as f:
+        f.write(" ")
+    code, out = run("check", m, "--store", a, b)
+    assert code == 1 and "SHA-256 differs" in out, out
+
+
+def test_runs_of_two_profiles_are_refused(tmp_path):
+    m, _, _ = built(tmp_path, sha="cd" * 32)
+    code, out = run("check", m)
+    assert code == 1 and "runs of 2 profiles" in out, out
