@@ -403,8 +403,8 @@ pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
             .map(|(i, m)| {
                 let p = band_point(i as f64, &values(m));
                 Series::line(label(m), color(m), vec![(p.0, p.1)])
-                    .with_markers()
-                    .with_band(vec![(p.0 - 0.2, p.2, p.3), (p.0 + 0.2, p.2, p.3)])
+                    .unjoined()
+                    .with_band(vec![(p.0, p.2, p.3)])
             })
             .collect()
     };
@@ -425,20 +425,14 @@ pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
             let pts = curve(&b.cosine, m, None);
             let s = Series::line(label(m), color(m), pts.iter().map(|x| (x.0, x.1)).collect())
                 .with_markers();
-            if m == "pd" || m == "rne" {
+            if !super::online::kind(m).is_learned() {
                 s.dashed()
             } else {
                 s.with_band(pts.iter().map(|x| (x.0, x.2, x.3)).collect())
             }
         })
         .collect();
-    let names = |v: &[String]| {
-        v.iter()
-            .enumerate()
-            .map(|(i, m)| format!("{i} {}", label(m)))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
+    let names = |v: &[String]| v.iter().map(|m| label(m)).collect::<Vec<_>>();
     plot::line_figure(
         path,
         &format!(
@@ -448,22 +442,20 @@ pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
         ),
         &[
             Panel {
-                title: format!(
-                    "offline, {} training characters ({})",
-                    b.settings.characters,
-                    names(&learned)
-                ),
+                title: format!("offline, {} training characters", b.settings.characters),
                 x_label: "model".into(),
                 y_label: "test torque MSE, (N m)^2".into(),
                 log_y: true,
+                categories: names(&learned),
                 series: offline,
                 ..Panel::default()
             },
             Panel {
-                title: format!("online on characters ({})", names(&all)),
+                title: "online on characters".into(),
                 x_label: "model".into(),
                 y_label: "test tracking error, rad^2".into(),
                 log_y: true,
+                categories: names(&all),
                 series: chars,
                 ..Panel::default()
             },

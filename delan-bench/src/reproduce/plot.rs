@@ -34,13 +34,34 @@ pub mod colors {
     pub const GREY: RGBColor = RGBColor(127, 127, 127);
     pub const ORANGE: RGBColor = RGBColor(255, 127, 14);
 
-    /// The colour of a model by name.
+    /// Colours of the additional DeLaN rows: none grey (the extrapolation band is grey) and
+    /// none of the fixed rows' or the baselines' (orange, brown, pink).
+    const EXTRA: [RGBColor; 5] = [
+        RGBColor(23, 190, 207),
+        RGBColor(188, 189, 34),
+        RGBColor(255, 152, 150),
+        RGBColor(0, 95, 95),
+        RGBColor(90, 60, 140),
+    ];
+
+    /// The colour of a model by name: the shipped priors' rows a fixed colour each, another
+    /// `delan-<prior>` one of [`EXTRA`] by its name.
     pub fn model(name: &str) -> RGBColor {
         match name {
             "delan" => DELAN,
             "ffnn" => FFNN,
             "rne" => RNE,
             "pd" => PD,
+            "delan-energy" => EXTRA[0],
+            "delan-friction" => EXTRA[1],
+            "delan-residual" => EXTRA[2],
+            "delan-thesis" => EXTRA[3],
+            other if other.starts_with("delan-") => {
+                let h = other
+                    .bytes()
+                    .fold(0usize, |h, b| h.wrapping_mul(31).wrapping_add(b as usize));
+                EXTRA[h % EXTRA.len()]
+            }
             _ => GREY,
         }
     }
@@ -68,6 +89,9 @@ pub struct Series {
     pub markers: bool,
     pub dashed: bool,
     pub width: u32,
+    /// False for points of separate conditions: markers with the band as error bars, no
+    /// line between them.
+    pub joined: bool,
 }
 
 impl Series {
@@ -80,7 +104,15 @@ impl Series {
             markers: false,
             dashed: false,
             width: 2,
+            joined: true,
         }
+    }
+
+    /// Points of separate conditions: markers and error bars, no connecting line.
+    pub fn unjoined(mut self) -> Self {
+        self.joined = false;
+        self.markers = true;
+        self
     }
 
     pub fn with_markers(mut self) -> Self {
@@ -111,6 +143,9 @@ pub struct Panel {
     pub shade: Vec<(f64, f64)>,
     /// Vertical separators with a label at the top (e.g. character boundaries).
     pub marks: Vec<(f64, String)>,
+    /// A categorical x axis: category i sits at x = i, labelled with its name, over
+    /// [-0.5, n - 0.5] (empty: a numeric axis over the data's range).
+    pub categories: Vec<String>,
 }
 
 /// One group of boxes (one model) of a box panel: per category, the values over runs.

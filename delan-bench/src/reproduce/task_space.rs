@@ -375,30 +375,36 @@ pub fn plot(t: &TaskSpace, path: &Path) -> Result<()> {
         .iter()
         .map(|sp| Panel {
             title: format!(
-                "{}: joint 1 trained on [{:.2}, {:.2}] rad (x = 0), tested mirrored on [{:.2}, {:.2}] (x = 1)",
+                "{}: joint 1 trained on [{:.2}, {:.2}] rad, tested mirrored on [{:.2}, {:.2}]",
                 sp.robot, sp.train_range[0], sp.train_range[1], sp.test_range[0], sp.test_range[1]
             ),
-            x_label: "workspace half (0: training, 1: mirrored)".into(),
+            x_label: "workspace half".into(),
             y_label: "tracking error, rad^2 (mean of cos_0, cos_1)".into(),
             log_y: true,
-            shade: vec![(0.5, 1.0)],
+            categories: vec!["own (trained)".into(), "mirrored".into()],
+            shade: vec![(0.5, 1.5)],
             series: MODELS
                 .iter()
-                .map(|m| {
+                .enumerate()
+                .map(|(k, m)| {
+                    // Side by side within each half: two conditions, not a curve.
+                    let dx = 0.12 * (k as f64 - (MODELS.len() - 1) as f64 / 2.0);
                     let pts: Vec<_> = [false, true]
                         .iter()
-                        .map(|&mir| band_point(f64::from(u8::from(mir)), &values(t, &sp.robot, m, mir)))
+                        .map(|&mir| {
+                            band_point(f64::from(u8::from(mir)) + dx, &values(t, &sp.robot, m, mir))
+                        })
                         .collect();
                     let s = Series::line(
                         plot::model_label(m),
                         colors::model(m),
                         pts.iter().map(|p| (p.0, p.1)).collect(),
                     )
-                    .with_markers();
-                    if *m == "pd" || *m == "rne" {
-                        s.dashed()
-                    } else {
+                    .unjoined();
+                    if super::online::kind(m).is_learned() {
                         s.with_band(pts.iter().map(|p| (p.0, p.2, p.3)).collect())
+                    } else {
+                        s
                     }
                 })
                 .collect(),

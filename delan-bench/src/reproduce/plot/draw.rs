@@ -51,6 +51,11 @@ fn y_range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
 }
 
 fn x_range(panel: &Panel) -> (f64, f64) {
+    if !panel.categories.is_empty() {
+        // Half a slot beyond the first and last category, so their markers and bands are
+        // not cut at the frame.
+        return (-0.5, panel.categories.len() as f64 - 0.5);
+    }
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for s in &panel.series {
         for (x, _) in &s.points {
@@ -182,18 +187,26 @@ fn mesh<Y>(chart: &mut Chart<'_, Y>, p: &Panel) -> Result<()>
 where
     Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
-    chart
-        .configure_mesh()
-        .x_desc(&p.x_label)
+    let cats = &p.categories;
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc(&p.x_label)
         .y_desc(&p.y_label)
-        .x_label_formatter(&|v| tick(*v))
         .y_label_formatter(&|v| tick(*v))
         .label_style((FONT, 15))
         .axis_desc_style((FONT, 16))
         .light_line_style(WHITE.mix(0.0))
-        .bold_line_style(BLACK.mix(0.08))
-        .draw()
-        .map_err(err)?;
+        .bold_line_style(BLACK.mix(0.08));
+    let name = |v: &f64| category_label(cats, *v);
+    if cats.is_empty() {
+        mesh.x_label_formatter(&|v| tick(*v)).draw().map_err(err)?;
+    } else {
+        // Ticks at the half slots too, labelled blank: only the categories get names.
+        mesh.x_labels(2 * cats.len() + 1)
+            .x_label_formatter(&name)
+            .disable_x_mesh()
+            .draw()
+            .map_err(err)?;
+    }
     Ok(())
 }
 
@@ -237,7 +250,25 @@ where
             .map_err(err)?;
     }
     for s in &p.series {
-        if let Some(band) = &s.band {
+        if let (Some(band), false) = (&s.band, s.joined) {
+            // Error bars: a whisker per point with short caps.
+            for &(x, l, h) in band {
+                let (l, h) = (clamp(l), clamp(h));
+                chart
+                    .draw_series([
+                        PathElement::new(vec![(x, l), (x, h)], s.color.stroke_width(2)),
+                        PathElement::new(
+                            vec![(x - 0.03, l), (x + 0.03, l)],
+                            s.color.stroke_width(2),
+                        ),
+                        PathElement::new(
+                            vec![(x - 0.03, h), (x + 0.03, h)],
+                            s.color.stroke_width(2),
+                        ),
+                    ])
+                    .map_err(err)?;
+            }
+        } else if let Some(band) = &s.band {
             let mut poly: Vec<(f64, f64)> = band.iter().map(|(x, l, _)| (*x, clamp(*l))).collect();
             poly.extend(band.iter().rev().map(|(x, _, h)| (*x, clamp(*h))));
             chart
@@ -252,7 +283,12 @@ where
             .collect();
         let style = s.color.stroke_width(s.width);
         let color = s.color;
-        let anno = if s.dashed {
+        let anno = if !s.joined {
+            // No line: an empty series that carries the legend entry.
+            chart
+                .draw_series(LineSeries::new(Vec::<(f64, f64)>::new(), style))
+                .map_err(err)?
+        } else if s.dashed {
             chart
                 .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
                 .map_err(err)?
@@ -262,8 +298,15 @@ where
                 .map_err(err)?
         };
         if !s.name.is_empty() {
+            // A dashed line gets a dashed legend entry: two dashes with the line's gap.
+            let dashed = s.dashed;
             anno.label(&s.name).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
+                let style = color.stroke_width(3);
+                // Solid: the first segment spans the entry and the second is empty.
+                let (end, start) = if dashed { (8, 13) } else { (22, 22) };
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(0, 0), (end, 0)], style)
+                    + PathElement::new(vec![(start, 0), (22, 0)], style)
             });
         }
         if s.markers {
