@@ -15,7 +15,7 @@
 use super::common::{concat, online};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{median, median_at as stat, paired_bootstrap, sig, Criterion};
+use super::stats::{fitted_growth, median, median_at as stat, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::online::{EpochOutput, Learner, NetworkLearner};
@@ -441,11 +441,38 @@ pub fn plot(l: &LongTerm, path: &Path) -> Result<()> {
     )
 }
 
-/// last / minimum of a run's test MSE over the passes without early stopping.
-fn overfitting(r: &LongRun) -> f64 {
-    let v: Vec<f64> = r.scores.iter().map(|p| p.test_mse).collect();
-    let min = v.iter().cloned().fold(f64::INFINITY, f64::min);
-    v.last().map_or(f64::NAN, |l| l / min)
+/// The passes of the long tail, beyond the ordinary budget, with a run's test MSE and its
+/// training tracking error on each (both series aligned at the last pass).
+fn tail(r: &LongRun, passes: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let test: Vec<f64> = r.scores.iter().map(|p| p.test_mse).collect();
+    let n = test.len().min(r.train_history.len());
+    let (test, train) = (
+        &test[test.len() - n..],
+        &r.train_history[r.train_history.len() - n..],
+    );
+    let from = n.saturating_sub(n.saturating_sub(passes).max(2));
+    let x: Vec<f64> = (from..n).map(|i| (i + 1) as f64).collect();
+    (x, test[from..].to_vec(), train[from..].to_vec())
+}
+
+/// Drift: the fitted growth of a run's training tracking error over the long tail (the
+/// model getting worse on what it trains on).
+fn drift(r: &LongRun, passes: usize) -> f64 {
+    let (x, _, train) = tail(r, passes);
+    fitted_growth(&x, &train)
+}
+
+/// The fitted growth of a run's test MSE over the long tail.
+fn test_growth(r: &LongRun, passes: usize) -> f64 {
+    let (x, test, _) = tail(r, passes);
+    fitted_growth(&x, &test)
+}
+
+/// Overfitting apart from drift: the test MSE's growth over the long tail relative to the
+/// training error's (above 1: the test error worsens against the training error, the gap
+/// of overfitting; a model that drifts on both alike reads 1).
+fn overfitting(r: &LongRun, passes: usize) -> f64 {
+    test_growth(r, passes) / drift(r, passes)
 }
 
 /// DeLaN overfits less than the FF-NN over the long run; early stopping does not lose
@@ -472,10 +499,23 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
         })
         .collect();
     let gate = super::online::learners_learned(l.pd_train, &learned, "on the same cosines");
-    let (od, of) = (
-        med("delan", false, overfitting),
-        med("ffnn", false, overfitting),
-    );
+    let n = l.settings.passes;
+    let on = |m: &str, f: fn(&LongRun, usize) -> f64| {
+        median(&runs_of(l, m, false).map(|r| f(r, n)).collect::<Vec<_>>())
+    };
+    let trends = ["delan", "ffnn"]
+        .iter()
+        .map(|m| {
+            format!(
+                "{} training error {:.2}x, test MSE {:.2}x (overfitting index {:.2})",
+                plot::model_label(m),
+                on(m, drift),
+                on(m, test_growth),
+                on(m, overfitting)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ");
     let tol = l.settings.es_tolerance;
     let es_rows: Vec<(&str, f64, f64)> = ["delan", "ffnn"]
         .iter()
@@ -498,10 +538,16 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
             })
             .collect()
     };
-    let (ovd, ovf) = (
-        per_seed("delan", false, overfitting),
-        per_seed("ffnn", false, overfitting),
-    );
+    let index = |m: &str| -> Vec<f64> {
+        (0..l.seeds as u64)
+            .map(|seed| {
+                runs_of(l, m, false)
+                    .find(|r| r.seed == seed)
+                    .map_or(f64::NAN, |r| overfitting(r, n))
+            })
+            .collect()
+    };
+    let (ovd, ovf) = (index("delan"), index("ffnn"));
     let es_tests = ["delan", "ffnn"]
         .iter()
         .map(|m| {
@@ -525,11 +571,11 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
                 "long-term",
                 "DeLaN is less susceptible to overfitting than the FF-NN in long-term online learning (5.5)",
                 format!(
-                    "test torque MSE after {passes} passes / its minimum over the passes, median over {} runs without early stopping: DeLaN {od:.2}, FF-NN {of:.2} (held if DeLaN's is smaller)",
+                    "fitted growth over the passes beyond the ordinary {n} (of {passes}), median over {} runs without early stopping: {trends}. The overfitting index is the test MSE's growth over the training error's, so drift (both worsening alike) is told apart from overfitting (the test error worsening against the training error) (held if DeLaN's index is below the FF-NN's)",
                     l.seeds
                 ),
                 vec![Test::new(
-                    "DeLaN / FF-NN median last-over-minimum test MSE",
+                    "DeLaN / FF-NN median overfitting index",
                     paired_bootstrap(l.seeds, |pick| stat(&ovd, pick) / stat(&ovf, pick)),
                     Criterion::Below(1.0),
                 )],
@@ -558,7 +604,7 @@ mod tests {
     use super::*;
     use crate::reproduce::report::{assert_measured, assert_verdicts};
 
-    fn run(model: &str, es: bool, test_mse: &[f64], train: [f64; 2], final_test: f64) -> LongRun {
+    fn run(model: &str, es: bool, test_mse: &[f64], train: &[f64], final_test: f64) -> LongRun {
         LongRun {
             model: model.into(),
             early_stopping: es,
@@ -597,37 +643,48 @@ mod tests {
 
     #[test]
     fn delan_overfitting_less_and_early_stopping_not_losing_holds() {
+        // DeLaN drifts: training and test error both double over the tail (index 1). The
+        // FF-NN's training error falls while its test MSE rises (index 4 / 0.5 = 8 on the
+        // fitted lines: a growing gap, overfitting).
         let l = result(vec![
-            run("delan", false, &[4.0, 2.0, 2.2], [10.0, 1.0], 5.0),
-            run("delan", true, &[4.0, 2.0, 2.0], [10.0, 1.0], 5.2),
-            run("ffnn", false, &[4.0, 1.0, 3.0], [10.0, 1.0], 9.0),
-            run("ffnn", true, &[4.0, 1.0, 1.0], [10.0, 1.0], 6.0),
+            run("delan", false, &[4.0, 2.0, 4.0], &[9.0, 1.0, 2.0], 5.0),
+            run("delan", true, &[4.0, 2.0, 2.0], &[9.0, 1.0, 1.0], 5.2),
+            run("ffnn", false, &[4.0, 1.0, 4.0], &[9.0, 1.0, 0.5], 9.0),
+            run("ffnn", true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
         ]);
         let c = claims(&l);
         assert_verdicts(&c, true);
-        assert_measured(&c[0], "DeLaN 1.10, FF-NN 3.00");
+        assert_measured(
+            &c[0],
+            "DeLaN training error 2.00x, test MSE 2.00x (overfitting index 1.00)",
+        );
+        assert_measured(
+            &c[0],
+            "FF-NN training error 0.50x, test MSE 4.00x (overfitting index 8.00)",
+        );
     }
 
     #[test]
     fn delan_overfitting_more_or_early_stopping_losing_is_not_held() {
         let l = result(vec![
-            run("delan", false, &[4.0, 1.0, 4.0], [10.0, 1.0], 5.0),
-            run("delan", true, &[4.0, 1.0, 1.0], [10.0, 1.0], 6.0),
-            run("ffnn", false, &[4.0, 1.0, 1.5], [10.0, 1.0], 9.0),
-            run("ffnn", true, &[4.0, 1.0, 1.0], [10.0, 1.0], 6.0),
+            run("delan", false, &[4.0, 1.0, 4.0], &[9.0, 1.0, 1.0], 5.0),
+            run("delan", true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
+            run("ffnn", false, &[4.0, 1.0, 1.5], &[9.0, 1.0, 1.5], 9.0),
+            run("ffnn", true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
         ]);
         let c = claims(&l);
-        // DeLaN 4.0 > FF-NN 1.5; DeLaN's early stopping 6 > 1.1 x 5.
+        // DeLaN's index 4 > the FF-NN's 1 (it drifts, it does not overfit); DeLaN's early
+        // stopping 6 > 1.1 x 5.
         assert_verdicts(&c, false);
     }
 
     #[test]
     fn a_learner_that_did_not_beat_pd_on_its_training_cosines_fails_the_set_up() {
         let l = result(vec![
-            run("delan", false, &[4.0, 2.0, 2.2], [10.0, 1.0], 5.0),
-            run("delan", true, &[4.0, 2.0, 2.0], [10.0, 1.0], 5.2),
-            run("ffnn", false, &[4.0, 1.0, 3.0], [10.0, 12.0], 9.0),
-            run("ffnn", true, &[4.0, 1.0, 1.0], [10.0, 1.0], 6.0),
+            run("delan", false, &[4.0, 2.0, 2.2], &[10.0, 1.0], 5.0),
+            run("delan", true, &[4.0, 2.0, 2.0], &[10.0, 1.0], 5.2),
+            run("ffnn", false, &[4.0, 1.0, 3.0], &[10.0, 12.0], 9.0),
+            run("ffnn", true, &[4.0, 1.0, 1.0], &[10.0, 1.0], 6.0),
         ]);
         for c in claims(&l) {
             assert!(!c.held);

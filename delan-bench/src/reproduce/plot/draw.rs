@@ -669,7 +669,28 @@ mod tests {
             .with_markers()],
             shade: vec![(2.0, 3.0)],
             marks: vec![(1.5, "m".into())],
+            categories: Vec::new(),
         };
+        // The categorical form: separate conditions, error bars, a dashed fixed row.
+        let categorical = Panel {
+            categories: vec!["own".into(), "mirrored".into()],
+            series: vec![
+                Series::line("a", colors::DELAN, vec![(0.0, 1.0), (1.0, 2.0)])
+                    .unjoined()
+                    .with_band(vec![(0.0, 0.5, 2.0), (1.0, 1.0, 4.0)]),
+                Series::line("pd", colors::PD, vec![(0.0, 9.0), (1.0, 9.0)]).dashed(),
+            ],
+            ..panel.clone()
+        };
+        line_figure(
+            &dir.join("categorical.png"),
+            "c",
+            &[categorical],
+            1,
+            (300, 200),
+        )
+        .unwrap();
+        assert!(is_png(&dir.join("categorical.png")));
         line_figure(
             &line,
             "title",
