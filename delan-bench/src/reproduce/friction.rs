@@ -10,8 +10,8 @@
 //! misses, the error's correlation with |qd| should be much weaker there.
 use super::common::{concat, online, train_offline};
 use super::plot::{self, colors, Panel, Series};
-use super::report::Claim;
-use super::stats::{median, quantile, sig, spearman};
+use super::report::{Claim, Test};
+use super::stats::{median, median_at, paired_bootstrap, quantile, sig, spearman, Criterion};
 use super::{Criteria, Ctx};
 use anyhow::Result;
 use delan_control::{Clock, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
@@ -55,6 +55,10 @@ pub struct JointBins {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PlantResult {
     pub plant: String,
+    /// The run's seed: the plant's inertia perturbation and DeLaN's initialisation (absent,
+    /// 0, in results of the one-seed first edition).
+    #[serde(default)]
+    pub seed: u64,
     pub train_samples: usize,
     pub test_samples: usize,
     pub test_mse: f64,
@@ -70,13 +74,46 @@ pub struct Friction {
     pub scales: Vec<f64>,
     pub steps: usize,
     pub friction_plant: PlantConfig,
-    /// The friction plant, then the frictionless control.
+    /// Per seed: each friction plant, then the frictionless control ([`PLANTS`] order).
     pub results: Vec<PlantResult>,
+    /// Seeds per plant (1 in the first edition's results).
+    #[serde(default = "one")]
+    pub seeds: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+/// The plants, by name: the WAM's `wam-like` friction (Coulomb-dominated at these speeds);
+/// a viscous-dominated one (its viscous coefficients 3x, its Coulomb levels 0.1x, fixed
+/// before its first run), whose friction grows with speed; and the frictionless control,
+/// equally perturbed.
+pub const PLANTS: [&str; 3] = ["friction", "viscous-dominated", "frictionless control"];
+
+/// The plant named `name` of [`PLANTS`], from the WAM's `wam-like` preset.
+fn plant(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
+    let with = ctx.catalog.robot("wam7")?.plant("wam-like")?;
+    Ok(match name {
+        "friction" => with,
+        "viscous-dominated" => PlantConfig {
+            friction: with.friction.as_ref().map(|f| delan_control::FrictionSpec {
+                viscous: f.viscous.iter().map(|v| 3.0 * v).collect(),
+                coulomb: f.coulomb.iter().map(|c| 0.1 * c).collect(),
+            }),
+            ..with
+        },
+        "frictionless control" => PlantConfig {
+            friction: None,
+            ..with
+        },
+        other => anyhow::bail!("unknown friction-residual plant '{other}'"),
+    })
 }
 
 /// Samples the plant measured under PD + nominal RNE on cos_0 (training) and cos_1 (test) at
 /// the profile's scales, and per joint whether the desired trajectories move it.
-fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Samples, Vec<bool>)> {
+fn collect(ctx: &Ctx, plant: &PlantConfig, seed: u64) -> Result<(Samples, Samples, Vec<bool>)> {
     let test: Vec<String> = ["cos_0", "cos_1"]
         .iter()
         .flat_map(|c| {
@@ -93,7 +130,7 @@ fn collect(ctx: &Ctx, plant: &PlantConfig) -> Result<(Samples, Samples, Vec<bool
         test,
         model: ModelKind::Rne,
         iterations: 1,
-        seed: 0,
+        seed,
         clock: Clock::Lockstep,
         data: ctx.data_path.clone(),
         plant: plant.clone(),
@@ -147,8 +184,8 @@ fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
         .collect()
 }
 
-fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantResult> {
-    let (train, test, moving) = collect(ctx, plant)?;
+fn evaluate_plant(ctx: &Ctx, name: &str, seed: u64) -> Result<PlantResult> {
+    let (train, test, moving) = collect(ctx, &plant(ctx, name)?, seed)?;
     // The primary row's learner: the thesis prior on the WAM's default settings.
     let learner =
         super::common::learner(&ctx.catalog, &ctx.profile, "wam7", super::common::PRIMARY)?;
@@ -161,7 +198,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
         ctx.profile.friction_steps,
         learner.training.lr,
         learner.training.loss,
-        0,
+        seed,
     )?;
     let pred = predict(&model, &test)?;
     let n = test.n_dof;
@@ -186,6 +223,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
         .collect();
     Ok(PlantResult {
         plant: name.into(),
+        seed,
         train_samples: train.len(),
         test_samples: test.len(),
         test_mse: m.torque_mse,
@@ -195,26 +233,23 @@ fn evaluate_plant(ctx: &Ctx, name: &str, plant: &PlantConfig) -> Result<PlantRes
     })
 }
 
-/// Collects both plants' data, trains DeLaN on cos_0 of each, bins the errors on cos_1.
+/// Per seed, collects every plant's data, trains DeLaN on cos_0 of each, bins the errors on
+/// cos_1.
 pub fn run(ctx: &Ctx) -> Result<Friction> {
-    let with = ctx.catalog.robot("wam7")?.plant("wam-like")?;
-    let without = PlantConfig {
-        friction: None,
-        ..with.clone()
-    };
-    let plants = [
-        ("friction", with.clone()),
-        ("frictionless control", without),
-    ];
-    let results = ctx.par_map("DeLaN on WAM plant data", &plants, |(name, plant)| {
-        evaluate_plant(ctx, name, plant)
+    let seeds = ctx.profile.seeds;
+    let jobs: Vec<(&str, u64)> = (0..seeds as u64)
+        .flat_map(|seed| PLANTS.iter().map(move |p| (*p, seed)))
+        .collect();
+    let results = ctx.par_map("DeLaN on WAM plant data", &jobs, |(name, seed)| {
+        evaluate_plant(ctx, name, *seed)
     })?;
     Ok(Friction {
         robot: "wam7".into(),
         scales: ctx.profile.friction_scales.clone(),
         steps: ctx.profile.friction_steps,
-        friction_plant: with,
+        friction_plant: plant(ctx, "friction")?,
         results,
+        seeds,
     })
 }
 
@@ -223,7 +258,11 @@ pub fn plot(f: &Friction, path: &Path) -> Result<()> {
     let Some(fr) = f.results.first() else {
         anyhow::bail!("no results to draw");
     };
-    let control = f.results.get(1);
+    // Seed 0's runs: the thesis draws one model per plant.
+    let control = f
+        .results
+        .iter()
+        .find(|r| r.plant == "frictionless control" && r.seed == 0);
     // Bins holding under 0.5 % of the samples are too thin for percentiles.
     let keep = |b: &&Bin| b.share >= 0.005;
     let panels: Vec<Panel> = fr
@@ -295,10 +334,16 @@ pub fn plot(f: &Friction, path: &Path) -> Result<()> {
     )
 }
 
-/// The error-versus-|qd| claim, against the frictionless control: rho above
-/// `friction_rho_min` on a majority of the moving joints.
+/// The error-versus-|qd| claim per friction plant, against the frictionless control of the
+/// same seed: rho above `friction_rho_min` on a majority of the moving joints, and a mean rho
+/// above the control's; each the median over seeds with its paired seed interval.
 pub fn claims(f: &Friction, cr: &Criteria) -> Vec<Claim> {
     let rho_min = cr.friction_rho_min;
+    let of = |plant: &str, seed: u64| {
+        f.results
+            .iter()
+            .find(|r| r.plant == plant && r.seed == seed)
+    };
     let rho = |r: Option<&PlantResult>| -> Vec<f64> {
         r.map(|r| {
             r.joints
@@ -309,8 +354,6 @@ pub fn claims(f: &Friction, cr: &Criteria) -> Vec<Claim> {
         })
         .unwrap_or_default()
     };
-    let (fr, ctl) = (rho(f.results.first()), rho(f.results.get(1)));
-    let positive = fr.iter().filter(|r| **r > rho_min).count();
     let mean = |v: &[f64]| super::stats::mean(v);
     let list = |v: &[f64]| {
         v.iter()
@@ -318,31 +361,144 @@ pub fn claims(f: &Friction, cr: &Criteria) -> Vec<Claim> {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    vec![Claim::new(
-        "friction-residual",
-        "On the friction plant DeLaN's error is correlated with |qd|: friction is missing from the Euler-Lagrange prior (4.3.3, fig. 4.7)",
-        format!(
-            "test torque MSE: friction plant {}, frictionless control {}. Spearman rho(|qd_j|, error) per moving joint: friction plant {} (mean {:.2}), frictionless control {} (mean {:.2}) (held if rho > {rho_min} on a majority of the moving joints and the mean exceeds the control's). The still joints, whose motion is only the controller's chatter, were excluded after the first run; over all joints the friction plant's rho are {}",
-            f.results.first().map_or("-".into(), |r| sig(r.test_mse)),
-            f.results.get(1).map_or("-".into(), |r| sig(r.test_mse)),
-            list(&fr),
-            mean(&fr),
-            list(&ctl),
-            mean(&ctl),
-            list(
-                &f.results
-                    .first()
-                    .map(|r| r.joints.iter().map(|j| j.spearman).collect::<Vec<_>>())
-                    .unwrap_or_default()
-            )
-        ),
-        !fr.is_empty() && positive * 2 > fr.len() && mean(&fr) > mean(&ctl),
-    )]
+    let seeds = f.seeds.max(1);
+    let control: Vec<f64> = (0..seeds as u64)
+        .map(|s| mean(&rho(of("frictionless control", s))))
+        .collect();
+    let mut out = Vec::new();
+    for plant in PLANTS.iter().filter(|p| **p != "frictionless control") {
+        // Results of the first edition have the one friction plant only.
+        if !f.results.iter().any(|r| r.plant == *plant) {
+            continue;
+        }
+        let share: Vec<f64> = (0..seeds as u64)
+            .map(|s| {
+                let r = rho(of(plant, s));
+                if r.is_empty() {
+                    f64::NAN
+                } else {
+                    r.iter().filter(|x| **x > rho_min).count() as f64 / r.len() as f64
+                }
+            })
+            .collect();
+        let means: Vec<f64> = (0..seeds as u64)
+            .map(|s| mean(&rho(of(plant, s))))
+            .collect();
+        let (fr, ctl) = (rho(of(plant, 0)), rho(of("frictionless control", 0)));
+        let claim = if *plant == "friction" {
+            "On the friction plant DeLaN's error is correlated with |qd|: friction is missing from the Euler-Lagrange prior (4.3.3, fig. 4.7)".to_string()
+        } else {
+            format!("On the {plant} friction plant DeLaN's error is correlated with |qd|: friction is missing from the Euler-Lagrange prior (4.3.3)")
+        };
+        out.push(Claim::judged(
+            "friction-residual",
+            &claim,
+            format!(
+                "{seeds} seeds; seed 0: test torque MSE {plant} plant {}, frictionless control {}. Spearman rho(|qd_j|, error) per moving joint: {plant} plant {} (mean {:.2}), frictionless control {} (mean {:.2}); median over seeds of the mean rho: {plant} {:.2}, control {:.2} (held if rho > {rho_min} on a majority of the moving joints and the mean exceeds the control's). The still joints, whose motion is only the controller's chatter, were excluded after the first run; over all joints seed 0's rho are {}",
+                of(plant, 0).map_or("-".into(), |r| sig(r.test_mse)),
+                of("frictionless control", 0).map_or("-".into(), |r| sig(r.test_mse)),
+                list(&fr),
+                mean(&fr),
+                list(&ctl),
+                mean(&ctl),
+                median(&means),
+                median(&control),
+                list(
+                    &of(plant, 0)
+                        .map(|r| r.joints.iter().map(|j| j.spearman).collect::<Vec<_>>())
+                        .unwrap_or_default()
+                )
+            ),
+            vec![
+                Test::new(
+                    format!("median share of moving joints with rho > {rho_min}, {plant}"),
+                    paired_bootstrap(seeds, |pick| median_at(&share, pick)),
+                    Criterion::Above(0.5),
+                ),
+                Test::new(
+                    format!("median mean rho, {plant} minus control"),
+                    paired_bootstrap(seeds, |pick| {
+                        median_at(&means, pick) - median_at(&control, pick)
+                    }),
+                    Criterion::Above(0.0),
+                ),
+            ],
+        ));
+    }
+    out
 }
 
 #[cfg(test)]
 mod tests {
+    use super::super::report::Verdict;
     use super::*;
+
+    /// Results with these rho per moving joint (two moving joints, one still) per plant and
+    /// seed.
+    fn result(rhos: &[(&str, u64, [f64; 2])], seeds: usize) -> Friction {
+        let joint = |j: usize, moving: bool, rho: f64| JointBins {
+            joint: j,
+            moving,
+            spearman: rho,
+            bins: Vec::new(),
+        };
+        Friction {
+            robot: "wam7".into(),
+            scales: vec![1.0],
+            steps: 1,
+            friction_plant: PlantConfig::default(),
+            seeds,
+            results: rhos
+                .iter()
+                .map(|&(plant, seed, [a, b])| PlantResult {
+                    plant: plant.into(),
+                    seed,
+                    train_samples: 1,
+                    test_samples: 1,
+                    test_mse: 1.0,
+                    test_mse_per_joint: vec![1.0; 3],
+                    joints: vec![joint(0, true, a), joint(1, true, b), joint(2, false, 0.9)],
+                    train_seconds: 0.0,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn each_friction_plant_is_judged_against_the_control_over_seeds() {
+        let cr = super::super::Profile::named("quick").unwrap().criteria;
+        let hi = cr.friction_rho_min + 0.3;
+        let lo = cr.friction_rho_min - 0.3;
+        let mut rows = Vec::new();
+        for seed in 0..3 {
+            rows.push(("friction", seed, [hi, hi]));
+            // The viscous plant: correlated on one seed only.
+            rows.push((
+                "viscous-dominated",
+                seed,
+                if seed == 0 { [hi, hi] } else { [lo, lo] },
+            ));
+            rows.push(("frictionless control", seed, [lo, lo]));
+        }
+        let c = claims(&result(&rows, 3), &cr);
+        assert_eq!(c.len(), 2);
+        assert_eq!(c[0].verdict(), Verdict::Held, "{:?}", c[0].tests);
+        assert!(c[1].claim.contains("viscous-dominated"));
+        // One seed in three is no majority of seeds, but a resample can draw it twice.
+        assert_eq!(c[1].verdict(), Verdict::Inconclusive, "{:?}", c[1].tests);
+        // The first edition's one-seed result (no viscous plant): one claim, as before.
+        let old = result(
+            &[
+                ("friction", 0, [hi, lo]),
+                ("frictionless control", 0, [lo, lo]),
+            ],
+            1,
+        );
+        let c = claims(&old, &cr);
+        assert_eq!(c.len(), 1);
+        // One of two moving joints above the threshold is not a majority.
+        assert_eq!(c[0].verdict(), Verdict::NotHeld, "{:?}", c[0].tests);
+    }
 
     #[test]
     fn bins_of_width_0_1() {
