@@ -189,7 +189,8 @@ fn every_experiment_runs_on_the_test_profile() {
     let noise = runs("noise.json", "runs");
     assert_eq!(noise.len(), 16);
     for r in &noise {
-        let floor = r["floor"]["cos_2"].as_f64().unwrap();
+        // The noise experiment's own test cosines, not the tuning ones (cos_2, cos_3).
+        let floor = r["floor"]["cos_4"].as_f64().unwrap();
         assert_eq!(floor == 0.0, r["level"] == 0, "{r}");
     }
     // task-space: the two halves of the two-link arm as robot files of their own.
@@ -206,9 +207,18 @@ fn every_experiment_runs_on_the_test_profile() {
     assert!(lt
         .iter()
         .all(|r| r["scores"].as_array().unwrap().len() <= 2));
-    // payload: PD and RNE, 2 buffer sizes x 2 learners; every run has before + after passes.
+    // payload: PD, RNE and the RNE-with-payload oracle, 2 buffer sizes x 2 learners; every
+    // run has before + after passes.
     let pl = runs("payload.json", "runs");
-    assert_eq!(pl.len(), 6);
+    assert_eq!(pl.len(), 7);
+    assert!(pl.iter().any(|r| r["model"] == "rne-payload"));
+    // friction-residual: the seed's three plants.
+    let fr = runs("friction-residual.json", "results");
+    let plants: Vec<&str> = fr.iter().map(|r| r["plant"].as_str().unwrap()).collect();
+    assert_eq!(
+        plants,
+        ["friction", "viscous-dominated", "frictionless control"]
+    );
     assert!(pl
         .iter()
         .all(|r| r["passes"].as_array().unwrap().len() == 2));

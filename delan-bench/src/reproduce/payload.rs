@@ -8,7 +8,11 @@
 //! training-buffer size (the learner keeps only the newest samples; the thesis: "a larger
 //! size would require more time until all samples are replaced", "a smaller training set
 //! may limit the overall power"). The RNE model keeps the nominal robot, without the
-//! payload: the engineered model that cannot adapt.
+//! payload: the engineered model that cannot adapt. Beside it, `rne-payload` is the oracle:
+//! RNE of the plant's own model, the payload included from the pass it is added, the best
+//! feed-forward there is. On the WAM the learners model all seven joints here (elsewhere
+//! the first four, which the cosines move): a wrist payload loads the wrist joints, which a
+//! four-joint learner leaves to PD alone.
 //!
 //! The buffered learner trains the same gradient steps per executed trajectory whatever its
 //! buffer size (an epoch over a buffer smaller than everything collected draws as many
@@ -30,6 +34,7 @@ use delan_core::train::{Objective, Trainer};
 use delan_core::{InverseDynamics as _, Model, Registry, Samples};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use std::sync::{Arc, Mutex};
 
 /// The profile's `[payload]` table.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,6 +60,32 @@ fn payload_link(robot: &str) -> Result<&'static str> {
         "wam7" => "wam_toolplate",
         other => bail!("payload: no end-effector link known for robot '{other}' (two-link, wam7)"),
     })
+}
+
+/// The oracle row: RNE with the payload ([`Oracle`]).
+const ORACLE: &str = "rne-payload";
+
+/// RNE of the plant's current model: the before-pass hook hands it the plant's model after
+/// each change, so from the payload pass on it knows the payload exactly.
+struct Oracle {
+    rne: delan_control::feedforward::Rne,
+    next: Arc<Mutex<Option<delan_sim::Model>>>,
+}
+
+impl delan_control::feedforward::FeedForward for Oracle {
+    fn inverse(
+        &mut self,
+        q: &[f64],
+        qd: &[f64],
+        qdd: &[f64],
+        tau: &mut [f64],
+    ) -> delan_control::Result<()> {
+        // try_lock: the hook writes between passes, never while the loop runs.
+        if let Some(m) = self.next.try_lock().ok().and_then(|mut g| g.take()) {
+            self.rne = delan_control::feedforward::Rne::new(m);
+        }
+        self.rne.inverse(q, qd, qdd, tau)
+    }
 }
 
 /// The payload's radius, m (a solid sphere: I = 2/5 m r^2 about each axis).
@@ -257,18 +288,24 @@ struct Schedule {
 
 /// The training-phase tracking error of each pass of `model` on `robot`, the payload added
 /// as `schedule` says.
+#[allow(clippy::too_many_arguments)]
 fn passes(
     ctx: &Ctx,
     robot: &str,
     mass: f64,
     kind: &ModelKind,
+    oracle: bool,
     buffer: usize,
     seed: u64,
     schedule: Schedule,
 ) -> Result<(Vec<f64>, f64)> {
     let Schedule { iterations, at } = schedule;
-    // The row's own learner and rate (PD and RNE learn nothing; theirs is unused).
-    let lc = learner(&ctx.catalog, &ctx.profile, robot, kind.name())?;
+    // The row's own learner and rate (PD and RNE learn nothing; theirs is unused), on every
+    // joint: the payload loads the wrist too.
+    let lc = LearnerConfig {
+        joints: None,
+        ..learner(&ctx.catalog, &ctx.profile, robot, kind.name())?
+    };
     let n = ctx.catalog.robot(robot)?.model()?.nv();
     let m = lc.learned_joints(n).len();
     let mut hooks = Hooks::default();
@@ -281,10 +318,20 @@ fn passes(
             Ok(Box::new(b) as Box<dyn Learner>)
         }));
     }
+    let next = Arc::new(Mutex::new(None));
+    if oracle {
+        hooks.feedforward = Some(Box::new(Oracle {
+            rne: delan_control::feedforward::Rne::new(ctx.catalog.robot(robot)?.model()?),
+            next: next.clone(),
+        }));
+    }
     let link = payload_link(robot)?;
     hooks.before_pass = Some(Box::new(move |pass: usize, plant: &mut dyn Plant| {
         if Some(pass) == at {
             plant.set_link_inertial(payload_inertial(link, mass))?;
+        }
+        if oracle {
+            *next.lock().expect("not poisoned") = plant.model().cloned();
         }
         Ok(())
     }));
@@ -315,7 +362,12 @@ fn one(
     seed: u64,
 ) -> Result<PayloadRun> {
     let s = &ctx.profile.payload;
-    let kind: ModelKind = model.parse()?;
+    let oracle = model == ORACLE;
+    let kind: ModelKind = if oracle {
+        ModelKind::Rne
+    } else {
+        model.parse()?
+    };
     let total = s.before + s.after;
     let (history, wall_seconds) = if kind.is_learned() {
         passes(
@@ -323,6 +375,7 @@ fn one(
             robot,
             mass,
             &kind,
+            oracle,
             buffer,
             seed,
             Schedule {
@@ -338,6 +391,7 @@ fn one(
             robot,
             mass,
             &kind,
+            oracle,
             0,
             seed,
             Schedule {
@@ -350,6 +404,7 @@ fn one(
             robot,
             mass,
             &kind,
+            oracle,
             0,
             seed,
             Schedule {
@@ -385,6 +440,7 @@ pub fn run(ctx: &Ctx) -> Result<Payload> {
     for (robot, &mass) in s.robots.iter().zip(&s.masses) {
         jobs.push((robot.clone(), mass, "pd", 0, 0));
         jobs.push((robot.clone(), mass, "rne", 0, 0));
+        jobs.push((robot.clone(), mass, ORACLE, 0, 0));
         for &b in &s.buffers {
             for seed in 0..ctx.profile.seeds as u64 {
                 jobs.push((robot.clone(), mass, "ffnn", b, seed));
@@ -470,15 +526,18 @@ pub fn plot(p: &Payload, path: &Path) -> Result<()> {
         .zip(&s.masses)
         .map(|(robot, mass)| {
             let mut series = Vec::new();
-            for m in ["pd", "rne"] {
+            for (m, name, color) in [
+                ("pd", "PD only", colors::PD),
+                ("rne", "RNE (without the payload)", colors::RNE),
+                (ORACLE, "RNE with the payload (oracle)", colors::TRUTH),
+            ] {
+                if !p.runs.iter().any(|r| r.model == m) {
+                    continue;
+                }
                 series.push(
                     Series::line(
-                        if m == "rne" {
-                            "RNE (without the payload)"
-                        } else {
-                            "PD only"
-                        },
-                        colors::model(m),
+                        name,
+                        color,
                         (0..total)
                             .map(|i| ((i + 1) as f64, median_pass(p, robot, m, 0, i)))
                             .collect(),
@@ -646,12 +705,13 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
             "payload",
             &format!("{r}: the analytical model cannot compensate the changed dynamics, DeLaN can: after the last pass DeLaN is below the RNE model without the payload (5.5)"),
             format!(
-                "median error of the last pass: RNE {}, DeLaN {} (held if DeLaN is lower at every buffer size)",
+                "median error of the last pass: RNE {}, DeLaN {}; the oracle, RNE with the payload, {} (held if DeLaN is lower than RNE at every buffer size)",
                 sig(rne_last),
                 ends.iter()
                     .map(|(b, e)| format!("buffer {b} {}", sig(*e)))
                     .collect::<Vec<_>>()
-                    .join(", ")
+                    .join(", "),
+                sig(median_pass(p, r, ORACLE, 0, last))
             ),
             s.buffers
                 .iter()

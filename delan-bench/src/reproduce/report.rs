@@ -533,6 +533,23 @@ fn splits(ctx: &Ctx) -> String {
     md
 }
 
+/// Test check: every claim got a verdict (no "set-up failed") and the verdict is `held`.
+#[cfg(test)]
+pub(crate) fn assert_verdicts(claims: &[Claim], held: bool) {
+    assert!(
+        claims
+            .iter()
+            .all(|c| c.held == held && c.set_up_failed.is_none()),
+        "{claims:?}"
+    );
+}
+
+/// Test check: the claim's `measured` text contains `part`.
+#[cfg(test)]
+pub(crate) fn assert_measured(claim: &Claim, part: &str) {
+    assert!(claim.measured.contains(part), "{}", claim.measured);
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::stats::{Criterion, Interval, LEVEL, RESAMPLES};
@@ -591,21 +608,4 @@ mod tests {
             straddles.tests[1].describe()
         );
     }
-}
-
-/// Test check: every claim got a verdict (no "set-up failed") and the verdict is `held`.
-#[cfg(test)]
-pub(crate) fn assert_verdicts(claims: &[Claim], held: bool) {
-    assert!(
-        claims
-            .iter()
-            .all(|c| c.held == held && c.set_up_failed.is_none()),
-        "{claims:?}"
-    );
-}
-
-/// Test check: the claim's `measured` text contains `part`.
-#[cfg(test)]
-pub(crate) fn assert_measured(claim: &Claim, part: &str) {
-    assert!(claim.measured.contains(part), "{}", claim.measured);
 }

@@ -60,7 +60,7 @@ pub fn fitted_growth(x: &[f64], y: &[f64]) -> f64 {
     let ly: Vec<f64> = y.iter().map(|v| v.ln()).collect();
     let (mx, my) = (mean(&lx), mean(&ly));
     let sxx: f64 = lx.iter().map(|a| (a - mx) * (a - mx)).sum();
-    if !(sxx > 0.0) {
+    if sxx.is_nan() || sxx <= 0.0 {
         return f64::NAN;
     }
     let sxy: f64 = lx.iter().zip(&ly).map(|(a, b)| (a - mx) * (b - my)).sum();
