@@ -9,7 +9,7 @@ after its stores leave the repository (issue 28, item 7).
 `build` reads each STORE's `runs/<experiment>/<call>-<index>.json` (and `shard.json` when the
 store is a shard). `check` verifies, from the manifest alone: one profile (one SHA-256, one
 seed count); every shard 1..n present once; per (experiment, call) the run indexes 0..N-1
-without a gap or a repeat; per experiment, each configuration's seeds 0..k-1 without a gap,
+without a gap or a repeat; per experiment and call, each configuration's seeds 0..k-1 without a gap,
 with one k for every configuration run more than once (k at least the profile's seeds) and
 k = 1 only for the configurations that learn nothing (PD, RNE: run once). With --store it
 also recomputes every file's SHA-256 against the manifest and reports files the manifest
@@ -104,12 +104,16 @@ def check(manifest, stores=()):
     by_config = {}
     for r in runs:
         if r["seed"] is not None:
-            by_config.setdefault(r["experiment"], {}).setdefault(r["config"], []).append(r["seed"])
+            # One configuration per call: an experiment's stages (baselines' offline fits,
+            # then its online runs) repeat the same item in calls of their own.
+            key = (r["call"], r["config"])
+            by_config.setdefault(r["experiment"], {}).setdefault(key, []).append(r["seed"])
     for e, configs in sorted(by_config.items()):
         ks = set()
-        for config, s in sorted(configs.items()):
+        for (call, config), s in sorted(configs.items()):
             if sorted(s) != list(range(len(s))):
-                problems.append(f"{e}: seeds {sorted(s)} of configuration {config}: not 0..k-1 once each")
+                problems.append(
+                    f"{e} call {call}: seeds {sorted(s)} of configuration {config}: not 0..k-1 once each")
             elif len(s) > 1:
                 ks.add(len(s))
         if len(ks) > 1 or (ks and min(ks) < seeds):

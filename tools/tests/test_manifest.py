@@ -60,6 +60,21 @@ def test_a_missing_seed_and_a_changed_file_are_named(tmp_path):
     assert code == 1 and "SHA-256 differs" in out, out
 
 
+def test_a_later_stage_repeating_the_items_is_its_own_configuration(tmp_path):
+    a = str(tmp_path / "store")
+    os.makedirs(os.path.join(a, "runs", "baselines"))
+    for call in (0, 1):
+        for s in range(3):
+            json.dump({"experiment": "baselines", "call": call, "index": s,
+                       "item": f'("delan", {s})', "profile_sha256": SHA, "seeds": 3,
+                       "seconds": 0.1, "result": {}},
+                      open(os.path.join(a, "runs", "baselines", f"{call:03}-{s:06}.json"), "w"))
+    code, out = run("build", a)
+    (tmp_path / "m.json").write_text(out)
+    code, out = run("check", str(tmp_path / "m.json"), "--store", a)
+    assert code == 0 and "6 runs, 0 shards: complete" in out, out
+
+
 def test_runs_of_two_profiles_are_refused(tmp_path):
     m, _, _ = built(tmp_path, sha="cd" * 32)
     code, out = run("check", m)
