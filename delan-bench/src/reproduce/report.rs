@@ -510,14 +510,15 @@ fn splits(ctx: &Ctx) -> String {
         ],
         [
             "payload".into(),
-            "cos_0, cos_1 (the payload on from a fixed pass)".into(),
+            "cos_0, cos_1 (the payload on from a fixed pass; on the WAM all seven joints learned)"
+                .into(),
             format!("rates: {tune}"),
             "none: the claims read the training passes".into(),
         ],
         [
             "friction-residual".into(),
             "cos_0 at every scale (measured under PD + RNE)".into(),
-            "none (a fixed step budget)".into(),
+            format!("the WAM DeLaN row's rate: {tune}"),
             "cos_1 at every scale".into(),
         ],
     ];
