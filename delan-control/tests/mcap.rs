@@ -160,6 +160,102 @@ fn a_flipped_bit_outside_the_chunks_fails_a_section_crc() {
     }
 }
 
+/// Writes `len` into the length field of the record at `at`.
+fn set_len(b: &mut [u8], at: usize, len: u64) {
+    b[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
+}
+
+/// A complete recording (footer and end magic in place) whose length fields are damaged is
+/// damaged, not cut short: before the fix a length running past the file's end read as a
+/// truncation ("cut short (no footer)") and the data-section CRC was never reached.
+#[test]
+fn a_damaged_length_in_a_complete_recording_is_damage_not_a_cut() {
+    let (buf, _) = shared_recording();
+    let chunks = records(&buf, CHUNK);
+    let (data_end, _) = records(&buf, DATA_END)[0];
+    let p = tmp("bad_length.mcap");
+    let read_err = |b: &[u8]| -> String {
+        std::fs::write(&p, b).unwrap();
+        match read_recording(&p) {
+            Ok(rec) => panic!("a damaged file loaded, recovery {:?}", rec.recovery),
+            Err(e) => e.to_string(),
+        }
+    };
+    for (k, &(off, len)) in chunks.iter().enumerate() {
+        let body = (len - 9) as u64;
+        // Past the end of the file, the largest length, into the data end record and into
+        // the summary section: each runs past the data end record, which the footer locates.
+        for bad in [
+            body + buf.len() as u64,
+            u64::MAX,
+            (data_end - off - 9 + 5) as u64,
+            (data_end - off - 9 + 20) as u64,
+        ] {
+            let mut b = buf.clone();
+            set_len(&mut b, off, bad);
+            let e = read_err(&b);
+            assert!(!e.contains("cut short"), "chunk {k}, length {bad}: {e}");
+            assert!(
+                e.contains(&format!("chunk {k} at byte {off}"))
+                    && e.contains(&format!("claims {bad} bytes"))
+                    && e.contains("damaged")
+                    && e.contains("bad_length.mcap")
+                    && e.contains("data section CRC"),
+                "chunk {k}, length {bad}: {e}"
+            );
+        }
+        // Shorter: the next record would start inside this chunk's compressed data.
+        for bad in [body - 100, body / 2, 0] {
+            let mut b = buf.clone();
+            set_len(&mut b, off, bad);
+            let e = read_err(&b);
+            assert!(
+                !e.contains("cut short") && e.contains("data section CRC"),
+                "chunk {k}, length {bad}: {e}"
+            );
+        }
+    }
+    // The records before the chunks (header, schemas, metadata) and the data end record.
+    let mut pos = 8;
+    while pos < chunks[0].0 {
+        let len = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().unwrap());
+        let mut b = buf.clone();
+        set_len(&mut b, pos, len + buf.len() as u64);
+        let e = read_err(&b);
+        assert!(
+            !e.contains("cut short")
+                && e.contains(&format!("at byte {pos}"))
+                && e.contains("data section CRC"),
+            "record 0x{:02x} at {pos}: {e}",
+            buf[pos]
+        );
+        pos += 9 + len as usize;
+    }
+    let mut b = buf.clone();
+    set_len(&mut b, data_end, 1 << 40);
+    let e = read_err(&b);
+    assert!(
+        !e.contains("cut short") && e.contains(&format!("{data_end}")),
+        "{e}"
+    );
+    // A writer may store 0 for "no data-section CRC": the damage is still named, and no
+    // CRC is claimed to fail.
+    let mut zero = buf.clone();
+    zero[data_end + 9..data_end + 13].copy_from_slice(&[0; 4]);
+    std::fs::write(&p, &zero).unwrap();
+    assert_eq!(read_recording(&p).unwrap().recovery, None);
+    let (off, _) = chunks[1];
+    set_len(&mut zero, off, u64::MAX);
+    let e = read_err(&zero);
+    assert!(
+        !e.contains("cut short")
+            && e.contains(&format!("chunk 1 at byte {off}"))
+            && e.contains("damaged")
+            && !e.contains("CRC"),
+        "{e}"
+    );
+}
+
 #[test]
 fn a_recording_cut_short_recovers_its_complete_chunks() {
     let (buf, exs) = shared_recording();

@@ -320,15 +320,94 @@ fn chunk_contents(header: &ChunkHead<'_>) -> std::result::Result<Vec<u8>, String
     Ok(out)
 }
 
+/// Where a complete file's data section ends, read from its footer.
+struct Layout {
+    /// Offset of the data end record.
+    data_end: usize,
+    /// Empty when the data-section CRC matches or is 0 (not stored); otherwise a note,
+    /// starting with "; ", appended to the error of any damage found before the data end.
+    crc_note: String,
+}
+
+/// Size of a data end record: opcode, length, data-section CRC.
+const DATA_END_RECORD: usize = 1 + 8 + 4;
+
+/// The layout of `buf` if it is a complete MCAP file: one that ends with a footer record
+/// and the end magic. A writer that dies never leaves those (the footer is written last),
+/// so their presence means every length field before them must fit, and a record that runs
+/// past the data end is damage, not a cut. `Ok(None)`: no end magic, the file was cut
+/// short. An end magic without a well-formed footer, or a footer that points at no data
+/// end record, is damage.
+fn complete_layout(buf: &[u8]) -> std::result::Result<Option<Layout>, String> {
+    use mcap::records::op;
+    // Footer record: opcode, length 20, summary start, summary offset start, summary CRC.
+    const FOOTER_RECORD: usize = 1 + 8 + 20;
+    let magic = mcap::MAGIC.len();
+    // A file without the start magic is not an MCAP at all, which the scan reports.
+    if buf.len() < magic + FOOTER_RECORD + magic
+        || !buf.starts_with(mcap::MAGIC)
+        || !buf.ends_with(mcap::MAGIC)
+    {
+        return Ok(None);
+    }
+    let footer_at = buf.len() - magic - FOOTER_RECORD;
+    if buf[footer_at] != op::FOOTER || u64_le(&buf[footer_at + 1..]) != 20 {
+        return Err(format!(
+            "the file ends with the MCAP end magic but holds no footer record before it (at \
+             byte {footer_at}): the footer is damaged"
+        ));
+    }
+    let footer = mcap::read::footer(buf).map_err(|e| format!("footer at byte {footer_at}: {e}"))?;
+    // The data end record comes right before the summary section, or right before the
+    // footer when there is no summary (summary start 0).
+    let data_end = match footer.summary_start {
+        0 => footer_at.checked_sub(DATA_END_RECORD),
+        s => usize::try_from(s)
+            .ok()
+            .filter(|&s| s <= footer_at)
+            .and_then(|s| s.checked_sub(DATA_END_RECORD)),
+    }
+    .filter(|&d| d >= magic && buf[d] == op::DATA_END)
+    .ok_or_else(|| {
+        format!(
+            "the footer at byte {footer_at} (summary start {}) points at no data end record: \
+             the file is damaged",
+            footer.summary_start
+        )
+    })?;
+    let stored = u32::from_le_bytes(
+        buf[data_end + 9..data_end + 13]
+            .try_into()
+            .expect("4 bytes"),
+    );
+    let mut crc_note = String::new();
+    if stored != 0 {
+        let calculated = crc32fast::hash(&buf[..data_end]);
+        if calculated != stored {
+            crc_note = format!(
+                "; the data section CRC does not match either (stored {stored:08x}, computed \
+                 {calculated:08x})"
+            );
+        }
+    }
+    Ok(Some(Layout { data_end, crc_note }))
+}
+
 /// Reads the records of an MCAP file in `buf` one by one, at known offsets, handing every
 /// message to `on_message(topic, data)`. Checks what the mcap crate's streaming readers
 /// leave unchecked: each chunk's CRC (an error names the chunk and its offset), the
-/// data-section and summary CRCs, a sane uncompressed chunk size. A record that runs past
-/// the end of the file, or a file that ends before its data end record, is a truncation,
-/// not an error: the scan returns what came before it.
+/// data-section and summary CRCs, a sane uncompressed chunk size. In a file cut short
+/// (`layout` None: no footer), a record that runs past the end of the file, or a file that
+/// ends before its data end record, is a truncation, not an error: the scan returns what
+/// came before it. In a complete file such a record is damage, named by its offset.
+///
+/// `bad` builds every error but the data-section CRC mismatch found at the data end record,
+/// which `plain` builds (`bad` may append the layout's CRC note, which would repeat it).
 fn scan(
     buf: &[u8],
+    layout: Option<&Layout>,
     bad: &dyn Fn(String) -> Error,
+    plain: &dyn Fn(String) -> Error,
     counts: &mut ScanCounts,
     on_message: &mut dyn FnMut(&str, &[u8]) -> Result<()>,
 ) -> Result<ScanEnd> {
@@ -367,7 +446,26 @@ fn scan(
     let mut pos = mcap::MAGIC.len();
     let mut data_end: Option<usize> = None;
     loop {
-        let rest = buf.len() - pos;
+        // In a complete file the data section's records end with the data end record the
+        // footer locates; nothing before it may run past it.
+        let bound = match (layout, data_end) {
+            (Some(l), None) if pos < l.data_end => l.data_end,
+            (Some(l), None) => l.data_end + DATA_END_RECORD,
+            _ => buf.len(),
+        };
+        let rest = bound - pos;
+        let name = |opcode: u8| match opcode {
+            op::CHUNK => format!("chunk {} at byte {pos}", counts.chunks),
+            _ => format!("record (opcode 0x{opcode:02x}) at byte {pos}"),
+        };
+        if let (Some(l), None, true) = (layout, data_end, rest < 9) {
+            return Err(bad(format!(
+                "the records before the data end record (at byte {}) stop {rest} bytes short \
+                 of it, at byte {pos}: the file is complete (its footer is there), so a length \
+                 field is damaged",
+                l.data_end
+            )));
+        }
         if rest < 9 {
             return match data_end {
                 // Everything of the data section is there and verified; only the summary
@@ -379,6 +477,15 @@ fn scan(
         let opcode = buf[pos];
         let len = u64_le(&buf[pos + 1..]);
         if len > (rest - 9) as u64 {
+            if let (Some(l), None) = (layout, data_end) {
+                return Err(bad(format!(
+                    "{} claims {len} bytes, running past the data end record at byte {}: the \
+                     file is complete (its footer is there), so the record's length is damaged \
+                     (not a truncation)",
+                    name(opcode),
+                    l.data_end
+                )));
+            }
             return match data_end {
                 Some(_) => Ok(ScanEnd::Complete),
                 None => Ok(ScanEnd::Truncated { kept: pos }),
@@ -418,16 +525,21 @@ fn scan(
                 if body.len() < 4 {
                     return Err(at("data end record", &"too short"));
                 }
+                if let Some(l) = layout.filter(|l| l.data_end != pos) {
+                    return Err(bad(format!(
+                        "a data end record at byte {pos}, but the footer places it at byte {}: \
+                         a length field before it is damaged",
+                        l.data_end
+                    )));
+                }
                 let saved = u32::from_le_bytes(body[..4].try_into().expect("4 bytes"));
                 let calculated = crc32fast::hash(&buf[..pos]);
                 if saved != 0 && calculated != saved {
-                    return Err(at(
-                        "data end record",
-                        &format!(
-                            "data section CRC mismatch (stored {saved:08x}, computed \
-                             {calculated:08x}): the file is damaged before byte {pos}"
-                        ),
-                    ));
+                    return Err(plain(format!(
+                        "data end record at byte {pos}: data section CRC mismatch (stored \
+                         {saved:08x}, computed {calculated:08x}): the file is damaged before \
+                         byte {pos}"
+                    )));
                 }
                 data_end = Some(end);
             }
@@ -554,7 +666,10 @@ impl Partial {
 /// message, a trajectory with missing samples in a complete recording. A recording that was
 /// cut short (the writer died: no data end record, no footer) is read up to its last
 /// complete record; trajectories cut in the middle are left out and
-/// [`Recording::recovery`] says how much was recovered.
+/// [`Recording::recovery`] says how much was recovered. A complete recording (its footer and
+/// end magic are there) is never taken for one cut short: a record whose length runs past
+/// its data end record is damage, and the error names the record, its offset and whether
+/// the data-section CRC fails too.
 pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
     let path = path.as_ref();
     let buf = std::fs::read(path).map_err(|source| Error::Io {
@@ -566,10 +681,14 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
 
 /// [`read_recording`] of bytes already in memory; `path` only names them in errors.
 pub fn parse_recording(buf: &[u8], path: &Path) -> Result<Recording> {
-    let bad = |reason: String| Error::Recording {
+    let plain = |reason: String| Error::Recording {
         path: path.to_path_buf(),
         reason,
     };
+    let layout = complete_layout(buf).map_err(plain)?;
+    // Damage found in a complete file says whether the data-section CRC agrees.
+    let note = layout.as_ref().map_or("", |l| l.crc_note.as_str());
+    let bad = |reason: String| plain(format!("{reason}{note}"));
     let mut parts: BTreeMap<usize, Partial> = BTreeMap::new();
     let mut counts = ScanCounts::default();
     let mut on_message = |topic: &str, data: &[u8]| -> Result<()> {
@@ -611,7 +730,14 @@ pub fn parse_recording(buf: &[u8], path: &Path) -> Result<Recording> {
         }
         Ok(())
     };
-    let scan_end = scan(buf, &bad, &mut counts, &mut on_message)?;
+    let scan_end = scan(
+        buf,
+        layout.as_ref(),
+        &bad,
+        &plain,
+        &mut counts,
+        &mut on_message,
+    )?;
     let mut trajectories = Vec::with_capacity(parts.len());
     let mut dropped = Vec::new();
     for (index, p) in parts {
