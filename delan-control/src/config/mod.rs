@@ -15,7 +15,9 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 /// PD gains of tau = Kp (q_d - q) + Kd (qd_d - qd) + tau_ff, one entry per joint.
+/// Unknown fields (`ki`) are errors: a gain that is ignored is worse than a refused one.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Gains {
     pub kp: Vec<f64>,
     pub kd: Vec<f64>,
@@ -290,9 +292,10 @@ impl LearnerTraining {
 
 /// The online learner: its network, its optimisation, DeLaN's prior, and how the online
 /// loop feeds it. The network and training parts are flattened, so a learner reads and
-/// writes as one flat table (`width`, `lr`, ... beside `prior`).
+/// writes as one flat table (`width`, `lr`, ... beside `prior`). Fields not given keep
+/// [`LearnerConfig::default`]; unknown fields (`widht`) are errors naming them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(from = "LearnerFields")]
 pub struct LearnerConfig {
     #[serde(flatten)]
     pub network: LearnerNetwork,
@@ -339,6 +342,95 @@ impl Default for LearnerConfig {
             prior: PriorConfig::energy(MassMatrixConfig::default()),
             baseline: serde_json::Value::Null,
             joints: None,
+        }
+    }
+}
+
+/// [`LearnerConfig`] as it is read: the same fields, flat. serde's `deny_unknown_fields`
+/// does nothing on a struct with `#[serde(flatten)]` fields (the flattened parts take what
+/// they know and the rest is dropped), so reading goes through this flat twin, which can
+/// refuse unknown fields. Writing stays flattened, giving the same flat table; a field
+/// added to [`LearnerNetwork`] or [`LearnerTraining`] must be added here too, or reading
+/// back what was written fails (the round-trip tests catch it).
+#[derive(Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct LearnerFields {
+    width: usize,
+    depth: usize,
+    activation: Activation,
+    features: Features,
+    lr: f64,
+    weight_decay: f64,
+    batch_size: usize,
+    loss: LossKind,
+    optimizer: OptimizerKind,
+    epochs_per_trajectory: usize,
+    steps_per_trajectory: Option<usize>,
+    f64: bool,
+    sample_stride: usize,
+    prior: PriorConfig,
+    baseline: serde_json::Value,
+    joints: Option<Vec<usize>>,
+}
+
+impl Default for LearnerFields {
+    /// [`LearnerConfig::default`], flat.
+    fn default() -> Self {
+        let LearnerConfig {
+            network: n,
+            training: t,
+            epochs_per_trajectory,
+            steps_per_trajectory,
+            f64,
+            sample_stride,
+            prior,
+            baseline,
+            joints,
+        } = LearnerConfig::default();
+        Self {
+            width: n.width,
+            depth: n.depth,
+            activation: n.activation,
+            features: n.features,
+            lr: t.lr,
+            weight_decay: t.weight_decay,
+            batch_size: t.batch_size,
+            loss: t.loss,
+            optimizer: t.optimizer,
+            epochs_per_trajectory,
+            steps_per_trajectory,
+            f64,
+            sample_stride,
+            prior,
+            baseline,
+            joints,
+        }
+    }
+}
+
+impl From<LearnerFields> for LearnerConfig {
+    fn from(f: LearnerFields) -> Self {
+        Self {
+            network: LearnerNetwork {
+                width: f.width,
+                depth: f.depth,
+                activation: f.activation,
+                features: f.features,
+            },
+            training: LearnerTraining {
+                lr: f.lr,
+                weight_decay: f.weight_decay,
+                batch_size: f.batch_size,
+                loss: f.loss,
+                optimizer: f.optimizer,
+            },
+            epochs_per_trajectory: f.epochs_per_trajectory,
+            steps_per_trajectory: f.steps_per_trajectory,
+            f64: f.f64,
+            sample_stride: f.sample_stride,
+            prior: f.prior,
+            baseline: f.baseline,
+            joints: f.joints,
         }
     }
 }
@@ -391,8 +483,9 @@ impl LearnerConfig {
 }
 
 /// The simulated robot that is controlled (the "real" plant), as opposed to the models.
+/// Unknown fields are errors naming them (here and in [`FrictionSpec`], [`NoiseSpec`]).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PlantConfig {
     /// Relative standard deviation of the plant's link masses and rotational inertias,
     /// seeded by the run seed; 0 = the nominal URDF. The RNE feed-forward keeps using the
@@ -418,6 +511,7 @@ pub struct PlantConfig {
 /// Per-joint friction of the plant, `tau_f = viscous qd + coulomb tanh(qd / 0.01 rad/s)`
 /// ([`delan_sim::Friction`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FrictionSpec {
     /// Viscous coefficients, Nm s/rad, one per joint.
     pub viscous: Vec<f64>,
@@ -428,6 +522,7 @@ pub struct FrictionSpec {
 /// Standard deviations of zero-mean Gaussian noise on the measured q (rad), qd (rad/s) and
 /// qdd (rad/s^2), seeded by the run seed (ChaCha stream [`PLANT_NOISE_STREAM`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NoiseSpec {
     pub q_std: f64,
     pub qd_std: f64,

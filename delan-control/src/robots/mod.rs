@@ -710,4 +710,77 @@ mod tests {
         assert!(e.contains("none.urdf"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    /// Misspelt fields anywhere in a profile are refused by name, with the file: before,
+    /// `learner` (flattened, so serde's `deny_unknown_fields` was not on it), `plants` and
+    /// `gains` dropped them and the run went on with the defaults.
+    #[test]
+    fn a_robot_profile_refuses_unknown_fields_in_learner_plants_and_gains() {
+        let dir = std::env::temp_dir().join(format!("delan-profile-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let profile = dir.join("typo.json");
+        let read = |text: &str| {
+            std::fs::write(&profile, text).unwrap();
+            RobotProfile::read(&profile)
+        };
+        for (text, field) in [
+            (r#"{"learner": {"widht": 8}}"#, "widht"),
+            (
+                r#"{"learner": {"lr": 0.01, "lerning_rate": 5.0}}"#,
+                "lerning_rate",
+            ),
+            (
+                r#"{"learner": {"depth": 3, "sample_strid": 2}}"#,
+                "sample_strid",
+            ),
+            (
+                r#"{"plants": {"rough": {"inertia_perturbaton": 0.1}}}"#,
+                "inertia_perturbaton",
+            ),
+            (
+                r#"{"plants": {"rough": {"friction": {"viscous": [1], "coulomb": [1], "stribeck": [1]}}}}"#,
+                "stribeck",
+            ),
+            (
+                r#"{"plants": {"n": {"noise": {"q_std": 0, "qd_std": 0, "qdd_std": 0, "tau_std": 1}}}}"#,
+                "tau_std",
+            ),
+            (r#"{"gains": {"kp": [1], "kd": [1], "ki": [1]}}"#, "ki"),
+        ] {
+            let e = read(text).unwrap_err().to_string();
+            assert!(
+                e.contains("typo.json") && e.contains(&format!("unknown field `{field}`")),
+                "{text}: {e}"
+            );
+        }
+        // What is spelt right still reads, partial learners over the defaults.
+        let p = read(r#"{"learner": {"width": 8, "lr": 0.5, "f64": true}}"#).unwrap();
+        let l = p.learner.unwrap();
+        assert_eq!((l.network.width, l.training.lr, l.f64), (8, 0.5, true));
+        assert_eq!(l.network.depth, LearnerConfig::default().network.depth);
+        assert_eq!(l.prior, LearnerConfig::default().prior);
+        // Everything the types write reads back: no field is refused that they know.
+        let mut full = RobotProfile {
+            name: Some("x".into()),
+            gains: bundled().get("two-link").unwrap().gains.clone(),
+            learner: Some(super::wam7::learner()),
+            ..RobotProfile::default()
+        };
+        full.plants
+            .insert("wam-like".into(), super::wam7::wam_like());
+        full.plants.insert(
+            "noisy".into(),
+            PlantConfig {
+                noise: Some(crate::config::NoiseSpec {
+                    q_std: 1e-3,
+                    qd_std: 1e-2,
+                    qdd_std: 0.0,
+                }),
+                ..PlantConfig::default()
+            },
+        );
+        let back = read(&serde_json::to_string(&full).unwrap()).unwrap();
+        assert_eq!(back, full);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
