@@ -39,8 +39,9 @@ pub mod reproduce;
 )]
 struct Cli {
     /// Worker threads for tensor kernels (1 is fastest on a shared 2-core machine); at most
-    /// 4x the logical CPUs.
-    #[arg(long, global = true, default_value_t = 1, value_parser = parse_threads)]
+    /// 4x the logical CPUs. A RAYON_NUM_THREADS in the environment wins, within the same
+    /// bound.
+    #[arg(long, global = true, default_value_t = 1, value_parser = parse_thread_count)]
     threads: usize,
     #[command(subcommand)]
     command: Command,
@@ -113,7 +114,7 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
         Some(("train" | "online", m)) => cmd::model_flags::given(m, &flags)?,
         _ => Default::default(),
     };
-    set_threads(cli.threads);
+    set_threads(cli.threads)?;
     match cli.command {
         Command::Train(mut args) => {
             args.baseline_flags = given;
@@ -132,26 +133,55 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
     }
 }
 
-/// A --threads value: 1 to 4x the logical CPUs (more only oversubscribes the cores: 300
-/// threads on 2 CPUs made a 20-epoch run take minutes).
-fn parse_threads(s: &str) -> Result<usize, String> {
+/// The most threads delan starts for one purpose, kernel threads (`--threads`,
+/// RAYON_NUM_THREADS) or parallel runs (`reproduce --jobs`): 4x the logical CPUs. More only
+/// oversubscribes the cores and adds a stack per thread: 300 threads on 2 CPUs made a
+/// 20-epoch run take minutes, RAYON_NUM_THREADS=2000 turned a 0.3 s training into more
+/// than 120 s at 720 MB.
+pub fn max_threads() -> usize {
+    4 * logical_cpus()
+}
+
+fn logical_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// A thread or job count as typed (`--threads`, `reproduce --jobs`, RAYON_NUM_THREADS):
+/// a whole number from 1 to [`max_threads`]; the error states the bound.
+pub(crate) fn parse_thread_count(s: &str) -> Result<usize, String> {
+    let cpus = logical_cpus();
+    let bound = || {
+        format!(
+            "must be 1 to {} (4x the {cpus} logical CPUs)",
+            max_threads()
+        )
+    };
     let n: usize = s
         .parse()
-        .map_err(|_| format!("'{s}' is not a whole number"))?;
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if n == 0 || n > 4 * cpus {
-        return Err(format!(
-            "must be 1 to {} (4x the {cpus} logical CPUs), got {n}",
-            4 * cpus
-        ));
+        .map_err(|_| format!("'{s}' is not a whole number: {}", bound()))?;
+    if n == 0 || n > max_threads() {
+        return Err(format!("{}, got {n}", bound()));
     }
     Ok(n)
 }
 
 /// candle and gemm read their thread count from the environment when first used, so it is
-/// set here before any tensor exists; an explicit RAYON_NUM_THREADS wins.
-fn set_threads(n: usize) {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", n.max(1).to_string());
+/// set here before any tensor exists. An explicit RAYON_NUM_THREADS wins, but is held to
+/// --threads' bound: refused as --threads is (an error, not a clamp, so the number a user
+/// set is never silently replaced). Empty counts as unset, as rayon reads it.
+fn set_threads(n: usize) -> anyhow::Result<()> {
+    match std::env::var_os("RAYON_NUM_THREADS") {
+        Some(v) if !v.is_empty() => {
+            let text = v.to_string_lossy();
+            parse_thread_count(&text).map_err(|e| {
+                anyhow::anyhow!(
+                    "the environment's RAYON_NUM_THREADS '{text}' (kernel threads, as --threads) \
+                     {}",
+                    e.strip_prefix(&format!("'{text}' ")).unwrap_or(&e)
+                )
+            })?;
+        }
+        _ => std::env::set_var("RAYON_NUM_THREADS", n.max(1).to_string()),
     }
+    Ok(())
 }

@@ -116,6 +116,57 @@ fn threads_are_bounded_by_the_cpus() {
         .success());
 }
 
+/// `delan args` with RAYON_NUM_THREADS set to `threads`.
+fn delan_with_rayon_threads(threads: &str, args: &[&str]) -> Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_delan"))
+        .args(args)
+        .env("RAYON_NUM_THREADS", threads)
+        .output()
+        .expect("runs")
+}
+
+/// RAYON_NUM_THREADS and `reproduce --jobs` have --threads' bound (before, 2000 kernel
+/// threads or 100,000 parallel runs were started as asked).
+#[test]
+fn rayon_num_threads_and_jobs_are_bounded_like_threads() {
+    let cpus = std::thread::available_parallelism().unwrap().get();
+    let bound = format!("4x the {cpus} logical CPUs");
+    let too_many = (4 * cpus + 1).to_string();
+    let most = (4 * cpus).to_string();
+    for n in ["2000", too_many.as_str(), "0", "two"] {
+        let out = delan_with_rayon_threads(n, &["priors"]);
+        refused(&out, &[&format!("RAYON_NUM_THREADS '{n}'"), &bound]);
+    }
+    // Before any work: a training is refused at once, and writes nothing.
+    let out_dir = tmp("rayon").join("ck");
+    let o = out_dir.to_str().unwrap();
+    let t = std::time::Instant::now();
+    let args = ["train", "--data", DATA, "--out", o, "--epochs", "1"];
+    refused(
+        &delan_with_rayon_threads("2000", &args),
+        &["RAYON_NUM_THREADS"],
+    );
+    assert!(t.elapsed().as_secs_f64() < 5.0, "{:?}", t.elapsed());
+    assert!(!out_dir.exists());
+    for n in [most.as_str(), "1", ""] {
+        let out = delan_with_rayon_threads(n, &["priors"]);
+        assert!(
+            out.status.success(),
+            "RAYON_NUM_THREADS={n}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    for n in ["100000", too_many.as_str(), "0"] {
+        refused(
+            &delan(&["reproduce", "--jobs", n, "--list"]),
+            &["--jobs", &bound],
+        );
+    }
+    assert!(delan(&["reproduce", "--jobs", &most, "--list"])
+        .status
+        .success());
+}
+
 #[test]
 fn dynamics_errors_name_the_case_and_the_field() {
     let d = tmp("dynamics");

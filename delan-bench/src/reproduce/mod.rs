@@ -60,9 +60,10 @@ pub struct ReproduceArgs {
     /// The character dataset (not read with --plot-only).
     #[arg(long, default_value = "data/character_data.npz")]
     pub data: PathBuf,
-    /// Independent runs executed in parallel (default: the machine's cores). Each run is
-    /// single-threaded, so this is the number of cores used.
-    #[arg(long)]
+    /// Independent runs executed in parallel (default: the machine's cores); at most 4x the
+    /// logical CPUs, as --threads. Each run is single-threaded, so this is the number of
+    /// cores used.
+    #[arg(long, value_parser = crate::parse_thread_count)]
     pub jobs: Option<usize>,
     /// Redraw the figures and REPORT.md from the JSON already in --out; run nothing.
     #[arg(long)]
