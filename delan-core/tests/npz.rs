@@ -1,11 +1,14 @@
 //! The npz reader on archives numpy itself wrote (tests/data/npz, made by make_fixtures.py):
 //! every layout numpy stores floats in, and every hostile archive of the real-data issue.
 use delan_core::dataset::estimate::{EstimateOptions, QddFrom};
-use delan_core::dataset::npz::{read_npz, write_npz};
+use delan_core::dataset::npz::{read_npz, write_npz, MAX_NPZ_VALUES};
 use delan_core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan_core::train::{train, TrainConfig};
 use delan_core::{Activation, Error, Features, Model, ModelConfig, NetworkConfig, PriorConfig};
 use std::path::PathBuf;
+
+#[path = "common/zeros_npz.rs"]
+mod zeros;
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/npz")).join(name)
@@ -298,5 +301,26 @@ fn a_misspelt_field_member_is_refused_naming_it() {
             .trajectories
             .len(),
         1
+    );
+}
+
+/// Members within [`MAX_NPZ_VALUES`] each but past it together: the one that crosses it is
+/// refused, naming it and what the earlier members hold (before, all were read: ten such
+/// members would be 10 GiB). The first two are read, about 512 MiB for a moment.
+#[test]
+fn an_archive_past_the_value_bound_in_total_is_refused_at_the_member_that_crosses_it() {
+    let half = MAX_NPZ_VALUES as u64 / 2 + 1;
+    let p = tmp("total").join("two.npz");
+    zeros::zeros_npz(
+        &p,
+        &[("a/q.npy", 1000), ("a/qd.npy", half), ("a/qdd.npy", half)],
+    );
+    let e = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("two.npz")
+            && e.contains("member 'a/qdd.npy'")
+            && e.contains(&format!("{} in earlier members", half + 1000))
+            && e.contains(&format!("{MAX_NPZ_VALUES} values")),
+        "{e}"
     );
 }

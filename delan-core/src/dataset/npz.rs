@@ -8,7 +8,10 @@
 //! naming the member: other dtypes, a shape whose byte count disagrees with the member's
 //! size (checked before anything is allocated, and the read itself is bounded by the shape,
 //! since the archive's declared size can lie too), duplicate members, truncated or corrupt
-//! data (zip's CRC is checked).
+//! data (zip's CRC is checked). An archive holds at most [`MAX_NPZ_VALUES`] values, all
+//! members together, checked against each member's shape before its data is inflated; the
+//! values are reserved fallibly, so an allocation that fails is an error naming the member,
+//! never an abort.
 use crate::error::{Error, Result};
 use std::collections::BTreeSet;
 use std::io::{Read, Seek, Write};
@@ -23,6 +26,16 @@ const MAX_HEADER: usize = 100_000;
 const MAX_DEFLATE_RATIO: u64 = 1040;
 /// Bytes converted per read: the raw bytes of a member are never held whole.
 const CHUNK: usize = 1 << 16;
+
+/// The most values one archive may hold, all members together: 2^27, 1 GiB as f64.
+///
+/// Generous for a dataset of this CPU trainer: a 7-joint arm's q, qd, qdd and tau logged at
+/// 1 kHz for 80 minutes are 134 M values, the shipped character dataset about 0.1 M. The
+/// bound exists because an archive's size says nothing about its contents: deflate expands
+/// up to about 1032:1, so a 1.5 MB member inflated to 1.5 GB and `delan eval`, which holds
+/// a few copies of a dataset, peaked at 4.7 GB (and aborted under a 2.5 GB cap). At this
+/// bound a dataset stays within a few GiB however it was compressed.
+pub const MAX_NPZ_VALUES: usize = 1 << 27;
 
 /// A float dtype the reader accepts: element size and byte order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -399,10 +412,14 @@ pub fn parse_header(r: &mut impl Read) -> std::result::Result<NpyHeader, String>
 /// Reads the data of an npy stream whose header is `h`: exactly `h.data_len()` bytes,
 /// converted chunk by chunk (the raw bytes are never held whole), then a check that the
 /// stream ends there. Fortran-ordered data is returned in C order.
+///
+/// The output is reserved whole, fallibly, before the first read: one allocation of the
+/// exact size (growing by doubling would peak at twice that), and one that fails is an
+/// error, not an abort.
 fn read_data(r: &mut impl Read, h: &NpyHeader) -> std::result::Result<Vec<f64>, String> {
     let count = h.count().ok_or("shape overflows the address space")?;
     let item = h.dtype.size();
-    let mut out = Vec::with_capacity(count.min(CHUNK));
+    let mut out = reserve(count)?;
     let mut buf = vec![0u8; CHUNK];
     let mut left = count;
     while left > 0 {
@@ -439,20 +456,43 @@ fn read_data(r: &mut impl Read, h: &NpyHeader) -> std::result::Result<Vec<f64>, 
         Err(e) => return Err(format!("cannot read data: {e}")),
     }
     if h.fortran_order && h.shape.len() > 1 {
-        out = fortran_to_c(&out, &h.shape);
+        let mut c = reserve(count)?;
+        fortran_to_c_into(&out, &h.shape, &mut c);
+        out = c;
     }
     Ok(out)
 }
 
+/// An empty vector with room for exactly `count` values, or an error saying how much could
+/// not be allocated (the caller names the member).
+fn reserve(count: usize) -> std::result::Result<Vec<f64>, String> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(count).map_err(|e| {
+        format!(
+            "cannot allocate {count} values ({} bytes) for the data: {e} (within the bound \
+             of {MAX_NPZ_VALUES} values an archive may hold, but more than this process can \
+             allocate now)",
+            count.saturating_mul(8)
+        )
+    })?;
+    Ok(v)
+}
+
 /// Reorders a column-major (Fortran) array of `shape` into row-major (C) order.
 pub fn fortran_to_c(data: &[f64], shape: &[usize]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(data.len());
+    fortran_to_c_into(data, shape, &mut out);
+    out
+}
+
+/// [`fortran_to_c`] appending to `out`, which the caller has reserved.
+fn fortran_to_c_into(data: &[f64], shape: &[usize], out: &mut Vec<f64>) {
     let k = shape.len();
     // Fortran strides: the first index varies fastest.
     let mut fstride = vec![1usize; k];
     for d in 1..k {
         fstride[d] = fstride[d - 1] * shape[d - 1];
     }
-    let mut out = Vec::with_capacity(data.len());
     let mut idx = vec![0usize; k];
     for _ in 0..data.len() {
         let off: usize = idx.iter().zip(&fstride).map(|(i, s)| i * s).sum();
@@ -466,14 +506,25 @@ pub fn fortran_to_c(data: &[f64], shape: &[usize]) -> Vec<f64> {
             idx[d] = 0;
         }
     }
-    out
 }
 
 /// Reads one `.npy` stream of `declared_len` bytes (when known): the header's shape must
-/// account for exactly that many bytes, checked before the data is read.
+/// account for exactly that many bytes and hold at most [`MAX_NPZ_VALUES`] values, both
+/// checked before the data is read.
 pub fn read_npy(
     r: &mut impl Read,
     declared_len: Option<u64>,
+) -> std::result::Result<NpyArray, String> {
+    read_npy_bounded(r, declared_len, MAX_NPZ_VALUES, 0)
+}
+
+/// [`read_npy`] of a member that may hold at most `budget` values, what is left of
+/// [`MAX_NPZ_VALUES`] after the `earlier` values of the archive's earlier members.
+fn read_npy_bounded(
+    r: &mut impl Read,
+    declared_len: Option<u64>,
+    budget: usize,
+    earlier: usize,
 ) -> std::result::Result<NpyArray, String> {
     let h = parse_header(r)?;
     let data_len = h
@@ -491,6 +542,14 @@ pub fn read_npy(
                 },
             ));
         }
+    }
+    let count = h.count().expect("data_len is count * itemsize");
+    if count > budget {
+        return Err(format!(
+            "shape {:?} holds {count} values, more than the {budget} left of the \
+             {MAX_NPZ_VALUES} values an archive may hold ({earlier} in earlier members)",
+            h.shape
+        ));
     }
     let data = read_data(r, &h)?;
     Ok(NpyArray {
@@ -539,6 +598,8 @@ pub fn read_npz_from<R: Read + Seek>(reader: R, path: &Path) -> Result<Vec<(Stri
     }
     let mut out: Vec<(String, NpyArray)> = Vec::with_capacity(zip.len());
     let mut keys = BTreeSet::new();
+    // Values of the members read so far, against MAX_NPZ_VALUES.
+    let mut values = 0usize;
     for i in 0..zip.len() {
         // Local and central headers must agree (name, sizes, CRC): a damaged directory
         // entry must not rename or resize a member unnoticed.
@@ -585,7 +646,12 @@ pub fn read_npz_from<R: Read + Seek>(reader: R, path: &Path) -> Result<Vec<(Stri
                 )))
             }
         }
-        let array = read_npy(&mut member, Some(size)).map_err(merr)?;
+        // The header's shape must match the declared size and fit what is left of the
+        // bound, both checked when only the header is inflated: a bomb within the ratio
+        // check stops there.
+        let budget = MAX_NPZ_VALUES - values;
+        let array = read_npy_bounded(&mut member, Some(size), budget, values).map_err(merr)?;
+        values += array.data.len();
         let key = name.strip_suffix(".npy").unwrap_or(&name).to_string();
         if !keys.insert(key.clone()) {
             return Err(merr(format!("a second member is also named '{key}'")));

@@ -1,0 +1,82 @@
+//! The npz reader's memory bounds, under a global allocator that refuses every allocation
+//! larger than [`LIMIT`], as a machine without the memory would: a deflate bomb is refused
+//! before anything large is allocated, and a member within the bound that cannot be
+//! allocated is an error naming it, not an abort (before, both aborted the process here).
+use delan_core::dataset::npz::{read_npz, MAX_NPZ_VALUES};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::PathBuf;
+
+#[path = "common/zeros_npz.rs"]
+mod zeros;
+use zeros::zeros_npz;
+
+/// Largest single allocation this test binary grants, bytes.
+const LIMIT: usize = 64 << 20;
+
+struct Refusing;
+
+unsafe impl GlobalAlloc for Refusing {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if layout.size() > LIMIT {
+            return std::ptr::null_mut();
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if new_size > LIMIT {
+            return std::ptr::null_mut();
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Refusing = Refusing;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("delan-npz-alloc-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+#[test]
+fn a_deflate_bomb_is_refused_before_it_is_inflated() {
+    let max = MAX_NPZ_VALUES as u64;
+    // One member one value past the bound: about 1 MB on disk, 1 GiB inflated.
+    let p = tmp("bomb.npz");
+    zeros_npz(&p, &[("a/q.npy", max + 1)]);
+    assert!(std::fs::metadata(&p).unwrap().len() < 2 << 20);
+    let e = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("bomb.npz")
+            && e.contains("member 'a/q.npy'")
+            && e.contains(&format!("{MAX_NPZ_VALUES} values")),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_member_within_the_bound_that_cannot_be_allocated_is_an_error_naming_it() {
+    // 16 Mi values, 128 MiB as f64: within MAX_NPZ_VALUES, past what this binary grants.
+    let len = 16u64 << 20;
+    assert!(len < MAX_NPZ_VALUES as u64 && len * 8 > LIMIT as u64);
+    let p = tmp("big.npz");
+    zeros_npz(&p, &[("run/tau.npy", len)]);
+    let e = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("big.npz")
+            && e.contains("member 'run/tau.npy'")
+            && e.contains(&format!("cannot allocate {len} values"))
+            && e.contains(&format!("{MAX_NPZ_VALUES} values")),
+        "{e}"
+    );
+    // What fits is read as ever.
+    let p = tmp("fits.npz");
+    zeros_npz(&p, &[("run/tau.npy", 1 << 20)]);
+    let a = read_npz(&p).unwrap();
+    assert_eq!(a[0].1.shape, [1 << 20]);
+    assert!(a[0].1.data.iter().all(|v| *v == 0.0));
+}
