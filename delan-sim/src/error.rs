@@ -25,6 +25,14 @@ pub enum Error {
         /// The deepest nesting found.
         found: usize,
     },
+    /// The URDF has more joints than the loader accepts ([`crate::urdf::MAX_JOINTS`]).
+    #[error("URDF has {found} joints, more than the limit of {limit}")]
+    TooManyJoints {
+        /// The most joints allowed.
+        limit: usize,
+        /// The joints found (fixed ones included).
+        found: usize,
+    },
     /// A moving joint follows another through `<mimic>`; coupled joints are not modelled.
     #[error("joint `{joint}` mimics joint `{mimicked}`; mimic (coupled) joints are not supported: lock one of them")]
     MimicJoint {

@@ -105,6 +105,16 @@ pub fn model_from_file(path: impl AsRef<Path>, options: &UrdfOptions) -> Result<
 /// the stack.
 pub const MAX_XML_DEPTH: usize = 100;
 
+/// The most `<joint>` elements a URDF may have, fixed ones included: 1,000.
+///
+/// Generous: a humanoid with two hands has about 60 moving joints, a two-arm mobile robot
+/// with its sensor frames about 100 joints in all. The bound is there because the cost of a
+/// model grows with its joints faster than the file does: the mass matrix is nv x nv (8 MB
+/// at 1,000 joints; a 20,000-link chain of a few MB of XML made `delan dynamics` abort
+/// allocating 3.2 GB) and the loader's cycle check walks each link's parent chain. Fixed
+/// joints count because the loader walks them like the moving ones.
+pub const MAX_JOINTS: usize = 1000;
+
 /// Checks `text` with a non-recursive, linear-time XML reader (quick-xml) before urdf-rs
 /// sees it: nesting deeper than [`MAX_XML_DEPTH`] is [`Error::XmlTooDeep`] with the depth
 /// found, malformed XML is [`Error::Xml`] with the byte offset. Returns the names of the
@@ -353,6 +363,14 @@ fn build(
     declared: &HashSet<String>,
     options: &UrdfOptions,
 ) -> Result<Model> {
+    // Before anything sized by the joints: the cycle check below is quadratic in a chain's
+    // length and a model's matrices are nv x nv.
+    if robot.joints.len() > MAX_JOINTS {
+        return Err(Error::TooManyJoints {
+            limit: MAX_JOINTS,
+            found: robot.joints.len(),
+        });
+    }
     let links: Vec<LinkInertial> = robot
         .links
         .iter()

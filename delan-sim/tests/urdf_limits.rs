@@ -1,6 +1,7 @@
 //! URDF inputs that used to crash or mislead: XML nested deep enough to overflow the stack,
-//! and `<mimic>` joints that were silently treated as independent.
-use delan_sim::urdf::MAX_XML_DEPTH;
+//! `<mimic>` joints that were silently treated as independent, and chains long enough that
+//! the mass matrix cannot be allocated.
+use delan_sim::urdf::{MAX_JOINTS, MAX_XML_DEPTH};
 use delan_sim::{model_from_str, Error, UrdfOptions};
 
 const LINK: &str = r#"<inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>"#;
@@ -74,4 +75,48 @@ fn malformed_xml_names_the_position() {
     .unwrap_err();
     assert!(matches!(e, Error::Xml(_)), "{e:?}");
     assert!(e.to_string().contains("at byte"), "{e}");
+}
+
+/// A serial chain of `n` joints (`fixed` of them fixed, the rest revolute), one link each.
+fn chain(n: usize, fixed: usize) -> String {
+    let mut s = String::from("<robot name=\"chain\">\n<link name=\"l0\"/>\n");
+    for k in 1..=n {
+        let kind = if k <= fixed { "fixed" } else { "revolute" };
+        s.push_str(&format!(
+            "<link name=\"l{k}\">{LINK}</link>\n\
+             <joint name=\"j{k}\" type=\"{kind}\"><parent link=\"l{}\"/><child link=\"l{k}\"/>\
+             <origin xyz=\"0 0 0.1\"/><axis xyz=\"0 1 0\"/>\
+             <limit lower=\"-1\" upper=\"1\" effort=\"1\" velocity=\"1\"/></joint>\n",
+            k - 1
+        ));
+    }
+    s.push_str("</robot>");
+    s
+}
+
+/// Before the bound, a 20,000-link chain loaded and `delan dynamics` then aborted
+/// allocating its 3.2 GB mass matrix.
+#[test]
+fn a_urdf_with_more_joints_than_the_bound_is_refused_naming_both_counts() {
+    let m = model_from_str(&chain(MAX_JOINTS, 0), &UrdfOptions::new()).unwrap();
+    assert_eq!(m.nv(), MAX_JOINTS);
+    // Fixed joints count too: each is walked like a moving one.
+    for (n, fixed) in [
+        (MAX_JOINTS + 1, 0),
+        (20_000, 0),
+        (MAX_JOINTS + 1, MAX_JOINTS),
+    ] {
+        let t = std::time::Instant::now();
+        let e = model_from_str(&chain(n, fixed), &UrdfOptions::new()).unwrap_err();
+        assert!(
+            matches!(e, Error::TooManyJoints { found, limit } if found == n && limit == MAX_JOINTS),
+            "{e:?}"
+        );
+        let msg = e.to_string();
+        assert!(
+            msg.contains(&format!("{n} joints")) && msg.contains(&format!("limit of {MAX_JOINTS}")),
+            "{msg}"
+        );
+        assert!(t.elapsed().as_secs_f64() < 5.0, "{n}: {:?}", t.elapsed());
+    }
 }
