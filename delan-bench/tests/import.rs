@@ -133,6 +133,64 @@ fn import_reports_rate_sources_and_consistency_and_writes_a_loadable_dataset() {
     assert_eq!(e["trajectories"], serde_json::json!(["run,1"]));
 }
 
+/// Writes a 2-joint log of `rows` rows at `hz` (t, q, qd, tau; no qdd) to `path`: smooth
+/// motions of a few Hz with their exact velocities.
+fn write_fast_log(path: &Path, rows: usize, hz: f64) {
+    let mut csv = String::from("t,q0,q1,qd0,qd1,tau0,tau1\n");
+    for i in 0..rows {
+        let t = i as f64 / hz;
+        let (a, b) = ((3.0 * t).sin(), 0.5 * (5.0 * t).cos());
+        let (da, db) = (3.0 * (3.0 * t).cos(), -2.5 * (5.0 * t).sin());
+        writeln!(csv, "{t},{a},{b},{da},{db},{},{}", 2.0 * a, -b).unwrap();
+    }
+    std::fs::write(path, csv).unwrap();
+}
+
+/// 25,001 rows at 200 kHz, whose default window is 20,001 samples: the import took 135 s
+/// in release (one SVD and one window-long sum per edge sample, both edges, for qd's check
+/// and for qdd), and finishes in seconds now, in this unoptimised build too.
+#[test]
+fn a_high_rate_log_imports_in_seconds() {
+    let dir = tmp("fast");
+    let csv = dir.join("fast.csv");
+    write_fast_log(&csv, 25_001, 200e3);
+    let out = dir.join("fast.npz");
+    let t = std::time::Instant::now();
+    let r = json(&delan(&[
+        "import",
+        "--columns",
+        "t=0,q=1:3,qd=3:5,tau=5:7",
+        "--header",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        csv.to_str().unwrap(),
+    ]));
+    let took = t.elapsed().as_secs_f64();
+    let tr = &r["trajectories"][0];
+    assert_eq!(tr["samples"], 25_001);
+    assert_eq!(tr["savgol_window"], 20_001);
+    assert!(
+        (tr["rate_hz"].as_f64().unwrap() - 200e3).abs() < 1.0,
+        "{tr}"
+    );
+    assert!(tr["qd_consistency"].as_f64().unwrap() > 0.999, "{tr}");
+    assert!(took < 20.0, "import took {took:.1} s");
+    // The estimate is the motion's acceleration, edges included (a cubic over 0.1 s of
+    // sin 3t is off by up to about 0.02 of 9 rad/s^2 at the very edges).
+    let d = delan_core::TrajectoryDataset::load_npz(&out).unwrap();
+    let qdd = &d.trajectories[0].qdd;
+    for i in (0..25_001).step_by(500) {
+        let t = i as f64 / 200e3;
+        let want = -9.0 * (3.0 * t).sin();
+        assert!(
+            (qdd[2 * i] - want).abs() < 0.05,
+            "row {i}: {} vs {want}",
+            qdd[2 * i]
+        );
+    }
+}
+
 #[test]
 fn bad_logs_and_flags_are_named() {
     let dir = tmp("bad");

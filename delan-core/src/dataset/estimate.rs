@@ -82,23 +82,50 @@ impl SavitzkyGolay {
     /// at window position `at` of the least-squares polynomial through x_0..x_{window-1}:
     /// w = D(at) (A^T A)^-1 A^T with A_ij = s_i^j, s scaled to [-1, 1] for conditioning.
     pub fn weights(&self, at: usize, deriv: usize) -> Vec<f64> {
-        let w = self.window;
-        let half = (w - 1) as f64 / 2.0;
-        let s = |i: usize| (i as f64 - half) / half;
-        let a = DMatrix::from_fn(w, self.order + 1, |i, j| s(i).powi(j as i32));
-        let pinv = a
-            .pseudo_inverse(1e-12)
-            .expect("SVD of a Vandermonde matrix with distinct nodes");
-        let u = s(at);
-        (0..w)
+        self.weights_from(&self.pseudo_inverse(), at, deriv)
+    }
+
+    /// [`Self::weights`] from the pseudo-inverse, computed once by the caller.
+    fn weights_from(&self, pinv: &DMatrix<f64>, at: usize, deriv: usize) -> Vec<f64> {
+        let d = self.evaluation(at, deriv);
+        (0..self.window)
             .map(|i| {
                 (deriv..=self.order)
-                    .map(|j| {
-                        let falling: f64 = (j - deriv + 1..=j).map(|k| k as f64).product();
-                        falling * u.powi((j - deriv) as i32) * pinv[(j, i)]
-                    })
+                    .map(|j| d[j] * pinv[(j, i)])
                     .sum::<f64>()
-                    / half.powi(deriv as i32)
+                    / self.half().powi(deriv as i32)
+            })
+            .collect()
+    }
+
+    /// (A^T A)^-1 A^T, the (order + 1, window) matrix that maps a window of samples to the
+    /// coefficients of its least-squares polynomial in the scaled position s (one SVD).
+    fn pseudo_inverse(&self) -> DMatrix<f64> {
+        let (half, order) = (self.half(), self.order);
+        let s = |i: usize| (i as f64 - half) / half;
+        DMatrix::from_fn(self.window, order + 1, |i, j| s(i).powi(j as i32))
+            .pseudo_inverse(1e-12)
+            .expect("SVD of a Vandermonde matrix with distinct nodes")
+    }
+
+    /// Half the window, the scale from positions in samples to s in [-1, 1].
+    fn half(&self) -> f64 {
+        (self.window - 1) as f64 / 2.0
+    }
+
+    /// Entry j (for j >= `deriv`): the `deriv`-th derivative of s^j with respect to s at
+    /// window position `at`; entries below `deriv` are 0. Divided by half^deriv, it is the
+    /// derivative in units of samples.
+    fn evaluation(&self, at: usize, deriv: usize) -> Vec<f64> {
+        let half = self.half();
+        let u = (at as f64 - half) / half;
+        (0..=self.order)
+            .map(|j| {
+                if j < deriv {
+                    return 0.0;
+                }
+                let falling: f64 = (j - deriv + 1..=j).map(|k| k as f64).product();
+                falling * u.powi((j - deriv) as i32)
             })
             .collect()
     }
@@ -106,6 +133,13 @@ impl SavitzkyGolay {
     /// The `deriv`-th time derivative of each column of the (len, n) row-major array `x`
     /// sampled every `dt` seconds. Interior samples use the centred window; the first and
     /// last half-windows use the edge window's polynomial at their own positions.
+    ///
+    /// The edge polynomial is fitted once per edge and column (its coefficients, the
+    /// pseudo-inverse times the window) and evaluated at each edge position, instead of
+    /// building each position's weights: that was one SVD and one window-long sum per edge
+    /// sample, quadratic in the window, so 135 s for 25,001 rows at 200 kHz, whose default
+    /// window is 20,001 samples. The two agree to rounding (the tests hold them to 1e-12 of
+    /// the derivative's scale).
     pub fn derivative(&self, x: &[f64], n: usize, dt: f64, deriv: usize) -> Result<Vec<f64>> {
         let len = x.len() / n.max(1);
         if deriv > self.order {
@@ -123,25 +157,37 @@ impl SavitzkyGolay {
         let w = self.window;
         let half = w / 2;
         let scale = dt.powi(-(deriv as i32));
-        let centre = self.weights(half, deriv);
+        let pinv = self.pseudo_inverse();
+        let centre = self.weights_from(&pinv, half, deriv);
         let mut out = vec![0.0; x.len()];
-        let apply = |out: &mut [f64], weights: &[f64], start: usize, row: usize| {
+        for row in half..len - half {
             for j in 0..n {
-                let v: f64 = weights
+                let v: f64 = centre
                     .iter()
                     .enumerate()
-                    .map(|(k, wk)| wk * x[(start + k) * n + j])
+                    .map(|(k, wk)| wk * x[(row - half + k) * n + j])
                     .sum();
                 out[row * n + j] = v * scale;
             }
-        };
-        for row in half..len - half {
-            apply(&mut out, &centre, row - half, row);
         }
-        for at in 0..half {
-            apply(&mut out, &self.weights(at, deriv), 0, at);
-            let end = w - 1 - at;
-            apply(&mut out, &self.weights(end, deriv), len - w, len - 1 - at);
+        // The edge windows, samples 0..w for the first half-window of rows and len-w..len
+        // for the last, each row evaluated at its own position in its window.
+        let per_sample = self.half().powi(deriv as i32);
+        for (start, rows) in [(0, 0..half), (len - w, len - half..len)] {
+            for j in 0..n {
+                let coef: Vec<f64> = (0..=self.order)
+                    .map(|p| {
+                        (0..w)
+                            .map(|i| pinv[(p, i)] * x[(start + i) * n + j])
+                            .sum::<f64>()
+                    })
+                    .collect();
+                for row in rows.clone() {
+                    let d = self.evaluation(row - start, deriv);
+                    let v: f64 = (deriv..=self.order).map(|p| d[p] * coef[p]).sum();
+                    out[row * n + j] = v / per_sample * scale;
+                }
+            }
         }
         Ok(out)
     }
@@ -624,6 +670,136 @@ mod tests {
         );
         assert_eq!(SavitzkyGolay::for_rate(100.0, None, 3).unwrap().window, 11);
         assert_eq!(SavitzkyGolay::for_rate(20.0, None, 3).unwrap().window, 5);
+    }
+
+    /// The derivative as it was computed before the edge fits: every row, edges included,
+    /// as the window's weights at the row's position (one SVD each) times the samples.
+    fn per_position_weights(
+        sg: &SavitzkyGolay,
+        x: &[f64],
+        n: usize,
+        dt: f64,
+        d: usize,
+    ) -> Vec<f64> {
+        let (len, w) = (x.len() / n, sg.window);
+        let half = w / 2;
+        (0..len)
+            .flat_map(|row| {
+                let (start, at) = if row < half {
+                    (0, row)
+                } else if row >= len - half {
+                    (len - w, row - (len - w))
+                } else {
+                    (row - half, half)
+                };
+                let weights = sg.weights(at, d);
+                (0..n)
+                    .map(|j| {
+                        let v: f64 = weights
+                            .iter()
+                            .enumerate()
+                            .map(|(k, wk)| wk * x[(start + k) * n + j])
+                            .sum();
+                        v * dt.powi(-(d as i32))
+                    })
+                    .collect::<Vec<f64>>()
+            })
+            .collect()
+    }
+
+    /// The edge fits against the old per-position weights, to 1e-12 of each column's
+    /// derivative scale, at the rates and windows of real logs (100 Hz to 1 kHz) and the
+    /// derivatives import takes (qd, qdd). At 200 kHz the two differ by up to 7e-11 on such a
+    /// signal: there both carry rounding errors of that size, below the 1e-9 by which the
+    /// rounding of q itself already moves qdd; the next test holds both to the exact
+    /// derivative of a signal sampled without rounding.
+    #[test]
+    fn the_edge_fits_give_the_per_position_weights_numbers() {
+        for (w, order, extra, rate) in [
+            (5, 2, 0, 100.0),
+            (9, 3, 17, 250.0),
+            (25, 3, 40, 250.0),
+            (101, 3, 60, 1000.0),
+            (101, 5, 3, 1000.0),
+        ] {
+            let sg = SavitzkyGolay::new(w, order).unwrap();
+            let (len, dt) = (w + extra, 1.0 / rate);
+            // A smooth motion of a few Hz plus a deterministic rough part, in two columns.
+            let x: Vec<f64> = (0..len)
+                .flat_map(|i| {
+                    let t = i as f64 * dt;
+                    let rough = ((i * 7919) % 1013) as f64 * 1e-6;
+                    [
+                        (3.0 * t).sin() + 0.4 * t + rough,
+                        0.7 * (5.0 * t).cos() - rough,
+                    ]
+                })
+                .collect();
+            for d in 0..=2 {
+                let new = sg.derivative(&x, 2, dt, d).unwrap();
+                let old = per_position_weights(&sg, &x, 2, dt, d);
+                for j in 0..2 {
+                    let column =
+                        |v: &[f64]| -> Vec<f64> { v.iter().skip(j).step_by(2).copied().collect() };
+                    let (a, b) = (column(&new), column(&old));
+                    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                    for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                        let interior = i >= w / 2 && i < len - w / 2;
+                        // The interior is the same arithmetic; the edges agree to rounding.
+                        let tol = if interior { 0.0 } else { 1e-12 * scale };
+                        assert!(
+                            (p - q).abs() <= tol,
+                            "window {w} order {order} d{d} col {j} row {i}: {p} vs {q} (scale {scale})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// At 200 kHz, the default window (0.1 s, 20,001 samples) over 25,001 samples (the
+    /// issue's import) and a 2,001-sample window, on a cubic in the sample index whose
+    /// samples and derivatives are exact in f64: the edge fits (and, for the shorter
+    /// window, the old per-position weights) give the derivatives to 1e-12 of their scale.
+    #[test]
+    fn a_wide_window_at_a_high_rate_is_exact_for_a_cubic_to_the_edges() {
+        let rate = 200e3;
+        let sg = SavitzkyGolay::for_rate(rate, None, 3).unwrap();
+        assert_eq!(sg.window, 20_001);
+        let p = |i: f64| 7.0 - 3.0 * i + 2.0 * i * i - 0.001 * i * i * i;
+        let exact = |i: f64, d: usize| {
+            let per_sample = match d {
+                1 => -3.0 + 4.0 * i - 0.003 * i * i,
+                _ => 4.0 - 0.006 * i,
+            };
+            per_sample * rate.powi(d as i32)
+        };
+        for (sg, len, old) in [
+            (sg, 25_001, false),
+            (SavitzkyGolay::new(2001, 3).unwrap(), 2_600, true),
+        ] {
+            let x: Vec<f64> = (0..len).map(|i| p(i as f64)).collect();
+            for d in 1..=2 {
+                let want: Vec<f64> = (0..len).map(|i| exact(i as f64, d)).collect();
+                let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let mut got = vec![("edge fits", sg.derivative(&x, 1, 1.0 / rate, d).unwrap())];
+                if old {
+                    got.push((
+                        "per-position weights",
+                        per_position_weights(&sg, &x, 1, 1.0 / rate, d),
+                    ));
+                }
+                for (how, v) in got {
+                    for (i, (a, b)) in v.iter().zip(&want).enumerate() {
+                        assert!(
+                            (a - b).abs() <= 1e-12 * scale,
+                            "{how}, window {} d{d} row {i}: {a} vs {b}",
+                            sg.window
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
