@@ -238,6 +238,25 @@ fn a_damaged_length_in_a_complete_recording_is_damage_not_a_cut() {
         !e.contains("cut short") && e.contains(&format!("{data_end}")),
         "{e}"
     );
+    // The summary section's records must end at the footer: the first one's length made
+    // huge or one short is damage too (before, the first read as "only the summary is cut"
+    // and the file loaded with its summary CRC unchecked).
+    let summary = data_end + 13;
+    assert_ne!(buf[summary], 0x02, "the recorder writes a summary section");
+    let len = u64::from_le_bytes(buf[summary + 1..summary + 9].try_into().unwrap());
+    for bad in [len + buf.len() as u64, len - 1] {
+        let mut b = buf.clone();
+        set_len(&mut b, summary, bad);
+        let e = read_err(&b);
+        assert!(!e.contains("cut short") && e.contains("damaged"), "{e}");
+        if bad > len {
+            assert!(
+                e.contains(&format!("at byte {summary} claims {bad} bytes"))
+                    && e.contains("running past the footer record"),
+                "{e}"
+            );
+        }
+    }
     // A writer may store 0 for "no data-section CRC": the damage is still named, and no
     // CRC is claimed to fail.
     let mut zero = buf.clone();

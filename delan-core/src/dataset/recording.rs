@@ -320,10 +320,12 @@ fn chunk_contents(header: &ChunkHead<'_>) -> std::result::Result<Vec<u8>, String
     Ok(out)
 }
 
-/// Where a complete file's data section ends, read from its footer.
+/// Where a complete file's data section and summary end, read from its footer.
 struct Layout {
     /// Offset of the data end record.
     data_end: usize,
+    /// Offset of the footer record.
+    footer: usize,
     /// Empty when the data-section CRC matches or is 0 (not stored); otherwise a note,
     /// starting with "; ", appended to the error of any damage found before the data end.
     crc_note: String,
@@ -331,6 +333,9 @@ struct Layout {
 
 /// Size of a data end record: opcode, length, data-section CRC.
 const DATA_END_RECORD: usize = 1 + 8 + 4;
+/// Size of a footer record: opcode, length 20, summary start, summary offset start, summary
+/// CRC.
+const FOOTER_RECORD: usize = 1 + 8 + 20;
 
 /// The layout of `buf` if it is a complete MCAP file: one that ends with a footer record
 /// and the end magic. A writer that dies never leaves those (the footer is written last),
@@ -340,8 +345,6 @@ const DATA_END_RECORD: usize = 1 + 8 + 4;
 /// end record, is damage.
 fn complete_layout(buf: &[u8]) -> std::result::Result<Option<Layout>, String> {
     use mcap::records::op;
-    // Footer record: opcode, length 20, summary start, summary offset start, summary CRC.
-    const FOOTER_RECORD: usize = 1 + 8 + 20;
     let magic = mcap::MAGIC.len();
     // A file without the start magic is not an MCAP at all, which the scan reports.
     if buf.len() < magic + FOOTER_RECORD + magic
@@ -390,7 +393,11 @@ fn complete_layout(buf: &[u8]) -> std::result::Result<Option<Layout>, String> {
             );
         }
     }
-    Ok(Some(Layout { data_end, crc_note }))
+    Ok(Some(Layout {
+        data_end,
+        footer: footer_at,
+        crc_note,
+    }))
 }
 
 /// Reads the records of an MCAP file in `buf` one by one, at known offsets, handing every
@@ -446,24 +453,22 @@ fn scan(
     let mut pos = mcap::MAGIC.len();
     let mut data_end: Option<usize> = None;
     loop {
-        // In a complete file the data section's records end with the data end record the
-        // footer locates; nothing before it may run past it.
-        let bound = match (layout, data_end) {
-            (Some(l), None) if pos < l.data_end => l.data_end,
-            (Some(l), None) => l.data_end + DATA_END_RECORD,
-            _ => buf.len(),
+        // In a complete file the footer locates the data end record and itself: the records
+        // before each must end exactly where it starts, so one that runs past it, or stops
+        // short of it, has a damaged length.
+        let (bound, next) = match (layout, data_end) {
+            (Some(l), None) if pos < l.data_end => (l.data_end, Some(("data end", l.data_end))),
+            (Some(l), None) => (l.data_end + DATA_END_RECORD, Some(("data end", l.data_end))),
+            (Some(l), Some(_)) if pos < l.footer => (l.footer, Some(("footer", l.footer))),
+            (Some(l), Some(_)) => (l.footer + FOOTER_RECORD, Some(("footer", l.footer))),
+            (None, _) => (buf.len(), None),
         };
         let rest = bound - pos;
-        let name = |opcode: u8| match opcode {
-            op::CHUNK => format!("chunk {} at byte {pos}", counts.chunks),
-            _ => format!("record (opcode 0x{opcode:02x}) at byte {pos}"),
-        };
-        if let (Some(l), None, true) = (layout, data_end, rest < 9) {
+        if let (Some((what, at)), true) = (next, rest < 9) {
             return Err(bad(format!(
-                "the records before the data end record (at byte {}) stop {rest} bytes short \
+                "the records before the {what} record (at byte {at}) stop {rest} bytes short \
                  of it, at byte {pos}: the file is complete (its footer is there), so a length \
-                 field is damaged",
-                l.data_end
+                 field is damaged"
             )));
         }
         if rest < 9 {
@@ -477,13 +482,15 @@ fn scan(
         let opcode = buf[pos];
         let len = u64_le(&buf[pos + 1..]);
         if len > (rest - 9) as u64 {
-            if let (Some(l), None) = (layout, data_end) {
+            if let Some((what, at)) = next {
+                let name = match opcode {
+                    op::CHUNK => format!("chunk {} at byte {pos}", counts.chunks),
+                    _ => format!("record (opcode 0x{opcode:02x}) at byte {pos}"),
+                };
                 return Err(bad(format!(
-                    "{} claims {len} bytes, running past the data end record at byte {}: the \
-                     file is complete (its footer is there), so the record's length is damaged \
-                     (not a truncation)",
-                    name(opcode),
-                    l.data_end
+                    "{name} claims {len} bytes, running past the {what} record at byte {at}: \
+                     the file is complete (its footer is there), so the record's length is \
+                     damaged (not a truncation)"
                 )));
             }
             return match data_end {
