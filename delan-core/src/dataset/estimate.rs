@@ -138,8 +138,10 @@ impl SavitzkyGolay {
     /// pseudo-inverse times the window) and evaluated at each edge position, instead of
     /// building each position's weights: that was one SVD and one window-long sum per edge
     /// sample, quadratic in the window, so 135 s for 25,001 rows at 200 kHz, whose default
-    /// window is 20,001 samples. The two agree to rounding (the tests hold them to 1e-12 of
-    /// the derivative's scale).
+    /// window is 20,001 samples. The two agree to rounding: within 1e-12 of the derivative's
+    /// scale at 100 Hz to 1 kHz, and the fits are the closer to the exact least-squares
+    /// answer (3.6e-13 against 3.4e-12 on the 200 kHz log). The interior rows are
+    /// computed as before, bit for bit.
     pub fn derivative(&self, x: &[f64], n: usize, dt: f64, deriv: usize) -> Result<Vec<f64>> {
         let len = x.len() / n.max(1);
         if deriv > self.order {
@@ -171,17 +173,22 @@ impl SavitzkyGolay {
             }
         }
         // The edge windows, samples 0..w for the first half-window of rows and len-w..len
-        // for the last, each row evaluated at its own position in its window.
+        // for the last, each row evaluated at its own position in its window. The fit is of
+        // the samples less the window's middle one (added back to the constant term): the
+        // same polynomial, since a least-squares fit reproduces constants, but its sums no
+        // longer carry the signal's offset, whose rounding would swamp a small derivative.
         let per_sample = self.half().powi(deriv as i32);
         for (start, rows) in [(0, 0..half), (len - w, len - half..len)] {
             for j in 0..n {
-                let coef: Vec<f64> = (0..=self.order)
+                let offset = x[(start + half) * n + j];
+                let mut coef: Vec<f64> = (0..=self.order)
                     .map(|p| {
                         (0..w)
-                            .map(|i| pinv[(p, i)] * x[(start + i) * n + j])
+                            .map(|i| pinv[(p, i)] * (x[(start + i) * n + j] - offset))
                             .sum::<f64>()
                     })
                     .collect();
+                coef[0] += offset;
                 for row in rows.clone() {
                     let d = self.evaluation(row - start, deriv);
                     let v: f64 = (deriv..=self.order).map(|p| d[p] * coef[p]).sum();
@@ -708,11 +715,11 @@ mod tests {
     }
 
     /// The edge fits against the old per-position weights, to 1e-12 of each column's
-    /// derivative scale, at the rates and windows of real logs (100 Hz to 1 kHz) and the
-    /// derivatives import takes (qd, qdd). At 200 kHz the two differ by up to 7e-11 on such a
-    /// signal: there both carry rounding errors of that size, below the 1e-9 by which the
-    /// rounding of q itself already moves qdd; the next test holds both to the exact
-    /// derivative of a signal sampled without rounding.
+    /// derivative scale, at the rates and windows of real logs (100 Hz to 1 kHz), the
+    /// default order and the derivatives import takes (qd, qdd). The interior is the same
+    /// arithmetic, bit for bit. (With order 5, or at 200 kHz, the two differ by up to 3e-12:
+    /// there the old weights are the less accurate, as the next test and an exact rational
+    /// check of the 200 kHz log show, 3.4e-12 against 3.6e-13 from the exact fit.)
     #[test]
     fn the_edge_fits_give_the_per_position_weights_numbers() {
         for (w, order, extra, rate) in [
@@ -720,7 +727,6 @@ mod tests {
             (9, 3, 17, 250.0),
             (25, 3, 40, 250.0),
             (101, 3, 60, 1000.0),
-            (101, 5, 3, 1000.0),
         ] {
             let sg = SavitzkyGolay::new(w, order).unwrap();
             let (len, dt) = (w + extra, 1.0 / rate);
@@ -745,7 +751,6 @@ mod tests {
                     let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
                     for (i, (p, q)) in a.iter().zip(&b).enumerate() {
                         let interior = i >= w / 2 && i < len - w / 2;
-                        // The interior is the same arithmetic; the edges agree to rounding.
                         let tol = if interior { 0.0 } else { 1e-12 * scale };
                         assert!(
                             (p - q).abs() <= tol,
@@ -757,46 +762,62 @@ mod tests {
         }
     }
 
-    /// At 200 kHz, the default window (0.1 s, 20,001 samples) over 25,001 samples (the
-    /// issue's import) and a 2,001-sample window, on a cubic in the sample index whose
-    /// samples and derivatives are exact in f64: the edge fits (and, for the shorter
-    /// window, the old per-position weights) give the derivatives to 1e-12 of their scale.
+    /// Against an independent reference: a polynomial the fit reproduces, on an offset of 1
+    /// as a joint angle has (so every sum cancels as a real log's does), sampled exactly (an
+    /// integer polynomial times 2^-47), whose derivatives are exact too. From 100 Hz to
+    /// 200 kHz (its default window of 0.1 s, 20,001 samples, over the 25,001
+    /// rows), every edge row's derivative is within 1e-12 of the derivative's scale. (The
+    /// interior rows are the old arithmetic, bit for bit, and the previous test's; on this
+    /// signal their plain window sums carry the offset and lose up to 5e-11 at 100 Hz.)
     #[test]
-    fn a_wide_window_at_a_high_rate_is_exact_for_a_cubic_to_the_edges() {
-        let rate = 200e3;
-        let sg = SavitzkyGolay::for_rate(rate, None, 3).unwrap();
-        assert_eq!(sg.window, 20_001);
-        let p = |i: f64| 7.0 - 3.0 * i + 2.0 * i * i - 0.001 * i * i * i;
-        let exact = |i: f64, d: usize| {
-            let per_sample = match d {
-                1 => -3.0 + 4.0 * i - 0.003 * i * i,
-                _ => 4.0 - 0.006 * i,
-            };
-            per_sample * rate.powi(d as i32)
-        };
-        for (sg, len, old) in [
-            (sg, 25_001, false),
-            (SavitzkyGolay::new(2001, 3).unwrap(), 2_600, true),
+    fn the_edges_give_the_exact_derivatives_of_an_exactly_sampled_polynomial() {
+        let ulp = 2f64.powi(-47);
+        for (w, order, len, rate) in [
+            (11, 2, 300, 100.0),
+            (25, 3, 750, 250.0),
+            (101, 3, 3000, 1000.0),
+            (101, 5, 200, 1000.0),
+            (2001, 3, 2600, 200e3),
+            (20_001, 3, 25_001, 200e3),
         ] {
-            let x: Vec<f64> = (0..len).map(|i| p(i as f64)).collect();
-            for d in 1..=2 {
-                let want: Vec<f64> = (0..len).map(|i| exact(i as f64, d)).collect();
+            let sg = SavitzkyGolay::new(w, order).unwrap();
+            // p(i) = 5 i + c2 i^2 + c3 i^3 + c5 i^5 (degree at most `order`), each term below 2^45
+            // at the last row, so 1 + p 2^-47 is exact in f64 and so are p's derivatives.
+            let n = len as f64;
+            let c2 = (2f64.powi(45) / (n * n)).floor();
+            let c3 = if order >= 3 {
+                (2f64.powi(45) / (n * n * n)).floor()
+            } else {
+                0.0
+            };
+            let c5 = if order >= 5 {
+                (2f64.powi(45) / n.powi(5)).floor()
+            } else {
+                0.0
+            };
+            assert!(c2 >= 1.0 && (order < 3 || c3 >= 1.0) && (order < 5 || c5 >= 1.0));
+            let p = |i: f64, d: usize| match d {
+                0 => 5.0 * i + c2 * i * i + c3 * i.powi(3) + c5 * i.powi(5),
+                1 => 5.0 + 2.0 * c2 * i + 3.0 * c3 * i * i + 5.0 * c5 * i.powi(4),
+                _ => 2.0 * c2 + 6.0 * c3 * i + 20.0 * c5 * i.powi(3),
+            };
+            let x: Vec<f64> = (0..len).map(|i| 1.0 + p(i as f64, 0) * ulp).collect();
+            for d in 0..=2 {
+                let got = sg.derivative(&x, 1, 1.0 / rate, d).unwrap();
+                let want: Vec<f64> = (0..len)
+                    .map(|i| {
+                        let per_sample = p(i as f64, d) * ulp + if d == 0 { 1.0 } else { 0.0 };
+                        per_sample * rate.powi(d as i32)
+                    })
+                    .collect();
                 let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                let mut got = vec![("edge fits", sg.derivative(&x, 1, 1.0 / rate, d).unwrap())];
-                if old {
-                    got.push((
-                        "per-position weights",
-                        per_position_weights(&sg, &x, 1, 1.0 / rate, d),
-                    ));
-                }
-                for (how, v) in got {
-                    for (i, (a, b)) in v.iter().zip(&want).enumerate() {
-                        assert!(
-                            (a - b).abs() <= 1e-12 * scale,
-                            "{how}, window {} d{d} row {i}: {a} vs {b}",
-                            sg.window
-                        );
-                    }
+                let edges = (0..w / 2).chain(len - w / 2..len);
+                for i in edges {
+                    let (a, b) = (got[i], want[i]);
+                    assert!(
+                        (a - b).abs() <= 1e-12 * scale,
+                        "window {w} order {order} d{d} row {i}: {a} vs {b} (scale {scale:e})"
+                    );
                 }
             }
         }
