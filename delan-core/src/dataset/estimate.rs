@@ -82,23 +82,50 @@ impl SavitzkyGolay {
     /// at window position `at` of the least-squares polynomial through x_0..x_{window-1}:
     /// w = D(at) (A^T A)^-1 A^T with A_ij = s_i^j, s scaled to [-1, 1] for conditioning.
     pub fn weights(&self, at: usize, deriv: usize) -> Vec<f64> {
-        let w = self.window;
-        let half = (w - 1) as f64 / 2.0;
-        let s = |i: usize| (i as f64 - half) / half;
-        let a = DMatrix::from_fn(w, self.order + 1, |i, j| s(i).powi(j as i32));
-        let pinv = a
-            .pseudo_inverse(1e-12)
-            .expect("SVD of a Vandermonde matrix with distinct nodes");
-        let u = s(at);
-        (0..w)
+        self.weights_from(&self.pseudo_inverse(), at, deriv)
+    }
+
+    /// [`Self::weights`] from the pseudo-inverse, computed once by the caller.
+    fn weights_from(&self, pinv: &DMatrix<f64>, at: usize, deriv: usize) -> Vec<f64> {
+        let d = self.evaluation(at, deriv);
+        (0..self.window)
             .map(|i| {
                 (deriv..=self.order)
-                    .map(|j| {
-                        let falling: f64 = (j - deriv + 1..=j).map(|k| k as f64).product();
-                        falling * u.powi((j - deriv) as i32) * pinv[(j, i)]
-                    })
+                    .map(|j| d[j] * pinv[(j, i)])
                     .sum::<f64>()
-                    / half.powi(deriv as i32)
+                    / self.half().powi(deriv as i32)
+            })
+            .collect()
+    }
+
+    /// (A^T A)^-1 A^T, the (order + 1, window) matrix that maps a window of samples to the
+    /// coefficients of its least-squares polynomial in the scaled position s (one SVD).
+    fn pseudo_inverse(&self) -> DMatrix<f64> {
+        let (half, order) = (self.half(), self.order);
+        let s = |i: usize| (i as f64 - half) / half;
+        DMatrix::from_fn(self.window, order + 1, |i, j| s(i).powi(j as i32))
+            .pseudo_inverse(1e-12)
+            .expect("SVD of a Vandermonde matrix with distinct nodes")
+    }
+
+    /// Half the window, the scale from positions in samples to s in [-1, 1].
+    fn half(&self) -> f64 {
+        (self.window - 1) as f64 / 2.0
+    }
+
+    /// Entry j (for j >= `deriv`): the `deriv`-th derivative of s^j with respect to s at
+    /// window position `at`; entries below `deriv` are 0. Divided by half^deriv, it is the
+    /// derivative in units of samples.
+    fn evaluation(&self, at: usize, deriv: usize) -> Vec<f64> {
+        let half = self.half();
+        let u = (at as f64 - half) / half;
+        (0..=self.order)
+            .map(|j| {
+                if j < deriv {
+                    return 0.0;
+                }
+                let falling: f64 = (j - deriv + 1..=j).map(|k| k as f64).product();
+                falling * u.powi((j - deriv) as i32)
             })
             .collect()
     }
@@ -106,6 +133,15 @@ impl SavitzkyGolay {
     /// The `deriv`-th time derivative of each column of the (len, n) row-major array `x`
     /// sampled every `dt` seconds. Interior samples use the centred window; the first and
     /// last half-windows use the edge window's polynomial at their own positions.
+    ///
+    /// The edge polynomial is fitted once per edge and column (its coefficients, the
+    /// pseudo-inverse times the window) and evaluated at each edge position, instead of
+    /// building each position's weights: that was one SVD and one window-long sum per edge
+    /// sample, quadratic in the window, so 135 s for 25,001 rows at 200 kHz, whose default
+    /// window is 20,001 samples. The two agree to rounding: within 1e-12 of the derivative's
+    /// scale at 100 Hz to 1 kHz, and the fits are the closer to the exact least-squares
+    /// answer (3.6e-13 against 3.4e-12 on the 200 kHz log). The interior rows are
+    /// computed as before, bit for bit.
     pub fn derivative(&self, x: &[f64], n: usize, dt: f64, deriv: usize) -> Result<Vec<f64>> {
         let len = x.len() / n.max(1);
         if deriv > self.order {
@@ -123,25 +159,48 @@ impl SavitzkyGolay {
         let w = self.window;
         let half = w / 2;
         let scale = dt.powi(-(deriv as i32));
-        let centre = self.weights(half, deriv);
+        let pinv = self.pseudo_inverse();
+        let centre = self.weights_from(&pinv, half, deriv);
         let mut out = vec![0.0; x.len()];
-        let apply = |out: &mut [f64], weights: &[f64], start: usize, row: usize| {
-            for j in 0..n {
-                let v: f64 = weights
-                    .iter()
-                    .enumerate()
-                    .map(|(k, wk)| wk * x[(start + k) * n + j])
-                    .sum();
-                out[row * n + j] = v * scale;
-            }
-        };
+        // All columns of a row at once, reading the window's rows in memory order; each
+        // column still sums its products in window order from -0.0 (as `Iterator::sum`),
+        // so the result is the per-column sum's, bit for bit, at a third of its time.
+        let mut acc = vec![0.0; n];
         for row in half..len - half {
-            apply(&mut out, &centre, row - half, row);
+            acc.fill(-0.0);
+            let window = &x[(row - half) * n..(row + half + 1) * n];
+            for (wk, sample) in centre.iter().zip(window.chunks_exact(n)) {
+                for (a, v) in acc.iter_mut().zip(sample) {
+                    *a += wk * v;
+                }
+            }
+            for (o, a) in out[row * n..(row + 1) * n].iter_mut().zip(&acc) {
+                *o = a * scale;
+            }
         }
-        for at in 0..half {
-            apply(&mut out, &self.weights(at, deriv), 0, at);
-            let end = w - 1 - at;
-            apply(&mut out, &self.weights(end, deriv), len - w, len - 1 - at);
+        // The edge windows, samples 0..w for the first half-window of rows and len-w..len
+        // for the last, each row evaluated at its own position in its window. The fit is of
+        // the samples less the window's middle one (added back to the constant term): the
+        // same polynomial, since a least-squares fit reproduces constants, but its sums no
+        // longer carry the signal's offset, whose rounding would swamp a small derivative.
+        let per_sample = self.half().powi(deriv as i32);
+        for (start, rows) in [(0, 0..half), (len - w, len - half..len)] {
+            for j in 0..n {
+                let offset = x[(start + half) * n + j];
+                let mut coef: Vec<f64> = (0..=self.order)
+                    .map(|p| {
+                        (0..w)
+                            .map(|i| pinv[(p, i)] * (x[(start + i) * n + j] - offset))
+                            .sum::<f64>()
+                    })
+                    .collect();
+                coef[0] += offset;
+                for row in rows.clone() {
+                    let d = self.evaluation(row - start, deriv);
+                    let v: f64 = (deriv..=self.order).map(|p| d[p] * coef[p]).sum();
+                    out[row * n + j] = v / per_sample * scale;
+                }
+            }
         }
         Ok(out)
     }
@@ -624,6 +683,150 @@ mod tests {
         );
         assert_eq!(SavitzkyGolay::for_rate(100.0, None, 3).unwrap().window, 11);
         assert_eq!(SavitzkyGolay::for_rate(20.0, None, 3).unwrap().window, 5);
+    }
+
+    /// The derivative as it was computed before the edge fits: every row, edges included,
+    /// as the window's weights at the row's position (one SVD each) times the samples.
+    fn per_position_weights(
+        sg: &SavitzkyGolay,
+        x: &[f64],
+        n: usize,
+        dt: f64,
+        d: usize,
+    ) -> Vec<f64> {
+        let (len, w) = (x.len() / n, sg.window);
+        let half = w / 2;
+        (0..len)
+            .flat_map(|row| {
+                let (start, at) = if row < half {
+                    (0, row)
+                } else if row >= len - half {
+                    (len - w, row - (len - w))
+                } else {
+                    (row - half, half)
+                };
+                let weights = sg.weights(at, d);
+                (0..n)
+                    .map(|j| {
+                        let v: f64 = weights
+                            .iter()
+                            .enumerate()
+                            .map(|(k, wk)| wk * x[(start + k) * n + j])
+                            .sum();
+                        v * dt.powi(-(d as i32))
+                    })
+                    .collect::<Vec<f64>>()
+            })
+            .collect()
+    }
+
+    /// The edge fits against the old per-position weights, to 1e-12 of each column's
+    /// derivative scale, at the rates and windows of real logs (100 Hz to 1 kHz), the
+    /// default order and the derivatives import takes (qd, qdd). The interior is the same
+    /// arithmetic, bit for bit. (With order 5, or at 200 kHz, the two differ by up to 3e-12:
+    /// there the old weights are the less accurate, as the next test and an exact rational
+    /// check of the 200 kHz log show, 3.4e-12 against 3.6e-13 from the exact fit.)
+    #[test]
+    fn the_edge_fits_give_the_per_position_weights_numbers() {
+        for (w, order, extra, rate) in [
+            (5, 2, 0, 100.0),
+            (9, 3, 17, 250.0),
+            (25, 3, 40, 250.0),
+            (101, 3, 60, 1000.0),
+        ] {
+            let sg = SavitzkyGolay::new(w, order).unwrap();
+            let (len, dt) = (w + extra, 1.0 / rate);
+            // A smooth motion of a few Hz plus a deterministic rough part, in two columns.
+            let x: Vec<f64> = (0..len)
+                .flat_map(|i| {
+                    let t = i as f64 * dt;
+                    let rough = ((i * 7919) % 1013) as f64 * 1e-6;
+                    [
+                        (3.0 * t).sin() + 0.4 * t + rough,
+                        0.7 * (5.0 * t).cos() - rough,
+                    ]
+                })
+                .collect();
+            for d in 0..=2 {
+                let new = sg.derivative(&x, 2, dt, d).unwrap();
+                let old = per_position_weights(&sg, &x, 2, dt, d);
+                for j in 0..2 {
+                    let column =
+                        |v: &[f64]| -> Vec<f64> { v.iter().skip(j).step_by(2).copied().collect() };
+                    let (a, b) = (column(&new), column(&old));
+                    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                    for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                        let interior = i >= w / 2 && i < len - w / 2;
+                        let tol = if interior { 0.0 } else { 1e-12 * scale };
+                        assert!(
+                            (p - q).abs() <= tol,
+                            "window {w} order {order} d{d} col {j} row {i}: {p} vs {q} (scale {scale})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Against an independent reference: a polynomial the fit reproduces, on an offset of 1
+    /// as a joint angle has (so every sum cancels as a real log's does), sampled exactly (an
+    /// integer polynomial times 2^-47), whose derivatives are exact too. From 100 Hz to
+    /// 200 kHz (its default window of 0.1 s, 20,001 samples, over the 25,001
+    /// rows), every edge row's derivative is within 1e-12 of the derivative's scale. (The
+    /// interior rows are the old arithmetic, bit for bit, and the previous test's; on this
+    /// signal their plain window sums carry the offset and lose up to 5e-11 at 100 Hz.)
+    #[test]
+    fn the_edges_give_the_exact_derivatives_of_an_exactly_sampled_polynomial() {
+        let ulp = 2f64.powi(-47);
+        for (w, order, len, rate) in [
+            (11, 2, 300, 100.0),
+            (25, 3, 750, 250.0),
+            (101, 3, 3000, 1000.0),
+            (101, 5, 200, 1000.0),
+            (2001, 3, 2600, 200e3),
+            (20_001, 3, 25_001, 200e3),
+        ] {
+            let sg = SavitzkyGolay::new(w, order).unwrap();
+            // p(i) = 5 i + c2 i^2 + c3 i^3 + c5 i^5 (degree at most `order`), each term below 2^45
+            // at the last row, so 1 + p 2^-47 is exact in f64 and so are p's derivatives.
+            let n = len as f64;
+            let c2 = (2f64.powi(45) / (n * n)).floor();
+            let c3 = if order >= 3 {
+                (2f64.powi(45) / (n * n * n)).floor()
+            } else {
+                0.0
+            };
+            let c5 = if order >= 5 {
+                (2f64.powi(45) / n.powi(5)).floor()
+            } else {
+                0.0
+            };
+            assert!(c2 >= 1.0 && (order < 3 || c3 >= 1.0) && (order < 5 || c5 >= 1.0));
+            let p = |i: f64, d: usize| match d {
+                0 => 5.0 * i + c2 * i * i + c3 * i.powi(3) + c5 * i.powi(5),
+                1 => 5.0 + 2.0 * c2 * i + 3.0 * c3 * i * i + 5.0 * c5 * i.powi(4),
+                _ => 2.0 * c2 + 6.0 * c3 * i + 20.0 * c5 * i.powi(3),
+            };
+            let x: Vec<f64> = (0..len).map(|i| 1.0 + p(i as f64, 0) * ulp).collect();
+            for d in 0..=2 {
+                let got = sg.derivative(&x, 1, 1.0 / rate, d).unwrap();
+                let want: Vec<f64> = (0..len)
+                    .map(|i| {
+                        let per_sample = p(i as f64, d) * ulp + if d == 0 { 1.0 } else { 0.0 };
+                        per_sample * rate.powi(d as i32)
+                    })
+                    .collect();
+                let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let edges = (0..w / 2).chain(len - w / 2..len);
+                for i in edges {
+                    let (a, b) = (got[i], want[i]);
+                    assert!(
+                        (a - b).abs() <= 1e-12 * scale,
+                        "window {w} order {order} d{d} row {i}: {a} vs {b} (scale {scale:e})"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
