@@ -162,20 +162,41 @@ impl SavitzkyGolay {
         let pinv = self.pseudo_inverse();
         let centre = self.weights_from(&pinv, half, deriv);
         let mut out = vec![0.0; x.len()];
-        // All columns of a row at once, reading the window's rows in memory order; each
-        // column still sums its products in window order from -0.0 (as `Iterator::sum`),
-        // so the result is the per-column sum's, bit for bit, at a third of its time.
-        let mut acc = vec![0.0; n];
-        for row in half..len - half {
-            acc.fill(-0.0);
-            let window = &x[(row - half) * n..(row + half + 1) * n];
-            for (wk, sample) in centre.iter().zip(window.chunks_exact(n)) {
-                for (a, v) in acc.iter_mut().zip(sample) {
-                    *a += wk * v;
-                }
+        // The interior, column by column over a contiguous copy, BLOCK rows at a time. Each
+        // row's sum is still taken in window order from -0.0 (as `Iterator::sum`), so the
+        // numbers are those of one sum per row, bit for bit; but one sum alone waits on each
+        // addition before the next, and BLOCK independent ones keep the adder busy.
+        const BLOCK: usize = 8;
+        let mut col = vec![0.0; len];
+        for j in 0..n {
+            for (i, c) in col.iter_mut().enumerate() {
+                *c = x[i * n + j];
             }
-            for (o, a) in out[row * n..(row + 1) * n].iter_mut().zip(&acc) {
-                *o = a * scale;
+            let mut row = half;
+            while row < len - half {
+                let rows = BLOCK.min(len - half - row);
+                let mut acc = [-0.0f64; BLOCK];
+                if rows == BLOCK {
+                    for (k, wk) in centre.iter().enumerate() {
+                        let v: &[f64; BLOCK] = col[row - half + k..][..BLOCK]
+                            .try_into()
+                            .expect("BLOCK samples");
+                        for (a, v) in acc.iter_mut().zip(v) {
+                            *a += wk * v;
+                        }
+                    }
+                } else {
+                    for (k, wk) in centre.iter().enumerate() {
+                        let v = &col[row - half + k..][..rows];
+                        for (a, v) in acc.iter_mut().zip(v) {
+                            *a += wk * v;
+                        }
+                    }
+                }
+                for (r, a) in acc[..rows].iter().enumerate() {
+                    out[(row + r) * n + j] = a * scale;
+                }
+                row += rows;
             }
         }
         // The edge windows, samples 0..w for the first half-window of rows and len-w..len
