@@ -58,6 +58,26 @@ fn a_deflate_bomb_is_refused_before_it_is_inflated() {
     );
 }
 
+/// Members within the bound each but past it together, as the 1.5 MB bomb was
+/// (four members of 375 MB): refused from the sizes the archive declares, before the first
+/// is inflated. Before, the first member's 358 MB were allocated (here: refused by the
+/// allocator, so the error was "cannot allocate"; in `delan eval`, a 4.4 GB peak).
+#[test]
+fn an_archive_declaring_more_than_the_bound_in_all_is_refused_before_any_member_is_read() {
+    let third = MAX_NPZ_VALUES as u64 / 3 + 1;
+    let p = tmp("four.npz");
+    let names = ["a/q.npy", "a/qd.npy", "a/qdd.npy", "a/tau.npy"];
+    let members: Vec<(&str, u64)> = names.iter().map(|n| (*n, third)).collect();
+    zeros_npz(&p, &members);
+    let e = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("four.npz")
+            && e.contains("its 4 members inflate to")
+            && e.contains(&format!("{MAX_NPZ_VALUES} values")),
+        "{e}"
+    );
+}
+
 #[test]
 fn a_member_within_the_bound_that_cannot_be_allocated_is_an_error_naming_it() {
     // 16 Mi values, 128 MiB as f64: within MAX_NPZ_VALUES, past what this binary grants.

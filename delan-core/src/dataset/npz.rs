@@ -9,9 +9,9 @@
 //! size (checked before anything is allocated, and the read itself is bounded by the shape,
 //! since the archive's declared size can lie too), duplicate members, truncated or corrupt
 //! data (zip's CRC is checked). An archive holds at most [`MAX_NPZ_VALUES`] values, all
-//! members together, checked against each member's shape before its data is inflated; the
-//! values are reserved fallibly, so an allocation that fails is an error naming the member,
-//! never an abort.
+//! members together, checked against the sizes its directory declares before anything is
+//! inflated and against each member's shape before its data is; the values are reserved
+//! fallibly, so an allocation that fails is an error naming the member, never an abort.
 use crate::error::{Error, Result};
 use std::collections::BTreeSet;
 use std::io::{Read, Seek, Write};
@@ -595,6 +595,21 @@ pub fn read_npz_from<R: Read + Seek>(reader: R, path: &Path) -> Result<Vec<(Stri
             Some(n) => format!("member '{n}' appears more than once"),
             None => "a member name appears more than once".into(),
         }));
+    }
+    // Before anything is inflated: the sizes the central directory declares. A member holds
+    // at most 8 bytes per value after its preamble, so more bytes than this in all are more
+    // values than MAX_NPZ_VALUES, and a bomb stops here having allocated nothing. (A member
+    // that declares less than it holds is caught by its own read; archives whose sizes sit in
+    // data descriptors declare none, and get the per-member bound below alone.)
+    let preamble = (MAGIC.len() + 2 + 4 + MAX_HEADER) as u128;
+    let most = MAX_NPZ_VALUES as u128 * 8 + zip.len() as u128 * preamble;
+    if let Some(total) = zip.decompressed_size().filter(|&t| t > most) {
+        return Err(err(format!(
+            "its {} members inflate to {total} bytes, more than the {most} that \
+             {MAX_NPZ_VALUES} values (the most an archive may hold, 8 bytes each) and their \
+             headers occupy",
+            zip.len()
+        )));
     }
     let mut out: Vec<(String, NpyArray)> = Vec::with_capacity(zip.len());
     let mut keys = BTreeSet::new();
