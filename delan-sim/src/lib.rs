@@ -31,8 +31,7 @@
 //!   are not modelled (lock it, or the joint it follows, to load the rest). Position limits
 //!   are stored but not enforced by the simulator.
 //! - XML nested deeper than [`urdf::MAX_XML_DEPTH`] is refused before the URDF parser (which
-//!   recurses) sees it, and a URDF with more than [`urdf::MAX_JOINTS`] joints before a
-//!   model is built.
+//!   recurses) sees it, and so is a URDF with more than [`urdf::MAX_JOINTS`] joints.
 //! - Spatial vectors are `(linear, angular)` as in Pinocchio; SI units, gravity
 //!   `(0, 0, -9.81)` unless set.
 #![warn(missing_docs)]

@@ -117,13 +117,17 @@ pub const MAX_JOINTS: usize = 1000;
 
 /// Checks `text` with a non-recursive, linear-time XML reader (quick-xml) before urdf-rs
 /// sees it: nesting deeper than [`MAX_XML_DEPTH`] is [`Error::XmlTooDeep`] with the depth
-/// found, malformed XML is [`Error::Xml`] with the byte offset. Returns the names of the
+/// found, more than [`MAX_JOINTS`] `<joint>` elements is [`Error::TooManyJoints`] with the
+/// count (refused here, before urdf-rs builds its tree: 300 MB for a 20,000-joint file),
+/// malformed XML is [`Error::Xml`] with the byte offset. Returns the names of the
 /// links that have an `<inertial>` element (urdf-rs gives the others a zero default, so the
 /// parsed robot no longer tells them apart).
 fn check_xml(text: &str) -> Result<HashSet<String>> {
     use quick_xml::events::{BytesStart, Event};
     let mut reader = quick_xml::Reader::from_str(text);
     let (mut depth, mut deepest) = (0usize, 0usize);
+    // `<joint>` elements directly inside `<robot>`, the ones urdf-rs reads.
+    let mut joints = 0usize;
     let mut declared = HashSet::new();
     // The `<link>` element being read (its name) and its depth: an `<inertial>` directly
     // inside it declares its inertia.
@@ -141,6 +145,7 @@ fn check_xml(text: &str) -> Result<HashSet<String>> {
                 deepest = deepest.max(depth);
                 match e.local_name().as_ref() {
                     b"link" if depth == 2 => open_link = link_name(&e).map(|n| (n, depth)),
+                    b"joint" if depth == 2 => joints += 1,
                     b"inertial" => {
                         if let Some((name, d)) = &open_link {
                             if *d + 1 == depth {
@@ -153,6 +158,9 @@ fn check_xml(text: &str) -> Result<HashSet<String>> {
             }
             Ok(Event::Empty(e)) => {
                 deepest = deepest.max(depth + 1);
+                if depth == 1 && e.local_name().as_ref() == b"joint" {
+                    joints += 1;
+                }
                 if e.local_name().as_ref() == b"inertial" {
                     if let Some((name, d)) = &open_link {
                         if *d == depth {
@@ -183,6 +191,15 @@ fn check_xml(text: &str) -> Result<HashSet<String>> {
         return Err(Error::XmlTooDeep {
             limit: MAX_XML_DEPTH,
             found: deepest,
+        });
+    }
+    // Before anything sized by the joints: urdf-rs's tree, the loader's cycle check (which
+    // walks each link's parent chain, quadratic in a chain's length) and the nv x nv
+    // matrices of the model.
+    if joints > MAX_JOINTS {
+        return Err(Error::TooManyJoints {
+            limit: MAX_JOINTS,
+            found: joints,
         });
     }
     Ok(declared)
@@ -363,14 +380,6 @@ fn build(
     declared: &HashSet<String>,
     options: &UrdfOptions,
 ) -> Result<Model> {
-    // Before anything sized by the joints: the cycle check below is quadratic in a chain's
-    // length and a model's matrices are nv x nv.
-    if robot.joints.len() > MAX_JOINTS {
-        return Err(Error::TooManyJoints {
-            limit: MAX_JOINTS,
-            found: robot.joints.len(),
-        });
-    }
     let links: Vec<LinkInertial> = robot
         .links
         .iter()
