@@ -310,12 +310,14 @@ fn a_misspelt_field_member_is_refused_naming_it() {
 #[test]
 fn an_archive_past_the_value_bound_in_total_is_refused_at_the_member_that_crosses_it() {
     let half = MAX_NPZ_VALUES as u64 / 2 + 1;
-    let p = tmp("total").join("two.npz");
+    let dir = tmp("total");
+    let p = dir.join("two.npz");
     zeros::zeros_npz(
         &p,
         &[("a/q.npy", 1000), ("a/qd.npy", half), ("a/qdd.npy", half)],
     );
     let e = read_npz(&p).unwrap_err().to_string();
+    std::fs::remove_dir_all(&dir).unwrap();
     assert!(
         e.contains("two.npz")
             && e.contains("member 'a/qdd.npy'")

@@ -50,6 +50,7 @@ fn a_deflate_bomb_is_refused_before_it_is_inflated() {
     zeros_npz(&p, &[("a/q.npy", max + 1)]);
     assert!(std::fs::metadata(&p).unwrap().len() < 2 << 20);
     let e = read_npz(&p).unwrap_err().to_string();
+    std::fs::remove_file(&p).unwrap();
     assert!(
         e.contains("bomb.npz")
             && e.contains("member 'a/q.npy'")
@@ -70,6 +71,7 @@ fn an_archive_declaring_more_than_the_bound_in_all_is_refused_before_any_member_
     let members: Vec<(&str, u64)> = names.iter().map(|n| (*n, third)).collect();
     zeros_npz(&p, &members);
     let e = read_npz(&p).unwrap_err().to_string();
+    std::fs::remove_file(&p).unwrap();
     assert!(
         e.contains("four.npz")
             && e.contains("its 4 members inflate to")
@@ -86,6 +88,7 @@ fn a_member_within_the_bound_that_cannot_be_allocated_is_an_error_naming_it() {
     let p = tmp("big.npz");
     zeros_npz(&p, &[("run/tau.npy", len)]);
     let e = read_npz(&p).unwrap_err().to_string();
+    std::fs::remove_file(&p).unwrap();
     assert!(
         e.contains("big.npz")
             && e.contains("member 'run/tau.npy'")
@@ -97,6 +100,7 @@ fn a_member_within_the_bound_that_cannot_be_allocated_is_an_error_naming_it() {
     let p = tmp("fits.npz");
     zeros_npz(&p, &[("run/tau.npy", 1 << 20)]);
     let a = read_npz(&p).unwrap();
+    std::fs::remove_file(&p).unwrap();
     assert_eq!(a[0].1.shape, [1 << 20]);
     assert!(a[0].1.data.iter().all(|v| *v == 0.0));
 }
