@@ -344,14 +344,7 @@ pub fn claims(n: &Noise) -> Vec<Claim> {
         sig(median_at(n, "delan", 0, |r| r.test)),
         sig(median_at(n, "ffnn", 0, |r| r.test)),
     );
-    Claim::gated(
-        vec![if tests.is_empty() {
-            Claim::new("noise", claim, measured, false)
-        } else {
-            Claim::judged("noise", claim, measured, tests)
-        }],
-        gate,
-    )
+    Claim::gated(vec![Claim::judged("noise", claim, measured, tests)], gate)
 }
 
 /// `field` of `model`'s run at `level` per seed, in seed order (NaN for a missing run), so

@@ -526,16 +526,12 @@ pub fn claims_sample_size(s: &SampleSize, cr: &Criteria) -> Vec<Claim> {
     let below_claim =
         "DeLaN's offline test MSE is below the FF-NN's for small training sets (fig. 4.2 e)";
     vec![
-        if small.is_empty() {
-            Claim::new("offline-sample-size", below_claim, below, false)
-        } else {
-            Claim::judged(
-                "offline-sample-size",
-                below_claim,
-                below,
-                small.iter().map(|&i| ratio_test(i)).collect(),
-            )
-        },
+        Claim::judged(
+            "offline-sample-size",
+            below_claim,
+            below,
+            small.iter().map(|&i| ratio_test(i)).collect(),
+        ),
         gap,
     ]
 }

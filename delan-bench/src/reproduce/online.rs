@@ -489,11 +489,7 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
         })
         .collect();
     let judged = |claim: &str, measured: String, tests: Vec<Test>| {
-        if tests.is_empty() {
-            Claim::new("online-characters", claim, measured, false)
-        } else {
-            Claim::judged("online-characters", claim, measured, tests)
-        }
+        Claim::judged("online-characters", claim, measured, tests)
     };
     vec![
         judged(
@@ -856,29 +852,20 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         "median over {} runs, mean of cos_0 and cos_1: {ratios} (held if DeLaN is at most {factor}x RNE at every scale above 1x)",
         c.seeds
     );
-    let comparable = if high.is_empty() {
-        Claim::new(
-            "cosine-extrapolation",
-            comparable_claim,
-            comparable_measured,
-            false,
-        )
-    } else {
-        Claim::judged(
-            "cosine-extrapolation",
-            comparable_claim,
-            comparable_measured,
-            high.iter()
-                .map(|&i| {
-                    Test::new(
-                        format!("DeLaN / RNE median error at {}x", c.scales[i]),
-                        paired_bootstrap(c.seeds, |pick| med(&ds[i], pick) / med(&rs[i], pick)),
-                        Criterion::AtMost(factor),
-                    )
-                })
-                .collect(),
-        )
-    };
+    let comparable = Claim::judged(
+        "cosine-extrapolation",
+        comparable_claim,
+        comparable_measured,
+        high.iter()
+            .map(|&i| {
+                Test::new(
+                    format!("DeLaN / RNE median error at {}x", c.scales[i]),
+                    paired_bootstrap(c.seeds, |pick| med(&ds[i], pick) / med(&rs[i], pick)),
+                    Criterion::AtMost(factor),
+                )
+            })
+            .collect(),
+    );
     let (d1, d3, dg) = growth(c, "delan");
     let (f1, f3, fg) = growth(c, "ffnn");
     let top = c.scales.last().copied().unwrap_or(1.0);
@@ -960,18 +947,14 @@ fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
                 over(&rs, &fs, 0, format!("RNE / FF-NN median error at {}x", c.scales[0])),
             ],
         ),
-        if high.is_empty() {
-            Claim::new("wam-cosine", high_claim, high_measured, false)
-        } else {
-            Claim::judged(
-                "wam-cosine",
-                high_claim,
-                high_measured,
-                high.iter()
-                    .map(|&i| over(&fs, &ds, i, format!("FF-NN / DeLaN median error at {}x", c.scales[i])))
-                    .collect(),
-            )
-        },
+        Claim::judged(
+            "wam-cosine",
+            high_claim,
+            high_measured,
+            high.iter()
+                .map(|&i| over(&fs, &ds, i, format!("FF-NN / DeLaN median error at {}x", c.scales[i])))
+                .collect(),
+        ),
     ]
 }
 

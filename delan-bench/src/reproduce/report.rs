@@ -118,10 +118,12 @@ impl Claim {
         }
     }
 
-    /// A claim judged on intervals: held only if every test holds ([`Verdict::all`]).
+    /// A claim judged on intervals: held only if every test holds ([`Verdict::all`]); with
+    /// no test (nothing to measure, e.g. no size small enough) it is not held.
     pub fn judged(experiment: &str, claim: &str, measured: String, tests: Vec<Test>) -> Self {
         let mut c = Self::new(experiment, claim, measured, false);
-        c.held = Verdict::all(tests.iter().map(Test::verdict)) == Verdict::Held;
+        c.held =
+            !tests.is_empty() && Verdict::all(tests.iter().map(Test::verdict)) == Verdict::Held;
         c.tests = tests;
         c
     }
@@ -587,6 +589,9 @@ mod tests {
             test(0.1, 0.9, Criterion::Above(1.0)),
         ]);
         assert_eq!(beyond.verdict(), Verdict::NotHeld);
+        // Nothing measured holds nothing.
+        let empty = judged(vec![]);
+        assert_eq!((empty.verdict(), empty.held), (Verdict::NotHeld, false));
         let gated = Claim::gated(vec![held.clone()], Some("PD-only won".into()));
         assert_eq!(
             (gated[0].verdict(), gated[0].held),
