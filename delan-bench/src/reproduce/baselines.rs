@@ -20,7 +20,7 @@ use super::plot::RGBColor;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
 use super::stats::{
-    band_point, fitted_growth, median, median_at as med, paired_bootstrap, sig, Criterion,
+    band_point, by_seed, fitted_growth, median, median_at as med, paired_bootstrap, sig, Criterion,
 };
 use super::Ctx;
 use anyhow::{bail, Context, Result};
@@ -630,14 +630,12 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
 /// `model`'s mean test-character error per seed, in seed order (NaN for a missing run), so
 /// the bootstrap can pair rows by seed.
 fn chars_per_seed(b: &Baselines, model: &str) -> Vec<f64> {
-    (0..b.seeds as u64)
-        .map(|seed| {
-            b.online_characters
-                .iter()
-                .find(|r| r.model == model && r.seed == seed)
-                .map_or(f64::NAN, |r| r.test_mean)
-        })
-        .collect()
+    by_seed(b.seeds, |seed| {
+        b.online_characters
+            .iter()
+            .find(|r| r.model == model && r.seed == seed)
+            .map(|r| r.test_mean)
+    })
 }
 
 #[cfg(test)]

@@ -15,7 +15,9 @@
 use super::common::{concat, online};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{fitted_growth, median, median_at as stat, paired_bootstrap, sig, Criterion};
+use super::stats::{
+    by_seed, fitted_growth, median, median_at as stat, paired_bootstrap, sig, Criterion,
+};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::online::{EpochOutput, Learner, NetworkLearner};
@@ -530,22 +532,16 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
     let passes = l.settings.passes * l.settings.factor;
     // Per-seed values for the intervals, the rows paired by seed.
     let per_seed = |m: &str, es: bool, f: fn(&LongRun) -> f64| -> Vec<f64> {
-        (0..l.seeds as u64)
-            .map(|seed| {
-                runs_of(l, m, es)
-                    .find(|r| r.seed == seed)
-                    .map_or(f64::NAN, f)
-            })
-            .collect()
+        by_seed(l.seeds, |seed| {
+            runs_of(l, m, es).find(|r| r.seed == seed).map(f)
+        })
     };
     let index = |m: &str| -> Vec<f64> {
-        (0..l.seeds as u64)
-            .map(|seed| {
-                runs_of(l, m, false)
-                    .find(|r| r.seed == seed)
-                    .map_or(f64::NAN, |r| overfitting(r, n))
-            })
-            .collect()
+        by_seed(l.seeds, |seed| {
+            runs_of(l, m, false)
+                .find(|r| r.seed == seed)
+                .map(|r| overfitting(r, n))
+        })
     };
     let (ovd, ovf) = (index("delan"), index("ffnn"));
     let es_tests = ["delan", "ffnn"]

@@ -17,7 +17,9 @@ use super::friction_prior::{cosine_runs, CosineJob};
 use super::online::{learners_learned, COSINES};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{band_point, mean, median, median_at as med, paired_bootstrap, sig, Criterion};
+use super::stats::{
+    band_point, by_seed, mean, median, median_at as med, paired_bootstrap, sig, Criterion,
+};
 use super::Ctx;
 use anyhow::{bail, Result};
 use delan_control::controller::Phase;
@@ -350,14 +352,12 @@ pub fn claims(n: &Noise) -> Vec<Claim> {
 /// `field` of `model`'s run at `level` per seed, in seed order (NaN for a missing run), so
 /// the bootstrap can pair the rows by seed.
 fn per_seed(n: &Noise, model: &str, level: usize, field: fn(&NoiseRun) -> f64) -> Vec<f64> {
-    (0..n.seeds as u64)
-        .map(|seed| {
-            n.runs
-                .iter()
-                .find(|r| r.model == model && r.level == level && r.seed == seed)
-                .map_or(f64::NAN, field)
-        })
-        .collect()
+    by_seed(n.seeds, |seed| {
+        n.runs
+            .iter()
+            .find(|r| r.model == model && r.level == level && r.seed == seed)
+            .map(field)
+    })
 }
 
 #[cfg(test)]

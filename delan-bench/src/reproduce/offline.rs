@@ -3,7 +3,9 @@
 use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR, PRIMARY};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{band_point, fitted_growth, median, median_at, paired_bootstrap, Criterion};
+use super::stats::{
+    band_point, by_seed, fitted_growth, median, median_at, paired_bootstrap, Criterion,
+};
 use super::{Criteria, Ctx};
 use anyhow::{Context, Result};
 use delan_core::dataset::column_variance;
@@ -422,14 +424,12 @@ pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
 /// Test MSE of `model`'s runs at the `i`th size, one value per seed in seed order (NaN for a
 /// seed without a run), so the bootstrap can pair rows by seed.
 fn per_seed(s: &SampleSize, model: &str, i: usize) -> Vec<f64> {
-    (0..s.seeds as u64)
-        .map(|seed| {
-            s.runs
-                .iter()
-                .find(|r| r.model == model && r.n == s.sizes[i] && r.seed == seed)
-                .map_or(f64::NAN, |r| r.test_mse)
-        })
-        .collect()
+    by_seed(s.seeds, |seed| {
+        s.runs
+            .iter()
+            .find(|r| r.model == model && r.n == s.sizes[i] && r.seed == seed)
+            .map(|r| r.test_mse)
+    })
 }
 
 /// Both halves of fig. 4.2 e, each a statistic with its paired seed interval: FF-NN /

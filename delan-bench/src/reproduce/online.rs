@@ -8,7 +8,8 @@ use super::common::{delan_rows, extra_prior, learner, online, two_link_task_spac
 use super::plot::{self, colors, BoxGroup, BoxPanel, Panel, PathPanel, Series};
 use super::report::{Claim, Test};
 use super::stats::{
-    band_point, fitted_growth, mean, median, median_at as med, paired_bootstrap, sig, Criterion,
+    band_point, by_seed, fitted_growth, mean, median, median_at as med, paired_bootstrap, sig,
+    Criterion,
 };
 use super::{common::choose, Criteria, Ctx, Profile};
 use anyhow::Result;
@@ -542,13 +543,11 @@ fn per_seed(
     field: impl Fn(&CharacterRun) -> f64,
 ) -> Vec<f64> {
     let fixed = !kind(model).is_learned();
-    (0..c.seeds as u64)
-        .map(|seed| {
-            runs_of(c, model, n)
-                .find(|r| fixed || r.seed == seed)
-                .map_or(f64::NAN, &field)
-        })
-        .collect()
+    by_seed(c.seeds, |seed| {
+        runs_of(c, model, n)
+            .find(|r| fixed || r.seed == seed)
+            .map(&field)
+    })
 }
 
 /// One run of a cosine experiment: tracking error per test trajectory.
@@ -770,21 +769,18 @@ fn growth(c: &Cosine, model: &str) -> (f64, f64, f64) {
 fn cosine_per_seed(c: &Cosine, model: &str, i: usize) -> Vec<f64> {
     let s = c.scales[i];
     let fixed = !kind(model).is_learned();
-    (0..c.seeds as u64)
-        .map(|seed| {
-            c.runs
-                .iter()
-                .find(|r| r.model == model && (fixed || r.seed == seed))
-                .and_then(|r| {
-                    let e: Vec<f64> = COSINES
-                        .iter()
-                        .filter_map(|k| r.errors.get(&label(k, s)).copied())
-                        .collect();
-                    (e.len() == COSINES.len()).then(|| mean(&e))
-                })
-                .unwrap_or(f64::NAN)
-        })
-        .collect()
+    by_seed(c.seeds, |seed| {
+        c.runs
+            .iter()
+            .find(|r| r.model == model && (fixed || r.seed == seed))
+            .and_then(|r| {
+                let e: Vec<f64> = COSINES
+                    .iter()
+                    .filter_map(|k| r.errors.get(&label(k, s)).copied())
+                    .collect();
+                (e.len() == COSINES.len()).then(|| mean(&e))
+            })
+    })
 }
 
 /// Per scale, [`cosine_per_seed`] of `model`.

@@ -21,7 +21,7 @@
 use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{median, median_at as stat, paired_bootstrap, sig, Criterion};
+use super::stats::{by_seed, median, median_at as stat, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use candle_core::DType;
@@ -637,13 +637,11 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
         // Per-seed values for the intervals, the rows paired by seed; PD and RNE, run
         // once, repeat their one run.
         let per_seed = |m: &str, b: usize, f: &dyn Fn(&PayloadRun) -> f64| -> Vec<f64> {
-            (0..p.seeds as u64)
-                .map(|seed| {
-                    runs_of(p, r, m, b)
-                        .find(|run| run.seed == seed || run.buffer == 0)
-                        .map_or(f64::NAN, f)
-                })
-                .collect()
+            by_seed(p.seeds, |seed| {
+                runs_of(p, r, m, b)
+                    .find(|run| run.seed == seed || run.buffer == 0)
+                    .map(f)
+            })
         };
         // Passes to recover, never as after + 1 (later than any pass).
         let never = (s.after + 1) as f64;

@@ -37,6 +37,14 @@ pub fn band_point(x: f64, values: &[f64]) -> (f64, f64, f64, f64) {
     )
 }
 
+/// One value per seed 0..seeds, in seed order, for [`paired_bootstrap`] to pair rows by
+/// seed: `value(seed)`, NaN for a seed without one (a missing run).
+pub fn by_seed(seeds: usize, value: impl Fn(u64) -> Option<f64>) -> Vec<f64> {
+    (0..seeds as u64)
+        .map(|seed| value(seed).unwrap_or(f64::NAN))
+        .collect()
+}
+
 /// The median of `values` at the seed indices `pick` (a bootstrap resample).
 pub fn median_at(values: &[f64], pick: &[usize]) -> f64 {
     median(&pick.iter().map(|&i| values[i]).collect::<Vec<_>>())
@@ -305,6 +313,13 @@ mod tests {
         );
         let one = paired_bootstrap(1, |_| 7.0);
         assert_eq!((one.low, one.high, one.resamples), (7.0, 7.0, 0));
+    }
+
+    #[test]
+    fn by_seed_keeps_seed_order_and_marks_a_missing_run() {
+        let v = by_seed(3, |s| (s != 1).then_some(10.0 * s as f64));
+        assert_eq!((v[0], v[2]), (0.0, 20.0));
+        assert!(v[1].is_nan());
     }
 
     #[test]

@@ -21,7 +21,9 @@
 use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
-use super::stats::{band_point, median, median_at as stat, paired_bootstrap, sig, Criterion};
+use super::stats::{
+    band_point, by_seed, median, median_at as stat, paired_bootstrap, sig, Criterion,
+};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::feedforward::{FeedForward, JointSelect, Learned};
@@ -441,20 +443,18 @@ pub fn claims(t: &TaskSpace) -> Vec<Claim> {
         // once, repeat their one run.
         let per_seed = |m: &str, mirrored: bool| -> Vec<f64> {
             let fixed = !super::online::kind(m).is_learned();
-            (0..t.seeds as u64)
-                .map(|seed| {
-                    t.runs
-                        .iter()
-                        .find(|x| x.robot == r && x.model == m && (fixed || x.seed == seed))
-                        .map_or(f64::NAN, |x| {
-                            if mirrored {
-                                x.mirrored_mean
-                            } else {
-                                x.own_mean
-                            }
-                        })
-                })
-                .collect()
+            by_seed(t.seeds, |seed| {
+                t.runs
+                    .iter()
+                    .find(|x| x.robot == r && x.model == m && (fixed || x.seed == seed))
+                    .map(|x| {
+                        if mirrored {
+                            x.mirrored_mean
+                        } else {
+                            x.own_mean
+                        }
+                    })
+            })
         };
         let (dm, fm, dow, pdm) = (
             per_seed("delan", true),
