@@ -134,6 +134,8 @@ fn stepper(case: &Case) -> impl FnMut() {
         )
         .unwrap(),
         power_weight: 0.0,
+        fit: delan_core::train::Fit::Inverse,
+        inv_var_qdd: Tensor::ones((1, n), DType::F32, &Device::Cpu).unwrap(),
     };
     let mut opt = Optimizer::new(model.params(), case.optimizer, 1e-4, 1e-5).unwrap();
     move || {

@@ -69,6 +69,9 @@ pub enum Error {
     #[error("model kind '{kind}' has no {what}: it predicts the torque only")]
     NoDecomposition { kind: String, what: &'static str },
 
+    #[error("{model} has no forward model (qdd from tau): train a DeLaN whose prior is affine in qdd, or a forward FF-NN (`--fit forward`)")]
+    NoForwardModel { model: String },
+
     #[error("prior '{prior}' settings: {reason}")]
     PriorConfig { prior: String, reason: String },
 

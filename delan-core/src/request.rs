@@ -28,9 +28,9 @@ use crate::device::DeviceSpec;
 use crate::error::{config_err, invalid, Error, Result};
 use crate::io::checkpoint::Normalisation;
 use crate::nn::params::{InitScheme, Initializer};
-use crate::train::metrics::{evaluate, Metrics};
+use crate::train::metrics::{evaluate, evaluate_forward, Metrics};
 use crate::train::optim::OptimizerKind;
-use crate::train::{EarlyStopping, EpochInfo, LossKind, TrainConfig};
+use crate::train::{EarlyStopping, EpochInfo, Fit, LossKind, TrainConfig};
 use crate::{
     Activation, Features, InverseDynamics, Model, ModelConfig, ModelName, NetworkConfig,
     PriorConfig, Registry, Trajectory,
@@ -114,6 +114,7 @@ pub struct TrainRequest {
     pub seed: u64,
     pub optimizer: OptimizerKind,
     pub loss: LossKind,
+    pub fit: Fit,
     pub power_weight: f64,
     pub keep_last_batch: bool,
     pub dtype: Precision,
@@ -157,6 +158,7 @@ impl Default for TrainRequest {
             seed: t.seed,
             optimizer: t.optimizer,
             loss: t.loss,
+            fit: t.fit,
             power_weight: t.power_weight,
             keep_last_batch: !t.drop_last,
             dtype: Precision::default(),
@@ -211,6 +213,7 @@ impl TrainRequest {
         doc("seed", "Seed of the initial weights, the batch order and a random split."),
         doc("optimizer", "adam, amsgrad (the public PyTorch code) or adamw (the public JAX code)."),
         doc("loss", "mse or normalized (per-joint torque variance)."),
+        doc("fit", "The dynamics the loss scores: inverse (torque), forward (acceleration qdd = H^-1 (tau - c - g), normalised by the acceleration variance under the normalized loss) or combined (both terms); forward and combined need a forward model (a DeLaN prior affine in qdd)."),
         doc("power_weight", "Weight of the power-conservation loss (0: off)."),
         doc("keep_last_batch", "Use the last partial batch of each epoch too (the public code drops it)."),
         doc("dtype", "f32 or f64."),
@@ -273,6 +276,7 @@ impl TrainRequest {
             weight_decay: self.weight_decay,
             optimizer: self.optimizer,
             loss: self.loss,
+            fit: self.fit,
             power_weight: self.power_weight,
             drop_last: !self.keep_last_batch,
             seed: self.seed,
@@ -630,6 +634,21 @@ pub fn train(
     if let Some(m) = &test_metrics {
         ensure_finite("test", m)?;
     }
+    // The forward model's errors wherever the model has one (any fit): an error there (an
+    // H that is not positive definite somewhere) is reported in its place, not raised, so
+    // an inverse-trained model still saves.
+    let forward = |s: &Samples| -> Value {
+        match evaluate_forward(&model, s) {
+            Ok(m) => serde_json::to_value(m).expect("metrics serialise"),
+            Err(e) => json!({ "error": e.to_string() }),
+        }
+    };
+    let forward_json = model.has_forward().then(|| {
+        json!({
+            "train": forward(&fit),
+            "test": test.as_ref().map(forward),
+        })
+    });
     let predict_us = predict_micros(&model, test.as_ref().unwrap_or(&fit));
     let metrics_json = |m: &Metrics| serde_json::to_value(m).expect("metrics serialise");
     let mut result = json!({
@@ -646,6 +665,7 @@ pub fn train(
         "train": metrics_json(&train_metrics),
         "validation": report.validation.as_ref().map(metrics_json),
         "test": test_metrics.as_ref().map(metrics_json),
+        "forward": forward_json,
         "epochs": (!is_baseline).then_some(report.epochs),
         "best_epoch": (!is_baseline).then_some(report.best_epoch),
         "steps": (!is_baseline).then_some(report.steps),

@@ -194,6 +194,8 @@ fn weight_gradients_match_finite_differences_of_the_loss() {
             loss: LossKind::Normalized,
             inv_var,
             power_weight: 0.3,
+            fit: delan_core::train::Fit::Inverse,
+            inv_var_qdd: Tensor::ones((1, 3), DType::F64, &Device::Cpu).unwrap(),
         };
         let batch = [q.clone(), qd.clone(), qdd.clone(), tau.clone()];
         let loss = || batch_loss(&model, &batch, &objective).unwrap();

@@ -334,6 +334,8 @@ fn weight_gradients_of_every_shipped_prior_match_finite_differences() {
             loss: LossKind::Normalized,
             inv_var: Tensor::new(&[[1.0, 0.5, 2.0]], &Device::Cpu).unwrap(),
             power_weight: 0.3,
+            fit: delan_core::train::Fit::Inverse,
+            inv_var_qdd: Tensor::ones((1, 3), DType::F64, &Device::Cpu).unwrap(),
         };
         let loss = || batch_loss(&d, &batch, &objective).unwrap();
         let grads = loss().backward().unwrap();

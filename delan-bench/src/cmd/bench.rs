@@ -255,6 +255,8 @@ fn train_step_ms(model: &Model, samples: usize, scale: usize) -> Result<f64> {
         loss: LossKind::Mse,
         inv_var: Tensor::ones((1, n), DType::F32, &Device::Cpu)?,
         power_weight: 0.0,
+        fit: delan_core::train::Fit::Inverse,
+        inv_var_qdd: Tensor::ones((1, n), DType::F32, &Device::Cpu)?,
     };
     let mut opt = Optimizer::new(model.params(), OptimizerKind::Amsgrad, 1e-5, 1e-5)?;
     let reps = if n == 2 { 20 } else { 4 };
@@ -330,6 +332,7 @@ fn train_seconds_jax(registry: &Registry, epochs: usize) -> Result<f64> {
         weight_decay: 1e-5,
         optimizer: OptimizerKind::Adamw,
         loss: LossKind::Normalized,
+        fit: delan_core::train::Fit::Inverse,
         power_weight: 0.0,
         drop_last: true,
         seed: 0,

@@ -9,7 +9,7 @@ use delan_core::nn::params::InitScheme;
 use delan_core::request::{self, prior_report, DefaultTest, Precision, TrainRequest};
 use delan_core::train::metrics::{evaluate, Metrics};
 use delan_core::train::optim::OptimizerKind;
-use delan_core::train::LossKind;
+use delan_core::train::{Fit, LossKind};
 use delan_core::{Activation, Features, ModelName, Registry, Trajectory};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -59,6 +59,8 @@ pub struct TrainArgs {
     pub optimizer: OptimizerKind,
     #[arg(long, default_value_t = req().loss)]
     pub loss: LossKind,
+    #[arg(long, default_value_t = req().fit)]
+    pub fit: Fit,
     #[arg(long, default_value_t = req().power_weight, allow_negative_numbers = true)]
     pub power_weight: f64,
     #[arg(long)]
@@ -193,6 +195,7 @@ impl TrainArgs {
             seed: self.seed,
             optimizer: self.optimizer,
             loss: self.loss,
+            fit: self.fit,
             power_weight: self.power_weight,
             keep_last_batch: self.keep_last_batch,
             dtype: self.dtype,
@@ -342,6 +345,25 @@ fn print_metrics(r: &serde_json::Value) {
             }
             if let Some(e) = m.get("mass_matrix_min_eigenvalue") {
                 println!("{:>10}  smallest mass-matrix eigenvalue {}", "", fmt_opt(e));
+            }
+        }
+    }
+    if let Some(f) = r.get("forward").filter(|f| !f.is_null()) {
+        for set in ["train", "test"] {
+            let m = &f[set];
+            if m.is_null() {
+                continue;
+            }
+            match m.get("error") {
+                Some(e) => println!("{:>10}  forward model: {}", set, e.as_str().unwrap_or("?")),
+                None => println!(
+                    "{:>10}  forward model: acceleration {:.3e}  normalised {:.3e}",
+                    set,
+                    m["acceleration_mse"].as_f64().unwrap_or(f64::NAN),
+                    m["normalized_acceleration_mse"]
+                        .as_f64()
+                        .unwrap_or(f64::NAN),
+                ),
             }
         }
     }

@@ -46,6 +46,55 @@ pub fn cholesky_solve(l: &[f64], x: &mut [f64], n: usize) {
     }
 }
 
+/// LU factorisation with partial pivoting in place: `a` becomes L (unit diagonal, below)
+/// and U (on and above), `perm[i]` the row of A in row i. An error for a singular matrix.
+pub fn lu(a: &mut [f64], perm: &mut [usize], n: usize) -> Result<(), String> {
+    for (i, p) in perm.iter_mut().enumerate() {
+        *p = i;
+    }
+    for c in 0..n {
+        let p = (c..n)
+            .max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))
+            .expect("a non-empty range");
+        let pivot = a[p * n + c];
+        if !(pivot.abs() > 0.0) {
+            return Err(format!("matrix is singular (column {c}: pivot {pivot})"));
+        }
+        if p != c {
+            for j in 0..n {
+                a.swap(c * n + j, p * n + j);
+            }
+            perm.swap(c, p);
+        }
+        for r in c + 1..n {
+            let f = a[r * n + c] / a[c * n + c];
+            a[r * n + c] = f;
+            for j in c + 1..n {
+                a[r * n + j] -= f * a[c * n + j];
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Solves A x = b with the factors of [`lu`] in place (`x` holds b on entry); n <= 64
+/// (no allocation).
+pub fn lu_solve(lu: &[f64], perm: &[usize], x: &mut [f64], n: usize) {
+    let b: [f64; 64] = std::array::from_fn(|i| if i < n { x[perm[i]] } else { 0.0 });
+    x[..n].copy_from_slice(&b[..n]);
+    for i in 0..n {
+        for k in 0..i {
+            x[i] -= lu[i * n + k] * x[k];
+        }
+    }
+    for i in (0..n).rev() {
+        for k in i + 1..n {
+            x[i] -= lu[i * n + k] * x[k];
+        }
+        x[i] /= lu[i * n + i];
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

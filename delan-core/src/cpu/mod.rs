@@ -8,3 +8,4 @@ pub(crate) mod linalg;
 pub(crate) mod ops;
 pub(crate) mod real;
 pub(crate) mod simd;
+pub(crate) mod solve;

@@ -139,6 +139,15 @@ impl InverseDynamics for Model {
     fn params(&self) -> &Params {
         self.as_dyn().params()
     }
+    fn forward(&self, q: &Tensor, qd: &Tensor, tau: &Tensor) -> Result<Tensor> {
+        self.as_dyn().forward(q, qd, tau)
+    }
+    fn has_forward(&self) -> bool {
+        self.as_dyn().has_forward()
+    }
+    fn describe(&self) -> String {
+        self.as_dyn().describe()
+    }
     fn unconstrained_mass_matrix(&self, q: &Tensor, qd: &Tensor) -> Result<Option<Tensor>> {
         self.as_dyn().unconstrained_mass_matrix(q, qd)
     }

@@ -2,7 +2,7 @@
 //! and the prior's forces from their outputs.
 use super::config::NetworkConfig;
 use super::dynamics::{Decomposition, InverseDynamics};
-use crate::error::{config_err, Error, Result};
+use crate::error::{config_err, Result};
 use crate::nn::features::Features;
 use crate::nn::layer::{Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, HIDDEN_GAIN};
 use crate::nn::params::{Initializer, Params};
@@ -344,10 +344,14 @@ impl Delan {
         Ok((f.conservative()? * qd)?.sum(1)?)
     }
 
-    /// Forward dynamics qdd = (H + lambda I)^-1 (tau - c - g - tau_nc), by a Cholesky
-    /// factorisation and two triangular solves per sample (no inverse); lambda is the
-    /// prior's forward regularisation (0 for the mass-matrix priors). An error for a prior
-    /// whose torque is not affine in qdd (a residual nu(q, qd, qdd)).
+    /// Forward dynamics qdd = (H + lambda I)^-1 (tau - c - g - tau_nc), differentiable in
+    /// the weights (so it trains with a forward loss): a Cholesky factorisation and two
+    /// triangular solves per sample, no inverse ([`crate::prior::mass::spd_solve`]; LU
+    /// with pivoting for an H that is not positive definite by construction);
+    /// lambda is the prior's forward regularisation (0 for the mass-matrix priors). For a
+    /// prior that parametrises H^-1 itself (a Hamiltonian prior,
+    /// [`Prior::inverse_mass_matrix`]) one product qdd = H^-1 (tau - c - g - tau_nc). An
+    /// error for a prior whose torque is not affine in qdd (a residual nu(q, qd, qdd)).
     pub fn forward(&self, q: &Tensor, qd: &Tensor, tau: &Tensor) -> Result<Tensor> {
         let props = self.prior.properties();
         if !props.affine_in_qdd {
@@ -357,27 +361,30 @@ impl Delan {
             ));
         }
         let zero = qd.zeros_like()?;
-        let (f, h) = self.with_input((q, qd, &zero), false, |x| {
-            Ok((self.prior.forces(x)?, self.prior.mass_matrix(x)?))
+        // One pass of the heads and networks for the forces and H (or H^-1).
+        let (f, inverse) = self.with_input((q, qd, &zero), false, |x| {
+            let f = self.prior.forces(x)?;
+            Ok(match self.prior.inverse_mass_matrix(x)? {
+                Some(minv) => (f, Ok(minv)),
+                None => (f, Err(self.prior.mass_matrix(x)?)),
+            })
         })?;
         let rhs = (tau - f.total()?)?;
-        let (b, n) = rhs.dims2()?;
-        let h: Vec<f64> = h.flatten_all()?.to_dtype(DType::F64)?.to_vec1()?;
-        let mut x: Vec<f64> = rhs.flatten_all()?.to_dtype(DType::F64)?.to_vec1()?;
-        let mut a = vec![0.0; n * n];
-        let mut l = vec![0.0; n * n];
-        for s in 0..b {
-            a.copy_from_slice(&h[s * n * n..(s + 1) * n * n]);
-            for i in 0..n {
-                a[i * n + i] += props.forward_regularisation;
-            }
-            crate::cpu::linalg::cholesky(&a, &mut l, n).map_err(|reason| Error::Numerical {
-                what: format!("forward dynamics, sample {s}"),
-                reason,
-            })?;
-            crate::cpu::linalg::cholesky_solve(&l, &mut x[s * n..(s + 1) * n], n);
+        let mut h = match inverse {
+            Ok(minv) => return crate::prior::mass::matvec(&minv, &rhs),
+            Err(h) => h,
+        };
+        if props.forward_regularisation != 0.0 {
+            let n = rhs.dim(1)?;
+            let eye =
+                Tensor::eye(n, h.dtype(), h.device())?.affine(props.forward_regularisation, 0.0)?;
+            h = h.broadcast_add(&eye.unsqueeze(0)?)?;
         }
-        Ok(Tensor::from_vec(x, (b, n), q.device())?.to_dtype(q.dtype())?)
+        if props.mass_matrix_pd {
+            crate::prior::mass::spd_solve(&h, &rhs, "forward dynamics")
+        } else {
+            crate::prior::mass::symmetric_solve(&h, &rhs, "forward dynamics")
+        }
     }
 
     /// Network sizes.
@@ -523,6 +530,18 @@ impl InverseDynamics for Delan {
 
     fn params(&self) -> &Params {
         &self.params
+    }
+
+    fn forward(&self, q: &Tensor, qd: &Tensor, tau: &Tensor) -> Result<Tensor> {
+        Delan::forward(self, q, qd, tau)
+    }
+
+    fn has_forward(&self) -> bool {
+        self.prior.properties().affine_in_qdd
+    }
+
+    fn describe(&self) -> String {
+        format!("delan (prior '{}')", self.prior.name())
     }
 
     fn unconstrained_mass_matrix(&self, q: &Tensor, qd: &Tensor) -> Result<Option<Tensor>> {

@@ -47,6 +47,25 @@ pub trait InverseDynamics {
     /// The trainable parameters.
     fn params(&self) -> &Params;
 
+    /// Forward dynamics qdd = f(q, qd, tau), differentiable in the weights, for a model
+    /// that has one ([`InverseDynamics::has_forward`]); an error naming the model
+    /// otherwise.
+    fn forward(&self, _q: &Tensor, _qd: &Tensor, _tau: &Tensor) -> Result<Tensor> {
+        Err(crate::Error::NoForwardModel {
+            model: self.describe(),
+        })
+    }
+
+    /// Whether [`InverseDynamics::forward`] answers: a DeLaN whose prior is affine in qdd.
+    fn has_forward(&self) -> bool {
+        false
+    }
+
+    /// The model as error messages name it (`delan (prior 'thesis')`, `ffnn`, a kind).
+    fn describe(&self) -> String {
+        "this model".into()
+    }
+
     /// The mass matrix at (q, qd), (batch, n_dof, n_dof), for a model whose mass matrix is
     /// *not* positive definite by construction (the evaluation reports its smallest
     /// eigenvalue); `None` otherwise.

@@ -156,6 +156,7 @@ impl<T: Real> Predictor<T> {
             forces: ScalarForces::new(n, parts.len()),
             h: vec![0.0; n * n],
             chol: vec![0.0; n * n],
+            perm: vec![0; n],
             rhs: vec![0.0; n],
             fq: vec![0.0; n],
             fx: vec![0.0; 2 * n],

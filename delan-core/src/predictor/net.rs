@@ -97,6 +97,9 @@ pub(super) struct Scratch<T> {
     /// n x n matrices in f64 for the factorisation.
     pub(super) h: Vec<f64>,
     pub(super) chol: Vec<f64>,
+    /// Row permutation of an LU factorisation (a mass matrix that need not be positive
+    /// definite).
+    pub(super) perm: Vec<usize>,
     pub(super) rhs: Vec<f64>,
     /// Feature evaluation in f64: q, features, their Jacobian.
     pub(super) fq: Vec<f64>,

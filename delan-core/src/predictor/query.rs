@@ -389,23 +389,45 @@ impl<T: Real> Predictor<T> {
         let s = &mut self.s;
         let mut chol = std::mem::take(&mut s.chol);
         let mut h = std::mem::take(&mut s.h);
+        // A prior that parametrises H^-1 (Hamiltonian): one product, no factorisation.
+        if with_views(d, s, |prior, x, _| prior.inverse_mass_matrix(&x, &mut h)) {
+            for i in 0..n {
+                chol[i] = (0..n).map(|j| h[i * n + j] * s.rhs[j]).sum();
+            }
+            s.rhs.copy_from_slice(&chol[..n]);
+            (s.chol, s.h) = (chol, h);
+            for i in 0..n {
+                qdd[i] = T::from_f64(self.s.rhs[i]);
+            }
+            return Ok(());
+        }
         let have_factor = props.forward_regularisation == 0.0
             && with_views(d, s, |prior, x, _| prior.mass_factor(&x, &mut chol));
         let result = if have_factor {
+            linalg::cholesky_solve(&chol, &mut s.rhs, n);
             Ok(())
         } else {
             with_views(d, s, |prior, x, _| prior.mass_matrix(&x, &mut h));
             for i in 0..n {
                 h[i * n + i] += props.forward_regularisation;
             }
-            linalg::cholesky(&h, &mut chol, n).map_err(|reason| Error::Numerical {
+            let numerical = |reason| Error::Numerical {
                 what: "forward dynamics".into(),
                 reason,
-            })
+            };
+            if props.mass_matrix_pd {
+                linalg::cholesky(&h, &mut chol, n)
+                    .map(|()| linalg::cholesky_solve(&chol, &mut s.rhs, n))
+                    .map_err(numerical)
+            } else {
+                // Not positive definite by construction (black-box Lagrangian): LU with
+                // pivoting, as the candle model's forward dynamics.
+                chol.copy_from_slice(&h);
+                linalg::lu(&mut chol, &mut s.perm, n)
+                    .map(|()| linalg::lu_solve(&chol, &s.perm, &mut s.rhs, n))
+                    .map_err(numerical)
+            }
         };
-        if result.is_ok() {
-            linalg::cholesky_solve(&chol, &mut s.rhs, n);
-        }
         (s.chol, s.h) = (chol, h);
         result?;
         for i in 0..n {

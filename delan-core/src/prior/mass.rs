@@ -19,6 +19,10 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Device, Layout, Shape, Storage, Tensor};
 use serde::{Deserialize, Serialize};
 
+/// X = A^-1 B for symmetric A (positive definite, or not), differentiable: the solve inside
+/// forward dynamics and the Hamiltonian prior's H = (H^-1)^-1.
+pub use crate::cpu::solve::{spd_solve, symmetric_solve};
+
 /// The parametrisation of H through its factor L.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

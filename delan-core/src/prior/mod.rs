@@ -405,6 +405,14 @@ pub trait Prior: Send + Sync + Debug {
     /// d2L/dqd2, which may depend on qd).
     fn mass_matrix(&self, x: &PriorInput<'_>) -> Result<Tensor>;
 
+    /// H^-1 at the state, (batch, n_dof, n_dof), for a prior that parametrises the inverse
+    /// mass matrix itself (a Hamiltonian prior, H(q, p) = 1/2 p^T M^-1(q) p + V(q)): forward
+    /// dynamics is then the product qdd = H^-1 (tau - c - g - tau_nc) instead of a solve.
+    /// `None` (the default): forward dynamics solves with [`Prior::mass_matrix`].
+    fn inverse_mass_matrix(&self, _x: &PriorInput<'_>) -> Result<Option<Tensor>> {
+        Ok(None)
+    }
+
     /// What holds of this prior's model (default: a rigid-body prior).
     fn properties(&self) -> Properties {
         Properties::default()

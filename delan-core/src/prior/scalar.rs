@@ -108,6 +108,13 @@ pub trait ScalarPrior: Send + Sync + Debug {
         false
     }
 
+    /// H^-1 at the state (n x n row-major), for a prior that parametrises the inverse mass
+    /// matrix itself (see [`crate::prior::Prior::inverse_mass_matrix`]); returns whether it
+    /// wrote one.
+    fn inverse_mass_matrix(&mut self, _x: &ScalarInput<'_>, _minv: &mut [f64]) -> bool {
+        false
+    }
+
     /// V(q), where the prior has one.
     fn potential_energy(&mut self, _x: &ScalarInput<'_>) -> Option<f64> {
         None

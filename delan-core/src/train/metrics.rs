@@ -257,3 +257,73 @@ pub fn evaluate(model: &dyn InverseDynamics, samples: &Samples) -> Result<Metric
     }
     Ok(m)
 }
+
+/// Errors of a model's forward dynamics qdd_hat = f(q, qd, tau) on a set of samples.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ForwardMetrics {
+    pub samples: usize,
+    /// mean_s sum_j (qdd_hat - qdd)^2.
+    pub acceleration_mse: f64,
+    /// Per joint: mean_s (qdd_hat_j - qdd_j)^2.
+    pub acceleration_mse_per_joint: Vec<f64>,
+    /// mean_s sum_j (qdd_hat - qdd)^2 / var(qdd_j): the public JAX code's normalised
+    /// forward error, with the variance of these samples.
+    pub normalized_acceleration_mse: f64,
+}
+
+/// The forward dynamics of `model` at every sample's (q, qd, tau), in chunks, (len, n)
+/// row-major f64; [`crate::Error::NoForwardModel`] for a model without one.
+pub fn predict_forward(model: &dyn InverseDynamics, samples: &Samples) -> Result<Vec<f64>> {
+    let n = samples.n_dof;
+    let dtype = model.params().dtype();
+    let device = model.params().device();
+    let len = samples.len();
+    let mut out = Vec::with_capacity(samples.q.len());
+    const CHUNK: usize = 2048;
+    let mut a = 0;
+    while a < len {
+        let b = (a + CHUNK).min(len);
+        let t = |v: &[f64]| -> Result<Tensor> {
+            Ok(Tensor::from_slice(&v[a * n..b * n], (b - a, n), device)?.to_dtype(dtype)?)
+        };
+        let qdd = model.forward(&t(&samples.q)?, &t(&samples.qd)?, &t(&samples.tau)?)?;
+        out.extend(qdd.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?);
+        a = b;
+    }
+    Ok(out)
+}
+
+/// [`predict_forward`] scored against the samples' measured qdd; a non-finite error is an
+/// error naming it.
+pub fn evaluate_forward(model: &dyn InverseDynamics, samples: &Samples) -> Result<ForwardMetrics> {
+    samples.validate()?;
+    let n = samples.n_dof;
+    let len = samples.len();
+    let pred = predict_forward(model, samples)?;
+    let per_joint: Vec<f64> = (0..n)
+        .map(|j| {
+            (0..len)
+                .map(|s| (pred[s * n + j] - samples.qdd[s * n + j]).powi(2))
+                .sum::<f64>()
+                / len as f64
+        })
+        .collect();
+    let var = crate::dataset::column_variance(&samples.qdd, n);
+    let normalized = per_joint.iter().zip(&var).map(|(e, v)| e / v).sum::<f64>();
+    let m = ForwardMetrics {
+        samples: len,
+        acceleration_mse: per_joint.iter().sum(),
+        acceleration_mse_per_joint: per_joint,
+        normalized_acceleration_mse: normalized,
+    };
+    if !m.acceleration_mse.is_finite() {
+        return Err(Error::Numerical {
+            what: format!("forward dynamics on {len} samples"),
+            reason: format!(
+                "acceleration_mse = {} is not finite (the model diverged, or its mass matrix is near singular)",
+                m.acceleration_mse
+            ),
+        });
+    }
+    Ok(m)
+}

@@ -1,12 +1,13 @@
-//! Minibatch training with Adam and L2 weight decay (thesis eq. 3.10), an optional
-//! power-conservation loss and optional early stopping on a validation set.
+//! Minibatch training with Adam and L2 weight decay (thesis eq. 3.10) of the inverse, the
+//! forward or both dynamics ([`Fit`]), an optional power-conservation loss and optional
+//! early stopping on a validation set.
 pub mod metrics;
 pub mod optim;
 
 use crate::dataset::Samples;
 use crate::error::{config_err, invalid, Error, Result};
 use crate::model::{InverseDynamics, Model};
-use crate::train::metrics::{evaluate, Metrics};
+use crate::train::metrics::{evaluate, evaluate_forward, Metrics};
 use crate::train::optim::{Optimizer, OptimizerKind};
 use candle_core::{DType, Tensor};
 use rand::seq::SliceRandom;
@@ -51,6 +52,67 @@ impl FromStr for LossKind {
     }
 }
 
+/// Which dynamics a model is fitted by: its inverse model (torque from the motion, thesis
+/// eq. 3.10), its forward model (acceleration from the torque, qdd_hat = H^-1 (tau - c - g),
+/// the forward term of the public JAX code's losses) or both terms summed (the public JAX
+/// code's `dynamics_model` computes both).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Fit {
+    /// mean_b sum_j w_j (tau_hat - tau)_j^2.
+    #[default]
+    Inverse,
+    /// mean_b sum_j v_j (qdd_hat - qdd)_j^2, v_j = 1 or 1 / var_train(qdd_j).
+    Forward,
+    /// The inverse term plus the forward term.
+    Combined,
+}
+
+impl Fit {
+    /// Whether the loss has the torque term.
+    pub fn inverse(self) -> bool {
+        self != Fit::Forward
+    }
+
+    /// Whether the loss has the acceleration term.
+    pub fn forward(self) -> bool {
+        self != Fit::Inverse
+    }
+
+    /// Whether this is the default (kept out of serialised configs so that they read as
+    /// before).
+    pub fn is_inverse(&self) -> bool {
+        *self == Fit::Inverse
+    }
+}
+
+impl std::fmt::Display for Fit {
+    /// The name it is parsed from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Inverse => "inverse",
+            Self::Forward => "forward",
+            Self::Combined => "combined",
+        })
+    }
+}
+
+impl FromStr for Fit {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "inverse" => Ok(Self::Inverse),
+            "forward" => Ok(Self::Forward),
+            "combined" | "both" => Ok(Self::Combined),
+            other => Err(Error::UnknownName {
+                what: "fit",
+                name: other.to_string(),
+                known: "inverse, forward, combined".into(),
+            }),
+        }
+    }
+}
+
 /// Stop when the validation torque MSE has not improved for `patience` evaluations; the
 /// best weights are restored.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,6 +143,11 @@ pub struct TrainConfig {
     pub weight_decay: f64,
     pub optimizer: OptimizerKind,
     pub loss: LossKind,
+    /// The dynamics the loss scores (`loss` weights its terms: mse or normalised by the
+    /// training variance of tau, respectively qdd). Under a forward fit, early stopping
+    /// watches the validation acceleration MSE instead of the torque MSE.
+    #[serde(default, skip_serializing_if = "Fit::is_inverse")]
+    pub fit: Fit,
     /// Weight of the power loss mean_b (qd^T (tau_hat - tau))^2; 0 disables it.
     pub power_weight: f64,
     /// Drop the last partial batch of each epoch (the public code does).
@@ -99,6 +166,7 @@ impl Default for TrainConfig {
             weight_decay: 1e-5,
             optimizer: OptimizerKind::Adam,
             loss: LossKind::Mse,
+            fit: Fit::Inverse,
             power_weight: 0.0,
             drop_last: true,
             seed: 0,
@@ -142,7 +210,8 @@ pub struct EpochInfo {
 pub struct TrainReport {
     /// Mean training loss of each epoch.
     pub loss_history: Vec<f64>,
-    /// (epoch, validation torque MSE) at each evaluation.
+    /// (epoch, validation torque MSE, or acceleration MSE under a forward fit) at each
+    /// evaluation.
     pub validation_history: Vec<(usize, f64)>,
     pub epochs: usize,
     pub steps: usize,
@@ -198,37 +267,58 @@ pub struct Objective {
     pub inv_var: Tensor,
     /// Weight of the power term; 0 disables it.
     pub power_weight: f64,
+    /// The dynamics scored.
+    pub fit: Fit,
+    /// 1 / var_train(qdd_j), (1, n_dof); used by a normalised forward term.
+    pub inv_var_qdd: Tensor,
 }
 
-/// The training loss of one batch, with w_j = 1 or 1 / var(tau_j):
+/// The training loss of one batch, with w_j = 1 or 1 / var(tau_j) and v_j = 1 or
+/// 1 / var(qdd_j) ([`LossKind`]); for [`Fit::Inverse`]
 /// mean_b sum_j w_j (tau_hat - tau)_j^2 + power_weight mean_b (qd^T (tau_hat - tau))^2
-/// plus the prior's penalty lambda mean_b sum_j w_j x_j^2, where it has one.
+/// plus the prior's penalty lambda mean_b sum_j w_j x_j^2, where it has one; for
+/// [`Fit::Forward`] mean_b sum_j v_j (qdd_hat - qdd)_j^2 with qdd_hat = f(q, qd, tau)
+/// ([`InverseDynamics::forward`]); for [`Fit::Combined`] the sum of both.
 pub fn batch_loss(
     model: &dyn InverseDynamics,
     [q, qd, qdd, tau]: &[Tensor; 4],
     objective: &Objective,
 ) -> Result<Tensor> {
-    let (tau_hat, penalty) = model.inverse_for_training(q, qd, qdd)?;
-    let err = (tau_hat - tau)?;
-    let weighted = |x: &Tensor| -> Result<Tensor> {
+    let weighted = |x: &Tensor, inv_var: &Tensor| -> Result<Tensor> {
         let sq = x.sqr()?;
         let sq = match objective.loss {
             LossKind::Mse => sq,
-            LossKind::Normalized => sq.broadcast_mul(&objective.inv_var)?,
+            LossKind::Normalized => sq.broadcast_mul(inv_var)?,
         };
         Ok(sq.sum(1)?.mean(0)?)
     };
-    let mut l = weighted(&err)?;
-    if let Some(p) = penalty {
-        if p.weight != 0.0 {
-            l = (l + (weighted(&p.x)? * p.weight)?)?;
+    let mut total: Option<Tensor> = None;
+    let mut add = |t: Tensor| -> Result<()> {
+        total = Some(match total.take() {
+            Some(l) => (l + t)?,
+            None => t,
+        });
+        Ok(())
+    };
+    if objective.fit.inverse() {
+        let (tau_hat, penalty) = model.inverse_for_training(q, qd, qdd)?;
+        let err = (tau_hat - tau)?;
+        add(weighted(&err, &objective.inv_var)?)?;
+        if let Some(p) = penalty {
+            if p.weight != 0.0 {
+                add((weighted(&p.x, &objective.inv_var)? * p.weight)?)?;
+            }
+        }
+        if objective.power_weight > 0.0 {
+            let p = (err * qd)?.sum(1)?.sqr()?.mean(0)?;
+            add((p * objective.power_weight)?)?;
         }
     }
-    if objective.power_weight > 0.0 {
-        let p = (err * qd)?.sum(1)?.sqr()?.mean(0)?;
-        l = (l + (p * objective.power_weight)?)?;
+    if objective.fit.forward() {
+        let qdd_hat = model.forward(q, qd, tau)?;
+        add(weighted(&(qdd_hat - qdd)?, &objective.inv_var_qdd)?)?;
     }
-    Ok(l)
+    Ok(total.expect("a fit has at least one term"))
 }
 
 /// Stateful training, one epoch at a time: the optimiser state and the shuffle stream
@@ -275,13 +365,34 @@ impl Trainer {
                 reason: format!("a joint's training torque has zero variance ({var:?})"),
             });
         }
-        let inv: Vec<f64> = var.iter().map(|v| 1.0 / v).collect();
+        let fit = self.cfg.fit;
+        if fit.forward() && !model.has_forward() {
+            return Err(Error::NoForwardModel {
+                model: model.describe(),
+            });
+        }
+        let var_qdd = crate::dataset::column_variance(&samples.qdd, samples.n_dof);
+        if fit.forward()
+            && self.cfg.loss == LossKind::Normalized
+            && var_qdd.iter().any(|v| v.is_nan() || *v <= 0.0)
+        {
+            return Err(Error::Numerical {
+                what: "normalised forward loss".into(),
+                reason: format!("a joint's training acceleration has zero variance ({var_qdd:?})"),
+            });
+        }
         let params = model.params();
+        let row = |v: &[f64]| -> Result<Tensor> {
+            let inv: Vec<f64> = v.iter().map(|v| 1.0 / v).collect();
+            Ok(Tensor::from_vec(inv, (1, samples.n_dof), params.device())?
+                .to_dtype(params.dtype())?)
+        };
         Ok(Objective {
             loss: self.cfg.loss,
-            inv_var: Tensor::from_vec(inv, (1, samples.n_dof), params.device())?
-                .to_dtype(params.dtype())?,
+            inv_var: row(&var)?,
             power_weight: self.cfg.power_weight,
+            fit,
+            inv_var_qdd: row(&var_qdd)?,
         })
     }
 
@@ -429,7 +540,11 @@ pub fn train_until(
         let mut validation_mse = None;
         if let (Some(es), Some(val)) = (cfg.early_stopping, validation) {
             if epoch % es.every == 0 || epoch == cfg.epochs {
-                let m = evaluate(model.as_dyn(), val)?.torque_mse;
+                let m = if cfg.fit == Fit::Forward {
+                    evaluate_forward(model.as_dyn(), val)?.acceleration_mse
+                } else {
+                    evaluate(model.as_dyn(), val)?.torque_mse
+                };
                 validation_mse = Some(m);
                 report.validation_history.push((epoch, m));
                 if best.as_ref().is_none_or(|(b, _)| m < *b) {

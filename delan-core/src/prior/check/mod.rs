@@ -65,7 +65,7 @@ use crate::nn::features::Features;
 use crate::nn::params::Initializer;
 use crate::predictor::{Predictor, Real};
 use crate::prior::{PriorEntry, Properties, Registry};
-use crate::train::{batch_loss, LossKind, Objective};
+use crate::train::{batch_loss, Fit, LossKind, Objective};
 use candle_core::{DType, Device, Tensor};
 use rand::{Rng, SeedableRng};
 use std::fmt;

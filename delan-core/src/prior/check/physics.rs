@@ -344,14 +344,42 @@ pub(super) fn check_weight_gradients(ctx: &Ctx<'_>, acc: &mut Acc) -> Result<()>
     let target: Vec<f64> = tau.iter().map(|t| t + rng.gen_range(-1.0..=1.0)).collect();
     let batch = [q, qd, qdd, ctx.t(&target)?];
     let inv_var: Vec<f64> = (0..n).map(|j| [1.0, 0.5, 2.0][j % 3]).collect();
+    // With a forward model the combined loss: its forward term differentiates through the
+    // solve of forward dynamics (or the Hamiltonian prior's H^-1).
+    let fit = if ctx.model.has_forward() {
+        Fit::Combined
+    } else {
+        Fit::Inverse
+    };
+    let inv_var = Tensor::from_vec(inv_var, (1, n), &ctx.device)?;
+    // The forward term weighted by 1 / mean_b r_j^2 of its own residual r = qdd_hat - qdd
+    // at these weights, so that it too is of order one (H^-1 of a +-1 torque error can be
+    // large where H is small).
+    let inv_var_qdd = match fit {
+        Fit::Combined => {
+            let r = (ctx.model.forward(&batch[0], &batch[1], &batch[3])? - &batch[2])?;
+            let ms = host(&r.sqr()?.mean(0)?)?;
+            Tensor::from_vec(
+                ms.iter().map(|v| 1.0 / v.max(1e-300)).collect::<Vec<_>>(),
+                (1, n),
+                &ctx.device,
+            )?
+        }
+        _ => inv_var.clone(),
+    };
     let objective = Objective {
         loss: LossKind::Normalized,
-        inv_var: Tensor::from_vec(inv_var, (1, n), &ctx.device)?,
+        inv_var_qdd,
+        inv_var,
         power_weight: 0.3,
+        fit,
     };
     acc.note(
         Check::WeightGradients,
-        "backward() of the normalised loss with the power term vs central differences, 3 entries per parameter",
+        match fit {
+            Fit::Combined => "backward() of the normalised combined (inverse + forward) loss with the power term vs central differences, 3 entries per parameter",
+            _ => "backward() of the normalised loss with the power term vs central differences, 3 entries per parameter",
+        },
     );
     let loss =
         || -> Result<f64> { Ok(batch_loss(ctx.model, &batch, &objective)?.to_scalar::<f64>()?) };
