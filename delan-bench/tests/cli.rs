@@ -67,6 +67,104 @@ fn train_then_eval_reports_every_metric() {
     assert!((a - b).abs() <= 1e-12 * a, "train said {a}, eval says {b}");
 }
 
+/// `--fit combined` trains the forward model too: its test acceleration error beats the
+/// inverse-only fit's at the same budget; `eval --rollout` replays windows through it, with
+/// errors that grow with the horizon, and matches the training's forward error; an FF-NN
+/// has no forward model to fit or roll out.
+#[test]
+fn forward_fit_and_rollouts() {
+    let dir = tmp("forward");
+    let train = |fit: &str| -> Value {
+        let ck = dir.join(fit);
+        let mut args = vec![
+            "train",
+            "--data",
+            DATA,
+            "--out",
+            ck.to_str().unwrap(),
+            "--json",
+            "--fit",
+            fit,
+            "--loss",
+            "normalized",
+            "--dtype",
+            "f64",
+        ];
+        args.extend(SMALL);
+        json(&delan(&args))
+    };
+    let (inv, comb) = (train("inverse"), train("combined"));
+    let acc = |r: &Value| r["forward"]["test"]["acceleration_mse"].as_f64().unwrap();
+    assert!(
+        acc(&comb) < acc(&inv),
+        "combined {} vs inverse {}",
+        acc(&comb),
+        acc(&inv)
+    );
+    assert_eq!(comb["training"]["fit"], "combined");
+    assert!(
+        inv["training"].get("fit").is_none(),
+        "the default is not written"
+    );
+    let ck = dir.join("combined");
+    let e = json(&delan(&[
+        "eval",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--data",
+        DATA,
+        "--test",
+        "e,q,v",
+        "--rollout",
+        "12",
+        "--rollout-stride",
+        "4",
+        "--integrator",
+        "symplectic-euler",
+        "--json",
+    ]));
+    let (a, b) = (
+        acc(&comb),
+        e["forward"]["test"]["acceleration_mse"].as_f64().unwrap(),
+    );
+    assert!((a - b).abs() <= 1e-12 * a, "train said {a}, eval says {b}");
+    let r = &e["rollout"];
+    assert_eq!(r["integrator"], "symplectic-euler");
+    let h = r["horizons"].as_array().unwrap();
+    assert_eq!(
+        h.iter()
+            .map(|h| h["steps"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
+        vec![1, 10, 12]
+    );
+    let q: Vec<f64> = h.iter().map(|h| h["q_mse"].as_f64().unwrap()).collect();
+    assert!(q[0] < q[1] && q[1] < q[2], "position errors {q:?}");
+    // Windows: (len - 12) / 4 rounded up, for each of e (135 samples), q (172), v (147).
+    let windows: u64 = [135u64, 172, 147]
+        .iter()
+        .map(|l| (l - 12).div_ceil(4))
+        .sum();
+    assert_eq!(r["windows"].as_u64().unwrap(), windows);
+
+    let ff = dir.join("ff");
+    let mut args = vec![
+        "train",
+        "--data",
+        DATA,
+        "--out",
+        ff.to_str().unwrap(),
+        "--model",
+        "ffnn",
+        "--fit",
+        "forward",
+    ];
+    args.extend(SMALL);
+    let out = delan(&args);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("has no forward model"), "{err}");
+}
+
 #[test]
 fn ffnn_and_random_split_and_missing_ground_truth() {
     let dir = tmp("ffnn");

@@ -73,6 +73,7 @@ pub mod metrics;
 pub mod online;
 pub mod plant;
 pub mod request;
+pub mod rigid_step;
 pub mod rne_residual;
 pub mod robots;
 pub mod rt;

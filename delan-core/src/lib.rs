@@ -100,6 +100,7 @@ pub mod predictor;
 pub mod prelude;
 pub mod prior;
 pub mod request;
+pub mod rollout;
 pub mod train;
 
 pub use dataset::{Samples, Trajectory, TrajectoryDataset};

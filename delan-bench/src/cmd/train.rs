@@ -7,9 +7,11 @@ use delan_core::device::DeviceSpec;
 use delan_core::io::checkpoint;
 use delan_core::nn::params::InitScheme;
 use delan_core::request::{self, prior_report, DefaultTest, Precision, TrainRequest};
-use delan_core::train::metrics::{evaluate, Metrics};
+use delan_core::rollout::{evaluate_rollouts, Integrator, ModelStep, RolloutOptions};
+use delan_core::train::metrics::{evaluate, evaluate_forward, Metrics};
 use delan_core::train::optim::OptimizerKind;
 use delan_core::train::{Fit, LossKind};
+use delan_core::InverseDynamics;
 use delan_core::{Activation, Features, ModelName, Registry, Trajectory};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -156,6 +158,20 @@ pub struct EvalArgs {
     /// default: those the checkpoint records (`delan train --learned-joints`).
     #[arg(long)]
     pub learned_joints: Option<String>,
+    /// Also replay windows of STEPS steps through the model's forward dynamics from their
+    /// measured initial state under their measured torques, and report the position and
+    /// velocity errors after 1, 10, 100, ... and STEPS steps.
+    #[arg(long, value_name = "STEPS", value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    pub rollout: Option<u64>,
+    /// Rollout windows start every this many samples.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub rollout_stride: u64,
+    /// Rollout integrator: euler, symplectic-euler or rk4.
+    #[arg(long, default_value_t = Integrator::Rk4)]
+    pub integrator: Integrator,
+    /// Rollout step length in seconds (default: the trajectories' uniform time stamps).
+    #[arg(long)]
+    pub dt: Option<f64>,
     #[arg(long)]
     pub json: bool,
 }
@@ -439,6 +455,32 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
     let samples = Samples::from_trajectories(&chosen)?;
     let m = evaluate(&ck.model, &samples)?;
     request::ensure_finite("evaluation", &m)?;
+    // Reported in place, as training does: an H singular somewhere is not a failed eval.
+    let forward = ck.model.has_forward().then(|| {
+        let m = match evaluate_forward(&ck.model, &samples) {
+            Ok(m) => json!(m),
+            Err(e) => json!({ "error": e.to_string() }),
+        };
+        json!({ "test": m })
+    });
+    let rollout = match args.rollout {
+        None => None,
+        Some(steps) => {
+            if let Some(dt) = args.dt {
+                if !(dt.is_finite() && dt > 0.0) {
+                    bail!("--dt {dt}: must be a positive, finite step length in seconds");
+                }
+            }
+            let opts = RolloutOptions {
+                steps: steps as usize,
+                stride: args.rollout_stride as usize,
+                integrator: args.integrator,
+                dt: args.dt,
+            };
+            let mut step = ModelStep::new(&ck.model)?;
+            Some(evaluate_rollouts(&mut step, &chosen, &opts).context("--rollout")?)
+        }
+    };
     let result = json!({
         "model": ck.config.model,
         "checkpoint": args.checkpoint,
@@ -448,6 +490,8 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
         "prior_parameters": prior_report(&ck.model)?,
         "fitted": ck.model.as_baseline().map(|b| b.report()),
         "learned_joints": joints,
+        "forward": forward,
+        "rollout": rollout,
     });
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
@@ -460,6 +504,18 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
             args.data.display()
         );
         print_metrics(&result);
+        if let Some(r) = &rollout {
+            println!(
+                "   rollout: {} windows ({} diverged), {}",
+                r.windows, r.diverged, r.integrator
+            );
+            for h in &r.horizons {
+                println!(
+                    "{:>10}  after {:>5} steps: position {:.3e}  velocity {:.3e}",
+                    "", h.steps, h.q_mse, h.qd_mse
+                );
+            }
+        }
     }
     Ok(())
 }

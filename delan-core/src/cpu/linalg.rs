@@ -57,7 +57,7 @@ pub fn lu(a: &mut [f64], perm: &mut [usize], n: usize) -> Result<(), String> {
             .max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))
             .expect("a non-empty range");
         let pivot = a[p * n + c];
-        if !(pivot.abs() > 0.0) {
+        if pivot.is_nan() || pivot == 0.0 {
             return Err(format!("matrix is singular (column {c}: pivot {pivot})"));
         }
         if p != c {

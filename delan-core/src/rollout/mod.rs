@@ -1,0 +1,369 @@
+//! Rollouts: a forward model qdd = f(q, qd, tau) integrated in time under a torque
+//! sequence, batched over initial states, with the public DeLaN code's three integrators
+//! (`jax_integrator.py`) on the state x = (q, qd), the torque held constant over each step:
+//!
+//! ```text
+//! explicit Euler:    q' = q + dt qd,            qd' = qd + dt f(q, qd, tau)
+//! symplectic Euler:  qd' = qd + dt f(q, qd, tau),  q' = q + dt qd'
+//! RK4:               k1..k4 of x' = (qd, f(q, qd, tau)),  x' = x + dt/6 (k1 + 2 k2 + 2 k3 + k4)
+//! ```
+//!
+//! Anything that gives accelerations answers [`ForwardStep`]: a trained [`Model`] (candle,
+//! batched: [`ModelStep`]), the real-time [`Predictor`] (allocation-free, one state at a
+//! time), or a rigid-body simulator (delan-control implements it for delan-sim's ABA).
+//!
+//! ```
+//! use delan_core::rollout::{rollout, ForwardStep, Integrator};
+//! // A unit mass on a unit spring, qdd = tau - q, from q = 1 at rest, no torque.
+//! struct Spring;
+//! impl ForwardStep for Spring {
+//!     fn n_dof(&self) -> usize { 1 }
+//!     fn accelerations(&mut self, q: &[f64], _qd: &[f64], tau: &[f64], qdd: &mut [f64])
+//!         -> delan_core::Result<()> {
+//!         for i in 0..q.len() { qdd[i] = tau[i] - q[i]; }
+//!         Ok(())
+//!     }
+//! }
+//! let steps = 628; // two pi seconds at dt = 0.01
+//! let r = rollout(&mut Spring, Integrator::Rk4, 0.01, &[1.0], &[0.0], &vec![0.0; steps]).unwrap();
+//! assert!((r.q_at(steps)[0] - (6.28f64).cos()).abs() < 1e-8);
+//! ```
+pub mod eval;
+
+pub use eval::{evaluate_rollouts, HorizonError, RolloutMetrics, RolloutOptions};
+
+use crate::error::{invalid, Result};
+use crate::model::{InverseDynamics, Model};
+use crate::predictor::Predictor;
+use candle_core::{DType, Tensor};
+use serde::{Deserialize, Serialize};
+use std::str::FromStr;
+
+/// Time integration scheme of a rollout.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Integrator {
+    /// q' = q + dt qd, qd' = qd + dt qdd(q, qd): first order, gains energy.
+    Euler,
+    /// qd' = qd + dt qdd(q, qd), q' = q + dt qd': first order (the public code's
+    /// `symplectic_euler` on the state (q, qd)). Symplectic for a constant mass matrix;
+    /// with H(q) it is the semi-implicit Euler, whose energy error stays far below explicit
+    /// Euler's on regular motion but drifts too on chaotic motion (see delan-control's
+    /// rollout tests for the figures).
+    SymplecticEuler,
+    /// Classical fourth-order Runge-Kutta, four evaluations per step.
+    #[default]
+    Rk4,
+}
+
+impl Integrator {
+    /// Model evaluations per step.
+    pub fn evaluations(self) -> usize {
+        match self {
+            Integrator::Euler | Integrator::SymplecticEuler => 1,
+            Integrator::Rk4 => 4,
+        }
+    }
+}
+
+impl std::fmt::Display for Integrator {
+    /// The name it is parsed from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Integrator::Euler => "euler",
+            Integrator::SymplecticEuler => "symplectic-euler",
+            Integrator::Rk4 => "rk4",
+        })
+    }
+}
+
+impl FromStr for Integrator {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().replace('_', "-").as_str() {
+            "euler" | "explicit-euler" => Ok(Integrator::Euler),
+            "symplectic-euler" | "semi-implicit-euler" => Ok(Integrator::SymplecticEuler),
+            "rk4" | "runge-kutta-4" => Ok(Integrator::Rk4),
+            other => Err(crate::Error::UnknownName {
+                what: "integrator",
+                name: other.to_string(),
+                known: "euler, symplectic-euler, rk4".into(),
+            }),
+        }
+    }
+}
+
+/// A forward model on host values: accelerations of `q.len() / n_dof` states at once, all
+/// slices (batch, n_dof) row-major.
+pub trait ForwardStep {
+    /// Degrees of freedom.
+    fn n_dof(&self) -> usize;
+
+    /// qdd = f(q, qd, tau) for every state of the batch, into `qdd`.
+    fn accelerations(&mut self, q: &[f64], qd: &[f64], tau: &[f64], qdd: &mut [f64]) -> Result<()>;
+}
+
+/// A trained model's forward dynamics ([`InverseDynamics::forward`]) as a [`ForwardStep`]:
+/// one batched candle evaluation per call, in the model's dtype.
+pub struct ModelStep<'a> {
+    model: &'a Model,
+}
+
+impl<'a> ModelStep<'a> {
+    /// The model's forward dynamics; an error naming it if it has none.
+    pub fn new(model: &'a Model) -> Result<Self> {
+        if !model.has_forward() {
+            return Err(crate::Error::NoForwardModel {
+                model: model.describe(),
+            });
+        }
+        Ok(Self { model })
+    }
+}
+
+impl ForwardStep for ModelStep<'_> {
+    fn n_dof(&self) -> usize {
+        self.model.n_dof()
+    }
+
+    fn accelerations(&mut self, q: &[f64], qd: &[f64], tau: &[f64], qdd: &mut [f64]) -> Result<()> {
+        let n = self.n_dof();
+        let b = q.len() / n;
+        let p = self.model.params();
+        let t = |v: &[f64]| -> Result<Tensor> {
+            Ok(Tensor::from_slice(v, (b, n), p.device())?.to_dtype(p.dtype())?)
+        };
+        let out = self
+            .model
+            .forward(&t(q)?, &t(qd)?, &t(tau)?)?
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        qdd.copy_from_slice(&out);
+        Ok(())
+    }
+}
+
+/// The real-time predictor's forward dynamics: allocation-free, one state after another.
+impl ForwardStep for Predictor<f64> {
+    fn n_dof(&self) -> usize {
+        Predictor::n_dof(self)
+    }
+
+    fn accelerations(&mut self, q: &[f64], qd: &[f64], tau: &[f64], qdd: &mut [f64]) -> Result<()> {
+        let n = Predictor::n_dof(self);
+        for s in 0..q.len() / n {
+            let r = s * n..(s + 1) * n;
+            self.forward(&q[r.clone()], &qd[r.clone()], &tau[r.clone()], &mut qdd[r])?;
+        }
+        Ok(())
+    }
+}
+
+/// Reusable buffers of [`step`] for one batch size: RK4's stages.
+#[derive(Clone, Debug, Default)]
+pub struct StepScratch {
+    k: [Vec<f64>; 8],
+    q: Vec<f64>,
+    qd: Vec<f64>,
+}
+
+impl StepScratch {
+    /// Buffers for `len` = batch x n_dof values.
+    pub fn new(len: usize) -> Self {
+        Self {
+            k: std::array::from_fn(|_| vec![0.0; len]),
+            q: vec![0.0; len],
+            qd: vec![0.0; len],
+        }
+    }
+}
+
+/// One step of `integrator` from (q, qd) under `tau`, in place; all slices (batch, n_dof)
+/// row-major. No allocation once `scratch` has the batch's size.
+pub fn step(
+    model: &mut dyn ForwardStep,
+    integrator: Integrator,
+    dt: f64,
+    q: &mut [f64],
+    qd: &mut [f64],
+    tau: &[f64],
+    scratch: &mut StepScratch,
+) -> Result<()> {
+    let len = q.len();
+    if scratch.q.len() != len {
+        *scratch = StepScratch::new(len);
+    }
+    let StepScratch { k, q: qs, qd: qds } = scratch;
+    match integrator {
+        Integrator::Euler => {
+            model.accelerations(q, qd, tau, &mut k[0])?;
+            for i in 0..len {
+                q[i] += dt * qd[i];
+                qd[i] += dt * k[0][i];
+            }
+        }
+        Integrator::SymplecticEuler => {
+            model.accelerations(q, qd, tau, &mut k[0])?;
+            for i in 0..len {
+                qd[i] += dt * k[0][i];
+                q[i] += dt * qd[i];
+            }
+        }
+        Integrator::Rk4 => {
+            // Stage j: position slope k[2j] (a velocity), velocity slope k[2j + 1].
+            k[0].copy_from_slice(qd);
+            model.accelerations(q, qd, tau, &mut k[1])?;
+            for (j, frac) in [(1, 0.5), (2, 0.5), (3, 1.0)] {
+                let (prev, cur) = k.split_at_mut(2 * j);
+                let (pq, pv) = (&prev[2 * j - 2], &prev[2 * j - 1]);
+                for i in 0..len {
+                    qs[i] = q[i] + frac * dt * pq[i];
+                    qds[i] = qd[i] + frac * dt * pv[i];
+                }
+                cur[0].copy_from_slice(qds);
+                model.accelerations(qs, qds, tau, &mut cur[1])?;
+            }
+            for i in 0..len {
+                q[i] += dt / 6.0 * (k[0][i] + 2.0 * k[2][i] + 2.0 * k[4][i] + k[6][i]);
+                qd[i] += dt / 6.0 * (k[1][i] + 2.0 * k[3][i] + 2.0 * k[5][i] + k[7][i]);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The states of a rollout: `steps + 1` states (the initial one first) of `batch`
+/// trajectories, each (steps + 1, batch, n_dof) row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rollout {
+    pub steps: usize,
+    pub batch: usize,
+    pub n_dof: usize,
+    pub q: Vec<f64>,
+    pub qd: Vec<f64>,
+}
+
+impl Rollout {
+    /// q of every trajectory after `k` steps, (batch, n_dof).
+    pub fn q_at(&self, k: usize) -> &[f64] {
+        let w = self.batch * self.n_dof;
+        &self.q[k * w..(k + 1) * w]
+    }
+
+    /// qd of every trajectory after `k` steps, (batch, n_dof).
+    pub fn qd_at(&self, k: usize) -> &[f64] {
+        let w = self.batch * self.n_dof;
+        &self.qd[k * w..(k + 1) * w]
+    }
+}
+
+/// Integrates `model` from the initial states (q0, qd0), (batch, n_dof), under the torques
+/// `tau`, (steps, batch, n_dof) row-major: tau[k] acts over step k. A state that stops being
+/// finite is an error naming the step (a diverged model), never NaN in a result.
+pub fn rollout(
+    model: &mut dyn ForwardStep,
+    integrator: Integrator,
+    dt: f64,
+    q0: &[f64],
+    qd0: &[f64],
+    tau: &[f64],
+) -> Result<Rollout> {
+    let n = model.n_dof();
+    if !(dt.is_finite() && dt > 0.0) {
+        return invalid("dt", dt, "must be positive and finite");
+    }
+    if n == 0 || !q0.len().is_multiple_of(n) || q0.is_empty() || qd0.len() != q0.len() {
+        return invalid(
+            "initial state",
+            format!("q0 {} values, qd0 {}", q0.len(), qd0.len()),
+            format!("must be the same non-empty multiple of {n} joints"),
+        );
+    }
+    let w = q0.len();
+    if !tau.len().is_multiple_of(w) {
+        return invalid(
+            "tau",
+            format!("{} values", tau.len()),
+            format!("must be steps x {w} (batch x joints)"),
+        );
+    }
+    let steps = tau.len() / w;
+    let mut out = Rollout {
+        steps,
+        batch: w / n,
+        n_dof: n,
+        q: Vec::with_capacity((steps + 1) * w),
+        qd: Vec::with_capacity((steps + 1) * w),
+    };
+    let (mut q, mut qd) = (q0.to_vec(), qd0.to_vec());
+    out.q.extend_from_slice(&q);
+    out.qd.extend_from_slice(&qd);
+    let mut scratch = StepScratch::new(w);
+    for k in 0..steps {
+        step(
+            model,
+            integrator,
+            dt,
+            &mut q,
+            &mut qd,
+            &tau[k * w..(k + 1) * w],
+            &mut scratch,
+        )?;
+        if !q.iter().chain(&qd).all(|v| v.is_finite()) {
+            return Err(crate::Error::Numerical {
+                what: format!("rollout ({integrator}, dt {dt})"),
+                reason: format!("the state is not finite after step {} of {steps}", k + 1),
+            });
+        }
+        out.q.extend_from_slice(&q);
+        out.qd.extend_from_slice(&qd);
+    }
+    Ok(out)
+}
+
+impl Model {
+    /// [`rollout`] of this model's forward dynamics from q0, qd0 (batch, n_dof) under tau
+    /// (steps, batch, n_dof): the positions and velocities (steps + 1, batch, n_dof), the
+    /// initial state first, in the model's dtype.
+    pub fn rollout(
+        &self,
+        q0: &Tensor,
+        qd0: &Tensor,
+        tau: &Tensor,
+        dt: f64,
+        integrator: Integrator,
+    ) -> Result<(Tensor, Tensor)> {
+        let host = |t: &Tensor| -> Result<Vec<f64>> {
+            Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
+        };
+        let (b, n) = q0.dims2()?;
+        let steps = tau.dims3()?.0;
+        if tau.dims3()? != (steps, b, n) || qd0.dims2()? != (b, n) {
+            return invalid(
+                "rollout shapes",
+                format!(
+                    "q0 {:?}, qd0 {:?}, tau {:?}",
+                    q0.dims(),
+                    qd0.dims(),
+                    tau.dims()
+                ),
+                "need q0, qd0 (batch, n) and tau (steps, batch, n)",
+            );
+        }
+        let r = rollout(
+            &mut ModelStep::new(self)?,
+            integrator,
+            dt,
+            &host(q0)?,
+            &host(qd0)?,
+            &host(tau)?,
+        )?;
+        let dev = q0.device();
+        let dtype = q0.dtype();
+        Ok((
+            Tensor::from_vec(r.q, (steps + 1, b, n), dev)?.to_dtype(dtype)?,
+            Tensor::from_vec(r.qd, (steps + 1, b, n), dev)?.to_dtype(dtype)?,
+        ))
+    }
+}
