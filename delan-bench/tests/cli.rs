@@ -248,7 +248,7 @@ fn bad_input_exits_non_zero_with_a_clear_message() {
     );
     fails_with(
         &delan(&["train", "--data", DATA, "--prior", "magic", "--out", cks]),
-        "unknown prior 'magic' (registered: blackbox-lagrangian, energy, friction, residual, thesis)",
+        "unknown prior 'magic' (registered: blackbox-lagrangian, energy, friction, hamiltonian, residual, thesis)",
     );
     fails_with(
         &delan(&["train", "--data", DATA, "--device", "gpu", "--out", cks]),
@@ -513,7 +513,7 @@ fn priors_are_named_on_the_command_line_and_their_settings_checked() {
     let help = delan(&["train", "--help"]);
     let help = String::from_utf8_lossy(&help.stdout);
     assert!(
-        help.contains("blackbox-lagrangian, energy, friction, residual, thesis"),
+        help.contains("blackbox-lagrangian, energy, friction, hamiltonian, residual, thesis"),
         "{help}"
     );
 

@@ -77,6 +77,69 @@ fn energy_conforms() {
     }
 }
 
+/// The structured Hamiltonian: M = (L L^T + eps I)^-1, its Coriolis term from Hamilton's
+/// equations checked against the Christoffel form of its M, its gravity against dV/dq, its
+/// compiled path (dense Cholesky of M^-1) against candle, and the weight gradients of the
+/// combined loss through both solves.
+///
+/// The weight gradients are checked at a well-conditioned M^-1 (L_ii >= 0.5, so M <= 4).
+/// At the default and the public HNN settings M reaches 1 / eps = 100 at the kit's
+/// perturbed weights, and central differences of the loss cannot reach the kit's 1e-6:
+/// at the kit's step 1e-6 cancellation in tau ~ M qdd leaves 2.4e-6, at 1e-5 truncation
+/// (the solve's large third derivatives) 1.4e-4 (measured); every other check runs there.
+#[test]
+fn hamiltonian_conforms() {
+    use delan_core::prior::hamiltonian::HamiltonianConfig;
+    let registry = Registry::core();
+    let run_with = |config: serde_json::Value, skip: Vec<Check>| -> CheckReport {
+        let opts = CheckOptions {
+            config: Some(config),
+            skip,
+            ..CheckOptions::default()
+        };
+        let r = check(registry.entry("hamiltonian").unwrap(), &registry, &opts)
+            .unwrap_or_else(|e| panic!("hamiltonian: {e}"));
+        println!("{r}");
+        r
+    };
+    let conditioned = MassMatrixConfig {
+        diag_offset: 0.5,
+        ..MassMatrixConfig::default()
+    };
+    let r = run_with(json!({ "inverse_mass": conditioned }), Vec::new());
+    assert_core_checks_ran(&r);
+    for c in [Check::MassPositiveDefinite, Check::Coriolis, Check::Gravity] {
+        assert_eq!(outcome(&r, c), &Outcome::Passed, "{c}");
+    }
+    // The public settings have eps = 0 (M^-1 = L L^T, L_ii >= 0.1): M reaches 100 and more,
+    // and the compiled forward dynamics agree with candle's to 3.7e-10 there (measured; the
+    // kit's limit is 1e-10), rounding amplified by the condition number of M^-1.
+    for (inverse_mass, skip) in [
+        (MassMatrixConfig::default(), vec![Check::WeightGradients]),
+        (
+            HamiltonianConfig::PUBLIC_HNN.inverse_mass,
+            vec![Check::WeightGradients, Check::CompiledF64],
+        ),
+    ] {
+        let r = run_with(json!({ "inverse_mass": inverse_mass }), skip.clone());
+        for c in [
+            Check::MassSymmetric,
+            Check::MassPositiveDefinite,
+            Check::Inertia,
+            Check::Coriolis,
+            Check::Gravity,
+            Check::Decomposition,
+            Check::SaveReload,
+            Check::CompiledF64,
+            Check::CompiledF32,
+        ] {
+            if !skip.contains(&c) {
+                assert_eq!(outcome(&r, c), &Outcome::Passed, "{c}\n{r}");
+            }
+        }
+    }
+}
+
 #[test]
 fn friction_conforms() {
     let r = conforms("friction", None);
@@ -138,6 +201,7 @@ fn every_shipped_prior_has_a_conformance_test() {
             "blackbox-lagrangian",
             "energy",
             "friction",
+            "hamiltonian",
             "residual",
             "thesis"
         ]

@@ -24,7 +24,7 @@
 //!
 //! Priors are found by name in a [`Registry`] with a serialisable configuration
 //! ([`PriorConfig`]); the shipped ones are [`thesis`], [`energy`], [`friction`],
-//! [`residual`] and [`blackbox`]. The shared building blocks of the mass-matrix priors
+//! [`residual`], [`blackbox`] and [`hamiltonian`]. The shared building blocks of the mass-matrix priors
 //! (L and H from l_d, l_o; H qdd; c from dL/dq; g from V) are in [`mass`]. [`check()`] is
 //! the conformance kit the shipped priors' tests call, and yours can: finite-difference,
 //! save / reload and compiled-path checks in one function ([`check`](mod@check)).
@@ -38,6 +38,7 @@ pub mod blackbox;
 pub mod check;
 pub mod energy;
 pub mod friction;
+pub mod hamiltonian;
 pub mod mass;
 pub mod positive;
 pub mod registry;
@@ -58,6 +59,7 @@ pub use blackbox::BlackboxPrior;
 pub use check::{check, Check, CheckOptions, CheckReport};
 pub use energy::EnergyPrior;
 pub use friction::FrictionPrior;
+pub use hamiltonian::HamiltonianPrior;
 pub use mass::{lower_indices, MassMatrixConfig};
 pub use registry::{PriorEntry, Registry};
 pub use residual::ResidualPrior;
