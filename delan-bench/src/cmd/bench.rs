@@ -24,7 +24,7 @@ pub struct BenchArgs {
     #[arg(long)]
     pub json: bool,
     /// Only these sections, comma-separated: predictor (the f64/f32 predictor and candle at
-    /// batch 1), train-step, jax, priors, simulator. All by default.
+    /// batch 1), train-step, jax, priors, simulator, rollout. All by default.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
     /// Instead of the benchmark, `N_DOF WIDTH CALLS`: that many f64 predictor `inverse`
@@ -63,7 +63,14 @@ fn kernel_levels(names: &[String]) -> Result<Vec<KernelLevel>> {
         .collect()
 }
 
-const SECTIONS: [&str; 5] = ["predictor", "train-step", "jax", "priors", "simulator"];
+const SECTIONS: [&str; 6] = [
+    "predictor",
+    "train-step",
+    "jax",
+    "priors",
+    "simulator",
+    "rollout",
+];
 
 /// `calls` f64 predictor `inverse` calls of an n-dof, width-w DeLaN (see
 /// [`BenchArgs::predictor_calls`]); prints the mean of tau[0] so the work is not elided.
@@ -511,6 +518,9 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
     if want("simulator") {
         result.insert("simulator_us".into(), simulator(catalog, samples, scale)?);
     }
+    if want("rollout") {
+        result.insert("rollout_steps_per_second".into(), rollouts(samples, scale)?);
+    }
     let result = Value::Object(result);
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
@@ -518,4 +528,81 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&result)?);
     }
     Ok(())
+}
+
+/// Rollout throughput of the 2-dof public configuration (64x2 tanh, [cos q, sin q]) of the
+/// energy (Lagrangian) and Hamiltonian priors, RK4 (four forward evaluations per step), f64:
+/// steps per second at batch 1 through the real-time predictor and at batch 512 through the
+/// candle model (each step advances all 512 states).
+fn rollouts(samples: usize, scale: usize) -> Result<Value> {
+    use delan_core::rollout::{step, ForwardStep, Integrator, ModelStep, StepScratch};
+    let mut out = Map::new();
+    for (name, prior) in [
+        ("energy", PriorConfig::energy(MassMatrixConfig::PUBLIC_JAX)),
+        (
+            "hamiltonian",
+            PriorConfig::new(
+                "hamiltonian",
+                json!({ "inverse_mass": delan_core::prior::hamiltonian::HamiltonianConfig::PUBLIC_HNN.inverse_mass }),
+            ),
+        ),
+    ] {
+        let model = Model::new(
+            &ModelConfig::Delan {
+                network: NetworkConfig {
+                    n_dof: 2,
+                    width: 64,
+                    depth: 2,
+                    activation: Activation::Tanh,
+                },
+                features: Features::Trig,
+                prior,
+            },
+            &Registry::core(),
+            DType::F64,
+            0,
+        )?;
+        let dt = 0.01;
+        let run = |m: &mut dyn ForwardStep, batch: usize, steps: usize| -> f64 {
+            let (mut q, mut qd) = (vec![0.3; 2 * batch], vec![0.1; 2 * batch]);
+            let tau = vec![0.05; 2 * batch];
+            let mut scratch = StepScratch::new(2 * batch);
+            let us = median_us(samples.min(7), steps, || {
+                step(m, Integrator::Rk4, dt, &mut q, &mut qd, &tau, &mut scratch)
+                    .expect("a finite rollout");
+                // Keep the state bounded over the repetitions.
+                if !q[0].is_finite() || q[0].abs() > 1e3 {
+                    q.iter_mut().for_each(|v| *v = 0.3);
+                    qd.iter_mut().for_each(|v| *v = 0.1);
+                }
+                black_box(&q);
+            });
+            1e6 / us
+        };
+        let mut p = Predictor::<f64>::new(&model)?;
+        anyhow::ensure!(p.is_realtime(), "{name}: the predictor fell back to candle");
+        let ([q, qd, qdd], mut acc) = (state(2, 0.1), vec![0.0; 2]);
+        let forward_us = median_us(samples, 20_000 / scale, || {
+            p.forward(black_box(&q), black_box(&qd), black_box(&qdd), &mut acc)
+                .expect("finite");
+            black_box(&acc);
+        });
+        let inverse_us = median_us(samples, 20_000 / scale, || {
+            p.inverse(black_box(&q), black_box(&qd), black_box(&qdd), &mut acc)
+                .expect("finite");
+            black_box(&acc);
+        });
+        let b1 = run(&mut p, 1, 2_000 / scale);
+        let b512 = run(&mut ModelStep::new(&model)?, 512, (20 / scale).max(2));
+        out.insert(
+            name.into(),
+            json!({
+                "batch_1_rk4": b1,
+                "batch_512_rk4": b512,
+                "predictor_forward_us": forward_us,
+                "predictor_inverse_us": inverse_us,
+            }),
+        );
+    }
+    Ok(Value::Object(out))
 }
