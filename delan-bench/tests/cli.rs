@@ -69,8 +69,8 @@ fn train_then_eval_reports_every_metric() {
 
 /// `--fit combined` trains the forward model too: its test acceleration error beats the
 /// inverse-only fit's at the same budget; `eval --rollout` replays windows through it, with
-/// errors that grow with the horizon, and matches the training's forward error; an FF-NN
-/// has no forward model to fit or roll out.
+/// errors that grow with the horizon, and matches the training's forward error; the FF-NN
+/// under a forward fit is a forward model of its own.
 #[test]
 fn forward_fit_and_rollouts() {
     let dir = tmp("forward");
@@ -146,6 +146,8 @@ fn forward_fit_and_rollouts() {
         .sum();
     assert_eq!(r["windows"].as_u64().unwrap(), windows);
 
+    // The FF-NN under a forward fit is a forward model (q, qd, tau) -> qdd: no torque
+    // metrics, a forward error, rollouts; combined needs both maps, which it has not.
     let ff = dir.join("ff");
     let mut args = vec![
         "train",
@@ -157,12 +159,44 @@ fn forward_fit_and_rollouts() {
         "ffnn",
         "--fit",
         "forward",
+        "--json",
+    ];
+    args.extend(SMALL);
+    let r = json(&delan(&args));
+    assert_eq!(r["model"]["model"], "ffnn-forward");
+    assert!(r["test"].is_null() && r["train"].is_null(), "{r}");
+    assert!(finite(&r["forward"]["test"]["acceleration_mse"]));
+    let e = json(&delan(&[
+        "eval",
+        "--checkpoint",
+        ff.to_str().unwrap(),
+        "--data",
+        DATA,
+        "--test",
+        "e,q,v",
+        "--rollout",
+        "10",
+        "--json",
+    ]));
+    assert!(e["test"].is_null());
+    assert!(finite(&e["rollout"]["horizons"][1]["q_mse"]), "{e}");
+    let ffc = dir.join("ffc");
+    let mut args = vec![
+        "train",
+        "--data",
+        DATA,
+        "--out",
+        ffc.to_str().unwrap(),
+        "--model",
+        "ffnn",
+        "--fit",
+        "combined",
     ];
     args.extend(SMALL);
     let out = delan(&args);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("has no forward model"), "{err}");
+    assert!(err.contains("an FF-NN is one or the other"), "{err}");
 }
 
 #[test]
@@ -506,6 +540,7 @@ fn priors_are_named_on_the_command_line_and_their_settings_checked() {
             "blackbox-lagrangian",
             "energy",
             "friction",
+            "hamiltonian",
             "residual",
             "thesis"
         ]

@@ -72,6 +72,9 @@ pub enum Error {
     #[error("{model} has no forward model (qdd from tau): train a DeLaN whose prior is affine in qdd, or a forward FF-NN (`--fit forward`)")]
     NoForwardModel { model: String },
 
+    #[error("{model} is a forward model (qdd from q, qd, tau): it has no inverse model (torque from the motion)")]
+    NoInverseModel { model: String },
+
     #[error("prior '{prior}' settings: {reason}")]
     PriorConfig { prior: String, reason: String },
 

@@ -382,7 +382,18 @@ impl TrainRequest {
                 features: self.features,
                 prior: self.prior_config(registry)?,
             },
-            _ => ModelConfig::Ffnn { network },
+            // An FF-NN is one map: (q, qd, qdd) -> tau, or under a forward fit
+            // (q, qd, tau) -> qdd.
+            _ => match self.fit {
+                Fit::Inverse => ModelConfig::Ffnn { network },
+                Fit::Forward => ModelConfig::FfnnForward { network },
+                Fit::Combined => {
+                    return config_err(
+                        "fit combined needs a model with both an inverse and a forward model \
+                         (a DeLaN); an FF-NN is one or the other (fit inverse or forward)",
+                    )
+                }
+            },
         })
     }
 }
@@ -625,9 +636,18 @@ pub fn train(
     };
     let is_baseline = model.as_baseline().is_some();
 
-    let train_metrics = evaluate(&model, &fit)?;
-    let test_metrics = test.as_ref().map(|t| evaluate(&model, t)).transpose()?;
-    ensure_finite("training", &train_metrics)?;
+    // Torque metrics where the model has an inverse model (a forward FF-NN has none: its
+    // errors are the forward ones below).
+    let inverse = model.has_inverse();
+    let train_metrics = inverse.then(|| evaluate(&model, &fit)).transpose()?;
+    let test_metrics = test
+        .as_ref()
+        .filter(|_| inverse)
+        .map(|t| evaluate(&model, t))
+        .transpose()?;
+    if let Some(m) = &train_metrics {
+        ensure_finite("training", m)?;
+    }
     if let Some(m) = &report.validation {
         ensure_finite("validation", m)?;
     }
@@ -662,7 +682,7 @@ pub fn train(
             "validation": labels(val_set),
             "test": labels(&test_set),
         },
-        "train": metrics_json(&train_metrics),
+        "train": train_metrics.as_ref().map(metrics_json),
         "validation": report.validation.as_ref().map(metrics_json),
         "test": test_metrics.as_ref().map(metrics_json),
         "forward": forward_json,

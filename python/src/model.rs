@@ -201,6 +201,62 @@ impl Model {
         like_rows(py, out.remove(0), &r[0], &[self.n()])
     }
 
+    /// A rollout of the forward dynamics from q0, qd0 under the torques tau, tau[k] held
+    /// over step k of length dt, with `integrator` "euler", "symplectic-euler" or "rk4":
+    /// q0, qd0 (B, n_dof) with tau (T, B, n_dof), or one state (n_dof,) with tau
+    /// (T, n_dof). Returns (q, qd), each (T + 1, B, n_dof) (or (T + 1, n_dof)), the initial
+    /// state first. A rollout whose state stops being finite raises ValueError naming the
+    /// step.
+    #[pyo3(signature = (q0, qd0, tau, dt, integrator="rk4"))]
+    fn rollout<'py>(
+        &self,
+        py: Python<'py>,
+        q0: &Bound<'py, PyAny>,
+        qd0: &Bound<'py, PyAny>,
+        tau: &Bound<'py, PyAny>,
+        dt: f64,
+        integrator: &str,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        use delan_core::rollout::{rollout, Integrator, ModelStep};
+        let n = self.n();
+        let integ = integrator.parse::<Integrator>().py()?;
+        let r = self.inputs(py, &[("q0", q0), ("qd0", qd0)])?;
+        let t = arrays::f64_array(py, tau)?;
+        let shape = t.shape().to_vec();
+        let b = r[0].rows;
+        let steps = match (r[0].single, shape.as_slice()) {
+            (true, [s, m]) if *m == n => *s,
+            (false, [s, bb, m]) if *m == n && *bb == b => *s,
+            _ => {
+                return Err(value_error(format!(
+                    "'tau' must have shape (T, {b}, {n}) for q0 of {b} rows, or (T, {n}) for one state; got {shape:?}",
+                )))
+            }
+        };
+        let data = t
+            .readonly()
+            .as_slice()
+            .map_err(|e| value_error(e.to_string()))?
+            .to_vec();
+        arrays::check_finite("tau", &data)?;
+        let model = &self.inner;
+        let out = py
+            .detach(|| -> delan_core::Result<_> {
+                let mut step = ModelStep::new(model)?;
+                rollout(&mut step, integ, dt, &r[0].data, &r[1].data, &data)
+            })
+            .py()?;
+        let shape: Vec<usize> = if r[0].single {
+            vec![steps + 1, n]
+        } else {
+            vec![steps + 1, b, n]
+        };
+        Ok((
+            arrays::array(py, out.q, &shape)?,
+            arrays::array(py, out.qd, &shape)?,
+        ))
+    }
+
     /// The mass matrix H(q), (N, n_dof, n_dof) (a DeLaN).
     fn mass_matrix<'py>(
         &self,

@@ -97,6 +97,36 @@ def test_decompose_mass_matrix_energy_forward(model, data):
     np.testing.assert_allclose(model.forward(q, qd, d["torque"]), qdd, atol=1e-8)
 
 
+def test_rollout_integrates_the_forward_model(model, data):
+    # One explicit-Euler step is q + dt qd, qd + dt forward(q, qd, tau), by definition.
+    q, qd, tau = data.q[:4], data.qd[:4], data.tau[:4]
+    dt = 0.04
+    qs, qds = model.rollout(q, qd, tau[None], dt, integrator="euler")
+    assert qs.shape == (2, 4, 2) and qds.shape == (2, 4, 2)
+    np.testing.assert_array_equal(qs[0], q)
+    np.testing.assert_allclose(qs[1], q + dt * qd, atol=1e-15)
+    np.testing.assert_allclose(qds[1], qd + dt * model.forward(q, qd, tau), atol=1e-12)
+    # One state with a (T, n) torque sequence; RK4 by default; a bad shape is a ValueError.
+    one_q, one_qd = model.rollout(q[0], qd[0], tau[:5], dt)
+    assert one_q.shape == (6, 2)
+    batch_q, _ = model.rollout(q[:1], qd[:1], tau[:5, None, :], dt, integrator="rk4")
+    np.testing.assert_allclose(one_q, batch_q[:, 0], atol=1e-14)
+    with pytest.raises(ValueError, match="tau"):
+        model.rollout(q, qd, tau, dt)
+    with pytest.raises(ValueError, match="integrator"):
+        model.rollout(q, qd, tau[None], dt, integrator="leapfrog")
+
+
+def test_forward_fit_is_a_keyword(data):
+    train, test = data.split(test=["e", "q", "v"])
+    m = delan.train(train, epochs=3, width=16, dtype="f64", seed=0, prior="hamiltonian", fit="combined")
+    r = m.result()
+    assert r["training"]["fit"] == "combined"
+    assert np.isfinite(r["forward"]["train"]["acceleration_mse"])
+    with pytest.raises(ValueError, match="fit"):
+        delan.train(train, epochs=1, width=8, fit="sideways")
+
+
 def test_non_conservative_parts_are_named(data):
     train, _ = data.split(test=["e", "q", "v"])
     m = delan.train(train, epochs=1, width=8, dtype="f64", prior="friction")

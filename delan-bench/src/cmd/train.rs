@@ -453,8 +453,15 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
         }
     };
     let samples = Samples::from_trajectories(&chosen)?;
-    let m = evaluate(&ck.model, &samples)?;
-    request::ensure_finite("evaluation", &m)?;
+    // A forward FF-NN has no torque metrics; its errors are the forward ones.
+    let m = ck
+        .model
+        .has_inverse()
+        .then(|| evaluate(&ck.model, &samples))
+        .transpose()?;
+    if let Some(m) = &m {
+        request::ensure_finite("evaluation", m)?;
+    }
     // Reported in place, as training does: an H singular somewhere is not a failed eval.
     let forward = ck.model.has_forward().then(|| {
         let m = match evaluate_forward(&ck.model, &samples) {
@@ -486,7 +493,7 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
         "checkpoint": args.checkpoint,
         "data": args.data,
         "trajectories": labels(&chosen),
-        "test": metrics_json(&m),
+        "test": m.as_ref().map(metrics_json),
         "prior_parameters": prior_report(&ck.model)?,
         "fitted": ck.model.as_baseline().map(|b| b.report()),
         "learned_joints": joints,

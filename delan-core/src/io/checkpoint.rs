@@ -480,7 +480,9 @@ fn min_weights(cfg: &ModelConfig, registry: &Registry) -> Result<u64> {
             .saturating_add(d.saturating_sub(1).saturating_mul(w).saturating_mul(w))
     };
     Ok(match cfg {
-        ModelConfig::Ffnn { network } => mlp(3 * n, network.width, network.depth),
+        ModelConfig::Ffnn { network } | ModelConfig::FfnnForward { network } => {
+            mlp(3 * n, network.width, network.depth)
+        }
         ModelConfig::Delan {
             network,
             features,

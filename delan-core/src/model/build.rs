@@ -44,6 +44,11 @@ impl Model {
                 *network, *features, prior, registry, dtype, init,
             )?),
             ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(*network, dtype, init)?),
+            ModelConfig::FfnnForward { network } => {
+                let mut f = Ffnn::with_init(*network, dtype, init)?;
+                f.forward_model = true;
+                Model::Ffnn(f)
+            }
             ModelConfig::Baseline { kind, .. } => {
                 registry.model_entry(kind)?;
                 return Err(Error::Usage(format!(
@@ -62,6 +67,7 @@ impl Model {
                 features: d.features,
                 prior: d.prior_config(),
             },
+            Model::Ffnn(f) if f.forward_model => ModelConfig::FfnnForward { network: f.network },
             Model::Ffnn(f) => ModelConfig::Ffnn { network: f.network },
             Model::Baseline(b) => ModelConfig::Baseline {
                 kind: b.kind.clone(),
@@ -144,6 +150,9 @@ impl InverseDynamics for Model {
     }
     fn has_forward(&self) -> bool {
         self.as_dyn().has_forward()
+    }
+    fn has_inverse(&self) -> bool {
+        self.as_dyn().has_inverse()
     }
     fn describe(&self) -> String {
         self.as_dyn().describe()

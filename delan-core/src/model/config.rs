@@ -138,6 +138,12 @@ pub enum ModelConfig {
     Ffnn {
         network: NetworkConfig,
     },
+    /// The FF-NN as a forward model: the same MLP from (q, qd, tau) to qdd (what
+    /// `--model ffnn --fit forward` trains); it has no inverse model.
+    #[serde(rename = "ffnn-forward")]
+    FfnnForward {
+        network: NetworkConfig,
+    },
     /// A registered model kind that is not a candle network ([`crate::learners::kinds`]): its name,
     /// joints and settings; what it learned is in the checkpoint's state file.
     Baseline {
@@ -151,7 +157,9 @@ impl ModelConfig {
     /// The network sizes of DeLaN and the FF-NN; `None` for a baseline kind.
     pub fn network(&self) -> Option<&NetworkConfig> {
         match self {
-            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => Some(network),
+            ModelConfig::Delan { network, .. }
+            | ModelConfig::Ffnn { network }
+            | ModelConfig::FfnnForward { network } => Some(network),
             ModelConfig::Baseline { .. } => None,
         }
     }
@@ -159,7 +167,9 @@ impl ModelConfig {
     /// Degrees of freedom.
     pub fn n_dof(&self) -> usize {
         match self {
-            ModelConfig::Delan { network, .. } | ModelConfig::Ffnn { network } => network.n_dof,
+            ModelConfig::Delan { network, .. }
+            | ModelConfig::Ffnn { network }
+            | ModelConfig::FfnnForward { network } => network.n_dof,
             ModelConfig::Baseline { n_dof, .. } => *n_dof,
         }
     }
@@ -169,6 +179,7 @@ impl ModelConfig {
         match self {
             ModelConfig::Delan { .. } => "delan",
             ModelConfig::Ffnn { .. } => "ffnn",
+            ModelConfig::FfnnForward { .. } => "ffnn-forward",
             ModelConfig::Baseline { kind, .. } => kind,
         }
     }

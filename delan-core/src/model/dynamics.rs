@@ -56,7 +56,14 @@ pub trait InverseDynamics {
         })
     }
 
-    /// Whether [`InverseDynamics::forward`] answers: a DeLaN whose prior is affine in qdd.
+    /// Whether [`InverseDynamics::inverse`] answers (false for a forward FF-NN, which maps
+    /// (q, qd, tau) to qdd only).
+    fn has_inverse(&self) -> bool {
+        true
+    }
+
+    /// Whether [`InverseDynamics::forward`] answers: a DeLaN whose prior is affine in qdd,
+    /// or a forward FF-NN.
     fn has_forward(&self) -> bool {
         false
     }

@@ -14,6 +14,8 @@ pub struct Ffnn {
     pub(super) network: NetworkConfig,
     pub(super) layers: Vec<LagrangianLayer>,
     pub(super) params: Params,
+    /// The net maps (q, qd, tau) to qdd (a forward model) instead of (q, qd, qdd) to tau.
+    pub(super) forward_model: bool,
 }
 
 impl Ffnn {
@@ -62,12 +64,27 @@ impl Ffnn {
             network,
             layers,
             params,
+            forward_model: false,
         })
     }
 
     /// Network sizes.
     pub fn network(&self) -> &NetworkConfig {
         &self.network
+    }
+
+    /// Whether the net is a forward model, (q, qd, tau) to qdd.
+    pub fn is_forward_model(&self) -> bool {
+        self.forward_model
+    }
+
+    /// The MLP on [a, b, c].
+    fn net(&self, a: &Tensor, b: &Tensor, c: &Tensor) -> Result<Tensor> {
+        let mut h = Tensor::cat(&[a, b, c], 1)?;
+        for layer in &self.layers {
+            h = layer.forward(&h)?;
+        }
+        Ok(h)
     }
 
     /// Layers, input first, the linear output layer last.
@@ -81,12 +98,45 @@ impl InverseDynamics for Ffnn {
         self.network.n_dof
     }
 
+    /// tau = net(q, qd, qdd); an error for a forward FF-NN.
     fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> Result<Tensor> {
-        let mut h = Tensor::cat(&[q, qd, qdd], 1)?;
-        for layer in &self.layers {
-            h = layer.forward(&h)?;
+        if self.forward_model {
+            return Err(crate::Error::NoInverseModel {
+                model: self.describe(),
+            });
         }
-        Ok(h)
+        self.net(q, qd, qdd)
+    }
+
+    /// qdd = net(q, qd, tau) for a forward FF-NN; an error for an inverse one.
+    fn forward(&self, q: &Tensor, qd: &Tensor, tau: &Tensor) -> Result<Tensor> {
+        if !self.forward_model {
+            return Err(crate::Error::NoForwardModel {
+                model: self.describe(),
+            });
+        }
+        self.net(q, qd, tau)
+    }
+
+    fn has_forward(&self) -> bool {
+        self.forward_model
+    }
+
+    fn has_inverse(&self) -> bool {
+        !self.forward_model
+    }
+
+    fn has_decomposition(&self) -> bool {
+        !self.forward_model
+    }
+
+    fn describe(&self) -> String {
+        if self.forward_model {
+            "ffnn-forward"
+        } else {
+            "ffnn"
+        }
+        .into()
     }
 
     fn params(&self) -> &Params {

@@ -116,6 +116,13 @@ impl<T: Real> Predictor<T> {
                     }
                 }
             }
+            Model::Ffnn(f) if f.is_forward_model() => {
+                return Err(Error::Config(
+                    "the real-time predictor serves inverse models; a forward FF-NN \
+                     (ffnn-forward) predicts and rolls out through the candle model"
+                        .into(),
+                ))
+            }
             Model::Ffnn(f) => {
                 let layers: Vec<Layer<T>> = layers(f.layers())?;
                 let width = layers

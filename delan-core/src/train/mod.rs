@@ -586,7 +586,8 @@ pub fn train_until(
             step: report.steps,
         });
     }
-    if let Some(val) = validation {
+    // A forward-only model (a forward FF-NN) has no torque metrics to report.
+    if let Some(val) = validation.filter(|_| model.has_inverse()) {
         report.validation = Some(evaluate(model.as_dyn(), val)?);
     }
     Ok(report)
