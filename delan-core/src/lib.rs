@@ -6,7 +6,10 @@
 //! forward pass (and, for priors that need them, second derivatives: [`nn::layer::Jet2`]).
 //! Priors ([`prior::Prior`]) decide how the networks' outputs become torques, and are found
 //! by name in a [`prior::Registry`]; the FF-NN baseline ([`model::Ffnn`]) answers the same
-//! interface ([`model::InverseDynamics`]).
+//! interface ([`model::InverseDynamics`]). Models with a forward model
+//! (qdd = H^-1 (tau - c - g - tau_nc), differentiable) train with an inverse, forward or
+//! combined loss ([`train::Fit`]) and roll out through explicit Euler, symplectic Euler or
+//! RK4 ([`rollout`]).
 //!
 //! A prior of your own is one type and one registry entry. Here: the energy prior plus a
 //! learned viscous damping tau_nc = d * qd per joint, its coefficients registered in the

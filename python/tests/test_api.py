@@ -107,9 +107,10 @@ def test_rollout_integrates_the_forward_model(model, data):
     np.testing.assert_allclose(qs[1], q + dt * qd, atol=1e-15)
     np.testing.assert_allclose(qds[1], qd + dt * model.forward(q, qd, tau), atol=1e-12)
     # One state with a (T, n) torque sequence; RK4 by default; a bad shape is a ValueError.
-    one_q, one_qd = model.rollout(q[0], qd[0], tau[:5], dt)
+    taus = data.tau[:5]
+    one_q, one_qd = model.rollout(q[0], qd[0], taus, dt)
     assert one_q.shape == (6, 2)
-    batch_q, _ = model.rollout(q[:1], qd[:1], tau[:5, None, :], dt, integrator="rk4")
+    batch_q, _ = model.rollout(q[:1], qd[:1], taus[:, None, :], dt, integrator="rk4")
     np.testing.assert_allclose(one_q, batch_q[:, 0], atol=1e-14)
     with pytest.raises(ValueError, match="tau"):
         model.rollout(q, qd, tau, dt)
@@ -120,7 +121,7 @@ def test_rollout_integrates_the_forward_model(model, data):
 def test_forward_fit_is_a_keyword(data):
     train, test = data.split(test=["e", "q", "v"])
     m = delan.train(train, epochs=3, width=16, dtype="f64", seed=0, prior="hamiltonian", fit="combined")
-    r = m.result()
+    r = m.result
     assert r["training"]["fit"] == "combined"
     assert np.isfinite(r["forward"]["train"]["acceleration_mse"])
     with pytest.raises(ValueError, match="fit"):

@@ -46,7 +46,7 @@ impl SpdSolve {
             } else {
                 cholesky(a_s, &mut l, n)
             }
-            .map_err(|reason| format!("{}, sample {s}: {reason}", self.what))?;
+            .map_err(|reason| format!("sample {s}: {reason}"))?;
             for c in 0..k {
                 for i in 0..n {
                     col[i] = rhs[(s * n + i) * k + c];
@@ -139,11 +139,20 @@ fn solve(a: &Tensor, rhs: &Tensor, op: SpdSolve) -> crate::error::Result<Tensor>
     if a.dim(1)? > 64 {
         return crate::error::config_err(format!("{}: more than 64 joints", op.what));
     }
+    // A matrix that cannot be factorised is a numerical failure of the model at that state
+    // (a rollout counts it as diverged), not a malformed call.
+    let numerical = |e: candle_core::Error| match e {
+        candle_core::Error::Msg(reason) => crate::Error::Numerical {
+            what: op.what.to_string(),
+            reason,
+        },
+        e => e.into(),
+    };
     if rhs.rank() == 2 {
-        let x = solve_tensor(a, &rhs.unsqueeze(2)?, op)?;
+        let x = solve_tensor(a, &rhs.unsqueeze(2)?, op).map_err(numerical)?;
         return Ok(x.squeeze(2)?);
     }
-    Ok(solve_tensor(a, rhs, op)?)
+    solve_tensor(a, rhs, op).map_err(numerical)
 }
 
 /// X = A^-1 B, differentiable in A and B, for A (batch, n, n) symmetric positive definite
@@ -315,7 +324,7 @@ mod tests {
         let e = spd_solve(&a, &rhs, "forward dynamics")
             .unwrap_err()
             .to_string();
-        assert!(e.contains("forward dynamics, sample 1"), "{e}");
+        assert!(e.contains("forward dynamics: sample 1"), "{e}");
         // The same indefinite matrix solves with pivoting: A x = 1 for A = [1 2; 2 1].
         let x = symmetric_solve(&a, &rhs, "forward dynamics").unwrap();
         let x: Vec<f64> = x.flatten_all().unwrap().to_vec1().unwrap();

@@ -96,7 +96,6 @@ impl Prior for HamiltonianPrior {
     }
 
     fn forces(&self, x: &PriorInput<'_>) -> Result<Forces> {
-        let (b, n) = x.qd.dims2()?;
         let (f, minv) = self.inverse(x)?;
         // One solve for p = M qd and M qdd.
         let pq = spd_solve(
@@ -108,25 +107,15 @@ impl Prior for HamiltonianPrior {
         let inertial = pq.narrow(2, 1, 1)?.squeeze(2)?;
         let l = &f.l;
         let u = matvec_t(l, &p)?; // L^T p
-        let mut ldot = f.dl.get(0)?.broadcast_mul(&x.qd.narrow(1, 0, 1)?)?;
-        for k in 1..n {
-            ldot = (ldot + f.dl.get(k)?.broadcast_mul(&x.qd.narrow(1, k, 1)?)?)?;
-        }
-        let ldot = ldot.reshape((b, n, n))?;
+        let ldot = mass::factor_rate(&f, x.qd)?;
         // dM^-1/dt p = dL/dt u + L (dL/dt^T p)  (the constant eps I has no derivative).
         let w = (matvec(&ldot, &u)? + matvec(l, &matvec_t(&ldot, &p)?)?)?;
         let mw = spd_solve(&minv, &w, "hamiltonian prior: M")?;
-        // [p^T dL_k u]_k, each dL_k contracted with the outer product p u^T.
-        let outer = p
-            .unsqueeze(2)?
-            .broadcast_mul(&u.unsqueeze(1)?)?
-            .reshape((b, n * n))?;
-        let quad = (0..n)
-            .map(|k| Ok((f.dl.get(k)? * &outer)?.sum_keepdim(1)?))
-            .collect::<Result<Vec<_>>>()?;
+        // 1/2 p^T dM^-1/dq_k p = [p^T dL_k u]_k.
+        let quad = mass::factor_quadratic(&f, &p, &u)?;
         Ok(Forces {
             inertial,
-            coriolis: (Tensor::cat(&quad, 1)? - mw)?,
+            coriolis: (quad - mw)?,
             gravity: mass::gravity_from_potential(&x.heads[2])?,
             non_conservative: Vec::new(),
         })

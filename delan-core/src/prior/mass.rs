@@ -196,29 +196,38 @@ pub fn inertial(cfg: &MassMatrixConfig, l: &Tensor, qdd: &Tensor) -> Result<Tens
     })
 }
 
-/// c = L (dL/dt^T qd) + dL/dt (L^T qd) - [qd^T dL/dq_k (L^T qd)]_k with
-/// dL/dt = sum_k dL/dq_k qd_k (eps I is constant and adds nothing).
-pub fn coriolis(f: &Factor, qd: &Tensor) -> Result<Tensor> {
-    let (b, n) = qd.dims2()?;
-    let l = &f.l;
-    let u = matvec_t(l, qd)?; // L^T qd
-                              // dL/dt accumulated per direction (n small adds, no reduction over a non-trailing axis).
-    let mut dldt = f.dl.get(0)?.broadcast_mul(&qd.narrow(1, 0, 1)?)?;
+/// dL/dt = sum_k dL/dq_k v_k along a velocity v (qd), (b, n, n); n small adds, no reduction
+/// over a non-trailing axis.
+pub fn factor_rate(f: &Factor, v: &Tensor) -> Result<Tensor> {
+    let (b, n) = v.dims2()?;
+    let mut dldt = f.dl.get(0)?.broadcast_mul(&v.narrow(1, 0, 1)?)?;
     for k in 1..n {
-        dldt = (dldt + f.dl.get(k)?.broadcast_mul(&qd.narrow(1, k, 1)?)?)?;
+        dldt = (dldt + f.dl.get(k)?.broadcast_mul(&v.narrow(1, k, 1)?)?)?;
     }
-    let dldt = dldt.reshape((b, n, n))?;
-    let hdot_qd = (matvec(l, &matvec_t(&dldt, qd)?)? + matvec(&dldt, &u)?)?;
-    // [qd^T dL/dq_k u]_k: contraction of each dL/dq_k with the outer product qd u^T.
-    let outer = qd
+    Ok(dldt.reshape((b, n, n))?)
+}
+
+/// [x^T dL/dq_k y]_k, (b, n): each dL/dq_k contracted with the outer product x y^T.
+pub fn factor_quadratic(f: &Factor, x: &Tensor, y: &Tensor) -> Result<Tensor> {
+    let (b, n) = x.dims2()?;
+    let outer = x
         .unsqueeze(2)?
-        .broadcast_mul(&u.unsqueeze(1)?)?
+        .broadcast_mul(&y.unsqueeze(1)?)?
         .reshape((b, n * n))?;
     let quad = (0..n)
         .map(|k| Ok((f.dl.get(k)? * &outer)?.sum_keepdim(1)?))
         .collect::<Result<Vec<_>>>()?;
-    let quad = Tensor::cat(&quad, 1)?;
-    Ok((hdot_qd - quad)?)
+    Ok(Tensor::cat(&quad, 1)?)
+}
+
+/// c = L (dL/dt^T qd) + dL/dt (L^T qd) - [qd^T dL/dq_k (L^T qd)]_k with
+/// dL/dt = sum_k dL/dq_k qd_k (eps I is constant and adds nothing).
+pub fn coriolis(f: &Factor, qd: &Tensor) -> Result<Tensor> {
+    let l = &f.l;
+    let u = matvec_t(l, qd)?; // L^T qd
+    let dldt = factor_rate(f, qd)?;
+    let hdot_qd = (matvec(l, &matvec_t(&dldt, qd)?)? + matvec(&dldt, &u)?)?;
+    Ok((hdot_qd - factor_quadratic(f, qd, &u)?)?)
 }
 
 /// H = L L^T + eps I, (b, n, n).
