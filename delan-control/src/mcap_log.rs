@@ -43,8 +43,9 @@ fn vec_schema(title: &str, fields: &[&str], extra: &str) -> String {
 /// temporary file beside the target (`.<stem>.tmp-<pid>-<n>.mcap`), which
 /// [`Recorder::finish`] fsyncs and renames over the target; the target is locked
 /// ([`ArtifactLock`]) from [`Recorder::create`] to the end. A run that fails drops the
-/// temporary file; a run that is killed leaves it, and [`read_recording`] recovers its
-/// complete chunks.
+/// temporary file; a run that is killed leaves it ([`read_recording`] recovers its complete
+/// chunks) until the next recording to the same path starts, whose output check removes
+/// what dead writers left ([`delan_core::io::artifact::recover`]).
 pub struct Recorder {
     path: PathBuf,
     writer: mcap::Writer<AtomicFile>,

@@ -333,10 +333,18 @@ impl OnlineRequest {
             delan_core::io::artifact::check_input_file(&cfg.data)?;
         }
         if let Some(path) = &cfg.record {
+            // Every file the run reads is an input the recording must not replace.
+            let mut inputs: Vec<&std::path::Path> = Vec::new();
+            if cfg.trajectories == TrajectoryKind::Characters {
+                inputs.push(&cfg.data);
+            }
+            inputs.extend(self.urdf.as_deref());
+            inputs.extend(self.robot_profile.as_deref());
             delan_core::io::artifact::check_output_target(
                 path,
                 self.force,
                 delan_core::io::artifact::TargetKind::File,
+                &inputs,
             )?;
         }
         let report = crate::run_online_with(&cfg, catalog, hooks)?;

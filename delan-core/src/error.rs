@@ -104,8 +104,15 @@ pub enum Error {
     #[error("{path} is being written by {holder}")]
     Locked { path: PathBuf, holder: String },
 
+    /// A path a command would write that it must not (a device, a symlink, an input of
+    /// the same run, an existing artifact without `--force`).
     #[error("output {path}: {reason}")]
     Target { path: PathBuf, reason: String },
+
+    /// A path a command reads that cannot serve (a directory where a file is expected, a
+    /// symlink loop): named as an input, so it is not mistaken for an output.
+    #[error("input {path}: {reason}")]
+    Input { path: PathBuf, reason: String },
 
     /// A prior that fails the conformance kit ([`crate::prior::check()`]): the failed
     /// checks by name, then the report (every check, with each failure's case, state and

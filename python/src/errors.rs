@@ -15,7 +15,12 @@ fn core_is_file(e: &delan_core::Error) -> bool {
     use delan_core::Error as E;
     matches!(
         e,
-        E::Io { .. } | E::Npz { .. } | E::Checkpoint { .. } | E::Locked { .. } | E::Target { .. }
+        E::Io { .. }
+            | E::Npz { .. }
+            | E::Checkpoint { .. }
+            | E::Locked { .. }
+            | E::Target { .. }
+            | E::Input { .. }
     )
 }
 

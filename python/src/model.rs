@@ -265,6 +265,7 @@ impl Model {
             &path,
             force,
             delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
+            &[],
         )
         .py()?;
         let mut extra = Vec::new();

@@ -265,6 +265,7 @@ pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
         &args.out,
         args.force,
         delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
+        &[&args.data],
     )?;
     let request = args.request()?;
     let data = load_dataset(&args.data)?;

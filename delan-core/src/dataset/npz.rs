@@ -716,44 +716,32 @@ pub fn write_npz(
         path: path.to_path_buf(),
         reason: e.to_string(),
     };
-    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-    tmp_name.push(format!(".tmp{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let result = (|| {
-        let file = std::fs::File::create(&tmp).map_err(io)?;
-        let mut zip = zip::ZipWriter::new(std::io::BufWriter::new(file));
-        let method = if compress {
-            zip::CompressionMethod::Deflated
-        } else {
-            zip::CompressionMethod::Stored
-        };
-        for (name, shape, data) in members {
-            let count: usize = shape.iter().product();
-            if count != data.len() {
-                return Err(Error::Config(format!(
-                    "member '{name}': shape {shape:?} holds {count} values, got {}",
-                    data.len()
-                )));
-            }
-            let bytes = npy_bytes(shape, data);
-            let opts = zip::write::SimpleFileOptions::default()
-                .compression_method(method)
-                .large_file(bytes.len() as u64 >= u32::MAX as u64);
-            zip.start_file(format!("{name}.npy"), opts).map_err(zerr)?;
-            zip.write_all(&bytes).map_err(io)?;
+    // Through the one atomic writer of every output (temporary beside the target, fsync,
+    // rename): a failure or a kill leaves the old file, and a dead writer's temporary is
+    // swept by the next output check of the same path.
+    let file = crate::io::artifact::AtomicFile::create(path)?;
+    let mut zip = zip::ZipWriter::new(file);
+    let method = if compress {
+        zip::CompressionMethod::Deflated
+    } else {
+        zip::CompressionMethod::Stored
+    };
+    for (name, shape, data) in members {
+        let count: usize = shape.iter().product();
+        if count != data.len() {
+            return Err(Error::Config(format!(
+                "member '{name}': shape {shape:?} holds {count} values, got {}",
+                data.len()
+            )));
         }
-        let mut w = zip.finish().map_err(zerr)?;
-        w.flush().map_err(io)?;
-        w.get_ref().sync_all().map_err(io)?;
-        Ok(())
-    })();
-    match result {
-        Ok(()) => std::fs::rename(&tmp, path).map_err(io),
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(e)
-        }
+        let bytes = npy_bytes(shape, data);
+        let opts = zip::write::SimpleFileOptions::default()
+            .compression_method(method)
+            .large_file(bytes.len() as u64 >= u32::MAX as u64);
+        zip.start_file(format!("{name}.npy"), opts).map_err(zerr)?;
+        zip.write_all(&bytes).map_err(io)?;
     }
+    zip.finish().map_err(zerr)?.commit()
 }
 
 #[cfg(test)]

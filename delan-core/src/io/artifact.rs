@@ -38,6 +38,13 @@ fn target_err(path: &Path, reason: impl Into<String>) -> Error {
     }
 }
 
+fn input_err(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Input {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
 /// The directory that holds `path` (`.` for a bare name).
 fn parent_of(path: &Path) -> PathBuf {
     match path.parent() {
@@ -129,7 +136,7 @@ impl ArtifactLock {
                 .create(true)
                 .truncate(false)
                 .open(&path)
-                .map_err(|e| io_err(&path, e))?;
+                .map_err(|e| lock_open_err(target, &path, e))?;
             if let Err(e) = flock_exclusive(&file) {
                 if e.kind() == io::ErrorKind::WouldBlock {
                     return Err(Error::Locked {
@@ -180,6 +187,24 @@ impl Drop for ArtifactLock {
     fn drop(&mut self) {
         // Unlink while still holding the lock (see acquire); the lock goes with the file.
         let _ = fs::remove_file(&self.path);
+    }
+}
+
+/// Why the lock file of `target` could not be opened, in terms of `target`: a missing or
+/// non-directory parent is the user's `--out` at fault, not the hidden lock file.
+fn lock_open_err(target: &Path, lock: &Path, e: io::Error) -> Error {
+    let parent = parent_of(target);
+    match fs::metadata(&parent) {
+        Err(pe) if pe.kind() == io::ErrorKind::NotFound => target_err(
+            target,
+            format!("its parent directory {} does not exist", parent.display()),
+        ),
+        Ok(m) if !m.is_dir() => target_err(
+            target,
+            format!("its parent {} is not a directory", parent.display()),
+        ),
+        Err(pe) => describe_path_error(&parent, pe),
+        Ok(_) => io_err(lock, e),
     }
 }
 
@@ -253,45 +278,102 @@ fn alive(_pid: u32) -> bool {
     true
 }
 
-/// Cleans up after writers of `target` that died: their staging directories are removed,
-/// and an old directory that the fallback protocol of [`StagedDir::commit`] had set aside is
-/// put back if the target is missing (the writer died between its two renames), else
-/// removed. [`StagedDir::new`] runs this first; a reader that finds its target missing may
-/// run it too.
+/// What a leftover entry of this module's protocol is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Leftover {
+    /// A staging directory, a temporary file or a probe: debris once its writer is dead.
+    Temp,
+    /// An old directory set aside by the fallback of [`StagedDir::commit`]: the target
+    /// itself if the writer died between its two renames.
+    Old,
+}
+
+/// Parses a directory entry's name as one of the names this module's writers use beside
+/// a target, giving (the target's file name, the writer's pid, what it is):
+/// `.<name>.tmp-<pid>-<n>` ([`StagedDir`], [`AtomicFile`] without an extension),
+/// `.<stem>.tmp-<pid>-<n>.<ext>` ([`AtomicFile`], extension kept), `.<name>.old-<pid>-<n>`,
+/// `.<name>.probe-<pid>-<n>` ([`check_output_target`]) and `<name>.npz.tmp<pid>` (what
+/// `write_npz` wrote before it used [`AtomicFile`]). Anything else is not ours: `None`.
+fn parse_leftover(file_name: &str) -> Option<(String, u32, Leftover)> {
+    if let Some(hidden) = file_name.strip_prefix('.') {
+        for (marker, kind) in [
+            (".tmp-", Leftover::Temp),
+            (".old-", Leftover::Old),
+            (".probe-", Leftover::Temp),
+        ] {
+            let Some(at) = hidden.rfind(marker) else {
+                continue;
+            };
+            let (name, rest) = (&hidden[..at], &hidden[at + marker.len()..]);
+            let (pid, rest) = rest.split_once('-')?;
+            let pid: u32 = pid.parse().ok()?;
+            let (counter, ext) = match rest.split_once('.') {
+                Some((c, e)) if !e.is_empty() => (c, Some(e)),
+                Some(_) => return None,
+                None => (rest, None),
+            };
+            if name.is_empty() || counter.is_empty() || !counter.bytes().all(|b| b.is_ascii_digit())
+            {
+                return None;
+            }
+            let target = match ext {
+                Some(ext) => format!("{name}.{ext}"),
+                None => name.to_string(),
+            };
+            return Some((target, pid, kind));
+        }
+        return None;
+    }
+    let at = file_name.rfind(".npz.tmp")?;
+    let pid = &file_name[at + ".npz.tmp".len()..];
+    if pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    Some((
+        file_name[..at + ".npz".len()].to_string(),
+        pid.parse().ok()?,
+        Leftover::Temp,
+    ))
+}
+
+/// Cleans up after writers of `target` that died: their staging directories, temporary
+/// files and probes are removed, and an old directory that the fallback protocol of
+/// [`StagedDir::commit`] had set aside is put back if the target is missing (the writer
+/// died between its two renames), else removed. [`StagedDir::new`] and
+/// [`check_output_target`] run this first; a reader that finds its target missing may run
+/// it too. Leftovers of live processes (another writer at work) are never touched.
 pub fn recover(target: &Path) -> Result<()> {
-    let parent = parent_of(target);
     let name = name_of(target)?;
     let Some(name) = name.to_str() else {
         return Ok(());
     };
-    let Ok(entries) = fs::read_dir(&parent) else {
+    sweep(&parent_of(target), Some(name))
+}
+
+/// [`recover`] for every target in `dir`: what dead writers left anywhere in an output
+/// directory that delan writes many files into (`reproduce --out`).
+pub fn sweep_dir(dir: &Path) -> Result<()> {
+    sweep(dir, None)
+}
+
+fn sweep(parent: &Path, only: Option<&str>) -> Result<()> {
+    let Ok(entries) = fs::read_dir(parent) else {
         return Ok(());
     };
     for entry in entries.flatten() {
         let file_name = entry.file_name();
-        let Some(rest) = file_name
-            .to_str()
-            .and_then(|f| f.strip_prefix('.'))
-            .and_then(|f| f.strip_prefix(name))
-        else {
+        let Some((target, pid, kind)) = file_name.to_str().and_then(parse_leftover) else {
             continue;
         };
-        let (kind, rest) = match rest.split_once('-') {
-            Some((".tmp", rest)) => ("tmp", rest),
-            Some((".old", rest)) => ("old", rest),
-            _ => continue,
-        };
-        let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else {
-            continue;
-        };
-        if alive(pid) {
+        if only.is_some_and(|n| n != target) || alive(pid) {
             continue;
         }
         let path = entry.path();
-        if kind == "old" && fs::symlink_metadata(target).is_err() {
-            fs::rename(&path, target).map_err(|e| io_err(&path, e))?;
-            sync_dir(&parent)?;
-        } else if path.is_dir() {
+        let target = parent.join(&target);
+        if kind == Leftover::Old && fs::symlink_metadata(&target).is_err() {
+            fs::rename(&path, &target).map_err(|e| io_err(&path, e))?;
+            sync_dir(parent)?;
+        } else if entry.file_type().is_ok_and(|t| t.is_dir()) {
             fs::remove_dir_all(&path).map_err(|e| io_err(&path, e))?;
         } else {
             fs::remove_file(&path).map_err(|e| io_err(&path, e))?;
@@ -499,6 +581,7 @@ impl AtomicFile {
     /// (the extension kept, so a leftover of a killed writer is still recognised as what it
     /// is, e.g. a partial `.mcap` to recover).
     pub fn create(target: &Path) -> Result<Self> {
+        check_replaceable_file(target)?;
         let temp = match (target.file_stem(), target.extension()) {
             (Some(stem), Some(ext)) => {
                 let mut n = OsString::from(".");
@@ -550,12 +633,9 @@ impl AtomicFile {
             .map_err(|e| io_err(&self.temp, e.into_error()))?;
         file.sync_all().map_err(|e| io_err(&self.temp, e))?;
         drop(file);
-        if fs::metadata(&self.target).is_ok_and(|m| m.is_dir()) {
-            return Err(target_err(
-                &self.target,
-                "is a directory; refusing to replace it with a file",
-            ));
-        }
+        // Again at the last moment: a FIFO or device made at the target while the file was
+        // written must not be replaced either.
+        check_replaceable_file(&self.target)?;
         fs::rename(&self.temp, &self.target).map_err(|e| io_err(&self.target, e))?;
         // Renamed: nothing left for Drop to remove.
         self.temp = PathBuf::new();
@@ -599,6 +679,107 @@ pub fn write_file_atomic(
     f.commit()
 }
 
+/// Writes `path` atomically through a writer that insists on opening a path itself (an
+/// image encoder choosing the format by the extension): `write` gets the temporary file's
+/// path, which keeps `path`'s extension, and the file is fsynced and renamed over `path`
+/// only if `write` succeeds. Otherwise as [`write_file_atomic`].
+pub fn write_path_atomic<E>(
+    path: &Path,
+    write: impl FnOnce(&Path) -> std::result::Result<(), E>,
+) -> Result<()>
+where
+    E: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    let f = AtomicFile::create(path)?;
+    let temp = f.temp_path().to_path_buf();
+    write(&temp).map_err(|e| io_err(&temp, io::Error::other(e)))?;
+    f.commit()
+}
+
+/// What kind of thing a file type is, for a message; `None` for a regular file.
+fn special_kind(t: fs::FileType) -> Option<&'static str> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return Some("a FIFO (named pipe)");
+        }
+        if t.is_char_device() {
+            return Some("a character device");
+        }
+        if t.is_block_device() {
+            return Some("a block device");
+        }
+        if t.is_socket() {
+            return Some("a socket");
+        }
+    }
+    if t.is_symlink() {
+        return Some("a symbolic link");
+    }
+    if t.is_dir() {
+        return Some("a directory");
+    }
+    if t.is_file() {
+        None
+    } else {
+        Some("not a regular file")
+    }
+}
+
+/// Whether `path` may be replaced by a regular file: it does not exist or is one. A
+/// directory, a symbolic link (renaming over it would replace the link, not what it points
+/// to), a device, a FIFO or a socket is refused whatever `--force` says: delan replaces only
+/// files it could have written.
+fn check_replaceable_file(path: &Path) -> Result<()> {
+    match fs::symlink_metadata(path) {
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(describe_path_error(path, e)),
+        Ok(m) => match special_kind(m.file_type()) {
+            None => Ok(()),
+            Some(what) if m.file_type().is_symlink() => Err(target_err(
+                path,
+                format!(
+                    "is {what}{}; delan does not write through links: give the file itself",
+                    link_target(path)
+                ),
+            )),
+            Some(what) => Err(target_err(
+                path,
+                format!(
+                    "is {what}, not a regular file; delan replaces only regular files, even \
+                     with --force"
+                ),
+            )),
+        },
+    }
+}
+
+/// " to X" (or " to X, which does not exist") for a symbolic link, for messages.
+fn link_target(path: &Path) -> String {
+    match fs::read_link(path) {
+        Ok(to) if fs::metadata(path).is_ok() => format!(" to {}", to.display()),
+        Ok(to) => format!(" to {}, which does not exist", to.display()),
+        Err(_) => String::new(),
+    }
+}
+
+/// Whether `a` and `b` name the same existing file (same device and inode, whatever links
+/// lead there).
+#[cfg(unix)]
+fn same_existing(a: &Path, b: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (fs::metadata(a), fs::metadata(b)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+#[cfg(not(unix))]
+fn same_existing(a: &Path, b: &Path) -> bool {
+    matches!((a.canonicalize(), b.canonicalize()), (Ok(a), Ok(b)) if a == b)
+}
+
 /// What a command is about to write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TargetKind<'a> {
@@ -610,23 +791,77 @@ pub enum TargetKind<'a> {
     Dir(&'a [&'a str]),
 }
 
-/// The pre-flight check of an output path, before any work starts: `path` must not be a
-/// symlink loop or hang below a file, must be of `kind` if it exists, must not exist unless
-/// `force` (and then must hold only the artifact's own files), and its parent must be an
-/// existing directory in which this process can create files (tried, not guessed: a probe
-/// file is created and removed).
-pub fn check_output_target(path: &Path, force: bool, kind: TargetKind<'_>) -> Result<()> {
+/// The pre-flight check of an output path, before any work starts; every command that
+/// writes a checkpoint, a recording or a dataset runs it (and [`AtomicFile`] repeats the
+/// file-type part at create and commit). `path`:
+///
+/// - must not be a symbolic link (a loop, dangling, or to an existing artifact: the final
+///   rename would replace the link, not its target) or hang below a file;
+/// - if it exists, must be of `kind`: a regular file for [`TargetKind::File`] (never a
+///   device, a FIFO or a socket, even with `force`), a directory holding only the
+///   artifact's own files for [`TargetKind::Dir`], and is replaced only with `force`;
+/// - must not be any of `inputs` (the run's own dataset, URDF, profile), nor for a
+///   directory hold one of them;
+/// - must have an existing parent directory in which this process can create files (tried,
+///   not guessed: a probe file is created and removed).
+///
+/// Leftovers of dead writers of `path` ([`recover`]) are removed first.
+pub fn check_output_target(
+    path: &Path,
+    force: bool,
+    kind: TargetKind<'_>,
+    inputs: &[&Path],
+) -> Result<()> {
     name_of(path)?;
-    match fs::metadata(path) {
+    match fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_symlink() => {
+            // A loop is named as such by the error of following it.
+            if let Err(e) = fs::metadata(path) {
+                if let e @ Error::Target { .. } = describe_path_error(path, e) {
+                    return Err(e);
+                }
+            }
+            return Err(target_err(
+                path,
+                format!(
+                    "is a symbolic link{}; delan does not write through links (the final \
+                     rename would replace the link): give the target itself",
+                    link_target(path)
+                ),
+            ));
+        }
         Ok(m) => {
             match kind {
-                TargetKind::File if m.is_dir() => {
-                    return Err(target_err(path, "is a directory, a file is expected"));
+                TargetKind::File => {
+                    if m.is_dir() {
+                        return Err(target_err(path, "is a directory, a file is expected"));
+                    }
+                    check_replaceable_file(path)?;
                 }
                 TargetKind::Dir(_) if !m.is_dir() => {
-                    return Err(target_err(path, "is a file, a directory is expected"));
+                    return match special_kind(m.file_type()) {
+                        None => Err(target_err(path, "is a file, a directory is expected")),
+                        Some(what) => Err(target_err(
+                            path,
+                            format!("is {what}, a directory is expected"),
+                        )),
+                    };
                 }
                 _ => {}
+            }
+            if let Some(input) = inputs.iter().find(|i| {
+                same_existing(path, i)
+                    || (m.is_dir()
+                        && matches!((path.canonicalize(), i.canonicalize()),
+                                    (Ok(o), Ok(i)) if i.starts_with(&o)))
+            }) {
+                return Err(target_err(
+                    path,
+                    format!(
+                        "is an input of this run ({}); refusing to overwrite it",
+                        input.display()
+                    ),
+                ));
             }
             if !force {
                 return Err(target_err(
@@ -674,6 +909,7 @@ pub fn check_output_target(path: &Path, force: bool, kind: TargetKind<'_>) -> Re
         }
         Err(e) => return Err(describe_path_error(&parent, e)),
     }
+    recover(path)?;
     let probe = sibling(path, &unique_suffix("probe"))?;
     match OpenOptions::new().write(true).create_new(true).open(&probe) {
         Ok(f) => {
@@ -688,26 +924,104 @@ pub fn check_output_target(path: &Path, force: bool, kind: TargetKind<'_>) -> Re
     }
 }
 
+/// An output directory that a command writes many files into (`reproduce --out`): created
+/// if missing (with its parents), followed if it is a symbolic link to a directory,
+/// cleared of what dead writers left in it ([`sweep_dir`]) and locked ([`ArtifactLock`] on
+/// its resolved path) for as long as this value lives, so a second run into the same
+/// directory fails at once naming the first. Each file in it is then written with
+/// [`write_file_atomic`] or [`write_path_atomic`].
+#[derive(Debug)]
+pub struct OutputDir {
+    path: PathBuf,
+    _lock: ArtifactLock,
+}
+
+impl OutputDir {
+    /// Prepares and locks `dir` (see [`OutputDir`]).
+    pub fn open(dir: &Path) -> Result<Self> {
+        match fs::symlink_metadata(dir) {
+            Ok(m) if m.file_type().is_symlink() => match fs::metadata(dir) {
+                Ok(t) if t.is_dir() => {}
+                Ok(_) => {
+                    return Err(target_err(
+                        dir,
+                        format!(
+                            "is a symbolic link{} to a file, a directory is expected",
+                            link_target(dir)
+                        ),
+                    ))
+                }
+                Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                    return Err(target_err(
+                        dir,
+                        format!("is a dangling symbolic link{}", link_target(dir)),
+                    ))
+                }
+                Err(e) => return Err(describe_path_error(dir, e)),
+            },
+            Ok(m) if !m.is_dir() => {
+                let what = special_kind(m.file_type()).unwrap_or("a file");
+                return Err(target_err(
+                    dir,
+                    format!("is {what}, a directory is expected"),
+                ));
+            }
+            Ok(_) => {}
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                fs::create_dir_all(dir).map_err(|e| describe_path_error(dir, e))?;
+            }
+            Err(e) => return Err(describe_path_error(dir, e)),
+        }
+        let path = dir
+            .canonicalize()
+            .map_err(|e| describe_path_error(dir, e))?;
+        let lock = ArtifactLock::acquire(&path).map_err(|e| match e {
+            // Name the directory as the user gave it.
+            Error::Locked { holder, .. } => Error::Locked {
+                path: dir.to_path_buf(),
+                holder,
+            },
+            e => e,
+        })?;
+        sweep_dir(&path)?;
+        Ok(Self { path, _lock: lock })
+    }
+
+    /// The directory, resolved (no symbolic link in it).
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
 /// The pre-flight check of an input file: it must exist and be a file. A symlink loop, a
 /// file in the middle of the path or a directory is named as such.
 pub fn check_input_file(path: &Path) -> Result<()> {
     match fs::metadata(path) {
-        Ok(m) if m.is_dir() => Err(target_err(path, "is a directory, a file is expected")),
+        Ok(m) if m.is_dir() => Err(input_err(path, "is a directory, a file is expected")),
         Ok(_) => Ok(()),
-        Err(e) => Err(describe_path_error(path, e)),
+        Err(e) => Err(describe_input_error(path, e)),
     }
 }
 
-/// An error reaching `path` in words: a symlink loop or a file in the middle of the path
-/// is named as such (the OS's "no such file" or "not a directory" would mislead).
+/// An error reaching the output `path` in words: a symlink loop or a file in the middle of
+/// the path is named as such (the OS's "no such file" or "not a directory" would mislead).
 pub fn describe_path_error(path: &Path, e: io::Error) -> Error {
+    path_error(path, e, target_err)
+}
+
+/// [`describe_path_error`] for a path a command reads: named as an input.
+pub fn describe_input_error(path: &Path, e: io::Error) -> Error {
+    path_error(path, e, input_err)
+}
+
+fn path_error(path: &Path, e: io::Error, role: fn(&Path, &'static str) -> Error) -> Error {
     #[cfg(unix)]
     match e.raw_os_error() {
         Some(libc::ELOOP) => {
-            return target_err(path, "is a symbolic link loop (too many levels of links)")
+            return role(path, "is a symbolic link loop (too many levels of links)")
         }
         Some(libc::ENOTDIR) => {
-            return target_err(path, "a component of the path is a file, not a directory")
+            return role(path, "a component of the path is a file, not a directory")
         }
         _ => {}
     }
@@ -893,19 +1207,22 @@ mod tests {
         let file = d.join("f");
         fs::write(&file, "x").unwrap();
         let ck = &["config.json", "model.safetensors"];
-        let msg =
-            |p: &Path, force, kind| check_output_target(p, force, kind).unwrap_err().to_string();
+        let msg = |p: &Path, force, kind| {
+            check_output_target(p, force, kind, &[])
+                .unwrap_err()
+                .to_string()
+        };
         // A file where a directory is expected, and the reverse.
         assert!(msg(&file, true, TargetKind::Dir(ck)).contains("is a file"));
         assert!(msg(&d, true, TargetKind::File).contains("is a directory"));
         // Existing artifacts need --force.
         assert!(msg(&file, false, TargetKind::File).contains("--force"));
-        check_output_target(&file, true, TargetKind::File).unwrap();
+        check_output_target(&file, true, TargetKind::File, &[]).unwrap();
         // A directory with foreign files is never replaced.
         let out = d.join("out");
         fs::create_dir(&out).unwrap();
         fs::write(out.join("config.json"), "{}").unwrap();
-        check_output_target(&out, true, TargetKind::Dir(ck)).unwrap();
+        check_output_target(&out, true, TargetKind::Dir(ck), &[]).unwrap();
         fs::write(out.join("thesis.tex"), "").unwrap();
         let m = msg(&out, true, TargetKind::Dir(ck));
         assert!(
@@ -916,9 +1233,9 @@ mod tests {
         assert!(msg(&d.join("no/such/x"), false, TargetKind::File).contains("does not exist"));
         assert!(msg(&file.join("x"), false, TargetKind::File).contains("not a directory"));
         // A new path in a writable directory is fine, and the probe leaves nothing behind.
-        check_output_target(&d.join("new"), false, TargetKind::Dir(ck)).unwrap();
+        check_output_target(&d.join("new"), false, TargetKind::Dir(ck), &[]).unwrap();
         assert_eq!(siblings(&d), ["f", "out"]);
-        assert!(check_output_target(Path::new("/"), true, TargetKind::File).is_err());
+        assert!(check_output_target(Path::new("/"), true, TargetKind::File, &[]).is_err());
     }
 
     #[cfg(unix)]
@@ -928,17 +1245,210 @@ mod tests {
         let a = d.join("a");
         std::os::unix::fs::symlink(d.join("b"), &a).unwrap();
         std::os::unix::fs::symlink(&a, d.join("b")).unwrap();
-        let m = check_output_target(&a, true, TargetKind::File)
+        let m = check_output_target(&a, true, TargetKind::File, &[])
             .unwrap_err()
             .to_string();
         assert!(m.contains("symbolic link loop"), "{m}");
         let m = check_input_file(&a).unwrap_err().to_string();
-        assert!(m.contains("symbolic link loop"), "{m}");
+        assert!(
+            m.contains("symbolic link loop") && m.starts_with("input "),
+            "{m}"
+        );
         assert!(check_input_file(&d)
             .unwrap_err()
             .to_string()
             .contains("is a directory"));
         let e = check_input_file(&d.join("none")).unwrap_err();
         assert!(matches!(e, Error::Io { .. }), "{e}");
+    }
+
+    /// Issue 32 defect 2: a FIFO, a socket or a device is never replaced, `force` or not,
+    /// by the check or by the atomic writer itself.
+    #[cfg(unix)]
+    #[test]
+    fn special_files_are_never_replaced() {
+        use std::os::unix::fs::FileTypeExt;
+        let d = scratch("special");
+        let fifo = d.join("f.mcap");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a NUL-terminated path that outlives the call.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+        let sock = d.join("s.npz");
+        let _listener = std::os::unix::net::UnixListener::bind(&sock).unwrap();
+        for (p, what) in [
+            (fifo.as_path(), "FIFO"),
+            (sock.as_path(), "socket"),
+            (Path::new("/dev/null"), "character device"),
+        ] {
+            for force in [false, true] {
+                let m = check_output_target(p, force, TargetKind::File, &[])
+                    .unwrap_err()
+                    .to_string();
+                assert!(m.contains(what) && m.contains("not a regular file"), "{m}");
+            }
+            let m = write_file_atomic(p, |w| w.write_all(b"x"))
+                .unwrap_err()
+                .to_string();
+            assert!(m.contains(what), "{m}");
+            let m = check_output_target(p, true, TargetKind::Dir(&["a"]), &[])
+                .unwrap_err()
+                .to_string();
+            assert!(m.contains(what), "{m}");
+        }
+        assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+        assert!(fs::symlink_metadata(&sock).unwrap().file_type().is_socket());
+        assert!(fs::metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device());
+    }
+
+    /// Issue 32 defect 3: an output that is one of the run's inputs (by any name) is
+    /// refused, and so is a directory holding one.
+    #[cfg(unix)]
+    #[test]
+    fn an_input_of_the_run_is_never_an_output() {
+        let d = scratch("inputs");
+        let urdf = d.join("arm.urdf");
+        fs::write(&urdf, "<robot/>").unwrap();
+        let hard = d.join("hard.urdf");
+        fs::hard_link(&urdf, &hard).unwrap();
+        for p in [&urdf, &hard] {
+            let m = check_output_target(p, true, TargetKind::File, &[&urdf])
+                .unwrap_err()
+                .to_string();
+            assert!(m.contains("is an input of this run"), "{m}");
+        }
+        let ck = d.join("ck");
+        fs::create_dir(&ck).unwrap();
+        let data = ck.join("config.json");
+        fs::write(&data, "{}").unwrap();
+        let m = check_output_target(&ck, true, TargetKind::Dir(&["config.json"]), &[&data])
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("is an input of this run"), "{m}");
+        check_output_target(&d.join("other.mcap"), true, TargetKind::File, &[&urdf]).unwrap();
+        assert_eq!(fs::read_to_string(&urdf).unwrap(), "<robot/>");
+    }
+
+    /// Issue 32 defect 4: a symlinked output (dangling, to a file, to a directory) is
+    /// refused by the pre-flight check, naming what it points to.
+    #[cfg(unix)]
+    #[test]
+    fn symlinked_outputs_are_refused_up_front() {
+        let d = scratch("links");
+        let ck = d.join("ck");
+        fs::create_dir(&ck).unwrap();
+        fs::write(ck.join("a"), "1").unwrap();
+        let to_ck = d.join("to-ck");
+        std::os::unix::fs::symlink(&ck, &to_ck).unwrap();
+        let dangling = d.join("dangling");
+        std::os::unix::fs::symlink(d.join("nowhere"), &dangling).unwrap();
+        for (link, kind, want) in [
+            (&to_ck, TargetKind::Dir(&["a"]), "symbolic link to"),
+            (&dangling, TargetKind::Dir(&["a"]), "which does not exist"),
+            (&dangling, TargetKind::File, "which does not exist"),
+        ] {
+            let m = check_output_target(link, true, kind, &[])
+                .unwrap_err()
+                .to_string();
+            assert!(m.contains(want), "{m}");
+        }
+        let m = write_file_atomic(&dangling, |w| w.write_all(b"x"))
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("symbolic link"), "{m}");
+        assert!(!d.join("nowhere").exists());
+    }
+
+    #[test]
+    fn leftover_names_are_parsed_and_nothing_else() {
+        let t = |n: &str| parse_leftover(n);
+        assert_eq!(t(".ck.tmp-12-3"), Some(("ck".into(), 12, Leftover::Temp)));
+        assert_eq!(
+            t(".rec.tmp-12-30000.mcap"),
+            Some(("rec.mcap".into(), 12, Leftover::Temp))
+        );
+        assert_eq!(t(".ck.old-7-1"), Some(("ck".into(), 7, Leftover::Old)));
+        assert_eq!(
+            t(".x.json.probe-7-1"),
+            Some(("x.json".into(), 7, Leftover::Temp))
+        );
+        assert_eq!(
+            t("data.npz.tmp4242"),
+            Some(("data.npz".into(), 4242, Leftover::Temp))
+        );
+        for not_ours in [
+            "ck",
+            ".ck.lock",
+            "notes.tmp12",
+            ".ck.tmp-x-1",
+            ".ck.tmp-12-",
+            ".tmp-1-2",
+            "data.npz.tmp",
+            "offline-validation.json",
+        ] {
+            assert_eq!(t(not_ours), None, "{not_ours}");
+        }
+    }
+
+    /// Issue 32: the output directory of a many-file writer is locked (a second opener is
+    /// refused naming the first), swept of dead writers' temporaries, and followed when it
+    /// is a link to a directory but refused when the link dangles.
+    #[cfg(unix)]
+    #[test]
+    fn output_dir_is_locked_swept_and_resolved() {
+        let d = scratch("outdir");
+        let out = d.join("results");
+        let dead = 0x7fff_fff0u32;
+        fs::create_dir(&out).unwrap();
+        let stale = out.join(format!(".REPORT.tmp-{dead}-1.md"));
+        fs::write(&stale, "half").unwrap();
+        let first = OutputDir::open(&out).unwrap();
+        assert!(!stale.exists());
+        let link = d.join("link");
+        std::os::unix::fs::symlink(&out, &link).unwrap();
+        // The same directory through a link is the same lock.
+        let e = OutputDir::open(&link).unwrap_err();
+        assert!(matches!(e, Error::Locked { .. }), "{e}");
+        assert!(
+            e.to_string()
+                .contains(&format!("pid {}", std::process::id())),
+            "{e}"
+        );
+        drop(first);
+        let again = OutputDir::open(&link).unwrap();
+        assert_eq!(again.path(), out.canonicalize().unwrap());
+        drop(again);
+        let dangling = d.join("dangling");
+        std::os::unix::fs::symlink(d.join("nowhere"), &dangling).unwrap();
+        let m = OutputDir::open(&dangling).unwrap_err().to_string();
+        assert!(m.contains("dangling"), "{m}");
+        // A missing parent is named as such, not as the lock file.
+        let m = ArtifactLock::acquire(&d.join("no/such/ck"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("parent directory") && !m.contains(".ck.lock"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn write_path_atomic_keeps_the_extension_and_the_old_file_on_failure() {
+        let d = scratch("by-path");
+        let png = d.join("fig.png");
+        fs::write(&png, "old").unwrap();
+        let e = write_path_atomic(&png, |tmp: &Path| {
+            assert_eq!(tmp.extension().unwrap(), "png");
+            fs::write(tmp, "ha")?;
+            Err::<(), _>(io::Error::other("encoder failed"))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("encoder failed"), "{e}");
+        assert_eq!(fs::read_to_string(&png).unwrap(), "old");
+        write_path_atomic(&png, |tmp: &Path| fs::write(tmp, "new")).unwrap();
+        assert_eq!(fs::read_to_string(&png).unwrap(), "new");
+        assert_eq!(siblings(&d), ["fig.png"]);
     }
 }
