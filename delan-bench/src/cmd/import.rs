@@ -1,13 +1,14 @@
 //! `delan import`: CSV logs of a robot into a training dataset (.npz), one trajectory per
 //! file, with the rate found and missing velocities/accelerations estimated (delan-core's
 //! `dataset::import_csv`; this only parses flags and prints).
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use delan_core::dataset::csv::{ColumnMap, CsvOptions, Delimiter};
 use delan_core::dataset::estimate::{EstimateOptions, EstimateReport, RateSpec, DEFAULT_ORDER};
 use delan_core::dataset::import_csv;
+use delan_core::io::artifact::{check_output_target, ArtifactLock, TargetKind};
 use serde_json::json;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Input formats of `delan import`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -83,14 +84,12 @@ pub fn run(args: ImportArgs) -> Result<()> {
         order: args.sg_order,
         qdd_from: args.qdd_from.parse()?,
     };
-    if args.out.exists() && !args.force {
-        bail!("{} exists; pass --force to replace it", args.out.display());
-    }
-    for f in &args.files {
-        if f.canonicalize().ok() == args.out.canonicalize().ok() && args.out.exists() {
-            bail!("--out {} is also an input", args.out.display());
-        }
-    }
+    // The shared output check (a regular file or nothing, never a link, a device or one of
+    // the inputs; --force to replace), then the lock (after the check, so a refused
+    // `--out /dev/null` leaves no lock file in /dev), before any file is read.
+    let inputs: Vec<&Path> = args.files.iter().map(PathBuf::as_path).collect();
+    check_output_target(&args.out, args.force, TargetKind::File, &inputs)?;
+    let _lock = ArtifactLock::acquire(&args.out)?;
     let csv = CsvOptions {
         columns,
         header: args.header,
