@@ -317,6 +317,21 @@ impl TrainRequest {
         if !overrides.is_object() {
             return invalid("prior_config", &overrides, "must be a JSON object");
         }
+        // Checked as numbers here: a non-finite one would reach the prior's settings as
+        // JSON null and be refused as "invalid type: null", naming no option.
+        for (field, v) in [
+            ("diag_shift", self.diag_shift),
+            ("diag_offset", self.diag_offset),
+            ("eps", self.eps),
+        ] {
+            if let Some(v) = v.filter(|v| !v.is_finite()) {
+                return Err(Error::Invalid {
+                    field: field.into(),
+                    value: v.to_string(),
+                    reason: "must be a finite number".into(),
+                });
+            }
+        }
         let flags = self.mass_overrides();
         if !flags.is_empty() {
             let defaults = registry.resolve(&self.prior, None)?.config;

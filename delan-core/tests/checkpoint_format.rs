@@ -409,3 +409,54 @@ fn set_eps(c: &mut Value, eps: f64) {
         prior["config"]["mass"]["eps"] = json!(eps);
     }
 }
+
+/// Issue 32 defect 19: a load racing a replacement of the checkpoint (`train --force` into
+/// the same directory swaps a new directory in by one rename) gives the old checkpoint or
+/// the new one, never "weights ... damaged" for the mix of the old config and the new
+/// weights it read.
+#[test]
+fn a_load_racing_a_replacement_reads_the_old_or_the_new_checkpoint() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let dir = tmp("race");
+    let ck = dir.join("ck");
+    let norm = || Normalisation {
+        tau_variance: vec![0.5, 2.0],
+    };
+    let registry = delan_core::Registry::core();
+    let first = Model::new(&tiny(2), &registry, candle_core::DType::F32, 1).unwrap();
+    checkpoint::save(&ck, &first, norm(), json!({"seed": 1})).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let writer = {
+        let (ck, stop) = (ck.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let registry = delan_core::Registry::core();
+            let models: Vec<Model> = (1..=2)
+                .map(|seed| Model::new(&tiny(2), &registry, candle_core::DType::F32, seed).unwrap())
+                .collect();
+            let mut saves = 0usize;
+            while !stop.load(Ordering::Relaxed) {
+                let seed = saves % 2 + 1;
+                checkpoint::save(&ck, &models[seed - 1], norm(), json!({ "seed": seed })).unwrap();
+                saves += 1;
+            }
+            saves
+        })
+    };
+    let t0 = std::time::Instant::now();
+    let mut loads = 0;
+    while t0.elapsed().as_secs_f64() < 4.0 {
+        match checkpoint::load(&ck, &registry) {
+            Ok(c) => assert!(c.config.meta["seed"] == 1 || c.config.meta["seed"] == 2),
+            Err(e) => {
+                stop.store(true, Ordering::Relaxed);
+                panic!("load {loads} racing a replacement failed: {e}");
+            }
+        }
+        loads += 1;
+    }
+    stop.store(true, Ordering::Relaxed);
+    let saves = writer.join().unwrap();
+    assert!(saves > 20 && loads > 20, "{saves} saves, {loads} loads");
+    let _ = std::fs::remove_dir_all(&dir);
+}

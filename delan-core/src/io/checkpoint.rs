@@ -89,7 +89,9 @@ fn ck_err(path: &Path, reason: impl Into<String>) -> Error {
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> Error {
-    crate::io::artifact::describe_path_error(path, source)
+    // Every file this module opens by path is read: a checkpoint is written through
+    // `artifact::StagedDir`, which names its own errors.
+    crate::io::artifact::describe_input_error(path, source)
 }
 
 fn sha256_hex(bytes: &[u8]) -> String {
@@ -383,8 +385,56 @@ fn validate_config(cfg: &CheckpointConfig) -> Result<()> {
 /// its model with the stored weights after checking them. There is no default registry: a
 /// checkpoint naming a prior `registry` lacks is an error naming it and listing the known
 /// ones ([`Error::UnknownPrior`]), never a silent fall-back to the built-in priors.
+///
+/// A writer replacing the checkpoint meanwhile (`train --force` into the same directory)
+/// swaps a whole new directory in with one rename, so a read that began before the swap may
+/// take the old configuration and the new weights, which their hashes then refuse. The
+/// directory's identity is compared before and after each attempt: a read that raced a
+/// replacement is repeated on the new directory, so the result is the old checkpoint or the
+/// new one, or an error saying plainly that it kept being replaced.
 pub fn load(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoint> {
     let dir = dir.as_ref();
+    const ATTEMPTS: usize = 5;
+    for _ in 0..ATTEMPTS {
+        let before = dir_identity(dir);
+        let result = load_once(dir, registry);
+        if before == dir_identity(dir) {
+            return result;
+        }
+    }
+    Err(ck_err(
+        dir,
+        format!(
+            "was replaced while it was being read, {ATTEMPTS} times in a row (another \
+             process is writing it); try again when it is done"
+        ),
+    ))
+}
+
+/// (device, inode) of `dir`, or None if it cannot be read: what a replacement by rename
+/// changes.
+fn dir_identity(dir: &Path) -> Option<(u64, u64)> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata(dir).ok().map(|m| (m.dev(), m.ino()))
+    }
+    #[cfg(not(unix))]
+    {
+        std::fs::metadata(dir)
+            .and_then(|m| m.modified())
+            .ok()
+            .map(|t| {
+                (
+                    0,
+                    t.duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_nanos() as u64),
+                )
+            })
+    }
+}
+
+fn load_once(dir: &Path, registry: &Registry) -> Result<Checkpoint> {
     let config = read_config(dir)?;
     let dtype = if config.dtype == "f64" {
         DType::F64

@@ -160,12 +160,14 @@ pub fn decode_state<T: serde::de::DeserializeOwned>(kind: &str, bytes: &[u8]) ->
     ciborium::from_reader(bytes).map_err(|e| Error::Config(format!("{kind} model state: {e}")))
 }
 
-/// Reads a kind's settings strictly (see [`crate::prior::parse_config`]).
+/// Reads a kind's settings strictly (as [`crate::prior::parse_config`] does a prior's): an
+/// unknown or missing field is an error naming it and the model kind (not "prior").
 pub(crate) fn settings<T: serde::de::DeserializeOwned>(
     kind: &str,
     v: &serde_json::Value,
 ) -> Result<T> {
-    crate::prior::parse_config(kind, v)
+    serde_json::from_value(v.clone())
+        .map_err(|e| Error::Config(format!("model kind '{kind}' settings: {e}")))
 }
 
 pub(crate) fn check_dims(kind: &str, r: &dyn Regressor, n_dof: usize) -> Result<()> {
