@@ -31,9 +31,24 @@ fn usable(v: f64, log: bool) -> bool {
     v.is_finite() && (!log || v > 0.0)
 }
 
+/// The largest magnitude (and on a log axis the inverse of the smallest) an axis spans. A
+/// diverged model's series reaches 1e308, where the padding and headroom overflow to
+/// infinity and plotters' tick search never ends; values beyond are drawn at this bound,
+/// pinned to the frame, which shows a divergence as plainly as any number could.
+const AXIS_LIMIT: f64 = 1e100;
+
+/// `v` within the drawable range of its axis ([`AXIS_LIMIT`]).
+fn bounded(v: f64, log: bool) -> f64 {
+    if log {
+        v.clamp(1.0 / AXIS_LIMIT, AXIS_LIMIT)
+    } else {
+        v.clamp(-AXIS_LIMIT, AXIS_LIMIT)
+    }
+}
+
 fn y_range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for v in values.filter(|v| usable(*v, log)) {
+    for v in values.filter(|v| usable(*v, log)).map(|v| bounded(v, log)) {
         lo = lo.min(v);
         hi = hi.max(v);
     }
@@ -58,9 +73,9 @@ fn x_range(panel: &Panel) -> (f64, f64) {
     }
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for s in &panel.series {
-        for (x, _) in &s.points {
-            lo = lo.min(*x);
-            hi = hi.max(*x);
+        for x in s.points.iter().map(|(x, _)| *x).filter(|x| x.is_finite()) {
+            lo = lo.min(bounded(x, false));
+            hi = hi.max(bounded(x, false));
         }
     }
     if !lo.is_finite() || hi <= lo {
@@ -98,8 +113,40 @@ fn headroom((lo, hi): (f64, f64), log: bool) -> (f64, f64) {
     }
 }
 
+/// Writes the figure file `path` through the workspace's one atomic writer: `draw` renders
+/// into a temporary beside it (same extension: the encoder picks the format by it), which
+/// is put in place only when complete. The encoder flushes its last bytes as it is dropped
+/// and loses that error (a full disk), so the PNG's end is checked before the rename.
+fn save(path: &Path, draw: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    delan_core::io::artifact::write_path_atomic(path, |tmp: &Path| {
+        draw(tmp)?;
+        let bytes = std::fs::read(tmp)?;
+        if !bytes.ends_with(b"IEND\xaeB`\x82") {
+            return Err(anyhow!(
+                "the image encoder wrote {} bytes without the PNG's end (a write failed)",
+                bytes.len()
+            ));
+        }
+        Ok(())
+    })?;
+    Ok(())
+}
+
 /// A `cols`-column grid of `items` under a figure title, each drawn by `draw`.
 fn grid_figure<T>(
+    path: &Path,
+    title: &str,
+    items: &[T],
+    cols: usize,
+    panel_size: (u32, u32),
+    draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &T) -> Result<()>,
+) -> Result<()> {
+    save(path, |tmp| {
+        draw_grid_figure(tmp, title, items, cols, panel_size, draw)
+    })
+}
+
+fn draw_grid_figure<T>(
     path: &Path,
     title: &str,
     items: &[T],
@@ -279,7 +326,7 @@ where
             .points
             .iter()
             .filter(|(x, y)| x.is_finite() && usable(*y, log))
-            .map(|(x, y)| (*x, y.clamp(ylo, yhi)))
+            .map(|(x, y)| (bounded(*x, false), y.clamp(ylo, yhi)))
             .collect();
         let style = s.color.stroke_width(s.width);
         let color = s.color;
@@ -466,6 +513,16 @@ pub fn path_figure(
     axis: (&str, &str),
     cell: u32,
 ) -> Result<()> {
+    save(path, |tmp| draw_path_figure(tmp, title, rows, axis, cell))
+}
+
+fn draw_path_figure(
+    path: &Path,
+    title: &str,
+    rows: &[(String, Vec<PathPanel>)],
+    axis: (&str, &str),
+    cell: u32,
+) -> Result<()> {
     register_font();
     let cols = rows.iter().map(|(_, p)| p.len()).max().unwrap_or(1).max(1);
     let label_w = 150u32;
@@ -506,10 +563,11 @@ pub fn path_figure(
                 f64::INFINITY,
                 f64::NEG_INFINITY,
             );
-            for &(x, y) in p
+            for (x, y) in p
                 .desired
                 .iter()
                 .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .map(|&(x, y)| (bounded(x, false), bounded(y, false)))
             {
                 xl = xl.min(x);
                 xh = xh.max(x);
@@ -570,6 +628,19 @@ pub fn bar_figure(
     groups: &[(String, RGBColor, Vec<f64>)],
     y_max: f64,
 ) -> Result<()> {
+    save(path, |tmp| {
+        draw_bar_figure(tmp, title, y_label, categories, groups, y_max)
+    })
+}
+
+fn draw_bar_figure(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    categories: &[String],
+    groups: &[(String, RGBColor, Vec<f64>)],
+    y_max: f64,
+) -> Result<()> {
     register_font();
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -580,7 +651,15 @@ pub fn bar_figure(
         .margin(14)
         .x_label_area_size(50)
         .y_label_area_size(70)
-        .build_cartesian_2d(-0.5..(k as f64 - 0.5), 0.0..y_max)
+        .build_cartesian_2d(
+            -0.5..(k as f64 - 0.5),
+            // An absurd or non-finite bound would never finish its ticks either.
+            0.0..if y_max.is_finite() && y_max > 0.0 {
+                y_max.min(AXIS_LIMIT)
+            } else {
+                1.0
+            },
+        )
         .map_err(err)?;
     chart
         .configure_mesh()
@@ -648,6 +727,81 @@ mod tests {
 
     fn is_png(path: &Path) -> bool {
         std::fs::read(path).is_ok_and(|b| b.len() > 1000 && b.starts_with(b"\x89PNG"))
+    }
+
+    /// A diverged model's numbers (±1e308, as issue 32 found) render within seconds on
+    /// every kind of figure; plotters' tick search on the overflowing range never ended.
+    #[test]
+    fn diverged_series_at_1e308_render_in_bounded_time() {
+        let dir = std::env::temp_dir().join(format!("delan-plot-huge-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let d = dir.clone();
+        std::thread::spawn(move || {
+            let huge = vec![(0.0, -1e308), (1.0, 1e308), (2.0, 3.0)];
+            for log_y in [false, true] {
+                let panel = Panel {
+                    title: "t".into(),
+                    x_label: "x".into(),
+                    y_label: "y".into(),
+                    log_y,
+                    series: vec![Series::line("a", colors::DELAN, huge.clone())
+                        .with_band(vec![(0.0, -1e308, 1e308), (2.0, 1.0, 1e308)])],
+                    shade: Vec::new(),
+                    marks: Vec::new(),
+                    categories: Vec::new(),
+                };
+                line_figure(
+                    &d.join(format!("l{log_y}.png")),
+                    "t",
+                    &[panel],
+                    1,
+                    (300, 200),
+                )
+                .unwrap();
+            }
+            let bx = BoxPanel {
+                title: "b".into(),
+                x_label: "x".into(),
+                y_label: "y".into(),
+                categories: vec!["c".into()],
+                groups: vec![BoxGroup {
+                    name: "g".into(),
+                    color: colors::FFNN,
+                    values: vec![vec![1e-308, 1.0, 1e308]],
+                }],
+            };
+            box_figure(&d.join("b.png"), "b", &[bx], 1, (300, 200)).unwrap();
+            let path = PathPanel {
+                title: "p".into(),
+                desired: vec![(-1e308, 0.0), (1e308, 1e308)],
+                executed: vec![(0.0, 1e308)],
+            };
+            path_figure(
+                &d.join("p.png"),
+                "p",
+                &[("r".into(), vec![path])],
+                ("x", "y"),
+                200,
+            )
+            .unwrap();
+            bar_figure(
+                &d.join("bar.png"),
+                "b",
+                "y",
+                &["c".into()],
+                &[("g".into(), colors::PD, vec![1e308])],
+                1e308,
+            )
+            .unwrap();
+            tx.send(()).unwrap();
+        });
+        rx.recv_timeout(std::time::Duration::from_secs(60))
+            .expect("drawing ±1e308 finished within 60 s");
+        for f in ["lfalse.png", "ltrue.png", "b.png", "p.png", "bar.png"] {
+            assert!(is_png(&dir.join(f)), "{f}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
