@@ -7,6 +7,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use delan_control::Catalog;
+use delan_core::io::artifact::OutputDir;
 use delan_core::TrajectoryDataset;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -45,8 +46,10 @@ pub use report::Claim;
 pub struct ReproduceArgs {
     /// quick (minutes on 2 cores), full (the thesis' settings), test (seconds, for CI): the
     /// files delan-bench/profiles/<name>.toml; or a profile file of your own (FILE.toml).
-    #[arg(long, default_value = "quick")]
-    pub profile: String,
+    /// Default: quick; with --plot-only, the profile the results were run with (as their
+    /// *.run.json record it), and a --profile other than that is refused.
+    #[arg(long)]
+    pub profile: Option<String>,
     /// Run only these experiments (comma separated; see --list).
     #[arg(long, value_delimiter = ',')]
     pub only: Option<Vec<String>>,
@@ -334,6 +337,15 @@ impl Profile {
             if let Some((row, lr)) = rows.iter().find(|(_, l)| !(l.is_finite() && **l > 0.0)) {
                 bail!("tuned.{robot}.{row} must be a positive learning rate, got {lr}");
             }
+            // A misspelt row would otherwise be ignored and its row run at the robot's rate.
+            let known = tune::rows(self, robot);
+            if let Some(row) = rows.keys().find(|r| !known.contains(r)) {
+                bail!(
+                    "tuned.{robot}.{row}: no experiment runs a learned row '{row}' on {robot} \
+                     (its learned rows: {})",
+                    known.join(", ")
+                );
+            }
         }
         self.criteria.validate()
     }
@@ -414,6 +426,8 @@ pub struct Ctx {
     tallies: Mutex<BTreeMap<String, shard::Tally>>,
     /// The number of shards a `--merge` combines (1 otherwise).
     pub shards: usize,
+    /// The locks on `out` (and `store`), held for the whole run.
+    _locks: Vec<OutputDir>,
 }
 
 impl Ctx {
@@ -536,9 +550,17 @@ pub const EXPERIMENTS: [Experiment; 13] = [
     },
 ];
 
+/// Writes one file of the results (JSON, REPORT.md, a stored run, a robot file) through the
+/// workspace's one atomic writer: a temporary beside `path`, fsynced and renamed over it,
+/// so a full disk or a kill at any point leaves the old file or the new one, never a
+/// truncated one.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    delan_core::io::artifact::write_file_atomic(path, |w| w.write_all(bytes))
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let text = serde_json::to_string_pretty(value)?;
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+    write_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
 }
 
 fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
@@ -593,6 +615,7 @@ where
             &report::RunInfo {
                 profile: ctx.profile.name.clone(),
                 profile_sha256: ctx.profile_sha256.clone(),
+                profile_origin: ctx.profile_origin.clone(),
                 wall_seconds: t0.elapsed().as_secs_f64(),
                 jobs: ctx.jobs,
                 seeds: ctx.profile.seeds,
@@ -612,6 +635,7 @@ where
         return Ok(());
     }
     let result: T = read_json(&json)?;
+    // Each figure file is written atomically by the figure functions (plot::draw).
     draw(&result, &png).with_context(|| format!("drawing {}", png.display()))?;
     let cl = claims(&result);
     write_json(&ctx.out.join(format!("{name}.claims.json")), &cl)?;
@@ -679,11 +703,24 @@ fn select(only: Option<&[String]>) -> Result<Vec<&'static Experiment>> {
 /// The run's context: the profile (with --seeds), the dataset, the thread pool and the
 /// shard or merge mode.
 fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) -> Result<Ctx> {
+    let (loaded, recorded_seeds) = if args.plot_only {
+        recorded_profile(&args.out, selected, args.profile.as_deref())?
+    } else {
+        (
+            Profile::load(args.profile.as_deref().unwrap_or("quick"))?,
+            None,
+        )
+    };
     let LoadedProfile {
         mut profile,
         origin: profile_origin,
         sha256: profile_sha256,
-    } = Profile::load(&args.profile)?;
+    } = loaded;
+    // Redrawn results report the seed count they ran with, whatever the profile says.
+    let profile_seeds = profile.seeds;
+    if let Some(s) = recorded_seeds {
+        profile.seeds = s;
+    }
     // The profile's names against the catalog, before any run: a prior of the user's crate
     // is found here, a misspelt one is refused naming the catalog's priors.
     for (i, name) in profile.extra_priors.iter().enumerate() {
@@ -698,11 +735,32 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
         .task_space
         .check_names(catalog)
         .with_context(|| profile_origin.clone())?;
+    for robot in profile.tuned.keys() {
+        catalog
+            .robot(robot)
+            .with_context(|| format!("{profile_origin}: [tuned.{robot}]"))?;
+    }
     if let Some(s) = args.seeds {
         if s == 0 || s > MAX_SEEDS {
             bail!("--seeds must be 1 to {MAX_SEEDS}, got {s}");
         }
         profile.seeds = s;
+    }
+    // The output directory (and a separate store) resolved, swept of dead writers'
+    // temporaries and locked before any work: a second run into it fails here, naming
+    // this one, instead of both writing the same files.
+    let mut locks = vec![OutputDir::open(&args.out)?];
+    if let Some(store) = &args.store {
+        // A store that is --out itself is locked already (a second lock would conflict).
+        if store.canonicalize().ok().as_deref() != Some(locks[0].path()) {
+            locks.push(OutputDir::open(store)?);
+        }
+    }
+    for lock in &locks {
+        let runs = lock.path().join("runs");
+        for e in std::fs::read_dir(&runs).into_iter().flatten().flatten() {
+            delan_core::io::artifact::sweep_dir(&e.path())?;
+        }
     }
     let data = load_data(args, selected)?;
     let jobs = args
@@ -741,22 +799,116 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
         profile,
         profile_origin,
         profile_sha256,
-        seeds_overridden: args.seeds.is_some(),
+        seeds_overridden: args.seeds.is_some()
+            || recorded_seeds.is_some_and(|s| s != profile_seeds),
         data_path: args.data.clone(),
         data,
         out: args.out.clone(),
         store: store.to_path_buf(),
         pool,
         jobs,
+        _locks: locks,
     })
+}
+
+/// With `--plot-only`: the profile the results in `out` were run with, found by the name,
+/// SHA-256 and origin each `<name>.run.json` records (`requested`, `--profile`, if given,
+/// else the shipped profiles, else the file the run read), and the seed count they ran
+/// with. The claims are re-judged by that profile's criteria and nothing else: results of
+/// different profiles, a `--profile` that is not theirs, or a profile that can no longer be
+/// found are refused rather than judged by another profile's thresholds.
+fn recorded_profile(
+    out: &Path,
+    selected: &[&Experiment],
+    requested: Option<&str>,
+) -> Result<(LoadedProfile, Option<usize>)> {
+    let mut recorded: Vec<(&str, report::RunInfo)> = Vec::new();
+    for e in selected {
+        if !out.join(format!("{}.json", e.name)).is_file() {
+            continue;
+        }
+        let run = out.join(format!("{}.run.json", e.name));
+        if !run.is_file() {
+            bail!(
+                "--plot-only: {} has no {} recording the profile it was run with, so its \
+                 claims cannot be re-judged by the right criteria; rerun the experiment",
+                out.join(format!("{}.json", e.name)).display(),
+                run.display()
+            );
+        }
+        let info: report::RunInfo = read_json(&run)?;
+        if info.profile_sha256.is_empty() {
+            bail!(
+                "--plot-only: {} records no SHA-256 of its profile (written by an older \
+                 delan); rerun the experiment",
+                run.display()
+            );
+        }
+        recorded.push((e.name, info));
+    }
+    let Some((first_name, first)) = recorded.first() else {
+        // Nothing to judge; load_data says so.
+        return Ok((Profile::load(requested.unwrap_or("quick"))?, None));
+    };
+    if let Some((name, other)) = recorded
+        .iter()
+        .find(|(_, i)| i.profile_sha256 != first.profile_sha256)
+    {
+        bail!(
+            "--plot-only: the results in {} were run with different profiles: {first_name} \
+             with `{}` (SHA-256 {}), {name} with `{}` (SHA-256 {}); redraw each set with \
+             --only",
+            out.display(),
+            first.profile,
+            first.profile_sha256,
+            other.profile,
+            other.profile_sha256
+        );
+    }
+    let want = &first.profile_sha256;
+    if let Some(r) = requested {
+        let given = Profile::load(r)?;
+        if &given.sha256 != want {
+            bail!(
+                "--plot-only: the results in {} were run with profile `{}` (SHA-256 {want}), \
+                 not --profile {r} (SHA-256 {}); judging them by another profile's criteria \
+                 would misreport them: omit --profile, or pass the one they were run with",
+                out.display(),
+                first.profile,
+                given.sha256
+            );
+        }
+        return Ok((given, Some(first.seeds)));
+    }
+    let mut candidates: Vec<&str> = PROFILES.iter().map(|(n, _)| *n).collect();
+    if first.profile_origin.ends_with(".toml") {
+        candidates.push(&first.profile_origin);
+    }
+    for c in candidates {
+        if let Ok(l) = Profile::load(c) {
+            if &l.sha256 == want {
+                return Ok((l, Some(first.seeds)));
+            }
+        }
+    }
+    bail!(
+        "--plot-only: the results in {} were run with profile `{}` (SHA-256 {want}{}), which \
+         is no shipped profile and cannot be read there any more; pass that profile file with \
+         --profile FILE.toml",
+        out.display(),
+        first.profile,
+        if first.profile_origin.is_empty() {
+            String::new()
+        } else {
+            format!(", from {}", first.profile_origin)
+        }
+    )
 }
 
 /// The character dataset, or with --plot-only none (redrawing reads the results in --out
 /// only, and nothing to draw is an error, not "0 of 0 claims held").
 fn load_data(args: &ReproduceArgs, selected: &[&Experiment]) -> Result<TrajectoryDataset> {
     if !args.plot_only {
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("creating {}", args.out.display()))?;
         return TrajectoryDataset::load_npz(&args.data)
             .with_context(|| format!("loading {}", args.data.display()));
     }

@@ -165,6 +165,10 @@ pub struct RunInfo {
     /// SHA-256 of the profile file's text (absent in results written before it existed).
     #[serde(default)]
     pub profile_sha256: String,
+    /// Where the profile came from ([`super::LoadedProfile::origin`]), so `--plot-only` can
+    /// find a profile file of the user's own again (absent in older results).
+    #[serde(default)]
+    pub profile_origin: String,
     pub wall_seconds: f64,
     pub jobs: usize,
     pub seeds: usize,
@@ -323,7 +327,7 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
     // The change log's own title becomes a section of the report.
     md.push_str(&super::CHANGELOG.replacen("# ", "## ", 1));
     let path = ctx.out.join("REPORT.md");
-    std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
+    super::write_atomic(&path, md.as_bytes())?;
     Ok(path)
 }
 

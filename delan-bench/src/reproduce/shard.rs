@@ -206,7 +206,11 @@ impl Runs {
                     .with_context(|| format!("reading {}", e.path().display()))?
                 {
                     let path = f?.path();
-                    if path.extension().is_none_or(|x| x != "json") {
+                    // A hidden name is a writer's temporary, never a stored run.
+                    let hidden = path
+                        .file_name()
+                        .is_some_and(|n| n.to_string_lossy().starts_with('.'));
+                    if hidden || path.extension().is_none_or(|x| x != "json") {
                         continue;
                     }
                     let file = path.file_name().expect("a file").to_string_lossy();
@@ -427,12 +431,9 @@ impl Runs {
             seconds,
             result,
         };
-        // Written whole, then renamed: a shard killed mid-write leaves no half file that
-        // a rerun would take for a result.
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, serde_json::to_string(&s)?)
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
+        // Written whole, then renamed (the one atomic writer): a shard killed mid-write
+        // leaves no half file that a rerun would take for a result.
+        super::write_atomic(&path, serde_json::to_string(&s)?.as_bytes())
     }
 }
 

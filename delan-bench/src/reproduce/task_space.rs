@@ -158,8 +158,9 @@ fn robot_file(
     let (_, _, family) = half_family(catalog, robot, sign)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let urdf = dir.join(format!("{robot}.urdf"));
-    std::fs::write(&urdf, r.urdf.text.as_bytes())
-        .with_context(|| format!("writing {}", urdf.display()))?;
+    // Atomically: the runs of a robot write the same file in parallel, and one run must
+    // never read another's half-written file.
+    super::write_atomic(&urdf, r.urdf.text.as_bytes())?;
     let profile = RobotProfile {
         name: Some(format!("{robot}-{half}")),
         about: Some(format!("{robot}, first joint in its {half} half")),
@@ -169,8 +170,7 @@ fn robot_file(
         ..RobotProfile::default()
     };
     let path = dir.join(format!("{robot}-{half}.json"));
-    std::fs::write(&path, serde_json::to_string_pretty(&profile)?)
-        .with_context(|| format!("writing {}", path.display()))?;
+    super::write_atomic(&path, serde_json::to_string_pretty(&profile)?.as_bytes())?;
     Ok(RobotFile {
         urdf,
         profile: Some(path),

@@ -374,6 +374,33 @@ mod tests {
         assert_eq!(unique.len(), wam.len());
     }
 
+    /// Issue 32 defect 10: an unknown `[tuned.<robot>]` row (a misspelt one would run at
+    /// the robot's rate unnoticed) is an error naming it and the robot's learned rows.
+    #[test]
+    fn an_unknown_tuned_row_is_refused_naming_the_known_ones() {
+        let mut p = super::super::Profile::named("quick").unwrap();
+        assert!(p.validate().is_ok());
+        p.tuned
+            .get_mut("two-link")
+            .unwrap()
+            .insert("delan-enrgy".into(), 1e-3);
+        let e = p.validate().unwrap_err().to_string();
+        assert!(e.contains("tuned.two-link.delan-enrgy"), "{e}");
+        for row in rows(&p, "two-link") {
+            assert!(e.contains(&row), "{row} not listed: {e}");
+        }
+        // Through the profile file as well.
+        let text = super::super::PROFILES[0]
+            .1
+            .replace("[tuned.wam7]\n", "[tuned.wam7]\nfnn = 1e-2\n");
+        let e = toml::from_str::<super::super::Profile>(&text)
+            .unwrap()
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("tuned.wam7.fnn") && e.contains("ffnn"), "{e}");
+    }
+
     #[test]
     fn settings_are_checked() {
         assert!(Settings::default().validate().is_ok());
