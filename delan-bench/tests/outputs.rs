@@ -133,8 +133,10 @@ fn record_refuses_to_overwrite_the_runs_urdf_or_robot_profile() {
     let d = tmp("inputs");
     let urdf = d.join("arm.urdf");
     std::fs::write(&urdf, delan_sim::robots::TWO_LINK_G3_URDF).unwrap();
+    // With gains the run itself would succeed, and the recording replace the file.
     let profile = d.join("arm.json");
-    std::fs::write(&profile, "{}").unwrap();
+    let gains = r#"{"gains": {"kp": [200, 100], "kd": [20, 10]}}"#;
+    std::fs::write(&profile, gains).unwrap();
     let base = [
         "online",
         "--model",
@@ -169,7 +171,18 @@ fn record_refuses_to_overwrite_the_runs_urdf_or_robot_profile() {
         std::fs::read_to_string(&urdf).unwrap(),
         delan_sim::robots::TWO_LINK_G3_URDF
     );
-    assert_eq!(std::fs::read_to_string(&profile).unwrap(), "{}");
+    assert_eq!(std::fs::read_to_string(&profile).unwrap(), gains);
+    // The same run recording elsewhere succeeds: the refusals above were the inputs'.
+    let mut a = base.to_vec();
+    let rec = d.join("run.mcap");
+    a.extend(["--record", s(&rec)]);
+    let ok = delan(&a);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    assert!(rec.is_file());
 }
 
 fn train(out: &Path, epochs: &str, force: bool) -> Output {
