@@ -175,6 +175,9 @@ fn record_refuses_to_overwrite_the_runs_urdf_or_robot_profile() {
     // The same run recording elsewhere succeeds: the refusals above were the inputs'.
     let mut a = base.to_vec();
     let rec = d.join("run.mcap");
+    // What a recording killed by SIGINT leaves (pid far above pid_max: dead); defect 20.
+    let stale = d.join(format!(".run.tmp-{}-5.mcap", 0x7fff_fff0u32));
+    std::fs::write(&stale, "partial").unwrap();
     a.extend(["--record", s(&rec)]);
     let ok = delan(&a);
     assert!(
@@ -183,6 +186,7 @@ fn record_refuses_to_overwrite_the_runs_urdf_or_robot_profile() {
         String::from_utf8_lossy(&ok.stderr)
     );
     assert!(rec.is_file());
+    assert!(!stale.exists(), "the dead recording's temporary was left");
 }
 
 fn train(out: &Path, epochs: &str, force: bool) -> Output {
