@@ -383,6 +383,58 @@ fn early_stopping_restores_the_best_weights() {
     assert!(r.epochs < 400, "never stopped early");
 }
 
+/// Under a forward fit, early stopping watches the validation *acceleration* error: the
+/// recorded history is evaluate_forward's acceleration MSE (not the torque MSE), and the
+/// restored weights are its best; the forward FF-NN trains the same way.
+#[test]
+fn forward_fit_early_stopping_watches_the_acceleration_error() {
+    use delan_core::train::metrics::{evaluate, evaluate_forward};
+    use delan_core::train::Fit;
+    let d = dataset();
+    let (tr, _) = d.split_by_labels(&DEFAULT_TEST_LABELS).unwrap();
+    let (val, fit) = tr.split_at(3);
+    let fit = Samples::from_trajectories(fit).unwrap();
+    let val = Samples::from_trajectories(val).unwrap();
+    let mut tc = quick(200);
+    tc.lr = 3e-2; // noisy enough that the validation error goes up and down
+    tc.fit = Fit::Forward;
+    tc.early_stopping = Some(EarlyStopping {
+        every: 5,
+        patience: 3,
+    });
+    for cfg in [
+        configs()[0].clone(),
+        ModelConfig::FfnnForward { network: small(2) },
+    ] {
+        let m = Model::new(&cfg, &delan_core::Registry::core(), DType::F64, 0).unwrap();
+        let r = train(&m, &fit, Some(&val), &tc, &mut |_| {}).unwrap();
+        let best = r
+            .validation_history
+            .iter()
+            .map(|e| e.1)
+            .fold(f64::INFINITY, f64::min);
+        let now = evaluate_forward(&m, &val).unwrap().acceleration_mse;
+        assert!(
+            (now - best).abs() <= 1e-9 * best,
+            "{}: restored {now}, best {best}",
+            cfg.kind()
+        );
+        if m.has_inverse() {
+            // The torque error is a different number: what was watched is the forward one.
+            let torque = evaluate(&m, &val).unwrap().torque_mse;
+            assert!(
+                (torque - best).abs() > 1e-6 * best,
+                "torque {torque} = {best}"
+            );
+        } else {
+            assert!(
+                r.validation.is_none(),
+                "a forward FF-NN reports no torque metrics"
+            );
+        }
+    }
+}
+
 #[test]
 fn non_finite_loss_stops_with_the_epoch_named() {
     let d = dataset();
