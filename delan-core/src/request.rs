@@ -669,19 +669,11 @@ pub fn train(
     if let Some(m) = &test_metrics {
         ensure_finite("test", m)?;
     }
-    // The forward model's errors wherever the model has one (any fit): an error there (an
-    // H that is not positive definite somewhere) is reported in its place, not raised, so
-    // an inverse-trained model still saves.
-    let forward = |s: &Samples| -> Value {
-        match evaluate_forward(&model, s) {
-            Ok(m) => serde_json::to_value(m).expect("metrics serialise"),
-            Err(e) => json!({ "error": e.to_string() }),
-        }
-    };
+    // The forward model's errors wherever the model has one (any fit).
     let forward_json = model.has_forward().then(|| {
         json!({
-            "train": forward(&fit),
-            "test": test.as_ref().map(forward),
+            "train": forward_report(&model, &fit),
+            "test": test.as_ref().map(|t| forward_report(&model, t)),
         })
     });
     let predict_us = predict_micros(&model, test.as_ref().unwrap_or(&fit));
@@ -772,6 +764,16 @@ fn predict_micros(model: &Model, samples: &Samples) -> Option<f64> {
     }
     times.sort_by(f64::total_cmp);
     times.get(times.len() / 2).copied()
+}
+
+/// The forward model's errors on `samples` ([`evaluate_forward`]) as JSON; a failure there
+/// (an H that is not positive definite somewhere) is reported in its place as
+/// `{"error": ...}`, not raised, so that an inverse-trained model still saves and evaluates.
+pub fn forward_report(model: &Model, samples: &Samples) -> Value {
+    match evaluate_forward(model, samples) {
+        Ok(m) => serde_json::to_value(m).expect("metrics serialise"),
+        Err(e) => json!({ "error": e.to_string() }),
+    }
 }
 
 /// The prior's learned physical parameters (friction coefficients, ...), `null` if none.

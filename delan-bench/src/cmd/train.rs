@@ -8,7 +8,7 @@ use delan_core::io::checkpoint;
 use delan_core::nn::params::InitScheme;
 use delan_core::request::{self, prior_report, DefaultTest, Precision, TrainRequest};
 use delan_core::rollout::{evaluate_rollouts, Integrator, ModelStep, RolloutOptions};
-use delan_core::train::metrics::{evaluate, evaluate_forward, Metrics};
+use delan_core::train::metrics::{evaluate, Metrics};
 use delan_core::train::optim::OptimizerKind;
 use delan_core::train::{Fit, LossKind};
 use delan_core::InverseDynamics;
@@ -463,22 +463,13 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
     if let Some(m) = &m {
         request::ensure_finite("evaluation", m)?;
     }
-    // Reported in place, as training does: an H singular somewhere is not a failed eval.
-    let forward = ck.model.has_forward().then(|| {
-        let m = match evaluate_forward(&ck.model, &samples) {
-            Ok(m) => json!(m),
-            Err(e) => json!({ "error": e.to_string() }),
-        };
-        json!({ "test": m })
-    });
+    let forward = ck
+        .model
+        .has_forward()
+        .then(|| json!({ "test": request::forward_report(&ck.model, &samples) }));
     let rollout = match args.rollout {
         None => None,
         Some(steps) => {
-            if let Some(dt) = args.dt {
-                if !(dt.is_finite() && dt > 0.0) {
-                    bail!("--dt {dt}: must be a positive, finite step length in seconds");
-                }
-            }
             let opts = RolloutOptions {
                 steps: steps as usize,
                 stride: args.rollout_stride as usize,

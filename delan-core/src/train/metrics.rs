@@ -144,18 +144,24 @@ pub fn mse(pred: &[f64], truth: &[f64], n_dof: usize) -> f64 {
     s / len as f64
 }
 
+/// Per joint j: mean over samples of (pred_j - truth_j)^2, for (len, n_dof) row-major arrays.
+pub fn mse_per_joint(pred: &[f64], truth: &[f64], n_dof: usize) -> Vec<f64> {
+    let len = truth.len() / n_dof;
+    (0..n_dof)
+        .map(|j| {
+            (0..len)
+                .map(|s| (pred[s * n_dof + j] - truth[s * n_dof + j]).powi(2))
+                .sum::<f64>()
+                / len as f64
+        })
+        .collect()
+}
+
 /// Metrics of predictions against samples.
 pub fn metrics(pred: &Predictions, samples: &Samples) -> Metrics {
     let n = samples.n_dof;
     let len = samples.len();
-    let per_joint = (0..n)
-        .map(|j| {
-            (0..len)
-                .map(|s| (pred.torque[s * n + j] - samples.tau[s * n + j]).powi(2))
-                .sum::<f64>()
-                / len as f64
-        })
-        .collect();
+    let per_joint = mse_per_joint(&pred.torque, &samples.tau, n);
     let power_mse = (0..len)
         .map(|s| {
             let r = s * n..(s + 1) * n;
@@ -300,14 +306,7 @@ pub fn evaluate_forward(model: &dyn InverseDynamics, samples: &Samples) -> Resul
     let n = samples.n_dof;
     let len = samples.len();
     let pred = predict_forward(model, samples)?;
-    let per_joint: Vec<f64> = (0..n)
-        .map(|j| {
-            (0..len)
-                .map(|s| (pred[s * n + j] - samples.qdd[s * n + j]).powi(2))
-                .sum::<f64>()
-                / len as f64
-        })
-        .collect();
+    let per_joint = mse_per_joint(&pred, &samples.qdd, n);
     let var = crate::dataset::column_variance(&samples.qdd, n);
     let normalized = per_joint.iter().zip(&var).map(|(e, v)| e / v).sum::<f64>();
     let m = ForwardMetrics {
