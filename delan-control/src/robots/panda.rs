@@ -1,6 +1,7 @@
 //! The 7-dof Franka Emika Panda arm with hand (fingers locked).
 use super::{Robot, UrdfSource};
 use crate::config::{Gains, LearnerConfig};
+use delan_core::PriorConfig;
 use delan_sim::UrdfOptions;
 use std::collections::BTreeMap;
 
@@ -13,8 +14,19 @@ pub fn gains() -> Gains {
     }
 }
 
+/// The Panda's learner: the default one with the WAM's mass-matrix parametrisation
+/// ([`super::wam7::mass`]: eps 1e-4, diag shift -3). Its wrist links are as light: the
+/// URDF's link 5 to 7 inertias are 2e-3 to 3.5e-2 kg m^2, so the default eps = 0.01 added to
+/// H's diagonal would be as large as the wrist's own inertia.
+pub fn learner() -> LearnerConfig {
+    LearnerConfig {
+        prior: PriorConfig::energy(super::wam7::mass()),
+        ..LearnerConfig::default()
+    }
+}
+
 /// `panda`: gravity `(0, 0, -9.81)`, the finger joints locked at 0 if the URDF has them
-/// moving; the default learner, no cosines, no plant presets.
+/// moving; [`learner`], no cosines, no plant presets.
 pub fn robot() -> Robot {
     Robot {
         name: "panda".into(),
@@ -27,7 +39,7 @@ pub fn robot() -> Robot {
                 .lock_if_present("panda_finger_joint2"),
         ),
         gains: Some(gains()),
-        learner: LearnerConfig::default(),
+        learner: learner(),
         cosines: None,
         plants: BTreeMap::new(),
     }
