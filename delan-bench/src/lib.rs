@@ -28,6 +28,7 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use delan_control::Catalog;
 use delan_core::Registry;
 
+pub mod benchmark;
 pub mod cmd;
 pub mod reproduce;
 
@@ -65,6 +66,9 @@ enum Command {
     Dynamics(cmd::dynamics::DynamicsArgs),
     /// Rerun the thesis' experiments (chapter 4): JSON, figures and REPORT.md.
     Reproduce(Box<reproduce::ReproduceArgs>),
+    /// Score priors against the FF-NN, the shipped priors and GPR on a fixed task suite:
+    /// SCORECARD.md with intervals and ranks.
+    Benchmark(Box<benchmark::BenchmarkArgs>),
 }
 
 /// The `--prior` help text, naming the registered priors.
@@ -130,6 +134,7 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
         Command::Bench(args) => cmd::bench::run(args, &catalog),
         Command::Dynamics(args) => cmd::dynamics::run(args, &catalog),
         Command::Reproduce(args) => reproduce::run(*args, &catalog),
+        Command::Benchmark(args) => benchmark::run(*args, &catalog),
     }
 }
 

@@ -20,7 +20,7 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 mod baselines;
-mod common;
+pub(crate) mod common;
 mod friction;
 mod friction_prior;
 mod long_term;
@@ -554,12 +554,12 @@ pub const EXPERIMENTS: [Experiment; 13] = [
 /// workspace's one atomic writer: a temporary beside `path`, fsynced and renamed over it,
 /// so a full disk or a kill at any point leaves the old file or the new one, never a
 /// truncated one.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     delan_core::io::artifact::write_file_atomic(path, |w| w.write_all(bytes))
         .with_context(|| format!("writing {}", path.display()))
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     write_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
 }
 
