@@ -275,6 +275,65 @@ fn reproduce_takes_the_crates_prior_kind_and_robot_from_a_profile() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn the_benchmark_scores_the_crates_prior_beside_its_kind_on_its_robot() {
+    // delan's bench-test profile with the crate's kind as a reference row and a cosine task
+    // on the crate's robot.
+    let text = std::fs::read_to_string(root().join("delan-bench/profiles/bench-test.toml"))
+        .unwrap()
+        .replace(
+            "references = [\"ffnn\", \"thesis\", \"energy\", \"friction\", \"gpr\"]",
+            "references = [\"ffnn\", \"energy\", \"ridge\"]",
+        )
+        + "\n[cosines.three]\nrobot = \"three-link\"\nplant = \"nominal\"\ndata_seed = 0\n\
+           divisor = 6.0\nbeta = 0.1\nduration = 1.0\ndt = 0.05\ntrain = [\"a\"]\n\
+           validation = [\"b\"]\ntest = [\"c\"]\nscales = [1.0, 2.0]\nsteps = 10\n\
+           width = 8\ndepth = 1\n\n[cosines.three.frequencies]\na = [3.0, 5.0, 2.0]\n\
+           b = [5.0, 2.0, 3.0]\nc = [2.0, 3.0, 5.0]\n";
+    assert!(text.contains("ridge") && text.contains("three-link"));
+    let dir = tmp("benchmark");
+    std::fs::create_dir_all(&dir).unwrap();
+    let profile = dir.join("my-bench.toml");
+    std::fs::write(&profile, text).unwrap();
+    let out = dir.join("card");
+    ok(&[
+        "benchmark",
+        "--prior",
+        "armature",
+        "--profile",
+        profile.to_str().unwrap(),
+        "--data",
+        data().to_str().unwrap(),
+        "--jobs",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let md = std::fs::read_to_string(out.join("SCORECARD.md")).unwrap();
+    assert!(md.contains("| armature | DeLaN, prior `armature`"), "{md}");
+    assert!(
+        md.contains("**under test**") && md.contains("| ridge |"),
+        "{md}"
+    );
+    assert!(md.contains("| three 2x |"), "{md}");
+    let card: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("scorecard.json")).unwrap())
+            .unwrap();
+    let items = card["items"].as_array().unwrap();
+    let three = items
+        .iter()
+        .find(|i| i["row"] == "armature" && i["task"] == "three")
+        .unwrap();
+    for r in three["runs"].as_array().unwrap() {
+        assert!(r["error"].is_null(), "{r}");
+        assert!(
+            r["scores"]["1x"]["error"].as_f64().unwrap().is_finite(),
+            "{r}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// What the crate's build leaves out (Cargo.toml: no `svr`, no `mcap`) is an error that
 /// names the feature, never a silent substitute.
 #[test]
