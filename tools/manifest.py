@@ -6,6 +6,9 @@ after its stores leave the repository (issue 28, item 7).
     manifest.py build STORE... > manifest.json   # STORE: a --shard or --store directory
     manifest.py check manifest.json [--store STORE...]
 
+A `delan benchmark` store holds one item per (row, task) with every seed's run inside; its
+manifest lists those seeds (`seeds_run`) and `check` wants 0..seeds-1 in each.
+
 `build` reads each STORE's `runs/<experiment>/<call>-<index>.json` (and `shard.json` when the
 store is a shard). `check` verifies, from the manifest alone: one profile (one SHA-256, one
 seed count); every shard 1..n present once; per (experiment, call) the run indexes 0..N-1
@@ -62,6 +65,9 @@ def build(stores):
                 path = os.path.join(root, experiment, name)
                 r = json.load(open(path))
                 config, seed = split_item(r["item"])
+                # A benchmark item (a row on a task) holds all its seeds' runs.
+                inner = ([x["seed"] for x in r["result"].get("runs", [])]
+                         if r["experiment"] == "benchmark" else None)
                 # The configuration by hash (struct items run to kilobytes), with the
                 # start of the item for a reader.
                 runs.append({"store": os.path.basename(os.path.normpath(store)),
@@ -72,6 +78,8 @@ def build(stores):
                              "item": r["item"][:60],
                              "profile_sha256": r["profile_sha256"], "seeds": r["seeds"],
                              "sha256": sha256(path)})
+                if inner is not None:
+                    runs[-1]["seeds_run"] = inner
     runs.sort(key=lambda r: (r["experiment"], r["call"], r["index"]))
     return {"shards": sorted(shards, key=lambda s: s["index"]), "runs": runs}
 
@@ -101,6 +109,9 @@ def check(manifest, stores=()):
             missing = sorted(set(range(max(idx) + 1)) - set(idx))
             dup = sorted({i for i in idx if idx.count(i) > 1})
             problems.append(f"{e} call {c}: run indexes missing {missing[:10]}, repeated {dup[:10]}")
+    for r in runs:
+        if "seeds_run" in r and r["seeds_run"] != list(range(seeds)):
+            problems.append(f"{r['file']}: seeds {r['seeds_run']}, the profile asks 0..{seeds - 1}")
     by_config = {}
     for r in runs:
         if r["seed"] is not None:

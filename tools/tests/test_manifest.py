@@ -79,3 +79,19 @@ def test_runs_of_two_profiles_are_refused(tmp_path):
     m, _, _ = built(tmp_path, sha="cd" * 32)
     code, out = run("check", m)
     assert code == 1 and "runs of 2 profiles" in out, out
+
+
+def test_a_benchmark_item_must_hold_every_seed(tmp_path):
+    a = str(tmp_path / "store")
+    os.makedirs(os.path.join(a, "runs", "benchmark"))
+    for i, seeds in enumerate([[0, 1, 2], [0, 2]]):
+        json.dump({"experiment": "benchmark", "call": 0, "index": i,
+                   "item": f"Item {{ row: {i} }}", "profile_sha256": SHA, "seeds": 3,
+                   "seconds": 0.1, "result": {"runs": [{"seed": s} for s in seeds]}},
+                  open(os.path.join(a, "runs", "benchmark", f"000-{i:06}.json"), "w"))
+    code, out = run("build", a)
+    (tmp_path / "m.json").write_text(out)
+    assert json.load(open(tmp_path / "m.json"))["runs"][0]["seeds_run"] == [0, 1, 2]
+    code, out = run("check", str(tmp_path / "m.json"), "--store", a)
+    assert code == 1, out
+    assert "runs/benchmark/000-000001.json: seeds [0, 2], the profile asks 0..2" in out, out
