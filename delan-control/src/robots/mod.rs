@@ -588,8 +588,15 @@ mod tests {
             bundled().get("two-link").unwrap().learner,
             LearnerConfig::default()
         );
+        // The Panda: the default learner with the WAM's mass-matrix parametrisation (its
+        // wrist is as light; changed 2026-12-24, BENCH-CHANGELOG.md).
+        let panda = &bundled().get("panda").unwrap().learner;
+        assert_eq!(panda.prior.mass(), Some(super::wam7::mass()));
         assert_eq!(
-            bundled().get("panda").unwrap().learner,
+            LearnerConfig {
+                prior: LearnerConfig::default().prior,
+                ..panda.clone()
+            },
             LearnerConfig::default()
         );
         assert_eq!(
