@@ -388,27 +388,42 @@ fn validate_config(cfg: &CheckpointConfig) -> Result<()> {
 ///
 /// A writer replacing the checkpoint meanwhile (`train --force` into the same directory)
 /// swaps a whole new directory in with one rename, so a read that began before the swap may
-/// take the old configuration and the new weights, which their hashes then refuse. The
-/// directory's identity is compared before and after each attempt: a read that raced a
-/// replacement is repeated on the new directory, so the result is the old checkpoint or the
-/// new one, or an error saying plainly that it kept being replaced.
+/// take the old configuration and the new weights, which their hashes then refuse. A
+/// read that succeeds is consistent (the hashes tie the weights to the configuration), so
+/// only a failed read is repeated, after a pause that lets the writer's rename land. The
+/// directory's identity (device, inode) cannot tell every race: a third replacement may
+/// get the inode the first one freed, so a failure is retried whether the identity changed
+/// or not, and a checkpoint that is really damaged fails every attempt alike. The result
+/// is the old checkpoint or the new one; the error of the last attempt; or, when every
+/// attempt raced a visible replacement, an error saying plainly that it kept being replaced.
 pub fn load(dir: impl AsRef<Path>, registry: &Registry) -> Result<Checkpoint> {
     let dir = dir.as_ref();
-    const ATTEMPTS: usize = 5;
-    for _ in 0..ATTEMPTS {
+    const ATTEMPTS: u32 = 5;
+    let mut raced = 0;
+    let mut last = None;
+    for attempt in 0..ATTEMPTS {
+        if attempt > 0 {
+            std::thread::sleep(std::time::Duration::from_millis(u64::from(attempt)));
+        }
         let before = dir_identity(dir);
-        let result = load_once(dir, registry);
-        if before == dir_identity(dir) {
-            return result;
+        match load_once(dir, registry) {
+            Ok(c) => return Ok(c),
+            Err(e) => {
+                raced += u32::from(before != dir_identity(dir));
+                last = Some(e);
+            }
         }
     }
-    Err(ck_err(
-        dir,
-        format!(
-            "was replaced while it was being read, {ATTEMPTS} times in a row (another \
-             process is writing it); try again when it is done"
-        ),
-    ))
+    if raced == ATTEMPTS {
+        return Err(ck_err(
+            dir,
+            format!(
+                "was replaced while it was being read, {ATTEMPTS} times in a row (another \
+                 process is writing it); try again when it is done"
+            ),
+        ));
+    }
+    Err(last.expect("at least one attempt"))
 }
 
 /// (device, inode) of `dir`, or None if it cannot be read: what a replacement by rename
