@@ -3,14 +3,13 @@
 //! learning stopped (thesis 4.1). The score is the tracking error of the held-out
 //! executions; the learning rate is chosen on validation trajectories, run the same way.
 use super::profile::{BenchProfile, OnlineTask};
-use super::rows::{choose_lr, Row, RowKind, Score, SeedRun, TunePoint, TUNE_SEED};
+use super::rows::{choose_lr, tune_grid, Row, RowKind, Score, SeedRun};
 use super::tasks::{Env, ItemResult};
 use anyhow::{Context, Result};
 use delan_control::{
     run_online_with, Clock, Hooks, LearnerConfig, LearnerNetwork, ModelKind, OnlineConfig,
     PlantConfig,
 };
-use std::collections::BTreeMap;
 
 /// The online run of `row` on `task` with learning rate `lr` and seed `seed`, executing
 /// `test` after training.
@@ -98,41 +97,21 @@ fn tracking(env: &Env, cfg: &OnlineConfig) -> Result<f64> {
 /// Tunes `row` on the task's validation trajectories, then runs its seeds on the test ones.
 pub fn run_item(env: &Env, row: &Row, name: &str, task: &OnlineTask) -> Result<ItemResult> {
     let p = env.profile;
-    let mut tuning = Vec::new();
-    if row.tunes_lr() {
-        for &lr in &p.tune.lrs {
-            let mut point = TunePoint {
-                lr,
-                validation_error: Vec::new(),
-                errors: Vec::new(),
-            };
-            for k in 0..p.tune.seeds as u64 {
-                let seed = TUNE_SEED + k;
-                let cfg = config(env, row, task, &task.validation, lr, seed)?;
-                match tracking(env, &cfg) {
-                    Ok(e) => point.validation_error.push(e),
-                    Err(e) => {
-                        point.validation_error.push(f64::NAN);
-                        point.errors.push(format!("seed {seed}: {e:#}"));
-                    }
-                }
-            }
-            tuning.push(point);
-        }
-    }
+    let tuning = if row.tunes_lr() {
+        tune_grid(p, |lr, seed| {
+            tracking(env, &config(env, row, task, &task.validation, lr, seed)?)
+        })
+    } else {
+        Vec::new()
+    };
     let lr = row.tunes_lr().then(|| choose_lr(&tuning)).transpose();
     let mut runs = Vec::new();
     for seed in 0..p.seeds as u64 {
-        let mut run = SeedRun {
+        let mut run = SeedRun::new(
             seed,
-            train: task.train.clone(),
-            lr: lr.as_ref().ok().copied().flatten(),
-            validation_error: f64::NAN,
-            train_seconds: f64::NAN,
-            predict_us: None,
-            scores: BTreeMap::new(),
-            error: None,
-        };
+            task.train.clone(),
+            lr.as_ref().ok().copied().flatten(),
+        );
         let outcome = (|| -> Result<f64> {
             let lr = match &lr {
                 Ok(l) => l.unwrap_or(delan_control::LearnerTraining::default().lr),

@@ -5,7 +5,6 @@ use anyhow::{bail, Context, Result};
 use delan_control::{Catalog, NoiseSpec};
 use delan_core::Activation;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 
 /// The shipped profiles: `bench-quick` (minutes on 2 cores), `bench-full` (the scorecard to
@@ -276,19 +275,7 @@ pub struct Loaded {
 impl BenchProfile {
     /// A shipped profile by name, or a file ending in `.toml`.
     pub fn load(name: &str) -> Result<Loaded> {
-        let (origin, text) = if name.ends_with(".toml") {
-            let text =
-                std::fs::read_to_string(name).with_context(|| format!("reading profile {name}"))?;
-            (name.to_string(), text)
-        } else {
-            match PROFILES.iter().find(|(n, _)| *n == name) {
-                Some((n, t)) => (format!("delan-bench/profiles/{n}.toml"), t.to_string()),
-                None => bail!(
-                    "unknown benchmark profile '{name}' ({}, or a file ending in .toml)",
-                    PROFILES.map(|(n, _)| n).join(", ")
-                ),
-            }
-        };
+        let (origin, text) = crate::reproduce::profile_text(name, &PROFILES, "benchmark profile")?;
         let mut profile: BenchProfile =
             toml::from_str(&text).with_context(|| format!("parsing profile {origin}"))?;
         for (name, task) in &mut profile.cosines {
@@ -298,10 +285,7 @@ impl BenchProfile {
             }
         }
         profile.validate().with_context(|| origin.clone())?;
-        let sha256 = Sha256::digest(text.as_bytes())
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
+        let sha256 = crate::reproduce::sha256_hex(&text);
         Ok(Loaded {
             profile,
             origin,

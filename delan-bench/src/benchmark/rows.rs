@@ -227,6 +227,34 @@ pub struct TunePoint {
     pub errors: Vec<String>,
 }
 
+/// Every rate of the profile's grid at every tuning seed (`TUNE_SEED + k`), each scored by
+/// `validation(lr, seed)` (a run's validation error); a failed run is a NaN point with its
+/// error, never chosen.
+pub fn tune_grid(p: &BenchProfile, validation: impl Fn(f64, u64) -> Result<f64>) -> Vec<TunePoint> {
+    p.tune
+        .lrs
+        .iter()
+        .map(|&lr| {
+            let mut point = TunePoint {
+                lr,
+                validation_error: Vec::new(),
+                errors: Vec::new(),
+            };
+            for k in 0..p.tune.seeds as u64 {
+                let seed = TUNE_SEED + k;
+                match validation(lr, seed) {
+                    Ok(e) => point.validation_error.push(e),
+                    Err(e) => {
+                        point.validation_error.push(f64::NAN);
+                        point.errors.push(format!("seed {seed}: {e:#}"));
+                    }
+                }
+            }
+            point
+        })
+        .collect()
+}
+
 /// The geometric mean of positive values; NaN if any is not a positive finite number.
 pub fn geomean(v: &[f64]) -> f64 {
     if v.is_empty() || v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
@@ -394,6 +422,22 @@ fn passive_drift(
     }
     drifts.sort_by(f64::total_cmp);
     Ok(drifts[drifts.len() / 2])
+}
+
+impl SeedRun {
+    /// A run of `seed` on the `train` trajectories at `lr`, before it has a result.
+    pub fn new(seed: u64, train: Vec<String>, lr: Option<f64>) -> Self {
+        Self {
+            seed,
+            train,
+            lr,
+            validation_error: f64::NAN,
+            train_seconds: f64::NAN,
+            predict_us: None,
+            scores: BTreeMap::new(),
+            error: None,
+        }
+    }
 }
 
 /// One scored run of a row on a task.

@@ -191,7 +191,7 @@ pub fn write(
         writeln!(w, "| {} | {} |", c.label(), cells.join(" | "))?;
     }
     physics(w, p, items, &names, &cols)?;
-    cost(w, p, items, &names, &task_names)?;
+    cost(w, items, &names, &task_names)?;
     tuning(w, items, &names, &task_names)?;
     suite(w, p)?;
     let failures: Vec<String> = items
@@ -330,46 +330,26 @@ fn fmt(v: Option<f64>) -> String {
     }
 }
 
-fn cost(
-    w: &mut String,
-    p: &BenchProfile,
-    items: &[ItemResult],
-    names: &[String],
-    tasks: &[String],
-) -> Result<()> {
+fn cost(w: &mut String, items: &[ItemResult], names: &[String], tasks: &[String]) -> Result<()> {
     writeln!(
         w,
         "\n## Cost\n\nMedian over seeds: training seconds per run (online: the whole run) / \
          the real-time predictor's µs per sample (f64, one sample at a time; `-`: the row has \
          no real-time path, or the task measures none).\n"
     )?;
-    header(w, names)?;
-    for t in tasks {
-        let cells: Vec<String> = names
+    by_task(w, items, names, tasks, |i| {
+        let secs: Vec<f64> = i.runs.iter().map(|r| r.train_seconds).collect();
+        let us: Vec<f64> = i
+            .runs
             .iter()
-            .map(
-                |n| match items.iter().find(|i| &i.row == n && &i.task == t) {
-                    None => "-".into(),
-                    Some(i) => {
-                        let secs: Vec<f64> = i.runs.iter().map(|r| r.train_seconds).collect();
-                        let us: Vec<f64> = i
-                            .runs
-                            .iter()
-                            .map(|r| r.predict_us.unwrap_or(f64::NAN))
-                            .collect();
-                        format!(
-                            "{} s / {} µs",
-                            fmt(Some(median(&secs))),
-                            fmt(Some(median(&us)))
-                        )
-                    }
-                },
-            )
+            .map(|r| r.predict_us.unwrap_or(f64::NAN))
             .collect();
-        writeln!(w, "| {t} | {} |", cells.join(" | "))?;
-    }
-    let _ = p;
-    Ok(())
+        format!(
+            "{} s / {} µs",
+            fmt(Some(median(&secs))),
+            fmt(Some(median(&us)))
+        )
+    })
 }
 
 fn tuning(w: &mut String, items: &[ItemResult], names: &[String], tasks: &[String]) -> Result<()> {
@@ -377,27 +357,39 @@ fn tuning(w: &mut String, items: &[ItemResult], names: &[String], tasks: &[Strin
         w,
         "\n## Tuning\n\nThe learning rate each network row runs at, chosen on the task's \
          validation trajectories (lowest geometric-mean validation error over the tuning \
-         seeds: nMSE offline, tracking error online); `edge`: the choice is at the end of the grid, so a better rate may lie \
-         beyond it.\n"
+         seeds: nMSE offline, tracking error online); `edge`: the choice is at the end of \
+         the grid, so a better rate may lie beyond it.\n"
     )?;
+    by_task(w, items, names, tasks, |i| match i.lr {
+        None if i.tuning.is_empty() => "own fit".into(),
+        None => "every rate failed".into(),
+        Some(lr) => {
+            let edge = i.tuning.first().is_some_and(|p| p.lr == lr)
+                || i.tuning.last().is_some_and(|p| p.lr == lr);
+            format!("{}{}", sig(lr), if edge { " (edge)" } else { "" })
+        }
+    })
+}
+
+/// A table with a line per task and a cell per row: `cell` of the row's item, `-` where the
+/// profile does not run the row on the task.
+fn by_task(
+    w: &mut String,
+    items: &[ItemResult],
+    names: &[String],
+    tasks: &[String],
+    cell: impl Fn(&ItemResult) -> String,
+) -> Result<()> {
     header(w, names)?;
     for t in tasks {
         let cells: Vec<String> = names
             .iter()
-            .map(
-                |n| match items.iter().find(|i| &i.row == n && &i.task == t) {
-                    None => "-".into(),
-                    Some(i) => match i.lr {
-                        None if i.tuning.is_empty() => "own fit".into(),
-                        None => "every rate failed".into(),
-                        Some(lr) => {
-                            let edge = i.tuning.first().is_some_and(|p| p.lr == lr)
-                                || i.tuning.last().is_some_and(|p| p.lr == lr);
-                            format!("{}{}", sig(lr), if edge { " (edge)" } else { "" })
-                        }
-                    },
-                },
-            )
+            .map(|n| {
+                items
+                    .iter()
+                    .find(|i| &i.row == n && &i.task == t)
+                    .map_or_else(|| "-".into(), &cell)
+            })
             .collect();
         writeln!(w, "| {t} | {} |", cells.join(" | "))?;
     }

@@ -2,12 +2,11 @@
 //! validation trajectories, then train and score it at every seed.
 use super::data::{character_fit, character_test, CosinePlant, FitData, TestData};
 use super::profile::BenchProfile;
-use super::rows::{choose_lr, fit_row, request, score, Budget, Row, SeedRun, TunePoint, TUNE_SEED};
+use super::rows::{choose_lr, fit_row, request, score, tune_grid, Budget, Row, SeedRun, TunePoint};
 use anyhow::{Context, Result};
 use delan_control::Catalog;
 use delan_core::TrajectoryDataset;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 
 /// One task of the suite.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -156,7 +155,7 @@ fn run(
     let p = env.profile;
     // Tuning sees `fit_for` only: the test sets are not in its reach.
     let tuning = if row.tunes_lr() {
-        tune(env, row, budget, fit_for)?
+        tune(env, row, budget, fit_for)
     } else {
         Vec::new()
     };
@@ -164,16 +163,11 @@ fn run(
     let mut runs = Vec::new();
     for seed in 0..p.seeds as u64 {
         let fit = fit_for(seed)?;
-        let mut run = SeedRun {
+        let mut run = SeedRun::new(
             seed,
-            train: fit.train_labels(),
-            lr: lr.as_ref().ok().copied().flatten(),
-            validation_error: f64::NAN,
-            train_seconds: f64::NAN,
-            predict_us: None,
-            scores: BTreeMap::new(),
-            error: None,
-        };
+            fit.train_labels(),
+            lr.as_ref().ok().copied().flatten(),
+        );
         let outcome = (|| -> Result<()> {
             let lr = match &lr {
                 Ok(l) => *l,
@@ -218,28 +212,10 @@ fn run(
 }
 
 /// Every rate of the grid at every tuning seed, scored on the validation trajectories.
-fn tune(env: &Env, row: &Row, budget: &Budget, fit_for: &FitFor) -> Result<Vec<TunePoint>> {
-    let p = env.profile;
-    let mut points = Vec::new();
-    for &lr in &p.tune.lrs {
-        let mut point = TunePoint {
-            lr,
-            validation_error: Vec::new(),
-            errors: Vec::new(),
-        };
-        for k in 0..p.tune.seeds as u64 {
-            let seed = TUNE_SEED + k;
-            let fit = fit_for(seed)?;
-            let req = request(p, env.catalog, row, budget, &fit, lr, seed)?;
-            match fit_row(env.catalog, &req, &fit) {
-                Ok(f) => point.validation_error.push(f.validation_error),
-                Err(e) => {
-                    point.validation_error.push(f64::NAN);
-                    point.errors.push(format!("seed {seed}: {e:#}"));
-                }
-            }
-        }
-        points.push(point);
-    }
-    Ok(points)
+fn tune(env: &Env, row: &Row, budget: &Budget, fit_for: &FitFor) -> Vec<TunePoint> {
+    tune_grid(env.profile, |lr, seed| {
+        let fit = fit_for(seed)?;
+        let req = request(env.profile, env.catalog, row, budget, &fit, lr, seed)?;
+        Ok(fit_row(env.catalog, &req, &fit)?.validation_error)
+    })
 }

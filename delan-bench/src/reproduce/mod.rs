@@ -209,6 +209,41 @@ pub const PROFILES: [(&str, &str); 3] = [
     ("test", include_str!("../../profiles/test.toml")),
 ];
 
+/// A profile's (origin, text): a file when `name` ends in `.toml`, else the shipped profile
+/// of that name (origin `delan-bench/profiles/<name>.toml`); an unknown name is an error
+/// listing the shipped ones. `what` names the kind of profile in messages.
+pub(crate) fn profile_text(
+    name: &str,
+    shipped: &[(&str, &str)],
+    what: &str,
+) -> Result<(String, String)> {
+    if name.ends_with(".toml") {
+        let text =
+            std::fs::read_to_string(name).with_context(|| format!("reading {what} {name}"))?;
+        return Ok((name.to_string(), text));
+    }
+    match shipped.iter().find(|(n, _)| *n == name) {
+        Some((n, text)) => Ok((format!("delan-bench/profiles/{n}.toml"), text.to_string())),
+        None => bail!(
+            "unknown {what} '{name}' ({}, or a file ending in .toml)",
+            shipped
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// SHA-256 of `text`'s bytes, lowercase hex: what a report names its profile by.
+pub(crate) fn sha256_hex(text: &str) -> String {
+    use sha2::Digest as _;
+    sha2::Sha256::digest(text.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 /// Changes made after seeing a result (`delan-bench/profiles/CHANGELOG.md`), copied into
 /// REPORT.md.
 pub const CHANGELOG: &str = include_str!("../../profiles/CHANGELOG.md");
@@ -233,28 +268,13 @@ impl Profile {
 
     /// As [`Profile::named`], with the origin and hash of the text.
     pub fn load(name: &str) -> Result<LoadedProfile> {
-        let (origin, text) = if name.ends_with(".toml") {
-            let text =
-                std::fs::read_to_string(name).with_context(|| format!("reading profile {name}"))?;
-            (name.to_string(), text)
-        } else {
-            match PROFILES.iter().find(|(n, _)| *n == name) {
-                Some((n, text)) => (format!("delan-bench/profiles/{n}.toml"), text.to_string()),
-                None => {
-                    bail!("unknown profile '{name}' (quick, full, test, or a file ending in .toml)")
-                }
-            }
-        };
+        let (origin, text) = profile_text(name, &PROFILES, "profile")?;
         let profile: Profile =
             toml::from_str(&text).with_context(|| format!("profile {origin}"))?;
         profile
             .validate()
             .with_context(|| format!("profile {origin}"))?;
-        use sha2::Digest as _;
-        let sha256 = sha2::Sha256::digest(text.as_bytes())
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
+        let sha256 = sha256_hex(&text);
         Ok(LoadedProfile {
             profile,
             origin,
