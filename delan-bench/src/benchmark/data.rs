@@ -173,10 +173,7 @@ impl<'a> CosinePlant<'a> {
     pub fn new(catalog: &'a Catalog, task: &CosineTask) -> Result<Self> {
         let robot = catalog.robot(&task.robot)?;
         let nominal = robot.model()?;
-        let preset = match task.plant.as_str() {
-            "nominal" => delan_control::PlantConfig::default(),
-            p => robot.plant(p)?,
-        };
+        let preset = super::profile::plant_preset(robot, &task.plant)?;
         let model = robot.perturbed_model(
             preset.inertia_perturbation,
             task.data_seed,

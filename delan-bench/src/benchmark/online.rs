@@ -8,7 +8,6 @@ use super::tasks::{Env, ItemResult};
 use anyhow::{Context, Result};
 use delan_control::{
     run_online_with, Clock, Hooks, LearnerConfig, LearnerNetwork, ModelKind, OnlineConfig,
-    PlantConfig,
 };
 
 /// The online run of `row` on `task` with learning rate `lr` and seed `seed`, executing
@@ -61,10 +60,7 @@ fn config(
         baseline,
         ..base
     };
-    let plant = match task.plant.as_str() {
-        "nominal" => PlantConfig::default(),
-        preset => robot.plant(preset)?,
-    };
+    let plant = super::profile::plant_preset(robot, &task.plant)?;
     Ok(OnlineConfig {
         robot: task.robot.clone(),
         trajectories: task.trajectories,

@@ -354,11 +354,7 @@ impl BenchProfile {
             let robot = catalog
                 .robot(&task.robot)
                 .with_context(|| format!("cosines.{name}.robot"))?;
-            if task.plant != "nominal" {
-                robot
-                    .plant(&task.plant)
-                    .with_context(|| format!("cosines.{name}.plant"))?;
-            }
+            plant_preset(robot, &task.plant).with_context(|| format!("cosines.{name}.plant"))?;
             let n = robot.model()?.nv();
             if let Some((t, w)) = task.frequencies.iter().find(|(_, w)| w.len() > n) {
                 bail!(
@@ -372,11 +368,7 @@ impl BenchProfile {
             let robot = catalog
                 .robot(&task.robot)
                 .with_context(|| format!("online.{name}.robot"))?;
-            if task.plant != "nominal" {
-                robot
-                    .plant(&task.plant)
-                    .with_context(|| format!("online.{name}.plant"))?;
-            }
+            plant_preset(robot, &task.plant).with_context(|| format!("online.{name}.plant"))?;
         }
         for kind in self.kinds.keys() {
             catalog
@@ -453,6 +445,18 @@ impl CosineTask {
         }
         Ok(())
     }
+}
+
+/// A task's plant by name: `nominal` (the URDF, frictionless, exact sensors) or one of the
+/// robot's presets; an unknown name is the robot's error, which lists its presets.
+pub fn plant_preset(
+    robot: &delan_control::robots::Robot,
+    name: &str,
+) -> Result<delan_control::PlantConfig> {
+    Ok(match name {
+        "nominal" => delan_control::PlantConfig::default(),
+        preset => robot.plant(preset)?,
+    })
 }
 
 fn check_steps(what: &str, steps: usize) -> Result<()> {

@@ -2,6 +2,7 @@
 //! its paired-bootstrap 95 % interval, the ratio to the FF-NN, and ranks with ties.
 use super::rows::geomean;
 use super::tasks::ItemResult;
+pub use crate::reproduce::stats::median;
 use crate::reproduce::stats::{paired_bootstrap, Interval};
 use serde::{Deserialize, Serialize};
 
@@ -149,21 +150,6 @@ pub fn cells(items: &[ItemResult], rows: &[String], col: &Column, seeds: usize) 
         c.rank = last;
     }
     out
-}
-
-/// The median of the finite values (NaN when there are none).
-pub fn median(v: &[f64]) -> f64 {
-    let mut f: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
-    if f.is_empty() {
-        return f64::NAN;
-    }
-    f.sort_by(f64::total_cmp);
-    let m = f.len() / 2;
-    if f.len() % 2 == 1 {
-        f[m]
-    } else {
-        0.5 * (f[m - 1] + f[m])
-    }
 }
 
 #[cfg(test)]
