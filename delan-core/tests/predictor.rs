@@ -531,3 +531,54 @@ fn a_kernel_level_the_cpu_lacks_is_an_error() {
         "{e}"
     );
 }
+
+/// The forward-trained FF-NN (`ffnn-forward`, (q, qd, tau) -> qdd) compiles too: its
+/// `forward` equals the candle model's to 1e-12 in f64 without allocating, and asking it
+/// for inverse dynamics is an error that says what it is.
+#[test]
+fn a_forward_ffnn_answers_forward_and_refuses_inverse() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let net = NetworkConfig {
+        n_dof: 7,
+        width: 32,
+        depth: 2,
+        activation: Activation::Tanh,
+    };
+    let model = Model::new(
+        &ModelConfig::FfnnForward { network: net },
+        &delan_core::Registry::core(),
+        DType::F64,
+        1,
+    )
+    .unwrap();
+    randomise(&model, 2);
+    let mut p = Predictor::<f64>::new(&model).unwrap();
+    let states: Vec<[Vec<f64>; 4]> = (0..50).map(|_| random_state(&mut rng, 7)).collect();
+    let mut qdd = vec![0.0; 7];
+    let mut answers = Vec::with_capacity(states.len());
+    let before = allocations();
+    for [q, qd, tau, _] in &states {
+        p.forward(q, qd, tau, &mut qdd).unwrap();
+        answers.push(qdd.clone());
+    }
+    // One allocation per pushed clone, none in the predictor.
+    assert_eq!(allocations() - before, states.len());
+    for ([q, qd, tau, _], got) in states.iter().zip(&answers) {
+        let want = host(
+            &model
+                .forward(
+                    &row(q, DType::F64),
+                    &row(qd, DType::F64),
+                    &row(tau, DType::F64),
+                )
+                .unwrap(),
+        );
+        for (g, w) in got.iter().zip(&want) {
+            assert!(rel_close(*g, *w, 1e-12), "{g} vs {w}");
+        }
+    }
+    let e = p
+        .inverse(&states[0][0], &states[0][1], &states[0][2], &mut qdd)
+        .unwrap_err();
+    assert!(e.to_string().contains("no inverse dynamics"), "{e}");
+}

@@ -116,13 +116,6 @@ impl<T: Real> Predictor<T> {
                     }
                 }
             }
-            Model::Ffnn(f) if f.is_forward_model() => {
-                return Err(Error::Config(
-                    "the real-time predictor serves inverse models; a forward FF-NN \
-                     (ffnn-forward) predicts and rolls out through the candle model"
-                        .into(),
-                ))
-            }
             Model::Ffnn(f) => {
                 let layers: Vec<Layer<T>> = layers(f.layers())?;
                 let width = layers
@@ -131,7 +124,8 @@ impl<T: Real> Predictor<T> {
                     .chain([3 * n])
                     .max()
                     .unwrap_or(0);
-                (Net::Ffnn { layers }, width, Vec::new())
+                let forward = f.is_forward_model();
+                (Net::Ffnn { layers, forward }, width, Vec::new())
             }
             Model::Baseline(b) => (
                 Net::Baseline {
@@ -227,7 +221,11 @@ impl<T: Real> Predictor<T> {
         if p.is_realtime() {
             let z = vec![T::ZERO; n];
             let mut tau = vec![T::ZERO; n];
-            p.inverse(&z, &z, &z, &mut tau)?;
+            if let Net::Ffnn { forward: true, .. } = &p.net {
+                p.forward(&z, &z, &z, &mut tau)?;
+            } else {
+                p.inverse(&z, &z, &z, &mut tau)?;
+            }
         }
         Ok(p)
     }
@@ -265,7 +263,12 @@ impl<T: Real> Predictor<T> {
     pub fn matrix_flops_per_inverse(&self) -> Option<u64> {
         let product = |rows: usize, l: &Layer<T>| 2 * (rows * l.inputs * l.outputs) as u64;
         match &self.net {
-            Net::Ffnn { layers } => Some(layers.iter().map(|l| product(1, l)).sum()),
+            Net::Ffnn {
+                forward: false,
+                layers,
+            } => Some(layers.iter().map(|l| product(1, l)).sum()),
+            // A forward FF-NN answers no inverse: its flops are those of a forward call.
+            Net::Ffnn { forward: true, .. } => None,
             Net::Delan(d) => {
                 let n = self.n;
                 let rows = n + 1;

@@ -53,8 +53,11 @@ pub(super) struct DelanNet<T> {
 #[derive(Clone, Debug)]
 pub(super) enum Net<T> {
     Delan(Box<DelanNet<T>>),
+    /// The FF-NN: [q, qd, qdd] -> tau, or with `forward` [q, qd, tau] -> qdd (the
+    /// forward-trained `ffnn-forward`).
     Ffnn {
         layers: Vec<Layer<T>>,
+        forward: bool,
     },
     /// A prior without a compiled path: its candle code at batch 1 (allocating).
     Fallback(Arc<Model>),

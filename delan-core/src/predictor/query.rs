@@ -34,6 +34,14 @@ fn check<T: Real>(name: &'static str, v: &[T], n: usize) -> Result<()> {
     Ok(())
 }
 
+/// The lengths and finiteness of a forward call's arguments.
+fn check_forward_input<T: Real>(n: usize, q: &[T], qd: &[T], tau: &[T], qdd: &[T]) -> Result<()> {
+    check("q", q, n)?;
+    check("qd", qd, n)?;
+    check("tau", tau, n)?;
+    check_len("qdd", qdd.len(), n)
+}
+
 impl<T: Real> Predictor<T> {
     /// Widens the state into the f64 scratch.
     #[inline(always)]
@@ -71,15 +79,17 @@ impl<T: Real> Predictor<T> {
         });
     }
 
-    fn ffnn(&mut self, q: &[T], qd: &[T], qdd: &[T], tau: &mut [T]) {
-        let Net::Ffnn { layers } = &self.net else {
+    /// The FF-NN on [q, qd, x] into `y`: x = qdd, y = tau for the inverse FF-NN; x = tau,
+    /// y = qdd for the forward one.
+    fn ffnn(&mut self, q: &[T], qd: &[T], x: &[T], y: &mut [T]) {
+        let Net::Ffnn { layers, .. } = &self.net else {
             unreachable!("ffnn only")
         };
         let n = self.n;
         let s = &mut self.s;
         s.a[..n].copy_from_slice(q);
         s.a[n..2 * n].copy_from_slice(qd);
-        s.a[2 * n..3 * n].copy_from_slice(qdd);
+        s.a[2 * n..3 * n].copy_from_slice(x);
         let (mut src, mut dst) = (&mut s.a, &mut s.b);
         let mut x_stride = 3 * n;
         let (va, vd) = (&mut s.va, &mut s.vd);
@@ -88,7 +98,7 @@ impl<T: Real> Predictor<T> {
             x_stride = layer.stride;
             std::mem::swap(&mut src, &mut dst);
         }
-        tau.copy_from_slice(&src[..n]);
+        y.copy_from_slice(&src[..n]);
     }
 
     /// The candle model at batch 1 (the fallback path).
@@ -113,6 +123,13 @@ impl<T: Real> Predictor<T> {
         check("qdd", qdd, n)?;
         check_len("tau", tau.len(), n)?;
         match &self.net {
+            Net::Ffnn { forward: true, .. } => {
+                return Err(Error::Config(
+                    "a forward FF-NN (ffnn-forward) maps (q, qd, tau) to qdd: it has no \
+                     inverse dynamics; call forward"
+                        .into(),
+                ))
+            }
             Net::Ffnn { .. } => {
                 self.ffnn(q, qd, qdd, tau);
                 return Ok(());
@@ -346,13 +363,16 @@ impl<T: Real> Predictor<T> {
 
     /// Forward dynamics qdd = (H + lambda I)^-1 (tau - c - g - tau_nc): two triangular
     /// solves with the Cholesky factor of H (the network's own L when the prior has it).
+    /// A forward FF-NN answers its network, qdd = f(q, qd, tau).
     pub fn forward(&mut self, q: &[T], qd: &[T], tau: &[T], qdd: &mut [T]) -> Result<()> {
-        self.require_lagrangian()?;
         let n = self.n;
-        check("q", q, n)?;
-        check("qd", qd, n)?;
-        check("tau", tau, n)?;
-        check_len("qdd", qdd.len(), n)?;
+        if let Net::Ffnn { forward: true, .. } = &self.net {
+            check_forward_input(n, q, qd, tau, qdd)?;
+            self.ffnn(q, qd, tau, qdd);
+            return Ok(());
+        }
+        self.require_lagrangian()?;
+        check_forward_input(n, q, qd, tau, qdd)?;
         if let Net::Fallback(m) = &self.net {
             let d = m.as_delan().expect("fallback is a DeLaN");
             let dt = m.params().dtype();
