@@ -70,6 +70,8 @@ pub mod mcap_log;
 #[path = "mcap_log_off.rs"]
 pub mod mcap_log;
 pub mod metrics;
+/// Model-predictive control (MPPI) with a learned or rigid-body forward model (thesis 5.7).
+pub mod mpc;
 pub mod online;
 pub mod plant;
 pub mod request;

@@ -125,6 +125,91 @@ impl CosineSpec {
     }
 }
 
+impl CosineSpec {
+    /// The trajectory sampled every `dt` over `duration` seconds with the exact qd and qdd
+    /// of [`CosineSpec::analytic`] (a model-predictive controller's reference: no
+    /// differentiation error at the ends).
+    pub fn exact_reference(&self, duration: f64, dt: f64) -> Result<Reference> {
+        check_grid(&self.label, duration, dt)?;
+        let len = (duration / dt).round() as usize + 1;
+        let n = self.q0.len();
+        let (mut q, mut qd, mut qdd) = (
+            Vec::with_capacity(len * n),
+            Vec::with_capacity(len * n),
+            Vec::with_capacity(len * n),
+        );
+        for i in 0..len {
+            let (a, b, c) = self.analytic(i as f64 * dt);
+            q.extend(a);
+            qd.extend(b);
+            qdd.extend(c);
+        }
+        Ok(Reference {
+            label: self.label.clone(),
+            n_dof: n,
+            dt,
+            q,
+            qd,
+            qdd,
+        })
+    }
+}
+
+impl CosineSpec {
+    /// Training data from a plant along this cosine: the exact (q, qd, qdd) every `dt` over
+    /// `duration` seconds, time stamps, and the plant's torque `M qdd + c + g + tau_f(qd)`
+    /// (its rigid body `model` by RNEA, its `friction` if any), with the rigid body's
+    /// components (M qdd, c, g) as ground truth; labelled `label`.
+    pub fn plant_trajectory(
+        &self,
+        model: &delan_sim::Model,
+        friction: Option<&delan_sim::Friction>,
+        duration: f64,
+        dt: f64,
+        label: String,
+    ) -> Result<Trajectory> {
+        use delan_sim::{gravity, nonlinear_effects, rnea, Data};
+        check_grid(&self.label, duration, dt)?;
+        let n = model.nv();
+        let len = (duration / dt).round() as usize + 1;
+        let mut data = Data::new(model);
+        let mut tr = Trajectory {
+            label,
+            n_dof: n,
+            t: Some(Vec::with_capacity(len)),
+            q: Vec::with_capacity(len * n),
+            qd: Vec::with_capacity(len * n),
+            qdd: Vec::with_capacity(len * n),
+            tau: Vec::with_capacity(len * n),
+            truth: None,
+        };
+        let (mut m, mut c, mut g) = (Vec::new(), Vec::new(), Vec::new());
+        let mut tau_f = vec![0.0; n];
+        for i in 0..len {
+            let t = i as f64 * dt;
+            let (q, qd, qdd) = self.analytic(t);
+            let g_i = gravity(model, &mut data, &q).clone();
+            let nle = nonlinear_effects(model, &mut data, &q, &qd).clone();
+            let tau_rb = rnea(model, &mut data, &q, &qd, &qdd).clone();
+            if let Some(f) = friction {
+                f.torque_into(&qd, &mut tau_f);
+            }
+            for j in 0..n {
+                m.push(tau_rb[j] - nle[j]);
+                c.push(nle[j] - g_i[j]);
+                g.push(g_i[j]);
+                tr.tau.push(tau_rb[j] + tau_f[j]);
+            }
+            tr.t.as_mut().expect("time stamps").push(t);
+            tr.q.extend(q);
+            tr.qd.extend(qd);
+            tr.qdd.extend(qdd);
+        }
+        tr.truth = Some(delan_core::dataset::GroundTruth { m, c, g, h: None });
+        Ok(tr)
+    }
+}
+
 fn check_grid(label: &str, duration: f64, dt: f64) -> Result<()> {
     if !(dt.is_finite() && dt > 0.0 && duration.is_finite() && duration >= 2.0 * dt) {
         return Err(Error::Trajectory {

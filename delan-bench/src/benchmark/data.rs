@@ -8,9 +8,8 @@ use anyhow::{bail, Context, Result};
 use delan_control::config::{PLANT_INERTIA_STREAM, PLANT_NOISE_STREAM};
 use delan_control::robots::{CosineCentre, CosineFamily, Robot};
 use delan_control::Catalog;
-use delan_core::dataset::GroundTruth;
 use delan_core::{Samples, Trajectory, TrajectoryDataset};
-use delan_sim::{gravity, nonlinear_effects, rnea, Data, Friction, Model};
+use delan_sim::{Friction, Model};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -214,45 +213,18 @@ impl<'a> CosinePlant<'a> {
             &self.nominal.lower_limits(),
             &self.nominal.upper_limits(),
         )?;
-        let n = self.model.nv();
-        let len = (task.duration / task.dt).round() as usize + 1;
-        let mut data = Data::new(&self.model);
-        let mut tr = Trajectory {
-            label: if scale == 1.0 {
-                name.to_string()
-            } else {
-                format!("{name}@{scale}")
-            },
-            n_dof: n,
-            t: Some(Vec::with_capacity(len)),
-            q: Vec::with_capacity(len * n),
-            qd: Vec::with_capacity(len * n),
-            qdd: Vec::with_capacity(len * n),
-            tau: Vec::with_capacity(len * n),
-            truth: None,
+        let label = if scale == 1.0 {
+            name.to_string()
+        } else {
+            format!("{name}@{scale}")
         };
-        let (mut m, mut c, mut g) = (Vec::new(), Vec::new(), Vec::new());
-        let mut tau_f = vec![0.0; n];
-        for i in 0..len {
-            let t = i as f64 * task.dt;
-            let (q, qd, qdd) = spec.analytic(t);
-            let g_i = gravity(&self.model, &mut data, &q).clone();
-            let nle = nonlinear_effects(&self.model, &mut data, &q, &qd).clone();
-            let tau_rb = rnea(&self.model, &mut data, &q, &qd, &qdd).clone();
-            if let Some(f) = &self.friction {
-                f.torque_into(&qd, &mut tau_f);
-            }
-            for j in 0..n {
-                m.push(tau_rb[j] - nle[j]);
-                c.push(nle[j] - g_i[j]);
-                g.push(g_i[j]);
-                tr.tau.push(tau_rb[j] + tau_f[j]);
-            }
-            tr.t.as_mut().expect("time stamps").push(t);
-            tr.q.extend(q);
-            tr.qd.extend(qd);
-            tr.qdd.extend(qdd);
-        }
+        let mut tr = spec.plant_trajectory(
+            &self.model,
+            self.friction.as_ref(),
+            task.duration,
+            task.dt,
+            label,
+        )?;
         if let Some(s) = &task.noise {
             let mut rng = ChaCha8Rng::seed_from_u64(task.data_seed);
             // One stream per (trajectory, scale): the same draws whatever else the task holds.
@@ -268,7 +240,6 @@ impl<'a> CosinePlant<'a> {
                 }
             }
         }
-        tr.truth = Some(GroundTruth { m, c, g, h: None });
         Ok(tr)
     }
 
@@ -333,6 +304,7 @@ fn stream_of(name: &str, scale: f64) -> u64 {
 mod tests {
     use super::*;
     use crate::benchmark::profile::BenchProfile;
+    use delan_sim::{nonlinear_effects, rnea, Data};
 
     fn profile() -> BenchProfile {
         BenchProfile::load("bench-test").unwrap().profile

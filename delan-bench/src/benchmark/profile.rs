@@ -219,7 +219,6 @@ pub struct Generated {
 impl Generated {
     /// Fills `task`'s lists and frequencies.
     fn expand(&self, task: &mut CosineTask) -> Result<()> {
-        use rand::{Rng, SeedableRng};
         if !task.frequencies.is_empty()
             || !task.train.is_empty()
             || !task.validation.is_empty()
@@ -241,23 +240,23 @@ impl Generated {
         if self.train + self.validation + self.test > 10_000 || self.joints > 64 {
             bail!("generated: at most 10,000 trajectories of at most 64 joints");
         }
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
-        for (prefix, count) in [
-            ("train", self.train),
-            ("val", self.validation),
-            ("test", self.test),
-        ] {
-            for k in 0..count {
-                let name = format!("{prefix}-{k:02}");
-                let w = (0..self.joints)
-                    .map(|_| rng.gen_range(self.low..=self.high))
-                    .collect();
-                task.frequencies.insert(name.clone(), w);
-                match prefix {
-                    "train" => task.train.push(name),
-                    "val" => task.validation.push(name),
-                    _ => task.test.push(name),
-                }
+        let drawn = delan_control::robots::CosineFamily::draw_frequencies(
+            &[
+                ("train", self.train),
+                ("val", self.validation),
+                ("test", self.test),
+            ],
+            self.joints,
+            self.low,
+            self.high,
+            self.seed,
+        );
+        for (name, w) in drawn {
+            task.frequencies.insert(name.clone(), w);
+            match name.split('-').next() {
+                Some("train") => task.train.push(name),
+                Some("val") => task.validation.push(name),
+                _ => task.test.push(name),
             }
         }
         Ok(())

@@ -24,6 +24,7 @@ pub(crate) mod common;
 mod friction;
 mod friction_prior;
 mod long_term;
+mod mpc;
 mod noise;
 mod offline;
 mod online;
@@ -160,6 +161,8 @@ pub struct Profile {
     /// `payload`: robots, masses, passes before and after, buffer sizes and the recovery
     /// criterion.
     pub payload: payload::Settings,
+    /// `mpc` (thesis 5.7): robots, data, the controller, the tuning grid and its criteria.
+    pub mpc: mpc::Settings,
     /// The grid of `--tune` (the `[tune]` table).
     #[serde(default)]
     pub tune: tune::Settings,
@@ -352,6 +355,7 @@ impl Profile {
         self.baselines.validate()?;
         self.long_term.validate()?;
         self.payload.validate()?;
+        self.mpc.validate()?;
         self.tune.validate()?;
         for (robot, rows) in &self.tuned {
             if let Some((row, lr)) = rows.iter().find(|(_, l)| !(l.is_finite() && **l > 0.0)) {
@@ -502,7 +506,7 @@ pub struct Experiment {
 }
 
 /// The experiments, in the order they run and appear in REPORT.md.
-pub const EXPERIMENTS: [Experiment; 13] = [
+pub const EXPERIMENTS: [Experiment; 14] = [
     Experiment {
         name: "offline-validation",
         what: "4.2.1, fig. 4.2 a-d: DeLaN trained offline on six characters, its torque components on a, d, e",
@@ -567,6 +571,11 @@ pub const EXPERIMENTS: [Experiment; 13] = [
         name: "payload",
         what: "5.5: a mass added to the end effector after k passes (2-dof, WAM): recovery per model and buffer size",
         stage: |c, n, po| stage(c, n, po, payload::run, payload::plot, payload::claims),
+    },
+    Experiment {
+        name: "mpc",
+        what: "5.7: MPPI tracks held-out cosines (2-dof, WAM) with forward models from DeLaN (inverse, combined loss), an FF-NN and the true and perturbed rigid body",
+        stage: |c, n, po| stage(c, n, po, mpc::run, mpc::plot, mpc::claims),
     },
 ];
 

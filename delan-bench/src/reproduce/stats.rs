@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 /// The p-quantile (0..=1) of `values` by linear interpolation between order statistics
-/// (NumPy's default). NaN for an empty slice.
+/// (NumPy's default). NaN for an empty slice; +inf values (diverged runs) sort last.
 pub fn quantile(values: &[f64], p: f64) -> f64 {
     let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
     if v.is_empty() {
@@ -14,7 +14,9 @@ pub fn quantile(values: &[f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     let h = p.clamp(0.0, 1.0) * (v.len() - 1) as f64;
     let (i, f) = (h.floor() as usize, h - h.floor());
-    if i + 1 < v.len() {
+    // Between equal values (two infinities: diverged runs) the quantile is that value, not
+    // inf - inf = NaN.
+    if i + 1 < v.len() && f > 0.0 && v[i + 1] != v[i] {
         v[i] + f * (v[i + 1] - v[i])
     } else {
         v[i]
@@ -274,6 +276,11 @@ mod tests {
             assert!((g - w).abs() < 1e-12, "{got:?}");
         }
         assert!(quantile(&[], 0.5).is_nan());
+        // Diverged runs (+inf) rank last; the median of three of them is inf, not NaN.
+        let inf = f64::INFINITY;
+        assert_eq!(median(&[inf, inf, inf]), inf);
+        assert_eq!(median(&[1.0, inf, 2.0]), 2.0);
+        assert_eq!(median(&[1.0, inf]), inf);
     }
 
     #[test]

@@ -118,6 +118,28 @@ pub enum CosineCentre {
 }
 
 impl CosineFamily {
+    /// Frequencies drawn uniformly from [low, high] for `joints` joints, per set (prefix,
+    /// count) in order: trajectories `prefix-00`, `prefix-01`, ... from one ChaCha8 stream
+    /// seeded by `seed`, so the same arguments draw the same trajectories.
+    pub fn draw_frequencies(
+        sets: &[(&str, usize)],
+        joints: usize,
+        low: f64,
+        high: f64,
+        seed: u64,
+    ) -> Vec<(String, Vec<f64>)> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::new();
+        for (prefix, count) in sets {
+            for k in 0..*count {
+                let w = (0..joints).map(|_| rng.gen_range(low..=high)).collect();
+                out.push((format!("{prefix}-{k:02}"), w));
+            }
+        }
+        out
+    }
+
     /// The trajectory names.
     pub fn names(&self) -> Vec<&str> {
         self.frequencies.iter().map(|(n, _)| n.as_str()).collect()
