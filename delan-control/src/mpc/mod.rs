@@ -356,8 +356,9 @@ impl Mppi {
             .collect();
         let mean = finite.iter().sum::<f64>() / finite.len() as f64;
         let scale = self.cfg.temperature * (mean - min);
-        // All candidates equal (or one left): the plan's own, unchanged.
-        if !(scale > 0.0) {
+        // All candidates equal (or one left): the plan's own, unchanged. (mean - min is
+        // finite and >= 0 here, so this is scale == 0.)
+        if scale <= 0.0 {
             return true;
         }
         let mut total = 0.0;
