@@ -12,7 +12,8 @@ StrPath = Union[str, PathLike[str]]
 __version__: str
 
 class Dataset:
-    """Trajectories of q, qd, qdd, tau, each (len, n_dof); the attributes concatenate them."""
+    """Trajectories of q, qd, qdd, tau, each (len, n_dof); the attributes concatenate them
+    as new read-only arrays (copies)."""
 
     @staticmethod
     def from_npz(path: StrPath) -> Dataset:
@@ -61,6 +62,14 @@ class Dataset:
     @property
     def tau(self) -> Array:
         """Joint torques, (N, n_dof)."""
+    @property
+    def lengths(self) -> list[int]:
+        """Samples per trajectory, in order."""
+    def trajectory(self, label: str) -> Dataset:
+        """The trajectory `label` as a Dataset of its own (KeyError when absent)."""
+    @property
+    def truth(self) -> Optional[dict[str, Array]]:
+        """Ground truth where the data holds it: inertial (npz m), coriolis (c), gravity (g), each (N, n_dof), and mass_matrix (H, (N, n_dof, n_dof)) where recorded; None otherwise."""
     def __len__(self) -> int: ...
 
 class Model:

@@ -103,6 +103,15 @@ pub fn array<'py>(py: Python<'py>, data: Vec<f64>, shape: &[usize]) -> PyResult<
     Ok(a.reshape(shape)?.into_any())
 }
 
+/// `a` made read-only (numpy's `setflags(write=False)`): for arrays that are copies of
+/// state a write could not reach.
+pub fn read_only(a: Bound<'_, PyAny>) -> PyResult<Bound<'_, PyAny>> {
+    let kw = pyo3::types::PyDict::new(a.py());
+    kw.set_item("write", false)?;
+    a.call_method("setflags", (), Some(&kw))?;
+    Ok(a)
+}
+
 /// Per-sample results of `cols` values each, shaped like the input: (N, cols), or (cols,) for
 /// one sample given as a 1-D array.
 pub fn like_rows<'py>(

@@ -5,15 +5,18 @@ use delan_core::dataset::csv::{ColumnMap, CsvOptions, Delimiter};
 use delan_core::dataset::estimate::{
     self, EstimateOptions, RateSpec, RawTrajectory, DEFAULT_ORDER,
 };
-use delan_core::dataset::{self as ds, Samples, TrajectoryDataset};
+use delan_core::dataset::{self as ds, GroundTruth, Samples, TrajectoryDataset};
 use delan_core::Trajectory;
 use numpy::{PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyList;
+use pyo3::types::{PyDict, PyList};
 use std::path::PathBuf;
 
 /// Trajectories of joint positions q, velocities qd, accelerations qdd and torques tau,
-/// each (len, n_dof); the attributes `q`, `qd`, `qdd`, `tau` concatenate them, (N, n_dof).
+/// each (len, n_dof); the attributes `q`, `qd`, `qdd`, `tau` concatenate them, (N, n_dof),
+/// as new read-only arrays (copies: the dataset itself never changes). `lengths` and
+/// `trajectory(label)` give the trajectories one by one, `truth` the ground-truth
+/// components where the data holds them.
 #[pyclass(module = "delan", frozen)]
 pub struct Dataset {
     pub inner: TrajectoryDataset,
@@ -28,6 +31,9 @@ impl Dataset {
         Samples::from_trajectories(&all).py()
     }
 
+    /// One field of every trajectory, concatenated, as a new read-only (N, n_dof) array: a
+    /// copy, so writing into it could change nothing here, and numpy says so ("assignment
+    /// destination is read-only") instead of letting the write vanish.
     fn field<'py>(
         &self,
         py: Python<'py>,
@@ -41,7 +47,16 @@ impl Dataset {
             .flat_map(|t| f(t).iter().copied())
             .collect();
         let rows = data.len() / n;
-        arrays::array(py, data, &[rows, n])
+        arrays::read_only(arrays::array(py, data, &[rows, n])?)
+    }
+
+    /// The ground truth of every trajectory, or None when one has none.
+    fn truths(&self) -> Option<Vec<&GroundTruth>> {
+        self.inner
+            .trajectories
+            .iter()
+            .map(|t| t.truth.as_ref())
+            .collect()
     }
 
     fn of(&self, trajectories: Vec<Trajectory>, what: &str) -> PyResult<Dataset> {
@@ -289,6 +304,61 @@ impl Dataset {
     #[getter]
     fn n_dof(&self) -> usize {
         self.inner.n_dof
+    }
+
+    /// The samples of every trajectory, in order: (len, n_dof) each.
+    #[getter]
+    fn lengths(&self) -> Vec<usize> {
+        self.inner.trajectories.iter().map(|t| t.len()).collect()
+    }
+
+    /// The trajectory labelled `label` as a Dataset of its own (a copy; its `q`, `tau`,
+    /// `truth`, ... are that trajectory's); KeyError for a label the dataset lacks.
+    fn trajectory(&self, label: &str) -> PyResult<Dataset> {
+        let Some(t) = self.inner.get(label) else {
+            return Err(pyo3::exceptions::PyKeyError::new_err(format!(
+                "no trajectory '{label}' (labels: {})",
+                self.inner.labels().join(", ")
+            )));
+        };
+        self.of(vec![t.clone()], label)
+    }
+
+    /// The ground-truth torque components where the data holds them (an `.npz` with
+    /// `<label>/m`, `c`, `g` and optionally `H` members, as simulated data has): a dict of
+    /// new read-only arrays named as `Model.decompose` names its parts, `inertial` (H(q)
+    /// qdd, the npz's `m`), `coriolis` (`c`), `gravity` (`g`), each (N, n_dof), and
+    /// `mass_matrix` (`H`, (N, n_dof, n_dof)) when every trajectory records it. None when
+    /// a trajectory has no ground truth (`trajectory(label).truth` gives each one's).
+    #[getter]
+    fn truth<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(truths) = self.truths() else {
+            return Ok(None);
+        };
+        let n = self.inner.n_dof;
+        let d = PyDict::new(py);
+        let cat = |f: &dyn Fn(&GroundTruth) -> &[f64]| -> Vec<f64> {
+            truths.iter().flat_map(|g| f(g).iter().copied()).collect()
+        };
+        let rows = self.__len__();
+        for (key, data) in [
+            ("inertial", cat(&|g| &g.m[..])),
+            ("coriolis", cat(&|g| &g.c[..])),
+            ("gravity", cat(&|g| &g.g[..])),
+        ] {
+            d.set_item(
+                key,
+                arrays::read_only(arrays::array(py, data, &[rows, n])?)?,
+            )?;
+        }
+        if truths.iter().all(|g| g.h.is_some()) {
+            let h = cat(&|g| g.h.as_deref().unwrap_or_default());
+            d.set_item(
+                "mass_matrix",
+                arrays::read_only(arrays::array(py, h, &[rows, n, n])?)?,
+            )?;
+        }
+        Ok(Some(d))
     }
 
     /// Joint positions, (N, n_dof).
