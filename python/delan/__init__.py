@@ -17,6 +17,9 @@ Priors are written in Rust: a prior defined in Python is out of scope. Register 
 crate of your own (see examples/custom_prior.rs in the repository) and build the package
 against it.
 
+Models and datasets pickle (``pickle``, ``copy.deepcopy``, Ray and joblib workers): a model
+as its checkpoint's bytes, a dataset as its values, both bit for bit.
+
 Errors are ``ValueError`` for values, shapes and settings, ``OSError`` for files, with the
 command line's messages. Tensor kernels run on one thread (the CLI's ``--threads 1``) unless
 RAYON_NUM_THREADS is set before ``import delan``.
@@ -66,6 +69,16 @@ def _document(fn, native, head, options):
     fn.__signature__ = _inspect.Signature(params)
     fn.__doc__ = "\n".join(lines)
     return fn
+
+
+def _restore_model(files):
+    """A pickled Model: its checkpoint's files (name -> bytes), checked and loaded."""
+    return _delan._model_from_files(files)
+
+
+def _restore_dataset(state):
+    """A pickled Dataset: its trajectories' values as float64 bytes, validated."""
+    return _delan._dataset_from_state(state)
 
 
 def train(dataset, callback=None, callback_every=1, **options):

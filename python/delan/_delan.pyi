@@ -13,7 +13,7 @@ __version__: str
 
 class Dataset:
     """Trajectories of q, qd, qdd, tau, each (len, n_dof); the attributes concatenate them
-    as new read-only arrays (copies)."""
+    as new read-only arrays (copies). Picklable."""
 
     @staticmethod
     def from_npz(path: StrPath) -> Dataset:
@@ -71,6 +71,7 @@ class Dataset:
     def truth(self) -> Optional[dict[str, Array]]:
         """Ground truth where the data holds it: inertial (npz m), coriolis (c), gravity (g), each (N, n_dof), and mass_matrix (H, (N, n_dof, n_dof)) where recorded; None otherwise."""
     def __len__(self) -> int: ...
+    def __reduce__(self) -> tuple[Callable[..., Dataset], tuple[Any, ...]]: ...
 
 class Model:
     """A DeLaN, FF-NN or fitted baseline; the CLI's checkpoint format both ways."""
@@ -105,6 +106,8 @@ class Model:
     @property
     def result(self) -> Optional[dict[str, Any]]:
         """`delan train --json`'s object (None when loaded without result.json)."""
+    def __reduce__(self) -> tuple[Callable[..., Model], tuple[dict[str, bytes]]]:
+        """Pickling: the checkpoint's files in memory; predictions after a round trip are exact."""
 
 class Predictor:
     """The real-time predictor of a model: one sample as (n,) float64 arrays."""
@@ -162,6 +165,8 @@ def online(options: str = "{}") -> dict[str, Any]:
 def load(path: StrPath) -> Model:
     """Loads a checkpoint directory of `delan train` or Model.save."""
 
+def _model_from_files(files: Mapping[str, bytes]) -> Model: ...
+def _dataset_from_state(state: Mapping[str, Any]) -> Dataset: ...
 def priors() -> dict[str, dict[str, Any]]:
     """The registered priors: name -> {"about", "settings" (the defaults prior_config= is merged over)}."""
 

@@ -9,14 +9,14 @@ use delan_core::dataset::{self as ds, GroundTruth, Samples, TrajectoryDataset};
 use delan_core::Trajectory;
 use numpy::{PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyBytes, PyDict, PyList};
 use std::path::PathBuf;
 
 /// Trajectories of joint positions q, velocities qd, accelerations qdd and torques tau,
 /// each (len, n_dof); the attributes `q`, `qd`, `qdd`, `tau` concatenate them, (N, n_dof),
 /// as new read-only arrays (copies: the dataset itself never changes). `lengths` and
 /// `trajectory(label)` give the trajectories one by one, `truth` the ground-truth
-/// components where the data holds them.
+/// components where the data holds them. Picklable.
 #[pyclass(module = "delan", frozen)]
 pub struct Dataset {
     pub inner: TrajectoryDataset,
@@ -396,6 +396,45 @@ impl Dataset {
         self.inner.trajectories.iter().map(|t| t.len()).sum()
     }
 
+    /// Pickling (and `copy.deepcopy`): every trajectory's label, values (float64 bytes,
+    /// bit for bit) and ground truth with the source, restored by `delan._restore_dataset`
+    /// through the same validation as any dataset.
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyAny>,))> {
+        let bytes = |v: &[f64]| -> Bound<'py, PyBytes> {
+            let b: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+            PyBytes::new(py, &b)
+        };
+        let trajectories = PyList::empty(py);
+        for t in &self.inner.trajectories {
+            let d = PyDict::new(py);
+            d.set_item("label", &t.label)?;
+            d.set_item("n_dof", t.n_dof)?;
+            d.set_item("t", t.t.as_deref().map(bytes))?;
+            for (key, v) in [("q", &t.q), ("qd", &t.qd), ("qdd", &t.qdd), ("tau", &t.tau)] {
+                d.set_item(key, bytes(v))?;
+            }
+            if let Some(g) = &t.truth {
+                let gt = PyDict::new(py);
+                gt.set_item("m", bytes(&g.m))?;
+                gt.set_item("c", bytes(&g.c))?;
+                gt.set_item("g", bytes(&g.g))?;
+                gt.set_item("h", g.h.as_deref().map(bytes))?;
+                d.set_item("truth", gt)?;
+            }
+            trajectories.append(d)?;
+        }
+        let state = PyDict::new(py);
+        state.set_item("format", STATE_FORMAT)?;
+        state.set_item("version", STATE_VERSION)?;
+        state.set_item("source", &self.source)?;
+        state.set_item("trajectories", trajectories)?;
+        let restore = py.import("delan")?.getattr("_restore_dataset")?;
+        Ok((restore, (state.into_any(),)))
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Dataset({} trajectories, {} samples, {} joints, from {})",
@@ -405,4 +444,84 @@ impl Dataset {
             self.source
         )
     }
+}
+
+/// The `format` of a pickled [`Dataset`]'s state.
+const STATE_FORMAT: &str = "delan-dataset";
+/// The state's layout version (this one writes and reads 1).
+const STATE_VERSION: u32 = 1;
+
+/// The float64 values of little-endian bytes; a length that is not a multiple of 8 is a
+/// ValueError naming `what`.
+fn f64s(what: &str, b: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+    let b = b.cast::<PyBytes>()?.as_bytes();
+    if b.len() % 8 != 0 {
+        return Err(value_error(format!(
+            "pickled dataset: '{what}' holds {} bytes, not whole float64 values",
+            b.len()
+        )));
+    }
+    Ok(b.chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect())
+}
+
+/// The dataset a pickle of [`Dataset`] holds (the state `Dataset.__reduce__` gave),
+/// validated as every dataset is ([`TrajectoryDataset::new`]).
+#[pyfunction]
+pub fn _dataset_from_state(state: &Bound<'_, PyDict>) -> PyResult<Dataset> {
+    fn get<'py>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<Bound<'py, PyAny>> {
+        d.get_item(key)?
+            .ok_or_else(|| value_error(format!("pickled dataset: no '{key}'")))
+    }
+    let format: String = get(state, "format")?.extract()?;
+    let version: u32 = get(state, "version")?.extract()?;
+    if format != STATE_FORMAT || version != STATE_VERSION {
+        return Err(value_error(format!(
+            "pickled dataset: format '{format}' version {version}, this build reads '{STATE_FORMAT}' version {STATE_VERSION}"
+        )));
+    }
+    let source: String = get(state, "source")?.extract()?;
+    let mut trajectories = Vec::new();
+    for item in get(state, "trajectories")?.try_iter()? {
+        let item = item?;
+        let d = item.cast::<PyDict>()?;
+        let label: String = get(d, "label")?.extract()?;
+        let opt = |key: &str| -> PyResult<Option<Vec<f64>>> {
+            match d.get_item(key)? {
+                Some(v) if !v.is_none() => Ok(Some(f64s(key, &v)?)),
+                _ => Ok(None),
+            }
+        };
+        let truth = match d.get_item("truth")? {
+            Some(g) if !g.is_none() => {
+                let g = g.cast::<PyDict>()?;
+                let h = match g.get_item("h")? {
+                    Some(v) if !v.is_none() => Some(f64s("h", &v)?),
+                    _ => None,
+                };
+                Some(GroundTruth {
+                    m: f64s("m", &get(g, "m")?)?,
+                    c: f64s("c", &get(g, "c")?)?,
+                    g: f64s("g", &get(g, "g")?)?,
+                    h,
+                })
+            }
+            _ => None,
+        };
+        trajectories.push(Trajectory {
+            n_dof: get(d, "n_dof")?.extract()?,
+            t: opt("t")?,
+            q: f64s("q", &get(d, "q")?)?,
+            qd: f64s("qd", &get(d, "qd")?)?,
+            qdd: f64s("qdd", &get(d, "qdd")?)?,
+            tau: f64s("tau", &get(d, "tau")?)?,
+            truth,
+            label,
+        });
+    }
+    Ok(Dataset {
+        inner: TrajectoryDataset::new(trajectories).py()?,
+        source,
+    })
 }

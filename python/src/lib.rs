@@ -55,6 +55,8 @@ fn _delan(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(train::train_options, m)?)?;
     m.add_function(wrap_pyfunction!(train::online_options, m)?)?;
     m.add_function(wrap_pyfunction!(model::load, m)?)?;
+    m.add_function(wrap_pyfunction!(model::_model_from_files, m)?)?;
+    m.add_function(wrap_pyfunction!(data::_dataset_from_state, m)?)?;
     m.add_function(wrap_pyfunction!(priors, m)?)?;
     m.add_function(wrap_pyfunction!(model_kinds, m)?)?;
     Ok(())

@@ -8,7 +8,7 @@ use delan_core::io::checkpoint::{self, Normalisation};
 use delan_core::{InverseDynamics, Model as CoreModel};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 use std::path::PathBuf;
 
 /// Rows per candle call: the chunk `delan eval` predicts in, so batch results are the CLI's
@@ -394,6 +394,29 @@ impl Model {
             .transpose()
     }
 
+    /// Pickling (and `copy.deepcopy`): the model as its checkpoint's files in memory
+    /// (config.json with its hashes, the weights or a baseline's state, result.json when
+    /// there is a result), restored by `delan._restore_model` through the checkpoint loader,
+    /// which checks them as it checks a directory. Weights are stored bit for bit, so the
+    /// restored model's predictions equal this one's exactly.
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let files = PyDict::new(py);
+        for (name, bytes) in
+            checkpoint::encode(&self.inner, self.normalisation.clone(), self.meta.clone()).py()?
+        {
+            files.set_item(name, PyBytes::new(py, &bytes))?;
+        }
+        if let Some(r) = &self.result {
+            let bytes = serde_json::to_vec_pretty(r).map_err(|e| value_error(e.to_string()))?;
+            files.set_item(RESULT_FILE, PyBytes::new(py, &bytes))?;
+        }
+        let restore = py.import("delan")?.getattr("_restore_model")?;
+        Ok((restore, (files,)))
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Model({}, {} joints, {})",
@@ -404,11 +427,14 @@ impl Model {
     }
 }
 
+/// A checkpoint's training report beside its config.json and weights.
+const RESULT_FILE: &str = "result.json";
+
 /// Loads a checkpoint directory written by `delan train` (or `Model.save`).
 #[pyfunction]
 pub fn load(path: PathBuf) -> PyResult<Model> {
     let ck = checkpoint::load(&path, crate::registry()).py()?;
-    let result_file = path.join("result.json");
+    let result_file = path.join(RESULT_FILE);
     let result = match std::fs::read(&result_file) {
         Ok(bytes) => Some(
             serde_json::from_slice(&bytes)
@@ -422,6 +448,77 @@ pub fn load(path: PathBuf) -> PyResult<Model> {
         meta: ck.config.meta,
         result,
     })
+}
+
+/// The model a pickle of [`Model`] holds: `files` maps checkpoint file names to their bytes
+/// (what `Model.__reduce__` gave). They are written to a fresh private directory under the
+/// system's temporary directory, loaded by [`load`] (so the hashes and every tensor are
+/// checked as for a checkpoint on disk) and removed. Names other than a checkpoint's files
+/// are refused, so a crafted pickle cannot write elsewhere through them.
+#[pyfunction]
+pub fn _model_from_files(files: &Bound<'_, PyDict>) -> PyResult<Model> {
+    let dir = ScratchDir::new()?;
+    for (name, bytes) in files.iter() {
+        let name: String = name.extract()?;
+        if !checkpoint::FILES.contains(&name.as_str()) {
+            return Err(value_error(format!(
+                "a pickled model holds the files of a checkpoint ({}), not '{name}'",
+                checkpoint::FILES.join(", ")
+            )));
+        }
+        let bytes = bytes.cast_into::<PyBytes>()?;
+        let path = dir.0.join(&name);
+        std::fs::write(&path, bytes.as_bytes()).map_err(|e| {
+            crate::errors::from_anyhow(
+                anyhow::Error::from(e).context(format!("writing {}", path.display())),
+            )
+        })?;
+    }
+    load(dir.0.clone())
+}
+
+/// A directory of its own under the system's temporary directory, removed with everything
+/// in it when dropped (also when a load from it failed).
+struct ScratchDir(PathBuf);
+
+impl ScratchDir {
+    fn new() -> PyResult<ScratchDir> {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let base = std::env::temp_dir();
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        let mut last = None;
+        // Creating fails on an existing path, so the directory is new and ours; a name
+        // taken by someone else is skipped.
+        for _ in 0..16 {
+            let name = format!(
+                "delan-unpickle-{}-{nanos}-{}",
+                std::process::id(),
+                NEXT.fetch_add(1, Ordering::Relaxed)
+            );
+            let path = base.join(name);
+            let mut builder = std::fs::DirBuilder::new();
+            // Private to this user: the weights are the user's.
+            #[cfg(unix)]
+            std::os::unix::fs::DirBuilderExt::mode(&mut builder, 0o700);
+            match builder.create(&path) {
+                Ok(()) => return Ok(ScratchDir(path)),
+                Err(e) => last = Some((path, e)),
+            }
+        }
+        let (path, e) = last.expect("at least one attempt");
+        Err(crate::errors::from_anyhow(
+            anyhow::Error::from(e).context(format!("creating {}", path.display())),
+        ))
+    }
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 /// The real-time predictor: inverse dynamics of one sample, f64, no allocation in Rust.

@@ -1,5 +1,8 @@
 """Habits of the ecosystem (issue 31, item 7): the package behaving as numpy, pickle and
 scikit-learn users expect, each test against an independent reference."""
+import copy
+import pickle
+
 import numpy as np
 import pytest
 
@@ -15,6 +18,81 @@ def data():
 @pytest.fixture(scope="module")
 def split(data):
     return data.split(test=["e", "q", "v"])
+
+
+@pytest.fixture(scope="module")
+def gpr(data):
+    _, one = data.split(test=["a"])
+    return delan.train(one, model="gpr", model_config={"fit": {"hyper_subset": 50, "max_iters": 5}})
+
+
+@pytest.fixture(scope="module")
+def ffnn(split):
+    return delan.train(split[0], model="ffnn", epochs=2, width=8)
+
+
+def max_diff(a, b):
+    return float(np.max(np.abs(a - b)))
+
+
+@pytest.mark.parametrize("kind", ["delan-f32", "delan-f64", "friction", "gpr", "ffnn"])
+def test_pickled_models_predict_exactly_alike(kind, split, gpr, ffnn):
+    train, test = split
+    model = {
+        "delan-f32": lambda: delan.train(train, epochs=2, width=16, dtype="f32", seed=1),
+        "delan-f64": lambda: delan.train(train, epochs=2, width=16, dtype="f64", seed=1),
+        "friction": lambda: delan.train(train, epochs=1, width=8, dtype="f64", prior="friction"),
+        "gpr": lambda: gpr,
+        "ffnn": lambda: ffnn,
+    }[kind]()
+    tau = model.inverse(test.q, test.qd, test.qdd)
+    for again in (pickle.loads(pickle.dumps(model)), copy.deepcopy(model), copy.copy(model)):
+        assert again is not model
+        d = max_diff(again.inverse(test.q, test.qd, test.qdd), tau)
+        print(f"{kind}: max |tau_pickled - tau| = {d!r}")
+        assert d == 0.0
+        assert again.config == model.config and again.result == model.result
+        assert again.kind == model.kind and again.dtype == model.dtype
+        if model.kind == "delan":
+            for k, v in model.decompose(test.q, test.qd, test.qdd).items():
+                assert max_diff(again.decompose(test.q, test.qd, test.qdd)[k], v) == 0.0, k
+
+
+def test_a_pickled_model_saves_the_same_checkpoint(tmp_path, split):
+    train, test = split
+    model = delan.train(train, epochs=2, width=8, dtype="f64")
+    pickle.loads(pickle.dumps(model)).save(tmp_path / "ck")
+    back = delan.load(tmp_path / "ck")
+    assert max_diff(back.inverse(test.q, test.qd, test.qdd), model.inverse(test.q, test.qd, test.qdd)) == 0.0
+
+
+def test_a_damaged_pickle_is_refused(split):
+    model = delan.train(split[0], epochs=1, width=8)
+    restore, (files,) = model.__reduce__()
+    damaged = dict(files)
+    w = bytearray(damaged["model.safetensors"])
+    w[-1] ^= 1
+    damaged["model.safetensors"] = bytes(w)
+    with pytest.raises(OSError, match="SHA-256"):
+        restore(damaged)
+    with pytest.raises(ValueError, match="not '../x'"):
+        restore({**files, "../x": b""})
+
+
+def test_pickled_dataset_is_the_same(data):
+    for again in (pickle.loads(pickle.dumps(data)), copy.deepcopy(data)):
+        assert again.labels == data.labels and again.lengths == data.lengths
+        assert repr(again) == repr(data)
+        for f in ("q", "qd", "qdd", "tau"):
+            np.testing.assert_array_equal(getattr(again, f), getattr(data, f))
+        for k, v in data.truth.items():
+            np.testing.assert_array_equal(again.truth[k], v)
+    # A dataset without ground truth too, and one a model trains on alike.
+    arrays = delan.Dataset.from_arrays(data.q[:300], data.qd[:300], data.tau[:300], qdd=data.qdd[:300])
+    assert pickle.loads(pickle.dumps(arrays)).truth is None
+    a = delan.train(arrays, epochs=2, width=8, dtype="f64")
+    b = delan.train(pickle.loads(pickle.dumps(arrays)), epochs=2, width=8, dtype="f64")
+    assert a.result["loss_history"] == b.result["loss_history"]
 
 
 def test_dataset_ground_truth_and_trajectories(data):
