@@ -79,15 +79,15 @@ class Model:
     def inverse(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Array:
         """tau = f^-1(q, qd, qdd): (N, n) in, (N, n) out (or one (n,) sample)."""
     def decompose(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> dict[str, Array]:
-        """torque, inertial, coriolis, gravity and, with a non-conservative prior, non_conservative and its named parts."""
+        """A DeLaN's torque, inertial, coriolis, gravity and, with a non-conservative prior, non_conservative and its named parts; ValueError for any other kind."""
     def forward(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike) -> Array:
         """qdd = H(q)^-1 (tau - c - g - tau_nc) (a DeLaN)."""
     def mass_matrix(self, q: ArrayLike) -> Array:
         """H(q), (N, n, n) (a DeLaN)."""
-    def energy(self, q: ArrayLike, qd: ArrayLike) -> dict[str, Array]:
-        """kinetic T = 1/2 qd^T H qd; potential V(q) and total T + V where the prior has a potential."""
+    def energy(self, q: ArrayLike, qd: ArrayLike) -> dict[str, Union[Array, float]]:
+        """kinetic T = 1/2 qd^T H qd; potential V(q) and total T + V where the prior has a potential; (N,) arrays, or floats for one (n,) sample."""
     def evaluate(self, dataset: Dataset) -> dict[str, Any]:
-        """The metrics dict of `delan eval --json`'s `test`."""
+        """The metrics dict of `delan eval --json`'s `test`: torque_mse summed over joints, torque_mse_per_joint, power_mse; inertial/coriolis/gravity_mse None without ground truth or a decomposition (any kind but a DeLaN)."""
     def save(self, path: StrPath, force: bool = False) -> None:
         """Writes a checkpoint directory as `delan train --out` does."""
     def predictor(self) -> Predictor:

@@ -86,6 +86,26 @@ impl Model {
         })
     }
 
+    /// Ok for a DeLaN; for any other kind the ValueError that it has no decomposition.
+    ///
+    /// Only a DeLaN's parts are its own structure (H qdd, c, g, tau_nc summing to its
+    /// torque). delan-core's FF-NN answers `decompose` with the public code's three
+    /// evaluations (g = f(q, 0, 0), ...), which are not a decomposition of a network that is
+    /// neither affine in qdd nor quadratic in qd: their sum missed its torque by up to 0.105
+    /// on the character data (issue 31). The core keeps that answer, which `delan eval` and
+    /// the benchmark report for the FF-NN; Python refuses it, as the core does for the
+    /// baseline kinds.
+    fn require_decomposition(&self) -> PyResult<()> {
+        if self.inner.as_delan().is_some() {
+            return Ok(());
+        }
+        Err(value_error(format!(
+            "model kind '{}' has no torque decomposition (inertial, Coriolis, gravity): it \
+             predicts the torque only; only a DeLaN (model=\"delan\") has one",
+            self.inner.config().kind()
+        )))
+    }
+
     /// The inputs as rows of n_dof values with equal row counts.
     fn inputs(&self, py: Python<'_>, named: &[(&str, &Bound<'_, PyAny>)]) -> PyResult<Vec<Rows>> {
         let n = self.n();
@@ -132,10 +152,11 @@ impl Model {
         like_rows(py, out.remove(0), &r[0], &[self.n()])
     }
 
-    /// The torque's decomposition tau = H(q) qdd + c(q, qd) + g(q) + tau_nc: a dict of
-    /// (N, n_dof) arrays `torque`, `inertial`, `coriolis`, `gravity`, and where the prior has
-    /// a non-conservative term, `non_conservative` (their sum) and each named part
-    /// (`friction`, ...).
+    /// The torque's decomposition tau = H(q) qdd + c(q, qd) + g(q) + tau_nc of a DeLaN: a
+    /// dict of (N, n_dof) arrays `torque`, `inertial`, `coriolis`, `gravity`, and where the
+    /// prior has a non-conservative term, `non_conservative` (their sum) and each named part
+    /// (`friction`, ...). Any other kind (the FF-NN, GPR, SVR, LWPR, ...) has no
+    /// decomposition: ValueError naming the kind.
     fn decompose<'py>(
         &self,
         py: Python<'py>,
@@ -143,6 +164,7 @@ impl Model {
         qd: &Bound<'py, PyAny>,
         qdd: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        self.require_decomposition()?;
         let r = self.inputs(py, &[("q", q), ("qd", qd), ("qdd", qdd)])?;
         let m = &self.inner;
         // The part names come from the prior's decomposition (the same in every chunk).
@@ -298,12 +320,24 @@ impl Model {
     }
 
     /// The metrics of every trajectory of `dataset`: the dict of `delan eval --json`'s
-    /// `test` (torque_mse, power_mse, the decomposition's errors where there is ground truth).
+    /// `test`. `torque_mse` is mean over samples of the squared error *summed over joints*
+    /// (n_dof times sklearn's `mean_squared_error` of the torques, as in the public DeLaN
+    /// code); `torque_mse_per_joint[j]` is joint j's mean squared error (their sum is
+    /// `torque_mse`); `power_mse` is the error of qd^T tau. `inertial_mse`, `coriolis_mse`
+    /// and `gravity_mse` (also summed over joints) are None without ground truth in the
+    /// data and for every kind without a decomposition (the FF-NN and the baseline kinds;
+    /// `delan eval` reports the FF-NN's three-evaluation parts, see `decompose`).
     fn evaluate<'py>(&self, py: Python<'py>, dataset: &Dataset) -> PyResult<Bound<'py, PyAny>> {
         let samples = dataset.samples()?;
         let model = &self.inner;
         let m = py
-            .detach(|| delan_core::train::metrics::evaluate(model, &samples))
+            .detach(|| {
+                if model.as_delan().is_some() {
+                    delan_core::train::metrics::evaluate(model, &samples)
+                } else {
+                    delan_core::train::metrics::evaluate(&TorqueOnly(model), &samples)
+                }
+            })
             .py()?;
         crate::to_py(
             py,
@@ -518,6 +552,37 @@ impl ScratchDir {
 impl Drop for ScratchDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A model seen as one without a decomposition, for [`Model::evaluate`] of every kind but
+/// a DeLaN: the core's metrics then report `inertial_mse`, `coriolis_mse` and
+/// `gravity_mse` as absent (as they do for a baseline kind) and evaluate the torque alone.
+struct TorqueOnly<'a>(&'a CoreModel);
+
+impl InverseDynamics for TorqueOnly<'_> {
+    fn n_dof(&self) -> usize {
+        self.0.n_dof()
+    }
+
+    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> delan_core::Result<Tensor> {
+        self.0.inverse(q, qd, qdd)
+    }
+
+    fn params(&self) -> &delan_core::nn::params::Params {
+        self.0.params()
+    }
+
+    fn has_decomposition(&self) -> bool {
+        false
+    }
+
+    fn has_inverse(&self) -> bool {
+        self.0.has_inverse()
+    }
+
+    fn describe(&self) -> String {
+        self.0.describe()
     }
 }
 

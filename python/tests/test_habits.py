@@ -95,6 +95,40 @@ def test_pickled_dataset_is_the_same(data):
     assert a.result["loss_history"] == b.result["loss_history"]
 
 
+def test_torque_mse_is_summed_over_joints(split):
+    train, test = split
+    model = delan.train(train, epochs=2, width=8, dtype="f64")
+    m = model.evaluate(test)
+    err = model.inverse(test.q, test.qd, test.qdd) - test.tau
+    per_joint = np.mean(err**2, axis=0)
+    np.testing.assert_allclose(m["torque_mse_per_joint"], per_joint, rtol=1e-12)
+    # Summed over joints: n_dof times the mean over joints (sklearn's mean_squared_error).
+    np.testing.assert_allclose(m["torque_mse"], per_joint.sum(), rtol=1e-12)
+    np.testing.assert_allclose(m["torque_mse"], 2 * np.mean(err**2), rtol=1e-12)
+    assert "summed over joints" in delan.Model.evaluate.__doc__
+
+
+@pytest.mark.parametrize("which", ["ffnn", "gpr"])
+def test_kinds_without_a_decomposition_say_so(which, split, gpr, ffnn):
+    model = {"ffnn": ffnn, "gpr": gpr}[which]
+    _, test = split
+    with pytest.raises(ValueError, match=f"model kind '{model.kind}' has no torque decomposition"):
+        model.decompose(test.q, test.qd, test.qdd)
+    m = model.evaluate(test)
+    # The character data holds the ground truth, so a DeLaN gets all three errors; these
+    # kinds get them as absent, not as numbers.
+    assert m["inertial_mse"] is None and m["coriolis_mse"] is None and m["gravity_mse"] is None
+    # The torque metrics are the same as ever.
+    err = model.inverse(test.q, test.qd, test.qdd) - test.tau
+    np.testing.assert_allclose(m["torque_mse"], np.mean(np.sum(err**2, axis=1)), rtol=1e-12)
+
+
+def test_a_delan_evaluates_its_components(split):
+    train, test = split
+    m = delan.train(train, epochs=1, width=8).evaluate(test)
+    assert all(m[k] is not None and m[k] > 0 for k in ("inertial_mse", "coriolis_mse", "gravity_mse"))
+
+
 def test_dataset_ground_truth_and_trajectories(data):
     t = data.truth
     assert set(t) == {"inertial", "coriolis", "gravity", "mass_matrix"}
