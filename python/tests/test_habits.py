@@ -157,3 +157,23 @@ def test_returned_arrays_are_read_only(data):
     # A copy is the user's to change.
     q = data.q.copy()
     q[0, 0] = 1.0
+
+
+def test_from_urdf_base_link_and_lock():
+    path = ROOT / "delan-sim" / "robots" / "wam7.urdf"
+    full = delan.sim.Robot.by_name("wam7")
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-1, 1, 7)
+    # The last joint locked at 0: the others' mass matrix is the full one's at q7 = 0.
+    locked = delan.sim.Robot.from_urdf(path, lock=["wam_j7"])
+    assert locked.n_dof == 6 and "wam_j7" not in locked.joint_names
+    q0 = np.append(q[:6], 0.0)
+    np.testing.assert_allclose(locked.crba(q[:6]), full.crba(q0)[:6, :6], rtol=1e-12, atol=1e-14)
+    # The subtree below link 1: joints 2..7, whose block of M does not depend on q1.
+    sub = delan.sim.Robot.from_urdf(path, base_link="wam_link1")
+    assert sub.base_link == "wam_link1" and sub.joint_names == full.joint_names[1:]
+    np.testing.assert_allclose(sub.crba(q[1:]), full.crba(q)[1:, 1:], rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="nope"):
+        delan.sim.Robot.from_urdf(path, lock=["nope"])
+    with pytest.raises(ValueError, match="nope"):
+        delan.sim.Robot.from_urdf(path, base_link="nope")
