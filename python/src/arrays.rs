@@ -5,9 +5,10 @@ use crate::errors::value_error;
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-/// `obj` as a C-contiguous float64 array (a copy only when it is not one). Complex values
-/// and masked arrays are refused: converting would drop the imaginary part or the mask
-/// without a word (numpy only warns, or not at all).
+/// `obj` as a C-contiguous, aligned float64 array (a copy only when it is not one). Complex
+/// values, masked arrays and non-numeric dtypes (strings, objects, dates) are refused:
+/// converting would drop the imaginary part or the mask, or parse text, without a word
+/// (numpy only warns, or not at all).
 pub fn f64_array<'py>(
     py: Python<'py>,
     obj: &Bound<'py, PyAny>,
@@ -17,7 +18,7 @@ pub fn f64_array<'py>(
     let exact = unsafe { numpy::npyffi::array::PyArray_CheckExact(py, obj.as_ptr()) } != 0;
     if exact {
         if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
-            if a.is_c_contiguous() {
+            if a.is_c_contiguous() && is_aligned(a) {
                 return Ok(a.clone());
             }
         }
@@ -32,13 +33,50 @@ pub fn f64_array<'py>(
             "masked arrays are not accepted: fill them (a.filled(value)) or drop the masked rows",
         ));
     }
-    if np.call_method1("iscomplexobj", (obj,))?.is_truthy()? {
+    // Numbers only: numpy would parse strings ("1.5") and turn None in an object array into
+    // NaN, a wrong dtype passing for data.
+    let any = np.call_method1("asarray", (obj,))?;
+    let dtype = any.getattr("dtype")?;
+    let kind: String = dtype.getattr("kind")?.extract()?;
+    if kind == "c" {
         return Err(value_error(
             "complex values are not accepted: pass the real part (a.real) if that is meant",
         ));
     }
-    let a = np.call_method1("ascontiguousarray", (obj, "float64"))?;
-    Ok(a.cast_into::<PyArrayDyn<f64>>()?)
+    if !matches!(kind.as_str(), "b" | "i" | "u" | "f") {
+        return Err(value_error(format!(
+            "arrays of dtype {dtype} are not accepted: pass numbers (float64, or any integer \
+             or float dtype, converted to float64)"
+        )));
+    }
+    let mut a = np
+        .call_method1("ascontiguousarray", (any, "float64"))?
+        .cast_into::<PyArrayDyn<f64>>()?;
+    // ascontiguousarray keeps a contiguous float64 array that is not aligned (a buffer at
+    // an odd offset, np.frombuffer(b, offset=1)); reading it as a `&[f64]` would be
+    // undefined behaviour. A fresh copy is aligned.
+    if !is_aligned(&a) {
+        a = np
+            .call_method1("array", (a,))?
+            .cast_into::<PyArrayDyn<f64>>()?;
+    }
+    Ok(a)
+}
+
+/// numpy's flags of an array (NPY_ARRAY_WRITEABLE, NPY_ARRAY_ALIGNED, ...).
+pub fn flags<T: numpy::Element, D: numpy::ndarray::Dimension>(
+    a: &Bound<'_, numpy::PyArray<T, D>>,
+) -> std::os::raw::c_int {
+    // SAFETY: `a` is a live array object while the GIL is held.
+    unsafe { (*numpy::npyffi::_PyArray_GET_ITEM_DATA(a.as_array_ptr())).flags }
+}
+
+/// Whether the array's data is aligned for its element type (a Rust slice of it may be
+/// made).
+pub fn is_aligned<T: numpy::Element, D: numpy::ndarray::Dimension>(
+    a: &Bound<'_, numpy::PyArray<T, D>>,
+) -> bool {
+    flags(a) & numpy::npyffi::NPY_ARRAY_ALIGNED != 0
 }
 
 /// Rows of `n` values: a (N, n) array, or one sample as an (n,) array (`single`).

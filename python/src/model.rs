@@ -630,6 +630,21 @@ fn slice_of<'py>(
     arrays::f64_array(py, obj)
 }
 
+/// `out` as the 1-D float64 array it must be, or a TypeError saying what it is instead
+/// (PyO3's own extraction error names only Rust types).
+fn out_array<'py>(o: &Bound<'py, PyAny>, n: usize) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    if let Ok(a) = o.cast::<PyArray1<f64>>() {
+        return Ok(a.clone());
+    }
+    let what = match (o.getattr("dtype"), o.getattr("shape")) {
+        (Ok(d), Ok(s)) => format!("an array of dtype {d} and shape {s}"),
+        _ => format!("a {}", o.get_type().name()?),
+    };
+    Err(pyo3::exceptions::PyTypeError::new_err(format!(
+        "'out' must be a writeable float64 array of shape ({n},), got {what}"
+    )))
+}
+
 #[pymethods]
 impl Predictor {
     /// tau = f^-1(q, qd, qdd) for one sample of (n_dof,) arrays; into `out` (an (n_dof,)
@@ -642,9 +657,10 @@ impl Predictor {
         q: &Bound<'py, PyAny>,
         qd: &Bound<'py, PyAny>,
         qdd: &Bound<'py, PyAny>,
-        out: Option<Bound<'py, PyArray1<f64>>>,
+        out: Option<Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let n = self.tau.len();
+        let out = out.map(|o| out_array(&o, n)).transpose()?;
         let (q_in, rest) = self.input.split_at_mut(n);
         let (qd_in, qdd_in) = rest.split_at_mut(n);
         copy_values(py, q, "q", q_in)?;
@@ -655,13 +671,28 @@ impl Predictor {
                 // A read-only `out` (a read-only memmap, np.frombuffer of bytes) would be
                 // written through its pointer: a segfault, or a silently changed immutable
                 // object. numpy's WRITEABLE flag says which.
-                // SAFETY: `o` is a live array object while the GIL is held.
-                let flags =
-                    unsafe { (*numpy::npyffi::_PyArray_GET_ITEM_DATA(o.as_array_ptr())).flags };
-                if flags & numpy::npyffi::NPY_ARRAY_WRITEABLE == 0 {
+                if arrays::flags(&o) & numpy::npyffi::NPY_ARRAY_WRITEABLE == 0 {
                     return Err(value_error(
                         "'out' is read-only: pass a writeable float64 array of shape (n_dof,)",
                     ));
+                }
+                // A misaligned `out` (np.frombuffer(buf, offset=1)) cannot be written as a
+                // `&mut [f64]` (undefined behaviour); it is refused like a read-only one.
+                if !arrays::is_aligned(&o) {
+                    return Err(value_error(
+                        "'out' is not aligned for float64: pass an array numpy allocated (np.zeros(n_dof))",
+                    ));
+                }
+                if !o.is_c_contiguous() {
+                    return Err(value_error(
+                        "'out' is not contiguous (a strided view): pass np.zeros(n_dof) or a contiguous slice",
+                    ));
+                }
+                if o.len() != n {
+                    return Err(value_error(format!(
+                        "'out' has length {}, the model {n} joints",
+                        o.len()
+                    )));
                 }
                 // SAFETY: as in `copy_values`: the GIL is held and the inputs were copied
                 // out, so writing `out` cannot race or alias a read (a non-contiguous `out`
