@@ -67,6 +67,13 @@ impl Dataset {
     }
 }
 
+/// A warning of the loaders (an estimated derivative that agrees poorly, ...) through
+/// Python's `warnings.warn` (a UserWarning), so filters and `pytest.warns` see it.
+fn warn(py: Python<'_>, msg: String) -> PyResult<()> {
+    py.import("warnings")?.call_method1("warn", (msg,))?;
+    Ok(())
+}
+
 /// One array argument as a list of (len, n) blocks: a 2-D array is one trajectory, a list or
 /// tuple of 2-D arrays several.
 fn blocks(
@@ -115,17 +122,13 @@ impl Dataset {
         .py()?;
         // The CLI's warnings (estimated derivatives, a recording cut short), as Python ones.
         Python::attach(|py| -> PyResult<()> {
-            let warn = |msg: String| -> PyResult<()> {
-                py.import("warnings")?.call_method1("warn", (msg,))?;
-                Ok(())
-            };
             for r in &loaded.reports {
                 for w in &r.warnings {
-                    warn(format!("trajectory '{}': {w}", r.label))?;
+                    warn(py, format!("trajectory '{}': {w}", r.label))?;
                 }
             }
             if let Some(r) = &loaded.recovery {
-                warn(format!("{}: {r}", path.display()))?;
+                warn(py, format!("{}: {r}", path.display()))?;
             }
             Ok(())
         })?;
@@ -144,6 +147,7 @@ impl Dataset {
     #[pyo3(signature = (paths, columns, header=false, delimiter="auto", rate="auto", sg_window=None, sg_order=DEFAULT_ORDER, qdd_from="q"))]
     #[allow(clippy::too_many_arguments)]
     fn from_csv(
+        py: Python<'_>,
         paths: &Bound<'_, PyAny>,
         columns: &str,
         header: bool,
@@ -171,7 +175,7 @@ impl Dataset {
         let (inner, reports) = ds::import_csv(&paths, &csv, &estimate).py()?;
         for r in &reports {
             for w in &r.warnings {
-                eprintln!("warning: trajectory '{}': {w}", r.label);
+                warn(py, format!("trajectory '{}': {w}", r.label))?;
             }
         }
         let source = paths
@@ -254,7 +258,7 @@ impl Dataset {
             };
             let (t, report) = estimate::complete(raw, &opts).py()?;
             for w in &report.warnings {
-                eprintln!("warning: trajectory '{}': {w}", report.label);
+                warn(py, format!("trajectory '{}': {w}", report.label))?;
             }
             trajectories.push(t);
         }
