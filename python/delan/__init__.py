@@ -18,7 +18,8 @@ crate of your own (see examples/custom_prior.rs in the repository) and build the
 against it.
 
 Models and datasets pickle (``pickle``, ``copy.deepcopy``, Ray and joblib workers): a model
-as its checkpoint's bytes, a dataset as its values, both bit for bit.
+as its checkpoint's bytes, a dataset as its values, both bit for bit. ``delan.sklearn`` has
+scikit-learn estimators (``DelanRegressor``, ``Regressor``).
 
 Errors are ``ValueError`` for values, shapes and settings, ``OSError`` for files, with the
 command line's messages. Tensor kernels run on one thread (the CLI's ``--threads 1``) unless
