@@ -320,9 +320,9 @@ impl Model {
     }
 
     /// The metrics of every trajectory of `dataset`: the dict of `delan eval --json`'s
-    /// `test`. `torque_mse` is mean over samples of the squared error *summed over joints*
-    /// (n_dof times sklearn's `mean_squared_error` of the torques, as in the public DeLaN
-    /// code); `torque_mse_per_joint[j]` is joint j's mean squared error (their sum is
+    /// `test`. `torque_mse` is the mean over samples of the squared error *summed over
+    /// joints* (n_dof times sklearn's `mean_squared_error` of the torques, as in the public
+    /// DeLaN code); `torque_mse_per_joint[j]` is joint j's mean squared error (their sum is
     /// `torque_mse`); `power_mse` is the error of qd^T tau. `inertial_mse`, `coriolis_mse`
     /// and `gravity_mse` (also summed over joints) are None without ground truth in the
     /// data and for every kind without a decomposition (the FF-NN and the baseline kinds;

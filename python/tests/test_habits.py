@@ -105,7 +105,7 @@ def test_torque_mse_is_summed_over_joints(split):
     # Summed over joints: n_dof times the mean over joints (sklearn's mean_squared_error).
     np.testing.assert_allclose(m["torque_mse"], per_joint.sum(), rtol=1e-12)
     np.testing.assert_allclose(m["torque_mse"], 2 * np.mean(err**2), rtol=1e-12)
-    assert "summed over joints" in delan.Model.evaluate.__doc__
+    assert "summed over joints" in " ".join(delan.Model.evaluate.__doc__.split())
 
 
 @pytest.mark.parametrize("which", ["ffnn", "gpr"])
