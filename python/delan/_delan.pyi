@@ -12,7 +12,8 @@ StrPath = Union[str, PathLike[str]]
 __version__: str
 
 class Dataset:
-    """Trajectories of q, qd, qdd, tau, each (len, n_dof); the attributes concatenate them."""
+    """Trajectories of q, qd, qdd, tau, each (len, n_dof); the attributes concatenate them
+    as new read-only arrays (copies). Picklable."""
 
     @staticmethod
     def from_npz(path: StrPath) -> Dataset:
@@ -61,7 +62,16 @@ class Dataset:
     @property
     def tau(self) -> Array:
         """Joint torques, (N, n_dof)."""
+    @property
+    def lengths(self) -> list[int]:
+        """Samples per trajectory, in order."""
+    def trajectory(self, label: str) -> Dataset:
+        """The trajectory `label` as a Dataset of its own (KeyError when absent)."""
+    @property
+    def truth(self) -> Optional[dict[str, Array]]:
+        """Ground truth where the data holds it: inertial (npz m), coriolis (c), gravity (g), each (N, n_dof), and mass_matrix (H, (N, n_dof, n_dof)) where recorded; None otherwise."""
     def __len__(self) -> int: ...
+    def __reduce__(self) -> tuple[Callable[..., Dataset], tuple[Any, ...]]: ...
 
 class Model:
     """A DeLaN, FF-NN or fitted baseline; the CLI's checkpoint format both ways."""
@@ -69,15 +79,15 @@ class Model:
     def inverse(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Array:
         """tau = f^-1(q, qd, qdd): (N, n) in, (N, n) out (or one (n,) sample)."""
     def decompose(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> dict[str, Array]:
-        """torque, inertial, coriolis, gravity and, with a non-conservative prior, non_conservative and its named parts."""
+        """A DeLaN's torque, inertial, coriolis, gravity and, with a non-conservative prior, non_conservative and its named parts; ValueError for any other kind."""
     def forward(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike) -> Array:
         """qdd = H(q)^-1 (tau - c - g - tau_nc) (a DeLaN)."""
     def mass_matrix(self, q: ArrayLike) -> Array:
         """H(q), (N, n, n) (a DeLaN)."""
-    def energy(self, q: ArrayLike, qd: ArrayLike) -> dict[str, Array]:
-        """kinetic T = 1/2 qd^T H qd; potential V(q) and total T + V where the prior has a potential."""
+    def energy(self, q: ArrayLike, qd: ArrayLike) -> dict[str, Union[Array, float]]:
+        """kinetic T = 1/2 qd^T H qd; potential V(q) and total T + V where the prior has a potential; (N,) arrays, or floats for one (n,) sample."""
     def evaluate(self, dataset: Dataset) -> dict[str, Any]:
-        """The metrics dict of `delan eval --json`'s `test`."""
+        """The metrics dict of `delan eval --json`'s `test`: torque_mse summed over joints, torque_mse_per_joint, power_mse; inertial/coriolis/gravity_mse None without ground truth or a decomposition (any kind but a DeLaN)."""
     def save(self, path: StrPath, force: bool = False) -> None:
         """Writes a checkpoint directory as `delan train --out` does."""
     def predictor(self) -> Predictor:
@@ -96,6 +106,8 @@ class Model:
     @property
     def result(self) -> Optional[dict[str, Any]]:
         """`delan train --json`'s object (None when loaded without result.json)."""
+    def __reduce__(self) -> tuple[Callable[..., Model], tuple[dict[str, bytes]]]:
+        """Pickling: the checkpoint's files in memory; predictions after a round trip are exact."""
 
 class Predictor:
     """The real-time predictor of a model: one sample as (n,) float64 arrays."""
@@ -153,6 +165,8 @@ def online(options: str = "{}") -> dict[str, Any]:
 def load(path: StrPath) -> Model:
     """Loads a checkpoint directory of `delan train` or Model.save."""
 
+def _model_from_files(files: Mapping[str, bytes]) -> Model: ...
+def _dataset_from_state(state: Mapping[str, Any]) -> Dataset: ...
 def priors() -> dict[str, dict[str, Any]]:
     """The registered priors: name -> {"about", "settings" (the defaults prior_config= is merged over)}."""
 

@@ -5,15 +5,18 @@ use delan_core::dataset::csv::{ColumnMap, CsvOptions, Delimiter};
 use delan_core::dataset::estimate::{
     self, EstimateOptions, RateSpec, RawTrajectory, DEFAULT_ORDER,
 };
-use delan_core::dataset::{self as ds, Samples, TrajectoryDataset};
+use delan_core::dataset::{self as ds, GroundTruth, Samples, TrajectoryDataset};
 use delan_core::Trajectory;
 use numpy::{PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyList;
+use pyo3::types::{PyBytes, PyDict, PyList};
 use std::path::PathBuf;
 
 /// Trajectories of joint positions q, velocities qd, accelerations qdd and torques tau,
-/// each (len, n_dof); the attributes `q`, `qd`, `qdd`, `tau` concatenate them, (N, n_dof).
+/// each (len, n_dof); the attributes `q`, `qd`, `qdd`, `tau` concatenate them, (N, n_dof),
+/// as new read-only arrays (copies: the dataset itself never changes). `lengths` and
+/// `trajectory(label)` give the trajectories one by one, `truth` the ground-truth
+/// components where the data holds them. Picklable.
 #[pyclass(module = "delan", frozen)]
 pub struct Dataset {
     pub inner: TrajectoryDataset,
@@ -28,6 +31,9 @@ impl Dataset {
         Samples::from_trajectories(&all).py()
     }
 
+    /// One field of every trajectory, concatenated, as a new read-only (N, n_dof) array: a
+    /// copy, so writing into it could change nothing here, and numpy says so ("assignment
+    /// destination is read-only") instead of letting the write vanish.
     fn field<'py>(
         &self,
         py: Python<'py>,
@@ -41,7 +47,16 @@ impl Dataset {
             .flat_map(|t| f(t).iter().copied())
             .collect();
         let rows = data.len() / n;
-        arrays::array(py, data, &[rows, n])
+        arrays::read_only(arrays::array(py, data, &[rows, n])?)
+    }
+
+    /// The ground truth of every trajectory, or None when one has none.
+    fn truths(&self) -> Option<Vec<&GroundTruth>> {
+        self.inner
+            .trajectories
+            .iter()
+            .map(|t| t.truth.as_ref())
+            .collect()
     }
 
     fn of(&self, trajectories: Vec<Trajectory>, what: &str) -> PyResult<Dataset> {
@@ -50,6 +65,13 @@ impl Dataset {
             source: format!("{}[{what}]", self.source),
         })
     }
+}
+
+/// A warning of the loaders (an estimated derivative that agrees poorly, ...) through
+/// Python's `warnings.warn` (a UserWarning), so filters and `pytest.warns` see it.
+fn warn(py: Python<'_>, msg: String) -> PyResult<()> {
+    py.import("warnings")?.call_method1("warn", (msg,))?;
+    Ok(())
 }
 
 /// One array argument as a list of (len, n) blocks: a 2-D array is one trajectory, a list or
@@ -100,17 +122,13 @@ impl Dataset {
         .py()?;
         // The CLI's warnings (estimated derivatives, a recording cut short), as Python ones.
         Python::attach(|py| -> PyResult<()> {
-            let warn = |msg: String| -> PyResult<()> {
-                py.import("warnings")?.call_method1("warn", (msg,))?;
-                Ok(())
-            };
             for r in &loaded.reports {
                 for w in &r.warnings {
-                    warn(format!("trajectory '{}': {w}", r.label))?;
+                    warn(py, format!("trajectory '{}': {w}", r.label))?;
                 }
             }
             if let Some(r) = &loaded.recovery {
-                warn(format!("{}: {r}", path.display()))?;
+                warn(py, format!("{}: {r}", path.display()))?;
             }
             Ok(())
         })?;
@@ -129,6 +147,7 @@ impl Dataset {
     #[pyo3(signature = (paths, columns, header=false, delimiter="auto", rate="auto", sg_window=None, sg_order=DEFAULT_ORDER, qdd_from="q"))]
     #[allow(clippy::too_many_arguments)]
     fn from_csv(
+        py: Python<'_>,
         paths: &Bound<'_, PyAny>,
         columns: &str,
         header: bool,
@@ -156,7 +175,7 @@ impl Dataset {
         let (inner, reports) = ds::import_csv(&paths, &csv, &estimate).py()?;
         for r in &reports {
             for w in &r.warnings {
-                eprintln!("warning: trajectory '{}': {w}", r.label);
+                warn(py, format!("trajectory '{}': {w}", r.label))?;
             }
         }
         let source = paths
@@ -239,7 +258,7 @@ impl Dataset {
             };
             let (t, report) = estimate::complete(raw, &opts).py()?;
             for w in &report.warnings {
-                eprintln!("warning: trajectory '{}': {w}", report.label);
+                warn(py, format!("trajectory '{}': {w}", report.label))?;
             }
             trajectories.push(t);
         }
@@ -291,6 +310,61 @@ impl Dataset {
         self.inner.n_dof
     }
 
+    /// The samples of every trajectory, in order: (len, n_dof) each.
+    #[getter]
+    fn lengths(&self) -> Vec<usize> {
+        self.inner.trajectories.iter().map(|t| t.len()).collect()
+    }
+
+    /// The trajectory labelled `label` as a Dataset of its own (a copy; its `q`, `tau`,
+    /// `truth`, ... are that trajectory's); KeyError for a label the dataset lacks.
+    fn trajectory(&self, label: &str) -> PyResult<Dataset> {
+        let Some(t) = self.inner.get(label) else {
+            return Err(pyo3::exceptions::PyKeyError::new_err(format!(
+                "no trajectory '{label}' (labels: {})",
+                self.inner.labels().join(", ")
+            )));
+        };
+        self.of(vec![t.clone()], label)
+    }
+
+    /// The ground-truth torque components where the data holds them (an `.npz` with
+    /// `<label>/m`, `c`, `g` and optionally `H` members, as simulated data has): a dict of
+    /// new read-only arrays named as `Model.decompose` names its parts, `inertial` (H(q)
+    /// qdd, the npz's `m`), `coriolis` (`c`), `gravity` (`g`), each (N, n_dof), and
+    /// `mass_matrix` (`H`, (N, n_dof, n_dof)) when every trajectory records it. None when
+    /// a trajectory has no ground truth (`trajectory(label).truth` gives each one's).
+    #[getter]
+    fn truth<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(truths) = self.truths() else {
+            return Ok(None);
+        };
+        let n = self.inner.n_dof;
+        let d = PyDict::new(py);
+        let cat = |f: &dyn Fn(&GroundTruth) -> &[f64]| -> Vec<f64> {
+            truths.iter().flat_map(|g| f(g).iter().copied()).collect()
+        };
+        let rows = self.__len__();
+        for (key, data) in [
+            ("inertial", cat(&|g| &g.m[..])),
+            ("coriolis", cat(&|g| &g.c[..])),
+            ("gravity", cat(&|g| &g.g[..])),
+        ] {
+            d.set_item(
+                key,
+                arrays::read_only(arrays::array(py, data, &[rows, n])?)?,
+            )?;
+        }
+        if truths.iter().all(|g| g.h.is_some()) {
+            let h = cat(&|g| g.h.as_deref().unwrap_or_default());
+            d.set_item(
+                "mass_matrix",
+                arrays::read_only(arrays::array(py, h, &[rows, n, n])?)?,
+            )?;
+        }
+        Ok(Some(d))
+    }
+
     /// Joint positions, (N, n_dof).
     #[getter]
     fn q<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
@@ -326,6 +400,45 @@ impl Dataset {
         self.inner.trajectories.iter().map(|t| t.len()).sum()
     }
 
+    /// Pickling (and `copy.deepcopy`): every trajectory's label, values (float64 bytes,
+    /// bit for bit) and ground truth with the source, restored by `delan._restore_dataset`
+    /// through the same validation as any dataset.
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyAny>,))> {
+        let bytes = |v: &[f64]| -> Bound<'py, PyBytes> {
+            let b: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+            PyBytes::new(py, &b)
+        };
+        let trajectories = PyList::empty(py);
+        for t in &self.inner.trajectories {
+            let d = PyDict::new(py);
+            d.set_item("label", &t.label)?;
+            d.set_item("n_dof", t.n_dof)?;
+            d.set_item("t", t.t.as_deref().map(bytes))?;
+            for (key, v) in [("q", &t.q), ("qd", &t.qd), ("qdd", &t.qdd), ("tau", &t.tau)] {
+                d.set_item(key, bytes(v))?;
+            }
+            if let Some(g) = &t.truth {
+                let gt = PyDict::new(py);
+                gt.set_item("m", bytes(&g.m))?;
+                gt.set_item("c", bytes(&g.c))?;
+                gt.set_item("g", bytes(&g.g))?;
+                gt.set_item("h", g.h.as_deref().map(bytes))?;
+                d.set_item("truth", gt)?;
+            }
+            trajectories.append(d)?;
+        }
+        let state = PyDict::new(py);
+        state.set_item("format", STATE_FORMAT)?;
+        state.set_item("version", STATE_VERSION)?;
+        state.set_item("source", &self.source)?;
+        state.set_item("trajectories", trajectories)?;
+        let restore = py.import("delan")?.getattr("_restore_dataset")?;
+        Ok((restore, (state.into_any(),)))
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Dataset({} trajectories, {} samples, {} joints, from {})",
@@ -335,4 +448,84 @@ impl Dataset {
             self.source
         )
     }
+}
+
+/// The `format` of a pickled [`Dataset`]'s state.
+const STATE_FORMAT: &str = "delan-dataset";
+/// The state's layout version (this one writes and reads 1).
+const STATE_VERSION: u32 = 1;
+
+/// The float64 values of little-endian bytes; a length that is not a multiple of 8 is a
+/// ValueError naming `what`.
+fn f64s(what: &str, b: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+    let b = b.cast::<PyBytes>()?.as_bytes();
+    if b.len() % 8 != 0 {
+        return Err(value_error(format!(
+            "pickled dataset: '{what}' holds {} bytes, not whole float64 values",
+            b.len()
+        )));
+    }
+    Ok(b.chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect())
+}
+
+/// The dataset a pickle of [`Dataset`] holds (the state `Dataset.__reduce__` gave),
+/// validated as every dataset is ([`TrajectoryDataset::new`]).
+#[pyfunction]
+pub fn _dataset_from_state(state: &Bound<'_, PyDict>) -> PyResult<Dataset> {
+    fn get<'py>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<Bound<'py, PyAny>> {
+        d.get_item(key)?
+            .ok_or_else(|| value_error(format!("pickled dataset: no '{key}'")))
+    }
+    let format: String = get(state, "format")?.extract()?;
+    let version: u32 = get(state, "version")?.extract()?;
+    if format != STATE_FORMAT || version != STATE_VERSION {
+        return Err(value_error(format!(
+            "pickled dataset: format '{format}' version {version}, this build reads '{STATE_FORMAT}' version {STATE_VERSION}"
+        )));
+    }
+    let source: String = get(state, "source")?.extract()?;
+    let mut trajectories = Vec::new();
+    for item in get(state, "trajectories")?.try_iter()? {
+        let item = item?;
+        let d = item.cast::<PyDict>()?;
+        let label: String = get(d, "label")?.extract()?;
+        let opt = |key: &str| -> PyResult<Option<Vec<f64>>> {
+            match d.get_item(key)? {
+                Some(v) if !v.is_none() => Ok(Some(f64s(key, &v)?)),
+                _ => Ok(None),
+            }
+        };
+        let truth = match d.get_item("truth")? {
+            Some(g) if !g.is_none() => {
+                let g = g.cast::<PyDict>()?;
+                let h = match g.get_item("h")? {
+                    Some(v) if !v.is_none() => Some(f64s("h", &v)?),
+                    _ => None,
+                };
+                Some(GroundTruth {
+                    m: f64s("m", &get(g, "m")?)?,
+                    c: f64s("c", &get(g, "c")?)?,
+                    g: f64s("g", &get(g, "g")?)?,
+                    h,
+                })
+            }
+            _ => None,
+        };
+        trajectories.push(Trajectory {
+            n_dof: get(d, "n_dof")?.extract()?,
+            t: opt("t")?,
+            q: f64s("q", &get(d, "q")?)?,
+            qd: f64s("qd", &get(d, "qd")?)?,
+            qdd: f64s("qdd", &get(d, "qdd")?)?,
+            tau: f64s("tau", &get(d, "tau")?)?,
+            truth,
+            label,
+        });
+    }
+    Ok(Dataset {
+        inner: TrajectoryDataset::new(trajectories).py()?,
+        source,
+    })
 }

@@ -8,7 +8,7 @@ use delan_core::io::checkpoint::{self, Normalisation};
 use delan_core::{InverseDynamics, Model as CoreModel};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 use std::path::PathBuf;
 
 /// Rows per candle call: the chunk `delan eval` predicts in, so batch results are the CLI's
@@ -86,6 +86,26 @@ impl Model {
         })
     }
 
+    /// Ok for a DeLaN; for any other kind the ValueError that it has no decomposition.
+    ///
+    /// Only a DeLaN's parts are its own structure (H qdd, c, g, tau_nc summing to its
+    /// torque). delan-core's FF-NN answers `decompose` with the public code's three
+    /// evaluations (g = f(q, 0, 0), ...), which are not a decomposition of a network that is
+    /// neither affine in qdd nor quadratic in qd: their sum missed its torque by up to 0.105
+    /// on the character data (issue 31). The core keeps that answer, which `delan eval` and
+    /// the benchmark report for the FF-NN; Python refuses it, as the core does for the
+    /// baseline kinds.
+    fn require_decomposition(&self) -> PyResult<()> {
+        if self.inner.as_delan().is_some() {
+            return Ok(());
+        }
+        Err(value_error(format!(
+            "model kind '{}' has no torque decomposition (inertial, Coriolis, gravity): it \
+             predicts the torque only; only a DeLaN (model=\"delan\") has one",
+            self.inner.config().kind()
+        )))
+    }
+
     /// The inputs as rows of n_dof values with equal row counts.
     fn inputs(&self, py: Python<'_>, named: &[(&str, &Bound<'_, PyAny>)]) -> PyResult<Vec<Rows>> {
         let n = self.n();
@@ -132,10 +152,11 @@ impl Model {
         like_rows(py, out.remove(0), &r[0], &[self.n()])
     }
 
-    /// The torque's decomposition tau = H(q) qdd + c(q, qd) + g(q) + tau_nc: a dict of
-    /// (N, n_dof) arrays `torque`, `inertial`, `coriolis`, `gravity`, and where the prior has
-    /// a non-conservative term, `non_conservative` (their sum) and each named part
-    /// (`friction`, ...).
+    /// The torque's decomposition tau = H(q) qdd + c(q, qd) + g(q) + tau_nc of a DeLaN: a
+    /// dict of (N, n_dof) arrays `torque`, `inertial`, `coriolis`, `gravity`, and where the
+    /// prior has a non-conservative term, `non_conservative` (their sum) and each named part
+    /// (`friction`, ...). Any other kind (the FF-NN, GPR, SVR, LWPR, ...) has no
+    /// decomposition: ValueError naming the kind.
     fn decompose<'py>(
         &self,
         py: Python<'py>,
@@ -143,6 +164,7 @@ impl Model {
         qd: &Bound<'py, PyAny>,
         qdd: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        self.require_decomposition()?;
         let r = self.inputs(py, &[("q", q), ("qd", qd), ("qdd", qdd)])?;
         let m = &self.inner;
         // The part names come from the prior's decomposition (the same in every chunk).
@@ -298,12 +320,24 @@ impl Model {
     }
 
     /// The metrics of every trajectory of `dataset`: the dict of `delan eval --json`'s
-    /// `test` (torque_mse, power_mse, the decomposition's errors where there is ground truth).
+    /// `test`. `torque_mse` is the mean over samples of the squared error *summed over
+    /// joints* (n_dof times sklearn's `mean_squared_error` of the torques, as in the public
+    /// DeLaN code); `torque_mse_per_joint[j]` is joint j's mean squared error (their sum is
+    /// `torque_mse`); `power_mse` is the error of qd^T tau. `inertial_mse`, `coriolis_mse`
+    /// and `gravity_mse` (also summed over joints) are None without ground truth in the
+    /// data and for every kind without a decomposition (the FF-NN and the baseline kinds;
+    /// `delan eval` reports the FF-NN's three-evaluation parts, see `decompose`).
     fn evaluate<'py>(&self, py: Python<'py>, dataset: &Dataset) -> PyResult<Bound<'py, PyAny>> {
         let samples = dataset.samples()?;
         let model = &self.inner;
         let m = py
-            .detach(|| delan_core::train::metrics::evaluate(model, &samples))
+            .detach(|| {
+                if model.as_delan().is_some() {
+                    delan_core::train::metrics::evaluate(model, &samples)
+                } else {
+                    delan_core::train::metrics::evaluate(&TorqueOnly(model), &samples)
+                }
+            })
             .py()?;
         crate::to_py(
             py,
@@ -394,6 +428,29 @@ impl Model {
             .transpose()
     }
 
+    /// Pickling (and `copy.deepcopy`): the model as its checkpoint's files in memory
+    /// (config.json with its hashes, the weights or a baseline's state, result.json when
+    /// there is a result), restored by `delan._restore_model` through the checkpoint loader,
+    /// which checks them as it checks a directory. Weights are stored bit for bit, so the
+    /// restored model's predictions equal this one's exactly.
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let files = PyDict::new(py);
+        for (name, bytes) in
+            checkpoint::encode(&self.inner, self.normalisation.clone(), self.meta.clone()).py()?
+        {
+            files.set_item(name, PyBytes::new(py, &bytes))?;
+        }
+        if let Some(r) = &self.result {
+            let bytes = serde_json::to_vec_pretty(r).map_err(|e| value_error(e.to_string()))?;
+            files.set_item(RESULT_FILE, PyBytes::new(py, &bytes))?;
+        }
+        let restore = py.import("delan")?.getattr("_restore_model")?;
+        Ok((restore, (files,)))
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Model({}, {} joints, {})",
@@ -404,11 +461,14 @@ impl Model {
     }
 }
 
+/// A checkpoint's training report beside its config.json and weights.
+const RESULT_FILE: &str = "result.json";
+
 /// Loads a checkpoint directory written by `delan train` (or `Model.save`).
 #[pyfunction]
 pub fn load(path: PathBuf) -> PyResult<Model> {
     let ck = checkpoint::load(&path, crate::registry()).py()?;
-    let result_file = path.join("result.json");
+    let result_file = path.join(RESULT_FILE);
     let result = match std::fs::read(&result_file) {
         Ok(bytes) => Some(
             serde_json::from_slice(&bytes)
@@ -422,6 +482,108 @@ pub fn load(path: PathBuf) -> PyResult<Model> {
         meta: ck.config.meta,
         result,
     })
+}
+
+/// The model a pickle of [`Model`] holds: `files` maps checkpoint file names to their bytes
+/// (what `Model.__reduce__` gave). They are written to a fresh private directory under the
+/// system's temporary directory, loaded by [`load`] (so the hashes and every tensor are
+/// checked as for a checkpoint on disk) and removed. Names other than a checkpoint's files
+/// are refused, so a crafted pickle cannot write elsewhere through them.
+#[pyfunction]
+pub fn _model_from_files(files: &Bound<'_, PyDict>) -> PyResult<Model> {
+    let dir = ScratchDir::new()?;
+    for (name, bytes) in files.iter() {
+        let name: String = name.extract()?;
+        if !checkpoint::FILES.contains(&name.as_str()) {
+            return Err(value_error(format!(
+                "a pickled model holds the files of a checkpoint ({}), not '{name}'",
+                checkpoint::FILES.join(", ")
+            )));
+        }
+        let bytes = bytes.cast_into::<PyBytes>()?;
+        let path = dir.0.join(&name);
+        std::fs::write(&path, bytes.as_bytes()).map_err(|e| {
+            crate::errors::from_anyhow(
+                anyhow::Error::from(e).context(format!("writing {}", path.display())),
+            )
+        })?;
+    }
+    load(dir.0.clone())
+}
+
+/// A directory of its own under the system's temporary directory, removed with everything
+/// in it when dropped (also when a load from it failed).
+struct ScratchDir(PathBuf);
+
+impl ScratchDir {
+    fn new() -> PyResult<ScratchDir> {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let base = std::env::temp_dir();
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        let mut last = None;
+        // Creating fails on an existing path, so the directory is new and ours; a name
+        // taken by someone else is skipped.
+        for _ in 0..16 {
+            let name = format!(
+                "delan-unpickle-{}-{nanos}-{}",
+                std::process::id(),
+                NEXT.fetch_add(1, Ordering::Relaxed)
+            );
+            let path = base.join(name);
+            let mut builder = std::fs::DirBuilder::new();
+            // Private to this user: the weights are the user's.
+            #[cfg(unix)]
+            std::os::unix::fs::DirBuilderExt::mode(&mut builder, 0o700);
+            match builder.create(&path) {
+                Ok(()) => return Ok(ScratchDir(path)),
+                Err(e) => last = Some((path, e)),
+            }
+        }
+        let (path, e) = last.expect("at least one attempt");
+        Err(crate::errors::from_anyhow(
+            anyhow::Error::from(e).context(format!("creating {}", path.display())),
+        ))
+    }
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A model seen as one without a decomposition, for [`Model::evaluate`] of every kind but
+/// a DeLaN: the core's metrics then report `inertial_mse`, `coriolis_mse` and
+/// `gravity_mse` as absent (as they do for a baseline kind) and evaluate the torque alone.
+struct TorqueOnly<'a>(&'a CoreModel);
+
+impl InverseDynamics for TorqueOnly<'_> {
+    fn n_dof(&self) -> usize {
+        self.0.n_dof()
+    }
+
+    fn inverse(&self, q: &Tensor, qd: &Tensor, qdd: &Tensor) -> delan_core::Result<Tensor> {
+        self.0.inverse(q, qd, qdd)
+    }
+
+    fn params(&self) -> &delan_core::nn::params::Params {
+        self.0.params()
+    }
+
+    fn has_decomposition(&self) -> bool {
+        false
+    }
+
+    fn has_inverse(&self) -> bool {
+        self.0.has_inverse()
+    }
+
+    fn describe(&self) -> String {
+        self.0.describe()
+    }
 }
 
 /// The real-time predictor: inverse dynamics of one sample, f64, no allocation in Rust.
@@ -468,6 +630,21 @@ fn slice_of<'py>(
     arrays::f64_array(py, obj)
 }
 
+/// `out` as the 1-D float64 array it must be, or a TypeError saying what it is instead
+/// (PyO3's own extraction error names only Rust types).
+fn out_array<'py>(o: &Bound<'py, PyAny>, n: usize) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    if let Ok(a) = o.cast::<PyArray1<f64>>() {
+        return Ok(a.clone());
+    }
+    let what = match (o.getattr("dtype"), o.getattr("shape")) {
+        (Ok(d), Ok(s)) => format!("an array of dtype {d} and shape {s}"),
+        _ => format!("a {}", o.get_type().name()?),
+    };
+    Err(pyo3::exceptions::PyTypeError::new_err(format!(
+        "'out' must be a writeable float64 array of shape ({n},), got {what}"
+    )))
+}
+
 #[pymethods]
 impl Predictor {
     /// tau = f^-1(q, qd, qdd) for one sample of (n_dof,) arrays; into `out` (an (n_dof,)
@@ -480,9 +657,10 @@ impl Predictor {
         q: &Bound<'py, PyAny>,
         qd: &Bound<'py, PyAny>,
         qdd: &Bound<'py, PyAny>,
-        out: Option<Bound<'py, PyArray1<f64>>>,
+        out: Option<Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let n = self.tau.len();
+        let out = out.map(|o| out_array(&o, n)).transpose()?;
         let (q_in, rest) = self.input.split_at_mut(n);
         let (qd_in, qdd_in) = rest.split_at_mut(n);
         copy_values(py, q, "q", q_in)?;
@@ -493,13 +671,28 @@ impl Predictor {
                 // A read-only `out` (a read-only memmap, np.frombuffer of bytes) would be
                 // written through its pointer: a segfault, or a silently changed immutable
                 // object. numpy's WRITEABLE flag says which.
-                // SAFETY: `o` is a live array object while the GIL is held.
-                let flags =
-                    unsafe { (*numpy::npyffi::_PyArray_GET_ITEM_DATA(o.as_array_ptr())).flags };
-                if flags & numpy::npyffi::NPY_ARRAY_WRITEABLE == 0 {
+                if arrays::flags(&o) & numpy::npyffi::NPY_ARRAY_WRITEABLE == 0 {
                     return Err(value_error(
                         "'out' is read-only: pass a writeable float64 array of shape (n_dof,)",
                     ));
+                }
+                // A misaligned `out` (np.frombuffer(buf, offset=1)) cannot be written as a
+                // `&mut [f64]` (undefined behaviour); it is refused like a read-only one.
+                if !arrays::is_aligned(&o) {
+                    return Err(value_error(
+                        "'out' is not aligned for float64: pass an array numpy allocated (np.zeros(n_dof))",
+                    ));
+                }
+                if !o.is_c_contiguous() {
+                    return Err(value_error(
+                        "'out' is not contiguous (a strided view): pass np.zeros(n_dof) or a contiguous slice",
+                    ));
+                }
+                if o.len() != n {
+                    return Err(value_error(format!(
+                        "'out' has length {}, the model {n} joints",
+                        o.len()
+                    )));
                 }
                 // SAFETY: as in `copy_values`: the GIL is held and the inputs were copied
                 // out, so writing `out` cannot race or alias a read (a non-contiguous `out`
