@@ -220,7 +220,7 @@ pub const RNE_RESIDUAL: ModelEntry = ModelEntry {
         let n = input.train.n_dof;
         let mut fit = settings.residual.fit.clone();
         fit.seed ^= input.seed;
-        let gp = Gpr::fit(&x, 3 * n, &y, n, &fit)?;
+        let gp = Gpr::fit_with(&x, 3 * n, &y, n, &fit, input.control)?;
         Ok(Box::new(RneResidual::new(v.clone(), settings, gp)?))
     },
     load: |v, n, bytes| {

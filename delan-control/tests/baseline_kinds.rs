@@ -5,6 +5,7 @@ use delan_control::Catalog;
 use delan_control::{run_online, ModelKind, OnlineConfig};
 use delan_core::io::checkpoint::{self, Normalisation};
 use delan_core::learners::kinds::FitInput;
+use delan_core::learners::FitControl;
 use delan_core::model::fit_kind;
 use delan_core::train::metrics::{evaluate, predict};
 use delan_core::{Samples, TrajectoryDataset};
@@ -29,6 +30,7 @@ fn rne_residual_corrects_a_wrong_nominal_model_and_round_trips() {
         train: &train,
         validation: None,
         seed: 0,
+        control: &FitControl::new(),
     };
     let fit = |perturbation: f64| {
         let settings = r

@@ -4,6 +4,11 @@ use std::path::PathBuf;
 /// Everything delan-core can refuse: bad files, bad data, bad configuration, failed training.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
+    /// A long call stopped at the caller's request ([`crate::learners::FitControl::cancel`]:
+    /// Ctrl-C in Python); nothing it would have returned exists.
+    #[error("cancelled")]
+    Cancelled,
+
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),
 

@@ -528,6 +528,28 @@ pub fn train(
     default_test: DefaultTest,
     on_epoch: &mut dyn FnMut(&EpochInfo) -> bool,
 ) -> Result<Trained> {
+    train_with(
+        req,
+        data,
+        registry,
+        default_test,
+        on_epoch,
+        &crate::learners::FitControl::new(),
+    )
+}
+
+/// [`train`] watched through `control`, from another thread: its progress is the epoch
+/// (of `epochs`) for the networks and the kind's own steps for the baselines (see their
+/// `fit_with`); [`crate::learners::FitControl::cancel`] ends either within an epoch or a
+/// step's block with `Err(Error::Cancelled)`, and nothing is returned.
+pub fn train_with(
+    req: &TrainRequest,
+    data: &TrajectoryDataset,
+    registry: &Registry,
+    default_test: DefaultTest,
+    on_epoch: &mut dyn FnMut(&EpochInfo) -> bool,
+    control: &crate::learners::FitControl,
+) -> Result<Trained> {
     req.validate()?;
     let selected;
     let data = match &req.learned_joints {
@@ -612,11 +634,15 @@ pub fn train(
                     train: &fit,
                     validation: val.as_ref(),
                     seed: req.seed,
+                    control,
                 },
             )
-            .map_err(|e| Error::Failed {
-                what: format!("fitting {kind}"),
-                cause: Box::new(e),
+            .map_err(|e| match e {
+                Error::Cancelled => e,
+                e => Error::Failed {
+                    what: format!("fitting {kind}"),
+                    cause: Box::new(e),
+                },
             })?;
             let seconds = start.elapsed().as_secs_f64();
             let validation = val.as_ref().map(|v| evaluate(&model, v)).transpose()?;
@@ -640,12 +666,20 @@ pub fn train(
                 req.dtype.dtype(),
                 Initializer::with_scheme(req.seed, req.init).on(device),
             )?;
+            control.add_total(train_cfg.epochs);
+            let mut watched = |e: &EpochInfo| {
+                control.set_done(e.epoch);
+                // A cancel during on_epoch (or during the epoch) ends it here.
+                on_epoch(e) && !control.is_cancelled()
+            };
             let report =
-                crate::train::train_until(&model, &fit, val.as_ref(), &train_cfg, on_epoch)
+                crate::train::train_until(&model, &fit, val.as_ref(), &train_cfg, &mut watched)
                     .map_err(|e| Error::Failed {
                         what: "training".into(),
                         cause: Box::new(e),
                     })?;
+            // Stopped by the watcher, not by on_epoch: the caller wants nothing back.
+            control.check()?;
             (model, report)
         }
     };
@@ -839,6 +873,40 @@ pub mod text {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A watcher's cancel ends a network's training after the epoch it is seen in: nothing
+    /// comes back, and on_epoch saw no epoch after it.
+    #[test]
+    fn a_cancelled_training_returns_nothing() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
+        let data = TrajectoryDataset::load_npz(path).unwrap();
+        let req = TrainRequest {
+            epochs: 1000,
+            width: 8,
+            depth: 1,
+            test: Some(vec!["e".into()]),
+            ..TrainRequest::default()
+        };
+        let control = crate::learners::FitControl::new();
+        let mut last = 0;
+        let out = train_with(
+            &req,
+            &data,
+            &Registry::core(),
+            DefaultTest::Nothing,
+            &mut |e| {
+                last = e.epoch;
+                if e.epoch == 3 {
+                    control.cancel();
+                }
+                true
+            },
+            &control,
+        );
+        assert!(matches!(out, Err(Error::Cancelled)), "{:?}", out.err());
+        assert_eq!(last, 3);
+        assert_eq!(control.progress(), (3, 1000));
+    }
 
     #[test]
     fn every_field_has_its_help() {

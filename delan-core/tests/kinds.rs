@@ -5,6 +5,7 @@
 use candle_core::{DType, Device, Tensor};
 use delan_core::io::checkpoint::{self, Normalisation};
 use delan_core::learners::kinds::FitInput;
+use delan_core::learners::FitControl;
 use delan_core::model::fit_kind;
 use delan_core::predictor::Predictor;
 use delan_core::train::metrics::{evaluate, predict};
@@ -68,6 +69,7 @@ fn every_kind_fits_saves_reloads_and_predicts_in_real_time() {
             train: &train,
             validation: Some(&val),
             seed: 3,
+            control: &FitControl::new(),
         };
         let model = fit_kind(&registry, kind, &settings, &input).unwrap();
         assert!(!model.has_decomposition());
@@ -147,6 +149,7 @@ fn gpr_variance_is_exposed_and_grows_away_from_the_data() {
         train: &train,
         validation: None,
         seed: 0,
+        control: &FitControl::new(),
     };
     let model = fit_kind(&registry, "gpr", &small("gpr"), &input).unwrap();
     let mut fitted = model.as_baseline().unwrap().fitted();
@@ -232,6 +235,7 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
         train: &train,
         validation: None,
         seed: 0,
+        control: &FitControl::new(),
     };
     let model = fit_kind(&registry, "lwpr", &small("lwpr"), &input).unwrap();
     let dir = tmp("bad");
@@ -259,4 +263,66 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
     let e = checkpoint::load(&dir, &registry).unwrap_err().to_string();
     assert!(e.contains("missing model state"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every kind counts the steps it announced, and a cancel (from another thread, as Python's
+/// Ctrl-C poller does) ends its fit with Error::Cancelled before the last step.
+#[test]
+fn every_kind_reports_its_steps_and_stops_when_cancelled() {
+    let registry = delan_core::Registry::core();
+    let (train, val, _) = data();
+    for kind in ["gpr", "svr", "lwpr"] {
+        let settings = small(kind);
+        let control = FitControl::new();
+        let input = FitInput {
+            train: &train,
+            validation: Some(&val),
+            seed: 3,
+            control: &control,
+        };
+        fit_kind(&registry, kind, &settings, &input).unwrap();
+        let (done, total) = control.progress();
+        // gpr: 2 joints x (search + factor); svr: 2 joints x 2 grid points + the refit;
+        // lwpr: 3 passes.
+        let expected = match kind {
+            "gpr" => 4,
+            "svr" => 5,
+            _ => 3,
+        };
+        assert_eq!((done, total), (expected, expected), "{kind}");
+
+        // Cancelled before it starts: no model, the error says so.
+        let control = FitControl::new();
+        control.cancel();
+        let input = FitInput {
+            control: &control,
+            ..input
+        };
+        assert!(
+            matches!(
+                fit_kind(&registry, kind, &settings, &input),
+                Err(Error::Cancelled)
+            ),
+            "{kind}"
+        );
+
+        // Cancelled by a watcher once the first step is done: it stops before the last.
+        let control = FitControl::new();
+        let input = FitInput {
+            control: &control,
+            ..input
+        };
+        let out = std::thread::scope(|s| {
+            s.spawn(|| {
+                while control.progress().0 < 1 {
+                    std::thread::yield_now();
+                }
+                control.cancel();
+            });
+            fit_kind(&registry, kind, &settings, &input)
+        });
+        assert!(matches!(out, Err(Error::Cancelled)), "{kind}: {out:?}");
+        let (done, total) = control.progress();
+        assert!(done >= 1 && done < total, "{kind}: {done} of {total}");
+    }
 }

@@ -8,11 +8,13 @@ use crate::data::Dataset;
 use crate::errors::value_error;
 use crate::model::Model;
 use delan_control::request::OnlineRequest;
+use delan_core::learners::FitControl;
 use delan_core::request::{self, DefaultTest, OptionDoc, TrainRequest};
+use delan_core::train::EpochInfo;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::TryRecvError;
+use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -80,8 +82,12 @@ fn describe<'py>(
 /// defaults). Without `test=`/`test_tail=`/`train_count=` every trajectory trains.
 /// `callback(epoch, metrics)` is called every `callback_every` epochs and at the last one
 /// (`metrics`: epoch, epochs, loss, validation_mse or None); returning False stops training
-/// (the best validated weights are kept, as under early stopping). The GIL is released while
-/// training; Ctrl-C stops it and raises KeyboardInterrupt.
+/// (the best validated weights are kept, as under early stopping). A baseline kind (gpr,
+/// svr, lwpr, rne-residual) has no epochs: the callback is called at each step of its fit
+/// (a GP: each joint's hyperparameter search, then each joint's factorisation) with
+/// `epoch`/`epochs` its steps and loss None, and returning False ends the fit without a
+/// model (a RuntimeError). The GIL is released while training; Ctrl-C stops any kind
+/// within an epoch or a block of a factorisation and raises KeyboardInterrupt.
 #[pyfunction]
 #[pyo3(signature = (dataset, callback=None, callback_every=1, options="{}"))]
 pub fn train(
@@ -101,39 +107,133 @@ pub fn train(
     // from_options' do, before the GIL is released.
     req.validate()
         .map_err(|e| request_error("delan.train", e))?;
-    let mut stop: Option<PyErr> = None;
     let data = &dataset.inner;
-    let trained = py.detach(|| {
-        request::train(&req, data, registry, DefaultTest::Nothing, &mut |e| {
-            Python::attach(|py| {
-                if let Err(err) = py.check_signals() {
-                    stop = Some(err);
-                    return false;
+    let control = FitControl::new();
+    let has_callback = callback.is_some();
+    // The networks report each epoch through on_epoch; the other kinds only count steps.
+    let is_network = !matches!(req.model, delan_core::ModelName::Kind(_));
+    // The training runs in a thread of its own; this one, the GIL released between looks,
+    // checks for Ctrl-C every 20 ms (a KeyboardInterrupt cancels the run through `control`)
+    // and calls the callback: at each due epoch the worker waits for its answer, and a
+    // baseline's steps are read off `control`.
+    let (epochs_tx, epochs_rx) = std::sync::mpsc::channel::<EpochInfo>();
+    let (answer_tx, answer_rx) = std::sync::mpsc::channel::<bool>();
+    let mut stop: Option<PyErr> = None;
+    let mut stopped_by_callback = false;
+    // The receiver is waited on with the GIL released: a Mutex makes it Sync for that.
+    let epochs_rx = std::sync::Mutex::new(epochs_rx);
+    let (req_ref, control_ref) = (&req, &control);
+    let trained = std::thread::scope(|scope| {
+        let worker = scope.spawn(move || {
+            request::train_with(
+                req_ref,
+                data,
+                registry,
+                DefaultTest::Nothing,
+                &mut |e| {
+                    if !has_callback || (e.epoch % callback_every != 0 && e.epoch != e.epochs) {
+                        return true;
+                    }
+                    epochs_tx.send(e.clone()).is_ok() && answer_rx.recv().unwrap_or(false)
+                },
+                control_ref,
+            )
+        });
+        let call = |py: Python<'_>, epoch: usize, m: &Bound<'_, PyDict>| -> PyResult<bool> {
+            let Some(cb) = &callback else { return Ok(true) };
+            let r = cb.call1(py, (epoch, m))?;
+            let r = r.bind(py);
+            // None (a callback that only reports) goes on.
+            Ok(r.is_none() || r.is_truthy()?)
+        };
+        let mut seen_step = 0;
+        loop {
+            match py.detach(|| {
+                let rx = epochs_rx.lock().expect("only this thread locks it");
+                rx.recv_timeout(Duration::from_millis(20))
+            }) {
+                Ok(e) => {
+                    let go_on = stop.is_none()
+                        && (|| -> PyResult<bool> {
+                            let m = PyDict::new(py);
+                            m.set_item("epoch", e.epoch)?;
+                            m.set_item("epochs", e.epochs)?;
+                            m.set_item("loss", e.loss)?;
+                            m.set_item("validation_mse", e.validation_mse)?;
+                            call(py, e.epoch, &m)
+                        })()
+                        .unwrap_or_else(|err| {
+                            stop = Some(err);
+                            false
+                        });
+                    let _ = answer_tx.send(go_on);
                 }
-                let Some(cb) = &callback else { return true };
-                if e.epoch % callback_every != 0 && e.epoch != e.epochs {
-                    return true;
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+            if stop.is_none() {
+                if let Err(interrupt) = py.check_signals() {
+                    stop = Some(interrupt);
+                    control.cancel();
                 }
-                let call = || -> PyResult<bool> {
-                    let m = PyDict::new(py);
-                    m.set_item("epoch", e.epoch)?;
-                    m.set_item("epochs", e.epochs)?;
-                    m.set_item("loss", e.loss)?;
-                    m.set_item("validation_mse", e.validation_mse)?;
-                    let r = cb.call1(py, (e.epoch, m))?;
-                    let r = r.bind(py);
-                    // None (a callback that only reports) goes on.
-                    Ok(r.is_none() || r.is_truthy()?)
-                };
-                call().unwrap_or_else(|err| {
-                    stop = Some(err);
-                    false
-                })
-            })
-        })
+            }
+            let finished = worker.is_finished();
+            if finished {
+                // Its last epoch may still sit in the channel: answer it so nothing waits.
+                while epochs_rx
+                    .lock()
+                    .expect("only this thread locks it")
+                    .try_recv()
+                    .is_ok()
+                {
+                    let _ = answer_tx.send(false);
+                }
+            }
+            // A baseline's steps, as far as they got (the networks report through the
+            // channel above); the last step is always reported, as a network's last epoch.
+            let (done, total) = control.progress();
+            if has_callback && !is_network && stop.is_none() && !stopped_by_callback {
+                if done != seen_step {
+                    seen_step = done;
+                    let go_on = (|| -> PyResult<bool> {
+                        let m = PyDict::new(py);
+                        m.set_item("epoch", done)?;
+                        m.set_item("epochs", total)?;
+                        m.set_item("loss", py.None())?;
+                        m.set_item("validation_mse", py.None())?;
+                        call(py, done, &m)
+                    })()
+                    .unwrap_or_else(|err| {
+                        stop = Some(err);
+                        false
+                    });
+                    // After the fit's end, a False changes nothing.
+                    if !go_on && !finished {
+                        stopped_by_callback = stop.is_none();
+                        control.cancel();
+                    }
+                }
+            }
+            if finished {
+                break;
+            }
+        }
+        py.detach(|| worker.join())
     });
+    let trained = match trained {
+        Ok(t) => t,
+        Err(panic) => std::panic::resume_unwind(panic),
+    };
     if let Some(err) = stop {
         return Err(err);
+    }
+    if stopped_by_callback {
+        if let Err(delan_core::Error::Cancelled) = &trained {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(
+                "delan.train: the callback stopped the fit; a baseline kind has no model \
+                 until its fit ends",
+            ));
+        }
     }
     let mut t = trained.map_err(crate::errors::from_core)?;
     t.meta["data"] = serde_json::json!(dataset.source);

@@ -198,6 +198,29 @@ def test_ctrl_c_interrupts_online():
     assert interrupted(lambda: delan.online(robot="two-link", model="delan", iterations=50)) < 10
 
 
+def test_ctrl_c_interrupts_a_gp_fit(data):
+    # An exact GP on about 3,000 samples with a long hyperparameter search: tens of seconds
+    # uninterrupted. The fit checks before each likelihood evaluation and each block of a
+    # factorisation, so Ctrl-C at 0.5 s ends the call well within a second of it.
+    train, _ = data.split(test=[l for l in data.labels[:8]])
+    settings = {"fit": {"hyper_subset": 1500, "max_iters": 500}}
+    assert interrupted(lambda: delan.train(train, model="gpr", model_config=settings)) < 1.5
+
+
+def test_a_baseline_reports_its_steps_and_the_callback_stops_it(data):
+    train, _ = data.split(test=[l for l in data.labels[:14]])
+    small = {"fit": {"hyper_subset": 150, "max_iters": 15}}
+    seen = []
+    delan.train(train, model="gpr", model_config=small, callback=lambda e, m: seen.append((e, m)))
+    # 2 joints x (hyperparameter search, factorisation); the last step always reported.
+    assert seen and seen[-1][0] == 4
+    assert all(m["epochs"] == 4 and m["loss"] is None for _, m in seen)
+    assert [e for e, _ in seen] == sorted(set(e for e, _ in seen))
+    with pytest.raises(RuntimeError, match="the callback stopped the fit"):
+        delan.train(train, model="gpr", model_config={"fit": {"hyper_subset": 800, "max_iters": 200}},
+                    callback=lambda e, m: False)
+
+
 def test_gil_is_released_while_training(data):
     done = threading.Event()
     ticks = [0]

@@ -26,6 +26,7 @@ use super::Ctx;
 use anyhow::{bail, Context, Result};
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, TrajectoryKind};
 use delan_core::learners::kinds::FitInput;
+use delan_core::learners::FitControl;
 use delan_core::train::metrics::evaluate;
 use delan_core::train::LossKind;
 use delan_core::{Registry, Samples, Trajectory};
@@ -222,6 +223,7 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
                     train: &train,
                     validation: Some(&val),
                     seed: *seed,
+                    control: &FitControl::new(),
                 },
             )?,
         };

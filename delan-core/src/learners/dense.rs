@@ -1,6 +1,8 @@
 //! Blocked dense kernels over nalgebra: the GP's Cholesky factor and the inverse of a
 //! triangular factor, arranged so that almost all flops run in nalgebra's gemm
 //! (matrixmultiply) rather than in its column-by-column (memory-bound) loops.
+use crate::error::Result;
+use crate::learners::control::FitControl;
 use nalgebra::{Cholesky, DMatrix};
 
 /// Diagonal block size: small enough for its unblocked factor to stay in cache.
@@ -9,19 +11,32 @@ const BLOCK: usize = 64;
 /// Lower Cholesky factor L of a symmetric positive-definite `a` (only its lower triangle is
 /// read), A = L L^T, by right-looking blocks: O(n^3 / 3) flops, mostly in gemm. None if `a`
 /// is not positive definite.
-pub(crate) fn cholesky(mut a: DMatrix<f64>) -> Option<DMatrix<f64>> {
+pub(crate) fn cholesky(a: DMatrix<f64>) -> Option<DMatrix<f64>> {
+    cholesky_with(a, &FitControl::new()).ok().flatten()
+}
+
+/// [`cholesky`] that asks `control` before each block: `Err(Error::Cancelled)` once
+/// cancelled (a 5,000-row factor takes seconds; one block, a fraction of one).
+pub(crate) fn cholesky_with(
+    mut a: DMatrix<f64>,
+    control: &FitControl,
+) -> Result<Option<DMatrix<f64>>> {
     let n = a.nrows();
     let mut k = 0;
     while k < n {
+        control.check()?;
         let kb = BLOCK.min(n - k);
-        let l11 = Cholesky::new(a.view((k, k), (kb, kb)).clone_owned())?.unpack();
+        let Some(l11) = Cholesky::new(a.view((k, k), (kb, kb)).clone_owned()) else {
+            return Ok(None);
+        };
+        let l11 = l11.unpack();
         a.view_mut((k, k), (kb, kb)).copy_from(&l11);
         let m = n - k - kb;
         if m > 0 {
             // L21 = A21 L11^-T, i.e. L11 L21^T = A21^T.
             let mut l21t = a.view((k + kb, k), (m, kb)).transpose();
             if !l11.solve_lower_triangular_mut(&mut l21t) {
-                return None;
+                return Ok(None);
             }
             let l21 = l21t.transpose();
             a.view_mut((k + kb, k), (m, kb)).copy_from(&l21);
@@ -32,7 +47,7 @@ pub(crate) fn cholesky(mut a: DMatrix<f64>) -> Option<DMatrix<f64>> {
         k += kb;
     }
     a.fill_upper_triangle(0.0, 1);
-    Some(a)
+    Ok(Some(a))
 }
 
 /// L^-1 of a lower-triangular `l` with a positive diagonal, by recursive halves:

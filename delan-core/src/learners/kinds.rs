@@ -14,6 +14,7 @@
 //! rigid-body model and is registered by delan-control.
 use crate::dataset::Samples;
 use crate::error::{Error, Result};
+use crate::learners::control::FitControl;
 use crate::learners::regressor::{inverse_dynamics_rows, Regressor};
 use serde::Serialize;
 use std::fmt::Debug;
@@ -54,12 +55,15 @@ impl Clone for Box<dyn Baseline> {
 }
 
 /// What a kind fits on: training samples, optional validation samples (the only data a
-/// hyperparameter search may look at) and a seed.
+/// hyperparameter search may look at) and a seed; and the control through which it reports
+/// its steps and learns that it should stop (a kind that takes long checks it between
+/// steps, returning [`Error::Cancelled`]).
 #[derive(Clone, Copy, Debug)]
 pub struct FitInput<'a> {
     pub train: &'a Samples,
     pub validation: Option<&'a Samples>,
     pub seed: u64,
+    pub control: &'a FitControl,
 }
 
 /// The online form of a kind: it takes the samples of each executed trajectory and gives a

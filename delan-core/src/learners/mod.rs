@@ -10,6 +10,7 @@
 //! One-sample prediction never allocates for any of the three (GP variance needs a
 //! [`gpr::GprWorkspace`] made once). Everything prediction needs is `serde`-serialisable,
 //! and predictions after a JSON round trip are bit-equal to the originals.
+pub mod control;
 mod dense;
 pub mod gpr;
 pub mod kinds;
@@ -17,6 +18,7 @@ pub mod lwpr;
 mod regressor;
 pub mod svr;
 
+pub use control::FitControl;
 pub use gpr::{
     Gpr, GprConfig, GprSettings, GprWorkspace, Hyper, InducingSelection, OnlineGpr, SparseConfig,
     GPR,

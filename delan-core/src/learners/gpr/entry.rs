@@ -94,7 +94,7 @@ pub const GPR: ModelEntry = ModelEntry {
         let n = input.train.n_dof;
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
-        let model = Gpr::fit(&x, 3 * n, &y, n, &fit)?;
+        let model = Gpr::fit_with(&x, 3 * n, &y, n, &fit, input.control)?;
         Ok(Box::new(FittedGpr::new(v.clone(), model)))
     },
     load: |v, n, bytes| {

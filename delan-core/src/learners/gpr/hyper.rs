@@ -3,6 +3,7 @@
 use super::config::GprConfig;
 use super::kernel::{cholesky_solve, kernel_matrix, not_pd, Hyper, LEARNER};
 use crate::error::{Error, Result};
+use crate::learners::control::FitControl;
 use crate::learners::dense;
 use crate::learners::regressor::{check_training, Standardizer};
 use argmin::core::{CostFunction, Executor, Gradient};
@@ -117,6 +118,8 @@ struct Nlml<'a> {
     d: usize,
     y: &'a [f64],
     jitter: f64,
+    /// Asked before each evaluation: a cancelled search ends at the next one.
+    control: &'a FitControl,
     last: Mutex<Option<Evaluation>>,
     best: Mutex<Option<(f64, Vec<f64>)>>,
 }
@@ -127,6 +130,9 @@ impl Nlml<'_> {
             if p.as_slice() == phi {
                 return Ok((*c, g.clone()));
             }
+        }
+        if self.control.is_cancelled() {
+            return Err(argmin::core::Error::msg("cancelled"));
         }
         if phi.iter().any(|p| !p.is_finite()) {
             return Err(argmin::core::Error::msg("non-finite hyperparameters"));
@@ -190,6 +196,19 @@ pub fn optimize_hyperparameters(
     init: &Hyper,
     cfg: &GprConfig,
 ) -> Result<(Hyper, f64)> {
+    optimize_with(x, d, y, init, cfg, &FitControl::new())
+}
+
+/// [`optimize_hyperparameters`] under `control`: `Err(Error::Cancelled)` when it is
+/// cancelled during the search (checked before each likelihood evaluation, O(N^3) each).
+fn optimize_with(
+    x: &[f64],
+    d: usize,
+    y: &[f64],
+    init: &Hyper,
+    cfg: &GprConfig,
+    control: &FitControl,
+) -> Result<(Hyper, f64)> {
     cfg.validate()?;
     let rows = check_training(x, d, y, 1)?;
     init.check("gpr.init", d)?;
@@ -198,6 +217,7 @@ pub fn optimize_hyperparameters(
         d,
         y,
         jitter: cfg.jitter,
+        control,
         last: Mutex::new(None),
         best: Mutex::new(None),
     };
@@ -214,6 +234,7 @@ pub fn optimize_hyperparameters(
     let _ = Executor::new(&problem, solver)
         .configure(|state| state.param(phi0.clone()).max_iters(cfg.max_iters))
         .run();
+    control.check()?;
     let best = problem.best.lock().expect("no poisoning").clone();
     let Some((cost, phi)) = best else {
         return Err(Error::Fit {
@@ -234,6 +255,7 @@ pub(super) fn fit_hyperparameters(
     y_std: &Standardizer,
     cfg: &GprConfig,
     rng: &mut ChaCha8Rng,
+    control: &FitControl,
 ) -> Result<Vec<(Hyper, Option<f64>)>> {
     let init = cfg.init_hyper(d);
     if !cfg.optimize {
@@ -256,13 +278,14 @@ pub(super) fn fit_hyperparameters(
             let col = y_std.column(y, j);
             let ysub: Vec<f64> = idx.iter().map(|&i| col[i]).collect();
             let (h, ll) =
-                optimize_hyperparameters(&xsub, d, &ysub, &init, cfg).map_err(|e| match e {
+                optimize_with(&xsub, d, &ysub, &init, cfg, control).map_err(|e| match e {
                     Error::Fit { reason, .. } => Error::Fit {
                         learner: LEARNER,
                         reason: format!("joint {j}: {reason}"),
                     },
                     other => other,
                 })?;
+            control.step()?;
             Ok((h, Some(ll)))
         })
         .collect()

@@ -31,7 +31,7 @@ pub const LWPR: ModelEntry = ModelEntry {
         let n = input.train.n_dof;
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
-        let model = Lwpr::fit(&x, 3 * n, &y, n, &fit)?;
+        let model = Lwpr::fit_with(&x, 3 * n, &y, n, &fit, input.control)?;
         Ok(fitted_lwpr(v.clone(), model))
     },
     load: |v, n, bytes| {

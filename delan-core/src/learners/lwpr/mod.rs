@@ -25,6 +25,7 @@ use super::regressor::{
     MAX_INPUT_DIM,
 };
 use crate::error::{Error, Result};
+use crate::learners::control::FitControl;
 pub use entry::{LwprSettings, LWPR};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -640,6 +641,19 @@ impl Lwpr {
     /// Learns rows `x` (N x d) -> `y` (N x n) in `cfg.passes` shuffled passes, with the
     /// standardisation fitted to the data.
     pub fn fit(x: &[f64], d: usize, y: &[f64], n: usize, cfg: &LwprConfig) -> Result<Self> {
+        Self::fit_with(x, d, y, n, cfg, &FitControl::new())
+    }
+
+    /// [`Lwpr::fit`] under `control`: one step per pass, a check every 256 samples
+    /// (`Err(Error::Cancelled)` once cancelled).
+    pub fn fit_with(
+        x: &[f64],
+        d: usize,
+        y: &[f64],
+        n: usize,
+        cfg: &LwprConfig,
+        control: &FitControl,
+    ) -> Result<Self> {
         cfg.validate()?;
         let rows = check_training(x, d, y, n)?;
         let mut model = Self::new(
@@ -651,11 +665,16 @@ impl Lwpr {
         )?;
         let mut order: Vec<usize> = (0..rows).collect();
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        control.add_total(cfg.passes);
         for _ in 0..cfg.passes {
             order.shuffle(&mut rng);
-            for &i in &order {
+            for (k, &i) in order.iter().enumerate() {
+                if k % 256 == 0 {
+                    control.check()?;
+                }
                 model.update_unchecked(&x[i * d..(i + 1) * d], &y[i * n..(i + 1) * n]);
             }
+            control.step()?;
         }
         Ok(model)
     }

@@ -72,7 +72,7 @@ pub const SVR: ModelEntry = ModelEntry {
         let (xv, yv) = inverse_dynamics_rows(&val);
         let mut fit = cfg.fit.clone();
         fit.seed ^= input.seed;
-        let model = Svr::fit_search(&x, &y, &xv, &yv, 3 * n, n, &fit)?;
+        let model = Svr::fit_search_with(&x, &y, &xv, &yv, 3 * n, n, &fit, input.control)?;
         Ok(fitted_svr(v.clone(), model))
     },
     load: |v, n, bytes| {

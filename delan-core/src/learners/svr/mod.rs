@@ -20,6 +20,7 @@ use super::regressor::{
     SampleWindow, Standardizer, MAX_INPUT_DIM,
 };
 use crate::error::{Error, Result};
+use crate::learners::control::FitControl;
 pub use entry::{SvrSettings, SVR};
 #[cfg(feature = "svr")]
 use linfa::traits::Fit;
@@ -341,6 +342,23 @@ impl Svr {
         n: usize,
         cfg: &SvrConfig,
     ) -> Result<Self> {
+        Self::fit_search_with(x, y, x_val, y_val, d, n, cfg, &FitControl::new())
+    }
+
+    /// [`Svr::fit_search`] under `control`: one step per (joint, grid point) and one for
+    /// the refit; it checks between SMO runs (one SMO is not interrupted: at
+    /// `max_train` samples it takes a fraction of a second to a few seconds).
+    #[allow(clippy::too_many_arguments)]
+    pub fn fit_search_with(
+        x: &[f64],
+        y: &[f64],
+        x_val: &[f64],
+        y_val: &[f64],
+        d: usize,
+        n: usize,
+        cfg: &SvrConfig,
+        control: &FitControl,
+    ) -> Result<Self> {
         cfg.validate()?;
         check_training(x, d, y, n)?;
         let rows_val = check_training(x_val, d, y_val, n).map_err(|e| match e {
@@ -370,12 +388,16 @@ impl Svr {
         let xs = x_std.apply_all(&xt);
         let xv = x_std.apply_all(x_val);
         let mut joints = Vec::with_capacity(n);
+        let grid = cfg.grid();
+        control.add_total(n * grid.len() + if cfg.refit_on_validation { 1 } else { 0 });
         for j in 0..n {
             let ys = y_std.column(&yt, j);
             let yv = y_std.column(y_val, j);
             let mut best: Option<(f64, SvrJoint)> = None;
-            for p in cfg.grid() {
+            for &p in &grid {
+                control.check()?;
                 let m = fit_joint(&xs, d, &ys, p, cfg.tolerance)?;
+                control.step()?;
                 let err = xv
                     .chunks_exact(d)
                     .zip(&yv)
@@ -399,6 +421,7 @@ impl Svr {
             let params: Vec<SvrParams> = joints.iter().map(|j| j.params).collect();
             let mut s =
                 Self::fit_standardised(&xa, d, &ya, n, x_std, y_std, &params, cfg.tolerance)?;
+            control.step()?;
             for (new, old) in s.joints.iter_mut().zip(&joints) {
                 new.validation_mse = old.validation_mse;
             }
