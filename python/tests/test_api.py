@@ -198,13 +198,16 @@ def test_ctrl_c_interrupts_online():
     assert interrupted(lambda: delan.online(robot="two-link", model="delan", iterations=50)) < 10
 
 
-def test_ctrl_c_interrupts_a_gp_fit(data):
-    # An exact GP on about 3,000 samples with a long hyperparameter search: tens of seconds
-    # uninterrupted. The fit checks before each likelihood evaluation and each block of a
-    # factorisation, so Ctrl-C at 0.5 s ends the call well within a second of it.
+@pytest.mark.parametrize("kind", ["gpr", "svr"])
+def test_ctrl_c_interrupts_a_baseline_fit(data, kind):
+    # gpr: an exact GP on about 1,800 samples with a long hyperparameter search, which checks
+    # before each likelihood evaluation and within each factorisation; svr: the default grid
+    # (18 SMO runs per joint), whose SMO runs on a thread of its own that is left to finish.
+    # Either takes far longer than the test uninterrupted; Ctrl-C at 0.5 s ends the call
+    # well within a second of it.
     train, _ = data.split(test=[l for l in data.labels[:8]])
-    settings = {"fit": {"hyper_subset": 1500, "max_iters": 500}}
-    assert interrupted(lambda: delan.train(train, model="gpr", model_config=settings)) < 1.5
+    settings = {"fit": {"hyper_subset": 1500, "max_iters": 500}} if kind == "gpr" else None
+    assert interrupted(lambda: delan.train(train, model=kind, model_config=settings)) < 1.5
 
 
 def test_a_baseline_reports_its_steps_and_the_callback_stops_it(data):

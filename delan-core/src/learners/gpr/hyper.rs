@@ -31,6 +31,19 @@ pub fn log_marginal_likelihood(
     hyper: &Hyper,
     jitter: f64,
 ) -> Result<(f64, Vec<f64>)> {
+    lml_with(x, d, y, hyper, jitter, &FitControl::new())
+}
+
+/// [`log_marginal_likelihood`] asking `control` within its factor and between its O(N^3)
+/// stages (factor, inverse, gradient), so a cancel waits for at most one of them.
+fn lml_with(
+    x: &[f64],
+    d: usize,
+    y: &[f64],
+    hyper: &Hyper,
+    jitter: f64,
+    control: &FitControl,
+) -> Result<(f64, Vec<f64>)> {
     let rows = check_training(x, d, y, 1)?;
     hyper.check("hyper", d)?;
     let kf = kernel_matrix(x, d, hyper);
@@ -39,13 +52,15 @@ pub fn log_marginal_likelihood(
     for i in 0..rows {
         k[(i, i)] += sn2 + jitter;
     }
-    let l = dense::cholesky(k).ok_or_else(|| not_pd("K", 0, hyper))?;
+    let l = dense::cholesky_with(k, control)?.ok_or_else(|| not_pd("K", 0, hyper))?;
     let yv = DVector::from_column_slice(y);
     let a = cholesky_solve(&l, yv.clone());
     let logdet_half: f64 = (0..rows).map(|i| l[(i, i)].ln()).sum();
     let ll =
         -0.5 * yv.dot(&a) - logdet_half - 0.5 * rows as f64 * (2.0 * std::f64::consts::PI).ln();
+    control.check()?;
     let kinv = dense::inverse_from_cholesky(&l);
+    control.check()?;
     let il2: Vec<f64> = hyper.lengthscales.iter().map(|l| 1.0 / (l * l)).collect();
     let mut grad = vec![0.0; d + 2];
     let mut tr_w = 0.0;
@@ -138,12 +153,13 @@ impl Nlml<'_> {
             return Err(argmin::core::Error::msg("non-finite hyperparameters"));
         }
         let theta = phi_to_theta(phi);
-        let (ll, g) = log_marginal_likelihood(
+        let (ll, g) = lml_with(
             self.x,
             self.d,
             self.y,
             &Hyper::from_log(&theta).map_err(|e| argmin::core::Error::msg(e.to_string()))?,
             self.jitter,
+            self.control,
         )
         .map_err(|e| argmin::core::Error::msg(e.to_string()))?;
         let rows = (self.x.len() / self.d) as f64;

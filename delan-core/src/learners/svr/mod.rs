@@ -214,6 +214,43 @@ fn fit_joint(_: &[f64], _: usize, _: &[f64], _: SvrParams, _: f64) -> Result<Svr
     })
 }
 
+/// [`fit_joint`] on a thread of its own, watched from this one every 20 ms: linfa's SMO
+/// cannot be interrupted (one run takes up to about 10 s at `max_train` = 3,000), so on a
+/// cancel this returns `Err(Error::Cancelled)` at once and leaves the run to finish on its
+/// thread, which drops its result. The copy of the rows it takes is O(N d).
+fn fit_joint_watched(
+    xs: &[f64],
+    d: usize,
+    ys: &[f64],
+    p: SvrParams,
+    tol: f64,
+    control: &FitControl,
+) -> Result<SvrJoint> {
+    let (xs, ys) = (xs.to_vec(), ys.to_vec());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("delan-svr-smo".into())
+        .spawn(move || {
+            let _ = tx.send(fit_joint(&xs, d, &ys, p, tol));
+        })
+        .map_err(|e| Error::Fit {
+            learner: LEARNER,
+            reason: format!("cannot start the SMO's thread: {e}"),
+        })?;
+    loop {
+        match rx.recv_timeout(std::time::Duration::from_millis(20)) {
+            Ok(fitted) => return fitted,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => control.check()?,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(Error::Fit {
+                    learner: LEARNER,
+                    reason: format!("the SMO for {p:?} ended without a result (it panicked)"),
+                })
+            }
+        }
+    }
+}
+
 /// Solves one joint's dual with linfa-svm on standardised rows and copies the support
 /// vectors out (those with |alpha_i - alpha_i*| > 100 eps, linfa's own threshold).
 #[cfg(feature = "svr")]
@@ -299,7 +336,8 @@ impl Svr {
         let (x, y) = subsample(x, d, y, n, cfg.max_train, cfg.seed);
         let x_std = Standardizer::fit(&x, d);
         let y_std = Standardizer::fit(&y, n);
-        Self::fit_standardised(&x, d, &y, n, x_std, y_std, &params, cfg.tolerance)
+        let control = FitControl::new();
+        Self::fit_standardised(&x, d, &y, n, x_std, y_std, &params, cfg.tolerance, &control)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -312,10 +350,11 @@ impl Svr {
         y_std: Standardizer,
         params: &[SvrParams],
         tol: f64,
+        control: &FitControl,
     ) -> Result<Self> {
         let xs = x_std.apply_all(x);
         let joints = (0..n)
-            .map(|j| fit_joint(&xs, d, &y_std.column(y, j), params[j], tol))
+            .map(|j| fit_joint_watched(&xs, d, &y_std.column(y, j), params[j], tol, control))
             .collect::<Result<Vec<_>>>()?;
         let s = Svr {
             d,
@@ -396,7 +435,7 @@ impl Svr {
             let mut best: Option<(f64, SvrJoint)> = None;
             for &p in &grid {
                 control.check()?;
-                let m = fit_joint(&xs, d, &ys, p, cfg.tolerance)?;
+                let m = fit_joint_watched(&xs, d, &ys, p, cfg.tolerance, control)?;
                 control.step()?;
                 let err = xv
                     .chunks_exact(d)
@@ -419,8 +458,17 @@ impl Svr {
             ya.extend_from_slice(y_val);
             let (xa, ya) = subsample(&xa, d, &ya, n, cfg.max_train, cfg.seed);
             let params: Vec<SvrParams> = joints.iter().map(|j| j.params).collect();
-            let mut s =
-                Self::fit_standardised(&xa, d, &ya, n, x_std, y_std, &params, cfg.tolerance)?;
+            let mut s = Self::fit_standardised(
+                &xa,
+                d,
+                &ya,
+                n,
+                x_std,
+                y_std,
+                &params,
+                cfg.tolerance,
+                control,
+            )?;
             control.step()?;
             for (new, old) in s.joints.iter_mut().zip(&joints) {
                 new.validation_mse = old.validation_mse;
@@ -559,7 +607,18 @@ impl OnlineSvr {
             None => (Standardizer::fit(x, d), Standardizer::fit(y, n)),
             Some(m) => (m.x_std.clone(), m.y_std.clone()),
         };
-        let m = Svr::fit_standardised(x, d, y, n, x_std, y_std, &self.params, self.tolerance)?;
+        let control = FitControl::new();
+        let m = Svr::fit_standardised(
+            x,
+            d,
+            y,
+            n,
+            x_std,
+            y_std,
+            &self.params,
+            self.tolerance,
+            &control,
+        )?;
         Ok(self.model.insert(m))
     }
 
