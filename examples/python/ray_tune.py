@@ -7,13 +7,18 @@ callback reports.
     # the others, then
     python examples/python/ray_tune.py --address HEAD:6379 --num-samples 200
 
-Prints the best configuration as one JSON line. The test characters (e, q, v) are never
-seen: trials train on the other trajectories and validate on their last 20 % in time.
+Prints the best configuration as one JSON line, and the best model itself comes back to
+the driver: each trial that runs its full budget (ASHA's survivors) ends by saving its
+model as a delan checkpoint into a Ray Tune checkpoint, and the driver loads the best of
+those with ``delan.load``. The test characters (e, q, v) are never seen by the search: trials
+train on the other trajectories and validate on their last 20 % in time; the driver scores
+the returned model on them once, after the choice.
 """
 import argparse
 import json
 import os
 import pathlib
+import tempfile
 import time
 
 import ray
@@ -29,11 +34,13 @@ def trial(config, epochs, eval_every, data):
     train, _ = delan.Dataset.from_npz(data).split(test=["e", "q", "v"])
 
     def report(epoch, metrics):
-        if metrics["validation_mse"] is not None:
+        # The last epoch is reported below, with the model: ASHA ends a trial at max_t, so
+        # a report of it here would end the trial before its model is saved.
+        if metrics["validation_mse"] is not None and epoch < epochs:
             tune.report({"validation_mse": metrics["validation_mse"], "epoch": epoch})
         return True
 
-    delan.train(
+    model = delan.train(
         train,
         prior=config["prior"],
         width=config["width"],
@@ -46,6 +53,13 @@ def trial(config, epochs, eval_every, data):
         patience=epochs,
         callback=report,
         callback_every=eval_every,
+    )
+    # The trained model (its best validated weights) travels back as a checkpoint.
+    out = pathlib.Path(tempfile.mkdtemp(prefix="delan-trial-")) / "model"
+    model.save(str(out))
+    tune.report(
+        {"validation_mse": model.result["validation"]["torque_mse"], "epoch": epochs},
+        checkpoint=tune.Checkpoint.from_directory(out),
     )
 
 
@@ -80,6 +94,13 @@ def main():
     results = tuner.fit()
     wall = time.monotonic() - start
     best = results.get_best_result()
+    # The best of the trials that ran their full budget, by their final (best validated)
+    # error, loaded here in the driver.
+    finished = [r for r in results if r.checkpoint is not None and r.error is None]
+    returned = min(finished, key=lambda r: r.metrics["validation_mse"])
+    with returned.checkpoint.as_directory() as d:
+        model = delan.load(d)
+    _, test = delan.Dataset.from_npz(args.data).split(test=["e", "q", "v"])
     print(
         json.dumps(
             {
@@ -89,6 +110,13 @@ def main():
                 "trials": len(results),
                 "errors": len(results.errors),
                 "wall_seconds": round(wall, 1),
+                "returned_model": {
+                    "config": returned.config,
+                    "validation_mse": returned.metrics["validation_mse"],
+                    "of_finished_trials": len(finished),
+                    "kind": model.kind,
+                    "test_torque_mse": model.evaluate(test)["torque_mse"],
+                },
             }
         )
     )
