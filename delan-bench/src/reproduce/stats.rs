@@ -151,14 +151,58 @@ pub const LEVEL: f64 = 0.95;
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Interval {
     /// The statistic on every seed.
+    #[serde(with = "extended")]
     pub estimate: f64,
     /// The (1 - level) / 2 and (1 + level) / 2 quantiles of the statistic over resamples.
+    /// Infinite where a run diverged (a ratio over an infinite error) or where the statistic
+    /// is too often undefined; JSON has no infinity, so these are written "inf", "-inf" and
+    /// "nan" (serde_json would write null, which reads back as nothing).
+    #[serde(with = "extended")]
     pub low: f64,
+    #[serde(with = "extended")]
     pub high: f64,
     pub level: f64,
     /// Seeds resampled (each resample draws this many, with replacement).
     pub seeds: usize,
     pub resamples: usize,
+}
+
+/// f64 in JSON with its non-finite values as the strings "inf", "-inf" and "nan".
+mod extended {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if x.is_finite() {
+            s.serialize_f64(*x)
+        } else if x.is_nan() {
+            s.serialize_str("nan")
+        } else if *x > 0.0 {
+            s.serialize_str("inf")
+        } else {
+            s.serialize_str("-inf")
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Written {
+        Number(f64),
+        Text(String),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        match Written::deserialize(d)? {
+            Written::Number(x) => Ok(x),
+            Written::Text(t) => match t.as_str() {
+                "inf" => Ok(f64::INFINITY),
+                "-inf" => Ok(f64::NEG_INFINITY),
+                "nan" => Ok(f64::NAN),
+                other => Err(serde::de::Error::custom(format!(
+                    "'{other}' is not a number (nor inf, -inf, nan)"
+                ))),
+            },
+        }
+    }
 }
 
 /// The paired seed bootstrap of `statistic`: draws `seeds` seed indices with replacement
@@ -262,6 +306,34 @@ pub fn decide(interval: &Interval, criterion: Criterion) -> Option<bool> {
 
 #[cfg(test)]
 mod tests {
+
+    /// A diverged run's infinite interval ends survive the claims file (they were null,
+    /// which the report could not read back).
+    #[test]
+    fn infinite_interval_ends_round_trip_through_json() {
+        let i = Interval {
+            estimate: 0.5,
+            low: f64::NEG_INFINITY,
+            high: f64::INFINITY,
+            level: LEVEL,
+            seeds: 3,
+            resamples: RESAMPLES,
+        };
+        let text = serde_json::to_string(&i).unwrap();
+        assert!(
+            text.contains("\"low\":\"-inf\"") && text.contains("\"high\":\"inf\""),
+            "{text}"
+        );
+        assert_eq!(serde_json::from_str::<Interval>(&text).unwrap(), i);
+        let nan = Interval {
+            estimate: f64::NAN,
+            ..i
+        };
+        let back: Interval = serde_json::from_str(&serde_json::to_string(&nan).unwrap()).unwrap();
+        assert!(back.estimate.is_nan());
+        assert!(serde_json::from_str::<Interval>(&text.replace("\"inf\"", "\"big\"")).is_err());
+    }
+
     use super::*;
 
     #[test]
