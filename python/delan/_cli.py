@@ -31,8 +31,8 @@ def main(argv=None, binary=None):
     args = sys.argv[1:] if argv is None else [os.fspath(a) for a in argv]
     if not os.path.isfile(binary):
         sys.stderr.write(
-            f"delan: this delan package has no CLI binary ({binary} is missing: a source "
-            f"install does not bundle it); build a wheel with it with `{BUILD}` in the "
+            f"delan: this install of the delan package has no CLI ({binary} is missing: a "
+            f"source install does not bundle it); build the wheel with `{BUILD}` in the "
             "delan repository and `pip install` the wheel it prints\n")
         return 2
     env = dict(os.environ)
