@@ -39,7 +39,8 @@ def features(args):
 
 def main():
     selection = sys.argv[1:] or ["-p", "delan-python", "-F", "delan-python/extension-module"]
-    # pyo3's extension-module only concerns the python crate's own pyo3: not a difference.
+    # pyo3's extension-module and abi3-py39 (the python crate's extension-module feature)
+    # only concern the python crate's own pyo3: not a difference.
     allowed = {"pyo3", "pyo3-ffi", "pyo3-build-config", "pyo3-macros", "pyo3-macros-backend"}
     ws, other = features(["--workspace"]), features(selection)
     bad = 0
