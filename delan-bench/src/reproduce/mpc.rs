@@ -744,7 +744,9 @@ pub fn claims(m: &Mpc) -> Vec<Claim> {
     for robot in robots(m) {
         let v = |row: &str, scale: f64| per_seed(m, &robot, row, scale, q_err);
         let truth = median(&v("aba-true", 1.0));
-        let gate = (!(truth < s.true_model_max)).then(|| {
+        // Not below (rather than at or above): a NaN median also fails the gate.
+        let below = truth < s.true_model_max;
+        let gate = (!below).then(|| {
             format!(
                 "MPPI with the true model (aba-true) tracks {robot} at 1x with error {} rad^2, \
                  not below {}: the controller, not the models, would decide",
