@@ -70,6 +70,7 @@ impl Dataset {
 /// A warning of the loaders (an estimated derivative that agrees poorly, ...) through
 /// Python's `warnings.warn` (a UserWarning), so filters and `pytest.warns` see it.
 fn warn(py: Python<'_>, msg: String) -> PyResult<()> {
+    let msg = crate::errors::in_python_words(&msg);
     py.import("warnings")?.call_method1("warn", (msg,))?;
     Ok(())
 }

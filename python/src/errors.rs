@@ -24,9 +24,28 @@ fn core_is_file(e: &delan_core::Error) -> bool {
     )
 }
 
+/// The CLI's flags that messages name, as the keyword arguments that set the same thing
+/// from Python (the functions' own names: `Model.save(force=)`, `Dataset.from_csv(columns=,
+/// header=, rate=)`, `delan.train(fit=)`).
+const FLAGS_AS_KEYWORDS: [(&str, &str); 6] = [
+    ("pass --force", "pass force=True"),
+    ("even with --force", "even with force=True"),
+    ("pass --header", "pass header=True"),
+    ("--columns", "columns="),
+    ("--rate says", "rate= says"),
+    ("(`--fit forward`)", "(fit=\"forward\")"),
+];
+
+/// `msg` in Python's words: the CLI flags it names become keyword arguments.
+pub fn in_python_words(msg: &str) -> String {
+    FLAGS_AS_KEYWORDS
+        .iter()
+        .fold(msg.to_string(), |m, (flag, kw)| m.replace(flag, kw))
+}
+
 /// The Python exception for an error of the command line's code.
 pub fn from_anyhow(err: anyhow::Error) -> PyErr {
-    let msg = format!("{err:#}");
+    let msg = in_python_words(&format!("{err:#}"));
     let mut file = false;
     for cause in err.chain() {
         if let Some(io) = cause.downcast_ref::<std::io::Error>() {

@@ -192,26 +192,29 @@ pub fn train(
             // A baseline's steps, as far as they got (the networks report through the
             // channel above); the last step is always reported, as a network's last epoch.
             let (done, total) = control.progress();
-            if has_callback && !is_network && stop.is_none() && !stopped_by_callback {
-                if done != seen_step {
-                    seen_step = done;
-                    let go_on = (|| -> PyResult<bool> {
-                        let m = PyDict::new(py);
-                        m.set_item("epoch", done)?;
-                        m.set_item("epochs", total)?;
-                        m.set_item("loss", py.None())?;
-                        m.set_item("validation_mse", py.None())?;
-                        call(py, done, &m)
-                    })()
-                    .unwrap_or_else(|err| {
-                        stop = Some(err);
-                        false
-                    });
-                    // After the fit's end, a False changes nothing.
-                    if !go_on && !finished {
-                        stopped_by_callback = stop.is_none();
-                        control.cancel();
-                    }
+            if has_callback
+                && !is_network
+                && stop.is_none()
+                && !stopped_by_callback
+                && done != seen_step
+            {
+                seen_step = done;
+                let go_on = (|| -> PyResult<bool> {
+                    let m = PyDict::new(py);
+                    m.set_item("epoch", done)?;
+                    m.set_item("epochs", total)?;
+                    m.set_item("loss", py.None())?;
+                    m.set_item("validation_mse", py.None())?;
+                    call(py, done, &m)
+                })()
+                .unwrap_or_else(|err| {
+                    stop = Some(err);
+                    false
+                });
+                // After the fit's end, a False changes nothing.
+                if !go_on && !finished {
+                    stopped_by_callback = stop.is_none();
+                    control.cancel();
                 }
             }
             if finished {

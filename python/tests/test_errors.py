@@ -125,3 +125,19 @@ def test_sim_errors(tmp_path):
     r = delan.sim.Robot.by_name("two-link")
     with pytest.raises(ValueError, match="shape"):
         r.rnea(np.zeros(3), np.zeros(3), np.zeros(3))
+
+
+def test_messages_name_keyword_arguments_not_cli_flags(tmp_path):
+    # The core's messages name the CLI's flags; from Python they name the keyword that does
+    # the same thing.
+    ds = delan.Dataset.from_npz(DATA)
+    model = delan.train(ds, epochs=1, width=8)
+    model.save(tmp_path / "ck")
+    with pytest.raises(OSError, match=r"pass force=True") as e:
+        model.save(tmp_path / "ck")
+    assert "--force" not in str(e.value)
+    csv = tmp_path / "log.csv"
+    csv.write_text("q0,q1,qd0,qd1,tau0,tau1\n1,2,3,4,5,6\n")
+    with pytest.raises(ValueError, match=r"pass header=True") as e:
+        delan.Dataset.from_csv(csv, columns="q=0:2,qd=2:4,tau=4:6", rate="100")
+    assert "--" not in str(e.value)

@@ -263,6 +263,7 @@ fn optimize_with(
     Ok((Hyper::from_log(&phi_to_theta(&phi))?, -cost * rows as f64))
 }
 
+#[allow(clippy::too_many_arguments)]
 pub(super) fn fit_hyperparameters(
     xs: &[f64],
     d: usize,
