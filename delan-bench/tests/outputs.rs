@@ -172,6 +172,24 @@ fn record_refuses_to_overwrite_the_runs_urdf_or_robot_profile() {
         delan_sim::robots::TWO_LINK_G3_URDF
     );
     assert_eq!(std::fs::read_to_string(&profile).unwrap(), gains);
+    // A settings file given as @FILE is an input as well (it became an MCAP file before).
+    let settings = d.join("mc.json");
+    let mc = r#"{"fit": {"passes": 1}}"#;
+    std::fs::write(&settings, mc).unwrap();
+    let at = format!("@{}", s(&settings));
+    let mut a = base.to_vec();
+    a[2] = "lwpr";
+    a.extend(["--model-config", &at, "--record", s(&settings)]);
+    refused(&delan(&a), &["is an input of this run", s(&settings)]);
+    let mut a = base.to_vec();
+    a[2] = "delan";
+    let pc = d.join("pc.json");
+    std::fs::write(&pc, "{}").unwrap();
+    let at = format!("@{}", s(&pc));
+    a.extend(["--prior-config", &at, "--record", s(&pc)]);
+    refused(&delan(&a), &["is an input of this run", s(&pc)]);
+    assert_eq!(std::fs::read_to_string(&settings).unwrap(), mc);
+    assert_eq!(std::fs::read_to_string(&pc).unwrap(), "{}");
     // The same run recording elsewhere succeeds: the refusals above were the inputs'.
     let mut a = base.to_vec();
     let rec = d.join("run.mcap");

@@ -367,7 +367,12 @@ fn without_timing(v: &Value) -> Value {
     match v {
         Value::Object(o) => Value::Object(
             o.iter()
-                .filter(|(k, _)| !(k.ends_with("_seconds") || k.as_str() == "samples_per_second"))
+                // Timings are named *_seconds, or *_ms (mpc's planning time per step).
+                .filter(|(k, _)| {
+                    !(k.ends_with("_seconds")
+                        || k.ends_with("_ms")
+                        || k.as_str() == "samples_per_second")
+                })
                 .map(|(k, x)| (k.clone(), without_timing(x)))
                 .collect(),
         ),

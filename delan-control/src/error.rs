@@ -8,7 +8,9 @@ pub enum Error {
     #[error("invalid configuration: {0}")]
     Config(String),
 
-    #[error("model: {0}")]
+    /// delan-core's error as it is: its messages name their subject (an output, a
+    /// trajectory, a setting); a "model:" prefix misnamed the run's own files.
+    #[error(transparent)]
     Core(#[from] delan_core::Error),
 
     #[error("simulator: {0}")]

@@ -75,6 +75,10 @@ pub struct OnlineRequest {
     pub noise: Option<Vec<f64>>,
     pub no_realtime_priority: bool,
     pub no_pin: bool,
+    /// Not an option: files the caller read settings from (the CLI's `--prior-config @FILE`
+    /// and `--model-config @FILE`), inputs of the run that `record` must not replace.
+    #[serde(skip)]
+    pub read_files: Vec<PathBuf>,
 }
 
 impl Default for OnlineRequest {
@@ -122,6 +126,7 @@ impl Default for OnlineRequest {
             noise: None,
             no_realtime_priority: !d.realtime_priority,
             no_pin: !d.realtime_pin,
+            read_files: Vec::new(),
         }
     }
 }
@@ -340,6 +345,7 @@ impl OnlineRequest {
             }
             inputs.extend(self.urdf.as_deref());
             inputs.extend(self.robot_profile.as_deref());
+            inputs.extend(self.read_files.iter().map(PathBuf::as_path));
             delan_core::io::artifact::check_output_target(
                 path,
                 self.force,

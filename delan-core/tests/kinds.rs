@@ -216,6 +216,60 @@ fn bad_settings_kinds_and_checkpoints_are_named() {
     assert!(e.contains("bogus"), "{e}");
     let e = msg(registry.resolve_model("svr", Some(&json!({"online_window": 1}))));
     assert!(e.contains("online_window"), "{e}");
+    // Counts that size a kernel matrix or a solver's history are bounded before anything is
+    // allocated (issue 32: 2^64 - 1 overflowed a capacity, 1e12 aborted on allocation).
+    for (kind, settings, field) in [
+        (
+            "gpr",
+            json!({"online_window": u64::MAX}),
+            "gpr.online_window",
+        ),
+        (
+            "gpr",
+            json!({"online_window": 1_000_000_000_000u64}),
+            "gpr.online_window",
+        ),
+        (
+            "gpr",
+            json!({"fit": {"lbfgs_memory": u64::MAX}}),
+            "gpr.lbfgs_memory",
+        ),
+        (
+            "gpr",
+            json!({"fit": {"max_exact": 20_001}}),
+            "gpr.max_exact",
+        ),
+        (
+            "gpr",
+            json!({"fit": {"hyper_subset": 1e8 as u64}}),
+            "gpr.hyper_subset",
+        ),
+        (
+            "gpr",
+            json!({"fit": {"sparse": {"inducing": 1e9 as u64, "selection": "random", "kmeans_iters": 5}}}),
+            "gpr.sparse.inducing",
+        ),
+        (
+            "svr",
+            json!({"online_window": u64::MAX}),
+            "svr.online_window",
+        ),
+        (
+            "svr",
+            json!({"fit": {"max_train": u64::MAX}}),
+            "svr.max_train",
+        ),
+    ] {
+        let e = msg(registry.resolve_model(kind, Some(&settings)));
+        assert!(
+            e.contains(field) && e.contains("must be <="),
+            "{kind} {settings}: {e}"
+        );
+    }
+    // The bound itself is allowed.
+    registry
+        .resolve_model("gpr", Some(&json!({"online_window": 20_000})))
+        .unwrap();
     match registry.model_entry("gp") {
         Err(Error::UnknownModel { name, known }) => {
             assert_eq!(name, "gp");

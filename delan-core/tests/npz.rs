@@ -272,7 +272,14 @@ fn huge_values_are_refused_naming_trajectory_field_and_sample() {
 fn a_misspelt_field_member_is_refused_naming_it() {
     let dir = tmp("misspelt");
     let ok = vec![0.5; 10];
-    for (name, field) in [("a/qdd ", "qdd"), ("a/QD", "qd"), ("a/h", "H")] {
+    for (name, field) in [
+        ("a/qdd ", "qdd"),
+        ("a/QD", "qd"),
+        ("a/h", "H"),
+        ("a/qdd_", "qdd"),
+        ("a/q-dd", "qdd"),
+        ("a/Tau.", "tau"),
+    ] {
         let path = dir.join("misspelt.npz");
         let members: Vec<(String, Vec<usize>, &[f64])> = vec![
             ("a/q".into(), vec![5, 2], &ok),

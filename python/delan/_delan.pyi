@@ -44,7 +44,7 @@ class Dataset:
         self, test: Optional[Sequence[str]] = None, test_tail: Optional[float] = None
     ) -> tuple[Dataset, Dataset]:
         """(train, test): by trajectory labels, or the last fraction of every trajectory."""
-    def save_npz(self, path: StrPath, compress: bool = False) -> None:
+    def save_npz(self, path: StrPath, compress: bool = False, force: bool = False) -> None:
         """Writes the dataset as an .npz."""
     @property
     def labels(self) -> list[str]: ...

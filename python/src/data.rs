@@ -390,9 +390,23 @@ impl Dataset {
         self.field(py, |t| &t.tau)
     }
 
-    /// Writes the dataset as an `.npz` (`compress`: deflated, as np.savez_compressed).
-    #[pyo3(signature = (path, compress=false))]
-    fn save_npz(&self, path: PathBuf, compress: bool) -> PyResult<()> {
+    /// Writes the dataset as an `.npz` (`compress`: deflated, as np.savez_compressed). An
+    /// existing file is replaced only with `force=True`, and never when it is the file this
+    /// dataset was read from, a directory, a link, a device or a FIFO (`delan import`'s
+    /// rules; the file is written whole or not at all).
+    #[pyo3(signature = (path, compress=false, force=false))]
+    fn save_npz(&self, path: PathBuf, compress: bool, force: bool) -> PyResult<()> {
+        use delan_core::io::artifact::{check_output_target, ArtifactLock, TargetKind};
+        let source = PathBuf::from(&self.source);
+        let inputs: Vec<&std::path::Path> = if source.is_file() {
+            vec![source.as_path()]
+        } else {
+            Vec::new()
+        };
+        let check = || check_output_target(&path, force, TargetKind::File, &inputs);
+        check().py()?;
+        let _lock = ArtifactLock::acquire(&path).py()?;
+        check().py()?;
         self.inner.save_npz(&path, compress).py()
     }
 

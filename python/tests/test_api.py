@@ -77,6 +77,15 @@ def test_dataset_npz_round_trip(tmp_path, data):
     assert back.labels == data.labels
     for f in ("q", "qd", "qdd", "tau"):
         np.testing.assert_array_equal(getattr(back, f), getattr(data, f))
+    # An existing file is replaced only with force=True, and the file a dataset was read
+    # from never (delan import's output rules).
+    with pytest.raises(OSError, match="force=True"):
+        data.save_npz(tmp_path / "d.npz")
+    data.save_npz(tmp_path / "d.npz", force=True)
+    with pytest.raises(OSError, match="is an input"):
+        back.save_npz(tmp_path / "d.npz", force=True)
+    with pytest.raises(OSError, match="directory"):
+        data.save_npz(tmp_path, force=True)
 
 
 def test_decompose_mass_matrix_energy_forward(model, data):

@@ -171,6 +171,13 @@ impl OnlineArgs {
             noise: self.noise.clone(),
             no_realtime_priority: self.no_realtime_priority,
             no_pin: self.no_pin,
+            // Settings read from @FILE are inputs: --record must not replace them.
+            read_files: [&self.prior_config, &self.model_config]
+                .into_iter()
+                .flatten()
+                .filter_map(|a| a.strip_prefix('@'))
+                .map(std::path::PathBuf::from)
+                .collect(),
         })
     }
 

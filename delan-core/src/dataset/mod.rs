@@ -679,8 +679,9 @@ const NPZ_FIELDS: [&str; 9] = ["q", "qd", "qdd", "tau", "t", "m", "c", "g", "H"]
 
 /// The fields of one trajectory's members, shapes checked against q's (N, n). Members of
 /// other names are ignored (the character data also holds p and pdot), except one that
-/// reads as a field once trimmed and lower-cased (`qdd `, `QDD`): a misspelt field would
-/// otherwise be dropped and, for qd or qdd, estimated instead without a word.
+/// reads as a field once lower-cased and stripped of everything but letters and digits
+/// (`qdd `, `QDD`, `qdd_`, `q-dd`): a misspelt field would otherwise be dropped and, for qd
+/// or qdd, estimated instead without a word.
 fn raw_from_fields(label: &str, fields: &mut BTreeMap<String, NpyArray>) -> Result<RawTrajectory> {
     let err = |field: &str, reason: String| Error::Trajectory {
         trajectory: label.to_string(),
@@ -688,9 +689,10 @@ fn raw_from_fields(label: &str, fields: &mut BTreeMap<String, NpyArray>) -> Resu
         reason,
     };
     for name in fields.keys() {
+        let bare: String = name.chars().filter(char::is_ascii_alphanumeric).collect();
         let near = NPZ_FIELDS
             .iter()
-            .find(|f| **f != name.as_str() && f.eq_ignore_ascii_case(name.trim()));
+            .find(|f| **f != name.as_str() && f.eq_ignore_ascii_case(&bare));
         if let Some(f) = near {
             return Err(err(
                 f,

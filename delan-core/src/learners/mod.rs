@@ -26,5 +26,6 @@ pub use gpr::{
 pub use lwpr::{Lwpr, LwprConfig, LwprSettings, LWPR};
 pub use regressor::{
     inverse_dynamics_rows, mse, torque_mse, Regressor, SampleWindow, Standardizer, MAX_INPUT_DIM,
+    MAX_KERNEL_ROWS, MAX_LBFGS_MEMORY,
 };
 pub use svr::{OnlineSvr, Svr, SvrConfig, SvrParams, SvrSettings, SVR};

@@ -254,6 +254,33 @@ pub(crate) fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
 }
 
 /// Refuses a count below `min`, naming it.
+/// The most rows a setting may give a kernel matrix: an exact GP's training set
+/// (`gpr.max_exact`), its hyperparameter subset, FITC's inducing points, the online windows
+/// of the GP and the SVR, the SVR's training set (`svr.max_train`). A kernel matrix over N
+/// rows holds 8 N^2 bytes and its factor as much: 6.4 GB at this bound, and one
+/// factorisation takes minutes on a core; beyond it the sparse GP is the way. Checked before
+/// anything is allocated (issue 32: a window of 2^64 - 1 overflowed a capacity).
+pub const MAX_KERNEL_ROWS: usize = 20_000;
+
+/// The most L-BFGS history pairs (`gpr.lbfgs_memory`): each is two vectors of the
+/// hyperparameters, and past a few tens nothing improves; the solver allocates the history
+/// up front, so 2^64 - 1 overflowed a capacity.
+pub const MAX_LBFGS_MEMORY: usize = 1_000;
+
+/// `min <= v <= max` for a count, naming `field` and why the maximum is what it is.
+pub(crate) fn count_within(field: &str, v: usize, min: usize, max: usize, why: &str) -> Result<()> {
+    at_least(field, v, min)?;
+    if v <= max {
+        Ok(())
+    } else {
+        crate::error::invalid(field, v, format!("must be <= {max} ({why})"))
+    }
+}
+
+/// Why [`MAX_KERNEL_ROWS`] is the bound, for messages.
+pub(crate) const KERNEL_ROWS_WHY: &str =
+    "a kernel matrix over N rows and its factor take 16 N^2 bytes, 6.4 GB at the bound";
+
 pub(crate) fn at_least(field: &str, v: usize, min: usize) -> Result<()> {
     if v >= min {
         Ok(())

@@ -4,7 +4,7 @@
 //! steps (what model-based control sees of a dynamics model, rather than one-step torques).
 use super::{rollout, ForwardStep, Integrator};
 use crate::dataset::Trajectory;
-use crate::error::{invalid, Result};
+use crate::error::{invalid, Error, Result};
 use serde::{Deserialize, Serialize};
 
 /// Which windows are replayed, and how.
@@ -52,12 +52,15 @@ pub fn horizons(steps: usize) -> Vec<usize> {
 /// The uniform step of a trajectory's time stamps (to 1e-6 relative), or an error naming
 /// it.
 fn uniform_dt(t: &Trajectory) -> Result<f64> {
+    let refuse = |reason: &str| {
+        Err(Error::Trajectory {
+            trajectory: t.label.clone(),
+            field: "t".into(),
+            reason: format!("{reason}: give the step length"),
+        })
+    };
     let Some(ts) = &t.t else {
-        return invalid(
-            "dt",
-            &t.label,
-            "the trajectory has no time stamps: give the step length",
-        );
+        return refuse("the trajectory has no time stamps");
     };
     let dt = (ts[ts.len() - 1] - ts[0]) / (ts.len() - 1) as f64;
     if !(dt.is_finite() && dt > 0.0)
@@ -65,11 +68,7 @@ fn uniform_dt(t: &Trajectory) -> Result<f64> {
             .windows(2)
             .any(|w| ((w[1] - w[0]) - dt).abs() > 1e-6 * dt)
     {
-        return invalid(
-            "dt",
-            &t.label,
-            "the trajectory's time stamps are not uniform: give the step length",
-        );
+        return refuse("the time stamps are not uniform");
     }
     Ok(dt)
 }

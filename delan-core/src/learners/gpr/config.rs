@@ -2,7 +2,9 @@
 //! hyperparameter search.
 use super::kernel::Hyper;
 use crate::error::Result;
-use crate::learners::regressor::{at_least, positive, within};
+use crate::learners::regressor::{
+    at_least, count_within, positive, within, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS, MAX_LBFGS_MEMORY,
+};
 use serde::{Deserialize, Serialize};
 
 /// How FITC picks its inducing points among the (standardised) training inputs.
@@ -89,16 +91,25 @@ impl Default for GprConfig {
 impl GprConfig {
     /// Refuses out-of-range fields, naming them.
     pub fn validate(&self) -> Result<()> {
-        at_least("gpr.hyper_subset", self.hyper_subset, 2)?;
+        let rows = |f: &str, v: usize, min: usize| {
+            count_within(f, v, min, MAX_KERNEL_ROWS, KERNEL_ROWS_WHY)
+        };
+        rows("gpr.hyper_subset", self.hyper_subset, 2)?;
         at_least("gpr.max_iters", self.max_iters as usize, 1)?;
-        at_least("gpr.lbfgs_memory", self.lbfgs_memory, 1)?;
+        count_within(
+            "gpr.lbfgs_memory",
+            self.lbfgs_memory,
+            1,
+            MAX_LBFGS_MEMORY,
+            "the solver allocates its history up front; past a few tens nothing improves",
+        )?;
         positive("gpr.init_lengthscale", self.init_lengthscale)?;
         positive("gpr.init_signal_std", self.init_signal_std)?;
         positive("gpr.init_noise_std", self.init_noise_std)?;
         within("gpr.jitter", self.jitter, 0.0, 0.999_999)?;
-        at_least("gpr.max_exact", self.max_exact, 1)?;
+        rows("gpr.max_exact", self.max_exact, 1)?;
         if let Some(s) = &self.sparse {
-            at_least("gpr.sparse.inducing", s.inducing, 1)?;
+            rows("gpr.sparse.inducing", s.inducing, 1)?;
             if s.selection == InducingSelection::KMeans {
                 at_least("gpr.sparse.kmeans_iters", s.kmeans_iters, 1)?;
             }

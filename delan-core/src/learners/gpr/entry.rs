@@ -7,7 +7,9 @@ use crate::learners::kinds::{
     check_dims, decode_state, encode_state, push_rows, settings, Baseline, ModelEntry,
     OnlineBaseline, RefitCache,
 };
-use crate::learners::regressor::{inverse_dynamics_rows, Regressor};
+use crate::learners::regressor::{
+    count_within, inverse_dynamics_rows, Regressor, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS,
+};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the `gpr` kind: the fit, and the online form's sliding window.
@@ -120,13 +122,13 @@ impl GprSettings {
     /// Refuses out-of-range fields, naming them.
     pub fn validate(&self) -> Result<()> {
         self.fit.validate()?;
-        if self.online_window < 2 {
-            return Err(Error::Config(format!(
-                "gpr.online_window must be at least 2, got {}",
-                self.online_window
-            )));
-        }
-        Ok(())
+        count_within(
+            "gpr.online_window",
+            self.online_window,
+            2,
+            MAX_KERNEL_ROWS,
+            KERNEL_ROWS_WHY,
+        )
     }
 }
 

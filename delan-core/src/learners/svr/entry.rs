@@ -8,6 +8,7 @@ use crate::learners::kinds::{
     RefitCache,
 };
 use crate::learners::regressor::inverse_dynamics_rows;
+use crate::learners::regressor::{count_within, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the `svr` kind: the fit and its validation search, and the online form's
@@ -42,13 +43,13 @@ impl SvrSettings {
     pub fn validate(&self) -> Result<()> {
         self.fit.validate()?;
         self.online.validate("svr.online")?;
-        if self.online_window < 2 {
-            return Err(Error::Config(format!(
-                "svr.online_window must be at least 2, got {}",
-                self.online_window
-            )));
-        }
-        Ok(())
+        count_within(
+            "svr.online_window",
+            self.online_window,
+            2,
+            MAX_KERNEL_ROWS,
+            KERNEL_ROWS_WHY,
+        )
     }
 }
 

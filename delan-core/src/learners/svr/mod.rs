@@ -16,8 +16,8 @@
 //! sliding window.
 mod entry;
 use super::regressor::{
-    at_least, check_finite, check_len, check_rows, check_training, positive, Regressor,
-    SampleWindow, Standardizer, MAX_INPUT_DIM,
+    at_least, check_finite, check_len, check_rows, check_training, count_within, positive,
+    Regressor, SampleWindow, Standardizer, KERNEL_ROWS_WHY, MAX_INPUT_DIM, MAX_KERNEL_ROWS,
 };
 use crate::error::{Error, Result};
 use crate::learners::control::FitControl;
@@ -117,7 +117,13 @@ impl SvrConfig {
                 }
             }
         }
-        at_least("svr.max_train", self.max_train, 2)?;
+        count_within(
+            "svr.max_train",
+            self.max_train,
+            2,
+            MAX_KERNEL_ROWS,
+            KERNEL_ROWS_WHY,
+        )?;
         positive("svr.tolerance", self.tolerance)
     }
 
