@@ -2,7 +2,7 @@
 //! variance) and its registry entry [`GPR`], over the numerics of this folder.
 use super::{Gpr, GprConfig, GprWorkspace, OnlineGpr};
 use crate::dataset::Samples;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::learners::kinds::{
     check_dims, decode_state, encode_state, push_rows, settings, Baseline, ModelEntry,
     OnlineBaseline, RefitCache,

@@ -16,8 +16,8 @@
 //! sliding window.
 mod entry;
 use super::regressor::{
-    at_least, check_finite, check_len, check_rows, check_training, count_within, positive,
-    Regressor, SampleWindow, Standardizer, KERNEL_ROWS_WHY, MAX_INPUT_DIM, MAX_KERNEL_ROWS,
+    check_finite, check_len, check_rows, check_training, count_within, positive, Regressor,
+    SampleWindow, Standardizer, KERNEL_ROWS_WHY, MAX_INPUT_DIM, MAX_KERNEL_ROWS,
 };
 use crate::error::{Error, Result};
 use crate::learners::control::FitControl;
