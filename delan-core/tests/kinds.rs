@@ -360,7 +360,7 @@ fn every_kind_reports_its_steps_and_stops_when_cancelled() {
             "{kind}"
         );
 
-        // Cancelled by a watcher once the first step is done: it stops before the last.
+        // Cancelled by a watcher once the first step is done: no model comes back.
         let control = FitControl::new();
         let input = FitInput {
             control: &control,
@@ -375,8 +375,11 @@ fn every_kind_reports_its_steps_and_stops_when_cancelled() {
             });
             fit_kind(&registry, kind, &settings, &input)
         });
+        // Cancelled, however far it got: on a loaded machine the watcher may be scheduled only
+        // as the last step ends (which checks too), so how early is not asserted here; the
+        // Python tests time it.
         assert!(matches!(out, Err(Error::Cancelled)), "{kind}: {out:?}");
         let (done, total) = control.progress();
-        assert!(done >= 1 && done < total, "{kind}: {done} of {total}");
+        assert!(done >= 1 && done <= total, "{kind}: {done} of {total}");
     }
 }
