@@ -244,7 +244,9 @@ def test_gil_is_released_while_training(data):
     t = threading.Thread(target=count)
     t.start()
     start = time.monotonic()
-    delan.train(data, epochs=20, width=32)
+    # Long enough that the count below means something (20 epochs took 0.13 s in CI once the
+    # training ran on a thread of its own).
+    delan.train(data, epochs=80, width=32)
     elapsed = time.monotonic() - start
     done.set()
     t.join()
