@@ -224,6 +224,52 @@ fn a_second_run_into_the_same_out_is_refused() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// A result file that a regular file cannot replace (a FIFO, a directory) is refused before
+/// the experiments run, naming it, and nothing is written (it was refused only at the end).
+#[test]
+fn an_unreplaceable_result_file_is_refused_before_the_run() {
+    let d = scratch("preflight");
+    let out = d.join("out");
+    std::fs::create_dir(&out).unwrap();
+    for (name, make) in [
+        ("REPORT.md", "fifo"),
+        ("offline-validation.json", "fifo"),
+        ("offline-validation.png", "dir"),
+    ] {
+        let p = out.join(name);
+        if make == "fifo" {
+            let ok = Command::new("mkfifo").arg(&p).status().unwrap().success();
+            assert!(ok, "mkfifo {}", p.display());
+        } else {
+            std::fs::create_dir(&p).unwrap();
+        }
+        let t0 = Instant::now();
+        let o = repro(&out, &d.join("store"), &[]);
+        assert!(!o.status.success());
+        let e = stderr(&o);
+        assert!(
+            e.contains(name) && e.contains("not a regular file"),
+            "{name}: {e}"
+        );
+        // Refused before any training (the experiment alone takes seconds).
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "{name}: {:?}",
+            t0.elapsed()
+        );
+        assert!(
+            !d.join("store").join("runs").exists(),
+            "{name}: a run was stored"
+        );
+        if make == "fifo" {
+            std::fs::remove_file(&p).unwrap();
+        } else {
+            std::fs::remove_dir(&p).unwrap();
+        }
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// Whether `path` holds a complete file of its kind: JSON that parses, a PNG ending in its
 /// IEND chunk, a REPORT.md ending as a complete one does.
 fn complete(path: &Path, report_tail: &str) -> bool {

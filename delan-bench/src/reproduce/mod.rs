@@ -779,6 +779,15 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
     // temporaries and locked before any work: a second run into it fails here, naming
     // this one, instead of both writing the same files.
     let mut locks = vec![OutputDir::open(&args.out)?];
+    // Every file the run will write there, checked now (a FIFO at REPORT.md was refused
+    // only after the experiments had run).
+    let mut outputs = vec!["REPORT.md".to_string()];
+    for e in selected {
+        for ext in ["json", "claims.json", "run.json", "png"] {
+            outputs.push(format!("{}.{ext}", e.name));
+        }
+    }
+    locks[0].check_files(&outputs)?;
     if let Some(store) = &args.store {
         // A store that is --out itself is locked already (a second lock would conflict).
         if store.canonicalize().ok().as_deref() != Some(locks[0].path()) {

@@ -991,6 +991,16 @@ impl OutputDir {
     pub fn path(&self) -> &Path {
         &self.path
     }
+
+    /// Refuses, before any work, a file of `names` in the directory that a regular file
+    /// could not replace (a directory, a symbolic link, a device, a FIFO, a socket), so
+    /// that a run does not learn it only when it writes its results at the end.
+    pub fn check_files<S: AsRef<str>>(&self, names: &[S]) -> Result<()> {
+        for name in names {
+            check_replaceable_file(&self.path.join(name.as_ref()))?;
+        }
+        Ok(())
+    }
 }
 
 /// The pre-flight check of an input file: it must exist and be a file. A symlink loop, a
