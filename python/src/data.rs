@@ -396,17 +396,14 @@ impl Dataset {
     /// rules; the file is written whole or not at all).
     #[pyo3(signature = (path, compress=false, force=false))]
     fn save_npz(&self, path: PathBuf, compress: bool, force: bool) -> PyResult<()> {
-        use delan_core::io::artifact::{check_output_target, ArtifactLock, TargetKind};
+        use delan_core::io::artifact::{lock_output_target, TargetKind};
         let source = PathBuf::from(&self.source);
         let inputs: Vec<&std::path::Path> = if source.is_file() {
             vec![source.as_path()]
         } else {
             Vec::new()
         };
-        let check = || check_output_target(&path, force, TargetKind::File, &inputs);
-        check().py()?;
-        let _lock = ArtifactLock::acquire(&path).py()?;
-        check().py()?;
+        let _lock = lock_output_target(&path, force, TargetKind::File, &inputs).py()?;
         self.inner.save_npz(&path, compress).py()
     }
 

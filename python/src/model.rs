@@ -350,19 +350,13 @@ impl Model {
     /// `force`, and the directory is locked while written.
     #[pyo3(signature = (path, force=false))]
     fn save(&self, path: PathBuf, force: bool) -> PyResult<()> {
-        // Checked before the lock (a refused target leaves no lock file beside it) and again
-        // under it (what holds against a concurrent writer), as `delan train` does.
-        let check = || {
-            delan_core::io::artifact::check_output_target(
-                &path,
-                force,
-                delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
-                &[],
-            )
-        };
-        check().py()?;
-        let _lock = delan_core::io::artifact::ArtifactLock::acquire(&path).py()?;
-        check().py()?;
+        let _lock = delan_core::io::artifact::lock_output_target(
+            &path,
+            force,
+            delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
+            &[],
+        )
+        .py()?;
         let mut extra = Vec::new();
         if let Some(r) = &self.result {
             let mut r = r.clone();

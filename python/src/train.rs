@@ -76,6 +76,23 @@ fn describe<'py>(
     Ok(out)
 }
 
+/// The callback's `metrics` dict: epoch (or a baseline's step) of epochs, the loss and the
+/// validation MSE (None where there is none).
+fn metrics<'py>(
+    py: Python<'py>,
+    epoch: usize,
+    epochs: usize,
+    loss: Option<f64>,
+    validation_mse: Option<f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let m = PyDict::new(py);
+    m.set_item("epoch", epoch)?;
+    m.set_item("epochs", epochs)?;
+    m.set_item("loss", loss)?;
+    m.set_item("validation_mse", validation_mse)?;
+    Ok(m)
+}
+
 /// Trains a model on `dataset` as `delan train` does, with the options of a training
 /// request (`model=`, `prior=`, `width=`, `epochs=`, `seed=`, `dtype=`, `val_tail=`,
 /// `model_config={...}` for a baseline kind's settings, ...; listed below with their
@@ -154,18 +171,12 @@ pub fn train(
             }) {
                 Ok(e) => {
                     let go_on = stop.is_none()
-                        && (|| -> PyResult<bool> {
-                            let m = PyDict::new(py);
-                            m.set_item("epoch", e.epoch)?;
-                            m.set_item("epochs", e.epochs)?;
-                            m.set_item("loss", e.loss)?;
-                            m.set_item("validation_mse", e.validation_mse)?;
-                            call(py, e.epoch, &m)
-                        })()
-                        .unwrap_or_else(|err| {
-                            stop = Some(err);
-                            false
-                        });
+                        && metrics(py, e.epoch, e.epochs, Some(e.loss), e.validation_mse)
+                            .and_then(|m| call(py, e.epoch, &m))
+                            .unwrap_or_else(|err| {
+                                stop = Some(err);
+                                false
+                            });
                     let _ = answer_tx.send(go_on);
                 }
                 Err(RecvTimeoutError::Timeout) => {}
@@ -199,18 +210,12 @@ pub fn train(
                 && done != seen_step
             {
                 seen_step = done;
-                let go_on = (|| -> PyResult<bool> {
-                    let m = PyDict::new(py);
-                    m.set_item("epoch", done)?;
-                    m.set_item("epochs", total)?;
-                    m.set_item("loss", py.None())?;
-                    m.set_item("validation_mse", py.None())?;
-                    call(py, done, &m)
-                })()
-                .unwrap_or_else(|err| {
-                    stop = Some(err);
-                    false
-                });
+                let go_on = metrics(py, done, total, None, None)
+                    .and_then(|m| call(py, done, &m))
+                    .unwrap_or_else(|err| {
+                        stop = Some(err);
+                        false
+                    });
                 // After the fit's end, a False changes nothing.
                 if !go_on && !finished {
                     stopped_by_callback = stop.is_none();

@@ -6,7 +6,7 @@ use clap::{Args, ValueEnum};
 use delan_core::dataset::csv::{ColumnMap, CsvOptions, Delimiter};
 use delan_core::dataset::estimate::{EstimateOptions, EstimateReport, RateSpec, DEFAULT_ORDER};
 use delan_core::dataset::import_csv;
-use delan_core::io::artifact::{check_output_target, ArtifactLock, TargetKind};
+use delan_core::io::artifact::{lock_output_target, TargetKind};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
@@ -85,11 +85,9 @@ pub fn run(args: ImportArgs) -> Result<()> {
         qdd_from: args.qdd_from.parse()?,
     };
     // The shared output check (a regular file or nothing, never a link, a device or one of
-    // the inputs; --force to replace), then the lock (after the check, so a refused
-    // `--out /dev/null` leaves no lock file in /dev), before any file is read.
+    // the inputs; --force to replace) and the lock, before any file is read.
     let inputs: Vec<&Path> = args.files.iter().map(PathBuf::as_path).collect();
-    check_output_target(&args.out, args.force, TargetKind::File, &inputs)?;
-    let _lock = ArtifactLock::acquire(&args.out)?;
+    let _lock = lock_output_target(&args.out, args.force, TargetKind::File, &inputs)?;
     let csv = CsvOptions {
         columns,
         header: args.header,

@@ -278,20 +278,13 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
 
 pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
     // The target is checked and locked before any work, and held until the checkpoint is
-    // in place: a second run into the same directory fails at once, naming this one. It is
-    // checked before the lock too, so a refused target leaves no lock file beside it even
-    // for a moment, and again under the lock, which is what holds against a race.
-    let check = || {
-        delan_core::io::artifact::check_output_target(
-            &args.out,
-            args.force,
-            delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
-            &[&args.data],
-        )
-    };
-    check()?;
-    let _lock = delan_core::io::artifact::ArtifactLock::acquire(&args.out)?;
-    check()?;
+    // in place: a second run into the same directory fails at once, naming this one.
+    let _lock = delan_core::io::artifact::lock_output_target(
+        &args.out,
+        args.force,
+        delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
+        &[&args.data],
+    )?;
     let request = args.request()?;
     let data = load_dataset(&args.data)?;
     let bar = ProgressBar::new(args.epochs as u64);

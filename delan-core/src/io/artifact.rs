@@ -791,6 +791,22 @@ pub enum TargetKind<'a> {
     Dir(&'a [&'a str]),
 }
 
+/// [`check_output_target`], then [`ArtifactLock::acquire`] on `path`, then the check
+/// again: a refused target leaves nothing beside it (no lock file beside a device), and the
+/// second check, under the lock, is what holds against a concurrent writer. The lock lasts
+/// as long as the returned value; every writer of a checkpoint or a dataset takes it so.
+pub fn lock_output_target(
+    path: &Path,
+    force: bool,
+    kind: TargetKind<'_>,
+    inputs: &[&Path],
+) -> Result<ArtifactLock> {
+    check_output_target(path, force, kind, inputs)?;
+    let lock = ArtifactLock::acquire(path)?;
+    check_output_target(path, force, kind, inputs)?;
+    Ok(lock)
+}
+
 /// The pre-flight check of an output path, before any work starts; every command that
 /// writes a checkpoint, a recording or a dataset runs it (and [`AtomicFile`] repeats the
 /// file-type part at create and commit). `path`:
