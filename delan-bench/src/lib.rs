@@ -60,6 +60,8 @@ enum Command {
     Online(Box<cmd::online::OnlineArgs>),
     /// List the registered priors with their default settings.
     Priors(cmd::priors::PriorsArgs),
+    /// The bounds table: the largest value accepted for every number you can type, and why.
+    Bounds(cmd::bounds::BoundsArgs),
     /// Time the predictor, the candle model and a training step on this machine (medians).
     Bench(cmd::bench::BenchArgs),
     /// Rigid-body dynamics of a robot for each case of a JSON file (compare with another tool).
@@ -131,6 +133,7 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
         Command::Eval(args) => cmd::train::run_eval(args, registry),
         Command::Import(args) => cmd::import::run(*args),
         Command::Priors(args) => cmd::priors::run(args, registry),
+        Command::Bounds(args) => cmd::bounds::run(args),
         Command::Bench(args) => cmd::bench::run(args, &catalog),
         Command::Dynamics(args) => cmd::dynamics::run(args, &catalog),
         Command::Reproduce(args) => reproduce::run(*args, &catalog),

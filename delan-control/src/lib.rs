@@ -59,6 +59,7 @@
 //! assert!(report.test_model_version > 0);
 //! # Ok::<(), delan_control::Error>(())
 //! ```
+pub mod bounds;
 pub mod catalog;
 pub mod config;
 pub mod controller;

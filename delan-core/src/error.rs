@@ -9,6 +9,13 @@ pub enum Error {
     #[error("cancelled")]
     Cancelled,
 
+    /// An allocation sized by input that this process cannot make now (a memory limit, or
+    /// too little memory left): the input is refused instead of the process aborting.
+    #[error(
+        "not enough memory: {what} needs {bytes} bytes, more than this process can allocate now"
+    )]
+    OutOfMemory { what: String, bytes: usize },
+
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),
 

@@ -91,6 +91,7 @@
 pub use candle_core as candle;
 pub use candle_nn;
 
+pub mod bounds;
 pub(crate) mod cpu;
 pub mod dataset;
 pub mod device;

@@ -818,6 +818,9 @@ fn prior_settings_switch_an_enum_variant_and_name_unknown_keys() {
 fn an_epoch_count_is_a_budget_not_an_allocation() {
     // `--epochs 18446744073709551615` panicked with a capacity overflow and 1e15 aborted
     // allocating 8e15 bytes, both before the first epoch: the history was reserved up front.
+    // The bounds table now caps a budget at MAX_STEPS (1e9 epochs, 8 GB of history if it
+    // were reserved), so the largest accepted budget is the one that must not allocate,
+    // and one more is refused by name before any work.
     let m = Model::new(
         &ModelConfig::Delan {
             network: net(N, Activation::SOFTPLUS),
@@ -831,12 +834,24 @@ fn an_epoch_count_is_a_budget_not_an_allocation() {
         0,
     )
     .unwrap();
+    let max = delan_core::bounds::MAX_STEPS;
+    for over in [max + 1, usize::MAX] {
+        let e =
+            delan_core::train::train_until(&m, &samples(3, 64), None, &quick(over), &mut |_| {
+                panic!("no epoch runs on a refused budget")
+            })
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with(&format!("epochs = {over}: must be <= {max}")),
+            "{e}"
+        );
+    }
     let mut seen = 0;
-    let report =
-        delan_core::train::train_until(&m, &samples(3, 64), None, &quick(usize::MAX), &mut |e| {
-            seen = e.epoch;
-            e.epoch < 2
-        })
-        .unwrap();
+    let report = delan_core::train::train_until(&m, &samples(3, 64), None, &quick(max), &mut |e| {
+        seen = e.epoch;
+        e.epoch < 2
+    })
+    .unwrap();
     assert_eq!((seen, report.epochs, report.loss_history.len()), (2, 2, 2));
 }

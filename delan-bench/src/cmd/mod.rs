@@ -1,5 +1,6 @@
 //! One module per subcommand.
 pub mod bench;
+pub mod bounds;
 pub mod dynamics;
 pub mod import;
 pub mod model_flags;

@@ -98,11 +98,9 @@ pub struct ReproduceArgs {
     pub tune: Option<String>,
 }
 
-/// The most seeds (runs per configuration) a profile or `--seeds` may ask for: a hundred
-/// times the full profile's, far more than any run this machine finishes.
-pub const MAX_SEEDS: usize = 1000;
-/// The most steps or iterations a profile's budget may ask for.
-pub const MAX_STEPS: usize = 1_000_000_000;
+/// The most seeds a profile or `--seeds` may ask for, and the most steps or iterations of a
+/// budget: the bounds table's ([`delan_core::bounds`]).
+pub use delan_core::bounds::{MAX_SEEDS, MAX_STEPS};
 
 /// How much of each experiment to run, read from a profile file ([`PROFILES`]). `quick`
 /// keeps every experiment but with fewer runs and shorter training; `full` follows the

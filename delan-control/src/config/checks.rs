@@ -34,6 +34,13 @@ impl OnlineConfig {
         if self.iterations == 0 {
             return config_err("iterations must be at least 1, got 0");
         }
+        delan_core::bounds::check_count(
+            "iterations",
+            self.iterations,
+            1,
+            delan_core::bounds::MAX_STEPS,
+            "a budget of work",
+        )?;
         self.validate_labels()?;
         if !(self.rne_perturbation.is_finite() && self.rne_perturbation >= 0.0) {
             return config_err(format!(
@@ -113,6 +120,39 @@ impl OnlineConfig {
                 "weight decay must be >= 0, got {}",
                 l.training.weight_decay
             ));
+        }
+        // The counts a user types into the learner (flags, a robot profile's learner),
+        // each under the bounds table's maximum (delan_core::bounds).
+        use delan_core::bounds::{check_count, MAX_BATCH, MAX_STEPS};
+        check_count(
+            "batch",
+            l.training.batch_size,
+            1,
+            MAX_BATCH,
+            "more samples than any run holds",
+        )?;
+        check_count(
+            "sample_stride",
+            l.sample_stride,
+            1,
+            MAX_STEPS,
+            "a count of control steps",
+        )?;
+        check_count(
+            "epochs",
+            l.epochs_per_trajectory,
+            0,
+            MAX_STEPS,
+            "a budget of work",
+        )?;
+        if let Some(steps) = l.steps_per_trajectory {
+            check_count(
+                "steps_per_trajectory",
+                steps,
+                0,
+                MAX_STEPS,
+                "a budget of work",
+            )?;
         }
         let no_training = match l.steps_per_trajectory {
             Some(steps) => steps == 0,

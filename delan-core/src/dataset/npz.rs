@@ -20,10 +20,10 @@ use std::path::Path;
 /// The npy magic string.
 const MAGIC: &[u8; 6] = b"\x93NUMPY";
 /// Longest header accepted; numpy itself refuses headers over 10,000 bytes unless told.
-const MAX_HEADER: usize = 100_000;
+pub(crate) const MAX_HEADER: usize = 100_000;
 /// Deflate cannot expand data by more than about 1032:1, so a member that claims more
 /// uncompressed bytes per compressed byte than this is lying (or a zip bomb).
-const MAX_DEFLATE_RATIO: u64 = 1040;
+pub(crate) const MAX_DEFLATE_RATIO: u64 = 1040;
 /// Bytes converted per read: the raw bytes of a member are never held whole.
 const CHUNK: usize = 1 << 16;
 

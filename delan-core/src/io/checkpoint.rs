@@ -28,12 +28,12 @@ pub const WEIGHTS_FILE: &str = "model.safetensors";
 pub const STATE_FILE: &str = "model.state";
 /// Largest baseline state read (a GP's active set and Cholesky factors are large; a
 /// hostile size field must still not exhaust memory).
-const MAX_STATE_BYTES: u64 = 4 << 30;
+pub(crate) const MAX_STATE_BYTES: u64 = 4 << 30;
 const FORMAT: &str = "delan-checkpoint";
 /// The format version this code writes.
 pub const VERSION: u32 = 2;
 /// Largest configuration file read (a hostile file must not exhaust memory).
-const MAX_CONFIG_BYTES: u64 = 16 << 20;
+pub(crate) const MAX_CONFIG_BYTES: u64 = 16 << 20;
 /// Slack over the weights' payload allowed for the safetensors header.
 const MAX_HEADER_BYTES: u64 = 1 << 20;
 

@@ -15,7 +15,7 @@ mod dense;
 pub mod gpr;
 pub mod kinds;
 pub mod lwpr;
-mod regressor;
+pub(crate) mod regressor;
 pub mod svr;
 
 pub use control::FitControl;

@@ -267,15 +267,8 @@ pub const MAX_KERNEL_ROWS: usize = 20_000;
 /// up front, so 2^64 - 1 overflowed a capacity.
 pub const MAX_LBFGS_MEMORY: usize = 1_000;
 
-/// `min <= v <= max` for a count, naming `field` and why the maximum is what it is.
-pub(crate) fn count_within(field: &str, v: usize, min: usize, max: usize, why: &str) -> Result<()> {
-    at_least(field, v, min)?;
-    if v <= max {
-        Ok(())
-    } else {
-        crate::error::invalid(field, v, format!("must be <= {max} ({why})"))
-    }
-}
+/// The one bounded-count check ([`crate::bounds::check_count`]), by the name the kinds use.
+pub(crate) use crate::bounds::check_count as count_within;
 
 /// Why [`MAX_KERNEL_ROWS`] is the bound, for messages.
 pub(crate) const KERNEL_ROWS_WHY: &str =

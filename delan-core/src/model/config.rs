@@ -113,14 +113,15 @@ impl NetworkConfig {
 
     /// Rejects sizes no network can have.
     pub fn validate(&self) -> Result<()> {
-        if !(2..=64).contains(&self.n_dof) {
-            return invalid("n_dof", self.n_dof, "must be in 2..=64");
+        use crate::bounds::{MAX_DEPTH, MAX_DOF, MAX_WIDTH};
+        if !(2..=MAX_DOF).contains(&self.n_dof) {
+            return invalid("n_dof", self.n_dof, format!("must be in 2..={MAX_DOF}"));
         }
-        if !(1..=4096).contains(&self.width) {
-            return invalid("width", self.width, "must be in 1..=4096");
+        if !(1..=MAX_WIDTH).contains(&self.width) {
+            return invalid("width", self.width, format!("must be in 1..={MAX_WIDTH}"));
         }
-        if !(1..=32).contains(&self.depth) {
-            return invalid("depth", self.depth, "must be in 1..=32");
+        if !(1..=MAX_DEPTH).contains(&self.depth) {
+            return invalid("depth", self.depth, format!("must be in 1..={MAX_DEPTH}"));
         }
         Ok(())
     }

@@ -2,6 +2,7 @@
 //! and the prior's forces from their outputs.
 use super::config::NetworkConfig;
 use super::dynamics::{Decomposition, InverseDynamics};
+use crate::bounds::{check_count, MAX_DEPTH, MAX_WIDTH};
 use crate::error::{config_err, Result};
 use crate::nn::features::Features;
 use crate::nn::layer::{Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, HIDDEN_GAIN};
@@ -185,6 +186,25 @@ impl Delan {
             spec.width = Some(spec.width.unwrap_or(network.width));
             spec.depth = Some(spec.depth.unwrap_or(network.depth));
             spec.activation = Some(spec.activation.unwrap_or(network.activation));
+            // A prior's own network has the model network's bounds (the bounds table), so a
+            // prior's settings (a user's too) cannot size an allocation that aborts.
+            let name = |f: &str| format!("prior network '{}': {f}", spec.name);
+            let why = "the bounds of a network's layers";
+            check_count(
+                &name("width"),
+                spec.width.expect("resolved"),
+                1,
+                MAX_WIDTH,
+                why,
+            )?;
+            check_count(
+                &name("depth"),
+                spec.depth.expect("resolved"),
+                1,
+                MAX_DEPTH,
+                why,
+            )?;
+            check_count(&name("outputs"), spec.outputs, 1, MAX_WIDTH, why)?;
             let mlp = Mlp::new(
                 &mut params,
                 &mut init,

@@ -72,11 +72,15 @@ pub const ENTRY: PriorEntry = PriorEntry {
                 ),
             });
         }
-        if cfg.width == Some(0) || cfg.depth == Some(0) {
-            return Err(Error::PriorConfig {
-                prior: "blackbox-lagrangian".into(),
-                reason: "width and depth must be at least 1".into(),
-            });
+        let sizes = [("width", cfg.width, crate::bounds::MAX_WIDTH), ("depth", cfg.depth, crate::bounds::MAX_DEPTH)];
+        for (field, v, max) in sizes {
+            if let Some(v) = v {
+                crate::bounds::check_count(field, v, 1, max, "the bounds of a network's layers")
+                    .map_err(|e| Error::PriorConfig {
+                        prior: "blackbox-lagrangian".into(),
+                        reason: e.to_string(),
+                    })?;
+            }
         }
         Ok(Box::new(BlackboxPrior { cfg }))
     },

@@ -74,11 +74,15 @@ pub const ENTRY: PriorEntry = PriorEntry {
                 reason: format!("penalty must be finite and >= 0, got {}", cfg.penalty),
             });
         }
-        if cfg.width == Some(0) || cfg.depth == Some(0) {
-            return Err(Error::PriorConfig {
-                prior: "residual".into(),
-                reason: "width and depth must be at least 1".into(),
-            });
+        let sizes = [("width", cfg.width, crate::bounds::MAX_WIDTH), ("depth", cfg.depth, crate::bounds::MAX_DEPTH)];
+        for (field, v, max) in sizes {
+            if let Some(v) = v {
+                crate::bounds::check_count(field, v, 1, max, "the bounds of a network's layers")
+                    .map_err(|e| Error::PriorConfig {
+                        prior: "residual".into(),
+                        reason: e.to_string(),
+                    })?;
+            }
         }
         let base = registry.build(&cfg.base)?;
         if !base.non_conservative().is_empty() {

@@ -178,12 +178,21 @@ impl Default for TrainConfig {
 impl TrainConfig {
     /// Rejects values out of range before any work is done.
     pub fn validate(&self) -> Result<()> {
+        use crate::bounds::{check_count, MAX_BATCH, MAX_STEPS};
         if self.epochs == 0 {
             return invalid("epochs", self.epochs, "must be at least 1");
         }
+        check_count("epochs", self.epochs, 1, MAX_STEPS, "a budget of work")?;
         if self.batch_size == 0 {
             return invalid("batch_size", self.batch_size, "must be at least 1");
         }
+        check_count(
+            "batch_size",
+            self.batch_size,
+            1,
+            MAX_BATCH,
+            "more samples than any dataset delan reads",
+        )?;
         if !(self.power_weight.is_finite() && self.power_weight >= 0.0) {
             return invalid("power_weight", self.power_weight, "must be >= 0 and finite");
         }
@@ -191,6 +200,14 @@ impl TrainConfig {
             if es.every == 0 || es.patience == 0 {
                 return config_err("early stopping needs every >= 1 and patience >= 1");
             }
+            check_count("eval_every", es.every, 1, MAX_STEPS, "a count of epochs")?;
+            check_count(
+                "patience",
+                es.patience,
+                1,
+                MAX_STEPS,
+                "a count of evaluations",
+            )?;
         }
         Ok(())
     }

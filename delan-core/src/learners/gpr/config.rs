@@ -3,7 +3,7 @@
 use super::kernel::Hyper;
 use crate::error::Result;
 use crate::learners::regressor::{
-    at_least, count_within, positive, within, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS, MAX_LBFGS_MEMORY,
+    count_within, positive, within, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS, MAX_LBFGS_MEMORY,
 };
 use serde::{Deserialize, Serialize};
 
@@ -95,7 +95,13 @@ impl GprConfig {
             count_within(f, v, min, MAX_KERNEL_ROWS, KERNEL_ROWS_WHY)
         };
         rows("gpr.hyper_subset", self.hyper_subset, 2)?;
-        at_least("gpr.max_iters", self.max_iters as usize, 1)?;
+        count_within(
+            "gpr.max_iters",
+            usize::try_from(self.max_iters).unwrap_or(usize::MAX),
+            1,
+            crate::bounds::MAX_STEPS,
+            "a budget of likelihood evaluations",
+        )?;
         count_within(
             "gpr.lbfgs_memory",
             self.lbfgs_memory,
@@ -111,7 +117,13 @@ impl GprConfig {
         if let Some(s) = &self.sparse {
             rows("gpr.sparse.inducing", s.inducing, 1)?;
             if s.selection == InducingSelection::KMeans {
-                at_least("gpr.sparse.kmeans_iters", s.kmeans_iters, 1)?;
+                count_within(
+                    "gpr.sparse.kmeans_iters",
+                    s.kmeans_iters,
+                    1,
+                    crate::bounds::MAX_STEPS,
+                    "a budget of work",
+                )?;
             }
         }
         Ok(())

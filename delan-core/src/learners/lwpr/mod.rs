@@ -21,8 +21,8 @@
 //! which A are activated, R projections; prediction O(K d^2) with no allocation.
 mod entry;
 use super::regressor::{
-    at_least, check_finite, check_len, check_training, positive, within, Regressor, Standardizer,
-    MAX_INPUT_DIM,
+    check_finite, check_len, check_training, count_within, positive, within, Regressor,
+    Standardizer, MAX_INPUT_DIM,
 };
 use crate::error::{Error, Result};
 use crate::learners::control::FitControl;
@@ -31,6 +31,13 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+/// The most receptive fields per output (`lwpr.max_fields`): fields are added as the data
+/// asks, each holding d x d statistics (3.5 KB at d = 21, a 7-joint arm), so 100,000 fields
+/// per joint are about 2.5 GB for seven joints.
+pub const MAX_FIELDS: usize = 100_000;
+pub(crate) const MAX_FIELDS_WHY: &str =
+    "each field holds d x d statistics: 2.5 GB at the bound for a 7-joint arm";
 
 const LEARNER: &str = "lwpr";
 /// Activations below this neither predict nor learn.
@@ -121,7 +128,13 @@ impl LwprConfig {
             f64::MIN_POSITIVE,
             1.0 - f64::EPSILON,
         )?;
-        at_least("lwpr.init_projections", self.init_projections, 1)?;
+        count_within(
+            "lwpr.init_projections",
+            self.init_projections,
+            1,
+            MAX_INPUT_DIM,
+            "no more projections than input dimensions",
+        )?;
         positive("lwpr.init_alpha", self.init_alpha)?;
         if !(self.penalty.is_finite() && self.penalty >= 0.0) {
             return Err(Error::Config(format!(
@@ -129,8 +142,20 @@ impl LwprConfig {
                 self.penalty
             )));
         }
-        at_least("lwpr.max_fields", self.max_fields, 1)?;
-        at_least("lwpr.passes", self.passes, 1)
+        count_within(
+            "lwpr.max_fields",
+            self.max_fields,
+            1,
+            MAX_FIELDS,
+            MAX_FIELDS_WHY,
+        )?;
+        count_within(
+            "lwpr.passes",
+            self.passes,
+            1,
+            crate::bounds::MAX_STEPS,
+            "a budget of work",
+        )
     }
 
     fn max_reg(&self, d: usize) -> usize {
