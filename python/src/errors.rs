@@ -2,7 +2,7 @@
 //! missing file is a `FileNotFoundError`) for files that cannot be read, written or locked,
 //! `ValueError` for everything else a user gave (values, shapes, settings). The message is
 //! the CLI's: the error and its causes, joined by ": ".
-use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyOSError, PyValueError};
 use pyo3::PyErr;
 
 /// A `ValueError` with this message.
@@ -55,6 +55,10 @@ pub fn from_anyhow(err: anyhow::Error) -> PyErr {
             };
         }
         if let Some(e) = cause.downcast_ref::<delan_core::Error>() {
+            // An input this process cannot hold in memory: Python's own exception for it.
+            if matches!(e, delan_core::Error::OutOfMemory { .. }) {
+                return PyMemoryError::new_err(msg);
+            }
             file |= core_is_file(e);
         }
         if let Some(delan_sim::Error::Io { .. }) = cause.downcast_ref::<delan_sim::Error>() {

@@ -452,20 +452,8 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
                 .collect::<Result<_>>()?
         }
     };
-    let samples = Samples::from_trajectories(&chosen)?;
-    // A forward FF-NN has no torque metrics; its errors are the forward ones.
-    let m = ck
-        .model
-        .has_inverse()
-        .then(|| evaluate(&ck.model, &samples))
-        .transpose()?;
-    if let Some(m) = &m {
-        request::ensure_finite("evaluation", m)?;
-    }
-    let forward = ck
-        .model
-        .has_forward()
-        .then(|| json!({ "test": request::forward_report(&ck.model, &samples) }));
+    // The rollouts first, on the trajectories; then the samples, after which the dataset
+    // goes: eval holds one copy of the data at a time beside the predictions, not two.
     let rollout = match args.rollout {
         None => None,
         Some(steps) => {
@@ -479,11 +467,30 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
             Some(evaluate_rollouts(&mut step, &chosen, &opts).context("--rollout")?)
         }
     };
+    let trajectories = labels(&chosen);
+    let n_chosen = chosen.len();
+    let samples = Samples::from_trajectories(&chosen)
+        .with_context(|| format!("evaluating on {}", args.data.display()))?;
+    drop(chosen);
+    drop(data);
+    // A forward FF-NN has no torque metrics; its errors are the forward ones.
+    let m = ck
+        .model
+        .has_inverse()
+        .then(|| evaluate(&ck.model, &samples))
+        .transpose()?;
+    if let Some(m) = &m {
+        request::ensure_finite("evaluation", m)?;
+    }
+    let forward = ck
+        .model
+        .has_forward()
+        .then(|| json!({ "test": request::forward_report(&ck.model, &samples) }));
     let result = json!({
         "model": ck.config.model,
         "checkpoint": args.checkpoint,
         "data": args.data,
-        "trajectories": labels(&chosen),
+        "trajectories": trajectories,
         "test": m.as_ref().map(metrics_json),
         "prior_parameters": prior_report(&ck.model)?,
         "fitted": ck.model.as_baseline().map(|b| b.report()),
@@ -498,7 +505,7 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
             "{} ({}) on {} trajectories of {}",
             args.checkpoint.display(),
             ck.config.model.label(),
-            chosen.len(),
+            n_chosen,
             args.data.display()
         );
         print_metrics(&result);

@@ -794,16 +794,35 @@ impl Samples {
             return Err(Error::Config("no trajectories to take samples from".into()));
         };
         let n_dof = first.n_dof;
+        // Reserved whole and fallibly: the sizes come from the input (a dataset near the npz
+        // bound is 1 GiB, and this is a second copy of it), so a process under a memory limit
+        // refuses it instead of aborting.
+        let values: usize = trajs.iter().map(|t| t.q.len()).sum();
+        let field = |name: &str| {
+            crate::bounds::try_vec::<f64>(values, || {
+                format!(
+                    "the {name} of {} samples ({} trajectories)",
+                    values / n_dof.max(1),
+                    trajs.len()
+                )
+            })
+        };
+        let truth = trajs.iter().all(|t| t.truth.is_some());
         let mut s = Samples {
             n_dof,
-            q: Vec::new(),
-            qd: Vec::new(),
-            qdd: Vec::new(),
-            tau: Vec::new(),
-            truth: trajs
-                .iter()
-                .all(|t| t.truth.is_some())
-                .then(|| (Vec::new(), Vec::new(), Vec::new())),
+            q: field("q")?,
+            qd: field("qd")?,
+            qdd: field("qdd")?,
+            tau: field("tau")?,
+            truth: if truth {
+                Some((
+                    field("true inertial torques")?,
+                    field("true Coriolis torques")?,
+                    field("true gravity torques")?,
+                ))
+            } else {
+                None
+            },
         };
         for t in trajs {
             if t.n_dof != n_dof {

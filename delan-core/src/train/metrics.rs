@@ -65,12 +65,21 @@ pub struct Predictions {
 pub fn predict(model: &dyn InverseDynamics, samples: &Samples) -> Result<Predictions> {
     let n = samples.n_dof;
     let dtype = model.params().dtype();
+    let decomposed = model.has_decomposition();
+    // Sized by the input: reserved fallibly (crate::bounds::try_vec), so a dataset this
+    // process cannot hold predictions for is an error, not an abort.
+    let values = samples.q.len();
+    let room = |part: &str, needed: bool| {
+        crate::bounds::try_vec::<f64>(if needed { values } else { 0 }, || {
+            format!("the predicted {part} of {} samples", samples.len())
+        })
+    };
     let mut out = Predictions {
-        torque: Vec::with_capacity(samples.q.len()),
-        decomposed: model.has_decomposition(),
-        inertial: Vec::with_capacity(samples.q.len()),
-        coriolis: Vec::with_capacity(samples.q.len()),
-        gravity: Vec::with_capacity(samples.q.len()),
+        torque: room("torques", true)?,
+        decomposed,
+        inertial: room("inertial torques", decomposed)?,
+        coriolis: room("Coriolis torques", decomposed)?,
+        gravity: room("gravity torques", decomposed)?,
         non_conservative: Vec::new(),
         mass_matrix_eigenvalues: None,
     };
@@ -284,7 +293,9 @@ pub fn predict_forward(model: &dyn InverseDynamics, samples: &Samples) -> Result
     let dtype = model.params().dtype();
     let device = model.params().device();
     let len = samples.len();
-    let mut out = Vec::with_capacity(samples.q.len());
+    let mut out = crate::bounds::try_vec::<f64>(samples.q.len(), || {
+        format!("the predicted accelerations of {len} samples")
+    })?;
     const CHUNK: usize = 2048;
     let mut a = 0;
     while a < len {
