@@ -1,0 +1,2 @@
+robot: arm
+joints: [j1, j2]
