@@ -71,6 +71,18 @@ impl Recorder {
     pub fn create(path: impl AsRef<Path>, metadata: &BTreeMap<String, String>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         let lock = ArtifactLock::acquire(&path)?;
+        Self::create_locked(path, lock, metadata)
+    }
+
+    /// [`Recorder::create`] under `lock`, the caller's lock on `path` (taken by
+    /// [`delan_core::io::artifact::lock_output_target`], which checks the path again under
+    /// it).
+    pub fn create_locked(
+        path: impl AsRef<Path>,
+        lock: ArtifactLock,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<Self> {
+        let path = path.as_ref().to_path_buf();
         let file = AtomicFile::create(&path)?;
         let mut writer = mcap::WriteOptions::new()
             .profile("")

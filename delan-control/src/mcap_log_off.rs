@@ -31,6 +31,15 @@ impl Recorder {
         Err(unavailable(path.as_ref()))
     }
 
+    /// Always the error [`NO_MCAP`].
+    pub fn create_locked(
+        path: impl AsRef<Path>,
+        _lock: delan_core::io::artifact::ArtifactLock,
+        _metadata: &BTreeMap<String, String>,
+    ) -> Result<Self> {
+        Err(unavailable(path.as_ref()))
+    }
+
     pub fn write_execution(&mut self, _ex: &Execution) -> Result<()> {
         match *self {}
     }

@@ -331,7 +331,7 @@ impl OnlineRequest {
     pub fn run_with(
         &self,
         catalog: &Catalog,
-        hooks: crate::Hooks,
+        mut hooks: crate::Hooks,
     ) -> Result<(OnlineConfig, OnlineReport)> {
         let cfg = self.config(catalog)?;
         if cfg.trajectories == TrajectoryKind::Characters {
@@ -346,12 +346,14 @@ impl OnlineRequest {
             inputs.extend(self.urdf.as_deref());
             inputs.extend(self.robot_profile.as_deref());
             inputs.extend(self.read_files.iter().map(PathBuf::as_path));
-            delan_core::io::artifact::check_output_target(
+            // Checked, locked, checked again under the lock (as every checkpoint and
+            // dataset writer does); the recorder holds this lock to the end.
+            hooks.record_lock = Some(delan_core::io::artifact::lock_output_target(
                 path,
                 self.force,
                 delan_core::io::artifact::TargetKind::File,
                 &inputs,
-            )?;
+            )?);
         }
         let report = crate::run_online_with(&cfg, catalog, hooks)?;
         Ok((cfg, report))

@@ -166,6 +166,10 @@ pub struct Hooks {
     /// control step or, waiting for lockstep epochs, within about 10 ms plus the epoch in
     /// progress, and returns [`crate::Error::Cancelled`]; nothing is recorded.
     pub cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// The lock on [`OnlineConfig::record`], taken by a caller that checked the path under
+    /// it ([`delan_core::io::artifact::lock_output_target`], as [`crate::request::
+    /// OnlineRequest::run_with`] does); the recorder then holds it instead of taking its own.
+    pub record_lock: Option<delan_core::io::artifact::ArtifactLock>,
 }
 
 /// Runs an online experiment as configured.
@@ -298,7 +302,7 @@ pub fn run_online_with(
             tr.cancel_on(flag.clone());
         }
     }
-    let mut log = RunLog::new(cfg, hooks.on_execution.take())?;
+    let mut log = RunLog::new(cfg, hooks.on_execution.take(), hooks.record_lock.take())?;
     // After the trainer is spawned, so it keeps normal priority.
     let session = RealtimeSession::enter(cfg, trainer.as_ref());
     log.loop_cpu = session.loop_cpu();
@@ -538,7 +542,11 @@ struct RunLog {
 }
 
 impl RunLog {
-    fn new(cfg: &OnlineConfig, observer: Option<ExecutionObserver>) -> Result<Self> {
+    fn new(
+        cfg: &OnlineConfig,
+        observer: Option<ExecutionObserver>,
+        lock: Option<delan_core::io::artifact::ArtifactLock>,
+    ) -> Result<Self> {
         let realtime = cfg.clock == Clock::Realtime;
         let deadline = Duration::from_secs_f64(1.0 / cfg.feedforward_hz);
         let recorder = match &cfg.record {
@@ -548,7 +556,10 @@ impl RunLog {
                     "config".to_string(),
                     serde_json::to_string(cfg).map_err(|e| Error::Config(e.to_string()))?,
                 );
-                Some(Recorder::create(path, &meta)?)
+                Some(match lock {
+                    Some(lock) => Recorder::create_locked(path, lock, &meta)?,
+                    None => Recorder::create(path, &meta)?,
+                })
             }
             None => None,
         };
