@@ -42,6 +42,11 @@ pub const MAX_DOF: usize = 64;
 /// [`MAX_NPZ_VALUES`]: crate::dataset::npz::MAX_NPZ_VALUES
 pub const MAX_BATCH: usize = crate::dataset::npz::MAX_NPZ_VALUES / 8;
 
+/// The largest CSV log or MCAP recording read, bytes: files are read whole, and a log
+/// within the dataset value bound ([`crate::dataset::npz::MAX_NPZ_VALUES`], 2^27 values) as
+/// text of up to 32 bytes a value is 4 GiB.
+pub const MAX_LOG_BYTES: u64 = 4 << 30;
+
 /// A maximum, with its unit for the table.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Limit {
@@ -197,11 +202,24 @@ pub const TABLE: &[Bound] = &[
         why: "numpy itself writes headers under 10,000 bytes",
     },
     Bound {
+        field: "CSV log, MCAP recording (file size)",
+        given_in: "import FILES, --data, --input",
+        max: Limit::Bytes(MAX_LOG_BYTES),
+        why: "read whole; 2^27 values as text of up to 32 bytes each",
+    },
+    Bound {
+        field: "values in a CSV log",
+        given_in: "import FILES, Dataset.from_csv",
+        max: count(crate::dataset::npz::MAX_NPZ_VALUES),
+        why: "the npz bound: 1 GiB as f64",
+    },
+    Bound {
         field: "|value| in a dataset",
         given_in: "--data (npz, CSV, MCAP), Dataset.from_arrays",
         max: Limit::Value(crate::dataset::MAX_ABS),
         why: "metrics square powers qd^T tau; past 1e60 they could overflow f64",
     },
+    #[cfg(feature = "mcap")]
     Bound {
         field: "MCAP chunk (uncompressed)",
         given_in: "--data, --input (recordings)",
@@ -221,6 +239,43 @@ pub const TABLE: &[Bound] = &[
         why: "a GP at the kernel-row bound holds two 3.2 GB matrices",
     },
 ];
+
+/// The bytes of the file `path`, at most `max`: a larger file is [`Error::Invalid`] naming
+/// it and the bound before anything is read, and the buffer is reserved fallibly
+/// ([`try_vec`]), so a file this process cannot hold is [`Error::OutOfMemory`], not an abort.
+pub fn read_file(path: &std::path::Path, max: u64) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    if len > max {
+        return crate::error::invalid(
+            path.display().to_string(),
+            format!("{len} bytes"),
+            format!(
+                "more than the {} a log may have (delan bounds)",
+                Limit::Bytes(max)
+            ),
+        );
+    }
+    let mut buf = try_vec::<u8>(len as usize, || format!("reading {}", path.display()))?;
+    // Read at most max + 1 bytes: a file that grew since its size was taken is refused too.
+    file.take(max + 1).read_to_end(&mut buf).map_err(io)?;
+    if buf.len() as u64 > max {
+        return crate::error::invalid(
+            path.display().to_string(),
+            "a growing file",
+            format!(
+                "more than the {} a log may have (delan bounds)",
+                Limit::Bytes(max)
+            ),
+        );
+    }
+    Ok(buf)
+}
 
 /// `min <= v <= max` for a count, naming `field` and why the maximum is what it is: the one
 /// check every bounded count goes through.
@@ -272,6 +327,17 @@ mod tests {
         let e = check_count("batch", 0, 1, 8, "x").unwrap_err();
         assert_eq!(e.to_string(), "batch = 0: must be >= 1");
         check_count("batch", 8, 1, 8, "x").unwrap();
+    }
+
+    #[test]
+    fn a_file_past_its_bound_is_refused_before_it_is_read() {
+        let p = std::env::temp_dir().join(format!("delan-bounds-{}.csv", std::process::id()));
+        std::fs::write(&p, b"0123456789").unwrap();
+        assert_eq!(read_file(&p, 10).unwrap(), b"0123456789");
+        let e = read_file(&p, 9).unwrap_err().to_string();
+        assert!(e.contains("10 bytes: more than the 9 bytes a log may have"), "{e}");
+        std::fs::remove_file(&p).unwrap();
+        assert!(matches!(read_file(&p, 9), Err(Error::Io { .. })));
     }
 
     #[test]

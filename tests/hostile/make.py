@@ -30,7 +30,10 @@ def npz(rel, members, compress=False):
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as z:
         for name, data in members:
-            z.writestr(name, data)
+            # A fixed time stamp, so the script remakes the committed files byte for byte.
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+            z.writestr(info, data)
     out(rel, buf.getvalue())
 
 
@@ -84,6 +87,7 @@ out("csv/nan-cell.csv", "\n".join(rows[:50] + ["nan,0,0,0"] + rows[50:]) + "\n")
 out("csv/text-cell.csv", "\n".join(rows[:50] + ["abc,0,0,0"] + rows[50:]) + "\n")
 out("csv/too-few-columns.csv", "\n".join(r.rsplit(",", 2)[0] for r in rows) + "\n")
 out("csv/ragged-row.csv", "\n".join(rows[:20] + ["1,2,3"] + rows[20:]) + "\n")
+out("csv/not-utf8.csv", b"0.1,0.2,0.3,0.4\n\xff\xfe,0,0,0\n")
 out("csv/time-goes-back.csv", "\n".join("%g,%s" % (0.002 * (i if i != 100 else 10), r) for i, r in enumerate(rows)) + "\n")
 
 # ---- urdf (delan dynamics) ----

@@ -168,9 +168,10 @@ fn split(line: &str, d: Delimiter) -> Vec<&str> {
 /// `#` are skipped; every data line must have the same number of columns, at least as many
 /// as the map reads, and every value read must be a finite number.
 pub fn read_csv(path: &Path, label: &str, opts: &CsvOptions) -> Result<RawTrajectory> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+    let bytes = crate::bounds::read_file(path, crate::bounds::MAX_LOG_BYTES)?;
+    let text = String::from_utf8(bytes).map_err(|e| Error::Dataset {
         path: path.to_path_buf(),
-        source,
+        reason: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
     })?;
     parse_csv(&text, path, label, opts)
 }
@@ -277,6 +278,21 @@ pub fn parse_csv(text: &str, path: &Path, label: &str, opts: &CsvOptions) -> Res
             }
             Ok(())
         };
+        // The dataset value bound, counted as the rows come (a log's size alone does not
+        // bound them: "0\n" is two bytes a value).
+        let held = q.len()
+            + tau.len()
+            + qd.as_ref().map_or(0, Vec::len)
+            + qdd.as_ref().map_or(0, Vec::len);
+        if held + width > crate::dataset::npz::MAX_NPZ_VALUES {
+            return Err(bad(
+                line_no,
+                format!(
+                    "more than {} values, the most a dataset may hold (delan bounds)",
+                    crate::dataset::npz::MAX_NPZ_VALUES
+                ),
+            ));
+        }
         push(&mut q, &map.q)?;
         push(&mut tau, &map.tau)?;
         if let (Some(v), Some(r)) = (qd.as_mut(), map.qd.as_ref()) {

@@ -679,10 +679,7 @@ impl Partial {
 /// the data-section CRC fails too.
 pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
     let path = path.as_ref();
-    let buf = std::fs::read(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let buf = crate::bounds::read_file(path, crate::bounds::MAX_LOG_BYTES)?;
     parse_recording(&buf, path)
 }
 
