@@ -330,12 +330,42 @@ mod tests {
     }
 
     #[test]
+    fn the_table_states_the_maxima_the_checks_apply() {
+        use crate::model::NetworkConfig;
+        use crate::Activation;
+        use crate::train::TrainConfig;
+        let net = |w, d| NetworkConfig::new(2, w, d, Activation::SOFTPLUS);
+        assert!(net(MAX_WIDTH, MAX_DEPTH).is_ok());
+        assert!(net(MAX_WIDTH + 1, 1).is_err() && net(1, MAX_DEPTH + 1).is_err());
+        assert!(NetworkConfig::new(MAX_DOF + 1, 8, 1, Activation::SOFTPLUS).is_err());
+        let train = |epochs, batch_size| TrainConfig {
+            epochs,
+            batch_size,
+            ..Default::default()
+        };
+        assert!(train(MAX_STEPS, MAX_BATCH).validate().is_ok());
+        assert!(train(MAX_STEPS + 1, 1).validate().is_err());
+        assert!(train(1, MAX_BATCH + 1).validate().is_err());
+        // Every row says why, and no field is listed twice.
+        let mut fields: Vec<&str> = TABLE.iter().map(|b| b.field).collect();
+        assert!(TABLE
+            .iter()
+            .all(|b| !b.why.is_empty() && !b.given_in.is_empty()));
+        fields.sort();
+        fields.dedup();
+        assert_eq!(fields.len(), TABLE.len());
+    }
+
+    #[test]
     fn a_file_past_its_bound_is_refused_before_it_is_read() {
         let p = std::env::temp_dir().join(format!("delan-bounds-{}.csv", std::process::id()));
         std::fs::write(&p, b"0123456789").unwrap();
         assert_eq!(read_file(&p, 10).unwrap(), b"0123456789");
         let e = read_file(&p, 9).unwrap_err().to_string();
-        assert!(e.contains("10 bytes: more than the 9 bytes a log may have"), "{e}");
+        assert!(
+            e.contains("10 bytes: more than the 9 bytes a log may have"),
+            "{e}"
+        );
         std::fs::remove_file(&p).unwrap();
         assert!(matches!(read_file(&p, 9), Err(Error::Io { .. })));
     }

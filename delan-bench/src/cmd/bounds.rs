@@ -21,9 +21,26 @@ const THREADS: Bound = Bound {
           take over 120 s at 720 MB",
 };
 
+/// The rollout lengths of `delan eval`.
+const ROLLOUT: [Bound; 2] = [
+    Bound {
+        field: "eval --rollout",
+        given_in: "eval flags",
+        max: Limit::Count(super::train::MAX_ROLLOUT_STEPS),
+        why: "every state of a window is kept; past it every learned model has diverged",
+    },
+    Bound {
+        field: "eval --rollout-stride",
+        given_in: "eval flags",
+        max: Limit::Count(super::train::MAX_ROLLOUT_STRIDE),
+        why: "windows further apart leave most datasets with one",
+    },
+];
+
 /// Every bound, in the order printed.
 pub fn table() -> Vec<Bound> {
     let mut t = delan_control::bounds::table();
+    t.extend(ROLLOUT);
     t.push(THREADS);
     t
 }

@@ -135,6 +135,13 @@ pub struct MassFlags {
     pub separate_gravity: bool,
 }
 
+/// The longest `eval --rollout`: the rollout keeps every state of a window (steps x joints
+/// x 2 values per window), and past 100,000 steps every learned model has diverged.
+pub const MAX_ROLLOUT_STEPS: u64 = 100_000;
+/// The largest `eval --rollout-stride`: windows further apart than a million samples leave
+/// most datasets with one window.
+pub const MAX_ROLLOUT_STRIDE: u64 = 1_000_000;
+
 /// Reads `--prior-config`: inline JSON or `@FILE`.
 pub fn parse_prior_config(arg: Option<&str>) -> Result<Option<serde_json::Value>> {
     super::parse_json_object("--prior-config", arg)
@@ -161,10 +168,10 @@ pub struct EvalArgs {
     /// Also replay windows of STEPS steps through the model's forward dynamics from their
     /// measured initial state under their measured torques, and report the position and
     /// velocity errors after 1, 10, 100, ... and STEPS steps.
-    #[arg(long, value_name = "STEPS", value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    #[arg(long, value_name = "STEPS", value_parser = clap::value_parser!(u64).range(1..=MAX_ROLLOUT_STEPS))]
     pub rollout: Option<u64>,
     /// Rollout windows start every this many samples.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=MAX_ROLLOUT_STRIDE))]
     pub rollout_stride: u64,
     /// Rollout integrator: euler, symplectic-euler or rk4.
     #[arg(long, default_value_t = Integrator::Rk4)]
