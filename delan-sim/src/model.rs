@@ -15,8 +15,10 @@
 //! The URDF links' inertial parameters are kept as the file gives them ([`LinkInertial`]), so
 //! they can be changed after loading ([`Model::set_link_inertial`],
 //! [`Model::scale_link_inertias`]): the body inertias are then derived again by the same code,
-//! in the same order, as when the model was built.
-use crate::error::Result;
+//! in the same order, as when the model was built. That code (the link checks and the body
+//! inertias) lives here, with the model it derives, and the URDF loader calls it: the model
+//! depends on nothing of the loader.
+use crate::error::{Error, Result};
 use crate::spatial::{ArticulatedInertia, Force, Inertia, Mat3, Motion, Se3, Vec3};
 
 /// The kind of a 1-dof joint.
@@ -370,8 +372,7 @@ impl Model {
     }
 
     fn replace_links(&mut self, links: Vec<LinkInertial>) -> Result<()> {
-        let inertias =
-            crate::urdf::body_inertias(&links, &self.attachments, &self.joints, &self.turns)?;
+        let inertias = body_inertias(&links, &self.attachments, &self.joints, &self.turns)?;
         self.links = links;
         self.inertias = inertias;
         Ok(())
@@ -389,4 +390,105 @@ impl Model {
             })
         }
     }
+}
+
+/// Relative tolerance of the triangle-inequality check on principal moments, loose enough for
+/// URDFs that print inertias to a few digits.
+const TRIANGLE_RTOL: f64 = 1e-9;
+
+/// `Ok` when every component of `v` is finite, else an error naming `element` and `what`.
+pub(crate) fn finite3(element: &str, what: &str, v: &[f64; 3]) -> Result<()> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::InvalidValue {
+            element: element.to_string(),
+            reason: format!("{what} {v:?} is not finite"),
+        })
+    }
+}
+
+/// The link's spatial inertia in its own frame, after checking mass and tensor.
+pub(crate) fn link_inertia(inertial: &LinkInertial) -> Result<Inertia> {
+    let name = &inertial.link;
+    let m = inertial.mass;
+    if !m.is_finite() {
+        return Err(Error::InvalidValue {
+            element: name.clone(),
+            reason: format!("mass {m} is not finite"),
+        });
+    }
+    if m < 0.0 {
+        return Err(Error::NegativeMass {
+            link: name.clone(),
+            mass: m,
+        });
+    }
+    let [ixx, ixy, ixz, iyy, iyz, izz] = inertial.inertia;
+    let i = Mat3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz);
+    if i.iter().any(|x| !x.is_finite()) {
+        return Err(Error::InvalidValue {
+            element: name.clone(),
+            reason: "inertia tensor is not finite".to_string(),
+        });
+    }
+    if m == 0.0 && i == Mat3::zeros() {
+        // A massless link (a frame marker); nothing to check.
+        return Ok(Inertia::zero());
+    }
+    let mut moments: [f64; 3] = nalgebra::SymmetricEigen::new(i).eigenvalues.into();
+    moments.sort_by(f64::total_cmp);
+    if moments[0] <= 0.0 {
+        return Err(Error::InertiaNotPositiveDefinite {
+            link: name.clone(),
+            moments,
+        });
+    }
+    if moments[0] + moments[1] < moments[2] * (1.0 - TRIANGLE_RTOL) {
+        return Err(Error::InertiaTriangleInequality {
+            link: name.clone(),
+            moments,
+        });
+    }
+    finite3(name, "origin xyz", &inertial.origin_xyz)?;
+    finite3(name, "origin rpy", &inertial.origin_rpy)?;
+    let frame = Se3::from_xyz_rpy(inertial.origin_xyz, inertial.origin_rpy);
+    let i_c = frame.rotation * i * frame.rotation.transpose();
+    Ok(Inertia::from_com(m, frame.translation, i_c))
+}
+
+/// Body inertias in the (axis-aligned) body frames: each link's inertia placed in its body,
+/// summed in traversal order, then turned with its body. Loading and
+/// [`Model::set_link_inertial`] / [`Model::scale_link_inertias`] both derive them here.
+///
+/// A body whose whole subtree is massless has `D = S^T I^A S = 0`: its acceleration is
+/// undefined, so it is refused ([`Error::MasslessLink`]) rather than left to give NaN in ABA.
+pub(crate) fn body_inertias(
+    links: &[LinkInertial],
+    attachments: &[Attachment],
+    joints: &[Joint],
+    turns: &[Mat3],
+) -> Result<Vec<Inertia>> {
+    let mut inertias = vec![Inertia::zero(); joints.len() + 1];
+    for a in attachments {
+        let y = link_inertia(&links[a.link])?;
+        inertias[a.body] = inertias[a.body].add(&a.placement.act_inertia(&y));
+    }
+    let mut subtree_mass: Vec<f64> = inertias.iter().map(|y| y.mass).collect();
+    for k in (0..joints.len()).rev() {
+        let p = joints[k].parent;
+        subtree_mass[p] += subtree_mass[k + 1];
+    }
+    for (k, j) in joints.iter().enumerate() {
+        if subtree_mass[k + 1] <= 0.0 {
+            return Err(Error::MasslessLink {
+                link: j.link.clone(),
+                joint: j.name.clone(),
+            });
+        }
+    }
+    for (y, turn) in inertias.iter_mut().zip(turns) {
+        *y = Se3::new(turn.transpose(), Vec3::zeros()).act_inertia(y);
+    }
+    Ok(inertias)
 }

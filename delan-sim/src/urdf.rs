@@ -6,18 +6,16 @@
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
-use nalgebra::{Rotation3, SymmetricEigen, Unit};
+use nalgebra::{Rotation3, Unit};
 
 use crate::error::{Error, Result};
-use crate::model::{Attachment, Frame, Joint, JointKind, LinkInertial, Model};
-use crate::spatial::{Inertia, Mat3, Se3, Vec3};
+use crate::model::{
+    body_inertias, finite3, link_inertia, Attachment, Frame, Joint, JointKind, LinkInertial, Model,
+};
+use crate::spatial::{Mat3, Se3, Vec3};
 
 /// Standard gravity along `-z`, the default of every model.
 pub const DEFAULT_GRAVITY: [f64; 3] = [0.0, 0.0, -9.81];
-
-/// Relative tolerance of the triangle-inequality check on principal moments, loose enough for
-/// URDFs that print inertias to a few digits.
-const TRIANGLE_RTOL: f64 = 1e-9;
 
 /// A joint to be turned into a fixed joint at a given position.
 #[derive(Clone, Debug, PartialEq)]
@@ -269,17 +267,6 @@ fn attribute<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
     None
 }
 
-fn finite3(element: &str, what: &str, v: &[f64; 3]) -> Result<()> {
-    if v.iter().all(|x| x.is_finite()) {
-        Ok(())
-    } else {
-        Err(Error::InvalidValue {
-            element: element.to_string(),
-            reason: format!("{what} {v:?} is not finite"),
-        })
-    }
-}
-
 /// The unit vector along a finite joint axis a: (a / m) / |a / m| with m = max_i |a_i|,
 /// so that |a| neither overflows (1e308 components, whose norm is infinite and whose
 /// quotient by it is zero) nor underflows (subnormal components); a zero axis is an error.
@@ -313,55 +300,6 @@ fn link_inertial(link: &urdf_rs::Link, declared: &HashSet<String>) -> LinkInerti
         origin_xyz: i.origin.xyz.0,
         origin_rpy: i.origin.rpy.0,
     }
-}
-
-/// The link's spatial inertia in its own frame, after checking mass and tensor.
-fn link_inertia(inertial: &LinkInertial) -> Result<Inertia> {
-    let name = &inertial.link;
-    let m = inertial.mass;
-    if !m.is_finite() {
-        return Err(Error::InvalidValue {
-            element: name.clone(),
-            reason: format!("mass {m} is not finite"),
-        });
-    }
-    if m < 0.0 {
-        return Err(Error::NegativeMass {
-            link: name.clone(),
-            mass: m,
-        });
-    }
-    let [ixx, ixy, ixz, iyy, iyz, izz] = inertial.inertia;
-    let i = Mat3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz);
-    if i.iter().any(|x| !x.is_finite()) {
-        return Err(Error::InvalidValue {
-            element: name.clone(),
-            reason: "inertia tensor is not finite".to_string(),
-        });
-    }
-    if m == 0.0 && i == Mat3::zeros() {
-        // A massless link (a frame marker); nothing to check.
-        return Ok(Inertia::zero());
-    }
-    let mut moments: [f64; 3] = SymmetricEigen::new(i).eigenvalues.into();
-    moments.sort_by(f64::total_cmp);
-    if moments[0] <= 0.0 {
-        return Err(Error::InertiaNotPositiveDefinite {
-            link: name.clone(),
-            moments,
-        });
-    }
-    if moments[0] + moments[1] < moments[2] * (1.0 - TRIANGLE_RTOL) {
-        return Err(Error::InertiaTriangleInequality {
-            link: name.clone(),
-            moments,
-        });
-    }
-    finite3(name, "origin xyz", &inertial.origin_xyz)?;
-    finite3(name, "origin rpy", &inertial.origin_rpy)?;
-    let frame = Se3::from_xyz_rpy(inertial.origin_xyz, inertial.origin_rpy);
-    let i_c = frame.rotation * i * frame.rotation.transpose();
-    Ok(Inertia::from_com(m, frame.translation, i_c))
 }
 
 /// A pending visit of the depth-first traversal.
@@ -567,42 +505,6 @@ fn build(
         attachments,
         turns,
     })
-}
-
-/// Body inertias in the (axis-aligned) body frames: each link's inertia placed in its body,
-/// summed in traversal order, then turned with its body. Loading and
-/// [`Model::set_link_inertial`] / [`Model::scale_link_inertias`] both derive them here.
-///
-/// A body whose whole subtree is massless has `D = S^T I^A S = 0`: its acceleration is
-/// undefined, so it is refused ([`Error::MasslessLink`]) rather than left to give NaN in ABA.
-pub(crate) fn body_inertias(
-    links: &[LinkInertial],
-    attachments: &[Attachment],
-    joints: &[Joint],
-    turns: &[Mat3],
-) -> Result<Vec<Inertia>> {
-    let mut inertias = vec![Inertia::zero(); joints.len() + 1];
-    for a in attachments {
-        let y = link_inertia(&links[a.link])?;
-        inertias[a.body] = inertias[a.body].add(&a.placement.act_inertia(&y));
-    }
-    let mut subtree_mass: Vec<f64> = inertias.iter().map(|y| y.mass).collect();
-    for k in (0..joints.len()).rev() {
-        let p = joints[k].parent;
-        subtree_mass[p] += subtree_mass[k + 1];
-    }
-    for (k, j) in joints.iter().enumerate() {
-        if subtree_mass[k + 1] <= 0.0 {
-            return Err(Error::MasslessLink {
-                link: j.link.clone(),
-                joint: j.name.clone(),
-            });
-        }
-    }
-    for (y, turn) in inertias.iter_mut().zip(turns) {
-        *y = Se3::new(turn.transpose(), Vec3::zeros()).act_inertia(y);
-    }
-    Ok(inertias)
 }
 
 /// The joint displacement by `q` about / along a unit axis: `(Rot(a, q), 0)` or `(I, a q)`.
