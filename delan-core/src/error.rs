@@ -1,4 +1,10 @@
 //! The one error type of delan-core.
+//!
+//! This file sits below every other module of the crate (they all return its [`Error`]), so
+//! it names none of them: what a variant carries from above (the conformance kit's report)
+//! it holds through a trait defined here.
+use std::any::Any;
+use std::fmt;
 use std::path::PathBuf;
 
 /// Everything delan-core can refuse: bad files, bad data, bad configuration, failed training.
@@ -125,14 +131,14 @@ pub enum Error {
     #[error("input {path}: {reason}")]
     Input { path: PathBuf, reason: String },
 
-    /// A prior that fails the conformance kit ([`crate::prior::check()`]): the failed
-    /// checks by name, then the report (every check, with each failure's case, state and
-    /// numbers).
+    /// A prior that fails the conformance kit (`prior::check`): the failed checks by name,
+    /// then the report (every check, with each failure's case, state and numbers). The
+    /// report is the kit's `CheckReport`, which `report` dereferences to.
     #[error("prior '{prior}' fails conformance check(s) {failed}\n{report}")]
     Conformance {
         prior: String,
         failed: String,
-        report: Box<crate::prior::check::CheckReport>,
+        report: Box<dyn ConformanceReport>,
     },
 
     /// A step of a run failed (`what`: "training", "fitting gpr"): nothing was written.
@@ -146,6 +152,21 @@ pub enum Error {
         learner: &'static str,
         reason: String,
     },
+}
+
+/// The report [`Error::Conformance`] carries. The kit's report type builds models, so it lives
+/// above this file; the variant holds it through this trait, which only that type implements
+/// (the trait is sealed), and `dyn ConformanceReport` dereferences to it where the kit is
+/// defined (so `report.failed()` and `report.rows` read as on the report itself).
+pub trait ConformanceReport: fmt::Display + fmt::Debug + Send + Sync + sealed::Sealed {
+    /// The report as `Any`, for the dereference to its one concrete type.
+    fn as_any(&self) -> &dyn Any;
+}
+
+/// Keeps [`ConformanceReport`] to the crate's one implementation.
+pub(crate) mod sealed {
+    /// Implemented by the conformance kit's report only.
+    pub trait Sealed {}
 }
 
 /// Result with the crate's [`Error`].

@@ -352,6 +352,26 @@ impl CheckReport {
     }
 }
 
+impl crate::error::sealed::Sealed for CheckReport {}
+
+impl crate::error::ConformanceReport for CheckReport {
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+}
+
+/// [`Error::Conformance`] holds its report as a `dyn ConformanceReport` (the error type
+/// cannot name this module: it sits below it); this gives the report back as itself.
+impl std::ops::Deref for dyn crate::error::ConformanceReport {
+    type Target = CheckReport;
+
+    fn deref(&self) -> &CheckReport {
+        self.as_any()
+            .downcast_ref()
+            .expect("the trait is sealed: CheckReport is its one implementation")
+    }
+}
+
 /// At most this many failures are printed per check (the count of the rest is).
 const MAX_FAILURES: usize = 4;
 
