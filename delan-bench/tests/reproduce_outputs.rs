@@ -205,7 +205,7 @@ fn a_second_run_into_the_same_out_is_refused() {
     let out = d.join("out");
     std::fs::create_dir(&out).unwrap();
     // The lock a running `reproduce` holds on its --out (through a link too).
-    let held = delan_core::io::artifact::OutputDir::open(&out).unwrap();
+    let held = delan_core::io::preflight::OutputDir::open(&out).unwrap();
     let link = d.join("link");
     std::os::unix::fs::symlink(&out, &link).unwrap();
     for target in [&out, &link] {

@@ -67,7 +67,7 @@ impl Recorder {
     /// Starts a recording that will replace `path` when finished; `metadata` (e.g. the run's
     /// configuration as JSON) is stored as an MCAP metadata record named `delan`. Whether an
     /// existing `path` may be replaced is the caller's decision
-    /// ([`delan_core::io::artifact::check_output_target`]).
+    /// ([`delan_core::io::preflight::check_output_target`]).
     pub fn create(path: impl AsRef<Path>, metadata: &BTreeMap<String, String>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         let lock = ArtifactLock::acquire(&path)?;

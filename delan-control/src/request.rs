@@ -335,7 +335,7 @@ impl OnlineRequest {
     ) -> Result<(OnlineConfig, OnlineReport)> {
         let cfg = self.config(catalog)?;
         if cfg.trajectories == TrajectoryKind::Characters {
-            delan_core::io::artifact::check_input_file(&cfg.data)?;
+            delan_core::io::preflight::check_input_file(&cfg.data)?;
         }
         if let Some(path) = &cfg.record {
             // Every file the run reads is an input the recording must not replace.
@@ -346,10 +346,10 @@ impl OnlineRequest {
             inputs.extend(self.urdf.as_deref());
             inputs.extend(self.robot_profile.as_deref());
             inputs.extend(self.read_files.iter().map(PathBuf::as_path));
-            delan_core::io::artifact::check_output_target(
+            delan_core::io::preflight::check_output_target(
                 path,
                 self.force,
-                delan_core::io::artifact::TargetKind::File,
+                delan_core::io::preflight::TargetKind::File,
                 &inputs,
             )?;
         }

@@ -115,7 +115,7 @@ impl Dataset {
     /// `delan online --record`.
     #[staticmethod]
     fn from_npz(path: PathBuf) -> PyResult<Dataset> {
-        delan_core::io::artifact::check_input_file(&path).py()?;
+        delan_core::io::preflight::check_input_file(&path).py()?;
         let loaded = delan_core::dataset::load(
             std::slice::from_ref(&path),
             &delan_core::dataset::LoadOptions::default(),
@@ -396,7 +396,7 @@ impl Dataset {
     /// rules; the file is written whole or not at all).
     #[pyo3(signature = (path, compress=false, force=false))]
     fn save_npz(&self, path: PathBuf, compress: bool, force: bool) -> PyResult<()> {
-        use delan_core::io::artifact::{lock_output_target, TargetKind};
+        use delan_core::io::preflight::{lock_output_target, TargetKind};
         let source = PathBuf::from(&self.source);
         let inputs: Vec<&std::path::Path> = if source.is_file() {
             vec![source.as_path()]

@@ -350,10 +350,10 @@ impl Model {
     /// `force`, and the directory is locked while written.
     #[pyo3(signature = (path, force=false))]
     fn save(&self, path: PathBuf, force: bool) -> PyResult<()> {
-        let _lock = delan_core::io::artifact::lock_output_target(
+        let _lock = delan_core::io::preflight::lock_output_target(
             &path,
             force,
-            delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
+            delan_core::io::preflight::TargetKind::Dir(&checkpoint::FILES),
             &[],
         )
         .py()?;

@@ -70,7 +70,7 @@ fn load_model(args: &DynamicsArgs, catalog: &delan_control::Catalog) -> Result<M
             )
         }
         (None, Some(path)) => {
-            delan_core::io::artifact::check_input_file(path)?;
+            delan_core::io::preflight::check_input_file(path)?;
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read URDF file {}", path.display()))?;
             let options = match &args.robot_profile {
@@ -152,7 +152,7 @@ fn print_vector(name: &str, x: &[f64]) {
 
 pub fn run(args: DynamicsArgs, catalog: &delan_control::Catalog) -> Result<()> {
     let model = load_model(&args, catalog)?;
-    delan_core::io::artifact::check_input_file(&args.input)?;
+    delan_core::io::preflight::check_input_file(&args.input)?;
     let text = std::fs::read_to_string(&args.input)
         .with_context(|| format!("cannot read {}", args.input.display()))?;
     let cases = parse_cases(&text).with_context(|| format!("{}", args.input.display()))?;

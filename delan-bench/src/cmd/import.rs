@@ -6,7 +6,7 @@ use clap::{Args, ValueEnum};
 use delan_core::dataset::csv::{ColumnMap, CsvOptions, Delimiter};
 use delan_core::dataset::estimate::{EstimateOptions, EstimateReport, RateSpec, DEFAULT_ORDER};
 use delan_core::dataset::import_csv;
-use delan_core::io::artifact::{lock_output_target, TargetKind};
+use delan_core::io::preflight::{lock_output_target, TargetKind};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 

@@ -238,7 +238,7 @@ impl TrainArgs {
 /// Loads a dataset through delan-core's one entry point (`.npz`, `.csv`, `.mcap` by
 /// extension), printing its warnings: estimated derivatives, a recording cut short.
 pub fn load_dataset(path: &Path) -> Result<TrajectoryDataset> {
-    delan_core::io::artifact::check_input_file(path)?;
+    delan_core::io::preflight::check_input_file(path)?;
     let loaded = dataset::load(&[path.to_path_buf()], &LoadOptions::default())
         .with_context(|| format!("loading {}", path.display()))?;
     for r in &loaded.reports {
@@ -279,10 +279,10 @@ fn metrics_json(m: &Metrics) -> serde_json::Value {
 pub fn run_train(args: TrainArgs, registry: &Registry) -> Result<()> {
     // The target is checked and locked before any work, and held until the checkpoint is
     // in place: a second run into the same directory fails at once, naming this one.
-    let _lock = delan_core::io::artifact::lock_output_target(
+    let _lock = delan_core::io::preflight::lock_output_target(
         &args.out,
         args.force,
-        delan_core::io::artifact::TargetKind::Dir(&checkpoint::FILES),
+        delan_core::io::preflight::TargetKind::Dir(&checkpoint::FILES),
         &[&args.data],
     )?;
     let request = args.request()?;

@@ -7,7 +7,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use delan_control::Catalog;
-use delan_core::io::artifact::OutputDir;
+use delan_core::io::preflight::OutputDir;
 use delan_core::TrajectoryDataset;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;

@@ -190,7 +190,7 @@ pub fn save(
 
 /// Writes `model` and `extra` files (e.g. a training report) to `dir`, atomically: the
 /// directory is replaced as a whole (see [`crate::io::artifact`]). Callers that must not
-/// overwrite a checkpoint check first with [`crate::io::artifact::check_output_target`].
+/// overwrite a checkpoint check first with [`crate::io::preflight::check_output_target`].
 pub fn save_with(
     dir: impl AsRef<Path>,
     model: &Model,
