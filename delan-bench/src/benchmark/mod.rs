@@ -19,6 +19,7 @@
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 pub mod data;
+mod item;
 mod num;
 mod online;
 pub mod profile;

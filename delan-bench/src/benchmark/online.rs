@@ -2,9 +2,9 @@
 //! while the robot executes the training trajectories, then executes held-out ones with
 //! learning stopped (thesis 4.1). The score is the tracking error of the held-out
 //! executions; the learning rate is chosen on validation trajectories, run the same way.
+use super::item::{Env, ItemResult};
 use super::profile::{BenchProfile, OnlineTask};
 use super::rows::{choose_lr, tune_grid, Row, RowKind, Score, SeedRun};
-use super::tasks::{Env, ItemResult};
 use anyhow::{Context, Result};
 use delan_control::{
     run_online_with, Clock, Hooks, LearnerConfig, LearnerNetwork, ModelKind, OnlineConfig,

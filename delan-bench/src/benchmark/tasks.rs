@@ -1,11 +1,10 @@
 //! The task suite and one (row, task) item: tune the row's learning rate on the task's
 //! validation trajectories, then train and score it at every seed.
 use super::data::{character_fit, character_test, CosinePlant, FitData, TestData};
+pub use super::item::{Env, ItemResult};
 use super::profile::BenchProfile;
 use super::rows::{choose_lr, fit_row, request, score, tune_grid, Budget, Row, SeedRun, TunePoint};
 use anyhow::{Context, Result};
-use delan_control::Catalog;
-use delan_core::TrajectoryDataset;
 use serde::{Deserialize, Serialize};
 
 /// One task of the suite.
@@ -58,28 +57,6 @@ impl Task {
         };
         skip.iter().any(|s| s == row)
     }
-}
-
-/// Everything one item needs.
-pub struct Env<'a> {
-    pub profile: &'a BenchProfile,
-    pub catalog: &'a Catalog,
-    pub characters: Option<&'a TrajectoryDataset>,
-    /// The character dataset's path (the online runs read it themselves).
-    pub data_path: &'a std::path::Path,
-}
-
-/// The result of one (row, task) item.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct ItemResult {
-    pub row: String,
-    pub task: String,
-    /// The validation scores of the grid (empty for a row that fits its own
-    /// hyperparameters).
-    pub tuning: Vec<TunePoint>,
-    /// The rate chosen on them (`None`: not tuned, see `tuning`).
-    pub lr: Option<f64>,
-    pub runs: Vec<SeedRun>,
 }
 
 /// Tunes `row` on `task`'s validation data and runs its seeds.
