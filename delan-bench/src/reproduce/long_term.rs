@@ -15,6 +15,7 @@
 use super::common::{concat, online};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::splits::{LONG_TERM_TEST, LONG_TERM_TRAIN, LONG_TERM_VALIDATION};
 use super::stats::{
     by_seed, fitted_growth, median, median_at as stat, paired_bootstrap, sig, Criterion,
 };
@@ -69,11 +70,6 @@ impl Settings {
     }
 }
 
-/// Trained on; the last one validates.
-pub(crate) const TRAIN: [&str; 3] = ["cos_0", "cos_1", "cos_2"];
-pub(crate) const VALIDATION: usize = 2;
-/// cos_4, a test cosine, not cos_3 (a tuning cosine, which this set held until 2026-12-24).
-pub(crate) const TEST: [&str; 3] = ["cos_4", "cos_0@2", "cos_1@2"];
 /// Every 5th control step of the test executions (100 Hz), as the learners sample.
 const STRIDE: usize = 5;
 
@@ -108,10 +104,10 @@ pub struct PassScore {
     pub stopped: bool,
 }
 
-/// The learner of the experiment: every `TRAIN.len()`-th sample batch (the validation
-/// trajectory's) is held out and scores the current model; with `patience`, training stops
-/// after that many passes without a new best validation error and the best model is
-/// published from then on.
+/// The learner of the experiment: every `LONG_TERM_TRAIN.len()`-th sample batch (the
+/// validation trajectory's) is held out and scores the current model; with `patience`,
+/// training stops after that many passes without a new best validation error and the best
+/// model is published from then on.
 pub(crate) struct Validated {
     inner: Box<dyn Learner>,
     batches: usize,
@@ -178,9 +174,9 @@ impl Validated {
 
 impl Learner for Validated {
     fn add_samples(&mut self, samples: &Samples) -> delan_control::Result<()> {
-        let k = self.batches % TRAIN.len();
+        let k = self.batches % LONG_TERM_TRAIN.len();
         self.batches += 1;
-        if k == VALIDATION {
+        if k == LONG_TERM_VALIDATION {
             self.validate(samples)
         } else if self.stopped {
             Ok(())
@@ -239,7 +235,7 @@ fn pd_train(ctx: &Ctx) -> Result<f64> {
     let cfg = OnlineConfig {
         robot: "two-link".into(),
         trajectories: TrajectoryKind::Cosine,
-        train: TRAIN.map(String::from).to_vec(),
+        train: LONG_TERM_TRAIN.map(String::from).to_vec(),
         test: Vec::new(),
         model: ModelKind::Pd,
         iterations: 1,
@@ -257,7 +253,7 @@ fn test_samples(ctx: &Ctx) -> Result<Samples> {
         robot: "two-link".into(),
         trajectories: TrajectoryKind::Cosine,
         train: Vec::new(),
-        test: TEST.map(String::from).to_vec(),
+        test: LONG_TERM_TEST.map(String::from).to_vec(),
         model: ModelKind::Rne,
         iterations: 1,
         clock: Clock::Lockstep,
@@ -315,8 +311,8 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
         let cfg = OnlineConfig {
             robot: "two-link".into(),
             trajectories: TrajectoryKind::Cosine,
-            train: TRAIN.map(String::from).to_vec(),
-            test: TEST.map(String::from).to_vec(),
+            train: LONG_TERM_TRAIN.map(String::from).to_vec(),
+            test: LONG_TERM_TEST.map(String::from).to_vec(),
             model: kind,
             iterations: s.passes * s.factor,
             seed,

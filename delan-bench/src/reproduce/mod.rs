@@ -35,6 +35,7 @@ mod report;
 mod seeding;
 /// `--shard i/n` and `--merge DIR...`: the runs split over machines.
 pub mod shard;
+mod splits;
 /// Quantiles and rank correlation.
 pub mod stats;
 mod task_space;

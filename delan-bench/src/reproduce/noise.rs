@@ -17,6 +17,7 @@ use super::friction_prior::{cosine_runs, CosineJob};
 use super::online::{learners_learned, COSINES};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::splits::NOISE_TEST;
 use super::stats::{
     band_point, by_seed, mean, median, median_at as med, paired_bootstrap, sig, Criterion,
 };
@@ -40,9 +41,6 @@ pub struct Settings {
     pub qd_std: Vec<f64>,
     pub qdd_std: Vec<f64>,
 }
-
-/// The held-out test cosines.
-pub const TEST: [&str; 2] = ["cos_4", "cos_5"];
 
 impl Settings {
     /// Rejects settings the experiment cannot run or judge with, naming the field.
@@ -165,7 +163,7 @@ pub fn run(ctx: &Ctx) -> Result<Noise> {
             jobs.push(job("delan", seed));
         }
     }
-    let test: Vec<String> = TEST.map(String::from).to_vec();
+    let test: Vec<String> = NOISE_TEST.map(String::from).to_vec();
     let train: Vec<String> = COSINES.map(String::from).to_vec();
     let out = cosine_runs(
         ctx,
@@ -442,7 +440,7 @@ mod tests {
     fn the_noise_floor_is_samples_times_joints_times_variance() {
         let measured = BTreeMap::from([("cos_4".to_string(), 10.0), ("cos_5".to_string(), 20.0)]);
         let floor = BTreeMap::from([("cos_4".to_string(), 4.0), ("cos_5".to_string(), 4.0)]);
-        let labels = TEST.map(String::from);
+        let labels = NOISE_TEST.map(String::from);
         assert_eq!(corrected(&measured, &floor, &labels), 11.0);
     }
 

@@ -3,6 +3,7 @@
 use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR, PRIMARY};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::splits::OFFLINE_VALIDATION_TEST;
 use super::stats::{
     band_point, by_seed, fitted_growth, median, median_at, paired_bootstrap, Criterion,
 };
@@ -14,9 +15,6 @@ use delan_core::train::LossKind;
 use delan_core::{Samples, Trajectory};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-
-/// The thesis' held-out characters of 4.2.1.
-pub(crate) const VALIDATION_TEST: [&str; 3] = ["a", "d", "e"];
 
 /// Torque components per joint over time: `[joint][sample]`.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -91,7 +89,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
         .data
         .labels()
         .into_iter()
-        .filter(|l| !VALIDATION_TEST.contains(l))
+        .filter(|l| !OFFLINE_VALIDATION_TEST.contains(l))
         .map(String::from)
         .collect();
     let train_labels = choose(&pool, 6, seed);
@@ -101,7 +99,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
             .with_context(|| format!("no character '{l}' in the dataset"))
     };
     let train_t: Vec<&Trajectory> = train_labels.iter().map(|l| get(l)).collect::<Result<_>>()?;
-    let test_t: Vec<&Trajectory> = VALIDATION_TEST
+    let test_t: Vec<&Trajectory> = OFFLINE_VALIDATION_TEST
         .iter()
         .map(|l| get(l))
         .collect::<Result<_>>()?;
@@ -161,7 +159,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
         }
         Ok(Validation {
             train: train_labels.clone(),
-            test: VALIDATION_TEST.map(String::from).to_vec(),
+            test: OFFLINE_VALIDATION_TEST.map(String::from).to_vec(),
             steps: report.steps,
             lr: OFFLINE_LR,
             seed,

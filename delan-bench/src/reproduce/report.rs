@@ -433,7 +433,7 @@ fn set_up(ctx: &Ctx) -> String {
                 "Chosen by `--tune` on the validation cosines {} (held out of training and \
                  of every test; delan-bench/profiles/tuned/): {}; a row not listed runs at \
                  its robot's default",
-                super::tune::VALIDATION.join(", "),
+                super::splits::TUNE_VALIDATION.join(", "),
                 tuned.join("; ")
             )
         }
@@ -455,7 +455,7 @@ fn set_up(ctx: &Ctx) -> String {
 /// stopping) and what tests, from the constants the experiments run with.
 fn splits(ctx: &Ctx) -> String {
     let p = &ctx.profile;
-    let tune = super::tune::VALIDATION.join(", ");
+    let tune = super::splits::TUNE_VALIDATION.join(", ");
     let scales = |v: &[f64]| {
         v.iter()
             .filter(|s| **s > 1.0)
@@ -468,7 +468,7 @@ fn splits(ctx: &Ctx) -> String {
             "offline-validation".into(),
             "every character but the test ones".into(),
             "none (a fixed step budget)".into(),
-            super::offline::VALIDATION_TEST.join(", "),
+            super::splits::OFFLINE_VALIDATION_TEST.join(", "),
         ],
         [
             "offline-sample-size, seeding".into(),
@@ -497,16 +497,16 @@ fn splits(ctx: &Ctx) -> String {
             "noise".into(),
             "cos_0, cos_1".into(),
             format!("rates: {tune}"),
-            super::noise::TEST.join(", "),
+            super::splits::NOISE_TEST.join(", "),
         ],
         [
             "long-term".into(),
-            super::long_term::TRAIN[..super::long_term::VALIDATION].join(", "),
+            super::splits::LONG_TERM_TRAIN[..super::splits::LONG_TERM_VALIDATION].join(", "),
             format!(
                 "rates: {tune}; early stopping: {}",
-                super::long_term::TRAIN[super::long_term::VALIDATION]
+                super::splits::LONG_TERM_TRAIN[super::splits::LONG_TERM_VALIDATION]
             ),
-            super::long_term::TEST.join(", "),
+            super::splits::LONG_TERM_TEST.join(", "),
         ],
         [
             "task-space".into(),

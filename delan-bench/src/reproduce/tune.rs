@@ -16,15 +16,13 @@
 use super::common::learner_untuned;
 use super::common::online;
 use super::online::{kind, label, learned_rows, COSINES};
+use super::splits::TUNE_VALIDATION;
 use super::stats::{mean, median};
 use super::{Ctx, Profile};
 use anyhow::{bail, Result};
 use delan_control::{Clock, OnlineConfig, TrajectoryKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-
-/// The validation cosines: held out of training (cos_0, cos_1) and of every test.
-pub const VALIDATION: [&str; 2] = ["cos_2", "cos_3"];
 
 /// The profile's `[tune]` table: the grid and the runs per rate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -126,7 +124,7 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
             robot: robot.into(),
             trajectories: TrajectoryKind::Cosine,
             train: COSINES.map(String::from).to_vec(),
-            test: VALIDATION.iter().map(|c| label(c, 1.0)).collect(),
+            test: TUNE_VALIDATION.iter().map(|c| label(c, 1.0)).collect(),
             model: kind(row),
             iterations: p.cosine_iterations,
             seed: *seed,
@@ -140,7 +138,7 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
         let e: Vec<f64> = report.test.per_trajectory.values().copied().collect();
         // A diverged run scores infinity rather than failing the whole grid.
         Ok(
-            if e.len() == VALIDATION.len() && e.iter().all(|v| v.is_finite()) {
+            if e.len() == TUNE_VALIDATION.len() && e.iter().all(|v| v.is_finite()) {
                 mean(&e)
             } else {
                 f64::INFINITY
@@ -174,7 +172,7 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
         robot: robot.into(),
         profile: p.name.clone(),
         train: COSINES.map(String::from).to_vec(),
-        validation: VALIDATION.map(String::from).to_vec(),
+        validation: TUNE_VALIDATION.map(String::from).to_vec(),
         iterations: p.cosine_iterations,
         steps_per_trajectory: p.online_steps,
         seeds: s.seeds,
@@ -428,7 +426,7 @@ mod tests {
             robot: "wam7".into(),
             profile: "quick".into(),
             train: vec!["cos_0".into(), "cos_1".into()],
-            validation: VALIDATION.map(String::from).to_vec(),
+            validation: TUNE_VALIDATION.map(String::from).to_vec(),
             iterations: 1,
             steps_per_trajectory: 1,
             seeds: 1,
