@@ -19,6 +19,7 @@ use super::online::{cosine_table, curve, learners_learned, Cosine, CosineRun};
 use super::plot::RGBColor;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::stats::{
     band_point, by_seed, fitted_growth, median, median_at as med, paired_bootstrap, sig, Criterion,
 };
@@ -138,7 +139,7 @@ fn samples(ctx: &Ctx, labels: &[String]) -> Result<Samples> {
 }
 
 fn learned_models(s: &Settings) -> Vec<String> {
-    let mut v = vec!["delan".to_string(), "ffnn".to_string()];
+    let mut v = vec![Row::Delan.to_string(), Row::Ffnn.to_string()];
     v.extend(s.kinds.iter().cloned());
     v
 }
@@ -202,11 +203,11 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
         let train = samples(ctx, train_l)?;
         let val = samples(ctx, val_l)?;
         let t0 = std::time::Instant::now();
-        let fitted = match model.as_str() {
-            "delan" | "ffnn" => {
+        let fitted = match Row::named(model) {
+            row @ (Row::Delan | Row::Ffnn) => {
                 train_offline(
                     &ctx.catalog,
-                    &two_link_model(&ctx.catalog, model)?,
+                    &two_link_model(&ctx.catalog, &row)?,
                     &train,
                     p.offline_steps,
                     OFFLINE_LR,
@@ -215,10 +216,10 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
                 )?
                 .0
             }
-            kind => delan_core::model::fit_kind(
+            _ => delan_core::model::fit_kind(
                 &u.registry,
-                kind,
-                &u.kind_settings[kind],
+                model,
+                &u.kind_settings[model],
                 &FitInput {
                     train: &train,
                     validation: Some(&val),
@@ -245,8 +246,8 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
 /// `kind_settings` (a kind's fit reads those, not the network's rate).
 fn learner_of(ctx: &Ctx, u: &Setup, model: &str) -> Result<LearnerConfig> {
     let row = match model.parse::<ModelKind>()? {
-        ModelKind::Delan | ModelKind::Ffnn => model,
-        _ => super::common::PRIMARY,
+        ModelKind::Delan | ModelKind::Ffnn => model.to_string(),
+        _ => Row::Delan.to_string(),
     };
     Ok(LearnerConfig {
         baseline: u
@@ -254,7 +255,7 @@ fn learner_of(ctx: &Ctx, u: &Setup, model: &str) -> Result<LearnerConfig> {
             .get(model)
             .cloned()
             .unwrap_or(serde_json::Value::Null),
-        ..learner(&ctx.catalog, &ctx.profile, "two-link", row)?
+        ..learner(&ctx.catalog, &ctx.profile, "two-link", &row)?
     })
 }
 
@@ -341,7 +342,7 @@ pub fn run(ctx: &Ctx) -> Result<Baselines> {
     let p = &ctx.profile;
     let u = setup(ctx)?;
     let offline = offline_fits(ctx, &u)?;
-    let mut jobs: Vec<(String, u64)> = vec![("pd".into(), 0), ("rne".into(), 0)];
+    let mut jobs: Vec<(String, u64)> = vec![(Row::Pd.to_string(), 0), (Row::Rne.to_string(), 0)];
     jobs.extend(u.learned.iter().cloned());
     let online_characters = online_on_characters(ctx, &u, &jobs)?;
     let cosine = online_on_cosines(ctx, &u, &jobs)?;
@@ -396,7 +397,7 @@ fn chars_of(b: &Baselines, model: &str, field: fn(&CharacterRun) -> f64) -> Vec<
 /// model's index), online cosine error over the velocity scale.
 pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
     let learned = learned_models(&b.settings);
-    let mut all = vec!["pd".to_string(), "rne".to_string()];
+    let mut all = vec![Row::Pd.to_string(), Row::Rne.to_string()];
     all.extend(learned.iter().cloned());
     let per_model = |values: &dyn Fn(&str) -> Vec<f64>, models: &[String]| -> Vec<Series> {
         models
@@ -427,7 +428,7 @@ pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
             let pts = curve(&b.cosine, m, None);
             let s = Series::line(label(m), color(m), pts.iter().map(|x| (x.0, x.1)).collect())
                 .with_markers();
-            if !super::online::kind(m).is_learned() {
+            if !Row::named(m).learns() {
                 s.dashed()
             } else {
                 s.with_band(pts.iter().map(|x| (x.0, x.2, x.3)).collect())

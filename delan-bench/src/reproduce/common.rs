@@ -1,5 +1,6 @@
 //! Pieces the experiments share: model configurations, offline training to a step budget,
 //! seeded choices of characters, and online runs that keep the executed paths.
+use super::row::Row;
 use super::Profile;
 use anyhow::{Context, Result};
 use candle_core::DType;
@@ -21,19 +22,12 @@ use std::rc::Rc;
 /// characters (and the FF-NN's improved as well), so both models get it.
 pub const OFFLINE_LR: f64 = 1e-3;
 
-/// The primary DeLaN row: the thesis' architecture, which the claims judge.
-pub const PRIMARY: &str = "delan";
-
-/// The prior of an additional DeLaN row `delan-<prior>` (None for every other model).
-pub fn extra_prior(model: &str) -> Option<&str> {
-    model.strip_prefix("delan-")
-}
-
-/// The DeLaN rows of an experiment: the thesis' architecture, then `delan-<prior>` for each
-/// of the profile's `extra_priors`.
+/// The DeLaN rows of an experiment, by name: the thesis' architecture (the primary row,
+/// which the claims judge), then `delan-<prior>` for each of the profile's `extra_priors`.
 pub fn delan_rows(extra_priors: &[String]) -> Vec<String> {
-    std::iter::once(PRIMARY.to_string())
-        .chain(extra_priors.iter().map(|p| format!("delan-{p}")))
+    std::iter::once(Row::Delan)
+        .chain(extra_priors.iter().map(|p| Row::delan(p)))
+        .map(|r| r.to_string())
         .collect()
 }
 
@@ -53,30 +47,28 @@ pub fn prior_config(catalog: &Catalog, name: &str) -> Result<PriorConfig> {
 /// recommends, eps 0.01); `ffnn` the FF-NN of the same size with ReLU; `delan-<prior>` a
 /// registered prior with its defaults and the public PyTorch code's SoftPlus hidden layers
 /// (`delan-energy` is `delan train`'s default).
-pub fn two_link_model(catalog: &Catalog, kind: &str) -> Result<ModelConfig> {
+pub fn two_link_model(catalog: &Catalog, row: &Row) -> Result<ModelConfig> {
     let network = |activation| NetworkConfig {
         n_dof: 2,
         width: 64,
         depth: 2,
         activation,
     };
-    Ok(match kind {
-        "ffnn" => ModelConfig::Ffnn {
+    Ok(match row {
+        Row::Ffnn => ModelConfig::Ffnn {
             network: network(Activation::Relu),
         },
-        PRIMARY => ModelConfig::Delan {
+        Row::Delan => ModelConfig::Delan {
             network: network(Activation::Relu),
             features: Features::Raw,
             prior: PriorConfig::thesis(MassMatrixConfig::default()),
         },
-        other => match extra_prior(other) {
-            Some(p) => ModelConfig::Delan {
-                network: network(Activation::SOFTPLUS),
-                features: Features::Raw,
-                prior: prior_config(catalog, p)?,
-            },
-            None => anyhow::bail!("unknown model row '{other}' (ffnn, delan, delan-<prior>)"),
+        Row::DelanPrior(p) => ModelConfig::Delan {
+            network: network(Activation::SOFTPLUS),
+            features: Features::Raw,
+            prior: prior_config(catalog, p)?,
         },
+        other => anyhow::bail!("unknown model row '{other}' (ffnn, delan, delan-<prior>)"),
     })
 }
 
@@ -227,22 +219,20 @@ pub(crate) fn learner_untuned(
 ) -> Result<LearnerConfig> {
     let r = catalog.robot(robot)?;
     let base = r.learner.clone();
-    let prior = if model == PRIMARY {
-        delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())
-    } else {
-        match extra_prior(model) {
-            Some(name) if name == base.prior.name => base.prior.clone(),
-            // The prior with the robot's mass-matrix settings, as the robot's own learner
-            // and friction-prior's rows resolve it.
-            Some(name) => r.prior(&catalog.registry, name, None)?,
-            None => base.prior.clone(),
-        }
+    let row = Row::named(model);
+    let prior = match &row {
+        Row::Delan => delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default()),
+        Row::DelanPrior(name) if *name == base.prior.name => base.prior.clone(),
+        // The prior with the robot's mass-matrix settings, as the robot's own learner and
+        // friction-prior's rows resolve it.
+        Row::DelanPrior(name) => r.prior(&catalog.registry, name, None)?,
+        _ => base.prior.clone(),
     };
     // The thesis' networks (sec. 4.1) have ReLU hidden layers, DeLaN's and the FF-NN's, as
     // offline ([`two_link_model`]); the additional DeLaN rows keep the robot
     // learner's SoftPlus, the public code's.
     let mut network = base.network;
-    if model == PRIMARY || model == "ffnn" {
+    if matches!(row, Row::Delan | Row::Ffnn) {
         network.activation = Activation::Relu;
     }
     Ok(LearnerConfig {
@@ -260,7 +250,7 @@ mod tests {
     #[test]
     fn the_thesis_architecture_is_the_primary_row() {
         let ModelConfig::Delan { network, prior, .. } =
-            two_link_model(&Catalog::builtin(), "delan").unwrap()
+            two_link_model(&Catalog::builtin(), &Row::Delan).unwrap()
         else {
             panic!("a DeLaN")
         };
@@ -272,7 +262,7 @@ mod tests {
             "SoftPlus diagonal (thesis 4.4)"
         );
         let ModelConfig::Delan { network, prior, .. } =
-            two_link_model(&Catalog::builtin(), "delan-energy").unwrap()
+            two_link_model(&Catalog::builtin(), &Row::delan("energy")).unwrap()
         else {
             panic!("a DeLaN")
         };
@@ -281,15 +271,15 @@ mod tests {
             ("energy", Activation::SOFTPLUS)
         );
         assert!(matches!(
-            two_link_model(&Catalog::builtin(), "ffnn").unwrap(),
+            two_link_model(&Catalog::builtin(), &Row::Ffnn).unwrap(),
             ModelConfig::Ffnn { network } if network.activation == Activation::Relu
         ));
         let e = format!(
             "{:#}",
-            two_link_model(&Catalog::builtin(), "delan-nope").unwrap_err()
+            two_link_model(&Catalog::builtin(), &Row::delan("nope")).unwrap_err()
         );
         assert!(e.contains("prior 'nope'"), "{e}");
-        assert!(two_link_model(&Catalog::builtin(), "gpr").is_err());
+        assert!(two_link_model(&Catalog::builtin(), &Row::named("gpr")).is_err());
         assert_eq!(
             delan_rows(&["energy".into(), "friction".into()]),
             ["delan", "delan-energy", "delan-friction"]

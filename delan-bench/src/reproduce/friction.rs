@@ -11,6 +11,7 @@
 use super::common::{concat, online, train_offline};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::stats::{median, median_at, paired_bootstrap, quantile, sig, spearman, Criterion};
 use super::{Criteria, Ctx};
 use anyhow::Result;
@@ -188,7 +189,7 @@ fn evaluate_plant(ctx: &Ctx, name: &str, seed: u64) -> Result<PlantResult> {
     let (train, test, moving) = collect(ctx, &plant(ctx, name)?, seed)?;
     // The primary row's learner: the thesis prior on the WAM's default settings.
     let learner =
-        super::common::learner(&ctx.catalog, &ctx.profile, "wam7", super::common::PRIMARY)?;
+        super::common::learner(&ctx.catalog, &ctx.profile, "wam7", &Row::Delan.to_string())?;
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
     let (model, report) = train_offline(

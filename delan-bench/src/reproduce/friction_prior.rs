@@ -16,6 +16,7 @@ use super::online::{cosine_table, curve, label, learners_learned, Cosine, Cosine
 use super::plot::RGBColor;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::stats::{median_at as med, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Result};
@@ -180,7 +181,7 @@ fn plant_of(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
 }
 
 fn delan_key(prior: &str) -> String {
-    format!("delan-{prior}")
+    Row::delan(prior).to_string()
 }
 
 /// PD and RNE once, the FF-NN and DeLaN with every prior per seed, on every plant.

@@ -33,6 +33,7 @@ mod payload;
 pub mod plot;
 mod profile;
 mod report;
+mod row;
 mod seeding;
 /// `--shard i/n` and `--merge DIR...`: the runs split over machines.
 pub mod shard;

@@ -25,6 +25,7 @@
 //! sum_j tau_j^2.
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::MpcRow;
 use super::stats::{band_point, by_seed, median, median_at, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
@@ -102,13 +103,7 @@ pub struct Settings {
 }
 
 /// The rows, in table order.
-pub const ROWS: [&str; 5] = [
-    "delan-inverse",
-    "delan-combined",
-    "ffnn-forward",
-    "aba-true",
-    "aba-perturbed",
-];
+pub(crate) const ROWS: [MpcRow; 5] = MpcRow::ALL;
 
 /// The tuning seed of the learning-rate choice: no scored run uses it.
 const TUNE_SEED: u64 = 1_000_000;
@@ -353,7 +348,7 @@ impl Setup {
 
     /// The row's untrained model configuration: the robot learner's prior, activation and
     /// features for DeLaN, the same network for the FF-NN.
-    fn config(&self, s: &Settings, row: &str) -> Result<(ModelConfig, Fit)> {
+    fn config(&self, s: &Settings, row: MpcRow) -> Result<(ModelConfig, Fit)> {
         let l = &self.robot.learner;
         let network = NetworkConfig {
             n_dof: self.n(),
@@ -367,9 +362,9 @@ impl Setup {
             prior: l.prior.clone(),
         };
         Ok(match row {
-            "delan-inverse" => (delan, Fit::Inverse),
-            "delan-combined" => (delan, Fit::Combined),
-            "ffnn-forward" => (ModelConfig::FfnnForward { network }, Fit::Forward),
+            MpcRow::DelanInverse => (delan, Fit::Inverse),
+            MpcRow::DelanCombined => (delan, Fit::Combined),
+            MpcRow::FfnnForward => (ModelConfig::FfnnForward { network }, Fit::Forward),
             other => bail!("mpc: '{other}' is not a learned row"),
         })
     }
@@ -385,7 +380,7 @@ fn train_row(
     ctx: &Ctx,
     s: &Settings,
     setup: &Setup,
-    row: &str,
+    row: MpcRow,
     lr: f64,
     seed: u64,
 ) -> Result<(Model, Option<f64>)> {
@@ -414,14 +409,14 @@ fn train_row(
 #[derive(Debug)]
 struct TuneJob {
     robot: usize,
-    row: &'static str,
+    row: MpcRow,
     lr: f64,
 }
 
 #[derive(Debug)]
 struct RunJob {
     robot: usize,
-    row: &'static str,
+    row: MpcRow,
     seed: u64,
     lr: Option<f64>,
 }
@@ -473,7 +468,7 @@ pub fn run(ctx: &Ctx) -> Result<Mpc> {
         for seed in 0..ctx.profile.seeds as u64 {
             for row in ROWS {
                 let lr = if learned.contains(&row) {
-                    chosen(&setup.robot.name, row)
+                    chosen(&setup.robot.name, row.name())
                 } else {
                     None
                 };
@@ -506,8 +501,8 @@ fn run_one(
 ) -> Result<MpcRun> {
     let t0 = Instant::now();
     let mut step: Box<dyn ForwardStep> = match j.row {
-        "aba-true" => Box::new(rigid(setup.model.clone(), &setup.friction)),
-        "aba-perturbed" => {
+        MpcRow::AbaTrue => Box::new(rigid(setup.model.clone(), &setup.friction)),
+        MpcRow::AbaPerturbed => {
             let mut m = setup.model.clone();
             perturb_inertias(&mut m, s.perturbation, j.seed, MODEL_PERTURBATION_STREAM)?;
             Box::new(rigid(m, &setup.friction))
@@ -625,7 +620,7 @@ pub fn plot(m: &Mpc, path: &Path) -> Result<()> {
                         .scales
                         .iter()
                         .map(|&x| {
-                            let v: Vec<f64> = per_seed(m, &robot, row, x, field)
+                            let v: Vec<f64> = per_seed(m, &robot, row.name(), x, field)
                                 .into_iter()
                                 .map(|v| v.min(1e6))
                                 .collect();
@@ -633,12 +628,12 @@ pub fn plot(m: &Mpc, path: &Path) -> Result<()> {
                         })
                         .collect();
                     let s = Series::line(
-                        *row,
-                        row_color(row),
+                        row.name(),
+                        row_color(*row),
                         pts.iter().map(|p| (p.0, p.1.max(1e-9))).collect(),
                     )
                     .with_markers();
-                    if row.starts_with("aba") {
+                    if !row.learns() {
                         s.dashed()
                     } else {
                         s.with_band(
@@ -663,7 +658,7 @@ pub fn plot(m: &Mpc, path: &Path) -> Result<()> {
             let Some(t) = m
                 .runs
                 .iter()
-                .find(|r| r.robot == robot && r.row == row && r.seed == 0)
+                .find(|r| r.robot == robot && r.row == row.name() && r.seed == 0)
                 .and_then(|r| r.tracked.first())
             else {
                 continue;
@@ -685,7 +680,7 @@ pub fn plot(m: &Mpc, path: &Path) -> Result<()> {
                 );
             }
             traces.push(Series::line(
-                row,
+                row.name(),
                 row_color(row),
                 rep.t
                     .iter()
@@ -724,13 +719,13 @@ fn first_label(m: &Mpc, robot: &str) -> String {
         .unwrap_or_default()
 }
 
-fn row_color(row: &str) -> plot::RGBColor {
+fn row_color(row: MpcRow) -> plot::RGBColor {
     match row {
-        "delan-inverse" => colors::DELAN,
-        "delan-combined" => colors::ORANGE,
-        "ffnn-forward" => colors::FFNN,
-        "aba-true" => colors::TRUTH,
-        _ => colors::RNE,
+        MpcRow::DelanInverse => colors::DELAN,
+        MpcRow::DelanCombined => colors::ORANGE,
+        MpcRow::FfnnForward => colors::FFNN,
+        MpcRow::AbaTrue => colors::TRUTH,
+        MpcRow::AbaPerturbed => colors::RNE,
     }
 }
 

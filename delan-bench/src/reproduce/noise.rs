@@ -17,6 +17,7 @@ use super::friction_prior::{cosine_runs, CosineJob};
 use super::online::{learners_learned, COSINES};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::splits::NOISE_TEST;
 use super::stats::{
     band_point, by_seed, mean, median, median_at as med, paired_bootstrap, sig, Criterion,
@@ -233,7 +234,7 @@ pub fn plot(n: &Noise, path: &Path) -> Result<()> {
                 pts.iter().map(|p| (p.0, p.1.max(1e-9))).collect(),
             )
             .with_markers();
-            if *m == "pd" || *m == "rne" {
+            if !Row::named(m).learns() {
                 s.dashed()
             } else {
                 s.with_band(

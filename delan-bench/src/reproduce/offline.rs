@@ -1,8 +1,9 @@
 //! The offline experiments on the character dataset: `offline-validation` (thesis 4.2.1,
 //! fig. 4.2 a-d) and `offline-sample-size` (fig. 4.2 e).
-use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR, PRIMARY};
+use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::splits::OFFLINE_VALIDATION_TEST;
 use super::stats::{
     band_point, by_seed, fitted_growth, median, median_at, paired_bootstrap, Criterion,
@@ -111,7 +112,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
     let out = ctx.par_map("training DeLaN", &[()], |_| {
         let (model, report) = train_offline(
             &ctx.catalog,
-            &two_link_model(&ctx.catalog, PRIMARY)?,
+            &two_link_model(&ctx.catalog, &Row::Delan)?,
             &train,
             steps,
             OFFLINE_LR,
@@ -284,7 +285,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
     let p = &ctx.profile;
     let models: Vec<String> = delan_rows(&p.extra_priors)
         .into_iter()
-        .chain(["ffnn".to_string()])
+        .chain([Row::Ffnn.to_string()])
         .collect();
     let labels: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
     let mut jobs = Vec::new();
@@ -314,7 +315,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
             let test = samples_of(&te)?;
             let (m, report) = train_offline(
                 &ctx.catalog,
-                &two_link_model(&ctx.catalog, model)?,
+                &two_link_model(&ctx.catalog, &Row::named(model))?,
                 &train,
                 steps,
                 OFFLINE_LR,

@@ -4,9 +4,10 @@
 //! All runs use the lockstep clock, so every number is reproducible from its seed; the
 //! learner trains a fixed number of gradient steps after each executed training trajectory,
 //! the lockstep stand-in for a trainer that runs while the robot moves.
-use super::common::{delan_rows, extra_prior, learner, online, two_link_task_space, KeptExecution};
+use super::common::{delan_rows, learner, online, two_link_task_space, KeptExecution};
 use super::plot::{self, colors, BoxGroup, BoxPanel, Panel, PathPanel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::stats::{
     band_point, by_seed, fitted_growth, mean, median, median_at as med, paired_bootstrap, sig,
     Criterion,
@@ -29,17 +30,14 @@ fn first_edition_models() -> Vec<String> {
 pub(crate) fn learned_rows(p: &Profile) -> Vec<String> {
     delan_rows(&p.extra_priors)
         .into_iter()
-        .chain(["ffnn".to_string()])
+        .chain([Row::Ffnn.to_string()])
         .collect()
 }
 /// Path samples kept per figure trajectory: every 10th control step (50 Hz).
 const PATH_STRIDE: usize = 10;
 
 pub(crate) fn kind(model: &str) -> ModelKind {
-    match extra_prior(model) {
-        Some(_) => ModelKind::Delan,
-        None => model.parse().expect("model names are fixed"),
-    }
+    Row::named(model).kind().expect("model names are fixed")
 }
 
 /// One run of `online-characters`.

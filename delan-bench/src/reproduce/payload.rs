@@ -21,6 +21,7 @@
 use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::stats::{by_seed, median, median_at as stat, paired_bootstrap, sig, Criterion};
 use super::Ctx;
 use anyhow::{bail, Context, Result};
@@ -62,7 +63,7 @@ fn payload_link(robot: &str) -> Result<&'static str> {
     })
 }
 
-/// The oracle row: RNE with the payload ([`Oracle`]).
+/// The oracle row's name ([`Row::RnePayload`]): RNE with the payload ([`Oracle`]).
 const ORACLE: &str = "rne-payload";
 
 /// RNE of the plant's current model: the before-pass hook hands it the plant's model after
@@ -357,17 +358,14 @@ fn one(
     ctx: &Ctx,
     robot: &str,
     mass: f64,
-    model: &str,
+    row: &Row,
     buffer: usize,
     seed: u64,
 ) -> Result<PayloadRun> {
+    let model = row.to_string();
     let s = &ctx.profile.payload;
-    let oracle = model == ORACLE;
-    let kind: ModelKind = if oracle {
-        ModelKind::Rne
-    } else {
-        model.parse()?
-    };
+    let oracle = *row == Row::RnePayload;
+    let kind: ModelKind = row.kind()?;
     let total = s.before + s.after;
     let (history, wall_seconds) = if kind.is_learned() {
         passes(
@@ -424,7 +422,7 @@ fn one(
     }
     Ok(PayloadRun {
         robot: robot.into(),
-        model: model.into(),
+        model,
         buffer: if kind.is_learned() { buffer } else { 0 },
         seed,
         passes: history,
@@ -436,15 +434,15 @@ fn one(
 pub fn run(ctx: &Ctx) -> Result<Payload> {
     let s = ctx.profile.payload.clone();
     s.validate()?;
-    let mut jobs: Vec<(String, f64, &str, usize, u64)> = Vec::new();
+    let mut jobs: Vec<(String, f64, Row, usize, u64)> = Vec::new();
     for (robot, &mass) in s.robots.iter().zip(&s.masses) {
-        jobs.push((robot.clone(), mass, "pd", 0, 0));
-        jobs.push((robot.clone(), mass, "rne", 0, 0));
-        jobs.push((robot.clone(), mass, ORACLE, 0, 0));
+        jobs.push((robot.clone(), mass, Row::Pd, 0, 0));
+        jobs.push((robot.clone(), mass, Row::Rne, 0, 0));
+        jobs.push((robot.clone(), mass, Row::RnePayload, 0, 0));
         for &b in &s.buffers {
             for seed in 0..ctx.profile.seeds as u64 {
-                jobs.push((robot.clone(), mass, "ffnn", b, seed));
-                jobs.push((robot.clone(), mass, "delan", b, seed));
+                jobs.push((robot.clone(), mass, Row::Ffnn, b, seed));
+                jobs.push((robot.clone(), mass, Row::Delan, b, seed));
             }
         }
     }

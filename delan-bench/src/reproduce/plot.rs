@@ -7,6 +7,8 @@
 //! feature the figure functions draw nothing and REPORT.md says so ([`NOT_DRAWN`]): the
 //! JSON, the claims and the report are the same either way.
 
+use super::row::Row;
+
 #[cfg(feature = "figures")]
 mod draw;
 #[cfg(feature = "figures")]
@@ -25,7 +27,7 @@ pub const NOT_DRAWN: &str = "figures not drawn: this build of delan has no `figu
 
 /// Colours shared by every figure: truth black, DeLaN red, FF-NN blue, RNE purple, PD green.
 pub mod colors {
-    use super::RGBColor;
+    use super::{RGBColor, Row};
     pub const TRUTH: RGBColor = RGBColor(0, 0, 0);
     pub const DELAN: RGBColor = RGBColor(214, 39, 40);
     pub const FFNN: RGBColor = RGBColor(31, 119, 180);
@@ -47,34 +49,37 @@ pub mod colors {
     /// The colour of a model by name: the shipped priors' rows a fixed colour each, another
     /// `delan-<prior>` one of [`EXTRA`] by its name.
     pub fn model(name: &str) -> RGBColor {
-        match name {
-            "delan" => DELAN,
-            "ffnn" => FFNN,
-            "rne" => RNE,
-            "pd" => PD,
-            "delan-energy" => EXTRA[0],
-            "delan-friction" => EXTRA[1],
-            "delan-residual" => EXTRA[2],
-            "delan-thesis" => EXTRA[3],
-            other if other.starts_with("delan-") => {
-                let h = other
-                    .bytes()
-                    .fold(0usize, |h, b| h.wrapping_mul(31).wrapping_add(b as usize));
-                EXTRA[h % EXTRA.len()]
-            }
-            _ => GREY,
+        match Row::named(name) {
+            Row::Delan => DELAN,
+            Row::Ffnn => FFNN,
+            Row::Rne => RNE,
+            Row::Pd => PD,
+            Row::DelanPrior(prior) => match prior.as_str() {
+                "energy" => EXTRA[0],
+                "friction" => EXTRA[1],
+                "residual" => EXTRA[2],
+                "thesis" => EXTRA[3],
+                // By the row's whole name, so a prior keeps its colour in every figure.
+                _ => {
+                    let h = name
+                        .bytes()
+                        .fold(0usize, |h, b| h.wrapping_mul(31).wrapping_add(b as usize));
+                    EXTRA[h % EXTRA.len()]
+                }
+            },
+            Row::RnePayload | Row::Kind(_) => GREY,
         }
     }
 }
 
 /// The display name of a model.
 pub fn model_label(name: &str) -> &str {
-    match name {
-        "delan" => "DeLaN",
-        "ffnn" => "FF-NN",
-        "rne" => "RNE (analytical)",
-        "pd" => "PD only",
-        other => other,
+    match Row::named(name) {
+        Row::Delan => "DeLaN",
+        Row::Ffnn => "FF-NN",
+        Row::Rne => "RNE (analytical)",
+        Row::Pd => "PD only",
+        _ => name,
     }
 }
 

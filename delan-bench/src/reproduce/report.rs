@@ -1,4 +1,5 @@
 //! REPORT.md: the thesis' claims next to what this run measured.
+use super::row::Row;
 use super::stats::{decide, sig, Criterion, Interval};
 use super::{Ctx, Experiment, EXPERIMENTS};
 use anyhow::{Context, Result};
@@ -370,7 +371,7 @@ fn set_up(ctx: &Ctx) -> String {
         } else {
             extra
                 .iter()
-                .map(|p| format!("`delan-{p}`"))
+                .map(|p| format!("`{}`", Row::delan(p)))
                 .collect::<Vec<_>>()
                 .join(", ")
         }
@@ -390,7 +391,7 @@ fn set_up(ctx: &Ctx) -> String {
             let _ = writeln!(md, "- PD gains, {robot}: kp {:?}, kd {:?}.", g.kp, g.kd);
         }
         let Ok(l) =
-            super::common::learner(&ctx.catalog, &ctx.profile, robot, super::common::PRIMARY)
+            super::common::learner(&ctx.catalog, &ctx.profile, robot, &Row::Delan.to_string())
         else {
             continue;
         };

@@ -16,6 +16,7 @@
 use super::common::learner_untuned;
 use super::common::online;
 use super::online::{kind, label, learned_rows, COSINES};
+use super::row::Row;
 use super::splits::TUNE_VALIDATION;
 use super::stats::{mean, median};
 use super::{Ctx, Profile};
@@ -195,7 +196,7 @@ pub fn rows(p: &Profile, robot: &str) -> Vec<String> {
     let mut rows = learned_rows(p);
     if robot == "wam7" {
         for prior in &p.friction_prior.priors {
-            let row = format!("delan-{prior}");
+            let row = Row::delan(prior).to_string();
             if !rows.contains(&row) {
                 rows.push(row);
             }
