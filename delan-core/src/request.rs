@@ -28,6 +28,7 @@ use crate::device::DeviceSpec;
 use crate::error::{config_err, invalid, Error, Result};
 use crate::io::checkpoint::Normalisation;
 use crate::nn::params::{InitScheme, Initializer};
+use crate::prior::Prior;
 use crate::train::metrics::{evaluate, evaluate_forward, Metrics};
 use crate::train::optim::OptimizerKind;
 use crate::train::{EarlyStopping, EpochInfo, Fit, LossKind, TrainConfig};
@@ -317,6 +318,12 @@ impl TrainRequest {
     /// defaults: the options land where the prior keeps its mass-matrix settings (`mass`, or
     /// its base prior's `base.config.mass`); a prior without one refuses them.
     pub fn prior_config(&self, registry: &Registry) -> Result<PriorConfig> {
+        self.prior_built(registry).map(|(cfg, _)| cfg)
+    }
+
+    /// [`TrainRequest::prior_config`] with the prior built to check the settings, for the
+    /// model that training builds with it (so one request builds its prior once).
+    fn prior_built(&self, registry: &Registry) -> Result<(PriorConfig, Box<dyn Prior>)> {
         let mut overrides = self.prior_config.clone().unwrap_or_else(|| json!({}));
         if !overrides.is_object() {
             return invalid("prior_config", &overrides, "must be a JSON object");
@@ -338,7 +345,9 @@ impl TrainRequest {
         }
         let flags = self.mass_overrides();
         if !flags.is_empty() {
-            let defaults = registry.resolve(&self.prior, None)?.config;
+            // The defaults as registered; building them is left to the resolve below, which
+            // builds the prior with the overrides (the one build of the request).
+            let defaults = (registry.entry(&self.prior)?.default_config)();
             let path: &[&str] = if defaults.get("mass").is_some() {
                 &["mass"]
             } else if defaults.pointer("/base/config/mass").is_some() {
@@ -366,22 +375,33 @@ impl TrainRequest {
                 })?
                 .extend(flags);
         }
-        registry.resolve(&self.prior, Some(&overrides))
+        registry.resolve_built(&self.prior, Some(&overrides))
     }
 
     /// The model the request describes for data of `n_dof` joints: a registered kind with
     /// its settings, or DeLaN / the FF-NN with the network (and the prior).
     pub fn model_config(&self, n_dof: usize, registry: &Registry) -> Result<ModelConfig> {
+        self.model_built(n_dof, registry).map(|(cfg, _)| cfg)
+    }
+
+    /// [`TrainRequest::model_config`] and, for a DeLaN, its prior as built to check the
+    /// settings, which [`train_with`] builds the model with.
+    fn model_built(
+        &self,
+        n_dof: usize,
+        registry: &Registry,
+    ) -> Result<(ModelConfig, Option<Box<dyn Prior>>)> {
         let kind = match &self.model {
             ModelName::Kind(k) => Some(registry.model_entry(k)?.name),
             ModelName::Delan | ModelName::Ffnn => None,
         };
         if let Some(kind) = kind {
-            return Ok(ModelConfig::Baseline {
+            let config = ModelConfig::Baseline {
                 kind: kind.to_string(),
                 n_dof,
                 config: registry.resolve_model(kind, self.model_config.as_ref())?,
-            });
+            };
+            return Ok((config, None));
         }
         if self.model_config.is_some() {
             return config_err(format!(
@@ -392,16 +412,20 @@ impl TrainRequest {
         }
         let network = NetworkConfig::new(n_dof, self.width, self.depth, self.activation)?;
         Ok(match self.model {
-            ModelName::Delan => ModelConfig::Delan {
-                network,
-                features: self.features,
-                prior: self.prior_config(registry)?,
-            },
+            ModelName::Delan => {
+                let (prior_config, prior) = self.prior_built(registry)?;
+                let config = ModelConfig::Delan {
+                    network,
+                    features: self.features,
+                    prior: prior_config,
+                };
+                (config, Some(prior))
+            }
             // An FF-NN is one map: (q, qd, qdd) -> tau, or under a forward fit
             // (q, qd, tau) -> qdd.
             _ => match self.fit {
-                Fit::Inverse => ModelConfig::Ffnn { network },
-                Fit::Forward => ModelConfig::FfnnForward { network },
+                Fit::Inverse => (ModelConfig::Ffnn { network }, None),
+                Fit::Forward => (ModelConfig::FfnnForward { network }, None),
                 Fit::Combined => {
                     return config_err(
                         "fit combined needs a model with both an inverse and a forward model \
@@ -560,7 +584,9 @@ pub fn train_with(
         }
         None => data,
     };
-    let model_cfg = req.model_config(data.n_dof, registry)?;
+    // The prior, for a DeLaN, is built here once (checking the settings) and handed to the
+    // model below.
+    let (model_cfg, prior) = req.model_built(data.n_dof, registry)?;
     let train_cfg = req.train_config()?;
     // Time-contiguous splits slice trajectories, so their pieces are owned here.
     let all: Vec<&Trajectory> = data.trajectories.iter().collect();
@@ -660,8 +686,9 @@ pub fn train_with(
             (model, report)
         }
         _ => {
-            let model = Model::build(
+            let model = Model::build_with(
                 &model_cfg,
+                prior,
                 registry,
                 req.dtype.dtype(),
                 Initializer::with_scheme(req.seed, req.init).on(device),
@@ -906,6 +933,37 @@ mod tests {
         assert!(matches!(out, Err(Error::Cancelled)), "{:?}", out.err());
         assert_eq!(last, 3);
         assert_eq!(control.progress(), (3, 1000));
+    }
+
+    /// One training request builds its prior once (issue 27: it was built two or three
+    /// times from its name): checking the settings builds it, and the model takes that one.
+    #[test]
+    fn a_training_request_builds_its_prior_once() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        static BUILDS: AtomicUsize = AtomicUsize::new(0);
+        let energy = crate::prior::energy::ENTRY;
+        let counted = crate::prior::PriorEntry {
+            build: |v, r| {
+                BUILDS.fetch_add(1, Ordering::SeqCst);
+                (crate::prior::energy::ENTRY.build)(v, r)
+            },
+            ..energy
+        };
+        let mut registry = Registry::empty();
+        registry.register(counted).unwrap();
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/character_data.npz");
+        let data = TrajectoryDataset::load_npz(path).unwrap();
+        let req = TrainRequest {
+            epochs: 1,
+            width: 8,
+            depth: 1,
+            test: Some(vec!["e".into()]),
+            // A mass-matrix option: its defaults were looked up by a build of their own.
+            diag_shift: Some(1.0),
+            ..TrainRequest::default()
+        };
+        train(&req, &data, &registry, DefaultTest::Nothing, &mut |_| true).unwrap();
+        assert_eq!(BUILDS.load(Ordering::SeqCst), 1);
     }
 
     #[test]

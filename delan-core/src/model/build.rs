@@ -7,7 +7,7 @@ use super::ffnn::Ffnn;
 use crate::error::{Error, Result};
 use crate::learners::kinds::FitInput;
 use crate::nn::params::{Initializer, Params};
-use crate::prior::{ParamStage, Registry};
+use crate::prior::{ParamStage, Prior, Registry};
 use candle_core::{DType, Tensor};
 
 /// Any model, built from a [`ModelConfig`] (a baseline kind is fitted instead, see
@@ -35,14 +35,33 @@ impl Model {
         dtype: DType,
         init: Initializer,
     ) -> Result<Self> {
+        Self::build_with(config, None, registry, dtype, init)
+    }
+
+    /// [`Model::build`]; a DeLaN takes `prior` where the caller has built it already from
+    /// `registry` with the configuration's settings (`None`: built here), so one training
+    /// run builds its prior once.
+    pub(crate) fn build_with(
+        config: &ModelConfig,
+        prior: Option<Box<dyn Prior>>,
+        registry: &Registry,
+        dtype: DType,
+        init: Initializer,
+    ) -> Result<Self> {
         Ok(match config {
             ModelConfig::Delan {
                 network,
                 features,
-                prior,
-            } => Model::Delan(Delan::build(
-                *network, *features, prior, registry, dtype, init,
-            )?),
+                prior: prior_config,
+            } => {
+                let prior = match prior {
+                    Some(p) => p,
+                    None => registry.build(prior_config)?,
+                };
+                Model::Delan(Delan::build_with(
+                    *network, *features, prior, registry, dtype, init,
+                )?)
+            }
             ModelConfig::Ffnn { network } => Model::Ffnn(Ffnn::with_init(*network, dtype, init)?),
             ModelConfig::FfnnForward { network } => {
                 let mut f = Ffnn::with_init(*network, dtype, init)?;

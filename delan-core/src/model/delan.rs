@@ -68,8 +68,27 @@ impl Delan {
         dtype: DType,
         init: Initializer,
     ) -> Result<Self> {
-        let p = registry.build(prior)?;
-        let mut d = Self::with_init(network, features, p, dtype, init)?;
+        Self::build_with(
+            network,
+            features,
+            registry.build(prior)?,
+            registry,
+            dtype,
+            init,
+        )
+    }
+
+    /// [`Delan::build`] with the prior already built from `registry` (by the caller that
+    /// resolved its settings), so it is not built a second time.
+    pub(crate) fn build_with(
+        network: NetworkConfig,
+        features: Features,
+        prior: Box<dyn Prior>,
+        registry: &Registry,
+        dtype: DType,
+        init: Initializer,
+    ) -> Result<Self> {
+        let mut d = Self::with_init(network, features, prior, dtype, init)?;
         d.registry = Some(registry.clone());
         Ok(d)
     }

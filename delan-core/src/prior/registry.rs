@@ -191,6 +191,16 @@ impl Registry {
         name: &str,
         overrides: Option<&serde_json::Value>,
     ) -> Result<PriorConfig> {
+        self.resolve_built(name, overrides).map(|(cfg, _)| cfg)
+    }
+
+    /// [`Registry::resolve`], keeping the prior it built to check the settings: a caller
+    /// that goes on to use the prior (training builds a model with it) builds it once.
+    pub(crate) fn resolve_built(
+        &self,
+        name: &str,
+        overrides: Option<&serde_json::Value>,
+    ) -> Result<(PriorConfig, Box<dyn Prior>)> {
         let entry = self.entry(name)?;
         let mut config = (entry.default_config)();
         if let Some(o) = overrides {
@@ -203,8 +213,8 @@ impl Registry {
             merge(&mut config, o);
         }
         let cfg = PriorConfig::new(name, config);
-        self.build(&cfg)?;
-        Ok(cfg)
+        let prior = self.build(&cfg)?;
+        Ok((cfg, prior))
     }
 }
 
