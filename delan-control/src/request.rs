@@ -335,7 +335,7 @@ impl OnlineRequest {
     ) -> Result<(OnlineConfig, OnlineReport)> {
         let cfg = self.config(catalog)?;
         if cfg.trajectories == TrajectoryKind::Characters {
-            delan_core::io::artifact::check_input_file(&cfg.data)?;
+            delan_core::io::preflight::check_input_file(&cfg.data)?;
         }
         if let Some(path) = &cfg.record {
             // Every file the run reads is an input the recording must not replace.
@@ -348,10 +348,10 @@ impl OnlineRequest {
             inputs.extend(self.read_files.iter().map(PathBuf::as_path));
             // Checked, locked, checked again under the lock (as every checkpoint and
             // dataset writer does); the recorder holds this lock to the end.
-            hooks.record_lock = Some(delan_core::io::artifact::lock_output_target(
+            hooks.record_lock = Some(delan_core::io::preflight::lock_output_target(
                 path,
                 self.force,
-                delan_core::io::artifact::TargetKind::File,
+                delan_core::io::preflight::TargetKind::File,
                 &inputs,
             )?);
         }

@@ -167,7 +167,7 @@ pub struct Hooks {
     /// progress, and returns [`crate::Error::Cancelled`]; nothing is recorded.
     pub cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
     /// The lock on [`OnlineConfig::record`], taken by a caller that checked the path under
-    /// it ([`delan_core::io::artifact::lock_output_target`], as [`crate::request::
+    /// it ([`delan_core::io::preflight::lock_output_target`], as [`crate::request::
     /// OnlineRequest::run_with`] does); the recorder then holds it instead of taking its own.
     pub record_lock: Option<delan_core::io::artifact::ArtifactLock>,
 }

@@ -332,8 +332,8 @@ mod tests {
     #[test]
     fn the_table_states_the_maxima_the_checks_apply() {
         use crate::model::NetworkConfig;
-        use crate::Activation;
         use crate::train::TrainConfig;
+        use crate::Activation;
         let net = |w, d| NetworkConfig::new(2, w, d, Activation::SOFTPLUS);
         assert!(net(MAX_WIDTH, MAX_DEPTH).is_ok());
         assert!(net(MAX_WIDTH + 1, 1).is_err() && net(1, MAX_DEPTH + 1).is_err());

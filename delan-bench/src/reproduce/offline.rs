@@ -1,8 +1,10 @@
 //! The offline experiments on the character dataset: `offline-validation` (thesis 4.2.1,
 //! fig. 4.2 a-d) and `offline-sample-size` (fig. 4.2 e).
-use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR, PRIMARY};
+use super::common::{choose, delan_rows, train_offline, two_link_model, OFFLINE_LR};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
+use super::splits::OFFLINE_VALIDATION_TEST;
 use super::stats::{
     band_point, by_seed, fitted_growth, median, median_at, paired_bootstrap, Criterion,
 };
@@ -14,9 +16,6 @@ use delan_core::train::LossKind;
 use delan_core::{Samples, Trajectory};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-
-/// The thesis' held-out characters of 4.2.1.
-pub(crate) const VALIDATION_TEST: [&str; 3] = ["a", "d", "e"];
 
 /// Torque components per joint over time: `[joint][sample]`.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -91,7 +90,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
         .data
         .labels()
         .into_iter()
-        .filter(|l| !VALIDATION_TEST.contains(l))
+        .filter(|l| !OFFLINE_VALIDATION_TEST.contains(l))
         .map(String::from)
         .collect();
     let train_labels = choose(&pool, 6, seed);
@@ -101,7 +100,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
             .with_context(|| format!("no character '{l}' in the dataset"))
     };
     let train_t: Vec<&Trajectory> = train_labels.iter().map(|l| get(l)).collect::<Result<_>>()?;
-    let test_t: Vec<&Trajectory> = VALIDATION_TEST
+    let test_t: Vec<&Trajectory> = OFFLINE_VALIDATION_TEST
         .iter()
         .map(|l| get(l))
         .collect::<Result<_>>()?;
@@ -113,7 +112,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
     let out = ctx.par_map("training DeLaN", &[()], |_| {
         let (model, report) = train_offline(
             &ctx.catalog,
-            &two_link_model(&ctx.catalog, PRIMARY)?,
+            &two_link_model(&ctx.catalog, &Row::Delan)?,
             &train,
             steps,
             OFFLINE_LR,
@@ -161,7 +160,7 @@ pub fn validation(ctx: &Ctx) -> Result<Validation> {
         }
         Ok(Validation {
             train: train_labels.clone(),
-            test: VALIDATION_TEST.map(String::from).to_vec(),
+            test: OFFLINE_VALIDATION_TEST.map(String::from).to_vec(),
             steps: report.steps,
             lr: OFFLINE_LR,
             seed,
@@ -286,7 +285,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
     let p = &ctx.profile;
     let models: Vec<String> = delan_rows(&p.extra_priors)
         .into_iter()
-        .chain(["ffnn".to_string()])
+        .chain([Row::Ffnn.to_string()])
         .collect();
     let labels: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
     let mut jobs = Vec::new();
@@ -316,7 +315,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
             let test = samples_of(&te)?;
             let (m, report) = train_offline(
                 &ctx.catalog,
-                &two_link_model(&ctx.catalog, model)?,
+                &two_link_model(&ctx.catalog, &Row::named(model))?,
                 &train,
                 steps,
                 OFFLINE_LR,
