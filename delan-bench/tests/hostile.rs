@@ -41,7 +41,10 @@ const LIMIT: Duration = Duration::from_secs(60);
 
 /// `cmd`'s output, or `None` when it ran past [`LIMIT`] (it is killed then).
 fn run_bounded(cmd: &mut Command) -> Option<std::process::Output> {
+    // From the repository root, as a user runs it (defaults such as the character data
+    // are paths relative to it).
     let mut child = cmd
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
         .env_remove("RUST_BACKTRACE")
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -168,12 +171,20 @@ fn every_hostile_input_gets_its_stated_error() {
         };
         let stderr = String::from_utf8_lossy(&o.stderr);
         let what = c.file.clone().unwrap_or_else(|| args.join(" "));
-        if o.status.code() != Some(c.exit) || !stderr.contains(&c.error) {
+        // The expected fragment may name the case's own paths.
+        let want = c
+            .error
+            .replace(
+                "{file}",
+                file.as_deref().map_or("", |f| f.to_str().unwrap()),
+            )
+            .replace("{out}", out.to_str().unwrap());
+        if o.status.code() != Some(c.exit) || !stderr.contains(&want) {
             failures.push(format!(
                 "{what}: exit {:?} (want {}), stderr:\n{stderr}\n(want it to contain {:?})",
                 o.status.code(),
                 c.exit,
-                c.error
+                want
             ));
         }
         // Refused before any work: a hostile input must not start the run it describes.

@@ -104,3 +104,40 @@ fn a_member_within_the_bound_that_cannot_be_allocated_is_an_error_naming_it() {
     assert_eq!(a[0].1.shape, [1 << 20]);
     assert!(a[0].1.data.iter().all(|v| *v == 0.0));
 }
+
+#[test]
+fn samples_this_process_cannot_hold_are_an_error_not_an_abort() {
+    // Three trajectories of 24 MB a field, each within what this binary grants; their
+    // samples would be one 72 MB array a field (before, Samples::from_trajectories grew its
+    // arrays infallibly and the process aborted: `delan eval` on a dataset near the npz bound
+    // under a memory limit).
+    use delan_core::dataset::{Samples, Trajectory};
+    let n = 2;
+    let len = 3usize << 19; // 1.5 Mi samples, 3 Mi values a field
+    assert!(len * n * 8 <= LIMIT && 3 * len * n * 8 > LIMIT);
+    let traj = |label: &str| Trajectory {
+        label: label.into(),
+        n_dof: n,
+        t: None,
+        q: vec![0.0; len * n],
+        qd: vec![0.0; len * n],
+        qdd: vec![0.0; len * n],
+        tau: vec![0.0; len * n],
+        truth: None,
+    };
+    let (a, b, c) = (traj("a"), traj("b"), traj("c"));
+    let e = Samples::from_trajectories(&[&a, &b, &c]).unwrap_err();
+    assert!(matches!(e, delan_core::Error::OutOfMemory { .. }), "{e}");
+    let s = e.to_string();
+    assert!(
+        s.contains(
+            "not enough memory: the q of 4718592 samples (3 trajectories) needs 75497472 bytes"
+        ),
+        "{s}"
+    );
+    // Two fit (48 MB a field).
+    assert_eq!(
+        Samples::from_trajectories(&[&a, &b]).unwrap().len(),
+        2 * len
+    );
+}

@@ -80,6 +80,10 @@ def lying_deflate(rel):
 
 lying_deflate("npz/deflate-ratio-lie.npz")
 
+# Time stamps with a gap (sample 20 is 0.1 s late): eval --rollout needs a uniform step.
+stamps = [0.01 * i + (0.1 if i >= 20 else 0.0) for i in range(N)]
+npz("npz/uneven-stamps.npz", [("a/t.npy", npy((N,), stamps))] + traj())
+
 # ---- csv (delan import) ----
 rows = ["%g,%g,%g,%g" % (0.01 * i, 0.02 * i, 0.1, 0.2) for i in range(200)]
 out("csv/empty.csv", "")
@@ -109,6 +113,11 @@ out("urdf/zero-axis.urdf", arm(axis="0 0 0"))
 out("urdf/inverted-limits.urdf", arm(limit='lower="1" upper="-1"'))
 out("urdf/nan-limit.urdf", arm(limit='lower="nan" upper="3"'))
 out("urdf/mimic-joint.urdf", arm(extra='<mimic joint="j1" multiplier="1"/>'))
+# A link that points at itself: refused as an input loop, not read as "output".
+loop = os.path.join(HERE, "urdf", "link-loop.urdf")
+if os.path.lexists(loop):
+    os.remove(loop)
+os.symlink("link-loop.urdf", loop)
 out("urdf/cycle.urdf", arm().replace('<parent link="base"/><child link="l1"/>', '<parent link="l2"/><child link="l1"/>'))
 
 # ---- json ----
