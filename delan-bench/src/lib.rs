@@ -141,36 +141,13 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
     }
 }
 
-/// The most threads delan starts for one purpose, kernel threads (`--threads`,
-/// RAYON_NUM_THREADS) or parallel runs (`reproduce --jobs`): 4x the logical CPUs. More only
-/// oversubscribes the cores and adds a stack per thread: 300 threads on 2 CPUs made a
-/// 20-epoch run take minutes, RAYON_NUM_THREADS=2000 turned a 0.3 s training into more
-/// than 120 s at 720 MB.
-pub fn max_threads() -> usize {
-    4 * logical_cpus()
-}
+/// The most threads delan starts for one purpose: the bounds table's
+/// ([`delan_core::bounds::max_threads`]).
+pub use delan_core::bounds::max_threads;
 
-fn logical_cpus() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
-}
-
-/// A thread or job count as typed (`--threads`, `reproduce --jobs`, RAYON_NUM_THREADS):
-/// a whole number from 1 to [`max_threads`]; the error states the bound.
+/// A thread or job count as typed ([`delan_core::bounds::parse_thread_count`]).
 pub(crate) fn parse_thread_count(s: &str) -> Result<usize, String> {
-    let cpus = logical_cpus();
-    let bound = || {
-        format!(
-            "must be 1 to {} (4x the {cpus} logical CPUs)",
-            max_threads()
-        )
-    };
-    let n: usize = s
-        .parse()
-        .map_err(|_| format!("'{s}' is not a whole number: {}", bound()))?;
-    if n == 0 || n > max_threads() {
-        return Err(format!("{}, got {n}", bound()));
-    }
-    Ok(n)
+    delan_core::bounds::parse_thread_count(s)
 }
 
 /// candle and gemm read their thread count from the environment when first used, so it is

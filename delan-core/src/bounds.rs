@@ -47,6 +47,39 @@ pub const MAX_BATCH: usize = crate::dataset::npz::MAX_NPZ_VALUES / 8;
 /// text of up to 32 bytes a value is 4 GiB.
 pub const MAX_LOG_BYTES: u64 = 4 << 30;
 
+/// The most threads delan starts for one purpose, kernel threads (`--threads`,
+/// RAYON_NUM_THREADS) or parallel runs (`reproduce --jobs`): 4x the logical CPUs. More only
+/// oversubscribes the cores and adds a stack per thread: 300 threads on 2 CPUs made a
+/// 20-epoch run take minutes, RAYON_NUM_THREADS=2000 turned a 0.3 s training into more
+/// than 120 s at 720 MB.
+pub fn max_threads() -> usize {
+    4 * logical_cpus()
+}
+
+fn logical_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// A thread or job count as typed (`--threads`, `reproduce --jobs`, RAYON_NUM_THREADS, and
+/// RAYON_NUM_THREADS in Python): a whole number from 1 to [`max_threads`]; the error states
+/// the bound.
+pub fn parse_thread_count(s: &str) -> std::result::Result<usize, String> {
+    let cpus = logical_cpus();
+    let bound = || {
+        format!(
+            "must be 1 to {} (4x the {cpus} logical CPUs)",
+            max_threads()
+        )
+    };
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a whole number: {}", bound()))?;
+    if n == 0 || n > max_threads() {
+        return Err(format!("{}, got {n}", bound()));
+    }
+    Ok(n)
+}
+
 /// A maximum, with its unit for the table.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Limit {

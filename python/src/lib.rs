@@ -41,8 +41,16 @@ fn _delan(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // The CLI's default of one kernel thread (`--threads 1`, fastest on a shared machine and
     // what makes Python and CLI runs equal), unless the environment says otherwise: candle
     // reads it when the first tensor is made, so it is set before any.
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", "1");
+    // A count the user set is held to the CLI's bound (the bounds table), refused as the
+    // CLI refuses it: 2000 threads on 2 cores made a 0.3 s training take minutes.
+    match std::env::var_os("RAYON_NUM_THREADS") {
+        Some(v) if !v.is_empty() => {
+            let v = v.to_string_lossy();
+            delan_core::bounds::parse_thread_count(&v).map_err(|e| {
+                pyo3::exceptions::PyValueError::new_err(format!("RAYON_NUM_THREADS={v}: {e}"))
+            })?;
+        }
+        _ => std::env::set_var("RAYON_NUM_THREADS", "1"),
     }
     // The crate's version is the package's (pyproject.toml and the workspace say 0.1.0).
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

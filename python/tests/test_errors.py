@@ -141,3 +141,17 @@ def test_messages_name_keyword_arguments_not_cli_flags(tmp_path):
     with pytest.raises(ValueError, match=r"pass header=True") as e:
         delan.Dataset.from_csv(csv, columns="q=0:2,qd=2:4,tau=4:6", rate="100")
     assert "--" not in str(e.value)
+
+
+def test_a_thread_count_past_the_bound_is_refused_at_import():
+    # The CLI's bound (1 to 4x the logical CPUs) holds for Python's RAYON_NUM_THREADS too:
+    # 2000 threads on 2 cores made a 0.3 s training take minutes.
+    import os, subprocess, sys
+
+    env = dict(os.environ, RAYON_NUM_THREADS="100000")
+    p = subprocess.run([sys.executable, "-c", "import delan"], env=env, capture_output=True, text=True)
+    assert p.returncode != 0
+    assert "RAYON_NUM_THREADS=100000: must be 1 to" in p.stderr, p.stderr
+    env["RAYON_NUM_THREADS"] = "1"
+    p = subprocess.run([sys.executable, "-c", "import delan"], env=env, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr

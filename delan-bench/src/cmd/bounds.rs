@@ -12,7 +12,7 @@ pub struct BoundsArgs {
     pub json: bool,
 }
 
-/// The thread counts this crate reads ([`crate::max_threads`]).
+/// The thread counts ([`delan_core::bounds::max_threads`]).
 const THREADS: Bound = Bound {
     field: "--threads, RAYON_NUM_THREADS, reproduce --jobs",
     given_in: "every command's flags, the environment",
