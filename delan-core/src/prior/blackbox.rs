@@ -72,16 +72,7 @@ pub const ENTRY: PriorEntry = PriorEntry {
                 ),
             });
         }
-        let sizes = [("width", cfg.width, crate::bounds::MAX_WIDTH), ("depth", cfg.depth, crate::bounds::MAX_DEPTH)];
-        for (field, v, max) in sizes {
-            if let Some(v) = v {
-                crate::bounds::check_count(field, v, 1, max, "the bounds of a network's layers")
-                    .map_err(|e| Error::PriorConfig {
-                        prior: "blackbox-lagrangian".into(),
-                        reason: e.to_string(),
-                    })?;
-            }
-        }
+        super::check_network_sizes("blackbox-lagrangian", cfg.width, cfg.depth)?;
         Ok(Box::new(BlackboxPrior { cfg }))
     },
 };

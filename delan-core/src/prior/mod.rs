@@ -90,6 +90,29 @@ pub enum NetworkInput {
     QQdQdd,
 }
 
+/// The hidden sizes a prior's settings give its own network, within the bounds table's
+/// network bounds ([`crate::bounds::MAX_WIDTH`], [`crate::bounds::MAX_DEPTH`]): checked
+/// when the settings are read, so a hostile size is an error naming the prior, before any
+/// parameter is allocated.
+pub fn check_network_sizes(
+    prior: &str,
+    width: Option<usize>,
+    depth: Option<usize>,
+) -> crate::Result<()> {
+    use crate::bounds::{check_count, MAX_DEPTH, MAX_WIDTH};
+    for (field, v, max) in [("width", width, MAX_WIDTH), ("depth", depth, MAX_DEPTH)] {
+        if let Some(v) = v {
+            check_count(field, v, 1, max, "the bounds of a network's layers").map_err(|e| {
+                crate::Error::PriorConfig {
+                    prior: prior.into(),
+                    reason: e.to_string(),
+                }
+            })?;
+        }
+    }
+    Ok(())
+}
+
 /// A network of the prior's own on inputs other than q alone: an MLP
 /// y = W_o g(... g(W_1 x + b_1) ...) + b_o with parameters `net.<name>.*`.
 #[derive(Clone, Debug)]

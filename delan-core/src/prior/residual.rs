@@ -74,16 +74,7 @@ pub const ENTRY: PriorEntry = PriorEntry {
                 reason: format!("penalty must be finite and >= 0, got {}", cfg.penalty),
             });
         }
-        let sizes = [("width", cfg.width, crate::bounds::MAX_WIDTH), ("depth", cfg.depth, crate::bounds::MAX_DEPTH)];
-        for (field, v, max) in sizes {
-            if let Some(v) = v {
-                crate::bounds::check_count(field, v, 1, max, "the bounds of a network's layers")
-                    .map_err(|e| Error::PriorConfig {
-                        prior: "residual".into(),
-                        reason: e.to_string(),
-                    })?;
-            }
-        }
+        super::check_network_sizes("residual", cfg.width, cfg.depth)?;
         let base = registry.build(&cfg.base)?;
         if !base.non_conservative().is_empty() {
             return Err(Error::PriorConfig {
