@@ -1,7 +1,7 @@
 //! Model-predictive control with a forward model (thesis 5.7): model-predictive path
-//! integral control (MPPI, Williams et al. 2017) over any [`ForwardStep`] — a learned
+//! integral control (MPPI, Williams et al. 2017) over any [`ForwardStep`](delan_core::rollout::ForwardStep) — a learned
 //! model's predictor, or delan-sim's ABA ([`crate::rigid_step::RigidStep`]) — and the
-//! closed loop that tracks a reference on a plant with it ([`track`]).
+//! closed loop that tracks a reference on a plant with it ([`track`](fn@crate::mpc::track)).
 //!
 //! Each control step, with the plan U = (u_0 .. u_{H-1}) and the measured state x_0:
 //!
@@ -47,7 +47,7 @@
 //! ```
 mod track;
 
-pub use track::{track, TrackReport};
+pub use track::{track, TrackReport, DIVERGED_RAD};
 
 use crate::error::{Error, Result};
 use delan_core::rollout::{step, ForwardStep, Integrator, StepScratch};

@@ -58,7 +58,7 @@ pub fn lock_output_target(
 }
 
 /// The pre-flight check of an output path, before any work starts; every command that
-/// writes a checkpoint, a recording or a dataset runs it (and [`AtomicFile`] repeats the
+/// writes a checkpoint, a recording or a dataset runs it (and [`AtomicFile`](crate::io::artifact::AtomicFile) repeats the
 /// file-type part at create and commit). `path`:
 ///
 /// - must not be a symbolic link (a loop, dangling, or to an existing artifact: the final
@@ -195,7 +195,8 @@ pub fn check_output_target(
 /// cleared of what dead writers left in it ([`sweep_dir`]) and locked ([`ArtifactLock`] on
 /// its resolved path) for as long as this value lives, so a second run into the same
 /// directory fails at once naming the first. Each file in it is then written with
-/// [`write_file_atomic`] or [`write_path_atomic`].
+/// [`write_file_atomic`](crate::io::artifact::write_file_atomic) or
+/// [`write_path_atomic`](crate::io::artifact::write_path_atomic).
 #[derive(Debug)]
 pub struct OutputDir {
     path: PathBuf,

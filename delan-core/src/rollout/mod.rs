@@ -259,7 +259,7 @@ impl Rollout {
 }
 
 /// Integrates `model` from the initial states (q0, qd0), (batch, n_dof), under the torques
-/// `tau`, (steps, batch, n_dof) row-major: tau[k] acts over step k. A state that stops being
+/// `tau`, (steps, batch, n_dof) row-major: `tau[k]` acts over step k. A state that stops being
 /// finite is an error naming the step (a diverged model), never NaN in a result.
 pub fn rollout(
     model: &mut dyn ForwardStep,
