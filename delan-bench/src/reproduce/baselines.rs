@@ -138,10 +138,15 @@ fn samples(ctx: &Ctx, labels: &[String]) -> Result<Samples> {
     Ok(Samples::from_trajectories(&t)?)
 }
 
-fn learned_models(s: &Settings) -> Vec<String> {
-    let mut v = vec![Row::Delan.to_string(), Row::Ffnn.to_string()];
-    v.extend(s.kinds.iter().cloned());
+fn learned_models(s: &Settings) -> Vec<Row> {
+    let mut v = vec![Row::Delan, Row::Ffnn];
+    v.extend(kinds(s));
     v
+}
+
+/// The baseline kinds' rows, in the settings' order.
+fn kinds(s: &Settings) -> Vec<Row> {
+    s.kinds.iter().map(|k| Row::named(k)).collect()
 }
 
 /// What the experiment's three parts share: the settings, the model kinds' resolved
@@ -153,7 +158,7 @@ struct Setup {
     kind_settings: BTreeMap<String, serde_json::Value>,
     pool: Vec<String>,
     test: Samples,
-    learned: Vec<(String, u64)>,
+    learned: Vec<(Row, u64)>,
 }
 
 fn setup(ctx: &Ctx) -> Result<Setup> {
@@ -203,11 +208,11 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
         let train = samples(ctx, train_l)?;
         let val = samples(ctx, val_l)?;
         let t0 = std::time::Instant::now();
-        let fitted = match Row::named(model) {
+        let fitted = match model {
             row @ (Row::Delan | Row::Ffnn) => {
                 train_offline(
                     &ctx.catalog,
-                    &two_link_model(&ctx.catalog, &row)?,
+                    &two_link_model(&ctx.catalog, row)?,
                     &train,
                     p.offline_steps,
                     OFFLINE_LR,
@@ -218,8 +223,8 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
             }
             _ => delan_core::model::fit_kind(
                 &u.registry,
-                model,
-                &u.kind_settings[model],
+                &model.to_string(),
+                &u.kind_settings[&model.to_string()],
                 &FitInput {
                     train: &train,
                     validation: Some(&val),
@@ -230,7 +235,7 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
         };
         let fit_seconds = t0.elapsed().as_secs_f64();
         Ok(OfflineRun {
-            model: model.clone(),
+            model: model.to_string(),
             seed: *seed,
             train: train_l.to_vec(),
             validation: val_l[0].clone(),
@@ -244,15 +249,15 @@ fn offline_fits(ctx: &Ctx, u: &Setup) -> Result<Vec<OfflineRun>> {
 /// The online learner of `model`: DeLaN's and the FF-NN's their own (each row at its own
 /// tuned rate), a baseline kind the primary row's with the settings recorded in
 /// `kind_settings` (a kind's fit reads those, not the network's rate).
-fn learner_of(ctx: &Ctx, u: &Setup, model: &str) -> Result<LearnerConfig> {
-    let row = match model.parse::<ModelKind>()? {
-        ModelKind::Delan | ModelKind::Ffnn => model.to_string(),
-        _ => Row::Delan.to_string(),
+fn learner_of(ctx: &Ctx, u: &Setup, model: &Row) -> Result<LearnerConfig> {
+    let row = match model.kind()? {
+        ModelKind::Delan | ModelKind::Ffnn => model.clone(),
+        _ => Row::Delan,
     };
     Ok(LearnerConfig {
         baseline: u
             .kind_settings
-            .get(model)
+            .get(&model.to_string())
             .cloned()
             .unwrap_or(serde_json::Value::Null),
         ..learner(&ctx.catalog, &ctx.profile, "two-link", &row)?
@@ -260,10 +265,10 @@ fn learner_of(ctx: &Ctx, u: &Setup, model: &str) -> Result<LearnerConfig> {
 }
 
 /// Online on the characters: the fixed models once, the learned ones per seed.
-fn online_on_characters(ctx: &Ctx, u: &Setup, jobs: &[(String, u64)]) -> Result<Vec<CharacterRun>> {
+fn online_on_characters(ctx: &Ctx, u: &Setup, jobs: &[(Row, u64)]) -> Result<Vec<CharacterRun>> {
     let p = &ctx.profile;
     ctx.par_map("online runs on characters", jobs, |(model, seed)| {
-        let kind: ModelKind = model.parse()?;
+        let kind: ModelKind = model.kind()?;
         let train = if kind.is_learned() {
             choose(&u.pool, u.s.characters, *seed)
         } else {
@@ -284,7 +289,7 @@ fn online_on_characters(ctx: &Ctx, u: &Setup, jobs: &[(String, u64)]) -> Result<
         };
         let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
         Ok(CharacterRun {
-            model: model.clone(),
+            model: model.to_string(),
             seed: *seed,
             train,
             test_mean: report.test.tracking_error,
@@ -296,14 +301,14 @@ fn online_on_characters(ctx: &Ctx, u: &Setup, jobs: &[(String, u64)]) -> Result<
 }
 
 /// Online on the 2-dof cosines, at the experiment's scales.
-fn online_on_cosines(ctx: &Ctx, u: &Setup, jobs: &[(String, u64)]) -> Result<Cosine> {
+fn online_on_cosines(ctx: &Ctx, u: &Setup, jobs: &[(Row, u64)]) -> Result<Cosine> {
     let p = &ctx.profile;
     let cos_jobs: Vec<CosineJob> = jobs
         .iter()
         .map(|(model, seed)| {
             Ok(CosineJob {
-                key: model.clone(),
-                model: model.parse()?,
+                key: model.to_string(),
+                model: model.kind()?,
                 learner: learner_of(ctx, u, model)?,
                 plant: Default::default(),
                 seed: *seed,
@@ -342,7 +347,7 @@ pub fn run(ctx: &Ctx) -> Result<Baselines> {
     let p = &ctx.profile;
     let u = setup(ctx)?;
     let offline = offline_fits(ctx, &u)?;
-    let mut jobs: Vec<(String, u64)> = vec![(Row::Pd.to_string(), 0), (Row::Rne.to_string(), 0)];
+    let mut jobs: Vec<(Row, u64)> = vec![(Row::Pd, 0), (Row::Rne, 0)];
     jobs.extend(u.learned.iter().cloned());
     let online_characters = online_on_characters(ctx, &u, &jobs)?;
     let cosine = online_on_cosines(ctx, &u, &jobs)?;
@@ -357,38 +362,38 @@ pub fn run(ctx: &Ctx) -> Result<Baselines> {
     })
 }
 
-fn color(model: &str) -> RGBColor {
+fn color(model: &Row) -> RGBColor {
     match model {
-        "gpr" => colors::ORANGE,
-        "svr" => RGBColor(140, 86, 75),
-        "lwpr" => RGBColor(227, 119, 194),
-        m => colors::model(m),
+        Row::Kind(k) if k == "gpr" => colors::ORANGE,
+        Row::Kind(k) if k == "svr" => RGBColor(140, 86, 75),
+        Row::Kind(k) if k == "lwpr" => RGBColor(227, 119, 194),
+        m => colors::model(&m.to_string()),
     }
 }
 
-fn label(model: &str) -> String {
+fn label(model: &Row) -> String {
     match model {
-        "gpr" => "GPR".into(),
-        "svr" => "SVR".into(),
-        "lwpr" => "LWPR".into(),
-        m => plot::model_label(m).into(),
+        Row::Kind(k) if k == "gpr" => "GPR".into(),
+        Row::Kind(k) if k == "svr" => "SVR".into(),
+        Row::Kind(k) if k == "lwpr" => "LWPR".into(),
+        m => plot::model_label(&m.to_string()).into(),
     }
 }
 
-fn med_offline(b: &Baselines, model: &str) -> f64 {
+fn med_offline(b: &Baselines, model: &Row) -> f64 {
     median(
         &b.offline
             .iter()
-            .filter(|r| r.model == model)
+            .filter(|r| r.model == *model)
             .map(|r| r.test_mse)
             .collect::<Vec<_>>(),
     )
 }
 
-fn chars_of(b: &Baselines, model: &str, field: fn(&CharacterRun) -> f64) -> Vec<f64> {
+fn chars_of(b: &Baselines, model: &Row, field: fn(&CharacterRun) -> f64) -> Vec<f64> {
     b.online_characters
         .iter()
-        .filter(|r| r.model == model)
+        .filter(|r| r.model == *model)
         .map(field)
         .collect()
 }
@@ -397,9 +402,9 @@ fn chars_of(b: &Baselines, model: &str, field: fn(&CharacterRun) -> f64) -> Vec<
 /// model's index), online cosine error over the velocity scale.
 pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
     let learned = learned_models(&b.settings);
-    let mut all = vec![Row::Pd.to_string(), Row::Rne.to_string()];
+    let mut all = vec![Row::Pd, Row::Rne];
     all.extend(learned.iter().cloned());
-    let per_model = |values: &dyn Fn(&str) -> Vec<f64>, models: &[String]| -> Vec<Series> {
+    let per_model = |values: &dyn Fn(&Row) -> Vec<f64>, models: &[Row]| -> Vec<Series> {
         models
             .iter()
             .enumerate()
@@ -412,30 +417,30 @@ pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
             .collect()
     };
     let offline = per_model(
-        &|m: &str| {
+        &|m: &Row| {
             b.offline
                 .iter()
-                .filter(|r| r.model == m)
+                .filter(|r| r.model == *m)
                 .map(|r| r.test_mse)
                 .collect()
         },
         &learned,
     );
-    let chars = per_model(&|m: &str| chars_of(b, m, |r| r.test_mean), &all);
+    let chars = per_model(&|m: &Row| chars_of(b, m, |r| r.test_mean), &all);
     let cos = all
         .iter()
         .map(|m| {
             let pts = curve(&b.cosine, m, None);
             let s = Series::line(label(m), color(m), pts.iter().map(|x| (x.0, x.1)).collect())
                 .with_markers();
-            if !Row::named(m).learns() {
+            if !m.learns() {
                 s.dashed()
             } else {
                 s.with_band(pts.iter().map(|x| (x.0, x.2, x.3)).collect())
             }
         })
         .collect();
-    let names = |v: &[String]| v.iter().map(|m| label(m)).collect::<Vec<_>>();
+    let names = |v: &[Row]| v.iter().map(label).collect::<Vec<_>>();
     plot::line_figure(
         path,
         &format!(
@@ -488,21 +493,21 @@ pub fn plot(b: &Baselines, path: &Path) -> Result<()> {
 pub fn claims(b: &Baselines) -> Vec<Claim> {
     let s = &b.settings;
     let c = &b.cosine;
-    let at = |m: &str, i: usize| curve(c, m, None).get(i).map_or(f64::NAN, |x| x.1);
+    let at = |m: &Row, i: usize| curve(c, m, None).get(i).map_or(f64::NAN, |x| x.1);
     let top = c.scales.len().saturating_sub(1);
     let top_scale = c.scales.last().copied().unwrap_or(1.0);
     let learned = learned_models(s);
     let cos_gate = learners_learned(
-        at("pd", 0),
+        at(&Row::Pd, 0),
         &learned
             .iter()
             .map(|m| (label(m), at(m, 0)))
             .collect::<Vec<_>>(),
         "on the same trajectories",
     );
-    let growth = |m: &str| at(m, top) / at(m, 0);
+    let growth = |m: &Row| at(m, top) / at(m, 0);
     // The same statistics over resampled seeds, every row's runs paired by seed.
-    let table = |m: &str| cosine_table(c, m);
+    let table = |m: &Row| cosine_table(c, m);
     // The trend over every scale (a log-log line), not the two end points.
     let grows = |v: &[Vec<f64>], pick: &[usize]| {
         let y: Vec<f64> = v.iter().map(|at| med(at, pick)).collect();
@@ -515,22 +520,24 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
             Criterion::Above(1.0),
         )
     };
-    let delan = table("delan");
+    let delan = table(&Row::Delan);
+    let kinds = kinds(s);
     let mut cos_claims = Vec::new();
-    if s.kinds.iter().any(|k| k == "gpr") {
-        let gpr = table("gpr");
+    let gpr_row = Row::Kind("gpr".into());
+    if kinds.contains(&gpr_row) {
+        let gpr = table(&gpr_row);
         cos_claims.push(Claim::judged(
             "baselines",
             "GPR extrapolates worse than DeLaN: its error grows more with the velocity scale (5.4)",
             format!(
                 "median over {} runs, mean of cos_0 and cos_1, 1x -> {top_scale}x: GPR {} -> {} ({:.1}x), DeLaN {} -> {} ({:.1}x) (held if GPR's growth is larger)",
                 c.seeds,
-                sig(at("gpr", 0)),
-                sig(at("gpr", top)),
-                growth("gpr"),
-                sig(at("delan", 0)),
-                sig(at("delan", top)),
-                growth("delan")
+                sig(at(&gpr_row, 0)),
+                sig(at(&gpr_row, top)),
+                growth(&gpr_row),
+                sig(at(&Row::Delan, 0)),
+                sig(at(&Row::Delan, top)),
+                growth(&Row::Delan)
             ),
             vec![Test::new(
                 format!("GPR's fitted growth over DeLaN's, 1x to {top_scale}x"),
@@ -539,8 +546,7 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
             )],
         ));
     }
-    let detail = s
-        .kinds
+    let detail = kinds
         .iter()
         .map(|k| format!("{} {}", label(k), sig(at(k, top))))
         .collect::<Vec<_>>()
@@ -548,8 +554,8 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
     let best_claim = "DeLaN extrapolates better than every baseline: lowest error of the learned models at the largest velocity scale (5.4)";
     let best_measured = format!(
         "median at {top_scale}x: DeLaN {}, FF-NN {}, {detail} (held if DeLaN is below every baseline)",
-        sig(at("delan", top)),
-        sig(at("ffnn", top)),
+        sig(at(&Row::Delan, top)),
+        sig(at(&Row::Ffnn, top)),
     );
     cos_claims.push(if s.kinds.is_empty() {
         Claim::new("baselines", best_claim, best_measured, true)
@@ -558,7 +564,7 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
             "baselines",
             best_claim,
             best_measured,
-            s.kinds
+            kinds
                 .iter()
                 .map(|k| {
                     at_top(
@@ -572,18 +578,17 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
     });
     let mut out = Claim::gated(cos_claims, cos_gate);
 
-    let chars_med = |m: &str, f: fn(&CharacterRun) -> f64| median(&chars_of(b, m, f));
+    let chars_med = |m: &Row, f: fn(&CharacterRun) -> f64| median(&chars_of(b, m, f));
     let char_gate = learners_learned(
-        chars_med("pd", |r| r.test_mean),
+        chars_med(&Row::Pd, |r| r.test_mean),
         &learned
             .iter()
             .map(|m| (label(m), chars_med(m, |r| r.train_mean)))
             .collect::<Vec<_>>(),
         "on the test characters",
     );
-    let d = chars_med("delan", |r| r.test_mean);
-    let detail = s
-        .kinds
+    let d = chars_med(&Row::Delan, |r| r.test_mean);
+    let detail = kinds
         .iter()
         .map(|k| format!("{} {}", label(k), sig(chars_med(k, |r| r.test_mean))))
         .collect::<Vec<_>>()
@@ -593,14 +598,14 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
         .map(|m| format!("{} {}", label(m), sig(med_offline(b, m))))
         .collect::<Vec<_>>()
         .join(", ");
-    let chars_delan = chars_per_seed(b, "delan");
+    let chars_delan = chars_per_seed(b, &Row::Delan);
     let online_claim = "DeLaN learned online outperforms the online baselines on the characters (5.4: 'whether it outperforms current online learning approaches')";
     let online_measured = format!(
         "median over {} runs of the mean over the test characters, {} training characters: DeLaN {}, FF-NN {}, {detail}; offline test torque MSE for reference: {offline_detail} (held if DeLaN is below every baseline)",
         b.seeds,
         s.characters,
         sig(d),
-        sig(chars_med("ffnn", |r| r.test_mean)),
+        sig(chars_med(&Row::Ffnn, |r| r.test_mean)),
     );
     out.extend(Claim::gated(
         vec![if s.kinds.is_empty() {
@@ -610,7 +615,7 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
                 "baselines",
                 online_claim,
                 online_measured,
-                s.kinds
+                kinds
                     .iter()
                     .map(|k| {
                         let other = chars_per_seed(b, k);
@@ -632,11 +637,11 @@ pub fn claims(b: &Baselines) -> Vec<Claim> {
 
 /// `model`'s mean test-character error per seed, in seed order (NaN for a missing run), so
 /// the bootstrap can pair rows by seed.
-fn chars_per_seed(b: &Baselines, model: &str) -> Vec<f64> {
+fn chars_per_seed(b: &Baselines, model: &Row) -> Vec<f64> {
     by_seed(b.seeds, |seed| {
         b.online_characters
             .iter()
-            .find(|r| r.model == model && r.seed == seed)
+            .find(|r| r.model == *model && r.seed == seed)
             .map(|r| r.test_mean)
     })
 }

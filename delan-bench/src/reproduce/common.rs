@@ -24,10 +24,9 @@ pub const OFFLINE_LR: f64 = 1e-3;
 
 /// The DeLaN rows of an experiment, by name: the thesis' architecture (the primary row,
 /// which the claims judge), then `delan-<prior>` for each of the profile's `extra_priors`.
-pub fn delan_rows(extra_priors: &[String]) -> Vec<String> {
+pub fn delan_rows(extra_priors: &[String]) -> Vec<Row> {
     std::iter::once(Row::Delan)
         .chain(extra_priors.iter().map(|p| Row::delan(p)))
-        .map(|r| r.to_string())
         .collect()
 }
 
@@ -201,10 +200,10 @@ pub(crate) fn learner(
     catalog: &Catalog,
     p: &Profile,
     robot: &str,
-    model: &str,
+    model: &Row,
 ) -> Result<LearnerConfig> {
     let mut l = learner_untuned(catalog, p, robot, model)?;
-    if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(model)) {
+    if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(&model.to_string())) {
         l.training.lr = *lr;
     }
     Ok(l)
@@ -215,12 +214,11 @@ pub(crate) fn learner_untuned(
     catalog: &Catalog,
     p: &Profile,
     robot: &str,
-    model: &str,
+    row: &Row,
 ) -> Result<LearnerConfig> {
     let r = catalog.robot(robot)?;
     let base = r.learner.clone();
-    let row = Row::named(model);
-    let prior = match &row {
+    let prior = match row {
         Row::Delan => delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default()),
         Row::DelanPrior(name) if *name == base.prior.name => base.prior.clone(),
         // The prior with the robot's mass-matrix settings, as the robot's own learner and
@@ -282,7 +280,7 @@ mod tests {
         assert!(two_link_model(&Catalog::builtin(), &Row::named("gpr")).is_err());
         assert_eq!(
             delan_rows(&["energy".into(), "friction".into()]),
-            ["delan", "delan-energy", "delan-friction"]
+            [Row::Delan, Row::delan("energy"), Row::delan("friction")]
         );
     }
 

@@ -188,8 +188,7 @@ fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {
 fn evaluate_plant(ctx: &Ctx, name: &str, seed: u64) -> Result<PlantResult> {
     let (train, test, moving) = collect(ctx, &plant(ctx, name)?, seed)?;
     // The primary row's learner: the thesis prior on the WAM's default settings.
-    let learner =
-        super::common::learner(&ctx.catalog, &ctx.profile, "wam7", &Row::Delan.to_string())?;
+    let learner = super::common::learner(&ctx.catalog, &ctx.profile, "wam7", &Row::Delan)?;
     let model_cfg =
         delan_control::online::NetworkLearner::model_config(ModelKind::Delan, 7, &learner)?;
     let (model, report) = train_offline(

@@ -180,10 +180,6 @@ fn plant_of(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
     })
 }
 
-fn delan_key(prior: &str) -> String {
-    Row::delan(prior).to_string()
-}
-
 /// PD and RNE once, the FF-NN and DeLaN with every prior per seed, on every plant.
 pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
     let s = ctx.profile.friction_prior.clone();
@@ -197,7 +193,7 @@ pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
         .collect::<Result<_>>()?;
     // Every row at its own learner and rate: the FF-NN's, and each DeLaN row's network and
     // rate with its prior as resolved for the WAM (PD and RNE learn nothing).
-    let ffnn = learner(&ctx.catalog, &ctx.profile, "wam7", "ffnn")?;
+    let ffnn = learner(&ctx.catalog, &ctx.profile, "wam7", &Row::Ffnn)?;
     let rows: Vec<LearnerConfig> = s
         .priors
         .iter()
@@ -205,26 +201,26 @@ pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
         .map(|(name, prior)| {
             Ok(LearnerConfig {
                 prior: prior.clone(),
-                ..learner(&ctx.catalog, &ctx.profile, "wam7", &delan_key(name))?
+                ..learner(&ctx.catalog, &ctx.profile, "wam7", &Row::delan(name))?
             })
         })
         .collect::<Result<_>>()?;
     let mut jobs = Vec::new();
     for name in &s.plants {
         let plant = plant_of(ctx, name)?;
-        let job = |key: String, model: ModelKind, lc: LearnerConfig, seed: u64| CosineJob {
-            key,
+        let job = |key: Row, model: ModelKind, lc: LearnerConfig, seed: u64| CosineJob {
+            key: key.to_string(),
             model,
             learner: lc,
             plant: plant.clone(),
             seed,
         };
-        jobs.push(job("pd".into(), ModelKind::Pd, ffnn.clone(), 0));
-        jobs.push(job("rne".into(), ModelKind::Rne, ffnn.clone(), 0));
+        jobs.push(job(Row::Pd, ModelKind::Pd, ffnn.clone(), 0));
+        jobs.push(job(Row::Rne, ModelKind::Rne, ffnn.clone(), 0));
         for seed in 0..ctx.profile.seeds as u64 {
-            jobs.push(job("ffnn".into(), ModelKind::Ffnn, ffnn.clone(), seed));
+            jobs.push(job(Row::Ffnn, ModelKind::Ffnn, ffnn.clone(), seed));
             for (name, lc) in s.priors.iter().zip(&rows) {
-                jobs.push(job(delan_key(name), ModelKind::Delan, lc.clone(), seed));
+                jobs.push(job(Row::delan(name), ModelKind::Delan, lc.clone(), seed));
             }
         }
     }
@@ -268,15 +264,15 @@ pub fn run(ctx: &Ctx) -> Result<FrictionPrior> {
 }
 
 /// The models of the figure and claims in drawing order: key, label, colour, learned.
-fn models(s: &Settings) -> Vec<(String, String, RGBColor, bool)> {
+fn models(s: &Settings) -> Vec<(Row, String, RGBColor, bool)> {
     let mut v = vec![
-        ("pd".to_string(), "PD only".to_string(), colors::PD, false),
-        ("rne".into(), "RNE (nominal)".into(), colors::RNE, false),
-        ("ffnn".into(), "FF-NN".into(), colors::FFNN, true),
+        (Row::Pd, "PD only".to_string(), colors::PD, false),
+        (Row::Rne, "RNE (nominal)".into(), colors::RNE, false),
+        (Row::Ffnn, "FF-NN".into(), colors::FFNN, true),
     ];
     for p in &s.priors {
         v.push((
-            delan_key(p),
+            Row::delan(p),
             format!("DeLaN, {p} prior"),
             prior_color(p),
             true,
@@ -343,7 +339,7 @@ pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
     let s = &f.settings;
     let mut out = Vec::new();
     for (c, plant) in f.plants.iter().zip(&f.plant_names) {
-        let at = |key: &str, i: usize| curve(c, key, None).get(i).map_or(f64::NAN, |x| x.1);
+        let at = |key: &Row, i: usize| curve(c, key, None).get(i).map_or(f64::NAN, |x| x.1);
         let top = c.scales.len().saturating_sub(1);
         let top_scale = c.scales.last().copied().unwrap_or(1.0);
         let learned: Vec<(String, f64)> = models(s)
@@ -351,19 +347,20 @@ pub fn claims(f: &FrictionPrior) -> Vec<Claim> {
             .filter(|m| m.3)
             .map(|(key, name, _, _)| (name, at(&key, 0)))
             .collect();
-        let gate = learners_learned(at("pd", 0), &learned, "on the same trajectories");
-        let (ff1, en1) = (at("ffnn", 0), at("delan-energy", 0));
-        let (ff_top, en_top) = (at("ffnn", top), at("delan-energy", top));
+        let energy_row = Row::delan("energy");
+        let gate = learners_learned(at(&Row::Pd, 0), &learned, "on the same trajectories");
+        let (ff1, en1) = (at(&Row::Ffnn, 0), at(&energy_row, 0));
+        let (ff_top, en_top) = (at(&Row::Ffnn, top), at(&energy_row, top));
         // Per-seed tables for the intervals, every row paired by seed.
-        let (ffnn, energy) = (cosine_table(c, "ffnn"), cosine_table(c, "delan-energy"));
-        let t: BTreeMap<String, Vec<Vec<f64>>> = s
+        let (ffnn, energy) = (cosine_table(c, &Row::Ffnn), cosine_table(c, &energy_row));
+        let t: BTreeMap<Row, Vec<Vec<f64>>> = s
             .priors
             .iter()
-            .map(|p| (delan_key(p), cosine_table(c, &delan_key(p))))
+            .map(|p| (Row::delan(p), cosine_table(c, &Row::delan(p))))
             .collect();
         let mut claims = Vec::new();
         for p in s.priors.iter().filter(|p| *p != "energy" && *p != "thesis") {
-            let key = delan_key(p);
+            let key = Row::delan(p);
             let (e1, e_top) = (at(&key, 0), at(&key, top));
             let target = ff1 + (1.0 - s.closure) * (en1 - ff1).max(0.0);
             let closed = if en1 > ff1 {

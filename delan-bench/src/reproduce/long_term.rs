@@ -15,6 +15,7 @@
 use super::common::{concat, online};
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::splits::{LONG_TERM_TEST, LONG_TERM_TRAIN, LONG_TERM_VALIDATION};
 use super::stats::{
     by_seed, fitted_growth, median, median_at as stat, paired_bootstrap, sig, Criterion,
@@ -72,6 +73,10 @@ impl Settings {
 
 /// Every 5th control step of the test executions (100 Hz), as the learners sample.
 const STRIDE: usize = 5;
+
+/// The rows that learn here, the primary DeLaN and the FF-NN (PD-only is the gate's
+/// reference, `pd_train`).
+const LEARNED: [Row; 2] = [Row::Delan, Row::Ffnn];
 
 /// mean_s sum_j (tau_hat - tau)^2 of `p` on `s` (delan-core's torque MSE).
 fn torque_mse(p: &mut Predictor<f64>, s: &Samples) -> Result<f64> {
@@ -272,10 +277,10 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
     let pd = pd_train(ctx)?;
     // The primary row's learners (the thesis prior, ReLU; the profile's tuned rates), with
     // this experiment's budget per trajectory.
-    let learners = ["delan", "ffnn"]
+    let learners = LEARNED
         .into_iter()
         .map(|m| {
-            let l = super::common::learner(&ctx.catalog, &ctx.profile, "two-link", m)?;
+            let l = super::common::learner(&ctx.catalog, &ctx.profile, "two-link", &m)?;
             Ok((
                 m,
                 LearnerConfig {
@@ -284,17 +289,18 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
                 },
             ))
         })
-        .collect::<Result<BTreeMap<&str, LearnerConfig>>>()?;
+        .collect::<Result<BTreeMap<Row, LearnerConfig>>>()?;
     let mut jobs = Vec::new();
     for seed in 0..ctx.profile.seeds as u64 {
-        for model in ["delan", "ffnn"] {
+        for model in &LEARNED {
             for es in [false, true] {
-                jobs.push((model, es, seed));
+                jobs.push((model.clone(), es, seed));
             }
         }
     }
-    let runs = ctx.par_map("long online runs", &jobs, |&(model, es, seed)| {
-        let kind: ModelKind = model.parse()?;
+    let runs = ctx.par_map("long online runs", &jobs, |(model, es, seed)| {
+        let (es, seed) = (*es, *seed);
+        let kind: ModelKind = model.kind()?;
         let log = Arc::new(Mutex::new(Vec::new()));
         let lc = learners[model].clone();
         let (l, t, lc2, k) = (log.clone(), test.clone(), lc.clone(), kind.clone());
@@ -326,7 +332,7 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
         let scores = std::mem::take(&mut *log.lock().expect("not poisoned"));
         let stopped_after = scores.iter().position(|p| p.stopped).map(|i| i.max(1) - 1);
         Ok(LongRun {
-            model: model.into(),
+            model: model.to_string(),
             early_stopping: es,
             seed,
             scores,
@@ -346,16 +352,16 @@ pub fn run(ctx: &Ctx) -> Result<LongTerm> {
     })
 }
 
-fn runs_of<'a>(l: &'a LongTerm, model: &'a str, es: bool) -> impl Iterator<Item = &'a LongRun> {
+fn runs_of<'a>(l: &'a LongTerm, model: &'a Row, es: bool) -> impl Iterator<Item = &'a LongRun> {
     l.runs
         .iter()
-        .filter(move |r| r.model == model && r.early_stopping == es)
+        .filter(move |r| r.model == *model && r.early_stopping == es)
 }
 
 /// Median over runs of `f(run)[i]` for every i the shortest run has.
 fn median_curve(
     l: &LongTerm,
-    model: &str,
+    model: &Row,
     es: bool,
     f: fn(&LongRun) -> Vec<f64>,
 ) -> Vec<(f64, f64)> {
@@ -375,17 +381,17 @@ fn median_curve(
 /// training passes' tracking error.
 pub fn plot(l: &LongTerm, path: &Path) -> Result<()> {
     let series = |f: fn(&LongRun) -> Vec<f64>| -> Vec<Series> {
-        ["delan", "ffnn"]
+        LEARNED
             .iter()
             .flat_map(|m| {
                 [false, true].map(|es| {
                     let s = Series::line(
                         format!(
                             "{}{}",
-                            plot::model_label(m),
+                            plot::model_label(&m.to_string()),
                             if es { ", early stopping" } else { "" }
                         ),
-                        colors::model(m),
+                        colors::model(&m.to_string()),
                         median_curve(l, m, es, f),
                     );
                     if es {
@@ -477,18 +483,18 @@ fn overfitting(r: &LongRun, passes: usize) -> f64 {
 /// (within the tolerance) against training on. Gated on every run's last training pass
 /// beating PD-only on the same cosines (median over seeds).
 pub fn claims(l: &LongTerm) -> Vec<Claim> {
-    let med = |m: &str, es: bool, f: fn(&LongRun) -> f64| {
+    let med = |m: &Row, es: bool, f: fn(&LongRun) -> f64| {
         median(&runs_of(l, m, es).map(f).collect::<Vec<_>>())
     };
     let last = |r: &LongRun| r.train_history.last().copied().unwrap_or(f64::NAN);
-    let learned: Vec<(String, f64)> = ["delan", "ffnn"]
+    let learned: Vec<(String, f64)> = LEARNED
         .iter()
         .flat_map(|m| {
             [false, true].map(|es| {
                 (
                     format!(
                         "{}{} (last pass)",
-                        plot::model_label(m),
+                        plot::model_label(&m.to_string()),
                         if es { " with early stopping" } else { "" }
                     ),
                     med(m, es, last),
@@ -498,15 +504,15 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
         .collect();
     let gate = super::online::learners_learned(l.pd_train, &learned, "on the same cosines");
     let n = l.settings.passes;
-    let on = |m: &str, f: fn(&LongRun, usize) -> f64| {
+    let on = |m: &Row, f: fn(&LongRun, usize) -> f64| {
         median(&runs_of(l, m, false).map(|r| f(r, n)).collect::<Vec<_>>())
     };
-    let trends = ["delan", "ffnn"]
+    let trends = LEARNED
         .iter()
         .map(|m| {
             format!(
                 "{} training error {:.2}x, test MSE {:.2}x (overfitting index {:.2})",
-                plot::model_label(m),
+                plot::model_label(&m.to_string()),
                 on(m, drift),
                 on(m, test_growth),
                 on(m, overfitting)
@@ -515,11 +521,11 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
         .collect::<Vec<_>>()
         .join("; ");
     let tol = l.settings.es_tolerance;
-    let es_rows: Vec<(&str, f64, f64)> = ["delan", "ffnn"]
+    let es_rows: Vec<(&Row, f64, f64)> = LEARNED
         .iter()
         .map(|m| {
             (
-                *m,
+                m,
                 med(m, true, |r| r.test_mean),
                 med(m, false, |r| r.test_mean),
             )
@@ -527,20 +533,20 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
         .collect();
     let passes = l.settings.passes * l.settings.factor;
     // Per-seed values for the intervals, the rows paired by seed.
-    let per_seed = |m: &str, es: bool, f: fn(&LongRun) -> f64| -> Vec<f64> {
+    let per_seed = |m: &Row, es: bool, f: fn(&LongRun) -> f64| -> Vec<f64> {
         by_seed(l.seeds, |seed| {
             runs_of(l, m, es).find(|r| r.seed == seed).map(f)
         })
     };
-    let index = |m: &str| -> Vec<f64> {
+    let index = |m: &Row| -> Vec<f64> {
         by_seed(l.seeds, |seed| {
             runs_of(l, m, false)
                 .find(|r| r.seed == seed)
                 .map(|r| overfitting(r, n))
         })
     };
-    let (ovd, ovf) = (index("delan"), index("ffnn"));
-    let es_tests = ["delan", "ffnn"]
+    let (ovd, ovf) = (index(&Row::Delan), index(&Row::Ffnn));
+    let es_tests = LEARNED
         .iter()
         .map(|m| {
             let (w, wo) = (
@@ -550,7 +556,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
             Test::new(
                 format!(
                     "{} test error with / without early stopping",
-                    plot::model_label(m)
+                    plot::model_label(&m.to_string())
                 ),
                 paired_bootstrap(l.seeds, |pick| stat(&w, pick) / stat(&wo, pick)),
                 Criterion::AtMost(tol),
@@ -580,7 +586,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
                     l.settings.patience,
                     es_rows
                         .iter()
-                        .map(|(m, w, wo)| format!("{} {} / {}", plot::model_label(m), sig(*w), sig(*wo)))
+                        .map(|(m, w, wo)| format!("{} {} / {}", plot::model_label(&m.to_string()), sig(*w), sig(*wo)))
                         .collect::<Vec<_>>()
                         .join(", ")
                 ),

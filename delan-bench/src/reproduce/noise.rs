@@ -107,7 +107,7 @@ pub struct Noise {
     pub runs: Vec<NoiseRun>,
 }
 
-const MODELS: [&str; 4] = ["pd", "rne", "ffnn", "delan"];
+const MODELS: [Row; 4] = [Row::Pd, Row::Rne, Row::Ffnn, Row::Delan];
 
 /// Floors of every test-phase execution of `report`: samples x joints x sigma_q^2.
 fn floors(report: &OnlineReport, n_dof: usize, q_std: f64) -> BTreeMap<String, f64> {
@@ -140,9 +140,9 @@ pub fn run(ctx: &Ctx) -> Result<Noise> {
     let s = ctx.profile.noise.clone();
     s.validate()?;
     // Every row at its own learner and rate (PD and RNE learn nothing; theirs is unused).
-    let learners: BTreeMap<&str, _> = MODELS
+    let learners: BTreeMap<&Row, _> = MODELS
         .iter()
-        .map(|m| Ok((*m, learner(&ctx.catalog, &ctx.profile, "two-link", m)?)))
+        .map(|m| Ok((m, learner(&ctx.catalog, &ctx.profile, "two-link", m)?)))
         .collect::<Result<_>>()?;
     let mut jobs = Vec::new();
     for level in 0..s.q_std.len() {
@@ -150,18 +150,18 @@ pub fn run(ctx: &Ctx) -> Result<Noise> {
             noise: s.spec(level),
             ..PlantConfig::default()
         };
-        let job = |model: &str, seed: u64| CosineJob {
+        let job = |model: Row, seed: u64| CosineJob {
             key: format!("{model}#{level}"),
-            model: model.parse().expect("fixed names"),
-            learner: learners[model].clone(),
+            model: model.kind().expect("fixed names"),
+            learner: learners[&model].clone(),
             plant: plant.clone(),
             seed,
         };
-        jobs.push(job("pd", 0));
-        jobs.push(job("rne", 0));
+        jobs.push(job(Row::Pd, 0));
+        jobs.push(job(Row::Rne, 0));
         for seed in 0..ctx.profile.seeds as u64 {
-            jobs.push(job("ffnn", seed));
-            jobs.push(job("delan", seed));
+            jobs.push(job(Row::Ffnn, seed));
+            jobs.push(job(Row::Delan, seed));
         }
     }
     let test: Vec<String> = NOISE_TEST.map(String::from).to_vec();
@@ -202,15 +202,15 @@ pub fn run(ctx: &Ctx) -> Result<Noise> {
     })
 }
 
-fn values(n: &Noise, model: &str, level: usize, field: fn(&NoiseRun) -> f64) -> Vec<f64> {
+fn values(n: &Noise, model: &Row, level: usize, field: fn(&NoiseRun) -> f64) -> Vec<f64> {
     n.runs
         .iter()
-        .filter(|r| r.model == model && r.level == level)
+        .filter(|r| r.model == *model && r.level == level)
         .map(field)
         .collect()
 }
 
-fn median_at(n: &Noise, model: &str, level: usize, field: fn(&NoiseRun) -> f64) -> f64 {
+fn median_at(n: &Noise, model: &Row, level: usize, field: fn(&NoiseRun) -> f64) -> f64 {
     median(&values(n, model, level, field))
 }
 
@@ -228,13 +228,14 @@ pub fn plot(n: &Noise, path: &Path) -> Result<()> {
             let pts: Vec<_> = (0..levels(n))
                 .map(|l| band_point(x(l), &values(n, m, l, |r| r.test)))
                 .collect();
+            let name = m.to_string();
             let s = Series::line(
-                plot::model_label(m),
-                colors::model(m),
+                plot::model_label(&name),
+                colors::model(&name),
                 pts.iter().map(|p| (p.0, p.1.max(1e-9))).collect(),
             )
             .with_markers();
-            if !Row::named(m).learns() {
+            if !m.learns() {
                 s.dashed()
             } else {
                 s.with_band(
@@ -245,13 +246,14 @@ pub fn plot(n: &Noise, path: &Path) -> Result<()> {
             }
         })
         .collect();
-    let rel = ["ffnn", "delan"]
+    let rel = [Row::Ffnn, Row::Delan]
         .iter()
         .map(|m| {
             let e0 = median_at(n, m, 0, |r| r.test);
+            let name = m.to_string();
             Series::line(
-                plot::model_label(m),
-                colors::model(m),
+                plot::model_label(&name),
+                colors::model(&name),
                 (0..levels(n))
                     .map(|l| (x(l), median_at(n, m, l, |r| r.test) / e0))
                     .collect(),
@@ -298,14 +300,14 @@ pub fn plot(n: &Noise, path: &Path) -> Result<()> {
 pub fn claims(n: &Noise) -> Vec<Claim> {
     let mut failures = Vec::new();
     for l in 0..levels(n) {
-        let learned = [("DeLaN", "delan"), ("FF-NN", "ffnn")].map(|(name, m)| {
+        let learned = [("DeLaN", Row::Delan), ("FF-NN", Row::Ffnn)].map(|(name, m)| {
             (
                 format!("{name} (level {l})"),
-                median_at(n, m, l, |r| r.train),
+                median_at(n, &m, l, |r| r.train),
             )
         });
         if let Some(why) = learners_learned(
-            median_at(n, "pd", l, |r| r.train),
+            median_at(n, &Row::Pd, l, |r| r.train),
             &learned,
             "at the same level",
         ) {
@@ -313,9 +315,9 @@ pub fn claims(n: &Noise) -> Vec<Claim> {
         }
     }
     let gate = (!failures.is_empty()).then(|| failures.join("; "));
-    let ratio = |m: &str, l: usize| median_at(n, m, l, |r| r.test) / median_at(n, m, 0, |r| r.test);
+    let ratio = |m: &Row, l: usize| median_at(n, m, l, |r| r.test) / median_at(n, m, 0, |r| r.test);
     let rows: Vec<(usize, f64, f64)> = (1..levels(n))
-        .map(|l| (l, ratio("delan", l), ratio("ffnn", l)))
+        .map(|l| (l, ratio(&Row::Delan, l), ratio(&Row::Ffnn, l)))
         .collect();
     let detail = rows
         .iter()
@@ -324,9 +326,9 @@ pub fn claims(n: &Noise) -> Vec<Claim> {
         .join("; ");
     // Per level, DeLaN's growth over the FF-NN's: growth is each learner's median test error
     // at the level over its noise-free one, both over the same resampled seeds.
-    let test = |m: &str, l: usize| per_seed(n, m, l, |r| r.test);
+    let test = |m: &Row, l: usize| per_seed(n, m, l, |r| r.test);
     let (d, f): (Vec<_>, Vec<_>) = (0..levels(n))
-        .map(|l| (test("delan", l), test("ffnn", l)))
+        .map(|l| (test(&Row::Delan, l), test(&Row::Ffnn, l)))
         .unzip();
     let growth = |v: &[Vec<f64>], l: usize, pick: &[usize]| med(&v[l], pick) / med(&v[0], pick);
     let tests = (1..levels(n))
@@ -342,19 +344,19 @@ pub fn claims(n: &Noise) -> Vec<Claim> {
     let measured = format!(
         "median over {} runs of the held-out cosines' error minus the noise floor, relative to the noise-free level (DeLaN {}, FF-NN {}): {detail} (held if DeLaN's growth is at most the FF-NN's at every noisy level)",
         n.seeds,
-        sig(median_at(n, "delan", 0, |r| r.test)),
-        sig(median_at(n, "ffnn", 0, |r| r.test)),
+        sig(median_at(n, &Row::Delan, 0, |r| r.test)),
+        sig(median_at(n, &Row::Ffnn, 0, |r| r.test)),
     );
     Claim::gated(vec![Claim::judged("noise", claim, measured, tests)], gate)
 }
 
 /// `field` of `model`'s run at `level` per seed, in seed order (NaN for a missing run), so
 /// the bootstrap can pair the rows by seed.
-fn per_seed(n: &Noise, model: &str, level: usize, field: fn(&NoiseRun) -> f64) -> Vec<f64> {
+fn per_seed(n: &Noise, model: &Row, level: usize, field: fn(&NoiseRun) -> f64) -> Vec<f64> {
     by_seed(n.seeds, |seed| {
         n.runs
             .iter()
-            .find(|r| r.model == model && r.level == level && r.seed == seed)
+            .find(|r| r.model == *model && r.level == level && r.seed == seed)
             .map(field)
     })
 }

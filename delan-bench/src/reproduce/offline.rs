@@ -277,15 +277,15 @@ pub struct SampleSize {
 }
 
 fn first_edition_models() -> Vec<String> {
-    vec!["delan".into(), "ffnn".into()]
+    [Row::Delan, Row::Ffnn].map(|r| r.to_string()).to_vec()
 }
 
 /// DeLaN and the FF-NN trained on n random characters each, tested on the remaining ones.
 pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
     let p = &ctx.profile;
-    let models: Vec<String> = delan_rows(&p.extra_priors)
+    let models: Vec<Row> = delan_rows(&p.extra_priors)
         .into_iter()
-        .chain([Row::Ffnn.to_string()])
+        .chain([Row::Ffnn])
         .collect();
     let labels: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
     let mut jobs = Vec::new();
@@ -296,7 +296,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
         );
         for seed in 0..p.seeds as u64 {
             for model in &models {
-                jobs.push((model.as_str(), n, seed));
+                jobs.push((model.clone(), n, seed));
             }
         }
     }
@@ -304,7 +304,8 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
     let runs = ctx.par_map(
         "DeLaN and FF-NN over training set sizes",
         &jobs,
-        |&(model, n, seed)| {
+        |(model, n, seed)| {
+            let (n, seed) = (*n, *seed);
             let train_labels = choose(&labels, n, seed);
             let (tr, te): (Vec<&Trajectory>, Vec<&Trajectory>) = ctx
                 .data
@@ -315,7 +316,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
             let test = samples_of(&te)?;
             let (m, report) = train_offline(
                 &ctx.catalog,
-                &two_link_model(&ctx.catalog, &Row::named(model))?,
+                &two_link_model(&ctx.catalog, model)?,
                 &train,
                 steps,
                 OFFLINE_LR,
@@ -324,7 +325,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
             )?;
             let tm = evaluate(&m, &test)?;
             Ok(SizeRun {
-                model: model.into(),
+                model: model.to_string(),
                 n,
                 seed,
                 train: train_labels,
@@ -336,7 +337,7 @@ pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
         },
     )?;
     Ok(SampleSize {
-        models: models.clone(),
+        models: models.iter().map(Row::to_string).collect(),
         sizes: p.sample_sizes.clone(),
         seeds: p.seeds,
         steps,
@@ -422,11 +423,11 @@ pub fn plot_sample_size(s: &SampleSize, path: &Path) -> Result<()> {
 
 /// Test MSE of `model`'s runs at the `i`th size, one value per seed in seed order (NaN for a
 /// seed without a run), so the bootstrap can pair rows by seed.
-fn per_seed(s: &SampleSize, model: &str, i: usize) -> Vec<f64> {
+fn per_seed(s: &SampleSize, model: &Row, i: usize) -> Vec<f64> {
     by_seed(s.seeds, |seed| {
         s.runs
             .iter()
-            .find(|r| r.model == model && r.n == s.sizes[i] && r.seed == seed)
+            .find(|r| r.model == *model && r.n == s.sizes[i] && r.seed == seed)
             .map(|r| r.test_mse)
     })
 }
@@ -437,9 +438,11 @@ fn per_seed(s: &SampleSize, model: &str, i: usize) -> Vec<f64> {
 /// `sample_size_gap_growth_min` (with the smallest size's ratio above 1).
 pub fn claims_sample_size(s: &SampleSize, cr: &Criteria) -> Vec<Claim> {
     let d: Vec<Vec<f64>> = (0..s.sizes.len())
-        .map(|i| per_seed(s, "delan", i))
+        .map(|i| per_seed(s, &Row::Delan, i))
         .collect();
-    let f: Vec<Vec<f64>> = (0..s.sizes.len()).map(|i| per_seed(s, "ffnn", i)).collect();
+    let f: Vec<Vec<f64>> = (0..s.sizes.len())
+        .map(|i| per_seed(s, &Row::Ffnn, i))
+        .collect();
     // The gap as a ratio: MSEs span decades over n, so a difference would grow with the
     // errors themselves whatever the models did.
     let ratio_at = |i: usize, pick: &[usize]| median_at(&f[i], pick) / median_at(&d[i], pick);

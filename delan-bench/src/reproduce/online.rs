@@ -20,24 +20,24 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The rows of results written before the additional DeLaN rows existed.
-const MODELS: [&str; 4] = ["pd", "rne", "ffnn", "delan"];
+const MODELS: [Row; 4] = [Row::Pd, Row::Rne, Row::Ffnn, Row::Delan];
 
 fn first_edition_models() -> Vec<String> {
-    MODELS.map(String::from).to_vec()
+    MODELS.map(|r| r.to_string()).to_vec()
 }
 
 /// The learned rows of an experiment: the DeLaN rows, then the FF-NN.
-pub(crate) fn learned_rows(p: &Profile) -> Vec<String> {
+pub(crate) fn learned_rows(p: &Profile) -> Vec<Row> {
     delan_rows(&p.extra_priors)
         .into_iter()
-        .chain([Row::Ffnn.to_string()])
+        .chain([Row::Ffnn])
         .collect()
 }
 /// Path samples kept per figure trajectory: every 10th control step (50 Hz).
 const PATH_STRIDE: usize = 10;
 
-pub(crate) fn kind(model: &str) -> ModelKind {
-    Row::named(model).kind().expect("model names are fixed")
+pub(crate) fn kind(row: &Row) -> ModelKind {
+    row.kind().expect("model names are fixed")
 }
 
 /// One run of `online-characters`.
@@ -85,7 +85,7 @@ pub struct Characters {
 
 fn paths_of(
     catalog: &Catalog,
-    model: &str,
+    model: &Row,
     n: usize,
     kept: &[KeptExecution],
 ) -> Result<Vec<TaskPath>> {
@@ -93,7 +93,7 @@ fn paths_of(
     kept.iter()
         .map(|k| {
             Ok(TaskPath {
-                model: model.into(),
+                model: model.to_string(),
                 n,
                 label: k.label.clone(),
                 desired: two_link_task_space(&arm, &k.q_des, PATH_STRIDE)?,
@@ -120,7 +120,7 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
         .collect();
     // (model, n, seed): the fixed models once, the learned ones per size and seed.
     let learned = learned_rows(p);
-    let mut jobs: Vec<(&str, usize, u64)> = vec![("pd", 0, 0), ("rne", 0, 0)];
+    let mut jobs: Vec<(Row, usize, u64)> = vec![(Row::Pd, 0, 0), (Row::Rne, 0, 0)];
     for &n in &p.online_sizes {
         anyhow::ensure!(
             (1..=pool.len()).contains(&n),
@@ -129,12 +129,13 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
         );
         for seed in 0..p.seeds as u64 {
             for m in &learned {
-                jobs.push((m.as_str(), n, seed));
+                jobs.push((m.clone(), n, seed));
             }
         }
     }
     let base = OnlineConfig::default();
-    let out = ctx.par_map("online runs on characters", &jobs, |&(model, n, seed)| {
+    let out = ctx.par_map("online runs on characters", &jobs, |(model, n, seed)| {
+        let (n, seed) = (*n, *seed);
         let train = if n == 0 {
             Vec::new()
         } else {
@@ -157,7 +158,7 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
         let paths = paths_of(&ctx.catalog, model, n, &kept)?;
         Ok((
             CharacterRun {
-                model: model.into(),
+                model: model.to_string(),
                 n,
                 seed,
                 train,
@@ -171,10 +172,10 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
     })?;
     let (runs, paths): (Vec<_>, Vec<_>) = out.into_iter().unzip();
     Ok(Characters {
-        models: ["pd", "rne"]
-            .map(String::from)
-            .into_iter()
-            .chain(learned.iter().cloned())
+        models: [Row::Pd, Row::Rne]
+            .iter()
+            .chain(&learned)
+            .map(Row::to_string)
             .collect(),
         sizes: p.online_sizes.clone(),
         seeds: p.seeds,
@@ -189,12 +190,12 @@ pub fn characters(ctx: &Ctx) -> Result<Characters> {
 
 fn runs_of<'a>(
     c: &'a Characters,
-    model: &'a str,
+    model: &'a Row,
     n: usize,
 ) -> impl Iterator<Item = &'a CharacterRun> {
     c.runs
         .iter()
-        .filter(move |r| r.model == model && (r.n == n || !kind(model).is_learned()))
+        .filter(move |r| r.model == *model && (r.n == n || !kind(model).is_learned()))
 }
 
 /// Figure 4.3 (box plots per test character), 4.4 a (mean over test characters) and 4.8
@@ -219,7 +220,7 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
                         .test
                         .iter()
                         .map(|l| {
-                            runs_of(c, m, n)
+                            runs_of(c, &Row::named(m), n)
                                 .filter_map(|r| r.test.get(l).copied())
                                 .collect()
                         })
@@ -244,11 +245,12 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
         .models
         .iter()
         .map(|m| {
+            let row = Row::named(m);
             let pts: Vec<(f64, f64, f64, f64)> = c
                 .sizes
                 .iter()
                 .map(|&n| {
-                    let v: Vec<f64> = runs_of(c, m, n).map(|r| r.test_mean).collect();
+                    let v: Vec<f64> = runs_of(c, &row, n).map(|r| r.test_mean).collect();
                     band_point(n as f64, &v)
                 })
                 .collect();
@@ -258,7 +260,7 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
                 pts.iter().map(|x| (x.0, x.1)).collect(),
             )
             .with_markers();
-            if kind(m).is_learned() {
+            if kind(&row).is_learned() {
                 s = s.with_band(pts.iter().map(|x| (x.0, x.2, x.3)).collect());
             } else {
                 s = s.dashed();
@@ -285,14 +287,14 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
     )?;
 
     let mut rows = Vec::new();
-    let mut row = |label: String, model: &str, n: usize| {
+    let mut row = |label: String, model: &Row, n: usize| {
         let panels: Vec<PathPanel> = c
             .test
             .iter()
             .filter_map(|l| {
                 c.paths
                     .iter()
-                    .find(|p| p.model == model && p.n == n && &p.label == l)
+                    .find(|p| p.model == *model && p.n == n && &p.label == l)
             })
             .map(|p| PathPanel {
                 title: format!("'{}'", p.label),
@@ -302,11 +304,15 @@ pub fn plot_characters(c: &Characters, path: &Path) -> Result<()> {
             .collect();
         rows.push((label, panels));
     };
-    row("RNE".into(), "rne", 0);
-    row("PD only".into(), "pd", 0);
-    for m in c.models.iter().filter(|m| kind(m).is_learned()) {
+    row("RNE".into(), &Row::Rne, 0);
+    row("PD only".into(), &Row::Pd, 0);
+    for m in &c.models {
+        let learned = Row::named(m);
+        if !kind(&learned).is_learned() {
+            continue;
+        }
         for &n in &c.sizes {
-            row(format!("{}, n = {n}", plot::model_label(m)), m, n);
+            row(format!("{}, n = {n}", plot::model_label(m)), &learned, n);
         }
     }
     plot::path_figure(
@@ -325,11 +331,11 @@ fn with_suffix(stem: &Path, suffix: &str) -> std::path::PathBuf {
 }
 
 /// The median over runs of `model` at training-set size `n` of one field of the run.
-fn median_of(c: &Characters, model: &str, n: usize, field: fn(&CharacterRun) -> f64) -> f64 {
+fn median_of(c: &Characters, model: &Row, n: usize, field: fn(&CharacterRun) -> f64) -> f64 {
     median(&runs_of(c, model, n).map(field).collect::<Vec<_>>())
 }
 
-fn median_test(c: &Characters, model: &str, n: usize) -> f64 {
+fn median_test(c: &Characters, model: &Row, n: usize) -> f64 {
     median_of(c, model, n, |r| r.test_mean)
 }
 
@@ -361,15 +367,15 @@ pub(crate) fn learners_learned(
 pub fn claims_characters(c: &Characters, cr: &Criteria) -> Vec<Claim> {
     // PD-only learns nothing and executes no training characters, so its reference is its
     // error on the test characters, which come from the same dataset.
-    let pd_train = median_test(c, "pd", 0);
+    let pd_train = median_test(c, &Row::Pd, 0);
     let learned: Vec<(String, f64)> = c
         .sizes
         .iter()
         .flat_map(|&n| {
-            [("DeLaN", "delan"), ("FF-NN", "ffnn")].map(|(name, m)| {
+            [("DeLaN", Row::Delan), ("FF-NN", Row::Ffnn)].map(|(name, m)| {
                 (
                     format!("{name} (n={n})"),
-                    median_of(c, m, n, |r| r.train_mean),
+                    median_of(c, &m, n, |r| r.train_mean),
                 )
             })
         })
@@ -382,7 +388,7 @@ pub fn claims_characters(c: &Characters, cr: &Criteria) -> Vec<Claim> {
 
 /// Per (n, test character): the medians over runs of DeLaN's and the FF-NN's error on it.
 fn per_character(c: &Characters) -> Vec<(usize, String, f64, f64)> {
-    let on = |m: &str, n: usize, l: &str| {
+    let on = |m: &Row, n: usize, l: &str| {
         median(
             &runs_of(c, m, n)
                 .filter_map(|r| r.test.get(l).copied())
@@ -394,19 +400,25 @@ fn per_character(c: &Characters) -> Vec<(usize, String, f64, f64)> {
         .flat_map(|&n| {
             c.test
                 .iter()
-                .map(move |l| (n, l.clone(), on("delan", n, l), on("ffnn", n, l)))
+                .map(move |l| (n, l.clone(), on(&Row::Delan, n, l), on(&Row::Ffnn, n, l)))
         })
         .collect()
 }
 
 fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
     let pd_factor = cr.pd_factor_min;
-    let pd = median_test(c, "pd", 0);
-    let rne = median_test(c, "rne", 0);
+    let pd = median_test(c, &Row::Pd, 0);
+    let rne = median_test(c, &Row::Rne, 0);
     let per_n: Vec<(usize, f64, f64)> = c
         .sizes
         .iter()
-        .map(|&n| (n, median_test(c, "delan", n), median_test(c, "ffnn", n)))
+        .map(|&n| {
+            (
+                n,
+                median_test(c, &Row::Delan, n),
+                median_test(c, &Row::Ffnn, n),
+            )
+        })
         .collect();
     let fmt = |v: &[(usize, f64, f64)]| {
         v.iter()
@@ -430,11 +442,11 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
         .join("; ");
     // The same statistics over resampled seeds, DeLaN's and the FF-NN's runs paired by seed.
     let seeds = c.seeds;
-    let mean_of = |m: &str, n: usize| per_seed(c, m, n, |r| r.test_mean);
+    let mean_of = |m: &Row, n: usize| per_seed(c, m, n, |r| r.test_mean);
     let (d, f): (Vec<_>, Vec<_>) = c
         .sizes
         .iter()
-        .map(|&n| (mean_of("delan", n), mean_of("ffnn", n)))
+        .map(|&n| (mean_of(&Row::Delan, n), mean_of(&Row::Ffnn, n)))
         .unzip();
     let below = c
         .sizes
@@ -449,10 +461,10 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
         })
         .collect();
     let on =
-        |m: &str, n: usize, l: &str| per_seed(c, m, n, |r| r.test.get(l).map_or(f64::NAN, |x| *x));
+        |m: &Row, n: usize, l: &str| per_seed(c, m, n, |r| r.test.get(l).map_or(f64::NAN, |x| *x));
     let pairs: Vec<(Vec<f64>, Vec<f64>)> = chars
         .iter()
-        .map(|(n, l, _, _)| (on("delan", *n, l), on("ffnn", *n, l)))
+        .map(|(n, l, _, _)| (on(&Row::Delan, *n, l), on(&Row::Ffnn, *n, l)))
         .collect();
     let every = Test::new(
         "smallest FF-NN / DeLaN ratio of per-character medians",
@@ -472,7 +484,7 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
         }),
         Criterion::Above(1.0),
     );
-    let pd_runs = per_seed(c, "pd", 0, |r| r.test_mean);
+    let pd_runs = per_seed(c, &Row::Pd, 0, |r| r.test_mean);
     let pd_over = c
         .sizes
         .iter()
@@ -536,7 +548,7 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
 /// bootstrap can pair rows by seed; PD and RNE, run once, repeat their one value.
 fn per_seed(
     c: &Characters,
-    model: &str,
+    model: &Row,
     n: usize,
     field: impl Fn(&CharacterRun) -> f64,
 ) -> Vec<f64> {
@@ -602,17 +614,18 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
         .flat_map(|c| p.velocity_scales.iter().map(move |s| label(c, *s)))
         .collect();
     let learned = learned_rows(p);
-    let mut jobs: Vec<(&str, u64)> = vec![("pd", 0), ("rne", 0)];
+    let mut jobs: Vec<(Row, u64)> = vec![(Row::Pd, 0), (Row::Rne, 0)];
     for seed in 0..p.seeds as u64 {
         for m in &learned {
-            jobs.push((m.as_str(), seed));
+            jobs.push((m.clone(), seed));
         }
     }
     let base = OnlineConfig::default();
     let runs = ctx.par_map(
         &format!("online runs on {robot} cosines"),
         &jobs,
-        |&(model, seed)| {
+        |(model, seed)| {
+            let seed = *seed;
             let cfg = OnlineConfig {
                 robot: robot.into(),
                 trajectories: TrajectoryKind::Cosine,
@@ -629,7 +642,7 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
             };
             let (report, _, _) = online(&ctx.catalog, &cfg, |_| false, None)?;
             Ok(CosineRun {
-                model: model.into(),
+                model: model.to_string(),
                 seed,
                 errors: report.test.per_trajectory.clone(),
                 train_history: report.train_history.clone(),
@@ -639,10 +652,10 @@ fn cosine(ctx: &Ctx, robot: &str, plant: PlantConfig) -> Result<Cosine> {
     )?;
     Ok(Cosine {
         robot: robot.into(),
-        models: ["pd", "rne"]
-            .map(String::from)
-            .into_iter()
-            .chain(learned.iter().cloned())
+        models: [Row::Pd, Row::Rne]
+            .iter()
+            .chain(&learned)
+            .map(Row::to_string)
             .collect(),
         plant,
         scales: p.velocity_scales.clone(),
@@ -678,14 +691,14 @@ pub fn cosine_wam(ctx: &Ctx) -> Result<Cosine> {
 
 /// Per scale: (median, p5, p95) over runs of `model` of the error on `cos` (or the mean of
 /// both cosines when `cos` is None).
-pub(crate) fn curve(c: &Cosine, model: &str, cos: Option<&str>) -> Vec<(f64, f64, f64, f64)> {
+pub(crate) fn curve(c: &Cosine, model: &Row, cos: Option<&str>) -> Vec<(f64, f64, f64, f64)> {
     c.scales
         .iter()
         .map(|&s| {
             let v: Vec<f64> = c
                 .runs
                 .iter()
-                .filter(|r| r.model == model)
+                .filter(|r| r.model == *model)
                 .filter_map(|r| match cos {
                     Some(k) => r.errors.get(&label(k, s)).copied(),
                     None => {
@@ -716,14 +729,15 @@ pub fn plot_cosine(c: &Cosine, path: &Path) -> Result<()> {
                 .models
                 .iter()
                 .map(|m| {
-                    let pts = curve(c, m, Some(k));
+                    let row = Row::named(m);
+                    let pts = curve(c, &row, Some(k));
                     let s = Series::line(
                         plot::model_label(m),
                         colors::model(m),
                         pts.iter().map(|x| (x.0, x.1)).collect(),
                     )
                     .with_markers();
-                    if kind(m).is_learned() {
+                    if kind(&row).is_learned() {
                         s.with_band(pts.iter().map(|x| (x.0, x.2, x.3)).collect())
                     } else {
                         s.dashed()
@@ -754,7 +768,7 @@ pub fn plot_cosine(c: &Cosine, path: &Path) -> Result<()> {
 }
 
 /// err(max scale) / err(1x) of the medians, the growth with velocity.
-fn growth(c: &Cosine, model: &str) -> (f64, f64, f64) {
+fn growth(c: &Cosine, model: &Row) -> (f64, f64, f64) {
     let v = curve(c, model, None);
     let first = v.first().map_or(f64::NAN, |x| x.1);
     let last = v.last().map_or(f64::NAN, |x| x.1);
@@ -764,13 +778,13 @@ fn growth(c: &Cosine, model: &str) -> (f64, f64, f64) {
 /// Per seed (in seed order; NaN for a missing run), `model`'s mean error over cos_0 and
 /// cos_1 at the `i`th scale, so the bootstrap can pair rows by seed; PD and RNE, run once,
 /// repeat their one value.
-fn cosine_per_seed(c: &Cosine, model: &str, i: usize) -> Vec<f64> {
+fn cosine_per_seed(c: &Cosine, model: &Row, i: usize) -> Vec<f64> {
     let s = c.scales[i];
     let fixed = !kind(model).is_learned();
     by_seed(c.seeds, |seed| {
         c.runs
             .iter()
-            .find(|r| r.model == model && (fixed || r.seed == seed))
+            .find(|r| r.model == *model && (fixed || r.seed == seed))
             .and_then(|r| {
                 let e: Vec<f64> = COSINES
                     .iter()
@@ -782,7 +796,7 @@ fn cosine_per_seed(c: &Cosine, model: &str, i: usize) -> Vec<f64> {
 }
 
 /// Per scale, [`cosine_per_seed`] of `model`.
-pub(crate) fn cosine_table(c: &Cosine, model: &str) -> Vec<Vec<f64>> {
+pub(crate) fn cosine_table(c: &Cosine, model: &Row) -> Vec<Vec<f64>> {
     (0..c.scales.len())
         .map(|i| cosine_per_seed(c, model, i))
         .collect()
@@ -795,19 +809,19 @@ fn cosine_learners_learned(c: &Cosine) -> Option<String> {
     // The 1x cosines are the training trajectories, executed again after training; their
     // median over runs is fig. 4.5's curve at 1x.
     let at_1x = c.scales.iter().position(|&s| s == 1.0);
-    let train_error = |m: &str| match at_1x {
+    let train_error = |m: &Row| match at_1x {
         Some(i) => curve(c, m, None)[i].1,
         None => median(
             &c.runs
                 .iter()
-                .filter(|r| r.model == m)
+                .filter(|r| r.model == *m)
                 .filter_map(|r| r.train_history.last().copied())
                 .collect::<Vec<_>>(),
         ),
     };
-    let learned =
-        [("DeLaN", "delan"), ("FF-NN", "ffnn")].map(|(n, m)| (n.to_string(), train_error(m)));
-    learners_learned(train_error("pd"), &learned, "on the same trajectories")
+    let learned = [("DeLaN", Row::Delan), ("FF-NN", Row::Ffnn)]
+        .map(|(n, m)| (n.to_string(), train_error(&m)));
+    learners_learned(train_error(&Row::Pd), &learned, "on the same trajectories")
 }
 
 /// DeLaN's error grows less than the FF-NN's from 1x to the largest scale, and stays within
@@ -821,7 +835,7 @@ pub fn claims_cosine_two_link(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
 
 fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
     let factor = cr.rne_comparable_factor;
-    let (d, r) = (curve(c, "delan", None), curve(c, "rne", None));
+    let (d, r) = (curve(c, &Row::Delan, None), curve(c, &Row::Rne, None));
     let high: Vec<usize> = (0..c.scales.len()).filter(|&i| c.scales[i] > 1.0).collect();
     let ratios = high
         .iter()
@@ -837,9 +851,9 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         .collect::<Vec<_>>()
         .join("; ");
     let (ds, fs, rs) = (
-        cosine_table(c, "delan"),
-        cosine_table(c, "ffnn"),
-        cosine_table(c, "rne"),
+        cosine_table(c, &Row::Delan),
+        cosine_table(c, &Row::Ffnn),
+        cosine_table(c, &Row::Rne),
     );
     let comparable_claim = "For higher velocities DeLaN's tracking error is comparable to the analytical model's (4.2.3)";
     let comparable_measured = format!(
@@ -860,8 +874,8 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
             })
             .collect(),
     );
-    let (d1, d3, dg) = growth(c, "delan");
-    let (f1, f3, fg) = growth(c, "ffnn");
+    let (d1, d3, dg) = growth(c, &Row::Delan);
+    let (f1, f3, fg) = growth(c, &Row::Ffnn);
     let top = c.scales.last().copied().unwrap_or(1.0);
     // The trend over every scale (a log-log line), not the two end points.
     let grows = |v: &[Vec<f64>], pick: &[usize]| {
@@ -894,8 +908,8 @@ pub fn claims_cosine_wam(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
 
 fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
     let from = cr.wam_high_scale_min;
-    let at = |m: &str| curve(c, m, None);
-    let (d, f, r) = (at("delan"), at("ffnn"), at("rne"));
+    let at = |m: &Row| curve(c, m, None);
+    let (d, f, r) = (at(&Row::Delan), at(&Row::Ffnn), at(&Row::Rne));
     let high: Vec<usize> = (0..c.scales.len())
         .filter(|&i| c.scales[i] >= from)
         .collect();
@@ -912,9 +926,9 @@ fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         .collect::<Vec<_>>()
         .join("; ");
     let (ds, fs, rs) = (
-        cosine_table(c, "delan"),
-        cosine_table(c, "ffnn"),
-        cosine_table(c, "rne"),
+        cosine_table(c, &Row::Delan),
+        cosine_table(c, &Row::Ffnn),
+        cosine_table(c, &Row::Rne),
     );
     let over = |a: &[Vec<f64>], b: &[Vec<f64>], i: usize, what: String| {
         Test::new(

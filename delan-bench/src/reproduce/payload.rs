@@ -63,9 +63,6 @@ fn payload_link(robot: &str) -> Result<&'static str> {
     })
 }
 
-/// The oracle row's name ([`Row::RnePayload`]): RNE with the payload ([`Oracle`]).
-const ORACLE: &str = "rne-payload";
-
 /// RNE of the plant's current model: the before-pass hook hands it the plant's model after
 /// each change, so from the payload pass on it knows the payload exactly.
 struct Oracle {
@@ -305,7 +302,7 @@ fn passes(
     // joint: the payload loads the wrist too.
     let lc = LearnerConfig {
         joints: None,
-        ..learner(&ctx.catalog, &ctx.profile, robot, kind.name())?
+        ..learner(&ctx.catalog, &ctx.profile, robot, &Row::named(kind.name()))?
     };
     let n = ctx.catalog.robot(robot)?.model()?.nv();
     let m = lc.learned_joints(n).len();
@@ -472,17 +469,17 @@ pub fn recovery(passes: &[f64], before: usize, factor: f64) -> Option<usize> {
 fn runs_of<'a>(
     p: &'a Payload,
     robot: &'a str,
-    model: &'a str,
+    model: &'a Row,
     buffer: usize,
 ) -> impl Iterator<Item = &'a PayloadRun> {
     p.runs.iter().filter(move |r| {
-        r.robot == robot && r.model == model && (r.buffer == buffer || r.buffer == 0)
+        r.robot == robot && r.model == *model && (r.buffer == buffer || r.buffer == 0)
     })
 }
 
 /// Median over runs of the passes to recover, a run that never recovers counting as
 /// `after + 1` (later than any pass); a median above `after` is infinite ("never").
-fn median_recovery(p: &Payload, robot: &str, model: &str, buffer: usize) -> f64 {
+fn median_recovery(p: &Payload, robot: &str, model: &Row, buffer: usize) -> f64 {
     let s = &p.settings;
     let never = (s.after + 1) as f64;
     let m = median(
@@ -498,7 +495,7 @@ fn median_recovery(p: &Payload, robot: &str, model: &str, buffer: usize) -> f64 
 }
 
 /// Median over runs of pass `i`'s error.
-fn median_pass(p: &Payload, robot: &str, model: &str, buffer: usize, i: usize) -> f64 {
+fn median_pass(p: &Payload, robot: &str, model: &Row, buffer: usize, i: usize) -> f64 {
     median(
         &runs_of(p, robot, model, buffer)
             .filter_map(|r| r.passes.get(i).copied())
@@ -525,9 +522,13 @@ pub fn plot(p: &Payload, path: &Path) -> Result<()> {
         .map(|(robot, mass)| {
             let mut series = Vec::new();
             for (m, name, color) in [
-                ("pd", "PD only", colors::PD),
-                ("rne", "RNE (without the payload)", colors::RNE),
-                (ORACLE, "RNE with the payload (oracle)", colors::TRUTH),
+                (Row::Pd, "PD only", colors::PD),
+                (Row::Rne, "RNE (without the payload)", colors::RNE),
+                (
+                    Row::RnePayload,
+                    "RNE with the payload (oracle)",
+                    colors::TRUTH,
+                ),
             ] {
                 if !p.runs.iter().any(|r| r.model == m) {
                     continue;
@@ -537,19 +538,20 @@ pub fn plot(p: &Payload, path: &Path) -> Result<()> {
                         name,
                         color,
                         (0..total)
-                            .map(|i| ((i + 1) as f64, median_pass(p, robot, m, 0, i)))
+                            .map(|i| ((i + 1) as f64, median_pass(p, robot, &m, 0, i)))
                             .collect(),
                     )
                     .dashed(),
                 );
             }
             for (bi, &b) in s.buffers.iter().enumerate() {
-                for m in ["ffnn", "delan"] {
+                for m in [Row::Ffnn, Row::Delan] {
+                    let name = m.to_string();
                     let mut line = Series::line(
-                        format!("{}, buffer {b}", plot::model_label(m)),
-                        colors::model(m),
+                        format!("{}, buffer {b}", plot::model_label(&name)),
+                        colors::model(&name),
                         (0..total)
-                            .map(|i| ((i + 1) as f64, median_pass(p, robot, m, b, i)))
+                            .map(|i| ((i + 1) as f64, median_pass(p, robot, &m, b, i)))
                             .collect(),
                     )
                     .with_markers();
@@ -594,12 +596,12 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
             .buffers
             .iter()
             .flat_map(|&b| {
-                [("DeLaN", "delan"), ("FF-NN", "ffnn")]
-                    .map(|(n, m)| (format!("{n} (buffer {b})"), median_pass(p, r, m, b, pre)))
+                [("DeLaN", Row::Delan), ("FF-NN", Row::Ffnn)]
+                    .map(|(n, m)| (format!("{n} (buffer {b})"), median_pass(p, r, &m, b, pre)))
             })
             .collect();
         let gate = super::online::learners_learned(
-            median_pass(p, r, "pd", 0, pre),
+            median_pass(p, r, &Row::Pd, 0, pre),
             &learned,
             "before the payload",
         );
@@ -609,8 +611,8 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
             .map(|&b| {
                 (
                     b,
-                    median_recovery(p, r, "delan", b),
-                    median_recovery(p, r, "ffnn", b),
+                    median_recovery(p, r, &Row::Delan, b),
+                    median_recovery(p, r, &Row::Ffnn, b),
                 )
             })
             .collect();
@@ -626,15 +628,15 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
             .collect::<Vec<_>>()
             .join("; ");
         let (small, large) = (rec[0], rec[rec.len() - 1]);
-        let rne_last = median_pass(p, r, "rne", 0, last);
+        let rne_last = median_pass(p, r, &Row::Rne, 0, last);
         let ends: Vec<(usize, f64)> = s
             .buffers
             .iter()
-            .map(|&b| (b, median_pass(p, r, "delan", b, last)))
+            .map(|&b| (b, median_pass(p, r, &Row::Delan, b, last)))
             .collect();
         // Per-seed values for the intervals, the rows paired by seed; PD and RNE, run
         // once, repeat their one run.
-        let per_seed = |m: &str, b: usize, f: &dyn Fn(&PayloadRun) -> f64| -> Vec<f64> {
+        let per_seed = |m: &Row, b: usize, f: &dyn Fn(&PayloadRun) -> f64| -> Vec<f64> {
             by_seed(p.seeds, |seed| {
                 runs_of(p, r, m, b)
                     .find(|run| run.seed == seed || run.buffer == 0)
@@ -648,9 +650,9 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
         let recs: Vec<Vec<f64>> = s
             .buffers
             .iter()
-            .map(|&b| per_seed("delan", b, &passes_to))
+            .map(|&b| per_seed(&Row::Delan, b, &passes_to))
             .collect();
-        let rne_runs = per_seed("rne", 0, &|run| {
+        let rne_runs = per_seed(&Row::Rne, 0, &|run| {
             run.passes.get(last).copied().unwrap_or(f64::NAN)
         });
         let recovers = Claim::judged(
@@ -707,12 +709,12 @@ pub fn claims(p: &Payload) -> Vec<Claim> {
                     .map(|(b, e)| format!("buffer {b} {}", sig(*e)))
                     .collect::<Vec<_>>()
                     .join(", "),
-                sig(median_pass(p, r, ORACLE, 0, last))
+                sig(median_pass(p, r, &Row::RnePayload, 0, last))
             ),
             s.buffers
                 .iter()
                 .map(|&b| {
-                    let d = per_seed("delan", b, &|run| run.passes.get(last).copied().unwrap_or(f64::NAN));
+                    let d = per_seed(&Row::Delan, b, &|run| run.passes.get(last).copied().unwrap_or(f64::NAN));
                     Test::new(
                         format!("RNE / DeLaN median last-pass error, buffer {b}"),
                         paired_bootstrap(p.seeds, |pick| stat(&rne_runs, pick) / stat(&d, pick)),

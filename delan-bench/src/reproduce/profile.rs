@@ -272,11 +272,15 @@ impl Profile {
             }
             // A misspelt row would otherwise be ignored and its row run at the robot's rate.
             let known = tune::rows(self, robot);
-            if let Some(row) = rows.keys().find(|r| !known.contains(r)) {
+            if let Some(row) = rows.keys().find(|r| !known.iter().any(|k| k.is(r))) {
                 bail!(
                     "tuned.{robot}.{row}: no experiment runs a learned row '{row}' on {robot} \
                      (its learned rows: {})",
-                    known.join(", ")
+                    known
+                        .iter()
+                        .map(|k| k.to_string())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 );
             }
         }

@@ -390,9 +390,7 @@ fn set_up(ctx: &Ctx) -> String {
         if let Ok(g) = r.gains() {
             let _ = writeln!(md, "- PD gains, {robot}: kp {:?}, kd {:?}.", g.kp, g.kd);
         }
-        let Ok(l) =
-            super::common::learner(&ctx.catalog, &ctx.profile, robot, &Row::Delan.to_string())
-        else {
+        let Ok(l) = super::common::learner(&ctx.catalog, &ctx.profile, robot, &Row::Delan) else {
             continue;
         };
         let _ = writeln!(

@@ -12,8 +12,9 @@ use delan_control::ModelKind;
 use std::fmt;
 use std::str::FromStr;
 
-/// One row of a learning experiment.
-#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// One row of a learning experiment. Its `Debug` is its string's (`"pd"`), so a job list of
+/// rows names its items as the job lists of strings did (the shards' item texts).
+#[derive(Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub(crate) enum Row {
     /// `pd`: the PD controller alone, no feed-forward.
     Pd,
@@ -55,6 +56,15 @@ impl Row {
         Row::DelanPrior(prior.to_string())
     }
 
+    /// True if `name` is this row's string (its `Display`), without writing it.
+    pub(crate) fn is(&self, name: &str) -> bool {
+        match self {
+            Row::DelanPrior(p) => name.strip_prefix("delan-") == Some(p.as_str()),
+            Row::Kind(k) => name == k,
+            fixed => name == fixed.to_string(),
+        }
+    }
+
     /// True for the rows that learn; PD, RNE and the oracle are fixed references.
     pub(crate) fn learns(&self) -> bool {
         !matches!(self, Row::Pd | Row::Rne | Row::RnePayload)
@@ -84,6 +94,19 @@ impl fmt::Display for Row {
             Row::DelanPrior(p) => write!(f, "delan-{p}"),
             Row::Kind(k) => f.write_str(k),
         }
+    }
+}
+
+impl fmt::Debug for Row {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        fmt::Debug::fmt(&self.to_string(), f)
+    }
+}
+
+/// A result's row, stored as its string, is `row` if it is `row`'s string.
+impl PartialEq<Row> for String {
+    fn eq(&self, row: &Row) -> bool {
+        row.is(self)
     }
 }
 
@@ -176,7 +199,12 @@ mod tests {
         for (row, name) in rows {
             assert_eq!(row.to_string(), name);
             assert_eq!(Row::named(name), row, "{name}");
+            assert!(row.is(name) && name.to_string() == row, "{name}");
+            // A job list's item text (the shards') is the string's.
+            assert_eq!(format!("{row:?}"), format!("{name:?}"));
         }
+        assert!(!Row::Delan.is("delan-energy") && !Row::delan("energy").is("delan"));
+        assert!(!Row::delan("energy").is("delan-friction") && !Row::Pd.is("rne"));
         assert_eq!(Row::named("delan-friction"), Row::delan("friction"));
         assert!(!Row::RnePayload.learns() && Row::Kind("svr".into()).learns());
         for r in MpcRow::ALL {

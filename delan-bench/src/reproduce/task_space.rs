@@ -21,6 +21,7 @@
 use super::common::learner;
 use super::plot::{self, colors, Panel, Series};
 use super::report::{Claim, Test};
+use super::row::Row;
 use super::stats::{
     band_point, by_seed, median, median_at as stat, paired_bootstrap, sig, Criterion,
 };
@@ -238,11 +239,11 @@ fn one(
     ctx: &Ctx,
     robot: &str,
     files: &(RobotFile, RobotFile),
-    model: &str,
+    model: &Row,
     seed: u64,
 ) -> Result<HalfRun> {
     let s = &ctx.profile.task_space;
-    let kind: ModelKind = model.parse()?;
+    let kind: ModelKind = model.kind()?;
     // The row's own learner and rate (PD and RNE learn nothing; theirs is unused).
     let lc: LearnerConfig = learner(&ctx.catalog, &ctx.profile, robot, model)?;
     let train: Vec<String> = TRAIN.map(String::from).to_vec();
@@ -294,7 +295,7 @@ fn one(
         .with_context(|| format!("{model} on {robot}'s mirrored half"))?;
     Ok(HalfRun {
         robot: robot.into(),
-        model: model.into(),
+        model: model.to_string(),
         seed,
         own_mean: own.train.tracking_error,
         mirrored_mean: mirrored.test.tracking_error,
@@ -312,7 +313,7 @@ pub fn run(ctx: &Ctx) -> Result<TaskSpace> {
     let dir: PathBuf = ctx.store.join("task-space-robots");
     let mut files = BTreeMap::new();
     let mut splits = Vec::new();
-    let mut jobs: Vec<(String, &str, u64)> = Vec::new();
+    let mut jobs: Vec<(String, Row, u64)> = Vec::new();
     for robot in &s.robots {
         files.insert(
             robot.clone(),
@@ -329,11 +330,11 @@ pub fn run(ctx: &Ctx) -> Result<TaskSpace> {
             train_range: [q0, q0 + 2.0 * a],
             test_range: [q0 - 2.0 * a, q0],
         });
-        jobs.push((robot.clone(), "pd", 0));
-        jobs.push((robot.clone(), "rne", 0));
+        jobs.push((robot.clone(), Row::Pd, 0));
+        jobs.push((robot.clone(), Row::Rne, 0));
         for seed in 0..ctx.profile.seeds as u64 {
-            jobs.push((robot.clone(), "ffnn", seed));
-            jobs.push((robot.clone(), "delan", seed));
+            jobs.push((robot.clone(), Row::Ffnn, seed));
+            jobs.push((robot.clone(), Row::Delan, seed));
         }
     }
     let runs = ctx.par_map(
@@ -350,12 +351,12 @@ pub fn run(ctx: &Ctx) -> Result<TaskSpace> {
     })
 }
 
-const MODELS: [&str; 4] = ["pd", "rne", "ffnn", "delan"];
+const MODELS: [Row; 4] = [Row::Pd, Row::Rne, Row::Ffnn, Row::Delan];
 
-fn values(t: &TaskSpace, robot: &str, model: &str, mirrored: bool) -> Vec<f64> {
+fn values(t: &TaskSpace, robot: &str, model: &Row, mirrored: bool) -> Vec<f64> {
     t.runs
         .iter()
-        .filter(|r| r.robot == robot && r.model == model)
+        .filter(|r| r.robot == robot && r.model == *model)
         .map(|r| {
             if mirrored {
                 r.mirrored_mean
@@ -366,7 +367,7 @@ fn values(t: &TaskSpace, robot: &str, model: &str, mirrored: bool) -> Vec<f64> {
         .collect()
 }
 
-fn med(t: &TaskSpace, robot: &str, model: &str, mirrored: bool) -> f64 {
+fn med(t: &TaskSpace, robot: &str, model: &Row, mirrored: bool) -> f64 {
     median(&values(t, robot, model, mirrored))
 }
 
@@ -397,9 +398,10 @@ pub fn plot(t: &TaskSpace, path: &Path) -> Result<()> {
                             band_point(f64::from(u8::from(mir)) + dx, &values(t, &sp.robot, m, mir))
                         })
                         .collect();
+                    let name = m.to_string();
                     let s = Series::line(
-                        plot::model_label(m),
-                        colors::model(m),
+                        plot::model_label(&name),
+                        colors::model(&name),
                         pts.iter().map(|p| (p.0, p.1)).collect(),
                     )
                     .unjoined();
@@ -432,21 +434,24 @@ pub fn claims(t: &TaskSpace) -> Vec<Claim> {
     let mut out = Vec::new();
     for sp in &t.splits {
         let r = sp.robot.as_str();
-        let learned = [("DeLaN", "delan"), ("FF-NN", "ffnn")]
-            .map(|(n, m)| (n.to_string(), med(t, r, m, false)));
-        let gate =
-            super::online::learners_learned(med(t, r, "pd", false), &learned, "on the same half");
-        let (d_own, d_mir) = (med(t, r, "delan", false), med(t, r, "delan", true));
-        let (f_own, f_mir) = (med(t, r, "ffnn", false), med(t, r, "ffnn", true));
-        let (pd_mir, rne_mir) = (med(t, r, "pd", true), med(t, r, "rne", true));
+        let learned = [("DeLaN", Row::Delan), ("FF-NN", Row::Ffnn)]
+            .map(|(n, m)| (n.to_string(), med(t, r, &m, false)));
+        let gate = super::online::learners_learned(
+            med(t, r, &Row::Pd, false),
+            &learned,
+            "on the same half",
+        );
+        let (d_own, d_mir) = (med(t, r, &Row::Delan, false), med(t, r, &Row::Delan, true));
+        let (f_own, f_mir) = (med(t, r, &Row::Ffnn, false), med(t, r, &Row::Ffnn, true));
+        let (pd_mir, rne_mir) = (med(t, r, &Row::Pd, true), med(t, r, &Row::Rne, true));
         // Per-seed values for the intervals, the rows paired by seed; PD and RNE, run
         // once, repeat their one run.
-        let per_seed = |m: &str, mirrored: bool| -> Vec<f64> {
+        let per_seed = |m: &Row, mirrored: bool| -> Vec<f64> {
             let fixed = !super::online::kind(m).is_learned();
             by_seed(t.seeds, |seed| {
                 t.runs
                     .iter()
-                    .find(|x| x.robot == r && x.model == m && (fixed || x.seed == seed))
+                    .find(|x| x.robot == r && x.model == *m && (fixed || x.seed == seed))
                     .map(|x| {
                         if mirrored {
                             x.mirrored_mean
@@ -457,10 +462,10 @@ pub fn claims(t: &TaskSpace) -> Vec<Claim> {
             })
         };
         let (dm, fm, dow, pdm) = (
-            per_seed("delan", true),
-            per_seed("ffnn", true),
-            per_seed("delan", false),
-            per_seed("pd", true),
+            per_seed(&Row::Delan, true),
+            per_seed(&Row::Ffnn, true),
+            per_seed(&Row::Delan, false),
+            per_seed(&Row::Pd, true),
         );
         let ratio = |a: &[f64], b: &[f64], what: String, c: Criterion| {
             Test::new(

@@ -104,7 +104,8 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
     let s = &p.tune;
     let plant = super::online::cosine_plant(&ctx.catalog, robot)
         .map_err(|e| anyhow::anyhow!("--tune: {e}"))?;
-    let rows = rows(p, robot);
+    // The grid's rows by their strings, the keys of the scores in `tune-<robot>.json`.
+    let rows: Vec<String> = rows(p, robot).iter().map(Row::to_string).collect();
     let grid = |rows: &[String], lrs: &[f64]| -> Vec<(String, f64, u64)> {
         let mut jobs = Vec::new();
         for row in rows {
@@ -119,14 +120,15 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
     let mut jobs = grid(&rows, &s.lrs);
     ctx.runs.begin(&format!("tune-{robot}"));
     let score = |(row, lr, seed): &(String, f64, u64)| -> Result<f64> {
-        let mut learner = learner_untuned(&ctx.catalog, p, robot, row)?;
+        let row = Row::named(row);
+        let mut learner = learner_untuned(&ctx.catalog, p, robot, &row)?;
         learner.training.lr = *lr;
         let cfg = OnlineConfig {
             robot: robot.into(),
             trajectories: TrajectoryKind::Cosine,
             train: COSINES.map(String::from).to_vec(),
             test: TUNE_VALIDATION.iter().map(|c| label(c, 1.0)).collect(),
-            model: kind(row),
+            model: kind(&row),
             iterations: p.cosine_iterations,
             seed: *seed,
             clock: Clock::Lockstep,
@@ -192,11 +194,11 @@ pub const EXTENSIONS: usize = 2;
 
 /// Every learned row an experiment runs on `robot` (PD and RNE learn nothing): the DeLaN
 /// rows and the FF-NN, and on the WAM the friction-prior experiment's DeLaN rows.
-pub fn rows(p: &Profile, robot: &str) -> Vec<String> {
+pub fn rows(p: &Profile, robot: &str) -> Vec<Row> {
     let mut rows = learned_rows(p);
     if robot == "wam7" {
         for prior in &p.friction_prior.priors {
-            let row = Row::delan(prior).to_string();
+            let row = Row::delan(prior);
             if !rows.contains(&row) {
                 rows.push(row);
             }
@@ -331,16 +333,16 @@ mod tests {
         let mut p = super::super::Profile::named("test").unwrap();
         p.tuned
             .insert("wam7".into(), BTreeMap::from([("delan".into(), 4e-3)]));
-        let lr = |robot: &str, row: &str| {
+        let lr = |robot: &str, row: &Row| {
             super::super::common::learner(&Catalog::builtin(), &p, robot, row)
                 .unwrap()
                 .training
                 .lr
         };
         let default = |robot: &str| Catalog::builtin().robot(robot).unwrap().learner.training.lr;
-        assert_eq!(lr("wam7", "delan"), 4e-3);
-        assert_eq!(lr("wam7", "ffnn"), default("wam7"));
-        assert_eq!(lr("two-link", "delan"), default("two-link"));
+        assert_eq!(lr("wam7", &Row::Delan), 4e-3);
+        assert_eq!(lr("wam7", &Row::Ffnn), default("wam7"));
+        assert_eq!(lr("two-link", &Row::Delan), default("two-link"));
     }
 
     #[test]
@@ -362,10 +364,10 @@ mod tests {
     fn every_learned_row_of_a_robot_is_tuned() {
         let p = super::super::Profile::named("quick").unwrap();
         let two = rows(&p, "two-link");
-        assert!(two.contains(&"delan".to_string()) && two.contains(&"ffnn".to_string()));
+        assert!(two.contains(&Row::Delan) && two.contains(&Row::Ffnn));
         let wam = rows(&p, "wam7");
         for prior in &p.friction_prior.priors {
-            assert!(wam.contains(&format!("delan-{prior}")), "{wam:?}");
+            assert!(wam.contains(&Row::delan(prior)), "{wam:?}");
         }
         // No row twice.
         let mut unique = wam.clone();
@@ -386,7 +388,7 @@ mod tests {
         let e = p.validate().unwrap_err().to_string();
         assert!(e.contains("tuned.two-link.delan-enrgy"), "{e}");
         for row in rows(&p, "two-link") {
-            assert!(e.contains(&row), "{row} not listed: {e}");
+            assert!(e.contains(&row.to_string()), "{row} not listed: {e}");
         }
         // Through the profile file as well.
         let text = super::super::PROFILES[0]
