@@ -582,14 +582,14 @@ fn effort(r: &TrackReport) -> Option<f64> {
 fn per_seed(
     m: &Mpc,
     robot: &str,
-    row: &str,
+    row: MpcRow,
     scale: f64,
     field: fn(&TrackReport) -> Option<f64>,
 ) -> Vec<f64> {
     by_seed(m.seeds, |seed| {
         m.runs
             .iter()
-            .find(|r| r.robot == robot && r.row == row && r.seed == seed)
+            .find(|r| r.robot == robot && r.row == row.name() && r.seed == seed)
             .map(|r| score(r, scale, field))
     })
 }
@@ -620,7 +620,7 @@ pub fn plot(m: &Mpc, path: &Path) -> Result<()> {
                         .scales
                         .iter()
                         .map(|&x| {
-                            let v: Vec<f64> = per_seed(m, &robot, row.name(), x, field)
+                            let v: Vec<f64> = per_seed(m, &robot, *row, x, field)
                                 .into_iter()
                                 .map(|v| v.min(1e6))
                                 .collect();
@@ -737,8 +737,8 @@ pub fn claims(m: &Mpc) -> Vec<Claim> {
     let s = &m.settings;
     let mut out = Vec::new();
     for robot in robots(m) {
-        let v = |row: &str, scale: f64| per_seed(m, &robot, row, scale, q_err);
-        let truth = median(&v("aba-true", 1.0));
+        let v = |row: MpcRow, scale: f64| per_seed(m, &robot, row, scale, q_err);
+        let truth = median(&v(MpcRow::AbaTrue, 1.0));
         // Not below (rather than at or above): a NaN median also fails the gate.
         let below = truth < s.true_model_max;
         let gate = (!below).then(|| {
@@ -749,13 +749,13 @@ pub fn claims(m: &Mpc) -> Vec<Claim> {
                 sig(s.true_model_max)
             )
         });
-        let ratio = |a: &str, b: &str, scale: f64| {
+        let ratio = |a: MpcRow, b: MpcRow, scale: f64| {
             let (x, y) = (v(a, scale), v(b, scale));
             paired_bootstrap(m.seeds, move |pick| {
                 median_at(&x, pick) / median_at(&y, pick)
             })
         };
-        let table = |row: &str| {
+        let table = |row: MpcRow| {
             s.scales
                 .iter()
                 .map(|&x| format!("{x}x {}", sig(median(&v(row, x)))))
@@ -765,12 +765,12 @@ pub fn claims(m: &Mpc) -> Vec<Claim> {
         let measured = format!(
             "{robot}, median over {} seeds of the tracking error (rad^2): DeLaN inverse {}; DeLaN combined {}; FF-NN forward {}; ABA true {}; ABA {}%-perturbed {}",
             m.seeds,
-            table("delan-inverse"),
-            table("delan-combined"),
-            table("ffnn-forward"),
-            table("aba-true"),
+            table(MpcRow::DelanInverse),
+            table(MpcRow::DelanCombined),
+            table(MpcRow::FfnnForward),
+            table(MpcRow::AbaTrue),
             s.perturbation * 100.0,
-            table("aba-perturbed"),
+            table(MpcRow::AbaPerturbed),
         );
         let usable = Claim::judged(
             "mpc",
@@ -782,7 +782,7 @@ pub fn claims(m: &Mpc) -> Vec<Claim> {
             measured.clone(),
             vec![Test::new(
                 "DeLaN inverse / ABA perturbed at 1x",
-                ratio("delan-inverse", "aba-perturbed", 1.0),
+                ratio(MpcRow::DelanInverse, MpcRow::AbaPerturbed, 1.0),
                 Criterion::AtMost(s.usable_factor),
             )],
         );
@@ -795,7 +795,7 @@ pub fn claims(m: &Mpc) -> Vec<Claim> {
                 .map(|&x| {
                     Test::new(
                         format!("DeLaN inverse / FF-NN forward at {x}x"),
-                        ratio("delan-inverse", "ffnn-forward", x),
+                        ratio(MpcRow::DelanInverse, MpcRow::FfnnForward, x),
                         Criterion::AtMost(1.0),
                     )
                 })
@@ -810,7 +810,7 @@ pub fn claims(m: &Mpc) -> Vec<Claim> {
                 .map(|&x| {
                     Test::new(
                         format!("DeLaN combined / DeLaN inverse at {x}x"),
-                        ratio("delan-combined", "delan-inverse", x),
+                        ratio(MpcRow::DelanCombined, MpcRow::DelanInverse, x),
                         Criterion::AtMost(1.0),
                     )
                 })
@@ -848,7 +848,7 @@ mod tests {
     }
 
     /// Runs with these errors per row at 1x and 2x, three seeds.
-    fn mpc(errors: &[(&str, f64, Option<f64>)]) -> Mpc {
+    fn mpc(errors: &[(MpcRow, f64, Option<f64>)]) -> Mpc {
         let mut s = settings();
         s.robots.truncate(1);
         s.scales = vec![1.0, 2.0];
@@ -887,11 +887,11 @@ mod tests {
     #[test]
     fn verdicts_follow_the_ratios_and_a_diverged_run_loses() {
         let m = mpc(&[
-            ("delan-inverse", 2e-3, Some(1e-2)),
-            ("delan-combined", 1e-3, Some(5e-3)),
-            ("ffnn-forward", 4e-3, None),
-            ("aba-true", 1e-4, Some(2e-4)),
-            ("aba-perturbed", 1.5e-3, Some(3e-3)),
+            (MpcRow::DelanInverse, 2e-3, Some(1e-2)),
+            (MpcRow::DelanCombined, 1e-3, Some(5e-3)),
+            (MpcRow::FfnnForward, 4e-3, None),
+            (MpcRow::AbaTrue, 1e-4, Some(2e-4)),
+            (MpcRow::AbaPerturbed, 1.5e-3, Some(3e-3)),
         ]);
         let c = claims(&m);
         assert_eq!(c.len(), 3);
@@ -901,11 +901,15 @@ mod tests {
         );
         // DeLaN-inverse 4x the perturbed model: not usable at the test profile's factor.
         let m = mpc(&[
-            ("delan-inverse", 6e-3 * settings().usable_factor, Some(1e-2)),
-            ("delan-combined", 1e-2, Some(5e-2)),
-            ("ffnn-forward", 4e-3, Some(1e-3)),
-            ("aba-true", 1e-4, Some(2e-4)),
-            ("aba-perturbed", 1.5e-3, Some(3e-3)),
+            (
+                MpcRow::DelanInverse,
+                6e-3 * settings().usable_factor,
+                Some(1e-2),
+            ),
+            (MpcRow::DelanCombined, 1e-2, Some(5e-2)),
+            (MpcRow::FfnnForward, 4e-3, Some(1e-3)),
+            (MpcRow::AbaTrue, 1e-4, Some(2e-4)),
+            (MpcRow::AbaPerturbed, 1.5e-3, Some(3e-3)),
         ]);
         let c = claims(&m);
         assert!(c.iter().all(|c| !c.held), "{c:#?}");
@@ -915,11 +919,11 @@ mod tests {
     fn a_controller_that_fails_with_the_true_model_cannot_judge() {
         let bad = settings().true_model_max * 2.0;
         let m = mpc(&[
-            ("delan-inverse", 2e-3, Some(1e-2)),
-            ("delan-combined", 1e-3, Some(5e-3)),
-            ("ffnn-forward", 4e-3, Some(1e-2)),
-            ("aba-true", bad, Some(bad)),
-            ("aba-perturbed", 1.5e-3, Some(3e-3)),
+            (MpcRow::DelanInverse, 2e-3, Some(1e-2)),
+            (MpcRow::DelanCombined, 1e-3, Some(5e-3)),
+            (MpcRow::FfnnForward, 4e-3, Some(1e-2)),
+            (MpcRow::AbaTrue, bad, Some(bad)),
+            (MpcRow::AbaPerturbed, 1.5e-3, Some(3e-3)),
         ]);
         let c = claims(&m);
         assert!(c.iter().all(|c| c.set_up_failed.is_some()), "{c:#?}");
