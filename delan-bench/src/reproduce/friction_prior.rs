@@ -444,13 +444,13 @@ mod tests {
     }
 
     /// One plant whose models have these errors at (1x, 3x), on both cosines, every seed.
-    fn result(errors: &[(&str, f64, f64)]) -> FrictionPrior {
+    fn result(errors: &[(Row, f64, f64)]) -> FrictionPrior {
         let s = settings();
         let runs: Vec<_> = errors
             .iter()
-            .flat_map(|&(model, e1, e3)| {
+            .flat_map(|&(ref model, e1, e3)| {
                 (0..3).map(move |seed| CosineRun {
-                    model: model.into(),
+                    model: model.to_string(),
                     seed,
                     errors: COSINES
                         .iter()
@@ -484,11 +484,11 @@ mod tests {
     fn a_friction_prior_that_closes_the_gap_and_extrapolates_holds() {
         // Gap energy 20 - FF-NN 10; friction 14 closed 60 % (target 15); at 3x 50 < 100.
         let f = result(&[
-            ("pd", 100.0, 1000.0),
-            ("rne", 30.0, 60.0),
-            ("ffnn", 10.0, 100.0),
-            ("delan-energy", 20.0, 40.0),
-            ("delan-friction", 14.0, 50.0),
+            (Row::Pd, 100.0, 1000.0),
+            (Row::Rne, 30.0, 60.0),
+            (Row::Ffnn, 10.0, 100.0),
+            (Row::delan("energy"), 20.0, 40.0),
+            (Row::delan("friction"), 14.0, 50.0),
         ]);
         let c = claims(&f);
         assert_eq!(c.len(), 2);
@@ -500,21 +500,21 @@ mod tests {
     fn a_friction_prior_that_closes_too_little_or_loses_extrapolation_is_not_held() {
         // 16 closes only 40 % of the gap; at 3x 90 is below the FF-NN but over 2x energy.
         let f = result(&[
-            ("pd", 100.0, 1000.0),
-            ("rne", 30.0, 60.0),
-            ("ffnn", 10.0, 100.0),
-            ("delan-energy", 20.0, 40.0),
-            ("delan-friction", 16.0, 90.0),
+            (Row::Pd, 100.0, 1000.0),
+            (Row::Rne, 30.0, 60.0),
+            (Row::Ffnn, 10.0, 100.0),
+            (Row::delan("energy"), 20.0, 40.0),
+            (Row::delan("friction"), 16.0, 90.0),
         ]);
         let c = claims(&f);
         assert_verdicts(&c, false);
         // Worse than the FF-NN at 3x is not held either.
         let f = result(&[
-            ("pd", 100.0, 1000.0),
-            ("rne", 30.0, 60.0),
-            ("ffnn", 10.0, 100.0),
-            ("delan-energy", 20.0, 60.0),
-            ("delan-friction", 12.0, 110.0),
+            (Row::Pd, 100.0, 1000.0),
+            (Row::Rne, 30.0, 60.0),
+            (Row::Ffnn, 10.0, 100.0),
+            (Row::delan("energy"), 20.0, 60.0),
+            (Row::delan("friction"), 12.0, 110.0),
         ]);
         let c = claims(&f);
         assert!(c[0].held && !c[1].held, "{c:?}");
@@ -523,11 +523,11 @@ mod tests {
     #[test]
     fn a_learner_that_did_not_beat_pd_fails_the_set_up() {
         let f = result(&[
-            ("pd", 100.0, 1000.0),
-            ("rne", 30.0, 60.0),
-            ("ffnn", 10.0, 100.0),
-            ("delan-energy", 20.0, 40.0),
-            ("delan-friction", 120.0, 50.0),
+            (Row::Pd, 100.0, 1000.0),
+            (Row::Rne, 30.0, 60.0),
+            (Row::Ffnn, 10.0, 100.0),
+            (Row::delan("energy"), 20.0, 40.0),
+            (Row::delan("friction"), 120.0, 50.0),
         ]);
         for c in claims(&f) {
             assert!(!c.held);

@@ -602,9 +602,9 @@ mod tests {
     use super::*;
     use crate::reproduce::report::{assert_measured, assert_verdicts};
 
-    fn run(model: &str, es: bool, test_mse: &[f64], train: &[f64], final_test: f64) -> LongRun {
+    fn run(model: Row, es: bool, test_mse: &[f64], train: &[f64], final_test: f64) -> LongRun {
         LongRun {
-            model: model.into(),
+            model: model.to_string(),
             early_stopping: es,
             seed: 0,
             scores: test_mse
@@ -645,10 +645,10 @@ mod tests {
         // FF-NN's training error falls while its test MSE rises (index 4 / 0.5 = 8 on the
         // fitted lines: a growing gap, overfitting).
         let l = result(vec![
-            run("delan", false, &[4.0, 2.0, 4.0], &[9.0, 1.0, 2.0], 5.0),
-            run("delan", true, &[4.0, 2.0, 2.0], &[9.0, 1.0, 1.0], 5.2),
-            run("ffnn", false, &[4.0, 1.0, 4.0], &[9.0, 1.0, 0.5], 9.0),
-            run("ffnn", true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
+            run(Row::Delan, false, &[4.0, 2.0, 4.0], &[9.0, 1.0, 2.0], 5.0),
+            run(Row::Delan, true, &[4.0, 2.0, 2.0], &[9.0, 1.0, 1.0], 5.2),
+            run(Row::Ffnn, false, &[4.0, 1.0, 4.0], &[9.0, 1.0, 0.5], 9.0),
+            run(Row::Ffnn, true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
         ]);
         let c = claims(&l);
         assert_verdicts(&c, true);
@@ -665,10 +665,10 @@ mod tests {
     #[test]
     fn delan_overfitting_more_or_early_stopping_losing_is_not_held() {
         let l = result(vec![
-            run("delan", false, &[4.0, 1.0, 4.0], &[9.0, 1.0, 1.0], 5.0),
-            run("delan", true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
-            run("ffnn", false, &[4.0, 1.0, 1.5], &[9.0, 1.0, 1.5], 9.0),
-            run("ffnn", true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
+            run(Row::Delan, false, &[4.0, 1.0, 4.0], &[9.0, 1.0, 1.0], 5.0),
+            run(Row::Delan, true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
+            run(Row::Ffnn, false, &[4.0, 1.0, 1.5], &[9.0, 1.0, 1.5], 9.0),
+            run(Row::Ffnn, true, &[4.0, 1.0, 1.0], &[9.0, 1.0, 1.0], 6.0),
         ]);
         let c = claims(&l);
         // DeLaN's index 4 > the FF-NN's 1 (it drifts, it does not overfit); DeLaN's early
@@ -679,10 +679,10 @@ mod tests {
     #[test]
     fn a_learner_that_did_not_beat_pd_on_its_training_cosines_fails_the_set_up() {
         let l = result(vec![
-            run("delan", false, &[4.0, 2.0, 2.2], &[10.0, 1.0], 5.0),
-            run("delan", true, &[4.0, 2.0, 2.0], &[10.0, 1.0], 5.2),
-            run("ffnn", false, &[4.0, 1.0, 3.0], &[10.0, 12.0], 9.0),
-            run("ffnn", true, &[4.0, 1.0, 1.0], &[10.0, 1.0], 6.0),
+            run(Row::Delan, false, &[4.0, 2.0, 2.2], &[10.0, 1.0], 5.0),
+            run(Row::Delan, true, &[4.0, 2.0, 2.0], &[10.0, 1.0], 5.2),
+            run(Row::Ffnn, false, &[4.0, 1.0, 3.0], &[10.0, 12.0], 9.0),
+            run(Row::Ffnn, true, &[4.0, 1.0, 1.0], &[10.0, 1.0], 6.0),
         ]);
         for c in claims(&l) {
             assert!(!c.held);

@@ -376,7 +376,7 @@ mod tests {
     }
 
     /// Runs with these (train, test) errors per model and level, three seeds each.
-    fn noise(errors: &[(&str, [(f64, f64); 4])]) -> Noise {
+    fn noise(errors: &[(Row, [(f64, f64); 4])]) -> Noise {
         let runs = errors
             .iter()
             .flat_map(|(m, per_level)| {
@@ -409,18 +409,18 @@ mod tests {
     #[test]
     fn delan_degrading_less_holds_and_more_does_not() {
         let ok = noise(&[
-            ("pd", PD),
-            ("delan", [(1.0, 2.0), (1.0, 2.2), (1.0, 3.0), (2.0, 4.0)]),
-            ("ffnn", [(1.0, 1.0), (1.0, 1.5), (1.0, 2.0), (2.0, 3.0)]),
+            (Row::Pd, PD),
+            (Row::Delan, [(1.0, 2.0), (1.0, 2.2), (1.0, 3.0), (2.0, 4.0)]),
+            (Row::Ffnn, [(1.0, 1.0), (1.0, 1.5), (1.0, 2.0), (2.0, 3.0)]),
         ]);
         let c = claims(&ok);
         assert!(c[0].held && c[0].set_up_failed.is_none(), "{c:?}");
         assert_measured(&c[0], "level 3: DeLaN 2.00x, FF-NN 3.00x");
         // DeLaN worse at one level (level 2: 2.5x against 2.0x) is not held.
         let bad = noise(&[
-            ("pd", PD),
-            ("delan", [(1.0, 2.0), (1.0, 2.2), (1.0, 5.0), (2.0, 4.0)]),
-            ("ffnn", [(1.0, 1.0), (1.0, 1.5), (1.0, 2.0), (2.0, 3.0)]),
+            (Row::Pd, PD),
+            (Row::Delan, [(1.0, 2.0), (1.0, 2.2), (1.0, 5.0), (2.0, 4.0)]),
+            (Row::Ffnn, [(1.0, 1.0), (1.0, 1.5), (1.0, 2.0), (2.0, 3.0)]),
         ]);
         let c = claims(&bad);
         assert!(!c[0].held && c[0].set_up_failed.is_none(), "{c:?}");
@@ -429,9 +429,12 @@ mod tests {
     #[test]
     fn a_learner_worse_than_pd_at_any_level_fails_the_set_up() {
         let bad = noise(&[
-            ("pd", PD),
-            ("delan", [(1.0, 2.0), (1.0, 2.2), (1.0, 3.0), (150.0, 4.0)]),
-            ("ffnn", [(1.0, 1.0), (1.0, 1.5), (1.0, 2.0), (2.0, 3.0)]),
+            (Row::Pd, PD),
+            (
+                Row::Delan,
+                [(1.0, 2.0), (1.0, 2.2), (1.0, 3.0), (150.0, 4.0)],
+            ),
+            (Row::Ffnn, [(1.0, 1.0), (1.0, 1.5), (1.0, 2.0), (2.0, 3.0)]),
         ]);
         let c = claims(&bad);
         let why = c[0].set_up_failed.as_ref().expect("set-up failed");

@@ -755,17 +755,17 @@ mod tests {
         }
     }
 
-    fn result(runs: &[(&str, usize, [f64; 5])]) -> Payload {
+    fn result(runs: &[(Row, usize, [f64; 5])]) -> Payload {
         Payload {
             settings: settings(),
             seeds: 3,
             steps_per_trajectory: 1,
             runs: runs
                 .iter()
-                .flat_map(|&(m, b, passes)| {
+                .flat_map(|&(ref m, b, passes)| {
                     (0..3).map(move |seed| PayloadRun {
                         robot: "two-link".into(),
-                        model: m.into(),
+                        model: m.to_string(),
                         buffer: b,
                         seed,
                         passes: passes.to_vec(),
@@ -782,12 +782,12 @@ mod tests {
     #[test]
     fn delan_adapting_slower_with_more_samples_and_beating_rne_holds() {
         let p = result(&[
-            ("pd", 0, PD),
-            ("rne", 0, RNE),
-            ("delan", 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
-            ("delan", 100, [9.0, 2.0, 8.0, 4.0, 2.3]),
-            ("ffnn", 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
-            ("ffnn", 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Pd, 0, PD),
+            (Row::Rne, 0, RNE),
+            (Row::Delan, 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
+            (Row::Delan, 100, [9.0, 2.0, 8.0, 4.0, 2.3]),
+            (Row::Ffnn, 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Ffnn, 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
         ]);
         let c = claims(&p);
         assert_eq!(c.len(), 3);
@@ -798,35 +798,35 @@ mod tests {
     #[test]
     fn delan_not_recovering_or_not_beating_rne_is_not_held() {
         let p = result(&[
-            ("pd", 0, PD),
-            ("rne", 0, RNE),
-            ("delan", 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
-            ("delan", 100, [9.0, 2.0, 8.0, 7.0, 6.0]),
-            ("ffnn", 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
-            ("ffnn", 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Pd, 0, PD),
+            (Row::Rne, 0, RNE),
+            (Row::Delan, 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
+            (Row::Delan, 100, [9.0, 2.0, 8.0, 7.0, 6.0]),
+            (Row::Ffnn, 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Ffnn, 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
         ]);
         let c = claims(&p);
         // Buffer 100 never recovers (so it is "later"), and ends at 6 > RNE's 5.
         assert!(!c[0].held && c[1].held && !c[2].held, "{c:?}");
         // The same recovery at both sizes: the larger is not later.
         let p = result(&[
-            ("pd", 0, PD),
-            ("rne", 0, RNE),
-            ("delan", 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
-            ("delan", 100, [9.0, 2.0, 6.0, 2.2, 2.0]),
-            ("ffnn", 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
-            ("ffnn", 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Pd, 0, PD),
+            (Row::Rne, 0, RNE),
+            (Row::Delan, 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
+            (Row::Delan, 100, [9.0, 2.0, 6.0, 2.2, 2.0]),
+            (Row::Ffnn, 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Ffnn, 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
         ]);
         assert!(!claims(&p)[1].held);
         // No buffer recovers: which adapts later cannot be judged (the audit found
         // it read "not held"), while "DeLaN adapts" is plainly not held.
         let p = result(&[
-            ("pd", 0, PD),
-            ("rne", 0, RNE),
-            ("delan", 10, [9.0, 2.0, 8.0, 7.0, 6.0]),
-            ("delan", 100, [9.0, 2.0, 8.0, 7.0, 6.0]),
-            ("ffnn", 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
-            ("ffnn", 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Pd, 0, PD),
+            (Row::Rne, 0, RNE),
+            (Row::Delan, 10, [9.0, 2.0, 8.0, 7.0, 6.0]),
+            (Row::Delan, 100, [9.0, 2.0, 8.0, 7.0, 6.0]),
+            (Row::Ffnn, 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Ffnn, 100, [9.0, 2.0, 6.0, 3.0, 2.0]),
         ]);
         let c = claims(&p);
         assert_eq!(c[0].verdict(), Verdict::NotHeld);
@@ -841,12 +841,12 @@ mod tests {
     #[test]
     fn a_learner_worse_than_pd_before_the_payload_fails_the_set_up() {
         let p = result(&[
-            ("pd", 0, PD),
-            ("rne", 0, RNE),
-            ("delan", 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
-            ("delan", 100, [9.0, 2.0, 8.0, 4.0, 2.3]),
-            ("ffnn", 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
-            ("ffnn", 100, [900.0, 200.0, 6.0, 3.0, 2.0]),
+            (Row::Pd, 0, PD),
+            (Row::Rne, 0, RNE),
+            (Row::Delan, 10, [9.0, 2.0, 6.0, 2.2, 2.0]),
+            (Row::Delan, 100, [9.0, 2.0, 8.0, 4.0, 2.3]),
+            (Row::Ffnn, 10, [9.0, 2.0, 6.0, 3.0, 2.0]),
+            (Row::Ffnn, 100, [900.0, 200.0, 6.0, 3.0, 2.0]),
         ]);
         for c in claims(&p) {
             assert!(!c.held);

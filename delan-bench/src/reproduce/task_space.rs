@@ -516,13 +516,13 @@ mod tests {
     use super::*;
     use crate::reproduce::report::assert_verdicts;
 
-    fn result(errors: &[(&str, f64, f64)]) -> TaskSpace {
+    fn result(errors: &[(Row, f64, f64)]) -> TaskSpace {
         let runs = errors
             .iter()
-            .flat_map(|&(m, own, mir)| {
+            .flat_map(|&(ref m, own, mir)| {
                 (0..3).map(move |seed| HalfRun {
                     robot: "two-link".into(),
-                    model: m.into(),
+                    model: m.to_string(),
                     seed,
                     own: BTreeMap::new(),
                     mirrored: BTreeMap::new(),
@@ -554,10 +554,10 @@ mod tests {
     #[test]
     fn delan_extrapolating_better_and_usably_holds() {
         let t = result(&[
-            ("pd", 100.0, 150.0),
-            ("rne", 1.0, 1.0),
-            ("ffnn", 2.0, 80.0),
-            ("delan", 3.0, 20.0),
+            (Row::Pd, 100.0, 150.0),
+            (Row::Rne, 1.0, 1.0),
+            (Row::Ffnn, 2.0, 80.0),
+            (Row::Delan, 3.0, 20.0),
         ]);
         let c = claims(&t);
         assert_eq!(c.len(), 2);
@@ -568,29 +568,29 @@ mod tests {
     fn delan_worse_than_the_ffnn_or_unusable_is_not_held() {
         // Better than the FF-NN but 40x its own half (> 10x).
         let t = result(&[
-            ("pd", 100.0, 150.0),
-            ("rne", 1.0, 1.0),
-            ("ffnn", 2.0, 200.0),
-            ("delan", 3.0, 120.0),
+            (Row::Pd, 100.0, 150.0),
+            (Row::Rne, 1.0, 1.0),
+            (Row::Ffnn, 2.0, 200.0),
+            (Row::Delan, 3.0, 120.0),
         ]);
         let c = claims(&t);
         assert!(c[0].held && !c[1].held, "{c:?}");
         // Worse than the FF-NN, within 10x, but not below PD-only... below here: only the
         // first fails.
         let t = result(&[
-            ("pd", 100.0, 150.0),
-            ("rne", 1.0, 1.0),
-            ("ffnn", 2.0, 10.0),
-            ("delan", 3.0, 20.0),
+            (Row::Pd, 100.0, 150.0),
+            (Row::Rne, 1.0, 1.0),
+            (Row::Ffnn, 2.0, 10.0),
+            (Row::Delan, 3.0, 20.0),
         ]);
         let c = claims(&t);
         assert!(!c[0].held && c[1].held, "{c:?}");
         // Within 10x but above PD-only on the mirrored half.
         let t = result(&[
-            ("pd", 100.0, 25.0),
-            ("rne", 1.0, 1.0),
-            ("ffnn", 5.0, 80.0),
-            ("delan", 3.0, 28.0),
+            (Row::Pd, 100.0, 25.0),
+            (Row::Rne, 1.0, 1.0),
+            (Row::Ffnn, 5.0, 80.0),
+            (Row::Delan, 3.0, 28.0),
         ]);
         assert!(!claims(&t)[1].held);
     }
@@ -598,10 +598,10 @@ mod tests {
     #[test]
     fn a_learner_worse_than_pd_on_its_own_half_fails_the_set_up() {
         let t = result(&[
-            ("pd", 100.0, 150.0),
-            ("rne", 1.0, 1.0),
-            ("ffnn", 130.0, 80.0),
-            ("delan", 3.0, 20.0),
+            (Row::Pd, 100.0, 150.0),
+            (Row::Rne, 1.0, 1.0),
+            (Row::Ffnn, 130.0, 80.0),
+            (Row::Delan, 3.0, 20.0),
         ]);
         for c in claims(&t) {
             assert!(!c.held);
