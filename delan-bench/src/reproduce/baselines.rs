@@ -653,7 +653,7 @@ mod tests {
     use crate::reproduce::report::{assert_measured, assert_verdicts};
 
     /// Cosine errors (1x, 3x) and character (train, test) errors per model, three seeds.
-    fn result(cos: &[(&str, f64, f64)], chars: &[(&str, f64, f64)]) -> Baselines {
+    fn result(cos: &[(Row, f64, f64)], chars: &[(Row, f64, f64)]) -> Baselines {
         let settings = Settings {
             kinds: vec!["gpr".into(), "svr".into(), "lwpr".into()],
             characters: 6,
@@ -664,9 +664,9 @@ mod tests {
         };
         let runs: Vec<_> = cos
             .iter()
-            .flat_map(|&(m, e1, e3)| {
+            .flat_map(|&(ref m, e1, e3)| {
                 (0..3).map(move |seed| CosineRun {
-                    model: m.into(),
+                    model: m.to_string(),
                     seed,
                     errors: COSINES
                         .iter()
@@ -679,9 +679,9 @@ mod tests {
             .collect();
         let online_characters = chars
             .iter()
-            .flat_map(|&(m, train, test)| {
+            .flat_map(|&(ref m, train, test)| {
                 (0..3).map(move |seed| CharacterRun {
-                    model: m.into(),
+                    model: m.to_string(),
                     seed,
                     train: vec![],
                     test: BTreeMap::new(),
@@ -713,28 +713,38 @@ mod tests {
         }
     }
 
-    const COS_OK: [(&str, f64, f64); 7] = [
-        ("pd", 100.0, 1000.0),
-        ("rne", 1.0, 2.0),
-        ("delan", 2.0, 6.0),
-        ("ffnn", 1.5, 30.0),
-        ("gpr", 1.0, 40.0),
-        ("svr", 3.0, 20.0),
-        ("lwpr", 4.0, 50.0),
-    ];
-    const CHARS_OK: [(&str, f64, f64); 7] = [
-        ("pd", 0.0, 100.0),
-        ("rne", 0.0, 1.0),
-        ("delan", 1.0, 2.0),
-        ("ffnn", 1.0, 3.0),
-        ("gpr", 2.0, 5.0),
-        ("svr", 2.0, 6.0),
-        ("lwpr", 3.0, 9.0),
-    ];
+    /// A baseline kind's row.
+    fn kind(name: &str) -> Row {
+        Row::Kind(name.into())
+    }
+
+    fn cos_ok() -> [(Row, f64, f64); 7] {
+        [
+            (Row::Pd, 100.0, 1000.0),
+            (Row::Rne, 1.0, 2.0),
+            (Row::Delan, 2.0, 6.0),
+            (Row::Ffnn, 1.5, 30.0),
+            (kind("gpr"), 1.0, 40.0),
+            (kind("svr"), 3.0, 20.0),
+            (kind("lwpr"), 4.0, 50.0),
+        ]
+    }
+
+    fn chars_ok() -> [(Row, f64, f64); 7] {
+        [
+            (Row::Pd, 0.0, 100.0),
+            (Row::Rne, 0.0, 1.0),
+            (Row::Delan, 1.0, 2.0),
+            (Row::Ffnn, 1.0, 3.0),
+            (kind("gpr"), 2.0, 5.0),
+            (kind("svr"), 2.0, 6.0),
+            (kind("lwpr"), 3.0, 9.0),
+        ]
+    }
 
     #[test]
     fn delan_ahead_of_every_baseline_holds() {
-        let c = claims(&result(&COS_OK, &CHARS_OK));
+        let c = claims(&result(&cos_ok(), &chars_ok()));
         assert_eq!(c.len(), 3);
         assert_verdicts(&c, true);
         assert_measured(&c[0], "GPR 1.00 -> 40.0 (40.0x)");
@@ -742,20 +752,20 @@ mod tests {
 
     #[test]
     fn a_baseline_ahead_of_delan_is_not_held() {
-        let mut cos = COS_OK;
-        cos[4] = ("gpr", 1.0, 2.5); // GPR grows 2.5x < DeLaN's 3x, and is below DeLaN at 3x
-        let mut chars = CHARS_OK;
-        chars[6] = ("lwpr", 1.0, 1.5); // LWPR beats DeLaN online
+        let mut cos = cos_ok();
+        cos[4] = (kind("gpr"), 1.0, 2.5); // GPR grows 2.5x < DeLaN's 3x, and is below DeLaN at 3x
+        let mut chars = chars_ok();
+        chars[6] = (kind("lwpr"), 1.0, 1.5); // LWPR beats DeLaN online
         let c = claims(&result(&cos, &chars));
         assert_verdicts(&c, false);
     }
 
     #[test]
     fn a_baseline_that_did_not_learn_fails_the_set_up() {
-        let mut cos = COS_OK;
-        cos[5] = ("svr", 120.0, 200.0);
-        let mut chars = CHARS_OK;
-        chars[4] = ("gpr", 100.0, 5.0);
+        let mut cos = cos_ok();
+        cos[5] = (kind("svr"), 120.0, 200.0);
+        let mut chars = chars_ok();
+        chars[4] = (kind("gpr"), 100.0, 5.0);
         let c = claims(&result(&cos, &chars));
         for cl in &c[..2] {
             let why = cl.set_up_failed.as_ref().expect("set-up failed");

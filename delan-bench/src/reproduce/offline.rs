@@ -554,8 +554,8 @@ mod tests {
             .iter()
             .flat_map(|&(n, d, f)| {
                 (0..3).flat_map(move |seed| {
-                    [("delan", d), ("ffnn", f)].map(|(model, e)| SizeRun {
-                        model: model.into(),
+                    [(Row::Delan, d), (Row::Ffnn, f)].map(|(model, e)| SizeRun {
+                        model: model.to_string(),
                         n,
                         seed,
                         train: vec![],
@@ -631,8 +631,8 @@ mod tests {
         // tell; at n=12 every seed agrees (a point interval).
         let mut s = sizes(&[(1, 1.0, 1.0), (12, 0.1, 0.2)]);
         for r in s.runs.iter_mut().filter(|r| r.n == 1) {
-            r.test_mse = match (r.model.as_str(), r.seed) {
-                ("delan", _) => 1.0,
+            r.test_mse = match (Row::named(&r.model), r.seed) {
+                (Row::Delan, _) => 1.0,
                 (_, 0) => 0.25,
                 _ => 4.0,
             };

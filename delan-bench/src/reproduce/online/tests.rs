@@ -6,14 +6,14 @@ fn crit() -> Criteria {
 
 /// A cosine experiment whose runs have these mean errors per model at every scale
 /// (scale 1: 1x, growing linearly).
-fn cosine(errors: &[(&str, f64)]) -> Cosine {
+fn cosine(errors: &[(Row, f64)]) -> Cosine {
     let scales = vec![1.0, 2.0];
     let runs = errors
         .iter()
-        .flat_map(|&(model, e)| {
+        .flat_map(|&(ref model, e)| {
             let scales = scales.clone();
             (0..3).map(move |seed| CosineRun {
-                model: model.into(),
+                model: model.to_string(),
                 seed,
                 errors: COSINES
                     .iter()
@@ -43,20 +43,20 @@ fn a_learner_that_does_not_beat_pd_on_its_training_trajectories_is_a_failed_set_
     // Both learners beat PD-only on their training cosines: the claims get verdicts
     // (the FF-NN is lowest at 1x, so the first one holds).
     let ok = cosine(&[
-        ("pd", 100.0),
-        ("rne", 50.0),
-        ("delan", 20.0),
-        ("ffnn", 10.0),
+        (Row::Pd, 100.0),
+        (Row::Rne, 50.0),
+        (Row::Delan, 20.0),
+        (Row::Ffnn, 10.0),
     ]);
     let claims = claims_cosine_wam(&ok, &crit());
     assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
     assert!(claims[0].held, "{}", claims[0].measured);
     // DeLaN worse than PD-only on its own training cosines: no verdict, the numbers said.
     let bad = cosine(&[
-        ("pd", 100.0),
-        ("rne", 50.0),
-        ("delan", 150.0),
-        ("ffnn", 10.0),
+        (Row::Pd, 100.0),
+        (Row::Rne, 50.0),
+        (Row::Delan, 150.0),
+        (Row::Ffnn, 10.0),
     ]);
     for c in claims_cosine_wam(&bad, &crit())
         .into_iter()
@@ -74,8 +74,8 @@ fn a_learner_that_does_not_beat_pd_on_its_training_trajectories_is_a_failed_set_
 
 #[test]
 fn the_character_claims_are_gated_on_the_training_characters() {
-    let run = |model: &str, n: usize, seed: u64, train: f64| CharacterRun {
-        model: model.into(),
+    let run = |model: Row, n: usize, seed: u64, train: f64| CharacterRun {
+        model: model.to_string(),
         n,
         seed,
         train: vec![],
@@ -93,10 +93,10 @@ fn the_character_claims_are_gated_on_the_training_characters() {
         steps_per_trajectory: 1,
         character_duration: 1.0,
         runs: vec![
-            run("pd", 0, 0, 100.0),
-            run("rne", 0, 0, 1.0),
-            run("delan", 1, 0, 2.0),
-            run("ffnn", 1, 0, 3.0),
+            run(Row::Pd, 0, 0, 100.0),
+            run(Row::Rne, 0, 0, 1.0),
+            run(Row::Delan, 1, 0, 2.0),
+            run(Row::Ffnn, 1, 0, 3.0),
         ],
         paths: vec![],
     };
@@ -117,7 +117,7 @@ fn the_character_claims_are_gated_on_the_training_characters() {
 /// these errors per test character (3 seeds around the median), at n = 1 and 6.
 fn characters(delan: &[f64], ffnn: &[f64]) -> Characters {
     let test: Vec<String> = (0..delan.len()).map(|i| format!("c{i}")).collect();
-    let run = |model: &str, n: usize, seed: u64, e: &[f64]| {
+    let run = |model: Row, n: usize, seed: u64, e: &[f64]| {
         let spread = [0.5, 1.0, 3.0][seed as usize];
         let per: BTreeMap<String, f64> = test
             .iter()
@@ -125,7 +125,7 @@ fn characters(delan: &[f64], ffnn: &[f64]) -> Characters {
             .map(|(l, x)| (l.clone(), x * spread))
             .collect();
         CharacterRun {
-            model: model.into(),
+            model: model.to_string(),
             n,
             seed,
             train: vec![],
@@ -136,13 +136,13 @@ fn characters(delan: &[f64], ffnn: &[f64]) -> Characters {
         }
     };
     let mut runs = vec![
-        run("pd", 0, 1, &vec![100.0; delan.len()]),
-        run("rne", 0, 1, &vec![0.1; delan.len()]),
+        run(Row::Pd, 0, 1, &vec![100.0; delan.len()]),
+        run(Row::Rne, 0, 1, &vec![0.1; delan.len()]),
     ];
     for n in [1, 6] {
         for seed in 0..3 {
-            runs.push(run("delan", n, seed, delan));
-            runs.push(run("ffnn", n, seed, ffnn));
+            runs.push(run(Row::Delan, n, seed, delan));
+            runs.push(run(Row::Ffnn, n, seed, ffnn));
         }
     }
     Characters {
@@ -203,7 +203,12 @@ fn every_character_means_every_character() {
 #[test]
 fn comparable_to_the_analytical_model_within_the_stated_factor() {
     // `cosine` makes errors e * scale: DeLaN 20 -> 40 at 2x against RNE 5 -> 10: 4x.
-    let c = cosine(&[("pd", 100.0), ("rne", 5.0), ("delan", 20.0), ("ffnn", 10.0)]);
+    let c = cosine(&[
+        (Row::Pd, 100.0),
+        (Row::Rne, 5.0),
+        (Row::Delan, 20.0),
+        (Row::Ffnn, 10.0),
+    ]);
     let claims = claims_cosine_two_link(&c, &crit());
     assert_eq!(claims.len(), 2);
     assert!(claims[1].held, "{}", claims[1].measured);
@@ -228,10 +233,10 @@ fn comparable_to_the_analytical_model_within_the_stated_factor() {
 fn the_wam_scales_come_from_the_profile() {
     // DeLaN 20 s vs FF-NN 10 s at every scale s: never lower, from 2x or from 3x.
     let c = cosine(&[
-        ("pd", 100.0),
-        ("rne", 50.0),
-        ("delan", 20.0),
-        ("ffnn", 10.0),
+        (Row::Pd, 100.0),
+        (Row::Rne, 50.0),
+        (Row::Delan, 20.0),
+        (Row::Ffnn, 10.0),
     ]);
     assert!(!claims_cosine_wam(&c, &crit())[1].held);
     // No scale at or above 3x: nothing to hold the claim with.
@@ -246,10 +251,10 @@ fn the_wam_scales_come_from_the_profile() {
         cl[1].measured
     );
     let better = cosine(&[
-        ("pd", 100.0),
-        ("rne", 50.0),
-        ("delan", 10.0),
-        ("ffnn", 20.0),
+        (Row::Pd, 100.0),
+        (Row::Rne, 50.0),
+        (Row::Delan, 10.0),
+        (Row::Ffnn, 20.0),
     ]);
     assert!(claims_cosine_wam(&better, &crit())[1].held);
 }
