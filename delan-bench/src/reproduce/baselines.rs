@@ -367,7 +367,7 @@ fn color(model: &Row) -> RGBColor {
         Row::Kind(k) if k == "gpr" => colors::ORANGE,
         Row::Kind(k) if k == "svr" => RGBColor(140, 86, 75),
         Row::Kind(k) if k == "lwpr" => RGBColor(227, 119, 194),
-        m => colors::model(&m.to_string()),
+        m => colors::row(m),
     }
 }
 
@@ -376,7 +376,7 @@ fn label(model: &Row) -> String {
         Row::Kind(k) if k == "gpr" => "GPR".into(),
         Row::Kind(k) if k == "svr" => "SVR".into(),
         Row::Kind(k) if k == "lwpr" => "LWPR".into(),
-        m => plot::model_label(&m.to_string()).into(),
+        m => plot::row_label(m),
     }
 }
 

@@ -388,10 +388,10 @@ pub fn plot(l: &LongTerm, path: &Path) -> Result<()> {
                     let s = Series::line(
                         format!(
                             "{}{}",
-                            plot::model_label(&m.to_string()),
+                            plot::row_label(m),
                             if es { ", early stopping" } else { "" }
                         ),
-                        colors::model(&m.to_string()),
+                        colors::row(m),
                         median_curve(l, m, es, f),
                     );
                     if es {
@@ -494,7 +494,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
                 (
                     format!(
                         "{}{} (last pass)",
-                        plot::model_label(&m.to_string()),
+                        plot::row_label(m),
                         if es { " with early stopping" } else { "" }
                     ),
                     med(m, es, last),
@@ -512,7 +512,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
         .map(|m| {
             format!(
                 "{} training error {:.2}x, test MSE {:.2}x (overfitting index {:.2})",
-                plot::model_label(&m.to_string()),
+                plot::row_label(m),
                 on(m, drift),
                 on(m, test_growth),
                 on(m, overfitting)
@@ -556,7 +556,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
             Test::new(
                 format!(
                     "{} test error with / without early stopping",
-                    plot::model_label(&m.to_string())
+                    plot::row_label(m)
                 ),
                 paired_bootstrap(l.seeds, |pick| stat(&w, pick) / stat(&wo, pick)),
                 Criterion::AtMost(tol),
@@ -586,7 +586,7 @@ pub fn claims(l: &LongTerm) -> Vec<Claim> {
                     l.settings.patience,
                     es_rows
                         .iter()
-                        .map(|(m, w, wo)| format!("{} {} / {}", plot::model_label(&m.to_string()), sig(*w), sig(*wo)))
+                        .map(|(m, w, wo)| format!("{} {} / {}", plot::row_label(m), sig(*w), sig(*wo)))
                         .collect::<Vec<_>>()
                         .join(", ")
                 ),

@@ -228,10 +228,9 @@ pub fn plot(n: &Noise, path: &Path) -> Result<()> {
             let pts: Vec<_> = (0..levels(n))
                 .map(|l| band_point(x(l), &values(n, m, l, |r| r.test)))
                 .collect();
-            let name = m.to_string();
             let s = Series::line(
-                plot::model_label(&name),
-                colors::model(&name),
+                plot::row_label(m),
+                colors::row(m),
                 pts.iter().map(|p| (p.0, p.1.max(1e-9))).collect(),
             )
             .with_markers();
@@ -250,10 +249,9 @@ pub fn plot(n: &Noise, path: &Path) -> Result<()> {
         .iter()
         .map(|m| {
             let e0 = median_at(n, m, 0, |r| r.test);
-            let name = m.to_string();
             Series::line(
-                plot::model_label(&name),
-                colors::model(&name),
+                plot::row_label(m),
+                colors::row(m),
                 (0..levels(n))
                     .map(|l| (x(l), median_at(n, m, l, |r| r.test) / e0))
                     .collect(),

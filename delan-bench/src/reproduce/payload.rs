@@ -546,10 +546,9 @@ pub fn plot(p: &Payload, path: &Path) -> Result<()> {
             }
             for (bi, &b) in s.buffers.iter().enumerate() {
                 for m in [Row::Ffnn, Row::Delan] {
-                    let name = m.to_string();
                     let mut line = Series::line(
-                        format!("{}, buffer {b}", plot::model_label(&name)),
-                        colors::model(&name),
+                        format!("{}, buffer {b}", plot::row_label(&m)),
+                        colors::row(&m),
                         (0..total)
                             .map(|i| ((i + 1) as f64, median_pass(p, robot, &m, b, i)))
                             .collect(),

@@ -49,7 +49,12 @@ pub mod colors {
     /// The colour of a model by name: the shipped priors' rows a fixed colour each, another
     /// `delan-<prior>` one of [`EXTRA`] by its name.
     pub fn model(name: &str) -> RGBColor {
-        match Row::named(name) {
+        row(&Row::named(name))
+    }
+
+    /// The colour of a row ([`model`] of its name).
+    pub(crate) fn row(row: &Row) -> RGBColor {
+        match row {
             Row::Delan => DELAN,
             Row::Ffnn => FFNN,
             Row::Rne => RNE,
@@ -61,7 +66,8 @@ pub mod colors {
                 "thesis" => EXTRA[3],
                 // By the row's whole name, so a prior keeps its colour in every figure.
                 _ => {
-                    let h = name
+                    let h = row
+                        .to_string()
                         .bytes()
                         .fold(0usize, |h, b| h.wrapping_mul(31).wrapping_add(b as usize));
                     EXTRA[h % EXTRA.len()]
@@ -70,6 +76,11 @@ pub mod colors {
             Row::RnePayload | Row::Kind(_) => GREY,
         }
     }
+}
+
+/// The display name of a row ([`model_label`] of its name).
+pub(crate) fn row_label(row: &Row) -> String {
+    model_label(&row.to_string()).to_string()
 }
 
 /// The display name of a model.

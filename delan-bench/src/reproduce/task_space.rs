@@ -398,10 +398,9 @@ pub fn plot(t: &TaskSpace, path: &Path) -> Result<()> {
                             band_point(f64::from(u8::from(mir)) + dx, &values(t, &sp.robot, m, mir))
                         })
                         .collect();
-                    let name = m.to_string();
                     let s = Series::line(
-                        plot::model_label(&name),
-                        colors::model(&name),
+                        plot::row_label(m),
+                        colors::row(m),
                         pts.iter().map(|p| (p.0, p.1)).collect(),
                     )
                     .unjoined();
