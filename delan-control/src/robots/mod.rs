@@ -294,7 +294,9 @@ impl Robot {
         name: &str,
         overrides: Option<&serde_json::Value>,
     ) -> Result<delan_core::PriorConfig> {
-        let defaults = registry.resolve(name, None)?.config;
+        // The entry's default settings as written, not a resolved (built) prior: the prior
+        // is built once, below, with the robot's mass matrix and the overrides.
+        let defaults = (registry.entry(name)?.default_config)();
         let mass = serde_json::to_value(self.mass()).map_err(|e| Error::Config(e.to_string()))?;
         let mut settings = serde_json::json!({});
         if defaults.get("mass").is_some() {
