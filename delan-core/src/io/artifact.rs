@@ -794,11 +794,16 @@ fn path_error(path: &Path, e: io::Error, role: fn(&Path, &'static str) -> Error)
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn scratch(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("delan-artifact-{}-{name}", std::process::id()));
+        scratch_dir("artifact", name)
+    }
+
+    /// An empty scratch directory `delan-<suite>-<pid>-<name>` (the io tests' own).
+    pub(crate) fn scratch_dir(suite: &str, name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("delan-{suite}-{}-{name}", std::process::id()));
         let _ = fs::remove_dir_all(&d);
         fs::create_dir_all(&d).unwrap();
         d
@@ -819,7 +824,8 @@ mod tests {
         v
     }
 
-    fn siblings(dir: &Path) -> Vec<String> {
+    /// The names in `dir`, sorted.
+    pub(crate) fn siblings(dir: &Path) -> Vec<String> {
         let mut v: Vec<String> = fs::read_dir(dir)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
