@@ -146,9 +146,7 @@ pub fn main_with(catalog: Catalog) -> anyhow::Result<()> {
 pub use delan_core::bounds::max_threads;
 
 /// A thread or job count as typed ([`delan_core::bounds::parse_thread_count`]).
-pub(crate) fn parse_thread_count(s: &str) -> Result<usize, String> {
-    delan_core::bounds::parse_thread_count(s)
-}
+pub(crate) use delan_core::bounds::parse_thread_count;
 
 /// candle and gemm read their thread count from the environment when first used, so it is
 /// set here before any tensor exists. An explicit RAYON_NUM_THREADS wins, but is held to

@@ -282,30 +282,26 @@ pub fn read_file(path: &std::path::Path, max: u64) -> Result<Vec<u8>> {
         path: path.to_path_buf(),
         source,
     };
-    let file = std::fs::File::open(path).map_err(io)?;
-    let len = file.metadata().map_err(io)?.len();
-    if len > max {
-        return crate::error::invalid(
+    let too_large = |size: String| {
+        crate::error::invalid(
             path.display().to_string(),
-            format!("{len} bytes"),
+            size,
             format!(
                 "more than the {} a log may have (delan bounds)",
                 Limit::Bytes(max)
             ),
-        );
+        )
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    if len > max {
+        return too_large(format!("{len} bytes"));
     }
     let mut buf = try_vec::<u8>(len as usize, || format!("reading {}", path.display()))?;
     // Read at most max + 1 bytes: a file that grew since its size was taken is refused too.
     file.take(max + 1).read_to_end(&mut buf).map_err(io)?;
     if buf.len() as u64 > max {
-        return crate::error::invalid(
-            path.display().to_string(),
-            "a growing file",
-            format!(
-                "more than the {} a log may have (delan bounds)",
-                Limit::Bytes(max)
-            ),
-        );
+        return too_large("a growing file".into());
     }
     Ok(buf)
 }

@@ -267,9 +267,6 @@ pub const MAX_KERNEL_ROWS: usize = 20_000;
 /// up front, so 2^64 - 1 overflowed a capacity.
 pub const MAX_LBFGS_MEMORY: usize = 1_000;
 
-/// The one bounded-count check ([`crate::bounds::check_count`]), by the name the kinds use.
-pub(crate) use crate::bounds::check_count as count_within;
-
 /// Why [`MAX_KERNEL_ROWS`] is the bound, for messages.
 pub(crate) const KERNEL_ROWS_WHY: &str =
     "a kernel matrix over N rows and its factor take 16 N^2 bytes, 6.4 GB at the bound";

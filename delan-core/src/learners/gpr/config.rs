@@ -1,9 +1,10 @@
 //! The settings of a GP fit: exact or sparse (FITC, its inducing points), the
 //! hyperparameter search.
 use super::kernel::Hyper;
+use crate::bounds::check_count;
 use crate::error::Result;
 use crate::learners::regressor::{
-    count_within, positive, within, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS, MAX_LBFGS_MEMORY,
+    positive, within, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS, MAX_LBFGS_MEMORY,
 };
 use serde::{Deserialize, Serialize};
 
@@ -92,17 +93,17 @@ impl GprConfig {
     /// Refuses out-of-range fields, naming them.
     pub fn validate(&self) -> Result<()> {
         let rows = |f: &str, v: usize, min: usize| {
-            count_within(f, v, min, MAX_KERNEL_ROWS, KERNEL_ROWS_WHY)
+            check_count(f, v, min, MAX_KERNEL_ROWS, KERNEL_ROWS_WHY)
         };
         rows("gpr.hyper_subset", self.hyper_subset, 2)?;
-        count_within(
+        check_count(
             "gpr.max_iters",
             usize::try_from(self.max_iters).unwrap_or(usize::MAX),
             1,
             crate::bounds::MAX_STEPS,
             "a budget of likelihood evaluations",
         )?;
-        count_within(
+        check_count(
             "gpr.lbfgs_memory",
             self.lbfgs_memory,
             1,
@@ -117,7 +118,7 @@ impl GprConfig {
         if let Some(s) = &self.sparse {
             rows("gpr.sparse.inducing", s.inducing, 1)?;
             if s.selection == InducingSelection::KMeans {
-                count_within(
+                check_count(
                     "gpr.sparse.kmeans_iters",
                     s.kmeans_iters,
                     1,

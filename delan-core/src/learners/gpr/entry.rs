@@ -1,6 +1,7 @@
 //! The `gpr` model kind: its settings, the fitted GP as a [`Baseline`] (with the predictive
 //! variance) and its registry entry [`GPR`], over the numerics of this folder.
 use super::{Gpr, GprConfig, GprWorkspace, OnlineGpr};
+use crate::bounds::check_count;
 use crate::dataset::Samples;
 use crate::error::Result;
 use crate::learners::kinds::{
@@ -8,7 +9,7 @@ use crate::learners::kinds::{
     OnlineBaseline, RefitCache,
 };
 use crate::learners::regressor::{
-    count_within, inverse_dynamics_rows, Regressor, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS,
+    inverse_dynamics_rows, Regressor, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS,
 };
 use serde::{Deserialize, Serialize};
 
@@ -122,7 +123,7 @@ impl GprSettings {
     /// Refuses out-of-range fields, naming them.
     pub fn validate(&self) -> Result<()> {
         self.fit.validate()?;
-        count_within(
+        check_count(
             "gpr.online_window",
             self.online_window,
             2,

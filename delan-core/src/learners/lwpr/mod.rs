@@ -21,9 +21,10 @@
 //! which A are activated, R projections; prediction O(K d^2) with no allocation.
 mod entry;
 use super::regressor::{
-    check_finite, check_len, check_training, count_within, positive, within, Regressor,
-    Standardizer, MAX_INPUT_DIM,
+    check_finite, check_len, check_training, positive, within, Regressor, Standardizer,
+    MAX_INPUT_DIM,
 };
+use crate::bounds::check_count;
 use crate::error::{Error, Result};
 use crate::learners::control::FitControl;
 pub use entry::{LwprSettings, LWPR};
@@ -128,7 +129,7 @@ impl LwprConfig {
             f64::MIN_POSITIVE,
             1.0 - f64::EPSILON,
         )?;
-        count_within(
+        check_count(
             "lwpr.init_projections",
             self.init_projections,
             1,
@@ -142,14 +143,14 @@ impl LwprConfig {
                 self.penalty
             )));
         }
-        count_within(
+        check_count(
             "lwpr.max_fields",
             self.max_fields,
             1,
             MAX_FIELDS,
             MAX_FIELDS_WHY,
         )?;
-        count_within(
+        check_count(
             "lwpr.passes",
             self.passes,
             1,

@@ -1,6 +1,7 @@
 //! The `svr` model kind: its settings (the fit and its validation search, the online
 //! window), the fitted SVR as a [`Baseline`] and its registry entry [`SVR`].
 use super::{OnlineSvr, Svr, SvrConfig, SvrParams};
+use crate::bounds::check_count;
 use crate::dataset::Samples;
 use crate::error::{Error, Result};
 use crate::learners::kinds::{
@@ -8,7 +9,7 @@ use crate::learners::kinds::{
     RefitCache,
 };
 use crate::learners::regressor::inverse_dynamics_rows;
-use crate::learners::regressor::{count_within, KERNEL_ROWS_WHY, MAX_KERNEL_ROWS};
+use crate::learners::regressor::{KERNEL_ROWS_WHY, MAX_KERNEL_ROWS};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the `svr` kind: the fit and its validation search, and the online form's
@@ -43,7 +44,7 @@ impl SvrSettings {
     pub fn validate(&self) -> Result<()> {
         self.fit.validate()?;
         self.online.validate("svr.online")?;
-        count_within(
+        check_count(
             "svr.online_window",
             self.online_window,
             2,

@@ -16,9 +16,10 @@
 //! sliding window.
 mod entry;
 use super::regressor::{
-    check_finite, check_len, check_rows, check_training, count_within, positive, Regressor,
-    SampleWindow, Standardizer, KERNEL_ROWS_WHY, MAX_INPUT_DIM, MAX_KERNEL_ROWS,
+    check_finite, check_len, check_rows, check_training, positive, Regressor, SampleWindow,
+    Standardizer, KERNEL_ROWS_WHY, MAX_INPUT_DIM, MAX_KERNEL_ROWS,
 };
+use crate::bounds::check_count;
 use crate::error::{Error, Result};
 use crate::learners::control::FitControl;
 pub use entry::{SvrSettings, SVR};
@@ -117,7 +118,7 @@ impl SvrConfig {
                 }
             }
         }
-        count_within(
+        check_count(
             "svr.max_train",
             self.max_train,
             2,
