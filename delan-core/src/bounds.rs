@@ -131,6 +131,7 @@ pub struct Bound {
     pub field: &'static str,
     /// Where it is typed.
     pub given_in: &'static str,
+    /// The largest value accepted (the smallest is stated where it is checked).
     pub max: Limit,
     /// Why the maximum is what it is.
     pub why: &'static str,

@@ -5,6 +5,7 @@ use anyhow::Result;
 use clap::Args;
 use delan_core::bounds::{Bound, Limit};
 
+/// The flags of `delan bounds`.
 #[derive(Args, Debug)]
 pub struct BoundsArgs {
     /// Print one JSON array on stdout (field, given_in, max, why).
@@ -45,6 +46,7 @@ pub fn table() -> Vec<Bound> {
     t
 }
 
+/// Prints [`table`] as a Markdown table (field, given in, maximum, why), or as JSON.
 pub fn run(args: BoundsArgs) -> Result<()> {
     let rows = table();
     if args.json {
