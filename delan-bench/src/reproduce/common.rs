@@ -24,9 +24,10 @@ pub const OFFLINE_LR: f64 = 1e-3;
 
 /// The DeLaN rows of an experiment, by name: the thesis' architecture (the primary row,
 /// which the claims judge), then `delan-<prior>` for each of the profile's `extra_priors`.
-pub fn delan_rows(extra_priors: &[String]) -> Vec<Row> {
+pub fn delan_rows(p: &Profile) -> Vec<Row> {
     std::iter::once(Row::Delan)
-        .chain(extra_priors.iter().map(|p| Row::delan(p)))
+        .chain(p.activation_ablation.then_some(Row::DelanSoftplus))
+        .chain(p.extra_priors.iter().map(|p| Row::delan(p)))
         .collect()
 }
 
@@ -59,6 +60,11 @@ pub fn two_link_model(catalog: &Catalog, row: &Row) -> Result<ModelConfig> {
         },
         Row::Delan => ModelConfig::Delan {
             network: network(Activation::Relu),
+            features: Features::Raw,
+            prior: PriorConfig::thesis(MassMatrixConfig::default()),
+        },
+        Row::DelanSoftplus => ModelConfig::Delan {
+            network: network(Activation::SOFTPLUS),
             features: Features::Raw,
             prior: PriorConfig::thesis(MassMatrixConfig::default()),
         },
@@ -203,7 +209,15 @@ pub(crate) fn learner(
     model: &Row,
 ) -> Result<LearnerConfig> {
     let mut l = learner_untuned(catalog, p, robot, model)?;
-    if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(&model.to_string())) {
+    let tuned = p.tuned.get(robot);
+    // The ablation changes the hidden layers only, so it runs at the primary row's rate
+    // unless the profile tunes it on its own.
+    let rate = tuned.and_then(|t| t.get(&model.to_string())).or_else(|| {
+        (*model == Row::DelanSoftplus)
+            .then(|| tuned.and_then(|t| t.get(&Row::Delan.to_string())))
+            .flatten()
+    });
+    if let Some(lr) = rate {
         l.training.lr = *lr;
     }
     Ok(l)
@@ -219,7 +233,9 @@ pub(crate) fn learner_untuned(
     let r = catalog.robot(robot)?;
     let base = r.learner.clone();
     let prior = match row {
-        Row::Delan => delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default()),
+        Row::Delan | Row::DelanSoftplus => {
+            delan_core::PriorConfig::thesis(base.prior.mass().unwrap_or_default())
+        }
         Row::DelanPrior(name) if *name == base.prior.name => base.prior.clone(),
         // The prior with the robot's mass-matrix settings, as the robot's own learner and
         // friction-prior's rows resolve it.
@@ -232,6 +248,9 @@ pub(crate) fn learner_untuned(
     let mut network = base.network;
     if matches!(row, Row::Delan | Row::Ffnn) {
         network.activation = Activation::Relu;
+    }
+    if *row == Row::DelanSoftplus {
+        network.activation = Activation::SOFTPLUS;
     }
     Ok(LearnerConfig {
         steps_per_trajectory: Some(p.online_steps),
@@ -278,10 +297,56 @@ mod tests {
         );
         assert!(e.contains("prior 'nope'"), "{e}");
         assert!(two_link_model(&Catalog::builtin(), &Row::named("gpr")).is_err());
+        let mut p = Profile::named("test").unwrap();
+        p.extra_priors = vec!["energy".into(), "friction".into()];
+        p.activation_ablation = false;
         assert_eq!(
-            delan_rows(&["energy".into(), "friction".into()]),
+            delan_rows(&p),
             [Row::Delan, Row::delan("energy"), Row::delan("friction")]
         );
+        // The ablation sits right after the row it ablates; it is the thesis' DeLaN with
+        // SoftPlus hidden layers and nothing else changed.
+        p.activation_ablation = true;
+        assert_eq!(delan_rows(&p)[..2], [Row::Delan, Row::DelanSoftplus]);
+        let (
+            ModelConfig::Delan {
+                network: a,
+                prior: pa,
+                features: fa,
+            },
+            ModelConfig::Delan {
+                network: b,
+                prior: pb,
+                features: fb,
+            },
+        ) = (
+            two_link_model(&Catalog::builtin(), &Row::Delan).unwrap(),
+            two_link_model(&Catalog::builtin(), &Row::DelanSoftplus).unwrap(),
+        )
+        else {
+            panic!("two DeLaNs")
+        };
+        assert_eq!((pa, fa, a.width, a.depth), (pb, fb, b.width, b.depth));
+        assert_eq!(
+            (a.activation, b.activation),
+            (Activation::Relu, Activation::SOFTPLUS)
+        );
+        let c = Catalog::builtin();
+        for robot in ["two-link", "wam7"] {
+            let (d, s) = (
+                learner(&c, &p, robot, &Row::Delan).unwrap(),
+                learner(&c, &p, robot, &Row::DelanSoftplus).unwrap(),
+            );
+            assert_eq!(d.prior, s.prior, "{robot}");
+            assert_eq!(
+                d.training.lr, s.training.lr,
+                "{robot}: the primary row's rate"
+            );
+            assert_eq!(
+                (d.network.activation, s.network.activation),
+                (Activation::Relu, Activation::SOFTPLUS)
+            );
+        }
     }
 
     #[test]

@@ -283,10 +283,7 @@ fn first_edition_models() -> Vec<String> {
 /// DeLaN and the FF-NN trained on n random characters each, tested on the remaining ones.
 pub fn sample_size(ctx: &Ctx) -> Result<SampleSize> {
     let p = &ctx.profile;
-    let models: Vec<Row> = delan_rows(&p.extra_priors)
-        .into_iter()
-        .chain([Row::Ffnn])
-        .collect();
+    let models: Vec<Row> = delan_rows(p).into_iter().chain([Row::Ffnn]).collect();
     let labels: Vec<String> = ctx.data.labels().into_iter().map(String::from).collect();
     let mut jobs = Vec::new();
     for &n in &p.sample_sizes {

@@ -28,10 +28,7 @@ fn first_edition_models() -> Vec<String> {
 
 /// The learned rows of an experiment: the DeLaN rows, then the FF-NN.
 pub(crate) fn learned_rows(p: &Profile) -> Vec<Row> {
-    delan_rows(&p.extra_priors)
-        .into_iter()
-        .chain([Row::Ffnn])
-        .collect()
+    delan_rows(p).into_iter().chain([Row::Ffnn]).collect()
 }
 /// Path samples kept per figure trajectory: every 10th control step (50 Hz).
 const PATH_STRIDE: usize = 10;
@@ -502,11 +499,35 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
     let judged = |claim: &str, measured: String, tests: Vec<Test>| {
         Claim::judged("online-characters", claim, measured, tests)
     };
+    let similar = similar_at_6_and_10(c, cr, &d);
+    // The ablation beside the first claim: `delan-softplus` in the primary row's place.
+    let sp: Vec<Vec<f64>> = c
+        .sizes
+        .iter()
+        .map(|&n| mean_of(&Row::DelanSoftplus, n))
+        .collect();
+    let ablation = if c.models.iter().any(|m| *m == Row::DelanSoftplus) {
+        format!(
+            ". Ablation, not judged: `{}` (the thesis' DeLaN with SoftPlus hidden layers), FF-NN / it: {} (95 % paired seed intervals)",
+            Row::DelanSoftplus,
+            c.sizes
+                .iter()
+                .enumerate()
+                .map(|(i, n)| {
+                    let iv = paired_bootstrap(seeds, |pick| med(&f[i], pick) / med(&sp[i], pick));
+                    format!("n={n} {} [{}, {}]", sig(iv.estimate), sig(iv.low), sig(iv.high))
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    } else {
+        String::new()
+    };
     vec![
         judged(
             "DeLaN's online test tracking error is below the FF-NN's for n = 1, 6, 8, 10 training characters (4.2.2, figs. 4.3, 4.4 a)",
             format!(
-                "median over {} runs of the mean over test characters: {} (held if DeLaN is lower at every n)",
+                "median over {} runs of the mean over test characters: {} (held if DeLaN is lower at every n){ablation}",
                 c.seeds,
                 fmt(&per_n)
             ),
@@ -541,7 +562,54 @@ fn claims_characters_ungated(c: &Characters, cr: &Criteria) -> Vec<Claim> {
             ),
             pd_over,
         ),
+        similar,
     ]
+}
+
+/// "DeLaN requires less training samples as the error for n = 6 is similar to the error for
+/// n = 10" (4.2.2): the larger of DeLaN's median error ratios 6 / 10 and 10 / 6 at most
+/// `online_similar_factor_max`, with its paired seed interval (`d`: DeLaN's per-seed errors
+/// per size, in `c.sizes` order). Cannot be judged where the sizes lack 6 or 10.
+fn similar_at_6_and_10(c: &Characters, cr: &Criteria, d: &[Vec<f64>]) -> Claim {
+    let factor = cr.online_similar_factor_max;
+    let claim = "DeLaN needs fewer training characters: its test error for n = 6 is similar to its error for n = 10 (4.2.2, fig. 4.3)";
+    let at = |n: usize| c.sizes.iter().position(|&s| s == n);
+    let (Some(i6), Some(i10)) = (at(6), at(10)) else {
+        let mut out = Claim::new(
+            "online-characters",
+            claim,
+            format!("training set sizes {:?}", c.sizes),
+            false,
+        );
+        out.set_up_failed = Some(format!(
+            "the profile's online_sizes {:?} lack 6 or 10",
+            c.sizes
+        ));
+        return out;
+    };
+    let ratio = |pick: &[usize]| {
+        let r = med(&d[i6], pick) / med(&d[i10], pick);
+        r.max(1.0 / r)
+    };
+    let (m6, m10) = (
+        median_test(c, &Row::Delan, 6),
+        median_test(c, &Row::Delan, 10),
+    );
+    Claim::judged(
+        "online-characters",
+        claim,
+        format!(
+            "median over {} runs of the mean over test characters: n=6 {}, n=10 {} (held if the larger of the ratios 6/10 and 10/6 is at most {factor}, a criterion fixed before the first run: within a factor of two on fig. 4.3's log axis)",
+            c.seeds,
+            sig(m6),
+            sig(m10)
+        ),
+        vec![Test::new(
+            "max(DeLaN n=6 / n=10, n=10 / n=6) median error",
+            paired_bootstrap(c.seeds, ratio),
+            Criterion::AtMost(factor),
+        )],
+    )
 }
 
 /// `field` of `model`'s runs at `n` per seed, in seed order (NaN for a missing run), so the
@@ -856,9 +924,11 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         cosine_table(c, &Row::Rne),
     );
     let comparable_claim = "For higher velocities DeLaN's tracking error is comparable to the analytical model's (4.2.3)";
+    let sp = cosine_table(c, &Row::DelanSoftplus);
     let comparable_measured = format!(
-        "median over {} runs, mean of cos_0 and cos_1: {ratios} (held if DeLaN is at most {factor}x RNE at every scale above 1x)",
-        c.seeds
+        "median over {} runs, mean of cos_0 and cos_1: {ratios} (held if DeLaN is at most {factor}x RNE at every scale above 1x){}",
+        c.seeds,
+        ablation_note(c, &high, |i, pick| med(&sp[i], pick) / med(&rs[i], pick), "/ RNE")
     );
     let comparable = Claim::judged(
         "cosine-extrapolation",
@@ -886,12 +956,13 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         "cosine-extrapolation",
         "DeLaN's tracking error grows more slowly with the velocity scale than the FF-NN's (4.2.3, fig. 4.5 a-b)",
         format!(
-            "median over {} runs, mean of cos_0 and cos_1: DeLaN {} at 1x -> {} at {top}x ({dg:.1}x growth); FF-NN {} -> {} ({fg:.1}x) (held if DeLaN's growth is smaller)",
+            "median over {} runs, mean of cos_0 and cos_1: DeLaN {} at 1x -> {} at {top}x ({dg:.1}x growth); FF-NN {} -> {} ({fg:.1}x) (held if DeLaN's growth is smaller){}",
             c.seeds,
             sig(d1),
             sig(d3),
             sig(f1),
-            sig(f3)
+            sig(f3),
+            ablation_note(c, &[c.scales.len() - 1], |_, pick| grows(&sp, pick) / grows(&fs, pick), "fitted growth / the FF-NN's, 1x to")
         ),
         vec![Test::new(
             format!("DeLaN's fitted growth over the FF-NN's, 1x to {top}x"),
@@ -899,6 +970,38 @@ fn claims_cosine_two_link_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
             Criterion::Below(1.0),
         )],
     ), comparable]
+}
+
+/// The activation ablation beside a cosine claim's verdict (labelled, never judged): the
+/// claim's statistic with `delan-softplus` in the primary row's place at the scales `at`,
+/// each with its paired seed interval; empty when the results have no such row.
+fn ablation_note(
+    c: &Cosine,
+    at: &[usize],
+    statistic: impl Fn(usize, &[usize]) -> f64,
+    what: &str,
+) -> String {
+    if !c.runs.iter().any(|r| r.model == Row::DelanSoftplus) {
+        return String::new();
+    }
+    let each = at
+        .iter()
+        .map(|&i| {
+            let iv = paired_bootstrap(c.seeds, |pick| statistic(i, pick));
+            format!(
+                "{}x {} [{}, {}]",
+                c.scales[i],
+                sig(iv.estimate),
+                sig(iv.low),
+                sig(iv.high)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ");
+    format!(
+        ". Ablation, not judged: `{}` (the thesis' DeLaN with SoftPlus hidden layers) {what} {each} (95 % paired seed intervals)",
+        Row::DelanSoftplus
+    )
 }
 
 /// The FF-NN best at 1x; DeLaN below the FF-NN at every scale >= `wam_high_scale_min`.
@@ -938,7 +1041,16 @@ fn claims_cosine_wam_ungated(c: &Cosine, cr: &Criteria) -> Vec<Claim> {
         )
     };
     let high_claim = "On the WAM plant DeLaN is better than the FF-NN at higher velocity scales (4.3.1, fig. 4.5 c-d)";
-    let high_measured = format!("{detail} (held if DeLaN is lower at every scale >= {from})");
+    let sp = cosine_table(c, &Row::DelanSoftplus);
+    let high_measured = format!(
+        "{detail} (held if DeLaN is lower at every scale >= {from}){}",
+        ablation_note(
+            c,
+            &high,
+            |i, pick| med(&fs[i], pick) / med(&sp[i], pick),
+            "FF-NN /"
+        )
+    );
     vec![
         Claim::judged(
             "wam-cosine",

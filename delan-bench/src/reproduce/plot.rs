@@ -35,6 +35,8 @@ pub mod colors {
     pub const PD: RGBColor = RGBColor(44, 160, 44);
     pub const GREY: RGBColor = RGBColor(127, 127, 127);
     pub const ORANGE: RGBColor = RGBColor(255, 127, 14);
+    /// `delan-softplus`, the primary row's activation ablation: a dark red.
+    pub const DELAN_SOFTPLUS: RGBColor = RGBColor(120, 20, 20);
 
     /// Colours of the additional DeLaN rows: none grey (the extrapolation band is grey) and
     /// none of the fixed rows' or the baselines' (orange, brown, pink).
@@ -59,6 +61,9 @@ pub mod colors {
             Row::Ffnn => FFNN,
             Row::Rne => RNE,
             Row::Pd => PD,
+            // The ablation's colour is the primary row's, darkened: it is that row, but for
+            // its hidden layers.
+            Row::DelanSoftplus => DELAN_SOFTPLUS,
             Row::DelanPrior(prior) => match prior.as_str() {
                 "energy" => EXTRA[0],
                 "friction" => EXTRA[1],

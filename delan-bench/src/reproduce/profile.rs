@@ -54,6 +54,12 @@ pub struct Profile {
     /// claims judge): priors by registry name, each run as `delan-<prior>` with the public
     /// code's SoftPlus hidden layers (`energy`: the first edition's DeLaN).
     pub extra_priors: Vec<String>,
+    /// Whether the DeLaN experiments run `delan-softplus` beside the primary row: the
+    /// thesis' DeLaN with SoftPlus hidden layers instead of ReLU, everything else equal (the
+    /// activation ablation; a labelled extra row, never in a claim's verdict). Results of
+    /// profiles without the field have no such row.
+    #[serde(default)]
+    pub activation_ablation: bool,
     /// Every threshold and factor the claims are judged by (the profile's `[criteria]`
     /// table).
     pub criteria: Criteria,
@@ -99,6 +105,11 @@ pub struct Criteria {
     /// online-characters: PD-only's median error over the worse learned model's, at every
     /// n, must reach this ("one to two orders of magnitude").
     pub pd_factor_min: f64,
+    /// online-characters: the larger of DeLaN's median-error ratios n=6 / n=10 and n=10 /
+    /// n=6 must be at most this ("the error for n = 6 is similar to the error for n = 10").
+    /// Profiles without it (written before the claim) take 2.
+    #[serde(default = "similar_factor")]
+    pub online_similar_factor_max: f64,
     /// cosine-extrapolation: DeLaN's median error at every scale above 1x must be at most
     /// this times RNE's ("comparable to the analytical solution", 4.2.3).
     pub rne_comparable_factor: f64,
@@ -111,6 +122,10 @@ pub struct Criteria {
     /// seeding: a diagonal unit is dead when its activation stays below this over every
     /// training sample ("stuck at the offset").
     pub seeding_dead_below: f64,
+}
+
+fn similar_factor() -> f64 {
+    2.0
 }
 
 /// The shipped profiles, `delan-bench/profiles/<name>.toml`: every budget and seed count
@@ -304,6 +319,11 @@ impl Criteria {
                 c.sample_size_gap_growth_min > 0.0,
             ),
             ("pd_factor_min", c.pd_factor_min, c.pd_factor_min >= 1.0),
+            (
+                "online_similar_factor_max",
+                c.online_similar_factor_max,
+                c.online_similar_factor_max >= 1.0,
+            ),
             (
                 "rne_comparable_factor",
                 c.rne_comparable_factor,

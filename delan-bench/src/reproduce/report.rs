@@ -362,10 +362,16 @@ fn set_up(ctx: &Ctx) -> String {
         "- Rows: `delan` is the thesis' DeLaN, which every claim judges: its prior (H = L L^T + \
          eps I from heads l_d, l_o, and a linear gravity head g(q)), a SoftPlus diagonal (as its \
          sec. 4.4 recommends), width 64 and depth 2 (the public code's; the thesis states none). \
-         Offline (2-dof) its hidden layers and the FF-NN's are ReLU (sec. 4.1); online they are \
-         SoftPlus, which delan-control's learner fixes. Additional rows, labelled \
-         `delan-<prior>`, never in a claim: {} (the prior's defaults, SoftPlus hidden layers; \
-         `delan-energy` is the first edition's DeLaN).",
+         Its hidden layers and the FF-NN's are ReLU (sec. 4.1), offline and online. {}Additional \
+         rows, labelled `delan-<prior>`, never in a claim: {} (the prior's defaults, SoftPlus \
+         hidden layers; `delan-energy` is the first edition's DeLaN).",
+        if ctx.profile.activation_ablation {
+            "The activation ablation `delan-softplus` is that DeLaN with SoftPlus hidden layers, \
+             everything else (prior, sizes, learning rate) the primary row's; its numbers stand \
+             beside the claims that judge the primary row, never in their verdicts. "
+        } else {
+            ""
+        },
         if extra.is_empty() {
             "none".to_string()
         } else {

@@ -27,6 +27,11 @@ pub(crate) enum Row {
     Ffnn,
     /// `delan`: the thesis' DeLaN, the primary row the claims judge.
     Delan,
+    /// `delan-softplus`: the activation ablation of the primary row (the profile's
+    /// `activation_ablation`): the thesis' DeLaN with SoftPlus hidden layers instead of ReLU,
+    /// everything else (prior, sizes, learning rate) the primary row's. Its string is matched
+    /// before `delan-<prior>`'s, so a registered prior named `softplus` cannot be a row.
+    DelanSoftplus,
     /// `delan-<prior>`: a DeLaN with a registered prior beside the primary row (the
     /// profile's `extra_priors`, friction-prior's priors).
     DelanPrior(String),
@@ -44,6 +49,7 @@ impl Row {
             "rne-payload" => Row::RnePayload,
             "ffnn" => Row::Ffnn,
             "delan" => Row::Delan,
+            "delan-softplus" => Row::DelanSoftplus,
             other => match other.strip_prefix("delan-") {
                 Some(prior) => Row::DelanPrior(prior.to_string()),
                 None => Row::Kind(other.to_string()),
@@ -59,7 +65,9 @@ impl Row {
     /// True if `name` is this row's string (its `Display`), without writing it.
     pub(crate) fn is(&self, name: &str) -> bool {
         match self {
-            Row::DelanPrior(p) => name.strip_prefix("delan-") == Some(p.as_str()),
+            Row::DelanPrior(p) => {
+                name != "delan-softplus" && name.strip_prefix("delan-") == Some(p.as_str())
+            }
             Row::Kind(k) => name == k,
             fixed => name == fixed.to_string(),
         }
@@ -77,7 +85,7 @@ impl Row {
             Row::Pd => ModelKind::Pd,
             Row::Rne | Row::RnePayload => ModelKind::Rne,
             Row::Ffnn => ModelKind::Ffnn,
-            Row::Delan | Row::DelanPrior(_) => ModelKind::Delan,
+            Row::Delan | Row::DelanSoftplus | Row::DelanPrior(_) => ModelKind::Delan,
             Row::Kind(k) => k.parse()?,
         })
     }
@@ -91,6 +99,7 @@ impl fmt::Display for Row {
             Row::RnePayload => f.write_str("rne-payload"),
             Row::Ffnn => f.write_str("ffnn"),
             Row::Delan => f.write_str("delan"),
+            Row::DelanSoftplus => f.write_str("delan-softplus"),
             Row::DelanPrior(p) => write!(f, "delan-{p}"),
             Row::Kind(k) => f.write_str(k),
         }
@@ -192,6 +201,7 @@ mod tests {
             (Row::RnePayload, "rne-payload"),
             (Row::Ffnn, "ffnn"),
             (Row::Delan, "delan"),
+            (Row::DelanSoftplus, "delan-softplus"),
             (Row::delan("energy"), "delan-energy"),
             (Row::delan("thesis"), "delan-thesis"),
             (Row::Kind("gpr".into()), "gpr"),
@@ -206,6 +216,9 @@ mod tests {
         assert!(!Row::Delan.is("delan-energy") && !Row::delan("energy").is("delan"));
         assert!(!Row::delan("energy").is("delan-friction") && !Row::Pd.is("rne"));
         assert_eq!(Row::named("delan-friction"), Row::delan("friction"));
+        // The ablation's string is never read as a prior's row.
+        assert!(!Row::delan("softplus").is("delan-softplus"));
+        assert_eq!(Row::DelanSoftplus.kind().unwrap(), ModelKind::Delan);
         assert!(!Row::RnePayload.learns() && Row::Kind("svr".into()).learns());
         for r in MpcRow::ALL {
             assert_eq!(r.to_string().parse::<MpcRow>().unwrap(), r);

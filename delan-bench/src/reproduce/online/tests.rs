@@ -1,4 +1,5 @@
 use super::*;
+use crate::reproduce::report::Verdict;
 
 fn crit() -> Criteria {
     Profile::named("quick").unwrap().criteria
@@ -101,6 +102,13 @@ fn the_character_claims_are_gated_on_the_training_characters() {
         paths: vec![],
     };
     let claims = claims_characters(&c, &crit());
+    // Sizes without 6 and 10: the n = 6 vs n = 10 claim (the last) cannot be judged.
+    let (similar, claims) = claims.split_last().unwrap();
+    assert!(similar
+        .set_up_failed
+        .as_ref()
+        .unwrap()
+        .contains("lack 6 or 10"));
     assert!(claims.iter().all(|c| c.set_up_failed.is_none()));
     assert!(claims.iter().all(|c| c.held), "{claims:?}");
     // PD-only's reference is its test error (200): PD executes no training characters.
@@ -162,8 +170,8 @@ fn characters(delan: &[f64], ffnn: &[f64]) -> Characters {
 fn every_character_means_every_character() {
     // DeLaN lower on each of three characters: all three claims hold.
     let ok = claims_characters(&characters(&[1.0, 2.0, 3.0], &[2.0, 3.0, 4.0]), &crit());
-    assert_eq!(ok.len(), 3);
-    assert!(ok.iter().all(|c| c.held), "{ok:?}");
+    assert_eq!(ok.len(), 4);
+    assert!(ok[..3].iter().all(|c| c.held), "{ok:?}");
     assert!(
         ok[1].measured.contains("lower on 6 of 6"),
         "{}",
@@ -197,6 +205,66 @@ fn every_character_means_every_character() {
         !s[2].held && s[2].measured.contains(">= 50"),
         "{}",
         s[2].measured
+    );
+}
+
+#[test]
+fn six_characters_are_similar_to_ten_within_the_stated_factor_either_way() {
+    // DeLaN's errors at n = 6 are k times its errors at n = 10.
+    let at = |k: f64| {
+        let mut c = characters(&[1.0, 2.0, 3.0], &[2.0, 3.0, 4.0]);
+        c.sizes = vec![6, 10];
+        for r in &mut c.runs {
+            if r.n == 1 {
+                r.n = 10;
+            } else if r.n == 6 && r.model == Row::Delan {
+                r.test.values_mut().for_each(|v| *v *= k);
+                r.test_mean *= k;
+            }
+        }
+        let claims = claims_characters(&c, &crit());
+        let last = claims.last().unwrap().clone();
+        assert!(last.claim.contains("n = 6 is similar"), "{}", last.claim);
+        last
+    };
+    let factor = crit().online_similar_factor_max;
+    assert_eq!(factor, 2.0);
+    // The seeds' spread is the same at both sizes, so every resample sees the ratio k.
+    assert_eq!(at(1.5).verdict(), Verdict::Held);
+    assert_eq!(at(1.0 / 1.5).verdict(), Verdict::Held);
+    assert_eq!(at(5.0).verdict(), Verdict::NotHeld);
+    // Much better with fewer characters is not "similar" either.
+    assert_eq!(at(0.2).verdict(), Verdict::NotHeld);
+    assert!(
+        at(1.5).measured.contains("at most 2"),
+        "{}",
+        at(1.5).measured
+    );
+}
+
+#[test]
+fn the_ablation_is_reported_beside_the_verdict_and_never_decides_it() {
+    let base = [
+        (Row::Pd, 100.0),
+        (Row::Rne, 5.0),
+        (Row::Delan, 20.0),
+        (Row::Ffnn, 10.0),
+    ];
+    let without = claims_cosine_two_link(&cosine(&base), &crit());
+    let mut with = cosine(&base);
+    with.runs.extend(cosine(&[(Row::DelanSoftplus, 6.0)]).runs);
+    let claims = claims_cosine_two_link(&with, &crit());
+    for (a, b) in without.iter().zip(&claims) {
+        assert_eq!(a.verdict(), b.verdict());
+        assert!(!a.measured.contains("Ablation"));
+    }
+    // 6 * 2 / (5 * 2) = 1.2 at 2x.
+    assert!(
+        claims[1]
+            .measured
+            .contains("`delan-softplus` (the thesis' DeLaN with SoftPlus hidden layers) / RNE 2x 1.20 [1.20, 1.20]"),
+        "{}",
+        claims[1].measured
     );
 }
 
