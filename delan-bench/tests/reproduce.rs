@@ -141,6 +141,7 @@ fn every_experiment_runs_on_the_test_profile() {
         "online-characters",
         "cosine-extrapolation",
         "wam-cosine",
+        "wam-components",
         "friction-residual",
         "seeding",
         "friction-prior",

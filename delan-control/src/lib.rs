@@ -90,7 +90,7 @@ pub use delan_sim as sim;
 pub use catalog::Catalog;
 pub use config::{
     Clock, FrictionSpec, Gains, LearnerConfig, LearnerNetwork, LearnerTraining, ModelKind,
-    NoiseSpec, OnlineConfig, PlantConfig, TrajectoryKind,
+    NoiseSpec, OnlineConfig, PlantConfig, StribeckSpec, TrajectoryKind,
 };
 pub use error::{Error, Result};
 pub use runner::{run_online, run_online_with, Hooks, OnlineReport};

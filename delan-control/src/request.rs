@@ -298,10 +298,12 @@ impl OnlineRequest {
             let base = plant.friction.take().unwrap_or(FrictionSpec {
                 viscous: vec![0.0; n],
                 coulomb: vec![0.0; n],
+                stribeck: None,
             });
             plant.friction = Some(FrictionSpec {
                 viscous: self.friction_viscous.clone().unwrap_or(base.viscous),
                 coulomb: self.friction_coulomb.clone().unwrap_or(base.coulomb),
+                stribeck: base.stribeck,
             });
         }
         if let Some(v) = &self.noise {

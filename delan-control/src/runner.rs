@@ -15,7 +15,7 @@ use crate::plant::Plant;
 use crate::rt::ThreadUsage;
 use crate::trajectory::{character, Reference};
 use delan_core::TrajectoryDataset;
-use delan_sim::{Friction, SensorNoise, Simulator, SimulatorConfig};
+use delan_sim::{SensorNoise, Simulator, SimulatorConfig};
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -237,10 +237,7 @@ pub fn plant_model(cfg: &OnlineConfig, catalog: &Catalog) -> Result<delan_sim::M
 pub fn plant_config(cfg: &OnlineConfig, n: usize) -> SimulatorConfig {
     let mut sc = SimulatorConfig::new(1.0 / cfg.control_hz);
     if let Some(f) = &cfg.plant.friction {
-        let mut fr = Friction::none(n);
-        fr.viscous.clone_from(&f.viscous);
-        fr.coulomb.clone_from(&f.coulomb);
-        sc = sc.friction(fr);
+        sc = sc.friction(f.simulator(&(0..n).collect::<Vec<_>>()));
     }
     if let Some(s) = &cfg.plant.noise {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);

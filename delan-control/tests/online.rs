@@ -486,6 +486,7 @@ fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction()
     fr.plant.friction = Some(FrictionSpec {
         viscous: b.to_vec(),
         coulomb: mu.to_vec(),
+        stribeck: None,
     });
     // The training samples are (measured q, qd, qdd, applied tau): the nominal rigid-body
     // model explains all of tau but the friction, which stays as the residual to learn.
@@ -604,6 +605,59 @@ fn sensor_noise_is_seeded_and_reaches_the_samples() {
     assert!(jumps > 0.05, "{jumps}");
 }
 
+/// A Stribeck plant: the samples' torque is the rigid body's plus
+/// `b qd + (mu + s exp(-(qd / v_s)^2)) tanh(qd / 0.01)`, written out here.
+#[test]
+fn a_stribeck_plant_carries_its_static_friction_into_the_samples() {
+    let mut cfg = small(ModelKind::Rne, "a", "e");
+    let (b, mu, st, vs) = ([0.05, 0.03], [0.05, 0.02], [0.08, 0.04], 0.2);
+    cfg.plant.friction = Some(FrictionSpec {
+        viscous: b.to_vec(),
+        coulomb: mu.to_vec(),
+        stribeck: Some(delan_control::StribeckSpec {
+            levels: st.to_vec(),
+            velocity: vs,
+        }),
+    });
+    let worst = Arc::new(Mutex::new((0.0f64, 0.0f64)));
+    let w2 = worst.clone();
+    let hooks = Hooks {
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            let model = Catalog::builtin()
+                .robot("two-link")
+                .unwrap()
+                .model()
+                .unwrap();
+            let mut data = delan_sim::Data::new(&model);
+            let s = ex.samples(1);
+            let mut w = w2.lock().unwrap();
+            for i in 0..s.len() {
+                let row = |v: &[f64]| v[2 * i..2 * i + 2].to_vec();
+                let (q, qd, qdd, tau) = (row(&s.q), row(&s.qd), row(&s.qdd), row(&s.tau));
+                let rigid = delan_sim::rnea(&model, &mut data, &q, &qd, &qdd).clone();
+                for j in 0..2 {
+                    let sign = (qd[j] / 1e-2).tanh();
+                    let coulomb = b[j] * qd[j] + mu[j] * sign;
+                    let stribeck = st[j] * (-(qd[j] / vs).powi(2)).exp() * sign;
+                    w.0 = w.0.max((tau[j] - rigid[j] - coulomb - stribeck).abs());
+                    // The Stribeck part is really there: without it the residual is larger.
+                    w.1 = w.1.max((tau[j] - rigid[j] - coulomb).abs());
+                }
+            }
+        })),
+        ..Hooks::default()
+    };
+    let r = run_online_with(&cfg, &Catalog::builtin(), hooks).unwrap();
+    let (with, without) = *worst.lock().unwrap();
+    assert!(with < 1e-9, "{with}");
+    assert!(without > 0.01, "{without}");
+    // It round-trips through the run's recorded configuration.
+    assert_eq!(r.config.plant, cfg.plant);
+    let back: PlantConfig =
+        serde_json::from_str(&serde_json::to_string(&cfg.plant).unwrap()).unwrap();
+    assert_eq!(back, cfg.plant);
+}
+
 #[test]
 fn bad_plant_configurations_are_clear_errors() {
     let msg = |plant: PlantConfig| -> String {
@@ -615,7 +669,11 @@ fn bad_plant_configurations_are_clear_errors() {
             .to_string()
     };
     let fr = |viscous: Vec<f64>, coulomb: Vec<f64>| PlantConfig {
-        friction: Some(FrictionSpec { viscous, coulomb }),
+        friction: Some(FrictionSpec {
+            viscous,
+            coulomb,
+            stribeck: None,
+        }),
         ..PlantConfig::default()
     };
     let m = msg(delan_control::robots::wam7::wam_like());
@@ -648,6 +706,18 @@ fn bad_plant_configurations_are_clear_errors() {
         ..PlantConfig::default()
     });
     assert!(m.contains("plant.noise.qd_std"), "{m}");
+    let stribeck = |levels: Vec<f64>, velocity: f64| {
+        let mut p = fr(vec![0.1, 0.1], vec![0.1, 0.1]);
+        p.friction.as_mut().unwrap().stribeck =
+            Some(delan_control::StribeckSpec { levels, velocity });
+        p
+    };
+    let m = msg(stribeck(vec![0.1], 0.1));
+    assert!(m.contains("plant.friction.stribeck.levels has 1"), "{m}");
+    let m = msg(stribeck(vec![0.1, -1.0], 0.1));
+    assert!(m.contains("plant.friction.stribeck.levels[1]"), "{m}");
+    let m = msg(stribeck(vec![0.1, 0.1], 0.0));
+    assert!(m.contains("plant.friction.stribeck.velocity = 0"), "{m}");
 }
 
 #[test]

@@ -6,7 +6,9 @@ use crate::model::Model;
 pub const DEFAULT_VELOCITY_EPS: f64 = 1e-2;
 
 /// Per-joint friction: viscous `b qd` plus Coulomb `mu sign(qd)`, the sign smoothed to
-/// `tanh(qd / v_eps)` so the torque is continuous and the ODE stays non-stiff at rest.
+/// `tanh(qd / v_eps)` so the torque is continuous and the ODE stays non-stiff at rest, and
+/// optionally a Stribeck term: friction that is higher near rest than in motion,
+/// `s exp(-(qd / v_s)^2) sign(qd)` (the same smoothed sign).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Friction {
     /// Viscous coefficients `b` (URDF `<dynamics damping>`).
@@ -15,6 +17,18 @@ pub struct Friction {
     pub coulomb: Vec<f64>,
     /// Smoothing velocity `v_eps > 0`.
     pub velocity_eps: f64,
+    /// The Stribeck term, if any (URDF has no tag for it).
+    pub stribeck: Option<Stribeck>,
+}
+
+/// Per-joint Stribeck friction: the static level exceeds the Coulomb level by `s_i`, and the
+/// excess decays as `exp(-(qd / v_s)^2)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stribeck {
+    /// Excess static friction `s_i >= 0` per joint (static level `mu_i + s_i`).
+    pub levels: Vec<f64>,
+    /// Stribeck velocity `v_s > 0`, rad/s (or m/s).
+    pub velocity: f64,
 }
 
 impl Friction {
@@ -24,6 +38,7 @@ impl Friction {
             viscous: model.joints().iter().map(|j| j.damping).collect(),
             coulomb: model.joints().iter().map(|j| j.friction).collect(),
             velocity_eps: DEFAULT_VELOCITY_EPS,
+            stribeck: None,
         }
     }
 
@@ -33,23 +48,35 @@ impl Friction {
             viscous: vec![0.0; nv],
             coulomb: vec![0.0; nv],
             velocity_eps: DEFAULT_VELOCITY_EPS,
+            stribeck: None,
         }
     }
 
     /// Whether every coefficient is zero.
     pub fn is_zero(&self) -> bool {
-        self.viscous.iter().chain(&self.coulomb).all(|&c| c == 0.0)
+        let stribeck = self.stribeck.as_ref().map_or(&[][..], |s| &s.levels[..]);
+        self.viscous
+            .iter()
+            .chain(&self.coulomb)
+            .chain(stribeck)
+            .all(|&c| c == 0.0)
     }
 
     /// The torque friction takes out of the joints,
-    /// `tau_f,i = b_i qd_i + mu_i tanh(qd_i / v_eps)`, into `out` (the equation of motion is
+    /// `tau_f,i = b_i qd_i + (mu_i + s_i exp(-(qd_i / v_s)^2)) tanh(qd_i / v_eps)` (`s_i` = 0
+    /// without a Stribeck term), into `out` (the equation of motion is
     /// `M qdd + c + g + tau_f = tau`).
     ///
     /// # Panics
-    /// If `qd` or `out` is shorter than the number of joints.
+    /// If `qd` or `out` is shorter than the number of joints, or the Stribeck levels are.
     pub fn torque_into(&self, qd: &[f64], out: &mut [f64]) {
         for i in 0..self.viscous.len() {
-            out[i] = self.viscous[i] * qd[i] + self.coulomb[i] * (qd[i] / self.velocity_eps).tanh();
+            let level = self.coulomb[i]
+                + self
+                    .stribeck
+                    .as_ref()
+                    .map_or(0.0, |s| s.levels[i] * (-(qd[i] / s.velocity).powi(2)).exp());
+            out[i] = self.viscous[i] * qd[i] + level * (qd[i] / self.velocity_eps).tanh();
         }
     }
 

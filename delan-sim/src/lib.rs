@@ -58,7 +58,7 @@ pub use algorithms::kinematics::{
 pub use algorithms::rnea::{coriolis, nonlinear_effects, rnea};
 pub use data::Data;
 pub use error::{Error, Result};
-pub use friction::Friction;
+pub use friction::{Friction, Stribeck};
 pub use model::{Frame, Joint, JointKind, LinkInertial, Model};
 pub use simulator::{Integrator, Sample, SensorNoise, Simulator, SimulatorConfig};
 pub use spatial::{Force, Inertia, Motion, Se3};

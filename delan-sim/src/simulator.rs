@@ -167,6 +167,21 @@ impl Simulator {
             }
             check_finite("friction coefficients", &f.viscous)?;
             check_finite("friction coefficients", &f.coulomb)?;
+            if let Some(st) = &f.stribeck {
+                if st.levels.len() != n {
+                    return Err(Error::DimensionMismatch {
+                        what: "Stribeck levels",
+                        expected: n,
+                        got: st.levels.len(),
+                    });
+                }
+                check_finite("Stribeck levels", &st.levels)?;
+                if !(st.velocity.is_finite() && st.velocity > 0.0) {
+                    return Err(Error::InvalidSetting(
+                        "friction Stribeck velocity must be finite and positive".to_string(),
+                    ));
+                }
+            }
         }
         let noise = match &config.noise {
             None => None,

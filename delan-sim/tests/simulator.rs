@@ -3,7 +3,7 @@ mod common;
 
 use delan_sim::{
     aba, crba, frame_placement, gravity, model_from_str, robots, Data, Friction, Integrator,
-    SensorNoise, Simulator, SimulatorConfig, UrdfOptions,
+    SensorNoise, Simulator, SimulatorConfig, Stribeck, UrdfOptions,
 };
 
 #[test]
@@ -137,6 +137,45 @@ fn urdf_dynamics_tags_become_friction() {
     assert!(up.abs() < 1e-6 && (up + down).abs() < 1e-18);
 }
 
+/// The Stribeck term: static friction `mu + s` just off rest, decaying to Coulomb's `mu`
+/// with speed as exp(-(qd / v_s)^2); odd in qd; checked against the formula written out.
+#[test]
+fn stribeck_friction_is_higher_near_rest_and_decays_to_coulomb() {
+    let f = Friction {
+        viscous: vec![0.1, 0.0],
+        coulomb: vec![0.5, 0.2],
+        velocity_eps: 1e-3,
+        stribeck: Some(Stribeck {
+            levels: vec![0.5, 0.0],
+            velocity: 0.1,
+        }),
+    };
+    let at = |v: f64| f.torque(&[v, v]);
+    // Just off rest (tanh ~ 1, exp ~ 1): the static level mu + s.
+    assert!(
+        (at(0.01)[0] - (0.1 * 0.01 + (0.5 + 0.5 * (-0.01f64).exp()) * 10f64.tanh())).abs() < 1e-15
+    );
+    assert!((at(0.01)[0] - 1.0).abs() < 0.01);
+    // Far above v_s the excess is gone: viscous + Coulomb.
+    assert!((at(1.0)[0] - (0.1 + 0.5)).abs() < 1e-12);
+    // A joint without a level is plain Coulomb; the term is odd in qd.
+    assert!((at(0.05)[1] - 0.2 * 50f64.tanh()).abs() < 1e-15);
+    assert_eq!(at(-0.05)[0], -at(0.05)[0]);
+    // The dip: friction falls from the static level before viscous friction raises it.
+    assert!(at(0.3)[0] < at(0.02)[0]);
+    // The simulator refuses levels of the wrong length or a bad velocity.
+    let model = common::bundled("two-link").unwrap();
+    let mut bad = f.clone();
+    bad.stribeck.as_mut().unwrap().levels.pop();
+    assert!(Simulator::new(model.clone(), SimulatorConfig::new(1e-3).friction(bad)).is_err());
+    let mut bad = f.clone();
+    bad.stribeck.as_mut().unwrap().velocity = 0.0;
+    let e = Simulator::new(model, SimulatorConfig::new(1e-3).friction(bad))
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("Stribeck velocity"), "{e}");
+}
+
 #[test]
 fn friction_makes_the_plant_lose_energy_and_shows_in_measured_qdd() {
     let model = common::bundled("two-link").unwrap();
@@ -144,6 +183,7 @@ fn friction_makes_the_plant_lose_energy_and_shows_in_measured_qdd() {
         viscous: vec![0.05, 0.02],
         coulomb: vec![0.01, 0.01],
         velocity_eps: 1e-2,
+        stribeck: None,
     };
     let mut sim = Simulator::new(
         model.clone(),

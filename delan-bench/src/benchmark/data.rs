@@ -178,12 +178,9 @@ impl<'a> CosinePlant<'a> {
             task.data_seed,
             PLANT_INERTIA_STREAM,
         )?;
-        let friction = preset.friction.map(|f| {
-            let mut fr = Friction::none(model.nv());
-            fr.viscous = f.viscous;
-            fr.coulomb = f.coulomb;
-            fr
-        });
+        let friction = preset
+            .friction
+            .map(|f| f.simulator(&(0..model.nv()).collect::<Vec<_>>()));
         Ok(Self {
             robot,
             nominal,

@@ -24,7 +24,7 @@ use std::path::Path;
 /// The thesis' bin width, rad/s.
 const BIN: f64 = 0.1;
 /// Training samples per second of trajectory (every 5th 500 Hz step).
-const STRIDE: usize = 5;
+pub(super) const STRIDE: usize = 5;
 
 /// One |qd| bin: its centre, sample count and share, and the error's median and 5-95 %.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -93,7 +93,7 @@ fn one() -> usize {
 pub const PLANTS: [&str; 3] = ["friction", "viscous-dominated", "frictionless control"];
 
 /// The plant named `name` of [`PLANTS`], from the WAM's `wam-like` preset.
-fn plant(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
+pub(super) fn plant(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
     let with = ctx.catalog.robot("wam7")?.plant("wam-like")?;
     Ok(match name {
         "friction" => with,
@@ -101,6 +101,7 @@ fn plant(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
             friction: with.friction.as_ref().map(|f| delan_control::FrictionSpec {
                 viscous: f.viscous.iter().map(|v| 3.0 * v).collect(),
                 coulomb: f.coulomb.iter().map(|c| 0.1 * c).collect(),
+                stribeck: None,
             }),
             ..with
         },
@@ -112,9 +113,14 @@ fn plant(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
     })
 }
 
-/// Samples the plant measured under PD + nominal RNE on cos_0 (training) and cos_1 (test) at
-/// the profile's scales, and per joint whether the desired trajectories move it.
-fn collect(ctx: &Ctx, plant: &PlantConfig, seed: u64) -> Result<(Samples, Samples, Vec<bool>)> {
+/// The executions of cos_0 and cos_1 at the profile's scales on `plant` under PD + nominal
+/// RNE, in that order (cos_0 at each scale, then cos_1), each with its label and samples at
+/// [`STRIDE`], and per joint whether the desired trajectories move it.
+pub(super) fn executions(
+    ctx: &Ctx,
+    plant: &PlantConfig,
+    seed: u64,
+) -> Result<(Vec<(String, Samples)>, Vec<bool>)> {
     let test: Vec<String> = ["cos_0", "cos_1"]
         .iter()
         .flat_map(|c| {
@@ -154,12 +160,24 @@ fn collect(ctx: &Ctx, plant: &PlantConfig, seed: u64) -> Result<(Samples, Sample
     if samples.len() != kept.len() || kept.iter().any(|k| !k.label.starts_with("cos_")) {
         anyhow::bail!("friction-residual: executions and their samples do not pair up");
     }
-    let (train, test): (Vec<_>, Vec<_>) = kept
-        .iter()
-        .zip(samples)
-        .partition(|(k, _)| k.label.starts_with("cos_0"));
-    let strip = |v: Vec<(&_, Samples)>| v.into_iter().map(|(_, s)| s).collect::<Vec<_>>();
-    Ok((concat(&strip(train))?, concat(&strip(test))?, moving))
+    let runs = kept.iter().map(|k| k.label.clone()).zip(samples).collect();
+    Ok((runs, moving))
+}
+
+/// [`executions`] split by whole trajectories: cos_0's samples at every scale train, cos_1's
+/// are evaluated.
+fn collect(ctx: &Ctx, plant: &PlantConfig, seed: u64) -> Result<(Samples, Samples, Vec<bool>)> {
+    let (runs, moving) = executions(ctx, plant, seed)?;
+    let (train, test) = split_by_cosine(runs);
+    Ok((concat(&train)?, concat(&test)?, moving))
+}
+
+/// The samples of the cos_0 executions and those of the others (cos_1), in order.
+pub(super) fn split_by_cosine(runs: Vec<(String, Samples)>) -> (Vec<Samples>, Vec<Samples>) {
+    let (train, test): (Vec<_>, Vec<_>) =
+        runs.into_iter().partition(|(l, _)| l.starts_with("cos_0"));
+    let strip = |v: Vec<(String, Samples)>| v.into_iter().map(|(_, s)| s).collect::<Vec<_>>();
+    (strip(train), strip(test))
 }
 
 fn bins(qd: &[f64], err: &[f64]) -> Vec<Bin> {

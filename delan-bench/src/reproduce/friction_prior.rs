@@ -8,8 +8,11 @@
 //! of the gap to the FF-NN while keeping its extrapolation". Each model learns online on
 //! cos_0 and cos_1 at 1x and is tested up to the largest velocity scale, on each plant of
 //! the profile: `wam-like` (the robot's preset: cable-drive friction and 10 % perturbed
-//! inertias) and `friction-only` (the same friction, nominal inertias, so the nominal RNE
-//! model misses only the friction).
+//! inertias), `friction-only` (the same friction, nominal inertias, so the nominal RNE
+//! model misses only the friction) and `stribeck` (the preset with Stribeck friction added:
+//! static friction twice the Coulomb level near rest, decaying over 0.1 rad/s, which the
+//! friction prior's default viscous + Coulomb form cannot represent: a misspecified
+//! friction model).
 use super::common::learner;
 use super::common::online;
 use super::online::{cosine_table, curve, label, learners_learned, Cosine, CosineRun, COSINES};
@@ -19,19 +22,30 @@ use super::report::{Claim, Test};
 use super::row::Row;
 use super::stats::{median_at as med, paired_bootstrap, sig, Criterion};
 use super::Ctx;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use delan_control::{Clock, LearnerConfig, ModelKind, OnlineConfig, PlantConfig, TrajectoryKind};
 use delan_core::PriorConfig;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// The plants a profile can name.
+pub const PLANTS: [&str; 4] = ["wam-like", "friction-only", "stribeck", "nominal"];
+
+/// The `stribeck` plant's Stribeck term, fixed before its first run: an excess static level
+/// equal to each joint's Coulomb level (static friction 2x Coulomb, within the 1.2-2x
+/// static-to-Coulomb ratios usual for geared and cable drives) and a Stribeck velocity of
+/// 0.1 rad/s, so the excess is under 2 % of itself (e^-4) above 0.2 rad/s: it acts around
+/// each reversal of a joint, where the joint's velocity passes through zero.
+pub const STRIBECK: (f64, f64) = (1.0, 0.1);
+
 /// The profile's `[friction_prior]` table.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Settings {
     /// WAM plants: `wam-like` (the robot's preset), `friction-only` (its friction on the
-    /// nominal inertias) or `nominal`.
+    /// nominal inertias), `stribeck` (the preset plus Stribeck friction, [`STRIBECK`]) or
+    /// `nominal`.
     pub plants: Vec<String>,
     /// DeLaN priors, one row each (registry names, with the WAM's mass-matrix settings);
     /// must include `energy`, the base the `friction` and `residual` priors wrap.
@@ -55,9 +69,10 @@ impl Settings {
             bail!("friction_prior.plants must name at least one plant");
         }
         for p in &self.plants {
-            if !["wam-like", "friction-only", "nominal"].contains(&p.as_str()) {
+            if !PLANTS.contains(&p.as_str()) {
                 bail!(
-                    "friction_prior.plants: unknown plant '{p}' (wam-like, friction-only, nominal)"
+                    "friction_prior.plants: unknown plant '{p}' ({})",
+                    PLANTS.join(", ")
                 );
             }
         }
@@ -175,6 +190,18 @@ fn plant_of(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
             inertia_perturbation: 0.0,
             ..wam.plant("wam-like")?
         },
+        "stribeck" => {
+            let mut p = wam.plant("wam-like")?;
+            let f = p
+                .friction
+                .as_mut()
+                .context("the wam-like preset has friction")?;
+            f.stribeck = Some(delan_control::StribeckSpec {
+                levels: f.coulomb.iter().map(|c| STRIBECK.0 * c).collect(),
+                velocity: STRIBECK.1,
+            });
+            p
+        }
         "nominal" => PlantConfig::default(),
         other => bail!("unknown plant '{other}'"),
     })

@@ -21,6 +21,7 @@ use std::time::Instant;
 
 mod baselines;
 pub(crate) mod common;
+mod components;
 mod friction;
 mod friction_prior;
 mod long_term;
@@ -183,7 +184,7 @@ pub struct Experiment {
 }
 
 /// The experiments, in the order they run and appear in REPORT.md.
-pub const EXPERIMENTS: [Experiment; 14] = [
+pub const EXPERIMENTS: [Experiment; 15] = [
     Experiment {
         name: "offline-validation",
         what: "4.2.1, fig. 4.2 a-d: DeLaN trained offline on six characters, its torque components on a, d, e",
@@ -208,6 +209,11 @@ pub const EXPERIMENTS: [Experiment; 14] = [
         name: "wam-cosine",
         what: "4.3.1, fig. 4.5 c-d: the same on a WAM plant with friction and perturbed inertias",
         stage: |c, n, po| stage(c, n, po, online::cosine_wam, online::plot_cosine, |r| online::claims_cosine_wam(r, &c.profile.criteria)),
+    },
+    Experiment {
+        name: "wam-components",
+        what: "4.3.2, fig. 4.6: DeLaN trained offline on real-like WAM data (friction, 10 % inertia error, sensor noise), its components against the analytical model's",
+        stage: |c, n, po| stage(c, n, po, components::run, components::plot, |r| components::claims(r, &c.profile.criteria)),
     },
     Experiment {
         name: "friction-residual",

@@ -270,14 +270,7 @@ impl Setup {
                     .with_context(|| format!("joint {} of the locked model", j.name))
             })
             .collect::<Result<_>>()?;
-        let friction = preset.friction.map(|f| {
-            let mut fr = Friction::none(n);
-            for (k, &i) in index.iter().enumerate() {
-                fr.viscous[k] = f.viscous[i];
-                fr.coulomb[k] = f.coulomb[i];
-            }
-            fr
-        });
+        let friction = preset.friction.map(|f| f.simulator(&index));
         let family = CosineFamily {
             centre: robot.cosines()?.centre.clone(),
             frequencies: CosineFamily::draw_frequencies(

@@ -27,7 +27,8 @@ pub struct Components {
 }
 
 impl Components {
-    fn from_rows(
+    /// The per-joint series of row-major (samples, n) arrays.
+    pub(super) fn from_rows(
         n: usize,
         torque: &[f64],
         inertial: &[f64],
@@ -47,7 +48,8 @@ impl Components {
         }
     }
 
-    fn get(&self, which: usize) -> &Vec<Vec<f64>> {
+    /// Torque, inertial, Coriolis or gravity (0-3).
+    pub(super) fn get(&self, which: usize) -> &Vec<Vec<f64>> {
         [&self.torque, &self.inertial, &self.coriolis, &self.gravity][which]
     }
 }

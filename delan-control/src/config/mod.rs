@@ -508,8 +508,9 @@ pub struct PlantConfig {
     pub noise: Option<NoiseSpec>,
 }
 
-/// Per-joint friction of the plant, `tau_f = viscous qd + coulomb tanh(qd / 0.01 rad/s)`
-/// ([`delan_sim::Friction`]).
+/// Per-joint friction of the plant,
+/// `tau_f = viscous qd + (coulomb + s exp(-(qd / v_s)^2)) tanh(qd / 0.01 rad/s)` with the
+/// Stribeck term `s`, `v_s` optional ([`delan_sim::Friction`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FrictionSpec {
@@ -517,6 +518,40 @@ pub struct FrictionSpec {
     pub viscous: Vec<f64>,
     /// Coulomb levels, Nm, one per joint.
     pub coulomb: Vec<f64>,
+    /// Stribeck friction: static friction above the Coulomb level near rest. Absent: none
+    /// (and absent from what a plant without it writes, so older results read the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stribeck: Option<StribeckSpec>,
+}
+
+/// The Stribeck term of a plant's friction ([`delan_sim::Stribeck`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StribeckSpec {
+    /// Excess static friction `s`, Nm, one per joint (static level coulomb + s).
+    pub levels: Vec<f64>,
+    /// Stribeck velocity `v_s` > 0, rad/s: the excess decays as exp(-(qd / v_s)^2).
+    pub velocity: f64,
+}
+
+impl FrictionSpec {
+    /// The simulator's friction of the joints `joints` (indices into this spec's vectors,
+    /// in the simulated model's order), with the default smoothing velocity.
+    ///
+    /// # Panics
+    /// If an index is out of range (the spec was validated for fewer joints).
+    pub fn simulator(&self, joints: &[usize]) -> delan_sim::Friction {
+        let pick = |v: &[f64]| joints.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+        delan_sim::Friction {
+            viscous: pick(&self.viscous),
+            coulomb: pick(&self.coulomb),
+            velocity_eps: delan_sim::friction::DEFAULT_VELOCITY_EPS,
+            stribeck: self.stribeck.as_ref().map(|s| delan_sim::Stribeck {
+                levels: pick(&s.levels),
+                velocity: s.velocity,
+            }),
+        }
+    }
 }
 
 /// Standard deviations of zero-mean Gaussian noise on the measured q (rad), qd (rad/s) and
@@ -561,6 +596,23 @@ impl PlantConfig {
                 }
                 for (i, x) in v.iter().enumerate() {
                     check(&format!("plant.friction.{name}[{i}]"), *x)?;
+                }
+            }
+            if let Some(st) = &f.stribeck {
+                if st.levels.len() != n {
+                    return config_err(format!(
+                        "plant.friction.stribeck.levels has {} entries, the robot has {n} joints",
+                        st.levels.len()
+                    ));
+                }
+                for (i, x) in st.levels.iter().enumerate() {
+                    check(&format!("plant.friction.stribeck.levels[{i}]"), *x)?;
+                }
+                if !(st.velocity.is_finite() && st.velocity > 0.0) {
+                    return config_err(format!(
+                        "plant.friction.stribeck.velocity = {} must be finite and positive",
+                        st.velocity
+                    ));
                 }
             }
         }

@@ -769,8 +769,8 @@ mod tests {
                 "inertia_perturbaton",
             ),
             (
-                r#"{"plants": {"rough": {"friction": {"viscous": [1], "coulomb": [1], "stribeck": [1]}}}}"#,
-                "stribeck",
+                r#"{"plants": {"rough": {"friction": {"viscous": [1], "coulomb": [1], "stribek": [1]}}}}"#,
+                "stribek",
             ),
             (
                 r#"{"plants": {"n": {"noise": {"q_std": 0, "qd_std": 0, "qdd_std": 0, "tau_std": 1}}}}"#,

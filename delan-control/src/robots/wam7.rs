@@ -91,6 +91,7 @@ pub fn wam_like() -> PlantConfig {
         friction: Some(FrictionSpec {
             viscous: vec![1.0, 1.0, 0.6, 0.4, 0.05, 0.05, 0.02],
             coulomb: vec![1.5, 1.5, 1.1, 0.75, 0.15, 0.15, 0.15],
+            stribeck: None,
         }),
         noise: None,
     }
