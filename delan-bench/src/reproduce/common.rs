@@ -209,15 +209,14 @@ pub(crate) fn learner(
     model: &Row,
 ) -> Result<LearnerConfig> {
     let mut l = learner_untuned(catalog, p, robot, model)?;
-    let tuned = p.tuned.get(robot);
     // The ablation changes the hidden layers only, so it runs at the primary row's rate
-    // unless the profile tunes it on its own.
-    let rate = tuned.and_then(|t| t.get(&model.to_string())).or_else(|| {
-        (*model == Row::DelanSoftplus)
-            .then(|| tuned.and_then(|t| t.get(&Row::Delan.to_string())))
-            .flatten()
-    });
-    if let Some(lr) = rate {
+    // (`--tune` tunes no rate of its own, [`super::tune::rows`]).
+    let rate_of = if *model == Row::DelanSoftplus {
+        Row::Delan
+    } else {
+        model.clone()
+    };
+    if let Some(lr) = p.tuned.get(robot).and_then(|t| t.get(&rate_of.to_string())) {
         l.training.lr = *lr;
     }
     Ok(l)

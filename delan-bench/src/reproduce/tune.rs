@@ -192,10 +192,13 @@ pub fn run(ctx: &Ctx, robot: &str) -> Result<Tuned> {
 /// Half-decade extensions of the grid allowed per side and row.
 pub const EXTENSIONS: usize = 2;
 
-/// Every learned row an experiment runs on `robot` (PD and RNE learn nothing): the DeLaN
-/// rows and the FF-NN, and on the WAM the friction-prior experiment's DeLaN rows.
+/// Every learned row an experiment runs on `robot` that has a rate of its own (PD and RNE
+/// learn nothing; the activation ablation runs at the primary row's rate, so that only its
+/// hidden layers differ): the DeLaN rows and the FF-NN, and on the WAM the friction-prior
+/// experiment's DeLaN rows.
 pub fn rows(p: &Profile, robot: &str) -> Vec<Row> {
     let mut rows = learned_rows(p);
+    rows.retain(|r| *r != Row::DelanSoftplus);
     if robot == "wam7" {
         for prior in &p.friction_prior.priors {
             let row = Row::delan(prior);
@@ -369,6 +372,9 @@ mod tests {
         for prior in &p.friction_prior.priors {
             assert!(wam.contains(&Row::delan(prior)), "{wam:?}");
         }
+        // The activation ablation runs (quick has it) but takes the primary row's rate.
+        assert!(p.activation_ablation);
+        assert!(!two.contains(&Row::DelanSoftplus) && !wam.contains(&Row::DelanSoftplus));
         // No row twice.
         let mut unique = wam.clone();
         unique.dedup();
