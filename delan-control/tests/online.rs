@@ -477,6 +477,42 @@ fn mcap_channels_are_json_with_json_schemas_foxglove_can_plot() {
 
 use delan_control::{FrictionSpec, NoiseSpec, PlantConfig};
 
+/// Runs `cfg` on the two-link arm and returns its report with the largest
+/// `|tau - rnea(q, qd, qdd) - friction(j, qd_j)|` over every sample of every execution: the
+/// training samples are (measured q, qd, qdd, applied tau), so the nominal rigid-body model
+/// explains all of tau but the plant's friction, which stays as the residual to learn.
+fn worst_friction_residual(
+    cfg: &OnlineConfig,
+    friction: impl Fn(usize, f64) -> f64 + 'static,
+) -> (delan_control::OnlineReport, f64) {
+    let worst = Arc::new(Mutex::new(0.0f64));
+    let w = worst.clone();
+    let hooks = Hooks {
+        on_execution: Some(Box::new(move |ex: &Execution| {
+            let model = Catalog::builtin()
+                .robot("two-link")
+                .unwrap()
+                .model()
+                .unwrap();
+            let mut data = delan_sim::Data::new(&model);
+            let s = ex.samples(1);
+            let mut w = w.lock().unwrap();
+            for i in 0..s.len() {
+                let row = |v: &[f64]| v[2 * i..2 * i + 2].to_vec();
+                let (q, qd, qdd, tau) = (row(&s.q), row(&s.qd), row(&s.qdd), row(&s.tau));
+                let rigid = delan_sim::rnea(&model, &mut data, &q, &qd, &qdd);
+                for j in 0..2 {
+                    *w = w.max((tau[j] - rigid[j] - friction(j, qd[j])).abs());
+                }
+            }
+        })),
+        ..Hooks::default()
+    };
+    let report = run_online_with(cfg, &Catalog::builtin(), hooks).unwrap();
+    let worst = *worst.lock().unwrap();
+    (report, worst)
+}
+
 #[test]
 fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction() {
     let cfg = small(ModelKind::Rne, "a", "e,q");
@@ -488,43 +524,14 @@ fn friction_plant_has_larger_rne_tracking_error_and_samples_carry_the_friction()
         coulomb: mu.to_vec(),
         stribeck: None,
     });
-    // The training samples are (measured q, qd, qdd, applied tau): the nominal rigid-body
-    // model explains all of tau but the friction, which stays as the residual to learn.
-    let residual = Arc::new(Mutex::new(0.0f64));
-    let r = residual.clone();
-    let hooks = Hooks {
-        on_execution: Some(Box::new(move |ex: &Execution| {
-            let model = Catalog::builtin()
-                .robot("two-link")
-                .unwrap()
-                .model()
-                .unwrap();
-            let mut data = delan_sim::Data::new(&model);
-            let s = ex.samples(1);
-            let mut worst = 0.0f64;
-            for i in 0..s.len() {
-                let row = |v: &[f64]| v[2 * i..2 * i + 2].to_vec();
-                let (q, qd, qdd, tau) = (row(&s.q), row(&s.qd), row(&s.qdd), row(&s.tau));
-                let rigid = delan_sim::rnea(&model, &mut data, &q, &qd, &qdd);
-                for j in 0..2 {
-                    let f = b[j] * qd[j] + mu[j] * (qd[j] / 1e-2).tanh();
-                    worst = worst.max((tau[j] - rigid[j] - f).abs());
-                }
-            }
-            let mut w = r.lock().unwrap();
-            *w = w.max(worst);
-        })),
-        ..Hooks::default()
-    };
-    let rough = run_online_with(&fr, &Catalog::builtin(), hooks).unwrap();
+    let (rough, residual) =
+        worst_friction_residual(&fr, move |j, qd| b[j] * qd + mu[j] * (qd / 1e-2).tanh());
     println!(
-        "RNE on frictionless {:.4e}, on friction plant {:.4e}; sample residual {:.2e}",
-        clean.test.tracking_error,
-        rough.test.tracking_error,
-        *residual.lock().unwrap()
+        "RNE on frictionless {:.4e}, on friction plant {:.4e}; sample residual {residual:.2e}",
+        clean.test.tracking_error, rough.test.tracking_error,
     );
     assert!(rough.test.tracking_error > 2.0 * clean.test.tracking_error);
-    assert!(*residual.lock().unwrap() < 1e-9);
+    assert!(residual < 1e-9);
     assert_eq!(rough.config.plant, fr.plant);
 }
 
@@ -619,37 +626,14 @@ fn a_stribeck_plant_carries_its_static_friction_into_the_samples() {
             velocity: vs,
         }),
     });
-    let worst = Arc::new(Mutex::new((0.0f64, 0.0f64)));
-    let w2 = worst.clone();
-    let hooks = Hooks {
-        on_execution: Some(Box::new(move |ex: &Execution| {
-            let model = Catalog::builtin()
-                .robot("two-link")
-                .unwrap()
-                .model()
-                .unwrap();
-            let mut data = delan_sim::Data::new(&model);
-            let s = ex.samples(1);
-            let mut w = w2.lock().unwrap();
-            for i in 0..s.len() {
-                let row = |v: &[f64]| v[2 * i..2 * i + 2].to_vec();
-                let (q, qd, qdd, tau) = (row(&s.q), row(&s.qd), row(&s.qdd), row(&s.tau));
-                let rigid = delan_sim::rnea(&model, &mut data, &q, &qd, &qdd).clone();
-                for j in 0..2 {
-                    let sign = (qd[j] / 1e-2).tanh();
-                    let coulomb = b[j] * qd[j] + mu[j] * sign;
-                    let stribeck = st[j] * (-(qd[j] / vs).powi(2)).exp() * sign;
-                    w.0 = w.0.max((tau[j] - rigid[j] - coulomb - stribeck).abs());
-                    // The Stribeck part is really there: without it the residual is larger.
-                    w.1 = w.1.max((tau[j] - rigid[j] - coulomb).abs());
-                }
-            }
-        })),
-        ..Hooks::default()
+    let coulomb = move |j: usize, qd: f64| b[j] * qd + mu[j] * (qd / 1e-2).tanh();
+    let stribeck = move |j: usize, qd: f64| {
+        coulomb(j, qd) + st[j] * (-(qd / vs).powi(2)).exp() * (qd / 1e-2).tanh()
     };
-    let r = run_online_with(&cfg, &Catalog::builtin(), hooks).unwrap();
-    let (with, without) = *worst.lock().unwrap();
+    let (r, with) = worst_friction_residual(&cfg, stribeck);
     assert!(with < 1e-9, "{with}");
+    // The Stribeck part is really there: without it the residual is larger.
+    let (_, without) = worst_friction_residual(&cfg, coulomb);
     assert!(without > 0.01, "{without}");
     // It round-trips through the run's recorded configuration.
     assert_eq!(r.config.plant, cfg.plant);
