@@ -45,6 +45,13 @@ use std::time::Instant;
 use tasks::{run_item, Env, ItemResult, Task};
 
 /// Flags of `delan benchmark`.
+// clap prints these doc comments as --help, where <..> and [..] are placeholders and
+// options, not HTML or links.
+#[allow(
+    rustdoc::invalid_html_tags,
+    rustdoc::broken_intra_doc_links,
+    rustdoc::private_intra_doc_links
+)]
 #[derive(Args, Debug)]
 pub struct BenchmarkArgs {
     /// A prior under test, one row each (a registry name; repeat the flag for more rows).

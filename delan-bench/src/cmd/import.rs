@@ -16,6 +16,13 @@ pub enum ImportFormat {
     Csv,
 }
 
+// clap prints these doc comments as --help, where <..> and [..] are placeholders and
+// options, not HTML or links.
+#[allow(
+    rustdoc::invalid_html_tags,
+    rustdoc::broken_intra_doc_links,
+    rustdoc::private_intra_doc_links
+)]
 #[derive(Args, Debug)]
 pub struct ImportArgs {
     /// Input format.

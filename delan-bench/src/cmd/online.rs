@@ -11,6 +11,13 @@ use delan_control::{Clock, ModelKind, OnlineConfig, TrajectoryKind};
 use delan_core::train::optim::OptimizerKind;
 use delan_core::{Activation, LossKind};
 
+// clap prints these doc comments as --help, where <..> and [..] are placeholders and
+// options, not HTML or links.
+#[allow(
+    rustdoc::invalid_html_tags,
+    rustdoc::broken_intra_doc_links,
+    rustdoc::private_intra_doc_links
+)]
 #[derive(Args, Debug)]
 pub struct OnlineArgs {
     #[arg(long, default_value_t = defaults().robot, conflicts_with = "urdf")]
@@ -118,7 +125,7 @@ pub struct OnlineArgs {
 
 impl OnlineArgs {
     /// The request these flags describe: `--model-config` (or `@FILE`) with the
-    /// --<kind>-* flags over it, `--prior-config` read, `--learned-joints` parsed.
+    /// `--<kind>-*` flags over it, `--prior-config` read, `--learned-joints` parsed.
     pub fn request(&self) -> Result<OnlineRequest> {
         let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
         // As for `delan train`: another kind's flags are refused here, a model_config for a

@@ -17,6 +17,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
+// clap prints these doc comments as --help, where <..> and [..] are placeholders and
+// options, not HTML or links.
+#[allow(
+    rustdoc::invalid_html_tags,
+    rustdoc::broken_intra_doc_links,
+    rustdoc::private_intra_doc_links
+)]
 #[derive(Args, Debug)]
 pub struct TrainArgs {
     /// Trajectory dataset: .npz with <trajectory>/<field> members, or an .mcap recording.
@@ -185,7 +192,7 @@ pub struct EvalArgs {
 
 impl TrainArgs {
     /// The request these flags describe: `--model-config` (or `@FILE`) with the
-    /// --<kind>-* flags over it, `--test-file`'s labels as the test set, `--learned-joints`
+    /// `--<kind>-*` flags over it, `--test-file`'s labels as the test set, `--learned-joints`
     /// read (its range is checked against the data by [`request::train`]).
     pub fn request(&self) -> Result<TrainRequest> {
         let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;

@@ -49,6 +49,13 @@ pub use profile::{Criteria, LoadedProfile, Profile, CHANGELOG, MAX_SEEDS, MAX_ST
 pub use report::Claim;
 
 /// Flags of `delan reproduce`.
+// clap prints these doc comments as --help, where <..> and [..] are placeholders and
+// options, not HTML or links.
+#[allow(
+    rustdoc::invalid_html_tags,
+    rustdoc::broken_intra_doc_links,
+    rustdoc::private_intra_doc_links
+)]
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
     /// quick (minutes on 2 cores), full (the thesis' settings), test (seconds, for CI): the
@@ -174,7 +181,7 @@ impl Ctx {
 }
 
 /// One experiment of `delan reproduce`: its name, the thesis section and figure it
-/// reproduces, and its stage (run, write the JSON, draw, judge the claims; [`stage`]).
+/// reproduces, and its stage (run, write the JSON, draw, judge the claims; `stage`).
 /// Adding an experiment is its file (run, plot, claims) and one entry in [`EXPERIMENTS`].
 pub struct Experiment {
     pub name: &'static str,

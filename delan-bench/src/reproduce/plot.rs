@@ -1,10 +1,10 @@
 //! Figures of `delan reproduce`: what each figure shows (panels, series, colours), built
-//! from the experiments' JSON, and the functions that draw them ([`draw`] with plotters,
+//! from the experiments' JSON, and the functions that draw them (`draw` with plotters,
 //! feature `figures`).
 //!
 //! Three kinds cover the thesis' figures: line panels (optionally with a percentile band and
 //! a log y axis), grouped box plots over categories, and x-y paths. Without the `figures`
-//! feature the figure functions draw nothing and REPORT.md says so ([`NOT_DRAWN`]): the
+//! feature the figure functions draw nothing and REPORT.md says so ([`NOT_DRAWN`](crate::reproduce::plot::NOT_DRAWN)): the
 //! JSON, the claims and the report are the same either way.
 
 use super::row::Row;
@@ -49,7 +49,7 @@ pub mod colors {
     ];
 
     /// The colour of a model by name: the shipped priors' rows a fixed colour each, another
-    /// `delan-<prior>` one of [`EXTRA`] by its name.
+    /// `delan-<prior>` one of the extra colours by its name.
     pub fn model(name: &str) -> RGBColor {
         row(&Row::named(name))
     }

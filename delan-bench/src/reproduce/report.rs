@@ -15,7 +15,7 @@ pub struct Claim {
     pub claim: String,
     /// What was measured, with the criterion used.
     pub measured: String,
-    /// True when the verdict is [`Verdict::Held`].
+    /// True when the verdict is held.
     pub held: bool,
     /// The claim's premise failed (e.g. a learner that did not learn), so the row is no
     /// verdict on the thesis: why, with the numbers. `held` is then false.
@@ -119,7 +119,7 @@ impl Claim {
         }
     }
 
-    /// A claim judged on intervals: held only if every test holds ([`Verdict::all`]); with
+    /// A claim judged on intervals: held only if every test holds (the conjunction of their verdicts); with
     /// no test (nothing to measure, e.g. no size small enough) it is not held.
     pub fn judged(experiment: &str, claim: &str, measured: String, tests: Vec<Test>) -> Self {
         let mut c = Self::new(experiment, claim, measured, false);

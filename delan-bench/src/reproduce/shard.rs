@@ -1,6 +1,6 @@
 //! `--shard i/n` and `--merge DIR...`: a profile's runs split over machines.
 //!
-//! Every run of an experiment goes through [`super::Ctx::par_map`]. Each of its items has a
+//! Every run of an experiment goes through [`Ctx::par_map`](crate::reproduce::Ctx::par_map). Each of its items has a
 //! stable key, (experiment, call number within the experiment, item index), and a global
 //! index `g = base(experiment) + items of the experiment's earlier calls + item index`,
 //! where `base` is a hash of the experiment's name (so the numbering does not depend on
