@@ -195,6 +195,17 @@ impl TrainArgs {
     /// `--<kind>-*` flags over it, `--test-file`'s labels as the test set, `--learned-joints`
     /// read (its range is checked against the data by [`request::train`]).
     pub fn request(&self) -> Result<TrainRequest> {
+        // The flags whose training-config names differ, checked under the flags' names (the
+        // config's own check would name `batch_size`, which the command line does not have).
+        use delan_core::bounds::{check_count, MAX_BATCH, MAX_STEPS};
+        check_count(
+            "--batch",
+            self.batch,
+            1,
+            MAX_BATCH,
+            "more samples than any dataset delan reads",
+        )?;
+        check_count("--eval-every", self.eval_every, 1, MAX_STEPS, "a count of epochs")?;
         let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
         let model_config =
             crate::cmd::model_flags::merged(self.model.as_str(), mc, &self.baseline_flags)?;
