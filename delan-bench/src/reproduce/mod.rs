@@ -681,13 +681,20 @@ fn write_manifest(ctx: &Ctx, spec: shard::ShardSpec, t0: Instant) -> Result<()> 
                 .collect(),
         },
     )?;
-    eprintln!(
-        "shard {}/{} done in {:.0} s; its runs are in {}; combine all {} with --merge",
-        spec.index,
-        spec.count,
-        t0.elapsed().as_secs_f64(),
-        ctx.out.join("runs").display(),
-        spec.count
-    );
+    // The runs are in the store (`--store`, by default `--out`); a run of the whole
+    // profile has nothing to merge.
+    let runs = ctx.store.join("runs");
+    if spec.count > 1 {
+        eprintln!(
+            "shard {}/{} done in {:.0} s; its runs are in {}; combine all {} with --merge",
+            spec.index,
+            spec.count,
+            t0.elapsed().as_secs_f64(),
+            runs.display(),
+            spec.count
+        );
+    } else {
+        eprintln!("runs stored in {}", runs.display());
+    }
     Ok(())
 }
