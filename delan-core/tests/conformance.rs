@@ -192,12 +192,41 @@ fn blackbox_lagrangian_conforms() {
     }
 }
 
+/// The black-box Hamiltonian: its torque is the Euler-Lagrange torque of the Legendre dual
+/// L(q, qd) = p^T qd - H(q, p), so the Lagrangian checks hold as for the black-box
+/// Lagrangian. It has no compiled path (Newton's steps evaluate the network at momenta the
+/// state does not fix), and the report says so instead of passing the compiled checks.
+#[test]
+fn blackbox_hamiltonian_conforms() {
+    let r = conforms("blackbox-hamiltonian", None);
+    for c in [
+        Check::MassSymmetric,
+        Check::Inertia,
+        Check::VelocityJacobian,
+        Check::Gravity,
+        Check::Decomposition,
+        Check::WeightGradients,
+        Check::SaveReload,
+    ] {
+        assert_eq!(outcome(&r, c), &Outcome::Passed, "{c}\n{r}");
+    }
+    for c in [
+        Check::MassPositiveDefinite,
+        Check::Coriolis,
+        Check::CompiledF64,
+        Check::CompiledF32,
+    ] {
+        assert!(matches!(outcome(&r, c), Outcome::Skipped(_)), "{c}\n{r}");
+    }
+}
+
 /// A newly shipped prior must get a test above.
 #[test]
 fn every_shipped_prior_has_a_conformance_test() {
     assert_eq!(
         Registry::core().names(),
         [
+            "blackbox-hamiltonian",
             "blackbox-lagrangian",
             "energy",
             "friction",

@@ -180,6 +180,7 @@ fn friction_is_the_stated_formula_and_rides_on_the_base_prior() {
                 qdd: &t(&QDD, N),
                 heads: &heads,
                 networks: &zero,
+                network_at: None,
             })
             .unwrap();
         assert_eq!(
@@ -289,6 +290,7 @@ fn blackbox_hessian_vector_forces_equal_the_full_hessian_forces() {
             qdd: &qdd,
             heads: &heads,
             networks: &networks,
+            network_at: Some(&d),
         };
         let full = d.prior().forces(&x).unwrap();
         for (what, a, e) in [

@@ -9,8 +9,8 @@ use crate::nn::layer::{Jet, Jet2, LagrangianLayer, LayerInit, Mlp, HIDDEN_BIAS, 
 use crate::nn::params::{Initializer, Params};
 use crate::prior::ParamStore;
 use crate::prior::{
-    Forces, NetworkInput, NetworkOutput, NetworkSpec, ParamStage, Prior, PriorConfig, PriorInput,
-    Registry,
+    Forces, NetworkAt, NetworkInput, NetworkOutput, NetworkSpec, ParamStage, Prior, PriorConfig,
+    PriorInput, Registry,
 };
 use candle_core::{DType, Tensor};
 
@@ -339,6 +339,7 @@ impl Delan {
             qdd,
             heads: &heads,
             networks: &networks,
+            network_at: Some(self),
         })
     }
 
@@ -527,6 +528,28 @@ fn input_jet2(features: Features, q: &Tensor, qd: &Tensor, hvp: Option<&Tensor>)
         row0: n,
         col0: 2 * n,
     })
+}
+
+impl NetworkAt for Delan {
+    /// The same pass as the model's own ([`Delan::network_outputs`], all Hessian columns)
+    /// with v in the place of qd.
+    fn jet2_at(&self, network: usize, q: &Tensor, v: &Tensor) -> Result<Jet2> {
+        let Some((spec, mlp)) = self.networks.get(network) else {
+            return config_err(format!(
+                "prior '{}' has no network {network} ({} declared)",
+                self.prior.name(),
+                self.networks.len()
+            ));
+        };
+        if !spec.second_order {
+            return config_err(format!(
+                "prior network '{}' is not second_order: it has no jet to evaluate",
+                spec.name
+            ));
+        }
+        let features = spec.features.expect("resolved at construction");
+        mlp.forward_jet2(&input_jet2(features, q, v, None)?)
+    }
 }
 
 impl InverseDynamics for Delan {

@@ -24,8 +24,9 @@
 //!
 //! Priors are found by name in a [`Registry`] with a serialisable configuration
 //! ([`PriorConfig`]); the shipped ones are [`thesis`], [`energy`], [`friction`],
-//! [`residual`], [`blackbox`] and [`hamiltonian`]. The shared building blocks of the mass-matrix priors
-//! (L and H from l_d, l_o; H qdd; c from dL/dq; g from V) are in [`mass`]. [`check()`] is
+//! [`residual`], [`blackbox`], [`hamiltonian`] and [`blackbox_hamiltonian`]. The shared
+//! building blocks of the mass-matrix priors (L and H from l_d, l_o; H qdd; c from dL/dq; g
+//! from V) are in [`mass`]. [`check()`] is
 //! the conformance kit the shipped priors' tests call, and yours can: finite-difference,
 //! save / reload and compiled-path checks in one function ([`check`](mod@check)).
 //!
@@ -35,6 +36,7 @@
 //! heads is `examples/custom_prior.rs` (Rayleigh damping), and a crate of its own with its
 //! own `delan` binary is `examples/my-prior/` (an armature prior, a model kind and a robot).
 pub mod blackbox;
+pub mod blackbox_hamiltonian;
 pub mod check;
 pub mod energy;
 pub mod friction;
@@ -56,6 +58,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
 
 pub use blackbox::BlackboxPrior;
+pub use blackbox_hamiltonian::BlackboxHamiltonianPrior;
 pub use check::{check, Check, CheckOptions, CheckReport};
 pub use energy::EnergyPrior;
 pub use friction::FrictionPrior;
@@ -170,6 +173,18 @@ impl NetworkOutput {
     }
 }
 
+/// A prior's own second-order networks evaluated at an input of the prior's choosing: the
+/// model hands this to [`Prior::forces`] (as [`PriorInput::network_at`]) so that a prior
+/// whose network reads a quantity solved for from the state (a black-box Hamiltonian's
+/// momentum p, from qd = dH/dp(q, p)) can evaluate it there.
+pub trait NetworkAt: Debug + Sync {
+    /// The jet of network `network` ([`NetworkSpec::second_order`], [`NetworkInput::QQd`])
+    /// at x = [features(q), v] instead of [features(q), qd]: y, dy/d(q, v) and the Hessian
+    /// rows of the v directions in all 2n columns, d2y / dv_i d(q, v)_k, differentiable in
+    /// the weights and in q and v.
+    fn jet2_at(&self, network: usize, q: &Tensor, v: &Tensor) -> Result<Jet2>;
+}
+
 /// Everything a prior computes from: the state, the head jets (in [`Prior::heads`] order)
 /// and the network outputs (in [`Prior::networks`] order). All tensors are (batch, n_dof)
 /// unless stated otherwise.
@@ -180,6 +195,9 @@ pub struct PriorInput<'a> {
     pub qdd: &'a Tensor,
     pub heads: &'a [Jet],
     pub networks: &'a [NetworkOutput],
+    /// The prior's networks at other inputs ([`NetworkAt`]); `None` where the caller has
+    /// no model to evaluate (a prior that needs it says so in its error).
+    pub network_at: Option<&'a dyn NetworkAt>,
 }
 
 impl<'a> PriorInput<'a> {

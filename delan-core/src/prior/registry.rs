@@ -46,7 +46,8 @@ impl Registry {
     }
 
     /// The entries delan-core defines: the priors `thesis`, `energy`, `friction`,
-    /// `residual`, `blackbox-lagrangian`, `hamiltonian` and the model kinds `gpr`, `svr`, `lwpr`.
+    /// `residual`, `blackbox-lagrangian`, `hamiltonian`, `blackbox-hamiltonian` and the model
+    /// kinds `gpr`, `svr`, `lwpr`.
     ///
     /// This is not the shipped catalog: kinds that need a rigid-body model (`rne-residual`)
     /// and the robots live in delan-control, whose `Catalog::builtin()` adds them to these.
@@ -60,6 +61,7 @@ impl Registry {
             super::residual::ENTRY,
             super::blackbox::ENTRY,
             super::hamiltonian::ENTRY,
+            super::blackbox_hamiltonian::ENTRY,
         ] {
             r.register(e).expect("built-in names are distinct");
         }
