@@ -324,7 +324,7 @@ impl BlackboxHamiltonianPrior {
             s.most_steps = s.most_steps.max(steps);
             s.largest_residual = nan_max(s.largest_residual, worst.1);
         }
-        if !(worst.1 <= tol) {
+        if worst.1.is_nan() || worst.1 > tol {
             return Err(Error::Numerical {
                 what: format!("{NAME}: Newton's solve of dH/dp(q, p) = qd"),
                 reason: format!(
