@@ -282,7 +282,7 @@ fn bad_input_exits_non_zero_with_a_clear_message() {
     );
     fails_with(
         &delan(&["train", "--data", DATA, "--prior", "magic", "--out", cks]),
-        "unknown prior 'magic' (registered: blackbox-lagrangian, energy, friction, hamiltonian, residual, thesis)",
+        "unknown prior 'magic' (registered: blackbox-hamiltonian, blackbox-lagrangian, energy, friction, hamiltonian, residual, thesis)",
     );
     fails_with(
         &delan(&["train", "--data", DATA, "--device", "gpu", "--out", cks]),
@@ -537,6 +537,7 @@ fn priors_are_named_on_the_command_line_and_their_settings_checked() {
     assert_eq!(
         names,
         [
+            "blackbox-hamiltonian",
             "blackbox-lagrangian",
             "energy",
             "friction",
@@ -548,7 +549,7 @@ fn priors_are_named_on_the_command_line_and_their_settings_checked() {
     let help = delan(&["train", "--help"]);
     let help = String::from_utf8_lossy(&help.stdout);
     assert!(
-        help.contains("blackbox-lagrangian, energy, friction, hamiltonian, residual, thesis"),
+        help.contains("blackbox-hamiltonian, blackbox-lagrangian, energy, friction, hamiltonian, residual, thesis"),
         "{help}"
     );
 

@@ -137,6 +137,19 @@ def test_forward_fit_is_a_keyword(data):
         delan.train(train, epochs=1, width=8, fit="sideways")
 
 
+def test_blackbox_hamiltonian_trains_forward_and_reports_its_newton_solves(data):
+    # p is solved from qd = dH/dp by Newton's method; the result carries the solves' residual.
+    assert "blackbox-hamiltonian" in delan.priors()
+    train, _ = data.split(test=["e", "q", "v"])
+    m = delan.train(train, epochs=2, width=8, dtype="f64", seed=0, prior="blackbox-hamiltonian", fit="combined")
+    r = m.result
+    assert np.isfinite(r["forward"]["train"]["acceleration_mse"])
+    newton = r["prior_parameters"]["newton"]
+    assert newton["solves"] > 0 and newton["largest_residual"] < 1e-9
+    with pytest.raises(ValueError, match="newton_steps"):
+        delan.train(train, epochs=1, width=8, prior="blackbox-hamiltonian", prior_config={"newton_steps": 0})
+
+
 def test_non_conservative_parts_are_named(data):
     train, _ = data.split(test=["e", "q", "v"])
     m = delan.train(train, epochs=1, width=8, dtype="f64", prior="friction")

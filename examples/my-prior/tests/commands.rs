@@ -251,7 +251,7 @@ fn reproduce_takes_the_crates_prior_kind_and_robot_from_a_profile() {
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        e.contains("armatur") && e.contains("armature, blackbox-lagrangian"),
+        e.contains("armatur") && e.contains("armature, blackbox-hamiltonian, blackbox-lagrangian"),
         "{e}"
     );
     // delan's own test profile lists SVR, which this build leaves out: refused before any
