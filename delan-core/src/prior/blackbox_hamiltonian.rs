@@ -26,9 +26,13 @@
 //! it is not the physical gravity), and the model's decomposition is the public code's
 //! three-evaluation definition ([`Properties::structural_decomposition`] false). The mass
 //! matrix is M(q, qd) = H_pp^-1, not positive definite by construction (the evaluation
-//! reports its smallest eigenvalue); the forward model multiplies by H_pp
-//! ([`Prior::inverse_mass_matrix`]) and needs no regularisation of its own: its one solve
-//! is Newton's below, whose root does not depend on any lambda.
+//! reports its smallest eigenvalue). Forward dynamics multiplies by H_pp
+//! ([`Prior::inverse_mass_matrix`]): qdd = H_pp (tau - c - g) with c = -H_pp^-1 H_pq qd.
+//! Unlike the black-box Lagrangian's (M + lambda I)^-1 it is not regularised: a lambda
+//! would bias qdd without removing the need for an invertible H_pp, which Newton's solve
+//! below requires anyway (a singular one is an error naming d2H/dp2). It solves for p twice
+//! (once for the forces, once for H_pp: the contract's two calls), so a forward step costs
+//! about two inverse ones.
 //!
 //! **The momentum by Newton's method**, inside the graph: from p_0 = qd (the model's own
 //! evaluation of the network at [features(q), qd] is the first iterate's jet; exact for the
