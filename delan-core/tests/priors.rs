@@ -480,7 +480,9 @@ fn every_shipped_prior_trains_saves_reloads_and_compiles() {
             "{name}: reloaded model differs"
         );
         let mut p = Predictor::<f64>::new(&back).unwrap();
-        assert!(p.is_realtime(), "{name}");
+        // The black-box Hamiltonian alone has no compiled path (its Newton steps evaluate the
+        // network at momenta the state does not fix): the predictor's exact candle fallback.
+        assert_eq!(p.is_realtime(), name != "blackbox-hamiltonian", "{name}");
         let want = host(&m.inverse(&q, &qd, &qdd).unwrap());
         let mut tau = vec![0.0; N];
         p.inverse(&Q[..N], &QD[..N], &QDD[..N], &mut tau).unwrap();
