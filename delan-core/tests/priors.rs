@@ -180,6 +180,7 @@ fn friction_is_the_stated_formula_and_rides_on_the_base_prior() {
                 qdd: &t(&QDD, N),
                 heads: &heads,
                 networks: &zero,
+                network_at: None,
             })
             .unwrap();
         assert_eq!(
@@ -289,6 +290,7 @@ fn blackbox_hessian_vector_forces_equal_the_full_hessian_forces() {
             qdd: &qdd,
             heads: &heads,
             networks: &networks,
+            network_at: Some(&d),
         };
         let full = d.prior().forces(&x).unwrap();
         for (what, a, e) in [
@@ -478,7 +480,9 @@ fn every_shipped_prior_trains_saves_reloads_and_compiles() {
             "{name}: reloaded model differs"
         );
         let mut p = Predictor::<f64>::new(&back).unwrap();
-        assert!(p.is_realtime(), "{name}");
+        // The black-box Hamiltonian alone has no compiled path (its Newton steps evaluate the
+        // network at momenta the state does not fix): the predictor's exact candle fallback.
+        assert_eq!(p.is_realtime(), name != "blackbox-hamiltonian", "{name}");
         let want = host(&m.inverse(&q, &qd, &qdd).unwrap());
         let mut tau = vec![0.0; N];
         p.inverse(&Q[..N], &QD[..N], &QDD[..N], &mut tau).unwrap();
