@@ -205,7 +205,13 @@ impl TrainArgs {
             MAX_BATCH,
             "more samples than any dataset delan reads",
         )?;
-        check_count("--eval-every", self.eval_every, 1, MAX_STEPS, "a count of epochs")?;
+        check_count(
+            "--eval-every",
+            self.eval_every,
+            1,
+            MAX_STEPS,
+            "a count of epochs",
+        )?;
         let mc = crate::cmd::model_flags::parse_model_config(self.model_config.as_deref())?;
         let model_config =
             crate::cmd::model_flags::merged(self.model.as_str(), mc, &self.baseline_flags)?;

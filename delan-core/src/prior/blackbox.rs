@@ -77,6 +77,37 @@ pub const ENTRY: PriorEntry = PriorEntry {
     },
 };
 
+/// The one second-order network of a black-box energy prior: x = [features(q), v] -> a
+/// scalar (L or H) with the given (features, width, depth, activation) overrides, no output
+/// bias (a constant added to the energy changes no torque, so its bias would never receive
+/// a gradient), and its Hessian either as Hessian-vector products (`forces_hvp`) or whole.
+pub(crate) fn scalar_network(
+    name: &'static str,
+    (features, width, depth, activation): (
+        Option<Features>,
+        Option<usize>,
+        Option<usize>,
+        Option<Activation>,
+    ),
+    forces_hvp: bool,
+) -> NetworkSpec {
+    NetworkSpec {
+        name,
+        input: NetworkInput::QQd,
+        features,
+        outputs: 1,
+        width,
+        depth,
+        activation,
+        output_init: LayerInit {
+            gain: OUTPUT_GAIN,
+            bias: None,
+        },
+        second_order: true,
+        forces_hvp,
+    }
+}
+
 /// The black-box Lagrangian prior.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BlackboxPrior {
@@ -111,23 +142,12 @@ impl Prior for BlackboxPrior {
     }
 
     fn networks(&self, _n: usize) -> Vec<NetworkSpec> {
-        vec![NetworkSpec {
-            name: "lagrangian",
-            input: NetworkInput::QQd,
-            features: self.cfg.features,
-            outputs: 1,
-            width: self.cfg.width,
-            depth: self.cfg.depth,
-            activation: self.cfg.activation,
-            output_init: LayerInit {
-                gain: OUTPUT_GAIN,
-                // A constant added to L changes no torque, so its bias would never receive a
-                // gradient (as the energy prior's potential head).
-                bias: None,
-            },
-            second_order: true,
-            forces_hvp: true,
-        }]
+        let c = &self.cfg;
+        vec![scalar_network(
+            "lagrangian",
+            (c.features, c.width, c.depth, c.activation),
+            true,
+        )]
     }
 
     fn properties(&self) -> Properties {

@@ -71,11 +71,10 @@
 use crate::error::{Error, Result};
 use crate::nn::activation::Activation;
 use crate::nn::features::Features;
-use crate::nn::layer::{Jet2, LayerInit, OUTPUT_GAIN};
+use crate::nn::layer::Jet2;
 use crate::prior::mass::{matvec, symmetric_solve};
 use crate::prior::{
-    parse_config, to_config, Forces, NetworkInput, NetworkSpec, Prior, PriorEntry, PriorInput,
-    Properties,
+    parse_config, to_config, Forces, NetworkSpec, Prior, PriorEntry, PriorInput, Properties,
 };
 use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
@@ -378,24 +377,13 @@ impl Prior for BlackboxHamiltonianPrior {
     }
 
     fn networks(&self, _n: usize) -> Vec<NetworkSpec> {
-        vec![NetworkSpec {
-            name: "hamiltonian",
-            input: NetworkInput::QQd,
-            features: self.cfg.features,
-            outputs: 1,
-            width: self.cfg.width,
-            depth: self.cfg.depth,
-            activation: self.cfg.activation,
-            output_init: LayerInit {
-                gain: OUTPUT_GAIN,
-                // A constant added to H changes no torque, so its bias would never receive a
-                // gradient (as the black-box Lagrangian's).
-                bias: None,
-            },
-            second_order: true,
-            // Newton needs all of H_pp, not Hessian-vector products.
-            forces_hvp: false,
-        }]
+        let c = &self.cfg;
+        // Newton needs all of H_pp, not Hessian-vector products.
+        vec![super::blackbox::scalar_network(
+            "hamiltonian",
+            (c.features, c.width, c.depth, c.activation),
+            false,
+        )]
     }
 
     fn properties(&self) -> Properties {
