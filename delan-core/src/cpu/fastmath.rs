@@ -109,6 +109,74 @@ pub fn tanh_and_derivative<const FMA: bool, const SINGLE: bool>(x: f64) -> (f64,
     (th, 1.0 - th * th)
 }
 
+/// exp(y) - 1 and exp(y) for y <= 0 (clamped below at -708, where both are exact to f64:
+/// -1 and ~3e-308), both to about one ulp and branch-free. With y = k ln2 + r, |r| <= ln2/2,
+/// and p = expm1(r) from its Taylor series (r + r^2/2 + ..., no cancellation for small r):
+///
+/// ```text
+/// expm1(y) = 2^k p + (2^k - 1),   exp(y) = 2^k p + 2^k
+/// ```
+///
+/// where 2^k - 1 is exact for the k this range reaches, so the only rounding beyond p's is
+/// the final sum (a single one where `FMA`). NaN in gives NaN out.
+#[inline(always)]
+pub fn expm1_exp_nonpositive<const FMA: bool>(y: f64) -> (f64, f64) {
+    // Not `max`: it would turn NaN into the bound.
+    let y = if y < -708.0 { -708.0 } else { y };
+    let t = madd::<FMA>(y, LOG2E, SHIFTER);
+    let k = t - SHIFTER;
+    let r = (y - k * LN2_HI) - k * LN2_LO;
+    // expm1(r) = r + r^2 (1/2 + r/6 + ... + r^11/13!): the degree-14 remainder, r^14/14!,
+    // is below 1.3e-17 relative to |r| <= ln2/2.
+    let mut p = 1.0 / 6_227_020_800.0;
+    p = madd::<FMA>(p, r, 1.0 / 479_001_600.0);
+    p = madd::<FMA>(p, r, 1.0 / 39_916_800.0);
+    p = madd::<FMA>(p, r, 1.0 / 3_628_800.0);
+    p = madd::<FMA>(p, r, 1.0 / 362_880.0);
+    p = madd::<FMA>(p, r, 1.0 / 40_320.0);
+    p = madd::<FMA>(p, r, 1.0 / 5_040.0);
+    p = madd::<FMA>(p, r, 1.0 / 720.0);
+    p = madd::<FMA>(p, r, 1.0 / 120.0);
+    p = madd::<FMA>(p, r, 1.0 / 24.0);
+    p = madd::<FMA>(p, r, 1.0 / 6.0);
+    p = madd::<FMA>(p, r, 0.5);
+    let p = madd::<FMA>(p * r, r, r);
+    let ki = (t.to_bits() as i64).wrapping_sub(SHIFTER.to_bits() as i64);
+    let s = f64::from_bits((ki.wrapping_add(1023) as u64) << 52);
+    (madd::<FMA>(s, p, s - 1.0), madd::<FMA>(s, p, s))
+}
+
+/// tanh(x) and its derivative 1 - tanh(x)^2 to a few ulp over all of f64, branch-free (so
+/// a loop over it vectorises), from e = expm1(-2|x|) as fdlibm's tanh:
+///
+/// ```text
+/// tanh|x| = -e / (2 + e),   1 - tanh^2 x = (1 - tanh|x|)(1 + tanh|x|) = 4 exp(-2|x|) / (2 + e)^2
+/// ```
+///
+/// expm1 keeps the small |x| exact in relative terms (1 - exp(-2|x|) would cancel), and the
+/// derivative from exp(-2|x|) keeps its relative accuracy where 1 - tanh^2 would cancel
+/// (large |x|). The sign of x (-0.0 included) carries over;
+/// tanh(+-inf) = +-1 with derivative 0 (below 1e-307); NaN gives NaN.
+#[inline(always)]
+pub fn tanh_accurate<const FMA: bool>(x: f64) -> (f64, f64) {
+    let (em, e) = expm1_exp_nonpositive::<FMA>(-2.0 * x.abs());
+    let den = 2.0 + em;
+    // A true division for tanh (its reciprocal times -e was up to 4 ulp off libm, this 3);
+    // the derivative's relative error is not visible through the rows it scales.
+    let w = 1.0 / den;
+    let th = (-em / den).copysign(x);
+    (th, 4.0 * e * w * w)
+}
+
+/// tanh and its derivative over a slice ([`tanh_accurate`]): on entry `x` holds
+/// pre-activations, on exit tanh(x); `d` receives 1 - tanh(x)^2.
+#[inline(always)]
+pub fn tanh_slice<const FMA: bool>(x: &mut [f64], d: &mut [f64]) {
+    for (xi, di) in x.iter_mut().zip(d.iter_mut()) {
+        (*xi, *di) = tanh_accurate::<FMA>(*xi);
+    }
+}
+
 /// SoftPlus log(1 + exp(beta x)) / beta and its derivative sigmoid(beta x) for one x,
 /// branch-free (the per-element formula of [`softplus_slice`]).
 #[inline(always)]
@@ -199,6 +267,116 @@ mod tests {
         assert!(worst < 1e-11, "tanh relative error {worst}");
         assert_eq!(tanh_and_derivative::<false, false>(0.0), (0.0, 1.0));
         assert_eq!(tanh_and_derivative::<false, false>(-30.0).0, -1.0);
+    }
+
+    /// Distance in ulps between two finite f64 of the same sign (0 for equal values).
+    fn ulps(a: f64, b: f64) -> u64 {
+        if a == b {
+            return 0; // +0.0 and -0.0 too
+        }
+        assert_eq!(a.is_sign_negative(), b.is_sign_negative(), "{a} vs {b}");
+        (a.abs().to_bits() as i64 - b.abs().to_bits() as i64).unsigned_abs()
+    }
+
+    /// The x of the accuracy grids: dense near zero (subnormals included), across the
+    /// reduction's boundaries (k ln2 / 2), out to the clamp (|x| = 354) and far beyond.
+    fn tanh_grid() -> Vec<f64> {
+        let mut xs = vec![0.0, f64::MIN_POSITIVE, 5e-324, 1e-310, 1e-300, 1e-20, 1e-8];
+        for i in 1..=400_000 {
+            xs.push((i as f64 * 1e-5).powi(3) * 6.0); // to 384
+        }
+        for e in -320..=308 {
+            xs.push(10f64.powi(e) * 1.234_567);
+        }
+        for k in 1..=60 {
+            let b = k as f64 * std::f64::consts::LN_2 / 4.0;
+            for u in -3i64..=3 {
+                xs.push(f64::from_bits((b.to_bits() as i64 + u) as u64));
+            }
+        }
+        let neg: Vec<f64> = xs.iter().map(|x| -x).collect();
+        xs.extend(neg);
+        xs.extend([f64::MAX, f64::MIN, -0.0]);
+        xs
+    }
+
+    /// tanh within 3 ulp of libm's (itself within an ulp of the truth) everywhere, with
+    /// and without FMA; the derivative within 1.5e-15 relative of 1 / cosh^2 (libm's cosh,
+    /// accurate where 1 - tanh^2 cancels) up to the clamp (|x| = 354), and below 1e-306
+    /// beyond it.
+    #[test]
+    fn accurate_tanh_matches_libm_over_all_of_f64() {
+        let (mut worst_t, mut worst_d) = (0u64, 0.0f64);
+        for x in tanh_grid() {
+            for (t, d) in [tanh_accurate::<false>(x), tanh_accurate::<true>(x)] {
+                let want = x.tanh();
+                worst_t = worst_t.max(ulps(t, want));
+                assert_eq!(t.to_bits() == 0, want.to_bits() == 0, "tanh({x:e}) = {t:e}");
+                let sech = 1.0 / x.cosh();
+                let dw = sech * sech;
+                if x.abs() < 354.0 {
+                    worst_d = worst_d.max((d - dw).abs() / dw);
+                } else {
+                    assert!((0.0..1e-306).contains(&d), "tanh'({x:e}) = {d:e}");
+                }
+            }
+        }
+        assert!(worst_t <= 3, "tanh: {worst_t} ulp");
+        assert!(worst_d < 1.5e-15, "tanh': relative error {worst_d:e}");
+    }
+
+    /// The special values: -0.0 keeps its sign, +-inf go to +-1 with derivative 0, NaN stays
+    /// NaN (in both outputs), in the slice form too.
+    #[test]
+    fn accurate_tanh_special_values() {
+        for fma in [false, true] {
+            let f = |x: f64| {
+                if fma {
+                    tanh_accurate::<true>(x)
+                } else {
+                    tanh_accurate::<false>(x)
+                }
+            };
+            let (t, d) = f(-0.0);
+            assert!(t == 0.0 && t.is_sign_negative() && d == 1.0, "{t} {d}");
+            let (t, d) = f(0.0);
+            assert!(t == 0.0 && t.is_sign_positive() && d == 1.0, "{t} {d}");
+            assert_eq!(f(f64::INFINITY).0, 1.0);
+            assert_eq!(f(f64::NEG_INFINITY).0, -1.0);
+            assert!(f(f64::INFINITY).1 < 1e-306 && f(f64::NEG_INFINITY).1 < 1e-306);
+            for nan in [f64::NAN, -f64::NAN] {
+                let (t, d) = f(nan);
+                assert!(t.is_nan() && d.is_nan(), "tanh(NaN) = ({t}, {d})");
+            }
+            assert!(ulps(f(1.0).0, 1f64.tanh()) <= 3);
+        }
+        let mut x = vec![-0.0, f64::INFINITY, f64::NAN, 0.5, f64::NEG_INFINITY];
+        let mut d = vec![0.0; 5];
+        tanh_slice::<false>(&mut x, &mut d);
+        assert!(x[0] == 0.0 && x[0].is_sign_negative());
+        assert_eq!((x[1], x[4]), (1.0, -1.0));
+        assert!(x[2].is_nan() && d[2].is_nan());
+        assert!(ulps(x[3], 0.5f64.tanh()) <= 3);
+    }
+
+    /// expm1 and exp over y <= 0 within 2 ulp of libm's.
+    #[test]
+    fn expm1_and_exp_match_libm() {
+        let mut worst = 0u64;
+        for x in tanh_grid().into_iter().filter(|x| *x >= 0.0) {
+            let y = -2.0 * x;
+            for (em, e) in [
+                expm1_exp_nonpositive::<false>(y),
+                expm1_exp_nonpositive::<true>(y),
+            ] {
+                if y >= -700.0 {
+                    worst = worst.max(ulps(em, y.exp_m1())).max(ulps(e, y.exp()));
+                } else {
+                    assert_eq!(em, -1.0);
+                }
+            }
+        }
+        assert!(worst <= 2, "{worst} ulp");
     }
 
     /// The single-precision series (the f32 training kernels') against libm: relative

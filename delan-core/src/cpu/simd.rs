@@ -204,6 +204,20 @@ impl Kernel {
         }
     }
 
+    /// tanh and its derivative over a slice (see [`crate::cpu::fastmath::tanh_slice`]).
+    #[inline(always)]
+    pub(crate) fn tanh(self, x: &mut [f64], d: &mut [f64]) {
+        match self {
+            Kernel::Portable => crate::cpu::fastmath::tanh_slice::<false>(x, d),
+            // SAFETY: Avx2 is only chosen after the features were detected.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { avx2::tanh(x, d) },
+            // SAFETY: Avx512 is only chosen after avx512::available().
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => unsafe { avx512::tanh(x, d) },
+        }
+    }
+
     pub(crate) fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
@@ -383,6 +397,12 @@ macro_rules! register_tiles {
             crate::cpu::fastmath::softplus_slice::<true>(beta, x, d)
         }
 
+        /// tanh and its derivative over a slice, compiled for these features.
+        #[target_feature(enable = $features)]
+        pub unsafe fn tanh(x: &mut [f64], d: &mut [f64]) {
+            crate::cpu::fastmath::tanh_slice::<true>(x, d)
+        }
+
         /// `iters` rounds of 12 independent register FMAs (enough in flight to cover the
         /// latency of two FMA pipes): the flops this level can reach, 24 $lanes per round.
         #[target_feature(enable = $features)]
@@ -482,6 +502,11 @@ mod avx512 {
     }
 
     /// Unreachable ([`available`] is false).
+    pub unsafe fn tanh(_: &mut [f64], _: &mut [f64]) {
+        unreachable!("no AVX-512 kernel in this build")
+    }
+
+    /// Unreachable ([`available`] is false).
     #[allow(clippy::too_many_arguments)]
     pub unsafe fn affine_rows(
         _: &[f64],
@@ -577,6 +602,43 @@ fn affine_rows<T: Real, const FMA: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every kernel level's tanh loop is the scalar formula: bit for bit at the portable
+    /// level, within an ulp (FMA rounding) at the others, NaN and the signs kept.
+    #[test]
+    fn kernel_tanh_is_the_scalar_formula() {
+        let xs: Vec<f64> = (-3000..3000)
+            .map(|i| (i as f64 * 1e-2).powi(3) / 100.0)
+            .chain([f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -0.0, 1e-310])
+            .collect();
+        for level in KernelLevel::available() {
+            let k = Kernel::at(level).unwrap();
+            // An odd length: the vector loops' tails too.
+            let mut x = xs[1..].to_vec();
+            let mut d = vec![0.0; x.len()];
+            k.tanh(&mut x, &mut d);
+            for (i, &a) in xs[1..].iter().enumerate() {
+                let (t, dt) = crate::cpu::fastmath::tanh_accurate::<false>(a);
+                if a.is_nan() {
+                    assert!(x[i].is_nan() && d[i].is_nan(), "{level}");
+                    continue;
+                }
+                let close = |u: f64, v: f64| u == v || (u - v).abs() <= 2.3e-16 * v.abs();
+                assert!(close(x[i], t) && close(d[i], dt), "{level} at {a}");
+                assert_eq!(
+                    x[i].is_sign_negative(),
+                    a.is_sign_negative(),
+                    "{level} at {a}"
+                );
+                if level == KernelLevel::Portable {
+                    assert_eq!(
+                        (x[i].to_bits(), d[i].to_bits()),
+                        (t.to_bits(), dt.to_bits())
+                    );
+                }
+            }
+        }
+    }
 
     /// Every kernel this CPU runs (portable, AVX2, AVX-512) gives the naive X W^T to
     /// round-off, for row counts across the tile groups and column counts across the

@@ -105,6 +105,8 @@ impl<T: Real> Layer<T> {
         match self.act {
             Activation::Linear => {}
             Activation::Softplus { beta } => kernel.softplus(beta, va, vd),
+            // libm's scalar tanh was most of a tanh network's forward call.
+            Activation::Tanh => kernel.tanh(va, vd),
             act => {
                 for (a, d) in va.iter_mut().zip(vd.iter_mut()) {
                     (*a, *d) = act.eval_scalar(*a);
@@ -196,11 +198,19 @@ impl<T: Real> Layer<T> {
         for i in 0..out {
             va[i] = y[i].to_f64() + self.shift + self.b.as_ref().map_or(0.0, |b| b[i].to_f64());
         }
-        for i in 0..out {
-            let (g, d, dd) = self.act.eval2_scalar(va[i]);
-            va[i] = g;
-            vd[i] = d;
-            vdd[i] = dd;
+        if let Activation::Tanh = self.act {
+            // The vectorised tanh of `finish`; g'' = -2 g g'.
+            kernel.tanh(&mut va[..out], &mut vd[..out]);
+            for i in 0..out {
+                vdd[i] = -2.0 * va[i] * vd[i];
+            }
+        } else {
+            for i in 0..out {
+                let (g, d, dd) = self.act.eval2_scalar(va[i]);
+                va[i] = g;
+                vd[i] = d;
+                vdd[i] = dd;
+            }
         }
         // Keep the pre-activation Jacobian rows: the Hessian update needs them unscaled.
         for k in 0..m {
