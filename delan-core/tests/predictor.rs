@@ -284,6 +284,40 @@ fn f32_predictor_equals_candle_model() {
     }
 }
 
+/// `forward_f64` of an f32 predictor (a rollout's f64 state through an f32 network) is its
+/// `forward` before the final rounding: on a state that f32 holds exactly, the f64
+/// accelerations rounded to f32 are the f32 ones, bit for bit, and it allocates nothing.
+#[test]
+fn f32_predictor_forward_f64_is_its_forward_unrounded() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for cfg in configs(3) {
+        let model = Model::new(&cfg, &delan_core::Registry::core(), DType::F32, 3).unwrap();
+        randomise(&model, 4);
+        let mut p = Predictor::<f32>::new(&model).unwrap();
+        if !p.is_lagrangian() {
+            continue;
+        }
+        for _ in 0..10 {
+            let [q, qd, _, tau] = random_state(&mut rng, 3);
+            let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<f32>>();
+            let w = |v: &[f32]| v.iter().map(|x| *x as f64).collect::<Vec<f64>>();
+            let (q32, qd32, tau32) = (f(&q), f(&qd), f(&tau));
+            let mut qdd32 = vec![0.0f32; 3];
+            let mut qdd64 = vec![0.0f64; 3];
+            let a = p.forward(&q32, &qd32, &tau32, &mut qdd32);
+            let (q64, qd64, tau64) = (w(&q32), w(&qd32), w(&tau32));
+            let before = allocations();
+            let b = p.forward_f64(&q64, &qd64, &tau64, &mut qdd64);
+            // An error (a prior without forward dynamics) allocates its message.
+            assert!(b.is_err() || allocations() == before, "{cfg:?} allocated");
+            assert_eq!(a.is_ok(), b.is_ok(), "{cfg:?}: {a:?} vs {b:?}");
+            if a.is_ok() {
+                assert_eq!(qdd32, f(&qdd64), "{cfg:?}");
+            }
+        }
+    }
+}
+
 #[test]
 fn predictions_allocate_nothing_after_construction() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);

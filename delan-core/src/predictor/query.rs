@@ -43,9 +43,9 @@ fn check_forward_input<T: Real>(n: usize, q: &[T], qd: &[T], tau: &[T], qdd: &[T
 }
 
 impl<T: Real> Predictor<T> {
-    /// Widens the state into the f64 scratch.
+    /// Widens the state (in T, or f64 for [`Predictor::forward_f64`]) into the f64 scratch.
     #[inline(always)]
-    fn load_state(s: &mut Scratch<T>, q: &[T], qd: Option<&[T]>, qdd: Option<&[T]>) {
+    fn load_state<U: Real>(s: &mut Scratch<T>, q: &[U], qd: Option<&[U]>, qdd: Option<&[U]>) {
         widen(q, &mut s.q);
         match qd {
             Some(v) => widen(v, &mut s.qd),
@@ -81,15 +81,15 @@ impl<T: Real> Predictor<T> {
 
     /// The FF-NN on [q, qd, x] into `y`: x = qdd, y = tau for the inverse FF-NN; x = tau,
     /// y = qdd for the forward one.
-    fn ffnn(&mut self, q: &[T], qd: &[T], x: &[T], y: &mut [T]) {
+    fn ffnn<U: Real>(&mut self, q: &[U], qd: &[U], x: &[U], y: &mut [U]) {
         let Net::Ffnn { layers, .. } = &self.net else {
             unreachable!("ffnn only")
         };
         let n = self.n;
         let s = &mut self.s;
-        s.a[..n].copy_from_slice(q);
-        s.a[n..2 * n].copy_from_slice(qd);
-        s.a[2 * n..3 * n].copy_from_slice(x);
+        for (i, v) in q.iter().chain(qd).chain(x).enumerate() {
+            s.a[i] = T::from_f64(v.to_f64());
+        }
         let (mut src, mut dst) = (&mut s.a, &mut s.b);
         let mut x_stride = 3 * n;
         let (va, vd) = (&mut s.va, &mut s.vd);
@@ -98,19 +98,21 @@ impl<T: Real> Predictor<T> {
             x_stride = layer.stride;
             std::mem::swap(&mut src, &mut dst);
         }
-        y.copy_from_slice(&src[..n]);
+        for (o, v) in y.iter_mut().zip(&src[..n]) {
+            *o = U::from_f64(v.to_f64());
+        }
     }
 
     /// The candle model at batch 1 (the fallback path).
-    fn candle_row(v: &[T], dtype: DType) -> Result<Tensor> {
+    fn candle_row<U: Real>(v: &[U], dtype: DType) -> Result<Tensor> {
         let x: Vec<f64> = v.iter().map(|x| x.to_f64()).collect();
         Ok(Tensor::from_vec(x, (1, v.len()), &candle_core::Device::Cpu)?.to_dtype(dtype)?)
     }
 
-    fn candle_host(t: &Tensor, out: &mut [T]) -> Result<()> {
+    fn candle_host<U: Real>(t: &Tensor, out: &mut [U]) -> Result<()> {
         let v: Vec<f64> = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
         for (o, x) in out.iter_mut().zip(v) {
-            *o = T::from_f64(x);
+            *o = U::from_f64(x);
         }
         Ok(())
     }
@@ -365,6 +367,24 @@ impl<T: Real> Predictor<T> {
     /// solves with the Cholesky factor of H (the network's own L when the prior has it).
     /// A forward FF-NN answers its network, qdd = f(q, qd, tau).
     pub fn forward(&mut self, q: &[T], qd: &[T], tau: &[T], qdd: &mut [T]) -> Result<()> {
+        self.forward_any(q, qd, tau, qdd)
+    }
+
+    /// [`Predictor::forward`] on an f64 state whatever the network's precision T: the
+    /// state and the prior's terms are f64 inside the predictor in any case, so an f32
+    /// network integrated in f64 (a rollout) needs no conversion buffers of its own.
+    pub fn forward_f64(
+        &mut self,
+        q: &[f64],
+        qd: &[f64],
+        tau: &[f64],
+        qdd: &mut [f64],
+    ) -> Result<()> {
+        self.forward_any(q, qd, tau, qdd)
+    }
+
+    /// Forward dynamics with the state and the result in U (T, or f64).
+    fn forward_any<U: Real>(&mut self, q: &[U], qd: &[U], tau: &[U], qdd: &mut [U]) -> Result<()> {
         let n = self.n;
         if let Net::Ffnn { forward: true, .. } = &self.net {
             check_forward_input(n, q, qd, tau, qdd)?;
@@ -417,7 +437,7 @@ impl<T: Real> Predictor<T> {
             s.rhs.copy_from_slice(&chol[..n]);
             (s.chol, s.h) = (chol, h);
             for i in 0..n {
-                qdd[i] = T::from_f64(self.s.rhs[i]);
+                qdd[i] = U::from_f64(self.s.rhs[i]);
             }
             return Ok(());
         }
@@ -451,7 +471,7 @@ impl<T: Real> Predictor<T> {
         (s.chol, s.h) = (chol, h);
         result?;
         for i in 0..n {
-            qdd[i] = T::from_f64(self.s.rhs[i]);
+            qdd[i] = U::from_f64(self.s.rhs[i]);
         }
         Ok(())
     }

@@ -34,7 +34,7 @@ pub use eval::{evaluate_rollouts, HorizonError, RolloutMetrics, RolloutOptions};
 
 use crate::error::{invalid, Result};
 use crate::model::{InverseDynamics, Model};
-use crate::predictor::Predictor;
+use crate::predictor::{Predictor, Real};
 use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;
@@ -144,8 +144,9 @@ impl ForwardStep for ModelStep<'_> {
     }
 }
 
-/// The real-time predictor's forward dynamics: allocation-free, one state after another.
-impl ForwardStep for Predictor<f64> {
+/// The real-time predictor's forward dynamics: allocation-free, one state after another,
+/// the state in f64 whatever the network's precision ([`Predictor::forward_f64`]).
+impl<T: Real> ForwardStep for Predictor<T> {
     fn n_dof(&self) -> usize {
         Predictor::n_dof(self)
     }
@@ -154,7 +155,7 @@ impl ForwardStep for Predictor<f64> {
         let n = Predictor::n_dof(self);
         for s in 0..q.len() / n {
             let r = s * n..(s + 1) * n;
-            self.forward(&q[r.clone()], &qd[r.clone()], &tau[r.clone()], &mut qdd[r])?;
+            self.forward_f64(&q[r.clone()], &qd[r.clone()], &tau[r.clone()], &mut qdd[r])?;
         }
         Ok(())
     }
@@ -273,7 +274,7 @@ pub fn rollout(
     if !(dt.is_finite() && dt > 0.0) {
         return invalid("dt", dt, "must be positive and finite");
     }
-    if n == 0 || !q0.len().is_multiple_of(n) || q0.is_empty() || qd0.len() != q0.len() {
+    if n == 0 || q0.len() % n != 0 || q0.is_empty() || qd0.len() != q0.len() {
         return invalid(
             "initial state",
             format!("q0 {} values, qd0 {}", q0.len(), qd0.len()),
@@ -281,7 +282,7 @@ pub fn rollout(
         );
     }
     let w = q0.len();
-    if !tau.len().is_multiple_of(w) {
+    if tau.len() % w != 0 {
         return invalid(
             "tau",
             format!("{} values", tau.len()),
