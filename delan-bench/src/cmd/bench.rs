@@ -533,7 +533,9 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
 /// Rollout throughput of the 2-dof public configuration (64x2 tanh, [cos q, sin q]) of the
 /// energy (Lagrangian) and Hamiltonian priors, RK4 (four forward evaluations per step), f64:
 /// steps per second at batch 1 through the real-time predictor and at batch 512 through the
-/// candle model (each step advances all 512 states).
+/// candle model and through the predictor (each step advances all 512 states), and at batch
+/// 1 through the predictor's f32 network (the state still f64). tools/jax_rollout.py times
+/// the public JAX code on the same configuration.
 fn rollouts(samples: usize, scale: usize) -> Result<Value> {
     use delan_core::rollout::{step, ForwardStep, Integrator, ModelStep, StepScratch};
     let mut out = Map::new();
@@ -594,11 +596,18 @@ fn rollouts(samples: usize, scale: usize) -> Result<Value> {
         });
         let b1 = run(&mut p, 1, 2_000 / scale);
         let b512 = run(&mut ModelStep::new(&model)?, 512, (20 / scale).max(2));
+        // The predictor at 512 states runs them one after another; the public JAX code
+        // (tools/jax_rollout.py) computes in f32 by default, hence the f32 network beside.
+        let p512 = run(&mut p, 512, (40 / scale).max(2));
+        let mut p32 = Predictor::<f32>::new(&model)?;
+        let b1_f32 = run(&mut p32, 1, 2_000 / scale);
         out.insert(
             name.into(),
             json!({
                 "batch_1_rk4": b1,
                 "batch_512_rk4": b512,
+                "batch_512_rk4_predictor": p512,
+                "batch_1_rk4_f32": b1_f32,
                 "predictor_forward_us": forward_us,
                 "predictor_inverse_us": inverse_us,
             }),
