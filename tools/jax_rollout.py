@@ -115,8 +115,8 @@ def main():
         z = jnp.zeros(n_dof, dtype)
         params = fn.init(jax.random.PRNGKey(0), z, z)
         params = jax.tree.map(lambda a: a.astype(dtype), params)
-        fwd = functools.partial(forward_fn, lagrangian=fn.apply, n_dof=n_dof) if name == "lagrangian" \
-            else functools.partial(forward_fn, hamiltonian=fn.apply, n_dof=n_dof)
+        # The energy function's keyword: `lagrangian` or `hamiltonian`.
+        fwd = functools.partial(forward_fn, n_dof=n_dof, **{name: fn.apply})
 
         @jax.jit
         def step(params, x0, x1, u):
