@@ -604,7 +604,9 @@ mod tests {
     use super::*;
 
     /// Every kernel level's tanh loop is the scalar formula: bit for bit at the portable
-    /// level, within an ulp (FMA rounding) at the others, NaN and the signs kept.
+    /// level, within a few ulp at the others (their FMAs round the series and the sums
+    /// once instead of twice; both are within 3 ulp of libm, see fastmath's tests), NaN
+    /// and the signs kept.
     #[test]
     fn kernel_tanh_is_the_scalar_formula() {
         let xs: Vec<f64> = (-3000..3000)
@@ -623,7 +625,7 @@ mod tests {
                     assert!(x[i].is_nan() && d[i].is_nan(), "{level}");
                     continue;
                 }
-                let close = |u: f64, v: f64| u == v || (u - v).abs() <= 2.3e-16 * v.abs();
+                let close = |u: f64, v: f64| u == v || (u - v).abs() <= 1.5e-15 * v.abs();
                 assert!(close(x[i], t) && close(d[i], dt), "{level} at {a}");
                 assert_eq!(
                     x[i].is_sign_negative(),
