@@ -262,6 +262,8 @@ impl Rollout {
 /// Integrates `model` from the initial states (q0, qd0), (batch, n_dof), under the torques
 /// `tau`, (steps, batch, n_dof) row-major: `tau[k]` acts over step k. A state that stops being
 /// finite is an error naming the step (a diverged model), never NaN in a result.
+// `%`, not `is_multiple_of`: that is Rust 1.87, the workspace's MSRV is 1.85.
+#[allow(clippy::manual_is_multiple_of)]
 pub fn rollout(
     model: &mut dyn ForwardStep,
     integrator: Integrator,
