@@ -113,14 +113,13 @@ pub(super) fn plant(ctx: &Ctx, name: &str) -> Result<PlantConfig> {
     })
 }
 
+/// Labelled executions' samples, and per joint whether the desired trajectories move it.
+pub(super) type Executions = (Vec<(String, Samples)>, Vec<bool>);
+
 /// The executions of cos_0 and cos_1 at the profile's scales on `plant` under PD + nominal
 /// RNE, in that order (cos_0 at each scale, then cos_1), each with its label and samples at
 /// [`STRIDE`], and per joint whether the desired trajectories move it.
-pub(super) fn executions(
-    ctx: &Ctx,
-    plant: &PlantConfig,
-    seed: u64,
-) -> Result<(Vec<(String, Samples)>, Vec<bool>)> {
+pub(super) fn executions(ctx: &Ctx, plant: &PlantConfig, seed: u64) -> Result<Executions> {
     let test: Vec<String> = ["cos_0", "cos_1"]
         .iter()
         .flat_map(|c| {
