@@ -58,13 +58,12 @@ pub fn two_link_model(catalog: &Catalog, row: &Row) -> Result<ModelConfig> {
         Row::Ffnn => ModelConfig::Ffnn {
             network: network(Activation::Relu),
         },
-        Row::Delan => ModelConfig::Delan {
-            network: network(Activation::Relu),
-            features: Features::Raw,
-            prior: PriorConfig::thesis(MassMatrixConfig::default()),
-        },
-        Row::DelanSoftplus => ModelConfig::Delan {
-            network: network(Activation::SOFTPLUS),
+        Row::Delan | Row::DelanSoftplus => ModelConfig::Delan {
+            network: network(if *row == Row::DelanSoftplus {
+                Activation::SOFTPLUS
+            } else {
+                Activation::Relu
+            }),
             features: Features::Raw,
             prior: PriorConfig::thesis(MassMatrixConfig::default()),
         },
@@ -245,11 +244,10 @@ pub(crate) fn learner_untuned(
     // offline ([`two_link_model`]); the additional DeLaN rows keep the robot
     // learner's SoftPlus, the public code's.
     let mut network = base.network;
-    if matches!(row, Row::Delan | Row::Ffnn) {
-        network.activation = Activation::Relu;
-    }
-    if *row == Row::DelanSoftplus {
-        network.activation = Activation::SOFTPLUS;
+    match row {
+        Row::Delan | Row::Ffnn => network.activation = Activation::Relu,
+        Row::DelanSoftplus => network.activation = Activation::SOFTPLUS,
+        _ => {}
     }
     Ok(LearnerConfig {
         steps_per_trajectory: Some(p.online_steps),
