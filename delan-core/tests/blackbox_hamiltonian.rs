@@ -2,7 +2,8 @@
 //! (no network) whose torque is rebuilt from Hamilton's equations by central differences in
 //! time, central differences of the network's own H for a trained-shape model, the Newton
 //! solve's residual and its refusal when it does not converge, forward(inverse(x)) = x, the
-//! predictor's fallback, a short training run and the refused settings.
+//! predictor's compiled path against the candle model, a short training run and the refused
+//! settings.
 // Index loops over joints read like the equations they check.
 #![allow(clippy::needless_range_loop)]
 use candle_core::{DType, Device, Tensor};
@@ -375,10 +376,12 @@ fn network_torque_is_hamiltons_equations_of_its_own_h() {
     }
 }
 
-/// forward(q, qd, inverse(q, qd, qdd)) = qdd in f64 over a batch, and a rollout runs; the
-/// real-time predictor takes the documented fallback and answers as the candle model.
+/// forward(q, qd, inverse(q, qd, qdd)) = qdd in f64 over a batch; the real-time
+/// predictor's compiled path (Newton on host f64 over the predictor's own network jets)
+/// answers every query as the candle model does: torque, the three-evaluation
+/// decomposition, forward dynamics, the mass matrix at qd = 0 and the kinetic energy.
 #[test]
-fn forward_inverts_inverse_and_the_predictor_falls_back_exactly() {
+fn forward_inverts_inverse_and_the_compiled_predictor_equals_candle() {
     let d = model(DType::F64, 5);
     let (q, qd, qdd) = (t(&Q), t(&QD), t(&QDD));
     let tau = d.inverse(&q, &qd, &qdd).unwrap();
@@ -386,23 +389,128 @@ fn forward_inverts_inverse_and_the_predictor_falls_back_exactly() {
     for (a, b) in back.iter().zip(&QDD) {
         assert!((a - b).abs() < 1e-10, "forward(inverse(qdd)) {a} vs {b}");
     }
+    let dec = d.decompose(&q, &qd, &qdd).unwrap();
+    let mass = host(&d.mass_matrix(&q).unwrap());
+    let kinetic = host(&d.kinetic_energy(&q, &qd).unwrap());
     let model = Model::Delan(d);
     let mut pred = Predictor::<f64>::new(&model).unwrap();
-    assert!(!pred.is_realtime());
+    assert!(pred.is_realtime(), "the compiled path, not the fallback");
     let want = host(&tau);
+    let close = |a: f64, b: f64, what: &str| {
+        assert!(
+            (a - b).abs() < 1e-12 * (1.0 + b.abs()),
+            "{what}: predictor {a} vs candle {b}"
+        )
+    };
     let mut out = [0.0; N];
+    let mut h = [0.0; N * N];
+    let mut comp = pred.components();
     for s in 0..Q.len() / N {
         let r = s * N..(s + 1) * N;
-        pred.inverse(&Q[r.clone()], &QD[r.clone()], &QDD[r.clone()], &mut out)
-            .unwrap();
+        let (qs, qds, qdds) = (&Q[r.clone()], &QD[r.clone()], &QDD[r.clone()]);
+        pred.inverse(qs, qds, qdds, &mut out).unwrap();
         for i in 0..N {
-            assert!((out[i] - want[s * N + i]).abs() < 1e-12);
+            close(out[i], want[s * N + i], "tau");
         }
-        pred.forward(&Q[r.clone()], &QD[r.clone()], &want[r.clone()], &mut out)
-            .unwrap();
+        pred.decompose(qs, qds, qdds, &mut comp).unwrap();
+        for (ours, theirs, what) in [
+            (&comp.inertial, &dec.inertial, "inertial"),
+            (&comp.coriolis, &dec.coriolis, "coriolis"),
+            (&comp.gravity, &dec.gravity, "gravity"),
+        ] {
+            let theirs = host(theirs);
+            for i in 0..N {
+                close(ours[i], theirs[s * N + i], what);
+            }
+        }
+        pred.forward(qs, qds, &want[r.clone()], &mut out).unwrap();
         for i in 0..N {
-            assert!((out[i] - QDD[s * N + i]).abs() < 1e-10, "predictor forward");
+            close(out[i], back[s * N + i], "forward vs candle");
+            assert!(
+                (out[i] - QDD[s * N + i]).abs() < 1e-10,
+                "forward(inverse(qdd))"
+            );
         }
+        pred.mass_matrix(qs, &mut h).unwrap();
+        for k in 0..N * N {
+            close(h[k], mass[s * N * N + k], "mass matrix");
+        }
+        let (t_kin, _) = pred.energy(qs, qds).unwrap();
+        close(t_kin, kinetic[s], "kinetic energy");
+    }
+    // In f32 the network runs in single precision and Newton stops at 1000 f32 epsilons.
+    let mut p32 = Predictor::<f32>::new(&model).unwrap();
+    let mut o32 = [0.0f32; N];
+    for s in 0..Q.len() / N {
+        let r = s * N..(s + 1) * N;
+        let f = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x as f32).collect() };
+        p32.inverse(
+            &f(&Q[r.clone()]),
+            &f(&QD[r.clone()]),
+            &f(&QDD[r.clone()]),
+            &mut o32,
+        )
+        .unwrap();
+        for i in 0..N {
+            let b = want[s * N + i];
+            assert!(
+                (o32[i] as f64 - b).abs() < 1e-3 * (1.0 + b.abs()),
+                "f32 tau {} vs {b}",
+                o32[i]
+            );
+        }
+    }
+}
+
+/// The compiled path refuses an unsolved p as the candle prior does: with four Newton steps
+/// (plus the final one) and the tightest tolerance (1000 f64 epsilons) the network's p is
+/// not reached at some state, and both say so at that state.
+#[test]
+fn the_compiled_predictor_refuses_an_unsolved_momentum_as_candle_does() {
+    // The trained-shape weights tripled and c = 0.5: H is then far from quadratic in p.
+    let w: std::collections::BTreeMap<_, _> = model(DType::F64, 5)
+        .params()
+        .snapshot()
+        .unwrap()
+        .into_iter()
+        .map(|(k, v)| (k, v.affine(3.0, 0.0).unwrap()))
+        .collect();
+    let build = |steps: usize| {
+        let d = Delan::new(
+            net(10),
+            Features::Trig,
+            prior(json!({"newton_steps": steps, "tolerance": 1e-15, "kinetic": 0.5})),
+            &Registry::core(),
+            DType::F64,
+            5,
+        )
+        .unwrap();
+        d.params().load(&w).unwrap();
+        d
+    };
+    // A state where four steps (plus the final one) leave p unsolved: found by a search
+    // over q in [-3, 3]^2, qd in [-1.5, 1.5]^2; the zero state the predictor is built at
+    // converges within them.
+    let (q, qd, qdd) = ([0.0072, 2.927], [-0.970, 1.435], [0.0, 0.0]);
+    let d = build(4);
+    let candle = d.inverse(&t(&q), &t(&qd), &t(&qdd)).unwrap_err();
+    let mut pred = Predictor::<f64>::new(&Model::Delan(d)).unwrap();
+    let mut out = [0.0; N];
+    let ours = pred.inverse(&q, &qd, &qdd, &mut out).unwrap_err();
+    for e in [&candle, &ours] {
+        assert!(matches!(e, Error::Numerical { .. }), "{e:?}");
+        assert!(
+            e.to_string().contains("no convergence after 5 steps"),
+            "{e}"
+        );
+    }
+    // The same network with the default budget solves it, in both, to the same torque.
+    let d = build(20);
+    let want = host(&d.inverse(&t(&q), &t(&qd), &t(&qdd)).unwrap());
+    let mut ok = Predictor::<f64>::new(&Model::Delan(d)).unwrap();
+    ok.inverse(&q, &qd, &qdd, &mut out).unwrap();
+    for i in 0..N {
+        assert!((out[i] - want[i]).abs() < 1e-10 * (1.0 + want[i].abs()));
     }
 }
 

@@ -194,8 +194,8 @@ fn blackbox_lagrangian_conforms() {
 
 /// The black-box Hamiltonian: its torque is the Euler-Lagrange torque of the Legendre dual
 /// L(q, qd) = p^T qd - H(q, p), so the Lagrangian checks hold as for the black-box
-/// Lagrangian. It has no compiled path (Newton's steps evaluate the network at momenta the
-/// state does not fix), and the report says so instead of passing the compiled checks.
+/// Lagrangian, and its compiled path (Newton's steps over the predictor's network passes)
+/// answers as the candle code in f64 and f32.
 #[test]
 fn blackbox_hamiltonian_conforms() {
     let r = conforms("blackbox-hamiltonian", None);
@@ -207,15 +207,12 @@ fn blackbox_hamiltonian_conforms() {
         Check::Decomposition,
         Check::WeightGradients,
         Check::SaveReload,
-    ] {
-        assert_eq!(outcome(&r, c), &Outcome::Passed, "{c}\n{r}");
-    }
-    for c in [
-        Check::MassPositiveDefinite,
-        Check::Coriolis,
         Check::CompiledF64,
         Check::CompiledF32,
     ] {
+        assert_eq!(outcome(&r, c), &Outcome::Passed, "{c}\n{r}");
+    }
+    for c in [Check::MassPositiveDefinite, Check::Coriolis] {
         assert!(matches!(outcome(&r, c), Outcome::Skipped(_)), "{c}\n{r}");
     }
 }

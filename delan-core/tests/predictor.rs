@@ -108,6 +108,24 @@ fn configs(n: usize) -> Vec<ModelConfig> {
                 }),
             ),
         },
+        ModelConfig::Delan {
+            network: net(Activation::Tanh),
+            features: Features::Trig,
+            prior: PriorConfig::new(
+                "blackbox-hamiltonian",
+                serde_json::json!({
+                    "features": null,
+                    "width": null,
+                    "depth": null,
+                    "activation": null,
+                    // c well above the random network's curvature in p: Newton's solve
+                    // then converges at every random state (at c = 1 it need not).
+                    "kinetic": 5.0,
+                    "newton_steps": 20,
+                    "tolerance": 1e-12,
+                }),
+            ),
+        },
         ModelConfig::Ffnn {
             network: net(Activation::SOFTPLUS),
         },

@@ -480,9 +480,9 @@ fn every_shipped_prior_trains_saves_reloads_and_compiles() {
             "{name}: reloaded model differs"
         );
         let mut p = Predictor::<f64>::new(&back).unwrap();
-        // The black-box Hamiltonian alone has no compiled path (its Newton steps evaluate the
-        // network at momenta the state does not fix): the predictor's exact candle fallback.
-        assert_eq!(p.is_realtime(), name != "blackbox-hamiltonian", "{name}");
+        // Every shipped prior has a compiled path (the black-box Hamiltonian's runs its
+        // Newton steps over the predictor's own network passes).
+        assert!(p.is_realtime(), "{name}");
         let want = host(&m.inverse(&q, &qd, &qdd).unwrap());
         let mut tau = vec![0.0; N];
         p.inverse(&Q[..N], &QD[..N], &QDD[..N], &mut tau).unwrap();

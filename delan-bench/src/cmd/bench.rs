@@ -531,7 +531,7 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
 }
 
 /// Rollout throughput of the 2-dof public configuration (64x2 tanh, [cos q, sin q]) of the
-/// energy (Lagrangian) and Hamiltonian priors, RK4 (four forward evaluations per step), f64:
+/// energy (Lagrangian), Hamiltonian and black-box Hamiltonian priors, RK4 (four forward evaluations per step), f64:
 /// steps per second at batch 1 through the real-time predictor and at batch 512 through the
 /// candle model and through the predictor (each step advances all 512 states), and at batch
 /// 1 through the predictor's f32 network (the state still f64). tools/jax_rollout.py times
@@ -547,6 +547,10 @@ fn rollouts(samples: usize, scale: usize) -> Result<Value> {
                 "hamiltonian",
                 json!({ "inverse_mass": delan_core::prior::hamiltonian::HamiltonianConfig::PUBLIC_HNN.inverse_mass }),
             ),
+        ),
+        (
+            "blackbox-hamiltonian",
+            Registry::core().resolve("blackbox-hamiltonian", None)?,
         ),
     ] {
         let model = Model::new(

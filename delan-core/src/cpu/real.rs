@@ -22,6 +22,9 @@ pub trait Real:
     /// crate's own exp and log series), cut for single precision: f32 only, whose
     /// resolution hides their error; f64 uses libm.
     const FAST: bool;
+    /// The type's machine epsilon, in f64 (2^-52 or 2^-23): the resolution an iterative
+    /// solve inside the predictor can reach in this precision.
+    const EPSILON: f64;
     fn from_f64(v: f64) -> Self;
     fn to_f64(self) -> f64;
     fn sqrt(self) -> Self;
@@ -44,6 +47,7 @@ macro_rules! impl_real {
         impl Real for $t {
             const ZERO: Self = 0.0;
             const FAST: bool = $fast;
+            const EPSILON: f64 = <$t>::EPSILON as f64;
             #[inline(always)]
             fn from_f64(v: f64) -> Self {
                 v as $t

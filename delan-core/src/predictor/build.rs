@@ -51,7 +51,8 @@ impl<T: Real> Predictor<T> {
                         let copy = Arc::new(model.deep_copy()?);
                         (Net::Fallback(copy), 0, parts)
                     }
-                    Some(compiled) => {
+                    Some(mut compiled) => {
+                        compiled.set_epsilon(T::EPSILON);
                         let trunk: Vec<Layer<T>> = layers(d.trunk())?;
                         let trunk2 = d.own_trunk().map(layers).transpose()?;
                         let heads: Vec<Layer<T>> = layers(d.head_layers())?;
@@ -153,6 +154,8 @@ impl<T: Real> Predictor<T> {
             q: vec![0.0; n],
             qd: vec![0.0; n],
             qdd: vec![0.0; n],
+            nv: vec![0.0; n],
+            nv_next: vec![0.0; n],
             zero: vec![0.0; n],
             forces: ScalarForces::new(n, parts.len()),
             h: vec![0.0; n * n],

@@ -7,11 +7,13 @@
 use super::layer::{FusedHeads, Layer};
 use crate::cpu::real::Real;
 use crate::cpu::simd::Kernel;
+use crate::error::{Error, Result};
 use crate::learners::kinds::Baseline;
 use crate::model::Model;
 use crate::nn::features::Features;
 use crate::prior::{
-    HeadView, NetView, NetworkInput, Properties, ScalarForces, ScalarInput, ScalarPrior,
+    HeadView, ImplicitStep, NetView, NetworkInput, Properties, ScalarForces, ScalarInput,
+    ScalarPrior,
 };
 use std::sync::Arc;
 
@@ -94,6 +96,10 @@ pub(super) struct Scratch<T> {
     pub(super) q: Vec<f64>,
     pub(super) qd: Vec<f64>,
     pub(super) qdd: Vec<f64>,
+    /// What the networks read in qd's slot (qd, or an implicit prior's iterate, the
+    /// black-box Hamiltonian's momentum p), and the prior's next iterate.
+    pub(super) nv: Vec<f64>,
+    pub(super) nv_next: Vec<f64>,
     pub(super) zero: Vec<f64>,
     /// The prior's outputs.
     pub(super) forces: ScalarForces,
@@ -201,13 +207,8 @@ pub(super) fn run_heads<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Ke
     }
 }
 
-/// Runs the prior's networks at (q, qd, qdd); leaves their outputs in `nets64`.
-pub(super) fn run_networks<T: Real>(
-    d: &DelanNet<T>,
-    s: &mut Scratch<T>,
-    kernel: Kernel,
-    qdd_zero: bool,
-) {
+/// Runs the prior's networks at (q, nv, qdd); leaves their outputs in `nets64`.
+fn run_networks<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, qdd_zero: bool) {
     let n = s.q.len();
     for (c, out64) in d.networks.iter().zip(s.nets64.iter_mut()) {
         let fw = c.features.width(n);
@@ -221,7 +222,7 @@ pub(super) fn run_networks<T: Real>(
             na[j] = T::from_f64(s.fx[j]);
         }
         for k in 0..n {
-            na[fw + k] = T::from_f64(s.qd[k]);
+            na[fw + k] = T::from_f64(s.nv[k]);
         }
         let mut inputs = fw + n;
         if c.input == NetworkInput::QQdQdd {
@@ -290,6 +291,48 @@ pub(super) fn run_networks<T: Real>(
     }
 }
 
+/// Most network passes of one implicit solve: a guard against a compiled prior that never
+/// ends its iteration (the black-box Hamiltonian's own budget is at most 101 steps).
+const MAX_IMPLICIT_PASSES: usize = 1000;
+
+/// Runs the prior's networks at the loaded state (q, qd, qdd, or qdd = 0 with `qdd_zero`).
+/// For a prior whose networks read a solved input in qd's slot
+/// ([`ScalarPrior::implicit_step`]), repeats the pass at each iterate it asks for; the
+/// networks' outputs are then those at the solution. An error where the solve failed.
+pub(super) fn run_networks_solved<T: Real>(
+    d: &mut DelanNet<T>,
+    s: &mut Scratch<T>,
+    kernel: Kernel,
+    qdd_zero: bool,
+) -> Result<()> {
+    s.nv.copy_from_slice(&s.qd);
+    run_networks(d, s, kernel, qdd_zero);
+    for iteration in 0..MAX_IMPLICIT_PASSES {
+        let mut next = std::mem::take(&mut s.nv_next);
+        let step = with_views(d, s, |prior, x, _| {
+            prior.implicit_step(&x, iteration, &mut next)
+        });
+        s.nv_next = next;
+        match step {
+            ImplicitStep::Done => return Ok(()),
+            ImplicitStep::Again => {
+                std::mem::swap(&mut s.nv, &mut s.nv_next);
+                run_networks(d, s, kernel, qdd_zero);
+            }
+            ImplicitStep::Failed { what, reason } => {
+                return Err(Error::Numerical {
+                    what: what.into(),
+                    reason,
+                })
+            }
+        }
+    }
+    Err(Error::Numerical {
+        what: "the predictor's implicit solve".into(),
+        reason: format!("the compiled prior asked for more than {MAX_IMPLICIT_PASSES} passes"),
+    })
+}
+
 /// Calls `f` with the compiled prior, the views of the head and network outputs at the
 /// loaded state, and the forces buffer (views live on the stack: no allocation).
 #[inline(always)]
@@ -347,6 +390,7 @@ pub(super) fn with_views<T: Real, R>(
     let x = ScalarInput {
         q: &s.q,
         qd: &s.qd,
+        net_qd: &s.nv,
         qdd: Some(&s.qdd),
         heads: &heads[..k],
         networks: &nets[..d.networks.len()],

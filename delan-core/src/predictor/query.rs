@@ -5,7 +5,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::build::{Components, Predictor};
-use super::net::{run_heads, run_networks, widen, with_views, Net, Scratch};
+use super::net::{run_heads, run_networks_solved, widen, with_views, Net, Scratch};
 use crate::cpu::linalg;
 use crate::cpu::real::Real;
 use crate::error::{Error, Result};
@@ -58,9 +58,9 @@ impl<T: Real> Predictor<T> {
     }
 
     /// Heads and networks at the loaded state, then the prior's forces (with the inertial
-    /// term when `with_qdd`).
+    /// term when `with_qdd`); an error where a compiled prior's implicit solve failed.
     #[inline]
-    fn delan_forces(&mut self, with_qdd: bool) {
+    fn delan_forces(&mut self, with_qdd: bool) -> Result<()> {
         let Net::Delan(d) = &mut self.net else {
             unreachable!("delan only")
         };
@@ -68,7 +68,7 @@ impl<T: Real> Predictor<T> {
         let q64 = std::mem::take(&mut s.q);
         run_heads(d, s, self.kernel, &q64);
         s.q = q64;
-        run_networks(d, s, self.kernel, !with_qdd);
+        run_networks_solved(d, s, self.kernel, !with_qdd)?;
         let s = &mut self.s;
         with_views(d, s, |prior, x, forces| {
             let x = ScalarInput {
@@ -77,6 +77,7 @@ impl<T: Real> Predictor<T> {
             };
             prior.forces(&x, forces)
         });
+        Ok(())
     }
 
     /// The FF-NN on [q, qd, x] into `y`: x = qdd, y = tau for the inverse FF-NN; x = tau,
@@ -158,7 +159,7 @@ impl<T: Real> Predictor<T> {
             return Ok(());
         }
         Self::load_state(&mut self.s, q, Some(qd), Some(qdd));
-        self.delan_forces(true);
+        self.delan_forces(true)?;
         let f = &self.s.forces;
         match T::as_f64_mut(tau) {
             Some(t) => {
@@ -263,13 +264,13 @@ impl<T: Real> Predictor<T> {
             r?;
             if let Net::Delan(_) = &self.net {
                 Self::load_state(&mut self.s, q, Some(qd), Some(qdd));
-                self.delan_forces(true);
+                self.delan_forces(true)?;
                 self.write_parts(out);
             }
             return Ok(());
         }
         Self::load_state(&mut self.s, q, Some(qd), Some(qdd));
-        self.delan_forces(true);
+        self.delan_forces(true)?;
         let f = &self.s.forces;
         for i in 0..n {
             out.inertial[i] = T::from_f64(f.inertial[i]);
@@ -341,7 +342,7 @@ impl<T: Real> Predictor<T> {
             return Self::candle_host(&hh, h);
         }
         Self::load_state(&mut self.s, q, None, None);
-        self.fill_mass_matrix();
+        self.fill_mass_matrix()?;
         for (d, s) in h.iter_mut().zip(&self.s.h) {
             *d = T::from_f64(*s);
         }
@@ -349,7 +350,7 @@ impl<T: Real> Predictor<T> {
     }
 
     /// H at the loaded state into `s.h` (heads and networks evaluated here).
-    fn fill_mass_matrix(&mut self) {
+    fn fill_mass_matrix(&mut self) -> Result<()> {
         let Net::Delan(d) = &mut self.net else {
             unreachable!("delan only")
         };
@@ -357,10 +358,11 @@ impl<T: Real> Predictor<T> {
         let q64 = std::mem::take(&mut s.q);
         run_heads(d, s, self.kernel, &q64);
         s.q = q64;
-        run_networks(d, s, self.kernel, true);
+        run_networks_solved(d, s, self.kernel, true)?;
         let mut h = std::mem::take(&mut s.h);
         with_views(d, s, |prior, x, _| prior.mass_matrix(&x, &mut h));
         s.h = h;
+        Ok(())
     }
 
     /// Forward dynamics qdd = (H + lambda I)^-1 (tau - c - g - tau_nc): two triangular
@@ -414,7 +416,7 @@ impl<T: Real> Predictor<T> {
             ));
         }
         Self::load_state(&mut self.s, q, Some(qd), None);
-        self.delan_forces(false);
+        self.delan_forces(false)?;
         let f = &self.s.forces;
         for i in 0..n {
             let mut r = tau[i].to_f64() - f.coriolis[i] - f.gravity[i];
@@ -497,7 +499,7 @@ impl<T: Real> Predictor<T> {
             return Ok((T::from_f64(t[0]), v.map(T::from_f64)));
         }
         Self::load_state(&mut self.s, q, Some(qd), None);
-        self.fill_mass_matrix();
+        self.fill_mass_matrix()?;
         let s = &self.s;
         let mut t = 0.0;
         for i in 0..n {

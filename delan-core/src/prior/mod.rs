@@ -66,7 +66,7 @@ pub use hamiltonian::HamiltonianPrior;
 pub use mass::{lower_indices, MassMatrixConfig};
 pub use registry::{PriorEntry, Registry};
 pub use residual::ResidualPrior;
-pub use scalar::{HeadView, NetView, ScalarForces, ScalarInput, ScalarPrior};
+pub use scalar::{HeadView, ImplicitStep, NetView, ScalarForces, ScalarInput, ScalarPrior};
 pub use thesis::ThesisPrior;
 
 /// One output head of the trunk: a Lagrangian layer of `size` outputs.

@@ -50,6 +50,10 @@ pub struct NetView<'a> {
 pub struct ScalarInput<'a> {
     pub q: &'a [f64],
     pub qd: &'a [f64],
+    /// The input the networks read in qd's slot, [features(q), net_qd]: qd itself, except
+    /// for a prior that solves for it ([`ScalarPrior::implicit_step`]), where it is the
+    /// current iterate (the black-box Hamiltonian's momentum p).
+    pub net_qd: &'a [f64],
     /// `None` when only c, g and tau_nc at qdd = 0 are wanted (forward dynamics).
     pub qdd: Option<&'a [f64]>,
     pub heads: &'a [HeadView<'a>],
@@ -89,12 +93,44 @@ impl ScalarForces {
     }
 }
 
+/// What [`ScalarPrior::implicit_step`] asks of the predictor.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ImplicitStep {
+    /// The networks' outputs are at the solution (or the prior solves nothing).
+    Done,
+    /// Evaluate the networks again at the iterate the prior wrote.
+    Again,
+    /// The solve failed: the predictor's query returns `Error::Numerical` with these.
+    Failed { what: &'static str, reason: String },
+}
+
 /// A prior compiled for one-sample, allocation-free evaluation; built by
 /// [`crate::prior::Prior::compile`] with the parameter values of that moment. Every method
 /// must be allocation-free.
 pub trait ScalarPrior: Send + Sync + Debug {
     /// A copy with its own workspace (predictors are cloned into snapshots).
     fn boxed_clone(&self) -> Box<dyn ScalarPrior>;
+
+    /// The machine epsilon of the predictor's network arithmetic (f64 or f32), told once
+    /// after [`crate::prior::Prior::compile`]: what a tolerance of an iterative solve may be
+    /// scaled by. Default: ignored.
+    fn set_epsilon(&mut self, _epsilon: f64) {}
+
+    /// One step of a solve for the networks' qd-slot input, for a prior whose networks
+    /// read a quantity the state fixes only implicitly (the black-box Hamiltonian's p with
+    /// dH/dp(q, p) = qd). The predictor evaluates the networks at `x.net_qd` = qd, then
+    /// calls this with `iteration` = 0, 1, ...: on [`ImplicitStep::Again`] it evaluates
+    /// them at the iterate written into `next` (n entries) and calls again. Every
+    /// query then reads the networks at the solution. Default: [`ImplicitStep::Done`] at
+    /// once (networks at [features(q), qd]). Allocation-free but for the failure's message.
+    fn implicit_step(
+        &mut self,
+        _x: &ScalarInput<'_>,
+        _iteration: usize,
+        _next: &mut [f64],
+    ) -> ImplicitStep {
+        ImplicitStep::Done
+    }
 
     /// H qdd (if `qdd` is given), c, g and the non-conservative parts.
     fn forces(&mut self, x: &ScalarInput<'_>, out: &mut ScalarForces);

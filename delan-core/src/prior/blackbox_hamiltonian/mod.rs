@@ -64,10 +64,13 @@
 //! 1.2e-4). [`Prior::report`] gives the solves' statistics (solves, most steps, largest
 //! final residual) since the prior was built.
 //!
-//! **Real-time predictor.** Newton's iterations evaluate the network at inputs the state
-//! does not fix, which the compiled scalar path cannot (it runs each network once, at
-//! [features(q), qd]); the prior has no compiled path, and the predictor evaluates it
-//! through its candle code at batch 1 (exact, allocating; `is_realtime` false).
+//! **Real-time predictor.** The compiled path ([`compiled`]) runs the same iteration on host
+//! f64: the predictor evaluates the network's jet at each iterate the prior asks for
+//! ([`crate::prior::ScalarPrior::implicit_step`]), allocation-free, and a failed solve is
+//! the query's `Error::Numerical`. It does not add to [`BlackboxHamiltonianPrior::stats`]
+//! (the statistics are the training's).
+mod compiled;
+
 use crate::error::{Error, Result};
 use crate::nn::activation::Activation;
 use crate::nn::features::Features;
@@ -75,6 +78,7 @@ use crate::nn::layer::Jet2;
 use crate::prior::mass::{matvec, symmetric_solve};
 use crate::prior::{
     parse_config, to_config, Forces, NetworkSpec, Prior, PriorEntry, PriorInput, Properties,
+    ScalarPrior,
 };
 use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
@@ -428,5 +432,14 @@ impl Prior for BlackboxHamiltonianPrior {
 
     fn report(&self) -> Result<serde_json::Value> {
         Ok(serde_json::json!({ "newton": self.stats() }))
+    }
+
+    fn compile(&self, n_dof: usize) -> Result<Option<Box<dyn ScalarPrior>>> {
+        Ok(Some(Box::new(compiled::CompiledBlackboxHamiltonian::new(
+            n_dof,
+            self.cfg.kinetic,
+            self.cfg.newton_steps,
+            self.cfg.tolerance,
+        ))))
     }
 }
