@@ -185,8 +185,9 @@ fn simulator(catalog: &Catalog, samples: usize, scale: usize) -> Result<Value> {
 }
 
 /// Per-call medians of the f64 predictor's `inverse` for every registered prior (and the
-/// FF-NN) at each size, with the prior's default settings; `null` for a prior whose
-/// predictor is not real-time (it evaluates candle code and is timed apart).
+/// FF-NN) at each size, with the prior's default settings, beside the candle model's
+/// `inverse` at batch 1 (`candle_batch1_us`); `realtime` is false where the predictor has
+/// no compiled path and runs that candle code itself (fewer repetitions then).
 fn priors(
     registry: &Registry,
     samples: usize,
@@ -233,7 +234,17 @@ fn priors(
                     .expect("finite input");
                 black_box(&tau);
             });
-            row.insert(name, json!({ "us": us, "realtime": p.is_realtime() }));
+            // The same query through the candle model at batch 1 (what a prior without a
+            // compiled path costs), beside the predictor's.
+            let t = |v: &[f64]| Tensor::from_slice(v, (1, n), &Device::Cpu);
+            let (tq, tqd, tqdd) = (t(&q)?, t(&qd)?, t(&qdd)?);
+            let candle_us = median_us(samples, (inner / 50).max(1), || {
+                black_box(m.inverse(&tq, &tqd, &tqdd).expect("finite input"));
+            });
+            row.insert(
+                name,
+                json!({ "us": us, "realtime": p.is_realtime(), "candle_batch1_us": candle_us }),
+            );
         }
         out.insert(key.into(), Value::Object(row));
     }
