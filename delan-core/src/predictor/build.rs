@@ -1,7 +1,7 @@
 //! Compiling a model into a [`Predictor`]: the flat weights and the workspace sized once,
 //! and what the compiled model can answer.
 use super::layer::{layers, FusedHeads, Layer};
-use super::net::{DelanNet, Net, NetC, Scratch, MAX_HEADS, MAX_NETWORKS};
+use super::net::{hvp_rows, DelanNet, Net, NetC, Scratch, MAX_HEADS, MAX_NETWORKS};
 use crate::cpu::real::Real;
 use crate::cpu::simd::{padded, Kernel, KernelLevel};
 use crate::error::{Error, Result};
@@ -80,6 +80,7 @@ impl<T: Real> Predictor<T> {
                                     features,
                                     layers: ls,
                                     second_order: spec.second_order,
+                                    forces_hvp: spec.second_order && spec.forces_hvp,
                                     rows,
                                     width,
                                 })
@@ -156,6 +157,7 @@ impl<T: Real> Predictor<T> {
             qdd: vec![0.0; n],
             nv: vec![0.0; n],
             nv_next: vec![0.0; n],
+            hvp_pass: false,
             zero: vec![0.0; n],
             forces: ScalarForces::new(n, parts.len()),
             h: vec![0.0; n * n],
@@ -190,22 +192,31 @@ impl<T: Real> Predictor<T> {
                 }
                 act_width = act_width.max(h.outputs);
             }
+            // A pass of Hessian-vector products can have more rows than a full one (n = 1).
+            let rows = |c: &NetC<T>| {
+                if c.forces_hvp {
+                    c.rows.max(hvp_rows(n))
+                } else {
+                    c.rows
+                }
+            };
             let net_buf = d
                 .networks
                 .iter()
-                .map(|c| c.rows * c.width)
+                .map(|c| rows(c) * c.width)
                 .max()
                 .unwrap_or(0);
             s.na = vec![T::ZERO; net_buf];
             s.nb = vec![T::ZERO; net_buf];
             for c in &d.networks {
                 let out = c.layers.last().map_or(0, |l| l.stride);
-                s.nets64.push(vec![0.0; c.rows * out]);
+                s.nets64.push(vec![0.0; rows(c) * out]);
                 for l in &c.layers {
                     act_width = act_width.max(l.outputs);
                 }
                 if c.second_order {
-                    s.nja.resize(s.nja.len().max(2 * n * c.width), 0.0);
+                    // The pre-activation Jacobian rows: 2n, and 2 more in a pass of products.
+                    s.nja.resize(s.nja.len().max((2 * n + 2) * c.width), 0.0);
                 }
             }
         }
@@ -281,11 +292,15 @@ impl<T: Real> Predictor<T> {
                 flops += d.heads.iter().map(|l| product(rows, l)).sum::<u64>();
                 for c in &d.networks {
                     for (k, l) in c.layers.iter().enumerate() {
-                        let r = match (c.second_order, k) {
-                            (false, _) => 1,
-                            // The first layer's input Hessian is zero (see run_networks).
-                            (true, 0) => 1 + 2 * n,
-                            (true, _) => c.rows,
+                        // An inverse query of a network with forces_hvp carries the
+                        // Hessian-vector products alone (see run_networks).
+                        let r = match (c.second_order, c.forces_hvp, k) {
+                            (false, _, _) => 1,
+                            // The first layer's input Hessian is zero.
+                            (true, false, 0) => 1 + 2 * n,
+                            (true, true, 0) => 3 + 2 * n,
+                            (true, false, _) => c.rows,
+                            (true, true, _) => hvp_rows(n),
                         };
                         flops += product(r, l);
                     }

@@ -171,12 +171,14 @@ pub(super) fn layers<T: Real>(ls: &[LagrangianLayer]) -> Result<Vec<Layer<T>>> {
 }
 
 impl<T: Real> Layer<T> {
-    /// The second-order step of one layer of a network over x = (q, qd) with m = 2n
-    /// directions and p = n Hessian row blocks: rows of X are [h; dh/dx_k (m);
-    /// d2h/dqd_r dx_k (p * m)], each `w` wide. With a = W h + b:
-    /// h' = g(a), dh'/dx_k = g'(a) da_k, d2h'/dqd_r dx_k = g''(a) da_{n+r} da_k + g'(a) d2a_rk.
-    /// `rows` = 1 + m when the input Hessian is zero (`zero_hessian`, the first layer). Y
-    /// has row stride `self.stride`.
+    /// The second-order step of one layer of a network over x = (q, qd): rows of X are
+    /// [h; dh/dd_k for `jac_rows` directions d_k; d2h/dqd_r dd_k for r < n and the
+    /// `second.1` directions k from `second.0`], each `w` wide. The first 2n directions are
+    /// the basis (q, then qd); a pass of Hessian-vector products appends two more
+    /// ((0, qdd) and (qd, 0)) and takes only those as second directions. With a = W h + b:
+    /// h' = g(a), dh'/dd_k = g'(a) da_k, d2h'/dqd_r dd_k = g''(a) da_{n+r} da_k + g'(a) d2a_rk.
+    /// `rows` = 1 + `jac_rows` when the input Hessian is zero (`zero_hessian`, the first
+    /// layer). Y has row stride `self.stride`.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn apply2(
         &self,
@@ -185,12 +187,14 @@ impl<T: Real> Layer<T> {
         rows: usize,
         zero_hessian: bool,
         n: usize,
+        (jac_rows, second): (usize, (usize, usize)),
         y: &mut [T],
         kernel: Kernel,
         (va, vd, vdd): (&mut Vec<f64>, &mut Vec<f64>, &mut Vec<f64>),
         ja: &mut [f64],
     ) {
-        let m = 2 * n;
+        let m = jac_rows;
+        let (first_second, seconds) = second;
         let out = self.outputs;
         let w = self.stride;
         // Y = X W^T, row stride w; the Hessian rows of a zero input Hessian are not computed.
@@ -220,8 +224,8 @@ impl<T: Real> Layer<T> {
         }
         let base = 1 + m;
         for r in 0..n {
-            for k in 0..m {
-                let row = base + r * m + k;
+            for kk in 0..seconds {
+                let (row, k) = (base + r * seconds + kk, first_second + kk);
                 for i in 0..out {
                     let da_r = ja[(n + r) * w + i];
                     let da_k = ja[k * w + i];

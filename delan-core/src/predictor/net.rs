@@ -29,7 +29,11 @@ pub(super) struct NetC<T> {
     pub(super) layers: Vec<Layer<T>>,
     /// Carries the Jacobian over x = (q, qd) and the Hessian rows of the qd directions.
     pub(super) second_order: bool,
-    /// Rows of its buffers: 1 (plain) or 1 + 2n + 2n^2 (second order).
+    /// The prior's forces with qdd read only the Hessian-vector products
+    /// ([`crate::prior::NetworkSpec::forces_hvp`]): an inverse query carries those.
+    pub(super) forces_hvp: bool,
+    /// Rows of a full pass: 1 (plain) or 1 + 2n + 2n^2 (second order; a pass of
+    /// Hessian-vector products has 3 + 4n, see [`hvp_rows`]).
     pub(super) rows: usize,
     /// Largest padded layer width.
     pub(super) width: usize,
@@ -100,6 +104,9 @@ pub(super) struct Scratch<T> {
     /// black-box Hamiltonian's momentum p), and the prior's next iterate.
     pub(super) nv: Vec<f64>,
     pub(super) nv_next: Vec<f64>,
+    /// Whether the last pass of the networks was an inverse query's, in which networks
+    /// with `forces_hvp` carried Hessian-vector products instead of whole Hessian rows.
+    pub(super) hvp_pass: bool,
     pub(super) zero: Vec<f64>,
     /// The prior's outputs.
     pub(super) forces: ScalarForces,
@@ -207,8 +214,23 @@ pub(super) fn run_heads<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Ke
     }
 }
 
-/// Runs the prior's networks at (q, nv, qdd); leaves their outputs in `nets64`.
-fn run_networks<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, qdd_zero: bool) {
+/// Rows of a second-order network's pass of Hessian-vector products: the value, 2n + 2
+/// Jacobian rows (the basis, then (0, qdd) and (qd, 0)), and n x 2 Hessian rows.
+pub(super) fn hvp_rows(n: usize) -> usize {
+    3 + 4 * n
+}
+
+/// Runs the prior's networks at (q, nv, qdd); leaves their outputs in `nets64`. With
+/// `hvp` (an inverse query), networks with `forces_hvp` carry only the Hessian-vector
+/// products along (0, qdd) and (qd, 0).
+fn run_networks<T: Real>(
+    d: &DelanNet<T>,
+    s: &mut Scratch<T>,
+    kernel: Kernel,
+    qdd_zero: bool,
+    hvp: bool,
+) {
+    s.hvp_pass = hvp;
     let n = s.q.len();
     for (c, out64) in d.networks.iter().zip(s.nets64.iter_mut()) {
         let fw = c.features.width(n);
@@ -262,18 +284,44 @@ fn run_networks<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, qd
                 };
             }
         }
+        let products = hvp && c.forces_hvp;
+        // A pass of Hessian-vector products appends the directions (0, qdd) and (qd, 0)
+        // (rows 2n + 1 and 2n + 2) and takes them as the only second directions.
+        let (jac_rows, second, rows_out) = if products {
+            for (d, row) in [m + 1, m + 2].into_iter().enumerate() {
+                let row = &mut na[row * w..row * w + inputs];
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = if d == 0 {
+                        if j >= fw && j < fw + n {
+                            T::from_f64(qdd[j - fw])
+                        } else {
+                            T::ZERO
+                        }
+                    } else if j < fw {
+                        T::from_f64((0..n).map(|k| s.qd[k] * s.fj[k * fw + j]).sum())
+                    } else {
+                        T::ZERO
+                    };
+                }
+            }
+            (m + 2, (m, 2), hvp_rows(n))
+        } else {
+            (m, (0, m), c.rows)
+        };
         let (mut src, mut dst) = (&mut s.na, &mut s.nb);
         let mut x_stride = w;
         let mut first = true;
         for layer in &c.layers {
-            // The first layer's input Hessian is zero: only rows 0..=m need the product.
-            let rows = if first { 1 + m } else { c.rows };
+            // The first layer's input Hessian is zero: only the value and Jacobian rows
+            // need the product.
+            let rows = if first { 1 + jac_rows } else { rows_out };
             layer.apply2(
                 src,
                 x_stride,
                 rows,
                 first,
                 n,
+                (jac_rows, second),
                 dst,
                 kernel,
                 (&mut s.va, &mut s.vd, &mut s.vdd),
@@ -283,10 +331,10 @@ fn run_networks<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, qd
             first = false;
             std::mem::swap(&mut src, &mut dst);
         }
-        // Output rows: value, 2n Jacobian rows, 2n^2 Hessian rows, each out_stride wide.
+        // Output rows: value, the Jacobian rows, the Hessian rows, each out_stride wide.
         widen(
-            &src[..c.rows * out_stride],
-            &mut out64[..c.rows * out_stride],
+            &src[..rows_out * out_stride],
+            &mut out64[..rows_out * out_stride],
         );
     }
 }
@@ -295,7 +343,8 @@ fn run_networks<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, qd
 /// ends its iteration (the black-box Hamiltonian's own budget is at most 101 steps).
 const MAX_IMPLICIT_PASSES: usize = 1000;
 
-/// Runs the prior's networks at the loaded state (q, qd, qdd, or qdd = 0 with `qdd_zero`).
+/// Runs the prior's networks at the loaded state (q, qd, qdd, or qdd = 0 with `qdd_zero`;
+/// `hvp` for an inverse query, see [`run_networks`]).
 /// For a prior whose networks read a solved input in qd's slot
 /// ([`ScalarPrior::implicit_step`]), repeats the pass at each iterate it asks for; the
 /// networks' outputs are then those at the solution. An error where the solve failed.
@@ -304,9 +353,10 @@ pub(super) fn run_networks_solved<T: Real>(
     s: &mut Scratch<T>,
     kernel: Kernel,
     qdd_zero: bool,
+    hvp: bool,
 ) -> Result<()> {
     s.nv.copy_from_slice(&s.qd);
-    run_networks(d, s, kernel, qdd_zero);
+    run_networks(d, s, kernel, qdd_zero, hvp);
     for iteration in 0..MAX_IMPLICIT_PASSES {
         let mut next = std::mem::take(&mut s.nv_next);
         let step = with_views(d, s, |prior, x, _| {
@@ -317,7 +367,7 @@ pub(super) fn run_networks_solved<T: Real>(
             ImplicitStep::Done => return Ok(()),
             ImplicitStep::Again => {
                 std::mem::swap(&mut s.nv, &mut s.nv_next);
-                run_networks(d, s, kernel, qdd_zero);
+                run_networks(d, s, kernel, qdd_zero, hvp);
             }
             ImplicitStep::Failed { what, reason } => {
                 return Err(Error::Numerical {
@@ -364,27 +414,36 @@ pub(super) fn with_views<T: Real, R>(
         value: &[],
         jac: &[],
         hess: &[],
+        hvp: &[],
         stride: 0,
     };
     let mut nets = [no_net; MAX_NETWORKS];
     for (j, c) in d.networks.iter().enumerate() {
         let st = c.layers.last().map_or(0, |l| l.stride);
         let buf = &s.nets64[j];
-        nets[j] = if c.second_order {
-            let m = 2 * n;
-            NetView {
+        let m = 2 * n;
+        nets[j] = match (c.second_order, s.hvp_pass && c.forces_hvp) {
+            (true, false) => NetView {
                 value: &buf[..st],
                 jac: &buf[st..(1 + m) * st],
-                hess: &buf[(1 + m) * st..],
+                hess: &buf[(1 + m) * st..c.rows * st],
+                hvp: &[],
                 stride: st,
-            }
-        } else {
-            NetView {
+            },
+            (true, true) => NetView {
+                value: &buf[..st],
+                jac: &buf[st..(1 + m) * st],
+                hess: &[],
+                hvp: &buf[(3 + m) * st..hvp_rows(n) * st],
+                stride: st,
+            },
+            (false, _) => NetView {
                 value: &buf[..st],
                 jac: &[],
                 hess: &[],
+                hvp: &[],
                 stride: st,
-            }
+            },
         };
     }
     let x = ScalarInput {

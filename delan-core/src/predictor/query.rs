@@ -68,7 +68,7 @@ impl<T: Real> Predictor<T> {
         let q64 = std::mem::take(&mut s.q);
         run_heads(d, s, self.kernel, &q64);
         s.q = q64;
-        run_networks_solved(d, s, self.kernel, !with_qdd)?;
+        run_networks_solved(d, s, self.kernel, !with_qdd, with_qdd)?;
         let s = &mut self.s;
         with_views(d, s, |prior, x, forces| {
             let x = ScalarInput {
@@ -358,7 +358,7 @@ impl<T: Real> Predictor<T> {
         let q64 = std::mem::take(&mut s.q);
         run_heads(d, s, self.kernel, &q64);
         s.q = q64;
-        run_networks_solved(d, s, self.kernel, true)?;
+        run_networks_solved(d, s, self.kernel, true, false)?;
         let mut h = std::mem::take(&mut s.h);
         with_views(d, s, |prior, x, _| prior.mass_matrix(&x, &mut h));
         s.h = h;

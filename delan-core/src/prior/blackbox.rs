@@ -216,6 +216,17 @@ impl ScalarPrior for CompiledBlackbox {
     fn forces(&mut self, x: &ScalarInput<'_>, out: &mut ScalarForces) {
         let v = &x.networks[0];
         let n = self.n;
+        // An inverse query carries the two Hessian-vector products alone (forces_hvp).
+        if !v.hvp.is_empty() {
+            for i in 0..n {
+                out.coriolis[i] = v.hvp[(2 * i + 1) * v.stride];
+                out.gravity[i] = -v.jac[i * v.stride];
+                if x.qdd.is_some() {
+                    out.inertial[i] = v.hvp[2 * i * v.stride];
+                }
+            }
+            return;
+        }
         for i in 0..n {
             let mut c = 0.0;
             for (j, v_j) in x.qd.iter().enumerate() {

@@ -36,12 +36,16 @@ impl HeadView<'_> {
 
 /// A network's output for one sample: the value and, for second-order networks over
 /// x = (q, qd) (m = 2n directions), `jac[k * stride + i] = d y_i / d x_k` and
-/// `hess[(r * m + k) * stride + i] = d2 y_i / d qd_r d x_k`.
+/// `hess[(r * m + k) * stride + i] = d2 y_i / d qd_r d x_k`. In an inverse query, a network
+/// with [`crate::prior::NetworkSpec::forces_hvp`] carries instead of `hess` (then empty)
+/// only the Hessian-vector products `hvp[(r * 2) * stride + i] = (d2 y_i / d qd_r d qd) qdd`
+/// and `hvp[(r * 2 + 1) * stride + i] = (d2 y_i / d qd_r d q) qd`.
 #[derive(Clone, Copy, Debug)]
 pub struct NetView<'a> {
     pub value: &'a [f64],
     pub jac: &'a [f64],
     pub hess: &'a [f64],
+    pub hvp: &'a [f64],
     pub stride: usize,
 }
 
