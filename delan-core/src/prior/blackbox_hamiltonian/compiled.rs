@@ -67,17 +67,25 @@ impl CompiledBlackboxHamiltonian {
         v.jac[(self.n + i) * v.stride] + self.kinetic * p[i]
     }
 
-    /// H_pp at the view into `self.lu`, factorised (LU with pivoting: H_pp need not be
-    /// definite); the error names the matrix as the candle prior's does.
-    fn factor_h_pp(&mut self, v: &NetView<'_>) -> Result<(), String> {
+    /// H_pp = d2H/dp2 at the view (the c I included) into `out`, n x n row-major.
+    fn h_pp(&self, v: &NetView<'_>, out: &mut [f64]) {
         let n = self.n;
         for i in 0..n {
             for k in 0..n {
-                self.lu[i * n + k] =
-                    self.hess(v, i, n + k) + if i == k { self.kinetic } else { 0.0 };
+                let c = if i == k { self.kinetic } else { 0.0 };
+                out[i * n + k] = self.hess(v, i, n + k) + c;
             }
         }
-        linalg::lu(&mut self.lu, &mut self.perm, n).map_err(|e| format!("{NAME}: d2H/dp2: {e}"))
+    }
+
+    /// H_pp at the view into `self.lu`, factorised (LU with pivoting: H_pp need not be
+    /// definite); the error names the matrix as the candle prior's does.
+    fn factor_h_pp(&mut self, v: &NetView<'_>) -> Result<(), String> {
+        let mut lu = std::mem::take(&mut self.lu);
+        self.h_pp(v, &mut lu);
+        self.lu = lu;
+        linalg::lu(&mut self.lu, &mut self.perm, self.n)
+            .map_err(|e| format!("{NAME}: d2H/dp2: {e}"))
     }
 
     /// H_pp^-1 b in place, with the factor of [`Self::factor_h_pp`].
@@ -204,13 +212,7 @@ impl ScalarPrior for CompiledBlackboxHamiltonian {
     }
 
     fn inverse_mass_matrix(&mut self, x: &ScalarInput<'_>, minv: &mut [f64]) -> bool {
-        let v = &x.networks[0];
-        let n = self.n;
-        for i in 0..n {
-            for k in 0..n {
-                minv[i * n + k] = self.hess(v, i, n + k) + if i == k { self.kinetic } else { 0.0 };
-            }
-        }
+        self.h_pp(&x.networks[0], minv);
         true
     }
 }
