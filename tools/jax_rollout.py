@@ -6,6 +6,9 @@ models, at batch 1 and 512, after warm-up, in RK4 steps per second:
 
   lagrangian   `jax_DeLaN_model.forward_model` on `structured_lagrangian_fn`, state (q, qd)
   hamiltonian  `jax_HNN_model.forward_model` on `structured_hamiltonian_fn`, state (q, p)
+  blackbox-hamiltonian  `jax_HNN_model.forward_model` on `blackbox_hamiltonian_fn` (one MLP
+               H([cos q, sin q, p]) -> 1), state (q, p); no Legendre map, where delan's
+               blackbox-hamiltonian prior integrates (q, qd) and finds p by Newton's method
 
 The configuration is delan's benchmark's (delan-bench/src/cmd/bench.rs, `fn rollouts`): 2 dof,
 two hidden layers of 64 tanh units, the public code's [cos q, sin q] features (its networks
@@ -85,9 +88,12 @@ def main():
     n_dof, dt = 2, 0.01
     shape = (64, 64)
     dtype = jnp.float64 if args.x64 else jnp.float32
+    # name: (energy function, forward model, diagonal shift, the forward model's keyword)
     models = {
-        "lagrangian": (delan.structured_lagrangian_fn, delan.forward_model, 2.0),
-        "hamiltonian": (hnn.structured_hamiltonian_fn, hnn.forward_model, 0.0),
+        "lagrangian": (delan.structured_lagrangian_fn, delan.forward_model, 2.0, "lagrangian"),
+        "hamiltonian": (hnn.structured_hamiltonian_fn, hnn.forward_model, 0.0, "hamiltonian"),
+        "blackbox-hamiltonian": (
+            hnn.blackbox_hamiltonian_fn, hnn.forward_model, 0.0, "hamiltonian"),
     }
     out = {
         "jax": jax.__version__,
@@ -101,7 +107,7 @@ def main():
         "integrator": "rk4",
         "dt": dt,
     }
-    for name, (energy_fn, forward_fn, shift) in models.items():
+    for name, (energy_fn, forward_fn, shift, keyword) in models.items():
         fn = hk.transform(
             functools.partial(
                 energy_fn,
@@ -115,8 +121,7 @@ def main():
         z = jnp.zeros(n_dof, dtype)
         params = fn.init(jax.random.PRNGKey(0), z, z)
         params = jax.tree.map(lambda a: a.astype(dtype), params)
-        # The energy function's keyword: `lagrangian` or `hamiltonian`.
-        fwd = functools.partial(forward_fn, n_dof=n_dof, **{name: fn.apply})
+        fwd = functools.partial(forward_fn, n_dof=n_dof, **{keyword: fn.apply})
 
         @jax.jit
         def step(params, x0, x1, u):
@@ -177,7 +182,7 @@ def main():
     print(f"jax {out['jax']} ({out['dtype']}, {out['backend']}), RK4 steps per second:")
     for name in models:
         for k, val in out[name].items():
-            print(f"  {name:12s} {k:22s} {val:12.0f}")
+            print(f"  {name:20s} {k:22s} {val:12.0f}")
 
 
 if __name__ == "__main__":
