@@ -223,24 +223,34 @@ impl<T: Real> Layer<T> {
             }
         }
         let base = 1 + m;
+        // Rows as slices of the layer's width, so the inner loops carry no index checks
+        // and vectorise.
+        let (vd, vdd) = (&vd[..out], &vdd[..out]);
         for r in 0..n {
+            let da_r = &ja[(n + r) * w..(n + r) * w + out];
             for kk in 0..seconds {
                 let (row, k) = (base + r * seconds + kk, first_second + kk);
-                for i in 0..out {
-                    let da_r = ja[(n + r) * w + i];
-                    let da_k = ja[k * w + i];
-                    let prev = if zero_hessian {
-                        0.0
-                    } else {
-                        y[row * w + i].to_f64()
-                    };
-                    y[row * w + i] = T::from_f64(vdd[i] * da_r * da_k + vd[i] * prev);
+                let da_k = &ja[k * w..k * w + out];
+                let y_row = &mut y[row * w..row * w + out];
+                if zero_hessian {
+                    for i in 0..out {
+                        y_row[i] = T::from_f64(vdd[i] * da_r[i] * da_k[i]);
+                    }
+                } else {
+                    for i in 0..out {
+                        let prev = y_row[i].to_f64();
+                        y_row[i] = T::from_f64(vdd[i] * da_r[i] * da_k[i] + vd[i] * prev);
+                    }
                 }
             }
         }
         for k in 0..m {
+            let (da_k, y_row) = (
+                &ja[k * w..k * w + out],
+                &mut y[(1 + k) * w..(1 + k) * w + out],
+            );
             for i in 0..out {
-                y[(1 + k) * w + i] = T::from_f64(vd[i] * ja[k * w + i]);
+                y_row[i] = T::from_f64(vd[i] * da_k[i]);
             }
         }
         for i in 0..out {
