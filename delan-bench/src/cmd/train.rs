@@ -547,8 +547,16 @@ pub fn run_eval(args: EvalArgs, registry: &Registry) -> Result<()> {
             );
             for h in &r.horizons {
                 println!(
-                    "{:>10}  after {:>5} steps: position {:.3e}  velocity {:.3e}",
-                    "", h.steps, h.q_mse, h.qd_mse
+                    "{:>10}  after {:>5} steps: position {:.3e}  velocity {:.3e}{}",
+                    "",
+                    h.steps,
+                    h.q_mse,
+                    h.qd_mse,
+                    if h.diverged > 0 {
+                        format!("  ({} windows diverged by then)", h.diverged)
+                    } else {
+                        String::new()
+                    }
                 );
             }
         }

@@ -19,7 +19,8 @@ pub struct RolloutOptions {
     pub dt: Option<f64>,
 }
 
-/// The errors after `steps` steps, averaged over the windows that stayed finite.
+/// The errors after `steps` steps, averaged over the windows whose state was still finite
+/// then.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HorizonError {
     pub steps: usize,
@@ -27,6 +28,11 @@ pub struct HorizonError {
     pub q_mse: f64,
     /// mean_w sum_j (qd_hat - qd)_j^2 after `steps` steps.
     pub qd_mse: f64,
+    /// Windows whose state stopped being finite within `steps` steps (left out of the two
+    /// means): a window that diverges at step 90 still counts in the 1- and 10-step errors.
+    /// Results written before the count read 0.
+    #[serde(default)]
+    pub diverged: usize,
 }
 
 /// Rollout errors over every window of a set of trajectories.
@@ -34,7 +40,8 @@ pub struct HorizonError {
 pub struct RolloutMetrics {
     pub integrator: Integrator,
     pub windows: usize,
-    /// Windows whose state stopped being finite (left out of the errors).
+    /// Windows whose state stopped being finite within the longest horizon (each
+    /// horizon's own count is [`HorizonError::diverged`]).
     pub diverged: usize,
     /// At 1, 10, 100, ... steps up to and including `steps`.
     pub horizons: Vec<HorizonError>,
@@ -90,7 +97,8 @@ pub fn evaluate_rollouts(
     }
     let n = model.n_dof();
     let hs = horizons(opts.steps);
-    let mut sums = vec![(0.0, 0.0); hs.len()];
+    // Per horizon: sums of the two errors and the windows scored (finite by then).
+    let mut sums = vec![(0.0, 0.0, 0usize); hs.len()];
     let (mut windows, mut diverged) = (0, 0);
     // Batches of windows by step length, in order of first appearance.
     let mut groups: Vec<(f64, Vec<(&Trajectory, usize)>)> = Vec::new();
@@ -120,22 +128,24 @@ pub fn evaluate_rollouts(
         g.1.extend(starts.map(|s| (*t, s)));
     }
     for (dt, ws) in &groups {
-        let gather = |ws: &[(&Trajectory, usize)]| {
+        let gather = |ws: &[(&Trajectory, usize)], steps: usize| {
             let (mut q0, mut qd0) = (Vec::new(), Vec::new());
-            let mut tau = vec![0.0; opts.steps * ws.len() * n];
+            let mut tau = vec![0.0; steps * ws.len() * n];
             for (b, (t, s)) in ws.iter().enumerate() {
                 q0.extend_from_slice(&t.q[s * n..(s + 1) * n]);
                 qd0.extend_from_slice(&t.qd[s * n..(s + 1) * n]);
-                for k in 0..opts.steps {
+                for k in 0..steps {
                     let at = (k * ws.len() + b) * n;
                     tau[at..at + n].copy_from_slice(&t.tau[(s + k) * n..(s + k + 1) * n]);
                 }
             }
             (q0, qd0, tau)
         };
-        let mut score = |ws: &[(&Trajectory, usize)], r: &super::Rollout| {
+        // Scores the horizons `which` (indices into `hs`) of a rollout of the windows `ws`.
+        let mut score = |ws: &[(&Trajectory, usize)], r: &super::Rollout, which: &[usize]| {
             for (b, (t, s)) in ws.iter().enumerate() {
-                for (h, &k) in hs.iter().enumerate() {
+                for &h in which {
+                    let k = hs[h];
                     let m = (s + k) * n;
                     let p = b * n;
                     let dq: f64 = (0..n)
@@ -146,19 +156,34 @@ pub fn evaluate_rollouts(
                         .sum();
                     sums[h].0 += dq;
                     sums[h].1 += dv;
+                    sums[h].2 += 1;
                 }
             }
         };
+        let all: Vec<usize> = (0..hs.len()).collect();
         windows += ws.len();
-        let (q0, qd0, tau) = gather(ws);
+        let (q0, qd0, tau) = gather(ws, opts.steps);
         match rollout(model, opts.integrator, *dt, &q0, &qd0, &tau) {
-            Ok(r) => score(ws, &r),
+            Ok(r) => score(ws, &r, &all),
             Err(crate::Error::Numerical { .. }) => {
                 for w in ws.chunks(1) {
-                    let (q0, qd0, tau) = gather(w);
+                    let (q0, qd0, tau) = gather(w, opts.steps);
                     match rollout(model, opts.integrator, *dt, &q0, &qd0, &tau) {
-                        Ok(r) => score(w, &r),
-                        Err(crate::Error::Numerical { .. }) => diverged += 1,
+                        Ok(r) => score(w, &r, &all),
+                        Err(crate::Error::Numerical { .. }) => {
+                            diverged += 1;
+                            // The horizons it reached still count: each replayed up to its
+                            // own length (the torques of the first k steps are the same),
+                            // the first one that diverges ending the window.
+                            for (h, &k) in hs.iter().enumerate() {
+                                let (q0, qd0, tau) = gather(w, k);
+                                match rollout(model, opts.integrator, *dt, &q0, &qd0, &tau) {
+                                    Ok(r) => score(w, &r, &[h]),
+                                    Err(crate::Error::Numerical { .. }) => break,
+                                    Err(e) => return Err(e),
+                                }
+                            }
+                        }
                         Err(e) => return Err(e),
                     }
                 }
@@ -173,7 +198,13 @@ pub fn evaluate_rollouts(
             "no trajectory is longer than the rollout's steps",
         );
     }
-    let kept = (windows - diverged).max(1) as f64;
+    let mean = |sum: f64, kept: usize| {
+        if kept == 0 {
+            f64::NAN
+        } else {
+            sum / kept as f64
+        }
+    };
     Ok(RolloutMetrics {
         integrator: opts.integrator,
         windows,
@@ -181,18 +212,11 @@ pub fn evaluate_rollouts(
         horizons: hs
             .iter()
             .zip(&sums)
-            .map(|(&steps, &(q, qd))| HorizonError {
+            .map(|(&steps, &(q, qd, kept))| HorizonError {
                 steps,
-                q_mse: if diverged == windows {
-                    f64::NAN
-                } else {
-                    q / kept
-                },
-                qd_mse: if diverged == windows {
-                    f64::NAN
-                } else {
-                    qd / kept
-                },
+                q_mse: mean(q, kept),
+                qd_mse: mean(qd, kept),
+                diverged: windows - kept,
             })
             .collect(),
     })
@@ -221,16 +245,12 @@ mod tests {
         }
     }
 
-    /// A trajectory of the double integrator sampled exactly: the rollout errors are zero
-    /// at every horizon, a model that is off by a constant acceleration a has the errors
-    /// (1/2 a (k dt)^2)^2 and (a k dt)^2 per joint, and a trajectory without uniform time
-    /// stamps is refused.
-    #[test]
-    fn rollout_errors_are_the_integrated_model_error() {
-        let (n, len, dt) = (2, 40, 0.1);
+    /// The double integrator's exact trajectory from rest, tau = 1 on joint 0 and -2 on
+    /// joint 1, `len` samples `dt` apart.
+    fn exact(len: usize, dt: f64) -> Trajectory {
         let mut t = Trajectory {
             label: "exact".into(),
-            n_dof: n,
+            n_dof: 2,
             t: Some((0..len).map(|i| i as f64 * dt).collect()),
             q: Vec::new(),
             qd: Vec::new(),
@@ -238,7 +258,6 @@ mod tests {
             tau: Vec::new(),
             truth: None,
         };
-        // tau = 1 on joint 0, -2 on joint 1, from rest at the origin.
         for i in 0..len {
             let s = i as f64 * dt;
             for a in [1.0, -2.0] {
@@ -248,6 +267,70 @@ mod tests {
                 t.tau.push(a);
             }
         }
+        t
+    }
+
+    /// A model that is exact until joint 0 passes 1 rad, then NaN: the windows of the exact
+    /// trajectory starting at q_0 = 0, 0.125, 0.5, 1.125, 2, 3.125 (s = 0, 0.5, ..., 2.5)
+    /// pass it within 10 steps of 0.1 s from the second on, within the first step from the
+    /// fourth on. Each horizon counts the windows that diverged by then and averages the
+    /// others, so the windows that diverge late still count at 1 step.
+    #[test]
+    fn a_window_that_diverges_late_still_counts_at_the_horizons_it_reached() {
+        struct Brittle;
+        impl ForwardStep for Brittle {
+            fn n_dof(&self) -> usize {
+                2
+            }
+            fn accelerations(
+                &mut self,
+                q: &[f64],
+                _qd: &[f64],
+                tau: &[f64],
+                qdd: &mut [f64],
+            ) -> Result<()> {
+                for (i, o) in qdd.iter_mut().enumerate() {
+                    *o = if q[i - i % 2] > 1.0 { f64::NAN } else { tau[i] };
+                }
+                Ok(())
+            }
+        }
+        let t = exact(40, 0.1);
+        let opts = RolloutOptions {
+            steps: 10,
+            stride: 5,
+            integrator: Integrator::Rk4,
+            dt: None,
+        };
+        let m = evaluate_rollouts(&mut Brittle, &[&t], &opts).unwrap();
+        assert_eq!((m.windows, m.diverged), (6, 5));
+        let counts: Vec<(usize, usize)> =
+            m.horizons.iter().map(|h| (h.steps, h.diverged)).collect();
+        assert_eq!(counts, vec![(1, 3), (10, 5)]);
+        for h in &m.horizons {
+            assert!(h.q_mse < 1e-24 && h.qd_mse < 1e-24, "{h:?}");
+        }
+        // Every window diverged within the first step: no error is defined, NaN, not 0.
+        let late = Trajectory {
+            q: t.q.iter().map(|q| q + 5.0).collect(),
+            ..t
+        };
+        let m = evaluate_rollouts(&mut Brittle, &[&late], &opts).unwrap();
+        assert_eq!(m.diverged, 6);
+        assert!(m
+            .horizons
+            .iter()
+            .all(|h| h.q_mse.is_nan() && h.diverged == 6));
+    }
+
+    /// A trajectory of the double integrator sampled exactly: the rollout errors are zero
+    /// at every horizon, a model that is off by a constant acceleration a has the errors
+    /// (1/2 a (k dt)^2)^2 and (a k dt)^2 per joint, and a trajectory without uniform time
+    /// stamps is refused.
+    #[test]
+    fn rollout_errors_are_the_integrated_model_error() {
+        let (n, dt) = (2, 0.1);
+        let mut t = exact(40, dt);
         let opts = RolloutOptions {
             steps: 10,
             stride: 5,
