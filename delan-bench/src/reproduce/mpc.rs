@@ -105,8 +105,9 @@ pub struct Settings {
 /// The rows, in table order.
 pub(crate) const ROWS: [MpcRow; 5] = MpcRow::ALL;
 
-/// The tuning seed of the learning-rate choice: no scored run uses it.
-const TUNE_SEED: u64 = 1_000_000;
+/// The tuning seed of the learning-rate choice: no scored run uses it (forward-rollout's
+/// choice too).
+pub(crate) const TUNE_SEED: u64 = 1_000_000;
 /// ChaCha stream of `aba-perturbed`'s factors (the plant's own are stream
 /// [`PLANT_INERTIA_STREAM`] of the data seed).
 const MODEL_PERTURBATION_STREAM: u64 = 0x6d70_6331;
@@ -227,14 +228,17 @@ pub struct Mpc {
     pub runs: Vec<MpcRun>,
 }
 
-/// A robot's plant and data.
-struct Setup {
-    robot: Robot,
+/// A robot's plant and data (forward-rollout's WAM data too).
+pub(crate) struct Setup {
+    pub(crate) robot: Robot,
     /// The plant's rigid body (inertias perturbed as its preset says, from the data seed).
-    model: delan_sim::Model,
-    friction: Option<Friction>,
-    train: Vec<Trajectory>,
-    validation: Vec<Trajectory>,
+    pub(crate) model: delan_sim::Model,
+    pub(crate) friction: Option<Friction>,
+    pub(crate) train: Vec<Trajectory>,
+    pub(crate) validation: Vec<Trajectory>,
+    /// The test cosines at 1x as the plant's data (the references' trajectories, each
+    /// `duration` long): what forward-rollout replays.
+    pub(crate) test: Vec<Trajectory>,
     /// The test references at every scale, (scale, reference).
     references: Vec<(f64, Reference)>,
     /// MPPI's noise per joint.
@@ -242,7 +246,8 @@ struct Setup {
 }
 
 impl Setup {
-    fn new(ctx: &Ctx, s: &Settings, r: &RobotSettings) -> Result<Self> {
+    /// The plant of `r` and its training, validation and test cosines, drawn as `s` says.
+    pub(crate) fn new(ctx: &Ctx, s: &Settings, r: &RobotSettings) -> Result<Self> {
         let mut robot = ctx.catalog.robot(&r.robot)?.clone();
         let full = robot.model()?;
         for j in &r.lock {
@@ -301,6 +306,7 @@ impl Setup {
         };
         let train = set("train-")?;
         let validation = set("val-")?;
+        let test = set("test-")?;
         let mut references = Vec::new();
         for &scale in &s.scales {
             for name in family
@@ -330,12 +336,13 @@ impl Setup {
             friction,
             train,
             validation,
+            test,
             references,
             sigma,
         })
     }
 
-    fn n(&self) -> usize {
+    pub(crate) fn n(&self) -> usize {
         self.model.nv()
     }
 
@@ -363,7 +370,7 @@ impl Setup {
     }
 }
 
-fn samples(t: &[Trajectory]) -> Result<Samples> {
+pub(crate) fn samples(t: &[Trajectory]) -> Result<Samples> {
     let refs: Vec<&Trajectory> = t.iter().collect();
     Ok(Samples::from_trajectories(&refs)?)
 }
@@ -378,11 +385,36 @@ fn train_row(
     seed: u64,
 ) -> Result<(Model, Option<f64>)> {
     let (config, fit) = setup.config(s, row)?;
-    let train = samples(&setup.train)?;
-    let val = samples(&setup.validation)?;
-    let model = Model::new(&config, &ctx.catalog.registry, DType::F32, seed)?;
+    fit_scored(
+        ctx,
+        &config,
+        fit,
+        (&samples(&setup.train)?, &samples(&setup.validation)?),
+        s.steps,
+        lr,
+        seed,
+    )
+    .with_context(|| format!("training {row} on {}", setup.robot.name))
+}
+
+/// A fresh model of `config` trained by `fit` on `sets.0` for `steps` gradient steps
+/// (batches of 512, the normalised loss), and its validation score on `sets.1` by the same
+/// objective: the torque MSE mean_b sum_j (tau_hat - tau)_j^2 for the inverse fit, the
+/// acceleration MSE mean_b sum_j (qdd_hat - qdd)_j^2 for the forward and combined fits
+/// (None if it is not finite). What mpc and forward-rollout choose each row's rate by.
+pub(crate) fn fit_scored(
+    ctx: &Ctx,
+    config: &ModelConfig,
+    fit: Fit,
+    sets: (&Samples, &Samples),
+    steps: usize,
+    lr: f64,
+    seed: u64,
+) -> Result<(Model, Option<f64>)> {
+    let (train, val) = sets;
+    let model = Model::new(config, &ctx.catalog.registry, DType::F32, seed)?;
     let cfg = TrainConfig {
-        epochs: super::common::epochs_for_steps(s.steps, train.len(), 512),
+        epochs: super::common::epochs_for_steps(steps, train.len(), 512),
         batch_size: 512,
         lr,
         loss: LossKind::Normalized,
@@ -390,13 +422,26 @@ fn train_row(
         seed,
         ..TrainConfig::default()
     };
-    delan_core::train(&model, &train, None, &cfg, &mut |_| {})
-        .with_context(|| format!("training {row} on {}", setup.robot.name))?;
+    delan_core::train(&model, train, None, &cfg, &mut |_| {})?;
     let score = match fit {
-        Fit::Inverse => evaluate(&model, &val).map(|m| m.torque_mse),
-        _ => evaluate_forward(&model, &val).map(|m| m.acceleration_mse),
+        Fit::Inverse => evaluate(&model, val).map(|m| m.torque_mse),
+        _ => evaluate_forward(&model, val).map(|m| m.acceleration_mse),
     };
     Ok((model, score.ok().filter(|v| v.is_finite())))
+}
+
+/// The rate of `row` on `robot` with the lowest validation score, a failed run scoring
+/// +inf (ties: the first in the grid); None if the row was not tuned there.
+pub(crate) fn chosen_rate(tuning: &[TuneScore], robot: &str, row: &str) -> Option<f64> {
+    tuning
+        .iter()
+        .filter(|t| t.robot == robot && t.row == row)
+        .min_by(|a, b| {
+            a.score
+                .unwrap_or(f64::INFINITY)
+                .total_cmp(&b.score.unwrap_or(f64::INFINITY))
+        })
+        .map(|t| t.lr)
 }
 
 #[derive(Debug)]
@@ -445,23 +490,12 @@ pub fn run(ctx: &Ctx) -> Result<Mpc> {
                 score,
             })
         })?;
-    let chosen = |robot: &str, row: &str| -> Option<f64> {
-        tuning
-            .iter()
-            .filter(|t| t.robot == robot && t.row == row)
-            .min_by(|a, b| {
-                a.score
-                    .unwrap_or(f64::INFINITY)
-                    .total_cmp(&b.score.unwrap_or(f64::INFINITY))
-            })
-            .map(|t| t.lr)
-    };
     let mut jobs = Vec::new();
     for (robot, setup) in setups.iter().enumerate() {
         for seed in 0..ctx.profile.seeds as u64 {
             for row in ROWS {
                 let lr = if learned.contains(&row) {
-                    chosen(&setup.robot.name, row.name())
+                    chosen_rate(&tuning, &setup.robot.name, row.name())
                 } else {
                     None
                 };
@@ -539,7 +573,9 @@ fn run_one(
     })
 }
 
-fn rigid(model: delan_sim::Model, friction: &Option<Friction>) -> RigidStep {
+/// delan-sim's ABA of `model`, with `friction` if the plant has it: the plant's own
+/// forward dynamics qdd = M^-1 (tau - c - g - tau_f(qd)).
+pub(crate) fn rigid(model: delan_sim::Model, friction: &Option<Friction>) -> RigidStep {
     let step = RigidStep::new(model);
     match friction {
         Some(f) => step.with_friction(f.clone()),
