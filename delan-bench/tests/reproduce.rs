@@ -23,8 +23,10 @@ fn out_dir(name: &str) -> PathBuf {
 }
 
 /// Fields that are legitimately absent (`None`) in some experiments: plant parts, prior and
-/// baseline settings left at "none", a run that never stopped early.
-const OPTIONAL: [&str; 8] = [
+/// baseline settings left at "none", a run that never stopped early, a reference row's
+/// learning rate, forward-rollout's error at a horizon by which every window diverged
+/// (counted in the horizon's `diverged`).
+const OPTIONAL: [&str; 11] = [
     "activation",
     "friction",
     "noise",
@@ -33,6 +35,9 @@ const OPTIONAL: [&str; 8] = [
     "width",
     "depth",
     "stopped_after",
+    "lr",
+    "q_mse",
+    "qd_mse",
 ];
 
 /// Every number in the JSON is finite (serde_json writes NaN and infinities as null, so a
@@ -150,6 +155,7 @@ fn every_experiment_runs_on_the_test_profile() {
         "baselines",
         "long-term",
         "payload",
+        "forward-rollout",
     ] {
         let v = read(&out, &format!("{name}.json"));
         assert_finite(&v, name);
@@ -223,8 +229,48 @@ fn every_experiment_runs_on_the_test_profile() {
     assert!(pl
         .iter()
         .all(|r| r["passes"].as_array().unwrap().len() == 2));
+    // forward-rollout: per data set the true model once and the five learned rows (one
+    // seed). The true model replays every window (19 on the characters a, d, e: windows of
+    // 20 steps every 20 samples) without diverging, its position error grows with the
+    // horizon, and every learned row (20 gradient steps) ends above it.
+    let fr = runs("forward-rollout.json", "runs");
+    assert_eq!(fr.len(), 2 * (1 + 5));
+    let errors = |r: &Value| -> Vec<(u64, f64, u64)> {
+        r["horizons"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|h| {
+                (
+                    h["steps"].as_u64().unwrap(),
+                    h["q_mse"].as_f64().unwrap(),
+                    h["diverged"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    for data in ["characters", "wam7"] {
+        let of: Vec<&Value> = fr.iter().filter(|r| r["data"] == data).collect();
+        let truth: &Value = of.iter().find(|r| r["row"] == "aba-true").unwrap();
+        let t = errors(truth);
+        assert_eq!(t.iter().map(|h| h.0).collect::<Vec<_>>(), [1, 10, 20]);
+        assert!(t.iter().all(|h| h.2 == 0), "{data}: {t:?}");
+        assert!(t.windows(2).all(|w| w[0].1 < w[1].1), "{data}: {t:?}");
+        if data == "characters" {
+            assert_eq!(truth["windows"], 19);
+        }
+        for r in of.iter().filter(|r| r["row"] != "aba-true") {
+            let e = errors(*r);
+            assert!(e[2].1 > t[2].1, "{data} {}: {e:?} vs {t:?}", r["row"]);
+        }
+    }
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     assert!(report.contains("claims held"));
+    // forward-rollout's table of errors under its figure.
+    assert!(
+        report.contains("| aba-true |") && report.contains("e_q(20)"),
+        "{report}"
+    );
     // The report names the profile file and the SHA-256 of its text, lists the set-up
     // choices and reproduces the change log.
     let text = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/profiles/test.toml")).unwrap();

@@ -22,6 +22,7 @@ use std::time::Instant;
 mod baselines;
 pub(crate) mod common;
 mod components;
+mod forward_rollout;
 mod friction;
 mod friction_prior;
 mod long_term;
@@ -191,7 +192,7 @@ pub struct Experiment {
 }
 
 /// The experiments, in the order they run and appear in REPORT.md.
-pub const EXPERIMENTS: [Experiment; 15] = [
+pub const EXPERIMENTS: [Experiment; 16] = [
     Experiment {
         name: "offline-validation",
         what: "4.2.1, fig. 4.2 a-d: DeLaN trained offline on six characters, its torque components on a, d, e",
@@ -267,6 +268,11 @@ pub const EXPERIMENTS: [Experiment; 15] = [
         what: "5.7: MPPI tracks held-out cosines (2-dof, WAM) with forward models from DeLaN (inverse, combined loss), an FF-NN and the true and perturbed rigid body",
         stage: |c, n, po| stage(c, n, po, mpc::run, mpc::plot, mpc::claims),
     },
+    Experiment {
+        name: "forward-rollout",
+        what: "issue 30: rollout error after 1, 10, 100 steps of forward models (DeLaN with the thesis, energy, friction and Hamiltonian priors, a forward FF-NN, the true ABA) on held-out characters and WAM cosines under their measured torques",
+        stage: |c, n, po| stage_with_table(c, n, po, forward_rollout::run, forward_rollout::plot, forward_rollout::claims, |r| Some(forward_rollout::table(r))),
+    },
 ];
 
 /// Writes one file of the results (JSON, REPORT.md, a stored run, a robot file) through the
@@ -302,6 +308,28 @@ where
     R: FnOnce(&Ctx) -> Result<T>,
     P: FnOnce(&T, &Path) -> Result<()>,
     C: FnOnce(&T) -> Vec<Claim>,
+{
+    stage_with_table(ctx, name, plot_only, run, draw, claims, |_| None)
+}
+
+/// [`stage`] for an experiment whose REPORT.md section carries more than its figure:
+/// `table` writes it (Markdown) from the JSON read back, to `<name>.table.md`, which the
+/// report puts under the figure.
+fn stage_with_table<T, R, P, C, M>(
+    ctx: &Ctx,
+    name: &str,
+    plot_only: bool,
+    run: R,
+    draw: P,
+    claims: C,
+    table: M,
+) -> Result<()>
+where
+    T: Serialize + DeserializeOwned,
+    R: FnOnce(&Ctx) -> Result<T>,
+    P: FnOnce(&T, &Path) -> Result<()>,
+    C: FnOnce(&T) -> Vec<Claim>,
+    M: FnOnce(&T) -> Option<String>,
 {
     let json = ctx.out.join(format!("{name}.json"));
     let png = ctx.out.join(format!("{name}.png"));
@@ -356,6 +384,9 @@ where
     let result: T = read_json(&json)?;
     // Each figure file is written atomically by the figure functions (plot::draw).
     draw(&result, &png).with_context(|| format!("drawing {}", png.display()))?;
+    if let Some(md) = table(&result) {
+        write_atomic(&ctx.out.join(format!("{name}.table.md")), md.as_bytes())?;
+    }
     let cl = claims(&result);
     write_json(&ctx.out.join(format!("{name}.claims.json")), &cl)?;
     Ok(())
@@ -473,7 +504,7 @@ fn context(args: &ReproduceArgs, selected: &[&Experiment], catalog: &Catalog) ->
     // only after the experiments had run).
     let mut outputs = vec!["REPORT.md".to_string()];
     for e in selected {
-        for ext in ["json", "claims.json", "run.json", "png"] {
+        for ext in ["json", "claims.json", "run.json", "png", "table.md"] {
             outputs.push(format!("{}.{ext}", e.name));
         }
     }

@@ -4,7 +4,9 @@
 //! checks that refuse a profile no experiment could run with or judge by. What a run does
 //! with its profile (the context, `--plot-only`'s search for the recorded one) is
 //! [`super`]'s.
-use super::{baselines, friction_prior, long_term, mpc, noise, payload, task_space, tune};
+use super::{
+    baselines, forward_rollout, friction_prior, long_term, mpc, noise, payload, task_space, tune,
+};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -78,6 +80,9 @@ pub struct Profile {
     pub payload: payload::Settings,
     /// `mpc` (thesis 5.7): robots, data, the controller, the tuning grid and its criteria.
     pub mpc: mpc::Settings,
+    /// `forward-rollout`: the rows' priors, the character validation set, the windows and
+    /// the claim's criterion (its WAM data and budgets are `[mpc]`'s).
+    pub forward_rollout: forward_rollout::Settings,
     /// The grid of `--tune` (the `[tune]` table).
     #[serde(default)]
     pub tune: tune::Settings,
@@ -280,6 +285,18 @@ impl Profile {
         self.long_term.validate()?;
         self.payload.validate()?;
         self.mpc.validate()?;
+        self.forward_rollout.validate()?;
+        if !self
+            .mpc
+            .robots
+            .iter()
+            .any(|r| r.robot == self.forward_rollout.robot)
+        {
+            bail!(
+                "forward_rollout.robot '{}' is none of [mpc.robots]",
+                self.forward_rollout.robot
+            );
+        }
         self.tune.validate()?;
         for (robot, rows) in &self.tuned {
             if let Some((row, lr)) = rows.iter().find(|(_, l)| !(l.is_finite() && **l > 0.0)) {

@@ -283,6 +283,11 @@ pub fn write(ctx: &Ctx, total_seconds: f64, plot_only: bool) -> Result<PathBuf> 
                 "Data: [`{name}.json`]({name}.json) (figure not drawn)\n"
             );
         }
+        // An experiment's table of numbers, written from its JSON beside the claims.
+        if let Ok(table) = std::fs::read_to_string(ctx.out.join(format!("{name}.table.md"))) {
+            sections.push_str(&table);
+            sections.push('\n');
+        }
         for c in &claims {
             let verdict = c.verdict();
             counts[verdict as usize] += 1;
@@ -525,6 +530,18 @@ fn splits(ctx: &Ctx) -> String {
                 .into(),
             format!("rates: {tune}"),
             "none: the claims read the training passes".into(),
+        ],
+        [
+            "forward-rollout (characters)".into(),
+            "every character but the test and validation ones".into(),
+            format!("rates: {}", p.forward_rollout.validation.join(", ")),
+            super::splits::OFFLINE_VALIDATION_TEST.join(", "),
+        ],
+        [
+            "mpc (both robots), forward-rollout (wam7)".into(),
+            format!("{} cosines drawn for training", p.mpc.train),
+            format!("rates: {} cosines drawn for validation", p.mpc.validation),
+            format!("{} cosines drawn for test", p.mpc.test),
         ],
         [
             "friction-residual".into(),
