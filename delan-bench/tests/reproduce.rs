@@ -243,7 +243,8 @@ fn every_experiment_runs_on_the_test_profile() {
             .map(|h| {
                 (
                     h["steps"].as_u64().unwrap(),
-                    h["q_mse"].as_f64().unwrap(),
+                    // None: every window diverged by then, an infinite error.
+                    h["q_mse"].as_f64().unwrap_or(f64::INFINITY),
                     h["diverged"].as_u64().unwrap(),
                 )
             })
@@ -254,7 +255,10 @@ fn every_experiment_runs_on_the_test_profile() {
         let truth: &Value = of.iter().find(|r| r["row"] == "aba-true").unwrap();
         let t = errors(truth);
         assert_eq!(t.iter().map(|h| h.0).collect::<Vec<_>>(), [1, 10, 20]);
-        assert!(t.iter().all(|h| h.2 == 0), "{data}: {t:?}");
+        assert!(
+            t.iter().all(|h| h.1.is_finite() && h.2 == 0),
+            "{data}: {t:?}"
+        );
         assert!(t.windows(2).all(|w| w[0].1 < w[1].1), "{data}: {t:?}");
         if data == "characters" {
             assert_eq!(truth["windows"], 19);

@@ -398,7 +398,7 @@ pub fn run(ctx: &Ctx) -> Result<ForwardRollout> {
     let m = ctx.profile.mpc.clone();
     m.validate()?;
     let rows = RolloutRow::all(&s);
-    let sets = vec![
+    let sets = [
         characters(ctx, &s, &m, &rows).context("forward-rollout: the characters")?,
         plant(ctx, &s, &m, &rows).with_context(|| format!("forward-rollout: {}", s.robot))?,
     ];
@@ -732,8 +732,7 @@ pub fn table(f: &ForwardRollout) -> String {
             let (_, windows) = diverged(f, &d.name, &row, f.settings.steps);
             let _ = writeln!(
                 md,
-                "| {} | {} | {} of {windows} |",
-                row,
+                "| {row} | {} | {} of {windows} |",
                 cells.join(" | "),
                 div.join(" / ")
             );
@@ -869,26 +868,29 @@ mod tests {
         super::super::report::assert_verdicts(&c, true);
         let c = claims(&result(0.5, 1.0, 0));
         super::super::report::assert_verdicts(&c, false);
-        // The FF-NN better on the finite windows but diverging on two seeds: its 100-step
-        // error is infinite there, so DeLaN wins, and the table and claim count the
-        // windows.
-        let f = result(0.5, 1.0, 2);
+        // The FF-NN better on the finite windows but diverging on every seed: its 100-step
+        // error is infinite, so DeLaN wins, and the table and claim count the windows.
+        let f = result(0.5, 1.0, 3);
         super::super::report::assert_verdicts(&claims(&f), true);
         let k = f.settings.steps;
         assert_eq!(
-            per_seed(&f, "characters", &RolloutRow::FfnnForward, k, false)[..2],
-            [f64::INFINITY, f64::INFINITY]
+            per_seed(&f, "characters", &RolloutRow::FfnnForward, k, false),
+            [f64::INFINITY; 3]
         );
         assert_eq!(
             diverged(&f, "characters", &RolloutRow::FfnnForward, k),
-            (4, 30)
+            (6, 30)
         );
         assert_eq!(
             diverged(&f, "characters", &RolloutRow::FfnnForward, 1),
             (0, 30)
         );
-        super::super::report::assert_measured(&claims(&f)[0], "ffnn-forward");
-        assert!(table(&f).contains("| 0 / 0 / 4 of 30 |"), "{}", table(&f));
+        super::super::report::assert_measured(&claims(&f)[0], "ffnn-forward inf (6 of 30)");
+        assert!(table(&f).contains("| 0 / 0 / 6 of 30 |"), "{}", table(&f));
+        // Diverging on two seeds of three: the resamples that draw the finite seed twice
+        // read 0.5, so the seeds cannot tell.
+        let c = claims(&result(0.5, 1.0, 2));
+        assert_eq!(c[0].verdict(), super::super::report::Verdict::Inconclusive);
         // A truth that diverges gates the claim.
         let mut g = result(4.0, 1.0, 0);
         for r in g.runs.iter_mut().filter(|r| r.row == "aba-true") {
