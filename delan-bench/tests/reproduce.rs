@@ -264,7 +264,7 @@ fn every_experiment_runs_on_the_test_profile() {
             assert_eq!(truth["windows"], 19);
         }
         for r in of.iter().filter(|r| r["row"] != "aba-true") {
-            let e = errors(*r);
+            let e = errors(r);
             assert!(e[2].1 > t[2].1, "{data} {}: {e:?} vs {t:?}", r["row"]);
         }
     }
