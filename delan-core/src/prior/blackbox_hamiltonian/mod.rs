@@ -64,7 +64,7 @@
 //! 1.2e-4). [`Prior::report`] gives the solves' statistics (solves, most steps, largest
 //! final residual) since the prior was built.
 //!
-//! **Real-time predictor.** The compiled path ([`compiled`]) runs the same iteration on host
+//! **Real-time predictor.** The compiled path (`compiled.rs`) runs the same iteration on host
 //! f64: the predictor evaluates the network's jet at each iterate the prior asks for
 //! ([`crate::prior::ScalarPrior::implicit_step`]), allocation-free, and a failed solve is
 //! the query's `Error::Numerical`. It does not add to [`BlackboxHamiltonianPrior::stats`]
