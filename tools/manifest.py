@@ -4,7 +4,12 @@ SHA-256 and the SHA-256 of its file, so that the run stays checkable for seed co
 after its stores leave the repository (issue 28, item 7).
 
     manifest.py build STORE... > manifest.json   # STORE: a --shard or --store directory
+    manifest.py merge A.json B.json... > manifest.json
     manifest.py check manifest.json [--store STORE...]
+
+`merge` joins the manifests of one profile's runs made in parts (`--only`, on different
+days or machines, each part with its own store): the parts must hold disjoint experiments,
+and each part's shards must be one complete split of its own.
 
 A `delan benchmark` store holds one item per (row, task) with every seed's run inside; its
 manifest lists those seeds (`seeds_run`) and `check` wants 0..seeds-1 in each.
@@ -84,11 +89,31 @@ def build(stores):
     return {"shards": sorted(shards, key=lambda s: s["index"]), "runs": runs}
 
 
+def merge(manifests):
+    """One manifest of the parts' runs; an experiment in two parts is refused."""
+    parts, runs, owner = [], [], {}
+    for i, m in enumerate(manifests):
+        experiments = sorted({r["experiment"] for r in m["runs"]})
+        for e in experiments:
+            if e in owner:
+                raise SystemExit(f"{e} is in parts {owner[e] + 1} and {i + 1}: the parts must "
+                                 "hold disjoint experiments")
+            owner[e] = i
+        # A part that is itself a merge keeps its parts.
+        parts += m.get("parts") or [{"experiments": experiments, "shards": m["shards"]}]
+        runs += m["runs"]
+    runs.sort(key=lambda r: (r["experiment"], r["call"], r["index"]))
+    return {"shards": [], "parts": parts, "runs": runs}
+
+
 def check(manifest, stores=()):
     problems = []
-    runs, shards = manifest["runs"], manifest["shards"]
+    runs = manifest["runs"]
     if not runs:
         return ["the manifest lists no runs"]
+    # Each part of a merged manifest is a split of its own; a plain manifest is one part.
+    parts = manifest.get("parts") or [{"experiments": None, "shards": manifest["shards"]}]
+    shards = [s for p in parts for s in p["shards"]]
     profiles = {r["profile_sha256"] for r in runs} | {s["profile_sha256"] for s in shards}
     if len(profiles) != 1:
         problems.append(f"runs of {len(profiles)} profiles: {sorted(profiles)}")
@@ -96,11 +121,14 @@ def check(manifest, stores=()):
     if len(seed_counts) != 1:
         problems.append(f"runs of several seed counts: {sorted(seed_counts)}")
     seeds = max(seed_counts)
-    if shards:
-        count = {s["count"] for s in shards}
-        have = sorted(s["index"] for s in shards)
+    for part in parts:
+        if not part["shards"]:
+            continue
+        count = {s["count"] for s in part["shards"]}
+        have = sorted(s["index"] for s in part["shards"])
         if len(count) != 1 or have != list(range(1, max(count) + 1)):
-            problems.append(f"shards {have} of {sorted(count)}: not one complete split")
+            where = f" (part {', '.join(part['experiments'])})" if part["experiments"] else ""
+            problems.append(f"shards {have} of {sorted(count)}{where}: not one complete split")
     by_call = {}
     for r in runs:
         by_call.setdefault((r["experiment"], r["call"]), []).append(r["index"])
@@ -155,6 +183,12 @@ def main(argv):
         sys.stdout.write(",\n".join("  " + json.dumps(r) for r in m["runs"]))
         sys.stdout.write("\n ]}\n")
         return 0
+    if len(argv) >= 2 and argv[0] == "merge":
+        m = merge([json.load(open(a)) for a in argv[1:]])
+        sys.stdout.write('{"shards": [], "parts": ' + json.dumps(m["parts"]) + ',\n "runs": [\n')
+        sys.stdout.write(",\n".join("  " + json.dumps(r) for r in m["runs"]))
+        sys.stdout.write("\n ]}\n")
+        return 0
     if len(argv) >= 2 and argv[0] == "check":
         stores = argv[argv.index("--store") + 1:] if "--store" in argv else []
         manifest = json.load(open(argv[1]))
@@ -162,7 +196,8 @@ def main(argv):
         for p in problems:
             print(p)
         n = len(manifest["runs"])
-        print(f"{n} runs, {len(manifest['shards'])} shards: "
+        n_shards = sum(len(p["shards"]) for p in manifest.get("parts") or [manifest])
+        print(f"{n} runs, {n_shards} shards: "
               + ("complete" if not problems else f"{len(problems)} problems"))
         return 1 if problems else 0
     print(__doc__, file=sys.stderr)

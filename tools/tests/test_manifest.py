@@ -95,3 +95,50 @@ def test_a_benchmark_item_must_hold_every_seed(tmp_path):
     code, out = run("check", str(tmp_path / "m.json"), "--store", a)
     assert code == 1, out
     assert "runs/benchmark/000-000001.json: seeds [0, 2], the profile asks 0..2" in out, out
+
+
+def part(root, experiment, index_count=(1, 1)):
+    """A --store of one experiment's runs (seeds 0..2 of one configuration)."""
+    os.makedirs(os.path.join(root, "runs", experiment))
+    json.dump({"index": index_count[0], "count": index_count[1], "profile": "test",
+               "profile_sha256": SHA, "seeds": 3, "wall_seconds": 1.0, "experiments": {}},
+              open(os.path.join(root, "shard.json"), "w"))
+    for s in range(3):
+        json.dump({"experiment": experiment, "call": 0, "index": s,
+                   "item": f'("delan", {s})', "profile_sha256": SHA, "seeds": 3,
+                   "seconds": 0.1, "result": {}},
+                  open(os.path.join(root, "runs", experiment, f"000-{s:06}.json"), "w"))
+    code, out = run("build", root)
+    assert code == 0, out
+    path = root + ".json"
+    open(path, "w").write(out)
+    return path
+
+
+def test_parts_run_apart_merge_into_one_checkable_manifest(tmp_path):
+    a = part(str(tmp_path / "day1"), "noise")
+    b = part(str(tmp_path / "day2"), "payload")
+    code, out = run("merge", a, b)
+    assert code == 0, out
+    (tmp_path / "m.json").write_text(out)
+    m = json.load(open(tmp_path / "m.json"))
+    assert [p["experiments"] for p in m["parts"]] == [["noise"], ["payload"]]
+    code, out = run("check", str(tmp_path / "m.json"), "--store",
+                    str(tmp_path / "day1"), str(tmp_path / "day2"))
+    assert code == 0 and "6 runs, 2 shards: complete" in out, out
+
+
+def test_merging_an_experiment_twice_is_refused(tmp_path):
+    a = part(str(tmp_path / "day1"), "noise")
+    b = part(str(tmp_path / "day2"), "noise")
+    code, out = run("merge", a, b)
+    assert code != 0
+
+
+def test_a_part_with_an_incomplete_split_is_named(tmp_path):
+    a = part(str(tmp_path / "day1"), "noise")
+    b = part(str(tmp_path / "day2"), "payload", (1, 2))
+    code, out = run("merge", a, b)
+    (tmp_path / "m.json").write_text(out)
+    code, out = run("check", str(tmp_path / "m.json"))
+    assert code == 1 and "shards [1] of [2] (part payload): not one complete split" in out, out
