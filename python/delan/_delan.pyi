@@ -82,6 +82,18 @@ class Model:
         """A DeLaN's torque, inertial, coriolis, gravity and, with a non-conservative prior, non_conservative and its named parts; ValueError for any other kind."""
     def forward(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike) -> Array:
         """qdd = H(q)^-1 (tau - c - g - tau_nc) (a DeLaN)."""
+    def rollout(
+        self, q0: ArrayLike, qd0: ArrayLike, tau: ArrayLike, dt: float, integrator: str = "rk4"
+    ) -> tuple[Array, Array]:
+        """The forward dynamics integrated from (q0, qd0) under tau (T, B, n) or (T, n) with "euler", "symplectic-euler" or "rk4": (q, qd), each (T + 1, B, n) or (T + 1, n)."""
+    def rollout_canonical(
+        self, q0: ArrayLike, p0: ArrayLike, tau: ArrayLike, dt: float, integrator: str = "rk4"
+    ) -> tuple[Array, Array]:
+        """Hamilton's equations integrated on (q, p) for a model of H(q, p) (hamiltonian, blackbox-hamiltonian): (q, p), shapes as `rollout`."""
+    def momentum(self, q: ArrayLike, qd: ArrayLike) -> Array:
+        """p = dL/dqd (q, qd), (N, n), of a model of H(q, p)."""
+    def velocity(self, q: ArrayLike, p: ArrayLike) -> Array:
+        """qd = dH/dp (q, p), (N, n), of a model of H(q, p): the inverse of `momentum`."""
     def mass_matrix(self, q: ArrayLike) -> Array:
         """H(q), (N, n, n) (a DeLaN)."""
     def energy(self, q: ArrayLike, qd: ArrayLike) -> dict[str, Union[Array, float]]:

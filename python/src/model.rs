@@ -30,6 +30,83 @@ impl Model {
         self.inner.n_dof()
     }
 
+    /// A rollout's torques: (T, B, n) for `first` of B rows, (T, n) for one state; the
+    /// values and the shape of the rollout's outputs, (T + 1, B, n) or (T + 1, n).
+    fn torque_sequence(
+        &self,
+        py: Python<'_>,
+        tau: &Bound<'_, PyAny>,
+        first: &Rows,
+    ) -> PyResult<(Vec<f64>, Vec<usize>)> {
+        let n = self.n();
+        let t = arrays::f64_array(py, tau)?;
+        let shape = t.shape().to_vec();
+        let b = first.rows;
+        let steps = match (first.single, shape.as_slice()) {
+            (true, [s, m]) if *m == n => *s,
+            (false, [s, bb, m]) if *m == n && *bb == b => *s,
+            _ => {
+                return Err(value_error(format!(
+                    "'tau' must have shape (T, {b}, {n}) for q0 of {b} rows, or (T, {n}) for one state; got {shape:?}",
+                )))
+            }
+        };
+        let data = t
+            .readonly()
+            .as_slice()
+            .map_err(|e| value_error(e.to_string()))?
+            .to_vec();
+        arrays::check_finite("tau", &data)?;
+        let out = if first.single {
+            vec![steps + 1, n]
+        } else {
+            vec![steps + 1, b, n]
+        };
+        Ok((data, out))
+    }
+
+    /// The predictor of a model of H(q, p), or a ValueError saying the model has none.
+    fn canonical_predictor(&self) -> PyResult<delan_core::predictor::Predictor<f64>> {
+        let p = delan_core::predictor::Predictor::<f64>::new(&self.inner).py()?;
+        if !p.is_canonical() {
+            return Err(value_error(format!(
+                "{} has no Hamiltonian H(q, p): momentum, velocity and rollout_canonical need \
+                 a DeLaN with the hamiltonian or blackbox-hamiltonian prior",
+                self.inner.describe()
+            )));
+        }
+        Ok(p)
+    }
+
+    /// `f(predictor, a_row, b_row, out_row)` on every row of two (N, n) inputs.
+    fn per_row<'py>(
+        &self,
+        py: Python<'py>,
+        a: (&str, &Bound<'py, PyAny>),
+        b: (&str, &Bound<'py, PyAny>),
+        f: impl Fn(
+                &mut delan_core::predictor::Predictor<f64>,
+                &[f64],
+                &[f64],
+                &mut [f64],
+            ) -> delan_core::Result<()>
+            + Send,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.n();
+        let r = self.inputs(py, &[a, b])?;
+        let mut pred = self.canonical_predictor()?;
+        let mut out = vec![0.0; r[0].rows * n];
+        py.detach(|| -> delan_core::Result<()> {
+            for (i, o) in out.chunks_exact_mut(n).enumerate() {
+                let s = i * n..(i + 1) * n;
+                f(&mut pred, &r[0].data[s.clone()], &r[1].data[s], o)?;
+            }
+            Ok(())
+        })
+        .py()?;
+        like_rows(py, out, &r[0], &[n])
+    }
+
     /// `f` on every chunk of the inputs (rows of n values), its outputs concatenated per
     /// output; the GIL is released meanwhile.
     fn chunked(
@@ -240,27 +317,9 @@ impl Model {
         integrator: &str,
     ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
         use delan_core::rollout::{rollout, Integrator, ModelStep};
-        let n = self.n();
         let integ = integrator.parse::<Integrator>().py()?;
         let r = self.inputs(py, &[("q0", q0), ("qd0", qd0)])?;
-        let t = arrays::f64_array(py, tau)?;
-        let shape = t.shape().to_vec();
-        let b = r[0].rows;
-        let steps = match (r[0].single, shape.as_slice()) {
-            (true, [s, m]) if *m == n => *s,
-            (false, [s, bb, m]) if *m == n && *bb == b => *s,
-            _ => {
-                return Err(value_error(format!(
-                    "'tau' must have shape (T, {b}, {n}) for q0 of {b} rows, or (T, {n}) for one state; got {shape:?}",
-                )))
-            }
-        };
-        let data = t
-            .readonly()
-            .as_slice()
-            .map_err(|e| value_error(e.to_string()))?
-            .to_vec();
-        arrays::check_finite("tau", &data)?;
+        let (data, shape) = self.torque_sequence(py, tau, &r[0])?;
         let model = &self.inner;
         let out = py
             .detach(|| -> delan_core::Result<_> {
@@ -268,15 +327,66 @@ impl Model {
                 rollout(&mut step, integ, dt, &r[0].data, &r[1].data, &data)
             })
             .py()?;
-        let shape: Vec<usize> = if r[0].single {
-            vec![steps + 1, n]
-        } else {
-            vec![steps + 1, b, n]
-        };
         Ok((
             arrays::array(py, out.q, &shape)?,
             arrays::array(py, out.qd, &shape)?,
         ))
+    }
+
+    /// A rollout of Hamilton's equations q' = dH/dp, p' = tau - dH/dq on the canonical
+    /// state (q, p), for a model of H(q, p) (the hamiltonian and blackbox-hamiltonian
+    /// priors), through the real-time predictor; shapes and integrators as `rollout`, with
+    /// p0 for qd0 (`momentum(q, qd)` gives it from a measured state). Returns (q, p).
+    /// ValueError for a model without H(q, p).
+    #[pyo3(signature = (q0, p0, tau, dt, integrator="rk4"))]
+    fn rollout_canonical<'py>(
+        &self,
+        py: Python<'py>,
+        q0: &Bound<'py, PyAny>,
+        p0: &Bound<'py, PyAny>,
+        tau: &Bound<'py, PyAny>,
+        dt: f64,
+        integrator: &str,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        use delan_core::rollout::{rollout_canonical, Integrator};
+        let integ = integrator.parse::<Integrator>().py()?;
+        let r = self.inputs(py, &[("q0", q0), ("p0", p0)])?;
+        let (data, shape) = self.torque_sequence(py, tau, &r[0])?;
+        let mut pred = self.canonical_predictor()?;
+        let out = py
+            .detach(|| rollout_canonical(&mut pred, integ, dt, &r[0].data, &r[1].data, &data))
+            .py()?;
+        Ok((
+            arrays::array(py, out.q, &shape)?,
+            arrays::array(py, out.p, &shape)?,
+        ))
+    }
+
+    /// The momentum p = dL/dqd (q, qd), (N, n_dof), of a model of H(q, p), as its (q, qd)
+    /// predictions define it (the structured prior's M(q) qd, the black-box one's
+    /// solution of dH/dp(q, p) = qd).
+    fn momentum<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        self.per_row(py, ("q", q), ("qd", qd), |p, a, b, out| {
+            p.momentum(a, b, out)
+        })
+    }
+
+    /// The velocity qd = dH/dp (q, p), (N, n_dof), of a model of H(q, p): the inverse of
+    /// `momentum`.
+    fn velocity<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        p: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        self.per_row(py, ("q", q), ("p", p), |pr, a, b, out| {
+            pr.velocity(a, b, out)
+        })
     }
 
     /// The mass matrix H(q), (N, n_dof, n_dof) (a DeLaN).

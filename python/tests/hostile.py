@@ -264,6 +264,9 @@ def _model_cases():
         ("Model.rollout (DeLaN)", "zero steps (0, 2)", lambda fx: fx.delan.rollout(fx.q[0], fx.qd[0], np.zeros((0, 2)), 0.01)[0],
          returns(_shape((1, 2)), "the initial state alone, (1, 2)")),
         ("Model.rollout (DeLaN)", "dt = NaN", lambda fx: fx.delan.rollout(fx.q[0], fx.qd[0], fx.tau, float("nan")), raises(ValueError)),
+        ("Model.momentum (DeLaN without H(q, p))", "any input", lambda fx: fx.delan.momentum(fx.q, fx.qd), raises(ValueError)),
+        ("Model.velocity (GPR)", "any input", lambda fx: fx.gpr.velocity(fx.q, fx.qd), raises(ValueError)),
+        ("Model.rollout_canonical (DeLaN without H(q, p))", "any input", lambda fx: fx.delan.rollout_canonical(fx.q[0], fx.qd[0], fx.tau, 0.01), raises(ValueError)),
     ]
     r = "Robot.rnea (two-link)"
     robot = lambda: delan.sim.Robot.by_name("two-link")  # noqa: E731

@@ -127,6 +127,33 @@ def test_rollout_integrates_the_forward_model(model, data):
         model.rollout(q, qd, tau[None], dt, integrator="leapfrog")
 
 
+def test_canonical_rollout_of_a_hamiltonian_prior(data, model):
+    # The structured Hamiltonian prior: p = M(q) qd, qd = dH/dp inverts it, and one
+    # explicit-Euler step on (q, p) is q + dt dH/dp, p + dt (tau - dH/dq) with dH/dp = qd.
+    train, _ = data.split(test=["e", "q", "v"])
+    hnn = delan.train(train, epochs=2, width=16, dtype="f64", seed=0, prior="hamiltonian")
+    q, qd, tau = data.q[:4], data.qd[:4], data.tau[:4]
+    p = hnn.momentum(q, qd)
+    m = hnn.mass_matrix(q)
+    np.testing.assert_allclose(p, np.einsum("bij,bj->bi", m, qd), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(hnn.velocity(q, p), qd, rtol=1e-9, atol=1e-12)
+    dt = 0.01
+    qs, ps = hnn.rollout_canonical(q, p, tau[None], dt, integrator="euler")
+    assert qs.shape == (2, 4, 2) and ps.shape == (2, 4, 2)
+    np.testing.assert_allclose(qs[1], q + dt * qd, rtol=1e-9, atol=1e-12)
+    # Many small RK4 steps on (q, p) and on (q, qd) integrate one motion.
+    taus = np.tile(tau[:1], (200, 1))
+    cq, cp = hnn.rollout_canonical(q[0], p[0], taus, 1e-3)
+    vq, vqd = hnn.rollout(q[0], qd[0], taus, 1e-3)
+    np.testing.assert_allclose(cq, vq, atol=1e-9)
+    np.testing.assert_allclose(hnn.velocity(cq[-1:], cp[-1:])[0], vqd[-1], atol=1e-8)
+    # A model without H(q, p) is refused by name.
+    with pytest.raises(ValueError, match="no Hamiltonian"):
+        model.momentum(q, qd)
+    with pytest.raises(ValueError, match="tau"):
+        hnn.rollout_canonical(q, p, tau, dt)
+
+
 def test_forward_fit_is_a_keyword(data):
     train, test = data.split(test=["e", "q", "v"])
     m = delan.train(train, epochs=3, width=16, dtype="f64", seed=0, prior="hamiltonian", fit="combined")

@@ -545,10 +545,14 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
 /// energy (Lagrangian), Hamiltonian and black-box Hamiltonian priors, RK4 (four forward evaluations per step), f64:
 /// steps per second at batch 1 through the real-time predictor and at batch 512 through the
 /// candle model and through the predictor (each step advances all 512 states), and at batch
-/// 1 through the predictor's f32 network (the state still f64). tools/jax_rollout.py times
-/// the public JAX code on the same configuration.
+/// 1 through the predictor's f32 network (the state still f64); for the two Hamiltonian
+/// priors also on the canonical state (q, p) (`canonical_*`, Hamilton's equations, the
+/// public HNN's state). tools/jax_rollout.py times the public JAX code on the same
+/// configuration.
 fn rollouts(samples: usize, scale: usize) -> Result<Value> {
-    use delan_core::rollout::{step, ForwardStep, Integrator, ModelStep, StepScratch};
+    use delan_core::rollout::{
+        canonical_step, step, CanonicalStep, ForwardStep, Integrator, ModelStep, StepScratch,
+    };
     let mut out = Map::new();
     for (name, prior) in [
         ("energy", PriorConfig::energy(MassMatrixConfig::PUBLIC_JAX)),
@@ -616,17 +620,51 @@ fn rollouts(samples: usize, scale: usize) -> Result<Value> {
         let p512 = run(&mut p, 512, (40 / scale).max(2));
         let mut p32 = Predictor::<f32>::new(&model)?;
         let b1_f32 = run(&mut p32, 1, 2_000 / scale);
-        out.insert(
-            name.into(),
-            json!({
-                "batch_1_rk4": b1,
-                "batch_512_rk4": b512,
-                "batch_512_rk4_predictor": p512,
-                "batch_1_rk4_f32": b1_f32,
-                "predictor_forward_us": forward_us,
-                "predictor_inverse_us": inverse_us,
-            }),
-        );
+        let mut row = json!({
+            "batch_1_rk4": b1,
+            "batch_512_rk4": b512,
+            "batch_512_rk4_predictor": p512,
+            "batch_1_rk4_f32": b1_f32,
+            "predictor_forward_us": forward_us,
+            "predictor_inverse_us": inverse_us,
+        });
+        if p.is_canonical() {
+            // The public HNN's own state (q, p) with p = 0.1, as tools/jax_rollout.py runs
+            // it: Hamilton's equations, first derivatives only (no solve for p).
+            let run_c = |m: &mut dyn CanonicalStep, batch: usize, steps: usize| -> f64 {
+                let (mut q, mut mom) = (vec![0.3; 2 * batch], vec![0.1; 2 * batch]);
+                let tau = vec![0.05; 2 * batch];
+                let mut scratch = StepScratch::new(2 * batch);
+                let us = median_us(samples.min(7), steps, || {
+                    canonical_step(m, Integrator::Rk4, dt, &mut q, &mut mom, &tau, &mut scratch)
+                        .expect("a finite rollout");
+                    if !q[0].is_finite() || q[0].abs() > 1e3 {
+                        q.iter_mut().for_each(|v| *v = 0.3);
+                        mom.iter_mut().for_each(|v| *v = 0.1);
+                    }
+                    black_box(&q);
+                });
+                1e6 / us
+            };
+            let (mut qdot, mut pdot) = (vec![0.0; 2], vec![0.0; 2]);
+            let hamilton_us = median_us(samples, 20_000 / scale, || {
+                p.hamilton(
+                    black_box(&q),
+                    black_box(&qd),
+                    black_box(&qdd),
+                    &mut qdot,
+                    &mut pdot,
+                )
+                .expect("finite");
+                black_box(&pdot);
+            });
+            row["canonical_batch_1_rk4"] = json!(run_c(&mut p, 1, 2_000 / scale));
+            row["canonical_batch_1_rk4_f32"] = json!(run_c(&mut p32, 1, 2_000 / scale));
+            row["canonical_batch_512_rk4_predictor"] =
+                json!(run_c(&mut p, 512, (40 / scale).max(2)));
+            row["predictor_hamilton_us"] = json!(hamilton_us);
+        }
+        out.insert(name.into(), row);
     }
     Ok(Value::Object(out))
 }

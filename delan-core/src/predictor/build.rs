@@ -157,7 +157,7 @@ impl<T: Real> Predictor<T> {
             qdd: vec![0.0; n],
             nv: vec![0.0; n],
             nv_next: vec![0.0; n],
-            hvp_pass: false,
+            pass: super::net::Pass::Full,
             zero: vec![0.0; n],
             forces: ScalarForces::new(n, parts.len()),
             h: vec![0.0; n * n],

@@ -19,8 +19,9 @@
 //!
 //! Its parts: `layer` compiles one layer, `net` holds a compiled model with its workspace
 //! and the passes that fill it, `build` compiles a model into a [`Predictor`], `query`
-//! answers at one state; the matrix kernels are CPU code shared with the fused layer ops.
+//! answers at one state, `canonical` at a Hamiltonian prior's state (q, p); the matrix kernels are CPU code shared with the fused layer ops.
 mod build;
+mod canonical;
 mod layer;
 mod net;
 mod query;

@@ -104,9 +104,8 @@ pub(super) struct Scratch<T> {
     /// black-box Hamiltonian's momentum p), and the prior's next iterate.
     pub(super) nv: Vec<f64>,
     pub(super) nv_next: Vec<f64>,
-    /// Whether the last pass of the networks was an inverse query's, in which networks
-    /// with `forces_hvp` carried Hessian-vector products instead of whole Hessian rows.
-    pub(super) hvp_pass: bool,
+    /// What the last pass of the networks carried (see [`Pass`]).
+    pub(super) pass: Pass,
     pub(super) zero: Vec<f64>,
     /// The prior's outputs.
     pub(super) forces: ScalarForces,
@@ -130,6 +129,18 @@ pub(super) struct Scratch<T> {
     pub(super) t1: Vec<T>,
     pub(super) t2: Vec<T>,
     pub(super) t3: Vec<T>,
+}
+
+/// What a pass of the prior's networks carries beside the value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Pass {
+    /// Second-order networks: the Jacobian over x = (q, qd) and the Hessian rows.
+    Full,
+    /// An inverse query's: networks with `forces_hvp` carry the Jacobian and only the
+    /// Hessian-vector products instead of whole Hessian rows.
+    Hvp,
+    /// A canonical query's ([`ScalarPrior::canonical`]): the Jacobian over (q, p) alone.
+    Gradient,
 }
 
 /// Copies `src` (T) into `dst` (f64).
@@ -221,16 +232,18 @@ pub(super) fn hvp_rows(n: usize) -> usize {
 }
 
 /// Runs the prior's networks at (q, nv, qdd); leaves their outputs in `nets64`. With
-/// `hvp` (an inverse query), networks with `forces_hvp` carry only the Hessian-vector
-/// products along (0, qdd) and (qd, 0).
-fn run_networks<T: Real>(
+/// [`Pass::Hvp`] (an inverse query), networks with `forces_hvp` carry only the
+/// Hessian-vector products along (0, qdd) and (qd, 0); with [`Pass::Gradient`],
+/// second-order networks carry only their Jacobian over (q, nv).
+pub(super) fn run_networks<T: Real>(
     d: &DelanNet<T>,
     s: &mut Scratch<T>,
     kernel: Kernel,
     qdd_zero: bool,
-    hvp: bool,
+    pass: Pass,
 ) {
-    s.hvp_pass = hvp;
+    s.pass = pass;
+    let hvp = pass == Pass::Hvp;
     let n = s.q.len();
     for (c, out64) in d.networks.iter().zip(s.nets64.iter_mut()) {
         let fw = c.features.width(n);
@@ -283,6 +296,22 @@ fn run_networks<T: Real>(
                     T::ZERO
                 };
             }
+        }
+        if pass == Pass::Gradient {
+            // Value and Jacobian rows only: each layer as a first-order one (the rows
+            // through a layer are g(a) and g'(a) * da_k, as for the heads).
+            let (mut src, mut dst) = (&mut s.na, &mut s.nb);
+            let mut x_stride = w;
+            for layer in &c.layers {
+                layer.apply(src, x_stride, 1 + m, dst, kernel, &mut s.va, &mut s.vd);
+                x_stride = layer.stride;
+                std::mem::swap(&mut src, &mut dst);
+            }
+            widen(
+                &src[..(1 + m) * out_stride],
+                &mut out64[..(1 + m) * out_stride],
+            );
+            continue;
         }
         let products = hvp && c.forces_hvp;
         // A pass of Hessian-vector products appends the directions (0, qdd) and (qd, 0)
@@ -356,7 +385,8 @@ pub(super) fn run_networks_solved<T: Real>(
     hvp: bool,
 ) -> Result<()> {
     s.nv.copy_from_slice(&s.qd);
-    run_networks(d, s, kernel, qdd_zero, hvp);
+    let pass = if hvp { Pass::Hvp } else { Pass::Full };
+    run_networks(d, s, kernel, qdd_zero, pass);
     for iteration in 0..MAX_IMPLICIT_PASSES {
         let mut next = std::mem::take(&mut s.nv_next);
         let step = with_views(d, s, |prior, x, _| {
@@ -367,7 +397,7 @@ pub(super) fn run_networks_solved<T: Real>(
             ImplicitStep::Done => return Ok(()),
             ImplicitStep::Again => {
                 std::mem::swap(&mut s.nv, &mut s.nv_next);
-                run_networks(d, s, kernel, qdd_zero, hvp);
+                run_networks(d, s, kernel, qdd_zero, pass);
             }
             ImplicitStep::Failed { what, reason } => {
                 return Err(Error::Numerical {
@@ -422,19 +452,26 @@ pub(super) fn with_views<T: Real, R>(
         let st = c.layers.last().map_or(0, |l| l.stride);
         let buf = &s.nets64[j];
         let m = 2 * n;
-        nets[j] = match (c.second_order, s.hvp_pass && c.forces_hvp) {
-            (true, false) => NetView {
+        nets[j] = match (c.second_order, s.pass) {
+            (true, Pass::Gradient) => NetView {
                 value: &buf[..st],
                 jac: &buf[st..(1 + m) * st],
-                hess: &buf[(1 + m) * st..c.rows * st],
+                hess: &[],
                 hvp: &[],
                 stride: st,
             },
-            (true, true) => NetView {
+            (true, Pass::Hvp) if c.forces_hvp => NetView {
                 value: &buf[..st],
                 jac: &buf[st..(1 + m) * st],
                 hess: &[],
                 hvp: &buf[(3 + m) * st..hvp_rows(n) * st],
+                stride: st,
+            },
+            (true, _) => NetView {
+                value: &buf[..st],
+                jac: &buf[st..(1 + m) * st],
+                hess: &buf[(1 + m) * st..c.rows * st],
+                hvp: &[],
                 stride: st,
             },
             (false, _) => NetView {

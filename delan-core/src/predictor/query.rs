@@ -14,7 +14,7 @@ use crate::prior::ScalarInput;
 use candle_core::{DType, Tensor};
 
 /// An output (or input) slice must hold exactly `n` values.
-fn check_len(name: &'static str, len: usize, n: usize) -> Result<()> {
+pub(super) fn check_len(name: &'static str, len: usize, n: usize) -> Result<()> {
     if len != n {
         return Err(Error::Length {
             name,
@@ -26,7 +26,7 @@ fn check_len(name: &'static str, len: usize, n: usize) -> Result<()> {
 }
 
 /// An input slice must hold exactly `n` finite values.
-fn check<T: Real>(name: &'static str, v: &[T], n: usize) -> Result<()> {
+pub(super) fn check<T: Real>(name: &'static str, v: &[T], n: usize) -> Result<()> {
     check_len(name, v.len(), n)?;
     if let Some(index) = v.iter().position(|x| !x.is_finite()) {
         return Err(Error::NonFinite { name, index });

@@ -297,4 +297,38 @@ impl ScalarPrior for CompiledHamiltonian {
     fn potential_energy(&mut self, x: &ScalarInput<'_>) -> Option<f64> {
         Some(x.heads[2].value(0))
     }
+
+    fn canonical(&self) -> bool {
+        true
+    }
+
+    /// qdot = M^-1 p and dH/dq_k = p^T dL_k u + dV/dq_k, u = L^T p: one product with M^-1,
+    /// no factorisation (the (q, qd) form needs two solves with M).
+    fn hamilton(&mut self, x: &ScalarInput<'_>, qdot: &mut [f64], dh_dq: &mut [f64]) {
+        let n = self.n;
+        self.load(&x.heads[0], &x.heads[1], false);
+        let p = x.net_qd;
+        for i in 0..n {
+            qdot[i] = (0..n).map(|j| self.minv[i * n + j] * p[j]).sum();
+        }
+        for c in 0..n {
+            self.u[c] = (c..n).map(|r| self.l[r * n + c] * p[r]).sum();
+        }
+        for k in 0..n {
+            let mut z = 0.0;
+            for i in 0..n {
+                for j in 0..n {
+                    z += p[i] * self.dl[(k * n + i) * n + j] * self.u[j];
+                }
+            }
+            dh_dq[k] = z + x.heads[2].jac(k, 0);
+        }
+    }
+
+    /// p = M qd, by the Cholesky factor of M^-1.
+    fn momentum(&mut self, x: &ScalarInput<'_>, p: &mut [f64]) {
+        self.load(&x.heads[0], &x.heads[1], true);
+        p[..self.n].copy_from_slice(&x.qd[..self.n]);
+        self.solve(&mut p[..self.n]);
+    }
 }

@@ -159,6 +159,29 @@ pub trait ScalarPrior: Send + Sync + Debug {
     fn potential_energy(&mut self, _x: &ScalarInput<'_>) -> Option<f64> {
         None
     }
+
+    /// Whether the prior models a Hamiltonian H(q, p) and answers [`ScalarPrior::hamilton`]
+    /// and [`ScalarPrior::momentum`]. The predictor then evaluates its networks at
+    /// `net_qd` = p with first derivatives only for a canonical query. Default: false.
+    fn canonical(&self) -> bool {
+        false
+    }
+
+    /// Hamilton's equations at (q, p), p in `x.net_qd`: writes qdot = dH/dp and dH/dq (the
+    /// predictor forms pdot = tau - dH/dq). The heads are at q with their d/dq rows; the
+    /// networks were evaluated at [features(q), p] with value and Jacobian over (q, p)
+    /// only (`NetView::jac`; `hess` and `hvp` empty). Called only when
+    /// [`ScalarPrior::canonical`] is true. Allocation-free.
+    fn hamilton(&mut self, _x: &ScalarInput<'_>, _qdot: &mut [f64], _dh_dq: &mut [f64]) {
+        unreachable!("hamilton() is called only for a prior whose canonical() is true")
+    }
+
+    /// The Legendre map p = dL/dqd at the state (q, qd), as the prior's (q, qd) queries
+    /// solve it: called after the networks ran at the solved `net_qd` (for an implicit
+    /// prior, its solution). Called only when [`ScalarPrior::canonical`] is true.
+    fn momentum(&mut self, _x: &ScalarInput<'_>, _p: &mut [f64]) {
+        unreachable!("momentum() is called only for a prior whose canonical() is true")
+    }
 }
 
 impl Clone for Box<dyn ScalarPrior> {

@@ -11,6 +11,8 @@
 //! Anything that gives accelerations answers [`ForwardStep`]: a trained [`Model`] (candle,
 //! batched: [`ModelStep`]), the real-time [`Predictor`] (allocation-free, one state at a
 //! time), or a rigid-body simulator (delan-control implements it for delan-sim's ABA).
+//! A model of H(q, p) (the Hamiltonian priors) also integrates Hamilton's equations on the
+//! canonical state (q, p), the public HNN's own ([`canonical`]).
 //!
 //! ```
 //! use delan_core::rollout::{rollout, ForwardStep, Integrator};
@@ -28,8 +30,10 @@
 //! let r = rollout(&mut Spring, Integrator::Rk4, 0.01, &[1.0], &[0.0], &vec![0.0; steps]).unwrap();
 //! assert!((r.q_at(steps)[0] - (6.28f64).cos()).abs() < 1e-8);
 //! ```
+pub mod canonical;
 pub mod eval;
 
+pub use canonical::{canonical_step, rollout_canonical, CanonicalRollout, CanonicalStep};
 pub use eval::{evaluate_rollouts, HorizonError, RolloutMetrics, RolloutOptions};
 
 use crate::error::{invalid, Result};
@@ -191,43 +195,86 @@ pub fn step(
     tau: &[f64],
     scratch: &mut StepScratch,
 ) -> Result<()> {
-    let len = q.len();
+    // (q, qd)' = (qd, f(q, qd, tau)): the position's rate is the state's own velocity.
+    let mut rates = |x: &[f64], v: &[f64], dx: &mut [f64], dv: &mut [f64]| {
+        dx.copy_from_slice(v);
+        model.accelerations(x, v, tau, dv)
+    };
+    advance(integrator, dt, q, qd, true, scratch, &mut rates)
+}
+
+/// The rates (dx0, dx1) of a first-order system at the state (x0, x1), into the last two
+/// slices.
+pub(crate) type Rates<'a> = dyn FnMut(&[f64], &[f64], &mut [f64], &mut [f64]) -> Result<()> + 'a;
+
+/// One step of `integrator` on the first-order system (x0, x1)' = rates(x0, x1), in place,
+/// as the public code's `jax_integrator.py` writes its three schemes:
+///
+/// ```text
+/// explicit Euler:    x' = x + dt r(x)
+/// symplectic Euler:  x1' = x1 + dt r1(x0, x1),  x0' = x0 + dt r0(x0, x1')
+/// RK4:               x' = x + dt/6 (k1 + 2 k2 + 2 k3 + k4)
+/// ```
+///
+/// `x0_rate_is_x1` (a second-order system, r0(x0, x1) = x1) spares symplectic Euler its
+/// second evaluation.
+pub(crate) fn advance(
+    integrator: Integrator,
+    dt: f64,
+    x0: &mut [f64],
+    x1: &mut [f64],
+    x0_rate_is_x1: bool,
+    scratch: &mut StepScratch,
+    rates: &mut Rates<'_>,
+) -> Result<()> {
+    let len = x0.len();
     if scratch.q.len() != len {
         *scratch = StepScratch::new(len);
     }
     let StepScratch { k, q: qs, qd: qds } = scratch;
     match integrator {
         Integrator::Euler => {
-            model.accelerations(q, qd, tau, &mut k[0])?;
+            let (k0, rest) = k.split_at_mut(1);
+            rates(x0, x1, &mut k0[0], &mut rest[0])?;
             for i in 0..len {
-                q[i] += dt * qd[i];
-                qd[i] += dt * k[0][i];
+                x0[i] += dt * k0[0][i];
+                x1[i] += dt * rest[0][i];
             }
         }
         Integrator::SymplecticEuler => {
-            model.accelerations(q, qd, tau, &mut k[0])?;
+            let (k0, rest) = k.split_at_mut(1);
+            rates(x0, x1, &mut k0[0], &mut rest[0])?;
             for i in 0..len {
-                qd[i] += dt * k[0][i];
-                q[i] += dt * qd[i];
+                x1[i] += dt * rest[0][i];
+            }
+            if x0_rate_is_x1 {
+                k0[0].copy_from_slice(x1);
+            } else {
+                rates(x0, x1, &mut k0[0], &mut rest[0])?;
+            }
+            for i in 0..len {
+                x0[i] += dt * k0[0][i];
             }
         }
         Integrator::Rk4 => {
-            // Stage j: position slope k[2j] (a velocity), velocity slope k[2j + 1].
-            k[0].copy_from_slice(qd);
-            model.accelerations(q, qd, tau, &mut k[1])?;
+            // Stage j: the rate of x0 in k[2j], of x1 in k[2j + 1].
+            {
+                let (a, b) = k.split_at_mut(1);
+                rates(x0, x1, &mut a[0], &mut b[0])?;
+            }
             for (j, frac) in [(1, 0.5), (2, 0.5), (3, 1.0)] {
                 let (prev, cur) = k.split_at_mut(2 * j);
-                let (pq, pv) = (&prev[2 * j - 2], &prev[2 * j - 1]);
+                let (p0, p1) = (&prev[2 * j - 2], &prev[2 * j - 1]);
                 for i in 0..len {
-                    qs[i] = q[i] + frac * dt * pq[i];
-                    qds[i] = qd[i] + frac * dt * pv[i];
+                    qs[i] = x0[i] + frac * dt * p0[i];
+                    qds[i] = x1[i] + frac * dt * p1[i];
                 }
-                cur[0].copy_from_slice(qds);
-                model.accelerations(qs, qds, tau, &mut cur[1])?;
+                let (c0, c1) = cur.split_at_mut(1);
+                rates(qs, qds, &mut c0[0], &mut c1[0])?;
             }
             for i in 0..len {
-                q[i] += dt / 6.0 * (k[0][i] + 2.0 * k[2][i] + 2.0 * k[4][i] + k[6][i]);
-                qd[i] += dt / 6.0 * (k[1][i] + 2.0 * k[3][i] + 2.0 * k[5][i] + k[7][i]);
+                x0[i] += dt / 6.0 * (k[0][i] + 2.0 * k[2][i] + 2.0 * k[4][i] + k[6][i]);
+                x1[i] += dt / 6.0 * (k[1][i] + 2.0 * k[3][i] + 2.0 * k[5][i] + k[7][i]);
             }
         }
     }
@@ -262,8 +309,6 @@ impl Rollout {
 /// Integrates `model` from the initial states (q0, qd0), (batch, n_dof), under the torques
 /// `tau`, (steps, batch, n_dof) row-major: `tau[k]` acts over step k. A state that stops being
 /// finite is an error naming the step (a diverged model), never NaN in a result.
-// `%`, not `is_multiple_of`: that is Rust 1.87, the workspace's MSRV is 1.85.
-#[allow(clippy::manual_is_multiple_of)]
 pub fn rollout(
     model: &mut dyn ForwardStep,
     integrator: Integrator,
@@ -273,17 +318,50 @@ pub fn rollout(
     tau: &[f64],
 ) -> Result<Rollout> {
     let n = model.n_dof();
+    let (steps, q, qd) = integrate(
+        n,
+        integrator,
+        dt,
+        (q0, qd0, "qd0"),
+        tau,
+        &mut |x, v, u, s| step(model, integrator, dt, x, v, u, s),
+    )?;
+    Ok(Rollout {
+        steps,
+        batch: q0.len() / n,
+        n_dof: n,
+        q,
+        qd,
+    })
+}
+
+/// One step of a rollout: the state (x0, x1) in place under one step's torques.
+pub(crate) type StepFn<'a> =
+    dyn FnMut(&mut [f64], &mut [f64], &[f64], &mut StepScratch) -> Result<()> + 'a;
+
+/// The loop of [`rollout`] and [`canonical::rollout_canonical`]: checks the arguments,
+/// steps through `tau` and returns (steps, x0 states, x1 states), the initial one first.
+// `%`, not `is_multiple_of`: that is Rust 1.87, the workspace's MSRV is 1.85.
+#[allow(clippy::manual_is_multiple_of)]
+pub(crate) fn integrate(
+    n: usize,
+    integrator: Integrator,
+    dt: f64,
+    (x0, x1, x1_name): (&[f64], &[f64], &str),
+    tau: &[f64],
+    step_fn: &mut StepFn<'_>,
+) -> Result<(usize, Vec<f64>, Vec<f64>)> {
     if !(dt.is_finite() && dt > 0.0) {
         return invalid("dt", dt, "must be positive and finite");
     }
-    if n == 0 || q0.len() % n != 0 || q0.is_empty() || qd0.len() != q0.len() {
+    if n == 0 || x0.len() % n != 0 || x0.is_empty() || x1.len() != x0.len() {
         return invalid(
             "initial state",
-            format!("q0 {} values, qd0 {}", q0.len(), qd0.len()),
+            format!("q0 {} values, {x1_name} {}", x0.len(), x1.len()),
             format!("must be the same non-empty multiple of {n} joints"),
         );
     }
-    let w = q0.len();
+    let w = x0.len();
     if tau.len() % w != 0 {
         return invalid(
             "tau",
@@ -292,37 +370,26 @@ pub fn rollout(
         );
     }
     let steps = tau.len() / w;
-    let mut out = Rollout {
-        steps,
-        batch: w / n,
-        n_dof: n,
-        q: Vec::with_capacity((steps + 1) * w),
-        qd: Vec::with_capacity((steps + 1) * w),
-    };
-    let (mut q, mut qd) = (q0.to_vec(), qd0.to_vec());
-    out.q.extend_from_slice(&q);
-    out.qd.extend_from_slice(&qd);
+    let (mut xs0, mut xs1) = (
+        Vec::with_capacity((steps + 1) * w),
+        Vec::with_capacity((steps + 1) * w),
+    );
+    let (mut a, mut b) = (x0.to_vec(), x1.to_vec());
+    xs0.extend_from_slice(&a);
+    xs1.extend_from_slice(&b);
     let mut scratch = StepScratch::new(w);
     for k in 0..steps {
-        step(
-            model,
-            integrator,
-            dt,
-            &mut q,
-            &mut qd,
-            &tau[k * w..(k + 1) * w],
-            &mut scratch,
-        )?;
-        if !q.iter().chain(&qd).all(|v| v.is_finite()) {
+        step_fn(&mut a, &mut b, &tau[k * w..(k + 1) * w], &mut scratch)?;
+        if !a.iter().chain(&b).all(|v| v.is_finite()) {
             return Err(crate::Error::Numerical {
                 what: format!("rollout ({integrator}, dt {dt})"),
                 reason: format!("the state is not finite after step {} of {steps}", k + 1),
             });
         }
-        out.q.extend_from_slice(&q);
-        out.qd.extend_from_slice(&qd);
+        xs0.extend_from_slice(&a);
+        xs1.extend_from_slice(&b);
     }
-    Ok(out)
+    Ok((steps, xs0, xs1))
 }
 
 impl Model {

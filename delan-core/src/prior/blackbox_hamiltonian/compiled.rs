@@ -215,4 +215,23 @@ impl ScalarPrior for CompiledBlackboxHamiltonian {
         self.h_pp(&x.networks[0], minv);
         true
     }
+
+    fn canonical(&self) -> bool {
+        true
+    }
+
+    /// qdot_i = dH/dp_i = jac[n + i] + c p_i and dH/dq_k = jac[k], from the network's
+    /// first-order jet at (q, p): no Newton solve, no Hessian rows.
+    fn hamilton(&mut self, x: &ScalarInput<'_>, qdot: &mut [f64], dh_dq: &mut [f64]) {
+        let v = &x.networks[0];
+        for i in 0..self.n {
+            qdot[i] = self.dh_dp(v, x.net_qd, i);
+            dh_dq[i] = v.jac[i * v.stride];
+        }
+    }
+
+    /// p is the Newton solution the (q, qd) pass left in `net_qd`.
+    fn momentum(&mut self, x: &ScalarInput<'_>, p: &mut [f64]) {
+        p[..self.n].copy_from_slice(&x.net_qd[..self.n]);
+    }
 }
