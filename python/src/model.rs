@@ -90,7 +90,7 @@ impl Model {
                 &[f64],
                 &mut [f64],
             ) -> delan_core::Result<()>
-            + Send,
+            + Sync,
     ) -> PyResult<Bound<'py, PyAny>> {
         let n = self.n();
         let r = self.inputs(py, &[a, b])?;
