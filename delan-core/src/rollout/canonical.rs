@@ -5,9 +5,10 @@
 //! q' = dH/dp (q, p),   p' = tau - dH/dq (q, p)
 //! ```
 //!
-//! and the same three integrators as the (q, qd) rollouts (see [`super::advance`]). On this
-//! state each evaluation is one first-order pass of the networks, where the (q, qd) form
-//! of a black-box Hamiltonian solves for p by Newton's method at every evaluation.
+//! and the same three integrators as the (q, qd) rollouts (the [`super`] module's
+//! equations). On this state each evaluation is one first-order pass of the networks, where
+//! the (q, qd) form of a black-box Hamiltonian solves for p by Newton's method at every
+//! evaluation.
 //! Symplectic Euler here is the public code's explicit form, p first, then q at the new p:
 //! exactly symplectic for a separable H (a constant mass matrix), semi-implicit otherwise.
 //!
