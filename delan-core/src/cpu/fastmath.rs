@@ -20,37 +20,85 @@ fn madd<const FMA: bool>(p: f64, x: f64, c: f64) -> f64 {
     }
 }
 
-/// exp(y) for y <= 0 (clamped below at -708, where exp is ~3e-308). `SINGLE`: for results
-/// rounded to f32, the series is cut where its remainder falls below 1e-8 relative (f32's
-/// resolution is 6e-8), at half the multiply-adds.
+/// p(x) = sum_i c[i] x^i by Estrin's scheme: neighbouring coefficients joined with x, those
+/// pairs with x^2, then x^4, ... The multiply-adds are as many as Horner's (plus the powers),
+/// but the longest chain is ceil(log2 N) of them instead of N - 1, so a vector loop over it
+/// is bound by the FMA pipes, not by one chain's latency (Horner's 13-deep exp series kept
+/// a SoftPlus element at about 38 cycles on a Zen 1 core, issue 33). N <= 32; every index is
+/// a constant once N is, so the arrays live in registers.
 #[inline(always)]
-pub fn exp_nonpositive<const FMA: bool, const SINGLE: bool>(y: f64) -> f64 {
-    let y = y.max(-708.0);
+fn estrin<const FMA: bool, const N: usize>(x: f64, c: [f64; N]) -> f64 {
+    let mut v = [0.0; 32];
+    v[..N].copy_from_slice(&c);
+    let mut n = N;
+    let mut power = x;
+    for _ in 0..5 {
+        // One level: v[i] = v[2i] + v[2i + 1] x^(2^level); an odd last term moves down.
+        for i in 0..16 {
+            if 2 * i + 1 < n {
+                v[i] = madd::<FMA>(v[2 * i + 1], power, v[2 * i]);
+            } else if 2 * i < n {
+                v[i] = v[2 * i];
+            }
+        }
+        n = n.div_ceil(2);
+        power *= power;
+    }
+    v[0]
+}
+
+/// For y <= -708 clamped (the callers' bound), 2^k and expm1(r) of the Cody-Waite reduction
+/// y = k ln2 + r, |r| <= ln2/2: expm1(r) = r + r^2 (1/2! + r/3! + ...), the degree-13 Taylor
+/// series (remainder r^14/14! below 1.3e-17 relative), or for `SINGLE` (results rounded to
+/// f32) the degree-7 one (remainder r^8/8! below 5.3e-9). exp(y) = 2^k + 2^k expm1(r).
+#[inline(always)]
+fn reduced_expm1<const FMA: bool, const SINGLE: bool>(y: f64) -> (f64, f64) {
     let t = madd::<FMA>(y, LOG2E, SHIFTER);
     let k = t - SHIFTER;
     let r = (y - k * LN2_HI) - k * LN2_LO;
-    // Taylor series of exp(r), |r| <= ln2 / 2: the degree-13 remainder is below 1e-17, the
-    // degree-7 one (SINGLE) r^8 / 8! below 5.3e-9.
-    let mut p = if SINGLE {
-        1.0 / 5_040.0
+    let rest = if SINGLE {
+        estrin::<FMA, 6>(
+            r,
+            [
+                0.5,
+                1.0 / 6.0,
+                1.0 / 24.0,
+                1.0 / 120.0,
+                1.0 / 720.0,
+                1.0 / 5_040.0,
+            ],
+        )
     } else {
-        let mut p = 1.0 / 6_227_020_800.0;
-        p = madd::<FMA>(p, r, 1.0 / 479_001_600.0);
-        p = madd::<FMA>(p, r, 1.0 / 39_916_800.0);
-        p = madd::<FMA>(p, r, 1.0 / 3_628_800.0);
-        p = madd::<FMA>(p, r, 1.0 / 362_880.0);
-        p = madd::<FMA>(p, r, 1.0 / 40_320.0);
-        madd::<FMA>(p, r, 1.0 / 5_040.0)
+        estrin::<FMA, 12>(
+            r,
+            [
+                0.5,
+                1.0 / 6.0,
+                1.0 / 24.0,
+                1.0 / 120.0,
+                1.0 / 720.0,
+                1.0 / 5_040.0,
+                1.0 / 40_320.0,
+                1.0 / 362_880.0,
+                1.0 / 3_628_800.0,
+                1.0 / 39_916_800.0,
+                1.0 / 479_001_600.0,
+                1.0 / 6_227_020_800.0,
+            ],
+        )
     };
-    p = madd::<FMA>(p, r, 1.0 / 720.0);
-    p = madd::<FMA>(p, r, 1.0 / 120.0);
-    p = madd::<FMA>(p, r, 1.0 / 24.0);
-    p = madd::<FMA>(p, r, 1.0 / 6.0);
-    p = madd::<FMA>(p, r, 0.5);
-    p = madd::<FMA>(p, r, 1.0);
-    p = madd::<FMA>(p, r, 1.0);
+    let p = madd::<FMA>(r * r, rest, r);
     let ki = (t.to_bits() as i64).wrapping_sub(SHIFTER.to_bits() as i64);
-    p * f64::from_bits(((ki + 1023) as u64) << 52)
+    (p, f64::from_bits((ki.wrapping_add(1023) as u64) << 52))
+}
+
+/// exp(y) for y <= 0 (clamped below at -708, where exp is ~3e-308), 2^k (1 + expm1(r)) from
+/// [`reduced_expm1`]. `SINGLE`: for results rounded to f32, the series cut where its
+/// remainder falls below 1e-8 relative (f32's resolution is 6e-8), at half the multiply-adds.
+#[inline(always)]
+pub fn exp_nonpositive<const FMA: bool, const SINGLE: bool>(y: f64) -> f64 {
+    let (p, s) = reduced_expm1::<FMA, SINGLE>(y.max(-708.0));
+    madd::<FMA>(s, p, s)
 }
 
 /// log(1 + e) for 0 <= e <= 1 by log(1 + e) = 2 atanh(s), s = e / (2 + e) <= 1/3:
@@ -123,26 +171,7 @@ pub fn tanh_and_derivative<const FMA: bool, const SINGLE: bool>(x: f64) -> (f64,
 pub fn expm1_exp_nonpositive<const FMA: bool>(y: f64) -> (f64, f64) {
     // Not `max`: it would turn NaN into the bound.
     let y = if y < -708.0 { -708.0 } else { y };
-    let t = madd::<FMA>(y, LOG2E, SHIFTER);
-    let k = t - SHIFTER;
-    let r = (y - k * LN2_HI) - k * LN2_LO;
-    // expm1(r) = r + r^2 (1/2 + r/6 + ... + r^11/13!): the degree-14 remainder, r^14/14!,
-    // is below 1.3e-17 relative to |r| <= ln2/2.
-    let mut p = 1.0 / 6_227_020_800.0;
-    p = madd::<FMA>(p, r, 1.0 / 479_001_600.0);
-    p = madd::<FMA>(p, r, 1.0 / 39_916_800.0);
-    p = madd::<FMA>(p, r, 1.0 / 3_628_800.0);
-    p = madd::<FMA>(p, r, 1.0 / 362_880.0);
-    p = madd::<FMA>(p, r, 1.0 / 40_320.0);
-    p = madd::<FMA>(p, r, 1.0 / 5_040.0);
-    p = madd::<FMA>(p, r, 1.0 / 720.0);
-    p = madd::<FMA>(p, r, 1.0 / 120.0);
-    p = madd::<FMA>(p, r, 1.0 / 24.0);
-    p = madd::<FMA>(p, r, 1.0 / 6.0);
-    p = madd::<FMA>(p, r, 0.5);
-    let p = madd::<FMA>(p * r, r, r);
-    let ki = (t.to_bits() as i64).wrapping_sub(SHIFTER.to_bits() as i64);
-    let s = f64::from_bits((ki.wrapping_add(1023) as u64) << 52);
+    let (p, s) = reduced_expm1::<FMA, false>(y);
     (madd::<FMA>(s, p, s - 1.0), madd::<FMA>(s, p, s))
 }
 
@@ -191,23 +220,43 @@ pub fn softplus_and_sigmoid<const FMA: bool, const SINGLE: bool>(beta: f64, x: f
     (if beta == 1.0 { sp } else { sp / beta }, s)
 }
 
+/// 1/3, 1/5, ..., 1/35: the coefficients of the atanh series after its leading term.
+const ODD_RECIPROCALS: [f64; 17] = {
+    let mut c = [0.0; 17];
+    let mut i = 0;
+    while i < 17 {
+        c[i] = 1.0 / (2 * i + 3) as f64;
+        i += 1;
+    }
+    c
+};
+
 /// 2 atanh(s) = log((1 + s) / (1 - s)) for 0 <= s <= 1/3 (the series of [`log1p_unit`]);
 /// `SINGLE` stops at s^15, whose remainder is below 1.4e-9 relative (see
 /// [`exp_nonpositive`]).
 #[inline(always)]
 fn log1p_series<const FMA: bool, const SINGLE: bool>(s: f64) -> f64 {
     let z = s * s;
-    // The odd denominators 35, 33, .., 1; SINGLE starts at 15.
-    const ODD: [f64; 18] = [
-        35.0, 33.0, 31.0, 29.0, 27.0, 25.0, 23.0, 21.0, 19.0, 17.0, 15.0, 13.0, 11.0, 9.0, 7.0,
-        5.0, 3.0, 1.0,
-    ];
-    let start = if SINGLE { 10 } else { 0 };
-    let mut p = 1.0 / ODD[start];
-    for &c in &ODD[start + 1..] {
-        p = madd::<FMA>(p, z, 1.0 / c);
-    }
-    2.0 * s * p
+    // 2 s (1 + z R(z)), R = 1/3 + z/5 + ... (to 1/35; SINGLE to 1/15) by Estrin's scheme;
+    // the leading 2 s is added last, so R's rounding touches only the correction.
+    let r = if SINGLE {
+        estrin::<FMA, 7>(
+            z,
+            [
+                1.0 / 3.0,
+                1.0 / 5.0,
+                1.0 / 7.0,
+                1.0 / 9.0,
+                1.0 / 11.0,
+                1.0 / 13.0,
+                1.0 / 15.0,
+            ],
+        )
+    } else {
+        estrin::<FMA, 17>(z, ODD_RECIPROCALS)
+    };
+    let t = 2.0 * s;
+    madd::<FMA>(t * z, r, t)
 }
 
 #[cfg(test)]
