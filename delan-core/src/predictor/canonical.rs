@@ -10,7 +10,7 @@
 //! do), the structured one no factorisation of M^-1. This is the public HNN's own state
 //! (`jax_HNN_model.py`), on which its integrators run.
 use super::build::Predictor;
-use super::net::{run_heads, run_networks, run_networks_solved, with_views, Net, Pass};
+use super::net::{run_heads_at_state, run_networks, run_networks_solved, with_views, Net, Pass};
 use super::query::{check, check_len};
 use crate::cpu::real::Real;
 use crate::error::{Error, Result};
@@ -61,13 +61,10 @@ impl<T: Real> Predictor<T> {
             unreachable!("checked")
         };
         let s = &mut self.s;
-        s.q.copy_from_slice(q);
-        s.qd.copy_from_slice(p);
-        s.qdd.iter_mut().for_each(|x| *x = 0.0);
+        // p stands in qd's slot, and is the direction of the gradient pass.
+        Self::load_state(s, q, Some(p), None);
         s.nv.copy_from_slice(p);
-        let q64 = std::mem::take(&mut s.q);
-        run_heads(d, s, kernel, &q64);
-        s.q = q64;
+        run_heads_at_state(d, s, kernel);
         run_networks(d, s, kernel, true, Pass::Gradient);
         with_views(d, s, |prior, x, _| prior.hamilton(&x, qdot, pdot));
         for i in 0..n {
@@ -90,12 +87,8 @@ impl<T: Real> Predictor<T> {
             unreachable!("checked")
         };
         let s = &mut self.s;
-        s.q.copy_from_slice(q);
-        s.qd.copy_from_slice(qd);
-        s.qdd.iter_mut().for_each(|x| *x = 0.0);
-        let q64 = std::mem::take(&mut s.q);
-        run_heads(d, s, kernel, &q64);
-        s.q = q64;
+        Self::load_state(s, q, Some(qd), None);
+        run_heads_at_state(d, s, kernel);
         run_networks_solved(d, s, kernel, true, false)?;
         with_views(d, s, |prior, x, _| prior.momentum(&x, p));
         Ok(())

@@ -151,9 +151,18 @@ pub(super) fn widen<T: Real>(src: &[T], dst: &mut [f64]) {
     }
 }
 
+/// [`run_heads`] at the q already loaded in the scratch (`s.q`), which it lends out for the
+/// call rather than copying: every query's first step.
+#[inline]
+pub(super) fn run_heads_at_state<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel) {
+    let q = std::mem::take(&mut s.q);
+    run_heads(d, s, kernel, &q);
+    s.q = q;
+}
+
 /// Runs features, trunk and heads for q; leaves head outputs in the scratch.
 #[inline]
-pub(super) fn run_heads<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, q: &[f64]) {
+fn run_heads<T: Real>(d: &DelanNet<T>, s: &mut Scratch<T>, kernel: Kernel, q: &[f64]) {
     if d.heads.is_empty() {
         return;
     }

@@ -5,7 +5,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::build::{Components, Predictor};
-use super::net::{run_heads, run_networks_solved, widen, with_views, Net, Scratch};
+use super::net::{run_heads_at_state, run_networks_solved, widen, with_views, Net, Scratch};
 use crate::cpu::linalg;
 use crate::cpu::real::Real;
 use crate::error::{Error, Result};
@@ -45,7 +45,12 @@ fn check_forward_input<T: Real>(n: usize, q: &[T], qd: &[T], tau: &[T], qdd: &[T
 impl<T: Real> Predictor<T> {
     /// Widens the state (in T, or f64 for [`Predictor::forward_f64`]) into the f64 scratch.
     #[inline(always)]
-    fn load_state<U: Real>(s: &mut Scratch<T>, q: &[U], qd: Option<&[U]>, qdd: Option<&[U]>) {
+    pub(super) fn load_state<U: Real>(
+        s: &mut Scratch<T>,
+        q: &[U],
+        qd: Option<&[U]>,
+        qdd: Option<&[U]>,
+    ) {
         widen(q, &mut s.q);
         match qd {
             Some(v) => widen(v, &mut s.qd),
@@ -65,9 +70,7 @@ impl<T: Real> Predictor<T> {
             unreachable!("delan only")
         };
         let s = &mut self.s;
-        let q64 = std::mem::take(&mut s.q);
-        run_heads(d, s, self.kernel, &q64);
-        s.q = q64;
+        run_heads_at_state(d, s, self.kernel);
         run_networks_solved(d, s, self.kernel, !with_qdd, with_qdd)?;
         let s = &mut self.s;
         with_views(d, s, |prior, x, forces| {
@@ -355,9 +358,7 @@ impl<T: Real> Predictor<T> {
             unreachable!("delan only")
         };
         let s = &mut self.s;
-        let q64 = std::mem::take(&mut s.q);
-        run_heads(d, s, self.kernel, &q64);
-        s.q = q64;
+        run_heads_at_state(d, s, self.kernel);
         run_networks_solved(d, s, self.kernel, true, false)?;
         let mut h = std::mem::take(&mut s.h);
         with_views(d, s, |prior, x, _| prior.mass_matrix(&x, &mut h));
