@@ -6,6 +6,8 @@
 //! settings.
 // Index loops over joints read like the equations they check.
 #![allow(clippy::needless_range_loop)]
+#[path = "common/tensors.rs"]
+mod tensors;
 use candle_core::{DType, Device, Tensor};
 use delan_core::dataset::{Samples, TrajectoryDataset, DEFAULT_TEST_LABELS};
 use delan_core::nn::layer::Jet2;
@@ -21,20 +23,13 @@ use delan_core::{
 };
 use rand::{Rng, SeedableRng};
 use serde_json::json;
+use tensors::{host, rows};
 
 const N: usize = 2;
 
+/// The row-major values as an (len / N, N) tensor.
 fn t(v: &[f64]) -> Tensor {
-    Tensor::from_slice(v, (v.len() / N, N), &Device::Cpu).unwrap()
-}
-
-fn host(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
+    rows(v, N)
 }
 
 /// A known Hamiltonian of two joints, not quadratic in p and coupling p with q:

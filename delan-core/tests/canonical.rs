@@ -5,6 +5,9 @@
 //! of the same model, energy along a passive rollout, and the refusals.
 // Index loops over joints read like the equations they check.
 #![allow(clippy::needless_range_loop)]
+#[path = "common/tensors.rs"]
+mod tensors;
+use tensors::{host, rows};
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
 use counting_alloc::allocations;
@@ -19,23 +22,15 @@ use rand::{Rng, SeedableRng};
 
 const N: usize = 2;
 
+/// The row-major values as an (len / N, N) tensor.
+fn t(v: &[f64]) -> Tensor {
+    rows(v, N)
+}
+
 /// Four states (q, qd) and torques, (4, 2) row-major.
 const Q: [f64; 8] = [0.3, -0.2, 1.1, 0.7, -0.9, 2.0, 0.05, -1.4];
 const QD: [f64; 8] = [0.4, -0.3, -0.8, 0.2, 0.1, 0.9, -0.5, -0.6];
 const TAU: [f64; 8] = [0.2, -0.1, 1.5, 0.3, -0.7, 0.4, 0.0, 0.9];
-
-fn t(v: &[f64]) -> Tensor {
-    Tensor::from_slice(v, (v.len() / N, N), &Device::Cpu).unwrap()
-}
-
-fn host(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
-}
 
 /// A 2-dof DeLaN (two tanh layers of 12, [cos q, sin q]) with the prior `name`, its weights
 /// drawn from U(-scale, scale) so that the network's part of H is not negligible.
@@ -95,6 +90,14 @@ fn h_of(d: &Delan, prior: &str, q: &[f64], p: &[f64]) -> f64 {
     }
 }
 
+/// The test states as (index, q, qd, tau).
+fn states() -> impl Iterator<Item = (usize, &'static [f64], &'static [f64], &'static [f64])> {
+    (0..Q.len() / N).map(|s| {
+        let r = s * N..(s + 1) * N;
+        (s, &Q[r.clone()], &QD[r.clone()], &TAU[r])
+    })
+}
+
 const PRIORS: [&str; 2] = ["hamiltonian", "blackbox-hamiltonian"];
 
 fn predictor(d: Delan) -> Predictor<f64> {
@@ -117,9 +120,7 @@ fn hamiltons_equations_are_central_differences_of_h() {
         let d = model(prior, 5, 0.4);
         let mut pred = predictor(model(prior, 5, 0.4));
         let h = 1e-5;
-        for s in 0..Q.len() / N {
-            let r = s * N..(s + 1) * N;
-            let (q, qd, tau) = (&Q[r.clone()], &QD[r.clone()], &TAU[r]);
+        for (s, q, qd, tau) in states() {
             let mut p = [0.0; N];
             pred.momentum(q, qd, &mut p).unwrap();
             let (mut qdot, mut pdot) = ([0.0; N], [0.0; N]);
@@ -155,9 +156,7 @@ fn canonical_queries_agree_with_the_velocity_form() {
     for prior in PRIORS {
         let mut pred = predictor(model(prior, 8, 0.4));
         let h = 1e-5;
-        for s in 0..Q.len() / N {
-            let r = s * N..(s + 1) * N;
-            let (q, qd, tau) = (&Q[r.clone()], &QD[r.clone()], &TAU[r]);
+        for (s, q, qd, tau) in states() {
             let mut p = [0.0; N];
             pred.momentum(q, qd, &mut p).unwrap();
             let mut back = [0.0; N];

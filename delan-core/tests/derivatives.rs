@@ -1,9 +1,12 @@
 //! The network's derivatives against independent references, in f64: central finite
 //! differences of the network's own outputs and of the loss.
+#[path = "common/tensors.rs"]
+mod tensors;
 use candle_core::{DType, Device, Tensor, Var};
 use delan_core::prior::PriorConfig;
 use delan_core::train::{batch_loss, LossKind, Objective};
 use delan_core::{Activation, Delan, Features, InverseDynamics, MassMatrixConfig, NetworkConfig};
+use tensors::{host, rows as t};
 
 fn net(n_dof: usize, activation: Activation) -> NetworkConfig {
     NetworkConfig {
@@ -12,14 +15,6 @@ fn net(n_dof: usize, activation: Activation) -> NetworkConfig {
         depth: 2,
         activation,
     }
-}
-
-fn t(v: &[f64], n: usize) -> Tensor {
-    Tensor::from_slice(v, (v.len() / n, n), &Device::Cpu).unwrap()
-}
-
-fn host(t: &Tensor) -> Vec<f64> {
-    t.flatten_all().unwrap().to_vec1().unwrap()
 }
 
 fn priors() -> Vec<PriorConfig> {

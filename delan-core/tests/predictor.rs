@@ -1,5 +1,7 @@
 //! The real-time predictor equals the candle model it was compiled from, never allocates
 //! after construction, and refuses bad input.
+#[path = "common/tensors.rs"]
+mod tensors;
 use candle_core::{DType, Device, Tensor};
 use delan_core::predictor::Predictor;
 use delan_core::{
@@ -7,6 +9,7 @@ use delan_core::{
     NetworkConfig, PriorConfig,
 };
 use rand::{Rng, SeedableRng};
+use tensors::host;
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
@@ -158,15 +161,6 @@ fn row(v: &[f64], dtype: DType) -> Tensor {
     Tensor::from_slice(v, (1, v.len()), &Device::Cpu)
         .unwrap()
         .to_dtype(dtype)
-        .unwrap()
-}
-
-fn host(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
         .unwrap()
 }
 

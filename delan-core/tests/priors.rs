@@ -4,6 +4,8 @@
 //! trainer's refusals.
 // Index loops over joints read like the equations they check.
 #![allow(clippy::needless_range_loop)]
+#[path = "common/tensors.rs"]
+mod tensors;
 use candle_core::{DType, Device, Tensor, Var};
 use delan_core::dataset::Samples;
 use delan_core::io::checkpoint;
@@ -17,6 +19,7 @@ use delan_core::{
     NetworkConfig, PriorConfig,
 };
 use proptest::prelude::*;
+use tensors::{host, rows as t};
 #[path = "common/samples.rs"]
 mod samples;
 use rand::{Rng, SeedableRng};
@@ -29,19 +32,6 @@ fn net(n_dof: usize, activation: Activation) -> NetworkConfig {
         depth: 2,
         activation,
     }
-}
-
-fn t(v: &[f64], n: usize) -> Tensor {
-    Tensor::from_slice(v, (v.len() / n, n), &Device::Cpu).unwrap()
-}
-
-fn host(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
 }
 
 const N: usize = 3;

@@ -5,6 +5,7 @@ use clap::Args;
 use delan_control::Catalog;
 use delan_core::nn::params::Initializer;
 use delan_core::predictor::{KernelLevel, Predictor};
+use delan_core::rollout::StepScratch;
 use delan_core::train::optim::{Optimizer, OptimizerKind};
 use delan_core::train::{batch_loss, LossKind, Objective};
 use delan_core::{
@@ -541,6 +542,34 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
     Ok(())
 }
 
+/// RK4 steps per second of `one_step` over `batch` 2-dof states, started at q = 0.3 and a
+/// second coordinate (qd or p) of 0.1 under tau = 0.05: the median of `samples` runs of
+/// `steps` steps, the state reset whenever it leaves |q| <= 1e3, so repetitions stay bounded.
+fn steps_per_second(
+    samples: usize,
+    batch: usize,
+    steps: usize,
+    mut one_step: impl FnMut(
+        &mut [f64],
+        &mut [f64],
+        &[f64],
+        &mut StepScratch,
+    ) -> delan_core::error::Result<()>,
+) -> f64 {
+    let (mut q, mut v) = (vec![0.3; 2 * batch], vec![0.1; 2 * batch]);
+    let tau = vec![0.05; 2 * batch];
+    let mut scratch = StepScratch::new(2 * batch);
+    let us = median_us(samples, steps, || {
+        one_step(&mut q, &mut v, &tau, &mut scratch).expect("a finite rollout");
+        if !q[0].is_finite() || q[0].abs() > 1e3 {
+            q.iter_mut().for_each(|x| *x = 0.3);
+            v.iter_mut().for_each(|x| *x = 0.1);
+        }
+        black_box(&q);
+    });
+    1e6 / us
+}
+
 /// Rollout throughput of the 2-dof public configuration (64x2 tanh, [cos q, sin q]) of the
 /// energy (Lagrangian), Hamiltonian and black-box Hamiltonian priors, RK4 (four forward evaluations per step), f64:
 /// steps per second at batch 1 through the real-time predictor and at batch 512 through the
@@ -551,7 +580,7 @@ pub fn run(args: BenchArgs, catalog: &Catalog) -> Result<()> {
 /// configuration.
 fn rollouts(samples: usize, scale: usize) -> Result<Value> {
     use delan_core::rollout::{
-        canonical_step, step, CanonicalStep, ForwardStep, Integrator, ModelStep, StepScratch,
+        canonical_step, step, CanonicalStep, ForwardStep, Integrator, ModelStep,
     };
     let mut out = Map::new();
     for (name, prior) in [
@@ -585,20 +614,9 @@ fn rollouts(samples: usize, scale: usize) -> Result<Value> {
         )?;
         let dt = 0.01;
         let run = |m: &mut dyn ForwardStep, batch: usize, steps: usize| -> f64 {
-            let (mut q, mut qd) = (vec![0.3; 2 * batch], vec![0.1; 2 * batch]);
-            let tau = vec![0.05; 2 * batch];
-            let mut scratch = StepScratch::new(2 * batch);
-            let us = median_us(samples.min(7), steps, || {
-                step(m, Integrator::Rk4, dt, &mut q, &mut qd, &tau, &mut scratch)
-                    .expect("a finite rollout");
-                // Keep the state bounded over the repetitions.
-                if !q[0].is_finite() || q[0].abs() > 1e3 {
-                    q.iter_mut().for_each(|v| *v = 0.3);
-                    qd.iter_mut().for_each(|v| *v = 0.1);
-                }
-                black_box(&q);
-            });
-            1e6 / us
+            steps_per_second(samples.min(7), batch, steps, |q, qd, tau, scratch| {
+                step(m, Integrator::Rk4, dt, q, qd, tau, scratch)
+            })
         };
         let mut p = Predictor::<f64>::new(&model)?;
         anyhow::ensure!(p.is_realtime(), "{name}: the predictor fell back to candle");
@@ -632,19 +650,9 @@ fn rollouts(samples: usize, scale: usize) -> Result<Value> {
             // The public HNN's own state (q, p) with p = 0.1, as tools/jax_rollout.py runs
             // it: Hamilton's equations, first derivatives only (no solve for p).
             let run_c = |m: &mut dyn CanonicalStep, batch: usize, steps: usize| -> f64 {
-                let (mut q, mut mom) = (vec![0.3; 2 * batch], vec![0.1; 2 * batch]);
-                let tau = vec![0.05; 2 * batch];
-                let mut scratch = StepScratch::new(2 * batch);
-                let us = median_us(samples.min(7), steps, || {
-                    canonical_step(m, Integrator::Rk4, dt, &mut q, &mut mom, &tau, &mut scratch)
-                        .expect("a finite rollout");
-                    if !q[0].is_finite() || q[0].abs() > 1e3 {
-                        q.iter_mut().for_each(|v| *v = 0.3);
-                        mom.iter_mut().for_each(|v| *v = 0.1);
-                    }
-                    black_box(&q);
-                });
-                1e6 / us
+                steps_per_second(samples.min(7), batch, steps, |q, mom, tau, scratch| {
+                    canonical_step(m, Integrator::Rk4, dt, q, mom, tau, scratch)
+                })
             };
             let (mut qdot, mut pdot) = (vec![0.0; 2], vec![0.0; 2]);
             let hamilton_us = median_us(samples, 20_000 / scale, || {

@@ -107,14 +107,12 @@ pub struct CanonicalRollout {
 impl CanonicalRollout {
     /// q of every trajectory after `k` steps, (batch, n_dof).
     pub fn q_at(&self, k: usize) -> &[f64] {
-        let w = self.batch * self.n_dof;
-        &self.q[k * w..(k + 1) * w]
+        super::state_at(&self.q, self.batch * self.n_dof, k)
     }
 
     /// p of every trajectory after `k` steps, (batch, n_dof).
     pub fn p_at(&self, k: usize) -> &[f64] {
-        let w = self.batch * self.n_dof;
-        &self.p[k * w..(k + 1) * w]
+        super::state_at(&self.p, self.batch * self.n_dof, k)
     }
 }
 

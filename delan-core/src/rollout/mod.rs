@@ -295,15 +295,19 @@ pub struct Rollout {
 impl Rollout {
     /// q of every trajectory after `k` steps, (batch, n_dof).
     pub fn q_at(&self, k: usize) -> &[f64] {
-        let w = self.batch * self.n_dof;
-        &self.q[k * w..(k + 1) * w]
+        state_at(&self.q, self.batch * self.n_dof, k)
     }
 
     /// qd of every trajectory after `k` steps, (batch, n_dof).
     pub fn qd_at(&self, k: usize) -> &[f64] {
-        let w = self.batch * self.n_dof;
-        &self.qd[k * w..(k + 1) * w]
+        state_at(&self.qd, self.batch * self.n_dof, k)
     }
+}
+
+/// The `k`-th of the consecutive states of `width` values in `states` (a rollout's
+/// (steps + 1, batch, n_dof) array, width = batch n_dof).
+pub(crate) fn state_at(states: &[f64], width: usize, k: usize) -> &[f64] {
+    &states[k * width..(k + 1) * width]
 }
 
 /// Integrates `model` from the initial states (q0, qd0), (batch, n_dof), under the torques
