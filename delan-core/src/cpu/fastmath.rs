@@ -47,7 +47,19 @@ fn estrin<const FMA: bool, const N: usize>(x: f64, c: [f64; N]) -> f64 {
     v[0]
 }
 
-/// For y <= -708 clamped (the callers' bound), 2^k and expm1(r) of the Cody-Waite reduction
+/// 1/2!, 1/3!, ..., 1/13!: the coefficients of expm1's series after its leading r (each
+/// factorial is exact in f64, so each quotient is the correctly rounded literal).
+const INVERSE_FACTORIALS: [f64; 12] = {
+    let (mut c, mut fact, mut i) = ([0.0; 12], 1.0, 0);
+    while i < 12 {
+        fact *= (i + 2) as f64;
+        c[i] = 1.0 / fact;
+        i += 1;
+    }
+    c
+};
+
+/// For -708 <= y <= 0 (the callers clamp y), 2^k and expm1(r) of the Cody-Waite reduction
 /// y = k ln2 + r, |r| <= ln2/2: expm1(r) = r + r^2 (1/2! + r/3! + ...), the degree-13 Taylor
 /// series (remainder r^14/14! below 1.3e-17 relative), or for `SINGLE` (results rounded to
 /// f32) the degree-7 one (remainder r^8/8! below 5.3e-9). exp(y) = 2^k + 2^k expm1(r).
@@ -57,35 +69,10 @@ fn reduced_expm1<const FMA: bool, const SINGLE: bool>(y: f64) -> (f64, f64) {
     let k = t - SHIFTER;
     let r = (y - k * LN2_HI) - k * LN2_LO;
     let rest = if SINGLE {
-        estrin::<FMA, 6>(
-            r,
-            [
-                0.5,
-                1.0 / 6.0,
-                1.0 / 24.0,
-                1.0 / 120.0,
-                1.0 / 720.0,
-                1.0 / 5_040.0,
-            ],
-        )
+        let c: &[f64; 6] = INVERSE_FACTORIALS.first_chunk().expect("12 >= 6");
+        estrin::<FMA, 6>(r, *c)
     } else {
-        estrin::<FMA, 12>(
-            r,
-            [
-                0.5,
-                1.0 / 6.0,
-                1.0 / 24.0,
-                1.0 / 120.0,
-                1.0 / 720.0,
-                1.0 / 5_040.0,
-                1.0 / 40_320.0,
-                1.0 / 362_880.0,
-                1.0 / 3_628_800.0,
-                1.0 / 39_916_800.0,
-                1.0 / 479_001_600.0,
-                1.0 / 6_227_020_800.0,
-            ],
-        )
+        estrin::<FMA, 12>(r, INVERSE_FACTORIALS)
     };
     let p = madd::<FMA>(r * r, rest, r);
     let ki = (t.to_bits() as i64).wrapping_sub(SHIFTER.to_bits() as i64);
