@@ -227,18 +227,8 @@ fn log1p_series<const FMA: bool, const SINGLE: bool>(s: f64) -> f64 {
     // 2 s (1 + z R(z)), R = 1/3 + z/5 + ... (to 1/35; SINGLE to 1/15) by Estrin's scheme;
     // the leading 2 s is added last, so R's rounding touches only the correction.
     let r = if SINGLE {
-        estrin::<FMA, 7>(
-            z,
-            [
-                1.0 / 3.0,
-                1.0 / 5.0,
-                1.0 / 7.0,
-                1.0 / 9.0,
-                1.0 / 11.0,
-                1.0 / 13.0,
-                1.0 / 15.0,
-            ],
-        )
+        let c: &[f64; 7] = ODD_RECIPROCALS.first_chunk().expect("17 >= 7");
+        estrin::<FMA, 7>(z, *c)
     } else {
         estrin::<FMA, 17>(z, ODD_RECIPROCALS)
     };

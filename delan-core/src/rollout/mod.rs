@@ -306,7 +306,7 @@ impl Rollout {
 
 /// The `k`-th of the consecutive states of `width` values in `states` (a rollout's
 /// (steps + 1, batch, n_dof) array, width = batch n_dof).
-pub(crate) fn state_at(states: &[f64], width: usize, k: usize) -> &[f64] {
+fn state_at(states: &[f64], width: usize, k: usize) -> &[f64] {
     &states[k * width..(k + 1) * width]
 }
 
