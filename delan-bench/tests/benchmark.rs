@@ -294,3 +294,118 @@ fn bad_benchmark_input_is_refused_before_any_run() {
     assert!(!out.join("SCORECARD.md").exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `--export-data` writes the tasks' data as the scorecard scores it: the split in the order
+/// `--val-count` reads, the torques of the Panda's own inverse dynamics along the cosines
+/// (independent of the exporter: delan-sim's RNEA on the exported states), the other scales
+/// apart, and a `delan train` line that trains on exactly the task's split.
+#[test]
+fn exported_task_data_is_the_scored_split_with_the_plant_torques() {
+    use delan_core::TrajectoryDataset;
+    let dir = tmp("export");
+    let out = dir.join("data");
+    let o = delan(&[
+        "benchmark",
+        "--profile",
+        "bench-test",
+        "--export-data",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.join("SCORECARD.md").exists(), "an export runs nothing");
+    let panda = TrajectoryDataset::load_npz(out.join("panda.npz")).unwrap();
+    assert_eq!(panda.labels(), ["c1", "c0", "c2"]);
+    let scales = TrajectoryDataset::load_npz(out.join("panda-scales.npz")).unwrap();
+    assert_eq!(scales.labels(), ["c2@2"]);
+    // The nominal Panda, exact states: tau = RNEA(q, qd, qdd) and g = RNEA(q, 0, 0).
+    let catalog = delan_control::Catalog::builtin();
+    let model = catalog.robot("panda").unwrap().model().unwrap();
+    let mut data = delan_sim::Data::new(&model);
+    let n = panda.n_dof;
+    assert_eq!(n, 7);
+    let mut worst = 0.0f64;
+    for tr in panda.trajectories.iter().chain(&scales.trajectories) {
+        let truth = tr.truth.as_ref().expect("the ground truth is exported");
+        for k in (0..tr.len()).step_by(5) {
+            let row = |v: &[f64]| v[k * n..(k + 1) * n].to_vec();
+            let tau = delan_sim::rnea(&model, &mut data, &row(&tr.q), &row(&tr.qd), &row(&tr.qdd))
+                .clone();
+            let g = delan_sim::gravity(&model, &mut data, &row(&tr.q)).clone();
+            for j in 0..n {
+                worst = worst
+                    .max((tau[j] - tr.tau[k * n + j]).abs())
+                    .max((g[j] - truth.g[k * n + j]).abs());
+            }
+        }
+    }
+    assert!(
+        worst < 1e-9,
+        "exported torque off the Panda's RNEA by {worst:e}"
+    );
+    // The 2x copy is bench-test's c2 (frequencies as the profile gives them) at velocity
+    // scale 2 x 0.1, sampled every 0.05 s: the analytic cosine of that spec.
+    use delan_control::robots::{CosineCentre, CosineFamily};
+    let family = CosineFamily {
+        centre: CosineCentre::Limits { divisor: 6.0 },
+        frequencies: vec![("c2".into(), vec![5.0, 3.0, 7.0, 4.0, 2.0, 5.0, 6.0])],
+    };
+    let spec = family
+        .spec("c2", 0.2, &model.lower_limits(), &model.upper_limits())
+        .unwrap();
+    let fast = &scales.trajectories[0];
+    for k in 0..fast.len() {
+        let (q, qd, _) = spec.analytic(0.05 * k as f64);
+        for j in 0..n {
+            assert!((fast.q[k * n + j] - q[j]).abs() < 1e-12, "q at {k}, {j}");
+            assert!((fast.qd[k * n + j] - qd[j]).abs() < 1e-9, "qd at {k}, {j}");
+        }
+    }
+    // The noisy WAM task is exported too (its noise makes tau differ from RNEA on q).
+    assert!(out.join("wam.npz").exists() && out.join("wam.json").exists());
+
+    let desc: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("panda.json")).unwrap()).unwrap();
+    assert_eq!(desc["train"], serde_json::json!(["c0"]));
+    assert_eq!(desc["test"]["2"], serde_json::json!(["c2@2"]));
+    let command = desc["train_command"].as_str().unwrap();
+    assert!(command.contains("--test c2 --val-count 1"), "{command}");
+    // That line trains on c0, validates on c1 and tests on c2.
+    let ckpt = dir.join("ckpt");
+    let flags: Vec<String> = command
+        .split_whitespace()
+        .skip(2)
+        .map(|w| {
+            if w == "CHECKPOINT" {
+                ckpt.to_str().unwrap().to_string()
+            } else {
+                w.to_string()
+            }
+        })
+        .collect();
+    let mut args: Vec<&str> = vec!["train"];
+    args.extend(flags.iter().map(String::as_str));
+    args.extend(["--epochs", "2", "--width", "8", "--depth", "1", "--json"]);
+    let o = delan(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        r["split"],
+        serde_json::json!({"train": ["c0"], "validation": ["c1"], "test": ["c2"]}),
+        "{r}"
+    );
+
+    let o = delan(&[
+        "benchmark",
+        "--profile",
+        "bench-test",
+        "--export-data",
+        "--prior",
+        "energy",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--prior"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -19,6 +19,7 @@
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 pub mod data;
+mod export;
 mod item;
 mod num;
 mod online;
@@ -83,6 +84,12 @@ pub struct BenchmarkArgs {
     /// scorecard to --out; runs nothing. Give the same --prior flags as the shards.
     #[arg(long, value_name = "DIR", num_args = 1..)]
     pub merge: Option<Vec<PathBuf>>,
+    /// Run nothing: write each cosine task's trajectories into --out as <task>.npz
+    /// (validation, training, then test trajectories at scale 1), <task>-scales.npz (the
+    /// test trajectories at the other scales) and <task>.json (the labels of each set and
+    /// the `delan train` flags of the task's split), for other code to train on the same data.
+    #[arg(long, conflicts_with_all = ["merge", "shard", "priors"])]
+    pub export_data: bool,
 }
 
 /// The experiment name the items are stored under.
@@ -103,6 +110,12 @@ pub fn run(args: BenchmarkArgs, catalog: &Catalog) -> Result<()> {
     let p = &loaded.profile;
     p.check_names(catalog)
         .with_context(|| loaded.origin.clone())?;
+    if args.export_data {
+        for f in export::export(&loaded, catalog, &args.out)? {
+            println!("{}", f.display());
+        }
+        return Ok(());
+    }
     let rows = rows_of(&args, p, catalog)?;
     let out = OutputDir::open(&args.out)?;
     let tasks = Task::all(p);
