@@ -304,14 +304,7 @@ fn exported_task_data_is_the_scored_split_with_the_plant_torques() {
     use delan_core::TrajectoryDataset;
     let dir = tmp("export");
     let out = dir.join("data");
-    let o = delan(&[
-        "benchmark",
-        "--profile",
-        "bench-test",
-        "--export-data",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = run(&["--export-data"], &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!out.join("SCORECARD.md").exists(), "an export runs nothing");
     let panda = TrajectoryDataset::load_npz(out.join("panda.npz")).unwrap();
@@ -395,17 +388,7 @@ fn exported_task_data_is_the_scored_split_with_the_plant_torques() {
         "{r}"
     );
 
-    let o = delan(&[
-        "benchmark",
-        "--profile",
-        "bench-test",
-        "--export-data",
-        "--prior",
-        "energy",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--prior"));
+    let e = err(&["--export-data", "--prior", "energy"], &out);
+    assert!(e.contains("--prior"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

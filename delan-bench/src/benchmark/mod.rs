@@ -67,7 +67,7 @@ pub struct BenchmarkArgs {
     #[arg(long, default_value = "bench-quick")]
     pub profile: String,
     /// Output directory: SCORECARD.md, scorecard.json, scorecard.png (and runs/ when
-    /// sharded).
+    /// sharded); with --export-data, the data files.
     #[arg(long)]
     pub out: PathBuf,
     /// The character dataset.
