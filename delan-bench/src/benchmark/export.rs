@@ -1,4 +1,4 @@
-//! `delan benchmark --export-data DIR`: each cosine task's trajectories as `.npz` files, so
+//! `delan benchmark --export-data --out DIR`: each cosine task's trajectories as `.npz` files, so
 //! that outside code (the public JAX DeLaN, a researcher's own training script) and
 //! `delan train` see exactly the data the scorecard scores.
 //!
@@ -82,8 +82,9 @@ pub fn export(
         let eval_scales_command = if scaled.is_empty() {
             None
         } else {
-            let labels: Vec<String> = scaled.iter().map(|t| t.label.clone()).collect();
-            TrajectoryDataset::new(scaled)?
+            let scaled = TrajectoryDataset::new(scaled)?;
+            let labels = scaled.labels();
+            scaled
                 .save_npz(&scales_file, true)
                 .with_context(|| format!("writing {}", scales_file.display()))?;
             written.push(scales_file.clone());
