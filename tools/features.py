@@ -1,21 +1,36 @@
 #!/usr/bin/env python3
-"""Whether two builds of this workspace compile their shared dependencies alike.
+"""Whether CI's builds of this workspace compile their shared dependencies alike.
 
 Cargo hashes a crate's enabled features into its build, and unifies features only over the
-packages a command selects. So `cargo test --workspace`, `pip install ./python` (maturin
-builds the python crate alone) and `cargo build -p delan-bench` can each compile candle and
-everything on it once more when one small crate below differs in a feature. This lists the
-third-party crates whose feature sets differ between the workspace's test build and the
-given selections (from `cargo tree`: nothing is built) and exits 1 if there are any.
-It sees features only: a proc macro built differently for two selections (cargo test's
-derive_builder against maturin's, issue 33) still makes cargo build twice unseen here.
+packages a command selects. So CI's lean selection (delan's crates without default
+features), the outside crate examples/my-prior and maturin's build of the python crate can
+each compile candle and everything on it once more when one small crate below differs in a
+feature. workspace-hack/Cargo.toml asks for the union; this lists the third-party crates
+that each selection builds with a feature list the workspace's test build
+does not have (a second build of the crate and all above it) and exits 1 if there are any,
+naming what to add to workspace-hack/Cargo.toml.
 
-    tools/features.py                      # the python crate against the workspace
+It sees features only, not profiles: a crate used both by a proc macro and by normal code
+got the debug info of whichever use a selection had, until the dev profile set the
+dependencies' debug info outright (Cargo.toml). `cargo <cmd> --unit-graph` (nightly) shows
+every difference, that one included.
+
+    tools/features.py                      # CI's selections against the workspace
     tools/features.py -p delan-bench       # any `cargo tree` package selection
 """
 import subprocess
 import sys
 from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# CI's selections besides `cargo test --workspace` (.ci/run).
+SELECTIONS = [
+    ["-p", "delan-python", "-F", "delan-python/extension-module"],
+    ["-p", "delan-core", "-p", "delan-control", "-p", "delan-bench", "--no-default-features"],
+    ["--manifest-path", str(ROOT / "examples/my-prior/Cargo.toml")],
+]
 
 
 def features(args):
@@ -23,7 +38,7 @@ def features(args):
     out = subprocess.run(
         ["cargo", "tree", "-e", "features,normal,build,dev", "--prefix", "none",
          "-f", "{p}|{f}", *args],
-        check=True, capture_output=True, text=True).stdout
+        check=True, capture_output=True, text=True, cwd=ROOT).stdout
     found = defaultdict(set)
     for line in out.splitlines():
         if "|" not in line:
@@ -38,17 +53,24 @@ def features(args):
 
 
 def main():
-    selection = sys.argv[1:] or ["-p", "delan-python", "-F", "delan-python/extension-module"]
+    selections = [sys.argv[1:]] if len(sys.argv) > 1 else SELECTIONS
     # pyo3's extension-module and abi3-py39 (the python crate's extension-module feature)
     # only concern the python crate's own pyo3: not a difference.
     allowed = {"pyo3", "pyo3-ffi", "pyo3-build-config", "pyo3-macros", "pyo3-macros-backend"}
-    ws, other = features(["--workspace"]), features(selection)
+    ws = features(["--workspace"])
     bad = 0
-    for pkg in sorted(set(ws) & set(other)):
-        if ws[pkg] != other[pkg] and pkg.split("@")[0] not in allowed:
-            bad += 1
-            print(f"{pkg}\n  workspace: {sorted(ws[pkg])}\n  {' '.join(selection)}: {sorted(other[pkg])}")
-    print(f"{bad} shared crates built differently", file=sys.stderr)
+    for selection in selections:
+        other = features(selection)
+        for pkg in sorted(set(ws) & set(other)):
+            # A feature list the workspace's build does not have is a second build; one the
+            # selection lacks (a use the selection does not need) is not.
+            if not other[pkg] <= ws[pkg] and pkg.split("@")[0] not in allowed:
+                bad += 1
+                print(f"{pkg}\n  workspace: {sorted(ws[pkg])}\n"
+                      f"  {' '.join(selection)}: {sorted(other[pkg])}")
+    print(f"{bad} shared crates built differently"
+          + (": add their features to workspace-hack/Cargo.toml" if bad else ""),
+          file=sys.stderr)
     return 1 if bad else 0
 
 

@@ -1,0 +1,2 @@
+//! Empty: its presence makes cargo resolve the host features in `[build-dependencies]`.
+fn main() {}
